@@ -1,0 +1,3 @@
+"""identification: generalized error model, identification Jacobian, estimation."""
+
+__all__: list[str] = []

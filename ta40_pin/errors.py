@@ -1,0 +1,59 @@
+"""The project's exception types.
+
+Every error the library raises on bad input is a :class:`CalibrationError`, so a
+caller (and the command line) can catch one root. Each subclass carries the data a
+user needs to fix the problem and says it in its message.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+__all__ = [
+    "CalibrationError",
+    "InputShapeError",
+    "NonFiniteError",
+    "UnknownFrameError",
+    "URDFError",
+]
+
+
+class CalibrationError(Exception):
+    """Root of every error raised by ta40_pin and identification."""
+
+
+class InputShapeError(CalibrationError, ValueError):
+    """An array does not have the shape the function needs."""
+
+    def __init__(self, name: str, expected: str, got: tuple[int, ...]):
+        self.name, self.expected, self.got = name, expected, tuple(got)
+        super().__init__(f"{name} must have shape {expected}, got {self.got}")
+
+
+class NonFiniteError(CalibrationError, ValueError):
+    """An input holds NaN or infinity."""
+
+    def __init__(self, name: str, index: tuple[int, ...]):
+        self.name, self.index = name, tuple(int(i) for i in index)
+        super().__init__(f"{name} holds a NaN or infinite value at index {self.index}")
+
+
+class UnknownFrameError(CalibrationError, KeyError):
+    """A frame name that the model does not have."""
+
+    def __init__(self, frame: str, available: Iterable[str]):
+        self.frame, self.available = frame, sorted(set(available))
+        super().__init__(
+            f"unknown frame {frame!r}; the model has: {', '.join(self.available)}"
+        )
+
+    def __str__(self) -> str:  # KeyError would quote the whole message
+        return str(self.args[0])
+
+
+class URDFError(CalibrationError):
+    """A URDF file that cannot be read or does not describe a usable chain."""
+
+    def __init__(self, source: str, reason: str):
+        self.source, self.reason = source, reason
+        super().__init__(f"{source}: {reason}")

@@ -1,0 +1,110 @@
+"""A serial arm as a Pinocchio model with a named tool frame.
+
+:class:`Robot` is an immutable value: building a perturbed arm gives a new Robot, the
+nominal one is never touched. Pinocchio works in metres; so does everything here.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from .dh import TA40_DH, DHTable
+from .errors import UnknownFrameError, URDFError
+from .urdf_gen import TA40_URDF_PATH, dh_to_urdf
+
+__all__ = ["Robot", "load_ta40", "ta40_from_dh"]
+
+
+@dataclass(frozen=True, eq=False)
+class Robot:
+    """A Pinocchio model, the frame whose position is measured, and where it came from."""
+
+    model: pin.Model
+    tool_frame: str
+    source: str = "<model>"
+
+    def __post_init__(self) -> None:
+        if not self.model.existFrame(self.tool_frame):
+            raise UnknownFrameError(self.tool_frame, self.frame_names)
+
+    @classmethod
+    def from_urdf(cls, urdf: str | Path, tool_frame: str = "tool") -> Robot:
+        """Load a URDF, given as a path or as the XML text itself."""
+        text, source = _read_urdf(urdf)
+        try:
+            model = pin.buildModelFromXML(text)
+        except (RuntimeError, ValueError) as err:
+            raise URDFError(source, f"Pinocchio cannot parse it: {err}") from err
+        if model.nq != model.nv:
+            raise URDFError(
+                source,
+                "only revolute and prismatic joints are supported "
+                f"(nq={model.nq}, nv={model.nv})",
+            )
+        return cls(model, tool_frame, source)
+
+    @property
+    def nq(self) -> int:
+        return self.model.nq
+
+    @property
+    def frame_names(self) -> list[str]:
+        return [f.name for f in self.model.frames]
+
+    @property
+    def joint_names(self) -> list[str]:
+        return list(self.model.names)[1:]
+
+    @property
+    def lower_rad(self) -> np.ndarray:
+        return np.array(self.model.lowerPositionLimit)
+
+    @property
+    def upper_rad(self) -> np.ndarray:
+        return np.array(self.model.upperPositionLimit)
+
+    def frame_id(self, name: str) -> int:
+        """Pinocchio frame index of ``name``; lists the existing frames if unknown."""
+        if not self.model.existFrame(name):
+            raise UnknownFrameError(name, self.frame_names)
+        return self.model.getFrameId(name)
+
+    @property
+    def tool_frame_id(self) -> int:
+        return self.frame_id(self.tool_frame)
+
+    def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
+        """``n`` configurations uniform over the joint limits, shape (n, nq), rad."""
+        rng = np.random.default_rng(seed)
+        return rng.uniform(self.lower_rad, self.upper_rad, size=(n, self.nq))
+
+
+def _read_urdf(urdf: str | Path) -> tuple[str, str]:
+    if isinstance(urdf, str) and urdf.lstrip().startswith("<"):
+        return urdf, "<urdf text>"
+    path = Path(urdf)
+    try:
+        return path.read_text(), str(path)
+    except (OSError, UnicodeDecodeError) as err:
+        raise URDFError(str(path), f"cannot read it ({err.__class__.__name__}: {err})") from err
+
+
+def load_ta40() -> Robot:
+    """The bundled nominal TA-40 (``urdf/ta40.urdf``), tool frame ``tool``."""
+    return Robot.from_urdf(TA40_URDF_PATH, "tool")
+
+
+def ta40_from_dh(
+    table: DHTable = TA40_DH, errors_mm_rad=None, tool_offset: pin.SE3 | None = None
+) -> Robot:
+    """A new TA-40-like Robot from a DH table, generalized errors and a tool offset.
+
+    DH offsets are applied to the table first (:meth:`DHTable.with_offsets`);
+    ``errors_mm_rad`` (shape (n + 1, 6)) puts the 6 generalized errors on frames
+    0..n as exact rigid transforms. Zero offsets and errors give the nominal model.
+    """
+    return Robot.from_urdf(dh_to_urdf(table, errors_mm_rad, tool_offset), "tool")
