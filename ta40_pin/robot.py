@@ -13,7 +13,7 @@ import numpy as np
 import pinocchio as pin
 
 from .dh import TA40_DH, DHTable
-from .errors import UnknownFrameError, URDFError
+from .errors import CalibrationError, UnknownFrameError, URDFError
 from .urdf_gen import TA40_URDF_PATH, dh_to_urdf
 
 __all__ = ["Robot", "load_ta40", "ta40_from_dh"]
@@ -26,6 +26,8 @@ class Robot:
     model: pin.Model
     tool_frame: str
     source: str = "<model>"
+    urdf: str | None = None
+    """The URDF text the model was built from (None for a model built in code)."""
 
     def __post_init__(self) -> None:
         if not self.model.existFrame(self.tool_frame):
@@ -45,7 +47,7 @@ class Robot:
                 "only revolute and prismatic joints are supported "
                 f"(nq={model.nq}, nv={model.nv})",
             )
-        return cls(model, tool_frame, source)
+        return cls(model, tool_frame, source, text)
 
     @property
     def nq(self) -> int:
@@ -76,6 +78,30 @@ class Robot:
     @property
     def tool_frame_id(self) -> int:
         return self.frame_id(self.tool_frame)
+
+    def with_tool(self, parent_link: str, offset: pin.SE3, name: str = "tool") -> Robot:
+        """A new Robot whose tool is a new link ``name``, ``offset`` (m) from ``parent_link``.
+
+        The link is added to the URDF text with a fixed joint ``{name}_joint``.
+        """
+        if self.urdf is None:
+            raise CalibrationError("with_tool needs a Robot built from a URDF")
+        self.frame_id(parent_link)
+        if self.model.existFrame(name):
+            raise CalibrationError(
+                f"{self.source} already has a frame {name!r}: choose another tool name"
+            )
+        rpy = pin.rpy.matrixToRpy(offset.rotation)
+        xyz = " ".join(repr(float(v)) for v in offset.translation)
+        link = (
+            f'<link name="{name}"/><joint name="{name}_joint" type="fixed">'
+            f'<parent link="{parent_link}"/><child link="{name}"/>'
+            f'<origin xyz="{xyz}" rpy="{" ".join(repr(float(v)) for v in rpy)}"/></joint>'
+        )
+        end = self.urdf.rindex("</robot>")
+        text = self.urdf[:end] + link + "\n" + self.urdf[end:]
+        model = pin.buildModelFromXML(text)
+        return Robot(model, name, self.source, text)
 
     def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
         """``n`` configurations uniform over the joint limits, shape (n, nq), rad."""

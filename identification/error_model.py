@@ -1,0 +1,299 @@
+"""The generalized error model of a serial chain (Meggiolaro & Dubowsky 2000).
+
+Frames. For a chain of n joints from the model's root to the tool frame, error frame k
+(k = 0 .. n-1) is the frame in which joint k+1 moves, just before its motion (its URDF
+``origin``), turned about the shortest arc so that its z axis is the joint axis; error
+frame n is the tool frame. For the bundled TA-40 these are exactly the DH frames 0..6.
+Every error frame carries the 6 errors of :mod:`ta40_pin.generalized_errors`:
+``frame{k}.trans_x|y|z`` in mm and ``frame{k}.rot_x|y|z`` in rad, so
+``frame{k}.rot_z`` is always a rotation about joint k+1's axis.
+
+The real chain is nominal placements with E(e_k) appended on the right of each error
+frame. This module computes it with an *augmented* Pinocchio model: a free-flyer joint
+is inserted at every error frame, whose configuration is E(e_k). One call of
+``pinocchio.computeFrameJacobian`` on that model gives, per pose, the tool placement
+(exact, at any error values) and the derivatives with respect to all 6(n+1) errors
+(the free-flyer columns: body twists of the error frames), from which the derivative
+with respect to the parameters (t, r) follows by the chain rule
+d/dt = J_v R(r)^T and d/dr = J_w Jexp3(r).
+
+Units: parameters in mm and rad, positions in mm, Jacobians in mm/mm and mm/rad (the
+angular rows of a full-pose Jacobian in rad/mm and rad/rad).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pinocchio as pin
+
+from ta40_pin.errors import CalibrationError, URDFError
+from ta40_pin.generalized_errors import ERROR_NAMES
+from ta40_pin.kinematics import check_configurations
+from ta40_pin.robot import Robot
+
+__all__ = ["ErrorModel", "parameter_names"]
+
+_MM = 1e-3
+
+
+def parameter_names(n_frames: int) -> list[str]:
+    """``frame0.trans_x`` ... ``frame{n_frames-1}.rot_z``, frame by frame."""
+    return [f"frame{k}.{e}" for k in range(n_frames) for e in ERROR_NAMES]
+
+
+def _axis_alignment(axis: np.ndarray) -> pin.SE3:
+    """Rotation taking z onto ``axis`` by the shortest arc (identity when axis = z)."""
+    axis = axis / np.linalg.norm(axis)
+    z = np.array([0.0, 0.0, 1.0])
+    if np.allclose(axis, z):
+        return pin.SE3.Identity()
+    if np.allclose(axis, -z):
+        return pin.SE3(pin.exp3(np.array([np.pi, 0.0, 0.0])), np.zeros(3))
+    cross = np.cross(z, axis)
+    angle = np.arctan2(np.linalg.norm(cross), z @ axis)
+    return pin.SE3(pin.exp3(cross / np.linalg.norm(cross) * angle), np.zeros(3))
+
+
+def _joint_motion(joint: pin.JointModel) -> np.ndarray:
+    """Motion subspace (linear; angular) of a one-dof joint, in its own frame."""
+    data = joint.createData()
+    joint.calc(data, np.zeros(joint.nq))
+    return np.asarray(data.S).reshape(6)
+
+
+def _joint_axis(joint: pin.JointModel) -> np.ndarray:
+    """Axis of a one-dof joint in its own frame."""
+    s = _joint_motion(joint)
+    return s[3:] if np.linalg.norm(s[3:]) > 0.5 else s[:3]
+
+
+@dataclass(frozen=True, eq=False)
+class ErrorModel:
+    """Generalized errors on the chain of ``robot`` from its root to its tool frame."""
+
+    robot: Robot
+
+    # ---- structure ---------------------------------------------------------------
+    @cached_property
+    def chain(self) -> tuple[int, ...]:
+        """Pinocchio joint indices from the root to the tool's parent joint."""
+        model = self.robot.model
+        joint = model.frames[self.robot.tool_frame_id].parentJoint
+        chain = []
+        while joint > 0:
+            chain.append(joint)
+            joint = model.parents[joint]
+        chain.reverse()
+        for j in chain:
+            if model.joints[j].nv != 1 or model.joints[j].nq != 1:
+                raise URDFError(
+                    self.robot.source,
+                    f"joint {model.names[j]!r} is not revolute or prismatic "
+                    f"({model.joints[j].shortname()})",
+                )
+        if not chain:
+            raise URDFError(self.robot.source, "the tool frame is not moved by any joint")
+        return tuple(chain)
+
+    @property
+    def n_joints(self) -> int:
+        return len(self.chain)
+
+    @property
+    def n_frames(self) -> int:
+        return self.n_joints + 1
+
+    @property
+    def n_parameters(self) -> int:
+        return 6 * self.n_frames
+
+    @cached_property
+    def names(self) -> list[str]:
+        return parameter_names(self.n_frames)
+
+    @cached_property
+    def joint_types(self) -> tuple[str, ...]:
+        """'revolute' or 'prismatic' for each joint of the chain."""
+        out = []
+        for j in self.chain:
+            s = _joint_motion(self.robot.model.joints[j])
+            out.append("revolute" if np.linalg.norm(s[3:]) > 0.5 else "prismatic")
+        return tuple(out)
+
+    @cached_property
+    def alignments(self) -> tuple[pin.SE3, ...]:
+        """For each joint of the chain, the rotation from its frame to error frame z = axis."""
+        return tuple(
+            _axis_alignment(_joint_axis(self.robot.model.joints[j])) for j in self.chain
+        )
+
+    @property
+    def joint_names(self) -> list[str]:
+        """Names of the chain's joints, root to tool: the order of every ``q_rad`` here."""
+        return [self.robot.model.names[j] for j in self.chain]
+
+    @property
+    def q_indices(self) -> np.ndarray:
+        """Where each chain joint sits in the full model's configuration vector."""
+        return np.array([self.robot.model.joints[j].idx_q for j in self.chain])
+
+    @property
+    def lower_rad(self) -> np.ndarray:
+        return self.robot.lower_rad[self.q_indices]
+
+    @property
+    def upper_rad(self) -> np.ndarray:
+        return self.robot.upper_rad[self.q_indices]
+
+    def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
+        """``n`` chain configurations uniform over the joint limits: (n, n_joints), rad."""
+        rng = np.random.default_rng(seed)
+        return rng.uniform(self.lower_rad, self.upper_rad, size=(n, self.n_joints))
+
+    def check_parameters(self, x) -> np.ndarray:
+        x = np.asarray(x, float)
+        if x.shape != (self.n_parameters,):
+            raise CalibrationError(
+                f"parameter vector must have {self.n_parameters} entries "
+                f"(6 per frame, frames 0..{self.n_joints}), got shape {x.shape}"
+            )
+        if not np.all(np.isfinite(x)):
+            raise CalibrationError(f"parameter {self.names[int(np.argmin(np.isfinite(x)))]} is not finite")
+        return x
+
+    # ---- the augmented model -----------------------------------------------------
+    @cached_property
+    def _augmented(self) -> tuple[pin.Model, int, np.ndarray, np.ndarray, np.ndarray]:
+        """(model, tool frame id, q index of each chain joint, q and v index of each error)."""
+        src = self.robot.model
+        aug = pin.Model()
+        aug.name = src.name + "_with_errors"
+        new_index = {0: 0}
+        joint_q, err_q, err_v = [], [], []
+        for k, j in enumerate(self.chain):
+            align = self.alignments[k]
+            parent = new_index[src.parents[j]]
+            err = aug.addJoint(parent, pin.JointModelFreeFlyer(), src.jointPlacements[j] * align,
+                               f"error_frame{k}")
+            jid = aug.addJoint(err, src.joints[j], align.inverse(), src.names[j])
+            new_index[j] = jid
+            err_q.append(aug.joints[err].idx_q)
+            err_v.append(aug.joints[err].idx_v)
+            joint_q.append(aug.joints[jid].idx_q)
+        tool = src.frames[self.robot.tool_frame_id]
+        last = new_index[self.chain[-1]]
+        err = aug.addJoint(last, pin.JointModelFreeFlyer(), tool.placement, f"error_frame{self.n_joints}")
+        err_q.append(aug.joints[err].idx_q)
+        err_v.append(aug.joints[err].idx_v)
+        fid = aug.addFrame(pin.Frame("tool", err, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
+        return aug, fid, np.array(joint_q), np.array(err_q), np.array(err_v)
+
+    def _augmented_q(self, x: np.ndarray) -> np.ndarray:
+        aug, _, _, err_q, _ = self._augmented
+        q = pin.neutral(aug)
+        for k in range(self.n_frames):
+            e = x[6 * k: 6 * k + 6]
+            se3 = pin.SE3(pin.exp3(e[3:]), e[:3] * _MM)
+            q[err_q[k]: err_q[k] + 7] = pin.SE3ToXYZQUAT(se3)
+        return q
+
+    def _parameter_blocks(self, x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Per frame, (d(body translation)/d(t) in m/mm, d(body rotation)/d(r)).
+
+        For E = SE3(exp3(r), t): a change dt is the body translation exp3(r)^T dt and a
+        change dr the body rotation Jexp3(r) dr.
+        """
+        blocks = []
+        for k in range(self.n_frames):
+            r = x[6 * k + 3: 6 * k + 6]
+            blocks.append((pin.exp3(r).T * _MM, pin.Jexp3(r)))
+        return blocks
+
+    # ---- predictions and Jacobians ----------------------------------------------
+    def _augmented_configurations(self, x: np.ndarray, q_rad) -> np.ndarray:
+        q, _ = check_configurations(q_rad, self.n_joints)
+        _, _, joint_q, _, _ = self._augmented
+        qa = np.tile(self._augmented_q(x), (len(q), 1))
+        qa[:, joint_q] = q
+        return qa
+
+    def evaluate(self, x, q_rad, rows: int = 3):
+        """Tool positions and the parameter Jacobian for the arm with errors ``x``.
+
+        ``q_rad`` holds the chain's joints in chain order, (N, n_joints).
+        Returns ``(positions_mm, J)``: positions (N, 3) in the root frame, and J
+        (N, rows, 6(n+1)) in LOCAL_WORLD_ALIGNED (rows 3: position; 6: and orientation).
+
+        Per pose this is one ``computeFrameJacobian`` on the augmented model. The tool
+        position is read off frame 0's rotation columns instead of a second Pinocchio
+        call: a rotation w_i about frame 0's origin o moves the point by
+        c_i = w_i x (p - o), and for the 3 orthonormal w_i,
+        sum_i w_i x c_i = -2 (p - o).
+        """
+        x = self.check_parameters(x)
+        aug, fid, _, _, err_v = self._augmented
+        data = aug.createData()
+        configurations = self._augmented_configurations(x, q_rad)
+        full = np.empty((len(configurations), 6, aug.nv))
+        for i, qa in enumerate(configurations):
+            full[i] = pin.computeFrameJacobian(aug, data, qa, fid, pin.LOCAL_WORLD_ALIGNED)
+        frame0 = pin.SE3(pin.exp3(x[3:6]), x[:3] * _MM)
+        o0 = (self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0] * frame0).translation
+        v0 = err_v[0]
+        w, c = full[:, 3:, v0 + 3: v0 + 6], full[:, :3, v0 + 3: v0 + 6]
+        positions_mm = (o0 - 0.5 * np.cross(w, c, axis=1).sum(axis=2)) / _MM
+        # One product maps all Jacobian columns to d/d(parameters); joint columns map to 0.
+        to_parameters = np.zeros((aug.nv, self.n_parameters))
+        for k, (d_trans, d_rot) in enumerate(self._parameter_blocks(x)):
+            v = err_v[k]
+            to_parameters[v: v + 3, 6 * k: 6 * k + 3] = d_trans
+            to_parameters[v + 3: v + 6, 6 * k + 3: 6 * k + 6] = d_rot
+        jac = full[:, :rows, :] @ to_parameters
+        jac[:, :3] /= _MM
+        return positions_mm, jac
+
+    def placements(self, x, q_rad) -> np.ndarray:
+        """Tool placements (N, 4, 4) in the root frame, translations in mm."""
+        x = self.check_parameters(x)
+        aug, fid, _, _, _ = self._augmented
+        data = aug.createData()
+        configurations = self._augmented_configurations(x, q_rad)
+        out = np.empty((len(configurations), 4, 4))
+        for i, qa in enumerate(configurations):
+            pin.forwardKinematics(aug, data, qa)
+            out[i] = pin.updateFramePlacement(aug, data, fid).homogeneous
+        out[:, :3, 3] /= _MM
+        return out
+
+    def positions_mm(self, x, q_rad) -> np.ndarray:
+        """Tool positions (N, 3) in mm in the root frame, for the arm with errors ``x``."""
+        return self.placements(x, q_rad)[:, :3, 3]
+
+    def jacobian(self, x, q_rad, rows: int = 3) -> np.ndarray:
+        """d(tool position[, orientation])/d(parameters): (N, rows, 6(n+1))."""
+        return self.evaluate(x, q_rad, rows=rows)[1]
+
+    # ---- the perturbed model as a plain Pinocchio model --------------------------
+    def perturbed_model(self, x) -> pin.Model:
+        """A new Pinocchio model of the arm with errors ``x`` folded into its placements.
+
+        Joint k+1's placement becomes placement * A E(e_k) A^-1 (A: axis alignment) and the
+        tool frame's placement * E(e_n). The robot's own model is not touched.
+        """
+        x = self.check_parameters(x)
+        model = pin.Model(self.robot.model)
+        for k, j in enumerate(self.chain):
+            model.jointPlacements[j] = model.jointPlacements[j] * self.error_in_joint_frame(x, k)
+        fid = self.robot.tool_frame_id
+        e = x[6 * self.n_joints:]
+        model.frames[fid].placement = model.frames[fid].placement * pin.SE3(pin.exp3(e[3:]), e[:3] * _MM)
+        return model
+
+    def error_in_joint_frame(self, x, k: int) -> pin.SE3:
+        """E(e_k) expressed in joint k+1's own (URDF origin) frame: A E A^-1, metres."""
+        e = np.asarray(x, float)[6 * k: 6 * k + 6]
+        align = self.alignments[k]
+        return align * pin.SE3(pin.exp3(e[3:]), e[:3] * _MM) * align.inverse()

@@ -1,0 +1,192 @@
+"""Registration of the instrument frame, then nonlinear least squares on the errors.
+
+1. Registration (Kabsch / Horn): the rigid transform that best maps the nominal model's
+   tool positions onto the measured ones. The instrument may be metres away and turned
+   any way; after this step the remaining base error is small.
+2. Levenberg-Marquardt (scipy's MINPACK ``lm``) on the identifiable parameters only,
+   with the exact error transforms of :class:`~identification.error_model.ErrorModel`,
+   the exact Jacobian, and columns scaled by their norms (``x_scale="jac"``).
+3. Uncertainty: sigma^2 = RSS / (3N - p) and covariance sigma^2 (J^T J)^-1 at the
+   solution (computed through the SVD of the column-scaled J); standard deviations are
+   the square roots of its diagonal. The condition number is that of the scaled J.
+
+Positions in mm; parameters in mm and rad.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.optimize
+
+from ta40_pin.errors import CalibrationError
+
+from .error_model import ErrorModel
+from .redundancy import IdentifiableSet, analytical_elimination, column_scales
+
+__all__ = ["Registration", "CalibrationResult", "register_points", "calibrate"]
+
+
+@dataclass(frozen=True)
+class Registration:
+    """Instrument frame <- robot base: p_instrument = rotation @ p_base + translation_mm."""
+
+    rotation: np.ndarray
+    translation_mm: np.ndarray
+
+    def apply(self, points_mm: np.ndarray) -> np.ndarray:
+        return points_mm @ self.rotation.T + self.translation_mm
+
+    @property
+    def homogeneous_m(self) -> np.ndarray:
+        out = np.eye(4)
+        out[:3, :3], out[:3, 3] = self.rotation, self.translation_mm * 1e-3
+        return out
+
+
+def register_points(model_mm: np.ndarray, measured_mm: np.ndarray) -> Registration:
+    """Best-fit rigid transform taking ``model_mm`` onto ``measured_mm`` (Kabsch 1976)."""
+    if len(model_mm) < 3:
+        raise CalibrationError("registration needs at least 3 poses")
+    mc, sc = model_mm.mean(axis=0), measured_mm.mean(axis=0)
+    h = (model_mm - mc).T @ (measured_mm - sc)
+    u, s, vt = np.linalg.svd(h)
+    if s[1] < 1e-9 * max(s[0], 1e-300):
+        raise CalibrationError(
+            "the measured points are (nearly) on a line: the instrument frame cannot be registered"
+        )
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return Registration(rotation, sc - rotation @ mc)
+
+
+@dataclass(frozen=True, eq=False)
+class CalibrationResult:
+    """What a calibration found, with its uncertainty and how the solver got there."""
+
+    error_model: ErrorModel = field(repr=False)
+    registration: Registration
+    identifiable: IdentifiableSet
+    x: np.ndarray
+    """All 6(n+1) errors; the eliminated ones are 0."""
+    std: np.ndarray
+    """Standard deviations of ``identifiable`` parameters, same order."""
+    covariance: np.ndarray
+    residuals_mm: np.ndarray
+    """Measured minus predicted, (N, 3), instrument frame."""
+    sigma_mm: float
+    condition_number: float
+    iterations: int
+    converged: bool
+    message: str
+
+    @property
+    def n_poses(self) -> int:
+        return len(self.residuals_mm)
+
+    @property
+    def rms_residual_mm(self) -> float:
+        """Root mean square of the per-pose distance between measured and predicted."""
+        return float(np.sqrt(np.mean(np.sum(self.residuals_mm**2, axis=1))))
+
+    @property
+    def max_residual_mm(self) -> float:
+        return float(np.linalg.norm(self.residuals_mm, axis=1).max())
+
+    @property
+    def estimates(self) -> dict[str, tuple[float, float]]:
+        """name -> (value, standard deviation) of the identified parameters (mm or rad)."""
+        return {
+            name: (float(self.x[i]), float(s))
+            for name, i, s in zip(self.identifiable.names, self.identifiable.indices, self.std)
+        }
+
+    def predict_mm(self, q_rad) -> np.ndarray:
+        """Calibrated tool positions in the instrument frame, (N, 3) mm."""
+        return self.registration.apply(self.error_model.positions_mm(self.x, q_rad))
+
+
+def _check_data(em: ErrorModel, q_rad, measured_mm) -> tuple[np.ndarray, np.ndarray]:
+    q = np.asarray(q_rad, float)
+    measured = np.asarray(measured_mm, float)
+    if q.ndim != 2 or q.shape[1] != em.n_joints:
+        raise CalibrationError(f"joint data must be (N, {em.n_joints}), got {q.shape}")
+    if measured.shape != (len(q), 3):
+        raise CalibrationError(f"positions must be ({len(q)}, 3), got {measured.shape}")
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(measured))):
+        raise CalibrationError("the data hold NaN or infinite values")
+    return q, measured
+
+
+def calibrate(
+    em: ErrorModel,
+    q_rad,
+    measured_mm,
+    identifiable: IdentifiableSet | None = None,
+    max_iterations: int = 100,
+) -> CalibrationResult:
+    """Identify the errors of ``em`` from joint angles and measured tool positions.
+
+    ``q_rad`` (N, n_joints) in chain order; ``measured_mm`` (N, 3) in the instrument's
+    frame. ``identifiable`` defaults to the analytical set for position measurement.
+    """
+    q, measured = _check_data(em, q_rad, measured_mm)
+    kept = identifiable or analytical_elimination(em, "position")
+    idx = np.array(kept.indices)
+    n_eq = 3 * len(q)
+    if n_eq <= len(idx):
+        raise CalibrationError(
+            f"{len(q)} poses give {n_eq} equations for {len(idx)} identifiable parameters: "
+            f"at least {len(idx) // 3 + 1} poses are needed (several times more in practice)"
+        )
+    x_full = np.zeros(em.n_parameters)
+    registration = register_points(em.positions_mm(x_full, q), measured)
+    rotation = registration.rotation
+    cache: dict[str, object] = {}
+
+    def evaluate(y):
+        if cache.get("y") is None or not np.array_equal(cache["y"], y):
+            x = x_full.copy()
+            x[idx] = y
+            positions, jac = em.evaluate(x, q)
+            cache["y"] = y.copy()
+            cache["r"] = (registration.apply(positions) - measured).ravel()
+            cache["J"] = np.einsum("ij,njp->nip", rotation, jac[:, :, idx]).reshape(n_eq, len(idx))
+        return cache
+
+    solution = scipy.optimize.least_squares(
+        lambda y: evaluate(y)["r"],
+        np.zeros(len(idx)),
+        jac=lambda y: evaluate(y)["J"],
+        method="lm",
+        x_scale="jac",
+        ftol=1e-15,
+        xtol=1e-15,
+        gtol=1e-15,
+        max_nfev=max_iterations * (len(idx) + 1),
+    )
+    final = evaluate(solution.x)
+    jac, residual = final["J"], final["r"]
+    scales = column_scales(jac)
+    u, s, vt = np.linalg.svd(jac / scales, full_matrices=False)
+    dof = n_eq - len(idx)
+    sigma2 = float(residual @ residual) / dof
+    inv_scaled = (vt.T / s**2) @ vt
+    covariance = sigma2 * inv_scaled / np.outer(scales, scales)
+    x = x_full.copy()
+    x[idx] = solution.x
+    return CalibrationResult(
+        error_model=em,
+        registration=registration,
+        identifiable=kept,
+        x=x,
+        std=np.sqrt(np.diag(covariance)),
+        covariance=covariance,
+        residuals_mm=-residual.reshape(-1, 3),
+        sigma_mm=float(np.sqrt(sigma2)),
+        condition_number=float(s[0] / s[-1]),
+        iterations=int(solution.nfev),
+        converged=bool(solution.status > 0),
+        message=str(solution.message),
+    )

@@ -1,0 +1,230 @@
+"""Which generalized errors can be identified: two independent answers that must agree.
+
+*Analytical* (:func:`analytical_elimination`), from the chain's structure (Meggiolaro &
+Dubowsky 2000; error frame k has z along joint k+1's axis, see
+:mod:`identification.error_model`):
+
+1. revolute joint k+1: frame k's ``trans_z`` and ``rot_z`` (along and about the axis)
+   commute with the joint's rotation, so they move exactly into frame k+1;
+2. prismatic joint k+1: frame k's ``trans_x``, ``trans_y``, ``trans_z`` and ``rot_z``
+   commute with the joint's translation and move into frame k+1;
+3. position-only measurement: the tool frame's three rotations do not move the point;
+4. position-only measurement with the point on the last (revolute) joint's axis, at
+   height h along it: tilting frame n-1 about its x (y) axis moves the point like a
+   translation of -h along y (+h along x): ``rot_x`` and ``rot_y`` of frame n-1 combine
+   with its ``trans_y`` and ``trans_x``. A point within ``axis_tolerance_mm`` of the axis
+   counts as on it: with a lever that short the tilt is not identifiable at any
+   realistic noise level. This rule is first order: see the note below.
+
+*Numerical* (:func:`numerical_elimination`): rank and column-pivoted QR of the
+column-scaled identification Jacobian stacked over random poses.
+
+Because the choice of which parameter of a redundant pair to keep is not unique, the two
+are compared by rank and by the predictions they can make (tests), never as name lists.
+
+Note on rule 4: rules 1-3 are exact for finite errors; rule 4 holds to first order.
+With a tool point off the axis by a few millimetres of *error* and a tilt of a few
+tenths of a degree, the reduced model misses a few micrometres.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+import scipy.linalg
+
+from ta40_pin.generalized_errors import ERROR_NAMES
+
+from .error_model import ErrorModel
+
+__all__ = [
+    "Elimination",
+    "IdentifiableSet",
+    "MEASUREMENTS",
+    "analytical_elimination",
+    "numerical_elimination",
+    "stacked_jacobian",
+    "column_scales",
+]
+
+MEASUREMENTS = {"position": 3, "pose": 6}
+"""Measurement types and their equations per pose."""
+
+
+@dataclass(frozen=True)
+class Elimination:
+    """One parameter left out, the rule that removes it, and where its effect goes."""
+
+    parameter: str
+    rule: str
+    absorbed_by: tuple[tuple[str, float], ...] = ()
+    """(parameter, coefficient): a unit of the eliminated one equals these, to first order."""
+
+
+@dataclass(frozen=True)
+class IdentifiableSet:
+    """The parameters kept for a robot, measurement type and tool point."""
+
+    names: tuple[str, ...]
+    indices: tuple[int, ...]
+    eliminated: tuple[Elimination, ...]
+    measurement: str
+    method: str
+
+    @property
+    def count(self) -> int:
+        return len(self.names)
+
+
+def _rows(measurement: str) -> int:
+    if measurement not in MEASUREMENTS:
+        raise ValueError(f"measurement must be one of {sorted(MEASUREMENTS)}, got {measurement!r}")
+    return MEASUREMENTS[measurement]
+
+
+def _error_frames_at_zero(em: ErrorModel) -> list[pin.SE3]:
+    """World placements of error frames 0..n at q = 0 and zero errors."""
+    aug = em._augmented[0]
+    data = aug.createData()
+    pin.forwardKinematics(aug, data, em._augmented_q(np.zeros(em.n_parameters)))
+    return [data.oMi[aug.getJointId(f"error_frame{k}")] for k in range(em.n_frames)]
+
+
+def _absorbed(em, frames, k, twist) -> tuple[tuple[str, float], ...]:
+    """A unit twist of frame k expressed in frame k+1's errors (first order)."""
+    k_to_next = frames[k].inverse() * frames[k + 1]
+    coeffs = k_to_next.inverse().action @ twist
+    return tuple(
+        (f"frame{k + 1}.{ERROR_NAMES[i]}", float(c))
+        for i, c in enumerate(coeffs)
+        if abs(c) > 1e-12
+    )
+
+
+def _tool_on_last_axis(em: ErrorModel, frames, axis_tolerance_mm: float):
+    """Height (mm) of the tool point along the last joint's axis, or None if off it."""
+    if em.joint_types[-1] != "revolute":
+        return None
+    point = (frames[-2].inverse() * frames[-1]).translation / 1e-3
+    off_axis_mm = float(np.hypot(point[0], point[1]))
+    return float(point[2]) if off_axis_mm <= axis_tolerance_mm else None
+
+
+def analytical_elimination(
+    em: ErrorModel, measurement: str = "position", axis_tolerance_mm: float = 1.0
+) -> IdentifiableSet:
+    """The identifiable parameters from rules 1-4 of the module docstring."""
+    _rows(measurement)
+    frames = _error_frames_at_zero(em)
+    out: dict[str, Elimination] = {}
+    for k, (kind, joint) in enumerate(zip(em.joint_types, em.chain)):
+        joint_name = em.robot.model.names[joint]
+        moved = ("trans_z", "rot_z") if kind == "revolute" else ("trans_x", "trans_y", "trans_z", "rot_z")
+        for err in moved:
+            twist = np.zeros(6)
+            twist[ERROR_NAMES.index(err)] = 1e-3 if err.startswith("trans") else 1.0
+            absorbed = [(n, c * (1e3 if n.split(".")[1].startswith("trans") else 1.0))
+                        for n, c in _absorbed(em, frames, k, twist)]
+            out[f"frame{k}.{err}"] = Elimination(
+                f"frame{k}.{err}",
+                f"{kind} joint {joint_name!r}: {'translation along' if err.startswith('trans') else 'rotation about'}"
+                f" {err[-1]} commutes with the joint's motion and moves into frame{k + 1}",
+                tuple(absorbed),
+            )
+    n = em.n_joints
+    if measurement == "position":
+        for err in ("rot_x", "rot_y", "rot_z"):
+            out[f"frame{n}.{err}"] = Elimination(
+                f"frame{n}.{err}",
+                "position-only measurement: a rotation of the tool frame about its origin "
+                "does not move the measured point",
+            )
+        height = _tool_on_last_axis(em, frames, axis_tolerance_mm)
+        if height is not None:
+            rule = (
+                f"position-only measurement, point on the last joint's axis ({height:.6g} mm "
+                f"along it, within {axis_tolerance_mm:g} mm): tilting frame{n - 1} moves it "
+                "like a sideways translation"
+            )
+            out[f"frame{n - 1}.rot_x"] = Elimination(
+                f"frame{n - 1}.rot_x", rule, ((f"frame{n - 1}.trans_y", -height),))
+            out[f"frame{n - 1}.rot_y"] = Elimination(
+                f"frame{n - 1}.rot_y", rule, ((f"frame{n - 1}.trans_x", height),))
+    kept = [i for i, name in enumerate(em.names) if name not in out]
+    return IdentifiableSet(
+        names=tuple(em.names[i] for i in kept),
+        indices=tuple(kept),
+        eliminated=tuple(out[name] for name in em.names if name in out),
+        measurement=measurement,
+        method="analytical",
+    )
+
+
+def stacked_jacobian(
+    em: ErrorModel, measurement: str = "position", n_poses: int = 200, seed: int = 0, q_rad=None
+) -> np.ndarray:
+    """The identification Jacobian at zero errors stacked over poses: (rows * N, 6(n+1)).
+
+    Poses are ``q_rad`` if given, else ``n_poses`` uniform over the joint limits.
+    """
+    rows = _rows(measurement)
+    q = em.random_configurations(n_poses, seed) if q_rad is None else q_rad
+    jac = em.jacobian(np.zeros(em.n_parameters), q, rows=rows)
+    return jac.reshape(-1, em.n_parameters)
+
+
+ZERO_COLUMN_RTOL = 1e-10
+"""A column whose norm is below this times the largest column norm counts as zero."""
+
+
+def column_scales(jac: np.ndarray) -> np.ndarray:
+    """Column norms, to divide by before any rank test.
+
+    A column that is zero up to round-off (rotation of the tool frame, for a point
+    measurement) gets an infinite scale, so it is zero after scaling instead of being
+    blown up to unit norm.
+    """
+    norms = np.linalg.norm(jac, axis=0)
+    return np.where(norms > ZERO_COLUMN_RTOL * norms.max(), norms, np.inf)
+
+
+def numerical_elimination(
+    em: ErrorModel,
+    measurement: str = "position",
+    n_poses: int = 200,
+    seed: int = 0,
+    rtol: float = 1e-8,
+    q_rad=None,
+) -> IdentifiableSet:
+    """Identifiable parameters from the rank of the column-scaled stacked Jacobian.
+
+    Column-pivoted QR orders the columns; the rank counts |R_ii| > rtol * |R_00|; the
+    first ``rank`` pivots are kept. Each eliminated column is written, by least squares,
+    as a combination of the kept ones (``absorbed_by``).
+    """
+    jac = stacked_jacobian(em, measurement, n_poses, seed, q_rad)
+    scaled = jac / column_scales(jac)
+    _, r, piv = scipy.linalg.qr(scaled, mode="economic", pivoting=True)
+    diag = np.abs(np.diag(r))
+    rank = int((diag > rtol * diag[0]).sum())
+    kept = sorted(int(i) for i in piv[:rank])
+    coeffs, *_ = np.linalg.lstsq(jac[:, kept], jac, rcond=None)
+    eliminated = []
+    for j in range(em.n_parameters):
+        if j in kept:
+            continue
+        absorbed = tuple(
+            (em.names[kept[i]], float(c)) for i, c in enumerate(coeffs[:, j]) if abs(c) > 1e-9
+        )
+        rule = "zero column: no effect on the measurement" if not absorbed else (
+            "numerically dependent on the kept columns")
+        eliminated.append(Elimination(em.names[j], rule, absorbed))
+    return IdentifiableSet(
+        names=tuple(em.names[i] for i in kept),
+        indices=tuple(kept),
+        eliminated=tuple(eliminated),
+        measurement=measurement,
+        method="numerical",
+    )
