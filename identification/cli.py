@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from pathlib import Path
 
 from ta40_pin.errors import CalibrationError
 
@@ -64,6 +65,155 @@ def _cmd_make_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulation_args(p: argparse.ArgumentParser) -> None:
+    _robot_args(p)
+    p.add_argument("--poses", type=int, default=100, help="calibration poses (default 100)")
+    p.add_argument("--heldout", type=int, default=100, help="held-out poses (default 100)")
+    p.add_argument("--noise-mm", type=float, default=0.05, help="measurement noise, mm (default 0.05)")
+    p.add_argument("--seed", type=int, default=0)
+
+
+def _robot_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--urdf", help="robot URDF (default: the bundled TA-40)")
+    p.add_argument("--tool-frame", help="frame whose position is measured (default: tool)")
+
+
+def _unit_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
+                   help="unit of the joint columns (default rad)")
+    p.add_argument("--length-unit", choices=("mm", "m"), default="mm",
+                   help="unit of the x, y, z columns (default mm)")
+
+
+def _print_calibration(result, out) -> None:
+    ident = result.identifiable
+    print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
+          f"({len(ident.eliminated)} eliminated by the structure rules)")
+    state = "converged" if result.converged else "did NOT converge"
+    print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} evaluations; "
+          f"RMS residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
+          f"sigma {result.sigma_mm:.4f} mm, condition number {result.condition_number:.3g}")
+    print(f"wrote {out}/calibrated.urdf and {out}/report.json")
+
+
+def _print_validation(check) -> None:
+    print(f"held-out ({check.n_poses} poses): before (nominal, registered) RMS "
+          f"{check.before['rms_mm']:.4f} mm, max {check.before['max_mm']:.4f} mm; "
+          f"after RMS {check.after['rms_mm']:.4f} mm, max {check.after['max_mm']:.4f} mm")
+
+
+def _cmd_calibrate(args: argparse.Namespace) -> int:
+    from .data import read_measurements
+    from .error_model import ErrorModel
+    from .workflow import calibrate_measurements, load_robot, write_calibration
+
+    robot = load_robot(args.urdf, args.tool_frame)
+    data = read_measurements(args.data, ErrorModel(robot).n_joints, args.angle_unit, args.length_unit)
+    result = calibrate_measurements(robot, data)
+    write_calibration(args.out, robot, data, result, force=args.force)
+    _print_calibration(result, args.out)
+    return 0
+
+
+def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None):
+    """The nominal robot of a calibration: --urdf, else nominal.urdf and report.json beside it."""
+    from .workflow import load_robot
+
+    if urdf is not None:
+        return load_robot(urdf, tool_frame)
+    beside, report = calibrated.parent / "nominal.urdf", calibrated.parent / "report.json"
+    if not beside.exists():
+        raise CalibrationError(
+            f"{beside} not found: pass the nominal robot with --urdf (and --tool-frame)"
+        )
+    if tool_frame is None and report.exists():
+        tool_frame = json.loads(report.read_text())["robot"]["tool_frame"]
+    return load_robot(beside, tool_frame)
+
+
+def _cmd_validate(args: argparse.Namespace) -> int:
+    from .data import read_measurements
+    from .error_model import ErrorModel
+    from .workflow import validate
+
+    calibrated = Path(args.calibrated)
+    nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
+    data = read_measurements(args.heldout, ErrorModel(nominal).n_joints, args.angle_unit, args.length_unit)
+    check = validate(calibrated, data, nominal)
+    if args.json:
+        print(json.dumps({"n_poses": check.n_poses, "before": check.before, "after": check.after}))
+    else:
+        _print_validation(check)
+    return 0
+
+
+def _write_simulation(out: Path, robot, experiment, force: bool) -> None:
+    from .data import write_measurements
+    from .error_model import ErrorModel
+    from .outputs import atomic_output_dir
+
+    em = ErrorModel(robot)
+    note = (f"simulated by ta40-calib (seed {experiment.seed}, noise {experiment.noise_mm} mm); "
+            "joints rad, positions mm in the instrument frame")
+    truth = {
+        "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame},
+        "seed": experiment.seed,
+        "noise_mm": experiment.noise_mm,
+        "true_errors": {n: float(v) for n, v in zip(em.names, experiment.true_x)},
+        "instrument_rotation": experiment.instrument.rotation.tolist(),
+        "instrument_translation_mm": experiment.instrument.translation_mm.tolist(),
+        "heldout_true_mm": experiment.heldout_true_mm.tolist(),
+    }
+    with atomic_output_dir(out, force) as tmp:
+        write_measurements(tmp / "calibration.csv", experiment.calibration, note)
+        write_measurements(tmp / "heldout.csv", experiment.heldout, note)
+        (tmp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
+
+
+def _simulate(args: argparse.Namespace):
+    from .error_model import ErrorModel
+    from .simulation import simulate
+    from .workflow import load_robot
+
+    robot = load_robot(args.urdf, args.tool_frame)
+    experiment = simulate(ErrorModel(robot), args.poses, args.heldout, args.noise_mm, args.seed)
+    return robot, experiment
+
+
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    robot, experiment = _simulate(args)
+    _write_simulation(Path(args.out), robot, experiment, args.force)
+    print(f"wrote {args.out}/calibration.csv ({len(experiment.calibration)} poses), "
+          f"{args.out}/heldout.csv ({len(experiment.heldout)} poses) and {args.out}/truth.json")
+    return 0
+
+
+def _cmd_demo(args: argparse.Namespace) -> int:
+    import tempfile
+
+    import numpy as np
+
+    from .data import read_measurements
+    from .workflow import calibrate_measurements, validate, write_calibration
+
+    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="ta40-demo-"))
+    robot, experiment = _simulate(args)
+    distance_m = np.linalg.norm(experiment.instrument.translation_mm) / 1e3
+    print(f"{robot.source} ({robot.tool_frame}): a random arm with errors of about 1 mm and 0.2 deg "
+          f"on every frame, seen by an instrument {distance_m:.2f} m away, noise {args.noise_mm} mm")
+    _write_simulation(out / "data", robot, experiment, args.force)
+    data = read_measurements(out / "data" / "calibration.csv", experiment.calibration.n_joints)
+    result = calibrate_measurements(robot, data)
+    write_calibration(out / "calibration", robot, data, result, force=args.force)
+    _print_calibration(result, out / "calibration")
+    heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
+    _print_validation(validate(out / "calibration" / "calibrated.urdf", heldout, robot))
+    truth_error = np.linalg.norm(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm, axis=1)
+    print(f"against the true arm: RMS {np.sqrt(np.mean(truth_error**2)):.4f} mm; Cramer-Rao "
+          f"prediction {result.predicted_rms_mm(heldout.q_rad, args.noise_mm):.4f} mm")
+    return 0
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ta40-calib",
@@ -77,6 +227,34 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--corrected", action="store_true", help="check the corrected forms")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_verify)
+
+    p = sub.add_parser("simulate", help="a synthetic data set from a randomly perturbed arm")
+    _simulation_args(p)
+    p.add_argument("--out", required=True, help="directory to create")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.set_defaults(run=_cmd_simulate)
+
+    p = sub.add_parser("calibrate", help="identify the arm from a measurement CSV")
+    p.add_argument("data", help="CSV: q1..qn,x,y,z (rad, mm by default)")
+    p.add_argument("--out", required=True, help="directory to create for calibrated.urdf, report.json")
+    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    _robot_args(p)
+    _unit_args(p)
+    p.set_defaults(run=_cmd_calibrate)
+
+    p = sub.add_parser("validate", help="position errors on held-out data, before and after")
+    p.add_argument("calibrated", help="calibrated.urdf written by calibrate")
+    p.add_argument("heldout", help="CSV of held-out measurements")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    _robot_args(p)
+    _unit_args(p)
+    p.set_defaults(run=_cmd_validate)
+
+    p = sub.add_parser("demo", help="simulate, calibrate and validate a TA-40, with a summary")
+    _simulation_args(p)
+    p.add_argument("--out", help="directory for the demo's files (default: a new temporary one)")
+    p.add_argument("--force", action="store_true", help="replace existing output directories")
+    p.set_defaults(run=_cmd_demo)
 
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")

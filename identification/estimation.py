@@ -106,6 +106,17 @@ class CalibrationResult:
         """Calibrated tool positions in the instrument frame, (N, 3) mm."""
         return self.registration.apply(self.error_model.positions_mm(self.x, q_rad))
 
+    def predicted_rms_mm(self, q_rad, sigma_mm: float | None = None) -> float:
+        """Expected RMS prediction error at poses ``q_rad`` (Cramer-Rao, first order).
+
+        sqrt(mean_v trace(J_v C J_v^T)), C the parameter covariance; with ``sigma_mm``
+        given, C = sigma^2 (J^T J)^-1 instead of the residual-based estimate.
+        """
+        jac = self.error_model.jacobian(self.x, q_rad)[:, :, list(self.identifiable.indices)]
+        cov = self.covariance if sigma_mm is None else self.covariance * (sigma_mm / self.sigma_mm) ** 2
+        per_pose = np.einsum("nip,pq,niq->n", jac, cov, jac)
+        return float(np.sqrt(per_pose.mean()))
+
 
 def _check_data(em: ErrorModel, q_rad, measured_mm) -> tuple[np.ndarray, np.ndarray]:
     q = np.asarray(q_rad, float)

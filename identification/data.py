@@ -1,0 +1,145 @@
+"""Measurement files: joint angles and measured tool positions, as CSV.
+
+Format::
+
+    # comment lines start with '#'
+    q1,q2,...,qn,x,y,z
+    0.1,0.2,...,0.6,1234.5,-20.25,310.0
+
+One header row naming the n joints of the chain (in chain order) ``q1 .. qn`` and the
+position columns ``x, y, z``; then one data row per pose. By default joint angles are
+in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
+``length_unit="m"`` read other units (they are converted here, once). Row numbers in
+errors count data rows, 1-based, and lines of the file.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ta40_pin.errors import CalibrationError
+
+__all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements"]
+
+ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
+LENGTH_UNITS = {"mm": 1.0, "m": 1000.0}
+
+
+class DataFileError(CalibrationError):
+    """A measurement file that cannot be used, with where and why."""
+
+    def __init__(self, path, message: str, line: int | None = None, column: str | None = None):
+        self.path, self.line, self.column = str(path), line, column
+        where = self.path + (f", line {line}" if line else "") + (f", column {column}" if column else "")
+        super().__init__(f"{where}: {message}")
+
+
+@dataclass(frozen=True)
+class MeasurementSet:
+    """Poses and measured positions: ``q_rad`` (N, n), ``positions_mm`` (N, 3)."""
+
+    q_rad: np.ndarray
+    positions_mm: np.ndarray
+    source: str = "<memory>"
+    lines: tuple[int, ...] = ()
+    """File line of each data row (for messages)."""
+
+    def __len__(self) -> int:
+        return len(self.q_rad)
+
+    @property
+    def n_joints(self) -> int:
+        return self.q_rad.shape[1]
+
+
+def expected_header(n_joints: int) -> list[str]:
+    return [f"q{i + 1}" for i in range(n_joints)] + ["x", "y", "z"]
+
+
+def read_measurements(
+    path: str | Path,
+    n_joints: int | None = None,
+    angle_unit: str = "rad",
+    length_unit: str = "mm",
+) -> MeasurementSet:
+    """Read a measurement CSV; ``n_joints`` (if given) must match the header."""
+    path = Path(path)
+    if angle_unit not in ANGLE_UNITS:
+        raise CalibrationError(f"angle unit must be one of {sorted(ANGLE_UNITS)}, got {angle_unit!r}")
+    if length_unit not in LENGTH_UNITS:
+        raise CalibrationError(f"length unit must be one of {sorted(LENGTH_UNITS)}, got {length_unit!r}")
+    try:
+        text = path.read_text()
+    except FileNotFoundError as err:
+        raise DataFileError(path, "no such file") from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise DataFileError(path, f"cannot read it ({err.__class__.__name__})") from err
+    rows = [
+        (number, line)
+        for number, line in enumerate(text.splitlines(), start=1)
+        if line.strip() and not line.lstrip().startswith("#")
+    ]
+    if not rows:
+        raise DataFileError(path, "the file is empty (no header, no data)")
+    header_line, header = rows[0]
+    names = [c.strip() for c in header.split(",")]
+    n = len(names) - 3
+    if n < 1 or names != expected_header(n):
+        raise DataFileError(
+            path,
+            f"header must be q1,...,qn,x,y,z; got {header.strip()!r}",
+            line=header_line,
+        )
+    if n_joints is not None and n != n_joints:
+        raise DataFileError(
+            path,
+            f"the header names {n} joints but the robot's chain has {n_joints}: "
+            f"expected {','.join(expected_header(n_joints))}",
+            line=header_line,
+        )
+    if len(rows) == 1:
+        raise DataFileError(path, "the file has a header but no data rows")
+    values = np.empty((len(rows) - 1, n + 3))
+    for r, (number, line) in enumerate(rows[1:]):
+        cells = line.split(",")
+        if len(cells) != n + 3:
+            raise DataFileError(
+                path, f"expected {n + 3} cells, found {len(cells)} (data row {r + 1})", line=number
+            )
+        for c, cell in enumerate(cells):
+            try:
+                value = float(cell)
+            except ValueError:
+                raise DataFileError(
+                    path, f"{cell.strip()!r} is not a number (data row {r + 1})",
+                    line=number, column=names[c],
+                ) from None
+            if not math.isfinite(value):
+                raise DataFileError(
+                    path, f"{cell.strip()} is not a finite number (data row {r + 1})",
+                    line=number, column=names[c],
+                )
+            values[r, c] = value
+    return MeasurementSet(
+        q_rad=values[:, :n] * ANGLE_UNITS[angle_unit],
+        positions_mm=values[:, n:] * LENGTH_UNITS[length_unit],
+        source=str(path),
+        lines=tuple(number for number, _ in rows[1:]),
+    )
+
+
+def format_measurements(q_rad: np.ndarray, positions_mm: np.ndarray, comment: str = "") -> str:
+    """CSV text in the default units (rad, mm)."""
+    lines = [f"# {c}" for c in comment.splitlines()] if comment else []
+    lines.append(",".join(expected_header(q_rad.shape[1])))
+    for q, p in zip(q_rad, positions_mm):
+        lines.append(",".join(repr(float(v)) for v in (*q, *p)))
+    return "\n".join(lines) + "\n"
+
+
+def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "") -> None:
+    Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment))

@@ -1,0 +1,105 @@
+"""Write a calibrated URDF: the identified errors folded into the robot's own URDF.
+
+* A new root link (``instrument`` by default) is the measuring instrument's frame; a
+  fixed joint ``instrument_to_<old root>`` carries the registered base transform.
+* Joint k+1 of the chain gets ``origin * A E(e_k) A^-1`` (A: the error frame's axis
+  alignment, :mod:`identification.error_model`).
+* The fixed joint that carries the tool link gets ``origin * E(e_n)``.
+
+Everything else (joint names and order, limits, other links, visuals) is kept, so a
+controller that loads the nominal URDF loads this one the same way. Lengths in m.
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+
+import numpy as np
+import pinocchio as pin
+
+from ta40_pin.errors import CalibrationError, URDFError
+
+from .estimation import CalibrationResult
+
+__all__ = ["calibrated_urdf", "fixed_tool_joint"]
+
+
+def _read_origin(joint: ET.Element) -> pin.SE3:
+    origin = joint.find("origin")
+    if origin is None:
+        return pin.SE3.Identity()
+    xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
+    rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
+    return pin.SE3(pin.rpy.rpyToMatrix(*rpy), np.array(xyz))
+
+
+def _write_origin(joint: ET.Element, placement: pin.SE3) -> None:
+    origin = joint.find("origin")
+    if origin is None:
+        origin = ET.SubElement(joint, "origin")
+    origin.set("xyz", " ".join(repr(float(v)) for v in placement.translation))
+    origin.set("rpy", " ".join(repr(float(v)) for v in pin.rpy.matrixToRpy(placement.rotation)))
+
+
+def _parse(robot) -> ET.Element:
+    if robot.urdf is None:
+        raise CalibrationError("the calibrated URDF is written from the robot's URDF, and this robot has none")
+    try:
+        return ET.fromstring(robot.urdf)
+    except ET.ParseError as err:
+        raise URDFError(robot.source, f"malformed XML: {err}") from err
+
+
+def _tool_joint(tree: ET.Element, tool_link: str) -> ET.Element | None:
+    """The fixed joint whose child is ``tool_link``, if there is one."""
+    for joint in tree.findall("joint"):
+        child = joint.find("child")
+        if child is not None and child.get("link") == tool_link and joint.get("type") == "fixed":
+            return joint
+    return None
+
+
+def fixed_tool_joint(robot) -> str | None:
+    """Name of the fixed joint that carries the robot's tool link, or None."""
+    joint = _tool_joint(_parse(robot), robot.tool_frame)
+    return None if joint is None else joint.get("name")
+
+
+def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrument") -> str:
+    """URDF text of the calibrated arm, rooted at the instrument frame."""
+    em = result.error_model
+    robot = em.robot
+    tree = _parse(robot)
+    joints = {j.get("name"): j for j in tree.findall("joint")}
+    links = [link.get("name") for link in tree.findall("link")]
+    if instrument_link in links:
+        raise CalibrationError(f"{robot.source} already has a link {instrument_link!r}")
+    for k, name in enumerate(em.joint_names):
+        joint = joints[name]
+        _write_origin(joint, _read_origin(joint) * em.error_in_joint_frame(result.x, k))
+    tool_joint = _tool_joint(tree, robot.tool_frame)
+    if tool_joint is None:
+        raise CalibrationError(
+            f"the tool frame {robot.tool_frame!r} must be a link attached by a fixed joint "
+            "(add one: Robot.with_tool)"
+        )
+    e = result.x[6 * em.n_joints:]
+    _write_origin(tool_joint, _read_origin(tool_joint) * pin.SE3(pin.exp3(e[3:]), e[:3] * 1e-3))
+    children = {j.find("child").get("link") for j in joints.values() if j.find("child") is not None}
+    roots = [name for name in links if name not in children]
+    if len(roots) != 1:
+        raise URDFError(robot.source, f"expected one root link, found {roots}")
+    registration = result.registration
+    tree.insert(0, ET.Element("link", name=instrument_link))
+    mount = ET.Element("joint", name=f"{instrument_link}_to_{roots[0]}", type="fixed")
+    ET.SubElement(mount, "parent", link=instrument_link)
+    ET.SubElement(mount, "child", link=roots[0])
+    _write_origin(mount, pin.SE3(registration.rotation, registration.translation_mm * 1e-3))
+    tree.insert(1, mount)
+    ET.indent(tree)
+    body = ET.tostring(tree, encoding="unicode")
+    return (
+        '<?xml version="1.0"?>\n'
+        f"<!-- calibrated by ta40-calib from {robot.source}: root link {instrument_link!r} is the "
+        "measuring instrument's frame; lengths in m, angles in rad -->\n" + body + "\n"
+    )
