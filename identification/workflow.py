@@ -67,7 +67,10 @@ def calibrate_measurements(
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
     identifiable = analytical_elimination(em, "position", axis_tolerance_mm)
-    return calibrate(em, data.q_rad, data.positions_mm, identifiable)
+    try:
+        return calibrate(em, data.q_rad, data.positions_mm, identifiable)
+    except CalibrationError as err:
+        raise CalibrationError(f"{data.source}: {err}") from err
 
 
 def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[str, float]:

@@ -1,0 +1,125 @@
+"""The generalized error model on any serial URDF: predictions and Jacobians."""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from identification.error_model import ErrorModel
+from identification.simulation import random_errors
+from ta40_pin import TA40_DH, CalibrationError, Robot, appendix_a, ta40_from_dh, tool_positions_m
+from ta40_pin.generalized_errors import ERROR_NAMES
+from ta40_pin.robots import load_robot_by_name
+from ta40_pin.verify import column_map
+
+ROBOTS = ["ta40", "ur5", "panda"]
+
+
+@pytest.fixture(scope="module", params=ROBOTS)
+def em(request):
+    return ErrorModel(load_robot_by_name(request.param))
+
+
+def _errors(em, seed=0, scale=1.0):
+    return random_errors(em, np.random.default_rng(seed), 1.0 * scale, 0.2 * scale)
+
+
+def _full_q(em, q_chain):
+    """Chain configurations placed into the full model's configuration vector."""
+    q = np.tile(pin.neutral(em.robot.model), (len(q_chain), 1))
+    q[:, em.q_indices] = q_chain
+    return q
+
+
+def test_ta40_augmented_model_equals_the_dh_urdf_with_the_same_errors(ta40):
+    """Two formulations: free-flyer joints in Pinocchio vs errors written into the URDF."""
+    em = ErrorModel(ta40)
+    x = _errors(em, seed=3, scale=3.0)
+    q = em.random_configurations(300, seed=1)
+    exact = tool_positions_m(ta40_from_dh(TA40_DH, x.reshape(7, 6)), q) * 1e3
+    assert np.abs(em.positions_mm(x, q) - exact).max() < 1e-9
+    assert np.abs(em.evaluate(x, q)[0] - exact).max() < 1e-9
+
+
+def test_perturbed_plain_model_equals_the_augmented_model(em):
+    x = _errors(em, seed=4)
+    q = em.random_configurations(100, seed=2)
+    robot = Robot(em.perturbed_model(x), em.robot.tool_frame)
+    plain = tool_positions_m(robot, _full_q(em, q)) * 1e3
+    assert np.abs(em.positions_mm(x, q) - plain).max() < 1e-9
+
+
+def test_perturbed_model_is_a_new_value(em):
+    q = em.random_configurations(5, seed=9)
+    before = em.positions_mm(np.zeros(em.n_parameters), q)
+    em.perturbed_model(_errors(em, seed=5))
+    np.testing.assert_array_equal(em.positions_mm(np.zeros(em.n_parameters), q), before)
+    nominal = tool_positions_m(em.robot, _full_q(em, q)) * 1e3
+    assert np.abs(before - nominal).max() < 1e-9
+
+
+@pytest.mark.parametrize("rows", [3, 6])
+def test_jacobian_equals_central_differences_at_nonzero_errors(em, rows):
+    x = _errors(em, seed=6, scale=5.0)
+    q = em.random_configurations(6, seed=3)
+    jac = em.jacobian(x, q, rows=rows)
+    step = 1e-5
+    for j in range(em.n_parameters):
+        dx = np.zeros(em.n_parameters)
+        dx[j] = step
+        plus, minus = em.placements(x + dx, q), em.placements(x - dx, q)
+        lin = (plus[:, :3, 3] - minus[:, :3, 3]) / (2 * step)
+        np.testing.assert_allclose(jac[:, :3, j], lin, atol=2e-6, err_msg=em.names[j])
+        if rows == 6:
+            ang = np.array([pin.log3(p[:3, :3] @ m[:3, :3].T) for p, m in zip(plus, minus)])
+            np.testing.assert_allclose(jac[:, 3:, j], ang / (2 * step), atol=1e-8, err_msg=em.names[j])
+
+
+def test_rotation_about_z_of_an_error_frame_is_the_next_joints_own_motion(em):
+    """Error frames have z on the joint axis: frame k's rot_z column is joint k+1's column."""
+    q = em.random_configurations(20, seed=4)
+    jac = em.jacobian(np.zeros(em.n_parameters), q, rows=6)
+    model, data = em.robot.model, em.robot.model.createData()
+    for i, qi in enumerate(_full_q(em, q)):
+        joint_jac = pin.computeFrameJacobian(model, data, qi, em.robot.tool_frame_id,
+                                             pin.LOCAL_WORLD_ALIGNED)
+        for k in range(em.n_joints):
+            if em.joint_types[k] != "revolute":
+                continue
+            column = joint_jac[:, em.q_indices[k]]
+            rot_z = jac[i, :, 6 * k + 5]
+            np.testing.assert_allclose(rot_z[:3] * 1e-3, column[:3], atol=1e-12)
+            np.testing.assert_allclose(rot_z[3:], column[3:], atol=1e-12)
+
+
+def test_ta40_identification_jacobian_is_the_corrected_appendix_a(ta40, q1000):
+    em = ErrorModel(ta40)
+    jac = em.jacobian(np.zeros(42), q1000)
+    corrected = appendix_a.identification_jacobian(q1000, corrected=True)
+    for m in column_map(corrected, jac):
+        j = 6 * m.frame + ERROR_NAMES.index(m.error)
+        assert np.abs(corrected[:, :, m.col - 1] - jac[:, :, j]).max() < 1e-9, m
+
+
+def test_parameter_names_are_frame_dot_error(ta40):
+    names = ErrorModel(ta40).names
+    assert names[:3] == ["frame0.trans_x", "frame0.trans_y", "frame0.trans_z"]
+    assert names[-1] == "frame6.rot_z" and len(names) == 42
+
+
+def test_panda_chain_stops_at_the_hand_and_skips_the_fingers():
+    em = ErrorModel(load_robot_by_name("panda"))
+    assert em.joint_names == [f"panda_joint{i}" for i in range(1, 8)]
+    assert em.n_parameters == 48
+
+
+def test_bad_parameter_vectors_are_refused(ta40):
+    em = ErrorModel(ta40)
+    q = em.random_configurations(2)
+    with pytest.raises(CalibrationError, match="42 entries"):
+        em.positions_mm(np.zeros(41), q)
+    x = np.zeros(42)
+    x[7] = np.nan
+    with pytest.raises(CalibrationError, match="frame1.trans_y"):
+        em.positions_mm(x, q)
