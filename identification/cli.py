@@ -90,7 +90,7 @@ def _print_calibration(result, out) -> None:
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
           f"({len(ident.eliminated)} eliminated by the structure rules)")
     state = "converged" if result.converged else "did NOT converge"
-    print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} evaluations; "
+    print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
           f"RMS residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
           f"sigma {result.sigma_mm:.4f} mm, condition number {result.condition_number:.3g}")
     print(f"wrote {out}/calibrated.urdf and {out}/report.json")

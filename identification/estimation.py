@@ -3,9 +3,9 @@
 1. Registration (Kabsch / Horn): the rigid transform that best maps the nominal model's
    tool positions onto the measured ones. The instrument may be metres away and turned
    any way; after this step the remaining base error is small.
-2. Levenberg-Marquardt (scipy's MINPACK ``lm``) on the identifiable parameters only,
-   with the exact error transforms of :class:`~identification.error_model.ErrorModel`,
-   the exact Jacobian, and columns scaled by their norms (``x_scale="jac"``).
+2. Levenberg-Marquardt (:mod:`identification.solver`) on the identifiable parameters
+   only, with the exact error transforms of :class:`~identification.error_model.ErrorModel`,
+   the exact Jacobian, and columns scaled by their norms.
 3. Uncertainty: sigma^2 = RSS / (3N - p) and covariance sigma^2 (J^T J)^-1 at the
    solution (computed through the SVD of the column-scaled J); standard deviations are
    the square roots of its diagonal. The condition number is that of the scaled J.
@@ -18,12 +18,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.optimize
 
 from ta40_pin.errors import CalibrationError
 
 from .error_model import ErrorModel
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
+from .solver import levenberg_marquardt
 
 __all__ = ["Registration", "CalibrationResult", "register_points", "calibrate"]
 
@@ -135,7 +135,7 @@ def calibrate(
     q_rad,
     measured_mm,
     identifiable: IdentifiableSet | None = None,
-    max_iterations: int = 100,
+    max_evaluations: int = 200,
 ) -> CalibrationResult:
     """Identify the errors of ``em`` from joint angles and measured tool positions.
 
@@ -154,31 +154,16 @@ def calibrate(
     x_full = np.zeros(em.n_parameters)
     registration = register_points(em.positions_mm(x_full, q), measured)
     rotation = registration.rotation
-    cache: dict[str, object] = {}
 
-    def evaluate(y):
-        if cache.get("y") is None or not np.array_equal(cache["y"], y):
-            x = x_full.copy()
-            x[idx] = y
-            positions, jac = em.evaluate(x, q)
-            cache["y"] = y.copy()
-            cache["r"] = (registration.apply(positions) - measured).ravel()
-            cache["J"] = np.einsum("ij,njp->nip", rotation, jac[:, :, idx]).reshape(n_eq, len(idx))
-        return cache
+    def residual_and_jacobian(y):
+        x = x_full.copy()
+        x[idx] = y
+        positions, jac = em.evaluate(x, q)
+        residual = (registration.apply(positions) - measured).ravel()
+        return residual, np.einsum("ij,njp->nip", rotation, jac[:, :, idx]).reshape(n_eq, len(idx))
 
-    solution = scipy.optimize.least_squares(
-        lambda y: evaluate(y)["r"],
-        np.zeros(len(idx)),
-        jac=lambda y: evaluate(y)["J"],
-        method="lm",
-        x_scale="jac",
-        ftol=1e-15,
-        xtol=1e-15,
-        gtol=1e-15,
-        max_nfev=max_iterations * (len(idx) + 1),
-    )
-    final = evaluate(solution.x)
-    jac, residual = final["J"], final["r"]
+    solution = levenberg_marquardt(residual_and_jacobian, np.zeros(len(idx)), max_evaluations)
+    jac, residual = solution.jacobian, solution.residual
     scales = column_scales(jac)
     u, s, vt = np.linalg.svd(jac / scales, full_matrices=False)
     dof = n_eq - len(idx)
@@ -197,7 +182,7 @@ def calibrate(
         residuals_mm=-residual.reshape(-1, 3),
         sigma_mm=float(np.sqrt(sigma2)),
         condition_number=float(s[0] / s[-1]),
-        iterations=int(solution.nfev),
-        converged=bool(solution.status > 0),
-        message=str(solution.message),
+        iterations=solution.iterations,
+        converged=solution.converged,
+        message=solution.message,
     )

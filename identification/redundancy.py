@@ -33,7 +33,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
-import scipy.linalg
 
 from ta40_pin.generalized_errors import ERROR_NAMES
 
@@ -204,6 +203,8 @@ def numerical_elimination(
     first ``rank`` pivots are kept. Each eliminated column is written, by least squares,
     as a combination of the kept ones (``absorbed_by``).
     """
+    import scipy.linalg  # here, not at the top: scipy costs start-up time the CLI does not need
+
     jac = stacked_jacobian(em, measurement, n_poses, seed, q_rad)
     scaled = jac / column_scales(jac)
     _, r, piv = scipy.linalg.qr(scaled, mode="economic", pivoting=True)

@@ -12,7 +12,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+import pinocchio as pin
 
 from .data import MeasurementSet
 from .error_model import ErrorModel
@@ -58,7 +58,8 @@ def simulate(
     direction = rng.normal(size=3)
     direction /= np.linalg.norm(direction)
     distance_mm = rng.uniform(*distance_m) * 1e3
-    rotation = Rotation.random(random_state=rng).as_matrix()
+    # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
+    rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
     instrument = Registration(rotation, direction * distance_mm)
 
     def measure(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
