@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import CalibrationError, ParameterError
 
 __all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements"]
 
@@ -69,9 +69,9 @@ def read_measurements(
     """Read a measurement CSV; ``n_joints`` (if given) must match the header."""
     path = Path(path)
     if angle_unit not in ANGLE_UNITS:
-        raise CalibrationError(f"angle unit must be one of {sorted(ANGLE_UNITS)}, got {angle_unit!r}")
+        raise ParameterError(f"angle unit must be one of {sorted(ANGLE_UNITS)}, got {angle_unit!r}")
     if length_unit not in LENGTH_UNITS:
-        raise CalibrationError(f"length unit must be one of {sorted(LENGTH_UNITS)}, got {length_unit!r}")
+        raise ParameterError(f"length unit must be one of {sorted(LENGTH_UNITS)}, got {length_unit!r}")
     try:
         text = path.read_text()
     except FileNotFoundError as err:

@@ -34,6 +34,7 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
+from ta40_pin.errors import ParameterError
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 from .error_model import ErrorModel
@@ -79,7 +80,7 @@ class IdentifiableSet:
 
 def _rows(measurement: str) -> int:
     if measurement not in MEASUREMENTS:
-        raise ValueError(f"measurement must be one of {sorted(MEASUREMENTS)}, got {measurement!r}")
+        raise ParameterError(f"measurement must be one of {sorted(MEASUREMENTS)}, got {measurement!r}")
     return MEASUREMENTS[measurement]
 
 
@@ -120,16 +121,20 @@ def analytical_elimination(
     out: dict[str, Elimination] = {}
     for k, (kind, joint) in enumerate(zip(em.joint_types, em.chain)):
         joint_name = em.robot.model.names[joint]
-        moved = ("trans_z", "rot_z") if kind == "revolute" else ("trans_x", "trans_y", "trans_z", "rot_z")
+        if kind == "revolute":
+            moved = ("trans_z", "rot_z")
+        else:
+            moved = ("trans_x", "trans_y", "trans_z", "rot_z")
         for err in moved:
             twist = np.zeros(6)
             twist[ERROR_NAMES.index(err)] = 1e-3 if err.startswith("trans") else 1.0
             absorbed = [(n, c * (1e3 if n.split(".")[1].startswith("trans") else 1.0))
                         for n, c in _absorbed(em, frames, k, twist)]
+            motion = "translation along" if err.startswith("trans") else "rotation about"
             out[f"frame{k}.{err}"] = Elimination(
                 f"frame{k}.{err}",
-                f"{kind} joint {joint_name!r}: {'translation along' if err.startswith('trans') else 'rotation about'}"
-                f" {err[-1]} commutes with the joint's motion and moves into frame{k + 1}",
+                f"{kind} joint {joint_name!r}: {motion} {err[-1]} commutes with the joint's "
+                f"motion and moves into frame{k + 1}",
                 tuple(absorbed),
             )
     n = em.n_joints

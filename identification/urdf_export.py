@@ -43,7 +43,9 @@ def _write_origin(joint: ET.Element, placement: pin.SE3) -> None:
 
 def _parse(robot) -> ET.Element:
     if robot.urdf is None:
-        raise CalibrationError("the calibrated URDF is written from the robot's URDF, and this robot has none")
+        raise CalibrationError(
+            "the calibrated URDF is written from the robot's URDF, and this robot has none"
+        )
     try:
         return ET.fromstring(robot.urdf)
     except ET.ParseError as err:

@@ -49,7 +49,9 @@ def load_robot(urdf: str | Path | None = None, tool_frame: str | None = None) ->
     """
     if urdf is None:
         robot = load_ta40()
-        return robot if tool_frame in (None, "tool") else Robot(robot.model, tool_frame, robot.source, robot.urdf)
+        if tool_frame in (None, "tool"):
+            return robot
+        return Robot(robot.model, tool_frame, robot.source, robot.urdf)
     robot = Robot.from_urdf(urdf, tool_frame or "tool")
     if fixed_tool_joint(robot) is not None:
         return robot

@@ -5,6 +5,7 @@ from .errors import (
     CalibrationError,
     InputShapeError,
     NonFiniteError,
+    ParameterError,
     UnknownFrameError,
     URDFError,
 )
@@ -21,6 +22,7 @@ __all__ = [
     "CalibrationError",
     "InputShapeError",
     "NonFiniteError",
+    "ParameterError",
     "UnknownFrameError",
     "URDFError",
     "ERROR_NAMES",

@@ -257,45 +257,45 @@ def _symbols(q_rad) -> dict[str, object]:
     return names
 
 
-def closed_form_entries(q_rad, corrected: bool = False) -> dict[str, np.ndarray]:
-    """Every entry evaluated at configurations ``q_rad`` (N, 6): label -> (N,) array.
+def closed_form_entries(
+    q_rad, corrected: bool = False, only: list[str] | None = None
+) -> dict[str, np.ndarray]:
+    """Entries evaluated at configurations ``q_rad`` (N, 6): label -> (N,) array.
 
     ``corrected=False`` evaluates the entries as printed; ``True`` uses ``CORRECTED``
-    where it has a replacement.
+    where it has a replacement. ``only`` restricts the evaluation to these labels.
     """
     names = _symbols(q_rad)
     n_conf = np.shape(q_rad)[0]
     table = {**PRINTED, **CORRECTED} if corrected else PRINTED
     out = {}
-    for label, expr in table.items():
+    for label in only or table:
+        expr = table[label]
         value = eval(_compiled(expr), {"__builtins__": {}}, names)  # noqa: S307
         out[label] = np.broadcast_to(np.asarray(value, float), (n_conf,)).copy()
     return out
 
 
-def _matrix(entries: dict[str, np.ndarray], prefix: str, n_cols: int) -> np.ndarray:
-    return np.stack(
-        [np.stack([entries[f"{prefix}({r},{c})"] for c in range(1, n_cols + 1)], -1)
-         for r in (1, 2, 3)],
-        axis=1,
-    )
+def _matrix(q_rad, corrected: bool, prefix: str, n_cols: int) -> np.ndarray:
+    labels = [[f"{prefix}({r},{c})" for c in range(1, n_cols + 1)] for r in (1, 2, 3)]
+    entries = closed_form_entries(q_rad, corrected, [lab for row in labels for lab in row])
+    return np.stack([np.stack([entries[lab] for lab in row], -1) for row in labels], axis=1)
 
 
 def tool_position_mm(q_rad, corrected: bool = False) -> np.ndarray:
     """Printed X, Y, Z at configurations (N, 6): shape (N, 3), mm."""
-    e = closed_form_entries(q_rad, corrected)
+    e = closed_form_entries(q_rad, corrected, ["X", "Y", "Z"])
     return np.stack([e["X"], e["Y"], e["Z"]], axis=-1)
 
 
 def jacobian(q_rad, corrected: bool = False) -> np.ndarray:
     """Printed 3x6 Jacobian at configurations (N, 6): shape (N, 3, 6), mm/rad."""
-    return _matrix(closed_form_entries(q_rad, corrected), "J", 6)
+    return _matrix(q_rad, corrected, "J", 6)
 
 
 def identification_jacobian(q_rad, corrected: bool = False) -> np.ndarray:
     """Printed 3x42 identification Jacobian: shape (N, 3, 42); mm/mm and mm/rad."""
-    return _matrix(closed_form_entries(q_rad, corrected), "Jid", 42)
-
+    return _matrix(q_rad, corrected, "Jid", 42)
 
 
 def recover_twist_angles(q_rad) -> list[tuple[float, ...]]:

@@ -40,7 +40,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .errors import InputShapeError
+from .errors import InputShapeError, ParameterError
 
 __all__ = ["DHJoint", "DHTable", "TA40_DH", "dh_transforms"]
 
@@ -59,7 +59,7 @@ class DHJoint:
 
     def __post_init__(self) -> None:
         if not self.lower_rad < self.upper_rad:
-            raise ValueError(
+            raise ParameterError(
                 f"joint {self.name}: lower limit {self.lower_rad} rad is not below "
                 f"upper limit {self.upper_rad} rad"
             )

@@ -13,6 +13,7 @@ __all__ = [
     "CalibrationError",
     "InputShapeError",
     "NonFiniteError",
+    "ParameterError",
     "UnknownFrameError",
     "URDFError",
 ]
@@ -36,6 +37,10 @@ class NonFiniteError(CalibrationError, ValueError):
     def __init__(self, name: str, index: tuple[int, ...]):
         self.name, self.index = name, tuple(int(i) for i in index)
         super().__init__(f"{name} holds a NaN or infinite value at index {self.index}")
+
+
+class ParameterError(CalibrationError, ValueError):
+    """An argument whose value is not allowed (a unit, a count, a limit)."""
 
 
 class UnknownFrameError(CalibrationError, KeyError):

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from .errors import InputShapeError, NonFiniteError
+from .errors import InputShapeError, NonFiniteError, ParameterError
 from .robot import Robot
 
 __all__ = [
@@ -40,7 +40,7 @@ def frame_placements(robot: Robot, q_rad, frame: str | None = None) -> np.ndarra
 
     Shape (4, 4) for one configuration, (N, 4, 4) for N.
     """
-    fid = robot.frame_id(frame or robot.tool_frame)
+    fid = robot.frame_id(robot.tool_frame if frame is None else frame)
     q, single = check_configurations(q_rad, robot.nq)
     model, data = robot.model, robot.model.createData()
     out = np.empty((len(q), 4, 4))
@@ -62,7 +62,7 @@ def tool_jacobians(robot: Robot, q_rad, rows: int = 6) -> np.ndarray:
     ``rows=3`` gives the position Jacobian (m/rad), ``rows=6`` adds the angular rows.
     """
     if rows not in (3, 6):
-        raise ValueError(f"rows must be 3 or 6, got {rows}")
+        raise ParameterError(f"rows must be 3 or 6, got {rows}")
     fid = robot.tool_frame_id
     q, single = check_configurations(q_rad, robot.nq)
     model, data = robot.model, robot.model.createData()

@@ -10,11 +10,10 @@ from scipy.spatial.transform import Rotation
 from identification.data import read_measurements
 from identification.error_model import ErrorModel
 from identification.estimation import calibrate, register_points
-from identification.redundancy import analytical_elimination
 from identification.simulation import simulate
 from identification.urdf_export import calibrated_urdf
 from identification.workflow import calibrate_measurements, load_robot, validate, write_calibration
-from ta40_pin import CalibrationError, Robot, ta40_from_dh
+from ta40_pin import CalibrationError, ta40_from_dh
 from ta40_pin.robots import load_robot_by_name
 
 from .conftest import UR5_DATA

@@ -59,7 +59,8 @@ def test_calibration_problem_matches_minpack():
         x = np.zeros(42)
         x[idx] = y
         p, jac = em.evaluate(x, q)
-        return (reg.apply(p) - measured).ravel(), np.einsum("ij,njp->nip", reg.rotation, jac[:, :, idx]).reshape(-1, len(idx))
+        jac_instrument = np.einsum("ij,njp->nip", reg.rotation, jac[:, :, idx])
+        return (reg.apply(p) - measured).ravel(), jac_instrument.reshape(-1, len(idx))
 
     ours = levenberg_marquardt(fun, np.zeros(len(idx)))
     ref = scipy.optimize.least_squares(lambda y: fun(y)[0], np.zeros(len(idx)),
