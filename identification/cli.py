@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -52,6 +53,35 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         "\nSensitivities vs finite differences of the exactly perturbed model: "
         f"max gap {result.sensitivity_fd_max_error:.2g} mm per unit error"
     )
+    return 0
+
+
+def _cmd_parameters(args: argparse.Namespace) -> int:
+    from .error_model import ErrorModel
+    from .redundancy import analytical_elimination, numerical_elimination
+    from .workflow import load_robot
+
+    em = ErrorModel(load_robot(args.urdf, args.tool_frame))
+    rules = analytical_elimination(em, args.measurement, args.axis_tolerance_mm)
+    numeric = numerical_elimination(em, args.measurement, n_poses=200, seed=0)
+    if args.json:
+        print(json.dumps({
+            "measurement": args.measurement,
+            "identifiable_parameters": list(rules.names),
+            "count": rules.count,
+            "numerical_rank": numeric.count,
+            "eliminated": [{"parameter": e.parameter, "rule": e.rule,
+                            "absorbed_by": dict(e.absorbed_by)} for e in rules.eliminated],
+        }, indent=1))
+        return 0
+    print(f"{em.robot.source}, tool frame {em.robot.tool_frame!r}, {args.measurement} measurement:")
+    print(f"{rules.count} of {em.n_parameters} parameters are identifiable "
+          f"(numerical rank of the scaled Jacobian over 200 random poses: {numeric.count})")
+    print("kept: " + ", ".join(rules.names))
+    print("eliminated:")
+    for e in rules.eliminated:
+        into = ", ".join(f"{c:+.4g} {n}" for n, c in e.absorbed_by)
+        print(f"  {e.parameter:<16} {e.rule}" + (f" [= {into}]" if into else ""))
     return 0
 
 
@@ -256,6 +286,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace existing output directories")
     p.set_defaults(run=_cmd_demo)
 
+    p = sub.add_parser("parameters", help="which errors a robot and measurement can identify, and why")
+    _robot_args(p)
+    p.add_argument("--measurement", choices=("position", "pose"), default="position")
+    p.add_argument("--axis-tolerance-mm", type=float, default=1.0,
+                   help="a tool point this close to the last joint axis counts as on it (default 1)")
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=_cmd_parameters)
+
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")
     p.set_defaults(run=_cmd_make_urdf)
@@ -271,8 +309,17 @@ def main(argv: list[str] | None = None) -> int:
         print(f"ta40-calib {args.command}: error: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print(f"ta40-calib {args.command}: interrupted", file=sys.stderr)
+        print(f"ta40-calib {args.command}: interrupted; nothing was written", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into a program that stopped reading (| head)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except Exception as err:  # a bug, not bad input: still one line, the traceback on request
+        if os.environ.get("TA40_CALIB_DEBUG"):
+            raise
+        print(f"ta40-calib {args.command}: internal error: {err.__class__.__name__}: {err} "
+              "(set TA40_CALIB_DEBUG=1 to see the traceback)", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

@@ -110,3 +110,15 @@ def test_existing_output_directory_is_refused_unless_forced(tmp_path):
     code, _, err = run(*args, "--force")
     assert code == 0, err
     assert sorted(p.name for p in out.iterdir()) == ["calibrated.urdf", "nominal.urdf", "report.json"]
+
+
+def test_parameters_lists_the_identifiable_set_with_the_rules():
+    code, out, err = run("parameters", "--json")
+    assert code == 0, err
+    report = json.loads(out)
+    assert report["count"] == report["numerical_rank"] == len(report["identifiable_parameters"])
+    eliminated = {e["parameter"]: e for e in report["eliminated"]}
+    assert "frame6.rot_z" in eliminated and "frame0.trans_z" in eliminated
+    assert set(report["identifiable_parameters"]).isdisjoint(eliminated)
+    code, out, _ = run("parameters", "--measurement", "pose", "--json")
+    assert json.loads(out)["count"] == 30  # 4R + 6 for six revolute joints
