@@ -16,7 +16,11 @@ from .redundancy import (
 from .simulation import SimulatedExperiment, simulate
 from .urdf_export import calibrated_urdf
 from .workflow import (
+    Calibration,
+    Outlier,
+    UnobservableError,
     Validation,
+    check_measurements,
     calibrate_measurements,
     calibration_report,
     load_robot,
@@ -43,7 +47,11 @@ __all__ = [
     "SimulatedExperiment",
     "simulate",
     "calibrated_urdf",
+    "Calibration",
+    "Outlier",
+    "UnobservableError",
     "Validation",
+    "check_measurements",
     "calibrate_measurements",
     "calibration_report",
     "load_robot",

@@ -115,7 +115,22 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
                    help="unit of the x, y, z columns (default mm)")
 
 
-def _print_calibration(result, out) -> None:
+def _print_calibration(calibration, out) -> None:
+    for warning in calibration.warnings:
+        print(f"warning: {warning}", file=sys.stderr)
+    if calibration.fixed:
+        print(f"kept at nominal (not observable from these poses): {', '.join(calibration.fixed)}")
+    if calibration.threshold_mm is None:
+        print("outlier rejection off")
+    elif calibration.outliers:
+        rows = ", ".join(f"row {o.row} ({o.distance_mm:.3g} mm)" for o in calibration.outliers[:10])
+        more = " ..." if len(calibration.outliers) > 10 else ""
+        print(f"{len(calibration.outliers)} outliers left out: {rows}{more}; threshold "
+              f"{calibration.threshold_mm:.3g} mm = {calibration.threshold_mm / calibration.sigma_hat_mm:.3g}"
+              f" x robust sigma {calibration.sigma_hat_mm:.3g} mm")
+    else:
+        print(f"no outliers (threshold {calibration.threshold_mm:.3g} mm)")
+    result = calibration.result
     ident = result.identifiable
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
           f"({len(ident.eliminated)} eliminated by the structure rules)")
@@ -139,9 +154,12 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
     robot = load_robot(args.urdf, args.tool_frame)
     data = read_measurements(args.data, ErrorModel(robot).n_joints, args.angle_unit, args.length_unit)
-    result = calibrate_measurements(robot, data)
-    write_calibration(args.out, robot, data, result, force=args.force)
-    _print_calibration(result, args.out)
+    calibration = calibrate_measurements(
+        robot, data, reject_outliers=not args.no_outlier_rejection,
+        outlier_threshold=args.outlier_threshold, fix_unobservable=args.fix_unobservable,
+        strict=args.strict)
+    write_calibration(args.out, robot, calibration, force=args.force)
+    _print_calibration(calibration, args.out)
     return 0
 
 
@@ -233,9 +251,10 @@ def _cmd_demo(args: argparse.Namespace) -> int:
           f"on every frame, seen by an instrument {distance_m:.2f} m away, noise {args.noise_mm} mm")
     _write_simulation(out / "data", robot, experiment, args.force)
     data = read_measurements(out / "data" / "calibration.csv", experiment.calibration.n_joints)
-    result = calibrate_measurements(robot, data)
-    write_calibration(out / "calibration", robot, data, result, force=args.force)
-    _print_calibration(result, out / "calibration")
+    calibration = calibrate_measurements(robot, data)
+    write_calibration(out / "calibration", robot, calibration, force=args.force)
+    _print_calibration(calibration, out / "calibration")
+    result = calibration.result
     heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
     _print_validation(validate(out / "calibration" / "calibrated.urdf", heldout, robot))
     truth_error = np.linalg.norm(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm, axis=1)
@@ -270,6 +289,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="replace --out if it exists")
     _robot_args(p)
     _unit_args(p)
+    p.add_argument("--no-outlier-rejection", action="store_true",
+                   help="use every row (default: leave out gross outliers, see report.json)")
+    p.add_argument("--outlier-threshold", type=float, default=4.5, metavar="K",
+                   help="outlier: distance > K x robust noise sigma (default 4.5)")
+    p.add_argument("--fix-unobservable", action="store_true",
+                   help="keep parameters the poses cannot determine at nominal instead of refusing")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse joint values outside the robot's limits (default: warn)")
     p.set_defaults(run=_cmd_calibrate)
 
     p = sub.add_parser("validate", help="position errors on held-out data, before and after")

@@ -136,11 +136,17 @@ def calibrate(
     measured_mm,
     identifiable: IdentifiableSet | None = None,
     max_evaluations: int = 200,
+    weights=None,
+    start: CalibrationResult | None = None,
 ) -> CalibrationResult:
     """Identify the errors of ``em`` from joint angles and measured tool positions.
 
     ``q_rad`` (N, n_joints) in chain order; ``measured_mm`` (N, 3) in the instrument's
     frame. ``identifiable`` defaults to the analytical set for position measurement.
+    ``weights`` (N,), if given, weight each pose's squared residual (robust fits);
+    the reported residuals are unweighted. ``start`` warm-starts from an earlier result
+    with the same identifiable set: its registration is kept and its errors are the
+    initial guess (the base errors still refine the registration).
     """
     q, measured = _check_data(em, q_rad, measured_mm)
     kept = identifiable or analytical_elimination(em, "position")
@@ -152,18 +158,23 @@ def calibrate(
             f"at least {len(idx) // 3 + 1} poses are needed (several times more in practice)"
         )
     x_full = np.zeros(em.n_parameters)
-    registration = register_points(em.positions_mm(x_full, q), measured)
+    if start is None:
+        registration, y0 = register_points(em.positions_mm(x_full, q), measured), np.zeros(len(idx))
+    else:
+        registration, y0 = start.registration, start.x[idx]
     rotation = registration.rotation
+    row_weight = np.ones(n_eq) if weights is None else np.repeat(np.sqrt(weights), 3)
 
     def residual_and_jacobian(y):
         x = x_full.copy()
         x[idx] = y
         positions, jac = em.evaluate(x, q)
         residual = (registration.apply(positions) - measured).ravel()
-        return residual, np.einsum("ij,njp->nip", rotation, jac[:, :, idx]).reshape(n_eq, len(idx))
+        jac = np.einsum("ij,njp->nip", rotation, jac[:, :, idx]).reshape(n_eq, len(idx))
+        return residual * row_weight, jac * row_weight[:, None]
 
-    solution = levenberg_marquardt(residual_and_jacobian, np.zeros(len(idx)), max_evaluations)
-    jac, residual = solution.jacobian, solution.residual
+    solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations)
+    jac, residual = solution.jacobian, solution.residual / row_weight
     scales = column_scales(jac)
     u, s, vt = np.linalg.svd(jac / scales, full_matrices=False)
     dof = n_eq - len(idx)

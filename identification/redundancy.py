@@ -47,6 +47,7 @@ __all__ = [
     "numerical_elimination",
     "stacked_jacobian",
     "column_scales",
+    "unobservable_parameters",
 ]
 
 MEASUREMENTS = {"position": 3, "pose": 6}
@@ -76,6 +77,18 @@ class IdentifiableSet:
     @property
     def count(self) -> int:
         return len(self.names)
+
+    def without(self, names, rule: str) -> IdentifiableSet:
+        """A new set with ``names`` moved to the eliminated ones, for ``rule``."""
+        drop = set(names)
+        keep = [(n, i) for n, i in zip(self.names, self.indices) if n not in drop]
+        return IdentifiableSet(
+            names=tuple(n for n, _ in keep),
+            indices=tuple(i for _, i in keep),
+            eliminated=self.eliminated + tuple(Elimination(n, rule) for n in names),
+            measurement=self.measurement,
+            method=self.method,
+        )
 
 
 def _rows(measurement: str) -> int:
@@ -234,3 +247,31 @@ def numerical_elimination(
         measurement=measurement,
         method="numerical",
     )
+
+
+def unobservable_parameters(
+    em: ErrorModel, identifiable: IdentifiableSet, q_rad, rtol: float = 1e-4
+) -> list[str]:
+    """Parameters of ``identifiable`` that the poses ``q_rad`` cannot determine.
+
+    The rank test of :func:`numerical_elimination`, on the given poses and the kept
+    columns only: a joint that never moved (or moved by less than about 0.5 mrad), or
+    poses that all sit in one plane, make some kept columns (nearly) dependent;
+    column-pivoted QR names them. ``rtol`` = 1e-4: a direction 10^4 times weaker than
+    the strongest would have a standard deviation 10^4 times larger.
+    """
+    import scipy.linalg  # here, not at the top: scipy costs start-up time
+
+    idx = list(identifiable.indices)
+    rows = MEASUREMENTS[identifiable.measurement]
+    jac = em.jacobian(np.zeros(em.n_parameters), q_rad, rows=rows).reshape(-1, em.n_parameters)[:, idx]
+    scales = column_scales(jac)
+    scaled = jac / scales
+    zero = ~np.isfinite(scales)
+    if len(scaled) < len(idx):
+        scaled = np.vstack([scaled, np.zeros((len(idx) - len(scaled), len(idx)))])
+    _, r, piv = scipy.linalg.qr(scaled, mode="economic", pivoting=True)
+    diag = np.abs(np.diag(r))
+    rank = int((diag > rtol * diag[0]).sum()) if diag[0] > 0 else 0
+    dependent = {int(i) for i in piv[rank:]} | {int(i) for i in np.flatnonzero(zero)}
+    return [identifiable.names[i] for i in sorted(dependent)]

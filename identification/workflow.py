@@ -2,12 +2,12 @@
 
     robot = load_robot()                                  # bundled TA-40, tool frame "tool"
     data = read_measurements("calib.csv", n_joints=6)     # rad, mm
-    result = calibrate_measurements(robot, data)
-    write_calibration("out", robot, data, result)         # calibrated.urdf, report.json
+    calibration = calibrate_measurements(robot, data)     # outliers left out by default
+    write_calibration("out", robot, calibration)          # calibrated.urdf, report.json
     check = validate("out/calibrated.urdf", read_measurements("valid.csv", 6), robot)
 
 Defaults are the command line's: position measurement, analytical elimination with a
-1 mm on-axis tolerance.
+1 mm on-axis tolerance, outlier rejection on, unobservable parameters refused.
 """
 
 from __future__ import annotations
@@ -22,14 +22,19 @@ import pinocchio as pin
 from ta40_pin.errors import CalibrationError
 from ta40_pin.robot import Robot, load_ta40
 
-from .data import MeasurementSet
+from .data import DataFileError, MeasurementSet
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, calibrate, register_points
 from .outputs import atomic_output_dir
-from .redundancy import analytical_elimination
+from .redundancy import analytical_elimination, unobservable_parameters
+from .robust import DEFAULT_THRESHOLD, calibrate_robust
 from .urdf_export import calibrated_urdf, fixed_tool_joint
 
 __all__ = [
+    "Calibration",
+    "Outlier",
+    "UnobservableError",
+    "check_measurements",
     "load_robot",
     "calibrate_measurements",
     "calibration_report",
@@ -58,21 +63,134 @@ def load_robot(urdf: str | Path | None = None, tool_frame: str | None = None) ->
     return robot.with_tool(robot.tool_frame, pin.SE3.Identity(), "tool")
 
 
+class UnobservableError(CalibrationError):
+    """The poses cannot determine some parameters."""
+
+    def __init__(self, source: str, names: list[str]):
+        self.names = names
+        super().__init__(
+            f"{source}: these poses cannot identify {', '.join(names)} (a joint that hardly "
+            "moves, or too few distinct poses): measure more varied poses, or pass "
+            "--fix-unobservable to keep them at nominal"
+        )
+
+
+@dataclass(frozen=True)
+class Outlier:
+    row: int
+    """Data row, 1-based, counting data rows only."""
+    line: int
+    """Line of the file."""
+    distance_mm: float
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """A calibration from a measurement file: the final fit and what was done to get it."""
+
+    result: CalibrationResult
+    """The final least-squares fit, on the inliers."""
+    data: MeasurementSet
+    outliers: tuple[Outlier, ...] = ()
+    sigma_hat_mm: float | None = None
+    """Robust noise estimate behind the outlier threshold (None: rejection off)."""
+    threshold_mm: float | None = None
+    fixed: tuple[str, ...] = ()
+    """Parameters the poses could not determine, kept at nominal."""
+    warnings: tuple[str, ...] = ()
+
+
+def check_measurements(em: ErrorModel, data: MeasurementSet, strict: bool = False) -> list[str]:
+    """Refuse data in the wrong units; return warnings (limits, duplicates).
+
+    * a revolute joint column with values beyond 2 pi looks like degrees;
+    * measured points spread over less than 1/100 of the distances the nominal arm
+      covers at the same poses look like metres;
+    * joint values outside the robot's limits warn, or refuse with ``strict``;
+    * identical rows warn.
+    """
+    src = data.source
+    for j, kind in enumerate(em.joint_types):
+        peak = float(np.abs(data.q_rad[:, j]).max())
+        if kind == "revolute" and peak > 2 * np.pi + 1e-6:
+            raise DataFileError(src, f"values up to {peak:.4g} look like degrees, not radians: "
+                                "pass --angle-unit deg", column=f"q{j + 1}")
+    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+    spread_nominal = float(np.ptp(nominal, axis=0).max())
+    spread_measured = float(np.ptp(data.positions_mm, axis=0).max())
+    if spread_nominal > 0 and spread_measured < 0.01 * spread_nominal:
+        raise DataFileError(
+            src, f"the measured points spread over {spread_measured:.4g} while the arm moves its "
+            f"tool over {spread_nominal:.4g} mm at these poses: the positions look like metres, "
+            "not millimetres: pass --length-unit m", column="x")
+    warnings = []
+    low, high = em.lower_rad - 1e-9, em.upper_rad + 1e-9
+    outside = np.argwhere((data.q_rad < low) | (data.q_rad > high))
+    if outside.size:
+        row, j = outside[0]
+        message = (f"{src}: {len(np.unique(outside[:, 0]))} rows have joint values outside the "
+                   f"robot's limits (first: data row {row + 1}, column q{j + 1} = "
+                   f"{data.q_rad[row, j]:.6g} rad, limits {em.lower_rad[j]:.6g}..{em.upper_rad[j]:.6g})")
+        if strict:
+            raise DataFileError(src, message.split(": ", 1)[1] + "; drop --strict to accept them")
+        warnings.append(message)
+    rows = np.hstack([data.q_rad, data.positions_mm])
+    _, first, counts = np.unique(rows, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        dup = sorted(int(i) + 1 for i in first[counts > 1])
+        warnings.append(f"{src}: {int((counts - 1).sum())} duplicated rows (first copies at data rows "
+                        f"{', '.join(map(str, dup[:5]))}{' ...' if len(dup) > 5 else ''})")
+    return warnings
+
+
 def calibrate_measurements(
-    robot: Robot, data: MeasurementSet, axis_tolerance_mm: float = 1.0
-) -> CalibrationResult:
-    """Register the instrument and identify the errors from position measurements."""
+    robot: Robot,
+    data: MeasurementSet,
+    reject_outliers: bool = True,
+    outlier_threshold: float = DEFAULT_THRESHOLD,
+    fix_unobservable: bool = False,
+    strict: bool = False,
+    axis_tolerance_mm: float = 1.0,
+) -> Calibration:
+    """Check the data, register the instrument and identify the errors.
+
+    Outliers are found and left out by default (:mod:`identification.robust`): a pose
+    whose distance to the robust fit exceeds ``outlier_threshold`` robust standard
+    deviations. Parameters the poses cannot determine are refused (the error names
+    them) unless ``fix_unobservable``, which keeps them at nominal.
+    """
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
         raise CalibrationError(
             f"{data.source}: {data.n_joints} joint columns, but the chain from the root to "
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
+    warnings = check_measurements(em, data, strict)
     identifiable = analytical_elimination(em, "position", axis_tolerance_mm)
+    if len(data) * 3 <= identifiable.count:
+        raise CalibrationError(
+            f"{data.source}: {len(data)} poses give {3 * len(data)} equations for "
+            f"{identifiable.count} identifiable parameters: at least "
+            f"{identifiable.count // 3 + 1} poses are needed (several times more in practice)"
+        )
+    fixed = unobservable_parameters(em, identifiable, data.q_rad)
+    if fixed and not fix_unobservable:
+        raise UnobservableError(data.source, fixed)
+    if fixed:
+        identifiable = identifiable.without(fixed, "not observable from these poses: kept at nominal")
     try:
-        return calibrate(em, data.q_rad, data.positions_mm, identifiable)
+        if not reject_outliers:
+            result = calibrate(em, data.q_rad, data.positions_mm, identifiable)
+            return Calibration(result, data, fixed=tuple(fixed), warnings=tuple(warnings))
+        robust = calibrate_robust(em, data.q_rad, data.positions_mm, identifiable, outlier_threshold)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
+    lines = data.lines or tuple(range(1, len(data) + 1))
+    outliers = tuple(
+        Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
+    )
+    return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
+                       tuple(fixed), tuple(warnings))
 
 
 def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[str, float]:
@@ -81,17 +199,30 @@ def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[s
     return {"rms_mm": float(np.sqrt(np.mean(dist**2))), "max_mm": float(dist.max())}
 
 
-def calibration_report(robot: Robot, data: MeasurementSet, result: CalibrationResult) -> dict:
+def calibration_report(robot: Robot, calibration: Calibration) -> dict:
     """The content of report.json (units in the key names or in ``unit``)."""
+    result, data = calibration.result, calibration.data
     em = result.error_model
     nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
     before = position_errors(register_points(nominal, data.positions_mm).apply(nominal), data.positions_mm)
     unit = {name: ("mm" if ".trans" in name else "rad") for name in em.names}
     return {
         "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame, "joints": em.joint_names},
-        "data": {"file": data.source, "n_poses": len(data)},
+        "data": {"file": data.source, "n_rows": len(data)},
         "measurement": result.identifiable.measurement,
         "n_poses": result.n_poses,
+        "outliers": [
+            {"row": o.row, "line": o.line, "distance_mm": o.distance_mm} for o in calibration.outliers
+        ],
+        "outlier_rejection": {
+            "enabled": calibration.threshold_mm is not None,
+            "sigma_hat_mm": calibration.sigma_hat_mm,
+            "threshold_mm": calibration.threshold_mm,
+            "rule": "distance to the robust fit > threshold x sigma_hat, "
+                    "sigma_hat = median distance / 1.5382",
+        },
+        "fixed_parameters": list(calibration.fixed),
+        "warnings": list(calibration.warnings),
         "identifiable_parameters": list(result.identifiable.names),
         "eliminated": [
             {"parameter": e.parameter, "rule": e.rule,
@@ -120,16 +251,17 @@ def calibration_report(robot: Robot, data: MeasurementSet, result: CalibrationRe
 
 
 def write_calibration(
-    out: str | Path, robot: Robot, data: MeasurementSet, result: CalibrationResult, force: bool = False
+    out: str | Path, robot: Robot, calibration: Calibration, force: bool = False
 ) -> Path:
     """Write ``calibrated.urdf``, ``report.json`` and ``nominal.urdf`` into ``out``, atomically."""
+    result = calibration.result
     if not result.converged:
         raise CalibrationError(
             f"the solver did not converge ({result.message}); last RMS residual "
             f"{result.rms_residual_mm:.4g} mm. Nothing was written"
         )
     urdf_text = calibrated_urdf(result)
-    report = json.dumps(calibration_report(robot, data, result), indent=1)
+    report = json.dumps(calibration_report(robot, calibration), indent=1)
     with atomic_output_dir(out, force) as tmp:
         (tmp / "calibrated.urdf").write_text(urdf_text)
         (tmp / "nominal.urdf").write_text(robot.urdf or "")

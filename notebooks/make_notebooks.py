@@ -976,7 +976,8 @@ def identification_walkthrough() -> list[NotebookNode]:
 
         The same three steps as the command line (`identification.workflow`):
         `load_robot` (URDF and tool frame), `read_measurements` (CSV, checked row by row),
-        `calibrate_measurements` (the rules' identifiable set, then `calibrate`).
+        `calibrate_measurements` (input checks, the rules' identifiable set, then a robust
+        fit that leaves out gross outliers, then `calibrate` on the inliers).
         """),
         code(r"""
         data_dir = Path("../data/ur5_gts3800")
@@ -984,8 +985,11 @@ def identification_walkthrough() -> list[NotebookNode]:
         calib = read_measurements(data_dir / "calib.csv", 6)
         valid = read_measurements(data_dir / "valid.csv", 6)
         test = read_measurements(data_dir / "test.csv", 6)
-        ur5_result = calibrate_measurements(ur5, calib)
+        ur5_calibration = calibrate_measurements(ur5, calib)
+        ur5_result = ur5_calibration.result
         ur5_em = ur5_result.error_model
+        print(f"outliers left out: {[(o.row, round(o.distance_mm, 3)) for o in ur5_calibration.outliers]}"
+              f" (threshold {ur5_calibration.threshold_mm:.3f} mm)")
         print(f"UR5 chain: {ur5_em.joint_names}, tool frame {ur5.tool_frame!r}")
         print(f"{len(calib)} calibration poses; {ur5_result.identifiable.count} identifiable parameters")
         print("rule 3 applies:", next(e.rule for e in ur5_result.identifiable.eliminated
@@ -1043,7 +1047,7 @@ def identification_walkthrough() -> list[NotebookNode]:
             print(f"  {name:<16} {value * scale:+9.4f} +- {std * scale:.4f} {shown}")
         """),
         md(r"""
-        **The calibrated URDF.** `write_calibration(out, robot, data, result)` writes, all
+        **The calibrated URDF.** `write_calibration(out, robot, calibration)` writes, all
         or nothing, `calibrated.urdf` (the robot's own URDF with the identified errors
         folded into its joint origins and a new root link `instrument`, the tracker frame),
         `nominal.urdf` and `report.json`. A controller needs nothing from this project to
@@ -1052,7 +1056,7 @@ def identification_walkthrough() -> list[NotebookNode]:
         """),
         code(r"""
         with tempfile.TemporaryDirectory() as tmp:
-            out = write_calibration(Path(tmp) / "ur5_calibrated", ur5, calib, ur5_result)
+            out = write_calibration(Path(tmp) / "ur5_calibrated", ur5, ur5_calibration)
             print("written:", sorted(p.name for p in out.iterdir()))
             model = pin.buildModelFromUrdf(str(out / "calibrated.urdf"))
             data = model.createData()

@@ -123,7 +123,7 @@ def test_real_ur5_calibration_matches_the_peers_accuracy():
     robot = load_robot(UR5_DATA / "robot.urdf")
     calib = read_measurements(UR5_DATA / "calib.csv", 6)
     valid = read_measurements(UR5_DATA / "valid.csv", 6)
-    result = calibrate_measurements(robot, calib)
+    result = calibrate_measurements(robot, calib).result
     assert result.converged and result.identifiable.count == 25
     nominal = ErrorModel(robot).positions_mm(np.zeros(42), valid.q_rad)
     before = register_points(nominal, valid.positions_mm).apply(nominal)
@@ -139,8 +139,9 @@ def test_written_calibration_validates_like_the_in_memory_one(tmp_path):
     robot = load_robot(UR5_DATA / "robot.urdf")
     calib = read_measurements(UR5_DATA / "calib.csv", 6)
     valid = read_measurements(UR5_DATA / "valid.csv", 6)
-    result = calibrate_measurements(robot, calib)
-    write_calibration(tmp_path / "out", robot, calib, result)
+    calibration = calibrate_measurements(robot, calib)
+    result = calibration.result
+    write_calibration(tmp_path / "out", robot, calibration)
     check = validate(tmp_path / "out" / "calibrated.urdf", valid, robot)
     in_memory = np.linalg.norm(result.predict_mm(valid.q_rad) - valid.positions_mm, axis=1)
     assert check.after["rms_mm"] == pytest.approx(np.sqrt(np.mean(in_memory**2)), abs=1e-9)
