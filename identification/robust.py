@@ -4,8 +4,9 @@ Tracker data has dropped beams and mis-sighted reflectors: a few poses off by
 millimetres while the rest are good to a few hundredths. The procedure:
 
 1. a plain least-squares fit of all poses (:func:`identification.estimation.calibrate`);
-2. iteratively reweighted least squares (a Gauss-Newton step or two per round) with Cauchy weights on the per-pose distance
-   d_i = |r_i|: w_i = 1 / (1 + (d_i / (c s))^2), c = 2.3849 (95% efficiency at the normal),
+2. iteratively reweighted least squares (a Gauss-Newton step or two per round) with
+   Cauchy weights on the per-pose distance d_i = |r_i|:
+   w_i = 1 / (1 + (d_i / (c s))^2), c = 2.3849 (95% efficiency at the normal),
    s re-estimated at every round from the median distance (below), so outliers lose
    their pull on the fit without any fixed millimetre threshold;
 3. a pose is an outlier when d_i > ``threshold`` * sigma_hat (default 4.5), where
