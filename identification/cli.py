@@ -330,8 +330,11 @@ def _parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = _parser()
     args = parser.parse_args(argv)
+    from .outputs import terminate_as_interrupt
+
     try:
-        return args.run(args)
+        with terminate_as_interrupt():  # SIGTERM cleans up like Ctrl-C
+            return args.run(args)
     except CalibrationError as err:
         print(f"ta40-calib {args.command}: error: {err}", file=sys.stderr)
         return 2

@@ -48,6 +48,20 @@ class MeasurementSet:
     lines: tuple[int, ...] = ()
     """File line of each data row (for messages)."""
 
+    def __post_init__(self) -> None:
+        q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
+        if q.ndim != 2 or q.shape[0] < 1 or q.shape[1] < 1:
+            raise DataFileError(self.source, f"joint data must be (N >= 1, n) values, got shape {q.shape}")
+        if p.shape != (q.shape[0], 3):
+            raise DataFileError(self.source, f"positions must be ({q.shape[0]}, 3), got shape {p.shape}")
+        for values, label in ((q, "joint"), (p, "position")):
+            bad = np.argwhere(~np.isfinite(values))
+            if bad.size:
+                raise DataFileError(self.source, f"{label} value at data row {bad[0][0] + 1}, "
+                                    f"column {bad[0][1] + 1} is not finite")
+        object.__setattr__(self, "q_rad", q)
+        object.__setattr__(self, "positions_mm", p)
+
     def __len__(self) -> int:
         return len(self.q_rad)
 

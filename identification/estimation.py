@@ -177,6 +177,11 @@ def calibrate(
     jac, residual = solution.jacobian, solution.residual / row_weight
     scales = column_scales(jac)
     u, s, vt = np.linalg.svd(jac / scales, full_matrices=False)
+    if not s[-1] > 1e-12 * s[0]:
+        raise CalibrationError(
+            "the identification Jacobian is rank deficient at the solution: these data do not "
+            "determine the parameters (check units and that the rows belong to this robot)"
+        )
     dof = n_eq - len(idx)
     sigma2 = float(residual @ residual) / dof
     inv_scaled = (vt.T / s**2) @ vt

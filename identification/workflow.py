@@ -105,7 +105,7 @@ def check_measurements(em: ErrorModel, data: MeasurementSet, strict: bool = Fals
 
     * a revolute joint column with values beyond 2 pi looks like degrees;
     * measured points spread over less than 1/100 of the distances the nominal arm
-      covers at the same poses look like metres;
+      covers at the same poses look like metres; over more than 100 times, like nonsense;
     * joint values outside the robot's limits warn, or refuse with ``strict``;
     * identical rows warn.
     """
@@ -123,6 +123,11 @@ def check_measurements(em: ErrorModel, data: MeasurementSet, strict: bool = Fals
             src, f"the measured points spread over {spread_measured:.4g} while the arm moves its "
             f"tool over {spread_nominal:.4g} mm at these poses: the positions look like metres, "
             "not millimetres: pass --length-unit m", column="x")
+    if spread_measured > 100 * spread_nominal:
+        raise DataFileError(
+            src, f"the measured points spread over {spread_measured:.4g} mm, more than 100 times "
+            f"the {spread_nominal:.4g} mm the arm's tool covers at these poses: positions must be in "
+            "mm (or --length-unit m)", column="x")
     warnings = []
     low, high = em.lower_rad - 1e-9, em.upper_rad + 1e-9
     outside = np.argwhere((data.q_rad < low) | (data.q_rad > high))
