@@ -76,6 +76,8 @@ class CalibrationResult:
     residuals_mm: np.ndarray
     """Measured minus predicted, (N, 3), instrument frame."""
     sigma_mm: float
+    singular_values: np.ndarray
+    """Of the column-scaled Jacobian at the solution (unit-norm columns), largest first."""
     condition_number: float
     iterations: int
     converged: bool
@@ -197,6 +199,7 @@ def calibrate(
         covariance=covariance,
         residuals_mm=-residual.reshape(-1, 3),
         sigma_mm=float(np.sqrt(sigma2)),
+        singular_values=s,
         condition_number=float(s[0] / s[-1]),
         iterations=solution.iterations,
         converged=solution.converged,

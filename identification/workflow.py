@@ -25,6 +25,7 @@ from ta40_pin.robot import Robot, load_ta40
 from .data import DataFileError, MeasurementSet
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, calibrate, register_points
+from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
 from .redundancy import analytical_elimination, unobservable_parameters
 from .robust import DEFAULT_THRESHOLD, calibrate_robust
@@ -209,7 +210,9 @@ def calibration_report(robot: Robot, calibration: Calibration) -> dict:
     result, data = calibration.result, calibration.data
     em = result.error_model
     nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
-    before = position_errors(register_points(nominal, data.positions_mm).apply(nominal), data.positions_mm)
+    nominal_registered = register_points(nominal, data.positions_mm).apply(nominal)
+    before = position_errors(nominal_registered, data.positions_mm)
+    outlier_rows = {o.row - 1 for o in calibration.outliers}
     unit = {name: ("mm" if ".trans" in name else "rad") for name in em.names}
     return {
         "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame, "joints": em.joint_names},
@@ -252,6 +255,18 @@ def calibration_report(robot: Robot, calibration: Calibration) -> dict:
         "converged": result.converged,
         "solver_message": result.message,
         "residuals_mm": np.round(result.residuals_mm, 9).tolist(),
+        "observability": {
+            "singular_values": result.singular_values.tolist(),
+            "indices": observability_indices(result.singular_values, result.n_poses),
+            "definitions": INDEX_NAMES,
+        },
+        "poses": {
+            "q_rad": data.q_rad.tolist(),
+            "measured_mm": data.positions_mm.tolist(),
+            "calibrated_mm": np.round(result.predict_mm(data.q_rad), 9).tolist(),
+            "nominal_registered_mm": np.round(nominal_registered, 9).tolist(),
+            "outlier": [i in outlier_rows for i in range(len(data))],
+        },
     }
 
 
