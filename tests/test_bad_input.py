@@ -118,3 +118,17 @@ def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
     assert proc.returncode != 0
     assert "Traceback" not in err and "interrupted" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.csv"]
+
+
+def test_a_solver_that_does_not_converge_says_so_and_writes_nothing(tmp_path, experiment):
+    from identification.estimation import calibrate
+    from identification.workflow import Calibration, write_calibration
+    from ta40_pin import CalibrationError
+
+    em = ErrorModel(load_ta40())
+    data = experiment.calibration
+    stopped = calibrate(em, data.q_rad, data.positions_mm, max_evaluations=2)
+    assert not stopped.converged
+    with pytest.raises(CalibrationError, match=r"did not converge .*last RMS residual"):
+        write_calibration(tmp_path / "out", em.robot, Calibration(stopped, data))
+    assert list(tmp_path.iterdir()) == []
