@@ -20,7 +20,8 @@ import numpy as np
 import pinocchio as pin
 
 from ta40_pin.errors import CalibrationError
-from ta40_pin.robot import Robot, load_ta40
+from ta40_pin.robot import Robot
+from ta40_pin.urdf_gen import TA40_URDF_PATH
 
 from .data import DataFileError, MeasurementSet
 from .error_model import ErrorModel
@@ -50,18 +51,14 @@ def load_robot(urdf: str | Path | None = None, tool_frame: str | None = None) ->
     """The robot to calibrate: the bundled TA-40 unless a URDF is given.
 
     If the tool frame is not a link on a fixed joint (say, the flange link of the last
-    joint), a link ``tool`` is added at its origin, so the calibrated URDF can carry
-    the tool frame's errors.
+    joint), a link ``tool`` (or ``<tool frame>_tool`` if ``tool`` is taken) is added at
+    its origin, so the calibrated URDF can carry the tool frame's errors.
     """
-    if urdf is None:
-        robot = load_ta40()
-        if tool_frame in (None, "tool"):
-            return robot
-        return Robot(robot.model, tool_frame, robot.source, robot.urdf)
-    robot = Robot.from_urdf(urdf, tool_frame or "tool")
+    robot = Robot.from_urdf(TA40_URDF_PATH if urdf is None else urdf, tool_frame or "tool")
     if fixed_tool_joint(robot) is not None:
         return robot
-    return robot.with_tool(robot.tool_frame, pin.SE3.Identity(), "tool")
+    name = "tool" if not robot.model.existFrame("tool") else f"{robot.tool_frame}_tool"
+    return robot.with_tool(robot.tool_frame, pin.SE3.Identity(), name)
 
 
 class UnobservableError(CalibrationError):

@@ -149,3 +149,13 @@ def test_written_calibration_validates_like_the_in_memory_one(tmp_path):
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
         "calibrated.urdf", "nominal.urdf", "report.json"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_a_tool_frame_on_a_moving_link_gets_a_fixed_tool_link_for_the_calibrated_urdf():
+    robot = load_robot(None, "link6")  # the TA-40's last moving link
+    assert robot.tool_frame == "link6_tool"
+    em = ErrorModel(robot)
+    ex = simulate(em, n_poses=60, n_heldout=20, noise_mm=0.0, seed=3)
+    result = calibrate(em, ex.calibration.q_rad, ex.calibration.positions_mm)
+    fk = _fk_mm(calibrated_urdf(result), "link6_tool", ex.heldout.q_rad, em.joint_names)
+    assert np.abs(fk - result.predict_mm(ex.heldout.q_rad)).max() < 1e-6
