@@ -1,60 +1,79 @@
 """identification: generalized error model, identification Jacobian, redundancy, estimation.
 
-Built on :mod:`ta40_pin` (the robot model); never the other way round.
+Built on :mod:`ta40_pin` (the robot model); never the other way round. Names are loaded on
+first use (PEP 562), so the command line starts without importing what it does not run.
 """
 
-from .data import DataFileError, MeasurementSet, read_measurements, write_measurements
-from .error_model import ErrorModel, parameter_names
-from .estimation import CalibrationResult, Registration, calibrate, register_points
-from .redundancy import (
-    Elimination,
-    IdentifiableSet,
-    analytical_elimination,
-    numerical_elimination,
-    stacked_jacobian,
-)
-from .simulation import SimulatedExperiment, simulate
-from .urdf_export import calibrated_urdf
-from .workflow import (
-    Calibration,
-    Outlier,
-    UnobservableError,
-    Validation,
-    calibrate_measurements,
-    calibration_report,
-    check_measurements,
-    load_robot,
-    validate,
-    write_calibration,
-)
+from __future__ import annotations
 
-__all__ = [
-    "DataFileError",
-    "MeasurementSet",
-    "read_measurements",
-    "write_measurements",
-    "ErrorModel",
-    "parameter_names",
-    "CalibrationResult",
-    "Registration",
-    "calibrate",
-    "register_points",
-    "Elimination",
-    "IdentifiableSet",
-    "analytical_elimination",
-    "numerical_elimination",
-    "stacked_jacobian",
-    "SimulatedExperiment",
-    "simulate",
-    "calibrated_urdf",
-    "Calibration",
-    "Outlier",
-    "UnobservableError",
-    "Validation",
-    "check_measurements",
-    "calibrate_measurements",
-    "calibration_report",
-    "load_robot",
-    "validate",
-    "write_calibration",
-]
+import importlib
+from typing import TYPE_CHECKING
+
+_EXPORTS = {
+    "DataFileError": "data",
+    "MeasurementSet": "data",
+    "read_measurements": "data",
+    "write_measurements": "data",
+    "ErrorModel": "error_model",
+    "parameter_names": "error_model",
+    "CalibrationResult": "estimation",
+    "Registration": "estimation",
+    "calibrate": "estimation",
+    "register_points": "estimation",
+    "Elimination": "redundancy",
+    "IdentifiableSet": "redundancy",
+    "analytical_elimination": "redundancy",
+    "numerical_elimination": "redundancy",
+    "stacked_jacobian": "redundancy",
+    "SimulatedExperiment": "simulation",
+    "simulate": "simulation",
+    "calibrated_urdf": "urdf_export",
+    "Calibration": "workflow",
+    "Outlier": "workflow",
+    "UnobservableError": "workflow",
+    "Validation": "workflow",
+    "check_measurements": "workflow",
+    "calibrate_measurements": "workflow",
+    "calibration_report": "workflow",
+    "load_robot": "workflow",
+    "validate": "workflow",
+    "write_calibration": "workflow",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
+    from .data import DataFileError, MeasurementSet, read_measurements, write_measurements
+    from .error_model import ErrorModel, parameter_names
+    from .estimation import CalibrationResult, Registration, calibrate, register_points
+    from .redundancy import (
+        Elimination,
+        IdentifiableSet,
+        analytical_elimination,
+        numerical_elimination,
+        stacked_jacobian,
+    )
+    from .simulation import SimulatedExperiment, simulate
+    from .urdf_export import calibrated_urdf
+    from .workflow import (
+        Calibration,
+        Outlier,
+        UnobservableError,
+        Validation,
+        calibrate_measurements,
+        calibration_report,
+        check_measurements,
+        load_robot,
+        validate,
+        write_calibration,
+    )

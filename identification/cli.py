@@ -328,6 +328,11 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
+    # The linear algebra here is small (a few thousand rows, a few dozen columns): BLAS
+    # threads only add overhead, several-fold on a busy machine. Set before numpy loads;
+    # a variable the user set wins.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
     parser = _parser()
     args = parser.parse_args(argv)
     from .outputs import terminate_as_interrupt

@@ -254,24 +254,19 @@ def unobservable_parameters(
 ) -> list[str]:
     """Parameters of ``identifiable`` that the poses ``q_rad`` cannot determine.
 
-    The rank test of :func:`numerical_elimination`, on the given poses and the kept
-    columns only: a joint that never moved (or moved by less than about 0.5 mrad), or
-    poses that all sit in one plane, make some kept columns (nearly) dependent;
-    column-pivoted QR names them. ``rtol`` = 1e-4: a direction 10^4 times weaker than
-    the strongest would have a standard deviation 10^4 times larger.
+    A rank test on the given poses and the kept columns only: a joint that never moved
+    (or moved by less than about 0.5 mrad), or poses that all sit in one plane, make some
+    kept columns (nearly) dependent. QR of the unit-norm columns in chain order names,
+    for each dependency, the later parameter (|R_jj| < ``rtol``: the part of column j
+    not explained by the columns before it). ``rtol`` = 1e-4: a direction 10^4 times
+    weaker than the others would have a standard deviation 10^4 times larger. Plain
+    numpy QR, so calibrate does not pay scipy's import time.
     """
-    import scipy.linalg  # here, not at the top: scipy costs start-up time
-
     idx = list(identifiable.indices)
     rows = MEASUREMENTS[identifiable.measurement]
     jac = em.jacobian(np.zeros(em.n_parameters), q_rad, rows=rows).reshape(-1, em.n_parameters)[:, idx]
-    scales = column_scales(jac)
-    scaled = jac / scales
-    zero = ~np.isfinite(scales)
+    scaled = jac / column_scales(jac)
     if len(scaled) < len(idx):
         scaled = np.vstack([scaled, np.zeros((len(idx) - len(scaled), len(idx)))])
-    _, r, piv = scipy.linalg.qr(scaled, mode="economic", pivoting=True)
-    diag = np.abs(np.diag(r))
-    rank = int((diag > rtol * diag[0]).sum()) if diag[0] > 0 else 0
-    dependent = {int(i) for i in piv[rank:]} | {int(i) for i in np.flatnonzero(zero)}
-    return [identifiable.names[i] for i in sorted(dependent)]
+    diag = np.abs(np.diag(np.linalg.qr(scaled, mode="r")))
+    return [identifiable.names[i] for i in np.flatnonzero(diag < rtol)]

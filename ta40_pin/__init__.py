@@ -1,38 +1,60 @@
-"""ta40_pin: the robot model. DH table, URDF, Pinocchio kinematics, Appendix A."""
+"""ta40_pin: the robot model. DH table, URDF, Pinocchio kinematics, Appendix A.
 
-from .dh import TA40_DH, DHJoint, DHTable, dh_transforms
-from .errors import (
-    CalibrationError,
-    InputShapeError,
-    NonFiniteError,
-    ParameterError,
-    UnknownFrameError,
-    URDFError,
-)
-from .generalized_errors import ERROR_NAMES, error_transform
-from .kinematics import frame_placements, tool_jacobians, tool_positions_m
-from .robot import Robot, load_ta40, ta40_from_dh
-from .urdf_gen import TA40_URDF_PATH, dh_to_urdf
+Names are loaded on first use (PEP 562), so ``import ta40_pin`` and the command line's
+start-up do not pay for Pinocchio until something needs it.
+"""
 
-__all__ = [
-    "TA40_DH",
-    "DHJoint",
-    "DHTable",
-    "dh_transforms",
-    "CalibrationError",
-    "InputShapeError",
-    "NonFiniteError",
-    "ParameterError",
-    "UnknownFrameError",
-    "URDFError",
-    "ERROR_NAMES",
-    "error_transform",
-    "frame_placements",
-    "tool_jacobians",
-    "tool_positions_m",
-    "Robot",
-    "load_ta40",
-    "ta40_from_dh",
-    "TA40_URDF_PATH",
-    "dh_to_urdf",
-]
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING
+
+_EXPORTS = {
+    "TA40_DH": "dh",
+    "DHJoint": "dh",
+    "DHTable": "dh",
+    "dh_transforms": "dh",
+    "CalibrationError": "errors",
+    "InputShapeError": "errors",
+    "NonFiniteError": "errors",
+    "ParameterError": "errors",
+    "UnknownFrameError": "errors",
+    "URDFError": "errors",
+    "ERROR_NAMES": "generalized_errors",
+    "error_transform": "generalized_errors",
+    "frame_placements": "kinematics",
+    "tool_jacobians": "kinematics",
+    "tool_positions_m": "kinematics",
+    "Robot": "robot",
+    "load_ta40": "robot",
+    "ta40_from_dh": "robot",
+    "TA40_URDF_PATH": "urdf_gen",
+    "dh_to_urdf": "urdf_gen",
+}
+__all__ = list(_EXPORTS)
+
+
+def __getattr__(name: str):
+    if name in _EXPORTS:
+        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))
+
+
+if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
+    from .dh import TA40_DH, DHJoint, DHTable, dh_transforms  # noqa: F401
+    from .errors import (  # noqa: F401
+        CalibrationError,
+        InputShapeError,
+        NonFiniteError,
+        ParameterError,
+        UnknownFrameError,
+        URDFError,
+    )
+    from .generalized_errors import ERROR_NAMES, error_transform  # noqa: F401
+    from .kinematics import frame_placements, tool_jacobians, tool_positions_m  # noqa: F401
+    from .robot import Robot, load_ta40, ta40_from_dh  # noqa: F401
+    from .urdf_gen import TA40_URDF_PATH, dh_to_urdf  # noqa: F401
