@@ -1,0 +1,437 @@
+"""Benchmark: cost of the identification Jacobian, and of ``ta40-calib calibrate`` end to end.
+
+    python benchmarks/bench_speed.py [--n 10000] [--jacobian-repeats 7] [--repeats 3]
+                                     [--sizes 100 1000 10000] [--skip-real] [--json-out PATH]
+
+(a) **Jacobian per pose**, in-process, on the TA-40 at zero errors over ``--n`` random
+    configurations: ``ErrorModel.evaluate`` (tool positions + 3x42 identification Jacobian),
+    ``ErrorModel.jacobian`` and ``ErrorModel.positions_mm``, against bare Pinocchio loops
+    measured in the same run on the plain 6-joint model: one ``pin.computeFrameJacobian``
+    per pose (it runs the forward kinematics itself), and ``forwardKinematics`` +
+    ``updateFramePlacement`` + ``computeFrameJacobian``. For reference, the same single
+    ``computeFrameJacobian`` loop on the error model's augmented model (a free-flyer per
+    error frame: 48 velocity columns), which is what ``evaluate`` calls per pose. Best of
+    ``--jacobian-repeats`` (interleaved across methods, garbage collector off),
+    microseconds per pose and ratios.
+(b) **End to end**: ``ta40-calib simulate --out DIR --poses N`` makes TA-40 files of each
+    ``--sizes`` N (seed 0); then ``ta40-calib calibrate DIR/calibration.csv --out NEW_DIR``
+    is timed from process start to exit (``subprocess.run`` inside ``time.perf_counter``),
+    best of ``--repeats``; time per pose and the marginal cost per pose between sizes show
+    how cost grows (solver evaluations, read from report.json, are listed: the cost per
+    pose is only comparable at equal counts). Start-up references, timed the same way:
+    ``python -c pass``, ``python -c "import pinocchio"``,
+    ``python -c "import pinocchio, scipy.optimize"``, the same with ``scipy.linalg``, and
+    ``ta40-calib --help``.
+    One extra run of the smallest calibration under ``python -X importtime`` lists the
+    slowest packages a calibration imports (not timed: importtime slows the process).
+    Target: 1,000 poses under 1 s.
+(c) **Real data** (``data/ur5_gts3800``, a UR5 measured with a laser tracker):
+    ``ta40-calib calibrate calib.csv --urdf robot.urdf`` end to end (best of ``--repeats``),
+    then ``ta40-calib validate OUT/calibrated.urdf valid.csv --json`` (timed the same way),
+    whose held-out RMS after calibration is reported. Target: about 0.115 mm, calibration
+    under 2 s.
+
+The timed processes inherit this script's environment: run it under
+``OPENBLAS_NUM_THREADS=1`` to time single-threaded BLAS (on a 2-core machine with other
+work running, OpenBLAS threads slow the small least-squares solves several times over).
+The 1-minute load average at the start and those variables are recorded in the JSON.
+
+Every file is written under a new ``tempfile.mkdtemp()`` directory, removed at the end
+(``--keep`` keeps it). Prints a table, then one JSON object, to stdout; ``--json-out`` also
+writes the object to a file (``benchmarks/results/`` is ignored by git).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import hashlib
+import json
+import os
+import platform
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from identification import ErrorModel
+from ta40_pin import load_ta40
+
+REPO = Path(__file__).resolve().parent.parent
+UR5 = REPO / "data" / "ur5_gts3800"
+THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+"""Recorded in the report: numpy's BLAS threads change the solver's time a lot on a small
+machine (set them in the benchmark's environment; the timed processes inherit it)."""
+TARGET_1000_POSES_S = 1.0
+TARGET_UR5_S = 2.0
+TARGET_UR5_RMS_MM = 0.115
+
+
+# ---- (a) Jacobian per pose --------------------------------------------------------------
+def _bare_jacobian(model: pin.Model, fid: int, q: np.ndarray) -> np.ndarray:
+    data = model.createData()
+    out = np.empty((len(q), 3, model.nv))
+    for k, qk in enumerate(q):
+        out[k] = pin.computeFrameJacobian(model, data, qk, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+    return out
+
+
+def _bare_fk_jacobian(model: pin.Model, fid: int, q: np.ndarray) -> np.ndarray:
+    data = model.createData()
+    position = np.empty((len(q), 3))
+    out = np.empty((len(q), 3, model.nv))
+    for k, qk in enumerate(q):
+        pin.forwardKinematics(model, data, qk)
+        position[k] = pin.updateFramePlacement(model, data, fid).translation
+        out[k] = pin.computeFrameJacobian(model, data, qk, fid, pin.LOCAL_WORLD_ALIGNED)[:3]
+    return out
+
+
+def _timed_s(run: Callable[[np.ndarray], object], q: np.ndarray) -> float:
+    """Wall time of one run, garbage collector off (as ``timeit`` does)."""
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        start = time.perf_counter()
+        run(q)
+        return time.perf_counter() - start
+    finally:
+        if enabled:
+            gc.enable()
+
+
+def bench_jacobian(n: int, repeats: int, seed: int) -> dict:
+    robot = load_ta40()
+    em = ErrorModel(robot)
+    q_chain = em.random_configurations(n, seed)
+    q_model = np.zeros((n, robot.model.nq))
+    q_model[:, em.q_indices] = q_chain
+    zeros = np.zeros(em.n_parameters)
+    model, fid = robot.model, robot.tool_frame_id
+    # The error model's augmented model: what ErrorModel.evaluate loops over (private API,
+    # used here only to show how much of evaluate's time is Pinocchio itself).
+    aug, aug_fid = em._augmented[0], em._augmented[1]
+    q_aug = em._augmented_configurations(zeros, q_chain)
+
+    methods: dict[str, tuple[str, Callable[[np.ndarray], object], np.ndarray]] = {
+        "bare_jacobian": ("pin.computeFrameJacobian (6 dof)",
+                          lambda q: _bare_jacobian(model, fid, q), q_model),
+        "bare_fk_jacobian": ("FK + updateFramePlacement + Jacobian",
+                             lambda q: _bare_fk_jacobian(model, fid, q), q_model),
+        "bare_augmented": (f"pin.computeFrameJacobian (augmented, nv={aug.nv})",
+                           lambda q: _bare_jacobian(aug, aug_fid, q), q_aug),
+        "evaluate": ("ErrorModel.evaluate (positions + J)", lambda q: em.evaluate(zeros, q), q_chain),
+        "jacobian": ("ErrorModel.jacobian", lambda q: em.jacobian(zeros, q), q_chain),
+        "positions_mm": ("ErrorModel.positions_mm", lambda q: em.positions_mm(zeros, q), q_chain),
+    }
+    for _, run, q in methods.values():
+        run(q[:10])  # warm-up
+    # Repeats interleaved across methods, so that a burst of load elsewhere on the machine
+    # does not fall on one method's runs only; the best of each is reported.
+    times: dict[str, list[float]] = {name: [] for name in methods}
+    for _ in range(repeats):
+        for name, (_, run, q) in methods.items():
+            times[name].append(_timed_s(run, q))
+    base1, base2 = min(times["bare_jacobian"]), min(times["bare_fk_jacobian"])
+    return {
+        "n_configurations": n,
+        "repeats": repeats,
+        "seed": seed,
+        "results": {
+            name: {
+                "label": label,
+                "us_per_pose": min(times[name]) / n * 1e6,
+                "ratio_to_bare_jacobian": min(times[name]) / base1,
+                "ratio_to_bare_fk_jacobian": min(times[name]) / base2,
+                "all_repeats_us_per_pose": [t / n * 1e6 for t in times[name]],
+            }
+            for name, (label, _, _) in methods.items()
+        },
+    }
+
+
+# ---- (b), (c) processes -----------------------------------------------------------------
+def run_process(cmd: list[str], cwd: Path) -> tuple[float, subprocess.CompletedProcess]:
+    """Wall time from start to exit of ``cmd``; a failure raises with its stderr."""
+    start = time.perf_counter()
+    proc = subprocess.run(cmd, cwd=cwd, capture_output=True, text=True)
+    elapsed = time.perf_counter() - start
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited with {proc.returncode}:\n{proc.stderr}")
+    return elapsed, proc
+
+
+def best_process_s(make_cmd: Callable[[int], list[str]], cwd: Path, repeats: int
+                   ) -> tuple[list[float], subprocess.CompletedProcess]:
+    """Times of ``repeats`` runs of ``make_cmd(r)`` (r = 0, 1, ...) and the last process."""
+    times, proc = [], None
+    for r in range(repeats):
+        elapsed, proc = run_process(make_cmd(r), cwd)
+        times.append(elapsed)
+    return times, proc
+
+
+def top_imports(stderr: str, count: int = 8) -> list[dict]:
+    """Slowest packages (names without a dot, at any nesting) from ``-X importtime`` output.
+
+    Times are cumulative, so a package that imports another includes it.
+    """
+    rows = []
+    for line in stderr.splitlines():
+        if not line.startswith("import time:") or line.count("|") != 2:
+            continue
+        _, cumulative, name = line.split("|")
+        name = name.strip()
+        if "." in name or name.startswith("_") or not cumulative.strip().isdigit():
+            continue  # a submodule, a private module, or the header
+        rows.append({"module": name, "cumulative_s": int(cumulative) / 1e6})
+    return sorted(rows, key=lambda r: -r["cumulative_s"])[:count]
+
+
+def imported(stderr: str, module: str) -> bool:
+    """Whether ``python -X importtime`` output shows ``module`` imported."""
+    return any(line.startswith("import time:") and line.rsplit("|", 1)[-1].strip() == module
+               for line in stderr.splitlines())
+
+
+def bench_startup(python: str, cli: str, tmp: Path, repeats: int) -> dict:
+    commands = {
+        "python -c pass": [python, "-c", "pass"],
+        'python -c "import pinocchio"': [python, "-c", "import pinocchio"],
+        'python -c "import pinocchio, scipy.optimize"': [python, "-c", "import pinocchio, scipy.optimize"],
+        'python -c "import pinocchio, scipy.linalg"': [python, "-c", "import pinocchio, scipy.linalg"],
+        "ta40-calib --help": [cli, "--help"],
+    }
+    out = {}
+    for label, cmd in commands.items():
+        times, _ = best_process_s(lambda r, cmd=cmd: cmd, tmp, repeats)
+        out[label] = {"best_s": min(times), "all_s": times}
+    return out
+
+
+def bench_end_to_end(python: str, cli: str, tmp: Path, sizes: list[int], repeats: int) -> dict:
+    rows = {}
+    for n in sizes:
+        sim = tmp / f"sim_{n}"
+        run_process([cli, "simulate", "--out", str(sim), "--poses", str(n), "--heldout", "10",
+                     "--seed", "0"], tmp)
+        data = str(sim / "calibration.csv")
+        times, _ = best_process_s(
+            lambda r, n=n, data=data: [cli, "calibrate", data, "--out", str(tmp / f"cal_{n}_{r}")],
+            tmp, repeats)
+        report = json.loads((tmp / f"cal_{n}_{repeats - 1}" / "report.json").read_text())
+        rows[str(n)] = {
+            "n_poses": n,
+            "best_s": min(times),
+            "all_s": times,
+            "ms_per_pose": min(times) / n * 1e3,
+            **_report_fields(report),
+        }
+    ordered = sorted(rows.values(), key=lambda r: r["n_poses"])
+    for lo, hi in zip(ordered, ordered[1:]):
+        hi["marginal_ms_per_pose"] = (hi["best_s"] - lo["best_s"]) / (hi["n_poses"] - lo["n_poses"]) * 1e3
+    smallest = ordered[0]["n_poses"]
+    proc = subprocess.run(
+        [python, "-X", "importtime", "-m", "identification.cli", "calibrate",
+         str(tmp / f"sim_{smallest}" / "calibration.csv"), "--out", str(tmp / "cal_importtime")],
+        cwd=tmp, capture_output=True, text=True)
+    return {
+        "sizes": rows,
+        "importtime_of_calibrate": {
+            "n_poses": smallest,
+            "returncode": proc.returncode,
+            "top_level_imports": top_imports(proc.stderr),
+            "scipy_imported": imported(proc.stderr, "scipy"),
+            "scipy_optimize_imported": imported(proc.stderr, "scipy.optimize"),
+            "scipy_linalg_imported": imported(proc.stderr, "scipy.linalg"),
+        },
+    }
+
+
+def _report_fields(report: dict) -> dict:
+    """What a benchmark row shows from report.json (keys missing in older versions: None)."""
+    outliers = report.get("outliers")
+    return {
+        "iterations": report.get("iterations"),
+        "converged": report.get("converged"),
+        "rms_residual_mm": report.get("rms_residual_mm"),
+        "solver_message": report.get("solver_message"),
+        "n_outliers": None if outliers is None else len(outliers),
+    }
+
+
+def bench_real(cli: str, tmp: Path, repeats: int) -> dict:
+    calib, valid, urdf = UR5 / "calib.csv", UR5 / "valid.csv", UR5 / "robot.urdf"
+    cal_times, _ = best_process_s(
+        lambda r: [cli, "calibrate", str(calib), "--urdf", str(urdf), "--out", str(tmp / f"ur5_{r}")],
+        tmp, repeats)
+    out = tmp / f"ur5_{repeats - 1}"
+    val_times, proc = best_process_s(
+        lambda r: [cli, "validate", str(out / "calibrated.urdf"), str(valid), "--json"], tmp, repeats)
+    check = json.loads(proc.stdout)
+    report = json.loads((out / "report.json").read_text())
+    return {
+        "calibrate_best_s": min(cal_times),
+        "calibrate_all_s": cal_times,
+        "validate_best_s": min(val_times),
+        "validate_all_s": val_times,
+        "n_calibration_poses": report["n_poses"],
+        "n_heldout_poses": check["n_poses"],
+        **_report_fields(report),
+        "heldout_rms_before_mm": check["before"]["rms_mm"],
+        "heldout_rms_after_mm": check["after"]["rms_mm"],
+        "heldout_max_after_mm": check["after"]["max_mm"],
+    }
+
+
+# ---- report -----------------------------------------------------------------------------
+def _source_state() -> dict:
+    """Which code was timed: HEAD (read-only git query) and a hash of the solver's files."""
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=REPO, capture_output=True,
+                              text=True, timeout=10).stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        head = None
+    hashes = {}
+    for name in ("estimation.py", "solver.py"):
+        path = REPO / "identification" / name
+        if path.exists():
+            hashes[name] = hashlib.sha256(path.read_bytes()).hexdigest()[:12]
+    return {"git_head": head, "sha256_12": hashes}
+
+
+def format_table(report: dict) -> str:
+    a = report["jacobian"]
+    lines = [
+        f"(a) identification Jacobian, TA-40 at zero errors: N = {a['n_configurations']}, "
+        f"best of {a['repeats']}",
+        f"{'method':<44} {'us/pose':>8} {'x Jac':>7} {'x FK+Jac':>9}",
+    ]
+    for r in a["results"].values():
+        lines.append(f"{r['label']:<44} {r['us_per_pose']:8.2f} {r['ratio_to_bare_jacobian']:7.2f} "
+                     f"{r['ratio_to_bare_fk_jacobian']:9.2f}")
+    if "startup" in report:
+        lines += ["", f"(b) start-up references, process start to exit, best of {report['repeats']}"]
+        for label, r in report["startup"].items():
+            lines.append(f"{label:<46} {r['best_s']:7.3f} s")
+    if "end_to_end" in report:
+        e = report["end_to_end"]
+        lines += [
+            "",
+            f"(b) ta40-calib calibrate, simulated TA-40, process start to exit, best of {report['repeats']}",
+            f"{'poses':>6} {'time s':>8} {'ms/pose':>8} {'marginal':>9} {'iters':>6} {'outliers':>8}"
+            "  converged",
+        ]
+        for r in sorted(e["sizes"].values(), key=lambda r: r["n_poses"]):
+            marginal = f"{r['marginal_ms_per_pose']:9.3f}" if "marginal_ms_per_pose" in r else f"{'':>9}"
+            lines.append(f"{r['n_poses']:>6} {r['best_s']:8.3f} {r['ms_per_pose']:8.3f} {marginal} "
+                         f"{r['iterations']!s:>6} {r['n_outliers']!s:>8}  {r['converged']}")
+        one_k = e["sizes"].get("1000")
+        if one_k:
+            ok = one_k["best_s"] < TARGET_1000_POSES_S
+            lines.append(f"target: 1,000 poses under {TARGET_1000_POSES_S:g} s: "
+                         f"{'met' if ok else 'MISSED'} ({one_k['best_s']:.3f} s)")
+        imp = e["importtime_of_calibrate"]
+        lines.append(f"slowest packages imported by a {imp['n_poses']}-pose calibrate "
+                     f"(python -X importtime; scipy.optimize imported: {imp['scipy_optimize_imported']}, "
+                     f"scipy.linalg: {imp['scipy_linalg_imported']}):")
+        for r in imp["top_level_imports"][:5]:
+            lines.append(f"  {r['module']:<40} {r['cumulative_s']:7.3f} s")
+    if "real" in report:
+        r = report["real"]
+        ok = r["calibrate_best_s"] < TARGET_UR5_S
+        lines += [
+            "",
+            f"(c) real UR5 (data/ur5_gts3800), best of {report['repeats']}",
+            f"calibrate ({r['n_calibration_poses']} poses): {r['calibrate_best_s']:.3f} s, "
+            f"{r['iterations']} solver iterations, {r['n_outliers']} outliers left out, "
+            f"converged {r['converged']}; "
+            f"validate: {r['validate_best_s']:.3f} s",
+            f"held-out ({r['n_heldout_poses']} poses) RMS: before {r['heldout_rms_before_mm']:.4f} mm, "
+            f"after {r['heldout_rms_after_mm']:.4f} mm (max {r['heldout_max_after_mm']:.4f} mm)",
+            f"target: ~{TARGET_UR5_RMS_MM} mm in under {TARGET_UR5_S:g} s: "
+            f"{'met' if ok and r['heldout_rms_after_mm'] < 1.05 * TARGET_UR5_RMS_MM else 'MISSED'}",
+        ]
+    return "\n".join(lines)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
+    return value
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=_positive_int, default=10_000,
+                        help="configurations for the Jacobian timings (default 10000)")
+    parser.add_argument("--repeats", type=_positive_int, default=3,
+                        help="timed runs of everything; the best is reported (default 3)")
+    parser.add_argument("--jacobian-repeats", type=_positive_int, default=7,
+                        help="timed runs of each method in (a); the best is reported (default 7)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of the configurations")
+    parser.add_argument("--sizes", type=_positive_int, nargs="+", default=[100, 1000, 10_000],
+                        help="poses of the simulated files (default 100 1000 10000)")
+    parser.add_argument("--cli", default=str(Path(sys.executable).parent / "ta40-calib"),
+                        help="the ta40-calib executable (default: next to this Python)")
+    parser.add_argument("--skip-processes", action="store_true", help="only part (a)")
+    parser.add_argument("--skip-real", action="store_true", help="skip part (c)")
+    parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
+    parser.add_argument("--json-out", type=Path, metavar="PATH",
+                        help="also write the JSON object to PATH")
+    args = parser.parse_args(argv)
+
+    report: dict = {
+        "benchmark": "speed",
+        "repeats": args.repeats,
+        "environment": {
+            "python": platform.python_version(),
+            "pinocchio": pin.__version__,
+            "numpy": np.__version__,
+            "machine": platform.machine(),
+            "system": platform.system(),
+            "cpus": os.cpu_count(),
+            "load_average_1min_at_start": os.getloadavg()[0],
+            "thread_variables": {v: os.environ.get(v) for v in THREAD_VARIABLES},
+            **_source_state(),
+        },
+        "targets": {
+            "calibrate_1000_poses_s": TARGET_1000_POSES_S,
+            "ur5_calibrate_s": TARGET_UR5_S,
+            "ur5_heldout_rms_mm": TARGET_UR5_RMS_MM,
+        },
+        "jacobian": bench_jacobian(args.n, args.jacobian_repeats, args.seed),
+    }
+    if not args.skip_processes:
+        if not Path(args.cli).exists():
+            parser.error(f"{args.cli} not found: pass the ta40-calib executable with --cli")
+        tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-speed-"))
+        report["temporary_directory"] = str(tmp)
+        try:
+            run_process([sys.executable, "-c", "import identification.cli, pinocchio"], tmp)  # warm caches
+            report["startup"] = bench_startup(sys.executable, args.cli, tmp, args.repeats)
+            report["end_to_end"] = bench_end_to_end(sys.executable, args.cli, tmp, args.sizes,
+                                                    args.repeats)
+            if not args.skip_real:
+                report["real"] = bench_real(args.cli, tmp, args.repeats)
+        finally:
+            if not args.keep:
+                shutil.rmtree(tmp, ignore_errors=True)
+    text = json.dumps(report, indent=1)
+    print(format_table(report))
+    print(text)
+    if args.json_out:
+        args.json_out.parent.mkdir(parents=True, exist_ok=True)
+        args.json_out.write_text(text + "\n", encoding="utf-8")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
