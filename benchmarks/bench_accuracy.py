@@ -41,8 +41,6 @@ file (``benchmarks/results/`` is ignored by git).
 from __future__ import annotations
 
 import argparse
-import json
-import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -51,6 +49,7 @@ import numpy as np
 import pinocchio as pin
 import scipy
 import scipy.linalg
+from _common import emit, environment, positive_int
 
 from identification import ErrorModel, calibrate, register_points, simulate
 from ta40_pin import Robot, load_ta40, ta40_from_dh
@@ -186,14 +185,7 @@ def benchmark(n_seeds: int, n_poses: int, n_heldout: int, noise_mm: float, first
         "noise_mm": noise_mm,
         "seeds": list(range(first_seed, first_seed + n_seeds)),
         "target": f"mse_ratio within {TARGET_RELATIVE:.0%} of 1",
-        "environment": {
-            "python": platform.python_version(),
-            "pinocchio": pin.__version__,
-            "numpy": np.__version__,
-            "scipy": scipy.__version__,
-            "machine": platform.machine(),
-            "system": platform.system(),
-        },
+        "environment": environment(scipy=scipy.__version__),
         "results": results,
     }
 
@@ -247,12 +239,6 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
 
 def _positive_float(text: str) -> float:
     value = float(text)
@@ -263,12 +249,12 @@ def _positive_float(text: str) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=_positive_int, default=20,
+    parser.add_argument("--seeds", type=positive_int, default=20,
                         help="number of random experiments per robot (default 20)")
     parser.add_argument("--first-seed", type=int, default=0, help="first seed (default 0)")
-    parser.add_argument("--poses", type=_positive_int, default=100,
+    parser.add_argument("--poses", type=positive_int, default=100,
                         help="calibration poses per experiment (default 100)")
-    parser.add_argument("--heldout", type=_positive_int, default=200,
+    parser.add_argument("--heldout", type=positive_int, default=200,
                         help="held-out poses per experiment (default 200)")
     parser.add_argument("--noise-mm", type=_positive_float, default=0.05,
                         help="isotropic measurement noise, mm (default 0.05)")
@@ -280,12 +266,7 @@ def main(argv: list[str] | None = None) -> int:
 
     report = benchmark(args.seeds, args.poses, args.heldout, args.noise_mm, args.first_seed,
                        args.robot or list(ROBOTS))
-    text = json.dumps(report, indent=1)
-    print(format_table(report))
-    print(text)
-    if args.json_out:
-        args.json_out.parent.mkdir(parents=True, exist_ok=True)
-        args.json_out.write_text(text + "\n", encoding="utf-8")
+    emit(report, format_table(report), args.json_out)
     return 0
 
 

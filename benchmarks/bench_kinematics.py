@@ -26,14 +26,13 @@ from __future__ import annotations
 
 import argparse
 import gc
-import json
-import platform
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from _common import emit, environment, positive_int
 
 import ta40_pin
 from ta40_pin import appendix_a
@@ -124,13 +123,7 @@ def benchmark(n: int, repeats: int, seed: int) -> dict:
         "repeats": repeats,
         "seed": seed,
         "baseline": BASELINE,
-        "environment": {
-            "python": platform.python_version(),
-            "pinocchio": pin.__version__,
-            "numpy": np.__version__,
-            "machine": platform.machine(),
-            "system": platform.system(),
-        },
+        "environment": environment(),
         "results": results,
     }
 
@@ -153,18 +146,12 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=_positive_int, default=10_000,
+    parser.add_argument("--n", type=positive_int, default=10_000,
                         help="number of random configurations (default 10000)")
-    parser.add_argument("--repeats", type=_positive_int, default=5,
+    parser.add_argument("--repeats", type=positive_int, default=5,
                         help="timed runs per method; the best is reported (default 5)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the configurations")
     parser.add_argument("--json-out", type=Path, metavar="PATH",
@@ -172,12 +159,7 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
 
     report = benchmark(args.n, args.repeats, args.seed)
-    text = json.dumps(report, indent=1)
-    print(format_table(report))
-    print(text)
-    if args.json_out:
-        args.json_out.parent.mkdir(parents=True, exist_ok=True)
-        args.json_out.write_text(text + "\n", encoding="utf-8")
+    emit(report, format_table(report), args.json_out)
     return 0
 
 

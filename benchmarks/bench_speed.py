@@ -59,6 +59,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from _common import emit, positive_int
 
 from identification import ErrorModel
 from ta40_pin import load_ta40
@@ -361,23 +362,17 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {value}")
-    return value
-
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--n", type=_positive_int, default=10_000,
+    parser.add_argument("--n", type=positive_int, default=10_000,
                         help="configurations for the Jacobian timings (default 10000)")
-    parser.add_argument("--repeats", type=_positive_int, default=3,
+    parser.add_argument("--repeats", type=positive_int, default=3,
                         help="timed runs of everything; the best is reported (default 3)")
-    parser.add_argument("--jacobian-repeats", type=_positive_int, default=7,
+    parser.add_argument("--jacobian-repeats", type=positive_int, default=7,
                         help="timed runs of each method in (a); the best is reported (default 7)")
     parser.add_argument("--seed", type=int, default=0, help="seed of the configurations")
-    parser.add_argument("--sizes", type=_positive_int, nargs="+", default=[100, 1000, 10_000],
+    parser.add_argument("--sizes", type=positive_int, nargs="+", default=[100, 1000, 10_000],
                         help="poses of the simulated files (default 100 1000 10000)")
     parser.add_argument("--cli", default=str(Path(sys.executable).parent / "ta40-calib"),
                         help="the ta40-calib executable (default: next to this Python)")
@@ -424,12 +419,7 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             if not args.keep:
                 shutil.rmtree(tmp, ignore_errors=True)
-    text = json.dumps(report, indent=1)
-    print(format_table(report))
-    print(text)
-    if args.json_out:
-        args.json_out.parent.mkdir(parents=True, exist_ok=True)
-        args.json_out.write_text(text + "\n", encoding="utf-8")
+    emit(report, format_table(report), args.json_out)
     return 0
 
 
