@@ -14,8 +14,9 @@ millimetres while the rest are good to a few hundredths. The procedure:
    isotropic normal noise sigma, d / sigma follows a chi distribution with 3 degrees of
    freedom, whose median is 1.5382). For clean data 4.5 sigma flags a pose with
    probability 1.5e-4;
-4. a final plain least-squares fit, registration included, on the inliers only: its
-   estimates and covariance are those of a clean data set.
+4. a final plain least-squares fit on the inliers only, warm-started from the robust fit
+   (its registration is kept; frame 0's errors refine it): its estimates and covariance
+   are those of a clean data set.
 """
 
 from __future__ import annotations

@@ -86,7 +86,9 @@ class Robot:
         """
         if self.urdf is None:
             raise CalibrationError("with_tool needs a Robot built from a URDF")
-        self.frame_id(parent_link)
+        links = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
+        if parent_link not in links:
+            raise UnknownFrameError(parent_link, links)
         if self.model.existFrame(name):
             raise CalibrationError(
                 f"{self.source} already has a frame {name!r}: choose another tool name"
@@ -101,7 +103,7 @@ class Robot:
         end = self.urdf.rindex("</robot>")
         text = self.urdf[:end] + link + "\n" + self.urdf[end:]
         model = pin.buildModelFromXML(text)
-        return Robot(model, name, self.source, text)
+        return Robot(model, name, f"{self.source} + tool link {name!r}", text)
 
     def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
         """``n`` configurations uniform over the joint limits, shape (n, nq), rad."""

@@ -123,3 +123,26 @@ def test_bad_parameter_vectors_are_refused(ta40):
     x[7] = np.nan
     with pytest.raises(CalibrationError, match="frame1.trans_y"):
         em.positions_mm(x, q)
+
+
+def test_sensitivities_equal_pinocchios_frame_kinematic_regressor(em):
+    """Second independent check: Pinocchio's regressor of joint-placement variations.
+
+    Pinocchio varies each joint placement on its right, in the joint's own frame; error
+    frame k is that frame turned by the axis alignment A_k, so J_k = R_k Ad(A_k).
+    """
+    model, data = em.robot.model, em.robot.model.createData()
+    q_chain = em.random_configurations(10, seed=8)
+    jac = em.jacobian(np.zeros(em.n_parameters), q_chain, rows=6)
+    jac[:, :3] *= 1e-3  # to metres
+    translations = [6 * k + i for k in range(em.n_frames) for i in range(3)]
+    jac[:, :, translations] *= 1e3  # per metre
+    for qi, ji in zip(_full_q(em, q_chain), jac):
+        pin.forwardKinematics(model, data, qi)
+        pin.updateFramePlacements(model, data)
+        regressor = pin.computeFrameKinematicRegressor(
+            model, data, em.robot.tool_frame_id, pin.LOCAL_WORLD_ALIGNED)
+        for k, joint in enumerate(em.chain):
+            v = 6 * (joint - 1)
+            expected = regressor[:, v:v + 6] @ em.alignments[k].action
+            np.testing.assert_allclose(ji[:, 6 * k:6 * k + 6], expected, atol=1e-12)
