@@ -181,3 +181,22 @@ def test_joint_limits_default_from_the_table_and_can_be_overridden():
     assert q.min() >= -1 and q.max() <= 1
     with pytest.raises(InputShapeError):
         TA40_DH.with_limits(np.zeros(5), np.ones(5))
+
+
+def test_perturbation_round_trips_back_to_the_nominal_arm(rng, q1000):
+    """Offsets then their negatives give the nominal table; a URDF read back is the same arm."""
+    d = [rng.normal(0, s, 6) for s in (0.01, 2.0, 2.0, 0.01)]
+    there = TA40_DH.with_offsets(*d)
+    back = there.with_offsets(*[-x for x in d])
+    for a, b in zip(back.joints, TA40_DH.joints):
+        assert a.a_mm == pytest.approx(b.a_mm, abs=1e-12)
+        assert a.alpha_rad == pytest.approx(b.alpha_rad, abs=1e-15)
+        assert a.theta_offset_rad == pytest.approx(b.theta_offset_rad, abs=1e-15)
+    errors = np.hstack([rng.normal(0, 1.0, (7, 3)), rng.normal(0, 0.01, (7, 3))])
+    text = dh_to_urdf(there, errors)
+    reread = Robot.from_urdf(text)
+    assert dh_to_urdf(there, errors) == reread.urdf
+    np.testing.assert_allclose(
+        tool_positions_m(reread, q1000), tool_positions_m(ta40_from_dh(there, errors), q1000), atol=1e-15)
+    np.testing.assert_allclose(
+        tool_positions_m(ta40_from_dh(back), q1000), tool_positions_m(ta40_from_dh(), q1000), atol=1e-12)
