@@ -28,6 +28,7 @@ _EXPORTS = {
     "SimulatedExperiment": "simulation",
     "simulate": "simulation",
     "calibrated_urdf": "urdf_export",
+    "write_report": "report_html",
     "Calibration": "workflow",
     "Outlier": "workflow",
     "UnobservableError": "workflow",
@@ -63,6 +64,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         numerical_elimination,
         stacked_jacobian,
     )
+    from .report_html import write_report
     from .simulation import SimulatedExperiment, simulate
     from .urdf_export import calibrated_urdf
     from .workflow import (

@@ -85,6 +85,12 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_report(args: argparse.Namespace) -> int:
+    from .report_html import report_command
+
+    return report_command(args)
+
+
 def _cmd_make_urdf(args: argparse.Namespace) -> int:
     from ta40_pin.dh import TA40_DH
     from ta40_pin.urdf_gen import TA40_URDF_PATH, dh_to_urdf, write_text_atomic
@@ -320,6 +326,11 @@ def _parser() -> argparse.ArgumentParser:
                    help="a tool point this close to the last joint axis counts as on it (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_parameters)
+
+    p = sub.add_parser("report", help="an HTML page with figures from a calibration directory")
+    p.add_argument("dir", help="a directory written by calibrate (holds report.json)")
+    p.add_argument("--force", action="store_true", help="replace DIR/report if it exists")
+    p.set_defaults(run=_cmd_report)
 
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")

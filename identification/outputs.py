@@ -52,6 +52,9 @@ def atomic_output_dir(out: str | Path, force: bool = False) -> Iterator[Path]:
         raise OutputExistsError(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    umask = os.umask(0)
+    os.umask(umask)
+    tmp.chmod(0o777 & ~umask)  # mkdtemp makes it 0700; the result is an ordinary directory
     try:
         with terminate_as_interrupt():
             yield tmp

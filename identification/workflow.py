@@ -223,8 +223,10 @@ def calibration_report(robot: Robot, calibration: Calibration) -> dict:
             "enabled": calibration.threshold_mm is not None,
             "sigma_hat_mm": calibration.sigma_hat_mm,
             "threshold_mm": calibration.threshold_mm,
-            "rule": "distance to the robust fit > threshold x sigma_hat, "
-                    "sigma_hat = median distance / 1.5382",
+            "factor": (calibration.threshold_mm / calibration.sigma_hat_mm
+                       if calibration.threshold_mm else None),
+            "rule": "outlier: distance to the robust fit > threshold_mm = factor x sigma_hat_mm, "
+                    "sigma_hat_mm = median distance / 1.5382",
         },
         "fixed_parameters": list(calibration.fixed),
         "warnings": list(calibration.warnings),

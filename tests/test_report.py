@@ -1,0 +1,377 @@
+"""The HTML report: written for real calibrations, complete, and whole or not at all."""
+
+from __future__ import annotations
+
+import html
+import json
+import shutil
+import subprocess
+import sys
+from html.parser import HTMLParser
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from identification.data import MeasurementSet, write_measurements
+from identification.error_model import ErrorModel
+from identification.outputs import OutputExistsError
+from identification.report_html import FIGURES, ReportFileError, read_report, write_report
+from identification.simulation import simulate
+from ta40_pin import load_ta40
+from ta40_pin.errors import CalibrationError
+
+from .conftest import UR5_DATA
+from .test_cli import run
+
+OUTLIER_ROWS = (5, 17, 42)  # 1-based data rows displaced by several mm
+DUPLICATED_ROW = 11
+
+
+class _Tables(HTMLParser):
+    """Cell texts of every <table id=...>, row by row; the src of every <img> and <iframe>."""
+
+    def __init__(self):
+        super().__init__()
+        self.tables: dict[str, list[list[str]]] = {}
+        self.sources: dict[str, list[str]] = {"img": [], "iframe": [], "link": [], "script": []}
+        self._table = None
+        self._cell = None
+
+    def handle_starttag(self, tag, attrs):
+        attrs = dict(attrs)
+        if tag == "table":
+            self._table = self.tables.setdefault(attrs.get("id", ""), [])
+        elif tag == "tr" and self._table is not None:
+            self._table.append([])
+        elif tag in ("td", "th") and self._table is not None:
+            self._cell = []
+        elif tag in self.sources:
+            self.sources[tag].append(attrs.get("src") or attrs.get("href") or "")
+
+    def handle_endtag(self, tag):
+        if tag == "table":
+            self._table = None
+        elif tag in ("td", "th") and self._cell is not None:
+            self._table[-1].append("".join(self._cell).strip())
+            self._cell = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell.append(data)
+
+
+def _parse(page: Path) -> _Tables:
+    parser = _Tables()
+    parser.feed(page.read_text(encoding="utf-8"))
+    return parser
+
+
+def _body(parser: _Tables, table_id: str) -> list[list[str]]:
+    assert table_id in parser.tables, f"no table {table_id!r} in the page"
+    return parser.tables[table_id][1:]  # without the header row
+
+
+@pytest.fixture(scope="module")
+def demo_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "demo"
+    code, _, err = run("demo", "--out", out)
+    assert code == 0, err
+    return out / "calibration"
+
+
+@pytest.fixture(scope="module")
+def ur5_dir(tmp_path_factory):
+    out = tmp_path_factory.mktemp("ur5") / "ur5"
+    code, _, err = run("calibrate", UR5_DATA / "calib.csv", "--urdf", UR5_DATA / "robot.urdf", "--out", out)
+    assert code == 0, err
+    return out
+
+
+@pytest.fixture(scope="module")
+def messy_dir(tmp_path_factory):
+    """A TA-40 whose joint 2 never moved, with three gross outliers and a duplicated row.
+
+    The CSV starts with a comment line and a header, so data row r is file line r + 2.
+    """
+    base = tmp_path_factory.mktemp("messy")
+    em = ErrorModel(load_ta40())
+    ex = simulate(em, n_poses=80, n_heldout=1, seed=3)
+    q = ex.calibration.q_rad.copy()
+    q[:, 1] = 0.4
+    rng = np.random.default_rng(1)
+    measured = ex.instrument.apply(em.positions_mm(ex.true_x, q)) + rng.normal(0.0, 0.05, (len(q), 3))
+    measured[[r - 1 for r in OUTLIER_ROWS]] += [[5.0, 0.0, 0.0], [0.0, -4.0, 0.0], [0.0, 3.0, 3.0]]
+    q = np.vstack([q, q[DUPLICATED_ROW - 1]])
+    measured = np.vstack([measured, measured[DUPLICATED_ROW - 1]])
+    write_measurements(base / "data.csv", MeasurementSet(q, measured), "joint 2 frozen at 0.4 rad")
+    code, _, err = run("calibrate", base / "data.csv", "--out", base / "cal", "--fix-unobservable")
+    assert code == 0, err
+    return base / "cal"
+
+
+@pytest.fixture(scope="module")
+def reports(demo_dir, ur5_dir, messy_dir):
+    return {name: (d, write_report(d)) for name, d in
+            (("demo", demo_dir), ("ur5", ur5_dir), ("messy", messy_dir))}
+
+
+CASES = ["demo", "ur5", "messy"]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_the_report_is_a_page_and_valid_nontrivial_pngs_in_one_folder(reports, case):
+    calibration_dir, page = reports[case]
+    assert page == calibration_dir / "report" / "report.html"
+    assert sorted(p.name for p in page.parent.iterdir()) == sorted([*FIGURES.values(), "report.html"])
+    parsed = _parse(page)
+    assert sorted(parsed.sources["img"]) == sorted(FIGURES.values())
+    for name in FIGURES.values():
+        with Image.open(page.parent / name) as image:
+            assert image.format == "PNG"
+            image.verify()
+        with Image.open(page.parent / name) as image:
+            width, height = image.size
+            assert width >= 600 and height >= 300
+            colours = image.convert("RGB").getcolors(maxcolors=1 << 16)
+            assert colours is None or len(colours) > 10, f"{name} is (nearly) blank"
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_the_page_needs_no_network_and_no_file_outside_its_folder(reports, case):
+    _, page = reports[case]
+    text = page.read_text(encoding="utf-8")
+    parsed = _parse(page)
+    assert "http://" not in text and "https://" not in text
+    assert parsed.sources["link"] == [] and parsed.sources["script"] == []
+    assert "<style>" in text
+    for src in parsed.sources["img"] + parsed.sources["iframe"]:
+        assert "/" not in src and (page.parent / src).is_file()
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_every_eliminated_parameter_is_listed_with_its_rule_and_what_absorbs_it(reports, case):
+    calibration_dir, page = reports[case]
+    report = json.loads((calibration_dir / "report.json").read_text())
+    rows = {row[0]: row for row in _body(_parse(page), "eliminated")}
+    assert set(rows) == {e["parameter"] for e in report["eliminated"]}
+    for e in report["eliminated"]:
+        assert rows[e["parameter"]][1] == e["rule"]
+        for term in e["absorbed_by"]:
+            assert term["parameter"] in rows[e["parameter"]][2]
+    assert html.escape(report["eliminated"][0]["rule"], quote=False) in page.read_text(encoding="utf-8")
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_the_observability_indices_are_shown_with_their_definitions(reports, case):
+    calibration_dir, page = reports[case]
+    observability = json.loads((calibration_dir / "report.json").read_text())["observability"]
+    rows = {row[0]: row for row in _body(_parse(page), "observability")}
+    assert set(rows) == {"O1", "O2", "O3", "O4", "O5"}
+    for name, value in observability["indices"].items():
+        assert float(rows[name][1]) == pytest.approx(value, rel=1e-5)
+        assert rows[name][2] == observability["definitions"][name]
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_the_estimates_are_in_mm_and_mrad_with_their_std(reports, case):
+    calibration_dir, page = reports[case]
+    estimates = json.loads((calibration_dir / "report.json").read_text())["estimates"]
+    parsed = _parse(page)
+    shown = {row[0]: row for row in _body(parsed, "estimates-mm") + _body(parsed, "estimates-mrad")}
+    assert set(shown) == set(estimates)
+    assert parsed.tables["estimates-mm"][0][1] == "value (mm)"
+    assert parsed.tables["estimates-mrad"][0][1] == "value (mrad)"
+    for name, e in estimates.items():
+        factor = 1e3 if e["unit"] == "rad" else 1.0
+        assert float(shown[name][1]) == pytest.approx(e["value"] * factor, rel=1e-3)
+        assert float(shown[name][2]) == pytest.approx(e["std"] * factor, rel=1e-3)
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_the_summary_numbers_match_report_json(reports, case):
+    calibration_dir, page = reports[case]
+    report = json.loads((calibration_dir / "report.json").read_text())
+    parsed = _parse(page)
+    summary = dict((row[0], row[1]) for row in _body(parsed, "summary"))
+    assert int(summary["poses in the fit (count)"]) == report["n_poses"]
+    assert float(summary["RMS residual after (mm)"]) == pytest.approx(report["rms_residual_mm"], rel=1e-3)
+    assert float(summary["max residual after (mm)"]) == pytest.approx(report["max_residual_mm"], rel=1e-3)
+    assert float(summary["condition number of the scaled Jacobian (dimensionless)"]) == pytest.approx(
+        report["condition_number"], rel=1e-3)
+    assert summary["converged"] == "yes"
+    fit, every = _body(parsed, "before-after")
+    # The calibrated model over the poses of the fit is the solver's residual.
+    assert float(fit[3]) == pytest.approx(report["rms_residual_mm"], rel=1e-3)
+    assert float(every[1]) == pytest.approx(report["nominal_registered_rms_mm"], rel=1e-3)
+    assert float(fit[1]) > 5 * float(fit[3])  # calibration helped
+
+
+@pytest.mark.parametrize("case", CASES)
+def test_every_table_header_with_numbers_states_a_unit(reports, case):
+    _, page = reports[case]
+    parsed = _parse(page)
+    numeric_columns = {"before-after": slice(None), "estimates-mm": slice(1, None),
+                       "estimates-mrad": slice(1, None), "observability": slice(1, 2),
+                       "identifiable": slice(1, None), "summary": slice(0, 1)}
+    if "outliers" in parsed.tables:
+        numeric_columns["outliers"] = slice(None)
+    for table_id, columns in numeric_columns.items():
+        for header in parsed.tables[table_id][0][columns]:
+            assert "(" in header and header.endswith(")"), (table_id, header)
+
+
+def test_outliers_warnings_and_fixed_parameters_are_reported(reports):
+    calibration_dir, page = reports["messy"]
+    report = json.loads((calibration_dir / "report.json").read_text())
+    assert [o["row"] for o in report["outliers"]] == list(OUTLIER_ROWS)
+    parsed = _parse(page)
+    rows = _body(parsed, "outliers")
+    assert [int(r[0]) for r in rows] == list(OUTLIER_ROWS)
+    assert [int(r[1]) for r in rows] == [r + 2 for r in OUTLIER_ROWS]  # comment line + header
+    for shown, outlier in zip(rows, report["outliers"]):
+        assert float(shown[2]) == pytest.approx(outlier["distance_mm"], rel=1e-3)
+    text = page.read_text(encoding="utf-8")
+    assert report["warnings"] and all(html.escape(w, quote=False) in text for w in report["warnings"])
+    assert "duplicated rows" in text
+    assert report["fixed_parameters"]
+    grid = {row[0]: row for row in _body(parsed, "identifiable")}
+    eliminated = {row[0]: row for row in _body(parsed, "eliminated")}
+    for name in report["fixed_parameters"]:
+        assert name in text
+        frame, error = name.split(".")
+        column = [h.split(" ")[0] for h in parsed.tables["identifiable"][0]].index(error)
+        assert grid[frame][column] == "fixed (nominal)"
+        assert eliminated[name][2] == "nothing: kept at nominal"
+
+
+def test_clean_data_report_no_outliers(reports):
+    calibration_dir, page = reports["ur5"]
+    assert json.loads((calibration_dir / "report.json").read_text())["outliers"] == []
+    parsed = _parse(page)
+    assert "outliers" not in parsed.tables
+    assert "0 data rows left out." in page.read_text(encoding="utf-8")
+
+
+def test_a_calibration_without_outlier_rejection_says_so(tmp_path, demo_dir):
+    out = tmp_path / "cal"
+    code, _, err = run("calibrate", demo_dir.parent / "data" / "calibration.csv", "--out", out,
+                       "--no-outlier-rejection")
+    assert code == 0, err
+    page = write_report(out)
+    summary = dict((row[0], row[1]) for row in _body(_parse(page), "summary"))
+    assert summary["outlier rejection"] == "off"
+    assert "Outlier rejection was off: every data row is in the fit." in page.read_text(encoding="utf-8")
+
+
+def test_without_a_scene_the_page_says_which_command_makes_it(reports):
+    calibration_dir, page = reports["demo"]
+    text = page.read_text(encoding="utf-8")
+    assert "<iframe" not in text
+    assert f"ta40-calib view {calibration_dir} --no-serve" in text
+
+
+def test_a_scene_next_to_report_json_is_embedded(tmp_path, demo_dir):
+    calibration_dir = tmp_path / "cal"
+    shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
+    scene = "<!DOCTYPE html><html><body><p>a meshcat scene</p></body></html>\n"
+    (calibration_dir / "scene.html").write_text(scene)
+    page = write_report(calibration_dir)
+    assert _parse(page).sources["iframe"] == ["scene.html"]
+    assert (page.parent / "scene.html").read_text() == scene
+    assert "--no-serve" not in page.read_text(encoding="utf-8")
+
+
+def test_an_existing_report_is_refused_unless_force(tmp_path, demo_dir):
+    calibration_dir = tmp_path / "cal"
+    shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
+    page = write_report(calibration_dir)
+    page.write_text("an older report")
+    with pytest.raises(OutputExistsError, match="report already exists: pass --force"):
+        write_report(calibration_dir)
+    assert page.read_text() == "an older report"
+    assert write_report(calibration_dir, force=True) == page
+    assert "Observability" in page.read_text(encoding="utf-8")
+    assert sorted(p.name for p in calibration_dir.iterdir()) == [
+        "calibrated.urdf", "nominal.urdf", "report", "report.json"]
+
+
+@pytest.mark.parametrize("key", ["observability.indices", "poses.calibrated_mm", "eliminated", "sigma_mm"])
+def test_a_report_json_missing_a_key_names_file_and_key_and_writes_nothing(tmp_path, demo_dir, key):
+    calibration_dir = tmp_path / "cal"
+    shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
+    path = calibration_dir / "report.json"
+    report = json.loads(path.read_text())
+    *parents, last = key.split(".")
+    node = report
+    for part in parents:
+        node = node[part]
+    del node[last]
+    path.write_text(json.dumps(report))
+    with pytest.raises(ReportFileError) as caught:
+        write_report(calibration_dir)
+    assert isinstance(caught.value, CalibrationError)
+    assert str(path) in str(caught.value) and repr(key) in str(caught.value)
+    assert sorted(p.name for p in calibration_dir.iterdir()) == [
+        "calibrated.urdf", "nominal.urdf", "report.json"]
+
+
+def test_malformed_values_name_the_key(tmp_path, demo_dir):
+    calibration_dir = tmp_path / "cal"
+    shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
+    path = calibration_dir / "report.json"
+    report = json.loads(path.read_text())
+    report["poses"]["measured_mm"][3] = [1.0, 2.0]
+    path.write_text(json.dumps(report))
+    with pytest.raises(ReportFileError, match=r"'poses.measured_mm' must be an array"):
+        read_report(calibration_dir)
+    path.write_text("{not json")
+    with pytest.raises(CalibrationError, match="line 1: not valid JSON"):
+        write_report(calibration_dir)
+    path.unlink()
+    with pytest.raises(CalibrationError, match="report.json not found"):
+        write_report(calibration_dir)
+    assert not (calibration_dir / "report").exists()
+
+
+def test_an_error_while_drawing_leaves_no_report_and_no_temporary_files(tmp_path, demo_dir, monkeypatch):
+    import identification.report_html as report_html
+
+    calibration_dir = tmp_path / "cal"
+    shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
+    before = sorted(p.name for p in calibration_dir.iterdir())
+
+    def broken(report, path):
+        raise RuntimeError("disk full")
+
+    monkeypatch.setitem(report_html._PLOTS, "estimates", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        write_report(calibration_dir)
+    assert sorted(p.name for p in calibration_dir.iterdir()) == before
+    monkeypatch.undo()
+    page = write_report(calibration_dir)
+    page.write_text("the previous report")
+    monkeypatch.setitem(report_html._PLOTS, "estimates", broken)
+    with pytest.raises(RuntimeError):
+        write_report(calibration_dir, force=True)
+    assert page.read_text() == "the previous report"  # a failed replacement keeps the old one
+    assert sorted(p.name for p in calibration_dir.iterdir()) == sorted([*before, "report"])
+
+
+def test_importing_the_module_does_not_import_matplotlib():
+    code = "import sys, identification.report_html; print('matplotlib' in sys.modules)"
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
+                          cwd=Path(__file__).resolve().parent.parent)
+    assert proc.returncode == 0, proc.stderr
+    assert proc.stdout.strip() == "False"
+
+
+def test_report_command_writes_the_page(tmp_path):
+    assert run("simulate", "--out", tmp_path / "sim", "--poses", "40")[0] == 0
+    assert run("calibrate", tmp_path / "sim" / "calibration.csv", "--out", tmp_path / "cal")[0] == 0
+    code, out, err = run("report", tmp_path / "cal")
+    assert code == 0, err
+    assert (tmp_path / "cal" / "report" / "report.html").exists()
+    code, _, err = run("report", tmp_path / "cal")
+    assert code == 2 and "--force" in err
