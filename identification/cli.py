@@ -269,6 +269,34 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_view(args: argparse.Namespace) -> int:
+    import time
+
+    from ta40_pin.viewer import MeshcatServer
+
+    from .scene import read_calibration_dir, write_scene_html
+
+    files = read_calibration_dir(args.directory)
+    out = Path(args.out) if args.out else files.directory / "scene.html"
+    with MeshcatServer() as server:
+        written = write_scene_html(files.directory, out, server)
+        scene = written.scene
+        outliers = f", {scene.n_outliers} outliers" if scene.n_outliers else ""
+        print(f"wrote {out} ({written.size_bytes / 1e6:.1f} MB): {scene.n_poses} poses, residuals "
+              f"drawn x{scene.residual_scale:g}{outliers}")
+        if args.no_serve:
+            return 0
+        print(f"meshcat is serving the scene at {server.web_url} (this machine only); Ctrl-C to stop",
+              flush=True)
+        try:
+            while server.running:
+                time.sleep(0.5)
+        except KeyboardInterrupt:
+            print("stopped")
+            return 0
+    raise CalibrationError("the meshcat server stopped unexpectedly")
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="ta40-calib",
@@ -331,6 +359,13 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("dir", help="a directory written by calibrate (holds report.json)")
     p.add_argument("--force", action="store_true", help="replace DIR/report if it exists")
     p.set_defaults(run=_cmd_report)
+
+    p = sub.add_parser("view", help="see a calibration in 3D (meshcat), and write it as one HTML file")
+    p.add_argument("directory", help="directory written by calibrate (calibrated.urdf, report.json)")
+    p.add_argument("--out", help="where to write the static HTML (default: DIRECTORY/scene.html)")
+    p.add_argument("--no-serve", action="store_true",
+                   help="only write the HTML, do not serve the live scene")
+    p.set_defaults(run=_cmd_view)
 
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")

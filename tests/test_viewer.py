@@ -1,0 +1,332 @@
+"""The 3D view: the scene objects of a calibration, its static HTML, `ta40-calib view`, and
+the HTML rendered by a real (headless) browser.
+
+Scenes are checked through meshcat's own static export: the HTML carries every scene
+command (msgpack, base64), so the tests decode it and count what was really sent.
+"""
+
+from __future__ import annotations
+
+import base64
+import dataclasses
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import urllib.error
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from identification.data import read_measurements
+from identification.error_model import ErrorModel
+from identification.scene import build_scene, read_calibration_dir, write_scene_html
+from identification.simulation import simulate
+from identification.workflow import calibrate_measurements, load_robot, write_calibration
+from ta40_pin import CalibrationError
+from ta40_pin.robots import load_robot_by_name
+from ta40_pin.viewer import MeshcatServer, residual_scale, show_arm, show_ghost, write_static_html
+
+from .conftest import UR5_DATA
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+TA40_POSES, OUTLIER_ROW = 40, 7
+
+
+# --------------------------------------------------------------------------- fixtures
+
+
+@pytest.fixture(scope="module")
+def server():
+    with MeshcatServer() as server:
+        yield server
+    assert not server.running
+
+
+@pytest.fixture(scope="module")
+def ta40_dir(tmp_path_factory):
+    """A simulated TA-40 calibration (40 poses) with one gross outlier in row 8."""
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), TA40_POSES, 1, noise_mm=0.05, seed=3)
+    measured = experiment.calibration.positions_mm.copy()
+    measured[OUTLIER_ROW] += [6.0, -3.0, 2.0]
+    data = dataclasses.replace(experiment.calibration, positions_mm=measured)
+    out = tmp_path_factory.mktemp("view") / "ta40"
+    write_calibration(out, robot, calibrate_measurements(robot, data))
+    return out
+
+
+@pytest.fixture(scope="module")
+def ur5_dir(tmp_path_factory):
+    """The real UR5 laser-tracker calibration (500 poses, no outliers)."""
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    data = read_measurements(UR5_DATA / "calib.csv", 6)
+    out = tmp_path_factory.mktemp("view") / "ur5"
+    write_calibration(out, robot, calibrate_measurements(robot, data))
+    return out
+
+
+def scene_commands(html: str) -> list[dict]:
+    """The meshcat commands embedded in a static export, decoded."""
+    import umsgpack
+
+    blobs = re.findall(r"data:application/octet-binary;base64,([A-Za-z0-9+/=]+)", html)
+    return [umsgpack.unpackb(base64.b64decode(b)) for b in blobs]
+
+
+def objects_under(commands: list[dict], prefix: str) -> dict[str, dict]:
+    return {c["path"]: c["object"] for c in commands
+            if c["type"] == "set_object" and c["path"].startswith(prefix)}
+
+
+def vertices(obj: dict) -> np.ndarray:
+    """Vertex positions (m) of a points or line-segments object, (n, 3)."""
+    array = obj["geometries"][0]["data"]["attributes"]["position"]["array"]
+    return np.frombuffer(array.data, dtype=np.float32).reshape(-1, 3)
+
+
+def fresh(server):
+    """A visualizer on the shared server, its scene emptied of earlier tests' objects."""
+    vis = server.visualizer()
+    vis.delete()
+    return vis
+
+
+@pytest.fixture(scope="module")
+def ta40_scene(server, ta40_dir):
+    vis = fresh(server)
+    scene = build_scene(vis, ta40_dir)
+    return scene, scene_commands(vis.static_html())
+
+
+@pytest.fixture(scope="module")
+def ur5_scene(server, ur5_dir):
+    vis = fresh(server)
+    scene = build_scene(vis, ur5_dir)
+    return scene, scene_commands(vis.static_html())
+
+
+# --------------------------------------------------------------------------- scene objects
+
+
+def test_ta40_scene_draws_every_pose_its_residual_and_the_outlier(ta40_scene, ta40_dir):
+    scene, commands = ta40_scene
+    report = json.loads((ta40_dir / "report.json").read_text())
+    assert [o["row"] for o in report["outliers"]] == [OUTLIER_ROW + 1]
+    assert (scene.n_poses, scene.n_measured, scene.n_predicted, scene.n_residuals) == (TA40_POSES,) * 4
+    assert scene.n_outliers == 1 and scene.arm_drawing == "visuals"
+    root = "/meshcat/calibration/"
+    objects = objects_under(commands, root)
+    assert len(vertices(objects[root + "measured"])) == TA40_POSES
+    assert len(vertices(objects[root + "predicted"])) == TA40_POSES
+    name = f"residuals_x{scene.residual_scale:g}"
+    assert len(vertices(objects[root + name])) == 2 * (TA40_POSES - 1)  # inliers, two ends each
+    assert len(vertices(objects[root + "outlier_" + name])) == 2
+    outlier_spheres = [p for p in objects if p.startswith(root + "outliers/")]
+    assert len(outlier_spheres) == 1
+    sphere = [c for c in commands if c["type"] == "set_transform" and c["path"] == outlier_spheres[0]]
+    measured_m = np.array(report["poses"]["measured_mm"][OUTLIER_ROW]) * 1e-3
+    np.testing.assert_allclose(np.reshape(sphere[-1]["matrix"], (4, 4)).T[:3, 3], measured_m)
+    # the calibrated arm: one mesh per <visual> of the URDF, under its joint's node
+    n_visuals = (ta40_dir / "calibrated.urdf").read_text().count("<visual")
+    assert len([p for p in objects if p.startswith(root + "calibrated/")]) == n_visuals
+    assert any(p.startswith(root + "calibrated/joint1/joint2/") for p in objects)
+    placed = [c for c in commands if c["type"] == "set_transform" and c["path"] == root + "nominal"]
+    registration = np.eye(4)
+    registration[:3, :3] = report["registration"]["rotation"]
+    registration[:3, 3] = np.array(report["registration"]["translation_mm"]) * 1e-3
+    np.testing.assert_allclose(np.reshape(placed[-1]["matrix"], (4, 4)).T, registration, atol=1e-12)
+    ghost = [o for p, o in objects.items() if p.startswith(root + "nominal/")]
+    assert len(ghost) == n_visuals
+    assert all(o["materials"][0]["transparent"] and o["materials"][0]["opacity"] < 0.5 for o in ghost)
+    assert "/meshcat/legend" in objects_under(commands, "/meshcat/legend")
+
+
+def test_ur5_scene_reports_the_residual_scale_it_draws(ur5_scene, ur5_dir):
+    scene, commands = ur5_scene
+    report = json.loads((ur5_dir / "report.json").read_text())
+    assert (scene.n_poses, scene.n_measured, scene.n_residuals, scene.n_outliers) == (500, 500, 500, 0)
+    assert scene.arm_drawing == "primitives"  # the UR5 data's URDF has no visuals: a stick figure
+    assert scene.residual_scale == 100.0  # 0.262 mm longest -> at most 8% of a ~0.6 m workspace
+    path = f"/meshcat/calibration/residuals_x{scene.residual_scale:g}"
+    segments = vertices(objects_under(commands, path)[path]).astype(float)
+    measured = np.array(report["poses"]["measured_mm"])
+    predicted = np.array(report["poses"]["calibrated_mm"])
+    np.testing.assert_allclose(segments[0::2], predicted * 1e-3, atol=1e-6)  # float32
+    drawn_m = np.linalg.norm(segments[1::2] - segments[0::2], axis=1)
+    true_m = np.linalg.norm(measured - predicted, axis=1) * 1e-3
+    np.testing.assert_allclose(drawn_m / true_m, scene.residual_scale, rtol=1e-3)
+    props = [c["value"] for c in commands if c["type"] == "set_property" and c["path"] == path]
+    assert props == [scene.residual_scale]
+    assert not objects_under(commands, "/meshcat/calibration/outliers/")
+
+
+def test_animation_steps_both_arms_and_the_marker_through_every_pose(ta40_scene):
+    scene, commands = ta40_scene
+    (animation,) = [c for c in commands if c["type"] == "set_animation"]
+    assert animation["options"]["play"] is False
+    clips = {a["path"]: a["clip"] for a in animation["animations"]}
+    moving = 2 * 6  # six joints on each arm
+    assert len(clips) == moving + 1 and "/meshcat/calibration/current" in clips
+    for clip in clips.values():
+        for track in clip["tracks"]:
+            assert len(track["keys"]) == 2 * scene.animation_poses  # each pose held, then moved
+    assert scene.animation_poses == TA40_POSES
+
+
+def test_residual_scale_is_a_round_factor_that_fits_the_length():
+    assert residual_scale([[0.262, 0, 0]], 0.05) == 100.0  # 0.05 m / 0.262 mm = 191 -> 100
+    assert residual_scale([[0.1, 0, 0]], 0.05) == 500.0
+    assert residual_scale([[0.0, 0.3, 0.4]], 0.1) == 200.0
+    assert residual_scale([[0.0, 0.0, 0.0]], 0.05) == 1.0
+
+
+def test_example_robot_data_meshes_are_found_through_their_package_uri(server):
+    """ur5_robot.urdf references package://example-robot-data/... meshes (Collada)."""
+    robot = load_robot_by_name("ur5")
+    vis = fresh(server)
+    arm = show_arm(vis, robot, robot.random_configurations(1, seed=1)[0], "erd")
+    ghost = show_ghost(vis, robot, None, "erd_ghost")
+    assert arm.drawing == ghost.drawing == "visuals" and arm.n_shapes == 7
+    commands = scene_commands(vis.static_html())
+    meshes = objects_under(commands, "/meshcat/erd/")
+    assert len(meshes) == 7 and all(o["object"]["type"] == "_meshfile_object" for o in meshes.values())
+    ghost = objects_under(commands, "/meshcat/erd_ghost/")
+    assert len(ghost) == 7  # the loaded triangles, in the ghost's translucent colour
+    assert all(o["materials"][0]["transparent"] and o["materials"][0]["opacity"] == 0.3
+               for o in ghost.values())
+
+
+def test_bad_calibration_directories_name_the_missing_file(tmp_path, ta40_dir):
+    with pytest.raises(CalibrationError, match="not a directory"):
+        read_calibration_dir(tmp_path / "nothing")
+    with pytest.raises(CalibrationError, match="report.json not found"):
+        read_calibration_dir(tmp_path)
+    old = tmp_path / "old"
+    shutil.copytree(ta40_dir, old)
+    report = json.loads((old / "report.json").read_text())
+    del report["poses"]
+    (old / "report.json").write_text(json.dumps(report))
+    with pytest.raises(CalibrationError, match="no poses.q_rad"):
+        write_scene_html(old)
+    assert not (old / "scene.html").exists()
+
+
+def test_the_robot_layer_imports_neither_identification_nor_meshcat():
+    code = ("import sys, ta40_pin.viewer; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('identification', 'meshcat')))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
+# --------------------------------------------------------------------------- command line
+
+
+def run_cli(*args):
+    proc = subprocess.run([sys.executable, "-m", "identification.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=120)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_view_no_serve_writes_the_static_html_and_exits(tmp_path, ur5_dir):
+    code, out, err = run_cli("view", ur5_dir, "--no-serve", "--out", tmp_path / "ur5.html")
+    assert code == 0, err
+    assert "500 poses, residuals drawn x100" in out
+    html = (tmp_path / "ur5.html").read_text()
+    assert "new MeshCat.Viewer" in html and "<script src=" not in html  # self-contained
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ur5.html"]  # no temporary file left
+    code, out, err = run_cli("view", tmp_path / "missing", "--no-serve")
+    assert code == 2 and err.count("\n") == 1 and "not a directory" in err
+
+
+def test_view_serves_on_localhost_until_interrupted(ta40_dir):
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "identification.cli", "view", str(ta40_dir)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),  # as in a terminal
+    )
+    try:
+        assert proc.stdout is not None
+        lines = [proc.stdout.readline(), proc.stdout.readline()]
+        assert lines[0].startswith(f"wrote {ta40_dir / 'scene.html'}"), lines
+        url = re.search(r"http://\S+", lines[1]).group(0)
+        assert url.startswith("http://127.0.0.1:")
+        with urllib.request.urlopen(url, timeout=10) as page:
+            assert "MeshCat.Viewer" in page.read().decode()
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=20)
+        assert proc.returncode == 0, err
+        assert "stopped" in out
+        with pytest.raises(urllib.error.URLError):  # the server went with it
+            urllib.request.urlopen(url, timeout=5)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+
+
+# --------------------------------------------------------------------------- in a browser
+
+
+def screenshot(html: Path, png: Path, profile: Path) -> np.ndarray:
+    """Headless Chromium's 800x600 rendering of ``html`` (WebGL by SwiftShader), RGB."""
+    from PIL import Image
+
+    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+           "--enable-unsafe-swiftshader", "--disable-background-networking",
+           "--disable-component-update", "--disable-sync", "--no-first-run",
+           f"--user-data-dir={profile}", f"--screenshot={png}", "--window-size=800,600",
+           "--virtual-time-budget=3000", html.resolve().as_uri()]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0 and png.exists(), proc.stderr[-2000:]
+    return np.asarray(Image.open(png).convert("RGB")).astype(float)
+
+
+def shows_the_arm(image: np.ndarray, without_arms: np.ndarray) -> tuple[bool, dict]:
+    """Varied pixels in several colours, and the arms' part of the picture: what differs
+    from the same scene rendered without them covers more than 0.3% of the picture, and
+    less than 30% (the rest of the scene must be the same: not meshcat's default view)."""
+    coarse = (image // 32).astype(int)
+    codes = coarse[..., 0] * 64 + coarse[..., 1] * 8 + coarse[..., 2]
+    counts = np.bincount(codes.ravel(), minlength=512)
+    stats = {
+        "std": float(image.std()),
+        "colours": int((counts > 0.0005 * codes.size).sum()),
+        "arm_fraction": float((np.abs(image - without_arms).max(axis=2) > 30).mean()),
+    }
+    ok = stats["std"] > 15 and stats["colours"] >= 8 and 0.003 < stats["arm_fraction"] < 0.3
+    return ok, stats
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed")
+def test_the_static_html_renders_the_arm_in_a_browser(tmp_path, server, ta40_dir):
+    fresh(server)
+    written = write_scene_html(ta40_dir, tmp_path / "scene.html", server)
+    assert written.size_bytes == (tmp_path / "scene.html").stat().st_size
+    assert written.scene.n_outliers == 1
+    # the control: the same scene without the arms (the server holds it: take them out)
+    vis = server.visualizer()
+    vis["calibration/calibrated"].delete()
+    vis["calibration/nominal"].delete()
+    write_static_html(vis, tmp_path / "without_arms.html")
+    # broken scenes, which must fail: an empty page, and every scene command garbled
+    # (meshcat then shows its own empty default scene)
+    html = (tmp_path / "scene.html").read_text()
+    (tmp_path / "blank.html").write_text("")
+    (tmp_path / "garbled.html").write_text(re.sub(r"base64,[A-Za-z0-9+/=]{20}", "base64,AAAA", html))
+
+    shots = {name: screenshot(tmp_path / f"{name}.html", tmp_path / f"{name}.png", tmp_path / name)
+             for name in ("scene", "without_arms", "blank", "garbled")}
+    if os.environ.get("TA40_VIEWER_SCREENSHOT"):  # keep it to look at
+        shutil.copy(tmp_path / "scene.png", os.environ["TA40_VIEWER_SCREENSHOT"])
+    ok, stats = shows_the_arm(shots["scene"], shots["without_arms"])
+    assert ok, stats
+    print(f"scene rendered: {stats}")
+    for broken in ("without_arms", "blank", "garbled"):
+        assert not shows_the_arm(shots[broken], shots["without_arms"])[0], broken
