@@ -262,6 +262,23 @@ def ta40_model() -> list[NotebookNode]:
         plt.show()
         """),
         md("""
+        The same arm in 3D with its URDF's visual geometry, drawn by meshcat
+        (`ta40_pin.viewer`): a meshcat server on 127.0.0.1 builds the scene, and its static
+        export is embedded below, so the notebook needs no server once it has run. Drag to
+        turn the view, scroll to zoom.
+        """),
+        code("""
+        from IPython.display import display
+
+        from ta40_pin.viewer import MeshcatServer, inline_html, show_arm
+
+        with MeshcatServer() as server:
+            vis = server.visualizer()
+            show_arm(vis, robot, np.radians(configurations_deg["working pose"]))
+            scene_html = vis.static_html()
+        display(inline_html(scene_html))
+        """),
+        md("""
         At $q = 0$ the upper arm lies along the base's $x$ axis and the forearm and wrist
         hang straight down: the tool is at $(a_1 + a_2 + a_3,\\ 0,\\ -(d_4 + d_6))$ =
         (1056, 0, -1107) mm.
@@ -526,9 +543,11 @@ def identification_walkthrough() -> list[NotebookNode]:
             write_calibration,
         )
         from identification.redundancy import column_scales
+        from identification.scene import write_scene_html
         from identification.simulation import random_errors
         from ta40_pin import appendix_a, load_ta40
         from ta40_pin.verify import column_map, error_sensitivities
+        from ta40_pin.viewer import inline_html
 
         np.set_printoptions(precision=4, suppress=True)
 
@@ -1075,6 +1094,16 @@ def identification_walkthrough() -> list[NotebookNode]:
             check = validate(out / "calibrated.urdf", valid, ur5)
             print(f"identification.validate: before {check.before['rms_mm']:.4f} mm, "
                   f"after {check.after['rms_mm']:.4f} mm RMS over {check.n_poses} poses")
+            scene = write_scene_html(out)  # what `ta40-calib view DIR --no-serve` writes
+            scene_html = scene.path.read_text()
+        display(inline_html(scene_html))
+        """),
+        md(r"""
+        Above, the calibration in 3D: the calibrated UR5, the nominal one placed by the
+        registration (translucent), the measured points, the calibrated predictions and the
+        residuals between them drawn magnified (the legend gives the factor), in the
+        tracker's frame (the triad). Open Controls > Animations > play steps through the
+        measured poses.
         """),
         md(r"""
         ## Where things are
@@ -1155,7 +1184,9 @@ def other_robot() -> list[NotebookNode]:
             write_measurements,
         )
         from identification.redundancy import column_scales
+        from identification.scene import write_scene_html
         from ta40_pin.robots import example_robots_dir, load_robot_by_name
+        from ta40_pin.viewer import inline_html
 
         np.set_printoptions(precision=4, suppress=True)
 
@@ -1419,6 +1450,7 @@ def other_robot() -> list[NotebookNode]:
         calibration = calibrate_measurements(robot_from_file, calib)  # outlier rejection on
         write_calibration(work / "api", robot_from_file, calibration)
         check = validate(work / "api" / "calibrated.urdf", heldout, robot_from_file)
+        display(inline_html(write_scene_html(work / "api").path.read_text()))  # the 3D scene
 
         result = calibration.result
         print(f"{result.identifiable.count} parameters, {result.n_poses} poses, converged "

@@ -233,6 +233,19 @@ def write_static_html(vis, path: str | Path) -> Path:
     return path
 
 
+def inline_html(html: str, height_px: int = 480):
+    """A static scene (``vis.static_html()`` or a ``scene.html``'s text) shown inline in a
+    notebook: an iframe whose ``srcdoc`` is the page, so nothing is served or fetched."""
+    import html as html_lib
+
+    from IPython.display import HTML
+
+    return HTML(
+        f'<iframe srcdoc="{html_lib.escape(html, quote=True)}" width="100%" '
+        f'height="{int(height_px)}" style="border: 1px solid #ccc"></iframe>'
+    )
+
+
 # --------------------------------------------------------------------------- helpers
 
 
