@@ -86,8 +86,14 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report_html import report_command
+    from .report_html import read_report, report_command
+    from .scene import write_scene_html
 
+    read_report(args.dir)  # a bad directory fails before anything is written
+    scene = Path(args.dir) / "scene.html"
+    if args.force or not scene.exists():  # the report embeds the 3D scene: export it first
+        written = write_scene_html(args.dir)
+        print(f"wrote {written.path} (the 3D scene)")
     return report_command(args)
 
 

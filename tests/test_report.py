@@ -373,5 +373,7 @@ def test_report_command_writes_the_page(tmp_path):
     code, out, err = run("report", tmp_path / "cal")
     assert code == 0, err
     assert (tmp_path / "cal" / "report" / "report.html").exists()
+    assert (tmp_path / "cal" / "scene.html").exists()  # exported first, then embedded
+    assert "scene.html" in (tmp_path / "cal" / "report" / "report.html").read_text()
     code, _, err = run("report", tmp_path / "cal")
     assert code == 2 and "--force" in err
