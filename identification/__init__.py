@@ -6,8 +6,9 @@ first use (PEP 562), so the command line starts without importing what it does n
 
 from __future__ import annotations
 
-import importlib
 from typing import TYPE_CHECKING
+
+from ta40_pin._lazy import lazy_exports
 
 _EXPORTS = {
     "DataFileError": "data",
@@ -42,15 +43,7 @@ _EXPORTS = {
 }
 __all__ = list(_EXPORTS)
 
-
-def __getattr__(name: str):
-    if name in _EXPORTS:
-        return getattr(importlib.import_module(f".{_EXPORTS[name]}", __name__), name)
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(__all__))
+__getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 
 
 if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
