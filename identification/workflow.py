@@ -184,16 +184,39 @@ def calibrate_measurements(
     try:
         if not reject_outliers:
             result = calibrate(em, data.q_rad, data.positions_mm, identifiable)
+            warnings += _conditioning_warnings(data.source, result)
             return Calibration(result, data, fixed=tuple(fixed), warnings=tuple(warnings))
         robust = calibrate_robust(em, data.q_rad, data.positions_mm, identifiable, outlier_threshold)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
+    warnings += _conditioning_warnings(data.source, robust.result)
     lines = data.lines or tuple(range(1, len(data) + 1))
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
     return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        tuple(fixed), tuple(warnings))
+
+
+CONDITION_WARNING = 1e3
+"""Above this condition number of the scaled Jacobian, the calibration warns."""
+
+
+def _conditioning_warnings(source: str, result: CalibrationResult) -> list[str]:
+    """A warning naming the worst-determined parameters of a poorly conditioned fit.
+
+    Standard deviations are compared as displacements: mm for a translation, mm at 1 m
+    (1000 x rad) for a rotation.
+    """
+    if result.condition_number <= CONDITION_WARNING:
+        return []
+    std_mm = {name: s * (1.0 if ".trans" in name else 1e3) for name, (_, s) in result.estimates.items()}
+    worst = sorted(std_mm, key=std_mm.get, reverse=True)[:3]
+    listed = ", ".join(f"{n} (std {result.estimates[n][1]:.3g} {'mm' if '.trans' in n else 'rad'})"
+                       for n in worst)
+    return [f"{source}: the poses determine some parameters poorly (condition number "
+            f"{result.condition_number:.3g}); worst: {listed}. Measure more varied poses "
+            "(every joint over a wide range)"]
 
 
 def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[str, float]:

@@ -132,3 +132,15 @@ def test_a_solver_that_does_not_converge_says_so_and_writes_nothing(tmp_path, ex
     with pytest.raises(CalibrationError, match=r"did not converge .*last RMS residual"):
         write_calibration(tmp_path / "out", em.robot, Calibration(stopped, data))
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_joint_with_too_small_a_range_warns_and_names_the_weak_parameters(tmp_path, experiment):
+    """Joint 6 moving by +-3 mrad: identifiable in exact arithmetic, poorly in practice."""
+    em = ErrorModel(load_ta40())
+    q = experiment.calibration.q_rad.copy()
+    q[:, 5] = 0.3 + np.random.default_rng(0).uniform(-0.003, 0.003, len(q))
+    p = experiment.instrument.apply(em.positions_mm(experiment.true_x, q))
+    p += np.random.default_rng(1).normal(0, 0.05, p.shape)
+    code, _, err = run("calibrate", _write(tmp_path, q, p), "--out", tmp_path / "ok")
+    assert code == 0, err
+    assert "determine some parameters poorly" in err and "frame6.trans_" in err
