@@ -23,8 +23,17 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from ta40_pin.verify import verify
 
     result = verify(args.configurations, args.seed, corrected=args.corrected)
+    # The corrected forms, checked in the same run at the same configurations.
+    fixed = result if args.corrected else verify(args.configurations, args.seed, corrected=True,
+                                                  check_fd=False)
+    fixed_error = {e.label: e.max_abs_error for e in fixed.entries}
     if args.json:
-        print(json.dumps(result.to_dict(), indent=1))
+        report = result.to_dict()
+        report["corrected_forms"] = {
+            "all_agree": not fixed.disagreeing,
+            "max_abs_error": {label: fixed_error[label] for label in appendix_a.CORRECTED},
+        }
+        print(json.dumps(report, indent=1))
         return 0
     kind = "corrected" if result.corrected else "printed"
     print(
@@ -34,10 +43,13 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     bad = result.disagreeing
     print(f"{len(result.entries) - len(bad)} of {len(result.entries)} entries agree.")
     if bad:
-        print(f"\n{'entry':<11} {'max |error|':>13}  note")
+        print(f"\n{'entry':<11} {'max |error|':>13}  {'corrected form':>15}")
         for entry in bad:
-            fix = "corrected form agrees" if entry.label in appendix_a.CORRECTED else ""
+            fix = f"{fixed_error[entry.label]:15.2g}" if entry.label in appendix_a.CORRECTED else (
+                "  no correction")
             print(f"{entry.label:<11} {entry.max_abs_error:13.6g}  {fix}")
+    print(f"Corrected closed forms: {len(fixed.entries) - len(fixed.disagreeing)} of "
+          f"{len(fixed.entries)} entries agree.")
     if appendix_a.TRANSCRIPTION_REPAIRS:
         print(
             "\nRead with one closing parenthesis added at the end (unbalanced as printed): "

@@ -120,6 +120,9 @@ def test_verify_command_prints_one_json_object(capsys):
     assert [c["col"] for c in report["column_map"]] == list(range(1, 43))
     assert {c["error"] for c in report["column_map"]} == set(ERROR_NAMES)
     assert all(0 <= c["frame"] <= 6 for c in report["column_map"])
+    assert report["corrected_forms"]["all_agree"] is True
+    assert set(report["corrected_forms"]["max_abs_error"]) == set(appendix_a.CORRECTED)
+    assert max(report["corrected_forms"]["max_abs_error"].values()) < 1e-9
 
 
 def test_verify_command_prints_a_readable_table(capsys):
