@@ -104,7 +104,7 @@ def test_same_inputs_give_byte_identical_outputs(tmp_path):
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
-    ex = simulate(ErrorModel(load_ta40()), n_poses=20000, n_heldout=1, noise_mm=0.05, seed=1)
+    ex = simulate(ErrorModel(load_ta40()), n_poses=50000, n_heldout=1, noise_mm=0.05, seed=1)
     data = tmp_path / "big.csv"
     write_measurements(data, ex.calibration)
     proc = subprocess.Popen(
