@@ -75,3 +75,24 @@ def test_workflow_reports_outlier_rows_one_based_and_can_be_turned_off(em):
     assert calibration.result.n_poses == 78
     everything = calibrate_measurements(em.robot, data, reject_outliers=False)
     assert everything.outliers == () and everything.result.n_poses == 80
+
+
+def test_real_ur5_with_injected_outliers_keeps_its_clean_accuracy():
+    """Laser-tracker data plus 25 rows (5%) displaced by 2-10 mm: all found, 0.114 mm kept."""
+    from identification import load_robot, read_measurements
+
+    from .conftest import UR5_DATA
+
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    calib = read_measurements(UR5_DATA / "calib.csv", 6)
+    valid = read_measurements(UR5_DATA / "valid.csv", 6)
+    rng = np.random.default_rng(0)
+    measured = calib.positions_mm.copy()
+    bad = rng.choice(len(measured), 25, replace=False)
+    direction = rng.normal(size=(25, 3))
+    direction /= np.linalg.norm(direction, axis=1)[:, None]
+    measured[bad] += direction * rng.uniform(2.0, 10.0, 25)[:, None]
+    calibration = calibrate_measurements(robot, MeasurementSet(calib.q_rad, measured, "ur5+outliers"))
+    assert {o.row - 1 for o in calibration.outliers} == set(bad.tolist())
+    held_out = np.linalg.norm(calibration.result.predict_mm(valid.q_rad) - valid.positions_mm, axis=1)
+    assert np.sqrt(np.mean(held_out**2)) < 0.12  # clean data: 0.114 mm; plain LS here: 0.27 mm
