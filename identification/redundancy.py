@@ -134,6 +134,7 @@ def analytical_elimination(
     out: dict[str, Elimination] = {}
     for k, (kind, joint) in enumerate(zip(em.joint_types, em.chain)):
         joint_name = em.robot.model.names[joint]
+        moved: tuple[str, ...]
         if kind == "revolute":
             moved = ("trans_z", "rot_z")
         else:

@@ -158,13 +158,15 @@ class _Fields:
     def fail(self, key: str, reason: str) -> ReportFileError:
         return ReportFileError(self.path, key, reason)
 
-    def number(self, key: str, node: Any = None, prefix: str = "", optional: bool = False) -> float | None:
+    def number(self, key: str, node: Any = None, prefix: str = "") -> float:
         value = self.get(key, node, prefix)
-        if value is None and optional:
-            return None
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(prefix + key, f"must be a number, not {value!r}")
         return float(value)
+
+    def optional_number(self, key: str) -> float | None:
+        """A number, or None where report.json holds null (say, outlier rejection off)."""
+        return None if self.get(key) is None else self.number(key)
 
     def integer(self, key: str, node: Any = None, prefix: str = "") -> int:
         value = self.get(key, node, prefix)
@@ -198,7 +200,7 @@ class _Fields:
 
     def array(self, key: str, shape: tuple[int | None, ...], dtype: type = float) -> np.ndarray:
         try:
-            values = np.asarray(self.get(key), dtype=dtype)
+            values: np.ndarray = np.asarray(self.get(key), dtype=dtype)
         except (TypeError, ValueError) as err:
             raise self.fail(key, f"must be an array of {dtype.__name__} values") from err
         if values.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, values.shape)):
@@ -234,7 +236,7 @@ def read_report(calibration_dir: str | Path) -> ReportData:
             raise f.fail(at + "absorbed_by", "must be a list")
         terms = tuple(
             (f.text("parameter", term, f"{at}absorbed_by[{j}]."),
-             float(f.number("coefficient", term, f"{at}absorbed_by[{j}].")))
+             f.number("coefficient", term, f"{at}absorbed_by[{j}]."))
             for j, term in enumerate(absorbed)
         )
         eliminated.append(Elimination(f.text("parameter", entry, at), f.text("rule", entry, at), terms))
@@ -243,13 +245,13 @@ def read_report(calibration_dir: str | Path) -> ReportData:
     if not isinstance(estimates_node, dict):
         raise f.fail("estimates", "must be an object: name -> {value, std, unit}")
     estimates = tuple(
-        Estimate(name, float(f.number("value", e, f"estimates.{name}.")),
-                 float(f.number("std", e, f"estimates.{name}.")), f.text("unit", e, f"estimates.{name}."))
+        Estimate(name, f.number("value", e, f"estimates.{name}."),
+                 f.number("std", e, f"estimates.{name}."), f.text("unit", e, f"estimates.{name}."))
         for name, e in estimates_node.items()
     )
     outliers = tuple(
         Outlier(f.integer("row", o, f"outliers[{i}]."), f.integer("line", o, f"outliers[{i}]."),
-                float(f.number("distance_mm", o, f"outliers[{i}].")))
+                f.number("distance_mm", o, f"outliers[{i}]."))
         for i, o in enumerate(f.items("outliers"))
     )
 
@@ -257,7 +259,7 @@ def read_report(calibration_dir: str | Path) -> ReportData:
     definitions_node = f.get("observability.definitions")
     if not isinstance(indices_node, dict) or not isinstance(definitions_node, dict):
         raise f.fail("observability.indices", "and observability.definitions must be objects")
-    indices = {name: float(f.number(name, indices_node, "observability.indices.")) for name in indices_node}
+    indices = {name: f.number(name, indices_node, "observability.indices.") for name in indices_node}
     definitions = {name: f.text(name, definitions_node, "observability.definitions.") for name in indices}
 
     measured = f.array("poses.measured_mm", (None, 3))
@@ -278,14 +280,14 @@ def read_report(calibration_dir: str | Path) -> ReportData:
         warnings=f.texts("warnings"),
         outliers=outliers,
         rejection_enabled=f.flag("outlier_rejection.enabled"),
-        sigma_hat_mm=f.number("outlier_rejection.sigma_hat_mm", optional=True),
-        threshold_mm=f.number("outlier_rejection.threshold_mm", optional=True),
+        sigma_hat_mm=f.optional_number("outlier_rejection.sigma_hat_mm"),
+        threshold_mm=f.optional_number("outlier_rejection.threshold_mm"),
         rejection_rule=f.text("outlier_rejection.rule"),
-        rms_residual_mm=float(f.number("rms_residual_mm")),
-        max_residual_mm=float(f.number("max_residual_mm")),
-        sigma_mm=float(f.number("sigma_mm")),
-        nominal_registered_rms_mm=float(f.number("nominal_registered_rms_mm")),
-        condition_number=float(f.number("condition_number")),
+        rms_residual_mm=f.number("rms_residual_mm"),
+        max_residual_mm=f.number("max_residual_mm"),
+        sigma_mm=f.number("sigma_mm"),
+        nominal_registered_rms_mm=f.number("nominal_registered_rms_mm"),
+        condition_number=f.number("condition_number"),
         iterations=f.integer("iterations"),
         converged=f.flag("converged"),
         solver_message=f.text("solver_message"),
@@ -522,7 +524,7 @@ def _summary(r: ReportData) -> str:
                  f"{_num((r.threshold_mm or 0) / (r.sigma_hat_mm or 1), 3)} × robust sigma "
                  f"{_num(r.sigma_hat_mm)} mm" if r.rejection_enabled else "off")
     t = r.registration_translation_mm
-    rows = [
+    rows: list[list] = [
         ["data rows (count)", r.n_rows],
         ["poses in the fit (count)", r.n_poses],
         ["outliers left out (count)", len(r.outliers)],

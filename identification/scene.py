@@ -209,7 +209,7 @@ def _fit_view(files: CalibrationFiles) -> tuple[np.ndarray, np.ndarray, float]:
 
 def _legend_lines(n: int, k: int, scale: float, rms_mm: float, max_mm: float):
     """The legend of a scene of ``n`` poses, ``k`` of them outliers."""
-    lines = [
+    lines: list[tuple[str, tuple[float, ...] | None]] = [
         ("calibrated arm (calibrated.urdf)", ARM_RGBA),
         ("nominal arm, same base (ghost)", GHOST_RGBA),
         (f"measured points ({n})", MEASURED_RGB),

@@ -87,8 +87,8 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
         )
     e = result.x[6 * em.n_joints:]
     _write_origin(tool_joint, _read_origin(tool_joint) * pin.SE3(pin.exp3(e[3:]), e[:3] * 1e-3))
-    children = {j.find("child").get("link") for j in joints.values() if j.find("child") is not None}
-    roots = [name for name in links if name not in children]
+    children = {child.get("link") for j in joints.values() if (child := j.find("child")) is not None}
+    roots = [name for name in links if name is not None and name not in children]
     if len(roots) != 1:
         raise URDFError(robot.source, f"expected one root link, found {roots}")
     registration = result.registration

@@ -211,7 +211,7 @@ def _conditioning_warnings(source: str, result: CalibrationResult) -> list[str]:
     if result.condition_number <= CONDITION_WARNING:
         return []
     std_mm = {name: s * (1.0 if ".trans" in name else 1e3) for name, (_, s) in result.estimates.items()}
-    worst = sorted(std_mm, key=std_mm.get, reverse=True)[:3]
+    worst = sorted(std_mm, key=lambda name: std_mm[name], reverse=True)[:3]
     listed = ", ".join(f"{n} (std {result.estimates[n][1]:.3g} {'mm' if '.trans' in n else 'rad'})"
                        for n in worst)
     return [f"{source}: the poses determine some parameters poorly (condition number "
@@ -247,7 +247,7 @@ def calibration_report(robot: Robot, calibration: Calibration) -> dict:
             "sigma_hat_mm": calibration.sigma_hat_mm,
             "threshold_mm": calibration.threshold_mm,
             "factor": (calibration.threshold_mm / calibration.sigma_hat_mm
-                       if calibration.threshold_mm else None),
+                       if calibration.threshold_mm and calibration.sigma_hat_mm else None),
             "rule": "outlier: distance to the robust fit > threshold_mm = factor x sigma_hat_mm, "
                     "sigma_hat_mm = median distance / 1.5382",
         },

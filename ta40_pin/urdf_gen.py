@@ -80,7 +80,7 @@ def _link_visuals(d_m: float, a_m: float) -> list[str]:
     return visuals
 
 
-def _link(name: str, visuals: list[str] = ()) -> str:
+def _link(name: str, visuals: tuple[str, ...] | list[str] = ()) -> str:
     body = "".join(visuals)
     return f'  <link name="{name}">{_inertial()}{body}</link>'
 

@@ -148,7 +148,7 @@ def column_map(printed: np.ndarray, sens: np.ndarray) -> tuple[ColumnMatch, ...]
     tied = np.isclose(cost, best, rtol=0, atol=1e-12).sum(axis=1) > 1
     unique = ~tied & (rows_agreeing[np.arange(n_cols), first] == 3)
     frame_votes = Counter((c // 6) - (first[c] // 6) for c in range(n_cols) if unique[c])
-    slot_votes = [Counter() for _ in range(6)]
+    slot_votes: list[Counter[int]] = [Counter() for _ in range(6)]
     for c in range(n_cols):
         if unique[c]:
             slot_votes[c % 6][first[c] % 6] += 1

@@ -633,7 +633,7 @@ def _label_png(lines: Sequence[tuple[str, Color | None]], font_px: int) -> tuple
     measure = ImageDraw.Draw(Image.new("RGB", (1, 1)))
     widths = [measure.textbbox((0, 0), text, font=font)[2] for text, _ in lines]
     line_h = int(font_px * 1.35)
-    width = 2 * pad + swatch + 2 * gap + max(widths, default=0)
+    width = int(2 * pad + swatch + 2 * gap + max(widths, default=0))
     height = 2 * pad + line_h * len(lines)
     image = Image.new("RGBA", (width, height), (255, 255, 255, 220))
     draw = ImageDraw.Draw(image)
