@@ -223,7 +223,7 @@ def identification_walkthrough() -> list[NotebookNode]:
         code(r"""
         by_rules = analytical_elimination(em, "position")
         by_rank = numerical_elimination(em, "position")
-        print(f"TA-40, position measurement, tool point on the joint-6 axis:")
+        print("TA-40, position measurement, tool point on the joint-6 axis:")
         print(f"  rules: {by_rules.count} identifiable, {len(by_rules.eliminated)} eliminated")
         print(f"  rank:  {by_rank.count} identifiable, {len(by_rank.eliminated)} eliminated")
 

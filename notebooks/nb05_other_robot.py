@@ -42,7 +42,6 @@ def other_robot() -> list[NotebookNode]:
         code(r"""
         %matplotlib inline
         # "inline" renders with Agg into the notebook: no display is needed.
-        import json
         import subprocess
         import sys
         import tempfile
@@ -363,7 +362,8 @@ def other_robot() -> list[NotebookNode]:
         print(f"{'after: calibrated.urdf vs measured':<46} {check.after['rms_mm']:9.4f} {check.after['max_mm']:9.4f}")
         print(f"{'  the noise alone: sqrt(3) x 0.05 mm':<46} {np.sqrt(3) * 0.05:9.4f}")
         truth_error = np.linalg.norm(predicted_mm - experiment.heldout_true_mm, axis=1)
-        print(f"{'after: calibrated vs noise-free truth':<46} {rms_mm(predicted_mm - experiment.heldout_true_mm):9.4f} "
+        truth_rms = rms_mm(predicted_mm - experiment.heldout_true_mm)
+        print(f"{'after: calibrated vs noise-free truth':<46} {truth_rms:9.4f} "
               f"{truth_error.max():9.4f}")
         print(f"{'  Cramer-Rao prediction (sigma = 0.05 mm)':<46} "
               f"{result.predicted_rms_mm(heldout.q_rad, sigma_mm=0.05):9.4f}")
