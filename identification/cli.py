@@ -98,7 +98,7 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report_html import read_report, report_command
+    from .report_html import read_report, write_report
     from .scene import write_scene_html
 
     read_report(args.dir)  # a bad directory fails before anything is written
@@ -106,7 +106,9 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if args.force or not scene.exists():  # the report embeds the 3D scene: export it first
         written = write_scene_html(args.dir)
         print(f"wrote {written.path} (the 3D scene)")
-    return report_command(args)
+    page = write_report(args.dir, force=args.force)
+    print(f"wrote {page} (open it in a browser)")
+    return 0
 
 
 def _cmd_make_urdf(args: argparse.Namespace) -> int:

@@ -44,7 +44,6 @@ __all__ = [
     "ReportExistsError",
     "read_report",
     "write_report",
-    "report_command",
     "FIGURES",
 ]
 
@@ -749,13 +748,3 @@ def write_report(calibration_dir: str | Path, force: bool = False) -> Path:
             shutil.copyfile(scene, tmp / SCENE)
         (tmp / PAGE).write_text(_page(report, calibration_dir, has_scene), encoding="utf-8")
     return out / PAGE
-
-
-def report_command(args) -> int:
-    """The body of ``ta40-calib report DIR [--force]`` (``args.dir``, ``args.force``).
-
-    The one function here that prints: it belongs to the command line.
-    """
-    page = write_report(args.dir, force=args.force)
-    print(f"wrote {page} (open it in a browser)")
-    return 0
