@@ -255,6 +255,25 @@ class ErrorModel:
         jac[:, :3] /= _MM
         return positions_mm, jac
 
+    def error_frames(self, x, q_rad) -> np.ndarray:
+        """World placements of error frames 0..n, each with its own error applied.
+
+        Shape (N, n+1, 4, 4), translations in mm; at zero errors these are the nominal
+        error frames (for the TA-40, the DH frames 0..6).
+        """
+        x = self.check_parameters(x)
+        aug = self._augmented[0]
+        data = aug.createData()
+        joints = [aug.getJointId(f"error_frame{k}") for k in range(self.n_frames)]
+        configurations = self._augmented_configurations(x, q_rad)
+        out = np.empty((len(configurations), self.n_frames, 4, 4))
+        for i, qa in enumerate(configurations):
+            pin.forwardKinematics(aug, data, qa)
+            for k, joint in enumerate(joints):
+                out[i, k] = data.oMi[joint].homogeneous
+        out[..., :3, 3] /= _MM
+        return out
+
     def placements(self, x, q_rad) -> np.ndarray:
         """Tool placements (N, 4, 4) in the root frame, translations in mm."""
         x = self.check_parameters(x)

@@ -98,11 +98,9 @@ def _rows(measurement: str) -> int:
 
 
 def _error_frames_at_zero(em: ErrorModel) -> list[pin.SE3]:
-    """World placements of error frames 0..n at q = 0 and zero errors."""
-    aug = em._augmented[0]
-    data = aug.createData()
-    pin.forwardKinematics(aug, data, em._augmented_q(np.zeros(em.n_parameters)))
-    return [data.oMi[aug.getJointId(f"error_frame{k}")] for k in range(em.n_frames)]
+    """World placements of error frames 0..n at q = 0 and zero errors, in metres."""
+    frames = em.error_frames(np.zeros(em.n_parameters), np.zeros((1, em.n_joints)))[0]
+    return [pin.SE3(f[:3, :3], f[:3, 3] * 1e-3) for f in frames]
 
 
 def _absorbed(em, frames, k, twist) -> tuple[tuple[str, float], ...]:

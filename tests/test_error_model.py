@@ -8,7 +8,15 @@ import pytest
 
 from identification.error_model import ErrorModel
 from identification.simulation import random_errors
-from ta40_pin import TA40_DH, CalibrationError, Robot, appendix_a, ta40_from_dh, tool_positions_m
+from ta40_pin import (
+    TA40_DH,
+    CalibrationError,
+    Robot,
+    appendix_a,
+    frame_placements,
+    ta40_from_dh,
+    tool_positions_m,
+)
 from ta40_pin.generalized_errors import ERROR_NAMES
 from ta40_pin.robots import load_robot_by_name
 from ta40_pin.verify import column_map
@@ -146,3 +154,22 @@ def test_sensitivities_equal_pinocchios_frame_kinematic_regressor(em):
             v = 6 * (joint - 1)
             expected = regressor[:, v:v + 6] @ em.alignments[k].action
             np.testing.assert_allclose(ji[:, 6 * k:6 * k + 6], expected, atol=1e-12)
+
+
+def test_error_frames_of_the_ta40_are_its_dh_frames(ta40, q1000):
+    em = ErrorModel(ta40)
+    frames = em.error_frames(np.zeros(42), q1000[:20])
+    for k in range(7):
+        dh = frame_placements(ta40, q1000[:20], f"frame{k}")
+        np.testing.assert_allclose(frames[:, k, :3, :3], dh[:, :3, :3], atol=1e-12)
+        np.testing.assert_allclose(frames[:, k, :3, 3], dh[:, :3, 3] * 1e3, atol=1e-9)
+
+
+def test_error_frames_carry_their_own_errors(em):
+    """With errors, frame k moves by everything upstream and by its own E_k."""
+    x = _errors(em, seed=11)
+    q = em.random_configurations(5, seed=5)
+    nominal_last = em.error_frames(np.zeros(em.n_parameters), q)[:, -1]
+    perturbed_last = em.error_frames(x, q)[:, -1]
+    np.testing.assert_allclose(perturbed_last[:, :3, 3], em.positions_mm(x, q), atol=1e-9)
+    assert np.abs(perturbed_last[:, :3, 3] - nominal_last[:, :3, 3]).max() > 0.5
