@@ -38,12 +38,6 @@ class Registration:
     def apply(self, points_mm: np.ndarray) -> np.ndarray:
         return points_mm @ self.rotation.T + self.translation_mm
 
-    @property
-    def homogeneous_m(self) -> np.ndarray:
-        out = np.eye(4)
-        out[:3, :3], out[:3, 3] = self.rotation, self.translation_mm * 1e-3
-        return out
-
 
 def register_points(model_mm: np.ndarray, measured_mm: np.ndarray) -> Registration:
     """Best-fit rigid transform taking ``model_mm`` onto ``measured_mm`` (Kabsch 1976)."""
@@ -120,6 +114,16 @@ class CalibrationResult:
         return float(np.sqrt(per_pose.mean()))
 
 
+def check_pose_count(n_poses: int, n_parameters: int) -> None:
+    """Refuse fewer position equations (3 per pose) than identifiable parameters."""
+    if 3 * n_poses <= n_parameters:
+        raise CalibrationError(
+            f"{n_poses} poses give {3 * n_poses} equations for {n_parameters} identifiable "
+            f"parameters: at least {n_parameters // 3 + 1} poses are needed (several times "
+            "more in practice)"
+        )
+
+
 def _check_data(em: ErrorModel, q_rad, measured_mm) -> tuple[np.ndarray, np.ndarray]:
     q = np.asarray(q_rad, float)
     measured = np.asarray(measured_mm, float)
@@ -154,11 +158,7 @@ def calibrate(
     kept = identifiable or analytical_elimination(em, "position")
     idx = np.array(kept.indices)
     n_eq = 3 * len(q)
-    if n_eq <= len(idx):
-        raise CalibrationError(
-            f"{len(q)} poses give {n_eq} equations for {len(idx)} identifiable parameters: "
-            f"at least {len(idx) // 3 + 1} poses are needed (several times more in practice)"
-        )
+    check_pose_count(len(q), len(idx))
     x_full = np.zeros(em.n_parameters)
     if start is None:
         registration, y0 = register_points(em.positions_mm(x_full, q), measured), np.zeros(len(idx))

@@ -79,7 +79,7 @@ def calibrate_robust(
         weights = new_weights
         # One or two Gauss-Newton steps per reweighting are enough: the weights move on.
         fit = calibrate(em, q, measured, identifiable, max_evaluations=3, weights=weights, start=fit)
-    distances = np.linalg.norm(fit.predict_mm(q) - measured, axis=1)
+    distances = np.linalg.norm(fit.residuals_mm, axis=1)  # unweighted, at the last fit
     sigma_hat = _robust_sigma(distances)
     limit = threshold * sigma_hat
     outliers = np.flatnonzero(distances > limit)

@@ -25,7 +25,7 @@ from ta40_pin.urdf_gen import TA40_URDF_PATH
 
 from .data import DataFileError, MeasurementSet
 from .error_model import ErrorModel
-from .estimation import CalibrationResult, calibrate, register_points
+from .estimation import CalibrationResult, calibrate, check_pose_count, register_points
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
 from .redundancy import analytical_elimination, unobservable_parameters
@@ -170,12 +170,10 @@ def calibrate_measurements(
         )
     warnings = check_measurements(em, data, strict)
     identifiable = analytical_elimination(em, "position", axis_tolerance_mm)
-    if len(data) * 3 <= identifiable.count:
-        raise CalibrationError(
-            f"{data.source}: {len(data)} poses give {3 * len(data)} equations for "
-            f"{identifiable.count} identifiable parameters: at least "
-            f"{identifiable.count // 3 + 1} poses are needed (several times more in practice)"
-        )
+    try:
+        check_pose_count(len(data), identifiable.count)
+    except CalibrationError as err:
+        raise CalibrationError(f"{data.source}: {err}") from err
     fixed = unobservable_parameters(em, identifiable, data.q_rad)
     if fixed and not fix_unobservable:
         raise UnobservableError(data.source, fixed)

@@ -30,7 +30,6 @@ import os
 import select
 import subprocess
 import sys
-import tempfile
 import time
 from collections.abc import Iterable, Mapping, Sequence
 from dataclasses import dataclass
@@ -43,6 +42,7 @@ import pinocchio as pin
 from .errors import CalibrationError, InputShapeError, NonFiniteError, ParameterError
 from .kinematics import check_configurations
 from .robot import Robot
+from .urdf_gen import write_text_atomic
 
 __all__ = [
     "GHOST_RGBA",
@@ -218,19 +218,7 @@ def write_static_html(vis, path: str | Path) -> Path:
     The file is self-contained (viewer code and scene inline) and opens from ``file://``.
     Written to a temporary file beside ``path`` and renamed into place.
     """
-    path = Path(path)
-    html = vis.static_html()
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(html)
-        os.chmod(tmp, 0o644)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+    return write_text_atomic(path, vis.static_html())
 
 
 def inline_html(html: str, height_px: int = 480):
