@@ -141,7 +141,7 @@ def calibrate(
     q_rad,
     measured_mm,
     identifiable: IdentifiableSet | None = None,
-    max_evaluations: int = 200,
+    max_evaluations: int | None = None,
     weights=None,
     start: CalibrationResult | None = None,
 ) -> CalibrationResult:
@@ -153,7 +153,29 @@ def calibrate(
     the reported residuals are unweighted. ``start`` warm-starts from an earlier result
     with the same identifiable set: its registration is kept and its errors are the
     initial guess (the base errors still refine the registration).
+    ``max_evaluations`` defaults to the solver's adaptive budget, 100 (p + 1).
+
+    A Jacobian that is rank deficient at the solution (a redundant parameter left in)
+    does not stop the fit: the solver's damped steps leave the undetermined directions
+    alone, and those parameters get an infinite standard deviation.
     """
+    return fit_with_jacobian(em, q_rad, measured_mm, identifiable, max_evaluations, weights, start)[0]
+
+
+RANK_RTOL = 1e-10
+"""A scaled singular value below this times the largest is an undetermined direction."""
+
+
+def fit_with_jacobian(
+    em: ErrorModel,
+    q_rad,
+    measured_mm,
+    identifiable: IdentifiableSet | None = None,
+    max_evaluations: int | None = None,
+    weights=None,
+    start: CalibrationResult | None = None,
+) -> tuple[CalibrationResult, np.ndarray]:
+    """:func:`calibrate`, and the unweighted Jacobian (3N, p) at the solution, instrument frame."""
     q, measured = _check_data(em, q_rad, measured_mm)
     kept = identifiable or analytical_elimination(em, "position")
     idx = np.array(kept.indices)
@@ -176,21 +198,12 @@ def calibrate(
         return residual * row_weight, jac * row_weight[:, None]
 
     solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations)
-    jac, residual = solution.jacobian, solution.residual / row_weight
-    scales = column_scales(jac)
-    u, s, vt = np.linalg.svd(jac / scales, full_matrices=False)
-    if not s[-1] > 1e-12 * s[0]:
-        raise CalibrationError(
-            "the identification Jacobian is rank deficient at the solution: these data do not "
-            "determine the parameters (check units and that the rows belong to this robot)"
-        )
-    dof = n_eq - len(idx)
-    sigma2 = float(residual @ residual) / dof
-    inv_scaled = (vt.T / s**2) @ vt
-    covariance = sigma2 * inv_scaled / np.outer(scales, scales)
+    jac, residual = solution.jacobian / row_weight[:, None], solution.residual / row_weight
+    covariance, s = _covariance(jac, residual, n_eq - len(idx))
     x = x_full.copy()
     x[idx] = solution.x
-    return CalibrationResult(
+    determined = s > RANK_RTOL * s[0]
+    result = CalibrationResult(
         error_model=em,
         registration=registration,
         identifiable=kept,
@@ -198,10 +211,30 @@ def calibrate(
         std=np.sqrt(np.diag(covariance)),
         covariance=covariance,
         residuals_mm=-residual.reshape(-1, 3),
-        sigma_mm=float(np.sqrt(sigma2)),
+        sigma_mm=float(np.sqrt(float(residual @ residual) / max(n_eq - len(idx), 1))),
         singular_values=s,
-        condition_number=float(s[0] / s[-1]),
+        condition_number=float(s[0] / s[-1]) if determined.all() else float("inf"),
         iterations=solution.iterations,
         converged=solution.converged,
         message=solution.message,
     )
+    return result, jac
+
+
+def _covariance(jac: np.ndarray, residual: np.ndarray, dof: int) -> tuple[np.ndarray, np.ndarray]:
+    """sigma^2 (J^T J)^-1 through the SVD of the column-scaled J, and its singular values.
+
+    Directions whose scaled singular value is below ``RANK_RTOL`` of the largest are not
+    determined: every parameter that takes part in one gets an infinite variance.
+    """
+    scales = column_scales(jac)
+    _, s, vt = np.linalg.svd(jac / scales, full_matrices=False)
+    sigma2 = float(residual @ residual) / max(dof, 1)
+    determined = s > RANK_RTOL * s[0]
+    inv_scaled = (vt[determined].T / s[determined] ** 2) @ vt[determined]
+    covariance = sigma2 * inv_scaled / np.outer(scales, scales)
+    if not determined.all():
+        involved = np.any(np.abs(vt[~determined]) > 1e-6, axis=0) | ~np.isfinite(scales)
+        covariance[involved, :] = np.inf
+        covariance[:, involved] = np.inf
+    return covariance, s

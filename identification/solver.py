@@ -6,16 +6,26 @@ parameters). This is Moré's (1978) form:
 
     minimise ||r(x + dx)||^2 by  (J^T J + lambda D^2) dx = -J^T r,
 
-solved as the least-squares problem [J; sqrt(lambda) D] dx = [-r; 0] (no normal
-equations), with D the running maximum of the column norms of J (scale invariance:
-rotation columns in mm/rad and translation columns in mm/mm are treated alike).
-lambda shrinks after a step that lowers the cost and grows after one that does not.
+with D the running maximum of the column norms of J (scale invariance: rotation columns
+in mm/rad and translation columns in mm/mm are treated alike). Each new Jacobian is
+reduced once, by a QR factorisation of [J r] (no Q is stored: R and Q^T r are all the
+steps need), so trying another lambda costs a (2p x p) solve, whatever the number of
+rows. lambda follows Nielsen's (1999) rule: after an accepted step with gain ratio rho
+it is multiplied by max(1/3, 1 - (2 rho - 1)^3), after a rejected one by 2, 4, 8 ...
 
-Converged means the residual is orthogonal to every column of J (the cosine of the
-angle between r and each column is at most ``gtol``: MINPACK's test), or the last
-accepted step is negligible, ||D dx|| <= xtol (1 + ||D x||), or the cost no longer
-decreases (relative change <= ftol). A test compares the
-solution with scipy's MINPACK on the same problems.
+Converged means one of MINPACK's tests holds (Moré, Garbow & Hillstrom 1980):
+
+* ``ftol``: the actual and the predicted relative reduction of the cost are both at
+  most ftol (further steps cannot change the fit in any digit that matters);
+* ``xtol``: the last step is negligible, ||D dx|| <= xtol (xtol + ||D x||);
+* ``gtol``: the residual is orthogonal to every column of J (cosine at most gtol);
+* or no step lowers the cost any more and the gradient cosine is at round-off level.
+
+The evaluation budget is adaptive: by default 100 (p + 1) evaluations, MINPACK's own
+default. An ill-conditioned problem (a joint that hardly moves, parallel axes, a
+redundant parameter left in) makes damped steps short, not wrong: the ftol test stops
+it once the cost no longer changes. Tests compare the solution with scipy's MINPACK
+and with scipy's trust-region solver.
 """
 
 from __future__ import annotations
@@ -25,7 +35,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["Solution", "levenberg_marquardt"]
+__all__ = ["Solution", "levenberg_marquardt", "triangular_factor"]
 
 
 @dataclass(frozen=True)
@@ -42,44 +52,67 @@ class Solution:
     message: str
 
 
+def triangular_factor(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R, Q^T r) of J = Q R, from one QR factorisation of [J r] (Q never formed)."""
+    p = jac.shape[1]
+    rows = np.empty((jac.shape[0], p + 1))
+    rows[:, :p], rows[:, p] = jac, r
+    if len(rows) < p + 1:  # fewer rows than columns: pad with zero rows (same R)
+        rows = np.vstack([rows, np.zeros((p + 1 - len(rows), p + 1))])
+    r_aug: np.ndarray = np.linalg.qr(rows, mode="r")  # type: ignore[assignment]
+    return r_aug[:p, :p], r_aug[:p, p]
+
+
 def levenberg_marquardt(
     fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
     x0: np.ndarray,
-    max_evaluations: int = 200,
-    xtol: float = 1e-12,
-    ftol: float = 1e-15,
+    max_evaluations: int | None = None,
+    xtol: float = 1e-10,
+    ftol: float = 1e-10,
     gtol: float = 1e-10,
 ) -> Solution:
-    """Minimise ||r(x)||^2; ``fun(x)`` returns (r, J) with J = dr/dx."""
+    """Minimise ||r(x)||^2; ``fun(x)`` returns (r, J) with J = dr/dx.
+
+    ``max_evaluations`` defaults to 100 (p + 1) for p parameters.
+    """
     x = np.asarray(x0, float).copy()
+    n = len(x)
+    budget = 100 * (n + 1) if max_evaluations is None else max_evaluations
     r, jac = fun(x)
     cost = float(r @ r)
-    scale = np.linalg.norm(jac, axis=0)
+    tri, qtr = triangular_factor(jac, r)
+    scale = np.linalg.norm(tri, axis=0)
     scale[scale == 0] = 1.0
-    lam, evaluations, iterations = 1e-3, 1, 0
-    zeros = np.zeros(len(x))
-    while evaluations < max_evaluations:
-        if _gradient_cosine(r, jac) <= gtol:
+    lam, nu, evaluations, iterations = 1e-3, 2.0, 1, 0
+    zeros = np.zeros(n)
+    while evaluations < budget:
+        if cost == 0.0 or _gradient_cosine(tri, qtr, cost) <= gtol:
             return Solution(x, r, jac, cost, iterations, evaluations, True, "gradient below gtol")
-        a = np.vstack([jac, np.diag(np.sqrt(lam) * scale)])
-        step = np.linalg.lstsq(a, np.concatenate([-r, zeros]), rcond=None)[0]
+        a = np.vstack([tri, np.diag(np.sqrt(lam) * scale)])
+        step = np.linalg.lstsq(a, np.concatenate([-qtr, zeros]), rcond=None)[0]
+        linear = qtr + tri @ step
+        predicted = float(qtr @ qtr - linear @ linear)  # cost - ||r + J dx||^2
         r_new, jac_new = fun(x + step)
         evaluations += 1
         cost_new = float(r_new @ r_new)
         if not np.isfinite(cost_new) or cost_new >= cost:
-            lam *= 10.0
+            lam *= nu
+            nu *= 2.0
             if lam > 1e16:
                 # At a minimum up to round-off, no step can lower the cost.
-                at_minimum = _gradient_cosine(r, jac) <= 1e-6
+                at_minimum = _gradient_cosine(tri, qtr, cost) <= 1e-6
                 return Solution(x, r, jac, cost, iterations, evaluations, at_minimum,
                                 "no step lowers the cost any more")
             continue
-        small_step = np.linalg.norm(scale * step) <= xtol * (1.0 + np.linalg.norm(scale * x))
-        small_gain = cost - cost_new <= ftol * cost
+        actual = cost - cost_new
+        small_step = np.linalg.norm(scale * step) <= xtol * (xtol + np.linalg.norm(scale * x))
+        small_gain = actual <= ftol * cost and predicted <= ftol * cost
+        rho = actual / predicted if predicted > 0 else 1.0
         x, r, jac, cost = x + step, r_new, jac_new, cost_new
         iterations += 1
-        scale = np.maximum(scale, np.linalg.norm(jac, axis=0))
-        lam = max(lam / 10.0, 1e-12)
+        tri, qtr = triangular_factor(jac, r)
+        scale = np.maximum(scale, np.linalg.norm(tri, axis=0))
+        lam, nu = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-15), 2.0
         if small_step or small_gain or cost == 0.0:
             reason = "step below xtol" if small_step else "cost change below ftol"
             return Solution(x, r, jac, cost, iterations, evaluations, True, reason)
@@ -87,11 +120,10 @@ def levenberg_marquardt(
                     f"stopped after {evaluations} evaluations without converging")
 
 
-def _gradient_cosine(r: np.ndarray, jac: np.ndarray) -> float:
-    """max_j |J_j . r| / (||J_j|| ||r||): 0 at a stationary point."""
-    norm_r = np.linalg.norm(r)
-    if norm_r == 0.0:
+def _gradient_cosine(tri: np.ndarray, qtr: np.ndarray, cost: float) -> float:
+    """max_j |J_j . r| / (||J_j|| ||r||): 0 at a stationary point (J^T r = R^T Q^T r)."""
+    if cost <= 0.0:
         return 0.0
-    norms = np.linalg.norm(jac, axis=0)
+    norms = np.linalg.norm(tri, axis=0)
     norms[norms == 0] = 1.0
-    return float(np.max(np.abs(jac.T @ r) / norms) / norm_r)
+    return float(np.max(np.abs(tri.T @ qtr) / norms) / np.sqrt(cost))
