@@ -14,7 +14,10 @@ Dubowsky 2000; error frame k has z along joint k+1's axis, see
    translation of -h along y (+h along x): ``rot_x`` and ``rot_y`` of frame n-1 combine
    with its ``trans_y`` and ``trans_x``. A point within ``axis_tolerance_mm`` of the axis
    counts as on it: with a lever that short the tilt is not identifiable at any
-   realistic noise level. This rule is first order: see the note below.
+   realistic noise level. The rule repeats down the chain while the point stays on the
+   axes: a point on the axes of joints n and n-1 (a wrist centre, for a tool frame at
+   the intersection of the wrist axes) is moved by neither, and frame n-2's tilts
+   combine with its translations as well. This rule is first order: see the note below.
 
 *Numerical* (:func:`numerical_elimination`): rank and column-pivoted QR of the
 column-scaled identification Jacobian stacked over random poses.
@@ -47,6 +50,9 @@ __all__ = [
     "numerical_elimination",
     "stacked_jacobian",
     "column_scales",
+    "dependent_columns",
+    "rank_difference",
+    "tool_on_axes",
     "unobservable_parameters",
 ]
 
@@ -110,17 +116,31 @@ def _absorbed(em, frames, k, twist) -> tuple[tuple[str, float], ...]:
     return tuple(
         (f"frame{k + 1}.{ERROR_NAMES[i]}", float(c))
         for i, c in enumerate(coeffs)
-        if abs(c) > 1e-12
+        if abs(c) > 1e-9  # below that, round-off of the frame products
     )
 
 
-def _tool_on_last_axis(em: ErrorModel, frames, axis_tolerance_mm: float):
-    """Height (mm) of the tool point along the last joint's axis, or None if off it."""
-    if em.joint_types[-1] != "revolute":
-        return None
-    point = (frames[-2].inverse() * frames[-1]).translation / 1e-3
-    off_axis_mm = float(np.hypot(point[0], point[1]))
-    return float(point[2]) if off_axis_mm <= axis_tolerance_mm else None
+def tool_on_axes(em: ErrorModel, frames, axis_tolerance_mm: float) -> list[tuple[int, float, float]]:
+    """The trailing joints whose axes pass through the tool point, last joint first.
+
+    Each entry is (k, height_mm, off_axis_mm) for joint k+1, whose axis is frame k's z:
+    the point's height along that axis and its distance from it. The walk stops at the
+    first joint (from the tool back) that moves the point: a prismatic joint, or a
+    revolute one whose axis misses the point by more than ``axis_tolerance_mm``. Every
+    joint after that one leaves the point where it is, so its distance from the axes
+    before it does not depend on their angles, and q = 0 serves.
+    """
+    out = []
+    tool = frames[-1].translation / 1e-3
+    for k in range(em.n_joints - 1, -1, -1):
+        if em.joint_types[k] != "revolute":
+            break
+        point = frames[k].actInv(tool * 1e-3) / 1e-3
+        off_axis_mm = float(np.hypot(point[0], point[1]))
+        if off_axis_mm > axis_tolerance_mm:
+            break
+        out.append((k, float(point[2]), off_axis_mm))
+    return out
 
 
 def analytical_elimination(
@@ -157,17 +177,15 @@ def analytical_elimination(
                 "position-only measurement: a rotation of the tool frame about its origin "
                 "does not move the measured point",
             )
-        height = _tool_on_last_axis(em, frames, axis_tolerance_mm)
-        if height is not None:
+        for k, height, _ in tool_on_axes(em, frames, axis_tolerance_mm):
+            joint_name = em.robot.model.names[em.chain[k]]
             rule = (
-                f"position-only measurement, point on the last joint's axis ({height:.6g} mm "
-                f"along it, within {axis_tolerance_mm:g} mm): tilting frame{n - 1} moves it "
+                f"position-only measurement, point on joint {joint_name!r}'s axis ({height:.6g} mm "
+                f"along it, within {axis_tolerance_mm:g} mm): tilting frame{k} moves it "
                 "like a sideways translation"
             )
-            out[f"frame{n - 1}.rot_x"] = Elimination(
-                f"frame{n - 1}.rot_x", rule, ((f"frame{n - 1}.trans_y", -height),))
-            out[f"frame{n - 1}.rot_y"] = Elimination(
-                f"frame{n - 1}.rot_y", rule, ((f"frame{n - 1}.trans_x", height),))
+            out[f"frame{k}.rot_x"] = Elimination(f"frame{k}.rot_x", rule, ((f"frame{k}.trans_y", -height),))
+            out[f"frame{k}.rot_y"] = Elimination(f"frame{k}.rot_y", rule, ((f"frame{k}.trans_x", height),))
     kept = [i for i, name in enumerate(em.names) if name not in out]
     return IdentifiableSet(
         names=tuple(em.names[i] for i in kept),
@@ -176,6 +194,30 @@ def analytical_elimination(
         measurement=measurement,
         method="analytical",
     )
+
+
+def rank_difference(
+    em: ErrorModel, rules: IdentifiableSet, numeric: IdentifiableSet, axis_tolerance_mm: float
+) -> str | None:
+    """Why the rules and the numerical rank differ, or None when they agree.
+
+    The one known cause is rule 4's tolerance: a tool point a little off a joint axis is
+    counted as on it, while the exact rank sees its (tiny) tilt lever.
+    """
+    if rules.count == numeric.count:
+        return None
+    frames = _error_frames_at_zero(em)
+    near = [(k, off) for k, _, off in tool_on_axes(em, frames, axis_tolerance_mm) if off > 0]
+    if numeric.count == rules.count + 2 * len(near) and near:
+        joints = ", ".join(f"{off:.3g} mm from joint {em.robot.model.names[em.chain[k]]!r}'s axis"
+                           for k, off in near)
+        return (f"the tool point is {joints}, within the {axis_tolerance_mm:g} mm on-axis tolerance: "
+                "the rules count it as on the axis, because a tilt with that short a lever is not "
+                "identifiable at any realistic noise level, while the exact rank counts the tilt "
+                f"({numeric.count}); pass --axis-tolerance-mm 0 to keep it")
+    return (f"no rule explains the difference ({rules.count} by the rules, {numeric.count} by rank): "
+            "a redundancy the structure rules do not cover; calibrate keeps such parameters at "
+            "nominal and names them")
 
 
 def stacked_jacobian(
@@ -248,24 +290,33 @@ def numerical_elimination(
     )
 
 
+def dependent_columns(jac: np.ndarray, rtol: float = 1e-4) -> np.ndarray:
+    """Indices of the columns of ``jac`` (nearly) dependent on the columns before them.
+
+    QR of the unit-norm columns in their given order: |R_jj| < ``rtol`` means the part of
+    column j that the earlier columns do not explain is below rtol of its norm, so its
+    parameter would be known 1/rtol times worse than alone. Plain numpy QR, so calibrate
+    does not pay scipy's import time.
+    """
+    scaled = jac / column_scales(jac)
+    if len(scaled) < scaled.shape[1]:
+        scaled = np.vstack([scaled, np.zeros((scaled.shape[1] - len(scaled), scaled.shape[1]))])
+    diag = np.abs(np.diag(np.linalg.qr(scaled, mode="r")))
+    return np.flatnonzero(diag < rtol)
+
+
 def unobservable_parameters(
     em: ErrorModel, identifiable: IdentifiableSet, q_rad, rtol: float = 1e-4
 ) -> list[str]:
     """Parameters of ``identifiable`` that the poses ``q_rad`` cannot determine.
 
-    A rank test on the given poses and the kept columns only: a joint that never moved
-    (or moved by less than about 0.5 mrad), or poses that all sit in one plane, make some
-    kept columns (nearly) dependent. QR of the unit-norm columns in chain order names,
-    for each dependency, the later parameter (|R_jj| < ``rtol``: the part of column j
-    not explained by the columns before it). ``rtol`` = 1e-4: a direction 10^4 times
-    weaker than the others would have a standard deviation 10^4 times larger. Plain
-    numpy QR, so calibrate does not pay scipy's import time.
+    A rank test on the given poses and the kept columns only (:func:`dependent_columns`
+    in chain order, so each dependency names its later parameter): a joint that never
+    moved (or moved by less than about 0.5 mrad), or poses that all sit in one plane,
+    make some kept columns (nearly) dependent. ``rtol`` = 1e-4: a direction 10^4 times
+    weaker than the others would have a standard deviation 10^4 times larger.
     """
     idx = list(identifiable.indices)
     rows = MEASUREMENTS[identifiable.measurement]
     jac = em.jacobian(np.zeros(em.n_parameters), q_rad, rows=rows).reshape(-1, em.n_parameters)[:, idx]
-    scaled = jac / column_scales(jac)
-    if len(scaled) < len(idx):
-        scaled = np.vstack([scaled, np.zeros((len(idx) - len(scaled), len(idx)))])
-    diag = np.abs(np.diag(np.linalg.qr(scaled, mode="r")))
-    return [identifiable.names[i] for i in np.flatnonzero(diag < rtol)]
+    return [identifiable.names[i] for i in dependent_columns(jac, rtol)]

@@ -102,3 +102,28 @@ def test_on_axis_tolerance_decides_whether_a_short_lever_counts():
     em = ErrorModel(Robot.from_urdf(UR5_DATA / "robot.urdf"))
     assert analytical_elimination(em, "position", axis_tolerance_mm=1.0).count == 25
     assert analytical_elimination(em, "position", axis_tolerance_mm=1e-3).count == 27
+
+
+def _every_link_as_tool():
+    from ta40_pin.robots import EXAMPLE_ROBOTS, example_robots_dir
+
+    yield "ta40", None, [f"frame{i}" for i in range(1, 7)] + ["tool"]
+    for name in ("ur5", "panda"):
+        robot = load_robot_by_name(name)
+        links = [f.name for f in robot.model.frames
+                 if f.type == pin.FrameType.BODY and f.parentJoint > 0]
+        yield name, example_robots_dir() / EXAMPLE_ROBOTS[name][0], links
+
+
+@pytest.mark.parametrize("name, urdf, links", list(_every_link_as_tool()), ids=["ta40", "ur5", "panda"])
+def test_rules_and_rank_agree_for_every_link_as_the_tool(name, urdf, links):
+    """Including the wrist centre (TA-40 frame5, on the axes of joints 4 and 5) and flange
+    frames on the last axis: the on-axis rule repeats down the chain."""
+    from identification.workflow import load_robot
+
+    for link in links:
+        em = ErrorModel(load_robot(urdf, link))
+        for measurement in ("position", "pose"):
+            rules = analytical_elimination(em, measurement).count
+            rank = numerical_elimination(em, measurement).count
+            assert rules == rank, (name, link, measurement, rules, rank)
