@@ -12,7 +12,13 @@ Held-out RMS is the 3-D distance to the noise-free truth on 200 other poses.
 Targets: 5% outliers within 20% of clean, 20% within 50%; clean data: at most 1% of rows
 flagged.
 
-    python benchmarks/bench_outliers.py [--seeds 20] [--json-out PATH]
+False flags on clean Gaussian data at small N: the candidate test of calibrate_robust
+(Cauchy IRLS, standardised distances, K_N and the fence) on the linearised TA-40 problem
+at 30, 60 and 100 random poses, ``--rate-rows`` rows each (new poses every 100 trials),
+against the stated rate P(chi_3 > 4.5) = 1.5e-4 per row (target: within 2x). The
+dropped rate is lower still: candidates are left out only when cross-validation agrees.
+
+    python benchmarks/bench_outliers.py [--seeds 20] [--rate-rows 300000] [--json-out PATH]
 """
 
 from __future__ import annotations
@@ -25,7 +31,14 @@ import numpy as np
 
 from identification.error_model import ErrorModel
 from identification.estimation import calibrate
-from identification.robust import calibrate_robust
+from identification.redundancy import analytical_elimination
+from identification.robust import (
+    _cauchy_irls,
+    calibrate_robust,
+    chi3_sf,
+    outlier_candidates,
+    standardized_distances,
+)
 from identification.simulation import simulate
 from ta40_pin import load_ta40
 
@@ -79,12 +92,39 @@ def run(seeds: int) -> dict:
     return {"benchmark": "outliers", "rows": rows}
 
 
+def false_flag_rates(rows_per_size: int) -> list[dict]:
+    """Candidate rate per clean row at 30, 60, 100 poses on the linearised problem."""
+    em = ErrorModel(load_ta40())
+    idx = list(analytical_elimination(em).indices)
+    out = []
+    for n in (30, 60, 100):
+        rng = np.random.default_rng(n)
+        flags, rows, start = 0, 0, time.perf_counter()
+        for t in range(max(rows_per_size // n, 1)):
+            if t % 100 == 0:
+                q = em.random_configurations(n, seed=1000 + t + n)
+                jac = em.jacobian(np.zeros(em.n_parameters), q)[:, :, idx].reshape(-1, len(idx))
+                basis = np.linalg.svd(jac, full_matrices=False)[0]
+            noise = rng.normal(0.0, 0.05, 3 * n)
+            residuals = (noise - basis @ (basis.T @ noise)).reshape(n, 3)
+            robust, weights = _cauchy_irls(jac, residuals)
+            u, leverage = standardized_distances(jac, robust, weights)
+            flags += len(outlier_candidates(u, leverage, len(idx)).rows)
+            rows += n
+        out.append({"poses": n, "rows": rows, "candidates": flags, "rate": flags / rows,
+                    "stated_rate": chi3_sf(4.5), "ratio": flags / rows / chi3_sf(4.5),
+                    "seconds": time.perf_counter() - start})
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
+    parser.add_argument("--rate-rows", type=int, default=300_000)
     parser.add_argument("--json-out")
     args = parser.parse_args()
     result = run(args.seeds)
+    result["false_flags_small_n"] = false_flag_rates(args.rate_rows)
     print(f"{'outliers':>8} {'clean mm':>9} {'robust mm':>10} {'plain mm':>9} {'robust/clean':>12} "
           f"{'found':>9} {'false':>6} {'s/fit':>6}")
     for r in result["rows"]:
@@ -92,6 +132,10 @@ def main() -> None:
               f"{r['plain_rms_mm']:>9.4f} {r['robust_over_clean']:>12.3f} "
               f"{r['outliers_found']:>4}/{r['outliers_injected']:<4} {r['rows_flagged_wrongly']:>6} "
               f"{r['robust_seconds_per_fit']:>6.3f}")
+    print(f"\n{'poses':>5} {'rows':>8} {'candidates':>10} {'rate':>9} {'stated':>9} {'ratio':>6}")
+    for r in result["false_flags_small_n"]:
+        print(f"{r['poses']:>5} {r['rows']:>8} {r['candidates']:>10} {r['rate']:>9.2e} "
+              f"{r['stated_rate']:>9.2e} {r['ratio']:>6.2f}")
     text = json.dumps(result, indent=1)
     print(text)
     if args.json_out:

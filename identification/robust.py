@@ -1,48 +1,225 @@
-"""Gross outliers: find them from the data's own noise level, then fit without them.
+"""Gross outliers (blunders) told from the data's own residual distribution, and left out
+only when cross-validation agrees.
 
-Tracker data has dropped beams and mis-sighted reflectors: a few poses off by
-millimetres while the rest are good to a few hundredths. The procedure:
+Real tracker data holds two kinds of large residuals. A *blunder* (a broken beam, a
+reflector knocked off its nest, rows of two files pasted together) is one row that no
+model of the arm explains. A *model-error tail* (compliance, gear errors: anything no
+geometric parameter holds) is legitimate data whose residuals are just wider than a
+Gaussian's. Dropping the first helps; dropping the second biases the fit towards the
+bulk of the workspace and makes held-out accuracy worse. So:
 
-1. a plain least-squares fit of all poses (:func:`identification.estimation.calibrate`);
-2. iteratively reweighted least squares (a Gauss-Newton step or two per round) with
-   Cauchy weights on the per-pose distance d_i = |r_i|:
-   w_i = 1 / (1 + (d_i / (c s))^2), c = 2.3849 (95% efficiency at the normal),
-   s re-estimated at every round from the median distance (below), so outliers lose
-   their pull on the fit without any fixed millimetre threshold;
-3. a pose is an outlier when d_i > ``threshold`` * sigma_hat (default 4.5), where
-   sigma_hat = median(d) / 1.5382 is the robust per-coordinate noise level (for
-   isotropic normal noise sigma, d / sigma follows a chi distribution with 3 degrees of
-   freedom, whose median is 1.5382). For clean data 4.5 sigma flags a pose with
-   probability 1.5e-4;
-4. a final plain least-squares fit on the inliers only, warm-started from the robust fit
-   (its registration is kept; frame 0's errors refine it): its estimates and covariance
-   are those of a clean data set.
+1. A plain least-squares fit on all rows, then iteratively reweighted least squares on
+   its linearisation (the error model is nearly linear at the solution: parameters of a
+   few mm and tenths of a degree) with Cauchy weights on the per-pose distance,
+   w_i = 1 / (1 + (d_i / (c s))^2), c = 2.3849 (95% efficiency at the normal), s the
+   median-based noise level of step 2. Blunders lose their pull on the fit, so they
+   cannot mask each other.
+2. Standardised distances: u_i = |(I - H_ii)^(-1/2) r_i|, with H_ii the pose's 3x3 block
+   of the hat matrix J (J^T J)^-1 J^T. A fit of p parameters to 3N coordinates shrinks
+   each residual by its leverage; for isotropic normal noise sigma, u_i / sigma follows a
+   chi distribution with 3 degrees of freedom at every N. A pose whose leverage is
+   near 1 (its residual says almost nothing about itself: often a pose with 18 in a data
+   set) is never a candidate.
+3. Candidates: u_i > max(K_N sigma_hat, Q3 + 2.5 IQR).
+   * sigma_hat = median(u) / 1.5382 (the median of chi_3).
+   * K_N is the threshold that flags a clean normal row with the probability the
+     asymptotic K has, P(chi_3 > K) (1.5e-4 for K = 4.5), once the sampling spread of a
+     median of (3N - p)/3 values is accounted for (the residual degrees of freedom):
+     with 30 poses, sigma_hat is off by 10% often enough to raise the rate four-fold
+     if K were used as it is (K_30 = 4.89 for K = 4.5).
+   * The fence Q3 + 2.5 IQR of the u's themselves (Tukey) is 4.34 sigma for normal
+     data, below 4.5 sigma, so it changes nothing there; for residuals with heavier
+     tails than a Gaussian it rises with them, so the tail of the data's own
+     distribution is never called a blunder.
+4. The candidates are left out only if all of this holds:
+   * the remaining poses still determine every parameter (the same rank test as the
+     poses' check in :mod:`identification.determinability`), and are enough for them;
+   * leaving them out does not make the leave-one-out prediction error worse. That is
+     PRESS, in closed form on the linearisation: a pose in the fit predicts itself
+     with residual (I - H_ii)^-1 r_i, a pose left out with its plain residual. Each
+     pose's squared error is capped at (3 x the threshold)^2, so a blunder's own error,
+     equally huge for both fits, does not decide the comparison; model-error tails,
+     within a few thresholds, do.
+   Otherwise every row is kept, and the calibration says why.
+5. A final plain least-squares fit on the rows kept, warm-started from the robust fit:
+   its estimates and covariance are those of a clean data set.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from .error_model import ErrorModel
-from .estimation import CalibrationResult, calibrate
-from .redundancy import IdentifiableSet, analytical_elimination
+from .estimation import CalibrationResult, calibrate, fit_with_jacobian
+from .redundancy import IdentifiableSet, analytical_elimination, dependent_columns
 
-__all__ = ["RobustCalibration", "calibrate_robust", "CHI3_MEDIAN", "DEFAULT_THRESHOLD"]
+__all__ = [
+    "RobustCalibration",
+    "calibrate_robust",
+    "CHI3_MEDIAN",
+    "DEFAULT_THRESHOLD",
+    "chi3_sf",
+    "small_sample_factor",
+    "standardized_distances",
+    "outlier_candidates",
+    "press",
+]
 
 CHI3_MEDIAN = 1.5382
 """Median of the chi distribution with 3 degrees of freedom."""
 
 DEFAULT_THRESHOLD = 4.5
-"""Outlier threshold in units of the robust noise level sigma_hat."""
+"""Outlier threshold K in units of the robust noise level sigma_hat (asymptotic)."""
+
+FENCE_IQR = 2.5
+"""The data's own fence: Q3 + FENCE_IQR x IQR of the standardised distances."""
+
+MAX_LEVERAGE = 0.95
+"""A pose whose largest leverage eigenvalue exceeds this is never a candidate."""
+
+PRESS_CAP = 3.0
+"""Prediction errors are capped at PRESS_CAP x the threshold in the cross-validation."""
 
 _CAUCHY_C = 2.3849
+_NOISE_FLOOR_MM = 1e-6
+"""Below a nanometre a residual is round-off: noise-free data have no outliers."""
+
+
+def chi3_sf(x: float) -> float:
+    """P(chi_3 > x) = erfc(x / sqrt 2) + sqrt(2 / pi) x exp(-x^2 / 2)."""
+    return math.erfc(x / math.sqrt(2.0)) + math.sqrt(2.0 / math.pi) * x * math.exp(-0.5 * x * x)
+
+
+def _chi3_pdf(x: float) -> float:
+    return math.sqrt(2.0 / math.pi) * x * x * math.exp(-0.5 * x * x)
+
+
+# Gauss-Hermite nodes and weights for E[f(Z)], Z standard normal (probabilists', 20 points).
+_GH_NODES, _GH_WEIGHTS = np.polynomial.hermite_e.hermegauss(20)
+_GH_WEIGHTS = _GH_WEIGHTS / _GH_WEIGHTS.sum()
+
+
+def small_sample_factor(threshold: float, n_effective: float) -> float:
+    """K_N: the factor whose false-flag rate with a median-based sigma_hat is P(chi_3 > K).
+
+    sigma_hat = median / 1.5382 of n values has a relative standard deviation of
+    s = 1 / (2 f(m) m sqrt(n)) (the median's asymptotic variance, f the chi_3 density at
+    its median m), about 0.56 / sqrt(n); it is positive and skewed, so it is modelled as
+    log-normal. K_N solves E[P(chi_3 > K_N exp(s Z))] = P(chi_3 > K), Z standard normal,
+    by bisection with 20-point Gauss-Hermite quadrature. Checked by Monte Carlo: the rate
+    is within 1.35x of the asymptotic one for n >= 10 (1.06x at n = 100).
+    """
+    target = chi3_sf(threshold)
+    rel_sd = 1.0 / (2.0 * _chi3_pdf(CHI3_MEDIAN) * CHI3_MEDIAN * math.sqrt(max(n_effective, 1.0)))
+    spread = np.exp(rel_sd * _GH_NODES)
+
+    def rate(k: float) -> float:
+        return float(sum(w * chi3_sf(k * s) for w, s in zip(_GH_WEIGHTS, spread)))
+
+    lo, hi = threshold, 4.0 * threshold
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if rate(mid) > target else (lo, mid)
+    return hi
+
+
+def standardized_distances(
+    jac: np.ndarray, residuals_mm: np.ndarray, weights: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """(u, leverage): u_i = |C_ii^(-1/2) r_i| and the largest eigenvalue of the hat block H_ii.
+
+    ``jac`` (3N, p) and ``residuals_mm`` (N, 3) are unweighted; ``r`` are the residuals of
+    the fit weighted by ``weights`` (N,) (all ones: plain least squares). For that fit
+    r = (I - P) y with P = J A J^T W, A = (J^T W J)^-1, so with unit noise the covariance
+    of the residuals is (I - P)(I - P)^T, whose 3x3 block i is
+
+        C_ii = I - w_i (G_i J_i^T + J_i G_i^T) + G_i (J^T W^2 J) G_i^T,   G = J A.
+
+    For equal weights this is I - H_ii; a pose the fit gave almost no weight keeps a
+    residual as large as a prediction error, I + J_i A J_i^T, and is not inflated by its
+    leverage. A is a pseudo-inverse, so J need not have full rank. The leverage is that
+    of the unweighted hat matrix H = J (J^T J)^-1 J^T.
+    """
+    n = len(residuals_mm)
+    w = np.ones(n) if weights is None else np.asarray(weights, float)
+    w3 = np.repeat(w, 3)
+    u_svd, s, vt = np.linalg.svd(jac * np.sqrt(w3)[:, None], full_matrices=False)
+    keep = s > 1e-12 * s[0]
+    g = jac @ ((vt[keep].T / s[keep] ** 2) @ vt[keep])
+    m = (jac * (w3**2)[:, None]).T @ jac
+    jb, gb = jac.reshape(n, 3, -1), g.reshape(n, 3, -1)
+    p_ii = w[:, None, None] * (gb @ jb.transpose(0, 2, 1))
+    cov = np.eye(3) - p_ii - p_ii.transpose(0, 2, 1) + gb @ m @ gb.transpose(0, 2, 1)
+    values, vectors = np.linalg.eigh(cov)
+    coords = np.einsum("nji,nj->ni", vectors, residuals_mm) / np.sqrt(np.maximum(values, 1e-12))
+    if weights is None:
+        hat = np.eye(3) - cov
+    else:
+        u_plain, s_plain, _ = np.linalg.svd(jac, full_matrices=False)
+        u_plain = u_plain[:, s_plain > 1e-12 * s_plain[0]]
+        ub = u_plain.reshape(n, 3, -1)
+        hat = ub @ ub.transpose(0, 2, 1)
+    return np.linalg.norm(coords, axis=1), np.linalg.eigvalsh(hat)[:, -1]
+
+
+@dataclass(frozen=True)
+class Candidates:
+    rows: np.ndarray
+    """Indices of the rows beyond the threshold."""
+    sigma_hat_mm: float
+    threshold_mm: float
+    factor: float
+    """K_N."""
+    fence_mm: float
+
+
+def outlier_candidates(
+    u: np.ndarray, leverage: np.ndarray, n_parameters: int, threshold: float = DEFAULT_THRESHOLD
+) -> Candidates:
+    """Rows whose standardised distance exceeds max(K_N sigma_hat, Q3 + 2.5 IQR)."""
+    judged = leverage <= MAX_LEVERAGE
+    pool = u[judged] if judged.any() else u
+    sigma_hat = max(float(np.median(pool)) / CHI3_MEDIAN, _NOISE_FLOOR_MM)
+    n_effective = max((3 * len(u) - n_parameters) / 3.0, 1.0)
+    factor = small_sample_factor(threshold, n_effective)
+    q1, q3 = np.quantile(pool, [0.25, 0.75])
+    fence = float(q3 + FENCE_IQR * (q3 - q1))
+    limit = max(factor * sigma_hat, fence)
+    rows = np.flatnonzero((u > limit) & judged)
+    return Candidates(rows, sigma_hat, float(limit), factor, fence)
+
+
+def press(jac: np.ndarray, residuals_mm: np.ndarray, fitted: np.ndarray) -> np.ndarray:
+    """Squared leave-one-out prediction errors (N,) of a linear fit on the rows ``fitted``.
+
+    The linear model residual = J delta is fitted on the poses where ``fitted`` is
+    True; a fitted pose's leave-one-out error is (I - H_ii)^-1 e_i (exact for linear
+    least squares), a pose outside the fit's is its plain prediction error e_i. A pose
+    whose own leverage is 1 cannot be predicted from the others: inf.
+    """
+    n = len(residuals_mm)
+    rows = np.repeat(fitted, 3)
+    delta = np.linalg.lstsq(jac[rows], residuals_mm[fitted].ravel(), rcond=None)[0]
+    e = residuals_mm - (jac @ delta).reshape(n, 3)
+    u_mat, s, _ = np.linalg.svd(jac[rows], full_matrices=False)
+    u_mat = u_mat[:, s > 1e-12 * s[0]]
+    u_mat = u_mat.reshape(-1, 3, u_mat.shape[1])
+    hat = u_mat @ u_mat.transpose(0, 2, 1)
+    out = np.sum(e**2, axis=1)
+    inside = np.flatnonzero(fitted)
+    w, v = np.linalg.eigh(np.eye(3) - hat)
+    ok = w[:, 0] > 1e-9
+    loo = np.einsum("nij,nj,nkj,nk->ni", v, 1.0 / np.maximum(w, 1e-9), v, e[inside])
+    out[inside] = np.where(ok, np.sum(loo**2, axis=1), np.inf)
+    return out
 
 
 @dataclass(frozen=True)
 class RobustCalibration:
-    """The final inlier fit, and which poses were left out and why."""
+    """The final fit, which rows were left out and why, or why none were."""
 
     result: CalibrationResult
     outliers: tuple[int, ...]
@@ -51,10 +228,45 @@ class RobustCalibration:
     """Their distance to the robust fit's prediction."""
     sigma_hat_mm: float
     threshold_mm: float
+    kept_candidates: tuple[int, ...] = ()
+    """Poses beyond the threshold that were kept (see ``decision``)."""
+    decision: str = ""
+    """Why the candidates were left out or kept, with the cross-validated errors."""
+    press_rms_mm: tuple[float, float] | None = None
+    """Capped leave-one-out RMS prediction error keeping every row, and leaving out
+    the candidates (None when there were no candidates)."""
 
 
-def _robust_sigma(distances_mm: np.ndarray) -> float:
-    return float(np.median(distances_mm) / CHI3_MEDIAN)
+def _cauchy_irls(
+    jac: np.ndarray, residuals_mm: np.ndarray, rounds: int = 20
+) -> tuple[np.ndarray, np.ndarray]:
+    """Residuals (N, 3) and weights (N,) of the Cauchy-reweighted linear fit residual = J delta."""
+    n = len(residuals_mm)
+    e = residuals_mm
+    weights = np.ones(n)
+    for _ in range(rounds):
+        d = np.linalg.norm(e, axis=1)
+        scale = _CAUCHY_C * max(float(np.median(d)) / CHI3_MEDIAN, _NOISE_FLOOR_MM)
+        new_weights = 1.0 / (1.0 + (d / scale) ** 2)
+        if np.max(np.abs(new_weights - weights)) < 1e-3:
+            break
+        weights = new_weights
+        root = np.repeat(np.sqrt(weights), 3)
+        delta = np.linalg.lstsq(jac * root[:, None], residuals_mm.ravel() * root, rcond=None)[0]
+        e = residuals_mm - (jac @ delta).reshape(n, 3)
+    return e, weights
+
+
+SIGNIFICANCE = 2.0
+"""Candidates are left out only if the capped PRESS drops by this many standard errors."""
+
+
+def _prefixes(k: int) -> list[int]:
+    """1, 2, 4, ... up to k, and k: how many of the worst candidates to try leaving out."""
+    out = [1]
+    while out[-1] * 2 < k:
+        out.append(out[-1] * 2)
+    return sorted(set(out + [k]))
 
 
 def calibrate_robust(
@@ -63,32 +275,68 @@ def calibrate_robust(
     measured_mm,
     identifiable: IdentifiableSet | None = None,
     threshold: float = DEFAULT_THRESHOLD,
-    rounds: int = 6,
 ) -> RobustCalibration:
     """Calibrate with gross outliers detected and excluded (module docstring)."""
     q, measured = np.asarray(q_rad, float), np.asarray(measured_mm, float)
     identifiable = identifiable or analytical_elimination(em, "position")
-    fit = calibrate(em, q, measured, identifiable)
-    weights = np.ones(len(q))
-    for _ in range(rounds):
-        distances = np.linalg.norm(fit.residuals_mm, axis=1)
-        scale = _CAUCHY_C * max(_robust_sigma(distances), 1e-12)
-        new_weights = 1.0 / (1.0 + (distances / scale) ** 2)
-        if np.max(np.abs(new_weights - weights)) < 0.01:
+    fit, jac = fit_with_jacobian(em, q, measured, identifiable)
+    residuals = fit.residuals_mm
+    robust, weights = _cauchy_irls(jac, residuals)
+    u, leverage = standardized_distances(jac, robust, weights)
+    found = outlier_candidates(u, leverage, identifiable.count, threshold)
+    distances = np.linalg.norm(robust, axis=1)
+    if len(found.rows) == 0:
+        return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
+                                 decision="no row beyond the threshold")
+    order = found.rows[np.argsort(-u[found.rows])]
+    judged = leverage <= MAX_LEVERAGE
+    cap = PRESS_CAP * found.threshold_mm
+    every = np.minimum(press(jac, residuals, np.ones(len(q), bool)), cap**2)[judged]
+    best, best_loss, reason = 0, float(every.mean()), None
+    for m in _prefixes(len(order)):
+        keep = np.ones(len(q), bool)
+        keep[order[:m]] = False
+        reason = _why_keep_all(jac, keep, identifiable.count)
+        if reason is not None:
             break
-        weights = new_weights
-        # One or two Gauss-Newton steps per reweighting are enough: the weights move on.
-        fit = calibrate(em, q, measured, identifiable, max_evaluations=3, weights=weights, start=fit)
-    distances = np.linalg.norm(fit.residuals_mm, axis=1)  # unweighted, at the last fit
-    sigma_hat = _robust_sigma(distances)
-    limit = threshold * sigma_hat
-    outliers = np.flatnonzero(distances > limit)
-    inliers = np.flatnonzero(distances <= limit)
-    final = calibrate(em, q[inliers], measured[inliers], identifiable, start=fit)
+        loss = np.minimum(press(jac, residuals, keep), cap**2)[judged]
+        gain = every - loss
+        significant = gain.mean() > SIGNIFICANCE * gain.std(ddof=1) / np.sqrt(len(gain))
+        if significant and loss.mean() < best_loss:
+            best, best_loss = m, float(loss.mean())
+    press_rms = (float(np.sqrt(every.mean())), float(np.sqrt(best_loss)))
+    if best == 0:
+        if reason is None:
+            reason = (f"leaving them out does not lower the leave-one-out prediction error "
+                      f"significantly ({np.sqrt(every.mean()):.4g} mm with every row): they look "
+                      "like the data's own tail, not blunders")
+        return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
+                                 kept_candidates=tuple(int(i) for i in found.rows),
+                                 decision=f"kept: {reason}", press_rms_mm=press_rms)
+    dropped = np.sort(order[:best])
+    keep = np.ones(len(q), bool)
+    keep[dropped] = False
+    final = calibrate(em, q[keep], measured[keep], identifiable, start=fit)
     return RobustCalibration(
         result=final,
-        outliers=tuple(int(i) for i in outliers),
-        outlier_distances_mm=tuple(float(distances[i]) for i in outliers),
-        sigma_hat_mm=sigma_hat,
-        threshold_mm=float(limit),
+        outliers=tuple(int(i) for i in dropped),
+        outlier_distances_mm=tuple(float(distances[i]) for i in dropped),
+        sigma_hat_mm=found.sigma_hat_mm,
+        threshold_mm=found.threshold_mm,
+        kept_candidates=tuple(int(i) for i in np.sort(order[best:])),
+        decision=(f"left out: the leave-one-out prediction error drops from {press_rms[0]:.4g} to "
+                  f"{press_rms[1]:.4g} mm without them, and the remaining poses determine every "
+                  "parameter"),
+        press_rms_mm=press_rms,
     )
+
+
+def _why_keep_all(jac: np.ndarray, keep: np.ndarray, n_parameters: int) -> str | None:
+    """Why the candidates cannot be left out (too few poses, or a parameter lost), or None."""
+    n_left = int(keep.sum())
+    if 3 * n_left <= n_parameters:
+        return (f"the {n_left} remaining poses would give {3 * n_left} equations for "
+                f"{n_parameters} parameters")
+    if len(dependent_columns(jac[np.repeat(keep, 3)])):
+        return "without them the remaining poses would not determine every parameter"
+    return None

@@ -8,7 +8,16 @@ import pytest
 from identification.data import MeasurementSet
 from identification.error_model import ErrorModel
 from identification.estimation import calibrate
-from identification.robust import calibrate_robust
+from identification.redundancy import analytical_elimination
+from identification.robust import (
+    _cauchy_irls,
+    calibrate_robust,
+    chi3_sf,
+    outlier_candidates,
+    press,
+    small_sample_factor,
+    standardized_distances,
+)
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements
 from ta40_pin import load_ta40
@@ -61,7 +70,117 @@ def test_threshold_follows_the_noise_level_not_a_fixed_length(em):
         ex = simulate(em, n_poses=150, n_heldout=1, noise_mm=noise, seed=1)
         robust = calibrate_robust(em, ex.calibration.q_rad, ex.calibration.positions_mm)
         assert robust.sigma_hat_mm == pytest.approx(noise, rel=0.25)
-        assert robust.threshold_mm == pytest.approx(4.5 * robust.sigma_hat_mm)
+        k_n = small_sample_factor(4.5, (3 * 150 - 25) / 3)
+        assert k_n * robust.sigma_hat_mm <= robust.threshold_mm < 1.2 * k_n * robust.sigma_hat_mm
+
+
+def test_chi3_survival_function_matches_scipy():
+    import scipy.stats
+
+    for x in (0.5, 1.5382, 3.0, 4.5, 7.0):
+        assert chi3_sf(x) == pytest.approx(scipy.stats.chi.sf(x, 3), rel=1e-12)
+    assert scipy.stats.chi.median(3) == pytest.approx(1.5382, abs=1e-4)
+
+
+def test_small_sample_factor_gives_the_stated_rate_for_a_median_of_n_values():
+    """Monte Carlo, independent of the quadrature: n chi_3 values, sigma from their median."""
+    rng = np.random.default_rng(3)
+    for n, tolerance in ((10, 0.4), (30, 0.25), (100, 0.15)):
+        k_n = small_sample_factor(4.5, n)
+        assert k_n > 4.5
+        chi = np.sqrt(rng.chisquare(3, size=(300_000, n + 1)))
+        sigma_hat = np.median(chi[:, 1:], axis=1) / 1.5382
+        rate = float(np.mean(chi[:, 0] > k_n * sigma_hat))  # a fresh value against each sigma_hat
+        assert rate == pytest.approx(chi3_sf(4.5), rel=tolerance)
+        assert float(np.mean(chi[:, 0] > 4.5 * sigma_hat)) > 1.5 * chi3_sf(4.5)  # K alone: too many
+
+
+def _linear_problem(em, n, seed):
+    idx = list(analytical_elimination(em).indices)
+    q = em.random_configurations(n, seed=seed)
+    return em.jacobian(np.zeros(em.n_parameters), q)[:, :, idx].reshape(-1, len(idx))
+
+
+def test_standardized_residual_covariance_matches_monte_carlo_for_a_weighted_fit(em):
+    """C_ii of the weighted fit's residuals against their sample covariance."""
+    jac = _linear_problem(em, 20, seed=4)
+    rng = np.random.default_rng(5)
+    weights = rng.uniform(0.05, 1.0, 20)
+    w3 = np.repeat(weights, 3)
+    noise = rng.normal(size=(40_000, 60))
+    delta = np.linalg.lstsq(jac * np.sqrt(w3)[:, None], (noise * np.sqrt(w3)).T, rcond=None)[0]
+    residuals = noise - (jac @ delta).T
+    u = np.array([standardized_distances(jac, r.reshape(20, 3), weights)[0] for r in residuals[:4000]])
+    # Standardised with the right covariance, each distance is chi_3: mean sqrt(8/pi) = 1.5958.
+    assert np.mean(u, axis=0) == pytest.approx(np.full(20, np.sqrt(8 / np.pi)), rel=0.05)
+    assert np.mean(u**2) == pytest.approx(3.0, rel=0.02)
+
+
+def test_press_equals_explicit_leave_one_out_refits(em):
+    jac = _linear_problem(em, 15, seed=6)
+    rng = np.random.default_rng(7)
+    residuals = rng.normal(size=(15, 3))
+    fitted = np.ones(15, bool)
+    fitted[[2, 9]] = False
+    closed = press(jac, residuals, fitted)
+    for i in range(15):
+        train = fitted.copy()
+        train[i] = False
+        rows = np.repeat(train, 3)
+        delta = np.linalg.lstsq(jac[rows], residuals[train].ravel(), rcond=None)[0]
+        error = residuals[i] - jac[3 * i: 3 * i + 3] @ delta
+        assert closed[i] == pytest.approx(float(error @ error), rel=1e-8)
+
+
+@pytest.mark.parametrize("n_poses, trials", [(30, 1500), (100, 500)])
+def test_clean_gaussian_rows_are_candidates_at_the_stated_rate_at_small_n(em, n_poses, trials):
+    """The candidate test on the linearised problem (what calibrate_robust runs): the false-flag
+    rate per row stays within 2x of P(chi_3 > 4.5) = 1.5e-4, with 3N - p residual dof."""
+    rng = np.random.default_rng(n_poses)
+    flags, rows = 0, 0
+    for t in range(trials):
+        if t % 100 == 0:
+            jac = _linear_problem(em, n_poses, seed=t + n_poses)
+            basis = np.linalg.svd(jac, full_matrices=False)[0]
+        noise = rng.normal(0.0, 0.05, 3 * n_poses)
+        residuals = (noise - basis @ (basis.T @ noise)).reshape(n_poses, 3)
+        robust, weights = _cauchy_irls(jac, residuals)
+        u, leverage = standardized_distances(jac, robust, weights)
+        flags += len(outlier_candidates(u, leverage, jac.shape[1]).rows)
+        rows += n_poses
+    expected = chi3_sf(4.5) * rows
+    assert flags <= 2.0 * expected + 3.0 * np.sqrt(2.0 * expected), (flags, expected)
+    assert flags >= 0.5 * expected - 3.0 * np.sqrt(0.5 * expected), (flags, expected)
+
+
+def test_gravity_deflection_tails_are_not_blunders(em):
+    """0.3 mm of unmodelled gravity sag: at most 1% of rows dropped, held-out within 1.01x."""
+    for seed in range(3):
+        ex = simulate(em, n_poses=200, n_heldout=300, noise_mm=0.03, seed=seed, deflection_mm=0.3)
+        q, p = ex.calibration.q_rad, ex.calibration.positions_mm
+        robust = calibrate_robust(em, q, p)
+        assert len(robust.outliers) <= 2
+        everything = calibrate(em, q, p)
+        assert _held_out_rms(robust.result, ex) <= 1.01 * _held_out_rms(everything, ex)
+
+
+def test_model_error_candidates_are_kept_when_leaving_them_out_does_not_help(em):
+    """A harsher twin (1 mm of sag, little noise): whatever crosses the threshold stays in
+    unless the leave-one-out error says otherwise, and the report says why."""
+    ex = simulate(em, n_poses=150, n_heldout=300, noise_mm=0.01, seed=4, deflection_mm=1.0)
+    robust = calibrate_robust(em, ex.calibration.q_rad, ex.calibration.positions_mm)
+    everything = calibrate(em, ex.calibration.q_rad, ex.calibration.positions_mm)
+    assert _held_out_rms(robust.result, ex) <= 1.01 * _held_out_rms(everything, ex)
+    if robust.kept_candidates and not robust.outliers:
+        assert robust.decision.startswith("kept:")
+
+
+def test_few_poses_never_turn_a_solvable_problem_into_a_refused_one(em):
+    for seed in range(4):
+        ex = simulate(em, n_poses=18, n_heldout=200, noise_mm=0.3, seed=seed)
+        calibration = calibrate_measurements(em.robot, ex.calibration)
+        assert calibration.result.converged and calibration.outliers == ()
+        assert np.all(np.isfinite(calibration.result.std))
 
 
 def test_workflow_reports_outlier_rows_one_based_and_can_be_turned_off(em):
