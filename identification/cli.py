@@ -70,18 +70,20 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 def _cmd_parameters(args: argparse.Namespace) -> int:
     from .error_model import ErrorModel
-    from .redundancy import analytical_elimination, numerical_elimination
+    from .redundancy import analytical_elimination, numerical_elimination, rank_difference
     from .workflow import load_robot
 
     em = ErrorModel(load_robot(args.urdf, args.tool_frame))
     rules = analytical_elimination(em, args.measurement, args.axis_tolerance_mm)
     numeric = numerical_elimination(em, args.measurement, n_poses=200, seed=0)
+    why = rank_difference(em, rules, numeric, args.axis_tolerance_mm)
     if args.json:
         print(json.dumps({
             "measurement": args.measurement,
             "identifiable_parameters": list(rules.names),
             "count": rules.count,
             "numerical_rank": numeric.count,
+            "rank_difference": why,
             "eliminated": [{"parameter": e.parameter, "rule": e.rule,
                             "absorbed_by": dict(e.absorbed_by)} for e in rules.eliminated],
         }, indent=1))
@@ -89,6 +91,8 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
     print(f"{em.robot.source}, tool frame {em.robot.tool_frame!r}, {args.measurement} measurement:")
     print(f"{rules.count} of {em.n_parameters} parameters are identifiable "
           f"(numerical rank of the scaled Jacobian over 200 random poses: {numeric.count})")
+    if why:
+        print(f"the two differ: {why}")
     print("kept: " + ", ".join(rules.names))
     print("eliminated:")
     for e in rules.eliminated:
@@ -145,9 +149,12 @@ def _print_calibration(calibration, out) -> None:
     for warning in calibration.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     if calibration.fixed:
-        print(f"kept at nominal (not observable from these poses): {', '.join(calibration.fixed)}")
+        print(f"kept at nominal (not determined by these data): {', '.join(calibration.fixed)}")
     if calibration.threshold_mm is None:
         print("outlier rejection off")
+    elif calibration.kept_candidates:
+        print(f"{len(calibration.kept_candidates)} rows beyond the outlier threshold "
+              f"({calibration.threshold_mm:.3g} mm) {calibration.outlier_decision}")
     elif calibration.outliers:
         rows = ", ".join(f"row {o.row} ({o.distance_mm:.3g} mm)" for o in calibration.outliers[:10])
         more = " ..." if len(calibration.outliers) > 10 else ""
@@ -182,8 +189,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     data = read_measurements(args.data, ErrorModel(robot).n_joints, args.angle_unit, args.length_unit)
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
-        outlier_threshold=args.outlier_threshold, fix_unobservable=args.fix_unobservable,
-        strict=args.strict)
+        outlier_threshold=args.outlier_threshold, strict=args.strict)
     write_calibration(args.out, robot, calibration, force=args.force)
     _print_calibration(calibration, args.out)
     return 0
@@ -348,9 +354,11 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--outlier-threshold", type=float, default=4.5, metavar="K",
                    help="outlier: distance > K x robust noise sigma (default 4.5)")
     p.add_argument("--fix-unobservable", action="store_true",
-                   help="keep parameters the poses cannot determine at nominal instead of refusing")
+                   help="keep parameters the data cannot determine at nominal (the default; "
+                        "kept for old scripts)")
     p.add_argument("--strict", action="store_true",
-                   help="refuse joint values outside the robot's limits (default: warn)")
+                   help="refuse joint values outside the robot's limits and parameters the data "
+                        "cannot determine (default: warn, and keep those parameters at nominal)")
     p.set_defaults(run=_cmd_calibrate)
 
     p = sub.add_parser("validate", help="position errors on held-out data, before and after")

@@ -148,6 +148,14 @@ class ErrorModel:
     def upper_rad(self) -> np.ndarray:
         return self.robot.upper_rad[self.q_indices]
 
+    @cached_property
+    def reach_mm(self) -> float:
+        """Largest distance of the nominal tool from error frame 0 over 2000 random poses, mm."""
+        q = self.random_configurations(2000, seed=0)
+        zero = np.zeros(self.n_parameters)
+        origin = self.error_frames(zero, q[:1])[0, 0, :3, 3]
+        return float(np.linalg.norm(self.positions_mm(zero, q) - origin, axis=1).max())
+
     def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
         """``n`` chain configurations uniform over the joint limits: (n, n_joints), rad."""
         rng = np.random.default_rng(seed)

@@ -7,7 +7,8 @@
     check = validate("out/calibrated.urdf", read_measurements("valid.csv", 6), robot)
 
 Defaults are the command line's: position measurement, analytical elimination with a
-1 mm on-axis tolerance, outlier rejection on, unobservable parameters refused.
+1 mm on-axis tolerance, parameters the data cannot determine kept at nominal (with a
+warning naming them and why), blunders left out when cross-validation agrees.
 """
 
 from __future__ import annotations
@@ -24,11 +25,12 @@ from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import TA40_URDF_PATH
 
 from .data import DataFileError, MeasurementSet
+from .determinability import Undetermined, is_translation, undetermined_parameters
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, calibrate, check_pose_count, register_points
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
-from .redundancy import analytical_elimination, unobservable_parameters
+from .redundancy import analytical_elimination
 from .robust import DEFAULT_THRESHOLD, calibrate_robust
 from .urdf_export import calibrated_urdf, fixed_tool_joint
 
@@ -62,15 +64,21 @@ def load_robot(urdf: str | Path | None = None, tool_frame: str | None = None) ->
 
 
 class UnobservableError(CalibrationError):
-    """The poses cannot determine some parameters."""
+    """The data cannot determine some parameters (raised with ``strict`` only)."""
 
-    def __init__(self, source: str, names: list[str]):
-        self.names = names
-        super().__init__(
-            f"{source}: these poses cannot identify {', '.join(names)} (a joint that hardly "
-            "moves, or too few distinct poses): measure more varied poses, or pass "
-            "--fix-unobservable to keep them at nominal"
-        )
+    def __init__(self, source: str, undetermined: tuple[Undetermined, ...]):
+        self.undetermined = undetermined
+        self.names = [u.parameter for u in undetermined]
+        super().__init__(f"{source}: these data cannot determine {_grouped(undetermined)}; "
+                         "drop --strict to keep them at nominal")
+
+
+def _grouped(undetermined: tuple[Undetermined, ...]) -> str:
+    """'a, b (reason); c (other reason)': parameters grouped by their reason."""
+    groups: dict[str, list[str]] = {}
+    for u in undetermined:
+        groups.setdefault(u.reason, []).append(u.parameter)
+    return "; ".join(f"{', '.join(names)} ({reason})" for reason, names in groups.items())
 
 
 @dataclass(frozen=True)
@@ -87,21 +95,31 @@ class Calibration:
     """A calibration from a measurement file: the final fit and what was done to get it."""
 
     result: CalibrationResult
-    """The final least-squares fit, on the inliers."""
+    """The final least-squares fit, on the rows kept."""
     data: MeasurementSet
     outliers: tuple[Outlier, ...] = ()
+    """Rows left out as blunders."""
     sigma_hat_mm: float | None = None
     """Robust noise estimate behind the outlier threshold (None: rejection off)."""
     threshold_mm: float | None = None
-    fixed: tuple[str, ...] = ()
-    """Parameters the poses could not determine, kept at nominal."""
+    undetermined: tuple[Undetermined, ...] = ()
+    """Parameters the data could not determine, kept at nominal, with why."""
     warnings: tuple[str, ...] = ()
+    kept_candidates: tuple[Outlier, ...] = ()
+    """Rows beyond the outlier threshold that were kept (see ``outlier_decision``)."""
+    outlier_decision: str = ""
+
+    @property
+    def fixed(self) -> tuple[str, ...]:
+        """Names of the parameters kept at nominal because the data cannot determine them."""
+        return tuple(u.parameter for u in self.undetermined)
 
 
 def check_measurements(em: ErrorModel, data: MeasurementSet, strict: bool = False) -> list[str]:
     """Refuse data in the wrong units; return warnings (limits, duplicates).
 
-    * a revolute joint column with values beyond 2 pi looks like degrees;
+    * a revolute joint column with more than a quarter of its values clearly beyond the
+      joint's limits, all of which fall within them once read as degrees, looks like degrees;
     * measured points spread over less than 1/100 of the distances the nominal arm
       covers at the same poses look like metres; over more than 100 times, like nonsense;
     * joint values outside the robot's limits warn, or refuse with ``strict``;
@@ -109,9 +127,14 @@ def check_measurements(em: ErrorModel, data: MeasurementSet, strict: bool = Fals
     """
     src = data.source
     for j, kind in enumerate(em.joint_types):
-        peak = float(np.abs(data.q_rad[:, j]).max())
-        if kind == "revolute" and peak > 2 * np.pi + 1e-6:
-            raise DataFileError(src, f"values up to {peak:.4g} look like degrees, not radians: "
+        values = np.abs(data.q_rad[:, j])
+        peak = float(values.max())
+        reach_rad = max(abs(float(em.lower_rad[j])), abs(float(em.upper_rad[j])))
+        beyond = 1.05 * reach_rad + 0.05  # clearly past the limits, not by round-off
+        past = float(np.mean(values > beyond))  # a glitch row is not a unit: it warns below
+        if kind == "revolute" and past > 0.25 and np.radians(peak) <= beyond:
+            raise DataFileError(src, f"values up to {peak:.4g} are beyond the joint's limits "
+                                f"(+-{reach_rad:.4g} rad) and within them read as degrees: "
                                 "pass --angle-unit deg", column=f"q{j + 1}")
     nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
     spread_nominal = float(np.ptp(nominal, axis=0).max())
@@ -151,16 +174,19 @@ def calibrate_measurements(
     data: MeasurementSet,
     reject_outliers: bool = True,
     outlier_threshold: float = DEFAULT_THRESHOLD,
-    fix_unobservable: bool = False,
+    fix_unobservable: bool = True,
     strict: bool = False,
     axis_tolerance_mm: float = 1.0,
 ) -> Calibration:
     """Check the data, register the instrument and identify the errors.
 
-    Outliers are found and left out by default (:mod:`identification.robust`): a pose
-    whose distance to the robust fit exceeds ``outlier_threshold`` robust standard
-    deviations. Parameters the poses cannot determine are refused (the error names
-    them) unless ``fix_unobservable``, which keeps them at nominal.
+    Parameters the data cannot determine (a joint that hardly moves, too few poses: see
+    :mod:`identification.determinability`) are kept at nominal with a warning that names
+    them and why; ``strict`` refuses instead (``fix_unobservable`` is the default and is
+    kept for old callers). Blunders are found and left out by default, only when
+    cross-validation agrees (:mod:`identification.robust`): a pose whose standardised
+    distance to the robust fit exceeds ``outlier_threshold`` robust standard deviations
+    and the data's own fence.
     """
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
@@ -174,16 +200,19 @@ def calibrate_measurements(
         check_pose_count(len(data), identifiable.count)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
-    fixed = unobservable_parameters(em, identifiable, data.q_rad)
-    if fixed and not fix_unobservable:
-        raise UnobservableError(data.source, fixed)
-    if fixed:
-        identifiable = identifiable.without(fixed, "not observable from these poses: kept at nominal")
+    undetermined = undetermined_parameters(em, identifiable, data.q_rad, data.positions_mm)
+    if undetermined and (strict or not fix_unobservable):
+        raise UnobservableError(data.source, undetermined)
+    if undetermined:
+        for u in undetermined:
+            identifiable = identifiable.without([u.parameter], f"not determined by these data: {u.reason}")
+        warnings.append(f"{data.source}: kept at nominal, not determined by these data: "
+                        f"{_grouped(undetermined)}")
     try:
         if not reject_outliers:
             result = calibrate(em, data.q_rad, data.positions_mm, identifiable)
             warnings += _conditioning_warnings(data.source, result)
-            return Calibration(result, data, fixed=tuple(fixed), warnings=tuple(warnings))
+            return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings))
         robust = calibrate_robust(em, data.q_rad, data.positions_mm, identifiable, outlier_threshold)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
@@ -192,8 +221,13 @@ def calibrate_measurements(
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
+    kept = tuple(Outlier(i + 1, lines[i], float(np.linalg.norm(robust.result.residuals_mm[i])))
+                 for i in robust.kept_candidates)
+    if kept:
+        warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
+                        f"({robust.threshold_mm:.3g} mm) were {robust.decision}")
     return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
-                       tuple(fixed), tuple(warnings))
+                       undetermined, tuple(warnings), kept, robust.decision)
 
 
 CONDITION_WARNING = 1e3
@@ -208,9 +242,9 @@ def _conditioning_warnings(source: str, result: CalibrationResult) -> list[str]:
     """
     if result.condition_number <= CONDITION_WARNING:
         return []
-    std_mm = {name: s * (1.0 if ".trans" in name else 1e3) for name, (_, s) in result.estimates.items()}
+    std_mm = {name: s * (1.0 if is_translation(name) else 1e3) for name, (_, s) in result.estimates.items()}
     worst = sorted(std_mm, key=lambda name: std_mm[name], reverse=True)[:3]
-    listed = ", ".join(f"{n} (std {result.estimates[n][1]:.3g} {'mm' if '.trans' in n else 'rad'})"
+    listed = ", ".join(f"{n} (std {result.estimates[n][1]:.3g} {'mm' if is_translation(n) else 'rad'})"
                        for n in worst)
     return [f"{source}: the poses determine some parameters poorly (condition number "
             f"{result.condition_number:.3g}); worst: {listed}. Measure more varied poses "
@@ -246,10 +280,17 @@ def calibration_report(robot: Robot, calibration: Calibration) -> dict:
             "threshold_mm": calibration.threshold_mm,
             "factor": (calibration.threshold_mm / calibration.sigma_hat_mm
                        if calibration.threshold_mm and calibration.sigma_hat_mm else None),
-            "rule": "outlier: distance to the robust fit > threshold_mm = factor x sigma_hat_mm, "
-                    "sigma_hat_mm = median distance / 1.5382",
+            "rule": "candidate: standardised distance to the robust fit > threshold_mm = "
+                    "max(factor x sigma_hat_mm, Q3 + 2.5 IQR), sigma_hat_mm = median standardised "
+                    "distance / 1.5382; left out only if the remaining poses determine every "
+                    "parameter and the leave-one-out prediction error does not grow",
+            "decision": calibration.outlier_decision,
+            "candidates_kept": [{"row": o.row, "line": o.line, "distance_mm": o.distance_mm}
+                                for o in calibration.kept_candidates],
         },
         "fixed_parameters": list(calibration.fixed),
+        "undetermined": [{"parameter": u.parameter, "cause": u.cause, "reason": u.reason}
+                         for u in calibration.undetermined],
         "warnings": list(calibration.warnings),
         "identifiable_parameters": list(result.identifiable.names),
         "eliminated": [

@@ -43,7 +43,7 @@ def _refused(tmp_path, data, *flags):
 def test_angles_in_degrees_are_refused_with_the_flag_that_fixes_them(tmp_path, experiment):
     q, p = experiment.calibration.q_rad, experiment.calibration.positions_mm
     err = _refused(tmp_path, _write(tmp_path, np.degrees(q), p))
-    assert "data.csv" in err and "look like degrees" in err and "--angle-unit deg" in err
+    assert "data.csv" in err and "read as degrees" in err and "--angle-unit deg" in err
     code, _, err = run("calibrate", tmp_path / "data.csv", "--angle-unit", "deg", "--out", tmp_path / "ok")
     assert code == 0, err
 
@@ -76,18 +76,19 @@ def test_duplicated_rows_warn(tmp_path, experiment):
     assert code == 0 and "3 duplicated rows" in err
 
 
-def test_a_joint_that_never_moved_names_the_parameters_it_leaves_undetermined(tmp_path, experiment):
+def test_a_joint_that_never_moved_keeps_its_parameters_at_nominal_and_says_which_joint(tmp_path, experiment):
     q = experiment.calibration.q_rad.copy()
     q[:, 5] = 0.3
     data = _write(tmp_path, q, experiment.calibration.positions_mm)
-    err = _refused(tmp_path, data)
-    assert "cannot identify frame6.trans_x, frame6.trans_y" in err and "--fix-unobservable" in err
-    code, out, err = run("calibrate", data, "--fix-unobservable", "--no-outlier-rejection",
-                         "--out", tmp_path / "fixed")
+    code, out, err = run("calibrate", data, "--out", tmp_path / "fixed")
     assert code == 0, err
+    assert "frame6.trans_x, frame6.trans_y" in err and "joint 'joint6' (q6) moves by only 0 rad" in err
     report = json.loads((tmp_path / "fixed" / "report.json").read_text())
     assert report["fixed_parameters"] == ["frame6.trans_x", "frame6.trans_y"]
+    assert [u["cause"] for u in report["undetermined"]] == ["joint", "joint"]
     assert "frame6.trans_x" not in report["identifiable_parameters"]
+    err = _refused(tmp_path, data, "--strict")
+    assert "cannot determine frame6.trans_x, frame6.trans_y" in err and "drop --strict" in err
 
 
 def test_same_inputs_give_byte_identical_outputs(tmp_path):

@@ -1,0 +1,184 @@
+"""Which identifiable parameters a data set actually determines, and why the others not.
+
+The structure rules (:mod:`identification.redundancy`) say what *some* poses can
+identify. A real data set can determine less: a torso that hardly moves, 18 poses for
+25 parameters, a tool frame with a redundancy no rule covers. Each parameter it cannot
+determine is kept at nominal, with its reason (``Undetermined``):
+
+* **structural**: dependent on the others over 200 random poses within the limits
+  too: no data could identify it with this tool point and measurement. The rules miss a
+  redundancy; the message says so, and never asks for more varied poses.
+* **joint**: a joint moves too little in the data. Found by giving that joint random
+  values within its limits and checking which parameters then become determined.
+* **poses**: the poses are too few or too alike (the rank of their Jacobian is below
+  the structural count), with no single joint to blame.
+
+Two tests decide "cannot determine", both on the Jacobian at the registered nominal
+model (no nonlinear fit is needed, so a fit never starts on a problem that cannot
+converge):
+
+1. *noise-free*: QR of the unit-norm columns in chain order, a column with less than
+   1e-4 of its norm outside the span of the earlier ones (``dependent_columns``);
+2. *at the data's noise*: with sigma_hat the robust noise level of a linear fit
+   (:func:`identification.robust.standardized_distances`), a parameter whose standard
+   deviation sigma_hat sqrt((J^T J)^-1_jj) exceeds a fifth of the largest plausible
+   error of a real arm (:func:`plausible_error_bounds`: 1% of the reach for a translation,
+   1 deg for a rotation) is not determined: the data cannot tell its value from any
+   other plausible one. The worst such parameter is fixed first and the covariance
+   recomputed, until every remaining one is determined.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .error_model import ErrorModel
+from .estimation import register_points
+from .redundancy import MEASUREMENTS, IdentifiableSet, column_scales, dependent_columns
+from .robust import CHI3_MEDIAN, standardized_distances
+
+__all__ = [
+    "Undetermined",
+    "undetermined_parameters",
+    "plausible_error_bounds",
+    "is_translation",
+    "PLAUSIBLE_TRANSLATION_FRACTION",
+    "PLAUSIBLE_ROTATION_RAD",
+    "UNDETERMINED_FRACTION",
+]
+
+PLAUSIBLE_TRANSLATION_FRACTION = 0.05
+"""A real arm's geometric translation errors stay below this fraction of its reach."""
+
+PLAUSIBLE_ROTATION_RAD = float(np.radians(5.0))
+"""... and its rotation errors below 5 degrees."""
+
+UNDETERMINED_FRACTION = 0.2
+"""A standard deviation above this fraction of the plausible bound: not determined."""
+
+RTOL = 1e-4
+
+
+@dataclass(frozen=True)
+class Undetermined:
+    """A parameter the data cannot determine, kept at nominal, and why."""
+
+    parameter: str
+    cause: str
+    """"structural", "joint" or "poses"."""
+    reason: str
+
+
+def is_translation(name: str) -> bool:
+    """``frame{k}.trans_*`` (mm) rather than ``frame{k}.rot_*`` (rad)."""
+    return name.split(".", 1)[1].startswith("trans")
+
+
+def plausible_error_bounds(em: ErrorModel) -> tuple[float, float]:
+    """(translation_mm, rotation_rad): the largest errors a real arm's geometry can have."""
+    return PLAUSIBLE_TRANSLATION_FRACTION * em.reach_mm, PLAUSIBLE_ROTATION_RAD
+
+
+def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: np.ndarray) -> np.ndarray:
+    rows = MEASUREMENTS[identifiable.measurement]
+    jac = em.jacobian(np.zeros(em.n_parameters), q, rows=rows)
+    return jac.reshape(-1, em.n_parameters)[:, list(identifiable.indices)]
+
+
+def _noise_level_mm(em: ErrorModel, q: np.ndarray, measured_mm: np.ndarray, jac: np.ndarray) -> float:
+    """Robust noise level of the linear fit at the registered nominal model (position data)."""
+    nominal = em.positions_mm(np.zeros(em.n_parameters), q)
+    registration = register_points(nominal, measured_mm)
+    residual = measured_mm - registration.apply(nominal)
+    jac_instrument = np.einsum("ij,njp->nip", registration.rotation,
+                               jac.reshape(len(q), 3, -1)).reshape(jac.shape)
+    delta = np.linalg.lstsq(jac_instrument, residual.ravel(), rcond=None)[0]
+    linear = residual - (jac_instrument @ delta).reshape(residual.shape)
+    u, _ = standardized_distances(jac_instrument, linear)
+    return float(np.median(u) / CHI3_MEDIAN)
+
+
+def _undetermined(jac: np.ndarray, names: list[str], sigma_mm: float | None,
+                  bounds: tuple[float, float]) -> list[str]:
+    """Names the noise-free test, then the noise-level test, cannot determine."""
+    out = [names[i] for i in dependent_columns(jac, RTOL)]
+    if sigma_mm is None or sigma_mm <= 0:
+        return out
+    left = [i for i, n in enumerate(names) if n not in out]
+    limit = np.array([UNDETERMINED_FRACTION * bounds[0 if is_translation(names[i]) else 1] for i in left])
+    while left:
+        sub = jac[:, left]
+        scales = column_scales(sub)
+        _, s, vt = np.linalg.svd(sub / scales, full_matrices=False)
+        with np.errstate(divide="ignore"):
+            var = np.sum((vt / np.where(s > 0, s, np.nan)[:, None]) ** 2, axis=0)
+        std = sigma_mm * np.sqrt(np.nan_to_num(var, nan=np.inf)) / scales
+        ratio = std / limit
+        worst = int(np.argmax(ratio))
+        if not ratio[worst] > 1.0:
+            break
+        out.append(names[left[worst]])
+        del left[worst]
+        limit = np.delete(limit, worst)
+    return out
+
+
+def undetermined_parameters(
+    em: ErrorModel, identifiable: IdentifiableSet, q_rad, measured_mm=None
+) -> tuple[Undetermined, ...]:
+    """The parameters of ``identifiable`` these poses (and, if given, measurements) cannot
+    determine, each with its cause (module docstring). Position measurements only for the
+    noise-level test; the noise-free test works for any measurement type."""
+    q = np.asarray(q_rad, float)
+    names = list(identifiable.names)
+    jac = _jacobian(em, identifiable, q)
+    sigma = None
+    if measured_mm is not None and identifiable.measurement == "position" and 3 * len(q) > len(names):
+        sigma = _noise_level_mm(em, q, np.asarray(measured_mm, float), jac)
+    bounds = plausible_error_bounds(em)
+    flagged = _undetermined(jac, names, sigma, bounds)
+    if not flagged:
+        return ()
+    random_poses = em.random_configurations(200, seed=0)
+    structural = set(_undetermined(_jacobian(em, identifiable, random_poses), names, None, bounds))
+    blame = _blame_joints(em, identifiable, q, set(flagged) - structural, sigma, bounds)
+    out = []
+    for name in flagged:
+        if name in structural:
+            out.append(Undetermined(name, "structural", (
+                f"not identifiable from any poses with tool frame {em.robot.tool_frame!r} and "
+                f"{identifiable.measurement} measurement: a redundancy the structure rules do not "
+                "cover (numerical rank over 200 random poses)")))
+        elif name in blame:
+            j, spread = blame[name]
+            unit = "rad" if em.joint_types[j] == "revolute" else "m"
+            out.append(Undetermined(name, "joint", (
+                f"joint {em.joint_names[j]!r} (q{j + 1}) moves by only {spread:.3g} {unit} across "
+                "these poses: measure with it moving")))
+        else:
+            out.append(Undetermined(name, "poses", (
+                f"these {len(q)} poses are too few or too alike to determine it (numerical rank "
+                "below the structural count): measure more varied poses")))
+    return tuple(out)
+
+
+def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds) -> dict[str, tuple[int, float]]:
+    """Parameter -> (joint index, spread) for the joint whose motion would determine it."""
+    blame: dict[str, tuple[int, float]] = {}
+    if not flagged:
+        return blame
+    span = em.upper_rad - em.lower_rad
+    spread = np.ptp(q, axis=0)
+    rng = np.random.default_rng(0)
+    for j in np.argsort(spread / span):
+        if spread[j] > 0.25 * span[j] or not flagged - set(blame):
+            break
+        moved = q.copy()
+        moved[:, j] = rng.uniform(em.lower_rad[j], em.upper_rad[j], len(q))
+        names = list(identifiable.names)
+        still = set(_undetermined(_jacobian(em, identifiable, moved), names, sigma, bounds))
+        for name in flagged - still - set(blame):
+            blame[name] = (int(j), float(spread[j]))
+    return blame

@@ -1,0 +1,86 @@
+"""Parameters a data set cannot determine: kept at nominal, named, and blamed on the right cause."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from identification.determinability import undetermined_parameters
+from identification.error_model import ErrorModel
+from identification.estimation import calibrate
+from identification.redundancy import IdentifiableSet, analytical_elimination
+from identification.reference import plain_fit
+from identification.simulation import simulate
+from identification.workflow import UnobservableError, calibrate_measurements, load_robot
+from ta40_pin.robots import load_robot_by_name
+
+
+def _rms(predicted, measured):
+    return float(np.sqrt(np.mean(np.sum((predicted - measured) ** 2, axis=1))))
+
+
+@pytest.mark.parametrize("name", ["ta40", "panda"])
+def test_a_torso_that_hardly_moves_is_named_and_its_parameters_kept_at_nominal(name):
+    """Joint 1 spread over 1e-4 rad (a 7R torso): the default fits, blames joint 1, and
+    predicts held-out poses as well as a plain complete least-squares fit."""
+    robot = load_robot_by_name(name)
+    robot = load_robot(robot.urdf, robot.tool_frame) if name != "ta40" else load_robot()
+    em = ErrorModel(robot)
+    ex = simulate(em, n_poses=100, n_heldout=300, noise_mm=0.05, seed=3, frozen_joints={0: 1e-4})
+    calibration = calibrate_measurements(robot, ex.calibration)
+    assert calibration.result.converged and calibration.fixed
+    assert {u.cause for u in calibration.undetermined} == {"joint"}
+    assert all("(q1) moves by only" in u.reason for u in calibration.undetermined)
+    assert any("kept at nominal" in w and "measure with it moving" in w for w in calibration.warnings)
+    assert np.all(np.isfinite(calibration.result.std))
+    ours = _rms(calibration.result.predict_mm(ex.heldout.q_rad), ex.heldout.positions_mm)
+    ref = plain_fit(em, ex.calibration.q_rad, ex.calibration.positions_mm)
+    assert ours <= 1.01 * _rms(ref.predict_mm(ex.heldout.q_rad), ex.heldout.positions_mm)
+    with pytest.raises(UnobservableError, match=r"cannot determine .*q1\) moves by only"):
+        calibrate_measurements(robot, ex.calibration, strict=True)
+
+
+def test_a_redundant_parameter_left_in_is_called_structural_and_the_fit_still_converges():
+    em = ErrorModel(load_robot())
+    ex = simulate(em, n_poses=60, n_heldout=100, noise_mm=0.05, seed=2)
+    everything = IdentifiableSet(tuple(em.names), tuple(range(em.n_parameters)), (), "position", "all")
+    flagged = undetermined_parameters(em, everything, ex.calibration.q_rad, ex.calibration.positions_mm)
+    assert len(flagged) == em.n_parameters - analytical_elimination(em).count
+    assert {u.cause for u in flagged} == {"structural"}
+    assert all("measure more varied poses" not in u.reason for u in flagged)
+    full = calibrate(em, ex.calibration.q_rad, ex.calibration.positions_mm, everything)
+    reduced = calibrate(em, ex.calibration.q_rad, ex.calibration.positions_mm)
+    assert full.converged
+    assert np.isinf(full.std).any() and not np.isinf(reduced.std).any()
+    # The same fit up to the on-axis rule, which is first order: micrometres at these errors.
+    gap = full.predict_mm(ex.heldout.q_rad) - reduced.predict_mm(ex.heldout.q_rad)
+    assert np.abs(gap).max() < 0.2 * ex.noise_mm
+
+
+def test_the_wrist_centre_as_tool_is_structural_not_the_poses_fault():
+    """TA-40 tool frame5 (the wrist centre, on the axes of joints 4 and 5): rules and rank
+    agree at 19, so a calibration neither refuses nor asks for more varied poses."""
+    robot = load_robot(None, "frame5")
+    em = ErrorModel(robot)
+    assert analytical_elimination(em).count == 19
+    ex = simulate(em, n_poses=80, n_heldout=1, noise_mm=0.05, seed=1)
+    calibration = calibrate_measurements(robot, ex.calibration)
+    assert calibration.undetermined == () and calibration.result.identifiable.count == 19
+    assert not any("varied poses" in w for w in calibration.warnings)
+
+
+def test_too_few_poses_with_no_joint_to_blame_say_so():
+    em = ErrorModel(load_robot())
+    ex = simulate(em, n_poses=8, n_heldout=1, noise_mm=0.05, seed=0)  # 24 equations, 25 parameters
+    flagged = undetermined_parameters(em, analytical_elimination(em), ex.calibration.q_rad)
+    assert flagged and {u.cause for u in flagged} == {"poses"}
+    assert all("these 8 poses are too few or too alike" in u.reason for u in flagged)
+
+
+def test_well_spread_poses_leave_nothing_undetermined():
+    for name in ("ta40", "ur5", "panda"):
+        robot = load_robot_by_name(name)
+        em = ErrorModel(robot)
+        ex = simulate(em, n_poses=60, n_heldout=1, noise_mm=0.05, seed=0)
+        assert undetermined_parameters(em, analytical_elimination(em), ex.calibration.q_rad,
+                                       ex.calibration.positions_mm) == ()
