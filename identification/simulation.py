@@ -5,14 +5,27 @@ The true arm has every one of its 6(n+1) generalized errors drawn at random (nor
 not one built inside the identifiable set. The instrument frame is turned at random
 (uniform over rotations) and placed ``distance_m`` away in a random direction. Poses
 are uniform over the joint limits; measurements get isotropic normal noise.
+
+Synthetic twins of what real arms do and simulations usually do not (each drawn from
+its own random stream, so the default experiment is the same with or without them):
+
+* ``frozen_joints``: joints that hardly move in the data (a torso), each spread
+  uniformly over the given width (rad) around a random angle;
+* ``deflection_mm``: joint deflections dq_i = c_i tau_i(q) from gravity torques of
+  lumped unit masses at the link origins (:mod:`ta40_pin.dynamics`), c_i drawn uniform
+  in [0.5, 1.5] and scaled so the tool moves by ``deflection_mm`` RMS over the
+  calibration poses: error that no geometric parameter holds.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+
+from ta40_pin.dynamics import gravity_torques, lumped_mass_model
 
 from .data import MeasurementSet
 from .error_model import ErrorModel
@@ -32,6 +45,17 @@ class SimulatedExperiment:
     """True instrument <- base transform."""
     noise_mm: float
     seed: int
+    compliance_rad_per_nm: np.ndarray | None = None
+    """Per chain joint, when the true arm deflects under gravity (lumped unit masses)."""
+
+
+def joint_deflections(em: ErrorModel, q_rad: np.ndarray, compliance) -> np.ndarray:
+    """dq = c * tau(q) (rad), tau the gravity torques of unit masses at the chain's link origins."""
+    model = lumped_mass_model(em.robot, em.chain)
+    full = np.tile(pin.neutral(model), (len(q_rad), 1))
+    full[:, em.q_indices] = q_rad
+    tau = gravity_torques(model, full)[:, [model.joints[j].idx_v for j in em.chain]]
+    return tau * np.asarray(compliance, float)
 
 
 def random_errors(
@@ -51,9 +75,16 @@ def simulate(
     translation_mm: float = 1.0,
     rotation_deg: float = 0.2,
     distance_m: tuple[float, float] = (2.0, 3.0),
+    frozen_joints: Mapping[int, float] | None = None,
+    deflection_mm: float = 0.0,
 ) -> SimulatedExperiment:
-    """A calibration set and a held-out set from one random true arm and instrument."""
+    """A calibration set and a held-out set from one random true arm and instrument.
+
+    ``frozen_joints`` maps a chain joint index (0-based) to its spread in rad;
+    ``deflection_mm`` is the RMS tool deflection of a gravity-compliant true arm.
+    """
     rng = np.random.default_rng(seed)
+    twin_rng = np.random.default_rng([seed, 1])
     true_x = random_errors(em, rng, translation_mm, rotation_deg)
     direction = rng.normal(size=3)
     direction /= np.linalg.norm(direction)
@@ -61,14 +92,33 @@ def simulate(
     # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
     rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
     instrument = Registration(rotation, direction * distance_mm)
+    frozen = {j: (twin_rng.uniform(0.25, 0.75), width) for j, width in (frozen_joints or {}).items()}
+    compliance = twin_rng.uniform(0.5, 1.5, em.n_joints) if deflection_mm > 0 else None
 
-    def measure(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def poses(n: int) -> np.ndarray:
         q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
-        exact = instrument.apply(em.positions_mm(true_x, q))
-        return q, exact, exact + rng.normal(0.0, noise_mm, exact.shape)
+        for j, (where, width) in frozen.items():
+            centre = em.lower_rad[j] + where * (em.upper_rad[j] - em.lower_rad[j])
+            q[:, j] = centre + twin_rng.uniform(-0.5 * width, 0.5 * width, n)
+        return q
 
-    q_cal, _, measured_cal = measure(n_poses)
-    q_val, exact_val, measured_val = measure(n_heldout)
+    q_cal = poses(n_poses)
+    if compliance is not None:  # scaled in two passes: deflection is nearly linear in c
+        rigid = em.positions_mm(true_x, q_cal)
+        compliance = compliance * 1e-6
+        for _ in range(2):
+            bent = em.positions_mm(true_x, q_cal + joint_deflections(em, q_cal, compliance))
+            rms = float(np.sqrt(np.mean(np.sum((bent - rigid) ** 2, axis=1))))
+            compliance = compliance * (deflection_mm / rms if rms > 0 else 0.0)
+
+    def measure(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        q_true = q if compliance is None else q + joint_deflections(em, q, compliance)
+        exact = instrument.apply(em.positions_mm(true_x, q_true))
+        return exact, exact + rng.normal(0.0, noise_mm, exact.shape)
+
+    _, measured_cal = measure(q_cal)
+    q_val = poses(n_heldout)
+    exact_val, measured_val = measure(q_val)
     return SimulatedExperiment(
         calibration=MeasurementSet(q_cal, measured_cal, "<simulated calibration>"),
         heldout=MeasurementSet(q_val, measured_val, "<simulated held-out>"),
@@ -77,4 +127,5 @@ def simulate(
         instrument=instrument,
         noise_mm=noise_mm,
         seed=seed,
+        compliance_rad_per_nm=compliance,
     )
