@@ -25,7 +25,12 @@ from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import TA40_URDF_PATH
 
 from .data import DataFileError, MeasurementSet
-from .determinability import Undetermined, is_translation, undetermined_parameters
+from .determinability import (
+    Undetermined,
+    is_translation,
+    plausible_error_bounds,
+    undetermined_parameters,
+)
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, calibrate, check_pose_count, register_points
 from .observability import INDEX_NAMES, observability_indices
@@ -251,6 +256,21 @@ def _conditioning_warnings(source: str, result: CalibrationResult) -> list[str]:
             "(every joint over a wide range)"]
 
 
+def _likely_cause(calibration: Calibration) -> str:
+    """The most likely reason a fit did not converge, for the message."""
+    result = calibration.result
+    em = result.error_model
+    bound_mm = plausible_error_bounds(em)[0]
+    if result.rms_residual_mm > bound_mm:
+        return (f"the residuals are larger than any real arm's error ({bound_mm:.3g} mm, 5% of the "
+                f"reach): the data may belong to another robot (pass its URDF with --urdf) or be in "
+                "other units")
+    if result.condition_number > 1e6:
+        return (f"the poses determine some parameters very poorly (condition number "
+                f"{result.condition_number:.3g}): measure more varied poses")
+    return "the problem is very ill-conditioned; please report it with the data"
+
+
 def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[str, float]:
     """RMS and max of the per-pose distance, mm."""
     dist = np.linalg.norm(predicted_mm - measured_mm, axis=1)
@@ -338,8 +358,8 @@ def write_calibration(
     result = calibration.result
     if not result.converged:
         raise CalibrationError(
-            f"the solver did not converge ({result.message}); last RMS residual "
-            f"{result.rms_residual_mm:.4g} mm. Nothing was written"
+            f"{calibration.data.source}: the solver did not converge ({result.message}); last RMS "
+            f"residual {result.rms_residual_mm:.4g} mm; {_likely_cause(calibration)}. Nothing was written"
         )
     urdf_text = calibrated_urdf(result)
     report = json.dumps(calibration_report(robot, calibration), indent=1)

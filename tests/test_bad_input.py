@@ -121,7 +121,7 @@ def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.csv"]
 
 
-def test_a_solver_that_does_not_converge_says_so_and_writes_nothing(tmp_path, experiment):
+def test_a_solver_that_does_not_converge_names_the_file_and_the_likely_cause(tmp_path, experiment):
     from identification.estimation import calibrate
     from identification.workflow import Calibration, write_calibration
     from ta40_pin import CalibrationError
@@ -130,7 +130,8 @@ def test_a_solver_that_does_not_converge_says_so_and_writes_nothing(tmp_path, ex
     data = experiment.calibration
     stopped = calibrate(em, data.q_rad, data.positions_mm, max_evaluations=2)
     assert not stopped.converged
-    with pytest.raises(CalibrationError, match=r"did not converge .*last RMS residual"):
+    with pytest.raises(CalibrationError, match=r"^<simulated calibration>: the solver did not converge "
+                       r".*last RMS residual .* mm; .*Nothing was written"):
         write_calibration(tmp_path / "out", em.robot, Calibration(stopped, data))
     assert list(tmp_path.iterdir()) == []
 
@@ -145,3 +146,17 @@ def test_a_joint_with_too_small_a_range_warns_and_names_the_weak_parameters(tmp_
     code, _, err = run("calibrate", _write(tmp_path, q, p), "--out", tmp_path / "ok")
     assert code == 0, err
     assert "determine some parameters poorly" in err and "frame6.trans_" in err
+
+
+def test_non_convergence_on_another_robots_data_points_to_the_urdf(tmp_path, experiment):
+    """TA-40 rows fitted as a UR5 for two evaluations: residuals far beyond any arm error."""
+    from identification.estimation import calibrate
+    from identification.workflow import Calibration, write_calibration
+    from ta40_pin import CalibrationError
+    from ta40_pin.robots import load_robot_by_name
+
+    ur5 = ErrorModel(load_robot_by_name("ur5"))
+    data = experiment.calibration
+    stopped = calibrate(ur5, data.q_rad, data.positions_mm, max_evaluations=2)
+    with pytest.raises(CalibrationError, match=r"another robot \(pass its URDF with --urdf\)"):
+        write_calibration(tmp_path / "out", ur5.robot, Calibration(stopped, data))
