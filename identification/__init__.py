@@ -34,7 +34,8 @@ _EXPORTS = {
     "Outlier": "workflow",
     "UnobservableError": "workflow",
     "Validation": "workflow",
-    "check_measurements": "workflow",
+    "check_measurements": "checks",
+    "ImplausibleEstimateError": "checks",
     "calibrate_measurements": "workflow",
     "calibration_report": "workflow",
     "load_robot": "workflow",
@@ -47,6 +48,7 @@ __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 
 
 if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
+    from .checks import ImplausibleEstimateError, check_measurements
     from .data import DataFileError, MeasurementSet, read_measurements, write_measurements
     from .error_model import ErrorModel, parameter_names
     from .estimation import CalibrationResult, Registration, calibrate, register_points
@@ -67,7 +69,6 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         Validation,
         calibrate_measurements,
         calibration_report,
-        check_measurements,
         load_robot,
         validate,
         write_calibration,

@@ -133,6 +133,18 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0)
 
 
+def _positive_float(text: str) -> float:
+    import math
+
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
 def _robot_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--urdf", help="robot URDF (default: the bundled TA-40)")
     p.add_argument("--tool-frame", help="frame whose position is measured (default: tool)")
@@ -141,8 +153,8 @@ def _robot_args(p: argparse.ArgumentParser) -> None:
 def _unit_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
                    help="unit of the joint columns (default rad)")
-    p.add_argument("--length-unit", choices=("mm", "m"), default="mm",
-                   help="unit of the x, y, z columns (default mm)")
+    p.add_argument("--length-unit", choices=("mm", "cm", "dm", "m", "in"), default="mm",
+                   help="unit of the x, y, z columns and of prismatic joint columns (default mm)")
 
 
 def _print_calibration(calibration, out) -> None:
@@ -186,10 +198,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .workflow import calibrate_measurements, load_robot, write_calibration
 
     robot = load_robot(args.urdf, args.tool_frame)
-    data = read_measurements(args.data, ErrorModel(robot).n_joints, args.angle_unit, args.length_unit)
+    em = ErrorModel(robot)
+    data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
-        outlier_threshold=args.outlier_threshold, strict=args.strict)
+        outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force)
     write_calibration(args.out, robot, calibration, force=args.force)
     _print_calibration(calibration, args.out)
     return 0
@@ -218,7 +231,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
     calibrated = Path(args.calibrated)
     nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
-    data = read_measurements(args.heldout, ErrorModel(nominal).n_joints, args.angle_unit, args.length_unit)
+    em = ErrorModel(nominal)
+    data = read_measurements(args.heldout, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
     check = validate(calibrated, data, nominal)
     if args.json:
         print(json.dumps({"n_poses": check.n_poses, "before": check.before, "after": check.after}))
@@ -245,8 +259,8 @@ def _write_simulation(out: Path, robot, experiment, force: bool) -> None:
         "heldout_true_mm": experiment.heldout_true_mm.tolist(),
     }
     with atomic_output_dir(out, force) as tmp:
-        write_measurements(tmp / "calibration.csv", experiment.calibration, note)
-        write_measurements(tmp / "heldout.csv", experiment.heldout, note)
+        write_measurements(tmp / "calibration.csv", experiment.calibration, note, em.joint_types)
+        write_measurements(tmp / "heldout.csv", experiment.heldout, note, em.joint_types)
         (tmp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
 
 
@@ -346,12 +360,14 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="identify the arm from a measurement CSV")
     p.add_argument("data", help="CSV: q1..qn,x,y,z (rad, mm by default)")
     p.add_argument("--out", required=True, help="directory to create for calibrated.urdf, report.json")
-    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out if it holds an earlier calibration; accept data and estimates "
+                        "beyond any real arm's errors (another robot's data, implausible estimates)")
     _robot_args(p)
     _unit_args(p)
     p.add_argument("--no-outlier-rejection", action="store_true",
                    help="use every row (default: leave out gross outliers, see report.json)")
-    p.add_argument("--outlier-threshold", type=float, default=4.5, metavar="K",
+    p.add_argument("--outlier-threshold", type=_positive_float, default=4.5, metavar="K",
                    help="outlier: distance > K x robust noise sigma (default 4.5)")
     p.add_argument("--fix-unobservable", action="store_true",
                    help="keep parameters the data cannot determine at nominal (the default; "

@@ -9,8 +9,11 @@ Format::
 One header row naming the n joints of the chain (in chain order) ``q1 .. qn`` and the
 position columns ``x, y, z``; then one data row per pose. By default joint angles are
 in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
-``length_unit="m"`` read other units (they are converted here, once). Row numbers in
-errors count data rows, 1-based, and lines of the file.
+``length_unit`` ("m", "dm", "cm", "in") read other units (they are converted here,
+once). A prismatic joint's column is a length, in the same unit as the positions (mm by
+default); given the joint types, it is converted to m, Pinocchio's configuration unit,
+and the angle unit applies to revolute columns only. Row numbers in errors count data
+rows, 1-based, and lines of the file.
 """
 
 from __future__ import annotations
@@ -26,7 +29,8 @@ from ta40_pin.errors import CalibrationError, ParameterError
 __all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements"]
 
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
-LENGTH_UNITS = {"mm": 1.0, "m": 1000.0}
+LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4}
+"""Millimetres per unit of the position columns."""
 
 
 class DataFileError(CalibrationError):
@@ -40,7 +44,11 @@ class DataFileError(CalibrationError):
 
 @dataclass(frozen=True)
 class MeasurementSet:
-    """Poses and measured positions: ``q_rad`` (N, n), ``positions_mm`` (N, 3)."""
+    """Poses and measured positions: ``q_rad`` (N, n), ``positions_mm`` (N, 3).
+
+    ``q_rad`` is the chain's configuration as Pinocchio takes it: rad for a revolute
+    joint, m for a prismatic one.
+    """
 
     q_rad: np.ndarray
     positions_mm: np.ndarray
@@ -79,8 +87,13 @@ def read_measurements(
     n_joints: int | None = None,
     angle_unit: str = "rad",
     length_unit: str = "mm",
+    joint_types: tuple[str, ...] | None = None,
 ) -> MeasurementSet:
-    """Read a measurement CSV; ``n_joints`` (if given) must match the header."""
+    """Read a measurement CSV; ``n_joints`` (if given) must match the header.
+
+    ``joint_types`` ("revolute" / "prismatic" per column, default all revolute) decides
+    which columns are angles and which are lengths (module docstring).
+    """
     path = Path(path)
     if angle_unit not in ANGLE_UNITS:
         raise ParameterError(f"angle unit must be one of {sorted(ANGLE_UNITS)}, got {angle_unit!r}")
@@ -139,21 +152,30 @@ def read_measurements(
                 )
             values[r, c] = value
     return MeasurementSet(
-        q_rad=values[:, :n] * ANGLE_UNITS[angle_unit],
+        q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
         positions_mm=values[:, n:] * LENGTH_UNITS[length_unit],
         source=str(path),
         lines=tuple(number for number, _ in rows[1:]),
     )
 
 
-def format_measurements(q_rad: np.ndarray, positions_mm: np.ndarray, comment: str = "") -> str:
-    """CSV text in the default units (rad, mm)."""
+def joint_factors(joint_types, angle_unit: str = "rad", length_unit: str = "mm") -> np.ndarray:
+    """Per joint column, the factor from the file's unit to Pinocchio's (rad, or m)."""
+    return np.array([ANGLE_UNITS[angle_unit] if kind == "revolute" else LENGTH_UNITS[length_unit] / 1000.0
+                     for kind in joint_types])
+
+
+def format_measurements(
+    q_rad: np.ndarray, positions_mm: np.ndarray, comment: str = "", joint_types=None
+) -> str:
+    """CSV text in the default units (rad, mm; a prismatic joint's column in mm)."""
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
     lines.append(",".join(expected_header(q_rad.shape[1])))
-    for q, p in zip(q_rad, positions_mm):
+    q_file = q_rad / joint_factors(joint_types or ("revolute",) * q_rad.shape[1])
+    for q, p in zip(q_file, positions_mm):
         lines.append(",".join(repr(float(v)) for v in (*q, *p)))
     return "\n".join(lines) + "\n"
 
 
-def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "") -> None:
-    Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment))
+def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "", joint_types=None) -> None:
+    Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment, joint_types))

@@ -25,7 +25,7 @@ from .error_model import ErrorModel
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .solver import levenberg_marquardt
 
-__all__ = ["Registration", "CalibrationResult", "register_points", "calibrate"]
+__all__ = ["Registration", "CalibrationResult", "register_points", "register_similarity", "calibrate"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,28 @@ def register_points(model_mm: np.ndarray, measured_mm: np.ndarray) -> Registrati
     d = np.sign(np.linalg.det(vt.T @ u.T))
     rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
     return Registration(rotation, sc - rotation @ mc)
+
+
+def register_similarity(model_mm: np.ndarray, measured_mm: np.ndarray) -> tuple[Registration, float]:
+    """Best-fit similarity: measured = scale R model + t (Umeyama 1991). Returns (R, t), scale.
+
+    The scale of a rigid arm against its nominal model is 1 up to its small errors; the
+    unit checks read the unit of the measurements off it.
+    """
+    if len(model_mm) < 3:
+        raise CalibrationError("registration needs at least 3 poses")
+    mc, sc = model_mm.mean(axis=0), measured_mm.mean(axis=0)
+    centred = model_mm - mc
+    h = centred.T @ (measured_mm - sc) / len(model_mm)
+    u, s, vt = np.linalg.svd(h)
+    if s[1] < 1e-9 * max(s[0], 1e-300):
+        raise CalibrationError(
+            "the measured points are (nearly) on a line: the instrument frame cannot be registered"
+        )
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    scale = float((s[0] + s[1] + d * s[2]) / np.mean(np.sum(centred**2, axis=1)))
+    return Registration(rotation, sc - scale * rotation @ mc), scale
 
 
 @dataclass(frozen=True, eq=False)

@@ -20,11 +20,12 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import CalibrationError, ParameterError
 from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import TA40_URDF_PATH
 
-from .data import DataFileError, MeasurementSet
+from .checks import ImplausibleEstimateError, check_measurements, implausible_estimates
+from .data import MeasurementSet
 from .determinability import (
     Undetermined,
     is_translation,
@@ -43,7 +44,6 @@ __all__ = [
     "Calibration",
     "Outlier",
     "UnobservableError",
-    "check_measurements",
     "load_robot",
     "calibrate_measurements",
     "calibration_report",
@@ -120,60 +120,6 @@ class Calibration:
         return tuple(u.parameter for u in self.undetermined)
 
 
-def check_measurements(em: ErrorModel, data: MeasurementSet, strict: bool = False) -> list[str]:
-    """Refuse data in the wrong units; return warnings (limits, duplicates).
-
-    * a revolute joint column with more than a quarter of its values clearly beyond the
-      joint's limits, all of which fall within them once read as degrees, looks like degrees;
-    * measured points spread over less than 1/100 of the distances the nominal arm
-      covers at the same poses look like metres; over more than 100 times, like nonsense;
-    * joint values outside the robot's limits warn, or refuse with ``strict``;
-    * identical rows warn.
-    """
-    src = data.source
-    for j, kind in enumerate(em.joint_types):
-        values = np.abs(data.q_rad[:, j])
-        peak = float(values.max())
-        reach_rad = max(abs(float(em.lower_rad[j])), abs(float(em.upper_rad[j])))
-        beyond = 1.05 * reach_rad + 0.05  # clearly past the limits, not by round-off
-        past = float(np.mean(values > beyond))  # a glitch row is not a unit: it warns below
-        if kind == "revolute" and past > 0.25 and np.radians(peak) <= beyond:
-            raise DataFileError(src, f"values up to {peak:.4g} are beyond the joint's limits "
-                                f"(+-{reach_rad:.4g} rad) and within them read as degrees: "
-                                "pass --angle-unit deg", column=f"q{j + 1}")
-    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
-    spread_nominal = float(np.ptp(nominal, axis=0).max())
-    spread_measured = float(np.ptp(data.positions_mm, axis=0).max())
-    if spread_nominal > 0 and spread_measured < 0.01 * spread_nominal:
-        raise DataFileError(
-            src, f"the measured points spread over {spread_measured:.4g} while the arm moves its "
-            f"tool over {spread_nominal:.4g} mm at these poses: the positions look like metres, "
-            "not millimetres: pass --length-unit m", column="x")
-    if spread_measured > 100 * spread_nominal:
-        raise DataFileError(
-            src, f"the measured points spread over {spread_measured:.4g} mm, more than 100 times "
-            f"the {spread_nominal:.4g} mm the arm's tool covers at these poses: positions must be in "
-            "mm (or --length-unit m)", column="x")
-    warnings = []
-    low, high = em.lower_rad - 1e-9, em.upper_rad + 1e-9
-    outside = np.argwhere((data.q_rad < low) | (data.q_rad > high))
-    if outside.size:
-        row, j = outside[0]
-        message = (f"{src}: {len(np.unique(outside[:, 0]))} rows have joint values outside the "
-                   f"robot's limits (first: data row {row + 1}, column q{j + 1} = "
-                   f"{data.q_rad[row, j]:.6g} rad, limits {em.lower_rad[j]:.6g}..{em.upper_rad[j]:.6g})")
-        if strict:
-            raise DataFileError(src, message.split(": ", 1)[1] + "; drop --strict to accept them")
-        warnings.append(message)
-    rows = np.hstack([data.q_rad, data.positions_mm])
-    _, first, counts = np.unique(rows, axis=0, return_index=True, return_counts=True)
-    if (counts > 1).any():
-        dup = sorted(int(i) + 1 for i in first[counts > 1])
-        warnings.append(f"{src}: {int((counts - 1).sum())} duplicated rows (first copies at data rows "
-                        f"{', '.join(map(str, dup[:5]))}{' ...' if len(dup) > 5 else ''})")
-    return warnings
-
-
 def calibrate_measurements(
     robot: Robot,
     data: MeasurementSet,
@@ -182,6 +128,7 @@ def calibrate_measurements(
     fix_unobservable: bool = True,
     strict: bool = False,
     axis_tolerance_mm: float = 1.0,
+    force: bool = False,
 ) -> Calibration:
     """Check the data, register the instrument and identify the errors.
 
@@ -192,19 +139,26 @@ def calibrate_measurements(
     cross-validation agrees (:mod:`identification.robust`): a pose whose standardised
     distance to the robust fit exceeds ``outlier_threshold`` robust standard deviations
     and the data's own fence.
+
+    Data in other units, glitch rows and another robot's data are refused before any
+    fit, and estimates beyond a real arm's errors after it (:mod:`identification.checks`);
+    ``force`` accepts the latter two (with a warning).
     """
+    if not (np.isfinite(outlier_threshold) and outlier_threshold > 0):
+        raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
+                             f"deviations (4.5 by default), got {outlier_threshold}")
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
         raise CalibrationError(
             f"{data.source}: {data.n_joints} joint columns, but the chain from the root to "
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
-    warnings = check_measurements(em, data, strict)
     identifiable = analytical_elimination(em, "position", axis_tolerance_mm)
     try:
         check_pose_count(len(data), identifiable.count)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
+    warnings = check_measurements(em, data, strict, force)
     undetermined = undetermined_parameters(em, identifiable, data.q_rad, data.positions_mm)
     if undetermined and (strict or not fix_unobservable):
         raise UnobservableError(data.source, undetermined)
@@ -217,11 +171,13 @@ def calibrate_measurements(
         if not reject_outliers:
             result = calibrate(em, data.q_rad, data.positions_mm, identifiable)
             warnings += _conditioning_warnings(data.source, result)
+            warnings += _plausibility(data.source, result, force)
             return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings))
         robust = calibrate_robust(em, data.q_rad, data.positions_mm, identifiable, outlier_threshold)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
     warnings += _conditioning_warnings(data.source, robust.result)
+    warnings += _plausibility(data.source, robust.result, force)
     lines = data.lines or tuple(range(1, len(data) + 1))
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
@@ -233,6 +189,15 @@ def calibrate_measurements(
                         f"({robust.threshold_mm:.3g} mm) were {robust.decision}")
     return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        undetermined, tuple(warnings), kept, robust.decision)
+
+
+def _plausibility(source: str, result: CalibrationResult, force: bool) -> list[str]:
+    """Refuse estimates beyond a real arm's errors (warn with ``force``), once converged."""
+    found = implausible_estimates(result) if result.converged else []
+    if found and not force:
+        raise ImplausibleEstimateError(source, *found[0])
+    return [f"{source}: accepted with --force: {name} = {value:.4g} {unit}, beyond a real arm's "
+            f"errors ({bound:.4g} {unit})" for name, value, bound, unit in found]
 
 
 CONDITION_WARNING = 1e3
@@ -380,20 +345,48 @@ class Validation:
 
 
 def validate(calibrated: str | Path, data: MeasurementSet, nominal: Robot) -> Validation:
-    """Position errors on held-out data before and after calibration."""
+    """Position errors on held-out data before and after calibration.
+
+    Refuses files that do not belong together: a calibrated URDF whose chain is not the
+    nominal robot's, held-out data the nominal model cannot be this robot for (more than
+    twice a real arm's largest error after best-fit registration), and a calibration that
+    is more than ten times worse than the registered nominal model (another arm or another
+    instrument set-up).
+    """
     calibrated_robot = Robot.from_urdf(calibrated, nominal.tool_frame)
-    em_after = ErrorModel(calibrated_robot)
+    em_after, em_before = ErrorModel(calibrated_robot), ErrorModel(nominal)
+    if em_after.joint_names != em_before.joint_names:
+        raise CalibrationError(
+            f"{calibrated}: its chain to {nominal.tool_frame!r} has the joints "
+            f"{', '.join(em_after.joint_names)}, but the nominal robot {nominal.source} has "
+            f"{', '.join(em_before.joint_names)}: the files do not belong together"
+        )
     if em_after.n_joints != data.n_joints:
         raise CalibrationError(
             f"{data.source}: {data.n_joints} joint columns, but {calibrated} has "
             f"{em_after.n_joints} joints in its chain"
         )
     after = em_after.positions_mm(np.zeros(em_after.n_parameters), data.q_rad)
-    em_before = ErrorModel(nominal)
     nominal_mm = em_before.positions_mm(np.zeros(em_before.n_parameters), data.q_rad)
     registered = register_points(nominal_mm, data.positions_mm).apply(nominal_mm)
-    return Validation(
+    check = Validation(
         n_poses=len(data),
         before=position_errors(registered, data.positions_mm),
         after=position_errors(after, data.positions_mm),
     )
+    bound = plausible_error_bounds(em_before)[0]
+    if check.before["rms_mm"] > 2.0 * bound:
+        raise CalibrationError(
+            f"{data.source}: the nominal model of {nominal.source} misses these held-out points by "
+            f"{check.before['rms_mm']:.4g} mm RMS after best-fit registration, more than twice any "
+            f"real arm's error ({bound:.4g} mm): they may belong to another robot (--urdf) or be in "
+            "other units (--length-unit)"
+        )
+    if check.after["rms_mm"] > 10.0 * check.before["rms_mm"] and check.after["rms_mm"] > 1.0:
+        raise CalibrationError(
+            f"{data.source}: after calibration the RMS error is {check.after['rms_mm']:.4g} mm, "
+            f"against {check.before['rms_mm']:.4g} mm for the registered nominal model: the files "
+            f"probably do not belong together (the calibration {calibrated}, the nominal robot and "
+            "these held-out data must come from one arm and one instrument set-up)"
+        )
+    return check

@@ -1,0 +1,190 @@
+"""Checks before and after a fit: data in other units, glitches, another robot's data,
+estimates no real arm could have. Each refusal is one line that names the cause and the
+option that fixes it.
+
+Before fitting (:func:`check_measurements`), in this order:
+
+1. positions beyond 10 km, or identical in every row; joint values identical in every
+   row (the arm never moved);
+2. glitch rows: a few rows farther from the median measured point than twice the arm's
+   diameter (4 x its reach) cannot be the arm: the rows are named;
+3. a revolute joint column with more than a quarter of its values clearly beyond the
+   joint's limits, all of which fall within them once read as degrees: degrees;
+4. units: the nominal model registered on the measured points as a *similarity*
+   (rotation, translation and scale; Umeyama 1991). The arm's own errors change the
+   best-fit scale by a fraction of a percent; a scale off by more than 5% is another
+   unit. The refusal names the factor found and the ``--length-unit`` that reads it
+   (m, dm, cm, in), or says no unit matches;
+5. another robot: the rigidly registered nominal model misses the points by more than
+   twice the largest plausible error of a real arm (5% of its reach): the data may
+   belong to another robot (``--urdf``) or another tool frame. ``force`` accepts;
+6. warnings: joint values beyond the limits (``strict`` refuses), duplicated rows.
+
+After fitting (:func:`implausible_estimates`): an identified translation above 5% of the
+reach or a rotation above 5 deg is no real arm's error; the calibration refuses it,
+naming the parameter, unless ``force``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ta40_pin.errors import CalibrationError
+
+from .data import LENGTH_UNITS, DataFileError, MeasurementSet
+from .determinability import is_translation, plausible_error_bounds
+from .error_model import ErrorModel
+from .estimation import CalibrationResult, register_points, register_similarity
+
+__all__ = [
+    "ImplausibleEstimateError",
+    "check_measurements",
+    "implausible_estimates",
+    "MAX_POSITION_MM",
+    "SCALE_TOLERANCE",
+]
+
+MAX_POSITION_MM = 1e7
+"""No instrument measures a point 10 km away."""
+
+SCALE_TOLERANCE = 0.05
+"""A best-fit scale further than this from 1 is not the arm's errors but another unit."""
+
+UNIT_MATCH = 0.03
+"""A scale within 3% of 1/factor names that unit."""
+
+GLITCH_FRACTION = 0.05
+"""At most this fraction of the rows can be called glitches; more is a units problem."""
+
+
+class ImplausibleEstimateError(CalibrationError):
+    """An identified error larger than any real arm's (refused unless ``force``)."""
+
+    def __init__(self, source: str, parameter: str, value: float, bound: float, unit: str):
+        self.parameter, self.value, self.bound = parameter, value, bound
+        shown = f"{value:.4g} mm" if unit == "mm" else f"{np.degrees(value):.3g} deg"
+        limit = f"{bound:.4g} mm (5% of the arm's reach)" if unit == "mm" else "5 deg"
+        super().__init__(
+            f"{source}: the fit puts {parameter} at {shown}, beyond {limit}: no real arm is that "
+            "far from its nominal geometry. Check the length unit (--length-unit), the robot "
+            "(--urdf) and the tool frame (--tool-frame), or pass --force to accept it")
+
+
+def _rows(indices) -> str:
+    shown = ", ".join(str(int(i) + 1) for i in indices[:5])
+    return shown + (" ..." if len(indices) > 5 else "")
+
+
+def _check_values(em: ErrorModel, data: MeasurementSet) -> None:
+    src, p = data.source, data.positions_mm
+    huge = np.argwhere(np.abs(p) > MAX_POSITION_MM)
+    if huge.size:
+        row, col = huge[0]
+        raise DataFileError(src, f"{p[row, col]:.4g} mm at data row {row + 1} is beyond any "
+                            "instrument's range (10 km): a glitch or a wrong unit",
+                            column="xyz"[col])
+    if np.all(np.ptp(p, axis=0) == 0):
+        raise DataFileError(src, "x, y and z are the same in every row: the instrument did not "
+                            "follow the tool", column="x")
+    if len(data) > 1 and np.all(np.ptp(data.q_rad, axis=0) == 0):
+        raise DataFileError(src, "every row has the same joint values: the arm never moved",
+                            column="q1")
+    distance = np.linalg.norm(p - np.median(p, axis=0), axis=1)
+    far = np.flatnonzero(distance > 4.0 * em.reach_mm)
+    if 0 < len(far) <= max(1, int(GLITCH_FRACTION * len(data))):
+        raise DataFileError(src, f"data rows {_rows(far)} are {distance[far].max():.4g} mm from "
+                            f"the other measured points, more than twice the arm's diameter "
+                            f"({2 * em.reach_mm:.4g} mm): glitches or typos; remove or correct them")
+
+
+def _check_degrees(em: ErrorModel, data: MeasurementSet) -> None:
+    for j, kind in enumerate(em.joint_types):
+        values = np.abs(data.q_rad[:, j])
+        peak = float(values.max())
+        reach_rad = max(abs(float(em.lower_rad[j])), abs(float(em.upper_rad[j])))
+        beyond = 1.05 * reach_rad + 0.05  # clearly past the limits, not by round-off
+        past = float(np.mean(values > beyond))  # a glitch row is not a unit: it warns later
+        if kind == "revolute" and past > 0.25 and np.radians(peak) <= beyond:
+            raise DataFileError(data.source, f"values up to {peak:.4g} are beyond the joint's "
+                                f"limits (+-{reach_rad:.4g} rad) and within them read as degrees: "
+                                "pass --angle-unit deg", column=f"q{j + 1}")
+
+
+def _unit_of(scale: float) -> str | None:
+    """The --length-unit whose factor undoes ``scale`` (measured = scale x nominal), if any."""
+    for unit, mm_per_unit in LENGTH_UNITS.items():
+        if mm_per_unit != 1.0 and abs(np.log(scale * mm_per_unit)) < np.log1p(UNIT_MATCH):
+            return unit
+    return None
+
+
+def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) -> None:
+    src = data.source
+    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+    try:
+        _, scale = register_similarity(nominal, data.positions_mm)
+    except CalibrationError as err:
+        raise DataFileError(src, str(err)) from err
+    if abs(np.log(scale)) > np.log1p(SCALE_TOLERANCE):
+        unit = _unit_of(scale)
+        names = {"m": "metres", "dm": "decimetres", "cm": "centimetres", "in": "inches"}
+        found = (f"the nominal arm fits the measured points only scaled by {scale:.4g} (best-fit "
+                 "similarity), a scale no arm error explains")
+        if unit is not None:
+            raise DataFileError(src, f"the positions look like {names[unit]}, not millimetres: "
+                                f"{found}; pass --length-unit {unit}", column="x")
+        raise DataFileError(src, f"{found}: the positions are in no unit this tool reads "
+                            f"({', '.join(LENGTH_UNITS)}), or the data may belong to another robot "
+                            "(pass its URDF with --urdf)", column="x")
+    registered = register_points(nominal, data.positions_mm).apply(nominal)
+    rms = float(np.sqrt(np.mean(np.sum((registered - data.positions_mm) ** 2, axis=1))))
+    bound = plausible_error_bounds(em)[0]
+    if rms > 2.0 * bound and not force:
+        raise DataFileError(src, f"the nominal model of {em.robot.source} misses the measured "
+                            f"points by {rms:.4g} mm RMS after best-fit registration, more than "
+                            f"twice any real arm's error ({bound:.4g} mm, 5% of its reach): the "
+                            "data may belong to another robot (pass its URDF with --urdf) or "
+                            "another tool frame (--tool-frame); --force calibrates anyway")
+
+
+def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
+    src = data.source
+    warnings = []
+    low, high = em.lower_rad - 1e-9, em.upper_rad + 1e-9
+    outside = np.argwhere((data.q_rad < low) | (data.q_rad > high))
+    if outside.size:
+        row, j = outside[0]
+        message = (f"{src}: {len(np.unique(outside[:, 0]))} rows have joint values outside the "
+                   f"robot's limits (first: data row {row + 1}, column q{j + 1} = "
+                   f"{data.q_rad[row, j]:.6g} rad, limits {em.lower_rad[j]:.6g}..{em.upper_rad[j]:.6g})")
+        if strict:
+            raise DataFileError(src, message.split(": ", 1)[1] + "; drop --strict to accept them")
+        warnings.append(message)
+    rows = np.hstack([data.q_rad, data.positions_mm])
+    _, first, counts = np.unique(rows, axis=0, return_index=True, return_counts=True)
+    if (counts > 1).any():
+        dup = sorted(int(i) for i in first[counts > 1])
+        warnings.append(f"{src}: {int((counts - 1).sum())} duplicated rows (first copies at data rows "
+                        f"{_rows(dup)})")
+    return warnings
+
+
+def check_measurements(
+    em: ErrorModel, data: MeasurementSet, strict: bool = False, force: bool = False
+) -> list[str]:
+    """Refuse data that cannot be this arm in these units (module docstring); return warnings."""
+    _check_values(em, data)
+    _check_degrees(em, data)
+    _check_scale_and_robot(em, data, force)
+    return _warnings(em, data, strict)
+
+
+def implausible_estimates(result: CalibrationResult) -> list[tuple[str, float, float, str]]:
+    """(parameter, value, bound, unit) of every estimate beyond a real arm's errors, worst first."""
+    translation_mm, rotation_rad = plausible_error_bounds(result.error_model)
+    out = []
+    for name, (value, _) in result.estimates.items():
+        bound, unit = (translation_mm, "mm") if is_translation(name) else (rotation_rad, "rad")
+        if abs(value) > bound:
+            out.append((name, value, bound, unit))
+    return sorted(out, key=lambda item: -abs(item[1]) / item[2])
