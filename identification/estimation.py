@@ -39,12 +39,18 @@ class Registration:
         return points_mm @ self.rotation.T + self.translation_mm
 
 
-def register_points(model_mm: np.ndarray, measured_mm: np.ndarray) -> Registration:
-    """Best-fit rigid transform taking ``model_mm`` onto ``measured_mm`` (Kabsch 1976)."""
+def _best_fit(
+    model_mm: np.ndarray, measured_mm: np.ndarray
+) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    """(R, scale, model centroid, measured centroid) of measured = scale R model + t.
+
+    Kabsch's rotation and Umeyama's (1991) scale share one SVD of the cross-covariance.
+    """
     if len(model_mm) < 3:
         raise CalibrationError("registration needs at least 3 poses")
     mc, sc = model_mm.mean(axis=0), measured_mm.mean(axis=0)
-    h = (model_mm - mc).T @ (measured_mm - sc)
+    centred = model_mm - mc
+    h = centred.T @ (measured_mm - sc)
     u, s, vt = np.linalg.svd(h)
     if s[1] < 1e-9 * max(s[0], 1e-300):
         raise CalibrationError(
@@ -52,6 +58,13 @@ def register_points(model_mm: np.ndarray, measured_mm: np.ndarray) -> Registrati
         )
     d = np.sign(np.linalg.det(vt.T @ u.T))
     rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    scale = float((s[0] + s[1] + d * s[2]) / np.sum(centred**2))
+    return rotation, scale, mc, sc
+
+
+def register_points(model_mm: np.ndarray, measured_mm: np.ndarray) -> Registration:
+    """Best-fit rigid transform taking ``model_mm`` onto ``measured_mm`` (Kabsch 1976)."""
+    rotation, _, mc, sc = _best_fit(model_mm, measured_mm)
     return Registration(rotation, sc - rotation @ mc)
 
 
@@ -61,19 +74,7 @@ def register_similarity(model_mm: np.ndarray, measured_mm: np.ndarray) -> tuple[
     The scale of a rigid arm against its nominal model is 1 up to its small errors; the
     unit checks read the unit of the measurements off it.
     """
-    if len(model_mm) < 3:
-        raise CalibrationError("registration needs at least 3 poses")
-    mc, sc = model_mm.mean(axis=0), measured_mm.mean(axis=0)
-    centred = model_mm - mc
-    h = centred.T @ (measured_mm - sc) / len(model_mm)
-    u, s, vt = np.linalg.svd(h)
-    if s[1] < 1e-9 * max(s[0], 1e-300):
-        raise CalibrationError(
-            "the measured points are (nearly) on a line: the instrument frame cannot be registered"
-        )
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    scale = float((s[0] + s[1] + d * s[2]) / np.mean(np.sum(centred**2, axis=1)))
+    rotation, scale, mc, sc = _best_fit(model_mm, measured_mm)
     return Registration(rotation, sc - scale * rotation @ mc), scale
 
 

@@ -159,3 +159,18 @@ def test_a_tool_frame_on_a_moving_link_gets_a_fixed_tool_link_for_the_calibrated
     result = calibrate(em, ex.calibration.q_rad, ex.calibration.positions_mm)
     fk = _fk_mm(calibrated_urdf(result), "link6_tool", ex.heldout.q_rad, em.joint_names)
     assert np.abs(fk - result.predict_mm(ex.heldout.q_rad)).max() < 1e-6
+
+
+def test_similarity_registration_recovers_a_known_scale_rotation_and_translation():
+    import pinocchio as pin
+
+    from identification.estimation import register_similarity
+
+    rng = np.random.default_rng(11)
+    model = rng.uniform(-800.0, 800.0, size=(50, 3))
+    rotation = pin.exp3(np.array([0.3, -1.1, 2.0]))
+    measured = (1.0 / 25.4) * model @ rotation.T + np.array([1200.0, -300.0, 40.0])
+    found, scale = register_similarity(model, measured)
+    assert scale == pytest.approx(1.0 / 25.4, rel=1e-12)
+    np.testing.assert_allclose(found.rotation, rotation, atol=1e-12)
+    np.testing.assert_allclose(found.translation_mm, [1200.0, -300.0, 40.0], atol=1e-9)
