@@ -55,6 +55,8 @@ class MeasurementSet:
     source: str = "<memory>"
     lines: tuple[int, ...] = ()
     """File line of each data row (for messages)."""
+    orientations_xyzw: np.ndarray | None = None
+    """(N, 4) unit quaternions, scalar last, of a pose measurement; None for points."""
 
     def __post_init__(self) -> None:
         q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
@@ -69,6 +71,17 @@ class MeasurementSet:
                                     f"column {bad[0][1] + 1} is not finite")
         object.__setattr__(self, "q_rad", q)
         object.__setattr__(self, "positions_mm", p)
+        if self.orientations_xyzw is not None:
+            quat = np.asarray(self.orientations_xyzw, float)
+            if quat.shape != (q.shape[0], 4):
+                raise DataFileError(self.source, f"orientations must be ({q.shape[0]}, 4) quaternions "
+                                    f"(x, y, z, w), got shape {quat.shape}")
+            norm = np.linalg.norm(quat, axis=1)
+            bad = np.flatnonzero(~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6))
+            if bad.size:
+                raise DataFileError(self.source, f"the quaternion at data row {bad[0] + 1} is not a unit "
+                                    f"quaternion (norm {norm[bad[0]]:.6g})")
+            object.__setattr__(self, "orientations_xyzw", quat)
 
     def __len__(self) -> int:
         return len(self.q_rad)

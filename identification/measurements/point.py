@@ -1,0 +1,67 @@
+"""A point measured in the instrument's frame: a laser tracker following one reflector.
+
+Observations: the reflector's position (x, y, z) in mm, 3 rows per pose. The instrument
+frame is registered on the nominal model (Kabsch) and refined by frame 0's generalized
+errors, so the model has no instrument parameters of its own. Unit weights: residuals
+stay in mm, and the fit's noise level is in mm.
+
+Structural redundancies it adds to the chain's own (rules 3 and 4 of
+:mod:`identification.redundancy`): the tool frame's three rotations do not move the
+point; a point on the last joint's axis makes that frame's tilts sideways translations,
+again for every earlier axis the point is on (a wrist centre).
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+
+from .base import Array, Linearization, MeasurementModel
+
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
+    from ..estimation import Registration
+    from ..redundancy import Elimination
+
+__all__ = ["PointMeasurement"]
+
+
+class PointMeasurement(MeasurementModel):
+    kind: ClassVar[str] = "point"
+    rows: ClassVar[int] = 3
+
+    def observations(self, data: MeasurementSet) -> Array:
+        return data.positions_mm
+
+    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
+        from ..estimation import register_points
+
+        return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
+
+    def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
+                  data: MeasurementSet) -> Linearization:
+        positions, jac = em.evaluate(x, data.q_rad)
+        predicted = registration.apply(positions)
+        jac = np.einsum("ij,njp->nip", registration.rotation, jac)
+        return Linearization(predicted, predicted - data.positions_mm, jac, np.zeros((len(jac), 3, 0)))
+
+    def design_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:
+        return em.jacobian(np.zeros(em.n_parameters), q_rad)
+
+    def structural_eliminations(self, em: ErrorModel, axis_tolerance_mm: float) -> list[Elimination]:
+        from ..redundancy import Elimination, error_frames_at_zero, tool_on_axes
+
+        n = em.n_joints
+        out = [Elimination(f"frame{n}.{err}", "position-only measurement: a rotation of the tool frame "
+                           "about its origin does not move the measured point")
+               for err in ("rot_x", "rot_y", "rot_z")]
+        for k, height, _ in tool_on_axes(em, error_frames_at_zero(em), axis_tolerance_mm):
+            joint_name = em.robot.model.names[em.chain[k]]
+            rule = (f"position-only measurement, point on joint {joint_name!r}'s axis ({height:.6g} mm "
+                    f"along it, within {axis_tolerance_mm:g} mm): tilting frame{k} moves it like a "
+                    "sideways translation")
+            out.append(Elimination(f"frame{k}.rot_x", rule, ((f"frame{k}.trans_y", -height),)))
+            out.append(Elimination(f"frame{k}.rot_y", rule, ((f"frame{k}.trans_x", height),)))
+        return out

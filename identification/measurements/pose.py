@@ -1,0 +1,95 @@
+"""A full pose measured in the instrument's frame: position and orientation of the tool.
+
+Observations: the tool frame's position (mm) and orientation (a unit quaternion, scalar
+last, ROS order) in the instrument frame. Residuals, 6 rows per pose: the position
+difference (mm) and the orientation error on SO(3), log3(R_measured^T R_predicted) (rad):
+a rotation vector, never a difference of Euler angles.
+
+Jacobian of the orientation rows: with R_predicted perturbed on the right by a body
+rotation d, log3(E exp(d)) = log3(E) + Jlog3(E) d, and d = R_tool^T w for the angular
+velocity w in the robot's root frame (the angular rows of the error model's
+LOCAL_WORLD_ALIGNED Jacobian), so d log3 / d x = Jlog3(E) R_tool^T J_w.
+
+Noise model: independent position noise ``position_noise_mm`` per coordinate and
+orientation noise ``rotation_noise_rad`` per axis: residual rows are whitened by them, so
+the fit's noise scale is 1 when the stated noise is right. No structural redundancy
+beyond the chain's own: the classical count 4R + 2P + 6.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+import pinocchio as pin
+
+from .base import Array, Linearization, MeasurementModel
+
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
+    from ..estimation import Registration
+
+__all__ = ["PoseMeasurement", "DEFAULT_POSITION_NOISE_MM", "DEFAULT_ROTATION_NOISE_RAD"]
+
+DEFAULT_POSITION_NOISE_MM = 0.05
+DEFAULT_ROTATION_NOISE_RAD = float(np.radians(0.01))
+
+
+def rotations_from_quaternions(xyzw: Array) -> Array:
+    """(N, 3, 3) rotation matrices of unit quaternions (x, y, z, w)."""
+    return np.array([pin.Quaternion(w, x, y, z).toRotationMatrix() for x, y, z, w in xyzw])
+
+
+class PoseMeasurement(MeasurementModel):
+    kind: ClassVar[str] = "pose"
+    rows: ClassVar[int] = 6
+
+    def __init__(self, position_noise_mm: float = DEFAULT_POSITION_NOISE_MM,
+                 rotation_noise_rad: float = DEFAULT_ROTATION_NOISE_RAD):
+        self.position_noise_mm = float(position_noise_mm)
+        self.rotation_noise_rad = float(rotation_noise_rad)
+
+    def _measured_rotations(self, data: MeasurementSet) -> Array:
+        if data.orientations_xyzw is None:
+            raise ValueError(f"{data.source}: a pose measurement needs orientations")
+        return rotations_from_quaternions(data.orientations_xyzw)
+
+    def observations(self, data: MeasurementSet) -> Array:
+        rotations = self._measured_rotations(data)
+        return np.hstack([data.positions_mm, np.array([pin.log3(r) for r in rotations])])
+
+    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
+        from ..estimation import register_points
+
+        return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
+
+    def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
+                  data: MeasurementSet) -> Linearization:
+        positions, jac = em.evaluate(x, data.q_rad, rows=6)
+        tool = em.placements(x, data.q_rad)[:, :3, :3]
+        predicted_rotation = np.einsum("ij,njk->nik", registration.rotation, tool)
+        measured = self._measured_rotations(data)
+        n = len(positions)
+        residual = np.empty((n, 6))
+        out = np.empty_like(jac)
+        residual[:, :3] = registration.apply(positions) - data.positions_mm
+        out[:, :3] = np.einsum("ij,njp->nip", registration.rotation, jac[:, :3])
+        for i in range(n):
+            error = measured[i].T @ predicted_rotation[i]
+            residual[i, 3:] = pin.log3(error)
+            out[i, 3:] = pin.Jlog3(error) @ tool[i].T @ jac[i, 3:]
+        predicted = np.hstack([registration.apply(positions),
+                               np.array([pin.log3(r) for r in predicted_rotation])])
+        return Linearization(predicted, residual, out, np.zeros((n, 6, 0)))
+
+    def design_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:
+        zero = np.zeros(em.n_parameters)
+        jac = em.jacobian(zero, q_rad, rows=6)
+        tool = em.placements(zero, q_rad)[:, :3, :3]
+        jac[:, 3:] = np.einsum("nji,njp->nip", tool, jac[:, 3:])
+        return jac
+
+    def whitening(self, data: MeasurementSet) -> Array:
+        weights = np.r_[np.full(3, 1.0 / self.position_noise_mm), np.full(3, 1.0 / self.rotation_noise_rad)]
+        return np.broadcast_to(np.diag(weights), (len(data), 6, 6))
