@@ -1,0 +1,639 @@
+# ---
+# jupyter:
+#   jupytext:
+#     formats: ipynb,py:percent
+#     notebook_metadata_filter: -jupytext.text_representation.jupytext_version
+#     text_representation:
+#       extension: .py
+#       format_name: percent
+#       format_version: '1.3'
+#   kernelspec:
+#     display_name: Python 3
+#     language: python
+#     name: python3
+# ---
+
+# %% [markdown]
+# # 02 Identification: from the error model to a calibrated URDF
+#
+# What the `identification` package does, step by step:
+#
+# 1. the **generalized error model**: 6 small errors on every frame of the chain,
+#    and its identification Jacobian, checked against Appendix A;
+# 2. **redundancy**: which combinations of the errors the measurements can tell
+#    apart, by rules and by a numerical rank test, and why they agree;
+# 3. a **simulated calibration** of the TA-40 with a laser tracker 2-3 m away:
+#    registration, Levenberg-Marquardt, uncertainties, and held-out accuracy
+#    against the Cramer-Rao prediction;
+# 4. **real data**: a UR5 measured with a laser tracker, calibrated, written to a
+#    URDF that plain Pinocchio loads.
+#
+# Units: errors in mm and rad, positions in mm (the instrument's and the CSV
+# files' unit); Pinocchio and URDF in metres. Names say which (`_mm`, `_m`, `_rad`).
+# Every number quoted below is computed in the notebook.
+#
+# Notebook 01 covers the TA-40 model itself. The source is `02_identification.py`
+# (jupytext percent format), paired with `02_identification.ipynb`.
+
+# %%
+# %matplotlib inline
+# "inline" renders with Agg into the notebook: no display is needed.
+import tempfile
+from pathlib import Path
+
+import matplotlib.pyplot as plt
+import numpy as np
+import pinocchio as pin
+from IPython.display import Markdown, display
+
+import ta40_pin
+from identification import (
+    ErrorModel,
+    analytical_elimination,
+    calibrate,
+    calibrate_measurements,
+    load_robot,
+    numerical_elimination,
+    read_measurements,
+    register_points,
+    simulate,
+    stacked_jacobian,
+    validate,
+    write_calibration,
+)
+from identification.redundancy import column_scales
+from identification.scene import write_scene_html
+from identification.simulation import random_errors
+from ta40_pin import appendix_a, load_ta40
+from ta40_pin.verify import column_map, error_sensitivities
+from ta40_pin.viewer import inline_html
+
+np.set_printoptions(precision=4, suppress=True)
+
+
+def rms_mm(diff_mm):
+    "Root mean square of the per-pose distance (N, 3) -> mm."
+    return float(np.sqrt(np.mean(np.sum(np.asarray(diff_mm) ** 2, axis=1))))
+
+
+def unit(name):
+    return "mm" if ".trans" in name else "rad"
+
+
+# %% [markdown]
+# ## 1. The generalized error model
+#
+# A real arm differs from its drawing by small rigid errors: a joint axis a little
+# tilted, a link a little long, a base mounted a little off. The generalized error
+# model (Meggiolaro & Dubowsky 2000) does not guess which: it puts a small rigid
+# transform $E_k$ with all 6 degrees of freedom on every **error frame** of the chain,
+#
+# $$T_{\rm tool} = E_0\, A_1(q_1)\, E_1\, A_2(q_2)\, E_2 \cdots A_n(q_n)\, E_n ,$$
+#
+# * error frame $k$ ($k = 0 \dots n-1$) is the frame in which joint $k+1$ moves,
+#   taken just **before** its motion, turned so that its $z$ axis is the joint axis:
+#   `frame{k}.rot_z` is always a rotation about joint $k+1$'s axis;
+# * error frame $n$ is the **tool** frame (the measured point is its origin);
+# * $E_k = E(t_k, r_k)$ = translate by $t_k$ (mm, along frame $k$'s own axes), then
+#   rotate by $r_k$ (rad, a rotation vector): `frame{k}.trans_x|y|z`,
+#   `frame{k}.rot_x|y|z`.
+#
+# For the bundled TA-40 the error frames are exactly its DH frames 0..6, so
+# $6 \times 7 = 42$ parameters. `ErrorModel` works from any serial URDF the same way.
+
+# %%
+robot = load_ta40()
+em = ErrorModel(robot)
+print(f"{em.n_joints} joints {em.joint_types}")
+print(f"{em.n_frames} error frames x 6 errors = {em.n_parameters} parameters\n")
+for k in range(em.n_frames):
+    role = (f"pre-motion frame of {em.joint_names[k]}, z on its axis"
+            if k < em.n_joints else "the tool frame (measured point at its origin)")
+    print(f"frame{k}: {role}")
+print("\nparameter names, frame by frame:", em.names[:6], "...", em.names[-6:])
+print("units: frame{k}.trans_* in mm, frame{k}.rot_* in rad")
+
+# %% [markdown]
+# Where those frames are: at $q = 0$, the origin and the $z$ axis of each in the base
+# frame (read from the TA-40's URDF, which has a link per DH frame). "Pre-motion"
+# means frame $k$ moves with joints $1..k$ only: turning joints $k+1..n$ leaves it
+# where it is.
+
+# %%
+q_zero = np.zeros(em.n_joints)
+q_rand = em.random_configurations(1, seed=5)[0]
+print(f"{'frame':<7} {'origin at q=0 (mm)':>28}   {'z axis at q=0':>22}   "
+      "moved by joints k+1..n (mm)")
+for k in range(em.n_frames):
+    placement = ta40_pin.frame_placements(robot, q_zero, f"frame{k}")
+    q_later = q_zero.copy()
+    q_later[k:] = q_rand[k:]  # joints k+1..n (0-based indices k..n-1)
+    moved = ta40_pin.frame_placements(robot, q_later, f"frame{k}")
+    shift_mm = np.abs(moved - placement).max() * 1e3
+    print(f"frame{k:<2} {np.array2string(placement[:3, 3] * 1e3, precision=1):>28}   "
+          f"{np.array2string(placement[:3, 2], precision=3):>22}   {shift_mm:.1e}")
+
+# %% [markdown]
+# **The identification Jacobian.** To first order, a translation error $t$ of frame
+# $k$ moves the tool point $p$ by $R_k t$ and a rotation error $r$ by
+# $(R_k r) \times (p - o_k)$, with $R_k, o_k$ the frame's nominal orientation and
+# origin. Stacked over the 42 errors this is the $3 \times 42$ identification
+# Jacobian $J(q)$, in mm/mm and mm/rad.
+#
+# `ErrorModel.evaluate(x, q)` returns the tool positions and the **exact** derivative
+# at any error vector `x` (not only at zero): it inserts a free-flyer joint at every
+# error frame of a copy of the Pinocchio model and reads the derivatives off one
+# `computeFrameJacobian` per pose. Three checks: at zero errors it equals the
+# sensitivities built from the DH frames above (`ta40_pin.verify.error_sensitivities`);
+# at random errors of realistic size it equals central finite differences of the
+# exact model; and the first-order prediction $J(q)\,x$ misses the exact displacement
+# by a second-order amount.
+
+# %%
+x_zero = np.zeros(em.n_parameters)
+q_check = em.random_configurations(50, seed=2)
+jac0 = em.jacobian(x_zero, q_check)  # (50, 3, 42)
+print("J at zero errors vs sensitivities from the DH frames, max gap:",
+      f"{np.abs(jac0 - error_sensitivities(robot, q_check)).max():.1e}")
+
+x_random = random_errors(em, np.random.default_rng(3))  # 1 mm, 0.2 deg (std)
+positions_mm, jac = em.evaluate(x_random, q_check)
+step = 1e-6
+fd = np.stack([
+    (em.positions_mm(x_random + step * e, q_check)
+     - em.positions_mm(x_random - step * e, q_check)) / (2 * step)
+    for e in np.eye(em.n_parameters)
+], axis=-1)
+print("J at random errors vs central differences, max gap (mm per unit):",
+      f"{np.abs(fd - jac).max():.1e}")
+
+exact_mm = positions_mm - em.positions_mm(x_zero, q_check)
+linear_mm = jac0 @ x_random
+print(f"tool displacement by these errors: up to {np.abs(exact_mm).max():.2f} mm; "
+      f"first order misses up to {np.abs(linear_mm - exact_mm).max():.3f} mm")
+
+# %% [markdown]
+# **Against Appendix A.** The appendix prints $J_{id}$ in closed form but does not
+# say which error each of its 42 columns is. `ta40_pin.verify.column_map` finds out
+# by comparison (notebook 01 does this against Pinocchio's frame placements; here
+# it is done against the error model's own Jacobian). With the column map, the
+# corrected closed forms (`appendix_a.identification_jacobian(q, corrected=True)`,
+# nine printed entries fixed) equal `ErrorModel.jacobian` at zero errors.
+
+# %%
+q_appendix = em.random_configurations(1000, seed=0)
+jac_model = em.jacobian(x_zero, q_appendix)
+jid_corrected = appendix_a.identification_jacobian(q_appendix, corrected=True)
+mapping = column_map(jid_corrected, jac_model)
+columns = [em.names.index(f"frame{m.frame}.{m.error}") for m in mapping]
+print("Appendix A column -> parameter of the error model:")
+for k in range(em.n_frames):
+    print("  " + ", ".join(f"{m.col}: {m.error}" for m in mapping if m.frame == k),
+          f"  (frame{k})")
+gap = np.abs(jid_corrected - jac_model[:, :, columns]).max()
+print(f"\ncorrected Appendix A vs ErrorModel.jacobian at {len(q_appendix)} "
+      f"configurations, max gap: {gap:.1e} (mm/mm, mm/rad)")
+
+jid_printed = appendix_a.identification_jacobian(q_appendix)
+wrong = np.argwhere(np.abs(jid_printed - jac_model[:, :, columns]).max(axis=0) > 1e-9)
+print(f"as printed, {len(wrong)} entries differ:",
+      ", ".join(f"Jid({r + 1},{c + 1})" for r, c in wrong))
+
+# %% [markdown]
+# ## 2. Redundancy: what the measurements can identify
+#
+# Not all 42 errors can be told apart by measuring the tool point. Some move it in
+# exactly the same way as others, some do not move it at all. The rules
+# (`identification.redundancy`, frame $k$ has $z$ on joint $k+1$'s axis):
+#
+# 1. **revolute joint** $k+1$: frame $k$'s `trans_z` and `rot_z` (along and about the
+#    axis) commute with the joint's rotation, so they move exactly into frame $k+1$
+#    (2 per revolute joint; a prismatic joint moves 4);
+# 2. **position-only measurement**: the tool frame's 3 rotations turn it about the
+#    measured point, which does not move;
+# 3. **point on the last joint's axis**: tilting frame $n-1$ about its $x$ ($y$)
+#    axis moves the point like a sideways translation along $y$ ($x$), with the
+#    height $h$ of the point along the axis as the lever: 2 more.
+#
+# `analytical_elimination` applies these rules and says, for each parameter it
+# leaves out, which kept parameters absorb it (`absorbed_by`: one unit of the
+# eliminated parameter equals these, to first order; coefficients in mm/rad where a
+# rotation becomes a translation). `numerical_elimination` knows no rules: it takes
+# the rank and a column-pivoted QR of the column-scaled Jacobian stacked over 200
+# random poses.
+
+# %%
+by_rules = analytical_elimination(em, "position")
+by_rank = numerical_elimination(em, "position")
+print("TA-40, position measurement, tool point on the joint-6 axis:")
+print(f"  rules: {by_rules.count} identifiable, {len(by_rules.eliminated)} eliminated")
+print(f"  rank:  {by_rank.count} identifiable, {len(by_rank.eliminated)} eliminated")
+
+
+def elimination_table(kept):
+    rows = ["| eliminated | rule | absorbed by (first order) |", "| --- | --- | --- |"]
+    for e in kept.eliminated:
+        absorbed = ", ".join(f"{c:+.6g} `{n}`" for n, c in e.absorbed_by)
+        rows.append(f"| `{e.parameter}` | {e.rule} | {absorbed or 'nothing: no effect'} |")
+    return Markdown("\n".join(rows))
+
+
+display(elimination_table(by_rules))
+
+# %% [markdown]
+# The rank test finds the same number but does not always keep the same
+# parameters: which member of a redundant pair to keep is a free choice. For
+# instance both keep one of `frame5.trans_x` and `frame5.rot_y` (the lever of
+# rule 3), not necessarily the same one. Its eliminations, for comparison:
+
+# %%
+display(elimination_table(by_rank))
+only_rules = sorted(set(by_rules.names) - set(by_rank.names))
+only_rank = sorted(set(by_rank.names) - set(by_rules.names))
+print("kept by the rules only:", only_rules)
+print("kept by the rank test only:", only_rank)
+
+# %% [markdown]
+# Two identifiable sets are equivalent when they predict the same: their columns
+# must span the same space. So compare ranks, not name lists: each set's columns
+# are independent, and putting both together adds no new direction.
+
+# %%
+jac_stacked = stacked_jacobian(em, "position", n_poses=200, seed=1)  # (600, 42)
+scaled = jac_stacked / column_scales(jac_stacked)
+
+
+def rank(cols):
+    return np.linalg.matrix_rank(scaled[:, sorted(cols)])
+
+
+print("rank of all 42 columns:          ", rank(range(em.n_parameters)))
+print("rank of the rules' columns:      ", rank(by_rules.indices))
+print("rank of the rank test's columns: ", rank(by_rank.indices))
+print("rank of both together:           ", rank(set(by_rules.indices) | set(by_rank.indices)))
+
+# %% [markdown]
+# **The singular values** of the column-scaled stacked Jacobian show the count
+# directly: a rotation column carries a lever in mm, so each column is divided by
+# its norm first (a zero column stays zero), then the singular values drop from
+# order 1 to round-off at the rank. Three measurement setups of the TA-40:
+#
+# * position, tool point on the joint-6 axis (the bundled model, $d_6$ along $z_5$);
+# * full pose (position and orientation of the tool frame);
+# * position of a target mounted **off** the axis
+#   (`ta40_pin.ta40_from_dh(tool_offset=pinocchio.SE3(...))`, offset in metres).
+
+# %%
+offset_m = np.array([0.06, -0.04, 0.05])
+em_off_axis = ErrorModel(ta40_pin.ta40_from_dh(tool_offset=pin.SE3(np.eye(3), offset_m)))
+setups = {
+    "position, point on the last axis": (em, "position"),
+    "full pose": (em, "pose"),
+    f"position, target offset {offset_m * 1e3} mm": (em_off_axis, "position"),
+}
+n_revolute = em.joint_types.count("revolute")
+n_prismatic = em.joint_types.count("prismatic")
+classical = {
+    "position, point on the last axis": 4 * n_revolute + 2 * n_prismatic + 3 - 2,
+    "full pose": 4 * n_revolute + 2 * n_prismatic + 6,
+}
+classical[f"position, target offset {offset_m * 1e3} mm"] = 4 * n_revolute + 2 * n_prismatic + 3
+
+fig, ax = plt.subplots(figsize=(8, 4.5))
+print(f"{'setup':<44} {'rules':>5} {'rank':>5} {'classical':>9} {'gap':>9}")
+for (label, (model, measurement)), marker in zip(setups.items(), "os^"):
+    jac_setup = stacked_jacobian(model, measurement, n_poses=200, seed=1)
+    s = np.linalg.svd(jac_setup / column_scales(jac_setup), compute_uv=False)
+    rules = analytical_elimination(model, measurement).count
+    numeric = numerical_elimination(model, measurement).count
+    gap = s[numeric - 1] / s[numeric] if s[numeric] > 0 else np.inf
+    print(f"{label:<44} {rules:>5} {numeric:>5} {classical[label]:>9} {gap:9.1e}")
+    ax.semilogy(np.arange(1, len(s) + 1), np.maximum(s, 1e-18), marker, ms=4,
+                label=f"{label}: rank {numeric}")
+    ax.axvline(numeric + 0.5, color=ax.lines[-1].get_color(), lw=0.8, ls=":")
+ax.set_xlabel("index of the singular value")
+ax.set_ylabel("singular value (column-scaled J)")
+ax.set_title("TA-40: 200 random poses (values below 1e-18 drawn at 1e-18)")
+ax.legend(fontsize=8)
+plt.show()
+print(f"classical counts: full pose 4R + 2P + 6; a point 4R + 2P + 3, 2 fewer on "
+      f"the last axis (R = {n_revolute}, P = {n_prismatic})")
+
+# %% [markdown]
+# `gap` is the ratio of the last kept singular value to the first dropped one: many
+# orders of magnitude, so the rank is not a matter of tolerance. The off-axis target
+# restores the two tilts of frame 5 (rule 3 no longer applies); a full-pose
+# measurement restores those and the three tool rotations.
+#
+# In the full-pose case two kept singular values sit well below the others. Their
+# directions are rule 3's: a tilt of frame 5 against a sideways translation, which a
+# full-pose measurement tells apart only through its orientation rows. Those rows
+# are in rad and the position rows in mm, so unweighted they count a thousand times
+# less; weighting the rows by the instrument's accuracy would move these two values,
+# not the rank.
+
+# %%
+jac_pose = stacked_jacobian(em, "pose", n_poses=200, seed=1)
+_, s_pose, vt_pose = np.linalg.svd(jac_pose / column_scales(jac_pose), full_matrices=False)
+n_pose = analytical_elimination(em, "pose").count
+for i in (n_pose - 2, n_pose - 1):
+    leading = np.argsort(-np.abs(vt_pose[i]))[:3]
+    print(f"singular value {i + 1}: {s_pose[i]:.1e}, direction mostly",
+          ", ".join(f"{vt_pose[i, j]:+.2f} {em.names[j]}" for j in leading))
+print(f"(the largest is {s_pose[0]:.2f}; the first dropped one {s_pose[n_pose]:.1e})")
+
+# %% [markdown]
+# ## 3. A simulated calibration
+#
+# `simulate` builds a complete synthetic experiment: a *true* arm with **all** 42
+# errors drawn at random (normal, with the standard deviations given below, so the
+# true arm is a physical one, not one built inside the identifiable set), a laser
+# tracker 2-3 m away and turned at random, calibration and held-out poses uniform
+# over the joint limits, and isotropic measurement noise.
+
+# %%
+noise_mm = 0.05
+experiment = simulate(
+    em, n_poses=100, n_heldout=100, noise_mm=noise_mm, seed=7,
+    translation_mm=1.0, rotation_deg=0.2, distance_m=(2.0, 3.0),  # the defaults
+)
+q_cal, measured_cal = experiment.calibration.q_rad, experiment.calibration.positions_mm
+q_val, measured_val = experiment.heldout.q_rad, experiment.heldout.positions_mm
+instrument = experiment.instrument
+print(f"{len(q_cal)} calibration poses, {len(q_val)} held-out poses, noise {noise_mm} mm")
+print(f"tracker {np.linalg.norm(instrument.translation_mm) / 1e3:.2f} m from the base, "
+      f"turned by {np.degrees(np.linalg.norm(pin.log3(instrument.rotation))):.0f} deg")
+is_translation = np.array([".trans" in name for name in em.names])
+true_x = experiment.true_x
+print(f"true errors: translations up to {np.abs(true_x[is_translation]).max():.2f} mm, "
+      f"rotations up to {np.degrees(np.abs(true_x[~is_translation]).max()):.2f} deg")
+
+# %% [markdown]
+# `calibrate(em, q, measured)` then:
+#
+# 1. **registers** the tracker frame: the best-fit rigid transform (Kabsch) from the
+#    nominal model's tool positions onto the measured ones. The tracker is metres
+#    away and turned any way; after this, what remains of the base error is small;
+# 2. runs **Levenberg-Marquardt** on the identifiable parameters only (by default the
+#    rules' set of section 2), with the exact error transforms and the exact
+#    Jacobian, columns scaled;
+# 3. estimates the noise $\hat\sigma^2 = \mathrm{RSS} / (3N - p)$ and the parameter
+#    covariance $\hat\sigma^2 (J^T J)^{-1}$ at the solution.
+#
+# The result is a frozen record (`CalibrationResult`).
+
+# %%
+result = calibrate(em, q_cal, measured_cal)
+print(f"converged:              {result.converged} ({result.message})")
+print(f"iterations:             {result.iterations}")
+print(f"identified parameters:  {result.identifiable.count} ({result.identifiable.method} set)")
+print(f"RMS residual:           {result.rms_residual_mm:.4f} mm  (max {result.max_residual_mm:.4f} mm)")
+print(f"sigma (estimated noise): {result.sigma_mm:.4f} mm per coordinate (true: {noise_mm})")
+print(f"condition number:       {result.condition_number:.1f} (column-scaled J)")
+
+
+# %% [markdown]
+# **Estimates against the truth.** The raw numbers cannot be compared one for one:
+# every eliminated error of the true arm has been absorbed by kept ones (section 2),
+# and the base error by the registration. What *can* be compared is the true arm
+# expressed in the identifiable set: the kept parameters that, with the same
+# registration, reproduce the noise-free positions of the calibration poses best.
+# The few lines below compute it by Gauss-Newton on `ErrorModel.evaluate`
+# (`calibrate` itself takes no registration to hold fixed). The residual of that fit
+# is not zero: rule 3 holds to first order only, and the true tool point is off the
+# axis by its own errors.
+#
+# The estimate minus that equivalent, divided by the estimated standard deviation,
+# should then look like a standard normal sample.
+
+# %%
+def equivalent_in_identifiable_set(result, q_rad, exact_mm, iterations=20):
+    "Kept parameters that best reproduce exact_mm, with result's registration held fixed."
+    model, kept = result.error_model, list(result.identifiable.indices)
+    rotation = result.registration.rotation
+    x = result.x.copy()
+    for _ in range(iterations):
+        positions, jac = model.evaluate(x, q_rad)
+        residual = (result.registration.apply(positions) - exact_mm).ravel()
+        jac_kept = np.einsum("ij,njp->nip", rotation, jac[:, :, kept]).reshape(-1, len(kept))
+        step, *_ = np.linalg.lstsq(jac_kept, -residual, rcond=None)
+        x[kept] += step
+        if np.abs(step).max() < 1e-12:
+            break
+    fit_rms = rms_mm(result.registration.apply(model.positions_mm(x, q_rad)) - exact_mm)
+    return x, fit_rms
+
+
+exact_cal = instrument.apply(em.positions_mm(experiment.true_x, q_cal))
+x_equivalent, fit_rms = equivalent_in_identifiable_set(result, q_cal, exact_cal)
+print(f"true arm within the identifiable set: fit RMS {fit_rms * 1e3:.1f} um "
+      "(the first-order part of rule 3)\n")
+
+print("translations in mm, rotations in mrad")
+print(f"{'parameter':<16} {'unit':<4} {'true (raw)':>10} {'true equiv.':>11} "
+      f"{'estimate':>10} {'std':>8} {'z':>6}")
+z_scores = []
+for (name, (value, std)), i in zip(result.estimates.items(), result.identifiable.indices):
+    z = (value - x_equivalent[i]) / std
+    z_scores.append(z)
+    scale, shown = (1.0, "mm") if unit(name) == "mm" else (1e3, "mrad")
+    print(f"{name:<16} {shown:<4} {experiment.true_x[i] * scale:10.4f} "
+          f"{x_equivalent[i] * scale:11.4f} {value * scale:10.4f} {std * scale:8.4f} {z:6.2f}")
+z_scores = np.array(z_scores)
+print(f"\nz = (estimate - true equivalent) / std: RMS {np.sqrt(np.mean(z_scores**2)):.2f}, "
+      f"largest |z| {np.abs(z_scores).max():.2f} over {len(z_scores)} parameters")
+
+# %% [markdown]
+# Parameters far from their raw true value are the ones that absorbed something: an
+# eliminated error (section 2), or, for frame 0, the registration. The registration
+# is the best rigid fit of the *nominal* arm, so it has taken the base error and
+# whatever part of the other errors a rigid motion of the whole arm can mimic; it
+# is not the true tracker placement, and frame 0's estimates are relative to it.
+
+# %%
+turn = pin.log3(result.registration.rotation.T @ instrument.rotation)
+shift_mm = result.registration.translation_mm - instrument.translation_mm
+print(f"registration vs true tracker placement: {np.degrees(np.linalg.norm(turn)):.3f} deg, "
+      f"{np.linalg.norm(shift_mm):.2f} mm")
+print(f"true frame0 error: {np.degrees(np.linalg.norm(experiment.true_x[3:6])):.3f} deg, "
+      f"{np.linalg.norm(experiment.true_x[:3]):.2f} mm")
+
+# %% [markdown]
+# **Accuracy on held-out poses** is what matters. Three numbers per model, from the
+# 100 poses not used for calibration:
+#
+# * *before*: the nominal model, best-fit registered on the held-out data themselves
+#   (`register_points`), which is the best the uncalibrated arm can do;
+# * *after*: `result.predict_mm(q)`, the calibrated arm in the tracker frame, against
+#   the noisy measurements (this includes the measurement noise,
+#   $\sqrt{3}\,\sigma$ RMS per pose) and against the noise-free truth;
+# * the **Cramer-Rao** prediction $\sqrt{\mathrm{mean}_v\,\sigma^2\,
+#   \mathrm{tr}(J_v (J^T J)^{-1} J_v^T)}$ of the error against the truth
+#   (`result.predicted_rms_mm(q, sigma_mm=...)`): least squares on the right model
+#   should reach it.
+
+# %%
+nominal_val = em.positions_mm(x_zero, q_val)
+before_mm = register_points(nominal_val, measured_val).apply(nominal_val)
+after_mm = result.predict_mm(q_val)
+truth_val = experiment.heldout_true_mm
+print(f"{'held-out RMS (mm)':<46} {'vs measured':>12} {'vs truth':>10}")
+print(f"{'before: nominal, registered on these poses':<46} {rms_mm(before_mm - measured_val):12.4f} "
+      f"{rms_mm(before_mm - truth_val):10.4f}")
+print(f"{'after: calibrated (result.predict_mm)':<46} {rms_mm(after_mm - measured_val):12.4f} "
+      f"{rms_mm(after_mm - truth_val):10.4f}")
+print(f"{'noise alone: sqrt(3) sigma':<46} {np.sqrt(3) * noise_mm:12.4f}")
+print(f"{'Cramer-Rao prediction, sigma = 0.05 mm':<46} {'':>12} "
+      f"{result.predicted_rms_mm(q_val, sigma_mm=noise_mm):10.4f}")
+print(f"{'Cramer-Rao prediction, estimated sigma':<46} {'':>12} "
+      f"{result.predicted_rms_mm(q_val):10.4f}")
+
+# %%
+fig, (ax_before, ax_after) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
+ax_before.hist(np.linalg.norm(before_mm - measured_val, axis=1), bins=25, color="tab:red")
+ax_before.set_title("before: nominal model, registered")
+ax_before.set_xlabel("held-out error per pose (mm)")
+ax_before.set_ylabel("poses")
+bins = np.linspace(0, np.linalg.norm(after_mm - measured_val, axis=1).max() * 1.05, 25)
+ax_after.hist(np.linalg.norm(after_mm - measured_val, axis=1), bins=bins, alpha=0.7,
+              label="vs measured (with noise)")
+ax_after.hist(np.linalg.norm(after_mm - truth_val, axis=1), bins=bins, alpha=0.7,
+              label="vs noise-free truth")
+ax_after.set_title("after calibration")
+ax_after.set_xlabel("held-out error per pose (mm)")
+ax_after.legend()
+fig.suptitle(f"simulated TA-40, {len(q_cal)} calibration poses, {noise_mm} mm noise")
+plt.show()
+
+# %% [markdown]
+# ## 4. Real data: a UR5 and a laser tracker
+#
+# `data/ur5_gts3800/` holds a real UR5 measured with a GTS3800 laser tracker
+# (MIT licence; see its README): `calib.csv` and `valid.csv`, the dataset's grid
+# poses split in two, and `test.csv`, its own random test poses; joint angles in
+# rad, reflector centre in mm.
+# `robot.urdf` is the nominal UR5 with a link `tool` at the reflector.
+#
+# The same three steps as the command line (`identification.workflow`):
+# `load_robot` (URDF and tool frame), `read_measurements` (CSV, checked row by row),
+# `calibrate_measurements` (input checks, the rules' identifiable set, then a robust
+# fit that leaves out gross outliers, then `calibrate` on the inliers).
+
+# %%
+data_dir = Path("../data/ur5_gts3800")
+ur5 = load_robot(data_dir / "robot.urdf")
+calib = read_measurements(data_dir / "calib.csv", 6)
+valid = read_measurements(data_dir / "valid.csv", 6)
+test = read_measurements(data_dir / "test.csv", 6)
+ur5_calibration = calibrate_measurements(ur5, calib)
+ur5_result = ur5_calibration.result
+ur5_em = ur5_result.error_model
+print(f"outliers left out: {[(o.row, round(o.distance_mm, 3)) for o in ur5_calibration.outliers]}"
+      f" (threshold {ur5_calibration.threshold_mm:.3f} mm)")
+print(f"UR5 chain: {ur5_em.joint_names}, tool frame {ur5.tool_frame!r}")
+print(f"{len(calib)} calibration poses; {ur5_result.identifiable.count} identifiable parameters")
+print("rule 3 applies:", next(e.rule for e in ur5_result.identifiable.eliminated
+                              if e.parameter == f"frame{ur5_em.n_joints - 1}.rot_x"))
+print(f"\nconverged {ur5_result.converged} after {ur5_result.iterations} iterations; "
+      f"RMS residual {ur5_result.rms_residual_mm:.4f} mm, sigma {ur5_result.sigma_mm:.4f} mm, "
+      f"condition number {ur5_result.condition_number:.1f}")
+
+
+# %% [markdown]
+# Held-out accuracy, before (nominal model registered on the held-out data) and after
+# (calibrated model, no fitting on the held-out data). A real arm has errors no
+# geometric model captures (compliance under its own weight, gear backlash), so the
+# floor here is not the tracker's noise.
+
+# %%
+def before_after(data):
+    nominal = ur5_em.positions_mm(np.zeros(ur5_em.n_parameters), data.q_rad)
+    before = register_points(nominal, data.positions_mm).apply(nominal)
+    return (np.linalg.norm(before - data.positions_mm, axis=1),
+            np.linalg.norm(ur5_result.predict_mm(data.q_rad) - data.positions_mm, axis=1))
+
+
+print(f"{'UR5 held-out':<24} {'poses':>5} {'before RMS':>11} {'after RMS':>10} {'after max':>10}  (mm)")
+errors_by_set = {}
+for name, data in [("valid.csv", valid), ("test.csv", test)]:
+    before, after = before_after(data)
+    errors_by_set[name] = (before, after)
+    print(f"{name:<24} {len(data):>5} {np.sqrt(np.mean(before**2)):11.4f} "
+          f"{np.sqrt(np.mean(after**2)):10.4f} {after.max():10.4f}")
+print(f"{'calib.csv (residual)':<24} {len(calib):>5} {'':>11} {ur5_result.rms_residual_mm:10.4f} "
+      f"{ur5_result.max_residual_mm:10.4f}")
+print("\nCramer-Rao prediction on valid.csv with the estimated sigma:",
+      f"{ur5_result.predicted_rms_mm(valid.q_rad):.4f} mm (parameter noise only)")
+
+fig, ax = plt.subplots(figsize=(7, 4))
+before, after = errors_by_set["valid.csv"]
+bins = np.linspace(0, before.max() * 1.05, 40)
+ax.hist(before, bins=bins, alpha=0.7, label="before: nominal, registered")
+ax.hist(after, bins=bins, alpha=0.7, label="after calibration")
+ax.set_xlabel("held-out error per pose (mm)")
+ax.set_ylabel("poses")
+ax.set_title(f"real UR5, valid.csv ({len(valid)} poses)")
+ax.legend()
+plt.show()
+
+# %% [markdown]
+# The largest identified errors, with their standard deviations (translations in mm,
+# rotations in mrad; ranked with 1 mrad counted as 1 mm, a rotation's effect at 1 m):
+
+# %%
+largest = sorted(ur5_result.estimates.items(),
+                 key=lambda item: -abs(item[1][0]) * (1.0 if unit(item[0]) == "mm" else 1e3))
+for name, (value, std) in largest[:8]:
+    scale, shown = (1.0, "mm") if unit(name) == "mm" else (1e3, "mrad")
+    print(f"  {name:<16} {value * scale:+9.4f} +- {std * scale:.4f} {shown}")
+
+# %% [markdown]
+# **The calibrated URDF.** `write_calibration(out, robot, calibration)` writes, all
+# or nothing, `calibrated.urdf` (the robot's own URDF with the identified errors
+# folded into its joint origins and a new root link `instrument`, the tracker frame),
+# `nominal.urdf` and `report.json`. A controller needs nothing from this project to
+# use it: plain `pinocchio.buildModelFromUrdf` loads it, and its forward kinematics
+# reproduce the calibrated predictions.
+
+# %%
+with tempfile.TemporaryDirectory() as tmp:
+    out = write_calibration(Path(tmp) / "ur5_calibrated", ur5, ur5_calibration)
+    print("written:", sorted(p.name for p in out.iterdir()))
+    model = pin.buildModelFromUrdf(str(out / "calibrated.urdf"))
+    data = model.createData()
+    tool_id = model.getFrameId(ur5.tool_frame)
+    q_index = [model.joints[model.getJointId(name)].idx_q for name in ur5_em.joint_names]
+    fk_mm = []
+    for q_chain in valid.q_rad:
+        q_full = pin.neutral(model)
+        q_full[q_index] = q_chain
+        pin.framesForwardKinematics(model, data, q_full)
+        fk_mm.append(data.oMf[tool_id].translation * 1e3)
+    fk_mm = np.array(fk_mm)
+    print("plain Pinocchio on calibrated.urdf vs result.predict_mm, max gap:",
+          f"{np.abs(fk_mm - ur5_result.predict_mm(valid.q_rad)).max():.1e} mm")
+    print(f"held-out RMS from the written URDF: {rms_mm(fk_mm - valid.positions_mm):.4f} mm")
+    check = validate(out / "calibrated.urdf", valid, ur5)
+    print(f"identification.validate: before {check.before['rms_mm']:.4f} mm, "
+          f"after {check.after['rms_mm']:.4f} mm RMS over {check.n_poses} poses")
+    scene = write_scene_html(out)  # what `ta40-calib view DIR --no-serve` writes
+    scene_html = scene.path.read_text()
+display(inline_html(scene_html))
+
+# %% [markdown]
+# Above, the calibration in 3D: the calibrated UR5, the nominal one placed by the
+# registration (translucent), the measured points, the calibrated predictions and the
+# residuals between them drawn magnified (the legend gives the factor), in the
+# tracker's frame (the triad). Open Controls > Animations > play steps through the
+# measured poses.
+
+# %% [markdown]
+# ## Where things are
+#
+# * `identification/error_model.py`: `ErrorModel`, the exact model and its Jacobian;
+# * `identification/redundancy.py`: the rules, the rank test, `stacked_jacobian`;
+# * `identification/estimation.py`: registration, `calibrate`, `CalibrationResult`;
+# * `identification/simulation.py`: synthetic experiments;
+# * `identification/data.py`, `workflow.py`, `urdf_export.py`: CSV files, the steps
+#   the command line runs, the calibrated URDF;
+# * `ta40_pin/verify.py` and `ta40_pin/appendix_a.py`: Appendix A (notebook 01).
