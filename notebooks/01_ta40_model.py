@@ -28,8 +28,9 @@
 # metres. Names say which (`_mm`, `_m`, `_rad`); the conversion is done once, where
 # a value crosses that boundary.
 #
-# The source is `01_ta40_model.py` (jupytext percent format), paired with
-# `01_ta40_model.ipynb`.
+# Every number the text states is computed here and asserted in the cell that
+# computes it, so the notebook fails if a claim stops being true. The source is
+# `01_ta40_model.py` (jupytext percent format), paired with `01_ta40_model.ipynb`.
 
 # %%
 # %matplotlib inline
@@ -48,9 +49,19 @@ from IPython.display import display
 import ta40_pin
 from ta40_pin import TA40_DH, appendix_a
 from ta40_pin.verify import TOLERANCE_MM, error_sensitivities, verify
-from ta40_pin.viewer import MeshcatServer, inline_html, show_arm
+from ta40_pin.viewer import MeshcatServer, show_arm
 
 np.set_printoptions(precision=4, suppress=True)
+SCENES = Path("scenes")  # interactive 3D scenes written by this notebook (not committed)
+
+
+def show_scene(path, height_px=480):
+    """A scene file inline in a live Jupyter (an iframe on the file); elsewhere, its path."""
+    display({
+        "text/html": f'<iframe src="{path.as_posix()}" width="100%" height="{height_px}" '
+                     'style="border: 1px solid #ccc"></iframe>',
+        "text/plain": f"3D scene: notebooks/{path.as_posix()} (open it in a browser)",
+    }, raw=True)
 
 # %% [markdown]
 # ## 1. The DH table
@@ -94,6 +105,13 @@ print(f"{len(matches)} of {4**5} twist tables reproduce the printed X, Y, Z:")
 for alphas_rad in matches:
     print("  alpha1..alpha5 =", [round(math.degrees(a)) for a in alphas_rad], "deg")
 
+table_alphas_deg = [round(math.degrees(j.alpha_rad)) for j in TA40_DH.joints]
+assert len(matches) == 1, "exactly one twist table survives"
+assert [round(math.degrees(a)) for a in matches[0]] == table_alphas_deg[:5] == [90, 0, 90, -90, 90]
+assert table_alphas_deg[5] == 0 and all(j.theta_offset_rad == 0 for j in TA40_DH.joints)
+assert [j.a_mm for j in TA40_DH.joints[:3]] == [115, 753, 188]
+assert (TA40_DH.joints[3].d_mm, TA40_DH.joints[5].d_mm) == (747, 360)
+
 # %% [markdown]
 # The joint limits are **not** printed in the appendix: the defaults in
 # `ta40_pin/dh.py` are assumptions. `TA40_DH.with_limits(lower_rad, upper_rad)` gives
@@ -125,6 +143,7 @@ p_appendix_mm = appendix_a.tool_position_mm(q_rad[None, :])[0]
 print("tool, Pinocchio,      mm:", p_m * 1e3)
 print("tool, Appendix A XYZ, mm:", p_appendix_mm)
 print("difference, mm:", np.abs(p_m * 1e3 - p_appendix_mm).max())
+assert np.abs(p_m * 1e3 - p_appendix_mm).max() < TOLERANCE_MM
 
 # %% [markdown]
 # Jacobians. `tool_jacobians` returns the tool frame Jacobian in Pinocchio's
@@ -149,6 +168,9 @@ print("position rows vs finite differences, m/rad:", np.abs(jac[:3] - jac_fd).ma
 jac_appendix_mm = appendix_a.jacobian(q_rad[None, :])[0]
 print("position rows vs Appendix A J, mm/rad:",
       np.abs(jac[:3] * 1e3 - jac_appendix_mm).max())
+assert np.abs(jac[:3, 5]).max() < 1e-12, "the tool lies on joint 6's axis"
+assert np.abs(jac[:3] - jac_fd).max() < 1e-8  # central differences: step^2 and round-off
+assert np.abs(jac[:3] * 1e3 - jac_appendix_mm).max() < TOLERANCE_MM
 
 # %% [markdown]
 # Every function also takes a batch of configurations and stacks the results.
@@ -219,21 +241,33 @@ plt.show()
 # %% [markdown]
 # The same arm in 3D with its URDF's visual geometry, drawn by meshcat
 # (`ta40_pin.viewer`): a meshcat server on 127.0.0.1 builds the scene, and its static
-# export is embedded below, so the notebook needs no server once it has run. Drag to
-# turn the view, scroll to zoom.
+# export is written to `scenes/01_ta40_working_pose.html`, a self-contained page that
+# opens in any browser without a server. Run in Jupyter, the cell shows it inline:
+# drag to turn the view, scroll to zoom. (The page embeds three.js, about 1 MB: it is
+# shown from its file rather than stored in the notebook, which a code host would
+# not run anyway.)
 
 # %%
 with MeshcatServer() as server:
     vis = server.visualizer()
     show_arm(vis, robot, np.radians(configurations_deg["working pose"]))
     scene_html = vis.static_html()
-display(inline_html(scene_html))
+SCENES.mkdir(exist_ok=True)
+scene_path = SCENES / "01_ta40_working_pose.html"
+scene_path.write_text(scene_html, encoding="utf-8")
+show_scene(scene_path)
 
 # %% [markdown]
 # At $q = 0$ the upper arm lies along the base's $x$ axis and the forearm and wrist
 # hang straight down: the tool is at $(a_1 + a_2 + a_3,\ 0,\ -(d_4 + d_6))$ =
 # (1056, 0, -1107) mm.
-#
+
+# %%
+p_zero_mm = ta40_pin.tool_positions_m(robot, np.zeros(6)) * 1e3
+print("tool at q = 0, mm:", p_zero_mm)
+assert np.allclose(p_zero_mm, [115 + 753 + 188, 0, -(747 + 360)], atol=1e-9)
+
+# %% [markdown]
 # ## 4. A perturbed arm
 #
 # A real arm is not its drawing. Two descriptions of the differences are supported,
@@ -264,9 +298,10 @@ arms = {
     "both": ta40_pin.ta40_from_dh(table_with_offsets, errors_mm_rad),
 }
 p_nominal_mm = ta40_pin.tool_positions_m(robot, q_many_rad) * 1e3
-print("nominal rebuilt from the table, no errors: max tool difference (mm) =",
-      np.abs(ta40_pin.tool_positions_m(ta40_pin.ta40_from_dh(), q_many_rad) * 1e3
-             - p_nominal_mm).max())
+rebuilt_gap_mm = np.abs(ta40_pin.tool_positions_m(ta40_pin.ta40_from_dh(), q_many_rad) * 1e3
+                       - p_nominal_mm).max()
+print("nominal rebuilt from the table, no errors: max tool difference (mm) =", rebuilt_gap_mm)
+assert rebuilt_gap_mm < TOLERANCE_MM
 print(f"\ntool displacement over {len(q_many_rad)} random configurations, mm:")
 print(f"{'':<24} {'mean':>6} {'rms':>6} {'max':>6}")
 displacement_mm = {}
@@ -294,7 +329,9 @@ plt.show()
 # **identification Jacobian** that calibration inverts, and the one that Appendix A
 # prints in closed form (section 5). `ta40_pin.verify.error_sensitivities` computes
 # it from Pinocchio's frame placements; the gap to the exact displacement is second
-# order in the errors.
+# order in the errors: halving the errors divides it by 4. Four of the 42 columns are
+# zero: the rotations of frame 6 about the tool point, and frame 5's rotation about
+# joint 6's axis, on which the tool lies.
 
 # %%
 sens = error_sensitivities(robot, q_many_rad)  # (N, 3, 42), mm/mm and mm/rad
@@ -306,6 +343,17 @@ delta_exact_mm = (
 )
 print("exact displacement, max mm:     ", np.abs(delta_exact_mm).max())
 print("first order minus exact, max mm:", np.abs(delta_linear_mm - delta_exact_mm).max())
+
+half_exact_mm = (ta40_pin.tool_positions_m(ta40_pin.ta40_from_dh(errors_mm_rad=errors_mm_rad / 2),
+                                           q_many_rad) * 1e3 - p_nominal_mm)
+gap_ratio = (np.abs(delta_linear_mm - delta_exact_mm).max()
+             / np.abs(delta_linear_mm / 2 - half_exact_mm).max())
+zero_columns = [f"frame{i // 6}.{ta40_pin.ERROR_NAMES[i % 6]}"
+                for i in np.flatnonzero(np.abs(sens).max(axis=(0, 1)) < 1e-9)]
+print(f"halving the errors divides the gap by {gap_ratio:.2f}")
+print("columns that are zero at every configuration:", zero_columns)
+assert 3.5 < gap_ratio < 4.5, "second order: the gap scales with the square of the errors"
+assert zero_columns == ["frame5.rot_z", "frame6.rot_x", "frame6.rot_y", "frame6.rot_z"]
 
 # %% [markdown]
 # ## 5. Appendix A checked against Pinocchio
@@ -331,6 +379,12 @@ for entry in wrong:
 print("\nsensitivities vs finite differences of the perturbed model, max gap:",
       f"{result.sensitivity_fd_max_error:.1e}")
 
+assert (result.n_configurations, len(result.entries)) == (1000, 3 + 3 * 6 + 3 * 42) == (1000, 147)
+assert len(result.entries) - len(wrong) == 138
+assert [e.label for e in wrong] == list(appendix_a.CORRECTED), "the nine entries corrected below"
+assert min(e.max_abs_error for e in wrong) > 1.0, "far more than rounding"
+assert result.sensitivity_fd_max_error < 1e-4  # central differences of the exact model
+
 # %% [markdown]
 # The column map: frame by frame, 6 columns each, in the order
 # $t_x, t_y, t_z, r_y, r_z, r_x$ (note: the appendix's rotation order is not
@@ -347,6 +401,11 @@ for frame in range(7):
         for m in result.column_map if m.frame == frame
     ]
     print(f"frame {frame}:  " + "   ".join(cells))
+
+appendix_order = ["trans_x", "trans_y", "trans_z", "rot_y", "rot_z", "rot_x"]
+assert all([m.error for m in result.column_map if m.frame == frame] == appendix_order
+           for frame in range(7))
+assert [m.col for m in result.column_map] == list(range(1, 43))
 
 
 # %% [markdown]
@@ -416,6 +475,10 @@ print(f"\n{'entry':<10} {'printed':>10} {'corrected':>10}   largest error")
 for label in appendix_a.CORRECTED:
     print(f"{label:<10} {error_printed[label]:10.3g} {error_corrected[label]:10.1e}")
 
+assert len(fixed.entries) == 147 and fixed.disagreeing == []
+assert all(m.rows_agreeing == 3 for m in fixed.column_map)
+assert [(m.frame, m.error) for m in fixed.column_map] == [(m.frame, m.error) for m in result.column_map]
+
 # %% [markdown]
 # Five more entries (J(2,2), J(3,2), J(3,5), Jid(2,11), Jid(2,12)) have one more
 # opening than closing parenthesis as printed. They are read with the missing
@@ -426,6 +489,8 @@ for label in appendix_a.CORRECTED:
 print("read with a closing parenthesis added:", ", ".join(appendix_a.TRANSCRIPTION_REPAIRS))
 print("all of them agree as read:",
       all(e.agrees for e in result.entries if e.label in appendix_a.TRANSCRIPTION_REPAIRS))
+assert list(appendix_a.TRANSCRIPTION_REPAIRS) == ["J(2,2)", "J(3,2)", "J(3,5)", "Jid(2,11)", "Jid(2,12)"]
+assert all(e.agrees for e in result.entries if e.label in appendix_a.TRANSCRIPTION_REPAIRS)
 
 # %% [markdown]
 # ## Where things are
