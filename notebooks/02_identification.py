@@ -30,10 +30,12 @@
 #
 # Units: errors in mm and rad, positions in mm (the instrument's and the CSV
 # files' unit); Pinocchio and URDF in metres. Names say which (`_mm`, `_m`, `_rad`).
-# Every number quoted below is computed in the notebook.
-#
-# Notebook 01 covers the TA-40 model itself. The source is `02_identification.py`
-# (jupytext percent format), paired with `02_identification.ipynb`.
+# Every number quoted below is computed in the notebook, and every claim the text
+# makes is asserted in the cell that computes it: counts exactly, statistical claims
+# within bands derived from the sample sizes, the real arm's accuracy against fits
+# that do not share this package's choices. Notebook 01 covers the TA-40 model itself.
+# The source is `02_identification.py` (jupytext percent format), paired with
+# `02_identification.ipynb`.
 
 # %%
 # %matplotlib inline
@@ -45,10 +47,13 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pinocchio as pin
 from IPython.display import Markdown, display
+from mpl_toolkits.mplot3d.art3d import Line3DCollection
+from scipy import stats
 
 import ta40_pin
 from identification import (
     ErrorModel,
+    MeasurementSet,
     analytical_elimination,
     calibrate,
     calibrate_measurements,
@@ -62,18 +67,41 @@ from identification import (
     write_calibration,
 )
 from identification.redundancy import column_scales
+from identification.reference import plain_fit
 from identification.scene import write_scene_html
 from identification.simulation import random_errors
 from ta40_pin import appendix_a, load_ta40
 from ta40_pin.verify import column_map, error_sensitivities
-from ta40_pin.viewer import inline_html
 
 np.set_printoptions(precision=4, suppress=True)
+SCENES = Path("scenes")  # interactive 3D scenes written by this notebook (not committed)
 
 
 def rms_mm(diff_mm):
     "Root mean square of the per-pose distance (N, 3) -> mm."
     return float(np.sqrt(np.mean(np.sum(np.asarray(diff_mm) ** 2, axis=1))))
+
+
+def chi2_band(weights, level=0.999):
+    """Central `level` band of S / E[S] for S = sum_i w_i z_i^2, z_i independent N(0, 1).
+
+    Satterthwaite: S / E[S] is close to chi2_nu / nu with nu = (sum w)^2 / sum w^2,
+    the effective number of degrees of freedom (nu = n for n equal weights).
+    Returns (low, high, nu).
+    """
+    w = np.asarray(weights, float)
+    nu = w.sum() ** 2 / (w**2).sum()
+    low, high = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], nu) / nu
+    return float(low), float(high), float(nu)
+
+
+def show_scene(path, height_px=480):
+    """A scene file inline in a live Jupyter (an iframe on the file); elsewhere, its path."""
+    display({
+        "text/html": f'<iframe src="{path.as_posix()}" width="100%" height="{height_px}" '
+                     'style="border: 1px solid #ccc"></iframe>',
+        "text/plain": f"3D scene: notebooks/{path.as_posix()} (open it in a browser)",
+    }, raw=True)
 
 
 def unit(name):
@@ -112,6 +140,7 @@ for k in range(em.n_frames):
     print(f"frame{k}: {role}")
 print("\nparameter names, frame by frame:", em.names[:6], "...", em.names[-6:])
 print("units: frame{k}.trans_* in mm, frame{k}.rot_* in rad")
+assert (em.n_joints, em.n_frames, em.n_parameters) == (6, 7, 6 * 7)
 
 # %% [markdown]
 # Where those frames are: at $q = 0$, the origin and the $z$ axis of each in the base
@@ -132,6 +161,7 @@ for k in range(em.n_frames):
     shift_mm = np.abs(moved - placement).max() * 1e3
     print(f"frame{k:<2} {np.array2string(placement[:3, 3] * 1e3, precision=1):>28}   "
           f"{np.array2string(placement[:3, 2], precision=3):>22}   {shift_mm:.1e}")
+    assert shift_mm < 1e-9, f"frame{k} does not move with joints {k + 1}..{em.n_joints}"
 
 # %% [markdown]
 # **The identification Jacobian.** To first order, a translation error $t$ of frame
@@ -171,6 +201,9 @@ exact_mm = positions_mm - em.positions_mm(x_zero, q_check)
 linear_mm = jac0 @ x_random
 print(f"tool displacement by these errors: up to {np.abs(exact_mm).max():.2f} mm; "
       f"first order misses up to {np.abs(linear_mm - exact_mm).max():.3f} mm")
+assert np.abs(jac0 - error_sensitivities(robot, q_check)).max() < 1e-9
+assert np.abs(fd - jac).max() < 1e-5  # central differences with step 1e-6: round-off
+assert np.abs(linear_mm - exact_mm).max() < 0.05 * np.abs(exact_mm).max()
 
 # %% [markdown]
 # **Against Appendix A.** The appendix prints $J_{id}$ in closed form but does not
@@ -198,6 +231,8 @@ jid_printed = appendix_a.identification_jacobian(q_appendix)
 wrong = np.argwhere(np.abs(jid_printed - jac_model[:, :, columns]).max(axis=0) > 1e-9)
 print(f"as printed, {len(wrong)} entries differ:",
       ", ".join(f"Jid({r + 1},{c + 1})" for r, c in wrong))
+assert gap < 1e-9
+assert sorted(f"Jid({r + 1},{c + 1})" for r, c in wrong) == sorted(appendix_a.CORRECTED) and len(wrong) == 9
 
 # %% [markdown]
 # ## 2. Redundancy: what the measurements can identify
@@ -228,6 +263,7 @@ by_rank = numerical_elimination(em, "position")
 print("TA-40, position measurement, tool point on the joint-6 axis:")
 print(f"  rules: {by_rules.count} identifiable, {len(by_rules.eliminated)} eliminated")
 print(f"  rank:  {by_rank.count} identifiable, {len(by_rank.eliminated)} eliminated")
+assert by_rules.count == by_rank.count == 25 and len(by_rules.eliminated) == len(by_rank.eliminated) == 17
 
 
 def elimination_table(kept):
@@ -252,6 +288,8 @@ only_rules = sorted(set(by_rules.names) - set(by_rank.names))
 only_rank = sorted(set(by_rank.names) - set(by_rules.names))
 print("kept by the rules only:", only_rules)
 print("kept by the rank test only:", only_rank)
+for kept in (by_rules, by_rank):
+    assert len({"frame5.trans_x", "frame5.rot_y"} & set(kept.names)) == 1
 
 # %% [markdown]
 # Two identifiable sets are equivalent when they predict the same: their columns
@@ -271,6 +309,8 @@ print("rank of all 42 columns:          ", rank(range(em.n_parameters)))
 print("rank of the rules' columns:      ", rank(by_rules.indices))
 print("rank of the rank test's columns: ", rank(by_rank.indices))
 print("rank of both together:           ", rank(set(by_rules.indices) | set(by_rank.indices)))
+assert (rank(range(em.n_parameters)) == rank(by_rules.indices) == rank(by_rank.indices)
+        == rank(set(by_rules.indices) | set(by_rank.indices)) == 25)
 
 # %% [markdown]
 # **The singular values** of the column-scaled stacked Jacobian show the count
@@ -308,6 +348,7 @@ for (label, (model, measurement)), marker in zip(setups.items(), "os^"):
     numeric = numerical_elimination(model, measurement).count
     gap = s[numeric - 1] / s[numeric] if s[numeric] > 0 else np.inf
     print(f"{label:<44} {rules:>5} {numeric:>5} {classical[label]:>9} {gap:9.1e}")
+    assert rules == numeric == classical[label] and gap > 1e8, label
     ax.semilogy(np.arange(1, len(s) + 1), np.maximum(s, 1e-18), marker, ms=4,
                 label=f"{label}: rank {numeric}")
     ax.axvline(numeric + 0.5, color=ax.lines[-1].get_color(), lw=0.8, ls=":")
@@ -341,6 +382,12 @@ for i in (n_pose - 2, n_pose - 1):
     print(f"singular value {i + 1}: {s_pose[i]:.1e}, direction mostly",
           ", ".join(f"{vt_pose[i, j]:+.2f} {em.names[j]}" for j in leading))
 print(f"(the largest is {s_pose[0]:.2f}; the first dropped one {s_pose[n_pose]:.1e})")
+print(f"the kept one before them: {s_pose[n_pose - 3]:.1e}")
+assert s_pose[n_pose - 1] > 1e6 * s_pose[n_pose], "kept: far above the dropped ones"
+assert s_pose[n_pose - 2] < s_pose[n_pose - 3] / 10, "well below the other kept ones"
+for i in (n_pose - 2, n_pose - 1):
+    rule3 = {"frame5.trans_x", "frame5.rot_y", "frame5.rot_x", "frame5.trans_y"}
+    assert em.names[int(np.argmax(np.abs(vt_pose[i])))] in rule3
 
 # %% [markdown]
 # ## 3. A simulated calibration
@@ -391,6 +438,15 @@ print(f"RMS residual:           {result.rms_residual_mm:.4f} mm  (max {result.ma
 print(f"sigma (estimated noise): {result.sigma_mm:.4f} mm per coordinate (true: {noise_mm})")
 print(f"condition number:       {result.condition_number:.1f} (column-scaled J)")
 
+# sigma^2 = RSS / (3N - p): for normal noise RSS / sigma_true^2 is chi2 with 3N - p degrees
+# of freedom, so sigma / sigma_true lies in the square root of its 99.9% band.
+dof = 3 * len(q_cal) - result.identifiable.count
+sigma_low, sigma_high = np.sqrt(stats.chi2.ppf([0.0005, 0.9995], dof) / dof)
+print(f"sigma / true sigma = {result.sigma_mm / noise_mm:.3f}; 99.9% band for {dof} degrees "
+      f"of freedom: {sigma_low:.3f} .. {sigma_high:.3f}")
+assert result.converged and result.identifiable.count == by_rules.count == 25
+assert sigma_low < result.sigma_mm / noise_mm < sigma_high
+
 
 # %% [markdown]
 # **Estimates against the truth.** The raw numbers cannot be compared one for one:
@@ -404,7 +460,11 @@ print(f"condition number:       {result.condition_number:.1f} (column-scaled J)"
 # axis by its own errors.
 #
 # The estimate minus that equivalent, divided by the estimated standard deviation,
-# should then look like a standard normal sample.
+# should then look like a standard normal sample: each $z$ is $N(0, 1)$, but they
+# are correlated (the covariance is not diagonal), so the band for their RMS comes
+# from the eigenvalues of their correlation matrix (`chi2_band`, defined at the top:
+# Satterthwaite's effective degrees of freedom). The largest of 25 independent
+# $|z|$ exceeds 4 with probability $25 \times 6.3 \cdot 10^{-5} = 0.16\%$.
 
 # %%
 def equivalent_in_identifiable_set(result, q_rad, exact_mm, iterations=20):
@@ -443,6 +503,14 @@ z_scores = np.array(z_scores)
 print(f"\nz = (estimate - true equivalent) / std: RMS {np.sqrt(np.mean(z_scores**2)):.2f}, "
       f"largest |z| {np.abs(z_scores).max():.2f} over {len(z_scores)} parameters")
 
+correlation = result.covariance / np.outer(result.std, result.std)
+z_low, z_high, z_nu = chi2_band(np.linalg.eigvalsh(correlation))
+print(f"99.9% band for the RMS of z: {np.sqrt(z_low):.2f} .. {np.sqrt(z_high):.2f} "
+      f"({z_nu:.1f} effective degrees of freedom)")
+assert np.sqrt(z_low) < np.sqrt(np.mean(z_scores**2)) < np.sqrt(z_high)
+assert np.abs(z_scores).max() < 4.0
+assert fit_rms < 0.01  # mm: the first-order part of rule 3 is micrometres
+
 # %% [markdown]
 # Parameters far from their raw true value are the ones that absorbed something: an
 # eliminated error (section 2), or, for frame 0, the registration. The registration
@@ -471,6 +539,17 @@ print(f"true frame0 error: {np.degrees(np.linalg.norm(experiment.true_x[3:6])):.
 #   \mathrm{tr}(J_v (J^T J)^{-1} J_v^T)}$ of the error against the truth
 #   (`result.predicted_rms_mm(q, sigma_mm=...)`): least squares on the right model
 #   should reach it.
+#
+# **How close is close.** The Cramer-Rao number is an expectation, and its band is
+# *not* set by the 100 held-out poses. All of them see one and the same estimation
+# error $\delta x \sim N(0, C)$, so the squared error against the truth,
+# $\sum_v \lVert J_v \delta x \rVert^2$, is a sum of 25 $\chi^2_1$ terms weighted by the
+# eigenvalues of $C^{1/2} (\sum_v J_v^T J_v) C^{1/2}$; their effective number of degrees
+# of freedom $\nu$ (a little under the 25 parameters) sets the band, and more held-out
+# poses only pin the weights down. Against the *measurements* the held-out noise adds
+# $3 \times 100 = 300$ independent coordinates, so that band is set by the number of
+# held-out poses (a standard deviation of about $1/\sqrt{2 \cdot 300}$ = 4% on the
+# RMS). Both bands below are central 99.9% intervals computed with `chi2_band`.
 
 # %%
 nominal_val = em.positions_mm(x_zero, q_val)
@@ -487,6 +566,27 @@ print(f"{'Cramer-Rao prediction, sigma = 0.05 mm':<46} {'':>12} "
       f"{result.predicted_rms_mm(q_val, sigma_mm=noise_mm):10.4f}")
 print(f"{'Cramer-Rao prediction, estimated sigma':<46} {'':>12} "
       f"{result.predicted_rms_mm(q_val):10.4f}")
+
+cov_true = result.covariance * (noise_mm / result.sigma_mm) ** 2  # C at the true sigma
+kept = list(result.identifiable.indices)
+jac_val = em.jacobian(result.x, q_val)[:, :, kept].reshape(-1, len(kept))  # (3 N_v, 25)
+root = np.linalg.cholesky(cov_true)
+weights = np.linalg.eigvalsh(root.T @ jac_val.T @ jac_val @ root)  # sum = N_v x CR^2
+cramer_rao = result.predicted_rms_mm(q_val, sigma_mm=noise_mm)
+ratio_truth = rms_mm(after_mm - truth_val) / cramer_rao
+truth_low, truth_high, truth_nu = chi2_band(weights)
+n_noise = jac_val.shape[0] - len(weights)
+measured_weights = np.concatenate([weights + noise_mm**2, np.full(n_noise, noise_mm**2)])
+expected_measured = np.sqrt(cramer_rao**2 + 3 * noise_mm**2)
+ratio_measured = rms_mm(after_mm - measured_val) / expected_measured
+measured_low, measured_high, measured_nu = chi2_band(measured_weights)
+print(f"\nvs truth / Cramer-Rao:  {ratio_truth:.3f}; 99.9% band {np.sqrt(truth_low):.3f} .. "
+      f"{np.sqrt(truth_high):.3f} (nu = {truth_nu:.1f})")
+print(f"vs measured / sqrt(CR^2 + 3 sigma^2): {ratio_measured:.3f}; 99.9% band "
+      f"{np.sqrt(measured_low):.3f} .. {np.sqrt(measured_high):.3f} (nu = {measured_nu:.0f})")
+assert np.sqrt(truth_low) < ratio_truth < np.sqrt(truth_high) and truth_nu < len(kept)
+assert np.sqrt(measured_low) < ratio_measured < np.sqrt(measured_high)
+assert np.isclose(np.sqrt(weights.sum() / len(q_val)), cramer_rao)  # the same C and J
 
 # %%
 fig, (ax_before, ax_after) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
@@ -537,13 +637,16 @@ print("rule 3 applies:", next(e.rule for e in ur5_result.identifiable.eliminated
 print(f"\nconverged {ur5_result.converged} after {ur5_result.iterations} iterations; "
       f"RMS residual {ur5_result.rms_residual_mm:.4f} mm, sigma {ur5_result.sigma_mm:.4f} mm, "
       f"condition number {ur5_result.condition_number:.1f}")
-
+assert ur5_result.converged and ur5_result.identifiable.count == 25 and len(calib) == 500
+assert "axis" in next(e.rule for e in ur5_result.identifiable.eliminated if e.parameter == "frame5.rot_x")
 
 # %% [markdown]
 # Held-out accuracy, before (nominal model registered on the held-out data) and after
-# (calibrated model, no fitting on the held-out data). A real arm has errors no
-# geometric model captures (compliance under its own weight, gear backlash), so the
-# floor here is not the tracker's noise.
+# (calibrated model, no fitting on the held-out data): on `valid.csv` the RMS falls
+# from 0.94 mm to 0.11 mm, an eighth. A real arm has errors no geometric model
+# captures (compliance under its own weight, gear backlash), so the floor here is not
+# the tracker's noise: the parameters' own uncertainty (Cramer-Rao) explains less
+# than a fifth of what remains.
 
 # %%
 def before_after(data):
@@ -565,6 +668,12 @@ print(f"{'calib.csv (residual)':<24} {len(calib):>5} {'':>11} {ur5_result.rms_re
 print("\nCramer-Rao prediction on valid.csv with the estimated sigma:",
       f"{ur5_result.predicted_rms_mm(valid.q_rad):.4f} mm (parameter noise only)")
 
+ur5_rms = {name: (np.sqrt(np.mean(b**2)), np.sqrt(np.mean(a**2))) for name, (b, a) in errors_by_set.items()}
+assert (round(ur5_rms["valid.csv"][0], 2), round(ur5_rms["valid.csv"][1], 2)) == (0.94, 0.11)
+assert 7.5 < ur5_rms["valid.csv"][0] / ur5_rms["valid.csv"][1] < 9, "an eighth"
+assert all(after_rms < before_rms / 5 for before_rms, after_rms in ur5_rms.values())
+assert ur5_result.predicted_rms_mm(valid.q_rad) < ur5_rms["valid.csv"][1] / 5
+
 fig, ax = plt.subplots(figsize=(7, 4))
 before, after = errors_by_set["valid.csv"]
 bins = np.linspace(0, before.max() * 1.05, 40)
@@ -575,6 +684,33 @@ ax.set_ylabel("poses")
 ax.set_title(f"real UR5, valid.csv ({len(valid)} poses)")
 ax.legend()
 plt.show()
+
+# %% [markdown]
+# **Against a plain fit.** Is 0.11 mm what the data allow, or did the identifiable
+# set, the solver or the outlier test cost accuracy? The reference is what a user
+# would otherwise run: `identification.reference.plain_fit`, scipy's
+# `least_squares` (`x_scale="jac"`) on the complete redundant model (all 42 errors,
+# no elimination) and every row, after the same Kabsch registration. Its damped steps
+# wander along the redundant directions, so scipy takes seconds even on a few poses
+# (its evaluation count is printed below), and the comparison is made on every 10th
+# row of `calib.csv` (50 poses, as `benchmarks/bench_hard_cases.py` does): both fits
+# on the same rows, judged on all of `valid.csv`. The default pipeline must be within
+# 1.01x of the plain fit's held-out RMS.
+
+# %%
+every_10th = MeasurementSet(calib.q_rad[::10], calib.positions_mm[::10])
+default_50 = calibrate_measurements(ur5, every_10th).result
+plain_50 = plain_fit(ErrorModel(ur5), every_10th.q_rad, every_10th.positions_mm)
+held_out_50 = {
+    "calibrate_measurements (default)": rms_mm(default_50.predict_mm(valid.q_rad) - valid.positions_mm),
+    "plain_fit (scipy, complete model)": rms_mm(plain_50.predict_mm(valid.q_rad) - valid.positions_mm),
+}
+print(f"{len(every_10th)} calibration poses; held-out RMS on valid.csv ({len(valid)} poses):")
+for name, value in held_out_50.items():
+    print(f"  {name:<36} {value:.4f} mm")
+ratio_50 = held_out_50["calibrate_measurements (default)"] / held_out_50["plain_fit (scipy, complete model)"]
+print(f"ratio {ratio_50:.4f} ({plain_50.evaluations} evaluations for scipy, converged {plain_50.converged})")
+assert plain_50.converged and ratio_50 < 1.01
 
 # %% [markdown]
 # The largest identified errors, with their standard deviations (translations in mm,
@@ -616,16 +752,41 @@ with tempfile.TemporaryDirectory() as tmp:
     check = validate(out / "calibrated.urdf", valid, ur5)
     print(f"identification.validate: before {check.before['rms_mm']:.4f} mm, "
           f"after {check.after['rms_mm']:.4f} mm RMS over {check.n_poses} poses")
-    scene = write_scene_html(out)  # what `ta40-calib view DIR --no-serve` writes
-    scene_html = scene.path.read_text()
-display(inline_html(scene_html))
+    SCENES.mkdir(exist_ok=True)  # what `ta40-calib view DIR --no-serve` writes, elsewhere
+    scene = write_scene_html(out, SCENES / "02_ur5_calibration.html")
+assert np.abs(fk_mm - ur5_result.predict_mm(valid.q_rad)).max() < 1e-9
+assert np.isclose(check.after["rms_mm"], rms_mm(fk_mm - valid.positions_mm))
+assert np.isclose(check.before["rms_mm"], ur5_rms["valid.csv"][0])
 
 # %% [markdown]
-# Above, the calibration in 3D: the calibrated UR5, the nominal one placed by the
-# registration (translucent), the measured points, the calibrated predictions and the
-# residuals between them drawn magnified (the legend gives the factor), in the
-# tracker's frame (the triad). Open Controls > Animations > play steps through the
-# measured poses.
+# **The calibration in 3D.** The scene that `ta40-calib view` shows is written to
+# `scenes/02_ur5_calibration.html`, a page that opens in any browser without a server
+# (it embeds three.js and the UR5's meshes, a few MB, so it is not stored in the
+# notebook): the calibrated UR5, the nominal one placed by the registration
+# (translucent), the measured points, the calibrated predictions and the residuals
+# between them drawn magnified (the legend gives the factor), in the tracker's frame
+# (the triad). Controls > Animations > play steps through the measured poses. Run in
+# Jupyter, the cell below shows it inline; under it, the same points and residuals as
+# a static figure.
+
+# %%
+show_scene(scene.path)
+measured_cal_mm, residuals_mm = calib.positions_mm, ur5_result.residuals_mm
+tips_mm = measured_cal_mm - residuals_mm + scene.scene.residual_scale * residuals_mm
+fig = plt.figure(figsize=(8, 6))
+ax = fig.add_subplot(projection="3d")
+ax.scatter(*measured_cal_mm.T, s=3, c="k", label=f"measured ({len(calib)} poses)")
+ax.add_collection3d(Line3DCollection(np.stack([measured_cal_mm - residuals_mm, tips_mm], axis=1),
+                                     colors="tab:red", linewidths=0.8,
+                                     label=f"residuals x{scene.scene.residual_scale:g}"))
+ax.set_box_aspect(np.ptp(np.vstack([measured_cal_mm, tips_mm]), axis=0))
+ax.set_xlabel("x (mm)")
+ax.set_ylabel("y (mm)")
+ax.set_zlabel("z (mm)")
+ax.set_title(f"real UR5, calib.csv in the tracker frame: RMS residual {ur5_result.rms_residual_mm:.3f} mm")
+ax.legend(loc="upper left")
+plt.show()
+assert scene.scene.n_poses == len(calib)
 
 # %% [markdown]
 # ## Where things are
