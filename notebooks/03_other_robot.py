@@ -35,10 +35,10 @@
 #
 # Units: joint angles in rad, measured positions and translation errors in mm,
 # rotation errors in rad; URDF and Pinocchio in metres (the reflector offset below
-# is in m). Every number quoted is computed here. The run takes a few seconds.
-#
-# Notebook 02 explains the method on the TA-40 in more depth. The source is
-# `03_other_robot.py` (jupytext percent format), paired with `03_other_robot.ipynb`.
+# is in m). Every number quoted is computed here, and every claim the text makes is
+# asserted in the cell that computes it. The run takes a few seconds. Notebook 02
+# explains the method on the TA-40 in more depth. The source is `03_other_robot.py`
+# (jupytext percent format), paired with `03_other_robot.ipynb`.
 
 # %%
 # %matplotlib inline
@@ -52,6 +52,8 @@ import matplotlib.pyplot as plt
 import numpy as np
 import pinocchio as pin
 from IPython.display import Markdown, display
+from mpl_toolkits.mplot3d.art3d import Line3DCollection
+from scipy import stats
 
 import ta40_pin
 from identification import (
@@ -71,14 +73,45 @@ from identification import (
 from identification.redundancy import column_scales
 from identification.scene import write_scene_html
 from ta40_pin.robots import example_robots_dir, load_robot_by_name
-from ta40_pin.viewer import inline_html
 
 np.set_printoptions(precision=4, suppress=True)
+SCENES = Path("scenes")  # interactive 3D scenes written by this notebook (not committed)
 
 
 def rms_mm(diff_mm):
     "Root mean square of the per-pose distance (N, 3) -> mm."
     return float(np.sqrt(np.mean(np.sum(np.asarray(diff_mm) ** 2, axis=1))))
+
+
+def chi2_band(weights, level=0.999):
+    """Central `level` band of S / E[S] for S = sum_i w_i z_i^2, z_i independent N(0, 1)
+    (Satterthwaite: chi2_nu / nu, nu = (sum w)^2 / sum w^2). Returns (low, high, nu)."""
+    w = np.asarray(weights, float)
+    nu = w.sum() ** 2 / (w**2).sum()
+    low, high = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], nu) / nu
+    return float(low), float(high), float(nu)
+
+
+def cramer_rao_check(fit, q_rad, truth_mm, sigma_mm):
+    """Held-out RMS against the truth over its Cramer-Rao prediction, and the 99.9% band
+    of that ratio. Every held-out pose sees the one estimation error dx ~ N(0, C), so
+    the squared RMS is a weighted sum of chi2_1 terms, one per identified parameter,
+    weighted by the eigenvalues of C^1/2 (sum_v J_v^T J_v) C^1/2 (notebook 02)."""
+    kept = list(fit.identifiable.indices)
+    jac = fit.error_model.jacobian(fit.x, q_rad)[:, :, kept].reshape(-1, len(kept))
+    root = np.linalg.cholesky(fit.covariance * (sigma_mm / fit.sigma_mm) ** 2)
+    low, high, _ = chi2_band(np.linalg.eigvalsh(root.T @ jac.T @ jac @ root))
+    ratio = rms_mm(fit.predict_mm(q_rad) - truth_mm) / fit.predicted_rms_mm(q_rad, sigma_mm=sigma_mm)
+    return ratio, np.sqrt(low), np.sqrt(high)
+
+
+def show_scene(path, height_px=480):
+    """A scene file inline in a live Jupyter (an iframe on the file); elsewhere, its path."""
+    display({
+        "text/html": f'<iframe src="{path.as_posix()}" width="100%" height="{height_px}" '
+                     'style="border: 1px solid #ccc"></iframe>',
+        "text/plain": f"3D scene: notebooks/{path.as_posix()} (open it in a browser)",
+    }, raw=True)
 
 
 # %% [markdown]
@@ -102,6 +135,9 @@ print("not in the chain:", [n for n in panda.joint_names if n not in em_hand.joi
 print("\njoint limits of the chain (deg):")
 for name, low, high in zip(em_hand.joint_names, em_hand.lower_rad, em_hand.upper_rad):
     print(f"  {name:<13} {np.degrees(low):8.1f} .. {np.degrees(high):6.1f}")
+assert panda.nq == 9 and em_hand.n_joints == 7 and set(em_hand.joint_types) == {"revolute"}
+assert [n for n in panda.joint_names if n not in em_hand.joint_names] == [
+    "panda_finger_joint1", "panda_finger_joint2"]
 
 # %% [markdown]
 # A laser tracker measures the centre of a spherical reflector. Mounted on the
@@ -123,6 +159,8 @@ link7 = ta40_pin.frame_placements(robot, q_any, "panda_link7")
 point_mm = (np.linalg.inv(link7) @ ta40_pin.frame_placements(robot, q_any))[:3, 3] * 1e3
 print(f"reflector in panda_link7: {point_mm} mm: {np.hypot(*point_mm[:2]):.1f} mm off "
       f"joint 7's axis, {point_mm[2]:.0f} mm along it")
+assert panda.tool_frame == "panda_hand" and robot.tool_frame == "reflector"
+assert round(np.hypot(*point_mm[:2]), 1) == round(np.hypot(30, 20), 1) == 36.1  # (30, 20) turned about z
 
 # %% [markdown]
 # ## 2. The error model
@@ -144,6 +182,8 @@ print(f"{em.n_joints} joints -> {em.n_frames} error frames x 6 = {em.n_parameter
 print("names:", em.names[:6], "...", em.names[-6:])
 print("every alignment is the identity:",
       all(np.allclose(a.homogeneous, np.eye(4)) for a in em.alignments))
+assert (em.n_joints, em.n_frames, em.n_parameters) == (7, 8, 48)
+assert all(np.allclose(a.homogeneous, np.eye(4)) for a in em.alignments)
 
 model, data = robot.model, robot.model.createData()
 q_neutral = pin.neutral(model)
@@ -189,9 +229,10 @@ print(f"rules: {by_rules.count} identifiable; rank test: {by_rank.count}; "
 jac = stacked_jacobian(em, "position", n_poses=200, seed=1)
 scaled = jac / column_scales(jac)
 both = sorted(set(by_rules.indices) | set(by_rank.indices))
-print("rank of the rules' columns, the rank test's, both together:",
-      [int(np.linalg.matrix_rank(scaled[:, cols]))
-       for cols in (list(by_rules.indices), list(by_rank.indices), both)])
+ranks = [int(np.linalg.matrix_rank(scaled[:, cols]))
+         for cols in (list(by_rules.indices), list(by_rank.indices), both)]
+print("rank of the rules' columns, the rank test's, both together:", ranks)
+assert by_rules.count == by_rank.count == classical == 31 and ranks == [31, 31, 31]
 
 rows = ["| eliminated | rule | absorbed by (first order) |", "| --- | --- | --- |"]
 for e in by_rules.eliminated:
@@ -222,11 +263,13 @@ setups = {
 }
 fig, ax = plt.subplots(figsize=(8, 4.5))
 print(f"{'measured point':<42} {'rules':>5} {'rank':>5}  singular values 30, 31")
+counts, tilt_values = {}, {}
 for (label, model_k), marker in zip(setups.items(), "os^v"):
     jac_k = stacked_jacobian(model_k, "position", n_poses=200, seed=1)
     s = np.linalg.svd(jac_k / column_scales(jac_k), compute_uv=False)
     rules_k = analytical_elimination(model_k, "position").count
     rank_k = numerical_elimination(model_k, "position").count
+    counts[label], tilt_values[label] = (rules_k, rank_k), s[29:31]
     print(f"{label:<42} {rules_k:>5} {rank_k:>5}  {s[29]:.1e}, {s[30]:.1e}")
     ax.semilogy(np.arange(1, len(s) + 1), np.maximum(s, 1e-18), marker, ms=4, label=label)
 ax.axvline(29.5, color="grey", lw=0.8, ls=":")
@@ -238,9 +281,19 @@ ax.legend(fontsize=8)
 plt.show()
 
 on_axis = analytical_elimination(setups["reflector (0, 0, 100) mm: on the axis"], "position")
+levers_mm = []
 for e in on_axis.eliminated:
     if e.parameter in ("frame6.rot_x", "frame6.rot_y"):
         print(f"{e.parameter}: {e.rule}; = {e.absorbed_by[0][1]:+.4g} mm/rad x {e.absorbed_by[0][0]}")
+        levers_mm.append(abs(e.absorbed_by[0][1]))
+hand_mm = (np.linalg.inv(link7) @ ta40_pin.frame_placements(robot, q_any, "panda_hand"))[2, 3] * 1e3
+shrink = tilt_values["reflector (30, 20, 100) mm: this notebook"] / tilt_values["reflector (0.5, 0, 100) mm"]
+print(f"panda_hand is {hand_mm:.0f} mm along joint 7's axis; the tilts' singular values at 0.5 mm "
+      f"off the axis are {shrink[0]:.0f} and {shrink[1]:.0f} times smaller than at "
+      f"{np.hypot(30, 20):.1f} mm (lever ratio {np.hypot(30, 20) / 0.5:.0f})")
+assert list(counts.values()) == [(31, 31), (29, 29), (29, 29), (29, 31)]
+assert round(hand_mm) == 107 and [round(v) for v in levers_mm] == [207, 207]
+assert all(60 < k < 80 for k in shrink), "about 70 times smaller"
 
 # %% [markdown]
 # On the axis, rule 4 removes `frame6.rot_x` and `frame6.rot_y`: a tilt of joint 7's
@@ -252,21 +305,34 @@ for e in on_axis.eliminated:
 # identifiable (rank 31), but their singular values are about 70 times smaller than
 # with a 36 mm lever. The rules count a point within `axis_tolerance_mm` (1 mm by
 # default) of the axis as on it. The reason, on simulated data (0.05 mm noise, 100
-# poses): identified anyway, the tilts come out with standard deviations larger
-# than the errors they describe, and the held-out accuracy gains nothing.
+# poses): identified anyway, the tilts come out with standard deviations of about
+# 10 mrad, larger than the errors they describe (0.2 deg = 3.5 mrad simulated), and
+# the held-out accuracy gains nothing (not 1%).
 
 # %%
 em_near = setups["reflector (0.5, 0, 100) mm"]
 near = simulate(em_near, n_poses=100, n_heldout=100, noise_mm=0.05, seed=7)
 print(f"{'axis_tolerance_mm':>17} {'identified':>10} {'condition':>9} "
       f"{'frame6.rot_x (mrad)':>22} {'held-out vs truth (mm)':>23}")
+near_fits = {}
 for tolerance_mm in (1.0, 0.0):
     fit = calibrate_measurements(em_near.robot, near.calibration, axis_tolerance_mm=tolerance_mm).result
+    near_fits[tolerance_mm] = fit
     tilt = fit.estimates.get("frame6.rot_x")
     shown = "eliminated" if tilt is None else f"{tilt[0] * 1e3:+.2f} +- {tilt[1] * 1e3:.2f}"
     print(f"{tolerance_mm:17.1f} {fit.identifiable.count:>10} {fit.condition_number:9.1f} "
           f"{shown:>22} {rms_mm(fit.predict_mm(near.heldout.q_rad) - near.heldout_true_mm):23.4f}")
-print(f"true frame6.rot_x: {near.true_x[em_near.names.index('frame6.rot_x')] * 1e3:+.2f} mrad")
+true_tilt = near.true_x[em_near.names.index("frame6.rot_x")]
+print(f"true frame6.rot_x: {true_tilt * 1e3:+.2f} mrad")
+
+near_rms = {tol: rms_mm(fit.predict_mm(near.heldout.q_rad) - near.heldout_true_mm)
+            for tol, fit in near_fits.items()}
+tilt_std = {name: near_fits[0.0].estimates[name][1] for name in ("frame6.rot_x", "frame6.rot_y")}
+assert (near_fits[1.0].identifiable.count, near_fits[0.0].identifiable.count) == (29, 31)
+assert "frame6.rot_x" not in near_fits[1.0].estimates
+assert all(8e-3 < std < 12e-3 for std in tilt_std.values()), "about 10 mrad"
+assert all(std > np.radians(0.2) and std > abs(true_tilt) for std in tilt_std.values())
+assert near_rms[0.0] > 0.99 * near_rms[1.0], "identifying the tilts gains nothing"
 
 # %% [markdown]
 # ## 4. A simulated experiment, as files
@@ -292,6 +358,7 @@ note = "simulated Panda with a reflector; joints rad (chain order), positions mm
 write_measurements(work / "calibration.csv", experiment.calibration, note)
 write_measurements(work / "heldout.csv", experiment.heldout, note)
 print("files:", sorted(p.name for p in work.iterdir()))
+assert 2.0 <= np.linalg.norm(instrument.translation_mm) / 1e3 <= 3.0
 print("calibration.csv, first lines:")
 for line in (work / "calibration.csv").read_text().splitlines()[:4]:
     print("  " + (line if len(line) < 110 else line[:107] + "..."))
@@ -337,16 +404,18 @@ heldout = read_measurements(work / "heldout.csv", n_joints=calib.n_joints)
 calibration = calibrate_measurements(robot_from_file, calib)  # outlier rejection on
 write_calibration(work / "api", robot_from_file, calibration)
 check = validate(work / "api" / "calibrated.urdf", heldout, robot_from_file)
-display(inline_html(write_scene_html(work / "api").path.read_text()))  # the 3D scene
 
 result = calibration.result
 print(f"{result.identifiable.count} parameters, {result.n_poses} poses, converged "
       f"{result.converged} after {result.iterations} iterations; RMS residual "
       f"{result.rms_residual_mm:.4f} mm, sigma {result.sigma_mm:.4f} mm; outliers: "
       f"{list(calibration.outliers)}")
+identical = {}
 for name in ("calibrated.urdf", "report.json", "nominal.urdf"):
-    same = (work / "api" / name).read_bytes() == (work / "cli" / name).read_bytes()
-    print(f"{name:<16} identical to the command line's: {same}")
+    identical[name] = (work / "api" / name).read_bytes() == (work / "cli" / name).read_bytes()
+    print(f"{name:<16} identical to the command line's: {identical[name]}")
+assert all(identical.values())
+assert result.converged and result.identifiable.count == 31 and calibration.outliers == ()
 
 # %% [markdown]
 # ## 6. Accuracy, and the calibrated URDF
@@ -371,6 +440,12 @@ print(f"{'after: calibrated vs noise-free truth':<46} {truth_rms:9.4f} "
 print(f"{'  Cramer-Rao prediction (sigma = 0.05 mm)':<46} "
       f"{result.predicted_rms_mm(heldout.q_rad, sigma_mm=0.05):9.4f}")
 
+ratio, low, high = cramer_rao_check(result, heldout.q_rad, experiment.heldout_true_mm, 0.05)
+print(f"\nvs truth / Cramer-Rao: {ratio:.3f}; 99.9% band {low:.3f} .. {high:.3f}")
+assert low < ratio < high
+assert check.after["rms_mm"] < check.before["rms_mm"] / 20
+assert np.isclose(check.after["rms_mm"], rms_mm(predicted_mm - heldout.positions_mm))
+
 # %% [markdown]
 # `calibrated.urdf` is the Panda's own URDF with the identified errors folded into
 # the joint origins, the reflector's fixed joint corrected, and a new root link
@@ -394,6 +469,9 @@ for q_chain in heldout.q_rad:
 fk_mm = np.array(fk_mm)
 print(f"plain Pinocchio vs result.predict_mm, max gap: {np.abs(fk_mm - predicted_mm).max():.1e} mm")
 print(f"held-out RMS from plain Pinocchio: {rms_mm(fk_mm - heldout.positions_mm):.4f} mm")
+assert calibrated.frames[1].name == "instrument" and calibrated.nq == 9
+assert list(calibrated.names)[1:] == panda.joint_names
+assert np.abs(fk_mm - predicted_mm).max() < 1e-9
 
 # %% [markdown]
 # ## 7. Outlier rejection
@@ -401,10 +479,17 @@ print(f"held-out RMS from plain Pinocchio: {rms_mm(fk_mm - heldout.positions_mm)
 # Real tracker data has mis-sighted reflectors and broken beams: a few rows off by
 # millimetres. Below, 5 of the 100 calibration rows (5%) are displaced by 5 mm in
 # random directions and the file is calibrated as before. Outlier rejection is on by
-# default: a robust fit (Cauchy weights) estimates the noise from the median
-# residual, $\hat\sigma$ = median distance / 1.5382, leaves out every row farther
-# than $4.5\,\hat\sigma$ from it, and refits on the rest. `Calibration.outliers`
-# lists them by data row (1-based) and file line.
+# default (`identification.robust`): a fit reweighted with Cauchy weights, so that
+# blunders cannot mask each other, gives each pose a distance standardised by its own
+# leverage; the noise level is $\hat\sigma$ = median / 1.5382 (the median of a
+# $\chi_3$); a pose is a candidate beyond $\max(K_N \hat\sigma,\ Q_3 + 2.5\,
+# \mathrm{IQR})$, where $K_N$ is $K = 4.5$ raised for the sampling spread of that
+# median over $N$ poses and the fence follows the data's own tail. Candidates are
+# left out only if the leave-one-out prediction error then drops significantly; the
+# final fit is a plain one on the rest. `Calibration.outliers` lists them by data row
+# (1-based) and file line. Left out, the five cost only the accuracy five fewer poses
+# would (the held-out error stays within its Cramer-Rao band); kept, they make the
+# calibration several times worse than the noise.
 
 # %%
 rng = np.random.default_rng(11)
@@ -423,13 +508,23 @@ plain = calibrate_measurements(robot_from_file, dirty, reject_outliers=False)
 print("injected rows:            ", [int(i) + 1 for i in injected])
 print("reported (row, line, mm): ", [(o.row, o.line, round(o.distance_mm, 2)) for o in robust.outliers])
 print("the same rows:", {o.row for o in robust.outliers} == {int(i) + 1 for i in injected})
-print(f"robust sigma {robust.sigma_hat_mm:.4f} mm -> threshold {robust.threshold_mm:.3f} mm")
+print(f"robust sigma {robust.sigma_hat_mm:.4f} mm -> threshold {robust.threshold_mm:.3f} mm "
+      f"= {robust.threshold_mm / robust.sigma_hat_mm:.2f} sigma_hat")
 print(f"\n{'fit on calibration_outliers.csv':<34} {'poses':>5} {'held-out vs truth (mm RMS)':>27}")
 for label, fit in (("outliers left out (default)", robust), ("every row (--no-outlier-rejection)", plain)):
     print(f"{label:<34} {fit.result.n_poses:>5} "
           f"{rms_mm(fit.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm):27.4f}")
 print(f"{'clean file, for comparison':<34} {result.n_poses:>5} "
       f"{rms_mm(predicted_mm - experiment.heldout_true_mm):27.4f}")
+
+robust_ratio, low, high = cramer_rao_check(robust.result, heldout.q_rad, experiment.heldout_true_mm, 0.05)
+print(f"outliers left out: vs truth / Cramer-Rao {robust_ratio:.3f}; 99.9% band {low:.3f} .. {high:.3f}")
+robust_rms = rms_mm(robust.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
+plain_rms = rms_mm(plain.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
+assert [o.row for o in robust.outliers] == [int(i) + 1 for i in injected] and len(injected) == 5
+assert 4.5 <= robust.threshold_mm / robust.sigma_hat_mm < 5.0  # max(K_N, fence / sigma_hat), K_N > K
+assert robust.result.n_poses == 95 and low < robust_ratio < high
+assert plain_rms > 5 * robust_rms and plain_rms > np.sqrt(3) * 0.05
 
 # %%
 distances_mm = np.linalg.norm(robust.result.predict_mm(dirty.q_rad) - dirty.positions_mm, axis=1)
@@ -439,7 +534,8 @@ fig, ax = plt.subplots(figsize=(8, 3.5))
 ax.semilogy(rows_1_based[~is_injected], distances_mm[~is_injected], "o", ms=3, label="clean rows")
 ax.semilogy(rows_1_based[is_injected], distances_mm[is_injected], "rx", ms=8, label="displaced by 5 mm")
 ax.axhline(robust.threshold_mm, color="k", ls="--", lw=1,
-           label=f"threshold 4.5 sigma_hat = {robust.threshold_mm:.2f} mm")
+           label=f"threshold {robust.threshold_mm / robust.sigma_hat_mm:.2f} sigma_hat = "
+                 f"{robust.threshold_mm:.2f} mm")
 ax.set_xlabel("data row")
 ax.set_ylabel("distance to the final fit (mm)")
 ax.set_ylim(top=50.0)  # room for the legend above the displaced rows
@@ -452,6 +548,35 @@ plt.show()
 # prints the rows it left out) and records them in `report.json` under `outliers`,
 # with the threshold under `outlier_rejection`.
 #
+# **The calibration in 3D.** The scene of `ta40-calib view` is written to
+# `scenes/03_panda_calibration.html` (a page that opens in any browser; it embeds the
+# Panda's meshes, several MB, so it is not stored in the notebook): the calibrated
+# Panda, the nominal one placed by the registration (translucent), measured points,
+# predictions and magnified residuals in the tracker's frame. Run in Jupyter, the cell
+# shows it inline; under it, the points and residuals as a static figure.
+
+# %%
+SCENES.mkdir(exist_ok=True)
+scene = write_scene_html(work / "api", SCENES / "03_panda_calibration.html")
+show_scene(scene.path)
+residuals_mm, factor = result.residuals_mm, scene.scene.residual_scale
+tips_mm = calib.positions_mm - residuals_mm + factor * residuals_mm
+fig = plt.figure(figsize=(8, 6))
+ax = fig.add_subplot(projection="3d")
+ax.scatter(*calib.positions_mm.T, s=4, c="k", label=f"measured ({len(calib)} poses)")
+ax.add_collection3d(Line3DCollection(np.stack([calib.positions_mm - residuals_mm, tips_mm], axis=1),
+                                     colors="tab:red", linewidths=0.8, label=f"residuals x{factor:g}"))
+ax.set_box_aspect(np.ptp(np.vstack([calib.positions_mm, tips_mm]), axis=0))
+ax.set_xlabel("x (mm)")
+ax.set_ylabel("y (mm)")
+ax.set_zlabel("z (mm)")
+ax.set_title(f"simulated Panda, calibration.csv in the tracker frame: RMS residual "
+             f"{result.rms_residual_mm:.3f} mm")
+ax.legend(loc="upper left")
+plt.show()
+assert scene.scene.n_poses == len(calib)
+
+# %% [markdown]
 # ## 8. Your own arm
 #
 # What the calibration needs, and nothing more:
