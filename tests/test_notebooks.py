@@ -1,9 +1,9 @@
-"""Every notebook runs from its source, and each committed .ipynb has that source's cells.
+"""Every notebook runs from its source, and each committed .ipynb is that source, executed.
 
 A notebook is a jupytext percent-format script ``notebooks/NN_name.py`` paired with
 ``notebooks/NN_name.ipynb`` (``formats: ipynb,py:percent``). The .py is what a diff
-reads. Edit either in Jupyter (jupytext saves both), or edit the .py and run
-``jupytext --sync notebooks/NN_name.py``; or run
+reads; the .ipynb is committed executed, with its outputs, so that a code host shows
+the figures. Edit the .py (or either file in Jupyter, which saves both), then run
 
     TA40_UPDATE_NOTEBOOKS=1 .venv/bin/python -m pytest tests/test_notebooks.py
 
@@ -13,8 +13,11 @@ which executes every notebook exactly as these tests do and writes its .ipynb.
 from __future__ import annotations
 
 import difflib
+import hashlib
+import json
 import os
 import re
+import tempfile
 
 import jupytext
 import nbformat
@@ -28,10 +31,17 @@ SOURCES = sorted(NOTEBOOK_DIR.glob("*.py"))
 NAME = re.compile(r"(\d{2})_[a-z0-9_]+\.py")
 PAIRING = "ipynb,py:percent"
 UPDATE = os.environ.get("TA40_UPDATE_NOTEBOOKS") == "1"
+MAX_NOTEBOOK_BYTES = 1_500_000
+"""A committed notebook stays small: 3D scenes go to scenes/*.html, not into outputs."""
 
 
 def cells(nb) -> list[tuple[str, str]]:
     return [(cell.cell_type, cell.source) for cell in nb.cells]
+
+
+def source_digest(nb) -> str:
+    """sha256 of the cells' types and sources: which source the outputs came from."""
+    return hashlib.sha256(json.dumps(cells(nb)).encode()).hexdigest()
 
 
 def execute(source):
@@ -48,14 +58,28 @@ def execute(source):
 
 
 def write_executed(nb, path) -> None:
-    """Write ``nb`` to ``path``, keeping the cell ids of the notebook there (smaller diffs)."""
+    """Write ``nb`` to ``path``: the same outputs give the same file.
+
+    Consecutive pieces of one stream are joined (how the kernel splits a cell's prints
+    depends on timing), and the cell ids of the notebook already there are kept.
+    """
+    for cell in nb.cells:
+        outputs = []
+        for out in cell.get("outputs", []):
+            last = outputs[-1] if outputs else None
+            if last and out.output_type == last.output_type == "stream" and out.name == last.name:
+                last.text += out.text
+            else:
+                outputs.append(out)
+        if cell.cell_type == "code":
+            cell.outputs = outputs
+    nb.metadata["ta40_calib"] = {"executed_source_sha256": source_digest(nb)}
     if path.exists():
         old = nbformat.read(path, as_version=4)
         matcher = difflib.SequenceMatcher(a=cells(old), b=cells(nb), autojunk=False)
         for block in matcher.get_matching_blocks():
             for k in range(block.size):
                 nb.cells[block.b + k].id = old.cells[block.a + k].id
-    nb.metadata["jupytext"] = {"formats": PAIRING}
     jupytext.write(nb, path, fmt="ipynb")
 
 
@@ -99,3 +123,31 @@ def test_committed_ipynb_has_the_cells_of_its_source(source):
         f"{len(found)} vs {len(expected)} cells): run `jupytext --sync {source.name}` or "
         "TA40_UPDATE_NOTEBOOKS=1 pytest tests/test_notebooks.py"
     )
+
+
+@pytest.mark.parametrize("source", SOURCES, ids=[p.stem for p in SOURCES])
+def test_committed_ipynb_is_executed_small_and_machine_independent(source):
+    """The outputs come from running the current source, every code cell in order, without
+    error; no output names this checkout or the temporary directory (they differ between
+    machines); a notebook stays under MAX_NOTEBOOK_BYTES."""
+    committed = source.with_suffix(".ipynb")
+    nb = nbformat.read(committed, as_version=4)
+    nbformat.validate(nb)
+    executed = nb.metadata.get("ta40_calib", {}).get("executed_source_sha256")
+    assert executed == source_digest(jupytext.read(source)), (
+        f"the outputs of {committed.name} are not those of {source.name} as it is now: "
+        "TA40_UPDATE_NOTEBOOKS=1 pytest tests/test_notebooks.py"
+    )
+    code = [cell for cell in nb.cells if cell.cell_type == "code"]
+    assert [cell.execution_count for cell in code] == list(range(1, len(code) + 1)), (
+        f"{committed.name} is not executed top to bottom: TA40_UPDATE_NOTEBOOKS=1 pytest "
+        "tests/test_notebooks.py"
+    )
+    errors = [k for k, cell in enumerate(nb.cells) for out in cell.get("outputs", [])
+              if out.output_type == "error"]
+    assert errors == [], f"{committed.name}: cells {errors} hold errors"
+    outputs = json.dumps([cell.get("outputs", []) for cell in nb.cells])
+    for place in (str(REPO), tempfile.gettempdir()):
+        assert place not in outputs, f"{committed.name}: an output names {place}"
+    size = committed.stat().st_size
+    assert size < MAX_NOTEBOOK_BYTES, f"{committed.name} is {size} bytes: embed less"
