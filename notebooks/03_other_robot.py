@@ -106,11 +106,13 @@ def cramer_rao_check(fit, q_rad, truth_mm, sigma_mm):
 
 
 def show_scene(path, height_px=480):
-    """A scene file inline in a live Jupyter (an iframe on the file); elsewhere, its path."""
+    """Say where a scene file is (any viewer shows this), and show it inline: an iframe on
+    the file, which a live Jupyter displays (a code host strips it)."""
+    print(f"3D scene written to notebooks/{path.as_posix()}: open it in a browser")
     display({
         "text/html": f'<iframe src="{path.as_posix()}" width="100%" height="{height_px}" '
                      'style="border: 1px solid #ccc"></iframe>',
-        "text/plain": f"3D scene: notebooks/{path.as_posix()} (open it in a browser)",
+        "text/plain": f"3D scene: notebooks/{path.as_posix()}",
     }, raw=True)
 
 
