@@ -258,7 +258,7 @@ def _write_simulation(out: Path, robot, experiment, force: bool) -> None:
         "instrument_translation_mm": experiment.instrument.translation_mm.tolist(),
         "heldout_true_mm": experiment.heldout_true_mm.tolist(),
     }
-    with atomic_output_dir(out, force) as tmp:
+    with atomic_output_dir(out, force, inputs=(robot.source,)) as tmp:
         write_measurements(tmp / "calibration.csv", experiment.calibration, note, em.joint_types)
         write_measurements(tmp / "heldout.csv", experiment.heldout, note, em.joint_types)
         (tmp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")

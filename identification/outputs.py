@@ -1,66 +1,341 @@
-"""Output directories that appear whole or not at all.
+"""Output locations: checked before any work, written whole or not at all, and never
+replacing what this tool did not write.
 
-Everything is written into a hidden temporary directory beside the target, which is
-renamed into place only when all files are written. An error, Ctrl-C or SIGTERM on the
-way removes the temporary directory and leaves the target as it was.
+* :func:`check_output_dir` (and :func:`check_output_file` for one-file outputs) refuse,
+  before anything is read or fitted, an output that could not be written (under a
+  regular file, in a read-only directory) or must not be replaced.
+* ``force`` replaces only a directory that holds a previous output of ta40-calib,
+  recognised by its marker file and by holding nothing but what that command writes
+  (:data:`OUTPUT_KINDS`). A directory that holds an input of the command, the current
+  directory (or one of its parents), a regular file, a symbolic link, or a directory
+  holding anything else is never replaced.
+* :func:`atomic_output_dir` writes everything into a hidden temporary directory beside
+  the target, ``.NAME.tmp-PID-XXXX``, renamed into place only when all files are
+  written. An error, Ctrl-C, SIGTERM or SIGHUP on the way removes it and leaves the
+  target as it was; one that a kill -9 left behind is removed by the next run that
+  writes the same target, once the process named by its PID is gone.
 """
 
 from __future__ import annotations
 
 import contextlib
+import json
+import logging
 import os
+import re
 import shutil
 import signal
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from ta40_pin.errors import CalibrationError
 
-__all__ = ["OutputExistsError", "atomic_output_dir", "terminate_as_interrupt"]
+__all__ = [
+    "OUTPUT_KINDS",
+    "OutputExistsError",
+    "OutputKind",
+    "OutputLocationError",
+    "atomic_output_dir",
+    "check_output_dir",
+    "check_output_file",
+    "recognise_output",
+    "remove_stale_temporaries",
+    "terminate_as_interrupt",
+]
+
+log = logging.getLogger(__name__)
 
 
 class OutputExistsError(CalibrationError):
+    """The output directory exists (a previous output of this tool) and ``force`` is off."""
+
     def __init__(self, path: Path):
         self.path = path
-        super().__init__(f"{path} already exists: choose another --out or pass --force to replace it")
+        super().__init__(f"{path} already exists: choose another --out or pass --force "
+                         "(force=True in Python) to replace it")
+
+
+class OutputLocationError(CalibrationError):
+    """An output location that cannot be written, or must not be replaced.
+
+    ``in_the_way`` names what is there (files of the directory, the input it holds),
+    ``reason`` says why the location is refused.
+    """
+
+    def __init__(self, path: Path, reason: str, in_the_way: tuple[str, ...] = ()):
+        self.path, self.reason, self.in_the_way = Path(path), reason, tuple(in_the_way)
+        super().__init__(f"{path} {reason}")
+
+
+@dataclass(frozen=True)
+class OutputKind:
+    """What one command writes into its output directory, to recognise it later."""
+
+    command: str
+    marker: str | None
+    """The file every such directory holds (None: recognised by its directories alone)."""
+    marker_keys: tuple[str, ...] = ()
+    """Keys the marker must hold at its top level, when it is JSON."""
+    files: frozenset[str] = frozenset()
+    """The other files it may hold."""
+    directories: Mapping[str, str] = field(default_factory=dict)
+    """Sub-directories it may hold, each itself an output of the named kind."""
+
+
+OUTPUT_KINDS: dict[str, OutputKind] = {
+    "calibrate": OutputKind(
+        "calibrate", "report.json", ("robot", "estimates", "identifiable_parameters"),
+        frozenset({"calibrated.urdf", "nominal.urdf", "scene.html"}),  # scene.html: `view`
+        {"report": "report"},  # `report DIR`
+    ),
+    "simulate": OutputKind(
+        "simulate", "truth.json", ("true_errors", "seed", "noise_mm"),
+        frozenset({"calibration.csv", "heldout.csv"}),
+    ),
+    "report": OutputKind(  # identification.report_html: PAGE, FIGURES, SCENE
+        "report", "report.html", (),
+        frozenset({"scene.html", "errors_histogram.png", "errors_per_pose.png", "estimates.png",
+                   "singular_values.png"}),
+    ),
+    "demo": OutputKind("demo", None, directories={"data": "simulate", "calibration": "calibrate"}),
+}
+"""Every kind of output directory ta40-calib writes, by the command that writes it."""
+
+
+def _temporary_name(name: str) -> re.Pattern[str]:
+    """Names of the temporaries of target ``name``: ``.NAME.tmp-PID-XXXX``, ``.NAME.old-PID-XXXX``."""
+    return re.compile(rf"\.{re.escape(name)}\.(?:tmp|old)-(?P<pid>\d+)-")
+
+
+def _is_own_temporary(entry: str, members: Iterable[str]) -> bool:
+    """A hidden temporary this tool makes for one of ``members`` (a directory or a file)."""
+    return any(_temporary_name(m).match(entry) or re.fullmatch(rf"\.{re.escape(m)}\.\w+\.tmp", entry)
+               for m in members)
+
+
+def _marked(path: Path, kind: OutputKind) -> bool:
+    if kind.marker is None or not (path / kind.marker).is_file():
+        return False
+    if not kind.marker_keys:
+        return True
+    try:
+        content = json.loads((path / kind.marker).read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(content, dict) and all(key in content for key in kind.marker_keys)
+
+
+def _foreign(path: Path, kind: OutputKind) -> list[str] | None:
+    """Entries of ``path`` that ``kind`` does not write, or None if ``path`` is not of that kind."""
+    entries = sorted(os.listdir(path))
+    if kind.marker is None:
+        if not any(d in entries for d in kind.directories):
+            return None
+    elif not _marked(path, kind):
+        return None
+    members = {*kind.files, *kind.directories, *([kind.marker] if kind.marker else [])}
+    foreign = []
+    for entry in entries:
+        full = path / entry
+        if entry == kind.marker:
+            continue
+        if entry in kind.directories:
+            ok = not full.is_symlink() and full.is_dir() and \
+                _foreign(full, OUTPUT_KINDS[kind.directories[entry]]) == []
+        elif entry in kind.files:
+            ok = not full.is_symlink() and full.is_file()
+        else:
+            ok = _is_own_temporary(entry, members)
+        if not ok:
+            foreign.append(entry + ("/" if full.is_dir() else ""))
+    return foreign
+
+
+def recognise_output(path: str | Path) -> OutputKind | None:
+    """The kind of ta40-calib output directory ``path`` is, or None if it holds anything else."""
+    path = Path(path)
+    if path.is_symlink() or not path.is_dir():
+        return None
+    for kind in OUTPUT_KINDS.values():
+        if _foreign(path, kind) == []:
+            return kind
+    return None
+
+
+def _what_is_in(path: Path) -> tuple[str, ...]:
+    """What keeps ``path`` from being recognised: the foreign entries of the kind it is
+    closest to (its marker is there), else all its entries."""
+    for kind in OUTPUT_KINDS.values():
+        foreign = _foreign(path, kind)
+        if foreign:
+            return tuple(foreign)
+    return tuple(e + ("/" if (path / e).is_dir() else "") for e in sorted(os.listdir(path)))
+
+
+def _listed(names: tuple[str, ...], most: int = 5) -> str:
+    return ", ".join(names[:most]) + (f" and {len(names) - most} more" if len(names) > most else "")
+
+
+def _check_parent(path: Path) -> None:
+    """The nearest existing directory above ``path`` is a directory this process can write."""
+    ancestor = Path(os.path.abspath(path)).parent
+    while not (ancestor.exists() or ancestor.is_symlink()):
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise OutputLocationError(path, f"cannot be created: {ancestor} is a file, not a directory")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise OutputLocationError(path, f"cannot be created: {ancestor} is not writable "
+                                  "(permission denied or a read-only file system)")
+
+
+def _inputs_inside(path: Path, inputs: Iterable[str | Path]) -> tuple[str, ...]:
+    """The inputs that are ``path`` itself or lie below it (resolved paths compared)."""
+    target = path.resolve()
+    inside = []
+    for item in inputs:
+        if item is None or not Path(item).exists():  # "<memory>", "<urdf text>": no file
+            continue
+        resolved = Path(item).resolve()
+        if resolved == target or target in resolved.parents:
+            inside.append(str(item))
+    return tuple(inside)
+
+
+def check_output_dir(out: str | Path, force: bool = False, inputs: Iterable[str | Path] = ()) -> Path:
+    """Refuse an output directory that cannot or must not be written; return it as a Path.
+
+    Called before any work, and again when the output is written. ``inputs`` are the
+    files the command reads: a directory holding one of them is never replaced. Stale
+    temporaries of earlier killed runs for the same target are removed on the way.
+    """
+    out = Path(out)
+    if out.is_symlink():
+        raise OutputLocationError(out, "is a symbolic link: ta40-calib writes a directory of its own "
+                                  "there only; choose another --out")
+    if out.exists():
+        if not out.is_dir():
+            raise OutputLocationError(out, "is a file, not a directory: it is never replaced; "
+                                      "choose another --out")
+        cwd = Path.cwd().resolve()
+        if out.resolve() == cwd or out.resolve() in cwd.parents:
+            raise OutputLocationError(out, "is the current directory or holds it: it is never "
+                                      "replaced; choose another --out")
+        held = _inputs_inside(out, inputs)
+        if held:
+            raise OutputLocationError(out, f"holds {_listed(held)}, an input of this command: it is "
+                                      "never replaced; choose another --out", held)
+        if recognise_output(out) is None and os.listdir(out):
+            foreign = _what_is_in(out)
+            raise OutputLocationError(
+                out, f"already exists and holds files ta40-calib did not write ({_listed(foreign)}): "
+                "--force replaces only a previous output of ta40-calib; choose another --out", foreign)
+        if not force:
+            raise OutputExistsError(out)
+    _check_parent(out)
+    remove_stale_temporaries(out)
+    return out
+
+
+def check_output_file(path: str | Path, inputs: Iterable[str | Path] = ()) -> Path:
+    """Refuse a one-file output (``view --out``, ``make-urdf --out``) that cannot be written.
+
+    An existing file is replaced (these commands rewrite their file each time), except
+    an input of the command; a directory never is.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise OutputLocationError(path, "is a directory: give the path of a file")
+    held = _inputs_inside(path, inputs)
+    if held:
+        raise OutputLocationError(path, "is an input of this command: it is never replaced; "
+                                  "choose another --out", held)
+    _check_parent(path)
+    return path
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # someone else's process
+        return True
+    return True
+
+
+def remove_stale_temporaries(out: str | Path) -> list[Path]:
+    """Remove the temporaries of ``out`` left by runs that were killed; return them.
+
+    They are named after their process (``.NAME.tmp-PID-XXXX``); one whose process
+    still runs, or that is this one, is left alone.
+    """
+    out = Path(out)
+    parent = out.parent
+    if os.name == "nt" or not parent.is_dir():  # os.kill(pid, 0) would end the process on Windows
+        return []
+    pattern = _temporary_name(out.name)
+    removed = []
+    for entry in sorted(os.listdir(parent)):
+        match = pattern.match(entry)
+        if match is None or int(match["pid"]) == os.getpid() or _alive(int(match["pid"])):
+            continue
+        stale = parent / entry
+        shutil.rmtree(stale, ignore_errors=True)
+        log.info("removed %s, left by process %s that no longer runs", stale, match["pid"])
+        removed.append(stale)
+    return removed
+
+
+INTERRUPTING_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
+"""Signals that end a run as Ctrl-C does (SIGHUP: the terminal closed)."""
 
 
 @contextlib.contextmanager
 def terminate_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM into KeyboardInterrupt for the duration, so cleanup code runs."""
+    """Turn SIGTERM and SIGHUP into KeyboardInterrupt for the duration, so cleanup code runs."""
 
     def handler(signum, frame):
         raise KeyboardInterrupt(f"signal {signum}")
 
+    previous = {}
     try:
-        previous = signal.signal(signal.SIGTERM, handler)
+        for sig in INTERRUPTING_SIGNALS:
+            previous[sig] = signal.signal(sig, handler)
     except ValueError:  # not the main thread: leave signals alone
         yield
         return
     try:
         yield
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, old in previous.items():
+            signal.signal(sig, old)
 
 
 @contextlib.contextmanager
-def atomic_output_dir(out: str | Path, force: bool = False) -> Iterator[Path]:
-    """Yield a temporary directory that becomes ``out`` when the block succeeds."""
-    out = Path(out)
-    if out.exists() and not force:
-        raise OutputExistsError(out)
+def atomic_output_dir(
+    out: str | Path, force: bool = False, inputs: Iterable[str | Path] = ()
+) -> Iterator[Path]:
+    """Yield a temporary directory that becomes ``out`` when the block succeeds.
+
+    ``out`` is checked by :func:`check_output_dir` first (``force``, ``inputs``) and
+    once more just before it is replaced.
+    """
+    inputs = tuple(inputs)
+    out = check_output_dir(out, force, inputs)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.parent))
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
     umask = os.umask(0)
     os.umask(umask)
     tmp.chmod(0o777 & ~umask)  # mkdtemp makes it 0700; the result is an ordinary directory
     try:
         with terminate_as_interrupt():
             yield tmp
-            if out.exists():
-                old = out.with_name(f".{out.name}.old-{os.getpid()}")
-                out.rename(old)
+            if out.exists() or out.is_symlink():
+                check_output_dir(out, force, inputs)  # nothing new appeared in the meantime
+                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-", dir=out.parent))
+                out.rename(old / out.name)
                 tmp.rename(out)
                 shutil.rmtree(old, ignore_errors=True)
             else:

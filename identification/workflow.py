@@ -319,7 +319,11 @@ def calibration_report(robot: Robot, calibration: Calibration) -> dict:
 def write_calibration(
     out: str | Path, robot: Robot, calibration: Calibration, force: bool = False
 ) -> Path:
-    """Write ``calibrated.urdf``, ``report.json`` and ``nominal.urdf`` into ``out``, atomically."""
+    """Write ``calibrated.urdf``, ``report.json`` and ``nominal.urdf`` into ``out``, atomically.
+
+    ``force`` replaces a previous output of ta40-calib only, never a directory that holds
+    the data file or the URDF (:func:`identification.outputs.check_output_dir`).
+    """
     result = calibration.result
     if not result.converged:
         raise CalibrationError(
@@ -328,7 +332,7 @@ def write_calibration(
         )
     urdf_text = calibrated_urdf(result)
     report = json.dumps(calibration_report(robot, calibration), indent=1)
-    with atomic_output_dir(out, force) as tmp:
+    with atomic_output_dir(out, force, inputs=(calibration.data.source, robot.source)) as tmp:
         (tmp / "calibrated.urdf").write_text(urdf_text)
         (tmp / "nominal.urdf").write_text(robot.urdf or "")
         (tmp / "report.json").write_text(report + "\n")

@@ -99,14 +99,20 @@ def test_missing_file_unknown_frame_and_bad_urdf_are_one_line_errors(tmp_path):
     assert not (tmp_path / "out").exists()
 
 
-def test_existing_output_directory_is_refused_unless_forced(tmp_path):
+def test_an_existing_output_is_replaced_only_with_force_and_only_if_the_tool_wrote_it(tmp_path):
+    """--force replaced any directory until issue 9; now only a previous output of ours."""
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     args = ("calibrate", UR5_DATA / "calib.csv", "--urdf", UR5_DATA / "robot.urdf", "--out", out)
+    for force in ((), ("--force",)):
+        code, _, err = run(*args, *force)
+        assert code == 2 and "holds files ta40-calib did not write (keep.txt)" in err, err
+        assert (out / "keep.txt").read_text() == "mine"
+    (out / "keep.txt").unlink()
+    assert run(*args, "--force")[0] == 0  # an empty directory holds nothing to lose
     code, _, err = run(*args)
-    assert code == 2 and "--force" in err
-    assert (out / "keep.txt").read_text() == "mine"
+    assert code == 2 and "pass --force" in err
     code, _, err = run(*args, "--force")
     assert code == 0, err
     assert sorted(p.name for p in out.iterdir()) == ["calibrated.urdf", "nominal.urdf", "report.json"]

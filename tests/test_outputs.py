@@ -1,0 +1,196 @@
+"""Output directories: recognised before they are replaced, never replacing what is not ours,
+checked before any work, and no temporaries left behind by killed runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from identification import outputs
+from identification.outputs import (
+    OUTPUT_KINDS,
+    OutputExistsError,
+    OutputLocationError,
+    atomic_output_dir,
+    check_output_dir,
+    check_output_file,
+    recognise_output,
+    remove_stale_temporaries,
+)
+from ta40_pin.errors import CalibrationError
+
+from .test_cli import run
+
+
+def _calibration_dir(path, extra=()):
+    """A directory shaped like calibrate's output (the files' content does not matter but
+    report.json's keys)."""
+    path.mkdir(parents=True)
+    marker = {"robot": {}, "estimates": {}, "identifiable_parameters": []}
+    (path / "report.json").write_text(json.dumps(marker))
+    for name in ("calibrated.urdf", "nominal.urdf", *extra):
+        (path / name).write_text("<robot/>")
+    return path
+
+
+def _write_into(out, **kwargs):
+    with atomic_output_dir(out, **kwargs) as tmp:
+        (tmp / "new.txt").write_text("new")
+
+
+@pytest.fixture(scope="module")
+def real_outputs(tmp_path_factory):
+    """What the commands really write: demo (data/ and calibration/), then report."""
+    demo = tmp_path_factory.mktemp("kinds") / "demo"
+    code, _, err = run("demo", "--out", demo, "--poses", "40", "--heldout", "5")
+    assert code == 0, err
+    code, _, err = run("report", demo / "calibration")
+    assert code == 0, err
+    return demo
+
+
+def test_every_kind_of_output_the_tool_writes_is_recognised(real_outputs):
+    demo = real_outputs
+    assert recognise_output(demo) is OUTPUT_KINDS["demo"]
+    assert recognise_output(demo / "data") is OUTPUT_KINDS["simulate"]
+    assert recognise_output(demo / "calibration") is OUTPUT_KINDS["calibrate"]  # with report/, scene.html
+    assert (demo / "calibration" / "scene.html").is_file()
+    assert recognise_output(demo / "calibration" / "report") is OUTPUT_KINDS["report"]
+
+
+def test_the_report_kind_lists_the_files_the_report_writes():
+    from identification.report_html import FIGURES, PAGE, SCENE
+
+    kind = OUTPUT_KINDS["report"]
+    assert {kind.marker, *kind.files} == {PAGE, SCENE, *FIGURES.values()}
+
+
+def test_one_foreign_file_makes_a_directory_unrecognised(tmp_path):
+    out = _calibration_dir(tmp_path / "out")
+    assert recognise_output(out) is OUTPUT_KINDS["calibrate"]
+    (out / "notes.txt").write_text("mine")
+    assert recognise_output(out) is None
+    (out / "notes.txt").unlink()
+    (out / "report.json").write_text("{}")  # a report.json, but not ours
+    assert recognise_output(out) is None
+
+
+def test_force_replaces_a_previous_output_of_the_tool(tmp_path):
+    out = _calibration_dir(tmp_path / "out", extra=["scene.html"])
+    with pytest.raises(OutputExistsError, match=r"pass --force \(force=True in Python\)"):
+        _write_into(out)
+    _write_into(out, force=True)
+    assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
+    assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_force_never_replaces_a_directory_holding_other_files(tmp_path):
+    out = _calibration_dir(tmp_path / "out", extra=["thesis.tex"])
+    with pytest.raises(OutputLocationError, match=r"holds files ta40-calib did not write \(thesis.tex\)") \
+            as caught:
+        _write_into(out, force=True)
+    assert caught.value.in_the_way == ("thesis.tex",)
+    assert "--force replaces only a previous output" in str(caught.value)
+    assert (out / "thesis.tex").read_text() == "<robot/>"
+    plain = tmp_path / "plain"
+    plain.mkdir()
+    (plain / "a.csv").write_text("1")
+    with pytest.raises(OutputLocationError, match=r"plain already exists and holds files .*\(a.csv\)"):
+        check_output_dir(plain)  # and without --force the message does not suggest it
+    assert isinstance(caught.value, CalibrationError)
+
+
+def test_force_never_replaces_a_directory_holding_an_input(tmp_path):
+    sim = tmp_path / "s"
+    sim.mkdir()
+    for name in ("calibration.csv", "heldout.csv"):
+        (sim / name).write_text("q1,x,y,z\n")
+    (sim / "truth.json").write_text(json.dumps({"true_errors": {}, "seed": 0, "noise_mm": 0.05}))
+    assert recognise_output(sim) is OUTPUT_KINDS["simulate"]
+    with pytest.raises(OutputLocationError, match=r"holds .*calibration.csv, an input of this command"):
+        _write_into(sim, force=True, inputs=[sim / "calibration.csv"])
+    with pytest.raises(OutputLocationError, match="an input"):  # the same file by another path
+        _write_into(tmp_path / "s", force=True, inputs=[tmp_path / "s" / ".." / "s" / "heldout.csv"])
+    assert sorted(p.name for p in sim.iterdir()) == ["calibration.csv", "heldout.csv", "truth.json"]
+    _write_into(sim, force=True, inputs=["<memory>", tmp_path / "elsewhere.csv"])  # not inside: fine
+
+
+def test_force_never_replaces_the_current_directory_a_file_or_a_link(tmp_path, monkeypatch):
+    out = _calibration_dir(tmp_path / "out")
+    monkeypatch.chdir(out)
+    with pytest.raises(OutputLocationError, match="is the current directory"):
+        check_output_dir(".", force=True)
+    monkeypatch.chdir(out.parent)
+    with pytest.raises(OutputLocationError, match="is a file, not a directory"):
+        check_output_dir(out / "report.json", force=True)
+    (tmp_path / "link").symlink_to(out)
+    with pytest.raises(OutputLocationError, match="is a symbolic link"):
+        check_output_dir(tmp_path / "link", force=True)
+    assert recognise_output(out) is OUTPUT_KINDS["calibrate"]
+
+
+def test_an_output_under_a_regular_file_or_in_a_read_only_directory_is_refused(tmp_path, monkeypatch):
+    (tmp_path / "data.csv").write_text("x")
+    with pytest.raises(OutputLocationError, match=r"data.csv is a file, not a directory"):
+        check_output_dir(tmp_path / "data.csv" / "deeper" / "out")
+    with pytest.raises(OutputLocationError, match=r"data.csv is a file, not a directory"):
+        check_output_file(tmp_path / "data.csv" / "scene.html")
+
+    def read_only(path, mode):  # what access(2) says in a read-only directory (root ignores modes)
+        return False
+
+    monkeypatch.setattr(outputs.os, "access", read_only)
+    with pytest.raises(OutputLocationError, match=rf"{tmp_path} is not writable"):
+        check_output_dir(tmp_path / "new" / "out")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["data.csv"]
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
+def test_a_read_only_directory_is_refused_for_real(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        with pytest.raises(OutputLocationError, match="is not writable"):
+            check_output_dir(locked / "out")
+    finally:
+        locked.chmod(0o755)
+
+
+def test_a_one_file_output_is_never_a_directory_or_an_input(tmp_path):
+    (tmp_path / "report.json").write_text("{}")
+    with pytest.raises(OutputLocationError, match="is a directory"):
+        check_output_file(tmp_path)
+    with pytest.raises(OutputLocationError, match="is an input of this command"):
+        check_output_file(tmp_path / "report.json", inputs=[tmp_path / "report.json"])
+    (tmp_path / "scene.html").write_text("old")
+    assert check_output_file(tmp_path / "scene.html") == tmp_path / "scene.html"
+
+
+def _dead_pid() -> int:
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    return proc.pid
+
+
+def test_temporaries_of_killed_runs_are_removed_by_the_next_run(tmp_path):
+    dead = tmp_path / f".out.tmp-{_dead_pid()}-abc123"
+    dead_old = tmp_path / f".out.old-{_dead_pid()}-def456"
+    running = tmp_path / f".out.tmp-{os.getppid()}-ghi789"  # a process that still runs
+    other = tmp_path / f".other.tmp-{_dead_pid()}-jkl012"  # another target's
+    for d in (dead, dead_old, running, other):
+        d.mkdir()
+        (d / "report.json").write_text("{}")
+    _write_into(tmp_path / "out")
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted(["out", running.name, other.name])
+    assert remove_stale_temporaries(tmp_path / "other") == [other]
+
+
+def test_the_temporary_directory_is_named_after_its_process(tmp_path):
+    with atomic_output_dir(tmp_path / "out") as tmp:
+        assert tmp.name.startswith(f".out.tmp-{os.getpid()}-")
+    assert not tmp.exists()
