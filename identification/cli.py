@@ -102,9 +102,11 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .report_html import read_report, write_report
+    from .outputs import check_output_dir
+    from .report_html import REPORT_DIR, read_report, write_report
     from .scene import write_scene_html
 
+    check_output_dir(Path(args.dir) / REPORT_DIR, args.force)
     read_report(args.dir)  # a bad directory fails before anything is written
     scene = Path(args.dir) / "scene.html"
     if args.force or not scene.exists():  # the report embeds the 3D scene: export it first
@@ -119,7 +121,9 @@ def _cmd_make_urdf(args: argparse.Namespace) -> int:
     from ta40_pin.dh import TA40_DH
     from ta40_pin.urdf_gen import TA40_URDF_PATH, dh_to_urdf, write_text_atomic
 
-    out = args.out or TA40_URDF_PATH
+    from .outputs import check_output_file
+
+    out = check_output_file(args.out or TA40_URDF_PATH)
     write_text_atomic(out, dh_to_urdf(TA40_DH))
     print(f"wrote {out}")
     return 0
@@ -195,8 +199,10 @@ def _print_validation(check) -> None:
 def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .data import read_measurements
     from .error_model import ErrorModel
+    from .outputs import check_output_dir
     from .workflow import calibrate_measurements, load_robot, write_calibration
 
+    check_output_dir(args.out, args.force, inputs=(args.data, args.urdf))  # before any work
     robot = load_robot(args.urdf, args.tool_frame)
     em = ErrorModel(robot)
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
@@ -275,6 +281,9 @@ def _simulate(args: argparse.Namespace):
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
+    from .outputs import check_output_dir
+
+    check_output_dir(args.out, args.force, inputs=(args.urdf,))
     robot, experiment = _simulate(args)
     _write_simulation(Path(args.out), robot, experiment, args.force)
     print(f"wrote {args.out}/calibration.csv ({len(experiment.calibration)} poses), "
@@ -288,8 +297,12 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     import numpy as np
 
     from .data import read_measurements
+    from .outputs import check_output_dir
     from .workflow import calibrate_measurements, validate, write_calibration
 
+    if args.out:
+        for part in ("data", "calibration"):
+            check_output_dir(Path(args.out) / part, args.force, inputs=(args.urdf,))
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="ta40-demo-"))
     robot, experiment = _simulate(args)
     distance_m = np.linalg.norm(experiment.instrument.translation_mm) / 1e3
@@ -314,10 +327,13 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     from ta40_pin.viewer import MeshcatServer
 
+    from .outputs import check_output_file
     from .scene import read_calibration_dir, write_scene_html
 
-    files = read_calibration_dir(args.directory)
-    out = Path(args.out) if args.out else files.directory / "scene.html"
+    directory = Path(args.directory)
+    inputs = [directory / name for name in ("calibrated.urdf", "nominal.urdf", "report.json")]
+    out = check_output_file(Path(args.out) if args.out else directory / "scene.html", inputs)
+    files = read_calibration_dir(directory)
     with MeshcatServer() as server:
         written = write_scene_html(files.directory, out, server)
         scene = written.scene

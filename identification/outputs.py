@@ -188,6 +188,11 @@ def _check_parent(path: Path) -> None:
     if not os.access(ancestor, os.W_OK | os.X_OK):
         raise OutputLocationError(path, f"cannot be created: {ancestor} is not writable "
                                   "(permission denied or a read-only file system)")
+    try:  # access(2) does not know everything (root in /sys, some network file systems)
+        os.rmdir(tempfile.mkdtemp(prefix=f".{path.name}.tmp-{os.getpid()}-", dir=ancestor))
+    except OSError as err:
+        raise OutputLocationError(path, f"cannot be created: cannot write in {ancestor} "
+                                  f"({err.strerror})") from err
 
 
 def _inputs_inside(path: Path, inputs: Iterable[str | Path]) -> tuple[str, ...]:

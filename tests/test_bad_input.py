@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -160,3 +161,116 @@ def test_non_convergence_on_another_robots_data_points_to_the_urdf(tmp_path, exp
     stopped = calibrate(ur5, data.q_rad, data.positions_mm, max_evaluations=2)
     with pytest.raises(CalibrationError, match=r"another robot \(pass its URDF with --urdf\)"):
         write_calibration(tmp_path / "out", ur5.robot, Calibration(stopped, data))
+
+
+# --------------------------------------------------------------------------- output locations
+# Checked before anything is read or fitted: each case gives a data file that does not exist,
+# so an error about the output (not about the data) shows the order.
+
+
+def _listing(root):
+    return sorted(str(p.relative_to(root)) for p in root.rglob("*"))
+
+
+def _one_line_refusal(root, *args, cwd=None):
+    """Exit 2, one line on stderr, no traceback, and nothing under ``root`` changed."""
+    before = _listing(root)
+    code, out, err = run(*args, cwd=cwd)
+    assert code == 2, (out, err)
+    assert "Traceback" not in err and len(err.strip().splitlines()) == 1, err
+    assert _listing(root) == before
+    return err
+
+
+@pytest.fixture
+def simulated(tmp_path):
+    """A previous simulate output, s/, the input of the calibrations below."""
+    assert run("simulate", "--out", tmp_path / "s", "--poses", "40", "--heldout", "5")[0] == 0
+    return tmp_path / "s"
+
+
+def test_force_never_replaces_the_directory_that_holds_the_input(tmp_path, simulated):
+    err = _one_line_refusal(tmp_path, "calibrate", simulated / "calibration.csv", "--out", simulated,
+                            "--force")
+    assert "calibration.csv, an input of this command: it is never replaced" in err
+    err = _one_line_refusal(tmp_path, "calibrate", "s/calibration.csv", "--out", ".", "--force",
+                            cwd=tmp_path)
+    assert "current directory" in err
+
+
+def test_force_never_replaces_a_file_or_a_directory_of_other_files(tmp_path):
+    (tmp_path / "notes.txt").write_text("mine")
+    err = _one_line_refusal(tmp_path, "calibrate", tmp_path / "none.csv", "--out", tmp_path / "notes.txt",
+                            "--force")
+    assert "notes.txt is a file, not a directory: it is never replaced" in err
+    (tmp_path / "mine").mkdir()
+    (tmp_path / "mine" / "thesis.tex").write_text("years of work")
+    for command in (("calibrate", tmp_path / "none.csv"), ("simulate",)):
+        err = _one_line_refusal(tmp_path, *command, "--out", tmp_path / "mine", "--force")
+        assert "holds files ta40-calib did not write (thesis.tex)" in err
+
+
+@pytest.mark.parametrize("command", [
+    ("calibrate", "none.csv", "--out", "notes.txt/out"),
+    ("simulate", "--out", "notes.txt/out"),
+    ("demo", "--out", "notes.txt/out"),
+    ("view", "cal", "--out", "notes.txt/scene.html"),
+    ("make-urdf", "--out", "notes.txt/ta40.urdf"),
+], ids=lambda c: c[0])
+def test_every_command_refuses_an_output_under_a_regular_file_before_any_work(tmp_path, command):
+    (tmp_path / "notes.txt").write_text("mine")
+    err = _one_line_refusal(tmp_path, *command, cwd=tmp_path)
+    assert "notes.txt is a file, not a directory" in err
+
+
+def test_an_existing_output_is_refused_before_the_data_are_read(tmp_path, simulated):
+    err = _one_line_refusal(tmp_path, "calibrate", tmp_path / "none.csv", "--out", simulated)
+    assert "already exists" in err and "--force" in err and "none.csv" not in err
+    err = _one_line_refusal(tmp_path, "simulate", "--out", simulated)
+    assert "already exists" in err
+    shutil.copytree(simulated, tmp_path / "d" / "data")  # a previous demo's data
+    err = _one_line_refusal(tmp_path, "demo", "--out", tmp_path / "d")
+    assert "data already exists" in err
+    (tmp_path / "cal" / "report").mkdir(parents=True)
+    (tmp_path / "cal" / "report" / "todo.txt").write_text("mine")
+    err = _one_line_refusal(tmp_path, "report", tmp_path / "cal", "--force")
+    assert "holds files ta40-calib did not write (todo.txt)" in err
+
+
+def test_view_never_writes_its_html_over_an_input_or_a_directory(tmp_path):
+    (tmp_path / "cal").mkdir()
+    (tmp_path / "cal" / "report.json").write_text("{}")
+    err = _one_line_refusal(tmp_path, "view", tmp_path / "cal", "--out", tmp_path / "cal" / "report.json")
+    assert "is an input of this command" in err
+    err = _one_line_refusal(tmp_path, "view", tmp_path / "cal", "--out", tmp_path)
+    assert "is a directory" in err
+
+
+@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
+def test_an_output_in_a_read_only_directory_is_refused_before_any_work(tmp_path):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    locked.chmod(0o555)
+    try:
+        err = _one_line_refusal(tmp_path, "calibrate", tmp_path / "none.csv", "--out", locked / "out")
+        assert "is not writable" in err
+    finally:
+        locked.chmod(0o755)
+
+
+def test_an_output_where_nothing_can_be_written_is_refused_before_any_work(tmp_path):
+    """/proc takes no new directories, even from root (whom access(2) lets through)."""
+    if not os.path.isdir("/proc/self"):
+        pytest.skip("no /proc")
+    err = _one_line_refusal(tmp_path, "calibrate", tmp_path / "none.csv", "--out", "/proc/ta40-out")
+    assert "cannot be created: cannot write in /proc" in err
+
+
+def test_a_temporary_directory_left_by_a_killed_run_is_removed_by_the_next_run(tmp_path):
+    proc = subprocess.Popen([sys.executable, "-c", "pass"])
+    proc.wait()
+    stale = tmp_path / f".sim.tmp-{proc.pid}-x1y2z3"
+    stale.mkdir()
+    (stale / "calibration.csv").write_text("half a file")
+    assert run("simulate", "--out", tmp_path / "sim", "--poses", "30", "--heldout", "2")[0] == 0
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]

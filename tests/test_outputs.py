@@ -149,18 +149,6 @@ def test_an_output_under_a_regular_file_or_in_a_read_only_directory_is_refused(t
     assert sorted(p.name for p in tmp_path.iterdir()) == ["data.csv"]
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
-def test_a_read_only_directory_is_refused_for_real(tmp_path):
-    locked = tmp_path / "locked"
-    locked.mkdir()
-    locked.chmod(0o555)
-    try:
-        with pytest.raises(OutputLocationError, match="is not writable"):
-            check_output_dir(locked / "out")
-    finally:
-        locked.chmod(0o755)
-
-
 def test_a_one_file_output_is_never_a_directory_or_an_input(tmp_path):
     (tmp_path / "report.json").write_text("{}")
     with pytest.raises(OutputLocationError, match="is a directory"):
