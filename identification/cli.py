@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import sys
 from pathlib import Path
@@ -129,12 +130,44 @@ def _cmd_make_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
+def _whole_number(minimum: int):
+    """An argparse type: an integer >= ``minimum``."""
+
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        return value
+
+    return parse
+
+
+def _non_negative(text: str) -> float:
+    """An argparse type: a finite number >= 0."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
+    if not math.isfinite(value) or value < 0:
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text!r}")
+    return value
+
+
+def _seed_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=_whole_number(0), default=0,
+                   help="seed of the random numbers; the same seed gives the same output (default 0)")
+
+
 def _simulation_args(p: argparse.ArgumentParser) -> None:
     _robot_args(p)
-    p.add_argument("--poses", type=int, default=100, help="calibration poses (default 100)")
-    p.add_argument("--heldout", type=int, default=100, help="held-out poses (default 100)")
-    p.add_argument("--noise-mm", type=float, default=0.05, help="measurement noise, mm (default 0.05)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--poses", type=_whole_number(1), default=100, help="calibration poses (default 100)")
+    p.add_argument("--heldout", type=_whole_number(1), default=100, help="held-out poses (default 100)")
+    p.add_argument("--noise-mm", type=_non_negative, default=0.05,
+                   help="measurement noise (standard deviation per coordinate), mm (default 0.05)")
+    _seed_arg(p)
 
 
 def _positive_float(text: str) -> float:
@@ -353,16 +386,24 @@ def _cmd_view(args: argparse.Namespace) -> int:
     raise CalibrationError("the meshcat server stopped unexpectedly")
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error in one line (as every other user error)."""
+
+    def error(self, message: str):  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="ta40-calib",
         description="Kinematic calibration of serial arms (TA-40 first) on Pinocchio.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("verify", help="check Appendix A's closed forms against Pinocchio")
-    p.add_argument("--configurations", type=int, default=1000, metavar="N")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--configurations", type=_whole_number(1), default=1000, metavar="N",
+                   help="random configurations to check the forms at (default 1000)")
+    _seed_arg(p)
     p.add_argument("--corrected", action="store_true", help="check the corrected forms")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_verify)
@@ -410,7 +451,7 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("parameters", help="which errors a robot and measurement can identify, and why")
     _robot_args(p)
     p.add_argument("--measurement", choices=("position", "pose"), default="position")
-    p.add_argument("--axis-tolerance-mm", type=float, default=1.0,
+    p.add_argument("--axis-tolerance-mm", type=_non_negative, default=1.0,
                    help="a tool point this close to the last joint axis counts as on it (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_parameters)

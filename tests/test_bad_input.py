@@ -274,3 +274,25 @@ def test_a_temporary_directory_left_by_a_killed_run_is_removed_by_the_next_run(t
     (stale / "calibration.csv").write_text("half a file")
     assert run("simulate", "--out", tmp_path / "sim", "--poses", "30", "--heldout", "2")[0] == 0
     assert sorted(p.name for p in tmp_path.iterdir()) == ["sim"]
+
+
+# --------------------------------------------------------------------------- numbers on the command line
+
+
+@pytest.mark.parametrize("args, expected", [
+    (("simulate", "--poses", "-5"), "--poses: must be at least 1, got -5"),
+    (("simulate", "--poses", "2.5"), "--poses: must be a whole number, got '2.5'"),
+    (("simulate", "--heldout", "0"), "--heldout: must be at least 1"),
+    (("simulate", "--noise-mm", "-1"), "--noise-mm: must be a finite number >= 0, got '-1'"),
+    (("simulate", "--noise-mm", "nan"), "--noise-mm: must be a finite number >= 0"),
+    (("simulate", "--noise-mm", "inf"), "--noise-mm: must be a finite number >= 0"),
+    (("simulate", "--seed", "-1"), "--seed: must be at least 0"),
+    (("demo", "--poses", "0"), "--poses: must be at least 1"),
+    (("verify", "--configurations", "0"), "--configurations: must be at least 1"),
+    (("verify", "--seed", "x"), "--seed: must be a whole number"),
+    (("parameters", "--axis-tolerance-mm", "-1"), "--axis-tolerance-mm: must be a finite number >= 0"),
+], ids=lambda a: " ".join(a) if isinstance(a, tuple) else "")
+def test_numbers_out_of_range_are_refused_in_one_line(tmp_path, args, expected):
+    command = (*args, "--out", tmp_path / "out") if args[0] in ("simulate", "demo") else args
+    err = _one_line_refusal(tmp_path, *command)
+    assert expected in err and f"see ta40-calib {args[0]} --help" in err
