@@ -259,7 +259,9 @@ def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None):
             f"{beside} not found: pass the nominal robot with --urdf (and --tool-frame)"
         )
     if tool_frame is None and report.exists():
-        tool_frame = json.loads(report.read_text())["robot"]["tool_frame"]
+        from .report_html import read_report  # the checked reader: a bad file names file and key
+
+        tool_frame = read_report(calibrated.parent).tool_frame
     return load_robot(beside, tool_frame)
 
 

@@ -296,3 +296,35 @@ def test_numbers_out_of_range_are_refused_in_one_line(tmp_path, args, expected):
     command = (*args, "--out", tmp_path / "out") if args[0] in ("simulate", "demo") else args
     err = _one_line_refusal(tmp_path, *command)
     assert expected in err and f"see ta40-calib {args[0]} --help" in err
+
+
+# --------------------------------------------------------------------------- validate, report
+
+
+@pytest.fixture(scope="module")
+def calibration_dir(tmp_path_factory):
+    root = tmp_path_factory.mktemp("validate")
+    assert run("simulate", "--out", root / "sim", "--poses", "40", "--heldout", "10")[0] == 0
+    assert run("calibrate", root / "sim" / "calibration.csv", "--out", root / "cal")[0] == 0
+    return root
+
+
+@pytest.mark.parametrize("content, expected", [
+    ('{"robot": {"tool_fr', "report.json, line 1: not valid JSON"),
+    ("{}", "report.json: key 'eliminated' is missing"),
+    ("[]", "report.json: must hold a JSON object"),
+    ("null", "report.json: must hold a JSON object"),
+    (None, "report.json: key 'robot.tool_frame' is missing"),
+], ids=["truncated", "{}", "[]", "null", "no tool frame"])
+def test_validate_beside_a_malformed_report_json_names_the_file_and_what_is_wrong(
+        tmp_path, calibration_dir, content, expected):
+    cal = tmp_path / "cal"
+    shutil.copytree(calibration_dir / "cal", cal)
+    if content is None:  # the real report without the one key validate needs
+        report = json.loads((cal / "report.json").read_text())
+        del report["robot"]["tool_frame"]
+        content = json.dumps(report)
+    (cal / "report.json").write_text(content)
+    err = _one_line_refusal(tmp_path, "validate", cal / "calibrated.urdf",
+                            calibration_dir / "sim" / "heldout.csv")
+    assert str(cal / "report.json") in err and expected in err
