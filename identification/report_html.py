@@ -413,10 +413,18 @@ def _plot_estimates(r: ReportData, path: Path) -> None:
     fig.savefig(path)
 
 
+NO_SINGULAR_VALUES = "no singular values (report.json lists none)"
+
+
 def _plot_singular_values(r: ReportData, path: Path) -> None:
     s = np.sort(r.singular_values)[::-1]
     fig = _figure(7, 3.8)
     ax = fig.subplots()
+    if s.size == 0:  # draw what exists: an empty frame that says so
+        ax.text(0.5, 0.5, NO_SINGULAR_VALUES, ha="center", va="center", transform=ax.transAxes)
+        ax.set_axis_off()
+        fig.savefig(path)
+        return
     i = np.arange(1, s.size + 1)
     ax.semilogy(i, s, "o-", color=_AFTER)
     ax.margins(y=0.15)
@@ -629,7 +637,8 @@ def _observability(r: ReportData) -> str:
     return "\n".join([
         _figure_html("singular_values", "singular values of the scaled identification Jacobian"),
         f'<p class="note">Singular values s_1 &ge; ... &ge; s_L of the identification Jacobian with '
-        f"unit-norm columns, stacked over the m = {r.n_poses} poses of the fit, L = {s.size}. "
+        f"unit-norm columns, stacked over the m = {r.n_poses} poses of the fit, L = {s.size}"
+        f"{f': {NO_SINGULAR_VALUES}' if s.size == 0 else ''}. "
         "Larger indices are better. Numbering as in DOMAIN.md; papers differ.</p>",
         _table("observability", ["index", "value (dimensionless)", "definition"], rows, {1}),
     ])

@@ -328,3 +328,17 @@ def test_validate_beside_a_malformed_report_json_names_the_file_and_what_is_wron
     err = _one_line_refusal(tmp_path, "validate", cal / "calibrated.urdf",
                             calibration_dir / "sim" / "heldout.csv")
     assert str(cal / "report.json") in err and expected in err
+
+
+def test_report_with_no_singular_values_draws_the_rest_and_says_so(tmp_path, calibration_dir):
+    cal = tmp_path / "cal"
+    shutil.copytree(calibration_dir / "cal", cal)
+    report = json.loads((cal / "report.json").read_text())
+    report["observability"]["singular_values"] = []
+    (cal / "report.json").write_text(json.dumps(report))
+    code, out, err = run("report", cal)
+    assert code == 0, err
+    page = (cal / "report" / "report.html").read_text(encoding="utf-8")
+    assert "L = 0: no singular values" in page and "Estimates" in page
+    assert all((cal / "report" / name).stat().st_size > 1000
+               for name in ("singular_values.png", "estimates.png", "errors_histogram.png"))
