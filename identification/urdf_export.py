@@ -12,6 +12,7 @@ controller that loads the nominal URDF loads this one the same way. Lengths in m
 
 from __future__ import annotations
 
+import re
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -100,8 +101,19 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
     tree.insert(1, mount)
     ET.indent(tree)
     body = ET.tostring(tree, encoding="unicode")
-    return (
-        '<?xml version="1.0"?>\n'
-        f"<!-- calibrated by ta40-calib from {robot.source}: root link {instrument_link!r} is the "
-        "measuring instrument's frame; lengths in m, angles in rad -->\n" + body + "\n"
-    )
+    note = _comment_text(f"calibrated by ta40-calib from {robot.source}: root link {instrument_link!r} "
+                         "is the measuring instrument's frame; lengths in m, angles in rad")
+    return '<?xml version="1.0"?>\n' + f"<!-- {note} -->\n" + body + "\n"
+
+
+_NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+"""Characters XML 1.0 does not allow anywhere (control characters, lone surrogates)."""
+
+
+def _comment_text(text: str) -> str:
+    """``text`` made fit for an XML comment, which must not hold ``--`` (a path may):
+    every ``--`` becomes ``- -``, and characters XML does not allow become ``?``."""
+    text = _NOT_XML.sub("?", text)
+    while "--" in text:
+        text = text.replace("--", "- -")
+    return text

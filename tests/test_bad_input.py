@@ -342,3 +342,28 @@ def test_report_with_no_singular_values_draws_the_rest_and_says_so(tmp_path, cal
     assert "L = 0: no singular values" in page and "Estimates" in page
     assert all((cal / "report" / name).stat().st_size > 1000
                for name in ("singular_values.png", "estimates.png", "errors_histogram.png"))
+
+
+# --------------------------------------------------------------------------- odd but valid input
+
+
+def test_a_urdf_path_with_xml_comment_and_markup_characters_gives_a_valid_calibrated_urdf(
+        tmp_path, experiment):
+    import xml.etree.ElementTree as ET
+
+    import pinocchio as pin
+
+    from ta40_pin.urdf_gen import TA40_URDF_PATH
+
+    odd = tmp_path / "arm -- <v2> & co" / "ta40--copy-.urdf"
+    odd.parent.mkdir()
+    shutil.copyfile(TA40_URDF_PATH, odd)
+    data = _write(tmp_path, experiment.calibration.q_rad, experiment.calibration.positions_mm)
+    code, _, err = run("calibrate", data, "--urdf", odd, "--out", tmp_path / "out")
+    assert code == 0, err
+    text = (tmp_path / "out" / "calibrated.urdf").read_text()
+    comment = text.splitlines()[1]
+    assert comment.startswith("<!-- ") and comment.endswith(" -->") and "--" not in comment[4:-3]
+    assert "arm - - <v2> & co" in comment
+    assert ET.fromstring(text).find("link").get("name") == "instrument"
+    assert pin.buildModelFromXML(text).nq == 6
