@@ -14,11 +14,18 @@ once). A prismatic joint's column is a length, in the same unit as the positions
 default); given the joint types, it is converted to m, Pinocchio's configuration unit,
 and the angle unit applies to revolute columns only. Row numbers in errors count data
 rows, 1-based, and lines of the file.
+
+The file is UTF-8 text, with or without the byte-order mark Excel's "CSV UTF-8" writes.
+Cells are plain ASCII decimals (``-12.5``, ``1.2e-3``): no digit separators (``1_000``),
+no other scripts' digits, no decimal commas; ``nan`` and ``inf`` are refused as not
+finite. A file separated by semicolons or tabs (Excel in many European locales) is
+refused with a message that says so.
 """
 
 from __future__ import annotations
 
 import math
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -31,6 +38,13 @@ __all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measur
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4}
 """Millimetres per unit of the position columns."""
+
+
+_NUMBER = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?")
+"""A plain ASCII decimal: what ``float()`` should accept here (it also takes ``1_0`` and
+non-ASCII digits)."""
+_NOT_FINITE = re.compile(r"[+-]?(?:nan|inf|infinity)", re.IGNORECASE)
+_SEPARATORS = {";": "semicolons", "\t": "tabs"}
 
 
 class DataFileError(CalibrationError):
@@ -112,12 +126,7 @@ def read_measurements(
         raise ParameterError(f"angle unit must be one of {sorted(ANGLE_UNITS)}, got {angle_unit!r}")
     if length_unit not in LENGTH_UNITS:
         raise ParameterError(f"length unit must be one of {sorted(LENGTH_UNITS)}, got {length_unit!r}")
-    try:
-        text = path.read_text()
-    except FileNotFoundError as err:
-        raise DataFileError(path, "no such file") from err
-    except (OSError, UnicodeDecodeError) as err:
-        raise DataFileError(path, f"cannot read it ({err.__class__.__name__})") from err
+    text = _read_text(path)
     rows = [
         (number, line)
         for number, line in enumerate(text.splitlines(), start=1)
@@ -129,6 +138,7 @@ def read_measurements(
     names = [c.strip() for c in header.split(",")]
     n = len(names) - 3
     if n < 1 or names != expected_header(n):
+        _refuse_other_separators(path, header_line, header, [line for _, line in rows[1:]])
         raise DataFileError(
             path,
             f"header must be q1,...,qn,x,y,z; got {header.strip()!r}",
@@ -147,29 +157,63 @@ def read_measurements(
     for r, (number, line) in enumerate(rows[1:]):
         cells = line.split(",")
         if len(cells) != n + 3:
+            hint = next((f" (separated by {name}? cells must be separated by commas)"
+                         for sep, name in _SEPARATORS.items() if sep in line), "")
+            if not hint and len(cells) > n + 3:
+                hint = " (decimal commas? numbers must use '.')"
             raise DataFileError(
-                path, f"expected {n + 3} cells, found {len(cells)} (data row {r + 1})", line=number
+                path, f"expected {n + 3} cells, found {len(cells)} (data row {r + 1}){hint}", line=number
             )
         for c, cell in enumerate(cells):
-            try:
-                value = float(cell)
-            except ValueError:
+            cell = cell.strip(" \t")
+            if _NOT_FINITE.fullmatch(cell):
                 raise DataFileError(
-                    path, f"{cell.strip()!r} is not a number (data row {r + 1})",
-                    line=number, column=names[c],
-                ) from None
-            if not math.isfinite(value):
-                raise DataFileError(
-                    path, f"{cell.strip()} is not a finite number (data row {r + 1})",
+                    path, f"{cell} is not a finite number (data row {r + 1})",
                     line=number, column=names[c],
                 )
-            values[r, c] = value
+            if not _NUMBER.fullmatch(cell):
+                raise DataFileError(
+                    path, f"{cell!r} is not a number (data row {r + 1}): cells are plain decimals "
+                    "such as -12.5 or 1.2e-3", line=number, column=names[c],
+                )
+            values[r, c] = float(cell)
     return MeasurementSet(
         q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
         positions_mm=values[:, n:] * LENGTH_UNITS[length_unit],
         source=str(path),
         lines=tuple(number for number, _ in rows[1:]),
     )
+
+
+def _read_text(path: Path) -> str:
+    """The file as text: UTF-8, a leading byte-order mark (Excel's "CSV UTF-8") dropped."""
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError as err:
+        raise DataFileError(path, "no such file") from err
+    except OSError as err:
+        raise DataFileError(path, f"cannot read it ({err.__class__.__name__}: {err.strerror})") from err
+    if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
+        raise DataFileError(path, "the file is UTF-16 text: save it as CSV UTF-8 (or plain CSV)")
+    try:
+        return raw.decode("utf-8-sig")
+    except UnicodeDecodeError as err:
+        line = raw[: err.start].count(b"\n") + 1
+        raise DataFileError(path, f"byte 0x{raw[err.start]:02x} is not UTF-8 text: save the file as "
+                            "CSV UTF-8 (or plain CSV)", line=line) from None
+
+
+def _refuse_other_separators(path: Path, header_line: int, header: str, data: list[str]) -> None:
+    """Name the separator of a file whose header is right but for it (Excel in European locales
+    separates by ';' and writes decimal commas)."""
+    for sep, name in _SEPARATORS.items():
+        names = [c.strip() for c in header.split(sep)]
+        if len(names) > 3 and names == expected_header(len(names) - 3):
+            commas = any("," in line for line in data[:20])
+            raise DataFileError(
+                path, f"the columns are separated by {name} ({sep!r}), not commas"
+                + (", and the numbers have decimal commas" if commas else "")
+                + ": save it as comma-separated values with '.' decimals", line=header_line)
 
 
 def joint_factors(joint_types, angle_unit: str = "rad", length_unit: str = "mm") -> np.ndarray:

@@ -367,3 +367,67 @@ def test_a_urdf_path_with_xml_comment_and_markup_characters_gives_a_valid_calibr
     assert "arm - - <v2> & co" in comment
     assert ET.fromstring(text).find("link").get("name") == "instrument"
     assert pin.buildModelFromXML(text).nq == 6
+
+
+# --------------------------------------------------------------------------- the CSV reader
+
+
+def _valid_csv(experiment) -> str:
+    from identification.data import format_measurements
+
+    return format_measurements(experiment.calibration.q_rad, experiment.calibration.positions_mm)
+
+
+@pytest.mark.parametrize("cell, expected", [
+    ("1_9_3_4.8", "'1_9_3_4.8' is not a number"),  # float() reads 19348.0
+    ("\u0661\u0669\u0663", "is not a number"),  # Arabic-Indic digits: float() reads 193
+    ("\uff11\uff19\uff13", "is not a number"),  # fullwidth digits
+    ("0x1f", "'0x1f' is not a number"),
+    ("", "'' is not a number"),
+    ("nan", "nan is not a finite number"),
+    ("-Infinity", "-Infinity is not a finite number"),
+    ("INF", "INF is not a finite number"),
+], ids=["separators", "arabic-indic", "fullwidth", "hex", "empty", "nan", "-infinity", "INF"])
+def test_a_cell_that_is_not_a_plain_ascii_decimal_is_refused_with_file_line_and_column(
+        tmp_path, experiment, cell, expected):
+    lines = _valid_csv(experiment).splitlines()
+    cells = lines[3].split(",")  # data row 3, file line 4
+    cells[6] = cell
+    lines[3] = ",".join(cells)
+    (tmp_path / "data.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
+    err = _refused(tmp_path, tmp_path / "data.csv")
+    assert "data.csv, line 4, column x: " in err and expected in err and "data row 3" in err
+
+
+def test_a_utf8_byte_order_mark_is_accepted(tmp_path, experiment):
+    (tmp_path / "data.csv").write_bytes(b"\xef\xbb\xbf" + _valid_csv(experiment).encode())
+    code, _, err = run("calibrate", tmp_path / "data.csv", "--out", tmp_path / "out")
+    assert code == 0, err
+    assert json.loads((tmp_path / "out" / "report.json").read_text())["data"]["n_rows"] == 80
+
+
+@pytest.mark.parametrize("separator, decimal, expected", [
+    (";", ",", "separated by semicolons (';'), not commas, and the numbers have decimal commas"),
+    (";", ".", "separated by semicolons (';'), not commas: save it as comma-separated"),
+    ("\t", ".", "separated by tabs ('\\t'), not commas"),
+], ids=["excel-de", "semicolons", "tabs"])
+def test_a_file_with_another_separator_or_decimal_commas_says_which(
+        tmp_path, experiment, separator, decimal, expected):
+    text = _valid_csv(experiment).replace(",", separator).replace(".", decimal)
+    (tmp_path / "data.csv").write_text(text)
+    err = _refused(tmp_path, tmp_path / "data.csv")
+    assert "data.csv, line 1: " in err and expected in err
+
+
+def test_rows_with_another_separator_or_a_file_in_another_encoding_say_so(tmp_path, experiment):
+    lines = _valid_csv(experiment).splitlines()
+    lines[5] = lines[5].replace(",", ";")
+    (tmp_path / "data.csv").write_text("\n".join(lines) + "\n")
+    err = _refused(tmp_path, tmp_path / "data.csv")
+    assert "line 6: expected 9 cells, found 1 (data row 5) (separated by semicolons?" in err
+    (tmp_path / "data.csv").write_text(_valid_csv(experiment), encoding="utf-16")
+    err = _refused(tmp_path, tmp_path / "data.csv")
+    assert "UTF-16 text: save it as CSV UTF-8" in err
+    (tmp_path / "data.csv").write_bytes(b"# r\xe9glage\n" + _valid_csv(experiment).encode())
+    err = _refused(tmp_path, tmp_path / "data.csv")
+    assert "data.csv, line 1: byte 0xe9 is not UTF-8 text" in err
