@@ -6,6 +6,7 @@ nominal one is never touched. Pinocchio works in metres; so does everything here
 
 from __future__ import annotations
 
+import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -47,7 +48,40 @@ class Robot:
                 "only revolute and prismatic joints are supported "
                 f"(nq={model.nq}, nv={model.nv})",
             )
-        return cls(model, tool_frame, source, text)
+        robot = cls(model, tool_frame, source, text)
+        robot._refuse_mimic_joints()
+        return robot
+
+    @property
+    def chain_joint_names(self) -> list[str]:
+        """The joints from the root to the tool frame, root first."""
+        joint = self.model.frames[self.tool_frame_id].parentJoint
+        names = []
+        while joint > 0:
+            names.append(self.model.names[joint])
+            joint = self.model.parents[joint]
+        return names[::-1]
+
+    def _refuse_mimic_joints(self) -> None:
+        """A ``<mimic>`` joint in the measured chain moves with another joint; Pinocchio
+        (and so every model here) would take it as independent: refuse it, named.
+        Mimic joints outside the chain (a gripper's fingers) change nothing and pass."""
+        if self.urdf is None or "<mimic" not in self.urdf:
+            return
+        try:
+            tree = ET.fromstring(self.urdf)
+        except ET.ParseError as err:
+            raise URDFError(self.source, f"malformed XML: {err}") from err
+        chain = set(self.chain_joint_names)
+        for joint in tree.iter("joint"):
+            mimic = joint.find("mimic")
+            if mimic is not None and joint.get("name") in chain:
+                raise URDFError(
+                    self.source,
+                    f"joint {joint.get('name')!r} is a mimic joint (it follows joint "
+                    f"{mimic.get('joint')!r}) on the chain to {self.tool_frame!r}: mimic joints "
+                    "are not supported; declare it an independent joint and measure its angle",
+                )
 
     @property
     def nq(self) -> int:
@@ -103,7 +137,9 @@ class Robot:
         end = self.urdf.rindex("</robot>")
         text = self.urdf[:end] + link + "\n" + self.urdf[end:]
         model = pin.buildModelFromXML(text)
-        return Robot(model, name, f"{self.source} + tool link {name!r}", text)
+        robot = Robot(model, name, f"{self.source} + tool link {name!r}", text)
+        robot._refuse_mimic_joints()
+        return robot
 
     def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
         """``n`` configurations uniform over the joint limits, shape (n, nq), rad."""

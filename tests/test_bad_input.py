@@ -431,3 +431,31 @@ def test_rows_with_another_separator_or_a_file_in_another_encoding_say_so(tmp_pa
     (tmp_path / "data.csv").write_bytes(b"# r\xe9glage\n" + _valid_csv(experiment).encode())
     err = _refused(tmp_path, tmp_path / "data.csv")
     assert "data.csv, line 1: byte 0xe9 is not UTF-8 text" in err
+
+
+# --------------------------------------------------------------------------- robots
+
+
+def test_a_mimic_joint_on_the_measured_chain_is_refused_with_both_joints_named(tmp_path, experiment):
+    from ta40_pin.urdf_gen import TA40_URDF_PATH
+
+    text = TA40_URDF_PATH.read_text()
+    joint6 = text.index('<joint name="joint6"')
+    coupled = text[:joint6] + text[joint6:].replace("<axis", '<mimic joint="joint5"/><axis', 1)
+    (tmp_path / "coupled.urdf").write_text(coupled)
+    data = _write(tmp_path, experiment.calibration.q_rad, experiment.calibration.positions_mm)
+    err = _refused(tmp_path, data, "--urdf", tmp_path / "coupled.urdf")
+    assert "coupled.urdf: joint 'joint6' is a mimic joint (it follows joint 'joint5')" in err
+    assert "mimic joints are not supported" in err
+
+
+def test_a_mimic_joint_off_the_measured_chain_changes_nothing():
+    """The Panda's second finger mimics the first: measuring the hand, it plays no part."""
+    from ta40_pin import URDFError
+    from ta40_pin.robots import example_robots_dir, load_robot_by_name
+
+    hand = load_robot_by_name("panda")
+    assert "panda_finger_joint2" not in hand.chain_joint_names and len(hand.chain_joint_names) == 7
+    with pytest.raises(URDFError, match=r"'panda_finger_joint2' is a mimic joint \(it follows joint "
+                                        r"'panda_finger_joint1'\) on the chain to 'panda_rightfinger'"):
+        hand.from_urdf(example_robots_dir() / "panda_description/urdf/panda.urdf", "panda_rightfinger")

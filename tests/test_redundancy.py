@@ -110,8 +110,9 @@ def _every_link_as_tool():
     yield "ta40", None, [f"frame{i}" for i in range(1, 7)] + ["tool"]
     for name in ("ur5", "panda"):
         robot = load_robot_by_name(name)
-        links = [f.name for f in robot.model.frames
-                 if f.type == pin.FrameType.BODY and f.parentJoint > 0]
+        links = [f.name for f in robot.model.frames  # the Panda's right finger sits on a mimic
+                 if f.type == pin.FrameType.BODY and f.parentJoint > 0  # joint: refused since
+                 and f.name != "panda_rightfinger"]  # issue 9 (test_bad_input)
         yield name, example_robots_dir() / EXAMPLE_ROBOTS[name][0], links
 
 
