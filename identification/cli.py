@@ -239,6 +239,9 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     robot = load_robot(args.urdf, args.tool_frame)
     em = ErrorModel(robot)
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
+    # a long fit (tens of seconds for 50,000 poses) shows it has started
+    print(f"{data.source}: {len(data)} poses read; calibrating {robot.source} ({robot.tool_frame})",
+          flush=True)
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force)
@@ -377,9 +380,9 @@ def _cmd_view(args: argparse.Namespace) -> int:
               f"drawn x{scene.residual_scale:g}{outliers}")
         if args.no_serve:
             return 0
-        print(f"meshcat is serving the scene at {server.web_url} (this machine only); Ctrl-C to stop",
-              flush=True)
-        try:
+        try:  # from the moment the URL is out, Ctrl-C stops the server (and is no error)
+            print(f"meshcat is serving the scene at {server.web_url} (this machine only); "
+                  "Ctrl-C to stop", flush=True)
             while server.running:
                 time.sleep(0.5)
         except KeyboardInterrupt:

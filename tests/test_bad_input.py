@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import select
 import shutil
 import signal
 import subprocess
@@ -104,7 +105,19 @@ def test_same_inputs_give_byte_identical_outputs(tmp_path):
         assert (tmp_path / "cal_a" / f).read_bytes() == (tmp_path / "cal_b" / f).read_bytes()
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def wait_for_line(proc, text: str, timeout_s: float = 120.0) -> str:
+    """The first line of ``proc``'s stdout that holds ``text``, waiting at most ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        assert ready, f"no line with {text!r} within {timeout_s} s"
+        line = proc.stdout.readline()
+        assert line, f"the process ended before printing {text!r}: {proc.communicate()}"
+        if text in line:
+            return line
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
 def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
     ex = simulate(ErrorModel(load_ta40()), n_poses=50000, n_heldout=1, noise_mm=0.05, seed=1)
     data = tmp_path / "big.csv"
@@ -113,11 +126,16 @@ def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
         [sys.executable, "-m", "identification.cli", "calibrate", str(data), "--out", str(tmp_path / "out")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
-    time.sleep(2.0)  # start-up and reading done; solving
-    assert proc.poll() is None, "finished before the signal: make the data set bigger"
-    os.kill(proc.pid, sig)
-    _, err = proc.communicate(timeout=60)
-    assert proc.returncode != 0
+    try:
+        wait_for_line(proc, "50000 poses read; calibrating")  # read; now checking and fitting
+        assert proc.poll() is None, "finished before the signal: make the data set bigger"
+        os.kill(proc.pid, sig)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.communicate()
+    assert proc.returncode == 130
     assert "Traceback" not in err and "interrupted" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.csv"]
 
