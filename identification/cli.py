@@ -182,9 +182,15 @@ def _positive_float(text: str) -> float:
     return value
 
 
-def _robot_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--urdf", help="robot URDF (default: the bundled TA-40)")
-    p.add_argument("--tool-frame", help="frame whose position is measured (default: tool)")
+def _robot_args(p: argparse.ArgumentParser, urdf_default: str = "the bundled TA-40",
+                tool_frame_default: str = "tool") -> None:
+    p.add_argument("--urdf", help=f"robot URDF (default: {urdf_default})")
+    p.add_argument("--tool-frame", help=f"frame whose position is measured (default: {tool_frame_default})")
+
+
+def _json_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--json", action="store_true",
+                   help="print one JSON object on stdout (for scripts) instead of the text lines")
 
 
 def _unit_args(p: argparse.ArgumentParser) -> None:
@@ -194,9 +200,33 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
                    help="unit of the x, y, z columns and of prismatic joint columns (default mm)")
 
 
-def _print_calibration(calibration, out) -> None:
+CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json")
+SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
+
+
+def _warn(calibration) -> None:
     for warning in calibration.warnings:
         print(f"warning: {warning}", file=sys.stderr)
+
+
+def _calibration_summary(robot, calibration, out: Path | None) -> dict:
+    """What --json prints for a calibration: report.json's headline numbers, and the files."""
+    from .workflow import calibration_report
+
+    report = calibration_report(robot, calibration)
+    keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
+            "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations", "converged")
+    return {
+        "files": [str(out / name) for name in CALIBRATION_FILES] if out is not None else [],
+        "data": report["data"],
+        "identifiable": len(report["identifiable_parameters"]),
+        "n_parameters": calibration.result.error_model.n_parameters,
+        **{key: report[key] for key in keys},
+    }
+
+
+def _print_calibration(calibration, out: Path | None) -> None:
+    """The text summary of a calibration; ``out`` None: its files are not kept."""
     if calibration.fixed:
         print(f"kept at nominal (not determined by these data): {', '.join(calibration.fixed)}")
     if calibration.threshold_mm is None:
@@ -220,7 +250,9 @@ def _print_calibration(calibration, out) -> None:
     print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
           f"RMS residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
           f"sigma {result.sigma_mm:.4f} mm, condition number {result.condition_number:.3g}")
-    print(f"wrote {out}/calibrated.urdf and {out}/report.json")
+    if out is not None:
+        *first, last = (str(out / name) for name in CALIBRATION_FILES)
+        print(f"wrote {', '.join(first)} and {last}")
 
 
 def _print_validation(check) -> None:
@@ -235,18 +267,22 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .outputs import check_output_dir
     from .workflow import calibrate_measurements, load_robot, write_calibration
 
-    check_output_dir(args.out, args.force, inputs=(args.data, args.urdf))  # before any work
+    out = check_output_dir(args.out, args.force, inputs=(args.data, args.urdf))  # before any work
     robot = load_robot(args.urdf, args.tool_frame)
     em = ErrorModel(robot)
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
-    # a long fit (tens of seconds for 50,000 poses) shows it has started
-    print(f"{data.source}: {len(data)} poses read; calibrating {robot.source} ({robot.tool_frame})",
-          flush=True)
+    if not args.json:  # a long fit (tens of seconds for 50,000 poses) shows it has started
+        print(f"{data.source}: {len(data)} poses read; calibrating {robot.source} ({robot.tool_frame})",
+              flush=True)
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force)
-    write_calibration(args.out, robot, calibration, force=args.force)
-    _print_calibration(calibration, args.out)
+    write_calibration(out, robot, calibration, force=args.force)
+    _warn(calibration)
+    if args.json:
+        print(json.dumps({"out": str(out), **_calibration_summary(robot, calibration, out)}, indent=1))
+    else:
+        _print_calibration(calibration, out)
     return 0
 
 
@@ -285,7 +321,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_simulation(out: Path, robot, experiment, force: bool) -> None:
+def _write_simulation(out: Path, robot, experiment, force: bool) -> dict:
+    """Write calibration.csv, heldout.csv, truth.json into ``out``; return what --json says."""
     from .data import write_measurements
     from .error_model import ErrorModel
     from .outputs import atomic_output_dir
@@ -306,6 +343,9 @@ def _write_simulation(out: Path, robot, experiment, force: bool) -> None:
         write_measurements(tmp / "calibration.csv", experiment.calibration, note, em.joint_types)
         write_measurements(tmp / "heldout.csv", experiment.heldout, note, em.joint_types)
         (tmp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
+    return {"files": [str(out / name) for name in SIMULATION_FILES], "robot": truth["robot"],
+            "n_poses": len(experiment.calibration), "n_heldout": len(experiment.heldout),
+            "noise_mm": experiment.noise_mm, "seed": experiment.seed}
 
 
 def _simulate(args: argparse.Namespace):
@@ -321,43 +361,75 @@ def _simulate(args: argparse.Namespace):
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .outputs import check_output_dir
 
-    check_output_dir(args.out, args.force, inputs=(args.urdf,))
+    out = check_output_dir(args.out, args.force, inputs=(args.urdf,))
     robot, experiment = _simulate(args)
-    _write_simulation(Path(args.out), robot, experiment, args.force)
-    print(f"wrote {args.out}/calibration.csv ({len(experiment.calibration)} poses), "
-          f"{args.out}/heldout.csv ({len(experiment.heldout)} poses) and {args.out}/truth.json")
+    written = _write_simulation(out, robot, experiment, args.force)
+    if args.json:
+        print(json.dumps({"out": str(out), **written}, indent=1))
+        return 0
+    print(f"wrote {out / 'calibration.csv'} ({len(experiment.calibration)} poses), "
+          f"{out / 'heldout.csv'} ({len(experiment.heldout)} poses) and {out / 'truth.json'}")
     return 0
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
     import tempfile
 
+    from .outputs import check_output_dir
+
+    if args.out is None:  # the files live as long as the command: no folder left per run
+        with tempfile.TemporaryDirectory(prefix="ta40-demo-") as scratch:
+            summary = _run_demo(args, Path(scratch), keep=False)
+        if not args.json:
+            print("the demo's files were in a temporary directory, now removed; "
+                  "pass --out DIR to keep them")
+    else:
+        for part in ("data", "calibration"):
+            check_output_dir(Path(args.out) / part, args.force, inputs=(args.urdf,))
+        summary = _run_demo(args, Path(args.out), keep=True)
+    if args.json:
+        print(json.dumps(summary, indent=1))
+    return 0
+
+
+def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
+    """Simulate into out/data, calibrate into out/calibration, validate; print (unless --json)
+    and return the summary."""
     import numpy as np
 
     from .data import read_measurements
-    from .outputs import check_output_dir
     from .workflow import calibrate_measurements, validate, write_calibration
 
-    if args.out:
-        for part in ("data", "calibration"):
-            check_output_dir(Path(args.out) / part, args.force, inputs=(args.urdf,))
-    out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="ta40-demo-"))
     robot, experiment = _simulate(args)
-    distance_m = np.linalg.norm(experiment.instrument.translation_mm) / 1e3
-    print(f"{robot.source} ({robot.tool_frame}): a random arm with errors of about 1 mm and 0.2 deg "
-          f"on every frame, seen by an instrument {distance_m:.2f} m away, noise {args.noise_mm} mm")
-    _write_simulation(out / "data", robot, experiment, args.force)
+    distance_m = float(np.linalg.norm(experiment.instrument.translation_mm) / 1e3)
+    if not args.json:
+        print(f"{robot.source} ({robot.tool_frame}): a random arm with errors of about 1 mm and 0.2 deg "
+              f"on every frame, seen by an instrument {distance_m:.2f} m away, noise {args.noise_mm} mm")
+    simulation = _write_simulation(out / "data", robot, experiment, args.force)
     data = read_measurements(out / "data" / "calibration.csv", experiment.calibration.n_joints)
     calibration = calibrate_measurements(robot, data)
     write_calibration(out / "calibration", robot, calibration, force=args.force)
-    _print_calibration(calibration, out / "calibration")
+    _warn(calibration)
     result = calibration.result
     heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
-    _print_validation(validate(out / "calibration" / "calibrated.urdf", heldout, robot))
+    check = validate(out / "calibration" / "calibrated.urdf", heldout, robot)
     truth_error = np.linalg.norm(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm, axis=1)
-    print(f"against the true arm: RMS {np.sqrt(np.mean(truth_error**2)):.4f} mm; Cramer-Rao "
-          f"prediction {result.predicted_rms_mm(heldout.q_rad, args.noise_mm):.4f} mm")
-    return 0
+    truth_rms_mm = float(np.sqrt(np.mean(truth_error**2)))
+    predicted_rms_mm = result.predicted_rms_mm(heldout.q_rad, args.noise_mm)
+    if not args.json:
+        _print_calibration(calibration, out / "calibration" if keep else None)
+        _print_validation(check)
+        print(f"against the true arm: RMS {truth_rms_mm:.4f} mm; Cramer-Rao "
+              f"prediction {predicted_rms_mm:.4f} mm")
+    return {
+        "out": str(out) if keep else None,
+        "instrument_distance_m": distance_m,
+        "simulation": {**simulation, "files": simulation["files"] if keep else []},
+        "calibration": _calibration_summary(robot, calibration, out / "calibration" if keep else None),
+        "validation": {"n_poses": check.n_poses, "before": check.before, "after": check.after},
+        "true_arm_rms_mm": truth_rms_mm,
+        "cramer_rao_rms_mm": predicted_rms_mm,
+    }
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
@@ -398,12 +470,35 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+class _Version(argparse.Action):
+    """--version: the installed package's version (pyproject.toml), read only when asked."""
+
+    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            installed = version("ta40-calib")
+        except PackageNotFoundError:
+            installed = "(not installed: run scripts/setup.sh)"
+        print(f"ta40-calib {installed}")
+        parser.exit(0)
+
+
+def _force_arg(p: argparse.ArgumentParser, help: str) -> None:
+    p.add_argument("--force", action="store_true", help=help)
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="ta40-calib",
         description="Kinematic calibration of serial arms (TA-40 first) on Pinocchio.",
     )
-    sub = parser.add_subparsers(dest="command", required=True)
+    parser.add_argument("--version", action=_Version, help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                help="one of these (ta40-calib COMMAND --help for its options):")
 
     p = sub.add_parser("verify", help="check Appendix A's closed forms against Pinocchio")
     p.add_argument("--configurations", type=_whole_number(1), default=1000, metavar="N",
@@ -415,18 +510,21 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="a synthetic data set from a randomly perturbed arm")
     _simulation_args(p)
-    p.add_argument("--out", required=True, help="directory to create")
-    p.add_argument("--force", action="store_true", help="replace --out if it exists")
+    p.add_argument("--out", required=True,
+                   help="directory to create for calibration.csv, heldout.csv, truth.json")
+    _force_arg(p, "replace --out if it holds a previous output of ta40-calib")
+    _json_arg(p)
     p.set_defaults(run=_cmd_simulate)
 
     p = sub.add_parser("calibrate", help="identify the arm from a measurement CSV")
     p.add_argument("data", help="CSV: q1..qn,x,y,z (rad, mm by default)")
-    p.add_argument("--out", required=True, help="directory to create for calibrated.urdf, report.json")
-    p.add_argument("--force", action="store_true",
-                   help="replace --out if it holds an earlier calibration; accept data and estimates "
-                        "beyond any real arm's errors (another robot's data, implausible estimates)")
+    p.add_argument("--out", required=True,
+                   help="directory to create for calibrated.urdf, nominal.urdf, report.json")
+    _force_arg(p, "replace --out if it holds a previous output of ta40-calib; accept data and "
+                  "estimates beyond any real arm's errors (another robot's data, implausible estimates)")
     _robot_args(p)
     _unit_args(p)
+    _json_arg(p)
     p.add_argument("--no-outlier-rejection", action="store_true",
                    help="use every row (default: leave out gross outliers, see report.json)")
     p.add_argument("--outlier-threshold", type=_positive_float, default=4.5, metavar="K",
@@ -443,19 +541,24 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate")
     p.add_argument("heldout", help="CSV of held-out measurements")
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    _robot_args(p)
+    _robot_args(p, urdf_default="nominal.urdf beside CALIBRATED",
+                tool_frame_default="the one in report.json beside CALIBRATED, else tool")
     _unit_args(p)
     p.set_defaults(run=_cmd_validate)
 
     p = sub.add_parser("demo", help="simulate, calibrate and validate a TA-40, with a summary")
     _simulation_args(p)
-    p.add_argument("--out", help="directory for the demo's files (default: a new temporary one)")
-    p.add_argument("--force", action="store_true", help="replace existing output directories")
+    p.add_argument("--out", help="directory to keep the demo's files in, as data/ and calibration/ "
+                                 "(default: a temporary directory, removed at the end)")
+    _force_arg(p, "replace data/ and calibration/ in --out if they hold a previous output of ta40-calib")
+    _json_arg(p)
     p.set_defaults(run=_cmd_demo)
 
     p = sub.add_parser("parameters", help="which errors a robot and measurement can identify, and why")
     _robot_args(p)
-    p.add_argument("--measurement", choices=("position", "pose"), default="position")
+    p.add_argument("--measurement", choices=("position", "pose"), default="position",
+                   help="what the instrument measures: the tool point's position (3 coordinates a "
+                        "pose) or its full pose (6) (default position)")
     p.add_argument("--axis-tolerance-mm", type=_non_negative, default=1.0,
                    help="a tool point this close to the last joint axis counts as on it (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -463,7 +566,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("report", help="an HTML page with figures from a calibration directory")
     p.add_argument("dir", help="a directory written by calibrate (holds report.json)")
-    p.add_argument("--force", action="store_true", help="replace DIR/report if it exists")
+    _force_arg(p, "replace DIR/report if it holds a previous report")
     p.set_defaults(run=_cmd_report)
 
     p = sub.add_parser("view", help="see a calibration in 3D (meshcat), and write it as one HTML file")

@@ -3,8 +3,11 @@
 from __future__ import annotations
 
 import json
+import os
+import re
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -25,6 +28,73 @@ def test_demo_simulates_calibrates_and_validates(tmp_path):
     assert "identifiable parameters: 25 of 42" in out
     assert "held-out (100 poses)" in out and "Cramer-Rao" in out
     assert (tmp_path / "demo" / "calibration" / "calibrated.urdf").exists()
+
+
+def test_demo_without_out_leaves_no_directory_behind_and_says_so(tmp_path):
+    env = {**os.environ, "TMPDIR": str(tmp_path)}
+    proc = subprocess.run([sys.executable, "-m", "identification.cli", "demo", "--poses", "40",
+                           "--heldout", "5"], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "temporary directory, now removed; pass --out DIR to keep them" in proc.stdout
+    assert "wrote" not in proc.stdout  # no file named that does not exist any more
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_calibrate_simulate_and_demo_print_one_json_object_with_json(tmp_path):
+    code, out, err = run("simulate", "--out", tmp_path / "sim", "--poses", "40", "--heldout", "5", "--json")
+    assert code == 0, err
+    sim, sim_dir = json.loads(out), tmp_path / "sim"
+    assert sim["files"] == [str(sim_dir / f) for f in ("calibration.csv", "heldout.csv", "truth.json")]
+    assert (sim["n_poses"], sim["n_heldout"], sim["seed"]) == (40, 5, 0)
+    cal_dir = tmp_path / "cal"
+    code, out, err = run("calibrate", sim_dir / "calibration.csv", "--out", cal_dir, "--json")
+    assert code == 0, err
+    cal = json.loads(out)
+    report = json.loads((cal_dir / "report.json").read_text())
+    assert cal["files"] == [str(cal_dir / f) for f in ("calibrated.urdf", "nominal.urdf", "report.json")]
+    assert (cal["identifiable"], cal["n_parameters"]) == (25, 42)
+    for key in ("n_poses", "rms_residual_mm", "sigma_mm", "converged", "outliers", "warnings"):
+        assert cal[key] == report[key]
+    code, out, err = run("demo", "--poses", "40", "--heldout", "5", "--json")
+    assert code == 0, err
+    demo = json.loads(out)
+    assert demo["out"] is None and demo["calibration"]["files"] == []
+    assert demo["validation"]["after"]["rms_mm"] < demo["validation"]["before"]["rms_mm"]
+    assert 0 < demo["true_arm_rms_mm"] and 0 < demo["cramer_rao_rms_mm"]
+
+
+def test_the_text_output_names_every_file_written(tmp_path):
+    assert run("simulate", "--out", tmp_path / "sim", "--poses", "40", "--heldout", "5")[0] == 0
+    code, out, err = run("calibrate", tmp_path / "sim" / "calibration.csv", "--out", tmp_path / "cal")
+    assert code == 0, err
+    cal = tmp_path / "cal"
+    assert f"wrote {cal / 'calibrated.urdf'}, {cal / 'nominal.urdf'} and {cal / 'report.json'}" in out
+    assert sorted(p.name for p in cal.iterdir()) == ["calibrated.urdf", "nominal.urdf", "report.json"]
+
+
+def test_version_is_the_one_in_pyproject():
+    pyproject = (Path(__file__).resolve().parent.parent / "pyproject.toml").read_text()
+    version = re.search(r'^version = "([^"]+)"', pyproject, re.MULTILINE).group(1)
+    code, out, _ = run("--version")
+    assert code == 0 and out == f"ta40-calib {version}\n"
+
+
+def test_every_option_of_every_command_has_help():
+    import argparse
+
+    from identification.cli import _parser
+
+    parser = _parser()
+    commands = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    missing = [f"{name} {'/'.join(a.option_strings) or a.dest}" for name, command in commands.items()
+               for a in command._actions if not a.help]
+    assert missing == []
+    assert all(a.help for a in parser._actions)
+
+
+def test_validate_help_names_the_nominal_urdf_beside_the_calibration():
+    code, out, _ = run("validate", "--help")
+    assert code == 0 and "nominal.urdf beside CALIBRATED" in out and "TA-40" not in out
 
 
 def test_simulate_calibrate_validate_round_trip(tmp_path):
