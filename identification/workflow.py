@@ -159,7 +159,10 @@ def calibrate_measurements(
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
     warnings = check_measurements(em, data, strict, force)
-    undetermined = undetermined_parameters(em, identifiable, data.q_rad, data.positions_mm)
+    try:
+        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data.positions_mm)
+    except CalibrationError as err:  # registration: points on a line, say
+        raise CalibrationError(f"{data.source}: {err}") from err
     if undetermined and (strict or not fix_unobservable):
         raise UnobservableError(data.source, undetermined)
     if undetermined:
@@ -167,6 +170,10 @@ def calibrate_measurements(
             identifiable = identifiable.without([u.parameter], f"not determined by these data: {u.reason}")
         warnings.append(f"{data.source}: kept at nominal, not determined by these data: "
                         f"{_grouped(undetermined)}")
+    if identifiable.count == 0:  # nothing left to fit (it crashed the solver)
+        reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
+        raise CalibrationError(f"{data.source}: these data determine none of the {len(undetermined)} "
+                               f"identifiable parameters ({reasons})")
     try:
         if not reject_outliers:
             result = calibrate(em, data.q_rad, data.positions_mm, identifiable)

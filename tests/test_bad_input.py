@@ -477,3 +477,34 @@ def test_a_mimic_joint_off_the_measured_chain_changes_nothing():
     with pytest.raises(URDFError, match=r"'panda_finger_joint2' is a mimic joint \(it follows joint "
                                         r"'panda_finger_joint1'\) on the chain to 'panda_rightfinger'"):
         hand.from_urdf(example_robots_dir() / "panda_description/urdf/panda.urdf", "panda_rightfinger")
+
+
+# --------------------------------------------------------------------------- found by test_fuzz
+
+
+def test_points_on_a_line_are_refused_naming_the_file(tmp_path, experiment):
+    q = experiment.calibration.q_rad
+    line = np.outer(np.linspace(0.0, 1500.0, len(q)), [1.0, 2.0, 2.0]) + [2000.0, 0.0, 500.0]
+    err = _refused(tmp_path, _write(tmp_path, q, line))
+    assert "data.csv: the measured points are (nearly) on a line" in err
+
+
+def test_data_that_determine_no_parameter_are_refused_instead_of_crashing_the_solver(tmp_path, monkeypatch):
+    """Nine poses whose points are off by 50 mm: every parameter is undetermined, which
+    emptied the identifiable set and crashed the solver (an IndexError, exit 1)."""
+    import identification.workflow as workflow
+    from ta40_pin import CalibrationError
+
+    em = ErrorModel(load_ta40())
+    q = em.random_configurations(9, seed=2)
+    p = em.positions_mm(np.zeros(em.n_parameters), q) + np.random.default_rng(2).normal(0, 50.0, (9, 3))
+    err = _refused(tmp_path, _write(tmp_path, q, p))
+    assert "data.csv: " in err and "internal error" not in err
+    # the guard itself, whatever the checks before it refuse first
+    experiment = simulate(em, n_poses=40, n_heldout=1, noise_mm=0.05, seed=3)
+    everything = [workflow.Undetermined(name, "poses", "too few poses, say") for name in
+                  workflow.analytical_elimination(em, "position").names]
+    monkeypatch.setattr(workflow, "undetermined_parameters", lambda *args: tuple(everything))
+    with pytest.raises(CalibrationError, match=r"^<simulated calibration>: these data determine none of "
+                                               r"the 25 identifiable parameters \(too few poses, say\)$"):
+        workflow.calibrate_measurements(em.robot, experiment.calibration)

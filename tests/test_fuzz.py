@@ -1,8 +1,15 @@
-"""Random and corrupted input raises only the project's own exceptions."""
+"""Random, corrupted and rescaled input: the project's own exception, or a right answer.
+
+Each case asserts what comes back: a :class:`CalibrationError` that names the input, or a
+converged calibration with finite residuals.
+"""
 
 from __future__ import annotations
 
+import tempfile
+
 import numpy as np
+import pinocchio as pin
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
@@ -11,7 +18,7 @@ from hypothesis.extra.numpy import arrays
 from identification.data import MeasurementSet, format_measurements, read_measurements
 from identification.error_model import ErrorModel
 from identification.simulation import simulate
-from identification.workflow import calibrate_measurements
+from identification.workflow import calibrate_measurements, write_calibration
 from ta40_pin import CalibrationError, load_ta40
 
 SETTINGS = settings(max_examples=60, deadline=None,
@@ -21,6 +28,20 @@ ROBOT = load_ta40()
 EM = ErrorModel(ROBOT)
 VALID = format_measurements(*(lambda e: (e.calibration.q_rad, e.calibration.positions_mm))(
     simulate(EM, n_poses=30, n_heldout=1, noise_mm=0.05, seed=0)))
+
+
+def _refused_or_converged(data: MeasurementSet, **options):
+    """Calibrate and write as the command line does: the refusal's message and None, or
+    None and a calibration that converged with finite residuals and was written."""
+    try:
+        calibration = calibrate_measurements(ROBOT, data, **options)
+        with tempfile.TemporaryDirectory() as scratch:
+            write_calibration(f"{scratch}/out", ROBOT, calibration)  # refuses a fit that did not converge
+    except CalibrationError as err:
+        assert data.source in str(err), err  # every refusal names the data it refuses
+        return str(err), None
+    assert calibration.result.converged and np.isfinite(calibration.result.residuals_mm).all()
+    return None, calibration
 
 
 def _read(tmp_path, payload: bytes):
@@ -56,26 +77,55 @@ def test_reader_on_csv_like_text(tmp_path, text):
 def test_reader_on_corrupted_valid_files(tmp_path, position, junk, cut):
     text = VALID[:position] + junk + ("" if cut else VALID[position + 1:])
     data = _read(tmp_path, text.encode("utf-8", "surrogatepass"))
-    if data is not None:  # still a valid file: the calibration must not crash either
-        try:
-            calibrate_measurements(ROBOT, data, reject_outliers=False)
-        except CalibrationError:
-            pass
+    if data is not None:  # still a valid file: the calibration must refuse it or converge
+        _refused_or_converged(data, reject_outliers=False)
 
 
 finite_or_not = st.floats(allow_nan=True, allow_infinity=True, width=64)
 
 
+@st.composite
+def measurement_arrays(draw):
+    """Arrays that pass MeasurementSet's checks most of the time, so the calibration runs.
+
+    Mostly (4 in 5) a TA-40 at 1-60 random poses within its limits, seen from anywhere
+    within 3 m and turned at random, its points displaced by normal errors of 0 to 100 mm
+    and up to 3 rows by up to a metre; else arbitrary finite numbers. One in 8 has a
+    joint column too few or too many, or a position row too few. The choices are drawn
+    from a generator seeded by hypothesis, so that their mix is the one stated here.
+    """
+    n = draw(st.integers(1, 60), "poses")
+    rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1), "seed"))
+    if rng.random() < 0.2:
+        q = rng.uniform(-4, 4, (n, 6))
+        p = rng.uniform(-5000, 5000, (n, 3)) * 10.0 ** rng.integers(-3, 3)
+    else:
+        q = EM.random_configurations(n, seed=int(rng.integers(2**31)))
+        rotation = pin.Quaternion(*rng.normal(size=4)).normalized().toRotationMatrix()
+        p = EM.positions_mm(np.zeros(EM.n_parameters), q) @ rotation.T + rng.uniform(-3000, 3000, 3)
+        p += rng.normal(0.0, rng.choice([0.0, 0.05, 0.05, 1.0, 10.0, 100.0]), p.shape)
+        blunders = rng.choice(n, int(rng.integers(0, min(3, n) + 1)), replace=False)
+        p[blunders] += rng.uniform(-1000, 1000, (len(blunders), 3))
+    shape = rng.choice(["right"] * 21 + ["joint too few", "joint too many", "row too few"])
+    if shape == "joint too few":
+        q = q[:, :-1]
+    elif shape == "joint too many":
+        q = np.hstack([q, q[:, :1]])
+    elif shape == "row too few":
+        p = p[:-1]
+    return q, p
+
+
 @SETTINGS
-@given(
-    q=arrays(np.float64, st.tuples(st.integers(0, 40), st.sampled_from([5, 6, 7])), elements=finite_or_not),
-    p=arrays(np.float64, st.tuples(st.integers(0, 40), st.sampled_from([2, 3])), elements=finite_or_not),
-)
-def test_calibration_api_on_random_arrays(q, p):
+@given(arrays_=measurement_arrays())
+def test_calibration_api_on_random_arrays(arrays_):
+    q, p = arrays_
     try:
-        calibrate_measurements(ROBOT, MeasurementSet(q, p, "<random>"), reject_outliers=False)
-    except CalibrationError:
-        pass
+        data = MeasurementSet(q, p, "<random>")
+    except CalibrationError as err:
+        assert "<random>" in str(err) and "shape" in str(err)
+        return
+    _refused_or_converged(data, reject_outliers=False)
 
 
 @settings(max_examples=15, deadline=None)
