@@ -10,7 +10,10 @@ frame's rotations, for a point measurement) are left out: with ``x_scale="jac"``
 would scale them by 1 / 1e-13 and stop at once on its ``xtol`` test.
 
 Benchmarks and tests compare ``calibrate``'s held-out accuracy with this fit's on the
-same rows (:mod:`benchmarks.bench_hard_cases`). scipy is imported here only.
+same rows (:mod:`benchmarks.bench_hard_cases`). Given an ``identifiable`` set, the same
+plain fit runs on those parameters only: the same predictions where the set is complete
+(the rules), in a few evaluations instead of the thousand the redundant directions cost
+on 500 poses (tests use it so). scipy is imported here only.
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 
 from .error_model import ErrorModel
 from .estimation import Registration, register_points
-from .redundancy import column_scales
+from .redundancy import IdentifiableSet, column_scales
 
 __all__ = ["ReferenceFit", "plain_fit"]
 
@@ -39,14 +42,19 @@ class ReferenceFit:
         return self.registration.apply(self.error_model.positions_mm(self.x, q_rad))
 
 
-def plain_fit(em: ErrorModel, q_rad, measured_mm) -> ReferenceFit:
-    """scipy ``least_squares(..., x_scale="jac")`` on the complete model and every row."""
+def plain_fit(
+    em: ErrorModel, q_rad, measured_mm, identifiable: IdentifiableSet | None = None
+) -> ReferenceFit:
+    """scipy ``least_squares(..., x_scale="jac")`` on the complete model (or the
+    ``identifiable`` parameters) and every row."""
     from scipy.optimize import least_squares
 
     q, measured = np.asarray(q_rad, float), np.asarray(measured_mm, float)
     registration = register_points(em.positions_mm(np.zeros(em.n_parameters), q), measured)
 
     free = np.isfinite(column_scales(em.jacobian(np.zeros(em.n_parameters), q).reshape(-1, em.n_parameters)))
+    if identifiable is not None:
+        free = np.isin(np.arange(em.n_parameters), identifiable.indices)
 
     def full(y):
         x = np.zeros(em.n_parameters)

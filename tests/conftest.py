@@ -1,4 +1,5 @@
-"""Shared fixtures: the nominal TA-40 and fixed-seed random configurations."""
+"""Shared fixtures: the nominal TA-40, fixed-seed random configurations, and the plain
+least-squares reference that bounds the accuracy checks on the real UR5 data."""
 
 from __future__ import annotations
 
@@ -27,3 +28,34 @@ def q1000(ta40):
 @pytest.fixture
 def rng():
     return np.random.default_rng(2024)
+
+
+def plain_heldout_rms_mm(robot, calib, valid, rows=None) -> float:
+    """Held-out RMS distance on ``valid`` of a plain least-squares fit to ``calib`` (its
+    ``rows`` only, if given): scipy's ``least_squares`` (x_scale="jac") on the
+    structurally identifiable parameters, every given row kept, no outlier rejection and
+    no parameter kept at nominal (:func:`identification.reference.plain_fit`). The
+    complete redundant model gives the same held-out RMS on the UR5 data to 0.1% but
+    takes 1,000 evaluations instead of 10."""
+    from identification.error_model import ErrorModel
+    from identification.redundancy import analytical_elimination
+    from identification.reference import plain_fit
+
+    em = ErrorModel(robot)
+    rows = slice(None) if rows is None else rows
+    fit = plain_fit(em, calib.q_rad[rows], calib.positions_mm[rows], analytical_elimination(em, "position"))
+    assert fit.converged
+    return float(np.sqrt(np.mean(np.sum((fit.predict_mm(valid.q_rad) - valid.positions_mm) ** 2, axis=1))))
+
+
+PLAIN_FIT_MARGIN = 1.01
+"""The calibration's held-out RMS may exceed the plain fit's on the same rows by 1%."""
+
+
+@pytest.fixture(scope="session")
+def ur5_plain_rms_mm():
+    """The plain fit's held-out RMS on the UR5's valid.csv, from calib.csv (0.1144 mm)."""
+    from identification import load_robot, read_measurements
+
+    calib, valid = (read_measurements(UR5_DATA / name, 6) for name in ("calib.csv", "valid.csv"))
+    return plain_heldout_rms_mm(load_robot(UR5_DATA / "robot.urdf"), calib, valid)

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import UR5_DATA
+from .conftest import PLAIN_FIT_MARGIN, UR5_DATA
 
 
 def run(*args, cwd=None):
@@ -116,14 +116,14 @@ def test_simulate_calibrate_validate_round_trip(tmp_path):
     assert check["after"]["rms_mm"] < 0.2 < check["before"]["rms_mm"]
 
 
-def test_calibrate_real_ur5_from_the_command_line(tmp_path):
+def test_calibrate_real_ur5_from_the_command_line(tmp_path, ur5_plain_rms_mm):
     code, out, err = run("calibrate", UR5_DATA / "calib.csv", "--urdf", UR5_DATA / "robot.urdf",
                          "--out", tmp_path / "ur5")
     assert code == 0, err
     code, out, err = run("validate", tmp_path / "ur5" / "calibrated.urdf", UR5_DATA / "valid.csv",
                          "--json")
     assert code == 0, err
-    assert json.loads(out)["after"]["rms_mm"] < 0.12
+    assert json.loads(out)["after"]["rms_mm"] < PLAIN_FIT_MARGIN * ur5_plain_rms_mm  # conftest
 
 
 def _header(n=6):

@@ -16,7 +16,7 @@ from identification.workflow import calibrate_measurements, load_robot, validate
 from ta40_pin import CalibrationError, ta40_from_dh
 from ta40_pin.robots import load_robot_by_name
 
-from .conftest import UR5_DATA
+from .conftest import PLAIN_FIT_MARGIN, UR5_DATA
 
 OFF_AXIS = pin.SE3(np.eye(3), np.array([0.06, -0.04, 0.05]))
 
@@ -65,17 +65,43 @@ def test_point_on_the_last_axis_is_recovered_to_first_order_only(ta40):
 
 
 def test_covariance_predicts_the_held_out_error_over_seeds():
-    """Cramer-Rao: mean squared held-out error over seeds matches sigma^2 tr(J C J^T)."""
+    """Cramer-Rao: mean squared held-out error over seeds matches sigma^2 tr(J C J^T).
+
+    To first order a seed's held-out errors are J_v dx, dx ~ N(0, C), C = sigma^2 (J^T J)^-1:
+    all its held-out poses share one dx, so their summed squared error is not chi-square
+    with 3 x 100 degrees of freedom but sum_i lambda_i chi2_1, lambda_i the eigenvalues of
+    L^T (J_v^T J_v) L (C = L L^T), computed here from the Jacobians, not from the code's
+    covariance. Summed over the independent seeds, actual / predicted is
+    sum lambda_i chi2_1 / sum lambda_i, which Satterthwaite's approximation makes
+    chi2_K / K with K = (sum lambda)^2 / sum lambda^2 (about 23 per seed, 270 in all): the
+    test accepts its central 99.8% (0.76-1.29 here).
+    """
+    from scipy.stats import chi2
+
     em = ErrorModel(ta40_from_dh(tool_offset=OFF_AXIS))
-    actual, predicted = [], []
+    noise_mm = 0.05
+    actual, predicted, eigenvalues = [], [], []
     for seed in range(12):
-        ex = simulate(em, n_poses=100, n_heldout=100, noise_mm=0.05, seed=seed)
+        ex = simulate(em, n_poses=100, n_heldout=100, noise_mm=noise_mm, seed=seed)
         result = calibrate(em, ex.calibration.q_rad, ex.calibration.positions_mm)
         err = result.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm
         actual.append(np.mean(np.sum(err**2, axis=1)))
-        predicted.append(result.predicted_rms_mm(ex.heldout.q_rad, sigma_mm=0.05) ** 2)
+        predicted.append(result.predicted_rms_mm(ex.heldout.q_rad, sigma_mm=noise_mm) ** 2)
+        idx = list(result.identifiable.indices)
+
+        def jacobian(q, result=result, idx=idx):  # instrument frame, identifiable columns
+            jac = np.einsum("ij,njp->nip", result.registration.rotation, em.jacobian(result.x, q)[:, :, idx])
+            return jac.reshape(-1, len(idx))
+
+        j_cal, j_val = jacobian(ex.calibration.q_rad), jacobian(ex.heldout.q_rad)
+        root = np.linalg.cholesky(noise_mm**2 * np.linalg.inv(j_cal.T @ j_cal))
+        lam = np.linalg.eigvalsh(root.T @ (j_val.T @ j_val) @ root) / len(ex.heldout.q_rad)
+        assert predicted[-1] == pytest.approx(lam.sum(), rel=1e-6)  # the code's prediction, recomputed
+        eigenvalues.append(lam)
+    lam = np.concatenate(eigenvalues)
+    k = lam.sum() ** 2 / np.sum(lam**2)
     ratio = np.mean(actual) / np.mean(predicted)
-    assert 0.7 < ratio < 1.4
+    assert chi2.ppf(0.001, k) / k < ratio < chi2.ppf(0.999, k) / k, (ratio, k)
 
 
 def test_residual_sigma_estimates_the_noise():
@@ -118,8 +144,10 @@ def test_plain_pinocchio_on_the_calibrated_urdf_reproduces_the_identified_model(
     assert list(model.names) == list(robot.model.names)  # names and order kept
 
 
-def test_real_ur5_calibration_matches_the_peers_accuracy():
-    """Laser-tracker data: nominal 0.94 mm held-out RMS; FIGAROH reaches 0.115 mm."""
+def test_real_ur5_calibration_matches_the_peers_accuracy(ur5_plain_rms_mm):
+    """Laser-tracker data: nominal 0.94 mm held-out RMS; FIGAROH reaches 0.115 mm, and so
+    does a plain least-squares fit on the same rows (conftest), within 1% of which the
+    calibration must be."""
     robot = load_robot(UR5_DATA / "robot.urdf")
     calib = read_measurements(UR5_DATA / "calib.csv", 6)
     valid = read_measurements(UR5_DATA / "valid.csv", 6)
@@ -128,7 +156,7 @@ def test_real_ur5_calibration_matches_the_peers_accuracy():
     nominal = ErrorModel(robot).positions_mm(np.zeros(42), valid.q_rad)
     before = register_points(nominal, valid.positions_mm).apply(nominal)
     assert 0.9 < _rms(before - valid.positions_mm) < 1.0  # the data's README: 0.93 mm
-    assert _rms(result.predict_mm(valid.q_rad) - valid.positions_mm) < 0.12
+    assert _rms(result.predict_mm(valid.q_rad) - valid.positions_mm) < PLAIN_FIT_MARGIN * ur5_plain_rms_mm
 
 
 def _rms(diff_mm):

@@ -197,10 +197,11 @@ def test_workflow_reports_outlier_rows_one_based_and_can_be_turned_off(em):
 
 
 def test_real_ur5_with_injected_outliers_keeps_its_clean_accuracy():
-    """Laser-tracker data plus 25 rows (5%) displaced by 2-10 mm: all found, 0.114 mm kept."""
+    """Laser-tracker data plus 25 rows (5%) displaced by 2-10 mm: all found, and the
+    held-out RMS within 1% of a plain least-squares fit on the 475 clean rows (conftest)."""
     from identification import load_robot, read_measurements
 
-    from .conftest import UR5_DATA
+    from .conftest import PLAIN_FIT_MARGIN, UR5_DATA, plain_heldout_rms_mm
 
     robot = load_robot(UR5_DATA / "robot.urdf")
     calib = read_measurements(UR5_DATA / "calib.csv", 6)
@@ -214,4 +215,6 @@ def test_real_ur5_with_injected_outliers_keeps_its_clean_accuracy():
     calibration = calibrate_measurements(robot, MeasurementSet(calib.q_rad, measured, "ur5+outliers"))
     assert {o.row - 1 for o in calibration.outliers} == set(bad.tolist())
     held_out = np.linalg.norm(calibration.result.predict_mm(valid.q_rad) - valid.positions_mm, axis=1)
-    assert np.sqrt(np.mean(held_out**2)) < 0.12  # clean data: 0.114 mm; plain LS here: 0.27 mm
+    clean = np.setdiff1d(np.arange(len(measured)), bad)
+    plain_clean_mm = plain_heldout_rms_mm(robot, calib, valid, clean)  # 0.1144 mm; on every row 0.27 mm
+    assert np.sqrt(np.mean(held_out**2)) < PLAIN_FIT_MARGIN * plain_clean_mm
