@@ -51,6 +51,7 @@ __all__ = [
     "stacked_jacobian",
     "column_scales",
     "dependent_columns",
+    "error_frames_at_zero",
     "rank_difference",
     "tool_on_axes",
     "unobservable_parameters",
@@ -103,7 +104,7 @@ def _rows(measurement: str) -> int:
     return MEASUREMENTS[measurement]
 
 
-def _error_frames_at_zero(em: ErrorModel) -> list[pin.SE3]:
+def error_frames_at_zero(em: ErrorModel) -> list[pin.SE3]:
     """World placements of error frames 0..n at q = 0 and zero errors, in metres."""
     frames = em.error_frames(np.zeros(em.n_parameters), np.zeros((1, em.n_joints)))[0]
     return [pin.SE3(f[:3, :3], f[:3, 3] * 1e-3) for f in frames]
@@ -148,7 +149,7 @@ def analytical_elimination(
 ) -> IdentifiableSet:
     """The identifiable parameters from rules 1-4 of the module docstring."""
     _rows(measurement)
-    frames = _error_frames_at_zero(em)
+    frames = error_frames_at_zero(em)
     out: dict[str, Elimination] = {}
     for k, (kind, joint) in enumerate(zip(em.joint_types, em.chain)):
         joint_name = em.robot.model.names[joint]
@@ -206,7 +207,7 @@ def rank_difference(
     """
     if rules.count == numeric.count:
         return None
-    frames = _error_frames_at_zero(em)
+    frames = error_frames_at_zero(em)
     near = [(k, off) for k, _, off in tool_on_axes(em, frames, axis_tolerance_mm) if off > 0]
     if numeric.count == rules.count + 2 * len(near) and near:
         joints = ", ".join(f"{off:.3g} mm from joint {em.robot.model.names[em.chain[k]]!r}'s axis"
