@@ -1,17 +1,20 @@
 """Random, corrupted and rescaled input: the project's own exception, or a right answer.
 
-Each case asserts what comes back: a :class:`CalibrationError` that names the input, or a
-converged calibration with finite residuals.
+Each case asserts what comes back: a :class:`CalibrationError` that names the input (and,
+for data in other units, the units), or a converged calibration with finite residuals,
+and for rescaled data one whose predictions are as accurate as the noise allows.
 """
 
 from __future__ import annotations
 
+import math
+import re
 import tempfile
 
 import numpy as np
 import pinocchio as pin
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
@@ -128,15 +131,33 @@ def test_calibration_api_on_random_arrays(arrays_):
     _refused_or_converged(data, reject_outliers=False)
 
 
-@settings(max_examples=15, deadline=None)
+NOISE_MM = 0.05
+ACCURATE_MM = 3 * NOISE_MM * math.sqrt(3)
+"""A right fit predicts a pose better than one measurement of it (p parameters < 3N
+coordinates), whose distance to the truth is NOISE_MM sqrt(3) RMS: three times that
+bounds the held-out error of an accepted calibration whatever its poses."""
+
+
+@settings(max_examples=15, deadline=None, derandomize=True)  # the same scales on every run
 @given(scale=st.floats(min_value=1e-6, max_value=1e6), seed=st.integers(0, 1000))
-def test_calibration_api_on_rescaled_real_looking_data(scale, seed):
-    ex = simulate(EM, n_poses=30, n_heldout=1, noise_mm=0.05, seed=seed)
+@example(scale=1.0, seed=0)
+@example(scale=1 / 25.4, seed=0)  # positions in inches read as mm
+@example(scale=0.1, seed=0)  # centimetres
+@example(scale=10.0, seed=0)
+@example(scale=25.4, seed=1)
+@example(scale=2.0, seed=2)
+@example(scale=1e-3, seed=0)  # metres
+def test_rescaled_data_are_refused_naming_the_units_or_calibrated_accurately(scale, seed):
+    """Positions in other units read as mm: a refusal that names the units, or held-out
+    predictions of the same simulated arm within ACCURATE_MM of the truth."""
+    ex = simulate(EM, n_poses=40, n_heldout=40, noise_mm=NOISE_MM, seed=seed)
     data = MeasurementSet(ex.calibration.q_rad, ex.calibration.positions_mm * scale, "<scaled>")
-    try:
-        calibrate_measurements(ROBOT, data)
-    except CalibrationError:
-        pass
+    refusal, calibration = _refused_or_converged(data)
+    if refusal is not None:
+        assert re.search(r"unit|metre", refusal), refusal
+        return
+    error = calibration.result.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm
+    assert np.sqrt(np.mean(np.sum(error**2, axis=1))) < ACCURATE_MM
 
 
 @SETTINGS
