@@ -30,12 +30,14 @@ converge):
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import numpy as np
 
 from .error_model import ErrorModel
 from .estimation import register_points
+from .linalg import lstsq_from_factor, r_factor
 from .redundancy import MEASUREMENTS, IdentifiableSet, column_scales, dependent_columns
 from .robust import CHI3_MEDIAN, standardized_distances
 
@@ -60,6 +62,8 @@ UNDETERMINED_FRACTION = 0.2
 
 RTOL = 1e-4
 
+log = logging.getLogger(__name__)
+
 
 @dataclass(frozen=True)
 class Undetermined:
@@ -83,33 +87,41 @@ def plausible_error_bounds(em: ErrorModel) -> tuple[float, float]:
 
 def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: np.ndarray) -> np.ndarray:
     rows = MEASUREMENTS[identifiable.measurement]
-    jac = em.jacobian(np.zeros(em.n_parameters), q, rows=rows)
-    return jac.reshape(-1, em.n_parameters)[:, list(identifiable.indices)]
+    jac = em.jacobian(np.zeros(em.n_parameters), q, rows=rows, columns=identifiable.indices)
+    return jac.reshape(-1, len(identifiable.indices))
 
 
 def _noise_level_mm(em: ErrorModel, q: np.ndarray, measured_mm: np.ndarray, jac: np.ndarray) -> float:
-    """Robust noise level of the linear fit at the registered nominal model (position data)."""
+    """Robust noise level of the linear fit at the registered nominal model (position data).
+
+    The fit and the standardised distances are invariant under the rotation of each
+    pose's coordinates, so they are computed in the robot's base frame: the residuals
+    turned back by the registration, the Jacobian as it is.
+    """
     nominal = em.positions_mm(np.zeros(em.n_parameters), q)
     registration = register_points(nominal, measured_mm)
-    residual = measured_mm - registration.apply(nominal)
-    jac_instrument = np.einsum("ij,njp->nip", registration.rotation,
-                               jac.reshape(len(q), 3, -1)).reshape(jac.shape)
-    delta = np.linalg.lstsq(jac_instrument, residual.ravel(), rcond=None)[0]
-    linear = residual - (jac_instrument @ delta).reshape(residual.shape)
-    u, _ = standardized_distances(jac_instrument, linear)
+    residual_base = (measured_mm - registration.apply(nominal)) @ registration.rotation
+    delta = lstsq_from_factor(r_factor(jac, residual_base.ravel()), len(jac))
+    linear = residual_base - (jac @ delta).reshape(residual_base.shape)
+    u, _ = standardized_distances(jac, linear)
     return float(np.median(u) / CHI3_MEDIAN)
 
 
-def _undetermined(jac: np.ndarray, names: list[str], sigma_mm: float | None,
+def _undetermined(jac_factor: np.ndarray, names: list[str], sigma_mm: float | None,
                   bounds: tuple[float, float]) -> list[str]:
-    """Names the noise-free test, then the noise-level test, cannot determine."""
-    out = [names[i] for i in dependent_columns(jac, RTOL)]
+    """Names the noise-free test, then the noise-level test, cannot determine.
+
+    ``jac_factor`` is the triangular factor R of the Jacobian (:func:`r_factor`): both
+    tests depend on J^T J = R^T R only, and the columns ``left`` of J have the factor
+    of R[:, left].
+    """
+    out = [names[i] for i in dependent_columns(jac_factor, RTOL)]
     if sigma_mm is None or sigma_mm <= 0:
         return out
     left = [i for i, n in enumerate(names) if n not in out]
     limit = np.array([UNDETERMINED_FRACTION * bounds[0 if is_translation(names[i]) else 1] for i in left])
     while left:
-        sub = jac[:, left]
+        sub = jac_factor[:, left]
         scales = column_scales(sub)
         _, s, vt = np.linalg.svd(sub / scales, full_matrices=False)
         with np.errstate(divide="ignore"):
@@ -133,16 +145,18 @@ def undetermined_parameters(
     noise-level test; the noise-free test works for any measurement type."""
     q = np.asarray(q_rad, float)
     names = list(identifiable.names)
+    log.info("determinability: %d parameters, %d poses", len(names), len(q))
     jac = _jacobian(em, identifiable, q)
     sigma = None
     if measured_mm is not None and identifiable.measurement == "position" and 3 * len(q) > len(names):
         sigma = _noise_level_mm(em, q, np.asarray(measured_mm, float), jac)
     bounds = plausible_error_bounds(em)
-    flagged = _undetermined(jac, names, sigma, bounds)
+    flagged = _undetermined(r_factor(jac), names, sigma, bounds)
+    del jac
     if not flagged:
         return ()
     random_poses = em.random_configurations(200, seed=0)
-    structural = set(_undetermined(_jacobian(em, identifiable, random_poses), names, None, bounds))
+    structural = set(_undetermined(r_factor(_jacobian(em, identifiable, random_poses)), names, None, bounds))
     blame = _blame_joints(em, identifiable, q, set(flagged) - structural, sigma, bounds)
     out = []
     for name in flagged:
@@ -178,7 +192,7 @@ def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds) -> dict
         moved = q.copy()
         moved[:, j] = rng.uniform(em.lower_rad[j], em.upper_rad[j], len(q))
         names = list(identifiable.names)
-        still = set(_undetermined(_jacobian(em, identifiable, moved), names, sigma, bounds))
+        still = set(_undetermined(r_factor(_jacobian(em, identifiable, moved)), names, sigma, bounds))
         for name in flagged - still - set(blame):
             blame[name] = (int(j), float(spread[j]))
     return blame

@@ -23,6 +23,7 @@ angular rows of a full-pose Jacobian in rad/mm and rad/rad).
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -33,6 +34,8 @@ from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.generalized_errors import ERROR_NAMES
 from ta40_pin.kinematics import check_configurations
 from ta40_pin.robot import Robot
+
+from .linalg import POSE_BLOCK, pose_blocks
 
 __all__ = ["ErrorModel", "parameter_names"]
 
@@ -221,45 +224,59 @@ class ErrorModel:
         return blocks
 
     # ---- predictions and Jacobians ----------------------------------------------
-    def _augmented_configurations(self, x: np.ndarray, q_rad) -> np.ndarray:
-        q, _ = check_configurations(q_rad, self.n_joints)
-        _, _, joint_q, _, _ = self._augmented
-        qa = np.tile(self._augmented_q(x), (len(q), 1))
-        qa[:, joint_q] = q
-        return qa
+    def _augmented_configurations(self, x: np.ndarray, q: np.ndarray) -> Iterator[tuple[slice, np.ndarray]]:
+        """(poses, their augmented configurations), block after block of poses.
 
-    def evaluate(self, x, q_rad, rows: int = 3):
+        In blocks so that the per-pose arrays stay small (and in cache) at any N.
+        """
+        _, _, joint_q, _, _ = self._augmented
+        errors = self._augmented_q(x)
+        for block in pose_blocks(len(q)):
+            qa = np.tile(errors, (block.stop - block.start, 1))
+            qa[:, joint_q] = q[block]
+            yield block, qa
+
+    def evaluate(self, x, q_rad, rows: int = 3, columns=None):
         """Tool positions and the parameter Jacobian for the arm with errors ``x``.
 
         ``q_rad`` holds the chain's joints in chain order, (N, n_joints).
         Returns ``(positions_mm, J)``: positions (N, 3) in the root frame, and J
-        (N, rows, 6(n+1)) in LOCAL_WORLD_ALIGNED (rows 3: position; 6: and orientation).
+        (N, rows, 6(n+1)) in LOCAL_WORLD_ALIGNED (rows 3: position; 6: and orientation);
+        with ``columns`` (parameter indices), only those columns of J, in that order.
 
-        Per pose this is one ``computeFrameJacobian`` on the augmented model. The tool
+        Per pose this is one ``computeFrameJacobian`` on the augmented model, into a
+        buffer of one block of poses (:data:`identification.linalg.POSE_BLOCK`) that is
+        mapped to the parameters block by block: no (N, 6, nv) array is made. The tool
         position is read off frame 0's rotation columns instead of a second Pinocchio
         call: a rotation w_i about frame 0's origin o moves the point by
         c_i = w_i x (p - o), and for the 3 orthonormal w_i,
         sum_i w_i x c_i = -2 (p - o).
         """
         x = self.check_parameters(x)
+        q, _ = check_configurations(q_rad, self.n_joints)
         aug, fid, _, _, err_v = self._augmented
         data = aug.createData()
-        configurations = self._augmented_configurations(x, q_rad)
-        full = np.empty((len(configurations), 6, aug.nv))
-        for i, qa in enumerate(configurations):
-            full[i] = pin.computeFrameJacobian(aug, data, qa, fid, pin.LOCAL_WORLD_ALIGNED)
         frame0 = pin.SE3(pin.exp3(x[3:6]), x[:3] * _MM)
         o0 = (self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0] * frame0).translation
         v0 = err_v[0]
-        w, c = full[:, 3:, v0 + 3: v0 + 6], full[:, :3, v0 + 3: v0 + 6]
-        positions_mm = (o0 - 0.5 * np.cross(w, c, axis=1).sum(axis=2)) / _MM
         # One product maps all Jacobian columns to d/d(parameters); joint columns map to 0.
         to_parameters = np.zeros((aug.nv, self.n_parameters))
         for k, (d_trans, d_rot) in enumerate(self._parameter_blocks(x)):
             v = err_v[k]
             to_parameters[v: v + 3, 6 * k: 6 * k + 3] = d_trans
             to_parameters[v + 3: v + 6, 6 * k + 3: 6 * k + 6] = d_rot
-        jac = full[:, :rows, :] @ to_parameters
+        kept = np.arange(self.n_parameters) if columns is None else np.asarray(columns, dtype=int)
+        positions_mm = np.empty((len(q), 3))
+        jac = np.empty((len(q), rows, len(kept)))
+        full = np.empty((min(POSE_BLOCK, len(q)), 6, aug.nv))
+        for block, configurations in self._augmented_configurations(x, q):
+            part = full[: len(configurations)]
+            for i, qa in enumerate(configurations):
+                part[i] = pin.computeFrameJacobian(aug, data, qa, fid, pin.LOCAL_WORLD_ALIGNED)
+            w, c = part[:, 3:, v0 + 3: v0 + 6], part[:, :3, v0 + 3: v0 + 6]
+            positions_mm[block] = (o0 - 0.5 * np.cross(w, c, axis=1).sum(axis=2)) / _MM
+            # every column, then the ones asked for: the same arithmetic whatever ``columns``
+            jac[block] = (part[:, :rows, :] @ to_parameters)[:, :, kept]
         jac[:, :3] /= _MM
         return positions_mm, jac
 
@@ -270,28 +287,30 @@ class ErrorModel:
         error frames (for the TA-40, the DH frames 0..6).
         """
         x = self.check_parameters(x)
+        q, _ = check_configurations(q_rad, self.n_joints)
         aug = self._augmented[0]
         data = aug.createData()
         joints = [aug.getJointId(f"error_frame{k}") for k in range(self.n_frames)]
-        configurations = self._augmented_configurations(x, q_rad)
-        out = np.empty((len(configurations), self.n_frames, 4, 4))
-        for i, qa in enumerate(configurations):
-            pin.forwardKinematics(aug, data, qa)
-            for k, joint in enumerate(joints):
-                out[i, k] = data.oMi[joint].homogeneous
+        out = np.empty((len(q), self.n_frames, 4, 4))
+        for block, configurations in self._augmented_configurations(x, q):
+            for i, qa in enumerate(configurations, start=block.start):
+                pin.forwardKinematics(aug, data, qa)
+                for k, joint in enumerate(joints):
+                    out[i, k] = data.oMi[joint].homogeneous
         out[..., :3, 3] /= _MM
         return out
 
     def placements(self, x, q_rad) -> np.ndarray:
         """Tool placements (N, 4, 4) in the root frame, translations in mm."""
         x = self.check_parameters(x)
+        q, _ = check_configurations(q_rad, self.n_joints)
         aug, fid, _, _, _ = self._augmented
         data = aug.createData()
-        configurations = self._augmented_configurations(x, q_rad)
-        out = np.empty((len(configurations), 4, 4))
-        for i, qa in enumerate(configurations):
-            pin.forwardKinematics(aug, data, qa)
-            out[i] = pin.updateFramePlacement(aug, data, fid).homogeneous
+        out = np.empty((len(q), 4, 4))
+        for block, configurations in self._augmented_configurations(x, q):
+            for i, qa in enumerate(configurations, start=block.start):
+                pin.forwardKinematics(aug, data, qa)
+                out[i] = pin.updateFramePlacement(aug, data, fid).homogeneous
         out[:, :3, 3] /= _MM
         return out
 
@@ -299,9 +318,9 @@ class ErrorModel:
         """Tool positions (N, 3) in mm in the root frame, for the arm with errors ``x``."""
         return self.placements(x, q_rad)[:, :3, 3]
 
-    def jacobian(self, x, q_rad, rows: int = 3) -> np.ndarray:
-        """d(tool position[, orientation])/d(parameters): (N, rows, 6(n+1))."""
-        return self.evaluate(x, q_rad, rows=rows)[1]
+    def jacobian(self, x, q_rad, rows: int = 3, columns=None) -> np.ndarray:
+        """d(tool position[, orientation])/d(parameters): (N, rows, 6(n+1)), or the ``columns``."""
+        return self.evaluate(x, q_rad, rows=rows, columns=columns)[1]
 
     # ---- the perturbed model as a plain Pinocchio model --------------------------
     def perturbed_model(self, x) -> pin.Model:

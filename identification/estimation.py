@@ -15,6 +15,7 @@ Positions in mm; parameters in mm and rad.
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -22,10 +23,13 @@ import numpy as np
 from ta40_pin.errors import CalibrationError
 
 from .error_model import ErrorModel
+from .linalg import pose_blocks, r_factor
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .solver import levenberg_marquardt
 
 __all__ = ["Registration", "CalibrationResult", "register_points", "register_similarity", "calibrate"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -131,7 +135,7 @@ class CalibrationResult:
         sqrt(mean_v trace(J_v C J_v^T)), C the parameter covariance; with ``sigma_mm``
         given, C = sigma^2 (J^T J)^-1 instead of the residual-based estimate.
         """
-        jac = self.error_model.jacobian(self.x, q_rad)[:, :, list(self.identifiable.indices)]
+        jac = self.error_model.jacobian(self.x, q_rad, columns=self.identifiable.indices)
         cov = self.covariance if sigma_mm is None else self.covariance * (sigma_mm / self.sigma_mm) ** 2
         per_pose = np.einsum("nip,pq,niq->n", jac, cov, jac)
         return float(np.sqrt(per_pose.mean()))
@@ -210,19 +214,32 @@ def fit_with_jacobian(
     else:
         registration, y0 = start.registration, start.x[idx]
     rotation = registration.rotation
-    row_weight = np.ones(n_eq) if weights is None else np.repeat(np.sqrt(weights), 3)
+    row_weight = None if weights is None else np.repeat(np.sqrt(np.asarray(weights, float)), 3)
 
     def residual_and_jacobian(y):
         x = x_full.copy()
         x[idx] = y
-        positions, jac = em.evaluate(x, q)
-        residual = (registration.apply(positions) - measured).ravel()
-        jac = np.einsum("ij,njp->nip", rotation, jac[:, :, idx]).reshape(n_eq, len(idx))
-        return residual * row_weight, jac * row_weight[:, None]
+        residual = np.empty((len(q), 3))
+        jac = np.empty((len(q), 3, len(idx)))
+        for block in pose_blocks(len(q)):  # small blocks: no second (N, 3, p) array
+            positions, part = em.evaluate(x, q[block], columns=idx)
+            residual[block] = registration.apply(positions) - measured[block]
+            np.einsum("ij,njp->nip", rotation, part, out=jac[block])
+        residual, jac = residual.reshape(n_eq), jac.reshape(n_eq, len(idx))
+        if row_weight is not None:
+            residual *= row_weight
+            jac *= row_weight[:, None]
+        return residual, jac
 
+    log.info("fitting %d parameters to %d poses", len(idx), len(q))
     solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations)
-    jac, residual = solution.jacobian / row_weight[:, None], solution.residual / row_weight
+    jac, residual = solution.jacobian, solution.residual
+    if row_weight is not None:
+        jac, residual = jac / row_weight[:, None], residual / row_weight
     covariance, s = _covariance(jac, residual, n_eq - len(idx))
+    log.info("fit: %s after %d iterations (%d evaluations), RMS residual %.4g mm",
+             "converged" if solution.converged else "NOT converged", solution.iterations,
+             solution.evaluations, float(np.sqrt(residual @ residual / len(q))))
     x = x_full.copy()
     x[idx] = solution.x
     determined = s > RANK_RTOL * s[0]
@@ -247,11 +264,14 @@ def fit_with_jacobian(
 def _covariance(jac: np.ndarray, residual: np.ndarray, dof: int) -> tuple[np.ndarray, np.ndarray]:
     """sigma^2 (J^T J)^-1 through the SVD of the column-scaled J, and its singular values.
 
+    The SVD is that of R / scales, R the triangular factor of J (:mod:`identification.linalg`).
+
     Directions whose scaled singular value is below ``RANK_RTOL`` of the largest are not
     determined: every parameter that takes part in one gets an infinite variance.
     """
-    scales = column_scales(jac)
-    _, s, vt = np.linalg.svd(jac / scales, full_matrices=False)
+    r = r_factor(jac)  # J^T J = R^T R: the scaled J and R / scales share s and V
+    scales = column_scales(r)
+    _, s, vt = np.linalg.svd(r / scales)
     sigma2 = float(residual @ residual) / max(dof, 1)
     determined = s > RANK_RTOL * s[0]
     inv_scaled = (vt[determined].T / s[determined] ** 2) @ vt[determined]

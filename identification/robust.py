@@ -47,6 +47,7 @@ bulk of the workspace and makes held-out accuracy worse. So:
 
 from __future__ import annotations
 
+import logging
 import math
 from dataclasses import dataclass
 
@@ -54,6 +55,7 @@ import numpy as np
 
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, calibrate, fit_with_jacobian
+from .linalg import hat_blocks, lstsq_from_factor, pose_blocks, r_factor
 from .redundancy import IdentifiableSet, analytical_elimination, dependent_columns
 
 __all__ = [
@@ -67,6 +69,8 @@ __all__ = [
     "outlier_candidates",
     "press",
 ]
+
+log = logging.getLogger(__name__)
 
 CHI3_MEDIAN = 1.5382
 """Median of the chi distribution with 3 degrees of freedom."""
@@ -142,26 +146,30 @@ def standardized_distances(
     residual as large as a prediction error, I + J_i A J_i^T, and is not inflated by its
     leverage. A is a pseudo-inverse, so J need not have full rank. The leverage is that
     of the unweighted hat matrix H = J (J^T J)^-1 J^T.
+
+    A comes from the SVD of the triangular factor of W^(1/2) J (:mod:`identification.linalg`),
+    and the blocks are formed a block of poses at a time: nothing of size (3N, p) is made.
     """
     n = len(residuals_mm)
     w = np.ones(n) if weights is None else np.asarray(weights, float)
     w3 = np.repeat(w, 3)
-    u_svd, s, vt = np.linalg.svd(jac * np.sqrt(w3)[:, None], full_matrices=False)
+    _, s, vt = np.linalg.svd(r_factor(jac, row_weights=None if weights is None else np.sqrt(w3)))
     keep = s > 1e-12 * s[0]
-    g = jac @ ((vt[keep].T / s[keep] ** 2) @ vt[keep])
-    m = (jac * (w3**2)[:, None]).T @ jac
-    jb, gb = jac.reshape(n, 3, -1), g.reshape(n, 3, -1)
-    p_ii = w[:, None, None] * (gb @ jb.transpose(0, 2, 1))
-    cov = np.eye(3) - p_ii - p_ii.transpose(0, 2, 1) + gb @ m @ gb.transpose(0, 2, 1)
+    a = (vt[keep].T / s[keep] ** 2) @ vt[keep]
+    m = np.zeros((jac.shape[1], jac.shape[1]))
+    for block in pose_blocks(n):
+        rows = slice(3 * block.start, 3 * block.stop)
+        m += (jac[rows] * (w3[rows] ** 2)[:, None]).T @ jac[rows]
+    cov = np.empty((n, 3, 3))
+    for block in pose_blocks(n):
+        jb = jac[3 * block.start: 3 * block.stop]
+        gb = (jb @ a).reshape(-1, 3, jac.shape[1])
+        jb = jb.reshape(-1, 3, jac.shape[1])
+        p_ii = w[block, None, None] * (gb @ jb.transpose(0, 2, 1))
+        cov[block] = np.eye(3) - p_ii - p_ii.transpose(0, 2, 1) + gb @ m @ gb.transpose(0, 2, 1)
     values, vectors = np.linalg.eigh(cov)
     coords = np.einsum("nji,nj->ni", vectors, residuals_mm) / np.sqrt(np.maximum(values, 1e-12))
-    if weights is None:
-        hat = np.eye(3) - cov
-    else:
-        u_plain, s_plain, _ = np.linalg.svd(jac, full_matrices=False)
-        u_plain = u_plain[:, s_plain > 1e-12 * s_plain[0]]
-        ub = u_plain.reshape(n, 3, -1)
-        hat = ub @ ub.transpose(0, 2, 1)
+    hat = np.eye(3) - cov if weights is None else hat_blocks(jac, r_factor(jac))
     return np.linalg.norm(coords, axis=1), np.linalg.eigvalsh(hat)[:, -1]
 
 
@@ -192,24 +200,28 @@ def outlier_candidates(
     return Candidates(rows, sigma_hat, float(limit), factor, fence)
 
 
-def press(jac: np.ndarray, residuals_mm: np.ndarray, fitted: np.ndarray) -> np.ndarray:
+def press(jac: np.ndarray, residuals_mm: np.ndarray, fitted: np.ndarray,
+          factor: np.ndarray | None = None) -> np.ndarray:
     """Squared leave-one-out prediction errors (N,) of a linear fit on the rows ``fitted``.
 
     The linear model residual = J delta is fitted on the poses where ``fitted`` is
     True; a fitted pose's leave-one-out error is (I - H_ii)^-1 e_i (exact for linear
     least squares), a pose outside the fit's is its plain prediction error e_i. A pose
     whose own leverage is 1 cannot be predicted from the others: inf.
+
+    ``factor``, if given, is the triangular factor of [J r] over the fitted rows
+    (:func:`identification.linalg.r_factor`), computed here otherwise.
     """
     n = len(residuals_mm)
+    p = jac.shape[1]
     rows = np.repeat(fitted, 3)
-    delta = np.linalg.lstsq(jac[rows], residuals_mm[fitted].ravel(), rcond=None)[0]
+    if factor is None:
+        factor = r_factor(jac, residuals_mm.ravel(), row_weights=rows.astype(float))
+    delta = lstsq_from_factor(factor, int(rows.sum()))
     e = residuals_mm - (jac @ delta).reshape(n, 3)
-    u_mat, s, _ = np.linalg.svd(jac[rows], full_matrices=False)
-    u_mat = u_mat[:, s > 1e-12 * s[0]]
-    u_mat = u_mat.reshape(-1, 3, u_mat.shape[1])
-    hat = u_mat @ u_mat.transpose(0, 2, 1)
-    out = np.sum(e**2, axis=1)
     inside = np.flatnonzero(fitted)
+    hat = hat_blocks(jac, factor[:p, :p])[inside]
+    out = np.sum(e**2, axis=1)
     w, v = np.linalg.eigh(np.eye(3) - hat)
     ok = w[:, 0] > 1e-9
     loo = np.einsum("nij,nj,nkj,nk->ni", v, 1.0 / np.maximum(w, 1e-9), v, e[inside])
@@ -252,7 +264,7 @@ def _cauchy_irls(
             break
         weights = new_weights
         root = np.repeat(np.sqrt(weights), 3)
-        delta = np.linalg.lstsq(jac * root[:, None], residuals_mm.ravel() * root, rcond=None)[0]
+        delta = lstsq_from_factor(r_factor(jac, residuals_mm.ravel(), row_weights=root), len(root))
         e = residuals_mm - (jac @ delta).reshape(n, 3)
     return e, weights
 
@@ -281,6 +293,7 @@ def calibrate_robust(
     identifiable = identifiable or analytical_elimination(em, "position")
     fit, jac = fit_with_jacobian(em, q, measured, identifiable)
     residuals = fit.residuals_mm
+    log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", len(q))
     robust, weights = _cauchy_irls(jac, residuals)
     u, leverage = standardized_distances(jac, robust, weights)
     found = outlier_candidates(u, leverage, identifiable.count, threshold)
@@ -291,15 +304,30 @@ def calibrate_robust(
     order = found.rows[np.argsort(-u[found.rows])]
     judged = leverage <= MAX_LEVERAGE
     cap = PRESS_CAP * found.threshold_mm
-    every = np.minimum(press(jac, residuals, np.ones(len(q), bool)), cap**2)[judged]
+    # Every subset tried keeps all rows but some candidates: factor the rest once, and
+    # each subset's [J r] is that factor continued with its candidates' rows.
+    candidate = np.zeros(len(q), bool)
+    candidate[found.rows] = True
+    candidate_rows = np.repeat(candidate, 3)
+    y = residuals.ravel()
+    base = r_factor(jac, y, row_weights=(~candidate_rows).astype(float))
+
+    def factor(keep: np.ndarray) -> np.ndarray:
+        rows = np.repeat(keep & candidate, 3)
+        return r_factor(jac[rows], y[rows], start=base)
+
+    log.info("outliers: %d candidates beyond %.3g mm; cross-validating", len(found.rows), found.threshold_mm)
+    all_rows = np.ones(len(q), bool)
+    every = np.minimum(press(jac, residuals, all_rows, factor(all_rows)), cap**2)[judged]
     best, best_loss, reason = 0, float(every.mean()), None
     for m in _prefixes(len(order)):
         keep = np.ones(len(q), bool)
         keep[order[:m]] = False
-        reason = _why_keep_all(jac, keep, identifiable.count)
+        subset = factor(keep)
+        reason = _why_keep_all(subset[:-1, :-1], keep, identifiable.count)
         if reason is not None:
             break
-        loss = np.minimum(press(jac, residuals, keep), cap**2)[judged]
+        loss = np.minimum(press(jac, residuals, keep, subset), cap**2)[judged]
         gain = every - loss
         significant = gain.mean() > SIGNIFICANCE * gain.std(ddof=1) / np.sqrt(len(gain))
         if significant and loss.mean() < best_loss:
@@ -316,6 +344,7 @@ def calibrate_robust(
     dropped = np.sort(order[:best])
     keep = np.ones(len(q), bool)
     keep[dropped] = False
+    log.info("outliers: leaving out %d rows, refitting", len(dropped))
     final = calibrate(em, q[keep], measured[keep], identifiable, start=fit)
     return RobustCalibration(
         result=final,
@@ -331,12 +360,16 @@ def calibrate_robust(
     )
 
 
-def _why_keep_all(jac: np.ndarray, keep: np.ndarray, n_parameters: int) -> str | None:
-    """Why the candidates cannot be left out (too few poses, or a parameter lost), or None."""
+def _why_keep_all(jac_factor: np.ndarray, keep: np.ndarray, n_parameters: int) -> str | None:
+    """Why the candidates cannot be left out (too few poses, or a parameter lost), or None.
+
+    ``jac_factor`` is the triangular factor of J over the rows kept: its columns are
+    dependent exactly when those of J are.
+    """
     n_left = int(keep.sum())
     if 3 * n_left <= n_parameters:
         return (f"the {n_left} remaining poses would give {3 * n_left} equations for "
                 f"{n_parameters} parameters")
-    if len(dependent_columns(jac[np.repeat(keep, 3)])):
+    if len(dependent_columns(jac_factor)):
         return "without them the remaining poses would not determine every parameter"
     return None

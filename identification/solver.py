@@ -17,7 +17,8 @@ Converged means one of MINPACK's tests holds (Moré, Garbow & Hillstrom 1980):
 
 * ``ftol``: the actual and the predicted relative reduction of the cost are both at
   most ftol (further steps cannot change the fit in any digit that matters);
-* ``xtol``: the last step is negligible, ||D dx|| <= xtol (xtol + ||D x||);
+* ``xtol``: the last step, accepted or not, is negligible, ||D dx|| <= xtol (xtol + ||D x||)
+  (a trial step that small and still rejected is round-off: smaller ones cannot move x);
 * ``gtol``: the residual is orthogonal to every column of J (cosine at most gtol);
 * or no step lowers the cost any more and the gradient cosine is at round-off level.
 
@@ -30,12 +31,17 @@ and with scipy's trust-region solver.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
+from .linalg import r_factor
+
 __all__ = ["Solution", "levenberg_marquardt", "triangular_factor"]
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -53,13 +59,13 @@ class Solution:
 
 
 def triangular_factor(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R, Q^T r) of J = Q R, from one QR factorisation of [J r] (Q never formed)."""
+    """(R, Q^T r) of J = Q R, from one QR factorisation of [J r] (Q never formed).
+
+    Block after block of rows (:func:`identification.linalg.r_factor`): no copy of J is
+    made, and 600,000 rows take a tenth of one LAPACK call on the whole.
+    """
     p = jac.shape[1]
-    rows = np.empty((jac.shape[0], p + 1))
-    rows[:, :p], rows[:, p] = jac, r
-    if len(rows) < p + 1:  # fewer rows than columns: pad with zero rows (same R)
-        rows = np.vstack([rows, np.zeros((p + 1 - len(rows), p + 1))])
-    r_aug: np.ndarray = np.linalg.qr(rows, mode="r")  # type: ignore[assignment]
+    r_aug = r_factor(jac, r)
     return r_aug[:p, :p], r_aug[:p, p]
 
 
@@ -95,7 +101,12 @@ def levenberg_marquardt(
         r_new, jac_new = fun(x + step)
         evaluations += 1
         cost_new = float(r_new @ r_new)
+        small_step = np.linalg.norm(scale * step) <= xtol * (xtol + np.linalg.norm(scale * x))
         if not np.isfinite(cost_new) or cost_new >= cost:
+            if small_step and np.isfinite(cost_new):
+                # MINPACK's xtol test holds for every trial step: one this small that no
+                # longer lowers the cost is round-off, and smaller ones cannot move x.
+                return Solution(x, r, jac, cost, iterations, evaluations, True, "step below xtol")
             lam *= nu
             nu *= 2.0
             if lam > 1e16:
@@ -105,11 +116,11 @@ def levenberg_marquardt(
                                 "no step lowers the cost any more")
             continue
         actual = cost - cost_new
-        small_step = np.linalg.norm(scale * step) <= xtol * (xtol + np.linalg.norm(scale * x))
         small_gain = actual <= ftol * cost and predicted <= ftol * cost
         rho = actual / predicted if predicted > 0 else 1.0
         x, r, jac, cost = x + step, r_new, jac_new, cost_new
         iterations += 1
+        log.debug("step %d (%d evaluations): sum of squared residuals %.6g", iterations, evaluations, cost)
         tri, qtr = triangular_factor(jac, r)
         scale = np.maximum(scale, np.linalg.norm(tri, axis=0))
         lam, nu = max(lam * max(1.0 / 3.0, 1.0 - (2.0 * rho - 1.0) ** 3), 1e-15), 2.0

@@ -1,0 +1,106 @@
+"""Least squares on tall Jacobians (3N x p, N up to a million poses) in blocks of rows.
+
+Everything the estimator needs from a tall J, other than per-pose quantities, depends on
+J^T J only: singular values and right singular vectors, least-squares solutions, column
+norms, rank tests. All of them come from the triangular factor R of J = Q R (Q never
+formed), computed block after block of rows (a flat TSQR: R = qr([R_previous; next
+block])), which is backward stable like one Householder QR of the whole J and, with
+1024-row blocks that stay in cache, about 10x faster than it at 600,000 rows (and no
+copy of J is made). Per-pose quantities (hat-matrix blocks) come from the per-pose rows
+of J and the SVD of R, in blocks of poses.
+
+* ``r_factor(J, rhs, row_weights)``: R of diag(w) [J rhs], optionally continued from an
+  earlier R (rows appended to a factored problem);
+* ``lstsq_from_factor(R, n_rows)``: the minimum-norm least-squares solution that
+  ``numpy.linalg.lstsq`` gives for the tall problem, from R of [J rhs];
+* ``hat_blocks(J, R)``: the 3x3 diagonal blocks of J J^+ (the orthogonal projector onto
+  J's column space), without the (3N, p) factor U of an SVD of J.
+
+numpy only.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import numpy as np
+
+__all__ = ["BLOCK_ROWS", "POSE_BLOCK", "r_factor", "lstsq_from_factor", "hat_blocks", "pose_blocks"]
+
+BLOCK_ROWS = 1024
+"""Rows per QR block: small enough to stay in cache (measured fastest at 512-1024)."""
+
+POSE_BLOCK = 4096
+"""Poses per block of per-pose work (3 x 4096 rows of J at a time)."""
+
+
+def pose_blocks(n: int, size: int = POSE_BLOCK) -> Iterator[slice]:
+    """Slices of ``range(n)`` of at most ``size`` items, in order."""
+    for start in range(0, n, size):
+        yield slice(start, min(start + size, n))
+
+
+def r_factor(
+    a: np.ndarray,
+    rhs: np.ndarray | None = None,
+    row_weights: np.ndarray | None = None,
+    start: np.ndarray | None = None,
+) -> np.ndarray:
+    """Upper-triangular R (k x k) of B = diag(row_weights) [a rhs] = Q R, k = p (+1 with rhs).
+
+    R^T R = B^T B; with ``rhs``, R[:p, :p] is the factor of the weighted ``a`` alone and
+    R[:p, p] is Q^T times the weighted ``rhs``. A zero weight leaves a row out. ``start``
+    (k x k) continues an earlier factor: the result is R of [rows of ``start``'s problem;
+    B]. Fewer rows than columns give zero rows at the bottom (the same R^T R).
+    """
+    a = np.asarray(a, float)
+    n, p = a.shape
+    k = p + (rhs is not None)
+    r = np.zeros((0, k)) if start is None else np.asarray(start, float)
+    if r.shape[1] != k:
+        raise ValueError(f"start must have {k} columns, got {r.shape}")
+    block = np.empty((min(BLOCK_ROWS, max(n, 1)) + k, k))
+    for first in range(0, n, BLOCK_ROWS):
+        last = min(first + BLOCK_ROWS, n)
+        top, m = len(r), last - first
+        block[:top] = r
+        rows = block[top: top + m]
+        rows[:, :p] = a[first:last]
+        if rhs is not None:
+            rows[:, p] = rhs[first:last]
+        if row_weights is not None:
+            rows *= row_weights[first:last, None]
+        r = np.linalg.qr(block[: top + m], mode="r")  # type: ignore[assignment]
+    if len(r) < k:
+        r = np.vstack([r, np.zeros((k - len(r), k))])
+    return r[:k]
+
+
+def lstsq_from_factor(r_aug: np.ndarray, n_rows: int) -> np.ndarray:
+    """argmin ||J x - y|| of minimum norm, from R of [J y] ((p+1) x (p+1)) and J's row count.
+
+    Singular values below eps * max(n_rows, p) of the largest count as zero, as in
+    ``numpy.linalg.lstsq(J, y, rcond=None)``: the same solution up to round-off, also for
+    a rank-deficient J.
+    """
+    p = r_aug.shape[1] - 1
+    rcond = np.finfo(float).eps * max(n_rows, p)
+    return np.linalg.lstsq(r_aug[:p, :p], r_aug[:p, p], rcond=rcond)[0]
+
+
+def hat_blocks(a: np.ndarray, r: np.ndarray, rows: int = 3, rtol: float = 1e-12) -> np.ndarray:
+    """Diagonal blocks (N, rows, rows) of the projector U U^T onto the column space of ``a``.
+
+    ``r`` is the factor of ``a`` (:func:`r_factor`); U's columns are those of the SVD of
+    ``a`` with a singular value above ``rtol`` of the largest. Block i is B_i B_i^T with
+    B_i = a_i V / s (a_i the pose's rows): U = Q U_R = a V S^-1.
+    """
+    _, s, vt = np.linalg.svd(r)
+    keep = s > rtol * s[0]
+    basis = vt[keep].T / s[keep]
+    n = len(a) // rows
+    out = np.empty((n, rows, rows))
+    for block in pose_blocks(n):
+        b = (a[block.start * rows: block.stop * rows] @ basis).reshape(-1, rows, basis.shape[1])
+        out[block] = b @ b.transpose(0, 2, 1)
+    return out
