@@ -11,6 +11,7 @@ import argparse
 import json
 import os
 import sys
+import time
 from pathlib import Path
 
 from ta40_pin.errors import CalibrationError
@@ -310,8 +311,6 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    import time
-
     from ta40_pin.viewer import MeshcatServer
 
     from .scene import read_calibration_dir, write_scene_html
@@ -326,6 +325,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
               f"drawn x{scene.residual_scale:g}{outliers}")
         if args.no_serve:
             return 0
+        args.progress.idle()  # serving: no stage under way
         print(f"meshcat is serving the scene at {server.web_url} (this machine only); Ctrl-C to stop",
               flush=True)
         try:
@@ -423,12 +423,16 @@ def main(argv: list[str] | None = None) -> int:
     # a variable the user set wins.
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    started = time.monotonic()
     parser = _parser()
     args = parser.parse_args(argv)
     from .outputs import terminate_as_interrupt
+    from .progress import progress_on_stderr
 
     try:
-        with terminate_as_interrupt():  # SIGTERM cleans up like Ctrl-C
+        # SIGTERM cleans up like Ctrl-C; progress on stderr once a run lasts 2 s
+        with terminate_as_interrupt(), progress_on_stderr(f"ta40-calib {args.command}", started) as progress:
+            args.progress = progress
             return args.run(args)
     except CalibrationError as err:
         print(f"ta40-calib {args.command}: error: {err}", file=sys.stderr)

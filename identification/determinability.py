@@ -40,6 +40,7 @@ from .estimation import register_points
 from .linalg import lstsq_from_factor, r_factor
 from .redundancy import MEASUREMENTS, IdentifiableSet, column_scales, dependent_columns
 from .robust import CHI3_MEDIAN, standardized_distances
+from .threads import single_blas_thread
 
 __all__ = [
     "Undetermined",
@@ -137,6 +138,7 @@ def _undetermined(jac_factor: np.ndarray, names: list[str], sigma_mm: float | No
     return out
 
 
+@single_blas_thread
 def undetermined_parameters(
     em: ErrorModel, identifiable: IdentifiableSet, q_rad, measured_mm=None
 ) -> tuple[Undetermined, ...]:

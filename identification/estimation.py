@@ -26,6 +26,7 @@ from .error_model import ErrorModel
 from .linalg import pose_blocks, r_factor
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .solver import levenberg_marquardt
+from .threads import single_blas_thread
 
 __all__ = ["Registration", "CalibrationResult", "register_points", "register_similarity", "calibrate"]
 
@@ -163,6 +164,7 @@ def _check_data(em: ErrorModel, q_rad, measured_mm) -> tuple[np.ndarray, np.ndar
     return q, measured
 
 
+@single_blas_thread
 def calibrate(
     em: ErrorModel,
     q_rad,
@@ -193,6 +195,7 @@ RANK_RTOL = 1e-10
 """A scaled singular value below this times the largest is an undetermined direction."""
 
 
+@single_blas_thread
 def fit_with_jacobian(
     em: ErrorModel,
     q_rad,
@@ -224,7 +227,7 @@ def fit_with_jacobian(
         for block in pose_blocks(len(q)):  # small blocks: no second (N, 3, p) array
             positions, part = em.evaluate(x, q[block], columns=idx)
             residual[block] = registration.apply(positions) - measured[block]
-            np.einsum("ij,njp->nip", rotation, part, out=jac[block])
+            np.matmul(rotation, part, out=jac[block])
         residual, jac = residual.reshape(n_eq), jac.reshape(n_eq, len(idx))
         if row_weight is not None:
             residual *= row_weight

@@ -41,6 +41,7 @@ from ta40_pin.errors import ParameterError
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 from .error_model import ErrorModel
+from .threads import single_blas_thread
 
 __all__ = [
     "Elimination",
@@ -248,6 +249,7 @@ def column_scales(jac: np.ndarray) -> np.ndarray:
     return np.where(norms > ZERO_COLUMN_RTOL * norms.max(), norms, np.inf)
 
 
+@single_blas_thread
 def numerical_elimination(
     em: ErrorModel,
     measurement: str = "position",

@@ -57,6 +57,7 @@ from .error_model import ErrorModel
 from .estimation import CalibrationResult, calibrate, fit_with_jacobian
 from .linalg import hat_blocks, lstsq_from_factor, pose_blocks, r_factor
 from .redundancy import IdentifiableSet, analytical_elimination, dependent_columns
+from .threads import single_blas_thread
 
 __all__ = [
     "RobustCalibration",
@@ -167,10 +168,31 @@ def standardized_distances(
         jb = jb.reshape(-1, 3, jac.shape[1])
         p_ii = w[block, None, None] * (gb @ jb.transpose(0, 2, 1))
         cov[block] = np.eye(3) - p_ii - p_ii.transpose(0, 2, 1) + gb @ m @ gb.transpose(0, 2, 1)
-    values, vectors = np.linalg.eigh(cov)
-    coords = np.einsum("nji,nj->ni", vectors, residuals_mm) / np.sqrt(np.maximum(values, 1e-12))
+    # u_i^2 = r_i^T C_ii^-1 r_i where no eigenvalue of C_ii is below 1e-12 (all of them
+    # but near-singular blocks, found by a bound): a 3x3 solve, not an eigendecomposition.
+    u = np.empty(n)
+    regular = _smallest_eigenvalue_above(cov, 1e-12)
+    solved = np.linalg.solve(cov[regular], residuals_mm[regular][..., None])[..., 0]
+    u[regular] = np.sqrt(np.maximum(np.sum(residuals_mm[regular] * solved, axis=1), 0.0))
+    if not regular.all():
+        values, vectors = np.linalg.eigh(cov[~regular])
+        coords = np.einsum("nji,nj->ni", vectors, residuals_mm[~regular])
+        u[~regular] = np.linalg.norm(coords / np.sqrt(np.maximum(values, 1e-12)), axis=1)
     hat = np.eye(3) - cov if weights is None else hat_blocks(jac, r_factor(jac))
-    return np.linalg.norm(coords, axis=1), np.linalg.eigvalsh(hat)[:, -1]
+    return u, np.linalg.eigvalsh(hat)[:, -1]
+
+
+def _smallest_eigenvalue_above(blocks: np.ndarray, tol: float) -> np.ndarray:
+    """(N,) whether each symmetric 3x3 block's smallest eigenvalue exceeds ``tol``.
+
+    With D = I - block, lambda_min = 1 - lambda_max(D) >= 1 - ||D||_F (Weyl): the bound
+    settles almost every block; the rest get their eigenvalues.
+    """
+    out = np.linalg.norm((np.eye(3) - blocks).reshape(len(blocks), 9), axis=1) < 1.0 - tol
+    unsure = np.flatnonzero(~out)
+    if unsure.size:
+        out[unsure] = np.linalg.eigvalsh(blocks[unsure])[:, 0] > tol
+    return out
 
 
 @dataclass(frozen=True)
@@ -220,12 +242,12 @@ def press(jac: np.ndarray, residuals_mm: np.ndarray, fitted: np.ndarray,
     delta = lstsq_from_factor(factor, int(rows.sum()))
     e = residuals_mm - (jac @ delta).reshape(n, 3)
     inside = np.flatnonzero(fitted)
-    hat = hat_blocks(jac, factor[:p, :p])[inside]
+    rest = np.eye(3) - hat_blocks(jac, factor[:p, :p])[inside]
     out = np.sum(e**2, axis=1)
-    w, v = np.linalg.eigh(np.eye(3) - hat)
-    ok = w[:, 0] > 1e-9
-    loo = np.einsum("nij,nj,nkj,nk->ni", v, 1.0 / np.maximum(w, 1e-9), v, e[inside])
-    out[inside] = np.where(ok, np.sum(loo**2, axis=1), np.inf)
+    ok = _smallest_eigenvalue_above(rest, 1e-9)
+    loo = np.linalg.solve(rest[ok], e[inside[ok]][..., None])[..., 0]
+    out[inside] = np.inf
+    out[inside[ok]] = np.sum(loo**2, axis=1)
     return out
 
 
@@ -281,6 +303,7 @@ def _prefixes(k: int) -> list[int]:
     return sorted(set(out + [k]))
 
 
+@single_blas_thread
 def calibrate_robust(
     em: ErrorModel,
     q_rad,
