@@ -38,6 +38,9 @@ _EXPORTS = {
     "ImplausibleEstimateError": "checks",
     "calibrate_measurements": "workflow",
     "calibration_report": "workflow",
+    "calibration_poses": "workflow",
+    "PoseTable": "pose_table",
+    "read_pose_table": "pose_table",
     "load_robot": "workflow",
     "validate": "workflow",
     "write_calibration": "workflow",
@@ -52,6 +55,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from .data import DataFileError, MeasurementSet, read_measurements, write_measurements
     from .error_model import ErrorModel, parameter_names
     from .estimation import CalibrationResult, Registration, calibrate, register_points
+    from .pose_table import PoseTable, read_pose_table
     from .redundancy import (
         Elimination,
         IdentifiableSet,
@@ -68,6 +72,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         UnobservableError,
         Validation,
         calibrate_measurements,
+        calibration_poses,
         calibration_report,
         load_robot,
         validate,

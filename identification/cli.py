@@ -321,7 +321,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
         written = write_scene_html(files.directory, out, server)
         scene = written.scene
         outliers = f", {scene.n_outliers} outliers" if scene.n_outliers else ""
-        print(f"wrote {out} ({written.size_bytes / 1e6:.1f} MB): {scene.n_poses} poses, residuals "
+        drawn = "" if scene.n_measured == scene.n_poses else f" ({scene.n_measured} drawn)"
+        print(f"wrote {out} ({written.size_bytes / 1e6:.1f} MB): {scene.n_poses} poses{drawn}, residuals "
               f"drawn x{scene.residual_scale:g}{outliers}")
         if args.no_serve:
             return 0

@@ -1,4 +1,5 @@
-"""A calibration report for people: one HTML page and its PNG figures, from report.json.
+"""A calibration report for people: one HTML page and its PNG figures, from report.json and
+poses.csv.
 
     page = write_report("out")       # out/report/report.html, out/report/*.png
 
@@ -9,10 +10,14 @@ the observability of the pose set (singular values of the column-scaled identifi
 Jacobian, indices O1..O5); outliers, warnings, fixed parameters; and the 3D scene
 ``DIR/scene.html`` if ``ta40-calib view DIR --no-serve`` has written one.
 
-Everything comes from ``DIR/report.json`` (:func:`identification.workflow.calibration_report`),
+Everything comes from ``DIR/report.json`` (:func:`identification.workflow.calibration_report`)
+and the per-pose side file it names, ``DIR/poses.csv`` (:mod:`identification.pose_table`),
 parsed first into a :class:`ReportData`; only per-pose distances and their RMS are computed
-here, from the stored poses. The page has no external CSS, JS or network access: it needs
-only the PNG files beside it (and its copy of the scene). The directory appears whole or not
+here, from the stored poses. Past 2,000 data rows the per-row figure shows, per bin of
+rows, the band from the smallest to the largest distance and the median, with every
+outlier marked. The page has no external CSS, JS or network access: it needs only the PNG
+files beside it (and its copy of the scene: a hard link to ``DIR/scene.html`` where the file
+system has them, so a large scene is on disk once). The directory appears whole or not
 at all (:func:`identification.outputs.atomic_output_dir`). matplotlib (Agg canvas, no pyplot,
 so no global backend switch) is imported only when a report is written.
 """
@@ -21,7 +26,9 @@ from __future__ import annotations
 
 import html
 import json
+import logging
 import math
+import os
 import shlex
 import shutil
 from dataclasses import dataclass
@@ -34,6 +41,7 @@ from ta40_pin.errors import CalibrationError
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 from .outputs import OutputExistsError, atomic_output_dir
+from .pose_table import read_pose_table
 from .redundancy import Elimination
 from .workflow import Outlier
 
@@ -47,6 +55,8 @@ __all__ = [
     "FIGURES",
 ]
 
+log = logging.getLogger(__name__)
+
 REPORT_DIR = "report"
 PAGE = "report.html"
 SCENE = "scene.html"
@@ -59,6 +69,9 @@ FIGURES = {
 """The PNG files of a report, by figure."""
 
 _BEFORE, _AFTER, _OUTLIER = "#7f7f7f", "#1f77b4", "#d62728"
+PER_POSE_BARS = 2000
+"""Up to this many data rows the per-row figure has a bar each; past it, bands per bin."""
+PER_POSE_BINS = 500
 
 
 class ReportFileError(CalibrationError):
@@ -261,13 +274,16 @@ def read_report(calibration_dir: str | Path) -> ReportData:
     indices = {name: f.number(name, indices_node, "observability.indices.") for name in indices_node}
     definitions = {name: f.text(name, definitions_node, "observability.definitions.") for name in indices}
 
-    measured = f.array("poses.measured_mm", (None, 3))
-    n = len(measured)
+    joints = f.texts("robot.joints")
+    poses_file = f.text("poses.file")
+    if Path(poses_file).name != poses_file:
+        raise f.fail("poses.file", f"must name a file beside report.json, not {poses_file!r}")
+    poses = read_pose_table(path.parent / poses_file, len(joints))
     report = ReportData(
         source=path,
         robot_urdf=f.text("robot.urdf"),
         tool_frame=f.text("robot.tool_frame"),
-        joints=f.texts("robot.joints"),
+        joints=joints,
         data_file=f.text("data.file"),
         n_rows=f.integer("data.n_rows"),
         measurement=f.text("measurement"),
@@ -295,18 +311,16 @@ def read_report(calibration_dir: str | Path) -> ReportData:
         singular_values=f.array("observability.singular_values", (None,)),
         indices=indices,
         index_definitions=definitions,
-        measured_mm=measured,
-        calibrated_mm=f.array("poses.calibrated_mm", (n, 3)),
-        nominal_registered_mm=f.array("poses.nominal_registered_mm", (n, 3)),
-        outlier_flags=f.array("poses.outlier", (n,), dtype=bool),
+        measured_mm=poses.measured_mm,
+        calibrated_mm=poses.calibrated_mm,
+        nominal_registered_mm=poses.nominal_registered_mm,
+        outlier_flags=poses.outlier,
     )
-    if n == 0:
-        raise f.fail("poses.measured_mm", "holds no poses")
-    if report.n_rows != n:
-        raise f.fail("data.n_rows", f"is {report.n_rows}, but poses.measured_mm holds {n} rows")
+    if report.n_rows != len(poses):
+        raise f.fail("data.n_rows", f"is {report.n_rows}, but {poses_file} holds {len(poses)} rows")
     flagged = {int(i) + 1 for i in np.flatnonzero(report.outlier_flags)}
     if flagged != {o.row for o in outliers}:
-        raise f.fail("poses.outlier", "does not flag the same rows as 'outliers'")
+        raise f.fail("outliers", f"does not list the rows {poses_file} flags as outliers")
     return report
 
 
@@ -360,7 +374,10 @@ def _plot_per_pose(r: ReportData, path: Path) -> None:
         (bottom, r.distances_after_mm, "after: calibrated model", _AFTER),
     )
     for ax, dist, title, color in panels:
-        ax.bar(rows, dist, width=1.0, color=np.where(flags, _OUTLIER, color), linewidth=0)
+        if len(rows) <= PER_POSE_BARS:
+            ax.bar(rows, dist, width=1.0, color=np.where(flags, _OUTLIER, color), linewidth=0)
+        else:
+            _binned(ax, rows, dist, color)
         if flags.any():
             ax.plot(rows[flags], dist[flags], "v", color=_OUTLIER, markersize=7,
                     label="outlier (left out of the fit)")
@@ -380,6 +397,23 @@ def _plot_per_pose(r: ReportData, path: Path) -> None:
     bottom.set_xlabel("data row (1-based, data rows only)")
     bottom.set_xlim(0.5, rows[-1] + 0.5)
     fig.savefig(path)
+
+
+def _binned(ax, rows: np.ndarray, dist: np.ndarray, color: str) -> None:
+    """Too many rows for a bar each: per bin of consecutive rows, the band from the smallest
+    to the largest distance, its median and 95th percentile; outliers are marked on top by
+    the caller."""
+    edges = np.linspace(0, len(rows), PER_POSE_BINS + 1).round().astype(int)
+    low, mid, p95, high, centre = (np.empty(PER_POSE_BINS) for _ in range(5))
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        part = dist[a:b]
+        low[i], high[i] = part.min(), part.max()
+        mid[i], p95[i] = np.percentile(part, [50, 95])
+        centre[i] = (rows[a] + rows[b - 1]) / 2
+    ax.fill_between(centre, low, high, color=color, alpha=0.3, linewidth=0,
+                    label=f"min to max per {len(rows) // PER_POSE_BINS} rows")
+    ax.plot(centre, p95, color=color, linewidth=0.8, linestyle="--", label="95th percentile")
+    ax.plot(centre, mid, color=color, linewidth=1.0, label="median")
 
 
 def _groups(estimates: tuple[Estimate, ...]) -> list[tuple[str, str, float, list[Estimate]]]:
@@ -728,6 +762,14 @@ def _page(r: ReportData, calibration_dir: Path, has_scene: bool) -> str:
 """
 
 
+def _link_or_copy(source: Path, target: Path) -> None:
+    """A hard link (the scene, which can be large, is then on disk once), else a copy."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
+
+
 def write_report(calibration_dir: str | Path, force: bool = False) -> Path:
     """Write ``calibration_dir/report/`` (report.html and its PNGs); return the page's path.
 
@@ -743,8 +785,9 @@ def write_report(calibration_dir: str | Path, force: bool = False) -> Path:
     has_scene = scene.is_file()
     with atomic_output_dir(out, force=True) as tmp:
         for key, plot in _PLOTS.items():
+            log.info("report: figure %s", FIGURES[key])
             plot(report, tmp / FIGURES[key])
         if has_scene:
-            shutil.copyfile(scene, tmp / SCENE)
+            _link_or_copy(scene, tmp / SCENE)
         (tmp / PAGE).write_text(_page(report, calibration_dir, has_scene), encoding="utf-8")
     return out / PAGE

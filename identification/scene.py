@@ -16,6 +16,10 @@ What is drawn, in the instrument's frame (the calibrated URDF's root):
 * the instrument frame as a triad, a legend, and an animation through the measured poses
   (both arms move, a marker follows the measured point).
 
+Poses come from ``poses.csv`` (:mod:`identification.pose_table`). Past 2,000 poses
+(``MAX_SCENE_POSES``) the scene draws 2,000: every outlier and inliers evenly spaced over
+the rows (:func:`scene_poses`); the residual scale and the legend's RMS use every pose.
+
 The view is turned so that the robot's base is upright and the workspace is at the centre
 of meshcat's orbit; the data stay in instrument coordinates under the node ``calibration``.
 """
@@ -23,6 +27,7 @@ of meshcat's orbit; the data stay in instrument coordinates under the node ``cal
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,6 +53,8 @@ from ta40_pin.viewer import (
 )
 from ta40_pin.viewer import residual_scale as round_residual_scale
 
+from .pose_table import read_pose_table
+
 __all__ = [
     "CalibrationFiles",
     "CalibrationScene",
@@ -55,8 +62,11 @@ __all__ = [
     "build_scene",
     "calibration_visualizer",
     "read_calibration_dir",
+    "scene_poses",
     "write_scene_html",
 ]
+
+log = logging.getLogger(__name__)
 
 ARM_RGBA = (0.5, 0.52, 0.56, 1.0)
 MEASURED_RGB = (0.1, 0.65, 0.2)
@@ -67,6 +77,8 @@ MARKER_RGBA = (0.1, 0.1, 0.1, 0.35)
 ROOT = "calibration"
 CAMERA_DIRECTION = np.array([1.0, -0.85, 0.55])
 CAMERA_FOV_RAD = np.deg2rad(75.0)  # meshcat's default camera
+MAX_SCENE_POSES = 2000
+"""A scene draws at most this many poses (every outlier among them)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -89,14 +101,16 @@ class CalibrationFiles:
     registration: np.ndarray
     """Placement of the robot's base in the instrument frame, 4x4, m."""
 
-    def configurations(self, robot: Robot) -> np.ndarray:
-        """``q_rad`` as full configurations of ``robot`` (other joints at neutral), (N, nq)."""
+    def configurations(self, robot: Robot, poses=None) -> np.ndarray:
+        """``q_rad`` (or its rows ``poses``) as full configurations of ``robot`` (other joints
+        at neutral), (N, nq)."""
         model = robot.model
-        q = np.tile(pin.neutral(model), (len(self.q_rad), 1))
+        q_rad = self.q_rad if poses is None else self.q_rad[poses]
+        q = np.tile(pin.neutral(model), (len(q_rad), 1))
         for col, name in enumerate(self.joint_names):
             if not model.existJointName(name):
                 raise CalibrationError(f"{robot.source} has no joint {name!r} (report.json lists it)")
-            q[:, model.joints[model.getJointId(name)].idx_q] = self.q_rad[:, col]
+            q[:, model.joints[model.getJointId(name)].idx_q] = q_rad[:, col]
         return q
 
 
@@ -110,24 +124,8 @@ def _read_json(path: Path) -> dict:
         raise CalibrationError(f"{path}: cannot read it ({err})") from err
 
 
-def _array(report: dict, path: Path, key: str, shape: tuple[int | None, ...], dtype=float) -> np.ndarray:
-    try:
-        value = np.asarray(report["poses"][key], dtype=dtype)
-    except KeyError as err:
-        raise CalibrationError(
-            f"{path} has no poses.{key} (written by an older ta40-calib?): run calibrate again"
-        ) from err
-    except (TypeError, ValueError) as err:
-        raise CalibrationError(f"{path}: poses.{key} is not a numeric array ({err})") from err
-    if value.ndim != len(shape) or any(s is not None and s != v for s, v in zip(shape, value.shape)):
-        raise CalibrationError(f"{path}: poses.{key} has shape {value.shape}, expected {shape}")
-    if value.dtype == float and not np.isfinite(value).all():
-        raise CalibrationError(f"{path}: poses.{key} holds NaN or infinite values")
-    return value
-
-
 def read_calibration_dir(directory: str | Path) -> CalibrationFiles:
-    """Read ``calibrated.urdf``, ``nominal.urdf`` and ``report.json`` from ``directory``."""
+    """Read ``calibrated.urdf``, ``nominal.urdf``, ``report.json`` and ``poses.csv`` from ``directory``."""
     directory = Path(directory)
     if not directory.is_dir():
         raise CalibrationError(f"{directory} is not a directory: give one written by `ta40-calib calibrate`")
@@ -149,20 +147,22 @@ def read_calibration_dir(directory: str | Path) -> CalibrationFiles:
         raise CalibrationError(f"{report_path}: no usable robot and registration entries ({err})") from err
     if rotation.shape != (3, 3) or translation_mm.shape != (3,):
         raise CalibrationError(f"{report_path}: the registration must be a 3x3 rotation and 3 mm")
-    n = len(joint_names)
-    q_rad = _array(report, report_path, "q_rad", (None, n))
-    n_poses = len(q_rad)
-    measured = _array(report, report_path, "measured_mm", (n_poses, 3))
-    predicted = _array(report, report_path, "calibrated_mm", (n_poses, 3))
-    outlier = _array(report, report_path, "outlier", (n_poses,), dtype=bool)
+    try:
+        poses_file, n_rows = report["poses"]["file"], int(report["data"]["n_rows"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise CalibrationError(f"{report_path} names no poses.file (written by an older ta40-calib?): "
+                               "run calibrate again") from err
+    if not isinstance(poses_file, str) or Path(poses_file).name != poses_file:
+        raise CalibrationError(f"{report_path}: poses.file must name a file beside it, got {poses_file!r}")
+    poses = read_pose_table(directory / str(poses_file), len(joint_names), n_rows)
     registration = np.eye(4)
     registration[:3, :3], registration[:3, 3] = rotation, translation_mm * 1e-3
     return CalibrationFiles(
         directory=directory,
         calibrated=Robot.from_urdf(directory / "calibrated.urdf", tool_frame),
         nominal=Robot.from_urdf(directory / "nominal.urdf", tool_frame),
-        report=report, joint_names=joint_names, q_rad=q_rad, measured_mm=measured,
-        calibrated_mm=predicted, outlier=outlier, registration=registration,
+        report=report, joint_names=joint_names, q_rad=poses.q_rad, measured_mm=poses.measured_mm,
+        calibrated_mm=poses.calibrated_mm, outlier=poses.outlier, registration=registration,
     )
 
 
@@ -186,6 +186,8 @@ class CalibrationScene:
     """``visuals`` (the URDF's geometry) or ``primitives`` (a stick figure)."""
     shown_pose: int
     """0-based pose at which the arms are drawn (the animation's first frame)."""
+    drawn_poses: tuple[int, ...] = ()
+    """0-based poses drawn (all of them up to ``max_poses``, see :func:`scene_poses`)."""
     paths: dict[str, str] = field(default_factory=dict)
     """Role (``calibrated``, ``nominal``, ``measured``, ...) -> meshcat path."""
 
@@ -207,22 +209,39 @@ def _fit_view(files: CalibrationFiles) -> tuple[np.ndarray, np.ndarray, float]:
     return root @ base_from_instrument, centre, radius
 
 
-def _legend_lines(n: int, k: int, scale: float, rms_mm: float, max_mm: float):
-    """The legend of a scene of ``n`` poses, ``k`` of them outliers."""
+def _legend_lines(n: int, drawn: int, k: int, scale: float, rms_mm: float, max_mm: float):
+    """The legend of a scene of ``n`` poses, ``drawn`` of them drawn, ``k`` outliers."""
+    points = f"measured points ({n})" if drawn == n else \
+        f"measured points ({drawn} of {n} drawn, every outlier among them)"
     lines: list[tuple[str, tuple[float, ...] | None]] = [
         ("calibrated arm (calibrated.urdf)", ARM_RGBA),
         ("nominal arm, same base (ghost)", GHOST_RGBA),
-        (f"measured points ({n})", MEASURED_RGB),
+        (points, MEASURED_RGB),
         ("calibrated model's predictions", PREDICTED_RGB),
         (f"residuals x{scale:g} (RMS {rms_mm:.3g} mm, max {max_mm:.3g} mm)", RESIDUAL_RGB),
     ]
     if k:
         lines.append((f"outliers, left out ({k})", OUTLIER_RGB))
+    through = "all" if drawn == n else f"the {drawn} drawn"
     lines += [
         ("instrument frame: x, y, z = red, green, blue", None),
-        (f"arms at pose 1 of {n}; to step through all: Open Controls > Animations > play", None),
+        (f"arms at pose 1 of {n}; to step through {through}: Open Controls > Animations > play", None),
     ]
     return lines
+
+
+def scene_poses(outlier: np.ndarray, max_poses: int = MAX_SCENE_POSES) -> np.ndarray:
+    """The poses a scene draws (0-based, sorted): all of them if at most ``max_poses``, else
+    every outlier and inliers evenly spaced over the rows, ``max_poses`` in all (every
+    outlier even if they alone are more). The same choice every time."""
+    outlier = np.asarray(outlier, bool)
+    n = len(outlier)
+    if n <= max_poses:
+        return np.arange(n)
+    outliers, inliers = np.flatnonzero(outlier), np.flatnonzero(~outlier)
+    k = min(max(max_poses - len(outliers), 0), len(inliers))
+    chosen = inliers[np.round(np.linspace(0, len(inliers) - 1, k)).astype(int)] if k else inliers[:0]
+    return np.union1d(outliers, chosen)
 
 
 def build_scene(
@@ -231,68 +250,80 @@ def build_scene(
     residual_scale: float | None = None,
     animation_poses: int | None = None,
     seconds_per_pose: float = 1.0,
+    max_poses: int = MAX_SCENE_POSES,
 ) -> CalibrationScene:
     """Draw the calibration in ``calibration_dir`` into the meshcat visualizer ``vis``.
 
-    ``residual_scale=None`` picks a round factor that draws the longest inlier residual
-    at most 8% of the workspace radius. ``animation_poses`` limits the animation to the
-    first poses (default: all).
+    At most ``max_poses`` poses are drawn, every outlier among them (:func:`scene_poses`):
+    200,000 points are no more readable than 2,000, and they would make a scene.html of
+    hundreds of MB. ``residual_scale=None`` picks a round factor that draws the longest
+    inlier residual (of every pose) at most 8% of the workspace radius. The animation
+    steps through the drawn poses; ``animation_poses`` limits it to the first of them
+    (default: all drawn).
     """
     files = calibration_dir if isinstance(calibration_dir, CalibrationFiles) else \
         read_calibration_dir(calibration_dir)
     n_poses = len(files.q_rad)
+    drawn = scene_poses(files.outlier, max_poses)
+    log.info("scene: drawing %d of %d poses", len(drawn), n_poses)
     root_placement, centre_m, radius_m = _fit_view(files)
     vis[ROOT].delete()
     vis[ROOT].set_transform(root_placement)
     paths = {role: f"{ROOT}/{role}" for role in
              ("calibrated", "nominal", "measured", "predicted", "outliers", "instrument", "current")}
 
-    q_calibrated = files.configurations(files.calibrated)
-    q_nominal = files.configurations(files.nominal)
+    n_animated = len(drawn) if animation_poses is None else max(1, min(animation_poses, len(drawn)))
+    animated = drawn[:n_animated]
+    q_calibrated = files.configurations(files.calibrated, animated)
+    q_nominal = files.configurations(files.nominal, animated)
     calibrated = show_arm(vis, files.calibrated, q_calibrated[0], paths["calibrated"], color_rgba=ARM_RGBA)
     nominal = show_ghost(vis, files.nominal, q_nominal[0], paths["nominal"],
                          placement=files.registration)
 
     point_m = radius_m / 80
-    inlier, outlier = ~files.outlier, files.outlier
-    n_measured = draw_points(vis, paths["measured"], files.measured_mm, MEASURED_RGB, point_m)
-    n_predicted = draw_points(vis, paths["predicted"], files.calibrated_mm, PREDICTED_RGB, point_m)
-    residual_mm = files.measured_mm - files.calibrated_mm
+    measured_mm, calibrated_mm = files.measured_mm[drawn], files.calibrated_mm[drawn]
+    inlier, outlier = ~files.outlier[drawn], files.outlier[drawn]
+    n_measured = draw_points(vis, paths["measured"], measured_mm, MEASURED_RGB, point_m)
+    n_predicted = draw_points(vis, paths["predicted"], calibrated_mm, PREDICTED_RGB, point_m)
+    residual_all_mm = files.measured_mm - files.calibrated_mm  # scale and legend: every pose
+    inliers_all = ~files.outlier
     if residual_scale is None:
-        residual_scale = round_residual_scale(residual_mm[inlier] if inlier.any() else residual_mm,
-                                              0.08 * radius_m)
+        residual_scale = round_residual_scale(
+            residual_all_mm[inliers_all] if inliers_all.any() else residual_all_mm, 0.08 * radius_m)
     name = f"residuals_x{residual_scale:g}"
     paths["residuals"] = f"{ROOT}/{name}"
-    inliers = draw_residuals(vis, paths["residuals"], files.calibrated_mm[inlier],
-                             files.measured_mm[inlier], residual_scale, RESIDUAL_RGB)
+    inliers = draw_residuals(vis, paths["residuals"], calibrated_mm[inlier],
+                             measured_mm[inlier], residual_scale, RESIDUAL_RGB)
     n_residuals = inliers.n_segments
     vis[f"{ROOT}/outlier_{name}"].delete()
     if outlier.any():
         paths["outlier_residuals"] = f"{ROOT}/outlier_{name}"
-        n_residuals += draw_residuals(vis, paths["outlier_residuals"], files.calibrated_mm[outlier],
-                                      files.measured_mm[outlier], residual_scale, OUTLIER_RGB).n_segments
-    n_outliers = draw_spheres(vis, paths["outliers"], files.measured_mm[outlier], 2.5 * point_m, OUTLIER_RGB)
+        n_residuals += draw_residuals(vis, paths["outlier_residuals"], calibrated_mm[outlier],
+                                      measured_mm[outlier], residual_scale, OUTLIER_RGB).n_segments
+    n_outliers = draw_spheres(vis, paths["outliers"], measured_mm[outlier], 2.5 * point_m, OUTLIER_RGB)
     draw_triad(vis, paths["instrument"], np.eye(4), length_m=0.15 * radius_m)
 
-    n_animated = n_poses if animation_poses is None else max(1, min(animation_poses, n_poses))
     vis[paths["current"]].set_object(_marker_sphere(3 * point_m))
-    vis[paths["current"]].set_transform(_translation_mm(files.measured_mm[0]))
-    animate_poses(vis, [(calibrated, q_calibrated[:n_animated]), (nominal, q_nominal[:n_animated])],
-                  {paths["current"]: files.measured_mm[:n_animated]}, seconds_per_pose=seconds_per_pose)
+    vis[paths["current"]].set_transform(_translation_mm(files.measured_mm[animated[0]]))
+    animate_poses(vis, [(calibrated, q_calibrated), (nominal, q_nominal)],
+                  {paths["current"]: files.measured_mm[animated]}, seconds_per_pose=seconds_per_pose)
 
     distance = 1.05 * radius_m / np.tan(CAMERA_FOV_RAD / 2)
     direction = CAMERA_DIRECTION / np.linalg.norm(CAMERA_DIRECTION)
     set_background(vis)
     set_camera(vis, distance * direction, grid_height_m=-float(centre_m[2]))  # the grid under the base
-    rms = float(np.sqrt(np.mean(np.sum(residual_mm[inlier] ** 2, axis=1)))) if inlier.any() else 0.0
-    lines = _legend_lines(n_poses, n_outliers, residual_scale, rms, inliers.longest_mm)
+    distances = np.linalg.norm(residual_all_mm[inliers_all], axis=1)
+    rms = float(np.sqrt(np.mean(distances**2))) if distances.size else 0.0
+    longest = float(distances.max()) if distances.size else 0.0
+    lines = _legend_lines(n_poses, len(drawn), n_outliers, residual_scale, rms, longest)
     paths["legend"] = "legend"
     placement, line_height = _legend_placement(direction, distance)
     draw_label(vis, paths["legend"], lines, placement, line_height, anchor="top_left")
     return CalibrationScene(
         directory=files.directory, n_poses=n_poses, n_measured=n_measured, n_predicted=n_predicted,
         n_residuals=n_residuals, n_outliers=n_outliers, residual_scale=float(residual_scale),
-        animation_poses=n_animated, arm_drawing=calibrated.drawing, shown_pose=0, paths=paths,
+        animation_poses=n_animated, arm_drawing=calibrated.drawing, shown_pose=int(animated[0]),
+        drawn_poses=tuple(int(i) for i in drawn), paths=paths,
     )
 
 
@@ -364,5 +395,6 @@ def write_scene_html(
 
 def _write_scene_html(files: CalibrationFiles, out: Path, server: MeshcatServer, options) -> SceneHTML:
     vis, scene = calibration_visualizer(files, server, **options)
+    log.info("scene: writing %s", out)
     write_static_html(vis, out)
     return SceneHTML(out, out.stat().st_size, scene)

@@ -3,7 +3,7 @@
     robot = load_robot()                                  # bundled TA-40, tool frame "tool"
     data = read_measurements("calib.csv", n_joints=6)     # rad, mm
     calibration = calibrate_measurements(robot, data)     # outliers left out by default
-    write_calibration("out", robot, calibration)          # calibrated.urdf, report.json
+    write_calibration("out", robot, calibration)          # calibrated.urdf, report.json, poses.csv
     check = validate("out/calibrated.urdf", read_measurements("valid.csv", 6), robot)
 
 Defaults are the command line's: position measurement, analytical elimination with a
@@ -14,6 +14,7 @@ warning naming them and why), blunders left out when cross-validation agrees.
 from __future__ import annotations
 
 import json
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,8 +37,10 @@ from .error_model import ErrorModel
 from .estimation import CalibrationResult, calibrate, check_pose_count, register_points
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
+from .pose_table import POSES_FILE, PoseTable, pose_columns, write_pose_table
 from .redundancy import analytical_elimination
 from .robust import DEFAULT_THRESHOLD, calibrate_robust
+from .threads import single_blas_thread
 from .urdf_export import calibrated_urdf, fixed_tool_joint
 
 __all__ = [
@@ -47,11 +50,14 @@ __all__ = [
     "load_robot",
     "calibrate_measurements",
     "calibration_report",
+    "calibration_poses",
     "write_calibration",
     "Validation",
     "validate",
     "position_errors",
 ]
+
+log = logging.getLogger(__name__)
 
 
 def load_robot(urdf: str | Path | None = None, tool_frame: str | None = None) -> Robot:
@@ -120,6 +126,7 @@ class Calibration:
         return tuple(u.parameter for u in self.undetermined)
 
 
+@single_blas_thread
 def calibrate_measurements(
     robot: Robot,
     data: MeasurementSet,
@@ -158,6 +165,7 @@ def calibrate_measurements(
         check_pose_count(len(data), identifiable.count)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
+    log.info("checking %d rows of %s", len(data), data.source)
     warnings = check_measurements(em, data, strict, force)
     undetermined = undetermined_parameters(em, identifiable, data.q_rad, data.positions_mm)
     if undetermined and (strict or not fix_unobservable):
@@ -243,13 +251,34 @@ def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[s
 
 
 def calibration_report(robot: Robot, calibration: Calibration) -> dict:
-    """The content of report.json (units in the key names or in ``unit``)."""
+    """The content of report.json (units in the key names or in ``unit``).
+
+    The per-pose results are in the side file ``poses.csv`` (:func:`calibration_poses`),
+    which ``poses.file`` names.
+    """
+    return _report_and_poses(robot, calibration)[0]
+
+
+def calibration_poses(calibration: Calibration) -> PoseTable:
+    """The per-pose results: the content of poses.csv (:mod:`identification.pose_table`)."""
+    return _report_and_poses(calibration.result.error_model.robot, calibration)[1]
+
+
+def _report_and_poses(robot: Robot, calibration: Calibration) -> tuple[dict, PoseTable]:
     result, data = calibration.result, calibration.data
     em = result.error_model
     nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
     nominal_registered = register_points(nominal, data.positions_mm).apply(nominal)
     before = position_errors(nominal_registered, data.positions_mm)
-    outlier_rows = {o.row - 1 for o in calibration.outliers}
+    outlier = np.zeros(len(data), bool)
+    outlier[[o.row - 1 for o in calibration.outliers]] = True
+    poses = PoseTable(
+        row=np.arange(1, len(data) + 1),
+        line=np.asarray(data.lines or range(1, len(data) + 1)),
+        q_rad=data.q_rad, measured_mm=data.positions_mm,
+        calibrated_mm=np.round(result.predict_mm(data.q_rad), 9),
+        nominal_registered_mm=np.round(nominal_registered, 9), outlier=outlier,
+    )
     unit = {name: ("mm" if ".trans" in name else "rad") for name in em.names}
     return {
         "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame, "joints": em.joint_names},
@@ -300,26 +329,29 @@ def calibration_report(robot: Robot, calibration: Calibration) -> dict:
         "iterations": result.iterations,
         "converged": result.converged,
         "solver_message": result.message,
-        "residuals_mm": np.round(result.residuals_mm, 9).tolist(),
         "observability": {
             "singular_values": result.singular_values.tolist(),
             "indices": observability_indices(result.singular_values, result.n_poses),
             "definitions": INDEX_NAMES,
         },
         "poses": {
-            "q_rad": data.q_rad.tolist(),
-            "measured_mm": data.positions_mm.tolist(),
-            "calibrated_mm": np.round(result.predict_mm(data.q_rad), 9).tolist(),
-            "nominal_registered_mm": np.round(nominal_registered, 9).tolist(),
-            "outlier": [i in outlier_rows for i in range(len(data))],
+            "file": POSES_FILE,
+            "n_rows": len(data),
+            "columns": pose_columns(data.n_joints),
+            "description": "one line per data row: its row (1-based) and file line, the joints "
+                           "(rad), the measured, calibrated and registered nominal positions (mm, "
+                           "instrument frame) and 1 for an outlier left out of the fit; residual = "
+                           "measured - calibrated",
         },
-    }
+    }, poses
 
 
+@single_blas_thread
 def write_calibration(
     out: str | Path, robot: Robot, calibration: Calibration, force: bool = False
 ) -> Path:
-    """Write ``calibrated.urdf``, ``report.json`` and ``nominal.urdf`` into ``out``, atomically."""
+    """Write ``calibrated.urdf``, ``report.json``, ``poses.csv`` and ``nominal.urdf`` into ``out``,
+    atomically (all of them or none)."""
     result = calibration.result
     if not result.converged:
         raise CalibrationError(
@@ -327,11 +359,14 @@ def write_calibration(
             f"residual {result.rms_residual_mm:.4g} mm; {_likely_cause(calibration)}. Nothing was written"
         )
     urdf_text = calibrated_urdf(result)
-    report = json.dumps(calibration_report(robot, calibration), indent=1)
+    content, poses = _report_and_poses(robot, calibration)
+    report = json.dumps(content, indent=1)
+    log.info("writing %s (%d poses)", out, len(poses))
     with atomic_output_dir(out, force) as tmp:
         (tmp / "calibrated.urdf").write_text(urdf_text)
         (tmp / "nominal.urdf").write_text(robot.urdf or "")
         (tmp / "report.json").write_text(report + "\n")
+        write_pose_table(tmp / POSES_FILE, poses)
     return Path(out)
 
 
@@ -344,6 +379,7 @@ class Validation:
     """Calibrated URDF as written, no fitting."""
 
 
+@single_blas_thread
 def validate(calibrated: str | Path, data: MeasurementSet, nominal: Robot) -> Validation:
     """Position errors on held-out data before and after calibration.
 

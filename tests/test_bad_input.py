@@ -99,7 +99,7 @@ def test_same_inputs_give_byte_identical_outputs(tmp_path):
     data = tmp_path / "sim_a" / "calibration.csv"
     for name in ("a", "b"):
         assert run("calibrate", data, "--out", tmp_path / f"cal_{name}")[0] == 0
-    for f in ("calibrated.urdf", "report.json", "nominal.urdf"):
+    for f in ("calibrated.urdf", "report.json", "poses.csv", "nominal.urdf"):
         assert (tmp_path / "cal_a" / f).read_bytes() == (tmp_path / "cal_b" / f).read_bytes()
 
 

@@ -109,7 +109,8 @@ def test_existing_output_directory_is_refused_unless_forced(tmp_path):
     assert (out / "keep.txt").read_text() == "mine"
     code, _, err = run(*args, "--force")
     assert code == 0, err
-    assert sorted(p.name for p in out.iterdir()) == ["calibrated.urdf", "nominal.urdf", "report.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["calibrated.urdf", "nominal.urdf", "poses.csv",
+                                                     "report.json"]
 
 
 def test_parameters_lists_the_identifiable_set_with_the_rules():

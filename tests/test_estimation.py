@@ -147,7 +147,7 @@ def test_written_calibration_validates_like_the_in_memory_one(tmp_path):
     assert check.after["rms_mm"] == pytest.approx(np.sqrt(np.mean(in_memory**2)), abs=1e-9)
     assert check.before["rms_mm"] > 5 * check.after["rms_mm"]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
-        "calibrated.urdf", "nominal.urdf", "report.json"]
+        "calibrated.urdf", "nominal.urdf", "poses.csv", "report.json"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
 
 

@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from identification.observability import observability_indices
+from identification.pose_table import read_pose_table
 
 
 def test_known_singular_values_give_the_textbook_indices():
@@ -35,4 +36,5 @@ def test_report_carries_the_pose_set_observability(tmp_path):
     s = report["observability"]["singular_values"]
     assert len(s) == len(report["identifiable_parameters"])
     assert report["observability"]["indices"]["O2"] == pytest.approx(min(s) / max(s))
-    assert len(report["poses"]["q_rad"]) == 40 == len(report["poses"]["outlier"])
+    poses = read_pose_table(tmp_path / "cal" / report["poses"]["file"], 6)
+    assert len(poses.q_rad) == 40 == len(poses.outlier) == report["poses"]["n_rows"]

@@ -294,10 +294,10 @@ def test_an_existing_report_is_refused_unless_force(tmp_path, demo_dir):
     assert write_report(calibration_dir, force=True) == page
     assert "Observability" in page.read_text(encoding="utf-8")
     assert sorted(p.name for p in calibration_dir.iterdir()) == [
-        "calibrated.urdf", "nominal.urdf", "report", "report.json"]
+        "calibrated.urdf", "nominal.urdf", "poses.csv", "report", "report.json"]
 
 
-@pytest.mark.parametrize("key", ["observability.indices", "poses.calibrated_mm", "eliminated", "sigma_mm"])
+@pytest.mark.parametrize("key", ["observability.indices", "poses.file", "eliminated", "sigma_mm"])
 def test_a_report_json_missing_a_key_names_file_and_key_and_writes_nothing(tmp_path, demo_dir, key):
     calibration_dir = tmp_path / "cal"
     shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
@@ -314,17 +314,29 @@ def test_a_report_json_missing_a_key_names_file_and_key_and_writes_nothing(tmp_p
     assert isinstance(caught.value, CalibrationError)
     assert str(path) in str(caught.value) and repr(key) in str(caught.value)
     assert sorted(p.name for p in calibration_dir.iterdir()) == [
-        "calibrated.urdf", "nominal.urdf", "report.json"]
+        "calibrated.urdf", "nominal.urdf", "poses.csv", "report.json"]
 
 
 def test_malformed_values_name_the_key(tmp_path, demo_dir):
     calibration_dir = tmp_path / "cal"
     shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
     path = calibration_dir / "report.json"
-    report = json.loads(path.read_text())
-    report["poses"]["measured_mm"][3] = [1.0, 2.0]
-    path.write_text(json.dumps(report))
-    with pytest.raises(ReportFileError, match=r"'poses.measured_mm' must be an array"):
+    poses = calibration_dir / "poses.csv"
+    lines = poses.read_text().splitlines()
+    lines[4] = lines[4].rsplit(",", 2)[0]  # data row 4 loses two cells
+    poses.write_text("\n".join(lines) + "\n")
+    with pytest.raises(CalibrationError, match=rf"{poses}: not a table of \d+ numbers per line"):
+        read_report(calibration_dir)
+    lines[4] = lines[4] + ",x,0"
+    poses.write_text("\n".join(lines) + "\n")
+    with pytest.raises(CalibrationError, match=r"could not convert string 'x'"):
+        read_report(calibration_dir)
+    poses.write_text(lines[0].replace("calibrated_x_mm", "predicted_x_mm") + "\n")
+    with pytest.raises(CalibrationError,
+                       match=r"line 1: the header must be .* \(no column 'calibrated_x_mm'\)"):
+        read_report(calibration_dir)
+    poses.unlink()
+    with pytest.raises(CalibrationError, match=rf"{poses}: not found \(report.json names it\)"):
         read_report(calibration_dir)
     path.write_text("{not json")
     with pytest.raises(CalibrationError, match="line 1: not valid JSON"):

@@ -25,6 +25,7 @@ import pytest
 
 from identification.data import read_measurements
 from identification.error_model import ErrorModel
+from identification.pose_table import read_pose_table
 from identification.scene import build_scene, read_calibration_dir, write_scene_html
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot, write_calibration
@@ -130,7 +131,7 @@ def test_ta40_scene_draws_every_pose_its_residual_and_the_outlier(ta40_scene, ta
     outlier_spheres = [p for p in objects if p.startswith(root + "outliers/")]
     assert len(outlier_spheres) == 1
     sphere = [c for c in commands if c["type"] == "set_transform" and c["path"] == outlier_spheres[0]]
-    measured_m = np.array(report["poses"]["measured_mm"][OUTLIER_ROW]) * 1e-3
+    measured_m = read_pose_table(ta40_dir / "poses.csv", 6).measured_mm[OUTLIER_ROW] * 1e-3
     np.testing.assert_allclose(np.reshape(sphere[-1]["matrix"], (4, 4)).T[:3, 3], measured_m)
     # the calibrated arm: one mesh per <visual> of the URDF, under its joint's node
     n_visuals = (ta40_dir / "calibrated.urdf").read_text().count("<visual")
@@ -155,8 +156,8 @@ def test_ur5_scene_reports_the_residual_scale_it_draws(ur5_scene, ur5_dir):
     assert scene.residual_scale == 100.0  # 0.262 mm longest -> at most 8% of a ~0.6 m workspace
     path = f"/meshcat/calibration/residuals_x{scene.residual_scale:g}"
     segments = vertices(objects_under(commands, path)[path]).astype(float)
-    measured = np.array(report["poses"]["measured_mm"])
-    predicted = np.array(report["poses"]["calibrated_mm"])
+    poses = read_pose_table(ur5_dir / report["poses"]["file"], 6)
+    measured, predicted = poses.measured_mm, poses.calibrated_mm
     np.testing.assert_allclose(segments[0::2], predicted * 1e-3, atol=1e-6)  # float32
     drawn_m = np.linalg.norm(segments[1::2] - segments[0::2], axis=1)
     true_m = np.linalg.norm(measured - predicted, axis=1) * 1e-3
@@ -177,6 +178,22 @@ def test_animation_steps_both_arms_and_the_marker_through_every_pose(ta40_scene)
         for track in clip["tracks"]:
             assert len(track["keys"]) == 2 * scene.animation_poses  # each pose held, then moved
     assert scene.animation_poses == TA40_POSES
+
+
+def test_a_scene_of_many_poses_draws_at_most_max_poses_and_every_outlier(server, ta40_dir):
+    vis = fresh(server)
+    scene = build_scene(vis, ta40_dir, max_poses=10)
+    commands = scene_commands(vis.static_html())
+    root = "/meshcat/calibration/"
+    objects = objects_under(commands, root)
+    assert scene.n_poses == TA40_POSES and (scene.n_measured, scene.n_predicted) == (10, 10)
+    assert OUTLIER_ROW in scene.drawn_poses and len(scene.drawn_poses) == 10
+    assert len(vertices(objects[root + "measured"])) == 10
+    assert scene.n_outliers == 1 and len([p for p in objects if p.startswith(root + "outliers/")]) == 1
+    name = f"residuals_x{scene.residual_scale:g}"
+    assert len(vertices(objects[root + name])) == 2 * 9 and scene.n_residuals == 10
+    assert scene.animation_poses == 10
+    assert scene.residual_scale == build_scene(fresh(server), ta40_dir).residual_scale  # from every pose
 
 
 def test_residual_scale_is_a_round_factor_that_fits_the_length():
@@ -209,10 +226,13 @@ def test_bad_calibration_directories_name_the_missing_file(tmp_path, ta40_dir):
         read_calibration_dir(tmp_path)
     old = tmp_path / "old"
     shutil.copytree(ta40_dir, old)
+    (old / "poses.csv").unlink()
+    with pytest.raises(CalibrationError, match="poses.csv: not found"):
+        write_scene_html(old)
     report = json.loads((old / "report.json").read_text())
     del report["poses"]
     (old / "report.json").write_text(json.dumps(report))
-    with pytest.raises(CalibrationError, match="no poses.q_rad"):
+    with pytest.raises(CalibrationError, match="names no poses.file"):
         write_scene_html(old)
     assert not (old / "scene.html").exists()
 
