@@ -1,7 +1,8 @@
 """Benchmark: cost of the identification Jacobian, and of ``ta40-calib calibrate`` end to end.
 
     python benchmarks/bench_speed.py [--n 10000] [--jacobian-repeats 7] [--repeats 3]
-                                     [--sizes 100 1000 10000] [--skip-real] [--json-out PATH]
+                                     [--sizes 100 1000 10000] [--skip-processes] [--skip-real]
+                                     [--skip-threads] [--json-out PATH]
 
 (a) **Jacobian per pose**, in-process, on the TA-40 at zero errors over ``--n`` random
     configurations: ``ErrorModel.evaluate`` (tool positions + 3x42 identification Jacobian),
@@ -30,6 +31,15 @@
     then ``ta40-calib validate OUT/calibrated.urdf valid.csv --json`` (timed the same way),
     whose held-out RMS after calibration is reported. Target: about 0.115 mm, calibration
     under 2 s.
+(d) **The library as fast as the command line**, with every core loaded (one spinning
+    Python process per core, started here and stopped at the end) and, for reference,
+    idle: ``identification.calibrate_measurements`` on the real UR5 (calib.csv, 500 poses)
+    called from Python, each variant in a fresh process (two rounds in rotated order),
+    best of 2 x ``--repeats`` after a warm-up: *default threads, unscoped* (BLAS variables
+    unset and the library's threadpoolctl scope disabled: what a Python caller got before),
+    *default threads* (BLAS variables unset: what a caller gets now), and *CLI's compute*
+    (``OPENBLAS_NUM_THREADS=1`` etc., as ``ta40-calib`` sets them before numpy loads).
+    Ratios to the CLI's compute; the scope's target is 1.0x. ``--skip-threads`` skips it.
 
 The timed processes inherit this script's environment: run it under
 ``OPENBLAS_NUM_THREADS=1`` to time single-threaded BLAS (on a 2-core machine with other
@@ -118,7 +128,7 @@ def bench_jacobian(n: int, repeats: int, seed: int) -> dict:
     # The error model's augmented model: what ErrorModel.evaluate loops over (private API,
     # used here only to show how much of evaluate's time is Pinocchio itself).
     aug, aug_fid = em._augmented[0], em._augmented[1]
-    q_aug = em._augmented_configurations(zeros, q_chain)
+    q_aug = np.vstack([qa for _, qa in em._augmented_configurations(zeros, q_chain)])
 
     methods: dict[str, tuple[str, Callable[[np.ndarray], object], np.ndarray]] = {
         "bare_jacobian": ("pin.computeFrameJacobian (6 dof)",
@@ -291,6 +301,82 @@ def bench_real(cli: str, tmp: Path, repeats: int) -> dict:
     }
 
 
+# ---- (d) BLAS threads: the library against the CLI's compute -----------------------------
+_THREADS_CHILD = r"""
+import contextlib, json, sys, time
+if sys.argv[1] == "unscoped":  # the library's scope disabled: a caller before threadpoolctl
+    import identification.threads
+    identification.threads._limiter = contextlib.nullcontext
+from threadpoolctl import threadpool_info
+from identification import calibrate_measurements, load_robot, read_measurements
+robot = load_robot(sys.argv[2])
+data = read_measurements(sys.argv[3], 6)
+calibrate_measurements(robot, data)  # warm-up
+times = []
+for _ in range(int(sys.argv[4])):
+    start = time.perf_counter()
+    calibrate_measurements(robot, data)
+    times.append(time.perf_counter() - start)
+print(json.dumps({"times_s": times, "blas_threads_outside": sorted(
+    {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"})}))
+"""
+
+THREAD_MODES = {
+    "unscoped": "API, default threads, unscoped (before)",
+    "default": "API, default threads (library scope)",
+    "cli": "CLI's compute (OPENBLAS_NUM_THREADS=1)",
+}
+
+
+def _spin() -> None:
+    while True:
+        pass
+
+
+def _time_mode(mode: str, repeats: int) -> dict:
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARIABLES}
+    if mode == "cli":
+        env.update({var: "1" for var in THREAD_VARIABLES})
+    args = [sys.executable, "-c", _THREADS_CHILD, "unscoped" if mode == "unscoped" else "scoped",
+            str(UR5 / "robot.urdf"), str(UR5 / "calib.csv"), str(repeats)]
+    proc = subprocess.run(args, cwd=REPO, env=env, capture_output=True, text=True)
+    if proc.returncode != 0:
+        raise RuntimeError(f"timing {mode} failed:\n{proc.stderr}")
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    return {"label": THREAD_MODES[mode], "best_s": min(result["times_s"]), **result}
+
+
+def bench_threads(repeats: int) -> dict:
+    """The three variants idle, then with one spinning process per core (interleaved)."""
+    import multiprocessing
+
+    out: dict = {"cpus": os.cpu_count()}
+    for load in ("idle", "every_core_busy"):
+        busy = []
+        if load == "every_core_busy":
+            context = multiprocessing.get_context("fork")
+            busy = [context.Process(target=_spin, daemon=True) for _ in range(os.cpu_count() or 1)]
+            for process in busy:
+                process.start()
+        try:  # two rounds in rotated order, so that a burst of load elsewhere hits all modes
+            runs = [(mode, _time_mode(mode, repeats)) for turn in range(2)
+                    for mode in list(THREAD_MODES)[turn:] + list(THREAD_MODES)[:turn]]
+        finally:
+            for process in busy:
+                process.terminate()
+                process.join()
+        rows = {}
+        for mode, run in runs:
+            row = rows.setdefault(mode, {**run, "times_s": []})
+            row["times_s"] += run["times_s"]
+            row["best_s"] = min(row["times_s"])
+        cli = rows["cli"]["best_s"]
+        for row in rows.values():
+            row["ratio_to_cli"] = row["best_s"] / cli
+        out[load] = rows
+    return out
+
+
 # ---- report -----------------------------------------------------------------------------
 def _source_state() -> dict:
     """Which code was timed: HEAD (read-only git query) and a hash of the solver's files."""
@@ -359,8 +445,20 @@ def format_table(report: dict) -> str:
             f"target: ~{TARGET_UR5_RMS_MM} mm in under {TARGET_UR5_S:g} s: "
             f"{'met' if ok and r['heldout_rms_after_mm'] < 1.05 * TARGET_UR5_RMS_MM else 'MISSED'}",
         ]
+    if "threads" in report:
+        t = report["threads"]
+        lines += ["", f"(d) calibrate_measurements on the real UR5 from Python, best of "
+                      f"{2 * report['repeats']} after a warm-up, {t['cpus']} cores",
+                  f"{'variant':<44} {'idle s':>8} {'x CLI':>6} {'busy s':>8} {'x CLI':>6}"]
+        for mode in THREAD_MODES:
+            idle, busy = t["idle"][mode], t["every_core_busy"][mode]
+            lines.append(f"{idle['label']:<44} {idle['best_s']:8.3f} {idle['ratio_to_cli']:6.2f} "
+                         f"{busy['best_s']:8.3f} {busy['ratio_to_cli']:6.2f}")
+        ratio = t["every_core_busy"]["default"]["ratio_to_cli"]
+        lines.append(f"target: the API with default threads as fast as the CLI with every core busy: "
+                     f"{'met' if ratio < 1.2 else 'MISSED'} ({ratio:.2f}x; before the scope "
+                     f"{t['every_core_busy']['unscoped']['ratio_to_cli']:.2f}x)")
     return "\n".join(lines)
-
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -376,8 +474,9 @@ def main(argv: list[str] | None = None) -> int:
                         help="poses of the simulated files (default 100 1000 10000)")
     parser.add_argument("--cli", default=str(Path(sys.executable).parent / "ta40-calib"),
                         help="the ta40-calib executable (default: next to this Python)")
-    parser.add_argument("--skip-processes", action="store_true", help="only part (a)")
+    parser.add_argument("--skip-processes", action="store_true", help="skip parts (b) and (c)")
     parser.add_argument("--skip-real", action="store_true", help="skip part (c)")
+    parser.add_argument("--skip-threads", action="store_true", help="skip part (d)")
     parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
     parser.add_argument("--json-out", type=Path, metavar="PATH",
                         help="also write the JSON object to PATH")
@@ -419,6 +518,8 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             if not args.keep:
                 shutil.rmtree(tmp, ignore_errors=True)
+    if not args.skip_threads:
+        report["threads"] = bench_threads(args.repeats)
     emit(report, format_table(report), args.json_out)
     return 0
 

@@ -1,0 +1,181 @@
+"""Benchmark: ``calibrate``, ``report`` and ``view`` end to end on a very large data set.
+
+    python benchmarks/bench_scale.py [--poses 200000] [--seed 0] [--keep] [--json-out PATH]
+
+``ta40-calib simulate --poses N --heldout 10`` makes a TA-40 file of N poses (0.05 mm
+noise); then, each as its own process, timed from start to exit:
+
+1. ``ta40-calib calibrate DIR/calibration.csv --out OUT``;
+2. ``ta40-calib report OUT`` (the HTML report, which writes the 3D scene first);
+3. ``ta40-calib view OUT --no-serve`` (writes ``OUT/scene.html`` again).
+
+For each: wall time, CPU time (user + system) and peak resident memory of the process
+(``os.wait4``: the largest of it and the children it waited for, such as view's meshcat
+server), its stderr lines (progress and warnings), and the sizes of the files it wrote.
+The table states the targets of issue 9 and whether they are met:
+
+* ``calibrate`` under 20 s and 1 GB, with progress on stderr (the run is over 2 s);
+* ``report`` and ``view`` each under 30 s and 1 GB, the scene at most 2,000 poses and
+  written once (the report's copy is a hard link to it, not a second file);
+* report.json without per-pose data (they are in ``poses.csv``).
+
+Wall times depend on the machine's load (other processes share the cores); CPU times
+less so. Files go under a new temporary directory, removed at the end unless ``--keep``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import re
+import shutil
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from _common import emit, environment, positive_int
+
+TARGETS = {
+    "calibrate_s": 20.0,
+    "calibrate_peak_mb": 1000.0,
+    "report_s": 30.0,
+    "report_peak_mb": 1000.0,
+    "view_s": 30.0,
+    "view_peak_mb": 1000.0,
+    "scene_max_poses": 2000,
+}
+
+
+def run_measured(cmd: list[str], cwd: Path) -> dict:
+    """Run ``cmd``; wall and CPU seconds, peak RSS (MB) and the output of the process."""
+    start = time.perf_counter()
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=out, stderr=err, text=True)
+        _, status, usage = os.wait4(proc.pid, 0)
+        wall = time.perf_counter() - start
+        proc.returncode = os.waitstatus_to_exitcode(status)
+        out.seek(0)
+        err.seek(0)
+        stdout, stderr = out.read(), err.read()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} exited with {proc.returncode}:\n{stderr}")
+    return {
+        "command": " ".join(Path(c).name if i == 0 else c for i, c in enumerate(cmd)),
+        "wall_s": wall,
+        "cpu_s": usage.ru_utime + usage.ru_stime,
+        "peak_rss_mb": usage.ru_maxrss / 1024,  # kB on Linux
+        "stdout": stdout.splitlines(),
+        "stderr": stderr.splitlines(),
+    }
+
+
+def sizes(directory: Path) -> dict[str, int]:
+    """Bytes of every file under ``directory``, by relative path."""
+    return {str(p.relative_to(directory)): p.stat().st_size
+            for p in sorted(directory.rglob("*")) if p.is_file()}
+
+
+def progress_lines(stderr: list[str]) -> list[str]:
+    return [line for line in stderr if re.search(r": \[\d+\.\d s\] ", line)]
+
+
+def bench(cli: str, poses: int, seed: int, tmp: Path) -> dict:
+    sim, out = tmp / "sim", tmp / "out"
+    runs = {
+        "simulate": run_measured([cli, "simulate", "--out", str(sim), "--poses", str(poses),
+                                  "--heldout", "10", "--seed", str(seed)], tmp),
+        "calibrate": run_measured([cli, "calibrate", str(sim / "calibration.csv"), "--out", str(out)], tmp),
+    }
+    written = {"calibrate": sizes(out)}
+    runs["report"] = run_measured([cli, "report", str(out)], tmp)
+    written["report"] = {k: v for k, v in sizes(out).items() if k not in written["calibrate"]}
+    scene, copy = out / "scene.html", out / "report" / "scene.html"
+    scene_once = copy.exists() and os.path.samefile(scene, copy)
+    runs["view"] = run_measured([cli, "view", str(out), "--no-serve"], tmp)
+    written["view"] = {"scene.html": scene.stat().st_size}
+    drawn = re.search(r"(\d+) poses(?: \((\d+) drawn\))?", " ".join(runs["view"]["stdout"]))
+    scene_poses = int(drawn.group(2) or drawn.group(1)) if drawn else None
+    report_json = (out / "report.json").read_text()
+    return {
+        "poses": poses,
+        "seed": seed,
+        "runs": runs,
+        "files_bytes": written,
+        "calibrate_progress_lines": progress_lines(runs["calibrate"]["stderr"]),
+        "scene_poses_drawn": scene_poses,
+        "scene_written_once": scene_once,
+        "hard_links": ["report/scene.html"] if scene_once else [],
+        "report_json_inline_poses": '"q_rad"' in report_json or '"residuals_mm"' in report_json,
+    }
+
+
+def verdicts(result: dict) -> dict[str, bool]:
+    runs = result["runs"]
+    return {
+        "calibrate under 20 s": runs["calibrate"]["wall_s"] < TARGETS["calibrate_s"],
+        "calibrate under 1 GB": runs["calibrate"]["peak_rss_mb"] < TARGETS["calibrate_peak_mb"],
+        "calibrate shows progress (run over 2 s)": (runs["calibrate"]["wall_s"] <= 2.0
+                                                    or bool(result["calibrate_progress_lines"])),
+        "report under 30 s": runs["report"]["wall_s"] < TARGETS["report_s"],
+        "report under 1 GB": runs["report"]["peak_rss_mb"] < TARGETS["report_peak_mb"],
+        "view under 30 s": runs["view"]["wall_s"] < TARGETS["view_s"],
+        "view under 1 GB": runs["view"]["peak_rss_mb"] < TARGETS["view_peak_mb"],
+        "scene at most 2,000 poses": (result["scene_poses_drawn"] or 0) <= TARGETS["scene_max_poses"],
+        "scene written once (report links it)": result["scene_written_once"],
+        "report.json without per-pose data": not result["report_json_inline_poses"],
+    }
+
+
+def format_table(report: dict) -> str:
+    r = report["result"]
+    lines = [f"ta40-calib on {r['poses']} simulated TA-40 poses (seed {r['seed']}), one process each",
+             f"{'command':<10} {'wall s':>8} {'CPU s':>8} {'peak MB':>8}  files written (MB)"]
+    for name, run in r["runs"].items():
+        files = r["files_bytes"].get(name, {})
+        shown = ", ".join(f"{k} {v / 1e6:.3g}" + (" (hard link)" if k in r["hard_links"] else "")
+                          for k, v in files.items() if v > 100_000 or k.endswith(".json"))
+        lines.append(f"{name:<10} {run['wall_s']:8.2f} {run['cpu_s']:8.2f} "
+                     f"{run['peak_rss_mb']:8.0f}  {shown}")
+    lines += ["", "progress printed by calibrate (stderr):"]
+    lines += [f"  {line}" for line in r["calibrate_progress_lines"]] or ["  (none)"]
+    lines += ["", f"scene: {r['scene_poses_drawn']} poses drawn; targets (issue 9):"]
+    for what, ok in report["verdicts"].items():
+        lines.append(f"  {'met   ' if ok else 'MISSED'} {what}")
+    return "\n".join(lines)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--poses", type=positive_int, default=200_000, help="poses (default 200000)")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--cli", default=str(Path(sys.executable).parent / "ta40-calib"),
+                        help="the ta40-calib executable (default: next to this Python)")
+    parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
+    parser.add_argument("--json-out", type=Path, metavar="PATH", help="also write the JSON object to PATH")
+    args = parser.parse_args(argv)
+    if not Path(args.cli).exists():
+        parser.error(f"{args.cli} not found: pass the ta40-calib executable with --cli")
+    load_at_start = os.getloadavg()[0]
+    tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-scale-"))
+    try:
+        result = bench(args.cli, args.poses, args.seed, tmp)
+    finally:
+        if not args.keep:
+            shutil.rmtree(tmp, ignore_errors=True)
+    report = {
+        "benchmark": "scale",
+        "environment": environment(cpus=str(os.cpu_count()),
+                                   load_average_1min_at_start=f"{load_at_start:.2f}"),
+        "targets": TARGETS,
+        "result": result,
+        "verdicts": verdicts(result),
+        "temporary_directory": str(tmp) if args.keep else None,
+    }
+    emit(report, format_table(report), args.json_out)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
