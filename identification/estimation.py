@@ -225,9 +225,9 @@ def fit_with_jacobian(
         residual = np.empty((len(q), 3))
         jac = np.empty((len(q), 3, len(idx)))
         for block in pose_blocks(len(q)):  # small blocks: no second (N, 3, p) array
-            positions, part = em.evaluate(x, q[block], columns=idx)
+            positions, part = em.evaluate(x, q[block])
             residual[block] = registration.apply(positions) - measured[block]
-            np.matmul(rotation, part, out=jac[block])
+            jac[block] = np.einsum("ij,njp->nip", rotation, part[:, :, idx])
         residual, jac = residual.reshape(n_eq), jac.reshape(n_eq, len(idx))
         if row_weight is not None:
             residual *= row_weight
