@@ -276,7 +276,10 @@ class ErrorModel:
             w, c = part[:, 3:, v0 + 3: v0 + 6], part[:, :3, v0 + 3: v0 + 6]
             positions_mm[block] = (o0 - 0.5 * np.cross(w, c, axis=1).sum(axis=2)) / _MM
             # every column, then the ones asked for: the same arithmetic whatever ``columns``
-            jac[block] = (part[:, :rows, :] @ to_parameters)[:, :, kept]
+            if columns is None:
+                np.matmul(part[:, :rows, :], to_parameters, out=jac[block])
+            else:
+                jac[block] = (part[:, :rows, :] @ to_parameters)[:, :, kept]
         jac[:, :3] /= _MM
         return positions_mm, jac
 
