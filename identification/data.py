@@ -77,10 +77,10 @@ class MeasurementSet:
                 raise DataFileError(self.source, f"orientations must be ({q.shape[0]}, 4) quaternions "
                                     f"(x, y, z, w), got shape {quat.shape}")
             norm = np.linalg.norm(quat, axis=1)
-            bad = np.flatnonzero(~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6))
-            if bad.size:
-                raise DataFileError(self.source, f"the quaternion at data row {bad[0] + 1} is not a unit "
-                                    f"quaternion (norm {norm[bad[0]]:.6g})")
+            off = np.flatnonzero(~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6))
+            if off.size:
+                raise DataFileError(self.source, f"the quaternion at data row {off[0] + 1} is not a unit "
+                                    f"quaternion (norm {norm[off[0]]:.6g})")
             object.__setattr__(self, "orientations_xyzw", quat)
 
     def __len__(self) -> int:

@@ -22,7 +22,8 @@ from ta40_pin.robots import load_robot_by_name
 
 def _pose_data(em, x, registration, q, rng, noise_mm=0.0, noise_rad=0.0):
     placements = em.placements(x, q)
-    positions = registration.apply(placements[:, :3, 3]) + rng.normal(0, noise_mm, (len(q), 3)) * (noise_mm > 0)
+    noise = rng.normal(0, noise_mm, (len(q), 3)) if noise_mm > 0 else 0.0
+    positions = registration.apply(placements[:, :3, 3]) + noise
     quats = []
     for t in placements:
         rotation = registration.rotation @ t[:3, :3] @ pin.exp3(rng.normal(0, noise_rad, 3) * (noise_rad > 0))
