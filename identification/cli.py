@@ -12,6 +12,7 @@ import json
 import math
 import os
 import sys
+import time
 from pathlib import Path
 
 from ta40_pin.errors import CalibrationError
@@ -200,7 +201,7 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
                    help="unit of the x, y, z columns and of prismatic joint columns (default mm)")
 
 
-CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json")
+CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 
 
@@ -433,8 +434,6 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    import time
-
     from ta40_pin.viewer import MeshcatServer
 
     from .outputs import check_output_file
@@ -448,10 +447,12 @@ def _cmd_view(args: argparse.Namespace) -> int:
         written = write_scene_html(files.directory, out, server)
         scene = written.scene
         outliers = f", {scene.n_outliers} outliers" if scene.n_outliers else ""
-        print(f"wrote {out} ({written.size_bytes / 1e6:.1f} MB): {scene.n_poses} poses, residuals "
+        drawn = "" if scene.n_measured == scene.n_poses else f" ({scene.n_measured} drawn)"
+        print(f"wrote {out} ({written.size_bytes / 1e6:.1f} MB): {scene.n_poses} poses{drawn}, residuals "
               f"drawn x{scene.residual_scale:g}{outliers}")
         if args.no_serve:
             return 0
+        args.progress.idle()  # serving: no stage under way
         try:  # from the moment the URL is out, Ctrl-C stops the server (and is no error)
             print(f"meshcat is serving the scene at {server.web_url} (this machine only); "
                   "Ctrl-C to stop", flush=True)
@@ -588,12 +589,16 @@ def main(argv: list[str] | None = None) -> int:
     # a variable the user set wins.
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    started = time.monotonic()
     parser = _parser()
     args = parser.parse_args(argv)
     from .outputs import terminate_as_interrupt
+    from .progress import progress_on_stderr
 
     try:
-        with terminate_as_interrupt():  # SIGTERM cleans up like Ctrl-C
+        # SIGTERM cleans up like Ctrl-C; progress on stderr once a run lasts 2 s
+        with terminate_as_interrupt(), progress_on_stderr(f"ta40-calib {args.command}", started) as progress:
+            args.progress = progress
             return args.run(args)
     except CalibrationError as err:
         print(f"ta40-calib {args.command}: error: {err}", file=sys.stderr)

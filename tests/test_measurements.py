@@ -22,7 +22,7 @@ from ta40_pin.robots import load_robot_by_name
 
 def _pose_data(em, x, registration, q, rng, noise_mm=0.0, noise_rad=0.0):
     placements = em.placements(x, q)
-    noise = rng.normal(0, noise_mm, (len(q), 3)) * (noise_mm > 0)
+    noise = rng.normal(0, noise_mm, (len(q), 3)) if noise_mm > 0 else 0.0
     positions = registration.apply(placements[:, :3, 3]) + noise
     quats = []
     for t in placements:
