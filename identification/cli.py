@@ -299,9 +299,9 @@ def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None):
             f"{beside} not found: pass the nominal robot with --urdf (and --tool-frame)"
         )
     if tool_frame is None and report.exists():
-        from .report_html import read_report  # the checked reader: a bad file names file and key
+        from .report_html import read_tool_frame  # the checked reader: a bad file names file and key
 
-        tool_frame = read_report(calibrated.parent).tool_frame
+        tool_frame = read_tool_frame(calibrated.parent)
     return load_robot(beside, tool_frame)
 
 

@@ -51,6 +51,7 @@ __all__ = [
     "ReportFileError",
     "ReportExistsError",
     "read_report",
+    "read_tool_frame",
     "write_report",
     "FIGURES",
 ]
@@ -223,8 +224,8 @@ class _Fields:
         return values
 
 
-def read_report(calibration_dir: str | Path) -> ReportData:
-    """Parse ``calibration_dir/report.json``; a missing file or key is a :class:`CalibrationError`."""
+def _load(calibration_dir: str | Path) -> _Fields:
+    """``calibration_dir/report.json`` parsed: a JSON object, or a :class:`CalibrationError`."""
     path = Path(calibration_dir) / "report.json"
     if not path.is_file():
         raise CalibrationError(
@@ -236,9 +237,21 @@ def read_report(calibration_dir: str | Path) -> ReportData:
         raise CalibrationError(f"{path}: cannot be read ({err})") from err
     except json.JSONDecodeError as err:
         raise CalibrationError(f"{path}, line {err.lineno}: not valid JSON ({err.msg})") from err
-    f = _Fields(path, root)
     if not isinstance(root, dict):
         raise CalibrationError(f"{path}: must hold a JSON object")
+    return _Fields(path, root)
+
+
+def read_tool_frame(calibration_dir: str | Path) -> str:
+    """Only the tool frame of ``calibration_dir/report.json``, checked as :func:`read_report`
+    checks it (``validate`` needs no more, and not the per-pose file)."""
+    return _load(calibration_dir).text("robot.tool_frame")
+
+
+def read_report(calibration_dir: str | Path) -> ReportData:
+    """Parse ``calibration_dir/report.json``; a missing file or key is a :class:`CalibrationError`."""
+    f = _load(calibration_dir)
+    path = f.path
 
     eliminated = []
     for i, entry in enumerate(f.items("eliminated")):

@@ -329,7 +329,7 @@ def calibration_dir(tmp_path_factory):
 
 @pytest.mark.parametrize("content, expected", [
     ('{"robot": {"tool_fr', "report.json, line 1: not valid JSON"),
-    ("{}", "report.json: key 'eliminated' is missing"),
+    ("{}", "report.json: key 'robot.tool_frame' is missing"),
     ("[]", "report.json: must hold a JSON object"),
     ("null", "report.json: must hold a JSON object"),
     (None, "report.json: key 'robot.tool_frame' is missing"),
