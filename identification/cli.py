@@ -272,9 +272,6 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     robot = load_robot(args.urdf, args.tool_frame)
     em = ErrorModel(robot)
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
-    if not args.json:  # a long fit (tens of seconds for 50,000 poses) shows it has started
-        print(f"{data.source}: {len(data)} poses read; calibrating {robot.source} ({robot.tool_frame})",
-              flush=True)
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force)

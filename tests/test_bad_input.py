@@ -105,14 +105,14 @@ def test_same_inputs_give_byte_identical_outputs(tmp_path):
         assert (tmp_path / "cal_a" / f).read_bytes() == (tmp_path / "cal_b" / f).read_bytes()
 
 
-def wait_for_line(proc, text: str, timeout_s: float = 120.0) -> str:
-    """The first line of ``proc``'s stdout that holds ``text``, waiting at most ``timeout_s``."""
+def wait_for_line(stream, text: str, timeout_s: float = 120.0) -> str:
+    """The first line read from ``stream`` that holds ``text``, waiting at most ``timeout_s``."""
     deadline = time.monotonic() + timeout_s
     while True:
-        ready, _, _ = select.select([proc.stdout], [], [], max(0.0, deadline - time.monotonic()))
+        ready, _, _ = select.select([stream], [], [], max(0.0, deadline - time.monotonic()))
         assert ready, f"no line with {text!r} within {timeout_s} s"
-        line = proc.stdout.readline()
-        assert line, f"the process ended before printing {text!r}: {proc.communicate()}"
+        line = stream.readline()
+        assert line, f"the stream ended before a line with {text!r}"
         if text in line:
             return line
 
@@ -127,10 +127,12 @@ def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
     try:
-        wait_for_line(proc, "50000 poses read; calibrating")  # read; now checking and fitting
+        # the first progress line (a run over 2 s): the data are read, a stage is under way
+        first = wait_for_line(proc.stderr, "ta40-calib calibrate: [")
         assert proc.poll() is None, "finished before the signal: make the data set bigger"
         os.kill(proc.pid, sig)
         _, err = proc.communicate(timeout=60)
+        err = first + err
     finally:
         if proc.poll() is None:
             proc.kill()
