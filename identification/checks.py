@@ -14,7 +14,9 @@ Before fitting (:func:`check_measurements`), in this order:
    (rotation, translation and scale; Umeyama 1991). The arm's own errors change the
    best-fit scale by a fraction of a percent; a scale off by more than 5% is another
    unit. The refusal names the factor found and the ``--length-unit`` that reads it
-   (m, dm, cm, in), or says no unit matches;
+   (m, dm, cm, in), or says no unit matches. Between 0.5% and 5% it warns: the fit
+   would absorb such a scale (an instrument's scale error and a longer arm look the
+   same), so the user should know;
 5. another robot: the rigidly registered nominal model misses the points by more than
    twice the largest plausible error of a real arm (5% of its reach): the data may
    belong to another robot (``--urdf``) or another tool frame. ``force`` accepts;
@@ -118,7 +120,11 @@ def _unit_of(scale: float) -> str | None:
     return None
 
 
-def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) -> None:
+SCALE_WARNING = 0.005
+"""A best-fit scale this far from 1 is more than a real arm's errors usually explain: warn."""
+
+
+def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) -> list[str]:
     src = data.source
     nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
     try:
@@ -136,6 +142,12 @@ def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) ->
         raise DataFileError(src, f"{found}: the positions are in no unit this tool reads "
                             f"({', '.join(LENGTH_UNITS)}), or the data may belong to another robot "
                             "(pass its URDF with --urdf)", column="x")
+    warnings = []
+    if abs(np.log(scale)) > np.log1p(SCALE_WARNING):
+        warnings.append(f"{src}: the nominal arm fits the measured points best scaled by {scale:.5g}, "
+                        f"more than a real arm's errors usually change its size ({SCALE_WARNING:.1%}); "
+                        "the calibration absorbs it into the link lengths: check the instrument's "
+                        "scale and the URDF")
     registered = register_points(nominal, data.positions_mm).apply(nominal)
     rms = float(np.sqrt(np.mean(np.sum((registered - data.positions_mm) ** 2, axis=1))))
     bound = plausible_error_bounds(em)[0]
@@ -145,6 +157,7 @@ def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) ->
                             f"twice any real arm's error ({bound:.4g} mm, 5% of its reach): the "
                             "data may belong to another robot (pass its URDF with --urdf) or "
                             "another tool frame (--tool-frame); --force calibrates anyway")
+    return warnings
 
 
 def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
@@ -175,8 +188,7 @@ def check_measurements(
     """Refuse data that cannot be this arm in these units (module docstring); return warnings."""
     _check_values(em, data)
     _check_degrees(em, data)
-    _check_scale_and_robot(em, data, force)
-    return _warnings(em, data, strict)
+    return _check_scale_and_robot(em, data, force) + _warnings(em, data, strict)
 
 
 def implausible_estimates(result: CalibrationResult) -> list[tuple[str, float, float, str]]:

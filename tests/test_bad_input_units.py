@@ -66,6 +66,14 @@ def test_a_scale_no_unit_explains_is_refused(tmp_path, experiment):
     assert "no unit this tool reads" in err
 
 
+def test_a_scale_of_a_few_percent_warns_that_the_fit_absorbs_it(experiment):
+    data = MeasurementSet(experiment.calibration.q_rad, experiment.calibration.positions_mm * 1.02, "s.csv")
+    calibration = calibrate_measurements(load_ta40(), data)
+    assert any("best scaled by 1.0" in w and "absorbs it" in w for w in calibration.warnings)
+    plain = calibrate_measurements(load_ta40(), experiment.calibration)
+    assert not any("best scaled" in w for w in plain.warnings)
+
+
 def test_another_robots_data_are_refused_and_name_urdf(tmp_path):
     """The real UR5's rows calibrated as the default TA-40 (a forgotten --urdf)."""
     err = _refused(tmp_path, "calibrate", UR5_DATA / "calib.csv", "--out", tmp_path / "out")
