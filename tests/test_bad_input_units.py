@@ -191,3 +191,16 @@ def test_degrees_convert_revolute_columns_only_and_prismatic_columns_are_lengths
                          "--json")
     assert code == 0, err
     assert json.loads(out)["after"]["rms_mm"] < 0.2
+
+
+def test_the_ur5s_own_urdf_with_limits_of_two_pi_round_trips(tmp_path):
+    """Radians up to 6.29 on joints limited to +-2 pi are radians, not degrees."""
+    urdf = UR5_DATA / "robot.urdf"
+    code, _, err = run("simulate", "--urdf", urdf, "--out", tmp_path / "sim", "--poses", "80")
+    assert code == 0, err
+    sim, cal = tmp_path / "sim", tmp_path / "cal"
+    code, _, err = run("calibrate", sim / "calibration.csv", "--urdf", urdf, "--out", cal)
+    assert code == 0, err
+    code, out, err = run("validate", cal / "calibrated.urdf", sim / "heldout.csv", "--json")
+    assert code == 0, err
+    assert json.loads(out)["after"]["rms_mm"] < 0.2
