@@ -23,7 +23,7 @@ reads back to the same float (Python's ``repr``).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
@@ -73,9 +73,32 @@ class PoseTable:
     def __len__(self) -> int:
         return len(self.row)
 
+    def __eq__(self, other: object) -> bool:
+        """Equal tables hold the same rows with equal numbers (a table read back equals the one written)."""
+        if not isinstance(other, PoseTable):
+            return NotImplemented
+        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name)) for f in fields(self))
+
+    __hash__ = None  # type: ignore[assignment]  # arrays: equal by value, so not hashable
+
     @property
     def n_joints(self) -> int:
         return self.q_rad.shape[1]
+
+    @property
+    def nominal_distance_mm(self) -> np.ndarray:
+        """(N,) from the registered nominal model to the measured point, per data row."""
+        return np.linalg.norm(self.nominal_registered_mm - self.measured_mm, axis=1)
+
+    @property
+    def calibrated_distance_mm(self) -> np.ndarray:
+        """(N,) from the calibrated model to the measured point, per data row."""
+        return np.linalg.norm(self.calibrated_mm - self.measured_mm, axis=1)
+
+    @property
+    def columns(self) -> list[str]:
+        """The header of its poses.csv."""
+        return pose_columns(self.n_joints)
 
 
 def format_pose_table(table: PoseTable) -> str:
