@@ -202,7 +202,6 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
 
 
 CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")
-SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 
 
 def _warn(calibration) -> None:
@@ -320,28 +319,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 
 def _write_simulation(out: Path, robot, experiment, force: bool) -> dict:
-    """Write calibration.csv, heldout.csv, truth.json into ``out``; return what --json says."""
-    from .data import write_measurements
-    from .error_model import ErrorModel
-    from .outputs import atomic_output_dir
+    """Write the simulation into ``out``; return what --json says."""
+    from .simulation import SIMULATION_FILES
 
-    em = ErrorModel(robot)
-    note = (f"simulated by ta40-calib (seed {experiment.seed}, noise {experiment.noise_mm} mm); "
-            "joints rad, positions mm in the instrument frame")
-    truth = {
-        "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame},
-        "seed": experiment.seed,
-        "noise_mm": experiment.noise_mm,
-        "true_errors": {n: float(v) for n, v in zip(em.names, experiment.true_x)},
-        "instrument_rotation": experiment.instrument.rotation.tolist(),
-        "instrument_translation_mm": experiment.instrument.translation_mm.tolist(),
-        "heldout_true_mm": experiment.heldout_true_mm.tolist(),
-    }
-    with atomic_output_dir(out, force, inputs=(robot.source,)) as tmp:
-        write_measurements(tmp / "calibration.csv", experiment.calibration, note, em.joint_types)
-        write_measurements(tmp / "heldout.csv", experiment.heldout, note, em.joint_types)
-        (tmp / "truth.json").write_text(json.dumps(truth, indent=1) + "\n")
-    return {"files": [str(out / name) for name in SIMULATION_FILES], "robot": truth["robot"],
+    experiment.write(out, robot, force)
+    return {"files": [str(out / name) for name in SIMULATION_FILES],
+            "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame},
             "n_poses": len(experiment.calibration), "n_heldout": len(experiment.heldout),
             "noise_mm": experiment.noise_mm, "seed": experiment.seed}
 

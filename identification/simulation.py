@@ -19,19 +19,26 @@ its own random stream, so the default experiment is the same with or without the
 
 from __future__ import annotations
 
+import json
 from collections.abc import Mapping
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
 
 from ta40_pin.dynamics import gravity_torques, lumped_mass_model
+from ta40_pin.robot import Robot
 
-from .data import MeasurementSet
+from .data import MeasurementSet, write_measurements
 from .error_model import ErrorModel
 from .estimation import Registration
+from .outputs import atomic_output_dir
 
-__all__ = ["SimulatedExperiment", "simulate", "random_errors"]
+__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors"]
+
+SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
+"""What :meth:`SimulatedExperiment.write` writes, in this order."""
 
 
 @dataclass(frozen=True)
@@ -47,6 +54,32 @@ class SimulatedExperiment:
     seed: int
     compliance_rad_per_nm: np.ndarray | None = None
     """Per chain joint, when the true arm deflects under gravity (lumped unit masses)."""
+
+    def truth(self, robot: Robot) -> dict:
+        """The content of truth.json: what a calibration of ``robot`` should find (mm, rad)."""
+        return {
+            "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame},
+            "seed": self.seed,
+            "noise_mm": self.noise_mm,
+            "true_errors": {n: float(v) for n, v in zip(ErrorModel(robot).names, self.true_x)},
+            "instrument_rotation": self.instrument.rotation.tolist(),
+            "instrument_translation_mm": self.instrument.translation_mm.tolist(),
+            "heldout_true_mm": self.heldout_true_mm.tolist(),
+        }
+
+    def write(self, directory: str | Path, robot: Robot, force: bool = False) -> Path:
+        """Write calibration.csv, heldout.csv and truth.json into ``directory``, atomically
+        (all or none); ``robot`` is the arm simulated. ``force`` replaces a previous output
+        of ta40-calib only (:func:`identification.outputs.check_output_dir`)."""
+        joint_types = ErrorModel(robot).joint_types
+        note = (f"simulated by ta40-calib (seed {self.seed}, noise {self.noise_mm} mm); "
+                "joints rad, positions mm in the instrument frame")
+        calibration, heldout, truth = SIMULATION_FILES
+        with atomic_output_dir(directory, force, inputs=(robot.source,)) as tmp:
+            write_measurements(tmp / calibration, self.calibration, note, joint_types)
+            write_measurements(tmp / heldout, self.heldout, note, joint_types)
+            (tmp / truth).write_text(json.dumps(self.truth(robot), indent=1) + "\n")
+        return Path(directory)
 
 
 def joint_deflections(em: ErrorModel, q_rad: np.ndarray, compliance) -> np.ndarray:
