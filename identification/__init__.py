@@ -33,17 +33,18 @@ _EXPORTS = {
     "Calibration": "workflow",
     "Outlier": "workflow",
     "UnobservableError": "workflow",
-    "Validation": "workflow",
     "check_measurements": "checks",
     "ImplausibleEstimateError": "checks",
     "calibrate_measurements": "workflow",
-    "calibration_report": "workflow",
-    "calibration_poses": "workflow",
+    "load_robot": "workflow",
+    "CalibrationRecord": "record",
+    "RecordFileError": "record",
+    "read_calibration": "record",
+    "write_calibration": "record",
     "PoseTable": "pose_table",
     "read_pose_table": "pose_table",
-    "load_robot": "workflow",
-    "validate": "workflow",
-    "write_calibration": "workflow",
+    "Validation": "validation",
+    "validate": "validation",
 }
 __all__ = list(_EXPORTS)
 
@@ -56,6 +57,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from .error_model import ErrorModel, parameter_names
     from .estimation import CalibrationResult, Registration, calibrate, register_points
     from .pose_table import PoseTable, read_pose_table
+    from .record import CalibrationRecord, RecordFileError, read_calibration, write_calibration
     from .redundancy import (
         Elimination,
         IdentifiableSet,
@@ -66,15 +68,5 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from .report_html import write_report
     from .simulation import SimulatedExperiment, simulate
     from .urdf_export import calibrated_urdf
-    from .workflow import (
-        Calibration,
-        Outlier,
-        UnobservableError,
-        Validation,
-        calibrate_measurements,
-        calibration_poses,
-        calibration_report,
-        load_robot,
-        validate,
-        write_calibration,
-    )
+    from .validation import Validation, validate
+    from .workflow import Calibration, Outlier, UnobservableError, calibrate_measurements, load_robot

@@ -105,14 +105,15 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
 
 def _cmd_report(args: argparse.Namespace) -> int:
     from .outputs import check_output_dir
-    from .report_html import REPORT_DIR, read_report, write_report
+    from .record import CalibrationRecord
+    from .report_html import REPORT_DIR, write_report
     from .scene import write_scene_html
 
     check_output_dir(Path(args.dir) / REPORT_DIR, args.force)
-    read_report(args.dir)  # a bad directory fails before anything is written
+    record = CalibrationRecord.read(args.dir)  # a bad directory fails before anything is written
     scene = Path(args.dir) / "scene.html"
     if args.force or not scene.exists():  # the report embeds the 3D scene: export it first
-        written = write_scene_html(args.dir)
+        written = write_scene_html(record, scene)
         print(f"wrote {written.path} (the 3D scene)")
     page = write_report(args.dir, force=args.force)
     print(f"wrote {page} (open it in a browser)")
@@ -209,18 +210,16 @@ def _warn(calibration) -> None:
         print(f"warning: {warning}", file=sys.stderr)
 
 
-def _calibration_summary(robot, calibration, out: Path | None) -> dict:
+def _calibration_summary(record, out: Path | None) -> dict:
     """What --json prints for a calibration: report.json's headline numbers, and the files."""
-    from .workflow import calibration_report
-
-    report = calibration_report(robot, calibration)
+    report = record.to_dict()
     keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
             "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations", "converged")
     return {
         "files": [str(out / name) for name in CALIBRATION_FILES] if out is not None else [],
         "data": report["data"],
-        "identifiable": len(report["identifiable_parameters"]),
-        "n_parameters": calibration.result.error_model.n_parameters,
+        "identifiable": len(record.identifiable),
+        "n_parameters": len(record.identifiable) + len(record.eliminated),
         **{key: report[key] for key in keys},
     }
 
@@ -265,7 +264,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .data import read_measurements
     from .error_model import ErrorModel
     from .outputs import check_output_dir
-    from .workflow import calibrate_measurements, load_robot, write_calibration
+    from .record import CalibrationRecord
+    from .workflow import calibrate_measurements, load_robot
 
     out = check_output_dir(args.out, args.force, inputs=(args.data, args.urdf))  # before any work
     robot = load_robot(args.urdf, args.tool_frame)
@@ -274,10 +274,11 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force)
-    write_calibration(out, robot, calibration, force=args.force)
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    record.write(out, force=args.force)
     _warn(calibration)
     if args.json:
-        print(json.dumps({"out": str(out), **_calibration_summary(robot, calibration, out)}, indent=1))
+        print(json.dumps({"out": str(out), **_calibration_summary(record, out)}, indent=1))
     else:
         _print_calibration(calibration, out)
     return 0
@@ -285,26 +286,18 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
 
 def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None):
     """The nominal robot of a calibration: --urdf, else nominal.urdf and report.json beside it."""
+    from .validation import nominal_beside
     from .workflow import load_robot
 
     if urdf is not None:
         return load_robot(urdf, tool_frame)
-    beside, report = calibrated.parent / "nominal.urdf", calibrated.parent / "report.json"
-    if not beside.exists():
-        raise CalibrationError(
-            f"{beside} not found: pass the nominal robot with --urdf (and --tool-frame)"
-        )
-    if tool_frame is None and report.exists():
-        from .report_html import read_tool_frame  # the checked reader: a bad file names file and key
-
-        tool_frame = read_tool_frame(calibrated.parent)
-    return load_robot(beside, tool_frame)
+    return nominal_beside(calibrated, tool_frame)  # report.json read as every command reads it
 
 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .data import read_measurements
     from .error_model import ErrorModel
-    from .workflow import validate
+    from .validation import validate
 
     calibrated = Path(args.calibrated)
     nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
@@ -379,7 +372,9 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     import numpy as np
 
     from .data import read_measurements
-    from .workflow import calibrate_measurements, validate, write_calibration
+    from .record import CalibrationRecord
+    from .validation import validate
+    from .workflow import calibrate_measurements
 
     robot, experiment = _simulate(args)
     distance_m = float(np.linalg.norm(experiment.instrument.translation_mm) / 1e3)
@@ -389,11 +384,12 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     simulation = _write_simulation(out / "data", robot, experiment, args.force)
     data = read_measurements(out / "data" / "calibration.csv", experiment.calibration.n_joints)
     calibration = calibrate_measurements(robot, data)
-    write_calibration(out / "calibration", robot, calibration, force=args.force)
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    record.write(out / "calibration", force=args.force)
     _warn(calibration)
     result = calibration.result
     heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
-    check = validate(out / "calibration" / "calibrated.urdf", heldout, robot)
+    check = validate(record, heldout, robot)
     truth_error = np.linalg.norm(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm, axis=1)
     truth_rms_mm = float(np.sqrt(np.mean(truth_error**2)))
     predicted_rms_mm = result.predicted_rms_mm(heldout.q_rad, args.noise_mm)
@@ -406,7 +402,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
         "out": str(out) if keep else None,
         "instrument_distance_m": distance_m,
         "simulation": {**simulation, "files": simulation["files"] if keep else []},
-        "calibration": _calibration_summary(robot, calibration, out / "calibration" if keep else None),
+        "calibration": _calibration_summary(record, out / "calibration" if keep else None),
         "validation": {"n_poses": check.n_poses, "before": check.before, "after": check.after},
         "true_arm_rms_mm": truth_rms_mm,
         "cramer_rao_rms_mm": predicted_rms_mm,
@@ -417,14 +413,15 @@ def _cmd_view(args: argparse.Namespace) -> int:
     from ta40_pin.viewer import MeshcatServer
 
     from .outputs import check_output_file
-    from .scene import read_calibration_dir, write_scene_html
+    from .record import CalibrationRecord
+    from .scene import write_scene_html
 
     directory = Path(args.directory)
-    inputs = [directory / name for name in ("calibrated.urdf", "nominal.urdf", "report.json")]
+    inputs = [directory / name for name in ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")]
     out = check_output_file(Path(args.out) if args.out else directory / "scene.html", inputs)
-    files = read_calibration_dir(directory)
+    record = CalibrationRecord.read(directory)
     with MeshcatServer() as server:
-        written = write_scene_html(files.directory, out, server)
+        written = write_scene_html(record, out, server)
         scene = written.scene
         outliers = f", {scene.n_outliers} outliers" if scene.n_outliers else ""
         drawn = "" if scene.n_measured == scene.n_poses else f" ({scene.n_measured} drawn)"

@@ -10,10 +10,9 @@ the observability of the pose set (singular values of the column-scaled identifi
 Jacobian, indices O1..O5); outliers, warnings, fixed parameters; and the 3D scene
 ``DIR/scene.html`` if ``ta40-calib view DIR --no-serve`` has written one.
 
-Everything comes from ``DIR/report.json`` (:func:`identification.workflow.calibration_report`)
-and the per-pose side file it names, ``DIR/poses.csv`` (:mod:`identification.pose_table`),
-parsed first into a :class:`ReportData`; only per-pose distances and their RMS are computed
-here, from the stored poses. Past 2,000 data rows the per-row figure shows, per bin of
+Everything comes from the calibration record (:mod:`identification.record`: ``DIR/report.json``
+and the per-pose side file it names, ``DIR/poses.csv``); only per-pose distances and their
+RMS are computed here, from the stored poses. Past 2,000 data rows the per-row figure shows, per bin of
 rows, the band from the smallest to the largest distance and the median, with every
 outlier marked. The page has no external CSS, JS or network access: it needs only the PNG
 files beside it (and its copy of the scene: a hard link to ``DIR/scene.html`` where the file
@@ -25,15 +24,12 @@ so no global backend switch) is imported only when a report is written.
 from __future__ import annotations
 
 import html
-import json
 import logging
 import math
 import os
 import shlex
 import shutil
-from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
@@ -41,17 +37,10 @@ from ta40_pin.errors import CalibrationError
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 from .outputs import OutputExistsError, atomic_output_dir
-from .pose_table import read_pose_table
-from .redundancy import Elimination
-from .workflow import Outlier
+from .record import CalibrationRecord, Estimate
 
 __all__ = [
-    "Estimate",
-    "ReportData",
-    "ReportFileError",
     "ReportExistsError",
-    "read_report",
-    "read_tool_frame",
     "write_report",
     "FIGURES",
 ]
@@ -75,266 +64,10 @@ PER_POSE_BARS = 2000
 PER_POSE_BINS = 500
 
 
-class ReportFileError(CalibrationError):
-    """A report.json that lacks a key the page needs, or holds the wrong kind of value."""
-
-    def __init__(self, path: Path, key: str, reason: str):
-        self.path, self.key, self.reason = path, key, reason
-        super().__init__(
-            f"{path}: key {key!r} {reason}; re-run ta40-calib calibrate to write a complete report.json"
-        )
-
-
 class ReportExistsError(OutputExistsError):
     def __init__(self, path: Path):
         self.path = path
         CalibrationError.__init__(self, f"{path} already exists: pass --force to replace it")
-
-
-@dataclass(frozen=True)
-class Estimate:
-    name: str
-    value: float
-    std: float
-    unit: str
-    """"mm" or "rad", as in report.json."""
-
-
-@dataclass(frozen=True, eq=False)
-class ReportData:
-    """What the page shows, read from one report.json (lengths mm, angles rad)."""
-
-    source: Path
-    robot_urdf: str
-    tool_frame: str
-    joints: tuple[str, ...]
-    data_file: str
-    n_rows: int
-    measurement: str
-    n_poses: int
-    identifiable: tuple[str, ...]
-    eliminated: tuple[Elimination, ...]
-    estimates: tuple[Estimate, ...]
-    fixed: tuple[str, ...]
-    warnings: tuple[str, ...]
-    outliers: tuple[Outlier, ...]
-    rejection_enabled: bool
-    sigma_hat_mm: float | None
-    threshold_mm: float | None
-    rejection_rule: str
-    rms_residual_mm: float
-    max_residual_mm: float
-    sigma_mm: float
-    nominal_registered_rms_mm: float
-    condition_number: float
-    iterations: int
-    converged: bool
-    solver_message: str
-    registration_rotation: np.ndarray
-    """(3, 3), instrument <- robot base."""
-    registration_translation_mm: np.ndarray
-    singular_values: np.ndarray
-    indices: dict[str, float]
-    index_definitions: dict[str, str]
-    measured_mm: np.ndarray
-    """(N, 3), every data row, instrument frame."""
-    calibrated_mm: np.ndarray
-    nominal_registered_mm: np.ndarray
-    outlier_flags: np.ndarray
-    """(N,) bool: left out of the fit."""
-
-    @property
-    def distances_before_mm(self) -> np.ndarray:
-        """Per data row: nominal model (registered) to measured point."""
-        return np.linalg.norm(self.nominal_registered_mm - self.measured_mm, axis=1)
-
-    @property
-    def distances_after_mm(self) -> np.ndarray:
-        """Per data row: calibrated model to measured point."""
-        return np.linalg.norm(self.calibrated_mm - self.measured_mm, axis=1)
-
-
-class _Fields:
-    """Typed access to a parsed report.json; every failure names the file and the key."""
-
-    def __init__(self, path: Path, root: Any):
-        self.path, self.root = path, root
-
-    def get(self, key: str, node: Any = None, prefix: str = "") -> Any:
-        node = self.root if node is None else node
-        for part in key.split("."):
-            if not isinstance(node, dict) or part not in node:
-                raise ReportFileError(self.path, prefix + key, "is missing")
-            node = node[part]
-        return node
-
-    def fail(self, key: str, reason: str) -> ReportFileError:
-        return ReportFileError(self.path, key, reason)
-
-    def number(self, key: str, node: Any = None, prefix: str = "") -> float:
-        value = self.get(key, node, prefix)
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise self.fail(prefix + key, f"must be a number, not {value!r}")
-        return float(value)
-
-    def optional_number(self, key: str) -> float | None:
-        """A number, or None where report.json holds null (say, outlier rejection off)."""
-        return None if self.get(key) is None else self.number(key)
-
-    def integer(self, key: str, node: Any = None, prefix: str = "") -> int:
-        value = self.get(key, node, prefix)
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise self.fail(prefix + key, f"must be an integer, not {value!r}")
-        return value
-
-    def text(self, key: str, node: Any = None, prefix: str = "") -> str:
-        value = self.get(key, node, prefix)
-        if not isinstance(value, str):
-            raise self.fail(prefix + key, f"must be a string, not {value!r}")
-        return value
-
-    def flag(self, key: str) -> bool:
-        value = self.get(key)
-        if not isinstance(value, bool):
-            raise self.fail(key, f"must be true or false, not {value!r}")
-        return value
-
-    def items(self, key: str) -> list:
-        value = self.get(key)
-        if not isinstance(value, list):
-            raise self.fail(key, "must be a list")
-        return value
-
-    def texts(self, key: str) -> tuple[str, ...]:
-        values = self.items(key)
-        if not all(isinstance(v, str) for v in values):
-            raise self.fail(key, "must be a list of strings")
-        return tuple(values)
-
-    def array(self, key: str, shape: tuple[int | None, ...], dtype: type = float) -> np.ndarray:
-        try:
-            values: np.ndarray = np.asarray(self.get(key), dtype=dtype)
-        except (TypeError, ValueError) as err:
-            raise self.fail(key, f"must be an array of {dtype.__name__} values") from err
-        if values.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, values.shape)):
-            want = "(" + ", ".join("N" if n is None else str(n) for n in shape) + ")"
-            raise self.fail(key, f"must have shape {want}, got {values.shape}")
-        if dtype is float and not np.isfinite(values).all():
-            raise self.fail(key, "holds a NaN or infinite value")
-        return values
-
-
-def _load(calibration_dir: str | Path) -> _Fields:
-    """``calibration_dir/report.json`` parsed: a JSON object, or a :class:`CalibrationError`."""
-    path = Path(calibration_dir) / "report.json"
-    if not path.is_file():
-        raise CalibrationError(
-            f"{path} not found: make it with ta40-calib calibrate DATA.csv --out {calibration_dir}"
-        )
-    try:
-        root = json.loads(path.read_text())
-    except (OSError, UnicodeDecodeError) as err:
-        raise CalibrationError(f"{path}: cannot be read ({err})") from err
-    except json.JSONDecodeError as err:
-        raise CalibrationError(f"{path}, line {err.lineno}: not valid JSON ({err.msg})") from err
-    if not isinstance(root, dict):
-        raise CalibrationError(f"{path}: must hold a JSON object")
-    return _Fields(path, root)
-
-
-def read_tool_frame(calibration_dir: str | Path) -> str:
-    """Only the tool frame of ``calibration_dir/report.json``, checked as :func:`read_report`
-    checks it (``validate`` needs no more, and not the per-pose file)."""
-    return _load(calibration_dir).text("robot.tool_frame")
-
-
-def read_report(calibration_dir: str | Path) -> ReportData:
-    """Parse ``calibration_dir/report.json``; a missing file or key is a :class:`CalibrationError`."""
-    f = _load(calibration_dir)
-    path = f.path
-
-    eliminated = []
-    for i, entry in enumerate(f.items("eliminated")):
-        at = f"eliminated[{i}]."
-        absorbed = f.get("absorbed_by", entry, at)
-        if not isinstance(absorbed, list):
-            raise f.fail(at + "absorbed_by", "must be a list")
-        terms = tuple(
-            (f.text("parameter", term, f"{at}absorbed_by[{j}]."),
-             f.number("coefficient", term, f"{at}absorbed_by[{j}]."))
-            for j, term in enumerate(absorbed)
-        )
-        eliminated.append(Elimination(f.text("parameter", entry, at), f.text("rule", entry, at), terms))
-
-    estimates_node = f.get("estimates")
-    if not isinstance(estimates_node, dict):
-        raise f.fail("estimates", "must be an object: name -> {value, std, unit}")
-    estimates = tuple(
-        Estimate(name, f.number("value", e, f"estimates.{name}."),
-                 f.number("std", e, f"estimates.{name}."), f.text("unit", e, f"estimates.{name}."))
-        for name, e in estimates_node.items()
-    )
-    outliers = tuple(
-        Outlier(f.integer("row", o, f"outliers[{i}]."), f.integer("line", o, f"outliers[{i}]."),
-                f.number("distance_mm", o, f"outliers[{i}]."))
-        for i, o in enumerate(f.items("outliers"))
-    )
-
-    indices_node = f.get("observability.indices")
-    definitions_node = f.get("observability.definitions")
-    if not isinstance(indices_node, dict) or not isinstance(definitions_node, dict):
-        raise f.fail("observability.indices", "and observability.definitions must be objects")
-    indices = {name: f.number(name, indices_node, "observability.indices.") for name in indices_node}
-    definitions = {name: f.text(name, definitions_node, "observability.definitions.") for name in indices}
-
-    joints = f.texts("robot.joints")
-    poses_file = f.text("poses.file")
-    if Path(poses_file).name != poses_file:
-        raise f.fail("poses.file", f"must name a file beside report.json, not {poses_file!r}")
-    poses = read_pose_table(path.parent / poses_file, len(joints))
-    report = ReportData(
-        source=path,
-        robot_urdf=f.text("robot.urdf"),
-        tool_frame=f.text("robot.tool_frame"),
-        joints=joints,
-        data_file=f.text("data.file"),
-        n_rows=f.integer("data.n_rows"),
-        measurement=f.text("measurement"),
-        n_poses=f.integer("n_poses"),
-        identifiable=f.texts("identifiable_parameters"),
-        eliminated=tuple(eliminated),
-        estimates=estimates,
-        fixed=f.texts("fixed_parameters"),
-        warnings=f.texts("warnings"),
-        outliers=outliers,
-        rejection_enabled=f.flag("outlier_rejection.enabled"),
-        sigma_hat_mm=f.optional_number("outlier_rejection.sigma_hat_mm"),
-        threshold_mm=f.optional_number("outlier_rejection.threshold_mm"),
-        rejection_rule=f.text("outlier_rejection.rule"),
-        rms_residual_mm=f.number("rms_residual_mm"),
-        max_residual_mm=f.number("max_residual_mm"),
-        sigma_mm=f.number("sigma_mm"),
-        nominal_registered_rms_mm=f.number("nominal_registered_rms_mm"),
-        condition_number=f.number("condition_number"),
-        iterations=f.integer("iterations"),
-        converged=f.flag("converged"),
-        solver_message=f.text("solver_message"),
-        registration_rotation=f.array("registration.rotation", (3, 3)),
-        registration_translation_mm=f.array("registration.translation_mm", (3,)),
-        singular_values=f.array("observability.singular_values", (None,)),
-        indices=indices,
-        index_definitions=definitions,
-        measured_mm=poses.measured_mm,
-        calibrated_mm=poses.calibrated_mm,
-        nominal_registered_mm=poses.nominal_registered_mm,
-        outlier_flags=poses.outlier,
-    )
-    if report.n_rows != len(poses):
-        raise f.fail("data.n_rows", f"is {report.n_rows}, but {poses_file} holds {len(poses)} rows")
-    flagged = {int(i) + 1 for i in np.flatnonzero(report.outlier_flags)}
-    if flagged != {o.row for o in outliers}:
-        raise f.fail("outliers", f"does not list the rows {poses_file} flags as outliers")
-    return report
 
 
 # --- figures -------------------------------------------------------------------------------
@@ -355,12 +88,12 @@ def _rms(values: np.ndarray) -> float:
     return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
 
 
-def _plot_histograms(r: ReportData, path: Path) -> None:
-    inliers = ~r.outlier_flags
+def _plot_histograms(r: CalibrationRecord, path: Path) -> None:
+    inliers = ~r.poses.outlier
     fig = _figure(10, 3.8)
     panels = (
-        (r.distances_before_mm[inliers], "before: nominal model, registered", _BEFORE),
-        (r.distances_after_mm[inliers], "after: calibrated model", _AFTER),
+        (r.poses.nominal_distance_mm[inliers], "before: nominal model, registered", _BEFORE),
+        (r.poses.calibrated_distance_mm[inliers], "after: calibrated model", _AFTER),
     )
     for ax, (dist, title, color) in zip(fig.subplots(1, 2), panels):
         ax.hist(dist, bins=min(40, max(10, int(np.sqrt(dist.size)) + 1)), color=color, edgecolor="white")
@@ -377,14 +110,14 @@ def _plot_histograms(r: ReportData, path: Path) -> None:
     fig.savefig(path)
 
 
-def _plot_per_pose(r: ReportData, path: Path) -> None:
-    rows = np.arange(1, len(r.measured_mm) + 1)
-    flags = r.outlier_flags
+def _plot_per_pose(r: CalibrationRecord, path: Path) -> None:
+    rows = np.arange(1, len(r.poses.measured_mm) + 1)
+    flags = r.poses.outlier
     fig = _figure(10, 5.2)
     top, bottom = fig.subplots(2, 1, sharex=True)
     panels = (
-        (top, r.distances_before_mm, "before: nominal model, registered", _BEFORE),
-        (bottom, r.distances_after_mm, "after: calibrated model", _AFTER),
+        (top, r.poses.nominal_distance_mm, "before: nominal model, registered", _BEFORE),
+        (bottom, r.poses.calibrated_distance_mm, "after: calibrated model", _AFTER),
     )
     for ax, dist, title, color in panels:
         if len(rows) <= PER_POSE_BARS:
@@ -397,10 +130,11 @@ def _plot_per_pose(r: ReportData, path: Path) -> None:
         ax.set_title(title, loc="left", fontsize="medium")
         ax.set_ylabel("distance (mm)")
         ax.grid(axis="y", alpha=0.3)
-    after = r.distances_after_mm
-    if r.threshold_mm is not None:
-        bottom.axhline(r.threshold_mm, color=_OUTLIER, linestyle="--", linewidth=1,
-                       label=f"outlier threshold {r.threshold_mm:.3g} mm (distance to the robust fit)")
+    after = r.poses.calibrated_distance_mm
+    threshold_mm = r.outlier_rejection.threshold_mm
+    if threshold_mm is not None:
+        bottom.axhline(threshold_mm, color=_OUTLIER, linestyle="--", linewidth=1,
+                       label=f"outlier threshold {threshold_mm:.3g} mm (distance to the robust fit)")
     if flags.any() and (~flags).any() and after[flags].max() > 3 * after[~flags].max():
         bottom.set_yscale("log")
         bottom.set_ylabel("distance (mm, log scale)")
@@ -440,7 +174,7 @@ def _groups(estimates: tuple[Estimate, ...]) -> list[tuple[str, str, float, list
     return [g for g in groups if g[3]]
 
 
-def _plot_estimates(r: ReportData, path: Path) -> None:
+def _plot_estimates(r: CalibrationRecord, path: Path) -> None:
     groups = _groups(r.estimates)
     rows = max((len(g[3]) for g in groups), default=1)
     fig = _figure(10, 1.3 + 0.28 * rows)
@@ -463,8 +197,8 @@ def _plot_estimates(r: ReportData, path: Path) -> None:
 NO_SINGULAR_VALUES = "no singular values (report.json lists none)"
 
 
-def _plot_singular_values(r: ReportData, path: Path) -> None:
-    s = np.sort(r.singular_values)[::-1]
+def _plot_singular_values(r: CalibrationRecord, path: Path) -> None:
+    s = np.sort(np.asarray(r.observability.singular_values, float))[::-1]
     fig = _figure(7, 3.8)
     ax = fig.subplots()
     if s.size == 0:  # draw what exists: an empty frame that says so
@@ -570,33 +304,34 @@ def _rotation_angle_deg(rotation: np.ndarray) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rotation)) - 1) / 2))))
 
 
-def _summary(r: ReportData) -> str:
-    inliers = ~r.outlier_flags
-    before, after = r.distances_before_mm, r.distances_after_mm
+def _summary(r: CalibrationRecord) -> str:
+    inliers = ~r.poses.outlier
+    before, after = r.poses.nominal_distance_mm, r.poses.calibrated_distance_mm
     state = "yes" if r.converged else _Raw('<span class="bad">NO</span>')
-    rejection = (f"on: distance > {_num(r.threshold_mm)} mm = "
-                 f"{_num((r.threshold_mm or 0) / (r.sigma_hat_mm or 1), 3)} × robust sigma "
-                 f"{_num(r.sigma_hat_mm)} mm" if r.rejection_enabled else "off")
-    t = r.registration_translation_mm
+    o = r.outlier_rejection
+    rejection = (f"on: distance > {_num(o.threshold_mm)} mm = {_num(o.factor, 3)} × robust sigma "
+                 f"{_num(o.sigma_hat_mm)} mm" if o.enabled else "off")
+    t = np.asarray(r.registration.translation_mm)
     rows: list[list] = [
-        ["data rows (count)", r.n_rows],
+        ["data rows (count)", r.data.n_rows],
         ["poses in the fit (count)", r.n_poses],
         ["outliers left out (count)", len(r.outliers)],
         ["outlier rejection", rejection],
         ["identifiable parameters (count)",
          f"{len(r.identifiable)} of {len(r.identifiable) + len(r.eliminated)}"
          + (f" ({len(r.fixed)} more fixed at nominal: not observable from these poses)" if r.fixed else "")],
-        ["RMS residual after (mm)", _num(r.rms_residual_mm)],
-        ["max residual after (mm)", _num(r.max_residual_mm)],
+        ["RMS residual after (mm)", _num(r.residuals.rms_mm)],
+        ["max residual after (mm)", _num(r.residuals.max_mm)],
         ["sigma = sqrt(RSS / (3N - p)) (mm)", _num(r.sigma_mm)],
-        ["RMS before: nominal, registered, all data rows (mm)", _num(r.nominal_registered_rms_mm)],
+        ["RMS before: nominal, registered, all data rows (mm)", _num(r.nominal_registered.rms_mm)],
         ["condition number of the scaled Jacobian (dimensionless)", _num(r.condition_number)],
         ["converged", state],
         ["iterations (count)", r.iterations],
         ["solver message", r.solver_message],
         ["instrument frame from the robot base: distance (mm)", _num(float(np.linalg.norm(t)))],
         ["instrument frame: translation x, y, z (mm)", ", ".join(f"{v:.2f}" for v in t)],
-        ["instrument frame: rotation angle (deg)", _num(_rotation_angle_deg(r.registration_rotation))],
+        ["instrument frame: rotation angle (deg)",
+         _num(_rotation_angle_deg(np.asarray(r.registration.rotation)))],
     ]
     before_after = [
         [f"poses of the fit ({int(inliers.sum())})", _num(_rms(before[inliers])),
@@ -622,7 +357,7 @@ def _term(name: str, coefficient: float, eliminated: str) -> str:
     return f"{coefficient:+.4g}{unit} × {name}"
 
 
-def _parameters(r: ReportData) -> str:
+def _parameters(r: CalibrationRecord) -> str:
     estimates = {e.name: e for e in r.estimates}
     eliminated = {e.parameter for e in r.eliminated}
     fixed = set(r.fixed)
@@ -665,7 +400,7 @@ def _parameters(r: ReportData) -> str:
     return "\n".join(parts)
 
 
-def _estimates(r: ReportData) -> str:
+def _estimates(r: CalibrationRecord) -> str:
     parts = [_figure_html("estimates", "parameter estimates with ±2 std error bars")]
     for title, unit, factor, items in _groups(r.estimates):
         rows = [[e.name, _num(e.value * factor), _num(e.std * factor), _num(2 * e.std * factor),
@@ -678,9 +413,10 @@ def _estimates(r: ReportData) -> str:
     return "\n".join(parts)
 
 
-def _observability(r: ReportData) -> str:
-    s = np.sort(r.singular_values)[::-1]
-    rows = [[name, _num(value, 6), r.index_definitions.get(name, "")] for name, value in r.indices.items()]
+def _observability(r: CalibrationRecord) -> str:
+    s = np.sort(np.asarray(r.observability.singular_values, float))[::-1]
+    o = r.observability
+    rows = [[name, _num(value, 6), o.definitions.get(name, "")] for name, value in o.indices.items()]
     return "\n".join([
         _figure_html("singular_values", "singular values of the scaled identification Jacobian"),
         f'<p class="note">Singular values s_1 &ge; ... &ge; s_L of the identification Jacobian with '
@@ -691,14 +427,15 @@ def _observability(r: ReportData) -> str:
     ])
 
 
-def _outliers(r: ReportData) -> str:
-    if not r.rejection_enabled:
+def _outliers(r: CalibrationRecord) -> str:
+    if not r.outlier_rejection.enabled:
         intro = "<p>Outlier rejection was off: every data row is in the fit.</p>"
     else:
-        factor = (r.threshold_mm or 0.0) / r.sigma_hat_mm if r.sigma_hat_mm else float("nan")
-        intro = (f"<p>Rule (report.json): {_e(r.rejection_rule)}. Here the factor is {_num(factor, 3)} "
-                 f"and sigma_hat = {_num(r.sigma_hat_mm)} mm, so a data row more than "
-                 f"{_num(r.threshold_mm)} mm from the robust fit is left out. "
+        factor = r.outlier_rejection.factor
+        intro = (f"<p>Rule (report.json): {_e(r.outlier_rejection.rule)}. Here the factor is "
+                 f"{_num(factor, 3)} "
+                 f"and sigma_hat = {_num(r.outlier_rejection.sigma_hat_mm)} mm, so a data row more than "
+                 f"{_num(r.outlier_rejection.threshold_mm)} mm from the robust fit is left out. "
                  f"{len(r.outliers)} data rows left out{':' if r.outliers else '.'}</p>")
     if not r.outliers:
         return intro
@@ -707,7 +444,7 @@ def _outliers(r: ReportData) -> str:
                                        "distance to the robust fit (mm)"], rows, {0, 1, 2})
 
 
-def _notes(r: ReportData) -> str:
+def _notes(r: CalibrationRecord) -> str:
     parts = []
     if r.warnings:
         parts.append("".join(f'<p class="warn">{_e(w)}</p>' for w in r.warnings))
@@ -744,7 +481,7 @@ _SECTIONS = [
 ]
 
 
-def _page(r: ReportData, calibration_dir: Path, has_scene: bool) -> str:
+def _page(r: CalibrationRecord, calibration_dir: Path, has_scene: bool) -> str:
     body = {
         "summary": _summary(r),
         "errors": "\n".join([
@@ -760,7 +497,7 @@ def _page(r: ReportData, calibration_dir: Path, has_scene: bool) -> str:
         "notes": _notes(r),
         "scene": _scene(calibration_dir, has_scene),
     }
-    title = f"Calibration of {Path(r.robot_urdf).name} ({r.tool_frame})"
+    title = f"Calibration of {Path(r.robot.urdf).name} ({r.robot.tool_frame})"
     nav = " ".join(f'<a href="#{key}">{_e(name)}</a>' for key, name in _SECTIONS)
     sections = "\n".join(f'<section id="{key}"><h2>{_e(name)}</h2>\n{body[key]}\n</section>'
                          for key, name in _SECTIONS)
@@ -774,8 +511,8 @@ def _page(r: ReportData, calibration_dir: Path, has_scene: bool) -> str:
 </head>
 <body>
 <h1>{_e(title)}</h1>
-<p class="note">Robot <code>{_e(r.robot_urdf)}</code>, joints {_e(', '.join(r.joints))}; data
-<code>{_e(r.data_file)}</code>; {_e(r.measurement)} measurement. From
+<p class="note">Robot <code>{_e(r.robot.urdf)}</code>, joints {_e(', '.join(r.robot.joints))}; data
+<code>{_e(r.data.file)}</code>; {_e(r.measurement.kind)} measurement. From
 <code>{_e(r.source)}</code>. Lengths in mm, angles in mrad unless stated.</p>
 <nav>{nav}</nav>
 {sections}
@@ -802,7 +539,7 @@ def write_report(calibration_dir: str | Path, force: bool = False) -> Path:
     out = calibration_dir / REPORT_DIR
     if out.exists() and not force:
         raise ReportExistsError(out)
-    report = read_report(calibration_dir)
+    report = CalibrationRecord.read(calibration_dir)
     scene = calibration_dir / SCENE
     has_scene = scene.is_file()
     with atomic_output_dir(out, force=True) as tmp:

@@ -1,14 +1,16 @@
-"""A calibration seen in 3D: the meshcat scene of a directory written by ``calibrate``.
+"""A calibration seen in 3D: the meshcat scene of a calibration, in memory or in a directory
+written by ``calibrate``.
 
     with MeshcatServer() as server:
         vis, scene = calibration_visualizer("out", server)     # live, at server.web_url
     write_scene_html("out")                                    # out/scene.html, self-contained
+    write_scene_html(record, "scene.html")                     # a CalibrationRecord, no directory
 
 What is drawn, in the instrument's frame (the calibrated URDF's root):
 
-* the calibrated arm (``calibrated.urdf``) at the first measured pose, and the nominal arm
-  (``nominal.urdf``) as a translucent ghost, its base placed by the registration of
-  ``report.json`` (so the two differ by the identified errors only);
+* the calibrated arm (the record's calibrated URDF) at the first measured pose, and the
+  nominal arm as a translucent ghost, its base placed by the record's registration (so the
+  two differ by the identified errors only);
 * the measured points, the calibrated model's predictions, and residual vectors from
   each prediction to its measurement, magnified by a round factor (in the legend, in the
   node's name ``residuals_x<scale>`` and returned as ``CalibrationScene.residual_scale``);
@@ -16,7 +18,8 @@ What is drawn, in the instrument's frame (the calibrated URDF's root):
 * the instrument frame as a triad, a legend, and an animation through the measured poses
   (both arms move, a marker follows the measured point).
 
-Poses come from ``poses.csv`` (:mod:`identification.pose_table`). Past 2,000 poses
+Everything comes from the :class:`~identification.record.CalibrationRecord` (its per-pose
+table is ``poses.csv`` on disk). Past 2,000 poses
 (``MAX_SCENE_POSES``) the scene draws 2,000: every outlier and inliers evenly spaced over
 the rows (:func:`scene_poses`); the residual scale and the legend's RMS use every pose.
 
@@ -26,7 +29,6 @@ of meshcat's orbit; the data stay in instrument coordinates under the node ``cal
 
 from __future__ import annotations
 
-import json
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -34,7 +36,7 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import CalibrationError, ParameterError
 from ta40_pin.robot import Robot
 from ta40_pin.viewer import (
     GHOST_RGBA,
@@ -53,15 +55,14 @@ from ta40_pin.viewer import (
 )
 from ta40_pin.viewer import residual_scale as round_residual_scale
 
-from .pose_table import read_pose_table
+from .record import CalibrationRecord, as_record
+from .workflow import Calibration
 
 __all__ = [
-    "CalibrationFiles",
     "CalibrationScene",
     "SceneHTML",
     "build_scene",
     "calibration_visualizer",
-    "read_calibration_dir",
     "scene_poses",
     "write_scene_html",
 ]
@@ -81,96 +82,24 @@ MAX_SCENE_POSES = 2000
 """A scene draws at most this many poses (every outlier among them)."""
 
 
-@dataclass(frozen=True, eq=False)
-class CalibrationFiles:
-    """The contents of a calibration directory, read and checked. Lengths as named."""
-
-    directory: Path
-    calibrated: Robot
-    """``calibrated.urdf``: rooted at the instrument frame."""
-    nominal: Robot
-    """``nominal.urdf``: rooted at the robot's base."""
-    report: dict
-    joint_names: tuple[str, ...]
-    q_rad: np.ndarray
-    """(N, n) the chain's joints, in ``joint_names`` order."""
-    measured_mm: np.ndarray
-    calibrated_mm: np.ndarray
-    outlier: np.ndarray
-    """(N,) bool: left out of the fit."""
-    registration: np.ndarray
-    """Placement of the robot's base in the instrument frame, 4x4, m."""
-
-    def configurations(self, robot: Robot, poses=None) -> np.ndarray:
-        """``q_rad`` (or its rows ``poses``) as full configurations of ``robot`` (other joints
-        at neutral), (N, nq)."""
-        model = robot.model
-        q_rad = self.q_rad if poses is None else self.q_rad[poses]
-        q = np.tile(pin.neutral(model), (len(q_rad), 1))
-        for col, name in enumerate(self.joint_names):
-            if not model.existJointName(name):
-                raise CalibrationError(f"{robot.source} has no joint {name!r} (report.json lists it)")
-            q[:, model.joints[model.getJointId(name)].idx_q] = q_rad[:, col]
-        return q
-
-
-def _read_json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except FileNotFoundError as err:
-        raise CalibrationError(f"{path} not found: give a directory written by `ta40-calib calibrate`") \
-            from err
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise CalibrationError(f"{path}: cannot read it ({err})") from err
-
-
-def read_calibration_dir(directory: str | Path) -> CalibrationFiles:
-    """Read ``calibrated.urdf``, ``nominal.urdf``, ``report.json`` and ``poses.csv`` from ``directory``."""
-    directory = Path(directory)
-    if not directory.is_dir():
-        raise CalibrationError(f"{directory} is not a directory: give one written by `ta40-calib calibrate`")
-    report_path = directory / "report.json"
-    if not report_path.exists() and (directory / "calibration" / "report.json").exists():
-        raise CalibrationError(f"{report_path} not found; {directory / 'calibration'} has one "
-                               "(`ta40-calib demo` writes its calibration there)")
-    report = _read_json(report_path)
-    for name in ("calibrated.urdf", "nominal.urdf"):
-        if not (directory / name).is_file():
-            raise CalibrationError(f"{directory / name} not found: give a directory written by "
-                                   "`ta40-calib calibrate`")
-    try:
-        tool_frame = report["robot"]["tool_frame"]
-        joint_names = tuple(report["robot"]["joints"])
-        rotation = np.asarray(report["registration"]["rotation"], dtype=float)
-        translation_mm = np.asarray(report["registration"]["translation_mm"], dtype=float)
-    except (KeyError, TypeError, ValueError) as err:
-        raise CalibrationError(f"{report_path}: no usable robot and registration entries ({err})") from err
-    if rotation.shape != (3, 3) or translation_mm.shape != (3,):
-        raise CalibrationError(f"{report_path}: the registration must be a 3x3 rotation and 3 mm")
-    try:
-        poses_file, n_rows = report["poses"]["file"], int(report["data"]["n_rows"])
-    except (KeyError, TypeError, ValueError) as err:
-        raise CalibrationError(f"{report_path} names no poses.file (written by an older ta40-calib?): "
-                               "run calibrate again") from err
-    if not isinstance(poses_file, str) or Path(poses_file).name != poses_file:
-        raise CalibrationError(f"{report_path}: poses.file must name a file beside it, got {poses_file!r}")
-    poses = read_pose_table(directory / str(poses_file), len(joint_names), n_rows)
-    registration = np.eye(4)
-    registration[:3, :3], registration[:3, 3] = rotation, translation_mm * 1e-3
-    return CalibrationFiles(
-        directory=directory,
-        calibrated=Robot.from_urdf(directory / "calibrated.urdf", tool_frame),
-        nominal=Robot.from_urdf(directory / "nominal.urdf", tool_frame),
-        report=report, joint_names=joint_names, q_rad=poses.q_rad, measured_mm=poses.measured_mm,
-        calibrated_mm=poses.calibrated_mm, outlier=poses.outlier, registration=registration,
-    )
+def configurations(robot: Robot, joint_names: tuple[str, ...], q_rad: np.ndarray) -> np.ndarray:
+    """Rows of the chain's joints ``q_rad`` (``joint_names`` order) as full configurations of
+    ``robot``, other joints at neutral, (N, nq)."""
+    model = robot.model
+    q = np.tile(pin.neutral(model), (len(q_rad), 1))
+    for col, name in enumerate(joint_names):
+        if not model.existJointName(name):
+            raise CalibrationError(f"{robot.source} has no joint {name!r} (report.json lists it)")
+        q[:, model.joints[model.getJointId(name)].idx_q] = q_rad[:, col]
+    return q
 
 
 @dataclass(frozen=True)
 class CalibrationScene:
     """What :func:`build_scene` drew (counts, the residual scale, the meshcat paths)."""
 
-    directory: Path
+    source: str
+    """The calibration drawn: its report.json, or ``<calibration in memory>``."""
     n_poses: int
     n_measured: int
     """Points drawn for the measurements."""
@@ -192,14 +121,14 @@ class CalibrationScene:
     """Role (``calibrated``, ``nominal``, ``measured``, ...) -> meshcat path."""
 
 
-def _fit_view(files: CalibrationFiles) -> tuple[np.ndarray, np.ndarray, float]:
+def _fit_view(registration: np.ndarray, measured_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
     """Scene-root placement (instrument -> world), workspace centre and radius in base axes (m).
 
     World: the base's axes, origin at the centre of the box that holds the base and
     every measured point; the radius is the farthest of them from that centre.
     """
-    base_from_instrument = np.linalg.inv(files.registration)
-    points = files.measured_mm * 1e-3 @ base_from_instrument[:3, :3].T + base_from_instrument[:3, 3]
+    base_from_instrument = np.linalg.inv(registration)
+    points = measured_mm * 1e-3 @ base_from_instrument[:3, :3].T + base_from_instrument[:3, 3]
     points = np.vstack([points, np.zeros(3)])
     low, high = points.min(axis=0), points.max(axis=0)
     centre = (low + high) / 2
@@ -246,13 +175,14 @@ def scene_poses(outlier: np.ndarray, max_poses: int = MAX_SCENE_POSES) -> np.nda
 
 def build_scene(
     vis,
-    calibration_dir: str | Path | CalibrationFiles,
+    calibration: CalibrationRecord | Calibration | str | Path,
     residual_scale: float | None = None,
     animation_poses: int | None = None,
     seconds_per_pose: float = 1.0,
     max_poses: int = MAX_SCENE_POSES,
 ) -> CalibrationScene:
-    """Draw the calibration in ``calibration_dir`` into the meshcat visualizer ``vis``.
+    """Draw ``calibration`` (a record, a :class:`Calibration` or a calibration directory)
+    into the meshcat visualizer ``vis``.
 
     At most ``max_poses`` poses are drawn, every outlier among them (:func:`scene_poses`):
     200,000 points are no more readable than 2,000, and they would make a scene.html of
@@ -261,12 +191,13 @@ def build_scene(
     steps through the drawn poses; ``animation_poses`` limits it to the first of them
     (default: all drawn).
     """
-    files = calibration_dir if isinstance(calibration_dir, CalibrationFiles) else \
-        read_calibration_dir(calibration_dir)
-    n_poses = len(files.q_rad)
-    drawn = scene_poses(files.outlier, max_poses)
+    record = as_record(calibration)
+    poses, joints = record.poses, record.robot.joints
+    registration = record.registration.homogeneous_m()
+    n_poses = len(poses)
+    drawn = scene_poses(poses.outlier, max_poses)
     log.info("scene: drawing %d of %d poses", len(drawn), n_poses)
-    root_placement, centre_m, radius_m = _fit_view(files)
+    root_placement, centre_m, radius_m = _fit_view(registration, poses.measured_mm)
     vis[ROOT].delete()
     vis[ROOT].set_transform(root_placement)
     paths = {role: f"{ROOT}/{role}" for role in
@@ -274,19 +205,19 @@ def build_scene(
 
     n_animated = len(drawn) if animation_poses is None else max(1, min(animation_poses, len(drawn)))
     animated = drawn[:n_animated]
-    q_calibrated = files.configurations(files.calibrated, animated)
-    q_nominal = files.configurations(files.nominal, animated)
-    calibrated = show_arm(vis, files.calibrated, q_calibrated[0], paths["calibrated"], color_rgba=ARM_RGBA)
-    nominal = show_ghost(vis, files.nominal, q_nominal[0], paths["nominal"],
-                         placement=files.registration)
+    calibrated_robot, nominal_robot = record.calibrated_robot(), record.nominal_robot()
+    q_calibrated = configurations(calibrated_robot, joints, poses.q_rad[animated])
+    q_nominal = configurations(nominal_robot, joints, poses.q_rad[animated])
+    calibrated = show_arm(vis, calibrated_robot, q_calibrated[0], paths["calibrated"], color_rgba=ARM_RGBA)
+    nominal = show_ghost(vis, nominal_robot, q_nominal[0], paths["nominal"], placement=registration)
 
     point_m = radius_m / 80
-    measured_mm, calibrated_mm = files.measured_mm[drawn], files.calibrated_mm[drawn]
-    inlier, outlier = ~files.outlier[drawn], files.outlier[drawn]
+    measured_mm, calibrated_mm = poses.measured_mm[drawn], poses.calibrated_mm[drawn]
+    inlier, outlier = ~poses.outlier[drawn], poses.outlier[drawn]
     n_measured = draw_points(vis, paths["measured"], measured_mm, MEASURED_RGB, point_m)
     n_predicted = draw_points(vis, paths["predicted"], calibrated_mm, PREDICTED_RGB, point_m)
-    residual_all_mm = files.measured_mm - files.calibrated_mm  # scale and legend: every pose
-    inliers_all = ~files.outlier
+    residual_all_mm = poses.measured_mm - poses.calibrated_mm  # scale and legend: every pose
+    inliers_all = ~poses.outlier
     if residual_scale is None:
         residual_scale = round_residual_scale(
             residual_all_mm[inliers_all] if inliers_all.any() else residual_all_mm, 0.08 * radius_m)
@@ -304,9 +235,9 @@ def build_scene(
     draw_triad(vis, paths["instrument"], np.eye(4), length_m=0.15 * radius_m)
 
     vis[paths["current"]].set_object(_marker_sphere(3 * point_m))
-    vis[paths["current"]].set_transform(_translation_mm(files.measured_mm[animated[0]]))
+    vis[paths["current"]].set_transform(_translation_mm(poses.measured_mm[animated[0]]))
     animate_poses(vis, [(calibrated, q_calibrated), (nominal, q_nominal)],
-                  {paths["current"]: files.measured_mm[animated]}, seconds_per_pose=seconds_per_pose)
+                  {paths["current"]: poses.measured_mm[animated]}, seconds_per_pose=seconds_per_pose)
 
     distance = 1.05 * radius_m / np.tan(CAMERA_FOV_RAD / 2)
     direction = CAMERA_DIRECTION / np.linalg.norm(CAMERA_DIRECTION)
@@ -320,7 +251,7 @@ def build_scene(
     placement, line_height = _legend_placement(direction, distance)
     draw_label(vis, paths["legend"], lines, placement, line_height, anchor="top_left")
     return CalibrationScene(
-        directory=files.directory, n_poses=n_poses, n_measured=n_measured, n_predicted=n_predicted,
+        source=record.source, n_poses=n_poses, n_measured=n_measured, n_predicted=n_predicted,
         n_residuals=n_residuals, n_outliers=n_outliers, residual_scale=float(residual_scale),
         animation_poses=n_animated, arm_drawing=calibrated.drawing, shown_pose=int(animated[0]),
         drawn_poses=tuple(int(i) for i in drawn), paths=paths,
@@ -356,14 +287,14 @@ def _legend_placement(direction: np.ndarray, distance_m: float) -> tuple[np.ndar
     return matrix, 0.055 * half_height
 
 
-def calibration_visualizer(calibration_dir: str | Path | CalibrationFiles, server: MeshcatServer,
+def calibration_visualizer(calibration: CalibrationRecord | Calibration | str | Path, server: MeshcatServer,
                            **options):
     """A new meshcat visualizer on ``server`` showing the calibration: (visualizer, scene).
 
     ``options`` go to :func:`build_scene`.
     """
     vis = server.visualizer()
-    return vis, build_scene(vis, calibration_dir, **options)
+    return vis, build_scene(vis, calibration, **options)
 
 
 @dataclass(frozen=True)
@@ -374,27 +305,31 @@ class SceneHTML:
 
 
 def write_scene_html(
-    calibration_dir: str | Path,
+    calibration: CalibrationRecord | Calibration | str | Path,
     out_path: str | Path | None = None,
     server: MeshcatServer | None = None,
     **options,
 ) -> SceneHTML:
-    """Write the calibration's scene as self-contained HTML (default ``DIR/scene.html``).
+    """Write the calibration's scene as self-contained HTML: ``out_path``, by default
+    ``DIR/scene.html`` for a calibration directory (a calibration in memory needs ``out_path``).
 
     It is meshcat's static export (``Visualizer.static_html()``): open it from disk, no
     server needed. A temporary server on 127.0.0.1 builds it unless ``server`` is given.
     The file is written beside its target and renamed into place.
     """
-    out = Path(calibration_dir) / "scene.html" if out_path is None else Path(out_path)
-    files = read_calibration_dir(calibration_dir)  # bad input fails before a server starts
+    if out_path is None:
+        if not isinstance(calibration, (str, Path)):
+            raise ParameterError("a calibration in memory has no directory: give out_path, the scene's file")
+        out_path = Path(calibration) / "scene.html"
+    record = as_record(calibration)  # bad input fails before a server starts
     if server is None:
         with MeshcatServer() as own:
-            return _write_scene_html(files, out, own, options)
-    return _write_scene_html(files, out, server, options)
+            return _write_scene_html(record, Path(out_path), own, options)
+    return _write_scene_html(record, Path(out_path), server, options)
 
 
-def _write_scene_html(files: CalibrationFiles, out: Path, server: MeshcatServer, options) -> SceneHTML:
-    vis, scene = calibration_visualizer(files, server, **options)
+def _write_scene_html(record: CalibrationRecord, out: Path, server: MeshcatServer, options) -> SceneHTML:
+    vis, scene = calibration_visualizer(record, server, **options)
     log.info("scene: writing %s", out)
     write_static_html(vis, out)
     return SceneHTML(out, out.stat().st_size, scene)

@@ -144,7 +144,8 @@ def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
 
 def test_a_solver_that_does_not_converge_names_the_file_and_the_likely_cause(tmp_path, experiment):
     from identification.estimation import calibrate
-    from identification.workflow import Calibration, write_calibration
+    from identification.record import write_calibration
+    from identification.workflow import Calibration
     from ta40_pin import CalibrationError
 
     em = ErrorModel(load_ta40())
@@ -172,7 +173,8 @@ def test_a_joint_with_too_small_a_range_warns_and_names_the_weak_parameters(tmp_
 def test_non_convergence_on_another_robots_data_points_to_the_urdf(tmp_path, experiment):
     """TA-40 rows fitted as a UR5 for two evaluations: residuals far beyond any arm error."""
     from identification.estimation import calibrate
-    from identification.workflow import Calibration, write_calibration
+    from identification.record import write_calibration
+    from identification.workflow import Calibration
     from ta40_pin import CalibrationError
     from ta40_pin.robots import load_robot_by_name
 
@@ -331,7 +333,7 @@ def calibration_dir(tmp_path_factory):
 
 @pytest.mark.parametrize("content, expected", [
     ('{"robot": {"tool_fr', "report.json, line 1: not valid JSON"),
-    ("{}", "report.json: key 'robot.tool_frame' is missing"),
+    ("{}", "report.json: key 'schema' is missing"),
     ("[]", "report.json: must hold a JSON object"),
     ("null", "report.json: must hold a JSON object"),
     (None, "report.json: key 'robot.tool_frame' is missing"),

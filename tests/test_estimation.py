@@ -10,9 +10,11 @@ from scipy.spatial.transform import Rotation
 from identification.data import read_measurements
 from identification.error_model import ErrorModel
 from identification.estimation import calibrate, register_points
+from identification.record import write_calibration
 from identification.simulation import simulate
 from identification.urdf_export import calibrated_urdf
-from identification.workflow import calibrate_measurements, load_robot, validate, write_calibration
+from identification.validation import validate
+from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin import CalibrationError, ta40_from_dh
 from ta40_pin.robots import load_robot_by_name
 

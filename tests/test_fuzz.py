@@ -20,8 +20,9 @@ from hypothesis.extra.numpy import arrays
 
 from identification.data import MeasurementSet, format_measurements, read_measurements
 from identification.error_model import ErrorModel
+from identification.record import write_calibration
 from identification.simulation import simulate
-from identification.workflow import calibrate_measurements, write_calibration
+from identification.workflow import calibrate_measurements
 from ta40_pin import CalibrationError, load_ta40
 
 SETTINGS = settings(max_examples=60, deadline=None,

@@ -17,7 +17,8 @@ from PIL import Image
 from identification.data import MeasurementSet, write_measurements
 from identification.error_model import ErrorModel
 from identification.outputs import OutputExistsError
-from identification.report_html import FIGURES, ReportFileError, read_report, write_report
+from identification.record import RecordFileError, read_calibration
+from identification.report_html import FIGURES, write_report
 from identification.simulation import simulate
 from ta40_pin import load_ta40
 from ta40_pin.errors import CalibrationError
@@ -309,7 +310,7 @@ def test_a_report_json_missing_a_key_names_file_and_key_and_writes_nothing(tmp_p
         node = node[part]
     del node[last]
     path.write_text(json.dumps(report))
-    with pytest.raises(ReportFileError) as caught:
+    with pytest.raises(RecordFileError) as caught:
         write_report(calibration_dir)
     assert isinstance(caught.value, CalibrationError)
     assert str(path) in str(caught.value) and repr(key) in str(caught.value)
@@ -326,18 +327,18 @@ def test_malformed_values_name_the_key(tmp_path, demo_dir):
     lines[4] = lines[4].rsplit(",", 2)[0]  # data row 4 loses two cells
     poses.write_text("\n".join(lines) + "\n")
     with pytest.raises(CalibrationError, match=rf"{poses}: not a table of \d+ numbers per line"):
-        read_report(calibration_dir)
+        read_calibration(calibration_dir)
     lines[4] = lines[4] + ",x,0"
     poses.write_text("\n".join(lines) + "\n")
     with pytest.raises(CalibrationError, match=r"could not convert string 'x'"):
-        read_report(calibration_dir)
+        read_calibration(calibration_dir)
     poses.write_text(lines[0].replace("calibrated_x_mm", "predicted_x_mm") + "\n")
     with pytest.raises(CalibrationError,
                        match=r"line 1: the header must be .* \(no column 'calibrated_x_mm'\)"):
-        read_report(calibration_dir)
+        read_calibration(calibration_dir)
     poses.unlink()
     with pytest.raises(CalibrationError, match=rf"{poses}: not found \(report.json names it\)"):
-        read_report(calibration_dir)
+        read_calibration(calibration_dir)
     path.write_text("{not json")
     with pytest.raises(CalibrationError, match="line 1: not valid JSON"):
         write_report(calibration_dir)

@@ -13,9 +13,10 @@ from identification.data import MeasurementSet
 from identification.error_model import ErrorModel
 from identification.linalg import BLOCK_ROWS, hat_blocks, lstsq_from_factor, r_factor
 from identification.pose_table import POSES_FILE, pose_columns, read_pose_table
+from identification.record import CalibrationRecord, write_calibration
 from identification.scene import scene_poses
 from identification.simulation import simulate
-from identification.workflow import calibrate_measurements, calibration_poses, write_calibration
+from identification.workflow import calibrate_measurements
 from ta40_pin import load_ta40
 
 
@@ -39,7 +40,7 @@ def calibrated(tmp_path_factory):
 
 def test_the_side_file_reads_back_exactly_what_was_computed(calibrated):
     out, calibration = calibrated
-    computed = calibration_poses(calibration)
+    computed = CalibrationRecord.from_calibration(calibration.result.error_model.robot, calibration).poses
     report = json.loads((out / "report.json").read_text())
     assert report["poses"]["file"] == POSES_FILE and report["poses"]["n_rows"] == 120
     assert report["poses"]["columns"] == pose_columns(6)

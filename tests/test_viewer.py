@@ -26,9 +26,10 @@ import pytest
 from identification.data import read_measurements
 from identification.error_model import ErrorModel
 from identification.pose_table import read_pose_table
-from identification.scene import build_scene, read_calibration_dir, write_scene_html
+from identification.record import read_calibration, write_calibration
+from identification.scene import build_scene, write_scene_html
 from identification.simulation import simulate
-from identification.workflow import calibrate_measurements, load_robot, write_calibration
+from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin import CalibrationError
 from ta40_pin.robots import load_robot_by_name
 from ta40_pin.viewer import MeshcatServer, residual_scale, show_arm, show_ghost, write_static_html
@@ -221,9 +222,9 @@ def test_example_robot_data_meshes_are_found_through_their_package_uri(server):
 
 def test_bad_calibration_directories_name_the_missing_file(tmp_path, ta40_dir):
     with pytest.raises(CalibrationError, match="not a directory"):
-        read_calibration_dir(tmp_path / "nothing")
+        read_calibration(tmp_path / "nothing")
     with pytest.raises(CalibrationError, match="report.json not found"):
-        read_calibration_dir(tmp_path)
+        read_calibration(tmp_path)
     old = tmp_path / "old"
     shutil.copytree(ta40_dir, old)
     (old / "poses.csv").unlink()
@@ -232,7 +233,7 @@ def test_bad_calibration_directories_name_the_missing_file(tmp_path, ta40_dir):
     report = json.loads((old / "report.json").read_text())
     del report["poses"]
     (old / "report.json").write_text(json.dumps(report))
-    with pytest.raises(CalibrationError, match="names no poses.file"):
+    with pytest.raises(CalibrationError, match="report.json: key 'poses.file' is missing"):
         write_scene_html(old)
     assert not (old / "scene.html").exists()
 

@@ -1,0 +1,754 @@
+"""One calibration as one value: the record behind report.json, poses.csv and the two URDFs.
+
+    record = CalibrationRecord.from_calibration(robot, calibration)   # in memory, nothing written
+    record.write("out")        # out/calibrated.urdf, nominal.urdf, report.json, poses.csv
+    CalibrationRecord.read("out") == record                           # True
+
+A :class:`~identification.workflow.Calibration` becomes a :class:`CalibrationRecord` once,
+here: every number that the report, the 3D scene and ``validate`` show is computed by the
+fit or by :meth:`CalibrationRecord.from_calibration`, and carried as a value; readers only
+read. The record is three things: the JSON of ``report.json`` (:meth:`~CalibrationRecord.to_json`),
+the per-pose table of ``poses.csv`` (:mod:`identification.pose_table`), and the calibrated and
+nominal URDF texts. Lengths are in mm and angles in rad wherever a name does not say
+otherwise; the per-pose table's columns are the measurement's (for ``"point"``: x, y, z, mm).
+
+``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 2``::
+
+    schema, schema_version     what the file is; this version reads version 2 (READ_VERSIONS)
+    robot                      {urdf, tool_frame, joints}: the nominal URDF's source, the
+                               measured frame, the chain's joints in the CSV's order
+    data                       {file, n_rows}: the measurement file and its data rows
+    measurement                {kind, noise}: "point" (one position per pose), noise settings
+    n_poses                    poses in the final fit (data rows less the outliers)
+    outliers                   [{row, line, distance_mm}] left out of the fit
+    outlier_rejection          {enabled, sigma_hat_mm, threshold_mm, factor, rule, decision,
+                               candidates_kept}
+    fixed_parameters           names of the undetermined parameters, kept at nominal
+    undetermined               [{parameter, cause, reason}]
+    warnings                   [text]
+    identifiable_parameters    [name]
+    eliminated                 [{parameter, rule, absorbed_by: [{parameter, coefficient}]}]
+    estimates                  {name: {value, std, unit}}
+    registration               {rotation (3x3), translation_mm}: instrument <- robot base
+    rms_residual_mm, max_residual_mm, sigma_mm             the fit, poses kept
+    nominal_registered_rms_mm, nominal_registered_max_mm   nominal model registered, all rows
+    condition_number, iterations, converged, solver_message
+    observability              {singular_values, indices, definitions}
+    poses                      {file, n_rows, columns, description}: the side file poses.csv
+
+Version 1 (no ``schema`` key, ``measurement`` a string) is not read: re-run ``calibrate``.
+
+:meth:`CalibrationRecord.read` is the one reader of a calibration directory, and it checks
+everything: a missing or unreadable file, JSON that is truncated, ``{}``, ``[]`` or ``null``,
+a missing key, a value of the wrong type, another schema or a version it does not read are
+each a :class:`RecordFileError` that names the file and the key. :func:`read_robot_record`
+runs the same checks on report.json alone, for ``validate``, which needs no per-pose file.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from ta40_pin.errors import CalibrationError, URDFError
+from ta40_pin.robot import Robot
+
+from .determinability import Undetermined, plausible_error_bounds
+from .estimation import register_points
+from .observability import INDEX_NAMES, observability_indices
+from .outputs import atomic_output_dir
+from .pose_table import POSES_FILE, PoseTable, read_pose_table, write_pose_table
+from .redundancy import Elimination
+from .threads import single_blas_thread
+from .urdf_export import calibrated_urdf
+from .workflow import Calibration, Outlier
+
+if TYPE_CHECKING:
+    from collections.abc import Mapping
+
+__all__ = [
+    "SCHEMA",
+    "SCHEMA_VERSION",
+    "READ_VERSIONS",
+    "REPORT_JSON",
+    "CALIBRATED_URDF",
+    "NOMINAL_URDF",
+    "CalibrationRecord",
+    "DataRecord",
+    "Estimate",
+    "MeasurementRecord",
+    "Observability",
+    "OutlierRejection",
+    "CalibrationDirectoryError",
+    "RecordFileError",
+    "RegistrationRecord",
+    "ResidualStatistics",
+    "RobotRecord",
+    "as_record",
+    "read_calibration",
+    "read_robot_record",
+    "write_calibration",
+]
+
+log = logging.getLogger(__name__)
+
+SCHEMA = "ta40-calib/calibration"
+SCHEMA_VERSION = 2
+"""Version 2: the first with a schema; ``measurement`` became {kind, noise}."""
+READ_VERSIONS = (2,)
+REPORT_JSON = "report.json"
+CALIBRATED_URDF = "calibrated.urdf"
+NOMINAL_URDF = "nominal.urdf"
+
+OUTLIER_RULE = (
+    "candidate: standardised distance to the robust fit > threshold_mm = max(factor x sigma_hat_mm, "
+    "Q3 + 2.5 IQR), sigma_hat_mm = median standardised distance / 1.5382; left out only if the "
+    "remaining poses determine every parameter and the leave-one-out prediction error does not grow"
+)
+POSES_DESCRIPTION = (
+    "one line per data row: its row (1-based) and file line, the joints (rad), the measured, "
+    "calibrated and registered nominal positions (mm, instrument frame) and 1 for an outlier left "
+    "out of the fit; residual = measured - calibrated"
+)
+_REWRITE = "re-run ta40-calib calibrate to write a complete report.json"
+
+
+class RecordFileError(CalibrationError):
+    """A report.json that cannot be read as a calibration record: the file, the key (or
+    line) to blame, what is wrong, and what to do."""
+
+    def __init__(self, path: str | Path, reason: str, key: str | None = None, fix: str = _REWRITE,
+                 line: int | None = None):
+        self.path, self.reason, self.key, self.line = Path(path), reason, key, line
+        where = f"{path}, line {line}: " if line is not None else f"{path}: "
+        super().__init__(f"{where}{'' if key is None else f'key {key!r} '}{reason}; {fix}")
+
+
+class CalibrationDirectoryError(CalibrationError):
+    """A calibration directory that is not one, or lacks a file: which, and what to give."""
+
+    def __init__(self, path: str | Path, reason: str, fix: str):
+        self.path, self.reason = Path(path), reason
+        super().__init__(f"{path} {reason}: {fix}")
+
+
+# --------------------------------------------------------------------------- the record
+
+
+@dataclass(frozen=True)
+class RobotRecord:
+    urdf: str
+    """Where the nominal URDF came from (a path, or ``<urdf text>``)."""
+    tool_frame: str
+    """The measured frame."""
+    joints: tuple[str, ...]
+    """The chain's joints, root first: the CSV's joint columns."""
+
+
+@dataclass(frozen=True)
+class DataRecord:
+    file: str
+    """The measurement file (or ``<memory>``, ``<simulated calibration>``)."""
+    n_rows: int
+    """Its data rows, outliers included."""
+
+
+@dataclass(frozen=True)
+class MeasurementRecord:
+    kind: str
+    """What a pose's observation is (:mod:`identification.measurements`): ``"point"``."""
+    noise: Mapping[str, float] = field(default_factory=dict)
+    """The measurement model's noise settings, by name with their unit (none for a point)."""
+
+
+@dataclass(frozen=True)
+class OutlierRejection:
+    enabled: bool
+    sigma_hat_mm: float | None
+    """Robust noise estimate behind the threshold (None: rejection off)."""
+    threshold_mm: float | None
+    factor: float | None
+    """threshold_mm / sigma_hat_mm."""
+    rule: str
+    decision: str
+    """Why the candidates were left out, or kept."""
+    candidates_kept: tuple[Outlier, ...]
+    """Rows beyond the threshold that were kept."""
+
+
+@dataclass(frozen=True)
+class Estimate:
+    name: str
+    value: float
+    std: float
+    unit: str
+    """"mm" (translations) or "rad" (rotations)."""
+
+
+@dataclass(frozen=True)
+class RegistrationRecord:
+    """Instrument frame <- robot base: p_instrument = rotation @ p_base + translation_mm."""
+
+    rotation: tuple[tuple[float, ...], ...]
+    """3 rows of 3."""
+    translation_mm: tuple[float, ...]
+
+    def homogeneous_m(self) -> np.ndarray:
+        """The placement of the robot's base in the instrument frame, 4x4, m."""
+        matrix = np.eye(4)
+        matrix[:3, :3], matrix[:3, 3] = self.rotation, np.asarray(self.translation_mm) * 1e-3
+        return matrix
+
+
+@dataclass(frozen=True)
+class ResidualStatistics:
+    """Distance from a model to the measured point, over poses (mm)."""
+
+    rms_mm: float
+    max_mm: float
+
+    @classmethod
+    def of(cls, predicted_mm: np.ndarray, measured_mm: np.ndarray) -> ResidualStatistics:
+        dist = np.linalg.norm(predicted_mm - measured_mm, axis=1)
+        return cls(float(np.sqrt(np.mean(dist**2))), float(dist.max()))
+
+
+@dataclass(frozen=True)
+class Observability:
+    singular_values: tuple[float, ...]
+    """Of the column-scaled identification Jacobian of the fit, largest first (dimensionless)."""
+    indices: Mapping[str, float]
+    """O1..O5 (:mod:`identification.observability`)."""
+    definitions: Mapping[str, str]
+
+
+@dataclass(frozen=True)
+class CalibrationRecord:
+    """A calibration as values: what report.json holds, the per-pose table and the URDF texts.
+
+    Made by :meth:`from_calibration` or read by :meth:`read`; written by :meth:`write`.
+    Two records are equal when every value is (``source`` aside).
+    """
+
+    robot: RobotRecord
+    data: DataRecord
+    measurement: MeasurementRecord
+    n_poses: int
+    """Poses in the final fit."""
+    outliers: tuple[Outlier, ...]
+    outlier_rejection: OutlierRejection
+    undetermined: tuple[Undetermined, ...]
+    warnings: tuple[str, ...]
+    identifiable: tuple[str, ...]
+    eliminated: tuple[Elimination, ...]
+    estimates: tuple[Estimate, ...]
+    registration: RegistrationRecord
+    residuals: ResidualStatistics
+    """The calibrated model, poses of the fit."""
+    sigma_mm: float
+    """sqrt(RSS / (3N - p)) of the fit."""
+    nominal_registered: ResidualStatistics
+    """The nominal model, best-fit registered on every data row."""
+    condition_number: float
+    iterations: int
+    converged: bool
+    solver_message: str
+    observability: Observability
+    poses: PoseTable
+    calibrated_urdf: str = field(repr=False)
+    """Rooted at the instrument frame."""
+    nominal_urdf: str = field(repr=False)
+    """Rooted at the robot's base."""
+    source: str = field(default="<calibration in memory>", compare=False)
+    """Where it was read from: a report.json, or ``<calibration in memory>``."""
+
+    @property
+    def fixed(self) -> tuple[str, ...]:
+        """Names of the parameters kept at nominal because the data cannot determine them."""
+        return tuple(u.parameter for u in self.undetermined)
+
+    @classmethod
+    def from_calibration(cls, robot: Robot, calibration: Calibration) -> CalibrationRecord:
+        """The record of a calibration of ``robot`` (nothing is written).
+
+        A fit that did not converge has no record: it is refused, with its likely cause.
+        """
+        result = calibration.result
+        if not result.converged:
+            raise CalibrationError(
+                f"{calibration.data.source}: the solver did not converge ({result.message}); last RMS "
+                f"residual {result.rms_residual_mm:.4g} mm; {_likely_cause(calibration)}. Nothing was written"
+            )
+        return _from_calibration(robot, calibration)
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON object of report.json, as Python values (module docstring)."""
+        rejection = self.outlier_rejection
+        return {
+            "schema": SCHEMA,
+            "schema_version": SCHEMA_VERSION,
+            "robot": {"urdf": self.robot.urdf, "tool_frame": self.robot.tool_frame,
+                      "joints": list(self.robot.joints)},
+            "data": {"file": self.data.file, "n_rows": self.data.n_rows},
+            "measurement": {"kind": self.measurement.kind, "noise": dict(self.measurement.noise)},
+            "n_poses": self.n_poses,
+            "outliers": [_outlier_json(o) for o in self.outliers],
+            "outlier_rejection": {
+                "enabled": rejection.enabled,
+                "sigma_hat_mm": rejection.sigma_hat_mm,
+                "threshold_mm": rejection.threshold_mm,
+                "factor": rejection.factor,
+                "rule": rejection.rule,
+                "decision": rejection.decision,
+                "candidates_kept": [_outlier_json(o) for o in rejection.candidates_kept],
+            },
+            "fixed_parameters": list(self.fixed),
+            "undetermined": [{"parameter": u.parameter, "cause": u.cause, "reason": u.reason}
+                             for u in self.undetermined],
+            "warnings": list(self.warnings),
+            "identifiable_parameters": list(self.identifiable),
+            "eliminated": [
+                {"parameter": e.parameter, "rule": e.rule,
+                 "absorbed_by": [{"parameter": n, "coefficient": c} for n, c in e.absorbed_by]}
+                for e in self.eliminated
+            ],
+            "estimates": {e.name: {"value": e.value, "std": e.std, "unit": e.unit} for e in self.estimates},
+            "registration": {
+                "rotation": [list(row) for row in self.registration.rotation],
+                "translation_mm": list(self.registration.translation_mm),
+            },
+            "rms_residual_mm": self.residuals.rms_mm,
+            "max_residual_mm": self.residuals.max_mm,
+            "sigma_mm": self.sigma_mm,
+            "nominal_registered_rms_mm": self.nominal_registered.rms_mm,
+            "nominal_registered_max_mm": self.nominal_registered.max_mm,
+            "condition_number": self.condition_number,
+            "iterations": self.iterations,
+            "converged": self.converged,
+            "solver_message": self.solver_message,
+            "observability": {
+                "singular_values": list(self.observability.singular_values),
+                "indices": dict(self.observability.indices),
+                "definitions": dict(self.observability.definitions),
+            },
+            "poses": {"file": POSES_FILE, "n_rows": len(self.poses), "columns": self.poses.columns,
+                      "description": POSES_DESCRIPTION},
+        }
+
+    def to_json(self) -> str:
+        """The text of report.json (the per-pose table and the URDFs are its side files)."""
+        return json.dumps(self.to_dict(), indent=1) + "\n"
+
+    @classmethod
+    def from_json(cls, text: str, *, poses: PoseTable, calibrated_urdf: str, nominal_urdf: str,
+                  source: str | Path = "<json>") -> CalibrationRecord:
+        """The record of a report.json text and its side files, every key checked
+        (:class:`RecordFileError` names ``source`` and the key)."""
+        content = _parse(text, source)
+        _check_poses(content, poses, source)
+        return cls(**content.fields, poses=poses, calibrated_urdf=calibrated_urdf,
+                   nominal_urdf=nominal_urdf, source=str(source))
+
+    @classmethod
+    def read(cls, directory: str | Path) -> CalibrationRecord:
+        """The calibration in ``directory`` (written by ``calibrate``), every file checked."""
+        directory = Path(directory)
+        path = _report_path(directory)
+        content = _parse(_read_text(path), path)
+        urdfs = [_read_text(directory / name) for name in (CALIBRATED_URDF, NOMINAL_URDF)]
+        poses = read_pose_table(directory / content.poses_file, len(content.robot.joints),
+                                content.fields["data"].n_rows)
+        _check_poses(content, poses, path)
+        return cls(**content.fields, poses=poses, calibrated_urdf=urdfs[0], nominal_urdf=urdfs[1],
+                   source=str(path))
+
+    def write(self, directory: str | Path, force: bool = False) -> Path:
+        """Write calibrated.urdf, nominal.urdf, report.json and poses.csv into ``directory``,
+        atomically (all of them or none); return it.
+
+        ``force`` replaces a previous output of ta40-calib only, never a directory that
+        holds the data file or the URDF (:func:`identification.outputs.check_output_dir`).
+        """
+        text = self.to_json()
+        log.info("writing %s (%d poses)", directory, len(self.poses))
+        with atomic_output_dir(directory, force, inputs=(self.data.file, self.robot.urdf)) as tmp:
+            (tmp / CALIBRATED_URDF).write_text(self.calibrated_urdf, encoding="utf-8")
+            (tmp / NOMINAL_URDF).write_text(self.nominal_urdf, encoding="utf-8")
+            (tmp / REPORT_JSON).write_text(text, encoding="utf-8")
+            write_pose_table(tmp / POSES_FILE, self.poses)
+        return Path(directory)
+
+    def calibrated_robot(self) -> Robot:
+        """The calibrated arm (rooted at the instrument frame), from its URDF text."""
+        return _robot(self.calibrated_urdf, self.robot.tool_frame, self._side_file(CALIBRATED_URDF))
+
+    def nominal_robot(self) -> Robot:
+        """The nominal arm (rooted at the robot's base), from its URDF text."""
+        return _robot(self.nominal_urdf, self.robot.tool_frame, self._side_file(NOMINAL_URDF))
+
+    def _side_file(self, name: str) -> str:
+        """Where a file of the record is (read from a directory) or what it is (in memory)."""
+        path = Path(self.source)
+        return str(path.with_name(name)) if path.name == REPORT_JSON else f"{name} of {self.source}"
+
+
+def _robot(text: str, tool_frame: str, source: str) -> Robot:
+    """A Robot from URDF text, named after the file it stands for."""
+    try:
+        robot = Robot.from_urdf(text, tool_frame)
+    except URDFError as err:
+        raise URDFError(source, err.reason) from err
+    except CalibrationError as err:  # the tool frame is not in it
+        raise URDFError(source, str(err)) from err
+    return Robot(robot.model, robot.tool_frame, source, robot.urdf)
+
+
+def _outlier_json(o: Outlier) -> dict[str, Any]:
+    return {"row": o.row, "line": o.line, "distance_mm": o.distance_mm}
+
+
+@single_blas_thread
+def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationRecord:
+    from .measurements import measurement_model  # "position" is the old name of "point"
+
+    result, data = calibration.result, calibration.data
+    em = result.error_model
+    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+    nominal_registered = register_points(nominal, data.positions_mm).apply(nominal)
+    outlier = np.zeros(len(data), bool)
+    outlier[[o.row - 1 for o in calibration.outliers]] = True
+    poses = PoseTable(
+        row=np.arange(1, len(data) + 1),
+        line=np.asarray(data.lines or range(1, len(data) + 1)),
+        q_rad=data.q_rad, measured_mm=data.positions_mm,
+        calibrated_mm=np.round(result.predict_mm(data.q_rad), 9),
+        nominal_registered_mm=np.round(nominal_registered, 9), outlier=outlier,
+    )
+    sigma_hat, threshold = calibration.sigma_hat_mm, calibration.threshold_mm
+    return CalibrationRecord(
+        robot=RobotRecord(robot.source, robot.tool_frame, tuple(em.joint_names)),
+        data=DataRecord(data.source, len(data)),
+        measurement=MeasurementRecord(measurement_model(result.identifiable.measurement).kind),
+        n_poses=result.n_poses,
+        outliers=calibration.outliers,
+        outlier_rejection=OutlierRejection(
+            enabled=threshold is not None, sigma_hat_mm=sigma_hat, threshold_mm=threshold,
+            factor=threshold / sigma_hat if threshold and sigma_hat else None,
+            rule=OUTLIER_RULE, decision=calibration.outlier_decision,
+            candidates_kept=calibration.kept_candidates,
+        ),
+        undetermined=calibration.undetermined,
+        warnings=calibration.warnings,
+        identifiable=tuple(result.identifiable.names),
+        eliminated=tuple(result.identifiable.eliminated),
+        estimates=tuple(Estimate(name, value, std, "mm" if ".trans" in name else "rad")
+                        for name, (value, std) in result.estimates.items()),
+        registration=RegistrationRecord(tuple(map(tuple, result.registration.rotation.tolist())),
+                                        tuple(result.registration.translation_mm.tolist())),
+        residuals=ResidualStatistics(result.rms_residual_mm, result.max_residual_mm),
+        sigma_mm=result.sigma_mm,
+        nominal_registered=ResidualStatistics.of(nominal_registered, data.positions_mm),
+        condition_number=result.condition_number,
+        iterations=result.iterations,
+        converged=result.converged,
+        solver_message=result.message,
+        observability=Observability(tuple(result.singular_values.tolist()),
+                                    observability_indices(result.singular_values, result.n_poses),
+                                    dict(INDEX_NAMES)),
+        poses=poses,
+        calibrated_urdf=calibrated_urdf(result),
+        nominal_urdf=robot.urdf or "",
+    )
+
+
+def as_record(calibration: CalibrationRecord | Calibration | str | Path) -> CalibrationRecord:
+    """A record from a record, a :class:`Calibration` (of the robot its error model holds)
+    or a calibration directory."""
+    if isinstance(calibration, CalibrationRecord):
+        return calibration
+    if isinstance(calibration, Calibration):
+        return CalibrationRecord.from_calibration(calibration.result.error_model.robot, calibration)
+    return CalibrationRecord.read(calibration)
+
+
+def read_calibration(directory: str | Path) -> CalibrationRecord:
+    """The calibration in ``directory``: :meth:`CalibrationRecord.read`."""
+    return CalibrationRecord.read(directory)
+
+
+def read_robot_record(directory: str | Path) -> RobotRecord:
+    """The robot of the calibration in ``directory``: its report.json read and checked
+    whole, as :meth:`CalibrationRecord.read` checks it, but not the per-pose file or the
+    URDFs (``validate`` needs the tool frame only)."""
+    path = _report_path(Path(directory))
+    return _parse(_read_text(path), path).robot
+
+
+def _likely_cause(calibration: Calibration) -> str:
+    """The most likely reason a fit did not converge, for the message."""
+    result = calibration.result
+    bound_mm = plausible_error_bounds(result.error_model)[0]
+    if result.rms_residual_mm > bound_mm:
+        return (f"the residuals are larger than any real arm's error ({bound_mm:.3g} mm, 5% of the "
+                f"reach): the data may belong to another robot (pass its URDF with --urdf) or be in "
+                "other units")
+    if result.condition_number > 1e6:
+        return (f"the poses determine some parameters very poorly (condition number "
+                f"{result.condition_number:.3g}): measure more varied poses")
+    return "the problem is very ill-conditioned; please report it with the data"
+
+
+def write_calibration(out: str | Path, robot: Robot, calibration: Calibration, force: bool = False) -> Path:
+    """Write the calibration of ``robot`` into ``out``: calibrated.urdf, nominal.urdf,
+    report.json and poses.csv, all or none (``CalibrationRecord.from_calibration(robot,
+    calibration).write(out, force)``)."""
+    return CalibrationRecord.from_calibration(robot, calibration).write(out, force)
+
+
+# --------------------------------------------------------------------------- reading
+
+
+def _report_path(directory: Path) -> Path:
+    """``directory/report.json``, or a :class:`CalibrationDirectoryError` saying what to give."""
+    if not directory.is_dir():
+        raise CalibrationDirectoryError(directory, "is not a directory",
+                                        "give one written by `ta40-calib calibrate`")
+    path = directory / REPORT_JSON
+    if not path.exists() and (directory / "calibration" / REPORT_JSON).exists():
+        raise CalibrationDirectoryError(path, "not found", f"{directory / 'calibration'} has one "
+                                        "(`ta40-calib demo` writes its calibration there)")
+    return path
+
+
+def _read_text(path: Path) -> str:
+    try:
+        return path.read_text(encoding="utf-8")
+    except FileNotFoundError as err:
+        fix = (f"make it with ta40-calib calibrate DATA.csv --out {path.parent}" if path.name == REPORT_JSON
+               else "give a directory written by `ta40-calib calibrate`")
+        raise CalibrationDirectoryError(path, "not found", fix) from err
+    except (OSError, UnicodeDecodeError) as err:
+        raise RecordFileError(path, f"cannot be read ({err.__class__.__name__}: {err})") from err
+
+
+class _Fields:
+    """Typed access to a parsed report.json; every failure names the file and the key."""
+
+    def __init__(self, path: str | Path, root: Any):
+        self.path, self.root = path, root
+
+    def fail(self, key: str, reason: str) -> RecordFileError:
+        return RecordFileError(self.path, reason, key)
+
+    def get(self, key: str, node: Any = None, prefix: str = "") -> Any:
+        node = self.root if node is None else node
+        for part in key.split("."):
+            if not isinstance(node, dict) or part not in node:
+                raise self.fail(prefix + key, "is missing")
+            node = node[part]
+        return node
+
+    def number(self, key: str, node: Any = None, prefix: str = "") -> float:
+        value = self.get(key, node, prefix)
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise self.fail(prefix + key, f"must be a number, not {value!r}")
+        return float(value)
+
+    def optional_number(self, key: str, node: Any = None, prefix: str = "") -> float | None:
+        """A number, or None where report.json holds null (say, outlier rejection off)."""
+        return None if self.get(key, node, prefix) is None else self.number(key, node, prefix)
+
+    def integer(self, key: str, node: Any = None, prefix: str = "") -> int:
+        value = self.get(key, node, prefix)
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise self.fail(prefix + key, f"must be an integer, not {value!r}")
+        return value
+
+    def text(self, key: str, node: Any = None, prefix: str = "") -> str:
+        value = self.get(key, node, prefix)
+        if not isinstance(value, str):
+            raise self.fail(prefix + key, f"must be a string, not {value!r}")
+        return value
+
+    def flag(self, key: str, node: Any = None, prefix: str = "") -> bool:
+        value = self.get(key, node, prefix)
+        if not isinstance(value, bool):
+            raise self.fail(prefix + key, f"must be true or false, not {value!r}")
+        return value
+
+    def items(self, key: str, node: Any = None, prefix: str = "") -> list:
+        value = self.get(key, node, prefix)
+        if not isinstance(value, list):
+            raise self.fail(prefix + key, "must be a list")
+        return value
+
+    def mapping(self, key: str, what: str) -> dict:
+        value = self.get(key)
+        if not isinstance(value, dict):
+            raise self.fail(key, f"must be an object: {what}")
+        return value
+
+    def texts(self, key: str) -> tuple[str, ...]:
+        values = self.items(key)
+        if not all(isinstance(v, str) for v in values):
+            raise self.fail(key, "must be a list of strings")
+        return tuple(values)
+
+    def array(self, key: str, shape: tuple[int | None, ...]) -> np.ndarray:
+        try:
+            values: np.ndarray = np.asarray(self.get(key), dtype=float)
+        except (TypeError, ValueError) as err:
+            raise self.fail(key, "must be an array of numbers") from err
+        if values.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, values.shape)):
+            want = "(" + ", ".join("N" if n is None else str(n) for n in shape) + ")"
+            raise self.fail(key, f"must have shape {want}, got {values.shape}")
+        if not np.isfinite(values).all():
+            raise self.fail(key, "holds a NaN or infinite value")
+        return values
+
+    def outliers(self, key: str, node: Any = None, prefix: str = "") -> tuple[Outlier, ...]:
+        found = []
+        for i, o in enumerate(self.items(key, node, prefix)):
+            at = f"{prefix}{key}[{i}]."
+            found.append(Outlier(self.integer("row", o, at), self.integer("line", o, at),
+                                 self.number("distance_mm", o, at)))
+        return tuple(found)
+
+
+@dataclass(frozen=True)
+class _Content:
+    """report.json parsed: the record's fields but the side files, and where they are."""
+
+    fields: dict[str, Any]
+    poses_file: str
+    poses_rows: int
+    poses_columns: tuple[str, ...]
+    path: str | Path
+
+    @property
+    def robot(self) -> RobotRecord:
+        return self.fields["robot"]
+
+
+def _parse(text: str, path: str | Path) -> _Content:
+    """report.json's text as the record's values, every key checked (module docstring)."""
+    try:
+        root = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise RecordFileError(path, f"not valid JSON ({err.msg})", line=err.lineno) from err
+    if not isinstance(root, dict):
+        raise RecordFileError(path, "must hold a JSON object, the calibration record")
+    f = _Fields(path, root)
+    if "schema" not in root:
+        raise f.fail("schema", "is missing: not a calibration record, or one written before schema "
+                     f"version {SCHEMA_VERSION}")
+    if f.text("schema") != SCHEMA:
+        raise f.fail("schema", f"is {root['schema']!r}, not {SCHEMA!r}: not a calibration record")
+    version = f.integer("schema_version")
+    if version not in READ_VERSIONS:
+        raise RecordFileError(path, f"is {version}, and this ta40-calib reads schema version "
+                              f"{', '.join(map(str, READ_VERSIONS))} only", "schema_version",
+                              fix="read it with the ta40-calib that wrote it, or re-run ta40-calib calibrate")
+
+    robot = RobotRecord(f.text("robot.urdf"), f.text("robot.tool_frame"), f.texts("robot.joints"))
+    data = DataRecord(f.text("data.file"), f.integer("data.n_rows"))
+    noise = f.mapping("measurement.noise", "name -> number")
+    measurement = MeasurementRecord(f.text("measurement.kind"),
+                                    {name: f.number(name, noise, "measurement.noise.") for name in noise})
+
+    rejection = f.get("outlier_rejection")
+    at = "outlier_rejection."
+    outlier_rejection = OutlierRejection(
+        enabled=f.flag("enabled", rejection, at),
+        sigma_hat_mm=f.optional_number("sigma_hat_mm", rejection, at),
+        threshold_mm=f.optional_number("threshold_mm", rejection, at),
+        factor=f.optional_number("factor", rejection, at),
+        rule=f.text("rule", rejection, at),
+        decision=f.text("decision", rejection, at),
+        candidates_kept=f.outliers("candidates_kept", rejection, at),
+    )
+    undetermined = tuple(
+        Undetermined(f.text("parameter", u, f"undetermined[{i}]."), f.text("cause", u, f"undetermined[{i}]."),
+                     f.text("reason", u, f"undetermined[{i}]."))
+        for i, u in enumerate(f.items("undetermined"))
+    )
+    if f.texts("fixed_parameters") != tuple(u.parameter for u in undetermined):
+        raise f.fail("fixed_parameters", "must name the parameters of 'undetermined', in its order")
+
+    eliminated = []
+    for i, entry in enumerate(f.items("eliminated")):
+        at = f"eliminated[{i}]."
+        terms = tuple(
+            (f.text("parameter", term, f"{at}absorbed_by[{j}]."),
+             f.number("coefficient", term, f"{at}absorbed_by[{j}]."))
+            for j, term in enumerate(f.items("absorbed_by", entry, at))
+        )
+        eliminated.append(Elimination(f.text("parameter", entry, at), f.text("rule", entry, at), terms))
+
+    estimates_node = f.mapping("estimates", "name -> {value, std, unit}")
+    estimates = tuple(
+        Estimate(name, f.number("value", e, f"estimates.{name}."), f.number("std", e, f"estimates.{name}."),
+                 f.text("unit", e, f"estimates.{name}."))
+        for name, e in estimates_node.items()
+    )
+    indices = f.mapping("observability.indices", "name -> number")
+    definitions = f.mapping("observability.definitions", "name -> text")
+
+    poses_file = f.text("poses.file")
+    if Path(poses_file).name != poses_file:
+        raise f.fail("poses.file", f"must name a file beside report.json, not {poses_file!r}")
+    rotation = f.array("registration.rotation", (3, 3))
+    fields = dict(
+        robot=robot,
+        data=data,
+        measurement=measurement,
+        n_poses=f.integer("n_poses"),
+        outliers=f.outliers("outliers"),
+        outlier_rejection=outlier_rejection,
+        undetermined=undetermined,
+        warnings=f.texts("warnings"),
+        identifiable=f.texts("identifiable_parameters"),
+        eliminated=tuple(eliminated),
+        estimates=estimates,
+        registration=RegistrationRecord(tuple(map(tuple, rotation.tolist())),
+                                        tuple(f.array("registration.translation_mm", (3,)).tolist())),
+        residuals=ResidualStatistics(f.number("rms_residual_mm"), f.number("max_residual_mm")),
+        sigma_mm=f.number("sigma_mm"),
+        nominal_registered=ResidualStatistics(f.number("nominal_registered_rms_mm"),
+                                              f.number("nominal_registered_max_mm")),
+        condition_number=f.number("condition_number"),
+        iterations=f.integer("iterations"),
+        converged=f.flag("converged"),
+        solver_message=f.text("solver_message"),
+        observability=Observability(
+            tuple(f.array("observability.singular_values", (None,)).tolist()),
+            {name: f.number(name, indices, "observability.indices.") for name in indices},
+            {name: f.text(name, definitions, "observability.definitions.") for name in definitions},
+        ),
+    )
+    return _Content(fields, poses_file, f.integer("poses.n_rows"), f.texts("poses.columns"), path)
+
+
+def _check_poses(content: _Content, poses: PoseTable, path: str | Path) -> None:
+    """The per-pose table is the one report.json describes."""
+    name, n_rows = content.poses_file, content.fields["data"].n_rows
+    flagged = {int(i) + 1 for i in np.flatnonzero(poses.outlier)}
+    problems = [
+        ("data.n_rows", n_rows == len(poses), f"is {n_rows}, but {name} holds {len(poses)} rows"),
+        ("poses.n_rows", content.poses_rows == len(poses),
+         f"is {content.poses_rows}, but {name} holds {len(poses)} rows"),
+        ("robot.joints", poses.n_joints == len(content.robot.joints),
+         f"names {len(content.robot.joints)} joints, but {name} has {poses.n_joints}"),
+        ("poses.columns", list(content.poses_columns) == poses.columns,
+         f"must be the header of {name}, {','.join(poses.columns)}"),
+        ("outliers", flagged == {o.row for o in content.fields["outliers"]},
+         f"does not list the rows {name} flags as outliers"),
+    ]
+    for key, ok, reason in problems:
+        if not ok:
+            raise RecordFileError(path, reason, key)

@@ -1,0 +1,130 @@
+"""Held-out validation: position errors of the nominal and the calibrated arm on poses the
+fit has not seen.
+
+    check = validate("out", read_measurements("valid.csv", 6))        # a calibration directory
+    check = validate(record, heldout)                                  # or one in memory
+    check = validate("out/calibrated.urdf", heldout, nominal=robot)   # or a URDF file
+
+*Before* is the nominal model, best-fit registered on the held-out data themselves (the
+best an uncalibrated arm can do); *after* is the calibrated URDF as written, with no fitting.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ta40_pin.errors import CalibrationError
+from ta40_pin.robot import Robot
+
+from .data import MeasurementSet
+from .determinability import plausible_error_bounds
+from .error_model import ErrorModel
+from .estimation import register_points
+from .record import (
+    NOMINAL_URDF,
+    REPORT_JSON,
+    CalibrationRecord,
+    ResidualStatistics,
+    as_record,
+    read_robot_record,
+)
+from .threads import single_blas_thread
+from .workflow import Calibration, load_robot
+
+__all__ = ["Validation", "nominal_beside", "position_errors", "validate"]
+
+
+@dataclass(frozen=True)
+class Validation:
+    n_poses: int
+    before: dict[str, float]
+    """Nominal model, best-fit registered on these data: rms_mm, max_mm."""
+    after: dict[str, float]
+    """Calibrated URDF as written, no fitting: rms_mm, max_mm."""
+
+
+def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[str, float]:
+    """RMS and max of the per-pose distance, mm."""
+    stats = ResidualStatistics.of(predicted_mm, measured_mm)
+    return {"rms_mm": stats.rms_mm, "max_mm": stats.max_mm}
+
+
+def nominal_beside(calibrated_urdf: str | Path, tool_frame: str | None = None) -> Robot:
+    """The nominal robot of a calibrated URDF: ``nominal.urdf`` beside it, with the tool frame
+    of ``report.json`` beside it (checked whole, :func:`identification.record.read_robot_record`)
+    unless ``tool_frame`` is given."""
+    directory = Path(calibrated_urdf).parent
+    beside = directory / NOMINAL_URDF
+    if not beside.exists():
+        raise CalibrationError(f"{beside} not found: pass the nominal robot with --urdf (and --tool-frame)")
+    if tool_frame is None and (directory / REPORT_JSON).exists():
+        tool_frame = read_robot_record(directory).tool_frame
+    return load_robot(beside, tool_frame)
+
+
+@single_blas_thread
+def validate(
+    calibrated: CalibrationRecord | Calibration | str | Path,
+    data: MeasurementSet,
+    nominal: Robot | None = None,
+) -> Validation:
+    """Position errors on held-out data before and after calibration.
+
+    ``calibrated`` is a calibration (a :class:`CalibrationRecord`, a :class:`Calibration`
+    or a directory written by ``calibrate``), or a calibrated URDF file. The nominal robot
+    is ``nominal`` if given, else the calibration's own (``nominal.urdf`` beside a URDF
+    file, :func:`nominal_beside`).
+
+    Refuses files that do not belong together: a calibrated URDF whose chain is not the
+    nominal robot's, held-out data the nominal model cannot be this robot for (more than
+    twice a real arm's largest error after best-fit registration), and a calibration that
+    is more than ten times worse than the registered nominal model (another arm or another
+    instrument set-up).
+    """
+    if isinstance(calibrated, (str, Path)) and not Path(calibrated).is_dir():
+        nominal = nominal_beside(calibrated) if nominal is None else nominal
+        calibrated_robot = Robot.from_urdf(calibrated, nominal.tool_frame)
+    else:
+        record = as_record(calibrated)
+        nominal = record.nominal_robot() if nominal is None else nominal
+        calibrated_robot = record.calibrated_robot()
+    name = calibrated_robot.source
+    em_after, em_before = ErrorModel(calibrated_robot), ErrorModel(nominal)
+    if em_after.joint_names != em_before.joint_names:
+        raise CalibrationError(
+            f"{name}: its chain to {nominal.tool_frame!r} has the joints "
+            f"{', '.join(em_after.joint_names)}, but the nominal robot {nominal.source} has "
+            f"{', '.join(em_before.joint_names)}: the files do not belong together"
+        )
+    if em_after.n_joints != data.n_joints:
+        raise CalibrationError(
+            f"{data.source}: {data.n_joints} joint columns, but {name} has "
+            f"{em_after.n_joints} joints in its chain"
+        )
+    after = em_after.positions_mm(np.zeros(em_after.n_parameters), data.q_rad)
+    nominal_mm = em_before.positions_mm(np.zeros(em_before.n_parameters), data.q_rad)
+    registered = register_points(nominal_mm, data.positions_mm).apply(nominal_mm)
+    check = Validation(
+        n_poses=len(data),
+        before=position_errors(registered, data.positions_mm),
+        after=position_errors(after, data.positions_mm),
+    )
+    bound = plausible_error_bounds(em_before)[0]
+    if check.before["rms_mm"] > 2.0 * bound:
+        raise CalibrationError(
+            f"{data.source}: the nominal model of {nominal.source} misses these held-out points by "
+            f"{check.before['rms_mm']:.4g} mm RMS after best-fit registration, more than twice any "
+            f"real arm's error ({bound:.4g} mm): they may belong to another robot (--urdf) or be in "
+            "other units (--length-unit)"
+        )
+    if check.after["rms_mm"] > 10.0 * check.before["rms_mm"] and check.after["rms_mm"] > 1.0:
+        raise CalibrationError(
+            f"{data.source}: after calibration the RMS error is {check.after['rms_mm']:.4g} mm, "
+            f"against {check.before['rms_mm']:.4g} mm for the registered nominal model: the files "
+            f"probably do not belong together (the calibration {name}, the nominal robot and "
+            "these held-out data must come from one arm and one instrument set-up)"
+        )
+    return check
