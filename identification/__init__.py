@@ -29,7 +29,7 @@ _EXPORTS = {
     "SimulatedExperiment": "simulation",
     "simulate": "simulation",
     "calibrated_urdf": "urdf_export",
-    "write_report": "report_html",
+    "write_report": "report",
     "Calibration": "workflow",
     "Outlier": "workflow",
     "UnobservableError": "workflow",
@@ -65,7 +65,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         numerical_elimination,
         stacked_jacobian,
     )
-    from .report_html import write_report
+    from .report import write_report
     from .simulation import SimulatedExperiment, simulate
     from .urdf_export import calibrated_urdf
     from .validation import Validation, validate

@@ -106,16 +106,16 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
 def _cmd_report(args: argparse.Namespace) -> int:
     from .outputs import check_output_dir
     from .record import CalibrationRecord
-    from .report_html import REPORT_DIR, write_report
+    from .report import REPORT_DIR, SCENE, write_report
     from .scene import write_scene_html
 
-    check_output_dir(Path(args.dir) / REPORT_DIR, args.force)
+    out = check_output_dir(Path(args.dir) / REPORT_DIR, args.force)
     record = CalibrationRecord.read(args.dir)  # a bad directory fails before anything is written
-    scene = Path(args.dir) / "scene.html"
+    scene = Path(args.dir) / SCENE
     if args.force or not scene.exists():  # the report embeds the 3D scene: export it first
         written = write_scene_html(record, scene)
         print(f"wrote {written.path} (the 3D scene)")
-    page = write_report(args.dir, force=args.force)
+    page = write_report(record, out, force=args.force, scene=scene)
     print(f"wrote {page} (open it in a browser)")
     return 0
 

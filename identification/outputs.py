@@ -94,7 +94,7 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
         "simulate", "truth.json", ("true_errors", "seed", "noise_mm"),
         frozenset({"calibration.csv", "heldout.csv"}),
     ),
-    "report": OutputKind(  # identification.report_html: PAGE, FIGURES, SCENE
+    "report": OutputKind(  # identification.report: PAGE, FIGURES, SCENE
         "report", "report.html", (),
         frozenset({"scene.html", "errors_histogram.png", "errors_per_pose.png", "estimates.png",
                    "singular_values.png"}),

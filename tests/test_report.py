@@ -18,7 +18,7 @@ from identification.data import MeasurementSet, write_measurements
 from identification.error_model import ErrorModel
 from identification.outputs import OutputExistsError
 from identification.record import RecordFileError, read_calibration
-from identification.report_html import FIGURES, write_report
+from identification.report import FIGURES, write_report
 from identification.simulation import simulate
 from ta40_pin import load_ta40
 from ta40_pin.errors import CalibrationError
@@ -349,7 +349,7 @@ def test_malformed_values_name_the_key(tmp_path, demo_dir):
 
 
 def test_an_error_while_drawing_leaves_no_report_and_no_temporary_files(tmp_path, demo_dir, monkeypatch):
-    import identification.report_html as report_html
+    import identification.report.figures as figures
 
     calibration_dir = tmp_path / "cal"
     shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
@@ -358,14 +358,14 @@ def test_an_error_while_drawing_leaves_no_report_and_no_temporary_files(tmp_path
     def broken(report, path):
         raise RuntimeError("disk full")
 
-    monkeypatch.setitem(report_html._PLOTS, "estimates", broken)
+    monkeypatch.setitem(figures.PLOTS, "estimates", broken)
     with pytest.raises(RuntimeError, match="disk full"):
         write_report(calibration_dir)
     assert sorted(p.name for p in calibration_dir.iterdir()) == before
     monkeypatch.undo()
     page = write_report(calibration_dir)
     page.write_text("the previous report")
-    monkeypatch.setitem(report_html._PLOTS, "estimates", broken)
+    monkeypatch.setitem(figures.PLOTS, "estimates", broken)
     with pytest.raises(RuntimeError):
         write_report(calibration_dir, force=True)
     assert page.read_text() == "the previous report"  # a failed replacement keeps the old one
@@ -373,7 +373,7 @@ def test_an_error_while_drawing_leaves_no_report_and_no_temporary_files(tmp_path
 
 
 def test_importing_the_module_does_not_import_matplotlib():
-    code = "import sys, identification.report_html; print('matplotlib' in sys.modules)"
+    code = "import sys, identification.report; print('matplotlib' in sys.modules)"
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                           cwd=Path(__file__).resolve().parent.parent)
     assert proc.returncode == 0, proc.stderr
@@ -390,3 +390,18 @@ def test_report_command_writes_the_page(tmp_path):
     assert "scene.html" in (tmp_path / "cal" / "report" / "report.html").read_text()
     code, _, err = run("report", tmp_path / "cal")
     assert code == 2 and "--force" in err
+
+
+def test_the_page_template_is_package_data_so_that_every_install_has_it():
+    """An editable install finds the template in the source tree; a wheel carries only
+    what pyproject.toml declares (checked by hand with `pip install . --target DIR`)."""
+    from importlib.resources import files
+
+    tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+
+    template = files("identification.report") / "templates" / "report.html.j2"
+    assert template.is_file()
+    pyproject = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
+    patterns = pyproject["tool"]["setuptools"]["package-data"]["identification.report"]
+    assert any(Path("templates", template.name).match(p) for p in patterns)
+    assert "identification*" in pyproject["tool"]["setuptools"]["packages"]["find"]["include"]

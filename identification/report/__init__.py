@@ -1,0 +1,28 @@
+"""A calibration report for people: one HTML page and its PNG figures, from a calibration
+record (in memory, or the report.json and poses.csv of a calibration directory).
+
+    page = write_report("out")                   # out/report/report.html, out/report/*.png
+    page = write_report(record, "my-report")     # a CalibrationRecord: only my-report/ is written
+
+The page shows the position errors before (nominal model, best-fit registered) and after
+calibration, per pose and as histograms; the estimates with +-2 std error bars (mm and
+mrad); which parameters were kept, which were eliminated, by which rule and into what;
+the observability of the pose set (singular values of the column-scaled identification
+Jacobian, indices O1..O5); outliers, warnings, fixed parameters; and the 3D scene
+(``DIR/scene.html`` if ``ta40-calib view DIR --no-serve`` has written one).
+
+Three modules: :mod:`.figures` (matplotlib, imported only when a figure is drawn),
+:mod:`.page` (the Jinja2 template ``templates/report.html.j2``, escaping every value) and
+:mod:`.writer` (the directory, whole or not at all: :func:`identification.outputs.atomic_output_dir`).
+The page has no external CSS, JS or network access: it needs only the PNG files beside it
+(and its copy of the scene: a hard link where the file system has them, so a large scene
+is on disk once).
+"""
+
+from __future__ import annotations
+
+from .figures import FIGURES
+from .page import SCENE
+from .writer import PAGE, REPORT_DIR, ReportExistsError, write_report
+
+__all__ = ["FIGURES", "PAGE", "REPORT_DIR", "SCENE", "ReportExistsError", "write_report"]

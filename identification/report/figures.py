@@ -1,0 +1,198 @@
+"""The report's figures: PNG files drawn with matplotlib from a calibration record.
+
+matplotlib is imported only when a figure is drawn, on its own Agg canvas (no pyplot, so
+no global backend switch). Past 2,000 data rows the per-row figure shows, per bin of rows,
+the band from the smallest to the largest distance and the median, with every outlier
+marked. Every number drawn is the record's; only per-pose distances (from its pose table)
+and their RMS are computed here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from ta40_pin.errors import CalibrationError
+
+from ..record import CalibrationRecord, Estimate
+
+__all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups", "rms"]
+
+FIGURES = {
+    "histograms": "errors_histogram.png",
+    "per_pose": "errors_per_pose.png",
+    "estimates": "estimates.png",
+    "singular_values": "singular_values.png",
+}
+"""The PNG files of a report, by figure."""
+
+_BEFORE, _AFTER, _OUTLIER = "#7f7f7f", "#1f77b4", "#d62728"
+PER_POSE_BARS = 2000
+"""Up to this many data rows the per-row figure has a bar each; past it, bands per bin."""
+PER_POSE_BINS = 500
+
+
+
+def _figure(width_in: float, height_in: float):
+    try:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg
+        from matplotlib.figure import Figure
+    except ImportError as err:
+        raise CalibrationError("the HTML report needs matplotlib: pip install matplotlib") from err
+    fig = Figure(figsize=(width_in, height_in), dpi=110, layout="constrained")
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def rms(values: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
+
+
+def plot_histograms(r: CalibrationRecord, path: Path) -> None:
+    inliers = ~r.poses.outlier
+    fig = _figure(10, 3.8)
+    panels = (
+        (r.poses.nominal_distance_mm[inliers], "before: nominal model, registered", _BEFORE),
+        (r.poses.calibrated_distance_mm[inliers], "after: calibrated model", _AFTER),
+    )
+    for ax, (dist, title, color) in zip(fig.subplots(1, 2), panels):
+        ax.hist(dist, bins=min(40, max(10, int(np.sqrt(dist.size)) + 1)), color=color, edgecolor="white")
+        value = rms(dist)
+        ax.axvline(value, color="black", linestyle="--", linewidth=1.2, label=f"RMS {value:.4g} mm")
+        ax.axvline(dist.max(), color="black", linestyle=":", linewidth=1.2, label=f"max {dist.max():.4g} mm")
+        ax.set_title(title)
+        ax.set_xlabel("distance, model to measured point (mm)")
+        ax.set_ylabel("poses (count)")
+        ax.set_xlim(left=0)
+        ax.legend(frameon=False)
+    left_out = f"; {len(r.outliers)} outliers left out, see the table" if r.outliers else ""
+    fig.suptitle(f"Position error over the {int(inliers.sum())} poses of the fit{left_out}")
+    fig.savefig(path)
+
+
+def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
+    rows = np.arange(1, len(r.poses.measured_mm) + 1)
+    flags = r.poses.outlier
+    fig = _figure(10, 5.2)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    panels = (
+        (top, r.poses.nominal_distance_mm, "before: nominal model, registered", _BEFORE),
+        (bottom, r.poses.calibrated_distance_mm, "after: calibrated model", _AFTER),
+    )
+    for ax, dist, title, color in panels:
+        if len(rows) <= PER_POSE_BARS:
+            ax.bar(rows, dist, width=1.0, color=np.where(flags, _OUTLIER, color), linewidth=0)
+        else:
+            _binned(ax, rows, dist, color)
+        if flags.any():
+            ax.plot(rows[flags], dist[flags], "v", color=_OUTLIER, markersize=7,
+                    label="outlier (left out of the fit)")
+        ax.set_title(title, loc="left", fontsize="medium")
+        ax.set_ylabel("distance (mm)")
+        ax.grid(axis="y", alpha=0.3)
+    after = r.poses.calibrated_distance_mm
+    threshold_mm = r.outlier_rejection.threshold_mm
+    if threshold_mm is not None:
+        bottom.axhline(threshold_mm, color=_OUTLIER, linestyle="--", linewidth=1,
+                       label=f"outlier threshold {threshold_mm:.3g} mm (distance to the robust fit)")
+    if flags.any() and (~flags).any() and after[flags].max() > 3 * after[~flags].max():
+        bottom.set_yscale("log")
+        bottom.set_ylabel("distance (mm, log scale)")
+    for ax in (top, bottom):
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(frameon=False, loc="upper right", fontsize="small")
+    bottom.set_xlabel("data row (1-based, data rows only)")
+    bottom.set_xlim(0.5, rows[-1] + 0.5)
+    fig.savefig(path)
+
+
+def _binned(ax, rows: np.ndarray, dist: np.ndarray, color: str) -> None:
+    """Too many rows for a bar each: per bin of consecutive rows, the band from the smallest
+    to the largest distance, its median and 95th percentile; outliers are marked on top by
+    the caller."""
+    edges = np.linspace(0, len(rows), PER_POSE_BINS + 1).round().astype(int)
+    low, mid, p95, high, centre = (np.empty(PER_POSE_BINS) for _ in range(5))
+    for i, (a, b) in enumerate(zip(edges[:-1], edges[1:])):
+        part = dist[a:b]
+        low[i], high[i] = part.min(), part.max()
+        mid[i], p95[i] = np.percentile(part, [50, 95])
+        centre[i] = (rows[a] + rows[b - 1]) / 2
+    ax.fill_between(centre, low, high, color=color, alpha=0.3, linewidth=0,
+                    label=f"min to max per {len(rows) // PER_POSE_BINS} rows")
+    ax.plot(centre, p95, color=color, linewidth=0.8, linestyle="--", label="95th percentile")
+    ax.plot(centre, mid, color=color, linewidth=1.0, label="median")
+
+
+def estimate_groups(estimates: tuple[Estimate, ...]) -> list[tuple[str, str, float, list[Estimate]]]:
+    """(title, display unit, factor from the stored unit, estimates), translations first."""
+    trans = [e for e in estimates if e.unit == "mm"]
+    rots = [e for e in estimates if e.unit == "rad"]
+    other = [e for e in estimates if e.unit not in ("mm", "rad")]
+    groups = [("translations", "mm", 1.0, trans), ("rotations", "mrad", 1e3, rots)]
+    groups += [(f"other ({unit})", unit, 1.0, [e for e in other if e.unit == unit])
+               for unit in sorted({e.unit for e in other})]
+    return [g for g in groups if g[3]]
+
+
+def plot_estimates(r: CalibrationRecord, path: Path) -> None:
+    groups = estimate_groups(r.estimates)
+    rows = max((len(g[3]) for g in groups), default=1)
+    fig = _figure(10, 1.3 + 0.28 * rows)
+    axes = fig.subplots(1, max(1, len(groups)), squeeze=False)[0]
+    for ax, (title, unit, factor, items) in zip(axes, groups):
+        y = np.arange(len(items))
+        values = np.array([e.value for e in items]) * factor
+        errors = 2 * np.array([e.std for e in items]) * factor
+        ax.axvline(0, color="black", linewidth=0.8)
+        ax.errorbar(values, y, xerr=errors, fmt="o", color=_AFTER, ecolor=_OUTLIER, elinewidth=2,
+                    capsize=4, markersize=4)
+        ax.set_yticks(y, [e.name for e in items], fontsize="small")
+        ax.set_ylim(len(items) - 0.5, -0.5)
+        ax.set_xlabel(f"estimate ({unit}); red bars: ±2 std")
+        ax.set_title(f"{title} ({unit})")
+        ax.grid(axis="x", alpha=0.3)
+    fig.savefig(path)
+
+
+NO_SINGULAR_VALUES = "no singular values (report.json lists none)"
+
+
+def plot_singular_values(r: CalibrationRecord, path: Path) -> None:
+    s = np.sort(np.asarray(r.observability.singular_values, float))[::-1]
+    fig = _figure(7, 3.8)
+    ax = fig.subplots()
+    if s.size == 0:  # draw what exists: an empty frame that says so
+        ax.text(0.5, 0.5, NO_SINGULAR_VALUES, ha="center", va="center", transform=ax.transAxes)
+        ax.set_axis_off()
+        fig.savefig(path)
+        return
+    i = np.arange(1, s.size + 1)
+    ax.semilogy(i, s, "o-", color=_AFTER)
+    ax.margins(y=0.15)
+    ax.annotate(f"s_1 = {s[0]:.3g}", (i[0], s[0]), textcoords="offset points", xytext=(6, 6),
+                ha="left", va="bottom")
+    ax.annotate(f"s_L = {s[-1]:.3g}", (i[-1], s[-1]), textcoords="offset points", xytext=(-6, -6),
+                ha="right", va="top")
+    ax.set_xlabel("index i (largest first)")
+    ax.set_ylabel("singular value s_i (dimensionless)")
+    ax.set_title(f"Scaled identification Jacobian, {r.n_poses} poses, {s.size} parameters:\n"
+                 f"s_1 / s_L = {s[0] / s[-1]:.4g}", fontsize="medium")
+    ax.set_xticks(i if s.size <= 30 else i[:: max(1, s.size // 15)])
+    from matplotlib.ticker import FuncFormatter, NullFormatter
+
+    plain = FuncFormatter(lambda value, _: f"{value:g}")
+    ax.yaxis.set_major_formatter(plain)  # 0.2, not 2 x 10^-1
+    ax.yaxis.set_minor_formatter(plain if s[0] < 30 * s[-1] else NullFormatter())
+    ax.grid(True, which="both", alpha=0.3)
+    fig.savefig(path)
+
+
+PLOTS: dict[str, Callable[[CalibrationRecord, Path], None]] = {
+    "histograms": plot_histograms,
+    "per_pose": plot_per_pose,
+    "estimates": plot_estimates,
+    "singular_values": plot_singular_values,
+}
+"""Each figure's plot, by the keys of :data:`FIGURES`."""

@@ -1,0 +1,253 @@
+"""The report's HTML page: a Jinja2 template (``templates/report.html.j2``) filled from a
+calibration record.
+
+Every value reaches the page through the template, which escapes it (``autoescape``): a
+URDF path, a data file name or a warning shows as the text it is, whatever characters it
+holds. This module prepares the values (numbers formatted, tables as rows of
+:class:`Cell`); the markup is the template's. The page needs no network: its CSS is in the
+template, the figures and the scene are files beside it.
+"""
+
+from __future__ import annotations
+
+import html
+import math
+import shlex
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from jinja2 import Environment, PackageLoader, StrictUndefined
+from markupsafe import Markup
+
+from ta40_pin.generalized_errors import ERROR_NAMES
+
+from ..record import CalibrationRecord
+from .figures import FIGURES, NO_SINGULAR_VALUES, estimate_groups, rms
+
+__all__ = ["SCENE", "SECTIONS", "Cell", "Table", "render_page"]
+
+SCENE = "scene.html"
+SECTIONS = (
+    ("summary", "Summary"),
+    ("errors", "Position errors"),
+    ("estimates", "Estimates"),
+    ("parameters", "Identifiable set"),
+    ("observability", "Observability"),
+    ("outlier-section", "Outliers"),
+    ("notes", "Warnings and fixed parameters"),
+    ("scene", "3D scene"),
+)
+"""The page's sections, in order: (id, heading)."""
+
+
+@dataclass(frozen=True)
+class Cell:
+    text: str
+    css: str = ""
+    """CSS class of the cell: ``num`` (right-aligned number), ``kept``, ``elim``, ``fixed``, ``bad``."""
+
+
+@dataclass(frozen=True)
+class Table:
+    id: str
+    headers: tuple[str, ...]
+    rows: tuple[tuple[Cell, ...], ...]
+
+
+def _escape_text(value: object) -> Markup:
+    """Every value the template prints, escaped for HTML text and double-quoted attributes
+    (&, <, >, "); an apostrophe stays as written (every attribute of the template is in
+    double quotes). Markup (a macro's output) is already HTML."""
+    if isinstance(value, Markup):
+        return value
+    return Markup(html.escape("" if value is None else str(value), quote=False).replace('"', "&#34;"))
+
+
+_ENVIRONMENT = Environment(
+    loader=PackageLoader("identification.report", "templates"),
+    autoescape=True,
+    finalize=_escape_text,
+    undefined=StrictUndefined,
+    trim_blocks=True,
+    lstrip_blocks=True,
+    keep_trailing_newline=True,
+)
+
+
+def _num(value: float | None, digits: int = 4) -> str:
+    return "-" if value is None else f"{value:.{digits}g}"
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
+def _table(table_id: str, headers: list[str], rows: list[list], numeric: set[int] | None = None) -> Table:
+    """A table; a value in a ``numeric`` column that reads as a number is right-aligned."""
+    numeric = numeric or set()
+
+    def cell(i: int, value: object) -> Cell:
+        if isinstance(value, Cell):
+            return value
+        text = str(value)
+        return Cell(text, "num" if i in numeric and _is_number(text) else "")
+
+    cells = tuple(tuple(cell(i, v) for i, v in enumerate(row)) for row in rows)
+    return Table(table_id, tuple(headers), cells)
+
+
+def _rotation_angle_deg(rotation: np.ndarray) -> float:
+    return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rotation)) - 1) / 2))))
+
+
+def _summary(r: CalibrationRecord) -> dict:
+    poses, rejection = r.poses, r.outlier_rejection
+    inliers = ~poses.outlier
+    before, after = poses.nominal_distance_mm, poses.calibrated_distance_mm
+    t = np.asarray(r.registration.translation_mm)
+    on = (f"on: distance > {_num(rejection.threshold_mm)} mm = {_num(rejection.factor, 3)} × robust sigma "
+          f"{_num(rejection.sigma_hat_mm)} mm")
+    rows: list[list] = [
+        ["data rows (count)", r.data.n_rows],
+        ["poses in the fit (count)", r.n_poses],
+        ["outliers left out (count)", len(r.outliers)],
+        ["outlier rejection", on if rejection.enabled else "off"],
+        ["identifiable parameters (count)",
+         f"{len(r.identifiable)} of {len(r.identifiable) + len(r.eliminated)}"
+         + (f" ({len(r.fixed)} more fixed at nominal: not observable from these poses)" if r.fixed else "")],
+        ["RMS residual after (mm)", _num(r.residuals.rms_mm)],
+        ["max residual after (mm)", _num(r.residuals.max_mm)],
+        ["sigma = sqrt(RSS / (3N - p)) (mm)", _num(r.sigma_mm)],
+        ["RMS before: nominal, registered, all data rows (mm)", _num(r.nominal_registered.rms_mm)],
+        ["condition number of the scaled Jacobian (dimensionless)", _num(r.condition_number)],
+        ["converged", "yes" if r.converged else Cell("NO", "bad")],
+        ["iterations (count)", r.iterations],
+        ["solver message", r.solver_message],
+        ["instrument frame from the robot base: distance (mm)", _num(float(np.linalg.norm(t)))],
+        ["instrument frame: translation x, y, z (mm)", ", ".join(f"{v:.2f}" for v in t)],
+        ["instrument frame: rotation angle (deg)",
+         _num(_rotation_angle_deg(np.asarray(r.registration.rotation)))],
+    ]
+    before_after = [
+        [f"poses of the fit ({int(inliers.sum())})", _num(rms(before[inliers])),
+         _num(float(before[inliers].max())), _num(rms(after[inliers])), _num(float(after[inliers].max()))],
+        [f"all data rows ({len(before)})", _num(rms(before)), _num(float(before.max())),
+         _num(rms(after)), _num(float(after.max()))],
+    ]
+    return {
+        "table": _table("summary", ["quantity (unit)", "value"], rows, {1}),
+        "before_after": _table("before-after", ["poses (count)", "before: RMS (mm)", "before: max (mm)",
+                                                "after: RMS (mm)", "after: max (mm)"], before_after,
+                               {1, 2, 3, 4}),
+    }
+
+
+def _term(name: str, coefficient: float, eliminated: str) -> str:
+    """'+1 frame1.trans_y', with a unit when it converts a rotation into a translation."""
+    def kind(n: str) -> str:
+        return "rad" if ".rot" in n else "mm"
+
+    src, dst = kind(eliminated), kind(name)
+    unit = "" if src == dst else f" {dst}/{src}"
+    return f"{coefficient:+.4g}{unit} × {name}"
+
+
+def _parameters(r: CalibrationRecord) -> dict:
+    estimates = {e.name: e for e in r.estimates}
+    eliminated = {e.parameter for e in r.eliminated}
+    fixed = set(r.fixed)
+    names = list(r.identifiable) + [e.parameter for e in r.eliminated]
+    frames = sorted({n.split(".", 1)[0] for n in names if "." in n}, key=lambda f: (len(f), f))
+    grid = []
+    for frame in frames:
+        row: list = [frame]
+        for err in ERROR_NAMES:
+            name = f"{frame}.{err}"
+            if name in fixed:
+                row.append(Cell("fixed (nominal)", "fixed"))
+            elif name in eliminated:
+                row.append(Cell("eliminated", "elim"))
+            elif name in estimates:
+                factor = 1e3 if estimates[name].unit == "rad" else 1.0
+                row.append(Cell(f"{estimates[name].value * factor:.4g}", "kept num"))
+            else:
+                row.append("")
+        grid.append(row)
+    headers = ["frame"] + [f"{err} ({'mrad' if err.startswith('rot') else 'mm'})" for err in ERROR_NAMES]
+    absorbed = [[e.parameter, e.rule,
+                 "; ".join(_term(n, c, e.parameter) for n, c in e.absorbed_by)
+                 or ("nothing: kept at nominal" if e.parameter in fixed
+                     else "nothing: it has no effect on the measured point")]
+                for e in r.eliminated]
+    return {
+        "identifiable": ", ".join(r.identifiable),
+        "grid": _table("identifiable", headers, grid),
+        "eliminated": _table("eliminated", ["parameter", "rule that eliminates it", "absorbed by, to first "
+                                            "order (1 mm or 1 rad of it equals)"], absorbed),
+    }
+
+
+def _estimates(r: CalibrationRecord) -> list[dict]:
+    groups = []
+    for title, unit, factor, items in estimate_groups(r.estimates):
+        rows = [[e.name, _num(e.value * factor), _num(e.std * factor), _num(2 * e.std * factor),
+                 _num(abs(e.value) / e.std, 3) if e.std > 0 else "-"] for e in items]
+        groups.append({"title": f"{title.capitalize()} ({unit})", "table": _table(
+            f"estimates-{unit}", ["parameter", f"value ({unit})", f"std ({unit})", f"2 std ({unit})",
+                                  "|value| / std (dimensionless)"], rows, {1, 2, 3, 4})})
+    return groups
+
+
+def _observability(r: CalibrationRecord) -> dict:
+    o = r.observability
+    rows = [[name, _num(value, 6), o.definitions.get(name, "")] for name, value in o.indices.items()]
+    return {
+        "n_values": len(o.singular_values),
+        "none": NO_SINGULAR_VALUES if not o.singular_values else "",
+        "table": _table("observability", ["index", "value (dimensionless)", "definition"], rows, {1}),
+    }
+
+
+def _outliers(r: CalibrationRecord) -> Table | None:
+    if not r.outliers:
+        return None
+    rows = [[o.row, o.line, _num(o.distance_mm)] for o in r.outliers]
+    headers = ["data row (1-based)", "file line (1-based)", "distance to the robust fit (mm)"]
+    return _table("outliers", headers, rows, {0, 1, 2})
+
+
+def _scene(scene: Path | None, calibration_dir: Path | None) -> dict:
+    """The scene section: the embedded copy of ``scene``, else how to make one."""
+    if scene is not None or calibration_dir is None:
+        return {"copy_of": None if scene is None else str(scene), "view": None, "report": None}
+    d = shlex.quote(str(calibration_dir))
+    return {"copy_of": str(calibration_dir / SCENE), "view": f"ta40-calib view {d} --no-serve",
+            "report": f"ta40-calib report {d} --force"}
+
+
+def render_page(record: CalibrationRecord, scene: Path | None = None,
+                calibration_dir: Path | None = None) -> str:
+    """The HTML of the report of ``record``: ``scene`` is the scene file copied beside the
+    page as ``scene.html`` (None: no scene), ``calibration_dir`` the directory the record was
+    read from (None: in memory), named in how to make a scene."""
+    r = record
+    return _ENVIRONMENT.get_template("report.html.j2").render(
+        title=f"Calibration of {Path(r.robot.urdf).name} ({r.robot.tool_frame})",
+        r=r,
+        sections=SECTIONS,
+        figures=FIGURES,
+        scene_file=SCENE,
+        summary=_summary(r),
+        estimate_groups=_estimates(r),
+        parameters=_parameters(r),
+        observability=_observability(r),
+        outliers=_outliers(r),
+        rejection_factor=_num(r.outlier_rejection.factor, 3),
+        num=_num,
+        scene={"embedded": scene is not None, **_scene(scene, calibration_dir)},
+    )
