@@ -300,6 +300,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from .validation import validate
 
     calibrated = Path(args.calibrated)
+    if calibrated.is_dir():  # the calibration directory itself
+        calibrated = calibrated / "calibrated.urdf"
     nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
     em = ErrorModel(nominal)
     data = read_measurements(args.heldout, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
@@ -516,7 +518,7 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_cmd_calibrate)
 
     p = sub.add_parser("validate", help="position errors on held-out data, before and after")
-    p.add_argument("calibrated", help="calibrated.urdf written by calibrate")
+    p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory")
     p.add_argument("heldout", help="CSV of held-out measurements")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     _robot_args(p, urdf_default="nominal.urdf beside CALIBRATED",

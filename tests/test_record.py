@@ -1,0 +1,282 @@
+"""The calibration record: one value from a calibration, its JSON, and the one reader that
+report, view and validate share; reports, scenes and validations drawn from memory."""
+
+from __future__ import annotations
+
+import dataclasses
+import html
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from identification.cli import main
+from identification.data import MeasurementSet, read_measurements, write_measurements
+from identification.error_model import ErrorModel
+from identification.record import (
+    READ_VERSIONS,
+    SCHEMA,
+    SCHEMA_VERSION,
+    CalibrationRecord,
+    RecordFileError,
+    read_robot_record,
+)
+from identification.report import FIGURES, write_report
+from identification.simulation import simulate
+from identification.validation import validate
+from identification.workflow import calibrate_measurements, load_robot
+from ta40_pin.robot import Robot
+
+from .conftest import UR5_DATA
+from .test_report import _body, _parse
+
+OUTLIER_ROWS = (4, 19)
+
+
+@pytest.fixture(scope="module")
+def ta40():
+    """A simulated TA-40 with two gross outliers and a joint that never moves: every list
+    of the record (outliers, undetermined, warnings) holds something."""
+    robot = load_robot()
+    em = ErrorModel(robot)
+    experiment = simulate(em, n_poses=60, n_heldout=30, noise_mm=0.05, seed=6)
+    q = experiment.calibration.q_rad.copy()
+    q[:, 5] = 0.3
+    measured = experiment.instrument.apply(em.positions_mm(experiment.true_x, q))
+    measured += np.random.default_rng(2).normal(0.0, 0.05, measured.shape)
+    measured[[r - 1 for r in OUTLIER_ROWS]] += [[6.0, 0.0, 0.0], [0.0, 0.0, -5.0]]
+    data = MeasurementSet(q, measured, "sim.csv", tuple(range(2, 62)))
+    calibration = calibrate_measurements(robot, data)
+    assert [o.row for o in calibration.outliers] == list(OUTLIER_ROWS) and calibration.undetermined
+    return robot, calibration, experiment
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    calibration = calibrate_measurements(robot, read_measurements(UR5_DATA / "calib.csv", 6))
+    return robot, calibration, read_measurements(UR5_DATA / "valid.csv", 6)
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory, ur5):
+    """The UR5 calibration as calibrate writes it."""
+    out = tmp_path_factory.mktemp("record") / "cal"
+    robot, calibration, _ = ur5
+    CalibrationRecord.from_calibration(robot, calibration).write(out)
+    return out
+
+
+# --------------------------------------------------------------------------- round trips
+
+
+@pytest.mark.parametrize("case", ["ta40", "ur5"])
+def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_path, case):
+    robot, calibration, _ = request.getfixturevalue(case)
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    text = record.to_json()
+    again = CalibrationRecord.from_json(text, poses=record.poses, calibrated_urdf=record.calibrated_urdf,
+                                        nominal_urdf=record.nominal_urdf)
+    assert again == record
+    for f in dataclasses.fields(record):  # field by field, so that a failure names the field
+        if f.compare:
+            assert getattr(again, f.name) == getattr(record, f.name), f.name
+    assert again.to_json() == text  # every number reads back to the float that was written
+    assert record.write(tmp_path / "cal") == tmp_path / "cal"
+    read = CalibrationRecord.read(tmp_path / "cal")
+    assert read == record and read.source == str(tmp_path / "cal" / "report.json")
+    assert (tmp_path / "cal" / "report.json").read_text() == text
+    content = json.loads(text)
+    assert (content["schema"], content["schema_version"]) == (SCHEMA, SCHEMA_VERSION)
+    assert content["measurement"] == {"kind": "point", "noise": {}}
+    assert list(content)[:3] == ["schema", "schema_version", "robot"]
+
+
+def test_the_record_holds_what_the_calibration_found(ta40):
+    robot, calibration, _ = ta40
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    result = calibration.result
+    assert record.outliers == calibration.outliers and record.fixed == calibration.fixed
+    assert record.undetermined == calibration.undetermined and record.warnings == calibration.warnings
+    assert record.identifiable == result.identifiable.names
+    assert {e.name: (e.value, e.std) for e in record.estimates} == result.estimates
+    assert record.residuals.rms_mm == result.rms_residual_mm and record.n_poses == 58
+    assert record.robot.joints == tuple(ErrorModel(robot).joint_names)
+    assert record.data.n_rows == 60 and list(record.poses.line[:2]) == [2, 3]
+    assert sorted(np.flatnonzero(record.poses.outlier) + 1) == list(OUTLIER_ROWS)
+    assert record.outlier_rejection.factor == pytest.approx(
+        record.outlier_rejection.threshold_mm / record.outlier_rejection.sigma_hat_mm)
+    np.testing.assert_array_equal(record.registration.homogeneous_m()[:3, :3], result.registration.rotation)
+
+
+def test_a_json_text_that_disagrees_with_its_pose_table_names_the_key(ur5):
+    record = CalibrationRecord.from_calibration(*ur5[:2])
+    half = dataclasses.replace(record.poses, **{f.name: getattr(record.poses, f.name)[:250]
+                                                for f in dataclasses.fields(record.poses)})
+    with pytest.raises(RecordFileError, match=r"<json>: key 'data.n_rows' is 500, but poses.csv holds 250"):
+        CalibrationRecord.from_json(record.to_json(), poses=half, calibrated_urdf="", nominal_urdf="")
+
+
+# --------------------------------------------------------------------------- one reader, one error
+
+
+def _real(report: dict, **changes) -> str:
+    """The written report.json with keys (dotted) replaced, or removed where the value is ...."""
+    for key, value in changes.items():
+        *parents, last = key.split("__")
+        node = report
+        for part in parents:
+            node = node[part]
+        if value is ...:
+            del node[last]
+        else:
+            node[last] = value
+    return json.dumps(report)
+
+
+MALFORMED = {  # case: (report.json text, or changes to the real one; what the message says)
+    "truncated": ('{"schema": "ta40-calib/calibration", "robot": {"tool_fr', "line 1: not valid JSON"),
+    "{}": ("{}", "key 'schema' is missing"),
+    "[]": ("[]", "must hold a JSON object"),
+    "null": ("null", "must hold a JSON object"),
+    "written before schemas": ({"schema": ..., "schema_version": ...}, "key 'schema' is missing"),
+    "another schema": ({"schema": "pose-table"},
+                       "key 'schema' is 'pose-table', not 'ta40-calib/calibration'"),
+    "a newer version": ({"schema_version": 3}, "key 'schema_version' is 3, and this ta40-calib reads "
+                                               "schema version 2 only"),
+    "a version as text": ({"schema_version": "2"}, "key 'schema_version' must be an integer, not '2'"),
+    "no tool frame": ({"robot__tool_frame": ...}, "key 'robot.tool_frame' is missing"),
+    "joints not a list": ({"robot__joints": "j1"}, "key 'robot.joints' must be a list"),
+    "a count as text": ({"n_poses": "500"}, "key 'n_poses' must be an integer, not '500'"),
+    "no estimates": ({"estimates": ...}, "key 'estimates' is missing"),
+    "an estimate without std": ({"estimates__frame1.trans_x__std": ...},
+                                "key 'estimates.frame1.trans_x.std' is missing"),
+    "a bad rotation": ({"registration__rotation": [[1, 0], [0, 1]]},
+                       "key 'registration.rotation' must have shape (3, 3), got (2, 2)"),
+    "a flag as text": ({"converged": "yes"}, "key 'converged' must be true or false, not 'yes'"),
+    "measurement as in version 1": ({"measurement": "point"}, "key 'measurement.noise' is missing"),
+}
+
+
+@pytest.mark.parametrize("case", list(MALFORMED))
+def test_report_view_and_validate_refuse_a_malformed_report_json_with_the_same_line(
+        tmp_path, written, capsys, case):
+    content, expected = MALFORMED[case]
+    cal = tmp_path / "cal"
+    shutil.copytree(written, cal)
+    path = cal / "report.json"
+    path.write_text(content if isinstance(content, str) else _real(json.loads(path.read_text()), **content))
+    errors = {}
+    for command in (("validate", cal / "calibrated.urdf", UR5_DATA / "valid.csv"), ("report", cal),
+                    ("view", cal, "--no-serve")):
+        code = main([str(a) for a in command])
+        err = capsys.readouterr().err
+        assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, (command, err)
+        prefix = f"ta40-calib {command[0]}: error: "
+        assert err.startswith(prefix), err
+        errors[command[0]] = err[len(prefix):]
+    assert len(set(errors.values())) == 1, errors
+    message = errors["report"]
+    assert message.startswith(f"{path}") and expected in message, message
+    assert sorted(p.name for p in cal.iterdir()) == sorted(p.name for p in written.iterdir())  # nothing new
+
+
+def test_the_reader_says_which_versions_it_reads(ur5):
+    assert READ_VERSIONS == (SCHEMA_VERSION,)
+    record = CalibrationRecord.from_calibration(*ur5[:2])
+    old = record.to_json().replace('"schema_version": 2', '"schema_version": 1')
+    with pytest.raises(RecordFileError) as caught:
+        CalibrationRecord.from_json(old, poses=record.poses, calibrated_urdf="", nominal_urdf="",
+                                    source="old.json")
+    assert caught.value.key == "schema_version" and caught.value.path == Path("old.json")
+    assert str(caught.value).startswith("old.json: key 'schema_version' is 1, and this ta40-calib reads "
+                                        "schema version 2 only")
+
+
+def test_validate_reads_report_json_whole_but_not_the_pose_table(tmp_path, written):
+    cal = tmp_path / "cal"
+    shutil.copytree(written, cal)
+    (cal / "poses.csv").unlink()
+    assert read_robot_record(cal).tool_frame == "tool"
+    code = main(["validate", str(cal / "calibrated.urdf"), str(UR5_DATA / "valid.csv"), "--json"])
+    assert code == 0
+
+
+# --------------------------------------------------------------------------- drawn from memory
+
+
+def test_a_report_of_a_calibration_in_memory_writes_only_the_report(tmp_path, ta40):
+    robot, calibration, _ = ta40
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    page = write_report(record, tmp_path / "rep")
+    assert page == tmp_path / "rep" / "report.html"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep"]
+    assert sorted(p.name for p in page.parent.iterdir()) == sorted([*FIGURES.values(), "report.html"])
+    parsed = _parse(page)
+    summary = dict((row[0], row[1]) for row in _body(parsed, "summary"))
+    assert int(summary["poses in the fit (count)"]) == record.n_poses
+    assert float(summary["RMS residual after (mm)"]) == pytest.approx(record.residuals.rms_mm, rel=1e-3)
+    assert [int(r[0]) for r in _body(parsed, "outliers")] == list(OUTLIER_ROWS)
+    text = page.read_text(encoding="utf-8")
+    assert "drawn from a calibration in memory" in text and "<iframe" not in text
+    again = write_report(calibration, tmp_path / "rep", force=True)  # a Calibration itself will do
+    assert again == page and sorted(p.name for p in tmp_path.iterdir()) == ["rep"]
+    with pytest.raises(Exception, match="give out_dir"):
+        write_report(record)
+
+
+def test_a_scene_and_a_validation_of_a_calibration_in_memory_write_nothing_else(tmp_path, ur5):
+    from identification.scene import write_scene_html
+
+    robot, calibration, valid = ur5
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    check = validate(record, valid)
+    in_memory = np.linalg.norm(calibration.result.predict_mm(valid.q_rad) - valid.positions_mm, axis=1)
+    assert check.after["rms_mm"] == pytest.approx(np.sqrt(np.mean(in_memory**2)), abs=1e-9)
+    assert check == validate(calibration, valid, robot)
+    assert list(tmp_path.iterdir()) == []
+    written = write_scene_html(record, tmp_path / "scene.html")
+    assert written.scene.n_poses == 500 and written.scene.source == "<calibration in memory>"
+    page = write_report(record, tmp_path / "rep", scene=written.path)
+    assert _parse(page).sources["iframe"] == ["scene.html"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["rep", "scene.html"]
+
+
+def test_a_validation_from_the_directory_equals_the_one_from_its_urdf(written, ur5, capsys):
+    _, _, valid = ur5
+    check = validate(written, valid)
+    assert check == validate(written / "calibrated.urdf", valid)
+    assert check == validate(CalibrationRecord.read(written), valid)
+    for given in (written, written / "calibrated.urdf"):  # the command line takes either
+        assert main(["validate", str(given), str(UR5_DATA / "valid.csv"), "--json"]) == 0
+        assert json.loads(capsys.readouterr().out) == {"n_poses": 500, "before": check.before,
+                                                        "after": check.after}
+
+
+# --------------------------------------------------------------------------- the page escapes
+
+
+HOSTILE = "<script>alert('calibrated')</script>"
+
+
+def test_the_page_shows_markup_in_file_names_as_text(tmp_path, ta40):
+    robot, calibration, experiment = ta40
+    folder = tmp_path / "<img src=x onerror=alert(1)>"
+    folder.mkdir()
+    data_file = folder / "data.csv"
+    write_measurements(data_file, calibration.data)
+    data = read_measurements(data_file, 6)
+    hostile_robot = Robot(robot.model, robot.tool_frame, f"{HOSTILE}.urdf", robot.urdf)
+    record = CalibrationRecord.from_calibration(hostile_robot, calibrate_measurements(robot, data))
+    assert record.data.file == str(data_file) and record.robot.urdf == f"{HOSTILE}.urdf"
+    page = write_report(record, tmp_path / "rep")
+    text = page.read_text(encoding="utf-8")
+    parsed = _parse(page)
+    assert "<script" not in text and "<img src=x" not in text
+    assert parsed.sources["script"] == [] and sorted(parsed.sources["img"]) == sorted(FIGURES.values())
+    assert html.escape(f"{HOSTILE}.urdf", quote=False) in text  # &lt;script&gt;alert('calibrated')...
+    assert html.escape(str(data_file), quote=False) in text
+    assert any(str(data_file) in w for w in record.warnings)  # the warnings name the file too
+    assert all(html.escape(w, quote=False) in text for w in record.warnings)
