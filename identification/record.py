@@ -39,10 +39,12 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
 Version 1 (no ``schema`` key, ``measurement`` a string) is not read: re-run ``calibrate``.
 
 :meth:`CalibrationRecord.read` is the one reader of a calibration directory, and it checks
-everything: a missing or unreadable file, JSON that is truncated, ``{}``, ``[]`` or ``null``,
-a missing key, a value of the wrong type, another schema or a version it does not read are
-each a :class:`RecordFileError` that names the file and the key. :func:`read_robot_record`
-runs the same checks on report.json alone, for ``validate``, which needs no per-pose file.
+everything: JSON that is truncated or unreadable, ``{}``, ``[]`` or ``null``, a missing key,
+a value of the wrong type, another schema, a version it does not read, or a per-pose table
+that is not the one report.json describes are each a :class:`RecordFileError` that names
+the file and the key; a missing file a :class:`CalibrationDirectoryError` saying what to
+give. :func:`read_robot_record` runs the same checks on report.json alone, for ``validate``,
+which needs no per-pose file.
 """
 
 from __future__ import annotations
