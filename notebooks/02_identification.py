@@ -52,6 +52,7 @@ from scipy import stats
 
 import ta40_pin
 from identification import (
+    CalibrationRecord,
     ErrorModel,
     MeasurementSet,
     analytical_elimination,
@@ -65,6 +66,7 @@ from identification import (
     stacked_jacobian,
     validate,
     write_calibration,
+    write_report,
 )
 from identification.redundancy import column_scales
 from identification.reference import plain_fit
@@ -791,6 +793,24 @@ plt.show()
 assert scene.scene.n_poses == len(calib)
 
 # %% [markdown]
+# **The report, from memory.** `ta40-calib report DIR` draws a calibration directory; in
+# Python the calibration's record is enough, and nothing but the report is written.
+# `CalibrationRecord.from_calibration` holds every number of report.json, the per-pose
+# table of poses.csv and both URDFs (the written directory above is gone: its temporary
+# folder was removed). The page, with the scene above embedded, is
+# `scenes/02_ur5_report/report.html` (not committed either).
+
+# %%
+ur5_record = CalibrationRecord.from_calibration(ur5, ur5_calibration)
+page = write_report(ur5_record, SCENES / "02_ur5_report", force=True, scene=scene.path)
+print(f"report written to notebooks/{page.as_posix()}: {ur5_record.n_poses} poses, "
+      f"{len(ur5_record.identifiable)} identifiable parameters, RMS residual "
+      f"{ur5_record.residuals.rms_mm:.4f} mm, held-out RMS "
+      f"{validate(ur5_record, valid).after['rms_mm']:.4f} mm")
+assert ur5_record.residuals.rms_mm == ur5_result.rms_residual_mm and len(ur5_record.identifiable) == 25
+assert validate(ur5_record, valid) == check  # the record validates as the written URDF did
+
+# %% [markdown]
 # ## Where things are
 #
 # * `identification/error_model.py`: `ErrorModel`, the exact model and its Jacobian;
@@ -799,4 +819,6 @@ assert scene.scene.n_poses == len(calib)
 # * `identification/simulation.py`: synthetic experiments;
 # * `identification/data.py`, `workflow.py`, `urdf_export.py`: CSV files, the steps
 #   the command line runs, the calibrated URDF;
+# * `identification/record.py`, `validation.py`, `report/`: the calibration record and
+#   its report.json, held-out validation, the HTML report;
 # * `ta40_pin/verify.py` and `ta40_pin/appendix_a.py`: Appendix A (notebook 01).
