@@ -168,7 +168,33 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--heldout", type=_whole_number(1), default=100, help="held-out poses (default 100)")
     p.add_argument("--noise-mm", type=_non_negative, default=0.05,
                    help="measurement noise (standard deviation per coordinate), mm (default 0.05)")
+    p.add_argument("--measurement", choices=("point", "pose"), default="point",
+                   help="what the simulated instrument measures: the tool point, or the tool frame's "
+                        "full pose (default point)")
+    p.add_argument("--rotation-noise-deg", type=_non_negative, default=0.01,
+                   help="orientation noise per axis of a pose measurement, deg (default 0.01)")
     _seed_arg(p)
+
+
+def _noise_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--position-noise-mm", type=_positive_float, default=0.05,
+                   help="stated position noise of a pose measurement, mm: the weight of its position "
+                        "rows (default 0.05; a point measurement estimates its own)")
+    p.add_argument("--rotation-noise-deg", type=_positive_float, default=0.01,
+                   help="stated orientation noise of a pose measurement, deg: the weight of its "
+                        "orientation rows (default 0.01)")
+
+
+def _measurement_for(args: argparse.Namespace, data):
+    """The measurement model of ``data`` (its header says point or pose), with the stated noise."""
+    import math
+
+    from .measurements import measurement_model
+
+    if data.measurement_kind == "pose":
+        return measurement_model("pose", position_noise_mm=args.position_noise_mm,
+                                 rotation_noise_rad=math.radians(args.rotation_noise_deg))
+    return measurement_model("point")
 
 
 def _positive_float(text: str) -> float:
@@ -230,19 +256,21 @@ def _print_calibration(calibration, out: Path | None) -> None:
     """The text summary of a calibration; ``out`` None: its files are not kept."""
     if calibration.fixed:
         print(f"kept at nominal (not determined by these data): {', '.join(calibration.fixed)}")
+    unit = calibration.result.measurement.distance_unit
     if calibration.threshold_mm is None:
         print("outlier rejection off")
     elif calibration.kept_candidates:
         print(f"{len(calibration.kept_candidates)} rows beyond the outlier threshold "
-              f"({calibration.threshold_mm:.3g} mm) {calibration.outlier_decision}")
+              f"({calibration.threshold_mm:.3g} {unit}) {calibration.outlier_decision}")
     elif calibration.outliers:
-        rows = ", ".join(f"row {o.row} ({o.distance_mm:.3g} mm)" for o in calibration.outliers[:10])
+        rows = ", ".join(f"row {o.row} ({o.distance_mm:.3g} {unit})" for o in calibration.outliers[:10])
         more = " ..." if len(calibration.outliers) > 10 else ""
         print(f"{len(calibration.outliers)} outliers left out: {rows}{more}; threshold "
-              f"{calibration.threshold_mm:.3g} mm = {calibration.threshold_mm / calibration.sigma_hat_mm:.3g}"
-              f" x robust sigma {calibration.sigma_hat_mm:.3g} mm")
+              f"{calibration.threshold_mm:.3g} {unit} = "
+              f"{calibration.threshold_mm / calibration.sigma_hat_mm:.3g} x robust sigma "
+              f"{calibration.sigma_hat_mm:.3g} {unit}")
     else:
-        print(f"no outliers (threshold {calibration.threshold_mm:.3g} mm)")
+        print(f"no outliers (threshold {calibration.threshold_mm:.3g} {unit})")
     result = calibration.result
     ident = result.identifiable
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
@@ -274,7 +302,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
-        outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force)
+        outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force,
+        measurement=_measurement_for(args, data))
     write_calibration(out, robot, calibration, force=args.force)
     _warn(calibration)
     if args.json:
@@ -352,7 +381,8 @@ def _simulate(args: argparse.Namespace):
     from .workflow import load_robot
 
     robot = load_robot(args.urdf, args.tool_frame)
-    experiment = simulate(ErrorModel(robot), args.poses, args.heldout, args.noise_mm, args.seed)
+    experiment = simulate(ErrorModel(robot), args.poses, args.heldout, args.noise_mm, args.seed,
+                          measurement=args.measurement, rotation_noise_deg=args.rotation_noise_deg)
     return robot, experiment
 
 
@@ -515,13 +545,15 @@ def _parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_cmd_simulate)
 
     p = sub.add_parser("calibrate", help="identify the arm from a measurement CSV")
-    p.add_argument("data", help="CSV: q1..qn,x,y,z (rad, mm by default)")
+    p.add_argument("data", help="CSV: q1..qn,x,y,z (a point) or q1..qn,x,y,z,qx,qy,qz,qw (a pose); "
+                                "rad and mm by default")
     p.add_argument("--out", required=True,
                    help="directory to create for calibrated.urdf, nominal.urdf, report.json")
     _force_arg(p, "replace --out if it holds a previous output of ta40-calib; accept data and "
                   "estimates beyond any real arm's errors (another robot's data, implausible estimates)")
     _robot_args(p)
     _unit_args(p)
+    _noise_args(p)
     _json_arg(p)
     p.add_argument("--no-outlier-rejection", action="store_true",
                    help="use every row (default: leave out gross outliers, see report.json)")
@@ -554,9 +586,9 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("parameters", help="which errors a robot and measurement can identify, and why")
     _robot_args(p)
-    p.add_argument("--measurement", choices=("position", "pose"), default="position",
+    p.add_argument("--measurement", choices=("point", "position", "pose"), default="point",
                    help="what the instrument measures: the tool point's position (3 coordinates a "
-                        "pose) or its full pose (6) (default position)")
+                        "pose; 'position' is an old name for it) or its full pose (6) (default point)")
     p.add_argument("--axis-tolerance-mm", type=_non_negative, default=1.0,
                    help="a tool point this close to the last joint axis counts as on it (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -101,12 +101,46 @@ class MeasurementSet:
         return len(self.q_rad)
 
     @property
+    def measurement_kind(self) -> str:
+        """``pose`` when orientations were measured, else ``point``."""
+        return "point" if self.orientations_xyzw is None else "pose"
+
+    def subset(self, rows) -> MeasurementSet:
+        """The rows ``rows`` (indices or a boolean mask), with their file lines."""
+        index = np.arange(len(self))[rows]
+        return MeasurementSet(
+            self.q_rad[index], self.positions_mm[index], self.source,
+            tuple(self.lines[i] for i in index) if self.lines else (),
+            None if self.orientations_xyzw is None else self.orientations_xyzw[index],
+        )
+
+    @property
     def n_joints(self) -> int:
         return self.q_rad.shape[1]
 
 
-def expected_header(n_joints: int) -> list[str]:
-    return [f"q{i + 1}" for i in range(n_joints)] + ["x", "y", "z"]
+MEASUREMENT_COLUMNS = {
+    "point": ("x", "y", "z"),
+    "pose": ("x", "y", "z", "qx", "qy", "qz", "qw"),
+}
+"""The columns after q1..qn, by measurement kind: a point (mm), a pose (mm and a unit
+quaternion, scalar last, ROS order)."""
+
+QUATERNION_TOLERANCE = 1e-3
+"""A quaternion whose norm is this close to 1 is normalised (printed digits); further: refused."""
+
+
+def expected_header(n_joints: int, kind: str = "point") -> list[str]:
+    return [f"q{i + 1}" for i in range(n_joints)] + list(MEASUREMENT_COLUMNS[kind])
+
+
+def _header_kind(names: list[str]) -> tuple[int, str] | None:
+    """(number of joints, measurement kind) of a header, or None if it is not one we read."""
+    for kind, columns in MEASUREMENT_COLUMNS.items():
+        n = len(names) - len(columns)
+        if n >= 1 and names == expected_header(n, kind):
+            return n, kind
+    return None
 
 
 def read_measurements(
@@ -118,8 +152,11 @@ def read_measurements(
 ) -> MeasurementSet:
     """Read a measurement CSV; ``n_joints`` (if given) must match the header.
 
-    ``joint_types`` ("revolute" / "prismatic" per column, default all revolute) decides
-    which columns are angles and which are lengths (module docstring).
+    The header names the measurement: ``q1..qn,x,y,z`` (a point) or
+    ``q1..qn,x,y,z,qx,qy,qz,qw`` (a pose; quaternions within 1e-3 of unit norm are
+    normalised, others refused with their row). ``joint_types`` ("revolute" /
+    "prismatic" per column, default all revolute) decides which columns are angles and
+    which are lengths (module docstring).
     """
     path = Path(path)
     if angle_unit not in ANGLE_UNITS:
@@ -136,33 +173,36 @@ def read_measurements(
         raise DataFileError(path, "the file is empty (no header, no data)")
     header_line, header = rows[0]
     names = [c.strip() for c in header.split(",")]
-    n = len(names) - 3
-    if n < 1 or names != expected_header(n):
+    found = _header_kind(names)
+    if found is None:
         _refuse_other_separators(path, header_line, header, [line for _, line in rows[1:]])
         raise DataFileError(
             path,
-            f"header must be q1,...,qn,x,y,z; got {header.strip()!r}",
+            f"header must be q1,...,qn,x,y,z (a point) or q1,...,qn,x,y,z,qx,qy,qz,qw (a pose); "
+            f"got {header.strip()!r}",
             line=header_line,
         )
+    n, kind = found
     if n_joints is not None and n != n_joints:
         raise DataFileError(
             path,
             f"the header names {n} joints but the robot's chain has {n_joints}: "
-            f"expected {','.join(expected_header(n_joints))}",
+            f"expected {','.join(expected_header(n_joints, kind))}",
             line=header_line,
         )
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
-    values = np.empty((len(rows) - 1, n + 3))
+    width = len(names)
+    values = np.empty((len(rows) - 1, width))
     for r, (number, line) in enumerate(rows[1:]):
         cells = line.split(",")
-        if len(cells) != n + 3:
+        if len(cells) != width:
             hint = next((f" (separated by {name}? cells must be separated by commas)"
                          for sep, name in _SEPARATORS.items() if sep in line), "")
-            if not hint and len(cells) > n + 3:
+            if not hint and len(cells) > width:
                 hint = " (decimal commas? numbers must use '.')"
             raise DataFileError(
-                path, f"expected {n + 3} cells, found {len(cells)} (data row {r + 1}){hint}", line=number
+                path, f"expected {width} cells, found {len(cells)} (data row {r + 1}){hint}", line=number
             )
         for c, cell in enumerate(cells):
             cell = cell.strip(" \t")
@@ -177,12 +217,27 @@ def read_measurements(
                     "such as -12.5 or 1.2e-3", line=number, column=names[c],
                 )
             values[r, c] = float(cell)
+    lines = tuple(number for number, _ in rows[1:])
     return MeasurementSet(
         q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
-        positions_mm=values[:, n:] * LENGTH_UNITS[length_unit],
+        positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
         source=str(path),
-        lines=tuple(number for number, _ in rows[1:]),
+        lines=lines,
+        orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
     )
+
+
+def _quaternions(path: Path, xyzw: np.ndarray, lines: tuple[int, ...]) -> np.ndarray:
+    """Unit quaternions from the file's columns; a norm off 1 by more than printed digits
+    can explain is refused with its row."""
+    norm = np.linalg.norm(xyzw, axis=1)
+    off = np.flatnonzero(np.abs(norm - 1.0) > QUATERNION_TOLERANCE)
+    if off.size:
+        i = int(off[0])
+        raise DataFileError(path, f"the quaternion qx,qy,qz,qw of data row {i + 1} has norm "
+                            f"{norm[i]:.6g}, not 1: write unit quaternions (scalar last, x y z w)",
+                            line=lines[i], column="qw")
+    return xyzw / norm[:, None]
 
 
 def _read_text(path: Path) -> str:
@@ -223,16 +278,21 @@ def joint_factors(joint_types, angle_unit: str = "rad", length_unit: str = "mm")
 
 
 def format_measurements(
-    q_rad: np.ndarray, positions_mm: np.ndarray, comment: str = "", joint_types=None
+    q_rad: np.ndarray, positions_mm: np.ndarray, comment: str = "", joint_types=None,
+    orientations_xyzw: np.ndarray | None = None,
 ) -> str:
-    """CSV text in the default units (rad, mm; a prismatic joint's column in mm)."""
+    """CSV text in the default units (rad, mm; a prismatic joint's column in mm); a pose's
+    quaternion columns follow the position when ``orientations_xyzw`` is given."""
+    kind = "point" if orientations_xyzw is None else "pose"
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
-    lines.append(",".join(expected_header(q_rad.shape[1])))
+    lines.append(",".join(expected_header(q_rad.shape[1], kind)))
     q_file = q_rad / joint_factors(joint_types or ("revolute",) * q_rad.shape[1])
-    for q, p in zip(q_file, positions_mm):
+    measured = positions_mm if orientations_xyzw is None else np.hstack([positions_mm, orientations_xyzw])
+    for q, p in zip(q_file, measured):
         lines.append(",".join(repr(float(v)) for v in (*q, *p)))
     return "\n".join(lines) + "\n"
 
 
 def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "", joint_types=None) -> None:
-    Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment, joint_types))
+    Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment, joint_types,
+                                              data.orientations_xyzw))

@@ -35,11 +35,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .data import MeasurementSet
 from .error_model import ErrorModel
-from .estimation import register_points
-from .linalg import lstsq_from_factor, r_factor
-from .redundancy import MEASUREMENTS, IdentifiableSet, column_scales, dependent_columns
-from .robust import CHI3_MEDIAN, standardized_distances
+from .linalg import lstsq_from_factor, pose_blocks, r_factor
+from .measurements import MeasurementModel, measurement_model
+from .redundancy import IdentifiableSet, column_scales, dependent_columns
+from .robust import chi_median, standardized_distances
 from .threads import single_blas_thread
 
 __all__ = [
@@ -86,26 +87,48 @@ def plausible_error_bounds(em: ErrorModel) -> tuple[float, float]:
     return PLAUSIBLE_TRANSLATION_FRACTION * em.reach_mm, PLAUSIBLE_ROTATION_RAD
 
 
-def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: np.ndarray) -> np.ndarray:
-    rows = MEASUREMENTS[identifiable.measurement]
-    jac = em.jacobian(np.zeros(em.n_parameters), q, rows=rows, columns=identifiable.indices)
+def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: np.ndarray,
+              row_weights: np.ndarray | None = None) -> np.ndarray:
+    """The design Jacobian of the identifiable columns, rows scaled by ``row_weights`` (m,)."""
+    model = measurement_model(identifiable.measurement)
+    jac = model.design_jacobian(em, q, columns=identifiable.indices)
+    if row_weights is not None:
+        jac = jac * row_weights[None, :, None]
     return jac.reshape(-1, len(identifiable.indices))
 
 
-def _noise_level_mm(em: ErrorModel, q: np.ndarray, measured_mm: np.ndarray, jac: np.ndarray) -> float:
-    """Robust noise level of the linear fit at the registered nominal model (position data).
+def _row_weights(model: MeasurementModel, data: MeasurementSet) -> np.ndarray | None:
+    """The measurement's whitening as weights per row, when it is one diagonal for every pose
+    (points: none; poses: 1/noise per row). A whitening that varies between poses is
+    approximated by its mean diagonal, for the noise-level test on other poses only."""
+    whitening = model.whitening(data)
+    if whitening is None:
+        return None
+    return np.mean(np.diagonal(whitening, axis1=1, axis2=2), axis=0)
 
-    The fit and the standardised distances are invariant under the rotation of each
-    pose's coordinates, so they are computed in the robot's base frame: the residuals
-    turned back by the registration, the Jacobian as it is.
-    """
-    nominal = em.positions_mm(np.zeros(em.n_parameters), q)
-    registration = register_points(nominal, measured_mm)
-    residual_base = (measured_mm - registration.apply(nominal)) @ registration.rotation
-    delta = lstsq_from_factor(r_factor(jac, residual_base.ravel()), len(jac))
-    linear = residual_base - (jac @ delta).reshape(residual_base.shape)
-    u, _ = standardized_distances(jac, linear)
-    return float(np.median(u) / CHI3_MEDIAN)
+
+def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
+                 identifiable: IdentifiableSet) -> float:
+    """Robust noise level of the linear fit at the registered nominal model, in the
+    measurement's whitened units (mm for a point): the median standardised distance over
+    the median of chi with ``rows`` degrees of freedom."""
+    registration = model.register(em, data)
+    whitening = model.whitening(data)
+    n, m, p = len(data), model.rows, identifiable.count
+    residual, jac = np.empty((n, m)), np.empty((n, m, p))
+    zero = np.zeros(em.n_parameters)
+    for block in pose_blocks(n):
+        lin = model.linearize(em, zero, np.zeros(0), registration, data.subset(block),
+                              columns=identifiable.indices)
+        residual[block], jac[block] = lin.residual, lin.arm_jacobian
+        if whitening is not None:
+            residual[block] = np.einsum("nij,nj->ni", whitening[block], residual[block])
+            jac[block] = np.einsum("nij,njp->nip", whitening[block], jac[block])
+    flat = jac.reshape(n * m, p)
+    delta = lstsq_from_factor(r_factor(flat, residual.ravel()), len(flat))
+    linear = residual - (flat @ delta).reshape(n, m)
+    u, _ = standardized_distances(flat, linear)
+    return float(np.median(u) / chi_median(m))
 
 
 def _undetermined(jac_factor: np.ndarray, names: list[str], sigma_mm: float | None,
@@ -140,26 +163,30 @@ def _undetermined(jac_factor: np.ndarray, names: list[str], sigma_mm: float | No
 
 @single_blas_thread
 def undetermined_parameters(
-    em: ErrorModel, identifiable: IdentifiableSet, q_rad, measured_mm=None
+    em: ErrorModel, identifiable: IdentifiableSet, q_rad, measured=None
 ) -> tuple[Undetermined, ...]:
     """The parameters of ``identifiable`` these poses (and, if given, measurements) cannot
-    determine, each with its cause (module docstring). Position measurements only for the
-    noise-level test; the noise-free test works for any measurement type."""
+    determine, each with its cause (module docstring).
+
+    ``measured`` is a :class:`~identification.data.MeasurementSet` of the identifiable
+    set's measurement, or (N, 3) positions for a point measurement; without it only the
+    noise-free test runs.
+    """
     q = np.asarray(q_rad, float)
     names = list(identifiable.names)
+    model = measurement_model(identifiable.measurement)
     log.info("determinability: %d parameters, %d poses", len(names), len(q))
-    jac = _jacobian(em, identifiable, q)
-    sigma = None
-    if measured_mm is not None and identifiable.measurement == "position" and 3 * len(q) > len(names):
-        sigma = _noise_level_mm(em, q, np.asarray(measured_mm, float), jac)
+    sigma, weights = None, None
+    if measured is not None and model.rows * len(q) > len(names):
+        data = measured if isinstance(measured, MeasurementSet) else MeasurementSet(q, measured)
+        sigma, weights = _noise_level(em, model, data, identifiable), _row_weights(model, data)
     bounds = plausible_error_bounds(em)
-    flagged = _undetermined(r_factor(jac), names, sigma, bounds)
-    del jac
+    flagged = _undetermined(r_factor(_jacobian(em, identifiable, q, weights)), names, sigma, bounds)
     if not flagged:
         return ()
     random_poses = em.random_configurations(200, seed=0)
     structural = set(_undetermined(r_factor(_jacobian(em, identifiable, random_poses)), names, None, bounds))
-    blame = _blame_joints(em, identifiable, q, set(flagged) - structural, sigma, bounds)
+    blame = _blame_joints(em, identifiable, q, set(flagged) - structural, sigma, bounds, weights)
     out = []
     for name in flagged:
         if name in structural:
@@ -180,7 +207,8 @@ def undetermined_parameters(
     return tuple(out)
 
 
-def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds) -> dict[str, tuple[int, float]]:
+def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds,
+                  weights=None) -> dict[str, tuple[int, float]]:
     """Parameter -> (joint index, spread) for the joint whose motion would determine it."""
     blame: dict[str, tuple[int, float]] = {}
     if not flagged:
@@ -194,7 +222,8 @@ def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds) -> dict
         moved = q.copy()
         moved[:, j] = rng.uniform(em.lower_rad[j], em.upper_rad[j], len(q))
         names = list(identifiable.names)
-        still = set(_undetermined(r_factor(_jacobian(em, identifiable, moved)), names, sigma, bounds))
+        still = set(_undetermined(r_factor(_jacobian(em, identifiable, moved, weights)), names, sigma,
+                                  bounds))
         for name in flagged - still - set(blame):
             blame[name] = (int(j), float(spread[j]))
     return blame

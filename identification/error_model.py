@@ -31,11 +31,12 @@ import numpy as np
 import pinocchio as pin
 
 from ta40_pin.errors import CalibrationError, URDFError
-from ta40_pin.generalized_errors import ERROR_NAMES
+from ta40_pin.generalized_errors import error_transform
 from ta40_pin.kinematics import check_configurations
 from ta40_pin.robot import Robot
 
 from .linalg import POSE_BLOCK, pose_blocks
+from .parameters import ParameterLayout, geometric_layout
 
 __all__ = ["ErrorModel", "parameter_names"]
 
@@ -44,20 +45,15 @@ _MM = 1e-3
 
 def parameter_names(n_frames: int) -> list[str]:
     """``frame0.trans_x`` ... ``frame{n_frames-1}.rot_z``, frame by frame."""
-    return [f"frame{k}.{e}" for k in range(n_frames) for e in ERROR_NAMES]
+    return list(geometric_layout(n_frames).names)
 
 
 def _axis_alignment(axis: np.ndarray) -> pin.SE3:
-    """Rotation taking z onto ``axis`` by the shortest arc (identity when axis = z)."""
-    axis = axis / np.linalg.norm(axis)
+    """Rotation taking z onto ``axis`` by the shortest arc (identity when axis = z; pi about x
+    when axis = -z)."""
     z = np.array([0.0, 0.0, 1.0])
-    if np.allclose(axis, z):
-        return pin.SE3.Identity()
-    if np.allclose(axis, -z):
-        return pin.SE3(pin.exp3(np.array([np.pi, 0.0, 0.0])), np.zeros(3))
-    cross = np.cross(z, axis)
-    angle = np.arctan2(np.linalg.norm(cross), z @ axis)
-    return pin.SE3(pin.exp3(cross / np.linalg.norm(cross) * angle), np.zeros(3))
+    rotation = pin.Quaternion.FromTwoVectors(z, axis / np.linalg.norm(axis)).toRotationMatrix()
+    return pin.SE3(rotation, np.zeros(3))
 
 
 def _joint_motion(joint: pin.JointModel) -> np.ndarray:
@@ -114,8 +110,13 @@ class ErrorModel:
         return 6 * self.n_frames
 
     @cached_property
+    def layout(self) -> ParameterLayout:
+        """The 6(n+1) generalized errors, frame by frame (:mod:`identification.parameters`)."""
+        return geometric_layout(self.n_frames)
+
+    @cached_property
     def names(self) -> list[str]:
-        return parameter_names(self.n_frames)
+        return list(self.layout.names)
 
     @cached_property
     def joint_types(self) -> tuple[str, ...]:
@@ -206,9 +207,7 @@ class ErrorModel:
         aug, _, _, err_q, _ = self._augmented
         q = pin.neutral(aug)
         for k in range(self.n_frames):
-            e = x[6 * k: 6 * k + 6]
-            se3 = pin.SE3(pin.exp3(e[3:]), e[:3] * _MM)
-            q[err_q[k]: err_q[k] + 7] = pin.SE3ToXYZQUAT(se3)
+            q[err_q[k]: err_q[k] + 7] = pin.SE3ToXYZQUAT(error_transform(x[6 * k: 6 * k + 6]))
         return q
 
     def _parameter_blocks(self, x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -256,7 +255,7 @@ class ErrorModel:
         q, _ = check_configurations(q_rad, self.n_joints)
         aug, fid, _, _, err_v = self._augmented
         data = aug.createData()
-        frame0 = pin.SE3(pin.exp3(x[3:6]), x[:3] * _MM)
+        frame0 = error_transform(x[:6])
         o0 = (self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0] * frame0).translation
         v0 = err_v[0]
         # One product maps all Jacobian columns to d/d(parameters); joint columns map to 0.
@@ -337,12 +336,10 @@ class ErrorModel:
         for k, j in enumerate(self.chain):
             model.jointPlacements[j] = model.jointPlacements[j] * self.error_in_joint_frame(x, k)
         fid = self.robot.tool_frame_id
-        e = x[6 * self.n_joints:]
-        model.frames[fid].placement = model.frames[fid].placement * pin.SE3(pin.exp3(e[3:]), e[:3] * _MM)
+        model.frames[fid].placement = model.frames[fid].placement * error_transform(x[6 * self.n_joints:])
         return model
 
     def error_in_joint_frame(self, x, k: int) -> pin.SE3:
         """E(e_k) expressed in joint k+1's own (URDF origin) frame: A E A^-1, metres."""
-        e = np.asarray(x, float)[6 * k: 6 * k + 6]
         align = self.alignments[k]
-        return align * pin.SE3(pin.exp3(e[3:]), e[:3] * _MM) * align.inverse()
+        return align * error_transform(np.asarray(x, float)[6 * k: 6 * k + 6]) * align.inverse()

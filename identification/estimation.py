@@ -1,14 +1,21 @@
 """Registration of the instrument frame, then nonlinear least squares on the errors.
 
-1. Registration (Kabsch / Horn): the rigid transform that best maps the nominal model's
-   tool positions onto the measured ones. The instrument may be metres away and turned
-   any way; after this step the remaining base error is small.
-2. Levenberg-Marquardt (:mod:`identification.solver`) on the identifiable parameters
-   only, with the exact error transforms of :class:`~identification.error_model.ErrorModel`,
-   the exact Jacobian, and columns scaled by their norms.
-3. Uncertainty: sigma^2 = RSS / (3N - p) and covariance sigma^2 (J^T J)^-1 at the
-   solution (computed through the SVD of the column-scaled J); standard deviations are
-   the square roots of its diagonal. The condition number is that of the scaled J.
+The estimator reaches the instrument through the measurement-model contract
+(:mod:`identification.measurements`) only:
+
+1. Registration (the measurement's :meth:`register`; Kabsch for points): the rigid
+   transform that best maps the nominal model's tool positions onto the measured ones.
+   The instrument may be metres away and turned any way; after this step the remaining
+   base error is small, and frame 0's generalized errors refine it.
+2. Levenberg-Marquardt (:mod:`identification.solver`) on the identifiable parameters and
+   the instrument's own, with the exact error transforms of
+   :class:`~identification.error_model.ErrorModel`, the measurement's exact residuals and
+   Jacobians, whitened by its noise model, and columns scaled by their norms.
+3. Uncertainty: s^2 = RSS_w / (m N - p) for the whitened residuals (m rows per pose) and
+   covariance s^2 (J_w^T J_w)^-1 at the solution (through the SVD of the column-scaled
+   factor); standard deviations are the square roots of its diagonal. For a point
+   measurement (unit weights) s is the noise in mm. The condition number is that of the
+   scaled J.
 
 Positions in mm; parameters in mm and rad.
 """
@@ -22,13 +29,23 @@ import numpy as np
 
 from ta40_pin.errors import CalibrationError
 
+from .data import MeasurementSet
 from .error_model import ErrorModel
 from .linalg import pose_blocks, r_factor
+from .measurements import MeasurementModel, PointMeasurement, measurement_model
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .solver import levenberg_marquardt
 from .threads import single_blas_thread
 
-__all__ = ["Registration", "CalibrationResult", "register_points", "register_similarity", "calibrate"]
+__all__ = [
+    "Registration",
+    "CalibrationResult",
+    "register_points",
+    "register_similarity",
+    "calibrate",
+    "fit_data",
+    "fit_with_jacobian",
+]
 
 log = logging.getLogger(__name__)
 
@@ -95,24 +112,35 @@ class CalibrationResult:
     std: np.ndarray
     """Standard deviations of ``identifiable`` parameters, same order."""
     covariance: np.ndarray
-    residuals_mm: np.ndarray
-    """Measured minus predicted, (N, 3), instrument frame."""
+    residuals: np.ndarray
+    """Measured minus predicted, (N, rows) in the measurement's units (instrument frame);
+    for a pose the last three are log3(R_predicted^T R_measured), rad."""
     sigma_mm: float
+    """The position noise in mm the fit implies (for a point: the residual RMS per
+    coordinate, corrected for the degrees of freedom)."""
     singular_values: np.ndarray
     """Of the column-scaled Jacobian at the solution (unit-norm columns), largest first."""
     condition_number: float
     iterations: int
     converged: bool
     message: str
+    measurement: MeasurementModel = field(default_factory=PointMeasurement, repr=False)
+    noise_scale: float = float("nan")
+    """s: the RMS whitened residual, corrected for the degrees of freedom (mm for a point)."""
+
+    @property
+    def residuals_mm(self) -> np.ndarray:
+        """The position part of the residuals, (N, 3) mm."""
+        return self.residuals[:, list(self.measurement.position_rows)]
 
     @property
     def n_poses(self) -> int:
-        return len(self.residuals_mm)
+        return len(self.residuals)
 
     @property
     def rms_residual_mm(self) -> float:
         """Root mean square of the per-pose distance between measured and predicted."""
-        return float(np.sqrt(np.mean(np.sum(self.residuals_mm**2, axis=1))))
+        return rms_distance(self.residuals_mm)
 
     @property
     def max_residual_mm(self) -> float:
@@ -142,17 +170,30 @@ class CalibrationResult:
         return float(np.sqrt(per_pose.mean()))
 
 
-def check_pose_count(n_poses: int, n_parameters: int) -> None:
-    """Refuse fewer position equations (3 per pose) than identifiable parameters."""
-    if 3 * n_poses <= n_parameters:
+def rms_distance(differences: np.ndarray) -> float:
+    """RMS of the per-row Euclidean norms of (N, k) differences: the one RMS of this package."""
+    return float(np.sqrt(np.mean(np.sum(np.asarray(differences) ** 2, axis=1))))
+
+
+def check_pose_count(n_poses: int, n_parameters: int, rows: int = 3) -> None:
+    """Refuse fewer equations (``rows`` per pose) than identifiable parameters."""
+    if rows * n_poses <= n_parameters:
         raise CalibrationError(
-            f"{n_poses} poses give {3 * n_poses} equations for {n_parameters} identifiable "
-            f"parameters: at least {n_parameters // 3 + 1} poses are needed (several times "
+            f"{n_poses} poses give {rows * n_poses} equations for {n_parameters} identifiable "
+            f"parameters: at least {n_parameters // rows + 1} poses are needed (several times "
             "more in practice)"
         )
 
 
-def _check_data(em: ErrorModel, q_rad, measured_mm) -> tuple[np.ndarray, np.ndarray]:
+def _check_data(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel) -> None:
+    if data.n_joints != em.n_joints:
+        raise CalibrationError(f"joint data must be (N, {em.n_joints}), got {data.q_rad.shape}")
+    observed = measurement.observations(data)
+    if not np.all(np.isfinite(observed)):
+        raise CalibrationError("the data hold NaN or infinite values")
+
+
+def _point_set(em: ErrorModel, q_rad, measured_mm) -> MeasurementSet:
     q = np.asarray(q_rad, float)
     measured = np.asarray(measured_mm, float)
     if q.ndim != 2 or q.shape[1] != em.n_joints:
@@ -161,7 +202,7 @@ def _check_data(em: ErrorModel, q_rad, measured_mm) -> tuple[np.ndarray, np.ndar
         raise CalibrationError(f"positions must be ({len(q)}, 3), got {measured.shape}")
     if not (np.all(np.isfinite(q)) and np.all(np.isfinite(measured))):
         raise CalibrationError("the data hold NaN or infinite values")
-    return q, measured
+    return MeasurementSet(q, measured)
 
 
 @single_blas_thread
@@ -177,12 +218,13 @@ def calibrate(
     """Identify the errors of ``em`` from joint angles and measured tool positions.
 
     ``q_rad`` (N, n_joints) in chain order; ``measured_mm`` (N, 3) in the instrument's
-    frame. ``identifiable`` defaults to the analytical set for position measurement.
-    ``weights`` (N,), if given, weight each pose's squared residual (robust fits);
-    the reported residuals are unweighted. ``start`` warm-starts from an earlier result
-    with the same identifiable set: its registration is kept and its errors are the
-    initial guess (the base errors still refine the registration).
-    ``max_evaluations`` defaults to the solver's adaptive budget, 100 (p + 1).
+    frame (a point measurement; :func:`fit_data` takes any measurement). ``identifiable``
+    defaults to the analytical set for point measurement. ``weights`` (N,), if given,
+    weight each pose's squared residual (robust fits); the reported residuals are
+    unweighted. ``start`` warm-starts from an earlier result with the same identifiable
+    set: its registration is kept and its errors are the initial guess (the base errors
+    still refine the registration). ``max_evaluations`` defaults to the solver's adaptive
+    budget, 100 (p + 1).
 
     A Jacobian that is rank deficient at the solution (a redundant parameter left in)
     does not stop the fit: the solver's damped steps leave the undetermined directions
@@ -195,7 +237,6 @@ RANK_RTOL = 1e-10
 """A scaled singular value below this times the largest is an undetermined direction."""
 
 
-@single_blas_thread
 def fit_with_jacobian(
     em: ErrorModel,
     q_rad,
@@ -206,45 +247,74 @@ def fit_with_jacobian(
     start: CalibrationResult | None = None,
 ) -> tuple[CalibrationResult, np.ndarray]:
     """:func:`calibrate`, and the unweighted Jacobian (3N, p) at the solution, instrument frame."""
-    q, measured = _check_data(em, q_rad, measured_mm)
-    kept = identifiable or analytical_elimination(em, "position")
+    return fit_data(em, _point_set(em, q_rad, measured_mm), PointMeasurement(), identifiable,
+                    max_evaluations=max_evaluations, weights=weights, start=start)
+
+
+@single_blas_thread
+def fit_data(
+    em: ErrorModel,
+    data: MeasurementSet,
+    measurement: MeasurementModel | str | None = None,
+    identifiable: IdentifiableSet | None = None,
+    *,
+    max_evaluations: int | None = None,
+    weights=None,
+    start: CalibrationResult | None = None,
+) -> tuple[CalibrationResult, np.ndarray]:
+    """Fit the errors of ``em`` to ``data`` through ``measurement`` (the data's own kind
+    by default); return the result and the whitened Jacobian (m N, p) at the solution,
+    without the robust ``weights``. Arguments as in :func:`calibrate`."""
+    model = measurement_model(measurement or data.measurement_kind)
+    _check_data(em, data, model)
+    kept = identifiable or analytical_elimination(em, model)
     idx = np.array(kept.indices)
-    n_eq = 3 * len(q)
-    check_pose_count(len(q), len(idx))
+    m, n = model.rows, len(data)
+    n_eq = m * n
+    check_pose_count(n, len(idx), m)
     x_full = np.zeros(em.n_parameters)
     if start is None:
-        registration, y0 = register_points(em.positions_mm(x_full, q), measured), np.zeros(len(idx))
+        registration, y0 = model.register(em, data), np.zeros(len(idx))
     else:
         registration, y0 = start.registration, start.x[idx]
-    rotation = registration.rotation
-    row_weight = None if weights is None else np.repeat(np.sqrt(np.asarray(weights, float)), 3)
+    whitening = model.whitening(data)
+    row_weight = None if weights is None else np.repeat(np.sqrt(np.asarray(weights, float)), m)
 
-    def residual_and_jacobian(y):
+    def linearized(y, block):
         x = x_full.copy()
         x[idx] = y
-        residual = np.empty((len(q), 3))
-        jac = np.empty((len(q), 3, len(idx)))
-        for block in pose_blocks(len(q)):  # small blocks: no second (N, 3, p) array
-            positions, part = em.evaluate(x, q[block])
-            residual[block] = registration.apply(positions) - measured[block]
-            jac[block] = np.einsum("ij,njp->nip", rotation, part[:, :, idx])
+        lin = model.linearize(em, x, np.zeros(0), registration, data.subset(block), columns=idx)
+        if whitening is None:
+            return lin, lin.residual, lin.arm_jacobian
+        w = whitening[block]
+        return lin, np.einsum("nij,nj->ni", w, lin.residual), np.einsum("nij,njp->nip", w, lin.arm_jacobian)
+
+    def residual_and_jacobian(y):
+        residual = np.empty((n, m))
+        jac = np.empty((n, m, len(idx)))
+        for block in pose_blocks(n):  # small blocks: no second (N, m, p) array
+            _, residual[block], jac[block] = linearized(y, block)
         residual, jac = residual.reshape(n_eq), jac.reshape(n_eq, len(idx))
         if row_weight is not None:
             residual *= row_weight
             jac *= row_weight[:, None]
         return residual, jac
 
-    log.info("fitting %d parameters to %d poses", len(idx), len(q))
+    log.info("fitting %d parameters to %d poses", len(idx), n)
     solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations)
     jac, residual = solution.jacobian, solution.residual
     if row_weight is not None:
         jac, residual = jac / row_weight[:, None], residual / row_weight
     covariance, s = _covariance(jac, residual, n_eq - len(idx))
-    log.info("fit: %s after %d iterations (%d evaluations), RMS residual %.4g mm",
+    noise_scale = float(np.sqrt(float(residual @ residual) / max(n_eq - len(idx), 1)))
+    log.info("fit: %s after %d iterations (%d evaluations), RMS residual %.4g",
              "converged" if solution.converged else "NOT converged", solution.iterations,
-             solution.evaluations, float(np.sqrt(residual @ residual / len(q))))
+             solution.evaluations, float(np.sqrt(residual @ residual / n)))
     x = x_full.copy()
     x[idx] = solution.x
+    raw = residual.reshape(n, m)  # predicted - measured, back in the measurement's units
+    if whitening is not None:
+        raw = np.linalg.solve(whitening, raw[..., None])[..., 0]
     determined = s > RANK_RTOL * s[0]
     result = CalibrationResult(
         error_model=em,
@@ -253,19 +323,21 @@ def fit_with_jacobian(
         x=x,
         std=np.sqrt(np.diag(covariance)),
         covariance=covariance,
-        residuals_mm=-residual.reshape(-1, 3),
-        sigma_mm=float(np.sqrt(float(residual @ residual) / max(n_eq - len(idx), 1))),
+        residuals=-raw,
+        sigma_mm=model.position_sigma_mm(noise_scale),
         singular_values=s,
         condition_number=float(s[0] / s[-1]) if determined.all() else float("inf"),
         iterations=solution.iterations,
         converged=solution.converged,
         message=solution.message,
+        measurement=model,
+        noise_scale=noise_scale,
     )
     return result, jac
 
 
 def _covariance(jac: np.ndarray, residual: np.ndarray, dof: int) -> tuple[np.ndarray, np.ndarray]:
-    """sigma^2 (J^T J)^-1 through the SVD of the column-scaled J, and its singular values.
+    """s^2 (J^T J)^-1 through the SVD of the column-scaled J, and its singular values.
 
     The SVD is that of R / scales, R the triangular factor of J (:mod:`identification.linalg`).
 

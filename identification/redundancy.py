@@ -37,16 +37,15 @@ from dataclasses import dataclass
 import numpy as np
 import pinocchio as pin
 
-from ta40_pin.errors import ParameterError
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 from .error_model import ErrorModel
+from .measurements import MeasurementModel, measurement_model
 from .threads import single_blas_thread
 
 __all__ = [
     "Elimination",
     "IdentifiableSet",
-    "MEASUREMENTS",
     "analytical_elimination",
     "numerical_elimination",
     "stacked_jacobian",
@@ -55,12 +54,7 @@ __all__ = [
     "error_frames_at_zero",
     "rank_difference",
     "tool_on_axes",
-    "unobservable_parameters",
 ]
-
-MEASUREMENTS = {"position": 3, "pose": 6}
-"""Measurement types and their equations per pose."""
-
 
 @dataclass(frozen=True)
 class Elimination:
@@ -97,12 +91,6 @@ class IdentifiableSet:
             measurement=self.measurement,
             method=self.method,
         )
-
-
-def _rows(measurement: str) -> int:
-    if measurement not in MEASUREMENTS:
-        raise ParameterError(f"measurement must be one of {sorted(MEASUREMENTS)}, got {measurement!r}")
-    return MEASUREMENTS[measurement]
 
 
 def error_frames_at_zero(em: ErrorModel) -> list[pin.SE3]:
@@ -146,10 +134,11 @@ def tool_on_axes(em: ErrorModel, frames, axis_tolerance_mm: float) -> list[tuple
 
 
 def analytical_elimination(
-    em: ErrorModel, measurement: str = "position", axis_tolerance_mm: float = 1.0
+    em: ErrorModel, measurement: str | MeasurementModel = "point", axis_tolerance_mm: float = 1.0
 ) -> IdentifiableSet:
-    """The identifiable parameters from rules 1-4 of the module docstring."""
-    _rows(measurement)
+    """The identifiable parameters from the chain's rules (1, 2) and the measurement's (3, 4 for
+    a point: :meth:`MeasurementModel.structural_eliminations`)."""
+    model = measurement_model(measurement)
     frames = error_frames_at_zero(em)
     out: dict[str, Elimination] = {}
     for k, (kind, joint) in enumerate(zip(em.joint_types, em.chain)):
@@ -162,7 +151,7 @@ def analytical_elimination(
         for err in moved:
             twist = np.zeros(6)
             twist[ERROR_NAMES.index(err)] = 1e-3 if err.startswith("trans") else 1.0
-            absorbed = [(n, c * (1e3 if n.split(".")[1].startswith("trans") else 1.0))
+            absorbed = [(n, c * (1e3 if em.layout[n].is_translation else 1.0))
                         for n, c in _absorbed(em, frames, k, twist)]
             motion = "translation along" if err.startswith("trans") else "rotation about"
             out[f"frame{k}.{err}"] = Elimination(
@@ -171,29 +160,14 @@ def analytical_elimination(
                 f"motion and moves into frame{k + 1}",
                 tuple(absorbed),
             )
-    n = em.n_joints
-    if measurement == "position":
-        for err in ("rot_x", "rot_y", "rot_z"):
-            out[f"frame{n}.{err}"] = Elimination(
-                f"frame{n}.{err}",
-                "position-only measurement: a rotation of the tool frame about its origin "
-                "does not move the measured point",
-            )
-        for k, height, _ in tool_on_axes(em, frames, axis_tolerance_mm):
-            joint_name = em.robot.model.names[em.chain[k]]
-            rule = (
-                f"position-only measurement, point on joint {joint_name!r}'s axis ({height:.6g} mm "
-                f"along it, within {axis_tolerance_mm:g} mm): tilting frame{k} moves it "
-                "like a sideways translation"
-            )
-            out[f"frame{k}.rot_x"] = Elimination(f"frame{k}.rot_x", rule, ((f"frame{k}.trans_y", -height),))
-            out[f"frame{k}.rot_y"] = Elimination(f"frame{k}.rot_y", rule, ((f"frame{k}.trans_x", height),))
+    for elimination in model.structural_eliminations(em, axis_tolerance_mm):
+        out[elimination.parameter] = elimination
     kept = [i for i, name in enumerate(em.names) if name not in out]
     return IdentifiableSet(
         names=tuple(em.names[i] for i in kept),
         indices=tuple(kept),
         eliminated=tuple(out[name] for name in em.names if name in out),
-        measurement=measurement,
+        measurement=model.kind,
         method="analytical",
     )
 
@@ -223,16 +197,16 @@ def rank_difference(
 
 
 def stacked_jacobian(
-    em: ErrorModel, measurement: str = "position", n_poses: int = 200, seed: int = 0, q_rad=None
+    em: ErrorModel, measurement: str | MeasurementModel = "point", n_poses: int = 200, seed: int = 0,
+    q_rad=None,
 ) -> np.ndarray:
     """The identification Jacobian at zero errors stacked over poses: (rows * N, 6(n+1)).
 
-    Poses are ``q_rad`` if given, else ``n_poses`` uniform over the joint limits.
+    Poses are ``q_rad`` if given, else ``n_poses`` uniform over the joint limits; the rows
+    are the measurement's (:meth:`MeasurementModel.design_jacobian`).
     """
-    rows = _rows(measurement)
     q = em.random_configurations(n_poses, seed) if q_rad is None else q_rad
-    jac = em.jacobian(np.zeros(em.n_parameters), q, rows=rows)
-    return jac.reshape(-1, em.n_parameters)
+    return measurement_model(measurement).design_jacobian(em, q).reshape(-1, em.n_parameters)
 
 
 ZERO_COLUMN_RTOL = 1e-10
@@ -253,7 +227,7 @@ def column_scales(jac: np.ndarray) -> np.ndarray:
 @single_blas_thread
 def numerical_elimination(
     em: ErrorModel,
-    measurement: str = "position",
+    measurement: str | MeasurementModel = "point",
     n_poses: int = 200,
     seed: int = 0,
     rtol: float = 1e-8,
@@ -288,7 +262,7 @@ def numerical_elimination(
         names=tuple(em.names[i] for i in kept),
         indices=tuple(kept),
         eliminated=tuple(eliminated),
-        measurement=measurement,
+        measurement=measurement_model(measurement).kind,
         method="numerical",
     )
 
@@ -306,20 +280,3 @@ def dependent_columns(jac: np.ndarray, rtol: float = 1e-4) -> np.ndarray:
         scaled = np.vstack([scaled, np.zeros((scaled.shape[1] - len(scaled), scaled.shape[1]))])
     diag = np.abs(np.diag(np.linalg.qr(scaled, mode="r")))
     return np.flatnonzero(diag < rtol)
-
-
-def unobservable_parameters(
-    em: ErrorModel, identifiable: IdentifiableSet, q_rad, rtol: float = 1e-4
-) -> list[str]:
-    """Parameters of ``identifiable`` that the poses ``q_rad`` cannot determine.
-
-    A rank test on the given poses and the kept columns only (:func:`dependent_columns`
-    in chain order, so each dependency names its later parameter): a joint that never
-    moved (or moved by less than about 0.5 mrad), or poses that all sit in one plane,
-    make some kept columns (nearly) dependent. ``rtol`` = 1e-4: a direction 10^4 times
-    weaker than the others would have a standard deviation 10^4 times larger.
-    """
-    idx = list(identifiable.indices)
-    rows = MEASUREMENTS[identifiable.measurement]
-    jac = em.jacobian(np.zeros(em.n_parameters), q_rad, rows=rows).reshape(-1, em.n_parameters)[:, idx]
-    return [identifiable.names[i] for i in dependent_columns(jac, rtol)]

@@ -47,24 +47,30 @@ bulk of the workspace and makes held-out accuracy worse. So:
 
 from __future__ import annotations
 
+import functools
 import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from .data import MeasurementSet
 from .error_model import ErrorModel
-from .estimation import CalibrationResult, calibrate, fit_with_jacobian
+from .estimation import CalibrationResult, _point_set, fit_data
 from .linalg import hat_blocks, lstsq_from_factor, pose_blocks, r_factor
+from .measurements import MeasurementModel, measurement_model
 from .redundancy import IdentifiableSet, analytical_elimination, dependent_columns
 from .threads import single_blas_thread
 
 __all__ = [
     "RobustCalibration",
     "calibrate_robust",
+    "robust_fit",
     "CHI3_MEDIAN",
     "DEFAULT_THRESHOLD",
     "chi3_sf",
+    "chi_sf",
+    "chi_median",
     "small_sample_factor",
     "standardized_distances",
     "outlier_candidates",
@@ -74,7 +80,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 CHI3_MEDIAN = 1.5382
-"""Median of the chi distribution with 3 degrees of freedom."""
+"""Median of the chi distribution with 3 degrees of freedom (:func:`chi_median`)."""
 
 DEFAULT_THRESHOLD = 4.5
 """Outlier threshold K in units of the robust noise level sigma_hat (asymptotic)."""
@@ -93,13 +99,38 @@ _NOISE_FLOOR_MM = 1e-6
 """Below a nanometre a residual is round-off: noise-free data have no outliers."""
 
 
+def chi_sf(x: float, k: int) -> float:
+    """P(chi_k > x) = Q(k/2, x^2/2), the regularised upper incomplete gamma function, by
+    Q(a + 1, z) = Q(a, z) + z^a e^-z / Gamma(a + 1) from Q(1/2, z) = erfc(sqrt z) or
+    Q(1, z) = e^-z."""
+    z = 0.5 * x * x
+    q, a = (math.erfc(math.sqrt(z)), 0.5) if k % 2 else (math.exp(-z), 1.0)
+    while a < 0.5 * k - 1e-9:
+        if z > 0:
+            q += math.exp(a * math.log(z) - z - math.lgamma(a + 1.0))
+        a += 1.0
+    return q
+
+
 def chi3_sf(x: float) -> float:
     """P(chi_3 > x) = erfc(x / sqrt 2) + sqrt(2 / pi) x exp(-x^2 / 2)."""
-    return math.erfc(x / math.sqrt(2.0)) + math.sqrt(2.0 / math.pi) * x * math.exp(-0.5 * x * x)
+    return chi_sf(x, 3)
 
 
-def _chi3_pdf(x: float) -> float:
-    return math.sqrt(2.0 / math.pi) * x * x * math.exp(-0.5 * x * x)
+def _chi_pdf(x: float, k: int) -> float:
+    return math.exp((k - 1) * math.log(x) - 0.5 * x * x - (0.5 * k - 1) * math.log(2.0)
+                    - math.lgamma(0.5 * k))
+
+
+@functools.lru_cache(maxsize=16)
+def chi_median(k: int) -> float:
+    """Median of the chi distribution with k degrees of freedom, to 4 decimals as reports
+    state it (1.5382 for k = 3: a point; 2.3660 for k = 6: a pose)."""
+    lo, hi = 0.0, float(k) + 10.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if chi_sf(mid, k) > 0.5 else (lo, mid)
+    return round(0.5 * (lo + hi), 4)
 
 
 # Gauss-Hermite nodes and weights for E[f(Z)], Z standard normal (probabilists', 20 points).
@@ -107,22 +138,24 @@ _GH_NODES, _GH_WEIGHTS = np.polynomial.hermite_e.hermegauss(20)
 _GH_WEIGHTS = _GH_WEIGHTS / _GH_WEIGHTS.sum()
 
 
-def small_sample_factor(threshold: float, n_effective: float) -> float:
-    """K_N: the factor whose false-flag rate with a median-based sigma_hat is P(chi_3 > K).
+def small_sample_factor(threshold: float, n_effective: float, dof: int = 3) -> float:
+    """K_N: the factor whose false-flag rate with a median-based sigma_hat is P(chi_dof > K).
 
-    sigma_hat = median / 1.5382 of n values has a relative standard deviation of
-    s = 1 / (2 f(m) m sqrt(n)) (the median's asymptotic variance, f the chi_3 density at
-    its median m), about 0.56 / sqrt(n); it is positive and skewed, so it is modelled as
-    log-normal. K_N solves E[P(chi_3 > K_N exp(s Z))] = P(chi_3 > K), Z standard normal,
-    by bisection with 20-point Gauss-Hermite quadrature. Checked by Monte Carlo: the rate
-    is within 1.35x of the asymptotic one for n >= 10 (1.06x at n = 100).
+    sigma_hat = median / m of n values (m the chi_dof median) has a relative standard
+    deviation of s = 1 / (2 f(m) m sqrt(n)) (the median's asymptotic variance, f the chi
+    density at its median), about 0.56 / sqrt(n) for 3 degrees of freedom; it is positive
+    and skewed, so it is modelled as log-normal. K_N solves
+    E[P(chi_dof > K_N exp(s Z))] = P(chi_dof > K), Z standard normal, by bisection with
+    20-point Gauss-Hermite quadrature. Checked by Monte Carlo: the rate is within 1.35x of
+    the asymptotic one for n >= 10 (1.06x at n = 100).
     """
-    target = chi3_sf(threshold)
-    rel_sd = 1.0 / (2.0 * _chi3_pdf(CHI3_MEDIAN) * CHI3_MEDIAN * math.sqrt(max(n_effective, 1.0)))
+    target = chi_sf(threshold, dof)
+    median = chi_median(dof)
+    rel_sd = 1.0 / (2.0 * _chi_pdf(median, dof) * median * math.sqrt(max(n_effective, 1.0)))
     spread = np.exp(rel_sd * _GH_NODES)
 
     def rate(k: float) -> float:
-        return float(sum(w * chi3_sf(k * s) for w, s in zip(_GH_WEIGHTS, spread)))
+        return float(sum(w * chi_sf(k * s, dof) for w, s in zip(_GH_WEIGHTS, spread)))
 
     lo, hi = threshold, 4.0 * threshold
     for _ in range(60):
@@ -136,10 +169,11 @@ def standardized_distances(
 ) -> tuple[np.ndarray, np.ndarray]:
     """(u, leverage): u_i = |C_ii^(-1/2) r_i| and the largest eigenvalue of the hat block H_ii.
 
-    ``jac`` (3N, p) and ``residuals_mm`` (N, 3) are unweighted; ``r`` are the residuals of
-    the fit weighted by ``weights`` (N,) (all ones: plain least squares). For that fit
+    ``jac`` (m N, p) and ``residuals_mm`` (N, m) are unweighted (whitened by the
+    measurement's noise model, mm for a point); ``r`` are the residuals of the fit
+    weighted by ``weights`` (N,) (all ones: plain least squares). For that fit
     r = (I - P) y with P = J A J^T W, A = (J^T W J)^-1, so with unit noise the covariance
-    of the residuals is (I - P)(I - P)^T, whose 3x3 block i is
+    of the residuals is (I - P)(I - P)^T, whose m x m block i is
 
         C_ii = I - w_i (G_i J_i^T + J_i G_i^T) + G_i (J^T W^2 J) G_i^T,   G = J A.
 
@@ -151,25 +185,26 @@ def standardized_distances(
     A comes from the SVD of the triangular factor of W^(1/2) J (:mod:`identification.linalg`),
     and the blocks are formed a block of poses at a time: nothing of size (3N, p) is made.
     """
-    n = len(residuals_mm)
+    n, rows = residuals_mm.shape
     w = np.ones(n) if weights is None else np.asarray(weights, float)
-    w3 = np.repeat(w, 3)
+    w3 = np.repeat(w, rows)
     _, s, vt = np.linalg.svd(r_factor(jac, row_weights=None if weights is None else np.sqrt(w3)))
     keep = s > 1e-12 * s[0]
     a = (vt[keep].T / s[keep] ** 2) @ vt[keep]
     m = np.zeros((jac.shape[1], jac.shape[1]))
     for block in pose_blocks(n):
-        rows = slice(3 * block.start, 3 * block.stop)
-        m += (jac[rows] * (w3[rows] ** 2)[:, None]).T @ jac[rows]
-    cov = np.empty((n, 3, 3))
+        part = slice(rows * block.start, rows * block.stop)
+        m += (jac[part] * (w3[part] ** 2)[:, None]).T @ jac[part]
+    cov = np.empty((n, rows, rows))
+    eye = np.eye(rows)
     for block in pose_blocks(n):
-        jb = jac[3 * block.start: 3 * block.stop]
-        gb = (jb @ a).reshape(-1, 3, jac.shape[1])
-        jb = jb.reshape(-1, 3, jac.shape[1])
+        jb = jac[rows * block.start: rows * block.stop]
+        gb = (jb @ a).reshape(-1, rows, jac.shape[1])
+        jb = jb.reshape(-1, rows, jac.shape[1])
         p_ii = w[block, None, None] * (gb @ jb.transpose(0, 2, 1))
-        cov[block] = np.eye(3) - p_ii - p_ii.transpose(0, 2, 1) + gb @ m @ gb.transpose(0, 2, 1)
+        cov[block] = eye - p_ii - p_ii.transpose(0, 2, 1) + gb @ m @ gb.transpose(0, 2, 1)
     # u_i^2 = r_i^T C_ii^-1 r_i where no eigenvalue of C_ii is below 1e-12 (all of them
-    # but near-singular blocks, found by a bound): a 3x3 solve, not an eigendecomposition.
+    # but near-singular blocks, found by a bound): a small solve, not an eigendecomposition.
     u = np.empty(n)
     regular = _smallest_eigenvalue_above(cov, 1e-12)
     solved = np.linalg.solve(cov[regular], residuals_mm[regular][..., None])[..., 0]
@@ -178,17 +213,18 @@ def standardized_distances(
         values, vectors = np.linalg.eigh(cov[~regular])
         coords = np.einsum("nji,nj->ni", vectors, residuals_mm[~regular])
         u[~regular] = np.linalg.norm(coords / np.sqrt(np.maximum(values, 1e-12)), axis=1)
-    hat = np.eye(3) - cov if weights is None else hat_blocks(jac, r_factor(jac))
+    hat = eye - cov if weights is None else hat_blocks(jac, r_factor(jac), rows=rows)
     return u, np.linalg.eigvalsh(hat)[:, -1]
 
 
 def _smallest_eigenvalue_above(blocks: np.ndarray, tol: float) -> np.ndarray:
-    """(N,) whether each symmetric 3x3 block's smallest eigenvalue exceeds ``tol``.
+    """(N,) whether each symmetric block's smallest eigenvalue exceeds ``tol``.
 
     With D = I - block, lambda_min = 1 - lambda_max(D) >= 1 - ||D||_F (Weyl): the bound
     settles almost every block; the rest get their eigenvalues.
     """
-    out = np.linalg.norm((np.eye(3) - blocks).reshape(len(blocks), 9), axis=1) < 1.0 - tol
+    size = blocks.shape[-1]
+    out = np.linalg.norm((np.eye(size) - blocks).reshape(len(blocks), size * size), axis=1) < 1.0 - tol
     unsure = np.flatnonzero(~out)
     if unsure.size:
         out[unsure] = np.linalg.eigvalsh(blocks[unsure])[:, 0] > tol
@@ -207,14 +243,16 @@ class Candidates:
 
 
 def outlier_candidates(
-    u: np.ndarray, leverage: np.ndarray, n_parameters: int, threshold: float = DEFAULT_THRESHOLD
+    u: np.ndarray, leverage: np.ndarray, n_parameters: int, threshold: float = DEFAULT_THRESHOLD,
+    dof: int = 3,
 ) -> Candidates:
-    """Rows whose standardised distance exceeds max(K_N sigma_hat, Q3 + 2.5 IQR)."""
+    """Rows whose standardised distance exceeds max(K_N sigma_hat, Q3 + 2.5 IQR); ``dof``
+    is the rows per pose (chi_dof for clean normal data)."""
     judged = leverage <= MAX_LEVERAGE
     pool = u[judged] if judged.any() else u
-    sigma_hat = max(float(np.median(pool)) / CHI3_MEDIAN, _NOISE_FLOOR_MM)
-    n_effective = max((3 * len(u) - n_parameters) / 3.0, 1.0)
-    factor = small_sample_factor(threshold, n_effective)
+    sigma_hat = max(float(np.median(pool)) / chi_median(dof), _NOISE_FLOOR_MM)
+    n_effective = max((dof * len(u) - n_parameters) / dof, 1.0)
+    factor = small_sample_factor(threshold, n_effective, dof)
     q1, q3 = np.quantile(pool, [0.25, 0.75])
     fence = float(q3 + FENCE_IQR * (q3 - q1))
     limit = max(factor * sigma_hat, fence)
@@ -234,15 +272,15 @@ def press(jac: np.ndarray, residuals_mm: np.ndarray, fitted: np.ndarray,
     ``factor``, if given, is the triangular factor of [J r] over the fitted rows
     (:func:`identification.linalg.r_factor`), computed here otherwise.
     """
-    n = len(residuals_mm)
+    n, m = residuals_mm.shape
     p = jac.shape[1]
-    rows = np.repeat(fitted, 3)
+    rows = np.repeat(fitted, m)
     if factor is None:
         factor = r_factor(jac, residuals_mm.ravel(), row_weights=rows.astype(float))
     delta = lstsq_from_factor(factor, int(rows.sum()))
-    e = residuals_mm - (jac @ delta).reshape(n, 3)
+    e = residuals_mm - (jac @ delta).reshape(n, m)
     inside = np.flatnonzero(fitted)
-    rest = np.eye(3) - hat_blocks(jac, factor[:p, :p])[inside]
+    rest = np.eye(m) - hat_blocks(jac, factor[:p, :p], rows=m)[inside]
     out = np.sum(e**2, axis=1)
     ok = _smallest_eigenvalue_above(rest, 1e-9)
     loo = np.linalg.solve(rest[ok], e[inside[ok]][..., None])[..., 0]
@@ -274,20 +312,20 @@ class RobustCalibration:
 def _cauchy_irls(
     jac: np.ndarray, residuals_mm: np.ndarray, rounds: int = 20
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Residuals (N, 3) and weights (N,) of the Cauchy-reweighted linear fit residual = J delta."""
-    n = len(residuals_mm)
+    """Residuals (N, m) and weights (N,) of the Cauchy-reweighted linear fit residual = J delta."""
+    n, m = residuals_mm.shape
     e = residuals_mm
     weights = np.ones(n)
     for _ in range(rounds):
         d = np.linalg.norm(e, axis=1)
-        scale = _CAUCHY_C * max(float(np.median(d)) / CHI3_MEDIAN, _NOISE_FLOOR_MM)
+        scale = _CAUCHY_C * max(float(np.median(d)) / chi_median(m), _NOISE_FLOOR_MM)
         new_weights = 1.0 / (1.0 + (d / scale) ** 2)
         if np.max(np.abs(new_weights - weights)) < 1e-3:
             break
         weights = new_weights
-        root = np.repeat(np.sqrt(weights), 3)
+        root = np.repeat(np.sqrt(weights), m)
         delta = lstsq_from_factor(r_factor(jac, residuals_mm.ravel(), row_weights=root), len(root))
-        e = residuals_mm - (jac @ delta).reshape(n, 3)
+        e = residuals_mm - (jac @ delta).reshape(n, m)
     return e, weights
 
 
@@ -311,15 +349,37 @@ def calibrate_robust(
     identifiable: IdentifiableSet | None = None,
     threshold: float = DEFAULT_THRESHOLD,
 ) -> RobustCalibration:
-    """Calibrate with gross outliers detected and excluded (module docstring)."""
-    q, measured = np.asarray(q_rad, float), np.asarray(measured_mm, float)
-    identifiable = identifiable or analytical_elimination(em, "position")
-    fit, jac = fit_with_jacobian(em, q, measured, identifiable)
-    residuals = fit.residuals_mm
-    log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", len(q))
+    """Calibrate point data (N, 3) with gross outliers detected and excluded (module docstring)."""
+    return robust_fit(em, _point_set(em, q_rad, measured_mm), "point", identifiable, threshold)
+
+
+def _whitened(fit: CalibrationResult, data: MeasurementSet) -> np.ndarray:
+    """The fit's residuals in the measurement's whitened units (N, m): mm for a point."""
+    w = fit.measurement.whitening(data)
+    return fit.residuals if w is None else np.einsum("nij,nj->ni", w, fit.residuals)
+
+
+@single_blas_thread
+def robust_fit(
+    em: ErrorModel,
+    data: MeasurementSet,
+    measurement: MeasurementModel | str | None = None,
+    identifiable: IdentifiableSet | None = None,
+    threshold: float = DEFAULT_THRESHOLD,
+) -> RobustCalibration:
+    """Calibrate ``data`` through ``measurement`` with blunders detected and excluded.
+
+    Distances and thresholds are in the measurement's whitened units: mm for a point.
+    """
+    model = measurement_model(measurement or data.measurement_kind)
+    identifiable = identifiable or analytical_elimination(em, model)
+    fit, jac = fit_data(em, data, model, identifiable)
+    n, m = len(data), model.rows
+    residuals = _whitened(fit, data)
+    log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", n)
     robust, weights = _cauchy_irls(jac, residuals)
     u, leverage = standardized_distances(jac, robust, weights)
-    found = outlier_candidates(u, leverage, identifiable.count, threshold)
+    found = outlier_candidates(u, leverage, identifiable.count, threshold, m)
     distances = np.linalg.norm(robust, axis=1)
     if len(found.rows) == 0:
         return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
@@ -329,46 +389,47 @@ def calibrate_robust(
     cap = PRESS_CAP * found.threshold_mm
     # Every subset tried keeps all rows but some candidates: factor the rest once, and
     # each subset's [J r] is that factor continued with its candidates' rows.
-    candidate = np.zeros(len(q), bool)
+    candidate = np.zeros(n, bool)
     candidate[found.rows] = True
-    candidate_rows = np.repeat(candidate, 3)
+    candidate_rows = np.repeat(candidate, m)
     y = residuals.ravel()
     base = r_factor(jac, y, row_weights=(~candidate_rows).astype(float))
 
     def factor(keep: np.ndarray) -> np.ndarray:
-        rows = np.repeat(keep & candidate, 3)
+        rows = np.repeat(keep & candidate, m)
         return r_factor(jac[rows], y[rows], start=base)
 
-    log.info("outliers: %d candidates beyond %.3g mm; cross-validating", len(found.rows), found.threshold_mm)
-    all_rows = np.ones(len(q), bool)
+    log.info("outliers: %d candidates beyond %.3g; cross-validating", len(found.rows), found.threshold_mm)
+    all_rows = np.ones(n, bool)
     every = np.minimum(press(jac, residuals, all_rows, factor(all_rows)), cap**2)[judged]
     best, best_loss, reason = 0, float(every.mean()), None
-    for m in _prefixes(len(order)):
-        keep = np.ones(len(q), bool)
-        keep[order[:m]] = False
+    for size in _prefixes(len(order)):
+        keep = np.ones(n, bool)
+        keep[order[:size]] = False
         subset = factor(keep)
-        reason = _why_keep_all(subset[:-1, :-1], keep, identifiable.count)
+        reason = _why_keep_all(subset[:-1, :-1], keep, identifiable.count, m)
         if reason is not None:
             break
         loss = np.minimum(press(jac, residuals, keep, subset), cap**2)[judged]
         gain = every - loss
         significant = gain.mean() > SIGNIFICANCE * gain.std(ddof=1) / np.sqrt(len(gain))
         if significant and loss.mean() < best_loss:
-            best, best_loss = m, float(loss.mean())
+            best, best_loss = size, float(loss.mean())
     press_rms = (float(np.sqrt(every.mean())), float(np.sqrt(best_loss)))
+    unit = model.distance_unit
     if best == 0:
         if reason is None:
             reason = (f"leaving them out does not lower the leave-one-out prediction error "
-                      f"significantly ({np.sqrt(every.mean()):.4g} mm with every row): they look "
+                      f"significantly ({np.sqrt(every.mean()):.4g} {unit} with every row): they look "
                       "like the data's own tail, not blunders")
         return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
                                  kept_candidates=tuple(int(i) for i in found.rows),
                                  decision=f"kept: {reason}", press_rms_mm=press_rms)
     dropped = np.sort(order[:best])
-    keep = np.ones(len(q), bool)
+    keep = np.ones(n, bool)
     keep[dropped] = False
     log.info("outliers: leaving out %d rows, refitting", len(dropped))
-    final = calibrate(em, q[keep], measured[keep], identifiable, start=fit)
+    final, _ = fit_data(em, data.subset(keep), model, identifiable, start=fit)
     return RobustCalibration(
         result=final,
         outliers=tuple(int(i) for i in dropped),
@@ -377,21 +438,21 @@ def calibrate_robust(
         threshold_mm=found.threshold_mm,
         kept_candidates=tuple(int(i) for i in np.sort(order[best:])),
         decision=(f"left out: the leave-one-out prediction error drops from {press_rms[0]:.4g} to "
-                  f"{press_rms[1]:.4g} mm without them, and the remaining poses determine every "
+                  f"{press_rms[1]:.4g} {unit} without them, and the remaining poses determine every "
                   "parameter"),
         press_rms_mm=press_rms,
     )
 
 
-def _why_keep_all(jac_factor: np.ndarray, keep: np.ndarray, n_parameters: int) -> str | None:
+def _why_keep_all(jac_factor: np.ndarray, keep: np.ndarray, n_parameters: int, rows: int = 3) -> str | None:
     """Why the candidates cannot be left out (too few poses, or a parameter lost), or None.
 
     ``jac_factor`` is the triangular factor of J over the rows kept: its columns are
     dependent exactly when those of J are.
     """
     n_left = int(keep.sum())
-    if 3 * n_left <= n_parameters:
-        return (f"the {n_left} remaining poses would give {3 * n_left} equations for "
+    if rows * n_left <= n_parameters:
+        return (f"the {n_left} remaining poses would give {rows * n_left} equations for "
                 f"{n_parameters} parameters")
     if len(dependent_columns(jac_factor)):
         return "without them the remaining poses would not determine every parameter"

@@ -26,6 +26,7 @@ import numpy as np
 import pinocchio as pin
 
 from ta40_pin.dynamics import gravity_torques, lumped_mass_model
+from ta40_pin.errors import ParameterError
 
 from .data import MeasurementSet
 from .error_model import ErrorModel
@@ -77,12 +78,18 @@ def simulate(
     distance_m: tuple[float, float] = (2.0, 3.0),
     frozen_joints: Mapping[int, float] | None = None,
     deflection_mm: float = 0.0,
+    measurement: str = "point",
+    rotation_noise_deg: float = 0.01,
 ) -> SimulatedExperiment:
     """A calibration set and a held-out set from one random true arm and instrument.
 
     ``frozen_joints`` maps a chain joint index (0-based) to its spread in rad;
     ``deflection_mm`` is the RMS tool deflection of a gravity-compliant true arm.
+    ``measurement="pose"`` also measures the tool frame's orientation, with normal
+    rotation noise of ``rotation_noise_deg`` per axis (a right-multiplied exp3 of it).
     """
+    if measurement not in ("point", "position", "pose"):
+        raise ParameterError(f"simulate measures a point or a pose, not {measurement!r}")
     rng = np.random.default_rng(seed)
     twin_rng = np.random.default_rng([seed, 1])
     true_x = random_errors(em, rng, translation_mm, rotation_deg)
@@ -111,17 +118,28 @@ def simulate(
             rms = float(np.sqrt(np.mean(np.sum((bent - rigid) ** 2, axis=1))))
             compliance = compliance * (deflection_mm / rms if rms > 0 else 0.0)
 
-    def measure(q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    rotation_rng = np.random.default_rng([seed, 2])
+
+    def measure(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         q_true = q if compliance is None else q + joint_deflections(em, q, compliance)
         exact = instrument.apply(em.positions_mm(true_x, q_true))
-        return exact, exact + rng.normal(0.0, noise_mm, exact.shape)
+        measured = exact + rng.normal(0.0, noise_mm, exact.shape)
+        if measurement != "pose":
+            return exact, measured, None
+        noise_rad = np.radians(rotation_noise_deg)
+        quats = []
+        for tool in em.placements(true_x, q_true)[:, :3, :3]:
+            rotation = instrument.rotation @ tool @ pin.exp3(rotation_rng.normal(0.0, noise_rad, 3))
+            quats.append(pin.Quaternion(rotation).coeffs())  # x, y, z, w
+        return exact, measured, np.array(quats)
 
-    _, measured_cal = measure(q_cal)
+    _, measured_cal, quats_cal = measure(q_cal)
     q_val = poses(n_heldout)
-    exact_val, measured_val = measure(q_val)
+    exact_val, measured_val, quats_val = measure(q_val)
     return SimulatedExperiment(
-        calibration=MeasurementSet(q_cal, measured_cal, "<simulated calibration>"),
-        heldout=MeasurementSet(q_val, measured_val, "<simulated held-out>"),
+        calibration=MeasurementSet(q_cal, measured_cal, "<simulated calibration>",
+                                   orientations_xyzw=quats_cal),
+        heldout=MeasurementSet(q_val, measured_val, "<simulated held-out>", orientations_xyzw=quats_val),
         heldout_true_mm=exact_val,
         true_x=true_x,
         instrument=instrument,

@@ -34,12 +34,13 @@ from .determinability import (
     undetermined_parameters,
 )
 from .error_model import ErrorModel
-from .estimation import CalibrationResult, calibrate, check_pose_count, register_points
+from .estimation import CalibrationResult, check_pose_count, fit_data, register_points
+from .measurements import MeasurementModel, measurement_model
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
 from .pose_table import POSES_FILE, PoseTable, pose_columns, write_pose_table
 from .redundancy import analytical_elimination
-from .robust import DEFAULT_THRESHOLD, calibrate_robust
+from .robust import DEFAULT_THRESHOLD, robust_fit
 from .threads import single_blas_thread
 from .urdf_export import calibrated_urdf, fixed_tool_joint
 
@@ -136,8 +137,13 @@ def calibrate_measurements(
     strict: bool = False,
     axis_tolerance_mm: float = 1.0,
     force: bool = False,
+    measurement: MeasurementModel | str | None = None,
 ) -> Calibration:
     """Check the data, register the instrument and identify the errors.
+
+    ``measurement`` is the instrument's model (:mod:`identification.measurements`), by
+    default the data's own kind: ``point`` for positions, ``pose`` for positions with
+    orientations (noise 0.05 mm and 0.01 deg unless a configured model is passed).
 
     Parameters the data cannot determine (a joint that hardly moves, too few poses: see
     :mod:`identification.determinability`) are kept at nominal with a warning that names
@@ -160,15 +166,16 @@ def calibrate_measurements(
             f"{data.source}: {data.n_joints} joint columns, but the chain from the root to "
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
-    identifiable = analytical_elimination(em, "position", axis_tolerance_mm)
+    model = measurement_model(measurement or data.measurement_kind)
+    identifiable = analytical_elimination(em, model, axis_tolerance_mm)
     try:
-        check_pose_count(len(data), identifiable.count)
+        check_pose_count(len(data), identifiable.count, model.rows)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
     log.info("checking %d rows of %s", len(data), data.source)
     warnings = check_measurements(em, data, strict, force)
     try:
-        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data.positions_mm)
+        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data)
     except CalibrationError as err:  # registration: points on a line, say
         raise CalibrationError(f"{data.source}: {err}") from err
     if undetermined and (strict or not fix_unobservable):
@@ -184,11 +191,11 @@ def calibrate_measurements(
                                f"identifiable parameters ({reasons})")
     try:
         if not reject_outliers:
-            result = calibrate(em, data.q_rad, data.positions_mm, identifiable)
+            result, _ = fit_data(em, data, model, identifiable)
             warnings += _conditioning_warnings(data.source, result)
             warnings += _plausibility(data.source, result, force)
             return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings))
-        robust = calibrate_robust(em, data.q_rad, data.positions_mm, identifiable, outlier_threshold)
+        robust = robust_fit(em, data, model, identifiable, outlier_threshold)
     except CalibrationError as err:
         raise CalibrationError(f"{data.source}: {err}") from err
     warnings += _conditioning_warnings(data.source, robust.result)
@@ -197,11 +204,11 @@ def calibrate_measurements(
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
-    kept = tuple(Outlier(i + 1, lines[i], float(np.linalg.norm(robust.result.residuals_mm[i])))
+    kept = tuple(Outlier(i + 1, lines[i], float(np.linalg.norm(robust.result.residuals[i])))
                  for i in robust.kept_candidates)
     if kept:
         warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
-                        f"({robust.threshold_mm:.3g} mm) were {robust.decision}")
+                        f"({robust.threshold_mm:.3g} {model.distance_unit}) were {robust.decision}")
     return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        undetermined, tuple(warnings), kept, robust.decision)
 

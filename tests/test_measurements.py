@@ -96,3 +96,87 @@ def test_a_quaternion_that_is_not_normalised_is_refused_with_its_row():
     with pytest.raises(Exception, match="data row 2 is not a unit quaternion"):
         MeasurementSet(np.zeros((2, 6)), np.zeros((2, 3)),
                        orientations_xyzw=np.array([[0, 0, 0, 1.0], [0, 0, 0, 2.0]]))
+
+
+# ---- full-pose calibration through the contract ------------------------------------------------
+
+def _held_out_rms(result, ex):
+    return float(np.sqrt(np.mean(np.sum((result.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm) ** 2, 1))))
+
+
+def test_full_pose_identifies_30_ta40_parameters_and_recovers_them_from_noise_free_data():
+    from identification.simulation import simulate
+    from identification.workflow import calibrate_measurements
+
+    em = ErrorModel(load_ta40())
+    ex = simulate(em, n_poses=40, n_heldout=50, noise_mm=0.0, seed=5, measurement="pose",
+                  rotation_noise_deg=0.0)
+    calibration = calibrate_measurements(em.robot, ex.calibration, reject_outliers=False)
+    result = calibration.result
+    assert result.identifiable.count == 30 and result.converged
+    assert _held_out_rms(result, ex) < 1e-6
+    assert np.abs(result.residuals).max() < 1e-9  # orientation rows too
+
+
+def test_full_pose_accuracy_is_at_the_cramer_rao_level():
+    """Over seeds, the mean squared held-out error against the truth over its Cramer-Rao
+    prediction sigma^2 tr(J_v C J_v^T) (the stated noise, exact here) lies inside the central
+    99.8% of its chi-square spread: every held-out pose shares one estimation error, so the
+    degrees of freedom are those of that error, (tr A)^2 / tr(A^2) per seed, A = C^1/2 M C^1/2,
+    M the mean J_v^T J_v over the held-out poses."""
+    import scipy.stats
+
+    from identification.simulation import simulate
+    from identification.workflow import calibrate_measurements
+
+    em = ErrorModel(load_ta40())
+    squared, predicted, dof = 0.0, 0.0, 0.0
+    for seed in range(6):
+        ex = simulate(em, n_poses=60, n_heldout=200, noise_mm=0.05, seed=seed, measurement="pose")
+        result = calibrate_measurements(em.robot, ex.calibration, reject_outliers=False).result
+        squared += _held_out_rms(result, ex) ** 2
+        cov = result.covariance / result.noise_scale**2  # the stated noise model, s = 1
+        jac = em.jacobian(result.x, ex.heldout.q_rad, columns=result.identifiable.indices)
+        rotated = np.einsum("ij,njp->nip", result.registration.rotation, jac)
+        m = np.einsum("nip,niq->pq", rotated, rotated) / len(rotated)
+        root = np.linalg.cholesky(cov + 1e-30 * np.eye(len(cov)))
+        a = root.T @ m @ root
+        predicted += np.trace(a)
+        dof += np.trace(a) ** 2 / np.trace(a @ a)
+    ratio = squared / predicted
+    low, high = scipy.stats.chi2.ppf([0.001, 0.999], dof) / dof
+    assert low < ratio < high, (ratio, low, high, dof)
+
+
+def test_blunders_in_full_pose_data_are_found():
+    from identification.simulation import simulate
+    from identification.workflow import calibrate_measurements
+
+    em = ErrorModel(load_ta40())
+    ex = simulate(em, n_poses=80, n_heldout=1, noise_mm=0.05, seed=3, measurement="pose")
+    positions = ex.calibration.positions_mm.copy()
+    positions[[4, 50]] += [[5.0, 0, 0], [0, -8.0, 0]]
+    data = MeasurementSet(ex.calibration.q_rad, positions, "blunders.csv",
+                          orientations_xyzw=ex.calibration.orientations_xyzw)
+    calibration = calibrate_measurements(em.robot, data)
+    assert [o.row for o in calibration.outliers] == [5, 51]
+
+
+def test_a_pose_csv_round_trips_and_a_bad_quaternion_names_its_row(tmp_path):
+    from identification.data import read_measurements, write_measurements
+    from identification.simulation import simulate
+
+    em = ErrorModel(load_ta40())
+    ex = simulate(em, n_poses=5, n_heldout=1, seed=1, measurement="pose")
+    write_measurements(tmp_path / "p.csv", ex.calibration)
+    back = read_measurements(tmp_path / "p.csv", 6)
+    assert back.measurement_kind == "pose"
+    np.testing.assert_allclose(back.orientations_xyzw, ex.calibration.orientations_xyzw, atol=1e-15)
+    lines = (tmp_path / "p.csv").read_text().splitlines()
+    cells = lines[4].split(",")
+    cells[-1] = repr(float(cells[-1]) + 0.5)
+    lines[4] = ",".join(cells)
+    (tmp_path / "bad.csv").write_text("\n".join(lines) + "\n")
+    with pytest.raises(Exception, match=r"bad.csv, line 6, column qw: the quaternion qx,qy,qz,qw of "
+                                        r"data row 3 has norm .*, not 1"):
+        read_measurements(tmp_path / "bad.csv", 6)

@@ -75,6 +75,9 @@ class MeasurementModel(ABC):
     rows: ClassVar[int]
     position_rows: ClassVar[tuple[int, ...]] = (0, 1, 2)
     """Which residual rows are a position in mm (for RMS errors in mm and the report)."""
+    distance_unit: ClassVar[str] = "mm"
+    """Unit of the whitened per-pose distances the robust fit judges: mm for unit weights,
+    'sigma' (multiples of the stated noise) for a whitened measurement."""
 
     @property
     def instrument_layout(self) -> ParameterLayout:
@@ -95,12 +98,21 @@ class MeasurementModel(ABC):
 
     @abstractmethod
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet) -> Linearization:
-        """Residuals and Jacobians at errors ``x`` and instrument parameters ``instrument``."""
+                  data: MeasurementSet, columns=None) -> Linearization:
+        """Residuals and Jacobians at errors ``x`` and instrument parameters ``instrument``.
+
+        ``columns`` (indices of generalized errors) restricts ``arm_jacobian`` to those
+        columns, in that order (all 6(n+1) by default).
+        """
 
     @abstractmethod
-    def design_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:
-        """(N, rows, 6(n+1) + n_inst) at zero errors and nominal instrument parameters."""
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+        """(N, rows, p) Jacobian of the generalized errors (or ``columns`` of them) at zero
+        errors and nominal instrument parameters, for rank tests: no data needed."""
+
+    def position_sigma_mm(self, noise_scale: float) -> float:
+        """The position noise in mm that a fitted noise scale stands for (unit weights: itself)."""
+        return noise_scale
 
     def whitening(self, data: MeasurementSet) -> Array | None:
         """Per-pose (N, rows, rows) noise whitening, or None for unit weights."""

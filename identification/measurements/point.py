@@ -41,14 +41,16 @@ class PointMeasurement(MeasurementModel):
         return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet) -> Linearization:
+                  data: MeasurementSet, columns=None) -> Linearization:
         positions, jac = em.evaluate(x, data.q_rad)
+        if columns is not None:  # all columns, then these: the same arithmetic whatever the columns
+            jac = jac[:, :, np.asarray(columns, dtype=int)]
         predicted = registration.apply(positions)
         jac = np.einsum("ij,njp->nip", registration.rotation, jac)
         return Linearization(predicted, predicted - data.positions_mm, jac, np.zeros((len(jac), 3, 0)))
 
-    def design_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:
-        return em.jacobian(np.zeros(em.n_parameters), q_rad)
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+        return em.jacobian(np.zeros(em.n_parameters), q_rad, columns=columns)
 
     def structural_eliminations(self, em: ErrorModel, axis_tolerance_mm: float) -> list[Elimination]:
         from ..redundancy import Elimination, error_frames_at_zero, tool_on_axes

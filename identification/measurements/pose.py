@@ -44,6 +44,7 @@ def rotations_from_quaternions(xyzw: Array) -> Array:
 class PoseMeasurement(MeasurementModel):
     kind: ClassVar[str] = "pose"
     rows: ClassVar[int] = 6
+    distance_unit: ClassVar[str] = "sigma"
 
     def __init__(self, position_noise_mm: float = DEFAULT_POSITION_NOISE_MM,
                  rotation_noise_rad: float = DEFAULT_ROTATION_NOISE_RAD):
@@ -65,8 +66,10 @@ class PoseMeasurement(MeasurementModel):
         return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet) -> Linearization:
+                  data: MeasurementSet, columns=None) -> Linearization:
         positions, jac = em.evaluate(x, data.q_rad, rows=6)
+        if columns is not None:  # all columns, then these: the same arithmetic whatever the columns
+            jac = jac[:, :, np.asarray(columns, dtype=int)]
         tool = em.placements(x, data.q_rad)[:, :3, :3]
         predicted_rotation = np.einsum("ij,njk->nik", registration.rotation, tool)
         measured = self._measured_rotations(data)
@@ -83,12 +86,15 @@ class PoseMeasurement(MeasurementModel):
                                np.array([pin.log3(r) for r in predicted_rotation])])
         return Linearization(predicted, residual, out, np.zeros((n, 6, 0)))
 
-    def design_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
         zero = np.zeros(em.n_parameters)
-        jac = em.jacobian(zero, q_rad, rows=6)
+        jac = em.jacobian(zero, q_rad, rows=6, columns=columns)
         tool = em.placements(zero, q_rad)[:, :3, :3]
         jac[:, 3:] = np.einsum("nji,njp->nip", tool, jac[:, 3:])
         return jac
+
+    def position_sigma_mm(self, noise_scale: float) -> float:
+        return noise_scale * self.position_noise_mm
 
     def whitening(self, data: MeasurementSet) -> Array:
         weights = np.r_[np.full(3, 1.0 / self.position_noise_mm), np.full(3, 1.0 / self.rotation_noise_rad)]
