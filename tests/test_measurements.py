@@ -177,6 +177,6 @@ def test_a_pose_csv_round_trips_and_a_bad_quaternion_names_its_row(tmp_path):
     cells[-1] = repr(float(cells[-1]) + 0.5)
     lines[4] = ",".join(cells)
     (tmp_path / "bad.csv").write_text("\n".join(lines) + "\n")
-    with pytest.raises(Exception, match=r"bad.csv, line 6, column qw: the quaternion qx,qy,qz,qw of "
-                                        r"data row 3 has norm .*, not 1"):
+    with pytest.raises(Exception, match=r"bad.csv, line 5, column qw: the quaternion qx,qy,qz,qw of "
+                                        r"data row 4 has norm .*, not 1"):
         read_measurements(tmp_path / "bad.csv", 6)
