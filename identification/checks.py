@@ -34,7 +34,7 @@ import numpy as np
 from ta40_pin.errors import CalibrationError
 
 from .data import LENGTH_UNITS, DataFileError, MeasurementSet
-from .determinability import is_translation, plausible_error_bounds
+from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, register_points, register_similarity
 
@@ -196,7 +196,8 @@ def implausible_estimates(result: CalibrationResult) -> list[tuple[str, float, f
     translation_mm, rotation_rad = plausible_error_bounds(result.error_model)
     out = []
     for name, (value, _) in result.estimates.items():
-        bound, unit = (translation_mm, "mm") if is_translation(name) else (rotation_rad, "rad")
+        parameter = result.error_model.layout[name]
+        bound, unit = (translation_mm, "mm") if parameter.is_translation else (rotation_rad, "rad")
         if abs(value) > bound:
             out.append((name, value, bound, unit))
     return sorted(out, key=lambda item: -abs(item[1]) / item[2])

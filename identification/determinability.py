@@ -39,6 +39,7 @@ from .data import MeasurementSet
 from .error_model import ErrorModel
 from .linalg import lstsq_from_factor, pose_blocks, r_factor
 from .measurements import MeasurementModel, measurement_model
+from .parameters import ParameterLayout
 from .redundancy import IdentifiableSet, column_scales, dependent_columns
 from .robust import chi_median, standardized_distances
 from .threads import single_blas_thread
@@ -47,7 +48,6 @@ __all__ = [
     "Undetermined",
     "undetermined_parameters",
     "plausible_error_bounds",
-    "is_translation",
     "PLAUSIBLE_TRANSLATION_FRACTION",
     "PLAUSIBLE_ROTATION_RAD",
     "UNDETERMINED_FRACTION",
@@ -75,11 +75,6 @@ class Undetermined:
     cause: str
     """"structural", "joint" or "poses"."""
     reason: str
-
-
-def is_translation(name: str) -> bool:
-    """``frame{k}.trans_*`` (mm) rather than ``frame{k}.rot_*`` (rad)."""
-    return name.split(".", 1)[1].startswith("trans")
 
 
 def plausible_error_bounds(em: ErrorModel) -> tuple[float, float]:
@@ -131,7 +126,7 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
     return float(np.median(u) / chi_median(m))
 
 
-def _undetermined(jac_factor: np.ndarray, names: list[str], sigma_mm: float | None,
+def _undetermined(jac_factor: np.ndarray, layout: ParameterLayout, sigma_mm: float | None,
                   bounds: tuple[float, float]) -> list[str]:
     """Names the noise-free test, then the noise-level test, cannot determine.
 
@@ -139,11 +134,12 @@ def _undetermined(jac_factor: np.ndarray, names: list[str], sigma_mm: float | No
     tests depend on J^T J = R^T R only, and the columns ``left`` of J have the factor
     of R[:, left].
     """
+    names = layout.names
     out = [names[i] for i in dependent_columns(jac_factor, RTOL)]
     if sigma_mm is None or sigma_mm <= 0:
         return out
     left = [i for i, n in enumerate(names) if n not in out]
-    limit = np.array([UNDETERMINED_FRACTION * bounds[0 if is_translation(names[i]) else 1] for i in left])
+    limit = np.array([UNDETERMINED_FRACTION * bounds[0 if layout[i].is_translation else 1] for i in left])
     while left:
         sub = jac_factor[:, left]
         scales = column_scales(sub)
@@ -181,11 +177,12 @@ def undetermined_parameters(
         data = measured if isinstance(measured, MeasurementSet) else MeasurementSet(q, measured)
         sigma, weights = _noise_level(em, model, data, identifiable), _row_weights(model, data)
     bounds = plausible_error_bounds(em)
-    flagged = _undetermined(r_factor(_jacobian(em, identifiable, q, weights)), names, sigma, bounds)
+    layout = em.layout.subset(identifiable.indices)
+    flagged = _undetermined(r_factor(_jacobian(em, identifiable, q, weights)), layout, sigma, bounds)
     if not flagged:
         return ()
     random_poses = em.random_configurations(200, seed=0)
-    structural = set(_undetermined(r_factor(_jacobian(em, identifiable, random_poses)), names, None, bounds))
+    structural = set(_undetermined(r_factor(_jacobian(em, identifiable, random_poses)), layout, None, bounds))
     blame = _blame_joints(em, identifiable, q, set(flagged) - structural, sigma, bounds, weights)
     out = []
     for name in flagged:
@@ -221,8 +218,8 @@ def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds,
             break
         moved = q.copy()
         moved[:, j] = rng.uniform(em.lower_rad[j], em.upper_rad[j], len(q))
-        names = list(identifiable.names)
-        still = set(_undetermined(r_factor(_jacobian(em, identifiable, moved, weights)), names, sigma,
+        layout = em.layout.subset(identifiable.indices)
+        still = set(_undetermined(r_factor(_jacobian(em, identifiable, moved, weights)), layout, sigma,
                                   bounds))
         for name in flagged - still - set(blame):
             blame[name] = (int(j), float(spread[j]))

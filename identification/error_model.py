@@ -30,7 +30,7 @@ from functools import cached_property
 import numpy as np
 import pinocchio as pin
 
-from ta40_pin.errors import CalibrationError, URDFError
+from ta40_pin.errors import InputShapeError, NonFiniteError, URDFError
 from ta40_pin.generalized_errors import error_transform
 from ta40_pin.kinematics import check_configurations
 from ta40_pin.robot import Robot
@@ -168,12 +168,12 @@ class ErrorModel:
     def check_parameters(self, x) -> np.ndarray:
         x = np.asarray(x, float)
         if x.shape != (self.n_parameters,):
-            raise CalibrationError(
-                f"parameter vector must have {self.n_parameters} entries "
-                f"(6 per frame, frames 0..{self.n_joints}), got shape {x.shape}"
-            )
+            raise InputShapeError(f"the parameter vector ({self.n_parameters} entries: 6 per frame, "
+                                  f"frames 0..{self.n_joints})",
+                                  f"({self.n_parameters},)", x.shape)
         if not np.all(np.isfinite(x)):
-            raise CalibrationError(f"parameter {self.names[int(np.argmin(np.isfinite(x)))]} is not finite")
+            raise NonFiniteError(f"parameter {self.names[int(np.argmin(np.isfinite(x)))]}",
+                                 (int(np.argmin(np.isfinite(x))),))
         return x
 
     # ---- the augmented model -----------------------------------------------------

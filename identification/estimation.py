@@ -27,7 +27,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError, TooFewPosesError
 
 from .data import MeasurementSet
 from .error_model import ErrorModel
@@ -178,30 +178,28 @@ def rms_distance(differences: np.ndarray) -> float:
 def check_pose_count(n_poses: int, n_parameters: int, rows: int = 3) -> None:
     """Refuse fewer equations (``rows`` per pose) than identifiable parameters."""
     if rows * n_poses <= n_parameters:
-        raise CalibrationError(
-            f"{n_poses} poses give {rows * n_poses} equations for {n_parameters} identifiable "
-            f"parameters: at least {n_parameters // rows + 1} poses are needed (several times "
-            "more in practice)"
-        )
+        raise TooFewPosesError(n_poses, n_parameters, rows)
 
 
 def _check_data(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel) -> None:
     if data.n_joints != em.n_joints:
-        raise CalibrationError(f"joint data must be (N, {em.n_joints}), got {data.q_rad.shape}")
-    observed = measurement.observations(data)
-    if not np.all(np.isfinite(observed)):
-        raise CalibrationError("the data hold NaN or infinite values")
+        raise InputShapeError("joint data", f"(N, {em.n_joints})", data.q_rad.shape)
+    bad = np.argwhere(~np.isfinite(measurement.observations(data)))
+    if bad.size:
+        raise NonFiniteError("measurements", tuple(bad[0]))
 
 
 def _point_set(em: ErrorModel, q_rad, measured_mm) -> MeasurementSet:
     q = np.asarray(q_rad, float)
     measured = np.asarray(measured_mm, float)
     if q.ndim != 2 or q.shape[1] != em.n_joints:
-        raise CalibrationError(f"joint data must be (N, {em.n_joints}), got {q.shape}")
+        raise InputShapeError("joint data", f"(N, {em.n_joints})", q.shape)
     if measured.shape != (len(q), 3):
-        raise CalibrationError(f"positions must be ({len(q)}, 3), got {measured.shape}")
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(measured))):
-        raise CalibrationError("the data hold NaN or infinite values")
+        raise InputShapeError("positions", f"({len(q)}, 3)", measured.shape)
+    for values, name in ((q, "joint data"), (measured, "positions")):
+        bad = np.argwhere(~np.isfinite(values))
+        if bad.size:
+            raise NonFiniteError(name, tuple(bad[0]))
     return MeasurementSet(q, measured)
 
 

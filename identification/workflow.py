@@ -29,7 +29,6 @@ from .checks import ImplausibleEstimateError, check_measurements, implausible_es
 from .data import MeasurementSet
 from .determinability import (
     Undetermined,
-    is_translation,
     plausible_error_bounds,
     undetermined_parameters,
 )
@@ -171,13 +170,13 @@ def calibrate_measurements(
     try:
         check_pose_count(len(data), identifiable.count, model.rows)
     except CalibrationError as err:
-        raise CalibrationError(f"{data.source}: {err}") from err
+        raise err.at(data.source) from err
     log.info("checking %d rows of %s", len(data), data.source)
     warnings = check_measurements(em, data, strict, force)
     try:
         undetermined = undetermined_parameters(em, identifiable, data.q_rad, data)
     except CalibrationError as err:  # registration: points on a line, say
-        raise CalibrationError(f"{data.source}: {err}") from err
+        raise err.at(data.source) from err
     if undetermined and (strict or not fix_unobservable):
         raise UnobservableError(data.source, undetermined)
     if undetermined:
@@ -197,7 +196,7 @@ def calibrate_measurements(
             return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings))
         robust = robust_fit(em, data, model, identifiable, outlier_threshold)
     except CalibrationError as err:
-        raise CalibrationError(f"{data.source}: {err}") from err
+        raise err.at(data.source) from err
     warnings += _conditioning_warnings(data.source, robust.result)
     warnings += _plausibility(data.source, robust.result, force)
     lines = data.lines or tuple(range(1, len(data) + 1))
@@ -234,10 +233,10 @@ def _conditioning_warnings(source: str, result: CalibrationResult) -> list[str]:
     """
     if result.condition_number <= CONDITION_WARNING:
         return []
-    std_mm = {name: s * (1.0 if is_translation(name) else 1e3) for name, (_, s) in result.estimates.items()}
+    layout = result.error_model.layout
+    std_mm = {name: layout[name].displacement_mm(s) for name, (_, s) in result.estimates.items()}
     worst = sorted(std_mm, key=lambda name: std_mm[name], reverse=True)[:3]
-    listed = ", ".join(f"{n} (std {result.estimates[n][1]:.3g} {'mm' if is_translation(n) else 'rad'})"
-                       for n in worst)
+    listed = ", ".join(f"{n} (std {result.estimates[n][1]:.3g} {layout[n].unit})" for n in worst)
     return [f"{source}: the poses determine some parameters poorly (condition number "
             f"{result.condition_number:.3g}); worst: {listed}. Measure more varied poses "
             "(every joint over a wide range)"]

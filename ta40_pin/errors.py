@@ -11,6 +11,7 @@ from collections.abc import Iterable
 
 __all__ = [
     "CalibrationError",
+    "TooFewPosesError",
     "InputShapeError",
     "NonFiniteError",
     "ParameterError",
@@ -21,6 +22,25 @@ __all__ = [
 
 class CalibrationError(Exception):
     """Root of every error raised by ta40_pin and identification."""
+
+    source: str | None = None
+    """The file or data set the error is about, once known (:meth:`at`)."""
+
+    def at(self, source: str) -> CalibrationError:
+        """The same error (same class, same fields) with its message prefixed by ``source``.
+
+        For a caller that knows which file a lower layer was working on: ``raise
+        err.at(data.source) from err`` keeps what the error carries, where re-raising as a
+        new base-class error would drop it.
+        """
+        located = type(self).__new__(type(self))  # no __init__: subclasses take other arguments
+        located.__dict__.update(self.__dict__)
+        located.args = (f"{source}: {self}",)
+        located.source = source
+        return located
+
+    def __str__(self) -> str:
+        return str(self.args[0]) if self.args else ""
 
 
 class InputShapeError(CalibrationError, ValueError):
@@ -52,9 +72,6 @@ class UnknownFrameError(CalibrationError, KeyError):
             f"unknown frame {frame!r}; the model has: {', '.join(self.available)}"
         )
 
-    def __str__(self) -> str:  # KeyError would quote the whole message
-        return str(self.args[0])
-
 
 class URDFError(CalibrationError):
     """A URDF file that cannot be read or does not describe a usable chain."""
@@ -62,3 +79,15 @@ class URDFError(CalibrationError):
     def __init__(self, source: str, reason: str):
         self.source, self.reason = source, reason
         super().__init__(f"{source}: {reason}")
+
+
+class TooFewPosesError(CalibrationError):
+    """Fewer equations than parameters to identify."""
+
+    def __init__(self, n_poses: int, n_parameters: int, rows: int):
+        self.n_poses, self.n_parameters, self.rows = n_poses, n_parameters, rows
+        super().__init__(
+            f"{n_poses} poses give {rows * n_poses} equations for {n_parameters} identifiable "
+            f"parameters: at least {n_parameters // rows + 1} poses are needed (several times "
+            "more in practice)"
+        )

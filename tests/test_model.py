@@ -200,3 +200,11 @@ def test_perturbation_round_trips_back_to_the_nominal_arm(rng, q1000):
         tool_positions_m(reread, q1000), tool_positions_m(ta40_from_dh(there, errors), q1000), atol=1e-15)
     np.testing.assert_allclose(
         tool_positions_m(ta40_from_dh(back), q1000), tool_positions_m(ta40_from_dh(), q1000), atol=1e-12)
+
+
+def test_an_error_located_at_its_file_keeps_its_class_and_fields():
+    from ta40_pin.errors import TooFewPosesError
+
+    err = TooFewPosesError(5, 25, 3).at("calib.csv")
+    assert isinstance(err, TooFewPosesError) and (err.n_poses, err.n_parameters, err.rows) == (5, 25, 3)
+    assert str(err).startswith("calib.csv: 5 poses give 15 equations") and err.source == "calib.csv"
