@@ -15,10 +15,10 @@ from __future__ import annotations
 import re
 import xml.etree.ElementTree as ET
 
-import numpy as np
 import pinocchio as pin
 
 from ta40_pin.errors import CalibrationError, URDFError
+from ta40_pin.urdf_io import origin_attributes, placement_from_origin
 
 from .estimation import CalibrationResult
 
@@ -26,20 +26,14 @@ __all__ = ["calibrated_urdf", "fixed_tool_joint"]
 
 
 def _read_origin(joint: ET.Element) -> pin.SE3:
-    origin = joint.find("origin")
-    if origin is None:
-        return pin.SE3.Identity()
-    xyz = [float(v) for v in origin.get("xyz", "0 0 0").split()]
-    rpy = [float(v) for v in origin.get("rpy", "0 0 0").split()]
-    return pin.SE3(pin.rpy.rpyToMatrix(*rpy), np.array(xyz))
+    return placement_from_origin(joint.find("origin"))
 
 
 def _write_origin(joint: ET.Element, placement: pin.SE3) -> None:
     origin = joint.find("origin")
     if origin is None:
         origin = ET.SubElement(joint, "origin")
-    origin.set("xyz", " ".join(repr(float(v)) for v in placement.translation))
-    origin.set("rpy", " ".join(repr(float(v)) for v in pin.rpy.matrixToRpy(placement.rotation)))
+    origin.attrib.update(origin_attributes(placement))
 
 
 def _parse(robot) -> ET.Element:

@@ -16,6 +16,7 @@ import pinocchio as pin
 from .dh import TA40_DH, DHTable
 from .errors import CalibrationError, UnknownFrameError, URDFError
 from .urdf_gen import TA40_URDF_PATH, dh_to_urdf
+from .urdf_io import origin_xml
 
 __all__ = ["Robot", "load_ta40", "ta40_from_dh"]
 
@@ -127,12 +128,9 @@ class Robot:
             raise CalibrationError(
                 f"{self.source} already has a frame {name!r}: choose another tool name"
             )
-        rpy = pin.rpy.matrixToRpy(offset.rotation)
-        xyz = " ".join(repr(float(v)) for v in offset.translation)
         link = (
             f'<link name="{name}"/><joint name="{name}_joint" type="fixed">'
-            f'<parent link="{parent_link}"/><child link="{name}"/>'
-            f'<origin xyz="{xyz}" rpy="{" ".join(repr(float(v)) for v in rpy)}"/></joint>'
+            f'<parent link="{parent_link}"/><child link="{name}"/>{origin_xml(offset)}</joint>'
         )
         end = self.urdf.rindex("</robot>")
         text = self.urdf[:end] + link + "\n" + self.urdf[end:]

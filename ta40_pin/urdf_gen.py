@@ -13,8 +13,8 @@ offsets, frame I is exactly the DH frame of the table. ``tool`` is the point who
 position Appendix A gives: the origin of frame 6 unless a tool offset is passed.
 
 Lengths are converted from the table's millimetres to the URDF's metres here, once.
-Numbers are written with Python's shortest round-trip repr, so the same inputs give
-byte-identical files.
+Numbers and origins are written by :mod:`ta40_pin.urdf_io` (Python's shortest round-trip
+repr), so the same inputs give byte-identical files.
 """
 
 from __future__ import annotations
@@ -29,6 +29,7 @@ import pinocchio as pin
 
 from .dh import DHTable
 from .generalized_errors import check_errors, error_transform
+from .urdf_io import format_number, origin_xml
 
 __all__ = ["dh_to_urdf", "write_text_atomic", "TA40_URDF_PATH"]
 
@@ -36,22 +37,6 @@ TA40_URDF_PATH = Path(__file__).resolve().parent.parent / "urdf" / "ta40.urdf"
 
 _MM = 1e-3
 _LINK_RADIUS_M = 0.06
-
-
-def _num(x: float) -> str:
-    x = float(x)
-    if abs(x) < 1e-15:
-        x = 0.0
-    return repr(x)
-
-
-def _vec(v) -> str:
-    return " ".join(_num(x) for x in v)
-
-
-def _origin(placement: pin.SE3) -> str:
-    rpy = pin.rpy.matrixToRpy(placement.rotation)
-    return f'<origin xyz="{_vec(placement.translation)}" rpy="{_vec(rpy)}"/>'
 
 
 def _inertial() -> str:
@@ -65,8 +50,8 @@ def _inertial() -> str:
 
 def _cylinder(length_m: float, origin: pin.SE3, radius_m: float = _LINK_RADIUS_M) -> str:
     return (
-        f"<visual>{_origin(origin)}<geometry>"
-        f'<cylinder radius="{_num(radius_m)}" length="{_num(length_m)}"/>'
+        f"<visual>{origin_xml(origin)}<geometry>"
+        f'<cylinder radius="{format_number(radius_m)}" length="{format_number(length_m)}"/>'
         "</geometry></visual>"
     )
 
@@ -90,7 +75,7 @@ def _link(name: str, visuals: tuple[str, ...] | list[str] = ()) -> str:
 def _fixed(name: str, parent: str, child: str, placement: pin.SE3) -> str:
     return (
         f'  <joint name="{name}" type="fixed"><parent link="{parent}"/>'
-        f'<child link="{child}"/>{_origin(placement)}</joint>'
+        f'<child link="{child}"/>{origin_xml(placement)}</joint>'
     )
 
 
@@ -123,8 +108,8 @@ def dh_to_urdf(
         offset = pin.SE3(pin.rpy.rpyToMatrix(0.0, 0.0, joint.theta_offset_rad), np.zeros(3))
         lines.append(
             f'  <joint name="{joint.name}" type="revolute"><parent link="frame{i - 1}"/>'
-            f'<child link="link{i}"/>{_origin(offset)}<axis xyz="0 0 1"/>'
-            f'<limit lower="{_num(joint.lower_rad)}" upper="{_num(joint.upper_rad)}"'
+            f'<child link="link{i}"/>{origin_xml(offset)}<axis xyz="0 0 1"/>'
+            f'<limit lower="{format_number(joint.lower_rad)}" upper="{format_number(joint.upper_rad)}"'
             ' effort="1000" velocity="1"/></joint>'
         )
         lines.append(_link(f"link{i}", _link_visuals(d_m, a_m)))
