@@ -245,6 +245,16 @@ def test_the_robot_layer_imports_neither_identification_nor_meshcat():
     assert out.stdout.strip() == "[]"
 
 
+def test_the_viewer_package_exports_its_public_names_without_loading_meshcat_pillow_or_meshes():
+    code = ("import sys, ta40_pin.viewer as v; "
+            "assert all(getattr(v, n) is not None for n in v.__all__); "
+            "heavy = {'meshcat', 'PIL', 'yourdfpy', 'trimesh'}; "
+            "print(sorted({m.split('.')[0] for m in sys.modules} & heavy))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
+
+
 # --------------------------------------------------------------------------- command line
 
 

@@ -1,0 +1,231 @@
+"""An arm in the scene: a tree of nodes, one per joint, nested as the kinematic tree
+(``arm/joint1/joint2/...``). Each node carries the joint's placement in its parent joint
+(Pinocchio's ``liMi``) and its link's geometry, so moving the arm sets one transform per
+joint and an animation never takes it apart between poses."""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections.abc import Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pinocchio as pin
+
+from ..errors import CalibrationError
+from ..kinematics import check_configurations
+from ..robot import Robot
+from ._common import Color, as_homogeneous, cylinder_between, make_material, node_name
+
+__all__ = ["GHOST_RGBA", "PRIMITIVE_RGBA", "ArmView", "show_arm", "show_ghost"]
+
+log = logging.getLogger(__name__)
+
+GHOST_RGBA = (0.55, 0.75, 1.0, 0.3)
+"""Translucent light blue: a second arm seen through."""
+PRIMITIVE_RGBA = (0.8, 0.8, 0.82, 1.0)
+"""Stick figure of an arm whose URDF has no visual geometry."""
+
+
+@dataclass(frozen=True, eq=False)
+class ArmView:
+    """An arm drawn under ``path``: one scene node per joint, nested as the kinematic tree.
+
+    ``joint_paths[j]`` is the node of Pinocchio joint ``j`` (``joint_paths[0]`` is the
+    arm's root, at ``placement`` in the parent node).
+    """
+
+    robot: Robot
+    path: str
+    joint_paths: tuple[str, ...]
+    placement: np.ndarray
+    """The root's placement in the parent node, 4x4, m."""
+    drawing: str
+    """``"visuals"`` (the URDF's visual geometry) or ``"primitives"`` (a stick figure)."""
+    n_shapes: int
+
+    def joint_transforms(self, q_rad) -> list[tuple[str, np.ndarray]]:
+        """(node path, placement of the joint in its parent joint, 4x4 m) for every joint."""
+        q = check_configurations(q_rad, self.robot.nq)[0][0]
+        model = self.robot.model
+        data = model.createData()
+        pin.forwardKinematics(model, data, q)
+        return [(self.joint_paths[j], np.array(data.liMi[j].homogeneous)) for j in range(1, model.njoints)]
+
+    def display(self, vis, q_rad) -> None:
+        """Put the arm at configuration ``q_rad`` (shape (nq,))."""
+        for path, matrix in self.joint_transforms(q_rad):
+            vis[path].set_transform(matrix)
+
+
+def _joint_paths(model: pin.Model, root: str) -> tuple[str, ...]:
+    paths = [root]
+    for j in range(1, model.njoints):
+        paths.append(f"{paths[model.parents[j]]}/{node_name(model.names[j])}")
+    return tuple(paths)
+
+
+def _package_dirs(extra: Iterable[str | Path]) -> list[str]:
+    """Where ``package://`` URIs are looked up: ``extra``, then example-robot-data's share dir."""
+    from ..robots import example_robots_dir
+
+    dirs = [str(Path(d)) for d in extra]
+    with contextlib.suppress(CalibrationError):
+        dirs.append(str(example_robots_dir().parent.parent))  # .../share/example-robot-data/robots
+    return dirs
+
+
+def _visual_model(robot: Robot, package_dirs: list[str]):
+    """The URDF's visual GeometryModel, or None if it has none or its meshes are missing."""
+    if robot.urdf is None:
+        return None
+    try:
+        geometry = pin.buildGeomFromUrdfString(
+            robot.model, robot.urdf, pin.GeometryType.VISUAL, package_dirs=package_dirs
+        )
+    except (RuntimeError, ValueError) as err:
+        log.warning("%s: visual geometry not loaded (%s); drawing a stick figure", robot.source, err)
+        return None
+    return geometry if geometry.ngeoms else None
+
+
+def _load_visuals(vis, robot: Robot, geometry, paths: tuple[str, ...], color_rgba) -> int:
+    """Each visual under its joint's node, with Pinocchio's meshcat loader."""
+    from pinocchio.visualize import MeshcatVisualizer
+
+    taken = {p.rsplit("/", 1)[-1] for p in paths}
+    names: dict[str, str] = {}
+    for obj in geometry.geometryObjects:
+        leaf = node_name(obj.name)
+        names[obj.name] = f"{paths[obj.parentJoint]}/{leaf}_visual" if leaf in taken else \
+            f"{paths[obj.parentJoint]}/{leaf}"
+
+    class NestedMeshcatVisualizer(MeshcatVisualizer):
+        """Pinocchio's loader, each geometry placed under its joint's node."""
+
+        def getViewerNodeName(self, geometry_object, geometry_type):  # noqa: N802 (Pinocchio's name)
+            return names[geometry_object.name]
+
+    loader = NestedMeshcatVisualizer(robot.model, None, geometry)
+    loader.viewer = vis
+    color = None if color_rgba is None else [float(c) for c in color_rgba] + [1.0] * (4 - len(color_rgba))
+    for obj in geometry.geometryObjects:
+        placement = np.array(obj.placement.homogeneous)
+        collada = Path(obj.meshPath).suffix.lower() == ".dae"
+        if color is not None and collada and hasattr(obj.geometry, "num_tris"):
+            # Pinocchio sends a Collada file without the material it is given, and the
+            # viewer cannot recolour its several materials: send the triangles Pinocchio
+            # loaded (already scaled) in our colour instead.
+            from pinocchio.visualize.meshcat_visualizer import loadMesh
+
+            vis[names[obj.name]].set_object(loadMesh(obj.geometry), make_material(color))
+        else:
+            loader.loadViewerGeometryObject(obj, pin.GeometryType.VISUAL, color)
+            placement[:3, :3] = placement[:3, :3] @ np.diag(obj.meshScale)
+        vis[names[obj.name]].set_transform(placement)
+    return geometry.ngeoms
+
+
+def _stick_figure(vis, robot: Robot, paths: tuple[str, ...], color_rgba, radius_m, inflate) -> int:
+    """Cylinders from each joint to its children and link frames, a drum along each joint
+    axis, a plinth under the base link (the link the first joint hangs from)."""
+    import meshcat.geometry as mg
+
+    model = robot.model
+    data = model.createData()
+    pin.computeJointJacobians(model, data, pin.neutral(model))
+    starts = {j: np.zeros(3) for j in range(1, model.njoints)}
+    ends: dict[int, list[tuple[str, np.ndarray]]] = {j: [] for j in range(model.njoints)}
+    for j in range(1, model.njoints):
+        ends[model.parents[j]].append((model.names[j], model.jointPlacements[j].translation))
+    for frame in model.frames:
+        if frame.type == pin.FrameType.BODY and frame.parentJoint > 0:
+            ends[frame.parentJoint].append((frame.name, frame.placement.translation))
+    base = pin.SE3.Identity()
+    first = [j for j in range(1, model.njoints) if model.parents[j] == 0]
+    if first:  # the base link, not the root: a calibrated URDF's root is the instrument
+        joint_frame = model.getFrameId(model.names[first[0]], pin.FrameType.JOINT)
+        base = model.frames[model.frames[joint_frame].parentFrame].placement
+    starts[0] = base.translation
+    lengths = [np.linalg.norm(t - starts[j]) for j, items in ends.items() for _, t in items]
+    if radius_m is None:
+        radius_m = float(np.clip(0.02 * sum(lengths), 0.005, 0.06))
+    radius_m *= inflate
+    material = make_material(color_rgba)
+
+    def rod(node: str, a, b, radius: float) -> None:
+        vis[node].set_object(mg.Cylinder(float(np.linalg.norm(np.subtract(b, a))), radius), material)
+        vis[node].set_transform(cylinder_between(a, b))
+
+    n = 0
+    for j, items in ends.items():
+        seen: list[np.ndarray] = []
+        for name, t in items:
+            if np.linalg.norm(t - starts[j]) < 1e-6 or any(np.allclose(t, s, atol=1e-6) for s in seen):
+                continue
+            seen.append(t)
+            rod(f"{paths[j]}/link_to_{node_name(name)}", starts[j], t, radius_m)
+            n += 1
+        if j == 0:
+            down = base.rotation[:, 2] * 1.5 * radius_m
+            rod(f"{paths[0]}/plinth", base.translation - down, base.translation, 2.2 * radius_m)
+        else:
+            motion = pin.getJointJacobian(model, data, j, pin.LOCAL)[:, model.joints[j].idx_v]
+            axis = motion[3:] if np.linalg.norm(motion[3:]) > 1e-9 else motion[:3]
+            half = 1.4 * radius_m * axis / np.linalg.norm(axis)
+            rod(f"{paths[j]}/axis", -half, half, 1.35 * radius_m)
+        n += 1
+    return n
+
+
+def show_arm(
+    vis,
+    robot: Robot,
+    q_rad=None,
+    path: str = "arm",
+    *,
+    placement=None,
+    color_rgba: Color | None = None,
+    package_dirs: Iterable[str | Path] = (),
+    primitives: bool | None = None,
+    radius_m: float | None = None,
+    inflate: float = 1.0,
+) -> ArmView:
+    """Draw ``robot`` under ``path`` at ``q_rad`` (default: neutral), its root at ``placement``.
+
+    The URDF's visual geometry is loaded through Pinocchio's geometry model and
+    ``pinocchio.visualize.MeshcatVisualizer``; ``package://`` meshes are looked up in
+    ``package_dirs`` and in example-robot-data. A URDF without visuals, or whose meshes
+    cannot be found, is drawn as a stick figure (``primitives=True`` forces it):
+    cylinders of ``radius_m`` (default: 2% of the summed link lengths) from each joint to
+    the next, a drum along each joint axis, all ``inflate`` times thicker. ``color_rgba``
+    overrides every colour; an alpha below 1 makes the arm translucent.
+    """
+    model = robot.model
+    paths = _joint_paths(model, path)
+    geometry = None if primitives else _visual_model(robot, _package_dirs(package_dirs))
+    vis[path].delete()
+    if geometry is not None:
+        n = _load_visuals(vis, robot, geometry, paths, color_rgba)
+        drawing = "visuals"
+    else:
+        n = _stick_figure(vis, robot, paths, color_rgba or PRIMITIVE_RGBA, radius_m, inflate)
+        drawing = "primitives"
+    matrix = np.eye(4) if placement is None else as_homogeneous(placement)
+    vis[path].set_transform(matrix)
+    arm = ArmView(robot, path, paths, matrix, drawing, n)
+    arm.display(vis, pin.neutral(model) if q_rad is None else q_rad)
+    return arm
+
+
+def show_ghost(vis, robot: Robot, q_rad=None, path: str = "ghost", *, placement=None,
+               color_rgba: Color = GHOST_RGBA, inflate: float = 1.3, **kwargs) -> ArmView:
+    """:func:`show_arm` in one translucent colour: a second arm (say, the nominal) seen through.
+
+    A stick figure is drawn ``inflate`` times thicker, so that it shows as a shell round an
+    arm it coincides with.
+    """
+    return show_arm(vis, robot, q_rad, path, placement=placement, color_rgba=color_rgba,
+                    inflate=inflate, **kwargs)

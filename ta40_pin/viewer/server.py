@@ -1,0 +1,153 @@
+"""The meshcat server in a child process (127.0.0.1 only), and a scene as static HTML: a
+self-contained file, or inline in a notebook."""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import os
+import select
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+from ..urdf_gen import write_text_atomic
+from ._common import ViewerError, import_meshcat
+
+__all__ = ["MeshcatServer", "inline_html", "write_static_html"]
+
+_SERVER_CODE = r"""
+import os, sys, threading, time
+from meshcat.servers import zmqserver
+
+class LocalBridge(zmqserver.ZMQWebSocketBridge):
+    # meshcat binds ZMQ to 127.0.0.1 but its web server to every interface: not here.
+    def make_app(self):
+        app = super().make_app()
+        listen = app.listen
+        app.listen = lambda port, **kw: listen(port, address="127.0.0.1", **kw)
+        return app
+
+def stop_with_parent(parent):
+    while os.getppid() == parent:
+        time.sleep(0.5)
+    os._exit(0)
+
+threading.Thread(target=stop_with_parent, args=(int(sys.argv[1]),), daemon=True).start()
+bridge = LocalBridge(host="127.0.0.1")
+print("zmq_url=" + bridge.zmq_url, flush=True)
+print("web_url=" + bridge.web_url, flush=True)
+os.dup2(os.open(os.devnull, os.O_WRONLY), 1)
+bridge.run()
+"""
+
+
+class MeshcatServer:
+    """A meshcat server in a child process, on 127.0.0.1 only (web page and ZMQ).
+
+    A context manager: the server stops when the block ends (and, should this process
+    die, on its own within a second). ``web_url`` is the page to open in a browser.
+    """
+
+    def __init__(self, timeout_s: float = 30.0):
+        import_meshcat()
+        self._visualizers: list[Any] = []
+        self.process = subprocess.Popen(
+            [sys.executable, "-u", "-c", _SERVER_CODE, str(os.getpid())],
+            stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
+            start_new_session=True,  # Ctrl-C goes to this process alone, which then stops the server
+        )
+        try:
+            urls = self._read_urls(timeout_s)
+        except BaseException:
+            self.close()
+            raise
+        self.zmq_url, self.web_url = urls["zmq_url"], urls["web_url"]
+
+    def _read_urls(self, timeout_s: float) -> dict[str, str]:
+        """The ``zmq_url=`` and ``web_url=`` lines the server prints when it is up."""
+        assert self.process.stdout is not None  # noqa: S101 (a pipe, set above)
+        fd, text, deadline = self.process.stdout.fileno(), b"", time.monotonic() + timeout_s
+        while True:
+            urls = dict(line.split("=", 1) for line in text.decode("utf-8", "replace").splitlines()
+                        if "=" in line)
+            if "zmq_url" in urls and "web_url" in urls:
+                return urls
+            ready, _, _ = select.select([fd], [], [], max(0.0, deadline - time.monotonic()))
+            if not ready:
+                raise ViewerError(f"the meshcat server did not start within {timeout_s:g} s")
+            chunk = os.read(fd, 4096)
+            if not chunk:
+                self.process.wait()
+                raise ViewerError(
+                    f"the meshcat server exited with status {self.process.returncode} "
+                    f"(run `{sys.executable} -m meshcat.servers.zmqserver` to see why)"
+                )
+            text += chunk
+
+    def visualizer(self, timeout_s: float = 120.0):
+        """A new ``meshcat.Visualizer`` connected to this server.
+
+        A request that gets no answer within ``timeout_s`` raises ``zmq.Again``
+        instead of blocking for ever.
+        """
+        import zmq
+
+        meshcat = import_meshcat()
+        with contextlib.redirect_stdout(io.StringIO()):  # meshcat prints the URL: we don't
+            vis = meshcat.Visualizer(zmq_url=self.zmq_url)
+        socket = vis.window.zmq_socket
+        socket.setsockopt(zmq.RCVTIMEO, int(timeout_s * 1000))
+        socket.setsockopt(zmq.SNDTIMEO, int(timeout_s * 1000))
+        socket.setsockopt(zmq.LINGER, 0)
+        self._visualizers.append(vis)
+        return vis
+
+    @property
+    def running(self) -> bool:
+        return self.process.poll() is None
+
+    def close(self) -> None:
+        """Disconnect the visualizers and stop the server."""
+        for vis in self._visualizers:
+            vis.window.zmq_socket.close(linger=0)
+        self._visualizers.clear()
+        if self.process.poll() is None:
+            self.process.terminate()
+            try:
+                self.process.wait(5)
+            except subprocess.TimeoutExpired:
+                self.process.kill()
+                self.process.wait()
+        if self.process.stdout is not None:
+            self.process.stdout.close()
+
+    def __enter__(self) -> MeshcatServer:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def write_static_html(vis, path: str | Path) -> Path:
+    """Write meshcat's static export of the scene (``vis.static_html()``) to ``path``.
+
+    The file is self-contained (viewer code and scene inline) and opens from ``file://``.
+    Written to a temporary file beside ``path`` and renamed into place.
+    """
+    return write_text_atomic(path, vis.static_html())
+
+
+def inline_html(html: str, height_px: int = 480):
+    """A static scene (``vis.static_html()`` or a ``scene.html``'s text) shown inline in a
+    notebook: an iframe whose ``srcdoc`` is the page, so nothing is served or fetched."""
+    import html as html_lib
+
+    from IPython.display import HTML
+
+    return HTML(
+        f'<iframe srcdoc="{html_lib.escape(html, quote=True)}" width="100%" '
+        f'height="{int(height_px)}" style="border: 1px solid #ccc"></iframe>'
+    )
