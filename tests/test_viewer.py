@@ -219,6 +219,62 @@ def test_example_robot_data_meshes_are_found_through_their_package_uri(server):
                for o in ghost.values())
 
 
+@pytest.mark.parametrize("name", ["ta40", "ur5", "panda"])
+def test_visuals_are_placed_sized_and_coloured_as_pinocchios_geometry_model_reads_them(name):
+    """yourdfpy reads the visuals and trimesh the meshes; Pinocchio's geometry model (its
+    URDF parser, and assimp through coal for the meshes) is the independent reference."""
+    import coal
+    import pinocchio as pin
+
+    from ta40_pin.robots import example_robots_dir
+    from ta40_pin.viewer.meshes import _triangles, visual_shapes
+
+    robot = load_robot_by_name(name)
+    share = str(example_robots_dir().parent.parent)
+    reference = pin.buildGeomFromUrdfString(robot.model, robot.urdf, pin.GeometryType.VISUAL,
+                                            package_dirs=[share]).geometryObjects
+    shapes = visual_shapes(robot, [share])
+    assert shapes is not None and [s.name for s in shapes] == [o.name for o in reference]
+    for shape, obj in zip(shapes, reference):
+        assert shape.parent_joint == obj.parentJoint
+        np.testing.assert_allclose(shape.placement, obj.placement.homogeneous, atol=1e-15)
+        np.testing.assert_allclose(shape.rgba, obj.meshColor)
+        geometry = obj.geometry
+        if shape.kind == "cylinder":
+            assert isinstance(geometry, coal.Cylinder)
+            np.testing.assert_allclose(shape.size, (geometry.radius, 2 * geometry.halfLength))
+        elif shape.kind == "mesh":
+            assert str(shape.mesh_path) == obj.meshPath
+            np.testing.assert_allclose(shape.size, obj.meshScale)
+            vertices, faces = _triangles(shape.mesh_path, shape.size)
+            theirs = np.array([geometry.vertex(i) for i in range(geometry.num_vertices)])
+            # assimp drops a few degenerate triangles that trimesh keeps
+            assert abs(len(faces) - geometry.num_tris) <= 1e-3 * geometry.num_tris
+            np.testing.assert_allclose(vertices.min(axis=0), theirs.min(axis=0), atol=1e-7)  # m
+            np.testing.assert_allclose(vertices.max(axis=0), theirs.max(axis=0), atol=1e-7)
+        else:
+            pytest.fail(f"unexpected visual {shape.kind} in {name}")
+
+
+def test_mesh_files_are_found_beside_the_urdf_and_a_missing_one_gives_a_stick_figure(
+        server, tmp_path, caplog):
+    from ta40_pin.robot import Robot
+    from ta40_pin.robots import example_robots_dir
+
+    robot = load_robot_by_name("ur5")
+    uri = "package://example-robot-data/robots/ur_description/meshes"
+    relative = tmp_path / "relative.urdf"  # a relative file name is read from the URDF's directory
+    meshes = os.path.relpath(example_robots_dir() / "ur_description" / "meshes", tmp_path)
+    relative.write_text(robot.urdf.replace(uri, meshes))
+    arm = show_arm(fresh(server), Robot.from_urdf(relative, robot.tool_frame), None, "relative")
+    assert arm.drawing == "visuals" and arm.n_shapes == 7
+    missing = tmp_path / "missing.urdf"  # the URI of a package that is nowhere
+    missing.write_text(robot.urdf.replace(uri, "package://elsewhere/meshes"))
+    arm = show_arm(fresh(server), Robot.from_urdf(missing, robot.tool_frame), None, "missing")
+    assert arm.drawing == "primitives"
+    assert "mesh file is not found" in caplog.text and "drawing a stick figure" in caplog.text
+
+
 def test_bad_calibration_directories_name_the_missing_file(tmp_path, ta40_dir):
     with pytest.raises(CalibrationError, match="not a directory"):
         read_calibration_dir(tmp_path / "nothing")

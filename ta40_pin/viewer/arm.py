@@ -18,6 +18,7 @@ from ..errors import CalibrationError
 from ..kinematics import check_configurations
 from ..robot import Robot
 from ._common import Color, as_homogeneous, cylinder_between, make_material, node_name
+from .meshes import VisualShape, draw_visual, visual_shapes
 
 __all__ = ["GHOST_RGBA", "PRIMITIVE_RGBA", "ArmView", "show_arm", "show_ghost"]
 
@@ -77,55 +78,15 @@ def _package_dirs(extra: Iterable[str | Path]) -> list[str]:
     return dirs
 
 
-def _visual_model(robot: Robot, package_dirs: list[str]):
-    """The URDF's visual GeometryModel, or None if it has none or its meshes are missing."""
-    if robot.urdf is None:
-        return None
-    try:
-        geometry = pin.buildGeomFromUrdfString(
-            robot.model, robot.urdf, pin.GeometryType.VISUAL, package_dirs=package_dirs
-        )
-    except (RuntimeError, ValueError) as err:
-        log.warning("%s: visual geometry not loaded (%s); drawing a stick figure", robot.source, err)
-        return None
-    return geometry if geometry.ngeoms else None
-
-
-def _load_visuals(vis, robot: Robot, geometry, paths: tuple[str, ...], color_rgba) -> int:
-    """Each visual under its joint's node, with Pinocchio's meshcat loader."""
-    from pinocchio.visualize import MeshcatVisualizer
-
+def _draw_visuals(vis, shapes: list[VisualShape], paths: tuple[str, ...], color_rgba) -> int:
+    """Each visual under its joint's node (``{link}_{i}``, ``_visual`` added where that
+    is a joint's name too)."""
     taken = {p.rsplit("/", 1)[-1] for p in paths}
-    names: dict[str, str] = {}
-    for obj in geometry.geometryObjects:
-        leaf = node_name(obj.name)
-        names[obj.name] = f"{paths[obj.parentJoint]}/{leaf}_visual" if leaf in taken else \
-            f"{paths[obj.parentJoint]}/{leaf}"
-
-    class NestedMeshcatVisualizer(MeshcatVisualizer):
-        """Pinocchio's loader, each geometry placed under its joint's node."""
-
-        def getViewerNodeName(self, geometry_object, geometry_type):  # noqa: N802 (Pinocchio's name)
-            return names[geometry_object.name]
-
-    loader = NestedMeshcatVisualizer(robot.model, None, geometry)
-    loader.viewer = vis
-    color = None if color_rgba is None else [float(c) for c in color_rgba] + [1.0] * (4 - len(color_rgba))
-    for obj in geometry.geometryObjects:
-        placement = np.array(obj.placement.homogeneous)
-        collada = Path(obj.meshPath).suffix.lower() == ".dae"
-        if color is not None and collada and hasattr(obj.geometry, "num_tris"):
-            # Pinocchio sends a Collada file without the material it is given, and the
-            # viewer cannot recolour its several materials: send the triangles Pinocchio
-            # loaded (already scaled) in our colour instead.
-            from pinocchio.visualize.meshcat_visualizer import loadMesh
-
-            vis[names[obj.name]].set_object(loadMesh(obj.geometry), make_material(color))
-        else:
-            loader.loadViewerGeometryObject(obj, pin.GeometryType.VISUAL, color)
-            placement[:3, :3] = placement[:3, :3] @ np.diag(obj.meshScale)
-        vis[names[obj.name]].set_transform(placement)
-    return geometry.ngeoms
+    for shape in shapes:
+        leaf = node_name(shape.name)
+        leaf = f"{leaf}_visual" if leaf in taken else leaf
+        draw_visual(vis, f"{paths[shape.parent_joint]}/{leaf}", shape, color_rgba)
+    return len(shapes)
 
 
 def _stick_figure(vis, robot: Robot, paths: tuple[str, ...], color_rgba, radius_m, inflate) -> int:
@@ -205,10 +166,10 @@ def show_arm(
     """
     model = robot.model
     paths = _joint_paths(model, path)
-    geometry = None if primitives else _visual_model(robot, _package_dirs(package_dirs))
+    shapes = None if primitives else visual_shapes(robot, _package_dirs(package_dirs))
     vis[path].delete()
-    if geometry is not None:
-        n = _load_visuals(vis, robot, geometry, paths, color_rgba)
+    if shapes is not None:
+        n = _draw_visuals(vis, shapes, paths, color_rgba)
         drawing = "visuals"
     else:
         n = _stick_figure(vis, robot, paths, color_rgba or PRIMITIVE_RGBA, radius_m, inflate)
