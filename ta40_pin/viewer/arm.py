@@ -156,9 +156,9 @@ def show_arm(
 ) -> ArmView:
     """Draw ``robot`` under ``path`` at ``q_rad`` (default: neutral), its root at ``placement``.
 
-    The URDF's visual geometry is loaded through Pinocchio's geometry model and
-    ``pinocchio.visualize.MeshcatVisualizer``; ``package://`` meshes are looked up in
-    ``package_dirs`` and in example-robot-data. A URDF without visuals, or whose meshes
+    The URDF's visual geometry is read by yourdfpy and drawn by :mod:`.meshes`;
+    ``package://`` meshes are looked up in ``package_dirs``, then in example-robot-data,
+    relative ones beside the URDF file. A URDF without visuals, or whose meshes
     cannot be found, is drawn as a stick figure (``primitives=True`` forces it):
     cylinders of ``radius_m`` (default: 2% of the summed link lengths) from each joint to
     the next, a drum along each joint axis, all ``inflate`` times thicker. ``color_rgba``
