@@ -28,6 +28,7 @@ _EXPORTS = {
     "stacked_jacobian": "redundancy",
     "SimulatedExperiment": "simulation",
     "simulate": "simulation",
+    "calibrated_yourdfpy": "urdf_export",
     "calibrated_urdf": "urdf_export",
     "write_report": "report_html",
     "Calibration": "workflow",
@@ -65,7 +66,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     )
     from .report_html import write_report
     from .simulation import SimulatedExperiment, simulate
-    from .urdf_export import calibrated_urdf
+    from .urdf_export import calibrated_urdf, calibrated_yourdfpy
     from .workflow import (
         Calibration,
         Outlier,

@@ -6,23 +6,41 @@
   alignment, :mod:`identification.error_model`).
 * The fixed joint that carries the tool link gets ``origin * E(e_n)``.
 
-Everything else (joint names and order, limits, other links, visuals) is kept, so a
-controller that loads the nominal URDF loads this one the same way. Lengths in m.
+Everything else (joint names and order, limits, other links, visuals, transmissions,
+gazebo and unknown elements, comments) is kept, so a controller that loads the nominal
+URDF loads this one the same way. Lengths in m.
+
+**Written with xml.etree, not yourdfpy.** The calibrated URDF is the robot's own file with
+some ``<origin>`` elements changed, so the file is edited as an XML tree: every element
+the file has stays, in its order, whether or not a URDF library models it. yourdfpy
+(0.0.60) would lose what a controller or simulator needs: it writes neither
+``<transmission>`` nor ``<gazebo>`` (the UR5 of example-robot-data has 6 and 8), nor a
+joint's ``<mimic>``, ``<safety_controller>`` or ``<calibration>`` (the Panda's fingers and
+limits), nor any tag it does not know (``<ros2_control>``), nor comments, and it writes
+every link before every joint. Origins go through the project's one writer
+(:mod:`ta40_pin.urdf_io`, shortest round-trip numbers), so the output is
+byte-deterministic. yourdfpy serves where it is the better tool: :func:`calibrated_yourdfpy`
+gives the calibrated arm as a ``yourdfpy.URDF`` (forward kinematics, a trimesh scene),
+and the tests read calibrated URDFs back with it and with Pinocchio.
 """
 
 from __future__ import annotations
 
 import re
 import xml.etree.ElementTree as ET
+from typing import TYPE_CHECKING
 
 import pinocchio as pin
 
 from ta40_pin.errors import CalibrationError, URDFError
-from ta40_pin.urdf_io import origin_attributes, placement_from_origin
+from ta40_pin.urdf_io import load_yourdfpy, origin_attributes, placement_from_origin
 
 from .estimation import CalibrationResult
 
-__all__ = ["calibrated_urdf", "fixed_tool_joint"]
+if TYPE_CHECKING:
+    import yourdfpy
+
+__all__ = ["calibrated_urdf", "calibrated_yourdfpy", "fixed_tool_joint"]
 
 
 def _read_origin(joint: ET.Element) -> pin.SE3:
@@ -41,8 +59,8 @@ def _parse(robot) -> ET.Element:
         raise CalibrationError(
             "the calibrated URDF is written from the robot's URDF, and this robot has none"
         )
-    try:
-        return ET.fromstring(robot.urdf)
+    try:  # comments inside <robot> are kept too
+        return ET.fromstring(robot.urdf, ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
     except ET.ParseError as err:
         raise URDFError(robot.source, f"malformed XML: {err}") from err
 
@@ -98,6 +116,19 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
     note = _comment_text(f"calibrated by ta40-calib from {robot.source}: root link {instrument_link!r} "
                          "is the measuring instrument's frame; lengths in m, angles in rad")
     return '<?xml version="1.0"?>\n' + f"<!-- {note} -->\n" + body + "\n"
+
+
+def calibrated_yourdfpy(result: CalibrationResult, instrument_link: str = "instrument",
+                        **options) -> yourdfpy.URDF:
+    """The calibrated arm (:func:`calibrated_urdf`) as a ``yourdfpy.URDF``, rooted at the
+    instrument frame: ``get_transform(tool, instrument_link)`` after ``update_cfg`` is the
+    calibrated model's prediction, in m.
+
+    ``options`` go to :func:`ta40_pin.urdf_io.load_yourdfpy` (``load_meshes=True`` with
+    ``package_dirs`` for a scene with the robot's meshes).
+    """
+    text = calibrated_urdf(result, instrument_link)
+    return load_yourdfpy(text, f"calibrated {result.error_model.robot.source}", **options)
 
 
 _NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")

@@ -53,3 +53,70 @@ def test_pinocchio_reads_a_written_origin_at_gimbal_lock_as_the_placement(pitch)
             f'<parent link="a"/><child link="b"/>{origin_xml(placement)}</joint></robot>')
     model = pin.buildModelFromXML(text)
     assert model.frames[model.getFrameId("b")].placement.isApprox(placement, 1e-14)
+
+
+# --------------------------------------------------------------------------- the calibrated URDF
+
+
+def _calibrated(name: str, n_poses: int = 60):
+    from identification.error_model import ErrorModel
+    from identification.estimation import calibrate
+    from identification.simulation import simulate
+    from identification.workflow import load_robot
+    from ta40_pin.robots import load_robot_by_name
+
+    named = load_robot_by_name(name)
+    em = ErrorModel(load_robot(named.source, named.tool_frame))
+    experiment = simulate(em, n_poses=n_poses, n_heldout=30, noise_mm=0.05, seed=4)
+    return calibrate(em, experiment.calibration.q_rad, experiment.calibration.positions_mm), experiment
+
+
+def _shape(element: ET.Element, skip_origin_of: set[str]) -> tuple:
+    """An element as nested tuples (tag, attributes, text, children), whitespace ignored;
+    the ``<origin>`` of the joints named in ``skip_origin_of`` left out."""
+    skip = element.tag == "joint" and element.get("name") in skip_origin_of
+    children = [c for c in element if not (skip and c.tag == "origin")]
+    return (element.tag if isinstance(element.tag, str) else "comment", dict(element.attrib),
+            (element.text or "").strip(), tuple(_shape(c, skip_origin_of) for c in children))
+
+
+def _with_comments(text: str) -> ET.Element:
+    return ET.fromstring(text, ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
+
+
+@pytest.mark.parametrize("name", ["ur5", "panda"])
+def test_the_calibrated_urdf_keeps_every_element_of_the_robots_own_in_order(name):
+    """example-robot-data's UR5 has <transmission> and <gazebo> elements, its Panda <mimic>
+    and <safety_controller>, both comments: all a controller or simulator may need."""
+    from identification.urdf_export import calibrated_urdf, fixed_tool_joint
+
+    result, _ = _calibrated(name)
+    robot = result.error_model.robot
+    changed = {*result.error_model.joint_names, fixed_tool_joint(robot)}  # the origins it rewrites
+    source, written = _with_comments(robot.urdf), _with_comments(calibrated_urdf(result))
+    assert [e.tag for e in written[:2]] == ["link", "joint"] and written[0].get("name") == "instrument"
+    assert written[1].get("name").startswith("instrument_to_")
+    expected = _shape(source, changed)
+    got = _shape(written, changed)
+    assert got[:3] == expected[:3] and got[3][2:] == expected[3]  # all but the two new elements
+    for tag in ("transmission", "gazebo", "mimic", "safety_controller"):
+        assert len(written.findall(f".//{tag}")) == len(source.findall(f".//{tag}"))
+
+
+@pytest.mark.parametrize("name", ["ta40", "panda"])
+def test_the_calibrated_yourdfpy_urdf_predicts_what_the_calibrated_model_does(name):
+    """yourdfpy's own forward kinematics (its URDF parser, rpy and scene graph) on the
+    calibrated arm, at held-out poses, against the in-memory calibrated model: 1e-9 mm."""
+    from identification import calibrated_yourdfpy
+
+    result, experiment = _calibrated(name)
+    em = result.error_model
+    urdf = calibrated_yourdfpy(result)
+    assert urdf.base_link == "instrument"
+    q_rad = experiment.heldout.q_rad
+    predicted_mm = result.predict_mm(q_rad)
+    for q, expected_mm in zip(q_rad, predicted_mm):
+        urdf.update_cfg(dict(zip(em.joint_names, q)))
+        position_mm = urdf.get_transform(em.robot.tool_frame, "instrument")[:3, 3] * 1e3
+        assert np.abs(position_mm - expected_mm).max() < 1e-9
+    assert urdf.actuated_joint_names[:len(em.joint_names)] == em.joint_names
