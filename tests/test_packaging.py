@@ -1,0 +1,76 @@
+"""pyproject.toml against the code: what the packages import is declared, what is declared is
+used, the license is an SPDX expression, and a wheel holds every subpackage."""
+
+from __future__ import annotations
+
+import ast
+import re
+import sys
+from pathlib import Path
+
+import pytest
+
+tomllib = pytest.importorskip("tomllib")  # Python 3.11+
+
+REPO = Path(__file__).resolve().parent.parent
+PACKAGES = ("ta40_pin", "identification")
+DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython"}
+"""Import name -> distribution, where they differ."""
+NOTEBOOK_ONLY = {"ipython": "viewer.inline_html runs inside a notebook, whose kernel is IPython"}
+USED_WITHOUT_IMPORT = {
+    "example-robot-data": "its robot files (ta40_pin.robots), never imported",
+    "pycollada": "trimesh's reader of the Collada meshes the viewer loads",
+}
+
+
+def _pyproject() -> dict:
+    return tomllib.loads((REPO / "pyproject.toml").read_text())
+
+
+def _name(requirement: str) -> str:
+    return re.split(r"[\s<>=!~;\[(]", requirement, maxsplit=1)[0].lower().replace("_", "-")
+
+
+def _imported_distributions() -> dict[str, set[str]]:
+    """Third-party distributions the packages import (at module level or inside functions)."""
+    found: dict[str, set[str]] = {}
+    for package in PACKAGES:
+        for path in (REPO / package).rglob("*.py"):
+            for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+                if isinstance(node, ast.Import):
+                    modules = [alias.name for alias in node.names]
+                elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
+                    modules = [node.module]
+                else:
+                    continue
+                for module in modules:
+                    top = module.split(".")[0]
+                    if top not in sys.stdlib_module_names and top not in PACKAGES:
+                        found.setdefault(DISTRIBUTION.get(top, top).lower(), set()).add(
+                            str(path.relative_to(REPO)))
+    return found
+
+
+def test_every_distribution_the_packages_import_is_a_declared_dependency():
+    declared = {_name(r) for r in _pyproject()["project"]["dependencies"]}
+    imported = _imported_distributions()
+    missing = {name: sorted(files) for name, files in imported.items()
+               if name not in declared and name not in NOTEBOOK_ONLY}
+    assert not missing, f"imported but not in [project] dependencies: {missing}"
+
+
+def test_every_declared_dependency_is_used():
+    declared = {_name(r) for r in _pyproject()["project"]["dependencies"]}
+    unused = declared - set(_imported_distributions()) - set(USED_WITHOUT_IMPORT)
+    assert not unused, f"declared but never imported: {sorted(unused)}"
+
+
+def test_the_license_is_an_spdx_expression_and_the_packages_include_their_subpackages():
+    project = _pyproject()
+    assert project["project"]["license"] == "MIT"  # not the deprecated {text = ...} table
+    include = project["tool"]["setuptools"]["packages"]["find"]["include"]
+    for init in REPO.glob("*/**/__init__.py"):
+        package = ".".join(init.parent.relative_to(REPO).parts)
+        if package.split(".")[0] in PACKAGES:
+            assert any(re.fullmatch(pattern.replace(".", r"\.").replace("*", ".*"), package)
+                       for pattern in include), package
