@@ -28,6 +28,7 @@ _EXPORTS = {
     "stacked_jacobian": "redundancy",
     "SimulatedExperiment": "simulation",
     "simulate": "simulation",
+    "calibrated_yourdfpy": "urdf_export",
     "calibrated_urdf": "urdf_export",
     "write_report": "report",
     "Calibration": "workflow",
@@ -67,6 +68,6 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     )
     from .report import write_report
     from .simulation import SimulatedExperiment, simulate
-    from .urdf_export import calibrated_urdf
+    from .urdf_export import calibrated_urdf, calibrated_yourdfpy
     from .validation import Validation, validate
     from .workflow import Calibration, Outlier, UnobservableError, calibrate_measurements, load_robot
