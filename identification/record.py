@@ -18,7 +18,8 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
     robot                      {urdf, tool_frame, joints}: the nominal URDF's source, the
                                measured frame, the chain's joints in the CSV's order
     data                       {file, n_rows}: the measurement file and its data rows
-    measurement                {kind, noise}: "point" (one position per pose), noise settings
+    measurement                {kind, noise}: "point" (a position per pose) or "pose", and the
+                               stated noise of a pose (position_noise_mm, rotation_noise_rad)
     n_poses                    poses in the final fit (data rows less the outliers)
     outliers                   [{row, line, distance_mm}] left out of the fit
     outlier_rejection          {enabled, sigma_hat_mm, threshold_mm, factor, rule, decision,
@@ -72,6 +73,8 @@ from .workflow import Calibration, Outlier
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
+
+    from .measurements import MeasurementModel
 
 __all__ = [
     "SCHEMA",
@@ -163,9 +166,10 @@ class DataRecord:
 @dataclass(frozen=True)
 class MeasurementRecord:
     kind: str
-    """What a pose's observation is (:mod:`identification.measurements`): ``"point"``."""
+    """What a pose's observation is (:mod:`identification.measurements`): ``"point"``, ``"pose"``."""
     noise: Mapping[str, float] = field(default_factory=dict)
-    """The measurement model's noise settings, by name with their unit (none for a point)."""
+    """The measurement model's stated noise, by name with its unit (a pose's
+    ``position_noise_mm``, ``rotation_noise_rad``; none for a point)."""
 
 
 @dataclass(frozen=True)
@@ -414,10 +418,15 @@ def _outlier_json(o: Outlier) -> dict[str, Any]:
     return {"row": o.row, "line": o.line, "distance_mm": o.distance_mm}
 
 
+def _noise_settings(model: MeasurementModel) -> dict[str, float]:
+    """A measurement model's stated noise, by attribute name with its unit (``position_noise_mm``,
+    ``rotation_noise_rad`` of a pose); none for a point, which estimates its own."""
+    return {name: float(value) for name, value in vars(model).items()
+            if "noise" in name and isinstance(value, (int, float))}
+
+
 @single_blas_thread
 def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationRecord:
-    from .measurements import measurement_model  # "position" is the old name of "point"
-
     result, data = calibration.result, calibration.data
     em = result.error_model
     nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
@@ -435,7 +444,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
     return CalibrationRecord(
         robot=RobotRecord(robot.source, robot.tool_frame, tuple(em.joint_names)),
         data=DataRecord(data.source, len(data)),
-        measurement=MeasurementRecord(measurement_model(result.identifiable.measurement).kind),
+        measurement=MeasurementRecord(result.measurement.kind, _noise_settings(result.measurement)),
         n_poses=result.n_poses,
         outliers=calibration.outliers,
         outlier_rejection=OutlierRejection(
@@ -448,7 +457,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
         warnings=calibration.warnings,
         identifiable=tuple(result.identifiable.names),
         eliminated=tuple(result.identifiable.eliminated),
-        estimates=tuple(Estimate(name, value, std, "mm" if ".trans" in name else "rad")
+        estimates=tuple(Estimate(name, value, std, em.layout[name].unit)
                         for name, (value, std) in result.estimates.items()),
         registration=RegistrationRecord(tuple(map(tuple, result.registration.rotation.tolist())),
                                         tuple(result.registration.translation_mm.tolist())),

@@ -94,6 +94,19 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
     assert list(content)[:3] == ["schema", "schema_version", "robot"]
 
 
+def test_a_pose_calibration_records_its_measurement_and_noise(tmp_path):
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), 40, 1, noise_mm=0.05, seed=2, measurement="pose")
+    calibration = calibrate_measurements(robot, experiment.calibration)
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    model = calibration.result.measurement
+    assert record.measurement.kind == "pose"
+    assert record.measurement.noise == {"position_noise_mm": model.position_noise_mm,
+                                        "rotation_noise_rad": model.rotation_noise_rad}
+    assert record.write(tmp_path / "cal") and CalibrationRecord.read(tmp_path / "cal") == record
+    assert json.loads(record.to_json())["measurement"]["noise"]["position_noise_mm"] == 0.05
+
+
 def test_the_record_holds_what_the_calibration_found(ta40):
     robot, calibration, _ = ta40
     record = CalibrationRecord.from_calibration(robot, calibration)

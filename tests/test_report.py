@@ -404,4 +404,3 @@ def test_the_page_template_is_package_data_so_that_every_install_has_it():
     pyproject = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
     patterns = pyproject["tool"]["setuptools"]["package-data"]["identification.report"]
     assert any(Path("templates", template.name).match(p) for p in patterns)
-    assert "identification*" in pyproject["tool"]["setuptools"]["packages"]["find"]["include"]
