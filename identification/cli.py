@@ -591,6 +591,10 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")
     p.set_defaults(run=_cmd_make_urdf)
+
+    from . import cmd_dh
+
+    cmd_dh.register(sub)
     return parser
 
 

@@ -62,7 +62,7 @@ from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
 
 from .determinability import Undetermined, plausible_error_bounds
-from .estimation import register_points
+from .estimation import Registration, register_points
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
 from .pose_table import POSES_FILE, PoseTable, read_pose_table, write_pose_table
@@ -203,6 +203,10 @@ class RegistrationRecord:
     rotation: tuple[tuple[float, ...], ...]
     """3 rows of 3."""
     translation_mm: tuple[float, ...]
+
+    def transform(self) -> Registration:
+        """As the estimator's :class:`~identification.estimation.Registration` (mm)."""
+        return Registration(np.array(self.rotation, float), np.array(self.translation_mm, float))
 
     def homogeneous_m(self) -> np.ndarray:
         """The placement of the robot's base in the instrument frame, 4x4, m."""

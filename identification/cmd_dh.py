@@ -1,0 +1,39 @@
+"""``ta40-calib export-dh DIR --out dh.json``: the calibrated DH table (:mod:`identification.dh_export`)."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register"]
+
+
+def _cmd_export_dh(args: argparse.Namespace) -> int:
+    from .dh_export import PARALLEL_DEG, export_calibration, max_difference_mm
+    from .outputs import check_output_file
+    from .record import CalibrationRecord
+
+    out = check_output_file(args.out, inputs=(args.dir,))
+    record = CalibrationRecord.read(args.dir)
+    table = export_calibration(record)
+    difference = max_difference_mm(table, record.calibrated_robot(), args.configurations)
+    table.write(out)
+    hayati = [row.name for row in table.joints if row.hayati]
+    print(f"wrote {out}: {len(table.joints)} joints, Hayati beta on "
+          f"{', '.join(hayati) if hayati else 'no joint'} (axes parallel to the next within "
+          f"{PARALLEL_DEG:g} deg)")
+    print(f"largest tool-position difference to calibrated.urdf over {args.configurations} random "
+          f"configurations: {difference:.3g} mm (every error of the calibration is in the table)")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``export-dh`` to the command line's subcommands."""
+    from .cli import _whole_number
+
+    p = sub.add_parser("export-dh", help="the calibrated arm as a DH table (JSON) for a controller")
+    p.add_argument("dir", help="a directory written by calibrate (report.json, calibrated.urdf)")
+    p.add_argument("--out", required=True, help="the JSON file to write (dh.json)")
+    p.add_argument("--configurations", type=_whole_number(1), default=1000, metavar="N",
+                   help="random configurations the table is checked at against calibrated.urdf "
+                        "(default 1000)")
+    p.set_defaults(run=_cmd_export_dh)

@@ -1,0 +1,107 @@
+"""The calibrated DH table: it reproduces the calibrated arm exactly, on the TA-40, a UR5 and a Panda."""
+
+from __future__ import annotations
+
+import functools
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from identification.dh_export import CONVENTION, dh_tool_positions_mm, export_calibration, export_dh
+from identification.error_model import ErrorModel
+from identification.record import CalibrationRecord
+from identification.simulation import simulate
+from identification.workflow import calibrate_measurements, load_robot
+from ta40_pin.dh import TA40_DH
+from ta40_pin.robots import EXAMPLE_ROBOTS, example_robots_dir
+
+
+def _robot(name: str):
+    if name == "ta40":
+        return load_robot()
+    relative, tool = EXAMPLE_ROBOTS[name]
+    return load_robot(example_robots_dir() / relative, tool)
+
+
+@functools.cache
+def _record(name: str) -> CalibrationRecord:
+    robot = _robot(name)
+    experiment = simulate(ErrorModel(robot), 60, 5, seed=3)
+    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration))
+
+
+@pytest.fixture(params=["ta40", "ur5", "panda"])
+def record(request) -> CalibrationRecord:
+    return _record(request.param)
+
+
+def _pinocchio_positions_mm(robot, q_chain: np.ndarray) -> np.ndarray:
+    """The tool position of ``robot`` by Pinocchio itself (its URDF as read), mm."""
+    em = ErrorModel(robot)
+    model, data = robot.model, robot.model.createData()
+    out = []
+    for q in q_chain:
+        full = pin.neutral(model)
+        full[em.q_indices] = q
+        pin.forwardKinematics(model, data, full)
+        out.append(pin.updateFramePlacement(model, data, robot.tool_frame_id).translation * 1e3)
+    return np.array(out)
+
+
+def test_the_table_reproduces_the_calibrated_urdf_to_1e_6_mm(record):
+    """(base A_1 ... A_n tool)[:3, 3] equals Pinocchio on calibrated.urdf at random configurations."""
+    table = export_calibration(record)
+    calibrated = record.calibrated_robot()
+    q = ErrorModel(calibrated).random_configurations(200, seed=7)
+    gap = np.linalg.norm(dh_tool_positions_mm(table, q) - _pinocchio_positions_mm(calibrated, q), axis=1)
+    assert gap.max() < 1e-6
+    # the errors are really in it: the nominal table misses by about the calibration's correction
+    nominal = export_dh(record.nominal_robot(), record.nominal_robot())
+    registered = record.registration.transform().apply(dh_tool_positions_mm(nominal, q))
+    assert np.linalg.norm(registered - _pinocchio_positions_mm(calibrated, q), axis=1).max() > 0.1
+
+
+def test_the_nominal_ta40_table_is_the_printed_one_with_hayati_on_joints_2_and_3():
+    robot = load_robot()
+    table = export_dh(robot, robot)
+    for row, printed in zip(table.joints, TA40_DH.joints):
+        assert row.a_mm == pytest.approx(printed.a_mm, abs=1e-9)
+        assert row.d_mm == pytest.approx(printed.d_mm, abs=1e-9)
+        assert row.alpha_rad == pytest.approx(printed.alpha_rad, abs=1e-12)
+        assert math.remainder(row.theta_offset_rad - printed.theta_offset_rad, 2 * math.pi) == \
+            pytest.approx(0.0, abs=1e-12)
+    assert [row.hayati for row in table.joints] == [False, True, False, False, False, False]
+    np.testing.assert_allclose(table.base_mm, np.eye(4), atol=1e-9)
+    np.testing.assert_allclose(table.tool_mm, np.eye(4), atol=1e-9)
+
+
+def test_a_tilt_between_the_parallel_axes_goes_into_beta_not_a_far_common_normal():
+    joint2 = export_calibration(_record("ta40")).joints[1]
+    assert joint2.hayati and joint2.d_mm == 0.0
+    assert 0 < abs(joint2.beta_rad) < math.radians(1)  # the simulated arm's small tilt
+    assert abs(joint2.a_mm - 753.0) < 10
+
+
+def test_export_dh_writes_the_issue_layout_and_names_bad_input(tmp_path):
+    calibration = _record("ta40").write(tmp_path / "cal")
+    out = tmp_path / "dh.json"
+    proc = subprocess.run([sys.executable, "-m", "identification.cli", "export-dh", str(calibration),
+                           "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "Hayati beta on joint2" in proc.stdout
+    difference = float(proc.stdout.split("calibrated.urdf over 1000 random configurations: ")[1].split()[0])
+    assert difference < 1e-6
+    table = json.loads(out.read_text())
+    assert list(table) == ["convention", "joints", "base", "tool"] and table["convention"] == CONVENTION
+    assert list(table["joints"][0]) == ["name", "theta_offset_rad", "d_mm", "a_mm", "alpha_rad", "beta_rad"]
+    assert np.shape(table["base"]) == (4, 4) and np.shape(table["tool"]) == (4, 4)
+
+    bad = subprocess.run([sys.executable, "-m", "identification.cli", "export-dh", str(tmp_path / "none"),
+                          "--out", str(tmp_path / "x.json")], capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    assert "none" in bad.stderr and not (tmp_path / "x.json").exists()
