@@ -33,7 +33,7 @@ import numpy as np
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
-__all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements"]
+__all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements", "read_columns"]
 
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4}
@@ -192,9 +192,23 @@ def read_measurements(
         )
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
+    values = _cells(path, names, rows[1:])
+    lines = tuple(number for number, _ in rows[1:])
+    return MeasurementSet(
+        q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
+        positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
+        source=str(path),
+        lines=lines,
+        orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
+    )
+
+
+def _cells(path: Path, names: list[str], rows: list[tuple[int, str]]) -> np.ndarray:
+    """The numbers of data ``rows`` ((file line, text) pairs) under the header ``names``:
+    one clear error naming the line, row and column for a cell that is not a plain decimal."""
     width = len(names)
-    values = np.empty((len(rows) - 1, width))
-    for r, (number, line) in enumerate(rows[1:]):
+    values = np.empty((len(rows), width))
+    for r, (number, line) in enumerate(rows):
         cells = line.split(",")
         if len(cells) != width:
             hint = next((f" (separated by {name}? cells must be separated by commas)"
@@ -217,14 +231,28 @@ def read_measurements(
                     "such as -12.5 or 1.2e-3", line=number, column=names[c],
                 )
             values[r, c] = float(cell)
-    lines = tuple(number for number, _ in rows[1:])
-    return MeasurementSet(
-        q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
-        positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
-        source=str(path),
-        lines=lines,
-        orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
-    )
+    return values
+
+
+def read_columns(path: str | Path, columns: list[str], what: str) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The numbers of a CSV whose header is exactly ``columns`` (``#`` lines are comments):
+    (N, len(columns)) values and the file line of each row; ``what`` names the file's kind
+    in messages ("targets", "poses"). Cells as in a measurement file."""
+    path = Path(path)
+    rows = [(number, line) for number, line in enumerate(_read_text(path).splitlines(), start=1)
+            if line.strip() and not line.lstrip().startswith("#")]
+    if not rows:
+        raise DataFileError(path, f"the file is empty (no header, no {what})")
+    header_line, header = rows[0]
+    names = [c.strip() for c in header.split(",")]
+    if names != columns:
+        separated = next((name for sep, name in _SEPARATORS.items() if sep in header), None)
+        hint = f" (separated by {separated}? cells must be separated by commas)" if separated else ""
+        raise DataFileError(path, f"the header of a {what} file must be {','.join(columns)}; got "
+                            f"{header.strip()!r}{hint}", line=header_line)
+    if len(rows) == 1:
+        raise DataFileError(path, f"the file has a header but no {what}")
+    return _cells(path, names, rows[1:]), tuple(number for number, _ in rows[1:])
 
 
 def _quaternions(path: Path, xyzw: np.ndarray, lines: tuple[int, ...]) -> np.ndarray:

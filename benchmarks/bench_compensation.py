@@ -1,0 +1,97 @@
+"""Benchmark: compensated joint commands on the simulated true arm.
+
+    python benchmarks/bench_compensation.py [--seeds 3] [--targets 50] [--json-out PATH]
+
+Per seed, :func:`identification.simulate` draws a true TA-40 (all 42 generalized errors,
+1 mm and 0.2 deg) and an instrument 2-3 m away; the default pipeline calibrates it from
+100 poses with 0.05 mm noise. Targets are points the true arm reaches (random
+configurations within 80% of each joint range), in the instrument frame.
+:func:`identification.compensation.compensate` gives, per target, the nominal inverse
+kinematics (the registered nominal arm: what a controller without the calibration sends)
+and the compensated command (the calibrated URDF). Both are sent to the *true* arm:
+
+* **nominal**: RMS distance from the true tool to the target under the nominal commands,
+  about the uncalibrated error;
+* **compensated**: the same under the compensated commands;
+* **calibration**: the calibration's held-out RMS against the noise-free truth on 200
+  random poses: what the compensated commands should reach;
+* time per target of ``compensate`` (both inverse kinematics).
+
+Target: compensated RMS within 1.5x the calibration's held-out RMS, nominal RMS more than
+10x it. Prints a table, then one JSON object; ``--json-out`` also writes it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import emit, environment, positive_int
+
+from identification.compensation import PinocchioPredictor, compensate
+from identification.error_model import ErrorModel
+from identification.record import CalibrationRecord
+from identification.simulation import simulate
+from identification.workflow import calibrate_measurements, load_robot
+
+
+def rms(d: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=positive_int, default=3)
+    parser.add_argument("--targets", type=positive_int, default=50)
+    parser.add_argument("--json-out", type=Path)
+    args = parser.parse_args()
+    robot = load_robot()
+    em = ErrorModel(robot)
+    rows = []
+    for seed in range(args.seeds):
+        experiment = simulate(em, 100, 200, noise_mm=0.05, seed=seed)
+        calibration = calibrate_measurements(robot, experiment.calibration)
+        record = CalibrationRecord.from_calibration(robot, calibration)
+        calibrated = PinocchioPredictor(record.calibrated_robot())
+        nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
+
+        def true_arm(q: np.ndarray, truth=experiment) -> np.ndarray:
+            return truth.instrument.apply(em.positions_mm(truth.true_x, q))
+
+        rng = np.random.default_rng([seed, 13])
+        middle, half = (em.lower_rad + em.upper_rad) / 2, 0.4 * (em.upper_rad - em.lower_rad)
+        targets = true_arm(rng.uniform(middle - half, middle + half, (args.targets, em.n_joints)))
+        started = time.perf_counter()
+        result = compensate(calibrated, nominal, targets, em.lower_rad, em.upper_rad)
+        seconds = time.perf_counter() - started
+        both = result.reachable & np.isfinite(result.nominal_q_rad).all(axis=1)
+        heldout = np.array([calibrated(q)[0] for q in experiment.heldout.q_rad])
+        rows.append({
+            "seed": seed,
+            "targets": args.targets,
+            "reachable": int(result.reachable.sum()),
+            "max_residual_mm": float(result.residual_mm[result.reachable].max()),
+            "nominal_rms_mm": rms(true_arm(result.nominal_q_rad[both]) - targets[both]),
+            "compensated_rms_mm": rms(true_arm(result.q_rad[both]) - targets[both]),
+            "calibration_heldout_rms_mm": rms(heldout - experiment.heldout_true_mm),
+            "ms_per_target": 1e3 * seconds / args.targets,
+        })
+    lines = [f"{'seed':>4} {'reach':>6} {'max res mm':>11} {'nominal mm':>11} {'compensated mm':>15} "
+             f"{'held-out mm':>12} {'ms/target':>10}"]
+    for r in rows:
+        lines.append(f"{r['seed']:>4} {r['reachable']:>3}/{r['targets']:<3}{r['max_residual_mm']:>10.1e} "
+                     f"{r['nominal_rms_mm']:>11.3f} {r['compensated_rms_mm']:>15.4f} "
+                     f"{r['calibration_heldout_rms_mm']:>12.4f} {r['ms_per_target']:>10.1f}")
+    ratio = max(r["compensated_rms_mm"] / r["calibration_heldout_rms_mm"] for r in rows)
+    gain = min(r["nominal_rms_mm"] / r["calibration_heldout_rms_mm"] for r in rows)
+    met = ratio < 1.5 and gain > 10
+    lines.append(f"compensated / held-out at most {ratio:.2f} (target < 1.5); nominal / held-out at "
+                 f"least {gain:.1f} (target > 10): {'met' if met else 'NOT met'}")
+    emit({"environment": environment(), "rows": rows, "worst_compensated_ratio": ratio,
+          "least_nominal_ratio": gain, "target_met": met}, "\n".join(lines), args.json_out)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,156 @@
+"""Compensated joint commands: joint angles that put the calibrated arm's tool on a target.
+
+A target is a point (x, y, z) in mm in the instrument's frame, where the calibration
+measured. The commands come from inverse kinematics on a *predictor*, a callable
+``q_rad -> (position_mm (3,), jacobian (3, n) mm/rad)``, so any model that predicts
+positions serves: :class:`PinocchioPredictor` on the calibrated URDF (geometric errors,
+rooted at the instrument frame), or the registered nominal arm for the uncompensated
+commands a controller would send.
+
+Method, per target (:func:`compensate`):
+
+1. Starts: a grid of configurations inside the joint limits (3 values per joint, at 1/4,
+   1/2 and 3/4 of each range), ordered by how close the nominal tool is to the target.
+2. Nominal inverse kinematics: trust-region least squares (scipy ``least_squares``,
+   ``trf``, bounded by the joint limits) on the registered nominal arm, from the nearest
+   starts until one reaches the target.
+3. Calibrated: the same solver on the calibrated predictor, started from the nominal
+   solution (a few iterations: the two arms differ by millimetres), then from the other
+   starts if that fails.
+
+A target is reachable when the residual ``|predicted - target|`` falls below
+:data:`TOLERANCE_MM` within the joint limits. An unreachable target is never silently
+wrong: it is flagged (``reachable`` False), with the closest configuration found and its
+residual. Position targets leave the arm's redundant freedoms (orientation) to the
+solver's start: the compensated command is the one nearest the nominal solution.
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from ta40_pin.errors import InputShapeError
+from ta40_pin.robot import Robot
+
+from .error_model import ErrorModel
+from .estimation import Registration
+
+__all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "Compensation", "compensate", "grid_starts"]
+
+Array = NDArray[np.float64]
+
+Predictor = Callable[[Array], tuple[Array, Array]]
+"""q_rad (n,) -> (tool position (3,) mm, d position / d q (3, n) mm per rad)."""
+
+TOLERANCE_MM = 1e-6
+"""A target is reached when the predicted tool is this close to it."""
+
+
+class PinocchioPredictor:
+    """The tool position of a URDF arm and its joint Jacobian, by Pinocchio, in mm.
+
+    ``registration`` (instrument <- root) maps the arm's root frame to the instrument's:
+    the nominal arm needs it, the calibrated URDF is already rooted at the instrument.
+    """
+
+    def __init__(self, robot: Robot, registration: Registration | None = None):
+        self.robot = robot
+        em = ErrorModel(robot)
+        self.n_joints = em.n_joints
+        self.lower_rad, self.upper_rad = em.lower_rad, em.upper_rad
+        self._q_index, self._v_index = em.q_indices, np.array([robot.model.joints[j].idx_v for j in em.chain])
+        self._data = robot.model.createData()
+        self._registration = registration or Registration(np.eye(3), np.zeros(3))
+
+    def __call__(self, q_rad: Array) -> tuple[Array, Array]:
+        model = self.robot.model
+        full = pin.neutral(model)
+        full[self._q_index] = q_rad
+        jac = pin.computeFrameJacobian(model, self._data, full, self.robot.tool_frame_id,
+                                       pin.LOCAL_WORLD_ALIGNED)[:3, self._v_index] * 1e3
+        position = self._data.oMf[self.robot.tool_frame_id].translation * 1e3
+        rotation = self._registration.rotation
+        return rotation @ position + self._registration.translation_mm, rotation @ jac
+
+
+def grid_starts(lower_rad: Array, upper_rad: Array, per_joint: int = 3) -> Array:
+    """Configurations on a grid inside the limits: ``per_joint`` values per joint, at
+    (k + 1) / (per_joint + 1) of each range. (per_joint^n, n)."""
+    fractions = (np.arange(per_joint) + 1.0) / (per_joint + 1.0)
+    values = [lo + fractions * (up - lo) for lo, up in zip(lower_rad, upper_rad)]
+    return np.array(list(itertools.product(*values)))
+
+
+@dataclass(frozen=True)
+class Compensation:
+    """Joint commands for targets, in the targets' order."""
+
+    q_rad: Array
+    """(N, n) compensated commands: on the calibrated model they reach the targets."""
+    residual_mm: Array
+    """(N,) distance from the calibrated prediction at ``q_rad`` to the target."""
+    reachable: NDArray[np.bool_]
+    """(N,) residual below :data:`TOLERANCE_MM` within the joint limits."""
+    nominal_q_rad: Array
+    """(N, n) uncompensated commands: inverse kinematics of the registered nominal arm
+    (NaN where the nominal arm cannot reach the target)."""
+
+
+def _solve(predictor: Predictor, target_mm: Array, start: Array, lower: Array,
+           upper: Array) -> tuple[Array, float]:
+    """Bounded trust-region least squares from ``start``: (q, residual mm)."""
+    from scipy.optimize import least_squares
+
+    def residual(q: Array) -> Array:
+        return predictor(q)[0] - target_mm
+
+    def jacobian(q: Array) -> Array:
+        return predictor(q)[1]
+
+    inside = np.clip(start, lower + 1e-9 * (upper - lower), upper - 1e-9 * (upper - lower))
+    fit = least_squares(residual, inside, jac=jacobian, bounds=(lower, upper), method="trf",
+                        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
+    return fit.x, float(np.linalg.norm(residual(fit.x)))
+
+
+def _reach(predictor: Predictor, target_mm: Array, starts: Array, lower: Array, upper: Array,
+           tries: int) -> tuple[Array, float]:
+    """The first of ``starts[:tries]`` whose solution reaches the target, else the closest."""
+    best_q, best = starts[0], np.inf
+    for start in starts[:tries]:
+        q, residual = _solve(predictor, target_mm, start, lower, upper)
+        if residual < best:
+            best_q, best = q, residual
+        if residual < TOLERANCE_MM:
+            break
+    return best_q, best
+
+
+def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, lower_rad: Array,
+               upper_rad: Array, starts: Array | None = None, tries: int = 8) -> Compensation:
+    """Commands reaching ``targets_mm`` (N, 3, instrument frame) on ``calibrated``,
+    started from the inverse kinematics of ``nominal`` (module docstring). ``starts``
+    default to :func:`grid_starts`; ``tries`` of them, the nearest, are tried per target."""
+    targets = np.asarray(targets_mm, float)
+    if targets.ndim != 2 or targets.shape[1] != 3:
+        raise InputShapeError("targets", "(N, 3)", targets.shape)
+    lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
+    grid = grid_starts(lower, upper) if starts is None else np.asarray(starts, float)
+    grid_positions = np.array([nominal(q)[0] for q in grid])
+    n = len(lower)
+    q_out, residuals = np.empty((len(targets), n)), np.empty(len(targets))
+    q_nominal = np.full((len(targets), n), np.nan)
+    for i, target in enumerate(targets):
+        order = grid[np.argsort(np.linalg.norm(grid_positions - target, axis=1))]
+        q_nom, nominal_residual = _reach(nominal, target, order, lower, upper, tries)
+        if nominal_residual < TOLERANCE_MM:
+            q_nominal[i] = q_nom
+        q_out[i], residuals[i] = _reach(calibrated, target, np.vstack([q_nom[None], order]), lower, upper,
+                                        tries + 1)
+    return Compensation(q_out, residuals, residuals < TOLERANCE_MM, q_nominal)

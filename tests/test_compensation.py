@@ -1,0 +1,118 @@
+"""Compensated joint commands: reachable targets to 1e-6 mm on the calibrated URDF, the rest flagged."""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+import sys
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from identification.compensation import PinocchioPredictor, compensate, grid_starts
+from identification.error_model import ErrorModel
+from identification.record import CalibrationRecord
+from identification.simulation import simulate
+from identification.workflow import calibrate_measurements, load_robot
+
+
+@functools.cache
+def _record() -> CalibrationRecord:
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), 60, 5, seed=4)
+    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration))
+
+
+def _forward_mm(robot, q_chain: np.ndarray) -> np.ndarray:
+    """Pinocchio's own forward kinematics of ``robot`` (no predictor code), mm."""
+    em = ErrorModel(robot)
+    model, data = robot.model, robot.model.createData()
+    out = []
+    for q in q_chain:
+        full = pin.neutral(model)
+        full[em.q_indices] = q
+        pin.forwardKinematics(model, data, full)
+        out.append(pin.updateFramePlacement(model, data, robot.tool_frame_id).translation * 1e3)
+    return np.array(out)
+
+
+def _targets(n: int, seed: int) -> np.ndarray:
+    calibrated = _record().calibrated_robot()
+    em = ErrorModel(calibrated)
+    q = np.random.default_rng(seed).uniform(0.8 * em.lower_rad, 0.8 * em.upper_rad, (n, em.n_joints))
+    return _forward_mm(calibrated, q)
+
+
+def test_the_predictor_jacobian_is_the_finite_difference_of_its_positions():
+    predictor = PinocchioPredictor(_record().calibrated_robot())
+    q = np.array([0.3, -0.4, 0.7, 1.1, -0.6, 0.2])
+    _, jac = predictor(q)
+    h = 1e-6
+    numeric = np.column_stack([(predictor(q + h * e)[0] - predictor(q - h * e)[0]) / (2 * h)
+                               for e in np.eye(6)])
+    np.testing.assert_allclose(jac, numeric, atol=1e-5)
+
+
+def test_reachable_targets_are_reached_within_1e_6_mm_inside_the_joint_limits():
+    record = _record()
+    calibrated = PinocchioPredictor(record.calibrated_robot())
+    nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
+    targets = _targets(12, seed=5)
+    result = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad)
+    assert result.reachable.all()
+    reached = _forward_mm(record.calibrated_robot(), result.q_rad)
+    assert np.linalg.norm(reached - targets, axis=1).max() < 1e-6
+    assert np.all(result.q_rad >= calibrated.lower_rad) and np.all(result.q_rad <= calibrated.upper_rad)
+    # the nominal commands reach the targets on the nominal arm, and miss on the calibrated one
+    assert np.isfinite(result.nominal_q_rad).all()
+    miss = np.linalg.norm(_forward_mm(record.calibrated_robot(), result.nominal_q_rad) - targets, axis=1)
+    assert miss.min() > 0.1
+
+
+def test_a_target_out_of_reach_or_behind_the_joint_limits_is_flagged_not_returned_as_reached():
+    record = _record()
+    calibrated = PinocchioPredictor(record.calibrated_robot())
+    nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
+    far = _targets(1, seed=6) + [[5000.0, 0.0, 0.0]]
+    # limits that hold joint 1 in a narrow band: a target on the far side is out of them
+    lower, upper = calibrated.lower_rad.copy(), calibrated.upper_rad.copy()
+    lower[0], upper[0] = -0.1, 0.1
+    behind = calibrated(np.array([np.pi, 0.3, 0.5, 0.0, 0.4, 0.0]))[0][None]
+    for target, lo, up in ((far, calibrated.lower_rad, calibrated.upper_rad), (behind, lower, upper)):
+        result = compensate(calibrated, nominal, target, lo, up, starts=grid_starts(lo, up, 2))
+        assert not result.reachable[0] and result.residual_mm[0] > 10.0
+        assert np.linalg.norm(_forward_mm(record.calibrated_robot(), result.q_rad)[0] - target[0]) == \
+            pytest.approx(result.residual_mm[0], rel=1e-9)
+
+
+def _run(*args):
+    return subprocess.run([sys.executable, "-m", "identification.cli", *map(str, args)],
+                          capture_output=True, text=True, timeout=300)
+
+
+def test_compensate_writes_one_row_per_target_in_order_and_flags_the_unreachable(tmp_path):
+    directory = _record().write(tmp_path / "cal")
+    targets = np.vstack([_targets(3, seed=8), [[9e4, 0.0, 0.0]]])
+    path = tmp_path / "targets.csv"
+    rows = "".join(",".join(map(repr, t)) + "\n" for t in targets.tolist())
+    path.write_text("# targets, mm\nx,y,z\n" + rows)
+    out = tmp_path / "commands.csv"
+    proc = _run("compensate", directory / "calibrated.urdf", path, "--out", out)
+    assert proc.returncode == 0, proc.stderr
+    assert "4 targets, 3 reachable" in proc.stdout and "line 6 (target 4): not reachable" in proc.stderr
+    values = np.loadtxt(out, delimiter=",", comments="#", skiprows=2)
+    header = out.read_text().splitlines()[1]
+    assert header == "q1,q2,q3,q4,q5,q6,residual_mm,reachable"
+    assert values[:, -1].tolist() == [1, 1, 1, 0]
+    reached = _forward_mm(_record().calibrated_robot(), values[:3, :6])
+    assert np.linalg.norm(reached - targets[:3], axis=1).max() < 1e-6  # in input order
+
+    strict = tmp_path / "strict.csv"
+    proc = _run("compensate", directory, path, "--out", strict, "--strict")
+    assert proc.returncode == 2 and "line 6 (target 4)" in proc.stderr and not strict.exists()
+
+    path.write_text("x,y\n1,2\n")
+    proc = _run("compensate", directory, path, "--out", strict)
+    assert proc.returncode == 2 and "header of a targets file must be x,y,z" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not strict.exists()
