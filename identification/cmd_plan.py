@@ -1,0 +1,126 @@
+"""``ta40-calib plan --poses M --out poses.csv``: which poses to measure (:mod:`identification.planning`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+__all__ = ["register", "pose_columns", "read_poses", "format_poses"]
+
+
+def pose_columns(n_joints: int) -> list[str]:
+    """The header of a pose file: q1..qn (rad)."""
+    return [f"q{j + 1}" for j in range(n_joints)]
+
+
+def format_poses(q_rad, comment: str) -> str:
+    lines = [f"# {comment}", ",".join(pose_columns(q_rad.shape[1]))]
+    lines += [",".join(repr(float(v)) for v in q) for q in q_rad]
+    return "\n".join(lines) + "\n"
+
+
+def read_poses(path: str, n_joints: int):
+    """The configurations of a pose file (header q1..qn, rad): (N, n)."""
+    from .data import read_columns
+
+    return read_columns(path, pose_columns(n_joints), "poses")[0]
+
+
+def _pair(text: str) -> tuple[float, float]:
+    values = _numbers(text, 2)
+    return values[0], values[1]
+
+
+def _triple(text: str) -> tuple[float, float, float]:
+    values = _numbers(text, 3)
+    return values[0], values[1], values[2]
+
+
+def _numbers(text: str, count: int) -> list[float]:
+    import math
+
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be {count} comma-separated numbers, got {text!r}") from None
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"must be {count} comma-separated finite numbers, got {text!r}")
+    return values
+
+
+def _cmd_plan(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from ta40_pin.urdf_gen import write_text_atomic
+
+    from .error_model import ErrorModel
+    from .measurements import measurement_model
+    from .observability import INDEX_NAMES
+    from .outputs import check_output_file
+    from .planning import Constraints, plan_poses
+    from .workflow import load_robot
+
+    out = check_output_file(args.out, inputs=(args.urdf,) if args.urdf else ())
+    constraints = Constraints(args.min_z, args.instrument_position, args.instrument_range)
+    em = ErrorModel(load_robot(args.urdf, args.tool_frame))
+    model = (measurement_model("pose", position_noise_mm=args.noise_mm) if args.measurement == "pose"
+             else measurement_model("point"))
+    plan = plan_poses(em, args.poses, args.criterion, args.candidates, model, args.seed, constraints,
+                      args.noise_mm)
+    write_text_atomic(out, format_poses(plan.q_rad, (
+        f"{args.poses} poses planned by ta40-calib plan ({args.criterion}, {args.candidates} candidates, "
+        f"seed {args.seed}); joints in rad")))
+    better = {k: float(np.mean(plan.random_indices[k] < v)) for k, v in plan.indices.items()}
+    if args.json:
+        print(json.dumps({
+            "out": str(out), "poses": args.poses, "criterion": args.criterion,
+            "identifiable": plan.identifiable.count,
+            "predicted_heldout_rms_mm": plan.predicted_rms_mm,
+            "random_median_predicted_heldout_rms_mm": plan.random_median_rms_mm,
+            "improvement": plan.improvement,
+            "indices": plan.indices,
+            "random_median_indices": {k: float(np.median(v)) for k, v in plan.random_indices.items()},
+            "fraction_of_random_sets_below": better,
+        }, indent=1))
+        return 0
+    n_random = len(plan.random_rms_mm)
+    print(f"wrote {out}: {args.poses} poses chosen from {args.candidates} candidates by {args.criterion} "
+          f"({plan.identifiable.count} identifiable parameters, {args.measurement} measurement)")
+    print(f"predicted held-out RMS at {args.noise_mm:g} mm noise (Cramer-Rao over a workspace sample): "
+          f"{plan.predicted_rms_mm:.4g} mm; median of {n_random} random sets of {args.poses}: "
+          f"{plan.random_median_rms_mm:.4g} mm ({100 * plan.improvement:.0f}% lower)")
+    print(f"{'index':<5} {'plan':>10} {'random median':>14} {'random sets below':>18}  definition")
+    for key, value in plan.indices.items():
+        print(f"{key:<5} {value:10.4g} {np.median(plan.random_indices[key]):14.4g} "
+              f"{100 * better[key]:17.0f}%  {INDEX_NAMES[key]}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``plan`` to the command line's subcommands."""
+    from .cli import _positive_float, _robot_args, _seed_arg, _whole_number
+    from .planning import CRITERIA
+
+    p = sub.add_parser("plan", help="choose the poses to measure (an exchange algorithm on the Jacobian)")
+    p.add_argument("--poses", type=_whole_number(1), required=True, metavar="M", help="poses to plan")
+    p.add_argument("--out", required=True, help="CSV to write: header q1,...,qn (rad), one pose a row")
+    _robot_args(p)
+    p.add_argument("--criterion", choices=CRITERIA, default="d-optimal",
+                   help="what the exchange maximises: d-optimal (log det of the information matrix), o1, o4 "
+                        "or o5 (observability indices), or heldout (the predicted held-out error itself) "
+                        "(default d-optimal)")
+    p.add_argument("--candidates", type=_whole_number(1), default=5000, metavar="K",
+                   help="random candidate poses within the joint limits to choose from (default 5000)")
+    p.add_argument("--measurement", choices=("point", "pose"), default="point",
+                   help="what the instrument will measure (default point)")
+    p.add_argument("--noise-mm", type=_positive_float, default=0.05,
+                   help="instrument noise per coordinate, mm, for the predicted error (default 0.05)")
+    p.add_argument("--min-z", type=float, metavar="MM",
+                   help="keep the tool above this height, mm, in the robot's base frame")
+    p.add_argument("--instrument-range", type=_pair, metavar="MIN,MAX",
+                   help="keep the tool within MIN..MAX mm of the instrument (needs --instrument-position)")
+    p.add_argument("--instrument-position", type=_triple, metavar="X,Y,Z",
+                   help="where the instrument stands, mm, in the robot's base frame")
+    _seed_arg(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=_cmd_plan)

@@ -1,0 +1,109 @@
+"""Pose planning: the exchange's rank-r updates against full recomputation, plans against random sets."""
+
+from __future__ import annotations
+
+import functools
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from identification import planning as P
+from identification.error_model import ErrorModel
+from identification.redundancy import analytical_elimination
+from identification.workflow import load_robot
+
+
+@functools.cache
+def _em() -> ErrorModel:
+    return ErrorModel(load_robot())
+
+
+@functools.cache
+def _design() -> P.Design:
+    em = _em()
+    return P.design(em, P.candidate_poses(em, 300, seed=1), P.candidate_poses(em, 100, seed=2))
+
+
+def test_rank_r_updates_equal_the_recomputed_determinant_trace_and_inverse():
+    d = _design()
+    chosen = np.arange(20)
+    info = np.einsum("nip,niq->pq", d.rows[chosen], d.rows[chosen])
+    inverse = np.linalg.inv(info)
+    others = np.arange(20, 40)
+    gains = P._log_det_gain(d.rows[others], inverse, 1.0)
+    traces = P._trace_gain(d.rows[others], inverse, d.workspace, 1.0)
+    base_logdet, base_trace = np.linalg.slogdet(info)[1], np.trace(inverse @ d.workspace)
+    for c, gain, trace in zip(others, gains, traces):
+        updated = info + d.rows[c].T @ d.rows[c]
+        assert gain == pytest.approx(np.linalg.slogdet(updated)[1] - base_logdet, abs=1e-9)
+        assert trace == pytest.approx(base_trace - np.trace(np.linalg.solve(updated, d.workspace)), rel=1e-7)
+        np.testing.assert_allclose(P._woodbury(inverse, d.rows[c], 1.0), np.linalg.inv(updated),
+                                   rtol=1e-7, atol=1e-12 * np.abs(inverse).max())
+    removed = P._woodbury(inverse, d.rows[3], -1.0)
+    rest = np.delete(chosen, 3)
+    np.testing.assert_allclose(removed, np.linalg.inv(np.einsum("nip,niq->pq", d.rows[rest], d.rows[rest])),
+                               rtol=1e-6, atol=1e-10 * np.abs(removed).max())
+
+
+def test_the_predicted_heldout_error_is_the_cramer_rao_rms_of_the_unscaled_jacobian():
+    """Second formulation: sigma^2 mean_v tr(J_v (J^T J)^-1 J_v^T) on the raw Jacobian, mm."""
+    em = _em()
+    q, workspace = P.candidate_poses(em, 40, seed=3), P.candidate_poses(em, 60, seed=4)
+    d = P.design(em, q, workspace, noise_mm=0.07)
+    columns = analytical_elimination(em, "point").indices
+    jac = em.jacobian(np.zeros(em.n_parameters), q, columns=columns).reshape(-1, len(columns))
+    jv = em.jacobian(np.zeros(em.n_parameters), workspace, columns=columns)
+    cov = 0.07**2 * np.linalg.inv(jac.T @ jac)
+    expected = np.sqrt(np.mean(np.einsum("nip,pq,niq->n", jv, cov, jv)))
+    assert P.predicted_rms_mm(d, np.arange(40)) == pytest.approx(expected, rel=1e-9)
+
+
+@functools.cache
+def _plan(criterion: str) -> P.Plan:
+    return P.plan_poses(_em(), 30, criterion, n_candidates=1500, seed=0, n_random=100)
+
+
+def test_a_d_optimal_plan_of_30_beats_every_one_of_100_random_sets():
+    plan = _plan("d-optimal")
+    assert plan.q_rad.shape == (30, 6)
+    assert plan.indices["O1"] > plan.random_indices["O1"].max()
+    assert plan.predicted_rms_mm < plan.random_rms_mm.min()
+    assert plan.improvement > 0.10  # 15% at 5000 candidates (README); the 25% target is not met
+
+
+def test_exchanging_on_o4_or_o5_only_improves_the_d_optimal_start():
+    start = _plan("d-optimal").indices
+    for criterion, key in (("o4", "O4"), ("o5", "O5")):
+        assert _plan(criterion).indices[key] >= start[key] * (1 - 1e-12)
+
+
+def test_workspace_constraints_hold_for_every_planned_pose():
+    em = _em()
+    constraints = P.Constraints(min_z_mm=300.0, instrument_position_mm=(2000.0, 0.0, 0.0),
+                                instrument_range_mm=(1000.0, 3500.0))
+    plan = P.plan_poses(em, 15, n_candidates=400, seed=2, constraints=constraints, n_random=5)
+    tool = em.positions_mm(np.zeros(em.n_parameters), plan.q_rad)
+    distance = np.linalg.norm(tool - [2000.0, 0.0, 0.0], axis=1)
+    assert tool[:, 2].min() >= 300.0 and distance.min() >= 1000.0 and distance.max() <= 3500.0
+    assert np.all(plan.q_rad >= em.lower_rad) and np.all(plan.q_rad <= em.upper_rad)
+
+
+def test_plan_writes_q1_to_qn_in_rad_and_refuses_bad_options_in_one_line(tmp_path):
+    out = tmp_path / "poses.csv"
+    cmd = [sys.executable, "-m", "identification.cli", "plan", "--poses", "12", "--candidates", "300",
+           "--out", str(out)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    assert "median of 100 random sets of 12" in proc.stdout
+    lines = [line for line in out.read_text().splitlines() if not line.startswith("#")]
+    assert lines[0] == "q1,q2,q3,q4,q5,q6" and len(lines) == 13
+    q = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    assert np.all(q >= _em().lower_rad) and np.all(q <= _em().upper_rad)
+    for bad, message in ((["--poses", "5"], "plan at least 9 poses"),
+                         (["--poses", "12", "--instrument-range", "1,2"], "--instrument-position")):
+        proc = subprocess.run([*cmd[:4], *bad, "--out", str(tmp_path / "bad.csv")], capture_output=True,
+                              text=True, timeout=120)
+        assert proc.returncode == 2 and message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
+        assert not (tmp_path / "bad.csv").exists()
