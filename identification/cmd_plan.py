@@ -5,16 +5,16 @@ from __future__ import annotations
 import argparse
 import json
 
-__all__ = ["register", "pose_columns", "read_poses", "format_poses"]
+__all__ = ["register", "joint_columns", "read_poses", "format_poses"]
 
 
-def pose_columns(n_joints: int) -> list[str]:
+def joint_columns(n_joints: int) -> list[str]:
     """The header of a pose file: q1..qn (rad)."""
     return [f"q{j + 1}" for j in range(n_joints)]
 
 
 def format_poses(q_rad, comment: str) -> str:
-    lines = [f"# {comment}", ",".join(pose_columns(q_rad.shape[1]))]
+    lines = [f"# {comment}", ",".join(joint_columns(q_rad.shape[1]))]
     lines += [",".join(repr(float(v)) for v in q) for q in q_rad]
     return "\n".join(lines) + "\n"
 
@@ -23,7 +23,7 @@ def read_poses(path: str, n_joints: int):
     """The configurations of a pose file (header q1..qn, rad): (N, n)."""
     from .data import read_columns
 
-    return read_columns(path, pose_columns(n_joints), "poses")[0]
+    return read_columns(path, joint_columns(n_joints), "poses")[0]
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -105,10 +105,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--poses", type=_whole_number(1), required=True, metavar="M", help="poses to plan")
     p.add_argument("--out", required=True, help="CSV to write: header q1,...,qn (rad), one pose a row")
     _robot_args(p)
-    p.add_argument("--criterion", choices=CRITERIA, default="d-optimal",
+    p.add_argument("--criterion", choices=CRITERIA, default="heldout",
                    help="what the exchange maximises: d-optimal (log det of the information matrix), o1, o4 "
-                        "or o5 (observability indices), or heldout (the predicted held-out error itself) "
-                        "(default d-optimal)")
+                        "or o5 (observability indices), or heldout: the predicted held-out error itself, the "
+                        "lowest at every size measured (default heldout)")
     p.add_argument("--candidates", type=_whole_number(1), default=5000, metavar="K",
                    help="random candidate poses within the joint limits to choose from (default 5000)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",

@@ -317,7 +317,7 @@ def random_sets(n_candidates: int, m: int, count: int, seed: int) -> list[NDArra
     return [np.sort(rng.choice(n_candidates, m, replace=False)) for _ in range(count)]
 
 
-def plan_poses(em: ErrorModel, m: int, criterion: str = "d-optimal", n_candidates: int = 5000,
+def plan_poses(em: ErrorModel, m: int, criterion: str = "heldout", n_candidates: int = 5000,
                measurement: MeasurementModel | str = "point", seed: int = 0,
                constraints: Constraints | None = None, noise_mm: float = 0.05, n_random: int = 100,
                n_workspace: int = 500) -> Plan:

@@ -36,7 +36,7 @@ from .error_model import ErrorModel
 from .estimation import Registration
 from .outputs import atomic_output_dir
 
-__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors"]
+__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 """What :meth:`SimulatedExperiment.write` writes, in this order."""
@@ -100,6 +100,16 @@ def random_errors(
     return rng.normal(0.0, 1.0, em.n_parameters) * scale
 
 
+def random_instrument(rng: np.random.Generator, distance_m: tuple[float, float] = (2.0, 3.0)) -> Registration:
+    """An instrument turned at random (uniform over rotations), ``distance_m`` away in a random direction."""
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    distance_mm = rng.uniform(*distance_m) * 1e3
+    # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
+    rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
+    return Registration(rotation, direction * distance_mm)
+
+
 def simulate(
     em: ErrorModel,
     n_poses: int = 100,
@@ -126,12 +136,7 @@ def simulate(
     rng = np.random.default_rng(seed)
     twin_rng = np.random.default_rng([seed, 1])
     true_x = random_errors(em, rng, translation_mm, rotation_deg)
-    direction = rng.normal(size=3)
-    direction /= np.linalg.norm(direction)
-    distance_mm = rng.uniform(*distance_m) * 1e3
-    # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
-    rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
-    instrument = Registration(rotation, direction * distance_mm)
+    instrument = random_instrument(rng, distance_m)
     frozen = {j: (twin_rng.uniform(0.25, 0.75), width) for j, width in (frozen_joints or {}).items()}
     compliance = twin_rng.uniform(0.5, 1.5, em.n_joints) if deflection_mm > 0 else None
 

@@ -17,6 +17,8 @@ PACKAGES = ("ta40_pin", "identification")
 DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython"}
 """Import name -> distribution, where they differ."""
 NOTEBOOK_ONLY = {"ipython": "viewer.inline_html runs inside a notebook, whose kernel is IPython"}
+OPTIONAL = {"dask": "cluster"}
+"""Imported only by an optional feature (rehearse --scheduler): declared in this extra instead."""
 USED_WITHOUT_IMPORT = {
     "example-robot-data": "its robot files (ta40_pin.robots), never imported",
     "pycollada": "trimesh's reader of the Collada meshes the viewer loads",
@@ -55,8 +57,11 @@ def test_every_distribution_the_packages_import_is_a_declared_dependency():
     declared = {_name(r) for r in _pyproject()["project"]["dependencies"]}
     imported = _imported_distributions()
     missing = {name: sorted(files) for name, files in imported.items()
-               if name not in declared and name not in NOTEBOOK_ONLY}
+               if name not in declared and name not in NOTEBOOK_ONLY and name not in OPTIONAL}
     assert not missing, f"imported but not in [project] dependencies: {missing}"
+    extras = _pyproject()["project"]["optional-dependencies"]
+    for name, extra in OPTIONAL.items():
+        assert name in {_name(r) for r in extras[extra]} and name in {_name(r) for r in extras["test"]}
 
 
 def test_every_declared_dependency_is_used():

@@ -1,0 +1,133 @@
+"""Predicted accuracy of a calibration: before any data (a pose set) and after (a record).
+
+The estimate's error is, to first order, normal with covariance C (Cramer-Rao): before any
+data C = sigma^2 (J^T J)^-1 with J the identification Jacobian of the identifiable
+parameters at the planned poses (zero errors; frame 0's errors stand for the instrument
+registration, as the estimator has them) and sigma the instrument noise; after a
+calibration C is the identified covariance, s^2 (J^T J)^-1 at the estimate on the poses
+kept, s the fit's own noise estimate. At a workspace pose v the calibrated prediction is
+off by e_v = J_v delta, delta ~ N(0, C). Over a workspace sample V (uniform within the
+joint limits):
+
+* ``rms_mm``: sqrt(mean_v trace(J_v C J_v^T)), the expected held-out RMS (as
+  ``CalibrationResult.predicted_rms_mm``);
+* ``p95_mm``: the 95th percentile of |e_v| over poses and estimates (from draws of delta);
+* ``rms_bound95_mm``: the 95% bound of one calibration's held-out RMS, sqrt(delta^T M delta)
+  with M = mean_v J_v^T J_v: a weighted sum of chi-squares, from draws. A Monte-Carlo
+  rehearsal (:mod:`identification.rehearsal`) checks it: the bound should hold for about
+  95% of simulated calibrations;
+* ``per_pose_rms_mm``: sqrt(trace(J_v C J_v^T)) at each workspace pose, the map of the
+  expected error across the workspace (with the poses' nominal tool positions).
+
+Registration noise of the held-out comparison itself is not in it: the prediction is the
+error against the true positions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import CalibrationError
+
+from .error_model import ErrorModel
+from .measurements import MeasurementModel, PoseMeasurement, measurement_model
+from .redundancy import IdentifiableSet, analytical_elimination
+
+__all__ = ["AccuracyPrediction", "predict_accuracy", "predict_from_covariance", "record_covariance"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class AccuracyPrediction:
+    rms_mm: float
+    p95_mm: float
+    rms_bound95_mm: float
+    workspace_q_rad: Array
+    workspace_mm: Array
+    """Nominal tool positions of the workspace sample, robot base frame, mm."""
+    per_pose_rms_mm: Array
+    n_poses: int
+    n_parameters: int
+
+
+def _information(em: ErrorModel, q_rad: Array, columns: list[int], model: MeasurementModel,
+                 noise_mm: float, x: Array | None = None) -> Array:
+    """J^T W^T W J over the poses: point rows / noise_mm, a pose's rows by its stated noise."""
+    x = np.zeros(em.n_parameters) if x is None else x
+    rows = model.rows
+    jac = (model.design_jacobian(em, q_rad, columns=columns) if x is None or not np.any(x)
+           else em.jacobian(x, q_rad, rows=rows, columns=columns))
+    if isinstance(model, PoseMeasurement):
+        weights = np.r_[np.full(3, 1 / model.position_noise_mm), np.full(3, 1 / model.rotation_noise_rad)]
+        jac = jac * weights[None, :, None]
+    else:
+        jac = jac / noise_mm
+    flat = jac.reshape(-1, len(columns))
+    return flat.T @ flat
+
+
+def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int], x: Array | None = None,
+                            n_workspace: int = 500, n_draws: int = 4000, seed: int = 0,
+                            n_poses: int = 0) -> AccuracyPrediction:
+    """The prediction (module docstring) of an estimate with ``covariance`` of ``columns``."""
+    x = np.zeros(em.n_parameters) if x is None else x
+    q = em.random_configurations(n_workspace, seed=seed + 1)
+    jv = em.jacobian(x, q, columns=columns)
+    per_pose = np.einsum("nip,pq,niq->n", jv, covariance, jv)
+    rng = np.random.default_rng([seed, 11])
+    factor = np.linalg.cholesky(covariance + 1e-18 * np.trace(covariance) * np.eye(len(columns)))
+    delta = rng.standard_normal((n_draws, len(columns))) @ factor.T
+    moment = np.einsum("nip,niq->pq", jv, jv) / len(q)
+    rms_draws = np.sqrt(np.einsum("kp,pq,kq->k", delta, moment, delta))
+    errors = np.linalg.norm(np.einsum("nip,kp->kni", jv, delta[:500]), axis=2)
+    return AccuracyPrediction(
+        rms_mm=float(np.sqrt(per_pose.mean())),
+        p95_mm=float(np.percentile(errors, 95)),
+        rms_bound95_mm=float(np.percentile(rms_draws, 95)),
+        workspace_q_rad=q,
+        workspace_mm=em.positions_mm(x, q),
+        per_pose_rms_mm=np.sqrt(per_pose),
+        n_poses=n_poses,
+        n_parameters=len(columns),
+    )
+
+
+def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
+                     measurement: MeasurementModel | str = "point",
+                     identifiable: IdentifiableSet | None = None, n_workspace: int = 500,
+                     seed: int = 0) -> AccuracyPrediction:
+    """Expected accuracy of a calibration from the poses ``q_rad`` with instrument noise
+    ``noise_mm`` (a point's; a pose measurement's model carries its own), before any data."""
+    model = measurement_model(measurement)
+    kept = identifiable or analytical_elimination(em, model, 1.0)
+    columns = list(kept.indices)
+    info = _information(em, np.asarray(q_rad, float), columns, model, noise_mm)
+    s = np.linalg.svd(info, compute_uv=False)
+    if s[-1] <= 1e-12 * s[0]:
+        raise CalibrationError(f"these {len(q_rad)} poses cannot determine all {len(columns)} identifiable "
+                               "parameters (the information matrix is singular): add more varied poses")
+    covariance = np.asarray(np.linalg.inv(info), dtype=np.float64)
+    return predict_from_covariance(em, covariance, columns, None, n_workspace, seed=seed, n_poses=len(q_rad))
+
+
+def record_covariance(record) -> tuple[ErrorModel, Array, list[int], Array]:
+    """(error model of the nominal arm, covariance, columns, estimate x) of a calibration
+    record: s^2 (J^T J)^-1 at the estimate, on the poses the fit kept (a point measurement)."""
+    em = ErrorModel(record.nominal_robot())
+    names = list(em.names)
+    columns = [names.index(name) for name in record.identifiable]
+    x = np.zeros(em.n_parameters)
+    for estimate in record.estimates:
+        x[names.index(estimate.name)] = estimate.value
+    kept = ~np.asarray(record.poses.outlier, bool)
+    model = measurement_model(record.measurement.kind, **record.measurement.noise)
+    noise = record.sigma_mm if not isinstance(model, PoseMeasurement) else 1.0
+    info = _information(em, record.poses.q_rad[kept], columns, model, noise, x)
+    if isinstance(model, PoseMeasurement):
+        info = info / (record.sigma_mm / model.position_noise_mm) ** 2
+    covariance = np.asarray(np.linalg.inv(info), dtype=np.float64)
+    return em, covariance, columns, x

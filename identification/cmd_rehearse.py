@@ -1,0 +1,80 @@
+"""``ta40-calib rehearse POSES.csv --trials T``: Monte-Carlo rehearsal (:mod:`identification.rehearsal`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+__all__ = ["register"]
+
+
+def _cmd_rehearse(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .cmd_plan import read_poses
+    from .error_model import ErrorModel
+    from .rehearsal import RehearsalSetup, rehearse
+    from .workflow import load_robot
+
+    # the trials' own stage-by-stage log is not this command's progress: the bar (on a terminal) is
+    logging.getLogger("identification").setLevel(logging.WARNING)
+    em = ErrorModel(load_robot(args.urdf, args.tool_frame))
+    q = read_poses(args.poses, em.n_joints)
+    setup = RehearsalSetup(q, args.urdf, args.tool_frame, args.noise_mm, args.outlier_fraction)
+    bar = None
+    if sys.stderr.isatty():  # a bar on a terminal only: never in a log or a pipe
+        from tqdm import tqdm
+
+        bar = tqdm(total=args.trials, desc="trials", unit="trial", file=sys.stderr, leave=False)
+    try:
+        result = rehearse(setup, args.trials, args.seed, args.workers, args.scheduler,
+                          progress=bar.update if bar is not None else None)
+    finally:
+        if bar is not None:
+            bar.close()
+    rms = result.heldout_rms_mm
+    done = rms[np.isfinite(rms)]
+    quantiles = np.percentile(done, [5, 50, 95]) if len(done) else np.full(3, np.nan)
+    if args.json:
+        print(json.dumps({
+            "poses": len(q), "trials": args.trials, "seed": args.seed, "noise_mm": args.noise_mm,
+            "outlier_fraction": args.outlier_fraction,
+            "heldout_rms_mm": [None if not np.isfinite(v) else float(v) for v in rms],
+            "predicted_rms_mm": result.predicted_rms_mm, "predicted_bound95_mm": result.predicted_bound95_mm,
+            "coverage": result.coverage, "failures": [t.failure for t in result.trials if t.failure],
+        }, indent=1))
+        return 0
+    where = f"on {args.scheduler}" if args.scheduler else "locally"
+    print(f"{args.trials} simulated calibrations of {len(q)} poses from {args.poses} ({where}; noise "
+          f"{args.noise_mm:g} mm, {100 * args.outlier_fraction:g}% blunders, seed {args.seed})")
+    print(f"held-out RMS: median {quantiles[1]:.4g} mm, 5-95% {quantiles[0]:.4g}-{quantiles[2]:.4g} mm, "
+          f"mean square root {np.sqrt(np.mean(done**2)) if len(done) else np.nan:.4g} mm; predicted "
+          f"{result.predicted_rms_mm:.4g} mm (Cramer-Rao)")
+    print(f"coverage: {100 * result.coverage:.0f}% of trials below the predicted 95% bound "
+          f"{result.predicted_bound95_mm:.4g} mm"
+          + (f"; {result.failures} failed" if result.failures else ""))
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``rehearse`` to the command line's subcommands."""
+    from .cli import _non_negative, _positive_float, _robot_args, _seed_arg, _whole_number
+
+    p = sub.add_parser("rehearse", help="simulate calibrations from a pose set: held-out accuracy, coverage")
+    p.add_argument("poses", help="CSV with header q1,...,qn (rad): the poses to be measured")
+    p.add_argument("--trials", type=_whole_number(1), default=100, metavar="T",
+                   help="simulated arms (default 100)")
+    p.add_argument("--noise-mm", type=_positive_float, default=0.05,
+                   help="instrument noise per coordinate, mm (default 0.05)")
+    p.add_argument("--outlier-fraction", type=_non_negative, default=0.0, metavar="F",
+                   help="fraction of rows displaced by 2-10 mm (blunders), below 0.5 (default 0)")
+    p.add_argument("--scheduler", metavar="ADDRESS",
+                   help="run the trials on this Dask cluster (tcp://HOST:PORT; needs the cluster extra)")
+    p.add_argument("--workers", type=_whole_number(1),
+                   help="local worker processes (default: one per core)")
+    _robot_args(p)
+    _seed_arg(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object")
+    p.set_defaults(run=_cmd_rehearse)

@@ -1,0 +1,210 @@
+"""Monte-Carlo rehearsal of a calibration: simulated arms through the complete default pipeline.
+
+Each trial draws a true arm (every generalized error normal, 1 mm and 0.2 deg, as
+:func:`identification.simulation.random_errors`) and an instrument 2-3 m away turned at
+random (:func:`~identification.simulation.random_instrument`), measures the planned poses
+with normal noise, displaces a fraction of the rows by 2-10 mm (blunders), and calibrates
+with :func:`identification.workflow.calibrate_measurements`, the function ``calibrate``
+runs (registration, outliers, identification, every default). The calibrated prediction
+is compared with the true positions at random held-out poses within the joint limits.
+
+Over the trials: the distribution of held-out RMS and its coverage, the fraction of
+trials whose held-out RMS stays below the predicted 95% bound
+(:func:`identification.accuracy.predict_accuracy`, ``rms_bound95_mm``): about 95% when
+the prediction is right.
+
+Trial k's random numbers come from ``SeedSequence(seed).spawn(T)[k]``, so a trial gives
+the same result wherever it runs: in this process, in local worker processes
+(``concurrent.futures.ProcessPoolExecutor``, one BLAS thread each) or on a Dask cluster
+(``scheduler``: a ``tcp://HOST:PORT`` address or a ``dask.distributed`` cluster object);
+the results are in trial order.
+"""
+
+from __future__ import annotations
+
+import functools
+import logging
+import os
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import CalibrationError, ParameterError
+
+from .threads import single_blas_thread
+
+__all__ = ["RehearsalSetup", "Trial", "Rehearsal", "rehearse", "run_trial"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class RehearsalSetup:
+    """What every trial shares (picklable: the robot travels as its URDF path and tool frame)."""
+
+    q_rad: Array
+    urdf: str | None = None
+    """None: the bundled TA-40."""
+    tool_frame: str | None = None
+    noise_mm: float = 0.05
+    outlier_fraction: float = 0.0
+    n_heldout: int = 200
+    translation_mm: float = 1.0
+    rotation_deg: float = 0.2
+
+    def __post_init__(self) -> None:
+        if not 0 <= self.outlier_fraction < 0.5:
+            raise ParameterError(f"the outlier fraction must be in [0, 0.5), got {self.outlier_fraction}")
+        if not (np.isfinite(self.noise_mm) and self.noise_mm > 0):
+            raise ParameterError(f"the noise must be a positive number of mm, got {self.noise_mm}")
+
+
+@dataclass(frozen=True)
+class Trial:
+    index: int
+    heldout_rms_mm: float
+    """NaN when the calibration failed (``failure`` says why)."""
+    outliers_injected: int
+    outliers_found: int
+    failure: str = ""
+
+
+@dataclass(frozen=True)
+class Rehearsal:
+    trials: tuple[Trial, ...]
+    predicted_rms_mm: float
+    predicted_bound95_mm: float
+
+    @property
+    def heldout_rms_mm(self) -> Array:
+        return np.array([t.heldout_rms_mm for t in self.trials])
+
+    @property
+    def coverage(self) -> float:
+        """Fraction of trials whose held-out RMS is below the predicted 95% bound (failures miss)."""
+        values = self.heldout_rms_mm
+        return float(np.mean(np.where(np.isfinite(values), values, np.inf) <= self.predicted_bound95_mm))
+
+    @property
+    def failures(self) -> int:
+        return sum(1 for t in self.trials if t.failure)
+
+
+@functools.cache
+def _robot(urdf: str | None, tool_frame: str | None):
+    from .workflow import load_robot
+
+    return load_robot(urdf, tool_frame)
+
+
+@single_blas_thread
+def run_trial(setup: RehearsalSetup, index: int, seed: np.random.SeedSequence) -> Trial:
+    """One simulated arm through the default pipeline (module docstring)."""
+    from .data import MeasurementSet
+    from .error_model import ErrorModel
+    from .estimation import rms_distance
+    from .simulation import random_errors, random_instrument
+    from .workflow import calibrate_measurements
+
+    robot = _robot(setup.urdf, setup.tool_frame)
+    em = ErrorModel(robot)
+    rng = np.random.default_rng(seed)
+    true_x = random_errors(em, rng, setup.translation_mm, setup.rotation_deg)
+    instrument = random_instrument(rng)
+    q = np.asarray(setup.q_rad, float)
+    measured = instrument.apply(em.positions_mm(true_x, q)) + rng.normal(0.0, setup.noise_mm, (len(q), 3))
+    n_bad = int(round(setup.outlier_fraction * len(q)))
+    bad = rng.choice(len(q), n_bad, replace=False)
+    direction = rng.normal(size=(n_bad, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    measured[bad] += direction * rng.uniform(2.0, 10.0, (n_bad, 1))
+    q_heldout = em.random_configurations(setup.n_heldout, seed=int(rng.integers(2**31)))
+    truth = instrument.apply(em.positions_mm(true_x, q_heldout))
+    try:
+        data = MeasurementSet(q, measured, f"<rehearsal trial {index + 1}>")
+        calibration = calibrate_measurements(robot, data)
+    except CalibrationError as err:
+        return Trial(index, float("nan"), n_bad, 0, str(err))
+    if not calibration.result.converged:
+        return Trial(index, float("nan"), n_bad, len(calibration.outliers), "the fit did not converge")
+    rms = rms_distance(calibration.result.predict_mm(q_heldout) - truth)
+    return Trial(index, rms, n_bad, len(calibration.outliers))
+
+
+def _worker_start() -> None:
+    """A worker: one BLAS thread (the environment, for a fresh interpreter; ``run_trial``'s
+    scope otherwise), and quiet: the per-stage log of each trial's calibration is not the
+    rehearsal's progress (a forked worker inherits the command line's log handler)."""
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    logger = logging.getLogger("identification")
+    for handler in list(logger.handlers):
+        logger.removeHandler(handler)
+    logger.setLevel(logging.WARNING)
+
+
+def _run_local(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], workers: int,
+               progress: Callable[[], None] | None) -> list[Trial]:
+    if workers == 1:
+        out = []
+        for k, s in enumerate(seeds):
+            out.append(run_trial(setup, k, s))
+            if progress:
+                progress()
+        return out
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_start) as pool:
+        futures = {pool.submit(run_trial, setup, k, s): k for k, s in enumerate(seeds)}
+        results: dict[int, Trial] = {}
+        for future in as_completed(futures):
+            results[futures[future]] = future.result()
+            if progress:
+                progress()
+    return [results[k] for k in range(len(seeds))]
+
+
+def _run_dask(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], scheduler: object,
+              progress: Callable[[], None] | None) -> list[Trial]:
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError as err:
+        raise CalibrationError("--scheduler needs dask.distributed: "
+                               "pip install 'ta40-calib[cluster]'") from err
+    address = scheduler if isinstance(scheduler, str) else getattr(scheduler, "scheduler_address", scheduler)
+    try:
+        client = Client(address, timeout=10, set_as_default=False)
+    except (OSError, TimeoutError) as err:
+        raise CalibrationError(f"cannot reach the Dask scheduler at {address}: {err}") from err
+    try:
+        futures = client.map(run_trial, [setup] * len(seeds), range(len(seeds)), seeds, pure=False)
+        if progress:
+            for _ in as_completed(futures):
+                progress()
+        return list(client.gather(futures))
+    finally:
+        client.close()
+
+
+def rehearse(setup: RehearsalSetup, trials: int, seed: int = 0, workers: int | None = None,
+             scheduler: object | None = None, progress: Callable[[], None] | None = None) -> Rehearsal:
+    """``trials`` simulated calibrations of ``setup`` and the prediction they test.
+
+    ``workers`` local processes (default: every core; 1 runs in this process), or the Dask
+    cluster at ``scheduler``. ``progress`` is called once per finished trial.
+    """
+    from .accuracy import predict_accuracy
+    from .error_model import ErrorModel
+
+    if trials < 1:
+        raise ParameterError(f"the number of trials must be at least 1, got {trials}")
+    em = ErrorModel(_robot(setup.urdf, setup.tool_frame))
+    prediction = predict_accuracy(em, setup.q_rad, setup.noise_mm)
+    seeds = np.random.SeedSequence(seed).spawn(trials)
+    if scheduler is not None:
+        results = _run_dask(setup, seeds, scheduler, progress)
+    else:
+        results = _run_local(setup, seeds, min(workers or os.cpu_count() or 1, trials), progress)
+    return Rehearsal(tuple(results), prediction.rms_mm, prediction.rms_bound95_mm)
