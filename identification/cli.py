@@ -592,13 +592,14 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")
     p.set_defaults(run=_cmd_make_urdf)
 
-    from . import cmd_accuracy, cmd_compensate, cmd_dh, cmd_plan, cmd_rehearse
+    from . import cmd_accuracy, cmd_compensate, cmd_dh, cmd_iso9283, cmd_plan, cmd_rehearse
 
     cmd_dh.register(sub)
     cmd_compensate.register(sub)
     cmd_plan.register(sub)
     cmd_accuracy.register(sub)
     cmd_rehearse.register(sub)
+    cmd_iso9283.register(sub)
     return parser
 
 

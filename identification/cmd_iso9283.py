@@ -1,0 +1,91 @@
+"""``ta40-calib iso9283 DIR``: ISO 9283 pose accuracy and repeatability (:mod:`identification.iso9283`)."""
+
+from __future__ import annotations
+
+import argparse
+
+__all__ = ["register"]
+
+
+def _cmd_iso9283(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+
+    from ta40_pin.errors import CalibrationError, ParameterError
+
+    from . import iso9283 as iso
+    from .compensation import PinocchioPredictor
+    from .data import read_columns
+    from .error_model import ErrorModel
+    from .estimation import Registration
+    from .record import CalibrationRecord
+
+    if (args.measurements is None) == (args.truth is None):
+        raise ParameterError("give --measurements CSV (repeated measurements) or --truth truth.json "
+                             "(a simulated true arm), not both or neither")
+    record = CalibrationRecord.read(args.dir)
+    nominal_robot = record.nominal_robot()
+    em = ErrorModel(nominal_robot)
+    registration = record.registration.transform()
+    calibrated = PinocchioPredictor(record.calibrated_robot())
+    nominal = PinocchioPredictor(nominal_robot, registration)
+    rows = []
+    if args.measurements is not None:
+        columns = [f"q{j + 1}" for j in range(em.n_joints)] + ["x", "y", "z", "cycle"]
+        values, _ = read_columns(args.measurements, columns, "repeated measurements")
+        poses = iso.measured_iso9283(calibrated, nominal, values[:, :em.n_joints],
+                                     values[:, em.n_joints:em.n_joints + 3], values[:, -1])
+        print(f"{args.measurements}: {len(poses)} poses; commanded position = each model's at the "
+              "joint values")
+        rows = [(f"pose {k + 1}", p.before, p.after) for k, p in enumerate(poses)]
+    else:
+        try:
+            truth = json.loads(open(args.truth, encoding="utf-8").read())
+            true_x = np.array([truth["true_errors"][name] for name in em.names])
+            instrument = Registration(np.array(truth["instrument_rotation"]),
+                                      np.array(truth["instrument_translation_mm"]))
+        except (OSError, ValueError, KeyError) as err:
+            raise CalibrationError(f"{args.truth}: not a truth.json of ta40-calib simulate "
+                                   f"({err.__class__.__name__}: {err})") from err
+        centre = (np.array(args.cube_centre) if args.cube_centre is not None
+                  else np.array([0.55 * em.reach_mm, 0.0, 0.0]))
+        base = PinocchioPredictor(nominal_robot)
+        cube = (iso.Cube(centre, args.cube_side) if args.cube_side is not None
+                else iso.largest_cube(base, em.lower_rad, em.upper_rad, centre, em.reach_mm))
+        result = iso.simulated_iso9283(calibrated, nominal,
+                                       lambda q: instrument.apply(em.positions_mm(true_x, q)),
+                                       registration, cube, em.lower_rad, em.upper_rad, args.cycles,
+                                       args.repeatability_mm, args.seed)
+        print(f"cube: centre {np.round(cube.centre_mm, 1).tolist()} mm (base frame), side "
+              f"{cube.side_mm:.1f} mm; {args.cycles} simulated cycles, repeatability noise "
+              f"{args.repeatability_mm:g} mm")
+        rows = [(f"P{j + 1}", b, a) for j, (b, a) in enumerate(zip(result.before, result.after))]
+    print(f"{'pose':<8} {'AP before mm':>13} {'AP after mm':>12} {'RP before mm':>13} {'RP after mm':>12}")
+    for name, before, after in rows:
+        print(f"{name:<8} {before.ap_mm:13.4f} {after.ap_mm:12.4f} {before.rp_mm:13.4f} {after.rp_mm:12.4f}")
+    return 0
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``iso9283`` to the command line's subcommands."""
+    from .cli import _positive_float, _seed_arg, _whole_number
+    from .cmd_plan import _triple
+
+    p = sub.add_parser("iso9283", help="ISO 9283 pose accuracy AP and repeatability RP, before and after")
+    p.add_argument("dir", help="a directory written by calibrate")
+    p.add_argument("--measurements", metavar="CSV",
+                   help="repeated measurements: header q1,...,qn,x,y,z,cycle (rad, mm in the instrument "
+                        "frame); rows with the same joint values are one pose")
+    p.add_argument("--truth", metavar="JSON", help="instead: truth.json of ta40-calib simulate, the true arm "
+                                                   "to simulate the cycles on at the cube's P1..P5")
+    p.add_argument("--cycles", type=_whole_number(2), default=30,
+                   help="simulated cycles per pose (default 30)")
+    p.add_argument("--repeatability-mm", type=_positive_float, default=0.02,
+                   help="simulated noise of each attained position per coordinate, mm (default 0.02)")
+    p.add_argument("--cube-centre", type=_triple, metavar="X,Y,Z",
+                   help="centre of the test cube, mm, robot base frame (default: 55%% of the reach along x)")
+    p.add_argument("--cube-side", type=_positive_float, metavar="MM",
+                   help="side of the test cube, mm (default: the largest the arm reaches about the centre)")
+    _seed_arg(p)
+    p.set_defaults(run=_cmd_iso9283)

@@ -1,0 +1,158 @@
+"""ISO 9283-style pose accuracy and repeatability, before and after calibration.
+
+Test poses (ISO 9283:1998, 6.8): in a cube inside the workspace, the diagonal plane
+through corners C1, C2, C7, C8 (here (-,-,-), (+,+,-), (+,+,+), (-,-,+) of an
+axis-aligned cube in the robot's base frame); P1 is the cube's centre, P2..P5 lie on the
+plane's diagonals at 10% of the diagonal's length from its corners: P = C + 0.1 (C' - C),
+C' the opposite corner. The cube (:func:`largest_cube`) is the largest, about a centre,
+whose 8 corners and 5 test points the nominal arm reaches within its joint limits.
+
+Characteristics (ISO 9283, 7.2.1 and 7.2.2) of n attained positions x_i of one commanded
+position x_c:
+
+* pose accuracy AP = |x_bar - x_c|, x_bar the mean attained position;
+* pose repeatability RP = l_bar + 3 S_l, l_i = |x_i - x_bar|, l_bar their mean and
+  S_l = sqrt(sum (l_i - l_bar)^2 / (n - 1)).
+
+Before calibration the commands are the nominal inverse kinematics of the registered
+nominal arm; after, the compensated commands (:mod:`identification.compensation`). The
+attained positions come from a user's repeated measurements (``cycle`` column) or from a
+simulated true arm with repeated-measurement noise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import CalibrationError, InputShapeError
+
+from .compensation import Predictor, compensate
+from .estimation import Registration
+
+__all__ = ["PoseCharacteristics", "Cube", "cube_test_points", "pose_characteristics", "largest_cube",
+           "Iso9283", "simulated_iso9283"]
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PoseCharacteristics:
+    ap_mm: float
+    rp_mm: float
+    n_cycles: int
+
+
+def pose_characteristics(attained_mm: Array, commanded_mm: Array) -> PoseCharacteristics:
+    """AP and RP of ``attained_mm`` (n, 3) for one ``commanded_mm`` (3,) (module docstring)."""
+    attained = np.asarray(attained_mm, float)
+    if attained.ndim != 2 or attained.shape[1] != 3 or len(attained) < 2:
+        raise InputShapeError("attained positions (at least 2 cycles)", "(n >= 2, 3)", attained.shape)
+    mean = attained.mean(axis=0)
+    distances = np.linalg.norm(attained - mean, axis=1)
+    spread = float(np.sqrt(np.sum((distances - distances.mean()) ** 2) / (len(distances) - 1)))
+    return PoseCharacteristics(float(np.linalg.norm(mean - np.asarray(commanded_mm, float))),
+                               float(distances.mean() + 3.0 * spread), len(attained))
+
+
+@dataclass(frozen=True)
+class Cube:
+    centre_mm: Array
+    side_mm: float
+
+
+def cube_test_points(cube: Cube) -> Array:
+    """P1..P5 (5, 3), in the cube's frame (the robot's base frame), mm."""
+    h = cube.side_mm / 2.0
+    c = cube.centre_mm
+    corners = c + h * np.array([[-1, -1, -1], [1, 1, -1], [1, 1, 1], [-1, -1, 1]], float)
+    opposite = corners[[2, 3, 0, 1]]
+    return np.vstack([c[None], corners + 0.1 * (opposite - corners)])
+
+
+def _cube_points(cube: Cube) -> Array:
+    h = cube.side_mm / 2.0
+    signs = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float)
+    return np.vstack([cube.centre_mm + h * signs, cube_test_points(cube)])
+
+
+def largest_cube(nominal: Predictor, lower_rad: Array, upper_rad: Array, centre_mm: Array,
+                 largest_side_mm: float, steps: int = 7) -> Cube:
+    """The largest cube about ``centre_mm`` (base frame; ``nominal`` predicts in it) whose
+    corners and test points the arm reaches: bisection on the side, ``steps`` halvings."""
+    def reachable(side: float) -> bool:
+        points = _cube_points(Cube(np.asarray(centre_mm, float), side))
+        return bool(compensate(nominal, nominal, points, lower_rad, upper_rad, tries=4).reachable.all())
+
+    if not reachable(0.0):
+        raise CalibrationError(f"the cube centre {np.round(centre_mm, 1).tolist()} mm is out of the "
+                               "arm's reach")
+    low, high = 0.0, float(largest_side_mm)
+    for _ in range(steps):
+        middle = (low + high) / 2
+        low, high = (middle, high) if reachable(middle) else (low, middle)
+    return Cube(np.asarray(centre_mm, float), low)
+
+
+@dataclass(frozen=True)
+class Iso9283:
+    """AP and RP at P1..P5 before (nominal commands) and after (compensated) calibration."""
+
+    cube: Cube
+    targets_mm: Array
+    """P1..P5 in the instrument frame."""
+    before: tuple[PoseCharacteristics, ...]
+    after: tuple[PoseCharacteristics, ...]
+
+
+def simulated_iso9283(calibrated: Predictor, nominal: Predictor, true_arm: Callable[[Array], Array],
+                      registration: Registration, cube: Cube, lower_rad: Array, upper_rad: Array,
+                      cycles: int = 30, repeatability_mm: float = 0.02, seed: int = 0) -> Iso9283:
+    """ISO 9283 on a simulated true arm: ``true_arm`` maps (N, n) commands to instrument-frame
+    positions (mm); each cycle adds normal noise of ``repeatability_mm`` per coordinate."""
+    targets = registration.apply(cube_test_points(cube))
+    commands = compensate(calibrated, nominal, targets, lower_rad, upper_rad)
+    if not commands.reachable.all() or not np.isfinite(commands.nominal_q_rad).all():
+        raise CalibrationError("a test point of the cube is out of reach: give a smaller cube")
+    rng = np.random.default_rng(seed)
+    results = []
+    for q_set in (commands.nominal_q_rad, commands.q_rad):
+        reached = true_arm(q_set)
+        results.append(tuple(
+            pose_characteristics(reached[j] + rng.normal(0.0, repeatability_mm, (cycles, 3)), targets[j])
+            for j in range(len(targets))))
+    return Iso9283(cube, targets, results[0], results[1])
+
+
+@dataclass(frozen=True)
+class MeasuredPose:
+    """One commanded configuration measured over cycles: AP against each model's position."""
+
+    q_rad: Array
+    before: PoseCharacteristics
+    """Commanded position: the registered nominal arm's at ``q_rad``."""
+    after: PoseCharacteristics
+    """Commanded position: the calibrated arm's at ``q_rad``."""
+
+
+def measured_iso9283(calibrated: Predictor, nominal: Predictor, q_rad: Array, measured_mm: Array,
+                     cycles: Array) -> tuple[MeasuredPose, ...]:
+    """AP and RP from repeated measurements: rows with the same joint values are one pose
+    (``cycles`` numbers its repetitions; at least 2 each). The commanded position of a pose
+    is where each model puts the tool at those joint values: the nominal model's (before)
+    or the calibrated model's (after), so AP after is the compensated command's accuracy."""
+    q = np.asarray(q_rad, float)
+    keys, groups = np.unique(q, axis=0, return_inverse=True)
+    out = []
+    for k, key in enumerate(keys):
+        rows = np.flatnonzero(groups.ravel() == k)
+        if len(np.unique(np.asarray(cycles)[rows])) < 2:
+            raise CalibrationError(f"the pose of data row {rows[0] + 1} is measured in one cycle only: "
+                                   "ISO 9283 needs repeated cycles of each pose")
+        attained = measured_mm[rows]
+        out.append(MeasuredPose(key, pose_characteristics(attained, nominal(key)[0]),
+                                pose_characteristics(attained, calibrated(key)[0])))
+    return tuple(out)
