@@ -11,9 +11,10 @@ Method, per target (:func:`compensate`):
 
 1. Starts: a grid of configurations inside the joint limits (3 values per joint, at 1/4,
    1/2 and 3/4 of each range), ordered by how close the nominal tool is to the target.
-2. Nominal inverse kinematics: trust-region least squares (scipy ``least_squares``,
-   ``trf``, bounded by the joint limits) on the registered nominal arm, from the nearest
-   starts until one reaches the target.
+2. Nominal inverse kinematics: damped Newton steps (Levenberg-Marquardt, minimum-norm
+   for a redundant arm) clipped to the joint limits, scipy's bounded trust-region least
+   squares (``trf``) where they stall on a limit, on the registered nominal arm, from the
+   nearest starts until one reaches the target.
 3. Calibrated: the same solver on the calibrated predictor, started from the nominal
    solution (a few iterations: the two arms differ by millimetres), then from the other
    starts if that fails.
@@ -41,7 +42,8 @@ from ta40_pin.robot import Robot
 from .error_model import ErrorModel
 from .estimation import Registration
 
-__all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "Compensation", "compensate", "grid_starts"]
+__all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "Compensation", "compensate", "grid_starts",
+           "reachable"]
 
 Array = NDArray[np.float64]
 
@@ -66,15 +68,16 @@ class PinocchioPredictor:
         self.lower_rad, self.upper_rad = em.lower_rad, em.upper_rad
         self._q_index, self._v_index = em.q_indices, np.array([robot.model.joints[j].idx_v for j in em.chain])
         self._data = robot.model.createData()
+        self._tool = robot.tool_frame_id
         self._registration = registration or Registration(np.eye(3), np.zeros(3))
 
     def __call__(self, q_rad: Array) -> tuple[Array, Array]:
         model = self.robot.model
         full = pin.neutral(model)
         full[self._q_index] = q_rad
-        jac = pin.computeFrameJacobian(model, self._data, full, self.robot.tool_frame_id,
+        jac = pin.computeFrameJacobian(model, self._data, full, self._tool,
                                        pin.LOCAL_WORLD_ALIGNED)[:3, self._v_index] * 1e3
-        position = self._data.oMf[self.robot.tool_frame_id].translation * 1e3
+        position = self._data.oMf[self._tool].translation * 1e3
         rotation = self._registration.rotation
         return rotation @ position + self._registration.translation_mm, rotation @ jac
 
@@ -103,28 +106,45 @@ class Compensation:
 
 
 def _solve(predictor: Predictor, target_mm: Array, start: Array, lower: Array,
-           upper: Array) -> tuple[Array, float]:
-    """Bounded trust-region least squares from ``start``: (q, residual mm)."""
+           upper: Array, max_evaluations: int = 200) -> tuple[Array, float]:
+    """Damped Newton (Levenberg-Marquardt in the minimum-norm form J^T (J J^T + l I)^-1 r,
+    for an arm with more joints than 3) kept inside the limits, from ``start``; where that
+    stalls (a solution on a limit), scipy's bounded trust-region least squares: (q, residual mm)."""
+    q = np.clip(start, lower + 1e-9 * (upper - lower), upper - 1e-9 * (upper - lower))
+    position, jac = predictor(q)
+    r = position - target_mm
+    error = float(np.linalg.norm(r))
+    damping = 1e-9 * float(np.sum(jac**2))
+    evaluations = 1
+    while error > 1e-3 * TOLERANCE_MM and evaluations < max_evaluations and damping < 1e12:
+        step = -jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(len(r)), r)
+        trial = np.clip(q + step, lower, upper)
+        trial_position, trial_jac = predictor(trial)
+        evaluations += 1
+        trial_r = trial_position - target_mm
+        trial_error = float(np.linalg.norm(trial_r))
+        if trial_error < error:
+            q, r, jac, error, damping = trial, trial_r, trial_jac, trial_error, damping / 3.0
+        else:
+            damping = max(damping, 1e-12) * 4.0
+    at_limit = np.any((q <= lower + 1e-9 * (upper - lower)) | (q >= upper - 1e-9 * (upper - lower)))
+    if error < TOLERANCE_MM or not at_limit:
+        return q, error
     from scipy.optimize import least_squares
 
-    def residual(q: Array) -> Array:
-        return predictor(q)[0] - target_mm
-
-    def jacobian(q: Array) -> Array:
-        return predictor(q)[1]
-
-    inside = np.clip(start, lower + 1e-9 * (upper - lower), upper - 1e-9 * (upper - lower))
-    fit = least_squares(residual, inside, jac=jacobian, bounds=(lower, upper), method="trf",
-                        xtol=1e-15, ftol=1e-15, gtol=1e-15, max_nfev=200)
-    return fit.x, float(np.linalg.norm(residual(fit.x)))
+    fit = least_squares(lambda v: predictor(v)[0] - target_mm, q, jac=lambda v: predictor(v)[1],
+                        bounds=(lower, upper), method="trf", xtol=1e-15, ftol=1e-15, gtol=1e-15,
+                        max_nfev=max_evaluations)
+    refined = float(np.linalg.norm(predictor(fit.x)[0] - target_mm))
+    return (fit.x, refined) if refined < error else (q, error)
 
 
 def _reach(predictor: Predictor, target_mm: Array, starts: Array, lower: Array, upper: Array,
-           tries: int) -> tuple[Array, float]:
+           tries: int, max_evaluations: int = 200) -> tuple[Array, float]:
     """The first of ``starts[:tries]`` whose solution reaches the target, else the closest."""
     best_q, best = starts[0], np.inf
     for start in starts[:tries]:
-        q, residual = _solve(predictor, target_mm, start, lower, upper)
+        q, residual = _solve(predictor, target_mm, start, lower, upper, max_evaluations)
         if residual < best:
             best_q, best = q, residual
         if residual < TOLERANCE_MM:
@@ -154,3 +174,20 @@ def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, low
         q_out[i], residuals[i] = _reach(calibrated, target, np.vstack([q_nom[None], order]), lower, upper,
                                         tries + 1)
     return Compensation(q_out, residuals, residuals < TOLERANCE_MM, q_nominal)
+
+
+def reachable(predictor: Predictor, targets_mm: Array, lower_rad: Array, upper_rad: Array,
+              starts: Array | None = None, tries: int = 4, all_or_none: bool = False) -> NDArray[np.bool_]:
+    """Whether inverse kinematics on ``predictor`` reaches each target within the limits
+    (the first stage of :func:`compensate` alone, with a smaller budget per start).
+    ``all_or_none``: stop at the first target out of reach (the rest are then False)."""
+    lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
+    grid = grid_starts(lower, upper) if starts is None else np.asarray(starts, float)
+    grid_positions = np.array([predictor(q)[0] for q in grid])
+    out = np.zeros(len(targets_mm), bool)
+    for i, target in enumerate(np.asarray(targets_mm, float)):
+        order = grid[np.argsort(np.linalg.norm(grid_positions - target, axis=1))]
+        out[i] = _reach(predictor, target, order, lower, upper, tries, max_evaluations=50)[1] < TOLERANCE_MM
+        if all_or_none and not out[i]:
+            break
+    return out

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, InputShapeError
 
-from .compensation import Predictor, compensate
+from .compensation import Predictor, compensate, grid_starts, reachable
 from .estimation import Registration
 
 __all__ = ["PoseCharacteristics", "Cube", "cube_test_points", "pose_characteristics", "largest_cube",
@@ -83,17 +83,19 @@ def largest_cube(nominal: Predictor, lower_rad: Array, upper_rad: Array, centre_
                  largest_side_mm: float, steps: int = 7) -> Cube:
     """The largest cube about ``centre_mm`` (base frame; ``nominal`` predicts in it) whose
     corners and test points the arm reaches: bisection on the side, ``steps`` halvings."""
-    def reachable(side: float) -> bool:
-        points = _cube_points(Cube(np.asarray(centre_mm, float), side))
-        return bool(compensate(nominal, nominal, points, lower_rad, upper_rad, tries=4).reachable.all())
+    grid = grid_starts(lower_rad, upper_rad)
 
-    if not reachable(0.0):
+    def fits(side: float) -> bool:
+        points = _cube_points(Cube(np.asarray(centre_mm, float), side))
+        return bool(reachable(nominal, points, lower_rad, upper_rad, grid, tries=3, all_or_none=True).all())
+
+    if not fits(0.0):
         raise CalibrationError(f"the cube centre {np.round(centre_mm, 1).tolist()} mm is out of the "
                                "arm's reach")
     low, high = 0.0, float(largest_side_mm)
     for _ in range(steps):
         middle = (low + high) / 2
-        low, high = (middle, high) if reachable(middle) else (low, middle)
+        low, high = (middle, high) if fits(middle) else (low, middle)
     return Cube(np.asarray(centre_mm, float), low)
 
 
@@ -156,3 +158,43 @@ def measured_iso9283(calibrated: Predictor, nominal: Predictor, q_rad: Array, me
         out.append(MeasuredPose(key, pose_characteristics(attained, nominal(key)[0]),
                                 pose_characteristics(attained, calibrated(key)[0])))
     return tuple(out)
+
+
+@dataclass(frozen=True)
+class PredictedPose:
+    """ISO 9283 test pose of a calibration record, predicted from the record alone."""
+
+    name: str
+    target_mm: Array
+    """Instrument frame."""
+    ap_before_mm: float
+    """Where the calibrated model puts the nominal command: its miss of the target."""
+    ap_after_mm: float
+    """The compensated command's expected error (Cramer-Rao RMS from the identified covariance)."""
+
+
+def predicted_iso9283(record, steps: int = 4) -> tuple[Cube, tuple[PredictedPose, ...]]:
+    """P1..P5 of the largest reachable cube at 55% of the reach along the base x axis, and
+    the AP a calibration record predicts there before and after (no repeatability: that
+    needs repeated measurements)."""
+    from .accuracy import record_covariance
+    from .compensation import PinocchioPredictor
+    from .error_model import ErrorModel
+
+    nominal_robot = record.nominal_robot()
+    em = ErrorModel(nominal_robot)
+    registration = record.registration.transform()
+    calibrated = PinocchioPredictor(record.calibrated_robot())
+    nominal = PinocchioPredictor(nominal_robot, registration)
+    cube = largest_cube(PinocchioPredictor(nominal_robot), em.lower_rad, em.upper_rad,
+                        np.array([0.55 * em.reach_mm, 0.0, 0.0]), em.reach_mm, steps)
+    targets = registration.apply(cube_test_points(cube))
+    commands = compensate(calibrated, nominal, targets, em.lower_rad, em.upper_rad)
+    _, covariance, columns, x = record_covariance(record)
+    jac = em.jacobian(x, commands.q_rad, columns=columns)
+    expected = np.sqrt(np.einsum("nip,pq,niq->n", jac, covariance, jac))
+    poses = []
+    for j, target in enumerate(targets):
+        miss = np.linalg.norm(calibrated(commands.nominal_q_rad[j])[0] - target)
+        poses.append(PredictedPose(f"P{j + 1}", target, float(miss), float(expected[j])))
+    return cube, tuple(poses)

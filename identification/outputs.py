@@ -97,7 +97,7 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
     "report": OutputKind(  # identification.report: PAGE, FIGURES, SCENE
         "report", "report.html", (),
         frozenset({"scene.html", "errors_histogram.png", "errors_per_pose.png", "estimates.png",
-                   "singular_values.png"}),
+                   "singular_values.png", "expected_error_map.png"}),
     ),
     "demo": OutputKind("demo", None, directories={"data": "simulate", "calibration": "calibrate"}),
 }

@@ -25,6 +25,7 @@ FIGURES = {
     "per_pose": "errors_per_pose.png",
     "estimates": "estimates.png",
     "singular_values": "singular_values.png",
+    "accuracy_map": "expected_error_map.png",
 }
 """The PNG files of a report, by figure."""
 
@@ -189,10 +190,33 @@ def plot_singular_values(r: CalibrationRecord, path: Path) -> None:
     fig.savefig(path)
 
 
+def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
+    """The expected error of the calibrated model across the workspace (identified covariance)."""
+    from ..accuracy import predict_from_covariance, record_covariance
+
+    em, covariance, columns, x = record_covariance(r)
+    p = predict_from_covariance(em, covariance, columns, x, n_poses=r.n_poses)
+    fig = _figure(10, 4.2)
+    axes = fig.subplots(1, 2)
+    order = np.argsort(p.per_pose_rms_mm)  # the largest drawn last, on top
+    xyz = p.workspace_mm[order]
+    for ax, (i, j, label) in zip(axes, ((0, 1, "top view: x, y"), (0, 2, "side view: x, z"))):
+        dots = ax.scatter(xyz[:, i], xyz[:, j], c=p.per_pose_rms_mm[order], s=9, cmap="viridis")
+        ax.set_xlabel(f"{'xyz'[i]} (mm, robot base frame)")
+        ax.set_ylabel(f"{'xyz'[j]} (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(label, fontsize="medium")
+    fig.colorbar(dots, ax=axes, label="expected error sqrt(tr(J_v C J_v^T)) (mm)")
+    fig.suptitle(f"Expected error of the calibrated model at {len(p.per_pose_rms_mm)} random poses: "
+                 f"RMS {p.rms_mm:.3g} mm, 95th percentile {p.p95_mm:.3g} mm", fontsize="medium")
+    fig.savefig(path)
+
+
 PLOTS: dict[str, Callable[[CalibrationRecord, Path], None]] = {
     "histograms": plot_histograms,
     "per_pose": plot_per_pose,
     "estimates": plot_estimates,
     "singular_values": plot_singular_values,
+    "accuracy_map": plot_accuracy_map,
 }
 """Each figure's plot, by the keys of :data:`FIGURES`."""

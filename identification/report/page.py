@@ -20,6 +20,7 @@ import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined
 from markupsafe import Markup
 
+from ta40_pin.errors import CalibrationError
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 from ..record import CalibrationRecord
@@ -34,6 +35,8 @@ SECTIONS = (
     ("estimates", "Estimates"),
     ("parameters", "Identifiable set"),
     ("observability", "Observability"),
+    ("accuracy", "Expected accuracy"),
+    ("iso9283", "ISO 9283 test poses"),
     ("outlier-section", "Outliers"),
     ("notes", "Warnings and fixed parameters"),
     ("scene", "3D scene"),
@@ -221,6 +224,33 @@ def _outliers(r: CalibrationRecord) -> Table | None:
     return _table("outliers", headers, rows, {0, 1, 2})
 
 
+def _accuracy(r: CalibrationRecord) -> dict:
+    """The Cramer-Rao prediction from the identified covariance (identification.accuracy)."""
+    from ..accuracy import predict_from_covariance, record_covariance
+
+    em, covariance, columns, x = record_covariance(r)
+    p = predict_from_covariance(em, covariance, columns, x, n_poses=r.n_poses)
+    return {"rms": _num(p.rms_mm), "p95": _num(p.p95_mm), "bound": _num(p.rms_bound95_mm),
+            "n": len(p.per_pose_rms_mm)}
+
+
+def _iso9283(r: CalibrationRecord) -> dict:
+    """P1..P5 of the largest reachable cube and the AP the record predicts there."""
+    from ..iso9283 import predicted_iso9283
+
+    try:
+        cube, poses = predicted_iso9283(r)
+    except CalibrationError as err:
+        return {"error": str(err), "table": None, "cube": None}
+    rows = [[p.name, *(_num(v, 1) for v in p.target_mm), _num(p.ap_before_mm), _num(p.ap_after_mm)]
+            for p in poses]
+    table = _table("iso9283", ["pose", "x (mm)", "y (mm)", "z (mm)", "AP before (mm)", "AP after (mm)"],
+                   rows, numeric={1, 2, 3, 4, 5})
+    return {"error": None, "table": table,
+            "cube": f"centre {_num(cube.centre_mm[0], 1)}, {_num(cube.centre_mm[1], 1)}, "
+                    f"{_num(cube.centre_mm[2], 1)} mm (robot base frame), side {_num(cube.side_mm, 1)} mm"}
+
+
 def _scene(scene: Path | None, calibration_dir: Path | None) -> dict:
     """The scene section: the embedded copy of ``scene``, else how to make one."""
     if scene is not None or calibration_dir is None:
@@ -246,6 +276,8 @@ def render_page(record: CalibrationRecord, scene: Path | None = None,
         estimate_groups=_estimates(r),
         parameters=_parameters(r),
         observability=_observability(r),
+        accuracy=_accuracy(r),
+        iso9283=_iso9283(r),
         outliers=_outliers(r),
         rejection_factor=_num(r.outlier_rejection.factor, 3),
         num=_num,

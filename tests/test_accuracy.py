@@ -1,0 +1,50 @@
+"""Accuracy prediction after a calibration: the record's covariance rebuilt, and the report's map and
+ISO 9283 section drawn from it."""
+
+from __future__ import annotations
+
+import functools
+
+import numpy as np
+import pytest
+
+from identification.accuracy import predict_from_covariance, record_covariance
+from identification.error_model import ErrorModel
+from identification.record import CalibrationRecord
+from identification.report.page import render_page
+from identification.simulation import simulate
+from identification.workflow import calibrate_measurements, load_robot
+
+
+@functools.cache
+def _record() -> CalibrationRecord:
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), 80, 5, seed=21)
+    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration))
+
+
+def test_the_covariance_rebuilt_from_the_record_has_the_fits_standard_deviations():
+    """The fit's std (estimation._covariance, SVD of the scaled factor) against s^2 (J^T J)^-1
+    rebuilt from poses.csv at the estimate: two formulations."""
+    record = _record()
+    _, covariance, _, _ = record_covariance(record)
+    np.testing.assert_allclose(np.sqrt(np.diag(covariance)), [e.std for e in record.estimates], rtol=1e-6)
+
+
+def test_the_prediction_after_calibration_is_the_workspace_mean_of_the_per_pose_variances():
+    em, covariance, columns, x = record_covariance(_record())
+    p = predict_from_covariance(em, covariance, columns, x, n_workspace=200)
+    assert p.rms_mm == pytest.approx(np.sqrt(np.mean(p.per_pose_rms_mm**2)), rel=1e-12)
+    assert p.per_pose_rms_mm.min() < p.rms_mm < p.p95_mm  # 95th percentile of |e| above the RMS
+    # one calibration's held-out RMS spreads less than a single pose's error
+    assert p.rms_mm < p.rms_bound95_mm < p.p95_mm
+
+
+def test_the_report_states_the_expected_accuracy_and_the_iso9283_targets():
+    record = _record()
+    em, covariance, columns, x = record_covariance(record)
+    p = predict_from_covariance(em, covariance, columns, x, n_poses=record.n_poses)
+    page = render_page(record)
+    assert f"RMS {p.rms_mm:.4g} mm, 95th percentile" in page
+    assert "expected_error_map.png" in page
+    assert page.count(">P") >= 5 and "AP before" in page
