@@ -116,3 +116,24 @@ def test_compensate_writes_one_row_per_target_in_order_and_flags_the_unreachable
     proc = _run("compensate", directory, path, "--out", strict)
     assert proc.returncode == 2 and "header of a targets file must be x,y,z" in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and not strict.exists()
+
+
+def test_on_the_real_ur5_calibration_every_measured_held_out_point_is_reached_and_the_dh_table_holds():
+    """Real laser-tracker data: calibrated on calib.csv; the points measured in valid.csv are
+    targets the arm did reach, so each must be reachable on the calibrated model."""
+    from identification.data import read_measurements
+    from identification.dh_export import export_calibration, max_difference_mm
+
+    from .conftest import UR5_DATA
+
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    calibration = calibrate_measurements(robot, read_measurements(UR5_DATA / "calib.csv", 6))
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    valid = read_measurements(UR5_DATA / "valid.csv", 6)
+    calibrated = PinocchioPredictor(record.calibrated_robot())
+    nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
+    targets = valid.positions_mm[:20]
+    result = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad)
+    assert result.reachable.all()
+    assert np.linalg.norm(_forward_mm(record.calibrated_robot(), result.q_rad) - targets, axis=1).max() < 1e-6
+    assert max_difference_mm(export_calibration(record), record.calibrated_robot()) < 1e-6
