@@ -229,6 +229,13 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
 
 
 CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")
+DH_FILE = "ta40_calibrated_dh.urdf"
+"""Written beside them for the TA-40 (identification.dh_export.DH_URDF)."""
+
+
+def _written(out: Path) -> list[str]:
+    """The files a calibration wrote into ``out``: CALIBRATION_FILES, and the DH-offset URDF of a TA-40."""
+    return [str(out / name) for name in (*CALIBRATION_FILES, DH_FILE) if (out / name).exists()]
 
 
 def _warn(calibration) -> None:
@@ -242,7 +249,7 @@ def _calibration_summary(record, out: Path | None) -> dict:
     keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
             "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations", "converged")
     return {
-        "files": [str(out / name) for name in CALIBRATION_FILES] if out is not None else [],
+        "files": _written(out) if out is not None else [],
         "data": report["data"],
         "identifiable": len(record.identifiable),
         "n_parameters": len(record.identifiable) + len(record.eliminated),
@@ -278,7 +285,7 @@ def _print_calibration(calibration, out: Path | None) -> None:
           f"RMS residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
           f"sigma {result.sigma_mm:.4f} mm, condition number {result.condition_number:.3g}")
     if out is not None:
-        *first, last = (str(out / name) for name in CALIBRATION_FILES)
+        *first, last = _written(out)
         print(f"wrote {', '.join(first)} and {last}")
 
 

@@ -41,15 +41,22 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+import pinocchio as pin
 from numpy.typing import NDArray
 
+from ta40_pin.dh import TA40_DH, DHTable
 from ta40_pin.errors import CalibrationError
 from ta40_pin.robot import Robot
+from ta40_pin.urdf_gen import dh_to_urdf
 
 from .error_model import ErrorModel
 from .estimation import Registration
 
-__all__ = ["CONVENTION", "DHRow", "CalibratedDH", "export_dh", "dh_tool_positions_mm", "max_difference_mm"]
+__all__ = ["CONVENTION", "DH_URDF", "DHRow", "CalibratedDH", "export_dh", "export_calibration",
+           "dh_tool_positions_mm", "max_difference_mm", "ta40_table_of", "dh_offset_urdf"]
+
+DH_URDF = "ta40_calibrated_dh.urdf"
+"""The TA-40's calibrated URDF in DH-offset form, written by ``calibrate`` beside calibrated.urdf."""
 
 Array = NDArray[np.float64]
 
@@ -250,3 +257,41 @@ def export_calibration(calibration: str | Path | object) -> CalibratedDH:
 
     record = as_record(calibration)  # type: ignore[arg-type]
     return export_dh(record.calibrated_robot(), record.nominal_robot(), record.registration.transform())
+
+
+def ta40_table_of(nominal: Robot) -> DHTable | None:
+    """``TA40_DH`` when ``nominal`` is the TA-40 of that table (its export equals the table's
+    rows to 1e-9), else None: the arms whose DH-offset URDF can be written."""
+    if ErrorModel(nominal).joint_names != [j.name for j in TA40_DH.joints]:
+        return None
+    table = export_dh(nominal, nominal)
+    for row, printed in zip(table.joints, TA40_DH.joints):
+        same = (abs(row.a_mm - printed.a_mm) < 1e-9 and abs(row.d_mm - printed.d_mm) < 1e-9
+                and abs(row.alpha_rad - printed.alpha_rad) < 1e-12
+                and abs(math.remainder(row.theta_offset_rad - printed.theta_offset_rad, 2 * math.pi)) < 1e-12)
+        if not same:
+            return None
+    if not np.allclose(table.base_mm, np.eye(4), atol=1e-9):
+        return None
+    return TA40_DH
+
+
+def dh_offset_urdf(table: CalibratedDH, nominal: DHTable) -> str:
+    """The calibrated arm as ``dh_to_urdf(nominal.with_offsets(...), errors, tool)``: the DH
+    offsets of each row, Hayati's beta as frame i's rot_y error, the base (instrument <- DH
+    frame 0) as frame 0's error and the tool transform as the tool offset. Its root link
+    ``base_link`` is the instrument's frame, like calibrated.urdf's ``instrument``."""
+    rows, printed = table.joints, nominal.joints
+    offsets = {
+        "dtheta_rad": [r.theta_offset_rad - p.theta_offset_rad for r, p in zip(rows, printed)],
+        "dd_mm": [r.d_mm - p.d_mm for r, p in zip(rows, printed)],
+        "da_mm": [r.a_mm - p.a_mm for r, p in zip(rows, printed)],
+        "dalpha_rad": [r.alpha_rad - p.alpha_rad for r, p in zip(rows, printed)],
+    }
+    errors = np.zeros((len(rows) + 1, 6))
+    errors[0, :3] = table.base_mm[:3, 3]
+    errors[0, 3:] = pin.log3(table.base_mm[:3, :3])
+    for i, row in enumerate(rows, start=1):
+        errors[i, 4] = row.beta_rad
+    tool = pin.SE3(table.tool_mm[:3, :3], table.tool_mm[:3, 3] * 1e-3)
+    return dh_to_urdf(nominal.with_offsets(**offsets), errors, tool)

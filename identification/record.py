@@ -379,7 +379,8 @@ class CalibrationRecord:
 
     def write(self, directory: str | Path, force: bool = False) -> Path:
         """Write calibrated.urdf, nominal.urdf, report.json and poses.csv into ``directory``,
-        atomically (all of them or none); return it.
+        atomically (all of them or none); return it. For the TA-40 also
+        ta40_calibrated_dh.urdf, the same arm in DH-offset form (:mod:`identification.dh_export`).
 
         ``force`` replaces a previous output of ta40-calib only, never a directory that
         holds the data file or the URDF (:func:`identification.outputs.check_output_dir`).
@@ -390,6 +391,11 @@ class CalibrationRecord:
             (tmp / CALIBRATED_URDF).write_text(self.calibrated_urdf, encoding="utf-8")
             (tmp / NOMINAL_URDF).write_text(self.nominal_urdf, encoding="utf-8")
             (tmp / REPORT_JSON).write_text(text, encoding="utf-8")
+            dh_urdf = _dh_offset_urdf(self)
+            if dh_urdf is not None:  # the TA-40: its calibrated URDF in DH-offset form too
+                from .dh_export import DH_URDF
+
+                (tmp / DH_URDF).write_text(dh_urdf, encoding="utf-8")
             write_pose_table(tmp / POSES_FILE, self.poses)
         return Path(directory)
 
@@ -405,6 +411,14 @@ class CalibrationRecord:
         """Where a file of the record is (read from a directory) or what it is (in memory)."""
         path = Path(self.source)
         return str(path.with_name(name)) if path.name == REPORT_JSON else f"{name} of {self.source}"
+
+
+def _dh_offset_urdf(record: CalibrationRecord) -> str | None:
+    """The calibrated URDF in the TA-40's DH-offset form, or None for another arm."""
+    from .dh_export import dh_offset_urdf, export_calibration, ta40_table_of
+
+    table = ta40_table_of(record.nominal_robot())
+    return None if table is None else dh_offset_urdf(export_calibration(record), table)
 
 
 def _robot(text: str, tool_frame: str, source: str) -> Robot:
