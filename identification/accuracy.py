@@ -56,11 +56,10 @@ class AccuracyPrediction:
 
 def _information(em: ErrorModel, q_rad: Array, columns: list[int], model: MeasurementModel,
                  noise_mm: float, x: Array | None = None) -> Array:
-    """J^T W^T W J over the poses: point rows / noise_mm, a pose's rows by its stated noise."""
-    x = np.zeros(em.n_parameters) if x is None else x
-    rows = model.rows
-    jac = (model.design_jacobian(em, q_rad, columns=columns) if x is None or not np.any(x)
-           else em.jacobian(x, q_rad, rows=rows, columns=columns))
+    """J^T W^T W J over the poses (at zero errors, or at the estimate ``x``): a point's rows
+    divided by ``noise_mm``, a pose's whitened by its stated noise."""
+    jac = (model.design_jacobian(em, q_rad, columns=columns) if x is None
+           else em.jacobian(x, q_rad, rows=model.rows, columns=columns))
     if isinstance(model, PoseMeasurement):
         weights = np.r_[np.full(3, 1 / model.position_noise_mm), np.full(3, 1 / model.rotation_noise_rad)]
         jac = jac * weights[None, :, None]

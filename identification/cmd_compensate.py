@@ -15,20 +15,20 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ta40_pin.errors import CalibrationError
+    from ta40_pin.robot import Robot
     from ta40_pin.urdf_gen import write_text_atomic
 
     from .compensation import TOLERANCE_MM, PinocchioPredictor, compensate
     from .data import read_columns
     from .outputs import check_output_file
-    from .record import CalibrationRecord, _robot
+    from .record import CalibrationRecord
 
     calibrated_path = Path(args.calibrated)
     directory = calibrated_path if calibrated_path.is_dir() else calibrated_path.parent
     out = check_output_file(args.out, inputs=(args.targets, args.calibrated))
     record = CalibrationRecord.read(directory)
     robot = (record.calibrated_robot() if calibrated_path.is_dir()
-             else _robot(calibrated_path.read_text(encoding="utf-8"), record.robot.tool_frame,
-                         str(calibrated_path)))
+             else Robot.from_urdf(calibrated_path, record.robot.tool_frame))
     targets, lines = read_columns(args.targets, TARGET_COLUMNS, "targets")
     calibrated = PinocchioPredictor(robot)
     nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
