@@ -18,7 +18,7 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     from ta40_pin.robot import Robot
     from ta40_pin.urdf_gen import write_text_atomic
 
-    from .compensation import TOLERANCE_MM, PinocchioPredictor, compensate
+    from .compensation import TOLERANCE_MM, ModelPredictor, PinocchioPredictor, compensate
     from .data import read_columns
     from .outputs import check_output_file
     from .record import CalibrationRecord
@@ -30,39 +30,62 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     robot = (record.calibrated_robot() if calibrated_path.is_dir()
              else Robot.from_urdf(calibrated_path, record.robot.tool_frame))
     targets, lines = read_columns(args.targets, TARGET_COLUMNS, "targets")
-    calibrated = PinocchioPredictor(robot)
+    geometric = PinocchioPredictor(robot)
+    model = _complete_model(directory)
+    calibrated = (geometric if model is None
+                  else ModelPredictor(model, geometric.n_joints, args.payload_kg))
     nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
-    result = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad)
+    result = compensate(calibrated, nominal, targets, geometric.lower_rad, geometric.upper_rad)
     missed = np.flatnonzero(~result.reachable)
     if len(missed) and args.strict:
         i = int(missed[0])
         raise CalibrationError(f"{args.targets}, line {lines[i]} (target {i + 1}): not reachable within the "
                                f"joint limits (closest {result.residual_mm[i]:.4g} mm); "
                                f"{len(missed)} targets unreachable, nothing written")
-    header = [f"q{j + 1}" for j in range(calibrated.n_joints)] + ["residual_mm", "reachable"]
+    header = [f"q{j + 1}" for j in range(geometric.n_joints)] + ["residual_mm", "reachable"]
     body = [",".join([*(repr(float(v)) for v in q), repr(float(r)), str(int(ok))])
             for q, r, ok in zip(result.q_rad, result.residual_mm, result.reachable)]
-    note = (f"# compensated joint commands (rad) from ta40-calib compensate: {robot.source}, targets "
+    used = (robot.source if model is None
+            else f"{directory / 'model.json'} ({getattr(model, 'name', '')} model)")
+    note = (f"# compensated joint commands (rad) from ta40-calib compensate: {used}, targets "
             f"{args.targets}; residual_mm on the calibrated model, reachable 1 below {TOLERANCE_MM:g} mm")
     write_text_atomic(out, "\n".join([note, ",".join(header), *body]) + "\n")
     for i in missed.tolist():
         print(f"warning: {args.targets}, line {lines[i]} (target {i + 1}): not reachable within the joint "
               f"limits; closest {result.residual_mm[i]:.4g} mm (reachable 0 in {out})", file=sys.stderr)
     reached = result.residual_mm[result.reachable]
+    print(f"compensated on {'the geometric calibrated URDF' if model is None else used}")
     print(f"wrote {out}: {len(targets)} targets, {len(reached)} reachable"
           + (f" (largest residual {reached.max():.2g} mm)" if len(reached) else "")
           + (f", {len(missed)} not reachable (flagged reachable 0)" if len(missed) else ""))
     return 0
 
 
+def _complete_model(directory: Path) -> object | None:
+    """The complete calibrated model of ``directory`` (model.json: geometric errors and joint
+    terms) when it has one and this version reads it (identification.model), else None."""
+    import importlib
+
+    if not (directory / "model.json").exists():
+        return None
+    try:
+        model_module = importlib.import_module("identification.model")
+    except ImportError:
+        return None
+    return model_module.CalibratedModel.load(directory)
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``compensate`` to the command line's subcommands."""
     p = sub.add_parser("compensate", help="joint commands that reach targets on the calibrated arm")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory (report.json "
-                                      "beside it gives the nominal arm and the instrument frame)")
+                                      "beside it gives the nominal arm and the instrument frame; "
+                                      "model.json, where there is one, the non-geometric terms)")
     p.add_argument("targets", help="CSV with header x,y,z: target points, mm, in the instrument frame")
     p.add_argument("--out", required=True, help="CSV to write: q1..qn (rad),residual_mm,reachable (1/0), "
                                                 "one row per target in input order")
+    p.add_argument("--payload-kg", type=float, metavar="KG",
+                   help="payload for a calibration with a compliance model (default: the model's own)")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2, nothing written) when a target is not reachable (default: "
                         "write every row, unreachable ones flagged reachable 0 with a warning)")

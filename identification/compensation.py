@@ -4,8 +4,9 @@ A target is a point (x, y, z) in mm in the instrument's frame, where the calibra
 measured. The commands come from inverse kinematics on a *predictor*, a callable
 ``q_rad -> (position_mm (3,), jacobian (3, n) mm/rad)``, so any model that predicts
 positions serves: :class:`PinocchioPredictor` on the calibrated URDF (geometric errors,
-rooted at the instrument frame), or the registered nominal arm for the uncompensated
-commands a controller would send.
+rooted at the instrument frame), :class:`ModelPredictor` on a complete calibrated model
+(``model.json``: geometric errors and non-geometric joint terms), or the registered nominal
+arm for the uncompensated commands a controller would send.
 
 Method, per target (:func:`compensate`):
 
@@ -42,8 +43,8 @@ from ta40_pin.robot import Robot
 from .error_model import ErrorModel
 from .estimation import Registration
 
-__all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "Compensation", "compensate", "grid_starts",
-           "reachable"]
+__all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "ModelPredictor", "Compensation", "compensate",
+           "grid_starts", "reachable"]
 
 Array = NDArray[np.float64]
 
@@ -80,6 +81,27 @@ class PinocchioPredictor:
         position = self._data.oMf[self._tool].translation * 1e3
         rotation = self._registration.rotation
         return rotation @ position + self._registration.translation_mm, rotation @ jac
+
+
+class ModelPredictor:
+    """A complete calibrated model as a predictor: any object with ``positions_mm(q_rad (N, n),
+    payload_kg=None) -> (N, 3)`` mm in the instrument frame (``identification.model.
+    CalibratedModel``: geometric errors and joint terms such as gravity compliance and
+    transmission harmonics). The Jacobian is by central differences of ``step_rad``, from one
+    call of 2n + 1 configurations; the residual, and so the compensation, is the model's own."""
+
+    def __init__(self, model: object, n_joints: int, payload_kg: float | None = None,
+                 step_rad: float = 1e-6):
+        self.model, self.n_joints, self.payload_kg, self.step_rad = model, n_joints, payload_kg, step_rad
+
+    def __call__(self, q_rad: Array) -> tuple[Array, Array]:
+        q = np.asarray(q_rad, float)
+        h = self.step_rad * np.eye(self.n_joints)
+        configurations = np.vstack([q[None], q + h, q - h])
+        payload = None if self.payload_kg is None else np.full(len(configurations), self.payload_kg)
+        p = np.asarray(self.model.positions_mm(configurations, payload))  # type: ignore[attr-defined]
+        n = self.n_joints
+        return p[0], (p[1: n + 1] - p[n + 1:]).T / (2.0 * self.step_rad)
 
 
 def grid_starts(lower_rad: Array, upper_rad: Array, per_joint: int = 3) -> Array:

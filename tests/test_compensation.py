@@ -137,3 +137,46 @@ def test_on_the_real_ur5_calibration_every_measured_held_out_point_is_reached_an
     assert result.reachable.all()
     assert np.linalg.norm(_forward_mm(record.calibrated_robot(), result.q_rad) - targets, axis=1).max() < 1e-6
     assert max_difference_mm(export_calibration(record), record.calibrated_robot()) < 1e-6
+
+
+class _JointTermModel:
+    """A stand-in for a complete calibrated model: the calibrated URDF at q + dq(q, payload),
+    dq a transmission harmonic plus a payload-proportional droop of joint 2 (mrad)."""
+
+    def __init__(self, geometric: PinocchioPredictor):
+        self.geometric = geometric
+
+    def joint_offsets(self, q: np.ndarray, payload_kg) -> np.ndarray:
+        dq = 2e-3 * np.sin(2 * q + 0.3)
+        load = np.zeros(len(q)) if payload_kg is None else np.asarray(payload_kg)
+        dq[:, 1] += 1e-3 * load
+        return dq
+
+    def positions_mm(self, q_rad, payload_kg=None) -> np.ndarray:
+        q = np.asarray(q_rad, float)
+        return np.array([self.geometric(v)[0] for v in q + self.joint_offsets(q, payload_kg)])
+
+
+def test_a_complete_model_with_joint_terms_is_compensated_through_its_positions_alone():
+    from identification.compensation import ModelPredictor
+
+    record = _record()
+    geometric = PinocchioPredictor(record.calibrated_robot())
+    nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
+    model = _JointTermModel(geometric)
+    targets = _targets(6, seed=11)
+    predictor = ModelPredictor(model, 6, payload_kg=5.0)
+    q = np.array([0.2, -0.3, 0.5, 0.4, 0.6, -0.2])
+    _, jac = predictor(q)
+    step = 1e-4  # the Jacobian against a coarser difference of the model itself
+    coarse = np.column_stack([(model.positions_mm([q + step * e], [5.0])[0]
+                               - model.positions_mm([q - step * e], [5.0])[0]) / (2 * step)
+                              for e in np.eye(6)])
+    np.testing.assert_allclose(jac, coarse, rtol=1e-4, atol=1e-3)
+    result = compensate(predictor, nominal, targets, geometric.lower_rad, geometric.upper_rad)
+    assert result.reachable.all()
+    reached = model.positions_mm(result.q_rad, np.full(6, 5.0))
+    assert np.linalg.norm(reached - targets, axis=1).max() < 1e-6
+    geometric_only = compensate(geometric, nominal, targets, geometric.lower_rad, geometric.upper_rad)
+    missed = model.positions_mm(geometric_only.q_rad, np.full(6, 5.0)) - targets
+    assert np.linalg.norm(missed, axis=1).min() > 0.1  # the joint terms matter
