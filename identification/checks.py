@@ -29,7 +29,10 @@ naming the parameter, unless ``force``.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
@@ -72,7 +75,7 @@ class ImplausibleEstimateError(CalibrationError):
             "(--urdf) and the tool frame (--tool-frame), or pass --force to accept it")
 
 
-def _rows(indices) -> str:
+def _rows(indices: Sequence[int] | NDArray[np.intp]) -> str:
     shown = ", ".join(str(int(i) + 1) for i in indices[:5])
     return shown + (" ..." if len(indices) > 5 else "")
 

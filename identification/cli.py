@@ -13,9 +13,20 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, NoReturn
 
 from ta40_pin.errors import CalibrationError
+
+if TYPE_CHECKING:
+    from identification.data import MeasurementSet
+    from identification.measurements import MeasurementModel
+    from identification.record import CalibrationRecord
+    from identification.simulation import SimulatedExperiment
+    from identification.validation import Validation
+    from identification.workflow import Calibration
+    from ta40_pin.robot import Robot
 
 __all__ = ["main"]
 
@@ -132,7 +143,7 @@ def _cmd_make_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
-def _whole_number(minimum: int):
+def _whole_number(minimum: int) -> Callable[[str], int]:
     """An argparse type: an integer >= ``minimum``."""
 
     def parse(text: str) -> int:
@@ -186,7 +197,7 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                         "orientation rows (default 0.01)")
 
 
-def _measurement_for(args: argparse.Namespace, data):
+def _measurement_for(args: argparse.Namespace, data: MeasurementSet) -> MeasurementModel:
     """The measurement model of ``data`` (its header says point or pose), with the stated noise."""
     import math
 
@@ -231,12 +242,12 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
 CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")
 
 
-def _warn(calibration) -> None:
+def _warn(calibration: Calibration) -> None:
     for warning in calibration.warnings:
         print(f"warning: {warning}", file=sys.stderr)
 
 
-def _calibration_summary(record, out: Path | None) -> dict:
+def _calibration_summary(record: CalibrationRecord, out: Path | None) -> dict:
     """What --json prints for a calibration: report.json's headline numbers, and the files."""
     report = record.to_dict()
     keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
@@ -250,7 +261,7 @@ def _calibration_summary(record, out: Path | None) -> dict:
     }
 
 
-def _print_calibration(calibration, out: Path | None) -> None:
+def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     """The text summary of a calibration; ``out`` None: its files are not kept."""
     if calibration.fixed:
         print(f"kept at nominal (not determined by these data): {', '.join(calibration.fixed)}")
@@ -261,11 +272,13 @@ def _print_calibration(calibration, out: Path | None) -> None:
         print(f"{len(calibration.kept_candidates)} rows beyond the outlier threshold "
               f"({calibration.threshold_mm:.3g} {unit}) {calibration.outlier_decision}")
     elif calibration.outliers:
+        sigma_hat_mm = calibration.sigma_hat_mm
+        assert sigma_hat_mm is not None  # the robust fit sets it with the threshold
         rows = ", ".join(f"row {o.row} ({o.distance_mm:.3g} {unit})" for o in calibration.outliers[:10])
         more = " ..." if len(calibration.outliers) > 10 else ""
         print(f"{len(calibration.outliers)} outliers left out: {rows}{more}; threshold "
               f"{calibration.threshold_mm:.3g} {unit} = "
-              f"{calibration.threshold_mm / calibration.sigma_hat_mm:.3g} x robust sigma "
+              f"{calibration.threshold_mm / sigma_hat_mm:.3g} x robust sigma "
               f"{calibration.sigma_hat_mm:.3g} {unit}")
     else:
         print(f"no outliers (threshold {calibration.threshold_mm:.3g} {unit})")
@@ -282,7 +295,7 @@ def _print_calibration(calibration, out: Path | None) -> None:
         print(f"wrote {', '.join(first)} and {last}")
 
 
-def _print_validation(check) -> None:
+def _print_validation(check: Validation) -> None:
     print(f"held-out ({check.n_poses} poses): before (nominal, registered) RMS "
           f"{check.before['rms_mm']:.4f} mm, max {check.before['max_mm']:.4f} mm; "
           f"after RMS {check.after['rms_mm']:.4f} mm, max {check.after['max_mm']:.4f} mm")
@@ -313,7 +326,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None):
+def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None) -> Robot:
     """The nominal robot of a calibration: --urdf, else nominal.urdf and report.json beside it."""
     from .validation import nominal_beside
     from .workflow import load_robot
@@ -342,7 +355,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_simulation(out: Path, robot, experiment, force: bool) -> dict:
+def _write_simulation(out: Path, robot: Robot, experiment: SimulatedExperiment, force: bool) -> dict:
     """Write the simulation into ``out``; return what --json says."""
     from .simulation import SIMULATION_FILES
 
@@ -353,7 +366,7 @@ def _write_simulation(out: Path, robot, experiment, force: bool) -> dict:
             "noise_mm": experiment.noise_mm, "seed": experiment.seed}
 
 
-def _simulate(args: argparse.Namespace):
+def _simulate(args: argparse.Namespace) -> tuple[Robot, SimulatedExperiment]:
     from .error_model import ErrorModel
     from .simulation import simulate
     from .workflow import load_robot
@@ -476,17 +489,19 @@ def _cmd_view(args: argparse.Namespace) -> int:
 class _Parser(argparse.ArgumentParser):
     """argparse, with a usage error in one line (as every other user error)."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 class _Version(argparse.Action):
     """--version: the installed package's version (pyproject.toml), read only when asked."""
 
-    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
-    def __call__(self, parser, namespace, values, option_string=None):
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> NoReturn:
         from importlib.metadata import PackageNotFoundError, version
 
         try:

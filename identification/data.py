@@ -26,10 +26,12 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
@@ -50,7 +52,7 @@ _SEPARATORS = {";": "semicolons", "\t": "tabs"}
 class DataFileError(CalibrationError):
     """A measurement file that cannot be used, with where and why."""
 
-    def __init__(self, path, message: str, line: int | None = None, column: str | None = None):
+    def __init__(self, path: str | Path, message: str, line: int | None = None, column: str | None = None):
         self.path, self.line, self.column = str(path), line, column
         where = self.path + (f", line {line}" if line else "") + (f", column {column}" if column else "")
         super().__init__(f"{where}: {message}")
@@ -64,12 +66,12 @@ class MeasurementSet:
     joint, m for a prismatic one.
     """
 
-    q_rad: np.ndarray
-    positions_mm: np.ndarray
+    q_rad: NDArray[np.float64]
+    positions_mm: NDArray[np.float64]
     source: str = "<memory>"
     lines: tuple[int, ...] = ()
     """File line of each data row (for messages)."""
-    orientations_xyzw: np.ndarray | None = None
+    orientations_xyzw: NDArray[np.float64] | None = None
     """(N, 4) unit quaternions, scalar last, of a pose measurement; None for points."""
 
     def __post_init__(self) -> None:
@@ -105,7 +107,7 @@ class MeasurementSet:
         """``pose`` when orientations were measured, else ``point``."""
         return "point" if self.orientations_xyzw is None else "pose"
 
-    def subset(self, rows) -> MeasurementSet:
+    def subset(self, rows: slice | Sequence[int] | NDArray[np.intp] | NDArray[np.bool_]) -> MeasurementSet:
         """The rows ``rows`` (indices or a boolean mask), with their file lines."""
         index = np.arange(len(self))[rows]
         return MeasurementSet(
@@ -227,7 +229,7 @@ def read_measurements(
     )
 
 
-def _quaternions(path: Path, xyzw: np.ndarray, lines: tuple[int, ...]) -> np.ndarray:
+def _quaternions(path: Path, xyzw: NDArray[np.float64], lines: tuple[int, ...]) -> NDArray[np.float64]:
     """Unit quaternions from the file's columns; a norm off 1 by more than printed digits
     can explain is refused with its row."""
     norm = np.linalg.norm(xyzw, axis=1)
@@ -271,15 +273,17 @@ def _refuse_other_separators(path: Path, header_line: int, header: str, data: li
                 + ": save it as comma-separated values with '.' decimals", line=header_line)
 
 
-def joint_factors(joint_types, angle_unit: str = "rad", length_unit: str = "mm") -> np.ndarray:
+def joint_factors(joint_types: Sequence[str], angle_unit: str = "rad",
+                  length_unit: str = "mm") -> NDArray[np.float64]:
     """Per joint column, the factor from the file's unit to Pinocchio's (rad, or m)."""
     return np.array([ANGLE_UNITS[angle_unit] if kind == "revolute" else LENGTH_UNITS[length_unit] / 1000.0
                      for kind in joint_types])
 
 
 def format_measurements(
-    q_rad: np.ndarray, positions_mm: np.ndarray, comment: str = "", joint_types=None,
-    orientations_xyzw: np.ndarray | None = None,
+    q_rad: NDArray[np.float64], positions_mm: NDArray[np.float64], comment: str = "",
+    joint_types: Sequence[str] | None = None,
+    orientations_xyzw: NDArray[np.float64] | None = None,
 ) -> str:
     """CSV text in the default units (rad, mm; a prismatic joint's column in mm); a pose's
     quaternion columns follow the position when ``orientations_xyzw`` is given."""
@@ -293,6 +297,7 @@ def format_measurements(
     return "\n".join(lines) + "\n"
 
 
-def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "", joint_types=None) -> None:
+def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "",
+                       joint_types: Sequence[str] | None = None) -> None:
     Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment, joint_types,
                                               data.orientations_xyzw))

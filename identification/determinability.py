@@ -34,6 +34,7 @@ import logging
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
 from .error_model import ErrorModel
@@ -82,8 +83,8 @@ def plausible_error_bounds(em: ErrorModel) -> tuple[float, float]:
     return PLAUSIBLE_TRANSLATION_FRACTION * em.reach_mm, PLAUSIBLE_ROTATION_RAD
 
 
-def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: np.ndarray,
-              row_weights: np.ndarray | None = None) -> np.ndarray:
+def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.float64],
+              row_weights: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """The design Jacobian of the identifiable columns, rows scaled by ``row_weights`` (m,)."""
     model = measurement_model(identifiable.measurement)
     jac = model.design_jacobian(em, q, columns=identifiable.indices)
@@ -92,7 +93,7 @@ def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: np.ndarray,
     return jac.reshape(-1, len(identifiable.indices))
 
 
-def _row_weights(model: MeasurementModel, data: MeasurementSet) -> np.ndarray | None:
+def _row_weights(model: MeasurementModel, data: MeasurementSet) -> NDArray[np.float64] | None:
     """The measurement's whitening as weights per row, when it is one diagonal for every pose
     (points: none; poses: 1/noise per row). A whitening that varies between poses is
     approximated by its mean diagonal, for the noise-level test on other poses only."""
@@ -126,7 +127,7 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
     return float(np.median(u) / chi_median(m))
 
 
-def _undetermined(jac_factor: np.ndarray, layout: ParameterLayout, sigma_mm: float | None,
+def _undetermined(jac_factor: NDArray[np.float64], layout: ParameterLayout, sigma_mm: float | None,
                   bounds: tuple[float, float]) -> list[str]:
     """Names the noise-free test, then the noise-level test, cannot determine.
 
@@ -159,7 +160,8 @@ def _undetermined(jac_factor: np.ndarray, layout: ParameterLayout, sigma_mm: flo
 
 @single_blas_thread
 def undetermined_parameters(
-    em: ErrorModel, identifiable: IdentifiableSet, q_rad, measured=None
+    em: ErrorModel, identifiable: IdentifiableSet, q_rad: ArrayLike,
+    measured: MeasurementSet | ArrayLike | None = None
 ) -> tuple[Undetermined, ...]:
     """The parameters of ``identifiable`` these poses (and, if given, measurements) cannot
     determine, each with its cause (module docstring).
@@ -174,7 +176,8 @@ def undetermined_parameters(
     log.info("determinability: %d parameters, %d poses", len(names), len(q))
     sigma, weights = None, None
     if measured is not None and model.rows * len(q) > len(names):
-        data = measured if isinstance(measured, MeasurementSet) else MeasurementSet(q, measured)
+        data = (measured if isinstance(measured, MeasurementSet)
+                else MeasurementSet(q, np.asarray(measured, float)))
         sigma, weights = _noise_level(em, model, data, identifiable), _row_weights(model, data)
     bounds = plausible_error_bounds(em)
     layout = em.layout.subset(identifiable.indices)
@@ -204,8 +207,9 @@ def undetermined_parameters(
     return tuple(out)
 
 
-def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds,
-                  weights=None) -> dict[str, tuple[int, float]]:
+def _blame_joints(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.float64], flagged: set[str],
+                  sigma: float | None, bounds: tuple[float, float],
+                  weights: NDArray[np.float64] | None = None) -> dict[str, tuple[int, float]]:
     """Parameter -> (joint index, spread) for the joint whose motion would determine it."""
     blame: dict[str, tuple[int, float]] = {}
     if not flagged:

@@ -29,6 +29,7 @@ from functools import cached_property
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import InputShapeError, NonFiniteError, URDFError
 from ta40_pin.generalized_errors import error_transform
@@ -48,7 +49,7 @@ def parameter_names(n_frames: int) -> list[str]:
     return list(geometric_layout(n_frames).names)
 
 
-def _axis_alignment(axis: np.ndarray) -> pin.SE3:
+def _axis_alignment(axis: NDArray[np.float64]) -> pin.SE3:
     """Rotation taking z onto ``axis`` by the shortest arc (identity when axis = z; pi about x
     when axis = -z)."""
     z = np.array([0.0, 0.0, 1.0])
@@ -56,14 +57,14 @@ def _axis_alignment(axis: np.ndarray) -> pin.SE3:
     return pin.SE3(rotation, np.zeros(3))
 
 
-def _joint_motion(joint: pin.JointModel) -> np.ndarray:
+def _joint_motion(joint: pin.JointModel) -> NDArray[np.float64]:
     """Motion subspace (linear; angular) of a one-dof joint, in its own frame."""
     data = joint.createData()
     joint.calc(data, np.zeros(joint.nq))
     return np.asarray(data.S).reshape(6)
 
 
-def _joint_axis(joint: pin.JointModel) -> np.ndarray:
+def _joint_axis(joint: pin.JointModel) -> NDArray[np.float64]:
     """Axis of a one-dof joint in its own frame."""
     s = _joint_motion(joint)
     return s[3:] if np.linalg.norm(s[3:]) > 0.5 else s[:3]
@@ -140,16 +141,16 @@ class ErrorModel:
         return [self.robot.model.names[j] for j in self.chain]
 
     @property
-    def q_indices(self) -> np.ndarray:
+    def q_indices(self) -> NDArray[np.intp]:
         """Where each chain joint sits in the full model's configuration vector."""
         return np.array([self.robot.model.joints[j].idx_q for j in self.chain])
 
     @property
-    def lower_rad(self) -> np.ndarray:
+    def lower_rad(self) -> NDArray[np.float64]:
         return self.robot.lower_rad[self.q_indices]
 
     @property
-    def upper_rad(self) -> np.ndarray:
+    def upper_rad(self) -> NDArray[np.float64]:
         return self.robot.upper_rad[self.q_indices]
 
     @cached_property
@@ -160,12 +161,12 @@ class ErrorModel:
         origin = self.error_frames(zero, q[:1])[0, 0, :3, 3]
         return float(np.linalg.norm(self.positions_mm(zero, q) - origin, axis=1).max())
 
-    def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
+    def random_configurations(self, n: int, seed: int = 0) -> NDArray[np.float64]:
         """``n`` chain configurations uniform over the joint limits: (n, n_joints), rad."""
         rng = np.random.default_rng(seed)
         return rng.uniform(self.lower_rad, self.upper_rad, size=(n, self.n_joints))
 
-    def check_parameters(self, x) -> np.ndarray:
+    def check_parameters(self, x: ArrayLike) -> NDArray[np.float64]:
         x = np.asarray(x, float)
         if x.shape != (self.n_parameters,):
             raise InputShapeError(f"the parameter vector ({self.n_parameters} entries: 6 per frame, "
@@ -178,7 +179,7 @@ class ErrorModel:
 
     # ---- the augmented model -----------------------------------------------------
     @cached_property
-    def _augmented(self) -> tuple[pin.Model, int, np.ndarray, np.ndarray, np.ndarray]:
+    def _augmented(self) -> tuple[pin.Model, int, NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
         """(model, tool frame id, q index of each chain joint, q and v index of each error)."""
         src = self.robot.model
         aug = pin.Model()
@@ -203,14 +204,16 @@ class ErrorModel:
         fid = aug.addFrame(pin.Frame("tool", err, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
         return aug, fid, np.array(joint_q), np.array(err_q), np.array(err_v)
 
-    def _augmented_q(self, x: np.ndarray) -> np.ndarray:
+    def _augmented_q(self, x: NDArray[np.float64]) -> NDArray[np.float64]:
         aug, _, _, err_q, _ = self._augmented
         q = pin.neutral(aug)
         for k in range(self.n_frames):
             q[err_q[k]: err_q[k] + 7] = pin.SE3ToXYZQUAT(error_transform(x[6 * k: 6 * k + 6]))
         return q
 
-    def _parameter_blocks(self, x: np.ndarray) -> list[tuple[np.ndarray, np.ndarray]]:
+    def _parameter_blocks(
+        self, x: NDArray[np.float64]
+    ) -> list[tuple[NDArray[np.float64], NDArray[np.float64]]]:
         """Per frame, (d(body translation)/d(t) in m/mm, d(body rotation)/d(r)).
 
         For E = SE3(exp3(r), t): a change dt is the body translation exp3(r)^T dt and a
@@ -223,7 +226,9 @@ class ErrorModel:
         return blocks
 
     # ---- predictions and Jacobians ----------------------------------------------
-    def _augmented_configurations(self, x: np.ndarray, q: np.ndarray) -> Iterator[tuple[slice, np.ndarray]]:
+    def _augmented_configurations(
+        self, x: NDArray[np.float64], q: NDArray[np.float64]
+    ) -> Iterator[tuple[slice, NDArray[np.float64]]]:
         """(poses, their augmented configurations), block after block of poses.
 
         In blocks so that the per-pose arrays stay small (and in cache) at any N.
@@ -235,7 +240,8 @@ class ErrorModel:
             qa[:, joint_q] = q[block]
             yield block, qa
 
-    def evaluate(self, x, q_rad, rows: int = 3, columns=None):
+    def evaluate(self, x: ArrayLike, q_rad: ArrayLike, rows: int = 3,
+                 columns: ArrayLike | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Tool positions and the parameter Jacobian for the arm with errors ``x``.
 
         ``q_rad`` holds the chain's joints in chain order, (N, n_joints).
@@ -282,7 +288,7 @@ class ErrorModel:
         jac[:, :3] /= _MM
         return positions_mm, jac
 
-    def error_frames(self, x, q_rad) -> np.ndarray:
+    def error_frames(self, x: ArrayLike, q_rad: ArrayLike) -> NDArray[np.float64]:
         """World placements of error frames 0..n, each with its own error applied.
 
         Shape (N, n+1, 4, 4), translations in mm; at zero errors these are the nominal
@@ -302,7 +308,7 @@ class ErrorModel:
         out[..., :3, 3] /= _MM
         return out
 
-    def placements(self, x, q_rad) -> np.ndarray:
+    def placements(self, x: ArrayLike, q_rad: ArrayLike) -> NDArray[np.float64]:
         """Tool placements (N, 4, 4) in the root frame, translations in mm."""
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
@@ -316,16 +322,17 @@ class ErrorModel:
         out[:, :3, 3] /= _MM
         return out
 
-    def positions_mm(self, x, q_rad) -> np.ndarray:
+    def positions_mm(self, x: ArrayLike, q_rad: ArrayLike) -> NDArray[np.float64]:
         """Tool positions (N, 3) in mm in the root frame, for the arm with errors ``x``."""
         return self.placements(x, q_rad)[:, :3, 3]
 
-    def jacobian(self, x, q_rad, rows: int = 3, columns=None) -> np.ndarray:
+    def jacobian(self, x: ArrayLike, q_rad: ArrayLike, rows: int = 3,
+                 columns: ArrayLike | None = None) -> NDArray[np.float64]:
         """d(tool position[, orientation])/d(parameters): (N, rows, 6(n+1)), or the ``columns``."""
         return self.evaluate(x, q_rad, rows=rows, columns=columns)[1]
 
     # ---- the perturbed model as a plain Pinocchio model --------------------------
-    def perturbed_model(self, x) -> pin.Model:
+    def perturbed_model(self, x: ArrayLike) -> pin.Model:
         """A new Pinocchio model of the arm with errors ``x`` folded into its placements.
 
         Joint k+1's placement becomes placement * A E(e_k) A^-1 (A: axis alignment) and the
@@ -339,7 +346,7 @@ class ErrorModel:
         model.frames[fid].placement = model.frames[fid].placement * error_transform(x[6 * self.n_joints:])
         return model
 
-    def error_in_joint_frame(self, x, k: int) -> pin.SE3:
+    def error_in_joint_frame(self, x: ArrayLike, k: int) -> pin.SE3:
         """E(e_k) expressed in joint k+1's own (URDF origin) frame: A E A^-1, metres."""
         align = self.alignments[k]
         return align * error_transform(np.asarray(x, float)[6 * k: 6 * k + 6]) * align.inverse()

@@ -26,13 +26,14 @@ import logging
 from dataclasses import dataclass, field
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError, TooFewPosesError
 
 from .data import MeasurementSet
 from .error_model import ErrorModel
 from .linalg import pose_blocks, r_factor
-from .measurements import MeasurementModel, PointMeasurement, measurement_model
+from .measurements import Linearization, MeasurementModel, PointMeasurement, measurement_model
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .solver import levenberg_marquardt
 from .threads import single_blas_thread
@@ -54,16 +55,16 @@ log = logging.getLogger(__name__)
 class Registration:
     """Instrument frame <- robot base: p_instrument = rotation @ p_base + translation_mm."""
 
-    rotation: np.ndarray
-    translation_mm: np.ndarray
+    rotation: NDArray[np.float64]
+    translation_mm: NDArray[np.float64]
 
-    def apply(self, points_mm: np.ndarray) -> np.ndarray:
+    def apply(self, points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
         return points_mm @ self.rotation.T + self.translation_mm
 
 
 def _best_fit(
-    model_mm: np.ndarray, measured_mm: np.ndarray
-) -> tuple[np.ndarray, float, np.ndarray, np.ndarray]:
+    model_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]
+) -> tuple[NDArray[np.float64], float, NDArray[np.float64], NDArray[np.float64]]:
     """(R, scale, model centroid, measured centroid) of measured = scale R model + t.
 
     Kabsch's rotation and Umeyama's (1991) scale share one SVD of the cross-covariance.
@@ -84,13 +85,14 @@ def _best_fit(
     return rotation, scale, mc, sc
 
 
-def register_points(model_mm: np.ndarray, measured_mm: np.ndarray) -> Registration:
+def register_points(model_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]) -> Registration:
     """Best-fit rigid transform taking ``model_mm`` onto ``measured_mm`` (Kabsch 1976)."""
     rotation, _, mc, sc = _best_fit(model_mm, measured_mm)
     return Registration(rotation, sc - rotation @ mc)
 
 
-def register_similarity(model_mm: np.ndarray, measured_mm: np.ndarray) -> tuple[Registration, float]:
+def register_similarity(model_mm: NDArray[np.float64],
+                        measured_mm: NDArray[np.float64]) -> tuple[Registration, float]:
     """Best-fit similarity: measured = scale R model + t (Umeyama 1991). Returns (R, t), scale.
 
     The scale of a rigid arm against its nominal model is 1 up to its small errors; the
@@ -107,18 +109,18 @@ class CalibrationResult:
     error_model: ErrorModel = field(repr=False)
     registration: Registration
     identifiable: IdentifiableSet
-    x: np.ndarray
+    x: NDArray[np.float64]
     """All 6(n+1) errors; the eliminated ones are 0."""
-    std: np.ndarray
+    std: NDArray[np.float64]
     """Standard deviations of ``identifiable`` parameters, same order."""
-    covariance: np.ndarray
-    residuals: np.ndarray
+    covariance: NDArray[np.float64]
+    residuals: NDArray[np.float64]
     """Measured minus predicted, (N, rows) in the measurement's units (instrument frame);
     for a pose the last three are log3(R_predicted^T R_measured), rad."""
     sigma_mm: float
     """The position noise in mm the fit implies (for a point: the residual RMS per
     coordinate, corrected for the degrees of freedom)."""
-    singular_values: np.ndarray
+    singular_values: NDArray[np.float64]
     """Of the column-scaled Jacobian at the solution (unit-norm columns), largest first."""
     condition_number: float
     iterations: int
@@ -129,7 +131,7 @@ class CalibrationResult:
     """s: the RMS whitened residual, corrected for the degrees of freedom (mm for a point)."""
 
     @property
-    def residuals_mm(self) -> np.ndarray:
+    def residuals_mm(self) -> NDArray[np.float64]:
         """The position part of the residuals, (N, 3) mm."""
         return self.residuals[:, list(self.measurement.position_rows)]
 
@@ -154,11 +156,11 @@ class CalibrationResult:
             for name, i, s in zip(self.identifiable.names, self.identifiable.indices, self.std)
         }
 
-    def predict_mm(self, q_rad) -> np.ndarray:
+    def predict_mm(self, q_rad: ArrayLike) -> NDArray[np.float64]:
         """Calibrated tool positions in the instrument frame, (N, 3) mm."""
         return self.registration.apply(self.error_model.positions_mm(self.x, q_rad))
 
-    def predicted_rms_mm(self, q_rad, sigma_mm: float | None = None) -> float:
+    def predicted_rms_mm(self, q_rad: ArrayLike, sigma_mm: float | None = None) -> float:
         """Expected RMS prediction error at poses ``q_rad`` (Cramer-Rao, first order).
 
         sqrt(mean_v trace(J_v C J_v^T)), C the parameter covariance; with ``sigma_mm``
@@ -170,7 +172,7 @@ class CalibrationResult:
         return float(np.sqrt(per_pose.mean()))
 
 
-def rms_distance(differences: np.ndarray) -> float:
+def rms_distance(differences: NDArray[np.float64]) -> float:
     """RMS of the per-row Euclidean norms of (N, k) differences: the one RMS of this package."""
     return float(np.sqrt(np.mean(np.sum(np.asarray(differences) ** 2, axis=1))))
 
@@ -189,7 +191,7 @@ def _check_data(em: ErrorModel, data: MeasurementSet, measurement: MeasurementMo
         raise NonFiniteError("measurements", tuple(bad[0]))
 
 
-def _point_set(em: ErrorModel, q_rad, measured_mm) -> MeasurementSet:
+def _point_set(em: ErrorModel, q_rad: ArrayLike, measured_mm: ArrayLike) -> MeasurementSet:
     q = np.asarray(q_rad, float)
     measured = np.asarray(measured_mm, float)
     if q.ndim != 2 or q.shape[1] != em.n_joints:
@@ -206,11 +208,11 @@ def _point_set(em: ErrorModel, q_rad, measured_mm) -> MeasurementSet:
 @single_blas_thread
 def calibrate(
     em: ErrorModel,
-    q_rad,
-    measured_mm,
+    q_rad: ArrayLike,
+    measured_mm: ArrayLike,
     identifiable: IdentifiableSet | None = None,
     max_evaluations: int | None = None,
-    weights=None,
+    weights: ArrayLike | None = None,
     start: CalibrationResult | None = None,
 ) -> CalibrationResult:
     """Identify the errors of ``em`` from joint angles and measured tool positions.
@@ -237,13 +239,13 @@ RANK_RTOL = 1e-10
 
 def fit_with_jacobian(
     em: ErrorModel,
-    q_rad,
-    measured_mm,
+    q_rad: ArrayLike,
+    measured_mm: ArrayLike,
     identifiable: IdentifiableSet | None = None,
     max_evaluations: int | None = None,
-    weights=None,
+    weights: ArrayLike | None = None,
     start: CalibrationResult | None = None,
-) -> tuple[CalibrationResult, np.ndarray]:
+) -> tuple[CalibrationResult, NDArray[np.float64]]:
     """:func:`calibrate`, and the unweighted Jacobian (3N, p) at the solution, instrument frame."""
     return fit_data(em, _point_set(em, q_rad, measured_mm), PointMeasurement(), identifiable,
                     max_evaluations=max_evaluations, weights=weights, start=start)
@@ -257,9 +259,9 @@ def fit_data(
     identifiable: IdentifiableSet | None = None,
     *,
     max_evaluations: int | None = None,
-    weights=None,
+    weights: ArrayLike | None = None,
     start: CalibrationResult | None = None,
-) -> tuple[CalibrationResult, np.ndarray]:
+) -> tuple[CalibrationResult, NDArray[np.float64]]:
     """Fit the errors of ``em`` to ``data`` through ``measurement`` (the data's own kind
     by default); return the result and the whitened Jacobian (m N, p) at the solution,
     without the robust ``weights``. Arguments as in :func:`calibrate`."""
@@ -278,7 +280,9 @@ def fit_data(
     whitening = model.whitening(data)
     row_weight = None if weights is None else np.repeat(np.sqrt(np.asarray(weights, float)), m)
 
-    def linearized(y, block):
+    def linearized(
+        y: NDArray[np.float64], block: slice
+    ) -> tuple[Linearization, NDArray[np.float64], NDArray[np.float64]]:
         x = x_full.copy()
         x[idx] = y
         lin = model.linearize(em, x, np.zeros(0), registration, data.subset(block), columns=idx)
@@ -287,9 +291,9 @@ def fit_data(
         w = whitening[block]
         return lin, np.einsum("nij,nj->ni", w, lin.residual), np.einsum("nij,njp->nip", w, lin.arm_jacobian)
 
-    def residual_and_jacobian(y):
-        residual = np.empty((n, m))
-        jac = np.empty((n, m, len(idx)))
+    def residual_and_jacobian(y: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        residual: NDArray[np.float64] = np.empty((n, m))
+        jac: NDArray[np.float64] = np.empty((n, m, len(idx)))
         for block in pose_blocks(n):  # small blocks: no second (N, m, p) array
             _, residual[block], jac[block] = linearized(y, block)
         residual, jac = residual.reshape(n_eq), jac.reshape(n_eq, len(idx))
@@ -310,9 +314,9 @@ def fit_data(
              solution.evaluations, float(np.sqrt(residual @ residual / n)))
     x = x_full.copy()
     x[idx] = solution.x
-    raw = residual.reshape(n, m)  # predicted - measured, back in the measurement's units
+    raw: NDArray[np.float64] = residual.reshape(n, m)  # predicted - measured, back in the measurement's units
     if whitening is not None:
-        raw = np.linalg.solve(whitening, raw[..., None])[..., 0]
+        raw = np.asarray(np.linalg.solve(whitening, raw[..., None])[..., 0], dtype=np.float64)
     determined = s > RANK_RTOL * s[0]
     result = CalibrationResult(
         error_model=em,
@@ -334,7 +338,8 @@ def fit_data(
     return result, jac
 
 
-def _covariance(jac: np.ndarray, residual: np.ndarray, dof: int) -> tuple[np.ndarray, np.ndarray]:
+def _covariance(jac: NDArray[np.float64], residual: NDArray[np.float64],
+                dof: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """s^2 (J^T J)^-1 through the SVD of the column-scaled J, and its singular values.
 
     The SVD is that of R / scales, R the triangular factor of J (:mod:`identification.linalg`).

@@ -24,6 +24,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import numpy as np
+from numpy.typing import NDArray
 
 __all__ = ["BLOCK_ROWS", "POSE_BLOCK", "r_factor", "lstsq_from_factor", "hat_blocks", "pose_blocks"]
 
@@ -41,11 +42,11 @@ def pose_blocks(n: int, size: int = POSE_BLOCK) -> Iterator[slice]:
 
 
 def r_factor(
-    a: np.ndarray,
-    rhs: np.ndarray | None = None,
-    row_weights: np.ndarray | None = None,
-    start: np.ndarray | None = None,
-) -> np.ndarray:
+    a: NDArray[np.float64],
+    rhs: NDArray[np.float64] | None = None,
+    row_weights: NDArray[np.float64] | None = None,
+    start: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
     """Upper-triangular R (k x k) of B = diag(row_weights) [a rhs] = Q R, k = p (+1 with rhs).
 
     R^T R = B^T B; with ``rhs``, R[:p, :p] is the factor of the weighted ``a`` alone and
@@ -76,7 +77,7 @@ def r_factor(
     return r[:k]
 
 
-def lstsq_from_factor(r_aug: np.ndarray, n_rows: int) -> np.ndarray:
+def lstsq_from_factor(r_aug: NDArray[np.float64], n_rows: int) -> NDArray[np.float64]:
     """argmin ||J x - y|| of minimum norm, from R of [J y] ((p+1) x (p+1)) and J's row count.
 
     Singular values below eps * max(n_rows, p) of the largest count as zero, as in
@@ -85,10 +86,11 @@ def lstsq_from_factor(r_aug: np.ndarray, n_rows: int) -> np.ndarray:
     """
     p = r_aug.shape[1] - 1
     rcond = np.finfo(float).eps * max(n_rows, p)
-    return np.linalg.lstsq(r_aug[:p, :p], r_aug[:p, p], rcond=rcond)[0]
+    return np.asarray(np.linalg.lstsq(r_aug[:p, :p], r_aug[:p, p], rcond=rcond)[0], dtype=np.float64)
 
 
-def hat_blocks(a: np.ndarray, r: np.ndarray, rows: int = 3, rtol: float = 1e-12) -> np.ndarray:
+def hat_blocks(a: NDArray[np.float64], r: NDArray[np.float64], rows: int = 3,
+               rtol: float = 1e-12) -> NDArray[np.float64]:
     """Diagonal blocks (N, rows, rows) of the projector U U^T onto the column space of ``a``.
 
     ``r`` is the factor of ``a`` (:func:`r_factor`); U's columns are those of the SVD of

@@ -16,6 +16,7 @@ differ, so the names are spelled out in every output.
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["observability_indices", "INDEX_NAMES"]
 
@@ -28,7 +29,7 @@ INDEX_NAMES = {
 }
 
 
-def observability_indices(singular_values, n_poses: int) -> dict[str, float]:
+def observability_indices(singular_values: ArrayLike, n_poses: int) -> dict[str, float]:
     """O1..O5 from the singular values of the scaled Jacobian over ``n_poses`` poses."""
     s = np.sort(np.asarray(singular_values, float))[::-1]
     if s.size == 0 or s[-1] <= 0:

@@ -17,9 +17,10 @@ from __future__ import annotations
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
+from typing import overload
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import ParameterError
 from ta40_pin.generalized_errors import ERROR_NAMES
@@ -96,7 +97,12 @@ class ParameterLayout(Sequence[Parameter]):
         except KeyError:
             raise ParameterError(f"no parameter {name!r}; the layout has {', '.join(self.names)}") from None
 
-    def __getitem__(self, i):  # type: ignore[override]
+    @overload
+    def __getitem__(self, i: int | str) -> Parameter: ...
+    @overload
+    def __getitem__(self, i: slice) -> tuple[Parameter, ...]: ...
+    def __getitem__(self, i: int | str | slice) -> Parameter | tuple[Parameter, ...]:
+        """The parameter at index ``i`` or named ``i``; a slice gives a tuple."""
         if isinstance(i, str):
             return self.parameters[self.index(i)]
         return self.parameters[i]
@@ -122,8 +128,8 @@ class ParameterLayout(Sequence[Parameter]):
     def subset(self, indices: Sequence[int]) -> ParameterLayout:
         return ParameterLayout(tuple(self.parameters[i] for i in indices))
 
-    def vector(self, values) -> ParameterVector:
-        return ParameterVector(self, values)
+    def vector(self, values: ArrayLike) -> ParameterVector:
+        return ParameterVector(self, np.asarray(values, float))
 
     def zeros(self) -> ParameterVector:
         return ParameterVector(self, np.zeros(len(self)))

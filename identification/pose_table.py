@@ -27,6 +27,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
@@ -57,18 +58,18 @@ def pose_columns(n_joints: int) -> list[str]:
 class PoseTable:
     """Per data row: where it came from, the joints, measured and modelled positions (mm)."""
 
-    row: np.ndarray
+    row: NDArray[np.intp]
     """(N,) data row, 1-based."""
-    line: np.ndarray
+    line: NDArray[np.intp]
     """(N,) line of the measurement file."""
-    q_rad: np.ndarray
+    q_rad: NDArray[np.float64]
     """(N, n) the chain's joints, in chain order."""
-    measured_mm: np.ndarray
+    measured_mm: NDArray[np.float64]
     """(N, 3) instrument frame, as every position here."""
-    calibrated_mm: np.ndarray
-    nominal_registered_mm: np.ndarray
-    outlier: np.ndarray
-    """(N,) bool: left out of the fit."""
+    calibrated_mm: NDArray[np.float64]
+    nominal_registered_mm: NDArray[np.float64]
+    outlier: NDArray[np.bool_]
+    """(N,) left out of the fit."""
 
     def __len__(self) -> int:
         return len(self.row)
@@ -86,12 +87,12 @@ class PoseTable:
         return self.q_rad.shape[1]
 
     @property
-    def nominal_distance_mm(self) -> np.ndarray:
+    def nominal_distance_mm(self) -> NDArray[np.float64]:
         """(N,) from the registered nominal model to the measured point, per data row."""
         return np.linalg.norm(self.nominal_registered_mm - self.measured_mm, axis=1)
 
     @property
-    def calibrated_distance_mm(self) -> np.ndarray:
+    def calibrated_distance_mm(self) -> NDArray[np.float64]:
         """(N,) from the calibrated model to the measured point, per data row."""
         return np.linalg.norm(self.calibrated_mm - self.measured_mm, axis=1)
 
@@ -150,7 +151,7 @@ def read_pose_table(path: str | Path, n_joints: int, n_rows: int | None = None) 
         raise PoseTableError(path, f"line {bad + 2}, column outlier: must be 0 or 1")
     n = n_joints
 
-    def block(first: int, last: int) -> np.ndarray:
+    def block(first: int, last: int) -> NDArray[np.float64]:
         return np.ascontiguousarray(values[:, first:last])
 
     return PoseTable(

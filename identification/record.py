@@ -57,6 +57,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
@@ -204,7 +205,7 @@ class RegistrationRecord:
     """3 rows of 3."""
     translation_mm: tuple[float, ...]
 
-    def homogeneous_m(self) -> np.ndarray:
+    def homogeneous_m(self) -> NDArray[np.float64]:
         """The placement of the robot's base in the instrument frame, 4x4, m."""
         matrix = np.eye(4)
         matrix[:3, :3], matrix[:3, 3] = self.rotation, np.asarray(self.translation_mm) * 1e-3
@@ -219,7 +220,7 @@ class ResidualStatistics:
     max_mm: float
 
     @classmethod
-    def of(cls, predicted_mm: np.ndarray, measured_mm: np.ndarray) -> ResidualStatistics:
+    def of(cls, predicted_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]) -> ResidualStatistics:
         dist = np.linalg.norm(predicted_mm - measured_mm, axis=1)
         return cls(float(np.sqrt(np.mean(dist**2))), float(dist.max()))
 
@@ -610,9 +611,9 @@ class _Fields:
             raise self.fail(key, "must be a list of strings")
         return tuple(values)
 
-    def array(self, key: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    def array(self, key: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
         try:
-            values: np.ndarray = np.asarray(self.get(key), dtype=float)
+            values: NDArray[np.float64] = np.asarray(self.get(key), dtype=float)
         except (TypeError, ValueError) as err:
             raise self.fail(key, "must be an array of numbers") from err
         if values.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, values.shape)):

@@ -32,10 +32,12 @@ tenths of a degree, the reduced model misses a few micrometres.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.generalized_errors import ERROR_NAMES
 
@@ -80,7 +82,7 @@ class IdentifiableSet:
     def count(self) -> int:
         return len(self.names)
 
-    def without(self, names, rule: str) -> IdentifiableSet:
+    def without(self, names: Iterable[str], rule: str) -> IdentifiableSet:
         """A new set with ``names`` moved to the eliminated ones, for ``rule``."""
         drop = set(names)
         keep = [(n, i) for n, i in zip(self.names, self.indices) if n not in drop]
@@ -99,7 +101,8 @@ def error_frames_at_zero(em: ErrorModel) -> list[pin.SE3]:
     return [pin.SE3(f[:3, :3], f[:3, 3] * 1e-3) for f in frames]
 
 
-def _absorbed(em, frames, k, twist) -> tuple[tuple[str, float], ...]:
+def _absorbed(em: ErrorModel, frames: list[pin.SE3], k: int,
+              twist: NDArray[np.float64]) -> tuple[tuple[str, float], ...]:
     """A unit twist of frame k expressed in frame k+1's errors (first order)."""
     k_to_next = frames[k].inverse() * frames[k + 1]
     coeffs = k_to_next.inverse().action @ twist
@@ -110,7 +113,8 @@ def _absorbed(em, frames, k, twist) -> tuple[tuple[str, float], ...]:
     )
 
 
-def tool_on_axes(em: ErrorModel, frames, axis_tolerance_mm: float) -> list[tuple[int, float, float]]:
+def tool_on_axes(em: ErrorModel, frames: list[pin.SE3],
+                 axis_tolerance_mm: float) -> list[tuple[int, float, float]]:
     """The trailing joints whose axes pass through the tool point, last joint first.
 
     Each entry is (k, height_mm, off_axis_mm) for joint k+1, whose axis is frame k's z:
@@ -198,14 +202,14 @@ def rank_difference(
 
 def stacked_jacobian(
     em: ErrorModel, measurement: str | MeasurementModel = "point", n_poses: int = 200, seed: int = 0,
-    q_rad=None,
-) -> np.ndarray:
+    q_rad: ArrayLike | None = None,
+) -> NDArray[np.float64]:
     """The identification Jacobian at zero errors stacked over poses: (rows * N, 6(n+1)).
 
     Poses are ``q_rad`` if given, else ``n_poses`` uniform over the joint limits; the rows
     are the measurement's (:meth:`MeasurementModel.design_jacobian`).
     """
-    q = em.random_configurations(n_poses, seed) if q_rad is None else q_rad
+    q = em.random_configurations(n_poses, seed) if q_rad is None else np.asarray(q_rad, float)
     return measurement_model(measurement).design_jacobian(em, q).reshape(-1, em.n_parameters)
 
 
@@ -213,7 +217,7 @@ ZERO_COLUMN_RTOL = 1e-10
 """A column whose norm is below this times the largest column norm counts as zero."""
 
 
-def column_scales(jac: np.ndarray) -> np.ndarray:
+def column_scales(jac: NDArray[np.float64]) -> NDArray[np.float64]:
     """Column norms, to divide by before any rank test.
 
     A column that is zero up to round-off (rotation of the tool frame, for a point
@@ -231,7 +235,7 @@ def numerical_elimination(
     n_poses: int = 200,
     seed: int = 0,
     rtol: float = 1e-8,
-    q_rad=None,
+    q_rad: ArrayLike | None = None,
 ) -> IdentifiableSet:
     """Identifiable parameters from the rank of the column-scaled stacked Jacobian.
 
@@ -267,7 +271,7 @@ def numerical_elimination(
     )
 
 
-def dependent_columns(jac: np.ndarray, rtol: float = 1e-4) -> np.ndarray:
+def dependent_columns(jac: NDArray[np.float64], rtol: float = 1e-4) -> NDArray[np.intp]:
     """Indices of the columns of ``jac`` (nearly) dependent on the columns before them.
 
     QR of the unit-norm columns in their given order: |R_jj| < ``rtol`` means the part of

@@ -21,6 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .error_model import ErrorModel
 from .estimation import Registration, register_points
@@ -33,17 +34,17 @@ __all__ = ["ReferenceFit", "plain_fit"]
 class ReferenceFit:
     error_model: ErrorModel
     registration: Registration
-    x: np.ndarray
+    x: NDArray[np.float64]
     """All 6(n+1) errors, mm and rad."""
     converged: bool
     evaluations: int
 
-    def predict_mm(self, q_rad) -> np.ndarray:
+    def predict_mm(self, q_rad: ArrayLike) -> NDArray[np.float64]:
         return self.registration.apply(self.error_model.positions_mm(self.x, q_rad))
 
 
 def plain_fit(
-    em: ErrorModel, q_rad, measured_mm, identifiable: IdentifiableSet | None = None
+    em: ErrorModel, q_rad: ArrayLike, measured_mm: ArrayLike, identifiable: IdentifiableSet | None = None
 ) -> ReferenceFit:
     """scipy ``least_squares(..., x_scale="jac")`` on the complete model (or the
     ``identifiable`` parameters) and every row."""
@@ -56,15 +57,15 @@ def plain_fit(
     if identifiable is not None:
         free = np.isin(np.arange(em.n_parameters), identifiable.indices)
 
-    def full(y):
+    def full(y: NDArray[np.float64]) -> NDArray[np.float64]:
         x = np.zeros(em.n_parameters)
         x[free] = y
         return x
 
-    def residual(y):
+    def residual(y: NDArray[np.float64]) -> NDArray[np.float64]:
         return (registration.apply(em.positions_mm(full(y), q)) - measured).ravel()
 
-    def jacobian(y):
+    def jacobian(y: NDArray[np.float64]) -> NDArray[np.float64]:
         jac = em.jacobian(full(y), q)[:, :, free]
         return np.einsum("ij,njp->nip", registration.rotation, jac).reshape(len(q) * 3, -1)
 

@@ -53,6 +53,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
 from .error_model import ErrorModel
@@ -165,8 +166,8 @@ def small_sample_factor(threshold: float, n_effective: float, dof: int = 3) -> f
 
 
 def standardized_distances(
-    jac: np.ndarray, residuals_mm: np.ndarray, weights: np.ndarray | None = None
-) -> tuple[np.ndarray, np.ndarray]:
+    jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], weights: NDArray[np.float64] | None = None
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(u, leverage): u_i = |C_ii^(-1/2) r_i| and the largest eigenvalue of the hat block H_ii.
 
     ``jac`` (m N, p) and ``residuals_mm`` (N, m) are unweighted (whitened by the
@@ -214,10 +215,10 @@ def standardized_distances(
         coords = np.einsum("nji,nj->ni", vectors, residuals_mm[~regular])
         u[~regular] = np.linalg.norm(coords / np.sqrt(np.maximum(values, 1e-12)), axis=1)
     hat = eye - cov if weights is None else hat_blocks(jac, r_factor(jac), rows=rows)
-    return u, np.linalg.eigvalsh(hat)[:, -1]
+    return u, np.asarray(np.linalg.eigvalsh(hat)[:, -1], dtype=np.float64)
 
 
-def _smallest_eigenvalue_above(blocks: np.ndarray, tol: float) -> np.ndarray:
+def _smallest_eigenvalue_above(blocks: NDArray[np.float64], tol: float) -> NDArray[np.bool_]:
     """(N,) whether each symmetric block's smallest eigenvalue exceeds ``tol``.
 
     With D = I - block, lambda_min = 1 - lambda_max(D) >= 1 - ||D||_F (Weyl): the bound
@@ -233,7 +234,7 @@ def _smallest_eigenvalue_above(blocks: np.ndarray, tol: float) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Candidates:
-    rows: np.ndarray
+    rows: NDArray[np.intp]
     """Indices of the rows beyond the threshold."""
     sigma_hat_mm: float
     threshold_mm: float
@@ -243,8 +244,8 @@ class Candidates:
 
 
 def outlier_candidates(
-    u: np.ndarray, leverage: np.ndarray, n_parameters: int, threshold: float = DEFAULT_THRESHOLD,
-    dof: int = 3,
+    u: NDArray[np.float64], leverage: NDArray[np.float64], n_parameters: int,
+    threshold: float = DEFAULT_THRESHOLD, dof: int = 3,
 ) -> Candidates:
     """Rows whose standardised distance exceeds max(K_N sigma_hat, Q3 + 2.5 IQR); ``dof``
     is the rows per pose (chi_dof for clean normal data)."""
@@ -260,8 +261,8 @@ def outlier_candidates(
     return Candidates(rows, sigma_hat, float(limit), factor, fence)
 
 
-def press(jac: np.ndarray, residuals_mm: np.ndarray, fitted: np.ndarray,
-          factor: np.ndarray | None = None) -> np.ndarray:
+def press(jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], fitted: NDArray[np.bool_],
+          factor: NDArray[np.float64] | None = None) -> NDArray[np.float64]:
     """Squared leave-one-out prediction errors (N,) of a linear fit on the rows ``fitted``.
 
     The linear model residual = J delta is fitted on the poses where ``fitted`` is
@@ -310,8 +311,8 @@ class RobustCalibration:
 
 
 def _cauchy_irls(
-    jac: np.ndarray, residuals_mm: np.ndarray, rounds: int = 20
-) -> tuple[np.ndarray, np.ndarray]:
+    jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], rounds: int = 20
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Residuals (N, m) and weights (N,) of the Cauchy-reweighted linear fit residual = J delta."""
     n, m = residuals_mm.shape
     e = residuals_mm
@@ -344,8 +345,8 @@ def _prefixes(k: int) -> list[int]:
 @single_blas_thread
 def calibrate_robust(
     em: ErrorModel,
-    q_rad,
-    measured_mm,
+    q_rad: ArrayLike,
+    measured_mm: ArrayLike,
     identifiable: IdentifiableSet | None = None,
     threshold: float = DEFAULT_THRESHOLD,
 ) -> RobustCalibration:
@@ -353,7 +354,7 @@ def calibrate_robust(
     return robust_fit(em, _point_set(em, q_rad, measured_mm), "point", identifiable, threshold)
 
 
-def _whitened(fit: CalibrationResult, data: MeasurementSet) -> np.ndarray:
+def _whitened(fit: CalibrationResult, data: MeasurementSet) -> NDArray[np.float64]:
     """The fit's residuals in the measurement's whitened units (N, m): mm for a point."""
     w = fit.measurement.whitening(data)
     return fit.residuals if w is None else np.einsum("nij,nj->ni", w, fit.residuals)
@@ -395,7 +396,7 @@ def robust_fit(
     y = residuals.ravel()
     base = r_factor(jac, y, row_weights=(~candidate_rows).astype(float))
 
-    def factor(keep: np.ndarray) -> np.ndarray:
+    def factor(keep: NDArray[np.bool_]) -> NDArray[np.float64]:
         rows = np.repeat(keep & candidate, m)
         return r_factor(jac[rows], y[rows], start=base)
 
@@ -444,7 +445,8 @@ def robust_fit(
     )
 
 
-def _why_keep_all(jac_factor: np.ndarray, keep: np.ndarray, n_parameters: int, rows: int = 3) -> str | None:
+def _why_keep_all(jac_factor: NDArray[np.float64], keep: NDArray[np.bool_], n_parameters: int,
+                  rows: int = 3) -> str | None:
     """Why the candidates cannot be left out (too few poses, or a parameter lost), or None.
 
     ``jac_factor`` is the triangular factor of J over the rows kept: its columns are

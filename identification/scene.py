@@ -32,9 +32,11 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING, TypedDict
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 from ta40_pin.robot import Robot
@@ -57,6 +59,11 @@ from ta40_pin.viewer import residual_scale as round_residual_scale
 
 from .record import CalibrationRecord, as_record
 from .workflow import Calibration
+
+if TYPE_CHECKING:
+    import meshcat.geometry as mg
+    from meshcat import Visualizer
+    from typing_extensions import Unpack  # typing.Unpack from Python 3.11
 
 __all__ = [
     "CalibrationScene",
@@ -82,7 +89,8 @@ MAX_SCENE_POSES = 2000
 """A scene draws at most this many poses (every outlier among them)."""
 
 
-def configurations(robot: Robot, joint_names: tuple[str, ...], q_rad: np.ndarray) -> np.ndarray:
+def configurations(robot: Robot, joint_names: tuple[str, ...],
+                   q_rad: NDArray[np.float64]) -> NDArray[np.float64]:
     """Rows of the chain's joints ``q_rad`` (``joint_names`` order) as full configurations of
     ``robot``, other joints at neutral, (N, nq)."""
     model = robot.model
@@ -121,7 +129,8 @@ class CalibrationScene:
     """Role (``calibrated``, ``nominal``, ``measured``, ...) -> meshcat path."""
 
 
-def _fit_view(registration: np.ndarray, measured_mm: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+def _fit_view(registration: NDArray[np.float64],
+              measured_mm: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
     """Scene-root placement (instrument -> world), workspace centre and radius in base axes (m).
 
     World: the base's axes, origin at the centre of the box that holds the base and
@@ -138,7 +147,8 @@ def _fit_view(registration: np.ndarray, measured_mm: np.ndarray) -> tuple[np.nda
     return root @ base_from_instrument, centre, radius
 
 
-def _legend_lines(n: int, drawn: int, k: int, scale: float, rms_mm: float, max_mm: float):
+def _legend_lines(n: int, drawn: int, k: int, scale: float, rms_mm: float,
+                  max_mm: float) -> list[tuple[str, tuple[float, ...] | None]]:
     """The legend of a scene of ``n`` poses, ``drawn`` of them drawn, ``k`` outliers."""
     points = f"measured points ({n})" if drawn == n else \
         f"measured points ({drawn} of {n} drawn, every outlier among them)"
@@ -159,7 +169,7 @@ def _legend_lines(n: int, drawn: int, k: int, scale: float, rms_mm: float, max_m
     return lines
 
 
-def scene_poses(outlier: np.ndarray, max_poses: int = MAX_SCENE_POSES) -> np.ndarray:
+def scene_poses(outlier: NDArray[np.bool_], max_poses: int = MAX_SCENE_POSES) -> NDArray[np.intp]:
     """The poses a scene draws (0-based, sorted): all of them if at most ``max_poses``, else
     every outlier and inliers evenly spaced over the rows, ``max_poses`` in all (every
     outlier even if they alone are more). The same choice every time."""
@@ -173,8 +183,17 @@ def scene_poses(outlier: np.ndarray, max_poses: int = MAX_SCENE_POSES) -> np.nda
     return np.union1d(outliers, chosen)
 
 
+class SceneOptions(TypedDict, total=False):
+    """The options of :func:`build_scene` that the functions drawing through it pass on."""
+
+    residual_scale: float | None
+    animation_poses: int | None
+    seconds_per_pose: float
+    max_poses: int
+
+
 def build_scene(
-    vis,
+    vis: Visualizer,
     calibration: CalibrationRecord | Calibration | str | Path,
     residual_scale: float | None = None,
     animation_poses: int | None = None,
@@ -258,20 +277,20 @@ def build_scene(
     )
 
 
-def _marker_sphere(radius_m: float):
+def _marker_sphere(radius_m: float) -> mg.Mesh:
     import meshcat.geometry as mg
 
     return mg.Mesh(mg.Sphere(radius_m), mg.MeshPhongMaterial(
         color=0x1A1A1A, opacity=MARKER_RGBA[3], transparent=True))
 
 
-def _translation_mm(p_mm) -> np.ndarray:
+def _translation_mm(p_mm: ArrayLike) -> NDArray[np.float64]:
     matrix = np.eye(4)
     matrix[:3, 3] = np.asarray(p_mm, dtype=float) * 1e-3
     return matrix
 
 
-def _legend_placement(direction: np.ndarray, distance_m: float) -> tuple[np.ndarray, float]:
+def _legend_placement(direction: NDArray[np.float64], distance_m: float) -> tuple[NDArray[np.float64], float]:
     """Placement (world, m) of the legend's top left corner and its line height: facing
     the camera, in the top left corner of a 4:3 view, a little in front of the orbit centre."""
     forward = -direction / np.linalg.norm(direction)
@@ -288,7 +307,7 @@ def _legend_placement(direction: np.ndarray, distance_m: float) -> tuple[np.ndar
 
 
 def calibration_visualizer(calibration: CalibrationRecord | Calibration | str | Path, server: MeshcatServer,
-                           **options):
+                           **options: Unpack[SceneOptions]) -> tuple[Visualizer, CalibrationScene]:
     """A new meshcat visualizer on ``server`` showing the calibration: (visualizer, scene).
 
     ``options`` go to :func:`build_scene`.
@@ -308,7 +327,7 @@ def write_scene_html(
     calibration: CalibrationRecord | Calibration | str | Path,
     out_path: str | Path | None = None,
     server: MeshcatServer | None = None,
-    **options,
+    **options: Unpack[SceneOptions],
 ) -> SceneHTML:
     """Write the calibration's scene as self-contained HTML: ``out_path``, by default
     ``DIR/scene.html`` for a calibration directory (a calibration in memory needs ``out_path``).
@@ -328,7 +347,8 @@ def write_scene_html(
     return _write_scene_html(record, Path(out_path), server, options)
 
 
-def _write_scene_html(record: CalibrationRecord, out: Path, server: MeshcatServer, options) -> SceneHTML:
+def _write_scene_html(record: CalibrationRecord, out: Path, server: MeshcatServer,
+                      options: SceneOptions) -> SceneHTML:
     vis, scene = calibration_visualizer(record, server, **options)
     log.info("scene: writing %s", out)
     write_static_html(vis, out)

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.dynamics import gravity_torques, lumped_mass_model
 from ta40_pin.errors import ParameterError
@@ -46,14 +47,14 @@ SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 class SimulatedExperiment:
     calibration: MeasurementSet
     heldout: MeasurementSet
-    heldout_true_mm: np.ndarray
+    heldout_true_mm: NDArray[np.float64]
     """Noise-free positions of the held-out poses, instrument frame."""
-    true_x: np.ndarray
+    true_x: NDArray[np.float64]
     instrument: Registration
     """True instrument <- base transform."""
     noise_mm: float
     seed: int
-    compliance_rad_per_nm: np.ndarray | None = None
+    compliance_rad_per_nm: NDArray[np.float64] | None = None
     """Per chain joint, when the true arm deflects under gravity (lumped unit masses)."""
 
     def truth(self, robot: Robot) -> dict:
@@ -83,7 +84,8 @@ class SimulatedExperiment:
         return Path(directory)
 
 
-def joint_deflections(em: ErrorModel, q_rad: np.ndarray, compliance) -> np.ndarray:
+def joint_deflections(em: ErrorModel, q_rad: NDArray[np.float64],
+                      compliance: ArrayLike) -> NDArray[np.float64]:
     """dq = c * tau(q) (rad), tau the gravity torques of unit masses at the chain's link origins."""
     model = lumped_mass_model(em.robot, em.chain)
     full = np.tile(pin.neutral(model), (len(q_rad), 1))
@@ -94,7 +96,7 @@ def joint_deflections(em: ErrorModel, q_rad: np.ndarray, compliance) -> np.ndarr
 
 def random_errors(
     em: ErrorModel, rng: np.random.Generator, translation_mm: float = 1.0, rotation_deg: float = 0.2
-) -> np.ndarray:
+) -> NDArray[np.float64]:
     """All 6(n+1) errors drawn normal with these standard deviations (mm, deg)."""
     scale = np.tile(np.r_[np.full(3, translation_mm), np.full(3, np.radians(rotation_deg))], em.n_frames)
     return rng.normal(0.0, 1.0, em.n_parameters) * scale
@@ -135,7 +137,7 @@ def simulate(
     frozen = {j: (twin_rng.uniform(0.25, 0.75), width) for j, width in (frozen_joints or {}).items()}
     compliance = twin_rng.uniform(0.5, 1.5, em.n_joints) if deflection_mm > 0 else None
 
-    def poses(n: int) -> np.ndarray:
+    def poses(n: int) -> NDArray[np.float64]:
         q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
         for j, (where, width) in frozen.items():
             centre = em.lower_rad[j] + where * (em.upper_rad[j] - em.lower_rad[j])
@@ -153,7 +155,8 @@ def simulate(
 
     rotation_rng = np.random.default_rng([seed, 2])
 
-    def measure(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def measure(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                NDArray[np.float64] | None]:
         q_true = q if compliance is None else q + joint_deflections(em, q, compliance)
         exact = instrument.apply(em.positions_mm(true_x, q_true))
         measured = exact + rng.normal(0.0, noise_mm, exact.shape)

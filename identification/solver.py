@@ -36,6 +36,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+from numpy.typing import NDArray
 
 from .linalg import r_factor
 
@@ -46,9 +47,9 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Solution:
-    x: np.ndarray
-    residual: np.ndarray
-    jacobian: np.ndarray
+    x: NDArray[np.float64]
+    residual: NDArray[np.float64]
+    jacobian: NDArray[np.float64]
     cost: float
     """Sum of squared residuals."""
     iterations: int
@@ -58,7 +59,8 @@ class Solution:
     message: str
 
 
-def triangular_factor(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def triangular_factor(jac: NDArray[np.float64], r: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                      NDArray[np.float64]]:
     """(R, Q^T r) of J = Q R, from one QR factorisation of [J r] (Q never formed).
 
     Block after block of rows (:func:`identification.linalg.r_factor`): no copy of J is
@@ -70,8 +72,8 @@ def triangular_factor(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.nd
 
 
 def levenberg_marquardt(
-    fun: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
-    x0: np.ndarray,
+    fun: Callable[[NDArray[np.float64]], tuple[NDArray[np.float64], NDArray[np.float64]]],
+    x0: NDArray[np.float64],
     max_evaluations: int | None = None,
     xtol: float = 1e-10,
     ftol: float = 1e-10,
@@ -131,7 +133,7 @@ def levenberg_marquardt(
                     f"stopped after {evaluations} evaluations without converging")
 
 
-def _gradient_cosine(tri: np.ndarray, qtr: np.ndarray, cost: float) -> float:
+def _gradient_cosine(tri: NDArray[np.float64], qtr: NDArray[np.float64], cost: float) -> float:
     """max_j |J_j . r| / (||J_j|| ||r||): 0 at a stationary point (J^T r = R^T Q^T r)."""
     if cost <= 0.0:
         return 0.0

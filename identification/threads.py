@@ -20,7 +20,8 @@ import functools
 import sys
 import threading
 from collections.abc import Callable
-from typing import TypeVar
+from contextlib import AbstractContextManager
+from typing import Any, TypeVar
 
 __all__ = ["single_blas_thread"]
 
@@ -31,7 +32,7 @@ _controller = None
 _controller_modules = -1
 
 
-def _limiter():
+def _limiter() -> AbstractContextManager[object]:
     """A context that limits every BLAS/OpenMP pool loaded so far to one thread.
 
     threadpoolctl's controller is kept between calls (building one scans the loaded
@@ -55,7 +56,7 @@ def single_blas_thread(func: F) -> F:
     """
 
     @functools.wraps(func)
-    def limited(*args, **kwargs):
+    def limited(*args: Any, **kwargs: Any) -> Any:  # func's own arguments and result
         outer = getattr(_state, "modules", None)
         if outer == len(sys.modules):
             return func(*args, **kwargs)

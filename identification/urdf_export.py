@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import re
 import xml.etree.ElementTree as ET
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import pinocchio as pin
 
@@ -39,6 +39,8 @@ from .estimation import CalibrationResult
 
 if TYPE_CHECKING:
     import yourdfpy
+
+    from ta40_pin.robot import Robot
 
 __all__ = ["calibrated_urdf", "calibrated_yourdfpy", "fixed_tool_joint"]
 
@@ -54,7 +56,7 @@ def _write_origin(joint: ET.Element, placement: pin.SE3) -> None:
     origin.attrib.update(origin_attributes(placement))
 
 
-def _parse(robot) -> ET.Element:
+def _parse(robot: Robot) -> ET.Element:
     if robot.urdf is None:
         raise CalibrationError(
             "the calibrated URDF is written from the robot's URDF, and this robot has none"
@@ -74,7 +76,7 @@ def _tool_joint(tree: ET.Element, tool_link: str) -> ET.Element | None:
     return None
 
 
-def fixed_tool_joint(robot) -> str | None:
+def fixed_tool_joint(robot: Robot) -> str | None:
     """Name of the fixed joint that carries the robot's tool link, or None."""
     joint = _tool_joint(_parse(robot), robot.tool_frame)
     return None if joint is None else joint.get("name")
@@ -119,7 +121,7 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
 
 
 def calibrated_yourdfpy(result: CalibrationResult, instrument_link: str = "instrument",
-                        **options) -> yourdfpy.URDF:
+                        **options: Any) -> yourdfpy.URDF:  # yourdfpy.URDF.load's options
     """The calibrated arm (:func:`calibrated_urdf`) as a ``yourdfpy.URDF``, rooted at the
     instrument frame: ``get_transform(tool, instrument_link)`` after ``update_cfg`` is the
     calibrated model's prediction, in m.

@@ -15,6 +15,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 from ta40_pin.robot import Robot
@@ -46,7 +47,7 @@ class Validation:
     """Calibrated URDF as written, no fitting: rms_mm, max_mm."""
 
 
-def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[str, float]:
+def position_errors(predicted_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]) -> dict[str, float]:
     """RMS and max of the per-pose distance, mm."""
     stats = ResidualStatistics.of(predicted_mm, measured_mm)
     return {"rms_mm": stats.rms_mm, "max_mm": stats.max_mm}

@@ -26,8 +26,10 @@ from __future__ import annotations
 import itertools
 import math
 from functools import lru_cache
+from types import CodeType
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .dh import DHJoint, DHTable, dh_transforms
 from .errors import InputShapeError, NonFiniteError
@@ -239,11 +241,11 @@ def labels() -> list[str]:
 
 
 @lru_cache(maxsize=None)
-def _compiled(expr: str):
+def _compiled(expr: str) -> CodeType:
     return compile(_balanced(expr), "<Appendix A>", "eval")
 
 
-def _symbols(q_rad) -> dict[str, object]:
+def _symbols(q_rad: ArrayLike) -> dict[str, object]:
     q = np.asarray(q_rad, dtype=float)
     if q.ndim != 2 or q.shape[1] != 6:
         raise InputShapeError("q_rad", "(N, 6)", q.shape)
@@ -258,8 +260,8 @@ def _symbols(q_rad) -> dict[str, object]:
 
 
 def closed_form_entries(
-    q_rad, corrected: bool = False, only: list[str] | None = None
-) -> dict[str, np.ndarray]:
+    q_rad: ArrayLike, corrected: bool = False, only: list[str] | None = None
+) -> dict[str, NDArray[np.float64]]:
     """Entries evaluated at configurations ``q_rad`` (N, 6): label -> (N,) array.
 
     ``corrected=False`` evaluates the entries as printed; ``True`` uses ``CORRECTED``
@@ -276,29 +278,29 @@ def closed_form_entries(
     return out
 
 
-def _matrix(q_rad, corrected: bool, prefix: str, n_cols: int) -> np.ndarray:
+def _matrix(q_rad: ArrayLike, corrected: bool, prefix: str, n_cols: int) -> NDArray[np.float64]:
     labels = [[f"{prefix}({r},{c})" for c in range(1, n_cols + 1)] for r in (1, 2, 3)]
     entries = closed_form_entries(q_rad, corrected, [lab for row in labels for lab in row])
     return np.stack([np.stack([entries[lab] for lab in row], -1) for row in labels], axis=1)
 
 
-def tool_position_mm(q_rad, corrected: bool = False) -> np.ndarray:
+def tool_position_mm(q_rad: ArrayLike, corrected: bool = False) -> NDArray[np.float64]:
     """Printed X, Y, Z at configurations (N, 6): shape (N, 3), mm."""
     e = closed_form_entries(q_rad, corrected, ["X", "Y", "Z"])
     return np.stack([e["X"], e["Y"], e["Z"]], axis=-1)
 
 
-def jacobian(q_rad, corrected: bool = False) -> np.ndarray:
+def jacobian(q_rad: ArrayLike, corrected: bool = False) -> NDArray[np.float64]:
     """Printed 3x6 Jacobian at configurations (N, 6): shape (N, 3, 6), mm/rad."""
     return _matrix(q_rad, corrected, "J", 6)
 
 
-def identification_jacobian(q_rad, corrected: bool = False) -> np.ndarray:
+def identification_jacobian(q_rad: ArrayLike, corrected: bool = False) -> NDArray[np.float64]:
     """Printed 3x42 identification Jacobian: shape (N, 3, 42); mm/mm and mm/rad."""
     return _matrix(q_rad, corrected, "Jid", 42)
 
 
-def recover_twist_angles(q_rad) -> list[tuple[float, ...]]:
+def recover_twist_angles(q_rad: ArrayLike) -> list[tuple[float, ...]]:
     """Twists (alpha1..alpha5) in {0, +-90, 180} deg whose DH table reproduces X, Y, Z.
 
     The appendix prints only the lengths. With the printed lengths, zero joint offsets

@@ -39,6 +39,7 @@ import math
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputShapeError, ParameterError
 
@@ -77,14 +78,14 @@ class DHTable:
         return len(self.joints)
 
     @property
-    def lower_rad(self) -> np.ndarray:
+    def lower_rad(self) -> NDArray[np.float64]:
         return np.array([j.lower_rad for j in self.joints])
 
     @property
-    def upper_rad(self) -> np.ndarray:
+    def upper_rad(self) -> NDArray[np.float64]:
         return np.array([j.upper_rad for j in self.joints])
 
-    def with_limits(self, lower_rad, upper_rad) -> DHTable:
+    def with_limits(self, lower_rad: ArrayLike, upper_rad: ArrayLike) -> DHTable:
         """A copy of this table with other joint limits (arrays of n_joints, rad)."""
         lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
         for arr, label in ((lower, "lower_rad"), (upper, "upper_rad")):
@@ -97,7 +98,8 @@ class DHTable:
         return replace(self, joints=joints)
 
     def with_offsets(
-        self, dtheta_rad=None, dd_mm=None, da_mm=None, dalpha_rad=None
+        self, dtheta_rad: ArrayLike | None = None, dd_mm: ArrayLike | None = None,
+        da_mm: ArrayLike | None = None, dalpha_rad: ArrayLike | None = None
     ) -> DHTable:
         """A new table whose rows are this one's plus DH offsets (arrays of n_joints)."""
         n = self.n_joints
@@ -148,7 +150,7 @@ TA40_DH = DHTable(
 """The TA-40 as recovered from Appendix A (see the module docstring)."""
 
 
-def dh_transforms(table: DHTable, q_rad) -> np.ndarray:
+def dh_transforms(table: DHTable, q_rad: ArrayLike) -> NDArray[np.float64]:
     """Homogeneous transforms of frames 0..n in frame 0, in mm, straight from the table.
 
     A second formulation of forward kinematics, independent of Pinocchio and of the

@@ -10,8 +10,11 @@ compliance absorbs, since deflection is compliance times torque.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from .kinematics import check_configurations
 from .robot import Robot
@@ -19,7 +22,7 @@ from .robot import Robot
 __all__ = ["gravity_torques", "lumped_mass_model"]
 
 
-def lumped_mass_model(robot: Robot, joints, masses_kg=None) -> pin.Model:
+def lumped_mass_model(robot: Robot, joints: Sequence[int], masses_kg: ArrayLike | None = None) -> pin.Model:
     """A copy of the robot's model with a point mass at the origin of each joint's link.
 
     ``joints`` are Pinocchio joint indices; ``masses_kg`` one mass per joint (1 kg each
@@ -34,7 +37,7 @@ def lumped_mass_model(robot: Robot, joints, masses_kg=None) -> pin.Model:
     return model
 
 
-def gravity_torques(model: pin.Model, q_rad) -> np.ndarray:
+def gravity_torques(model: pin.Model, q_rad: ArrayLike) -> NDArray[np.float64]:
     """Generalized gravity g(q) of ``model`` for configurations (N, nq): (N, nv)."""
     q, _ = check_configurations(q_rad, model.nq)
     data = model.createData()

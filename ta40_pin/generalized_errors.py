@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputShapeError, NonFiniteError
 
@@ -24,7 +25,7 @@ ERROR_NAMES = ("trans_x", "trans_y", "trans_z", "rot_x", "rot_y", "rot_z")
 """Order of the 6 errors of one frame; translations in mm, rotations in rad."""
 
 
-def error_transform(e_mm_rad) -> pin.SE3:
+def error_transform(e_mm_rad: ArrayLike) -> pin.SE3:
     """E(e) for one frame, in metres (Pinocchio's unit)."""
     e = np.asarray(e_mm_rad, float)
     if e.shape != (6,):
@@ -32,7 +33,7 @@ def error_transform(e_mm_rad) -> pin.SE3:
     return pin.SE3(pin.exp3(e[3:]), e[:3] * 1e-3)
 
 
-def check_errors(errors, n_frames: int, name: str = "errors") -> np.ndarray:
+def check_errors(errors: ArrayLike | None, n_frames: int, name: str = "errors") -> NDArray[np.float64]:
     """Validate an (n_frames, 6) array of generalized errors; zeros when None."""
     if errors is None:
         return np.zeros((n_frames, 6))

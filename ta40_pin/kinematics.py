@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from .errors import InputShapeError, NonFiniteError, ParameterError
 from .robot import Robot
@@ -22,7 +23,7 @@ __all__ = [
 ]
 
 
-def check_configurations(q_rad, nq: int, name: str = "q_rad") -> tuple[np.ndarray, bool]:
+def check_configurations(q_rad: ArrayLike, nq: int, name: str = "q_rad") -> tuple[NDArray[np.float64], bool]:
     """(N, nq) float array from ``q_rad`` and whether one configuration was given."""
     q = np.asarray(q_rad, dtype=float)
     single = q.ndim == 1
@@ -35,7 +36,7 @@ def check_configurations(q_rad, nq: int, name: str = "q_rad") -> tuple[np.ndarra
     return q2, single
 
 
-def frame_placements(robot: Robot, q_rad, frame: str | None = None) -> np.ndarray:
+def frame_placements(robot: Robot, q_rad: ArrayLike, frame: str | None = None) -> NDArray[np.float64]:
     """Homogeneous placement(s) of ``frame`` (default: the tool) in the root, in m.
 
     Shape (4, 4) for one configuration, (N, 4, 4) for N.
@@ -50,13 +51,13 @@ def frame_placements(robot: Robot, q_rad, frame: str | None = None) -> np.ndarra
     return out[0] if single else out
 
 
-def tool_positions_m(robot: Robot, q_rad) -> np.ndarray:
+def tool_positions_m(robot: Robot, q_rad: ArrayLike) -> NDArray[np.float64]:
     """Tool point position(s) in the root frame, m: shape (3,) or (N, 3)."""
     placements = frame_placements(robot, q_rad)
     return placements[..., :3, 3]
 
 
-def tool_jacobians(robot: Robot, q_rad, rows: int = 6) -> np.ndarray:
+def tool_jacobians(robot: Robot, q_rad: ArrayLike, rows: int = 6) -> NDArray[np.float64]:
     """Tool frame Jacobian(s) in LOCAL_WORLD_ALIGNED: (rows, nq) or (N, rows, nq).
 
     ``rows=3`` gives the position Jacobian (m/rad), ``rows=6`` adds the angular rows.

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from .dh import TA40_DH, DHTable
 from .errors import CalibrationError, UnknownFrameError, URDFError
@@ -97,11 +98,11 @@ class Robot:
         return list(self.model.names)[1:]
 
     @property
-    def lower_rad(self) -> np.ndarray:
+    def lower_rad(self) -> NDArray[np.float64]:
         return np.array(self.model.lowerPositionLimit)
 
     @property
-    def upper_rad(self) -> np.ndarray:
+    def upper_rad(self) -> NDArray[np.float64]:
         return np.array(self.model.upperPositionLimit)
 
     def frame_id(self, name: str) -> int:
@@ -139,7 +140,7 @@ class Robot:
         robot._refuse_mimic_joints()
         return robot
 
-    def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
+    def random_configurations(self, n: int, seed: int = 0) -> NDArray[np.float64]:
         """``n`` configurations uniform over the joint limits, shape (n, nq), rad."""
         rng = np.random.default_rng(seed)
         return rng.uniform(self.lower_rad, self.upper_rad, size=(n, self.nq))
@@ -161,7 +162,7 @@ def load_ta40() -> Robot:
 
 
 def ta40_from_dh(
-    table: DHTable = TA40_DH, errors_mm_rad=None, tool_offset: pin.SE3 | None = None
+    table: DHTable = TA40_DH, errors_mm_rad: ArrayLike | None = None, tool_offset: pin.SE3 | None = None
 ) -> Robot:
     """A new TA-40-like Robot from a DH table, generalized errors and a tool offset.
 

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from .dh import DHTable
 from .generalized_errors import check_errors, error_transform
@@ -81,7 +82,7 @@ def _fixed(name: str, parent: str, child: str, placement: pin.SE3) -> str:
 
 def dh_to_urdf(
     table: DHTable,
-    errors_mm_rad=None,
+    errors_mm_rad: ArrayLike | None = None,
     tool_offset: pin.SE3 | None = None,
 ) -> str:
     """URDF text for ``table`` with generalized errors on frames 0..n.

@@ -51,7 +51,7 @@ def format_number(x: float) -> str:
     return repr(x)
 
 
-def format_vector(v) -> str:
+def format_vector(v: Iterable[float]) -> str:
     """Numbers separated by spaces, as URDF attributes hold them (``"0.1 0.0 -2.5"``)."""
     return " ".join(format_number(x) for x in v)
 
@@ -107,7 +107,7 @@ _XML_DECLARATION = re.compile(r"^\s*<\?xml[^>]*\?>")
 
 
 def load_yourdfpy(urdf_text: str, source: str = "<urdf text>", *,
-                  package_dirs: Iterable[str | Path] = (), **options) -> yourdfpy.URDF:
+                  package_dirs: Iterable[str | Path] = (), **options: Any) -> yourdfpy.URDF:
     """``urdf_text`` as a ``yourdfpy.URDF``.
 
     ``options`` go to ``yourdfpy.URDF.load``; by default the scene graph is built (for

@@ -26,6 +26,7 @@ from collections import Counter
 from dataclasses import asdict, dataclass
 
 import numpy as np
+from numpy.typing import ArrayLike, NDArray
 from scipy.optimize import linear_sum_assignment
 
 from . import appendix_a
@@ -92,7 +93,7 @@ class Verification:
         }
 
 
-def error_sensitivities(robot: Robot, q_rad, n_frames: int = N_FRAMES) -> np.ndarray:
+def error_sensitivities(robot: Robot, q_rad: ArrayLike, n_frames: int = N_FRAMES) -> NDArray[np.float64]:
     """d(tool point)/d(errors of frame0..frame{n_frames-1}): (N, 3, 6 * n_frames).
 
     Columns frame by frame in :data:`ERROR_NAMES` order; mm/mm and mm/rad.
@@ -111,7 +112,7 @@ def error_sensitivities(robot: Robot, q_rad, n_frames: int = N_FRAMES) -> np.nda
 
 
 def sensitivity_fd_error(
-    q_rad, sensitivities: np.ndarray, step: float = 1e-4
+    q_rad: ArrayLike, sensitivities: NDArray[np.float64], step: float = 1e-4
 ) -> float:
     """Largest gap between ``sensitivities`` and central differences of the exact model.
 
@@ -129,7 +130,8 @@ def sensitivity_fd_error(
     return worst
 
 
-def _column_costs(printed: np.ndarray, sens: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _column_costs(printed: NDArray[np.float64], sens: NDArray[np.float64]) -> tuple[NDArray[np.float64],
+                  NDArray[np.float64]]:
     """rows_agreeing[c, j] and a normalised error[c, j] for printed column c vs sensitivity j."""
     gap = np.abs(printed[:, :, :, None] - sens[:, :, None, :]).max(axis=0)  # (3, 42, 42)
     rows_agreeing = (gap < TOLERANCE_MM).sum(axis=0)
@@ -137,7 +139,7 @@ def _column_costs(printed: np.ndarray, sens: np.ndarray) -> tuple[np.ndarray, np
     return rows_agreeing, gap.max(axis=0) / scale
 
 
-def column_map(printed: np.ndarray, sens: np.ndarray) -> tuple[ColumnMatch, ...]:
+def column_map(printed: NDArray[np.float64], sens: NDArray[np.float64]) -> tuple[ColumnMatch, ...]:
     """Which generalized error each printed column of the identification Jacobian is."""
     n_cols = printed.shape[-1]
     rows_agreeing, norm_error = _column_costs(printed, sens)
@@ -169,7 +171,7 @@ def column_map(printed: np.ndarray, sens: np.ndarray) -> tuple[ColumnMatch, ...]
     )
 
 
-def _check(label: str, closed: np.ndarray, reference: np.ndarray) -> EntryCheck:
+def _check(label: str, closed: NDArray[np.float64], reference: NDArray[np.float64]) -> EntryCheck:
     err = float(np.abs(closed - reference).max())
     return EntryCheck(label, err < TOLERANCE_MM, err)
 

@@ -14,9 +14,14 @@ tomllib = pytest.importorskip("tomllib")  # Python 3.11+
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("ta40_pin", "identification")
-DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython"}
+DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython",
+                "typing_extensions": "typing-extensions"}
 """Import name -> distribution, where they differ."""
 NOTEBOOK_ONLY = {"ipython": "viewer.inline_html runs inside a notebook, whose kernel is IPython"}
+TYPE_CHECKING_ONLY = {
+    "typing-extensions": "Unpack (typing.Unpack from Python 3.11) under TYPE_CHECKING: mypy reads it, "
+                         "and mypy depends on it",
+}
 USED_WITHOUT_IMPORT = {
     "example-robot-data": "its robot files (ta40_pin.robots), never imported",
     "pycollada": "trimesh's reader of the Collada meshes the viewer loads",
@@ -55,7 +60,7 @@ def test_every_distribution_the_packages_import_is_a_declared_dependency():
     declared = {_name(r) for r in _pyproject()["project"]["dependencies"]}
     imported = _imported_distributions()
     missing = {name: sorted(files) for name, files in imported.items()
-               if name not in declared and name not in NOTEBOOK_ONLY}
+               if name not in declared and name not in NOTEBOOK_ONLY and name not in TYPE_CHECKING_ONLY}
     assert not missing, f"imported but not in [project] dependencies: {missing}"
 
 

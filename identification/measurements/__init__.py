@@ -24,7 +24,7 @@ MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
 _ALIASES = {"position": "point"}
 
 
-def measurement_model(kind: str | MeasurementModel, **options) -> MeasurementModel:
+def measurement_model(kind: str | MeasurementModel, **options: float) -> MeasurementModel:
     """The measurement model named ``kind`` (or ``kind`` itself if it already is one)."""
     if isinstance(kind, MeasurementModel):
         return kind

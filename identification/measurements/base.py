@@ -39,7 +39,7 @@ from dataclasses import dataclass
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ..parameters import ParameterLayout
 
@@ -98,7 +98,7 @@ class MeasurementModel(ABC):
 
     @abstractmethod
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet, columns=None) -> Linearization:
+                  data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
         """Residuals and Jacobians at errors ``x`` and instrument parameters ``instrument``.
 
         ``columns`` (indices of generalized errors) restricts ``arm_jacobian`` to those
@@ -106,7 +106,7 @@ class MeasurementModel(ABC):
         """
 
     @abstractmethod
-    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
         """(N, rows, p) Jacobian of the generalized errors (or ``columns`` of them) at zero
         errors and nominal instrument parameters, for rank tests: no data needed."""
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from .base import Array, Linearization, MeasurementModel
 
@@ -41,7 +42,7 @@ class PointMeasurement(MeasurementModel):
         return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet, columns=None) -> Linearization:
+                  data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
         positions, jac = em.evaluate(x, data.q_rad)
         if columns is not None:  # all columns, then these: the same arithmetic whatever the columns
             jac = jac[:, :, np.asarray(columns, dtype=int)]
@@ -49,7 +50,7 @@ class PointMeasurement(MeasurementModel):
         jac = np.einsum("ij,njp->nip", registration.rotation, jac)
         return Linearization(predicted, predicted - data.positions_mm, jac, np.zeros((len(jac), 3, 0)))
 
-    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
         return em.jacobian(np.zeros(em.n_parameters), q_rad, columns=columns)
 
     def structural_eliminations(self, em: ErrorModel, axis_tolerance_mm: float) -> list[Elimination]:

@@ -22,6 +22,7 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike
 
 from .base import Array, Linearization, MeasurementModel
 
@@ -66,7 +67,7 @@ class PoseMeasurement(MeasurementModel):
         return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet, columns=None) -> Linearization:
+                  data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
         positions, jac = em.evaluate(x, data.q_rad, rows=6)
         if columns is not None:  # all columns, then these: the same arithmetic whatever the columns
             jac = jac[:, :, np.asarray(columns, dtype=int)]
@@ -86,7 +87,7 @@ class PoseMeasurement(MeasurementModel):
                                np.array([pin.log3(r) for r in predicted_rotation])])
         return Linearization(predicted, residual, out, np.zeros((n, 6, 0)))
 
-    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
         zero = np.zeros(em.n_parameters)
         jac = em.jacobian(zero, q_rad, rows=6, columns=columns)
         tool = em.placements(zero, q_rad)[:, :3, :3]

@@ -11,12 +11,18 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
 from ..record import CalibrationRecord, Estimate
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
 
 __all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups", "rms"]
 
@@ -35,7 +41,7 @@ PER_POSE_BINS = 500
 
 
 
-def _figure(width_in: float, height_in: float):
+def _figure(width_in: float, height_in: float) -> Figure:
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -46,7 +52,7 @@ def _figure(width_in: float, height_in: float):
     return fig
 
 
-def rms(values: np.ndarray) -> float:
+def rms(values: NDArray[np.float64]) -> float:
     return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
 
 
@@ -108,7 +114,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
     fig.savefig(path)
 
 
-def _binned(ax, rows: np.ndarray, dist: np.ndarray, color: str) -> None:
+def _binned(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: str) -> None:
     """Too many rows for a bar each: per bin of consecutive rows, the band from the smallest
     to the largest distance, its median and 95th percentile; outliers are marked on top by
     the caller."""

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined
 from markupsafe import Markup
+from numpy.typing import NDArray
 
 from ta40_pin.generalized_errors import ERROR_NAMES
 
@@ -101,7 +102,7 @@ def _table(table_id: str, headers: list[str], rows: list[list], numeric: set[int
     return Table(table_id, tuple(headers), cells)
 
 
-def _rotation_angle_deg(rotation: np.ndarray) -> float:
+def _rotation_angle_deg(rotation: NDArray[np.float64]) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rotation)) - 1) / 2))))
 
 

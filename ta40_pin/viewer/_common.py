@@ -4,11 +4,17 @@ colours and materials, placements (4x4, m) and points (mm -> m, converted here, 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import CalibrationError, InputShapeError, NonFiniteError
+
+if TYPE_CHECKING:
+    from meshcat.geometry import Material
 
 __all__ = [
     "Color",
@@ -31,7 +37,7 @@ class ViewerError(CalibrationError):
     """The viewer cannot run: meshcat missing, or its server did not start or answer."""
 
 
-def import_meshcat():
+def import_meshcat() -> ModuleType:
     """meshcat, imported on first use (the rest of ta40_pin works without it), without the
     DeprecationWarning its server module raises (pyzmq 17+)."""
     import warnings
@@ -49,7 +55,7 @@ def import_meshcat():
 
 
 
-def as_homogeneous(placement) -> np.ndarray:
+def as_homogeneous(placement: pin.SE3 | ArrayLike) -> NDArray[np.float64]:
     """4x4 float matrix from a pin.SE3 or a 4x4 array (m)."""
     if isinstance(placement, pin.SE3):
         return np.array(placement.homogeneous)
@@ -59,7 +65,7 @@ def as_homogeneous(placement) -> np.ndarray:
     return matrix
 
 
-def points_m(points_mm, name: str) -> np.ndarray:
+def points_m(points_mm: ArrayLike, name: str) -> NDArray[np.float64]:
     """(N, 3) mm -> (N, 3) m, checked."""
     points = np.asarray(points_mm, dtype=float)
     if points.ndim == 1 and points.shape == (3,):
@@ -77,7 +83,7 @@ def hex_color(color: Color) -> int:
     return (r << 16) + (g << 8) + b
 
 
-def make_material(color: Color, kind: str = "phong"):
+def make_material(color: Color, kind: str = "phong") -> Material:
     import meshcat.geometry as mg
 
     opacity = float(color[3]) if len(color) > 3 else 1.0
@@ -86,13 +92,13 @@ def make_material(color: Color, kind: str = "phong"):
     return cls(color=hex_color(color), opacity=opacity, transparent=opacity < 1.0)
 
 
-def translation_matrix(p_m) -> np.ndarray:
+def translation_matrix(p_m: ArrayLike) -> NDArray[np.float64]:
     matrix = np.eye(4)
     matrix[:3, 3] = p_m
     return matrix
 
 
-def cylinder_between(a_m, b_m) -> np.ndarray:
+def cylinder_between(a_m: ArrayLike, b_m: ArrayLike) -> NDArray[np.float64]:
     """Placement of meshcat's cylinder (axis y, centred) so that it joins a and b."""
     a_m, b_m = np.asarray(a_m, float), np.asarray(b_m, float)
     axis = b_m - a_m

@@ -3,24 +3,30 @@
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import TYPE_CHECKING
+
+from numpy.typing import ArrayLike
 
 from ..errors import ParameterError
 from ..kinematics import check_configurations
 from ._common import points_m, translation_matrix
 from .arm import ArmView
 
+if TYPE_CHECKING:
+    from meshcat import Visualizer
+    from meshcat.animation import Animation
+
 __all__ = ["animate_poses"]
 
 def animate_poses(
-    vis,
-    arms: Sequence[tuple[ArmView, Any]],
-    markers_mm: Mapping[str, Any] | None = None,
+    vis: Visualizer,
+    arms: Sequence[tuple[ArmView, ArrayLike]],
+    markers_mm: Mapping[str, ArrayLike] | None = None,
     seconds_per_pose: float = 1.0,
     hold_fraction: float = 0.5,
     fps: int = 30,
     play: bool = False,
-):
+) -> Animation:
     """A meshcat animation through poses: arm ``k`` of ``arms`` at the rows of its (N, nq) q_rad.
 
     Each pose is held for ``hold_fraction`` of ``seconds_per_pose``, then every joint

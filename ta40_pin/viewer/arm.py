@@ -10,15 +10,20 @@ import logging
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import CalibrationError
 from ..kinematics import check_configurations
 from ..robot import Robot
 from ._common import Color, as_homogeneous, cylinder_between, make_material, node_name
 from .meshes import VisualShape, draw_visual, visual_shapes
+
+if TYPE_CHECKING:
+    from meshcat import Visualizer
 
 __all__ = ["GHOST_RGBA", "PRIMITIVE_RGBA", "ArmView", "show_arm", "show_ghost"]
 
@@ -41,13 +46,13 @@ class ArmView:
     robot: Robot
     path: str
     joint_paths: tuple[str, ...]
-    placement: np.ndarray
+    placement: NDArray[np.float64]
     """The root's placement in the parent node, 4x4, m."""
     drawing: str
     """``"visuals"`` (the URDF's visual geometry) or ``"primitives"`` (a stick figure)."""
     n_shapes: int
 
-    def joint_transforms(self, q_rad) -> list[tuple[str, np.ndarray]]:
+    def joint_transforms(self, q_rad: ArrayLike) -> list[tuple[str, NDArray[np.float64]]]:
         """(node path, placement of the joint in its parent joint, 4x4 m) for every joint."""
         q = check_configurations(q_rad, self.robot.nq)[0][0]
         model = self.robot.model
@@ -55,7 +60,7 @@ class ArmView:
         pin.forwardKinematics(model, data, q)
         return [(self.joint_paths[j], np.array(data.liMi[j].homogeneous)) for j in range(1, model.njoints)]
 
-    def display(self, vis, q_rad) -> None:
+    def display(self, vis: Visualizer, q_rad: ArrayLike) -> None:
         """Put the arm at configuration ``q_rad`` (shape (nq,))."""
         for path, matrix in self.joint_transforms(q_rad):
             vis[path].set_transform(matrix)
@@ -78,7 +83,8 @@ def _package_dirs(extra: Iterable[str | Path]) -> list[str]:
     return dirs
 
 
-def _draw_visuals(vis, shapes: list[VisualShape], paths: tuple[str, ...], color_rgba) -> int:
+def _draw_visuals(vis: Visualizer, shapes: list[VisualShape], paths: tuple[str, ...],
+                  color_rgba: Color | None) -> int:
     """Each visual under its joint's node (``{link}_{i}``, ``_visual`` added where that
     is a joint's name too)."""
     taken = {p.rsplit("/", 1)[-1] for p in paths}
@@ -89,7 +95,9 @@ def _draw_visuals(vis, shapes: list[VisualShape], paths: tuple[str, ...], color_
     return len(shapes)
 
 
-def _stick_figure(vis, robot: Robot, paths: tuple[str, ...], color_rgba, radius_m, inflate) -> int:
+def _stick_figure(vis: Visualizer, robot: Robot, paths: tuple[str, ...], color_rgba: Color,
+                  radius_m: float | None,
+                  inflate: float) -> int:
     """Cylinders from each joint to its children and link frames, a drum along each joint
     axis, a plinth under the base link (the link the first joint hangs from)."""
     import meshcat.geometry as mg
@@ -98,7 +106,7 @@ def _stick_figure(vis, robot: Robot, paths: tuple[str, ...], color_rgba, radius_
     data = model.createData()
     pin.computeJointJacobians(model, data, pin.neutral(model))
     starts = {j: np.zeros(3) for j in range(1, model.njoints)}
-    ends: dict[int, list[tuple[str, np.ndarray]]] = {j: [] for j in range(model.njoints)}
+    ends: dict[int, list[tuple[str, NDArray[np.float64]]]] = {j: [] for j in range(model.njoints)}
     for j in range(1, model.njoints):
         ends[model.parents[j]].append((model.names[j], model.jointPlacements[j].translation))
     for frame in model.frames:
@@ -116,13 +124,13 @@ def _stick_figure(vis, robot: Robot, paths: tuple[str, ...], color_rgba, radius_
     radius_m *= inflate
     material = make_material(color_rgba)
 
-    def rod(node: str, a, b, radius: float) -> None:
+    def rod(node: str, a: ArrayLike, b: ArrayLike, radius: float) -> None:
         vis[node].set_object(mg.Cylinder(float(np.linalg.norm(np.subtract(b, a))), radius), material)
         vis[node].set_transform(cylinder_between(a, b))
 
     n = 0
     for j, items in ends.items():
-        seen: list[np.ndarray] = []
+        seen: list[NDArray[np.float64]] = []
         for name, t in items:
             if np.linalg.norm(t - starts[j]) < 1e-6 or any(np.allclose(t, s, atol=1e-6) for s in seen):
                 continue
@@ -142,12 +150,12 @@ def _stick_figure(vis, robot: Robot, paths: tuple[str, ...], color_rgba, radius_
 
 
 def show_arm(
-    vis,
+    vis: Visualizer,
     robot: Robot,
-    q_rad=None,
+    q_rad: ArrayLike | None = None,
     path: str = "arm",
     *,
-    placement=None,
+    placement: pin.SE3 | ArrayLike | None = None,
     color_rgba: Color | None = None,
     package_dirs: Iterable[str | Path] = (),
     primitives: bool | None = None,
@@ -181,8 +189,10 @@ def show_arm(
     return arm
 
 
-def show_ghost(vis, robot: Robot, q_rad=None, path: str = "ghost", *, placement=None,
-               color_rgba: Color = GHOST_RGBA, inflate: float = 1.3, **kwargs) -> ArmView:
+def show_ghost(vis: Visualizer, robot: Robot, q_rad: ArrayLike | None = None, path: str = "ghost", *,
+               placement: pin.SE3 | ArrayLike | None = None,
+               color_rgba: Color = GHOST_RGBA, inflate: float = 1.3,
+               **kwargs: Any) -> ArmView:  # show_arm's other options
     """:func:`show_arm` in one translucent colour: a second arm (say, the nominal) seen through.
 
     A stick figure is drawn ``inflate`` times thicker, so that it shows as a shell round an

@@ -2,11 +2,22 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
 from ._common import Color, translation_matrix
+
+if TYPE_CHECKING:
+    from meshcat import Visualizer
 
 __all__ = ["set_background", "set_camera"]
 
-def set_camera(vis, position_m, grid_height_m: float | None = None, show_axes: bool = False) -> None:
+def set_camera(vis: Visualizer, position_m: Sequence[float] | NDArray[np.float64],
+               grid_height_m: float | None = None,
+               show_axes: bool = False) -> None:
     """Put meshcat's camera at ``position_m`` (world, z up), looking at the world origin.
 
     meshcat's orbit controls always turn about the origin, so place the scene (its root
@@ -20,7 +31,7 @@ def set_camera(vis, position_m, grid_height_m: float | None = None, show_axes: b
     vis["/Axes"].set_property("visible", bool(show_axes))
 
 
-def set_background(vis, top: Color = (1.0, 1.0, 1.0), bottom: Color = (0.78, 0.8, 0.84)) -> None:
+def set_background(vis: Visualizer, top: Color = (1.0, 1.0, 1.0), bottom: Color = (0.78, 0.8, 0.84)) -> None:
     """meshcat's background gradient, top and bottom colours."""
     vis["/Background"].set_property("top_color", [float(c) for c in top[:3]])
     vis["/Background"].set_property("bottom_color", [float(c) for c in bottom[:3]])

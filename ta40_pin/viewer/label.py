@@ -4,24 +4,32 @@ from __future__ import annotations
 
 import io
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import ParameterError
 from ._common import Color, as_homogeneous, translation_matrix
 
+if TYPE_CHECKING:
+    from meshcat import Visualizer
+    from meshcat.geometry import Geometry
+
 __all__ = ["draw_label"]
 
-def _plane_geometry(width_m: float, height_m: float, offset_m=(0.0, 0.0)):
+def _plane_geometry(width_m: float, height_m: float, offset_m: tuple[float, float] = (0.0, 0.0)) -> Geometry:
     import meshcat.geometry as mg
 
     class Plane(mg.Geometry):
         """three.js PlaneGeometry: in the xy plane, facing +z, its centre at ``offset_m``."""
 
-        def intrinsic_transform(self):  # meshcat flattens it row by row, three.js reads columns
+        # meshcat flattens it row by row, three.js reads columns
+        def intrinsic_transform(self) -> NDArray[np.float64]:
             return translation_matrix([offset_m[0], offset_m[1], 0.0]).T
 
-        def lower(self, object_data):
+        def lower(self, object_data: object) -> dict[str, object]:
             return {"uuid": self.uuid, "type": "PlaneGeometry", "width": width_m,
                     "height": height_m, "widthSegments": 1, "heightSegments": 1}
 
@@ -54,7 +62,8 @@ def _label_png(lines: Sequence[tuple[str, Color | None]], font_px: int) -> tuple
     return buffer.getvalue(), width, height
 
 
-def draw_label(vis, path: str, lines: Sequence[tuple[str, Color | None]], placement=None,
+def draw_label(vis: Visualizer, path: str, lines: Sequence[tuple[str, Color | None]],
+               placement: pin.SE3 | ArrayLike | None = None,
                line_height_m: float = 0.04, anchor: str = "centre", font_px: int = 28) -> tuple[float, float]:
     """A flat legend: one line per ``(text, swatch colour or None)``, each ``line_height_m`` tall.
 

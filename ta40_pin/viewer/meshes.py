@@ -21,14 +21,21 @@ import xml.etree.ElementTree as ET
 from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import NDArray
 
 from ..errors import URDFError
 from ..robot import Robot
 from ..urdf_io import load_yourdfpy, resolve_mesh_path
 from ._common import Color, make_material
+
+if TYPE_CHECKING:
+    import meshcat.geometry as mg
+    import yourdfpy
+    from meshcat import Visualizer
 
 __all__ = ["DEFAULT_RGBA", "VisualShape", "draw_visual", "visual_shapes"]
 
@@ -49,7 +56,7 @@ class VisualShape:
     """``{link}_{i}``: the link's i-th visual (Pinocchio's geometry names)."""
     parent_joint: int
     """The Pinocchio joint that carries it."""
-    placement: np.ndarray
+    placement: NDArray[np.float64]
     """In the joint's frame, 4x4, m (a cylinder's axis is z, as in URDF)."""
     kind: str
     """``"box"``, ``"cylinder"``, ``"sphere"`` or ``"mesh"``."""
@@ -102,7 +109,8 @@ def visual_shapes(robot: Robot, package_dirs: Iterable[str | Path] = ()) -> list
     return shapes or None
 
 
-def _shape(geometry, package_dirs: list[str], urdf_dir: Path | None):
+def _shape(geometry: yourdfpy.Geometry | None, package_dirs: list[str],
+           urdf_dir: Path | None) -> tuple[str, tuple[float, ...], Path | None] | None:
     """(kind, size, mesh path) of a yourdfpy Geometry, or None if unusable."""
     if geometry is None:
         return None
@@ -122,7 +130,8 @@ def _shape(geometry, package_dirs: list[str], urdf_dir: Path | None):
     return None
 
 
-def _rgba(material, colours: dict) -> tuple[float, float, float, float]:
+def _rgba(material: yourdfpy.Material | None,
+          colours: dict[str, NDArray[np.float64]]) -> tuple[float, float, float, float]:
     rgba = None
     if material is not None:
         if material.color is not None:
@@ -132,7 +141,7 @@ def _rgba(material, colours: dict) -> tuple[float, float, float, float]:
     return DEFAULT_RGBA if rgba is None else tuple(float(c) for c in rgba)  # type: ignore[return-value]
 
 
-def draw_visual(vis, node: str, shape: VisualShape, color_rgba: Color | None = None) -> None:
+def draw_visual(vis: Visualizer, node: str, shape: VisualShape, color_rgba: Color | None = None) -> None:
     """Draw ``shape`` at node ``node`` (placed in its joint's node); ``color_rgba`` replaces
     its own colour."""
     import meshcat.geometry as mg
@@ -156,7 +165,7 @@ def draw_visual(vis, node: str, shape: VisualShape, color_rgba: Color | None = N
 
 
 @functools.lru_cache(maxsize=64)
-def _triangles(path: Path | None, scale: tuple[float, ...]) -> tuple[np.ndarray, np.ndarray]:
+def _triangles(path: Path | None, scale: tuple[float, ...]) -> tuple[NDArray[np.float64], NDArray[np.uint32]]:
     """The mesh file's triangles (scaled, m) as trimesh loads them, every part in one mesh."""
     import trimesh
 
@@ -169,7 +178,7 @@ def _triangles(path: Path | None, scale: tuple[float, ...]) -> tuple[np.ndarray,
     return vertices, faces
 
 
-def _collada_object(path: Path):
+def _collada_object(path: Path) -> mg.Object:
     """A meshcat object that makes three.js load the Collada file itself (with its
     materials; images it names are sent inline as data URIs)."""
     import meshcat.geometry as mg
@@ -179,7 +188,7 @@ def _collada_object(path: Path):
             mg.SceneElement.__init__(self)
             self.text, self.resources = text, resources
 
-        def lower(self):
+        def lower(self) -> dict[str, object]:
             return {
                 "metadata": {"version": 4.5, "type": "Object"}, "geometries": [], "materials": [],
                 "object": {"uuid": self.uuid, "type": "_meshfile_object", "format": "dae",

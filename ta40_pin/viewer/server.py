@@ -11,10 +11,14 @@ import subprocess
 import sys
 import time
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..urdf_gen import write_text_atomic
 from ._common import ViewerError, import_meshcat
+
+if TYPE_CHECKING:
+    from IPython.display import HTML
+    from meshcat import Visualizer
 
 __all__ = ["MeshcatServer", "inline_html", "write_static_html"]
 
@@ -87,7 +91,7 @@ class MeshcatServer:
                 )
             text += chunk
 
-    def visualizer(self, timeout_s: float = 120.0):
+    def visualizer(self, timeout_s: float = 120.0) -> Visualizer:
         """A new ``meshcat.Visualizer`` connected to this server.
 
         A request that gets no answer within ``timeout_s`` raises ``zmq.Again``
@@ -127,11 +131,11 @@ class MeshcatServer:
     def __enter__(self) -> MeshcatServer:
         return self
 
-    def __exit__(self, *exc) -> None:
+    def __exit__(self, *exc: object) -> None:
         self.close()
 
 
-def write_static_html(vis, path: str | Path) -> Path:
+def write_static_html(vis: Visualizer, path: str | Path) -> Path:
     """Write meshcat's static export of the scene (``vis.static_html()``) to ``path``.
 
     The file is self-contained (viewer code and scene inline) and opens from ``file://``.
@@ -140,7 +144,7 @@ def write_static_html(vis, path: str | Path) -> Path:
     return write_text_atomic(path, vis.static_html())
 
 
-def inline_html(html: str, height_px: int = 480):
+def inline_html(html: str, height_px: int = 480) -> HTML:
     """A static scene (``vis.static_html()`` or a ``scene.html``'s text) shown inline in a
     notebook: an iframe whose ``srcdoc`` is the page, so nothing is served or fetched."""
     import html as html_lib

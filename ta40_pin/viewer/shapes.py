@@ -2,16 +2,23 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ..errors import InputShapeError, ParameterError
 from ._common import Color, as_homogeneous, cylinder_between, make_material, points_m, translation_matrix
 
+if TYPE_CHECKING:
+    from meshcat import Visualizer
+
 __all__ = ["ResidualVectors", "draw_points", "draw_residuals", "draw_spheres", "draw_triad", "residual_scale"]
 
-def draw_points(vis, path: str, points_mm, color: Color, size_m: float = 0.01) -> int:
+def draw_points(vis: Visualizer, path: str, points_mm: ArrayLike, color: Color, size_m: float = 0.01) -> int:
     """A point cloud at ``points_mm`` (N, 3), each point ``size_m`` across; returns N."""
     import meshcat.geometry as mg
 
@@ -21,7 +28,8 @@ def draw_points(vis, path: str, points_mm, color: Color, size_m: float = 0.01) -
     return len(points)
 
 
-def draw_spheres(vis, path: str, points_mm, radius_m: float, color: Color) -> int:
+def draw_spheres(vis: Visualizer, path: str, points_mm: Sequence[Sequence[float]] | NDArray[np.float64],
+                 radius_m: float, color: Color) -> int:
     """A sphere of ``radius_m`` at each point (N, 3) mm, nodes ``path/0``..; returns N."""
     import meshcat.geometry as mg
 
@@ -34,7 +42,7 @@ def draw_spheres(vis, path: str, points_mm, radius_m: float, color: Color) -> in
     return len(points)
 
 
-def residual_scale(residuals_mm, length_m: float) -> float:
+def residual_scale(residuals_mm: ArrayLike, length_m: float) -> float:
     """A round factor (1, 2 or 5 times a power of ten) that draws the longest residual at
     most ``length_m`` long (1 for zero residuals)."""
     norms_m = np.linalg.norm(np.atleast_2d(np.asarray(residuals_mm, dtype=float)), axis=1) * 1e-3
@@ -58,7 +66,8 @@ class ResidualVectors:
     """The longest residual, true length."""
 
 
-def draw_residuals(vis, path: str, start_mm, end_mm, scale: float | None = None,
+def draw_residuals(vis: Visualizer, path: str, start_mm: ArrayLike, end_mm: ArrayLike,
+                   scale: float | None = None,
                    color: Color = (0.85, 0.1, 0.1), length_m: float = 0.05) -> ResidualVectors:
     """Line segments from each start point along ``end - start``, magnified ``scale`` times.
 
@@ -84,7 +93,8 @@ def draw_residuals(vis, path: str, start_mm, end_mm, scale: float | None = None,
     return ResidualVectors(path, len(start), float(scale), longest)
 
 
-def draw_triad(vis, path: str, placement=None, length_m: float = 0.2,
+def draw_triad(vis: Visualizer, path: str, placement: pin.SE3 | ArrayLike | None = None,
+               length_m: float = 0.2,
                radius_m: float | None = None) -> None:
     """Axes x, y, z of a frame as red, green and blue rods ``length_m`` long."""
     import meshcat.geometry as mg
