@@ -27,11 +27,11 @@ import argparse
 import time
 from pathlib import Path
 
-import numpy as np
 from _common import emit, environment, positive_int
 
 from identification.data import MeasurementSet, read_measurements
 from identification.error_model import ErrorModel
+from identification.metrics import rms
 from identification.reference import plain_fit
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
@@ -59,10 +59,6 @@ ROBOTS_PER_CASE = {"frozen": ("ta40", "ur5", "panda"), "18 poses": ("ta40", "ur5
                    "deflection": ("ta40", "ur5", "panda"), "parallel": ("ur5",)}
 
 
-def rms(predicted: np.ndarray, measured: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum((predicted - measured) ** 2, axis=1))))
-
-
 def compare(robot, calib: MeasurementSet, heldout: MeasurementSet) -> dict:
     start = time.perf_counter()
     try:
@@ -71,8 +67,8 @@ def compare(robot, calib: MeasurementSet, heldout: MeasurementSet) -> dict:
         return {"succeeded": False, "error": str(err)}
     seconds = time.perf_counter() - start
     ref = plain_fit(ErrorModel(robot), calib.q_rad, calib.positions_mm)
-    ours = rms(calibration.result.predict_mm(heldout.q_rad), heldout.positions_mm)
-    theirs = rms(ref.predict_mm(heldout.q_rad), heldout.positions_mm)
+    ours = rms(calibration.result.predict_mm(heldout.q_rad) - heldout.positions_mm)
+    theirs = rms(ref.predict_mm(heldout.q_rad) - heldout.positions_mm)
     return {
         "succeeded": bool(calibration.result.converged),
         "heldout_rms_mm": ours,

@@ -31,6 +31,7 @@ import numpy as np
 
 from identification.error_model import ErrorModel
 from identification.estimation import calibrate
+from identification.metrics import rms
 from identification.redundancy import analytical_elimination
 from identification.robust import (
     _cauchy_irls,
@@ -53,8 +54,7 @@ def corrupt(measured, fraction, rng):
 
 
 def held_out_rms(result, ex):
-    err = result.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm
-    return float(np.sqrt(np.mean(np.sum(err**2, axis=1))))
+    return rms(result.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm)
 
 
 def run(seeds: int) -> dict:

@@ -40,6 +40,7 @@ from .data import LENGTH_UNITS, DataFileError, MeasurementSet
 from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, register_points, register_similarity
+from .metrics import rms
 
 __all__ = [
     "ImplausibleEstimateError",
@@ -152,11 +153,11 @@ def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) ->
                         "the calibration absorbs it into the link lengths: check the instrument's "
                         "scale and the URDF")
     registered = register_points(nominal, data.positions_mm).apply(nominal)
-    rms = float(np.sqrt(np.mean(np.sum((registered - data.positions_mm) ** 2, axis=1))))
+    rms_mm = rms(registered - data.positions_mm)
     bound = plausible_error_bounds(em)[0]
-    if rms > 2.0 * bound and not force:
+    if rms_mm > 2.0 * bound and not force:
         raise DataFileError(src, f"the nominal model of {em.robot.source} misses the measured "
-                            f"points by {rms:.4g} mm RMS after best-fit registration, more than "
+                            f"points by {rms_mm:.4g} mm RMS after best-fit registration, more than "
                             f"twice any real arm's error ({bound:.4g} mm, 5% of its reach): the "
                             "data may belong to another robot (pass its URDF with --urdf) or "
                             "another tool frame (--tool-frame); --force calibrates anyway")

@@ -417,6 +417,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     import numpy as np
 
     from .data import read_measurements
+    from .metrics import rms
     from .record import CalibrationRecord
     from .validation import validate
     from .workflow import calibrate_measurements
@@ -435,8 +436,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     result = calibration.result
     heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
     check = validate(record, heldout, robot)
-    truth_error = np.linalg.norm(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm, axis=1)
-    truth_rms_mm = float(np.sqrt(np.mean(truth_error**2)))
+    truth_rms_mm = rms(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
     predicted_rms_mm = result.predicted_rms_mm(heldout.q_rad, args.noise_mm)
     if not args.json:
         _print_calibration(calibration, out / "calibration" if keep else None)

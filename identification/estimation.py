@@ -34,6 +34,7 @@ from .data import MeasurementSet
 from .error_model import ErrorModel
 from .linalg import pose_blocks, r_factor
 from .measurements import Linearization, MeasurementModel, PointMeasurement, measurement_model
+from .metrics import rms
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .solver import levenberg_marquardt
 from .threads import single_blas_thread
@@ -142,7 +143,7 @@ class CalibrationResult:
     @property
     def rms_residual_mm(self) -> float:
         """Root mean square of the per-pose distance between measured and predicted."""
-        return rms_distance(self.residuals_mm)
+        return rms(self.residuals_mm)
 
     @property
     def max_residual_mm(self) -> float:
@@ -170,11 +171,6 @@ class CalibrationResult:
         cov = self.covariance if sigma_mm is None else self.covariance * (sigma_mm / self.sigma_mm) ** 2
         per_pose = np.einsum("nip,pq,niq->n", jac, cov, jac)
         return float(np.sqrt(per_pose.mean()))
-
-
-def rms_distance(differences: NDArray[np.float64]) -> float:
-    """RMS of the per-row Euclidean norms of (N, k) differences: the one RMS of this package."""
-    return float(np.sqrt(np.mean(np.sum(np.asarray(differences) ** 2, axis=1))))
 
 
 def check_pose_count(n_poses: int, n_parameters: int, rows: int = 3) -> None:

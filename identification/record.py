@@ -64,6 +64,7 @@ from ta40_pin.robot import Robot
 
 from .determinability import Undetermined, plausible_error_bounds
 from .estimation import register_points
+from .metrics import rms
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
 from .pose_table import POSES_FILE, PoseTable, read_pose_table, write_pose_table
@@ -222,7 +223,7 @@ class ResidualStatistics:
     @classmethod
     def of(cls, predicted_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]) -> ResidualStatistics:
         dist = np.linalg.norm(predicted_mm - measured_mm, axis=1)
-        return cls(float(np.sqrt(np.mean(dist**2))), float(dist.max()))
+        return cls(rms(dist), float(dist.max()))
 
 
 @dataclass(frozen=True)

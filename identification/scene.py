@@ -57,6 +57,7 @@ from ta40_pin.viewer import (
 )
 from ta40_pin.viewer import residual_scale as round_residual_scale
 
+from .metrics import rms
 from .record import CalibrationRecord, as_record
 from .workflow import Calibration
 
@@ -263,9 +264,9 @@ def build_scene(
     set_background(vis)
     set_camera(vis, distance * direction, grid_height_m=-float(centre_m[2]))  # the grid under the base
     distances = np.linalg.norm(residual_all_mm[inliers_all], axis=1)
-    rms = float(np.sqrt(np.mean(distances**2))) if distances.size else 0.0
+    rms_mm = rms(distances) if distances.size else 0.0
     longest = float(distances.max()) if distances.size else 0.0
-    lines = _legend_lines(n_poses, len(drawn), n_outliers, residual_scale, rms, longest)
+    lines = _legend_lines(n_poses, len(drawn), n_outliers, residual_scale, rms_mm, longest)
     paths["legend"] = "legend"
     placement, line_height = _legend_placement(direction, distance)
     draw_label(vis, paths["legend"], lines, placement, line_height, anchor="top_left")

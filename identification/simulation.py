@@ -35,6 +35,7 @@ from ta40_pin.robot import Robot
 from .data import MeasurementSet, write_measurements
 from .error_model import ErrorModel
 from .estimation import Registration
+from .metrics import rms
 from .outputs import atomic_output_dir
 
 __all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors"]
@@ -150,8 +151,8 @@ def simulate(
         compliance = compliance * 1e-6
         for _ in range(2):
             bent = em.positions_mm(true_x, q_cal + joint_deflections(em, q_cal, compliance))
-            rms = float(np.sqrt(np.mean(np.sum((bent - rigid) ** 2, axis=1))))
-            compliance = compliance * (deflection_mm / rms if rms > 0 else 0.0)
+            moved_mm = rms(bent - rigid)
+            compliance = compliance * (deflection_mm / moved_mm if moved_mm > 0 else 0.0)
 
     rotation_rng = np.random.default_rng([seed, 2])
 

@@ -18,13 +18,14 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
+from ..metrics import rms
 from ..record import CalibrationRecord, Estimate
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups", "rms"]
+__all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups"]
 
 FIGURES = {
     "histograms": "errors_histogram.png",
@@ -50,10 +51,6 @@ def _figure(width_in: float, height_in: float) -> Figure:
     fig = Figure(figsize=(width_in, height_in), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
-
-
-def rms(values: NDArray[np.float64]) -> float:
-    return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
 
 
 def plot_histograms(r: CalibrationRecord, path: Path) -> None:

@@ -23,8 +23,9 @@ from numpy.typing import NDArray
 
 from ta40_pin.generalized_errors import ERROR_NAMES
 
+from ..metrics import rms
 from ..record import CalibrationRecord
-from .figures import FIGURES, NO_SINGULAR_VALUES, estimate_groups, rms
+from .figures import FIGURES, NO_SINGULAR_VALUES, estimate_groups
 
 __all__ = ["SCENE", "SECTIONS", "Cell", "Table", "render_page"]
 
