@@ -9,8 +9,9 @@ identification Jacobian stacked over m poses, L identifiable parameters:
 * O4 = s_L^2 / s_1                         Nahvi & Hollerbach (noise amplification index)
 * O5 = 1 / (1/s_1 + ... + 1/s_L)           Sun & Hollerbach
 
-These are singular values of J itself, not of J^T J. Numbering follows DOMAIN.md; papers
-differ, so the names are spelled out in every output.
+These are singular values of J itself, not of J^T J. The numbering is the one of Sun &
+Hollerbach's comparison ("Observability index selection for robot calibration", ICRA
+2008); other papers number them differently, so the names are spelled out in every output.
 """
 
 from __future__ import annotations

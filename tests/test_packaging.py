@@ -79,3 +79,16 @@ def test_the_license_is_an_spdx_expression_and_the_packages_include_their_subpac
         if package.split(".")[0] in PACKAGES:
             assert any(re.fullmatch(pattern.replace(".", r"\.").replace("*", ".*"), package)
                        for pattern in include), package
+
+
+def test_nothing_cites_a_file_outside_the_repository():
+    """The code, templates and docs reach a user's clone (and the report every user's
+    browser): they cite papers and the repository's own files, not notes kept elsewhere."""
+    outside = re.compile("(DOMAIN|STYLE)" + r"\.md")
+    cited = [str(path.relative_to(REPO))
+             for folder in (*PACKAGES, "docs", "notebooks", "benchmarks", "scripts")
+             for path in (REPO / folder).rglob("*") if path.is_file() and path.suffix in
+             {".py", ".md", ".j2", ".html", ".ipynb", ".sh", ".toml"}
+             if outside.search(path.read_text(encoding="utf-8", errors="replace"))]
+    cited += [name for name in ("README.md", "pyproject.toml") if outside.search((REPO / name).read_text())]
+    assert cited == [], f"files citing notes outside the repository: {cited}"
