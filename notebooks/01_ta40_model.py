@@ -47,6 +47,7 @@ import numpy as np
 from IPython.display import display
 
 import ta40_pin
+from identification.metrics import rms
 from ta40_pin import TA40_DH, appendix_a
 from ta40_pin.verify import TOLERANCE_MM, error_sensitivities, verify
 from ta40_pin.viewer import MeshcatServer, show_arm
@@ -311,7 +312,7 @@ for name, arm in arms.items():
     delta_mm = ta40_pin.tool_positions_m(arm, q_many_rad) * 1e3 - p_nominal_mm
     displacement_mm[name] = np.linalg.norm(delta_mm, axis=1)
     d = displacement_mm[name]
-    print(f"{name:<24} {d.mean():6.2f} {np.sqrt((d**2).mean()):6.2f} {d.max():6.2f}")
+    print(f"{name:<24} {d.mean():6.2f} {rms(d):6.2f} {d.max():6.2f}")
 
 # %%
 fig, ax = plt.subplots(figsize=(7, 4))

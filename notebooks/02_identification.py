@@ -68,6 +68,7 @@ from identification import (
     write_calibration,
     write_report,
 )
+from identification.metrics import rms
 from identification.redundancy import column_scales
 from identification.reference import plain_fit
 from identification.scene import write_scene_html
@@ -77,11 +78,6 @@ from ta40_pin.verify import column_map, error_sensitivities
 
 np.set_printoptions(precision=4, suppress=True)
 SCENES = Path("scenes")  # interactive 3D scenes written by this notebook (not committed)
-
-
-def rms_mm(diff_mm):
-    "Root mean square of the per-pose distance (N, 3) -> mm."
-    return float(np.sqrt(np.mean(np.sum(np.asarray(diff_mm) ** 2, axis=1))))
 
 
 def chi2_band(weights, level=0.999):
@@ -484,7 +480,7 @@ def equivalent_in_identifiable_set(result, q_rad, exact_mm, iterations=20):
         x[kept] += step
         if np.abs(step).max() < 1e-12:
             break
-    fit_rms = rms_mm(result.registration.apply(model.positions_mm(x, q_rad)) - exact_mm)
+    fit_rms = rms(result.registration.apply(model.positions_mm(x, q_rad)) - exact_mm)
     return x, fit_rms
 
 
@@ -504,14 +500,14 @@ for (name, (value, std)), i in zip(result.estimates.items(), result.identifiable
     print(f"{name:<16} {shown:<4} {experiment.true_x[i] * scale:10.4f} "
           f"{x_equivalent[i] * scale:11.4f} {value * scale:10.4f} {std * scale:8.4f} {z:6.2f}")
 z_scores = np.array(z_scores)
-print(f"\nz = (estimate - true equivalent) / std: RMS {np.sqrt(np.mean(z_scores**2)):.2f}, "
+print(f"\nz = (estimate - true equivalent) / std: RMS {rms(z_scores):.2f}, "
       f"largest |z| {np.abs(z_scores).max():.2f} over {len(z_scores)} parameters")
 
 correlation = result.covariance / np.outer(result.std, result.std)
 z_low, z_high, z_nu = chi2_band(np.linalg.eigvalsh(correlation))
 print(f"99.9% band for the RMS of z: {np.sqrt(z_low):.2f} .. {np.sqrt(z_high):.2f} "
       f"({z_nu:.1f} effective degrees of freedom)")
-assert np.sqrt(z_low) < np.sqrt(np.mean(z_scores**2)) < np.sqrt(z_high)
+assert np.sqrt(z_low) < rms(z_scores) < np.sqrt(z_high)
 assert np.abs(z_scores).max() < 4.0
 assert fit_rms < 0.01  # mm: the first-order part of rule 3 is micrometres
 
@@ -561,10 +557,10 @@ before_mm = register_points(nominal_val, measured_val).apply(nominal_val)
 after_mm = result.predict_mm(q_val)
 truth_val = experiment.heldout_true_mm
 print(f"{'held-out RMS (mm)':<46} {'vs measured':>12} {'vs truth':>10}")
-print(f"{'before: nominal, registered on these poses':<46} {rms_mm(before_mm - measured_val):12.4f} "
-      f"{rms_mm(before_mm - truth_val):10.4f}")
-print(f"{'after: calibrated (result.predict_mm)':<46} {rms_mm(after_mm - measured_val):12.4f} "
-      f"{rms_mm(after_mm - truth_val):10.4f}")
+print(f"{'before: nominal, registered on these poses':<46} {rms(before_mm - measured_val):12.4f} "
+      f"{rms(before_mm - truth_val):10.4f}")
+print(f"{'after: calibrated (result.predict_mm)':<46} {rms(after_mm - measured_val):12.4f} "
+      f"{rms(after_mm - truth_val):10.4f}")
 print(f"{'noise alone: sqrt(3) sigma':<46} {np.sqrt(3) * noise_mm:12.4f}")
 print(f"{'Cramer-Rao prediction, sigma = 0.05 mm':<46} {'':>12} "
       f"{result.predicted_rms_mm(q_val, sigma_mm=noise_mm):10.4f}")
@@ -577,12 +573,12 @@ jac_val = em.jacobian(result.x, q_val)[:, :, kept].reshape(-1, len(kept))  # (3 
 root = np.linalg.cholesky(cov_true)
 weights = np.linalg.eigvalsh(root.T @ jac_val.T @ jac_val @ root)  # sum = N_v x CR^2
 cramer_rao = result.predicted_rms_mm(q_val, sigma_mm=noise_mm)
-ratio_truth = rms_mm(after_mm - truth_val) / cramer_rao
+ratio_truth = rms(after_mm - truth_val) / cramer_rao
 truth_low, truth_high, truth_nu = chi2_band(weights)
 n_noise = jac_val.shape[0] - len(weights)
 measured_weights = np.concatenate([weights + noise_mm**2, np.full(n_noise, noise_mm**2)])
 expected_measured = np.sqrt(cramer_rao**2 + 3 * noise_mm**2)
-ratio_measured = rms_mm(after_mm - measured_val) / expected_measured
+ratio_measured = rms(after_mm - measured_val) / expected_measured
 measured_low, measured_high, measured_nu = chi2_band(measured_weights)
 print(f"\nvs truth / Cramer-Rao:  {ratio_truth:.3f}; 99.9% band {np.sqrt(truth_low):.3f} .. "
       f"{np.sqrt(truth_high):.3f} (nu = {truth_nu:.1f})")
@@ -665,14 +661,14 @@ errors_by_set = {}
 for name, data in [("valid.csv", valid), ("test.csv", test)]:
     before, after = before_after(data)
     errors_by_set[name] = (before, after)
-    print(f"{name:<24} {len(data):>5} {np.sqrt(np.mean(before**2)):11.4f} "
-          f"{np.sqrt(np.mean(after**2)):10.4f} {after.max():10.4f}")
+    print(f"{name:<24} {len(data):>5} {rms(before):11.4f} "
+          f"{rms(after):10.4f} {after.max():10.4f}")
 print(f"{'calib.csv (residual)':<24} {len(calib):>5} {'':>11} {ur5_result.rms_residual_mm:10.4f} "
       f"{ur5_result.max_residual_mm:10.4f}")
 print("\nCramer-Rao prediction on valid.csv with the estimated sigma:",
       f"{ur5_result.predicted_rms_mm(valid.q_rad):.4f} mm (parameter noise only)")
 
-ur5_rms = {name: (np.sqrt(np.mean(b**2)), np.sqrt(np.mean(a**2))) for name, (b, a) in errors_by_set.items()}
+ur5_rms = {name: (rms(b), rms(a)) for name, (b, a) in errors_by_set.items()}
 assert (round(ur5_rms["valid.csv"][0], 2), round(ur5_rms["valid.csv"][1], 2)) == (0.94, 0.11)
 assert 7.5 < ur5_rms["valid.csv"][0] / ur5_rms["valid.csv"][1] < 9, "an eighth"
 assert all(after_rms < before_rms / 5 for before_rms, after_rms in ur5_rms.values())
@@ -706,8 +702,8 @@ every_10th = MeasurementSet(calib.q_rad[::10], calib.positions_mm[::10])
 default_50 = calibrate_measurements(ur5, every_10th).result
 plain_50 = plain_fit(ErrorModel(ur5), every_10th.q_rad, every_10th.positions_mm)
 held_out_50 = {
-    "calibrate_measurements (default)": rms_mm(default_50.predict_mm(valid.q_rad) - valid.positions_mm),
-    "plain_fit (scipy, complete model)": rms_mm(plain_50.predict_mm(valid.q_rad) - valid.positions_mm),
+    "calibrate_measurements (default)": rms(default_50.predict_mm(valid.q_rad) - valid.positions_mm),
+    "plain_fit (scipy, complete model)": rms(plain_50.predict_mm(valid.q_rad) - valid.positions_mm),
 }
 print(f"{len(every_10th)} calibration poses; held-out RMS on valid.csv ({len(valid)} poses):")
 for name, value in held_out_50.items():
@@ -752,14 +748,14 @@ with tempfile.TemporaryDirectory() as tmp:
     fk_mm = np.array(fk_mm)
     print("plain Pinocchio on calibrated.urdf vs result.predict_mm, max gap:",
           f"{np.abs(fk_mm - ur5_result.predict_mm(valid.q_rad)).max():.1e} mm")
-    print(f"held-out RMS from the written URDF: {rms_mm(fk_mm - valid.positions_mm):.4f} mm")
+    print(f"held-out RMS from the written URDF: {rms(fk_mm - valid.positions_mm):.4f} mm")
     check = validate(out / "calibrated.urdf", valid, ur5)
     print(f"identification.validate: before {check.before['rms_mm']:.4f} mm, "
           f"after {check.after['rms_mm']:.4f} mm RMS over {check.n_poses} poses")
     SCENES.mkdir(exist_ok=True)  # what `ta40-calib view DIR --no-serve` writes, elsewhere
     scene = write_scene_html(out, SCENES / "02_ur5_calibration.html")
 assert np.abs(fk_mm - ur5_result.predict_mm(valid.q_rad)).max() < 1e-9
-assert np.isclose(check.after["rms_mm"], rms_mm(fk_mm - valid.positions_mm))
+assert np.isclose(check.after["rms_mm"], rms(fk_mm - valid.positions_mm))
 assert np.isclose(check.before["rms_mm"], ur5_rms["valid.csv"][0])
 
 # %% [markdown]

@@ -70,17 +70,13 @@ from identification import (
     write_calibration,
     write_measurements,
 )
+from identification.metrics import rms
 from identification.redundancy import column_scales
 from identification.scene import write_scene_html
 from ta40_pin.robots import example_robots_dir, load_robot_by_name
 
 np.set_printoptions(precision=4, suppress=True)
 SCENES = Path("scenes")  # interactive 3D scenes written by this notebook (not committed)
-
-
-def rms_mm(diff_mm):
-    "Root mean square of the per-pose distance (N, 3) -> mm."
-    return float(np.sqrt(np.mean(np.sum(np.asarray(diff_mm) ** 2, axis=1))))
 
 
 def chi2_band(weights, level=0.999):
@@ -101,7 +97,7 @@ def cramer_rao_check(fit, q_rad, truth_mm, sigma_mm):
     jac = fit.error_model.jacobian(fit.x, q_rad)[:, :, kept].reshape(-1, len(kept))
     root = np.linalg.cholesky(fit.covariance * (sigma_mm / fit.sigma_mm) ** 2)
     low, high, _ = chi2_band(np.linalg.eigvalsh(root.T @ jac.T @ jac @ root))
-    ratio = rms_mm(fit.predict_mm(q_rad) - truth_mm) / fit.predicted_rms_mm(q_rad, sigma_mm=sigma_mm)
+    ratio = rms(fit.predict_mm(q_rad) - truth_mm) / fit.predicted_rms_mm(q_rad, sigma_mm=sigma_mm)
     return ratio, np.sqrt(low), np.sqrt(high)
 
 
@@ -323,11 +319,11 @@ for tolerance_mm in (1.0, 0.0):
     tilt = fit.estimates.get("frame6.rot_x")
     shown = "eliminated" if tilt is None else f"{tilt[0] * 1e3:+.2f} +- {tilt[1] * 1e3:.2f}"
     print(f"{tolerance_mm:17.1f} {fit.identifiable.count:>10} {fit.condition_number:9.1f} "
-          f"{shown:>22} {rms_mm(fit.predict_mm(near.heldout.q_rad) - near.heldout_true_mm):23.4f}")
+          f"{shown:>22} {rms(fit.predict_mm(near.heldout.q_rad) - near.heldout_true_mm):23.4f}")
 true_tilt = near.true_x[em_near.names.index("frame6.rot_x")]
 print(f"true frame6.rot_x: {true_tilt * 1e3:+.2f} mrad")
 
-near_rms = {tol: rms_mm(fit.predict_mm(near.heldout.q_rad) - near.heldout_true_mm)
+near_rms = {tol: rms(fit.predict_mm(near.heldout.q_rad) - near.heldout_true_mm)
             for tol, fit in near_fits.items()}
 tilt_std = {name: near_fits[0.0].estimates[name][1] for name in ("frame6.rot_x", "frame6.rot_y")}
 assert (near_fits[1.0].identifiable.count, near_fits[0.0].identifiable.count) == (29, 31)
@@ -436,7 +432,7 @@ print(f"{'before: nominal, registered':<46} {check.before['rms_mm']:9.4f} {check
 print(f"{'after: calibrated.urdf vs measured':<46} {check.after['rms_mm']:9.4f} {check.after['max_mm']:9.4f}")
 print(f"{'  the noise alone: sqrt(3) x 0.05 mm':<46} {np.sqrt(3) * 0.05:9.4f}")
 truth_error = np.linalg.norm(predicted_mm - experiment.heldout_true_mm, axis=1)
-truth_rms = rms_mm(predicted_mm - experiment.heldout_true_mm)
+truth_rms = rms(predicted_mm - experiment.heldout_true_mm)
 print(f"{'after: calibrated vs noise-free truth':<46} {truth_rms:9.4f} "
       f"{truth_error.max():9.4f}")
 print(f"{'  Cramer-Rao prediction (sigma = 0.05 mm)':<46} "
@@ -446,7 +442,7 @@ ratio, low, high = cramer_rao_check(result, heldout.q_rad, experiment.heldout_tr
 print(f"\nvs truth / Cramer-Rao: {ratio:.3f}; 99.9% band {low:.3f} .. {high:.3f}")
 assert low < ratio < high
 assert check.after["rms_mm"] < check.before["rms_mm"] / 20
-assert np.isclose(check.after["rms_mm"], rms_mm(predicted_mm - heldout.positions_mm))
+assert np.isclose(check.after["rms_mm"], rms(predicted_mm - heldout.positions_mm))
 
 # %% [markdown]
 # `calibrated.urdf` is the Panda's own URDF with the identified errors folded into
@@ -470,7 +466,7 @@ for q_chain in heldout.q_rad:
     fk_mm.append(calibrated_data.oMf[reflector_id].translation * 1e3)
 fk_mm = np.array(fk_mm)
 print(f"plain Pinocchio vs result.predict_mm, max gap: {np.abs(fk_mm - predicted_mm).max():.1e} mm")
-print(f"held-out RMS from plain Pinocchio: {rms_mm(fk_mm - heldout.positions_mm):.4f} mm")
+print(f"held-out RMS from plain Pinocchio: {rms(fk_mm - heldout.positions_mm):.4f} mm")
 assert calibrated.frames[1].name == "instrument" and calibrated.nq == 9
 assert list(calibrated.names)[1:] == panda.joint_names
 assert np.abs(fk_mm - predicted_mm).max() < 1e-9
@@ -515,14 +511,14 @@ print(f"robust sigma {robust.sigma_hat_mm:.4f} mm -> threshold {robust.threshold
 print(f"\n{'fit on calibration_outliers.csv':<34} {'poses':>5} {'held-out vs truth (mm RMS)':>27}")
 for label, fit in (("outliers left out (default)", robust), ("every row (--no-outlier-rejection)", plain)):
     print(f"{label:<34} {fit.result.n_poses:>5} "
-          f"{rms_mm(fit.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm):27.4f}")
+          f"{rms(fit.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm):27.4f}")
 print(f"{'clean file, for comparison':<34} {result.n_poses:>5} "
-      f"{rms_mm(predicted_mm - experiment.heldout_true_mm):27.4f}")
+      f"{rms(predicted_mm - experiment.heldout_true_mm):27.4f}")
 
 robust_ratio, low, high = cramer_rao_check(robust.result, heldout.q_rad, experiment.heldout_true_mm, 0.05)
 print(f"outliers left out: vs truth / Cramer-Rao {robust_ratio:.3f}; 99.9% band {low:.3f} .. {high:.3f}")
-robust_rms = rms_mm(robust.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
-plain_rms = rms_mm(plain.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
+robust_rms = rms(robust.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
+plain_rms = rms(plain.result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
 assert [o.row for o in robust.outliers] == [int(i) + 1 for i in injected] and len(injected) == 5
 assert 4.5 <= robust.threshold_mm / robust.sigma_hat_mm < 5.0  # max(K_N, fence / sigma_hat), K_N > K
 assert robust.result.n_poses == 95 and low < robust_ratio < high

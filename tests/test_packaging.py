@@ -85,10 +85,12 @@ def test_nothing_cites_a_file_outside_the_repository():
     """The code, templates and docs reach a user's clone (and the report every user's
     browser): they cite papers and the repository's own files, not notes kept elsewhere."""
     outside = re.compile("(DOMAIN|STYLE)" + r"\.md")
+    generated = REPO / "notebooks" / "scenes"  # what the notebooks write (not committed)
     cited = [str(path.relative_to(REPO))
              for folder in (*PACKAGES, "docs", "notebooks", "benchmarks", "scripts")
              for path in (REPO / folder).rglob("*") if path.is_file() and path.suffix in
              {".py", ".md", ".j2", ".html", ".ipynb", ".sh", ".toml"}
+             and generated not in path.parents
              if outside.search(path.read_text(encoding="utf-8", errors="replace"))]
     cited += [name for name in ("README.md", "pyproject.toml") if outside.search((REPO / name).read_text())]
     assert cited == [], f"files citing notes outside the repository: {cited}"
