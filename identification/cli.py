@@ -287,8 +287,9 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
           f"({len(ident.eliminated)} eliminated by the structure rules)")
     state = "converged" if result.converged else "did NOT converge"
+    position = "" if len(result.measurement.position_rows) == result.measurement.rows else "position "
     print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
-          f"RMS residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
+          f"RMS {position}residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
           f"sigma {result.sigma_mm:.4f} mm, condition number {result.condition_number:.3g}")
     if out is not None:
         *first, last = (str(out / name) for name in CALIBRATION_FILES)

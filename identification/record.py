@@ -33,6 +33,12 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
     registration               {rotation (3x3), translation_mm}: instrument <- robot base
     rms_residual_mm, max_residual_mm, sigma_mm             the fit, poses kept
     nominal_registered_rms_mm, nominal_registered_max_mm   nominal model registered, all rows
+
+Every ``*_mm`` distance is a position's (a pose's orientation rows, in rad, are not in
+them), except the robust fit's: ``distance_mm`` of the outliers and kept candidates,
+``sigma_hat_mm`` and ``threshold_mm`` are in the measurement's distance unit
+(:attr:`MeasurementRecord.distance_unit`): mm for a point, multiples of the stated noise
+("sigma") for a pose, whose residual rows mix mm and rad.
     condition_number, iterations, converged, solver_message
     observability              {singular_values, indices, definitions}
     poses                      {file, n_rows, columns, description}: the side file poses.csv
@@ -172,6 +178,23 @@ class MeasurementRecord:
     noise: Mapping[str, float] = field(default_factory=dict)
     """The measurement model's stated noise, by name with its unit (a pose's
     ``position_noise_mm``, ``rotation_noise_rad``; none for a point)."""
+
+    @property
+    def distance_unit(self) -> str:
+        """Unit of the outlier distances, ``sigma_hat_mm`` and ``threshold_mm``: "mm" for a
+        point (unit weights), "sigma" (multiples of the stated noise) for a whitened one."""
+        from .measurements import MEASUREMENT_MODELS
+
+        model = MEASUREMENT_MODELS.get(self.kind)  # a model this installation does not have:
+        return model.distance_unit if model else ("sigma" if self.noise else "mm")  # noise: whitened
+
+    @property
+    def position_only(self) -> bool:
+        """Whether every residual row is a position (mm): a point, not a pose."""
+        from .measurements import MEASUREMENT_MODELS
+
+        model = MEASUREMENT_MODELS.get(self.kind)
+        return model is not None and len(model.position_rows) == model.rows
 
 
 @dataclass(frozen=True)

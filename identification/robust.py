@@ -354,7 +354,7 @@ def calibrate_robust(
     return robust_fit(em, _point_set(em, q_rad, measured_mm), "point", identifiable, threshold)
 
 
-def _whitened(fit: CalibrationResult, data: MeasurementSet) -> NDArray[np.float64]:
+def whitened_residuals(fit: CalibrationResult, data: MeasurementSet) -> NDArray[np.float64]:
     """The fit's residuals in the measurement's whitened units (N, m): mm for a point."""
     w = fit.measurement.whitening(data)
     return fit.residuals if w is None else np.einsum("nij,nj->ni", w, fit.residuals)
@@ -376,7 +376,7 @@ def robust_fit(
     identifiable = identifiable or analytical_elimination(em, model)
     fit, jac = fit_data(em, data, model, identifiable)
     n, m = len(data), model.rows
-    residuals = _whitened(fit, data)
+    residuals = whitened_residuals(fit, data)
     log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", n)
     robust, weights = _cauchy_irls(jac, residuals)
     u, leverage = standardized_distances(jac, robust, weights)

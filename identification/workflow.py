@@ -33,7 +33,7 @@ from .error_model import ErrorModel
 from .estimation import CalibrationResult, check_pose_count, fit_data
 from .measurements import MeasurementModel, measurement_model
 from .redundancy import analytical_elimination
-from .robust import DEFAULT_THRESHOLD, robust_fit
+from .robust import DEFAULT_THRESHOLD, robust_fit, whitened_residuals
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
@@ -87,6 +87,8 @@ class Outlier:
     line: int
     """Line of the file."""
     distance_mm: float
+    """Distance to the robust fit, in the measurement's ``distance_unit``: mm for a point,
+    multiples of the stated noise ("sigma") for a pose."""
 
 
 @dataclass(frozen=True)
@@ -191,7 +193,9 @@ def calibrate_measurements(
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
-    kept = tuple(Outlier(i + 1, lines[i], float(np.linalg.norm(robust.result.residuals[i])))
+    fitted = np.setdiff1d(np.arange(len(data)), robust.outliers)  # the final fit's rows, in order
+    distances = np.linalg.norm(whitened_residuals(robust.result, data.subset(fitted)), axis=1)
+    kept = tuple(Outlier(i + 1, lines[i], float(distances[np.searchsorted(fitted, i)]))
                  for i in robust.kept_candidates)
     if kept:
         warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "

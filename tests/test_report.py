@@ -404,3 +404,35 @@ def test_the_page_template_is_package_data_so_that_every_install_has_it():
     pyproject = tomllib.loads((Path(__file__).resolve().parent.parent / "pyproject.toml").read_text())
     patterns = pyproject["tool"]["setuptools"]["package-data"]["identification.report"]
     assert any(Path("templates", template.name).match(p) for p in patterns)
+
+
+def test_a_pose_report_says_which_numbers_are_positions_and_which_are_in_sigma(tmp_path):
+    """A pose's residual rows mix mm and rad: the report's mm are positions only, and the
+    robust fit's distances and threshold are multiples of the stated noise, not mm."""
+    from identification.metrics import rms
+    from identification.record import CalibrationRecord
+    from identification.workflow import calibrate_measurements
+
+    robot = load_ta40()
+    ex = simulate(ErrorModel(robot), n_poses=60, n_heldout=1, noise_mm=0.05, seed=4, measurement="pose")
+    data = ex.calibration
+    positions = data.positions_mm.copy()
+    positions[[r - 1 for r in OUTLIER_ROWS]] += [[5.0, 0.0, 0.0], [0.0, -4.0, 0.0], [0.0, 3.0, 3.0]]
+    data = MeasurementSet(data.q_rad, positions, "pose.csv", orientations_xyzw=data.orientations_xyzw)
+    calibration = calibrate_measurements(robot, data)
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    assert record.measurement.distance_unit == "sigma" and not record.measurement.position_only
+    assert sorted(o.row for o in record.outliers) == list(OUTLIER_ROWS)
+
+    page = write_report(record, tmp_path / "report")
+    parsed = _parse(page)
+    summary = dict((row[0], row[1]) for row in _body(parsed, "summary"))
+    inliers = ~record.poses.outlier
+    position_rms = rms((record.poses.calibrated_mm - record.poses.measured_mm)[inliers])
+    assert float(summary["RMS position residual after (mm)"]) == pytest.approx(position_rms, rel=1e-3)
+    assert "RMS residual after (mm)" not in summary
+    rejection = summary["outlier rejection"]
+    assert rejection.endswith("sigma") and " mm" not in rejection, rejection
+    assert parsed.tables["outliers"][0][-1] == "distance to the robust fit (sigma)"
+    threshold = record.outlier_rejection.threshold_mm
+    assert all(o.distance_mm > threshold for o in record.outliers)  # the same unit as the threshold

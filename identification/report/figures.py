@@ -97,7 +97,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     after = r.poses.calibrated_distance_mm
     threshold_mm = r.outlier_rejection.threshold_mm
-    if threshold_mm is not None:
+    if threshold_mm is not None and r.measurement.distance_unit == "mm":  # else not a distance in mm
         bottom.axhline(threshold_mm, color=_OUTLIER, linestyle="--", linewidth=1,
                        label=f"outlier threshold {threshold_mm:.3g} mm (distance to the robust fit)")
     if flags.any() and (~flags).any() and after[flags].max() > 3 * after[~flags].max():

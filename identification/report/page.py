@@ -112,8 +112,12 @@ def _summary(r: CalibrationRecord) -> dict:
     inliers = ~poses.outlier
     before, after = poses.nominal_distance_mm, poses.calibrated_distance_mm
     t = np.asarray(r.registration.translation_mm)
-    on = (f"on: distance > {_num(rejection.threshold_mm)} mm = {_num(rejection.factor, 3)} × robust sigma "
-          f"{_num(rejection.sigma_hat_mm)} mm")
+    unit = r.measurement.distance_unit  # "mm", or "sigma": multiples of the stated noise
+    on = (f"on: distance > {_num(rejection.threshold_mm)} {unit} = {_num(rejection.factor, 3)} × robust "
+          f"sigma {_num(rejection.sigma_hat_mm)} {unit}")
+    position = "" if r.measurement.position_only else "position "  # a pose's rows also hold rad
+    sigma = ("sigma = sqrt(RSS / (3N - p)) (mm)" if unit == "mm"
+             else "position noise: the fit's noise scale × the stated position noise (mm)")
     rows: list[list] = [
         ["data rows (count)", r.data.n_rows],
         ["poses in the fit (count)", r.n_poses],
@@ -122,10 +126,12 @@ def _summary(r: CalibrationRecord) -> dict:
         ["identifiable parameters (count)",
          f"{len(r.identifiable)} of {len(r.identifiable) + len(r.eliminated)}"
          + (f" ({len(r.fixed)} more fixed at nominal: not observable from these poses)" if r.fixed else "")],
-        ["RMS residual after (mm)", _num(r.residuals.rms_mm)],
-        ["max residual after (mm)", _num(r.residuals.max_mm)],
-        ["sigma = sqrt(RSS / (3N - p)) (mm)", _num(r.sigma_mm)],
-        ["RMS before: nominal, registered, all data rows (mm)", _num(r.nominal_registered.rms_mm)],
+        [f"RMS {position}residual after (mm)", _num(r.residuals.rms_mm)],
+        [f"max {position}residual after (mm)", _num(r.residuals.max_mm)],
+        [sigma, _num(r.sigma_mm)],
+        [f"RMS {position}residual before: nominal, registered, all data rows (mm)"
+         if position else "RMS before: nominal, registered, all data rows (mm)",
+         _num(r.nominal_registered.rms_mm)],
         ["condition number of the scaled Jacobian (dimensionless)", _num(r.condition_number)],
         ["converged", "yes" if r.converged else Cell("NO", "bad")],
         ["iterations (count)", r.iterations],
@@ -219,7 +225,8 @@ def _outliers(r: CalibrationRecord) -> Table | None:
     if not r.outliers:
         return None
     rows = [[o.row, o.line, _num(o.distance_mm)] for o in r.outliers]
-    headers = ["data row (1-based)", "file line (1-based)", "distance to the robust fit (mm)"]
+    headers = ["data row (1-based)", "file line (1-based)",
+               f"distance to the robust fit ({r.measurement.distance_unit})"]
     return _table("outliers", headers, rows, {0, 1, 2})
 
 
