@@ -134,7 +134,7 @@ def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) ->
     try:
         _, scale = register_similarity(nominal, data.positions_mm)
     except CalibrationError as err:
-        raise DataFileError(src, str(err)) from err
+        raise err.at(src) from err  # the same error (class, fields), naming the file
     if abs(np.log(scale)) > np.log1p(SCALE_TOLERANCE):
         unit = _unit_of(scale)
         names = {"m": "metres", "dm": "decimetres", "cm": "centimetres", "in": "inches"}

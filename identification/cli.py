@@ -456,7 +456,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from ta40_pin.viewer import MeshcatServer
+    from ta40_pin.viewer import MeshcatServer, ViewerError
 
     from .outputs import check_output_file
     from .record import CalibrationRecord
@@ -484,7 +484,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             print("stopped")
             return 0
-    raise CalibrationError("the meshcat server stopped unexpectedly")
+    raise ViewerError("the meshcat server stopped unexpectedly")
 
 
 class _Parser(argparse.ArgumentParser):

@@ -63,6 +63,14 @@ class Registration:
         return points_mm @ self.rotation.T + self.translation_mm
 
 
+class RegistrationError(CalibrationError):
+    """The instrument frame cannot be registered on these points (too few, or on a line)."""
+
+    def __init__(self, n_poses: int, reason: str):
+        self.n_poses, self.reason = n_poses, reason
+        super().__init__(reason)
+
+
 def _best_fit(
     model_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]
 ) -> tuple[NDArray[np.float64], float, NDArray[np.float64], NDArray[np.float64]]:
@@ -71,14 +79,15 @@ def _best_fit(
     Kabsch's rotation and Umeyama's (1991) scale share one SVD of the cross-covariance.
     """
     if len(model_mm) < 3:
-        raise CalibrationError("registration needs at least 3 poses")
+        raise RegistrationError(len(model_mm), "registration needs at least 3 poses")
     mc, sc = model_mm.mean(axis=0), measured_mm.mean(axis=0)
     centred = model_mm - mc
     h = centred.T @ (measured_mm - sc)
     u, s, vt = np.linalg.svd(h)
     if s[1] < 1e-9 * max(s[0], 1e-300):
-        raise CalibrationError(
-            "the measured points are (nearly) on a line: the instrument frame cannot be registered"
+        raise RegistrationError(
+            len(model_mm),
+            "the measured points are (nearly) on a line: the instrument frame cannot be registered",
         )
     d = np.sign(np.linalg.det(vt.T @ u.T))
     rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T

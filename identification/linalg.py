@@ -26,6 +26,8 @@ from collections.abc import Iterator
 import numpy as np
 from numpy.typing import NDArray
 
+from ta40_pin.errors import InputShapeError
+
 __all__ = ["BLOCK_ROWS", "POSE_BLOCK", "r_factor", "lstsq_from_factor", "hat_blocks", "pose_blocks"]
 
 BLOCK_ROWS = 1024
@@ -59,7 +61,7 @@ def r_factor(
     k = p + (rhs is not None)
     r = np.zeros((0, k)) if start is None else np.asarray(start, float)
     if r.shape[1] != k:
-        raise ValueError(f"start must have {k} columns, got {r.shape}")
+        raise InputShapeError("start", f"(rows, {k})", r.shape)
     block = np.empty((min(BLOCK_ROWS, max(n, 1)) + k, k))
     for first in range(0, n, BLOCK_ROWS):
         last = min(first + BLOCK_ROWS, n)

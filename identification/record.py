@@ -68,6 +68,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
 
+from .data import DataFileError
 from .determinability import Undetermined, plausible_error_bounds
 from .estimation import register_points
 from .metrics import rms
@@ -311,8 +312,8 @@ class CalibrationRecord:
         """
         result = calibration.result
         if not result.converged:
-            raise CalibrationError(
-                f"{calibration.data.source}: the solver did not converge ({result.message}); last RMS "
+            raise DataFileError(
+                calibration.data.source, f"the solver did not converge ({result.message}); last RMS "
                 f"residual {result.rms_residual_mm:.4g} mm; {_likely_cause(calibration)}. Nothing was written"
             )
         return _from_calibration(robot, calibration)

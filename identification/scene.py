@@ -38,7 +38,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from ta40_pin.errors import CalibrationError, ParameterError
+from ta40_pin.errors import ParameterError, URDFError
 from ta40_pin.robot import Robot
 from ta40_pin.viewer import (
     GHOST_RGBA,
@@ -98,7 +98,7 @@ def configurations(robot: Robot, joint_names: tuple[str, ...],
     q = np.tile(pin.neutral(model), (len(q_rad), 1))
     for col, name in enumerate(joint_names):
         if not model.existJointName(name):
-            raise CalibrationError(f"{robot.source} has no joint {name!r} (report.json lists it)")
+            raise URDFError(robot.source, f"has no joint {name!r} (report.json lists it)")
         q[:, model.joints[model.getJointId(name)].idx_q] = q_rad[:, col]
     return q
 

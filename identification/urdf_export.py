@@ -32,7 +32,7 @@ from typing import TYPE_CHECKING, Any
 
 import pinocchio as pin
 
-from ta40_pin.errors import CalibrationError, URDFError
+from ta40_pin.errors import URDFError
 from ta40_pin.urdf_io import load_yourdfpy, origin_attributes, placement_from_origin
 
 from .estimation import CalibrationResult
@@ -58,8 +58,8 @@ def _write_origin(joint: ET.Element, placement: pin.SE3) -> None:
 
 def _parse(robot: Robot) -> ET.Element:
     if robot.urdf is None:
-        raise CalibrationError(
-            "the calibrated URDF is written from the robot's URDF, and this robot has none"
+        raise URDFError(
+            robot.source, "the calibrated URDF is written from the robot's URDF, and this robot has none"
         )
     try:  # comments inside <robot> are kept too
         return ET.fromstring(robot.urdf, ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
@@ -90,14 +90,14 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
     joints = {j.get("name"): j for j in tree.findall("joint")}
     links = [link.get("name") for link in tree.findall("link")]
     if instrument_link in links:
-        raise CalibrationError(f"{robot.source} already has a link {instrument_link!r}")
+        raise URDFError(robot.source, f"already has a link {instrument_link!r}")
     for k, name in enumerate(em.joint_names):
         joint = joints[name]
         _write_origin(joint, _read_origin(joint) * em.error_in_joint_frame(result.x, k))
     tool_joint = _tool_joint(tree, robot.tool_frame)
     if tool_joint is None:
-        raise CalibrationError(
-            f"the tool frame {robot.tool_frame!r} must be a link attached by a fixed joint "
+        raise URDFError(
+            robot.source, f"the tool frame {robot.tool_frame!r} must be a link attached by a fixed joint "
             "(add one: Robot.with_tool)"
         )
     e = result.x[6 * em.n_joints:]

@@ -17,10 +17,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import URDFError
 from ta40_pin.robot import Robot
 
-from .data import MeasurementSet
+from .data import DataFileError, MeasurementSet
 from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import register_points
@@ -60,7 +60,7 @@ def nominal_beside(calibrated_urdf: str | Path, tool_frame: str | None = None) -
     directory = Path(calibrated_urdf).parent
     beside = directory / NOMINAL_URDF
     if not beside.exists():
-        raise CalibrationError(f"{beside} not found: pass the nominal robot with --urdf (and --tool-frame)")
+        raise URDFError(str(beside), "not found: pass the nominal robot with --urdf (and --tool-frame)")
     if tool_frame is None and (directory / REPORT_JSON).exists():
         tool_frame = read_robot_record(directory).tool_frame
     return load_robot(beside, tool_frame)
@@ -95,14 +95,14 @@ def validate(
     name = calibrated_robot.source
     em_after, em_before = ErrorModel(calibrated_robot), ErrorModel(nominal)
     if em_after.joint_names != em_before.joint_names:
-        raise CalibrationError(
-            f"{name}: its chain to {nominal.tool_frame!r} has the joints "
+        raise URDFError(
+            name, f"its chain to {nominal.tool_frame!r} has the joints "
             f"{', '.join(em_after.joint_names)}, but the nominal robot {nominal.source} has "
             f"{', '.join(em_before.joint_names)}: the files do not belong together"
         )
     if em_after.n_joints != data.n_joints:
-        raise CalibrationError(
-            f"{data.source}: {data.n_joints} joint columns, but {name} has "
+        raise DataFileError(
+            data.source, f"{data.n_joints} joint columns, but {name} has "
             f"{em_after.n_joints} joints in its chain"
         )
     after = em_after.positions_mm(np.zeros(em_after.n_parameters), data.q_rad)
@@ -115,15 +115,15 @@ def validate(
     )
     bound = plausible_error_bounds(em_before)[0]
     if check.before["rms_mm"] > 2.0 * bound:
-        raise CalibrationError(
-            f"{data.source}: the nominal model of {nominal.source} misses these held-out points by "
+        raise DataFileError(
+            data.source, f"the nominal model of {nominal.source} misses these held-out points by "
             f"{check.before['rms_mm']:.4g} mm RMS after best-fit registration, more than twice any "
             f"real arm's error ({bound:.4g} mm): they may belong to another robot (--urdf) or be in "
             "other units (--length-unit)"
         )
     if check.after["rms_mm"] > 10.0 * check.before["rms_mm"] and check.after["rms_mm"] > 1.0:
-        raise CalibrationError(
-            f"{data.source}: after calibration the RMS error is {check.after['rms_mm']:.4g} mm, "
+        raise DataFileError(
+            data.source, f"after calibration the RMS error is {check.after['rms_mm']:.4g} mm, "
             f"against {check.before['rms_mm']:.4g} mm for the registered nominal model: the files "
             f"probably do not belong together (the calibration {name}, the nominal robot and "
             "these held-out data must come from one arm and one instrument set-up)"

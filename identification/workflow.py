@@ -27,7 +27,7 @@ from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import TA40_URDF_PATH
 
 from .checks import ImplausibleEstimateError, check_measurements, implausible_estimates
-from .data import MeasurementSet
+from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, undetermined_parameters
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, check_pose_count, fit_data
@@ -151,8 +151,8 @@ def calibrate_measurements(
                              f"deviations (4.5 by default), got {outlier_threshold}")
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
-        raise CalibrationError(
-            f"{data.source}: {data.n_joints} joint columns, but the chain from the root to "
+        raise DataFileError(
+            data.source, f"{data.n_joints} joint columns, but the chain from the root to "
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
     model = measurement_model(measurement or data.measurement_kind)
@@ -176,8 +176,8 @@ def calibrate_measurements(
                         f"{_grouped(undetermined)}")
     if identifiable.count == 0:  # nothing left to fit (it crashed the solver)
         reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
-        raise CalibrationError(f"{data.source}: these data determine none of the {len(undetermined)} "
-                               f"identifiable parameters ({reasons})")
+        raise DataFileError(data.source, f"these data determine none of the {len(undetermined)} "
+                            f"identifiable parameters ({reasons})")
     try:
         if not reject_outliers:
             result, _ = fit_data(em, data, model, identifiable)

@@ -15,7 +15,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from .dh import TA40_DH, DHTable
-from .errors import CalibrationError, UnknownFrameError, URDFError
+from .errors import ParameterError, UnknownFrameError, URDFError
 from .urdf_gen import TA40_URDF_PATH, dh_to_urdf
 from .urdf_io import origin_xml
 
@@ -121,14 +121,12 @@ class Robot:
         The link is added to the URDF text with a fixed joint ``{name}_joint``.
         """
         if self.urdf is None:
-            raise CalibrationError("with_tool needs a Robot built from a URDF")
+            raise ParameterError("with_tool needs a Robot built from a URDF")
         links = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
         if parent_link not in links:
             raise UnknownFrameError(parent_link, links)
         if self.model.existFrame(name):
-            raise CalibrationError(
-                f"{self.source} already has a frame {name!r}: choose another tool name"
-            )
+            raise URDFError(self.source, f"already has a frame {name!r}: choose another tool name")
         link = (
             f'<link name="{name}"/><joint name="{name}_joint" type="fixed">'
             f'<parent link="{parent_link}"/><child link="{name}"/>{origin_xml(offset)}</joint>'

@@ -512,3 +512,28 @@ def test_data_that_determine_no_parameter_are_refused_instead_of_crashing_the_so
     with pytest.raises(CalibrationError, match=r"^<simulated calibration>: these data determine none of "
                                                r"the 25 identifiable parameters \(too few poses, say\)$"):
         workflow.calibrate_measurements(em.robot, experiment.calibration)
+
+
+def test_errors_carry_their_data_through_the_layers_that_name_the_file(experiment):
+    """The errors a calibration raises keep their class and fields when the workflow adds
+    the file's name (CalibrationError.at), instead of becoming a bare CalibrationError."""
+    from identification.data import DataFileError, MeasurementSet
+    from identification.estimation import RegistrationError
+    from identification.workflow import calibrate_measurements
+
+    robot = load_ta40()
+    q = experiment.calibration.q_rad
+    line = np.outer(np.linspace(0.0, 1500.0, len(q)), [1.0, 2.0, 2.0]) + [2000.0, 0.0, 500.0]
+    with pytest.raises(RegistrationError) as caught:
+        calibrate_measurements(robot, MeasurementSet(q, line, "line.csv"))
+    assert (caught.value.source, caught.value.n_poses) == ("line.csv", len(q))
+    assert str(caught.value).startswith("line.csv: the measured points are (nearly) on a line")
+
+    five = MeasurementSet(q[:, :5], experiment.calibration.positions_mm, "five.csv")  # a six-joint arm
+    with pytest.raises(DataFileError) as caught:
+        calibrate_measurements(robot, five)
+    assert caught.value.path == "five.csv" and str(caught.value).startswith("five.csv: 5 joint columns")
+
+    with pytest.raises(DataFileError, match="a pose measurement needs orientations") as caught:
+        calibrate_measurements(robot, experiment.calibration, measurement="pose")
+    assert caught.value.path == experiment.calibration.source

@@ -54,7 +54,9 @@ class PoseMeasurement(MeasurementModel):
 
     def _measured_rotations(self, data: MeasurementSet) -> Array:
         if data.orientations_xyzw is None:
-            raise ValueError(f"{data.source}: a pose measurement needs orientations")
+            from ..data import DataFileError
+
+            raise DataFileError(data.source, "a pose measurement needs orientations")
         return rotations_from_quaternions(data.orientations_xyzw)
 
     def observations(self, data: MeasurementSet) -> Array:
