@@ -33,6 +33,7 @@ from typing import TYPE_CHECKING, Any
 import pinocchio as pin
 
 from ta40_pin.errors import URDFError
+from ta40_pin.generalized_errors import error_transform
 from ta40_pin.urdf_io import load_yourdfpy, origin_attributes, placement_from_origin
 
 from .estimation import CalibrationResult
@@ -101,7 +102,7 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
             "(add one: Robot.with_tool)"
         )
     e = result.x[6 * em.n_joints:]
-    _write_origin(tool_joint, _read_origin(tool_joint) * pin.SE3(pin.exp3(e[3:]), e[:3] * 1e-3))
+    _write_origin(tool_joint, _read_origin(tool_joint) * error_transform(e))
     children = {child.get("link") for j in joints.values() if (child := j.find("child")) is not None}
     roots = [name for name in links if name is not None and name not in children]
     if len(roots) != 1:

@@ -24,6 +24,7 @@ from numpy.typing import NDArray
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 from ..metrics import rms
+from ..parameters import ParameterLayout, geometric_layout
 from ..record import CalibrationRecord
 from .figures import FIGURES, NO_SINGULAR_VALUES, estimate_groups
 
@@ -155,12 +156,9 @@ def _summary(r: CalibrationRecord) -> dict:
     }
 
 
-def _term(name: str, coefficient: float, eliminated: str) -> str:
+def _term(layout: ParameterLayout, name: str, coefficient: float, eliminated: str) -> str:
     """'+1 frame1.trans_y', with a unit when it converts a rotation into a translation."""
-    def kind(n: str) -> str:
-        return "rad" if ".rot" in n else "mm"
-
-    src, dst = kind(eliminated), kind(name)
+    src, dst = layout[eliminated].unit, layout[name].unit
     unit = "" if src == dst else f" {dst}/{src}"
     return f"{coefficient:+.4g}{unit} × {name}"
 
@@ -186,9 +184,11 @@ def _parameters(r: CalibrationRecord) -> dict:
             else:
                 row.append("")
         grid.append(row)
-    headers = ["frame"] + [f"{err} ({'mrad' if err.startswith('rot') else 'mm'})" for err in ERROR_NAMES]
+    layout = geometric_layout(len(r.robot.joints) + 1)
+    headers = ["frame"] + [f"{err} ({'mrad' if layout[f'frame0.{err}'].unit == 'rad' else 'mm'})"
+                           for err in ERROR_NAMES]
     absorbed = [[e.parameter, e.rule,
-                 "; ".join(_term(n, c, e.parameter) for n, c in e.absorbed_by)
+                 "; ".join(_term(layout, n, c, e.parameter) for n, c in e.absorbed_by)
                  or ("nothing: kept at nominal" if e.parameter in fixed
                      else "nothing: it has no effect on the measured point")]
                 for e in r.eliminated]
