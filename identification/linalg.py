@@ -73,7 +73,7 @@ def r_factor(
             rows[:, p] = rhs[first:last]
         if row_weights is not None:
             rows *= row_weights[first:last, None]
-        r = np.linalg.qr(block[: top + m], mode="r")  # type: ignore[assignment]
+        r = np.linalg.qr(block[: top + m], mode="r")  # type: ignore[assignment]  # stubs: a QRResult
     if len(r) < k:
         r = np.vstack([r, np.zeros((k - len(r), k))])
     return r[:k]

@@ -90,7 +90,7 @@ class ParameterLayout(Sequence[Parameter]):
     def _index(self) -> dict[str, int]:
         return {name: i for i, name in enumerate(self.names)}
 
-    def index(self, name: str) -> int:  # type: ignore[override]
+    def index(self, name: str) -> int:  # type: ignore[override]  # by name, not Sequence.index(value)
         """Position of ``name``; the error lists the names that exist."""
         try:
             return self._index[name]

@@ -21,7 +21,7 @@ import sys
 import threading
 from collections.abc import Callable
 from contextlib import AbstractContextManager
-from typing import Any, TypeVar
+from typing import Any, TypeVar, cast
 
 __all__ = ["single_blas_thread"]
 
@@ -67,4 +67,4 @@ def single_blas_thread(func: F) -> F:
             finally:
                 _state.modules = outer
 
-    return limited  # type: ignore[return-value]
+    return cast(F, limited)  # functools.wraps keeps func's signature

@@ -138,7 +138,10 @@ def _rgba(material: yourdfpy.Material | None,
             rgba = material.color.rgba
         elif material.name in colours:
             rgba = colours[material.name]
-    return DEFAULT_RGBA if rgba is None else tuple(float(c) for c in rgba)  # type: ignore[return-value]
+    if rgba is None:
+        return DEFAULT_RGBA
+    red, green, blue, alpha = (float(c) for c in rgba)
+    return red, green, blue, alpha
 
 
 def draw_visual(vis: Visualizer, node: str, shape: VisualShape, color_rgba: Color | None = None) -> None:
