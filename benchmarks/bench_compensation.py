@@ -32,13 +32,10 @@ from _common import emit, environment, positive_int
 
 from identification.compensation import PinocchioPredictor, compensate
 from identification.error_model import ErrorModel
+from identification.metrics import rms
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
-
-
-def rms(d: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(np.sum(d**2, axis=1))))
 
 
 def main() -> None:

@@ -26,6 +26,7 @@ error against the true positions.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,6 +36,9 @@ from ta40_pin.errors import CalibrationError
 from .error_model import ErrorModel
 from .measurements import MeasurementModel, PoseMeasurement, measurement_model
 from .redundancy import IdentifiableSet, analytical_elimination
+
+if TYPE_CHECKING:
+    from .record import CalibrationRecord
 
 __all__ = ["AccuracyPrediction", "predict_accuracy", "predict_from_covariance", "record_covariance"]
 
@@ -113,7 +117,7 @@ def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
     return predict_from_covariance(em, covariance, columns, None, n_workspace, seed=seed, n_poses=len(q_rad))
 
 
-def record_covariance(record) -> tuple[ErrorModel, Array, list[int], Array]:
+def record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
     """(error model of the nominal arm, covariance, columns, estimate x) of a calibration
     record: s^2 (J^T J)^-1 at the estimate, on the poses the fit kept (a point measurement)."""
     em = ErrorModel(record.nominal_robot())

@@ -4,6 +4,11 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
 
 __all__ = ["register", "joint_columns", "read_poses", "format_poses"]
 
@@ -13,13 +18,13 @@ def joint_columns(n_joints: int) -> list[str]:
     return [f"q{j + 1}" for j in range(n_joints)]
 
 
-def format_poses(q_rad, comment: str) -> str:
+def format_poses(q_rad: NDArray[np.float64], comment: str) -> str:
     lines = [f"# {comment}", ",".join(joint_columns(q_rad.shape[1]))]
     lines += [",".join(repr(float(v)) for v in q) for q in q_rad]
     return "\n".join(lines) + "\n"
 
 
-def read_poses(path: str, n_joints: int):
+def read_poses(path: str, n_joints: int) -> NDArray[np.float64]:
     """The configurations of a pose file (header q1..qn, rad): (N, n)."""
     from .data import read_columns
 

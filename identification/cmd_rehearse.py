@@ -15,6 +15,7 @@ def _cmd_rehearse(args: argparse.Namespace) -> int:
 
     from .cmd_plan import read_poses
     from .error_model import ErrorModel
+    from .metrics import rms
     from .rehearsal import RehearsalSetup, rehearse
     from .workflow import load_robot
 
@@ -34,14 +35,14 @@ def _cmd_rehearse(args: argparse.Namespace) -> int:
     finally:
         if bar is not None:
             bar.close()
-    rms = result.heldout_rms_mm
-    done = rms[np.isfinite(rms)]
+    values = result.heldout_rms_mm
+    done = values[np.isfinite(values)]
     quantiles = np.percentile(done, [5, 50, 95]) if len(done) else np.full(3, np.nan)
     if args.json:
         print(json.dumps({
             "poses": len(q), "trials": args.trials, "seed": args.seed, "noise_mm": args.noise_mm,
             "outlier_fraction": args.outlier_fraction,
-            "heldout_rms_mm": [None if not np.isfinite(v) else float(v) for v in rms],
+            "heldout_rms_mm": [None if not np.isfinite(v) else float(v) for v in values],
             "predicted_rms_mm": result.predicted_rms_mm, "predicted_bound95_mm": result.predicted_bound95_mm,
             "coverage": result.coverage, "failures": [t.failure for t in result.trials if t.failure],
         }, indent=1))
@@ -50,7 +51,7 @@ def _cmd_rehearse(args: argparse.Namespace) -> int:
     print(f"{args.trials} simulated calibrations of {len(q)} poses from {args.poses} ({where}; noise "
           f"{args.noise_mm:g} mm, {100 * args.outlier_fraction:g}% blunders, seed {args.seed})")
     print(f"held-out RMS: median {quantiles[1]:.4g} mm, 5-95% {quantiles[0]:.4g}-{quantiles[2]:.4g} mm, "
-          f"mean square root {np.sqrt(np.mean(done**2)) if len(done) else np.nan:.4g} mm; predicted "
+          f"root mean square {rms(done):.4g} mm; predicted "
           f"{result.predicted_rms_mm:.4g} mm (Cramer-Rao)")
     print(f"coverage: {100 * result.coverage:.0f}% of trials below the predicted 95% bound "
           f"{result.predicted_bound95_mm:.4g} mm"

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,6 +33,9 @@ from ta40_pin.errors import CalibrationError, InputShapeError
 
 from .compensation import Predictor, compensate, grid_starts, reachable
 from .estimation import Registration
+
+if TYPE_CHECKING:
+    from .record import CalibrationRecord
 
 __all__ = ["PoseCharacteristics", "Cube", "cube_test_points", "pose_characteristics", "largest_cube",
            "Iso9283", "simulated_iso9283"]
@@ -173,7 +177,7 @@ class PredictedPose:
     """The compensated command's expected error (Cramer-Rao RMS from the identified covariance)."""
 
 
-def predicted_iso9283(record, steps: int = 4) -> tuple[Cube, tuple[PredictedPose, ...]]:
+def predicted_iso9283(record: CalibrationRecord, steps: int = 4) -> tuple[Cube, tuple[PredictedPose, ...]]:
     """P1..P5 of the largest reachable cube at 55% of the reach along the base x axis, and
     the AP a calibration record predicts there before and after (no repeatability: that
     needs repeated measurements)."""

@@ -24,6 +24,9 @@ from __future__ import annotations
 from collections.abc import Iterator
 
 import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import InputShapeError
 
 __all__ = ["BLOCK_ROWS", "POSE_BLOCK", "r_factor", "lstsq_from_factor", "hat_blocks", "pose_blocks"]
 
@@ -41,11 +44,11 @@ def pose_blocks(n: int, size: int = POSE_BLOCK) -> Iterator[slice]:
 
 
 def r_factor(
-    a: np.ndarray,
-    rhs: np.ndarray | None = None,
-    row_weights: np.ndarray | None = None,
-    start: np.ndarray | None = None,
-) -> np.ndarray:
+    a: NDArray[np.float64],
+    rhs: NDArray[np.float64] | None = None,
+    row_weights: NDArray[np.float64] | None = None,
+    start: NDArray[np.float64] | None = None,
+) -> NDArray[np.float64]:
     """Upper-triangular R (k x k) of B = diag(row_weights) [a rhs] = Q R, k = p (+1 with rhs).
 
     R^T R = B^T B; with ``rhs``, R[:p, :p] is the factor of the weighted ``a`` alone and
@@ -58,7 +61,7 @@ def r_factor(
     k = p + (rhs is not None)
     r = np.zeros((0, k)) if start is None else np.asarray(start, float)
     if r.shape[1] != k:
-        raise ValueError(f"start must have {k} columns, got {r.shape}")
+        raise InputShapeError("start", f"(rows, {k})", r.shape)
     block = np.empty((min(BLOCK_ROWS, max(n, 1)) + k, k))
     for first in range(0, n, BLOCK_ROWS):
         last = min(first + BLOCK_ROWS, n)
@@ -70,13 +73,13 @@ def r_factor(
             rows[:, p] = rhs[first:last]
         if row_weights is not None:
             rows *= row_weights[first:last, None]
-        r = np.linalg.qr(block[: top + m], mode="r")  # type: ignore[assignment]
+        r = np.linalg.qr(block[: top + m], mode="r")  # type: ignore[assignment]  # stubs: a QRResult
     if len(r) < k:
         r = np.vstack([r, np.zeros((k - len(r), k))])
     return r[:k]
 
 
-def lstsq_from_factor(r_aug: np.ndarray, n_rows: int) -> np.ndarray:
+def lstsq_from_factor(r_aug: NDArray[np.float64], n_rows: int) -> NDArray[np.float64]:
     """argmin ||J x - y|| of minimum norm, from R of [J y] ((p+1) x (p+1)) and J's row count.
 
     Singular values below eps * max(n_rows, p) of the largest count as zero, as in
@@ -85,10 +88,11 @@ def lstsq_from_factor(r_aug: np.ndarray, n_rows: int) -> np.ndarray:
     """
     p = r_aug.shape[1] - 1
     rcond = np.finfo(float).eps * max(n_rows, p)
-    return np.linalg.lstsq(r_aug[:p, :p], r_aug[:p, p], rcond=rcond)[0]
+    return np.asarray(np.linalg.lstsq(r_aug[:p, :p], r_aug[:p, p], rcond=rcond)[0], dtype=np.float64)
 
 
-def hat_blocks(a: np.ndarray, r: np.ndarray, rows: int = 3, rtol: float = 1e-12) -> np.ndarray:
+def hat_blocks(a: NDArray[np.float64], r: NDArray[np.float64], rows: int = 3,
+               rtol: float = 1e-12) -> NDArray[np.float64]:
     """Diagonal blocks (N, rows, rows) of the projector U U^T onto the column space of ``a``.
 
     ``r`` is the factor of ``a`` (:func:`r_factor`); U's columns are those of the SVD of

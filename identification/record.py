@@ -33,6 +33,12 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
     registration               {rotation (3x3), translation_mm}: instrument <- robot base
     rms_residual_mm, max_residual_mm, sigma_mm             the fit, poses kept
     nominal_registered_rms_mm, nominal_registered_max_mm   nominal model registered, all rows
+
+Every ``*_mm`` distance is a position's (a pose's orientation rows, in rad, are not in
+them), except the robust fit's: ``distance_mm`` of the outliers and kept candidates,
+``sigma_hat_mm`` and ``threshold_mm`` are in the measurement's distance unit
+(:attr:`MeasurementRecord.distance_unit`): mm for a point, multiples of the stated noise
+("sigma") for a pose, whose residual rows mix mm and rad.
     condition_number, iterations, converged, solver_message
     observability              {singular_values, indices, definitions}
     poses                      {file, n_rows, columns, description}: the side file poses.csv
@@ -57,12 +63,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
 
+from .data import DataFileError
 from .determinability import Undetermined, plausible_error_bounds
 from .estimation import Registration, register_points
+from .metrics import rms
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
 from .pose_table import POSES_FILE, PoseTable, read_pose_table, write_pose_table
@@ -171,6 +180,23 @@ class MeasurementRecord:
     """The measurement model's stated noise, by name with its unit (a pose's
     ``position_noise_mm``, ``rotation_noise_rad``; none for a point)."""
 
+    @property
+    def distance_unit(self) -> str:
+        """Unit of the outlier distances, ``sigma_hat_mm`` and ``threshold_mm``: "mm" for a
+        point (unit weights), "sigma" (multiples of the stated noise) for a whitened one."""
+        from .measurements import MEASUREMENT_MODELS
+
+        model = MEASUREMENT_MODELS.get(self.kind)  # a model this installation does not have:
+        return model.distance_unit if model else ("sigma" if self.noise else "mm")  # noise: whitened
+
+    @property
+    def position_only(self) -> bool:
+        """Whether every residual row is a position (mm): a point, not a pose."""
+        from .measurements import MEASUREMENT_MODELS
+
+        model = MEASUREMENT_MODELS.get(self.kind)
+        return model is not None and len(model.position_rows) == model.rows
+
 
 @dataclass(frozen=True)
 class OutlierRejection:
@@ -208,7 +234,7 @@ class RegistrationRecord:
         """As the estimator's :class:`~identification.estimation.Registration` (mm)."""
         return Registration(np.array(self.rotation, float), np.array(self.translation_mm, float))
 
-    def homogeneous_m(self) -> np.ndarray:
+    def homogeneous_m(self) -> NDArray[np.float64]:
         """The placement of the robot's base in the instrument frame, 4x4, m."""
         matrix = np.eye(4)
         matrix[:3, :3], matrix[:3, 3] = self.rotation, np.asarray(self.translation_mm) * 1e-3
@@ -223,9 +249,9 @@ class ResidualStatistics:
     max_mm: float
 
     @classmethod
-    def of(cls, predicted_mm: np.ndarray, measured_mm: np.ndarray) -> ResidualStatistics:
+    def of(cls, predicted_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]) -> ResidualStatistics:
         dist = np.linalg.norm(predicted_mm - measured_mm, axis=1)
-        return cls(float(np.sqrt(np.mean(dist**2))), float(dist.max()))
+        return cls(rms(dist), float(dist.max()))
 
 
 @dataclass(frozen=True)
@@ -290,8 +316,8 @@ class CalibrationRecord:
         """
         result = calibration.result
         if not result.converged:
-            raise CalibrationError(
-                f"{calibration.data.source}: the solver did not converge ({result.message}); last RMS "
+            raise DataFileError(
+                calibration.data.source, f"the solver did not converge ({result.message}); last RMS "
                 f"residual {result.rms_residual_mm:.4g} mm; {_likely_cause(calibration)}. Nothing was written"
             )
         return _from_calibration(robot, calibration)
@@ -628,9 +654,9 @@ class _Fields:
             raise self.fail(key, "must be a list of strings")
         return tuple(values)
 
-    def array(self, key: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    def array(self, key: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
         try:
-            values: np.ndarray = np.asarray(self.get(key), dtype=float)
+            values: NDArray[np.float64] = np.asarray(self.get(key), dtype=float)
         except (TypeError, ValueError) as err:
             raise self.fail(key, "must be an array of numbers") from err
         if values.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, values.shape)):

@@ -27,6 +27,7 @@ import logging
 import os
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -34,6 +35,9 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError, ParameterError
 
 from .threads import single_blas_thread
+
+if TYPE_CHECKING:
+    from ta40_pin.robot import Robot
 
 __all__ = ["RehearsalSetup", "Trial", "Rehearsal", "rehearse", "run_trial"]
 
@@ -93,7 +97,7 @@ class Rehearsal:
 
 
 @functools.cache
-def _robot(urdf: str | None, tool_frame: str | None):
+def _robot(urdf: str | None, tool_frame: str | None) -> Robot:
     from .workflow import load_robot
 
     return load_robot(urdf, tool_frame)
@@ -104,7 +108,7 @@ def run_trial(setup: RehearsalSetup, index: int, seed: np.random.SeedSequence) -
     """One simulated arm through the default pipeline (module docstring)."""
     from .data import MeasurementSet
     from .error_model import ErrorModel
-    from .estimation import rms_distance
+    from .metrics import rms
     from .simulation import random_errors, random_instrument
     from .workflow import calibrate_measurements
 
@@ -129,8 +133,8 @@ def run_trial(setup: RehearsalSetup, index: int, seed: np.random.SeedSequence) -
         return Trial(index, float("nan"), n_bad, 0, str(err))
     if not calibration.result.converged:
         return Trial(index, float("nan"), n_bad, len(calibration.outliers), "the fit did not converge")
-    rms = rms_distance(calibration.result.predict_mm(q_heldout) - truth)
-    return Trial(index, rms, n_bad, len(calibration.outliers))
+    heldout_rms = rms(calibration.result.predict_mm(q_heldout) - truth)
+    return Trial(index, heldout_rms, n_bad, len(calibration.outliers))
 
 
 def _worker_start() -> None:

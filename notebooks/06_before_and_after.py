@@ -46,8 +46,8 @@ from identification import ErrorModel, MeasurementSet, calibrate_measurements, l
 from identification.accuracy import predict_accuracy, predict_from_covariance, record_covariance
 from identification.compensation import PinocchioPredictor, compensate
 from identification.dh_export import dh_tool_positions_mm, export_calibration, max_difference_mm
-from identification.estimation import rms_distance
 from identification.iso9283 import largest_cube, simulated_iso9283
+from identification.metrics import rms
 from identification.planning import plan_poses
 from identification.record import CalibrationRecord
 from identification.rehearsal import RehearsalSetup, rehearse
@@ -123,20 +123,20 @@ plt.show()
 
 # %%
 rehearsal = rehearse(RehearsalSetup(plan.q_rad, outlier_fraction=0.05), 40, seed=1, workers=2)
-rms = rehearsal.heldout_rms_mm
-print(f"held-out RMS over 40 trials: median {np.median(rms):.4f} mm, 5-95% "
-      f"{np.percentile(rms, 5):.4f}-{np.percentile(rms, 95):.4f} mm; "
+heldout = rehearsal.heldout_rms_mm
+print(f"held-out RMS over 40 trials: median {np.median(heldout):.4f} mm, 5-95% "
+      f"{np.percentile(heldout, 5):.4f}-{np.percentile(heldout, 95):.4f} mm; "
       f"predicted {rehearsal.predicted_rms_mm:.4f} mm")
 found = sum(t.outliers_found for t in rehearsal.trials)
 injected = sum(t.outliers_injected for t in rehearsal.trials)
 print(f"coverage of the predicted 95% bound ({rehearsal.predicted_bound95_mm:.4f} mm): "
       f"{100 * rehearsal.coverage:.0f}% of trials; blunders found: {found} of {injected}")
 assert rehearsal.failures == 0
-assert abs(np.sqrt(np.mean(rms**2)) / rehearsal.predicted_rms_mm - 1) < 0.2
+assert abs(rms(heldout) / rehearsal.predicted_rms_mm - 1) < 0.2
 assert rehearsal.coverage >= 0.8
 
 fig, ax = plt.subplots(figsize=(7, 3.5))
-ax.hist(rms, bins=15, color="#1f77b4")
+ax.hist(heldout, bins=15, color="#1f77b4")
 ax.axvline(rehearsal.predicted_rms_mm, color="k", ls="--", label="predicted RMS")
 ax.axvline(rehearsal.predicted_bound95_mm, color="#d62728", label="predicted 95% bound")
 ax.set_xlabel("held-out RMS of one calibration (mm)")
@@ -171,12 +171,12 @@ calibration = calibrate_measurements(robot, MeasurementSet(plan.q_rad, measured,
 record = CalibrationRecord.from_calibration(robot, calibration)
 q_check = em.random_configurations(300, seed=99)
 calibrated = PinocchioPredictor(record.calibrated_robot())
-achieved = rms_distance(np.array([calibrated(q)[0] for q in q_check]) - true_arm(q_check))
+achieved = rms(np.array([calibrated(q)[0] for q in q_check]) - true_arm(q_check))
 after = predict_from_covariance(*record_covariance(record), n_poses=record.n_poses)
 print(f"calibrated: RMS residual {record.residuals.rms_mm:.4f} mm; held-out RMS against the truth "
       f"{achieved:.4f} mm (predicted before any data {prediction.rms_mm:.4f} mm, from the fit "
       f"{after.rms_mm:.4f} mm)")
-assert np.percentile(rms, 1) * 0.8 < achieved < prediction.rms_bound95_mm * 1.2
+assert np.percentile(heldout, 1) * 0.8 < achieved < prediction.rms_bound95_mm * 1.2
 
 # %% [markdown]
 # ## 5. Compensated joint commands on the true arm
@@ -195,11 +195,11 @@ miss_nominal = np.linalg.norm(true_arm(commands.nominal_q_rad) - targets, axis=1
 miss_compensated = np.linalg.norm(true_arm(commands.q_rad) - targets, axis=1)
 print(f"{commands.reachable.sum()} of 50 reachable, largest residual on the calibrated model "
       f"{commands.residual_mm.max():.1e} mm")
-print(f"on the true arm: nominal commands miss by {np.sqrt(np.mean(miss_nominal**2)):.3f} mm RMS, "
-      f"compensated by {np.sqrt(np.mean(miss_compensated**2)):.4f} mm RMS")
+print(f"on the true arm: nominal commands miss by {rms(miss_nominal):.3f} mm RMS, "
+      f"compensated by {rms(miss_compensated):.4f} mm RMS")
 assert commands.reachable.all() and commands.residual_mm.max() < 1e-6
-assert np.sqrt(np.mean(miss_compensated**2)) < 1.5 * achieved
-assert np.sqrt(np.mean(miss_nominal**2)) > 50 * np.sqrt(np.mean(miss_compensated**2))
+assert rms(miss_compensated) < 1.5 * achieved
+assert rms(miss_nominal) > 50 * rms(miss_compensated)
 
 fig, ax = plt.subplots(figsize=(7, 3.5))
 ax.semilogy(miss_nominal, "o", color="#7f7f7f", label="nominal commands")

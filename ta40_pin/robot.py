@@ -12,9 +12,10 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from .dh import TA40_DH, DHTable
-from .errors import CalibrationError, UnknownFrameError, URDFError
+from .errors import ParameterError, UnknownFrameError, URDFError
 from .urdf_gen import TA40_URDF_PATH, dh_to_urdf
 from .urdf_io import origin_xml
 
@@ -97,11 +98,11 @@ class Robot:
         return list(self.model.names)[1:]
 
     @property
-    def lower_rad(self) -> np.ndarray:
+    def lower_rad(self) -> NDArray[np.float64]:
         return np.array(self.model.lowerPositionLimit)
 
     @property
-    def upper_rad(self) -> np.ndarray:
+    def upper_rad(self) -> NDArray[np.float64]:
         return np.array(self.model.upperPositionLimit)
 
     def frame_id(self, name: str) -> int:
@@ -120,14 +121,12 @@ class Robot:
         The link is added to the URDF text with a fixed joint ``{name}_joint``.
         """
         if self.urdf is None:
-            raise CalibrationError("with_tool needs a Robot built from a URDF")
+            raise ParameterError("with_tool needs a Robot built from a URDF")
         links = [f.name for f in self.model.frames if f.type == pin.FrameType.BODY]
         if parent_link not in links:
             raise UnknownFrameError(parent_link, links)
         if self.model.existFrame(name):
-            raise CalibrationError(
-                f"{self.source} already has a frame {name!r}: choose another tool name"
-            )
+            raise URDFError(self.source, f"already has a frame {name!r}: choose another tool name")
         link = (
             f'<link name="{name}"/><joint name="{name}_joint" type="fixed">'
             f'<parent link="{parent_link}"/><child link="{name}"/>{origin_xml(offset)}</joint>'
@@ -139,7 +138,7 @@ class Robot:
         robot._refuse_mimic_joints()
         return robot
 
-    def random_configurations(self, n: int, seed: int = 0) -> np.ndarray:
+    def random_configurations(self, n: int, seed: int = 0) -> NDArray[np.float64]:
         """``n`` configurations uniform over the joint limits, shape (n, nq), rad."""
         rng = np.random.default_rng(seed)
         return rng.uniform(self.lower_rad, self.upper_rad, size=(n, self.nq))
@@ -161,7 +160,7 @@ def load_ta40() -> Robot:
 
 
 def ta40_from_dh(
-    table: DHTable = TA40_DH, errors_mm_rad=None, tool_offset: pin.SE3 | None = None
+    table: DHTable = TA40_DH, errors_mm_rad: ArrayLike | None = None, tool_offset: pin.SE3 | None = None
 ) -> Robot:
     """A new TA-40-like Robot from a DH table, generalized errors and a tool offset.
 

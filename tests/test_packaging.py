@@ -14,11 +14,16 @@ tomllib = pytest.importorskip("tomllib")  # Python 3.11+
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("ta40_pin", "identification")
-DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython"}
+DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython",
+                "typing_extensions": "typing-extensions"}
 """Import name -> distribution, where they differ."""
 NOTEBOOK_ONLY = {"ipython": "viewer.inline_html runs inside a notebook, whose kernel is IPython"}
 OPTIONAL = {"dask": "cluster"}
 """Imported only by an optional feature (rehearse --scheduler): declared in this extra instead."""
+TYPE_CHECKING_ONLY = {
+    "typing-extensions": "Unpack (typing.Unpack from Python 3.11) under TYPE_CHECKING: mypy reads it, "
+                         "and mypy depends on it",
+}
 USED_WITHOUT_IMPORT = {
     "example-robot-data": "its robot files (ta40_pin.robots), never imported",
     "pycollada": "trimesh's reader of the Collada meshes the viewer loads",
@@ -57,7 +62,8 @@ def test_every_distribution_the_packages_import_is_a_declared_dependency():
     declared = {_name(r) for r in _pyproject()["project"]["dependencies"]}
     imported = _imported_distributions()
     missing = {name: sorted(files) for name, files in imported.items()
-               if name not in declared and name not in NOTEBOOK_ONLY and name not in OPTIONAL}
+               if name not in declared and name not in NOTEBOOK_ONLY and name not in TYPE_CHECKING_ONLY
+               and name not in OPTIONAL}
     assert not missing, f"imported but not in [project] dependencies: {missing}"
     extras = _pyproject()["project"]["optional-dependencies"]
     for name, extra in OPTIONAL.items():
@@ -79,3 +85,18 @@ def test_the_license_is_an_spdx_expression_and_the_packages_include_their_subpac
         if package.split(".")[0] in PACKAGES:
             assert any(re.fullmatch(pattern.replace(".", r"\.").replace("*", ".*"), package)
                        for pattern in include), package
+
+
+def test_nothing_cites_a_file_outside_the_repository():
+    """The code, templates and docs reach a user's clone (and the report every user's
+    browser): they cite papers and the repository's own files, not notes kept elsewhere."""
+    outside = re.compile("(DOMAIN|STYLE)" + r"\.md")
+    generated = REPO / "notebooks" / "scenes"  # what the notebooks write (not committed)
+    cited = [str(path.relative_to(REPO))
+             for folder in (*PACKAGES, "docs", "notebooks", "benchmarks", "scripts")
+             for path in (REPO / folder).rglob("*") if path.is_file() and path.suffix in
+             {".py", ".md", ".j2", ".html", ".ipynb", ".sh", ".toml"}
+             and generated not in path.parents
+             if outside.search(path.read_text(encoding="utf-8", errors="replace"))]
+    cited += [name for name in ("README.md", "pyproject.toml") if outside.search((REPO / name).read_text())]
+    assert cited == [], f"files citing notes outside the repository: {cited}"

@@ -19,12 +19,15 @@ from pathlib import Path
 import numpy as np
 from jinja2 import Environment, PackageLoader, StrictUndefined
 from markupsafe import Markup
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 from ta40_pin.generalized_errors import ERROR_NAMES
 
+from ..metrics import rms
+from ..parameters import ParameterLayout, geometric_layout
 from ..record import CalibrationRecord
-from .figures import FIGURES, NO_SINGULAR_VALUES, estimate_groups, rms
+from .figures import FIGURES, NO_SINGULAR_VALUES, estimate_groups
 
 __all__ = ["SCENE", "SECTIONS", "Cell", "Table", "render_page"]
 
@@ -104,7 +107,7 @@ def _table(table_id: str, headers: list[str], rows: list[list], numeric: set[int
     return Table(table_id, tuple(headers), cells)
 
 
-def _rotation_angle_deg(rotation: np.ndarray) -> float:
+def _rotation_angle_deg(rotation: NDArray[np.float64]) -> float:
     return math.degrees(math.acos(max(-1.0, min(1.0, (float(np.trace(rotation)) - 1) / 2))))
 
 
@@ -113,8 +116,12 @@ def _summary(r: CalibrationRecord) -> dict:
     inliers = ~poses.outlier
     before, after = poses.nominal_distance_mm, poses.calibrated_distance_mm
     t = np.asarray(r.registration.translation_mm)
-    on = (f"on: distance > {_num(rejection.threshold_mm)} mm = {_num(rejection.factor, 3)} × robust sigma "
-          f"{_num(rejection.sigma_hat_mm)} mm")
+    unit = r.measurement.distance_unit  # "mm", or "sigma": multiples of the stated noise
+    on = (f"on: distance > {_num(rejection.threshold_mm)} {unit} = {_num(rejection.factor, 3)} × robust "
+          f"sigma {_num(rejection.sigma_hat_mm)} {unit}")
+    position = "" if r.measurement.position_only else "position "  # a pose's rows also hold rad
+    sigma = ("sigma = sqrt(RSS / (3N - p)) (mm)" if unit == "mm"
+             else "position noise: the fit's noise scale × the stated position noise (mm)")
     rows: list[list] = [
         ["data rows (count)", r.data.n_rows],
         ["poses in the fit (count)", r.n_poses],
@@ -123,10 +130,12 @@ def _summary(r: CalibrationRecord) -> dict:
         ["identifiable parameters (count)",
          f"{len(r.identifiable)} of {len(r.identifiable) + len(r.eliminated)}"
          + (f" ({len(r.fixed)} more fixed at nominal: not observable from these poses)" if r.fixed else "")],
-        ["RMS residual after (mm)", _num(r.residuals.rms_mm)],
-        ["max residual after (mm)", _num(r.residuals.max_mm)],
-        ["sigma = sqrt(RSS / (3N - p)) (mm)", _num(r.sigma_mm)],
-        ["RMS before: nominal, registered, all data rows (mm)", _num(r.nominal_registered.rms_mm)],
+        [f"RMS {position}residual after (mm)", _num(r.residuals.rms_mm)],
+        [f"max {position}residual after (mm)", _num(r.residuals.max_mm)],
+        [sigma, _num(r.sigma_mm)],
+        [f"RMS {position}residual before: nominal, registered, all data rows (mm)"
+         if position else "RMS before: nominal, registered, all data rows (mm)",
+         _num(r.nominal_registered.rms_mm)],
         ["condition number of the scaled Jacobian (dimensionless)", _num(r.condition_number)],
         ["converged", "yes" if r.converged else Cell("NO", "bad")],
         ["iterations (count)", r.iterations],
@@ -150,12 +159,9 @@ def _summary(r: CalibrationRecord) -> dict:
     }
 
 
-def _term(name: str, coefficient: float, eliminated: str) -> str:
+def _term(layout: ParameterLayout, name: str, coefficient: float, eliminated: str) -> str:
     """'+1 frame1.trans_y', with a unit when it converts a rotation into a translation."""
-    def kind(n: str) -> str:
-        return "rad" if ".rot" in n else "mm"
-
-    src, dst = kind(eliminated), kind(name)
+    src, dst = layout[eliminated].unit, layout[name].unit
     unit = "" if src == dst else f" {dst}/{src}"
     return f"{coefficient:+.4g}{unit} × {name}"
 
@@ -181,9 +187,11 @@ def _parameters(r: CalibrationRecord) -> dict:
             else:
                 row.append("")
         grid.append(row)
-    headers = ["frame"] + [f"{err} ({'mrad' if err.startswith('rot') else 'mm'})" for err in ERROR_NAMES]
+    layout = geometric_layout(len(r.robot.joints) + 1)
+    headers = ["frame"] + [f"{err} ({'mrad' if layout[f'frame0.{err}'].unit == 'rad' else 'mm'})"
+                           for err in ERROR_NAMES]
     absorbed = [[e.parameter, e.rule,
-                 "; ".join(_term(n, c, e.parameter) for n, c in e.absorbed_by)
+                 "; ".join(_term(layout, n, c, e.parameter) for n, c in e.absorbed_by)
                  or ("nothing: kept at nominal" if e.parameter in fixed
                      else "nothing: it has no effect on the measured point")]
                 for e in r.eliminated]
@@ -220,7 +228,8 @@ def _outliers(r: CalibrationRecord) -> Table | None:
     if not r.outliers:
         return None
     rows = [[o.row, o.line, _num(o.distance_mm)] for o in r.outliers]
-    headers = ["data row (1-based)", "file line (1-based)", "distance to the robust fit (mm)"]
+    headers = ["data row (1-based)", "file line (1-based)",
+               f"distance to the robust fit ({r.measurement.distance_unit})"]
     return _table("outliers", headers, rows, {0, 1, 2})
 
 
