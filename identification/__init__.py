@@ -46,6 +46,14 @@ _EXPORTS = {
     "read_pose_table": "pose_table",
     "Validation": "validation",
     "validate": "validation",
+    "plan_poses": "planning",
+    "predict_accuracy": "accuracy",
+    "RehearsalSetup": "rehearsal",
+    "rehearse": "rehearsal",
+    "PinocchioPredictor": "compensation",
+    "compensate": "compensation",
+    "pose_characteristics": "iso9283",
+    "export_dh": "dh_export",
 }
 __all__ = list(_EXPORTS)
 
@@ -53,10 +61,15 @@ __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 
 
 if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
+    from .accuracy import predict_accuracy
     from .checks import ImplausibleEstimateError, check_measurements
+    from .compensation import PinocchioPredictor, compensate
     from .data import DataFileError, MeasurementSet, read_measurements, write_measurements
+    from .dh_export import export_dh
     from .error_model import ErrorModel, parameter_names
     from .estimation import CalibrationResult, Registration, calibrate, register_points
+    from .iso9283 import pose_characteristics
+    from .planning import plan_poses
     from .pose_table import PoseTable, read_pose_table
     from .record import CalibrationRecord, RecordFileError, read_calibration, write_calibration
     from .redundancy import (
@@ -66,6 +79,7 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
         numerical_elimination,
         stacked_jacobian,
     )
+    from .rehearsal import RehearsalSetup, rehearse
     from .report import write_report
     from .simulation import SimulatedExperiment, simulate
     from .urdf_export import calibrated_urdf, calibrated_yourdfpy

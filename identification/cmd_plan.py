@@ -10,7 +10,11 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
-__all__ = ["register", "joint_columns", "read_poses", "format_poses"]
+__all__ = ["register", "joint_columns", "read_poses", "format_poses", "CRITERIA"]
+
+CRITERIA = ("heldout", "d-optimal", "o1", "o4", "o5")
+"""identification.planning.CRITERIA, spelled out so that ``--help`` imports neither numpy nor
+Pinocchio (a test checks they are the same)."""
 
 
 def joint_columns(n_joints: int) -> list[str]:
@@ -104,7 +108,6 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``plan`` to the command line's subcommands."""
     from .cli import _positive_float, _robot_args, _seed_arg, _whole_number
-    from .planning import CRITERIA
 
     p = sub.add_parser("plan", help="choose the poses to measure (an exchange algorithm on the Jacobian)")
     p.add_argument("--poses", type=_whole_number(1), required=True, metavar="M", help="poses to plan")

@@ -107,3 +107,13 @@ def test_plan_writes_q1_to_qn_in_rad_and_refuses_bad_options_in_one_line(tmp_pat
                               text=True, timeout=120)
         assert proc.returncode == 2 and message in proc.stderr and len(proc.stderr.strip().splitlines()) == 1
         assert not (tmp_path / "bad.csv").exists()
+
+
+def test_the_command_line_lists_the_planning_criteria_without_importing_pinocchio():
+    code = ("import sys; from identification.cli import _parser; _parser(); "
+            "print(sorted(m for m in ('pinocchio', 'numpy', 'scipy', 'dask', 'tqdm') if m in sys.modules))")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
+    assert out.strip() == "[]"
+    from identification.cmd_plan import CRITERIA
+
+    assert CRITERIA == P.CRITERIA
