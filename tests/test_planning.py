@@ -117,3 +117,12 @@ def test_the_command_line_lists_the_planning_criteria_without_importing_pinocchi
     from identification.cmd_plan import CRITERIA
 
     assert CRITERIA == P.CRITERIA
+
+
+def test_a_full_pose_instrument_plans_the_30_parameters_and_predicts_less_error_than_a_point():
+    em = _em()
+    pose = P.plan_poses(em, 12, n_candidates=300, measurement="pose", seed=4, n_random=10)
+    point = P.plan_poses(em, 12, n_candidates=300, measurement="point", seed=4, n_random=10)
+    assert (pose.identifiable.count, point.identifiable.count) == (30, 25)
+    assert pose.predicted_rms_mm < point.predicted_rms_mm  # orientations add information
+    assert pose.predicted_rms_mm < pose.random_median_rms_mm
