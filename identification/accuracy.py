@@ -34,6 +34,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError
 
 from .error_model import ErrorModel
+from .linalg import pose_blocks
 from .measurements import MeasurementModel, PoseMeasurement, measurement_model
 from .redundancy import IdentifiableSet, analytical_elimination
 
@@ -61,16 +62,19 @@ class AccuracyPrediction:
 def _information(em: ErrorModel, q_rad: Array, columns: list[int], model: MeasurementModel,
                  noise_mm: float, x: Array | None = None) -> Array:
     """J^T W^T W J over the poses (at zero errors, or at the estimate ``x``): a point's rows
-    divided by ``noise_mm``, a pose's whitened by its stated noise."""
-    jac = (model.design_jacobian(em, q_rad, columns=columns) if x is None
-           else em.jacobian(x, q_rad, rows=model.rows, columns=columns))
+    divided by ``noise_mm``, a pose's whitened by its stated noise. In blocks of poses: no
+    (N, rows, p) array at 200,000 poses."""
     if isinstance(model, PoseMeasurement):
         weights = np.r_[np.full(3, 1 / model.position_noise_mm), np.full(3, 1 / model.rotation_noise_rad)]
-        jac = jac * weights[None, :, None]
     else:
-        jac = jac / noise_mm
-    flat = jac.reshape(-1, len(columns))
-    return flat.T @ flat
+        weights = np.full(model.rows, 1 / noise_mm)
+    info = np.zeros((len(columns), len(columns)))
+    for block in pose_blocks(len(q_rad)):
+        jac = (model.design_jacobian(em, q_rad[block], columns=columns) if x is None
+               else em.jacobian(x, q_rad[block], rows=model.rows, columns=columns))
+        flat = (jac * weights[None, :, None]).reshape(-1, len(columns))
+        info += flat.T @ flat
+    return info
 
 
 def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int], x: Array | None = None,
