@@ -121,9 +121,22 @@ def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
     return predict_from_covariance(em, covariance, columns, None, n_workspace, seed=seed, n_poses=len(q_rad))
 
 
+_last_covariance: list[tuple[CalibrationRecord, tuple[ErrorModel, Array, list[int], Array]]] = []
+"""The last record's covariance: the report's figure and page ask for the same one."""
+
+
 def record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
     """(error model of the nominal arm, covariance, columns, estimate x) of a calibration
-    record: s^2 (J^T J)^-1 at the estimate, on the poses the fit kept (a point measurement)."""
+    record: s^2 (J^T J)^-1 at the estimate, on the poses the fit kept (a point measurement).
+    The last record's answer is kept (records are values: the same record, the same answer)."""
+    if _last_covariance and _last_covariance[0][0] is record:
+        return _last_covariance[0][1]
+    answer = _record_covariance(record)
+    _last_covariance[:] = [(record, answer)]
+    return answer
+
+
+def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
     em = ErrorModel(record.nominal_robot())
     names = list(em.names)
     columns = [names.index(name) for name in record.identifiable]
