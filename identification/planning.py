@@ -10,6 +10,8 @@ estimate's covariance A^-1 (Cramer-Rao).
 Criteria (larger is better), on columns scaled once by the candidate pool's norms (mm and
 rad made comparable; a constant factor for the determinant):
 
+* ``heldout`` (the default): -trace(W A^-1), W the workspace moment below: the predicted
+  held-out error itself (I-optimality);
 * ``d-optimal``: log det A;
 * ``o1``: log det(D A D), D = diag(A)^-1/2 the pose set's own column scaling: 2 L log O1
   + const (:mod:`identification.observability`, Borm & Menq);
@@ -18,10 +20,11 @@ rad made comparable; a constant factor for the determinant):
 
 Exchange (Mitchell's DETMAX with excursions of one pose, from a greedy start): add the
 candidate that raises the criterion most, then remove the pose whose loss is smallest;
-stop when the pose removed is the one just added. For ``d-optimal`` and ``o1`` a pose's
-gain or loss is a rank-r update (r rows per pose), evaluated for every candidate at once:
-log det(A + J_c^T J_c) = log det A + log det(I + J_c A^-1 J_c^T), and A^-1 follows by
-Woodbury, with no refactorisation (a fresh inverse every :data:`REFRESH` updates bounds
+stop when the pose removed is the one just added. For ``heldout``, ``d-optimal`` and ``o1``
+a pose's gain or loss is a rank-r update (r rows per pose), evaluated for every candidate
+at once: log det(A + J_c^T J_c) = log det A + log det(I + J_c A^-1 J_c^T) and
+trace(W (A + J_c^T J_c)^-1) = trace(W A^-1) - trace((I + G_c)^-1 J_c A^-1 W A^-1 J_c^T),
+G_c = J_c A^-1 J_c^T; A^-1 follows by Woodbury, with no refactorisation (a fresh inverse every :data:`REFRESH` updates bounds
 round-off). ``o4`` and ``o5`` start from the D-optimal plan and exchange on the
 eigenvalues of each candidate set (a batched eigendecomposition per step).
 
