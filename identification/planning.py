@@ -25,8 +25,9 @@ a pose's gain or loss is a rank-r update (r rows per pose), evaluated for every 
 at once: log det(A + J_c^T J_c) = log det A + log det(I + J_c A^-1 J_c^T) and
 trace(W (A + J_c^T J_c)^-1) = trace(W A^-1) - trace((I + G_c)^-1 J_c A^-1 W A^-1 J_c^T),
 G_c = J_c A^-1 J_c^T; A^-1 follows by Woodbury, with no refactorisation (a fresh inverse
-every :data:`REFRESH` updates bounds round-off). ``o4`` and ``o5`` start from the D-optimal plan and exchange on the
-eigenvalues of each candidate set (a batched eigendecomposition per step).
+every :data:`REFRESH` updates bounds round-off). ``o4`` and ``o5`` start from the D-optimal
+plan and exchange on the eigenvalues of each candidate set (a batched eigendecomposition
+per step).
 
 The predicted held-out error of a set is the Cramer-Rao RMS over a workspace sample V:
 sqrt(mean_v trace(J_v A^-1 J_v^T)) (mm), J_v the position rows at pose v.
