@@ -240,6 +240,13 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
 
 
 CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")
+DH_FILE = "ta40_calibrated_dh.urdf"
+"""Written beside them for the TA-40 (identification.dh_export.DH_URDF)."""
+
+
+def _written(out: Path) -> list[str]:
+    """The files a calibration wrote into ``out``: CALIBRATION_FILES, and the DH-offset URDF of a TA-40."""
+    return [str(out / name) for name in (*CALIBRATION_FILES, DH_FILE) if (out / name).exists()]
 
 
 def _warn(calibration: Calibration) -> None:
@@ -253,7 +260,7 @@ def _calibration_summary(record: CalibrationRecord, out: Path | None) -> dict:
     keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
             "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations", "converged")
     return {
-        "files": [str(out / name) for name in CALIBRATION_FILES] if out is not None else [],
+        "files": _written(out) if out is not None else [],
         "data": report["data"],
         "identifiable": len(record.identifiable),
         "n_parameters": len(record.identifiable) + len(record.eliminated),
@@ -292,7 +299,7 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
           f"RMS {position}residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
           f"sigma {result.sigma_mm:.4f} mm, condition number {result.condition_number:.3g}")
     if out is not None:
-        *first, last = (str(out / name) for name in CALIBRATION_FILES)
+        *first, last = _written(out)
         print(f"wrote {', '.join(first)} and {last}")
 
 
@@ -607,6 +614,15 @@ def _parser() -> argparse.ArgumentParser:
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")
     p.set_defaults(run=_cmd_make_urdf)
+
+    from . import cmd_accuracy, cmd_compensate, cmd_dh, cmd_iso9283, cmd_plan, cmd_rehearse
+
+    cmd_dh.register(sub)
+    cmd_compensate.register(sub)
+    cmd_plan.register(sub)
+    cmd_accuracy.register(sub)
+    cmd_rehearse.register(sub)
+    cmd_iso9283.register(sub)
     return parser
 
 

@@ -89,7 +89,8 @@ class OutputKind:
 OUTPUT_KINDS: dict[str, OutputKind] = {
     "calibrate": OutputKind(
         "calibrate", "report.json", ("robot", "estimates", "identifiable_parameters"),
-        frozenset({"calibrated.urdf", "nominal.urdf", "poses.csv", "scene.html"}),  # scene.html: `view`
+        frozenset({"calibrated.urdf", "nominal.urdf", "poses.csv", "scene.html",  # scene.html: `view`
+                   "ta40_calibrated_dh.urdf"}),
         {"report": "report"},  # `report DIR`
     ),
     "simulate": OutputKind(
@@ -99,7 +100,7 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
     "report": OutputKind(  # identification.report: PAGE, FIGURES, SCENE
         "report", "report.html", (),
         frozenset({"scene.html", "errors_histogram.png", "errors_per_pose.png", "estimates.png",
-                   "singular_values.png"}),
+                   "singular_values.png", "expected_error_map.png"}),
     ),
     "demo": OutputKind("demo", None, directories={"data": "simulate", "calibration": "calibrate"}),
 }
