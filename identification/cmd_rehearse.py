@@ -53,8 +53,9 @@ def _cmd_rehearse(args: argparse.Namespace) -> int:
     print(f"held-out RMS: median {quantiles[1]:.4g} mm, 5-95% {quantiles[0]:.4g}-{quantiles[2]:.4g} mm, "
           f"root mean square {rms(done):.4g} mm; predicted "
           f"{result.predicted_rms_mm:.4g} mm (Cramer-Rao)")
-    print(f"coverage: {100 * result.coverage:.0f}% of trials below the predicted 95% bound "
-          f"{result.predicted_bound95_mm:.4g} mm"
+    print(f"coverage: {100 * result.coverage:.0f}% of trials below their predicted 95% bound "
+          f"({result.predicted_bound95_mm:.4g} mm for all {len(q)} poses; that of the poses kept where "
+          "blunders were left out)"
           + (f"; {result.failures} failed" if result.failures else ""))
     return 0
 

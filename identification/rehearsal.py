@@ -11,7 +11,8 @@ is compared with the true positions at random held-out poses within the joint li
 Over the trials: the distribution of held-out RMS and its coverage, the fraction of
 trials whose held-out RMS stays below the predicted 95% bound
 (:func:`identification.accuracy.predict_accuracy`, ``rms_bound95_mm``): about 95% when
-the prediction is right.
+the prediction is right. A trial whose fit left rows out as blunders is judged against the
+bound of the poses it kept.
 
 Trial k's random numbers come from ``SeedSequence(seed).spawn(T)[k]``, so a trial gives
 the same result wherever it runs: in this process, in local worker processes
@@ -73,6 +74,9 @@ class Trial:
     outliers_injected: int
     outliers_found: int
     failure: str = ""
+    bound95_mm: float = float("nan")
+    """The predicted 95% bound for the poses this fit kept, where it left rows out (NaN: it
+    kept every pose, and the rehearsal's own bound applies)."""
 
 
 @dataclass(frozen=True)
@@ -87,9 +91,12 @@ class Rehearsal:
 
     @property
     def coverage(self) -> float:
-        """Fraction of trials whose held-out RMS is below the predicted 95% bound (failures miss)."""
+        """Fraction of trials whose held-out RMS is below their predicted 95% bound (that of the
+        poses the fit kept; failures miss)."""
         values = self.heldout_rms_mm
-        return float(np.mean(np.where(np.isfinite(values), values, np.inf) <= self.predicted_bound95_mm))
+        bounds = np.array([t.bound95_mm for t in self.trials])
+        bounds = np.where(np.isfinite(bounds), bounds, self.predicted_bound95_mm)
+        return float(np.mean(np.where(np.isfinite(values), values, np.inf) <= bounds))
 
     @property
     def failures(self) -> int:
@@ -134,7 +141,13 @@ def run_trial(setup: RehearsalSetup, index: int, seed: np.random.SeedSequence) -
     if not calibration.result.converged:
         return Trial(index, float("nan"), n_bad, len(calibration.outliers), "the fit did not converge")
     heldout_rms = rms(calibration.result.predict_mm(q_heldout) - truth)
-    return Trial(index, heldout_rms, n_bad, len(calibration.outliers))
+    bound = float("nan")
+    if calibration.outliers:  # fewer poses than planned: their own, wider, bound
+        from .accuracy import predict_accuracy
+
+        kept = np.setdiff1d(np.arange(len(q)), [o.row - 1 for o in calibration.outliers])
+        bound = predict_accuracy(em, q[kept], setup.noise_mm).rms_bound95_mm
+    return Trial(index, heldout_rms, n_bad, len(calibration.outliers), bound95_mm=bound)
 
 
 def _worker_start() -> None:

@@ -146,8 +146,9 @@ plt.show()
 
 # %% [markdown]
 # The root mean square over trials is within 20% of the prediction (with 2 of the 30
-# rows blunders left out, each calibration has 28 poses, so it is slightly above) and
-# the 95% bound holds for at least 80% of the 40 trials.
+# rows blunders left out, each calibration has 28 poses, so it is slightly above), and
+# each trial's held-out RMS stays below the 95% bound of the poses its fit kept in at
+# least 80% of the 40 trials.
 
 # %% [markdown]
 # ## 4. Calibrate the "real" arm
