@@ -63,7 +63,8 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
 
 def _complete_model(directory: Path) -> object | None:
     """The complete calibrated model of ``directory`` (model.json: geometric errors and joint
-    terms) when it has one and this version reads it (identification.model), else None."""
+    terms) when it has one with joint terms and this version reads it (identification.model),
+    else None: a geometric model is calibrated.urdf itself, whose Jacobian is exact."""
     import importlib
 
     if not (directory / "model.json").exists():
@@ -72,7 +73,8 @@ def _complete_model(directory: Path) -> object | None:
         model_module = importlib.import_module("identification.model")
     except ImportError:
         return None
-    return model_module.CalibratedModel.load(directory)
+    model = model_module.CalibratedModel.load(directory)
+    return None if getattr(model, "name", "") == "geometric" else model
 
 
 def register(sub: argparse._SubParsersAction) -> None:
