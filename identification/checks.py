@@ -173,7 +173,8 @@ def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
         if strict:
             raise DataFileError(src, message.split(": ", 1)[1] + "; drop --strict to accept them")
         warnings.append(message)
-    rows = np.hstack([data.q_rad, data.positions_mm])
+    measured = data.positions_mm if data.readings is None else np.nan_to_num(data.readings, nan=-1e300)
+    rows = np.hstack([data.q_rad, measured])
     _, first, counts = np.unique(rows, axis=0, return_index=True, return_counts=True)
     if (counts > 1).any():
         dup = sorted(int(i) for i in first[counts > 1])
@@ -185,9 +186,15 @@ def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
 def check_measurements(
     em: ErrorModel, data: MeasurementSet, strict: bool = False, force: bool = False
 ) -> list[str]:
-    """Refuse data that cannot be this arm in these units (module docstring); return warnings."""
-    _check_values(em, data)
+    """Refuse data that cannot be this arm in these units (module docstring); return warnings.
+
+    An instrument with readings of its own (several reflectors, a camera, planes) gets the
+    joint checks only: its positions are not the tool point's.
+    """
     _check_degrees(em, data)
+    if data.readings is not None:
+        return _warnings(em, data, strict)
+    _check_values(em, data)
     return _check_scale_and_robot(em, data, force) + _warnings(em, data, strict)
 
 

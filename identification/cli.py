@@ -15,7 +15,7 @@ import sys
 import time
 from pathlib import Path
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import CalibrationError, ParameterError
 
 __all__ = ["main"]
 
@@ -72,13 +72,21 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
 def _cmd_parameters(args: argparse.Namespace) -> int:
     from .error_model import ErrorModel
+    from .measurements import measurement_model
     from .redundancy import analytical_elimination, numerical_elimination, rank_difference
     from .workflow import load_robot
 
     em = ErrorModel(load_robot(args.urdf, args.tool_frame))
-    rules = analytical_elimination(em, args.measurement, args.axis_tolerance_mm)
-    numeric = numerical_elimination(em, args.measurement, n_poses=200, seed=0)
+    options = {"count": args.reflectors} if args.measurement == "reflectors" else {}
+    model = measurement_model(args.measurement, **options)
+    rules = analytical_elimination(em, model, args.axis_tolerance_mm)
+    numeric = numerical_elimination(em, model, n_poses=200, seed=0)
     why = rank_difference(em, rules, numeric, args.axis_tolerance_mm)
+    instrument = list(model.instrument_layout.names)
+    beyond_point: list[str] = []
+    if instrument:
+        point = analytical_elimination(em, "point", args.axis_tolerance_mm)
+        beyond_point = [name for name in rules.names if name not in point.names]
     if args.json:
         print(json.dumps({
             "measurement": args.measurement,
@@ -86,6 +94,8 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
             "count": rules.count,
             "numerical_rank": numeric.count,
             "rank_difference": why,
+            "instrument_parameters": instrument,
+            "identified_beyond_a_point": beyond_point,
             "eliminated": [{"parameter": e.parameter, "rule": e.rule,
                             "absorbed_by": dict(e.absorbed_by)} for e in rules.eliminated],
         }, indent=1))
@@ -96,6 +106,12 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
     if why:
         print(f"the two differ: {why}")
     print("kept: " + ", ".join(rules.names))
+    if instrument:
+        print(f"and the instrument's own {len(instrument)}: " + ", ".join(instrument))
+    if args.measurement == "reflectors":
+        print(f"{args.reflectors} reflectors: the tool frame's orientation is measured through their "
+              f"offsets (frame{em.n_joints}'s errors move into them); identified beyond a single point: "
+              + (", ".join(beyond_point) or "none"))
     print("eliminated:")
     for e in rules.eliminated:
         into = ", ".join(f"{c:+.4g} {n}" for n, c in e.absorbed_by)
@@ -178,6 +194,15 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
 
 
 def _noise_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--measurement", choices=("point", "pose", "reflectors"),
+                   help="what the file measures (default: what its header says: x,y,z a point; "
+                        "x,y,z,qx,qy,qz,qw a pose; x1,y1,z1,x2,... several reflectors); 'point' "
+                        "reads only the positions of a pose file")
+    p.add_argument("--noise-model", metavar="SPEC",
+                   help="per-reading noise of the tracker, e.g. tracker:radial_mm=0.01,angular_urad=5 "
+                        "(radial noise along the beam, angular noise across it growing with range): "
+                        "readings are weighted by it, in the fit, its uncertainty and the outlier "
+                        "test (default: equal weights, the noise estimated from the residuals)")
     p.add_argument("--position-noise-mm", type=_positive_float, default=0.05,
                    help="stated position noise of a pose measurement, mm: the weight of its position "
                         "rows (default 0.05; a point measurement estimates its own)")
@@ -186,16 +211,21 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                         "orientation rows (default 0.01)")
 
 
-def _measurement_for(args: argparse.Namespace, data):
-    """The measurement model of ``data`` (its header says point or pose), with the stated noise."""
+def _measurement_for(args: argparse.Namespace, em, data):
+    """The measurement model of ``data`` (its header, or --measurement), with the stated noise."""
     import math
 
-    from .measurements import measurement_model
+    from .measurements import measurement_for, parse_noise_model
 
-    if data.measurement_kind == "pose":
-        return measurement_model("pose", position_noise_mm=args.position_noise_mm,
-                                 rotation_noise_rad=math.radians(args.rotation_noise_deg))
-    return measurement_model("point")
+    kind = args.measurement or data.measurement_kind
+    noise = None if args.noise_model is None else parse_noise_model(args.noise_model)
+    if kind == "pose":
+        if noise is not None:
+            raise ParameterError("--noise-model is for point and reflector readings; a pose's noise is "
+                                 "--position-noise-mm and --rotation-noise-deg")
+        return measurement_for(em, data, "pose", position_noise_mm=args.position_noise_mm,
+                               rotation_noise_rad=math.radians(args.rotation_noise_deg))
+    return measurement_for(em, data, kind, noise=noise)
 
 
 def _positive_float(text: str) -> float:
@@ -302,7 +332,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force,
-        measurement=_measurement_for(args, data))
+        measurement=_measurement_for(args, em, data))
     record = CalibrationRecord.from_calibration(robot, calibration)
     record.write(out, force=args.force)
     _warn(calibration)
@@ -568,9 +598,12 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("parameters", help="which errors a robot and measurement can identify, and why")
     _robot_args(p)
-    p.add_argument("--measurement", choices=("point", "position", "pose"), default="point",
+    p.add_argument("--measurement", choices=("point", "position", "pose", "reflectors"), default="point",
                    help="what the instrument measures: the tool point's position (3 coordinates a "
-                        "pose; 'position' is an old name for it) or its full pose (6) (default point)")
+                        "pose; 'position' is an old name for it), its full pose (6), or several "
+                        "reflectors on the tool with unknown offsets (3 each) (default point)")
+    p.add_argument("--reflectors", type=_whole_number(1), default=3,
+                   help="how many reflectors, with --measurement reflectors (default 3)")
     p.add_argument("--axis-tolerance-mm", type=_non_negative, default=1.0,
                    help="a tool point this close to the last joint axis counts as on it (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

@@ -70,7 +70,14 @@ class MeasurementSet:
     lines: tuple[int, ...] = ()
     """File line of each data row (for messages)."""
     orientations_xyzw: np.ndarray | None = None
-    """(N, 4) unit quaternions, scalar last, of a pose measurement; None for points."""
+    """(N, 4) unit quaternions, scalar last, of a pose measurement (NaN rows: a pose whose
+    orientation was not measured); None for points."""
+    readings: np.ndarray | None = None
+    """(N, k) the raw columns of an instrument other than a point or a pose (several
+    reflectors: x1, y1, z1, ... mm; a camera: u1, v1, ... px; planes: the plane id), NaN
+    where an entry was not seen; ``positions_mm`` is then NaN where it has no meaning."""
+    kind: str = ""
+    """The measurement kind when ``readings`` are given (``reflectors``, ``camera``, ``planes``)."""
 
     def __post_init__(self) -> None:
         q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
@@ -78,7 +85,15 @@ class MeasurementSet:
             raise DataFileError(self.source, f"joint data must be (N >= 1, n) values, got shape {q.shape}")
         if p.shape != (q.shape[0], 3):
             raise DataFileError(self.source, f"positions must be ({q.shape[0]}, 3), got shape {p.shape}")
-        for values, label in ((q, "joint"), (p, "position")):
+        if self.readings is not None:
+            readings = np.asarray(self.readings, float)
+            if readings.ndim != 2 or len(readings) != len(q):
+                raise DataFileError(self.source, f"readings must be ({len(q)}, k), got {readings.shape}")
+            if np.isinf(readings).any():
+                raise DataFileError(self.source, "a reading is infinite")
+            object.__setattr__(self, "readings", readings)
+        checked = ((q, "joint"),) if self.readings is not None else ((q, "joint"), (p, "position"))
+        for values, label in checked:
             bad = np.argwhere(~np.isfinite(values))
             if bad.size:
                 raise DataFileError(self.source, f"{label} value at data row {bad[0][0] + 1}, "
@@ -91,7 +106,7 @@ class MeasurementSet:
                 raise DataFileError(self.source, f"orientations must be ({q.shape[0]}, 4) quaternions "
                                     f"(x, y, z, w), got shape {quat.shape}")
             norm = np.linalg.norm(quat, axis=1)
-            off = np.flatnonzero(~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6))
+            off = np.flatnonzero(~np.isnan(norm) & (~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6)))
             if off.size:
                 raise DataFileError(self.source, f"the quaternion at data row {off[0] + 1} is not a unit "
                                     f"quaternion (norm {norm[off[0]]:.6g})")
@@ -102,7 +117,10 @@ class MeasurementSet:
 
     @property
     def measurement_kind(self) -> str:
-        """``pose`` when orientations were measured, else ``point``."""
+        """``pose`` when orientations were measured, the instrument's ``kind`` for other
+        readings, else ``point``."""
+        if self.kind:
+            return self.kind
         return "point" if self.orientations_xyzw is None else "pose"
 
     def subset(self, rows) -> MeasurementSet:
@@ -112,6 +130,8 @@ class MeasurementSet:
             self.q_rad[index], self.positions_mm[index], self.source,
             tuple(self.lines[i] for i in index) if self.lines else (),
             None if self.orientations_xyzw is None else self.orientations_xyzw[index],
+            None if self.readings is None else self.readings[index],
+            self.kind,
         )
 
     @property
@@ -122,16 +142,30 @@ class MeasurementSet:
 MEASUREMENT_COLUMNS = {
     "point": ("x", "y", "z"),
     "pose": ("x", "y", "z", "qx", "qy", "qz", "qw"),
+    "planes": ("plane",),
 }
 """The columns after q1..qn, by measurement kind: a point (mm), a pose (mm and a unit
-quaternion, scalar last, ROS order)."""
+quaternion, scalar last, ROS order), a plane touch (the plane's integer id)."""
+
+TARGET_COLUMNS = {"reflectors": ("x", "y", "z"), "camera": ("u", "v")}
+"""Kinds with numbered targets: reflector k's x{k}, y{k}, z{k} (mm) or a camera's u{k}, v{k}
+(px), k = 1, 2, ...; an empty cell: that target was not seen in that pose."""
+
+OPTIONAL_GROUPS = {"pose": (("qx", "qy", "qz", "qw"),)}
+"""Column groups that may be empty together: a pose row without its orientation."""
 
 QUATERNION_TOLERANCE = 1e-3
 """A quaternion whose norm is this close to 1 is normalised (printed digits); further: refused."""
 
 
-def expected_header(n_joints: int, kind: str = "point") -> list[str]:
-    return [f"q{i + 1}" for i in range(n_joints)] + list(MEASUREMENT_COLUMNS[kind])
+def target_columns(kind: str, count: int) -> list[str]:
+    """x1, y1, z1, x2, ... for ``count`` reflectors; u1, v1, ... for camera targets."""
+    return [f"{c}{k + 1}" for k in range(count) for c in TARGET_COLUMNS[kind]]
+
+
+def expected_header(n_joints: int, kind: str = "point", count: int = 1) -> list[str]:
+    tail = target_columns(kind, count) if kind in TARGET_COLUMNS else list(MEASUREMENT_COLUMNS[kind])
+    return [f"q{i + 1}" for i in range(n_joints)] + tail
 
 
 def _header_kind(names: list[str]) -> tuple[int, str] | None:
@@ -139,6 +173,12 @@ def _header_kind(names: list[str]) -> tuple[int, str] | None:
     for kind, columns in MEASUREMENT_COLUMNS.items():
         n = len(names) - len(columns)
         if n >= 1 and names == expected_header(n, kind):
+            return n, kind
+    n = sum(1 for name in names if re.fullmatch(r"q[0-9]+", name))
+    for kind, columns in TARGET_COLUMNS.items():
+        width = len(names) - n
+        if n >= 1 and width % len(columns) == 0 and width > 0 \
+                and names == expected_header(n, kind, width // len(columns)):
             return n, kind
     return None
 
@@ -178,8 +218,9 @@ def read_measurements(
         _refuse_other_separators(path, header_line, header, [line for _, line in rows[1:]])
         raise DataFileError(
             path,
-            f"header must be q1,...,qn,x,y,z (a point) or q1,...,qn,x,y,z,qx,qy,qz,qw (a pose); "
-            f"got {header.strip()!r}",
+            f"header must be q1,...,qn,x,y,z (a point), q1,...,qn,x,y,z,qx,qy,qz,qw (a pose), "
+            f"q1,...,qn,x1,y1,z1,x2,y2,z2,... (several reflectors), q1,...,qn,u1,v1,... (a camera) "
+            f"or q1,...,qn,plane (plane touches); got {header.strip()!r}",
             line=header_line,
         )
     n, kind = found
@@ -187,12 +228,13 @@ def read_measurements(
         raise DataFileError(
             path,
             f"the header names {n} joints but the robot's chain has {n_joints}: "
-            f"expected {','.join(expected_header(n_joints, kind))}",
+            f"expected {','.join([f'q{i + 1}' for i in range(n_joints)] + names[n:])}",
             line=header_line,
         )
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
     width = len(names)
+    groups = _optional_groups(kind, names[n:])
     values = np.empty((len(rows) - 1, width))
     for r, (number, line) in enumerate(rows[1:]):
         cells = line.split(",")
@@ -204,8 +246,13 @@ def read_measurements(
             raise DataFileError(
                 path, f"expected {width} cells, found {len(cells)} (data row {r + 1}){hint}", line=number
             )
+        empty = [c for c, cell in enumerate(cells) if not cell.strip(" \t")]
+        _check_empty(path, number, r, names, n, empty, groups)
         for c, cell in enumerate(cells):
             cell = cell.strip(" \t")
+            if not cell and groups:
+                values[r, c] = np.nan
+                continue
             if _NOT_FINITE.fullmatch(cell):
                 raise DataFileError(
                     path, f"{cell} is not a finite number (data row {r + 1})",
@@ -218,20 +265,67 @@ def read_measurements(
                 )
             values[r, c] = float(cell)
     lines = tuple(number for number, _ in rows[1:])
-    return MeasurementSet(
-        q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
-        positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
-        source=str(path),
-        lines=lines,
-        orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
-    )
+    q_rad = values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit)
+    if kind in ("point", "pose"):
+        return MeasurementSet(
+            q_rad=q_rad,
+            positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
+            source=str(path),
+            lines=lines,
+            orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
+        )
+    readings = values[:, n:]
+    if kind == "reflectors":
+        readings = readings * LENGTH_UNITS[length_unit]
+    if kind == "planes":
+        _check_plane_ids(path, readings[:, 0], lines)
+    return MeasurementSet(q_rad, np.full((len(q_rad), 3), np.nan), str(path), lines,
+                          readings=readings, kind=kind)
+
+
+def _optional_groups(kind: str, columns: list[str]) -> list[list[int]]:
+    """Column indices (counted from the first measurement column) that may be empty together."""
+    if kind in TARGET_COLUMNS:
+        size = len(TARGET_COLUMNS[kind])
+        return [list(range(k, k + size)) for k in range(0, len(columns), size)]
+    return [[columns.index(c) for c in group] for group in OPTIONAL_GROUPS.get(kind, ())]
+
+
+def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empty: list[int],
+                 groups: list[list[int]]) -> None:
+    """Refuse an empty cell unless its whole group is empty (a target not seen, a pose
+    without orientation), and a row that saw nothing."""
+    if not empty or not groups:  # no cell of this kind may be empty: the number check says so
+        return
+    for c in empty:
+        group = next((g for g in groups if c - n in g), None)
+        if group is None:
+            raise DataFileError(path, f"empty cell (data row {row + 1}): only a whole unseen target "
+                                "or a pose's whole orientation may be left empty", line=line,
+                                column=names[c])
+        missing = [names[n + g] for g in group if n + g not in empty]
+        if missing:
+            raise DataFileError(path, f"empty cell (data row {row + 1}) beside {', '.join(missing)}: "
+                                "leave all of a target's (or an orientation's) cells empty, or none",
+                                line=line, column=names[c])
+    if groups and all(n + g in empty for group in groups for g in group) and len(groups) > 1:
+        raise DataFileError(path, f"data row {row + 1} saw no target: every cell after the joints is "
+                            "empty", line=line)
+
+
+def _check_plane_ids(path: Path, ids: np.ndarray, lines: tuple[int, ...]) -> None:
+    bad = np.flatnonzero((ids != np.round(ids)) | (ids < 0))
+    if bad.size:
+        i = int(bad[0])
+        raise DataFileError(path, f"the plane id of data row {i + 1} is {ids[i]:g}: plane ids are "
+                            "whole numbers >= 0", line=lines[i], column="plane")
 
 
 def _quaternions(path: Path, xyzw: np.ndarray, lines: tuple[int, ...]) -> np.ndarray:
     """Unit quaternions from the file's columns; a norm off 1 by more than printed digits
     can explain is refused with its row."""
     norm = np.linalg.norm(xyzw, axis=1)
-    off = np.flatnonzero(np.abs(norm - 1.0) > QUATERNION_TOLERANCE)
+    off = np.flatnonzero(~np.isnan(norm) & (np.abs(norm - 1.0) > QUATERNION_TOLERANCE))
     if off.size:
         i = int(off[0])
         raise DataFileError(path, f"the quaternion qx,qy,qz,qw of data row {i + 1} has norm "
@@ -293,6 +387,28 @@ def format_measurements(
     return "\n".join(lines) + "\n"
 
 
+def format_readings(data: MeasurementSet, comment: str = "", joint_types=None) -> str:
+    """CSV text of an instrument's readings (several reflectors, a camera, planes): an
+    unseen entry is an empty cell; a plane id is written as a whole number."""
+    assert data.readings is not None
+    kind, width = data.kind, data.readings.shape[1]
+    count = width // len(TARGET_COLUMNS[kind]) if kind in TARGET_COLUMNS else 1
+    lines = [f"# {c}" for c in comment.splitlines()] if comment else []
+    lines.append(",".join(expected_header(data.n_joints, kind, count)))
+    q_file = data.q_rad / joint_factors(joint_types or ("revolute",) * data.n_joints)
+    for q, reading in zip(q_file, data.readings):
+        cells = [repr(float(v)) for v in q]
+        cells += ["" if np.isnan(v) else str(int(v)) if kind == "planes" else repr(float(v)) for v in reading]
+        lines.append(",".join(cells))
+    return "\n".join(lines) + "\n"
+
+
 def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "", joint_types=None) -> None:
-    Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment, joint_types,
-                                              data.orientations_xyzw))
+    if data.readings is not None:
+        Path(path).write_text(format_readings(data, comment, joint_types))
+        return
+    quats = data.orientations_xyzw
+    text = format_measurements(data.q_rad, data.positions_mm, comment, joint_types, quats)
+    if quats is not None:  # a pose row without orientation: its four cells empty
+        text = text.replace("nan", "")
+    Path(path).write_text(text)

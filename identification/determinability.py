@@ -83,13 +83,21 @@ def plausible_error_bounds(em: ErrorModel) -> tuple[float, float]:
 
 
 def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: np.ndarray,
-              row_weights: np.ndarray | None = None) -> np.ndarray:
-    """The design Jacobian of the identifiable columns, rows scaled by ``row_weights`` (m,)."""
-    model = measurement_model(identifiable.measurement)
+              row_weights: np.ndarray | None = None, model: MeasurementModel | None = None) -> np.ndarray:
+    """The design Jacobian of the identifiable columns, rows scaled by ``row_weights`` (m,);
+    an instrument's own parameters, always estimated, projected out."""
+    model = model or measurement_model(identifiable.measurement)
     jac = model.design_jacobian(em, q, columns=identifiable.indices)
+    instrument = model.design_instrument_jacobian(em, q)
     if row_weights is not None:
         jac = jac * row_weights[None, :, None]
-    return jac.reshape(-1, len(identifiable.indices))
+        instrument = instrument * row_weights[None, :, None]
+    jac = jac.reshape(-1, len(identifiable.indices))
+    instrument = instrument.reshape(len(jac), -1)
+    if instrument.shape[1]:
+        basis, _ = np.linalg.qr(instrument / column_scales(instrument))
+        jac = jac - basis @ (basis.T @ jac)
+    return jac
 
 
 def _row_weights(model: MeasurementModel, data: MeasurementSet) -> np.ndarray | None:
@@ -108,14 +116,16 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
     measurement's whitened units (mm for a point): the median standardised distance over
     the median of chi with ``rows`` degrees of freedom."""
     registration = model.register(em, data)
+    instrument = model.initial_instrument(em, data, registration)
     whitening = model.whitening(data)
-    n, m, p = len(data), model.rows, identifiable.count
+    n, m, p = len(data), model.rows, identifiable.count + len(instrument)
     residual, jac = np.empty((n, m)), np.empty((n, m, p))
     zero = np.zeros(em.n_parameters)
     for block in pose_blocks(n):
-        lin = model.linearize(em, zero, np.zeros(0), registration, data.subset(block),
+        lin = model.linearize(em, zero, instrument, registration, data.subset(block),
                               columns=identifiable.indices)
-        residual[block], jac[block] = lin.residual, lin.arm_jacobian
+        residual[block] = lin.residual
+        jac[block] = np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2)
         if whitening is not None:
             residual[block] = np.einsum("nij,nj->ni", whitening[block], residual[block])
             jac[block] = np.einsum("nij,njp->nip", whitening[block], jac[block])
@@ -159,18 +169,20 @@ def _undetermined(jac_factor: np.ndarray, layout: ParameterLayout, sigma_mm: flo
 
 @single_blas_thread
 def undetermined_parameters(
-    em: ErrorModel, identifiable: IdentifiableSet, q_rad, measured=None
+    em: ErrorModel, identifiable: IdentifiableSet, q_rad, measured=None,
+    measurement: MeasurementModel | None = None,
 ) -> tuple[Undetermined, ...]:
     """The parameters of ``identifiable`` these poses (and, if given, measurements) cannot
     determine, each with its cause (module docstring).
 
     ``measured`` is a :class:`~identification.data.MeasurementSet` of the identifiable
     set's measurement, or (N, 3) positions for a point measurement; without it only the
-    noise-free test runs.
+    noise-free test runs. ``measurement`` is the model (default: the set's kind, with its
+    default settings).
     """
     q = np.asarray(q_rad, float)
     names = list(identifiable.names)
-    model = measurement_model(identifiable.measurement)
+    model = measurement or measurement_model(identifiable.measurement)
     log.info("determinability: %d parameters, %d poses", len(names), len(q))
     sigma, weights = None, None
     if measured is not None and model.rows * len(q) > len(names):
@@ -178,12 +190,13 @@ def undetermined_parameters(
         sigma, weights = _noise_level(em, model, data, identifiable), _row_weights(model, data)
     bounds = plausible_error_bounds(em)
     layout = em.layout.subset(identifiable.indices)
-    flagged = _undetermined(r_factor(_jacobian(em, identifiable, q, weights)), layout, sigma, bounds)
+    flagged = _undetermined(r_factor(_jacobian(em, identifiable, q, weights, model)), layout, sigma, bounds)
     if not flagged:
         return ()
     random_poses = em.random_configurations(200, seed=0)
-    structural = set(_undetermined(r_factor(_jacobian(em, identifiable, random_poses)), layout, None, bounds))
-    blame = _blame_joints(em, identifiable, q, set(flagged) - structural, sigma, bounds, weights)
+    structural = set(_undetermined(r_factor(_jacobian(em, identifiable, random_poses, model=model)), layout,
+                                   None, bounds))
+    blame = _blame_joints(em, identifiable, q, set(flagged) - structural, sigma, bounds, weights, model)
     out = []
     for name in flagged:
         if name in structural:
@@ -205,7 +218,7 @@ def undetermined_parameters(
 
 
 def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds,
-                  weights=None) -> dict[str, tuple[int, float]]:
+                  weights=None, model=None) -> dict[str, tuple[int, float]]:
     """Parameter -> (joint index, spread) for the joint whose motion would determine it."""
     blame: dict[str, tuple[int, float]] = {}
     if not flagged:
@@ -219,8 +232,8 @@ def _blame_joints(em, identifiable, q, flagged: set[str], sigma, bounds,
         moved = q.copy()
         moved[:, j] = rng.uniform(em.lower_rad[j], em.upper_rad[j], len(q))
         layout = em.layout.subset(identifiable.indices)
-        still = set(_undetermined(r_factor(_jacobian(em, identifiable, moved, weights)), layout, sigma,
-                                  bounds))
+        still = set(_undetermined(r_factor(_jacobian(em, identifiable, moved, weights, model)), layout,
+                                  sigma, bounds))
         for name in flagged - still - set(blame):
             blame[name] = (int(j), float(spread[j]))
     return blame

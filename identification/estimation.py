@@ -32,7 +32,7 @@ from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError, T
 from .data import MeasurementSet
 from .error_model import ErrorModel
 from .linalg import pose_blocks, r_factor
-from .measurements import MeasurementModel, PointMeasurement, measurement_model
+from .measurements import MeasurementModel, PointMeasurement, measurement_for
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .solver import levenberg_marquardt
 from .threads import single_blas_thread
@@ -127,11 +127,57 @@ class CalibrationResult:
     measurement: MeasurementModel = field(default_factory=PointMeasurement, repr=False)
     noise_scale: float = float("nan")
     """s: the RMS whitened residual, corrected for the degrees of freedom (mm for a point)."""
+    instrument: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    """The instrument's own parameters (``measurement.instrument_layout``), estimated."""
+    instrument_std: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    joint_covariance: np.ndarray | None = field(default=None, repr=False)
+    """Covariance of (identifiable parameters, instrument parameters); ``covariance`` is
+    its block of the arm's parameters."""
+    observed: np.ndarray | None = field(default=None, repr=False)
+    """(N, rows) True where an entry was seen (None: all)."""
 
     @property
     def residuals_mm(self) -> np.ndarray:
-        """The position part of the residuals, (N, 3) mm."""
+        """The position part of the residuals, (N, 3) mm (several points: (N, 3k))."""
         return self.residuals[:, list(self.measurement.position_rows)]
+
+    @property
+    def point_residuals_mm(self) -> np.ndarray:
+        """Each seen point's residual, (M, 3) mm: one row per pose for a point, one per seen
+        reflector for several."""
+        rows = list(self.measurement.position_rows)
+        points = self.residuals[:, rows].reshape(-1, 3)
+        if self.observed is None:
+            return points
+        return points[self.observed[:, rows].reshape(-1, 3).all(axis=1)]
+
+    @property
+    def instrument_estimates(self) -> dict[str, tuple[float, float]]:
+        """name -> (value, standard deviation) of the instrument's parameters."""
+        layout = self.measurement.instrument_layout
+        return {name: (float(v), float(s)) for name, v, s in zip(layout.names, self.instrument,
+                                                                  self.instrument_std)}
+
+    def predict_observations(self, data: MeasurementSet) -> np.ndarray:
+        """The calibrated model's prediction of ``data``'s readings, (N, rows) in their units."""
+        lin = self.measurement.linearize(self.error_model, self.x, self.instrument, self.registration,
+                                         data, columns=self.identifiable.indices)
+        return lin.predicted
+
+    def predicted_observation_rms(self, data: MeasurementSet, rows=None) -> float:
+        """Cramer-Rao RMS of the prediction error of ``data``'s seen readings: per point for
+        position rows (``rows`` default), sqrt(mean trace(J_v C J_v^T)) over the seen points,
+        with the joint covariance of arm and instrument parameters."""
+        rows = list(self.measurement.position_rows if rows is None else rows)
+        lin = self.measurement.linearize(self.error_model, self.x, self.instrument, self.registration,
+                                         data, columns=self.identifiable.indices)
+        jac = np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2)[:, rows]
+        cov = self.joint_covariance if self.joint_covariance is not None else self.covariance
+        variance = np.einsum("nip,pq,niq->ni", jac, cov, jac)
+        seen = self.measurement.mask(data)[:, rows]
+        per_point = np.where(seen, variance, 0.0).reshape(len(data), -1, 3).sum(axis=2)
+        points = seen.reshape(len(data), -1, 3).all(axis=2)
+        return float(np.sqrt(per_point[points].mean()))
 
     @property
     def n_poses(self) -> int:
@@ -140,11 +186,11 @@ class CalibrationResult:
     @property
     def rms_residual_mm(self) -> float:
         """Root mean square of the per-pose distance between measured and predicted."""
-        return rms_distance(self.residuals_mm)
+        return rms_distance(self.point_residuals_mm)
 
     @property
     def max_residual_mm(self) -> float:
-        return float(np.linalg.norm(self.residuals_mm, axis=1).max())
+        return float(np.linalg.norm(self.point_residuals_mm, axis=1).max())
 
     @property
     def estimates(self) -> dict[str, tuple[float, float]]:
@@ -182,9 +228,11 @@ def check_pose_count(n_poses: int, n_parameters: int, rows: int = 3) -> None:
 
 
 def _check_data(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel) -> None:
+    """Joint columns for this chain, and measurements finite wherever they count as seen."""
     if data.n_joints != em.n_joints:
         raise InputShapeError("joint data", f"(N, {em.n_joints})", data.q_rad.shape)
-    bad = np.argwhere(~np.isfinite(measurement.observations(data)))
+    values = measurement.observations(data)
+    bad = np.argwhere(np.isinf(values))
     if bad.size:
         raise NonFiniteError("measurements", tuple(bad[0]))
 
@@ -261,67 +309,82 @@ def fit_data(
     start: CalibrationResult | None = None,
 ) -> tuple[CalibrationResult, np.ndarray]:
     """Fit the errors of ``em`` to ``data`` through ``measurement`` (the data's own kind
-    by default); return the result and the whitened Jacobian (m N, p) at the solution,
-    without the robust ``weights``. Arguments as in :func:`calibrate`."""
-    model = measurement_model(measurement or data.measurement_kind)
+    by default); return the result and the whitened Jacobian (m N, p + n_inst) at the
+    solution (the identifiable columns, then the instrument's), without the robust
+    ``weights``. Arguments as in :func:`calibrate`.
+
+    The instrument's own parameters (reflector offsets, plane parameters) are estimated
+    with the arm's. Entries the data did not see (NaN: a reflector hidden in a pose, a
+    pose without orientation) are masked: their residual and Jacobian rows are 0 and the
+    degrees of freedom count the observed entries only.
+    """
+    model = measurement_for(em, data, measurement)
     _check_data(em, data, model)
     kept = identifiable or analytical_elimination(em, model)
-    idx = np.array(kept.indices)
+    idx = np.array(kept.indices, dtype=int)
     m, n = model.rows, len(data)
-    n_eq = m * n
-    check_pose_count(n, len(idx), m)
+    n_inst = len(model.instrument_layout)
+    n_unknowns = len(idx) + n_inst
+    seen = model.mask(data)
+    n_eq = int(seen.sum())
+    if n_eq <= n_unknowns:
+        raise TooFewPosesError(n, n_unknowns, m)
     x_full = np.zeros(em.n_parameters)
     if start is None:
-        registration, y0 = model.register(em, data), np.zeros(len(idx))
+        registration = model.register(em, data)
+        y0 = np.r_[np.zeros(len(idx)), model.initial_instrument(em, data, registration)]
     else:
-        registration, y0 = start.registration, start.x[idx]
+        registration, y0 = start.registration, np.r_[start.x[idx], start.instrument]
     whitening = model.whitening(data)
     row_weight = None if weights is None else np.repeat(np.sqrt(np.asarray(weights, float)), m)
 
     def linearized(y, block):
         x = x_full.copy()
-        x[idx] = y
-        lin = model.linearize(em, x, np.zeros(0), registration, data.subset(block), columns=idx)
+        x[idx] = y[: len(idx)]
+        lin = model.linearize(em, x, y[len(idx):], registration, data.subset(block), columns=idx)
+        jac = np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2)
         if whitening is None:
-            return lin, lin.residual, lin.arm_jacobian
+            return lin.residual, jac
         w = whitening[block]
-        return lin, np.einsum("nij,nj->ni", w, lin.residual), np.einsum("nij,njp->nip", w, lin.arm_jacobian)
+        return np.einsum("nij,nj->ni", w, lin.residual), np.einsum("nij,njp->nip", w, jac)
 
     def residual_and_jacobian(y):
         residual = np.empty((n, m))
-        jac = np.empty((n, m, len(idx)))
+        jac = np.empty((n, m, n_unknowns))
         for block in pose_blocks(n):  # small blocks: no second (N, m, p) array
-            _, residual[block], jac[block] = linearized(y, block)
-        residual, jac = residual.reshape(n_eq), jac.reshape(n_eq, len(idx))
+            residual[block], jac[block] = linearized(y, block)
+        residual, jac = residual.reshape(n * m), jac.reshape(n * m, n_unknowns)
         if row_weight is not None:
             residual *= row_weight
             jac *= row_weight[:, None]
         return residual, jac
 
-    log.info("fitting %d parameters to %d poses", len(idx), n)
+    log.info("fitting %d parameters to %d poses", n_unknowns, n)
     solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations)
     jac, residual = solution.jacobian, solution.residual
     if row_weight is not None:
         jac, residual = jac / row_weight[:, None], residual / row_weight
-    covariance, s = _covariance(jac, residual, n_eq - len(idx))
-    noise_scale = float(np.sqrt(float(residual @ residual) / max(n_eq - len(idx), 1)))
+    covariance, s = _covariance(jac, residual, n_eq - n_unknowns)
+    noise_scale = float(np.sqrt(float(residual @ residual) / max(n_eq - n_unknowns, 1)))
     log.info("fit: %s after %d iterations (%d evaluations), RMS residual %.4g",
              "converged" if solution.converged else "NOT converged", solution.iterations,
              solution.evaluations, float(np.sqrt(residual @ residual / n)))
     x = x_full.copy()
-    x[idx] = solution.x
+    x[idx] = solution.x[: len(idx)]
     raw = residual.reshape(n, m)  # predicted - measured, back in the measurement's units
     if whitening is not None:
         raw = np.linalg.solve(whitening, raw[..., None])[..., 0]
     determined = s > RANK_RTOL * s[0]
+    std = np.sqrt(np.diag(covariance))
+    p = len(idx)
     result = CalibrationResult(
         error_model=em,
         registration=registration,
         identifiable=kept,
         x=x,
-        std=np.sqrt(np.diag(covariance)),
-        covariance=covariance,
-        residuals=-raw,
+        std=std[:p],
+        covariance=covariance[:p, :p],
+        residuals=np.where(seen, -raw, 0.0),
         sigma_mm=model.position_sigma_mm(noise_scale),
         singular_values=s,
         condition_number=float(s[0] / s[-1]) if determined.all() else float("inf"),
@@ -330,6 +393,10 @@ def fit_data(
         message=solution.message,
         measurement=model,
         noise_scale=noise_scale,
+        instrument=solution.x[p:].copy(),
+        instrument_std=std[p:],
+        joint_covariance=covariance,
+        observed=seen,
     )
     return result, jac
 

@@ -12,14 +12,16 @@ the per-pose table of ``poses.csv`` (:mod:`identification.pose_table`), and the 
 nominal URDF texts. Lengths are in mm and angles in rad wherever a name does not say
 otherwise; the per-pose table's columns are the measurement's (for ``"point"``: x, y, z, mm).
 
-``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 2``::
+``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 3``::
 
-    schema, schema_version     what the file is; this version reads version 2 (READ_VERSIONS)
+    schema, schema_version     what the file is; this version reads versions 2 and 3 (READ_VERSIONS)
     robot                      {urdf, tool_frame, joints}: the nominal URDF's source, the
                                measured frame, the chain's joints in the CSV's order
     data                       {file, n_rows}: the measurement file and its data rows
-    measurement                {kind, noise}: "point" (a position per pose) or "pose", and the
-                               stated noise of a pose (position_noise_mm, rotation_noise_rad)
+    measurement                {kind, noise}: "point" (a position per pose), "pose" or
+                               "reflectors", and the stated noise (a pose's position_noise_mm,
+                               rotation_noise_rad; a tracker model's tracker_radial_mm,
+                               tracker_angular_urad)
     n_poses                    poses in the final fit (data rows less the outliers)
     outliers                   [{row, line, distance_mm}] left out of the fit
     outlier_rejection          {enabled, sigma_hat_mm, threshold_mm, factor, rule, decision,
@@ -30,6 +32,9 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
     identifiable_parameters    [name]
     eliminated                 [{parameter, rule, absorbed_by: [{parameter, coefficient}]}]
     estimates                  {name: {value, std, unit}}
+    instrument_estimates       {name: {value, std, unit}}: the instrument's own parameters
+                               (reflector{j}.offset_{x,y,z}, mm in the tool frame); {} for
+                               a point or a pose (version 3; absent in version 2)
     registration               {rotation (3x3), translation_mm}: instrument <- robot base
     rms_residual_mm, max_residual_mm, sigma_mm             the fit, poses kept
     nominal_registered_rms_mm, nominal_registered_max_mm   nominal model registered, all rows
@@ -103,9 +108,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SCHEMA = "ta40-calib/calibration"
-SCHEMA_VERSION = 2
-"""Version 2: the first with a schema; ``measurement`` became {kind, noise}."""
-READ_VERSIONS = (2,)
+SCHEMA_VERSION = 3
+"""Version 2: the first with a schema; ``measurement`` became {kind, noise}. Version 3 adds
+``instrument_estimates`` (reflector offsets); version 2 files are read with none."""
+READ_VERSIONS = (2, 3)
 REPORT_JSON = "report.json"
 CALIBRATED_URDF = "calibrated.urdf"
 NOMINAL_URDF = "nominal.urdf"
@@ -272,6 +278,9 @@ class CalibrationRecord:
     """Rooted at the robot's base."""
     source: str = field(default="<calibration in memory>", compare=False)
     """Where it was read from: a report.json, or ``<calibration in memory>``."""
+    instrument: tuple[Estimate, ...] = ()
+    """The instrument's own parameters estimated with the arm (reflector offsets, mm in the
+    tool frame), with their standard deviations; none for a point or a pose."""
 
     @property
     def fixed(self) -> tuple[str, ...]:
@@ -324,6 +333,8 @@ class CalibrationRecord:
                 for e in self.eliminated
             ],
             "estimates": {e.name: {"value": e.value, "std": e.std, "unit": e.unit} for e in self.estimates},
+            "instrument_estimates": {e.name: {"value": e.value, "std": e.std, "unit": e.unit}
+                                     for e in self.instrument},
             "registration": {
                 "rotation": [list(row) for row in self.registration.rotation],
                 "translation_mm": list(self.registration.translation_mm),
@@ -420,24 +431,56 @@ def _outlier_json(o: Outlier) -> dict[str, Any]:
 
 def _noise_settings(model: MeasurementModel) -> dict[str, float]:
     """A measurement model's stated noise, by attribute name with its unit (``position_noise_mm``,
-    ``rotation_noise_rad`` of a pose); none for a point, which estimates its own."""
-    return {name: float(value) for name, value in vars(model).items()
-            if "noise" in name and isinstance(value, (int, float))}
+    ``rotation_noise_rad`` of a pose; ``tracker_radial_mm``, ``tracker_angular_urad`` of a
+    tracker's noise model); none for unit weights, whose noise is estimated."""
+    out = {name: float(value) for name, value in vars(model).items()
+           if "noise" in name and isinstance(value, (int, float))}
+    tracker = getattr(model, "noise", None)
+    if tracker is not None:
+        out.update(tracker_radial_mm=float(tracker.radial_mm),
+                   tracker_angular_urad=float(tracker.angular_urad))
+    return out
+
+
+def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(measured, calibrated, nominal registered) positions per data row, (N, 3) mm.
+
+    For a point or a pose, the tool point; for several reflectors, the first reflector seen
+    in that row, and the nominal model is the arm at zero errors with the offsets and
+    registration the fit started from.
+    """
+    result, data = calibration.result, calibration.data
+    em, model = result.error_model, result.measurement
+    if data.readings is None:
+        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+        registered = register_points(nominal, data.positions_mm).apply(nominal)
+        return data.positions_mm, result.predict_mm(data.q_rad), registered
+    registration = model.register(em, data)
+    start = model.initial_instrument(em, data, registration)
+    nominal = model.linearize(em, np.zeros(em.n_parameters), start, registration, data).predicted
+    calibrated = result.predict_observations(data)
+    seen = model.mask(data).reshape(len(data), -1, 3).all(axis=2)
+    first = np.argmax(seen, axis=1)
+    rows = np.arange(len(data))
+
+    def pick(values: np.ndarray) -> np.ndarray:
+        return values.reshape(len(data), -1, 3)[rows, first]
+
+    return pick(model.observations(data)), pick(calibrated), pick(nominal)
 
 
 @single_blas_thread
 def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationRecord:
     result, data = calibration.result, calibration.data
     em = result.error_model
-    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
-    nominal_registered = register_points(nominal, data.positions_mm).apply(nominal)
+    measured, calibrated, nominal_registered = _pose_positions(calibration)
     outlier = np.zeros(len(data), bool)
     outlier[[o.row - 1 for o in calibration.outliers]] = True
     poses = PoseTable(
         row=np.arange(1, len(data) + 1),
         line=np.asarray(data.lines or range(1, len(data) + 1)),
-        q_rad=data.q_rad, measured_mm=data.positions_mm,
-        calibrated_mm=np.round(result.predict_mm(data.q_rad), 9),
+        q_rad=data.q_rad, measured_mm=measured,
+        calibrated_mm=np.round(calibrated, 9),
         nominal_registered_mm=np.round(nominal_registered, 9), outlier=outlier,
     )
     sigma_hat, threshold = calibration.sigma_hat_mm, calibration.threshold_mm
@@ -463,7 +506,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
                                         tuple(result.registration.translation_mm.tolist())),
         residuals=ResidualStatistics(result.rms_residual_mm, result.max_residual_mm),
         sigma_mm=result.sigma_mm,
-        nominal_registered=ResidualStatistics.of(nominal_registered, data.positions_mm),
+        nominal_registered=ResidualStatistics.of(nominal_registered, measured),
         condition_number=result.condition_number,
         iterations=result.iterations,
         converged=result.converged,
@@ -474,6 +517,8 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
         poses=poses,
         calibrated_urdf=calibrated_urdf(result),
         nominal_urdf=robot.urdf or "",
+        instrument=tuple(Estimate(p.name, value, std, p.unit) for p, (value, std)
+                         in zip(result.measurement.instrument_layout, result.instrument_estimates.values())),
     )
 
 
@@ -707,6 +752,15 @@ def _parse(text: str, path: str | Path) -> _Content:
                  f.text("unit", e, f"estimates.{name}."))
         for name, e in estimates_node.items()
     )
+    instrument: tuple[Estimate, ...] = ()
+    if version >= 3:
+        node = f.mapping("instrument_estimates", "name -> {value, std, unit}")
+        at = "instrument_estimates"
+        instrument = tuple(
+            Estimate(name, f.number("value", e, f"{at}.{name}."), f.number("std", e, f"{at}.{name}."),
+                     f.text("unit", e, f"{at}.{name}."))
+            for name, e in node.items()
+        )
     indices = f.mapping("observability.indices", "name -> number")
     definitions = f.mapping("observability.definitions", "name -> text")
 
@@ -726,6 +780,7 @@ def _parse(text: str, path: str | Path) -> _Content:
         identifiable=f.texts("identifiable_parameters"),
         eliminated=tuple(eliminated),
         estimates=estimates,
+        instrument=instrument,
         registration=RegistrationRecord(tuple(map(tuple, rotation.tolist())),
                                         tuple(f.array("registration.translation_mm", (3,)).tolist())),
         residuals=ResidualStatistics(f.number("rms_residual_mm"), f.number("max_residual_mm")),

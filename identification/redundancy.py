@@ -20,7 +20,9 @@ Dubowsky 2000; error frame k has z along joint k+1's axis, see
    combine with its translations as well. This rule is first order: see the note below.
 
 *Numerical* (:func:`numerical_elimination`): rank and column-pivoted QR of the
-column-scaled identification Jacobian stacked over random poses.
+column-scaled identification Jacobian stacked over random poses. An instrument with
+parameters of its own (reflector offsets, planes) always estimates them: the rank is
+that of the arm's columns once the instrument's columns are projected out.
 
 Because the choice of which parameter of a redundant pair to keep is not unique, the two
 are compared by rank and by the predictions they can make (tests), never as name lists.
@@ -241,7 +243,13 @@ def numerical_elimination(
     """
     import scipy.linalg  # here, not at the top: scipy costs start-up time the CLI does not need
 
-    jac = stacked_jacobian(em, measurement, n_poses, seed, q_rad)
+    model = measurement_model(measurement)
+    q = em.random_configurations(n_poses, seed) if q_rad is None else q_rad
+    jac = model.design_jacobian(em, q).reshape(-1, em.n_parameters)
+    instrument = model.design_instrument_jacobian(em, q).reshape(len(jac), -1)
+    if instrument.shape[1]:  # the instrument's parameters are always estimated: rank what is left
+        basis, _ = np.linalg.qr(instrument / column_scales(instrument))
+        jac = jac - basis @ (basis.T @ jac)
     scaled = jac / column_scales(jac)
     _, r, piv = scipy.linalg.qr(scaled, mode="economic", pivoting=True)
     diag = np.abs(np.diag(r))
@@ -262,7 +270,7 @@ def numerical_elimination(
         names=tuple(em.names[i] for i in kept),
         indices=tuple(kept),
         eliminated=tuple(eliminated),
-        measurement=measurement_model(measurement).kind,
+        measurement=model.kind,
         method="numerical",
     )
 

@@ -58,7 +58,7 @@ from .data import MeasurementSet
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, _point_set, fit_data
 from .linalg import hat_blocks, lstsq_from_factor, pose_blocks, r_factor
-from .measurements import MeasurementModel, measurement_model
+from .measurements import MeasurementModel, measurement_for
 from .redundancy import IdentifiableSet, analytical_elimination, dependent_columns
 from .threads import single_blas_thread
 
@@ -371,15 +371,16 @@ def robust_fit(
 
     Distances and thresholds are in the measurement's whitened units: mm for a point.
     """
-    model = measurement_model(measurement or data.measurement_kind)
+    model = measurement_for(em, data, measurement)
     identifiable = identifiable or analytical_elimination(em, model)
     fit, jac = fit_data(em, data, model, identifiable)
+    n_unknowns = jac.shape[1]  # the arm's identifiable parameters and the instrument's
     n, m = len(data), model.rows
     residuals = _whitened(fit, data)
     log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", n)
     robust, weights = _cauchy_irls(jac, residuals)
     u, leverage = standardized_distances(jac, robust, weights)
-    found = outlier_candidates(u, leverage, identifiable.count, threshold, m)
+    found = outlier_candidates(u, leverage, n_unknowns, threshold, m)
     distances = np.linalg.norm(robust, axis=1)
     if len(found.rows) == 0:
         return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
@@ -407,7 +408,7 @@ def robust_fit(
         keep = np.ones(n, bool)
         keep[order[:size]] = False
         subset = factor(keep)
-        reason = _why_keep_all(subset[:-1, :-1], keep, identifiable.count, m)
+        reason = _why_keep_all(subset[:-1, :-1], keep, n_unknowns, m)
         if reason is not None:
             break
         loss = np.minimum(press(jac, residuals, keep, subset), cap**2)[judged]

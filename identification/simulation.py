@@ -36,7 +36,8 @@ from .error_model import ErrorModel
 from .estimation import Registration
 from .outputs import atomic_output_dir
 
-__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors"]
+__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "InstrumentExperiment", "simulate",
+           "simulate_reflectors", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 """What :meth:`SimulatedExperiment.write` writes, in this order."""
@@ -100,6 +101,78 @@ def random_errors(
     return rng.normal(0.0, 1.0, em.n_parameters) * scale
 
 
+def random_instrument(rng: np.random.Generator, distance_m: tuple[float, float] = (2.0, 3.0)) -> Registration:
+    """An instrument frame turned uniformly at random, ``distance_m`` away in a random direction."""
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    distance_mm = rng.uniform(*distance_m) * 1e3
+    # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
+    rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
+    return Registration(rotation, direction * distance_mm)
+
+
+@dataclass(frozen=True)
+class InstrumentExperiment:
+    """A simulated experiment of an instrument with parameters of its own (reflectors, planes)."""
+
+    calibration: MeasurementSet
+    heldout: MeasurementSet
+    heldout_true: np.ndarray
+    """Noise-free readings of the held-out poses (N, rows), NaN where not seen."""
+    true_x: np.ndarray
+    instrument: Registration
+    true_instrument: np.ndarray
+    """The instrument's own parameters (reflector offsets, mm...), in its layout's order."""
+    seed: int
+
+
+def simulate_reflectors(
+    em: ErrorModel,
+    offsets_mm,
+    n_poses: int = 100,
+    n_heldout: int = 100,
+    noise=0.05,
+    seed: int = 0,
+    visible: float = 0.9,
+    translation_mm: float = 1.0,
+    rotation_deg: float = 0.2,
+    distance_m: tuple[float, float] = (2.0, 3.0),
+) -> InstrumentExperiment:
+    """Several reflectors at ``offsets_mm`` (k, 3) in the tool frame, followed by a tracker.
+
+    The readings are computed here from the true arm's tool placements, p + R o_j, not by
+    the measurement model. Each reflector is seen in a pose with probability ``visible``
+    (at least one per pose); ``noise`` is a standard deviation per coordinate in mm, or a
+    :class:`~identification.measurements.noise.TrackerNoise` (radial and angular).
+    """
+    offsets = np.asarray(offsets_mm, float).reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    true_x = random_errors(em, rng, translation_mm, rotation_deg)
+    instrument = random_instrument(rng, distance_m)
+    noise_rng = np.random.default_rng([seed, 3])
+
+    def measure(n: int, source: str) -> tuple[MeasurementSet, np.ndarray]:
+        q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
+        tool = em.placements(true_x, q)
+        exact = np.stack([instrument.apply(tool[:, :3, 3] + tool[:, :3, :3] @ o) for o in offsets], axis=1)
+        if isinstance(noise, (int, float)):
+            measured = exact + noise_rng.normal(0.0, float(noise), exact.shape)
+        else:
+            measured = np.stack([exact[:, j] + noise.sample(exact[:, j], noise_rng)
+                                 for j in range(len(offsets))], axis=1)
+        seen = noise_rng.uniform(size=(n, len(offsets))) < visible
+        seen[np.arange(n), noise_rng.integers(0, len(offsets), n)] = True
+        measured[~seen] = np.nan
+        exact[~seen] = np.nan
+        readings = measured.reshape(n, -1)
+        data = MeasurementSet(q, np.full((n, 3), np.nan), source, readings=readings, kind="reflectors")
+        return data, exact.reshape(n, -1)
+
+    calibration, _ = measure(n_poses, "<simulated reflectors>")
+    heldout, heldout_true = measure(n_heldout, "<simulated reflectors held-out>")
+    return InstrumentExperiment(calibration, heldout, heldout_true, true_x, instrument, offsets.ravel(), seed)
+
+
 def simulate(
     em: ErrorModel,
     n_poses: int = 100,
@@ -126,12 +199,7 @@ def simulate(
     rng = np.random.default_rng(seed)
     twin_rng = np.random.default_rng([seed, 1])
     true_x = random_errors(em, rng, translation_mm, rotation_deg)
-    direction = rng.normal(size=3)
-    direction /= np.linalg.norm(direction)
-    distance_mm = rng.uniform(*distance_m) * 1e3
-    # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
-    rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
-    instrument = Registration(rotation, direction * distance_mm)
+    instrument = random_instrument(rng, distance_m)
     frozen = {j: (twin_rng.uniform(0.25, 0.75), width) for j, width in (frozen_joints or {}).items()}
     compliance = twin_rng.uniform(0.5, 1.5, em.n_joints) if deflection_mm > 0 else None
 

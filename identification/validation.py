@@ -83,7 +83,13 @@ def validate(
     twice a real arm's largest error after best-fit registration), and a calibration that
     is more than ten times worse than the registered nominal model (another arm or another
     instrument set-up).
+
+    It compares tool points: held-out readings of another instrument (several reflectors)
+    are refused; check those with :meth:`CalibrationResult.predict_observations`.
     """
+    if data.readings is not None:
+        raise CalibrationError(f"{data.source}: validate compares the tool point of held-out poses "
+                               f"(header q1..qn,x,y,z), and this file holds {data.measurement_kind} readings")
     if isinstance(calibrated, (str, Path)) and not Path(calibrated).is_dir():
         nominal = nominal_beside(calibrated) if nominal is None else nominal
         calibrated_robot = Robot.from_urdf(calibrated, nominal.tool_frame)

@@ -31,7 +31,7 @@ from .data import MeasurementSet
 from .determinability import Undetermined, undetermined_parameters
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, check_pose_count, fit_data
-from .measurements import MeasurementModel, measurement_model
+from .measurements import MeasurementModel, measurement_for
 from .redundancy import analytical_elimination
 from .robust import DEFAULT_THRESHOLD, robust_fit
 from .threads import single_blas_thread
@@ -153,16 +153,16 @@ def calibrate_measurements(
             f"{data.source}: {data.n_joints} joint columns, but the chain from the root to "
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
-    model = measurement_model(measurement or data.measurement_kind)
+    model = measurement_for(em, data, measurement)
     identifiable = analytical_elimination(em, model, axis_tolerance_mm)
     try:
-        check_pose_count(len(data), identifiable.count, model.rows)
+        check_pose_count(len(data), identifiable.count + len(model.instrument_layout), model.rows)
     except CalibrationError as err:
         raise err.at(data.source) from err
     log.info("checking %d rows of %s", len(data), data.source)
     warnings = check_measurements(em, data, strict, force)
     try:
-        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data)
+        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data, model)
     except CalibrationError as err:  # registration: points on a line, say
         raise err.at(data.source) from err
     if undetermined and (strict or not fix_unobservable):

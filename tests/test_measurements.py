@@ -10,7 +10,6 @@ from identification.data import MeasurementSet
 from identification.error_model import ErrorModel
 from identification.estimation import Registration
 from identification.measurements import (
-    MEASUREMENT_MODELS,
     PointMeasurement,
     PoseMeasurement,
     measurement_model,
@@ -43,7 +42,7 @@ def setting(request):
     return em, x, registration, q, rng
 
 
-@pytest.mark.parametrize("kind", list(MEASUREMENT_MODELS))
+@pytest.mark.parametrize("kind", ["point", "pose"])  # the others: tests/test_instruments.py
 def test_residual_jacobian_matches_finite_differences(setting, kind):
     """Central differences of the residual in every generalized error, at a perturbed arm
     observed with a noisy instrument (the pose residual is the SO(3) log of the error)."""
@@ -87,8 +86,8 @@ def test_pose_whitening_divides_by_the_stated_noise():
 
 
 def test_unknown_measurements_are_named():
-    with pytest.raises(Exception, match="unknown measurement 'camera'; known: point, pose"):
-        measurement_model("camera")
+    with pytest.raises(Exception, match="unknown measurement 'sonar'; known: point, pose, reflectors"):
+        measurement_model("sonar")
     assert isinstance(measurement_model("position"), PointMeasurement)
 
 

@@ -157,8 +157,9 @@ MALFORMED = {  # case: (report.json text, or changes to the real one; what the m
     "written before schemas": ({"schema": ..., "schema_version": ...}, "key 'schema' is missing"),
     "another schema": ({"schema": "pose-table"},
                        "key 'schema' is 'pose-table', not 'ta40-calib/calibration'"),
-    "a newer version": ({"schema_version": 3}, "key 'schema_version' is 3, and this ta40-calib reads "
-                                               "schema version 2 only"),
+    "a newer version": ({"schema_version": 4}, "key 'schema_version' is 4, and this ta40-calib reads "
+                                               "schema version 2, 3 only"),
+    "no instrument estimates": ({"instrument_estimates": ...}, "key 'instrument_estimates' is missing"),
     "a version as text": ({"schema_version": "2"}, "key 'schema_version' must be an integer, not '2'"),
     "no tool frame": ({"robot__tool_frame": ...}, "key 'robot.tool_frame' is missing"),
     "joints not a list": ({"robot__joints": "j1"}, "key 'robot.joints' must be a list"),
@@ -197,15 +198,29 @@ def test_report_view_and_validate_refuse_a_malformed_report_json_with_the_same_l
 
 
 def test_the_reader_says_which_versions_it_reads(ur5):
-    assert READ_VERSIONS == (SCHEMA_VERSION,)
+    assert READ_VERSIONS == (2, SCHEMA_VERSION)
     record = CalibrationRecord.from_calibration(*ur5[:2])
-    old = record.to_json().replace('"schema_version": 2', '"schema_version": 1')
+    old = record.to_json().replace(f'"schema_version": {SCHEMA_VERSION}', '"schema_version": 1')
     with pytest.raises(RecordFileError) as caught:
         CalibrationRecord.from_json(old, poses=record.poses, calibrated_urdf="", nominal_urdf="",
                                     source="old.json")
     assert caught.value.key == "schema_version" and caught.value.path == Path("old.json")
     assert str(caught.value).startswith("old.json: key 'schema_version' is 1, and this ta40-calib reads "
-                                        "schema version 2 only")
+                                        "schema version 2, 3 only")
+
+
+def test_a_version_2_record_is_read_with_no_instrument_estimates(ur5):
+    """Version 3 only added instrument_estimates: a version 2 file (without it) reads as the
+    same record."""
+    record = CalibrationRecord.from_calibration(*ur5[:2])
+    content = json.loads(record.to_json())
+    assert content["instrument_estimates"] == {}
+    del content["instrument_estimates"]
+    content["schema_version"] = 2
+    back = CalibrationRecord.from_json(json.dumps(content), poses=record.poses,
+                                       calibrated_urdf=record.calibrated_urdf,
+                                       nominal_urdf=record.nominal_urdf)
+    assert back == record
 
 
 def test_validate_reads_report_json_whole_but_not_the_pose_table(tmp_path, written):

@@ -2,26 +2,52 @@
 
     measurement_model("point")          # a tracker following one reflector
     measurement_model("pose", position_noise_mm=0.05, rotation_noise_rad=1.7e-4)
+    measurement_model("reflectors", count=3)   # several reflectors, offsets estimated
+    measurement_for(em, data)           # the model a data set's header names, sized to it
 
 ``"position"`` is accepted as the old name of ``"point"``.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from ta40_pin.errors import ParameterError
 
 from .base import Linearization, MeasurementModel
+from .noise import TrackerNoise, parse_noise_model
 from .point import PointMeasurement
 from .pose import PoseMeasurement
+from .reflectors import ReflectorsMeasurement
+
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
 
 __all__ = ["Linearization", "MeasurementModel", "PointMeasurement", "PoseMeasurement",
-           "MEASUREMENT_MODELS", "measurement_model"]
+           "ReflectorsMeasurement", "TrackerNoise", "parse_noise_model",
+           "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
 
 MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     PointMeasurement.kind: PointMeasurement,
     PoseMeasurement.kind: PoseMeasurement,
+    ReflectorsMeasurement.kind: ReflectorsMeasurement,
 }
 _ALIASES = {"position": "point"}
+
+
+def measurement_for(em: ErrorModel, data: MeasurementSet, measurement: str | MeasurementModel | None = None,
+                    **options: Any) -> MeasurementModel:
+    """The model of ``data``: ``measurement`` if it is one, else the kind it names (the
+    data's own by default), sized to the data (its number of reflectors or targets)."""
+    if isinstance(measurement, MeasurementModel):
+        return measurement
+    kind = _ALIASES.get(measurement or data.measurement_kind, measurement or data.measurement_kind)
+    if kind not in MEASUREMENT_MODELS:
+        raise ParameterError(f"unknown measurement {kind!r}; known: {', '.join(MEASUREMENT_MODELS)}")
+    if kind != data.measurement_kind and not (kind == "point" and data.measurement_kind == "pose"):
+        raise ParameterError(f"{data.source} holds {data.measurement_kind} data (its header), not {kind}")
+    return MEASUREMENT_MODELS[kind].for_data(em, data, **options)
 
 
 def measurement_model(kind: str | MeasurementModel, **options) -> MeasurementModel:

@@ -72,10 +72,11 @@ class MeasurementModel(ABC):
     """One instrument (module docstring). Subclasses are small, one file each."""
 
     kind: ClassVar[str]
-    rows: ClassVar[int]
-    position_rows: ClassVar[tuple[int, ...]] = (0, 1, 2)
+    rows: int
+    """Residual rows per pose (a class value; an instrument with a number of targets sets its own)."""
+    position_rows: tuple[int, ...] = (0, 1, 2)
     """Which residual rows are a position in mm (for RMS errors in mm and the report)."""
-    distance_unit: ClassVar[str] = "mm"
+    distance_unit: str = "mm"
     """Unit of the whitened per-pose distances the robust fit judges: mm for unit weights,
     'sigma' (multiples of the stated noise) for a whitened measurement."""
 
@@ -83,6 +84,21 @@ class MeasurementModel(ABC):
     def instrument_layout(self) -> ParameterLayout:
         """The instrument's own parameters (empty by default)."""
         return ParameterLayout(())
+
+    @classmethod
+    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options) -> MeasurementModel:
+        """The model for ``data`` (its number of targets, its planes...), by default ``cls(**options)``."""
+        return cls(**options)
+
+    def design_instrument_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:
+        """(N, rows, n_inst) Jacobian of the instrument parameters at nominal values, for rank
+        tests (none by default)."""
+        return np.zeros((len(q_rad), self.rows, 0))
+
+    def instrument_frame_moves(self) -> bool:
+        """Whether a registration maps the robot's root into the instrument's frame (points,
+        poses, a camera); planes have none: they are placed in the robot's root frame."""
+        return True
 
     @abstractmethod
     def observations(self, data: MeasurementSet) -> Array:

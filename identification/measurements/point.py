@@ -2,8 +2,11 @@
 
 Observations: the reflector's position (x, y, z) in mm, 3 rows per pose. The instrument
 frame is registered on the nominal model (Kabsch) and refined by frame 0's generalized
-errors, so the model has no instrument parameters of its own. Unit weights: residuals
-stay in mm, and the fit's noise level is in mm.
+errors, so the model has no instrument parameters of its own. Unit weights by default:
+residuals stay in mm, and the fit's noise level is in mm. With a noise model
+(:class:`~identification.measurements.noise.TrackerNoise`: radial and angular noise of
+a tracker at the instrument frame's origin) each reading is whitened by its own
+covariance and the noise level is in multiples of the stated noise.
 
 Structural redundancies it adds to the chain's own (rules 3 and 4 of
 :mod:`identification.redundancy`): the tool frame's three rotations do not move the
@@ -18,6 +21,7 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 
 from .base import Array, Linearization, MeasurementModel
+from .noise import TrackerNoise
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -30,7 +34,19 @@ __all__ = ["PointMeasurement"]
 
 class PointMeasurement(MeasurementModel):
     kind: ClassVar[str] = "point"
-    rows: ClassVar[int] = 3
+    rows = 3
+
+    def __init__(self, noise: TrackerNoise | None = None):
+        self.noise = noise
+        if noise is not None:
+            self.distance_unit = "sigma"
+
+    def position_sigma_mm(self, noise_scale: float) -> float:
+        """Unit weights: the scale itself; a tracker model: the scale times its radial noise."""
+        return noise_scale if self.noise is None else noise_scale * self.noise.radial_mm
+
+    def whitening(self, data: MeasurementSet) -> Array | None:
+        return None if self.noise is None else self.noise.whitening(data.positions_mm)
 
     def observations(self, data: MeasurementSet) -> Array:
         return data.positions_mm

@@ -14,6 +14,9 @@ Noise model: independent position noise ``position_noise_mm`` per coordinate and
 orientation noise ``rotation_noise_rad`` per axis: residual rows are whitened by them, so
 the fit's noise scale is 1 when the stated noise is right. No structural redundancy
 beyond the chain's own: the classical count 4R + 2P + 6.
+
+Mixed rows: a pose whose quaternion cells are empty (NaN) gives its position only; its
+orientation rows are masked (residual and Jacobian 0), so it counts 3 equations.
 """
 
 from __future__ import annotations
@@ -22,6 +25,8 @@ from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import pinocchio as pin
+
+from ta40_pin.errors import CalibrationError
 
 from .base import Array, Linearization, MeasurementModel
 
@@ -43,8 +48,8 @@ def rotations_from_quaternions(xyzw: Array) -> Array:
 
 class PoseMeasurement(MeasurementModel):
     kind: ClassVar[str] = "pose"
-    rows: ClassVar[int] = 6
-    distance_unit: ClassVar[str] = "sigma"
+    rows = 6
+    distance_unit = "sigma"
 
     def __init__(self, position_noise_mm: float = DEFAULT_POSITION_NOISE_MM,
                  rotation_noise_rad: float = DEFAULT_ROTATION_NOISE_RAD):
@@ -52,13 +57,21 @@ class PoseMeasurement(MeasurementModel):
         self.rotation_noise_rad = float(rotation_noise_rad)
 
     def _measured_rotations(self, data: MeasurementSet) -> Array:
+        """(N, 3, 3); NaN for a row without orientation."""
         if data.orientations_xyzw is None:
-            raise ValueError(f"{data.source}: a pose measurement needs orientations")
-        return rotations_from_quaternions(data.orientations_xyzw)
+            raise CalibrationError(f"{data.source}: a pose measurement needs orientations "
+                                   "(columns qx,qy,qz,qw)")
+        quats = data.orientations_xyzw
+        seen = np.isfinite(quats).all(axis=1)
+        out = np.full((len(quats), 3, 3), np.nan)
+        if seen.any():
+            out[seen] = rotations_from_quaternions(quats[seen])
+        return out
 
     def observations(self, data: MeasurementSet) -> Array:
         rotations = self._measured_rotations(data)
-        return np.hstack([data.positions_mm, np.array([pin.log3(r) for r in rotations])])
+        logs = np.array([pin.log3(r) if np.isfinite(r).all() else np.full(3, np.nan) for r in rotations])
+        return np.hstack([data.positions_mm, logs.reshape(len(rotations), 3)])
 
     def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
         from ..estimation import register_points
@@ -79,6 +92,9 @@ class PoseMeasurement(MeasurementModel):
         residual[:, :3] = registration.apply(positions) - data.positions_mm
         out[:, :3] = np.einsum("ij,njp->nip", registration.rotation, jac[:, :3])
         for i in range(n):
+            if not np.isfinite(measured[i]).all():  # position only: orientation rows masked
+                residual[i, 3:], out[i, 3:] = 0.0, 0.0
+                continue
             error = measured[i].T @ predicted_rotation[i]
             residual[i, 3:] = pin.log3(error)
             out[i, 3:] = pin.Jlog3(error) @ tool[i].T @ jac[i, 3:]

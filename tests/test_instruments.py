@@ -1,0 +1,263 @@
+"""Instruments with parameters of their own, through the measurement-model contract:
+several reflectors (offsets estimated, unseen entries masked), mixed pose rows, and the
+tracker's weighted noise model. Each: Jacobians against finite differences, rules against
+rank, injected errors recovered from noise-free data, the Cramer-Rao level with noise."""
+
+from __future__ import annotations
+
+import re
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from identification.data import MeasurementSet, read_measurements, write_measurements
+from identification.error_model import ErrorModel
+from identification.estimation import Registration, fit_data
+from identification.measurements import (
+    PointMeasurement,
+    ReflectorsMeasurement,
+    TrackerNoise,
+    measurement_for,
+    parse_noise_model,
+)
+from identification.redundancy import analytical_elimination, numerical_elimination
+from identification.simulation import random_errors, simulate, simulate_reflectors
+from ta40_pin import load_ta40
+from ta40_pin.errors import CalibrationError
+from ta40_pin.robots import load_robot_by_name
+
+OFFSETS_MM = [[80.0, 0.0, 40.0], [-40.0, 70.0, 40.0], [-40.0, -70.0, 40.0]]
+
+
+@pytest.fixture(scope="module")
+def em():
+    return ErrorModel(load_ta40())
+
+
+def _held_out_rms(predicted, truth):
+    """RMS over seen points of the per-point distance, (N, 3k) with NaN where unseen."""
+    d = (predicted - truth).reshape(len(truth), -1, 3)
+    return float(np.sqrt(np.nanmean(np.sum(d**2, axis=2))))
+
+
+# ---- several reflectors ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("robot_name", ["ta40", "panda"])
+def test_reflector_jacobians_match_finite_differences(robot_name):
+    """Arm columns and offset columns, at a perturbed arm, with one reflector hidden."""
+    em = ErrorModel(load_robot_by_name(robot_name))
+    rng = np.random.default_rng(2)
+    x = random_errors(em, rng)
+    ex = simulate_reflectors(em, OFFSETS_MM, 6, 1, noise=0.1, seed=3, visible=0.7)
+    model = measurement_for(em, ex.calibration)
+    registration = Registration(pin.exp3(rng.normal(size=3)), rng.normal(0, 1000, 3))
+    offsets = np.asarray(OFFSETS_MM).ravel() + rng.normal(0, 5, 9)
+    lin = model.linearize(em, x, offsets, registration, ex.calibration)
+    seen = model.mask(ex.calibration)
+    assert not seen.all() and np.all(lin.residual[~seen] == 0)
+    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
+    for j in range(em.n_parameters):
+        dx = np.zeros(em.n_parameters)
+        dx[j] = steps[j]
+        fd = (model.linearize(em, x + dx, offsets, registration, ex.calibration).residual
+              - model.linearize(em, x - dx, offsets, registration, ex.calibration).residual) / (2 * steps[j])
+        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    for j in range(9):
+        do = np.zeros(9)
+        do[j] = 1e-4
+        fd = (model.linearize(em, x, offsets + do, registration, ex.calibration).residual
+              - model.linearize(em, x, offsets - do, registration, ex.calibration).residual) / 2e-4
+        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd, atol=1e-7)
+
+
+@pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
+@pytest.mark.parametrize("count", [1, 2, 3])
+def test_reflector_rules_agree_with_the_numerical_rank(robot_name, count):
+    """Frame n's six errors go into the offsets: 4R + 2P + 6 - 6 arm parameters, by rule and
+    by the rank of the arm's columns with the offsets' projected out."""
+    em = ErrorModel(load_robot_by_name(robot_name))
+    model = ReflectorsMeasurement(count)
+    rules = analytical_elimination(em, model)
+    numeric = numerical_elimination(em, model)
+    n_revolute = em.joint_types.count("revolute")
+    assert rules.count == numeric.count == 4 * n_revolute + 2 * (em.n_joints - n_revolute)
+    # the kept columns reproduce the effect of any full error vector (offsets free)
+    q = em.random_configurations(60, seed=1)
+    jac = model.design_jacobian(em, q).reshape(-1, em.n_parameters)
+    inst = model.design_instrument_jacobian(em, q).reshape(len(jac), -1)
+    kept = np.hstack([jac[:, list(rules.indices)], inst])
+    full = jac @ np.random.default_rng(0).normal(size=em.n_parameters)
+    fit, *_ = np.linalg.lstsq(kept, full, rcond=None)
+    assert np.linalg.norm(kept @ fit - full) < 1e-8 * np.linalg.norm(full)
+
+
+def test_ta40_with_three_reflectors_identifies_24_arm_parameters_and_9_offsets(em):
+    point = analytical_elimination(em, "point")
+    rules = analytical_elimination(em, ReflectorsMeasurement(3))
+    assert (point.count, rules.count, len(ReflectorsMeasurement(3).instrument_layout)) == (25, 24, 9)
+    # the tilts of the last joint that a point on its axis cannot see are identified
+    last = em.n_joints - 1
+    assert f"frame{last}.rot_x" not in point.names and f"frame{last}.rot_x" in rules.names
+
+
+def test_reflectors_noise_free_recover_the_arm_and_the_offsets(em):
+    """Held-out readings to 1e-6 mm, and each offset the true reflector seen from the
+    identified tool frame (the offsets absorb the tool frame's errors): the same at every
+    pose."""
+    ex = simulate_reflectors(em, OFFSETS_MM, 60, 50, noise=0.0, seed=4, visible=0.8)
+    result, _ = fit_data(em, ex.calibration)
+    assert result.converged and result.identifiable.count == 24
+    assert _held_out_rms(result.predict_observations(ex.heldout), ex.heldout_true) < 1e-6
+    q = em.random_configurations(5, seed=8)
+    identified, true = em.placements(result.x, q), em.placements(ex.true_x, q)
+    for t_hat, t_true in zip(identified, true):
+        reflectors = ex.instrument.apply(t_true[:3, 3] + np.asarray(OFFSETS_MM) @ t_true[:3, :3].T)
+        in_base = (reflectors - result.registration.translation_mm) @ result.registration.rotation
+        seen_from_tool = (in_base - t_hat[:3, 3]) @ t_hat[:3, :3]
+        np.testing.assert_allclose(result.instrument, seen_from_tool.ravel(), atol=1e-6)
+
+
+def test_reflectors_with_noise_reach_the_cramer_rao_level(em):
+    """Held-out RMS over 10 seeds against the Cramer-Rao prediction of each fit, and the
+    estimated noise against the true one."""
+    ratios, sigmas = [], []
+    for seed in range(10):
+        ex = simulate_reflectors(em, OFFSETS_MM, 80, 150, noise=0.02, seed=seed)
+        result, _ = fit_data(em, ex.calibration)
+        achieved = _held_out_rms(result.predict_observations(ex.heldout), ex.heldout_true)
+        ratios.append(achieved / result.predicted_observation_rms(ex.heldout))
+        sigmas.append(result.sigma_mm)
+    assert 0.75 < np.mean(ratios) < 1.25, ratios
+    assert abs(np.mean(sigmas) / 0.02 - 1) < 0.05
+
+
+def test_reflector_offsets_have_an_uncertainty_that_matches_their_scatter(em):
+    """The offsets' standard deviations against their spread over 12 noisy repetitions of
+    one arm (same poses, new noise)."""
+    estimates, stds = [], []
+    base = simulate_reflectors(em, OFFSETS_MM, 60, 1, noise=0.0, seed=7)
+    rng = np.random.default_rng(1)
+    for _ in range(12):
+        noisy = base.calibration.readings + rng.normal(0, 0.05, base.calibration.readings.shape)
+        data = MeasurementSet(base.calibration.q_rad, base.calibration.positions_mm, readings=noisy,
+                              kind="reflectors")
+        result, _ = fit_data(em, data)
+        estimates.append(result.instrument)
+        stds.append(result.instrument_std)
+    ratio = np.std(estimates, axis=0, ddof=1) / np.mean(stds, axis=0)
+    assert 0.6 < np.mean(ratio) < 1.4, ratio
+
+
+def test_reflector_csv_round_trip_with_unseen_cells(em, tmp_path):
+    ex = simulate_reflectors(em, OFFSETS_MM, 10, 1, noise=0.01, seed=2, visible=0.6)
+    write_measurements(tmp_path / "r.csv", ex.calibration)
+    text = (tmp_path / "r.csv").read_text()
+    assert text.splitlines()[0] == "q1,q2,q3,q4,q5,q6,x1,y1,z1,x2,y2,z2,x3,y3,z3"
+    assert ",,," in text  # an unseen reflector: its three cells empty
+    back = read_measurements(tmp_path / "r.csv", 6)
+    assert back.kind == "reflectors" and back.measurement_kind == "reflectors"
+    np.testing.assert_array_equal(np.isnan(back.readings), np.isnan(ex.calibration.readings))
+    np.testing.assert_allclose(np.nan_to_num(back.readings), np.nan_to_num(ex.calibration.readings))
+
+
+@pytest.mark.parametrize("row, message", [
+    ("0,0,0,0,0,0,1,,3,4,5,6", "column y1: empty cell (data row 2) beside x1, z1"),
+    ("0,0,0,0,0,0,,,,,,", "data row 2 saw no target"),
+])
+def test_a_reflector_file_with_partly_empty_cells_is_refused_with_row_and_column(tmp_path, row, message):
+    path = tmp_path / "r.csv"
+    path.write_text("q1,q2,q3,q4,q5,q6,x1,y1,z1,x2,y2,z2\n0,0,0,0,0,0,1,2,3,4,5,6\n" + row + "\n")
+    with pytest.raises(CalibrationError, match=re.escape(message)):
+        read_measurements(path, 6)
+
+
+# ---- full pose: mixed rows --------------------------------------------------------------------
+
+def test_pose_rows_without_orientation_count_their_position_only(em, tmp_path):
+    """Every other pose without orientation: noise-free recovery still exact, the missing
+    rows masked, the file's empty cells read back as such."""
+    from identification.workflow import calibrate_measurements
+
+    ex = simulate(em, n_poses=40, n_heldout=30, noise_mm=0.0, seed=5, measurement="pose",
+                  rotation_noise_deg=0.0)
+    quats = ex.calibration.orientations_xyzw.copy()
+    quats[::2] = np.nan
+    data = MeasurementSet(ex.calibration.q_rad, ex.calibration.positions_mm, orientations_xyzw=quats)
+    write_measurements(tmp_path / "mixed.csv", data)
+    back = read_measurements(tmp_path / "mixed.csv", 6)
+    assert np.isnan(back.orientations_xyzw[::2]).all() and np.isfinite(back.orientations_xyzw[1::2]).all()
+    result = calibrate_measurements(em.robot, back, reject_outliers=False).result
+    assert result.identifiable.count == 30 and result.converged
+    assert np.abs(result.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm).max() < 1e-6
+    assert int(result.observed.sum()) == 40 * 3 + 20 * 3
+
+
+def test_a_partly_empty_quaternion_is_refused_with_its_row(tmp_path):
+    path = tmp_path / "p.csv"
+    path.write_text("q1,q2,q3,q4,q5,q6,x,y,z,qx,qy,qz,qw\n0,0,0,0,0,0,1,2,3,0,0,0,1\n"
+                    "0,0,0,0,0,0,1,2,3,,0,0,1\n")
+    with pytest.raises(CalibrationError, match="line 3, column qx: empty cell \\(data row 2\\)"):
+        read_measurements(path, 6)
+
+
+def test_a_quaternion_far_from_unit_norm_is_refused_with_its_row(tmp_path):
+    path = tmp_path / "p.csv"
+    path.write_text("q1,q2,q3,q4,q5,q6,x,y,z,qx,qy,qz,qw\n0,0,0,0,0,0,1,2,3,0,0,0,1\n"
+                    "0,0,0,0,0,0,1,2,3,0,0,0,1.2\n")
+    with pytest.raises(CalibrationError, match="line 3, column qw: the quaternion qx,qy,qz,qw of data row 2 "
+                                               "has norm 1.2"):
+        read_measurements(path, 6)
+
+
+# ---- weighted least squares: a tracker's noise model ------------------------------------------
+
+def test_tracker_whitening_is_the_inverse_square_root_of_its_covariance():
+    noise = TrackerNoise(radial_mm=0.01, angular_urad=5)
+    points = np.random.default_rng(0).normal(0, 2000, (20, 3))
+    w, c = noise.whitening(points), noise.covariance(points)
+    np.testing.assert_allclose(w @ c @ w, np.broadcast_to(np.eye(3), (20, 3, 3)), atol=1e-9)
+    # the simulator's samples (built from the beam directions) have that covariance
+    rng = np.random.default_rng(1)
+    p = np.tile([[1500.0, -2000.0, 700.0]], (40000, 1))
+    samples = noise.sample(p, rng)
+    np.testing.assert_allclose(np.cov(samples.T), noise.covariance(p[:1])[0], rtol=0.05, atol=2e-6)
+
+
+def test_noise_model_specifications_parse_or_are_refused_by_name():
+    assert parse_noise_model("tracker:radial_mm=0.02,angular_urad=3") == TrackerNoise(0.02, 3.0)
+    assert parse_noise_model("tracker") == TrackerNoise()
+    for bad, message in [("camera:px=1", "unknown noise model 'camera'"),
+                         ("tracker:radial=1", "'radial=1' is not radial_mm=R"),
+                         ("tracker:radial_mm=x", "radial_mm must be a number"),
+                         ("tracker:angular_urad=-1", "angular_urad must be a positive number")]:
+        with pytest.raises(CalibrationError, match=message):
+            parse_noise_model(bad)
+
+
+def _tracker_experiment(em, seed, noise, n_poses=60):
+    """Point data with the tracker's anisotropic, range-dependent noise (its own sampler)."""
+    ex = simulate(em, n_poses=n_poses, n_heldout=150, noise_mm=0.0, seed=seed)
+    rng = np.random.default_rng([seed, 9])
+    noisy = ex.calibration.positions_mm + noise.sample(ex.calibration.positions_mm, rng)
+    return ex, MeasurementSet(ex.calibration.q_rad, noisy)
+
+
+def test_tracker_weights_reach_the_cramer_rao_level_and_beat_unit_weights(em):
+    """Over 16 seeds: the weighted fit's held-out RMS against its Cramer-Rao prediction
+    (the same weights), its noise scale near 1, and no worse than the unweighted fit."""
+    noise = TrackerNoise(radial_mm=0.01, angular_urad=5)
+    ratios, scales, weighted, plain = [], [], [], []
+    for seed in range(16):
+        ex, data = _tracker_experiment(em, seed, noise)
+        result, _ = fit_data(em, data, PointMeasurement(noise))
+        unit, _ = fit_data(em, data, PointMeasurement())
+        truth = ex.heldout_true_mm
+        err = np.sqrt(np.mean(np.sum((result.predict_mm(ex.heldout.q_rad) - truth) ** 2, axis=1)))
+        ratios.append(err / result.predicted_rms_mm(ex.heldout.q_rad))
+        scales.append(result.noise_scale)
+        weighted.append(err)
+        plain.append(np.sqrt(np.mean(np.sum((unit.predict_mm(ex.heldout.q_rad) - truth) ** 2, axis=1))))
+    assert 0.85 < np.mean(ratios) < 1.15, ratios
+    assert abs(np.mean(scales) - 1) < 0.05
+    assert np.mean(weighted) <= np.mean(plain)
