@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import os
 import sys
 import threading
 import time
@@ -83,6 +84,13 @@ class ProgressHandler(logging.Handler):
             self.handleError(record)
 
 
+def _is_terminal(stream: TextIO) -> bool:
+    try:
+        return bool(stream.isatty())
+    except (AttributeError, ValueError):  # no isatty, or a closed stream
+        return False
+
+
 @contextlib.contextmanager
 def progress_on_stderr(prefix: str, start: float | None = None,
                        stream: TextIO | None = None) -> Iterator[ProgressHandler]:
@@ -90,8 +98,17 @@ def progress_on_stderr(prefix: str, start: float | None = None,
 
     ``start`` is when the command started (``time.monotonic()``; default: now). A timer
     prints the stage under way once ``DELAY_S`` have passed since then.
+
+    Only a person watching a terminal needs progress: when ``stream`` is not a terminal (a
+    script, a log file, a test capturing stderr) nothing is attached, unless the
+    environment sets ``TA40_CALIB_PROGRESS=1``. So a slow run on a busy machine never adds
+    a progress line before a one-line error that a script reads.
     """
-    handler = ProgressHandler(stream or sys.stderr, prefix, start)
+    out = stream or sys.stderr
+    handler = ProgressHandler(out, prefix, start)
+    if not (_is_terminal(out) or os.environ.get("TA40_CALIB_PROGRESS") == "1"):
+        yield handler
+        return
     logger = logging.getLogger("identification")
     level = logger.level
     logger.addHandler(handler)

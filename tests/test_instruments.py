@@ -261,3 +261,58 @@ def test_tracker_weights_reach_the_cramer_rao_level_and_beat_unit_weights(em):
     assert 0.85 < np.mean(ratios) < 1.15, ratios
     assert abs(np.mean(scales) - 1) < 0.05
     assert np.mean(weighted) <= np.mean(plain)
+
+
+# ---- the command line ---------------------------------------------------------------------------
+
+def test_calibrate_reads_reflectors_from_the_header_and_reports_each_offset(em, tmp_path, capsys):
+    import json
+
+    from identification.cli import main
+
+    ex = simulate_reflectors(em, OFFSETS_MM, 60, 1, noise=0.02, seed=3)
+    write_measurements(tmp_path / "r.csv", ex.calibration)
+    assert main(["calibrate", str(tmp_path / "r.csv"), "--out", str(tmp_path / "cal")]) == 0
+    assert "identifiable parameters: 24 of 42" in capsys.readouterr().out
+    report = json.loads((tmp_path / "cal" / "report.json").read_text())
+    assert report["measurement"]["kind"] == "reflectors"
+    offsets = report["instrument_estimates"]
+    assert len(offsets) == 9 and all(0 < e["std"] < 0.02 and e["unit"] == "mm" for e in offsets.values())
+    assert main(["report", str(tmp_path / "cal")]) == 0
+    page = (tmp_path / "cal" / "report" / "report.html").read_text()
+    assert "reflector3.offset_z" in page and "estimates-instrument" in page
+
+
+def test_calibrate_weights_by_a_tracker_noise_model_and_states_it(em, tmp_path, capsys):
+    import json
+
+    from identification.cli import main
+
+    noise = TrackerNoise(0.01, 5)
+    _, data = _tracker_experiment(em, 1, noise)
+    write_measurements(tmp_path / "p.csv", data)
+    code = main(["calibrate", str(tmp_path / "p.csv"), "--out", str(tmp_path / "cal"),
+                 "--noise-model", "tracker:radial_mm=0.01,angular_urad=5"])
+    assert code == 0
+    report = json.loads((tmp_path / "cal" / "report.json").read_text())
+    assert report["measurement"]["noise"] == {"tracker_radial_mm": 0.01, "tracker_angular_urad": 5.0}
+    capsys.readouterr()
+    code = main(["calibrate", str(tmp_path / "p.csv"), "--out", str(tmp_path / "bad"),
+                 "--noise-model", "tracker:radial=0.01"])
+    err = capsys.readouterr().err
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "'radial=0.01' is not radial_mm=R" in err
+    assert not (tmp_path / "bad").exists()
+
+
+def test_a_pose_calibration_states_its_default_noise_weights(em, tmp_path):
+    import json
+
+    from identification.cli import main
+
+    ex = simulate(em, n_poses=40, n_heldout=1, noise_mm=0.05, seed=2, measurement="pose")
+    write_measurements(tmp_path / "pose.csv", ex.calibration)
+    assert main(["calibrate", str(tmp_path / "pose.csv"), "--out", str(tmp_path / "cal")]) == 0
+    noise = json.loads((tmp_path / "cal" / "report.json").read_text())["measurement"]["noise"]
+    assert noise == {"position_noise_mm": 0.05, "rotation_noise_rad": np.radians(0.01)}
+    assert main(["report", str(tmp_path / "cal")]) == 0
+    assert "stated noise: position_noise_mm" in (tmp_path / "cal" / "report" / "report.html").read_text()

@@ -96,3 +96,22 @@ def test_library_calls_run_with_one_blas_thread_and_restore_the_callers(monkeypa
         after = {pool["num_threads"] for pool in threadpool_info()}
     assert seen and all(threads == {1} for threads in seen)
     assert before == after == {2}
+
+
+def test_progress_lines_go_to_a_terminal_only(monkeypatch):
+    """A captured stderr (a script, a test) never gets progress lines, however slow the run."""
+    import io
+    import logging
+
+    from identification.progress import progress_on_stderr
+
+    log = logging.getLogger("identification.test")
+    monkeypatch.delenv("TA40_CALIB_PROGRESS", raising=False)
+    stream = io.StringIO()
+    with progress_on_stderr("p", start=0.0, stream=stream):  # started long ago: past the delay
+        log.info("a stage")
+    assert stream.getvalue() == ""
+    monkeypatch.setenv("TA40_CALIB_PROGRESS", "1")
+    with progress_on_stderr("p", start=0.0, stream=stream):
+        log.info("a stage")
+    assert "a stage" in stream.getvalue()

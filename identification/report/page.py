@@ -133,6 +133,7 @@ def _summary(r: CalibrationRecord) -> dict:
         ["instrument frame: rotation angle (deg)",
          _num(_rotation_angle_deg(np.asarray(r.registration.rotation)))],
     ]
+    rows += [[f"stated noise: {name}", _num(value)] for name, value in r.measurement.noise.items()]
     before_after = [
         [f"poses of the fit ({int(inliers.sum())})", _num(rms(before[inliers])),
          _num(float(before[inliers].max())), _num(rms(after[inliers])), _num(float(after[inliers].max()))],
@@ -200,6 +201,11 @@ def _estimates(r: CalibrationRecord) -> list[dict]:
         groups.append({"title": f"{title.capitalize()} ({unit})", "table": _table(
             f"estimates-{unit}", ["parameter", f"value ({unit})", f"std ({unit})", f"2 std ({unit})",
                                   "|value| / std (dimensionless)"], rows, {1, 2, 3, 4})})
+    if r.instrument:  # reflector offsets (mm, in the tool frame), estimated with the arm
+        rows = [[e.name, _num(e.value), _num(e.std), _num(2 * e.std)] for e in r.instrument]
+        groups.append({"title": "Instrument parameters: reflector offsets in the tool frame (mm)",
+                       "table": _table("estimates-instrument", ["parameter", "value (mm)", "std (mm)",
+                                                                "2 std (mm)"], rows, {1, 2, 3})})
     return groups
 
 
