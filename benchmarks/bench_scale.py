@@ -52,7 +52,9 @@ def run_measured(cmd: list[str], cwd: Path) -> dict:
     """Run ``cmd``; wall and CPU seconds, peak RSS (MB) and the output of the process."""
     start = time.perf_counter()
     with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
-        proc = subprocess.Popen(cmd, cwd=cwd, stdout=out, stderr=err, text=True)
+        # stderr is a file here, not a terminal: ask for the progress lines a person would see
+        proc = subprocess.Popen(cmd, cwd=cwd, stdout=out, stderr=err, text=True,
+                                env={**os.environ, "TA40_CALIB_PROGRESS": "1"})
         _, status, usage = os.wait4(proc.pid, 0)
         wall = time.perf_counter() - start
         proc.returncode = os.waitstatus_to_exitcode(status)

@@ -1,0 +1,134 @@
+"""Instruments: the same simulated TA-40 measured by each, with realistic noise for each.
+
+Per instrument, over ``--seeds`` random arms (errors ~1 mm / 0.2 deg, instrument 2-3 m
+away, 100 calibration poses, 200 held-out poses):
+
+* identifiable count: the arm's parameters (+ the instrument's own);
+* held-out position RMS against the noise-free truth, and the Cramer-Rao prediction of
+  each fit (its covariance, arm and instrument parameters together, the same weights as
+  the fit): their ratio should be ~1;
+* poses needed for 0.1 mm: the Cramer-Rao RMS falls as 1 / sqrt(N), so
+  N_0.1 = N (RMS_CR / 0.1 mm)^2, but never fewer than the equations the parameters need.
+
+Instruments and noise: ``point`` (one reflector, 0.05 mm per coordinate, equal weights);
+``tracker`` (one reflector, a tracker's 0.01 mm along the beam and 5 urad across it,
+weighted by the same noise model); ``tracker, off axis`` (the same, with the reflector
+80 mm off the last joint's axis); ``pose`` (0.05 mm and 0.01 deg, weighted); ``3
+reflectors`` (0.05 mm, each seen in 90% of the poses, offsets estimated).
+
+The bundled TA-40 tool point is on the last joint's axis, where the last frame's tilts
+are eliminated (rule 4 of :mod:`identification.redundancy`): exact at the nominal arm,
+but a true arm whose tool point is ~1 mm off the axis keeps tilt x lever errors of a few
+micrometres that no kept parameter holds. At 0.05 mm noise that is invisible; at a
+tracker's 0.01 mm it is the largest error left, and the held-out RMS exceeds the
+Cramer-Rao value (ratio ~1.3). Off the axis (27 parameters, no approximation) the same
+weights give a ratio ~1: the weights match the noise.
+
+    python benchmarks/bench_instruments.py [--seeds 5] [--json-out PATH]
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+from _common import emit, environment, positive_int
+
+from identification.data import MeasurementSet
+from identification.error_model import ErrorModel
+from identification.estimation import fit_data
+from identification.measurements import PointMeasurement, PoseMeasurement, TrackerNoise
+from identification.simulation import simulate, simulate_reflectors
+from identification.workflow import load_robot
+
+OFFSETS_MM = [[80.0, 0.0, 40.0], [-40.0, 70.0, 40.0], [-40.0, -70.0, 40.0]]
+POSES, HELDOUT = 100, 200
+
+
+def _rms(predicted: np.ndarray, truth: np.ndarray) -> float:
+    d = (predicted - truth).reshape(len(truth), -1, 3)
+    return float(np.sqrt(np.nanmean(np.sum(d**2, axis=2))))
+
+
+def _case(em: ErrorModel, name: str, seed: int) -> dict:
+    start = time.perf_counter()
+    if name == "tracker, off axis":
+        import pinocchio as pin
+
+        em = ErrorModel(em.robot.with_tool("tool", pin.SE3(np.eye(3), np.array([0.08, 0.0, 0.04])), "target"))
+    if name == "3 reflectors":
+        ex = simulate_reflectors(em, OFFSETS_MM, POSES, HELDOUT, noise=0.05, seed=seed)
+        result, _ = fit_data(em, ex.calibration)
+        achieved = _rms(result.predict_observations(ex.heldout), ex.heldout_true)
+        predicted = result.predicted_observation_rms(ex.heldout)
+    else:
+        kind = "pose" if name == "pose" else "point"
+        tracker = name.startswith("tracker")
+        ex_p = simulate(em, POSES, HELDOUT, noise_mm=0.0 if tracker else 0.05, seed=seed,
+                        measurement=kind, rotation_noise_deg=0.01)
+        data, model = ex_p.calibration, PointMeasurement()
+        if tracker:
+            noise = TrackerNoise(0.01, 5.0)
+            noisy = data.positions_mm + noise.sample(data.positions_mm, np.random.default_rng([seed, 9]))
+            data, model = MeasurementSet(data.q_rad, noisy), PointMeasurement(noise)
+        elif name == "pose":
+            model = PoseMeasurement(0.05, math.radians(0.01))
+        result, _ = fit_data(em, data, model)
+        achieved = _rms(result.predict_mm(ex_p.heldout.q_rad), ex_p.heldout_true_mm)
+        predicted = result.predicted_rms_mm(ex_p.heldout.q_rad)
+    n_unknowns = result.identifiable.count + len(result.instrument)
+    minimum = n_unknowns // result.measurement.rows + 1
+    return {
+        "instrument": name, "seed": seed, "arm_parameters": result.identifiable.count,
+        "instrument_parameters": len(result.instrument), "heldout_rms_mm": achieved,
+        "cramer_rao_rms_mm": predicted, "ratio": achieved / predicted,
+        "poses_for_0.1_mm": max(minimum, math.ceil(POSES * (predicted / 0.1) ** 2)),
+        "noise_scale": result.noise_scale, "seconds": time.perf_counter() - start,
+    }
+
+
+INSTRUMENTS = ("point", "tracker", "tracker, off axis", "pose", "3 reflectors")
+
+
+def run(seeds: int) -> dict:
+    em = ErrorModel(load_robot())
+    rows = [_case(em, name, seed) for name in INSTRUMENTS for seed in range(seeds)]
+    summary = []
+    for name in INSTRUMENTS:
+        mine = [r for r in rows if r["instrument"] == name]
+        achieved = float(np.sqrt(np.mean([r["heldout_rms_mm"] ** 2 for r in mine])))
+        predicted = float(np.sqrt(np.mean([r["cramer_rao_rms_mm"] ** 2 for r in mine])))
+        summary.append({"instrument": name, "arm_parameters": mine[0]["arm_parameters"],
+                        "instrument_parameters": mine[0]["instrument_parameters"],
+                        "heldout_rms_mm": achieved, "cramer_rao_rms_mm": predicted,
+                        "ratio": achieved / predicted,
+                        "poses_for_0.1_mm": max(r["poses_for_0.1_mm"] for r in mine)})
+    return {"benchmark": "instruments", "poses": POSES, "heldout": HELDOUT, "seeds": seeds,
+            "summary": summary, "rows": rows, "environment": environment()}
+
+
+def table(report: dict) -> str:
+    lines = [f"{'instrument':<17} {'arm + inst':>10} {'held-out mm':>11} {'Cramer-Rao':>10} {'ratio':>6} "
+             f"{'poses for 0.1 mm':>16}"]
+    for s in report["summary"]:
+        lines.append(f"{s['instrument']:<17} {s['arm_parameters']:>5} + {s['instrument_parameters']:<2} "
+                     f"{s['heldout_rms_mm']:>11.4f} {s['cramer_rao_rms_mm']:>10.4f} {s['ratio']:>6.3f} "
+                     f"{s['poses_for_0.1_mm']:>16}")
+    lines.append(f"RMS over {report['seeds']} seeds, {report['poses']} calibration poses each")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--seeds", type=positive_int, default=12)
+    parser.add_argument("--json-out", type=Path)
+    args = parser.parse_args()
+    report = run(args.seeds)
+    emit(report, table(report), args.json_out)
+
+
+if __name__ == "__main__":
+    main()
