@@ -243,13 +243,13 @@ def _tracker_experiment(em, seed, noise, n_poses=60):
     return ex, MeasurementSet(ex.calibration.q_rad, noisy)
 
 
-def test_tracker_weights_reach_the_cramer_rao_level_and_beat_unit_weights(em):
-    """Over 16 seeds: the weighted fit's held-out RMS against its Cramer-Rao prediction
-    (the same weights), its noise scale near 1, and no worse than the unweighted fit."""
+def _tracker_ratios(em, seeds, n_poses=100):
+    """Held-out RMS / Cramer-Rao RMS (the same weights), noise scales, and the unweighted
+    fit's held-out RMS, per seed."""
     noise = TrackerNoise(radial_mm=0.01, angular_urad=5)
     ratios, scales, weighted, plain = [], [], [], []
-    for seed in range(16):
-        ex, data = _tracker_experiment(em, seed, noise)
+    for seed in range(seeds):
+        ex, data = _tracker_experiment(em, seed, noise, n_poses)
         result, _ = fit_data(em, data, PointMeasurement(noise))
         unit, _ = fit_data(em, data, PointMeasurement())
         truth = ex.heldout_true_mm
@@ -258,9 +258,27 @@ def test_tracker_weights_reach_the_cramer_rao_level_and_beat_unit_weights(em):
         scales.append(result.noise_scale)
         weighted.append(err)
         plain.append(np.sqrt(np.mean(np.sum((unit.predict_mm(ex.heldout.q_rad) - truth) ** 2, axis=1))))
-    assert 0.85 < np.mean(ratios) < 1.15, ratios
-    assert abs(np.mean(scales) - 1) < 0.05
-    assert np.mean(weighted) <= np.mean(plain)
+    return np.array(ratios), np.array(scales), np.mean(weighted), np.mean(plain)
+
+
+def test_tracker_weights_reach_the_cramer_rao_level_and_beat_unit_weights():
+    """A target 80 mm off the last axis (27 parameters, no first-order rule), 12 seeds:
+    held-out RMS at the Cramer-Rao level of the same weights, noise scale near 1, and no
+    worse than the unweighted fit."""
+    em = ErrorModel(load_ta40().with_tool("tool", pin.SE3(np.eye(3), np.array([0.08, 0.0, 0.04])), "target"))
+    ratios, scales, weighted, plain = _tracker_ratios(em, 12)
+    assert 0.85 < ratios.mean() < 1.15, ratios
+    assert abs(scales.mean() - 1) < 0.03, scales
+    assert weighted <= plain
+
+
+def test_on_the_last_axis_the_tracker_sees_the_on_axis_rule_second_order_error(em):
+    """The bundled tool point is on the last axis: its tilts are eliminated (rule 4), exact
+    at the nominal arm only. At a tracker's 0.01 mm the true arm's tilt x ~1 mm lever shows:
+    held-out RMS above 1.1x the Cramer-Rao value and the noise scale above 1 (README,
+    Limitations). Off the axis (previous test) the same weights give ~1."""
+    ratios, scales, _, _ = _tracker_ratios(em, 12)
+    assert ratios.mean() > 1.1 and scales.mean() > 1.0, (ratios, scales)
 
 
 # ---- the command line ---------------------------------------------------------------------------
