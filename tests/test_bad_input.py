@@ -125,6 +125,7 @@ def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
     proc = subprocess.Popen(
         [sys.executable, "-m", "identification.cli", "calibrate", str(data), "--out", str(tmp_path / "out")],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        env={**os.environ, "TA40_CALIB_PROGRESS": "1"},  # stderr is a pipe: ask for the progress lines
     )
     try:
         # the first progress line (a run over 2 s): the data are read, a stage is under way
