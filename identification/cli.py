@@ -77,7 +77,9 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
     from .workflow import load_robot
 
     em = ErrorModel(load_robot(args.urdf, args.tool_frame))
-    options = {"count": args.reflectors} if args.measurement == "reflectors" else {}
+    options: dict = {"count": args.reflectors} if args.measurement == "reflectors" else {}
+    if args.measurement == "planes":
+        options = {"plane_ids": tuple(range(args.planes))}
     model = measurement_model(args.measurement, **options)
     rules = analytical_elimination(em, model, args.axis_tolerance_mm)
     numeric = numerical_elimination(em, model, n_poses=200, seed=0)
@@ -194,10 +196,10 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
 
 
 def _noise_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--measurement", choices=("point", "pose", "reflectors"),
+    p.add_argument("--measurement", choices=("point", "pose", "reflectors", "planes"),
                    help="what the file measures (default: what its header says: x,y,z a point; "
-                        "x,y,z,qx,qy,qz,qw a pose; x1,y1,z1,x2,... several reflectors); 'point' "
-                        "reads only the positions of a pose file")
+                        "x,y,z,qx,qy,qz,qw a pose; x1,y1,z1,x2,... several reflectors; plane: touches "
+                        "of planes); 'point' reads only the positions of a pose file")
     p.add_argument("--noise-model", metavar="SPEC",
                    help="per-reading noise of the tracker, e.g. tracker:radial_mm=0.01,angular_urad=5 "
                         "(radial noise along the beam, angular noise across it growing with range): "
@@ -225,6 +227,10 @@ def _measurement_for(args: argparse.Namespace, em, data):
                                  "--position-noise-mm and --rotation-noise-deg")
         return measurement_for(em, data, "pose", position_noise_mm=args.position_noise_mm,
                                rotation_noise_rad=math.radians(args.rotation_noise_deg))
+    if kind == "planes":
+        if noise is not None:
+            raise ParameterError("--noise-model is for point and reflector readings, not plane touches")
+        return measurement_for(em, data, kind)
     return measurement_for(em, data, kind, noise=noise)
 
 
@@ -598,12 +604,16 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("parameters", help="which errors a robot and measurement can identify, and why")
     _robot_args(p)
-    p.add_argument("--measurement", choices=("point", "position", "pose", "reflectors"), default="point",
+    p.add_argument("--measurement", choices=("point", "position", "pose", "reflectors", "planes"),
+                   default="point",
                    help="what the instrument measures: the tool point's position (3 coordinates a "
-                        "pose; 'position' is an old name for it), its full pose (6), or several "
-                        "reflectors on the tool with unknown offsets (3 each) (default point)")
+                        "pose; 'position' is an old name for it), its full pose (6), several "
+                        "reflectors on the tool with unknown offsets (3 each), or touches of planes of "
+                        "unknown placement (1 each) (default point)")
     p.add_argument("--reflectors", type=_whole_number(1), default=3,
                    help="how many reflectors, with --measurement reflectors (default 3)")
+    p.add_argument("--planes", type=_whole_number(3), default=3,
+                   help="how many planes, with --measurement planes (default 3; at least 3)")
     p.add_argument("--axis-tolerance-mm", type=_non_negative, default=1.0,
                    help="a tool point this close to the last joint axis counts as on it (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")

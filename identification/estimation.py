@@ -185,11 +185,16 @@ class CalibrationResult:
 
     @property
     def rms_residual_mm(self) -> float:
-        """Root mean square of the per-pose distance between measured and predicted."""
+        """Root mean square of the per-pose distance between measured and predicted (a plane
+        touch: of the distance to its plane)."""
+        if not self.measurement.position_rows:
+            return rms_distance(self.residuals)
         return rms_distance(self.point_residuals_mm)
 
     @property
     def max_residual_mm(self) -> float:
+        if not self.measurement.position_rows:
+            return float(np.abs(self.residuals).max())
         return float(np.linalg.norm(self.point_residuals_mm, axis=1).max())
 
     @property

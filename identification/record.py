@@ -447,7 +447,8 @@ def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, n
 
     For a point or a pose, the tool point; for several reflectors, the first reflector seen
     in that row, and the nominal model is the arm at zero errors with the offsets and
-    registration the fit started from.
+    registration the fit started from; for plane touches (robot root frame), the calibrated
+    tool point, its foot on its estimated plane as "measured", and the nominal arm's point.
     """
     result, data = calibration.result, calibration.data
     em, model = result.error_model, result.measurement
@@ -457,6 +458,14 @@ def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, n
         return data.positions_mm, result.predict_mm(data.q_rad), registered
     registration = model.register(em, data)
     start = model.initial_instrument(em, data, registration)
+    from .measurements import PlanesMeasurement
+
+    if isinstance(model, PlanesMeasurement):  # the tool point, and its foot on its estimated plane
+        calibrated = result.predict_mm(data.q_rad)
+        normals = model.planes(result.instrument)[0][model.plane_index(data)]
+        touched = calibrated + result.residuals[:, :1] * normals  # residual: measured - predicted
+        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+        return touched, calibrated, nominal
     nominal = model.linearize(em, np.zeros(em.n_parameters), start, registration, data).predicted
     calibrated = result.predict_observations(data)
     seen = model.mask(data).reshape(len(data), -1, 3).all(axis=2)

@@ -34,10 +34,11 @@ from ta40_pin.robot import Robot
 from .data import MeasurementSet, write_measurements
 from .error_model import ErrorModel
 from .estimation import Registration
+from .measurements.planes import touch_planes
 from .outputs import atomic_output_dir
 
 __all__ = ["SIMULATION_FILES", "SimulatedExperiment", "InstrumentExperiment", "simulate",
-           "simulate_reflectors", "random_errors", "random_instrument"]
+           "simulate_reflectors", "simulate_planes", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 """What :meth:`SimulatedExperiment.write` writes, in this order."""
@@ -171,6 +172,57 @@ def simulate_reflectors(
     calibration, _ = measure(n_poses, "<simulated reflectors>")
     heldout, heldout_true = measure(n_heldout, "<simulated reflectors held-out>")
     return InstrumentExperiment(calibration, heldout, heldout_true, true_x, instrument, offsets.ravel(), seed)
+
+
+PLANE_NORMALS = np.array([[1.0, 0.1, 0.3], [0.2, 1.0, -0.2], [-0.1, 0.3, 1.0], [1.0, -1.0, 0.5]])
+"""Normals of the simulated planes (root frame; normalised): three nearly orthogonal, then a fourth."""
+
+
+def simulate_planes(
+    em: ErrorModel,
+    n_planes: int = 3,
+    touches_per_plane: int = 40,
+    n_heldout: int = 200,
+    noise_mm: float = 0.01,
+    seed: int = 0,
+    translation_mm: float = 1.0,
+    rotation_deg: float = 0.2,
+) -> InstrumentExperiment:
+    """The tool point touching ``n_planes`` planes (normals :data:`PLANE_NORMALS`, each at the
+    70th percentile of the true arm's reach along it: in the workspace, away from the base),
+    ``touches_per_plane`` times each; a touch
+    misses its plane by normal noise of ``noise_mm`` (the probe's). Readings: the plane ids.
+    Held-out: the true arm's tool positions in its root frame at random poses (a point
+    set, ``heldout_true`` (N, 3)). ``true_instrument``: each plane's normal and distance (k, 4).
+    """
+    if not 1 <= n_planes <= len(PLANE_NORMALS):
+        raise ParameterError(f"simulate_planes places 1 to {len(PLANE_NORMALS)} planes, not {n_planes}")
+    rng = np.random.default_rng(seed)
+    true_x = random_errors(em, rng, translation_mm, rotation_deg)
+    normals = PLANE_NORMALS[:n_planes] / np.linalg.norm(PLANE_NORMALS[:n_planes], axis=1)[:, None]
+    reach = em.positions_mm(true_x, em.random_configurations(500, seed))
+    distances = np.quantile(reach @ normals.T, 0.7, axis=0)
+    noise_rng = np.random.default_rng([seed, 4])
+    q, ids = [], []
+    for k, (normal, distance) in enumerate(zip(normals, distances)):
+        found: list[np.ndarray] = []
+        while len(found) < touches_per_plane:
+            tries = distance + noise_rng.normal(0.0, noise_mm, 2 * touches_per_plane)
+            start = rng.uniform(em.lower_rad, em.upper_rad, size=(len(tries), em.n_joints))
+            poses = touch_planes(em, true_x, start, np.tile(normal, (len(tries), 1)), tries)
+            found += list(poses[np.isfinite(poses).all(axis=1)])
+        q += found[:touches_per_plane]
+        ids += [k] * touches_per_plane
+    q_cal = np.array(q)
+    readings = np.array(ids, float)[:, None]
+    calibration = MeasurementSet(q_cal, np.full((len(q_cal), 3), np.nan), "<simulated planes>",
+                                 readings=readings, kind="planes")
+    q_val = rng.uniform(em.lower_rad, em.upper_rad, size=(n_heldout, em.n_joints))
+    true_val = em.positions_mm(true_x, q_val)
+    heldout = MeasurementSet(q_val, true_val, "<simulated planes held-out>")
+    return InstrumentExperiment(calibration, heldout, true_val, true_x,
+                                Registration(np.eye(3), np.zeros(3)),
+                                np.hstack([normals, distances[:, None]]), seed)
 
 
 def simulate(

@@ -334,3 +334,145 @@ def test_a_pose_calibration_states_its_default_noise_weights(em, tmp_path):
     assert noise == {"position_noise_mm": 0.05, "rotation_noise_rad": np.radians(0.01)}
     assert main(["report", str(tmp_path / "cal")]) == 0
     assert "stated noise: position_noise_mm" in (tmp_path / "cal" / "report" / "report.html").read_text()
+
+
+# ---- planar constraints -----------------------------------------------------------------------
+
+def _off_axis_em():
+    """A target 80 mm off the last axis: no first-order rule, so recovery is exact."""
+    target = pin.SE3(np.eye(3), np.array([0.08, 0.0, 0.04]))
+    return ErrorModel(load_ta40().with_tool("tool", target, "target"))
+
+
+def _up_to_similarity(predicted, truth):
+    """Held-out positions after the best-fit similarity: planes fix neither the frame nor the scale."""
+    from identification.estimation import register_similarity
+
+    registration, scale = register_similarity(predicted, truth)
+    moved = scale * predicted @ registration.rotation.T + registration.translation_mm
+    return moved - truth
+
+
+def _cramer_rao_up_to_similarity(result, q):
+    """sqrt(trace((I - P) J C J^T (I - P)) / N): the prediction covariance with the 7
+    directions a similarity removes (translations, rotations, scale of the point set)
+    projected out, P their projector."""
+    points = result.predict_mm(q)
+    jac = result.error_model.jacobian(result.x, q, columns=result.identifiable.indices)
+    jac = jac.reshape(-1, len(result.std))
+    centred = points - points.mean(axis=0)
+    basis = [np.tile(np.eye(3)[i], len(points)) for i in range(3)]
+    basis += [np.cross(np.eye(3)[i], centred).ravel() for i in range(3)] + [centred.ravel()]
+    g, _ = np.linalg.qr(np.array(basis).T)
+    projected = jac - g @ (g.T @ jac)
+    return float(np.sqrt(np.trace(projected @ result.covariance @ projected.T) / len(points)))
+
+
+def test_plane_jacobians_match_finite_differences():
+    from identification.simulation import simulate_planes
+
+    em = _off_axis_em()
+    ex = simulate_planes(em, 3, 3, 1, noise_mm=0.0, seed=2)
+    model = measurement_for(em, ex.calibration)
+    rng = np.random.default_rng(0)
+    x, inst = random_errors(em, rng), rng.normal(0, 0.01, 9)
+    lin = model.linearize(em, x, inst, model.register(em, ex.calibration), ex.calibration)
+    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
+    for j in range(em.n_parameters):
+        dx = np.zeros(em.n_parameters)
+        dx[j] = steps[j]
+        fd = (model.linearize(em, x + dx, inst, None, ex.calibration).residual
+              - model.linearize(em, x - dx, inst, None, ex.calibration).residual) / (2 * steps[j])
+        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
+    for j in range(9):
+        d = np.zeros(9)
+        d[j] = 1e-6
+        fd = (model.linearize(em, x, inst + d, None, ex.calibration).residual
+              - model.linearize(em, x, inst - d, None, ex.calibration).residual) / 2e-6
+        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd, atol=1e-5)
+
+
+@pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
+@pytest.mark.parametrize("count", [3, 4])
+def test_plane_rules_agree_with_the_rank_at_touches(robot_name, count):
+    """Frame 0 (the instrument frame), the directions joint 1's rule moves into frame 1, and
+    one length (the scale) are not identifiable: rules and rank agree, and the kept columns
+    with the planes' reproduce any full error vector at touches."""
+    from identification.measurements import PlanesMeasurement
+
+    em = ErrorModel(load_robot_by_name(robot_name))
+    model = PlanesMeasurement(tuple(range(count)))
+    rules, numeric = analytical_elimination(em, model), numerical_elimination(em, model)
+    assert rules.count == numeric.count
+    scale = [e for e in rules.eliminated if "no length" in e.rule]
+    assert len(scale) == 1 and all(f"frame0.{err}" not in rules.names for err in ("trans_x", "rot_x"))
+    q = em.random_configurations(120, seed=2)
+    jac = model.design_jacobian(em, q)[:, 0, :]
+    inst = model.design_instrument_jacobian(em, q)[:, 0, :]
+    kept = np.hstack([jac[:, list(rules.indices)], inst])
+    full = jac @ np.random.default_rng(1).normal(size=em.n_parameters)
+    fit, *_ = np.linalg.lstsq(kept, full, rcond=None)
+    assert np.linalg.norm(kept @ fit - full) < 1e-7 * np.linalg.norm(full)
+
+
+def test_three_planes_identify_18_ta40_parameters_and_9_plane_parameters(em):
+    from identification.measurements import PlanesMeasurement
+
+    model = PlanesMeasurement((0, 1, 2))
+    assert (analytical_elimination(em, model).count, len(model.instrument_layout)) == (18, 9)
+
+
+def test_planes_noise_free_recover_the_arm_up_to_a_similarity():
+    from identification.simulation import simulate_planes
+
+    em = _off_axis_em()
+    ex = simulate_planes(em, 3, 40, 100, noise_mm=0.0, seed=1)
+    result, _ = fit_data(em, ex.calibration)
+    assert result.converged and result.identifiable.count == 20 and np.abs(result.residuals).max() < 1e-9
+    assert np.abs(_up_to_similarity(result.predict_mm(ex.heldout.q_rad), ex.heldout_true)).max() < 1e-6
+
+
+def test_planes_with_noise_reach_the_cramer_rao_level():
+    from identification.simulation import simulate_planes
+
+    em = _off_axis_em()
+    ratios, sigmas = [], []
+    for seed in range(8):
+        ex = simulate_planes(em, 3, 40, 150, noise_mm=0.01, seed=seed)
+        result, _ = fit_data(em, ex.calibration)
+        error = _up_to_similarity(result.predict_mm(ex.heldout.q_rad), ex.heldout_true)
+        ratios.append(np.sqrt(np.mean(np.sum(error**2, axis=1)))
+                      / _cramer_rao_up_to_similarity(result, ex.heldout.q_rad))
+        sigmas.append(result.sigma_mm)
+    assert 0.8 < np.mean(ratios) < 1.2, ratios
+    assert abs(np.mean(sigmas) / 0.01 - 1) < 0.1, sigmas
+
+
+def test_a_planes_file_needs_three_non_parallel_planes(em, tmp_path):
+    from identification.workflow import calibrate_measurements
+
+    q = em.random_configurations(12, seed=0)
+    rows = "".join(",".join(map(str, row)) + f",{i % 2}\n" for i, row in enumerate(q))
+    text = "q1,q2,q3,q4,q5,q6,plane\n" + rows
+    (tmp_path / "two.csv").write_text(text)
+    data = read_measurements(tmp_path / "two.csv", 6)
+    with pytest.raises(CalibrationError, match=r"touches of 2 plane\(s\).*three or more non-parallel"):
+        calibrate_measurements(em.robot, data)
+    (tmp_path / "bad.csv").write_text("q1,q2,q3,q4,q5,q6,plane\n0,0,0,0,0,0,1.5\n")
+    with pytest.raises(CalibrationError, match="line 2, column plane: the plane id of data row 1 is 1.5"):
+        read_measurements(tmp_path / "bad.csv", 6)
+
+
+def test_calibrate_reads_plane_touches_from_the_header(em, tmp_path, capsys):
+    import json
+
+    from identification.cli import main
+    from identification.simulation import simulate_planes
+
+    ex = simulate_planes(em, 3, 30, 1, noise_mm=0.01, seed=3)
+    write_measurements(tmp_path / "planes.csv", ex.calibration)
+    assert (tmp_path / "planes.csv").read_text().splitlines()[0] == "q1,q2,q3,q4,q5,q6,plane"
+    assert main(["calibrate", str(tmp_path / "planes.csv"), "--out", str(tmp_path / "cal")]) == 0
+    assert "identifiable parameters: 18 of 42" in capsys.readouterr().out
+    report = json.loads((tmp_path / "cal" / "report.json").read_text())
+    assert report["measurement"]["kind"] == "planes" and len(report["instrument_estimates"]) == 9

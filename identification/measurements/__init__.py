@@ -16,6 +16,7 @@ from ta40_pin.errors import ParameterError
 
 from .base import Linearization, MeasurementModel
 from .noise import TrackerNoise, parse_noise_model
+from .planes import PlanesMeasurement
 from .point import PointMeasurement
 from .pose import PoseMeasurement
 from .reflectors import ReflectorsMeasurement
@@ -25,13 +26,14 @@ if TYPE_CHECKING:
     from ..error_model import ErrorModel
 
 __all__ = ["Linearization", "MeasurementModel", "PointMeasurement", "PoseMeasurement",
-           "ReflectorsMeasurement", "TrackerNoise", "parse_noise_model",
+           "ReflectorsMeasurement", "PlanesMeasurement", "TrackerNoise", "parse_noise_model",
            "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
 
 MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     PointMeasurement.kind: PointMeasurement,
     PoseMeasurement.kind: PoseMeasurement,
     ReflectorsMeasurement.kind: ReflectorsMeasurement,
+    PlanesMeasurement.kind: PlanesMeasurement,
 }
 _ALIASES = {"position": "point"}
 

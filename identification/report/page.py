@@ -201,11 +201,12 @@ def _estimates(r: CalibrationRecord) -> list[dict]:
         groups.append({"title": f"{title.capitalize()} ({unit})", "table": _table(
             f"estimates-{unit}", ["parameter", f"value ({unit})", f"std ({unit})", f"2 std ({unit})",
                                   "|value| / std (dimensionless)"], rows, {1, 2, 3, 4})})
-    if r.instrument:  # reflector offsets (mm, in the tool frame), estimated with the arm
-        rows = [[e.name, _num(e.value), _num(e.std), _num(2 * e.std)] for e in r.instrument]
-        groups.append({"title": "Instrument parameters: reflector offsets in the tool frame (mm)",
-                       "table": _table("estimates-instrument", ["parameter", "value (mm)", "std (mm)",
-                                                                "2 std (mm)"], rows, {1, 2, 3})})
+    if r.instrument:  # reflector offsets (mm, tool frame) or planes (rad, mm), estimated with the arm
+        rows = [[e.name, e.unit, _num(e.value), _num(e.std), _num(2 * e.std)] for e in r.instrument]
+        groups.append({"title": "Instrument parameters, estimated with the arm (reflector offsets in the "
+                                "tool frame; plane normals as small rotations of their reference, distances)",
+                       "table": _table("estimates-instrument", ["parameter", "unit", "value", "std",
+                                                                "2 std"], rows, {2, 3, 4})})
     return groups
 
 
