@@ -80,6 +80,8 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
     options: dict = {"count": args.reflectors} if args.measurement == "reflectors" else {}
     if args.measurement == "planes":
         options = {"plane_ids": tuple(range(args.planes))}
+    if args.measurement == "camera":
+        options = {"count": args.reflectors}
     model = measurement_model(args.measurement, **options)
     rules = analytical_elimination(em, model, args.axis_tolerance_mm)
     numeric = numerical_elimination(em, model, n_poses=200, seed=0)
@@ -196,7 +198,13 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
 
 
 def _noise_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--measurement", choices=("point", "pose", "reflectors", "planes"),
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml",
+                   help="the camera's intrinsics for pixel data (header u1,v1,...): an OpenCV / ROS "
+                        "camera_info YAML (K, D with plumb_bob, width, height)")
+    p.add_argument("--pixel-noise-px", type=_positive_float, default=0.5,
+                   help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
+                        "(default 0.5)")
+    p.add_argument("--measurement", choices=("point", "pose", "reflectors", "planes", "camera"),
                    help="what the file measures (default: what its header says: x,y,z a point; "
                         "x,y,z,qx,qy,qz,qw a pose; x1,y1,z1,x2,... several reflectors; plane: touches "
                         "of planes); 'point' reads only the positions of a pose file")
@@ -227,6 +235,14 @@ def _measurement_for(args: argparse.Namespace, em, data):
                                  "--position-noise-mm and --rotation-noise-deg")
         return measurement_for(em, data, "pose", position_noise_mm=args.position_noise_mm,
                                rotation_noise_rad=math.radians(args.rotation_noise_deg))
+    if kind == "camera":
+        if args.camera is None:
+            raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
+                                 "camera_info.yaml")
+        from .measurements import read_camera_info
+
+        return measurement_for(em, data, kind, intrinsics=read_camera_info(args.camera),
+                               pixel_noise_px=args.pixel_noise_px)
     if kind == "planes":
         if noise is not None:
             raise ParameterError("--noise-model is for point and reflector readings, not plane touches")
@@ -310,9 +326,16 @@ def _print_calibration(calibration, out: Path | None) -> None:
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
           f"({len(ident.eliminated)} eliminated by the structure rules)")
     state = "converged" if result.converged else "did NOT converge"
+    px = result.measurement.reading_size == 2  # a camera: residuals in pixels
+    unit = "px" if px else "mm"
     print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
-          f"RMS residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
-          f"sigma {result.sigma_mm:.4f} mm, condition number {result.condition_number:.3g}")
+          f"RMS residual {result.rms_residual_mm:.4f} {unit}, max {result.max_residual_mm:.4f} {unit}, "
+          f"sigma {result.sigma_mm:.4f} {unit}, condition number {result.condition_number:.3g}")
+    if result.instrument.size and not px:
+        names = result.measurement.instrument_layout.names
+        more = ", ..." if len(names) > 3 else ""
+        print(f"instrument parameters: {len(names)} ({', '.join(names[:3])}{more}), "
+              "in report.json's instrument_estimates")
     if out is not None:
         *first, last = (str(out / name) for name in CALIBRATION_FILES)
         print(f"wrote {', '.join(first)} and {last}")
@@ -604,7 +627,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("parameters", help="which errors a robot and measurement can identify, and why")
     _robot_args(p)
-    p.add_argument("--measurement", choices=("point", "position", "pose", "reflectors", "planes"),
+    p.add_argument("--measurement", choices=("point", "position", "pose", "reflectors", "planes", "camera"),
                    default="point",
                    help="what the instrument measures: the tool point's position (3 coordinates a "
                         "pose; 'position' is an old name for it), its full pose (6), several "

@@ -165,18 +165,24 @@ class CalibrationResult:
         return lin.predicted
 
     def predicted_observation_rms(self, data: MeasurementSet, rows=None) -> float:
-        """Cramer-Rao RMS of the prediction error of ``data``'s seen readings: per point for
-        position rows (``rows`` default), sqrt(mean trace(J_v C J_v^T)) over the seen points,
-        with the joint covariance of arm and instrument parameters."""
-        rows = list(self.measurement.position_rows if rows is None else rows)
+        """Cramer-Rao RMS of the prediction error of ``data``'s seen readings: per reading
+        (a point's 3 position rows; a pixel's 2 for a camera), sqrt(mean trace(J_v C J_v^T))
+        over the seen readings, with the joint covariance of arm and instrument parameters.
+        ``rows`` (default: the position rows, or every row if there are none) selects them."""
+        model = self.measurement
+        size = model.reading_size
+        if rows is None:
+            rows = model.position_rows or tuple(range(model.rows))
+            size = 3 if model.position_rows else size
+        rows = list(rows)
         lin = self.measurement.linearize(self.error_model, self.x, self.instrument, self.registration,
                                          data, columns=self.identifiable.indices)
         jac = np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2)[:, rows]
         cov = self.joint_covariance if self.joint_covariance is not None else self.covariance
         variance = np.einsum("nip,pq,niq->ni", jac, cov, jac)
         seen = self.measurement.mask(data)[:, rows]
-        per_point = np.where(seen, variance, 0.0).reshape(len(data), -1, 3).sum(axis=2)
-        points = seen.reshape(len(data), -1, 3).all(axis=2)
+        per_point = np.where(seen, variance, 0.0).reshape(len(data), -1, size).sum(axis=2)
+        points = seen.reshape(len(data), -1, size).all(axis=2)
         return float(np.sqrt(per_point[points].mean()))
 
     @property
@@ -186,16 +192,24 @@ class CalibrationResult:
     @property
     def rms_residual_mm(self) -> float:
         """Root mean square of the per-pose distance between measured and predicted (a plane
-        touch: of the distance to its plane)."""
+        touch: of the distance to its plane; a camera: of the pixel error, in px)."""
         if not self.measurement.position_rows:
-            return rms_distance(self.residuals)
+            return rms_distance(self._readings())
         return rms_distance(self.point_residuals_mm)
 
     @property
     def max_residual_mm(self) -> float:
         if not self.measurement.position_rows:
-            return float(np.abs(self.residuals).max())
+            return float(np.linalg.norm(self._readings(), axis=1).max())
         return float(np.linalg.norm(self.point_residuals_mm, axis=1).max())
+
+    def _readings(self) -> np.ndarray:
+        """Each seen reading's residual (M, reading_size): a plane distance (mm) or a pixel (px)."""
+        size = self.measurement.reading_size
+        readings = self.residuals.reshape(-1, size)
+        if self.observed is None:
+            return readings
+        return readings[self.observed.reshape(-1, size).all(axis=1)]
 
     @property
     def estimates(self) -> dict[str, tuple[float, float]]:

@@ -442,6 +442,15 @@ def _noise_settings(model: MeasurementModel) -> dict[str, float]:
     return out
 
 
+def _fit_residuals(result, measured: np.ndarray, calibrated: np.ndarray,
+                   outlier: np.ndarray) -> ResidualStatistics:
+    """The fit's residual statistics in mm: its own for a position measurement; for a camera
+    (pixels), those of the rays' points at the calibrated depth, poses of the fit."""
+    if result.measurement.reading_size != 2:
+        return ResidualStatistics(result.rms_residual_mm, result.max_residual_mm)
+    return ResidualStatistics.of(calibrated[~outlier], measured[~outlier])
+
+
 def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(measured, calibrated, nominal registered) positions per data row, (N, 3) mm.
 
@@ -458,8 +467,18 @@ def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, n
         return data.positions_mm, result.predict_mm(data.q_rad), registered
     registration = model.register(em, data)
     start = model.initial_instrument(em, data, registration)
-    from .measurements import PlanesMeasurement
+    from .measurements import CameraMeasurement, PlanesMeasurement
 
+    if isinstance(model, CameraMeasurement):  # targets in the optical frame; a pixel as its ray's point
+        targets = model.target_positions_mm(em, result.x, result.instrument, result.registration, data.q_rad)
+        zero = np.zeros(em.n_parameters)
+        start_targets = model.target_positions_mm(em, zero, start, registration, data.q_rad)
+        seen = model.mask(data).reshape(len(data), -1, 2).all(axis=2)
+        first = np.argmax(seen, axis=1)
+        rows = np.arange(len(data))
+        calibrated = targets[rows, first]
+        pixels = model.observations(data).reshape(len(data), -1, 2)[rows, first]
+        return model.on_rays_mm(pixels, calibrated[:, 2]), calibrated, start_targets[rows, first]
     if isinstance(model, PlanesMeasurement):  # the tool point, and its foot on its estimated plane
         calibrated = result.predict_mm(data.q_rad)
         normals = model.planes(result.instrument)[0][model.plane_index(data)]
@@ -513,7 +532,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
                         for name, (value, std) in result.estimates.items()),
         registration=RegistrationRecord(tuple(map(tuple, result.registration.rotation.tolist())),
                                         tuple(result.registration.translation_mm.tolist())),
-        residuals=ResidualStatistics(result.rms_residual_mm, result.max_residual_mm),
+        residuals=_fit_residuals(result, measured, calibrated, outlier),
         sigma_mm=result.sigma_mm,
         nominal_registered=ResidualStatistics.of(nominal_registered, measured),
         condition_number=result.condition_number,

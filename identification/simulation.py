@@ -38,7 +38,7 @@ from .measurements.planes import touch_planes
 from .outputs import atomic_output_dir
 
 __all__ = ["SIMULATION_FILES", "SimulatedExperiment", "InstrumentExperiment", "simulate",
-           "simulate_reflectors", "simulate_planes", "random_errors", "random_instrument"]
+           "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 """What :meth:`SimulatedExperiment.write` writes, in this order."""
@@ -172,6 +172,74 @@ def simulate_reflectors(
     calibration, _ = measure(n_poses, "<simulated reflectors>")
     heldout, heldout_true = measure(n_heldout, "<simulated reflectors held-out>")
     return InstrumentExperiment(calibration, heldout, heldout_true, true_x, instrument, offsets.ravel(), seed)
+
+
+def look_at(eye_mm: np.ndarray, target_mm: np.ndarray) -> Registration:
+    """Camera <- base of an OpenCV optical frame at ``eye_mm`` looking at ``target_mm`` (z
+    forward, x right, y down; the base's z up in the image)."""
+    z = (target_mm - eye_mm) / np.linalg.norm(target_mm - eye_mm)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    rotation = np.array([x, np.cross(z, x), z])
+    return Registration(rotation, -rotation @ eye_mm)
+
+
+def simulate_camera(
+    em: ErrorModel,
+    offsets_mm,
+    intrinsics=None,
+    n_poses: int = 100,
+    n_heldout: int = 200,
+    pixel_noise_px: float = 0.5,
+    seed: int = 0,
+    distance_m: float = 4.0,
+    translation_mm: float = 1.0,
+    rotation_deg: float = 0.2,
+) -> InstrumentExperiment:
+    """Targets at ``offsets_mm`` (k, 3) on the tool seen by a camera ``distance_m`` from the
+    base, above it, looking at the middle of the reach: pixels with normal noise. A target
+    behind the camera or outside the image is not seen (NaN); a pose that sees none is
+    drawn again. ``heldout_true``: the held-out targets' noise-free pixels (N, 2k); the
+    true targets in the camera frame are ``true_camera_points(...)`` of the experiment's
+    arm (here, positions for the position checks are recomputed by the caller)."""
+    from .measurements.camera import CameraIntrinsics, project
+
+    intrinsics = intrinsics or CameraIntrinsics.ideal()
+    offsets = np.asarray(offsets_mm, float).reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    true_x = random_errors(em, rng, translation_mm, rotation_deg)
+    reach = em.positions_mm(true_x, em.random_configurations(300, seed))
+    centre = reach.mean(axis=0)
+    azimuth = rng.uniform(0, 2 * np.pi)
+    direction = np.array([np.cos(azimuth), np.sin(azimuth), 0.5]) / np.linalg.norm([1.0, 0.5])
+    camera = look_at(centre + distance_m * 1e3 * direction, centre)
+    noise_rng = np.random.default_rng([seed, 5])
+
+    def measure(n: int, source: str) -> tuple[MeasurementSet, np.ndarray]:
+        rows_q: list[np.ndarray] = []
+        rows_px: list[np.ndarray] = []
+        rows_true: list[np.ndarray] = []
+        while len(rows_q) < n:
+            q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
+            tool = em.placements(true_x, q)
+            points = np.stack([camera.apply(tool[:, :3, 3] + tool[:, :3, :3] @ o) for o in offsets], axis=1)
+            pixels = project(points.reshape(-1, 3), intrinsics)[0].reshape(n, len(offsets), 2)
+            seen = ((points[..., 2] > 100.0) & (pixels[..., 0] >= 0) & (pixels[..., 0] < intrinsics.width)
+                    & (pixels[..., 1] >= 0) & (pixels[..., 1] < intrinsics.height))
+            noisy = pixels + noise_rng.normal(0.0, pixel_noise_px, pixels.shape)
+            noisy[~seen], pixels[~seen] = np.nan, np.nan
+            keep = seen.any(axis=1)
+            rows_q += list(q[keep])
+            rows_px += list(noisy[keep].reshape(-1, 2 * len(offsets)))
+            rows_true += list(pixels[keep].reshape(-1, 2 * len(offsets)))
+        q_all = np.array(rows_q[:n])
+        data = MeasurementSet(q_all, np.full((n, 3), np.nan), source, readings=np.array(rows_px[:n]),
+                              kind="camera")
+        return data, np.array(rows_true[:n])
+
+    calibration, _ = measure(n_poses, "<simulated camera>")
+    heldout, heldout_true = measure(n_heldout, "<simulated camera held-out>")
+    return InstrumentExperiment(calibration, heldout, heldout_true, true_x, camera, offsets.ravel(), seed)
 
 
 PLANE_NORMALS = np.array([[1.0, 0.1, 0.3], [0.2, 1.0, -0.2], [-0.1, 0.3, 1.0], [1.0, -1.0, 0.5]])

@@ -476,3 +476,148 @@ def test_calibrate_reads_plane_touches_from_the_header(em, tmp_path, capsys):
     assert "identifiable parameters: 18 of 42" in capsys.readouterr().out
     report = json.loads((tmp_path / "cal" / "report.json").read_text())
     assert report["measurement"]["kind"] == "planes" and len(report["instrument_estimates"]) == 9
+
+
+# ---- a calibrated camera ----------------------------------------------------------------------
+
+CAMERA_INFO = """image_width: 1280
+image_height: 960
+camera_name: cell
+camera_matrix:
+  rows: 3
+  cols: 3
+  data: [1200, 0, 640, 0, 1210, 480, 0, 0, 1]
+distortion_model: plumb_bob
+distortion_coefficients:
+  rows: 1
+  cols: 5
+  data: [0.05, -0.02, 0.001, -0.001, 0.003]
+"""
+TARGETS_MM = [[80.0, 0.0, 40.0], [-40.0, 70.0, 40.0]]
+
+
+@pytest.fixture(scope="module")
+def intrinsics(tmp_path_factory):
+    from identification.measurements import read_camera_info
+
+    path = tmp_path_factory.mktemp("camera") / "camera.yaml"
+    path.write_text(CAMERA_INFO)
+    return read_camera_info(path)
+
+
+def test_camera_info_is_read_and_bad_files_are_named(intrinsics, tmp_path):
+    from identification.measurements import read_camera_info
+
+    assert intrinsics.matrix[1, 1] == 1210 and (intrinsics.width, intrinsics.height) == (1280, 960)
+    np.testing.assert_array_equal(intrinsics.distortion, [0.05, -0.02, 0.001, -0.001, 0.003])
+    for text, message in [("image_width: 10\n", "key 'K' is missing"),
+                          (CAMERA_INFO.replace("plumb_bob", "equidistant"), "only plumb_bob"),
+                          (CAMERA_INFO.replace("[1200, 0, 640,", "[1200, 0,"), "must hold 9 numbers"),
+                          ("[1, 2", "not valid YAML")]:
+        (tmp_path / "c.yaml").write_text(text)
+        with pytest.raises(CalibrationError, match=f"c.yaml: .*{message}"):
+            read_camera_info(tmp_path / "c.yaml")
+
+
+def test_the_projection_is_the_plumb_bob_model(intrinsics):
+    """cv2.projectPoints against the plumb_bob formulas written out, and its Jacobian in the
+    point against central differences."""
+    from identification.measurements.camera import project
+
+    points = np.random.default_rng(0).uniform([-800, -600, 2000], [800, 600, 5000], (20, 3))
+    pixels, jac = project(points, intrinsics)
+    k1, k2, p1, p2, k3 = intrinsics.distortion
+    x, y = points[:, 0] / points[:, 2], points[:, 1] / points[:, 2]
+    r2 = x * x + y * y
+    radial = 1 + k1 * r2 + k2 * r2**2 + k3 * r2**3
+    xd = x * radial + 2 * p1 * x * y + p2 * (r2 + 2 * x * x)
+    yd = y * radial + p1 * (r2 + 2 * y * y) + 2 * p2 * x * y
+    k = intrinsics.matrix
+    np.testing.assert_allclose(pixels, np.column_stack([k[0, 0] * xd + k[0, 2], k[1, 1] * yd + k[1, 2]]),
+                               atol=1e-9)
+    for j in range(3):
+        d = np.zeros(3)
+        d[j] = 1e-3
+        fd = (project(points + d, intrinsics)[0] - project(points - d, intrinsics)[0]) / 2e-3
+        np.testing.assert_allclose(jac[:, :, j], fd, atol=1e-6)
+
+
+def test_camera_jacobians_match_finite_differences(em, intrinsics):
+    from identification.measurements import CameraMeasurement
+    from identification.simulation import simulate_camera
+
+    ex = simulate_camera(em, TARGETS_MM, intrinsics, 5, 1, pixel_noise_px=0.5, seed=2)
+    model = CameraMeasurement(intrinsics, 2)
+    rng = np.random.default_rng(4)
+    x, offsets = random_errors(em, rng), np.asarray(TARGETS_MM).ravel() + rng.normal(0, 3, 6)
+    lin = model.linearize(em, x, offsets, ex.instrument, ex.calibration)
+    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
+    for j in range(em.n_parameters):
+        dx = np.zeros(em.n_parameters)
+        dx[j] = steps[j]
+        fd = (model.linearize(em, x + dx, offsets, ex.instrument, ex.calibration).residual
+              - model.linearize(em, x - dx, offsets, ex.instrument, ex.calibration).residual) / (2 * steps[j])
+        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=1e-5 * max(1.0, np.abs(fd).max()))
+    for j in range(6):
+        d = np.zeros(6)
+        d[j] = 1e-4
+        fd = (model.linearize(em, x, offsets + d, ex.instrument, ex.calibration).residual
+              - model.linearize(em, x, offsets - d, ex.instrument, ex.calibration).residual) / 2e-4
+        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd, atol=1e-6)
+
+
+@pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
+def test_camera_rules_agree_with_the_rank(robot_name):
+    """Frame n into the target offsets, and one length (a ray has none): TA-40 23 + 3k."""
+    from identification.measurements import CameraMeasurement
+
+    em = ErrorModel(load_robot_by_name(robot_name))
+    for count in (1, 2):
+        model = CameraMeasurement(count=count)
+        rules, numeric = analytical_elimination(em, model), numerical_elimination(em, model)
+        assert rules.count == numeric.count
+        assert len([e for e in rules.eliminated if "no length" in e.rule]) == 1
+    if robot_name == "ta40":
+        assert rules.count == 23
+
+
+def test_a_camera_recovers_the_arm_noise_free_and_reaches_the_cramer_rao_level(em, intrinsics):
+    """Noise-free: held-out pixels to 1e-6 px. With 0.5 px noise, 8 seeds: held-out pixel
+    RMS against the Cramer-Rao prediction of the same fit (camera pose and targets included)."""
+    from identification.measurements import CameraMeasurement
+    from identification.simulation import simulate_camera
+
+    model = CameraMeasurement(intrinsics, 2, pixel_noise_px=0.5)
+    ex = simulate_camera(em, TARGETS_MM, intrinsics, 80, 50, pixel_noise_px=0.0, seed=1)
+    result, _ = fit_data(em, ex.calibration, model)
+    assert result.converged and result.identifiable.count == 23
+    assert np.nanmax(np.abs(result.predict_observations(ex.heldout) - ex.heldout_true)) < 1e-6
+    ratios, scales = [], []
+    for seed in range(8):
+        ex = simulate_camera(em, TARGETS_MM, intrinsics, 80, 150, pixel_noise_px=0.5, seed=seed)
+        result, _ = fit_data(em, ex.calibration, model)
+        d = (result.predict_observations(ex.heldout) - ex.heldout_true).reshape(150, -1, 2)
+        achieved = np.sqrt(np.nanmean(np.sum(d**2, axis=2)))
+        ratios.append(achieved / result.predicted_observation_rms(ex.heldout))
+        scales.append(result.noise_scale)
+    assert 0.85 < np.mean(ratios) < 1.15, ratios
+    assert abs(np.mean(scales) - 1) < 0.05
+
+
+def test_calibrate_takes_pixels_with_a_camera_file(em, intrinsics, tmp_path, capsys):
+    import json
+
+    from identification.cli import main
+    from identification.simulation import simulate_camera
+
+    ex = simulate_camera(em, TARGETS_MM, intrinsics, 60, 1, pixel_noise_px=0.5, seed=3)
+    write_measurements(tmp_path / "px.csv", ex.calibration)
+    (tmp_path / "camera.yaml").write_text(CAMERA_INFO)
+    assert main(["calibrate", str(tmp_path / "px.csv"), "--out", str(tmp_path / "none")]) == 2
+    assert "pass --camera camera_info.yaml" in capsys.readouterr().err
+    assert main(["calibrate", str(tmp_path / "px.csv"), "--camera", str(tmp_path / "camera.yaml"),
+                 "--out", str(tmp_path / "cal")]) == 0
+    assert "identifiable parameters: 23 of 42" in capsys.readouterr().out
+    report = json.loads((tmp_path / "cal" / "report.json").read_text())
+    assert report["measurement"] == {"kind": "camera", "noise": {"pixel_noise_px": 0.5}}
+    assert len(report["instrument_estimates"]) == 6

@@ -14,7 +14,8 @@ tomllib = pytest.importorskip("tomllib")  # Python 3.11+
 
 REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("ta40_pin", "identification")
-DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython"}
+DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython",
+                "cv2": "opencv-python-headless", "yaml": "pyyaml"}
 """Import name -> distribution, where they differ."""
 NOTEBOOK_ONLY = {"ipython": "viewer.inline_html runs inside a notebook, whose kernel is IPython"}
 USED_WITHOUT_IMPORT = {

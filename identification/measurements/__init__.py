@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from ta40_pin.errors import ParameterError
 
 from .base import Linearization, MeasurementModel
+from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
 from .noise import TrackerNoise, parse_noise_model
 from .planes import PlanesMeasurement
 from .point import PointMeasurement
@@ -26,7 +27,8 @@ if TYPE_CHECKING:
     from ..error_model import ErrorModel
 
 __all__ = ["Linearization", "MeasurementModel", "PointMeasurement", "PoseMeasurement",
-           "ReflectorsMeasurement", "PlanesMeasurement", "TrackerNoise", "parse_noise_model",
+           "ReflectorsMeasurement", "PlanesMeasurement", "CameraMeasurement", "CameraIntrinsics",
+           "read_camera_info", "TrackerNoise", "parse_noise_model",
            "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
 
 MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
@@ -34,6 +36,7 @@ MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     PoseMeasurement.kind: PoseMeasurement,
     ReflectorsMeasurement.kind: ReflectorsMeasurement,
     PlanesMeasurement.kind: PlanesMeasurement,
+    CameraMeasurement.kind: CameraMeasurement,
 }
 _ALIASES = {"position": "point"}
 

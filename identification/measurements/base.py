@@ -76,6 +76,8 @@ class MeasurementModel(ABC):
     """Residual rows per pose (a class value; an instrument with a number of targets sets its own)."""
     position_rows: tuple[int, ...] = (0, 1, 2)
     """Which residual rows are a position in mm (for RMS errors in mm and the report)."""
+    reading_size: int = 3
+    """Rows of one reading of one target: 3 for a point (mm), 2 for a pixel, 1 for a plane touch."""
     distance_unit: str = "mm"
     """Unit of the whitened per-pose distances the robust fit judges: mm for unit weights,
     'sigma' (multiples of the stated noise) for a whitened measurement."""

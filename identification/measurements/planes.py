@@ -88,6 +88,7 @@ class PlanesMeasurement(MeasurementModel):
     kind: ClassVar[str] = "planes"
     rows = 1
     position_rows: tuple[int, ...] = ()
+    reading_size = 1
 
     def __init__(self, plane_ids=(0, 1, 2), normals=None, distances_mm=None):
         self.plane_ids = tuple(int(i) for i in plane_ids)
@@ -240,7 +241,9 @@ class PlanesMeasurement(MeasurementModel):
         return out
 
     @staticmethod
-    def _scale_elimination(em: ErrorModel, eliminated: set[str]) -> Elimination:
+    def _scale_elimination(em: ErrorModel, eliminated: set[str],
+                           why: str = "planes measure no length: scaling the arm and every plane's "
+                                      "distance together scales every distance to its plane") -> Elimination:
         """Planes measure no length: scaling the arm about its root and every plane's distance
         together scales every residual (zero at a touch), so one length is kept at nominal: the
         kept translation that carries most of a uniform scale of the arm (least squares of
@@ -259,7 +262,6 @@ class PlanesMeasurement(MeasurementModel):
         candidates = [(abs(c), em.names[i]) for c, i in zip(scale, columns)
                       if not em.names[i].startswith("frame0.")]
         name = max(candidates)[1]
-        return Elimination(name, "planes measure no length: scaling the arm and every plane's distance "
-                           "together scales every distance to its plane, so the scale is fixed by keeping "
-                           "this length (the one that carries most of the scale) at nominal; the "
-                           "calibrated arm is the true one up to a rigid motion and a scale")
+        return Elimination(name, f"{why}, so the scale is fixed by keeping this length (the one that "
+                           "carries most of the scale) at nominal; the calibrated arm is the true one up "
+                           "to that scale")

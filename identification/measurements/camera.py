@@ -1,0 +1,254 @@
+"""A calibrated camera fixed in the cell, observing targets on the tool: pixels.
+
+Observations: target j's pixel (u_j, v_j), 2 rows per target per pose, NaN where not seen.
+The projection is OpenCV's pinhole model with its distortion (``cv2.projectPoints``: K, and
+D in the plumb_bob order k1, k2, p1, p2[, k3]), read from an OpenCV or ROS
+``camera_info`` YAML file (:func:`read_camera_info`). The instrument frame is the
+camera's optical frame (OpenCV: x right, y down, z forward), so the calibrated model
+predicts target positions in it.
+
+Unknowns: the camera pose (registered by ``cv2.solvePnP`` on the nominal model, refined by
+frame 0's generalized errors, as a point's instrument frame) and each target's offset in
+the tool frame (frame n's errors move into them, as for several reflectors).
+
+Jacobian: the target in the camera frame is p_c = R_i (p + R o_j) + t_i; d uv / d p_c is
+OpenCV's Jacobian with respect to the translation vector when the points are given in the
+camera frame (rvec = tvec = 0), then chained with the reflectors' d p / d x and d p / d o.
+
+What a camera cannot see: a ray has no length. Scaling the arm, the target offsets and the
+camera's distance together changes no pixel, so one length is kept at nominal (the rule of
+:mod:`.planes`): the calibrated arm is the true one up to that scale. The accuracy along
+the viewing direction (depth) follows from the lateral accuracy times the distance over the
+arm's extent in the image: the weak axis.
+
+Noise: ``pixel_noise_px`` per coordinate; rows are whitened by it.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, ClassVar
+
+import numpy as np
+
+from ta40_pin.errors import CalibrationError, ParameterError
+
+from ..parameters import Parameter, ParameterLayout
+from .base import Array, Linearization, MeasurementModel
+from .reflectors import DESIGN_OFFSETS_MM, ReflectorsMeasurement
+
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
+    from ..estimation import Registration
+    from ..redundancy import Elimination
+
+__all__ = ["CameraIntrinsics", "CameraMeasurement", "read_camera_info", "project"]
+
+
+@dataclass(frozen=True)
+class CameraIntrinsics:
+    """K (3, 3) in px, distortion D (plumb_bob: k1, k2, p1, p2[, k3]), image size in px."""
+
+    matrix: Array
+    distortion: Array
+    width: int
+    height: int
+
+    @classmethod
+    def ideal(cls, focal_px: float = 1200.0, width: int = 1280, height: int = 960) -> CameraIntrinsics:
+        k = np.array([[focal_px, 0.0, width / 2], [0.0, focal_px, height / 2], [0.0, 0.0, 1.0]])
+        return cls(k, np.zeros(5), width, height)
+
+
+def read_camera_info(path: str | Path) -> CameraIntrinsics:
+    """A ROS ``camera_info`` YAML (``K`` or ``camera_matrix.data``, ``D`` or
+    ``distortion_coefficients.data``, ``distortion_model: plumb_bob``, ``width``/``image_width``,
+    ``height``/``image_height``); a missing or malformed key is named with the file."""
+    import yaml  # here: the command line starts without it
+
+    path = Path(path)
+    try:
+        content = yaml.safe_load(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: no such file") from None
+    except yaml.YAMLError as err:
+        raise CalibrationError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
+    if not isinstance(content, dict):
+        raise CalibrationError(f"{path}: a camera_info file holds a mapping (K, D, width, height)")
+
+    def numbers(*keys: str, size: int | None = None) -> Array:
+        for key in keys:
+            value = content.get(key)
+            if isinstance(value, dict):
+                value = value.get("data")
+            if value is not None:
+                try:
+                    out = np.asarray(value, float).ravel()
+                except (TypeError, ValueError):
+                    raise CalibrationError(f"{path}: key {key!r} must hold numbers") from None
+                if size is not None and out.size != size:
+                    raise CalibrationError(f"{path}: key {key!r} must hold {size} numbers, got {out.size}")
+                return out
+        raise CalibrationError(f"{path}: key {keys[0]!r} is missing")
+
+    model = content.get("distortion_model", "plumb_bob")
+    if model != "plumb_bob":
+        raise CalibrationError(f"{path}: distortion_model {model!r}: only plumb_bob (k1, k2, p1, p2, k3) "
+                               "is read")
+    k = numbers("K", "k", "camera_matrix", size=9).reshape(3, 3)
+    d = numbers("D", "d", "distortion_coefficients")
+    if d.size not in (4, 5):
+        raise CalibrationError(f"{path}: D must hold 4 or 5 plumb_bob coefficients, got {d.size}")
+    width = int(numbers("width", "image_width", size=1)[0])
+    height = int(numbers("height", "image_height", size=1)[0])
+    if not (k[0, 0] > 0 and k[1, 1] > 0 and width > 0 and height > 0):
+        raise CalibrationError(f"{path}: K's focal lengths and the image size must be positive")
+    return CameraIntrinsics(k, np.r_[d, np.zeros(5 - d.size)], width, height)
+
+
+def project(points_camera_mm: Array, intrinsics: CameraIntrinsics) -> tuple[Array, Array]:
+    """Pixels (N, 2) of points in the camera frame (mm; OpenCV's units are the caller's),
+    and d pixel / d point (N, 2, 3), by ``cv2.projectPoints`` (its Jacobian in tvec)."""
+    import cv2  # here: the command line starts without OpenCV
+
+    points = np.ascontiguousarray(points_camera_mm, dtype=np.float64).reshape(-1, 1, 3)
+    pixels, jacobian = cv2.projectPoints(points, np.zeros(3), np.zeros(3), intrinsics.matrix,
+                                         intrinsics.distortion)
+    return (np.asarray(pixels, np.float64).reshape(-1, 2),
+            np.asarray(jacobian[:, 3:6], np.float64).reshape(-1, 2, 3))
+
+
+class CameraMeasurement(MeasurementModel):
+    kind: ClassVar[str] = "camera"
+
+    def __init__(self, intrinsics: CameraIntrinsics | None = None, count: int = 1,
+                 pixel_noise_px: float = 0.5, design_offsets_mm: Array | None = None):
+        if not (np.isfinite(pixel_noise_px) and pixel_noise_px > 0):
+            raise ParameterError(f"the pixel noise must be a positive number of px, got {pixel_noise_px}")
+        self.intrinsics = intrinsics or CameraIntrinsics.ideal()
+        self.count = int(count)
+        self.rows = 2 * self.count
+        self.position_rows = ()
+        self.reading_size = 2
+        self.distance_unit = "sigma"
+        self.pixel_noise_px = float(pixel_noise_px)
+        self._targets = ReflectorsMeasurement(self.count, design_offsets_mm=design_offsets_mm)
+
+    @classmethod
+    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options) -> CameraMeasurement:
+        if data.readings is None or data.kind != cls.kind:
+            raise CalibrationError(f"{data.source}: not a camera file (header q1..qn,u1,v1,...)")
+        if options.get("intrinsics") is None:
+            raise CalibrationError(f"{data.source}: a camera measurement needs the camera's intrinsics "
+                                   "(--camera camera_info.yaml)")
+        return cls(count=data.readings.shape[1] // 2, **options)
+
+    @property
+    def instrument_layout(self) -> ParameterLayout:
+        return ParameterLayout(tuple(Parameter(f"target{j + 1}", "offset", axis, "mm")
+                                     for j in range(self.count) for axis in "xyz"))
+
+    def observations(self, data: MeasurementSet) -> Array:
+        if data.readings is None or data.readings.shape[1] != self.rows:
+            raise CalibrationError(f"{data.source}: {self.count} targets need {self.rows} columns u1,v1,...")
+        return data.readings
+
+    def _initial(self, em: ErrorModel, data: MeasurementSet) -> tuple[Registration, Array]:
+        """Camera pose by ``cv2.solvePnP`` on the nominal flange positions offset by the design
+        offsets (all seen targets of all poses), then offsets by Gauss-Newton on that pose."""
+        import cv2
+
+        from ..estimation import Registration
+
+        placements = em.placements(np.zeros(em.n_parameters), data.q_rad)
+        pixels = self.observations(data).reshape(len(data), self.count, 2)
+        seen = np.isfinite(pixels).all(axis=2)
+        offsets = np.zeros((self.count, 3))
+        model = placements[:, None, :3, 3] + np.einsum("nij,kj->nki", placements[:, :3, :3], offsets)
+        ok, rvec, tvec = cv2.solvePnP(model[seen].reshape(-1, 1, 3), pixels[seen].reshape(-1, 1, 2),
+                                      self.intrinsics.matrix, self.intrinsics.distortion,
+                                      flags=cv2.SOLVEPNP_ITERATIVE)
+        if not ok:
+            raise CalibrationError(f"{data.source}: the camera pose cannot be found from these pixels")
+        return Registration(cv2.Rodrigues(rvec)[0], tvec.ravel()), offsets.ravel()
+
+    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
+        return self._initial(em, data)[0]
+
+    def initial_instrument(self, em: ErrorModel, data: MeasurementSet, registration: Registration) -> Array:
+        return self._initial(em, data)[1]
+
+    def _linearize(self, em: ErrorModel, x: Array, offsets: Array, q_rad: Array, registration: Registration,
+                   columns=None) -> tuple[Array, Array, Array]:
+        points, arm, inst = self._targets._jacobians(em, x, offsets, q_rad, registration.rotation, columns)
+        n = len(q_rad)
+        in_camera = registration.apply(points.reshape(-1, 3))
+        pixels, d_pixel = project(in_camera, self.intrinsics)
+        d_pixel = d_pixel.reshape(n, self.count, 2, 3)
+        arm_px = np.empty((n, self.rows, arm.shape[2]))
+        inst_px = np.zeros((n, self.rows, inst.shape[2]))
+        for j in range(self.count):
+            rows, block = slice(2 * j, 2 * j + 2), slice(3 * j, 3 * j + 3)
+            arm_px[:, rows] = d_pixel[:, j] @ arm[:, block]
+            inst_px[:, rows] = d_pixel[:, j] @ inst[:, block]
+        return pixels.reshape(n, self.rows), arm_px, inst_px
+
+    def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
+                  data: MeasurementSet, columns=None) -> Linearization:
+        predicted, arm, inst = self._linearize(em, x, instrument, data.q_rad, registration, columns)
+        measured = self.observations(data)
+        seen = np.isfinite(measured)
+        residual = np.where(seen, predicted - np.where(seen, measured, 0.0), 0.0)
+        arm[~seen] = 0.0
+        inst[~seen] = 0.0
+        return Linearization(predicted, residual, arm, inst)
+
+    def _design_registration(self, em: ErrorModel) -> Registration:
+        """A camera 2.5 m from the base, looking at it along -x (optical z towards the arm)."""
+        from ..estimation import Registration
+
+        rotation = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
+        return Registration(rotation, np.array([0.0, 0.0, 2500.0]))
+
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+        offsets = DESIGN_OFFSETS_MM[: self.count].ravel()
+        return self._linearize(em, np.zeros(em.n_parameters), offsets, q_rad, self._design_registration(em),
+                               columns)[1]
+
+    def design_instrument_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:
+        offsets = DESIGN_OFFSETS_MM[: self.count].ravel()
+        return self._linearize(em, np.zeros(em.n_parameters), offsets, q_rad, self._design_registration(em),
+                               [])[2]
+
+    def target_positions_mm(self, em: ErrorModel, x: Array, offsets: Array, registration: Registration,
+                            q_rad: Array) -> Array:
+        """(N, k, 3) the targets in the camera's optical frame, mm: what ``predict`` gives."""
+        points = self._targets._jacobians(em, x, offsets, q_rad, registration.rotation, [])[0]
+        return registration.apply(points.reshape(-1, 3)).reshape(len(q_rad), self.count, 3)
+
+    def on_rays_mm(self, pixels: Array, depth_mm: Array) -> Array:
+        """(N, 3) the points at ``depth_mm`` (optical z) on the rays of ``pixels`` (N, 2),
+        undistorted by ``cv2.undistortPoints``: a measured pixel as a position."""
+        import cv2
+
+        normalised = cv2.undistortPoints(np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 1, 2),
+                                         self.intrinsics.matrix, self.intrinsics.distortion).reshape(-1, 2)
+        return np.column_stack([normalised * depth_mm[:, None], depth_mm])
+
+    def whitening(self, data: MeasurementSet) -> Array:
+        return np.broadcast_to(np.eye(self.rows) / self.pixel_noise_px, (len(data), self.rows, self.rows))
+
+    def position_sigma_mm(self, noise_scale: float) -> float:
+        """No position is measured: the fitted noise in px (scale x stated pixel noise)."""
+        return noise_scale * self.pixel_noise_px
+
+    def structural_eliminations(self, em: ErrorModel, axis_tolerance_mm: float) -> list[Elimination]:
+        from .planes import PlanesMeasurement
+
+        out = self._targets.structural_eliminations(em, axis_tolerance_mm)
+        out.append(PlanesMeasurement._scale_elimination(
+            em, {e.parameter for e in out}, "a camera measures no length: scaling the arm, the target "
+            "offsets and the camera's distance together changes no pixel"))
+        return out
