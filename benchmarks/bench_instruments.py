@@ -14,7 +14,13 @@ Instruments and noise: ``point`` (one reflector, 0.05 mm per coordinate, equal w
 ``tracker`` (one reflector, a tracker's 0.01 mm along the beam and 5 urad across it,
 weighted by the same noise model); ``tracker, off axis`` (the same, with the reflector
 80 mm off the last joint's axis); ``pose`` (0.05 mm and 0.01 deg, weighted); ``3
-reflectors`` (0.05 mm, each seen in 90% of the poses, offsets estimated).
+reflectors`` (0.05 mm, each seen in 90% of the poses, offsets estimated); ``3 planes``
+(touches of three planes, 0.01 mm probe noise along the normal, 34 touches each; the
+position check is up to the best-fit similarity, since planes fix neither the frame nor
+the scale, and its Cramer-Rao value has those 7 directions projected out); ``camera``
+(one camera 4 m away, 1200 px focal length, 0.5 px noise, 2 targets; held-out in pixels,
+with the position accuracy it implies in the camera frame: across the view (x, y) and
+along it (depth z), from the fit's covariance).
 
 The bundled TA-40 tool point is on the last joint's axis, where the last frame's tilts
 are eliminated (rule 4 of :mod:`identification.redundancy`): exact at the nominal arm,
@@ -39,7 +45,7 @@ from _common import emit, environment, positive_int
 
 from identification.data import MeasurementSet
 from identification.error_model import ErrorModel
-from identification.estimation import fit_data
+from identification.estimation import fit_data, register_similarity
 from identification.measurements import PointMeasurement, PoseMeasurement, TrackerNoise
 from identification.simulation import simulate, simulate_reflectors
 from identification.workflow import load_robot
@@ -53,13 +59,47 @@ def _rms(predicted: np.ndarray, truth: np.ndarray) -> float:
     return float(np.sqrt(np.nanmean(np.sum(d**2, axis=2))))
 
 
+def _camera_accuracy(result, data) -> dict:
+    """RMS over the held-out targets of the Cramer-Rao std of their position in the camera
+    frame, per axis (mm): x, y across the view, z (depth) along it."""
+    model, em = result.measurement, result.error_model
+    points, arm, inst = model._targets._jacobians(em, result.x, result.instrument, data.q_rad,
+                                                   result.registration.rotation, result.identifiable.indices)
+    jac = np.concatenate([arm, inst], axis=2).reshape(len(data), -1, 3, arm.shape[2] + inst.shape[2])
+    variance = np.einsum("nkip,pq,nkiq->nki", jac, result.joint_covariance, jac)
+    std = np.sqrt(variance.reshape(-1, 3).mean(axis=0))
+    return {"x_mm": float(std[0]), "y_mm": float(std[1]), "depth_mm": float(std[2])}
+
+
 def _case(em: ErrorModel, name: str, seed: int) -> dict:
     start = time.perf_counter()
+    extra: dict = {}
     if name == "tracker, off axis":
         import pinocchio as pin
 
         em = ErrorModel(em.robot.with_tool("tool", pin.SE3(np.eye(3), np.array([0.08, 0.0, 0.04])), "target"))
-    if name == "3 reflectors":
+    if name == "3 planes":
+        from identification.simulation import simulate_planes
+
+        ex_pl = simulate_planes(em, 3, POSES // 3 + 1, HELDOUT, noise_mm=0.01, seed=seed)
+        result, _ = fit_data(em, ex_pl.calibration)
+        predicted_mm = result.predict_mm(ex_pl.heldout.q_rad)
+        registration, scale = register_similarity(predicted_mm, ex_pl.heldout_true)
+        moved = scale * predicted_mm @ registration.rotation.T + registration.translation_mm
+        achieved = _rms(moved, ex_pl.heldout_true)
+        predicted = result.predicted_rms_mm(ex_pl.heldout.q_rad, up_to_similarity=True)
+    elif name == "camera":
+        from identification.measurements import CameraIntrinsics, CameraMeasurement
+        from identification.simulation import simulate_camera
+
+        intrinsics = CameraIntrinsics.ideal(1200.0, 1280, 960)
+        ex_c = simulate_camera(em, OFFSETS_MM[:2], intrinsics, POSES, HELDOUT, pixel_noise_px=0.5, seed=seed)
+        result, _ = fit_data(em, ex_c.calibration, CameraMeasurement(intrinsics, 2, 0.5))
+        d = (result.predict_observations(ex_c.heldout) - ex_c.heldout_true).reshape(HELDOUT, -1, 2)
+        achieved = float(np.sqrt(np.nanmean(np.sum(d**2, axis=2))))
+        predicted = result.predicted_observation_rms(ex_c.heldout)
+        extra = {"unit": "px", **_camera_accuracy(result, ex_c.heldout)}
+    elif name == "3 reflectors":
         ex = simulate_reflectors(em, OFFSETS_MM, POSES, HELDOUT, noise=0.05, seed=seed)
         result, _ = fit_data(em, ex.calibration)
         achieved = _rms(result.predict_observations(ex.heldout), ex.heldout_true)
@@ -81,16 +121,18 @@ def _case(em: ErrorModel, name: str, seed: int) -> dict:
         predicted = result.predicted_rms_mm(ex_p.heldout.q_rad)
     n_unknowns = result.identifiable.count + len(result.instrument)
     minimum = n_unknowns // result.measurement.rows + 1
+    if name == "camera":  # 0.1 mm is a position; a camera's accuracy is the table's x, y, depth
+        minimum = 0
     return {
         "instrument": name, "seed": seed, "arm_parameters": result.identifiable.count,
         "instrument_parameters": len(result.instrument), "heldout_rms_mm": achieved,
         "cramer_rao_rms_mm": predicted, "ratio": achieved / predicted,
         "poses_for_0.1_mm": max(minimum, math.ceil(POSES * (predicted / 0.1) ** 2)),
-        "noise_scale": result.noise_scale, "seconds": time.perf_counter() - start,
+        "noise_scale": result.noise_scale, "seconds": time.perf_counter() - start, **extra,
     }
 
 
-INSTRUMENTS = ("point", "tracker", "tracker, off axis", "pose", "3 reflectors")
+INSTRUMENTS = ("point", "tracker", "tracker, off axis", "pose", "3 reflectors", "3 planes", "camera")
 
 
 def run(seeds: int) -> dict:
@@ -106,6 +148,10 @@ def run(seeds: int) -> dict:
                         "heldout_rms_mm": achieved, "cramer_rao_rms_mm": predicted,
                         "ratio": achieved / predicted,
                         "poses_for_0.1_mm": max(r["poses_for_0.1_mm"] for r in mine)})
+        if name == "camera":
+            summary[-1].update({"unit": "px", "poses_for_0.1_mm": None})
+            for key in ("x_mm", "y_mm", "depth_mm"):
+                summary[-1][key] = float(np.sqrt(np.mean([r[key] ** 2 for r in mine])))
     return {"benchmark": "instruments", "poses": POSES, "heldout": HELDOUT, "seeds": seeds,
             "summary": summary, "rows": rows, "environment": environment()}
 
@@ -114,9 +160,13 @@ def table(report: dict) -> str:
     lines = [f"{'instrument':<17} {'arm + inst':>10} {'held-out mm':>11} {'Cramer-Rao':>10} {'ratio':>6} "
              f"{'poses for 0.1 mm':>16}"]
     for s in report["summary"]:
+        poses = "-" if s["poses_for_0.1_mm"] is None else s["poses_for_0.1_mm"]
         lines.append(f"{s['instrument']:<17} {s['arm_parameters']:>5} + {s['instrument_parameters']:<2} "
                      f"{s['heldout_rms_mm']:>11.4f} {s['cramer_rao_rms_mm']:>10.4f} {s['ratio']:>6.3f} "
-                     f"{s['poses_for_0.1_mm']:>16}")
+                     f"{poses:>16}" + ("  (px)" if s.get("unit") == "px" else ""))
+        if s.get("unit") == "px":
+            lines.append(f"{'':<17} camera-frame accuracy implied: x {s['x_mm']:.4f} mm, "
+                         f"y {s['y_mm']:.4f} mm, depth {s['depth_mm']:.4f} mm (depth is the weak axis)")
     lines.append(f"RMS over {report['seeds']} seeds, {report['poses']} calibration poses each")
     return "\n".join(lines)
 

@@ -223,14 +223,26 @@ class CalibrationResult:
         """Calibrated tool positions in the instrument frame, (N, 3) mm."""
         return self.registration.apply(self.error_model.positions_mm(self.x, q_rad))
 
-    def predicted_rms_mm(self, q_rad, sigma_mm: float | None = None) -> float:
+    def predicted_rms_mm(self, q_rad, sigma_mm: float | None = None, up_to_similarity: bool = False) -> float:
         """Expected RMS prediction error at poses ``q_rad`` (Cramer-Rao, first order).
 
         sqrt(mean_v trace(J_v C J_v^T)), C the parameter covariance; with ``sigma_mm``
-        given, C = sigma^2 (J^T J)^-1 instead of the residual-based estimate.
+        given, C = sigma^2 (J^T J)^-1 instead of the residual-based estimate. With
+        ``up_to_similarity`` (instruments that fix neither the frame nor the scale: planes),
+        the error left after the best-fit similarity of the predicted point set: the 7
+        directions it removes (translations, rotations, scale) projected out of J,
+        sqrt(trace((I - P) J C J^T (I - P)) / N).
         """
         jac = self.error_model.jacobian(self.x, q_rad, columns=self.identifiable.indices)
         cov = self.covariance if sigma_mm is None else self.covariance * (sigma_mm / self.sigma_mm) ** 2
+        if up_to_similarity:
+            centred = self.error_model.positions_mm(self.x, q_rad)
+            centred = centred - centred.mean(axis=0)
+            basis = [np.tile(np.eye(3)[i], len(centred)) for i in range(3)]
+            basis += [np.cross(np.eye(3)[i], centred).ravel() for i in range(3)] + [centred.ravel()]
+            g, _ = np.linalg.qr(np.array(basis).T)
+            flat = jac.reshape(-1, jac.shape[2])
+            jac = (flat - g @ (g.T @ flat)).reshape(jac.shape)
         per_pose = np.einsum("nip,pq,niq->n", jac, cov, jac)
         return float(np.sqrt(per_pose.mean()))
 

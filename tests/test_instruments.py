@@ -354,17 +354,16 @@ def _up_to_similarity(predicted, truth):
 
 
 def _cramer_rao_up_to_similarity(result, q):
-    """sqrt(trace((I - P) J C J^T (I - P)) / N): the prediction covariance with the 7
-    directions a similarity removes (translations, rotations, scale of the point set)
-    projected out, P their projector."""
+    """The same from the plain covariance, written out: trace((I - P) J C J^T (I - P)) / N,
+    P the projector on the 7 directions a similarity removes."""
     points = result.predict_mm(q)
     jac = result.error_model.jacobian(result.x, q, columns=result.identifiable.indices)
     jac = jac.reshape(-1, len(result.std))
     centred = points - points.mean(axis=0)
     basis = [np.tile(np.eye(3)[i], len(points)) for i in range(3)]
     basis += [np.cross(np.eye(3)[i], centred).ravel() for i in range(3)] + [centred.ravel()]
-    g, _ = np.linalg.qr(np.array(basis).T)
-    projected = jac - g @ (g.T @ jac)
+    projector = np.array(basis).T @ np.linalg.pinv(np.array(basis).T)
+    projected = jac - projector @ jac
     return float(np.sqrt(np.trace(projected @ result.covariance @ projected.T) / len(points)))
 
 
@@ -441,8 +440,9 @@ def test_planes_with_noise_reach_the_cramer_rao_level():
         ex = simulate_planes(em, 3, 40, 150, noise_mm=0.01, seed=seed)
         result, _ = fit_data(em, ex.calibration)
         error = _up_to_similarity(result.predict_mm(ex.heldout.q_rad), ex.heldout_true)
-        ratios.append(np.sqrt(np.mean(np.sum(error**2, axis=1)))
-                      / _cramer_rao_up_to_similarity(result, ex.heldout.q_rad))
+        predicted = result.predicted_rms_mm(ex.heldout.q_rad, up_to_similarity=True)
+        assert predicted == pytest.approx(_cramer_rao_up_to_similarity(result, ex.heldout.q_rad), rel=1e-6)
+        ratios.append(np.sqrt(np.mean(np.sum(error**2, axis=1))) / predicted)
         sigmas.append(result.sigma_mm)
     assert 0.8 < np.mean(ratios) < 1.2, ratios
     assert abs(np.mean(sigmas) / 0.01 - 1) < 0.1, sigmas
