@@ -642,6 +642,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_parameters)
 
+    from . import cmd_axes
+
+    cmd_axes.register(sub)
+
     p = sub.add_parser("report", help="an HTML page with figures from a calibration directory")
     p.add_argument("dir", help="a directory written by calibrate (holds report.json)")
     _force_arg(p, "replace DIR/report if it holds a previous report")

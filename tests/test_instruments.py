@@ -621,3 +621,79 @@ def test_calibrate_takes_pixels_with_a_camera_file(em, intrinsics, tmp_path, cap
     report = json.loads((tmp_path / "cal" / "report.json").read_text())
     assert report["measurement"] == {"kind": "camera", "noise": {"pixel_noise_px": 0.5}}
     assert len(report["instrument_estimates"]) == 6
+
+
+# ---- circle point analysis ------------------------------------------------------------------------
+
+def _circle_poses(em, seed=3, steps=9):
+    """One joint at a time through +-1 rad (within its limits) from one configuration."""
+    q0 = em.random_configurations(1, seed)[0]
+    rows = []
+    for j in range(em.n_joints):
+        for a in np.linspace(-1.0, 1.0, steps):
+            q = q0.copy()
+            q[j] = np.clip(q0[j] + a, em.lower_rad[j], em.upper_rad[j])
+            rows.append(q)
+    return np.array(rows)
+
+
+def test_forbes_plane_and_circle_fits_recover_a_known_circle():
+    from identification.axes import fit_circle, fit_plane
+
+    rng = np.random.default_rng(0)
+    t = rng.uniform(0, 2, 30)
+    circle = np.column_stack([3 + 250 * np.cos(t), -7 + 250 * np.sin(t)])
+    centre, radius, rms = fit_circle(circle + rng.normal(0, 0.01, circle.shape))
+    np.testing.assert_allclose(centre, [3, -7], atol=0.02)
+    assert abs(radius - 250) < 0.02 and 0.005 < rms < 0.015
+    points = np.column_stack([circle, np.zeros(30)]) @ pin.exp3(np.array([0.3, -0.2, 0.1])).T
+    _, normal, plane_rms = fit_plane(points)
+    assert abs(abs(normal @ pin.exp3(np.array([0.3, -0.2, 0.1]))[:, 2]) - 1) < 1e-12 and plane_rms < 1e-9
+
+
+def test_circle_axes_are_the_true_arms_axes_from_noise_free_points():
+    """Every joint's circle axis on the true arm's axis (0 angle, 0 distance), the direction
+    right-handed with the joint's motion: an estimate that uses no model."""
+    from identification.axes import compare_axes, joint_circles
+    from identification.estimation import CalibrationResult
+    from identification.simulation import random_instrument
+
+    em = _off_axis_em()
+    rng = np.random.default_rng(0)
+    x, instrument = random_errors(em, rng), random_instrument(rng)
+    q = _circle_poses(em)
+    circles = joint_circles(MeasurementSet(q, instrument.apply(em.positions_mm(x, q))))
+    assert [c.joint for c in circles] == list(range(em.n_joints))
+    truth = CalibrationResult(em, instrument, analytical_elimination(em), x, np.zeros(0), np.zeros((0, 0)),
+                              np.zeros((0, 3)), np.nan, np.zeros(0), np.nan, 0, True, "")
+    for c in compare_axes(circles, truth):
+        assert c.angle_rad < 1e-9 and c.distance_mm < 1e-7, c
+
+
+def test_axes_command_compares_the_circles_with_a_calibration(tmp_path, capsys):
+    """Circles measured on the arm a calibration identified: its axes are closer to them
+    than the nominal model's are."""
+    import json
+
+    from identification.cli import main
+
+    em = ErrorModel(load_ta40())
+    ex = simulate(em, n_poses=100, n_heldout=1, noise_mm=0.01, seed=6)
+    write_measurements(tmp_path / "calib.csv", ex.calibration)
+    assert main(["calibrate", str(tmp_path / "calib.csv"), "--out", str(tmp_path / "cal")]) == 0
+    q = _circle_poses(em, seed=2)
+    rng = np.random.default_rng(1)
+    points = ex.instrument.apply(em.positions_mm(ex.true_x, q)) + rng.normal(0, 0.01, (len(q), 3))
+    write_measurements(tmp_path / "circles.csv", MeasurementSet(q, points))
+    capsys.readouterr()
+    assert main(["axes", str(tmp_path / "circles.csv"), str(tmp_path / "cal"), "--json"]) == 0
+    calibrated = json.loads(capsys.readouterr().out)["axes"]
+    assert main(["axes", str(tmp_path / "circles.csv"), "--json"]) == 0
+    nominal = json.loads(capsys.readouterr().out)["axes"]
+    # q6: the tool point is within a millimetre of its axis, too small a circle for an axis
+    assert [a["q_column"] for a in calibrated] == ["q1", "q2", "q3", "q4", "q5"]
+    assert np.mean([a["distance_to_model_mm"] for a in calibrated]) < np.mean(
+        [a["distance_to_model_mm"] for a in nominal])
+    assert max(a["angle_to_model_mrad"] for a in calibrated) < 0.5
+    assert main(["axes", str(tmp_path / "calib.csv")]) == 2
+    assert "no circle" in capsys.readouterr().err
