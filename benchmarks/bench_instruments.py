@@ -47,6 +47,7 @@ from identification.data import MeasurementSet
 from identification.error_model import ErrorModel
 from identification.estimation import fit_data, register_similarity
 from identification.measurements import PointMeasurement, PoseMeasurement, TrackerNoise
+from identification.metrics import rms
 from identification.simulation import simulate, simulate_reflectors
 from identification.workflow import load_robot
 
@@ -55,8 +56,9 @@ POSES, HELDOUT = 100, 200
 
 
 def _rms(predicted: np.ndarray, truth: np.ndarray) -> float:
-    d = (predicted - truth).reshape(len(truth), -1, 3)
-    return float(np.sqrt(np.nanmean(np.sum(d**2, axis=2))))
+    "RMS of the per-point distance over the seen points (NaN: unseen)."
+    d = (predicted - truth).reshape(-1, 3)
+    return rms(d[np.isfinite(d).all(axis=1)])
 
 
 def _camera_accuracy(result, data) -> dict:
@@ -96,7 +98,8 @@ def _case(em: ErrorModel, name: str, seed: int) -> dict:
         ex_c = simulate_camera(em, OFFSETS_MM[:2], intrinsics, POSES, HELDOUT, pixel_noise_px=0.5, seed=seed)
         result, _ = fit_data(em, ex_c.calibration, CameraMeasurement(intrinsics, 2, 0.5))
         d = (result.predict_observations(ex_c.heldout) - ex_c.heldout_true).reshape(HELDOUT, -1, 2)
-        achieved = float(np.sqrt(np.nanmean(np.sum(d**2, axis=2))))
+        d = d.reshape(-1, 2)
+        achieved = rms(d[np.isfinite(d).all(axis=1)])
         predicted = result.predicted_observation_rms(ex_c.heldout)
         extra = {"unit": "px", **_camera_accuracy(result, ex_c.heldout)}
     elif name == "3 reflectors":
@@ -141,8 +144,8 @@ def run(seeds: int) -> dict:
     summary = []
     for name in INSTRUMENTS:
         mine = [r for r in rows if r["instrument"] == name]
-        achieved = float(np.sqrt(np.mean([r["heldout_rms_mm"] ** 2 for r in mine])))
-        predicted = float(np.sqrt(np.mean([r["cramer_rao_rms_mm"] ** 2 for r in mine])))
+        achieved = rms(np.array([r["heldout_rms_mm"] for r in mine]))
+        predicted = rms(np.array([r["cramer_rao_rms_mm"] for r in mine]))
         summary.append({"instrument": name, "arm_parameters": mine[0]["arm_parameters"],
                         "instrument_parameters": mine[0]["instrument_parameters"],
                         "heldout_rms_mm": achieved, "cramer_rao_rms_mm": predicted,
@@ -151,7 +154,7 @@ def run(seeds: int) -> dict:
         if name == "camera":
             summary[-1].update({"unit": "px", "poses_for_0.1_mm": None})
             for key in ("x_mm", "y_mm", "depth_mm"):
-                summary[-1][key] = float(np.sqrt(np.mean([r[key] ** 2 for r in mine])))
+                summary[-1][key] = rms(np.array([r[key] for r in mine]))
     return {"benchmark": "instruments", "poses": POSES, "heldout": HELDOUT, "seeds": seeds,
             "summary": summary, "rows": rows, "environment": environment()}
 

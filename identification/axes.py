@@ -18,6 +18,7 @@ joint takes different values and every other joint the same.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -25,6 +26,10 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError
 
 from .data import MeasurementSet
+from .metrics import rms
+
+if TYPE_CHECKING:
+    from .estimation import CalibrationResult
 
 __all__ = ["Circle", "AxisComparison", "fit_plane", "fit_circle", "joint_circles", "compare_axes",
            "check_circles", "MIN_POINTS", "MIN_RADIUS_RATIO"]
@@ -65,7 +70,7 @@ def fit_circle(points_2d: Array, iterations: int = 20) -> tuple[Array, float, fl
         if np.abs(step).max() < 1e-12 * max(radius, 1.0):
             break
     residual = np.linalg.norm(points_2d - centre, axis=1) - radius
-    return centre, radius, float(np.sqrt(np.mean(residual**2)))
+    return centre, radius, rms(residual)
 
 
 @dataclass(frozen=True)
@@ -132,7 +137,7 @@ class AxisComparison:
     """From the circle's centre to the model's axis line."""
 
 
-def compare_axes(circles: list[Circle], result) -> list[AxisComparison]:
+def compare_axes(circles: list[Circle], result: CalibrationResult) -> list[AxisComparison]:
     """Each circle's axis against the axis of the same joint in a calibrated model
     (:class:`~identification.estimation.CalibrationResult`), at the circle's configuration,
     in the instrument frame: error frame j's z axis and origin (its own error applied)."""

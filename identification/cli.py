@@ -13,9 +13,21 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, NoReturn
 
 from ta40_pin.errors import CalibrationError, ParameterError
+
+if TYPE_CHECKING:
+    from identification.data import MeasurementSet
+    from identification.error_model import ErrorModel
+    from identification.measurements import MeasurementModel
+    from identification.record import CalibrationRecord
+    from identification.simulation import SimulatedExperiment
+    from identification.validation import Validation
+    from identification.workflow import Calibration
+    from ta40_pin.robot import Robot
 
 __all__ = ["main"]
 
@@ -152,7 +164,7 @@ def _cmd_make_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
-def _whole_number(minimum: int):
+def _whole_number(minimum: int) -> Callable[[str], int]:
     """An argparse type: an integer >= ``minimum``."""
 
     def parse(text: str) -> int:
@@ -221,7 +233,7 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                         "orientation rows (default 0.01)")
 
 
-def _measurement_for(args: argparse.Namespace, em, data):
+def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
     """The measurement model of ``data`` (its header, or --measurement), with the stated noise."""
     import math
 
@@ -283,12 +295,12 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
 CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")
 
 
-def _warn(calibration) -> None:
+def _warn(calibration: Calibration) -> None:
     for warning in calibration.warnings:
         print(f"warning: {warning}", file=sys.stderr)
 
 
-def _calibration_summary(record, out: Path | None) -> dict:
+def _calibration_summary(record: CalibrationRecord, out: Path | None) -> dict:
     """What --json prints for a calibration: report.json's headline numbers, and the files."""
     report = record.to_dict()
     keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
@@ -302,7 +314,7 @@ def _calibration_summary(record, out: Path | None) -> dict:
     }
 
 
-def _print_calibration(calibration, out: Path | None) -> None:
+def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     """The text summary of a calibration; ``out`` None: its files are not kept."""
     if calibration.fixed:
         print(f"kept at nominal (not determined by these data): {', '.join(calibration.fixed)}")
@@ -313,11 +325,13 @@ def _print_calibration(calibration, out: Path | None) -> None:
         print(f"{len(calibration.kept_candidates)} rows beyond the outlier threshold "
               f"({calibration.threshold_mm:.3g} {unit}) {calibration.outlier_decision}")
     elif calibration.outliers:
+        sigma_hat_mm = calibration.sigma_hat_mm
+        assert sigma_hat_mm is not None  # the robust fit sets it with the threshold
         rows = ", ".join(f"row {o.row} ({o.distance_mm:.3g} {unit})" for o in calibration.outliers[:10])
         more = " ..." if len(calibration.outliers) > 10 else ""
         print(f"{len(calibration.outliers)} outliers left out: {rows}{more}; threshold "
               f"{calibration.threshold_mm:.3g} {unit} = "
-              f"{calibration.threshold_mm / calibration.sigma_hat_mm:.3g} x robust sigma "
+              f"{calibration.threshold_mm / sigma_hat_mm:.3g} x robust sigma "
               f"{calibration.sigma_hat_mm:.3g} {unit}")
     else:
         print(f"no outliers (threshold {calibration.threshold_mm:.3g} {unit})")
@@ -328,8 +342,12 @@ def _print_calibration(calibration, out: Path | None) -> None:
     state = "converged" if result.converged else "did NOT converge"
     px = result.measurement.reading_size == 2  # a camera: residuals in pixels
     unit = "px" if px else "mm"
+    position = "" if len(result.measurement.position_rows) == result.measurement.rows else "position "
+    if px or not result.measurement.position_rows:
+        position = ""
     print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
-          f"RMS residual {result.rms_residual_mm:.4f} {unit}, max {result.max_residual_mm:.4f} {unit}, "
+          f"RMS {position}residual {result.rms_residual_mm:.4f} {unit}, "
+          f"max {result.max_residual_mm:.4f} {unit}, "
           f"sigma {result.sigma_mm:.4f} {unit}, condition number {result.condition_number:.3g}")
     if result.instrument.size and not px:
         names = result.measurement.instrument_layout.names
@@ -341,7 +359,7 @@ def _print_calibration(calibration, out: Path | None) -> None:
         print(f"wrote {', '.join(first)} and {last}")
 
 
-def _print_validation(check) -> None:
+def _print_validation(check: Validation) -> None:
     print(f"held-out ({check.n_poses} poses): before (nominal, registered) RMS "
           f"{check.before['rms_mm']:.4f} mm, max {check.before['max_mm']:.4f} mm; "
           f"after RMS {check.after['rms_mm']:.4f} mm, max {check.after['max_mm']:.4f} mm")
@@ -372,7 +390,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None):
+def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None) -> Robot:
     """The nominal robot of a calibration: --urdf, else nominal.urdf and report.json beside it."""
     from .validation import nominal_beside
     from .workflow import load_robot
@@ -401,7 +419,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_simulation(out: Path, robot, experiment, force: bool) -> dict:
+def _write_simulation(out: Path, robot: Robot, experiment: SimulatedExperiment, force: bool) -> dict:
     """Write the simulation into ``out``; return what --json says."""
     from .simulation import SIMULATION_FILES
 
@@ -412,7 +430,7 @@ def _write_simulation(out: Path, robot, experiment, force: bool) -> dict:
             "noise_mm": experiment.noise_mm, "seed": experiment.seed}
 
 
-def _simulate(args: argparse.Namespace):
+def _simulate(args: argparse.Namespace) -> tuple[Robot, SimulatedExperiment]:
     from .error_model import ErrorModel
     from .simulation import simulate
     from .workflow import load_robot
@@ -463,6 +481,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     import numpy as np
 
     from .data import read_measurements
+    from .metrics import rms
     from .record import CalibrationRecord
     from .validation import validate
     from .workflow import calibrate_measurements
@@ -481,8 +500,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     result = calibration.result
     heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
     check = validate(record, heldout, robot)
-    truth_error = np.linalg.norm(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm, axis=1)
-    truth_rms_mm = float(np.sqrt(np.mean(truth_error**2)))
+    truth_rms_mm = rms(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
     predicted_rms_mm = result.predicted_rms_mm(heldout.q_rad, args.noise_mm)
     if not args.json:
         _print_calibration(calibration, out / "calibration" if keep else None)
@@ -501,7 +519,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from ta40_pin.viewer import MeshcatServer
+    from ta40_pin.viewer import MeshcatServer, ViewerError
 
     from .outputs import check_output_file
     from .record import CalibrationRecord
@@ -529,23 +547,25 @@ def _cmd_view(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             print("stopped")
             return 0
-    raise CalibrationError("the meshcat server stopped unexpectedly")
+    raise ViewerError("the meshcat server stopped unexpectedly")
 
 
 class _Parser(argparse.ArgumentParser):
     """argparse, with a usage error in one line (as every other user error)."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 class _Version(argparse.Action):
     """--version: the installed package's version (pyproject.toml), read only when asked."""
 
-    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
-    def __call__(self, parser, namespace, values, option_string=None):
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> NoReturn:
         from importlib.metadata import PackageNotFoundError, version
 
         try:

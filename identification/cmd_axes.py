@@ -6,8 +6,15 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .data import MeasurementSet
+    from .error_model import ErrorModel
+    from .estimation import CalibrationResult
+    from .record import CalibrationRecord
 
 __all__ = ["register"]
 
@@ -70,7 +77,7 @@ def _cmd_axes(args: argparse.Namespace) -> int:
     return 0
 
 
-def _model(em, data, record):
+def _model(em: ErrorModel, data: MeasurementSet, record: CalibrationRecord | None) -> CalibrationResult:
     """The model to compare with: the record's calibration (its errors on this robot, its
     registration), else the nominal arm registered on the points (Kabsch)."""
     from .estimation import CalibrationResult, Registration, register_points

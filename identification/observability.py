@@ -9,13 +9,15 @@ identification Jacobian stacked over m poses, L identifiable parameters:
 * O4 = s_L^2 / s_1                         Nahvi & Hollerbach (noise amplification index)
 * O5 = 1 / (1/s_1 + ... + 1/s_L)           Sun & Hollerbach
 
-These are singular values of J itself, not of J^T J. Numbering follows DOMAIN.md; papers
-differ, so the names are spelled out in every output.
+These are singular values of J itself, not of J^T J. The numbering is the one of Sun &
+Hollerbach's comparison ("Observability index selection for robot calibration", ICRA
+2008); other papers number them differently, so the names are spelled out in every output.
 """
 
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 __all__ = ["observability_indices", "INDEX_NAMES"]
 
@@ -28,7 +30,7 @@ INDEX_NAMES = {
 }
 
 
-def observability_indices(singular_values, n_poses: int) -> dict[str, float]:
+def observability_indices(singular_values: ArrayLike, n_poses: int) -> dict[str, float]:
     """O1..O5 from the singular values of the scaled Jacobian over ``n_poses`` poses."""
     s = np.sort(np.asarray(singular_values, float))[::-1]
     if s.size == 0 or s[-1] <= 0:

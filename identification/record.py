@@ -38,6 +38,12 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
     registration               {rotation (3x3), translation_mm}: instrument <- robot base
     rms_residual_mm, max_residual_mm, sigma_mm             the fit, poses kept
     nominal_registered_rms_mm, nominal_registered_max_mm   nominal model registered, all rows
+
+Every ``*_mm`` distance is a position's (a pose's orientation rows, in rad, are not in
+them), except the robust fit's: ``distance_mm`` of the outliers and kept candidates,
+``sigma_hat_mm`` and ``threshold_mm`` are in the measurement's distance unit
+(:attr:`MeasurementRecord.distance_unit`): mm for a point, multiples of the stated noise
+("sigma") for a pose, whose residual rows mix mm and rad.
     condition_number, iterations, converged, solver_message
     observability              {singular_values, indices, definitions}
     poses                      {file, n_rows, columns, description}: the side file poses.csv
@@ -62,12 +68,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
 
+from .data import DataFileError
 from .determinability import Undetermined, plausible_error_bounds
-from .estimation import register_points
+from .estimation import CalibrationResult, register_points
+from .metrics import rms
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
 from .pose_table import POSES_FILE, PoseTable, read_pose_table, write_pose_table
@@ -177,6 +186,23 @@ class MeasurementRecord:
     """The measurement model's stated noise, by name with its unit (a pose's
     ``position_noise_mm``, ``rotation_noise_rad``; none for a point)."""
 
+    @property
+    def distance_unit(self) -> str:
+        """Unit of the outlier distances, ``sigma_hat_mm`` and ``threshold_mm``: "mm" for a
+        point (unit weights), "sigma" (multiples of the stated noise) for a whitened one."""
+        from .measurements import MEASUREMENT_MODELS
+
+        model = MEASUREMENT_MODELS.get(self.kind)  # stated noise: whitened (a tracker's, a pose's, px)
+        return "sigma" if self.noise else (model.distance_unit if model else "mm")
+
+    @property
+    def position_only(self) -> bool:
+        """Whether every residual row is a position (mm): a point, not a pose."""
+        from .measurements import MEASUREMENT_MODELS
+
+        model = MEASUREMENT_MODELS.get(self.kind)
+        return model is not None and len(model.position_rows) == model.rows
+
 
 @dataclass(frozen=True)
 class OutlierRejection:
@@ -210,7 +236,7 @@ class RegistrationRecord:
     """3 rows of 3."""
     translation_mm: tuple[float, ...]
 
-    def homogeneous_m(self) -> np.ndarray:
+    def homogeneous_m(self) -> NDArray[np.float64]:
         """The placement of the robot's base in the instrument frame, 4x4, m."""
         matrix = np.eye(4)
         matrix[:3, :3], matrix[:3, 3] = self.rotation, np.asarray(self.translation_mm) * 1e-3
@@ -225,9 +251,9 @@ class ResidualStatistics:
     max_mm: float
 
     @classmethod
-    def of(cls, predicted_mm: np.ndarray, measured_mm: np.ndarray) -> ResidualStatistics:
+    def of(cls, predicted_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]) -> ResidualStatistics:
         dist = np.linalg.norm(predicted_mm - measured_mm, axis=1)
-        return cls(float(np.sqrt(np.mean(dist**2))), float(dist.max()))
+        return cls(rms(dist), float(dist.max()))
 
 
 @dataclass(frozen=True)
@@ -295,8 +321,8 @@ class CalibrationRecord:
         """
         result = calibration.result
         if not result.converged:
-            raise CalibrationError(
-                f"{calibration.data.source}: the solver did not converge ({result.message}); last RMS "
+            raise DataFileError(
+                calibration.data.source, f"the solver did not converge ({result.message}); last RMS "
                 f"residual {result.rms_residual_mm:.4g} mm; {_likely_cause(calibration)}. Nothing was written"
             )
         return _from_calibration(robot, calibration)
@@ -442,8 +468,9 @@ def _noise_settings(model: MeasurementModel) -> dict[str, float]:
     return out
 
 
-def _fit_residuals(result, measured: np.ndarray, calibrated: np.ndarray,
-                   outlier: np.ndarray) -> ResidualStatistics:
+def _fit_residuals(result: CalibrationResult, measured: NDArray[np.float64],
+                   calibrated: NDArray[np.float64],
+                   outlier: NDArray[np.bool_]) -> ResidualStatistics:
     """The fit's residual statistics in mm: its own for a position measurement; for a camera
     (pixels), those of the rays' points at the calibrated depth, poses of the fit."""
     if result.measurement.reading_size != 2:
@@ -683,9 +710,9 @@ class _Fields:
             raise self.fail(key, "must be a list of strings")
         return tuple(values)
 
-    def array(self, key: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    def array(self, key: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
         try:
-            values: np.ndarray = np.asarray(self.get(key), dtype=float)
+            values: NDArray[np.float64] = np.asarray(self.get(key), dtype=float)
         except (TypeError, ValueError) as err:
             raise self.fail(key, "must be an array of numbers") from err
         if values.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, values.shape)):

@@ -55,6 +55,7 @@ from identification.measurements import (
     ReflectorsMeasurement,
     TrackerNoise,
 )
+from identification.metrics import rms
 from identification.redundancy import analytical_elimination, numerical_elimination
 from identification.simulation import simulate, simulate_camera, simulate_planes, simulate_reflectors
 from identification.workflow import load_robot
@@ -65,10 +66,10 @@ OFFSETS_MM = [[80.0, 0.0, 40.0], [-40.0, 70.0, 40.0], [-40.0, -70.0, 40.0]]
 SEEDS, POSES, HELDOUT = range(6), 100, 200
 
 
-def rms(differences, size=3):
+def seen_rms(differences, size=3):
     "RMS over seen readings of the per-reading distance; NaN rows (unseen) left out."
-    d = np.asarray(differences).reshape(len(differences), -1, size)
-    return float(np.sqrt(np.nanmean(np.sum(d**2, axis=2))))
+    d = np.asarray(differences).reshape(-1, size)
+    return rms(d[np.isfinite(d).all(axis=1)])
 
 
 def chance_weights(jac, covariance, n_readings):
@@ -162,7 +163,7 @@ def point_result(model_em, fit, ex):
     "(held-out RMS, Cramer-Rao RMS, weights of chance) of a tool-point fit."
     jac = model_em.jacobian(fit.x, ex.heldout.q_rad, columns=fit.identifiable.indices)
     jac = jac.reshape(-1, len(fit.std))
-    achieved = rms(fit.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm)
+    achieved = seen_rms(fit.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm)
     return achieved, fit.predicted_rms_mm(ex.heldout.q_rad), chance_weights(jac, fit.covariance, HELDOUT)
 
 
@@ -176,7 +177,7 @@ def reflectors_case(seed):
     ex = simulate_reflectors(em, OFFSETS_MM, POSES, HELDOUT, noise=0.05, seed=seed)
     fit, _ = fit_data(em, ex.calibration)
     jac, n = held_out_jacobian(fit, ex.heldout)
-    achieved = rms(fit.predict_observations(ex.heldout) - ex.heldout_true)
+    achieved = seen_rms(fit.predict_observations(ex.heldout) - ex.heldout_true)
     return achieved, fit.predicted_observation_rms(ex.heldout), chance_weights(jac, fit.joint_covariance, n)
 
 
@@ -196,7 +197,7 @@ def planes_case(seed):
     basis = [np.tile(np.eye(3)[i], HELDOUT) for i in range(3)]
     basis += [np.cross(np.eye(3)[i], centred).ravel() for i in range(3)] + [centred.ravel()]
     g, _ = np.linalg.qr(np.array(basis).T)
-    return (rms(moved - ex.heldout_true), fit.predicted_rms_mm(ex.heldout.q_rad, up_to_similarity=True),
+    return (seen_rms(moved - ex.heldout_true), fit.predicted_rms_mm(ex.heldout.q_rad, up_to_similarity=True),
             chance_weights(jac - g @ (g.T @ jac), fit.covariance, HELDOUT))
 
 
@@ -209,7 +210,7 @@ def camera_case(seed):
     fit, _ = fit_data(em, ex.calibration, CameraMeasurement(CAMERA, 2, 0.5))
     camera_fits.append((fit, ex))
     jac, n = held_out_jacobian(fit, ex.heldout)
-    return (rms(fit.predict_observations(ex.heldout) - ex.heldout_true, size=2),
+    return (seen_rms(fit.predict_observations(ex.heldout) - ex.heldout_true, size=2),
             fit.predicted_observation_rms(ex.heldout), chance_weights(jac, fit.joint_covariance, n))
 
 
@@ -222,10 +223,10 @@ cases = {
 }
 runs = {name: [case(seed) for seed in SEEDS] for name, case in cases.items()}
 results = {name: np.array([r[:2] for r in run]) for name, run in runs.items()}
-ratios = {name: float(np.sqrt(np.mean(r[:, 0] ** 2) / np.mean(r[:, 1] ** 2))) for name, r in results.items()}
+ratios = {name: rms(r[:, 0]) / rms(r[:, 1]) for name, r in results.items()}
 bands = {name: band([r[2] for r in run]) for name, run in runs.items()}
 for name, r in results.items():
-    achieved, predicted = np.sqrt(np.mean(r[:, 0] ** 2)), np.sqrt(np.mean(r[:, 1] ** 2))
+    achieved, predicted = rms(r[:, 0]), rms(r[:, 1])
     print(f"{name:<26} held-out {achieved:.4f}, Cramer-Rao {predicted:.4f}, ratio {ratios[name]:.3f} "
           f"(99.9% band of chance {bands[name][0]:.2f}-{bands[name][1]:.2f})")
 fig, ax = plt.subplots(figsize=(8, 3.2))
@@ -266,8 +267,7 @@ target = pin.SE3(np.eye(3), np.array([0.08, 0.0, 0.04]))
 on_run = [point_case(s, noise) for s in SEEDS]
 off_run = [point_case(s, noise, target) for s in SEEDS]
 on_axis, off_axis = np.array([r[:2] for r in on_run]), np.array([r[:2] for r in off_run])
-ratio_on = float(np.sqrt(np.mean(on_axis[:, 0] ** 2) / np.mean(on_axis[:, 1] ** 2)))
-ratio_off = float(np.sqrt(np.mean(off_axis[:, 0] ** 2) / np.mean(off_axis[:, 1] ** 2)))
+ratio_on, ratio_off = rms(on_axis[:, 0]) / rms(on_axis[:, 1]), rms(off_axis[:, 0]) / rms(off_axis[:, 1])
 band_on, band_off = band([r[2] for r in on_run]), band([r[2] for r in off_run])
 print(f"tracker noise model, point on the last axis:  ratio {ratio_on:.3f} "
       f"(band {band_on[0]:.2f}-{band_on[1]:.2f})")
@@ -295,7 +295,7 @@ for fit, ex in camera_fits:
     jac = np.concatenate([arm, inst], axis=2).reshape(HELDOUT, 2, 3, -1)
     stds.append(np.sqrt(np.einsum("nkip,pq,nkiq->nki", jac, fit.joint_covariance, jac).reshape(-1, 3)))
 stds = np.vstack(stds)
-across, depth = float(np.sqrt(np.mean(stds[:, :2] ** 2))), float(np.sqrt(np.mean(stds[:, 2] ** 2)))
+across, depth = rms(stds[:, :2].ravel()), rms(stds[:, 2])
 print(f"camera frame: across the view {across:.3f} mm, depth {depth:.3f} mm (RMS over held-out targets)")
 fig, ax = plt.subplots(figsize=(6, 3))
 ax.hist([stds[:, 0], stds[:, 1], stds[:, 2]], bins=30, label=["x (across)", "y (across)", "z (depth)"])

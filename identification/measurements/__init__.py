@@ -50,12 +50,15 @@ def measurement_for(em: ErrorModel, data: MeasurementSet, measurement: str | Mea
     kind = _ALIASES.get(measurement or data.measurement_kind, measurement or data.measurement_kind)
     if kind not in MEASUREMENT_MODELS:
         raise ParameterError(f"unknown measurement {kind!r}; known: {', '.join(MEASUREMENT_MODELS)}")
-    if kind != data.measurement_kind and not (kind == "point" and data.measurement_kind == "pose"):
+    reads = MEASUREMENT_MODELS.get(data.measurement_kind)  # the model of the data's own columns
+    compatible = reads is not None and issubclass(MEASUREMENT_MODELS[kind], reads)
+    if not compatible and not (issubclass(MEASUREMENT_MODELS[kind], PointMeasurement)
+                               and data.measurement_kind == "pose"):  # a pose file's positions
         raise ParameterError(f"{data.source} holds {data.measurement_kind} data (its header), not {kind}")
     return MEASUREMENT_MODELS[kind].for_data(em, data, **options)
 
 
-def measurement_model(kind: str | MeasurementModel, **options) -> MeasurementModel:
+def measurement_model(kind: str | MeasurementModel, **options: Any) -> MeasurementModel:
     """The measurement model named ``kind`` (or ``kind`` itself if it already is one)."""
     if isinstance(kind, MeasurementModel):
         return kind

@@ -36,10 +36,10 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ..parameters import ParameterLayout
 
@@ -88,7 +88,7 @@ class MeasurementModel(ABC):
         return ParameterLayout(())
 
     @classmethod
-    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options) -> MeasurementModel:
+    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> MeasurementModel:
         """The model for ``data`` (its number of targets, its planes...), by default ``cls(**options)``."""
         return cls(**options)
 
@@ -116,7 +116,7 @@ class MeasurementModel(ABC):
 
     @abstractmethod
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet, columns=None) -> Linearization:
+                  data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
         """Residuals and Jacobians at errors ``x`` and instrument parameters ``instrument``.
 
         ``columns`` (indices of generalized errors) restricts ``arm_jacobian`` to those
@@ -124,7 +124,7 @@ class MeasurementModel(ABC):
         """
 
     @abstractmethod
-    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
         """(N, rows, p) Jacobian of the generalized errors (or ``columns`` of them) at zero
         errors and nominal instrument parameters, for rank tests: no data needed."""
 

@@ -28,9 +28,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
@@ -122,6 +123,9 @@ def project(points_camera_mm: Array, intrinsics: CameraIntrinsics) -> tuple[Arra
 
 class CameraMeasurement(MeasurementModel):
     kind: ClassVar[str] = "camera"
+    rows = 2  # per instance: 2 per target; no row a position (pixels)
+    position_rows: tuple[int, ...] = ()
+    reading_size = 2
 
     def __init__(self, intrinsics: CameraIntrinsics | None = None, count: int = 1,
                  pixel_noise_px: float = 0.5, design_offsets_mm: Array | None = None):
@@ -137,7 +141,7 @@ class CameraMeasurement(MeasurementModel):
         self._targets = ReflectorsMeasurement(self.count, design_offsets_mm=design_offsets_mm)
 
     @classmethod
-    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options) -> CameraMeasurement:
+    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> CameraMeasurement:
         if data.readings is None or data.kind != cls.kind:
             raise CalibrationError(f"{data.source}: not a camera file (header q1..qn,u1,v1,...)")
         if options.get("intrinsics") is None:
@@ -172,7 +176,8 @@ class CameraMeasurement(MeasurementModel):
                                       flags=cv2.SOLVEPNP_ITERATIVE)
         if not ok:
             raise CalibrationError(f"{data.source}: the camera pose cannot be found from these pixels")
-        return Registration(cv2.Rodrigues(rvec)[0], tvec.ravel()), offsets.ravel()
+        rotation = np.asarray(cv2.Rodrigues(rvec)[0], np.float64)
+        return Registration(rotation, np.asarray(tvec, np.float64).ravel()), offsets.ravel()
 
     def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
         return self._initial(em, data)[0]
@@ -181,7 +186,7 @@ class CameraMeasurement(MeasurementModel):
         return self._initial(em, data)[1]
 
     def _linearize(self, em: ErrorModel, x: Array, offsets: Array, q_rad: Array, registration: Registration,
-                   columns=None) -> tuple[Array, Array, Array]:
+                   columns: ArrayLike | None = None) -> tuple[Array, Array, Array]:
         points, arm, inst = self._targets._jacobians(em, x, offsets, q_rad, registration.rotation, columns)
         n = len(q_rad)
         in_camera = registration.apply(points.reshape(-1, 3))
@@ -196,7 +201,7 @@ class CameraMeasurement(MeasurementModel):
         return pixels.reshape(n, self.rows), arm_px, inst_px
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet, columns=None) -> Linearization:
+                  data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
         predicted, arm, inst = self._linearize(em, x, instrument, data.q_rad, registration, columns)
         measured = self.observations(data)
         seen = np.isfinite(measured)
@@ -212,7 +217,7 @@ class CameraMeasurement(MeasurementModel):
         rotation = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
         return Registration(rotation, np.array([0.0, 0.0, 2500.0]))
 
-    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
         offsets = DESIGN_OFFSETS_MM[: self.count].ravel()
         return self._linearize(em, np.zeros(em.n_parameters), offsets, q_rad, self._design_registration(em),
                                columns)[1]

@@ -22,11 +22,12 @@ translation of the arm along their common direction changes no distance.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError
 
@@ -90,7 +91,8 @@ class PlanesMeasurement(MeasurementModel):
     position_rows: tuple[int, ...] = ()
     reading_size = 1
 
-    def __init__(self, plane_ids=(0, 1, 2), normals=None, distances_mm=None):
+    def __init__(self, plane_ids: Sequence[int] = (0, 1, 2), normals: ArrayLike | None = None,
+                 distances_mm: ArrayLike | None = None) -> None:
         self.plane_ids = tuple(int(i) for i in plane_ids)
         k = len(self.plane_ids)
         normals = DESIGN_NORMALS[:k] if normals is None else np.asarray(normals, float)
@@ -99,7 +101,7 @@ class PlanesMeasurement(MeasurementModel):
         self.tangents = np.array([_tangents(n) for n in self.normals])
 
     @classmethod
-    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options) -> PlanesMeasurement:
+    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> PlanesMeasurement:
         """Reference planes: each plane's best fit (SVD) to the nominal model's touch points."""
         if data.readings is None or data.kind != cls.kind:
             raise CalibrationError(f"{data.source}: not a planes file (header q1..qn,plane)")
@@ -171,7 +173,7 @@ class PlanesMeasurement(MeasurementModel):
         return normals, self.distances_mm + values[:, 2], derivative
 
     def _linearize(self, em: ErrorModel, x: Array, instrument: Array, q_rad: Array, which: NDArray[np.intp],
-                   columns=None) -> Linearization:
+                   columns: ArrayLike | None = None) -> Linearization:
         points, jac = em.evaluate(x, q_rad)
         if columns is not None:
             jac = jac[:, :, np.asarray(columns, dtype=int)]
@@ -187,10 +189,10 @@ class PlanesMeasurement(MeasurementModel):
         return Linearization(distance[:, None], distance[:, None], arm, inst)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet, columns=None) -> Linearization:
+                  data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
         return self._linearize(em, x, instrument, data.q_rad, self._plane_index(data), columns)
 
-    def _design(self, em: ErrorModel, q_rad: Array, columns) -> Linearization:
+    def _design(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None) -> Linearization:
         """The Jacobians at touches: each pose (plane i mod k) moved onto its plane by Newton
         (a pose that cannot reach it: zero rows), since only touches show what planes cannot
         see (the scale: at a touch, scaling the arm and the planes changes no distance)."""
@@ -203,7 +205,7 @@ class PlanesMeasurement(MeasurementModel):
         lin.instrument_jacobian[~ok] = 0.0
         return lin
 
-    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
         return self._design(em, q_rad, columns).arm_jacobian
 
     def design_instrument_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:

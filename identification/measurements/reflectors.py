@@ -22,10 +22,10 @@ Noise: unit weights (mm), or a tracker's noise model per reflector (as for a poi
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
@@ -57,6 +57,7 @@ def _skew(v: Array) -> Array:
 
 class ReflectorsMeasurement(MeasurementModel):
     kind: ClassVar[str] = "reflectors"
+    rows = 3  # per instance: 3 per reflector; every row a position
 
     def __init__(self, count: int = 3, noise: TrackerNoise | None = None,
                  design_offsets_mm: Array | None = None):
@@ -74,7 +75,7 @@ class ReflectorsMeasurement(MeasurementModel):
         self.design_offsets_mm = offsets[: self.count]
 
     @classmethod
-    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options) -> ReflectorsMeasurement:
+    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> ReflectorsMeasurement:
         if data.readings is None or data.kind != cls.kind:
             raise CalibrationError(f"{data.source}: not a reflectors file (header q1..qn,x1,y1,z1,x2,...)")
         return cls(data.readings.shape[1] // 3, **options)
@@ -121,7 +122,7 @@ class ReflectorsMeasurement(MeasurementModel):
         return self._initial(em, data)[1]
 
     def _jacobians(self, em: ErrorModel, x: Array, offsets: Array, q_rad: Array,
-                   rotation_i: Array, columns=None) -> tuple[Array, Array, Array]:
+                   rotation_i: Array, columns: ArrayLike | None = None) -> tuple[Array, Array, Array]:
         """Root-frame reflector positions (N, k, 3), their arm Jacobian (N, 3k, p) and
         offsets Jacobian (N, 3k, 3k), both turned by ``rotation_i``."""
         origin, jac = em.evaluate(x, q_rad, rows=6)
@@ -142,7 +143,7 @@ class ReflectorsMeasurement(MeasurementModel):
         return points, arm, inst
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
-                  data: MeasurementSet, columns=None) -> Linearization:
+                  data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
         points, arm, inst = self._jacobians(em, x, instrument, data.q_rad, registration.rotation, columns)
         predicted = registration.apply(points.reshape(-1, 3)).reshape(len(data), self.rows)
         measured = self.observations(data)
@@ -152,7 +153,7 @@ class ReflectorsMeasurement(MeasurementModel):
         inst[~seen] = 0.0
         return Linearization(predicted, residual, arm, inst)
 
-    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns=None) -> Array:
+    def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
         return self._jacobians(em, np.zeros(em.n_parameters), self.design_offsets_mm, q_rad,
                                np.eye(3), columns)[1]
 

@@ -11,14 +11,21 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
+from ..metrics import rms
 from ..record import CalibrationRecord, Estimate
 
-__all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups", "rms"]
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+__all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups"]
 
 FIGURES = {
     "histograms": "errors_histogram.png",
@@ -35,7 +42,7 @@ PER_POSE_BINS = 500
 
 
 
-def _figure(width_in: float, height_in: float):
+def _figure(width_in: float, height_in: float) -> Figure:
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -44,10 +51,6 @@ def _figure(width_in: float, height_in: float):
     fig = Figure(figsize=(width_in, height_in), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
-
-
-def rms(values: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
 
 
 def plot_histograms(r: CalibrationRecord, path: Path) -> None:
@@ -94,7 +97,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     after = r.poses.calibrated_distance_mm
     threshold_mm = r.outlier_rejection.threshold_mm
-    if threshold_mm is not None:
+    if threshold_mm is not None and r.measurement.distance_unit == "mm":  # else not a distance in mm
         bottom.axhline(threshold_mm, color=_OUTLIER, linestyle="--", linewidth=1,
                        label=f"outlier threshold {threshold_mm:.3g} mm (distance to the robust fit)")
     if flags.any() and (~flags).any() and after[flags].max() > 3 * after[~flags].max():
@@ -108,7 +111,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
     fig.savefig(path)
 
 
-def _binned(ax, rows: np.ndarray, dist: np.ndarray, color: str) -> None:
+def _binned(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: str) -> None:
     """Too many rows for a bar each: per bin of consecutive rows, the band from the smallest
     to the largest distance, its median and 95th percentile; outliers are marked on top by
     the caller."""
