@@ -54,7 +54,12 @@ def measurement_for(em: ErrorModel, data: MeasurementSet, measurement: str | Mea
     compatible = reads is not None and issubclass(MEASUREMENT_MODELS[kind], reads)
     if not compatible and not (issubclass(MEASUREMENT_MODELS[kind], PointMeasurement)
                                and data.measurement_kind == "pose"):  # a pose file's positions
-        raise ParameterError(f"{data.source} holds {data.measurement_kind} data (its header), not {kind}")
+        from ..data import DataFileError
+
+        needs = {"pose": "orientations (columns qx,qy,qz,qw)", "reflectors": "columns x1,y1,z1,x2,...",
+                 "camera": "pixel columns u1,v1,...", "planes": "a plane column"}.get(kind, f"{kind} columns")
+        raise DataFileError(data.source, f"a {kind} measurement needs {needs}; the header says "
+                            f"{data.measurement_kind} data")
     return MEASUREMENT_MODELS[kind].for_data(em, data, **options)
 
 
