@@ -35,7 +35,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
-__all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements"]
+__all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements", "read_columns"]
 
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4}
@@ -235,10 +235,35 @@ def read_measurements(
         )
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
+    values = _cells(path, names, rows[1:], n, _optional_groups(kind, names[n:]))
+    lines = tuple(number for number, _ in rows[1:])
+    q_rad = values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit)
+    if kind in ("point", "pose"):
+        return MeasurementSet(
+            q_rad=q_rad,
+            positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
+            source=str(path),
+            lines=lines,
+            orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
+        )
+    readings = values[:, n:]
+    if kind == "reflectors":
+        readings = readings * LENGTH_UNITS[length_unit]
+    if kind == "planes":
+        _check_plane_ids(path, readings[:, 0], lines)
+    return MeasurementSet(q_rad, np.full((len(q_rad), 3), np.nan), str(path), lines,
+                          readings=readings, kind=kind)
+
+
+def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0,
+           groups: Sequence[Sequence[int]] = ()) -> np.ndarray:
+    """The numbers of data ``rows`` ((file line, text) pairs) under the header ``names``:
+    one clear error naming the line, row and column for a cell that is not a plain decimal.
+    ``groups`` (column indices after the ``n`` joint columns) may be left empty together
+    (an unseen target, a pose's orientation): NaN."""
     width = len(names)
-    groups = _optional_groups(kind, names[n:])
-    values = np.empty((len(rows) - 1, width))
-    for r, (number, line) in enumerate(rows[1:]):
+    values = np.empty((len(rows), width))
+    for r, (number, line) in enumerate(rows):
         cells = line.split(",")
         if len(cells) != width:
             hint = next((f" (separated by {name}? cells must be separated by commas)"
@@ -266,23 +291,7 @@ def read_measurements(
                     "such as -12.5 or 1.2e-3", line=number, column=names[c],
                 )
             values[r, c] = float(cell)
-    lines = tuple(number for number, _ in rows[1:])
-    q_rad = values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit)
-    if kind in ("point", "pose"):
-        return MeasurementSet(
-            q_rad=q_rad,
-            positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
-            source=str(path),
-            lines=lines,
-            orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
-        )
-    readings = values[:, n:]
-    if kind == "reflectors":
-        readings = readings * LENGTH_UNITS[length_unit]
-    if kind == "planes":
-        _check_plane_ids(path, readings[:, 0], lines)
-    return MeasurementSet(q_rad, np.full((len(q_rad), 3), np.nan), str(path), lines,
-                          readings=readings, kind=kind)
+    return values
 
 
 def _optional_groups(kind: str, columns: list[str]) -> list[list[int]]:
@@ -294,7 +303,7 @@ def _optional_groups(kind: str, columns: list[str]) -> list[list[int]]:
 
 
 def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empty: list[int],
-                 groups: list[list[int]]) -> None:
+                 groups: Sequence[Sequence[int]]) -> None:
     """Refuse an empty cell unless its whole group is empty (a target not seen, a pose
     without orientation), and a row that saw nothing."""
     if not empty or not groups:  # no cell of this kind may be empty: the number check says so
@@ -321,6 +330,27 @@ def _check_plane_ids(path: Path, ids: np.ndarray, lines: tuple[int, ...]) -> Non
         i = int(bad[0])
         raise DataFileError(path, f"the plane id of data row {i + 1} is {ids[i]:g}: plane ids are "
                             "whole numbers >= 0", line=lines[i], column="plane")
+
+
+def read_columns(path: str | Path, columns: list[str], what: str) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The numbers of a CSV whose header is exactly ``columns`` (``#`` lines are comments):
+    (N, len(columns)) values and the file line of each row; ``what`` names the file's kind
+    in messages ("targets", "poses"). Cells as in a measurement file."""
+    path = Path(path)
+    rows = [(number, line) for number, line in enumerate(_read_text(path).splitlines(), start=1)
+            if line.strip() and not line.lstrip().startswith("#")]
+    if not rows:
+        raise DataFileError(path, f"the file is empty (no header, no {what})")
+    header_line, header = rows[0]
+    names = [c.strip() for c in header.split(",")]
+    if names != columns:
+        separated = next((name for sep, name in _SEPARATORS.items() if sep in header), None)
+        hint = f" (separated by {separated}? cells must be separated by commas)" if separated else ""
+        raise DataFileError(path, f"the header of a {what} file must be {','.join(columns)}; got "
+                            f"{header.strip()!r}{hint}", line=header_line)
+    if len(rows) == 1:
+        raise DataFileError(path, f"the file has a header but no {what}")
+    return _cells(path, names, rows[1:]), tuple(number for number, _ in rows[1:])
 
 
 def _quaternions(path: Path, xyzw: NDArray[np.float64], lines: tuple[int, ...]) -> NDArray[np.float64]:

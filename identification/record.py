@@ -75,7 +75,7 @@ from ta40_pin.robot import Robot
 
 from .data import DataFileError
 from .determinability import Undetermined, plausible_error_bounds
-from .estimation import CalibrationResult, register_points
+from .estimation import CalibrationResult, Registration, register_points
 from .metrics import rms
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
@@ -235,6 +235,10 @@ class RegistrationRecord:
     rotation: tuple[tuple[float, ...], ...]
     """3 rows of 3."""
     translation_mm: tuple[float, ...]
+
+    def transform(self) -> Registration:
+        """As the estimator's :class:`~identification.estimation.Registration` (mm)."""
+        return Registration(np.array(self.rotation, float), np.array(self.translation_mm, float))
 
     def homogeneous_m(self) -> NDArray[np.float64]:
         """The placement of the robot's base in the instrument frame, 4x4, m."""
@@ -412,7 +416,8 @@ class CalibrationRecord:
 
     def write(self, directory: str | Path, force: bool = False) -> Path:
         """Write calibrated.urdf, nominal.urdf, report.json and poses.csv into ``directory``,
-        atomically (all of them or none); return it.
+        atomically (all of them or none); return it. For the TA-40 also
+        ta40_calibrated_dh.urdf, the same arm in DH-offset form (:mod:`identification.dh_export`).
 
         ``force`` replaces a previous output of ta40-calib only, never a directory that
         holds the data file or the URDF (:func:`identification.outputs.check_output_dir`).
@@ -423,6 +428,11 @@ class CalibrationRecord:
             (tmp / CALIBRATED_URDF).write_text(self.calibrated_urdf, encoding="utf-8")
             (tmp / NOMINAL_URDF).write_text(self.nominal_urdf, encoding="utf-8")
             (tmp / REPORT_JSON).write_text(text, encoding="utf-8")
+            dh_urdf = _dh_offset_urdf(self)
+            if dh_urdf is not None:  # the TA-40: its calibrated URDF in DH-offset form too
+                from .dh_export import DH_URDF
+
+                (tmp / DH_URDF).write_text(dh_urdf, encoding="utf-8")
             write_pose_table(tmp / POSES_FILE, self.poses)
         return Path(directory)
 
@@ -438,6 +448,14 @@ class CalibrationRecord:
         """Where a file of the record is (read from a directory) or what it is (in memory)."""
         path = Path(self.source)
         return str(path.with_name(name)) if path.name == REPORT_JSON else f"{name} of {self.source}"
+
+
+def _dh_offset_urdf(record: CalibrationRecord) -> str | None:
+    """The calibrated URDF in the TA-40's DH-offset form, or None for another arm."""
+    from .dh_export import dh_offset_urdf, export_calibration, ta40_table_of
+
+    table = ta40_table_of(record.nominal_robot())
+    return None if table is None else dh_offset_urdf(export_calibration(record), table)
 
 
 def _robot(text: str, tool_frame: str, source: str) -> Robot:

@@ -111,7 +111,7 @@ def random_errors(
 
 
 def random_instrument(rng: np.random.Generator, distance_m: tuple[float, float] = (2.0, 3.0)) -> Registration:
-    """An instrument frame turned uniformly at random, ``distance_m`` away in a random direction."""
+    """An instrument turned at random (uniform over rotations), ``distance_m`` away in a random direction."""
     direction = rng.normal(size=3)
     direction /= np.linalg.norm(direction)
     distance_mm = rng.uniform(*distance_m) * 1e3

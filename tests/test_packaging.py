@@ -18,6 +18,8 @@ DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": 
                 "typing_extensions": "typing-extensions", "cv2": "opencv-python-headless", "yaml": "pyyaml"}
 """Import name -> distribution, where they differ."""
 NOTEBOOK_ONLY = {"ipython": "viewer.inline_html runs inside a notebook, whose kernel is IPython"}
+OPTIONAL = {"dask": "cluster"}
+"""Imported only by an optional feature (rehearse --scheduler): declared in this extra instead."""
 TYPE_CHECKING_ONLY = {
     "typing-extensions": "Unpack (typing.Unpack from Python 3.11) under TYPE_CHECKING: mypy reads it, "
                          "and mypy depends on it",
@@ -60,8 +62,12 @@ def test_every_distribution_the_packages_import_is_a_declared_dependency():
     declared = {_name(r) for r in _pyproject()["project"]["dependencies"]}
     imported = _imported_distributions()
     missing = {name: sorted(files) for name, files in imported.items()
-               if name not in declared and name not in NOTEBOOK_ONLY and name not in TYPE_CHECKING_ONLY}
+               if name not in declared and name not in NOTEBOOK_ONLY and name not in TYPE_CHECKING_ONLY
+               and name not in OPTIONAL}
     assert not missing, f"imported but not in [project] dependencies: {missing}"
+    extras = _pyproject()["project"]["optional-dependencies"]
+    for name, extra in OPTIONAL.items():
+        assert name in {_name(r) for r in extras[extra]} and name in {_name(r) for r in extras["test"]}
 
 
 def test_every_declared_dependency_is_used():
