@@ -23,6 +23,7 @@ import json
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -35,10 +36,16 @@ from ta40_pin.robot import Robot
 from .data import MeasurementSet, write_measurements
 from .error_model import ErrorModel
 from .estimation import Registration
+from .measurements.planes import touch_planes
 from .metrics import rms
+
+if TYPE_CHECKING:
+    from .measurements.camera import CameraIntrinsics
+    from .measurements.noise import TrackerNoise
 from .outputs import atomic_output_dir
 
-__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors", "random_instrument"]
+__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "InstrumentExperiment", "simulate",
+           "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 """What :meth:`SimulatedExperiment.write` writes, in this order."""
@@ -111,6 +118,187 @@ def random_instrument(rng: np.random.Generator, distance_m: tuple[float, float] 
     # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
     rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
     return Registration(rotation, direction * distance_mm)
+
+
+@dataclass(frozen=True)
+class InstrumentExperiment:
+    """A simulated experiment of an instrument with parameters of its own (reflectors, planes)."""
+
+    calibration: MeasurementSet
+    heldout: MeasurementSet
+    heldout_true: np.ndarray
+    """Noise-free readings of the held-out poses (N, rows), NaN where not seen."""
+    true_x: np.ndarray
+    instrument: Registration
+    true_instrument: np.ndarray
+    """The instrument's own parameters (reflector offsets, mm...), in its layout's order."""
+    seed: int
+
+
+def simulate_reflectors(
+    em: ErrorModel,
+    offsets_mm: ArrayLike,
+    n_poses: int = 100,
+    n_heldout: int = 100,
+    noise: float | TrackerNoise = 0.05,
+    seed: int = 0,
+    visible: float = 0.9,
+    translation_mm: float = 1.0,
+    rotation_deg: float = 0.2,
+    distance_m: tuple[float, float] = (2.0, 3.0),
+) -> InstrumentExperiment:
+    """Several reflectors at ``offsets_mm`` (k, 3) in the tool frame, followed by a tracker.
+
+    The readings are computed here from the true arm's tool placements, p + R o_j, not by
+    the measurement model. Each reflector is seen in a pose with probability ``visible``
+    (at least one per pose); ``noise`` is a standard deviation per coordinate in mm, or a
+    :class:`~identification.measurements.noise.TrackerNoise` (radial and angular).
+    """
+    offsets = np.asarray(offsets_mm, float).reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    true_x = random_errors(em, rng, translation_mm, rotation_deg)
+    instrument = random_instrument(rng, distance_m)
+    noise_rng = np.random.default_rng([seed, 3])
+
+    def measure(n: int, source: str) -> tuple[MeasurementSet, np.ndarray]:
+        q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
+        tool = em.placements(true_x, q)
+        exact = np.stack([instrument.apply(tool[:, :3, 3] + tool[:, :3, :3] @ o) for o in offsets], axis=1)
+        if isinstance(noise, (int, float)):
+            measured = exact + noise_rng.normal(0.0, float(noise), exact.shape)
+        else:
+            measured = np.stack([exact[:, j] + noise.sample(exact[:, j], noise_rng)
+                                 for j in range(len(offsets))], axis=1)
+        seen = noise_rng.uniform(size=(n, len(offsets))) < visible
+        seen[np.arange(n), noise_rng.integers(0, len(offsets), n)] = True
+        measured[~seen] = np.nan
+        exact[~seen] = np.nan
+        readings = measured.reshape(n, -1)
+        data = MeasurementSet(q, np.full((n, 3), np.nan), source, readings=readings, kind="reflectors")
+        return data, exact.reshape(n, -1)
+
+    calibration, _ = measure(n_poses, "<simulated reflectors>")
+    heldout, heldout_true = measure(n_heldout, "<simulated reflectors held-out>")
+    return InstrumentExperiment(calibration, heldout, heldout_true, true_x, instrument, offsets.ravel(), seed)
+
+
+def look_at(eye_mm: np.ndarray, target_mm: np.ndarray) -> Registration:
+    """Camera <- base of an OpenCV optical frame at ``eye_mm`` looking at ``target_mm`` (z
+    forward, x right, y down; the base's z up in the image)."""
+    z = (target_mm - eye_mm) / np.linalg.norm(target_mm - eye_mm)
+    x = np.cross(z, [0.0, 0.0, 1.0])
+    x = x / np.linalg.norm(x) if np.linalg.norm(x) > 1e-6 else np.array([1.0, 0.0, 0.0])
+    rotation = np.array([x, np.cross(z, x), z])
+    return Registration(rotation, -rotation @ eye_mm)
+
+
+def simulate_camera(
+    em: ErrorModel,
+    offsets_mm: ArrayLike,
+    intrinsics: CameraIntrinsics | None = None,
+    n_poses: int = 100,
+    n_heldout: int = 200,
+    pixel_noise_px: float = 0.5,
+    seed: int = 0,
+    distance_m: float = 4.0,
+    translation_mm: float = 1.0,
+    rotation_deg: float = 0.2,
+) -> InstrumentExperiment:
+    """Targets at ``offsets_mm`` (k, 3) on the tool seen by a camera ``distance_m`` from the
+    base, above it, looking at the middle of the reach: pixels with normal noise. A target
+    behind the camera or outside the image is not seen (NaN); a pose that sees none is
+    drawn again. ``heldout_true``: the held-out targets' noise-free pixels (N, 2k); the
+    true targets in the camera frame are ``true_camera_points(...)`` of the experiment's
+    arm (here, positions for the position checks are recomputed by the caller)."""
+    from .measurements.camera import CameraIntrinsics, project
+
+    intrinsics = intrinsics or CameraIntrinsics.ideal()
+    offsets = np.asarray(offsets_mm, float).reshape(-1, 3)
+    rng = np.random.default_rng(seed)
+    true_x = random_errors(em, rng, translation_mm, rotation_deg)
+    reach = em.positions_mm(true_x, em.random_configurations(300, seed))
+    centre = reach.mean(axis=0)
+    azimuth = rng.uniform(0, 2 * np.pi)
+    direction = np.array([np.cos(azimuth), np.sin(azimuth), 0.5]) / np.linalg.norm([1.0, 0.5])
+    camera = look_at(centre + distance_m * 1e3 * direction, centre)
+    noise_rng = np.random.default_rng([seed, 5])
+
+    def measure(n: int, source: str) -> tuple[MeasurementSet, np.ndarray]:
+        rows_q: list[np.ndarray] = []
+        rows_px: list[np.ndarray] = []
+        rows_true: list[np.ndarray] = []
+        while len(rows_q) < n:
+            q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
+            tool = em.placements(true_x, q)
+            points = np.stack([camera.apply(tool[:, :3, 3] + tool[:, :3, :3] @ o) for o in offsets], axis=1)
+            pixels = project(points.reshape(-1, 3), intrinsics)[0].reshape(n, len(offsets), 2)
+            seen = ((points[..., 2] > 100.0) & (pixels[..., 0] >= 0) & (pixels[..., 0] < intrinsics.width)
+                    & (pixels[..., 1] >= 0) & (pixels[..., 1] < intrinsics.height))
+            noisy = pixels + noise_rng.normal(0.0, pixel_noise_px, pixels.shape)
+            noisy[~seen], pixels[~seen] = np.nan, np.nan
+            keep = seen.any(axis=1)
+            rows_q += list(q[keep])
+            rows_px += list(noisy[keep].reshape(-1, 2 * len(offsets)))
+            rows_true += list(pixels[keep].reshape(-1, 2 * len(offsets)))
+        q_all = np.array(rows_q[:n])
+        data = MeasurementSet(q_all, np.full((n, 3), np.nan), source, readings=np.array(rows_px[:n]),
+                              kind="camera")
+        return data, np.array(rows_true[:n])
+
+    calibration, _ = measure(n_poses, "<simulated camera>")
+    heldout, heldout_true = measure(n_heldout, "<simulated camera held-out>")
+    return InstrumentExperiment(calibration, heldout, heldout_true, true_x, camera, offsets.ravel(), seed)
+
+
+PLANE_NORMALS = np.array([[1.0, 0.1, 0.3], [0.2, 1.0, -0.2], [-0.1, 0.3, 1.0], [1.0, -1.0, 0.5]])
+"""Normals of the simulated planes (root frame; normalised): three nearly orthogonal, then a fourth."""
+
+
+def simulate_planes(
+    em: ErrorModel,
+    n_planes: int = 3,
+    touches_per_plane: int = 40,
+    n_heldout: int = 200,
+    noise_mm: float = 0.01,
+    seed: int = 0,
+    translation_mm: float = 1.0,
+    rotation_deg: float = 0.2,
+) -> InstrumentExperiment:
+    """The tool point touching ``n_planes`` planes (normals :data:`PLANE_NORMALS`, each at the
+    70th percentile of the true arm's reach along it: in the workspace, away from the base),
+    ``touches_per_plane`` times each; a touch
+    misses its plane by normal noise of ``noise_mm`` (the probe's). Readings: the plane ids.
+    Held-out: the true arm's tool positions in its root frame at random poses (a point
+    set, ``heldout_true`` (N, 3)). ``true_instrument``: each plane's normal and distance (k, 4).
+    """
+    if not 1 <= n_planes <= len(PLANE_NORMALS):
+        raise ParameterError(f"simulate_planes places 1 to {len(PLANE_NORMALS)} planes, not {n_planes}")
+    rng = np.random.default_rng(seed)
+    true_x = random_errors(em, rng, translation_mm, rotation_deg)
+    normals = PLANE_NORMALS[:n_planes] / np.linalg.norm(PLANE_NORMALS[:n_planes], axis=1)[:, None]
+    reach = em.positions_mm(true_x, em.random_configurations(500, seed))
+    distances = np.quantile(reach @ normals.T, 0.7, axis=0)
+    noise_rng = np.random.default_rng([seed, 4])
+    q, ids = [], []
+    for k, (normal, distance) in enumerate(zip(normals, distances)):
+        found: list[np.ndarray] = []
+        while len(found) < touches_per_plane:
+            tries = distance + noise_rng.normal(0.0, noise_mm, 2 * touches_per_plane)
+            start = rng.uniform(em.lower_rad, em.upper_rad, size=(len(tries), em.n_joints))
+            poses = touch_planes(em, true_x, start, np.tile(normal, (len(tries), 1)), tries)
+            found += list(poses[np.isfinite(poses).all(axis=1)])
+        q += found[:touches_per_plane]
+        ids += [k] * touches_per_plane
+    q_cal = np.array(q)
+    readings = np.array(ids, float)[:, None]
+    calibration = MeasurementSet(q_cal, np.full((len(q_cal), 3), np.nan), "<simulated planes>",
+                                 readings=readings, kind="planes")
+    q_val = rng.uniform(em.lower_rad, em.upper_rad, size=(n_heldout, em.n_joints))
+    true_val = em.positions_mm(true_x, q_val)
+    heldout = MeasurementSet(q_val, true_val, "<simulated planes held-out>")
+    return InstrumentExperiment(calibration, heldout, true_val, true_x,
+                                Registration(np.eye(3), np.zeros(3)),
+                                np.hstack([normals, distances[:, None]]), seed)
 
 
 def simulate(

@@ -197,7 +197,15 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
     """The expected error of the calibrated model across the workspace (identified covariance)."""
     from ..accuracy import predict_from_covariance, record_covariance
 
-    em, covariance, columns, x = record_covariance(r)
+    try:
+        em, covariance, columns, x = record_covariance(r)
+    except CalibrationError as err:  # an instrument with parameters of its own, a weighted point
+        fig = _figure(6, 1.5)
+        why = str(err).split(": ", 1)[-1]
+        fig.text(0.5, 0.5, f"expected-error map: not computed for this measurement\n{why}",
+                 ha="center", va="center", fontsize=8, wrap=True)
+        fig.savefig(path)
+        return
     p = predict_from_covariance(em, covariance, columns, x, n_poses=r.n_poses)
     fig = _figure(10, 4.2)
     axes = fig.subplots(1, 2)

@@ -145,6 +145,7 @@ def _summary(r: CalibrationRecord) -> dict:
         ["instrument frame: rotation angle (deg)",
          _num(_rotation_angle_deg(np.asarray(r.registration.rotation)))],
     ]
+    rows += [[f"stated noise: {name}", _num(value)] for name, value in r.measurement.noise.items()]
     before_after = [
         [f"poses of the fit ({int(inliers.sum())})", _num(rms(before[inliers])),
          _num(float(before[inliers].max())), _num(rms(after[inliers])), _num(float(after[inliers].max()))],
@@ -211,6 +212,12 @@ def _estimates(r: CalibrationRecord) -> list[dict]:
         groups.append({"title": f"{title.capitalize()} ({unit})", "table": _table(
             f"estimates-{unit}", ["parameter", f"value ({unit})", f"std ({unit})", f"2 std ({unit})",
                                   "|value| / std (dimensionless)"], rows, {1, 2, 3, 4})})
+    if r.instrument:  # reflector offsets (mm, tool frame) or planes (rad, mm), estimated with the arm
+        rows = [[e.name, e.unit, _num(e.value), _num(e.std), _num(2 * e.std)] for e in r.instrument]
+        groups.append({"title": "Instrument parameters, estimated with the arm (reflector offsets in the "
+                                "tool frame; plane normals as small rotations of their reference, distances)",
+                       "table": _table("estimates-instrument", ["parameter", "unit", "value", "std",
+                                                                "2 std"], rows, {2, 3, 4})})
     return groups
 
 
@@ -237,7 +244,10 @@ def _accuracy(r: CalibrationRecord) -> dict:
     """The Cramer-Rao prediction from the identified covariance (identification.accuracy)."""
     from ..accuracy import predict_from_covariance, record_covariance
 
-    em, covariance, columns, x = record_covariance(r)
+    try:
+        em, covariance, columns, x = record_covariance(r)
+    except CalibrationError:  # an instrument with parameters of its own, a weighted point
+        return {"rms": "-", "p95": "-", "bound": "-", "n": 0}
     p = predict_from_covariance(em, covariance, columns, x, n_poses=r.n_poses)
     return {"rms": _num(p.rms_mm), "p95": _num(p.p95_mm), "bound": _num(p.rms_bound95_mm),
             "n": len(p.per_pose_rms_mm)}
