@@ -7,8 +7,10 @@ Format::
     0.1,0.2,...,0.6,1234.5,-20.25,310.0
 
 One header row naming the n joints of the chain (in chain order) ``q1 .. qn`` and the
-position columns ``x, y, z``; then one data row per pose. By default joint angles are
-in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
+position columns ``x, y, z``, optionally followed by ``payload_kg``, the mass the tool
+carries in that pose (kg, >= 0; the compliance models of :mod:`identification.models`
+bend the arm under it, the geometric model ignores it); then one data row per pose.
+By default joint angles are in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
 ``length_unit`` ("m", "dm", "cm", "in") read other units (they are converted here,
 once). A prismatic joint's column is a length, in the same unit as the positions (mm by
 default); given the joint types, it is converted to m, Pinocchio's configuration unit,
@@ -71,6 +73,8 @@ class MeasurementSet:
     """File line of each data row (for messages)."""
     orientations_xyzw: np.ndarray | None = None
     """(N, 4) unit quaternions, scalar last, of a pose measurement; None for points."""
+    payload_kg: np.ndarray | None = None
+    """(N,) mass on the tool per pose, kg; None when the file has no ``payload_kg`` column."""
 
     def __post_init__(self) -> None:
         q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
@@ -96,6 +100,16 @@ class MeasurementSet:
                 raise DataFileError(self.source, f"the quaternion at data row {off[0] + 1} is not a unit "
                                     f"quaternion (norm {norm[off[0]]:.6g})")
             object.__setattr__(self, "orientations_xyzw", quat)
+        if self.payload_kg is not None:
+            payload = np.asarray(self.payload_kg, float)
+            if payload.shape != (q.shape[0],):
+                raise DataFileError(self.source, f"payload_kg must be ({q.shape[0]},), got shape "
+                                    f"{payload.shape}", column="payload_kg")
+            wrong = np.flatnonzero(~np.isfinite(payload) | (payload < 0))
+            if wrong.size:
+                raise DataFileError(self.source, f"payload_kg at data row {wrong[0] + 1} is "
+                                    f"{payload[wrong[0]]:.6g}: a mass in kg >= 0", column="payload_kg")
+            object.__setattr__(self, "payload_kg", payload)
 
     def __len__(self) -> int:
         return len(self.q_rad)
@@ -112,6 +126,7 @@ class MeasurementSet:
             self.q_rad[index], self.positions_mm[index], self.source,
             tuple(self.lines[i] for i in index) if self.lines else (),
             None if self.orientations_xyzw is None else self.orientations_xyzw[index],
+            None if self.payload_kg is None else self.payload_kg[index],
         )
 
     @property
@@ -134,8 +149,15 @@ def expected_header(n_joints: int, kind: str = "point") -> list[str]:
     return [f"q{i + 1}" for i in range(n_joints)] + list(MEASUREMENT_COLUMNS[kind])
 
 
+PAYLOAD_COLUMN = "payload_kg"
+"""The optional last column: the tool's payload in that pose, kg."""
+
+
 def _header_kind(names: list[str]) -> tuple[int, str] | None:
-    """(number of joints, measurement kind) of a header, or None if it is not one we read."""
+    """(number of joints, measurement kind) of a header, or None if it is not one we read
+    (an optional last ``payload_kg`` column aside)."""
+    if names and names[-1] == PAYLOAD_COLUMN:
+        names = names[:-1]
     for kind, columns in MEASUREMENT_COLUMNS.items():
         n = len(names) - len(columns)
         if n >= 1 and names == expected_header(n, kind):
@@ -178,8 +200,8 @@ def read_measurements(
         _refuse_other_separators(path, header_line, header, [line for _, line in rows[1:]])
         raise DataFileError(
             path,
-            f"header must be q1,...,qn,x,y,z (a point) or q1,...,qn,x,y,z,qx,qy,qz,qw (a pose); "
-            f"got {header.strip()!r}",
+            f"header must be q1,...,qn,x,y,z (a point) or q1,...,qn,x,y,z,qx,qy,qz,qw (a pose), "
+            f"optionally followed by {PAYLOAD_COLUMN}; got {header.strip()!r}",
             line=header_line,
         )
     n, kind = found
@@ -218,12 +240,22 @@ def read_measurements(
                 )
             values[r, c] = float(cell)
     lines = tuple(number for number, _ in rows[1:])
+    payload = None
+    if names[-1] == PAYLOAD_COLUMN:
+        payload = values[:, -1]
+        values = values[:, :-1]
+        negative = np.flatnonzero(payload < 0)
+        if negative.size:
+            i = int(negative[0])
+            raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass "
+                                "in kg >= 0", line=lines[i], column=PAYLOAD_COLUMN)
     return MeasurementSet(
         q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
         positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
         source=str(path),
         lines=lines,
         orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
+        payload_kg=payload,
     )
 
 
@@ -279,15 +311,19 @@ def joint_factors(joint_types, angle_unit: str = "rad", length_unit: str = "mm")
 
 def format_measurements(
     q_rad: np.ndarray, positions_mm: np.ndarray, comment: str = "", joint_types=None,
-    orientations_xyzw: np.ndarray | None = None,
+    orientations_xyzw: np.ndarray | None = None, payload_kg: np.ndarray | None = None,
 ) -> str:
     """CSV text in the default units (rad, mm; a prismatic joint's column in mm); a pose's
-    quaternion columns follow the position when ``orientations_xyzw`` is given."""
+    quaternion columns follow the position when ``orientations_xyzw`` is given, and the
+    ``payload_kg`` column comes last when ``payload_kg`` is."""
     kind = "point" if orientations_xyzw is None else "pose"
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
-    lines.append(",".join(expected_header(q_rad.shape[1], kind)))
+    lines.append(",".join(expected_header(q_rad.shape[1], kind)
+                          + ([PAYLOAD_COLUMN] if payload_kg is not None else [])))
     q_file = q_rad / joint_factors(joint_types or ("revolute",) * q_rad.shape[1])
     measured = positions_mm if orientations_xyzw is None else np.hstack([positions_mm, orientations_xyzw])
+    if payload_kg is not None:
+        measured = np.hstack([measured, np.reshape(payload_kg, (-1, 1))])
     for q, p in zip(q_file, measured):
         lines.append(",".join(repr(float(v)) for v in (*q, *p)))
     return "\n".join(lines) + "\n"
@@ -295,4 +331,4 @@ def format_measurements(
 
 def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "", joint_types=None) -> None:
     Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment, joint_types,
-                                              data.orientations_xyzw))
+                                              data.orientations_xyzw, data.payload_kg))

@@ -203,6 +203,12 @@ class ErrorModel:
         fid = aug.addFrame(pin.Frame("tool", err, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
         return aug, fid, np.array(joint_q), np.array(err_q), np.array(err_v)
 
+    @cached_property
+    def _joint_v(self) -> np.ndarray:
+        """Velocity index of each chain joint in the augmented model."""
+        aug = self._augmented[0]
+        return np.array([aug.joints[aug.getJointId(self.robot.model.names[j])].idx_v for j in self.chain])
+
     def _augmented_q(self, x: np.ndarray) -> np.ndarray:
         aug, _, _, err_q, _ = self._augmented
         q = pin.neutral(aug)
@@ -235,13 +241,27 @@ class ErrorModel:
             qa[:, joint_q] = q[block]
             yield block, qa
 
-    def evaluate(self, x, q_rad, rows: int = 3, columns=None):
+    def evaluate(self, x, q_rad, rows: int = 3, columns=None, payload_kg=None):
         """Tool positions and the parameter Jacobian for the arm with errors ``x``.
 
         ``q_rad`` holds the chain's joints in chain order, (N, n_joints).
         Returns ``(positions_mm, J)``: positions (N, 3) in the root frame, and J
         (N, rows, 6(n+1)) in LOCAL_WORLD_ALIGNED (rows 3: position; 6: and orientation);
         with ``columns`` (parameter indices), only those columns of J, in that order.
+        ``payload_kg`` (N,) is ignored: a geometric arm does not bend under its payload
+        (:class:`identification.models.NonGeometricModel` does).
+        """
+        x = self.check_parameters(x)
+        q, _ = check_configurations(q_rad, self.n_joints)
+        positions_mm, jac = self._evaluate_geometric(x, q, rows, with_joints=False)
+        if columns is not None:  # every column, then the ones asked for: the same arithmetic
+            jac = jac[:, :, np.asarray(columns, dtype=int)]
+        return positions_mm, jac
+
+    def _evaluate_geometric(self, x: np.ndarray, q: np.ndarray, rows: int,
+                            with_joints: bool) -> tuple[np.ndarray, np.ndarray]:
+        """Positions (N, 3) mm and J (N, rows, 6(n+1) [+ n]): the generalized errors' columns,
+        then, ``with_joints``, d(tool)/d(q_i) of each chain joint (mm/rad or mm/m).
 
         Per pose this is one ``computeFrameJacobian`` on the augmented model, into a
         buffer of one block of poses (:data:`identification.linalg.POSE_BLOCK`) that is
@@ -251,22 +271,24 @@ class ErrorModel:
         c_i = w_i x (p - o), and for the 3 orthonormal w_i,
         sum_i w_i x c_i = -2 (p - o).
         """
-        x = self.check_parameters(x)
-        q, _ = check_configurations(q_rad, self.n_joints)
         aug, fid, _, _, err_v = self._augmented
         data = aug.createData()
         frame0 = error_transform(x[:6])
         o0 = (self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0] * frame0).translation
         v0 = err_v[0]
-        # One product maps all Jacobian columns to d/d(parameters); joint columns map to 0.
-        to_parameters = np.zeros((aug.nv, self.n_parameters))
+        n_geometric = 6 * self.n_frames
+        n_columns = n_geometric + (self.n_joints if with_joints else 0)
+        # One product maps all Jacobian columns to d/d(parameters) (and d/dq): joint columns
+        # map to 0 unless asked for.
+        to_parameters = np.zeros((aug.nv, n_columns))
         for k, (d_trans, d_rot) in enumerate(self._parameter_blocks(x)):
             v = err_v[k]
             to_parameters[v: v + 3, 6 * k: 6 * k + 3] = d_trans
             to_parameters[v + 3: v + 6, 6 * k + 3: 6 * k + 6] = d_rot
-        kept = np.arange(self.n_parameters) if columns is None else np.asarray(columns, dtype=int)
+        if with_joints:
+            to_parameters[self._joint_v, n_geometric + np.arange(self.n_joints)] = 1.0
         positions_mm = np.empty((len(q), 3))
-        jac = np.empty((len(q), rows, len(kept)))
+        jac = np.empty((len(q), rows, n_columns))
         full = np.empty((min(POSE_BLOCK, len(q)), 6, aug.nv))
         for block, configurations in self._augmented_configurations(x, q):
             part = full[: len(configurations)]
@@ -274,11 +296,7 @@ class ErrorModel:
                 part[i] = pin.computeFrameJacobian(aug, data, qa, fid, pin.LOCAL_WORLD_ALIGNED)
             w, c = part[:, 3:, v0 + 3: v0 + 6], part[:, :3, v0 + 3: v0 + 6]
             positions_mm[block] = (o0 - 0.5 * np.cross(w, c, axis=1).sum(axis=2)) / _MM
-            # every column, then the ones asked for: the same arithmetic whatever ``columns``
-            if columns is None:
-                np.matmul(part[:, :rows, :], to_parameters, out=jac[block])
-            else:
-                jac[block] = (part[:, :rows, :] @ to_parameters)[:, :, kept]
+            np.matmul(part[:, :rows, :], to_parameters, out=jac[block])
         jac[:, :3] /= _MM
         return positions_mm, jac
 
@@ -302,8 +320,9 @@ class ErrorModel:
         out[..., :3, 3] /= _MM
         return out
 
-    def placements(self, x, q_rad) -> np.ndarray:
-        """Tool placements (N, 4, 4) in the root frame, translations in mm."""
+    def placements(self, x, q_rad, payload_kg=None) -> np.ndarray:
+        """Tool placements (N, 4, 4) in the root frame, translations in mm (``payload_kg``
+        ignored, as in :meth:`evaluate`)."""
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
         aug, fid, _, _, _ = self._augmented
@@ -316,13 +335,14 @@ class ErrorModel:
         out[:, :3, 3] /= _MM
         return out
 
-    def positions_mm(self, x, q_rad) -> np.ndarray:
-        """Tool positions (N, 3) in mm in the root frame, for the arm with errors ``x``."""
+    def positions_mm(self, x, q_rad, payload_kg=None) -> np.ndarray:
+        """Tool positions (N, 3) in mm in the root frame, for the arm with errors ``x``
+        (``payload_kg`` is ignored, as in :meth:`evaluate`)."""
         return self.placements(x, q_rad)[:, :3, 3]
 
-    def jacobian(self, x, q_rad, rows: int = 3, columns=None) -> np.ndarray:
+    def jacobian(self, x, q_rad, rows: int = 3, columns=None, payload_kg=None) -> np.ndarray:
         """d(tool position[, orientation])/d(parameters): (N, rows, 6(n+1)), or the ``columns``."""
-        return self.evaluate(x, q_rad, rows=rows, columns=columns)[1]
+        return self.evaluate(x, q_rad, rows=rows, columns=columns, payload_kg=payload_kg)[1]
 
     # ---- the perturbed model as a plain Pinocchio model --------------------------
     def perturbed_model(self, x) -> pin.Model:

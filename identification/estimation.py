@@ -154,9 +154,10 @@ class CalibrationResult:
             for name, i, s in zip(self.identifiable.names, self.identifiable.indices, self.std)
         }
 
-    def predict_mm(self, q_rad) -> np.ndarray:
-        """Calibrated tool positions in the instrument frame, (N, 3) mm."""
-        return self.registration.apply(self.error_model.positions_mm(self.x, q_rad))
+    def predict_mm(self, q_rad, payload_kg=None) -> np.ndarray:
+        """Calibrated tool positions in the instrument frame, (N, 3) mm (``payload_kg`` (N,)
+        for a model with compliance; None: the model's own payload)."""
+        return self.registration.apply(self.error_model.positions_mm(self.x, q_rad, payload_kg=payload_kg))
 
     def predicted_rms_mm(self, q_rad, sigma_mm: float | None = None) -> float:
         """Expected RMS prediction error at poses ``q_rad`` (Cramer-Rao, first order).
@@ -259,10 +260,12 @@ def fit_data(
     max_evaluations: int | None = None,
     weights=None,
     start: CalibrationResult | None = None,
+    damping: float | None = None,
 ) -> tuple[CalibrationResult, np.ndarray]:
     """Fit the errors of ``em`` to ``data`` through ``measurement`` (the data's own kind
     by default); return the result and the whitened Jacobian (m N, p) at the solution,
-    without the robust ``weights``. Arguments as in :func:`calibrate`."""
+    without the robust ``weights``. Arguments as in :func:`calibrate`; ``damping``, the
+    solver's first lambda (its default if None), for a start at the linearised minimum."""
     model = measurement_model(measurement or data.measurement_kind)
     _check_data(em, data, model)
     kept = identifiable or analytical_elimination(em, model)
@@ -299,7 +302,8 @@ def fit_data(
         return residual, jac
 
     log.info("fitting %d parameters to %d poses", len(idx), n)
-    solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations)
+    solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations,
+                                   **({} if damping is None else {"damping": damping}))
     jac, residual = solution.jacobian, solution.residual
     if row_weight is not None:
         jac, residual = jac / row_weight[:, None], residual / row_weight

@@ -14,7 +14,14 @@ its own random stream, so the default experiment is the same with or without the
 * ``deflection_mm``: joint deflections dq_i = c_i tau_i(q) from gravity torques of
   lumped unit masses at the link origins (:mod:`ta40_pin.dynamics`), c_i drawn uniform
   in [0.5, 1.5] and scaled so the tool moves by ``deflection_mm`` RMS over the
-  calibration poses: error that no geometric parameter holds.
+  calibration poses: error that no geometric parameter holds;
+* ``harmonic_mrad``: joint transmission errors, first and second harmonics of each
+  revolute joint's own angle (:mod:`identification.models.harmonics`), amplitudes drawn
+  normal with this standard deviation (mrad): a cable or harmonic drive.
+
+The true joint terms are in the layout of
+``NonGeometricModel(robot, model_terms("full"))`` (:meth:`SimulatedExperiment.true_terms`),
+so a calibration with that model can be compared with them.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from ta40_pin.robot import Robot
 from .data import MeasurementSet, write_measurements
 from .error_model import ErrorModel
 from .estimation import Registration
+from .models.harmonics import JointHarmonics
 from .outputs import atomic_output_dir
 
 __all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors"]
@@ -55,6 +63,15 @@ class SimulatedExperiment:
     seed: int
     compliance_rad_per_nm: np.ndarray | None = None
     """Per chain joint, when the true arm deflects under gravity (lumped unit masses)."""
+    harmonics_rad: np.ndarray | None = None
+    """sin1, cos1, sin2, cos2 of each revolute joint, when the true arm has transmission errors."""
+
+    def true_terms(self, n_joints: int, n_harmonics: int) -> np.ndarray:
+        """The true joint terms in the full model's layout: compliances, then harmonics
+        (zeros where the true arm has none)."""
+        c = np.zeros(n_joints) if self.compliance_rad_per_nm is None else self.compliance_rad_per_nm
+        h = np.zeros(n_harmonics) if self.harmonics_rad is None else self.harmonics_rad
+        return np.r_[c, h]
 
     def truth(self, robot: Robot) -> dict:
         """The content of truth.json: what a calibration of ``robot`` should find (mm, rad)."""
@@ -113,11 +130,13 @@ def simulate(
     deflection_mm: float = 0.0,
     measurement: str = "point",
     rotation_noise_deg: float = 0.01,
+    harmonic_mrad: float = 0.0,
 ) -> SimulatedExperiment:
     """A calibration set and a held-out set from one random true arm and instrument.
 
     ``frozen_joints`` maps a chain joint index (0-based) to its spread in rad;
-    ``deflection_mm`` is the RMS tool deflection of a gravity-compliant true arm.
+    ``deflection_mm`` is the RMS tool deflection of a gravity-compliant true arm;
+    ``harmonic_mrad`` the spread of its joints' transmission harmonics.
     ``measurement="pose"`` also measures the tool frame's orientation, with normal
     rotation noise of ``rotation_noise_deg`` per axis (a right-multiplied exp3 of it).
     """
@@ -134,6 +153,17 @@ def simulate(
     instrument = Registration(rotation, direction * distance_mm)
     frozen = {j: (twin_rng.uniform(0.25, 0.75), width) for j, width in (frozen_joints or {}).items()}
     compliance = twin_rng.uniform(0.5, 1.5, em.n_joints) if deflection_mm > 0 else None
+    harmonic_terms = JointHarmonics(2).bind(em)
+    n_harmonics = len(harmonic_terms.parameters)
+    harmonics = (np.random.default_rng([seed, 3]).normal(0.0, harmonic_mrad * 1e-3, n_harmonics)
+                 if harmonic_mrad > 0 else None)
+
+    def true_joints(q: np.ndarray) -> np.ndarray:
+        """The true joint angles at commanded ``q``: with deflection and transmission errors."""
+        out = q if compliance is None else q + joint_deflections(em, q, compliance)
+        if harmonics is not None:
+            out = out + harmonic_terms.basis(q) @ harmonics
+        return out
 
     def poses(n: int) -> np.ndarray:
         q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
@@ -154,7 +184,7 @@ def simulate(
     rotation_rng = np.random.default_rng([seed, 2])
 
     def measure(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        q_true = q if compliance is None else q + joint_deflections(em, q, compliance)
+        q_true = true_joints(q)
         exact = instrument.apply(em.positions_mm(true_x, q_true))
         measured = exact + rng.normal(0.0, noise_mm, exact.shape)
         if measurement != "pose":
@@ -179,4 +209,5 @@ def simulate(
         noise_mm=noise_mm,
         seed=seed,
         compliance_rad_per_nm=compliance,
+        harmonics_rad=harmonics,
     )

@@ -76,10 +76,14 @@ def levenberg_marquardt(
     xtol: float = 1e-10,
     ftol: float = 1e-10,
     gtol: float = 1e-10,
+    damping: float = 1e-3,
 ) -> Solution:
     """Minimise ||r(x)||^2; ``fun(x)`` returns (r, J) with J = dr/dx.
 
-    ``max_evaluations`` defaults to 100 (p + 1) for p parameters.
+    ``max_evaluations`` defaults to 100 (p + 1) for p parameters. ``damping`` is the first
+    lambda, relative to the squared column norms: a start already at the linearised
+    minimum (a warm start) takes a small one, so that ill-conditioned directions are not
+    damped for the dozen iterations lambda takes to shrink (a factor of at most 3 each).
     """
     x = np.asarray(x0, float).copy()
     n = len(x)
@@ -89,7 +93,7 @@ def levenberg_marquardt(
     tri, qtr = triangular_factor(jac, r)
     scale = np.linalg.norm(tri, axis=0)
     scale[scale == 0] = 1.0
-    lam, nu, evaluations, iterations = 1e-3, 2.0, 1, 0
+    lam, nu, evaluations, iterations = damping, 2.0, 1, 0
     zeros = np.zeros(n)
     while evaluations < budget:
         if cost == 0.0 or _gradient_cosine(tri, qtr, cost) <= gtol:

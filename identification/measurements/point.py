@@ -42,7 +42,7 @@ class PointMeasurement(MeasurementModel):
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns=None) -> Linearization:
-        positions, jac = em.evaluate(x, data.q_rad)
+        positions, jac = em.evaluate(x, data.q_rad, payload_kg=data.payload_kg)
         if columns is not None:  # all columns, then these: the same arithmetic whatever the columns
             jac = jac[:, :, np.asarray(columns, dtype=int)]
         predicted = registration.apply(positions)

@@ -67,10 +67,10 @@ class PoseMeasurement(MeasurementModel):
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns=None) -> Linearization:
-        positions, jac = em.evaluate(x, data.q_rad, rows=6)
+        positions, jac = em.evaluate(x, data.q_rad, rows=6, payload_kg=data.payload_kg)
         if columns is not None:  # all columns, then these: the same arithmetic whatever the columns
             jac = jac[:, :, np.asarray(columns, dtype=int)]
-        tool = em.placements(x, data.q_rad)[:, :3, :3]
+        tool = em.placements(x, data.q_rad, payload_kg=data.payload_kg)[:, :3, :3]
         predicted_rotation = np.einsum("ij,njk->nik", registration.rotation, tool)
         measured = self._measured_rotations(data)
         n = len(positions)

@@ -1,0 +1,210 @@
+"""The generalized error model with joint-angle corrections: compliance and transmission.
+
+Non-geometric terms are corrections of the joint angles, linear in their parameters
+theta: the arm at measured angles q moves as the geometric model at
+
+    q' = q + B(q, payload) theta,
+
+with B the (n, m) basis of each term (:mod:`.compliance`: gravity torques on the
+diagonal; :mod:`.harmonics`: sin(k q_i), cos(k q_i)). The parameter vector is the
+6(n+1) generalized errors, then theta, in one layout
+(:mod:`identification.parameters`: ``joint2.compliance`` in rad/Nm, ``joint1.sin1`` in
+rad), so one fit identifies them all, with one covariance.
+
+Jacobian: d(tool)/d(theta) = J_q(x, q') B(q), J_q the tool's derivative with respect
+to the joints on the augmented model, from the same ``computeFrameJacobian`` call that
+gives the generalized errors' columns; B does not depend on theta or x, so the
+Jacobian is exact (tests check it by finite differences).
+
+:class:`NonGeometricModel` is an :class:`~identification.error_model.ErrorModel` with a
+longer parameter vector, so the estimator, the robust fit and the record take it as
+they are; :meth:`perturbed_model` and the calibrated URDF carry the geometric part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import cached_property
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+from ta40_pin.errors import InputShapeError, NonFiniteError, ParameterError
+from ta40_pin.kinematics import check_configurations
+from ta40_pin.robot import Robot
+
+from ..error_model import ErrorModel
+from ..parameters import ParameterLayout, geometric_layout
+from ..redundancy import IdentifiableSet, dependent_columns
+from .compliance import ComplianceBasis, GravityCompliance, Payload
+from .harmonics import HarmonicBasis, JointHarmonics
+
+__all__ = ["MODELS", "NonGeometricModel", "error_model_for", "model_terms", "nongeometric_elimination",
+           "DEPENDENCE_RTOL"]
+
+Array = NDArray[np.float64]
+
+
+Term = GravityCompliance | JointHarmonics
+"""A joint term's specification: frozen, chain-independent, what model.json records."""
+Basis = ComplianceBasis | HarmonicBasis
+"""A term bound to a chain: its ``parameters`` and ``basis(q_rad, payload_kg)``."""
+
+
+MODELS = ("geometric", "compliance", "harmonic1", "harmonic", "full")
+"""The candidate models, smallest first: geometric errors only; + one compliance per
+joint; + first harmonics; + first and second harmonics; + compliance and both."""
+
+
+def model_terms(name: str, payload: Payload | None = None, masses: str = "auto",
+                lumped_masses_kg: tuple[float, ...] | None = None) -> tuple[Term, ...]:
+    """The joint terms of the model ``name`` (one of :data:`MODELS`)."""
+    compliance = GravityCompliance(masses, lumped_masses_kg, payload or Payload())
+    terms: dict[str, tuple[Term, ...]] = {
+        "geometric": (),
+        "compliance": (compliance,),
+        "harmonic1": (JointHarmonics(1),),
+        "harmonic": (JointHarmonics(2),),
+        "full": (compliance, JointHarmonics(2)),
+    }
+    if name not in terms:
+        raise ParameterError(f"no model {name!r}; the models are {', '.join(MODELS)} (or auto)")
+    return terms[name]
+
+
+def error_model_for(robot: Robot, name: str = "geometric", payload: Payload | None = None,
+                    masses: str = "auto", lumped_masses_kg: tuple[float, ...] | None = None) -> ErrorModel:
+    """The error model ``name`` (:data:`MODELS`) of ``robot``: a plain
+    :class:`~identification.error_model.ErrorModel` for ``geometric``."""
+    terms = model_terms(name, payload, masses, lumped_masses_kg)
+    return NonGeometricModel(robot, terms) if terms else ErrorModel(robot)
+
+
+@dataclass(frozen=True, eq=False)
+class NonGeometricModel(ErrorModel):
+    """Generalized errors and joint-angle terms on the chain of ``robot`` (module docstring)."""
+
+    terms: tuple[Term, ...] = ()
+
+    @cached_property
+    def geometric(self) -> ErrorModel:
+        """The same chain with its generalized errors only."""
+        return ErrorModel(self.robot)
+
+    @cached_property
+    def resolved_terms(self) -> tuple[Term, ...]:
+        """The terms with every choice made for this chain (masses), as model.json has them."""
+        return tuple(t.resolved(self) for t in self.terms)
+
+    @cached_property
+    def _bases(self) -> tuple[Basis, ...]:
+        return tuple(t.bind(self) for t in self.terms)
+
+    @property
+    def n_geometric(self) -> int:
+        return 6 * self.n_frames
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.layout)
+
+    @cached_property
+    def layout(self) -> ParameterLayout:
+        extra = tuple(p for b in self._bases for p in b.parameters)
+        return ParameterLayout(geometric_layout(self.n_frames).parameters + extra)
+
+    def check_parameters(self, x) -> np.ndarray:
+        x = np.asarray(x, float)
+        if x.shape != (self.n_parameters,):
+            raise InputShapeError(f"the parameter vector ({self.n_geometric} generalized errors, then "
+                                  f"{self.n_parameters - self.n_geometric} joint terms)",
+                                  f"({self.n_parameters},)", x.shape)
+        if not np.all(np.isfinite(x)):
+            bad = int(np.argmin(np.isfinite(x)))
+            raise NonFiniteError(f"parameter {self.names[bad]}", (bad,))
+        return x
+
+    def basis(self, q_rad, payload_kg=None) -> Array:
+        """B(q, payload): (N, n_joints, m), the joint corrections per unit of each term."""
+        q, _ = check_configurations(q_rad, self.n_joints)
+        payload = _payload(payload_kg, len(q))
+        parts = [b.basis(q, payload) for b in self._bases]
+        return np.concatenate(parts, axis=2) if parts else np.zeros((len(q), self.n_joints, 0))
+
+    def joint_corrections(self, x, q_rad, payload_kg=None) -> Array:
+        """dq = B(q, payload) theta: (N, n_joints), rad (m for a prismatic joint)."""
+        x = self.check_parameters(x)
+        return np.einsum("njm,m->nj", self.basis(q_rad, payload_kg), x[self.n_geometric:])
+
+    def evaluate(self, x, q_rad, rows: int = 3, columns=None, payload_kg=None):
+        """Tool positions (N, 3) mm and J (N, rows, p): the generalized errors' columns at
+        q' = q + dq, then J_q(q') B(q) for the joint terms (module docstring)."""
+        x = self.check_parameters(x)
+        q, _ = check_configurations(q_rad, self.n_joints)
+        basis = self.basis(q, payload_kg)
+        q_bent = q + np.einsum("njm,m->nj", basis, x[self.n_geometric:])
+        positions, jac = self.geometric._evaluate_geometric(x[: self.n_geometric], q_bent, rows,
+                                                            with_joints=True)
+        geometric, joints = jac[..., : self.n_geometric], jac[..., self.n_geometric:]
+        full = np.concatenate([geometric, np.einsum("nrj,njm->nrm", joints, basis)], axis=2)
+        if columns is not None:
+            full = full[:, :, np.asarray(columns, dtype=int)]
+        return positions, full
+
+    def placements(self, x, q_rad, payload_kg=None) -> np.ndarray:
+        q_bent = self._bent(x, q_rad, payload_kg)
+        return self.geometric.placements(np.asarray(x, float)[: self.n_geometric], q_bent)
+
+    def positions_mm(self, x, q_rad, payload_kg=None) -> np.ndarray:
+        return self.placements(x, q_rad, payload_kg)[:, :3, 3]
+
+    def error_frames(self, x, q_rad, payload_kg=None) -> np.ndarray:
+        q_bent = self._bent(x, q_rad, payload_kg)
+        return self.geometric.error_frames(np.asarray(x, float)[: self.n_geometric], q_bent)
+
+    def perturbed_model(self, x) -> pin.Model:
+        """The geometric part folded into the placements (a URDF cannot carry the rest)."""
+        return self.geometric.perturbed_model(self.check_parameters(x)[: self.n_geometric])
+
+    def _bent(self, x, q_rad, payload_kg) -> Array:
+        q, _ = check_configurations(q_rad, self.n_joints)
+        return q + self.joint_corrections(x, q, payload_kg)
+
+
+def _payload(payload_kg, n: int) -> Array | None:
+    if payload_kg is None:
+        return None
+    payload = np.asarray(payload_kg, float)
+    if payload.shape != (n,):
+        raise InputShapeError("payload_kg", f"({n},)", payload.shape)
+    if not np.all(np.isfinite(payload)):
+        raise NonFiniteError("payload_kg", (int(np.argmin(np.isfinite(payload))),))
+    return payload
+
+
+DEPENDENCE_RTOL = 1e-3
+"""A joint term whose unit-norm column has less than this outside the span of the kept
+columns is eliminated: its value would be known 1000 times worse than alone."""
+
+
+def nongeometric_elimination(em: NonGeometricModel, identifiable: IdentifiableSet, design: Array,
+                             rtol: float = DEPENDENCE_RTOL) -> IdentifiableSet:
+    """``identifiable`` without the joint terms the poses cannot separate from the rest.
+
+    ``design`` is the (rows N, p) Jacobian at zero errors of every parameter of ``em`` at
+    the data's poses. QR of the unit-norm columns in order, the identifiable geometric
+    errors first, then the joint terms (:func:`identification.redundancy.dependent_columns`):
+    a term dependent on the geometric errors (or on earlier terms) is eliminated, never a
+    geometric error in favour of a term. A term with a zero column (a joint whose axis
+    is vertical carries no gravity torque) is eliminated the same way.
+    """
+    geometric = [i for i in identifiable.indices if i < em.n_geometric]
+    terms = [i for i in identifiable.indices if i >= em.n_geometric]
+    if not terms:
+        return identifiable
+    order = geometric + terms
+    dependent = dependent_columns(design[:, order], rtol)
+    drop = [em.names[order[j]] for j in dependent if order[j] >= em.n_geometric]
+    return identifiable.without(drop, "joint term not separable from the geometric errors (or zero) "
+                                "at these poses: numerical rank") if drop else identifiable

@@ -1,0 +1,264 @@
+"""Which model to fit: k-fold cross-validation on the calibration rows.
+
+Each candidate (:data:`identification.models.MODELS`, smallest first) is fitted on k-1
+folds of the rows and predicts the k-th, k times (folds from a seeded permutation of
+the rows, so the choice is the same on every run). Its CV error is the RMS distance of
+the held-out predictions over all rows; its standard error the spread of the k fold
+RMS values, std / sqrt(k).
+
+The rule (the "one standard error" rule of Hastie, Tibshirani & Friedman, 2009, 7.10):
+take the smallest model whose CV error no larger model beats by more than that larger
+model's standard error. A larger model pays for its parameters only when it predicts
+clearly better, which guards a small data set (18 poses) against a model that fits its
+noise. The choice is never worse than the geometric model on CV: should the rule land
+on such a model, geometric is taken. A candidate with more parameters than the training
+folds' equations is skipped, with the reason.
+
+Each candidate is fitted once on all rows (plain least squares, warm-started from the
+geometric fit; the final fit of the chosen model rejects outliers), with its own
+redundancy analysis (:func:`identification.models.nongeometric_elimination`); the folds
+are Gauss-Newton steps on that fit's linearisation (:func:`_cross_validate`).
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from typing import TYPE_CHECKING
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import CalibrationError, ParameterError
+
+from .nongeometric import MODELS, NonGeometricModel, error_model_for, nongeometric_elimination
+
+if TYPE_CHECKING:
+    from ta40_pin.robot import Robot
+
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
+    from ..estimation import CalibrationResult
+    from ..measurements import MeasurementModel
+    from ..redundancy import IdentifiableSet
+    from .compliance import Payload
+
+__all__ = ["Candidate", "ModelSelection", "DEFAULT_FOLDS", "identifiable_for", "select_model", "cv_folds",
+           "warm_start"]
+
+log = logging.getLogger(__name__)
+
+Array = NDArray[np.float64]
+
+WARM_DAMPING = 1e-10
+"""The solver's first lambda from a warm start (:func:`warm_start`)."""
+
+DEFAULT_FOLDS = 5
+DEFAULT_SEED = 0
+
+
+@dataclass(frozen=True)
+class Candidate:
+    """One model's cross-validation."""
+
+    name: str
+    n_parameters: int
+    """Identified parameters (after every elimination)."""
+    cv_rms_mm: float
+    """RMS held-out distance over all rows, mm (NaN when skipped)."""
+    cv_se_mm: float
+    """Standard error of ``cv_rms_mm``: std of the fold RMS values / sqrt(k)."""
+    fold_rms_mm: tuple[float, ...] = ()
+    skipped: str = ""
+    """Why it was not cross-validated (empty when it was)."""
+
+
+@dataclass(frozen=True)
+class ModelSelection:
+    """The candidates, in order of size, and the one chosen."""
+
+    candidates: tuple[Candidate, ...]
+    chosen: str
+    folds: int
+    seed: int
+    reason: str
+    results: Mapping[str, CalibrationResult] = field(default_factory=dict, repr=False, compare=False)
+    """The fit of all rows of each cross-validated candidate (not part of the record)."""
+
+    def candidate(self, name: str) -> Candidate:
+        for c in self.candidates:
+            if c.name == name:
+                return c
+        raise ParameterError(f"no candidate {name!r}; the candidates are "
+                             f"{', '.join(c.name for c in self.candidates)}")
+
+
+def cv_folds(n_rows: int, folds: int = DEFAULT_FOLDS, seed: int = DEFAULT_SEED) -> list[np.ndarray]:
+    """k disjoint row sets covering 0 .. n_rows - 1, from a permutation seeded by ``seed``."""
+    if folds < 2 or folds > n_rows:
+        raise ParameterError(f"cross-validation needs 2 <= folds <= rows ({n_rows}), got {folds}")
+    order = np.random.default_rng(seed).permutation(n_rows)
+    return [np.sort(part) for part in np.array_split(order, folds)]
+
+
+def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: MeasurementSet,
+                     measurement: MeasurementModel) -> IdentifiableSet:
+    """The geometric identifiable set ``geometric`` with ``em``'s joint terms added, less the
+    terms the data's poses cannot separate from it (the rank test,
+    :func:`identification.models.nongeometric_elimination`). Geometric errors come first in
+    every layout, so their indices are the same in ``em``."""
+    from ..redundancy import IdentifiableSet
+
+    if not isinstance(em, NonGeometricModel):
+        return geometric
+    extra = range(em.n_geometric, em.n_parameters)
+    full = IdentifiableSet(geometric.names + tuple(em.names[i] for i in extra),
+                           geometric.indices + tuple(extra), geometric.eliminated,
+                           geometric.measurement, geometric.method)
+    design = em.jacobian(np.zeros(em.n_parameters), data.q_rad, rows=measurement.rows,
+                         payload_kg=data.payload_kg)
+    return nongeometric_elimination(em, full, design.reshape(-1, em.n_parameters))
+
+
+def warm_start(em: ErrorModel, identifiable: IdentifiableSet, data: MeasurementSet,
+               measurement: MeasurementModel, geometric: CalibrationResult) -> CalibrationResult:
+    """A start for fitting ``em`` from the geometric fit: its registration and errors, the
+    joint terms from one Gauss-Newton step on the linearisation there.
+
+    The problem is nearly linear, so Levenberg-Marquardt then needs a few iterations
+    instead of dozens: its damping is slow along the ill-conditioned directions that
+    harmonics add."""
+    x0 = np.zeros(em.n_parameters)
+    x0[: len(geometric.x)] = geometric.x
+    idx = np.array(identifiable.indices)
+    lin = measurement.linearize(em, x0, np.zeros(0), geometric.registration, data, columns=idx)
+    residual, jac = _whitened(measurement, data, lin.residual, lin.arm_jacobian)
+    flat = jac.reshape(-1, len(idx))
+    x0[idx] += _scaled_lstsq(flat, -residual.ravel())
+    return replace(geometric, error_model=em, identifiable=identifiable, x=x0)
+
+
+def _whitened(measurement: MeasurementModel, data: MeasurementSet, residual: Array,
+              jac: Array) -> tuple[Array, Array]:
+    w = measurement.whitening(data)
+    if w is None:
+        return residual, jac
+    return np.einsum("nij,nj->ni", w, residual), np.einsum("nij,njp->nip", w, jac)
+
+
+def _scaled_lstsq(jac: Array, rhs: Array) -> Array:
+    """Minimum-norm least squares on the column-scaled ``jac`` (zero columns stay zero)."""
+    from ..linalg import lstsq_from_factor, r_factor
+    from ..redundancy import column_scales
+
+    scales = column_scales(jac)
+    step = lstsq_from_factor(r_factor(jac / scales, rhs), len(jac))
+    return step / scales
+
+
+def _cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
+                    measurement: MeasurementModel,
+                    folds: list[np.ndarray]) -> tuple[float, float, tuple[float, ...]]:
+    """(CV RMS mm, its standard error, fold RMS values), from the linearisation at the fit of
+    all rows: each fold's parameters are one Gauss-Newton step from that fit on the other
+    folds' rows, and its prediction error the linearised residual of its own rows.
+
+    The model is linear to a few micrometres over the steps between folds (tests compare
+    it with full refits), and this costs k small least-squares solves instead of k fits.
+    """
+    m = measurement.rows
+    whitening = measurement.whitening(data)
+    predicted_minus_measured = -result.residuals
+    if whitening is not None:
+        predicted_minus_measured = np.einsum("nij,nj->ni", whitening, predicted_minus_measured)
+    residual = predicted_minus_measured.ravel()
+    rows = list(measurement.position_rows)
+    squared = np.empty(len(data))
+    fold_rms = []
+    for test in folds:
+        train = np.ones(len(data), bool)
+        train[test] = False
+        train_rows = np.repeat(train, m)
+        step = _scaled_lstsq(jac[train_rows], -residual[train_rows])
+        test_rows = np.repeat(~train, m)
+        predicted = (residual[test_rows] + jac[test_rows] @ step).reshape(-1, m)
+        if whitening is not None:
+            predicted = np.linalg.solve(whitening[test], predicted[..., None])[..., 0]
+        d2 = np.sum(predicted[:, rows] ** 2, axis=1)
+        squared[test] = d2
+        fold_rms.append(float(np.sqrt(d2.mean())))
+    k = len(folds)
+    return float(np.sqrt(squared.mean())), float(np.std(fold_rms, ddof=1) / np.sqrt(k)), tuple(fold_rms)
+
+
+def select_model(
+    robot: Robot,
+    data: MeasurementSet,
+    measurement: MeasurementModel,
+    geometric: IdentifiableSet,
+    *,
+    names: tuple[str, ...] = MODELS,
+    payload: Payload | None = None,
+    masses: str = "auto",
+    lumped_masses_kg: tuple[float, ...] | None = None,
+    folds: int = DEFAULT_FOLDS,
+    seed: int = DEFAULT_SEED,
+) -> ModelSelection:
+    """Cross-validate the models ``names`` (``geometric`` among them) on ``data`` and choose
+    one (module docstring). ``geometric`` is the geometric identifiable set (after the
+    structure rules and what the data cannot determine); each model adds its joint terms
+    to it. The fit of all rows of each candidate is kept in ``results``."""
+    from ..estimation import fit_data
+
+    if "geometric" not in names:
+        raise ParameterError("the candidates must include the geometric model")
+    parts = cv_folds(len(data), folds, seed)
+    n_train = len(data) - max(len(p) for p in parts)
+    candidates, results = [], {}
+    geometric_fit: CalibrationResult | None = None
+    for name in ("geometric",) + tuple(n for n in names if n != "geometric"):
+        em = error_model_for(robot, name, payload, masses, lumped_masses_kg)
+        identifiable = identifiable_for(em, geometric, data, measurement)
+        if measurement.rows * n_train <= identifiable.count:
+            candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (),
+                                        f"{identifiable.count} parameters, {measurement.rows * n_train} "
+                                        f"equations in a training fold"))
+            continue
+        try:
+            start = None if geometric_fit is None else warm_start(em, identifiable, data, measurement,
+                                                                  geometric_fit)
+            result, jac = fit_data(em, data, measurement, identifiable, start=start,
+                                   damping=None if start is None else WARM_DAMPING)
+        except CalibrationError as err:
+            candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (), str(err)))
+            continue
+        if geometric_fit is None:
+            geometric_fit = result
+        cv, se, per_fold = _cross_validate(result, jac, data, measurement, parts)
+        log.info("model %s: %d parameters, CV RMS %.4g mm (SE %.2g)", name, identifiable.count, cv, se)
+        candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
+        results[name] = result
+    ordered = sorted(candidates, key=lambda c: names.index(c.name))
+    chosen, reason = _choose(ordered)
+    return ModelSelection(tuple(ordered), chosen, folds, seed, reason, results)
+
+
+def _choose(candidates: list[Candidate]) -> tuple[str, str]:
+    """The one-standard-error rule, never worse than geometric on CV."""
+    fitted = sorted((c for c in candidates if not c.skipped), key=lambda c: c.n_parameters)
+    geometric = next(c for c in candidates if c.name == "geometric")
+    if geometric.skipped:
+        raise CalibrationError(f"too few poses to cross-validate even the geometric model "
+                               f"({geometric.skipped})")
+    for i, c in enumerate(fitted):
+        better = [L for L in fitted[i + 1:] if L.cv_rms_mm < c.cv_rms_mm - L.cv_se_mm]
+        if better:
+            continue
+        if c.cv_rms_mm > geometric.cv_rms_mm:
+            return "geometric", (f"{c.name} is worse than geometric on CV: geometric kept")
+        if c.name == "geometric":
+            return c.name, "no larger model predicts better by more than its standard error"
+        return c.name, (f"CV {c.cv_rms_mm:.4g} mm against geometric {geometric.cv_rms_mm:.4g} mm; no "
+                        "larger model predicts better by more than its standard error")
+    return "geometric", "no model chosen"  # unreachable: the largest is never beaten
