@@ -17,6 +17,8 @@ from pathlib import Path
 
 from ta40_pin.errors import CalibrationError
 
+from . import cmd_predict
+
 __all__ = ["main"]
 
 
@@ -228,7 +230,7 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
                    help="unit of the x, y, z columns and of prismatic joint columns (default mm)")
 
 
-CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")
+CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv", "model.json")
 
 
 def _warn(calibration) -> None:
@@ -246,6 +248,7 @@ def _calibration_summary(record, out: Path | None) -> dict:
         "data": report["data"],
         "identifiable": len(record.identifiable),
         "n_parameters": len(record.identifiable) + len(record.eliminated),
+        "model": report["model"],
         **{key: report[key] for key in keys},
     }
 
@@ -271,8 +274,16 @@ def _print_calibration(calibration, out: Path | None) -> None:
         print(f"no outliers (threshold {calibration.threshold_mm:.3g} {unit})")
     result = calibration.result
     ident = result.identifiable
+    selection = calibration.selection
+    if selection is not None:
+        cells = [f"{c.name} {c.cv_rms_mm:.4f}+-{c.cv_se_mm:.4f} mm ({c.n_parameters} parameters)"
+                 if not c.skipped else f"{c.name} skipped ({c.skipped})" for c in selection.candidates]
+        print(f"model: {selection.chosen}, by {selection.folds}-fold cross-validation "
+              f"(CV RMS: {'; '.join(cells)}): {selection.reason}")
+    else:
+        print(f"model: {calibration.requested_model}")
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
-          f"({len(ident.eliminated)} eliminated by the structure rules)")
+          f"({len(ident.eliminated)} eliminated by the structure rules and the rank of the joint terms)")
     state = "converged" if result.converged else "did NOT converge"
     print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
           f"RMS residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
@@ -283,9 +294,13 @@ def _print_calibration(calibration, out: Path | None) -> None:
 
 
 def _print_validation(check) -> None:
+    urdf = ""
+    if check.model != "geometric" and check.after_urdf is not None:
+        urdf = f" (calibrated.urdf alone: RMS {check.after_urdf['rms_mm']:.4f} mm)"
     print(f"held-out ({check.n_poses} poses): before (nominal, registered) RMS "
           f"{check.before['rms_mm']:.4f} mm, max {check.before['max_mm']:.4f} mm; "
-          f"after RMS {check.after['rms_mm']:.4f} mm, max {check.after['max_mm']:.4f} mm")
+          f"after ({check.model} model) RMS {check.after['rms_mm']:.4f} mm, max "
+          f"{check.after['max_mm']:.4f} mm{urdf}")
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -302,7 +317,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force,
-        measurement=_measurement_for(args, data))
+        measurement=_measurement_for(args, data), model=args.model, payload=_payload(args),
+        masses=args.masses, cv_folds=args.cv_folds)
     record = CalibrationRecord.from_calibration(robot, calibration)
     record.write(out, force=args.force)
     _warn(calibration)
@@ -311,6 +327,33 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     else:
         _print_calibration(calibration, out)
     return 0
+
+
+def _payload(args: argparse.Namespace):
+    from .models import Payload
+
+    return Payload(args.payload_kg, tuple(args.payload_com_m))
+
+
+MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "auto")
+"""identification.models.MODELS and auto, spelled out: importing the models loads Pinocchio."""
+
+
+def _model_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
+                   help="error model: geometric errors only; + gravity compliance per joint; + first "
+                        "(harmonic1) or first and second (harmonic) harmonics of each joint angle; full: "
+                        "compliance and harmonics; auto (default): chosen by k-fold cross-validation, "
+                        "never worse than geometric on it")
+    p.add_argument("--cv-folds", type=_whole_number(2), default=5, metavar="K",
+                   help="folds of the cross-validation of --model auto (default 5)")
+    p.add_argument("--masses", choices=("auto", "urdf", "lumped"), default="auto",
+                   help="masses behind the gravity torques: the URDF's inertias, or 1 kg at each link's "
+                        "origin (lumped); auto: the URDF's when its chain weighs >= 1 kg")
+    p.add_argument("--payload-kg", type=_non_negative, default=0.0,
+                   help="mass on the tool when the data have no payload_kg column (default 0)")
+    p.add_argument("--payload-com-m", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
+                   help="the payload's centre of mass in the tool frame, m (default 0 0 0)")
 
 
 def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None):
@@ -336,7 +379,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     data = read_measurements(args.heldout, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
     check = validate(calibrated, data, nominal)
     if args.json:
-        print(json.dumps({"n_poses": check.n_poses, "before": check.before, "after": check.after}))
+        print(json.dumps({"n_poses": check.n_poses, "model": check.model, "before": check.before,
+                          "after": check.after, "after_urdf": check.after_urdf}))
     else:
         _print_validation(check)
     return 0
@@ -360,7 +404,9 @@ def _simulate(args: argparse.Namespace):
 
     robot = load_robot(args.urdf, args.tool_frame)
     experiment = simulate(ErrorModel(robot), args.poses, args.heldout, args.noise_mm, args.seed,
-                          measurement=args.measurement, rotation_noise_deg=args.rotation_noise_deg)
+                          measurement=args.measurement, rotation_noise_deg=args.rotation_noise_deg,
+                          deflection_mm=getattr(args, "deflection_mm", 0.0),
+                          harmonic_mrad=getattr(args, "harmonic_mrad", 0.0))
     return robot, experiment
 
 
@@ -520,6 +566,11 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("simulate", help="a synthetic data set from a randomly perturbed arm")
     _simulation_args(p)
+    p.add_argument("--deflection-mm", type=_non_negative, default=0.0,
+                   help="RMS tool deflection of a gravity-compliant true arm (lumped unit masses; default 0)")
+    p.add_argument("--harmonic-mrad", type=_non_negative, default=0.0,
+                   help="spread of the true arm's joint transmission errors, first and second harmonics "
+                        "of each joint angle, mrad (default 0)")
     p.add_argument("--out", required=True,
                    help="directory to create for calibration.csv, heldout.csv, truth.json")
     _force_arg(p, "replace --out if it holds a previous output of ta40-calib")
@@ -547,6 +598,7 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--strict", action="store_true",
                    help="refuse joint values outside the robot's limits and parameters the data "
                         "cannot determine (default: warn, and keep those parameters at nominal)")
+    _model_args(p)
     p.set_defaults(run=_cmd_calibrate)
 
     p = sub.add_parser("validate", help="position errors on held-out data, before and after")
@@ -587,6 +639,8 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-serve", action="store_true",
                    help="only write the HTML, do not serve the live scene")
     p.set_defaults(run=_cmd_view)
+
+    cmd_predict.register(sub)
 
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")

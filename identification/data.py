@@ -35,7 +35,8 @@ import numpy as np
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
-__all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements"]
+__all__ = ["DataFileError", "JointTable", "MeasurementSet", "read_joint_table", "read_measurements",
+           "write_measurements"]
 
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4}
@@ -257,6 +258,60 @@ def read_measurements(
         orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
         payload_kg=payload,
     )
+
+
+@dataclass(frozen=True)
+class JointTable:
+    """Joint configurations to predict at: ``q_rad`` (N, n), optional ``payload_kg`` (N,)."""
+
+    q_rad: np.ndarray
+    payload_kg: np.ndarray | None
+    source: str
+    lines: tuple[int, ...]
+
+
+def read_joint_table(path: str | Path, n_joints: int, angle_unit: str = "rad",
+                     joint_types: tuple[str, ...] | None = None) -> JointTable:
+    """Read a CSV of poses to predict: header ``q1..qn`` and optionally ``payload_kg``.
+
+    The same cells as :func:`read_measurements` (plain decimals, commas, UTF-8); a
+    prismatic joint's column in mm. Errors name the file, line and column.
+    """
+    path = Path(path)
+    if angle_unit not in ANGLE_UNITS:
+        raise ParameterError(f"angle unit must be one of {sorted(ANGLE_UNITS)}, got {angle_unit!r}")
+    rows = [(number, line) for number, line in enumerate(_read_text(path).splitlines(), start=1)
+            if line.strip() and not line.lstrip().startswith("#")]
+    if not rows:
+        raise DataFileError(path, "the file is empty (no header, no data)")
+    header_line, header = rows[0]
+    names = [c.strip() for c in header.split(",")]
+    joints = [f"q{i + 1}" for i in range(n_joints)]
+    if names not in (joints, joints + [PAYLOAD_COLUMN]):
+        raise DataFileError(path, f"header must be {','.join(joints)} (and optionally {PAYLOAD_COLUMN}) "
+                            f"for this robot's {n_joints} joints; got {header.strip()!r}", line=header_line)
+    if len(rows) == 1:
+        raise DataFileError(path, "the file has a header but no data rows")
+    values = np.empty((len(rows) - 1, len(names)))
+    for r, (number, line) in enumerate(rows[1:]):
+        cells = line.split(",")
+        if len(cells) != len(names):
+            raise DataFileError(path, f"expected {len(names)} cells, found {len(cells)} (data row {r + 1})",
+                                line=number)
+        for c, cell in enumerate(cells):
+            cell = cell.strip(" \t")
+            if not _NUMBER.fullmatch(cell) or _NOT_FINITE.fullmatch(cell):
+                raise DataFileError(path, f"{cell!r} is not a finite number (data row {r + 1})",
+                                    line=number, column=names[c])
+            values[r, c] = float(cell)
+    lines = tuple(number for number, _ in rows[1:])
+    payload = values[:, n_joints] if len(names) > n_joints else None
+    if payload is not None and (payload < 0).any():
+        i = int(np.flatnonzero(payload < 0)[0])
+        raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass in kg >= 0",
+                            line=lines[i], column=PAYLOAD_COLUMN)
+    q = values[:, :n_joints] * joint_factors(joint_types or ("revolute",) * n_joints, angle_unit)
+    return JointTable(q, payload, str(path), lines)
 
 
 def _quaternions(path: Path, xyzw: np.ndarray, lines: tuple[int, ...]) -> np.ndarray:

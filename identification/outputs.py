@@ -87,7 +87,8 @@ class OutputKind:
 OUTPUT_KINDS: dict[str, OutputKind] = {
     "calibrate": OutputKind(
         "calibrate", "report.json", ("robot", "estimates", "identifiable_parameters"),
-        frozenset({"calibrated.urdf", "nominal.urdf", "poses.csv", "scene.html"}),  # scene.html: `view`
+        frozenset({"calibrated.urdf", "nominal.urdf", "poses.csv", "model.json",
+                   "scene.html"}),  # scene.html: `view`
         {"report": "report"},  # `report DIR`
     ),
     "simulate": OutputKind(

@@ -35,9 +35,11 @@ class Parameter:
     """One scalar parameter: ``frame.kind_axis`` in ``unit``."""
 
     frame: str
-    """The element it belongs to: ``frame{k}`` for generalized error frame k."""
+    """The element it belongs to: ``frame{k}`` for generalized error frame k, ``joint{i}``
+    for a joint term of the i-th chain joint (1-based, as the CSV's q{i})."""
     kind: str
-    """``trans`` or ``rot`` for a generalized error."""
+    """``trans`` or ``rot`` for a generalized error; ``compliance``, ``sin1``, ``cos1``, ...
+    for a joint term (:mod:`identification.models`)."""
     axis: str = ""
     """``x``, ``y`` or ``z``, or empty for a scalar of its kind."""
     unit: str = "mm"
@@ -56,6 +58,12 @@ class Parameter:
         """k for ``frame{k}``, else None."""
         digits = self.frame[5:] if self.frame.startswith("frame") else ""
         return int(digits) if digits.isdigit() else None
+
+    @property
+    def joint_index(self) -> int | None:
+        """i (0-based, chain order) for a joint term ``joint{i + 1}.*``, else None."""
+        digits = self.frame[5:] if self.frame.startswith("joint") else ""
+        return int(digits) - 1 if digits.isdigit() else None
 
     def displacement_mm(self, value: float, lever_mm: float = 1000.0) -> float:
         """|value| as a displacement: mm for a length, mm at ``lever_mm`` for an angle in rad."""

@@ -12,9 +12,9 @@ the per-pose table of ``poses.csv`` (:mod:`identification.pose_table`), and the 
 nominal URDF texts. Lengths are in mm and angles in rad wherever a name does not say
 otherwise; the per-pose table's columns are the measurement's (for ``"point"``: x, y, z, mm).
 
-``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 2``::
+``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 3``::
 
-    schema, schema_version     what the file is; this version reads version 2 (READ_VERSIONS)
+    schema, schema_version     what the file is; this version reads versions 2 and 3 (READ_VERSIONS)
     robot                      {urdf, tool_frame, joints}: the nominal URDF's source, the
                                measured frame, the chain's joints in the CSV's order
     data                       {file, n_rows}: the measurement file and its data rows
@@ -36,8 +36,15 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
     condition_number, iterations, converged, solver_message
     observability              {singular_values, indices, definitions}
     poses                      {file, n_rows, columns, description}: the side file poses.csv
+    model                      {name, requested, terms, selection}: the error model fitted
+                               (geometric, compliance, harmonic1, harmonic, full), the one asked
+                               for (or auto), its joint terms (as model.json has them), and for
+                               auto the cross-validation: {folds, seed, rule, reason, candidates:
+                               [{name, n_parameters, cv_rms_mm, cv_se_mm, fold_rms_mm, skipped}]}
+                               (null CV values for a skipped candidate); version 3 only
 
-Version 1 (no ``schema`` key, ``measurement`` a string) is not read: re-run ``calibrate``.
+Version 2 has no ``model``: it reads as a geometric calibration. Version 1 (no ``schema``
+key, ``measurement`` a string) is not read: re-run ``calibrate``.
 
 :meth:`CalibrationRecord.read` is the one reader of a calibration directory, and it checks
 everything: JSON that is truncated or unreadable, ``{}``, ``[]`` or ``null``, a missing key,
@@ -63,6 +70,8 @@ from ta40_pin.robot import Robot
 
 from .determinability import Undetermined, plausible_error_bounds
 from .estimation import register_points
+from .model import MODEL_JSON, model_json
+from .models.nongeometric import NonGeometricModel, terms_to_json
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
 from .pose_table import POSES_FILE, PoseTable, read_pose_table, write_pose_table
@@ -84,7 +93,9 @@ __all__ = [
     "CALIBRATED_URDF",
     "NOMINAL_URDF",
     "CalibrationRecord",
+    "CandidateRecord",
     "DataRecord",
+    "ModelRecord",
     "Estimate",
     "MeasurementRecord",
     "Observability",
@@ -103,9 +114,10 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SCHEMA = "ta40-calib/calibration"
-SCHEMA_VERSION = 2
-"""Version 2: the first with a schema; ``measurement`` became {kind, noise}."""
-READ_VERSIONS = (2,)
+SCHEMA_VERSION = 3
+"""Version 2: the first with a schema; ``measurement`` became {kind, noise}. Version 3: the
+error ``model`` and its cross-validated choice."""
+READ_VERSIONS = (2, 3)
 REPORT_JSON = "report.json"
 CALIBRATED_URDF = "calibrated.urdf"
 NOMINAL_URDF = "nominal.urdf"
@@ -234,6 +246,45 @@ class Observability:
 
 
 @dataclass(frozen=True)
+class CandidateRecord:
+    """One model's cross-validation (:class:`identification.models.selection.Candidate`)."""
+
+    name: str
+    n_parameters: int
+    cv_rms_mm: float | None
+    """None when skipped."""
+    cv_se_mm: float | None
+    fold_rms_mm: tuple[float, ...] = ()
+    skipped: str = ""
+
+
+@dataclass(frozen=True)
+class ModelRecord:
+    """The error model fitted, and how it was chosen."""
+
+    name: str = "geometric"
+    requested: str = "geometric"
+    terms: tuple[Mapping[str, Any], ...] = ()
+    """The joint terms, as model.json holds them (:func:`identification.models.terms_to_json`)."""
+    candidates: tuple[CandidateRecord, ...] = ()
+    """Every candidate of ``auto``, smallest first; empty when the model was given."""
+    folds: int | None = None
+    seed: int | None = None
+    reason: str = ""
+
+    @property
+    def rule(self) -> str:
+        return SELECTION_RULE if self.candidates else ""
+
+
+SELECTION_RULE = (
+    "k-fold cross-validation on the calibration rows (seeded folds): the smallest model whose CV RMS "
+    "no larger model beats by more than that larger model's standard error (std of its fold RMS / "
+    "sqrt(k)); never one worse than geometric on CV"
+)
+
+
+@dataclass(frozen=True)
 class CalibrationRecord:
     """A calibration as values: what report.json holds, the per-pose table and the URDF texts.
 
@@ -272,6 +323,10 @@ class CalibrationRecord:
     """Rooted at the robot's base."""
     source: str = field(default="<calibration in memory>", compare=False)
     """Where it was read from: a report.json, or ``<calibration in memory>``."""
+    model: ModelRecord = field(default_factory=ModelRecord)
+    model_json: str = field(default="", repr=False, compare=False)
+    """The text of model.json, the complete model (:mod:`identification.model`); empty for a
+    record read from a directory without one (schema version 2)."""
 
     @property
     def fixed(self) -> tuple[str, ...]:
@@ -344,6 +399,18 @@ class CalibrationRecord:
             },
             "poses": {"file": POSES_FILE, "n_rows": len(self.poses), "columns": self.poses.columns,
                       "description": POSES_DESCRIPTION},
+            "model": {
+                "name": self.model.name,
+                "requested": self.model.requested,
+                "terms": [dict(t) for t in self.model.terms],
+                "selection": None if not self.model.candidates else {
+                    "folds": self.model.folds, "seed": self.model.seed, "rule": self.model.rule,
+                    "reason": self.model.reason,
+                    "candidates": [{"name": c.name, "n_parameters": c.n_parameters, "cv_rms_mm": c.cv_rms_mm,
+                                    "cv_se_mm": c.cv_se_mm, "fold_rms_mm": list(c.fold_rms_mm),
+                                    "skipped": c.skipped} for c in self.model.candidates],
+                },
+            },
         }
 
     def to_json(self) -> str:
@@ -370,8 +437,10 @@ class CalibrationRecord:
         poses = read_pose_table(directory / content.poses_file, len(content.robot.joints),
                                 content.fields["data"].n_rows)
         _check_poses(content, poses, path)
+        model_path = directory / MODEL_JSON
+        model_text = _read_text(model_path) if model_path.exists() else ""
         return cls(**content.fields, poses=poses, calibrated_urdf=urdfs[0], nominal_urdf=urdfs[1],
-                   source=str(path))
+                   source=str(path), model_json=model_text)
 
     def write(self, directory: str | Path, force: bool = False) -> Path:
         """Write calibrated.urdf, nominal.urdf, report.json and poses.csv into ``directory``,
@@ -387,6 +456,8 @@ class CalibrationRecord:
             (tmp / NOMINAL_URDF).write_text(self.nominal_urdf, encoding="utf-8")
             (tmp / REPORT_JSON).write_text(text, encoding="utf-8")
             write_pose_table(tmp / POSES_FILE, self.poses)
+            if self.model_json:
+                (tmp / MODEL_JSON).write_text(self.model_json, encoding="utf-8")
         return Path(directory)
 
     def calibrated_robot(self) -> Robot:
@@ -472,9 +543,33 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
                                     observability_indices(result.singular_values, result.n_poses),
                                     dict(INDEX_NAMES)),
         poses=poses,
-        calibrated_urdf=calibrated_urdf(result),
+        calibrated_urdf=calibrated_urdf(calibration.geometric_result),
         nominal_urdf=robot.urdf or "",
+        model=_model_record(calibration),
+        model_json=model_json(result, _model_name(calibration)),
     )
+
+
+def _model_name(calibration: Calibration) -> str:
+    if calibration.selection is not None:
+        return calibration.selection.chosen
+    return calibration.requested_model
+
+
+def _model_record(calibration: Calibration) -> ModelRecord:
+    em = calibration.result.error_model
+    terms = tuple(terms_to_json(em.resolved_terms)) if isinstance(em, NonGeometricModel) else ()
+    selection = calibration.selection
+    if selection is None:
+        return ModelRecord(_model_name(calibration), calibration.requested_model, terms)
+
+    def finite(v: float) -> float | None:
+        return None if not np.isfinite(v) else float(v)
+
+    candidates = tuple(CandidateRecord(c.name, c.n_parameters, finite(c.cv_rms_mm), finite(c.cv_se_mm),
+                                       c.fold_rms_mm, c.skipped) for c in selection.candidates)
+    return ModelRecord(selection.chosen, calibration.requested_model, terms, candidates, selection.folds,
+                       selection.seed, selection.reason)
 
 
 def as_record(calibration: CalibrationRecord | Calibration | str | Path) -> CalibrationRecord:
@@ -742,7 +837,34 @@ def _parse(text: str, path: str | Path) -> _Content:
             {name: f.text(name, definitions, "observability.definitions.") for name in definitions},
         ),
     )
+    fields["model"] = _parse_model(f) if version >= 3 else ModelRecord()
     return _Content(fields, poses_file, f.integer("poses.n_rows"), f.texts("poses.columns"), path)
+
+
+def _parse_model(f: _Fields) -> ModelRecord:
+    """report.json's ``model``, every key checked."""
+    terms = f.items("model.terms")
+    if not all(isinstance(t, dict) for t in terms):
+        raise f.fail("model.terms", "must be a list of objects")
+    selection = f.get("model.selection")
+    name, requested = f.text("model.name"), f.text("model.requested")
+    if selection is None:
+        return ModelRecord(name, requested, tuple(terms))
+    at = "model.selection."
+    candidates = []
+    for i, c in enumerate(f.items("candidates", selection, at)):
+        where = f"{at}candidates[{i}]."
+        folds = f.items("fold_rms_mm", c, where)
+        if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in folds):
+            raise f.fail(where + "fold_rms_mm", "must be a list of numbers")
+        candidates.append(CandidateRecord(
+            f.text("name", c, where), f.integer("n_parameters", c, where),
+            f.optional_number("cv_rms_mm", c, where), f.optional_number("cv_se_mm", c, where),
+            tuple(float(v) for v in folds), f.text("skipped", c, where)))
+    if name not in {c.name for c in candidates}:
+        raise f.fail("model.name", f"is {name!r}, not one of the candidates of model.selection")
+    return ModelRecord(name, requested, tuple(terms), tuple(candidates), f.integer("folds", selection, at),
+                       f.integer("seed", selection, at), f.text("reason", selection, at))
 
 
 def _check_poses(content: _Content, poses: PoseTable, path: str | Path) -> None:

@@ -353,6 +353,10 @@ def calibrate_robust(
     return robust_fit(em, _point_set(em, q_rad, measured_mm), "point", identifiable, threshold)
 
 
+WARM_START_DAMPING = 1e-10
+"""The solver's first lambda from a start already at the minimum."""
+
+
 def _whitened(fit: CalibrationResult, data: MeasurementSet) -> np.ndarray:
     """The fit's residuals in the measurement's whitened units (N, m): mm for a point."""
     w = fit.measurement.whitening(data)
@@ -366,14 +370,18 @@ def robust_fit(
     measurement: MeasurementModel | str | None = None,
     identifiable: IdentifiableSet | None = None,
     threshold: float = DEFAULT_THRESHOLD,
+    start: CalibrationResult | None = None,
 ) -> RobustCalibration:
     """Calibrate ``data`` through ``measurement`` with blunders detected and excluded.
 
     Distances and thresholds are in the measurement's whitened units: mm for a point.
+    ``start``: a fit of all rows with the same identifiable set to start from (the model
+    selection's), so the first fit takes an iteration or two.
     """
     model = measurement_model(measurement or data.measurement_kind)
     identifiable = identifiable or analytical_elimination(em, model)
-    fit, jac = fit_data(em, data, model, identifiable)
+    fit, jac = fit_data(em, data, model, identifiable, start=start,
+                        damping=None if start is None else WARM_START_DAMPING)
     n, m = len(data), model.rows
     residuals = _whitened(fit, data)
     log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", n)

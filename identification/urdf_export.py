@@ -98,7 +98,7 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
             f"the tool frame {robot.tool_frame!r} must be a link attached by a fixed joint "
             "(add one: Robot.with_tool)"
         )
-    e = result.x[6 * em.n_joints:]
+    e = result.x[6 * em.n_joints: 6 * em.n_frames]  # the tool frame's errors (joint terms follow)
     _write_origin(tool_joint, _read_origin(tool_joint) * pin.SE3(pin.exp3(e[3:]), e[:3] * 1e-3))
     children = {child.get("link") for j in joints.values() if (child := j.find("child")) is not None}
     roots = [name for name in links if name is not None and name not in children]

@@ -6,7 +6,10 @@ fit has not seen.
     check = validate("out/calibrated.urdf", heldout, nominal=robot)   # or a URDF file
 
 *Before* is the nominal model, best-fit registered on the held-out data themselves (the
-best an uncalibrated arm can do); *after* is the calibrated URDF as written, with no fitting.
+best an uncalibrated arm can do); *after* is the complete calibrated model as written, with
+no fitting: model.json (:class:`identification.model.CalibratedModel`, joint terms and the
+data's ``payload_kg`` included) where the calibration has one, else the calibrated URDF;
+*after_urdf* is the calibrated URDF alone (the geometric approximation).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ from .data import MeasurementSet
 from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import register_points
+from .model import MODEL_JSON, CalibratedModel
 from .record import (
     NOMINAL_URDF,
     REPORT_JSON,
@@ -43,7 +47,11 @@ class Validation:
     before: dict[str, float]
     """Nominal model, best-fit registered on these data: rms_mm, max_mm."""
     after: dict[str, float]
-    """Calibrated URDF as written, no fitting: rms_mm, max_mm."""
+    """The complete calibrated model as written, no fitting: rms_mm, max_mm."""
+    after_urdf: dict[str, float] | None = None
+    """The calibrated URDF alone (geometric errors only), no fitting."""
+    model: str = "geometric"
+    """The model behind ``after`` (model.json's; ``geometric`` for a URDF alone)."""
 
 
 def position_errors(predicted_mm: np.ndarray, measured_mm: np.ndarray) -> dict[str, float]:
@@ -84,13 +92,19 @@ def validate(
     is more than ten times worse than the registered nominal model (another arm or another
     instrument set-up).
     """
+    complete: CalibratedModel | None = None
     if isinstance(calibrated, (str, Path)) and not Path(calibrated).is_dir():
         nominal = nominal_beside(calibrated) if nominal is None else nominal
         calibrated_robot = Robot.from_urdf(calibrated, nominal.tool_frame)
+        beside = Path(calibrated).with_name(MODEL_JSON)
+        if beside.exists():
+            complete = CalibratedModel.from_text(beside.read_text(encoding="utf-8"), nominal, beside)
     else:
         record = as_record(calibrated)
         nominal = record.nominal_robot() if nominal is None else nominal
         calibrated_robot = record.calibrated_robot()
+        if record.model_json:
+            complete = CalibratedModel.from_text(record.model_json, nominal, record._side_file(MODEL_JSON))
     name = calibrated_robot.source
     em_after, em_before = ErrorModel(calibrated_robot), ErrorModel(nominal)
     if em_after.joint_names != em_before.joint_names:
@@ -104,13 +118,16 @@ def validate(
             f"{data.source}: {data.n_joints} joint columns, but {name} has "
             f"{em_after.n_joints} joints in its chain"
         )
-    after = em_after.positions_mm(np.zeros(em_after.n_parameters), data.q_rad)
+    after_urdf = em_after.positions_mm(np.zeros(em_after.n_parameters), data.q_rad)
+    after = after_urdf if complete is None else complete.positions_mm(data.q_rad, data.payload_kg)
     nominal_mm = em_before.positions_mm(np.zeros(em_before.n_parameters), data.q_rad)
     registered = register_points(nominal_mm, data.positions_mm).apply(nominal_mm)
     check = Validation(
         n_poses=len(data),
         before=position_errors(registered, data.positions_mm),
         after=position_errors(after, data.positions_mm),
+        after_urdf=position_errors(after_urdf, data.positions_mm),
+        model="geometric" if complete is None else complete.name,
     )
     bound = plausible_error_bounds(em_before)[0]
     if check.before["rms_mm"] > 2.0 * bound:

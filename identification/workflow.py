@@ -10,7 +10,9 @@ checked on held-out data by :func:`identification.validation.validate`.
 
 Defaults are the command line's: position measurement, analytical elimination with a
 1 mm on-axis tolerance, parameters the data cannot determine kept at nominal (with a
-warning naming them and why), blunders left out when cross-validation agrees.
+warning naming them and why), blunders left out when cross-validation agrees; but the
+model: ``model="geometric"`` here, while ``ta40-calib calibrate`` chooses it by
+cross-validation (``model="auto"``, :mod:`identification.models.selection`).
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ from .determinability import Undetermined, undetermined_parameters
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, check_pose_count, fit_data
 from .measurements import MeasurementModel, measurement_model
+from .models import MODELS, NonGeometricModel, Payload, error_model_for
+from .models.selection import DEFAULT_FOLDS, ModelSelection, identifiable_for, select_model
 from .redundancy import analytical_elimination
 from .robust import DEFAULT_THRESHOLD, robust_fit
 from .threads import single_blas_thread
@@ -107,6 +111,18 @@ class Calibration:
     kept_candidates: tuple[Outlier, ...] = ()
     """Rows beyond the outlier threshold that were kept (see ``outlier_decision``)."""
     outlier_decision: str = ""
+    selection: ModelSelection | None = None
+    """The cross-validated choice of the model (``model="auto"``), else None."""
+    requested_model: str = "geometric"
+    """The model asked for: one of :data:`identification.models.MODELS`, or ``auto``."""
+    geometric: CalibrationResult | None = None
+    """For a model beyond geometric: the geometric-only fit of the same rows, the best
+    geometric approximation that calibrated.urdf carries (None: ``result`` is geometric)."""
+
+    @property
+    def geometric_result(self) -> CalibrationResult:
+        """The fit that calibrated.urdf is written from."""
+        return self.result if self.geometric is None else self.geometric
 
     @property
     def fixed(self) -> tuple[str, ...]:
@@ -125,8 +141,19 @@ def calibrate_measurements(
     axis_tolerance_mm: float = 1.0,
     force: bool = False,
     measurement: MeasurementModel | str | None = None,
+    model: str = "geometric",
+    payload: Payload | None = None,
+    masses: str = "auto",
+    cv_folds: int = DEFAULT_FOLDS,
 ) -> Calibration:
     """Check the data, register the instrument and identify the errors.
+
+    ``model`` is the error model (:data:`identification.models.MODELS`: ``geometric``,
+    ``compliance``, ``harmonic1``, ``harmonic``, ``full``) or ``auto``: the one that
+    ``cv_folds``-fold cross-validation on the data's rows chooses
+    (:mod:`identification.models.selection`). ``payload`` is the tool's point mass when
+    the data have no ``payload_kg`` column; ``masses`` where the arm's masses come from
+    (:mod:`identification.models.compliance`).
 
     ``measurement`` is the instrument's model (:mod:`identification.measurements`), by
     default the data's own kind: ``point`` for positions, ``pose`` for positions with
@@ -147,16 +174,18 @@ def calibrate_measurements(
     if not (np.isfinite(outlier_threshold) and outlier_threshold > 0):
         raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
                              f"deviations (4.5 by default), got {outlier_threshold}")
+    if model not in MODELS + ("auto",):
+        raise ParameterError(f"no model {model!r}: choose one of {', '.join(MODELS)} or auto")
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
         raise CalibrationError(
             f"{data.source}: {data.n_joints} joint columns, but the chain from the root to "
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
-    model = measurement_model(measurement or data.measurement_kind)
-    identifiable = analytical_elimination(em, model, axis_tolerance_mm)
+    mmodel = measurement_model(measurement or data.measurement_kind)
+    identifiable = analytical_elimination(em, mmodel, axis_tolerance_mm)
     try:
-        check_pose_count(len(data), identifiable.count, model.rows)
+        check_pose_count(len(data), identifiable.count, mmodel.rows)
     except CalibrationError as err:
         raise err.at(data.source) from err
     log.info("checking %d rows of %s", len(data), data.source)
@@ -176,13 +205,30 @@ def calibrate_measurements(
         reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
         raise CalibrationError(f"{data.source}: these data determine none of the {len(undetermined)} "
                                f"identifiable parameters ({reasons})")
+    requested, selection, start = model, None, None
+    geometric_set = identifiable
+    try:
+        if model == "auto":
+            selection = select_model(robot, data, mmodel, identifiable, axis_tolerance_mm=axis_tolerance_mm,
+                                     payload=payload, masses=masses, folds=min(cv_folds, len(data)))
+            model = selection.chosen
+            start = selection.results.get(model)
+        em = error_model_for(robot, model, payload, masses)
+        identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
+    except CalibrationError as err:
+        raise err.at(data.source) from err
     try:
         if not reject_outliers:
-            result, _ = fit_data(em, data, model, identifiable)
+            result, _ = fit_data(em, data, mmodel, identifiable, start=start)
             warnings += _conditioning_warnings(data.source, result)
             warnings += _plausibility(data.source, result, force)
-            return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings))
-        robust = robust_fit(em, data, model, identifiable, outlier_threshold)
+            geometric = _geometric_approximation(robot, data, mmodel, geometric_set, result, selection)
+            return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings),
+                               selection=selection, requested_model=requested, geometric=geometric)
+        robust = robust_fit(em, data, mmodel, identifiable, outlier_threshold, start=start)
+        kept_rows = np.setdiff1d(np.arange(len(data)), robust.outliers)
+        geometric = _geometric_approximation(robot, data.subset(kept_rows), mmodel, geometric_set,
+                                             robust.result, selection if not robust.outliers else None)
     except CalibrationError as err:
         raise err.at(data.source) from err
     warnings += _conditioning_warnings(data.source, robust.result)
@@ -195,9 +241,22 @@ def calibrate_measurements(
                  for i in robust.kept_candidates)
     if kept:
         warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
-                        f"({robust.threshold_mm:.3g} {model.distance_unit}) were {robust.decision}")
+                        f"({robust.threshold_mm:.3g} {mmodel.distance_unit}) were {robust.decision}")
     return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
-                       undetermined, tuple(warnings), kept, robust.decision)
+                       undetermined, tuple(warnings), kept, robust.decision, selection, requested, geometric)
+
+
+def _geometric_approximation(robot: Robot, rows: MeasurementSet, measurement: MeasurementModel,
+                             identifiable, result: CalibrationResult,
+                             selection: ModelSelection | None) -> CalibrationResult | None:
+    """The geometric-only fit of the rows of ``result``, when its model has joint terms: the
+    joint terms' part of the motion cannot be written in a URDF, and leaving them out of
+    the full fit is no best geometric fit (a cos q harmonic trades with an offset).
+    Started from the selection's geometric fit of the same rows, if there is one."""
+    if not isinstance(result.error_model, NonGeometricModel):
+        return None
+    start = None if selection is None else selection.results.get("geometric")
+    return fit_data(ErrorModel(robot), rows, measurement, identifiable, start=start)[0]
 
 
 def _plausibility(source: str, result: CalibrationResult, force: bool) -> list[str]:

@@ -51,7 +51,7 @@ def test_calibrate_simulate_and_demo_print_one_json_object_with_json(tmp_path):
     assert code == 0, err
     cal = json.loads(out)
     report = json.loads((cal_dir / "report.json").read_text())
-    written = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")
+    written = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv", "model.json")
     assert cal["files"] == [str(cal_dir / f) for f in written]
     assert (cal["identifiable"], cal["n_parameters"]) == (25, 42)
     for key in ("n_poses", "rms_residual_mm", "sigma_mm", "converged", "outliers", "warnings"):
@@ -69,10 +69,10 @@ def test_the_text_output_names_every_file_written(tmp_path):
     code, out, err = run("calibrate", tmp_path / "sim" / "calibration.csv", "--out", tmp_path / "cal")
     assert code == 0, err
     cal = tmp_path / "cal"
-    assert (f"wrote {cal / 'calibrated.urdf'}, {cal / 'nominal.urdf'}, {cal / 'report.json'} and "
-            f"{cal / 'poses.csv'}") in out
-    assert sorted(p.name for p in cal.iterdir()) == ["calibrated.urdf", "nominal.urdf", "poses.csv",
-                                                     "report.json"]
+    assert (f"wrote {cal / 'calibrated.urdf'}, {cal / 'nominal.urdf'}, {cal / 'report.json'}, "
+            f"{cal / 'poses.csv'} and {cal / 'model.json'}") in out
+    assert sorted(p.name for p in cal.iterdir()) == ["calibrated.urdf", "model.json", "nominal.urdf",
+                                                     "poses.csv", "report.json"]
 
 
 def test_version_is_the_one_in_pyproject():
@@ -188,8 +188,8 @@ def test_an_existing_output_is_replaced_only_with_force_and_only_if_the_tool_wro
     assert code == 2 and "pass --force" in err
     code, _, err = run(*args, "--force")
     assert code == 0, err
-    assert sorted(p.name for p in out.iterdir()) == ["calibrated.urdf", "nominal.urdf", "poses.csv",
-                                                     "report.json"]
+    assert sorted(p.name for p in out.iterdir()) == ["calibrated.urdf", "model.json", "nominal.urdf",
+                                                     "poses.csv", "report.json"]
 
 
 def test_parameters_lists_the_identifiable_set_with_the_rules():

@@ -15,6 +15,7 @@ import pytest
 from identification.cli import main
 from identification.data import MeasurementSet, read_measurements, write_measurements
 from identification.error_model import ErrorModel
+from identification.models import MODELS
 from identification.record import (
     READ_VERSIONS,
     SCHEMA,
@@ -61,6 +62,14 @@ def ur5():
 
 
 @pytest.fixture(scope="module")
+def ur5_auto():
+    """The UR5 calibrated as the command line does: the model chosen by cross-validation."""
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    calibration = calibrate_measurements(robot, read_measurements(UR5_DATA / "calib.csv", 6), model="auto")
+    return robot, calibration, read_measurements(UR5_DATA / "valid.csv", 6)
+
+
+@pytest.fixture(scope="module")
 def written(tmp_path_factory, ur5):
     """The UR5 calibration as calibrate writes it."""
     out = tmp_path_factory.mktemp("record") / "cal"
@@ -72,7 +81,7 @@ def written(tmp_path_factory, ur5):
 # --------------------------------------------------------------------------- round trips
 
 
-@pytest.mark.parametrize("case", ["ta40", "ur5"])
+@pytest.mark.parametrize("case", ["ta40", "ur5", "ur5_auto"])
 def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_path, case):
     robot, calibration, _ = request.getfixturevalue(case)
     record = CalibrationRecord.from_calibration(robot, calibration)
@@ -92,6 +101,12 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
     assert (content["schema"], content["schema_version"]) == (SCHEMA, SCHEMA_VERSION)
     assert content["measurement"] == {"kind": "point", "noise": {}}
     assert list(content)[:3] == ["schema", "schema_version", "robot"]
+    assert read.model_json == record.model_json != ""
+    if case == "ur5_auto":
+        selection = content["model"]["selection"]
+        assert [c["name"] for c in selection["candidates"]] == list(MODELS)
+        assert content["model"]["name"] == calibration.selection.chosen != "geometric"
+        assert content["model"]["requested"] == "auto"
 
 
 def test_a_pose_calibration_records_its_measurement_and_noise(tmp_path):
@@ -157,8 +172,8 @@ MALFORMED = {  # case: (report.json text, or changes to the real one; what the m
     "written before schemas": ({"schema": ..., "schema_version": ...}, "key 'schema' is missing"),
     "another schema": ({"schema": "pose-table"},
                        "key 'schema' is 'pose-table', not 'ta40-calib/calibration'"),
-    "a newer version": ({"schema_version": 3}, "key 'schema_version' is 3, and this ta40-calib reads "
-                                               "schema version 2 only"),
+    "a newer version": ({"schema_version": 4}, "key 'schema_version' is 4, and this ta40-calib reads "
+                                               "schema version 2, 3 only"),
     "a version as text": ({"schema_version": "2"}, "key 'schema_version' must be an integer, not '2'"),
     "no tool frame": ({"robot__tool_frame": ...}, "key 'robot.tool_frame' is missing"),
     "joints not a list": ({"robot__joints": "j1"}, "key 'robot.joints' must be a list"),
@@ -170,6 +185,8 @@ MALFORMED = {  # case: (report.json text, or changes to the real one; what the m
                        "key 'registration.rotation' must have shape (3, 3), got (2, 2)"),
     "a flag as text": ({"converged": "yes"}, "key 'converged' must be true or false, not 'yes'"),
     "measurement as in version 1": ({"measurement": "point"}, "key 'measurement.noise' is missing"),
+    "no model name": ({"model__name": ...}, "key 'model.name' is missing"),
+    "model terms not a list": ({"model__terms": "none"}, "key 'model.terms' must be a list"),
 }
 
 
@@ -197,15 +214,22 @@ def test_report_view_and_validate_refuse_a_malformed_report_json_with_the_same_l
 
 
 def test_the_reader_says_which_versions_it_reads(ur5):
-    assert READ_VERSIONS == (SCHEMA_VERSION,)
+    assert READ_VERSIONS == (2, SCHEMA_VERSION)
     record = CalibrationRecord.from_calibration(*ur5[:2])
-    old = record.to_json().replace('"schema_version": 2', '"schema_version": 1')
+    old = record.to_json().replace(f'"schema_version": {SCHEMA_VERSION}', '"schema_version": 1')
     with pytest.raises(RecordFileError) as caught:
         CalibrationRecord.from_json(old, poses=record.poses, calibrated_urdf="", nominal_urdf="",
                                     source="old.json")
     assert caught.value.key == "schema_version" and caught.value.path == Path("old.json")
     assert str(caught.value).startswith("old.json: key 'schema_version' is 1, and this ta40-calib reads "
-                                        "schema version 2 only")
+                                        "schema version 2, 3 only")
+    # version 2 had no model: it reads as a geometric calibration
+    content = json.loads(record.to_json())
+    content["schema_version"] = 2
+    del content["model"]
+    v2 = CalibrationRecord.from_json(json.dumps(content), poses=record.poses, calibrated_urdf="",
+                                     nominal_urdf="", source="v2.json")
+    assert v2.model.name == "geometric" and v2.model.candidates == ()
 
 
 def test_validate_reads_report_json_whole_but_not_the_pose_table(tmp_path, written):
@@ -264,8 +288,11 @@ def test_a_validation_from_the_directory_equals_the_one_from_its_urdf(written, u
     assert check == validate(CalibrationRecord.read(written), valid)
     for given in (written, written / "calibrated.urdf"):  # the command line takes either
         assert main(["validate", str(given), str(UR5_DATA / "valid.csv"), "--json"]) == 0
-        assert json.loads(capsys.readouterr().out) == {"n_poses": 500, "before": check.before,
-                                                        "after": check.after}
+        assert json.loads(capsys.readouterr().out) == {"n_poses": 500, "model": "geometric",
+                                                        "before": check.before, "after": check.after,
+                                                        "after_urdf": check.after_urdf}
+    # a geometric model.json predicts what its calibrated.urdf does
+    assert check.after == pytest.approx(check.after_urdf, rel=1e-9)
 
 
 # --------------------------------------------------------------------------- the page escapes

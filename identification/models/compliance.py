@@ -56,7 +56,7 @@ class Payload:
     """A point mass on the tool: ``mass_kg`` at ``com_m`` (x, y, z in the tool frame, m)."""
 
     mass_kg: float = 0.0
-    com_m: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    com_m: tuple[float, ...] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.mass_kg) and self.mass_kg >= 0):

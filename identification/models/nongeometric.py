@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -41,7 +42,7 @@ from .compliance import ComplianceBasis, GravityCompliance, Payload
 from .harmonics import HarmonicBasis, JointHarmonics
 
 __all__ = ["MODELS", "NonGeometricModel", "error_model_for", "model_terms", "nongeometric_elimination",
-           "DEPENDENCE_RTOL"]
+           "terms_from_json", "terms_to_json", "DEPENDENCE_RTOL"]
 
 Array = NDArray[np.float64]
 
@@ -71,6 +72,41 @@ def model_terms(name: str, payload: Payload | None = None, masses: str = "auto",
     if name not in terms:
         raise ParameterError(f"no model {name!r}; the models are {', '.join(MODELS)} (or auto)")
     return terms[name]
+
+
+def terms_to_json(terms: tuple[Term, ...]) -> list[dict[str, Any]]:
+    """The terms as JSON values (model.json, report.json): each its kind and settings."""
+    out: list[dict[str, Any]] = []
+    for t in terms:
+        if isinstance(t, GravityCompliance):
+            out.append({"kind": "compliance", "masses": t.masses,
+                        "lumped_masses_kg": None if t.lumped_masses_kg is None else list(t.lumped_masses_kg),
+                        "payload": {"mass_kg": t.payload.mass_kg, "com_m": list(t.payload.com_m)}})
+        else:
+            out.append({"kind": "harmonics", "order": t.order})
+    return out
+
+
+def terms_from_json(values: Any, where: str) -> tuple[Term, ...]:
+    """The terms of :func:`terms_to_json`; a :class:`ParameterError` names ``where`` and the
+    entry that is wrong."""
+    if not isinstance(values, list):
+        raise ParameterError(f"{where}: 'terms' must be a list")
+    out: list[Term] = []
+    for i, v in enumerate(values):
+        try:
+            if v["kind"] == "compliance":
+                masses = v["lumped_masses_kg"]
+                payload = Payload(float(v["payload"]["mass_kg"]), tuple(map(float, v["payload"]["com_m"])))
+                out.append(GravityCompliance(v["masses"], None if masses is None else tuple(masses), payload))
+            elif v["kind"] == "harmonics":
+                out.append(JointHarmonics(int(v["order"])))
+            else:
+                raise ParameterError(f"unknown kind {v['kind']!r}")
+        except (KeyError, TypeError, ValueError, ParameterError) as err:
+            raise ParameterError(f"{where}: terms[{i}] is not a joint term ({err.__class__.__name__}: "
+                                 f"{err})") from err
+    return tuple(out)
 
 
 def error_model_for(robot: Robot, name: str = "geometric", payload: Payload | None = None,

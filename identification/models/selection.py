@@ -103,18 +103,32 @@ def cv_folds(n_rows: int, folds: int = DEFAULT_FOLDS, seed: int = DEFAULT_SEED) 
 
 
 def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: MeasurementSet,
-                     measurement: MeasurementModel) -> IdentifiableSet:
+                     measurement: MeasurementModel, axis_tolerance_mm: float = 1.0) -> IdentifiableSet:
     """The geometric identifiable set ``geometric`` with ``em``'s joint terms added, less the
-    terms the data's poses cannot separate from it (the rank test,
-    :func:`identification.models.nongeometric_elimination`). Geometric errors come first in
-    every layout, so their indices are the same in ``em``."""
-    from ..redundancy import IdentifiableSet
+    terms that cannot move what is measured and those the data's poses cannot separate
+    from the rest (the rank test, :func:`identification.models.nongeometric_elimination`).
+    Geometric errors come first in every layout, so their indices are the same in ``em``.
+
+    A point on a joint's axis (within ``axis_tolerance_mm``, rule 4 of
+    :mod:`identification.redundancy`) is not moved by that joint: its terms go, whatever
+    round-off leaves of their columns (a lever of a micrometre would put a harmonic at
+    hundreds of degrees)."""
+    from ..redundancy import Elimination, IdentifiableSet, error_frames_at_zero, tool_on_axes
 
     if not isinstance(em, NonGeometricModel):
         return geometric
-    extra = range(em.n_geometric, em.n_parameters)
+    extra = [i for i in range(em.n_geometric, em.n_parameters)]
+    eliminated = list(geometric.eliminated)
+    if measurement.kind == "point":
+        on_axis = {k for k, _, _ in tool_on_axes(em, error_frames_at_zero(em), axis_tolerance_mm)}
+        for i in [i for i in extra if em.layout[i].joint_index in on_axis]:
+            k = em.layout[i].joint_index
+            eliminated.append(Elimination(em.names[i], (
+                f"position-only measurement, point on joint {em.joint_names[k]!r}'s axis (within "
+                f"{axis_tolerance_mm:g} mm): its motion does not move the point")))
+            extra.remove(i)
     full = IdentifiableSet(geometric.names + tuple(em.names[i] for i in extra),
-                           geometric.indices + tuple(extra), geometric.eliminated,
+                           geometric.indices + tuple(extra), tuple(eliminated),
                            geometric.measurement, geometric.method)
     design = em.jacobian(np.zeros(em.n_parameters), data.q_rad, rows=measurement.rows,
                          payload_kg=data.payload_kg)
@@ -199,6 +213,7 @@ def select_model(
     geometric: IdentifiableSet,
     *,
     names: tuple[str, ...] = MODELS,
+    axis_tolerance_mm: float = 1.0,
     payload: Payload | None = None,
     masses: str = "auto",
     lumped_masses_kg: tuple[float, ...] | None = None,
@@ -219,7 +234,7 @@ def select_model(
     geometric_fit: CalibrationResult | None = None
     for name in ("geometric",) + tuple(n for n in names if n != "geometric"):
         em = error_model_for(robot, name, payload, masses, lumped_masses_kg)
-        identifiable = identifiable_for(em, geometric, data, measurement)
+        identifiable = identifiable_for(em, geometric, data, measurement, axis_tolerance_mm)
         if measurement.rows * n_train <= identifiable.count:
             candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (),
                                         f"{identifiable.count} parameters, {measurement.rows * n_train} "

@@ -1,0 +1,233 @@
+"""The complete calibrated model, for using a calibration: ``model.json`` and :class:`CalibratedModel`.
+
+A URDF carries the geometric errors only, so ``calibrate`` writes the complete model
+beside ``calibrated.urdf``: ``model.json`` holds the model's name, its joint terms (the
+resolved masses and payload of a compliance, the order of the harmonics), every
+parameter with its unit, the covariance of the identified ones, the instrument's
+registration and the noise level. With ``nominal.urdf`` beside it, that is everything a
+prediction needs::
+
+    model = CalibratedModel.load("out")                 # out/model.json, out/nominal.urdf
+    p_mm = model.positions_mm(q_rad, payload_kg)       # (N, 3) mm, instrument frame
+    std_mm = model.position_std_mm(q_rad, payload_kg)  # (N,) 1-sigma position uncertainty
+    dq = model.joint_corrections(q_rad, payload_kg)    # (N, n): the arm sits at q + dq
+
+Units: joints in rad (m for a prismatic joint), positions in mm in the instrument frame
+(the tracker's), payload in kg. ``model.json``, schema ``"ta40-calib/model"`` version 1::
+
+    schema, schema_version
+    model                  geometric | compliance | harmonic1 | harmonic | full
+    robot                  {urdf: "nominal.urdf", tool_frame, joints}
+    terms                  [{kind: "compliance", masses, lumped_masses_kg, payload: {mass_kg, com_m}}
+                            | {kind: "harmonics", order}]
+    parameters             [{name, value, unit}]: all of them, in the model's layout order
+                           (eliminated ones 0)
+    identified             [name]: the fitted ones, the covariance's order
+    covariance             identified x identified, in their units (null: not determined)
+    registration           {rotation (3x3), translation_mm}: instrument <- robot base
+    sigma_mm               the fit's position noise
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
+
+from .error_model import ErrorModel
+from .models.nongeometric import NonGeometricModel, terms_from_json, terms_to_json
+
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from ta40_pin.robot import Robot
+
+    from .estimation import CalibrationResult
+
+__all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "model_json"]
+
+Array = NDArray[np.float64]
+
+MODEL_JSON = "model.json"
+MODEL_SCHEMA = "ta40-calib/model"
+MODEL_SCHEMA_VERSION = 1
+
+
+class ModelFileError(CalibrationError):
+    """A model.json that cannot be used: the file, the key, what is wrong."""
+
+    def __init__(self, path: str | Path, reason: str, key: str | None = None):
+        self.path, self.key, self.reason = Path(path), key, reason
+        super().__init__(f"{path}: {'' if key is None else f'key {key!r} '}{reason}; re-run ta40-calib "
+                         "calibrate to write it")
+
+
+def model_json(result: CalibrationResult, model_name: str) -> str:
+    """The text of model.json for a fit (module docstring)."""
+    em = result.error_model
+    terms = em.resolved_terms if isinstance(em, NonGeometricModel) else ()
+    content = {
+        "schema": MODEL_SCHEMA,
+        "schema_version": MODEL_SCHEMA_VERSION,
+        "model": model_name,
+        "robot": {"urdf": "nominal.urdf", "tool_frame": em.robot.tool_frame, "joints": em.joint_names},
+        "terms": terms_to_json(terms),
+        "parameters": [{"name": p.name, "value": float(v), "unit": p.unit}
+                       for p, v in zip(em.layout, result.x)],
+        "identified": list(result.identifiable.names),
+        "covariance": [[float(c) if np.isfinite(c) else None for c in row] for row in result.covariance],
+        "registration": {"rotation": result.registration.rotation.tolist(),
+                         "translation_mm": result.registration.translation_mm.tolist()},
+        "sigma_mm": result.sigma_mm,
+    }
+    return json.dumps(content, indent=1) + "\n"
+
+
+@dataclass(frozen=True, eq=False)
+class CalibratedModel:
+    """A calibrated arm, geometric errors and joint terms: predictions in the instrument frame."""
+
+    error_model: ErrorModel
+    """The model (a :class:`~identification.models.NonGeometricModel` beyond geometric)."""
+    name: str
+    x: Array
+    """Every parameter, in the model's layout (mm, rad, rad/Nm)."""
+    identified: tuple[int, ...]
+    """Indices of the fitted parameters: the covariance's order."""
+    covariance: Array
+    rotation: Array
+    """Instrument <- base: p_instrument = rotation @ p_base + translation_mm."""
+    translation_mm: Array
+    sigma_mm: float
+
+    @classmethod
+    def load(cls, directory: str | Path) -> CalibratedModel:
+        """The model in a directory written by ``calibrate`` (model.json, nominal.urdf)."""
+        from .workflow import load_robot
+
+        directory = Path(directory)
+        path = directory / MODEL_JSON
+        try:
+            content = json.loads(path.read_text(encoding="utf-8"))
+        except FileNotFoundError as err:
+            raise ModelFileError(path, "not found (written by calibrate beside calibrated.urdf)") from err
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise ModelFileError(path, f"cannot be read ({err.__class__.__name__}: {err})") from err
+        return cls.from_json(content, lambda urdf, tool: load_robot(directory / urdf, tool), path)
+
+    @classmethod
+    def from_text(cls, text: str, nominal: Robot, source: str | Path = "<model.json>") -> CalibratedModel:
+        """The model of a model.json text, on the nominal robot ``nominal`` (a record in memory)."""
+        try:
+            content = json.loads(text)
+        except json.JSONDecodeError as err:
+            raise ModelFileError(source, f"is not valid JSON ({err.msg})") from err
+        return cls.from_json(content, lambda urdf, tool: nominal, Path(str(source)))
+
+    @classmethod
+    def from_json(cls, content: Any, robot_for: Callable[[str, str], Robot], path: Path) -> CalibratedModel:
+        """The model of model.json's content; ``robot_for(urdf, tool_frame)`` gives its nominal robot."""
+        def get(key: str) -> Any:
+            if not isinstance(content, dict) or key not in content:
+                raise ModelFileError(path, "is missing", key)
+            return content[key]
+
+        if get("schema") != MODEL_SCHEMA or get("schema_version") != MODEL_SCHEMA_VERSION:
+            raise ModelFileError(path, f"must be {MODEL_SCHEMA!r} version {MODEL_SCHEMA_VERSION}", "schema")
+        robot_info = get("robot")
+        if not isinstance(robot_info, dict) or not isinstance(robot_info.get("tool_frame"), str):
+            raise ModelFileError(path, "must be {urdf, tool_frame, joints}", "robot")
+        robot = robot_for(str(robot_info.get("urdf", "nominal.urdf")), robot_info["tool_frame"])
+        try:
+            terms = terms_from_json(get("terms"), str(path))
+        except CalibrationError as err:
+            raise ModelFileError(path, str(err), "terms") from err
+        em: ErrorModel = NonGeometricModel(robot, terms) if terms else ErrorModel(robot)
+        parameters = get("parameters")
+        try:
+            names = [p["name"] for p in parameters]
+            x = np.array([float(p["value"]) for p in parameters])
+        except (TypeError, KeyError, ValueError) as err:
+            raise ModelFileError(path, "must be a list of {name, value, unit}", "parameters") from err
+        if names != list(em.names):
+            raise ModelFileError(path, f"must name the {em.n_parameters} parameters of this model in its "
+                                 "order", "parameters")
+        identified = get("identified")
+        if not isinstance(identified, list) or not set(identified) <= set(names):
+            raise ModelFileError(path, "must list parameters of 'parameters'", "identified")
+        index = tuple(names.index(n) for n in identified)
+        arrays = {}
+        for key, shape in (("covariance", (len(index), len(index))),):
+            try:
+                rows = [[np.inf if c is None else c for c in row] for row in get(key)]
+                arrays[key] = np.array(rows, float).reshape(shape)
+            except (TypeError, ValueError) as err:
+                raise ModelFileError(path, f"must be a {shape[0]} x {shape[1]} array", key) from err
+        registration = get("registration")
+        try:
+            rotation = np.array(registration["rotation"], float).reshape(3, 3)
+            translation = np.array(registration["translation_mm"], float).reshape(3)
+            sigma = float(get("sigma_mm"))
+        except (TypeError, KeyError, ValueError) as err:
+            raise ModelFileError(path, "must hold rotation (3x3) and translation_mm (3)",
+                                 "registration") from err
+        if not all(np.all(np.isfinite(v)) for v in (x, rotation, translation)):
+            raise ModelFileError(path, "holds a value that is not finite", "parameters")
+        return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma)
+
+    @classmethod
+    def from_result(cls, result: CalibrationResult, name: str = "") -> CalibratedModel:
+        """The model of a fit held in memory."""
+        return cls(result.error_model, name, result.x, tuple(result.identifiable.indices), result.covariance,
+                   result.registration.rotation, result.registration.translation_mm, result.sigma_mm)
+
+    @property
+    def n_joints(self) -> int:
+        return self.error_model.n_joints
+
+    def _inputs(self, q_rad: Any, payload_kg: Any) -> tuple[Array, Array | None]:
+        q = np.asarray(q_rad, float)
+        if q.ndim != 2 or q.shape[1] != self.n_joints:
+            raise InputShapeError("joint angles", f"(N, {self.n_joints})", q.shape)
+        if not np.all(np.isfinite(q)):
+            raise NonFiniteError("joint angles", tuple(int(i) for i in np.argwhere(~np.isfinite(q))[0]))
+        if payload_kg is None:
+            return q, None
+        payload = np.asarray(payload_kg, float)
+        if payload.shape != (len(q),):
+            raise InputShapeError("payload_kg", f"({len(q)},)", payload.shape)
+        if not np.all(np.isfinite(payload)):
+            raise NonFiniteError("payload_kg", (int(np.argmin(np.isfinite(payload))),))
+        return q, payload
+
+    def positions_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """Tool positions (N, 3) in mm in the instrument frame at joints ``q_rad`` (N, n), rad;
+        ``payload_kg`` (N,), or None for the model's own payload (0 unless calibrated with one)."""
+        q, payload = self._inputs(q_rad, payload_kg)
+        base = self.error_model.positions_mm(self.x, q, payload_kg=payload)
+        return np.asarray(base @ self.rotation.T + self.translation_mm)
+
+    def position_std_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """1-sigma uncertainty (N,) mm of each predicted position, from the parameters'
+        covariance (first order): sqrt(trace(J C J^T)) per pose."""
+        q, payload = self._inputs(q_rad, payload_kg)
+        jac = self.error_model.jacobian(self.x, q, columns=self.identified, payload_kg=payload)
+        return np.asarray(np.sqrt(np.einsum("nip,pq,niq->n", jac, self.covariance, jac)))
+
+    def joint_corrections(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """dq (N, n): the arm at commanded joints q sits where the geometric part puts q + dq
+        (gravity deflection and transmission errors; zeros for a geometric model)."""
+        q, payload = self._inputs(q_rad, payload_kg)
+        if not isinstance(self.error_model, NonGeometricModel):
+            return np.zeros_like(q)
+        return self.error_model.joint_corrections(self.x, q, payload)
+
+    def corrected_joint_offsets(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """The same as :meth:`joint_corrections` (the name joint compensation calls)."""
+        return self.joint_corrections(q_rad, payload_kg)
