@@ -320,3 +320,19 @@ def test_the_page_shows_markup_in_file_names_as_text(tmp_path, ta40):
     assert html.escape(str(data_file), quote=False) in text
     assert any(str(data_file) in w for w in record.warnings)  # the warnings name the file too
     assert all(html.escape(w, quote=False) in text for w in record.warnings)
+
+
+def test_the_page_shows_every_candidate_model_with_its_cross_validation_and_the_choice(tmp_path, ur5_auto):
+    robot, calibration, _ = ur5_auto
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    page = write_report(record, tmp_path / "report")
+    rows = _body(_parse(page), "model-candidates")
+    selection = calibration.selection
+    assert [row[0] for row in rows] == [c.name for c in selection.candidates]
+    for row, c in zip(rows, selection.candidates):
+        assert float(row[2]) == pytest.approx(c.cv_rms_mm, rel=1e-3)
+        assert float(row[3]) == pytest.approx(c.cv_se_mm, rel=1e-3)
+    assert [row[0] for row in rows if row[4] == "chosen"] == [selection.chosen]
+    # the identifiable grid holds the frames; the joint terms are listed by the model section
+    grid = _body(_parse(page), "identifiable")
+    assert all(row[0].startswith("frame") for row in grid)

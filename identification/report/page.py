@@ -13,6 +13,7 @@ from __future__ import annotations
 import html
 import math
 import shlex
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,6 +31,7 @@ __all__ = ["SCENE", "SECTIONS", "Cell", "Table", "render_page"]
 SCENE = "scene.html"
 SECTIONS = (
     ("summary", "Summary"),
+    ("model", "Error model"),
     ("errors", "Position errors"),
     ("estimates", "Estimates"),
     ("parameters", "Identifiable set"),
@@ -162,7 +164,8 @@ def _parameters(r: CalibrationRecord) -> dict:
     eliminated = {e.parameter for e in r.eliminated}
     fixed = set(r.fixed)
     names = list(r.identifiable) + [e.parameter for e in r.eliminated]
-    frames = sorted({n.split(".", 1)[0] for n in names if "." in n}, key=lambda f: (len(f), f))
+    frames = sorted({n.split(".", 1)[0] for n in names if n.startswith("frame") and "." in n},
+                    key=lambda f: (len(f), f))  # joint terms are in the model section
     grid = []
     for frame in frames:
         row: list = [frame]
@@ -213,6 +216,33 @@ def _observability(r: CalibrationRecord) -> dict:
     }
 
 
+def _model(r: CalibrationRecord) -> dict:
+    """The model fitted, its joint terms, and every candidate's cross-validation."""
+    m = r.model
+    terms = [_term_text(t) for t in m.terms]
+    rows = []
+    for c in m.candidates:
+        mark = Cell("chosen", "kept") if c.name == m.name else Cell(c.skipped and "skipped" or "")
+        rows.append([c.name, c.n_parameters, _num(c.cv_rms_mm), _num(c.cv_se_mm), mark,
+                     c.skipped or ""])
+    table = None if not rows else _table(
+        "model-candidates", ["model", "identified parameters", "CV RMS (mm)", "standard error (mm)",
+                             "", "why skipped"], rows, {1, 2, 3})
+    return {"name": m.name, "requested": m.requested, "terms": terms, "table": table, "folds": m.folds,
+            "seed": m.seed, "reason": m.reason, "rule": m.rule}
+
+
+def _term_text(term: Mapping[str, object]) -> str:
+    if term.get("kind") == "harmonics":
+        return f"harmonics of each revolute joint's angle, orders 1 to {term.get('order')} (rad)"
+    payload = term.get("payload")
+    source = ("the URDF's inertias" if term.get("masses") == "urdf"
+              else "point masses at the link origins (lumped, 1 kg each unless given)")
+    mass = payload.get("mass_kg", 0.0) if isinstance(payload, dict) else 0.0
+    return (f"one compliance per joint against its gravity torque (rad/Nm), masses from {source}; "
+            f"payload {mass:g} kg unless the data give payload_kg")
+
+
 def _outliers(r: CalibrationRecord) -> Table | None:
     if not r.outliers:
         return None
@@ -247,6 +277,7 @@ def render_page(record: CalibrationRecord, scene: Path | None = None,
         parameters=_parameters(r),
         observability=_observability(r),
         outliers=_outliers(r),
+        model=_model(r),
         rejection_factor=_num(r.outlier_rejection.factor, 3),
         num=_num,
         scene={"embedded": scene is not None, **_scene(scene, calibration_dir)},
