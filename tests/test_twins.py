@@ -1,0 +1,63 @@
+"""Synthetic twins of the real arms where geometric calibration stops at a floor.
+
+The issue names four real data sets (not shared) on which every geometric fit stops at
+a floor, and the targets an independent quick fit with joint terms reached:
+
+* a 7R arm with a torso, 2.27 -> 1.75 mm (joint compliance from gravity torques);
+* a cable-driven 7R arm, 2.44 -> 2.35 mm (first harmonics);
+* a 6R arm with 491 poses, 0.523 -> 0.47 mm;
+* a large 6R arm with only 18 poses, 0.539 -> 0.42 mm.
+
+Each twin here is a simulated arm with the same kind of non-geometric error (a
+Franka Panda from example-robot-data for the 7R arms, the UR5 and the TA-40 for the 6R
+ones), calibrated the way the command line does (``model="auto"``). The test asks what
+the real targets ask, as ratios to the geometric floor of the same data: auto ends at
+most at the target's fraction of the geometric held-out error. Two pure-geometric twins,
+one with 18 poses, check that auto is never worse there (to the 2% that a choice among
+nearly equal models can cost). Held-out errors are against the true positions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from identification.error_model import ErrorModel
+from identification.simulation import simulate
+from identification.workflow import calibrate_measurements, load_robot
+from ta40_pin.robots import load_robot_by_name
+
+TWINS = {  # name: (robot, simulation, target / floor of the real arm it stands for)
+    "7R with a torso, gravity compliance": (
+        "panda", dict(n_poses=300, noise_mm=0.1, deflection_mm=2.0, frozen_joints={0: 0.2}), 1.75 / 2.27),
+    "cable-driven 7R, transmission harmonics": (
+        "panda", dict(n_poses=300, noise_mm=0.1, harmonic_mrad=0.5), 2.35 / 2.44),
+    "6R with 491 poses, both": (
+        "ur5", dict(n_poses=491, noise_mm=0.05, deflection_mm=0.3, harmonic_mrad=0.1), 0.47 / 0.523),
+    "large 6R with 18 poses, gravity compliance": (
+        "ta40", dict(n_poses=18, noise_mm=0.1, deflection_mm=1.0), 0.42 / 0.539),
+    "6R, geometric errors only": ("ur5", dict(n_poses=100, noise_mm=0.05), 1.02),
+    "large 6R with 18 poses, geometric errors only": ("ta40", dict(n_poses=18, noise_mm=0.1), 1.02),
+}
+
+
+def _held_out_mm(calibration, experiment) -> float:
+    error = calibration.result.predict_mm(experiment.heldout.q_rad) - experiment.heldout_true_mm
+    return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+
+
+@pytest.mark.parametrize("twin", list(TWINS))
+def test_auto_gets_past_the_geometric_floor_of_each_twin_and_never_below_geometric(twin):
+    name, simulation, ratio = TWINS[twin]
+    robot = load_robot() if name == "ta40" else load_robot_by_name(name)
+    experiment = simulate(ErrorModel(robot), n_heldout=300, seed=0, **simulation)
+    auto = calibrate_measurements(robot, experiment.calibration, model="auto", force=True)
+    geometric = calibrate_measurements(robot, experiment.calibration, model="geometric", force=True)
+    held_auto, held_geometric = _held_out_mm(auto, experiment), _held_out_mm(geometric, experiment)
+    assert held_auto <= ratio * held_geometric, (auto.selection, held_auto, held_geometric)
+    chosen = auto.selection.candidate(auto.selection.chosen)
+    assert chosen.cv_rms_mm <= auto.selection.candidate("geometric").cv_rms_mm
+    if ratio > 1:  # pure geometric: the rule keeps the geometric model
+        assert auto.selection.chosen == "geometric", auto.selection
+    else:
+        assert auto.selection.chosen != "geometric"
