@@ -318,7 +318,8 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force,
         measurement=_measurement_for(args, data), model=args.model, payload=_payload(args),
-        masses=args.masses, cv_folds=args.cv_folds)
+        masses=args.masses, cv_folds=args.cv_folds,
+        lumped_masses_kg=None if args.lumped_masses_kg is None else tuple(args.lumped_masses_kg))
     record = CalibrationRecord.from_calibration(robot, calibration)
     record.write(out, force=args.force)
     _warn(calibration)
@@ -350,6 +351,9 @@ def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--masses", choices=("auto", "urdf", "lumped"), default="auto",
                    help="masses behind the gravity torques: the URDF's inertias, or 1 kg at each link's "
                         "origin (lumped); auto: the URDF's when its chain weighs >= 1 kg")
+    p.add_argument("--lumped-masses-kg", type=_non_negative, nargs="+", metavar="KG",
+                   help="with lumped masses: one mass per chain joint, at its link's origin (default 1 kg "
+                        "each: the compliances absorb the scale, not the distribution)")
     p.add_argument("--payload-kg", type=_non_negative, default=0.0,
                    help="mass on the tool when the data have no payload_kg column (default 0)")
     p.add_argument("--payload-com-m", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),

@@ -145,6 +145,7 @@ def calibrate_measurements(
     payload: Payload | None = None,
     masses: str = "auto",
     cv_folds: int = DEFAULT_FOLDS,
+    lumped_masses_kg: tuple[float, ...] | None = None,
 ) -> Calibration:
     """Check the data, register the instrument and identify the errors.
 
@@ -153,7 +154,8 @@ def calibrate_measurements(
     ``cv_folds``-fold cross-validation on the data's rows chooses
     (:mod:`identification.models.selection`). ``payload`` is the tool's point mass when
     the data have no ``payload_kg`` column; ``masses`` where the arm's masses come from
-    (:mod:`identification.models.compliance`).
+    and ``lumped_masses_kg`` the lumped ones, one per chain joint (1 kg each by default;
+    :mod:`identification.models.compliance`).
 
     ``measurement`` is the instrument's model (:mod:`identification.measurements`), by
     default the data's own kind: ``point`` for positions, ``pose`` for positions with
@@ -210,10 +212,11 @@ def calibrate_measurements(
     try:
         if model == "auto":
             selection = select_model(robot, data, mmodel, identifiable, axis_tolerance_mm=axis_tolerance_mm,
-                                     payload=payload, masses=masses, folds=min(cv_folds, len(data)))
+                                     payload=payload, masses=masses, lumped_masses_kg=lumped_masses_kg,
+                                     folds=min(cv_folds, len(data)))
             model = selection.chosen
             start = selection.results.get(model)
-        em = error_model_for(robot, model, payload, masses)
+        em = error_model_for(robot, model, payload, masses, lumped_masses_kg)
         identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
     except CalibrationError as err:
         raise err.at(data.source) from err
