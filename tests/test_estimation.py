@@ -177,8 +177,26 @@ def test_written_calibration_validates_like_the_in_memory_one(tmp_path):
     assert check.after["rms_mm"] == pytest.approx(np.sqrt(np.mean(in_memory**2)), abs=1e-9)
     assert check.before["rms_mm"] > 5 * check.after["rms_mm"]
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == [
-        "calibrated.urdf", "nominal.urdf", "poses.csv", "report.json"]
+        "calibrated.urdf", "model.json", "nominal.urdf", "poses.csv", "report.json"]
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+
+
+def test_the_complete_model_validates_like_the_in_memory_fit_and_its_urdf_like_the_geometric_fit(tmp_path):
+    """A model beyond geometric: validate predicts with model.json (joint terms included),
+    and calibrated.urdf is the geometric-only fit of the same rows."""
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    calib = read_measurements(UR5_DATA / "calib.csv", 6)
+    valid = read_measurements(UR5_DATA / "valid.csv", 6)
+    calibration = calibrate_measurements(robot, calib, model="harmonic")
+    write_calibration(tmp_path / "out", robot, calibration)
+    check = validate(tmp_path / "out", valid)
+    full = np.linalg.norm(calibration.result.predict_mm(valid.q_rad) - valid.positions_mm, axis=1)
+    geometric = calibrate_measurements(robot, calib, model="geometric").result
+    plain = np.linalg.norm(geometric.predict_mm(valid.q_rad) - valid.positions_mm, axis=1)
+    assert check.model == "harmonic"
+    assert check.after["rms_mm"] == pytest.approx(np.sqrt(np.mean(full**2)), abs=1e-9)
+    assert check.after_urdf["rms_mm"] == pytest.approx(np.sqrt(np.mean(plain**2)), rel=1e-6)
+    assert check.after["rms_mm"] < 0.108 < check.after_urdf["rms_mm"]  # the issue's UR5 target
 
 
 def test_a_tool_frame_on_a_moving_link_gets_a_fixed_tool_link_for_the_calibrated_urdf():

@@ -210,3 +210,67 @@ def test_payload_column_is_read_written_and_checked(tmp_path):
     (tmp_path / "bad.csv").write_text(text.replace(",12.5", ",-3"))
     with pytest.raises(CalibrationError, match=r"bad.csv, line \d+, column payload_kg.*data row 2"):
         read_measurements(tmp_path / "bad.csv", 6)
+
+
+def test_the_default_calibrate_meets_the_ur5_target_and_predict_writes_the_complete_model(tmp_path, capsys):
+    """calibrate (auto) -> validate on the real UR5: at most 0.108 mm held-out (issue 12);
+    predict: header q1..q6,x,y,z,std_mm, rows in input order, the model's own numbers."""
+    import json
+
+    from identification.cli import main
+    from identification.model import CalibratedModel
+
+    from .conftest import UR5_DATA
+
+    out = tmp_path / "cal"
+    assert main(["calibrate", str(UR5_DATA / "calib.csv"), "--urdf", str(UR5_DATA / "robot.urdf"),
+                 "--out", str(out), "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["model"]["requested"] == "auto" and summary["model"]["name"] != "geometric"
+    assert main(["validate", str(out), str(UR5_DATA / "valid.csv"), "--json"]) == 0
+    check = json.loads(capsys.readouterr().out)
+    assert check["after"]["rms_mm"] <= 0.108 < check["after_urdf"]["rms_mm"]
+    valid = read_measurements(UR5_DATA / "valid.csv", 6)
+    rows = valid.q_rad[[7, 2, 5]]
+    poses = tmp_path / "poses.csv"
+    poses.write_text("q1,q2,q3,q4,q5,q6,payload_kg\n" + "".join(
+        ",".join(repr(float(v)) for v in (*q, 0.0)) + "\n" for q in rows))
+    assert main(["predict", str(out), str(poses), "--out", str(tmp_path / "pred.csv")]) == 0
+    lines = [line for line in (tmp_path / "pred.csv").read_text().splitlines() if not line.startswith("#")]
+    assert lines[0] == "q1,q2,q3,q4,q5,q6,x,y,z,std_mm"
+    table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    model = CalibratedModel.load(out)
+    assert np.array_equal(table[:, :6], rows)
+    assert np.allclose(table[:, 6:9], model.positions_mm(rows), atol=1e-9, rtol=0)
+    assert np.allclose(table[:, 9], model.position_std_mm(rows), rtol=1e-12)
+    assert np.all(np.linalg.norm(table[:, 6:9] - valid.positions_mm[[7, 2, 5]], axis=1) < 0.5)
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    capsys.readouterr()
+    poses.write_text("q1,q2,q3,q4,q5,q6\n0,0,0,0,0,0\n0,0,0,0,nan,0\n")
+    assert main(["predict", str(out), str(poses), "--out", str(tmp_path / "bad.csv")]) == 2
+    err = capsys.readouterr().err
+    assert f"{poses}, line 3, column q5" in err and "data row 2" in err and len(err.splitlines()) == 1
+    assert not (tmp_path / "bad.csv").exists()
+
+
+def test_a_model_json_that_is_not_one_is_refused_with_its_key(tmp_path):
+    import json
+
+    from identification.model import CalibratedModel, ModelFileError
+    from identification.record import CalibrationRecord
+    from identification.workflow import calibrate_measurements
+
+    from .conftest import UR5_DATA
+
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    data = read_measurements(UR5_DATA / "calib.csv", 6)
+    calibration = calibrate_measurements(robot, data, model="compliance")
+    out = CalibrationRecord.from_calibration(robot, calibration).write(tmp_path / "cal")
+    model = CalibratedModel.load(out)
+    q = calibration.data.q_rad[:4]
+    assert np.allclose(model.positions_mm(q), calibration.result.predict_mm(q), atol=1e-9, rtol=0)
+    content = json.loads((out / "model.json").read_text())
+    content["parameters"] = content["parameters"][:-1]
+    (out / "model.json").write_text(json.dumps(content))
+    with pytest.raises(ModelFileError, match=r"model.json: key 'parameters' must name the 48 parameters"):
+        CalibratedModel.load(out)
