@@ -274,3 +274,43 @@ def test_a_model_json_that_is_not_one_is_refused_with_its_key(tmp_path):
     (out / "model.json").write_text(json.dumps(content))
     with pytest.raises(ModelFileError, match=r"model.json: key 'parameters' must name the 48 parameters"):
         CalibratedModel.load(out)
+
+
+def test_with_noise_the_full_model_predicts_at_the_cramer_rao_level_over_seeds():
+    """A TA-40 (off-axis target) with geometric errors, gravity compliance and transmission
+    harmonics, fitted with the full model: the mean squared held-out error against the
+    truth over 8 seeds matches sigma^2 tr(J_v (J^T J)^-1 J_v^T), recomputed here from the
+    Jacobians, within the chi-square band of its effective degrees of freedom (as
+    test_estimation's geometric check: Satterthwaite's K from the eigenvalues)."""
+    import pinocchio as pin
+    from scipy.stats import chi2
+
+    from ta40_pin import ta40_from_dh
+
+    robot = ta40_from_dh(tool_offset=pin.SE3(np.eye(3), np.array([0.06, -0.04, 0.05])))
+    em = NonGeometricModel(robot, model_terms("full", masses="lumped"))
+    geometric = analytical_elimination(ErrorModel(robot), POINT)
+    noise_mm = 0.05
+    actual, predicted, eigenvalues = [], [], []
+    for seed in range(8):
+        ex = simulate(ErrorModel(robot), n_poses=150, n_heldout=100, noise_mm=noise_mm, seed=seed,
+                      deflection_mm=1.0, harmonic_mrad=0.2)
+        identifiable = identifiable_for(em, geometric, ex.calibration, POINT)
+        result, _ = fit_data(em, ex.calibration, POINT, identifiable)
+        err = result.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm
+        actual.append(np.mean(np.sum(err**2, axis=1)))
+        idx = list(identifiable.indices)
+
+        def jacobian(q, result=result, idx=idx):
+            jac = np.einsum("ij,njp->nip", result.registration.rotation, em.jacobian(result.x, q)[:, :, idx])
+            return jac.reshape(-1, len(idx))
+
+        j_cal, j_val = jacobian(ex.calibration.q_rad), jacobian(ex.heldout.q_rad)
+        root = np.linalg.cholesky(noise_mm**2 * np.linalg.inv(j_cal.T @ j_cal))
+        lam = np.linalg.eigvalsh(root.T @ (j_val.T @ j_val) @ root) / len(ex.heldout.q_rad)
+        predicted.append(lam.sum())
+        eigenvalues.append(lam)
+    lam = np.concatenate(eigenvalues)
+    k = lam.sum() ** 2 / np.sum(lam**2)
+    ratio = np.mean(actual) / np.mean(predicted)
+    assert chi2.ppf(0.001, k) / k < ratio < chi2.ppf(0.999, k) / k, (ratio, k)
