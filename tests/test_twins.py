@@ -61,3 +61,18 @@ def test_auto_gets_past_the_geometric_floor_of_each_twin_and_never_below_geometr
         assert auto.selection.chosen == "geometric", auto.selection
     else:
         assert auto.selection.chosen != "geometric"
+
+
+def test_with_18_poses_the_largest_model_over_fits_and_auto_does_not_take_it():
+    """The large 6R twin with 18 poses: the first and second harmonics (45 parameters for
+    54 equations) fit the noise and predict worse than geometric; auto takes compliance."""
+    _, simulation, _ = TWINS["large 6R with 18 poses, gravity compliance"]
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), n_heldout=300, seed=0, **simulation)
+    fits = {model: calibrate_measurements(robot, experiment.calibration, model=model, force=True)
+            for model in ("geometric", "harmonic", "compliance")}
+    held = {model: _held_out_mm(fit, experiment) for model, fit in fits.items()}
+    auto = calibrate_measurements(robot, experiment.calibration, model="auto", force=True)
+    assert held["harmonic"] > held["geometric"] > 5 * held["compliance"], held
+    assert auto.selection.chosen == "compliance"
+    assert auto.selection.candidate("harmonic").skipped  # too many parameters for a training fold
