@@ -8,14 +8,21 @@ Cases (each with its own held-out poses):
 * ``ta40 compliance 18``: the same arm with 18 poses (0.1 mm noise);
 * ``panda harmonics``: a Franka Panda with transmission errors (first and second
   harmonics of each joint angle, 0.5 mrad), 300 poses, 0.1 mm noise;
+* ``ur5 twisted``: a UR5 whose links 2-4 turn about all three axes under the moments
+  they carry (2e-5 rad/(N m), 1 kg lumped masses) with 0-10 kg on the tool 0.3 m off its
+  axis: deflection that no joint compliance holds (Meggiolaro's generalized compliance);
 * ``ur5 real``: the shared real UR5 (data/ur5_gts3800): calib.csv -> valid.csv.
+
+Meggiolaro's generalized compliance (``generalized``: each frame's 6 errors linear in the
+wrench it carries, 36 parameters a frame before the rank test) is run on every case for
+comparison; it is no candidate of ``auto``.
 
 For each model (geometric, compliance, harmonic1, harmonic, full) and for ``auto``: the
 identified parameters, the 5-fold CV RMS and its standard error (the selection's), the
 held-out RMS (against the true positions for the simulations, the measured ones for the
 real UR5), and the time of ``calibrate_measurements`` (outlier rejection on). **Targets:
 auto at or below geometric everywhere; UR5 held-out 0.114 -> at most 0.108 mm; every
-calibration under 5 s.**
+calibration by ``auto`` under 5 s.**
 
 
 FIGAROH (``include_non_geometric``, joint elasticity) is run when it can be imported
@@ -36,8 +43,10 @@ from _common import emit, environment
 
 from identification.data import MeasurementSet, read_measurements
 from identification.error_model import ErrorModel
-from identification.models import MODELS
-from identification.simulation import simulate
+from identification.models import MODELS, NonGeometricModel, Payload
+from identification.models.generalized import GeneralizedCompliance
+from identification.models.nongeometric import OTHER_MODELS
+from identification.simulation import random_errors, simulate
 from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin.robots import load_robot_by_name
 
@@ -49,16 +58,40 @@ def simulated(robot, **kw):
     return ex.calibration, ex.heldout, ex.heldout_true_mm
 
 
+def twisted_ur5():
+    """The ``ur5 twisted`` case: truth from the generalized model itself."""
+    robot = load_robot_by_name("ur5")
+    payload = Payload(0.0, (0.0, 0.3, 0.1))
+    truth = NonGeometricModel(robot, (GeneralizedCompliance("lumped", None, payload),))
+    rng = np.random.default_rng(1)
+    x = np.r_[random_errors(ErrorModel(robot), rng), np.zeros(truth.n_parameters - truth.n_geometric)]
+    for k in (1, 2, 3):
+        for a in "xyz":
+            x[truth.layout.index(f"frame{k}.rot_{a}_per_m{a}")] = 2e-5
+    instrument = simulate(ErrorModel(robot), n_poses=3, n_heldout=1, seed=0).instrument
+
+    def measured(n, s):
+        q = ErrorModel(robot).random_configurations(n, seed=s)
+        mass = np.random.default_rng(s + 7).uniform(0.0, 10.0, n)
+        exact = instrument.apply(truth.positions_mm(x, q, mass))
+        noisy = exact + np.random.default_rng(s + 100).normal(0.0, 0.03, exact.shape)
+        return MeasurementSet(q, noisy, payload_kg=mass), exact
+
+    (calibration, _), (heldout, truth_mm) = measured(250, 1), measured(300, 2)
+    return robot, calibration, heldout, truth_mm, {"payload": payload, "masses": "lumped"}
+
+
 def cases() -> dict:
     ta40 = load_robot()
     panda = load_robot_by_name("panda")
     ur5 = load_robot(UR5_DATA / "robot.urdf")
     calib, valid = (read_measurements(UR5_DATA / f, 6) for f in ("calib.csv", "valid.csv"))
     return {
-        "ta40 compliance": (ta40, *simulated(ta40, n_poses=200, noise_mm=0.05, deflection_mm=1.5)),
-        "ta40 compliance 18": (ta40, *simulated(ta40, n_poses=18, noise_mm=0.1, deflection_mm=1.5)),
-        "panda harmonics": (panda, *simulated(panda, n_poses=300, noise_mm=0.1, harmonic_mrad=0.5)),
-        "ur5 real": (ur5, calib, valid, valid.positions_mm),
+        "ta40 compliance": (ta40, *simulated(ta40, n_poses=200, noise_mm=0.05, deflection_mm=1.5), {}),
+        "ta40 compliance 18": (ta40, *simulated(ta40, n_poses=18, noise_mm=0.1, deflection_mm=1.5), {}),
+        "panda harmonics": (panda, *simulated(panda, n_poses=300, noise_mm=0.1, harmonic_mrad=0.5), {}),
+        "ur5 twisted": twisted_ur5(),
+        "ur5 real": (ur5, calib, valid, valid.positions_mm, {}),
     }
 
 
@@ -67,12 +100,13 @@ def held_out_mm(calibration, heldout: MeasurementSet, truth_mm: np.ndarray) -> f
     return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
 
 
-def run_case(robot, calib: MeasurementSet, heldout: MeasurementSet, truth_mm: np.ndarray) -> dict:
+def run_case(robot, calib: MeasurementSet, heldout: MeasurementSet, truth_mm: np.ndarray,
+             options: dict) -> dict:
     rows = {}
-    for model in MODELS + ("auto",):
+    for model in MODELS + OTHER_MODELS + ("auto",):
         start = time.perf_counter()
         try:
-            calibration = calibrate_measurements(robot, calib, model=model, force=True)
+            calibration = calibrate_measurements(robot, calib, model=model, force=True, **options)
         except Exception as err:  # a model the poses cannot carry (18 poses, full): say so
             rows[model] = {"error": f"{err.__class__.__name__}: {err}"}
             continue

@@ -336,16 +336,19 @@ def _payload(args: argparse.Namespace):
     return Payload(args.payload_kg, tuple(args.payload_com_m))
 
 
-MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "auto")
-"""identification.models.MODELS and auto, spelled out: importing the models loads Pinocchio."""
+MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "generalized", "auto")
+"""identification.models.MODELS, OTHER_MODELS and auto, spelled out: importing the models loads
+Pinocchio."""
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
                    help="error model: geometric errors only; + gravity compliance per joint; + first "
                         "(harmonic1) or first and second (harmonic) harmonics of each joint angle; full: "
-                        "compliance and harmonics; auto (default): chosen by k-fold cross-validation, "
-                        "never worse than geometric on it")
+                        "compliance and harmonics; generalized: Meggiolaro's, each frame's errors linear in "
+                        "the wrench it carries (slower, for comparison); auto (default): the smallest of "
+                        "geometric..full that k-fold cross-validation does not find beaten, never worse "
+                        "than geometric on it")
     p.add_argument("--cv-folds", type=_whole_number(2), default=5, metavar="K",
                    help="folds of the cross-validation of --model auto (default 5)")
     p.add_argument("--masses", choices=("auto", "urdf", "lumped"), default="auto",

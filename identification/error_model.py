@@ -300,6 +300,38 @@ class ErrorModel:
         jac[:, :3] /= _MM
         return positions_mm, jac
 
+    def _evaluate_per_pose(self, x_poses: np.ndarray, q: np.ndarray, rows: int,
+                           with_joints: bool) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`_evaluate_geometric` with errors of their own at every pose, ``x_poses``
+        (N, 6(n+1)): frame errors that change with the pose (a generalized compliance,
+        :mod:`identification.models.generalized`). Exact, one Pinocchio call per pose as
+        there, but the error transforms and their derivatives are made pose by pose."""
+        aug, fid, joint_q, _, err_v = self._augmented
+        data = aug.createData()
+        n_geometric = 6 * self.n_frames
+        n_columns = n_geometric + (self.n_joints if with_joints else 0)
+        to_parameters = np.zeros((aug.nv, n_columns))
+        if with_joints:
+            to_parameters[self._joint_v, n_geometric + np.arange(self.n_joints)] = 1.0
+        base = self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0]
+        v0 = err_v[0]
+        positions_mm = np.empty((len(q), 3))
+        jac = np.empty((len(q), rows, n_columns))
+        for i, (xi, qi) in enumerate(zip(x_poses, q)):
+            qa = self._augmented_q(xi)
+            qa[joint_q] = qi
+            full = pin.computeFrameJacobian(aug, data, qa, fid, pin.LOCAL_WORLD_ALIGNED)
+            for k, (d_trans, d_rot) in enumerate(self._parameter_blocks(xi)):
+                v = err_v[k]
+                to_parameters[v: v + 3, 6 * k: 6 * k + 3] = d_trans
+                to_parameters[v + 3: v + 6, 6 * k + 3: 6 * k + 6] = d_rot
+            o0 = (base * error_transform(xi[:6])).translation
+            w, c = full[3:, v0 + 3: v0 + 6], full[:3, v0 + 3: v0 + 6]
+            positions_mm[i] = (o0 - 0.5 * np.cross(w, c, axis=0).sum(axis=1)) / _MM
+            jac[i] = full[:rows] @ to_parameters
+        jac[:, :3] /= _MM
+        return positions_mm, jac
+
     def error_frames(self, x, q_rad) -> np.ndarray:
         """World placements of error frames 0..n, each with its own error applied.
 

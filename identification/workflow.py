@@ -35,9 +35,10 @@ from .error_model import ErrorModel
 from .estimation import CalibrationResult, check_pose_count, fit_data
 from .measurements import MeasurementModel, measurement_model
 from .models import MODELS, NonGeometricModel, Payload, error_model_for
-from .models.selection import DEFAULT_FOLDS, ModelSelection, identifiable_for, select_model
+from .models.nongeometric import OTHER_MODELS
+from .models.selection import DEFAULT_FOLDS, ModelSelection, identifiable_for, select_model, warm_start
 from .redundancy import analytical_elimination
-from .robust import DEFAULT_THRESHOLD, robust_fit
+from .robust import DEFAULT_THRESHOLD, WARM_START_DAMPING, robust_fit
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
@@ -176,8 +177,8 @@ def calibrate_measurements(
     if not (np.isfinite(outlier_threshold) and outlier_threshold > 0):
         raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
                              f"deviations (4.5 by default), got {outlier_threshold}")
-    if model not in MODELS + ("auto",):
-        raise ParameterError(f"no model {model!r}: choose one of {', '.join(MODELS)} or auto")
+    if model not in MODELS + OTHER_MODELS + ("auto",):
+        raise ParameterError(f"no model {model!r}: choose one of {', '.join(MODELS + OTHER_MODELS)} or auto")
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
         raise CalibrationError(
@@ -218,11 +219,15 @@ def calibrate_measurements(
             start = selection.results.get(model)
         em = error_model_for(robot, model, payload, masses, lumped_masses_kg)
         identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
+        if start is None and isinstance(em, NonGeometricModel):  # a model given: start from geometric
+            start = warm_start(em, identifiable, data, mmodel, fit_data(ErrorModel(robot), data, mmodel,
+                                                                        geometric_set)[0])
     except CalibrationError as err:
         raise err.at(data.source) from err
     try:
         if not reject_outliers:
-            result, _ = fit_data(em, data, mmodel, identifiable, start=start)
+            result, _ = fit_data(em, data, mmodel, identifiable, start=start,
+                                 damping=None if start is None else WARM_START_DAMPING)
             warnings += _conditioning_warnings(data.source, result)
             warnings += _plausibility(data.source, result, force)
             geometric = _geometric_approximation(robot, data, mmodel, geometric_set, result, selection)

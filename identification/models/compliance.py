@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -116,6 +116,8 @@ class ComplianceBasis:
 
     spec: GravityCompliance
     em: ErrorModel
+
+    acts_on: ClassVar[str] = "joints"
 
     @cached_property
     def parameters(self) -> tuple[Parameter, ...]:

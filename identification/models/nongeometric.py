@@ -39,6 +39,7 @@ from ..error_model import ErrorModel
 from ..parameters import ParameterLayout, geometric_layout
 from ..redundancy import IdentifiableSet, dependent_columns
 from .compliance import ComplianceBasis, GravityCompliance, Payload
+from .generalized import GeneralizedBasis, GeneralizedCompliance
 from .harmonics import HarmonicBasis, JointHarmonics
 
 __all__ = ["MODELS", "NonGeometricModel", "error_model_for", "model_terms", "nongeometric_elimination",
@@ -47,15 +48,18 @@ __all__ = ["MODELS", "NonGeometricModel", "error_model_for", "model_terms", "non
 Array = NDArray[np.float64]
 
 
-Term = GravityCompliance | JointHarmonics
-"""A joint term's specification: frozen, chain-independent, what model.json records."""
-Basis = ComplianceBasis | HarmonicBasis
+Term = GravityCompliance | JointHarmonics | GeneralizedCompliance
+"""A term's specification: frozen, chain-independent, what model.json records."""
+Basis = ComplianceBasis | HarmonicBasis | GeneralizedBasis
 """A term bound to a chain: its ``parameters`` and ``basis(q_rad, payload_kg)``."""
 
 
 MODELS = ("geometric", "compliance", "harmonic1", "harmonic", "full")
 """The candidate models, smallest first: geometric errors only; + one compliance per
 joint; + first harmonics; + first and second harmonics; + compliance and both."""
+OTHER_MODELS = ("generalized",)
+"""Models that can be asked for but are no candidate of ``auto``: Meggiolaro's
+generalized compliance (:mod:`.generalized`), 36 parameters a joint, for comparison."""
 
 
 def model_terms(name: str, payload: Payload | None = None, masses: str = "auto",
@@ -68,9 +72,11 @@ def model_terms(name: str, payload: Payload | None = None, masses: str = "auto",
         "harmonic1": (JointHarmonics(1),),
         "harmonic": (JointHarmonics(2),),
         "full": (compliance, JointHarmonics(2)),
+        "generalized": (GeneralizedCompliance(masses, lumped_masses_kg, payload or Payload()),),
     }
     if name not in terms:
-        raise ParameterError(f"no model {name!r}; the models are {', '.join(MODELS)} (or auto)")
+        raise ParameterError(f"no model {name!r}; the models are {', '.join(MODELS + OTHER_MODELS)} "
+                             "(or auto)")
     return terms[name]
 
 
@@ -80,6 +86,10 @@ def terms_to_json(terms: tuple[Term, ...]) -> list[dict[str, Any]]:
     for t in terms:
         if isinstance(t, GravityCompliance):
             out.append({"kind": "compliance", "masses": t.masses,
+                        "lumped_masses_kg": None if t.lumped_masses_kg is None else list(t.lumped_masses_kg),
+                        "payload": {"mass_kg": t.payload.mass_kg, "com_m": list(t.payload.com_m)}})
+        elif isinstance(t, GeneralizedCompliance):
+            out.append({"kind": "generalized", "masses": t.masses,
                         "lumped_masses_kg": None if t.lumped_masses_kg is None else list(t.lumped_masses_kg),
                         "payload": {"mass_kg": t.payload.mass_kg, "com_m": list(t.payload.com_m)}})
         else:
@@ -95,10 +105,11 @@ def terms_from_json(values: Any, where: str) -> tuple[Term, ...]:
     out: list[Term] = []
     for i, v in enumerate(values):
         try:
-            if v["kind"] == "compliance":
+            if v["kind"] in ("compliance", "generalized"):
                 masses = v["lumped_masses_kg"]
                 payload = Payload(float(v["payload"]["mass_kg"]), tuple(map(float, v["payload"]["com_m"])))
-                out.append(GravityCompliance(v["masses"], None if masses is None else tuple(masses), payload))
+                kind = GravityCompliance if v["kind"] == "compliance" else GeneralizedCompliance
+                out.append(kind(v["masses"], None if masses is None else tuple(masses), payload))
             elif v["kind"] == "harmonics":
                 out.append(JointHarmonics(int(v["order"])))
             else:
@@ -161,43 +172,85 @@ class NonGeometricModel(ErrorModel):
             raise NonFiniteError(f"parameter {self.names[bad]}", (bad,))
         return x
 
+    @cached_property
+    def has_frame_terms(self) -> bool:
+        """Whether a term changes the frames' errors with the pose (a generalized compliance)."""
+        return any(getattr(b, "acts_on", "joints") == "frames" for b in self._bases)
+
     def basis(self, q_rad, payload_kg=None) -> Array:
-        """B(q, payload): (N, n_joints, m), the joint corrections per unit of each term."""
+        """B(q, payload): (N, n_joints, m), the joint corrections per unit of each term
+        (zero columns for a term on the frames)."""
         q, _ = check_configurations(q_rad, self.n_joints)
         payload = _payload(payload_kg, len(q))
         parts = [b.basis(q, payload) for b in self._bases]
         return np.concatenate(parts, axis=2) if parts else np.zeros((len(q), self.n_joints, 0))
+
+    def frame_basis(self, q_rad, payload_kg=None) -> Array:
+        """G(q, payload): (N, 6(n+1), m), the generalized errors per unit of each term (zero
+        columns for a joint term)."""
+        q, _ = check_configurations(q_rad, self.n_joints)
+        payload = _payload(payload_kg, len(q))
+        parts = [b.frame_basis(q, payload) if isinstance(b, GeneralizedBasis)
+                 else np.zeros((len(q), self.n_geometric, len(b.parameters))) for b in self._bases]
+        return np.concatenate(parts, axis=2)
 
     def joint_corrections(self, x, q_rad, payload_kg=None) -> Array:
         """dq = B(q, payload) theta: (N, n_joints), rad (m for a prismatic joint)."""
         x = self.check_parameters(x)
         return np.einsum("njm,m->nj", self.basis(q_rad, payload_kg), x[self.n_geometric:])
 
+    def frame_errors(self, x, q_rad, payload_kg=None) -> Array:
+        """The generalized errors at each pose, (N, 6(n+1)): x's own, plus G(q) theta."""
+        x = self.check_parameters(x)
+        q, _ = check_configurations(q_rad, self.n_joints)
+        if not self.has_frame_terms:
+            return np.tile(x[: self.n_geometric], (len(q), 1))
+        return x[: self.n_geometric] + np.einsum("npm,m->np", self.frame_basis(q, payload_kg),
+                                                 x[self.n_geometric:])
+
     def evaluate(self, x, q_rad, rows: int = 3, columns=None, payload_kg=None):
         """Tool positions (N, 3) mm and J (N, rows, p): the generalized errors' columns at
-        q' = q + dq, then J_q(q') B(q) for the joint terms (module docstring)."""
+        q' = q + dq, then J_q(q') B(q) for the joint terms (module docstring), and
+        J_e G(q) for terms on the frames' errors."""
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
         basis = self.basis(q, payload_kg)
-        q_bent = q + np.einsum("njm,m->nj", basis, x[self.n_geometric:])
-        positions, jac = self.geometric._evaluate_geometric(x[: self.n_geometric], q_bent, rows,
-                                                            with_joints=True)
+        theta = x[self.n_geometric:]
+        q_bent = q + np.einsum("njm,m->nj", basis, theta)
+        if self.has_frame_terms:
+            frame_basis = self.frame_basis(q, payload_kg)
+            errors = x[: self.n_geometric] + np.einsum("npm,m->np", frame_basis, theta)
+            positions, jac = self.geometric._evaluate_per_pose(errors, q_bent, rows, with_joints=True)
+        else:
+            positions, jac = self.geometric._evaluate_geometric(x[: self.n_geometric], q_bent, rows,
+                                                                with_joints=True)
         geometric, joints = jac[..., : self.n_geometric], jac[..., self.n_geometric:]
-        full = np.concatenate([geometric, np.einsum("nrj,njm->nrm", joints, basis)], axis=2)
+        terms = np.einsum("nrj,njm->nrm", joints, basis)
+        if self.has_frame_terms:
+            terms += np.einsum("nrp,npm->nrm", geometric, frame_basis)
+        full = np.concatenate([geometric, terms], axis=2)
         if columns is not None:
             full = full[:, :, np.asarray(columns, dtype=int)]
         return positions, full
 
     def placements(self, x, q_rad, payload_kg=None) -> np.ndarray:
         q_bent = self._bent(x, q_rad, payload_kg)
-        return self.geometric.placements(np.asarray(x, float)[: self.n_geometric], q_bent)
+        if not self.has_frame_terms:
+            return self.geometric.placements(np.asarray(x, float)[: self.n_geometric], q_bent)
+        errors = self.frame_errors(x, q_rad, payload_kg)
+        return np.concatenate([self.geometric.placements(e, qi[None]) for e, qi in zip(errors, q_bent)])
 
     def positions_mm(self, x, q_rad, payload_kg=None) -> np.ndarray:
+        if self.has_frame_terms:
+            return self.evaluate(x, q_rad, payload_kg=payload_kg)[0]
         return self.placements(x, q_rad, payload_kg)[:, :3, 3]
 
     def error_frames(self, x, q_rad, payload_kg=None) -> np.ndarray:
         q_bent = self._bent(x, q_rad, payload_kg)
-        return self.geometric.error_frames(np.asarray(x, float)[: self.n_geometric], q_bent)
+        if not self.has_frame_terms:
+            return self.geometric.error_frames(np.asarray(x, float)[: self.n_geometric], q_bent)
+        errors = self.frame_errors(x, q_rad, payload_kg)
+        return np.concatenate([self.geometric.error_frames(e, qi[None]) for e, qi in zip(errors, q_bent)])
 
     def perturbed_model(self, x) -> pin.Model:
         """The geometric part folded into the placements (a URDF cannot carry the rest)."""
