@@ -239,8 +239,10 @@ def _term_text(term: Mapping[str, object]) -> str:
     source = ("the URDF's inertias" if term.get("masses") == "urdf"
               else "point masses at the link origins (lumped, 1 kg each unless given)")
     mass = payload.get("mass_kg", 0.0) if isinstance(payload, dict) else 0.0
-    return (f"one compliance per joint against its gravity torque (rad/Nm), masses from {source}; "
-            f"payload {mass:g} kg unless the data give payload_kg")
+    what = "one compliance per joint against its gravity torque (rad/Nm)"
+    if term.get("kind") == "generalized":
+        what = "each frame's 6 errors linear in the wrench it carries (Meggiolaro's generalized compliance)"
+    return f"{what}, masses from {source}; payload {mass:g} kg unless the data give payload_kg"
 
 
 def _outliers(r: CalibrationRecord) -> Table | None:
