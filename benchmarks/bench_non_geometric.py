@@ -25,8 +25,13 @@ auto at or below geometric everywhere; UR5 held-out 0.114 -> at most 0.108 mm; e
 calibration by ``auto`` under 5 s.**
 
 
-FIGAROH (``include_non_geometric``, joint elasticity) is run when it can be imported
-from ``--figaroh-python`` (its own environment); otherwise the JSON says why not.
+FIGAROH (``include_non_geometric``, joint elasticity) is run on ``ur5 compliance`` (the
+UR5 of data/ sagging under gravity: joint compliance times the torques of 1 kg at each
+link origin, 0.5 mm RMS, 200 poses, 0.03 mm noise; FIGAROH gets a URDF with those same
+masses) from ``--figaroh-python`` (its own environment, e.g. ``python -m venv
+/tmp/figaroh-venv && /tmp/figaroh-venv/bin/pip install figaroh``) by
+``benchmarks/figaroh_driver.py``: once as its API runs it, once with the elasticity
+parameters its selection drops put back. Without it, the JSON says why not.
 
     python benchmarks/bench_non_geometric.py [--json-out PATH] [--figaroh-python /tmp/figaroh-venv/bin/python]
 """
@@ -91,6 +96,7 @@ def cases() -> dict:
         "ta40 compliance 18": (ta40, *simulated(ta40, n_poses=18, noise_mm=0.1, deflection_mm=1.5), {}),
         "panda harmonics": (panda, *simulated(panda, n_poses=300, noise_mm=0.1, harmonic_mrad=0.5), {}),
         "ur5 twisted": twisted_ur5(),
+        "ur5 compliance": (ur5, *simulated(ur5, n_poses=200, noise_mm=0.03, deflection_mm=0.5), {}),
         "ur5 real": (ur5, calib, valid, valid.positions_mm, {}),
     }
 
@@ -123,23 +129,80 @@ def run_case(robot, calib: MeasurementSet, heldout: MeasurementSet, truth_mm: np
     return rows
 
 
-FIGAROH_PROBE = "import figaroh, sys; print(getattr(figaroh, '__version__', 'unknown'))"
+FIGAROH_CONFIG = """robot:
+  name: ur5
+tasks:
+  calibration:
+    enabled: true
+    type: kinematic_calibration
+    parameters:
+      calibration_level: full_params
+      include_non_geometric: true
+      regularization_coefficient: 0.0
+      outlier_threshold: 1.0
+    kinematics:
+      base_frame: universe
+      tool_frame: tool
+      free_flying_base: false
+    measurements:
+      markers:
+        - ref_joint: wrist_3
+          measure: [true, true, true, false, false, false]
+    data:
+      source_file: calib.csv
+      number_of_samples: {n}
+"""
 
 
-def figaroh_status(python: str | None) -> dict:
-    """Whether FIGAROH can be run here, and if not, why (never a fake number)."""
+def _figaroh_files(directory: Path, robot, calib: MeasurementSet, heldout: MeasurementSet) -> None:
+    """FIGAROH's inputs: the URDF with 1 kg at each chain link (our lumped masses), its
+    configuration and its CSV layout (x1, y1, z1 in m, one column per joint)."""
+    import re
+
+    urdf = robot.urdf or ""
+    em = ErrorModel(robot)
+    moved = {robot.model.names[j] for j in em.chain}
+    for joint in re.finditer(r'<joint name="([^"]+)".*?<child link="([^"]+)"', urdf, re.S):
+        mass = "1.0" if joint.group(1) in moved else "1e-9"
+        link = rf'(<link name="{joint.group(2)}"><inertial><mass value=")[^"]+"'
+        urdf = re.sub(link, rf'\g<1>{mass}"', urdf)
+    (directory / "robot.urdf").write_text(urdf)
+    (directory / "config.yaml").write_text(FIGAROH_CONFIG.format(n=len(calib)))
+    for name, data in (("calib.csv", calib), ("heldout.csv", heldout)):
+        rows = [",".join(["x1", "y1", "z1"] + em.joint_names)]
+        rows += [",".join(repr(float(v)) for v in (*(p * 1e-3), *q))
+                 for q, p in zip(data.q_rad, data.positions_mm)]
+        (directory / name).write_text("\n".join(rows) + "\n")
+
+
+def figaroh_run(python: str | None, case) -> dict:
+    """FIGAROH on ``case``, in its own Python; never a fake number: why not, if it cannot run."""
+    import json as json_module
+    import tempfile
+
     if not python:
         return {"run": False, "why": "no --figaroh-python given (FIGAROH needs its own environment)"}
-    try:
-        probe = subprocess.run([python, "-c", FIGAROH_PROBE], capture_output=True, text=True, timeout=120)
-    except (OSError, subprocess.TimeoutExpired) as err:
-        return {"run": False, "why": f"{python} cannot be started: {err}"}
-    if probe.returncode != 0:
-        return {"run": False, "why": f"figaroh does not import in {python}: "
-                + (probe.stderr.strip().splitlines() or ["?"])[-1]}
-    return {"run": False, "version": probe.stdout.strip(),
-            "why": "figaroh imports, but its calibration runs from a YAML configuration of its own robot "
-                   "description and data layout; no adapter to these simulated files is written yet"}
+    robot, calib, heldout, truth_mm, _ = case
+    driver = Path(__file__).resolve().parent / "figaroh_driver.py"
+    out: dict = {"run": True, "case": "ur5 compliance", "variants": {}}
+    with tempfile.TemporaryDirectory() as tmp:
+        _figaroh_files(Path(tmp), robot, calib, heldout)
+        for variant, flags in (("as its API runs it", []), ("elasticity put back", ["--keep-elasticity"])):
+            try:
+                done = subprocess.run([python, str(driver), tmp, *flags], capture_output=True, text=True,
+                                      timeout=1200)
+            except (OSError, subprocess.TimeoutExpired) as err:
+                out["variants"][variant] = {"why": f"{err.__class__.__name__}: {err}"}
+                continue
+            if done.returncode != 0:
+                out["variants"][variant] = {"why": (done.stderr.strip().splitlines() or ["?"])[-1]}
+                continue
+            result = json_module.loads(done.stdout.strip().splitlines()[-1])
+            predicted = np.asarray(result.pop("heldout_predicted_mm"))
+            result["held_out_rms_mm"] = float(np.sqrt(np.mean(np.sum((predicted - truth_mm) ** 2, axis=1))))
+            result["n_parameters"] = len(result.pop("parameters"))
+            out["variants"][variant] = result
+    return out
 
 
 def main() -> None:
@@ -147,7 +210,8 @@ def main() -> None:
     parser.add_argument("--json-out", type=Path)
     parser.add_argument("--figaroh-python", help="a Python with figaroh installed (its own venv)")
     args = parser.parse_args()
-    results = {name: run_case(*case) for name, case in cases().items()}
+    all_cases = cases()
+    results = {name: run_case(*case) for name, case in all_cases.items()}
     lines = [f"{'case':20s} {'model':10s} {'params':>6s} {'CV mm':>8s} {'SE mm':>7s} {'held-out mm':>11s} "
              f"{'time s':>6s}"]
     for name, rows in results.items():
@@ -160,8 +224,17 @@ def main() -> None:
             label = f"auto:{row['chosen']}" if model == "auto" else model
             lines.append(f"{name:20s} {label:10s} {row['parameters']:6d} {cv:>8s} {se:>7s} "
                          f"{row['held_out_rms_mm']:11.4f} {row['seconds']:6.2f}")
-    figaroh = figaroh_status(args.figaroh_python)
-    lines.append(f"FIGAROH: {'run' if figaroh['run'] else 'not run'}: {figaroh['why']}")
+    figaroh = figaroh_run(args.figaroh_python, all_cases["ur5 compliance"])
+    if not figaroh["run"]:
+        lines.append(f"FIGAROH: not run: {figaroh['why']}")
+    for variant, row in figaroh.get("variants", {}).items():
+        if "why" in row:
+            lines.append(f"FIGAROH ({variant}): failed: {row['why']}")
+        else:
+            lines.append(f"FIGAROH on ur5 compliance ({variant}): {row['n_parameters']} parameters "
+                         f"({len(row['elasticity_parameters'])} elasticity), calibration RMS "
+                         f"{row['calibration_rms_mm']:.4f} mm, held-out {row['held_out_rms_mm']:.4f} mm, "
+                         f"{row['seconds']:.1f} s")
     report = {"environment": environment(), "cases": results, "figaroh": figaroh}
     emit(report, "\n".join(lines), args.json_out)
 
