@@ -13,11 +13,21 @@ import math
 import os
 import sys
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING, NoReturn
 
 from ta40_pin.errors import CalibrationError
 
-from . import cmd_predict
+if TYPE_CHECKING:
+    from identification.data import MeasurementSet
+    from identification.measurements import MeasurementModel
+    from identification.models import Payload
+    from identification.record import CalibrationRecord
+    from identification.simulation import SimulatedExperiment
+    from identification.validation import Validation
+    from identification.workflow import Calibration
+    from ta40_pin.robot import Robot
 
 __all__ = ["main"]
 
@@ -134,7 +144,7 @@ def _cmd_make_urdf(args: argparse.Namespace) -> int:
     return 0
 
 
-def _whole_number(minimum: int):
+def _whole_number(minimum: int) -> Callable[[str], int]:
     """An argparse type: an integer >= ``minimum``."""
 
     def parse(text: str) -> int:
@@ -188,7 +198,7 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                         "orientation rows (default 0.01)")
 
 
-def _measurement_for(args: argparse.Namespace, data):
+def _measurement_for(args: argparse.Namespace, data: MeasurementSet) -> MeasurementModel:
     """The measurement model of ``data`` (its header says point or pose), with the stated noise."""
     import math
 
@@ -231,20 +241,27 @@ def _unit_args(p: argparse.ArgumentParser) -> None:
 
 
 CALIBRATION_FILES = ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv", "model.json")
+DH_FILE = "ta40_calibrated_dh.urdf"
+"""Written beside them for the TA-40 (identification.dh_export.DH_URDF)."""
 
 
-def _warn(calibration) -> None:
+def _written(out: Path) -> list[str]:
+    """The files a calibration wrote into ``out``: CALIBRATION_FILES, and the DH-offset URDF of a TA-40."""
+    return [str(out / name) for name in (*CALIBRATION_FILES, DH_FILE) if (out / name).exists()]
+
+
+def _warn(calibration: Calibration) -> None:
     for warning in calibration.warnings:
         print(f"warning: {warning}", file=sys.stderr)
 
 
-def _calibration_summary(record, out: Path | None) -> dict:
+def _calibration_summary(record: CalibrationRecord, out: Path | None) -> dict:
     """What --json prints for a calibration: report.json's headline numbers, and the files."""
     report = record.to_dict()
     keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
             "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations", "converged")
     return {
-        "files": [str(out / name) for name in CALIBRATION_FILES] if out is not None else [],
+        "files": _written(out) if out is not None else [],
         "data": report["data"],
         "identifiable": len(record.identifiable),
         "n_parameters": len(record.identifiable) + len(record.eliminated),
@@ -253,7 +270,7 @@ def _calibration_summary(record, out: Path | None) -> dict:
     }
 
 
-def _print_calibration(calibration, out: Path | None) -> None:
+def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     """The text summary of a calibration; ``out`` None: its files are not kept."""
     if calibration.fixed:
         print(f"kept at nominal (not determined by these data): {', '.join(calibration.fixed)}")
@@ -264,11 +281,13 @@ def _print_calibration(calibration, out: Path | None) -> None:
         print(f"{len(calibration.kept_candidates)} rows beyond the outlier threshold "
               f"({calibration.threshold_mm:.3g} {unit}) {calibration.outlier_decision}")
     elif calibration.outliers:
+        sigma_hat_mm = calibration.sigma_hat_mm
+        assert sigma_hat_mm is not None  # the robust fit sets it with the threshold
         rows = ", ".join(f"row {o.row} ({o.distance_mm:.3g} {unit})" for o in calibration.outliers[:10])
         more = " ..." if len(calibration.outliers) > 10 else ""
         print(f"{len(calibration.outliers)} outliers left out: {rows}{more}; threshold "
               f"{calibration.threshold_mm:.3g} {unit} = "
-              f"{calibration.threshold_mm / calibration.sigma_hat_mm:.3g} x robust sigma "
+              f"{calibration.threshold_mm / sigma_hat_mm:.3g} x robust sigma "
               f"{calibration.sigma_hat_mm:.3g} {unit}")
     else:
         print(f"no outliers (threshold {calibration.threshold_mm:.3g} {unit})")
@@ -285,15 +304,16 @@ def _print_calibration(calibration, out: Path | None) -> None:
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
           f"({len(ident.eliminated)} eliminated by the structure rules and the rank of the joint terms)")
     state = "converged" if result.converged else "did NOT converge"
+    position = "" if len(result.measurement.position_rows) == result.measurement.rows else "position "
     print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
-          f"RMS residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
+          f"RMS {position}residual {result.rms_residual_mm:.4f} mm, max {result.max_residual_mm:.4f} mm, "
           f"sigma {result.sigma_mm:.4f} mm, condition number {result.condition_number:.3g}")
     if out is not None:
-        *first, last = (str(out / name) for name in CALIBRATION_FILES)
+        *first, last = _written(out)
         print(f"wrote {', '.join(first)} and {last}")
 
 
-def _print_validation(check) -> None:
+def _print_validation(check: Validation) -> None:
     urdf = ""
     if check.model != "geometric" and check.after_urdf is not None:
         urdf = f" (calibrated.urdf alone: RMS {check.after_urdf['rms_mm']:.4f} mm)"
@@ -330,7 +350,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _payload(args: argparse.Namespace):
+def _payload(args: argparse.Namespace) -> Payload:
     from .models import Payload
 
     return Payload(args.payload_kg, tuple(args.payload_com_m))
@@ -363,7 +383,7 @@ def _model_args(p: argparse.ArgumentParser) -> None:
                    help="the payload's centre of mass in the tool frame, m (default 0 0 0)")
 
 
-def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None):
+def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None) -> Robot:
     """The nominal robot of a calibration: --urdf, else nominal.urdf and report.json beside it."""
     from .validation import nominal_beside
     from .workflow import load_robot
@@ -393,7 +413,7 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _write_simulation(out: Path, robot, experiment, force: bool) -> dict:
+def _write_simulation(out: Path, robot: Robot, experiment: SimulatedExperiment, force: bool) -> dict:
     """Write the simulation into ``out``; return what --json says."""
     from .simulation import SIMULATION_FILES
 
@@ -404,7 +424,7 @@ def _write_simulation(out: Path, robot, experiment, force: bool) -> dict:
             "noise_mm": experiment.noise_mm, "seed": experiment.seed}
 
 
-def _simulate(args: argparse.Namespace):
+def _simulate(args: argparse.Namespace) -> tuple[Robot, SimulatedExperiment]:
     from .error_model import ErrorModel
     from .simulation import simulate
     from .workflow import load_robot
@@ -457,6 +477,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     import numpy as np
 
     from .data import read_measurements
+    from .metrics import rms
     from .record import CalibrationRecord
     from .validation import validate
     from .workflow import calibrate_measurements
@@ -475,8 +496,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     result = calibration.result
     heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
     check = validate(record, heldout, robot)
-    truth_error = np.linalg.norm(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm, axis=1)
-    truth_rms_mm = float(np.sqrt(np.mean(truth_error**2)))
+    truth_rms_mm = rms(result.predict_mm(heldout.q_rad) - experiment.heldout_true_mm)
     predicted_rms_mm = result.predicted_rms_mm(heldout.q_rad, args.noise_mm)
     if not args.json:
         _print_calibration(calibration, out / "calibration" if keep else None)
@@ -495,7 +515,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
 
 
 def _cmd_view(args: argparse.Namespace) -> int:
-    from ta40_pin.viewer import MeshcatServer
+    from ta40_pin.viewer import MeshcatServer, ViewerError
 
     from .outputs import check_output_file
     from .record import CalibrationRecord
@@ -523,23 +543,25 @@ def _cmd_view(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:
             print("stopped")
             return 0
-    raise CalibrationError("the meshcat server stopped unexpectedly")
+    raise ViewerError("the meshcat server stopped unexpectedly")
 
 
 class _Parser(argparse.ArgumentParser):
     """argparse, with a usage error in one line (as every other user error)."""
 
-    def error(self, message: str):  # type: ignore[override]
+    def error(self, message: str) -> NoReturn:
         self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
 class _Version(argparse.Action):
     """--version: the installed package's version (pyproject.toml), read only when asked."""
 
-    def __init__(self, option_strings, dest=argparse.SUPPRESS, default=argparse.SUPPRESS, help=None):
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
         super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
 
-    def __call__(self, parser, namespace, values, option_string=None):
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> NoReturn:
         from importlib.metadata import PackageNotFoundError, version
 
         try:
@@ -647,11 +669,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="only write the HTML, do not serve the live scene")
     p.set_defaults(run=_cmd_view)
 
-    cmd_predict.register(sub)
-
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
     p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")
     p.set_defaults(run=_cmd_make_urdf)
+
+    from . import cmd_accuracy, cmd_compensate, cmd_dh, cmd_iso9283, cmd_plan, cmd_predict, cmd_rehearse
+
+    cmd_dh.register(sub)
+    cmd_compensate.register(sub)
+    cmd_plan.register(sub)
+    cmd_accuracy.register(sub)
+    cmd_rehearse.register(sub)
+    cmd_iso9283.register(sub)
+    cmd_predict.register(sub)
     return parser
 
 

@@ -28,15 +28,17 @@ from __future__ import annotations
 
 import math
 import re
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
 __all__ = ["DataFileError", "JointTable", "MeasurementSet", "read_joint_table", "read_measurements",
-           "write_measurements"]
+           "write_measurements", "read_columns"]
 
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4}
@@ -53,7 +55,7 @@ _SEPARATORS = {";": "semicolons", "\t": "tabs"}
 class DataFileError(CalibrationError):
     """A measurement file that cannot be used, with where and why."""
 
-    def __init__(self, path, message: str, line: int | None = None, column: str | None = None):
+    def __init__(self, path: str | Path, message: str, line: int | None = None, column: str | None = None):
         self.path, self.line, self.column = str(path), line, column
         where = self.path + (f", line {line}" if line else "") + (f", column {column}" if column else "")
         super().__init__(f"{where}: {message}")
@@ -67,12 +69,12 @@ class MeasurementSet:
     joint, m for a prismatic one.
     """
 
-    q_rad: np.ndarray
-    positions_mm: np.ndarray
+    q_rad: NDArray[np.float64]
+    positions_mm: NDArray[np.float64]
     source: str = "<memory>"
     lines: tuple[int, ...] = ()
     """File line of each data row (for messages)."""
-    orientations_xyzw: np.ndarray | None = None
+    orientations_xyzw: NDArray[np.float64] | None = None
     """(N, 4) unit quaternions, scalar last, of a pose measurement; None for points."""
     payload_kg: np.ndarray | None = None
     """(N,) mass on the tool per pose, kg; None when the file has no ``payload_kg`` column."""
@@ -120,7 +122,7 @@ class MeasurementSet:
         """``pose`` when orientations were measured, else ``point``."""
         return "point" if self.orientations_xyzw is None else "pose"
 
-    def subset(self, rows) -> MeasurementSet:
+    def subset(self, rows: slice | Sequence[int] | NDArray[np.intp] | NDArray[np.bool_]) -> MeasurementSet:
         """The rows ``rows`` (indices or a boolean mask), with their file lines."""
         index = np.arange(len(self))[rows]
         return MeasurementSet(
@@ -215,9 +217,33 @@ def read_measurements(
         )
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
+    values = _cells(path, names, rows[1:])
+    lines = tuple(number for number, _ in rows[1:])
+    payload = None
+    if names[-1] == PAYLOAD_COLUMN:
+        payload = values[:, -1]
+        values = values[:, :-1]
+        negative = np.flatnonzero(payload < 0)
+        if negative.size:
+            i = int(negative[0])
+            raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass "
+                                "in kg >= 0", line=lines[i], column=PAYLOAD_COLUMN)
+    return MeasurementSet(
+        q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
+        positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
+        source=str(path),
+        lines=lines,
+        orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
+        payload_kg=payload,
+    )
+
+
+def _cells(path: Path, names: list[str], rows: list[tuple[int, str]]) -> np.ndarray:
+    """The numbers of data ``rows`` ((file line, text) pairs) under the header ``names``:
+    one clear error naming the line, row and column for a cell that is not a plain decimal."""
     width = len(names)
-    values = np.empty((len(rows) - 1, width))
-    for r, (number, line) in enumerate(rows[1:]):
+    values = np.empty((len(rows), width))
+    for r, (number, line) in enumerate(rows):
         cells = line.split(",")
         if len(cells) != width:
             hint = next((f" (separated by {name}? cells must be separated by commas)"
@@ -240,32 +266,36 @@ def read_measurements(
                     "such as -12.5 or 1.2e-3", line=number, column=names[c],
                 )
             values[r, c] = float(cell)
-    lines = tuple(number for number, _ in rows[1:])
-    payload = None
-    if names[-1] == PAYLOAD_COLUMN:
-        payload = values[:, -1]
-        values = values[:, :-1]
-        negative = np.flatnonzero(payload < 0)
-        if negative.size:
-            i = int(negative[0])
-            raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass "
-                                "in kg >= 0", line=lines[i], column=PAYLOAD_COLUMN)
-    return MeasurementSet(
-        q_rad=values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit),
-        positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
-        source=str(path),
-        lines=lines,
-        orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
-        payload_kg=payload,
-    )
+    return values
+
+
+def read_columns(path: str | Path, columns: list[str], what: str) -> tuple[np.ndarray, tuple[int, ...]]:
+    """The numbers of a CSV whose header is exactly ``columns`` (``#`` lines are comments):
+    (N, len(columns)) values and the file line of each row; ``what`` names the file's kind
+    in messages ("targets", "poses"). Cells as in a measurement file."""
+    path = Path(path)
+    rows = [(number, line) for number, line in enumerate(_read_text(path).splitlines(), start=1)
+            if line.strip() and not line.lstrip().startswith("#")]
+    if not rows:
+        raise DataFileError(path, f"the file is empty (no header, no {what})")
+    header_line, header = rows[0]
+    names = [c.strip() for c in header.split(",")]
+    if names != columns:
+        separated = next((name for sep, name in _SEPARATORS.items() if sep in header), None)
+        hint = f" (separated by {separated}? cells must be separated by commas)" if separated else ""
+        raise DataFileError(path, f"the header of a {what} file must be {','.join(columns)}; got "
+                            f"{header.strip()!r}{hint}", line=header_line)
+    if len(rows) == 1:
+        raise DataFileError(path, f"the file has a header but no {what}")
+    return _cells(path, names, rows[1:]), tuple(number for number, _ in rows[1:])
 
 
 @dataclass(frozen=True)
 class JointTable:
     """Joint configurations to predict at: ``q_rad`` (N, n), optional ``payload_kg`` (N,)."""
 
-    q_rad: np.ndarray
-    payload_kg: np.ndarray | None
+    q_rad: NDArray[np.float64]
+    payload_kg: NDArray[np.float64] | None
     source: str
     lines: tuple[int, ...]
 
@@ -292,18 +322,7 @@ def read_joint_table(path: str | Path, n_joints: int, angle_unit: str = "rad",
                             f"for this robot's {n_joints} joints; got {header.strip()!r}", line=header_line)
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
-    values = np.empty((len(rows) - 1, len(names)))
-    for r, (number, line) in enumerate(rows[1:]):
-        cells = line.split(",")
-        if len(cells) != len(names):
-            raise DataFileError(path, f"expected {len(names)} cells, found {len(cells)} (data row {r + 1})",
-                                line=number)
-        for c, cell in enumerate(cells):
-            cell = cell.strip(" \t")
-            if not _NUMBER.fullmatch(cell) or _NOT_FINITE.fullmatch(cell):
-                raise DataFileError(path, f"{cell!r} is not a finite number (data row {r + 1})",
-                                    line=number, column=names[c])
-            values[r, c] = float(cell)
+    values = _cells(path, names, rows[1:])
     lines = tuple(number for number, _ in rows[1:])
     payload = values[:, n_joints] if len(names) > n_joints else None
     if payload is not None and (payload < 0).any():
@@ -314,7 +333,7 @@ def read_joint_table(path: str | Path, n_joints: int, angle_unit: str = "rad",
     return JointTable(q, payload, str(path), lines)
 
 
-def _quaternions(path: Path, xyzw: np.ndarray, lines: tuple[int, ...]) -> np.ndarray:
+def _quaternions(path: Path, xyzw: NDArray[np.float64], lines: tuple[int, ...]) -> NDArray[np.float64]:
     """Unit quaternions from the file's columns; a norm off 1 by more than printed digits
     can explain is refused with its row."""
     norm = np.linalg.norm(xyzw, axis=1)
@@ -358,15 +377,17 @@ def _refuse_other_separators(path: Path, header_line: int, header: str, data: li
                 + ": save it as comma-separated values with '.' decimals", line=header_line)
 
 
-def joint_factors(joint_types, angle_unit: str = "rad", length_unit: str = "mm") -> np.ndarray:
+def joint_factors(joint_types: Sequence[str], angle_unit: str = "rad",
+                  length_unit: str = "mm") -> NDArray[np.float64]:
     """Per joint column, the factor from the file's unit to Pinocchio's (rad, or m)."""
     return np.array([ANGLE_UNITS[angle_unit] if kind == "revolute" else LENGTH_UNITS[length_unit] / 1000.0
                      for kind in joint_types])
 
 
 def format_measurements(
-    q_rad: np.ndarray, positions_mm: np.ndarray, comment: str = "", joint_types=None,
-    orientations_xyzw: np.ndarray | None = None, payload_kg: np.ndarray | None = None,
+    q_rad: NDArray[np.float64], positions_mm: NDArray[np.float64], comment: str = "",
+    joint_types: Sequence[str] | None = None,
+    orientations_xyzw: NDArray[np.float64] | None = None, payload_kg: NDArray[np.float64] | None = None,
 ) -> str:
     """CSV text in the default units (rad, mm; a prismatic joint's column in mm); a pose's
     quaternion columns follow the position when ``orientations_xyzw`` is given, and the
@@ -384,6 +405,7 @@ def format_measurements(
     return "\n".join(lines) + "\n"
 
 
-def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "", joint_types=None) -> None:
+def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "",
+                       joint_types: Sequence[str] | None = None) -> None:
     Path(path).write_text(format_measurements(data.q_rad, data.positions_mm, comment, joint_types,
                                               data.orientations_xyzw, data.payload_kg))

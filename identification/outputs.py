@@ -29,6 +29,8 @@ import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
+from types import FrameType
+from typing import NoReturn
 
 from ta40_pin.errors import CalibrationError
 
@@ -88,7 +90,7 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
     "calibrate": OutputKind(
         "calibrate", "report.json", ("robot", "estimates", "identifiable_parameters"),
         frozenset({"calibrated.urdf", "nominal.urdf", "poses.csv", "model.json",
-                   "scene.html"}),  # scene.html: `view`
+                   "scene.html", "ta40_calibrated_dh.urdf"}),  # scene.html: `view`
         {"report": "report"},  # `report DIR`
     ),
     "simulate": OutputKind(
@@ -98,7 +100,7 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
     "report": OutputKind(  # identification.report: PAGE, FIGURES, SCENE
         "report", "report.html", (),
         frozenset({"scene.html", "errors_histogram.png", "errors_per_pose.png", "estimates.png",
-                   "singular_values.png"}),
+                   "singular_values.png", "expected_error_map.png"}),
     ),
     "demo": OutputKind("demo", None, directories={"data": "simulate", "calibration": "calibrate"}),
 }
@@ -302,7 +304,7 @@ INTERRUPTING_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGH
 def terminate_as_interrupt() -> Iterator[None]:
     """Turn SIGTERM and SIGHUP into KeyboardInterrupt for the duration, so cleanup code runs."""
 
-    def handler(signum, frame):
+    def handler(signum: int, frame: FrameType | None) -> NoReturn:
         raise KeyboardInterrupt(f"signal {signum}")
 
     previous = {}

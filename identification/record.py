@@ -33,6 +33,12 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
     registration               {rotation (3x3), translation_mm}: instrument <- robot base
     rms_residual_mm, max_residual_mm, sigma_mm             the fit, poses kept
     nominal_registered_rms_mm, nominal_registered_max_mm   nominal model registered, all rows
+
+Every ``*_mm`` distance is a position's (a pose's orientation rows, in rad, are not in
+them), except the robust fit's: ``distance_mm`` of the outliers and kept candidates,
+``sigma_hat_mm`` and ``threshold_mm`` are in the measurement's distance unit
+(:attr:`MeasurementRecord.distance_unit`): mm for a point, multiples of the stated noise
+("sigma") for a pose, whose residual rows mix mm and rad.
     condition_number, iterations, converged, solver_message
     observability              {singular_values, indices, definitions}
     poses                      {file, n_rows, columns, description}: the side file poses.csv
@@ -64,12 +70,15 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
 
+from .data import DataFileError
 from .determinability import Undetermined, plausible_error_bounds
-from .estimation import register_points
+from .estimation import Registration, register_points
+from .metrics import rms
 from .model import MODEL_JSON, model_json
 from .models.nongeometric import NonGeometricModel, terms_to_json
 from .observability import INDEX_NAMES, observability_indices
@@ -183,6 +192,23 @@ class MeasurementRecord:
     """The measurement model's stated noise, by name with its unit (a pose's
     ``position_noise_mm``, ``rotation_noise_rad``; none for a point)."""
 
+    @property
+    def distance_unit(self) -> str:
+        """Unit of the outlier distances, ``sigma_hat_mm`` and ``threshold_mm``: "mm" for a
+        point (unit weights), "sigma" (multiples of the stated noise) for a whitened one."""
+        from .measurements import MEASUREMENT_MODELS
+
+        model = MEASUREMENT_MODELS.get(self.kind)  # a model this installation does not have:
+        return model.distance_unit if model else ("sigma" if self.noise else "mm")  # noise: whitened
+
+    @property
+    def position_only(self) -> bool:
+        """Whether every residual row is a position (mm): a point, not a pose."""
+        from .measurements import MEASUREMENT_MODELS
+
+        model = MEASUREMENT_MODELS.get(self.kind)
+        return model is not None and len(model.position_rows) == model.rows
+
 
 @dataclass(frozen=True)
 class OutlierRejection:
@@ -216,7 +242,11 @@ class RegistrationRecord:
     """3 rows of 3."""
     translation_mm: tuple[float, ...]
 
-    def homogeneous_m(self) -> np.ndarray:
+    def transform(self) -> Registration:
+        """As the estimator's :class:`~identification.estimation.Registration` (mm)."""
+        return Registration(np.array(self.rotation, float), np.array(self.translation_mm, float))
+
+    def homogeneous_m(self) -> NDArray[np.float64]:
         """The placement of the robot's base in the instrument frame, 4x4, m."""
         matrix = np.eye(4)
         matrix[:3, :3], matrix[:3, 3] = self.rotation, np.asarray(self.translation_mm) * 1e-3
@@ -231,9 +261,9 @@ class ResidualStatistics:
     max_mm: float
 
     @classmethod
-    def of(cls, predicted_mm: np.ndarray, measured_mm: np.ndarray) -> ResidualStatistics:
+    def of(cls, predicted_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]) -> ResidualStatistics:
         dist = np.linalg.norm(predicted_mm - measured_mm, axis=1)
-        return cls(float(np.sqrt(np.mean(dist**2))), float(dist.max()))
+        return cls(rms(dist), float(dist.max()))
 
 
 @dataclass(frozen=True)
@@ -341,8 +371,8 @@ class CalibrationRecord:
         """
         result = calibration.result
         if not result.converged:
-            raise CalibrationError(
-                f"{calibration.data.source}: the solver did not converge ({result.message}); last RMS "
+            raise DataFileError(
+                calibration.data.source, f"the solver did not converge ({result.message}); last RMS "
                 f"residual {result.rms_residual_mm:.4g} mm; {_likely_cause(calibration)}. Nothing was written"
             )
         return _from_calibration(robot, calibration)
@@ -444,7 +474,8 @@ class CalibrationRecord:
 
     def write(self, directory: str | Path, force: bool = False) -> Path:
         """Write calibrated.urdf, nominal.urdf, report.json and poses.csv into ``directory``,
-        atomically (all of them or none); return it.
+        atomically (all of them or none); return it. For the TA-40 also
+        ta40_calibrated_dh.urdf, the same arm in DH-offset form (:mod:`identification.dh_export`).
 
         ``force`` replaces a previous output of ta40-calib only, never a directory that
         holds the data file or the URDF (:func:`identification.outputs.check_output_dir`).
@@ -455,6 +486,11 @@ class CalibrationRecord:
             (tmp / CALIBRATED_URDF).write_text(self.calibrated_urdf, encoding="utf-8")
             (tmp / NOMINAL_URDF).write_text(self.nominal_urdf, encoding="utf-8")
             (tmp / REPORT_JSON).write_text(text, encoding="utf-8")
+            dh_urdf = _dh_offset_urdf(self)
+            if dh_urdf is not None:  # the TA-40: its calibrated URDF in DH-offset form too
+                from .dh_export import DH_URDF
+
+                (tmp / DH_URDF).write_text(dh_urdf, encoding="utf-8")
             write_pose_table(tmp / POSES_FILE, self.poses)
             if self.model_json:
                 (tmp / MODEL_JSON).write_text(self.model_json, encoding="utf-8")
@@ -472,6 +508,14 @@ class CalibrationRecord:
         """Where a file of the record is (read from a directory) or what it is (in memory)."""
         path = Path(self.source)
         return str(path.with_name(name)) if path.name == REPORT_JSON else f"{name} of {self.source}"
+
+
+def _dh_offset_urdf(record: CalibrationRecord) -> str | None:
+    """The calibrated URDF in the TA-40's DH-offset form, or None for another arm."""
+    from .dh_export import dh_offset_urdf, export_calibration, ta40_table_of
+
+    table = ta40_table_of(record.nominal_robot())
+    return None if table is None else dh_offset_urdf(export_calibration(record), table)
 
 
 def _robot(text: str, tool_frame: str, source: str) -> Robot:
@@ -705,9 +749,9 @@ class _Fields:
             raise self.fail(key, "must be a list of strings")
         return tuple(values)
 
-    def array(self, key: str, shape: tuple[int | None, ...]) -> np.ndarray:
+    def array(self, key: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
         try:
-            values: np.ndarray = np.asarray(self.get(key), dtype=float)
+            values: NDArray[np.float64] = np.asarray(self.get(key), dtype=float)
         except (TypeError, ValueError) as err:
             raise self.fail(key, "must be an array of numbers") from err
         if values.ndim != len(shape) or any(n is not None and n != m for n, m in zip(shape, values.shape)):

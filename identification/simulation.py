@@ -33,6 +33,7 @@ from pathlib import Path
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.dynamics import gravity_torques, lumped_mass_model
 from ta40_pin.errors import ParameterError
@@ -41,10 +42,11 @@ from ta40_pin.robot import Robot
 from .data import MeasurementSet, write_measurements
 from .error_model import ErrorModel
 from .estimation import Registration
+from .metrics import rms
 from .models.harmonics import JointHarmonics
 from .outputs import atomic_output_dir
 
-__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors"]
+__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "simulate", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 """What :meth:`SimulatedExperiment.write` writes, in this order."""
@@ -54,14 +56,14 @@ SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 class SimulatedExperiment:
     calibration: MeasurementSet
     heldout: MeasurementSet
-    heldout_true_mm: np.ndarray
+    heldout_true_mm: NDArray[np.float64]
     """Noise-free positions of the held-out poses, instrument frame."""
-    true_x: np.ndarray
+    true_x: NDArray[np.float64]
     instrument: Registration
     """True instrument <- base transform."""
     noise_mm: float
     seed: int
-    compliance_rad_per_nm: np.ndarray | None = None
+    compliance_rad_per_nm: NDArray[np.float64] | None = None
     """Per chain joint, when the true arm deflects under gravity (lumped unit masses)."""
     harmonics_rad: np.ndarray | None = None
     """sin1, cos1, sin2, cos2 of each revolute joint, when the true arm has transmission errors."""
@@ -100,7 +102,8 @@ class SimulatedExperiment:
         return Path(directory)
 
 
-def joint_deflections(em: ErrorModel, q_rad: np.ndarray, compliance) -> np.ndarray:
+def joint_deflections(em: ErrorModel, q_rad: NDArray[np.float64],
+                      compliance: ArrayLike) -> NDArray[np.float64]:
     """dq = c * tau(q) (rad), tau the gravity torques of unit masses at the chain's link origins."""
     model = lumped_mass_model(em.robot, em.chain)
     full = np.tile(pin.neutral(model), (len(q_rad), 1))
@@ -111,10 +114,20 @@ def joint_deflections(em: ErrorModel, q_rad: np.ndarray, compliance) -> np.ndarr
 
 def random_errors(
     em: ErrorModel, rng: np.random.Generator, translation_mm: float = 1.0, rotation_deg: float = 0.2
-) -> np.ndarray:
+) -> NDArray[np.float64]:
     """All 6(n+1) errors drawn normal with these standard deviations (mm, deg)."""
     scale = np.tile(np.r_[np.full(3, translation_mm), np.full(3, np.radians(rotation_deg))], em.n_frames)
     return rng.normal(0.0, 1.0, em.n_parameters) * scale
+
+
+def random_instrument(rng: np.random.Generator, distance_m: tuple[float, float] = (2.0, 3.0)) -> Registration:
+    """An instrument turned at random (uniform over rotations), ``distance_m`` away in a random direction."""
+    direction = rng.normal(size=3)
+    direction /= np.linalg.norm(direction)
+    distance_mm = rng.uniform(*distance_m) * 1e3
+    # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
+    rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
+    return Registration(rotation, direction * distance_mm)
 
 
 def simulate(
@@ -145,12 +158,7 @@ def simulate(
     rng = np.random.default_rng(seed)
     twin_rng = np.random.default_rng([seed, 1])
     true_x = random_errors(em, rng, translation_mm, rotation_deg)
-    direction = rng.normal(size=3)
-    direction /= np.linalg.norm(direction)
-    distance_mm = rng.uniform(*distance_m) * 1e3
-    # A uniform random rotation: a normalised 4-D normal vector is a uniform unit quaternion.
-    rotation = pin.Quaternion(*(rng.normal(size=4))).normalized().toRotationMatrix()
-    instrument = Registration(rotation, direction * distance_mm)
+    instrument = random_instrument(rng, distance_m)
     frozen = {j: (twin_rng.uniform(0.25, 0.75), width) for j, width in (frozen_joints or {}).items()}
     compliance = twin_rng.uniform(0.5, 1.5, em.n_joints) if deflection_mm > 0 else None
     harmonic_terms = JointHarmonics(2).bind(em)
@@ -165,7 +173,7 @@ def simulate(
             out = out + harmonic_terms.basis(q) @ harmonics
         return out
 
-    def poses(n: int) -> np.ndarray:
+    def poses(n: int) -> NDArray[np.float64]:
         q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
         for j, (where, width) in frozen.items():
             centre = em.lower_rad[j] + where * (em.upper_rad[j] - em.lower_rad[j])
@@ -178,12 +186,13 @@ def simulate(
         compliance = compliance * 1e-6
         for _ in range(2):
             bent = em.positions_mm(true_x, q_cal + joint_deflections(em, q_cal, compliance))
-            rms = float(np.sqrt(np.mean(np.sum((bent - rigid) ** 2, axis=1))))
-            compliance = compliance * (deflection_mm / rms if rms > 0 else 0.0)
+            moved_mm = rms(bent - rigid)
+            compliance = compliance * (deflection_mm / moved_mm if moved_mm > 0 else 0.0)
 
     rotation_rng = np.random.default_rng([seed, 2])
 
-    def measure(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    def measure(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64],
+                NDArray[np.float64] | None]:
         q_true = true_joints(q)
         exact = instrument.apply(em.positions_mm(true_x, q_true))
         measured = exact + rng.normal(0.0, noise_mm, exact.shape)

@@ -28,17 +28,20 @@ from __future__ import annotations
 
 import re
 import xml.etree.ElementTree as ET
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import pinocchio as pin
 
-from ta40_pin.errors import CalibrationError, URDFError
+from ta40_pin.errors import URDFError
+from ta40_pin.generalized_errors import error_transform
 from ta40_pin.urdf_io import load_yourdfpy, origin_attributes, placement_from_origin
 
 from .estimation import CalibrationResult
 
 if TYPE_CHECKING:
     import yourdfpy
+
+    from ta40_pin.robot import Robot
 
 __all__ = ["calibrated_urdf", "calibrated_yourdfpy", "fixed_tool_joint"]
 
@@ -54,10 +57,10 @@ def _write_origin(joint: ET.Element, placement: pin.SE3) -> None:
     origin.attrib.update(origin_attributes(placement))
 
 
-def _parse(robot) -> ET.Element:
+def _parse(robot: Robot) -> ET.Element:
     if robot.urdf is None:
-        raise CalibrationError(
-            "the calibrated URDF is written from the robot's URDF, and this robot has none"
+        raise URDFError(
+            robot.source, "the calibrated URDF is written from the robot's URDF, and this robot has none"
         )
     try:  # comments inside <robot> are kept too
         return ET.fromstring(robot.urdf, ET.XMLParser(target=ET.TreeBuilder(insert_comments=True)))
@@ -74,7 +77,7 @@ def _tool_joint(tree: ET.Element, tool_link: str) -> ET.Element | None:
     return None
 
 
-def fixed_tool_joint(robot) -> str | None:
+def fixed_tool_joint(robot: Robot) -> str | None:
     """Name of the fixed joint that carries the robot's tool link, or None."""
     joint = _tool_joint(_parse(robot), robot.tool_frame)
     return None if joint is None else joint.get("name")
@@ -88,18 +91,18 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
     joints = {j.get("name"): j for j in tree.findall("joint")}
     links = [link.get("name") for link in tree.findall("link")]
     if instrument_link in links:
-        raise CalibrationError(f"{robot.source} already has a link {instrument_link!r}")
+        raise URDFError(robot.source, f"already has a link {instrument_link!r}")
     for k, name in enumerate(em.joint_names):
         joint = joints[name]
         _write_origin(joint, _read_origin(joint) * em.error_in_joint_frame(result.x, k))
     tool_joint = _tool_joint(tree, robot.tool_frame)
     if tool_joint is None:
-        raise CalibrationError(
-            f"the tool frame {robot.tool_frame!r} must be a link attached by a fixed joint "
+        raise URDFError(
+            robot.source, f"the tool frame {robot.tool_frame!r} must be a link attached by a fixed joint "
             "(add one: Robot.with_tool)"
         )
     e = result.x[6 * em.n_joints: 6 * em.n_frames]  # the tool frame's errors (joint terms follow)
-    _write_origin(tool_joint, _read_origin(tool_joint) * pin.SE3(pin.exp3(e[3:]), e[:3] * 1e-3))
+    _write_origin(tool_joint, _read_origin(tool_joint) * error_transform(e))
     children = {child.get("link") for j in joints.values() if (child := j.find("child")) is not None}
     roots = [name for name in links if name is not None and name not in children]
     if len(roots) != 1:
@@ -119,7 +122,7 @@ def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrumen
 
 
 def calibrated_yourdfpy(result: CalibrationResult, instrument_link: str = "instrument",
-                        **options) -> yourdfpy.URDF:
+                        **options: Any) -> yourdfpy.URDF:  # yourdfpy.URDF.load's options
     """The calibrated arm (:func:`calibrated_urdf`) as a ``yourdfpy.URDF``, rooted at the
     instrument frame: ``get_transform(tool, instrument_link)`` after ``update_cfg`` is the
     calibrated model's prediction, in m.

@@ -29,7 +29,7 @@ from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import TA40_URDF_PATH
 
 from .checks import ImplausibleEstimateError, check_measurements, implausible_estimates
-from .data import MeasurementSet
+from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, undetermined_parameters
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, check_pose_count, fit_data
@@ -37,8 +37,8 @@ from .measurements import MeasurementModel, measurement_model
 from .models import MODELS, NonGeometricModel, Payload, error_model_for
 from .models.nongeometric import OTHER_MODELS
 from .models.selection import DEFAULT_FOLDS, ModelSelection, identifiable_for, select_model, warm_start
-from .redundancy import analytical_elimination
-from .robust import DEFAULT_THRESHOLD, WARM_START_DAMPING, robust_fit
+from .redundancy import IdentifiableSet, analytical_elimination
+from .robust import DEFAULT_THRESHOLD, WARM_START_DAMPING, robust_fit, whitened_residuals
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
@@ -92,6 +92,8 @@ class Outlier:
     line: int
     """Line of the file."""
     distance_mm: float
+    """Distance to the robust fit, in the measurement's ``distance_unit``: mm for a point,
+    multiples of the stated noise ("sigma") for a pose."""
 
 
 @dataclass(frozen=True)
@@ -181,8 +183,8 @@ def calibrate_measurements(
         raise ParameterError(f"no model {model!r}: choose one of {', '.join(MODELS + OTHER_MODELS)} or auto")
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
-        raise CalibrationError(
-            f"{data.source}: {data.n_joints} joint columns, but the chain from the root to "
+        raise DataFileError(
+            data.source, f"{data.n_joints} joint columns, but the chain from the root to "
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
     mmodel = measurement_model(measurement or data.measurement_kind)
@@ -206,8 +208,8 @@ def calibrate_measurements(
                         f"{_grouped(undetermined)}")
     if identifiable.count == 0:  # nothing left to fit (it crashed the solver)
         reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
-        raise CalibrationError(f"{data.source}: these data determine none of the {len(undetermined)} "
-                               f"identifiable parameters ({reasons})")
+        raise DataFileError(data.source, f"these data determine none of the {len(undetermined)} "
+                            f"identifiable parameters ({reasons})")
     requested, selection, start = model, None, None
     geometric_set = identifiable
     try:
@@ -245,7 +247,9 @@ def calibrate_measurements(
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
-    kept = tuple(Outlier(i + 1, lines[i], float(np.linalg.norm(robust.result.residuals[i])))
+    fitted = np.setdiff1d(np.arange(len(data)), robust.outliers)  # the final fit's rows, in order
+    distances = np.linalg.norm(whitened_residuals(robust.result, data.subset(fitted)), axis=1)
+    kept = tuple(Outlier(i + 1, lines[i], float(distances[np.searchsorted(fitted, i)]))
                  for i in robust.kept_candidates)
     if kept:
         warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
@@ -255,7 +259,7 @@ def calibrate_measurements(
 
 
 def _geometric_approximation(robot: Robot, rows: MeasurementSet, measurement: MeasurementModel,
-                             identifiable, result: CalibrationResult,
+                             identifiable: IdentifiableSet, result: CalibrationResult,
                              selection: ModelSelection | None) -> CalibrationResult | None:
     """The geometric-only fit of the rows of ``result``, when its model has joint terms: the
     joint terms' part of the motion cannot be written in a URDF, and leaving them out of

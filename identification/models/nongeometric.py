@@ -29,7 +29,7 @@ from typing import Any
 
 import numpy as np
 import pinocchio as pin
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import InputShapeError, NonFiniteError, ParameterError
 from ta40_pin.kinematics import check_configurations
@@ -161,7 +161,7 @@ class NonGeometricModel(ErrorModel):
         extra = tuple(p for b in self._bases for p in b.parameters)
         return ParameterLayout(geometric_layout(self.n_frames).parameters + extra)
 
-    def check_parameters(self, x) -> np.ndarray:
+    def check_parameters(self, x: ArrayLike) -> Array:
         x = np.asarray(x, float)
         if x.shape != (self.n_parameters,):
             raise InputShapeError(f"the parameter vector ({self.n_geometric} generalized errors, then "
@@ -177,7 +177,7 @@ class NonGeometricModel(ErrorModel):
         """Whether a term changes the frames' errors with the pose (a generalized compliance)."""
         return any(getattr(b, "acts_on", "joints") == "frames" for b in self._bases)
 
-    def basis(self, q_rad, payload_kg=None) -> Array:
+    def basis(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """B(q, payload): (N, n_joints, m), the joint corrections per unit of each term
         (zero columns for a term on the frames)."""
         q, _ = check_configurations(q_rad, self.n_joints)
@@ -185,7 +185,7 @@ class NonGeometricModel(ErrorModel):
         parts = [b.basis(q, payload) for b in self._bases]
         return np.concatenate(parts, axis=2) if parts else np.zeros((len(q), self.n_joints, 0))
 
-    def frame_basis(self, q_rad, payload_kg=None) -> Array:
+    def frame_basis(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """G(q, payload): (N, 6(n+1), m), the generalized errors per unit of each term (zero
         columns for a joint term)."""
         q, _ = check_configurations(q_rad, self.n_joints)
@@ -194,12 +194,13 @@ class NonGeometricModel(ErrorModel):
                  else np.zeros((len(q), self.n_geometric, len(b.parameters))) for b in self._bases]
         return np.concatenate(parts, axis=2)
 
-    def joint_corrections(self, x, q_rad, payload_kg=None) -> Array:
+    def joint_corrections(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None
+                          ) -> Array:
         """dq = B(q, payload) theta: (N, n_joints), rad (m for a prismatic joint)."""
         x = self.check_parameters(x)
         return np.einsum("njm,m->nj", self.basis(q_rad, payload_kg), x[self.n_geometric:])
 
-    def frame_errors(self, x, q_rad, payload_kg=None) -> Array:
+    def frame_errors(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """The generalized errors at each pose, (N, 6(n+1)): x's own, plus G(q) theta."""
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
@@ -208,7 +209,8 @@ class NonGeometricModel(ErrorModel):
         return x[: self.n_geometric] + np.einsum("npm,m->np", self.frame_basis(q, payload_kg),
                                                  x[self.n_geometric:])
 
-    def evaluate(self, x, q_rad, rows: int = 3, columns=None, payload_kg=None):
+    def evaluate(self, x: ArrayLike, q_rad: ArrayLike, rows: int = 3, columns: ArrayLike | None = None,
+                 payload_kg: ArrayLike | None = None) -> tuple[Array, Array]:
         """Tool positions (N, 3) mm and J (N, rows, p): the generalized errors' columns at
         q' = q + dq, then J_q(q') B(q) for the joint terms (module docstring), and
         J_e G(q) for terms on the frames' errors."""
@@ -233,35 +235,35 @@ class NonGeometricModel(ErrorModel):
             full = full[:, :, np.asarray(columns, dtype=int)]
         return positions, full
 
-    def placements(self, x, q_rad, payload_kg=None) -> np.ndarray:
+    def placements(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         q_bent = self._bent(x, q_rad, payload_kg)
         if not self.has_frame_terms:
             return self.geometric.placements(np.asarray(x, float)[: self.n_geometric], q_bent)
         errors = self.frame_errors(x, q_rad, payload_kg)
         return np.concatenate([self.geometric.placements(e, qi[None]) for e, qi in zip(errors, q_bent)])
 
-    def positions_mm(self, x, q_rad, payload_kg=None) -> np.ndarray:
+    def positions_mm(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         if self.has_frame_terms:
             return self.evaluate(x, q_rad, payload_kg=payload_kg)[0]
         return self.placements(x, q_rad, payload_kg)[:, :3, 3]
 
-    def error_frames(self, x, q_rad, payload_kg=None) -> np.ndarray:
+    def error_frames(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         q_bent = self._bent(x, q_rad, payload_kg)
         if not self.has_frame_terms:
             return self.geometric.error_frames(np.asarray(x, float)[: self.n_geometric], q_bent)
         errors = self.frame_errors(x, q_rad, payload_kg)
         return np.concatenate([self.geometric.error_frames(e, qi[None]) for e, qi in zip(errors, q_bent)])
 
-    def perturbed_model(self, x) -> pin.Model:
+    def perturbed_model(self, x: ArrayLike) -> pin.Model:
         """The geometric part folded into the placements (a URDF cannot carry the rest)."""
         return self.geometric.perturbed_model(self.check_parameters(x)[: self.n_geometric])
 
-    def _bent(self, x, q_rad, payload_kg) -> Array:
+    def _bent(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None) -> Array:
         q, _ = check_configurations(q_rad, self.n_joints)
         return q + self.joint_corrections(x, q, payload_kg)
 
 
-def _payload(payload_kg, n: int) -> Array | None:
+def _payload(payload_kg: ArrayLike | None, n: int) -> Array | None:
     if payload_kg is None:
         return None
     payload = np.asarray(payload_kg, float)

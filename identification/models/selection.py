@@ -122,7 +122,7 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
     if measurement.kind == "point":
         on_axis = {k for k, _, _ in tool_on_axes(em, error_frames_at_zero(em), axis_tolerance_mm)}
         for i in [i for i in extra if em.layout[i].joint_index in on_axis]:
-            k = em.layout[i].joint_index
+            k = int(em.layout[i].joint_index or 0)  # in on_axis: not None
             eliminated.append(Elimination(em.names[i], (
                 f"position-only measurement, point on joint {em.joint_names[k]!r}'s axis (within "
                 f"{axis_tolerance_mm:g} mm): its motion does not move the point")))

@@ -11,20 +11,28 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
+from ..metrics import rms
 from ..record import CalibrationRecord, Estimate
 
-__all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups", "rms"]
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.figure import Figure
+
+__all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups"]
 
 FIGURES = {
     "histograms": "errors_histogram.png",
     "per_pose": "errors_per_pose.png",
     "estimates": "estimates.png",
     "singular_values": "singular_values.png",
+    "accuracy_map": "expected_error_map.png",
 }
 """The PNG files of a report, by figure."""
 
@@ -35,7 +43,7 @@ PER_POSE_BINS = 500
 
 
 
-def _figure(width_in: float, height_in: float):
+def _figure(width_in: float, height_in: float) -> Figure:
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
@@ -44,10 +52,6 @@ def _figure(width_in: float, height_in: float):
     fig = Figure(figsize=(width_in, height_in), dpi=110, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
-
-
-def rms(values: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(values**2))) if values.size else float("nan")
 
 
 def plot_histograms(r: CalibrationRecord, path: Path) -> None:
@@ -94,7 +98,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
     after = r.poses.calibrated_distance_mm
     threshold_mm = r.outlier_rejection.threshold_mm
-    if threshold_mm is not None:
+    if threshold_mm is not None and r.measurement.distance_unit == "mm":  # else not a distance in mm
         bottom.axhline(threshold_mm, color=_OUTLIER, linestyle="--", linewidth=1,
                        label=f"outlier threshold {threshold_mm:.3g} mm (distance to the robust fit)")
     if flags.any() and (~flags).any() and after[flags].max() > 3 * after[~flags].max():
@@ -108,7 +112,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
     fig.savefig(path)
 
 
-def _binned(ax, rows: np.ndarray, dist: np.ndarray, color: str) -> None:
+def _binned(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: str) -> None:
     """Too many rows for a bar each: per bin of consecutive rows, the band from the smallest
     to the largest distance, its median and 95th percentile; outliers are marked on top by
     the caller."""
@@ -189,10 +193,33 @@ def plot_singular_values(r: CalibrationRecord, path: Path) -> None:
     fig.savefig(path)
 
 
+def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
+    """The expected error of the calibrated model across the workspace (identified covariance)."""
+    from ..accuracy import predict_from_covariance, record_covariance
+
+    em, covariance, columns, x = record_covariance(r)
+    p = predict_from_covariance(em, covariance, columns, x, n_poses=r.n_poses)
+    fig = _figure(10, 4.2)
+    axes = fig.subplots(1, 2)
+    order = np.argsort(p.per_pose_rms_mm)  # the largest drawn last, on top
+    xyz = p.workspace_mm[order]
+    for ax, (i, j, label) in zip(axes, ((0, 1, "top view: x, y"), (0, 2, "side view: x, z"))):
+        dots = ax.scatter(xyz[:, i], xyz[:, j], c=p.per_pose_rms_mm[order], s=9, cmap="viridis")
+        ax.set_xlabel(f"{'xyz'[i]} (mm, robot base frame)")
+        ax.set_ylabel(f"{'xyz'[j]} (mm)")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(label, fontsize="medium")
+    fig.colorbar(dots, ax=axes, label="expected error sqrt(tr(J_v C J_v^T)) (mm)")
+    fig.suptitle(f"Expected error of the calibrated model at {len(p.per_pose_rms_mm)} random poses: "
+                 f"RMS {p.rms_mm:.3g} mm, 95th percentile {p.p95_mm:.3g} mm", fontsize="medium")
+    fig.savefig(path)
+
+
 PLOTS: dict[str, Callable[[CalibrationRecord, Path], None]] = {
     "histograms": plot_histograms,
     "per_pose": plot_per_pose,
     "estimates": plot_estimates,
     "singular_values": plot_singular_values,
+    "accuracy_map": plot_accuracy_map,
 }
 """Each figure's plot, by the keys of :data:`FIGURES`."""
