@@ -190,7 +190,7 @@ def figaroh_run(python: str | None, case) -> dict:
         for variant, flags in (("as its API runs it", []), ("elasticity put back", ["--keep-elasticity"])):
             try:
                 done = subprocess.run([python, str(driver), tmp, *flags], capture_output=True, text=True,
-                                      timeout=1200)
+                                      timeout=900)
             except (OSError, subprocess.TimeoutExpired) as err:
                 out["variants"][variant] = {"why": f"{err.__class__.__name__}: {err}"}
                 continue
