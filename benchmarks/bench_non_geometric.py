@@ -48,6 +48,7 @@ from _common import emit, environment
 
 from identification.data import MeasurementSet, read_measurements
 from identification.error_model import ErrorModel
+from identification.metrics import rms
 from identification.models import MODELS, NonGeometricModel, Payload
 from identification.models.generalized import GeneralizedCompliance
 from identification.models.nongeometric import OTHER_MODELS
@@ -102,8 +103,7 @@ def cases() -> dict:
 
 
 def held_out_mm(calibration, heldout: MeasurementSet, truth_mm: np.ndarray) -> float:
-    error = calibration.result.predict_mm(heldout.q_rad, heldout.payload_kg) - truth_mm
-    return float(np.sqrt(np.mean(np.sum(error**2, axis=1))))
+    return rms(calibration.result.predict_mm(heldout.q_rad, heldout.payload_kg) - truth_mm)
 
 
 def run_case(robot, calib: MeasurementSet, heldout: MeasurementSet, truth_mm: np.ndarray,
@@ -199,7 +199,8 @@ def figaroh_run(python: str | None, case) -> dict:
                 continue
             result = json_module.loads(done.stdout.strip().splitlines()[-1])
             predicted = np.asarray(result.pop("heldout_predicted_mm"))
-            result["held_out_rms_mm"] = float(np.sqrt(np.mean(np.sum((predicted - truth_mm) ** 2, axis=1))))
+            result["held_out_rms_mm"] = rms(predicted - truth_mm)
+            result["calibration_rms_mm"] = rms(np.asarray(result.pop("calibration_residuals_mm")))
             result["n_parameters"] = len(result.pop("parameters"))
             out["variants"][variant] = result
     return out

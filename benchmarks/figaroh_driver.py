@@ -8,7 +8,7 @@ DIR holds ``robot.urdf`` (the arm with the same point masses as ours), ``config.
 joint in rad). Fits with ``BaseCalibration`` (scipy least_squares, one pass, no outlier
 loop; ``--keep-elasticity`` puts back the joint elasticity parameters that its parameter
 selection drops), predicts the held-out poses with ``calc_updated_fkm`` and prints one JSON object:
-time, parameters kept, the calibration RMS and the predictions (mm). Imports only
+time, parameters kept, the calibration residuals and the predictions (mm). Imports only
 FIGAROH and what it depends on; nothing of ta40-calib.
 """
 
@@ -67,7 +67,7 @@ def main() -> None:
         "status": calibration.STATUS,
         "parameters": names,
         "elasticity_parameters": [n for n in names if n.startswith("k_")],
-        "calibration_rms_mm": float(np.sqrt(np.mean(np.sum(residual_mm**2, axis=1)))),
+        "calibration_residuals_mm": residual_mm.tolist(),
         "heldout_predicted_mm": predicted_mm.tolist(),
     }))
 

@@ -137,7 +137,10 @@ def record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, lis
 
 
 def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
-    em = ErrorModel(record.nominal_robot())
+    from .models.nongeometric import NonGeometricModel, terms_from_json
+
+    terms = terms_from_json(list(record.model.terms), record.source) if record.model.terms else ()
+    em = NonGeometricModel(record.nominal_robot(), terms) if terms else ErrorModel(record.nominal_robot())
     names = list(em.names)
     columns = [names.index(name) for name in record.identifiable]
     x = np.zeros(em.n_parameters)

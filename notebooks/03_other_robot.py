@@ -368,7 +368,9 @@ for line in (work / "calibration.csv").read_text().splitlines()[:4]:
 # name of the measured frame, and writes `calibrated.urdf`, `report.json` and
 # `nominal.urdf` into a new directory; `ta40-calib validate` compares the nominal
 # (best-fit registered) and the calibrated model on held-out poses. Below they run
-# with `subprocess`; `$WORK` stands for the temporary directory.
+# with `subprocess`; `$WORK` stands for the temporary directory. `--model geometric`
+# fits the geometric errors only, as the Python call below does by default (the command
+# line chooses the model by cross-validation otherwise: notebook 04).
 
 # %%
 executable = Path(sys.executable).with_name("ta40-calib")  # installed with the package
@@ -385,7 +387,7 @@ def ta40_calib(*args):
 
 
 ta40_calib("calibrate", work / "calibration.csv", "--urdf", work / "panda_reflector.urdf",
-           "--tool-frame", "reflector", "--out", work / "cli")
+           "--tool-frame", "reflector", "--model", "geometric", "--out", work / "cli")
 ta40_calib("validate", work / "cli" / "calibrated.urdf", work / "heldout.csv")
 
 # %% [markdown]

@@ -51,6 +51,7 @@ import pinocchio as pin
 from identification import calibrate_measurements, load_robot, write_calibration
 from identification.data import MeasurementSet
 from identification.error_model import ErrorModel
+from identification.metrics import rms
 from identification.model import CalibratedModel
 from identification.models import NonGeometricModel, Payload, model_terms
 from identification.simulation import random_errors
@@ -60,7 +61,7 @@ np.set_printoptions(precision=4, suppress=True)
 
 def rms_mm(diff_mm):
     "Root mean square of the per-pose distance (N, 3) -> mm."
-    return float(np.sqrt(np.mean(np.sum(np.asarray(diff_mm) ** 2, axis=1))))
+    return rms(np.asarray(diff_mm))
 
 
 # %% [markdown]

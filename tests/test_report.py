@@ -295,7 +295,8 @@ def test_an_existing_report_is_refused_unless_force(tmp_path, demo_dir):
     assert write_report(calibration_dir, force=True) == page
     assert "Observability" in page.read_text(encoding="utf-8")
     assert sorted(p.name for p in calibration_dir.iterdir()) == [
-        "calibrated.urdf", "model.json", "nominal.urdf", "poses.csv", "report", "report.json"]
+        "calibrated.urdf", "model.json", "nominal.urdf", "poses.csv", "report", "report.json",
+        "ta40_calibrated_dh.urdf"]
 
 
 @pytest.mark.parametrize("key", ["observability.indices", "poses.file", "eliminated", "sigma_mm"])
@@ -315,7 +316,8 @@ def test_a_report_json_missing_a_key_names_file_and_key_and_writes_nothing(tmp_p
     assert isinstance(caught.value, CalibrationError)
     assert str(path) in str(caught.value) and repr(key) in str(caught.value)
     assert sorted(p.name for p in calibration_dir.iterdir()) == [
-        "calibrated.urdf", "model.json", "nominal.urdf", "poses.csv", "report.json"]
+        "calibrated.urdf", "model.json", "nominal.urdf", "poses.csv", "report.json",
+        "ta40_calibrated_dh.urdf"]
 
 
 def test_malformed_values_name_the_key(tmp_path, demo_dir):
