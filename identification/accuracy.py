@@ -137,6 +137,11 @@ def record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, lis
 
 
 def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
+    kind, stated = record.measurement.kind, record.measurement.noise
+    if not (kind == "pose" or (kind == "point" and not stated)):  # instruments: their own covariance
+        raise CalibrationError(f"{record.source}: the identified covariance of the tool point is computed "
+                               f"for a point (equal weights) or a pose measurement, not for {kind} "
+                               f"readings{' with a noise model' if kind == 'point' else ''}")
     from .models.nongeometric import NonGeometricModel, terms_from_json
 
     terms = terms_from_json(list(record.model.terms), record.source) if record.model.terms else ()

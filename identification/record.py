@@ -12,14 +12,16 @@ the per-pose table of ``poses.csv`` (:mod:`identification.pose_table`), and the 
 nominal URDF texts. Lengths are in mm and angles in rad wherever a name does not say
 otherwise; the per-pose table's columns are the measurement's (for ``"point"``: x, y, z, mm).
 
-``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 3``::
+``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 4``::
 
     schema, schema_version     what the file is; this version reads versions 2 and 3 (READ_VERSIONS)
     robot                      {urdf, tool_frame, joints}: the nominal URDF's source, the
                                measured frame, the chain's joints in the CSV's order
     data                       {file, n_rows}: the measurement file and its data rows
-    measurement                {kind, noise}: "point" (a position per pose) or "pose", and the
-                               stated noise of a pose (position_noise_mm, rotation_noise_rad)
+    measurement                {kind, noise}: "point" (a position per pose), "pose" or
+                               "reflectors", and the stated noise (a pose's position_noise_mm,
+                               rotation_noise_rad; a tracker model's tracker_radial_mm,
+                               tracker_angular_urad)
     n_poses                    poses in the final fit (data rows less the outliers)
     outliers                   [{row, line, distance_mm}] left out of the fit
     outlier_rejection          {enabled, sigma_hat_mm, threshold_mm, factor, rule, decision,
@@ -30,6 +32,9 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
     identifiable_parameters    [name]
     eliminated                 [{parameter, rule, absorbed_by: [{parameter, coefficient}]}]
     estimates                  {name: {value, std, unit}}
+    instrument_estimates       {name: {value, std, unit}}: the instrument's own parameters
+                               (reflector{j}.offset_{x,y,z}, mm in the tool frame); {} for
+                               a point or a pose (version 3; absent in version 2)
     registration               {rotation (3x3), translation_mm}: instrument <- robot base
     rms_residual_mm, max_residual_mm, sigma_mm             the fit, poses kept
     nominal_registered_rms_mm, nominal_registered_max_mm   nominal model registered, all rows
@@ -47,7 +52,7 @@ them), except the robust fit's: ``distance_mm`` of the outliers and kept candida
                                for (or auto), its joint terms (as model.json has them), and for
                                auto the cross-validation: {folds, seed, rule, reason, candidates:
                                [{name, n_parameters, cv_rms_mm, cv_se_mm, fold_rms_mm, skipped}]}
-                               (null CV values for a skipped candidate); version 3 only
+                               (null CV values for a skipped candidate); version 4 only
 
 Version 2 has no ``model``: it reads as a geometric calibration. Version 1 (no ``schema``
 key, ``measurement`` a string) is not read: re-run ``calibrate``.
@@ -77,7 +82,7 @@ from ta40_pin.robot import Robot
 
 from .data import DataFileError
 from .determinability import Undetermined, plausible_error_bounds
-from .estimation import Registration, register_points
+from .estimation import CalibrationResult, Registration, register_points
 from .metrics import rms
 from .model import MODEL_JSON, model_json
 from .models.nongeometric import NonGeometricModel, terms_to_json
@@ -123,10 +128,11 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SCHEMA = "ta40-calib/calibration"
-SCHEMA_VERSION = 3
-"""Version 2: the first with a schema; ``measurement`` became {kind, noise}. Version 3: the
-error ``model`` and its cross-validated choice."""
-READ_VERSIONS = (2, 3)
+SCHEMA_VERSION = 4
+"""Version 2: the first with a schema; ``measurement`` became {kind, noise}. Version 3 adds
+``instrument_estimates`` (reflector offsets); version 2 files are read with none. Version 4
+adds the error ``model`` and its cross-validated choice; versions 2 and 3 read as geometric."""
+READ_VERSIONS = (2, 3, 4)
 REPORT_JSON = "report.json"
 CALIBRATED_URDF = "calibrated.urdf"
 NOMINAL_URDF = "nominal.urdf"
@@ -198,8 +204,8 @@ class MeasurementRecord:
         point (unit weights), "sigma" (multiples of the stated noise) for a whitened one."""
         from .measurements import MEASUREMENT_MODELS
 
-        model = MEASUREMENT_MODELS.get(self.kind)  # a model this installation does not have:
-        return model.distance_unit if model else ("sigma" if self.noise else "mm")  # noise: whitened
+        model = MEASUREMENT_MODELS.get(self.kind)  # stated noise: whitened (a tracker's, a pose's, px)
+        return "sigma" if self.noise else (model.distance_unit if model else "mm")
 
     @property
     def position_only(self) -> bool:
@@ -357,6 +363,9 @@ class CalibrationRecord:
     model_json: str = field(default="", repr=False, compare=False)
     """The text of model.json, the complete model (:mod:`identification.model`); empty for a
     record read from a directory without one (schema version 2)."""
+    instrument: tuple[Estimate, ...] = ()
+    """The instrument's own parameters estimated with the arm (reflector offsets, mm in the
+    tool frame), with their standard deviations; none for a point or a pose."""
 
     @property
     def fixed(self) -> tuple[str, ...]:
@@ -409,6 +418,8 @@ class CalibrationRecord:
                 for e in self.eliminated
             ],
             "estimates": {e.name: {"value": e.value, "std": e.std, "unit": e.unit} for e in self.estimates},
+            "instrument_estimates": {e.name: {"value": e.value, "std": e.std, "unit": e.unit}
+                                     for e in self.instrument},
             "registration": {
                 "rotation": [list(row) for row in self.registration.rotation],
                 "translation_mm": list(self.registration.translation_mm),
@@ -535,24 +546,85 @@ def _outlier_json(o: Outlier) -> dict[str, Any]:
 
 def _noise_settings(model: MeasurementModel) -> dict[str, float]:
     """A measurement model's stated noise, by attribute name with its unit (``position_noise_mm``,
-    ``rotation_noise_rad`` of a pose); none for a point, which estimates its own."""
-    return {name: float(value) for name, value in vars(model).items()
-            if "noise" in name and isinstance(value, (int, float))}
+    ``rotation_noise_rad`` of a pose; ``tracker_radial_mm``, ``tracker_angular_urad`` of a
+    tracker's noise model); none for unit weights, whose noise is estimated."""
+    out = {name: float(value) for name, value in vars(model).items()
+           if "noise" in name and isinstance(value, (int, float))}
+    tracker = getattr(model, "noise", None)
+    if tracker is not None:
+        out.update(tracker_radial_mm=float(tracker.radial_mm),
+                   tracker_angular_urad=float(tracker.angular_urad))
+    return out
+
+
+def _fit_residuals(result: CalibrationResult, measured: NDArray[np.float64],
+                   calibrated: NDArray[np.float64],
+                   outlier: NDArray[np.bool_]) -> ResidualStatistics:
+    """The fit's residual statistics in mm: its own for a position measurement; for a camera
+    (pixels), those of the rays' points at the calibrated depth, poses of the fit."""
+    if result.measurement.reading_size != 2:
+        return ResidualStatistics(result.rms_residual_mm, result.max_residual_mm)
+    return ResidualStatistics.of(calibrated[~outlier], measured[~outlier])
+
+
+def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(measured, calibrated, nominal registered) positions per data row, (N, 3) mm.
+
+    For a point or a pose, the tool point; for several reflectors, the first reflector seen
+    in that row, and the nominal model is the arm at zero errors with the offsets and
+    registration the fit started from; for plane touches (robot root frame), the calibrated
+    tool point, its foot on its estimated plane as "measured", and the nominal arm's point.
+    """
+    result, data = calibration.result, calibration.data
+    em, model = result.error_model, result.measurement
+    if data.readings is None:
+        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+        registered = register_points(nominal, data.positions_mm).apply(nominal)
+        return data.positions_mm, result.predict_mm(data.q_rad), registered
+    registration = model.register(em, data)
+    start = model.initial_instrument(em, data, registration)
+    from .measurements import CameraMeasurement, PlanesMeasurement
+
+    if isinstance(model, CameraMeasurement):  # targets in the optical frame; a pixel as its ray's point
+        targets = model.target_positions_mm(em, result.x, result.instrument, result.registration, data.q_rad)
+        zero = np.zeros(em.n_parameters)
+        start_targets = model.target_positions_mm(em, zero, start, registration, data.q_rad)
+        seen = model.mask(data).reshape(len(data), -1, 2).all(axis=2)
+        first = np.argmax(seen, axis=1)
+        rows = np.arange(len(data))
+        calibrated = targets[rows, first]
+        pixels = model.observations(data).reshape(len(data), -1, 2)[rows, first]
+        return model.on_rays_mm(pixels, calibrated[:, 2]), calibrated, start_targets[rows, first]
+    if isinstance(model, PlanesMeasurement):  # the tool point, and its foot on its estimated plane
+        calibrated = result.predict_mm(data.q_rad)
+        normals = model.planes(result.instrument)[0][model.plane_index(data)]
+        touched = calibrated + result.residuals[:, :1] * normals  # residual: measured - predicted
+        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+        return touched, calibrated, nominal
+    nominal = model.linearize(em, np.zeros(em.n_parameters), start, registration, data).predicted
+    calibrated = result.predict_observations(data)
+    seen = model.mask(data).reshape(len(data), -1, 3).all(axis=2)
+    first = np.argmax(seen, axis=1)
+    rows = np.arange(len(data))
+
+    def pick(values: np.ndarray) -> np.ndarray:
+        return values.reshape(len(data), -1, 3)[rows, first]
+
+    return pick(model.observations(data)), pick(calibrated), pick(nominal)
 
 
 @single_blas_thread
 def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationRecord:
     result, data = calibration.result, calibration.data
     em = result.error_model
-    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
-    nominal_registered = register_points(nominal, data.positions_mm).apply(nominal)
+    measured, calibrated, nominal_registered = _pose_positions(calibration)
     outlier = np.zeros(len(data), bool)
     outlier[[o.row - 1 for o in calibration.outliers]] = True
     poses = PoseTable(
         row=np.arange(1, len(data) + 1),
         line=np.asarray(data.lines or range(1, len(data) + 1)),
-        q_rad=data.q_rad, measured_mm=data.positions_mm,
-        calibrated_mm=np.round(result.predict_mm(data.q_rad), 9),
+        q_rad=data.q_rad, measured_mm=measured,
+        calibrated_mm=np.round(calibrated, 9),
         nominal_registered_mm=np.round(nominal_registered, 9), outlier=outlier,
     )
     sigma_hat, threshold = calibration.sigma_hat_mm, calibration.threshold_mm
@@ -576,9 +648,9 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
                         for name, (value, std) in result.estimates.items()),
         registration=RegistrationRecord(tuple(map(tuple, result.registration.rotation.tolist())),
                                         tuple(result.registration.translation_mm.tolist())),
-        residuals=ResidualStatistics(result.rms_residual_mm, result.max_residual_mm),
+        residuals=_fit_residuals(result, measured, calibrated, outlier),
         sigma_mm=result.sigma_mm,
-        nominal_registered=ResidualStatistics.of(nominal_registered, data.positions_mm),
+        nominal_registered=ResidualStatistics.of(nominal_registered, measured),
         condition_number=result.condition_number,
         iterations=result.iterations,
         converged=result.converged,
@@ -591,6 +663,8 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
         nominal_urdf=robot.urdf or "",
         model=_model_record(calibration),
         model_json=model_json(result, _model_name(calibration)),
+        instrument=tuple(Estimate(p.name, value, std, p.unit) for p, (value, std)
+                         in zip(result.measurement.instrument_layout, result.instrument_estimates.values())),
     )
 
 
@@ -846,6 +920,15 @@ def _parse(text: str, path: str | Path) -> _Content:
                  f.text("unit", e, f"estimates.{name}."))
         for name, e in estimates_node.items()
     )
+    instrument: tuple[Estimate, ...] = ()
+    if version >= 3:
+        node = f.mapping("instrument_estimates", "name -> {value, std, unit}")
+        at = "instrument_estimates"
+        instrument = tuple(
+            Estimate(name, f.number("value", e, f"{at}.{name}."), f.number("std", e, f"{at}.{name}."),
+                     f.text("unit", e, f"{at}.{name}."))
+            for name, e in node.items()
+        )
     indices = f.mapping("observability.indices", "name -> number")
     definitions = f.mapping("observability.definitions", "name -> text")
 
@@ -865,6 +948,7 @@ def _parse(text: str, path: str | Path) -> _Content:
         identifiable=f.texts("identifiable_parameters"),
         eliminated=tuple(eliminated),
         estimates=estimates,
+        instrument=instrument,
         registration=RegistrationRecord(tuple(map(tuple, rotation.tolist())),
                                         tuple(f.array("registration.translation_mm", (3,)).tolist())),
         residuals=ResidualStatistics(f.number("rms_residual_mm"), f.number("max_residual_mm")),
@@ -881,7 +965,7 @@ def _parse(text: str, path: str | Path) -> _Content:
             {name: f.text(name, definitions, "observability.definitions.") for name in definitions},
         ),
     )
-    fields["model"] = _parse_model(f) if version >= 3 else ModelRecord()
+    fields["model"] = _parse_model(f) if version >= 4 else ModelRecord()
     return _Content(fields, poses_file, f.integer("poses.n_rows"), f.texts("poses.columns"), path)
 
 

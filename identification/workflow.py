@@ -33,7 +33,7 @@ from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, undetermined_parameters
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, check_pose_count, fit_data
-from .measurements import MeasurementModel, measurement_model
+from .measurements import MeasurementModel, measurement_for
 from .models import MODELS, NonGeometricModel, Payload, error_model_for
 from .models.nongeometric import OTHER_MODELS
 from .models.selection import DEFAULT_FOLDS, ModelSelection, identifiable_for, select_model, warm_start
@@ -187,16 +187,16 @@ def calibrate_measurements(
             data.source, f"{data.n_joints} joint columns, but the chain from the root to "
             f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
-    mmodel = measurement_model(measurement or data.measurement_kind)
+    mmodel = measurement_for(em, data, measurement)
     identifiable = analytical_elimination(em, mmodel, axis_tolerance_mm)
     try:
-        check_pose_count(len(data), identifiable.count, mmodel.rows)
+        check_pose_count(len(data), identifiable.count + len(mmodel.instrument_layout), mmodel.rows)
     except CalibrationError as err:
         raise err.at(data.source) from err
     log.info("checking %d rows of %s", len(data), data.source)
     warnings = check_measurements(em, data, strict, force)
     try:
-        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data)
+        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data, mmodel)
     except CalibrationError as err:  # registration: points on a line, say
         raise err.at(data.source) from err
     if undetermined and (strict or not fix_unobservable):
@@ -213,6 +213,12 @@ def calibrate_measurements(
     requested, selection, start = model, None, None
     geometric_set = identifiable
     try:
+        if model == "auto" and len(mmodel.instrument_layout):
+            # cross-validating instruments with parameters of their own is not built: geometric
+            model = "geometric"
+            warnings.append(f"{data.source}: --model auto chose geometric: the cross-validation of the "
+                            f"models is built for instruments without parameters of their own, not "
+                            f"{mmodel.kind}")
         if model == "auto":
             selection = select_model(robot, data, mmodel, identifiable, axis_tolerance_mm=axis_tolerance_mm,
                                      payload=payload, masses=masses, lumped_masses_kg=lumped_masses_kg,
@@ -221,7 +227,8 @@ def calibrate_measurements(
             start = selection.results.get(model)
         em = error_model_for(robot, model, payload, masses, lumped_masses_kg)
         identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
-        if start is None and isinstance(em, NonGeometricModel):  # a model given: start from geometric
+        if start is None and isinstance(em, NonGeometricModel) and not len(mmodel.instrument_layout):
+            # a model given: start from the geometric fit
             start = warm_start(em, identifiable, data, mmodel, fit_data(ErrorModel(robot), data, mmodel,
                                                                         geometric_set)[0])
     except CalibrationError as err:

@@ -2,29 +2,68 @@
 
     measurement_model("point")          # a tracker following one reflector
     measurement_model("pose", position_noise_mm=0.05, rotation_noise_rad=1.7e-4)
+    measurement_model("reflectors", count=3)   # several reflectors, offsets estimated
+    measurement_for(em, data)           # the model a data set's header names, sized to it
 
 ``"position"`` is accepted as the old name of ``"point"``.
 """
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING, Any
+
 from ta40_pin.errors import ParameterError
 
 from .base import Linearization, MeasurementModel
+from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
+from .noise import TrackerNoise, parse_noise_model
+from .planes import PlanesMeasurement
 from .point import PointMeasurement
 from .pose import PoseMeasurement
+from .reflectors import ReflectorsMeasurement
+
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
 
 __all__ = ["Linearization", "MeasurementModel", "PointMeasurement", "PoseMeasurement",
-           "MEASUREMENT_MODELS", "measurement_model"]
+           "ReflectorsMeasurement", "PlanesMeasurement", "CameraMeasurement", "CameraIntrinsics",
+           "read_camera_info", "TrackerNoise", "parse_noise_model",
+           "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
 
 MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     PointMeasurement.kind: PointMeasurement,
     PoseMeasurement.kind: PoseMeasurement,
+    ReflectorsMeasurement.kind: ReflectorsMeasurement,
+    PlanesMeasurement.kind: PlanesMeasurement,
+    CameraMeasurement.kind: CameraMeasurement,
 }
 _ALIASES = {"position": "point"}
 
 
-def measurement_model(kind: str | MeasurementModel, **options: float) -> MeasurementModel:
+def measurement_for(em: ErrorModel, data: MeasurementSet, measurement: str | MeasurementModel | None = None,
+                    **options: Any) -> MeasurementModel:
+    """The model of ``data``: ``measurement`` if it is one, else the kind it names (the
+    data's own by default), sized to the data (its number of reflectors or targets)."""
+    if isinstance(measurement, MeasurementModel):
+        return measurement
+    kind = _ALIASES.get(measurement or data.measurement_kind, measurement or data.measurement_kind)
+    if kind not in MEASUREMENT_MODELS:
+        raise ParameterError(f"unknown measurement {kind!r}; known: {', '.join(MEASUREMENT_MODELS)}")
+    reads = MEASUREMENT_MODELS.get(data.measurement_kind)  # the model of the data's own columns
+    compatible = reads is not None and issubclass(MEASUREMENT_MODELS[kind], reads)
+    if not compatible and not (issubclass(MEASUREMENT_MODELS[kind], PointMeasurement)
+                               and data.measurement_kind == "pose"):  # a pose file's positions
+        from ..data import DataFileError
+
+        needs = {"pose": "orientations (columns qx,qy,qz,qw)", "reflectors": "columns x1,y1,z1,x2,...",
+                 "camera": "pixel columns u1,v1,...", "planes": "a plane column"}.get(kind, f"{kind} columns")
+        raise DataFileError(data.source, f"a {kind} measurement needs {needs}; the header says "
+                            f"{data.measurement_kind} data")
+    return MEASUREMENT_MODELS[kind].for_data(em, data, **options)
+
+
+def measurement_model(kind: str | MeasurementModel, **options: Any) -> MeasurementModel:
     """The measurement model named ``kind`` (or ``kind`` itself if it already is one)."""
     if isinstance(kind, MeasurementModel):
         return kind
