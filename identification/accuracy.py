@@ -142,7 +142,10 @@ def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, li
         raise CalibrationError(f"{record.source}: the identified covariance of the tool point is computed "
                                f"for a point (equal weights) or a pose measurement, not for {kind} "
                                f"readings{' with a noise model' if kind == 'point' else ''}")
-    em = ErrorModel(record.nominal_robot())
+    from .models.nongeometric import NonGeometricModel, terms_from_json
+
+    terms = terms_from_json(list(record.model.terms), record.source) if record.model.terms else ()
+    em = NonGeometricModel(record.nominal_robot(), terms) if terms else ErrorModel(record.nominal_robot())
     names = list(em.names)
     columns = [names.index(name) for name in record.identifiable]
     x = np.zeros(em.n_parameters)

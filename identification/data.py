@@ -7,8 +7,10 @@ Format::
     0.1,0.2,...,0.6,1234.5,-20.25,310.0
 
 One header row naming the n joints of the chain (in chain order) ``q1 .. qn`` and the
-position columns ``x, y, z``; then one data row per pose. By default joint angles are
-in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
+position columns ``x, y, z``, optionally followed by ``payload_kg``, the mass the tool
+carries in that pose (kg, >= 0; the compliance models of :mod:`identification.models`
+bend the arm under it, the geometric model ignores it); then one data row per pose.
+By default joint angles are in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
 ``length_unit`` ("m", "dm", "cm", "in") read other units (they are converted here,
 once). A prismatic joint's column is a length, in the same unit as the positions (mm by
 default); given the joint types, it is converted to m, Pinocchio's configuration unit,
@@ -35,7 +37,8 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
-__all__ = ["DataFileError", "MeasurementSet", "read_measurements", "write_measurements", "read_columns"]
+__all__ = ["DataFileError", "JointTable", "MeasurementSet", "read_joint_table", "read_measurements",
+           "write_measurements", "read_columns"]
 
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4}
@@ -80,6 +83,8 @@ class MeasurementSet:
     where an entry was not seen; ``positions_mm`` is then NaN where it has no meaning."""
     kind: str = ""
     """The measurement kind when ``readings`` are given (``reflectors``, ``camera``, ``planes``)."""
+    payload_kg: NDArray[np.float64] | None = None
+    """(N,) mass on the tool per pose, kg; None when the file has no ``payload_kg`` column."""
 
     def __post_init__(self) -> None:
         q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
@@ -113,6 +118,16 @@ class MeasurementSet:
                 raise DataFileError(self.source, f"the quaternion at data row {off[0] + 1} is not a unit "
                                     f"quaternion (norm {norm[off[0]]:.6g})")
             object.__setattr__(self, "orientations_xyzw", quat)
+        if self.payload_kg is not None:
+            payload = np.asarray(self.payload_kg, float)
+            if payload.shape != (q.shape[0],):
+                raise DataFileError(self.source, f"payload_kg must be ({q.shape[0]},), got shape "
+                                    f"{payload.shape}", column="payload_kg")
+            wrong = np.flatnonzero(~np.isfinite(payload) | (payload < 0))
+            if wrong.size:
+                raise DataFileError(self.source, f"payload_kg at data row {wrong[0] + 1} is "
+                                    f"{payload[wrong[0]]:.6g}: a mass in kg >= 0", column="payload_kg")
+            object.__setattr__(self, "payload_kg", payload)
 
     def __len__(self) -> int:
         return len(self.q_rad)
@@ -134,6 +149,7 @@ class MeasurementSet:
             None if self.orientations_xyzw is None else self.orientations_xyzw[index],
             None if self.readings is None else self.readings[index],
             self.kind,
+            None if self.payload_kg is None else self.payload_kg[index],
         )
 
     @property
@@ -170,8 +186,15 @@ def expected_header(n_joints: int, kind: str = "point", count: int = 1) -> list[
     return [f"q{i + 1}" for i in range(n_joints)] + tail
 
 
+PAYLOAD_COLUMN = "payload_kg"
+"""The optional last column: the tool's payload in that pose, kg."""
+
+
 def _header_kind(names: list[str]) -> tuple[int, str] | None:
-    """(number of joints, measurement kind) of a header, or None if it is not one we read."""
+    """(number of joints, measurement kind) of a header, or None if it is not one we read
+    (an optional last ``payload_kg`` column aside)."""
+    if names and names[-1] == PAYLOAD_COLUMN:
+        names = names[:-1]
     for kind, columns in MEASUREMENT_COLUMNS.items():
         n = len(names) - len(columns)
         if n >= 1 and names == expected_header(n, kind):
@@ -222,7 +245,8 @@ def read_measurements(
             path,
             f"header must be q1,...,qn,x,y,z (a point), q1,...,qn,x,y,z,qx,qy,qz,qw (a pose), "
             f"q1,...,qn,x1,y1,z1,x2,y2,z2,... (several reflectors), q1,...,qn,u1,v1,... (a camera) "
-            f"or q1,...,qn,plane (plane touches); got {header.strip()!r}",
+            f"or q1,...,qn,plane (plane touches), optionally followed by {PAYLOAD_COLUMN}; "
+            f"got {header.strip()!r}",
             line=header_line,
         )
     n, kind = found
@@ -237,6 +261,15 @@ def read_measurements(
         raise DataFileError(path, "the file has a header but no data rows")
     values = _cells(path, names, rows[1:], n, _optional_groups(kind, names[n:]))
     lines = tuple(number for number, _ in rows[1:])
+    payload = None
+    if names[-1] == PAYLOAD_COLUMN:
+        payload = values[:, -1]
+        values = values[:, :-1]
+        negative = np.flatnonzero(payload < 0)
+        if negative.size:
+            i = int(negative[0])
+            raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass "
+                                "in kg >= 0", line=lines[i], column=PAYLOAD_COLUMN)
     q_rad = values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit)
     if kind in ("point", "pose"):
         return MeasurementSet(
@@ -245,6 +278,7 @@ def read_measurements(
             source=str(path),
             lines=lines,
             orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
+            payload_kg=payload,
         )
     readings = values[:, n:]
     if kind == "reflectors":
@@ -252,7 +286,7 @@ def read_measurements(
     if kind == "planes":
         _check_plane_ids(path, readings[:, 0], lines)
     return MeasurementSet(q_rad, np.full((len(q_rad), 3), np.nan), str(path), lines,
-                          readings=readings, kind=kind)
+                          readings=readings, kind=kind, payload_kg=payload)
 
 
 def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0,
@@ -353,6 +387,49 @@ def read_columns(path: str | Path, columns: list[str], what: str) -> tuple[np.nd
     return _cells(path, names, rows[1:]), tuple(number for number, _ in rows[1:])
 
 
+@dataclass(frozen=True)
+class JointTable:
+    """Joint configurations to predict at: ``q_rad`` (N, n), optional ``payload_kg`` (N,)."""
+
+    q_rad: NDArray[np.float64]
+    payload_kg: NDArray[np.float64] | None
+    source: str
+    lines: tuple[int, ...]
+
+
+def read_joint_table(path: str | Path, n_joints: int, angle_unit: str = "rad",
+                     joint_types: tuple[str, ...] | None = None) -> JointTable:
+    """Read a CSV of poses to predict: header ``q1..qn`` and optionally ``payload_kg``.
+
+    The same cells as :func:`read_measurements` (plain decimals, commas, UTF-8); a
+    prismatic joint's column in mm. Errors name the file, line and column.
+    """
+    path = Path(path)
+    if angle_unit not in ANGLE_UNITS:
+        raise ParameterError(f"angle unit must be one of {sorted(ANGLE_UNITS)}, got {angle_unit!r}")
+    rows = [(number, line) for number, line in enumerate(_read_text(path).splitlines(), start=1)
+            if line.strip() and not line.lstrip().startswith("#")]
+    if not rows:
+        raise DataFileError(path, "the file is empty (no header, no data)")
+    header_line, header = rows[0]
+    names = [c.strip() for c in header.split(",")]
+    joints = [f"q{i + 1}" for i in range(n_joints)]
+    if names not in (joints, joints + [PAYLOAD_COLUMN]):
+        raise DataFileError(path, f"header must be {','.join(joints)} (and optionally {PAYLOAD_COLUMN}) "
+                            f"for this robot's {n_joints} joints; got {header.strip()!r}", line=header_line)
+    if len(rows) == 1:
+        raise DataFileError(path, "the file has a header but no data rows")
+    values = _cells(path, names, rows[1:])
+    lines = tuple(number for number, _ in rows[1:])
+    payload = values[:, n_joints] if len(names) > n_joints else None
+    if payload is not None and (payload < 0).any():
+        i = int(np.flatnonzero(payload < 0)[0])
+        raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass in kg >= 0",
+                            line=lines[i], column=PAYLOAD_COLUMN)
+    q = values[:, :n_joints] * joint_factors(joint_types or ("revolute",) * n_joints, angle_unit)
+    return JointTable(q, payload, str(path), lines)
+
+
 def _quaternions(path: Path, xyzw: NDArray[np.float64], lines: tuple[int, ...]) -> NDArray[np.float64]:
     """Unit quaternions from the file's columns; a norm off 1 by more than printed digits
     can explain is refused with its row."""
@@ -407,15 +484,19 @@ def joint_factors(joint_types: Sequence[str], angle_unit: str = "rad",
 def format_measurements(
     q_rad: NDArray[np.float64], positions_mm: NDArray[np.float64], comment: str = "",
     joint_types: Sequence[str] | None = None,
-    orientations_xyzw: NDArray[np.float64] | None = None,
+    orientations_xyzw: NDArray[np.float64] | None = None, payload_kg: NDArray[np.float64] | None = None,
 ) -> str:
     """CSV text in the default units (rad, mm; a prismatic joint's column in mm); a pose's
-    quaternion columns follow the position when ``orientations_xyzw`` is given."""
+    quaternion columns follow the position when ``orientations_xyzw`` is given, and the
+    ``payload_kg`` column comes last when ``payload_kg`` is."""
     kind = "point" if orientations_xyzw is None else "pose"
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
-    lines.append(",".join(expected_header(q_rad.shape[1], kind)))
+    lines.append(",".join(expected_header(q_rad.shape[1], kind)
+                          + ([PAYLOAD_COLUMN] if payload_kg is not None else [])))
     q_file = q_rad / joint_factors(joint_types or ("revolute",) * q_rad.shape[1])
     measured = positions_mm if orientations_xyzw is None else np.hstack([positions_mm, orientations_xyzw])
+    if payload_kg is not None:
+        measured = np.hstack([measured, np.reshape(payload_kg, (-1, 1))])
     for q, p in zip(q_file, measured):
         lines.append(",".join(repr(float(v)) for v in (*q, *p)))
     return "\n".join(lines) + "\n"
@@ -444,7 +525,7 @@ def write_measurements(path: str | Path, data: MeasurementSet, comment: str = ""
         Path(path).write_text(format_readings(data, comment, joint_types))
         return
     quats = data.orientations_xyzw
-    text = format_measurements(data.q_rad, data.positions_mm, comment, joint_types, quats)
+    text = format_measurements(data.q_rad, data.positions_mm, comment, joint_types, quats, data.payload_kg)
     if quats is not None:  # a pose row without orientation: its four cells empty
         text = text.replace("nan", "")
     Path(path).write_text(text)

@@ -232,9 +232,10 @@ class CalibrationResult:
             for name, i, s in zip(self.identifiable.names, self.identifiable.indices, self.std)
         }
 
-    def predict_mm(self, q_rad: ArrayLike) -> NDArray[np.float64]:
-        """Calibrated tool positions in the instrument frame, (N, 3) mm."""
-        return self.registration.apply(self.error_model.positions_mm(self.x, q_rad))
+    def predict_mm(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> NDArray[np.float64]:
+        """Calibrated tool positions in the instrument frame, (N, 3) mm (``payload_kg`` (N,)
+        for a model with compliance; None: the model's own payload)."""
+        return self.registration.apply(self.error_model.positions_mm(self.x, q_rad, payload_kg=payload_kg))
 
     def predicted_rms_mm(self, q_rad: ArrayLike, sigma_mm: float | None = None,
                          up_to_similarity: bool = False) -> float:
@@ -347,11 +348,13 @@ def fit_data(
     max_evaluations: int | None = None,
     weights: ArrayLike | None = None,
     start: CalibrationResult | None = None,
+    damping: float | None = None,
 ) -> tuple[CalibrationResult, NDArray[np.float64]]:
     """Fit the errors of ``em`` to ``data`` through ``measurement`` (the data's own kind
     by default); return the result and the whitened Jacobian (m N, p + n_inst) at the
     solution (the identifiable columns, then the instrument's), without the robust
-    ``weights``. Arguments as in :func:`calibrate`.
+    ``weights``. Arguments as in :func:`calibrate`; ``damping``, the solver's first lambda
+    (its default if None), for a start at the linearised minimum.
 
     The instrument's own parameters (reflector offsets, plane parameters) are estimated
     with the arm's. Entries the data did not see (NaN: a reflector hidden in a pose, a
@@ -403,7 +406,8 @@ def fit_data(
         return residual, jac
 
     log.info("fitting %d parameters to %d poses", n_unknowns, n)
-    solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations)
+    solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations,
+                                   **({} if damping is None else {"damping": damping}))
     jac, residual = solution.jacobian, solution.residual
     if row_weight is not None:
         jac, residual = jac / row_weight[:, None], residual / row_weight

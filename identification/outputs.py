@@ -89,8 +89,8 @@ class OutputKind:
 OUTPUT_KINDS: dict[str, OutputKind] = {
     "calibrate": OutputKind(
         "calibrate", "report.json", ("robot", "estimates", "identifiable_parameters"),
-        frozenset({"calibrated.urdf", "nominal.urdf", "poses.csv", "scene.html",  # scene.html: `view`
-                   "ta40_calibrated_dh.urdf"}),
+        frozenset({"calibrated.urdf", "nominal.urdf", "poses.csv", "model.json",
+                   "scene.html", "ta40_calibrated_dh.urdf"}),  # scene.html: `view`
         {"report": "report"},  # `report DIR`
     ),
     "simulate": OutputKind(

@@ -15,6 +15,7 @@ import pytest
 from identification.cli import main
 from identification.data import MeasurementSet, read_measurements, write_measurements
 from identification.error_model import ErrorModel
+from identification.models import MODELS
 from identification.record import (
     READ_VERSIONS,
     SCHEMA,
@@ -61,6 +62,14 @@ def ur5():
 
 
 @pytest.fixture(scope="module")
+def ur5_auto():
+    """The UR5 calibrated as the command line does: the model chosen by cross-validation."""
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    calibration = calibrate_measurements(robot, read_measurements(UR5_DATA / "calib.csv", 6), model="auto")
+    return robot, calibration, read_measurements(UR5_DATA / "valid.csv", 6)
+
+
+@pytest.fixture(scope="module")
 def written(tmp_path_factory, ur5):
     """The UR5 calibration as calibrate writes it."""
     out = tmp_path_factory.mktemp("record") / "cal"
@@ -72,7 +81,7 @@ def written(tmp_path_factory, ur5):
 # --------------------------------------------------------------------------- round trips
 
 
-@pytest.mark.parametrize("case", ["ta40", "ur5"])
+@pytest.mark.parametrize("case", ["ta40", "ur5", "ur5_auto"])
 def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_path, case):
     robot, calibration, _ = request.getfixturevalue(case)
     record = CalibrationRecord.from_calibration(robot, calibration)
@@ -92,6 +101,12 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
     assert (content["schema"], content["schema_version"]) == (SCHEMA, SCHEMA_VERSION)
     assert content["measurement"] == {"kind": "point", "noise": {}}
     assert list(content)[:3] == ["schema", "schema_version", "robot"]
+    assert read.model_json == record.model_json != ""
+    if case == "ur5_auto":
+        selection = content["model"]["selection"]
+        assert [c["name"] for c in selection["candidates"]] == list(MODELS)
+        assert content["model"]["name"] == calibration.selection.chosen != "geometric"
+        assert content["model"]["requested"] == "auto"
 
 
 def test_a_pose_calibration_records_its_measurement_and_noise(tmp_path):
@@ -157,8 +172,8 @@ MALFORMED = {  # case: (report.json text, or changes to the real one; what the m
     "written before schemas": ({"schema": ..., "schema_version": ...}, "key 'schema' is missing"),
     "another schema": ({"schema": "pose-table"},
                        "key 'schema' is 'pose-table', not 'ta40-calib/calibration'"),
-    "a newer version": ({"schema_version": 4}, "key 'schema_version' is 4, and this ta40-calib reads "
-                                               "schema version 2, 3 only"),
+    "a newer version": ({"schema_version": 5}, "key 'schema_version' is 5, and this ta40-calib reads "
+                                               "schema version 2, 3, 4 only"),
     "no instrument estimates": ({"instrument_estimates": ...}, "key 'instrument_estimates' is missing"),
     "a version as text": ({"schema_version": "2"}, "key 'schema_version' must be an integer, not '2'"),
     "no tool frame": ({"robot__tool_frame": ...}, "key 'robot.tool_frame' is missing"),
@@ -171,6 +186,8 @@ MALFORMED = {  # case: (report.json text, or changes to the real one; what the m
                        "key 'registration.rotation' must have shape (3, 3), got (2, 2)"),
     "a flag as text": ({"converged": "yes"}, "key 'converged' must be true or false, not 'yes'"),
     "measurement as in version 1": ({"measurement": "point"}, "key 'measurement.noise' is missing"),
+    "no model name": ({"model__name": ...}, "key 'model.name' is missing"),
+    "model terms not a list": ({"model__terms": "none"}, "key 'model.terms' must be a list"),
 }
 
 
@@ -198,7 +215,7 @@ def test_report_view_and_validate_refuse_a_malformed_report_json_with_the_same_l
 
 
 def test_the_reader_says_which_versions_it_reads(ur5):
-    assert READ_VERSIONS == (2, SCHEMA_VERSION)
+    assert READ_VERSIONS == (2, 3, SCHEMA_VERSION)
     record = CalibrationRecord.from_calibration(*ur5[:2])
     old = record.to_json().replace(f'"schema_version": {SCHEMA_VERSION}', '"schema_version": 1')
     with pytest.raises(RecordFileError) as caught:
@@ -206,7 +223,14 @@ def test_the_reader_says_which_versions_it_reads(ur5):
                                     source="old.json")
     assert caught.value.key == "schema_version" and caught.value.path == Path("old.json")
     assert str(caught.value).startswith("old.json: key 'schema_version' is 1, and this ta40-calib reads "
-                                        "schema version 2, 3 only")
+                                        "schema version 2, 3, 4 only")
+    # versions 2 and 3 had no model: they read as a geometric calibration
+    content = json.loads(record.to_json())
+    content["schema_version"] = 3
+    del content["model"]
+    v3 = CalibrationRecord.from_json(json.dumps(content), poses=record.poses, calibrated_urdf="",
+                                     nominal_urdf="", source="v3.json")
+    assert v3.model.name == "geometric" and v3.model.candidates == ()
 
 
 def test_a_version_2_record_is_read_with_no_instrument_estimates(ur5):
@@ -279,8 +303,11 @@ def test_a_validation_from_the_directory_equals_the_one_from_its_urdf(written, u
     assert check == validate(CalibrationRecord.read(written), valid)
     for given in (written, written / "calibrated.urdf"):  # the command line takes either
         assert main(["validate", str(given), str(UR5_DATA / "valid.csv"), "--json"]) == 0
-        assert json.loads(capsys.readouterr().out) == {"n_poses": 500, "before": check.before,
-                                                        "after": check.after}
+        assert json.loads(capsys.readouterr().out) == {"n_poses": 500, "model": "geometric",
+                                                        "before": check.before, "after": check.after,
+                                                        "after_urdf": check.after_urdf}
+    # a geometric model.json predicts what its calibrated.urdf does
+    assert check.after == pytest.approx(check.after_urdf, rel=1e-9)
 
 
 # --------------------------------------------------------------------------- the page escapes
@@ -308,3 +335,19 @@ def test_the_page_shows_markup_in_file_names_as_text(tmp_path, ta40):
     assert html.escape(str(data_file), quote=False) in text
     assert any(str(data_file) in w for w in record.warnings)  # the warnings name the file too
     assert all(html.escape(w, quote=False) in text for w in record.warnings)
+
+
+def test_the_page_shows_every_candidate_model_with_its_cross_validation_and_the_choice(tmp_path, ur5_auto):
+    robot, calibration, _ = ur5_auto
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    page = write_report(record, tmp_path / "report")
+    rows = _body(_parse(page), "model-candidates")
+    selection = calibration.selection
+    assert [row[0] for row in rows] == [c.name for c in selection.candidates]
+    for row, c in zip(rows, selection.candidates):
+        assert float(row[2]) == pytest.approx(c.cv_rms_mm, rel=1e-3)
+        assert float(row[3]) == pytest.approx(c.cv_se_mm, rel=1e-3)
+    assert [row[0] for row in rows if row[4] == "chosen"] == [selection.chosen]
+    # the identifiable grid holds the frames; the joint terms are listed by the model section
+    grid = _body(_parse(page), "identifiable")
+    assert all(row[0].startswith("frame") for row in grid)
