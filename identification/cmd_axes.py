@@ -8,8 +8,6 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
-import numpy as np
-
 if TYPE_CHECKING:
     from .data import MeasurementSet
     from .error_model import ErrorModel
@@ -17,6 +15,7 @@ if TYPE_CHECKING:
     from .record import CalibrationRecord
 
 __all__ = ["register"]
+# numpy and the rest are imported inside the functions: `ta40-calib --help` stays light.
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -80,6 +79,8 @@ def _cmd_axes(args: argparse.Namespace) -> int:
 def _model(em: ErrorModel, data: MeasurementSet, record: CalibrationRecord | None) -> CalibrationResult:
     """The model to compare with: the record's calibration (its errors on this robot, its
     registration), else the nominal arm registered on the points (Kabsch)."""
+    import numpy as np
+
     from .estimation import CalibrationResult, Registration, register_points
     from .redundancy import analytical_elimination
 
