@@ -15,6 +15,7 @@ if TYPE_CHECKING:
     from .record import CalibrationRecord
 
 __all__ = ["register"]
+# numpy and the rest are imported inside the functions: `ta40-calib --help` stays light.
 
 
 def register(sub: argparse._SubParsersAction) -> None:
