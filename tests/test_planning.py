@@ -110,9 +110,8 @@ def test_plan_writes_q1_to_qn_in_rad_and_refuses_bad_options_in_one_line(tmp_pat
 
 
 def test_the_command_line_lists_the_planning_criteria_without_importing_pinocchio():
-    # numpy is not checked: cmd_axes (issue 11) imports it at start
     code = ("import sys; from identification.cli import _parser; _parser(); "
-            "print(sorted(m for m in ('pinocchio', 'scipy', 'dask', 'tqdm') if m in sys.modules))")
+            "print(sorted(m for m in ('pinocchio', 'numpy', 'scipy', 'dask', 'tqdm') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
     assert out.strip() == "[]"
     from identification.cmd_plan import CRITERIA
