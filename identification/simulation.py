@@ -220,13 +220,19 @@ def simulate_camera(
     distance_m: float = 4.0,
     translation_mm: float = 1.0,
     rotation_deg: float = 0.2,
+    second_azimuth_deg: float | None = None,
 ) -> InstrumentExperiment:
     """Targets at ``offsets_mm`` (k, 3) on the tool seen by a camera ``distance_m`` from the
     base, above it, looking at the middle of the reach: pixels with normal noise. A target
     behind the camera or outside the image is not seen (NaN); a pose that sees none is
     drawn again. ``heldout_true``: the held-out targets' noise-free pixels (N, 2k); the
     true targets in the camera frame are ``true_camera_points(...)`` of the experiment's
-    arm (here, positions for the position checks are recomputed by the caller)."""
+    arm (here, positions for the position checks are recomputed by the caller).
+    ``second_azimuth_deg``: a second camera (same intrinsics), as far and as high, turned
+    by that azimuth about the reach's middle; its pixels follow the first's and
+    ``true_instrument`` ends with its pose in the first's frame (t_21 mm, rotation vector rad)."""
+    import pinocchio as pin
+
     from .measurements.camera import CameraIntrinsics, project
 
     intrinsics = intrinsics or CameraIntrinsics.ideal()
@@ -238,6 +244,15 @@ def simulate_camera(
     azimuth = rng.uniform(0, 2 * np.pi)
     direction = np.array([np.cos(azimuth), np.sin(azimuth), 0.5]) / np.linalg.norm([1.0, 0.5])
     camera = look_at(centre + distance_m * 1e3 * direction, centre)
+    cameras = [camera]
+    true_instrument = offsets.ravel()
+    if second_azimuth_deg is not None:
+        a = azimuth + np.deg2rad(second_azimuth_deg)
+        other = np.array([np.cos(a), np.sin(a), 0.5]) / np.linalg.norm([1.0, 0.5])
+        cameras.append(look_at(centre + distance_m * 1e3 * other, centre))
+        rotation_21 = cameras[1].rotation @ camera.rotation.T
+        translation_21 = cameras[1].translation_mm - rotation_21 @ camera.translation_mm
+        true_instrument = np.r_[true_instrument, translation_21, pin.log3(rotation_21)]
     noise_rng = np.random.default_rng([seed, 5])
 
     def measure(n: int, source: str) -> tuple[MeasurementSet, np.ndarray]:
@@ -247,16 +262,18 @@ def simulate_camera(
         while len(rows_q) < n:
             q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
             tool = em.placements(true_x, q)
-            points = np.stack([camera.apply(tool[:, :3, 3] + tool[:, :3, :3] @ o) for o in offsets], axis=1)
-            pixels = project(points.reshape(-1, 3), intrinsics)[0].reshape(n, len(offsets), 2)
+            targets = np.stack([tool[:, :3, 3] + tool[:, :3, :3] @ o for o in offsets], axis=1)
+            points = np.concatenate([c.apply(targets.reshape(-1, 3)).reshape(targets.shape) for c in cameras],
+                                    axis=1)
+            pixels = project(points.reshape(-1, 3), intrinsics)[0].reshape(n, points.shape[1], 2)
             seen = ((points[..., 2] > 100.0) & (pixels[..., 0] >= 0) & (pixels[..., 0] < intrinsics.width)
                     & (pixels[..., 1] >= 0) & (pixels[..., 1] < intrinsics.height))
             noisy = pixels + noise_rng.normal(0.0, pixel_noise_px, pixels.shape)
             noisy[~seen], pixels[~seen] = np.nan, np.nan
             keep = seen.any(axis=1)
             rows_q += list(q[keep])
-            rows_px += list(noisy[keep].reshape(-1, 2 * len(offsets)))
-            rows_true += list(pixels[keep].reshape(-1, 2 * len(offsets)))
+            rows_px += list(noisy[keep].reshape(-1, 2 * points.shape[1]))
+            rows_true += list(pixels[keep].reshape(-1, 2 * points.shape[1]))
         q_all = np.array(rows_q[:n])
         data = MeasurementSet(q_all, np.full((n, 3), np.nan), source, readings=np.array(rows_px[:n]),
                               kind="camera")
@@ -264,7 +281,7 @@ def simulate_camera(
 
     calibration, _ = measure(n_poses, "<simulated camera>")
     heldout, heldout_true = measure(n_heldout, "<simulated camera held-out>")
-    return InstrumentExperiment(calibration, heldout, heldout_true, true_x, camera, offsets.ravel(), seed)
+    return InstrumentExperiment(calibration, heldout, heldout_true, true_x, camera, true_instrument, seed)
 
 
 PLANE_NORMALS = np.array([[1.0, 0.1, 0.3], [0.2, 1.0, -0.2], [-0.1, 0.3, 1.0], [1.0, -1.0, 0.5]])

@@ -697,3 +697,99 @@ def test_axes_command_compares_the_circles_with_a_calibration(tmp_path, capsys):
     assert max(a["angle_to_model_mrad"] for a in calibrated) < 0.5
     assert main(["axes", str(tmp_path / "calib.csv")]) == 2
     assert "no circle" in capsys.readouterr().err
+
+
+# ---- two cameras ------------------------------------------------------------------------------
+
+
+def test_two_camera_jacobians_match_finite_differences(em, intrinsics):
+    """Arm, target offsets and camera 2's pose (t_21 mm, rotation vector rad) by central differences."""
+    from identification.measurements import CameraMeasurement
+    from identification.simulation import simulate_camera
+
+    ex = simulate_camera(em, TARGETS_MM, intrinsics, 5, 1, pixel_noise_px=0.5, seed=2,
+                         second_azimuth_deg=80.0)
+    model = CameraMeasurement(intrinsics, 2, second=intrinsics)
+    rng = np.random.default_rng(4)
+    x = random_errors(em, rng)
+    instrument = np.asarray(ex.true_instrument) + np.r_[rng.normal(0, 3, 9), rng.normal(0, 0.01, 3)]
+    lin = model.linearize(em, x, instrument, ex.instrument, ex.calibration)
+    assert lin.residual.shape == (5, 8) and lin.instrument_jacobian.shape == (5, 8, 12)
+    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
+    for j in range(em.n_parameters):
+        dx = np.zeros(em.n_parameters)
+        dx[j] = steps[j]
+        fd = (model.linearize(em, x + dx, instrument, ex.instrument, ex.calibration).residual
+              - model.linearize(em, x - dx, instrument, ex.instrument, ex.calibration).residual
+              ) / (2 * steps[j])
+        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=1e-5 * max(1.0, np.abs(fd).max()))
+    for j in range(12):
+        d = np.zeros(12)
+        d[j] = 1e-4 if j < 9 else 1e-7
+        fd = (model.linearize(em, x, instrument + d, ex.instrument, ex.calibration).residual
+              - model.linearize(em, x, instrument - d, ex.instrument, ex.calibration).residual) / (2 * d[j])
+        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd,
+                                   atol=1e-5 * max(1.0, np.abs(fd).max()))
+    assert np.abs(lin.instrument_jacobian[:, 4:, 9:]).max() > 1.0  # camera 2's rows depend on its pose
+    assert np.abs(lin.instrument_jacobian[:, :4, 6:]).max() == 0.0  # camera 1's do not
+
+
+@pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
+def test_two_camera_rules_agree_with_the_rank(robot_name):
+    """Camera 2's pose adds 6 full-rank instrument columns: the rules stay those of one camera."""
+    from identification.measurements import CameraIntrinsics, CameraMeasurement
+
+    em = ErrorModel(load_robot_by_name(robot_name))
+    for count in (1, 2):
+        model = CameraMeasurement(count=count, second=CameraIntrinsics.ideal())
+        rules, numeric = analytical_elimination(em, model), numerical_elimination(em, model)
+        assert rules.count == numeric.count
+        assert rules.count == analytical_elimination(em, CameraMeasurement(count=count)).count
+    if robot_name == "ta40":
+        assert rules.count == 23
+
+
+def _depth_std_mm(result, data):
+    """Cramer-Rao std (mm) of the targets' depth (camera 1's optical z), RMS over ``data``'s poses."""
+    model = result.measurement
+    k3 = 3 * model.count
+    _, arm, inst = model._targets._jacobians(result.error_model, result.x, result.instrument[:k3], data.q_rad,
+                                             result.registration.rotation, result.identifiable.indices)
+    jac = np.concatenate([arm, inst, np.zeros((len(data), k3, len(result.instrument) - k3))], axis=2)[:, 2::3]
+    return float(np.sqrt(np.einsum("nip,pq,niq->ni", jac, result.joint_covariance, jac).mean()))
+
+
+def test_two_cameras_recover_the_arm_and_camera_2_and_see_depth_better_than_one(em, intrinsics):
+    """Noise-free: held-out pixels to 1e-6 px and camera 2's pose to 1e-6. With 0.5 px, 6 seeds:
+    held-out pixel RMS at the Cramer-Rao level; the predicted depth std of the targets (camera 1's
+    optical z) with two cameras 80 degrees apart is below 0.85 of that with camera 1 alone on the
+    same poses (measured 0.73-0.78: about the 1/sqrt(2) of twice the pixels, not a triangulation,
+    since camera 2's baseline is estimated with the arm; the one length kept at nominal is the
+    only scale either has)."""
+    from identification.measurements import CameraMeasurement
+    from identification.simulation import simulate_camera
+
+    model = CameraMeasurement(intrinsics, 2, pixel_noise_px=0.5, second=intrinsics)
+    ex = simulate_camera(em, TARGETS_MM, intrinsics, 80, 50, pixel_noise_px=0.0, seed=1,
+                         second_azimuth_deg=80.0)
+    result, _ = fit_data(em, ex.calibration, model)
+    assert result.converged and result.identifiable.count == 23
+    assert np.nanmax(np.abs(result.predict_observations(ex.heldout) - ex.heldout_true)) < 1e-6
+    # camera 2's pose is free of the kept scale only up to it: compare its rotation exactly
+    np.testing.assert_allclose(result.instrument[-3:], ex.true_instrument[-3:], atol=1e-6)
+    ratios, scales, depth = [], [], []
+    for seed in range(6):
+        ex = simulate_camera(em, TARGETS_MM, intrinsics, 80, 150, pixel_noise_px=0.5, seed=seed,
+                             second_azimuth_deg=80.0)
+        result, _ = fit_data(em, ex.calibration, model)
+        d = (result.predict_observations(ex.heldout) - ex.heldout_true).reshape(150, -1, 2)
+        achieved = np.sqrt(np.nanmean(np.sum(d**2, axis=2)))
+        ratios.append(achieved / result.predicted_observation_rms(ex.heldout))
+        scales.append(result.noise_scale)
+        one_camera = MeasurementSet(ex.calibration.q_rad, ex.calibration.positions_mm, "<camera 1 alone>",
+                                    readings=ex.calibration.readings[:, :4], kind="camera")
+        one, _ = fit_data(em, one_camera, CameraMeasurement(intrinsics, 2, pixel_noise_px=0.5))
+        depth.append(_depth_std_mm(result, ex.heldout) / _depth_std_mm(one, ex.heldout))
+    assert 0.85 < np.mean(ratios) < 1.15, ratios
+    assert abs(np.mean(scales) - 1) < 0.05
+    assert max(depth) < 0.85, depth

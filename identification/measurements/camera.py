@@ -22,6 +22,14 @@ the viewing direction (depth) follows from the lateral accuracy times the distan
 arm's extent in the image: the weak axis.
 
 Noise: ``pixel_noise_px`` per coordinate; rows are whitened by it.
+
+A second camera (``second=`` its intrinsics): its readings follow the first camera's
+(2k more columns, the same targets), and its pose relative to the first camera's optical
+frame (which stays the instrument frame) is 6 more instrument parameters: p_2 = R_21 p_c + t_21,
+``camera2.trans_x..z`` (t_21, mm) and ``camera2.rot_x..z`` (rotation vector of R_21, rad), first
+found by ``cv2.solvePnP`` on its own pixels. d p_2 / d rot = -R_21 [p_c]x Jr(rot) (Pinocchio's
+``Jexp3``). Seeing the targets from two directions turns the weak depth axis of one camera
+into the lateral axis of the other.
 """
 
 from __future__ import annotations
@@ -37,7 +45,7 @@ from ta40_pin.errors import CalibrationError, ParameterError
 
 from ..parameters import Parameter, ParameterLayout
 from .base import Array, Linearization, MeasurementModel
-from .reflectors import DESIGN_OFFSETS_MM, ReflectorsMeasurement
+from .reflectors import DESIGN_OFFSETS_MM, ReflectorsMeasurement, _skew
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -128,12 +136,15 @@ class CameraMeasurement(MeasurementModel):
     reading_size = 2
 
     def __init__(self, intrinsics: CameraIntrinsics | None = None, count: int = 1,
-                 pixel_noise_px: float = 0.5, design_offsets_mm: Array | None = None):
+                 pixel_noise_px: float = 0.5, design_offsets_mm: Array | None = None,
+                 second: CameraIntrinsics | None = None):
         if not (np.isfinite(pixel_noise_px) and pixel_noise_px > 0):
             raise ParameterError(f"the pixel noise must be a positive number of px, got {pixel_noise_px}")
         self.intrinsics = intrinsics or CameraIntrinsics.ideal()
         self.count = int(count)
-        self.rows = 2 * self.count
+        self.second = second
+        self.cameras = 1 if second is None else 2
+        self.rows = 2 * self.count * self.cameras
         self.position_rows = ()
         self.reading_size = 2
         self.distance_unit = "sigma"
@@ -147,37 +158,54 @@ class CameraMeasurement(MeasurementModel):
         if options.get("intrinsics") is None:
             raise CalibrationError(f"{data.source}: a camera measurement needs the camera's intrinsics "
                                    "(--camera camera_info.yaml)")
-        return cls(count=data.readings.shape[1] // 2, **options)
+        return cls(count=data.readings.shape[1] // (2 if options.get("second") is None else 4), **options)
 
     @property
     def instrument_layout(self) -> ParameterLayout:
-        return ParameterLayout(tuple(Parameter(f"target{j + 1}", "offset", axis, "mm")
-                                     for j in range(self.count) for axis in "xyz"))
+        targets = tuple(Parameter(f"target{j + 1}", "offset", axis, "mm")
+                        for j in range(self.count) for axis in "xyz")
+        if self.second is None:
+            return ParameterLayout(targets)
+        return ParameterLayout(targets + tuple(Parameter("camera2", kind, axis, unit)
+                                               for kind, unit in (("trans", "mm"), ("rot", "rad"))
+                                               for axis in "xyz"))
 
     def observations(self, data: MeasurementSet) -> Array:
         if data.readings is None or data.readings.shape[1] != self.rows:
-            raise CalibrationError(f"{data.source}: {self.count} targets need {self.rows} columns u1,v1,...")
+            raise CalibrationError(f"{data.source}: {self.count} targets seen by {self.cameras} "
+                                   f"camera(s) need {self.rows} columns u1,v1,...")
         return data.readings
 
     def _initial(self, em: ErrorModel, data: MeasurementSet) -> tuple[Registration, Array]:
         """Camera pose by ``cv2.solvePnP`` on the nominal flange positions offset by the design
         offsets (all seen targets of all poses), then offsets by Gauss-Newton on that pose."""
         import cv2
+        import pinocchio as pin
 
         from ..estimation import Registration
 
         placements = em.placements(np.zeros(em.n_parameters), data.q_rad)
-        pixels = self.observations(data).reshape(len(data), self.count, 2)
-        seen = np.isfinite(pixels).all(axis=2)
         offsets = np.zeros((self.count, 3))
         model = placements[:, None, :3, 3] + np.einsum("nij,kj->nki", placements[:, :3, :3], offsets)
-        ok, rvec, tvec = cv2.solvePnP(model[seen].reshape(-1, 1, 3), pixels[seen].reshape(-1, 1, 2),
-                                      self.intrinsics.matrix, self.intrinsics.distortion,
-                                      flags=cv2.SOLVEPNP_ITERATIVE)
-        if not ok:
-            raise CalibrationError(f"{data.source}: the camera pose cannot be found from these pixels")
-        rotation = np.asarray(cv2.Rodrigues(rvec)[0], np.float64)
-        return Registration(rotation, np.asarray(tvec, np.float64).ravel()), offsets.ravel()
+        poses = []
+        for c, intrinsics in enumerate([self.intrinsics, self.second][: self.cameras]):
+            assert intrinsics is not None
+            pixels = self.observations(data)[:, 2 * self.count * c: 2 * self.count * (c + 1)]
+            pixels = pixels.reshape(len(data), self.count, 2)
+            seen = np.isfinite(pixels).all(axis=2)
+            ok, rvec, tvec = cv2.solvePnP(model[seen].reshape(-1, 1, 3), pixels[seen].reshape(-1, 1, 2),
+                                          intrinsics.matrix, intrinsics.distortion,
+                                          flags=cv2.SOLVEPNP_ITERATIVE)
+            if not ok:
+                raise CalibrationError(f"{data.source}: camera {c + 1}'s pose cannot be found from its "
+                                       "pixels")
+            poses.append((np.asarray(cv2.Rodrigues(rvec)[0], np.float64),
+                          np.asarray(tvec, np.float64).ravel()))
+        (rotation, translation), instrument = poses[0], offsets.ravel()
+        if self.second is not None:
+            rotation_21 = poses[1][0] @ rotation.T
+            instrument = np.r_[instrument, poses[1][1] - rotation_21 @ translation, pin.log3(rotation_21)]
+        return Registration(rotation, translation), instrument
 
     def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
         return self._initial(em, data)[0]
@@ -187,18 +215,37 @@ class CameraMeasurement(MeasurementModel):
 
     def _linearize(self, em: ErrorModel, x: Array, offsets: Array, q_rad: Array, registration: Registration,
                    columns: ArrayLike | None = None) -> tuple[Array, Array, Array]:
-        points, arm, inst = self._targets._jacobians(em, x, offsets, q_rad, registration.rotation, columns)
+        """Pixels (N, rows), d pixels / d x and d pixels / d instrument (target offsets, then
+        camera 2's pose if there is one)."""
+        import pinocchio as pin
+
+        k3 = 3 * self.count
+        points, arm, inst = self._targets._jacobians(em, x, offsets[:k3], q_rad, registration.rotation,
+                                                     columns)
         n = len(q_rad)
         in_camera = registration.apply(points.reshape(-1, 3))
-        pixels, d_pixel = project(in_camera, self.intrinsics)
-        d_pixel = d_pixel.reshape(n, self.count, 2, 3)
+        views = [(in_camera, self.intrinsics, np.eye(3), np.zeros((len(in_camera), 3, 6)))]
+        if self.second is not None:
+            rotation_21 = pin.exp3(offsets[k3 + 3: k3 + 6])
+            d_rot = -rotation_21 @ _skew(in_camera) @ pin.Jexp3(offsets[k3 + 3: k3 + 6])
+            d_pose = np.concatenate([np.broadcast_to(np.eye(3), d_rot.shape), d_rot], axis=2)
+            views.append((in_camera @ rotation_21.T + offsets[k3: k3 + 3], self.second, rotation_21, d_pose))
         arm_px = np.empty((n, self.rows, arm.shape[2]))
-        inst_px = np.zeros((n, self.rows, inst.shape[2]))
-        for j in range(self.count):
-            rows, block = slice(2 * j, 2 * j + 2), slice(3 * j, 3 * j + 3)
-            arm_px[:, rows] = d_pixel[:, j] @ arm[:, block]
-            inst_px[:, rows] = d_pixel[:, j] @ inst[:, block]
-        return pixels.reshape(n, self.rows), arm_px, inst_px
+        inst_px = np.zeros((n, self.rows, len(offsets)))
+        pixels = np.empty((n, self.rows))
+        for c, (seen_points, intrinsics, turn, d_pose) in enumerate(views):
+            px, d_pixel = project(seen_points, intrinsics)
+            pixels[:, 2 * self.count * c: 2 * self.count * (c + 1)] = px.reshape(n, -1)
+            d_pixel = d_pixel.reshape(n, self.count, 2, 3)
+            d_pose = d_pose.reshape(n, self.count, 3, 6)
+            for j in range(self.count):
+                row = 2 * (self.count * c + j)
+                rows, block = slice(row, row + 2), slice(3 * j, 3 * j + 3)
+                arm_px[:, rows] = d_pixel[:, j] @ turn @ arm[:, block]
+                inst_px[:, rows, :k3] = d_pixel[:, j] @ turn @ inst[:, block]
+                if c == 1:
+                    inst_px[:, rows, k3:] = d_pixel[:, j] @ d_pose[:, j]
+        return pixels, arm_px, inst_px
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
@@ -214,23 +261,41 @@ class CameraMeasurement(MeasurementModel):
         """A camera 2.5 m from the base, looking at it along -x (optical z towards the arm)."""
         from ..estimation import Registration
 
-        rotation = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
-        return Registration(rotation, np.array([0.0, 0.0, 2500.0]))
+        return Registration(self._design_registration_rotation(), np.array([0.0, 0.0, 2500.0]))
+
+    def _design_instrument(self) -> Array:
+        """The design target offsets; a second camera 2.5 m from the base along -y, looking at it
+        (camera 1 turned by 90 degrees about the base's z)."""
+        offsets = DESIGN_OFFSETS_MM[: self.count].ravel()
+        if self.second is None:
+            return offsets
+        import pinocchio as pin
+
+        turn = np.array([[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]])  # base z, +90 degrees
+        first = self._design_registration_rotation()
+        rotation_21 = first @ turn.T @ first.T  # camera 2 <- camera 1, both 2.5 m from the base
+        translation = np.array([0.0, 0.0, 2500.0])
+        return np.r_[offsets, translation - rotation_21 @ translation, pin.log3(rotation_21)]
+
+    @staticmethod
+    def _design_registration_rotation() -> Array:
+        return np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [-1.0, 0.0, 0.0]])
 
     def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
-        offsets = DESIGN_OFFSETS_MM[: self.count].ravel()
+        offsets = self._design_instrument()
         return self._linearize(em, np.zeros(em.n_parameters), offsets, q_rad, self._design_registration(em),
                                columns)[1]
 
     def design_instrument_jacobian(self, em: ErrorModel, q_rad: Array) -> Array:
-        offsets = DESIGN_OFFSETS_MM[: self.count].ravel()
+        offsets = self._design_instrument()
         return self._linearize(em, np.zeros(em.n_parameters), offsets, q_rad, self._design_registration(em),
                                [])[2]
 
     def target_positions_mm(self, em: ErrorModel, x: Array, offsets: Array, registration: Registration,
                             q_rad: Array) -> Array:
         """(N, k, 3) the targets in the camera's optical frame, mm: what ``predict`` gives."""
-        points = self._targets._jacobians(em, x, offsets, q_rad, registration.rotation, [])[0]
+        points = self._targets._jacobians(em, x, offsets[: 3 * self.count], q_rad, registration.rotation,
+                                          [])[0]
         return registration.apply(points.reshape(-1, 3)).reshape(len(q_rad), self.count, 3)
 
     def on_rays_mm(self, pixels: Array, depth_mm: Array) -> Array:
