@@ -211,9 +211,10 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
 
 
 def _noise_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--camera", metavar="CAMERA_INFO.yaml",
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml", action="append",
                    help="the camera's intrinsics for pixel data (header u1,v1,...): an OpenCV / ROS "
-                        "camera_info YAML (K, D with plumb_bob, width, height)")
+                        "camera_info YAML (K, D with plumb_bob, width, height); twice for two cameras "
+                        "(camera 2's columns u1_cam2,v1_cam2,...), camera 1's first")
     p.add_argument("--pixel-noise-px", type=_positive_float, default=0.5,
                    help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
                         "(default 0.5)")
@@ -254,8 +255,11 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
                                  "camera_info.yaml")
         from .measurements import read_camera_info
 
-        return measurement_for(em, data, kind, intrinsics=read_camera_info(args.camera),
-                               pixel_noise_px=args.pixel_noise_px)
+        if len(args.camera) > 2:
+            raise ParameterError(f"--camera is given {len(args.camera)} times: at most two cameras are read")
+        cameras = [read_camera_info(path) for path in args.camera]
+        return measurement_for(em, data, kind, intrinsics=cameras[0], pixel_noise_px=args.pixel_noise_px,
+                               second=cameras[1] if len(cameras) == 2 else None)
     if kind == "planes":
         if noise is not None:
             raise ParameterError("--noise-model is for point and reflector readings, not plane touches")

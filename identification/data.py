@@ -85,6 +85,8 @@ class MeasurementSet:
     """The measurement kind when ``readings`` are given (``reflectors``, ``camera``, ``planes``)."""
     payload_kg: NDArray[np.float64] | None = None
     """(N,) mass on the tool per pose, kg; None when the file has no ``payload_kg`` column."""
+    cameras: int = 1
+    """Cameras of a camera file: 2 when camera 2's columns u1_cam2, v1_cam2, ... follow camera 1's."""
 
     def __post_init__(self) -> None:
         q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
@@ -150,6 +152,7 @@ class MeasurementSet:
             None if self.readings is None else self.readings[index],
             self.kind,
             None if self.payload_kg is None else self.payload_kg[index],
+            self.cameras,
         )
 
     @property
@@ -176,13 +179,15 @@ QUATERNION_TOLERANCE = 1e-3
 """A quaternion whose norm is this close to 1 is normalised (printed digits); further: refused."""
 
 
-def target_columns(kind: str, count: int) -> list[str]:
-    """x1, y1, z1, x2, ... for ``count`` reflectors; u1, v1, ... for camera targets."""
-    return [f"{c}{k + 1}" for k in range(count) for c in TARGET_COLUMNS[kind]]
+def target_columns(kind: str, count: int, cameras: int = 1) -> list[str]:
+    """x1, y1, z1, x2, ... for ``count`` reflectors; u1, v1, ... for camera targets, then
+    u1_cam2, v1_cam2, ... for a second camera's."""
+    first = [f"{c}{k + 1}" for k in range(count) for c in TARGET_COLUMNS[kind]]
+    return first + [f"{name}_cam2" for name in first] * (cameras - 1)
 
 
-def expected_header(n_joints: int, kind: str = "point", count: int = 1) -> list[str]:
-    tail = target_columns(kind, count) if kind in TARGET_COLUMNS else list(MEASUREMENT_COLUMNS[kind])
+def expected_header(n_joints: int, kind: str = "point", count: int = 1, cameras: int = 1) -> list[str]:
+    tail = target_columns(kind, count, cameras) if kind in TARGET_COLUMNS else list(MEASUREMENT_COLUMNS[kind])
     return [f"q{i + 1}" for i in range(n_joints)] + tail
 
 
@@ -190,21 +195,24 @@ PAYLOAD_COLUMN = "payload_kg"
 """The optional last column: the tool's payload in that pose, kg."""
 
 
-def _header_kind(names: list[str]) -> tuple[int, str] | None:
-    """(number of joints, measurement kind) of a header, or None if it is not one we read
+def _header_kind(names: list[str]) -> tuple[int, str, int] | None:
+    """(number of joints, measurement kind, cameras) of a header, or None if it is not one we read
     (an optional last ``payload_kg`` column aside)."""
     if names and names[-1] == PAYLOAD_COLUMN:
         names = names[:-1]
     for kind, columns in MEASUREMENT_COLUMNS.items():
         n = len(names) - len(columns)
         if n >= 1 and names == expected_header(n, kind):
-            return n, kind
+            return n, kind, 1
     n = sum(1 for name in names if re.fullmatch(r"q[0-9]+", name))
     for kind, columns in TARGET_COLUMNS.items():
         width = len(names) - n
         if n >= 1 and width % len(columns) == 0 and width > 0 \
                 and names == expected_header(n, kind, width // len(columns)):
-            return n, kind
+            return n, kind, 1
+        if kind == "camera" and n >= 1 and width % 4 == 0 and width > 0 \
+                and names == expected_header(n, kind, width // 4, cameras=2):
+            return n, kind, 2
     return None
 
 
@@ -244,12 +252,13 @@ def read_measurements(
         raise DataFileError(
             path,
             f"header must be q1,...,qn,x,y,z (a point), q1,...,qn,x,y,z,qx,qy,qz,qw (a pose), "
-            f"q1,...,qn,x1,y1,z1,x2,y2,z2,... (several reflectors), q1,...,qn,u1,v1,... (a camera) "
+            f"q1,...,qn,x1,y1,z1,x2,y2,z2,... (several reflectors), "
+            f"q1,...,qn,u1,v1,...[,u1_cam2,v1_cam2,...] (one or two cameras) "
             f"or q1,...,qn,plane (plane touches), optionally followed by {PAYLOAD_COLUMN}; "
             f"got {header.strip()!r}",
             line=header_line,
         )
-    n, kind = found
+    n, kind, cameras = found
     if n_joints is not None and n != n_joints:
         raise DataFileError(
             path,
@@ -286,7 +295,7 @@ def read_measurements(
     if kind == "planes":
         _check_plane_ids(path, readings[:, 0], lines)
     return MeasurementSet(q_rad, np.full((len(q_rad), 3), np.nan), str(path), lines,
-                          readings=readings, kind=kind, payload_kg=payload)
+                          readings=readings, kind=kind, payload_kg=payload, cameras=cameras)
 
 
 def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0,
@@ -508,9 +517,9 @@ def format_readings(data: MeasurementSet, comment: str = "", joint_types: Sequen
     if data.readings is None:
         raise ParameterError(f"{data.source}: no instrument readings to write")
     kind, width = data.kind, data.readings.shape[1]
-    count = width // len(TARGET_COLUMNS[kind]) if kind in TARGET_COLUMNS else 1
+    count = width // len(TARGET_COLUMNS[kind]) // data.cameras if kind in TARGET_COLUMNS else 1
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
-    lines.append(",".join(expected_header(data.n_joints, kind, count)))
+    lines.append(",".join(expected_header(data.n_joints, kind, count, data.cameras)))
     q_file = data.q_rad / joint_factors(joint_types or ("revolute",) * data.n_joints)
     for q, reading in zip(q_file, data.readings):
         cells = [repr(float(v)) for v in q]

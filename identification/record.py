@@ -589,11 +589,12 @@ def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, n
         targets = model.target_positions_mm(em, result.x, result.instrument, result.registration, data.q_rad)
         zero = np.zeros(em.n_parameters)
         start_targets = model.target_positions_mm(em, zero, start, registration, data.q_rad)
-        seen = model.mask(data).reshape(len(data), -1, 2).all(axis=2)
+        k2 = 2 * model.count  # camera 1's columns: its optical frame is the instrument frame
+        seen = model.mask(data)[:, :k2].reshape(len(data), -1, 2).all(axis=2)
         first = np.argmax(seen, axis=1)
         rows = np.arange(len(data))
         calibrated = targets[rows, first]
-        pixels = model.observations(data).reshape(len(data), -1, 2)[rows, first]
+        pixels = model.observations(data)[:, :k2].reshape(len(data), -1, 2)[rows, first]
         return model.on_rays_mm(pixels, calibrated[:, 2]), calibrated, start_targets[rows, first]
     if isinstance(model, PlanesMeasurement):  # the tool point, and its foot on its estimated plane
         calibrated = result.predict_mm(data.q_rad)

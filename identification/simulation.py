@@ -276,7 +276,7 @@ def simulate_camera(
             rows_true += list(pixels[keep].reshape(-1, 2 * points.shape[1]))
         q_all = np.array(rows_q[:n])
         data = MeasurementSet(q_all, np.full((n, 3), np.nan), source, readings=np.array(rows_px[:n]),
-                              kind="camera")
+                              kind="camera", cameras=len(cameras))
         return data, np.array(rows_true[:n])
 
     calibration, _ = measure(n_poses, "<simulated camera>")

@@ -623,6 +623,41 @@ def test_calibrate_takes_pixels_with_a_camera_file(em, intrinsics, tmp_path, cap
     assert len(report["instrument_estimates"]) == 6
 
 
+def test_calibrate_takes_two_cameras_with_camera_2_columns_and_refuses_a_mismatch(em, intrinsics, tmp_path,
+                                                                                   capsys):
+    """Header u1,v1,u2,v2,u1_cam2,...: round trip, ``--camera`` twice, camera 2's pose reported;
+    one --camera for a two-camera file is refused with the file named."""
+    import json
+
+    from identification.cli import main
+    from identification.simulation import simulate_camera
+
+    ex = simulate_camera(em, TARGETS_MM, intrinsics, 60, 1, pixel_noise_px=0.5, seed=3,
+                         second_azimuth_deg=80.0)
+    write_measurements(tmp_path / "px.csv", ex.calibration)
+    header = (tmp_path / "px.csv").read_text().splitlines()[0]
+    assert header.endswith(",u1,v1,u2,v2,u1_cam2,v1_cam2,u2_cam2,v2_cam2")
+    back = read_measurements(tmp_path / "px.csv")
+    assert back.cameras == 2 and back.kind == "camera"
+    np.testing.assert_array_equal(np.isnan(back.readings), np.isnan(ex.calibration.readings))
+    (tmp_path / "camera.yaml").write_text(CAMERA_INFO)
+    camera = str(tmp_path / "camera.yaml")
+    assert main(["calibrate", str(tmp_path / "px.csv"), "--camera", camera,
+                 "--out", str(tmp_path / "no")]) == 2
+    err = capsys.readouterr().err
+    assert "px.csv" in err and "2 camera(s) but 1 camera_info" in err
+    assert not (tmp_path / "no").exists()
+    assert main(["calibrate", str(tmp_path / "px.csv"), "--camera", camera, "--camera", camera,
+                 "--out", str(tmp_path / "cal")]) == 0
+    assert "identifiable parameters: 23 of 42" in capsys.readouterr().out
+    report = json.loads((tmp_path / "cal" / "report.json").read_text())
+    estimates = report["instrument_estimates"]
+    assert len(estimates) == 12
+    rotation = [estimates[f"camera2.rot_{a}"] for a in "xyz"]
+    values = [r["value"] if isinstance(r, dict) else r[0] for r in rotation]
+    np.testing.assert_allclose(values, ex.true_instrument[-3:], atol=2e-3)
+
+
 # ---- circle point analysis ------------------------------------------------------------------------
 
 def _circle_poses(em, seed=3, steps=9):

@@ -158,7 +158,11 @@ class CameraMeasurement(MeasurementModel):
         if options.get("intrinsics") is None:
             raise CalibrationError(f"{data.source}: a camera measurement needs the camera's intrinsics "
                                    "(--camera camera_info.yaml)")
-        return cls(count=data.readings.shape[1] // (2 if options.get("second") is None else 4), **options)
+        cameras = 1 if options.get("second") is None else 2
+        if data.cameras != cameras:
+            raise CalibrationError(f"{data.source}: the file holds pixels of {data.cameras} camera(s) but "
+                                   f"{cameras} camera_info file(s) were given (--camera once per camera)")
+        return cls(count=data.readings.shape[1] // (2 * cameras), **options)
 
     @property
     def instrument_layout(self) -> ParameterLayout:
