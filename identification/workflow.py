@@ -36,7 +36,14 @@ from .estimation import CalibrationResult, check_pose_count, fit_data
 from .measurements import MeasurementModel, measurement_for
 from .models import MODELS, NonGeometricModel, Payload, error_model_for
 from .models.nongeometric import OTHER_MODELS
-from .models.selection import DEFAULT_FOLDS, ModelSelection, identifiable_for, select_model, warm_start
+from .models.selection import (
+    DEFAULT_FOLDS,
+    ModelSelection,
+    cv_sample,
+    identifiable_for,
+    select_model,
+    warm_start,
+)
 from .redundancy import IdentifiableSet, analytical_elimination
 from .robust import DEFAULT_THRESHOLD, WARM_START_DAMPING, robust_fit, whitened_residuals
 from .threads import single_blas_thread
@@ -220,9 +227,12 @@ def calibrate_measurements(
                             f"models is built for instruments without parameters of their own, not "
                             f"{mmodel.kind}")
         if model == "auto":
-            selection = select_model(robot, data, mmodel, identifiable, axis_tolerance_mm=axis_tolerance_mm,
+            sample = cv_sample(len(data))
+            cv_data = data if sample is None else data.subset(sample)
+            selection = select_model(robot, cv_data, mmodel, identifiable,
+                                     axis_tolerance_mm=axis_tolerance_mm,
                                      payload=payload, masses=masses, lumped_masses_kg=lumped_masses_kg,
-                                     folds=min(cv_folds, len(data)))
+                                     folds=min(cv_folds, len(cv_data)))
             model = selection.chosen
             start = selection.results.get(model)
         em = error_model_for(robot, model, payload, masses, lumped_masses_kg)

@@ -314,3 +314,26 @@ def test_with_noise_the_full_model_predicts_at_the_cramer_rao_level_over_seeds()
     k = lam.sum() ** 2 / np.sum(lam**2)
     ratio = np.mean(actual) / np.mean(predicted)
     assert chi2.ppf(0.001, k) / k < ratio < chi2.ppf(0.999, k) / k, (ratio, k)
+
+
+def test_auto_cross_validates_a_large_data_set_on_a_sample_and_fits_every_row(monkeypatch):
+    import identification.models.selection as selection_module
+    import identification.workflow as workflow
+
+    robot = load_robot_by_name("ur5")
+    ex = simulate(ErrorModel(robot), n_poses=300, n_heldout=1, noise_mm=0.05, seed=4, deflection_mm=1.0)
+    monkeypatch.setattr(selection_module, "CV_MAX_POSES", 150)
+    seen: list[int] = []
+
+    def spy(robot_, data, *args, **kwargs):  # the rows the candidates are cross-validated on
+        seen.append(len(data))
+        return select_model(robot_, data, *args, **kwargs)
+
+    monkeypatch.setattr(workflow, "select_model", spy)
+    calibration = workflow.calibrate_measurements(robot, ex.calibration, model="auto", masses="lumped")
+    assert seen == [150]
+    assert calibration.result.n_poses == 300
+    assert calibration.selection is not None and calibration.selection.chosen != "geometric"
+    sample = selection_module.cv_sample(300)
+    assert sample is not None and len(np.unique(sample)) == 150 and np.all(np.diff(sample) > 0)
+    assert selection_module.cv_sample(150) is None

@@ -44,8 +44,8 @@ if TYPE_CHECKING:
     from ..redundancy import IdentifiableSet
     from .compliance import Payload
 
-__all__ = ["Candidate", "ModelSelection", "DEFAULT_FOLDS", "identifiable_for", "select_model", "cv_folds",
-           "warm_start"]
+__all__ = ["Candidate", "ModelSelection", "DEFAULT_FOLDS", "CV_MAX_POSES", "cv_sample", "identifiable_for",
+           "select_model", "cv_folds", "warm_start"]
 
 log = logging.getLogger(__name__)
 
@@ -92,6 +92,22 @@ class ModelSelection:
                 return c
         raise ParameterError(f"no candidate {name!r}; the candidates are "
                              f"{', '.join(c.name for c in self.candidates)}")
+
+
+CV_MAX_POSES = 5_000
+"""Above this many poses the models are cross-validated on a seeded sample of this many
+poses: the choice is settled long before (the CV standard errors shrink as 1/sqrt(N)), and
+cross-validating every candidate on 200,000 poses took 130 s and 1.6 GB. The chosen model
+is then fitted on every row."""
+
+
+def cv_sample(n_rows: int, seed: int = DEFAULT_SEED) -> NDArray[np.intp] | None:
+    """The sorted rows to cross-validate on, or None for all of them (module constant
+    :data:`CV_MAX_POSES`)."""
+    if n_rows <= CV_MAX_POSES:
+        return None
+    rng = np.random.default_rng(seed)
+    return np.sort(rng.choice(n_rows, CV_MAX_POSES, replace=False)).astype(np.intp)
 
 
 def cv_folds(n_rows: int, folds: int = DEFAULT_FOLDS, seed: int = DEFAULT_SEED) -> list[np.ndarray]:
