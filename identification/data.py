@@ -26,6 +26,7 @@ refused with a message that says so.
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Sequence
@@ -296,8 +297,12 @@ def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0
     ``groups`` (column indices after the ``n`` joint columns) may be left empty together
     (an unseen target, a pose's orientation): NaN."""
     width = len(names)
+    plain = _plain_row(width)
     values = np.empty((len(rows), width))
     for r, (number, line) in enumerate(rows):
+        if plain.fullmatch(line):  # the usual row, every cell a plain decimal: one match, no checks
+            values[r] = [float(cell) for cell in line.split(",")]
+            continue
         cells = line.split(",")
         if len(cells) != width:
             hint = next((f" (separated by {name}? cells must be separated by commas)"
@@ -326,6 +331,13 @@ def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0
                 )
             values[r, c] = float(cell)
     return values
+
+
+@functools.cache
+def _plain_row(width: int) -> re.Pattern[str]:
+    """A row of ``width`` plain decimals separated by commas, blanks around them allowed."""
+    cell = rf"[ \t]*{_NUMBER.pattern}[ \t]*"
+    return re.compile(rf"{cell}(?:,{cell}){{{width - 1}}}")
 
 
 def _optional_groups(kind: str, columns: list[str]) -> list[list[int]]:

@@ -179,3 +179,18 @@ def test_a_pose_csv_round_trips_and_a_bad_quaternion_names_its_row(tmp_path):
     with pytest.raises(Exception, match=r"bad.csv, line 5, column qw: the quaternion qx,qy,qz,qw of "
                                         r"data row 4 has norm .*, not 1"):
         read_measurements(tmp_path / "bad.csv", 6)
+
+
+def test_plain_rows_take_the_fast_path_and_every_other_row_the_checked_one(tmp_path):
+    from identification.data import _plain_row, read_measurements
+
+    plain = _plain_row(9)
+    rows = ["0,0.1,-0.2,.3,4.,5e-1,1000, 2000 ,3e3", "1,2,3,4,5,6,7,8,9"]
+    assert all(plain.fullmatch(r) for r in rows)
+    bad = ("1,2,3,4,5,6,7,8", "1,2,3,4,5,6,7,8,nan", "1_0,2,3,4,5,6,7,8,9")
+    assert not any(plain.fullmatch(r) for r in bad)
+    path = tmp_path / "m.csv"
+    path.write_text("q1,q2,q3,q4,q5,q6,x,y,z\n" + "\n".join(rows) + "\n")
+    data = read_measurements(path, 6)
+    assert data.q_rad[0].tolist() == [0.0, 0.1, -0.2, 0.3, 4.0, 0.5]
+    assert data.positions_mm.tolist() == [[1000.0, 2000.0, 3000.0], [7.0, 8.0, 9.0]]
