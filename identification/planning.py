@@ -48,8 +48,8 @@ from .measurements import MeasurementModel, PoseMeasurement, measurement_model
 from .observability import observability_indices
 from .redundancy import IdentifiableSet, analytical_elimination
 
-__all__ = ["CRITERIA", "Constraints", "Design", "Plan", "candidate_poses", "design", "plan_poses",
-           "predicted_rms_mm", "set_indices", "random_sets"]
+__all__ = ["CRITERIA", "Bound", "Constraints", "Design", "Plan", "candidate_poses", "design", "design_bound",
+           "plan_poses", "pool_design", "predicted_rms_mm", "set_indices", "random_sets"]
 
 Array = NDArray[np.float64]
 
@@ -141,6 +141,16 @@ def design(em: ErrorModel, candidates_q: Array, workspace_q: Array,
     position = em.jacobian(np.zeros(em.n_parameters), workspace_q, columns=columns) / scales
     workspace = np.einsum("nip,niq->pq", position, position) / len(workspace_q)
     return Design(candidates_q, rows, scales, workspace, kept, model)
+
+
+def pool_design(em: ErrorModel, n_candidates: int, measurement: MeasurementModel | str = "point",
+                seed: int = 0, constraints: Constraints | None = None, noise_mm: float = 0.05,
+                n_workspace: int = 500, identifiable: IdentifiableSet | None = None) -> Design:
+    """The design :func:`plan_poses` plans on: ``n_candidates`` random poses (seed ``seed``)
+    and a workspace sample of ``n_workspace`` (its own seed)."""
+    candidates = candidate_poses(em, n_candidates, seed, constraints)
+    workspace = candidate_poses(em, n_workspace, seed + 1_000_003, constraints)
+    return design(em, candidates, workspace, measurement, noise_mm, identifiable)
 
 
 def predicted_rms_mm(d: Design, selected: NDArray[np.int_]) -> float:
@@ -291,6 +301,46 @@ def _exchange_spectral(d: Design, start: NDArray[np.int_], criterion: str,
 
 
 @dataclass(frozen=True)
+class Bound:
+    """A certified lower bound on trace(W A^-1) over every design of the candidate pool.
+
+    ``weights`` is the approximate design found; ``phi`` = trace(W M(w)^-1) at it and
+    ``lower`` = 2 phi - max_i d_i <= phi* (convexity), M(w) = sum_i w_i J_i^T J_i, sum w = 1."""
+
+    weights: Array
+    phi: float
+    lower: float
+
+    def rms_mm(self, m: int) -> float:
+        """No set of ``m`` candidates predicts a held-out RMS below this (mm): an exact design
+        of m poses has A = m M(w) with w = 1/m on its poses, so trace(W A^-1) >= phi* / m."""
+        return float(np.sqrt(max(self.lower, 0.0) / m))
+
+
+def design_bound(d: Design, iterations: int = 500) -> Bound:
+    """The approximate (continuous) I-optimal design of the pool by the multiplicative
+    algorithm w_i <- w_i d_i / phi, d_i = trace(J_i M^-1 W M^-1 J_i^T) (the directional
+    derivative; sum_i w_i d_i = phi), from uniform weights, and its convexity bound: phi is
+    convex in w, so phi* >= phi(w) + min_i (phi(w) - d_i) = 2 phi(w) - max_i d_i."""
+    weights = np.full(len(d.rows), 1.0 / len(d.rows))
+    blocks = np.einsum("kip,kiq->kpq", d.rows, d.rows)
+
+    def derivatives(w: Array) -> tuple[float, Array]:
+        inverse = np.linalg.inv(np.einsum("k,kpq->pq", w, blocks))
+        middle = inverse @ d.workspace @ inverse
+        flat = d.rows.reshape(-1, d.rows.shape[2])
+        grads = np.sum((flat @ middle) * flat, axis=1).reshape(len(d.rows), -1).sum(axis=1)
+        return float(np.trace(d.workspace @ inverse)), grads
+
+    for _ in range(iterations):
+        phi, grads = derivatives(weights)
+        weights = weights * grads / phi
+        weights = weights / weights.sum()
+    phi, grads = derivatives(weights)
+    return Bound(weights, phi, 2.0 * phi - float(grads.max()))
+
+
+@dataclass(frozen=True)
 class Plan:
     """A planned pose set and how it compares with random sets of the same size."""
 
@@ -337,9 +387,8 @@ def plan_poses(em: ErrorModel, m: int, criterion: str = "heldout", n_candidates:
         raise ParameterError(f"{m} poses give {model.rows * m} equations for {identifiable.count} "
                              f"identifiable parameters: plan at least "
                              f"{identifiable.count // model.rows + 1} poses")
-    candidates = candidate_poses(em, n_candidates, seed, constraints)
-    workspace = candidate_poses(em, n_workspace, seed + 1_000_003, constraints)
-    d = design(em, candidates, workspace, model, noise_mm, identifiable)
+    d = pool_design(em, n_candidates, model, seed, constraints, noise_mm, n_workspace, identifiable)
+    candidates = d.q_rad
     iterations = 20 * m
     selected = _exchange_det(d, m, criterion if criterion in ("o1", "heldout") else "d-optimal", iterations)
     if criterion in ("o4", "o5"):

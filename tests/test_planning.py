@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import functools
+import itertools
 import subprocess
 import sys
 
@@ -126,3 +128,23 @@ def test_a_full_pose_instrument_plans_the_30_parameters_and_predicts_less_error_
     assert (pose.identifiable.count, point.identifiable.count) == (30, 25)
     assert pose.predicted_rms_mm < point.predicted_rms_mm  # orientations add information
     assert pose.predicted_rms_mm < pose.random_median_rms_mm
+
+
+def test_the_design_bound_is_below_every_exact_design_of_a_tiny_problem():
+    """Known answer: exhaustive search over every 3 of 10 candidates (2 rows, 3 parameters)."""
+    rng = np.random.default_rng(5)
+    rows = rng.normal(size=(10, 2, 3)) * np.array([1.0, 3.0, 0.2])
+    v = rng.normal(size=(4, 3))
+    tiny = dataclasses.replace(_design(), rows=rows, workspace=v.T @ v / 4)
+    bound = P.design_bound(tiny, iterations=2000)
+    assert bound.lower <= bound.phi and bound.phi - bound.lower < 1e-3 * bound.phi  # converged certificate
+    exact = [P.predicted_rms_mm(tiny, np.array(s)) for s in itertools.combinations(range(10), 3)]
+    assert bound.rms_mm(3) <= min(exact)
+    assert bound.rms_mm(3) > 0.5 * min(exact)  # and not trivially loose
+
+
+def test_no_planned_set_of_the_ta40_beats_the_design_bound():
+    bound = P.design_bound(P.pool_design(_em(), 1500, seed=0))
+    plan = _plan("heldout")
+    assert bound.rms_mm(30) <= plan.predicted_rms_mm
+    assert bound.rms_mm(30) <= plan.random_rms_mm.min()
