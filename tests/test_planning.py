@@ -148,3 +148,7 @@ def test_no_planned_set_of_the_ta40_beats_the_design_bound():
     plan = _plan("heldout")
     assert bound.rms_mm(30) <= plan.predicted_rms_mm
     assert bound.rms_mm(30) <= plan.random_rms_mm.min()
+    # README: the 25% at M = 30 is out of reach for any set of these candidates (17% is the
+    # most), and the DETMAX plan is within 5% of the bound
+    assert 1.0 - bound.rms_mm(30) / plan.random_median_rms_mm < 0.20
+    assert plan.predicted_rms_mm < 1.05 * bound.rms_mm(30)
