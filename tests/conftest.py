@@ -59,3 +59,21 @@ def ur5_plain_rms_mm():
 
     calib, valid = (read_measurements(UR5_DATA / name, 6) for name in ("calib.csv", "valid.csv"))
     return plain_heldout_rms_mm(load_robot(UR5_DATA / "robot.urdf"), calib, valid)
+
+
+def pinocchio_tool_positions_mm(robot, q_chain: np.ndarray) -> np.ndarray:
+    """The tool position of ``robot`` by Pinocchio itself (its URDF as read, no predictor
+    code of the project), mm: the independent reference of the compensation and DH tests."""
+    import pinocchio as pin
+
+    from identification.error_model import ErrorModel
+
+    em = ErrorModel(robot)
+    model, data = robot.model, robot.model.createData()
+    out = []
+    for q in q_chain:
+        full = pin.neutral(model)
+        full[em.q_indices] = q
+        pin.forwardKinematics(model, data, full)
+        out.append(pin.updateFramePlacement(model, data, robot.tool_frame_id).translation * 1e3)
+    return np.array(out)

@@ -7,7 +7,6 @@ import subprocess
 import sys
 
 import numpy as np
-import pinocchio as pin
 import pytest
 
 from identification.compensation import PinocchioPredictor, compensate, grid_starts
@@ -16,25 +15,14 @@ from identification.record import CalibrationRecord
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
 
+from .conftest import pinocchio_tool_positions_mm as _forward_mm
+
 
 @functools.cache
 def _record() -> CalibrationRecord:
     robot = load_robot()
     experiment = simulate(ErrorModel(robot), 60, 5, seed=4)
     return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration))
-
-
-def _forward_mm(robot, q_chain: np.ndarray) -> np.ndarray:
-    """Pinocchio's own forward kinematics of ``robot`` (no predictor code), mm."""
-    em = ErrorModel(robot)
-    model, data = robot.model, robot.model.createData()
-    out = []
-    for q in q_chain:
-        full = pin.neutral(model)
-        full[em.q_indices] = q
-        pin.forwardKinematics(model, data, full)
-        out.append(pin.updateFramePlacement(model, data, robot.tool_frame_id).translation * 1e3)
-    return np.array(out)
 
 
 def _targets(n: int, seed: int) -> np.ndarray:
