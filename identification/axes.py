@@ -11,6 +11,22 @@ This needs no model of the arm: it is an independent estimate of each joint axis
 instrument frame, and a cross-check of an identified model's axes (:func:`compare_axes`;
 ``ta40-calib axes DATA.csv [DIR]``).
 
+It is also an initial estimate of the whole arm for the fit (:func:`initial_estimate`;
+``ta40-calib calibrate DATA.csv --initial axes``), in three steps:
+
+1. each error frame in turn, from the base, is turned by the shortest arc so that its z
+   axis is its joint's measured axis and moved perpendicular to that axis onto it (a
+   joint without a usable circle keeps its nominal placement on the frame before);
+2. what the axes leave free, the rotation about and the position along each measured
+   axis, the frames without a circle and the tool point, is fitted to the circle points
+   (Levenberg-Marquardt on those parameters only, the columns the points cannot tell
+   apart dropped);
+3. the result is written in the fit's identifiable parameters: the errors that reproduce
+   its tool positions at the fit's poses (Gauss-Newton on the model, no measurement).
+
+The instrument frame is the fit's (the nominal arm registered on its data) or that of the
+nominal arm registered on the circle points (Kabsch); frame 0's errors carry the rest.
+
 Circles are found in a point file by their rows: at least ``MIN_POINTS`` rows in which one
 joint takes different values and every other joint the same.
 """
@@ -29,10 +45,13 @@ from .data import MeasurementSet
 from .metrics import rms
 
 if TYPE_CHECKING:
-    from .estimation import CalibrationResult
+    from .error_model import ErrorModel
+    from .estimation import CalibrationResult, Registration, Start
+    from .redundancy import IdentifiableSet
 
-__all__ = ["Circle", "AxisComparison", "fit_plane", "fit_circle", "joint_circles", "compare_axes",
-           "check_circles", "MIN_POINTS", "MIN_RADIUS_RATIO"]
+__all__ = ["Circle", "AxisComparison", "AxesEstimate", "fit_plane", "fit_circle", "joint_circles",
+           "compare_axes", "check_circles", "initial_estimate", "MIN_POINTS", "MIN_RADIUS_RATIO",
+           "INITIAL_RADIUS_RATIO"]
 
 Array = NDArray[np.float64]
 
@@ -43,6 +62,10 @@ MIN_RADIUS_RATIO = 1000.0
 """A circle whose radius is below this many times its own RMS residual gives no axis worth
 comparing: its plane's normal is known to about rms / radius (1 mrad and worse), and the
 point is (nearly) on the joint's axis (the TA-40's tool point on joint 6's)."""
+
+INITIAL_RADIUS_RATIO = 100.0
+"""For the initial estimate a circle is used down to this ratio: its axis is then known to
+a few mrad, no worse than the nominal model's, which is what the joint would keep instead."""
 
 
 def fit_plane(points: Array) -> tuple[Array, Array, float]:
@@ -92,9 +115,11 @@ class Circle:
     """The configuration of its first point (the other joints' fixed values)."""
 
 
-def joint_circles(data: MeasurementSet, tolerance_rad: float = 1e-9) -> list[Circle]:
+def joint_circles(data: MeasurementSet, tolerance_rad: float = 1e-9,
+                  min_radius_ratio: float = MIN_RADIUS_RATIO) -> list[Circle]:
     """Every circle of ``data``'s point rows: rows where one joint alone moves (module
-    docstring), but those too small to give an axis (``MIN_RADIUS_RATIO``)."""
+    docstring), but those too small to give an axis (radius below ``min_radius_ratio``
+    times its RMS residual)."""
     q, p = data.q_rad, data.positions_mm
     circles: list[Circle] = []
     for j in range(data.n_joints):
@@ -106,7 +131,7 @@ def joint_circles(data: MeasurementSet, tolerance_rad: float = 1e-9) -> list[Cir
             if len(np.unique(q[rows, j])) < MIN_POINTS:
                 continue
             circle = _circle(j, rows, q[rows], p[rows])
-            if circle.radius_mm > MIN_RADIUS_RATIO * max(circle.circle_rms_mm, circle.plane_rms_mm, 1e-9):
+            if circle.radius_mm > min_radius_ratio * max(circle.circle_rms_mm, circle.plane_rms_mm, 1e-9):
                 circles.append(circle)
     return sorted(circles, key=lambda c: (c.joint, c.rows[0]))
 
@@ -160,3 +185,140 @@ def check_circles(circles: list[Circle], source: str) -> None:
     if not circles:
         raise CalibrationError(f"{source}: no circle: circle point analysis needs at least {MIN_POINTS} rows "
                                "in which one joint alone moves (every other joint the same)")
+
+
+@dataclass(frozen=True)
+class AxesEstimate:
+    """The arm from circle point analysis (module docstring): a start for the fit."""
+
+    start: Start
+    """Registration and errors on the fit's identifiable parameters."""
+    errors: Array
+    """The estimate in all 6(n+1) errors (steps 1 and 2), with ``start.registration``."""
+    circles: tuple[Circle, ...]
+    """The circle used for each joint that has one."""
+    without_circle: tuple[int, ...]
+    """Chain indices of the joints without a usable circle (nominal placement kept)."""
+    circle_rms_mm: float
+    """RMS distance of the estimate's tool points to the circle points."""
+    source: str
+
+
+def initial_estimate(em: ErrorModel, data: MeasurementSet, identifiable: IdentifiableSet,
+                     q_rad: Array, registration: Registration | None = None) -> AxesEstimate:
+    """The arm's errors from the circles in ``data`` (point rows, instrument frame, mm),
+    written in ``identifiable``'s parameters so that the model reproduces them at the fit's
+    poses ``q_rad`` (module docstring).
+
+    ``registration``: the instrument frame to write them in, e.g. the fit's own (the nominal
+    arm registered on its data, so that a fit from here and one from the nominal arm share
+    frame 0's errors); frame 0's six errors carry the difference. Default: the nominal arm
+    registered on the circle points."""
+    from .estimation import Start, register_points
+
+    circles = joint_circles(data, min_radius_ratio=INITIAL_RADIUS_RATIO)
+    check_circles(circles, data.source)
+    used: dict[int, Circle] = {}
+    for c in sorted(circles, key=lambda c: (len(c.rows), c.radius_mm)):
+        used[c.joint] = c  # per joint, the circle with the most points (then the largest)
+    if registration is None:
+        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+        try:
+            registration = register_points(nominal, data.positions_mm)
+        except CalibrationError as err:  # points on a line
+            raise err.at(data.source) from err
+    x = np.zeros(em.n_parameters)
+    for j in range(em.n_joints):
+        if j in used:
+            x[6 * j: 6 * j + 6] = _onto_axis(em, x, j, used[j], registration)
+    x[6 * em.n_joints: 6 * em.n_joints + 3] = _tool_point(em, x, data, registration)
+    x = _fit_free(em, x, data, registration, used)
+    residual = registration.apply(em.positions_mm(x, data.q_rad)) - data.positions_mm
+    start = Start(registration, _identifiable_errors(em, x, identifiable, q_rad))
+    return AxesEstimate(start, x, tuple(used[j] for j in sorted(used)),
+                        tuple(j for j in range(em.n_joints) if j not in used), rms(residual), data.source)
+
+
+def _onto_axis(em: ErrorModel, x: Array, j: int, circle: Circle, registration: Registration) -> Array:
+    """Frame j's errors that put its z axis on the circle's axis: the shortest-arc rotation
+    and the translation perpendicular to the axis (the frames before it as in ``x``)."""
+    import pinocchio as pin
+
+    frame = em.error_frames(x, circle.q_rad[None])[0, j]
+    rotation = registration.rotation @ frame[:3, :3]
+    origin = registration.apply(frame[:3, 3][None])[0]
+    local = rotation.T @ circle.direction
+    turn = pin.Quaternion.FromTwoVectors(np.array([0.0, 0.0, 1.0]), local).toRotationMatrix()
+    foot = circle.centre_mm + ((origin - circle.centre_mm) @ circle.direction) * circle.direction
+    return np.r_[rotation.T @ (foot - origin), pin.log3(turn)]
+
+
+def _tool_point(em: ErrorModel, x: Array, data: MeasurementSet, registration: Registration) -> Array:
+    """The tool point in the tool frame: the mean of the measured points seen from it."""
+    frames = em.error_frames(x, data.q_rad)[:, em.n_joints]
+    rotation = np.einsum("ij,njk->nik", registration.rotation, frames[:, :3, :3])
+    local = np.einsum("nji,nj->ni", rotation, data.positions_mm - registration.apply(frames[:, :3, 3]))
+    return np.asarray(local.mean(axis=0), dtype=np.float64)
+
+
+def _fit_free(em: ErrorModel, x: Array, data: MeasurementSet, registration: Registration,
+              used: dict[int, Circle], iterations: int = 20) -> Array:
+    """``x`` with what the axes leave free fitted to the points (module docstring, step 2):
+    Gauss-Newton with steps in the directions the points determine (truncated SVD)."""
+    free: list[int] = []
+    for k in range(em.n_joints):  # about and along a measured axis; all of an unmeasured frame
+        free += [6 * k + 2, 6 * k + 5] if k in used else list(range(6 * k, 6 * k + 6))
+    columns = np.array(free + [6 * em.n_joints + i for i in range(3)])
+
+    def residual(trial: Array) -> Array:
+        return registration.apply(em.positions_mm(trial, data.q_rad)) - data.positions_mm
+
+    out, cost = x.copy(), rms(residual(x))
+    for _ in range(iterations):
+        jac = registration.rotation @ em.jacobian(out, data.q_rad, columns=columns)
+        step = _truncated_step(jac.reshape(-1, len(columns)), residual(out).ravel(), FREE_RTOL)
+        for _ in range(5):  # halve a step that does not lower the RMS
+            trial = out.copy()
+            trial[columns] += step
+            trial_cost = rms(residual(trial))
+            if trial_cost < cost:
+                break
+            step = step / 2
+        else:
+            break
+        out, done = trial, cost - trial_cost < 1e-9 * max(cost, 1e-300) + 1e-12
+        cost = trial_cost
+        if done:
+            break
+    return out
+
+
+def _truncated_step(jac: Array, residual: Array, rtol: float) -> Array:
+    """The minimum-norm Gauss-Newton step on the column-scaled ``jac``, singular values
+    below ``rtol`` of the largest left out (the directions the data do not determine)."""
+    from .redundancy import column_scales
+
+    scales = column_scales(jac)
+    step = np.linalg.lstsq(jac / scales, -residual, rcond=rtol)[0] / scales
+    return np.asarray(step, dtype=np.float64)
+
+
+FREE_RTOL = 1e-3
+"""Step 2 leaves alone the directions the circle points determine less than this well
+(relative singular value of the column-scaled Jacobian)."""
+
+
+def _identifiable_errors(em: ErrorModel, x: Array, identifiable: IdentifiableSet, q_rad: Array,
+                         iterations: int = 20) -> Array:
+    """Errors on ``identifiable`` whose tool positions at ``q_rad`` are those of ``x``: the
+    eliminated errors moved into the kept ones they are redundant with (Gauss-Newton,
+    minimum-norm steps on the column-scaled Jacobian)."""
+    target = em.positions_mm(x, q_rad)
+    idx = np.array(identifiable.indices, dtype=int)
+    out = np.zeros(em.n_parameters)
+    for _ in range(iterations):
+        positions, jac = em.evaluate(out, q_rad, columns=idx)
+        if rms(positions - target) < 1e-9:
+            break
+        out[idx] += _truncated_step(jac.reshape(-1, len(idx)), (positions - target).ravel(), 1e-10)
+    return out

@@ -360,6 +360,13 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
         print(f"model: {calibration.requested_model}")
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
           f"({len(ident.eliminated)} eliminated by the structure rules and the rank of the joint terms)")
+    initial = calibration.initial
+    if initial is not None:
+        joints = ", ".join(f"q{c.joint + 1}" for c in initial.circles)
+        kept = ", ".join(f"q{j + 1}" for j in initial.without_circle)
+        print(f"initial estimate: circle point analysis of {initial.source} (axes of {joints}"
+              f"{'; nominal placement for ' + kept + ', no usable circle' if kept else ''}), "
+              f"RMS {initial.circle_rms_mm:.4f} mm on its points")
     state = "converged" if result.converged else "did NOT converge"
     px = result.measurement.reading_size == 2  # a camera: residuals in pixels
     unit = "px" if px else "mm"
@@ -397,16 +404,22 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .record import CalibrationRecord
     from .workflow import calibrate_measurements, load_robot
 
-    out = check_output_dir(args.out, args.force, inputs=(args.data, args.urdf))  # before any work
+    inputs = (args.data, args.urdf, args.circles)
+    out = check_output_dir(args.out, args.force, inputs=inputs)  # before any work
     robot = load_robot(args.urdf, args.tool_frame)
     em = ErrorModel(robot)
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
+    circles = None
+    if args.initial == "axes" or args.circles is not None:
+        circles = data if args.circles is None else read_measurements(
+            args.circles, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force,
         measurement=_measurement_for(args, em, data), model=args.model, payload=_payload(args),
         masses=args.masses, cv_folds=args.cv_folds,
-        lumped_masses_kg=None if args.lumped_masses_kg is None else tuple(args.lumped_masses_kg))
+        lumped_masses_kg=None if args.lumped_masses_kg is None else tuple(args.lumped_masses_kg),
+        circles=circles)
     record = CalibrationRecord.from_calibration(robot, calibration)
     record.write(out, force=args.force)
     _warn(calibration)
@@ -482,10 +495,11 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 def _write_simulation(out: Path, robot: Robot, experiment: SimulatedExperiment, force: bool) -> dict:
     """Write the simulation into ``out``; return what --json says."""
-    from .simulation import SIMULATION_FILES
+    from .simulation import CIRCLES_FILE, SIMULATION_FILES
 
     experiment.write(out, robot, force)
-    return {"files": [str(out / name) for name in SIMULATION_FILES],
+    names = SIMULATION_FILES + ((CIRCLES_FILE,) if experiment.circles is not None else ())
+    return {"files": [str(out / name) for name in names],
             "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame},
             "n_poses": len(experiment.calibration), "n_heldout": len(experiment.heldout),
             "noise_mm": experiment.noise_mm, "seed": experiment.seed}
@@ -500,12 +514,14 @@ def _simulate(args: argparse.Namespace) -> tuple[Robot, SimulatedExperiment]:
     experiment = simulate(ErrorModel(robot), args.poses, args.heldout, args.noise_mm, args.seed,
                           measurement=args.measurement, rotation_noise_deg=args.rotation_noise_deg,
                           deflection_mm=getattr(args, "deflection_mm", 0.0),
-                          harmonic_mrad=getattr(args, "harmonic_mrad", 0.0))
+                          harmonic_mrad=getattr(args, "harmonic_mrad", 0.0),
+                          circle_points=getattr(args, "circle_points", 0))
     return robot, experiment
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .outputs import check_output_dir
+    from .simulation import CIRCLES_FILE
 
     out = check_output_dir(args.out, args.force, inputs=(args.urdf,))
     robot, experiment = _simulate(args)
@@ -513,8 +529,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"out": str(out), **written}, indent=1))
         return 0
+    circles = experiment.circles
+    circles_text = "" if circles is None else f", {out / CIRCLES_FILE} ({len(circles)} points)"
     print(f"wrote {out / 'calibration.csv'} ({len(experiment.calibration)} poses), "
-          f"{out / 'heldout.csv'} ({len(experiment.heldout)} poses) and {out / 'truth.json'}")
+          f"{out / 'heldout.csv'} ({len(experiment.heldout)} poses){circles_text} and {out / 'truth.json'}")
     return 0
 
 
@@ -667,6 +685,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--harmonic-mrad", type=_non_negative, default=0.0,
                    help="spread of the true arm's joint transmission errors, first and second harmonics "
                         "of each joint angle, mrad (default 0)")
+    p.add_argument("--circle-points", type=_whole_number(0), default=0, metavar="N",
+                   help="also write circles.csv: N points per joint, one joint moving at a time through "
+                        "+-1 rad, for circle point analysis (ta40-calib axes, calibrate --initial axes; "
+                        "default 0: none)")
     p.add_argument("--out", required=True,
                    help="directory to create for calibration.csv, heldout.csv, truth.json")
     _force_arg(p, "replace --out if it holds a previous output of ta40-calib")
@@ -695,6 +717,12 @@ def _parser() -> argparse.ArgumentParser:
                    help="refuse joint values outside the robot's limits and parameters the data "
                         "cannot determine (default: warn, and keep those parameters at nominal)")
     _model_args(p)
+    p.add_argument("--initial", choices=("nominal", "axes"), default="nominal",
+                   help="where the fit starts: the nominal arm registered on the data (default), or the "
+                        "circle point analysis of --circles (each joint's axis from the circle it traces)")
+    p.add_argument("--circles", metavar="CSV",
+                   help="point CSV (q1..qn,x,y,z, same units as DATA) with rows where one joint alone "
+                        "moves, for --initial axes (default: DATA itself); implies --initial axes")
     p.set_defaults(run=_cmd_calibrate)
 
     p = sub.add_parser("validate", help="position errors on held-out data, before and after")

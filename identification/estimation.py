@@ -42,6 +42,7 @@ from .threads import single_blas_thread
 
 __all__ = [
     "Registration",
+    "Start",
     "CalibrationResult",
     "register_points",
     "register_similarity",
@@ -111,6 +112,20 @@ def register_similarity(model_mm: NDArray[np.float64],
     """
     rotation, scale, mc, sc = _best_fit(model_mm, measured_mm)
     return Registration(rotation, sc - scale * rotation @ mc), scale
+
+
+@dataclass(frozen=True)
+class Start:
+    """Where a fit starts when it does not start from the nominal arm: a registration and
+    errors (an estimate such as :func:`identification.axes.initial_estimate`'s, not a
+    minimum: the solver starts with its usual damping). A :class:`CalibrationResult` is the
+    other kind of start (a warm start)."""
+
+    registration: Registration
+    x: NDArray[np.float64]
+    """All 6(n+1) errors; only the identifiable ones are read."""
+    instrument: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
+    """The instrument's own parameters, if it has any."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -300,7 +315,7 @@ def calibrate(
     identifiable: IdentifiableSet | None = None,
     max_evaluations: int | None = None,
     weights: ArrayLike | None = None,
-    start: CalibrationResult | None = None,
+    start: CalibrationResult | Start | None = None,
 ) -> CalibrationResult:
     """Identify the errors of ``em`` from joint angles and measured tool positions.
 
@@ -309,9 +324,9 @@ def calibrate(
     defaults to the analytical set for point measurement. ``weights`` (N,), if given,
     weight each pose's squared residual (robust fits); the reported residuals are
     unweighted. ``start`` warm-starts from an earlier result with the same identifiable
-    set: its registration is kept and its errors are the initial guess (the base errors
-    still refine the registration). ``max_evaluations`` defaults to the solver's adaptive
-    budget, 100 (p + 1).
+    set, or starts from an estimate (:class:`Start`): its registration is kept and its
+    errors are the initial guess (the base errors still refine the registration).
+    ``max_evaluations`` defaults to the solver's adaptive budget, 100 (p + 1).
 
     A Jacobian that is rank deficient at the solution (a redundant parameter left in)
     does not stop the fit: the solver's damped steps leave the undetermined directions
@@ -331,7 +346,7 @@ def fit_with_jacobian(
     identifiable: IdentifiableSet | None = None,
     max_evaluations: int | None = None,
     weights: ArrayLike | None = None,
-    start: CalibrationResult | None = None,
+    start: CalibrationResult | Start | None = None,
 ) -> tuple[CalibrationResult, NDArray[np.float64]]:
     """:func:`calibrate`, and the unweighted Jacobian (3N, p) at the solution, instrument frame."""
     return fit_data(em, _point_set(em, q_rad, measured_mm), PointMeasurement(), identifiable,
@@ -347,7 +362,7 @@ def fit_data(
     *,
     max_evaluations: int | None = None,
     weights: ArrayLike | None = None,
-    start: CalibrationResult | None = None,
+    start: CalibrationResult | Start | None = None,
     damping: float | None = None,
 ) -> tuple[CalibrationResult, NDArray[np.float64]]:
     """Fit the errors of ``em`` to ``data`` through ``measurement`` (the data's own kind

@@ -57,7 +57,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
 from .error_model import ErrorModel
-from .estimation import CalibrationResult, _point_set, fit_data
+from .estimation import CalibrationResult, Start, _point_set, fit_data
 from .linalg import hat_blocks, lstsq_from_factor, pose_blocks, r_factor
 from .measurements import MeasurementModel, measurement_for
 from .redundancy import IdentifiableSet, analytical_elimination, dependent_columns
@@ -358,6 +358,12 @@ WARM_START_DAMPING = 1e-10
 """The solver's first lambda from a start already at the minimum."""
 
 
+def first_damping(start: CalibrationResult | Start | None) -> float | None:
+    """The solver's first lambda from ``start``: small from a fit (already at its minimum),
+    the solver's own from the nominal arm or an estimate."""
+    return WARM_START_DAMPING if isinstance(start, CalibrationResult) else None
+
+
 def whitened_residuals(fit: CalibrationResult, data: MeasurementSet) -> NDArray[np.float64]:
     """The fit's residuals in the measurement's whitened units (N, m): mm for a point."""
     w = fit.measurement.whitening(data)
@@ -371,18 +377,18 @@ def robust_fit(
     measurement: MeasurementModel | str | None = None,
     identifiable: IdentifiableSet | None = None,
     threshold: float = DEFAULT_THRESHOLD,
-    start: CalibrationResult | None = None,
+    start: CalibrationResult | Start | None = None,
 ) -> RobustCalibration:
     """Calibrate ``data`` through ``measurement`` with blunders detected and excluded.
 
     Distances and thresholds are in the measurement's whitened units: mm for a point.
     ``start``: a fit of all rows with the same identifiable set to start from (the model
-    selection's), so the first fit takes an iteration or two.
+    selection's), so the first fit takes an iteration or two; or an estimate to start
+    from (:class:`~identification.estimation.Start`).
     """
     model = measurement_for(em, data, measurement)
     identifiable = identifiable or analytical_elimination(em, model)
-    fit, jac = fit_data(em, data, model, identifiable, start=start,
-                        damping=None if start is None else WARM_START_DAMPING)
+    fit, jac = fit_data(em, data, model, identifiable, start=start, damping=first_damping(start))
     n_unknowns = jac.shape[1]  # the arm's identifiable parameters and the instrument's
     n, m = len(data), model.rows
     residuals = whitened_residuals(fit, data)

@@ -52,10 +52,13 @@ if TYPE_CHECKING:
     from .measurements.noise import TrackerNoise
 from .outputs import atomic_output_dir
 
-__all__ = ["SIMULATION_FILES", "SimulatedExperiment", "InstrumentExperiment", "simulate",
+__all__ = ["SIMULATION_FILES", "CIRCLES_FILE", "SimulatedExperiment", "InstrumentExperiment", "simulate",
+           "circle_configurations",
            "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
+CIRCLES_FILE = "circles.csv"
+"""Written beside them when the simulation has circles (one joint moving at a time)."""
 """What :meth:`SimulatedExperiment.write` writes, in this order."""
 
 
@@ -74,6 +77,8 @@ class SimulatedExperiment:
     """Per chain joint, when the true arm deflects under gravity (lumped unit masses)."""
     harmonics_rad: np.ndarray | None = None
     """sin1, cos1, sin2, cos2 of each revolute joint, when the true arm has transmission errors."""
+    circles: MeasurementSet | None = None
+    """Points measured with one joint moving at a time (:func:`circle_configurations`), if asked for."""
 
     def true_terms(self, n_joints: int, n_harmonics: int) -> np.ndarray:
         """The true joint terms in the full model's layout: compliances, then harmonics
@@ -95,7 +100,7 @@ class SimulatedExperiment:
         }
 
     def write(self, directory: str | Path, robot: Robot, force: bool = False) -> Path:
-        """Write calibration.csv, heldout.csv and truth.json into ``directory``, atomically
+        """Write calibration.csv, heldout.csv, truth.json (and circles.csv) into ``directory``, atomically
         (all or none); ``robot`` is the arm simulated. ``force`` replaces a previous output
         of ta40-calib only (:func:`identification.outputs.check_output_dir`)."""
         joint_types = ErrorModel(robot).joint_types
@@ -105,6 +110,9 @@ class SimulatedExperiment:
         with atomic_output_dir(directory, force, inputs=(robot.source,)) as tmp:
             write_measurements(tmp / calibration, self.calibration, note, joint_types)
             write_measurements(tmp / heldout, self.heldout, note, joint_types)
+            if self.circles is not None:
+                write_measurements(tmp / CIRCLES_FILE, self.circles, note + "; one joint moving at a time",
+                                   joint_types)
             (tmp / truth).write_text(json.dumps(self.truth(robot), indent=1) + "\n")
         return Path(directory)
 
@@ -335,6 +343,19 @@ def simulate_planes(
                                 np.hstack([normals, distances[:, None]]), seed)
 
 
+def circle_configurations(em: ErrorModel, q0_rad: NDArray[np.float64], steps: int = 9,
+                          sweep_rad: float = 1.0) -> NDArray[np.float64]:
+    """Circle point analysis poses: from ``q0_rad``, each joint in turn through ``steps``
+    values over +-``sweep_rad`` (clipped to its limits), the others at ``q0_rad``."""
+    rows = []
+    for j in range(em.n_joints):
+        for a in np.linspace(-sweep_rad, sweep_rad, steps):
+            q = np.array(q0_rad, dtype=float)
+            q[j] = np.clip(q[j] + a, em.lower_rad[j], em.upper_rad[j])
+            rows.append(q)
+    return np.array(rows)
+
+
 def simulate(
     em: ErrorModel,
     n_poses: int = 100,
@@ -349,6 +370,7 @@ def simulate(
     measurement: str = "point",
     rotation_noise_deg: float = 0.01,
     harmonic_mrad: float = 0.0,
+    circle_points: int = 0,
 ) -> SimulatedExperiment:
     """A calibration set and a held-out set from one random true arm and instrument.
 
@@ -357,6 +379,9 @@ def simulate(
     ``harmonic_mrad`` the spread of its joints' transmission harmonics.
     ``measurement="pose"`` also measures the tool frame's orientation, with normal
     rotation noise of ``rotation_noise_deg`` per axis (a right-multiplied exp3 of it).
+    ``circle_points`` > 0 also measures circles (:func:`circle_configurations`, that many
+    points per joint, from a random configuration), positions only, with the same noise;
+    the other sets are the same with or without them.
     """
     if measurement not in ("point", "position", "pose"):
         raise ParameterError(f"simulate measures a point or a pose, not {measurement!r}")
@@ -413,6 +438,13 @@ def simulate(
     _, measured_cal, quats_cal = measure(q_cal)
     q_val = poses(n_heldout)
     exact_val, measured_val, quats_val = measure(q_val)
+    circles = None
+    if circle_points > 0:
+        circle_rng = np.random.default_rng([seed, 4])
+        q_circ = circle_configurations(em, circle_rng.uniform(em.lower_rad, em.upper_rad), circle_points)
+        exact_circ = instrument.apply(em.positions_mm(true_x, true_joints(q_circ)))
+        circles = MeasurementSet(q_circ, exact_circ + circle_rng.normal(0.0, noise_mm, exact_circ.shape),
+                                 "<simulated circles>")
     return SimulatedExperiment(
         calibration=MeasurementSet(q_cal, measured_cal, "<simulated calibration>",
                                    orientations_xyzw=quats_cal),
@@ -424,4 +456,5 @@ def simulate(
         seed=seed,
         compliance_rad_per_nm=compliance,
         harmonics_rad=harmonics,
+        circles=circles,
     )

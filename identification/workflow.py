@@ -20,6 +20,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -32,7 +33,7 @@ from .checks import ImplausibleEstimateError, check_measurements, implausible_es
 from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, undetermined_parameters
 from .error_model import ErrorModel
-from .estimation import CalibrationResult, check_pose_count, fit_data
+from .estimation import CalibrationResult, Start, check_pose_count, fit_data
 from .measurements import MeasurementModel, measurement_for
 from .models import MODELS, NonGeometricModel, Payload, error_model_for
 from .models.nongeometric import OTHER_MODELS
@@ -45,9 +46,12 @@ from .models.selection import (
     warm_start,
 )
 from .redundancy import IdentifiableSet, analytical_elimination
-from .robust import DEFAULT_THRESHOLD, WARM_START_DAMPING, robust_fit, whitened_residuals
+from .robust import DEFAULT_THRESHOLD, first_damping, robust_fit, whitened_residuals
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
+
+if TYPE_CHECKING:
+    from .axes import AxesEstimate
 
 __all__ = [
     "Calibration",
@@ -128,6 +132,8 @@ class Calibration:
     geometric: CalibrationResult | None = None
     """For a model beyond geometric: the geometric-only fit of the same rows, the best
     geometric approximation that calibrated.urdf carries (None: ``result`` is geometric)."""
+    initial: AxesEstimate | None = None
+    """The circle point analysis the fit started from (None: the nominal arm)."""
 
     @property
     def geometric_result(self) -> CalibrationResult:
@@ -156,8 +162,13 @@ def calibrate_measurements(
     masses: str = "auto",
     cv_folds: int = DEFAULT_FOLDS,
     lumped_masses_kg: tuple[float, ...] | None = None,
+    circles: MeasurementSet | None = None,
 ) -> Calibration:
     """Check the data, register the instrument and identify the errors.
+
+    The fit starts from the nominal arm registered on the data, or, given ``circles``
+    (point rows with one joint moving at a time, in the instrument frame), from their
+    circle point analysis (:func:`identification.axes.initial_estimate`).
 
     ``model`` is the error model (:data:`identification.models.MODELS`: ``geometric``,
     ``compliance``, ``harmonic1``, ``harmonic``, ``full``) or ``auto``: the one that
@@ -217,7 +228,9 @@ def calibrate_measurements(
         reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
         raise DataFileError(data.source, f"these data determine none of the {len(undetermined)} "
                             f"identifiable parameters ({reasons})")
-    requested, selection, start = model, None, None
+    initial = None if circles is None else _initial_estimate(em, circles, mmodel, identifiable, data)
+    requested, selection = model, None
+    start: CalibrationResult | Start | None = None if initial is None else initial.start
     geometric_set = identifiable
     try:
         if model == "auto" and len(mmodel.instrument_layout):
@@ -232,26 +245,27 @@ def calibrate_measurements(
             selection = select_model(robot, cv_data, mmodel, identifiable,
                                      axis_tolerance_mm=axis_tolerance_mm,
                                      payload=payload, masses=masses, lumped_masses_kg=lumped_masses_kg,
-                                     folds=min(cv_folds, len(cv_data)))
+                                     folds=min(cv_folds, len(cv_data)),
+                                     start=None if initial is None else initial.start)
             model = selection.chosen
-            start = selection.results.get(model)
+            start = selection.results.get(model, start)
         em = error_model_for(robot, model, payload, masses, lumped_masses_kg)
         identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
-        if start is None and isinstance(em, NonGeometricModel) and not len(mmodel.instrument_layout):
+        if selection is None and isinstance(em, NonGeometricModel) and not len(mmodel.instrument_layout):
             # a model given: start from the geometric fit
-            start = warm_start(em, identifiable, data, mmodel, fit_data(ErrorModel(robot), data, mmodel,
-                                                                        geometric_set)[0])
+            geometric_fit = fit_data(ErrorModel(robot), data, mmodel, geometric_set, start=start)[0]
+            start = warm_start(em, identifiable, data, mmodel, geometric_fit)
     except CalibrationError as err:
         raise err.at(data.source) from err
     try:
         if not reject_outliers:
-            result, _ = fit_data(em, data, mmodel, identifiable, start=start,
-                                 damping=None if start is None else WARM_START_DAMPING)
+            result, _ = fit_data(em, data, mmodel, identifiable, start=start, damping=first_damping(start))
             warnings += _conditioning_warnings(data.source, result)
             warnings += _plausibility(data.source, result, force)
             geometric = _geometric_approximation(robot, data, mmodel, geometric_set, result, selection)
             return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings),
-                               selection=selection, requested_model=requested, geometric=geometric)
+                               selection=selection, requested_model=requested, geometric=geometric,
+                               initial=initial)
         robust = robust_fit(em, data, mmodel, identifiable, outlier_threshold, start=start)
         kept_rows = np.setdiff1d(np.arange(len(data)), robust.outliers)
         geometric = _geometric_approximation(robot, data.subset(kept_rows), mmodel, geometric_set,
@@ -272,7 +286,29 @@ def calibrate_measurements(
         warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
                         f"({robust.threshold_mm:.3g} {mmodel.distance_unit}) were {robust.decision}")
     return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
-                       undetermined, tuple(warnings), kept, robust.decision, selection, requested, geometric)
+                       undetermined, tuple(warnings), kept, robust.decision, selection, requested, geometric,
+                       initial)
+
+
+def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: MeasurementModel,
+                      identifiable: IdentifiableSet, data: MeasurementSet) -> AxesEstimate:
+    """The circle point analysis of ``circles`` as the fit's start, for a measurement whose
+    instrument has no parameters of its own (point, pose)."""
+    from .axes import initial_estimate
+
+    if len(measurement.instrument_layout):
+        raise ParameterError(f"an initial estimate from circles is built for point and pose measurements, "
+                             f"not {measurement.kind} (its instrument's own parameters need a start too)")
+    if circles.readings is not None:
+        raise DataFileError(circles.source, f"circle point analysis takes tool points (header q1..qn,x,y,z), "
+                                            f"not {circles.measurement_kind} readings")
+    if circles.n_joints != em.n_joints:
+        raise DataFileError(circles.source, f"{circles.n_joints} joint columns, but the chain has "
+                                            f"{em.n_joints} joints ({', '.join(em.joint_names)})")
+    estimate = initial_estimate(em, circles, identifiable, data.q_rad, measurement.register(em, data))
+    log.info("initial estimate from %d circles of %s: RMS %.4g mm on their points", len(estimate.circles),
+             circles.source, estimate.circle_rms_mm)
+    return estimate
 
 
 def _geometric_approximation(robot: Robot, rows: MeasurementSet, measurement: MeasurementModel,

@@ -660,16 +660,11 @@ def test_calibrate_takes_two_cameras_with_camera_2_columns_and_refuses_a_mismatc
 
 # ---- circle point analysis ------------------------------------------------------------------------
 
-def _circle_poses(em, seed=3, steps=9):
+def _circle_poses(em, seed=3):
     """One joint at a time through +-1 rad (within its limits) from one configuration."""
-    q0 = em.random_configurations(1, seed)[0]
-    rows = []
-    for j in range(em.n_joints):
-        for a in np.linspace(-1.0, 1.0, steps):
-            q = q0.copy()
-            q[j] = np.clip(q0[j] + a, em.lower_rad[j], em.upper_rad[j])
-            rows.append(q)
-    return np.array(rows)
+    from identification.simulation import circle_configurations
+
+    return circle_configurations(em, em.random_configurations(1, seed)[0])
 
 
 def test_forbes_plane_and_circle_fits_recover_a_known_circle():

@@ -39,7 +39,7 @@ if TYPE_CHECKING:
 
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
-    from ..estimation import CalibrationResult
+    from ..estimation import CalibrationResult, Start
     from ..measurements import MeasurementModel
     from ..redundancy import IdentifiableSet
     from .compliance import Payload
@@ -235,11 +235,13 @@ def select_model(
     lumped_masses_kg: tuple[float, ...] | None = None,
     folds: int = DEFAULT_FOLDS,
     seed: int = DEFAULT_SEED,
+    start: Start | None = None,
 ) -> ModelSelection:
     """Cross-validate the models ``names`` (``geometric`` among them) on ``data`` and choose
     one (module docstring). ``geometric`` is the geometric identifiable set (after the
     structure rules and what the data cannot determine); each model adds its joint terms
-    to it. The fit of all rows of each candidate is kept in ``results``."""
+    to it. The fit of all rows of each candidate is kept in ``results``. ``start``: where
+    the geometric fit starts (the nominal arm if None); the others start from it."""
     from ..estimation import fit_data
 
     if "geometric" not in names:
@@ -257,10 +259,11 @@ def select_model(
                                         f"equations in a training fold"))
             continue
         try:
-            start = None if geometric_fit is None else warm_start(em, identifiable, data, measurement,
-                                                                  geometric_fit)
-            result, jac = fit_data(em, data, measurement, identifiable, start=start,
-                                   damping=None if start is None else WARM_DAMPING)
+            if geometric_fit is None:
+                result, jac = fit_data(em, data, measurement, identifiable, start=start)
+            else:
+                warm = warm_start(em, identifiable, data, measurement, geometric_fit)
+                result, jac = fit_data(em, data, measurement, identifiable, start=warm, damping=WARM_DAMPING)
         except CalibrationError as err:
             candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (), str(err)))
             continue
