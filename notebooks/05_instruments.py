@@ -29,7 +29,7 @@
 # 4. the **camera**: pixels, and the position accuracy they imply (depth is the weak axis);
 # 5. **planes**: no instrument at all, up to a rigid motion and a scale;
 # 6. **circle point analysis**: each joint axis from circles, with no model, against the
-#    identified axes.
+#    identified axes, and the whole arm from them as the fit's initial estimate.
 #
 # Units: mm and rad in data; pixels for the camera. Every claim the text makes is asserted
 # in the cell that computes it; the run takes well under a minute. The source is
@@ -42,10 +42,10 @@ import numpy as np
 import pinocchio as pin
 from scipy import stats
 
-from identification.axes import compare_axes, joint_circles
+from identification.axes import compare_axes, initial_estimate, joint_circles
 from identification.data import MeasurementSet
 from identification.error_model import ErrorModel
-from identification.estimation import fit_data, register_similarity
+from identification.estimation import fit_data, register_points, register_similarity
 from identification.measurements import (
     CameraIntrinsics,
     CameraMeasurement,
@@ -57,7 +57,13 @@ from identification.measurements import (
 )
 from identification.metrics import rms
 from identification.redundancy import analytical_elimination, numerical_elimination
-from identification.simulation import simulate, simulate_camera, simulate_planes, simulate_reflectors
+from identification.simulation import (
+    circle_configurations,
+    simulate,
+    simulate_camera,
+    simulate_planes,
+    simulate_reflectors,
+)
 from identification.workflow import load_robot
 
 np.set_printoptions(precision=4, suppress=True)
@@ -315,14 +321,7 @@ assert 0.35 < across < 0.65 and 0.75 < depth < 1.3 and depth > 1.5 * across
 # %%
 ex = simulate(em, POSES, 1, noise_mm=0.01, seed=6)
 fit, _ = fit_data(em, ex.calibration)
-q0 = em.random_configurations(1, 2)[0]
-rows = []
-for j in range(em.n_joints):
-    for a in np.linspace(-1.0, 1.0, 9):
-        q = q0.copy()
-        q[j] = np.clip(q0[j] + a, em.lower_rad[j], em.upper_rad[j])
-        rows.append(q)
-q = np.array(rows)
+q = circle_configurations(em, em.random_configurations(1, 2)[0])  # 9 values of each joint in turn
 noise_mm = np.random.default_rng(1).normal(0, 0.01, (len(q), 3))
 points = ex.instrument.apply(em.positions_mm(ex.true_x, q)) + noise_mm
 circles = joint_circles(MeasurementSet(q, points))
@@ -344,3 +343,48 @@ assert max(c.angle_rad for c in compare_axes(circles, fit)) < 5e-4
 # Joint 6 gives no circle: the tool point is on its axis (a circle smaller than 1000 times
 # its own residual is not used). The other five axes agree with the identified model to a
 # fraction of a milliradian.
+
+# %% [markdown]
+# ## 6. Circle point analysis as the fit's start
+#
+# The same circles give the whole arm: each error frame is turned onto its joint's measured
+# axis and moved onto it, base first; what the axes leave free (the rotation about and the
+# position along each axis, joint 6 without a circle, the tool point) is fitted to the
+# circle points; the result is written in the fit's identifiable errors
+# (`ta40-calib calibrate DATA.csv --initial axes --circles C.csv`). On arms 5 mm / 1 deg
+# from nominal (four seeds, 60 poses and 9 points per joint at 0.02 mm), the estimate starts
+# the fit a few tenths of a millimetre to a few millimetres from the measurements, at least
+# ten times closer than the registered nominal arm (tens of millimetres away), and the fit
+# reaches the same solution in no more iterations.
+
+# %%
+kept = analytical_elimination(em, "point")
+starts = []
+for seed in range(4):
+    far = simulate(em, 60, 100, noise_mm=0.02, seed=seed, translation_mm=5.0, rotation_deg=1.0,
+                   circle_points=9)
+    q_fit, measured = far.calibration.q_rad, far.calibration.positions_mm
+    nominal = em.positions_mm(np.zeros(em.n_parameters), q_fit)
+    registration = register_points(nominal, measured)
+    start = initial_estimate(em, far.circles, kept, q_fit, registration).start
+    from_nominal, _ = fit_data(em, far.calibration, "point", kept)
+    from_circles, _ = fit_data(em, far.calibration, "point", kept, start=start)
+    heldout = far.heldout.q_rad
+    same = np.abs(from_circles.predict_mm(heldout) - from_nominal.predict_mm(heldout)).max()
+    starts.append((rms(registration.apply(nominal) - measured),
+                   rms(start.registration.apply(em.positions_mm(start.x, q_fit)) - measured),
+                   from_nominal.iterations, from_circles.iterations, same))
+    print(f"seed {seed}: start {starts[-1][0]:6.2f} mm (nominal) vs {starts[-1][1]:.3f} mm (circles); "
+          f"iterations {from_nominal.iterations} vs {from_circles.iterations}; the two solutions "
+          f"predict held-out poses within {same:.1e} mm")
+starts = np.array(starts)
+fig, ax = plt.subplots(figsize=(5, 3))
+ax.bar(np.arange(4) - 0.2, starts[:, 0], 0.4, label="nominal, registered")
+ax.bar(np.arange(4) + 0.2, starts[:, 1], 0.4, label="circle point analysis")
+ax.set_yscale("log")
+ax.set_xlabel("seed")
+ax.set_ylabel("start: RMS to the data, mm")
+ax.legend()
+plt.tight_layout()
+assert np.all(starts[:, 1] < 0.1 * starts[:, 0]) and np.all(starts[:, 0] > 10.0)
+assert np.all(starts[:, 3] <= starts[:, 2]) and starts[:, 4].max() < 1e-5
