@@ -28,8 +28,10 @@ Because the choice of which parameter of a redundant pair to keep is not unique,
 are compared by rank and by the predictions they can make (tests), never as name lists.
 
 Note on rule 4: rules 1-3 are exact for finite errors; rule 4 holds to first order.
-With a tool point off the axis by a few millimetres of *error* and a tilt of a few
-tenths of a degree, the reduced model misses a few micrometres.
+With a tool point off the axis by millimetres of *error* and a tilt of tenths of a
+degree, the reduced model misses micrometres to tenths of a millimetre (tilt x offset);
+:mod:`identification.onaxis` tests the removed tilts against the data and restores them
+when the data see them (``calibrate_measurements`` does).
 """
 
 from __future__ import annotations
@@ -92,6 +94,19 @@ class IdentifiableSet:
             names=tuple(n for n, _ in keep),
             indices=tuple(i for _, i in keep),
             eliminated=self.eliminated + tuple(Elimination(n, rule) for n in names),
+            measurement=self.measurement,
+            method=self.method,
+        )
+
+    def restoring(self, em: ErrorModel, names: Iterable[str]) -> IdentifiableSet:
+        """A new set with the eliminated ``names`` kept again (in the layout's order)."""
+        back = set(names)
+        kept = set(self.names) | back
+        indices = tuple(i for i, name in enumerate(em.names) if name in kept)
+        return IdentifiableSet(
+            names=tuple(em.names[i] for i in indices),
+            indices=indices,
+            eliminated=tuple(e for e in self.eliminated if e.parameter not in back),
             measurement=self.measurement,
             method=self.method,
         )

@@ -231,6 +231,11 @@ def calibrate_measurements(
     initial = None if circles is None else _initial_estimate(em, circles, mmodel, identifiable, data)
     requested, selection = model, None
     start: CalibrationResult | Start | None = None if initial is None else initial.start
+    try:
+        identifiable = _on_axis_check(em, data, mmodel, identifiable, axis_tolerance_mm,
+                                      None if initial is None else initial.start, warnings)
+    except CalibrationError as err:
+        raise err.at(data.source) from err
     geometric_set = identifiable
     try:
         if model == "auto" and len(mmodel.instrument_layout):
@@ -288,6 +293,31 @@ def calibrate_measurements(
     return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        undetermined, tuple(warnings), kept, robust.decision, selection, requested, geometric,
                        initial)
+
+
+def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,
+                   identifiable: IdentifiableSet, axis_tolerance_mm: float, start: Start | None,
+                   warnings: list[str]) -> IdentifiableSet:
+    """``identifiable`` with the tilts the on-axis rule removed restored when the data see
+    them (:mod:`identification.onaxis`), saying so in ``warnings``."""
+    from .onaxis import SIGNIFICANCE, axis_rule_parameters, tilt_test
+
+    if len(measurement.instrument_layout):
+        return identifiable
+    tilts = axis_rule_parameters(em, measurement, axis_tolerance_mm, identifiable)
+    if not tilts:
+        return identifiable
+    sample = cv_sample(len(data))
+    test = tilt_test(em, data if sample is None else data.subset(sample), measurement, identifiable,
+                     tilts, start)
+    if not test.restore:
+        return identifiable
+    warnings.append(f"{data.source}: the tool point was taken as on the last joint's axis (within "
+                    f"{axis_tolerance_mm:g} mm, nominal), but the fitted point is {test.off_axis_mm:.3g} mm "
+                    f"off it and the data see the tilts that rule removed (score {test.score:.3g}, "
+                    f"{test.dof} degrees of freedom, p = {test.p_value:.2g} < {SIGNIFICANCE:g}): "
+                    f"{', '.join(tilts)} identified too")
+    return identifiable.restoring(em, tilts)
 
 
 def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: MeasurementModel,
