@@ -65,6 +65,23 @@ def test_the_estimate_is_the_true_arm_from_noise_free_circles(name):
         assert rms(reg.apply(em.positions_mm(estimate.start.x, q)) - truth) < 1e-8
 
 
+def test_circles_swept_from_different_configurations_give_the_true_arm_too():
+    """Each joint swept from a configuration of its own (as a user records them, one joint
+    after the other, not back at one home pose): noise-free, the estimate is still exact."""
+    em = ErrorModel(_robot("ta40-off-axis"))
+    rng = np.random.default_rng(3)
+    true_x, instrument = random_errors(em, rng, 5.0, 1.0), random_instrument(rng)
+    homes = em.random_configurations(em.n_joints, 8)
+    sweeps = [circle_configurations(em, home)[9 * j: 9 * (j + 1)] for j, home in enumerate(homes)]
+    q_circles = np.vstack(sweeps)
+    circles = MeasurementSet(q_circles, instrument.apply(em.positions_mm(true_x, q_circles)), "<circles>")
+    q = em.random_configurations(300, 1)
+    estimate = initial_estimate(em, circles, analytical_elimination(em, "point"), q)
+    assert len(estimate.circles) == em.n_joints
+    predicted = estimate.start.registration.apply(em.positions_mm(estimate.start.x, q))
+    assert rms(predicted - instrument.apply(em.positions_mm(true_x, q))) < 1e-8
+
+
 def _far_from_nominal(seed: int, noise_mm: float = 0.02):
     """A TA-40 5 mm / 1 deg from nominal, 60 poses and circles of 9 points per joint."""
     em = ErrorModel(load_robot())
