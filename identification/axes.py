@@ -16,7 +16,8 @@ It is also an initial estimate of the whole arm for the fit (:func:`initial_esti
 
 1. each error frame in turn, from the base, is turned by the shortest arc so that its z
    axis is its joint's measured axis and moved perpendicular to that axis onto it (a
-   joint without a usable circle keeps its nominal placement on the frame before);
+   joint without a usable circle keeps, for now, its nominal placement on the frame
+   before);
 2. what the axes leave free, the rotation about and the position along each measured
    axis, the frames without a circle and the tool point, is fitted to the circle points
    (Levenberg-Marquardt on those parameters only, the columns the points cannot tell
@@ -198,7 +199,8 @@ class AxesEstimate:
     circles: tuple[Circle, ...]
     """The circle used for each joint that has one."""
     without_circle: tuple[int, ...]
-    """Chain indices of the joints without a usable circle (nominal placement kept)."""
+    """Chain indices of the joints without a usable circle: their frames come from the
+    points alone, where those determine them (else nominal)."""
     circle_rms_mm: float
     """RMS distance of the estimate's tool points to the circle points."""
     source: str
@@ -286,9 +288,9 @@ def _fit_free(em: ErrorModel, x: Array, data: MeasurementSet, registration: Regi
             step = step / 2
         else:
             break
-        out, done = trial, cost - trial_cost < 1e-9 * max(cost, 1e-300) + 1e-12
-        cost = trial_cost
-        if done:
+        gain = cost - trial_cost
+        out, cost = trial, trial_cost
+        if gain < 1e-9 * cost + 1e-12:
             break
     return out
 

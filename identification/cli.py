@@ -365,7 +365,7 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
         joints = ", ".join(f"q{c.joint + 1}" for c in initial.circles)
         kept = ", ".join(f"q{j + 1}" for j in initial.without_circle)
         print(f"initial estimate: circle point analysis of {initial.source} (axes of {joints}"
-              f"{'; nominal placement for ' + kept + ', no usable circle' if kept else ''}), "
+              f"{'; ' + kept + ' without a usable circle, from the points alone' if kept else ''}), "
               f"RMS {initial.circle_rms_mm:.4f} mm on its points")
     state = "converged" if result.converged else "did NOT converge"
     px = result.measurement.reading_size == 2  # a camera: residuals in pixels

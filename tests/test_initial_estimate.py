@@ -139,6 +139,18 @@ def test_the_pipeline_from_circles_finds_the_same_calibration():
                                plain.result.predict_mm(ex.heldout.q_rad), atol=1e-5)
 
 
+def test_a_pose_calibration_from_circles_finds_the_same_calibration():
+    """Full-pose data (the circles are positions): the same estimates from either start."""
+    em = ErrorModel(load_robot())
+    ex = simulate(em, n_poses=60, n_heldout=50, noise_mm=0.02, seed=3, translation_mm=5.0, rotation_deg=1.0,
+                  measurement="pose", circle_points=9)
+    plain = calibrate_measurements(em.robot, ex.calibration, model="geometric")
+    started = calibrate_measurements(em.robot, ex.calibration, model="geometric", circles=ex.circles)
+    assert started.result.identifiable.count == 30 and started.result.converged
+    assert started.result.iterations <= plain.result.iterations
+    np.testing.assert_allclose(started.result.x, plain.result.x, atol=1e-7)
+
+
 def test_calibrate_initial_axes_from_the_command_line(tmp_path, capsys):
     assert main(["simulate", "--out", str(tmp_path / "sim"), "--circle-points", "9", "--seed", "4"]) == 0
     assert "circles.csv (54 points)" in capsys.readouterr().out
