@@ -7,6 +7,9 @@ away, 100 calibration poses, 200 held-out poses):
 * held-out position RMS against the noise-free truth, and the Cramer-Rao prediction of
   each fit (its covariance, arm and instrument parameters together, the same weights as
   the fit): their ratio should be ~1;
+* ``tracker, calibrate``: the tracker case through ``calibrate_measurements`` (geometric),
+  whose on-axis check (:mod:`identification.onaxis`) restores the last axis's tilts when the
+  data see them (how many seeds: the JSON's ``seeds_with_tilts_restored``);
 * poses needed for 0.1 mm: the Cramer-Rao RMS falls as 1 / sqrt(N), so
   N_0.1 = N (RMS_CR / 0.1 mm)^2, but never fewer than the equations the parameters need.
 
@@ -49,7 +52,7 @@ from identification.estimation import fit_data, register_similarity
 from identification.measurements import PointMeasurement, PoseMeasurement, TrackerNoise
 from identification.metrics import rms
 from identification.simulation import simulate, simulate_reflectors
-from identification.workflow import load_robot
+from identification.workflow import calibrate_measurements, load_robot
 
 OFFSETS_MM = [[80.0, 0.0, 40.0], [-40.0, 70.0, 40.0], [-40.0, -70.0, 40.0]]
 POSES, HELDOUT = 100, 200
@@ -119,7 +122,11 @@ def _case(em: ErrorModel, name: str, seed: int) -> dict:
             data, model = MeasurementSet(data.q_rad, noisy), PointMeasurement(noise)
         elif name == "pose":
             model = PoseMeasurement(0.05, math.radians(0.01))
-        result, _ = fit_data(em, data, model)
+        if name == "tracker, calibrate":  # the pipeline: its on-axis check may restore the tilts
+            result = calibrate_measurements(em.robot, data, measurement=model, model="geometric").result
+            extra = {"tilts_restored": result.identifiable.count > 25}
+        else:
+            result, _ = fit_data(em, data, model)
         achieved = _rms(result.predict_mm(ex_p.heldout.q_rad), ex_p.heldout_true_mm)
         predicted = result.predicted_rms_mm(ex_p.heldout.q_rad)
     n_unknowns = result.identifiable.count + len(result.instrument)
@@ -135,7 +142,8 @@ def _case(em: ErrorModel, name: str, seed: int) -> dict:
     }
 
 
-INSTRUMENTS = ("point", "tracker", "tracker, off axis", "pose", "3 reflectors", "3 planes", "camera")
+INSTRUMENTS = ("point", "tracker", "tracker, calibrate", "tracker, off axis", "pose", "3 reflectors",
+               "3 planes", "camera")
 
 
 def run(seeds: int) -> dict:
@@ -151,6 +159,8 @@ def run(seeds: int) -> dict:
                         "heldout_rms_mm": achieved, "cramer_rao_rms_mm": predicted,
                         "ratio": achieved / predicted,
                         "poses_for_0.1_mm": max(r["poses_for_0.1_mm"] for r in mine)})
+        if name == "tracker, calibrate":
+            summary[-1]["seeds_with_tilts_restored"] = sum(r["tilts_restored"] for r in mine)
         if name == "camera":
             summary[-1].update({"unit": "px", "poses_for_0.1_mm": None})
             for key in ("x_mm", "y_mm", "depth_mm"):
@@ -160,11 +170,11 @@ def run(seeds: int) -> dict:
 
 
 def table(report: dict) -> str:
-    lines = [f"{'instrument':<17} {'arm + inst':>10} {'held-out mm':>11} {'Cramer-Rao':>10} {'ratio':>6} "
+    lines = [f"{'instrument':<18} {'arm + inst':>9} {'held-out mm':>11} {'Cramer-Rao':>10} {'ratio':>6} "
              f"{'poses for 0.1 mm':>16}"]
     for s in report["summary"]:
         poses = "-" if s["poses_for_0.1_mm"] is None else s["poses_for_0.1_mm"]
-        lines.append(f"{s['instrument']:<17} {s['arm_parameters']:>5} + {s['instrument_parameters']:<2} "
+        lines.append(f"{s['instrument']:<18} {s['arm_parameters']:>4} + {s['instrument_parameters']:<2} "
                      f"{s['heldout_rms_mm']:>11.4f} {s['cramer_rao_rms_mm']:>10.4f} {s['ratio']:>6.3f} "
                      f"{poses:>16}" + ("  (px)" if s.get("unit") == "px" else ""))
         if s.get("unit") == "px":
