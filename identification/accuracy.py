@@ -153,9 +153,9 @@ def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, li
         x[names.index(estimate.name)] = estimate.value
     kept = ~np.asarray(record.poses.outlier, bool)
     model = measurement_model(record.measurement.kind, **record.measurement.noise)
-    noise = record.sigma_mm if not isinstance(model, PoseMeasurement) else 1.0
+    noise = record.sigma if not isinstance(model, PoseMeasurement) else 1.0  # a point's or a pose's: mm
     info = _information(em, record.poses.q_rad[kept], columns, model, noise, x)
     if isinstance(model, PoseMeasurement):
-        info = info / (record.sigma_mm / model.position_noise_mm) ** 2
+        info = info / (record.sigma / model.position_noise_mm) ** 2
     covariance = np.asarray(np.linalg.inv(info), dtype=np.float64)
     return em, covariance, columns, x

@@ -316,7 +316,8 @@ def _calibration_summary(record: CalibrationRecord, out: Path | None) -> dict:
     """What --json prints for a calibration: report.json's headline numbers, and the files."""
     report = record.to_dict()
     keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
-            "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations", "converged")
+            "sigma", "sigma_unit", "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations",
+            "converged")
     return {
         "files": _written(out) if out is not None else [],
         "data": report["data"],
@@ -381,13 +382,27 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
 
 
 def _print_validation(check: Validation) -> None:
+    from .validation import COMPARED
+
     urdf = ""
     if check.model != "geometric" and check.after_urdf is not None:
         urdf = f" (calibrated.urdf alone: RMS {check.after_urdf['rms_mm']:.4f} mm)"
-    print(f"held-out ({check.n_poses} poses): before (nominal, registered) RMS "
-          f"{check.before['rms_mm']:.4f} mm, max {check.before['max_mm']:.4f} mm; "
-          f"after ({check.model} model) RMS {check.after['rms_mm']:.4f} mm, max "
-          f"{check.after['max_mm']:.4f} mm{urdf}")
+    unit = check.unit
+
+    def errors(stats: dict[str, float]) -> str:
+        text = f"RMS {stats[f'rms_{unit}']:.4f} {unit}, max {stats[f'max_{unit}']:.4f} {unit}"
+        if "rms_deg" in stats:  # a pose's orientation
+            text += f", orientation RMS {stats['rms_deg']:.4f} deg, max {stats['max_deg']:.4f} deg"
+        return text
+
+    if check.measurement == "point":
+        print(f"held-out ({check.n_poses} poses): before (nominal, registered) {errors(check.before)}; "
+              f"after ({check.model} model) {errors(check.after)}{urdf}")
+        return
+    readings = "" if check.n_readings in (None, check.n_poses) else f", {check.n_readings} readings"
+    print(f"held-out {COMPARED[check.measurement]} ({check.n_poses} poses{readings}; {unit}): before "
+          f"(nominal arm, instrument fitted to these data) {errors(check.before)}; after ({check.model} "
+          f"model, calibrated instrument) {errors(check.after)}")
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -463,6 +478,7 @@ def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None) -> 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .data import read_measurements
     from .error_model import ErrorModel
+    from .measurements import read_camera_info
     from .validation import validate
 
     calibrated = Path(args.calibrated)
@@ -471,9 +487,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
     em = ErrorModel(nominal)
     data = read_measurements(args.heldout, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
-    check = validate(calibrated, data, nominal)
+    cameras = [read_camera_info(path) for path in args.camera or ()]
+    check = validate(calibrated, data, nominal, cameras)
     if args.json:
-        print(json.dumps({"n_poses": check.n_poses, "model": check.model, "before": check.before,
+        units = {"unit": check.unit, **({"orientation_unit": "deg"} if check.measurement == "pose" else {})}
+        print(json.dumps({"n_poses": check.n_poses, "measurement": check.measurement, **units,
+                          "n_readings": check.n_readings, "model": check.model, "before": check.before,
                           "after": check.after, "after_urdf": check.after_urdf}))
     else:
         _print_validation(check)
@@ -697,9 +716,15 @@ def _parser() -> argparse.ArgumentParser:
     _model_args(p)
     p.set_defaults(run=_cmd_calibrate)
 
-    p = sub.add_parser("validate", help="position errors on held-out data, before and after")
+    p = sub.add_parser("validate", help="errors on held-out data, before and after, in the instrument's "
+                                        "units")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory")
-    p.add_argument("heldout", help="CSV of held-out measurements")
+    p.add_argument("heldout", help="CSV of held-out measurements of the calibration's kind: tool points "
+                                   "x,y,z (mm), poses x,y,z,qx,qy,qz,qw (mm, deg), reflectors x1,y1,z1,... "
+                                   "(mm), pixels u1,v1,... (px, with --camera) or plane touches (mm)")
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml", action="append",
+                   help="the camera's intrinsics for pixel data, as calibrate took them (twice for two "
+                        "cameras, camera 1's first)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     _robot_args(p, urdf_default="nominal.urdf beside CALIBRATED",
                 tool_frame_default="the one in report.json beside CALIBRATED, else tool")

@@ -25,7 +25,7 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
         em, covariance, columns, x = record_covariance(record)
         prediction = predict_from_covariance(em, covariance, columns, x, n_poses=record.n_poses)
         what = (f"{args.calibration}: the identified covariance ({record.n_poses} poses, sigma "
-                f"{record.sigma_mm:.4g} mm)")
+                f"{record.sigma:.4g} {record.sigma_unit})")
     else:
         em = ErrorModel(load_robot(args.urdf, args.tool_frame))
         q = read_poses(args.poses, em.n_joints)

@@ -13,7 +13,8 @@ prediction needs::
     dq = model.joint_corrections(q_rad, payload_kg)    # (N, n): the arm sits at q + dq
 
 Units: joints in rad (m for a prismatic joint), positions in mm in the instrument frame
-(the tracker's), payload in kg. ``model.json``, schema ``"ta40-calib/model"`` version 1::
+(the tracker's), payload in kg. ``model.json``, schema ``"ta40-calib/model"`` version 2
+(version 1, without ``sigma`` and ``sigma_unit``, is read too: its ``sigma_mm`` as mm)::
 
     schema, schema_version
     model                  geometric | compliance | harmonic1 | harmonic | full
@@ -25,7 +26,9 @@ Units: joints in rad (m for a prismatic joint), positions in mm in the instrumen
     identified             [name]: the fitted ones, the covariance's order
     covariance             identified x identified, in their units (null: not determined)
     registration           {rotation (3x3), translation_mm}: instrument <- robot base
-    sigma_mm               the fit's position noise
+    sigma, sigma_unit      the fit's noise per coordinate and its unit: "mm" (positions), "px"
+                           (a camera)
+    sigma_mm               sigma when it is in mm, else null
 """
 
 from __future__ import annotations
@@ -56,7 +59,8 @@ Array = NDArray[np.float64]
 
 MODEL_JSON = "model.json"
 MODEL_SCHEMA = "ta40-calib/model"
-MODEL_SCHEMA_VERSION = 1
+MODEL_SCHEMA_VERSION = 2
+MODEL_READ_VERSIONS = (1, 2)
 
 
 class ModelFileError(CalibrationError):
@@ -84,7 +88,9 @@ def model_json(result: CalibrationResult, model_name: str) -> str:
         "covariance": [[float(c) if np.isfinite(c) else None for c in row] for row in result.covariance],
         "registration": {"rotation": result.registration.rotation.tolist(),
                          "translation_mm": result.registration.translation_mm.tolist()},
-        "sigma_mm": result.sigma_mm,
+        "sigma": result.sigma_mm,
+        "sigma_unit": result.measurement.sigma_unit,
+        "sigma_mm": result.sigma_mm if result.measurement.sigma_unit == "mm" else None,
     }
     return json.dumps(content, indent=1) + "\n"
 
@@ -104,7 +110,15 @@ class CalibratedModel:
     rotation: Array
     """Instrument <- base: p_instrument = rotation @ p_base + translation_mm."""
     translation_mm: Array
-    sigma_mm: float
+    sigma: float
+    """The fit's noise per coordinate, in ``sigma_unit``."""
+    sigma_unit: str = "mm"
+    """"mm", or "px" for a camera."""
+
+    @property
+    def sigma_mm(self) -> float | None:
+        """The fit's noise in mm; None when it is not a length (a camera's, in px)."""
+        return self.sigma if self.sigma_unit == "mm" else None
 
     @classmethod
     def load(cls, directory: str | Path) -> CalibratedModel:
@@ -138,8 +152,10 @@ class CalibratedModel:
                 raise ModelFileError(path, "is missing", key)
             return content[key]
 
-        if get("schema") != MODEL_SCHEMA or get("schema_version") != MODEL_SCHEMA_VERSION:
-            raise ModelFileError(path, f"must be {MODEL_SCHEMA!r} version {MODEL_SCHEMA_VERSION}", "schema")
+        version = get("schema_version")
+        if get("schema") != MODEL_SCHEMA or version not in MODEL_READ_VERSIONS:
+            raise ModelFileError(path, f"must be {MODEL_SCHEMA!r} version "
+                                 f"{' or '.join(map(str, MODEL_READ_VERSIONS))}", "schema")
         robot_info = get("robot")
         if not isinstance(robot_info, dict) or not isinstance(robot_info.get("tool_frame"), str):
             raise ModelFileError(path, "must be {urdf, tool_frame, joints}", "robot")
@@ -173,19 +189,27 @@ class CalibratedModel:
         try:
             rotation = np.array(registration["rotation"], float).reshape(3, 3)
             translation = np.array(registration["translation_mm"], float).reshape(3)
-            sigma = float(get("sigma_mm"))
         except (TypeError, KeyError, ValueError) as err:
             raise ModelFileError(path, "must hold rotation (3x3) and translation_mm (3)",
                                  "registration") from err
+        sigma_key, unit = ("sigma_mm", "mm") if version == 1 else ("sigma", get("sigma_unit"))
+        try:
+            sigma = float(get(sigma_key))
+        except (TypeError, ValueError) as err:
+            raise ModelFileError(path, "must be a number", sigma_key) from err
+        if unit not in ("mm", "px"):
+            raise ModelFileError(path, f"must be 'mm' or 'px', not {unit!r}", "sigma_unit")
         if not all(np.all(np.isfinite(v)) for v in (x, rotation, translation)):
             raise ModelFileError(path, "holds a value that is not finite", "parameters")
-        return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma)
+        return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma,
+                   str(unit))
 
     @classmethod
     def from_result(cls, result: CalibrationResult, name: str = "") -> CalibratedModel:
         """The model of a fit held in memory."""
         return cls(result.error_model, name, result.x, tuple(result.identifiable.indices), result.covariance,
-                   result.registration.rotation, result.registration.translation_mm, result.sigma_mm)
+                   result.registration.rotation, result.registration.translation_mm, result.sigma_mm,
+                   result.measurement.sigma_unit)
 
     @property
     def n_joints(self) -> int:

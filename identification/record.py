@@ -12,16 +12,20 @@ the per-pose table of ``poses.csv`` (:mod:`identification.pose_table`), and the 
 nominal URDF texts. Lengths are in mm and angles in rad wherever a name does not say
 otherwise; the per-pose table's columns are the measurement's (for ``"point"``: x, y, z, mm).
 
-``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 4``::
+``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 5``::
 
-    schema, schema_version     what the file is; this version reads versions 2 and 3 (READ_VERSIONS)
+    schema, schema_version     what the file is; this version reads versions 2 to 5 (READ_VERSIONS)
     robot                      {urdf, tool_frame, joints}: the nominal URDF's source, the
                                measured frame, the chain's joints in the CSV's order
     data                       {file, n_rows}: the measurement file and its data rows
-    measurement                {kind, noise}: "point" (a position per pose), "pose" or
-                               "reflectors", and the stated noise (a pose's position_noise_mm,
-                               rotation_noise_rad; a tracker model's tracker_radial_mm,
-                               tracker_angular_urad)
+    measurement                {kind, noise, reference}: "point" (a position per pose), "pose",
+                               "reflectors", "camera" or "planes", the stated noise (a pose's
+                               position_noise_mm, rotation_noise_rad; a tracker model's
+                               tracker_radial_mm, tracker_angular_urad; a camera's
+                               pixel_noise_px), and what the model was built on beyond its noise:
+                               for planes the reference planes their parameters are relative to
+                               ({plane_ids, normals, distances_mm}, robot root frame); {} for
+                               the others (version 5; {} when read from an older version)
     n_poses                    poses in the final fit (data rows less the outliers)
     outliers                   [{row, line, distance_mm}] left out of the fit
     outlier_rejection          {enabled, sigma_hat_mm, threshold_mm, factor, rule, decision,
@@ -36,7 +40,14 @@ otherwise; the per-pose table's columns are the measurement's (for ``"point"``: 
                                (reflector{j}.offset_{x,y,z}, mm in the tool frame); {} for
                                a point or a pose (version 3; absent in version 2)
     registration               {rotation (3x3), translation_mm}: instrument <- robot base
-    rms_residual_mm, max_residual_mm, sigma_mm             the fit, poses kept
+    rms_residual_mm, max_residual_mm                       the fit, poses kept
+    sigma, sigma_unit          the fit's noise per coordinate in its unit: "mm" for positions
+                               (a point, reflectors; a pose: its position noise, the noise
+                               scale x the stated position noise; planes: the distance to a
+                               plane), "px" for a camera (version 5)
+    sigma_mm                   sigma when it is in mm, else null (a camera); versions 2 to 4
+                               hold only sigma_mm, which is px for a camera: read as sigma_unit
+                               "px" there
     nominal_registered_rms_mm, nominal_registered_max_mm   nominal model registered, all rows
 
 Every ``*_mm`` distance is a position's (a pose's orientation rows, in rad, are not in
@@ -121,6 +132,7 @@ __all__ = [
     "RobotRecord",
     "as_record",
     "read_calibration",
+    "read_measurement_record",
     "read_robot_record",
     "write_calibration",
 ]
@@ -128,11 +140,14 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SCHEMA = "ta40-calib/calibration"
-SCHEMA_VERSION = 4
+SCHEMA_VERSION = 5
 """Version 2: the first with a schema; ``measurement`` became {kind, noise}. Version 3 adds
 ``instrument_estimates`` (reflector offsets); version 2 files are read with none. Version 4
-adds the error ``model`` and its cross-validated choice; versions 2 and 3 read as geometric."""
-READ_VERSIONS = (2, 3, 4)
+adds the error ``model`` and its cross-validated choice; versions 2 and 3 read as geometric.
+Version 5 adds ``sigma`` with ``sigma_unit`` (``sigma_mm`` null for a camera, whose noise is
+in px) and ``measurement.reference`` (the planes' reference placements)."""
+READ_VERSIONS = (2, 3, 4, 5)
+SIGMA_UNITS = ("mm", "px")
 REPORT_JSON = "report.json"
 CALIBRATED_URDF = "calibrated.urdf"
 NOMINAL_URDF = "nominal.urdf"
@@ -197,6 +212,9 @@ class MeasurementRecord:
     noise: Mapping[str, float] = field(default_factory=dict)
     """The measurement model's stated noise, by name with its unit (a pose's
     ``position_noise_mm``, ``rotation_noise_rad``; none for a point)."""
+    reference: Mapping[str, Any] = field(default_factory=dict)
+    """What the model was built on beyond its noise (planes: ``plane_ids``, ``normals``,
+    ``distances_mm`` of the reference planes their parameters are relative to); empty else."""
 
     @property
     def distance_unit(self) -> str:
@@ -343,8 +361,8 @@ class CalibrationRecord:
     registration: RegistrationRecord
     residuals: ResidualStatistics
     """The calibrated model, poses of the fit."""
-    sigma_mm: float
-    """sqrt(RSS / (3N - p)) of the fit."""
+    sigma: float
+    """The fit's noise per coordinate, in ``sigma_unit``: sqrt(RSS / (3N - p)) for a point."""
     nominal_registered: ResidualStatistics
     """The nominal model, best-fit registered on every data row."""
     condition_number: float
@@ -366,6 +384,13 @@ class CalibrationRecord:
     instrument: tuple[Estimate, ...] = ()
     """The instrument's own parameters estimated with the arm (reflector offsets, mm in the
     tool frame), with their standard deviations; none for a point or a pose."""
+    sigma_unit: str = "mm"
+    """Unit of ``sigma``: "mm", or "px" for a camera."""
+
+    @property
+    def sigma_mm(self) -> float | None:
+        """The fit's noise in mm; None when it is not a length (a camera's, in px)."""
+        return self.sigma if self.sigma_unit == "mm" else None
 
     @property
     def fixed(self) -> tuple[str, ...]:
@@ -395,7 +420,8 @@ class CalibrationRecord:
             "robot": {"urdf": self.robot.urdf, "tool_frame": self.robot.tool_frame,
                       "joints": list(self.robot.joints)},
             "data": {"file": self.data.file, "n_rows": self.data.n_rows},
-            "measurement": {"kind": self.measurement.kind, "noise": dict(self.measurement.noise)},
+            "measurement": {"kind": self.measurement.kind, "noise": dict(self.measurement.noise),
+                            "reference": dict(self.measurement.reference)},
             "n_poses": self.n_poses,
             "outliers": [_outlier_json(o) for o in self.outliers],
             "outlier_rejection": {
@@ -426,6 +452,8 @@ class CalibrationRecord:
             },
             "rms_residual_mm": self.residuals.rms_mm,
             "max_residual_mm": self.residuals.max_mm,
+            "sigma": self.sigma,
+            "sigma_unit": self.sigma_unit,
             "sigma_mm": self.sigma_mm,
             "nominal_registered_rms_mm": self.nominal_registered.rms_mm,
             "nominal_registered_max_mm": self.nominal_registered.max_mm,
@@ -557,6 +585,17 @@ def _noise_settings(model: MeasurementModel) -> dict[str, float]:
     return out
 
 
+def _reference_settings(model: MeasurementModel) -> dict[str, Any]:
+    """What ``model`` was built on beyond its noise, as JSON values: the reference planes of
+    planes (their parameters are small changes of them); nothing for the others."""
+    from .measurements import PlanesMeasurement
+
+    if not isinstance(model, PlanesMeasurement):
+        return {}
+    return {"plane_ids": list(model.plane_ids), "normals": model.normals.tolist(),
+            "distances_mm": np.asarray(model.distances_mm, float).tolist()}
+
+
 def _fit_residuals(result: CalibrationResult, measured: NDArray[np.float64],
                    calibrated: NDArray[np.float64],
                    outlier: NDArray[np.bool_]) -> ResidualStatistics:
@@ -632,7 +671,8 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
     return CalibrationRecord(
         robot=RobotRecord(robot.source, robot.tool_frame, tuple(em.joint_names)),
         data=DataRecord(data.source, len(data)),
-        measurement=MeasurementRecord(result.measurement.kind, _noise_settings(result.measurement)),
+        measurement=MeasurementRecord(result.measurement.kind, _noise_settings(result.measurement),
+                                      _reference_settings(result.measurement)),
         n_poses=result.n_poses,
         outliers=calibration.outliers,
         outlier_rejection=OutlierRejection(
@@ -650,7 +690,8 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
         registration=RegistrationRecord(tuple(map(tuple, result.registration.rotation.tolist())),
                                         tuple(result.registration.translation_mm.tolist())),
         residuals=_fit_residuals(result, measured, calibrated, outlier),
-        sigma_mm=result.sigma_mm,
+        sigma=result.sigma_mm,
+        sigma_unit=result.measurement.sigma_unit,
         nominal_registered=ResidualStatistics.of(nominal_registered, measured),
         condition_number=result.condition_number,
         iterations=result.iterations,
@@ -712,6 +753,13 @@ def read_robot_record(directory: str | Path) -> RobotRecord:
     URDFs (``validate`` needs the tool frame only)."""
     path = _report_path(Path(directory))
     return _parse(_read_text(path), path).robot
+
+
+def read_measurement_record(directory: str | Path) -> MeasurementRecord:
+    """The measurement of the calibration in ``directory``: its report.json read and checked
+    whole, as :func:`read_robot_record` reads it (``validate`` picks what to compare by it)."""
+    path = _report_path(Path(directory))
+    return _parse(_read_text(path), path).fields["measurement"]
 
 
 def _likely_cause(calibration: Calibration) -> str:
@@ -883,8 +931,10 @@ def _parse(text: str, path: str | Path) -> _Content:
     robot = RobotRecord(f.text("robot.urdf"), f.text("robot.tool_frame"), f.texts("robot.joints"))
     data = DataRecord(f.text("data.file"), f.integer("data.n_rows"))
     noise = f.mapping("measurement.noise", "name -> number")
+    reference = f.mapping("measurement.reference", "name -> value") if version >= 5 else {}
     measurement = MeasurementRecord(f.text("measurement.kind"),
-                                    {name: f.number(name, noise, "measurement.noise.") for name in noise})
+                                    {name: f.number(name, noise, "measurement.noise.") for name in noise},
+                                    reference)
 
     rejection = f.get("outlier_rejection")
     at = "outlier_rejection."
@@ -953,7 +1003,7 @@ def _parse(text: str, path: str | Path) -> _Content:
         registration=RegistrationRecord(tuple(map(tuple, rotation.tolist())),
                                         tuple(f.array("registration.translation_mm", (3,)).tolist())),
         residuals=ResidualStatistics(f.number("rms_residual_mm"), f.number("max_residual_mm")),
-        sigma_mm=f.number("sigma_mm"),
+        **_sigma(f, version, measurement.kind),
         nominal_registered=ResidualStatistics(f.number("nominal_registered_rms_mm"),
                                               f.number("nominal_registered_max_mm")),
         condition_number=f.number("condition_number"),
@@ -968,6 +1018,20 @@ def _parse(text: str, path: str | Path) -> _Content:
     )
     fields["model"] = _parse_model(f) if version >= 4 else ModelRecord()
     return _Content(fields, poses_file, f.integer("poses.n_rows"), f.texts("poses.columns"), path)
+
+
+def _sigma(f: _Fields, version: int, kind: str) -> dict[str, Any]:
+    """The record's ``sigma`` and ``sigma_unit``: version 5's keys, checked against its
+    ``sigma_mm``; before it only ``sigma_mm``, which held px for a camera."""
+    if version < 5:
+        return {"sigma": f.number("sigma_mm"), "sigma_unit": "px" if kind == "camera" else "mm"}
+    sigma, unit = f.number("sigma"), f.text("sigma_unit")
+    if unit not in SIGMA_UNITS:
+        raise f.fail("sigma_unit", f"is {unit!r}, not one of {', '.join(SIGMA_UNITS)}")
+    sigma_mm = f.optional_number("sigma_mm")
+    if sigma_mm != (sigma if unit == "mm" else None):
+        raise f.fail("sigma_mm", f"must be sigma when sigma_unit is mm and null otherwise, not {sigma_mm!r}")
+    return {"sigma": sigma, "sigma_unit": unit}
 
 
 def _parse_model(f: _Fields) -> ModelRecord:

@@ -1,26 +1,48 @@
-"""Held-out validation: position errors of the nominal and the calibrated arm on poses the
-fit has not seen.
+"""Held-out validation: errors of the nominal and the calibrated arm on poses the fit has
+not seen, for every instrument, in the measurement's own units.
 
     check = validate("out", read_measurements("valid.csv", 6))        # a calibration directory
     check = validate(record, heldout)                                  # or one in memory
     check = validate("out/calibrated.urdf", heldout, nominal=robot)   # or a URDF file
+    check = validate("out", pixels, cameras=[read_camera_info("cam.yaml")])  # a camera's
 
-*Before* is the nominal model, best-fit registered on the held-out data themselves (the
-best an uncalibrated arm can do); *after* is the complete calibrated model as written, with
-no fitting: model.json (:class:`identification.model.CalibratedModel`, joint terms and the
-data's ``payload_kg`` included) where the calibration has one, else the calibrated URDF;
-*after_urdf* is the calibrated URDF alone (the geometric approximation).
+*Before* is the nominal model with the instrument best fitted to the held-out data
+themselves (the best an uncalibrated arm can do); *after* is the complete calibrated model
+as written, with no fitting: model.json (:class:`identification.model.CalibratedModel`,
+joint terms and the data's ``payload_kg`` included) where the calibration has one, else the
+calibrated URDF; *after_urdf* is the calibrated URDF alone (the geometric approximation,
+tool points only).
+
+What is compared, per held-out file (it must be of the calibration's kind):
+
+* tool points ``x,y,z`` (a point or a pose calibration): each pose's distance, mm; before:
+  the nominal model registered by Kabsch on the held-out points;
+* poses ``x,y,z,qx,qy,qz,qw`` (a pose calibration): each pose's position distance, mm, and
+  orientation error, the angle of log3(R_measured^T R_predicted), deg;
+* several reflectors ``x1,y1,z1,...``: each seen reflector's distance, mm, with the
+  calibration's offsets;
+* a camera's pixels ``u1,v1,...``: each seen target's pixel distance, px, with the
+  calibrated camera pose(s) and target offsets (the intrinsics: ``cameras``, as calibrate
+  took them);
+* plane touches ``plane``: each touch's distance from its calibrated plane, mm.
+
+For the instruments, *before* fits the instrument's parameters (its frame, frame 0's
+errors; reflector or target offsets, camera 2's pose, plane placements) to the held-out
+data with the arm nominal, started as calibrate starts; *after* uses the record's
+registration and ``instrument_estimates``. Unseen entries (empty cells) are skipped.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ta40_pin.errors import CalibrationError, URDFError
+from ta40_pin.errors import ParameterError, URDFError
 from ta40_pin.robot import Robot
 
 from .data import DataFileError, MeasurementSet
@@ -32,14 +54,26 @@ from .record import (
     NOMINAL_URDF,
     REPORT_JSON,
     CalibrationRecord,
+    RecordFileError,
     ResidualStatistics,
     as_record,
+    read_measurement_record,
     read_robot_record,
 )
 from .threads import single_blas_thread
 from .workflow import Calibration, load_robot
 
+if TYPE_CHECKING:
+    from .measurements import CameraIntrinsics, MeasurementModel
+
 __all__ = ["Validation", "nominal_beside", "position_errors", "validate"]
+
+HEADERS = {"point": "q1..qn,x,y,z", "pose": "q1..qn,x,y,z,qx,qy,qz,qw",
+           "reflectors": "q1..qn,x1,y1,z1,x2,...", "camera": "q1..qn,u1,v1,...", "planes": "q1..qn,plane"}
+"""The header of each kind of held-out file, for messages."""
+COMPARED = {"point": "tool points", "pose": "poses", "reflectors": "reflector readings",
+            "camera": "target pixels", "planes": "plane touches"}
+"""What ``validate`` compares for each kind, for the CLI's line."""
 
 
 @dataclass(frozen=True)
@@ -53,6 +87,13 @@ class Validation:
     """The calibrated URDF alone (geometric errors only), no fitting."""
     model: str = "geometric"
     """The model behind ``after`` (model.json's; ``geometric`` for a URDF alone)."""
+    measurement: str = "point"
+    """What was compared: ``point`` (tool positions), ``pose``, ``reflectors``, ``camera``, ``planes``."""
+    unit: str = "mm"
+    """Unit of ``before`` and ``after`` (their keys ``rms_<unit>``, ``max_<unit>``): mm, or px
+    for a camera; a pose's orientation errors are in deg (``rms_deg``, ``max_deg``)."""
+    n_readings: int | None = None
+    """Readings compared (seen reflectors, target pixels, touches, poses); None: one per pose."""
 
 
 def position_errors(predicted_mm: NDArray[np.float64], measured_mm: NDArray[np.float64]) -> dict[str, float]:
@@ -79,8 +120,9 @@ def validate(
     calibrated: CalibrationRecord | Calibration | str | Path,
     data: MeasurementSet,
     nominal: Robot | None = None,
+    cameras: Sequence[CameraIntrinsics] = (),
 ) -> Validation:
-    """Position errors on held-out data before and after calibration.
+    """Errors on held-out data before and after calibration, in the measurement's units.
 
     ``calibrated`` is a calibration (a :class:`CalibrationRecord`, a :class:`Calibration`
     or a directory written by ``calibrate``), or a calibrated URDF file. The nominal robot
@@ -93,12 +135,43 @@ def validate(
     is more than ten times worse than the registered nominal model (another arm or another
     instrument set-up).
 
-    It compares tool points: held-out readings of another instrument (several reflectors)
-    are refused; check those with :meth:`CalibrationResult.predict_observations`.
+    Held-out readings of an instrument (a pose's orientation, several reflectors, a
+    camera's pixels, plane touches) are compared as that instrument measures them (module
+    docstring); ``cameras``: the intrinsics of a camera calibration, one per camera. Data
+    of another kind than the calibration's are refused, naming the file.
     """
-    if data.readings is not None:
-        raise CalibrationError(f"{data.source}: validate compares the tool point of held-out poses "
-                               f"(header q1..qn,x,y,z), and this file holds {data.measurement_kind} readings")
+    if isinstance(calibrated, (str, Path)) and not Path(calibrated).is_dir():
+        beside = Path(calibrated).parent
+        kind = read_measurement_record(beside).kind if (beside / REPORT_JSON).exists() else "point"
+        compared = _compared(kind, data, str(calibrated))
+        if compared != "point":
+            return _validate_instrument(CalibrationRecord.read(beside), data, nominal, cameras)
+    else:
+        record = as_record(calibrated)
+        if _compared(record.measurement.kind, data, record.source) != "point":
+            return _validate_instrument(record, data, nominal, cameras)
+        return _validate_points(record, data, nominal)
+    return _validate_points(calibrated, data, nominal)
+
+
+def _compared(kind: str, data: MeasurementSet, calibration: str) -> str:
+    """What to compare held-out ``data`` on for a calibration of ``kind``: ``point`` (tool
+    positions; a point or a pose calibration, a point or pose file), or the instrument's own
+    readings; data of another kind are refused."""
+    given = data.measurement_kind
+    if kind in ("point", "pose") and given in ("point", "pose"):
+        return "pose" if kind == given == "pose" else "point"
+    if given != kind:
+        raise DataFileError(
+            data.source, f"holds {given} readings (header {HEADERS.get(given, given)}), but the calibration "
+            f"{calibration} was made from {kind} readings: validate it with held-out data of its kind "
+            f"(header {HEADERS.get(kind, kind)})")
+    return kind
+
+
+def _validate_points(calibrated: CalibrationRecord | Calibration | str | Path, data: MeasurementSet,
+                     nominal: Robot | None) -> Validation:
+    """Tool points (the module docstring's first case)."""
     complete: CalibratedModel | None = None
     if isinstance(calibrated, (str, Path)) and not Path(calibrated).is_dir():
         nominal = nominal_beside(calibrated) if nominal is None else nominal
@@ -152,3 +225,131 @@ def validate(
             "these held-out data must come from one arm and one instrument set-up)"
         )
     return check
+
+
+def _validate_instrument(record: CalibrationRecord, data: MeasurementSet, nominal: Robot | None,
+                         cameras: Sequence[CameraIntrinsics]) -> Validation:
+    """An instrument's own readings (a pose, reflectors, a camera, planes): module docstring."""
+    from .estimation import fit_data
+    from .measurements import measurement_for
+    from .redundancy import analytical_elimination
+
+    nominal = record.nominal_robot() if nominal is None else nominal
+    em = ErrorModel(nominal)
+    if em.n_joints != data.n_joints:
+        raise DataFileError(data.source, f"{data.n_joints} joint columns, but {nominal.source} has "
+                            f"{em.n_joints} joints in its chain")
+    kind = record.measurement.kind
+    options = _model_options(record, data, cameras)
+    start = measurement_for(em, data, kind, **options)  # sized to the held-out data, as calibrate does
+    model = _recorded_model(record, start, options)
+    recorded = tuple(e.name for e in record.instrument)
+    names = tuple(model.instrument_layout.names)
+    if names != recorded:
+        raise DataFileError(
+            data.source, f"its readings need the instrument parameters {_listed(names)}, but the calibration "
+            f"{record.source} estimated {_listed(recorded)}: held-out data must come from the "
+            "calibration's instrument set-up (the same reflectors, targets, cameras or planes)")
+
+    if record.model_json:
+        complete = CalibratedModel.from_text(record.model_json, nominal, record._side_file(MODEL_JSON))
+        em_after, x_after, name = complete.error_model, complete.x, complete.name
+    else:  # schema version 2: the geometric estimates of report.json
+        em_after, x_after, name = em, _estimates(record, em), "geometric"
+    instrument = np.array([e.value for e in record.instrument])
+    after = model.linearize(em_after, x_after, instrument, record.registration.transform(), data)
+    unit = model.sigma_unit  # mm, or px for a camera: the unit of a reading
+    after_errors, n_readings = _reading_errors(model, after.residual, model.mask(data), unit)
+
+    kept = analytical_elimination(em, start)  # the nominal arm: only the instrument frame (frame 0) moves
+    frame0 = kept.without([n for n in kept.names if not n.startswith("frame0.")], "validate: the nominal arm")
+    fitted, _ = fit_data(em, data, start, frame0)
+    before_errors, _ = _reading_errors(start, fitted.residuals, start.mask(data), unit)
+    check = Validation(n_poses=len(data), before=before_errors, after=after_errors, model=name,
+                       measurement=kind, unit=unit, n_readings=n_readings)
+    rms_after, rms_before = after_errors[f"rms_{unit}"], before_errors[f"rms_{unit}"]
+    if rms_after > 10.0 * rms_before and rms_after > 1.0:
+        raise DataFileError(
+            data.source, f"after calibration the RMS error is {rms_after:.4g} {unit}, against "
+            f"{rms_before:.4g} {unit} for the nominal model with the instrument fitted to these data: the "
+            f"files probably do not belong together (the calibration {record.source} and these held-out "
+            "data must come from one arm and one instrument set-up)")
+    return check
+
+
+def _model_options(record: CalibrationRecord, data: MeasurementSet,
+                   cameras: Sequence[CameraIntrinsics]) -> dict[str, Any]:
+    """The measurement model's settings of the calibration: its stated noise, the cameras."""
+    from .measurements import TrackerNoise
+
+    noise = dict(record.measurement.noise)
+    options: dict[str, Any] = {k: v for k, v in noise.items() if not k.startswith("tracker_")}
+    if "tracker_radial_mm" in noise and "tracker_angular_urad" in noise:
+        options["noise"] = TrackerNoise(noise["tracker_radial_mm"], noise["tracker_angular_urad"])
+    if record.measurement.kind == "camera":
+        if not cameras:
+            raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
+                                 "camera_info.yaml (once per camera, as to calibrate)")
+        if len(cameras) > 2:
+            raise ParameterError(f"{len(cameras)} cameras given: at most two cameras are read")
+        options.update(intrinsics=cameras[0], second=cameras[1] if len(cameras) == 2 else None)
+    return options
+
+
+def _recorded_model(record: CalibrationRecord, start: MeasurementModel, options: dict[str, Any]
+                    ) -> MeasurementModel:
+    """The calibration's measurement model: ``start`` (sized to the held-out data), except for
+    planes, whose parameters are relative to the calibration's reference planes."""
+    from .measurements import PlanesMeasurement
+
+    if not isinstance(start, PlanesMeasurement):
+        return start
+    reference = record.measurement.reference
+    try:
+        ids = [int(i) for i in reference["plane_ids"]]
+        normals = np.array(reference["normals"], float).reshape(len(ids), 3)
+        distances = np.array(reference["distances_mm"], float).reshape(len(ids))
+    except (KeyError, TypeError, ValueError) as err:
+        raise RecordFileError(record.source, "must hold the planes' plane_ids, normals and distances_mm "
+                              "(written from schema version 5 on)", "measurement.reference",
+                              fix="re-run ta40-calib calibrate to validate plane touches") from err
+    return PlanesMeasurement(ids, normals, distances, **options)
+
+
+def _estimates(record: CalibrationRecord, em: ErrorModel) -> NDArray[np.float64]:
+    """report.json's estimates as a parameter vector of ``em`` (the others 0)."""
+    x = np.zeros(em.n_parameters)
+    names = list(em.names)
+    for estimate in record.estimates:
+        x[names.index(estimate.name)] = estimate.value
+    return x
+
+
+def _listed(names: Sequence[str]) -> str:
+    more = ", ..." if len(names) > 4 else ""
+    return f"{len(names)} ({', '.join(names[:4])}{more})" if names else "none"
+
+
+def _reading_errors(model: MeasurementModel, residual: NDArray[np.float64], seen: NDArray[np.bool_],
+                    unit: str) -> tuple[dict[str, float], int]:
+    """RMS and max of each seen reading's error, keys ``rms_<unit>``, ``max_<unit>``: a
+    point's distance, a pixel's, a touch's distance from its plane; for a pose, the position
+    distance (mm) and the orientation error's angle (``rms_deg``, ``max_deg``; poses with an
+    orientation). Returns them and the number of readings."""
+    from .measurements import PoseMeasurement
+
+    n = len(residual)
+    if isinstance(model, PoseMeasurement):
+        out = _rms_max(np.linalg.norm(residual[:, :3], axis=1), "mm")
+        oriented = seen[:, 3:].all(axis=1)
+        if oriented.any():
+            out.update(_rms_max(np.degrees(np.linalg.norm(residual[oriented, 3:], axis=1)), "deg"))
+        return out, n
+    size = model.reading_size
+    per_reading = np.linalg.norm(residual.reshape(n, -1, size), axis=2)
+    observed = seen.reshape(n, -1, size).all(axis=2)
+    return _rms_max(per_reading[observed], unit), int(observed.sum())
+
+
+def _rms_max(values: NDArray[np.float64], unit: str) -> dict[str, float]:
+    return {f"rms_{unit}": float(np.sqrt(np.mean(values**2))), f"max_{unit}": float(values.max())}

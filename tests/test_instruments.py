@@ -619,7 +619,7 @@ def test_calibrate_takes_pixels_with_a_camera_file(em, intrinsics, tmp_path, cap
                  "--out", str(tmp_path / "cal")]) == 0
     assert "identifiable parameters: 23 of 42" in capsys.readouterr().out
     report = json.loads((tmp_path / "cal" / "report.json").read_text())
-    assert report["measurement"] == {"kind": "camera", "noise": {"pixel_noise_px": 0.5}}
+    assert report["measurement"] == {"kind": "camera", "noise": {"pixel_noise_px": 0.5}, "reference": {}}
     assert len(report["instrument_estimates"]) == 6
 
 

@@ -99,7 +99,7 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
     assert (tmp_path / "cal" / "report.json").read_text() == text
     content = json.loads(text)
     assert (content["schema"], content["schema_version"]) == (SCHEMA, SCHEMA_VERSION)
-    assert content["measurement"] == {"kind": "point", "noise": {}}
+    assert content["measurement"] == {"kind": "point", "noise": {}, "reference": {}}
     assert list(content)[:3] == ["schema", "schema_version", "robot"]
     assert read.model_json == record.model_json != ""
     if case == "ur5_auto":
@@ -172,8 +172,8 @@ MALFORMED = {  # case: (report.json text, or changes to the real one; what the m
     "written before schemas": ({"schema": ..., "schema_version": ...}, "key 'schema' is missing"),
     "another schema": ({"schema": "pose-table"},
                        "key 'schema' is 'pose-table', not 'ta40-calib/calibration'"),
-    "a newer version": ({"schema_version": 5}, "key 'schema_version' is 5, and this ta40-calib reads "
-                                               "schema version 2, 3, 4 only"),
+    "a newer version": ({"schema_version": 6}, "key 'schema_version' is 6, and this ta40-calib reads "
+                                               "schema version 2, 3, 4, 5 only"),
     "no instrument estimates": ({"instrument_estimates": ...}, "key 'instrument_estimates' is missing"),
     "a version as text": ({"schema_version": "2"}, "key 'schema_version' must be an integer, not '2'"),
     "no tool frame": ({"robot__tool_frame": ...}, "key 'robot.tool_frame' is missing"),
@@ -215,7 +215,7 @@ def test_report_view_and_validate_refuse_a_malformed_report_json_with_the_same_l
 
 
 def test_the_reader_says_which_versions_it_reads(ur5):
-    assert READ_VERSIONS == (2, 3, SCHEMA_VERSION)
+    assert READ_VERSIONS == (2, 3, 4, SCHEMA_VERSION)
     record = CalibrationRecord.from_calibration(*ur5[:2])
     old = record.to_json().replace(f'"schema_version": {SCHEMA_VERSION}', '"schema_version": 1')
     with pytest.raises(RecordFileError) as caught:
@@ -223,7 +223,7 @@ def test_the_reader_says_which_versions_it_reads(ur5):
                                     source="old.json")
     assert caught.value.key == "schema_version" and caught.value.path == Path("old.json")
     assert str(caught.value).startswith("old.json: key 'schema_version' is 1, and this ta40-calib reads "
-                                        "schema version 2, 3, 4 only")
+                                        "schema version 2, 3, 4, 5 only")
     # versions 2 and 3 had no model: they read as a geometric calibration
     content = json.loads(record.to_json())
     content["schema_version"] = 3
@@ -303,9 +303,9 @@ def test_a_validation_from_the_directory_equals_the_one_from_its_urdf(written, u
     assert check == validate(CalibrationRecord.read(written), valid)
     for given in (written, written / "calibrated.urdf"):  # the command line takes either
         assert main(["validate", str(given), str(UR5_DATA / "valid.csv"), "--json"]) == 0
-        assert json.loads(capsys.readouterr().out) == {"n_poses": 500, "model": "geometric",
-                                                        "before": check.before, "after": check.after,
-                                                        "after_urdf": check.after_urdf}
+        assert json.loads(capsys.readouterr().out) == {
+            "n_poses": 500, "model": "geometric", "measurement": "point", "unit": "mm", "n_readings": None,
+            "before": check.before, "after": check.after, "after_urdf": check.after_urdf}
     # a geometric model.json predicts what its calibrated.urdf does
     assert check.after == pytest.approx(check.after_urdf, rel=1e-9)
 

@@ -81,6 +81,9 @@ class MeasurementModel(ABC):
     distance_unit: str = "mm"
     """Unit of the whitened per-pose distances the robust fit judges: mm for unit weights,
     'sigma' (multiples of the stated noise) for a whitened measurement."""
+    sigma_unit: str = "mm"
+    """Unit of :meth:`position_sigma_mm`'s value, the fit's noise per coordinate (the
+    result's ``sigma_mm``, the record's ``sigma``): "mm", or "px" for a camera."""
 
     @property
     def instrument_layout(self) -> ParameterLayout:

@@ -134,6 +134,7 @@ class CameraMeasurement(MeasurementModel):
     rows = 2  # per instance: 2 per target; no row a position (pixels)
     position_rows: tuple[int, ...] = ()
     reading_size = 2
+    sigma_unit = "px"
 
     def __init__(self, intrinsics: CameraIntrinsics | None = None, count: int = 1,
                  pixel_noise_px: float = 0.5, design_offsets_mm: Array | None = None,

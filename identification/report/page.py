@@ -123,6 +123,7 @@ def _summary(r: CalibrationRecord) -> dict:
           f"sigma {_num(rejection.sigma_hat_mm)} {unit}")
     position = "" if r.measurement.position_only else "position "  # a pose's rows also hold rad
     sigma = ("sigma = sqrt(RSS / (3N - p)) (mm)" if unit == "mm"
+             else "pixel noise: the fit's noise scale × the stated pixel noise (px)" if r.sigma_unit == "px"
              else "position noise: the fit's noise scale × the stated position noise (mm)")
     rows: list[list] = [
         ["data rows (count)", r.data.n_rows],
@@ -134,7 +135,7 @@ def _summary(r: CalibrationRecord) -> dict:
          + (f" ({len(r.fixed)} more fixed at nominal: not observable from these poses)" if r.fixed else "")],
         [f"RMS {position}residual after (mm)", _num(r.residuals.rms_mm)],
         [f"max {position}residual after (mm)", _num(r.residuals.max_mm)],
-        [sigma, _num(r.sigma_mm)],
+        [sigma, _num(r.sigma)],
         [f"RMS {position}residual before: nominal, registered, all data rows (mm)"
          if position else "RMS before: nominal, registered, all data rows (mm)",
          _num(r.nominal_registered.rms_mm)],
