@@ -610,9 +610,11 @@ def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, n
     """(measured, calibrated, nominal registered) positions per data row, (N, 3) mm.
 
     For a point or a pose, the tool point; for several reflectors, the first reflector seen
-    in that row, and the nominal model is the arm at zero errors with the offsets and
-    registration the fit started from; for plane touches (robot root frame), the calibrated
-    tool point, its foot on its estimated plane as "measured", and the nominal arm's point.
+    in that row (for a camera the first target camera 1 sees, else camera 2, its pixel as the
+    point on its ray at the calibrated depth, in camera 1's frame), and the nominal model is
+    the arm at zero errors with the offsets and registration the fit started from; for plane
+    touches (robot root frame), the calibrated tool point, its foot on its estimated plane as
+    "measured", and the nominal arm's point.
     """
     result, data = calibration.result, calibration.data
     em, model = result.error_model, result.measurement
@@ -628,13 +630,9 @@ def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, n
         targets = model.target_positions_mm(em, result.x, result.instrument, result.registration, data.q_rad)
         zero = np.zeros(em.n_parameters)
         start_targets = model.target_positions_mm(em, zero, start, registration, data.q_rad)
-        k2 = 2 * model.count  # camera 1's columns: its optical frame is the instrument frame
-        seen = model.mask(data)[:, :k2].reshape(len(data), -1, 2).all(axis=2)
-        first = np.argmax(seen, axis=1)
+        measured, first = model.ray_points_mm(data, targets, result.instrument)
         rows = np.arange(len(data))
-        calibrated = targets[rows, first]
-        pixels = model.observations(data)[:, :k2].reshape(len(data), -1, 2)[rows, first]
-        return model.on_rays_mm(pixels, calibrated[:, 2]), calibrated, start_targets[rows, first]
+        return measured, targets[rows, first], start_targets[rows, first]
     if isinstance(model, PlanesMeasurement):  # the tool point, and its foot on its estimated plane
         calibrated = result.predict_mm(data.q_rad)
         normals = model.planes(result.instrument)[0][model.plane_index(data)]

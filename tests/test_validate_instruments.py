@@ -74,6 +74,8 @@ def _rms(values):
 
 def test_validate_compares_reflector_readings_in_mm(em, tmp_path, capsys):
     """3 reflectors, 0.05 mm per coordinate: after = the noise's 3D distance (0.087 mm)."""
+    from identification.estimation import fit_data
+    from identification.measurements import ReflectorsMeasurement
     from identification.simulation import simulate_reflectors
 
     ex = simulate_reflectors(em, REFLECTORS_MM, 80, 100, noise=0.05, seed=1)
@@ -86,6 +88,10 @@ def test_validate_compares_reflector_readings_in_mm(em, tmp_path, capsys):
     noise_3d = 0.05 * np.sqrt(3)
     assert 0.9 < check["after"]["rms_mm"] / noise_3d < 1.25, check
     assert check["before"]["rms_mm"] > 10 * check["after"]["rms_mm"], check
+    # the noise on the readings plus the fit's own spread (Cramer-Rao, same fit in memory)
+    fit, _ = fit_data(em, ex.calibration, ReflectorsMeasurement(3))
+    expected = np.hypot(noise_3d, fit.predicted_observation_rms(ex.heldout))
+    assert 0.9 < check["after"]["rms_mm"] / expected < 1.1, (check, expected)
     # by hand: Pinocchio on calibrated.urdf, the offsets of report.json
     report = json.loads((cal / "report.json").read_text())
     offsets = np.array([[report["instrument_estimates"][f"reflector{j}.offset_{a}"]["value"] for a in "xyz"]
@@ -127,6 +133,9 @@ def test_validate_compares_a_cameras_pixels_in_px(em, tmp_path, capsys):
     report = json.loads((cal / "report.json").read_text())
     assert (report["sigma_unit"], report["sigma_mm"]) == ("px", None)
     assert 0.45 < report["sigma"] < 0.55  # the fitted pixel noise: 0.5 px simulated
+    assert main(["report", str(cal)]) == 0
+    assert "pixel noise: the fit's noise scale × the stated pixel noise (px)" in (
+        cal / "report" / "report.html").read_text()
     offsets = np.array([[report["instrument_estimates"][f"target{j}.offset_{a}"]["value"] for a in "xyz"]
                         for j in (1, 2)])
     rotation, position = _calibrated_tool(cal, ex.heldout.q_rad)
@@ -137,6 +146,44 @@ def test_validate_compares_a_cameras_pixels_in_px(em, tmp_path, capsys):
     seen = np.isfinite(distance)
     assert check["n_readings"] == int(seen.sum())
     assert check["after"]["rms_px"] == pytest.approx(_rms(distance[seen]), rel=1e-6)
+
+
+def test_validate_takes_two_cameras_as_calibrate_does(em, tmp_path, capsys):
+    """Camera 2's pixels follow camera 1's: --camera twice; once is refused, naming the file."""
+    from identification.measurements import read_camera_info
+    from identification.simulation import simulate_camera
+
+    (tmp_path / "camera.yaml").write_text(CAMERA_INFO)
+    camera = tmp_path / "camera.yaml"
+    ex = simulate_camera(em, TARGETS_MM, read_camera_info(camera), 60, 60, pixel_noise_px=0.5, seed=3,
+                         second_azimuth_deg=80.0)
+    cal = _calibrate(tmp_path, ex.calibration, "--camera", camera, "--camera", camera)
+    write_measurements(tmp_path / "heldout.csv", ex.heldout)
+    err = _refused(capsys, "validate", cal, tmp_path / "heldout.csv", "--camera", camera)
+    assert "heldout.csv" in err and "2 camera(s) but 1 camera_info" in err
+    check = _validate(capsys, cal, tmp_path / "heldout.csv", "--camera", camera, "--camera", camera)
+    seen = np.isfinite(ex.heldout.readings[:, ::2])  # u of each (camera, target)
+    assert check["unit"] == "px" and check["n_readings"] == int(seen.sum())
+    assert 0.9 < check["after"]["rms_px"] / (0.5 * np.sqrt(2)) < 1.25, check
+    assert check["before"]["rms_px"] > 3 * check["after"]["rms_px"], check
+
+    # the directory reads back: a pose camera 1 does not see has camera 2's ray point in poses.csv
+    import cv2
+
+    record = CalibrationRecord.read(cal)
+    pixels = ex.calibration.readings.reshape(-1, 2, 2, 2)  # pose, camera, target, (u, v)
+    only_second = ~np.isfinite(pixels[:, 0]).all(axis=2).any(axis=1)
+    assert only_second.sum() >= 1 and np.isfinite(record.poses.measured_mm).all()
+    estimates = {e.name: e.value for e in record.instrument}
+    rotation_21 = pin.exp3(np.array([estimates[f"camera2.rot_{a}"] for a in "xyz"]))
+    translation_21 = np.array([estimates[f"camera2.trans_{a}"] for a in "xyz"])
+    in_second = record.poses.measured_mm[only_second] @ rotation_21.T + translation_21
+    intrinsics = read_camera_info(camera)
+    projected = cv2.projectPoints(in_second.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), intrinsics.matrix,
+                                  intrinsics.distortion)[0].reshape(-1, 2)
+    second = pixels[only_second, 1]
+    first_seen = second[np.arange(len(second)), np.argmax(np.isfinite(second).all(axis=2), axis=1)]
+    np.testing.assert_allclose(projected, first_seen, atol=1e-6)
 
 
 def test_validate_compares_plane_touches_in_mm_of_plane_distance(em, tmp_path, capsys):

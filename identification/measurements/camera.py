@@ -39,7 +39,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
@@ -303,14 +303,43 @@ class CameraMeasurement(MeasurementModel):
                                           [])[0]
         return registration.apply(points.reshape(-1, 3)).reshape(len(q_rad), self.count, 3)
 
-    def on_rays_mm(self, pixels: Array, depth_mm: Array) -> Array:
-        """(N, 3) the points at ``depth_mm`` (optical z) on the rays of ``pixels`` (N, 2),
-        undistorted by ``cv2.undistortPoints``: a measured pixel as a position."""
+    def on_rays_mm(self, pixels: Array, depth_mm: Array, intrinsics: CameraIntrinsics | None = None) -> Array:
+        """(N, 3) the points at ``depth_mm`` (optical z) on the rays of ``pixels`` (N, 2) of the
+        camera ``intrinsics`` (camera 1's by default), undistorted by ``cv2.undistortPoints``:
+        a measured pixel as a position in that camera's frame."""
         import cv2
 
+        camera = intrinsics or self.intrinsics
         normalised = cv2.undistortPoints(np.ascontiguousarray(pixels, dtype=np.float64).reshape(-1, 1, 2),
-                                         self.intrinsics.matrix, self.intrinsics.distortion).reshape(-1, 2)
+                                         camera.matrix, camera.distortion).reshape(-1, 2)
         return np.column_stack([normalised * depth_mm[:, None], depth_mm])
+
+    def ray_points_mm(self, data: MeasurementSet, targets_mm: Array,
+                      instrument: Array) -> tuple[Array, NDArray[np.intp]]:
+        """One seen reading per pose as a position in camera 1's frame (the instrument frame):
+        camera 1's first seen target, else camera 2's; the point on its pixel's ray at the
+        depth of ``targets_mm`` (N, k, 3, camera 1's frame), for camera 2 taken through its pose
+        in ``instrument``. Returns the points (N, 3) and each pose's target index (N,)."""
+        import pinocchio as pin
+
+        n, k = len(data), self.count
+        pixels = self.observations(data).reshape(n, self.cameras, k, 2)
+        seen: NDArray[np.bool_] = np.asarray(np.isfinite(pixels).all(axis=3))
+        by_first: NDArray[np.bool_] = np.asarray(seen[:, 0].any(axis=1))
+        target: NDArray[np.intp] = np.where(by_first, np.argmax(seen[:, 0], axis=1),
+                                            np.argmax(seen[:, -1], axis=1))
+        rows = np.arange(n)
+        chosen = targets_mm[rows, target]
+        out = np.empty((n, 3))
+        out[by_first] = self.on_rays_mm(pixels[rows, 0, target][by_first], chosen[by_first, 2])
+        if self.second is not None and not by_first.all():  # seen by camera 2 only
+            k3 = 3 * k
+            rotation_21, translation_21 = pin.exp3(instrument[k3 + 3: k3 + 6]), instrument[k3: k3 + 3]
+            other = ~by_first
+            in_second = chosen[other] @ rotation_21.T + translation_21
+            on_ray = self.on_rays_mm(pixels[rows, 1, target][other], in_second[:, 2], self.second)
+            out[other] = (on_ray - translation_21) @ rotation_21  # R_21^T (p_2 - t_21)
+        return out, target
 
     def whitening(self, data: MeasurementSet) -> Array:
         return np.broadcast_to(np.eye(self.rows) / self.pixel_noise_px, (len(data), self.rows, self.rows))
