@@ -319,3 +319,23 @@ def test_older_reports_read_their_sigma_in_the_unit_it_was_in(em, tmp_path):
         model.update(schema_version=1, sigma_mm=record.sigma)
         del model["sigma"], model["sigma_unit"]
         assert CalibratedModel.from_text(json.dumps(model), robot).sigma == record.sigma
+
+
+def test_validate_predicts_an_instrument_with_the_complete_model(em, tmp_path, capsys):
+    """A compliance calibration of reflectors: after is model.json's model (its joint terms
+    rebuilt from the file), the same as the fit in memory predicts."""
+    from identification.simulation import simulate_reflectors
+    from identification.workflow import calibrate_measurements
+
+    ex = simulate_reflectors(em, REFLECTORS_MM, 80, 60, noise=0.05, seed=7)
+    write_measurements(tmp_path / "cal.csv", ex.calibration)
+    assert main(["calibrate", str(tmp_path / "cal.csv"), "--out", str(tmp_path / "cal"),
+                 "--model", "compliance"]) == 0
+    write_measurements(tmp_path / "heldout.csv", ex.heldout)
+    check = _validate(capsys, tmp_path / "cal", tmp_path / "heldout.csv")
+    assert check["model"] == "compliance"
+    data = read_measurements(tmp_path / "cal.csv", 6)
+    fit = calibrate_measurements(load_ta40(), data, model="compliance").result
+    predicted = fit.predict_observations(read_measurements(tmp_path / "heldout.csv", 6))
+    distance = np.linalg.norm((predicted - ex.heldout.readings).reshape(60, 3, 3), axis=2)
+    assert check["after"]["rms_mm"] == pytest.approx(_rms(distance[np.isfinite(distance)]), rel=1e-6)

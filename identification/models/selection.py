@@ -146,8 +146,11 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
     full = IdentifiableSet(geometric.names + tuple(em.names[i] for i in extra),
                            geometric.indices + tuple(extra), tuple(eliminated),
                            geometric.measurement, geometric.method)
-    design = em.jacobian(np.zeros(em.n_parameters), data.q_rad, rows=measurement.rows,
-                         payload_kg=data.payload_kg)
+    if len(measurement.instrument_layout):  # its rows are not the tool frame's: its own design Jacobian
+        design = measurement.design_jacobian(em, data.q_rad)
+    else:
+        design = em.jacobian(np.zeros(em.n_parameters), data.q_rad, rows=measurement.rows,
+                             payload_kg=data.payload_kg)
     return nongeometric_elimination(em, full, design.reshape(-1, em.n_parameters))
 
 
