@@ -64,7 +64,7 @@ from .threads import single_blas_thread
 from .workflow import Calibration, load_robot
 
 if TYPE_CHECKING:
-    from .measurements import CameraIntrinsics, MeasurementModel
+    from .measurements import CameraIntrinsics, MeasurementModel, PlanesMeasurement
 
 __all__ = ["Validation", "nominal_beside", "position_errors", "validate"]
 
@@ -241,8 +241,8 @@ def _validate_instrument(record: CalibrationRecord, data: MeasurementSet, nomina
                             f"{em.n_joints} joints in its chain")
     kind = record.measurement.kind
     options = _model_options(record, data, cameras)
-    start = measurement_for(em, data, kind, **options)  # sized to the held-out data, as calibrate does
-    model = _recorded_model(record, start, options)
+    model = (_recorded_planes(record, data, options) if kind == "planes"
+             else measurement_for(em, data, kind, **options))  # sized to the held-out data
     recorded = tuple(e.name for e in record.instrument)
     names = tuple(model.instrument_layout.names)
     if names != recorded:
@@ -261,6 +261,8 @@ def _validate_instrument(record: CalibrationRecord, data: MeasurementSet, nomina
     unit = model.sigma_unit  # mm, or px for a camera: the unit of a reading
     after_errors, n_readings = _reading_errors(model, after.residual, model.mask(data), unit)
 
+    # planes start from the planes fitted to the nominal arm's touches, as calibrate does
+    start = measurement_for(em, data, kind, **options) if kind == "planes" else model
     kept = analytical_elimination(em, start)  # the nominal arm: only the instrument frame (frame 0) moves
     frame0 = kept.without([n for n in kept.names if not n.startswith("frame0.")], "validate: the nominal arm")
     fitted, _ = fit_data(em, data, start, frame0)
@@ -296,14 +298,12 @@ def _model_options(record: CalibrationRecord, data: MeasurementSet,
     return options
 
 
-def _recorded_model(record: CalibrationRecord, start: MeasurementModel, options: dict[str, Any]
-                    ) -> MeasurementModel:
-    """The calibration's measurement model: ``start`` (sized to the held-out data), except for
-    planes, whose parameters are relative to the calibration's reference planes."""
+def _recorded_planes(record: CalibrationRecord, data: MeasurementSet, options: dict[str, Any]
+                     ) -> PlanesMeasurement:
+    """The calibration's planes: its parameters are relative to the reference planes of the
+    record; every plane of ``data`` must be one of them."""
     from .measurements import PlanesMeasurement
 
-    if not isinstance(start, PlanesMeasurement):
-        return start
     reference = record.measurement.reference
     try:
         ids = [int(i) for i in reference["plane_ids"]]
@@ -313,7 +313,9 @@ def _recorded_model(record: CalibrationRecord, start: MeasurementModel, options:
         raise RecordFileError(record.source, "must hold the planes' plane_ids, normals and distances_mm "
                               "(written from schema version 5 on)", "measurement.reference",
                               fix="re-run ta40-calib calibrate to validate plane touches") from err
-    return PlanesMeasurement(ids, normals, distances, **options)
+    planes = PlanesMeasurement(ids, normals, distances, **options)
+    planes.plane_index(data)  # refuses a plane the calibration has not seen, naming the file
+    return planes
 
 
 def _estimates(record: CalibrationRecord, em: ErrorModel) -> NDArray[np.float64]:

@@ -211,6 +211,12 @@ def test_validate_compares_plane_touches_in_mm_of_plane_distance(em, tmp_path, c
     which = heldout.readings[:, 0].astype(int)
     off = np.einsum("ni,ni->n", position, normals[which]) - distances[which]
     assert check["after"]["rms_mm"] == pytest.approx(_rms(off), rel=1e-6)
+    # a plane the calibration has not seen
+    text = (tmp_path / "heldout.csv").read_text().splitlines()
+    text[-1] = text[-1].rsplit(",", 1)[0] + ",7"
+    (tmp_path / "other.csv").write_text("\n".join(text) + "\n")
+    err = _refused(capsys, "validate", cal, tmp_path / "other.csv")
+    assert "other.csv" in err and "plane ids [7] are not among [0, 1, 2]" in err, err
 
 
 def test_validate_compares_poses_in_mm_and_deg(em, tmp_path, capsys):
@@ -260,7 +266,11 @@ def test_validate_refuses_held_out_data_that_do_not_fit_the_calibration(em, tmp_
     text = (tmp_path / "two.csv").read_text().replace("q1,q2,q3,q4,q5,q6,", "q1,q2,q3,q4,q5,")
     (tmp_path / "five.csv").write_text(text)
     err = _refused(capsys, "validate", cal, tmp_path / "five.csv")
-    assert "five.csv" in err
+    assert "five.csv" in err and "names 5 joints but the robot's chain has 6" in err
+    other = simulate_reflectors(em, REFLECTORS_MM, 10, 30, noise=0.05, seed=9)  # another arm and tracker
+    write_measurements(tmp_path / "other.csv", other.heldout)
+    err = _refused(capsys, "validate", cal, tmp_path / "other.csv")
+    assert "other.csv" in err and "probably do not belong together" in err
     (tmp_path / "p").mkdir()
     point_cal = _calibrate(tmp_path / "p", simulate(em, 60, 10, 0.05, seed=5).calibration)
     write_measurements(tmp_path / "reflectors.csv", ex.heldout)
