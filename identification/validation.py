@@ -49,6 +49,7 @@ from .data import DataFileError, MeasurementSet
 from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import register_points
+from .metrics import rms
 from .model import MODEL_JSON, CalibratedModel
 from .record import (
     NOMINAL_URDF,
@@ -354,4 +355,4 @@ def _reading_errors(model: MeasurementModel, residual: NDArray[np.float64], seen
 
 
 def _rms_max(values: NDArray[np.float64], unit: str) -> dict[str, float]:
-    return {f"rms_{unit}": float(np.sqrt(np.mean(values**2))), f"max_{unit}": float(values.max())}
+    return {f"rms_{unit}": rms(values), f"max_{unit}": float(values.max()) if values.size else float("nan")}
