@@ -124,8 +124,8 @@ def run_case(robot, calib: MeasurementSet, heldout: MeasurementSet, truth_mm: np
             rows[model]["chosen"] = selection.chosen
             for c in selection.candidates:
                 rows.setdefault(c.name, {}).update(
-                    {"cv_rms_mm": None if c.skipped else c.cv_rms_mm,
-                     "cv_se_mm": None if c.skipped else c.cv_se_mm, "cv_skipped": c.skipped})
+                    {"cv_rms": None if c.skipped else c.cv_rms,
+                     "cv_se": None if c.skipped else c.cv_se, "cv_skipped": c.skipped})
     return rows
 
 
@@ -220,8 +220,8 @@ def main() -> None:
             if "error" in row:
                 lines.append(f"{name:20s} {model:10s} {row['error'][:70]}")
                 continue
-            cv = "-" if row.get("cv_rms_mm") is None else f"{row['cv_rms_mm']:.4f}"
-            se = "-" if row.get("cv_se_mm") is None else f"{row['cv_se_mm']:.4f}"
+            cv = "-" if row.get("cv_rms") is None else f"{row['cv_rms']:.4f}"
+            se = "-" if row.get("cv_se") is None else f"{row['cv_se']:.4f}"
             label = f"auto:{row['chosen']}" if model == "auto" else model
             lines.append(f"{name:20s} {label:10s} {row['parameters']:6d} {cv:>8s} {se:>7s} "
                          f"{row['held_out_rms_mm']:11.4f} {row['seconds']:6.2f}")

@@ -353,7 +353,7 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     ident = result.identifiable
     selection = calibration.selection
     if selection is not None:
-        cells = [f"{c.name} {c.cv_rms_mm:.4f}+-{c.cv_se_mm:.4f} mm ({c.n_parameters} parameters)"
+        cells = [f"{c.name} {c.cv_rms:.4f}+-{c.cv_se:.4f} {selection.unit} ({c.n_parameters} parameters)"
                  if not c.skipped else f"{c.name} skipped ({c.skipped})" for c in selection.candidates]
         print(f"model: {selection.chosen}, by {selection.folds}-fold cross-validation "
               f"(CV RMS: {'; '.join(cells)}): {selection.reason}")

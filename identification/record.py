@@ -61,9 +61,11 @@ them), except the robust fit's: ``distance_mm`` of the outliers and kept candida
     model                      {name, requested, terms, selection}: the error model fitted
                                (geometric, compliance, harmonic1, harmonic, full), the one asked
                                for (or auto), its joint terms (as model.json has them), and for
-                               auto the cross-validation: {folds, seed, rule, reason, candidates:
-                               [{name, n_parameters, cv_rms_mm, cv_se_mm, fold_rms_mm, skipped}]}
-                               (null CV values for a skipped candidate); version 4 only
+                               auto the cross-validation: {folds, seed, rule, reason, unit,
+                               candidates: [{name, n_parameters, cv_rms, cv_se, fold_rms,
+                               skipped}]} (CV values in ``unit``: mm, or px for a camera; null
+                               for a skipped candidate); version 4 and later (version 4: keys
+                               cv_rms_mm, cv_se_mm, fold_rms_mm, no unit: mm)
 
 Version 2 has no ``model``: it reads as a geometric calibration. Version 1 (no ``schema``
 key, ``measurement`` a string) is not read: re-run ``calibrate``.
@@ -145,7 +147,9 @@ SCHEMA_VERSION = 5
 ``instrument_estimates`` (reflector offsets); version 2 files are read with none. Version 4
 adds the error ``model`` and its cross-validated choice; versions 2 and 3 read as geometric.
 Version 5 adds ``sigma`` with ``sigma_unit`` (``sigma_mm`` null for a camera, whose noise is
-in px) and ``measurement.reference`` (the planes' reference placements)."""
+in px), ``measurement.reference`` (the planes' reference placements), and the model
+selection's ``unit`` with ``cv_rms``, ``cv_se``, ``fold_rms`` (version 4's ``cv_rms_mm``...:
+auto cross-validated point and pose data only, in mm)."""
 READ_VERSIONS = (2, 3, 4, 5)
 SIGMA_UNITS = ("mm", "px")
 REPORT_JSON = "report.json"
@@ -305,10 +309,10 @@ class CandidateRecord:
 
     name: str
     n_parameters: int
-    cv_rms_mm: float | None
+    cv_rms: float | None
     """None when skipped."""
-    cv_se_mm: float | None
-    fold_rms_mm: tuple[float, ...] = ()
+    cv_se: float | None
+    fold_rms: tuple[float, ...] = ()
     skipped: str = ""
 
 
@@ -325,6 +329,8 @@ class ModelRecord:
     folds: int | None = None
     seed: int | None = None
     reason: str = ""
+    unit: str = "mm"
+    """Of the candidates' CV values: mm, or px for a camera."""
 
     @property
     def rule(self) -> str:
@@ -474,9 +480,9 @@ class CalibrationRecord:
                 "terms": [dict(t) for t in self.model.terms],
                 "selection": None if not self.model.candidates else {
                     "folds": self.model.folds, "seed": self.model.seed, "rule": self.model.rule,
-                    "reason": self.model.reason,
-                    "candidates": [{"name": c.name, "n_parameters": c.n_parameters, "cv_rms_mm": c.cv_rms_mm,
-                                    "cv_se_mm": c.cv_se_mm, "fold_rms_mm": list(c.fold_rms_mm),
+                    "reason": self.model.reason, "unit": self.model.unit,
+                    "candidates": [{"name": c.name, "n_parameters": c.n_parameters, "cv_rms": c.cv_rms,
+                                    "cv_se": c.cv_se, "fold_rms": list(c.fold_rms),
                                     "skipped": c.skipped} for c in self.model.candidates],
                 },
             },
@@ -724,10 +730,10 @@ def _model_record(calibration: Calibration) -> ModelRecord:
     def finite(v: float) -> float | None:
         return None if not np.isfinite(v) else float(v)
 
-    candidates = tuple(CandidateRecord(c.name, c.n_parameters, finite(c.cv_rms_mm), finite(c.cv_se_mm),
-                                       c.fold_rms_mm, c.skipped) for c in selection.candidates)
+    candidates = tuple(CandidateRecord(c.name, c.n_parameters, finite(c.cv_rms), finite(c.cv_se),
+                                       c.fold_rms, c.skipped) for c in selection.candidates)
     return ModelRecord(selection.chosen, calibration.requested_model, terms, candidates, selection.folds,
-                       selection.seed, selection.reason)
+                       selection.seed, selection.reason, selection.unit)
 
 
 def as_record(calibration: CalibrationRecord | Calibration | str | Path) -> CalibrationRecord:
@@ -1014,7 +1020,7 @@ def _parse(text: str, path: str | Path) -> _Content:
             {name: f.text(name, definitions, "observability.definitions.") for name in definitions},
         ),
     )
-    fields["model"] = _parse_model(f) if version >= 4 else ModelRecord()
+    fields["model"] = _parse_model(f, version) if version >= 4 else ModelRecord()
     return _Content(fields, poses_file, f.integer("poses.n_rows"), f.texts("poses.columns"), path)
 
 
@@ -1032,8 +1038,8 @@ def _sigma(f: _Fields, version: int, kind: str) -> dict[str, Any]:
     return {"sigma": sigma, "sigma_unit": unit}
 
 
-def _parse_model(f: _Fields) -> ModelRecord:
-    """report.json's ``model``, every key checked."""
+def _parse_model(f: _Fields, version: int) -> ModelRecord:
+    """report.json's ``model``, every key checked (version 4: the CV keys in mm)."""
     terms = f.items("model.terms")
     if not all(isinstance(t, dict) for t in terms):
         raise f.fail("model.terms", "must be a list of objects")
@@ -1042,20 +1048,24 @@ def _parse_model(f: _Fields) -> ModelRecord:
     if selection is None:
         return ModelRecord(name, requested, tuple(terms))
     at = "model.selection."
+    suffix = "_mm" if version < 5 else ""
+    unit = "mm" if version < 5 else f.text("unit", selection, at)
+    if unit not in SIGMA_UNITS:
+        raise f.fail(at + "unit", f"must be one of {', '.join(SIGMA_UNITS)}, not {unit!r}")
     candidates = []
     for i, c in enumerate(f.items("candidates", selection, at)):
         where = f"{at}candidates[{i}]."
-        folds = f.items("fold_rms_mm", c, where)
+        folds = f.items("fold_rms" + suffix, c, where)
         if not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in folds):
-            raise f.fail(where + "fold_rms_mm", "must be a list of numbers")
+            raise f.fail(where + "fold_rms" + suffix, "must be a list of numbers")
         candidates.append(CandidateRecord(
             f.text("name", c, where), f.integer("n_parameters", c, where),
-            f.optional_number("cv_rms_mm", c, where), f.optional_number("cv_se_mm", c, where),
+            f.optional_number("cv_rms" + suffix, c, where), f.optional_number("cv_se" + suffix, c, where),
             tuple(float(v) for v in folds), f.text("skipped", c, where)))
     if name not in {c.name for c in candidates}:
         raise f.fail("model.name", f"is {name!r}, not one of the candidates of model.selection")
     return ModelRecord(name, requested, tuple(terms), tuple(candidates), f.integer("folds", selection, at),
-                       f.integer("seed", selection, at), f.text("reason", selection, at))
+                       f.integer("seed", selection, at), f.text("reason", selection, at), unit)
 
 
 def _check_poses(content: _Content, poses: PoseTable, path: str | Path) -> None:

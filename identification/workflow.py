@@ -238,12 +238,6 @@ def calibrate_measurements(
         raise err.at(data.source) from err
     geometric_set = identifiable
     try:
-        if model == "auto" and len(mmodel.instrument_layout):
-            # cross-validating instruments with parameters of their own is not built: geometric
-            model = "geometric"
-            warnings.append(f"{data.source}: --model auto chose geometric: the cross-validation of the "
-                            f"models is built for instruments without parameters of their own, not "
-                            f"{mmodel.kind}")
         if model == "auto":
             sample = cv_sample(len(data))
             cv_data = data if sample is None else data.subset(sample)
@@ -256,7 +250,7 @@ def calibrate_measurements(
             start = selection.results.get(model, start)
         em = error_model_for(robot, model, payload, masses, lumped_masses_kg)
         identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
-        if selection is None and isinstance(em, NonGeometricModel) and not len(mmodel.instrument_layout):
+        if selection is None and isinstance(em, NonGeometricModel):
             # a model given: start from the geometric fit
             geometric_fit = fit_data(ErrorModel(robot), data, mmodel, geometric_set, start=start)[0]
             start = warm_start(em, identifiable, data, mmodel, geometric_fit)

@@ -135,7 +135,7 @@ for name, value in held.items():
           f"({fits[name].result.identifiable.count} parameters)")
 selection = fits["auto"].selection
 for c in selection.candidates:
-    print(f"  candidate {c.name:10s} CV RMS {c.cv_rms_mm:.3f} +- {c.cv_se_mm:.3f} mm")
+    print(f"  candidate {c.name:10s} CV RMS {c.cv_rms:.3f} +- {c.cv_se:.3f} mm")
 print(f"auto chose {selection.chosen}: {selection.reason}")
 assert held["geometric"] > 1.0  # the floor: over a millimetre
 assert held["compliance"] < 0.5 * held["geometric"]  # more than half of it gone, with 1 kg masses

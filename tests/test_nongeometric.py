@@ -191,7 +191,7 @@ def test_auto_selection_picks_the_true_kind_of_model():
         ex = simulate(ErrorModel(robot), n_poses=200, n_heldout=1, noise_mm=0.05, seed=3, **twin)
         selection = select_model(robot, ex.calibration, POINT, geometric, masses="lumped")
         chosen = selection.candidate(selection.chosen)
-        assert chosen.cv_rms_mm <= selection.candidate("geometric").cv_rms_mm
+        assert chosen.cv_rms <= selection.candidate("geometric").cv_rms
         if expected == "geometric":
             assert selection.chosen == "geometric", selection
         else:

@@ -107,6 +107,17 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
         assert [c["name"] for c in selection["candidates"]] == list(MODELS)
         assert content["model"]["name"] == calibration.selection.chosen != "geometric"
         assert content["model"]["requested"] == "auto"
+        assert selection["unit"] == "mm" and read.model.unit == "mm"
+        # version 4 held the same numbers as cv_rms_mm, cv_se_mm, fold_rms_mm, in mm, with no unit
+        old = json.loads(text)
+        old["schema_version"] = 4
+        old_selection = old["model"]["selection"]
+        del old_selection["unit"]
+        for c in old_selection["candidates"]:
+            for key in ("cv_rms", "cv_se", "fold_rms"):
+                c[key + "_mm"] = c.pop(key)
+        (tmp_path / "cal" / "report.json").write_text(json.dumps(old))
+        assert CalibrationRecord.read(tmp_path / "cal").model == read.model
 
 
 def test_a_pose_calibration_records_its_measurement_and_noise(tmp_path):
@@ -345,8 +356,8 @@ def test_the_page_shows_every_candidate_model_with_its_cross_validation_and_the_
     selection = calibration.selection
     assert [row[0] for row in rows] == [c.name for c in selection.candidates]
     for row, c in zip(rows, selection.candidates):
-        assert float(row[2]) == pytest.approx(c.cv_rms_mm, rel=1e-3)
-        assert float(row[3]) == pytest.approx(c.cv_se_mm, rel=1e-3)
+        assert float(row[2]) == pytest.approx(c.cv_rms, rel=1e-3)
+        assert float(row[3]) == pytest.approx(c.cv_se, rel=1e-3)
     assert [row[0] for row in rows if row[4] == "chosen"] == [selection.chosen]
     # the identifiable grid holds the frames; the joint terms are listed by the model section
     grid = _body(_parse(page), "identifiable")

@@ -56,7 +56,7 @@ def test_auto_gets_past_the_geometric_floor_of_each_twin_and_never_below_geometr
     held_auto, held_geometric = _held_out_mm(auto, experiment), _held_out_mm(geometric, experiment)
     assert held_auto <= ratio * held_geometric, (auto.selection, held_auto, held_geometric)
     chosen = auto.selection.candidate(auto.selection.chosen)
-    assert chosen.cv_rms_mm <= auto.selection.candidate("geometric").cv_rms_mm
+    assert chosen.cv_rms <= auto.selection.candidate("geometric").cv_rms
     if ratio > 1:  # pure geometric: the rule keeps the geometric model
         assert auto.selection.chosen == "geometric", auto.selection
     else:

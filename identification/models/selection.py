@@ -65,11 +65,11 @@ class Candidate:
     name: str
     n_parameters: int
     """Identified parameters (after every elimination)."""
-    cv_rms_mm: float
-    """RMS held-out distance over all rows, mm (NaN when skipped)."""
-    cv_se_mm: float
-    """Standard error of ``cv_rms_mm``: std of the fold RMS values / sqrt(k)."""
-    fold_rms_mm: tuple[float, ...] = ()
+    cv_rms: float
+    """RMS held-out distance per reading seen, in the selection's ``unit`` (NaN when skipped)."""
+    cv_se: float
+    """Standard error of ``cv_rms``: std of the fold RMS values / sqrt(k)."""
+    fold_rms: tuple[float, ...] = ()
     skipped: str = ""
     """Why it was not cross-validated (empty when it was)."""
 
@@ -85,6 +85,8 @@ class ModelSelection:
     reason: str
     results: Mapping[str, CalibrationResult] = field(default_factory=dict, repr=False, compare=False)
     """The fit of all rows of each cross-validated candidate (not part of the record)."""
+    unit: str = "mm"
+    """Of the CV values: a reading's unit, mm (a position, a reflector, a plane touch) or px."""
 
     def candidate(self, name: str) -> Candidate:
         for c in self.candidates:
@@ -156,8 +158,9 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
 
 def warm_start(em: ErrorModel, identifiable: IdentifiableSet, data: MeasurementSet,
                measurement: MeasurementModel, geometric: CalibrationResult) -> CalibrationResult:
-    """A start for fitting ``em`` from the geometric fit: its registration and errors, the
-    joint terms from one Gauss-Newton step on the linearisation there.
+    """A start for fitting ``em`` from the geometric fit: its registration, errors and
+    instrument parameters, the joint terms from one Gauss-Newton step on the linearisation
+    there (with the instrument's parameters).
 
     The problem is nearly linear, so Levenberg-Marquardt then needs a few iterations
     instead of dozens: its damping is slow along the ill-conditioned directions that
@@ -165,11 +168,13 @@ def warm_start(em: ErrorModel, identifiable: IdentifiableSet, data: MeasurementS
     x0 = np.zeros(em.n_parameters)
     x0[: len(geometric.x)] = geometric.x
     idx = np.array(identifiable.indices)
-    lin = measurement.linearize(em, x0, np.zeros(0), geometric.registration, data, columns=idx)
-    residual, jac = _whitened(measurement, data, lin.residual, lin.arm_jacobian)
-    flat = jac.reshape(-1, len(idx))
-    x0[idx] += _scaled_lstsq(flat, -residual.ravel())
-    return replace(geometric, error_model=em, identifiable=identifiable, x=x0)
+    lin = measurement.linearize(em, x0, geometric.instrument, geometric.registration, data, columns=idx)
+    residual, jac = _whitened(measurement, data, lin.residual,
+                              np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2))
+    step = _scaled_lstsq(jac.reshape(len(residual.ravel()), -1), -residual.ravel())
+    x0[idx] += step[: len(idx)]
+    return replace(geometric, error_model=em, identifiable=identifiable, x=x0,
+                   instrument=geometric.instrument + step[len(idx):])
 
 
 def _whitened(measurement: MeasurementModel, data: MeasurementSet, residual: Array,
@@ -193,9 +198,13 @@ def _scaled_lstsq(jac: Array, rhs: Array) -> Array:
 def _cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
                     measurement: MeasurementModel,
                     folds: list[np.ndarray]) -> tuple[float, float, tuple[float, ...]]:
-    """(CV RMS mm, its standard error, fold RMS values), from the linearisation at the fit of
+    """(CV RMS, its standard error, fold RMS values), from the linearisation at the fit of
     all rows: each fold's parameters are one Gauss-Newton step from that fit on the other
     folds' rows, and its prediction error the linearised residual of its own rows.
+
+    The RMS is per reading seen, in the measurement's own unit: the distance of a position
+    (mm; a pose's position rows), of a reflector (mm), of a pixel (px), of a plane touch
+    (mm). Entries not seen (a hidden reflector) count for nothing.
 
     The model is linear to a few micrometres over the steps between folds (tests compare
     it with full refits), and this costs k small least-squares solves instead of k fits.
@@ -206,7 +215,9 @@ def _cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
     if whitening is not None:
         predicted_minus_measured = np.einsum("nij,nj->ni", whitening, predicted_minus_measured)
     residual = predicted_minus_measured.ravel()
-    rows = list(measurement.position_rows)
+    rows = list(measurement.position_rows) or list(range(m))
+    seen = measurement.mask(data)[:, rows]
+    readings = seen.sum(axis=1) / measurement.reading_size  # positions, reflectors, pixels, touches
     squared = np.empty(len(data))
     fold_rms = []
     for test in folds:
@@ -218,11 +229,11 @@ def _cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
         predicted = (residual[test_rows] + jac[test_rows] @ step).reshape(-1, m)
         if whitening is not None:
             predicted = np.linalg.solve(whitening[test], predicted[..., None])[..., 0]
-        d2 = np.sum(predicted[:, rows] ** 2, axis=1)
-        squared[test] = d2
-        fold_rms.append(float(np.sqrt(d2.mean())))
+        squared[test] = np.sum(np.where(seen[test], predicted[:, rows], 0.0) ** 2, axis=1)
+        fold_rms.append(float(np.sqrt(squared[test].sum() / readings[test].sum())))
     k = len(folds)
-    return float(np.sqrt(squared.mean())), float(np.std(fold_rms, ddof=1) / np.sqrt(k)), tuple(fold_rms)
+    cv = float(np.sqrt(squared.sum() / readings.sum()))
+    return cv, float(np.std(fold_rms, ddof=1) / np.sqrt(k)), tuple(fold_rms)
 
 
 def select_model(
@@ -277,11 +288,11 @@ def select_model(
         candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
         results[name] = result
     ordered = sorted(candidates, key=lambda c: names.index(c.name))
-    chosen, reason = _choose(ordered)
-    return ModelSelection(tuple(ordered), chosen, folds, seed, reason, results)
+    chosen, reason = _choose(ordered, measurement.sigma_unit)
+    return ModelSelection(tuple(ordered), chosen, folds, seed, reason, results, measurement.sigma_unit)
 
 
-def _choose(candidates: list[Candidate]) -> tuple[str, str]:
+def _choose(candidates: list[Candidate], unit: str = "mm") -> tuple[str, str]:
     """The one-standard-error rule, never worse than geometric on CV."""
     fitted = sorted((c for c in candidates if not c.skipped), key=lambda c: c.n_parameters)
     geometric = next(c for c in candidates if c.name == "geometric")
@@ -289,13 +300,13 @@ def _choose(candidates: list[Candidate]) -> tuple[str, str]:
         raise CalibrationError(f"too few poses to cross-validate even the geometric model "
                                f"({geometric.skipped})")
     for i, c in enumerate(fitted):
-        better = [L for L in fitted[i + 1:] if L.cv_rms_mm < c.cv_rms_mm - L.cv_se_mm]
+        better = [L for L in fitted[i + 1:] if L.cv_rms < c.cv_rms - L.cv_se]
         if better:
             continue
-        if c.cv_rms_mm > geometric.cv_rms_mm:
+        if c.cv_rms > geometric.cv_rms:
             return "geometric", (f"{c.name} is worse than geometric on CV: geometric kept")
         if c.name == "geometric":
             return c.name, "no larger model predicts better by more than its standard error"
-        return c.name, (f"CV {c.cv_rms_mm:.4g} mm against geometric {geometric.cv_rms_mm:.4g} mm; no "
+        return c.name, (f"CV {c.cv_rms:.4g} {unit} against geometric {geometric.cv_rms:.4g} {unit}; no "
                         "larger model predicts better by more than its standard error")
     return "geometric", "no model chosen"  # unreachable: the largest is never beaten

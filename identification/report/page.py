@@ -242,11 +242,11 @@ def _model(r: CalibrationRecord) -> dict:
     rows = []
     for c in m.candidates:
         mark = Cell("chosen", "kept") if c.name == m.name else Cell(c.skipped and "skipped" or "")
-        rows.append([c.name, c.n_parameters, _num(c.cv_rms_mm), _num(c.cv_se_mm), mark,
+        rows.append([c.name, c.n_parameters, _num(c.cv_rms), _num(c.cv_se), mark,
                      c.skipped or ""])
     table = None if not rows else _table(
-        "model-candidates", ["model", "identified parameters", "CV RMS (mm)", "standard error (mm)",
-                             "", "why skipped"], rows, {1, 2, 3})
+        "model-candidates", ["model", "identified parameters", f"CV RMS ({m.unit})",
+                             f"standard error ({m.unit})", "", "why skipped"], rows, {1, 2, 3})
     return {"name": m.name, "requested": m.requested, "terms": terms, "table": table, "folds": m.folds,
             "seed": m.seed, "reason": m.reason, "rule": m.rule}
 
