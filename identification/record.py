@@ -56,6 +56,10 @@ them), except the robust fit's: ``distance_mm`` of the outliers and kept candida
 (:attr:`MeasurementRecord.distance_unit`): mm for a point, multiples of the stated noise
 ("sigma") for a pose, whose residual rows mix mm and rad.
     condition_number, iterations, converged, solver_message
+    initial_estimate           where the fit started: {kind: "nominal"} (the nominal arm
+                               registered on the data), or {kind: "axes", circles (file),
+                               joints (q columns with a circle), without_circle (q columns),
+                               circle_rms_mm} (circle point analysis; version 5)
     observability              {singular_values, indices, definitions}
     poses                      {file, n_rows, columns, description}: the side file poses.csv
     model                      {name, requested, terms, selection}: the error model fitted
@@ -149,7 +153,8 @@ adds the error ``model`` and its cross-validated choice; versions 2 and 3 read a
 Version 5 adds ``sigma`` with ``sigma_unit`` (``sigma_mm`` null for a camera, whose noise is
 in px), ``measurement.reference`` (the planes' reference placements), and the model
 selection's ``unit`` with ``cv_rms``, ``cv_se``, ``fold_rms`` (version 4's ``cv_rms_mm``...:
-auto cross-validated point and pose data only, in mm)."""
+auto cross-validated point and pose data only, in mm), and ``initial_estimate`` (older
+records started from the nominal arm)."""
 READ_VERSIONS = (2, 3, 4, 5)
 SIGMA_UNITS = ("mm", "px")
 REPORT_JSON = "report.json"
@@ -317,6 +322,27 @@ class CandidateRecord:
 
 
 @dataclass(frozen=True)
+class InitialRecord:
+    """Where the fit started (:attr:`identification.workflow.Calibration.initial`)."""
+
+    kind: str = "nominal"
+    """"nominal" (the nominal arm registered on the data) or "axes" (circle point analysis)."""
+    circles: str = ""
+    """The circle file (for "axes")."""
+    joints: tuple[str, ...] = ()
+    """q columns whose axis came from a circle."""
+    without_circle: tuple[str, ...] = ()
+    circle_rms_mm: float | None = None
+    """RMS distance of the estimate to its circle points."""
+
+    def to_dict(self) -> dict[str, Any]:
+        if self.kind == "nominal":
+            return {"kind": "nominal"}
+        return {"kind": self.kind, "circles": self.circles, "joints": list(self.joints),
+                "without_circle": list(self.without_circle), "circle_rms_mm": self.circle_rms_mm}
+
+
+@dataclass(frozen=True)
 class ModelRecord:
     """The error model fitted, and how it was chosen."""
 
@@ -392,6 +418,8 @@ class CalibrationRecord:
     tool frame), with their standard deviations; none for a point or a pose."""
     sigma_unit: str = "mm"
     """Unit of ``sigma``: "mm", or "px" for a camera."""
+    initial: InitialRecord = field(default_factory=InitialRecord)
+    """Where the fit started (version 5; older records: the nominal arm)."""
 
     @property
     def sigma_mm(self) -> float | None:
@@ -467,6 +495,7 @@ class CalibrationRecord:
             "iterations": self.iterations,
             "converged": self.converged,
             "solver_message": self.solver_message,
+            "initial_estimate": self.initial.to_dict(),
             "observability": {
                 "singular_values": list(self.observability.singular_values),
                 "indices": dict(self.observability.indices),
@@ -696,6 +725,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
         residuals=_fit_residuals(result, measured, calibrated, outlier),
         sigma=result.sigma_mm,
         sigma_unit=result.measurement.sigma_unit,
+        initial=_initial_record(calibration),
         nominal_registered=ResidualStatistics.of(nominal_registered, measured),
         condition_number=result.condition_number,
         iterations=result.iterations,
@@ -734,6 +764,14 @@ def _model_record(calibration: Calibration) -> ModelRecord:
                                        c.fold_rms, c.skipped) for c in selection.candidates)
     return ModelRecord(selection.chosen, calibration.requested_model, terms, candidates, selection.folds,
                        selection.seed, selection.reason, selection.unit)
+
+
+def _initial_record(calibration: Calibration) -> InitialRecord:
+    estimate = calibration.initial
+    if estimate is None:
+        return InitialRecord()
+    return InitialRecord("axes", estimate.source, tuple(f"q{c.joint + 1}" for c in estimate.circles),
+                         tuple(f"q{j + 1}" for j in estimate.without_circle), estimate.circle_rms_mm)
 
 
 def as_record(calibration: CalibrationRecord | Calibration | str | Path) -> CalibrationRecord:
@@ -1021,7 +1059,20 @@ def _parse(text: str, path: str | Path) -> _Content:
         ),
     )
     fields["model"] = _parse_model(f, version) if version >= 4 else ModelRecord()
+    fields["initial"] = _parse_initial(f) if version >= 5 else InitialRecord()
     return _Content(fields, poses_file, f.integer("poses.n_rows"), f.texts("poses.columns"), path)
+
+
+def _parse_initial(f: _Fields) -> InitialRecord:
+    """report.json's ``initial_estimate``, every key checked."""
+    kind = f.text("initial_estimate.kind")
+    if kind == "nominal":
+        return InitialRecord()
+    if kind != "axes":
+        raise f.fail("initial_estimate.kind", f"must be nominal or axes, not {kind!r}")
+    return InitialRecord(kind, f.text("initial_estimate.circles"), f.texts("initial_estimate.joints"),
+                         f.texts("initial_estimate.without_circle"),
+                         f.number("initial_estimate.circle_rms_mm"))
 
 
 def _sigma(f: _Fields, version: int, kind: str) -> dict[str, Any]:

@@ -168,6 +168,14 @@ def test_calibrate_initial_axes_from_the_command_line(tmp_path, capsys):
                                atol=1e-6)
     reports = [json.loads((tmp_path / name / "report.json").read_text()) for name in ("plain", "axes")]
     assert reports[1]["converged"] and reports[1]["iterations"] <= reports[0]["iterations"]
+    assert reports[0]["initial_estimate"] == {"kind": "nominal"}
+    started = reports[1]["initial_estimate"]
+    assert started["kind"] == "axes" and started["circles"] == str(circles)
+    assert started["joints"] == ["q1", "q2", "q3", "q4", "q5"] and started["without_circle"] == ["q6"]
+    assert axes.initial.circle_rms_mm == started["circle_rms_mm"] < 1.0
+    assert main(["report", str(tmp_path / "axes")]) == 0
+    page = (tmp_path / "axes" / "report" / "report.html").read_text()
+    assert f"circle point analysis of {circles}" in page
 
 
 def test_calibrate_initial_axes_refuses_what_it_cannot_use(tmp_path, capsys):

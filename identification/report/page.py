@@ -141,6 +141,7 @@ def _summary(r: CalibrationRecord) -> dict:
          _num(r.nominal_registered.rms_mm)],
         ["condition number of the scaled Jacobian (dimensionless)", _num(r.condition_number)],
         ["converged", "yes" if r.converged else Cell("NO", "bad")],
+        ["started from", _initial_text(r)],
         ["iterations (count)", r.iterations],
         ["solver message", r.solver_message],
         ["instrument frame from the robot base: distance (mm)", _num(float(np.linalg.norm(t)))],
@@ -233,6 +234,15 @@ def _observability(r: CalibrationRecord) -> dict:
         "none": NO_SINGULAR_VALUES if not o.singular_values else "",
         "table": _table("observability", ["index", "value (dimensionless)", "definition"], rows, {1}),
     }
+
+
+def _initial_text(r: CalibrationRecord) -> str:
+    i = r.initial
+    if i.kind == "nominal":
+        return "the nominal arm, registered on the data"
+    without = f"; {', '.join(i.without_circle)} without a usable circle" if i.without_circle else ""
+    return (f"circle point analysis of {i.circles} (axes of {', '.join(i.joints)}{without}; "
+            f"RMS {_num(i.circle_rms_mm)} mm on its points)")
 
 
 def _model(r: CalibrationRecord) -> dict:
