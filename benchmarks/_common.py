@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import platform
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -39,3 +40,14 @@ def emit(report: dict, table: str, json_out: Path | None) -> None:
     if json_out:
         json_out.parent.mkdir(parents=True, exist_ok=True)
         json_out.write_text(text + "\n", encoding="utf-8")
+
+
+def seeds_main(description: str, run: Callable[[int], dict], table: Callable[[dict], str],
+               seeds: int) -> None:
+    """The command line of a benchmark over random seeds: ``--seeds N --json-out PATH``."""
+    parser = argparse.ArgumentParser(description=description)
+    parser.add_argument("--seeds", type=positive_int, default=seeds)
+    parser.add_argument("--json-out", type=Path)
+    args = parser.parse_args()
+    report = run(args.seeds)
+    emit(report, table(report), args.json_out)

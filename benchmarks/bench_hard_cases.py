@@ -23,11 +23,10 @@ poses (valid.csv for the real UR5). Targets: every case succeeds, no rows flagge
 
 from __future__ import annotations
 
-import argparse
 import time
 from pathlib import Path
 
-from _common import emit, environment, positive_int
+from _common import environment, seeds_main
 
 from identification.data import MeasurementSet, read_measurements
 from identification.error_model import ErrorModel
@@ -116,12 +115,7 @@ def table(report: dict) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=positive_int, default=3)
-    parser.add_argument("--json-out", type=Path)
-    args = parser.parse_args()
-    report = run(args.seeds)
-    emit(report, table(report), args.json_out)
+    seeds_main(__doc__.splitlines()[0], run, table, seeds=3)
 
 
 if __name__ == "__main__":

@@ -38,13 +38,11 @@ weights give a ratio ~1: the weights match the noise.
 
 from __future__ import annotations
 
-import argparse
 import math
 import time
-from pathlib import Path
 
 import numpy as np
-from _common import emit, environment, positive_int
+from _common import environment, seeds_main
 
 from identification.data import MeasurementSet
 from identification.error_model import ErrorModel
@@ -185,12 +183,7 @@ def table(report: dict) -> str:
 
 
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--seeds", type=positive_int, default=12)
-    parser.add_argument("--json-out", type=Path)
-    args = parser.parse_args()
-    report = run(args.seeds)
-    emit(report, table(report), args.json_out)
+    seeds_main(__doc__.splitlines()[0], run, table, seeds=12)
 
 
 if __name__ == "__main__":
