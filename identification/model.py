@@ -29,12 +29,19 @@ Units: joints in rad (m for a prismatic joint), positions in mm in the instrumen
     sigma, sigma_unit      the fit's noise per coordinate and its unit: "mm" (positions), "px"
                            (a camera)
     sigma_mm               sigma when it is in mm, else null
+    targets                for reflectors and a camera's targets: {names, offsets_mm (k x 3, in
+                           the tool frame), covariance ((p + 3k) x (p + 3k): the identified
+                           parameters, then the offsets)}; null for a point, a pose, planes
+                           (version 3)
+
+With targets, :meth:`CalibratedModel.target_positions_mm` and ``target_std_mm`` predict
+where each one is (``ta40-calib predict`` writes them instead of the tool point).
 """
 
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -59,8 +66,8 @@ Array = NDArray[np.float64]
 
 MODEL_JSON = "model.json"
 MODEL_SCHEMA = "ta40-calib/model"
-MODEL_SCHEMA_VERSION = 2
-MODEL_READ_VERSIONS = (1, 2)
+MODEL_SCHEMA_VERSION = 3
+MODEL_READ_VERSIONS = (1, 2, 3)
 
 
 class ModelFileError(CalibrationError):
@@ -91,8 +98,30 @@ def model_json(result: CalibrationResult, model_name: str) -> str:
         "sigma": result.sigma_mm,
         "sigma_unit": result.measurement.sigma_unit,
         "sigma_mm": result.sigma_mm if result.measurement.sigma_unit == "mm" else None,
+        "targets": _targets_json(result),
     }
     return json.dumps(content, indent=1) + "\n"
+
+
+def _target_names(result: CalibrationResult) -> list[str]:
+    """The reflectors' or camera targets' names, in the instrument layout's order (their
+    offsets come first there)."""
+    names = []
+    for p in result.measurement.instrument_layout:
+        if p.kind == "offset" and p.frame not in names:
+            names.append(p.frame)
+    return names
+
+
+def _targets_json(result: CalibrationResult) -> dict[str, Any] | None:
+    names = _target_names(result)
+    if not names or result.joint_covariance is None:
+        return None
+    k3, p = 3 * len(names), len(result.identifiable.indices)
+    kept = list(range(p)) + [p + i for i in range(k3)]
+    covariance = result.joint_covariance[np.ix_(kept, kept)]
+    return {"names": names, "offsets_mm": result.instrument[:k3].reshape(-1, 3).tolist(),
+            "covariance": [[float(c) if np.isfinite(c) else None for c in row] for row in covariance]}
 
 
 @dataclass(frozen=True, eq=False)
@@ -114,6 +143,12 @@ class CalibratedModel:
     """The fit's noise per coordinate, in ``sigma_unit``."""
     sigma_unit: str = "mm"
     """"mm", or "px" for a camera."""
+    target_names: tuple[str, ...] = ()
+    """Reflectors or camera targets on the tool (``reflector1``..., ``target1``...), if any."""
+    target_offsets_mm: Array = field(default_factory=lambda: np.zeros((0, 3)))
+    """(k, 3) their offsets in the tool frame."""
+    target_covariance: Array | None = None
+    """Of (the identified parameters, the offsets), for the targets' uncertainty."""
 
     @property
     def sigma_mm(self) -> float | None:
@@ -201,15 +236,20 @@ class CalibratedModel:
             raise ModelFileError(path, f"must be 'mm' or 'px', not {unit!r}", "sigma_unit")
         if not all(np.all(np.isfinite(v)) for v in (x, rotation, translation)):
             raise ModelFileError(path, "holds a value that is not finite", "parameters")
+        target_names, offsets, target_covariance = _read_targets(get("targets") if version >= 3 else None,
+                                                                 len(index), path)
         return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma,
-                   str(unit))
+                   str(unit), target_names, offsets, target_covariance)
 
     @classmethod
     def from_result(cls, result: CalibrationResult, name: str = "") -> CalibratedModel:
         """The model of a fit held in memory."""
+        targets = _targets_json(result)
+        names, offsets, covariance = _read_targets(json.loads(json.dumps(targets)),
+                                                   len(result.identifiable.indices), Path("<in memory>"))
         return cls(result.error_model, name, result.x, tuple(result.identifiable.indices), result.covariance,
                    result.registration.rotation, result.registration.translation_mm, result.sigma_mm,
-                   result.measurement.sigma_unit)
+                   result.measurement.sigma_unit, names, offsets, covariance)
 
     @property
     def n_joints(self) -> int:
@@ -244,6 +284,32 @@ class CalibratedModel:
         jac = self.error_model.jacobian(self.x, q, columns=self.identified, payload_kg=payload)
         return np.asarray(np.sqrt(np.einsum("nip,pq,niq->n", jac, self.covariance, jac)))
 
+    def _target_jacobians(self, q_rad: Any, payload_kg: Any) -> tuple[Array, Array, Array]:
+        from .measurements.reflectors import ReflectorsMeasurement
+
+        if not self.target_names:
+            raise CalibrationError("this calibration has no reflectors or camera targets: its tool point "
+                                   "is positions_mm")
+        q, payload = self._inputs(q_rad, payload_kg)
+        targets = ReflectorsMeasurement(len(self.target_names))
+        return targets._jacobians(self.error_model, self.x, self.target_offsets_mm.ravel(), q, self.rotation,
+                                  self.identified, payload)
+
+    def target_positions_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """Each reflector's or target's position (N, k, 3) in mm in the instrument frame (for a
+        camera: camera 1's optical frame)."""
+        points = self._target_jacobians(q_rad, payload_kg)[0]
+        return np.asarray(points @ self.rotation.T + self.translation_mm)
+
+    def target_std_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """1-sigma uncertainty (N, k) mm of each predicted target, from the covariance of the
+        identified parameters and the offsets (first order)."""
+        _, arm, inst = self._target_jacobians(q_rad, payload_kg)
+        assert self.target_covariance is not None  # read with the targets
+        jac = np.concatenate([arm, inst], axis=2)
+        variance = np.einsum("nip,pq,niq->ni", jac, self.target_covariance, jac)
+        return np.asarray(np.sqrt(variance.reshape(len(jac), -1, 3).sum(axis=2)))
+
     def joint_corrections(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """dq (N, n): the arm at commanded joints q sits where the geometric part puts q + dq
         (gravity deflection and transmission errors; zeros for a geometric model)."""
@@ -255,3 +321,22 @@ class CalibratedModel:
     def corrected_joint_offsets(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """The same as :meth:`joint_corrections` (the name joint compensation calls)."""
         return self.joint_corrections(q_rad, payload_kg)
+
+
+def _read_targets(content: Any, n_identified: int,
+                  path: Path) -> tuple[tuple[str, ...], Array, Array | None]:
+    """model.json's ``targets``: (names, offsets (k, 3) mm, covariance), or none."""
+    if content is None:
+        return (), np.zeros((0, 3)), None
+    try:
+        names = tuple(str(n) for n in content["names"])
+        offsets = np.array(content["offsets_mm"], float).reshape(len(names), 3)
+        size = n_identified + 3 * len(names)
+        covariance = np.array([[np.inf if c is None else c for c in row] for row in content["covariance"]],
+                              float).reshape(size, size)
+    except (TypeError, KeyError, ValueError) as err:
+        raise ModelFileError(path, "must be {names, offsets_mm (k x 3), covariance} or null",
+                             "targets") from err
+    if not np.all(np.isfinite(offsets)):
+        raise ModelFileError(path, "holds a value that is not finite", "targets")
+    return names, offsets, covariance

@@ -83,3 +83,31 @@ def test_auto_takes_the_compliance_of_a_sagging_arm_seen_through_reflectors():
     assert errors["auto"] < 0.3 * errors["geometric"], errors
     # the reflector offsets are estimated with the joint terms, as with the geometric model
     assert len(auto.result.instrument) == 6 and np.all(np.isfinite(auto.result.instrument_std))
+
+
+def test_a_reflector_on_the_tool_point_bends_under_each_rows_payload_as_the_point_does():
+    """A second formulation of the payload's path through an instrument: one reflector at
+    zero offset is the tool point, so with a compliance model and a per-row payload_kg its
+    predictions and Jacobian equal the point measurement's (they ignored the payload)."""
+    from identification.estimation import Registration
+    from identification.measurements import PointMeasurement, ReflectorsMeasurement
+    from identification.models import Payload, error_model_for
+
+    robot = load_robot()
+    em = error_model_for(robot, "compliance", Payload(20.0, (0.0, 0.0, 0.1)), masses="lumped")
+    rng = np.random.default_rng(4)
+    x = np.r_[rng.normal(0.0, 1e-3, em.n_geometric), np.full(em.n_parameters - em.n_geometric, 2e-5)]
+    q = em.random_configurations(30, 2)
+    payload = rng.uniform(0.0, 150.0, len(q))
+    registration = Registration(np.eye(3), np.zeros(3))
+    point_data = MeasurementSet(q, np.zeros((len(q), 3)), payload_kg=payload)
+    reflector_data = MeasurementSet(q, np.full((len(q), 3), np.nan), readings=np.zeros((len(q), 3)),
+                                    kind="reflectors", payload_kg=payload)
+    point = PointMeasurement().linearize(em, x, np.zeros(0), registration, point_data)
+    reflector = ReflectorsMeasurement(1).linearize(em, x, np.zeros(3), registration, reflector_data)
+    np.testing.assert_allclose(reflector.predicted, point.predicted, atol=1e-9)
+    np.testing.assert_allclose(reflector.arm_jacobian, point.arm_jacobian, atol=1e-9)
+    no_payload = MeasurementSet(q, np.full((len(q), 3), np.nan), readings=np.zeros((len(q), 3)),
+                                kind="reflectors")
+    without = ReflectorsMeasurement(1).linearize(em, x, np.zeros(3), registration, no_payload)
+    assert np.abs(without.predicted - point.predicted).max() > 0.1  # the payload moves the tool (mm)

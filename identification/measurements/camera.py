@@ -219,14 +219,15 @@ class CameraMeasurement(MeasurementModel):
         return self._initial(em, data)[1]
 
     def _linearize(self, em: ErrorModel, x: Array, offsets: Array, q_rad: Array, registration: Registration,
-                   columns: ArrayLike | None = None) -> tuple[Array, Array, Array]:
+                   columns: ArrayLike | None = None,
+                   payload_kg: Array | None = None) -> tuple[Array, Array, Array]:
         """Pixels (N, rows), d pixels / d x and d pixels / d instrument (target offsets, then
         camera 2's pose if there is one)."""
         import pinocchio as pin
 
         k3 = 3 * self.count
         points, arm, inst = self._targets._jacobians(em, x, offsets[:k3], q_rad, registration.rotation,
-                                                     columns)
+                                                     columns, payload_kg)
         n = len(q_rad)
         in_camera = registration.apply(points.reshape(-1, 3))
         views = [(in_camera, self.intrinsics, np.eye(3), np.zeros((len(in_camera), 3, 6)))]
@@ -254,7 +255,8 @@ class CameraMeasurement(MeasurementModel):
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
-        predicted, arm, inst = self._linearize(em, x, instrument, data.q_rad, registration, columns)
+        predicted, arm, inst = self._linearize(em, x, instrument, data.q_rad, registration, columns,
+                                               data.payload_kg)
         measured = self.observations(data)
         seen = np.isfinite(measured)
         residual = np.where(seen, predicted - np.where(seen, measured, 0.0), 0.0)

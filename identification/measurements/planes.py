@@ -173,8 +173,8 @@ class PlanesMeasurement(MeasurementModel):
         return normals, self.distances_mm + values[:, 2], derivative
 
     def _linearize(self, em: ErrorModel, x: Array, instrument: Array, q_rad: Array, which: NDArray[np.intp],
-                   columns: ArrayLike | None = None) -> Linearization:
-        points, jac = em.evaluate(x, q_rad)
+                   columns: ArrayLike | None = None, payload_kg: Array | None = None) -> Linearization:
+        points, jac = em.evaluate(x, q_rad, payload_kg=payload_kg)
         if columns is not None:
             jac = jac[:, :, np.asarray(columns, dtype=int)]
         normals, distances, derivative = self.planes(instrument)
@@ -190,7 +190,8 @@ class PlanesMeasurement(MeasurementModel):
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
-        return self._linearize(em, x, instrument, data.q_rad, self._plane_index(data), columns)
+        which = self._plane_index(data)
+        return self._linearize(em, x, instrument, data.q_rad, which, columns, data.payload_kg)
 
     def _design(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None) -> Linearization:
         """The Jacobians at touches: each pose (plane i mod k) moved onto its plane by Newton

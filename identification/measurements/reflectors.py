@@ -122,13 +122,15 @@ class ReflectorsMeasurement(MeasurementModel):
         return self._initial(em, data)[1]
 
     def _jacobians(self, em: ErrorModel, x: Array, offsets: Array, q_rad: Array,
-                   rotation_i: Array, columns: ArrayLike | None = None) -> tuple[Array, Array, Array]:
+                   rotation_i: Array, columns: ArrayLike | None = None,
+                   payload_kg: Array | None = None) -> tuple[Array, Array, Array]:
         """Root-frame reflector positions (N, k, 3), their arm Jacobian (N, 3k, p) and
-        offsets Jacobian (N, 3k, 3k), both turned by ``rotation_i``."""
-        origin, jac = em.evaluate(x, q_rad, rows=6)
+        offsets Jacobian (N, 3k, 3k), both turned by ``rotation_i`` (``payload_kg``: per pose,
+        for a model that bends under it)."""
+        origin, jac = em.evaluate(x, q_rad, rows=6, payload_kg=payload_kg)
         if columns is not None:
             jac = jac[:, :, np.asarray(columns, dtype=int)]
-        tool = em.placements(x, q_rad)[:, :3, :3]
+        tool = em.placements(x, q_rad, payload_kg=payload_kg)[:, :3, :3]
         n = len(origin)
         points = np.empty((n, self.count, 3))
         arm = np.empty((n, self.rows, jac.shape[2]))
@@ -144,7 +146,8 @@ class ReflectorsMeasurement(MeasurementModel):
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
-        points, arm, inst = self._jacobians(em, x, instrument, data.q_rad, registration.rotation, columns)
+        points, arm, inst = self._jacobians(em, x, instrument, data.q_rad, registration.rotation, columns,
+                                            data.payload_kg)
         predicted = registration.apply(points.reshape(-1, 3)).reshape(len(data), self.rows)
         measured = self.observations(data)
         seen = np.isfinite(measured)
