@@ -22,6 +22,11 @@ Before fitting (:func:`check_measurements`), in this order:
    belong to another robot (``--urdf``) or another tool frame. ``force`` accepts;
 6. warnings: joint values beyond the limits (``strict`` refuses), duplicated rows.
 
+Several reflectors: their offsets from the tool point are unknown, so the units test (4)
+runs on each row's first reflector seen, with a looser tolerance (``REFLECTOR_SCALE``: an
+offset of 200 mm moves the best-fit scale by up to 12% on a Panda, and a unit moves it by
+10x or more); the other position checks are not run.
+
 After fitting (:func:`implausible_estimates`): an identified translation above 5% of the
 reach or a rotation above 5 deg is no real arm's error; the calibration refuses it,
 naming the parameter, unless ``force``.
@@ -58,6 +63,10 @@ SCALE_TOLERANCE = 0.05
 
 UNIT_MATCH = 0.03
 """A scale within 3% of 1/factor names that unit."""
+
+REFLECTOR_SCALE = 0.5
+"""For reflectors (module docstring): a scale further than this from 1 is another unit,
+and one within this of 1/factor names it."""
 
 GLITCH_FRACTION = 0.05
 """At most this fraction of the rows can be called glitches; more is a units problem."""
@@ -116,10 +125,10 @@ def _check_degrees(em: ErrorModel, data: MeasurementSet) -> None:
                                 "pass --angle-unit deg", column=f"q{j + 1}")
 
 
-def _unit_of(scale: float) -> str | None:
+def _unit_of(scale: float, match: float = UNIT_MATCH) -> str | None:
     """The --length-unit whose factor undoes ``scale`` (measured = scale x nominal), if any."""
     for unit, mm_per_unit in LENGTH_UNITS.items():
-        if mm_per_unit != 1.0 and abs(np.log(scale * mm_per_unit)) < np.log1p(UNIT_MATCH):
+        if mm_per_unit != 1.0 and abs(np.log(scale * mm_per_unit)) < np.log1p(match):
             return unit
     return None
 
@@ -128,24 +137,42 @@ SCALE_WARNING = 0.005
 """A best-fit scale this far from 1 is more than a real arm's errors usually explain: warn."""
 
 
-def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) -> list[str]:
+def _check_unit(data: MeasurementSet, nominal: NDArray[np.float64], points_mm: NDArray[np.float64],
+                tolerance: float, match: float, column: str = "x") -> float:
+    """Refuse points in another unit than mm (module docstring, 4), ``nominal`` the nominal
+    arm's tool points; return the best-fit scale."""
     src = data.source
-    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
     try:
-        _, scale = register_similarity(nominal, data.positions_mm)
+        _, scale = register_similarity(nominal, points_mm)
     except CalibrationError as err:
         raise err.at(src) from err  # the same error (class, fields), naming the file
-    if abs(np.log(scale)) > np.log1p(SCALE_TOLERANCE):
-        unit = _unit_of(scale)
+    if abs(np.log(scale)) > np.log1p(tolerance):
+        unit = _unit_of(scale, match)
         names = {"m": "metres", "dm": "decimetres", "cm": "centimetres", "in": "inches"}
         found = (f"the nominal arm fits the measured points only scaled by {scale:.4g} (best-fit "
                  "similarity), a scale no arm error explains")
         if unit is not None:
             raise DataFileError(src, f"the positions look like {names[unit]}, not millimetres: "
-                                f"{found}; pass --length-unit {unit}", column="x")
+                                f"{found}; pass --length-unit {unit}", column=column)
         raise DataFileError(src, f"{found}: the positions are in no unit this tool reads "
                             f"({', '.join(LENGTH_UNITS)}), or the data may belong to another robot "
-                            "(pass its URDF with --urdf)", column="x")
+                            "(pass its URDF with --urdf)", column=column)
+    return scale
+
+
+def _check_reflector_units(em: ErrorModel, data: MeasurementSet) -> None:
+    """The units test on each row's first reflector seen (module docstring)."""
+    assert data.readings is not None
+    triples = data.readings.reshape(len(data), -1, 3)
+    first = np.argmax(np.isfinite(triples[:, :, 0]), axis=1)
+    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+    _check_unit(data, nominal, triples[np.arange(len(data)), first], REFLECTOR_SCALE, REFLECTOR_SCALE, "x1")
+
+
+def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) -> list[str]:
+    src = data.source
+    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+    scale = _check_unit(data, nominal, data.positions_mm, SCALE_TOLERANCE, UNIT_MATCH)
     warnings = []
     if abs(np.log(scale)) > np.log1p(SCALE_WARNING):
         warnings.append(f"{src}: the nominal arm fits the measured points best scaled by {scale:.5g}, "
@@ -193,10 +220,13 @@ def check_measurements(
     """Refuse data that cannot be this arm in these units (module docstring); return warnings.
 
     An instrument with readings of its own (several reflectors, a camera, planes) gets the
-    joint checks only: its positions are not the tool point's.
+    joint checks only, and reflectors the units test: their positions are not the tool
+    point's.
     """
     _check_degrees(em, data)
     if data.readings is not None:
+        if data.measurement_kind == "reflectors":
+            _check_reflector_units(em, data)
         return _warnings(em, data, strict)
     _check_values(em, data)
     return _check_scale_and_robot(em, data, force) + _warnings(em, data, strict)

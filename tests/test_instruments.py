@@ -172,6 +172,39 @@ def test_a_reflector_file_with_partly_empty_cells_is_refused_with_row_and_column
         read_measurements(path, 6)
 
 
+def test_reflectors_in_another_unit_are_refused_before_the_fit_with_the_flag_that_fixes_them(em, tmp_path):
+    """The units test on each row's first reflector seen (offsets unknown, so a loose scale
+    tolerance): centimetres and metres are named, --length-unit reads them; offsets of 200 mm
+    on a Panda (the best-fit scale up to 12% off) are no unit."""
+    from .test_cli import run
+
+    ex = simulate_reflectors(em, OFFSETS_MM[:2], 60, 1, noise=0.05, seed=1)
+    data = ex.calibration
+    for unit, factor in (("cm", 10.0), ("m", 1000.0)):
+        path = tmp_path / f"reflectors_{unit}.csv"
+        scaled = MeasurementSet(data.q_rad, data.positions_mm, readings=data.readings / factor,
+                                kind="reflectors")
+        write_measurements(path, scaled)
+        code, _, err = run("calibrate", path, "--out", tmp_path / f"out_{unit}", "--model", "geometric")
+        assert code == 2 and f"--length-unit {unit}" in err and "column x1" in err and path.name in err, err
+        assert not (tmp_path / f"out_{unit}").exists()
+        code, _, err = run("calibrate", path, "--out", tmp_path / f"ok_{unit}", "--model", "geometric",
+                           "--length-unit", unit)
+        assert code == 0, err
+    from identification.checks import check_measurements
+    from identification.workflow import load_robot
+
+    panda = ErrorModel(load_robot(*_panda()))
+    for seed in range(5):
+        far = simulate_reflectors(panda, [[200.0, 0.0, 100.0], [-150.0, 150.0, 50.0]], 60, 1, seed=seed)
+        check_measurements(panda, far.calibration)  # no refusal
+
+
+def _panda():
+    robot = load_robot_by_name("panda")
+    return robot.urdf, robot.tool_frame
+
+
 # ---- full pose: mixed rows --------------------------------------------------------------------
 
 def test_pose_rows_without_orientation_count_their_position_only(em, tmp_path):
