@@ -28,7 +28,11 @@ from __future__ import annotations
 
 import functools
 import math
+import os
 import re
+import select
+import signal
+import stat
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -464,10 +468,51 @@ def _quaternions(path: Path, xyzw: NDArray[np.float64], lines: tuple[int, ...]) 
     return xyzw / norm[:, None]
 
 
+def _read_bytes(path: Path) -> bytes:
+    """The file's bytes; a pipe or FIFO (``calibrate <(ssh robot cat data.csv)``) as its
+    writer sends them, answering Ctrl-C and SIGTERM at once.
+
+    CPython runs a signal's handler between bytecodes, and ``read()`` of a whole pipe
+    (``FileIO.readall``) stays in C until the end of the input: a signal that arrives
+    with data (the usual case while a writer streams) waits for the writer to finish,
+    forever if it stalls. So a stream is read a chunk at a time, each wait a ``select()``
+    on it and on a wakeup pipe (``signal.set_wakeup_fd``) that a signal writes to at any
+    moment: the wait ends, and the handler runs (KeyboardInterrupt: nothing is written).
+    """
+    with path.open("rb") as f:
+        if stat.S_ISREG(os.fstat(f.fileno()).st_mode) or os.name == "nt":  # select: sockets only there
+            return f.read()
+        wake_r, wake_w = os.pipe()
+        try:
+            for fd in (wake_r, wake_w):
+                os.set_blocking(fd, False)
+            try:
+                previous = signal.set_wakeup_fd(wake_w, warn_on_full_buffer=False)
+            except ValueError:  # not the main thread, where signal handlers do not run
+                previous = None
+            try:
+                chunks: list[bytes] = []
+                while True:
+                    readable, _, _ = select.select([f.fileno(), wake_r], [], [])
+                    if wake_r in readable:  # a signal whose handler returned: read on
+                        os.read(wake_r, 512)
+                    if f.fileno() in readable:
+                        chunk = os.read(f.fileno(), 1 << 20)
+                        if not chunk:
+                            return b"".join(chunks)
+                        chunks.append(chunk)
+            finally:
+                if previous is not None:
+                    signal.set_wakeup_fd(previous)
+        finally:
+            os.close(wake_r)
+            os.close(wake_w)
+
+
 def _read_text(path: Path) -> str:
     """The file as text: UTF-8, a leading byte-order mark (Excel's "CSV UTF-8") dropped."""
     try:
-        raw = path.read_bytes()
+        raw = _read_bytes(path)
     except FileNotFoundError as err:
         raise DataFileError(path, "no such file") from err
     except OSError as err:

@@ -302,7 +302,12 @@ INTERRUPTING_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGH
 
 @contextlib.contextmanager
 def terminate_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM and SIGHUP into KeyboardInterrupt for the duration, so cleanup code runs."""
+    """Turn SIGTERM and SIGHUP into KeyboardInterrupt for the duration, so cleanup code runs.
+
+    A signal the process was started with ignored stays ignored, as Python leaves an
+    ignored SIGINT: ``nohup ta40-calib calibrate ...`` keeps running when the terminal
+    closes (SIGHUP), and a background job of a script ignores SIGINT.
+    """
 
     def handler(signum: int, frame: FrameType | None) -> NoReturn:
         raise KeyboardInterrupt(f"signal {signum}")
@@ -310,7 +315,8 @@ def terminate_as_interrupt() -> Iterator[None]:
     previous = {}
     try:
         for sig in INTERRUPTING_SIGNALS:
-            previous[sig] = signal.signal(sig, handler)
+            if signal.getsignal(sig) != signal.SIG_IGN:
+                previous[sig] = signal.signal(sig, handler)
     except ValueError:  # not the main thread: leave signals alone
         yield
         return

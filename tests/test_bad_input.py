@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import select
@@ -14,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from identification.data import MeasurementSet, write_measurements
+from identification.data import MeasurementSet, format_measurements, write_measurements
 from identification.error_model import ErrorModel
 from identification.simulation import simulate
 from ta40_pin import load_ta40
@@ -117,16 +118,62 @@ def wait_for_line(stream, text: str, timeout_s: float = 120.0) -> str:
             return line
 
 
-@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT, signal.SIGHUP])
+INTERRUPTS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
+
+
+def _as_at_a_terminal() -> None:
+    """In the child before exec: the interrupting signals at their defaults, as a command
+    typed at a terminal has them. The suite itself may run as a background job of a script,
+    which ignores SIGINT, and a child inherits an ignored signal (it would run on regardless)."""
+    for sig in INTERRUPTS:
+        signal.signal(sig, signal.SIG_DFL)
+
+
+def _under_nohup() -> None:
+    _as_at_a_terminal()
+    signal.signal(signal.SIGHUP, signal.SIG_IGN)
+
+
+def _calibrate_from(data, out, preexec=_as_at_a_terminal, **env):
+    return subprocess.Popen(
+        [sys.executable, "-m", "identification.cli", "calibrate", str(data), "--out", str(out)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **env},
+        preexec_fn=preexec,
+    )
+
+
+def _stop(proc) -> None:
+    """Kill ``proc`` if it still runs (a test that failed half-way)."""
+    if proc.poll() is None:
+        proc.kill()
+        proc.communicate()
+
+
+def _open_writer(fifo, proc, timeout_s: float = 120.0) -> int:
+    """The write end of ``fifo``, opened once ``proc`` has opened it to read (a FIFO cannot
+    be opened to write without a reader: ENXIO until then)."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        try:
+            fd = os.open(fifo, os.O_WRONLY | os.O_NONBLOCK)
+        except OSError as err:
+            if err.errno != errno.ENXIO:
+                raise
+            assert proc.poll() is None, f"the command ended before reading its input: {proc.communicate()}"
+            assert time.monotonic() < deadline, f"the command did not open {fifo} within {timeout_s} s"
+            time.sleep(0.01)
+            continue
+        os.set_blocking(fd, True)
+        return fd
+
+
+@pytest.mark.parametrize("sig", INTERRUPTS)
 def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
+    """Interrupted while a stage of the fit is under way (after the first progress line)."""
     ex = simulate(ErrorModel(load_ta40()), n_poses=50000, n_heldout=1, noise_mm=0.05, seed=1)
     data = tmp_path / "big.csv"
     write_measurements(data, ex.calibration)
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "identification.cli", "calibrate", str(data), "--out", str(tmp_path / "out")],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        env={**os.environ, "TA40_CALIB_PROGRESS": "1"},  # stderr is a pipe: ask for the progress lines
-    )
+    proc = _calibrate_from(data, tmp_path / "out", TA40_CALIB_PROGRESS="1")  # stderr is a pipe: ask
     try:
         # the first progress line (a run over 2 s): the data are read, a stage is under way
         first = wait_for_line(proc.stderr, "ta40-calib calibrate: [")
@@ -135,12 +182,110 @@ def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
         _, err = proc.communicate(timeout=60)
         err = first + err
     finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.communicate()
+        _stop(proc)
     assert proc.returncode == 130
     assert "Traceback" not in err and "interrupted" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.csv"]
+
+
+def _stream(writer: int, proc, rows: bytes, seconds: float) -> None:
+    """Write ``rows`` again and again, every 50 ms, while ``proc`` runs, for ``seconds`` at most."""
+    deadline = time.monotonic() + seconds
+    while proc.poll() is None and time.monotonic() < deadline:
+        try:
+            os.write(writer, rows)
+        except BrokenPipeError:  # the command has closed its input
+            return
+        time.sleep(0.05)
+
+
+@pytest.fixture(scope="module")
+def csv_rows(experiment):
+    """The lines of the experiment's measurement file: header first."""
+    data = experiment.calibration
+    return format_measurements(data.q_rad, data.positions_mm).splitlines(keepends=True)
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="named pipes are POSIX")
+@pytest.mark.parametrize("sig", INTERRUPTS)
+def test_a_calibration_interrupted_while_reading_its_input_leaves_nothing(tmp_path, sig, csv_rows):
+    """The input is a named pipe this test holds open, never closed while the command
+    runs: it cannot get past reading it (no end of file), so the signal provably arrives
+    in the middle of its work, however slow or loaded the machine. The writer streams
+    rows before the signal and goes on after it, as a slow producer would: the signal
+    must not wait for the end of the input (it did: Python's read of a whole pipe stays
+    in C while data keep coming, and runs the handler only at the end)."""
+    fifo = tmp_path / "big.csv"
+    os.mkfifo(fifo)
+    proc = _calibrate_from(fifo, tmp_path / "out")
+    half = len(csv_rows) // 2
+    try:
+        writer = _open_writer(fifo, proc)
+        try:
+            os.write(writer, "".join(csv_rows[:half]).encode())
+            rows = "".join(csv_rows[1:]).encode()
+            _stream(writer, proc, rows, seconds=1.0)
+            assert proc.poll() is None
+            os.kill(proc.pid, sig)
+            _stream(writer, proc, rows, seconds=10.0)
+            _, err = proc.communicate(timeout=60)  # a run that did not stop fails here
+        finally:
+            os.close(writer)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and err.strip() == "ta40-calib calibrate: interrupted; nothing was written"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.csv"]
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="named pipes are POSIX")
+def test_a_measurement_file_read_from_a_named_pipe_is_the_file(tmp_path, csv_rows):
+    """The chunked read of a stream gives what the file gives, whatever the writer's chunks."""
+    import threading
+
+    from identification.data import read_measurements
+
+    (tmp_path / "file.csv").write_text("".join(csv_rows))
+    fifo = tmp_path / "fifo.csv"
+    os.mkfifo(fifo)
+
+    def write() -> None:
+        with open(fifo, "wb", buffering=0) as f:
+            text = "".join(csv_rows).encode()
+            for start in range(0, len(text), 1000):
+                f.write(text[start: start + 1000])
+
+    writer = threading.Thread(target=write)
+    writer.start()
+    streamed = read_measurements(fifo, 6)
+    writer.join()
+    read = read_measurements(tmp_path / "file.csv", 6)
+    np.testing.assert_array_equal(streamed.q_rad, read.q_rad)
+    np.testing.assert_array_equal(streamed.positions_mm, read.positions_mm)
+    assert streamed.lines == read.lines and len(read) == len(csv_rows) - 1
+
+
+@pytest.mark.skipif(not hasattr(os, "mkfifo"), reason="named pipes are POSIX")
+def test_a_calibration_started_under_nohup_survives_the_terminal_closing(tmp_path, csv_rows):
+    """SIGHUP ignored at the start (nohup) stays ignored: the run reads the rest of its
+    input after the hang-up and writes its output."""
+    fifo = tmp_path / "data.csv"
+    os.mkfifo(fifo)
+    proc = _calibrate_from(fifo, tmp_path / "out", preexec=_under_nohup)
+    try:
+        writer = _open_writer(fifo, proc)
+        try:
+            half = len(csv_rows) // 2
+            os.write(writer, "".join(csv_rows[:half]).encode())
+            os.kill(proc.pid, signal.SIGHUP)
+            os.write(writer, "".join(csv_rows[half:]).encode())
+        finally:
+            os.close(writer)
+        _, err = proc.communicate(timeout=120)
+    finally:
+        _stop(proc)
+    assert proc.returncode == 0, err
+    assert (tmp_path / "out" / "report.json").is_file()
 
 
 def test_a_solver_that_does_not_converge_names_the_file_and_the_likely_cause(tmp_path, experiment):
