@@ -39,7 +39,7 @@ from numpy.typing import ArrayLike, NDArray
 from .data import MeasurementSet
 from .error_model import ErrorModel
 from .linalg import lstsq_from_factor, pose_blocks, r_factor
-from .measurements import MeasurementModel, measurement_model
+from .measurements import MeasurementModel, PointMeasurement, measurement_model
 from .parameters import ParameterLayout
 from .redundancy import IdentifiableSet, column_scales, dependent_columns
 from .robust import chi_median, standardized_distances
@@ -113,10 +113,12 @@ def _row_weights(model: MeasurementModel, data: MeasurementSet) -> NDArray[np.fl
 
 
 def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
-                 identifiable: IdentifiableSet) -> float:
+                 identifiable: IdentifiableSet) -> tuple[float, NDArray[np.float64]]:
     """Robust noise level of the linear fit at the registered nominal model, in the
     measurement's whitened units (mm for a point): the median standardised distance over
-    the median of chi with ``rows`` degrees of freedom."""
+    the median of chi with ``rows`` degrees of freedom; and the triangular factor R of
+    the whitened Jacobian of that fit (:func:`r_factor`; the arm's identifiable columns,
+    then the instrument's)."""
     registration = model.register(em, data)
     instrument = model.initial_instrument(em, data, registration)
     whitening = model.whitening(data)
@@ -132,10 +134,23 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
             residual[block] = np.einsum("nij,nj->ni", whitening[block], residual[block])
             jac[block] = np.einsum("nij,njp->nip", whitening[block], jac[block])
     flat = jac.reshape(n * m, p)
-    delta = lstsq_from_factor(r_factor(flat, residual.ravel()), len(flat))
+    augmented = r_factor(flat, residual.ravel())  # R of [J r]: R[:p, :p] is the factor of J
+    delta = lstsq_from_factor(augmented, len(flat))
     linear = residual - (flat @ delta).reshape(n, m)
-    u, _ = standardized_distances(flat, linear)
-    return float(np.median(u) / chi_median(m))
+    u, _ = standardized_distances(flat, linear, factor=augmented[:p, :p])
+    return float(np.median(u) / chi_median(m)), augmented[:p, :p]
+
+
+def _design_factor(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.float64],
+                   weights: NDArray[np.float64] | None, model: MeasurementModel,
+                   linearized: NDArray[np.float64] | None) -> NDArray[np.float64]:
+    """R of :func:`_jacobian` (the noise-free test's), or ``linearized``, the factor of the
+    noise level's Jacobian, where the two have the same J^T J = R^T R: a point measured with
+    unit weights, whose linearisation at zero errors is the design Jacobian turned pose by
+    pose by the registration's rotation (no second Jacobian of every pose)."""
+    if linearized is not None and isinstance(model, PointMeasurement) and model.noise is None:
+        return linearized
+    return r_factor(_jacobian(em, identifiable, q, weights, model))
 
 
 def _undetermined(jac_factor: NDArray[np.float64], layout: ParameterLayout, sigma_mm: float | None,
@@ -187,14 +202,16 @@ def undetermined_parameters(
     names = list(identifiable.names)
     model = measurement or measurement_model(identifiable.measurement)
     log.info("determinability: %d parameters, %d poses", len(names), len(q))
-    sigma, weights = None, None
+    sigma, weights, linearized = None, None, None
     if measured is not None and model.rows * len(q) > len(names):
         data = (measured if isinstance(measured, MeasurementSet)
                 else MeasurementSet(q, np.asarray(measured, float)))
-        sigma, weights = _noise_level(em, model, data, identifiable), _row_weights(model, data)
+        sigma, linearized = _noise_level(em, model, data, identifiable)
+        weights = _row_weights(model, data)
     bounds = plausible_error_bounds(em)
     layout = em.layout.subset(identifiable.indices)
-    flagged = _undetermined(r_factor(_jacobian(em, identifiable, q, weights, model)), layout, sigma, bounds)
+    factor = _design_factor(em, identifiable, q, weights, model, linearized)
+    flagged = _undetermined(factor, layout, sigma, bounds)
     if not flagged:
         return ()
     random_poses = em.random_configurations(200, seed=0)

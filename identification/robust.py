@@ -166,7 +166,8 @@ def small_sample_factor(threshold: float, n_effective: float, dof: int = 3) -> f
 
 
 def standardized_distances(
-    jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], weights: NDArray[np.float64] | None = None
+    jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], weights: NDArray[np.float64] | None = None,
+    factor: NDArray[np.float64] | None = None,
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """(u, leverage): u_i = |C_ii^(-1/2) r_i| and the largest eigenvalue of the hat block H_ii.
 
@@ -184,12 +185,15 @@ def standardized_distances(
     of the unweighted hat matrix H = J (J^T J)^-1 J^T.
 
     A comes from the SVD of the triangular factor of W^(1/2) J (:mod:`identification.linalg`),
-    and the blocks are formed a block of poses at a time: nothing of size (3N, p) is made.
+    ``factor`` if the caller has it, and the blocks are formed a block of poses at a time:
+    nothing of size (3N, p) is made.
     """
     n, rows = residuals_mm.shape
     w = np.ones(n) if weights is None else np.asarray(weights, float)
     w3 = np.repeat(w, rows)
-    _, s, vt = np.linalg.svd(r_factor(jac, row_weights=None if weights is None else np.sqrt(w3)))
+    if factor is None:
+        factor = r_factor(jac, row_weights=None if weights is None else np.sqrt(w3))
+    _, s, vt = np.linalg.svd(factor)
     keep = s > 1e-12 * s[0]
     a = (vt[keep].T / s[keep] ** 2) @ vt[keep]
     m = np.zeros((jac.shape[1], jac.shape[1]))

@@ -84,3 +84,35 @@ def test_well_spread_poses_leave_nothing_undetermined():
         ex = simulate(em, n_poses=60, n_heldout=1, noise_mm=0.05, seed=0)
         assert undetermined_parameters(em, analytical_elimination(em), ex.calibration.q_rad,
                                        ex.calibration.positions_mm) == ()
+
+
+def test_the_noise_levels_factor_stands_for_the_design_jacobians_for_unit_weight_points():
+    """The noise-free test reuses the factor of the noise level's Jacobian (registered,
+    instrument frame) for a point with unit weights: it has the design Jacobian's J^T J,
+    and the same parameters come out undetermined as with the design Jacobian's own factor,
+    on data with a joint that hardly moves (several flagged) and on well spread data."""
+    from identification.determinability import (
+        _design_factor,
+        _jacobian,
+        _noise_level,
+        _undetermined,
+        plausible_error_bounds,
+    )
+    from identification.linalg import r_factor
+    from identification.measurements import PointMeasurement
+
+    em = ErrorModel(load_robot())
+    model = PointMeasurement()
+    for frozen in ({1: 1e-4}, {}):
+        ex = simulate(em, n_poses=60, n_heldout=1, noise_mm=0.05, seed=4, frozen_joints=frozen)
+        data = ex.calibration
+        identifiable = analytical_elimination(em, model)
+        sigma, linearized = _noise_level(em, model, data, identifiable)
+        recomputed = r_factor(_jacobian(em, identifiable, data.q_rad, None, model))
+        assert _design_factor(em, identifiable, data.q_rad, None, model, linearized) is linearized
+        gram, reference = linearized.T @ linearized, recomputed.T @ recomputed
+        np.testing.assert_allclose(gram, reference, rtol=0, atol=1e-9 * np.abs(reference).max())
+        layout, bounds = em.layout.subset(identifiable.indices), plausible_error_bounds(em)
+        shared = _undetermined(linearized, layout, sigma, bounds)
+        assert shared == _undetermined(recomputed, layout, sigma, bounds)
+        assert bool(shared) == bool(frozen)
