@@ -148,11 +148,13 @@ class MeasurementSet:
         return "point" if self.orientations_xyzw is None else "pose"
 
     def subset(self, rows: slice | Sequence[int] | NDArray[np.intp] | NDArray[np.bool_]) -> MeasurementSet:
-        """The rows ``rows`` (indices or a boolean mask), with their file lines."""
+        """The rows ``rows`` (indices or a boolean mask), with their file lines (a slice, as
+        every block of poses is: the tuple's own slice, not a loop over 200,000 lines)."""
         index = np.arange(len(self))[rows]
+        lines = () if not self.lines else (
+            self.lines[rows] if isinstance(rows, slice) else tuple(self.lines[i] for i in index))
         return MeasurementSet(
-            self.q_rad[index], self.positions_mm[index], self.source,
-            tuple(self.lines[i] for i in index) if self.lines else (),
+            self.q_rad[index], self.positions_mm[index], self.source, lines,
             None if self.orientations_xyzw is None else self.orientations_xyzw[index],
             None if self.readings is None else self.readings[index],
             self.kind,

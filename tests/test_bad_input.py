@@ -683,3 +683,17 @@ def test_errors_carry_their_data_through_the_layers_that_name_the_file(experimen
     with pytest.raises(DataFileError, match="a pose measurement needs orientations") as caught:
         calibrate_measurements(robot, experiment.calibration, measurement="pose")
     assert caught.value.path == experiment.calibration.source
+
+
+def test_a_block_of_rows_keeps_its_file_lines_however_it_is_chosen(experiment):
+    """subset by a slice (the blocks of poses) gives what the same rows as indices or a mask give."""
+    data = experiment.calibration
+    numbered = MeasurementSet(data.q_rad, data.positions_mm, "x.csv", tuple(range(3, 3 + 2 * len(data), 2)))
+    for rows in (slice(5, 40), slice(None, None, 3), slice(-7, None)):
+        index = np.arange(len(data))[rows]
+        mask = np.zeros(len(data), bool)
+        mask[index] = True
+        by_slice, by_index, by_mask = numbered.subset(rows), numbered.subset(index), numbered.subset(mask)
+        assert by_slice.lines == by_index.lines == by_mask.lines == tuple(3 + 2 * i for i in index)
+        np.testing.assert_array_equal(by_slice.q_rad, by_index.q_rad)
+    assert data.subset(slice(2, 9)).lines == data.subset(np.arange(2, 9)).lines
