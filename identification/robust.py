@@ -318,9 +318,19 @@ def _cauchy_irls(
     jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], rounds: int = 20
 ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Residuals (N, m) and weights (N,) of the Cauchy-reweighted linear fit residual = J delta."""
+    e, weights, _ = _cauchy_irls_factored(jac, residuals_mm, rounds)
+    return e, weights
+
+
+def _cauchy_irls_factored(
+    jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], rounds: int = 20
+) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
+    """:func:`_cauchy_irls`, and the triangular factor of W^(1/2) J for the weights returned
+    (None if no round was needed: all weights 1), for :func:`standardized_distances`."""
     n, m = residuals_mm.shape
     e = residuals_mm
     weights = np.ones(n)
+    factor = None
     for _ in range(rounds):
         d = np.linalg.norm(e, axis=1)
         scale = _CAUCHY_C * max(float(np.median(d)) / chi_median(m), _NOISE_FLOOR_MM)
@@ -329,9 +339,11 @@ def _cauchy_irls(
             break
         weights = new_weights
         root = np.repeat(np.sqrt(weights), m)
-        delta = lstsq_from_factor(r_factor(jac, residuals_mm.ravel(), row_weights=root), len(root))
+        augmented = r_factor(jac, residuals_mm.ravel(), row_weights=root)
+        delta = lstsq_from_factor(augmented, len(root))
         e = residuals_mm - (jac @ delta).reshape(n, m)
-    return e, weights
+        factor = augmented[:-1, :-1]  # R of [W^(1/2) J  W^(1/2) r]: its first p columns are J's
+    return e, weights, factor
 
 
 SIGNIFICANCE = 2.0
@@ -391,8 +403,8 @@ def robust_fit(
     n, m = len(data), model.rows
     residuals = whitened_residuals(fit, data)
     log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", n)
-    robust, weights = _cauchy_irls(jac, residuals)
-    u, leverage = standardized_distances(jac, robust, weights)
+    robust, weights, irls_factor = _cauchy_irls_factored(jac, residuals)
+    u, leverage = standardized_distances(jac, robust, weights, irls_factor)
     found = outlier_candidates(u, leverage, n_unknowns, threshold, m)
     distances = np.linalg.norm(robust, axis=1)
     if len(found.rows) == 0:

@@ -218,3 +218,27 @@ def test_real_ur5_with_injected_outliers_keeps_its_clean_accuracy():
     clean = np.setdiff1d(np.arange(len(measured)), bad)
     plain_clean_mm = plain_heldout_rms_mm(robot, calib, valid, clean)  # 0.1144 mm; on every row 0.27 mm
     assert np.sqrt(np.mean(held_out**2)) < PLAIN_FIT_MARGIN * plain_clean_mm
+
+
+def test_the_reweighting_hands_on_the_factor_of_its_last_weights(em):
+    """The factor the Cauchy reweighting returns is that of W^(1/2) J for the weights it
+    returns (the same J^T W J as a factor computed afresh), and the standardised distances
+    and leverages it gives are those of the recomputed factor."""
+    from identification.linalg import r_factor
+    from identification.robust import _cauchy_irls_factored
+
+    rng = np.random.default_rng(5)
+    jac = rng.normal(size=(3 * 400, 12))
+    residuals = rng.normal(0, 0.05, (400, 3))
+    residuals[[7, 90]] += 3.0  # two blunders: some weights far from 1
+    e, weights, factor = _cauchy_irls_factored(jac, residuals)
+    plain_e, plain_weights = _cauchy_irls(jac, residuals)
+    np.testing.assert_array_equal(e, plain_e)
+    np.testing.assert_array_equal(weights, plain_weights)
+    assert factor is not None and weights.min() < 0.1
+    fresh = r_factor(jac, row_weights=np.repeat(np.sqrt(weights), 3))
+    np.testing.assert_allclose(factor.T @ factor, fresh.T @ fresh, rtol=1e-12, atol=1e-10)
+    u, leverage = standardized_distances(jac, e, weights, factor)
+    u_fresh, leverage_fresh = standardized_distances(jac, e, weights)
+    np.testing.assert_allclose(u, u_fresh, rtol=1e-9)
+    np.testing.assert_allclose(leverage, leverage_fresh, rtol=1e-9)
