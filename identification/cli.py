@@ -316,7 +316,8 @@ def _calibration_summary(record: CalibrationRecord, out: Path | None) -> dict:
     """What --json prints for a calibration: report.json's headline numbers, and the files."""
     report = record.to_dict()
     keys = ("n_poses", "fixed_parameters", "outliers", "warnings", "rms_residual_mm", "max_residual_mm",
-            "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations", "converged")
+            "sigma", "sigma_unit", "sigma_mm", "nominal_registered_rms_mm", "condition_number", "iterations",
+            "converged")
     return {
         "files": _written(out) if out is not None else [],
         "data": report["data"],
@@ -352,7 +353,7 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     ident = result.identifiable
     selection = calibration.selection
     if selection is not None:
-        cells = [f"{c.name} {c.cv_rms_mm:.4f}+-{c.cv_se_mm:.4f} mm ({c.n_parameters} parameters)"
+        cells = [f"{c.name} {c.cv_rms:.4f}+-{c.cv_se:.4f} {selection.unit} ({c.n_parameters} parameters)"
                  if not c.skipped else f"{c.name} skipped ({c.skipped})" for c in selection.candidates]
         print(f"model: {selection.chosen}, by {selection.folds}-fold cross-validation "
               f"(CV RMS: {'; '.join(cells)}): {selection.reason}")
@@ -360,6 +361,13 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
         print(f"model: {calibration.requested_model}")
     print(f"identifiable parameters: {ident.count} of {result.error_model.n_parameters} "
           f"({len(ident.eliminated)} eliminated by the structure rules and the rank of the joint terms)")
+    initial = calibration.initial
+    if initial is not None:
+        joints = ", ".join(f"q{c.joint + 1}" for c in initial.circles)
+        kept = ", ".join(f"q{j + 1}" for j in initial.without_circle)
+        print(f"initial estimate: circle point analysis of {initial.source} (axes of {joints}"
+              f"{'; ' + kept + ' without a usable circle, from the points alone' if kept else ''}), "
+              f"RMS {initial.circle_rms_mm:.4f} mm on its points")
     state = "converged" if result.converged else "did NOT converge"
     px = result.measurement.reading_size == 2  # a camera: residuals in pixels
     unit = "px" if px else "mm"
@@ -381,13 +389,27 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
 
 
 def _print_validation(check: Validation) -> None:
+    from .validation import COMPARED
+
     urdf = ""
     if check.model != "geometric" and check.after_urdf is not None:
         urdf = f" (calibrated.urdf alone: RMS {check.after_urdf['rms_mm']:.4f} mm)"
-    print(f"held-out ({check.n_poses} poses): before (nominal, registered) RMS "
-          f"{check.before['rms_mm']:.4f} mm, max {check.before['max_mm']:.4f} mm; "
-          f"after ({check.model} model) RMS {check.after['rms_mm']:.4f} mm, max "
-          f"{check.after['max_mm']:.4f} mm{urdf}")
+    unit = check.unit
+
+    def errors(stats: dict[str, float]) -> str:
+        text = f"RMS {stats[f'rms_{unit}']:.4f} {unit}, max {stats[f'max_{unit}']:.4f} {unit}"
+        if "rms_deg" in stats:  # a pose's orientation
+            text += f", orientation RMS {stats['rms_deg']:.4f} deg, max {stats['max_deg']:.4f} deg"
+        return text
+
+    if check.measurement == "point":
+        print(f"held-out ({check.n_poses} poses): before (nominal, registered) {errors(check.before)}; "
+              f"after ({check.model} model) {errors(check.after)}{urdf}")
+        return
+    readings = "" if check.n_readings in (None, check.n_poses) else f", {check.n_readings} readings"
+    print(f"held-out {COMPARED[check.measurement]} ({check.n_poses} poses{readings}; {unit}): before "
+          f"(nominal arm, instrument fitted to these data) {errors(check.before)}; after ({check.model} "
+          f"model, calibrated instrument) {errors(check.after)}")
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -397,16 +419,22 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .record import CalibrationRecord
     from .workflow import calibrate_measurements, load_robot
 
-    out = check_output_dir(args.out, args.force, inputs=(args.data, args.urdf))  # before any work
+    inputs = (args.data, args.urdf, args.circles)
+    out = check_output_dir(args.out, args.force, inputs=inputs)  # before any work
     robot = load_robot(args.urdf, args.tool_frame)
     em = ErrorModel(robot)
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
+    circles = None
+    if args.initial == "axes" or args.circles is not None:
+        circles = data if args.circles is None else read_measurements(
+            args.circles, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
     calibration = calibrate_measurements(
         robot, data, reject_outliers=not args.no_outlier_rejection,
         outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force,
         measurement=_measurement_for(args, em, data), model=args.model, payload=_payload(args),
         masses=args.masses, cv_folds=args.cv_folds,
-        lumped_masses_kg=None if args.lumped_masses_kg is None else tuple(args.lumped_masses_kg))
+        lumped_masses_kg=None if args.lumped_masses_kg is None else tuple(args.lumped_masses_kg),
+        circles=circles)
     record = CalibrationRecord.from_calibration(robot, calibration)
     record.write(out, force=args.force)
     _warn(calibration)
@@ -463,6 +491,7 @@ def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None) -> 
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .data import read_measurements
     from .error_model import ErrorModel
+    from .measurements import read_camera_info
     from .validation import validate
 
     calibrated = Path(args.calibrated)
@@ -471,9 +500,12 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
     em = ErrorModel(nominal)
     data = read_measurements(args.heldout, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
-    check = validate(calibrated, data, nominal)
+    cameras = [read_camera_info(path) for path in args.camera or ()]
+    check = validate(calibrated, data, nominal, cameras)
     if args.json:
-        print(json.dumps({"n_poses": check.n_poses, "model": check.model, "before": check.before,
+        units = {"unit": check.unit, **({"orientation_unit": "deg"} if check.measurement == "pose" else {})}
+        print(json.dumps({"n_poses": check.n_poses, "measurement": check.measurement, **units,
+                          "n_readings": check.n_readings, "model": check.model, "before": check.before,
                           "after": check.after, "after_urdf": check.after_urdf}))
     else:
         _print_validation(check)
@@ -482,10 +514,11 @@ def _cmd_validate(args: argparse.Namespace) -> int:
 
 def _write_simulation(out: Path, robot: Robot, experiment: SimulatedExperiment, force: bool) -> dict:
     """Write the simulation into ``out``; return what --json says."""
-    from .simulation import SIMULATION_FILES
+    from .simulation import CIRCLES_FILE, SIMULATION_FILES
 
     experiment.write(out, robot, force)
-    return {"files": [str(out / name) for name in SIMULATION_FILES],
+    names = SIMULATION_FILES + ((CIRCLES_FILE,) if experiment.circles is not None else ())
+    return {"files": [str(out / name) for name in names],
             "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame},
             "n_poses": len(experiment.calibration), "n_heldout": len(experiment.heldout),
             "noise_mm": experiment.noise_mm, "seed": experiment.seed}
@@ -500,12 +533,14 @@ def _simulate(args: argparse.Namespace) -> tuple[Robot, SimulatedExperiment]:
     experiment = simulate(ErrorModel(robot), args.poses, args.heldout, args.noise_mm, args.seed,
                           measurement=args.measurement, rotation_noise_deg=args.rotation_noise_deg,
                           deflection_mm=getattr(args, "deflection_mm", 0.0),
-                          harmonic_mrad=getattr(args, "harmonic_mrad", 0.0))
+                          harmonic_mrad=getattr(args, "harmonic_mrad", 0.0),
+                          circle_points=getattr(args, "circle_points", 0))
     return robot, experiment
 
 
 def _cmd_simulate(args: argparse.Namespace) -> int:
     from .outputs import check_output_dir
+    from .simulation import CIRCLES_FILE
 
     out = check_output_dir(args.out, args.force, inputs=(args.urdf,))
     robot, experiment = _simulate(args)
@@ -513,8 +548,10 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps({"out": str(out), **written}, indent=1))
         return 0
+    circles = experiment.circles
+    circles_text = "" if circles is None else f", {out / CIRCLES_FILE} ({len(circles)} points)"
     print(f"wrote {out / 'calibration.csv'} ({len(experiment.calibration)} poses), "
-          f"{out / 'heldout.csv'} ({len(experiment.heldout)} poses) and {out / 'truth.json'}")
+          f"{out / 'heldout.csv'} ({len(experiment.heldout)} poses){circles_text} and {out / 'truth.json'}")
     return 0
 
 
@@ -667,6 +704,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--harmonic-mrad", type=_non_negative, default=0.0,
                    help="spread of the true arm's joint transmission errors, first and second harmonics "
                         "of each joint angle, mrad (default 0)")
+    p.add_argument("--circle-points", type=_whole_number(0), default=0, metavar="N",
+                   help="also write circles.csv: N points per joint, one joint moving at a time through "
+                        "+-1 rad, for circle point analysis (ta40-calib axes, calibrate --initial axes; "
+                        "default 0: none)")
     p.add_argument("--out", required=True,
                    help="directory to create for calibration.csv, heldout.csv, truth.json")
     _force_arg(p, "replace --out if it holds a previous output of ta40-calib")
@@ -695,11 +736,23 @@ def _parser() -> argparse.ArgumentParser:
                    help="refuse joint values outside the robot's limits and parameters the data "
                         "cannot determine (default: warn, and keep those parameters at nominal)")
     _model_args(p)
+    p.add_argument("--initial", choices=("nominal", "axes"), default="nominal",
+                   help="where the fit starts: the nominal arm registered on the data (default), or the "
+                        "circle point analysis of --circles (each joint's axis from the circle it traces)")
+    p.add_argument("--circles", metavar="CSV",
+                   help="point CSV (q1..qn,x,y,z, same units as DATA) with rows where one joint alone "
+                        "moves, for --initial axes (default: DATA itself); implies --initial axes")
     p.set_defaults(run=_cmd_calibrate)
 
-    p = sub.add_parser("validate", help="position errors on held-out data, before and after")
+    p = sub.add_parser("validate", help="errors on held-out data, before and after, in the instrument's "
+                                        "units")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory")
-    p.add_argument("heldout", help="CSV of held-out measurements")
+    p.add_argument("heldout", help="CSV of held-out measurements of the calibration's kind: tool points "
+                                   "x,y,z (mm), poses x,y,z,qx,qy,qz,qw (mm, deg), reflectors x1,y1,z1,... "
+                                   "(mm), pixels u1,v1,... (px, with --camera) or plane touches (mm)")
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml", action="append",
+                   help="the camera's intrinsics for pixel data, as calibrate took them (twice for two "
+                        "cameras, camera 1's first)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     _robot_args(p, urdf_default="nominal.urdf beside CALIBRATED",
                 tool_frame_default="the one in report.json beside CALIBRATED, else tool")

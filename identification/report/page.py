@@ -123,6 +123,7 @@ def _summary(r: CalibrationRecord) -> dict:
           f"sigma {_num(rejection.sigma_hat_mm)} {unit}")
     position = "" if r.measurement.position_only else "position "  # a pose's rows also hold rad
     sigma = ("sigma = sqrt(RSS / (3N - p)) (mm)" if unit == "mm"
+             else "pixel noise: the fit's noise scale × the stated pixel noise (px)" if r.sigma_unit == "px"
              else "position noise: the fit's noise scale × the stated position noise (mm)")
     rows: list[list] = [
         ["data rows (count)", r.data.n_rows],
@@ -134,12 +135,13 @@ def _summary(r: CalibrationRecord) -> dict:
          + (f" ({len(r.fixed)} more fixed at nominal: not observable from these poses)" if r.fixed else "")],
         [f"RMS {position}residual after (mm)", _num(r.residuals.rms_mm)],
         [f"max {position}residual after (mm)", _num(r.residuals.max_mm)],
-        [sigma, _num(r.sigma_mm)],
+        [sigma, _num(r.sigma)],
         [f"RMS {position}residual before: nominal, registered, all data rows (mm)"
          if position else "RMS before: nominal, registered, all data rows (mm)",
          _num(r.nominal_registered.rms_mm)],
         ["condition number of the scaled Jacobian (dimensionless)", _num(r.condition_number)],
         ["converged", "yes" if r.converged else Cell("NO", "bad")],
+        ["started from", _initial_text(r)],
         ["iterations (count)", r.iterations],
         ["solver message", r.solver_message],
         ["instrument frame from the robot base: distance (mm)", _num(float(np.linalg.norm(t)))],
@@ -234,6 +236,15 @@ def _observability(r: CalibrationRecord) -> dict:
     }
 
 
+def _initial_text(r: CalibrationRecord) -> str:
+    i = r.initial
+    if i.kind == "nominal":
+        return "the nominal arm, registered on the data"
+    without = f"; {', '.join(i.without_circle)} without a usable circle" if i.without_circle else ""
+    return (f"circle point analysis of {i.circles} (axes of {', '.join(i.joints)}{without}; "
+            f"RMS {_num(i.circle_rms_mm)} mm on its points)")
+
+
 def _model(r: CalibrationRecord) -> dict:
     """The model fitted, its joint terms, and every candidate's cross-validation."""
     m = r.model
@@ -241,11 +252,11 @@ def _model(r: CalibrationRecord) -> dict:
     rows = []
     for c in m.candidates:
         mark = Cell("chosen", "kept") if c.name == m.name else Cell(c.skipped and "skipped" or "")
-        rows.append([c.name, c.n_parameters, _num(c.cv_rms_mm), _num(c.cv_se_mm), mark,
+        rows.append([c.name, c.n_parameters, _num(c.cv_rms), _num(c.cv_se), mark,
                      c.skipped or ""])
     table = None if not rows else _table(
-        "model-candidates", ["model", "identified parameters", "CV RMS (mm)", "standard error (mm)",
-                             "", "why skipped"], rows, {1, 2, 3})
+        "model-candidates", ["model", "identified parameters", f"CV RMS ({m.unit})",
+                             f"standard error ({m.unit})", "", "why skipped"], rows, {1, 2, 3})
     return {"name": m.name, "requested": m.requested, "terms": terms, "table": table, "folds": m.folds,
             "seed": m.seed, "reason": m.reason, "rule": m.rule}
 
