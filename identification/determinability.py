@@ -147,8 +147,9 @@ def _design_factor(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.
     """R of :func:`_jacobian` (the noise-free test's), or ``linearized``, the factor of the
     noise level's Jacobian, where the two have the same J^T J = R^T R: a point measured with
     unit weights, whose linearisation at zero errors is the design Jacobian turned pose by
-    pose by the registration's rotation (no second Jacobian of every pose)."""
-    if linearized is not None and isinstance(model, PointMeasurement) and model.noise is None:
+    pose by the registration's rotation (no second Jacobian of every pose). Only the plain
+    :class:`PointMeasurement`: a subclass may linearise otherwise."""
+    if linearized is not None and type(model) is PointMeasurement and model.noise is None and weights is None:
         return linearized
     return r_factor(_jacobian(em, identifiable, q, weights, model))
 

@@ -116,3 +116,24 @@ def test_the_noise_levels_factor_stands_for_the_design_jacobians_for_unit_weight
         shared = _undetermined(linearized, layout, sigma, bounds)
         assert shared == _undetermined(recomputed, layout, sigma, bounds)
         assert bool(shared) == bool(frozen)
+
+
+def test_a_measurement_model_derived_from_the_point_gets_its_own_design_factor():
+    """The reuse is for the plain point model only: a subclass (its own linearisation, as
+    the architecture example's tracker) or a point with a noise model gets the design
+    Jacobian's factor, computed afresh."""
+    from identification.determinability import _design_factor, _jacobian
+    from identification.linalg import r_factor
+    from identification.measurements import PointMeasurement
+
+    class Derived(PointMeasurement):
+        pass
+
+    em = ErrorModel(load_robot())
+    identifiable = analytical_elimination(em, PointMeasurement())
+    q = em.random_configurations(30, seed=2)
+    stand_in = np.eye(identifiable.count)
+    fresh = r_factor(_jacobian(em, identifiable, q, None, PointMeasurement()))
+    assert _design_factor(em, identifiable, q, None, PointMeasurement(), stand_in) is stand_in
+    np.testing.assert_array_equal(_design_factor(em, identifiable, q, None, Derived(), stand_in), fresh)
+    assert _design_factor(em, identifiable, q, None, PointMeasurement(), None) is not stand_in
