@@ -204,6 +204,10 @@ class AxesEstimate:
     circle_rms_mm: float
     """RMS distance of the estimate's tool points to the circle points."""
     source: str
+    data_rms_mm: float = float("nan")
+    """RMS distance of the start to the fit's own measured points (set by the workflow)."""
+    nominal_rms_mm: float = float("nan")
+    """The same for the registered nominal arm, the start it replaces."""
 
 
 def initial_estimate(em: ErrorModel, data: MeasurementSet, identifiable: IdentifiableSet,

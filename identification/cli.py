@@ -367,7 +367,8 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
         kept = ", ".join(f"q{j + 1}" for j in initial.without_circle)
         print(f"initial estimate: circle point analysis of {initial.source} (axes of {joints}"
               f"{'; ' + kept + ' without a usable circle, from the points alone' if kept else ''}), "
-              f"RMS {initial.circle_rms_mm:.4f} mm on its points")
+              f"RMS {initial.circle_rms_mm:.4f} mm on its points; it starts {initial.data_rms_mm:.4g} mm "
+              f"from the data, the registered nominal arm {initial.nominal_rms_mm:.4g} mm")
     state = "converged" if result.converged else "did NOT converge"
     px = result.measurement.reading_size == 2  # a camera: residuals in pixels
     unit = "px" if px else "mm"

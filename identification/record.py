@@ -59,7 +59,9 @@ them), except the robust fit's: ``distance_mm`` of the outliers and kept candida
     initial_estimate           where the fit started: {kind: "nominal"} (the nominal arm
                                registered on the data), or {kind: "axes", circles (file),
                                joints (q columns with a circle), without_circle (q columns),
-                               circle_rms_mm} (circle point analysis; version 5)
+                               circle_rms_mm, data_rms_mm, nominal_rms_mm} (circle point
+                               analysis: RMS to its circles, the start's and the registered
+                               nominal arm's RMS to the data; version 5)
     observability              {singular_values, indices, definitions}
     poses                      {file, n_rows, columns, description}: the side file poses.csv
     model                      {name, requested, terms, selection}: the error model fitted
@@ -334,12 +336,17 @@ class InitialRecord:
     without_circle: tuple[str, ...] = ()
     circle_rms_mm: float | None = None
     """RMS distance of the estimate to its circle points."""
+    data_rms_mm: float | None = None
+    """RMS distance of the start to the calibration's measured points..."""
+    nominal_rms_mm: float | None = None
+    """...and of the registered nominal arm (the start it replaced)."""
 
     def to_dict(self) -> dict[str, Any]:
         if self.kind == "nominal":
             return {"kind": "nominal"}
         return {"kind": self.kind, "circles": self.circles, "joints": list(self.joints),
-                "without_circle": list(self.without_circle), "circle_rms_mm": self.circle_rms_mm}
+                "without_circle": list(self.without_circle), "circle_rms_mm": self.circle_rms_mm,
+                "data_rms_mm": self.data_rms_mm, "nominal_rms_mm": self.nominal_rms_mm}
 
 
 @dataclass(frozen=True)
@@ -771,7 +778,8 @@ def _initial_record(calibration: Calibration) -> InitialRecord:
     if estimate is None:
         return InitialRecord()
     return InitialRecord("axes", estimate.source, tuple(f"q{c.joint + 1}" for c in estimate.circles),
-                         tuple(f"q{j + 1}" for j in estimate.without_circle), estimate.circle_rms_mm)
+                         tuple(f"q{j + 1}" for j in estimate.without_circle), estimate.circle_rms_mm,
+                         estimate.data_rms_mm, estimate.nominal_rms_mm)
 
 
 def as_record(calibration: CalibrationRecord | Calibration | str | Path) -> CalibrationRecord:
@@ -1072,7 +1080,8 @@ def _parse_initial(f: _Fields) -> InitialRecord:
         raise f.fail("initial_estimate.kind", f"must be nominal or axes, not {kind!r}")
     return InitialRecord(kind, f.text("initial_estimate.circles"), f.texts("initial_estimate.joints"),
                          f.texts("initial_estimate.without_circle"),
-                         f.number("initial_estimate.circle_rms_mm"))
+                         f.number("initial_estimate.circle_rms_mm"), f.number("initial_estimate.data_rms_mm"),
+                         f.number("initial_estimate.nominal_rms_mm"))
 
 
 def _sigma(f: _Fields, version: int, kind: str) -> dict[str, Any]:

@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
+from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 from ta40_pin.robot import Robot
@@ -35,6 +36,7 @@ from .determinability import Undetermined, undetermined_parameters
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, Start, check_pose_count, fit_data
 from .measurements import MeasurementModel, measurement_for
+from .metrics import rms
 from .models import MODELS, NonGeometricModel, Payload, error_model_for
 from .models.nongeometric import OTHER_MODELS
 from .models.selection import (
@@ -228,7 +230,9 @@ def calibrate_measurements(
         reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
         raise DataFileError(data.source, f"these data determine none of the {len(undetermined)} "
                             f"identifiable parameters ({reasons})")
-    initial = None if circles is None else _initial_estimate(em, circles, mmodel, identifiable, data)
+    initial = None
+    if circles is not None:
+        initial = _initial_estimate(em, circles, mmodel, identifiable, data, strict, force, warnings)
     requested, selection = model, None
     start: CalibrationResult | Start | None = None if initial is None else initial.start
     try:
@@ -315,9 +319,15 @@ def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: Measuremen
 
 
 def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: MeasurementModel,
-                      identifiable: IdentifiableSet, data: MeasurementSet) -> AxesEstimate:
+                      identifiable: IdentifiableSet, data: MeasurementSet, strict: bool, force: bool,
+                      warnings: list[str]) -> AxesEstimate | None:
     """The circle point analysis of ``circles`` as the fit's start, for a measurement whose
-    instrument has no parameters of its own (point, pose)."""
+    instrument has no parameters of its own (point, pose). The circles pass the data's
+    checks (units, glitches, another robot); a start farther from the data than the
+    registered nominal arm (circles measured from another instrument position, say) is not
+    used, with a warning (None)."""
+    from dataclasses import replace
+
     from .axes import initial_estimate
 
     if len(measurement.instrument_layout):
@@ -329,9 +339,24 @@ def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: Meas
     if circles.n_joints != em.n_joints:
         raise DataFileError(circles.source, f"{circles.n_joints} joint columns, but the chain has "
                                             f"{em.n_joints} joints ({', '.join(em.joint_names)})")
-    estimate = initial_estimate(em, circles, identifiable, data.q_rad, measurement.register(em, data))
-    log.info("initial estimate from %d circles of %s: RMS %.4g mm on their points", len(estimate.circles),
-             circles.source, estimate.circle_rms_mm)
+    warnings += check_measurements(em, circles, strict, force)
+    registration = measurement.register(em, data)
+    estimate = initial_estimate(em, circles, identifiable, data.q_rad, registration)
+
+    def distance(x: NDArray[np.float64]) -> float:
+        return rms(registration.apply(em.positions_mm(x, data.q_rad)) - data.positions_mm)
+
+    estimate = replace(estimate, data_rms_mm=distance(estimate.start.x),
+                       nominal_rms_mm=distance(np.zeros(em.n_parameters)))
+    log.info("initial estimate from %d circles of %s: RMS %.4g mm on their points, %.4g mm on the data "
+             "(nominal %.4g mm)", len(estimate.circles), circles.source, estimate.circle_rms_mm,
+             estimate.data_rms_mm, estimate.nominal_rms_mm)
+    if not estimate.data_rms_mm < estimate.nominal_rms_mm:
+        warnings.append(f"{circles.source}: the circle point analysis is farther from {data.source} "
+                        f"({estimate.data_rms_mm:.4g} mm RMS) than the registered nominal arm "
+                        f"({estimate.nominal_rms_mm:.4g} mm): not used as the start (were the circles "
+                        "measured from another instrument position, or of another tool?)")
+        return None
     return estimate
 
 

@@ -205,3 +205,24 @@ def test_calibrate_initial_axes_refuses_what_it_cannot_use(tmp_path, capsys):
     assert "point and pose measurements" in capsys.readouterr().err
     for name in "abc":
         assert not (tmp_path / name).exists()
+
+
+def test_circles_from_another_instrument_position_are_not_used_and_circles_in_cm_are_refused():
+    """The circles pass the data's checks (a unit is named), and a start farther from the data
+    than the registered nominal arm (the tracker moved between the sessions) is not used."""
+    from identification.estimation import Registration
+    from ta40_pin.errors import CalibrationError
+
+    em, ex = _far_from_nominal(1)
+    moved = Registration(pin.exp3(np.array([0.0, 0.0, 0.8])), np.array([900.0, -400.0, 50.0]))
+    elsewhere = MeasurementSet(ex.circles.q_rad, moved.apply(ex.circles.positions_mm), "<moved circles>")
+    plain = calibrate_measurements(em.robot, ex.calibration, model="geometric")
+    started = calibrate_measurements(em.robot, ex.calibration, model="geometric", circles=elsewhere)
+    assert started.initial is None
+    assert any("<moved circles>" in w and "not used as the start" in w for w in started.warnings)
+    np.testing.assert_allclose(started.result.x, plain.result.x, atol=1e-9)
+    used = calibrate_measurements(em.robot, ex.calibration, model="geometric", circles=ex.circles)
+    assert used.initial is not None and used.initial.data_rms_mm < 0.1 * used.initial.nominal_rms_mm
+    in_cm = MeasurementSet(ex.circles.q_rad, ex.circles.positions_mm / 10.0, "<circles in cm>")
+    with pytest.raises(CalibrationError, match=r"<circles in cm>.*--length-unit cm"):
+        calibrate_measurements(em.robot, ex.calibration, model="geometric", circles=in_cm)

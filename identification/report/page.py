@@ -242,7 +242,8 @@ def _initial_text(r: CalibrationRecord) -> str:
         return "the nominal arm, registered on the data"
     without = f"; {', '.join(i.without_circle)} without a usable circle" if i.without_circle else ""
     return (f"circle point analysis of {i.circles} (axes of {', '.join(i.joints)}{without}; "
-            f"RMS {_num(i.circle_rms_mm)} mm on its points)")
+            f"RMS {_num(i.circle_rms_mm)} mm on its points, {_num(i.data_rms_mm)} mm on the data where the "
+            f"registered nominal arm is {_num(i.nominal_rms_mm)} mm away)")
 
 
 def _model(r: CalibrationRecord) -> dict:
