@@ -43,6 +43,34 @@ def _held_out_rms(predicted, truth):
 
 # ---- several reflectors ----------------------------------------------------------------------
 
+def _assert_jacobians_are_central_differences(model, em, x, instrument, registration, data, arm_rtol,
+                                              instrument_steps, instrument_atol, instrument_relative=False):
+    """The model's arm Jacobian (steps 1e-4 mm, 1e-7 rad; tolerance ``arm_rtol`` of the largest
+    difference, at least of 1) and instrument Jacobian (``instrument_steps``) against central
+    differences of its residual; the linearisation."""
+    lin = model.linearize(em, x, instrument, registration, data)
+
+    def difference(dx, di, step):
+        plus = model.linearize(em, x + dx, instrument + di, registration, data).residual
+        minus = model.linearize(em, x - dx, instrument - di, registration, data).residual
+        return (plus - minus) / (2 * step)
+
+    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
+    no_instrument = np.zeros(len(instrument))
+    for j in range(em.n_parameters):
+        dx = np.zeros(em.n_parameters)
+        dx[j] = steps[j]
+        fd = difference(dx, no_instrument, steps[j])
+        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=arm_rtol * max(1.0, np.abs(fd).max()))
+    for j, step in enumerate(instrument_steps):
+        di = np.zeros(len(instrument))
+        di[j] = step
+        fd = difference(np.zeros(em.n_parameters), di, step)
+        scale = max(1.0, np.abs(fd).max()) if instrument_relative else 1.0
+        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd, atol=instrument_atol * scale)
+    return lin
+
+
 @pytest.mark.parametrize("robot_name", ["ta40", "panda"])
 def test_reflector_jacobians_match_finite_differences(robot_name):
     """Arm columns and offset columns, at a perturbed arm, with one reflector hidden."""
@@ -53,22 +81,10 @@ def test_reflector_jacobians_match_finite_differences(robot_name):
     model = measurement_for(em, ex.calibration)
     registration = Registration(pin.exp3(rng.normal(size=3)), rng.normal(0, 1000, 3))
     offsets = np.asarray(OFFSETS_MM).ravel() + rng.normal(0, 5, 9)
-    lin = model.linearize(em, x, offsets, registration, ex.calibration)
+    lin = _assert_jacobians_are_central_differences(model, em, x, offsets, registration, ex.calibration,
+                                                    1e-6, [1e-4] * 9, 1e-7)
     seen = model.mask(ex.calibration)
     assert not seen.all() and np.all(lin.residual[~seen] == 0)
-    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
-    for j in range(em.n_parameters):
-        dx = np.zeros(em.n_parameters)
-        dx[j] = steps[j]
-        fd = (model.linearize(em, x + dx, offsets, registration, ex.calibration).residual
-              - model.linearize(em, x - dx, offsets, registration, ex.calibration).residual) / (2 * steps[j])
-        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
-    for j in range(9):
-        do = np.zeros(9)
-        do[j] = 1e-4
-        fd = (model.linearize(em, x, offsets + do, registration, ex.calibration).residual
-              - model.linearize(em, x, offsets - do, registration, ex.calibration).residual) / 2e-4
-        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd, atol=1e-7)
 
 
 @pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
@@ -408,20 +424,8 @@ def test_plane_jacobians_match_finite_differences():
     model = measurement_for(em, ex.calibration)
     rng = np.random.default_rng(0)
     x, inst = random_errors(em, rng), rng.normal(0, 0.01, 9)
-    lin = model.linearize(em, x, inst, model.register(em, ex.calibration), ex.calibration)
-    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
-    for j in range(em.n_parameters):
-        dx = np.zeros(em.n_parameters)
-        dx[j] = steps[j]
-        fd = (model.linearize(em, x + dx, inst, None, ex.calibration).residual
-              - model.linearize(em, x - dx, inst, None, ex.calibration).residual) / (2 * steps[j])
-        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=1e-6 * max(1.0, np.abs(fd).max()))
-    for j in range(9):
-        d = np.zeros(9)
-        d[j] = 1e-6
-        fd = (model.linearize(em, x, inst + d, None, ex.calibration).residual
-              - model.linearize(em, x, inst - d, None, ex.calibration).residual) / 2e-6
-        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd, atol=1e-5)
+    _assert_jacobians_are_central_differences(model, em, x, inst, model.register(em, ex.calibration),
+                                              ex.calibration, 1e-6, [1e-6] * 9, 1e-5)
 
 
 @pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
@@ -583,20 +587,8 @@ def test_camera_jacobians_match_finite_differences(em, intrinsics):
     model = CameraMeasurement(intrinsics, 2)
     rng = np.random.default_rng(4)
     x, offsets = random_errors(em, rng), np.asarray(TARGETS_MM).ravel() + rng.normal(0, 3, 6)
-    lin = model.linearize(em, x, offsets, ex.instrument, ex.calibration)
-    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
-    for j in range(em.n_parameters):
-        dx = np.zeros(em.n_parameters)
-        dx[j] = steps[j]
-        fd = (model.linearize(em, x + dx, offsets, ex.instrument, ex.calibration).residual
-              - model.linearize(em, x - dx, offsets, ex.instrument, ex.calibration).residual) / (2 * steps[j])
-        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=1e-5 * max(1.0, np.abs(fd).max()))
-    for j in range(6):
-        d = np.zeros(6)
-        d[j] = 1e-4
-        fd = (model.linearize(em, x, offsets + d, ex.instrument, ex.calibration).residual
-              - model.linearize(em, x, offsets - d, ex.instrument, ex.calibration).residual) / 2e-4
-        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd, atol=1e-6)
+    _assert_jacobians_are_central_differences(model, em, x, offsets, ex.instrument, ex.calibration,
+                                              1e-5, [1e-4] * 6, 1e-6)
 
 
 @pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
@@ -776,23 +768,10 @@ def test_two_camera_jacobians_match_finite_differences(em, intrinsics):
     rng = np.random.default_rng(4)
     x = random_errors(em, rng)
     instrument = np.asarray(ex.true_instrument) + np.r_[rng.normal(0, 3, 9), rng.normal(0, 0.01, 3)]
-    lin = model.linearize(em, x, instrument, ex.instrument, ex.calibration)
+    steps = [1e-4] * 9 + [1e-7] * 3
+    lin = _assert_jacobians_are_central_differences(model, em, x, instrument, ex.instrument, ex.calibration,
+                                                    1e-5, steps, 1e-5, instrument_relative=True)
     assert lin.residual.shape == (5, 8) and lin.instrument_jacobian.shape == (5, 8, 12)
-    steps = np.where(np.arange(em.n_parameters) % 6 < 3, 1e-4, 1e-7)
-    for j in range(em.n_parameters):
-        dx = np.zeros(em.n_parameters)
-        dx[j] = steps[j]
-        fd = (model.linearize(em, x + dx, instrument, ex.instrument, ex.calibration).residual
-              - model.linearize(em, x - dx, instrument, ex.instrument, ex.calibration).residual
-              ) / (2 * steps[j])
-        np.testing.assert_allclose(lin.arm_jacobian[:, :, j], fd, atol=1e-5 * max(1.0, np.abs(fd).max()))
-    for j in range(12):
-        d = np.zeros(12)
-        d[j] = 1e-4 if j < 9 else 1e-7
-        fd = (model.linearize(em, x, instrument + d, ex.instrument, ex.calibration).residual
-              - model.linearize(em, x, instrument - d, ex.instrument, ex.calibration).residual) / (2 * d[j])
-        np.testing.assert_allclose(lin.instrument_jacobian[:, :, j], fd,
-                                   atol=1e-5 * max(1.0, np.abs(fd).max()))
     assert np.abs(lin.instrument_jacobian[:, 4:, 9:]).max() > 1.0  # camera 2's rows depend on its pose
     assert np.abs(lin.instrument_jacobian[:, :4, 6:]).max() == 0.0  # camera 1's do not
 

@@ -49,7 +49,7 @@ if TYPE_CHECKING:
     from ..estimation import Registration
     from ..redundancy import Elimination
 
-__all__ = ["Linearization", "MeasurementModel"]
+__all__ = ["Linearization", "MeasurementModel", "masked_linearization"]
 
 Array = NDArray[np.float64]
 
@@ -66,6 +66,16 @@ class Linearization:
     """(N, rows, 6(n+1)): d residual / d generalized errors; 0 rows where not observed."""
     instrument_jacobian: Array
     """(N, rows, n_inst): d residual / d instrument parameters."""
+
+
+def masked_linearization(predicted: Array, measured: Array, arm: Array, instrument: Array) -> Linearization:
+    """The linearisation of readings some of which were not seen (NaN in ``measured``): their
+    residual and Jacobian rows 0 (``arm`` and ``instrument`` are zeroed there in place)."""
+    seen = np.isfinite(measured)
+    residual = np.where(seen, predicted - np.where(seen, measured, 0.0), 0.0)
+    arm[~seen] = 0.0
+    instrument[~seen] = 0.0
+    return Linearization(predicted, residual, arm, instrument)
 
 
 class MeasurementModel(ABC):

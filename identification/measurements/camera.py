@@ -44,7 +44,7 @@ from numpy.typing import ArrayLike, NDArray
 from ta40_pin.errors import CalibrationError, ParameterError
 
 from ..parameters import Parameter, ParameterLayout
-from .base import Array, Linearization, MeasurementModel
+from .base import Array, Linearization, MeasurementModel, masked_linearization
 from .reflectors import DESIGN_OFFSETS_MM, ReflectorsMeasurement, _skew
 
 if TYPE_CHECKING:
@@ -257,12 +257,7 @@ class CameraMeasurement(MeasurementModel):
                   data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
         predicted, arm, inst = self._linearize(em, x, instrument, data.q_rad, registration, columns,
                                                data.payload_kg)
-        measured = self.observations(data)
-        seen = np.isfinite(measured)
-        residual = np.where(seen, predicted - np.where(seen, measured, 0.0), 0.0)
-        arm[~seen] = 0.0
-        inst[~seen] = 0.0
-        return Linearization(predicted, residual, arm, inst)
+        return masked_linearization(predicted, self.observations(data), arm, inst)
 
     def _design_registration(self, em: ErrorModel) -> Registration:
         """A camera 2.5 m from the base, looking at it along -x (optical z towards the arm)."""

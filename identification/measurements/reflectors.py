@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from ta40_pin.errors import CalibrationError, ParameterError
 
 from ..parameters import Parameter, ParameterLayout
-from .base import Array, Linearization, MeasurementModel
+from .base import Array, Linearization, MeasurementModel, masked_linearization
 from .noise import TrackerNoise
 
 if TYPE_CHECKING:
@@ -149,12 +149,7 @@ class ReflectorsMeasurement(MeasurementModel):
         points, arm, inst = self._jacobians(em, x, instrument, data.q_rad, registration.rotation, columns,
                                             data.payload_kg)
         predicted = registration.apply(points.reshape(-1, 3)).reshape(len(data), self.rows)
-        measured = self.observations(data)
-        seen = np.isfinite(measured)
-        residual = np.where(seen, predicted - np.where(seen, measured, 0.0), 0.0)
-        arm[~seen] = 0.0
-        inst[~seen] = 0.0
-        return Linearization(predicted, residual, arm, inst)
+        return masked_linearization(predicted, self.observations(data), arm, inst)
 
     def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
         return self._jacobians(em, np.zeros(em.n_parameters), self.design_offsets_mm, q_rad,
