@@ -49,10 +49,9 @@ from _common import emit, environment
 from identification.data import MeasurementSet, read_measurements
 from identification.error_model import ErrorModel
 from identification.metrics import rms
-from identification.models import MODELS, NonGeometricModel, Payload
-from identification.models.generalized import GeneralizedCompliance
+from identification.models import MODELS, Payload
 from identification.models.nongeometric import OTHER_MODELS
-from identification.simulation import random_errors, simulate
+from identification.simulation import simulate, simulate_wrench_compliant
 from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin.robots import load_robot_by_name
 
@@ -68,22 +67,8 @@ def twisted_ur5():
     """The ``ur5 twisted`` case: truth from the generalized model itself."""
     robot = load_robot_by_name("ur5")
     payload = Payload(0.0, (0.0, 0.3, 0.1))
-    truth = NonGeometricModel(robot, (GeneralizedCompliance("lumped", None, payload),))
-    rng = np.random.default_rng(1)
-    x = np.r_[random_errors(ErrorModel(robot), rng), np.zeros(truth.n_parameters - truth.n_geometric)]
-    for k in (1, 2, 3):
-        for a in "xyz":
-            x[truth.layout.index(f"frame{k}.rot_{a}_per_m{a}")] = 2e-5
-    instrument = simulate(ErrorModel(robot), n_poses=3, n_heldout=1, seed=0).instrument
-
-    def measured(n, s):
-        q = ErrorModel(robot).random_configurations(n, seed=s)
-        mass = np.random.default_rng(s + 7).uniform(0.0, 10.0, n)
-        exact = instrument.apply(truth.positions_mm(x, q, mass))
-        noisy = exact + np.random.default_rng(s + 100).normal(0.0, 0.03, exact.shape)
-        return MeasurementSet(q, noisy, payload_kg=mass), exact
-
-    (calibration, _), (heldout, truth_mm) = measured(250, 1), measured(300, 2)
+    entries = {f"frame{k}.rot_{a}_per_m{a}": 2e-5 for k in (1, 2, 3) for a in "xyz"}
+    calibration, heldout, truth_mm = simulate_wrench_compliant(robot, entries, payload, seed=1)
     return robot, calibration, heldout, truth_mm, {"payload": payload, "masses": "lumped"}
 
 

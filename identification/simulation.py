@@ -50,10 +50,11 @@ from .models.harmonics import JointHarmonics
 if TYPE_CHECKING:
     from .measurements.camera import CameraIntrinsics
     from .measurements.noise import TrackerNoise
+    from .models.compliance import Payload
 from .outputs import atomic_output_dir
 
 __all__ = ["SIMULATION_FILES", "CIRCLES_FILE", "SimulatedExperiment", "InstrumentExperiment", "simulate",
-           "circle_configurations",
+           "circle_configurations", "simulate_wrench_compliant",
            "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
@@ -458,3 +459,31 @@ def simulate(
         harmonics_rad=harmonics,
         circles=circles,
     )
+
+
+def simulate_wrench_compliant(robot: Robot, truth_entries: Mapping[str, float], payload: Payload,
+                              seed: int = 1) -> tuple[MeasurementSet, MeasurementSet, NDArray[np.float64]]:
+    """(calibration, held-out, held-out truth mm) of an arm whose frames turn and shift
+    linearly in the wrench they carry (Meggiolaro's generalized compliance, lumped masses,
+    ``payload`` on the tool): random geometric errors (seed ``seed``), the compliance entries
+    ``truth_entries`` (names of that model, e.g. ``frame1.rot_x_per_mx``), a per-row payload
+    of 0-10 kg, 250 calibration and 300 held-out poses at 0.03 mm noise per coordinate."""
+    from .models.generalized import GeneralizedCompliance
+    from .models.nongeometric import NonGeometricModel
+
+    truth = NonGeometricModel(robot, (GeneralizedCompliance("lumped", None, payload),))
+    x = np.r_[random_errors(ErrorModel(robot), np.random.default_rng(seed)),
+              np.zeros(truth.n_parameters - truth.n_geometric)]
+    for name, value in truth_entries.items():
+        x[truth.layout.index(name)] = value
+    instrument = simulate(ErrorModel(robot), n_poses=3, n_heldout=1, seed=0).instrument
+
+    def measured(n: int, s: int) -> tuple[MeasurementSet, NDArray[np.float64]]:
+        q = ErrorModel(robot).random_configurations(n, seed=s)
+        mass = np.random.default_rng(s + 7).uniform(0.0, 10.0, n)
+        exact = instrument.apply(truth.positions_mm(x, q, mass))
+        noisy = exact + np.random.default_rng(s + 100).normal(0.0, 0.03, exact.shape)
+        return MeasurementSet(q, noisy, payload_kg=mass), exact
+
+    (calibration, _), (heldout, heldout_true) = measured(250, 1), measured(300, 2)
+    return calibration, heldout, heldout_true

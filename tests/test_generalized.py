@@ -11,12 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
 from identification.models import NonGeometricModel, Payload
 from identification.models.compliance import GravityCompliance
 from identification.models.generalized import GeneralizedCompliance
-from identification.simulation import random_errors, simulate
+from identification.simulation import simulate_wrench_compliant
 from identification.workflow import calibrate_measurements
 from ta40_pin.robots import load_robot_by_name
 
@@ -57,21 +55,7 @@ def test_every_column_matches_central_differences():
 
 def _twin(truth_entries, payload, seed=1):
     robot = load_robot_by_name("ur5")
-    truth = NonGeometricModel(robot, (GeneralizedCompliance("lumped", None, payload),))
-    rng = np.random.default_rng(seed)
-    x = np.r_[random_errors(ErrorModel(robot), rng), np.zeros(truth.n_parameters - truth.n_geometric)]
-    for name, value in truth_entries.items():
-        x[truth.layout.index(name)] = value
-    instrument = simulate(ErrorModel(robot), n_poses=3, n_heldout=1, seed=0).instrument
-
-    def measured(n, s):
-        q = ErrorModel(robot).random_configurations(n, seed=s)
-        mass = np.random.default_rng(s + 7).uniform(0.0, 10.0, n)
-        exact = instrument.apply(truth.positions_mm(x, q, mass))
-        noisy = exact + np.random.default_rng(s + 100).normal(0.0, 0.03, exact.shape)
-        return MeasurementSet(q, noisy, payload_kg=mass), exact
-
-    (calibration, _), (heldout, truth_mm) = measured(250, 1), measured(300, 2)
+    calibration, heldout, truth_mm = simulate_wrench_compliant(robot, truth_entries, payload, seed)
     held = {}
     for model in ("compliance", "generalized"):
         fit = calibrate_measurements(robot, calibration, model=model, masses="lumped", payload=payload,
