@@ -106,14 +106,16 @@ def test_same_inputs_give_byte_identical_outputs(tmp_path):
         assert (tmp_path / "cal_a" / f).read_bytes() == (tmp_path / "cal_b" / f).read_bytes()
 
 
-def wait_for_line(stream, text: str, timeout_s: float = 120.0) -> str:
-    """The first line read from ``stream`` that holds ``text``, waiting at most ``timeout_s``."""
+def wait_for_line(stream, text: str, timeout_s: float = 120.0) -> str | None:
+    """The first line read from ``stream`` that holds ``text``, waiting at most ``timeout_s``;
+    None if the stream ends first (the command finished)."""
     deadline = time.monotonic() + timeout_s
     while True:
         ready, _, _ = select.select([stream], [], [], max(0.0, deadline - time.monotonic()))
         assert ready, f"no line with {text!r} within {timeout_s} s"
         line = stream.readline()
-        assert line, f"the stream ended before a line with {text!r}"
+        if not line:
+            return None
         if text in line:
             return line
 
@@ -169,21 +171,26 @@ def _open_writer(fifo, proc, timeout_s: float = 120.0) -> int:
 
 @pytest.mark.parametrize("sig", INTERRUPTS)
 def test_an_interrupted_calibration_leaves_no_directory(tmp_path, sig):
-    """Interrupted while a stage of the fit is under way (after the first progress line)."""
-    ex = simulate(ErrorModel(load_ta40()), n_poses=50000, n_heldout=1, noise_mm=0.05, seed=1)
+    """Interrupted while a stage of the fit is under way (after the first progress line, which
+    a run prints once it has taken 2 s: the data are read, a stage is under way). A machine
+    fast enough to finish 50,000 poses before the signal arrives gets 8 times as many."""
     data = tmp_path / "big.csv"
-    write_measurements(data, ex.calibration)
-    proc = _calibrate_from(data, tmp_path / "out", TA40_CALIB_PROGRESS="1")  # stderr is a pipe: ask
-    try:
-        # the first progress line (a run over 2 s): the data are read, a stage is under way
-        first = wait_for_line(proc.stderr, "ta40-calib calibrate: [")
-        assert proc.poll() is None, "finished before the signal: make the data set bigger"
-        os.kill(proc.pid, sig)
-        _, err = proc.communicate(timeout=60)
-        err = first + err
-    finally:
-        _stop(proc)
-    assert proc.returncode == 130
+    for n_poses in (50_000, 400_000):
+        ex = simulate(ErrorModel(load_ta40()), n_poses=n_poses, n_heldout=1, noise_mm=0.05, seed=1)
+        write_measurements(data, ex.calibration)
+        proc = _calibrate_from(data, tmp_path / "out", TA40_CALIB_PROGRESS="1")  # stderr is a pipe: ask
+        try:
+            first = wait_for_line(proc.stderr, "ta40-calib calibrate: [")
+            if first is not None:
+                os.kill(proc.pid, sig)
+            _, err = proc.communicate(timeout=60)
+        finally:
+            _stop(proc)
+        if first is not None and proc.returncode != 0:
+            break
+        shutil.rmtree(tmp_path / "out")  # it finished before the signal: nothing was interrupted
+    err = f"{first}{err}"
+    assert proc.returncode == 130, err
     assert "Traceback" not in err and "interrupted" in err
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.csv"]
 
