@@ -1,0 +1,71 @@
+"""The radius of a 3-D normal error at a probability, against independent computations: the
+chi-square quantile where the covariance is isotropic, a quadrature of the exact CDF where it
+is not, and fresh normal draws."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy import integrate, optimize, special, stats
+
+from identification.radius import normal_radius_quantile
+from ta40_pin.errors import ParameterError
+
+
+def _exact_cdf(t: float, eigenvalues: np.ndarray) -> float:
+    """P(l1 z1^2 + l2 z2^2 + l3 z3^2 <= t) by a 2-D quadrature of the exact conditional:
+    given z2, z3 inside the ellipse l2 z2^2 + l3 z3^2 <= t, P(l1 z1^2 <= t - ...) is an erf.
+    With z2 = sqrt(t / l2) r cos(phi), z3 = sqrt(t / l3) r sin(phi) the region is the unit disc
+    (a quarter of it, by symmetry)."""
+    l1, l2, l3 = eigenvalues
+
+    def integrand(r: float, phi: float) -> float:
+        z2, z3 = np.sqrt(t / l2) * r * np.cos(phi), np.sqrt(t / l3) * r * np.sin(phi)
+        density = np.exp(-0.5 * (z2**2 + z3**2)) / (2 * np.pi)
+        return float(special.erf(np.sqrt(t * (1 - r**2) / (2 * l1))) * density * t / np.sqrt(l2 * l3) * r)
+
+    value, _ = integrate.dblquad(integrand, 0.0, np.pi / 2, 0.0, 1.0, epsabs=1e-10, epsrel=1e-9)
+    return 4 * value
+
+
+def _exact_radius(eigenvalues: np.ndarray, probability: float) -> float:
+    top = 50.0 * float(eigenvalues.sum())
+    t = optimize.brentq(lambda s: _exact_cdf(s, eigenvalues) - probability, 1e-9 * top, top, xtol=1e-12)
+    return float(np.sqrt(t))
+
+
+def _covariance(eigenvalues, seed: int) -> np.ndarray:
+    """A covariance with those eigenvalues, turned by a random rotation."""
+    rotation, _ = np.linalg.qr(np.random.default_rng(seed).standard_normal((3, 3)))
+    return rotation @ np.diag(eigenvalues) @ rotation.T
+
+
+@pytest.mark.parametrize("probability", [0.5, 0.9, 0.95, 0.99])
+def test_the_radius_of_an_isotropic_normal_is_the_chi_square_quantile(probability):
+    variance_mm2 = 0.05**2
+    radius = normal_radius_quantile(np.eye(3)[None] * variance_mm2, probability)
+    exact = np.sqrt(variance_mm2 * stats.chi2.ppf(probability, 3))
+    assert radius[0] == pytest.approx(exact, rel=1e-4)
+
+
+@pytest.mark.parametrize("eigenvalues", [(0.003, 0.0029, 0.0035), (0.1, 0.01, 0.001), (4.0, 0.003, 0.003)])
+@pytest.mark.parametrize("probability", [0.9, 0.95])
+def test_the_radius_of_an_anisotropic_normal_matches_a_quadrature_of_its_exact_cdf(eigenvalues, probability):
+    lam = np.array(eigenvalues)
+    radius = normal_radius_quantile(_covariance(lam, 3)[None], probability)[0]
+    assert radius == pytest.approx(_exact_radius(lam, probability), rel=1e-4)
+
+
+def test_the_radius_holds_the_stated_share_of_fresh_normal_draws():
+    """An empirical check with draws of its own (another seed, another generator call)."""
+    covariances = np.stack([_covariance((0.02, 0.005, 0.001), seed) for seed in range(4)])
+    radius = normal_radius_quantile(covariances, 0.95)
+    rng = np.random.default_rng(77)
+    for covariance, r in zip(covariances, radius):
+        draws = rng.multivariate_normal(np.zeros(3), covariance, 200_000)
+        assert np.mean(np.linalg.norm(draws, axis=1) <= r) == pytest.approx(0.95, abs=0.003)
+
+
+def test_a_probability_outside_zero_one_is_refused_by_name():
+    with pytest.raises(ParameterError, match="interval probability"):
+        normal_radius_quantile(np.eye(3)[None], 1.5)
