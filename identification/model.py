@@ -12,9 +12,20 @@ prediction needs::
     std_mm = model.position_std_mm(q_rad, payload_kg)  # (N,) 1-sigma position uncertainty
     dq = model.joint_corrections(q_rad, payload_kg)    # (N, n): the arm sits at q + dq
 
+Two uncertainties, not to be confused (:mod:`identification.accuracy`):
+
+* ``position_std_mm``: the model's error against the true arm, sqrt(trace(J C J^T)) from the
+  covariance C of the identified parameters (every model-error variance goes into
+  :meth:`CalibratedModel.position_covariance_mm2`, the one place the others read);
+* ``bound_mm(q, P)``: the radius within which a new *measurement* at q falls with
+  probability P: that covariance plus the fit's scatter sigma^2 I per coordinate (on a real
+  arm mostly model error the terms do not capture), the quantile of |e| for
+  e ~ N(0, J C J^T + sigma^2 I) (:mod:`identification.radius`).
+
 Units: joints in rad (m for a prismatic joint), positions in mm in the instrument frame
-(the tracker's), payload in kg. ``model.json``, schema ``"ta40-calib/model"`` version 2
-(version 1, without ``sigma`` and ``sigma_unit``, is read too: its ``sigma_mm`` as mm)::
+(the tracker's), payload in kg. ``model.json``, schema ``"ta40-calib/model"`` version 4
+(version 1, without ``sigma`` and ``sigma_unit``, is read too: its ``sigma_mm`` as mm;
+versions 1-3 have no ``calibrated_range``)::
 
     schema, schema_version
     model                  geometric | compliance | harmonic1 | harmonic | full
@@ -33,6 +44,11 @@ Units: joints in rad (m for a prismatic joint), positions in mm in the instrumen
                            the tool frame), covariance ((p + 3k) x (p + 3k): the identified
                            parameters, then the offsets)}; null for a point, a pose, planes
                            (version 3)
+    calibrated_range       {lower, upper}: each joint's min..max over the rows the fit kept,
+                           rad (m for a prismatic joint) (version 4;
+                           :mod:`identification.workspace`)
+    scatter_mm             the fit's position scatter per coordinate, mm (version 4;
+                           :func:`position_scatter_mm`); null without measured points
 
 With targets, :meth:`CalibratedModel.target_positions_mm` and ``target_std_mm`` predict
 where each one is (``ta40-calib predict`` writes them instead of the tool point).
@@ -52,6 +68,8 @@ from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
 from .error_model import ErrorModel
 from .models.nongeometric import NonGeometricModel, terms_from_json, terms_to_json
+from .radius import normal_radius_quantile
+from .workspace import JointRange, term_joints
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -60,14 +78,15 @@ if TYPE_CHECKING:
 
     from .estimation import CalibrationResult
 
-__all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "model_json"]
+__all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "model_json",
+           "position_scatter_mm"]
 
 Array = NDArray[np.float64]
 
 MODEL_JSON = "model.json"
 MODEL_SCHEMA = "ta40-calib/model"
-MODEL_SCHEMA_VERSION = 3
-MODEL_READ_VERSIONS = (1, 2, 3)
+MODEL_SCHEMA_VERSION = 4
+MODEL_READ_VERSIONS = (1, 2, 3, 4)
 
 
 class ModelFileError(CalibrationError):
@@ -79,8 +98,9 @@ class ModelFileError(CalibrationError):
                          "calibrate to write it")
 
 
-def model_json(result: CalibrationResult, model_name: str) -> str:
-    """The text of model.json for a fit (module docstring)."""
+def model_json(result: CalibrationResult, model_name: str, calibrated_range: JointRange | None = None) -> str:
+    """The text of model.json for a fit (module docstring); ``calibrated_range`` the joints'
+    range over the rows the fit kept."""
     em = result.error_model
     terms = em.resolved_terms if isinstance(em, NonGeometricModel) else ()
     content = {
@@ -99,8 +119,23 @@ def model_json(result: CalibrationResult, model_name: str) -> str:
         "sigma_unit": result.measurement.sigma_unit,
         "sigma_mm": result.sigma_mm if result.measurement.sigma_unit == "mm" else None,
         "targets": _targets_json(result),
+        "calibrated_range": None if calibrated_range is None else calibrated_range.to_json(),
+        "scatter_mm": position_scatter_mm(result),
     }
     return json.dumps(content, indent=1) + "\n"
+
+
+def position_scatter_mm(result: CalibrationResult) -> float | None:
+    """The fit's position scatter per coordinate, mm: sqrt(sum |r|^2 / (3M - p)) over the M
+    measured points' residuals r (p the fitted unknowns). For a point with equal weights it is
+    sigma; for a pose it is the positions' own, which sigma (whitened over positions and
+    rotations together) understates when the model error shows in the positions. None when
+    nothing is measured as a point (planes, a camera)."""
+    if result.measurement.sigma_unit != "mm" or not result.measurement.position_rows:
+        return None
+    points = result.point_residuals_mm
+    unknowns = len(result.identifiable.indices) + len(result.instrument)
+    return float(np.sqrt(np.sum(points**2) / max(points.size - unknowns, 1)))
 
 
 def _target_names(result: CalibrationResult) -> list[str]:
@@ -149,6 +184,11 @@ class CalibratedModel:
     """(k, 3) their offsets in the tool frame."""
     target_covariance: Array | None = None
     """Of (the identified parameters, the offsets), for the targets' uncertainty."""
+    calibrated_range: JointRange | None = None
+    """Each joint's range over the rows the fit kept (None: a model.json before version 4)."""
+    scatter_mm: float | None = None
+    """The fit's position scatter per coordinate, mm (:func:`position_scatter_mm`); None when
+    no point is measured, or for a model.json before version 4."""
 
     @property
     def sigma_mm(self) -> float | None:
@@ -239,17 +279,21 @@ class CalibratedModel:
         target_names, offsets, target_covariance = _read_targets(get("targets") if version >= 3 else None,
                                                                  len(index), path)
         return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma,
-                   str(unit), target_names, offsets, target_covariance)
+                   str(unit), target_names, offsets, target_covariance,
+                   _read_range(get("calibrated_range") if version >= 4 else None, em.n_joints, path),
+                   _read_scatter(get("scatter_mm") if version >= 4 else None, path))
 
     @classmethod
-    def from_result(cls, result: CalibrationResult, name: str = "") -> CalibratedModel:
+    def from_result(cls, result: CalibrationResult, name: str = "",
+                    calibrated_range: JointRange | None = None) -> CalibratedModel:
         """The model of a fit held in memory."""
         targets = _targets_json(result)
         names, offsets, covariance = _read_targets(json.loads(json.dumps(targets)),
                                                    len(result.identifiable.indices), Path("<in memory>"))
         return cls(result.error_model, name, result.x, tuple(result.identifiable.indices), result.covariance,
                    result.registration.rotation, result.registration.translation_mm, result.sigma_mm,
-                   result.measurement.sigma_unit, names, offsets, covariance)
+                   result.measurement.sigma_unit, names, offsets, covariance, calibrated_range,
+                   position_scatter_mm(result))
 
     @property
     def n_joints(self) -> int:
@@ -277,12 +321,50 @@ class CalibratedModel:
         base = self.error_model.positions_mm(self.x, q, payload_kg=payload)
         return np.asarray(base @ self.rotation.T + self.translation_mm)
 
-    def position_std_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
-        """1-sigma uncertainty (N,) mm of each predicted position, from the parameters'
-        covariance (first order): sqrt(trace(J C J^T)) per pose."""
+    @property
+    def term_joints(self) -> tuple[int, ...]:
+        """The joints (0-based) that carry a fitted joint term: beyond their calibrated range
+        a prediction extrapolates the term (:mod:`identification.workspace`)."""
+        return term_joints(self.error_model, self.identified)
+
+    def position_covariance_mm2(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """(N, 3, 3) mm^2: the covariance of each predicted position's error against the true
+        arm, instrument frame: R J C J^T R^T from the parameters' covariance (first order).
+        Every model-error variance belongs here: :meth:`position_std_mm` and
+        :meth:`bound_mm` read it."""
         q, payload = self._inputs(q_rad, payload_kg)
         jac = self.error_model.jacobian(self.x, q, columns=self.identified, payload_kg=payload)
-        return np.asarray(np.sqrt(np.einsum("nip,pq,niq->n", jac, self.covariance, jac)))
+        jac = np.einsum("ij,njp->nip", self.rotation, jac)
+        return np.asarray(np.einsum("nip,pq,njq->nij", jac, self.covariance, jac))
+
+    def position_std_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """1-sigma uncertainty (N,) mm of each predicted position against the true arm:
+        sqrt(trace(:meth:`position_covariance_mm2`)) per pose."""
+        covariance = self.position_covariance_mm2(q_rad, payload_kg)
+        return np.asarray(np.sqrt(np.trace(covariance, axis1=1, axis2=2)))
+
+    def measured_covariance_mm2(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """(N, 3, 3) mm^2: the covariance of a new measurement's difference from the prediction,
+        :meth:`position_covariance_mm2` + s^2 I, s the fit's position scatter per coordinate
+        (``scatter_mm``; for a model.json before version 4, ``sigma`` in mm)."""
+        return self.position_covariance_mm2(q_rad, payload_kg) + self.measured_scatter_mm**2 * np.eye(3)
+
+    @property
+    def measured_scatter_mm(self) -> float:
+        """The fit's position scatter per coordinate that a new measurement adds, mm:
+        ``scatter_mm``, or sigma in mm (a model.json before version 4, planes); a camera's
+        (px) is refused."""
+        scatter = self.scatter_mm if self.scatter_mm is not None else self.sigma_mm
+        if scatter is None:
+            raise CalibrationError(f"the fit's scatter is {self.sigma:.4g} {self.sigma_unit}, not a length: "
+                                   "a measured position's spread is not known in mm (position_std_mm is the "
+                                   "model's error)")
+        return scatter
+
+    def bound_mm(self, q_rad: Any, probability: float, payload_kg: Any = None) -> Array:
+        """(N,) mm: the radius within which a new measurement at each pose falls with
+        ``probability`` (module docstring)."""
+        return normal_radius_quantile(self.measured_covariance_mm2(q_rad, payload_kg), probability)
 
     def _target_jacobians(self, q_rad: Any, payload_kg: Any) -> tuple[Array, Array, Array]:
         from .measurements.reflectors import ReflectorsMeasurement
@@ -321,6 +403,26 @@ class CalibratedModel:
     def corrected_joint_offsets(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """The same as :meth:`joint_corrections` (the name joint compensation calls)."""
         return self.joint_corrections(q_rad, payload_kg)
+
+
+def _read_scatter(content: Any, path: Path) -> float | None:
+    """model.json's ``scatter_mm``: a positive number, or None."""
+    if content is None:
+        return None
+    if not isinstance(content, (int, float)) or not np.isfinite(content) or content < 0:
+        raise ModelFileError(path, f"must be a non-negative number of mm or null, not {content!r}",
+                             "scatter_mm")
+    return float(content)
+
+
+def _read_range(content: Any, n_joints: int, path: Path) -> JointRange | None:
+    """model.json's ``calibrated_range``, or None."""
+    if content is None:
+        return None
+    try:
+        return JointRange.from_json(content, n_joints)
+    except CalibrationError as err:
+        raise ModelFileError(path, str(err), "calibrated_range") from err
 
 
 def _read_targets(content: Any, n_identified: int,

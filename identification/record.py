@@ -112,6 +112,7 @@ from .redundancy import Elimination
 from .threads import single_blas_thread
 from .urdf_export import calibrated_urdf
 from .workflow import Calibration, Outlier
+from .workspace import JointRange
 
 if TYPE_CHECKING:
     from collections.abc import Mapping
@@ -745,7 +746,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
         calibrated_urdf=calibrated_urdf(calibration.geometric_result),
         nominal_urdf=robot.urdf or "",
         model=_model_record(calibration),
-        model_json=model_json(result, _model_name(calibration)),
+        model_json=model_json(result, _model_name(calibration), JointRange.of(data.q_rad[~outlier])),
         instrument=tuple(Estimate(p.name, value, std, p.unit) for p, (value, std)
                          in zip(result.measurement.instrument_layout, result.instrument_estimates.values())),
     )
