@@ -6,11 +6,13 @@ parameters at the planned poses (zero errors; frame 0's errors stand for the ins
 registration, as the estimator has them) and sigma the instrument noise; after a
 calibration C is the identified covariance, s^2 (J^T J)^-1 at the estimate on the poses
 kept, s the fit's own noise estimate. At a workspace pose v the calibrated prediction is
-off by e_v = J_v delta, delta ~ N(0, C). Over a workspace sample V (uniform within the
-joint limits):
+off by e_v = J_v delta, delta ~ N(0, C). Over a workspace sample V (before any data:
+uniform within the joint limits; after a calibration: by default uniform within each
+joint's calibrated range, :mod:`identification.workspace`, since joint terms extrapolated
+beyond their data are not what the covariance describes):
 
-* ``rms_mm``: sqrt(mean_v trace(J_v C J_v^T)), the expected held-out RMS (as
-  ``CalibrationResult.predicted_rms_mm``);
+* ``rms_mm``: sqrt(mean_v trace(J_v C J_v^T)), the model's expected error against the true
+  arm, RMS over the workspace (as ``CalibrationResult.predicted_rms_mm``);
 * ``p95_mm``: the 95th percentile of |e_v| over poses and estimates (from draws of delta);
 * ``rms_bound95_mm``: the 95% bound of one calibration's held-out RMS, sqrt(delta^T M delta)
   with M = mean_v J_v^T J_v: a weighted sum of chi-squares, from draws. A Monte-Carlo
@@ -19,14 +21,24 @@ joint limits):
 * ``per_pose_rms_mm``: sqrt(trace(J_v C J_v^T)) at each workspace pose, the map of the
   expected error across the workspace (with the poses' nominal tool positions).
 
-Registration noise of the held-out comparison itself is not in it: the prediction is the
-error against the true positions.
+These are the error against the true positions: what ``validate`` measures on held-out
+data is more, since a measurement scatters about the truth too. After a calibration, with
+the fit's per-coordinate scatter sigma (the residual RMS per coordinate; on a real arm
+mostly the model error its terms do not capture, not the instrument's noise), a new
+measurement m_v differs from the prediction by e_v + n_v, n_v ~ N(0, sigma^2 I):
+
+* ``heldout_measured_rms_mm``: sqrt(mean_v trace(J_v C J_v^T) + 3 sigma^2), the expected
+  held-out RMS of |m_v - prediction| (what ``validate`` measures);
+* ``measured_p95_mm``: the 95th percentile of |e_v + n_v| over poses and draws.
+
+Before any data (no sigma yet) both are None.
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -37,11 +49,13 @@ from .error_model import ErrorModel
 from .linalg import pose_blocks
 from .measurements import MeasurementModel, PoseMeasurement, measurement_model
 from .redundancy import IdentifiableSet, analytical_elimination
+from .workspace import JointRange, workspace_poses
 
 if TYPE_CHECKING:
     from .record import CalibrationRecord
 
-__all__ = ["AccuracyPrediction", "predict_accuracy", "predict_from_covariance", "record_covariance"]
+__all__ = ["AccuracyPrediction", "predict_accuracy", "predict_from_covariance", "record_covariance",
+           "record_prediction", "record_workspace"]
 
 Array = NDArray[np.float64]
 
@@ -57,6 +71,8 @@ class AccuracyPrediction:
     per_pose_rms_mm: Array
     n_poses: int
     n_parameters: int
+    heldout_measured_rms_mm: float | None = None
+    measured_p95_mm: float | None = None
 
 
 def _information(em: ErrorModel, q_rad: Array, columns: list[int], model: MeasurementModel,
@@ -79,10 +95,13 @@ def _information(em: ErrorModel, q_rad: Array, columns: list[int], model: Measur
 
 def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int], x: Array | None = None,
                             n_workspace: int = 500, n_draws: int = 4000, seed: int = 0,
-                            n_poses: int = 0) -> AccuracyPrediction:
-    """The prediction (module docstring) of an estimate with ``covariance`` of ``columns``."""
+                            n_poses: int = 0, workspace_q_rad: Array | None = None,
+                            sigma_mm: float | None = None) -> AccuracyPrediction:
+    """The prediction (module docstring) of an estimate with ``covariance`` of ``columns``
+    over the poses ``workspace_q_rad`` (None: ``n_workspace`` within the joint limits); with
+    the fit's scatter ``sigma_mm`` per coordinate, the measured held-out figures too."""
     x = np.zeros(em.n_parameters) if x is None else x
-    q = em.random_configurations(n_workspace, seed=seed + 1)
+    q = em.random_configurations(n_workspace, seed=seed + 1) if workspace_q_rad is None else workspace_q_rad
     jv = em.jacobian(x, q, columns=columns)
     per_pose = np.einsum("nip,pq,niq->n", jv, covariance, jv)
     rng = np.random.default_rng([seed, 11])
@@ -90,7 +109,9 @@ def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int
     delta = rng.standard_normal((n_draws, len(columns))) @ factor.T
     moment = np.einsum("nip,niq->pq", jv, jv) / len(q)
     rms_draws = np.sqrt(np.einsum("kp,pq,kq->k", delta, moment, delta))
-    errors = np.linalg.norm(np.einsum("nip,kp->kni", jv, delta[:500]), axis=2)
+    model_errors = np.einsum("nip,kp->kni", jv, delta[:500])
+    errors = np.linalg.norm(model_errors, axis=2)
+    measured = None if sigma_mm is None else _measured(model_errors, per_pose, sigma_mm, rng)
     return AccuracyPrediction(
         rms_mm=float(np.sqrt(per_pose.mean())),
         p95_mm=float(np.percentile(errors, 95)),
@@ -100,7 +121,60 @@ def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int
         per_pose_rms_mm=np.sqrt(per_pose),
         n_poses=n_poses,
         n_parameters=len(columns),
+        heldout_measured_rms_mm=None if measured is None else measured[0],
+        measured_p95_mm=None if measured is None else measured[1],
     )
+
+
+def _measured(model_errors: Array, per_pose: Array, sigma_mm: float,
+              rng: np.random.Generator) -> tuple[float, float]:
+    """(expected held-out measured RMS, 95th percentile of |e + n|), mm: the model's errors
+    (draws, poses, 3) plus the scatter n ~ N(0, sigma^2 I) (module docstring)."""
+    scatter = rng.normal(0.0, sigma_mm, model_errors.shape)
+    p95 = float(np.percentile(np.linalg.norm(model_errors + scatter, axis=2), 95))
+    return float(np.sqrt(per_pose.mean() + 3 * sigma_mm**2)), p95
+
+
+def record_prediction(record: CalibrationRecord,
+                      workspace: str | Array = "calibrated") -> tuple[AccuracyPrediction, str]:
+    """(prediction, where) of a calibration record over ``workspace`` (a name of
+    :data:`identification.workspace.WORKSPACES`, or poses (N, n) rad), with its scatter."""
+    em, covariance, columns, x = record_covariance(record)
+    if isinstance(workspace, str):
+        q, where = record_workspace(record, workspace, em)
+    else:
+        q, where = np.asarray(workspace, float), f"{len(workspace)} given poses"
+    return predict_from_covariance(em, covariance, columns, x, n_poses=record.n_poses, workspace_q_rad=q,
+                                   sigma_mm=record_scatter_mm(record)), where
+
+
+def record_scatter_mm(record: CalibrationRecord) -> float | None:
+    """The fit's position scatter per coordinate, mm: model.json's ``scatter_mm``
+    (:func:`identification.model.position_scatter_mm`); before model.json version 4, sigma."""
+    stored = _model_content(record)
+    return stored["scatter_mm"] if "scatter_mm" in stored else record.sigma_mm
+
+
+def _model_content(record: CalibrationRecord) -> dict[str, Any]:
+    content = json.loads(record.model_json) if record.model_json else {}
+    return content if isinstance(content, dict) else {}
+
+
+def record_workspace(record: CalibrationRecord, choice: str, em: ErrorModel,
+                     n: int = 500) -> tuple[Array, str]:
+    """(``n`` workspace poses, what they are) for ``accuracy --calibration``: ``choice`` one
+    of :data:`identification.workspace.WORKSPACES`. The calibrated range is model.json's; a
+    calibration written before it had one (model.json before version 4, or none) uses the
+    range of poses.csv's kept rows, and says so."""
+    kept = record.poses.q_rad[~np.asarray(record.poses.outlier, bool)]
+    stored = _model_content(record).get("calibrated_range")
+    calibrated = (JointRange.of(kept) if stored is None else JointRange.from_json(stored, em.n_joints))
+    q = workspace_poses(choice, calibrated, em, n)
+    if choice == "limits":
+        return q, f"{n} poses uniform within the URDF joint limits"
+    source = ("model.json" if stored is not None
+              else f"the {len(kept)} kept rows of poses.csv: model.json has no calibrated range")
+    return q, f"{n} poses uniform within each joint's calibrated range ({source})"
 
 
 def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,

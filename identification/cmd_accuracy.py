@@ -1,4 +1,12 @@
-"""``ta40-calib accuracy POSES.csv`` or ``--calibration DIR``: :mod:`identification.accuracy`."""
+"""``ta40-calib accuracy POSES.csv`` or ``--calibration DIR``: :mod:`identification.accuracy`.
+
+With ``--calibration`` it states two figures over the workspace (``--workspace``: by default
+each joint's calibrated range, :mod:`identification.workspace`): the model's error against
+the true arm (``model_error_rms_mm`` in the JSON, the covariance alone; also under its
+older name ``expected_heldout_rms_mm``) and the
+expected held-out *measured* error (``heldout_measured_rms_mm``: plus the fit's scatter
+sigma per coordinate), which is what ``validate`` measures on new data.
+"""
 
 from __future__ import annotations
 
@@ -11,21 +19,26 @@ __all__ = ["register"]
 def _cmd_accuracy(args: argparse.Namespace) -> int:
     from ta40_pin.errors import ParameterError
 
-    from .accuracy import predict_accuracy, predict_from_covariance, record_covariance
+    from .accuracy import predict_accuracy, record_prediction
     from .cmd_plan import read_poses
     from .error_model import ErrorModel
     from .measurements import measurement_model
     from .record import CalibrationRecord
     from .workflow import load_robot
+    from .workspace import WORKSPACES
 
     if (args.poses is None) == (args.calibration is None):
         raise ParameterError("give a pose file (POSES.csv) or --calibration DIR, not both or neither")
     if args.calibration is not None:
         record = CalibrationRecord.read(args.calibration)
-        em, covariance, columns, x = record_covariance(record)
-        prediction = predict_from_covariance(em, covariance, columns, x, n_poses=record.n_poses)
+        _check_scatter_unit(record.sigma, record.sigma_unit, args.calibration)
+        workspace = (args.workspace if args.workspace in WORKSPACES
+                     else read_poses(args.workspace, len(record.robot.joints)))
+        prediction, where = record_prediction(record, workspace)
+        if not isinstance(workspace, str):
+            where = f"the {len(workspace)} poses of {args.workspace}"
         what = (f"{args.calibration}: the identified covariance ({record.n_poses} poses, sigma "
-                f"{record.sigma:.4g} {record.sigma_unit})")
+                f"{record.sigma:.4g} {record.sigma_unit} per coordinate)")
     else:
         em = ErrorModel(load_robot(args.urdf, args.tool_frame))
         q = read_poses(args.poses, em.n_joints)
@@ -33,18 +46,35 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
                  else measurement_model("point"))
         prediction = predict_accuracy(em, q, args.noise_mm, model)
         what = f"{args.poses}: {len(q)} poses, {args.measurement} measurement, noise {args.noise_mm:g} mm"
+        where = f"{len(prediction.per_pose_rms_mm)} poses uniform within the URDF joint limits"
     if args.json:
-        print(json.dumps({"source": what, "n_parameters": prediction.n_parameters,
+        print(json.dumps({"source": what, "n_parameters": prediction.n_parameters, "workspace": where,
+                          "model_error_rms_mm": prediction.rms_mm,
                           "expected_heldout_rms_mm": prediction.rms_mm, "p95_mm": prediction.p95_mm,
                           "heldout_rms_bound95_mm": prediction.rms_bound95_mm,
+                          "heldout_measured_rms_mm": prediction.heldout_measured_rms_mm,
+                          "heldout_measured_p95_mm": prediction.measured_p95_mm,
                           "workspace_poses": len(prediction.per_pose_rms_mm)}, indent=1))
         return 0
     print(f"predicted accuracy from {what}; {prediction.n_parameters} identifiable parameters; "
-          f"over {len(prediction.per_pose_rms_mm)} workspace poses (Cramer-Rao):")
-    print(f"  expected held-out RMS {prediction.rms_mm:.4g} mm, 95th percentile of the error "
-          f"{prediction.p95_mm:.4g} mm; one calibration's held-out RMS below "
-          f"{prediction.rms_bound95_mm:.4g} mm with 95% probability")
+          f"over {where} (Cramer-Rao):")
+    print(f"  model error against the true arm: RMS {prediction.rms_mm:.4g} mm, 95th percentile "
+          f"{prediction.p95_mm:.4g} mm; one calibration's RMS below {prediction.rms_bound95_mm:.4g} mm "
+          "with 95% probability")
+    if prediction.heldout_measured_rms_mm is not None:
+        print(f"  expected held-out measured error (what validate measures: plus the fit's scatter): RMS "
+              f"{prediction.heldout_measured_rms_mm:.4g} mm, 95th percentile "
+              f"{prediction.measured_p95_mm:.4g} mm")
     return 0
+
+
+def _check_scatter_unit(sigma: float, unit: str, where: str) -> None:
+    """A camera's scatter is in px: its measured held-out error is not a length."""
+    from ta40_pin.errors import CalibrationError
+
+    if unit != "mm":
+        raise CalibrationError(f"{where}: the fit's scatter is {sigma:.4g} {unit} (a camera's reprojection): "
+                               f"accuracy predicts positions in mm; validate measures the held-out {unit}")
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -58,6 +88,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                        "(its identified covariance)")
     p.add_argument("--noise-mm", type=_positive_float, default=0.05,
                    help="instrument noise per coordinate, mm (default 0.05)")
+    p.add_argument("--workspace", default="calibrated", metavar="calibrated|limits|POSES.csv",
+                   help="with --calibration, where to predict: uniform within each joint's calibrated "
+                        "range (min..max over the rows the fit kept; default), within the URDF joint "
+                        "limits (extrapolates joint terms), or at the poses of a CSV q1,...,qn (rad)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the instrument will measure (default point)")
     _robot_args(p)

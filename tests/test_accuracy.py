@@ -8,7 +8,7 @@ import functools
 import numpy as np
 import pytest
 
-from identification.accuracy import predict_from_covariance, record_covariance
+from identification.accuracy import predict_from_covariance, record_covariance, record_prediction
 from identification.error_model import ErrorModel
 from identification.record import CalibrationRecord
 from identification.report.page import render_page
@@ -40,11 +40,13 @@ def test_the_prediction_after_calibration_is_the_workspace_mean_of_the_per_pose_
     assert p.rms_mm < p.rms_bound95_mm < p.p95_mm
 
 
-def test_the_report_states_the_expected_accuracy_and_the_iso9283_targets():
+def test_the_report_states_the_model_error_and_the_measured_error_over_the_calibrated_range():
     record = _record()
-    em, covariance, columns, x = record_covariance(record)
-    p = predict_from_covariance(em, covariance, columns, x, n_poses=record.n_poses)
-    page = render_page(record)
+    p, where = record_prediction(record)
+    page = " ".join(render_page(record).split())
+    assert "calibrated range" in where and where in page
     assert f"RMS {p.rms_mm:.4g} mm, 95th percentile" in page
+    assert p.heldout_measured_rms_mm is not None
+    assert f"RMS {p.heldout_measured_rms_mm:.4g} mm, 95th percentile" in page
     assert "expected_error_map.png" in page
     assert page.count(">P") >= 5 and "AP before" in page

@@ -195,10 +195,10 @@ def plot_singular_values(r: CalibrationRecord, path: Path) -> None:
 
 def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
     """The expected error of the calibrated model across the workspace (identified covariance)."""
-    from ..accuracy import predict_from_covariance, record_covariance
+    from ..accuracy import record_prediction
 
     try:
-        em, covariance, columns, x = record_covariance(r)
+        p, _ = record_prediction(r)
     except CalibrationError as err:  # an instrument with parameters of its own, a weighted point
         fig = _figure(6, 1.5)
         why = str(err).split(": ", 1)[-1]
@@ -206,7 +206,6 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
                  ha="center", va="center", fontsize=8, wrap=True)
         fig.savefig(path)
         return
-    p = predict_from_covariance(em, covariance, columns, x, n_poses=r.n_poses)
     fig = _figure(10, 4.2)
     axes = fig.subplots(1, 2)
     order = np.argsort(p.per_pose_rms_mm)  # the largest drawn last, on top
@@ -218,7 +217,8 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
         ax.set_aspect("equal", adjustable="datalim")
         ax.set_title(label, fontsize="medium")
     fig.colorbar(dots, ax=axes, label="expected error sqrt(tr(J_v C J_v^T)) (mm)")
-    fig.suptitle(f"Expected error of the calibrated model at {len(p.per_pose_rms_mm)} random poses: "
+    fig.suptitle(f"Expected error of the calibrated model at {len(p.per_pose_rms_mm)} random poses of the "
+                 "calibrated range: "
                  f"RMS {p.rms_mm:.3g} mm, 95th percentile {p.p95_mm:.3g} mm", fontsize="medium")
     fig.savefig(path)
 

@@ -286,15 +286,16 @@ def _outliers(r: CalibrationRecord) -> Table | None:
 
 def _accuracy(r: CalibrationRecord) -> dict:
     """The Cramer-Rao prediction from the identified covariance (identification.accuracy)."""
-    from ..accuracy import predict_from_covariance, record_covariance
+    from ..accuracy import record_prediction
 
     try:
-        em, covariance, columns, x = record_covariance(r)
+        p, where = record_prediction(r)
     except CalibrationError:  # an instrument with parameters of its own, a weighted point
-        return {"rms": "-", "p95": "-", "bound": "-", "n": 0}
-    p = predict_from_covariance(em, covariance, columns, x, n_poses=r.n_poses)
+        return {"rms": "-", "p95": "-", "bound": "-", "measured": None, "where": "", "n": 0}
+    measured = (None if p.heldout_measured_rms_mm is None
+                else {"rms": _num(p.heldout_measured_rms_mm), "p95": _num(p.measured_p95_mm)})
     return {"rms": _num(p.rms_mm), "p95": _num(p.p95_mm), "bound": _num(p.rms_bound95_mm),
-            "n": len(p.per_pose_rms_mm)}
+            "measured": measured, "where": where, "n": len(p.per_pose_rms_mm)}
 
 
 def _iso9283(r: CalibrationRecord) -> dict:
