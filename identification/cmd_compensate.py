@@ -5,6 +5,10 @@ from __future__ import annotations
 import argparse
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from .model import CalibratedModel
 
 __all__ = ["register", "TARGET_COLUMNS"]
 
@@ -22,6 +26,7 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     from .data import read_columns
     from .outputs import check_output_file
     from .record import CalibrationRecord
+    from .workspace import extrapolation
 
     calibrated_path = Path(args.calibrated)
     directory = calibrated_path if calibrated_path.is_dir() else calibrated_path.parent
@@ -42,6 +47,11 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
         raise CalibrationError(f"{args.targets}, line {lines[i]} (target {i + 1}): not reachable within the "
                                f"joint limits (closest {result.residual_mm[i]:.4g} mm); "
                                f"{len(missed)} targets unreachable, nothing written")
+    beyond = None if model is None else extrapolation(model, directory, result.q_rad)
+    if beyond is not None and len(beyond.rows) and args.strict:
+        i = int(beyond.rows[0])
+        raise CalibrationError(f"{args.targets}, line {lines[i]} (target {i + 1}, the first): joint commands "
+                               f"for {beyond.message(len(targets), 'targets')}; nothing written (--strict)")
     header = [f"q{j + 1}" for j in range(geometric.n_joints)] + ["residual_mm", "reachable"]
     body = [",".join([*(repr(float(v)) for v in q), repr(float(r)), str(int(ok))])
             for q, r, ok in zip(result.q_rad, result.residual_mm, result.reachable)]
@@ -53,6 +63,8 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     for i in missed.tolist():
         print(f"warning: {args.targets}, line {lines[i]} (target {i + 1}): not reachable within the joint "
               f"limits; closest {result.residual_mm[i]:.4g} mm (reachable 0 in {out})", file=sys.stderr)
+    if beyond is not None and len(beyond.rows):
+        print(f"warning: {args.targets}: {beyond.message(len(targets), 'targets')}", file=sys.stderr)
     reached = result.residual_mm[result.reachable]
     print(f"compensated on {'the geometric calibrated URDF' if model is None else used}")
     print(f"wrote {out}: {len(targets)} targets, {len(reached)} reachable"
@@ -61,7 +73,7 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _complete_model(directory: Path) -> object | None:
+def _complete_model(directory: Path) -> CalibratedModel | None:
     """The complete calibrated model of ``directory`` (model.json: geometric errors and joint
     terms) when it has one with joint terms and this version reads it (identification.model),
     else None: a geometric model is calibrated.urdf itself, whose Jacobian is exact."""
@@ -89,6 +101,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--payload-kg", type=float, metavar="KG",
                    help="payload for a calibration with a compliance model (default: the model's own)")
     p.add_argument("--strict", action="store_true",
-                   help="refuse (exit 2, nothing written) when a target is not reachable (default: "
-                        "write every row, unreachable ones flagged reachable 0 with a warning)")
+                   help="refuse (exit 2, nothing written) when a target is not reachable, or when its "
+                        "joint command is beyond the calibrated range of a joint that carries a joint term "
+                        "(default: write every row, unreachable ones flagged reachable 0, with warnings "
+                        "that count both)")
     p.set_defaults(run=_cmd_compensate)

@@ -7,6 +7,13 @@ frame, from ``model.json`` (:class:`identification.model.CalibratedModel`: geome
 and joint terms), and its 1-sigma position uncertainty in mm. A calibration with reflectors
 or camera targets gives each one instead: ``q1..qn,x1,y1,z1,std1_mm,x2,...`` (for a camera
 in camera 1's optical frame: x right, y down, z forward). Written atomically.
+
+``std_mm`` is the model's error against the true arm (the parameters' covariance);
+``--interval P`` adds ``bound_mm``, the radius within which a new *measurement* at the pose
+falls with probability P: that covariance plus the fit's scatter sigma^2 I per coordinate
+(:meth:`identification.model.CalibratedModel.bound_mm`). A pose beyond the calibrated range
+of a joint that carries a joint term is counted in a warning (the term is extrapolated
+there; :mod:`identification.workspace`); ``--strict`` refuses it, nothing written.
 """
 
 from __future__ import annotations
@@ -14,6 +21,16 @@ from __future__ import annotations
 import argparse
 import json
 from pathlib import Path
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from .data import JointTable
+    from .model import CalibratedModel
+
+    Array = NDArray[np.float64]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -24,46 +41,96 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                 "with reflectors or camera targets x1,y1,z1,std1_mm,...")
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
                    help="unit of the revolute joint columns (default rad; the output keeps it)")
+    p.add_argument("--interval", type=_probability, metavar="P",
+                   help="add bound_mm: the radius (mm) within which a new measurement at the pose falls "
+                        "with probability P, e.g. 0.95 (model covariance plus the fit's scatter)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse (exit 2, nothing written) a pose beyond the calibrated range of a joint "
+                        "that carries a joint term (default: predict it, with a warning that counts them)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
 
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = float("nan")
+    if not 0.0 < value < 1.0:
+        raise argparse.ArgumentTypeError(f"must be a probability between 0 and 1 (e.g. 0.95), not {text!r}")
+    return value
+
+
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     import numpy as np
 
+    from ta40_pin.errors import CalibrationError
     from ta40_pin.urdf_gen import write_text_atomic
 
     from .data import joint_factors, read_joint_table
     from .model import CalibratedModel
     from .outputs import check_output_file
+    from .workspace import extrapolation
 
     out = check_output_file(args.out, inputs=(args.poses, Path(args.dir) / "model.json"))
     model = CalibratedModel.load(args.dir)
     em = model.error_model
     table = read_joint_table(args.poses, em.n_joints, args.angle_unit, em.joint_types)
     q_file = table.q_rad / joint_factors(em.joint_types, args.angle_unit)
-    header = [f"q{i + 1}" for i in range(em.n_joints)]
-    if model.target_names:  # each reflector or target, with its uncertainty
-        targets = model.target_positions_mm(table.q_rad, table.payload_kg)
-        std = model.target_std_mm(table.q_rad, table.payload_kg)
-        columns = np.concatenate([targets, std[..., None]], axis=2).reshape(len(targets), -1)
-        header += [f"{c}{j + 1}" for j in range(len(model.target_names)) for c in ("x", "y", "z", "std")]
-        header = [h + "_mm" if h.startswith("std") else h for h in header]
-        what = f"{', '.join(model.target_names)}: x, y, z"
-    else:
-        positions = model.positions_mm(table.q_rad, table.payload_kg)
-        columns = np.column_stack([positions, model.position_std_mm(table.q_rad, table.payload_kg)])
-        header += ["x", "y", "z", "std_mm"]
-        what = "x, y, z"
-    lines = [f"# predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); "
-             f"{what} in mm in the instrument frame, std the 1-sigma position uncertainty in mm",
-             ",".join(header)]
+    beyond = extrapolation(model, Path(args.dir), table.q_rad)
+    n_beyond = 0 if beyond is None else len(beyond.rows)
+    if beyond is not None and n_beyond and args.strict:
+        line = table.lines[int(beyond.rows[0])] if table.lines else int(beyond.rows[0]) + 2
+        raise CalibrationError(f"{args.poses}, line {line} (the first): {beyond.message(len(table.q_rad))}; "
+                               "nothing written (--strict)")
+    if args.interval is not None and model.target_names:
+        raise CalibrationError(f"{Path(args.dir) / 'model.json'}: --interval bounds the tool point; this "
+                               f"calibration predicts {', '.join(model.target_names)} (std per target only)")
+    names, columns, what = (_target_columns(model, table) if model.target_names
+                            else _tool_point_columns(model, table, args.interval))
+    lines = [f"# predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); {what}",
+             ",".join([f"q{i + 1}" for i in range(em.n_joints)] + names)]
     for row in np.hstack([q_file, columns]):
         lines.append(",".join(repr(float(v)) for v in row))
     write_text_atomic(out, "\n".join(lines) + "\n")
+    if beyond is not None and n_beyond:
+        print(f"warning: {args.poses}: {beyond.message(len(table.q_rad))}", file=sys.stderr)
     if args.json:
         print(json.dumps({"out": str(out), "n_rows": len(columns), "model": model.name,
-                          "targets": list(model.target_names)}))
+                          "targets": list(model.target_names), "beyond_calibrated_range": n_beyond}))
     else:
         print(f"wrote {out} ({len(columns)} rows, {model.name} model)")
     return 0
+
+
+STD_NOTE = "std the 1-sigma position uncertainty in mm (the model's error against the true arm)"
+
+
+def _tool_point_columns(model: CalibratedModel, table: JointTable,
+                        interval: float | None) -> tuple[list[str], Array, str]:
+    """(column names, columns (N, 4 or 5), what they are) of the tool point."""
+    import numpy as np
+
+    positions = model.positions_mm(table.q_rad, table.payload_kg)
+    columns = np.column_stack([positions, model.position_std_mm(table.q_rad, table.payload_kg)])
+    what = f"x, y, z in mm in the instrument frame, {STD_NOTE}"
+    if interval is None:
+        return ["x", "y", "z", "std_mm"], columns, what
+    bound = model.bound_mm(table.q_rad, interval, table.payload_kg)
+    what += (f"; bound_mm the radius (mm) within which a new measurement falls with probability {interval:g} "
+             f"(std plus the fit's position scatter {model.measured_scatter_mm:.4g} mm per coordinate)")
+    return ["x", "y", "z", "std_mm", "bound_mm"], np.column_stack([columns, bound]), what
+
+
+def _target_columns(model: CalibratedModel, table: JointTable) -> tuple[list[str], Array, str]:
+    """(column names, columns (N, 4k), what they are) of each reflector or target."""
+    import numpy as np
+
+    targets = model.target_positions_mm(table.q_rad, table.payload_kg)
+    std = model.target_std_mm(table.q_rad, table.payload_kg)
+    columns = np.concatenate([targets, std[..., None]], axis=2).reshape(len(targets), -1)
+    names = [f"{c}{j + 1}" for j in range(len(model.target_names)) for c in ("x", "y", "z", "std")]
+    what = f"{', '.join(model.target_names)}: x, y, z in mm in the instrument frame, {STD_NOTE}"
+    return [n + "_mm" if n.startswith("std") else n for n in names], columns, what
