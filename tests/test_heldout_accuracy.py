@@ -1,0 +1,135 @@
+"""The accuracy a calibration states is the accuracy it has on held-out data: for every model
+``auto`` can choose, on simulated twins (points and poses) and on the shared UR5.
+
+Two statements are checked against held-out measurements the fit never saw:
+
+* the expected held-out measured RMS (``accuracy --calibration``'s ``heldout_measured_rms_mm``,
+  over the calibrated range) is within 0.8-1.25x of the RMS of |measured - predicted|;
+* the 95% ``bound_mm`` of ``predict --interval 0.95`` holds 90-99% of the held-out points.
+
+The held-out error is computed here from the measurements and the predicted positions
+alone; the bound and the expectation come from the calibration.
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+
+import numpy as np
+import pytest
+
+from identification.accuracy import record_prediction
+from identification.cli import main
+from identification.data import read_measurements
+from identification.error_model import ErrorModel
+from identification.model import CalibratedModel
+from identification.models.nongeometric import MODELS
+from identification.record import CalibrationRecord
+from identification.simulation import simulate
+from identification.workflow import calibrate_measurements, load_robot
+
+from .conftest import UR5_DATA
+
+TWINS = {
+    "geometric": {},
+    "compliance": {"deflection_mm": 0.5},
+    "harmonic1": {"harmonic_mrad": 0.1},  # its second harmonics are model error in the scatter
+    "harmonic": {"harmonic_mrad": 0.2},
+    "full": {"deflection_mm": 0.5, "harmonic_mrad": 0.2},
+}
+"""The true arm each model is calibrated on (identification.simulation.simulate)."""
+
+
+def _heldout_rms(errors_mm: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(errors_mm**2)))
+
+
+@functools.cache
+def _twin(model_name: str, measurement: str) -> tuple[float, np.ndarray, np.ndarray]:
+    """(expected held-out measured RMS, held-out errors |m - p| (N,), 95% bounds (N,)), mm, of a
+    TA-40 twin calibrated with ``model_name`` from 120 poses at 0.05 mm noise, 400 held out."""
+    robot = load_robot()
+    ex = simulate(ErrorModel(robot), 120, 400, noise_mm=0.05, seed=1, measurement=measurement,
+                  **TWINS[model_name])
+    record = CalibrationRecord.from_calibration(
+        robot, calibrate_measurements(robot, ex.calibration, model=model_name, measurement=measurement))
+    prediction, where = record_prediction(record)
+    assert "calibrated range (model.json)" in where
+    model = CalibratedModel.from_text(record.model_json, robot)
+    errors = np.linalg.norm(model.positions_mm(ex.heldout.q_rad) - ex.heldout.positions_mm, axis=1)
+    assert prediction.heldout_measured_rms_mm is not None
+    return prediction.heldout_measured_rms_mm, errors, model.bound_mm(ex.heldout.q_rad, 0.95)
+
+
+def test_the_twins_cover_every_model_auto_can_choose():
+    assert set(TWINS) == set(MODELS)
+
+
+@pytest.mark.parametrize("measurement", ["point", "pose"])
+@pytest.mark.parametrize("model_name", MODELS)
+def test_the_expected_heldout_measured_rms_is_what_a_twin_measures(model_name, measurement):
+    expected, errors, _ = _twin(model_name, measurement)
+    ratio = expected / _heldout_rms(errors)
+    print(f"{model_name} {measurement}: expected {expected:.4f} mm, measured {_heldout_rms(errors):.4f} mm, "
+          f"ratio {ratio:.3f}")
+    assert 0.8 <= ratio <= 1.25
+
+
+@pytest.mark.parametrize("measurement", ["point", "pose"])
+@pytest.mark.parametrize("model_name", MODELS)
+def test_the_95_percent_bound_holds_90_to_99_percent_of_a_twins_heldout_points(model_name, measurement):
+    _, errors, bound = _twin(model_name, measurement)
+    coverage = float(np.mean(errors <= bound))
+    print(f"{model_name} {measurement}: 95% bound covers {coverage:.3f}")
+    assert 0.90 <= coverage <= 0.99
+
+
+def test_the_model_error_alone_would_be_too_optimistic_on_a_twin():
+    """The parameters' uncertainty is below the measured held-out error: the scatter matters."""
+    robot = load_robot()
+    ex = simulate(ErrorModel(robot), 120, 400, noise_mm=0.05, seed=1)
+    record = CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, ex.calibration))
+    prediction, _ = record_prediction(record)
+    _, errors, _ = _twin("geometric", "point")
+    assert prediction.rms_mm < 0.5 * _heldout_rms(errors)
+
+
+@pytest.fixture(scope="module")
+def ur5(tmp_path_factory):
+    """(calibration directory, valid.csv errors |m - p| (N,), bound_mm (N,)), mm: the shared
+    UR5 calibrated on calib.csv with the default model, predicted by the command line."""
+    out = tmp_path_factory.mktemp("ur5")
+    assert main(["calibrate", str(UR5_DATA / "calib.csv"), "--urdf", str(UR5_DATA / "robot.urdf"),
+                 "--out", str(out / "cal")]) == 0
+    valid = read_measurements(UR5_DATA / "valid.csv", 6)
+    joints = out / "valid_q.csv"
+    np.savetxt(joints, valid.q_rad, delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="", fmt="%.12g")
+    assert main(["predict", str(out / "cal"), str(joints), "--out", str(out / "p.csv"),
+                 "--interval", "0.95"]) == 0
+    lines = [line for line in (out / "p.csv").read_text().splitlines() if not line.startswith("#")]
+    assert lines[0].split(",")[-2:] == ["std_mm", "bound_mm"]
+    table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
+    return out / "cal", np.linalg.norm(table[:, 6:9] - valid.positions_mm, axis=1), table[:, 10]
+
+
+def test_on_the_shared_ur5_the_expected_measured_rms_is_what_validate_measures(ur5, capsys):
+    cal, errors, _ = ur5
+    capsys.readouterr()
+    assert main(["accuracy", "--calibration", str(cal), "--json"]) == 0
+    stated = json.loads(capsys.readouterr().out)
+    assert main(["validate", str(cal), str(UR5_DATA / "valid.csv"), "--json"]) == 0
+    measured = json.loads(capsys.readouterr().out)["after"]["rms_mm"]
+    assert measured == pytest.approx(_heldout_rms(errors), rel=1e-9)  # predict and validate agree
+    ratio = stated["heldout_measured_rms_mm"] / measured
+    print(f"UR5: model error {stated['model_error_rms_mm']:.4f} mm, expected measured "
+          f"{stated['heldout_measured_rms_mm']:.4f} mm, validate {measured:.4f} mm, ratio {ratio:.3f}")
+    assert 0.8 <= ratio <= 1.25
+    assert stated["model_error_rms_mm"] < stated["heldout_measured_rms_mm"]
+
+
+def test_on_the_shared_ur5_the_95_percent_bound_holds_90_to_99_percent_of_valid_csv(ur5):
+    _, errors, bound = ur5
+    coverage = float(np.mean(errors <= bound))
+    print(f"UR5: 95% bound covers {coverage:.3f} of valid.csv")
+    assert 0.90 <= coverage <= 0.99
