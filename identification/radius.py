@@ -22,7 +22,6 @@ import functools
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy import special, stats
 
 from ta40_pin.errors import ParameterError
 
@@ -52,6 +51,8 @@ def _octant_rule() -> tuple[Array, Array]:
 
 
 def _chi2_3_cdf(x: Array) -> Array:
+    from scipy import special  # imported when a bound is asked for: not with every model.json
+
     return np.asarray(special.erf(np.sqrt(x / 2)) - np.sqrt(2 * x / np.pi) * np.exp(-x / 2))
 
 
@@ -69,6 +70,13 @@ def normal_cdf_of_radius(eigenvalues: Array, radius: Array) -> Array:
     return _cdf_and_density(spread, np.asarray(radius, float) ** 2)[0]
 
 
+def _chi2_quantile(probability: float, dof: Array | float) -> Array:
+    """The chi-square quantile with ``dof`` degrees of freedom: 2 P^-1(dof / 2, probability)."""
+    from scipy import special
+
+    return np.asarray(2 * special.gammaincinv(np.asarray(dof) / 2, probability))
+
+
 def normal_radius_quantile(covariance: Array, probability: float) -> Array:
     """r (N,) mm with P(|e| <= r) = ``probability`` for e ~ N(0, covariance[v]), covariance
     (N, 3, 3) in mm^2 (module docstring)."""
@@ -77,10 +85,10 @@ def normal_radius_quantile(covariance: Array, probability: float) -> Array:
                              f"not {probability!r}")
     eigenvalues = np.linalg.eigvalsh(np.asarray(covariance, float))
     eigenvalues = np.maximum(eigenvalues, 1e-12 * eigenvalues[:, -1:] + 1e-300)
-    isotropic = stats.chi2.ppf(probability, 3)
+    isotropic = _chi2_quantile(probability, 3.0)
     low, high = eigenvalues[:, 0] * isotropic, eigenvalues[:, -1] * isotropic
     scale = np.sum(eigenvalues**2, axis=1) / np.sum(eigenvalues, axis=1)  # Patnaik: t ~ scale chi2_dof
-    t = scale * stats.chi2.ppf(probability, np.sum(eigenvalues, axis=1) / scale)
+    t = scale * _chi2_quantile(probability, np.sum(eigenvalues, axis=1) / scale)
     spread = eigenvalues @ _octant_rule()[0].T
     for _ in range(NEWTON_STEPS):
         cdf, density = _cdf_and_density(spread, t)
