@@ -31,7 +31,8 @@ measurement m_v differs from the prediction by e_v + n_v, n_v ~ N(0, sigma^2 I):
   held-out RMS of |m_v - prediction| (what ``validate`` measures);
 * ``measured_p95_mm``: the 95th percentile of |e_v + n_v| over poses and draws.
 
-Before any data (no sigma yet) both are None.
+Before any data the scatter is the instrument's stated noise: a floor, since a real arm adds
+the model error its terms leave (which the fit's scatter then shows).
 """
 
 from __future__ import annotations
@@ -192,7 +193,8 @@ def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
         raise CalibrationError(f"these {len(q_rad)} poses cannot determine all {len(columns)} identifiable "
                                "parameters (the information matrix is singular): add more varied poses")
     covariance = np.asarray(np.linalg.inv(info), dtype=np.float64)
-    return predict_from_covariance(em, covariance, columns, None, n_workspace, seed=seed, n_poses=len(q_rad))
+    return predict_from_covariance(em, covariance, columns, None, n_workspace, seed=seed, n_poses=len(q_rad),
+                                   sigma_mm=noise_mm)
 
 
 _last_covariance: list[tuple[CalibrationRecord, tuple[ErrorModel, Array, list[int], Array]]] = []
@@ -215,7 +217,8 @@ def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, li
     if not (kind == "pose" or (kind == "point" and not stated)):  # instruments: their own covariance
         raise CalibrationError(f"{record.source}: the identified covariance of the tool point is computed "
                                f"for a point (equal weights) or a pose measurement, not for {kind} "
-                               f"readings{' with a noise model' if kind == 'point' else ''}")
+                               f"readings{' with a noise model' if kind == 'point' else ''}; ta40-calib "
+                               "predict gives each prediction's std (the model's error)")
     from .models.nongeometric import NonGeometricModel, terms_from_json
 
     terms = terms_from_json(list(record.model.terms), record.source) if record.model.terms else ()

@@ -62,7 +62,8 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
           f"{prediction.p95_mm:.4g} mm; one calibration's RMS below {prediction.rms_bound95_mm:.4g} mm "
           "with 95% probability")
     if prediction.heldout_measured_rms_mm is not None:
-        print(f"  expected held-out measured error (what validate measures: plus the fit's scatter): RMS "
+        scatter = "the fit's scatter" if args.calibration is not None else "the instrument's noise only"
+        print(f"  expected held-out measured error (what validate measures: plus {scatter}): RMS "
               f"{prediction.heldout_measured_rms_mm:.4g} mm, 95th percentile "
               f"{prediction.measured_p95_mm:.4g} mm")
     return 0

@@ -133,3 +133,28 @@ def test_on_the_shared_ur5_the_95_percent_bound_holds_90_to_99_percent_of_valid_
     coverage = float(np.mean(errors <= bound))
     print(f"UR5: 95% bound covers {coverage:.3f} of valid.csv")
     assert 0.90 <= coverage <= 0.99
+
+
+def test_a_variance_added_to_the_position_covariance_reaches_std_and_bound():
+    """A residual model's variance (say, a Gaussian process's) goes into one place,
+    position_covariance_mm2: std_mm and bound_mm both read it."""
+    from identification.radius import normal_radius_quantile
+
+    robot = load_robot()
+    ex = simulate(ErrorModel(robot), 60, 20, seed=5)
+    model = CalibratedModel.from_result(calibrate_measurements(robot, ex.calibration).result, "geometric")
+    extra_mm2 = np.diag([0.04, 0.01, 0.0])
+
+    class WithResidualModel(CalibratedModel):
+        def position_covariance_mm2(self, q_rad, payload_kg=None):
+            return super().position_covariance_mm2(q_rad, payload_kg) + extra_mm2
+
+    import dataclasses
+
+    wider = WithResidualModel(**{f.name: getattr(model, f.name) for f in dataclasses.fields(model)})
+    q = ex.heldout.q_rad
+    np.testing.assert_allclose(wider.position_std_mm(q) ** 2, model.position_std_mm(q) ** 2 + 0.05, rtol=1e-9)
+    scatter_mm2 = model.measured_scatter_mm**2 * np.eye(3)
+    by_hand = normal_radius_quantile(model.position_covariance_mm2(q) + extra_mm2 + scatter_mm2, 0.9)
+    np.testing.assert_allclose(wider.bound_mm(q, 0.9), by_hand, rtol=1e-9)
+    assert np.all(wider.bound_mm(q, 0.9) > model.bound_mm(q, 0.9))
