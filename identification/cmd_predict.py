@@ -85,10 +85,11 @@ def run(args: argparse.Namespace) -> int:
         line = table.lines[int(beyond.rows[0])] if table.lines else int(beyond.rows[0]) + 2
         raise CalibrationError(f"{args.poses}, line {line} (the first): {beyond.message(len(table.q_rad))}; "
                                "nothing written (--strict)")
-    if args.interval is not None and model.target_names:
-        raise CalibrationError(f"{Path(args.dir) / 'model.json'}: --interval bounds the tool point; this "
-                               f"calibration predicts {', '.join(model.target_names)} (std per target only)")
-    names, columns, what = (_target_columns(model, table) if model.target_names
+    if args.interval is not None and model.sigma_unit != "mm":
+        raise CalibrationError(f"{Path(args.dir) / 'model.json'}: --interval needs the fit's scatter in mm; "
+                               f"this calibration's is {model.sigma:.4g} {model.sigma_unit} (std per target "
+                               "only)")
+    names, columns, what = (_target_columns(model, table, args.interval) if model.target_names
                             else _tool_point_columns(model, table, args.interval))
     lines = [f"# predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); {what}",
              ",".join([f"q{i + 1}" for i in range(em.n_joints)] + names)]
@@ -119,18 +120,28 @@ def _tool_point_columns(model: CalibratedModel, table: JointTable,
     if interval is None:
         return ["x", "y", "z", "std_mm"], columns, what
     bound = model.bound_mm(table.q_rad, interval, table.payload_kg)
-    what += (f"; bound_mm the radius (mm) within which a new measurement falls with probability {interval:g} "
-             f"(std plus the fit's position scatter {model.measured_scatter_mm:.4g} mm per coordinate)")
-    return ["x", "y", "z", "std_mm", "bound_mm"], np.column_stack([columns, bound]), what
+    names = ["x", "y", "z", "std_mm", "bound_mm"]
+    return names, np.column_stack([columns, bound]), what + _bound_note(model, interval)
 
 
-def _target_columns(model: CalibratedModel, table: JointTable) -> tuple[list[str], Array, str]:
-    """(column names, columns (N, 4k), what they are) of each reflector or target."""
+def _bound_note(model: CalibratedModel, interval: float) -> str:
+    return (f"; bound_mm the radius (mm) within which a new measurement falls with probability {interval:g} "
+            f"(std plus the fit's position scatter {model.measured_scatter_mm:.4g} mm per coordinate)")
+
+
+def _target_columns(model: CalibratedModel, table: JointTable,
+                    interval: float | None) -> tuple[list[str], Array, str]:
+    """(column names, columns (N, 4k or 5k), what they are) of each reflector or target."""
     import numpy as np
 
-    targets = model.target_positions_mm(table.q_rad, table.payload_kg)
-    std = model.target_std_mm(table.q_rad, table.payload_kg)
-    columns = np.concatenate([targets, std[..., None]], axis=2).reshape(len(targets), -1)
-    names = [f"{c}{j + 1}" for j in range(len(model.target_names)) for c in ("x", "y", "z", "std")]
+    parts, kinds = [model.target_positions_mm(table.q_rad, table.payload_kg),
+                    model.target_std_mm(table.q_rad, table.payload_kg)[..., None]], ["x", "y", "z", "std"]
+    if interval is not None:
+        parts.append(model.target_bound_mm(table.q_rad, interval, table.payload_kg)[..., None])
+        kinds.append("bound")
+    columns = np.concatenate(parts, axis=2).reshape(len(table.q_rad), -1)
+    names = [f"{c}{j + 1}" for j in range(len(model.target_names)) for c in kinds]
     what = f"{', '.join(model.target_names)}: x, y, z in mm in the instrument frame, {STD_NOTE}"
-    return [n + "_mm" if n.startswith("std") else n for n in names], columns, what
+    if interval is not None:
+        what += _bound_note(model, interval).replace("bound_mm", "bound<j>_mm")
+    return [n + "_mm" if n.startswith(("std", "bound")) else n for n in names], columns, what

@@ -383,14 +383,25 @@ class CalibratedModel:
         points = self._target_jacobians(q_rad, payload_kg)[0]
         return np.asarray(points @ self.rotation.T + self.translation_mm)
 
-    def target_std_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
-        """1-sigma uncertainty (N, k) mm of each predicted target, from the covariance of the
-        identified parameters and the offsets (first order)."""
+    def target_covariance_mm2(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """(N, k, 3, 3) mm^2: the covariance of each predicted target's error against the true
+        one, from the covariance of the identified parameters and the offsets (first order)."""
         _, arm, inst = self._target_jacobians(q_rad, payload_kg)
         assert self.target_covariance is not None  # read with the targets
         jac = np.concatenate([arm, inst], axis=2)
-        variance = np.einsum("nip,pq,niq->ni", jac, self.target_covariance, jac)
-        return np.asarray(np.sqrt(variance.reshape(len(jac), -1, 3).sum(axis=2)))
+        jac = jac.reshape(len(jac), len(self.target_names), 3, -1)
+        return np.asarray(np.einsum("nkip,pq,nkjq->nkij", jac, self.target_covariance, jac))
+
+    def target_std_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
+        """1-sigma uncertainty (N, k) mm of each predicted target against the true one:
+        sqrt(trace(:meth:`target_covariance_mm2`))."""
+        return np.asarray(np.sqrt(np.trace(self.target_covariance_mm2(q_rad, payload_kg), axis1=2, axis2=3)))
+
+    def target_bound_mm(self, q_rad: Any, probability: float, payload_kg: Any = None) -> Array:
+        """(N, k) mm: the radius within which a new reading of each reflector falls with
+        ``probability``: :meth:`target_covariance_mm2` + s^2 I (as :meth:`bound_mm`)."""
+        covariance = self.target_covariance_mm2(q_rad, payload_kg) + self.measured_scatter_mm**2 * np.eye(3)
+        return normal_radius_quantile(covariance.reshape(-1, 3, 3), probability).reshape(covariance.shape[:2])
 
     def joint_corrections(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """dq (N, n): the arm at commanded joints q sits where the geometric part puts q + dq

@@ -158,3 +158,29 @@ def test_a_variance_added_to_the_position_covariance_reaches_std_and_bound():
     by_hand = normal_radius_quantile(model.position_covariance_mm2(q) + extra_mm2 + scatter_mm2, 0.9)
     np.testing.assert_allclose(wider.bound_mm(q, 0.9), by_hand, rtol=1e-9)
     assert np.all(wider.bound_mm(q, 0.9) > model.bound_mm(q, 0.9))
+
+
+def test_each_reflectors_95_percent_bound_holds_90_to_99_percent_of_its_heldout_readings(tmp_path):
+    """Three reflectors (tests.test_instruments.OFFSETS_MM), 0.05 mm noise, hidden in some
+    poses: predict --interval 0.95 against the held-out readings seen."""
+    from identification.data import write_measurements
+    from identification.simulation import simulate_reflectors
+
+    from .test_instruments import OFFSETS_MM
+
+    ex = simulate_reflectors(ErrorModel(load_robot()), OFFSETS_MM, 80, 300, noise=0.05, seed=2)
+    write_measurements(tmp_path / "cal.csv", ex.calibration)
+    assert main(["calibrate", str(tmp_path / "cal.csv"), "--out", str(tmp_path / "cal"),
+                 "--model", "geometric"]) == 0
+    joints = tmp_path / "q.csv"
+    np.savetxt(joints, ex.heldout.q_rad, delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="", fmt="%.12g")
+    assert main(["predict", str(tmp_path / "cal"), str(joints), "--out", str(tmp_path / "p.csv"),
+                 "--interval", "0.95"]) == 0
+    lines = [line for line in (tmp_path / "p.csv").read_text().splitlines() if not line.startswith("#")]
+    assert lines[0].split(",")[6:11] == ["x1", "y1", "z1", "std1_mm", "bound1_mm"]
+    table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])[:, 6:].reshape(300, 3, 5)
+    errors = np.linalg.norm(table[..., :3] - ex.heldout.readings.reshape(300, 3, 3), axis=2)
+    seen = np.isfinite(errors)
+    coverage = float(np.mean(errors[seen] <= table[..., 4][seen]))
+    print(f"reflectors: 95% bound covers {coverage:.3f} of {seen.sum()} held-out readings")
+    assert 0.90 <= coverage <= 0.99
