@@ -10,8 +10,9 @@ in camera 1's optical frame: x right, y down, z forward). Written atomically.
 
 ``std_mm`` is the model's error against the true arm (the parameters' covariance);
 ``--interval P`` adds ``bound_mm``, the radius within which a new *measurement* at the pose
-falls with probability P: that covariance plus the fit's scatter sigma^2 I per coordinate
-(:meth:`identification.model.CalibratedModel.bound_mm`). A pose beyond the calibrated range
+falls with probability P: that covariance plus the fit's position scatter s^2 I per coordinate
+(:meth:`identification.model.CalibratedModel.bound_mm`; with reflectors ``bound1_mm``... after
+each ``std1_mm``; a camera's scatter is in px: refused). A pose beyond the calibrated range
 of a joint that carries a joint term is counted in a warning (the term is extrapolated
 there; :mod:`identification.workspace`); ``--strict`` refuses it, nothing written.
 """
@@ -37,8 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("predict", help="tool positions at given joints, from a calibration's complete model")
     p.add_argument("dir", help="a directory written by calibrate (model.json, nominal.urdf)")
     p.add_argument("poses", help="CSV: q1..qn (rad by default), optionally payload_kg")
-    p.add_argument("--out", required=True, help="CSV to write: q1..qn,x,y,z,std_mm (mm, instrument frame); "
-                                                "with reflectors or camera targets x1,y1,z1,std1_mm,...")
+    p.add_argument("--out", required=True,
+                   help="CSV to write: q1..qn,x,y,z,std_mm[,bound_mm] (mm, instrument frame); with "
+                        "reflectors or camera targets x1,y1,z1,std1_mm,...")
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
                    help="unit of the revolute joint columns (default rad; the output keeps it)")
     p.add_argument("--interval", type=_probability, metavar="P",
