@@ -39,6 +39,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -157,8 +158,16 @@ def record_scatter_mm(record: CalibrationRecord) -> float | None:
 
 
 def _model_content(record: CalibrationRecord) -> dict[str, Any]:
-    content = json.loads(record.model_json) if record.model_json else {}
+    """model.json's content ({} without one)."""
+    try:
+        content = json.loads(record.model_json) if record.model_json else {}
+    except json.JSONDecodeError as err:
+        raise CalibrationError(f"{_model_path(record)}: is not valid JSON ({err.msg})") from err
     return content if isinstance(content, dict) else {}
+
+
+def _model_path(record: CalibrationRecord) -> Path:
+    return Path(record.source).with_name("model.json")
 
 
 def record_workspace(record: CalibrationRecord, choice: str, em: ErrorModel,
@@ -169,7 +178,10 @@ def record_workspace(record: CalibrationRecord, choice: str, em: ErrorModel,
     range of poses.csv's kept rows, and says so."""
     kept = record.poses.q_rad[~np.asarray(record.poses.outlier, bool)]
     stored = _model_content(record).get("calibrated_range")
-    calibrated = (JointRange.of(kept) if stored is None else JointRange.from_json(stored, em.n_joints))
+    try:
+        calibrated = JointRange.of(kept) if stored is None else JointRange.from_json(stored, em.n_joints)
+    except CalibrationError as err:
+        raise CalibrationError(f"{_model_path(record)}: key 'calibrated_range' {err}") from err
     q = workspace_poses(choice, calibrated, em, n)
     if choice == "limits":
         return q, f"{n} poses uniform within the URDF joint limits"

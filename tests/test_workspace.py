@@ -193,3 +193,19 @@ def test_a_cameras_measured_accuracy_is_refused_in_one_line_naming_px(tmp_path, 
     err = _refused(capsys, "predict", tmp_path / "cal", joints, "--out", tmp_path / "p.csv",
                    "--interval", "0.95")
     assert "--interval" in err and not (tmp_path / "p.csv").exists()
+
+
+def test_a_malformed_calibrated_range_is_refused_naming_the_file_and_key(harmonic, tmp_path, capsys):
+    import shutil
+
+    bad = tmp_path / "bad"
+    shutil.copytree(harmonic[0], bad)
+    content = json.loads((bad / "model.json").read_text())
+    content["calibrated_range"]["lower"] = content["calibrated_range"]["lower"][:3]
+    (bad / "model.json").write_text(json.dumps(content))
+    joints = _joints_file(tmp_path / "q.csv", harmonic[1][:3])
+    predict = ["predict", bad, joints, "--out", tmp_path / "p.csv"]
+    for command in (["accuracy", "--calibration", bad], predict):
+        err = _refused(capsys, *command)
+        assert "model.json" in err and "calibrated_range" in err, err
+    assert not (tmp_path / "p.csv").exists()
