@@ -729,7 +729,9 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--no-outlier-rejection", action="store_true",
                    help="use every row (default: leave out gross outliers, see report.json)")
     p.add_argument("--outlier-threshold", type=_positive_float, default=4.5, metavar="K",
-                   help="outlier: distance > K x robust noise sigma (default 4.5)")
+                   help="outlier candidate: distance > K x robust noise sigma, or beyond the data's own "
+                        "fence (scaled with K) where its tails are heavier; left out only if "
+                        "cross-validation agrees (default 4.5)")
     p.add_argument("--fix-unobservable", action="store_true",
                    help="keep parameters the data cannot determine at nominal (the default; "
                         "kept for old scripts)")

@@ -20,17 +20,22 @@ bulk of the workspace and makes held-out accuracy worse. So:
    chi distribution with 3 degrees of freedom at every N. A pose whose leverage is
    near 1 (its residual says almost nothing about itself: often a pose with 18 in a data
    set) is never a candidate.
-3. Candidates: u_i > max(K_N sigma_hat, Q3 + 2.5 IQR).
+3. Candidates: u_i > max(K_N sigma_hat, Q3 + c_K IQR).
    * sigma_hat = median(u) / 1.5382 (the median of chi_3).
    * K_N is the threshold that flags a clean normal row with the probability the
      asymptotic K has, P(chi_3 > K) (1.5e-4 for K = 4.5), once the sampling spread of a
      median of (3N - p)/3 values is accounted for (the residual degrees of freedom):
      with 30 poses, sigma_hat is off by 10% often enough to raise the rate four-fold
      if K were used as it is (K_30 = 4.89 for K = 4.5).
-   * The fence Q3 + 2.5 IQR of the u's themselves (Tukey) is 4.34 sigma for normal
-     data, below 4.5 sigma, so it changes nothing there; for residuals with heavier
-     tails than a Gaussian it rises with them, so the tail of the data's own
-     distribution is never called a blunder.
+   * The fence Q3 + c_K IQR of the u's themselves (Tukey) rises with residuals whose
+     tails are heavier than a Gaussian's, so the tail of the data's own distribution is
+     not called a blunder. At the default K = 4.5, c_K = 2.5: 4.34 sigma for normal
+     data, below K sigma, so it changes nothing there. For another K the fence moves
+     with it, c_K = 2.5 (K - q3) / (4.5 - q3), q3 the upper quartile of chi_3 (2.03):
+     a fence of about K sigma for normal data (2.97 sigma at K = 3), so K sets the
+     threshold at every K, and PRESS (4.) still keeps a tail that a low K flags. (A
+     fixed 2.5 made every K below 4.5 give the same threshold, 4.5 sigma on the real
+     UR5: the option did nothing.)
 4. The candidates are left out only if all of this holds:
    * the remaining poses still determine every parameter (the same rank test as the
      poses' check in :mod:`identification.determinability`), and are enough for them;
@@ -87,7 +92,8 @@ DEFAULT_THRESHOLD = 4.5
 """Outlier threshold K in units of the robust noise level sigma_hat (asymptotic)."""
 
 FENCE_IQR = 2.5
-"""The data's own fence: Q3 + FENCE_IQR x IQR of the standardised distances."""
+"""The data's own fence at the default threshold: Q3 + FENCE_IQR x IQR of the standardised
+distances (:func:`fence_factor` for another threshold)."""
 
 MAX_LEVERAGE = 0.95
 """A pose whose largest leverage eigenvalue exceeds this is never a candidate."""
@@ -247,19 +253,37 @@ class Candidates:
     fence_mm: float
 
 
+@functools.lru_cache(maxsize=32)
+def _chi_quantile(p: float, k: int) -> float:
+    """x with P(chi_k <= x) = p, by bisection."""
+    lo, hi = 0.0, float(k) + 10.0
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if 1.0 - chi_sf(mid, k) < p else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
+def fence_factor(threshold: float, dof: int = 3) -> float:
+    """c_K of the fence Q3 + c_K IQR (module docstring, 3): FENCE_IQR at the default
+    threshold, scaled with the threshold's distance above chi_dof's upper quartile q3, so
+    that for normal data the fence sits near K sigma; never below 0 (the fence at Q3)."""
+    q3 = _chi_quantile(0.75, dof)
+    return max(FENCE_IQR * (threshold - q3) / (DEFAULT_THRESHOLD - q3), 0.0)
+
+
 def outlier_candidates(
     u: NDArray[np.float64], leverage: NDArray[np.float64], n_parameters: int,
     threshold: float = DEFAULT_THRESHOLD, dof: int = 3,
 ) -> Candidates:
-    """Rows whose standardised distance exceeds max(K_N sigma_hat, Q3 + 2.5 IQR); ``dof``
-    is the rows per pose (chi_dof for clean normal data)."""
+    """Rows whose standardised distance exceeds max(K_N sigma_hat, Q3 + c_K IQR) (c_K:
+    :func:`fence_factor`); ``dof`` is the rows per pose (chi_dof for clean normal data)."""
     judged = leverage <= MAX_LEVERAGE
     pool = u[judged] if judged.any() else u
     sigma_hat = max(float(np.median(pool)) / chi_median(dof), _NOISE_FLOOR_MM)
     n_effective = max((dof * len(u) - n_parameters) / dof, 1.0)
     factor = small_sample_factor(threshold, n_effective, dof)
     q1, q3 = np.quantile(pool, [0.25, 0.75])
-    fence = float(q3 + FENCE_IQR * (q3 - q1))
+    fence = float(q3 + fence_factor(threshold, dof) * (q3 - q1))
     limit = max(factor * sigma_hat, fence)
     rows = np.flatnonzero((u > limit) & judged)
     return Candidates(rows, sigma_hat, float(limit), factor, fence)

@@ -18,9 +18,9 @@ cross-validation (``model="auto"``, :mod:`identification.models.selection`).
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 import pinocchio as pin
@@ -243,13 +243,10 @@ def calibrate_measurements(
     geometric_set = identifiable
     try:
         if model == "auto":
-            sample = cv_sample(len(data))
-            cv_data = data if sample is None else data.subset(sample)
-            selection = select_model(robot, cv_data, mmodel, identifiable,
-                                     axis_tolerance_mm=axis_tolerance_mm,
-                                     payload=payload, masses=masses, lumped_masses_kg=lumped_masses_kg,
-                                     folds=min(cv_folds, len(cv_data)),
-                                     start=None if initial is None else initial.start)
+            selection = _select_on_kept_rows(
+                robot, data, mmodel, identifiable, outlier_threshold if reject_outliers else None,
+                None if initial is None else initial.start, axis_tolerance_mm=axis_tolerance_mm,
+                payload=payload, masses=masses, lumped_masses_kg=lumped_masses_kg, folds=cv_folds)
             model = selection.chosen
             start = selection.results.get(model, start)
         em = error_model_for(robot, model, payload, masses, lumped_masses_kg)
@@ -293,6 +290,35 @@ def calibrate_measurements(
                        initial)
 
 
+def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: MeasurementModel,
+                         identifiable: IdentifiableSet, outlier_threshold: float | None, start: Start | None,
+                         folds: int, **options: Any) -> ModelSelection:
+    """:func:`select_model` on the rows the robust fit keeps (a sample of them past
+    ``CV_MAX_POSES``): the blunders of a robust geometric fit with ``outlier_threshold``
+    (None: rejection off, every row) are left out first, so that they do not choose the
+    model; the selection's ``left_out`` names them. The geometric candidate starts from
+    that fit."""
+    sample = cv_sample(len(data))
+    rows = np.arange(len(data)) if sample is None else sample
+    left_out: NDArray[np.intp] = np.zeros(0, np.intp)
+    geometric_start: CalibrationResult | Start | None = start
+    if outlier_threshold is not None:
+        robust = robust_fit(ErrorModel(robot), data.subset(rows), measurement, identifiable,
+                            outlier_threshold, start=start)
+        left_out = rows[list(robust.outliers)]
+        rows = np.setdiff1d(rows, left_out)
+        geometric_start = robust.result
+    cv_data = data if len(rows) == len(data) else data.subset(rows)
+    selection = select_model(robot, cv_data, measurement, identifiable, folds=min(folds, len(cv_data)),
+                             start=geometric_start, **options)
+    if not len(left_out):
+        return selection
+    shown = ", ".join(str(int(i) + 1) for i in left_out[:5]) + (" ..." if len(left_out) > 5 else "")
+    return replace(selection, left_out=tuple(int(i) for i in left_out),
+                   reason=f"{selection.reason} (cross-validated without the {len(left_out)} rows a robust "
+                          f"geometric fit leaves out as blunders: data rows {shown})")
+
+
 def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,
                    identifiable: IdentifiableSet, axis_tolerance_mm: float, start: Start | None,
                    warnings: list[str]) -> IdentifiableSet:
@@ -326,8 +352,6 @@ def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: Meas
     checks (units, glitches, another robot); a start farther from the data than the
     registered nominal arm (circles measured from another instrument position, say) is not
     used, with a warning (None)."""
-    from dataclasses import replace
-
     from .axes import initial_estimate
 
     if len(measurement.instrument_layout):

@@ -14,6 +14,11 @@ noise. The choice is never worse than the geometric model on CV: should the rule
 on such a model, geometric is taken. A candidate with more parameters than the training
 folds' equations is skipped, with the reason.
 
+The rows are those the robust fit keeps: ``calibrate_measurements`` leaves out the
+blunders of a robust geometric fit first (:mod:`identification.robust`), so that they do
+not choose the model (three 8 mm blunders in the real UR5's rows made every candidate's
+CV 0.64 mm, and geometric the choice, against harmonic at 0.095 mm without them).
+
 Each candidate is fitted once on all rows (plain least squares, warm-started from the
 geometric fit; the final fit of the chosen model rejects outliers), with its own
 redundancy analysis (:func:`identification.models.nongeometric_elimination`); the folds
@@ -87,6 +92,9 @@ class ModelSelection:
     """The fit of all rows of each cross-validated candidate (not part of the record)."""
     unit: str = "mm"
     """Of the CV values: a reading's unit, mm (a position, a reflector, a plane touch) or px."""
+    left_out: tuple[int, ...] = ()
+    """Rows (0-based, of the calibration data) not cross-validated: the blunders a robust
+    geometric fit leaves out (:func:`identification.workflow.calibrate_measurements`)."""
 
     def candidate(self, name: str) -> Candidate:
         for c in self.candidates:
@@ -249,13 +257,14 @@ def select_model(
     lumped_masses_kg: tuple[float, ...] | None = None,
     folds: int = DEFAULT_FOLDS,
     seed: int = DEFAULT_SEED,
-    start: Start | None = None,
+    start: CalibrationResult | Start | None = None,
 ) -> ModelSelection:
     """Cross-validate the models ``names`` (``geometric`` among them) on ``data`` and choose
     one (module docstring). ``geometric`` is the geometric identifiable set (after the
     structure rules and what the data cannot determine); each model adds its joint terms
     to it. The fit of all rows of each candidate is kept in ``results``. ``start``: where
-    the geometric fit starts (the nominal arm if None); the others start from it."""
+    the geometric fit starts (the nominal arm if None, or a fit to warm-start from); the
+    others start from it."""
     from ..estimation import fit_data
 
     if "geometric" not in names:
