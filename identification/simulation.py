@@ -19,6 +19,12 @@ its own random stream, so the default experiment is the same with or without the
   revolute joint's own angle (:mod:`identification.models.harmonics`), amplitudes drawn
   normal with this standard deviation (mrad): a cable or harmonic drive.
 
+Two twins of what real data do that the post-fit guard once refused: a camera whose
+target is on the tool point (:func:`simulate_camera` with offset 0: the last axis's tilts
+are barely seen), and an arm measured at commanded angles on a grid of joint values
+(:func:`grid_configurations`, :func:`simulate_commanded`: joint noise of a cable-driven
+arm's repeatability, its tool point off the last axis, harmonics and compliance).
+
 The true joint terms are in the layout of
 ``NonGeometricModel(robot, model_terms("full"))`` (:meth:`SimulatedExperiment.true_terms`),
 so a calibration with that model can be compared with them.
@@ -54,7 +60,7 @@ if TYPE_CHECKING:
 from .outputs import atomic_output_dir
 
 __all__ = ["SIMULATION_FILES", "CIRCLES_FILE", "SimulatedExperiment", "InstrumentExperiment", "simulate",
-           "circle_configurations", "simulate_wrench_compliant",
+           "circle_configurations", "simulate_wrench_compliant", "grid_configurations", "simulate_commanded",
            "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
@@ -459,6 +465,81 @@ def simulate(
         harmonics_rad=harmonics,
         circles=circles,
     )
+
+
+def grid_configurations(em: ErrorModel, levels: int = 6, margin: float = 0.2) -> NDArray[np.float64]:
+    """levels^3 poses on a grid of joint values, as a cable-driven arm's data are taken: each
+    joint at ``levels`` values evenly over its limits less ``margin`` of its range at each
+    end; the first three joints on a full grid, joint k > 3 at level (sum of a subset of
+    their levels) mod ``levels``, so that every joint takes every level equally often."""
+    low = em.lower_rad + margin * (em.upper_rad - em.lower_rad)
+    high = em.upper_rad - margin * (em.upper_rad - em.lower_rad)
+    values = np.linspace(low, high, levels)  # (levels, n)
+    grid = np.array(np.meshgrid(*[np.arange(levels)] * 3, indexing="ij")).reshape(3, -1).T
+    subsets = [(0,), (1,), (2,), (0, 1), (1, 2), (0, 2), (0, 1, 2)]
+    level = np.stack([grid[:, list(subsets[j % len(subsets)])].sum(axis=1) % levels
+                      for j in range(em.n_joints)], axis=1)
+    return values[level, np.arange(em.n_joints)]
+
+
+def simulate_commanded(
+    em: ErrorModel,
+    q_rad: ArrayLike,
+    n_heldout: int = 200,
+    repeatability_mm: float = 2.0,
+    tool_offset_mm: float = 3.0,
+    harmonic_mrad: float = 3.0,
+    compliance_rad_per_nm: float = 3e-5,
+    noise_mm: float = 0.02,
+    seed: int = 0,
+    margin: float = 0.2,
+) -> SimulatedExperiment:
+    """A cable-driven arm measured at commanded joint angles ``q_rad`` (a grid, say): the
+    data's joint values are not the arm's.
+
+    The true arm: random errors (0.5 mm, 0.1 deg), its tool point ``tool_offset_mm`` off the
+    last joint's axis (frame n's x), transmission harmonics (first and second, of each
+    joint's own angle, ``harmonic_mrad`` standard deviation), a little joint compliance
+    (gravity torques of lumped unit masses, ``compliance_rad_per_nm`` x uniform [0.5, 1.5]).
+    At each pose it stands at the commanded angles plus normal joint noise, the same
+    in rad for every joint and scaled so that the tool point moves by ``repeatability_mm``
+    RMS; the tracker adds ``noise_mm`` per coordinate. Held-out: ``n_heldout`` random poses
+    within the grid's range (``margin`` of each joint's range left out at each end),
+    measured the same way; ``heldout_true_mm``: their positions at the commanded angles,
+    without the joint noise."""
+    q = np.asarray(q_rad, float)
+    rng = np.random.default_rng(seed)
+    true_x = random_errors(em, rng, 0.5, 0.1)
+    true_x[em.names.index(f"frame{em.n_joints}.trans_x")] += tool_offset_mm
+    instrument = random_instrument(rng)
+    compliance = np.random.default_rng([seed, 1]).uniform(0.5, 1.5, em.n_joints) * compliance_rad_per_nm
+    harmonic_terms = JointHarmonics(2).bind(em)
+    n_harmonics = len(harmonic_terms.parameters)
+    harmonics = np.random.default_rng([seed, 3]).normal(0.0, harmonic_mrad * 1e-3, n_harmonics)
+    joint_rng, noise_rng = np.random.default_rng([seed, 6]), np.random.default_rng([seed, 7])
+
+    def true_joints(commanded: NDArray[np.float64]) -> NDArray[np.float64]:
+        return (commanded + joint_deflections(em, commanded, compliance)
+                + harmonic_terms.basis(commanded) @ harmonics)
+
+    unit = joint_rng.normal(size=q.shape) * 1e-3  # 1 mrad per joint: the scale of the noise
+    spread_mm = rms(em.positions_mm(true_x, true_joints(q) + unit) - em.positions_mm(true_x, true_joints(q)))
+    sigma_rad = 1e-3 * repeatability_mm / spread_mm
+
+    def measure(commanded: NDArray[np.float64], source: str) -> tuple[MeasurementSet, NDArray[np.float64]]:
+        jittered = true_joints(commanded) + joint_rng.normal(0.0, sigma_rad, commanded.shape)
+        exact = instrument.apply(em.positions_mm(true_x, jittered))
+        measured = exact + noise_rng.normal(0.0, noise_mm, exact.shape)
+        return (MeasurementSet(commanded, measured, source),
+                instrument.apply(em.positions_mm(true_x, true_joints(commanded))))
+
+    low = em.lower_rad + margin * (em.upper_rad - em.lower_rad)
+    high = em.upper_rad - margin * (em.upper_rad - em.lower_rad)
+    calibration, _ = measure(q, "<simulated commanded arm>")
+    heldout, heldout_true = measure(rng.uniform(low, high, size=(n_heldout, em.n_joints)),
+                                    "<simulated commanded arm held-out>")
+    return SimulatedExperiment(calibration, heldout, heldout_true, true_x, instrument, noise_mm, seed,
+                               compliance_rad_per_nm=compliance, harmonics_rad=harmonics)
 
 
 def simulate_wrench_compliant(robot: Robot, truth_entries: Mapping[str, float], payload: Payload,
