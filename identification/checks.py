@@ -28,13 +28,19 @@ offset of 200 mm moves the best-fit scale by up to 12% on a Panda, and a unit mo
 10x or more); the other position checks are not run.
 
 After fitting (:func:`implausible_estimates`): an identified translation above 5% of the
-reach or a rotation above 5 deg is no real arm's error; the calibration refuses it,
-naming the parameter, unless ``force``.
+reach or a rotation above 5 deg is no real arm's error. The guard is there for a wrong
+unit, robot or tool frame, which the data determine: such an estimate is beyond the
+bound by more than ``STD_MARGIN`` of its own standard deviations (``Implausible.determined``),
+and the calibration refuses it, naming the parameter, unless ``force``. An estimate the
+data do not determine that far (a camera's target on the last axis leaves that axis's
+tilts at 13 +- 12 deg) is a weakly determined combination, not a wrong set-up: the
+calibration keeps it at nominal (:func:`identification.workflow.calibrate_measurements`).
 """
 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -49,6 +55,8 @@ from .metrics import rms
 
 __all__ = [
     "ImplausibleEstimateError",
+    "Implausible",
+    "STD_MARGIN",
     "check_measurements",
     "implausible_estimates",
     "MAX_POSITION_MM",
@@ -232,13 +240,43 @@ def check_measurements(
     return _check_scale_and_robot(em, data, force) + _warnings(em, data, strict)
 
 
-def implausible_estimates(result: CalibrationResult) -> list[tuple[str, float, float, str]]:
-    """(parameter, value, bound, unit) of every estimate beyond a real arm's errors, worst first."""
+STD_MARGIN = 3.0
+"""An estimate is put beyond a real arm's errors by the data when |value| - STD_MARGIN x std
+still exceeds the bound (a 3-sigma statement: the data exclude every plausible value)."""
+
+
+class Implausible(NamedTuple):
+    """An estimate beyond a real arm's errors."""
+
+    parameter: str
+    value: float
+    """mm or rad (``unit``)."""
+    std: float
+    bound: float
+    unit: str
+
+    @property
+    def determined(self) -> bool:
+        """The data exclude every plausible value: |value| - STD_MARGIN x std > bound."""
+        return abs(self.value) - STD_MARGIN * self.std > self.bound
+
+    def shown(self) -> str:
+        """'18.1 deg (std 9.6 deg), beyond 5 deg' or '120 mm (std 0.5 mm), beyond 108 mm'."""
+        scale, unit = (1.0, "mm") if self.unit == "mm" else (float(np.degrees(1.0)), "deg")
+        return (f"{self.value * scale:.3g} {unit} (std {self.std * scale:.2g} {unit}), beyond "
+                f"{self.bound * scale:.3g} {unit}")
+
+    def error(self, source: str) -> ImplausibleEstimateError:
+        return ImplausibleEstimateError(source, self.parameter, self.value, self.bound, self.unit)
+
+
+def implausible_estimates(result: CalibrationResult) -> list[Implausible]:
+    """Every estimate beyond a real arm's errors, worst first."""
     translation_mm, rotation_rad = plausible_error_bounds(result.error_model)
     out = []
-    for name, (value, _) in result.estimates.items():
+    for name, (value, std) in result.estimates.items():
         parameter = result.error_model.layout[name]
         bound, unit = (translation_mm, "mm") if parameter.is_translation else (rotation_rad, "rad")
         if abs(value) > bound:
-            out.append((name, value, bound, unit))
-    return sorted(out, key=lambda item: -abs(item[1]) / item[2])
+            out.append(Implausible(name, value, std, bound, unit))
+    return sorted(out, key=lambda item: -abs(item.value) / item.bound)

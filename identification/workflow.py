@@ -30,7 +30,7 @@ from ta40_pin.errors import CalibrationError, ParameterError
 from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import TA40_URDF_PATH
 
-from .checks import ImplausibleEstimateError, check_measurements, implausible_estimates
+from .checks import check_measurements, implausible_estimates
 from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, undetermined_parameters
 from .error_model import ErrorModel
@@ -193,8 +193,14 @@ def calibrate_measurements(
     and the data's own fence.
 
     Data in other units, glitch rows and another robot's data are refused before any
-    fit, and estimates beyond a real arm's errors after it (:mod:`identification.checks`);
-    ``force`` accepts the latter two (with a warning).
+    fit, and estimates the data put beyond a real arm's errors after it
+    (:mod:`identification.checks`); ``force`` accepts the latter two (with a warning). An
+    estimate beyond those errors that the data do not determine (within 3 standard
+    deviations of the bound) is kept at nominal instead, with a warning, when that moves
+    the predictions less than their own uncertainty (:func:`_plausibility`).
+
+    With ``model="auto"`` and outlier rejection on, the candidates are cross-validated on
+    the rows a robust geometric fit keeps (its blunders would choose the model).
     """
     if not (np.isfinite(outlier_threshold) and outlier_threshold > 0):
         raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
@@ -257,37 +263,44 @@ def calibrate_measurements(
             start = warm_start(em, identifiable, data, mmodel, geometric_fit)
     except CalibrationError as err:
         raise err.at(data.source) from err
-    try:
-        if not reject_outliers:
+    if not reject_outliers:
+        try:
             result, _ = fit_data(em, data, mmodel, identifiable, start=start, damping=first_damping(start))
-            warnings += _conditioning_warnings(data.source, result)
-            warnings += _plausibility(data.source, result, force)
-            geometric = _geometric_approximation(robot, data, mmodel, geometric_set, result, selection)
-            return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings),
-                               selection=selection, requested_model=requested, geometric=geometric,
-                               initial=initial)
+        except CalibrationError as err:
+            raise err.at(data.source) from err
+        result, held = _plausibility(data.source, result, data, force, warnings)
+        warnings += _conditioning_warnings(data.source, result)
+        geometric = _geometric_approximation(robot, data, mmodel, _without(geometric_set, held), result,
+                                             selection)
+        return Calibration(result, data, undetermined=undetermined + held, warnings=tuple(warnings),
+                           selection=selection, requested_model=requested, geometric=geometric,
+                           initial=initial)
+    try:
         robust = robust_fit(em, data, mmodel, identifiable, outlier_threshold, start=start)
-        kept_rows = np.setdiff1d(np.arange(len(data)), robust.outliers)
-        geometric = _geometric_approximation(robot, data.subset(kept_rows), mmodel, geometric_set,
-                                             robust.result, selection if not robust.outliers else None)
     except CalibrationError as err:
         raise err.at(data.source) from err
-    warnings += _conditioning_warnings(data.source, robust.result)
-    warnings += _plausibility(data.source, robust.result, force)
+    kept_rows = data.subset(np.setdiff1d(np.arange(len(data)), robust.outliers))
+    result, held = _plausibility(data.source, robust.result, kept_rows, force, warnings)
+    try:
+        geometric = _geometric_approximation(robot, kept_rows, mmodel, _without(geometric_set, held), result,
+                                             selection if not robust.outliers else None)
+    except CalibrationError as err:
+        raise err.at(data.source) from err
+    warnings += _conditioning_warnings(data.source, result)
     lines = data.lines or tuple(range(1, len(data) + 1))
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
     fitted = np.setdiff1d(np.arange(len(data)), robust.outliers)  # the final fit's rows, in order
-    distances = np.linalg.norm(whitened_residuals(robust.result, data.subset(fitted)), axis=1)
+    distances = np.linalg.norm(whitened_residuals(result, data.subset(fitted)), axis=1)
     kept = tuple(Outlier(i + 1, lines[i], float(distances[np.searchsorted(fitted, i)]))
                  for i in robust.kept_candidates)
     if kept:
         warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
                         f"({robust.threshold_mm:.3g} {mmodel.distance_unit}) were {robust.decision}")
-    return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
-                       undetermined, tuple(warnings), kept, robust.decision, selection, requested, geometric,
-                       initial)
+    return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
+                       undetermined + held, tuple(warnings), kept, robust.decision, selection, requested,
+                       geometric, initial)
 
 
 def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: MeasurementModel,
@@ -352,6 +365,7 @@ def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: Meas
     checks (units, glitches, another robot); a start farther from the data than the
     registered nominal arm (circles measured from another instrument position, say) is not
     used, with a warning (None)."""
+
     from .axes import initial_estimate
 
     if len(measurement.instrument_layout):
@@ -397,13 +411,65 @@ def _geometric_approximation(robot: Robot, rows: MeasurementSet, measurement: Me
     return fit_data(ErrorModel(robot), rows, measurement, identifiable, start=start)[0]
 
 
-def _plausibility(source: str, result: CalibrationResult, force: bool) -> list[str]:
-    """Refuse estimates beyond a real arm's errors (warn with ``force``), once converged."""
+def _plausibility(source: str, result: CalibrationResult, rows: MeasurementSet, force: bool,
+                  warnings: list[str]) -> tuple[CalibrationResult, tuple[Undetermined, ...]]:
+    """The fit of ``rows``, ``result``, once its estimates beyond a real arm's errors
+    (:func:`identification.checks.implausible_estimates`) are dealt with, and those kept at
+    nominal, saying so in ``warnings``.
+
+    Refused (accepted with a warning with ``force``): an estimate the data put beyond the
+    bound (by more than ``STD_MARGIN`` standard deviations: a wrong unit, robot or tool
+    frame), or one whose removal changes the predictions beyond their own uncertainty. The
+    others, which the data do not determine that far, are kept at nominal and ``rows``
+    refitted (:func:`_held_at_nominal`), until no estimate is beyond the bound."""
     found = implausible_estimates(result) if result.converged else []
-    if found and not force:
-        raise ImplausibleEstimateError(source, *found[0])
-    return [f"{source}: accepted with --force: {name} = {value:.4g} {unit}, beyond a real arm's "
-            f"errors ({bound:.4g} {unit})" for name, value, bound, unit in found]
+    if force:
+        warnings += [f"{source}: accepted with --force: {f.parameter} = {f.value:.4g} {f.unit}, beyond a "
+                     f"real arm's errors ({f.bound:.4g} {f.unit})" for f in found]
+        return result, ()
+    if not found:
+        return result, ()
+    determined = [f for f in found if f.determined]
+    if determined:
+        raise determined[0].error(source)
+    try:
+        held, change_mm, allowed_mm = _held_at_nominal(result, rows, [f.parameter for f in found])
+    except CalibrationError as err:
+        raise found[0].error(source) from err
+    unit = result.measurement.sigma_unit
+    if not change_mm <= allowed_mm:
+        raise found[0].error(source)
+    reasons = tuple(Undetermined(f.parameter, "weak", (
+        f"the fit put it at {f.shown()}, and holding it at nominal moves the predictions by "
+        f"{change_mm:.3g} {unit} RMS, within their uncertainty ({allowed_mm:.3g} {unit})")) for f in found)
+    warnings.append(f"{source}: kept at nominal, beyond a real arm's errors but not determined by these "
+                    f"data: {_grouped(reasons)}")
+    result, more = _plausibility(source, held, rows, force, warnings)
+    return result, reasons + more
+
+
+def _held_at_nominal(result: CalibrationResult, rows: MeasurementSet,
+                     names: list[str]) -> tuple[CalibrationResult, float, float]:
+    """The fit of ``rows`` with ``names`` held at nominal, the RMS change of its predicted
+    readings at ``rows`` from ``result``'s, and ``result``'s own Cramer-Rao RMS there
+    (:meth:`~identification.estimation.CalibrationResult.predicted_observation_rms`), both
+    per reading in the measurement's unit (a point's position, mm; a pixel, px)."""
+    identifiable = result.identifiable.without(names, "beyond a real arm's errors, not determined by "
+                                                      "these data")
+    held, _ = fit_data(result.error_model, rows, result.measurement, identifiable, start=result)
+    model = result.measurement
+    columns = list(model.position_rows) or list(range(model.rows))
+    size = 3 if model.position_rows else model.reading_size
+    moved = (held.predict_observations(rows) - result.predict_observations(rows))[:, columns]
+    seen = model.mask(rows)[:, columns].reshape(len(rows), -1, size).all(axis=2)
+    per_reading = np.sum(np.nan_to_num(moved).reshape(len(rows), -1, size) ** 2, axis=2)
+    return held, float(np.sqrt(per_reading[seen].mean())), result.predicted_observation_rms(rows)
+
+
+def _without(identifiable: IdentifiableSet, held: tuple[Undetermined, ...]) -> IdentifiableSet:
+    """``identifiable`` less the parameters of ``held`` it has."""
+    names = [u.parameter for u in held if u.parameter in identifiable.names]
+    return identifiable.without(names, "not determined by these data") if names else identifiable
 
 
 CONDITION_WARNING = 1e3
