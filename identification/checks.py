@@ -35,6 +35,10 @@ and the calibration refuses it, naming the parameter, unless ``force``. An estim
 data do not determine that far (a camera's target on the last axis leaves that axis's
 tilts at 13 +- 12 deg) is a weakly determined combination, not a wrong set-up: the
 calibration keeps it at nominal (:func:`identification.workflow.calibrate_measurements`).
+Frame 0's errors are not judged: they are the correction of the instrument frame's
+start (Kabsch for a tracker; ``solvePnP`` on the design target offsets for a camera,
+100-140 mm off when the targets are 100 mm from the tool point), which no bound on an
+arm's errors limits.
 """
 
 from __future__ import annotations
@@ -271,11 +275,14 @@ class Implausible(NamedTuple):
 
 
 def implausible_estimates(result: CalibrationResult) -> list[Implausible]:
-    """Every estimate beyond a real arm's errors, worst first."""
+    """Every estimate beyond a real arm's errors, worst first; frame 0's not (the module
+    docstring: they correct the instrument frame's start)."""
     translation_mm, rotation_rad = plausible_error_bounds(result.error_model)
     out = []
     for name, (value, std) in result.estimates.items():
         parameter = result.error_model.layout[name]
+        if parameter.frame_index == 0:
+            continue
         bound, unit = (translation_mm, "mm") if parameter.is_translation else (rotation_rad, "rad")
         if abs(value) > bound:
             out.append(Implausible(name, value, std, bound, unit))

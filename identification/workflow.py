@@ -420,8 +420,11 @@ def _plausibility(source: str, result: CalibrationResult, rows: MeasurementSet, 
     Refused (accepted with a warning with ``force``): an estimate the data put beyond the
     bound (by more than ``STD_MARGIN`` standard deviations: a wrong unit, robot or tool
     frame), or one whose removal changes the predictions beyond their own uncertainty. The
-    others, which the data do not determine that far, are kept at nominal and ``rows``
-    refitted (:func:`_held_at_nominal`), until no estimate is beyond the bound."""
+    others, which the data do not determine that far, are kept at nominal one at a time,
+    the least determined first (the largest std against its bound: a tilt and a sideways
+    translation that trade with each other leave the translation to carry their
+    determined combination), ``rows`` refitted each time (:func:`_held_at_nominal`),
+    until no estimate is beyond the bound."""
     found = implausible_estimates(result) if result.converged else []
     if force:
         warnings += [f"{source}: accepted with --force: {f.parameter} = {f.value:.4g} {f.unit}, beyond a "
@@ -432,20 +435,21 @@ def _plausibility(source: str, result: CalibrationResult, rows: MeasurementSet, 
     determined = [f for f in found if f.determined]
     if determined:
         raise determined[0].error(source)
+    weakest = max(found, key=lambda f: f.std / f.bound)
     try:
-        held, change_mm, allowed_mm = _held_at_nominal(result, rows, [f.parameter for f in found])
+        held, change_mm, allowed_mm = _held_at_nominal(result, rows, [weakest.parameter])
     except CalibrationError as err:
-        raise found[0].error(source) from err
+        raise weakest.error(source) from err
     unit = result.measurement.sigma_unit
     if not change_mm <= allowed_mm:
-        raise found[0].error(source)
-    reasons = tuple(Undetermined(f.parameter, "weak", (
-        f"the fit put it at {f.shown()}, and holding it at nominal moves the predictions by "
-        f"{change_mm:.3g} {unit} RMS, within their uncertainty ({allowed_mm:.3g} {unit})")) for f in found)
+        raise weakest.error(source)
+    reason = Undetermined(weakest.parameter, "weak", (
+        f"the fit put it at {weakest.shown()}, and holding it at nominal moves the predictions by "
+        f"{change_mm:.3g} {unit} RMS, within their uncertainty ({allowed_mm:.3g} {unit})"))
     warnings.append(f"{source}: kept at nominal, beyond a real arm's errors but not determined by these "
-                    f"data: {_grouped(reasons)}")
+                    f"data: {_grouped((reason,))}")
     result, more = _plausibility(source, held, rows, force, warnings)
-    return result, reasons + more
+    return result, (reason,) + more
 
 
 def _held_at_nominal(result: CalibrationResult, rows: MeasurementSet,

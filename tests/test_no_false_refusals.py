@@ -8,7 +8,10 @@ determined combination (issue 18, part 4): twins of the two real cases it refuse
   216 poses, 2 mm repeatability, its tool point 3 mm off the last axis: the on-axis rule's
   tilts come back and the fit put frame6.rot_y at 12.8 deg (std 4.9 deg).
 
-Both calibrated with ``force`` reproduce the refusal's estimate (checked here, so a twin that
+And a third found on the way: a camera whose target is off the tool point, whose frame 0
+errors take up solvePnP's start (100 mm and more).
+
+The first two calibrated with ``force`` reproduce the refusal's estimate (checked here, so a twin that
 stops reproducing it fails); by default the tilts are kept at nominal, and the held-out error
 is no worse than ``force``'s.
 """
@@ -63,6 +66,24 @@ def test_a_camera_seeing_a_target_on_the_last_axis_calibrates_with_its_tilts_at_
         assert any("kept at nominal, beyond a real arm's errors" in w and beyond[0] in w
                    for w in default.warnings)
         assert _camera_pixel_rms(default, twin) <= _camera_pixel_rms(forced, twin) * 1.01
+
+
+@pytest.mark.parametrize("seed", [0, 3])
+def test_a_camera_6_m_away_calibrates_with_frame_0_taking_up_its_start(seed):
+    """A target 80 mm off the tool point: solvePnP's start (at the design offset, 0) is
+    100 mm off, frame 0's errors take it up (103-107 mm, std 1.3 mm; main refused them),
+    and nothing else is beyond a real arm's errors: the calibration is force's."""
+    robot = load_robot()
+    intrinsics = CameraIntrinsics.ideal()
+    camera = CameraMeasurement(intrinsics, 1, 0.3)
+    twin = simulate_camera(ErrorModel(robot), [[80.0, 0.0, 40.0]], intrinsics, 100, 1, pixel_noise_px=0.3,
+                           seed=seed, distance_m=6.0)
+    default, forced = (calibrate_measurements(robot, twin.calibration, measurement=camera, force=f)
+                       for f in (False, True))
+    frame0 = [abs(v) for name, (v, _) in forced.result.estimates.items() if name.startswith("frame0.trans")]
+    assert max(frame0) > 0.05 * ErrorModel(robot).reach_mm  # the twin is the case refused
+    np.testing.assert_array_equal(default.result.x, forced.result.x)
+    assert default.fixed == ()
 
 
 def test_a_7r_arm_at_commanded_angles_calibrates_with_its_last_tilts_at_nominal():
