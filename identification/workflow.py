@@ -365,7 +365,6 @@ def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: Meas
     checks (units, glitches, another robot); a start farther from the data than the
     registered nominal arm (circles measured from another instrument position, say) is not
     used, with a warning (None)."""
-
     from .axes import initial_estimate
 
     if len(measurement.instrument_layout):
@@ -437,15 +436,15 @@ def _plausibility(source: str, result: CalibrationResult, rows: MeasurementSet, 
         raise determined[0].error(source)
     weakest = max(found, key=lambda f: f.std / f.bound)
     try:
-        held, change_mm, allowed_mm = _held_at_nominal(result, rows, [weakest.parameter])
+        held, change, allowed = _held_at_nominal(result, rows, [weakest.parameter])  # in ``unit``
     except CalibrationError as err:
         raise weakest.error(source) from err
     unit = result.measurement.sigma_unit
-    if not change_mm <= allowed_mm:
+    if not (held.converged and change <= allowed):
         raise weakest.error(source)
     reason = Undetermined(weakest.parameter, "weak", (
         f"the fit put it at {weakest.shown()}, and holding it at nominal moves the predictions by "
-        f"{change_mm:.3g} {unit} RMS, within their uncertainty ({allowed_mm:.3g} {unit})"))
+        f"{change:.3g} {unit} RMS, within their uncertainty ({allowed:.3g} {unit})"))
     warnings.append(f"{source}: kept at nominal, beyond a real arm's errors but not determined by these "
                     f"data: {_grouped((reason,))}")
     result, more = _plausibility(source, held, rows, force, warnings)
