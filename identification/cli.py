@@ -452,9 +452,10 @@ def _payload(args: argparse.Namespace) -> Payload:
     return Payload(args.payload_kg, tuple(args.payload_com_m))
 
 
-MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "generalized", "auto")
-"""identification.models.MODELS, OTHER_MODELS and auto, spelled out: importing the models loads
-Pinocchio."""
+MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "generalized", "auto",
+                 "geometric+gp", "compliance+gp", "harmonic1+gp", "harmonic+gp", "full+gp")
+"""identification.models.MODELS, OTHER_MODELS, auto and GP_MODELS, spelled out: importing the
+models loads Pinocchio."""
 
 
 def _model_args(p: argparse.ArgumentParser) -> None:
@@ -464,7 +465,8 @@ def _model_args(p: argparse.ArgumentParser) -> None:
                         "compliance and harmonics; generalized: Meggiolaro's, each frame's errors linear in "
                         "the wrench it carries (slower, for comparison); auto (default): the smallest of "
                         "geometric..full that k-fold cross-validation does not find beaten, never worse "
-                        "than geometric on it")
+                        "than geometric on it, then with a Gaussian process over its residual (+gp, tool "
+                        "points only) if that cross-validates better by more than its standard error")
     p.add_argument("--cv-folds", type=_whole_number(2), default=5, metavar="K",
                    help="folds of the cross-validation of --model auto (default 5)")
     p.add_argument("--masses", choices=("auto", "urdf", "lumped"), default="auto",

@@ -33,6 +33,14 @@ Units: joints in rad (m for a prismatic joint), positions in mm in the instrumen
                            the tool frame), covariance ((p + 3k) x (p + 3k): the identified
                            parameters, then the offsets)}; null for a point, a pose, planes
                            (version 3)
+    residual_gp            for a ``<model>+gp``: the Gaussian process over the physical model's
+                           residual (:mod:`identification.models.residual_gp`), {kernel: "matern52",
+                           frame: "base", inputs_rad (N x n), length_scales_rad (n), signal_std_mm,
+                           noise_std_mm, alpha_per_mm (N x 3)}; null otherwise (version 4)
+
+With a residual GP, positions add its mean (in the base frame, before the registration)
+and ``position_std_mm`` its variance (the three coordinates' latent variance): evaluated
+with numpy from these values, no refitting and no scikit-learn.
 
 With targets, :meth:`CalibratedModel.target_positions_mm` and ``target_std_mm`` predict
 where each one is (``ta40-calib predict`` writes them instead of the tool point).
@@ -52,6 +60,7 @@ from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
 from .error_model import ErrorModel
 from .models.nongeometric import NonGeometricModel, terms_from_json, terms_to_json
+from .models.residual_gp import ResidualGP
 
 if TYPE_CHECKING:
     from collections.abc import Callable
@@ -66,8 +75,8 @@ Array = NDArray[np.float64]
 
 MODEL_JSON = "model.json"
 MODEL_SCHEMA = "ta40-calib/model"
-MODEL_SCHEMA_VERSION = 3
-MODEL_READ_VERSIONS = (1, 2, 3)
+MODEL_SCHEMA_VERSION = 4
+MODEL_READ_VERSIONS = (1, 2, 3, 4)
 
 
 class ModelFileError(CalibrationError):
@@ -79,8 +88,8 @@ class ModelFileError(CalibrationError):
                          "calibrate to write it")
 
 
-def model_json(result: CalibrationResult, model_name: str) -> str:
-    """The text of model.json for a fit (module docstring)."""
+def model_json(result: CalibrationResult, model_name: str, residual_gp: ResidualGP | None = None) -> str:
+    """The text of model.json for a fit (module docstring), with its residual GP if any."""
     em = result.error_model
     terms = em.resolved_terms if isinstance(em, NonGeometricModel) else ()
     content = {
@@ -99,6 +108,7 @@ def model_json(result: CalibrationResult, model_name: str) -> str:
         "sigma_unit": result.measurement.sigma_unit,
         "sigma_mm": result.sigma_mm if result.measurement.sigma_unit == "mm" else None,
         "targets": _targets_json(result),
+        "residual_gp": None if residual_gp is None else residual_gp.to_json(),
     }
     return json.dumps(content, indent=1) + "\n"
 
@@ -149,6 +159,8 @@ class CalibratedModel:
     """(k, 3) their offsets in the tool frame."""
     target_covariance: Array | None = None
     """Of (the identified parameters, the offsets), for the targets' uncertainty."""
+    residual_gp: ResidualGP | None = None
+    """For a ``<model>+gp``, the GP over the physical model's residual (base frame)."""
 
     @property
     def sigma_mm(self) -> float | None:
@@ -239,17 +251,19 @@ class CalibratedModel:
         target_names, offsets, target_covariance = _read_targets(get("targets") if version >= 3 else None,
                                                                  len(index), path)
         return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma,
-                   str(unit), target_names, offsets, target_covariance)
+                   str(unit), target_names, offsets, target_covariance,
+                   _read_residual_gp(get("residual_gp") if version >= 4 else None, em.n_joints, path))
 
     @classmethod
-    def from_result(cls, result: CalibrationResult, name: str = "") -> CalibratedModel:
-        """The model of a fit held in memory."""
+    def from_result(cls, result: CalibrationResult, name: str = "",
+                    residual_gp: ResidualGP | None = None) -> CalibratedModel:
+        """The model of a fit held in memory (with its residual GP, for a ``+gp`` model)."""
         targets = _targets_json(result)
         names, offsets, covariance = _read_targets(json.loads(json.dumps(targets)),
                                                    len(result.identifiable.indices), Path("<in memory>"))
         return cls(result.error_model, name, result.x, tuple(result.identifiable.indices), result.covariance,
                    result.registration.rotation, result.registration.translation_mm, result.sigma_mm,
-                   result.measurement.sigma_unit, names, offsets, covariance)
+                   result.measurement.sigma_unit, names, offsets, covariance, residual_gp)
 
     @property
     def n_joints(self) -> int:
@@ -275,14 +289,20 @@ class CalibratedModel:
         ``payload_kg`` (N,), or None for the model's own payload (0 unless calibrated with one)."""
         q, payload = self._inputs(q_rad, payload_kg)
         base = self.error_model.positions_mm(self.x, q, payload_kg=payload)
+        if self.residual_gp is not None:
+            base = base + self.residual_gp.mean_mm(q)
         return np.asarray(base @ self.rotation.T + self.translation_mm)
 
     def position_std_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """1-sigma uncertainty (N,) mm of each predicted position, from the parameters'
-        covariance (first order): sqrt(trace(J C J^T)) per pose."""
+        covariance (first order): sqrt(trace(J C J^T)) per pose, plus, with a residual GP,
+        its latent variance in each of the three coordinates (it grows away from the data)."""
         q, payload = self._inputs(q_rad, payload_kg)
         jac = self.error_model.jacobian(self.x, q, columns=self.identified, payload_kg=payload)
-        return np.asarray(np.sqrt(np.einsum("nip,pq,niq->n", jac, self.covariance, jac)))
+        variance = np.einsum("nip,pq,niq->n", jac, self.covariance, jac)
+        if self.residual_gp is not None:
+            variance = variance + 3.0 * self.residual_gp.variance_mm2(q)
+        return np.asarray(np.sqrt(variance))
 
     def _target_jacobians(self, q_rad: Any, payload_kg: Any) -> tuple[Array, Array, Array]:
         from .measurements.reflectors import ReflectorsMeasurement
@@ -321,6 +341,16 @@ class CalibratedModel:
     def corrected_joint_offsets(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """The same as :meth:`joint_corrections` (the name joint compensation calls)."""
         return self.joint_corrections(q_rad, payload_kg)
+
+
+def _read_residual_gp(content: Any, n_joints: int, path: Path) -> ResidualGP | None:
+    """model.json's ``residual_gp``, or None."""
+    if content is None:
+        return None
+    try:
+        return ResidualGP.from_json(content, n_joints)
+    except CalibrationError as err:
+        raise ModelFileError(path, str(err), "residual_gp") from err
 
 
 def _read_targets(content: Any, n_identified: int,

@@ -745,7 +745,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> CalibrationReco
         calibrated_urdf=calibrated_urdf(calibration.geometric_result),
         nominal_urdf=robot.urdf or "",
         model=_model_record(calibration),
-        model_json=model_json(result, _model_name(calibration)),
+        model_json=model_json(result, _model_name(calibration), calibration.residual_gp),
         instrument=tuple(Estimate(p.name, value, std, p.unit) for p, (value, std)
                          in zip(result.measurement.instrument_layout, result.instrument_estimates.values())),
     )

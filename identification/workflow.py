@@ -38,6 +38,7 @@ from .estimation import CalibrationResult, Start, check_pose_count, fit_data
 from .measurements import MeasurementModel, measurement_for
 from .metrics import rms
 from .models import MODELS, NonGeometricModel, Payload, error_model_for
+from .models.gp_candidate import GP_MODELS, final_residual_gp, physical_model
 from .models.nongeometric import OTHER_MODELS
 from .models.selection import (
     DEFAULT_FOLDS,
@@ -54,6 +55,7 @@ from .urdf_export import fixed_tool_joint
 
 if TYPE_CHECKING:
     from .axes import AxesEstimate
+    from .models.residual_gp import ResidualGP
 
 __all__ = [
     "Calibration",
@@ -136,6 +138,8 @@ class Calibration:
     geometric approximation that calibrated.urdf carries (None: ``result`` is geometric)."""
     initial: AxesEstimate | None = None
     """The circle point analysis the fit started from (None: the nominal arm)."""
+    residual_gp: ResidualGP | None = None
+    """For a ``+gp`` model, the GP over ``result``'s residual (:mod:`identification.models.residual_gp`)."""
 
     @property
     def geometric_result(self) -> CalibrationResult:
@@ -175,7 +179,10 @@ def calibrate_measurements(
     ``model`` is the error model (:data:`identification.models.MODELS`: ``geometric``,
     ``compliance``, ``harmonic1``, ``harmonic``, ``full``) or ``auto``: the one that
     ``cv_folds``-fold cross-validation on the data's rows chooses
-    (:mod:`identification.models.selection`). ``payload`` is the tool's point mass when
+    (:mod:`identification.models.selection`); one of them with ``+gp`` (``harmonic+gp``) adds
+    a Gaussian process over its residual (tool points only;
+    :mod:`identification.models.residual_gp`), which ``auto`` tries on the model it
+    chooses and keeps when cross-validation says it pays. ``payload`` is the tool's point mass when
     the data have no ``payload_kg`` column; ``masses`` where the arm's masses come from
     and ``lumped_masses_kg`` the lumped ones, one per chain joint (1 kg each by default;
     :mod:`identification.models.compliance`).
@@ -199,8 +206,9 @@ def calibrate_measurements(
     if not (np.isfinite(outlier_threshold) and outlier_threshold > 0):
         raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
                              f"deviations (4.5 by default), got {outlier_threshold}")
-    if model not in MODELS + OTHER_MODELS + ("auto",):
-        raise ParameterError(f"no model {model!r}: choose one of {', '.join(MODELS + OTHER_MODELS)} or auto")
+    if model not in MODELS + OTHER_MODELS + GP_MODELS + ("auto",):
+        known = ", ".join(MODELS + OTHER_MODELS + GP_MODELS)
+        raise ParameterError(f"no model {model!r}: choose one of {known} or auto")
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
         raise DataFileError(
@@ -251,8 +259,8 @@ def calibrate_measurements(
                                      folds=min(cv_folds, len(cv_data)),
                                      start=None if initial is None else initial.start)
             model = selection.chosen
-            start = selection.results.get(model, start)
-        em = error_model_for(robot, model, payload, masses, lumped_masses_kg)
+            start = selection.results.get(physical_model(model), start)
+        em = error_model_for(robot, physical_model(model), payload, masses, lumped_masses_kg)
         identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
         if selection is None and isinstance(em, NonGeometricModel):
             # a model given: start from the geometric fit
@@ -268,7 +276,7 @@ def calibrate_measurements(
             geometric = _geometric_approximation(robot, data, mmodel, geometric_set, result, selection)
             return Calibration(result, data, undetermined=undetermined, warnings=tuple(warnings),
                                selection=selection, requested_model=requested, geometric=geometric,
-                               initial=initial)
+                               initial=initial, residual_gp=final_residual_gp(model, result, data))
         robust = robust_fit(em, data, mmodel, identifiable, outlier_threshold, start=start)
         kept_rows = np.setdiff1d(np.arange(len(data)), robust.outliers)
         geometric = _geometric_approximation(robot, data.subset(kept_rows), mmodel, geometric_set,
@@ -290,7 +298,7 @@ def calibrate_measurements(
                         f"({robust.threshold_mm:.3g} {mmodel.distance_unit}) were {robust.decision}")
     return Calibration(robust.result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        undetermined, tuple(warnings), kept, robust.decision, selection, requested, geometric,
-                       initial)
+                       initial, final_residual_gp(model, robust.result, data.subset(fitted)))
 
 
 def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,

@@ -250,19 +250,22 @@ def select_model(
     folds: int = DEFAULT_FOLDS,
     seed: int = DEFAULT_SEED,
     start: Start | None = None,
+    residual_gp: bool = True,
 ) -> ModelSelection:
     """Cross-validate the models ``names`` (``geometric`` among them) on ``data`` and choose
     one (module docstring). ``geometric`` is the geometric identifiable set (after the
     structure rules and what the data cannot determine); each model adds its joint terms
     to it. The fit of all rows of each candidate is kept in ``results``. ``start``: where
-    the geometric fit starts (the nominal arm if None); the others start from it."""
+    the geometric fit starts (the nominal arm if None); the others start from it.
+    ``residual_gp``: also cross-validate the chosen model with the residual GP
+    (:mod:`identification.models.gp_candidate`), taken as ``<chosen>+gp`` when it pays."""
     from ..estimation import fit_data
 
     if "geometric" not in names:
         raise ParameterError("the candidates must include the geometric model")
     parts = cv_folds(len(data), folds, seed)
     n_train = len(data) - max(len(p) for p in parts)
-    candidates, results = [], {}
+    candidates, results, jacobians = [], {}, {}
     geometric_fit: CalibrationResult | None = None
     for name in ("geometric",) + tuple(n for n in names if n != "geometric"):
         em = error_model_for(robot, name, payload, masses, lumped_masses_kg)
@@ -286,9 +289,19 @@ def select_model(
         cv, se, per_fold = _cross_validate(result, jac, data, measurement, parts)
         log.info("model %s: %d parameters, CV RMS %.4g mm (SE %.2g)", name, identifiable.count, cv, se)
         candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
-        results[name] = result
+        results[name], jacobians[name] = result, jac
     ordered = sorted(candidates, key=lambda c: names.index(c.name))
     chosen, reason = _choose(ordered, measurement.sigma_unit)
+    if residual_gp:
+        from .gp_candidate import gp_candidate, gp_pays
+
+        base = next(c for c in ordered if c.name == chosen)
+        gp = gp_candidate(base, results[chosen], jacobians[chosen], data, measurement, parts, seed)
+        log.info("model %s: CV RMS %.4g mm (SE %.2g)", gp.name, gp.cv_rms, gp.cv_se)
+        ordered.append(gp)
+        if gp_pays(base, gp):
+            chosen, reason = gp.name, (f"{reason}; the residual GP on it: CV {gp.cv_rms:.4g} mm against "
+                                       f"{base.cv_rms:.4g} mm, better by more than its standard error")
     return ModelSelection(tuple(ordered), chosen, folds, seed, reason, results, measurement.sigma_unit)
 
 

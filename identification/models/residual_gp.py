@@ -1,0 +1,190 @@
+"""A Gaussian process over the physical model's residual: what no joint term explains.
+
+The residual r(q) = measured - predicted tool position (mm, robot base frame, x, y, z)
+of a physical model's fit is taken as three independent draws of one zero-mean Gaussian
+process on the joint angles q (rad), with an anisotropic Matern 5/2 kernel and white
+noise (Rasmussen & Williams 2006, eq. 4.17 and 5.1):
+
+    k(q, q') = s^2 (1 + sqrt(5) d + 5/3 d^2) exp(-sqrt(5) d),
+    d^2 = sum_i ((q_i - q'_i) / l_i)^2,  observed with noise of variance n^2.
+
+The length scales l_i (rad) say which joints carry the residual (a joint with l_i of
+100 rad does not). s, n and l are chosen by maximum marginal likelihood (scikit-learn's
+``GaussianProcessRegressor``, L-BFGS-B from a fixed start, on a seeded sample of at
+most :data:`ML_MAX_ROWS` rows: the optimisation is O(N^3) per step).
+
+With K the kernel matrix of the N training poses Q and R their residuals (N, 3), the
+prediction at q* is (R&W Algorithm 2.1)
+
+    mean(q*) = k*^T alpha,             alpha = (K + n^2 I)^-1 R   (1/mm),
+    var(q*)  = s^2 - k*^T (K + n^2 I)^-1 k*   (mm^2, each coordinate, the latent f).
+
+:class:`ResidualGP` holds Q, l, s, n and alpha, which is what model.json stores: the
+mean is evaluated with numpy, without scikit-learn and without refitting; the variance
+refactors K + n^2 I once (Cholesky). The variance grows from the noise-limited value at
+the training poses to s^2 far from them: the GP says where it has no data.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from functools import cached_property
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import ParameterError
+
+__all__ = ["ResidualGP", "fit_residual_gp", "matern52", "ML_MAX_ROWS", "GP_MAX_ROWS"]
+
+Array = NDArray[np.float64]
+
+ML_MAX_ROWS = 150
+"""The marginal likelihood is maximised on a seeded sample of at most this many rows
+(150 rows: about 0.2 s on one core). On the UR5's 500 poses, 100, 150 and 200 rows
+give 0.0829, 0.0827 and 0.0821 mm held-out; the 1000-pose calibration takes 2.8 s
+with 150 rows and 4.1 s with 200 (two busy cores)."""
+GP_MAX_ROWS = 2000
+"""The GP conditions on at most this many rows (seeded sample): K is N x N."""
+ML_MAX_ITERATIONS = 40
+"""L-BFGS-B iterations of the marginal-likelihood search (60 gives the same UR5 fit)."""
+JITTER_MM2 = 1e-10
+"""Added to K's diagonal for the Cholesky factor (scikit-learn's ``alpha``), mm^2."""
+LENGTH_BOUNDS_RAD = (1e-2, 1e2)
+"""Length scales from 0.6 deg (finer than any transmission error) to 100 rad (no effect)."""
+
+
+def matern52(a_rad: Array, b_rad: Array, length_scales_rad: Array, signal_std_mm: float) -> Array:
+    """k(a_i, b_j) (len(a), len(b)), mm^2: the Matern 5/2 kernel of the module docstring."""
+    diff = (a_rad[:, None, :] - b_rad[None, :, :]) / length_scales_rad
+    d = np.sqrt(5.0 * np.sum(diff * diff, axis=2))
+    return np.asarray(signal_std_mm**2 * (1.0 + d + d * d / 3.0) * np.exp(-d))
+
+
+@dataclass(frozen=True, eq=False)
+class ResidualGP:
+    """A fitted GP over a physical model's residual (module docstring); positions in the
+    robot base frame, mm; joints in rad."""
+
+    inputs_rad: Array
+    """(N, n) the training poses' joint angles."""
+    length_scales_rad: Array
+    """(n,) one per joint."""
+    signal_std_mm: float
+    noise_std_mm: float
+    """The white noise's standard deviation per coordinate: the scatter the GP leaves."""
+    alpha_per_mm: Array
+    """(N, 3) (K + n^2 I)^-1 R."""
+
+    @property
+    def n_joints(self) -> int:
+        return int(self.inputs_rad.shape[1])
+
+    @cached_property
+    def _cholesky(self) -> Array:
+        k = matern52(self.inputs_rad, self.inputs_rad, self.length_scales_rad, self.signal_std_mm)
+        k[np.diag_indices_from(k)] += self.noise_std_mm**2 + JITTER_MM2
+        return np.asarray(np.linalg.cholesky(k), float)
+
+    def mean_mm(self, q_rad: Array) -> Array:
+        """(M, 3) the predicted residual (measured - physical model), mm, base frame."""
+        k_star = matern52(np.asarray(q_rad, float), self.inputs_rad, self.length_scales_rad,
+                          self.signal_std_mm)
+        return np.asarray(k_star @ self.alpha_per_mm)
+
+    def variance_mm2(self, q_rad: Array) -> Array:
+        """(M,) the latent residual's variance per coordinate, mm^2 (no white noise)."""
+        from scipy.linalg import solve_triangular
+
+        k_star = matern52(self.inputs_rad, np.asarray(q_rad, float), self.length_scales_rad,
+                          self.signal_std_mm)
+        v = solve_triangular(self._cholesky, k_star, lower=True)
+        return np.asarray(np.maximum(self.signal_std_mm**2 - np.sum(v * v, axis=0), 0.0))
+
+    def to_json(self) -> dict[str, Any]:
+        """model.json's ``residual_gp`` (:mod:`identification.model`)."""
+        return {"kernel": "matern52", "frame": "base", "inputs_rad": self.inputs_rad.tolist(),
+                "length_scales_rad": self.length_scales_rad.tolist(), "signal_std_mm": self.signal_std_mm,
+                "noise_std_mm": self.noise_std_mm, "alpha_per_mm": self.alpha_per_mm.tolist()}
+
+    @classmethod
+    def from_json(cls, content: Any, n_joints: int) -> ResidualGP:
+        """The GP of :meth:`to_json`; a :class:`ParameterError` says which entry is wrong."""
+        kind = (content.get("kernel"), content.get("frame")) if isinstance(content, dict) else None
+        if kind != ("matern52", "base"):
+            raise ParameterError("must be {kernel: 'matern52', frame: 'base', inputs_rad, length_scales_rad, "
+                                 "signal_std_mm, noise_std_mm, alpha_per_mm}")
+        try:
+            inputs = np.array(content["inputs_rad"], float).reshape(-1, n_joints)
+            gp = cls(inputs, np.array(content["length_scales_rad"], float).reshape(n_joints),
+                     float(content["signal_std_mm"]), float(content["noise_std_mm"]),
+                     np.array(content["alpha_per_mm"], float).reshape(len(inputs), 3))
+        except (KeyError, TypeError, ValueError) as err:
+            raise ParameterError(f"inputs_rad must be N x {n_joints}, length_scales_rad {n_joints} numbers, "
+                                 f"alpha_per_mm N x 3 ({err.__class__.__name__}: {err})") from err
+        values = (gp.inputs_rad, gp.length_scales_rad, gp.alpha_per_mm, gp.signal_std_mm, gp.noise_std_mm)
+        if not all(np.all(np.isfinite(v)) for v in values) or np.any(gp.length_scales_rad <= 0):
+            raise ParameterError("holds a value that is not finite, or a length scale that is not positive")
+        return gp
+
+
+def fit_residual_gp(q_rad: Array, residual_mm: Array, seed: int = 0,
+                    noise_std_mm: float | None = None) -> ResidualGP:
+    """The GP over ``residual_mm`` (N, 3), measured - predicted, at ``q_rad`` (N, n), rad.
+
+    Hyperparameters by marginal likelihood on at most :data:`ML_MAX_ROWS` rows (seeded by
+    ``seed``), started at a fifth of each joint's range in the data; ``noise_std_mm`` fixes
+    the noise instead of fitting it. The GP then conditions on at most
+    :data:`GP_MAX_ROWS` rows."""
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+
+    q, r = np.asarray(q_rad, float), np.asarray(residual_mm, float)
+    rng = np.random.default_rng(seed)
+    sample = _sample(len(q), ML_MAX_ROWS, rng)
+    regressor = GaussianProcessRegressor(_kernel(q, r, noise_std_mm), alpha=JITTER_MM2, optimizer=_lbfgs,
+                                         copy_X_train=False)
+    with warnings.catch_warnings():  # a length scale at its 100 rad bound: a joint without effect
+        warnings.filterwarnings("ignore", category=ConvergenceWarning)
+        regressor.fit(q[sample], r[sample])
+    signal_var, length_scales, noise_var = _hyperparameters(regressor.kernel_)
+    rows = _sample(len(q), GP_MAX_ROWS, rng)
+    gp = ResidualGP(q[rows], length_scales, float(np.sqrt(signal_var)), float(np.sqrt(noise_var)),
+                    np.zeros((len(rows), 3)))
+    from scipy.linalg import cho_solve
+
+    alpha = cho_solve((gp._cholesky, True), r[rows])
+    return ResidualGP(gp.inputs_rad, length_scales, gp.signal_std_mm, gp.noise_std_mm, alpha)
+
+
+def _sample(n: int, most: int, rng: np.random.Generator) -> NDArray[np.intp]:
+    return np.arange(n) if n <= most else np.sort(rng.choice(n, most, replace=False))
+
+
+def _kernel(q: Array, r: Array, noise_std_mm: float | None) -> Any:
+    from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+    variance = float(np.mean(r * r)) or 1e-6
+    start = np.clip(np.ptp(q, axis=0) / 5.0, 0.05, 10.0)
+    noise = (WhiteKernel(variance / 2, (variance * 1e-6, variance * 10)) if noise_std_mm is None
+             else WhiteKernel(noise_std_mm**2, "fixed"))
+    return (ConstantKernel(variance / 2, (variance * 1e-4, variance * 1e2))
+            * Matern(start, LENGTH_BOUNDS_RAD, nu=2.5) + noise)
+
+
+def _hyperparameters(kernel: Any) -> tuple[float, Array, float]:
+    """(s^2 mm^2, l (n,) rad, n^2 mm^2) of a fitted ``C * Matern + White`` kernel."""
+    product, white = kernel.k1, kernel.k2
+    return float(product.k1.constant_value), np.atleast_1d(product.k2.length_scale).astype(float), \
+        float(white.noise_level)
+
+
+def _lbfgs(objective: Any, theta: Array, bounds: Array) -> tuple[Array, float]:
+    """scikit-learn's optimizer, with at most :data:`ML_MAX_ITERATIONS` iterations."""
+    from scipy.optimize import minimize
+
+    found = minimize(objective, theta, method="L-BFGS-B", jac=True, bounds=bounds,
+                     options={"maxiter": ML_MAX_ITERATIONS})
+    return found.x, float(found.fun)

@@ -1,0 +1,205 @@
+"""The Gaussian process over the physical model's residual (``<model>+gp``).
+
+Independent checks: scikit-learn's own prediction against the numpy evaluation that
+model.json's values feed; a GP with a tiny noise interpolating its data; the real UR5
+against the published hybrid (Jacobi 2025: 0.1549 mm mean on test.csv) and against
+conftest's plain least-squares reference on valid.csv; simulated geometric arms, where
+the residual is noise and the GP must never be chosen.
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from identification.data import MeasurementSet, read_measurements
+from identification.error_model import ErrorModel
+from identification.metrics import rms
+from identification.model import CalibratedModel
+from identification.models.residual_gp import ResidualGP, fit_residual_gp, matern52
+from identification.record import CalibrationRecord
+from identification.simulation import simulate
+from identification.validation import validate
+from identification.workflow import calibrate_measurements, load_robot
+from ta40_pin.errors import CalibrationError
+
+from .conftest import UR5_DATA
+
+PUBLISHED_MEAN_MM = 0.1549
+"""Jacobi (2025): MDH + attention-based graph network, mean |error| on the UR5's test.csv."""
+ISSUE_TEST_MEAN_MM = 0.080
+"""Issue 18's target for the same figure, calibrated on calib.csv + valid.csv."""
+
+
+def _smooth_residual(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """q (n, 6) rad and a smooth residual of q1 and q3 (n, 3) mm, with 0.01 mm noise."""
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-1.0, 1.0, (n, 6))
+    clean = 0.1 * np.column_stack([np.sin(3 * q[:, 0]), np.cos(2 * q[:, 2]), q[:, 0] * q[:, 2]])
+    return q, clean + rng.normal(0.0, 0.01, clean.shape)
+
+
+def test_the_stored_gp_predicts_as_scikit_learn_does():
+    """Mean and latent variance from the stored values (numpy) equal scikit-learn's
+    GaussianProcessRegressor with the same kernel, conditioned on the same rows."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+    q, r = _smooth_residual(120, 0)
+    gp = fit_residual_gp(q, r)
+    kernel = (ConstantKernel(gp.signal_std_mm**2, "fixed") * Matern(gp.length_scales_rad, "fixed", nu=2.5)
+              + WhiteKernel(gp.noise_std_mm**2, "fixed"))
+    reference = GaussianProcessRegressor(kernel, optimizer=None).fit(q, r)
+    q_new = np.random.default_rng(1).uniform(-1.5, 1.5, (40, 6))
+    mean, std = reference.predict(q_new, return_std=True)
+    assert np.abs(gp.mean_mm(q_new) - mean).max() < 1e-9
+    latent = std[:, 0] ** 2 - gp.noise_std_mm**2  # sklearn's std includes the white noise
+    assert np.abs(gp.variance_mm2(q_new) - latent).max() < 1e-9 * gp.signal_std_mm**2
+    assert np.abs(gp.mean_mm(q_new)[:, :1] - 0.1 * np.sin(3 * q_new[:, :1])).mean() < 0.05
+
+
+def test_a_gp_with_a_tiny_noise_reproduces_its_data():
+    q, r = _smooth_residual(80, 2)
+    gp = fit_residual_gp(q, r, noise_std_mm=1e-5)
+    assert np.abs(gp.mean_mm(q) - r).max() < 1e-4
+    assert gp.variance_mm2(q).max() < 1e-8
+
+
+def test_the_length_scales_show_which_joints_carry_the_residual():
+    q, r = _smooth_residual(150, 3)
+    scales = fit_residual_gp(q, r).length_scales_rad
+    assert max(scales[[0, 2]]) < 5.0 < min(scales[[1, 3, 4, 5]]), scales
+
+
+def test_the_kernel_is_matern_five_halves():
+    """Rasmussen & Williams eq. 4.17 at one distance, by hand."""
+    a, b = np.zeros((1, 2)), np.array([[0.3, 0.4]])
+    d = np.sqrt(5.0) * 0.5  # |b - a| = 0.5 rad, length 1 rad
+    expected = 4.0 * (1 + d + d * d / 3) * np.exp(-d)
+    assert matern52(a, b, np.ones(2), 2.0)[0, 0] == pytest.approx(expected, rel=1e-12)
+
+
+@pytest.mark.parametrize("content, fragment", [
+    ({"kernel": "rbf", "frame": "base"}, "must be {kernel: 'matern52'"),
+    ({"kernel": "matern52", "frame": "base", "inputs_rad": [[0.0] * 5]}, "inputs_rad must be N x 6"),
+])
+def test_a_bad_residual_gp_entry_is_named(content, fragment):
+    with pytest.raises(CalibrationError, match=fragment.replace("{", r"\{")):
+        ResidualGP.from_json(content, 6)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_auto_never_chooses_the_gp_on_a_geometric_arm(seed):
+    """The residual of a geometric arm's geometric fit is noise: the GP is cross-validated
+    and does not pay."""
+    robot = load_robot()
+    twin = simulate(ErrorModel(robot), n_poses=100, n_heldout=10, seed=seed)
+    selection = calibrate_measurements(robot, twin.calibration, model="auto").selection
+    assert selection is not None
+    gp = [c for c in selection.candidates if c.name.endswith("+gp")]
+    assert len(gp) == 1 and not gp[0].skipped and np.isfinite(gp[0].cv_rms), selection.candidates
+    assert not selection.chosen.endswith("+gp"), selection
+
+
+def test_auto_chooses_the_gp_for_an_error_no_joint_term_models():
+    """A TA-40 whose joint 2 turns by 5 mrad per rad of joint 3 (a coupling, in no model):
+    the GP is chosen, and predicts the held-out poses better than its base."""
+    robot = load_robot()
+    em = ErrorModel(robot)
+    twin = simulate(em, n_poses=150, n_heldout=100, seed=4)
+
+    def measured(q: np.ndarray, seed: int) -> MeasurementSet:
+        bent = q.copy()
+        bent[:, 1] += 5e-3 * q[:, 2]
+        exact = twin.instrument.apply(em.positions_mm(twin.true_x, bent))
+        noise = np.random.default_rng(seed).normal(0.0, 0.05, exact.shape)
+        return MeasurementSet(q, exact + noise, "<coupled>")
+
+    calib, heldout = measured(twin.calibration.q_rad, 1), measured(twin.heldout.q_rad, 2)
+    calibration = calibrate_measurements(robot, calib, model="auto")
+    assert calibration.selection is not None and calibration.selection.chosen.endswith("+gp")
+    assert calibration.residual_gp is not None
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    check = validate(record, heldout)
+    physical = CalibratedModel.from_result(calibration.result)
+    physical_rms = rms(physical.positions_mm(heldout.q_rad) - heldout.positions_mm)
+    assert check.model == calibration.selection.chosen
+    assert check.after["rms_mm"] < 0.8 * physical_rms, (check.after, physical_rms)
+
+
+@pytest.fixture(scope="module")
+def ur5():
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    sets = {name: read_measurements(UR5_DATA / f"{name}.csv", 6) for name in ("calib", "valid", "test")}
+    return robot, sets
+
+
+@pytest.fixture(scope="module")
+def ur5_on_calib(ur5):
+    robot, sets = ur5
+    return calibrate_measurements(robot, sets["calib"], model="auto")
+
+
+def test_the_ur5_calibrates_with_the_gp_ten_percent_below_the_best_geometric_fit(ur5, ur5_on_calib,
+                                                                                ur5_plain_rms_mm):
+    """Held out on valid.csv, against conftest's plain least-squares geometric reference."""
+    robot, sets = ur5
+    assert ur5_on_calib.selection is not None and ur5_on_calib.selection.chosen == "harmonic+gp"
+    check = validate(CalibrationRecord.from_calibration(robot, ur5_on_calib), sets["valid"])
+    assert check.model == "harmonic+gp"
+    assert check.after["rms_mm"] < 0.9 * ur5_plain_rms_mm, (check.after, ur5_plain_rms_mm)
+
+
+def test_the_ur5_test_poses_beat_the_published_hybrid(ur5):
+    """Calibrated on calib.csv + valid.csv (1000 grid poses), the 20 random test poses."""
+    robot, sets = ur5
+    calib, valid = sets["calib"], sets["valid"]
+    both = MeasurementSet(np.vstack([calib.q_rad, valid.q_rad]),
+                          np.vstack([calib.positions_mm, valid.positions_mm]), "<calib+valid>")
+    record = CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, both, model="auto"))
+    model = CalibratedModel.from_text(record.model_json, robot)
+    errors = np.linalg.norm(model.positions_mm(sets["test"].q_rad) - sets["test"].positions_mm, axis=1)
+    assert model.name == "harmonic+gp"
+    assert errors.mean() <= ISSUE_TEST_MEAN_MM < PUBLISHED_MEAN_MM, errors.mean()
+
+
+def test_model_json_round_trips_the_gp_and_its_predictions(ur5, ur5_on_calib, tmp_path):
+    robot, sets = ur5
+    record = CalibrationRecord.from_calibration(robot, ur5_on_calib)
+    record.write(tmp_path / "out")
+    content = json.loads((tmp_path / "out" / "model.json").read_text())
+    assert content["schema_version"] == 4 and content["model"] == "harmonic+gp"
+    loaded = CalibratedModel.load(tmp_path / "out")
+    in_memory = CalibratedModel.from_result(ur5_on_calib.result, "harmonic+gp", ur5_on_calib.residual_gp)
+    q = sets["test"].q_rad
+    assert np.abs(loaded.positions_mm(q) - in_memory.positions_mm(q)).max() < 1e-9
+    assert np.abs(loaded.position_std_mm(q) - in_memory.position_std_mm(q)).max() < 1e-9
+    physical = CalibratedModel.from_result(ur5_on_calib.result)
+    assert 0.005 < np.abs(loaded.positions_mm(q) - physical.positions_mm(q)).max() < 0.5  # the GP acts
+
+
+def test_an_older_model_json_without_a_gp_still_reads(ur5, ur5_on_calib):
+    robot, sets = ur5
+    content = json.loads(CalibrationRecord.from_calibration(robot, ur5_on_calib).model_json)
+    content.update(schema_version=3, model="harmonic")
+    del content["residual_gp"]
+    old = CalibratedModel.from_json(content, lambda urdf, tool: robot, UR5_DATA / "model.json")
+    physical = CalibratedModel.from_result(ur5_on_calib.result)
+    q = sets["test"].q_rad
+    assert old.residual_gp is None and np.abs(old.positions_mm(q) - physical.positions_mm(q)).max() < 1e-9
+
+
+def test_the_std_grows_away_from_the_calibration_poses(ur5, ur5_on_calib):
+    """At a training pose the GP is known to its noise; 3 rad away on every joint, it is
+    back to its prior: the position std is larger there, and near sqrt(3) s."""
+    robot, sets = ur5
+    model = CalibratedModel.from_result(ur5_on_calib.result, "harmonic+gp", ur5_on_calib.residual_gp)
+    gp = ur5_on_calib.residual_gp
+    q_near = sets["calib"].q_rad[:5]
+    q_far = q_near + 3.0
+    near, far = model.position_std_mm(q_near), model.position_std_mm(q_far)
+    assert np.all(far > 1.5 * near), (near, far)
+    physical = CalibratedModel.from_result(ur5_on_calib.result).position_std_mm(q_far)
+    assert np.allclose(far**2 - physical**2, 3 * gp.signal_std_mm**2, rtol=0.1)
