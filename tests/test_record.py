@@ -104,7 +104,8 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
     assert read.model_json == record.model_json != ""
     if case == "ur5_auto":
         selection = content["model"]["selection"]
-        assert [c["name"] for c in selection["candidates"]] == list(MODELS)
+        chosen = calibration.selection.chosen  # the physical candidates, then the GP on the best of them
+        assert [c["name"] for c in selection["candidates"]] == [*MODELS, chosen.removesuffix("+gp") + "+gp"]
         assert content["model"]["name"] == calibration.selection.chosen != "geometric"
         assert content["model"]["requested"] == "auto"
         assert selection["unit"] == "mm" and read.model.unit == "mm"
