@@ -452,8 +452,8 @@ def _payload(args: argparse.Namespace) -> Payload:
     return Payload(args.payload_kg, tuple(args.payload_com_m))
 
 
-MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "generalized", "auto",
-                 "geometric+gp", "compliance+gp", "harmonic1+gp", "harmonic+gp", "full+gp")
+MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "coupled", "generalized", "auto",
+                 "geometric+gp", "compliance+gp", "harmonic1+gp", "harmonic+gp", "full+gp", "coupled+gp")
 """identification.models.MODELS, OTHER_MODELS, auto and GP_MODELS, spelled out: importing the
 models loads Pinocchio."""
 
@@ -462,7 +462,8 @@ def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
                    help="error model: geometric errors only; + gravity compliance per joint; + first "
                         "(harmonic1) or first and second (harmonic) harmonics of each joint angle; full: "
-                        "compliance and harmonics; generalized: Meggiolaro's, each frame's errors linear in "
+                        "compliance and harmonics; coupled: harmonics and joint couplings 2-3, 5-6 (a "
+                        "cable differential's); generalized: Meggiolaro's, each frame's errors linear in "
                         "the wrench it carries (slower, for comparison); auto (default): the smallest of "
                         "geometric..full that k-fold cross-validation does not find beaten, never worse "
                         "than geometric on it, then with a Gaussian process over its residual (+gp, tool "

@@ -17,10 +17,11 @@ Units: joints in rad (m for a prismatic joint), positions in mm in the instrumen
 (version 1, without ``sigma`` and ``sigma_unit``, is read too: its ``sigma_mm`` as mm)::
 
     schema, schema_version
-    model                  geometric | compliance | harmonic1 | harmonic | full
+    model                  geometric | compliance | harmonic1 | harmonic | full | coupled, or one of
+                           them with the residual GP: harmonic+gp ...
     robot                  {urdf: "nominal.urdf", tool_frame, joints}
     terms                  [{kind: "compliance", masses, lumped_masses_kg, payload: {mass_kg, com_m}}
-                            | {kind: "harmonics", order}]
+                            | {kind: "harmonics", order} | {kind: "couplings", pairs: [[i, j], ...]}]
     parameters             [{name, value, unit}]: all of them, in the model's layout order
                            (eliminated ones 0)
     identified             [name]: the fitted ones, the covariance's order

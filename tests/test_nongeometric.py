@@ -36,11 +36,12 @@ def _fd_jacobian(em, x, q, payload, steps):
     return out
 
 
+@pytest.mark.parametrize("model", ["full", "coupled"])
 @pytest.mark.parametrize("name", ["ta40", "ur5", "panda"])
-def test_every_jacobian_column_matches_central_differences(name):
+def test_every_jacobian_column_matches_central_differences(name, model):
     """At non-zero errors and joint terms, a per-pose payload on the TA-40, UR5 and Panda."""
     robot = load_robot() if name == "ta40" else load_robot_by_name(name)
-    em = NonGeometricModel(robot, model_terms("full", Payload(20.0, (0.05, 0.0, 0.1)), masses="lumped"))
+    em = NonGeometricModel(robot, model_terms(model, Payload(20.0, (0.05, 0.0, 0.1)), masses="lumped"))
     rng = np.random.default_rng(3)
     q = em.random_configurations(6, seed=4)
     payload = rng.uniform(0.0, 30.0, len(q))
@@ -81,7 +82,7 @@ def _exact(em, q, x, payload=None):
     return MeasurementSet(q, registration.apply(em.positions_mm(x, q, payload)), payload_kg=payload)
 
 
-@pytest.mark.parametrize("name", ["compliance", "harmonic", "full"])
+@pytest.mark.parametrize("name", ["compliance", "harmonic", "full", "coupled"])
 def test_noise_free_data_give_the_parameters_back_exactly(name):
     """Truth drawn inside the identifiable set: every joint term comes back to 1e-5 of its
     value, and the arm's predictions to 1e-6 mm (the base frames' errors trade with the

@@ -104,7 +104,7 @@ def test_auto_never_chooses_the_gp_on_a_geometric_arm(seed):
 
 
 def test_auto_chooses_the_gp_for_an_error_no_joint_term_models():
-    """A TA-40 whose joint 2 turns by 5 mrad per rad of joint 3 (a coupling, in no model):
+    """A TA-40 whose joint 1 turns by 5 mrad per rad of joint 4 (a coupling no model has):
     the GP is chosen, and predicts the held-out poses better than its base."""
     robot = load_robot()
     em = ErrorModel(robot)
@@ -112,7 +112,7 @@ def test_auto_chooses_the_gp_for_an_error_no_joint_term_models():
 
     def measured(q: np.ndarray, seed: int) -> MeasurementSet:
         bent = q.copy()
-        bent[:, 1] += 5e-3 * q[:, 2]
+        bent[:, 0] += 5e-3 * q[:, 3]
         exact = twin.instrument.apply(em.positions_mm(twin.true_x, bent))
         noise = np.random.default_rng(seed).normal(0.0, 0.05, exact.shape)
         return MeasurementSet(q, exact + noise, "<coupled>")

@@ -39,6 +39,7 @@ from ..error_model import ErrorModel
 from ..parameters import ParameterLayout, geometric_layout
 from ..redundancy import IdentifiableSet, dependent_columns
 from .compliance import ComplianceBasis, GravityCompliance, Payload
+from .couplings import CouplingBasis, JointCouplings
 from .generalized import GeneralizedBasis, GeneralizedCompliance
 from .harmonics import HarmonicBasis, JointHarmonics
 
@@ -48,15 +49,17 @@ __all__ = ["MODELS", "NonGeometricModel", "error_model_for", "model_terms", "non
 Array = NDArray[np.float64]
 
 
-Term = GravityCompliance | JointHarmonics | GeneralizedCompliance
+Term = GravityCompliance | JointHarmonics | GeneralizedCompliance | JointCouplings
 """A term's specification: frozen, chain-independent, what model.json records."""
-Basis = ComplianceBasis | HarmonicBasis | GeneralizedBasis
+Basis = ComplianceBasis | HarmonicBasis | GeneralizedBasis | CouplingBasis
 """A term bound to a chain: its ``parameters`` and ``basis(q_rad, payload_kg)``."""
 
 
-MODELS = ("geometric", "compliance", "harmonic1", "harmonic", "full")
+MODELS = ("geometric", "compliance", "harmonic1", "harmonic", "full", "coupled")
 """The candidate models, smallest first: geometric errors only; + one compliance per
-joint; + first harmonics; + first and second harmonics; + compliance and both."""
+joint; + first harmonics; + first and second harmonics; + compliance and both; coupled:
+both harmonics and the couplings of joints 2-3 and 5-6 (:mod:`.couplings`, a cable
+differential's)."""
 OTHER_MODELS = ("generalized",)
 """Models that can be asked for but are no candidate of ``auto``: Meggiolaro's
 generalized compliance (:mod:`.generalized`), 36 parameters a joint, for comparison."""
@@ -72,6 +75,7 @@ def model_terms(name: str, payload: Payload | None = None, masses: str = "auto",
         "harmonic1": (JointHarmonics(1),),
         "harmonic": (JointHarmonics(2),),
         "full": (compliance, JointHarmonics(2)),
+        "coupled": (JointHarmonics(2), JointCouplings()),
         "generalized": (GeneralizedCompliance(masses, lumped_masses_kg, payload or Payload()),),
     }
     if name not in terms:
@@ -92,6 +96,8 @@ def terms_to_json(terms: tuple[Term, ...]) -> list[dict[str, Any]]:
             out.append({"kind": "generalized", "masses": t.masses,
                         "lumped_masses_kg": None if t.lumped_masses_kg is None else list(t.lumped_masses_kg),
                         "payload": {"mass_kg": t.payload.mass_kg, "com_m": list(t.payload.com_m)}})
+        elif isinstance(t, JointCouplings):
+            out.append({"kind": "couplings", "pairs": [list(p) for p in t.pairs]})
         else:
             out.append({"kind": "harmonics", "order": t.order})
     return out
@@ -112,6 +118,8 @@ def terms_from_json(values: Any, where: str) -> tuple[Term, ...]:
                 out.append(kind(v["masses"], None if masses is None else tuple(masses), payload))
             elif v["kind"] == "harmonics":
                 out.append(JointHarmonics(int(v["order"])))
+            elif v["kind"] == "couplings":
+                out.append(JointCouplings(tuple((int(i), int(j)) for i, j in v["pairs"])))
             else:
                 raise ParameterError(f"unknown kind {v['kind']!r}")
         except (KeyError, TypeError, ValueError, ParameterError) as err:
