@@ -37,6 +37,8 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import ParameterError
 
+from ..threads import single_blas_thread
+
 __all__ = ["ResidualGP", "fit_residual_gp", "matern52", "ML_MAX_ROWS", "GP_MAX_ROWS"]
 
 Array = NDArray[np.float64]
@@ -138,10 +140,19 @@ def fit_residual_gp(q_rad: Array, residual_mm: Array, seed: int = 0,
     ``seed``), started at a fifth of each joint's range in the data; ``noise_std_mm`` fixes
     the noise instead of fitting it. The GP then conditions on at most
     :data:`GP_MAX_ROWS` rows."""
+    import sklearn.gaussian_process  # noqa: F401  its libraries loaded before the BLAS limit of _fit
+
+    return _fit(np.asarray(q_rad, float), np.asarray(residual_mm, float), seed, noise_std_mm)
+
+
+@single_blas_thread
+def _fit(q: Array, r: Array, seed: int, noise_std_mm: float | None) -> ResidualGP:
+    """:func:`fit_residual_gp` with one BLAS thread: the calibration's limit holds only for
+    the libraries loaded before it began, and scikit-learn's first import loads more
+    (a 150 x 150 Cholesky then took 32 ms instead of 0.3 ms on two busy cores)."""
     from sklearn.exceptions import ConvergenceWarning
     from sklearn.gaussian_process import GaussianProcessRegressor
 
-    q, r = np.asarray(q_rad, float), np.asarray(residual_mm, float)
     rng = np.random.default_rng(seed)
     sample = _sample(len(q), ML_MAX_ROWS, rng)
     regressor = GaussianProcessRegressor(_kernel(q, r, noise_std_mm), alpha=JITTER_MM2, optimizer=_lbfgs,
