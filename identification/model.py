@@ -168,6 +168,13 @@ class CalibratedModel:
         """The fit's noise in mm; None when it is not a length (a camera's, in px)."""
         return self.sigma if self.sigma_unit == "mm" else None
 
+    @property
+    def scatter_mm(self) -> float | None:
+        """Per coordinate, the scatter of a new measurement about the complete model's
+        prediction, mm: the residual GP's noise std where there is one (what it leaves),
+        else the fit's sigma; None for a camera's (px)."""
+        return self.residual_gp.noise_std_mm if self.residual_gp is not None else self.sigma_mm
+
     @classmethod
     def load(cls, directory: str | Path) -> CalibratedModel:
         """The model in a directory written by ``calibrate`` (model.json, nominal.urdf)."""

@@ -203,3 +203,17 @@ def test_the_std_grows_away_from_the_calibration_poses(ur5, ur5_on_calib):
     assert np.all(far > 1.5 * near), (near, far)
     physical = CalibratedModel.from_result(ur5_on_calib.result).position_std_mm(q_far)
     assert np.allclose(far**2 - physical**2, 3 * gp.signal_std_mm**2, rtol=0.1)
+
+
+def test_the_gp_leaves_less_scatter_and_predicts_the_measured_error(ur5, ur5_on_calib):
+    """With the GP, a held-out point's expected distance sqrt(3 scatter^2 + std^2) is the
+    measured RMS on valid.csv within 0.8-1.25x (the issue's band), and the scatter is
+    below the physical fit's sigma."""
+    robot, sets = ur5
+    model = CalibratedModel.from_result(ur5_on_calib.result, "harmonic+gp", ur5_on_calib.residual_gp)
+    assert model.scatter_mm is not None and model.sigma_mm is not None
+    assert model.scatter_mm < 0.9 * model.sigma_mm
+    valid = sets["valid"]
+    expected = np.sqrt(3 * model.scatter_mm**2 + np.mean(model.position_std_mm(valid.q_rad) ** 2))
+    measured = rms(model.positions_mm(valid.q_rad) - valid.positions_mm)
+    assert 0.8 < expected / measured < 1.25, (expected, measured)
