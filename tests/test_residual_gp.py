@@ -217,3 +217,43 @@ def test_the_gp_leaves_less_scatter_and_predicts_the_measured_error(ur5, ur5_on_
     expected = np.sqrt(3 * model.scatter_mm**2 + np.mean(model.position_std_mm(valid.q_rad) ** 2))
     measured = rms(model.positions_mm(valid.q_rad) - valid.positions_mm)
     assert 0.8 < expected / measured < 1.25, (expected, measured)
+
+
+def test_the_gp_cross_validation_matches_refitting_every_fold():
+    """Each fold: the physical model refitted on the training rows (not the linearised step),
+    a GP fitted on their residuals in the base frame (not the instrument's: the kernel is
+    the same for x, y, z, so the frame must not matter), the held-out RMS after both."""
+    from identification.estimation import fit_data
+    from identification.measurements import PointMeasurement
+    from identification.models.gp_candidate import gp_candidate
+    from identification.models.selection import Candidate, cv_folds, identifiable_for
+    from identification.redundancy import analytical_elimination
+    from ta40_pin.robots import load_robot_by_name
+
+    robot, point = load_robot_by_name("ur5"), PointMeasurement()
+    data = simulate(ErrorModel(robot), n_poses=80, n_heldout=1, seed=2, deflection_mm=0.5).calibration
+    em = ErrorModel(robot)
+    identifiable = identifiable_for(em, analytical_elimination(em, point), data, point)
+    result, jac = fit_data(em, data, point, identifiable)
+    folds = cv_folds(len(data), 5, seed=0)
+    gp = gp_candidate(Candidate("geometric", 1, 0.0, 0.0), result, jac, data, point, folds, seed=0)
+    refits = []
+    for test in folds:
+        train = data.subset(np.setdiff1d(np.arange(len(data)), test))
+        fold, _ = fit_data(em, train, point, identifiable)
+        rotation = fold.registration.rotation
+        residual_base = (train.positions_mm - fold.predict_mm(train.q_rad)) @ rotation
+        correction = fit_residual_gp(train.q_rad, residual_base).mean_mm(data.q_rad[test]) @ rotation.T
+        refits.append(rms(fold.predict_mm(data.q_rad[test]) + correction - data.positions_mm[test]))
+    assert np.allclose(gp.fold_rms, refits, rtol=1e-2), (gp.fold_rms, refits)
+
+
+def test_a_model_json_with_a_broken_gp_names_the_key(ur5, ur5_on_calib):
+    from identification.model import ModelFileError
+
+    robot, _ = ur5
+    content = json.loads(CalibrationRecord.from_calibration(robot, ur5_on_calib).model_json)
+    content["residual_gp"]["alpha_per_mm"] = content["residual_gp"]["alpha_per_mm"][:-1]
+    with pytest.raises(ModelFileError) as caught:
+        CalibratedModel.from_json(content, lambda urdf, tool: robot, UR5_DATA / "model.json")
+    assert caught.value.key == "residual_gp" and "alpha_per_mm N x 3" in str(caught.value)
