@@ -261,3 +261,10 @@ def test_a_model_json_with_a_broken_gp_names_the_key(ur5, ur5_on_calib):
     with pytest.raises(ModelFileError) as caught:
         CalibratedModel.from_json(content, lambda urdf, tool: robot, UR5_DATA / "model.json")
     assert caught.value.key == "residual_gp" and "alpha_per_mm N x 3" in str(caught.value)
+
+
+def test_a_gp_model_asked_for_pose_readings_says_it_models_tool_points():
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), 40, 1, seed=2, measurement="pose")
+    with pytest.raises(CalibrationError, match="models tool points: measure x,y,z or choose 'geometric'"):
+        calibrate_measurements(robot, experiment.calibration, model="geometric+gp")
