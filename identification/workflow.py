@@ -55,6 +55,7 @@ from .urdf_export import fixed_tool_joint
 
 if TYPE_CHECKING:
     from .axes import AxesEstimate
+    from .model import CalibratedModel
     from .models.residual_gp import ResidualGP
 
 __all__ = [
@@ -145,6 +146,14 @@ class Calibration:
     def geometric_result(self) -> CalibrationResult:
         """The fit that calibrated.urdf is written from."""
         return self.result if self.geometric is None else self.geometric
+
+    def complete_model(self) -> CalibratedModel:
+        """The complete model in memory, as model.json holds it: joint terms and the residual
+        GP (:class:`identification.model.CalibratedModel`)."""
+        from .model import CalibratedModel
+
+        name = self.selection.chosen if self.selection is not None else self.requested_model
+        return CalibratedModel.from_result(self.result, name, self.residual_gp)
 
     @property
     def fixed(self) -> tuple[str, ...]:

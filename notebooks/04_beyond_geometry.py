@@ -129,7 +129,8 @@ fits = {name: calibrate_measurements(robot, calibration_set, model=name, payload
 fits["compliance, true masses"] = calibrate_measurements(robot, calibration_set, model="compliance",
                                                          payload=payload, masses="lumped",
                                                          lumped_masses_kg=true_masses_kg)
-held = {name: rms_mm(fit.result.predict_mm(q_val, payload_val) - heldout_true) for name, fit in fits.items()}
+held = {name: rms_mm(fit.complete_model().positions_mm(q_val, payload_val) - heldout_true)
+        for name, fit in fits.items()}  # the complete model: joint terms, and a residual GP if auto took one
 for name, value in held.items():
     print(f"{name:24s} held-out RMS against the truth: {value:.3f} mm "
           f"({fits[name].result.identifiable.count} parameters)")
@@ -152,7 +153,8 @@ assert held["auto"] < held["compliance"] and selection.chosen != "geometric"
 # model removes the floor to the noise level: on a large arm, give the masses
 # (`--lumped-masses-kg`, or real inertias in the URDF) when they are known. `auto`
 # finds that the harmonics of the full model soak up most of what the wrong masses
-# leave, and takes it because its cross-validation error is clearly lower.
+# leave, and that a Gaussian process over the full model's residual (`full+gp`) takes
+# part of the rest: each is taken because its cross-validation error is clearly lower.
 #
 # The compliances identified with the true masses against the true ones (joint 1's axis is
 # vertical, so it carries no torque and the rank test eliminates it):
@@ -234,10 +236,11 @@ with tempfile.TemporaryDirectory() as tmp:
     written = sorted(p.name for p in out.iterdir())
 print("written:", ", ".join(written))
 print(f"model.json ({complete.name}) against the fit in memory: "
-      f"{np.abs(predicted - fits['auto'].result.predict_mm(q_val, payload_val)).max():.1e} mm")
+      f"{np.abs(predicted - fits['auto'].complete_model().positions_mm(q_val, payload_val)).max():.1e} mm")
 print(f"held-out RMS {rms_mm(predicted - heldout_true):.3f} mm; predicted 1-sigma per pose "
       f"{std.min():.3f} to {std.max():.3f} mm")
 print("joint corrections of the first 3 poses (mrad):\n", 1e3 * dq)
 assert "model.json" in written and "calibrated.urdf" in written
-assert np.abs(predicted - fits["auto"].result.predict_mm(q_val, payload_val)).max() < 1e-9
-assert 0 < std.min() <= std.max() < held["auto"]
+assert np.abs(predicted - fits["auto"].complete_model().positions_mm(q_val, payload_val)).max() < 1e-9
+print(f"RMS of the predicted 1-sigma {rms_mm(std):.3f} mm against the held-out RMS {held['auto']:.3f} mm")
+assert 0.7 < rms_mm(std) / held["auto"] < 1.4  # the stated uncertainty is the error measured
