@@ -70,13 +70,14 @@ def test_poses(robot, sets):
     record = CalibrationRecord.from_calibration(robot, calibration)
     model = CalibratedModel.from_text(record.model_json, robot)
     physical = CalibratedModel.from_result(calibration.result)
-    test = sets["test"]
+    test, gp = sets["test"], model.residual_gp
     errors = np.linalg.norm(model.positions_mm(test.q_rad) - test.positions_mm, axis=1)
     without = np.linalg.norm(physical.positions_mm(test.q_rad) - test.positions_mm, axis=1)
     return {"chosen": model.name, "seconds": seconds, "mean_mm": float(errors.mean()),
             "rms_mm": float(np.sqrt(np.mean(errors**2))), "mean_without_gp_mm": float(without.mean()),
             "published_mean_mm": PUBLISHED_MEAN_MM,
-            "std_mm_mean": float(model.position_std_mm(test.q_rad).mean())}
+            "std_mm_mean": float(model.position_std_mm(test.q_rad).mean()),
+            "length_scales_rad": None if gp is None else gp.length_scales_rad.tolist()}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -98,6 +99,9 @@ def main(argv: list[str] | None = None) -> int:
                  f"{test['mean_without_gp_mm']:.4f}; published {PUBLISHED_MEAN_MM} mm), RMS "
                  f"{test['rms_mm']:.4f} mm, mean std {test['std_mm_mean']:.4f} mm, {wall:.2f} s wall, "
                  f"{cpu:.2f} s CPU")
+    if test["length_scales_rad"]:  # which joints carry the residual (100 rad: none)
+        lines.append("  GP length scales, rad: " + ", ".join(f"q{i + 1} {v:.3g}"
+                                                          for i, v in enumerate(test["length_scales_rad"])))
     emit({"benchmark": "residual_gp", "halves": rows, "test": test, "environment": environment()},
          "\n".join(lines), args.json_out)
     return 0
