@@ -41,7 +41,8 @@ from identification.workflow import calibrate_measurements, load_robot
 
 UR5 = Path(__file__).resolve().parent.parent / "data" / "ur5_gts3800"
 TWINS = {"geometric": {}, "compliance": {"deflection_mm": 0.5}, "harmonic1": {"harmonic_mrad": 0.1},
-         "harmonic": {"harmonic_mrad": 0.2}, "full": {"deflection_mm": 0.5, "harmonic_mrad": 0.2}}
+         "harmonic": {"harmonic_mrad": 0.2}, "full": {"deflection_mm": 0.5, "harmonic_mrad": 0.2},
+         "coupled": {"harmonic_mrad": 0.2}}
 
 
 def stated_and_measured(record: CalibrationRecord, robot, heldout) -> dict:

@@ -28,10 +28,11 @@ Units: joints in rad (m for a prismatic joint), positions in mm in the instrumen
 versions 1-3 have no ``calibrated_range``)::
 
     schema, schema_version
-    model                  geometric | compliance | harmonic1 | harmonic | full
+    model                  geometric | compliance | harmonic1 | harmonic | full | coupled, or one of
+                           them with the residual GP: harmonic+gp ...
     robot                  {urdf: "nominal.urdf", tool_frame, joints}
     terms                  [{kind: "compliance", masses, lumped_masses_kg, payload: {mass_kg, com_m}}
-                            | {kind: "harmonics", order}]
+                            | {kind: "harmonics", order} | {kind: "couplings", pairs: [[i, j], ...]}]
     parameters             [{name, value, unit}]: all of them, in the model's layout order
                            (eliminated ones 0)
     identified             [name]: the fitted ones, the covariance's order
@@ -49,6 +50,14 @@ versions 1-3 have no ``calibrated_range``)::
                            :mod:`identification.workspace`)
     scatter_mm             the fit's position scatter per coordinate, mm (version 4;
                            :func:`position_scatter_mm`); null without measured points
+    residual_gp            for a ``<model>+gp``: the Gaussian process over the physical model's
+                           residual (:mod:`identification.models.residual_gp`), {kernel: "matern52",
+                           frame: "base", inputs_rad (N x n), length_scales_rad (n), signal_std_mm,
+                           noise_std_mm, alpha_per_mm (N x 3)}; null otherwise (version 4)
+
+With a residual GP, positions add its mean (in the base frame, before the registration)
+and ``position_std_mm`` its variance (the three coordinates' latent variance): evaluated
+with numpy from these values, no refitting and no scikit-learn.
 
 With targets, :meth:`CalibratedModel.target_positions_mm` and ``target_std_mm`` predict
 where each one is (``ta40-calib predict`` writes them instead of the tool point).
@@ -68,6 +77,7 @@ from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
 from .error_model import ErrorModel
 from .models.nongeometric import NonGeometricModel, terms_from_json, terms_to_json
+from .models.residual_gp import ResidualGP
 from .radius import normal_radius_quantile
 from .workspace import JointRange, term_joints
 
@@ -98,9 +108,10 @@ class ModelFileError(CalibrationError):
                          "calibrate to write it")
 
 
-def model_json(result: CalibrationResult, model_name: str, calibrated_range: JointRange | None = None) -> str:
+def model_json(result: CalibrationResult, model_name: str, calibrated_range: JointRange | None = None,
+               residual_gp: ResidualGP | None = None) -> str:
     """The text of model.json for a fit (module docstring); ``calibrated_range`` the joints'
-    range over the rows the fit kept."""
+    range over the rows the fit kept; its residual GP if any."""
     em = result.error_model
     terms = em.resolved_terms if isinstance(em, NonGeometricModel) else ()
     content = {
@@ -121,6 +132,7 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
         "targets": _targets_json(result),
         "calibrated_range": None if calibrated_range is None else calibrated_range.to_json(),
         "scatter_mm": position_scatter_mm(result),
+        "residual_gp": None if residual_gp is None else residual_gp.to_json(),
     }
     return json.dumps(content, indent=1) + "\n"
 
@@ -189,6 +201,8 @@ class CalibratedModel:
     scatter_mm: float | None = None
     """The fit's position scatter per coordinate, mm (:func:`position_scatter_mm`); None when
     no point is measured, or for a model.json before version 4."""
+    residual_gp: ResidualGP | None = None
+    """For a ``<model>+gp``, the GP over the physical model's residual (base frame)."""
 
     @property
     def sigma_mm(self) -> float | None:
@@ -280,20 +294,24 @@ class CalibratedModel:
                                                                  len(index), path)
         return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma,
                    str(unit), target_names, offsets, target_covariance,
-                   _read_range(get("calibrated_range") if version >= 4 else None, em.n_joints, path),
-                   _read_scatter(get("scatter_mm") if version >= 4 else None, path))
+                   calibrated_range=_read_range(get("calibrated_range") if version >= 4 else None,
+                                                em.n_joints, path),
+                   scatter_mm=_read_scatter(get("scatter_mm") if version >= 4 else None, path),
+                   residual_gp=_read_residual_gp(get("residual_gp") if version >= 4 else None, em.n_joints,
+                                                 path))
 
     @classmethod
     def from_result(cls, result: CalibrationResult, name: str = "",
-                    calibrated_range: JointRange | None = None) -> CalibratedModel:
-        """The model of a fit held in memory."""
+                    calibrated_range: JointRange | None = None,
+                    residual_gp: ResidualGP | None = None) -> CalibratedModel:
+        """The model of a fit held in memory (with its residual GP, for a ``+gp`` model)."""
         targets = _targets_json(result)
         names, offsets, covariance = _read_targets(json.loads(json.dumps(targets)),
                                                    len(result.identifiable.indices), Path("<in memory>"))
         return cls(result.error_model, name, result.x, tuple(result.identifiable.indices), result.covariance,
                    result.registration.rotation, result.registration.translation_mm, result.sigma_mm,
                    result.measurement.sigma_unit, names, offsets, covariance, calibrated_range,
-                   position_scatter_mm(result))
+                   position_scatter_mm(result), residual_gp)
 
     @property
     def n_joints(self) -> int:
@@ -319,6 +337,8 @@ class CalibratedModel:
         ``payload_kg`` (N,), or None for the model's own payload (0 unless calibrated with one)."""
         q, payload = self._inputs(q_rad, payload_kg)
         base = self.error_model.positions_mm(self.x, q, payload_kg=payload)
+        if self.residual_gp is not None:
+            base = base + self.residual_gp.mean_mm(q)
         return np.asarray(base @ self.rotation.T + self.translation_mm)
 
     @property
@@ -329,13 +349,17 @@ class CalibratedModel:
 
     def position_covariance_mm2(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """(N, 3, 3) mm^2: the covariance of each predicted position's error against the true
-        arm, instrument frame: R J C J^T R^T from the parameters' covariance (first order).
+        arm, instrument frame: R J C J^T R^T from the parameters' covariance (first order),
+        plus a residual GP's latent variance (it grows away from the data).
         Every model-error variance belongs here: :meth:`position_std_mm` and
         :meth:`bound_mm` read it."""
         q, payload = self._inputs(q_rad, payload_kg)
         jac = self.error_model.jacobian(self.x, q, columns=self.identified, payload_kg=payload)
         jac = np.einsum("ij,njp->nip", self.rotation, jac)
-        return np.asarray(np.einsum("nip,pq,njq->nij", jac, self.covariance, jac))
+        covariance = np.einsum("nip,pq,njq->nij", jac, self.covariance, jac)
+        if self.residual_gp is not None:  # its latent variance, the same in each coordinate
+            covariance = covariance + self.residual_gp.variance_mm2(q)[:, None, None] * np.eye(3)
+        return np.asarray(covariance)
 
     def position_std_mm(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """1-sigma uncertainty (N,) mm of each predicted position against the true arm:
@@ -352,8 +376,10 @@ class CalibratedModel:
     @property
     def measured_scatter_mm(self) -> float:
         """The fit's position scatter per coordinate that a new measurement adds, mm:
-        ``scatter_mm``, or sigma in mm (a model.json before version 4, planes); a camera's
-        (px) is refused."""
+        the residual GP's noise std where there is one (what it leaves), else ``scatter_mm``,
+        or sigma in mm (a model.json before version 4, planes); a camera's (px) is refused."""
+        if self.residual_gp is not None:  # what the GP leaves
+            return self.residual_gp.noise_std_mm
         scatter = self.scatter_mm if self.scatter_mm is not None else self.sigma_mm
         if scatter is None:
             raise CalibrationError(f"the fit's scatter is {self.sigma:.4g} {self.sigma_unit}, not a length: "
@@ -434,6 +460,16 @@ def _read_range(content: Any, n_joints: int, path: Path) -> JointRange | None:
         return JointRange.from_json(content, n_joints)
     except CalibrationError as err:
         raise ModelFileError(path, str(err), "calibrated_range") from err
+
+
+def _read_residual_gp(content: Any, n_joints: int, path: Path) -> ResidualGP | None:
+    """model.json's ``residual_gp``, or None."""
+    if content is None:
+        return None
+    try:
+        return ResidualGP.from_json(content, n_joints)
+    except CalibrationError as err:
+        raise ModelFileError(path, str(err), "residual_gp") from err
 
 
 def _read_targets(content: Any, n_identified: int,

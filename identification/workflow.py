@@ -38,6 +38,7 @@ from .estimation import CalibrationResult, Start, check_pose_count, fit_data
 from .measurements import MeasurementModel, measurement_for
 from .metrics import rms
 from .models import MODELS, NonGeometricModel, Payload, error_model_for
+from .models.gp_candidate import GP_MODELS, final_residual_gp, physical_model
 from .models.nongeometric import OTHER_MODELS
 from .models.selection import (
     DEFAULT_FOLDS,
@@ -54,6 +55,8 @@ from .urdf_export import fixed_tool_joint
 
 if TYPE_CHECKING:
     from .axes import AxesEstimate
+    from .model import CalibratedModel
+    from .models.residual_gp import ResidualGP
 
 __all__ = [
     "Calibration",
@@ -136,11 +139,25 @@ class Calibration:
     geometric approximation that calibrated.urdf carries (None: ``result`` is geometric)."""
     initial: AxesEstimate | None = None
     """The circle point analysis the fit started from (None: the nominal arm)."""
+    residual_gp: ResidualGP | None = None
+    """For a ``+gp`` model, the GP over ``result``'s residual (:mod:`identification.models.residual_gp`)."""
 
     @property
     def geometric_result(self) -> CalibrationResult:
         """The fit that calibrated.urdf is written from."""
         return self.result if self.geometric is None else self.geometric
+
+    def complete_model(self) -> CalibratedModel:
+        """The complete model in memory, as model.json holds it: joint terms and the residual
+        GP (:class:`identification.model.CalibratedModel`)."""
+        from .model import CalibratedModel
+        from .workspace import JointRange
+
+        name = self.selection.chosen if self.selection is not None else self.requested_model
+        kept = np.ones(len(self.data), bool)
+        kept[[o.row - 1 for o in self.outliers]] = False
+        return CalibratedModel.from_result(self.result, name, JointRange.of(self.data.q_rad[kept]),
+                                           self.residual_gp)
 
     @property
     def fixed(self) -> tuple[str, ...]:
@@ -175,7 +192,10 @@ def calibrate_measurements(
     ``model`` is the error model (:data:`identification.models.MODELS`: ``geometric``,
     ``compliance``, ``harmonic1``, ``harmonic``, ``full``) or ``auto``: the one that
     ``cv_folds``-fold cross-validation on the data's rows chooses
-    (:mod:`identification.models.selection`). ``payload`` is the tool's point mass when
+    (:mod:`identification.models.selection`); one of them with ``+gp`` (``harmonic+gp``) adds
+    a Gaussian process over its residual (tool points only;
+    :mod:`identification.models.residual_gp`), which ``auto`` tries on the model it
+    chooses and keeps when cross-validation says it pays. ``payload`` is the tool's point mass when
     the data have no ``payload_kg`` column; ``masses`` where the arm's masses come from
     and ``lumped_masses_kg`` the lumped ones, one per chain joint (1 kg each by default;
     :mod:`identification.models.compliance`).
@@ -205,8 +225,9 @@ def calibrate_measurements(
     if not (np.isfinite(outlier_threshold) and outlier_threshold > 0):
         raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
                              f"deviations (4.5 by default), got {outlier_threshold}")
-    if model not in MODELS + OTHER_MODELS + ("auto",):
-        raise ParameterError(f"no model {model!r}: choose one of {', '.join(MODELS + OTHER_MODELS)} or auto")
+    if model not in MODELS + OTHER_MODELS + GP_MODELS + ("auto",):
+        known = ", ".join(MODELS + OTHER_MODELS + GP_MODELS)
+        raise ParameterError(f"no model {model!r}: choose one of {known} or auto")
     em = ErrorModel(robot)
     if data.n_joints != em.n_joints:
         raise DataFileError(
@@ -254,8 +275,8 @@ def calibrate_measurements(
                 None if initial is None else initial.start, axis_tolerance_mm=axis_tolerance_mm,
                 payload=payload, masses=masses, lumped_masses_kg=lumped_masses_kg, folds=cv_folds)
             model = selection.chosen
-            start = selection.results.get(model, start)
-        em = error_model_for(robot, model, payload, masses, lumped_masses_kg)
+            start = selection.results.get(physical_model(model), start)
+        em = error_model_for(robot, physical_model(model), payload, masses, lumped_masses_kg)
         identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
         if selection is None and isinstance(em, NonGeometricModel):
             # a model given: start from the geometric fit
@@ -274,7 +295,7 @@ def calibrate_measurements(
                                              selection)
         return Calibration(result, data, undetermined=undetermined + held, warnings=tuple(warnings),
                            selection=selection, requested_model=requested, geometric=geometric,
-                           initial=initial)
+                           initial=initial, residual_gp=final_residual_gp(model, result, data))
     try:
         robust = robust_fit(em, data, mmodel, identifiable, outlier_threshold, start=start)
     except CalibrationError as err:
@@ -300,7 +321,7 @@ def calibrate_measurements(
                         f"({robust.threshold_mm:.3g} {mmodel.distance_unit}) were {robust.decision}")
     return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        undetermined + held, tuple(warnings), kept, robust.decision, selection, requested,
-                       geometric, initial)
+                       geometric, initial, final_residual_gp(model, result, data.subset(fitted)))
 
 
 def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: MeasurementModel,

@@ -37,6 +37,7 @@ TWINS = {
     "harmonic1": {"harmonic_mrad": 0.1},  # its second harmonics are model error in the scatter
     "harmonic": {"harmonic_mrad": 0.2},
     "full": {"deflection_mm": 0.5, "harmonic_mrad": 0.2},
+    "coupled": {"harmonic_mrad": 0.2},  # harmonics and couplings; the truth's couplings are zero
 }
 """The true arm each model is calibrated on (identification.simulation.simulate)."""
 
