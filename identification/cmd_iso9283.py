@@ -8,17 +8,14 @@ __all__ = ["register"]
 
 
 def _cmd_iso9283(args: argparse.Namespace) -> int:
-    import json
-
     import numpy as np
 
-    from ta40_pin.errors import CalibrationError, ParameterError
+    from ta40_pin.errors import ParameterError
 
     from . import iso9283 as iso
-    from .compensation import PinocchioPredictor
+    from .compensation import PinocchioPredictor, record_predictor
     from .data import read_columns
     from .error_model import ErrorModel
-    from .estimation import Registration
     from .record import CalibrationRecord
 
     if (args.measurements is None) == (args.truth is None):
@@ -28,7 +25,7 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     nominal_robot = record.nominal_robot()
     em = ErrorModel(nominal_robot)
     registration = record.registration.transform()
-    calibrated = PinocchioPredictor(record.calibrated_robot())
+    calibrated = record_predictor(record)  # the complete model: joint terms included
     nominal = PinocchioPredictor(nominal_robot, registration)
     rows = []
     if args.measurements is not None:
@@ -40,21 +37,14 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
               "joint values")
         rows = [(f"pose {k + 1}", p.before, p.after) for k, p in enumerate(poses)]
     else:
-        try:
-            truth = json.loads(open(args.truth, encoding="utf-8").read())
-            true_x = np.array([truth["true_errors"][name] for name in em.names])
-            instrument = Registration(np.array(truth["instrument_rotation"]),
-                                      np.array(truth["instrument_translation_mm"]))
-        except (OSError, ValueError, KeyError) as err:
-            raise CalibrationError(f"{args.truth}: not a truth.json of ta40-calib simulate "
-                                   f"({err.__class__.__name__}: {err})") from err
+        truth = iso.read_truth(args.truth, record)
         centre = (np.array(args.cube_centre) if args.cube_centre is not None
                   else np.array([0.55 * em.reach_mm, 0.0, 0.0]))
         base = PinocchioPredictor(nominal_robot)
         cube = (iso.Cube(centre, args.cube_side) if args.cube_side is not None
                 else iso.largest_cube(base, em.lower_rad, em.upper_rad, centre, em.reach_mm))
         result = iso.simulated_iso9283(calibrated, nominal,
-                                       lambda q: instrument.apply(em.positions_mm(true_x, q)),
+                                       lambda q: truth.positions_mm(em, q),
                                        registration, cube, em.lower_rad, em.upper_rad, args.cycles,
                                        args.repeatability_mm, args.seed)
         print(f"cube: centre {np.round(cube.centre_mm, 1).tolist()} mm (base frame), side "

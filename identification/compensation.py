@@ -32,6 +32,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
@@ -43,8 +44,11 @@ from ta40_pin.robot import Robot
 from .error_model import ErrorModel
 from .estimation import Registration
 
+if TYPE_CHECKING:
+    from .record import CalibrationRecord
+
 __all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "ModelPredictor", "Compensation", "compensate",
-           "grid_starts", "reachable"]
+           "grid_starts", "reachable", "record_predictor"]
 
 Array = NDArray[np.float64]
 
@@ -102,6 +106,19 @@ class ModelPredictor:
         p = np.asarray(self.model.positions_mm(configurations, payload))  # type: ignore[attr-defined]
         n = self.n_joints
         return p[0], (p[1: n + 1] - p[n + 1:]).T / (2.0 * self.step_rad)
+
+
+def record_predictor(record: CalibrationRecord, payload_kg: float | None = None) -> Predictor:
+    """The complete calibrated arm of a record, in the instrument frame: model.json's model
+    when it has joint terms (a :class:`ModelPredictor`; ``payload_kg`` None: the model's own),
+    else calibrated.urdf, which then holds every error (exact Jacobian)."""
+    from .model import record_model
+    from .models.nongeometric import NonGeometricModel
+
+    model = record_model(record)
+    if model is None or not isinstance(model.error_model, NonGeometricModel):
+        return PinocchioPredictor(record.calibrated_robot())
+    return ModelPredictor(model, model.n_joints, payload_kg)
 
 
 def grid_starts(lower_rad: Array, upper_rad: Array, per_joint: int = 3) -> Array:

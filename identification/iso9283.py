@@ -24,6 +24,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,13 +33,14 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError, InputShapeError
 
 from .compensation import Predictor, compensate, grid_starts, reachable
+from .error_model import ErrorModel
 from .estimation import Registration
 
 if TYPE_CHECKING:
     from .record import CalibrationRecord
 
 __all__ = ["PoseCharacteristics", "Cube", "cube_test_points", "pose_characteristics", "largest_cube",
-           "Iso9283", "simulated_iso9283"]
+           "Iso9283", "simulated_iso9283", "predicted_iso9283", "Truth", "read_truth"]
 
 Array = NDArray[np.float64]
 
@@ -180,25 +182,111 @@ class PredictedPose:
 def predicted_iso9283(record: CalibrationRecord, steps: int = 4) -> tuple[Cube, tuple[PredictedPose, ...]]:
     """P1..P5 of the largest reachable cube at 55% of the reach along the base x axis, and
     the AP a calibration record predicts there before and after (no repeatability: that
-    needs repeated measurements)."""
-    from .accuracy import record_covariance
-    from .compensation import PinocchioPredictor
-    from .error_model import ErrorModel
+    needs repeated measurements). The calibrated arm is the complete model (model.json:
+    geometric errors and joint terms), as ``predict`` and ``compensate`` use it."""
+    from .compensation import PinocchioPredictor, record_predictor
 
     nominal_robot = record.nominal_robot()
     em = ErrorModel(nominal_robot)
     registration = record.registration.transform()
-    calibrated = PinocchioPredictor(record.calibrated_robot())
+    calibrated = record_predictor(record)
     nominal = PinocchioPredictor(nominal_robot, registration)
     cube = largest_cube(PinocchioPredictor(nominal_robot), em.lower_rad, em.upper_rad,
                         np.array([0.55 * em.reach_mm, 0.0, 0.0]), em.reach_mm, steps)
     targets = registration.apply(cube_test_points(cube))
     commands = compensate(calibrated, nominal, targets, em.lower_rad, em.upper_rad)
-    _, covariance, columns, x = record_covariance(record)
-    jac = em.jacobian(x, commands.q_rad, columns=columns)
-    expected = np.sqrt(np.einsum("nip,pq,niq->n", jac, covariance, jac))
+    expected = _expected_error_mm(record, commands.q_rad)
     poses = []
     for j, target in enumerate(targets):
         miss = np.linalg.norm(calibrated(commands.nominal_q_rad[j])[0] - target)
         poses.append(PredictedPose(f"P{j + 1}", target, float(miss), float(expected[j])))
     return cube, tuple(poses)
+
+
+def _expected_error_mm(record: CalibrationRecord, q_rad: Array) -> Array:
+    """Cramer-Rao RMS position error (N,) mm of the calibrated arm at ``q_rad``: the complete
+    model's (model.json's covariance), or for a record without model.json the covariance
+    rebuilt from poses.csv (a geometric fit)."""
+    from .model import record_model
+
+    model = record_model(record)
+    if model is not None:
+        return model.position_std_mm(q_rad)
+    from .accuracy import record_covariance
+
+    em, covariance, columns, x = record_covariance(record)
+    jac = em.jacobian(x, q_rad, columns=columns)
+    return np.asarray(np.sqrt(np.einsum("nip,pq,niq->n", jac, covariance, jac)))
+
+
+@dataclass(frozen=True)
+class Truth:
+    """A simulated true arm (``ta40-calib simulate``'s truth.json): errors and instrument."""
+
+    true_x: Array
+    """Every geometric error, in the nominal error model's layout (mm, rad)."""
+    instrument: Registration
+    """True instrument <- base."""
+    compliance_rad_per_nm: Array | None = None
+    """Per chain joint, when the true arm sags under gravity (lumped unit masses)."""
+    harmonics_rad: Array | None = None
+    """Its joints' transmission harmonics (sin q, cos q, sin 2q, cos 2q per revolute joint)."""
+
+    def positions_mm(self, em: ErrorModel, q_rad: Array) -> Array:
+        """Where the true arm puts the tool at commanded ``q_rad`` (N, n): instrument frame, mm."""
+        from .simulation import true_joint_angles
+
+        q_true = true_joint_angles(em, q_rad, self.compliance_rad_per_nm, self.harmonics_rad)
+        return self.instrument.apply(em.positions_mm(self.true_x, q_true))
+
+
+NOMINAL_TOLERANCE_MM = 1e-3
+"""Two nominal arms are the same robot when their tools agree to this at random configurations."""
+
+
+def read_truth(path: str, record: CalibrationRecord) -> Truth:
+    """The true arm of truth.json at ``path``, refused unless it is of the record's robot: the
+    same joints (count and names) and the same nominal arm (tool positions within
+    :data:`NOMINAL_TOLERANCE_MM` at random configurations), as ``validate`` refuses
+    held-out data of another robot."""
+    import json
+
+    from .workflow import load_robot
+
+    try:
+        truth = json.loads(open(path, encoding="utf-8").read())
+        robot_info = truth["robot"]
+        urdf = Path(robot_info["urdf"])
+        if not urdf.is_absolute() and not urdf.exists():
+            urdf = Path(path).parent / urdf
+        truth_robot = load_robot(urdf, robot_info["tool_frame"])
+        em = ErrorModel(record.nominal_robot())
+        _check_same_robot(path, ErrorModel(truth_robot), em)
+        true_x = np.array([float(truth["true_errors"][name]) for name in em.names])
+        instrument = Registration(np.array(truth["instrument_rotation"], float).reshape(3, 3),
+                                  np.array(truth["instrument_translation_mm"], float).reshape(3))
+        terms = truth.get("joint_terms") or {}  # older truth.json: a rigid arm
+        compliance, harmonics = (None if terms.get(key) is None else np.array(terms[key], float)
+                                 for key in ("compliance_rad_per_nm", "harmonics_rad"))
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise CalibrationError(f"{path}: not a truth.json of ta40-calib simulate "
+                               f"({err.__class__.__name__}: {err})") from err
+    return Truth(true_x, instrument, compliance, harmonics)
+
+
+def _check_same_robot(path: str, truth: ErrorModel, calibration: ErrorModel) -> None:
+    """Refuse a truth of another robot than the calibration's (:func:`read_truth`)."""
+    of_another = "it is the truth of another robot than the calibration's"
+    if truth.n_joints != calibration.n_joints or truth.joint_names != calibration.joint_names:
+        raise CalibrationError(
+            f"{path}: {of_another}: its arm {truth.robot.source} has {truth.n_joints} joints "
+            f"({', '.join(truth.joint_names)}), the calibration's {calibration.n_joints} "
+            f"({', '.join(calibration.joint_names)})")
+    q = calibration.random_configurations(20, seed=0)
+    zeros = np.zeros(calibration.n_parameters)
+    difference_mm = float(np.max(np.linalg.norm(
+        truth.positions_mm(zeros, q) - calibration.positions_mm(zeros, q), axis=1)))
+    if difference_mm > NOMINAL_TOLERANCE_MM:
+        raise CalibrationError(
+            f"{path}: {of_another}: its nominal arm {truth.robot.source} puts the tool up to "
+            f"{difference_mm:.4g} mm from the calibration's nominal.urdf at the same joints")

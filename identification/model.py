@@ -59,8 +59,9 @@ if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
     from .estimation import CalibrationResult
+    from .record import CalibrationRecord
 
-__all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "model_json"]
+__all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "model_json", "record_model"]
 
 Array = NDArray[np.float64]
 
@@ -321,6 +322,14 @@ class CalibratedModel:
     def corrected_joint_offsets(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """The same as :meth:`joint_corrections` (the name joint compensation calls)."""
         return self.joint_corrections(q_rad, payload_kg)
+
+
+def record_model(record: CalibrationRecord) -> CalibratedModel | None:
+    """The complete model of a calibration record: its model.json on its nominal robot; None
+    for a record without one (report.json version 2: geometric, calibrated.urdf is all of it)."""
+    if not record.model_json:
+        return None
+    return CalibratedModel.from_text(record.model_json, record.nominal_robot(), record._side_file(MODEL_JSON))
 
 
 def _read_targets(content: Any, n_identified: int,

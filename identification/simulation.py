@@ -97,6 +97,8 @@ class SimulatedExperiment:
             "true_errors": {n: float(v) for n, v in zip(ErrorModel(robot).names, self.true_x)},
             "instrument_rotation": self.instrument.rotation.tolist(),
             "instrument_translation_mm": self.instrument.translation_mm.tolist(),
+            "joint_terms": {"compliance_rad_per_nm": _listed(self.compliance_rad_per_nm),
+                            "harmonics_rad": _listed(self.harmonics_rad)},
             "heldout_true_mm": self.heldout_true_mm.tolist(),
         }
 
@@ -118,6 +120,10 @@ class SimulatedExperiment:
         return Path(directory)
 
 
+def _listed(values: NDArray[np.float64] | None) -> list[float] | None:
+    return None if values is None else [float(v) for v in values]
+
+
 def joint_deflections(em: ErrorModel, q_rad: NDArray[np.float64],
                       compliance: ArrayLike) -> NDArray[np.float64]:
     """dq = c * tau(q) (rad), tau the gravity torques of unit masses at the chain's link origins."""
@@ -126,6 +132,19 @@ def joint_deflections(em: ErrorModel, q_rad: NDArray[np.float64],
     full[:, em.q_indices] = q_rad
     tau = gravity_torques(model, full)[:, [model.joints[j].idx_v for j in em.chain]]
     return tau * np.asarray(compliance, float)
+
+
+def true_joint_angles(em: ErrorModel, q_rad: NDArray[np.float64], compliance_rad_per_nm: ArrayLike | None,
+                      harmonics_rad: ArrayLike | None) -> NDArray[np.float64]:
+    """The true arm's joint angles at commanded ``q_rad`` (N, n): bent under gravity by
+    :func:`joint_deflections` and shifted by first and second transmission harmonics
+    (sin q, cos q, sin 2q, cos 2q of each revolute joint, rad); None: no such error."""
+    out = np.asarray(q_rad, float)
+    if compliance_rad_per_nm is not None:
+        out = out + joint_deflections(em, q_rad, compliance_rad_per_nm)
+    if harmonics_rad is not None:
+        out = out + JointHarmonics(2).bind(em).basis(q_rad) @ np.asarray(harmonics_rad, float)
+    return out
 
 
 def random_errors(
@@ -392,17 +411,12 @@ def simulate(
     instrument = random_instrument(rng, distance_m)
     frozen = {j: (twin_rng.uniform(0.25, 0.75), width) for j, width in (frozen_joints or {}).items()}
     compliance = twin_rng.uniform(0.5, 1.5, em.n_joints) if deflection_mm > 0 else None
-    harmonic_terms = JointHarmonics(2).bind(em)
-    n_harmonics = len(harmonic_terms.parameters)
+    n_harmonics = len(JointHarmonics(2).bind(em).parameters)
     harmonics = (np.random.default_rng([seed, 3]).normal(0.0, harmonic_mrad * 1e-3, n_harmonics)
                  if harmonic_mrad > 0 else None)
 
     def true_joints(q: np.ndarray) -> np.ndarray:
-        """The true joint angles at commanded ``q``: with deflection and transmission errors."""
-        out = q if compliance is None else q + joint_deflections(em, q, compliance)
-        if harmonics is not None:
-            out = out + harmonic_terms.basis(q) @ harmonics
-        return out
+        return true_joint_angles(em, q, compliance, harmonics)
 
     def poses(n: int) -> NDArray[np.float64]:
         q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
