@@ -26,6 +26,7 @@ if TYPE_CHECKING:
     from identification.models import Payload
     from identification.record import CalibrationRecord
     from identification.simulation import SimulatedExperiment
+    from identification.urdf_gap import UrdfGap
     from identification.validation import Validation
     from identification.workflow import Calibration
     from ta40_pin.robot import Robot
@@ -307,9 +308,10 @@ def _written(out: Path) -> list[str]:
     return [str(out / name) for name in (*CALIBRATION_FILES, DH_FILE) if (out / name).exists()]
 
 
-def _warn(calibration: Calibration) -> None:
-    for warning in calibration.warnings:
-        print(f"warning: {warning}", file=sys.stderr)
+def _warn(calibration: Calibration, *more: str | None) -> None:
+    for warning in (*calibration.warnings, *more):
+        if warning:
+            print(f"warning: {warning}", file=sys.stderr)
 
 
 def _calibration_summary(record: CalibrationRecord, out: Path | None) -> dict:
@@ -418,6 +420,7 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
     from .error_model import ErrorModel
     from .outputs import check_output_dir
     from .record import CalibrationRecord
+    from .urdf_gap import urdf_gap, urdf_gap_warning
     from .workflow import calibrate_measurements, load_robot
 
     inputs = (args.data, args.urdf, args.circles)
@@ -438,12 +441,25 @@ def _cmd_calibrate(args: argparse.Namespace) -> int:
         circles=circles)
     record = CalibrationRecord.from_calibration(robot, calibration)
     record.write(out, force=args.force)
-    _warn(calibration)
+    gap = urdf_gap(record)
+    gap_warning = urdf_gap_warning(gap)
+    _warn(calibration, gap_warning)
     if args.json:
-        print(json.dumps({"out": str(out), **_calibration_summary(record, out)}, indent=1))
+        print(json.dumps({"out": str(out), **_calibration_summary(record, out), "urdf_gap": _gap_json(gap)},
+                         indent=1))
     else:
         _print_calibration(calibration, out)
+        if gap is not None and gap_warning is None:
+            print(gap.describe())
     return 0
+
+
+def _gap_json(gap: UrdfGap | None) -> dict | None:
+    """calibrated.urdf against the complete model (identification.urdf_gap), for --json."""
+    if gap is None:
+        return None
+    return {"model": gap.model, "rms_mm": gap.rms_mm, "max_mm": gap.max_mm, "n_poses": gap.n_poses,
+            "noise_mm": gap.noise_mm, "beyond_noise": gap.beyond_noise}
 
 
 def _payload(args: argparse.Namespace) -> Payload:

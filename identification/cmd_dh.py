@@ -8,21 +8,33 @@ __all__ = ["register"]
 
 
 def _cmd_export_dh(args: argparse.Namespace) -> int:
+    import sys
+
     from .dh_export import PARALLEL_DEG, export_calibration, max_difference_mm
     from .outputs import check_output_file
     from .record import CalibrationRecord
+    from .urdf_gap import urdf_gap, urdf_gap_warning
 
     out = check_output_file(args.out, inputs=(args.dir,))
     record = CalibrationRecord.read(args.dir)
     table = export_calibration(record)
     difference = max_difference_mm(table, record.calibrated_robot(), args.configurations)
+    gap = urdf_gap(record)
     table.write(out)
     hayati = [row.name for row in table.joints if row.hayati]
     print(f"wrote {out}: {len(table.joints)} joints, Hayati beta on "
           f"{', '.join(hayati) if hayati else 'no joint'} (axes parallel to the next within "
           f"{PARALLEL_DEG:g} deg)")
+    held = ("every error of the calibration is in the table" if gap is None else
+            f"the table holds the geometric part of the {gap.model} model only: its joint terms are in "
+            "model.json")
     print(f"largest tool-position difference to calibrated.urdf over {args.configurations} random "
-          f"configurations: {difference:.3g} mm (every error of the calibration is in the table)")
+          f"configurations: {difference:.3g} mm ({held})")
+    warning = urdf_gap_warning(gap)
+    if warning:
+        print(f"warning: {warning}", file=sys.stderr)
+    elif gap is not None:
+        print(gap.describe())
     return 0
 
 
