@@ -49,7 +49,7 @@ def main() -> None:
     rows = []
     for seed in range(args.seeds):
         experiment = simulate(em, 100, 200, noise_mm=0.05, seed=seed)
-        calibration = calibrate_measurements(robot, experiment.calibration)
+        calibration = calibrate_measurements(robot, experiment.calibration, model="geometric")
         record = CalibrationRecord.from_calibration(robot, calibration)
         calibrated = PinocchioPredictor(record.calibrated_robot())
         nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())

@@ -61,7 +61,7 @@ ROBOTS_PER_CASE = {"frozen": ("ta40", "ur5", "panda"), "18 poses": ("ta40", "ur5
 def compare(robot, calib: MeasurementSet, heldout: MeasurementSet) -> dict:
     start = time.perf_counter()
     try:
-        calibration = calibrate_measurements(robot, calib)
+        calibration = calibrate_measurements(robot, calib, model="geometric")
     except CalibrationError as err:
         return {"succeeded": False, "error": str(err)}
     seconds = time.perf_counter() - start

@@ -610,7 +610,7 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
               f"on every frame, seen by an instrument {distance_m:.2f} m away, noise {args.noise_mm} mm")
     simulation = _write_simulation(out / "data", robot, experiment, args.force)
     data = read_measurements(out / "data" / "calibration.csv", experiment.calibration.n_joints)
-    calibration = calibrate_measurements(robot, data)
+    calibration = calibrate_measurements(robot, data, model="geometric")  # the demo's arm is geometric
     record = CalibrationRecord.from_calibration(robot, calibration)
     record.write(out / "calibration", force=args.force)
     _warn(calibration)

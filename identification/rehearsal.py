@@ -135,7 +135,7 @@ def run_trial(setup: RehearsalSetup, index: int, seed: np.random.SeedSequence) -
     truth = instrument.apply(em.positions_mm(true_x, q_heldout))
     try:
         data = MeasurementSet(q, measured, f"<rehearsal trial {index + 1}>")
-        calibration = calibrate_measurements(robot, data)
+        calibration = calibrate_measurements(robot, data, model="geometric")  # the prediction's model
     except CalibrationError as err:
         return Trial(index, float("nan"), n_bad, 0, str(err))
     if not calibration.result.converged:

@@ -10,9 +10,9 @@ checked on held-out data by :func:`identification.validation.validate`.
 
 Defaults are the command line's: position measurement, analytical elimination with a
 1 mm on-axis tolerance, parameters the data cannot determine kept at nominal (with a
-warning naming them and why), blunders left out when cross-validation agrees; but the
-model: ``model="geometric"`` here, while ``ta40-calib calibrate`` chooses it by
-cross-validation (``model="auto"``, :mod:`identification.models.selection`).
+warning naming them and why), blunders left out when cross-validation agrees, and the
+model chosen by cross-validation (``model="auto"``, :mod:`identification.models.selection`):
+this function and ``ta40-calib calibrate`` give the same answer on the same data.
 """
 
 from __future__ import annotations
@@ -159,7 +159,7 @@ def calibrate_measurements(
     axis_tolerance_mm: float = 1.0,
     force: bool = False,
     measurement: MeasurementModel | str | None = None,
-    model: str = "geometric",
+    model: str = "auto",
     payload: Payload | None = None,
     masses: str = "auto",
     cv_folds: int = DEFAULT_FOLDS,

@@ -625,7 +625,7 @@ ur5 = load_robot(data_dir / "robot.urdf")
 calib = read_measurements(data_dir / "calib.csv", 6)
 valid = read_measurements(data_dir / "valid.csv", 6)
 test = read_measurements(data_dir / "test.csv", 6)
-ur5_calibration = calibrate_measurements(ur5, calib)
+ur5_calibration = calibrate_measurements(ur5, calib, model="geometric")
 ur5_result = ur5_calibration.result
 ur5_em = ur5_result.error_model
 print(f"outliers left out: {[(o.row, round(o.distance_mm, 3)) for o in ur5_calibration.outliers]}"
@@ -699,7 +699,7 @@ plt.show()
 
 # %%
 every_10th = MeasurementSet(calib.q_rad[::10], calib.positions_mm[::10])
-default_50 = calibrate_measurements(ur5, every_10th).result
+default_50 = calibrate_measurements(ur5, every_10th, model="geometric").result
 plain_50 = plain_fit(ErrorModel(ur5), every_10th.q_rad, every_10th.positions_mm)
 held_out_50 = {
     "calibrate_measurements (default)": rms(default_50.predict_mm(valid.q_rad) - valid.positions_mm),

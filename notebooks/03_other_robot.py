@@ -314,7 +314,8 @@ print(f"{'axis_tolerance_mm':>17} {'identified':>10} {'condition':>9} "
       f"{'frame6.rot_x (mrad)':>22} {'held-out vs truth (mm)':>23}")
 near_fits = {}
 for tolerance_mm in (1.0, 0.0):
-    fit = calibrate_measurements(em_near.robot, near.calibration, axis_tolerance_mm=tolerance_mm).result
+    fit = calibrate_measurements(em_near.robot, near.calibration, axis_tolerance_mm=tolerance_mm,
+                                 model="geometric").result
     near_fits[tolerance_mm] = fit
     tilt = fit.estimates.get("frame6.rot_x")
     shown = "eliminated" if tilt is None else f"{tilt[0] * 1e3:+.2f} +- {tilt[1] * 1e3:.2f}"
@@ -401,7 +402,7 @@ ta40_calib("validate", work / "cli" / "calibrated.urdf", work / "heldout.csv")
 robot_from_file = load_robot(work / "panda_reflector.urdf", "reflector")
 calib = read_measurements(work / "calibration.csv", n_joints=ErrorModel(robot_from_file).n_joints)
 heldout = read_measurements(work / "heldout.csv", n_joints=calib.n_joints)
-calibration = calibrate_measurements(robot_from_file, calib)  # outlier rejection on
+calibration = calibrate_measurements(robot_from_file, calib, model="geometric")  # outlier rejection on
 write_calibration(work / "api", robot_from_file, calibration)
 check = validate(work / "api" / "calibrated.urdf", heldout, robot_from_file)
 
@@ -503,8 +504,8 @@ write_measurements(work / "calibration_outliers.csv",
                    MeasurementSet(calib.q_rad, displaced_mm), note + "; 5 rows displaced by 5 mm")
 dirty = read_measurements(work / "calibration_outliers.csv", n_joints=calib.n_joints)
 
-robust = calibrate_measurements(robot_from_file, dirty)
-plain = calibrate_measurements(robot_from_file, dirty, reject_outliers=False)
+robust = calibrate_measurements(robot_from_file, dirty, model="geometric")
+plain = calibrate_measurements(robot_from_file, dirty, reject_outliers=False, model="geometric")
 print("injected rows:            ", [int(i) + 1 for i in injected])
 print("reported (row, line, mm): ", [(o.row, o.line, round(o.distance_mm, 2)) for o in robust.outliers])
 print("the same rows:", {o.row for o in robust.outliers} == {int(i) + 1 for i in injected})

@@ -168,7 +168,8 @@ def true_arm(q_rad):
 
 
 measured = true_arm(plan.q_rad) + rng.normal(0.0, NOISE_MM, (len(plan.q_rad), 3))
-calibration = calibrate_measurements(robot, MeasurementSet(plan.q_rad, measured, "<planned poses>"))
+calibration = calibrate_measurements(robot, MeasurementSet(plan.q_rad, measured, "<planned poses>"),
+                                     model="geometric")
 record = CalibrationRecord.from_calibration(robot, calibration)
 q_check = em.random_configurations(300, seed=99)
 calibrated = PinocchioPredictor(record.calibrated_robot())

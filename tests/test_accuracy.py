@@ -20,7 +20,8 @@ from identification.workflow import calibrate_measurements, load_robot
 def _record() -> CalibrationRecord:
     robot = load_robot()
     experiment = simulate(ErrorModel(robot), 80, 5, seed=21)
-    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration))
+    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration,
+                                                                            model="geometric"))
 
 
 def test_the_covariance_rebuilt_from_the_record_has_the_fits_standard_deviations():

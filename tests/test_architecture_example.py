@@ -89,7 +89,7 @@ def test_the_pipeline_runs_the_example_and_the_stated_noise_pays_off(example):
 
     from identification.workflow import calibrate_measurements
 
-    plain = calibrate_measurements(robot, data, measurement=PointMeasurement()).result
+    plain = calibrate_measurements(robot, data, measurement=PointMeasurement(), model="geometric").result
     q_val = em.random_configurations(200, 100)
     truth = em.positions_mm(true_x, q_val) + TRACKER_MM
     tracker_error, plain_error = rms(result.predict_mm(q_val) - truth), rms(plain.predict_mm(q_val) - truth)

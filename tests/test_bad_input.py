@@ -664,7 +664,7 @@ def test_data_that_determine_no_parameter_are_refused_instead_of_crashing_the_so
     monkeypatch.setattr(workflow, "undetermined_parameters", lambda *args: tuple(everything))
     with pytest.raises(CalibrationError, match=r"^<simulated calibration>: these data determine none of "
                                                r"the 25 identifiable parameters \(too few poses, say\)$"):
-        workflow.calibrate_measurements(em.robot, experiment.calibration)
+        workflow.calibrate_measurements(em.robot, experiment.calibration, model="geometric")
 
 
 def test_errors_carry_their_data_through_the_layers_that_name_the_file(experiment):
@@ -678,17 +678,17 @@ def test_errors_carry_their_data_through_the_layers_that_name_the_file(experimen
     q = experiment.calibration.q_rad
     line = np.outer(np.linspace(0.0, 1500.0, len(q)), [1.0, 2.0, 2.0]) + [2000.0, 0.0, 500.0]
     with pytest.raises(RegistrationError) as caught:
-        calibrate_measurements(robot, MeasurementSet(q, line, "line.csv"))
+        calibrate_measurements(robot, MeasurementSet(q, line, "line.csv"), model="geometric")
     assert (caught.value.source, caught.value.n_poses) == ("line.csv", len(q))
     assert str(caught.value).startswith("line.csv: the measured points are (nearly) on a line")
 
     five = MeasurementSet(q[:, :5], experiment.calibration.positions_mm, "five.csv")  # a six-joint arm
     with pytest.raises(DataFileError) as caught:
-        calibrate_measurements(robot, five)
+        calibrate_measurements(robot, five, model="geometric")
     assert caught.value.path == "five.csv" and str(caught.value).startswith("five.csv: 5 joint columns")
 
     with pytest.raises(DataFileError, match="a pose measurement needs orientations") as caught:
-        calibrate_measurements(robot, experiment.calibration, measurement="pose")
+        calibrate_measurements(robot, experiment.calibration, measurement="pose", model="geometric")
     assert caught.value.path == experiment.calibration.source
 
 

@@ -68,9 +68,9 @@ def test_a_scale_no_unit_explains_is_refused(tmp_path, experiment):
 
 def test_a_scale_of_a_few_percent_warns_that_the_fit_absorbs_it(experiment):
     data = MeasurementSet(experiment.calibration.q_rad, experiment.calibration.positions_mm * 1.02, "s.csv")
-    calibration = calibrate_measurements(load_ta40(), data)
+    calibration = calibrate_measurements(load_ta40(), data, model="geometric")
     assert any("best scaled by 1.0" in w and "absorbs it" in w for w in calibration.warnings)
-    plain = calibrate_measurements(load_ta40(), experiment.calibration)
+    plain = calibrate_measurements(load_ta40(), experiment.calibration, model="geometric")
     assert not any("best scaled" in w for w in plain.warnings)
 
 
@@ -90,8 +90,8 @@ def test_an_estimate_no_real_arm_has_is_refused_unless_forced(experiment):
     data = MeasurementSet(experiment.calibration.q_rad, p, "tilted.csv")
     with pytest.raises(ImplausibleEstimateError, match=r"^tilted.csv: the fit puts frame3.rot_x at 8 deg, "
                        r"beyond 5 deg.*--force to accept it"):
-        calibrate_measurements(em.robot, data)
-    forced = calibrate_measurements(em.robot, data, force=True)
+        calibrate_measurements(em.robot, data, model="geometric")
+    forced = calibrate_measurements(em.robot, data, force=True, model="geometric")
     assert forced.result.estimates["frame3.rot_x"][0] == pytest.approx(np.radians(8.0), abs=1e-3)
     assert any("accepted with --force: frame3.rot_x" in w for w in forced.warnings)
 

@@ -22,7 +22,8 @@ from .conftest import pinocchio_tool_positions_mm as _forward_mm
 def _record() -> CalibrationRecord:
     robot = load_robot()
     experiment = simulate(ErrorModel(robot), 60, 5, seed=4)
-    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration))
+    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration,
+                                                                            model="geometric"))
 
 
 def _targets(n: int, seed: int) -> np.ndarray:
@@ -115,7 +116,8 @@ def test_on_the_real_ur5_calibration_every_measured_held_out_point_is_reached_an
     from .conftest import UR5_DATA
 
     robot = load_robot(UR5_DATA / "robot.urdf")
-    calibration = calibrate_measurements(robot, read_measurements(UR5_DATA / "calib.csv", 6))
+    calibration = calibrate_measurements(robot, read_measurements(UR5_DATA / "calib.csv", 6),
+                                         model="geometric")
     record = CalibrationRecord.from_calibration(robot, calibration)
     valid = read_measurements(UR5_DATA / "valid.csv", 6)
     calibrated = PinocchioPredictor(record.calibrated_robot())

@@ -27,7 +27,7 @@ def test_a_torso_that_hardly_moves_is_named_and_its_parameters_kept_at_nominal(n
     robot = load_robot(robot.urdf, robot.tool_frame) if name != "ta40" else load_robot()
     em = ErrorModel(robot)
     ex = simulate(em, n_poses=100, n_heldout=300, noise_mm=0.05, seed=3, frozen_joints={0: 1e-4})
-    calibration = calibrate_measurements(robot, ex.calibration)
+    calibration = calibrate_measurements(robot, ex.calibration, model="geometric")
     assert calibration.result.converged and calibration.fixed
     assert {u.cause for u in calibration.undetermined} == {"joint"}
     assert all("(q1) moves by only" in u.reason for u in calibration.undetermined)
@@ -37,7 +37,7 @@ def test_a_torso_that_hardly_moves_is_named_and_its_parameters_kept_at_nominal(n
     ref = plain_fit(em, ex.calibration.q_rad, ex.calibration.positions_mm)
     assert ours <= 1.01 * _rms(ref.predict_mm(ex.heldout.q_rad), ex.heldout.positions_mm)
     with pytest.raises(UnobservableError, match=r"cannot determine .*q1\) moves by only"):
-        calibrate_measurements(robot, ex.calibration, strict=True)
+        calibrate_measurements(robot, ex.calibration, strict=True, model="geometric")
 
 
 def test_a_redundant_parameter_left_in_is_called_structural_and_the_fit_still_converges():
@@ -64,7 +64,7 @@ def test_the_wrist_centre_as_tool_is_structural_not_the_poses_fault():
     em = ErrorModel(robot)
     assert analytical_elimination(em).count == 19
     ex = simulate(em, n_poses=80, n_heldout=1, noise_mm=0.05, seed=1)
-    calibration = calibrate_measurements(robot, ex.calibration)
+    calibration = calibrate_measurements(robot, ex.calibration, model="geometric")
     assert calibration.undetermined == () and calibration.result.identifiable.count == 19
     assert not any("varied poses" in w for w in calibration.warnings)
 

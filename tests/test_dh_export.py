@@ -33,7 +33,8 @@ def _robot(name: str):
 def _record(name: str) -> CalibrationRecord:
     robot = _robot(name)
     experiment = simulate(ErrorModel(robot), 60, 5, seed=3)
-    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration))
+    return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration,
+                                                                            model="geometric"))
 
 
 @pytest.fixture(params=["ta40", "ur5", "panda"])

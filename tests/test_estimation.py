@@ -153,7 +153,7 @@ def test_real_ur5_calibration_matches_the_peers_accuracy(ur5_plain_rms_mm):
     robot = load_robot(UR5_DATA / "robot.urdf")
     calib = read_measurements(UR5_DATA / "calib.csv", 6)
     valid = read_measurements(UR5_DATA / "valid.csv", 6)
-    result = calibrate_measurements(robot, calib).result
+    result = calibrate_measurements(robot, calib, model="geometric").result
     assert result.converged and result.identifiable.count == 25
     nominal = ErrorModel(robot).positions_mm(np.zeros(42), valid.q_rad)
     before = register_points(nominal, valid.positions_mm).apply(nominal)
@@ -169,7 +169,7 @@ def test_written_calibration_validates_like_the_in_memory_one(tmp_path):
     robot = load_robot(UR5_DATA / "robot.urdf")
     calib = read_measurements(UR5_DATA / "calib.csv", 6)
     valid = read_measurements(UR5_DATA / "valid.csv", 6)
-    calibration = calibrate_measurements(robot, calib)
+    calibration = calibrate_measurements(robot, calib, model="geometric")
     result = calibration.result
     write_calibration(tmp_path / "out", robot, calibration)
     check = validate(tmp_path / "out" / "calibrated.urdf", valid, robot)

@@ -236,7 +236,7 @@ def test_pose_rows_without_orientation_count_their_position_only(em, tmp_path):
     write_measurements(tmp_path / "mixed.csv", data)
     back = read_measurements(tmp_path / "mixed.csv", 6)
     assert np.isnan(back.orientations_xyzw[::2]).all() and np.isfinite(back.orientations_xyzw[1::2]).all()
-    result = calibrate_measurements(em.robot, back, reject_outliers=False).result
+    result = calibrate_measurements(em.robot, back, reject_outliers=False, model="geometric").result
     assert result.identifiable.count == 30 and result.converged
     assert np.abs(result.predict_mm(ex.heldout.q_rad) - ex.heldout_true_mm).max() < 1e-6
     assert int(result.observed.sum()) == 40 * 3 + 20 * 3
@@ -494,7 +494,7 @@ def test_a_planes_file_needs_three_non_parallel_planes(em, tmp_path):
     (tmp_path / "two.csv").write_text(text)
     data = read_measurements(tmp_path / "two.csv", 6)
     with pytest.raises(CalibrationError, match=r"touches of 2 plane\(s\).*three or more non-parallel"):
-        calibrate_measurements(em.robot, data)
+        calibrate_measurements(em.robot, data, model="geometric")
     (tmp_path / "bad.csv").write_text("q1,q2,q3,q4,q5,q6,plane\n0,0,0,0,0,0,1.5\n")
     with pytest.raises(CalibrationError, match="line 2, column plane: the plane id of data row 1 is 1.5"):
         read_measurements(tmp_path / "bad.csv", 6)

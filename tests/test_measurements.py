@@ -110,7 +110,7 @@ def test_full_pose_identifies_30_ta40_parameters_and_recovers_them_from_noise_fr
     em = ErrorModel(load_ta40())
     ex = simulate(em, n_poses=40, n_heldout=50, noise_mm=0.0, seed=5, measurement="pose",
                   rotation_noise_deg=0.0)
-    calibration = calibrate_measurements(em.robot, ex.calibration, reject_outliers=False)
+    calibration = calibrate_measurements(em.robot, ex.calibration, reject_outliers=False, model="geometric")
     result = calibration.result
     assert result.identifiable.count == 30 and result.converged
     assert _held_out_rms(result, ex) < 1e-6
@@ -132,7 +132,8 @@ def test_full_pose_accuracy_is_at_the_cramer_rao_level():
     squared, predicted, dof = 0.0, 0.0, 0.0
     for seed in range(6):
         ex = simulate(em, n_poses=60, n_heldout=200, noise_mm=0.05, seed=seed, measurement="pose")
-        result = calibrate_measurements(em.robot, ex.calibration, reject_outliers=False).result
+        result = calibrate_measurements(em.robot, ex.calibration, reject_outliers=False,
+                                        model="geometric").result
         squared += _held_out_rms(result, ex) ** 2
         cov = result.covariance / result.noise_scale**2  # the stated noise model, s = 1
         jac = em.jacobian(result.x, ex.heldout.q_rad, columns=result.identifiable.indices)
@@ -157,7 +158,7 @@ def test_blunders_in_full_pose_data_are_found():
     positions[[4, 50]] += [[5.0, 0, 0], [0, -8.0, 0]]
     data = MeasurementSet(ex.calibration.q_rad, positions, "blunders.csv",
                           orientations_xyzw=ex.calibration.orientations_xyzw)
-    calibration = calibrate_measurements(em.robot, data)
+    calibration = calibrate_measurements(em.robot, data, model="geometric")
     assert [o.row for o in calibration.outliers] == [5, 51]
 
 

@@ -90,7 +90,7 @@ def test_library_calls_run_with_one_blas_thread_and_restore_the_callers(monkeypa
     experiment = simulate(ErrorModel(robot), 60, 1, noise_mm=0.05, seed=0)
     with threadpool_limits(limits=2):
         before = {pool["num_threads"] for pool in threadpool_info()}
-        calibrate_measurements(robot, experiment.calibration)
+        calibrate_measurements(robot, experiment.calibration, model="geometric")
         estimation.calibrate(ErrorModel(robot), experiment.calibration.q_rad,
                              experiment.calibration.positions_mm)
         after = {pool["num_threads"] for pool in threadpool_info()}

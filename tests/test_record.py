@@ -49,7 +49,7 @@ def ta40():
     measured += np.random.default_rng(2).normal(0.0, 0.05, measured.shape)
     measured[[r - 1 for r in OUTLIER_ROWS]] += [[6.0, 0.0, 0.0], [0.0, 0.0, -5.0]]
     data = MeasurementSet(q, measured, "sim.csv", tuple(range(2, 62)))
-    calibration = calibrate_measurements(robot, data)
+    calibration = calibrate_measurements(robot, data, model="geometric")
     assert [o.row for o in calibration.outliers] == list(OUTLIER_ROWS) and calibration.undetermined
     return robot, calibration, experiment
 
@@ -57,7 +57,8 @@ def ta40():
 @pytest.fixture(scope="module")
 def ur5():
     robot = load_robot(UR5_DATA / "robot.urdf")
-    calibration = calibrate_measurements(robot, read_measurements(UR5_DATA / "calib.csv", 6))
+    calibration = calibrate_measurements(robot, read_measurements(UR5_DATA / "calib.csv", 6),
+                                         model="geometric")
     return robot, calibration, read_measurements(UR5_DATA / "valid.csv", 6)
 
 
@@ -123,7 +124,7 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
 def test_a_pose_calibration_records_its_measurement_and_noise(tmp_path):
     robot = load_robot()
     experiment = simulate(ErrorModel(robot), 40, 1, noise_mm=0.05, seed=2, measurement="pose")
-    calibration = calibrate_measurements(robot, experiment.calibration)
+    calibration = calibrate_measurements(robot, experiment.calibration, model="geometric")
     record = CalibrationRecord.from_calibration(robot, calibration)
     model = calibration.result.measurement
     assert record.measurement.kind == "pose"
@@ -335,7 +336,8 @@ def test_the_page_shows_markup_in_file_names_as_text(tmp_path, ta40):
     write_measurements(data_file, calibration.data)
     data = read_measurements(data_file, 6)
     hostile_robot = Robot(robot.model, robot.tool_frame, f"{HOSTILE}.urdf", robot.urdf)
-    record = CalibrationRecord.from_calibration(hostile_robot, calibrate_measurements(robot, data))
+    record = CalibrationRecord.from_calibration(hostile_robot, calibrate_measurements(robot, data,
+                                                                                      model="geometric"))
     assert record.data.file == str(data_file) and record.robot.urdf == f"{HOSTILE}.urdf"
     page = write_report(record, tmp_path / "rep")
     text = page.read_text(encoding="utf-8")

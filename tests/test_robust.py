@@ -178,7 +178,7 @@ def test_model_error_candidates_are_kept_when_leaving_them_out_does_not_help(em)
 def test_few_poses_never_turn_a_solvable_problem_into_a_refused_one(em):
     for seed in range(4):
         ex = simulate(em, n_poses=18, n_heldout=200, noise_mm=0.3, seed=seed)
-        calibration = calibrate_measurements(em.robot, ex.calibration)
+        calibration = calibrate_measurements(em.robot, ex.calibration, model="geometric")
         assert calibration.result.converged and calibration.outliers == ()
         assert np.all(np.isfinite(calibration.result.std))
 
@@ -188,11 +188,11 @@ def test_workflow_reports_outlier_rows_one_based_and_can_be_turned_off(em):
     measured = ex.calibration.positions_mm.copy()
     measured[[0, 41]] += [6.0, 0.0, 0.0]
     data = MeasurementSet(ex.calibration.q_rad, measured, "sim.csv", tuple(range(3, 83)))
-    calibration = calibrate_measurements(em.robot, data)
+    calibration = calibrate_measurements(em.robot, data, model="geometric")
     assert [o.row for o in calibration.outliers] == [1, 42]
     assert [o.line for o in calibration.outliers] == [3, 44]
     assert calibration.result.n_poses == 78
-    everything = calibrate_measurements(em.robot, data, reject_outliers=False)
+    everything = calibrate_measurements(em.robot, data, reject_outliers=False, model="geometric")
     assert everything.outliers == () and everything.result.n_poses == 80
 
 
@@ -212,7 +212,8 @@ def test_real_ur5_with_injected_outliers_keeps_its_clean_accuracy():
     direction = rng.normal(size=(25, 3))
     direction /= np.linalg.norm(direction, axis=1)[:, None]
     measured[bad] += direction * rng.uniform(2.0, 10.0, 25)[:, None]
-    calibration = calibrate_measurements(robot, MeasurementSet(calib.q_rad, measured, "ur5+outliers"))
+    calibration = calibrate_measurements(robot, MeasurementSet(calib.q_rad, measured, "ur5+outliers"),
+                                         model="geometric")
     assert {o.row - 1 for o in calibration.outliers} == set(bad.tolist())
     held_out = np.linalg.norm(calibration.result.predict_mm(valid.q_rad) - valid.positions_mm, axis=1)
     clean = np.setdiff1d(np.arange(len(measured)), bad)

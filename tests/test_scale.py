@@ -29,7 +29,7 @@ def calibrated(tmp_path_factory):
     measured[[10, 77]] += [[8.0, 0.0, 0.0], [0.0, -6.0, 3.0]]
     data = MeasurementSet(experiment.calibration.q_rad, measured, "sim.csv",
                           tuple(range(3, 123)))  # as if two comment lines and a header came first
-    calibration = calibrate_measurements(robot, data)
+    calibration = calibrate_measurements(robot, data, model="geometric")
     out = tmp_path_factory.mktemp("scale") / "cal"
     write_calibration(out, robot, calibration)
     return out, calibration

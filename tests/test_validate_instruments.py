@@ -311,7 +311,7 @@ def test_older_reports_read_their_sigma_in_the_unit_it_was_in(em, tmp_path):
             ("camera", simulate_camera(em, TARGETS_MM, intrinsics, 60, 1, seed=3).calibration,
              CameraMeasurement(intrinsics, 2)),
             ("point", simulate(em, 60, 1, 0.05, seed=6).calibration, None)):
-        calibration = calibrate_measurements(robot, data, measurement=measurement)
+        calibration = calibrate_measurements(robot, data, measurement=measurement, model="geometric")
         record = CalibrationRecord.from_calibration(robot, calibration)
         unit = "px" if kind == "camera" else "mm"
         assert (record.sigma, record.sigma_unit) == (calibration.result.sigma_mm, unit)

@@ -59,7 +59,7 @@ def ta40_dir(tmp_path_factory):
     measured[OUTLIER_ROW] += [6.0, -3.0, 2.0]
     data = dataclasses.replace(experiment.calibration, positions_mm=measured)
     out = tmp_path_factory.mktemp("view") / "ta40"
-    write_calibration(out, robot, calibrate_measurements(robot, data))
+    write_calibration(out, robot, calibrate_measurements(robot, data, model="geometric"))
     return out
 
 
@@ -69,7 +69,7 @@ def ur5_dir(tmp_path_factory):
     robot = load_robot(UR5_DATA / "robot.urdf")
     data = read_measurements(UR5_DATA / "calib.csv", 6)
     out = tmp_path_factory.mktemp("view") / "ur5"
-    write_calibration(out, robot, calibrate_measurements(robot, data))
+    write_calibration(out, robot, calibrate_measurements(robot, data, model="geometric"))
     return out
 
 
