@@ -18,7 +18,7 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     from ta40_pin.robot import Robot
     from ta40_pin.urdf_gen import write_text_atomic
 
-    from .compensation import TOLERANCE_MM, ModelPredictor, PinocchioPredictor, compensate
+    from .compensation import TOLERANCE_MM, ModelPredictor, PinocchioPredictor, compensate, require_tool_point
     from .data import read_columns
     from .outputs import check_output_file
     from .record import CalibrationRecord
@@ -27,6 +27,7 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     directory = calibrated_path if calibrated_path.is_dir() else calibrated_path.parent
     out = check_output_file(args.out, inputs=(args.targets, args.calibrated))
     record = CalibrationRecord.read(directory)
+    require_tool_point(record)
     robot = (record.calibrated_robot() if calibrated_path.is_dir()
              else Robot.from_urdf(calibrated_path, record.robot.tool_frame))
     targets, lines = read_columns(args.targets, TARGET_COLUMNS, "targets")

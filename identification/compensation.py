@@ -38,7 +38,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from ta40_pin.errors import InputShapeError
+from ta40_pin.errors import CalibrationError, InputShapeError
 from ta40_pin.robot import Robot
 
 from .error_model import ErrorModel
@@ -48,7 +48,7 @@ if TYPE_CHECKING:
     from .record import CalibrationRecord
 
 __all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "ModelPredictor", "Compensation", "compensate",
-           "grid_starts", "reachable", "record_predictor"]
+           "grid_starts", "reachable", "record_predictor", "require_tool_point"]
 
 Array = NDArray[np.float64]
 
@@ -115,10 +115,23 @@ def record_predictor(record: CalibrationRecord, payload_kg: float | None = None)
     from .model import record_model
     from .models.nongeometric import NonGeometricModel
 
+    require_tool_point(record)
     model = record_model(record)
     if model is None or not isinstance(model.error_model, NonGeometricModel):
         return PinocchioPredictor(record.calibrated_robot())
     return ModelPredictor(model, model.n_joints, payload_kg)
+
+
+def require_tool_point(record: CalibrationRecord) -> None:
+    """Refuse a calibration whose data do not determine its tool point: reflectors or camera
+    targets, whose estimated offsets take up the tool frame's errors."""
+    kind = record.measurement.kind
+    if kind in ("reflectors", "camera"):
+        seen = "reflectors" if kind == "reflectors" else "camera targets"
+        raise CalibrationError(
+            f"{record.source}: a calibration from {kind} readings determines where its {seen} are "
+            "(ta40-calib predict), not the tool point, whose errors are in their offsets: a tool-point "
+            "target (compensate, ISO 9283) needs a point, pose or planes calibration")
 
 
 def grid_starts(lower_rad: Array, upper_rad: Array, per_joint: int = 3) -> Array:

@@ -22,6 +22,7 @@ simulated true arm with repeated-measurement noise.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -191,8 +192,7 @@ def predicted_iso9283(record: CalibrationRecord, steps: int = 4) -> tuple[Cube, 
     registration = record.registration.transform()
     calibrated = record_predictor(record)
     nominal = PinocchioPredictor(nominal_robot, registration)
-    cube = largest_cube(PinocchioPredictor(nominal_robot), em.lower_rad, em.upper_rad,
-                        np.array([0.55 * em.reach_mm, 0.0, 0.0]), em.reach_mm, steps)
+    cube = _report_cube(record.nominal_urdf, record.robot.tool_frame, steps)
     targets = registration.apply(cube_test_points(cube))
     commands = compensate(calibrated, nominal, targets, em.lower_rad, em.upper_rad)
     expected = _expected_error_mm(record, commands.q_rad)
@@ -201,6 +201,20 @@ def predicted_iso9283(record: CalibrationRecord, steps: int = 4) -> tuple[Cube, 
         miss = np.linalg.norm(calibrated(commands.nominal_q_rad[j])[0] - target)
         poses.append(PredictedPose(f"P{j + 1}", target, float(miss), float(expected[j])))
     return cube, tuple(poses)
+
+
+@functools.lru_cache(maxsize=4)
+def _report_cube(nominal_urdf: str, tool_frame: str, steps: int) -> Cube:
+    """The report's test cube: the largest about 55% of the reach along the base x axis. It
+    depends on the nominal arm alone, so the reports of one robot share it."""
+    from ta40_pin.robot import Robot
+
+    from .compensation import PinocchioPredictor
+
+    nominal_robot = Robot.from_urdf(nominal_urdf, tool_frame)  # read before by the record: valid
+    em = ErrorModel(nominal_robot)
+    return largest_cube(PinocchioPredictor(nominal_robot), em.lower_rad, em.upper_rad,
+                        np.array([0.55 * em.reach_mm, 0.0, 0.0]), em.reach_mm, steps)
 
 
 def _expected_error_mm(record: CalibrationRecord, q_rad: Array) -> Array:
@@ -248,11 +262,17 @@ def read_truth(path: str, record: CalibrationRecord) -> Truth:
     """The true arm of truth.json at ``path``, refused unless it is of the record's robot: the
     same joints (count and names) and the same nominal arm (tool positions within
     :data:`NOMINAL_TOLERANCE_MM` at random configurations), as ``validate`` refuses
-    held-out data of another robot."""
+    held-out data of another robot. A planes calibration is refused: its frame is its
+    planes', in which the truth's arm is not known."""
     import json
 
     from .workflow import load_robot
 
+    if record.measurement.kind == "planes":
+        raise CalibrationError(
+            f"{path}: a planes calibration places the arm in its planes' frame, which the touches fix and "
+            "a simulated truth does not share (the planes take up the base's errors): test it with "
+            "--measurements, repeated measurements in that frame")
     try:
         truth = json.loads(open(path, encoding="utf-8").read())
         robot_info = truth["robot"]
