@@ -374,6 +374,21 @@ class ErrorModel:
         out[:, :3, 3] /= _MM
         return out
 
+    def placements_per_pose(self, x_poses: NDArray[np.float64], q: NDArray[np.float64]
+                            ) -> NDArray[np.float64]:
+        """:meth:`placements` with errors of their own at every pose, ``x_poses`` (N, 6(n+1))
+        (a generalized compliance), on one Pinocchio data: (N, 4, 4), translations in mm."""
+        aug, fid, joint_q, _, _ = self._augmented
+        data = aug.createData()
+        out = np.empty((len(q), 4, 4))
+        for i, (xi, qi) in enumerate(zip(x_poses, q)):
+            qa = self._augmented_q(xi)
+            qa[joint_q] = qi
+            pin.forwardKinematics(aug, data, qa)
+            out[i] = pin.updateFramePlacement(aug, data, fid).homogeneous
+        out[:, :3, 3] /= _MM
+        return out
+
     def positions_mm(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None
                      ) -> NDArray[np.float64]:
         """Tool positions (N, 3) in mm in the root frame, for the arm with errors ``x``

@@ -239,8 +239,7 @@ class NonGeometricModel(ErrorModel):
         q_bent = self._bent(x, q_rad, payload_kg)
         if not self.has_frame_terms:
             return self.geometric.placements(np.asarray(x, float)[: self.n_geometric], q_bent)
-        errors = self.frame_errors(x, q_rad, payload_kg)
-        return np.concatenate([self.geometric.placements(e, qi[None]) for e, qi in zip(errors, q_bent)])
+        return self.geometric.placements_per_pose(self.frame_errors(x, q_rad, payload_kg), q_bent)
 
     def positions_mm(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         if self.has_frame_terms:
