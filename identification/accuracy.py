@@ -50,6 +50,7 @@ from ta40_pin.errors import CalibrationError
 from .error_model import ErrorModel
 from .linalg import pose_blocks
 from .measurements import MeasurementModel, PoseMeasurement, measurement_model
+from .models.residual_gp import ResidualGP
 from .redundancy import IdentifiableSet, analytical_elimination
 from .workspace import JointRange, workspace_poses
 
@@ -98,20 +99,31 @@ def _information(em: ErrorModel, q_rad: Array, columns: list[int], model: Measur
 def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int], x: Array | None = None,
                             n_workspace: int = 500, n_draws: int = 4000, seed: int = 0,
                             n_poses: int = 0, workspace_q_rad: Array | None = None,
-                            sigma_mm: float | None = None) -> AccuracyPrediction:
+                            sigma_mm: float | None = None,
+                            residual_variance_mm2: Array | None = None) -> AccuracyPrediction:
     """The prediction (module docstring) of an estimate with ``covariance`` of ``columns``
     over the poses ``workspace_q_rad`` (None: ``n_workspace`` within the joint limits); with
-    the fit's scatter ``sigma_mm`` per coordinate, the measured held-out figures too."""
+    the fit's scatter ``sigma_mm`` per coordinate, the measured held-out figures too.
+
+    ``residual_variance_mm2`` (one per workspace pose): a residual model's own variance per
+    coordinate at each pose (a residual GP's latent variance, the same in x, y and z), added
+    to the model's error: to each pose's error and draws, and, as its mean, to the bound of
+    one calibration's RMS."""
     x = np.zeros(em.n_parameters) if x is None else x
     q = em.random_configurations(n_workspace, seed=seed + 1) if workspace_q_rad is None else workspace_q_rad
     jv = em.jacobian(x, q, columns=columns)
     per_pose = np.einsum("nip,pq,niq->n", jv, covariance, jv)
+    residual = np.zeros(len(q)) if residual_variance_mm2 is None else np.asarray(residual_variance_mm2, float)
+    per_pose = per_pose + 3.0 * residual
     rng = np.random.default_rng([seed, 11])
     factor = np.linalg.cholesky(covariance + 1e-18 * np.trace(covariance) * np.eye(len(columns)))
     delta = rng.standard_normal((n_draws, len(columns))) @ factor.T
     moment = np.einsum("nip,niq->pq", jv, jv) / len(q)
-    rms_draws = np.sqrt(np.einsum("kp,pq,kq->k", delta, moment, delta))
+    rms_draws = np.sqrt(np.einsum("kp,pq,kq->k", delta, moment, delta) + 3.0 * residual.mean())
     model_errors = np.einsum("nip,kp->kni", jv, delta[:500])
+    if residual.any():
+        gp_draws = rng.standard_normal(model_errors.shape) * np.sqrt(residual)[None, :, None]
+        model_errors = model_errors + gp_draws
     errors = np.linalg.norm(model_errors, axis=2)
     measured = None if sigma_mm is None else _measured(model_errors, per_pose, sigma_mm, rng)
     return AccuracyPrediction(
@@ -146,15 +158,33 @@ def record_prediction(record: CalibrationRecord,
         q, where = record_workspace(record, workspace, em)
     else:
         q, where = np.asarray(workspace, float), f"{len(workspace)} given poses"
+    gp = _residual_gp(record)
     return predict_from_covariance(em, covariance, columns, x, n_poses=record.n_poses, workspace_q_rad=q,
-                                   sigma_mm=record_scatter_mm(record)), where
+                                   sigma_mm=record_scatter_mm(record),
+                                   residual_variance_mm2=None if gp is None else gp.variance_mm2(q)), where
 
 
 def record_scatter_mm(record: CalibrationRecord) -> float | None:
-    """The fit's position scatter per coordinate, mm: model.json's ``scatter_mm``
-    (:func:`identification.model.position_scatter_mm`); before model.json version 4, sigma."""
+    """The scatter per coordinate a new measurement adds to the complete model's prediction,
+    mm: a residual GP's noise where there is one (what it leaves), else model.json's
+    ``scatter_mm`` (:func:`identification.model.position_scatter_mm`); before model.json
+    version 4, sigma."""
+    gp = _residual_gp(record)
+    if gp is not None:
+        return gp.noise_std_mm
     stored = _model_content(record)
     return stored["scatter_mm"] if "scatter_mm" in stored else record.sigma_mm
+
+
+def _residual_gp(record: CalibrationRecord) -> ResidualGP | None:
+    """The record's residual GP (model.json's ``residual_gp``), or None."""
+    stored = _model_content(record).get("residual_gp")
+    if stored is None:
+        return None
+    try:
+        return ResidualGP.from_json(stored, len(record.robot.joints))
+    except CalibrationError as err:
+        raise CalibrationError(f"{_model_path(record)}: key 'residual_gp' {err}") from err
 
 
 def _model_content(record: CalibrationRecord) -> dict[str, Any]:

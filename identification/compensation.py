@@ -32,19 +32,23 @@ from __future__ import annotations
 import itertools
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from ta40_pin.errors import InputShapeError
+from ta40_pin.errors import CalibrationError, InputShapeError
 from ta40_pin.robot import Robot
 
 from .error_model import ErrorModel
 from .estimation import Registration
 
+if TYPE_CHECKING:
+    from .record import CalibrationRecord
+
 __all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "ModelPredictor", "Compensation", "compensate",
-           "grid_starts", "reachable"]
+           "grid_starts", "reachable", "record_predictor", "require_tool_point"]
 
 Array = NDArray[np.float64]
 
@@ -102,6 +106,31 @@ class ModelPredictor:
         p = np.asarray(self.model.positions_mm(configurations, payload))  # type: ignore[attr-defined]
         n = self.n_joints
         return p[0], (p[1: n + 1] - p[n + 1:]).T / (2.0 * self.step_rad)
+
+
+def record_predictor(record: CalibrationRecord, payload_kg: float | None = None) -> Predictor:
+    """The complete calibrated arm of a record, in the instrument frame: model.json's model
+    when it has joint terms or a residual GP (a :class:`ModelPredictor`; ``payload_kg`` None:
+    the model's own), else calibrated.urdf, which then holds every error (exact Jacobian)."""
+    from .model import record_model
+
+    require_tool_point(record)
+    model = record_model(record)
+    if model is None or not model.beyond_geometry:
+        return PinocchioPredictor(record.calibrated_robot())
+    return ModelPredictor(model, model.n_joints, payload_kg)
+
+
+def require_tool_point(record: CalibrationRecord) -> None:
+    """Refuse a calibration whose data do not determine its tool point: reflectors or camera
+    targets, whose estimated offsets take up the tool frame's errors."""
+    kind = record.measurement.kind
+    if kind in ("reflectors", "camera"):
+        seen = "reflectors" if kind == "reflectors" else "camera targets"
+        raise CalibrationError(
+            f"{record.source}: a calibration from {kind} readings determines where its {seen} are "
+            "(ta40-calib predict), not the tool point, whose errors are in their offsets: a tool-point "
+            "target (compensate, ISO 9283) needs a point, pose or planes calibration")
 
 
 def grid_starts(lower_rad: Array, upper_rad: Array, per_joint: int = 3) -> Array:

@@ -87,9 +87,10 @@ if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
     from .estimation import CalibrationResult
+    from .record import CalibrationRecord
 
 __all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "model_json",
-           "position_scatter_mm"]
+           "position_scatter_mm", "record_model"]
 
 Array = NDArray[np.float64]
 
@@ -342,6 +343,12 @@ class CalibratedModel:
         return np.asarray(base @ self.rotation.T + self.translation_mm)
 
     @property
+    def beyond_geometry(self) -> bool:
+        """Whether the model holds more than a URDF can: joint terms or a residual GP (a
+        geometric model's calibrated.urdf is all of it)."""
+        return isinstance(self.error_model, NonGeometricModel) or self.residual_gp is not None
+
+    @property
     def term_joints(self) -> tuple[int, ...]:
         """The joints (0-based) that carry a fitted joint term: beyond their calibrated range
         a prediction extrapolates the term (:mod:`identification.workspace`)."""
@@ -470,6 +477,14 @@ def _read_residual_gp(content: Any, n_joints: int, path: Path) -> ResidualGP | N
         return ResidualGP.from_json(content, n_joints)
     except CalibrationError as err:
         raise ModelFileError(path, str(err), "residual_gp") from err
+
+
+def record_model(record: CalibrationRecord) -> CalibratedModel | None:
+    """The complete model of a calibration record: its model.json on its nominal robot; None
+    for a record without one (report.json version 2: geometric, calibrated.urdf is all of it)."""
+    if not record.model_json:
+        return None
+    return CalibratedModel.from_text(record.model_json, record.nominal_robot(), record._side_file(MODEL_JSON))
 
 
 def _read_targets(content: Any, n_identified: int,

@@ -96,14 +96,20 @@ def test_the_model_error_alone_would_be_too_optimistic_on_a_twin():
     assert prediction.rms_mm < 0.5 * _heldout_rms(errors)
 
 
-@pytest.fixture(scope="module")
-def ur5(tmp_path_factory):
-    """(calibration directory, valid.csv errors |m - p| (N,), bound_mm (N,)), mm: the shared
-    UR5 calibrated on calib.csv with the default model, predicted by the command line."""
+HALVES = {"calib": "valid", "valid": "calib"}
+"""The shared UR5's held-out halves: calibrated on one file, held out the other."""
+
+
+@pytest.fixture(scope="module", params=sorted(HALVES))
+def ur5(tmp_path_factory, request):
+    """(calibration directory, held-out errors |m - p| (N,), bound_mm (N,), held-out file), mm:
+    the shared UR5 calibrated on one half with the default model, the other half predicted by
+    the command line."""
     out = tmp_path_factory.mktemp("ur5")
-    assert main(["calibrate", str(UR5_DATA / "calib.csv"), "--urdf", str(UR5_DATA / "robot.urdf"),
+    assert main(["calibrate", str(UR5_DATA / f"{request.param}.csv"), "--urdf", str(UR5_DATA / "robot.urdf"),
                  "--out", str(out / "cal")]) == 0
-    valid = read_measurements(UR5_DATA / "valid.csv", 6)
+    heldout = UR5_DATA / f"{HALVES[request.param]}.csv"
+    valid = read_measurements(heldout, 6)
     joints = out / "valid_q.csv"
     np.savetxt(joints, valid.q_rad, delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="", fmt="%.12g")
     assert main(["predict", str(out / "cal"), str(joints), "--out", str(out / "p.csv"),
@@ -111,15 +117,15 @@ def ur5(tmp_path_factory):
     lines = [line for line in (out / "p.csv").read_text().splitlines() if not line.startswith("#")]
     assert lines[0].split(",")[-2:] == ["std_mm", "bound_mm"]
     table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])
-    return out / "cal", np.linalg.norm(table[:, 6:9] - valid.positions_mm, axis=1), table[:, 10]
+    return out / "cal", np.linalg.norm(table[:, 6:9] - valid.positions_mm, axis=1), table[:, 10], heldout
 
 
 def test_on_the_shared_ur5_the_expected_measured_rms_is_what_validate_measures(ur5, capsys):
-    cal, errors, _ = ur5
+    cal, errors, _, heldout = ur5
     capsys.readouterr()
     assert main(["accuracy", "--calibration", str(cal), "--json"]) == 0
     stated = json.loads(capsys.readouterr().out)
-    assert main(["validate", str(cal), str(UR5_DATA / "valid.csv"), "--json"]) == 0
+    assert main(["validate", str(cal), str(heldout), "--json"]) == 0
     measured = json.loads(capsys.readouterr().out)["after"]["rms_mm"]
     assert measured == pytest.approx(_heldout_rms(errors), rel=1e-9)  # predict and validate agree
     ratio = stated["heldout_measured_rms_mm"] / measured
@@ -129,10 +135,10 @@ def test_on_the_shared_ur5_the_expected_measured_rms_is_what_validate_measures(u
     assert stated["model_error_rms_mm"] < stated["heldout_measured_rms_mm"]
 
 
-def test_on_the_shared_ur5_the_95_percent_bound_holds_90_to_99_percent_of_valid_csv(ur5):
-    _, errors, bound = ur5
+def test_on_the_shared_ur5_the_95_percent_bound_holds_90_to_99_percent_of_the_other_half(ur5):
+    _, errors, bound, heldout = ur5
     coverage = float(np.mean(errors <= bound))
-    print(f"UR5: 95% bound covers {coverage:.3f} of valid.csv")
+    print(f"UR5: 95% bound covers {coverage:.3f} of {heldout.name}")
     assert 0.90 <= coverage <= 0.99
 
 
