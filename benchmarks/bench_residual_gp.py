@@ -28,6 +28,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import emit, environment  # noqa: E402
 
 from identification.data import MeasurementSet, read_measurements  # noqa: E402
+from identification.metrics import rms  # noqa: E402
 from identification.model import CalibratedModel  # noqa: E402
 from identification.models import MODELS  # noqa: E402
 from identification.record import CalibrationRecord  # noqa: E402
@@ -74,7 +75,7 @@ def test_poses(robot, sets):
     errors = np.linalg.norm(model.positions_mm(test.q_rad) - test.positions_mm, axis=1)
     without = np.linalg.norm(physical.positions_mm(test.q_rad) - test.positions_mm, axis=1)
     return {"chosen": model.name, "seconds": seconds, "mean_mm": float(errors.mean()),
-            "rms_mm": float(np.sqrt(np.mean(errors**2))), "mean_without_gp_mm": float(without.mean()),
+            "rms_mm": rms(errors), "mean_without_gp_mm": float(without.mean()),
             "published_mean_mm": PUBLISHED_MEAN_MM,
             "std_mm_mean": float(model.position_std_mm(test.q_rad).mean()),
             "length_scales_rad": None if gp is None else gp.length_scales_rad.tolist()}

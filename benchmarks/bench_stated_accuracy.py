@@ -33,6 +33,7 @@ from _common import emit, environment, positive_int
 from identification.accuracy import record_prediction
 from identification.data import read_measurements
 from identification.error_model import ErrorModel
+from identification.metrics import rms
 from identification.model import CalibratedModel
 from identification.models.nongeometric import MODELS
 from identification.record import CalibrationRecord
@@ -50,7 +51,7 @@ def stated_and_measured(record: CalibrationRecord, robot, heldout) -> dict:
     prediction, _ = record_prediction(record)
     model = CalibratedModel.from_text(record.model_json, robot)
     errors = np.linalg.norm(model.positions_mm(heldout.q_rad) - heldout.positions_mm, axis=1)
-    measured = float(np.sqrt(np.mean(errors**2)))
+    measured = rms(errors)
     return {"model": model.name, "model_error_rms_mm": prediction.rms_mm,
             "expected_rms_mm": prediction.heldout_measured_rms_mm, "measured_rms_mm": measured,
             "ratio": prediction.heldout_measured_rms_mm / measured,
