@@ -137,14 +137,14 @@ def _cmd_parameters(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace) -> int:
-    from .outputs import check_output_dir
+    from .outputs import check_output_dir, check_output_file
     from .record import CalibrationRecord
     from .report import REPORT_DIR, SCENE, write_report
     from .scene import write_scene_html
 
     out = check_output_dir(Path(args.dir) / REPORT_DIR, args.force)
+    scene = check_output_file(Path(args.dir) / SCENE, force=True, own=(Path(args.dir) / SCENE,))
     record = CalibrationRecord.read(args.dir)  # a bad directory fails before anything is written
-    scene = Path(args.dir) / SCENE
     if args.force or not scene.exists():  # the report embeds the 3D scene: export it first
         written = write_scene_html(record, scene)
         print(f"wrote {written.path} (the 3D scene)")
@@ -155,26 +155,29 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 def _cmd_make_urdf(args: argparse.Namespace) -> int:
     from ta40_pin.dh import TA40_DH
-    from ta40_pin.urdf_gen import TA40_URDF_PATH, dh_to_urdf, write_text_atomic
+    from ta40_pin.urdf_gen import TA40_URDF_PATH, dh_to_urdf
 
-    from .outputs import check_output_file
+    from .outputs import write_output_file
 
-    out = check_output_file(args.out or TA40_URDF_PATH)
-    write_text_atomic(out, dh_to_urdf(TA40_DH))
+    out = write_output_file(args.out or TA40_URDF_PATH, dh_to_urdf(TA40_DH), force=args.force,
+                            own=(TA40_URDF_PATH,))
     print(f"wrote {out}")
     return 0
 
 
-def _whole_number(minimum: int) -> Callable[[str], int]:
-    """An argparse type: an integer >= ``minimum``."""
+def _whole_number(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
+    """An argparse type: an integer >= ``minimum`` and, for a size, <= ``maximum``: a size is
+    refused in one line before anything is allocated, not after the machine's memory."""
 
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"must be a whole number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be a whole number, got {text[:40]!r}") from None
         if value < minimum:
             raise argparse.ArgumentTypeError(f"must be at least {minimum}, got {value}")
+        if maximum is not None and value > maximum:
+            raise argparse.ArgumentTypeError(f"must be at most {maximum:,}, got {value:,}")
         return value
 
     return parse
@@ -191,6 +194,13 @@ def _non_negative(text: str) -> float:
     return value
 
 
+MAX_POSES = 1_000_000
+"""The most poses simulate and demo make (calibrate is measured on 600,000)."""
+
+MAX_CONFIGURATIONS = 100_000
+"""The most random configurations verify and export-dh check at (10^8 took 17 GB)."""
+
+
 def _seed_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=_whole_number(0), default=0,
                    help="seed of the random numbers; the same seed gives the same output (default 0)")
@@ -198,8 +208,10 @@ def _seed_arg(p: argparse.ArgumentParser) -> None:
 
 def _simulation_args(p: argparse.ArgumentParser) -> None:
     _robot_args(p)
-    p.add_argument("--poses", type=_whole_number(1), default=100, help="calibration poses (default 100)")
-    p.add_argument("--heldout", type=_whole_number(1), default=100, help="held-out poses (default 100)")
+    p.add_argument("--poses", type=_whole_number(1, MAX_POSES), default=100,
+                   help=f"calibration poses (default 100, at most {MAX_POSES:,})")
+    p.add_argument("--heldout", type=_whole_number(1, MAX_POSES), default=100,
+                   help=f"held-out poses (default 100, at most {MAX_POSES:,})")
     p.add_argument("--noise-mm", type=_non_negative, default=0.05,
                    help="measurement noise (standard deviation per coordinate), mm (default 0.05)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
@@ -465,8 +477,8 @@ def _model_args(p: argparse.ArgumentParser) -> None:
                         "the wrench it carries (slower, for comparison); auto (default): the smallest of "
                         "geometric..full that k-fold cross-validation does not find beaten, never worse "
                         "than geometric on it")
-    p.add_argument("--cv-folds", type=_whole_number(2), default=5, metavar="K",
-                   help="folds of the cross-validation of --model auto (default 5)")
+    p.add_argument("--cv-folds", type=_whole_number(2, 100), default=5, metavar="K",
+                   help="folds of the cross-validation of --model auto (default 5, at most 100)")
     p.add_argument("--masses", choices=("auto", "urdf", "lumped"), default="auto",
                    help="masses behind the gravity torques: the URDF's inertias, or 1 kg at each link's "
                         "origin (lumped); auto: the URDF's when its chain weighs >= 1 kg")
@@ -628,7 +640,8 @@ def _cmd_view(args: argparse.Namespace) -> int:
 
     directory = Path(args.directory)
     inputs = [directory / name for name in ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")]
-    out = check_output_file(Path(args.out) if args.out else directory / "scene.html", inputs)
+    own = (directory / "scene.html",)  # rewritten by each run
+    out = check_output_file(Path(args.out) if args.out else own[0], inputs, args.force, own)
     record = CalibrationRecord.read(directory)
     with MeshcatServer() as server:
         written = write_scene_html(record, out, server)
@@ -681,6 +694,10 @@ def _force_arg(p: argparse.ArgumentParser, help: str) -> None:
     p.add_argument("--force", action="store_true", help=help)
 
 
+FORCE_FILE = "replace --out if a regular file is there (never an input, a link, a device, a package file)"
+"""--force of a one-file output (identification.outputs.check_output_file)."""
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = _Parser(
         prog="ta40-calib",
@@ -691,8 +708,9 @@ def _parser() -> argparse.ArgumentParser:
                                 help="one of these (ta40-calib COMMAND --help for its options):")
 
     p = sub.add_parser("verify", help="check Appendix A's closed forms against Pinocchio")
-    p.add_argument("--configurations", type=_whole_number(1), default=1000, metavar="N",
-                   help="random configurations to check the forms at (default 1000)")
+    p.add_argument("--configurations", type=_whole_number(1, MAX_CONFIGURATIONS), default=1000, metavar="N",
+                   help=f"random configurations to check the forms at (default 1000, at most "
+                        f"{MAX_CONFIGURATIONS:,})")
     _seed_arg(p)
     p.add_argument("--corrected", action="store_true", help="check the corrected forms")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -705,10 +723,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--harmonic-mrad", type=_non_negative, default=0.0,
                    help="spread of the true arm's joint transmission errors, first and second harmonics "
                         "of each joint angle, mrad (default 0)")
-    p.add_argument("--circle-points", type=_whole_number(0), default=0, metavar="N",
+    p.add_argument("--circle-points", type=_whole_number(0, 10_000), default=0, metavar="N",
                    help="also write circles.csv: N points per joint, one joint moving at a time through "
                         "+-1 rad, for circle point analysis (ta40-calib axes, calibrate --initial axes; "
-                        "default 0: none)")
+                        "default 0: none; at most 10,000)")
     p.add_argument("--out", required=True,
                    help="directory to create for calibration.csv, heldout.csv, truth.json")
     _force_arg(p, "replace --out if it holds a previous output of ta40-calib")
@@ -776,10 +794,10 @@ def _parser() -> argparse.ArgumentParser:
                         "pose; 'position' is an old name for it), its full pose (6), several "
                         "reflectors on the tool with unknown offsets (3 each), or touches of planes of "
                         "unknown placement (1 each) (default point)")
-    p.add_argument("--reflectors", type=_whole_number(1), default=3,
-                   help="how many reflectors, with --measurement reflectors (default 3)")
-    p.add_argument("--planes", type=_whole_number(3), default=3,
-                   help="how many planes, with --measurement planes (default 3; at least 3)")
+    p.add_argument("--reflectors", type=_whole_number(1, 100), default=3,
+                   help="how many reflectors, with --measurement reflectors (default 3, at most 100)")
+    p.add_argument("--planes", type=_whole_number(3, 100), default=3,
+                   help="how many planes, with --measurement planes (default 3; at least 3, at most 100)")
     p.add_argument("--axis-tolerance-mm", type=_non_negative, default=1.0,
                    help="a tool point this close to the last joint axis counts as on it (default 1)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
@@ -796,13 +814,16 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("view", help="see a calibration in 3D (meshcat), and write it as one HTML file")
     p.add_argument("directory", help="directory written by calibrate (calibrated.urdf, report.json)")
-    p.add_argument("--out", help="where to write the static HTML (default: DIRECTORY/scene.html)")
+    p.add_argument("--out", help="where to write the static HTML (default: DIRECTORY/scene.html, "
+                                 "rewritten each run)")
+    _force_arg(p, FORCE_FILE)
     p.add_argument("--no-serve", action="store_true",
                    help="only write the HTML, do not serve the live scene")
     p.set_defaults(run=_cmd_view)
 
     p = sub.add_parser("make-urdf", help="regenerate urdf/ta40.urdf from the DH table")
-    p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf)")
+    p.add_argument("--out", help="where to write (default: the bundled urdf/ta40.urdf, rewritten each run)")
+    _force_arg(p, FORCE_FILE)
     p.set_defaults(run=_cmd_make_urdf)
 
     from . import cmd_accuracy, cmd_compensate, cmd_dh, cmd_iso9283, cmd_plan, cmd_predict, cmd_rehearse

@@ -20,17 +20,17 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
 
     from ta40_pin.errors import CalibrationError
     from ta40_pin.robot import Robot
-    from ta40_pin.urdf_gen import write_text_atomic
 
     from .compensation import TOLERANCE_MM, ModelPredictor, PinocchioPredictor, compensate
     from .data import read_columns
-    from .outputs import check_output_file
+    from .outputs import check_output_file, write_output_file
     from .record import CalibrationRecord
     from .workspace import extrapolation
 
     calibrated_path = Path(args.calibrated)
     directory = calibrated_path if calibrated_path.is_dir() else calibrated_path.parent
-    out = check_output_file(args.out, inputs=(args.targets, args.calibrated))
+    inputs = (args.targets, args.calibrated, directory)  # nothing in the calibration directory
+    out = check_output_file(args.out, inputs, args.force)
     record = CalibrationRecord.read(directory)
     robot = (record.calibrated_robot() if calibrated_path.is_dir()
              else Robot.from_urdf(calibrated_path, record.robot.tool_frame))
@@ -59,7 +59,7 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
             else f"{directory / 'model.json'} ({getattr(model, 'name', '')} model)")
     note = (f"# compensated joint commands (rad) from ta40-calib compensate: {used}, targets "
             f"{args.targets}; residual_mm on the calibrated model, reachable 1 below {TOLERANCE_MM:g} mm")
-    write_text_atomic(out, "\n".join([note, ",".join(header), *body]) + "\n")
+    write_output_file(out, "\n".join([note, ",".join(header), *body]) + "\n", inputs, args.force)
     for i in missed.tolist():
         print(f"warning: {args.targets}, line {lines[i]} (target {i + 1}): not reachable within the joint "
               f"limits; closest {result.residual_mm[i]:.4g} mm (reachable 0 in {out})", file=sys.stderr)
@@ -91,6 +91,8 @@ def _complete_model(directory: Path) -> CalibratedModel | None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``compensate`` to the command line's subcommands."""
+    from .cli import FORCE_FILE, _force_arg
+
     p = sub.add_parser("compensate", help="joint commands that reach targets on the calibrated arm")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory (report.json "
                                       "beside it gives the nominal arm and the instrument frame; "
@@ -98,6 +100,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("targets", help="CSV with header x,y,z: target points, mm, in the instrument frame")
     p.add_argument("--out", required=True, help="CSV to write: q1..qn (rad),residual_mm,reachable (1/0), "
                                                 "one row per target in input order")
+    _force_arg(p, FORCE_FILE)
     p.add_argument("--payload-kg", type=float, metavar="KG",
                    help="payload for a calibration with a compliance model (default: the model's own)")
     p.add_argument("--strict", action="store_true",

@@ -9,14 +9,14 @@ __all__ = ["register"]
 
 def _cmd_export_dh(args: argparse.Namespace) -> int:
     from .dh_export import PARALLEL_DEG, export_calibration, max_difference_mm
-    from .outputs import check_output_file
+    from .outputs import check_output_file, write_output_file
     from .record import CalibrationRecord
 
-    out = check_output_file(args.out, inputs=(args.dir,))
+    out = check_output_file(args.out, (args.dir,), args.force)
     record = CalibrationRecord.read(args.dir)
     table = export_calibration(record)
     difference = max_difference_mm(table, record.calibrated_robot(), args.configurations)
-    table.write(out)
+    write_output_file(out, table.to_json(), (args.dir,), args.force)
     hayati = [row.name for row in table.joints if row.hayati]
     print(f"wrote {out}: {len(table.joints)} joints, Hayati beta on "
           f"{', '.join(hayati) if hayati else 'no joint'} (axes parallel to the next within "
@@ -28,12 +28,13 @@ def _cmd_export_dh(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``export-dh`` to the command line's subcommands."""
-    from .cli import _whole_number
+    from .cli import FORCE_FILE, MAX_CONFIGURATIONS, _force_arg, _whole_number
 
     p = sub.add_parser("export-dh", help="the calibrated arm as a DH table (JSON) for a controller")
     p.add_argument("dir", help="a directory written by calibrate (report.json, calibrated.urdf)")
     p.add_argument("--out", required=True, help="the JSON file to write (dh.json)")
-    p.add_argument("--configurations", type=_whole_number(1), default=1000, metavar="N",
+    _force_arg(p, FORCE_FILE)
+    p.add_argument("--configurations", type=_whole_number(1, MAX_CONFIGURATIONS), default=1000, metavar="N",
                    help="random configurations the table is checked at against calibrated.urdf "
-                        "(default 1000)")
+                        f"(default 1000, at most {MAX_CONFIGURATIONS:,})")
     p.set_defaults(run=_cmd_export_dh)

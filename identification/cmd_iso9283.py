@@ -79,8 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "frame); rows with the same joint values are one pose")
     p.add_argument("--truth", metavar="JSON", help="instead: truth.json of ta40-calib simulate, the true arm "
                                                    "to simulate the cycles on at the cube's P1..P5")
-    p.add_argument("--cycles", type=_whole_number(2), default=30,
-                   help="simulated cycles per pose (default 30)")
+    p.add_argument("--cycles", type=_whole_number(2, 10_000), default=30,
+                   help="simulated cycles per pose (default 30, at most 10,000)")
     p.add_argument("--repeatability-mm", type=_positive_float, default=0.02,
                    help="simulated noise of each attained position per coordinate, mm (default 0.02)")
     p.add_argument("--cube-centre", type=_triple, metavar="X,Y,Z",

@@ -30,9 +30,25 @@ def format_poses(q_rad: NDArray[np.float64], comment: str) -> str:
 
 def read_poses(path: str, n_joints: int) -> NDArray[np.float64]:
     """The configurations of a pose file (header q1..qn, rad): (N, n)."""
+    from ta40_pin.errors import CalibrationError
+
     from .data import read_columns
 
-    return read_columns(path, joint_columns(n_joints), "poses")[0]
+    q_rad = read_columns(path, joint_columns(n_joints), "poses")[0]
+    if len(q_rad) > MAX_POSE_ROWS:
+        raise CalibrationError(f"{path}: {len(q_rad):,} poses; at most {MAX_POSE_ROWS:,} are read")
+    return q_rad
+
+
+MAX_PLANNED = 10_000
+"""The most poses plan chooses."""
+
+MAX_CANDIDATES = 100_000
+"""The most candidate poses plan draws (their Jacobians: 100 MB at 42 parameters)."""
+
+MAX_POSE_ROWS = 100_000
+"""The most poses a pose file holds for accuracy and rehearse (each is a block of the
+information matrix; 100,000 take 100 MB)."""
 
 
 def _pair(text: str) -> tuple[float, float]:
@@ -60,25 +76,23 @@ def _numbers(text: str, count: int) -> list[float]:
 def _cmd_plan(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ta40_pin.urdf_gen import write_text_atomic
-
     from .error_model import ErrorModel
     from .measurements import measurement_model
     from .observability import INDEX_NAMES
-    from .outputs import check_output_file
+    from .outputs import check_output_file, write_output_file
     from .planning import Constraints, plan_poses
     from .workflow import load_robot
 
-    out = check_output_file(args.out, inputs=(args.urdf,) if args.urdf else ())
+    out = check_output_file(args.out, (args.urdf,), args.force)
     constraints = Constraints(args.min_z, args.instrument_position, args.instrument_range)
     em = ErrorModel(load_robot(args.urdf, args.tool_frame))
     model = (measurement_model("pose", position_noise_mm=args.noise_mm) if args.measurement == "pose"
              else measurement_model("point"))
     plan = plan_poses(em, args.poses, args.criterion, args.candidates, model, args.seed, constraints,
                       args.noise_mm)
-    write_text_atomic(out, format_poses(plan.q_rad, (
+    write_output_file(out, format_poses(plan.q_rad, (
         f"{args.poses} poses planned by ta40-calib plan ({args.criterion}, {args.candidates} candidates, "
-        f"seed {args.seed}); joints in rad")))
+        f"seed {args.seed}); joints in rad")), (args.urdf,), args.force)
     better = {k: float(np.mean(plan.random_indices[k] < v)) for k, v in plan.indices.items()}
     if args.json:
         print(json.dumps({
@@ -107,18 +121,21 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``plan`` to the command line's subcommands."""
-    from .cli import _positive_float, _robot_args, _seed_arg, _whole_number
+    from .cli import FORCE_FILE, _force_arg, _positive_float, _robot_args, _seed_arg, _whole_number
 
     p = sub.add_parser("plan", help="choose the poses to measure (an exchange algorithm on the Jacobian)")
-    p.add_argument("--poses", type=_whole_number(1), required=True, metavar="M", help="poses to plan")
+    p.add_argument("--poses", type=_whole_number(1, MAX_PLANNED), required=True, metavar="M",
+                   help=f"poses to plan (at most {MAX_PLANNED:,}, and the candidates)")
     p.add_argument("--out", required=True, help="CSV to write: header q1,...,qn (rad), one pose a row")
+    _force_arg(p, FORCE_FILE)
     _robot_args(p)
     p.add_argument("--criterion", choices=CRITERIA, default="heldout",
                    help="what the exchange maximises: d-optimal (log det of the information matrix), o1, o4 "
                         "or o5 (observability indices), or heldout: the predicted held-out error itself, the "
                         "lowest at every size measured (default heldout)")
-    p.add_argument("--candidates", type=_whole_number(1), default=5000, metavar="K",
-                   help="random candidate poses within the joint limits to choose from (default 5000)")
+    p.add_argument("--candidates", type=_whole_number(1, MAX_CANDIDATES), default=5000, metavar="K",
+                   help="random candidate poses within the joint limits to choose from (default 5000, "
+                        f"at most {MAX_CANDIDATES:,})")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the instrument will measure (default point)")
     p.add_argument("--noise-mm", type=_positive_float, default=0.05,

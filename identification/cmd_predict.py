@@ -35,12 +35,15 @@ if TYPE_CHECKING:
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from .cli import FORCE_FILE, _force_arg
+
     p = sub.add_parser("predict", help="tool positions at given joints, from a calibration's complete model")
     p.add_argument("dir", help="a directory written by calibrate (model.json, nominal.urdf)")
     p.add_argument("poses", help="CSV: q1..qn (rad by default), optionally payload_kg")
     p.add_argument("--out", required=True,
                    help="CSV to write: q1..qn,x,y,z,std_mm[,bound_mm] (mm, instrument frame); with "
                         "reflectors or camera targets x1,y1,z1,std1_mm,...")
+    _force_arg(p, FORCE_FILE)
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
                    help="unit of the revolute joint columns (default rad; the output keeps it)")
     p.add_argument("--interval", type=_probability, metavar="P",
@@ -69,14 +72,14 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ta40_pin.errors import CalibrationError
-    from ta40_pin.urdf_gen import write_text_atomic
 
     from .data import joint_factors, read_joint_table
     from .model import CalibratedModel
-    from .outputs import check_output_file
+    from .outputs import check_output_file, write_output_file
     from .workspace import extrapolation
 
-    out = check_output_file(args.out, inputs=(args.poses, Path(args.dir) / "model.json"))
+    inputs = (args.poses, args.dir)  # nothing in the calibration directory is written
+    out = check_output_file(args.out, inputs, args.force)
     model = CalibratedModel.load(args.dir)
     em = model.error_model
     table = read_joint_table(args.poses, em.n_joints, args.angle_unit, em.joint_types)
@@ -97,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
              ",".join([f"q{i + 1}" for i in range(em.n_joints)] + names)]
     for row in np.hstack([q_file, columns]):
         lines.append(",".join(repr(float(v)) for v in row))
-    write_text_atomic(out, "\n".join(lines) + "\n")
+    write_output_file(out, "\n".join(lines) + "\n", inputs, args.force)
     if beyond is not None and n_beyond:
         print(f"warning: {args.poses}: {beyond.message(len(table.q_rad))}", file=sys.stderr)
     if args.json:

@@ -99,11 +99,15 @@ class CalibratedDH:
             "tool": self.tool_mm.tolist(),
         }
 
+    def to_json(self) -> str:
+        """The text of ``export-dh``'s file."""
+        return json.dumps(self.to_dict(), indent=1) + "\n"
+
     def write(self, path: str | Path) -> Path:
         """Write the JSON through a temporary file and a rename."""
         from ta40_pin.urdf_gen import write_text_atomic
 
-        return write_text_atomic(path, json.dumps(self.to_dict(), indent=1) + "\n")
+        return write_text_atomic(path, self.to_json())
 
 
 def row_transform(row: DHRow, q_rad: float) -> Array:

@@ -9,6 +9,13 @@ replacing what this tool did not write.
   (:data:`OUTPUT_KINDS`). A directory that holds an input of the command, the current
   directory (or one of its parents), a regular file, a symbolic link, or a directory
   holding anything else is never replaced.
+* Every output, a file or a directory, is refused when it is a symbolic link, a device,
+  a FIFO or a socket (a rename would replace ``/dev/null``), an input of the command or
+  inside an input directory (the calibration directory a command reads), or inside the
+  package's own files (:func:`bundled_directories`: ``urdf/ta40.urdf`` feeds every default
+  command). A one-file output that exists is replaced only with ``force``, and only a
+  regular file: :func:`write_output_file` checks and writes it, the one way the commands
+  write a file.
 * :func:`atomic_output_dir` writes everything into a hidden temporary directory beside
   the target, ``.NAME.tmp-PID-XXXX``, renamed into place only when all files are
   written. An error, Ctrl-C, SIGTERM or SIGHUP on the way removes it and leaves the
@@ -25,6 +32,7 @@ import os
 import re
 import shutil
 import signal
+import stat
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -40,11 +48,13 @@ __all__ = [
     "OutputKind",
     "OutputLocationError",
     "atomic_output_dir",
+    "bundled_directories",
     "check_output_dir",
     "check_output_file",
     "recognise_output",
     "remove_stale_temporaries",
     "terminate_as_interrupt",
+    "write_output_file",
 ]
 
 log = logging.getLogger(__name__)
@@ -211,6 +221,48 @@ def _inputs_inside(path: Path, inputs: Iterable[str | Path]) -> tuple[str, ...]:
     return tuple(inside)
 
 
+SPECIAL_FILES = ((stat.S_ISCHR, "a character device"), (stat.S_ISBLK, "a block device"),
+                 (stat.S_ISFIFO, "a FIFO"), (stat.S_ISSOCK, "a socket"))
+
+
+def bundled_directories() -> tuple[Path, ...]:
+    """The package's own files, never an output: the two packages and the repository's
+    ``urdf/`` and ``data/`` beside them (where ``ta40_pin.urdf_gen.TA40_URDF_PATH`` lies)."""
+    import ta40_pin
+
+    robot = Path(ta40_pin.__file__).resolve().parent
+    return (robot, Path(__file__).resolve().parent, robot.parent / "urdf", robot.parent / "data")
+
+
+def _within(path: Path, directory: Path) -> bool:
+    return path == directory or directory in path.parents
+
+
+def _refuse_protected(path: Path, inputs: Iterable[str | Path], own: Iterable[str | Path] = ()) -> None:
+    """Refuse an output that is a link, a device, a FIFO or a socket, an input of the command
+    or inside an input directory, or inside the package (unless it is one of ``own``)."""
+    if path.is_symlink():
+        raise OutputLocationError(path, "is a symbolic link: ta40-calib never writes through one or "
+                                  "replaces it; choose another --out")
+    mode = path.stat().st_mode if path.exists() else 0
+    for is_kind, kind in SPECIAL_FILES:
+        if is_kind(mode):
+            raise OutputLocationError(path, f"is {kind}, not a regular file: ta40-calib writes regular "
+                                      "files only; choose another --out")
+    target = path.resolve()
+    for item in inputs:
+        if item is not None and Path(item).exists() and _within(target, Path(item).resolve()):
+            where = "is" if target == Path(item).resolve() else f"is inside {item}, which is"
+            raise OutputLocationError(path, f"{where} an input of this command: it is never written; "
+                                      "choose another --out", (str(item),))
+    if any(target == Path(o).resolve() for o in own):
+        return
+    for directory in bundled_directories():
+        if _within(target, directory):
+            raise OutputLocationError(path, f"is inside {directory}, the files of the ta40-calib package: "
+                                      "they are never written; choose another --out")
+
+
 def check_output_dir(out: str | Path, force: bool = False, inputs: Iterable[str | Path] = ()) -> Path:
     """Refuse an output directory that cannot or must not be written; return it as a Path.
 
@@ -219,9 +271,8 @@ def check_output_dir(out: str | Path, force: bool = False, inputs: Iterable[str 
     temporaries of earlier killed runs for the same target are removed on the way.
     """
     out = Path(out)
-    if out.is_symlink():
-        raise OutputLocationError(out, "is a symbolic link: ta40-calib writes a directory of its own "
-                                  "there only; choose another --out")
+    inputs = tuple(inputs)
+    _refuse_protected(out, inputs)
     if out.exists():
         if not out.is_dir():
             raise OutputLocationError(out, "is a file, not a directory: it is never replaced; "
@@ -246,21 +297,35 @@ def check_output_dir(out: str | Path, force: bool = False, inputs: Iterable[str 
     return out
 
 
-def check_output_file(path: str | Path, inputs: Iterable[str | Path] = ()) -> Path:
-    """Refuse a one-file output (``view --out``, ``make-urdf --out``) that cannot be written.
+def check_output_file(path: str | Path, inputs: Iterable[str | Path] = (), force: bool = False,
+                      own: Iterable[str | Path] = ()) -> Path:
+    """Refuse a one-file output (``predict --out``, ``plan --out``) that must not be written.
 
-    An existing file is replaced (these commands rewrite their file each time), except
-    an input of the command; a directory never is.
+    ``inputs`` are the files and directories the command reads: the output is none of them
+    and lies inside none. An existing regular file is replaced only with ``force``, or when
+    it is one of ``own``: the command's own default file, rewritten each run (``view``'s
+    ``DIR/scene.html``, ``make-urdf``'s bundled URDF, which may also lie in the package).
+    Directories, links, devices, FIFOs and sockets never are.
     """
     path = Path(path)
+    own = tuple(own)
+    _refuse_protected(path, inputs, own)
     if path.is_dir():
         raise OutputLocationError(path, "is a directory: give the path of a file")
-    held = _inputs_inside(path, inputs)
-    if held:
-        raise OutputLocationError(path, "is an input of this command: it is never replaced; "
-                                  "choose another --out", held)
+    if path.exists() and not force and not any(path.resolve() == Path(o).resolve() for o in own):
+        raise OutputExistsError(path)
     _check_parent(path)
     return path
+
+
+def write_output_file(path: str | Path, text: str, inputs: Iterable[str | Path] = (), force: bool = False,
+                      own: Iterable[str | Path] = ()) -> Path:
+    """Write a one-file output whole (a temporary file beside it, renamed), once
+    :func:`check_output_file` accepts it again: nothing came into its place since the
+    command started. The one way the commands write a file."""
+    from ta40_pin.urdf_gen import write_text_atomic
+
+    return write_text_atomic(check_output_file(path, inputs, force, own), text)
 
 
 def _alive(pid: int) -> bool:

@@ -156,7 +156,9 @@ def test_a_one_file_output_is_never_a_directory_or_an_input(tmp_path):
     with pytest.raises(OutputLocationError, match="is an input of this command"):
         check_output_file(tmp_path / "report.json", inputs=[tmp_path / "report.json"])
     (tmp_path / "scene.html").write_text("old")
-    assert check_output_file(tmp_path / "scene.html") == tmp_path / "scene.html"
+    with pytest.raises(OutputExistsError, match="pass --force"):  # replaced only with force (issue 19)
+        check_output_file(tmp_path / "scene.html")
+    assert check_output_file(tmp_path / "scene.html", force=True) == tmp_path / "scene.html"
 
 
 def _dead_pid() -> int:
