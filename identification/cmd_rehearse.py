@@ -60,22 +60,35 @@ def _cmd_rehearse(args: argparse.Namespace) -> int:
     return 0
 
 
+def _scheduler(text: str) -> str:
+    """An argparse type: tcp://HOST:PORT (identification.rehearsal.check_scheduler_address)."""
+    from ta40_pin.errors import ParameterError
+
+    from .rehearsal import check_scheduler_address
+
+    try:
+        return check_scheduler_address(text)
+    except ParameterError as err:
+        raise argparse.ArgumentTypeError(str(err).removeprefix("--scheduler ")) from None
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rehearse`` to the command line's subcommands."""
     from .cli import _non_negative, _positive_float, _robot_args, _seed_arg, _whole_number
 
     p = sub.add_parser("rehearse", help="simulate calibrations from a pose set: held-out accuracy, coverage")
     p.add_argument("poses", help="CSV with header q1,...,qn (rad): the poses to be measured")
-    p.add_argument("--trials", type=_whole_number(1), default=100, metavar="T",
-                   help="simulated arms (default 100)")
+    p.add_argument("--trials", type=_whole_number(1, 10_000), default=100, metavar="T",
+                   help="simulated arms (default 100, at most 10,000)")
     p.add_argument("--noise-mm", type=_positive_float, default=0.05,
                    help="instrument noise per coordinate, mm (default 0.05)")
     p.add_argument("--outlier-fraction", type=_non_negative, default=0.0, metavar="F",
                    help="fraction of rows displaced by 2-10 mm (blunders), below 0.5 (default 0)")
-    p.add_argument("--scheduler", metavar="ADDRESS",
-                   help="run the trials on this Dask cluster (tcp://HOST:PORT; needs the cluster extra)")
-    p.add_argument("--workers", type=_whole_number(1),
-                   help="local worker processes (default: one per core)")
+    p.add_argument("--scheduler", metavar="ADDRESS", type=_scheduler,
+                   help="run the trials on this Dask cluster (tcp://HOST:PORT, tried for 5 s; needs the "
+                        "cluster extra)")
+    p.add_argument("--workers", type=_whole_number(1, 256),
+                   help="local worker processes (default: one per core, at most 256)")
     _robot_args(p)
     _seed_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")

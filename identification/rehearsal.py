@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -38,9 +39,11 @@ from ta40_pin.errors import CalibrationError, ParameterError
 from .threads import single_blas_thread
 
 if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
+
     from ta40_pin.robot import Robot
 
-__all__ = ["RehearsalSetup", "Trial", "Rehearsal", "rehearse", "run_trial"]
+__all__ = ["RehearsalSetup", "Trial", "Rehearsal", "check_scheduler_address", "rehearse", "run_trial"]
 
 Array = NDArray[np.float64]
 
@@ -153,7 +156,13 @@ def run_trial(setup: RehearsalSetup, index: int, seed: np.random.SeedSequence) -
 def _worker_start() -> None:
     """A worker: one BLAS thread (the environment, for a fresh interpreter; ``run_trial``'s
     scope otherwise), and quiet: the per-stage log of each trial's calibration is not the
-    rehearsal's progress (a forked worker inherits the command line's log handler)."""
+    rehearsal's progress (a forked worker inherits the command line's log handler). Ctrl-C
+    at a terminal reaches every process of the group: the main process alone answers it,
+    by ending the workers (:func:`_end_at_once`); SIGTERM ends a worker at once."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the command line's handler, inherited by fork
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     logger = logging.getLogger("identification")
@@ -173,14 +182,50 @@ def _run_local(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], worke
         return out
     from concurrent.futures import ProcessPoolExecutor, as_completed
 
-    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_start) as pool:
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_start)
+    try:
         futures = {pool.submit(run_trial, setup, k, s): k for k, s in enumerate(seeds)}
         results: dict[int, Trial] = {}
         for future in as_completed(futures):
             results[futures[future]] = future.result()
             if progress:
                 progress()
+    except BaseException:  # Ctrl-C, SIGTERM, a failed trial: no worker outlives the call
+        _end_at_once(pool)
+        raise
+    pool.shutdown()
     return [results[k] for k in range(len(seeds))]
+
+
+def _end_at_once(pool: ProcessPoolExecutor) -> None:
+    """Cancel the queued trials and end the workers now: ``shutdown`` alone waits for every
+    trial under way, and a worker it leaves runs on after the command has exited."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # no public API before 3.14
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(1.0)
+
+
+CONNECT_TIMEOUT_S = 5.0
+"""How long a Dask scheduler is tried before the rehearsal gives up, in one line."""
+
+CLOSE_TIMEOUT_S = 2.0
+"""How long closing the Dask client may take (an interrupt, a scheduler gone)."""
+
+SCHEDULER_ADDRESS = re.compile(r"tcp://(?:[A-Za-z0-9][A-Za-z0-9.\-]*|\[[0-9A-Fa-f:.]+\]):(\d{1,5})")
+"""A Dask scheduler's address on the command line: tcp://HOST:PORT (HOST a name, an IPv4
+address or an IPv6 one in brackets)."""
+
+
+def check_scheduler_address(text: str) -> str:
+    """``text`` if it is ``tcp://HOST:PORT`` with a port in 1..65535, else ParameterError."""
+    match = SCHEDULER_ADDRESS.fullmatch(text)
+    if match is None or not 1 <= int(match[1]) <= 65535:
+        raise ParameterError(f"--scheduler must be a Dask scheduler's address tcp://HOST:PORT "
+                             f"(port 1-65535), got {text!r}")
+    return text
 
 
 def _run_dask(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], scheduler: object,
@@ -192,17 +237,18 @@ def _run_dask(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], schedu
                                "pip install 'ta40-calib[cluster]'") from err
     address = scheduler if isinstance(scheduler, str) else getattr(scheduler, "scheduler_address", scheduler)
     try:
-        client = Client(address, timeout=10, set_as_default=False)
-    except (OSError, TimeoutError) as err:
-        raise CalibrationError(f"cannot reach the Dask scheduler at {address}: {err}") from err
+        client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+    except Exception as err:  # OSError, TimeoutError, ValueError of an address Dask cannot read
+        raise CalibrationError(f"cannot reach the Dask scheduler at {address} within {CONNECT_TIMEOUT_S:g} s "
+                               f"({err.__class__.__name__}: {err})") from err
     try:
         futures = client.map(run_trial, [setup] * len(seeds), range(len(seeds)), seeds, pure=False)
         if progress:
             for _ in as_completed(futures):
                 progress()
         return list(client.gather(futures))
-    finally:
-        client.close()
+    finally:  # the scheduler forgets the trials of a client that is gone, an interrupted one's too
+        client.close(timeout=CLOSE_TIMEOUT_S)
 
 
 def rehearse(setup: RehearsalSetup, trials: int, seed: int = 0, workers: int | None = None,

@@ -1,0 +1,148 @@
+"""Nothing hangs (issue 19, item 6): rehearse ends its workers on Ctrl-C and SIGTERM, every size
+option has a bound refused in one line before anything is allocated, and --scheduler is an
+address, tried for a set time."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from identification import cmd_plan, rehearsal
+from identification.cli import main
+
+from .test_bad_input import INTERRUPTS, _as_at_a_terminal
+
+
+@pytest.fixture(scope="module")
+def poses(tmp_path_factory) -> Path:
+    """30 planned poses of the TA-40: enough to determine its 25 parameters."""
+    path = tmp_path_factory.mktemp("poses") / "poses.csv"
+    assert main(["plan", "--poses", "30", "--candidates", "300", "--out", str(path)]) == 0
+    return path
+
+
+def _refused(capsys, argv) -> str:
+    """The one line of a command line refused with exit status 2."""
+    try:
+        code = main([str(a) for a in argv])
+    except SystemExit as stop:  # argparse
+        code = stop.code
+    err = capsys.readouterr().err
+    assert code == 2, err
+    assert len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    return err
+
+
+BOUNDS = [  # (argv, the option, its bound)
+    (["export-dh", "cal", "--out", "d.json", "--configurations", "100000000"], "--configurations", "100,000"),
+    (["verify", "--configurations", "100000000"], "--configurations", "100,000"),
+    (["plan", "--poses", "10", "--out", "p.csv", "--candidates", "1000000000"], "--candidates", "100,000"),
+    (["plan", "--poses", "1000000", "--out", "p.csv"], "--poses", "10,000"),
+    (["rehearse", "p.csv", "--trials", "10000000"], "--trials", "10,000"),
+    (["rehearse", "p.csv", "--workers", "100000"], "--workers", "256"),
+    (["simulate", "--out", "s", "--poses", "1000000000"], "--poses", "1,000,000"),
+    (["simulate", "--out", "s", "--heldout", "1000000000"], "--heldout", "1,000,000"),
+    (["simulate", "--out", "s", "--circle-points", "1000000000"], "--circle-points", "10,000"),
+    (["demo", "--poses", "1000000000"], "--poses", "1,000,000"),
+    (["iso9283", "cal", "--truth", "t.json", "--cycles", "1000000000"], "--cycles", "10,000"),
+    (["parameters", "--reflectors", "1000000"], "--reflectors", "100"),
+    (["parameters", "--planes", "1000000"], "--planes", "100"),
+    (["calibrate", "d.csv", "--out", "c", "--cv-folds", "1000000"], "--cv-folds", "100"),
+]
+
+
+@pytest.mark.parametrize("argv, option, bound", BOUNDS, ids=[f"{a[0]} {o}" for a, o, _ in BOUNDS])
+def test_every_size_option_has_a_bound_refused_in_one_line(capsys, tmp_path, monkeypatch, argv, option,
+                                                           bound):
+    """export-dh --configurations 100000000 took 17 GB and did not answer SIGINT."""
+    from identification.cli import _parser
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as stop:  # parsed only: a lost bound must not run the command
+        _parser().parse_args([str(a) for a in argv])
+    err = capsys.readouterr().err
+    assert stop.value.code == 2 and len(err.strip().splitlines()) == 1, err
+    assert option in err and f"at most {bound}" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_pose_file_beyond_the_bound_is_refused_in_one_line(capsys, tmp_path, monkeypatch, poses):
+    """accuracy and rehearse build a block of the information matrix per pose: the file's size is
+    bounded too (here at 29 poses, the bound lowered so that the test file stays small)."""
+    monkeypatch.setattr(cmd_plan, "MAX_POSE_ROWS", 29)
+    for argv in (["accuracy", poses], ["rehearse", poses, "--trials", "1"]):
+        err = _refused(capsys, argv)
+        assert str(poses) in err and "30 poses; at most 29" in err
+
+
+def test_the_scheduler_is_an_address(capsys, poses):
+    """--scheduler notaurl was a traceback after 21 s."""
+    err = _refused(capsys, ["rehearse", poses, "--scheduler", "notaurl"])
+    assert "--scheduler" in err and "tcp://HOST:PORT" in err and "notaurl" in err
+    err = _refused(capsys, ["rehearse", poses, "--scheduler", "tcp://localhost:99999"])
+    assert "port 1-65535" in err
+
+
+def test_a_scheduler_nobody_listens_at_is_one_line_after_the_set_timeout(capsys, poses):
+    pytest.importorskip("dask.distributed")
+    err = _refused(capsys, ["rehearse", poses, "--trials", "2", "--scheduler", "tcp://127.0.0.1:1"])
+    assert "cannot reach the Dask scheduler at tcp://127.0.0.1:1" in err
+    assert f"within {rehearsal.CONNECT_TIMEOUT_S:g} s" in err
+
+
+def _children(pid: int) -> list[int]:
+    try:
+        return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
+    except OSError:
+        return []
+
+
+def _alive(pid: int) -> bool:
+    """``pid`` runs (a zombie waiting for its parent does not)."""
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.skipif(not Path("/proc/self/task").exists(), reason="reads the process tree in /proc")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+def test_an_interrupted_rehearsal_ends_its_workers_at_once(poses, sig):
+    """rehearse printed "interrupted; nothing was written" on Ctrl-C and then waited for every
+    trial; its workers ran on after a SIGTERM. Signalled once its two workers run (a Ctrl-C at a
+    terminal reaches the whole process group, a kill the main process only), it ends within a
+    few seconds, its workers with it. 2,000 trials would take many minutes."""
+    assert sig in INTERRUPTS
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "identification.cli", "rehearse", str(poses), "--trials", "2000",
+         "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_as_at_a_terminal, start_new_session=True)
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + 120
+        while len(workers) < 2 and proc.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+            workers = _children(proc.pid)
+        assert len(workers) == 2, proc.poll()
+        time.sleep(0.5)  # the workers run their first trials
+        if sig == signal.SIGINT:
+            os.killpg(proc.pid, sig)
+        else:
+            proc.send_signal(sig)
+        out, err = proc.communicate(timeout=10)  # a hang: TimeoutExpired
+    finally:  # a test that failed: nothing of it left running
+        for pid in [proc.pid, *workers]:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        if proc.returncode is None:
+            proc.communicate()
+    assert proc.returncode == 130, err
+    assert "interrupted; nothing was written" in err and "Traceback" not in err, err
+    assert out == "" and not any(_alive(pid) for pid in workers)
