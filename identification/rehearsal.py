@@ -16,9 +16,9 @@ bound of the poses it kept.
 
 Trial k's random numbers come from ``SeedSequence(seed).spawn(T)[k]``, so a trial gives
 the same result wherever it runs: in this process, in local worker processes
-(``concurrent.futures.ProcessPoolExecutor``, one BLAS thread each) or on a Dask cluster
-(``scheduler``: a ``tcp://HOST:PORT`` address or a ``dask.distributed`` cluster object);
-the results are in trial order.
+(:func:`identification.workers.process_pool`, one BLAS thread each, ended at once on an
+interrupt) or on a Dask cluster (``scheduler``: a ``tcp://HOST:PORT`` address or a
+``dask.distributed`` cluster object); the results are in trial order.
 """
 
 from __future__ import annotations
@@ -39,8 +39,6 @@ from ta40_pin.errors import CalibrationError, ParameterError
 from .threads import single_blas_thread
 
 if TYPE_CHECKING:
-    from concurrent.futures import ProcessPoolExecutor
-
     from ta40_pin.robot import Robot
 
 __all__ = ["RehearsalSetup", "Trial", "Rehearsal", "check_scheduler_address", "rehearse", "run_trial"]
@@ -156,13 +154,7 @@ def run_trial(setup: RehearsalSetup, index: int, seed: np.random.SeedSequence) -
 def _worker_start() -> None:
     """A worker: one BLAS thread (the environment, for a fresh interpreter; ``run_trial``'s
     scope otherwise), and quiet: the per-stage log of each trial's calibration is not the
-    rehearsal's progress (a forked worker inherits the command line's log handler). Ctrl-C
-    at a terminal reaches every process of the group: the main process alone answers it,
-    by ending the workers (:func:`_end_at_once`); SIGTERM ends a worker at once."""
-    import signal
-
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
-    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # not the command line's handler, inherited by fork
+    rehearsal's progress (a forked worker inherits the command line's log handler)."""
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ[var] = "1"
     logger = logging.getLogger("identification")
@@ -180,32 +172,18 @@ def _run_local(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], worke
             if progress:
                 progress()
         return out
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_worker_start)
-    try:
+    from .workers import process_pool
+
+    with process_pool(workers, _worker_start) as pool:  # Ctrl-C, SIGTERM: no worker outlives the call
         futures = {pool.submit(run_trial, setup, k, s): k for k, s in enumerate(seeds)}
         results: dict[int, Trial] = {}
         for future in as_completed(futures):
             results[futures[future]] = future.result()
             if progress:
                 progress()
-    except BaseException:  # Ctrl-C, SIGTERM, a failed trial: no worker outlives the call
-        _end_at_once(pool)
-        raise
-    pool.shutdown()
     return [results[k] for k in range(len(seeds))]
-
-
-def _end_at_once(pool: ProcessPoolExecutor) -> None:
-    """Cancel the queued trials and end the workers now: ``shutdown`` alone waits for every
-    trial under way, and a worker it leaves runs on after the command has exited."""
-    processes = list((getattr(pool, "_processes", None) or {}).values())  # no public API before 3.14
-    pool.shutdown(wait=False, cancel_futures=True)
-    for process in processes:
-        process.terminate()
-    for process in processes:
-        process.join(1.0)
 
 
 CONNECT_TIMEOUT_S = 5.0

@@ -1,0 +1,54 @@
+"""Worker processes that never outlive an interrupt: :func:`process_pool`.
+
+``concurrent.futures.ProcessPoolExecutor`` used as a ``with`` block waits, on the way out
+of an exception, for every task queued: a Ctrl-C printed "interrupted" and the command went
+on for minutes, and after a SIGTERM its workers ran on as orphans. The pool here cancels
+the queued tasks and terminates its workers at once on any exception (KeyboardInterrupt
+included: the command line turns SIGTERM and SIGHUP into it,
+:func:`identification.outputs.terminate_as_interrupt`). Its workers ignore SIGINT, which a
+Ctrl-C at a terminal sends to the whole process group (the main process answers it by
+ending them), and take SIGTERM at its default, not the handler a forked worker inherits.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+from collections.abc import Callable, Iterator
+from concurrent.futures import ProcessPoolExecutor
+
+__all__ = ["process_pool"]
+
+JOIN_TIMEOUT_S = 1.0
+"""How long each terminated worker is waited for."""
+
+
+def _start(initializer: Callable[[], None] | None) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    if initializer is not None:
+        initializer()
+
+
+def _end_at_once(pool: ProcessPoolExecutor) -> None:
+    """Cancel the queued tasks and end the workers now."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())  # no public API before 3.14
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.kill()  # no handler to run: a worker forked before _start has the parent's
+    for process in processes:
+        process.join(JOIN_TIMEOUT_S)
+
+
+@contextlib.contextmanager
+def process_pool(workers: int,
+                 initializer: Callable[[], None] | None = None) -> Iterator[ProcessPoolExecutor]:
+    """A ``ProcessPoolExecutor`` of ``workers`` processes, each running ``initializer`` first,
+    shut down normally at the end of the block and at once on any exception."""
+    pool = ProcessPoolExecutor(max_workers=workers, initializer=_start, initargs=(initializer,))
+    try:
+        yield pool
+    except BaseException:
+        _end_at_once(pool)
+        raise
+    pool.shutdown()
