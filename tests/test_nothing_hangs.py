@@ -146,3 +146,64 @@ def test_an_interrupted_rehearsal_ends_its_workers_at_once(poses, sig):
     assert proc.returncode == 130, err
     assert "interrupted; nothing was written" in err and "Traceback" not in err, err
     assert out == "" and not any(_alive(pid) for pid in workers)
+
+
+@pytest.fixture(scope="module")
+def calibration(tmp_path_factory) -> Path:
+    """A calibration directory (demo), and 5,000 targets for compensate beside it."""
+    from .test_cli import run
+
+    work = tmp_path_factory.mktemp("long")
+    code, _, err = run("demo", "--out", work / "demo", "--poses", "40", "--heldout", "5")
+    assert code == 0, err
+    rows = (work / "demo" / "data" / "calibration.csv").read_text().splitlines()[2:]
+    points = [",".join(row.split(",")[6:9]) for row in rows]
+    (work / "targets.csv").write_text("x,y,z\n" + "\n".join(points * 125) + "\n")
+    return work / "demo" / "calibration"
+
+
+LONG_RUNS = {  # each takes far longer than the second it is given
+    "plan": ["plan", "--poses", "500", "--candidates", "100000", "--out", "{out}.csv"],
+    "compensate": ["compensate", "{calibration}", "{targets}", "--out", "{out}.csv"],
+    "export-dh": ["export-dh", "{calibration}", "--configurations", "100000", "--out", "{out}.json"],
+    "simulate": ["simulate", "--poses", "1000000", "--out", "{out}"],
+    "demo": ["demo", "--poses", "1000000", "--out", "{out}"],
+}
+
+
+def _catches_sigterm(pid: int) -> bool:
+    """The command line's SIGTERM handler is installed, its run has begun (/proc's SigCgt)."""
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("SigCgt:"):
+            return bool(int(line.split()[1], 16) >> (signal.SIGTERM - 1) & 1)
+    return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc")
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["ctrl-c", "sigterm"])
+@pytest.mark.parametrize("command", sorted(LONG_RUNS))
+def test_every_long_command_answers_a_signal_and_writes_nothing(calibration, tmp_path, command, sig):
+    """Signalled a second into its work (once its handlers are in place), it ends with exit
+    status 130, one line, and no output or temporary left."""
+    names = {"out": tmp_path / "out", "calibration": calibration, "targets": calibration.parent.parent /
+             "targets.csv"}
+    argv = [a.format(**names) for a in LONG_RUNS[command]]
+    proc = subprocess.Popen([sys.executable, "-m", "identification.cli", *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_as_at_a_terminal)
+    try:
+        deadline = time.monotonic() + 120
+        while proc.poll() is None and not _catches_sigterm(proc.pid) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        time.sleep(1.0)
+        assert proc.poll() is None, proc.communicate()
+        proc.send_signal(sig)
+        _, err = proc.communicate(timeout=10)
+    finally:
+        if proc.returncode is None:
+            proc.kill()
+            proc.communicate()
+    # a shell shows 130 for both; plan, now and then, ends by SIGINT itself after its message (open)
+    assert proc.returncode in ((130, -signal.SIGINT) if sig == signal.SIGINT else (130,)), err
+    assert err.strip().splitlines()[-1].endswith("interrupted; nothing was written")
+    assert "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
