@@ -16,9 +16,9 @@ bound of the poses it kept.
 
 Trial k's random numbers come from ``SeedSequence(seed).spawn(T)[k]``, so a trial gives
 the same result wherever it runs: in this process, in local worker processes
-(``concurrent.futures.ProcessPoolExecutor``, one BLAS thread each) or on a Dask cluster
-(``scheduler``: a ``tcp://HOST:PORT`` address or a ``dask.distributed`` cluster object);
-the results are in trial order.
+(:func:`identification.workers.process_pool`, one BLAS thread each, ended at once on an
+interrupt) or on a Dask cluster (``scheduler``: a ``tcp://HOST:PORT`` address or a
+``dask.distributed`` cluster object); the results are in trial order.
 """
 
 from __future__ import annotations
@@ -26,6 +26,7 @@ from __future__ import annotations
 import functools
 import logging
 import os
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -40,7 +41,7 @@ from .threads import single_blas_thread
 if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
-__all__ = ["RehearsalSetup", "Trial", "Rehearsal", "rehearse", "run_trial"]
+__all__ = ["RehearsalSetup", "Trial", "Rehearsal", "check_scheduler_address", "rehearse", "run_trial"]
 
 Array = NDArray[np.float64]
 
@@ -171,9 +172,11 @@ def _run_local(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], worke
             if progress:
                 progress()
         return out
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from concurrent.futures import as_completed
 
-    with ProcessPoolExecutor(max_workers=workers, initializer=_worker_start) as pool:
+    from .workers import process_pool
+
+    with process_pool(workers, _worker_start) as pool:  # Ctrl-C, SIGTERM: no worker outlives the call
         futures = {pool.submit(run_trial, setup, k, s): k for k, s in enumerate(seeds)}
         results: dict[int, Trial] = {}
         for future in as_completed(futures):
@@ -181,6 +184,26 @@ def _run_local(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], worke
             if progress:
                 progress()
     return [results[k] for k in range(len(seeds))]
+
+
+CONNECT_TIMEOUT_S = 5.0
+"""How long a Dask scheduler is tried before the rehearsal gives up, in one line."""
+
+CLOSE_TIMEOUT_S = 2.0
+"""How long closing the Dask client may take (an interrupt, a scheduler gone)."""
+
+SCHEDULER_ADDRESS = re.compile(r"tcp://(?:[A-Za-z0-9][A-Za-z0-9.\-]*|\[[0-9A-Fa-f:.]+\]):(\d{1,5})")
+"""A Dask scheduler's address on the command line: tcp://HOST:PORT (HOST a name, an IPv4
+address or an IPv6 one in brackets)."""
+
+
+def check_scheduler_address(text: str) -> str:
+    """``text`` if it is ``tcp://HOST:PORT`` with a port in 1..65535, else ParameterError."""
+    match = SCHEDULER_ADDRESS.fullmatch(text)
+    if match is None or not 1 <= int(match[1]) <= 65535:
+        raise ParameterError(f"--scheduler must be a Dask scheduler's address tcp://HOST:PORT "
+                             f"(port 1-65535), got {text!r}")
+    return text
 
 
 def _run_dask(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], scheduler: object,
@@ -192,17 +215,18 @@ def _run_dask(setup: RehearsalSetup, seeds: list[np.random.SeedSequence], schedu
                                "pip install 'ta40-calib[cluster]'") from err
     address = scheduler if isinstance(scheduler, str) else getattr(scheduler, "scheduler_address", scheduler)
     try:
-        client = Client(address, timeout=10, set_as_default=False)
-    except (OSError, TimeoutError) as err:
-        raise CalibrationError(f"cannot reach the Dask scheduler at {address}: {err}") from err
+        client = Client(address, timeout=CONNECT_TIMEOUT_S, set_as_default=False)
+    except Exception as err:  # OSError, TimeoutError, ValueError of an address Dask cannot read
+        raise CalibrationError(f"cannot reach the Dask scheduler at {address} within {CONNECT_TIMEOUT_S:g} s "
+                               f"({err.__class__.__name__}: {err})") from err
     try:
         futures = client.map(run_trial, [setup] * len(seeds), range(len(seeds)), seeds, pure=False)
         if progress:
             for _ in as_completed(futures):
                 progress()
         return list(client.gather(futures))
-    finally:
-        client.close()
+    finally:  # the scheduler forgets the trials of a client that is gone, an interrupted one's too
+        client.close(timeout=CLOSE_TIMEOUT_S)
 
 
 def rehearse(setup: RehearsalSetup, trials: int, seed: int = 0, workers: int | None = None,
