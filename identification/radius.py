@@ -1,4 +1,5 @@
-"""The radius within which a 3-D normal error falls with a given probability.
+"""The radius within which a 3-D (a position, mm) or 2-D (a pixel, px) normal error falls
+with a given probability.
 
 A new measurement at a pose differs from the prediction by e ~ N(0, S), S the 3 x 3 sum of
 the model's position covariance J C J^T and the fit's scatter s^2 I. Write e = L z with
@@ -14,6 +15,11 @@ even in each coordinate), and :func:`normal_radius_quantile` inverts it by Newto
 r^2, from Patnaik's (1949) scaled chi-square, kept between the radii of the isotropic normals
 with the smallest and the largest eigenvalue, which bracket it. Tests check it against an
 independent 2-D quadrature of the CDF and against draws.
+
+In two dimensions (a camera's pixel: e ~ N(0, J C J^T + s^2 I), 2 x 2, px^2) the same holds
+with u uniform on the circle and chi2_2, F2(x) = 1 - exp(-x / 2): the mean over the circle is
+a Gauss-Legendre rule in the angle on one quadrant; equal eigenvalues give
+r^2 = lambda chi2_2(P) = -2 lambda ln(1 - P) exactly.
 """
 
 from __future__ import annotations
@@ -31,6 +37,8 @@ Array = NDArray[np.float64]
 
 POLAR_NODES, AZIMUTH_NODES = 64, 16
 """Gauss-Legendre nodes in cos(polar angle) on [0, 1] and in azimuth on [0, pi/2]."""
+ANGLE_NODES = 64
+"""Gauss-Legendre nodes in the angle on [0, pi/2], in two dimensions."""
 NEWTON_STEPS = 12
 """At most this many Newton steps on r^2 (quadratic convergence from a start within a few per
 cent: three or four reach 1e-9 in probability)."""
@@ -50,24 +58,45 @@ def _octant_rule() -> tuple[Array, Array]:
     return squares, weights
 
 
-def _chi2_3_cdf(x: Array) -> Array:
+@functools.cache
+def _quadrant_rule() -> tuple[Array, Array]:
+    """(u^2 (M, 2), weights (M,) summing to 1): the uniform mean over the circle's quadrant."""
+    a, wa = np.polynomial.legendre.leggauss(ANGLE_NODES)
+    angle = np.pi / 4 * (a + 1)
+    return np.stack([np.cos(angle) ** 2, np.sin(angle) ** 2], axis=-1), wa / 2
+
+
+def _rule(dimension: int) -> tuple[Array, Array]:
+    if dimension not in (2, 3):
+        raise ParameterError(f"a normal radius is computed in 2 or 3 dimensions, not {dimension}")
+    return _octant_rule() if dimension == 3 else _quadrant_rule()
+
+
+def _chi2_cdf_and_density(x: Array, dimension: int) -> tuple[Array, Array]:
+    """chi2's CDF and density at ``x`` with 3 or 2 degrees of freedom (module docstring)."""
+    if dimension == 2:
+        return 1 - np.exp(-x / 2), np.exp(-x / 2) / 2
     from scipy import special  # imported when a bound is asked for: not with every model.json
 
-    return np.asarray(special.erf(np.sqrt(x / 2)) - np.sqrt(2 * x / np.pi) * np.exp(-x / 2))
+    cdf = special.erf(np.sqrt(x / 2)) - np.sqrt(2 * x / np.pi) * np.exp(-x / 2)
+    return np.asarray(cdf), np.sqrt(x / (2 * np.pi)) * np.exp(-x / 2)
 
 
-def _cdf_and_density(spread: Array, t: Array) -> tuple[Array, Array]:
+def _cdf_and_density(spread: Array, t: Array, dimension: int = 3) -> tuple[Array, Array]:
     """P(|e|^2 <= t) and its derivative in t, (N,) each; ``spread`` (N, M) u^T Lambda u."""
-    _, weights = _octant_rule()
+    _, weights = _rule(dimension)
     x = t[:, None] / spread
-    density = np.sqrt(x / (2 * np.pi)) * np.exp(-x / 2) / spread  # chi2_3's, over t
-    return _chi2_3_cdf(x) @ weights, density @ weights
+    cdf, density = _chi2_cdf_and_density(x, dimension)
+    return cdf @ weights, (density / spread) @ weights  # the density over t
 
 
 def normal_cdf_of_radius(eigenvalues: Array, radius: Array) -> Array:
-    """P(|e| <= radius[v]) (N,) for e with covariance eigenvalues (N, 3), mm^2 (module docstring)."""
-    spread = np.asarray(eigenvalues, float) @ _octant_rule()[0].T  # (N, M): u^T Lambda u
-    return _cdf_and_density(spread, np.asarray(radius, float) ** 2)[0]
+    """P(|e| <= radius[v]) (N,) for e with covariance eigenvalues (N, d), d = 3 (mm^2) or 2
+    (px^2) (module docstring)."""
+    eigenvalues = np.asarray(eigenvalues, float)
+    dimension = eigenvalues.shape[-1]
+    spread = eigenvalues @ _rule(dimension)[0].T  # (N, M): u^T Lambda u
+    return _cdf_and_density(spread, np.asarray(radius, float) ** 2, dimension)[0]
 
 
 def _chi2_quantile(probability: float, dof: Array | float) -> Array:
@@ -78,20 +107,21 @@ def _chi2_quantile(probability: float, dof: Array | float) -> Array:
 
 
 def normal_radius_quantile(covariance: Array, probability: float) -> Array:
-    """r (N,) mm with P(|e| <= r) = ``probability`` for e ~ N(0, covariance[v]), covariance
-    (N, 3, 3) in mm^2 (module docstring)."""
+    """r (N,) with P(|e| <= r) = ``probability`` for e ~ N(0, covariance[v]), covariance
+    (N, 3, 3) in mm^2 (r in mm) or (N, 2, 2) in px^2 (a pixel: r in px) (module docstring)."""
     if not 0.0 < probability < 1.0:
         raise ParameterError(f"the interval probability must be between 0 and 1 (e.g. 0.95), "
                              f"not {probability!r}")
     eigenvalues = np.linalg.eigvalsh(np.asarray(covariance, float))
     eigenvalues = np.maximum(eigenvalues, 1e-12 * eigenvalues[:, -1:] + 1e-300)
-    isotropic = _chi2_quantile(probability, 3.0)
+    dimension = eigenvalues.shape[-1]
+    isotropic = _chi2_quantile(probability, float(dimension))
     low, high = eigenvalues[:, 0] * isotropic, eigenvalues[:, -1] * isotropic
     scale = np.sum(eigenvalues**2, axis=1) / np.sum(eigenvalues, axis=1)  # Patnaik: t ~ scale chi2_dof
     t = scale * _chi2_quantile(probability, np.sum(eigenvalues, axis=1) / scale)
-    spread = eigenvalues @ _octant_rule()[0].T
+    spread = eigenvalues @ _rule(dimension)[0].T
     for _ in range(NEWTON_STEPS):
-        cdf, density = _cdf_and_density(spread, t)
+        cdf, density = _cdf_and_density(spread, t, dimension)
         if np.max(np.abs(cdf - probability)) < 1e-9:
             break
         t = np.clip(t - (cdf - probability) / density, low, high)

@@ -1,6 +1,7 @@
-"""The radius of a 3-D normal error at a probability, against independent computations: the
-chi-square quantile where the covariance is isotropic, a quadrature of the exact CDF where it
-is not, and fresh normal draws."""
+"""The radius of a 3-D (a position) or 2-D (a camera's pixel) normal error at a probability,
+against independent computations: the chi-square quantile where the covariance is isotropic
+(in 2-D its closed form -2 lambda ln(1 - P)), a quadrature of the exact CDF where it is not,
+and fresh normal draws."""
 
 from __future__ import annotations
 
@@ -63,6 +64,48 @@ def test_the_radius_holds_the_stated_share_of_fresh_normal_draws():
     rng = np.random.default_rng(77)
     for covariance, r in zip(covariances, radius):
         draws = rng.multivariate_normal(np.zeros(3), covariance, 200_000)
+        assert np.mean(np.linalg.norm(draws, axis=1) <= r) == pytest.approx(0.95, abs=0.003)
+
+
+def _exact_cdf_2d(t: float, eigenvalues: np.ndarray) -> float:
+    """P(l1 z1^2 + l2 z2^2 <= t) by a 1-D quadrature over z2 of the exact conditional erf."""
+    l1, l2 = eigenvalues
+    edge = np.sqrt(t / l2)
+
+    def integrand(z2: float) -> float:
+        return float(special.erf(np.sqrt(max(t - l2 * z2**2, 0.0) / (2 * l1))) * stats.norm.pdf(z2))
+
+    return 2 * integrate.quad(integrand, 0.0, edge, epsabs=1e-12, epsrel=1e-10)[0]
+
+
+def _covariance_2d(eigenvalues, seed: int) -> np.ndarray:
+    angle = np.random.default_rng(seed).uniform(0, np.pi)
+    turn = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+    return turn @ np.diag(eigenvalues) @ turn.T
+
+
+@pytest.mark.parametrize("probability", [0.5, 0.9, 0.95, 0.99])
+def test_the_radius_of_an_isotropic_pixel_normal_is_its_closed_form(probability):
+    variance_px2 = 0.3**2
+    radius = normal_radius_quantile(np.eye(2)[None] * variance_px2, probability)
+    assert radius[0] == pytest.approx(np.sqrt(-2 * variance_px2 * np.log(1 - probability)), rel=1e-6)
+
+
+@pytest.mark.parametrize("eigenvalues", [(0.09, 0.1), (1.0, 0.01), (0.25, 0.0009)])
+@pytest.mark.parametrize("probability", [0.9, 0.95])
+def test_the_radius_of_an_anisotropic_pixel_normal_matches_a_quadrature_of_its_exact_cdf(eigenvalues,
+                                                                                        probability):
+    lam = np.array(eigenvalues)
+    radius = normal_radius_quantile(_covariance_2d(lam, 5)[None], probability)[0]
+    assert _exact_cdf_2d(radius**2, lam) == pytest.approx(probability, abs=1e-6)
+
+
+def test_the_pixel_radius_holds_the_stated_share_of_fresh_normal_draws():
+    covariances = np.stack([_covariance_2d((0.2, 0.02), seed) for seed in range(4)])
+    radius = normal_radius_quantile(covariances, 0.95)
+    rng = np.random.default_rng(78)
+    for covariance, r in zip(covariances, radius):
+        draws = rng.multivariate_normal(np.zeros(2), covariance, 200_000)
         assert np.mean(np.linalg.norm(draws, axis=1) <= r) == pytest.approx(0.95, abs=0.003)
 
 
