@@ -140,6 +140,19 @@ def joint_deflections(em: ErrorModel, q_rad: NDArray[np.float64],
     return tau * np.asarray(compliance, float)
 
 
+def scaled_compliance(em: ErrorModel, true_x: NDArray[np.float64], q_rad: NDArray[np.float64],
+                      shape: NDArray[np.float64], deflection_mm: float) -> NDArray[np.float64]:
+    """Compliances (rad/Nm) proportional to ``shape`` that move the tool by ``deflection_mm``
+    RMS over the poses ``q_rad``: scaled in two passes (deflection is nearly linear in c)."""
+    rigid = em.positions_mm(true_x, q_rad)
+    compliance = shape * 1e-6
+    for _ in range(2):
+        bent = em.positions_mm(true_x, q_rad + joint_deflections(em, q_rad, compliance))
+        moved_mm = rms(bent - rigid)
+        compliance = compliance * (deflection_mm / moved_mm if moved_mm > 0 else 0.0)
+    return compliance
+
+
 def true_joint_angles(em: ErrorModel, q_rad: NDArray[np.float64], compliance_rad_per_nm: ArrayLike | None,
                       harmonics_rad: ArrayLike | None) -> NDArray[np.float64]:
     """The true arm's joint angles at commanded ``q_rad`` (N, n): bent under gravity by
@@ -255,6 +268,7 @@ def simulate_camera(
     translation_mm: float = 1.0,
     rotation_deg: float = 0.2,
     second_azimuth_deg: float | None = None,
+    deflection_mm: float = 0.0,
 ) -> InstrumentExperiment:
     """Targets at ``offsets_mm`` (k, 3) on the tool seen by a camera ``distance_m`` from the
     base, above it, looking at the middle of the reach: pixels with normal noise. A target
@@ -264,10 +278,12 @@ def simulate_camera(
     arm (here, positions for the position checks are recomputed by the caller).
     ``second_azimuth_deg``: a second camera (same intrinsics), as far and as high, turned
     by that azimuth about the reach's middle; its pixels follow the first's and
-    ``true_instrument`` ends with its pose in the first's frame (t_21 mm, rotation vector rad)."""
+    ``true_instrument`` ends with its pose in the first's frame (t_21 mm, rotation vector rad).
+    ``deflection_mm``: the true arm bends under gravity (as :func:`simulate`'s), moving the tool
+    by that much RMS over 300 random poses."""
     import pinocchio as pin
 
-    from .measurements.camera import CameraIntrinsics, project
+    from .measurements.camera import CameraIntrinsics, in_view, project
 
     intrinsics = intrinsics or CameraIntrinsics.ideal()
     offsets = np.asarray(offsets_mm, float).reshape(-1, 3)
@@ -288,6 +304,11 @@ def simulate_camera(
         translation_21 = cameras[1].translation_mm - rotation_21 @ camera.translation_mm
         true_instrument = np.r_[true_instrument, translation_21, pin.log3(rotation_21)]
     noise_rng = np.random.default_rng([seed, 5])
+    compliance = None
+    if deflection_mm > 0:
+        sag_rng = np.random.default_rng([seed, 6])
+        compliance = scaled_compliance(em, true_x, em.random_configurations(300, seed + 7),
+                                       sag_rng.uniform(0.5, 1.5, em.n_joints), deflection_mm)
 
     def measure(n: int, source: str) -> tuple[MeasurementSet, np.ndarray]:
         rows_q: list[np.ndarray] = []
@@ -295,13 +316,12 @@ def simulate_camera(
         rows_true: list[np.ndarray] = []
         while len(rows_q) < n:
             q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
-            tool = em.placements(true_x, q)
+            tool = em.placements(true_x, true_joint_angles(em, q, compliance, None))
             targets = np.stack([tool[:, :3, 3] + tool[:, :3, :3] @ o for o in offsets], axis=1)
             points = np.concatenate([c.apply(targets.reshape(-1, 3)).reshape(targets.shape) for c in cameras],
                                     axis=1)
             pixels = project(points.reshape(-1, 3), intrinsics)[0].reshape(n, points.shape[1], 2)
-            seen = ((points[..., 2] > 100.0) & (pixels[..., 0] >= 0) & (pixels[..., 0] < intrinsics.width)
-                    & (pixels[..., 1] >= 0) & (pixels[..., 1] < intrinsics.height))
+            seen = in_view(points, pixels, intrinsics)
             noisy = pixels + noise_rng.normal(0.0, pixel_noise_px, pixels.shape)
             noisy[~seen], pixels[~seen] = np.nan, np.nan
             keep = seen.any(axis=1)
@@ -432,13 +452,8 @@ def simulate(
         return q
 
     q_cal = poses(n_poses)
-    if compliance is not None:  # scaled in two passes: deflection is nearly linear in c
-        rigid = em.positions_mm(true_x, q_cal)
-        compliance = compliance * 1e-6
-        for _ in range(2):
-            bent = em.positions_mm(true_x, q_cal + joint_deflections(em, q_cal, compliance))
-            moved_mm = rms(bent - rigid)
-            compliance = compliance * (deflection_mm / moved_mm if moved_mm > 0 else 0.0)
+    if compliance is not None:
+        compliance = scaled_compliance(em, true_x, q_cal, compliance, deflection_mm)
 
     rotation_rng = np.random.default_rng([seed, 2])
 

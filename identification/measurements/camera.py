@@ -53,7 +53,10 @@ if TYPE_CHECKING:
     from ..estimation import Registration
     from ..redundancy import Elimination
 
-__all__ = ["CameraIntrinsics", "CameraMeasurement", "read_camera_info", "project"]
+__all__ = ["CameraIntrinsics", "CameraMeasurement", "in_view", "read_camera_info", "project"]
+
+MIN_DEPTH_MM = 100.0
+"""A target nearer the camera than this (or behind it) is not seen."""
 
 
 @dataclass(frozen=True)
@@ -127,6 +130,14 @@ def project(points_camera_mm: Array, intrinsics: CameraIntrinsics) -> tuple[Arra
                                          intrinsics.distortion)
     return (np.asarray(pixels, np.float64).reshape(-1, 2),
             np.asarray(jacobian[:, 3:6], np.float64).reshape(-1, 2, 3))
+
+
+def in_view(points_camera_mm: Array, pixels: Array, intrinsics: CameraIntrinsics) -> NDArray[np.bool_]:
+    """Whether each point (..., 3), mm in the camera frame, with its pixel (..., 2) is seen: at
+    least :data:`MIN_DEPTH_MM` in front of the camera and inside the image."""
+    u, v = pixels[..., 0], pixels[..., 1]
+    return np.asarray((points_camera_mm[..., 2] > MIN_DEPTH_MM) & (u >= 0) & (u < intrinsics.width)
+                      & (v >= 0) & (v < intrinsics.height))
 
 
 class CameraMeasurement(MeasurementModel):
