@@ -57,8 +57,8 @@ from .workspace import JointRange, workspace_poses
 if TYPE_CHECKING:
     from .record import CalibrationRecord
 
-__all__ = ["AccuracyPrediction", "predict_accuracy", "predict_from_covariance", "record_covariance",
-           "record_prediction", "record_workspace"]
+__all__ = ["AccuracyPrediction", "covariance_draws", "predict_accuracy", "predict_from_covariance",
+           "record_covariance", "record_prediction", "record_workspace"]
 
 Array = NDArray[np.float64]
 
@@ -116,8 +116,7 @@ def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int
     residual = np.zeros(len(q)) if residual_variance_mm2 is None else np.asarray(residual_variance_mm2, float)
     per_pose = per_pose + 3.0 * residual
     rng = np.random.default_rng([seed, 11])
-    factor = np.linalg.cholesky(covariance + 1e-18 * np.trace(covariance) * np.eye(len(columns)))
-    delta = rng.standard_normal((n_draws, len(columns))) @ factor.T
+    delta = covariance_draws(covariance, n_draws, rng)
     moment = np.einsum("nip,niq->pq", jv, jv) / len(q)
     rms_draws = np.sqrt(np.einsum("kp,pq,kq->k", delta, moment, delta) + 3.0 * residual.mean())
     model_errors = np.einsum("nip,kp->kni", jv, delta[:500])
@@ -138,6 +137,12 @@ def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int
         heldout_measured_rms_mm=None if measured is None else measured[0],
         measured_p95_mm=None if measured is None else measured[1],
     )
+
+
+def covariance_draws(covariance: Array, n_draws: int, rng: np.random.Generator) -> Array:
+    """(n_draws, p) draws of delta ~ N(0, covariance) (a tiny ridge: a semi-definite one too)."""
+    factor = np.linalg.cholesky(covariance + 1e-18 * np.trace(covariance) * np.eye(len(covariance)))
+    return np.asarray(rng.standard_normal((n_draws, len(covariance))) @ factor.T)
 
 
 def _measured(model_errors: Array, per_pose: Array, sigma_mm: float,

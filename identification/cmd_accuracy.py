@@ -5,13 +5,24 @@ each joint's calibrated range, :mod:`identification.workspace`): the model's err
 the true arm (``model_error_rms_mm`` in the JSON, the covariance alone; also under its
 older name ``expected_heldout_rms_mm``) and the
 expected held-out *measured* error (``heldout_measured_rms_mm``: plus the fit's scatter
-sigma per coordinate), which is what ``validate`` measures on new data.
+sigma per coordinate), which is what ``validate`` measures on new data. A camera
+calibration states them in px (``model_error_rms_px``, ``heldout_measured_rms_px``, ``unit``
+"px": :mod:`identification.camera_accuracy`), with the camera's intrinsics from ``--camera``.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from .record import CalibrationRecord
+
+    Array = NDArray[np.float64]
 
 __all__ = ["register"]
 
@@ -29,11 +40,15 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
 
     if (args.poses is None) == (args.calibration is None):
         raise ParameterError("give a pose file (POSES.csv) or --calibration DIR, not both or neither")
+    if args.camera is not None and args.calibration is None:
+        raise ParameterError("--camera is for --calibration DIR of a camera calibration")
     if args.calibration is not None:
         record = CalibrationRecord.read(args.calibration)
-        _check_scatter_unit(record.sigma, record.sigma_unit, args.calibration)
+        _check_camera(record.sigma, record.sigma_unit, args.camera, args.calibration)
         workspace = (args.workspace if args.workspace in WORKSPACES
                      else read_poses(args.workspace, len(record.robot.joints)))
+        if record.sigma_unit == "px":
+            return _camera_accuracy(args, record, workspace)
         prediction, where = record_prediction(record, workspace)
         if not isinstance(workspace, str):
             where = f"the {len(workspace)} poses of {args.workspace}"
@@ -48,8 +63,8 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
         what = f"{args.poses}: {len(q)} poses, {args.measurement} measurement, noise {args.noise_mm:g} mm"
         where = f"{len(prediction.per_pose_rms_mm)} poses uniform within the URDF joint limits"
     if args.json:
-        print(json.dumps({"source": what, "n_parameters": prediction.n_parameters, "workspace": where,
-                          "model_error_rms_mm": prediction.rms_mm,
+        print(json.dumps({"source": what, "unit": "mm", "n_parameters": prediction.n_parameters,
+                          "workspace": where, "model_error_rms_mm": prediction.rms_mm,
                           "expected_heldout_rms_mm": prediction.rms_mm, "p95_mm": prediction.p95_mm,
                           "heldout_rms_bound95_mm": prediction.rms_bound95_mm,
                           "heldout_measured_rms_mm": prediction.heldout_measured_rms_mm,
@@ -69,13 +84,49 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
     return 0
 
 
-def _check_scatter_unit(sigma: float, unit: str, where: str) -> None:
-    """A camera's scatter is in px: its measured held-out error is not a length."""
-    from ta40_pin.errors import CalibrationError
+def _check_camera(sigma: float, unit: str, camera: str | None, where: str) -> None:
+    """A camera's accuracy is in px and needs its intrinsics (the record does not hold them);
+    --camera is for a camera's calibration only."""
+    from ta40_pin.errors import ParameterError
 
-    if unit != "mm":
-        raise CalibrationError(f"{where}: the fit's scatter is {sigma:.4g} {unit} (a camera's reprojection): "
-                               f"accuracy predicts positions in mm; validate measures the held-out {unit}")
+    if unit == "px" and camera is None:
+        raise ParameterError(f"{where}: a camera calibration (scatter {sigma:.4g} px): its accuracy is in px "
+                             "and needs the camera's intrinsics: pass --camera camera_info.yaml")
+    if unit != "px" and camera is not None:
+        raise ParameterError(f"--camera {camera}: {where} is not a camera calibration (its scatter is in "
+                             f"{unit}): leave --camera out")
+
+
+def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, workspace: str | Array) -> int:
+    """``accuracy --calibration DIR --camera CAM.yaml`` of a camera calibration: px."""
+    from .camera_accuracy import record_pixel_prediction
+    from .measurements import read_camera_info
+
+    prediction, where = record_pixel_prediction(record, read_camera_info(args.camera), workspace)
+    if not isinstance(workspace, str):
+        where = f"the {len(workspace)} poses of {args.workspace}"
+    what = (f"{args.calibration}: the identified covariance of the parameters and the target offsets "
+            f"({record.n_poses} poses, sigma {prediction.sigma_px:.4g} px per pixel coordinate), camera "
+            f"{args.camera}")
+    if args.json:
+        print(json.dumps({"source": what, "unit": "px", "n_parameters": prediction.n_parameters,
+                          "workspace": where, "model_error_rms_px": prediction.model_error_rms_px,
+                          "model_error_p95_px": prediction.model_error_p95_px,
+                          "heldout_rms_bound95_px": prediction.rms_bound95_px,
+                          "heldout_measured_rms_px": prediction.heldout_measured_rms_px,
+                          "heldout_measured_p95_px": prediction.measured_p95_px,
+                          "workspace_poses": prediction.n_workspace, "readings": prediction.n_readings},
+                         indent=1))
+        return 0
+    print(f"predicted accuracy from {what}; {prediction.n_parameters} identified parameters and offsets; "
+          f"over the {prediction.n_readings} target readings the camera sees at {where} (Cramer-Rao):")
+    print(f"  model error against the true arm's pixels: RMS {prediction.model_error_rms_px:.4g} px, 95th "
+          f"percentile {prediction.model_error_p95_px:.4g} px; one calibration's RMS below "
+          f"{prediction.rms_bound95_px:.4g} px with 95% probability")
+    print(f"  expected held-out measured reprojection error (what validate --camera measures: plus the fit's "
+          f"scatter): RMS {prediction.heldout_measured_rms_px:.4g} px, 95th percentile "
+          f"{prediction.measured_p95_px:.4g} px")
+    return 0
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -95,6 +146,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "limits (extrapolates joint terms), or at the poses of a CSV q1,...,qn (rad)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the instrument will measure (default point)")
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml",
+                   help="with --calibration of a camera calibration: the camera's intrinsics (as given to "
+                        "calibrate and validate); the accuracy is then in px")
     _robot_args(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_accuracy)

@@ -60,7 +60,11 @@ and ``position_std_mm`` its variance (the three coordinates' latent variance): e
 with numpy from these values, no refitting and no scikit-learn.
 
 With targets, :meth:`CalibratedModel.target_positions_mm` and ``target_std_mm`` predict
-where each one is (``ta40-calib predict`` writes them instead of the tool point).
+where each one is (``ta40-calib predict`` writes them instead of the tool point). For a
+camera, given its intrinsics (not stored: ``--camera camera_info.yaml``),
+:meth:`CalibratedModel.target_pixel_jacobians`, ``target_pixel_covariance_px2`` and
+``target_pixel_bound_px`` predict each target's pixel, its error against the true arm's and
+the radius (px) a new reading falls within: the camera's accuracy in its own unit.
 """
 
 from __future__ import annotations
@@ -87,6 +91,7 @@ if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
     from .estimation import CalibrationResult
+    from .measurements.camera import CameraIntrinsics
     from .record import CalibrationRecord
 
 __all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "model_json",
@@ -435,6 +440,58 @@ class CalibratedModel:
         ``probability``: :meth:`target_covariance_mm2` + s^2 I (as :meth:`bound_mm`)."""
         covariance = self.target_covariance_mm2(q_rad, payload_kg) + self.measured_scatter_mm**2 * np.eye(3)
         return normal_radius_quantile(covariance.reshape(-1, 3, 3), probability).reshape(covariance.shape[:2])
+
+    def target_pixel_jacobians(self, q_rad: Any, camera: CameraIntrinsics,
+                               payload_kg: Any = None) -> tuple[Array, Array]:
+        """(pixels (N, k, 2) px, d pixel / d (identified parameters, offsets) (N, k, 2, p + 3k)):
+        each camera target's predicted pixel in camera 1 (intrinsics ``camera``; the model's
+        registration is that camera's pose) and its Jacobian, from
+        :class:`~identification.measurements.CameraMeasurement`'s projection."""
+        from .estimation import Registration
+        from .measurements.camera import CameraMeasurement
+
+        if self.sigma_unit != "px" or not self.target_names:
+            raise CalibrationError("this calibration is not a camera's: its predictions are positions in mm "
+                                   "(target_positions_mm, positions_mm)")
+        q, payload = self._inputs(q_rad, payload_kg)
+        k = len(self.target_names)
+        pixels, arm, inst = CameraMeasurement(camera, k)._linearize(
+            self.error_model, self.x, self.target_offsets_mm.ravel(), q,
+            Registration(self.rotation, self.translation_mm), self.identified, payload)
+        jac = np.concatenate([arm, inst], axis=2).reshape(len(q), k, 2, -1)
+        return pixels.reshape(len(q), k, 2), jac
+
+    def target_in_view(self, q_rad: Any, camera: CameraIntrinsics,
+                       payload_kg: Any = None) -> NDArray[np.bool_]:
+        """(N, k) bool: whether camera 1 sees each predicted target (in front of it, inside the
+        image: :func:`~identification.measurements.camera.in_view`)."""
+        from .measurements.camera import in_view
+
+        pixels, _ = self.target_pixel_jacobians(q_rad, camera, payload_kg)
+        return in_view(self.target_positions_mm(q_rad, payload_kg), pixels, camera)
+
+    def target_pixel_covariance_px2(self, q_rad: Any, camera: CameraIntrinsics,
+                                    payload_kg: Any = None) -> Array:
+        """(N, k, 2, 2) px^2: the covariance of each predicted pixel's error against the true
+        arm's, J C J^T with C :attr:`target_covariance` (first order)."""
+        _, jac = self.target_pixel_jacobians(q_rad, camera, payload_kg)
+        return np.asarray(np.einsum("nkip,pq,nkjq->nkij", jac, self.determined_target_covariance(), jac))
+
+    def target_pixel_bound_px(self, q_rad: Any, probability: float, camera: CameraIntrinsics,
+                              payload_kg: Any = None) -> Array:
+        """(N, k) px: the radius within which a new reading of each target's pixel falls with
+        ``probability``: :meth:`target_pixel_covariance_px2` + sigma^2 I, sigma the fit's
+        scatter per pixel coordinate, px (:mod:`identification.radius`, in two dimensions)."""
+        covariance = self.target_pixel_covariance_px2(q_rad, camera, payload_kg) + self.sigma**2 * np.eye(2)
+        return normal_radius_quantile(covariance.reshape(-1, 2, 2), probability).reshape(covariance.shape[:2])
+
+    def determined_target_covariance(self) -> Array:
+        """:attr:`target_covariance`, refused when it is missing or not determined."""
+        if self.target_covariance is None or not np.all(np.isfinite(self.target_covariance)):
+            raise CalibrationError("the covariance of the identified parameters and the target offsets is "
+                                   "not determined (model.json key 'targets'): re-run calibrate with more "
+                                   "varied poses")
+        return self.target_covariance
 
     def joint_corrections(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """dq (N, n): the arm at commanded joints q sits where the geometric part puts q + dq
