@@ -12,7 +12,14 @@ in camera 1's optical frame: x right, y down, z forward). Written atomically.
 ``--interval P`` adds ``bound_mm``, the radius within which a new *measurement* at the pose
 falls with probability P: that covariance plus the fit's position scatter s^2 I per coordinate
 (:meth:`identification.model.CalibratedModel.bound_mm`; with reflectors ``bound1_mm``... after
-each ``std1_mm``; a camera's scatter is in px: refused). A pose beyond the calibrated range
+each ``std1_mm``). A camera calibration with ``--camera CAMERA_INFO.yaml`` (its intrinsics, as
+given to calibrate) gives each target's predicted pixel in camera 1 instead,
+``u1,v1,std1_px[,bound1_px],u2,...`` (px; NaN where the camera would not see the target):
+std the model's error against the true arm's pixel, bound the radius within which a new
+reading falls with probability P, from J C J^T + sigma^2 I (2 x 2, px^2; sigma the fit's
+scatter per pixel coordinate: :meth:`identification.model.CalibratedModel.target_pixel_bound_px`);
+without ``--camera`` its targets' positions in mm, and ``--interval`` is refused (its
+scatter is in px). A pose beyond the calibrated range
 of a joint that carries a joint term is counted in a warning (the term is extrapolated
 there; :mod:`identification.workspace`); ``--strict`` refuses it, nothing written.
 """
@@ -40,12 +47,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("poses", help="CSV: q1..qn (rad by default), optionally payload_kg")
     p.add_argument("--out", required=True,
                    help="CSV to write: q1..qn,x,y,z,std_mm[,bound_mm] (mm, instrument frame); with "
-                        "reflectors or camera targets x1,y1,z1,std1_mm,...")
+                        "reflectors or camera targets x1,y1,z1,std1_mm,...; with --camera u1,v1,std1_px,...")
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
                    help="unit of the revolute joint columns (default rad; the output keeps it)")
     p.add_argument("--interval", type=_probability, metavar="P",
                    help="add bound_mm: the radius (mm) within which a new measurement at the pose falls "
                         "with probability P, e.g. 0.95 (model covariance plus the fit's scatter)")
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml",
+                   help="for a camera calibration: the camera's intrinsics; write each target's pixel "
+                        "u<j>,v<j>,std<j>_px[,bound<j>_px] (px) instead of its position in mm")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2, nothing written) a pose beyond the calibrated range of a joint "
                         "that carries a joint term (default: predict it, with a warning that counts them)")
@@ -87,12 +97,7 @@ def run(args: argparse.Namespace) -> int:
         line = table.lines[int(beyond.rows[0])] if table.lines else int(beyond.rows[0]) + 2
         raise CalibrationError(f"{args.poses}, line {line} (the first): {beyond.message(len(table.q_rad))}; "
                                "nothing written (--strict)")
-    if args.interval is not None and model.sigma_unit != "mm":
-        raise CalibrationError(f"{Path(args.dir) / 'model.json'}: --interval needs the fit's scatter in mm; "
-                               f"this calibration's is {model.sigma:.4g} {model.sigma_unit} (std per target "
-                               "only)")
-    names, columns, what = (_target_columns(model, table, args.interval) if model.target_names
-                            else _tool_point_columns(model, table, args.interval))
+    names, columns, what = _columns(model, table, args, Path(args.dir) / "model.json")
     lines = [f"# predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); {what}",
              ",".join([f"q{i + 1}" for i in range(em.n_joints)] + names)]
     for row in np.hstack([q_file, columns]):
@@ -109,6 +114,53 @@ def run(args: argparse.Namespace) -> int:
 
 
 STD_NOTE = "std the 1-sigma position uncertainty in mm (the model's error against the true arm)"
+
+
+def _columns(model: CalibratedModel, table: JointTable, args: argparse.Namespace,
+             source: Path) -> tuple[list[str], Array, str]:
+    """(column names, columns, what they are): pixels for a camera given ``--camera``, else the
+    targets' or the tool point's positions; a camera's --interval without --camera, and
+    --camera for another instrument, refused naming the option."""
+    from ta40_pin.errors import ParameterError
+
+    camera = model.sigma_unit == "px"
+    if args.camera is not None and not camera:
+        raise ParameterError(f"--camera {args.camera}: {source} is not a camera calibration (its scatter is "
+                             f"in {model.sigma_unit}): leave --camera out")
+    if args.camera is not None:
+        return _pixel_columns(model, table, args.camera, args.interval)
+    if args.interval is not None and camera:
+        raise ParameterError(f"{source}: a camera calibration: its --interval is in px and needs the "
+                             "camera's intrinsics: pass --camera camera_info.yaml")
+    return (_target_columns(model, table, args.interval) if model.target_names
+            else _tool_point_columns(model, table, args.interval))
+
+
+def _pixel_columns(model: CalibratedModel, table: JointTable, camera_info: str,
+                   interval: float | None) -> tuple[list[str], Array, str]:
+    """(column names, columns (N, 3k or 4k), what they are) of each camera target's pixel, px."""
+    import numpy as np
+
+    from .measurements import read_camera_info
+
+    camera = read_camera_info(camera_info)
+    pixels, _ = model.target_pixel_jacobians(table.q_rad, camera, table.payload_kg)
+    covariance = model.target_pixel_covariance_px2(table.q_rad, camera, table.payload_kg)
+    parts, kinds = [pixels, np.sqrt(np.trace(covariance, axis1=2, axis2=3))[..., None]], ["u", "v", "std"]
+    if interval is not None:
+        parts.append(model.target_pixel_bound_px(table.q_rad, interval, camera, table.payload_kg)[..., None])
+        kinds.append("bound")
+    seen = model.target_in_view(table.q_rad, camera, table.payload_kg)
+    columns = np.where(seen[..., None], np.concatenate(parts, axis=2), np.nan).reshape(len(table.q_rad), -1)
+    names = [f"{c}{j + 1}" + ("_px" if c in ("std", "bound") else "")
+             for j in range(len(model.target_names)) for c in kinds]
+    what = (f"{', '.join(model.target_names)}: u, v the predicted pixel (px) in camera 1 ({camera_info}), "
+            "std the model's 1-sigma error against the true arm's pixel (px), NaN where the camera would "
+            "not see the target")
+    if interval is not None:
+        what += (f"; bound<j>_px the radius (px) within which a new reading falls with probability "
+                 f"{interval:g} (std plus the fit's scatter {model.sigma:.4g} px per pixel coordinate)")
+    return names, columns, what
 
 
 def _tool_point_columns(model: CalibratedModel, table: JointTable,
