@@ -49,7 +49,6 @@ REFUSED = {
     ("reflectors", "iso9283"): TOOL_POINT_UNKNOWN,
     ("camera", "iso9283"): TOOL_POINT_UNKNOWN,
     ("reflectors", "accuracy"): "is computed for a point (equal weights) or a pose measurement",
-    ("camera", "accuracy"): "accuracy predicts positions in mm; validate measures the held-out px",
     ("planes", "accuracy"): "is computed for a point (equal weights) or a pose measurement",
     ("planes", "iso9283"): "a planes calibration places the arm in its planes' frame",
 }
@@ -175,7 +174,7 @@ def _argv(command: str, cal: Path, ex: dict, out: Path) -> list:
         "report": ["report", cal],
         "validate": ["validate", cal, ex["dir"] / "held.csv", "--json", *ex["options"]],
         "predict": ["predict", cal, ex["dir"] / "poses.csv", "--out", out],
-        "accuracy": ["accuracy", "--calibration", cal, "--json"],
+        "accuracy": ["accuracy", "--calibration", cal, "--json", *ex["options"]],  # a camera's: px
         "compensate": ["compensate", cal, _targets(cal, ex), "--out", out],
         "iso9283": ["iso9283", cal, "--truth", ex["dir"] / "truth.json", "--cycles", 3],
         "export-dh": ["export-dh", cal, "--out", out, "--configurations", 20],
@@ -237,7 +236,39 @@ def _check_predict(cal, ex, out, stdout, stderr, model, instrument) -> None:
 
 
 def _check_accuracy(cal, ex, out, stdout, stderr, model, instrument) -> None:
-    assert 0.0 < json.loads(stdout)["expected_heldout_rms_mm"] < np.inf
+    stated = json.loads(stdout)
+    unit = "px" if instrument == "camera" else "mm"
+    assert stated["unit"] == unit
+    assert 0.0 < stated[f"model_error_rms_{unit}"] < stated[f"heldout_measured_rms_{unit}"] < np.inf
+
+
+@pytest.mark.parametrize("argv", [
+    ["accuracy", "--calibration", "{cal}"],
+    ["predict", "{cal}", "{poses}", "--out", "{out}", "--interval", "0.95"],
+], ids=["accuracy", "predict-interval"])
+def test_a_camera_calibrations_px_accuracy_without_intrinsics_is_refused_naming_camera(root, capsys, argv):
+    cal = _calibration(root, "geometric", "camera")
+    ex = _experiment(root, "camera")
+    before = _files(cal)
+    names = {"cal": cal, "poses": ex["dir"] / "poses.csv", "out": cal / "refused.csv"}
+    code, _, stderr = _run(capsys, *[a.format(**names) for a in argv])
+    assert code == 2 and len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr, stderr
+    assert "pass --camera camera_info.yaml" in stderr and str(cal) in stderr, stderr
+    assert _files(cal) == before
+
+
+@pytest.mark.parametrize("command", ["accuracy", "predict"])
+def test_camera_intrinsics_for_a_calibration_that_is_not_a_cameras_are_refused_by_name(root, capsys, command):
+    cal = _calibration(root, "geometric", "point")
+    camera = _experiment(root, "camera")["dir"] / "camera.yaml"
+    ex = _experiment(root, "point")
+    argv = (["accuracy", "--calibration", cal] if command == "accuracy"
+            else ["predict", cal, ex["dir"] / "poses.csv", "--out", cal / "refused.csv"])
+    before = _files(cal)
+    code, _, stderr = _run(capsys, *argv, "--camera", camera)
+    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert f"--camera {camera}" in stderr and "not a camera calibration" in stderr, stderr
+    assert _files(cal) == before
 
 
 def _check_compensate(cal, ex, out, stdout, stderr, model, instrument) -> None:

@@ -1,5 +1,6 @@
 """The accuracy a calibration states is the accuracy it has on held-out data: for every model
-``auto`` can choose, on simulated twins (points and poses) and on the shared UR5.
+``auto`` can choose, on simulated twins (points and poses) and on the shared UR5; and for a
+camera, in px, on camera twins (geometric and compliance, a rigid and a sagging arm).
 
 Two statements are checked against held-out measurements the fit never saw:
 
@@ -8,12 +9,15 @@ Two statements are checked against held-out measurements the fit never saw:
 * the 95% ``bound_mm`` of ``predict --interval 0.95`` holds 90-99% of the held-out points.
 
 The held-out error is computed here from the measurements and the predicted positions
-alone; the bound and the expectation come from the calibration.
+alone (for a camera: the measured pixels against cv2's projection of the calibrated targets);
+the bound and the expectation come from the calibration.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 import json
 
 import numpy as np
@@ -190,4 +194,93 @@ def test_each_reflectors_95_percent_bound_holds_90_to_99_percent_of_its_heldout_
     seen = np.isfinite(errors)
     coverage = float(np.mean(errors[seen] <= table[..., 4][seen]))
     print(f"reflectors: 95% bound covers {coverage:.3f} of {seen.sum()} held-out readings")
+    assert 0.90 <= coverage <= 0.99
+
+
+IDEAL_CAMERA_INFO = """image_width: 1280
+image_height: 960
+camera_matrix: {rows: 3, cols: 3, data: [1200, 0, 640, 0, 1200, 480, 0, 0, 1]}
+distortion_model: plumb_bob
+distortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}
+"""
+"""identification.measurements.CameraIntrinsics.ideal() as a camera_info file."""
+CAMERA_TWINS = {
+    "rigid-geometric": {"model": "geometric", "deflection_mm": 0.0},
+    "sagging-geometric": {"model": "geometric", "deflection_mm": 1.5},  # the sag is model error: scatter
+    "sagging-compliance": {"model": "compliance", "deflection_mm": 1.5},
+    "last-axis-target": {"model": "geometric", "deflection_mm": 0.0, "targets": [[0.0, 0.0, 0.0]],
+                         "camera_info": IDEAL_CAMERA_INFO},  # tests/test_no_false_refusals.py's twin
+}
+"""Camera twins (simulate_camera: 100 poses, 400 held out, 0.3 px): the true arm (rigid, or
+bent under gravity by 1.5 mm RMS at the tool) and the model each is calibrated with; two
+targets (tests.test_instruments.TARGETS_MM) seen through a distorting camera unless said."""
+
+
+@pytest.fixture(scope="module")
+def camera_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("camera_twins")
+
+
+@functools.cache
+def _camera_twin(root, name: str) -> tuple[dict, np.ndarray, np.ndarray]:
+    """(accuracy --calibration --camera --json, held-out reading errors |m - p| (R,) px, their
+    95% bound_px (R,)) of a camera twin calibrated and predicted by the command line. The
+    errors are computed here: the measured pixels against the projection (cv2) of the
+    calibrated targets' positions in the camera frame."""
+    from identification.data import write_measurements
+    from identification.measurements import read_camera_info
+    from identification.measurements.camera import project
+    from identification.simulation import simulate_camera
+
+    from .test_instruments import CAMERA_INFO, TARGETS_MM
+
+    twin = CAMERA_TWINS[name]
+    directory = root / name
+    directory.mkdir()
+    camera = directory / "camera.yaml"
+    camera.write_text(twin.get("camera_info", CAMERA_INFO))
+    targets = twin.get("targets", TARGETS_MM)
+    ex = simulate_camera(ErrorModel(load_robot()), targets, read_camera_info(camera), 100, 400,
+                         pixel_noise_px=0.3, seed=0, deflection_mm=twin["deflection_mm"])
+    write_measurements(directory / "cal.csv", ex.calibration)
+    assert main(["calibrate", str(directory / "cal.csv"), "--out", str(directory / "cal"), "--camera",
+                 str(camera), "--pixel-noise-px", "0.3", "--model", twin["model"]]) == 0
+    joints = directory / "q.csv"
+    np.savetxt(joints, ex.heldout.q_rad, delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="", fmt="%.12g")
+    assert main(["predict", str(directory / "cal"), str(joints), "--out", str(directory / "p.csv"),
+                 "--camera", str(camera), "--interval", "0.95"]) == 0
+    lines = [line for line in (directory / "p.csv").read_text().splitlines() if not line.startswith("#")]
+    assert lines[0].split(",")[6:10] == ["u1", "v1", "std1_px", "bound1_px"]
+    table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])[:, 6:]
+    table = table.reshape(400, len(targets), 4)
+    points = CalibratedModel.load(directory / "cal").target_positions_mm(ex.heldout.q_rad)
+    pixels = project(points.reshape(-1, 3), read_camera_info(camera))[0].reshape(400, len(targets), 2)
+    measured = ex.heldout.readings.reshape(400, len(targets), 2)
+    seen = np.isfinite(measured).all(axis=2)
+    np.testing.assert_allclose(table[..., :2][seen], pixels[seen], atol=1e-6)  # predict's pixels
+    errors = np.linalg.norm(measured - pixels, axis=2)
+    with contextlib.redirect_stdout(io.StringIO()) as out:
+        assert main(["accuracy", "--calibration", str(directory / "cal"), "--camera", str(camera),
+                     "--json"]) == 0
+    return json.loads(out.getvalue()), errors[seen], table[..., 3][seen]
+
+
+@pytest.mark.parametrize("name", sorted(CAMERA_TWINS))
+def test_a_cameras_expected_heldout_px_rms_is_what_its_twin_measures(camera_root, name):
+    stated, errors, _ = _camera_twin(camera_root, name)
+    assert stated["unit"] == "px"
+    measured = _heldout_rms(errors)
+    ratio = stated["heldout_measured_rms_px"] / measured
+    print(f"camera {name}: model error {stated['model_error_rms_px']:.4f} px, expected measured "
+          f"{stated['heldout_measured_rms_px']:.4f} px, measured {measured:.4f} px over {len(errors)} "
+          f"readings, ratio {ratio:.3f}")
+    assert 0.8 <= ratio <= 1.25
+    assert stated["model_error_rms_px"] < stated["heldout_measured_rms_px"]
+
+
+@pytest.mark.parametrize("name", sorted(CAMERA_TWINS))
+def test_a_cameras_95_percent_px_bound_holds_90_to_99_percent_of_its_heldout_readings(camera_root, name):
+    _, errors, bound = _camera_twin(camera_root, name)
+    coverage = float(np.mean(errors <= bound))
+    print(f"camera {name}: 95% bound covers {coverage:.3f} of {len(errors)} held-out readings")
     assert 0.90 <= coverage <= 0.99
