@@ -284,3 +284,61 @@ def test_a_cameras_95_percent_px_bound_holds_90_to_99_percent_of_its_heldout_rea
     coverage = float(np.mean(errors <= bound))
     print(f"camera {name}: 95% bound covers {coverage:.3f} of {len(errors)} held-out readings")
     assert 0.90 <= coverage <= 0.99
+
+
+def test_a_cameras_pixel_covariance_is_the_spread_of_pixels_under_draws_of_its_parameters():
+    """J C J^T (target_pixel_covariance_px2) against the sample covariance of the exact
+    projection (cv2) of the targets (the tool placement's position plus its rotation times
+    the offset, in the camera frame) of arms whose identified parameters and offsets are
+    drawn from C: the Jacobian's columns are the covariance's (parameters, then offsets)."""
+    from identification.measurements import CameraIntrinsics, CameraMeasurement
+    from identification.measurements.camera import project
+    from identification.simulation import simulate_camera
+
+    from .test_instruments import TARGETS_MM
+
+    robot, camera = load_robot(), CameraIntrinsics.ideal()
+    ex = simulate_camera(ErrorModel(robot), TARGETS_MM, camera, 60, 5, pixel_noise_px=0.3, seed=4)
+    fit = calibrate_measurements(robot, ex.calibration, measurement=CameraMeasurement(camera, 2, 0.3),
+                                 model="geometric")
+    model = CalibratedModel.from_text(CalibrationRecord.from_calibration(robot, fit).model_json, robot)
+    q = ex.heldout.q_rad
+    rng = np.random.default_rng(9)
+    draws = rng.multivariate_normal(np.zeros(len(model.target_covariance)), model.target_covariance, 2000)
+    p = len(model.identified)
+    pixels = []
+    for delta in draws:
+        x = model.x.copy()
+        x[list(model.identified)] += delta[:p]
+        tool = model.error_model.placements(x, q)
+        offsets = model.target_offsets_mm + delta[p:].reshape(-1, 3)
+        targets = tool[:, None, :3, 3] + np.einsum("nij,kj->nki", tool[:, :3, :3], offsets)
+        in_camera = targets @ model.rotation.T + model.translation_mm
+        pixels.append(project(in_camera.reshape(-1, 3), camera)[0].reshape(len(q), 2, 2))
+    spread = np.einsum("dnki,dnkj->nkij", *(2 * [np.array(pixels) - np.mean(pixels, axis=0)])) / len(draws)
+    stated = model.target_pixel_covariance_px2(q, camera)
+    traces = [np.trace(c, axis1=2, axis2=3) for c in (spread, stated)]
+    np.testing.assert_allclose(*traces, rtol=0.1)
+    np.testing.assert_allclose(spread, stated, atol=0.1 * np.max(np.abs(stated)))
+
+
+def test_a_two_camera_calibrations_px_accuracy_is_refused_in_one_line(tmp_path, capsys):
+    """model.json holds no covariance of camera 2's pose: one camera's accuracy is stated."""
+    from identification.data import write_measurements
+    from identification.measurements import read_camera_info
+    from identification.simulation import simulate_camera
+
+    from .test_instruments import CAMERA_INFO, TARGETS_MM
+
+    camera = tmp_path / "camera.yaml"
+    camera.write_text(CAMERA_INFO)
+    ex = simulate_camera(ErrorModel(load_robot()), TARGETS_MM, read_camera_info(camera), 60, 5,
+                         pixel_noise_px=0.3, seed=1, second_azimuth_deg=90.0)
+    write_measurements(tmp_path / "cal.csv", ex.calibration)
+    assert main(["calibrate", str(tmp_path / "cal.csv"), "--out", str(tmp_path / "cal"),
+                 "--camera", str(camera), "--camera", str(camera), "--model", "geometric"]) == 0
+    capsys.readouterr()
+    code = main(["accuracy", "--calibration", str(tmp_path / "cal"), "--camera", str(camera)])
+    stderr = capsys.readouterr().err
+    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert "two cameras" in stderr, stderr
