@@ -1,5 +1,6 @@
 """The accuracy a calibration states is the accuracy it has on held-out data: for every model
-``auto`` can choose, on simulated twins (points and poses) and on the shared UR5.
+``auto`` can choose, on simulated twins (points and poses) and on the shared UR5; and for a
+camera, in px, on camera twins (geometric and compliance, a rigid and a sagging arm).
 
 Two statements are checked against held-out measurements the fit never saw:
 
@@ -8,12 +9,15 @@ Two statements are checked against held-out measurements the fit never saw:
 * the 95% ``bound_mm`` of ``predict --interval 0.95`` holds 90-99% of the held-out points.
 
 The held-out error is computed here from the measurements and the predicted positions
-alone; the bound and the expectation come from the calibration.
+alone (for a camera: the measured pixels against cv2's projection of the calibrated targets);
+the bound and the expectation come from the calibration.
 """
 
 from __future__ import annotations
 
+import contextlib
 import functools
+import io
 import json
 
 import numpy as np
@@ -191,3 +195,150 @@ def test_each_reflectors_95_percent_bound_holds_90_to_99_percent_of_its_heldout_
     coverage = float(np.mean(errors[seen] <= table[..., 4][seen]))
     print(f"reflectors: 95% bound covers {coverage:.3f} of {seen.sum()} held-out readings")
     assert 0.90 <= coverage <= 0.99
+
+
+IDEAL_CAMERA_INFO = """image_width: 1280
+image_height: 960
+camera_matrix: {rows: 3, cols: 3, data: [1200, 0, 640, 0, 1200, 480, 0, 0, 1]}
+distortion_model: plumb_bob
+distortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}
+"""
+"""identification.measurements.CameraIntrinsics.ideal() as a camera_info file."""
+CAMERA_TWINS = {
+    "rigid-geometric": {"model": "geometric", "deflection_mm": 0.0},
+    "sagging-geometric": {"model": "geometric", "deflection_mm": 1.5},  # the sag is model error: scatter
+    "sagging-compliance": {"model": "compliance", "deflection_mm": 1.5},
+    "last-axis-target": {"model": "geometric", "deflection_mm": 0.0, "targets": [[0.0, 0.0, 0.0]],
+                         "camera_info": IDEAL_CAMERA_INFO},  # tests/test_no_false_refusals.py's twin
+}
+"""Camera twins (simulate_camera: 100 poses, 400 held out, 0.3 px): the true arm (rigid, or
+bent under gravity by 1.5 mm RMS at the tool) and the model each is calibrated with; two
+targets (tests.test_instruments.TARGETS_MM) seen through a distorting camera unless said."""
+
+
+@pytest.fixture(scope="module")
+def camera_root(tmp_path_factory):
+    return tmp_path_factory.mktemp("camera_twins")
+
+
+@functools.cache
+def _camera_twin(root, name: str) -> tuple[dict, np.ndarray, np.ndarray]:
+    """(accuracy --calibration --camera --json, held-out reading errors |m - p| (R,) px, their
+    95% bound_px (R,)) of a camera twin calibrated and predicted by the command line. The
+    errors are computed here: the measured pixels against the projection (cv2) of the
+    calibrated targets' positions in the camera frame."""
+    from identification.data import write_measurements
+    from identification.measurements import read_camera_info
+    from identification.measurements.camera import project
+    from identification.simulation import simulate_camera
+
+    from .test_instruments import CAMERA_INFO, TARGETS_MM
+
+    twin = CAMERA_TWINS[name]
+    directory = root / name
+    directory.mkdir()
+    camera = directory / "camera.yaml"
+    camera.write_text(twin.get("camera_info", CAMERA_INFO))
+    targets = twin.get("targets", TARGETS_MM)
+    ex = simulate_camera(ErrorModel(load_robot()), targets, read_camera_info(camera), 100, 400,
+                         pixel_noise_px=0.3, seed=0, deflection_mm=twin["deflection_mm"])
+    write_measurements(directory / "cal.csv", ex.calibration)
+    assert main(["calibrate", str(directory / "cal.csv"), "--out", str(directory / "cal"), "--camera",
+                 str(camera), "--pixel-noise-px", "0.3", "--model", twin["model"]]) == 0
+    joints = directory / "q.csv"
+    np.savetxt(joints, ex.heldout.q_rad, delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="", fmt="%.12g")
+    assert main(["predict", str(directory / "cal"), str(joints), "--out", str(directory / "p.csv"),
+                 "--camera", str(camera), "--interval", "0.95"]) == 0
+    lines = [line for line in (directory / "p.csv").read_text().splitlines() if not line.startswith("#")]
+    assert lines[0].split(",")[6:10] == ["u1", "v1", "std1_px", "bound1_px"]
+    table = np.array([[float(v) for v in line.split(",")] for line in lines[1:]])[:, 6:]
+    table = table.reshape(400, len(targets), 4)
+    points = CalibratedModel.load(directory / "cal").target_positions_mm(ex.heldout.q_rad)
+    pixels = project(points.reshape(-1, 3), read_camera_info(camera))[0].reshape(400, len(targets), 2)
+    measured = ex.heldout.readings.reshape(400, len(targets), 2)
+    seen = np.isfinite(measured).all(axis=2)
+    np.testing.assert_allclose(table[..., :2][seen], pixels[seen], atol=1e-6)  # predict's pixels
+    errors = np.linalg.norm(measured - pixels, axis=2)
+    with contextlib.redirect_stdout(io.StringIO()) as out:
+        assert main(["accuracy", "--calibration", str(directory / "cal"), "--camera", str(camera),
+                     "--json"]) == 0
+    return json.loads(out.getvalue()), errors[seen], table[..., 3][seen]
+
+
+@pytest.mark.parametrize("name", sorted(CAMERA_TWINS))
+def test_a_cameras_expected_heldout_px_rms_is_what_its_twin_measures(camera_root, name):
+    stated, errors, _ = _camera_twin(camera_root, name)
+    assert stated["unit"] == "px"
+    measured = _heldout_rms(errors)
+    ratio = stated["heldout_measured_rms_px"] / measured
+    print(f"camera {name}: model error {stated['model_error_rms_px']:.4f} px, expected measured "
+          f"{stated['heldout_measured_rms_px']:.4f} px, measured {measured:.4f} px over {len(errors)} "
+          f"readings, ratio {ratio:.3f}")
+    assert 0.8 <= ratio <= 1.25
+    assert stated["model_error_rms_px"] < stated["heldout_measured_rms_px"]
+
+
+@pytest.mark.parametrize("name", sorted(CAMERA_TWINS))
+def test_a_cameras_95_percent_px_bound_holds_90_to_99_percent_of_its_heldout_readings(camera_root, name):
+    _, errors, bound = _camera_twin(camera_root, name)
+    coverage = float(np.mean(errors <= bound))
+    print(f"camera {name}: 95% bound covers {coverage:.3f} of {len(errors)} held-out readings")
+    assert 0.90 <= coverage <= 0.99
+
+
+def test_a_cameras_pixel_covariance_is_the_spread_of_pixels_under_draws_of_its_parameters():
+    """J C J^T (target_pixel_covariance_px2) against the sample covariance of the exact
+    projection (cv2) of the targets (the tool placement's position plus its rotation times
+    the offset, in the camera frame) of arms whose identified parameters and offsets are
+    drawn from C: the Jacobian's columns are the covariance's (parameters, then offsets)."""
+    from identification.measurements import CameraIntrinsics, CameraMeasurement
+    from identification.measurements.camera import project
+    from identification.simulation import simulate_camera
+
+    from .test_instruments import TARGETS_MM
+
+    robot, camera = load_robot(), CameraIntrinsics.ideal()
+    ex = simulate_camera(ErrorModel(robot), TARGETS_MM, camera, 60, 5, pixel_noise_px=0.3, seed=4)
+    fit = calibrate_measurements(robot, ex.calibration, measurement=CameraMeasurement(camera, 2, 0.3),
+                                 model="geometric")
+    model = CalibratedModel.from_text(CalibrationRecord.from_calibration(robot, fit).model_json, robot)
+    q = ex.heldout.q_rad
+    rng = np.random.default_rng(9)
+    draws = rng.multivariate_normal(np.zeros(len(model.target_covariance)), model.target_covariance, 2000)
+    p = len(model.identified)
+    pixels = []
+    for delta in draws:
+        x = model.x.copy()
+        x[list(model.identified)] += delta[:p]
+        tool = model.error_model.placements(x, q)
+        offsets = model.target_offsets_mm + delta[p:].reshape(-1, 3)
+        targets = tool[:, None, :3, 3] + np.einsum("nij,kj->nki", tool[:, :3, :3], offsets)
+        in_camera = targets @ model.rotation.T + model.translation_mm
+        pixels.append(project(in_camera.reshape(-1, 3), camera)[0].reshape(len(q), 2, 2))
+    spread = np.einsum("dnki,dnkj->nkij", *(2 * [np.array(pixels) - np.mean(pixels, axis=0)])) / len(draws)
+    stated = model.target_pixel_covariance_px2(q, camera)
+    traces = [np.trace(c, axis1=2, axis2=3) for c in (spread, stated)]
+    np.testing.assert_allclose(*traces, rtol=0.1)
+    np.testing.assert_allclose(spread, stated, atol=0.1 * np.max(np.abs(stated)))
+
+
+def test_a_two_camera_calibrations_px_accuracy_is_refused_in_one_line(tmp_path, capsys):
+    """model.json holds no covariance of camera 2's pose: one camera's accuracy is stated."""
+    from identification.data import write_measurements
+    from identification.measurements import read_camera_info
+    from identification.simulation import simulate_camera
+
+    from .test_instruments import CAMERA_INFO, TARGETS_MM
+
+    camera = tmp_path / "camera.yaml"
+    camera.write_text(CAMERA_INFO)
+    ex = simulate_camera(ErrorModel(load_robot()), TARGETS_MM, read_camera_info(camera), 60, 5,
+                         pixel_noise_px=0.3, seed=1, second_azimuth_deg=90.0)
+    write_measurements(tmp_path / "cal.csv", ex.calibration)
+    assert main(["calibrate", str(tmp_path / "cal.csv"), "--out", str(tmp_path / "cal"),
+                 "--camera", str(camera), "--camera", str(camera), "--model", "geometric"]) == 0
+    capsys.readouterr()
+    code = main(["accuracy", "--calibration", str(tmp_path / "cal"), "--camera", str(camera)])
+    stderr = capsys.readouterr().err
+    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert "two cameras" in stderr, stderr
