@@ -11,6 +11,24 @@ import pytest
 from ta40_pin import load_ta40
 
 REPO = Path(__file__).resolve().parent.parent
+
+SLOW_MODULES = {
+    "test_hard_cases.py": "each case against scipy's plain complete fit (30 s a case)",
+    "test_notebooks.py": "every notebook executed from its source",
+    "test_consumers.py": "the matrix of models x instruments x commands",
+    "test_fuzz.py": "hypothesis over the reader and the API",
+    "test_heldout_accuracy.py": "the stated accuracy against held-out data on twins and the UR5",
+    "test_nothing_hangs.py": "signals sent to long runs",
+}
+"""Test modules of the second command (``pytest -m slow``): statistical checks, matrices and
+long runs. The README's test command (``pytest -m "not slow"``) leaves them out; CI runs both."""
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    """Mark every test of :data:`SLOW_MODULES` ``slow`` (a test may also be marked by hand)."""
+    for item in items:
+        if item.path.name in SLOW_MODULES:
+            item.add_marker(pytest.mark.slow)
 SEED_TEXT = REPO.parent / "shared" / "seed" / "000_25d8bce8f91d90d7.txt"
 UR5_DATA = REPO / "data" / "ur5_gts3800"
 

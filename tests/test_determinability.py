@@ -19,6 +19,7 @@ def _rms(predicted, measured):
     return float(np.sqrt(np.mean(np.sum((predicted - measured) ** 2, axis=1))))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("name", ["ta40", "panda"])
 def test_a_torso_that_hardly_moves_is_named_and_its_parameters_kept_at_nominal(name):
     """Joint 1 spread over 1e-4 rad (a 7R torso): the default fits, blames joint 1, and

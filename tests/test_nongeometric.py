@@ -184,6 +184,7 @@ def test_a_compliant_arm_fitted_geometric_only_stops_at_a_floor_the_compliance_m
     assert held["compliance"] < 0.05
 
 
+@pytest.mark.slow
 def test_auto_selection_picks_the_true_kind_of_model():
     robot = load_robot_by_name("ur5")
     geometric = analytical_elimination(ErrorModel(robot), POINT)

@@ -23,6 +23,7 @@ def _poses() -> np.ndarray:
     return plan_poses(ErrorModel(load_robot()), 30, n_candidates=600, seed=0, n_random=1).q_rad
 
 
+@pytest.mark.slow
 def test_the_predicted_heldout_error_and_its_95_percent_bound_hold_for_simulated_calibrations():
     """Independent check of :mod:`identification.accuracy`: 60 simulated arms (all 42 errors,
     random instrument) through calibrate's own pipeline."""

@@ -132,6 +132,7 @@ def test_press_equals_explicit_leave_one_out_refits(em):
         assert closed[i] == pytest.approx(float(error @ error), rel=1e-8)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("n_poses, trials", [(30, 1500), (100, 500)])
 def test_clean_gaussian_rows_are_candidates_at_the_stated_rate_at_small_n(em, n_poses, trials):
     """The candidate test on the linearised problem (what calibrate_robust runs): the false-flag

@@ -95,6 +95,7 @@ def _frozen_torso_problem(complete: bool):
     return _registered_problem(em, q, measured, idx), len(idx)
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("complete", [False, True], ids=["identifiable set", "complete redundant model"])
 def test_an_ill_conditioned_real_arm_problem_converges_where_scipy_does(complete):
     """A near-frozen joint (condition number ~1e5, or a rank-deficient complete model): the
