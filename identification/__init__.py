@@ -35,6 +35,7 @@ _EXPORTS = {
     "Outlier": "workflow",
     "UnobservableError": "workflow",
     "check_measurements": "checks",
+    "check_input": "checks",
     "ImplausibleEstimateError": "checks",
     "calibrate_measurements": "workflow",
     "load_robot": "workflow",
@@ -62,7 +63,7 @@ __getattr__, __dir__ = lazy_exports(__name__, _EXPORTS)
 
 if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eagerly
     from .accuracy import predict_accuracy
-    from .checks import ImplausibleEstimateError, check_measurements
+    from .checks import ImplausibleEstimateError, check_input, check_measurements
     from .compensation import PinocchioPredictor, compensate
     from .data import DataFileError, MeasurementSet, read_measurements, write_measurements
     from .dh_export import export_dh

@@ -22,6 +22,18 @@ Before fitting (:func:`check_measurements`), in this order:
    belong to another robot (``--urdf``) or another tool frame. ``force`` accepts;
 6. warnings: joint values beyond the limits (``strict`` refuses), duplicated rows.
 
+Before all of these, every number is inside a stated range (:func:`check_ranges`), so that
+no 1e308 reaches LAPACK or OpenCV (where it hung or crashed): a revolute joint within
+``MAX_JOINT_RAD``, a prismatic one within ``MAX_POSITION_MM``, positions and reflector
+readings within ``MAX_POSITION_MM``, pixels within ``MAX_PIXEL``, plane ids below
+``MAX_PLANE_ID``, payloads below ``MAX_PAYLOAD_KG``.
+
+Every command that reads joints or positions from a file checks them through one function,
+:func:`check_input`: a measurement file as above (``calibrate``, ``validate``, ``axes``,
+``iso9283 --measurements``); a table of joints (``predict``, ``accuracy``, ``rehearse``):
+the ranges, degrees and the joint limits; target points (``compensate``): the range, and
+a unit that puts targets beyond the arm's reach within it.
+
 Several reflectors: their offsets from the tool point are unknown, so the units test (4)
 runs on each row's first reflector seen, with a looser tolerance (``REFLECTOR_SCALE``: an
 offset of 200 mm moves the best-fit scale by up to 12% on a Panda, and a unit moves it by
@@ -44,6 +56,7 @@ arm's errors limits.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import NamedTuple
 
 import numpy as np
@@ -51,7 +64,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
-from .data import LENGTH_UNITS, DataFileError, MeasurementSet
+from .data import LENGTH_UNITS, MAX_PLANE_ID, DataFileError, JointTable, MeasurementSet, expected_header
 from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, register_points, register_similarity
@@ -59,6 +72,9 @@ from .metrics import rms
 
 __all__ = [
     "ImplausibleEstimateError",
+    "TargetSet",
+    "check_input",
+    "check_ranges",
     "Implausible",
     "STD_MARGIN",
     "check_measurements",
@@ -68,7 +84,16 @@ __all__ = [
 ]
 
 MAX_POSITION_MM = 1e7
-"""No instrument measures a point 10 km away."""
+"""No instrument measures a point 10 km away (nor does a prismatic joint travel that far)."""
+
+MAX_JOINT_RAD = 1e4
+"""No revolute joint turns 1,600 times: a value beyond is a glitch."""
+
+MAX_PIXEL = 1e6
+"""No camera image is a million pixels across."""
+
+MAX_PAYLOAD_KG = 1e5
+"""No arm carries 100 t."""
 
 SCALE_TOLERANCE = 0.05
 """A best-fit scale further than this from 1 is not the arm's errors but another unit."""
@@ -102,14 +127,52 @@ def _rows(indices: Sequence[int] | NDArray[np.intp]) -> str:
     return shown + (" ..." if len(indices) > 5 else "")
 
 
+@dataclass(frozen=True)
+class TargetSet:
+    """Points to reach (``compensate``): ``positions_mm`` (N, 3) in the instrument frame,
+    ``base_mm`` (3,) the robot base's origin in that frame (the calibration's registration)."""
+
+    positions_mm: NDArray[np.float64]
+    base_mm: NDArray[np.float64]
+    source: str
+    lines: tuple[int, ...] = ()
+
+
+def _refuse_beyond(data: MeasurementSet | JointTable | TargetSet, values: NDArray[np.float64],
+                   bound: float | NDArray[np.float64], columns: Sequence[str], what: str) -> None:
+    """Refuse the first value whose magnitude exceeds ``bound`` (NaN, an unseen entry, passes)."""
+    bad = np.argwhere(np.abs(values) > bound)
+    if bad.size:
+        row, col = (int(i) for i in bad[0])
+        raise DataFileError(data.source, f"{values[row, col]:.4g} at data row {row + 1} is beyond {what}: "
+                            "a glitch, a typo or a wrong unit", line=data.lines[row] if data.lines else None,
+                            column=columns[col])
+
+
+def check_ranges(em: ErrorModel, data: MeasurementSet | JointTable) -> None:
+    """Refuse a number outside its stated range (module docstring) before any linear algebra."""
+    n = em.n_joints
+    prismatic = np.array([kind != "revolute" for kind in em.joint_types])
+    _refuse_beyond(data, data.q_rad, np.where(prismatic, MAX_POSITION_MM / 1000.0, MAX_JOINT_RAD),
+                   [f"q{j + 1}" for j in range(n)], f"any joint's travel ({MAX_JOINT_RAD:g} rad, 10 km)")
+    if data.payload_kg is not None:
+        _refuse_beyond(data, data.payload_kg[:, None], MAX_PAYLOAD_KG, ["payload_kg"],
+                       f"any arm's payload ({MAX_PAYLOAD_KG:g} kg)")
+    if not isinstance(data, MeasurementSet):
+        return
+    if data.readings is None:
+        _refuse_beyond(data, data.positions_mm, MAX_POSITION_MM, "xyz", "any instrument's range (10 km)")
+        return
+    bound, what = {"reflectors": (MAX_POSITION_MM, "any instrument's range (10 km)"),
+                   "camera": (MAX_PIXEL, f"any camera image ({MAX_PIXEL:g} px)"),
+                   "planes": (MAX_PLANE_ID, f"any plane id ({MAX_PLANE_ID:g})")}[data.kind]
+    count = data.readings.shape[1] // data.cameras // (3 if data.kind == "reflectors" else 2)
+    columns = ["plane"] if data.kind == "planes" else expected_header(n, data.kind, count, data.cameras)[n:]
+    _refuse_beyond(data, data.readings, bound, columns, what)
+
+
 def _check_values(em: ErrorModel, data: MeasurementSet) -> None:
     src, p = data.source, data.positions_mm
-    huge = np.argwhere(np.abs(p) > MAX_POSITION_MM)
-    if huge.size:
-        row, col = huge[0]
-        raise DataFileError(src, f"{p[row, col]:.4g} mm at data row {row + 1} is beyond any "
-                            "instrument's range (10 km): a glitch or a wrong unit",
-                            column="xyz"[col])
     if np.all(np.ptp(p, axis=0) == 0):
         raise DataFileError(src, "x, y and z are the same in every row: the instrument did not "
                             "follow the tool", column="x")
@@ -124,7 +187,7 @@ def _check_values(em: ErrorModel, data: MeasurementSet) -> None:
                             f"({2 * em.reach_mm:.4g} mm): glitches or typos; remove or correct them")
 
 
-def _check_degrees(em: ErrorModel, data: MeasurementSet) -> None:
+def _check_degrees(em: ErrorModel, data: MeasurementSet | JointTable) -> None:
     for j, kind in enumerate(em.joint_types):
         values = np.abs(data.q_rad[:, j])
         peak = float(values.max())
@@ -203,7 +266,8 @@ def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) ->
     return warnings
 
 
-def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
+def _limit_warnings(em: ErrorModel, data: MeasurementSet | JointTable, strict: bool) -> list[str]:
+    """A warning for joint values beyond the robot's limits (``strict`` refuses them)."""
     src = data.source
     warnings = []
     low, high = em.lower_rad - 1e-9, em.upper_rad + 1e-9
@@ -216,6 +280,12 @@ def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
         if strict:
             raise DataFileError(src, message.split(": ", 1)[1] + "; drop --strict to accept them")
         warnings.append(message)
+    return warnings
+
+
+def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
+    src = data.source
+    warnings = _limit_warnings(em, data, strict)
     measured = data.positions_mm if data.readings is None else np.nan_to_num(data.readings, nan=-1e300)
     rows = np.hstack([data.q_rad, measured])
     _, first, counts = np.unique(rows, axis=0, return_index=True, return_counts=True)
@@ -235,6 +305,7 @@ def check_measurements(
     joint checks only, and reflectors the units test: their positions are not the tool
     point's.
     """
+    check_ranges(em, data)
     _check_degrees(em, data)
     if data.readings is not None:
         if data.measurement_kind == "reflectors":
@@ -242,6 +313,39 @@ def check_measurements(
         return _warnings(em, data, strict)
     _check_values(em, data)
     return _check_scale_and_robot(em, data, force) + _warnings(em, data, strict)
+
+
+def _check_targets(em: ErrorModel, targets: TargetSet) -> None:
+    """Refuse targets beyond 10 km, and targets beyond the arm's reach that a unit would put
+    within it (metres read as millimetres)."""
+    _refuse_beyond(targets, targets.positions_mm, MAX_POSITION_MM, "xyz", "any instrument's range (10 km)")
+
+    def within(mm_per_unit: float) -> float:
+        offset = targets.positions_mm * mm_per_unit - targets.base_mm
+        return float(np.mean(np.linalg.norm(offset, axis=1) <= 1.1 * em.reach_mm))
+
+    if within(1.0) >= 0.5:
+        return
+    unit = next((u for u, factor in LENGTH_UNITS.items() if factor > 1.0 and within(factor) >= 0.9), None)
+    if unit is not None:
+        raise DataFileError(targets.source, f"{1 - within(1.0):.0%} of the targets are beyond the arm's "
+                            f"reach ({em.reach_mm:.4g} mm from its base) and within it read in {unit}: pass "
+                            f"--length-unit {unit}", column="x")
+
+
+def check_input(em: ErrorModel, data: MeasurementSet | JointTable | TargetSet, strict: bool = False,
+                force: bool = False) -> list[str]:
+    """Every command's check of what it read (module docstring): refuse what cannot be this arm
+    in these units (:class:`DataFileError`, naming the file, line and column, and the option that
+    fixes it); return the warnings (joint values beyond the limits; ``strict`` refuses them)."""
+    if isinstance(data, MeasurementSet):
+        return check_measurements(em, data, strict, force)
+    if isinstance(data, TargetSet):
+        _check_targets(em, data)
+        return []
+    check_ranges(em, data)
+    _check_degrees(em, data)
+    return _limit_warnings(em, data, strict)
 
 
 STD_MARGIN = 3.0

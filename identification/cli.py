@@ -20,7 +20,8 @@ from typing import TYPE_CHECKING, NoReturn
 from ta40_pin.errors import CalibrationError, ParameterError
 
 if TYPE_CHECKING:
-    from identification.data import MeasurementSet
+    from identification.checks import TargetSet
+    from identification.data import JointTable, MeasurementSet
     from identification.error_model import ErrorModel
     from identification.measurements import MeasurementModel
     from identification.models import Payload
@@ -267,6 +268,16 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
     return measurement_for(em, data, kind, noise=noise)
 
 
+def check_input(em: ErrorModel, data: MeasurementSet | JointTable | TargetSet, strict: bool = False,
+                force: bool = False) -> None:
+    """Every command's input policy (:func:`identification.checks.check_input`): refuse, or
+    print its warnings on stderr."""
+    from .checks import check_input as check
+
+    for warning in check(em, data, strict, force):
+        print(f"warning: {warning}", file=sys.stderr)
+
+
 def _positive_float(text: str) -> float:
     import math
 
@@ -290,9 +301,13 @@ def _json_arg(p: argparse.ArgumentParser) -> None:
                    help="print one JSON object on stdout (for scripts) instead of the text lines")
 
 
-def _unit_args(p: argparse.ArgumentParser) -> None:
+def _angle_unit_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
                    help="unit of the joint columns (default rad)")
+
+
+def _unit_args(p: argparse.ArgumentParser) -> None:
+    _angle_unit_arg(p)
     p.add_argument("--length-unit", choices=("mm", "cm", "dm", "m", "in"), default="mm",
                    help="unit of the x, y, z columns and of prismatic joint columns (default mm)")
 
@@ -489,6 +504,18 @@ def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None) -> 
     return nominal_beside(calibrated, tool_frame)  # report.json read as every command reads it
 
 
+def _same_chain(calibrated: Path, em: ErrorModel) -> bool:
+    """Whether the calibrated URDF's chain to the tool frame is the nominal robot's (``em``)."""
+    from ta40_pin.robot import Robot
+
+    from .error_model import ErrorModel
+
+    try:
+        return ErrorModel(Robot.from_urdf(calibrated, em.robot.tool_frame)).joint_names == em.joint_names
+    except CalibrationError:  # a file that cannot be read: validate says so
+        return False
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .data import read_measurements
     from .error_model import ErrorModel
@@ -501,6 +528,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
     em = ErrorModel(nominal)
     data = read_measurements(args.heldout, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
+    if _same_chain(calibrated, em):  # else validate names both files, which do not belong together
+        check_input(em, data, args.strict)
     cameras = [read_camera_info(path) for path in args.camera or ()]
     check = validate(calibrated, data, nominal, cameras)
     if args.json:
@@ -677,6 +706,12 @@ class _Version(argparse.Action):
         parser.exit(0)
 
 
+def _strict_arg(p: argparse.ArgumentParser, also: str = "") -> None:
+    p.add_argument("--strict", action="store_true",
+                   help=f"refuse (exit 2, nothing written) joint values outside the robot's limits{also} "
+                        "(default: warn)")
+
+
 def _force_arg(p: argparse.ArgumentParser, help: str) -> None:
     p.add_argument("--force", action="store_true", help=help)
 
@@ -760,6 +795,7 @@ def _parser() -> argparse.ArgumentParser:
     _robot_args(p, urdf_default="nominal.urdf beside CALIBRATED",
                 tool_frame_default="the one in report.json beside CALIBRATED, else tool")
     _unit_args(p)
+    _strict_arg(p)
     p.set_defaults(run=_cmd_validate)
 
     p = sub.add_parser("demo", help="simulate, calibrate and validate a TA-40, with a summary")

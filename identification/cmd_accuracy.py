@@ -12,6 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from .error_model import ErrorModel
 
 __all__ = ["register"]
 
@@ -20,7 +27,6 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
     from ta40_pin.errors import ParameterError
 
     from .accuracy import predict_accuracy, record_prediction
-    from .cmd_plan import read_poses
     from .error_model import ErrorModel
     from .measurements import measurement_model
     from .record import CalibrationRecord
@@ -33,7 +39,7 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
         record = CalibrationRecord.read(args.calibration)
         _check_scatter_unit(record.sigma, record.sigma_unit, args.calibration)
         workspace = (args.workspace if args.workspace in WORKSPACES
-                     else read_poses(args.workspace, len(record.robot.joints)))
+                     else _checked_poses(args, args.workspace, ErrorModel(record.nominal_robot())))
         prediction, where = record_prediction(record, workspace)
         if not isinstance(workspace, str):
             where = f"the {len(workspace)} poses of {args.workspace}"
@@ -41,7 +47,7 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
                 f"{record.sigma:.4g} {record.sigma_unit} per coordinate)")
     else:
         em = ErrorModel(load_robot(args.urdf, args.tool_frame))
-        q = read_poses(args.poses, em.n_joints)
+        q = _checked_poses(args, args.poses, em)
         model = (measurement_model("pose", position_noise_mm=args.noise_mm) if args.measurement == "pose"
                  else measurement_model("point"))
         prediction = predict_accuracy(em, q, args.noise_mm, model)
@@ -69,6 +75,16 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
     return 0
 
 
+def _checked_poses(args: argparse.Namespace, path: str, em: ErrorModel) -> NDArray[np.float64]:
+    """The joints of a pose file, through the input policy (identification.checks.check_input)."""
+    from .cli import check_input
+    from .cmd_plan import read_poses
+
+    table = read_poses(path, em.n_joints, args.angle_unit, em.joint_types)
+    check_input(em, table, args.strict)
+    return table.q_rad
+
+
 def _check_scatter_unit(sigma: float, unit: str, where: str) -> None:
     """A camera's scatter is in px: its measured held-out error is not a length."""
     from ta40_pin.errors import CalibrationError
@@ -80,7 +96,7 @@ def _check_scatter_unit(sigma: float, unit: str, where: str) -> None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``accuracy`` to the command line's subcommands."""
-    from .cli import _positive_float, _robot_args
+    from .cli import _angle_unit_arg, _positive_float, _robot_args, _strict_arg
 
     p = sub.add_parser("accuracy", help="the accuracy a pose set will reach (or a calibration has)")
     p.add_argument("poses", nargs="?", help="CSV with header q1,...,qn (rad): the poses to be measured "
@@ -96,5 +112,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the instrument will measure (default point)")
     _robot_args(p)
+    _angle_unit_arg(p)
+    _strict_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_accuracy)

@@ -19,6 +19,8 @@ __all__ = ["register"]
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from .cli import _strict_arg, _unit_args
+
     p = sub.add_parser("axes", help="joint axes from circles (one joint moving at a time), against a "
                                     "calibration's axes")
     p.add_argument("data", help="point CSV (q1..qn,x,y,z) with rows where one joint alone moves")
@@ -27,12 +29,15 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "these points)")
     p.add_argument("--urdf", help="robot URDF (default: the bundled TA-40, or the calibration's)")
     p.add_argument("--tool-frame", help="frame whose position is measured (default: tool)")
+    _unit_args(p)
+    _strict_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_axes)
 
 
 def _cmd_axes(args: argparse.Namespace) -> int:
     from .axes import check_circles, compare_axes, joint_circles
+    from .cli import check_input
     from .data import read_measurements
     from .error_model import ErrorModel
     from .workflow import load_robot
@@ -47,7 +52,8 @@ def _cmd_axes(args: argparse.Namespace) -> int:
         robot, record = load_robot(args.urdf, args.tool_frame), None
         against = "the nominal model, registered on these points"
     em = ErrorModel(robot)
-    data = read_measurements(args.data, em.n_joints, joint_types=em.joint_types)
+    data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
+    check_input(em, data, args.strict)
     if data.readings is not None:
         from ta40_pin.errors import CalibrationError
 

@@ -22,8 +22,11 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     from ta40_pin.robot import Robot
     from ta40_pin.urdf_gen import write_text_atomic
 
+    from .checks import TargetSet
+    from .cli import check_input
     from .compensation import TOLERANCE_MM, ModelPredictor, PinocchioPredictor, compensate
-    from .data import read_columns
+    from .data import LENGTH_UNITS, read_columns
+    from .error_model import ErrorModel
     from .outputs import check_output_file
     from .record import CalibrationRecord
     from .workspace import extrapolation
@@ -34,7 +37,10 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     record = CalibrationRecord.read(directory)
     robot = (record.calibrated_robot() if calibrated_path.is_dir()
              else Robot.from_urdf(calibrated_path, record.robot.tool_frame))
-    targets, lines = read_columns(args.targets, TARGET_COLUMNS, "targets")
+    values, lines = read_columns(args.targets, TARGET_COLUMNS, "targets")
+    targets = values * LENGTH_UNITS[args.length_unit]
+    base_mm = record.registration.transform().apply(np.zeros((1, 3)))[0]
+    check_input(ErrorModel(record.nominal_robot()), TargetSet(targets, base_mm, args.targets, lines))
     geometric = PinocchioPredictor(robot)
     model = _complete_model(directory)
     calibrated = (geometric if model is None
@@ -96,6 +102,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                                       "beside it gives the nominal arm and the instrument frame; "
                                       "model.json, where there is one, the non-geometric terms)")
     p.add_argument("targets", help="CSV with header x,y,z: target points, mm, in the instrument frame")
+    p.add_argument("--length-unit", choices=("mm", "cm", "dm", "m", "in"), default="mm",
+                   help="unit of the x, y, z columns (default mm)")
     p.add_argument("--out", required=True, help="CSV to write: q1..qn (rad),residual_mm,reachable (1/0), "
                                                 "one row per target in input order")
     p.add_argument("--payload-kg", type=float, metavar="KG",

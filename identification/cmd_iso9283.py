@@ -3,6 +3,13 @@
 from __future__ import annotations
 
 import argparse
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import numpy as np
+    from numpy.typing import NDArray
+
+    from .data import MeasurementSet
 
 __all__ = ["register"]
 
@@ -15,8 +22,9 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     from ta40_pin.errors import CalibrationError, ParameterError
 
     from . import iso9283 as iso
+    from .cli import check_input
     from .compensation import PinocchioPredictor
-    from .data import read_columns
+    from .data import LENGTH_UNITS, MeasurementSet, joint_factors, read_columns
     from .error_model import ErrorModel
     from .estimation import Registration
     from .record import CalibrationRecord
@@ -33,9 +41,14 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     rows = []
     if args.measurements is not None:
         columns = [f"q{j + 1}" for j in range(em.n_joints)] + ["x", "y", "z", "cycle"]
-        values, _ = read_columns(args.measurements, columns, "repeated measurements")
-        poses = iso.measured_iso9283(calibrated, nominal, values[:, :em.n_joints],
-                                     values[:, em.n_joints:em.n_joints + 3], values[:, -1])
+        values, lines = read_columns(args.measurements, columns, "repeated measurements")
+        data = MeasurementSet(values[:, :em.n_joints] * joint_factors(em.joint_types, args.angle_unit,
+                                                                      args.length_unit),
+                              values[:, em.n_joints:em.n_joints + 3] * LENGTH_UNITS[args.length_unit],
+                              args.measurements, lines)
+        _check_cycles(data, values[:, -1])
+        check_input(em, data, args.strict)
+        poses = iso.measured_iso9283(calibrated, nominal, data.q_rad, data.positions_mm, values[:, -1])
         print(f"{args.measurements}: {len(poses)} poses; commanded position = each model's at the "
               "joint values")
         rows = [(f"pose {k + 1}", p.before, p.after) for k, p in enumerate(poses)]
@@ -67,9 +80,26 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     return 0
 
 
+MAX_CYCLE = 1e6
+"""Cycle numbers are small whole numbers."""
+
+
+def _check_cycles(data: MeasurementSet, cycles: NDArray[np.float64]) -> None:
+    """Refuse a cycle number beyond ``MAX_CYCLE`` (a 1e308 glitch) by its line."""
+    import numpy as np
+
+    from .data import DataFileError
+
+    beyond = np.flatnonzero(np.abs(cycles) > MAX_CYCLE)
+    if beyond.size:
+        i = int(beyond[0])
+        raise DataFileError(data.source, f"cycle {cycles[i]:.4g} (data row {i + 1}) is beyond {MAX_CYCLE:g}: "
+                            "a glitch or a typo", line=data.lines[i], column="cycle")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``iso9283`` to the command line's subcommands."""
-    from .cli import _positive_float, _seed_arg, _whole_number
+    from .cli import _positive_float, _seed_arg, _strict_arg, _unit_args, _whole_number
     from .cmd_plan import _triple
 
     p = sub.add_parser("iso9283", help="ISO 9283 pose accuracy AP and repeatability RP, before and after")
@@ -87,5 +117,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="centre of the test cube, mm, robot base frame (default: 55%% of the reach along x)")
     p.add_argument("--cube-side", type=_positive_float, metavar="MM",
                    help="side of the test cube, mm (default: the largest the arm reaches about the centre)")
+    _unit_args(p)
+    _strict_arg(p)
     _seed_arg(p)
     p.set_defaults(run=_cmd_iso9283)

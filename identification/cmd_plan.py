@@ -10,6 +10,8 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
+    from .data import JointTable
+
 __all__ = ["register", "joint_columns", "read_poses", "format_poses", "CRITERIA"]
 
 CRITERIA = ("heldout", "d-optimal", "o1", "o4", "o5")
@@ -28,11 +30,14 @@ def format_poses(q_rad: NDArray[np.float64], comment: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def read_poses(path: str, n_joints: int) -> NDArray[np.float64]:
-    """The configurations of a pose file (header q1..qn, rad): (N, n)."""
-    from .data import read_columns
+def read_poses(path: str, n_joints: int, angle_unit: str = "rad",
+               joint_types: tuple[str, ...] | None = None) -> JointTable:
+    """The configurations of a pose file (header q1..qn, rad or ``angle_unit``), with its lines."""
+    from .data import JointTable, joint_factors, read_columns
 
-    return read_columns(path, joint_columns(n_joints), "poses")[0]
+    values, lines = read_columns(path, joint_columns(n_joints), "poses")
+    q = values * joint_factors(joint_types or ("revolute",) * n_joints, angle_unit)
+    return JointTable(q, None, str(path), lines)
 
 
 def _pair(text: str) -> tuple[float, float]:

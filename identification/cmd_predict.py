@@ -47,8 +47,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="add bound_mm: the radius (mm) within which a new measurement at the pose falls "
                         "with probability P, e.g. 0.95 (model covariance plus the fit's scatter)")
     p.add_argument("--strict", action="store_true",
-                   help="refuse (exit 2, nothing written) a pose beyond the calibrated range of a joint "
-                        "that carries a joint term (default: predict it, with a warning that counts them)")
+                   help="refuse (exit 2, nothing written) a pose outside the robot's joint limits, or "
+                        "beyond the calibrated range of a joint that carries a joint term (default: predict "
+                        "it, with a warning that counts them)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
@@ -71,6 +72,7 @@ def run(args: argparse.Namespace) -> int:
     from ta40_pin.errors import CalibrationError
     from ta40_pin.urdf_gen import write_text_atomic
 
+    from .cli import check_input
     from .data import joint_factors, read_joint_table
     from .model import CalibratedModel
     from .outputs import check_output_file
@@ -80,6 +82,7 @@ def run(args: argparse.Namespace) -> int:
     model = CalibratedModel.load(args.dir)
     em = model.error_model
     table = read_joint_table(args.poses, em.n_joints, args.angle_unit, em.joint_types)
+    check_input(em, table, args.strict)
     q_file = table.q_rad / joint_factors(em.joint_types, args.angle_unit)
     beyond = extrapolation(model, Path(args.dir), table.q_rad)
     n_beyond = 0 if beyond is None else len(beyond.rows)

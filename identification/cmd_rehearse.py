@@ -13,6 +13,7 @@ __all__ = ["register"]
 def _cmd_rehearse(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from .cli import check_input
     from .cmd_plan import read_poses
     from .error_model import ErrorModel
     from .metrics import rms
@@ -22,7 +23,9 @@ def _cmd_rehearse(args: argparse.Namespace) -> int:
     # the trials' own stage-by-stage log is not this command's progress: the bar (on a terminal) is
     logging.getLogger("identification").setLevel(logging.WARNING)
     em = ErrorModel(load_robot(args.urdf, args.tool_frame))
-    q = read_poses(args.poses, em.n_joints)
+    table = read_poses(args.poses, em.n_joints, args.angle_unit, em.joint_types)
+    check_input(em, table, args.strict)
+    q = table.q_rad
     setup = RehearsalSetup(q, args.urdf, args.tool_frame, args.noise_mm, args.outlier_fraction)
     bar = None
     if sys.stderr.isatty():  # a bar on a terminal only: never in a log or a pipe
@@ -62,7 +65,15 @@ def _cmd_rehearse(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rehearse`` to the command line's subcommands."""
-    from .cli import _non_negative, _positive_float, _robot_args, _seed_arg, _whole_number
+    from .cli import (
+        _angle_unit_arg,
+        _non_negative,
+        _positive_float,
+        _robot_args,
+        _seed_arg,
+        _strict_arg,
+        _whole_number,
+    )
 
     p = sub.add_parser("rehearse", help="simulate calibrations from a pose set: held-out accuracy, coverage")
     p.add_argument("poses", help="CSV with header q1,...,qn (rad): the poses to be measured")
@@ -77,6 +88,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=_whole_number(1),
                    help="local worker processes (default: one per core)")
     _robot_args(p)
+    _angle_unit_arg(p)
+    _strict_arg(p)
     _seed_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_rehearse)

@@ -385,12 +385,16 @@ def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empt
                             "empty", line=line)
 
 
+MAX_PLANE_ID = 1e6
+"""Plane ids are small whole numbers (a 1e308 one overflowed numpy's integers)."""
+
+
 def _check_plane_ids(path: Path, ids: np.ndarray, lines: tuple[int, ...]) -> None:
-    bad = np.flatnonzero((ids != np.round(ids)) | (ids < 0))
+    bad = np.flatnonzero((ids != np.round(ids)) | (ids < 0) | (ids > MAX_PLANE_ID))
     if bad.size:
         i = int(bad[0])
         raise DataFileError(path, f"the plane id of data row {i + 1} is {ids[i]:g}: plane ids are "
-                            "whole numbers >= 0", line=lines[i], column="plane")
+                            f"whole numbers from 0 to {MAX_PLANE_ID:g}", line=lines[i], column="plane")
 
 
 def read_columns(path: str | Path, columns: list[str], what: str) -> tuple[np.ndarray, tuple[int, ...]]:
@@ -460,7 +464,8 @@ def read_joint_table(path: str | Path, n_joints: int, angle_unit: str = "rad",
 def _quaternions(path: Path, xyzw: NDArray[np.float64], lines: tuple[int, ...]) -> NDArray[np.float64]:
     """Unit quaternions from the file's columns; a norm off 1 by more than printed digits
     can explain is refused with its row."""
-    norm = np.linalg.norm(xyzw, axis=1)
+    with np.errstate(over="ignore"):  # a 1e308 cell: norm inf, refused below
+        norm = np.linalg.norm(xyzw, axis=1)
     off = np.flatnonzero(~np.isnan(norm) & (np.abs(norm - 1.0) > QUATERNION_TOLERANCE))
     if off.size:
         i = int(off[0])
