@@ -13,6 +13,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
@@ -216,9 +217,9 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                    help="the camera's intrinsics for pixel data (header u1,v1,...): an OpenCV / ROS "
                         "camera_info YAML (K, D with plumb_bob, width, height); twice for two cameras "
                         "(camera 2's columns u1_cam2,v1_cam2,...), camera 1's first")
-    p.add_argument("--pixel-noise-px", type=_positive_float, default=0.5,
+    p.add_argument("--pixel-noise-px", type=_noise("px"), default=0.5,
                    help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
-                        "(default 0.5)")
+                        "(0.001 to 100; default 0.5)")
     p.add_argument("--measurement", choices=("point", "pose", "reflectors", "planes", "camera"),
                    help="what the file measures (default: what its header says: x,y,z a point; "
                         "x,y,z,qx,qy,qz,qw a pose; x1,y1,z1,x2,... several reflectors; plane: touches "
@@ -227,13 +228,14 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                    help="per-reading noise of the tracker, e.g. tracker:radial_mm=0.01,angular_urad=5 "
                         "(radial noise along the beam, angular noise across it growing with range): "
                         "readings are weighted by it, in the fit, its uncertainty and the outlier "
-                        "test (default: equal weights, the noise estimated from the residuals)")
-    p.add_argument("--position-noise-mm", type=_positive_float, default=0.05,
+                        "test (radial_mm 0.0001 to 100, angular_urad 0.01 to 1e5; default: equal weights, "
+                        "the noise estimated from the residuals)")
+    p.add_argument("--position-noise-mm", type=_noise("mm"), default=0.05,
                    help="stated position noise of a pose measurement, mm: the weight of its position "
-                        "rows (default 0.05; a point measurement estimates its own)")
-    p.add_argument("--rotation-noise-deg", type=_positive_float, default=0.01,
+                        "rows (0.0001 to 100; default 0.05; a point measurement estimates its own)")
+    p.add_argument("--rotation-noise-deg", type=_noise("deg"), default=0.01,
                    help="stated orientation noise of a pose measurement, deg: the weight of its "
-                        "orientation rows (default 0.01)")
+                        "orientation rows (0.0001 to 10; default 0.01)")
 
 
 def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
@@ -276,6 +278,27 @@ def check_input(em: ErrorModel, data: MeasurementSet | JointTable | TargetSet, s
 
     for warning in check(em, data, strict, force):
         print(f"warning: {warning}", file=sys.stderr)
+
+
+NOISE_RANGES = {"mm": (1e-4, 100.0), "deg": (1e-4, 10.0), "px": (1e-3, 100.0)}
+"""The stated noise an option may give, by unit: outside, the fit's weights are absurd (a
+rotation noise of 1e-6 deg kept every translation at nominal and wrote a calibration 36x worse)."""
+
+
+def _noise(unit: str) -> Callable[[str], float]:
+    """An argparse type: a stated noise in ``unit``, within NOISE_RANGES."""
+    low, high = NOISE_RANGES[unit]
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not low <= value <= high:  # NaN fails too
+            raise argparse.ArgumentTypeError(f"must be between {low:g} and {high:g} {unit}, got {text}")
+        return value
+
+    return parse
 
 
 def _positive_float(text: str) -> float:
@@ -391,9 +414,9 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     if px or not result.measurement.position_rows:
         position = ""
     print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
-          f"RMS {position}residual {result.rms_residual_mm:.4f} {unit}, "
-          f"max {result.max_residual_mm:.4f} {unit}, "
-          f"sigma {result.sigma_mm:.4f} {unit}, condition number {result.condition_number:.3g}")
+          f"RMS {position}residual {_fixed(result.rms_residual_mm)} {unit}, "
+          f"max {_fixed(result.max_residual_mm)} {unit}, "
+          f"sigma {_fixed(result.sigma_mm)} {unit}, condition number {result.condition_number:.3g}")
     if result.instrument.size and not px:
         names = result.measurement.instrument_layout.names
         more = ", ..." if len(names) > 3 else ""
@@ -402,6 +425,12 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     if out is not None:
         *first, last = _written(out)
         print(f"wrote {', '.join(first)} and {last}")
+
+
+def _fixed(value: float) -> str:
+    """Four decimals where they are the significant digits (1e-3..1e4), else four significant
+    digits: a sigma of 1e300 is not 300 digits long."""
+    return f"{value:.4f}" if 1e-3 <= abs(value) < 1e4 else f"{value:.4g}"
 
 
 def _print_validation(check: Validation) -> None:
@@ -855,6 +884,15 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warning(command: str) -> Callable[..., None]:
+    """``warnings.showwarning`` for the command line: a library warning that got this far
+    (numpy's RuntimeWarning on a hostile input, say) is one line, without its source line."""
+    def show(message: Warning | str, category: type[Warning], *_: object, **__: object) -> None:
+        print(f"ta40-calib {command}: warning: {category.__name__}: {message}", file=sys.stderr)
+
+    return show
+
+
 def main(argv: list[str] | None = None) -> int:
     # The linear algebra here is small (a few thousand rows, a few dozen columns): BLAS
     # threads only add overhead, several-fold on a busy machine. Set before numpy loads;
@@ -869,7 +907,9 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         # SIGTERM cleans up like Ctrl-C; progress on stderr once a run lasts 2 s
-        with terminate_as_interrupt(), progress_on_stderr(f"ta40-calib {args.command}", started) as progress:
+        with (terminate_as_interrupt(), warnings.catch_warnings(),
+              progress_on_stderr(f"ta40-calib {args.command}", started) as progress):
+            warnings.showwarning = _one_line_warning(args.command)
             args.progress = progress
             return args.run(args)
     except CalibrationError as err:

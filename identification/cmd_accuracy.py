@@ -96,15 +96,15 @@ def _check_scatter_unit(sigma: float, unit: str, where: str) -> None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``accuracy`` to the command line's subcommands."""
-    from .cli import _angle_unit_arg, _positive_float, _robot_args, _strict_arg
+    from .cli import _angle_unit_arg, _noise, _robot_args, _strict_arg
 
     p = sub.add_parser("accuracy", help="the accuracy a pose set will reach (or a calibration has)")
     p.add_argument("poses", nargs="?", help="CSV with header q1,...,qn (rad): the poses to be measured "
                                             "(ta40-calib plan writes one)")
     p.add_argument("--calibration", metavar="DIR", help="instead: a directory written by calibrate "
                                                        "(its identified covariance)")
-    p.add_argument("--noise-mm", type=_positive_float, default=0.05,
-                   help="instrument noise per coordinate, mm (default 0.05)")
+    p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
+                   help="instrument noise per coordinate, mm (0.0001 to 100; default 0.05)")
     p.add_argument("--workspace", default="calibrated", metavar="calibrated|limits|POSES.csv",
                    help="with --calibration, where to predict: uniform within each joint's calibrated "
                         "range (min..max over the rows the fit kept; default), within the URDF joint "

@@ -67,8 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rehearse`` to the command line's subcommands."""
     from .cli import (
         _angle_unit_arg,
+        _noise,
         _non_negative,
-        _positive_float,
         _robot_args,
         _seed_arg,
         _strict_arg,
@@ -79,8 +79,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("poses", help="CSV with header q1,...,qn (rad): the poses to be measured")
     p.add_argument("--trials", type=_whole_number(1), default=100, metavar="T",
                    help="simulated arms (default 100)")
-    p.add_argument("--noise-mm", type=_positive_float, default=0.05,
-                   help="instrument noise per coordinate, mm (default 0.05)")
+    p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
+                   help="instrument noise per coordinate, mm (0.0001 to 100; default 0.05)")
     p.add_argument("--outlier-fraction", type=_non_negative, default=0.0, metavar="F",
                    help="fraction of rows displaced by 2-10 mm (blunders), below 0.5 (default 0)")
     p.add_argument("--scheduler", metavar="ADDRESS",

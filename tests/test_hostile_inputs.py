@@ -1,9 +1,9 @@
 """Hostile inputs to every command that reads a file (issue 19, items 2 and 7).
 
-A 1e308 in every numeric column of every input kind, files in degrees or metres: each is
-refused in one line that names the file and the line and column (or the option) and the
-fix, exit 2, nothing written, within seconds; joints beyond the limits warn, and
-``--strict`` refuses.
+A 1e308 in every numeric column of every input kind, files in degrees or metres, joints
+beyond the limits, absurd camera intrinsics and stated noises: each is refused in one line
+that names the file and the line and column (or the key, or the option) and the fix, exit 2,
+nothing written, within seconds; joints beyond the limits warn, and ``--strict`` refuses.
 Before the one input policy (:func:`identification.checks.check_input`) these exited 0 with
 garbage, crashed in LAPACK or OpenCV, printed numpy's warnings with their source lines, or
 hung (``validate`` of a 1e308 position; reflector ``calibrate``): those cases run in a
@@ -13,6 +13,7 @@ subprocess with a timeout.
 from __future__ import annotations
 
 import math
+import re
 import subprocess
 import sys
 import warnings
@@ -224,3 +225,70 @@ def test_joints_beyond_the_limits_warn_and_strict_refuses_them(fx, tmp_path, cap
     err = _one_line(*_run(_command(command, fx, data, out) + ["--strict"], capsys))
     assert str(data) in err and "outside the robot's limits" in err and "--strict" in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("old, new, named", [
+    ("[1200, 0, 640,", "[.inf, 0, 640,", "key 'camera_matrix' holds inf"),
+    ("[1200, 0, 640,", "[1e308, 0, 640,", "focal lengths"),
+    ("0, 1210, 480,", "0, 1210, 1e308,", "principal point"),
+    ("[0.05, -0.02,", "[1e308, -0.02,", "D holds 1e+308"),
+    ("image_width: 1280", "image_width: 1e308", "image size"),
+    ("image_height: 960", "image_height: .nan", "key 'image_height' holds nan"),
+], ids=["fx inf", "fx 1e308", "cy 1e308", "k1 1e308", "width 1e308", "height nan"])
+def test_camera_intrinsics_outside_their_range_are_refused_naming_the_file_and_key(
+        fx, tmp_path, capsys, old, new, named):
+    yaml = tmp_path / "camera.yaml"
+    yaml.write_text(CAMERA_INFO.replace(old, new))
+    out = tmp_path / "out"
+    err = _one_line(*_run(["calibrate", str(fx / "camera.csv"), "--camera", str(yaml), "--out", str(out)],
+                          capsys, 60.0))
+    assert f"{yaml}: " in err and named in err, err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("source, options, named", [
+    ("pose.csv", ["--rotation-noise-deg", "0.000001"], "--rotation-noise-deg"),
+    ("pose.csv", ["--position-noise-mm", "1e308"], "--position-noise-mm"),
+    ("camera.csv", ["--pixel-noise-px", "1e308"], "--pixel-noise-px"),
+    ("point.csv", ["--noise-model", "tracker:radial_mm=1e308"], "radial_mm"),
+    ("point.csv", ["--noise-model", "tracker:radial_mm=1e-300"], "radial_mm"),
+    ("point.csv", ["--noise-model", "tracker:angular_urad=1e308"], "angular_urad"),
+], ids=["rotation 1e-6 deg", "position 1e308 mm", "pixel 1e308 px", "radial 1e308", "radial 1e-300",
+        "angular 1e308"])
+def test_an_absurd_stated_noise_is_refused_naming_it(fx, tmp_path, capsys, source, options, named):
+    """Before, 1e-6 deg kept every translation at nominal and wrote a calibration 36x worse;
+    1e-300 and 1e308 ended in LAPACK errors."""
+    out = tmp_path / "out"
+    camera = ["--camera", str(fx / "camera.yaml")] if source == "camera.csv" else []
+    err = _one_line(*_run(["calibrate", str(fx / source), "--out", str(out), "--model", "geometric",
+                           *camera, *options], capsys, 120.0))
+    assert named in err and re.search(r"between [0-9.e+-]+ and [0-9.e+-]+", err), err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize("command", ["accuracy", "rehearse"])
+def test_an_absurd_instrument_noise_of_a_pose_set_is_refused(fx, capsys, command):
+    for value in ("1e308", "1e-300"):
+        err = _one_line(*_run([command, str(fx / "poses.csv"), "--noise-mm", value], capsys))
+        assert "--noise-mm" in err and "between" in err, err
+
+
+def test_a_library_warning_reaches_the_user_as_one_line_without_its_source(monkeypatch, capsys):
+    """The last resort: numpy's RuntimeWarning that no check prevented is one line, not the
+    source line numpy's default display prints."""
+    import identification.cli as cli
+
+    def run(args):
+        warnings.warn("overflow encountered in multiply", RuntimeWarning, stacklevel=1)
+        return 0
+
+    monkeypatch.setattr(cli, "_cmd_verify", run)  # the parser takes it when main builds it
+    assert main(["verify"]) == 0
+    err = capsys.readouterr().err
+    assert err == "ta40-calib verify: warning: RuntimeWarning: overflow encountered in multiply\n", err
+
+
+def test_a_fit_summary_prints_a_huge_or_tiny_number_in_four_significant_digits():
+    from identification.cli import _fixed
+
+    assert (_fixed(0.0110), _fixed(1e300), _fixed(2.5e-7)) == ("0.0110", "1e+300", "2.5e-07")

@@ -99,6 +99,9 @@ def read_camera_info(path: str | Path) -> CameraIntrinsics:
                     raise CalibrationError(f"{path}: key {key!r} must hold numbers") from None
                 if size is not None and out.size != size:
                     raise CalibrationError(f"{path}: key {key!r} must hold {size} numbers, got {out.size}")
+                if not np.isfinite(out).all():
+                    raise CalibrationError(f"{path}: key {key!r} holds {out[~np.isfinite(out)][0]}: "
+                                           "its numbers must be finite")
                 return out
         raise CalibrationError(f"{path}: key {keys[0]!r} is missing")
 
@@ -110,11 +113,32 @@ def read_camera_info(path: str | Path) -> CameraIntrinsics:
     d = numbers("D", "d", "distortion_coefficients")
     if d.size not in (4, 5):
         raise CalibrationError(f"{path}: D must hold 4 or 5 plumb_bob coefficients, got {d.size}")
-    width = int(numbers("width", "image_width", size=1)[0])
-    height = int(numbers("height", "image_height", size=1)[0])
-    if not (k[0, 0] > 0 and k[1, 1] > 0 and width > 0 and height > 0):
-        raise CalibrationError(f"{path}: K's focal lengths and the image size must be positive")
-    return CameraIntrinsics(k, np.r_[d, np.zeros(5 - d.size)], width, height)
+    size = np.r_[numbers("width", "image_width", size=1), numbers("height", "image_height", size=1)]
+    _check_intrinsics(path, k, d, size)
+    return CameraIntrinsics(k, np.r_[d, np.zeros(5 - d.size)], int(size[0]), int(size[1]))
+
+
+MAX_IMAGE_PX = 1e5
+"""No camera image is 100,000 px across; K's focal lengths and principal point are within it."""
+
+MAX_DISTORTION = 1e3
+"""No lens has a plumb_bob coefficient beyond +-1000 (real ones are below 10)."""
+
+
+def _check_intrinsics(path: Path, k: Array, d: Array, size: Array) -> None:
+    """Refuse intrinsics outside the stated ranges (``MAX_IMAGE_PX``, ``MAX_DISTORTION``) before OpenCV."""
+    if not ((size == np.round(size)).all() and (size > 0).all() and (size <= MAX_IMAGE_PX).all()):
+        raise CalibrationError(f"{path}: the image size {size[0]:g} x {size[1]:g} px must be whole numbers "
+                               f"of pixels, 1 to {MAX_IMAGE_PX:g}")
+    if not (0 < k[0, 0] <= MAX_IMAGE_PX and 0 < k[1, 1] <= MAX_IMAGE_PX):
+        raise CalibrationError(f"{path}: K's focal lengths ({k[0, 0]:.4g}, {k[1, 1]:.4g} px) must be "
+                               f"positive and at most {MAX_IMAGE_PX:g} px")
+    if np.abs(k[:2, 2]).max() > MAX_IMAGE_PX or not np.array_equal(k[2], [0.0, 0.0, 1.0]):
+        raise CalibrationError(f"{path}: K's principal point must be within {MAX_IMAGE_PX:g} px and its last "
+                               "row 0, 0, 1")
+    if np.abs(d).max() > MAX_DISTORTION:
+        raise CalibrationError(f"{path}: D holds {d[np.argmax(np.abs(d))]:.4g}: plumb_bob coefficients are "
+                               f"within +-{MAX_DISTORTION:g}")
 
 
 def project(points_camera_mm: Array, intrinsics: CameraIntrinsics) -> tuple[Array, Array]:

@@ -30,6 +30,11 @@ __all__ = ["TrackerNoise", "parse_noise_model"]
 Array = NDArray[np.float64]
 
 
+TRACKER_NOISE_RANGES = {"radial_mm": (1e-4, 100.0), "angular_urad": (1e-2, 1e5)}
+"""The stated noise a tracker model may have: outside, the weights of the fit are absurd
+(a 1e-300 noise gave LAPACK errors, a 1e308 one a fit with no weight at all)."""
+
+
 @dataclass(frozen=True)
 class TrackerNoise:
     """A laser tracker's noise: ``radial_mm`` along the beam, ``angular_urad`` per angle."""
@@ -38,11 +43,12 @@ class TrackerNoise:
     angular_urad: float = 5.0
 
     def __post_init__(self) -> None:
-        for name in ("radial_mm", "angular_urad"):
+        for name, (low, high) in TRACKER_NOISE_RANGES.items():
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ParameterError(f"the tracker noise model's {name} must be a positive number, "
-                                     f"got {value}")
+            if not low <= value <= high:  # NaN fails too
+                raise ParameterError(f"the tracker noise model's {name} must be a positive number "
+                                     f"between {low:g} and {high:g}, got {value:.4g}: no tracker is that "
+                                     "precise or that noisy")
 
     def covariance(self, points_mm: Array) -> Array:
         """(N, 3, 3) covariance of the readings at ``points_mm`` (tracker frame), mm^2."""
