@@ -153,8 +153,12 @@ def record_prediction(record: CalibrationRecord,
 def record_scatter_mm(record: CalibrationRecord) -> float | None:
     """The fit's position scatter per coordinate, mm: model.json's ``scatter_mm``
     (:func:`identification.model.position_scatter_mm`); before model.json version 4, sigma."""
+    from .model import read_scatter  # checked as model.json is read: a number of mm, 0..10 km
+
     stored = _model_content(record)
-    return stored["scatter_mm"] if "scatter_mm" in stored else record.sigma_mm
+    if "scatter_mm" not in stored:
+        return record.sigma_mm
+    return read_scatter(stored["scatter_mm"], _model_path(record))
 
 
 def _model_content(record: CalibrationRecord) -> dict[str, Any]:

@@ -64,7 +64,15 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
-from .data import LENGTH_UNITS, MAX_PLANE_ID, DataFileError, JointTable, MeasurementSet, expected_header
+from .data import (
+    LENGTH_UNITS,
+    MAX_PLANE_ID,
+    MAX_POSITION_MM,
+    DataFileError,
+    JointTable,
+    MeasurementSet,
+    expected_header,
+)
 from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, register_points, register_similarity
@@ -82,9 +90,6 @@ __all__ = [
     "MAX_POSITION_MM",
     "SCALE_TOLERANCE",
 ]
-
-MAX_POSITION_MM = 1e7
-"""No instrument measures a point 10 km away (nor does a prismatic joint travel that far)."""
 
 MAX_JOINT_RAD = 1e4
 """No revolute joint turns 1,600 times: a value beyond is a glitch."""

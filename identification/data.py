@@ -385,6 +385,10 @@ def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empt
                             "empty", line=line)
 
 
+MAX_POSITION_MM = 1e7
+"""No instrument measures a point 10 km away (nor does a prismatic joint travel that far, nor
+is a calibration's number of mm beyond it)."""
+
 MAX_PLANE_ID = 1e6
 """Plane ids are small whole numbers (a 1e308 one overflowed numpy's integers)."""
 

@@ -66,6 +66,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
+from .data import MAX_POSITION_MM
 from .error_model import ErrorModel
 from .models.nongeometric import NonGeometricModel, terms_from_json, terms_to_json
 from .radius import normal_radius_quantile
@@ -87,6 +88,24 @@ MODEL_JSON = "model.json"
 MODEL_SCHEMA = "ta40-calib/model"
 MODEL_SCHEMA_VERSION = 4
 MODEL_READ_VERSIONS = (1, 2, 3, 4)
+
+
+def _check_magnitudes(path: Path, values: dict[str, tuple[NDArray[np.float64], float]],
+                      covariance: NDArray[np.float64]) -> None:
+    """Refuse a number no calibration has (a hand edit, a 1e308) before any linear algebra:
+    each of ``values`` (key: (numbers, bound)) finite and within its bound (parameters and
+    the instrument's translation within 10 km in mm, rotation entries within 1), the
+    covariance's entries within (10 km)^2 or inf (null: a parameter not determined)."""
+    for key, (numbers, bound) in values.items():
+        beyond = np.flatnonzero(~(np.abs(numbers.ravel()) <= bound))
+        if beyond.size:
+            raise ModelFileError(path, f"holds {numbers.ravel()[beyond[0]]:.4g}, beyond +-{bound:.6g}: no "
+                                 "calibration has it (a hand edit?)", key)
+    huge = np.isfinite(covariance) & (np.abs(covariance) > MAX_POSITION_MM**2)
+    bad = covariance[np.isnan(covariance) | huge]
+    if bad.size:
+        raise ModelFileError(path, f"holds {bad[0]:.4g}, beyond +-{MAX_POSITION_MM**2:g} mm^2 (null for a "
+                             "parameter not determined): no calibration has it (a hand edit?)", "covariance")
 
 
 class ModelFileError(CalibrationError):
@@ -274,14 +293,15 @@ class CalibratedModel:
             raise ModelFileError(path, "must be a number", sigma_key) from err
         if unit not in ("mm", "px"):
             raise ModelFileError(path, f"must be 'mm' or 'px', not {unit!r}", "sigma_unit")
-        if not all(np.all(np.isfinite(v)) for v in (x, rotation, translation)):
-            raise ModelFileError(path, "holds a value that is not finite", "parameters")
+        _check_magnitudes(path, {"parameters": (x, MAX_POSITION_MM), "registration": (rotation, 1.0 + 1e-6),
+                                 "registration.translation_mm": (translation, MAX_POSITION_MM),
+                                 sigma_key: (np.array([sigma]), MAX_POSITION_MM)}, arrays["covariance"])
         target_names, offsets, target_covariance = _read_targets(get("targets") if version >= 3 else None,
                                                                  len(index), path)
         return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma,
                    str(unit), target_names, offsets, target_covariance,
                    _read_range(get("calibrated_range") if version >= 4 else None, em.n_joints, path),
-                   _read_scatter(get("scatter_mm") if version >= 4 else None, path))
+                   read_scatter(get("scatter_mm") if version >= 4 else None, path))
 
     @classmethod
     def from_result(cls, result: CalibrationResult, name: str = "",
@@ -416,13 +436,13 @@ class CalibratedModel:
         return self.joint_corrections(q_rad, payload_kg)
 
 
-def _read_scatter(content: Any, path: Path) -> float | None:
+def read_scatter(content: Any, path: Path) -> float | None:
     """model.json's ``scatter_mm``: a positive number, or None."""
     if content is None:
         return None
-    if not isinstance(content, (int, float)) or not np.isfinite(content) or content < 0:
-        raise ModelFileError(path, f"must be a non-negative number of mm or null, not {content!r}",
-                             "scatter_mm")
+    if not isinstance(content, (int, float)) or not 0 <= content <= MAX_POSITION_MM:
+        raise ModelFileError(path, f"must be a number of mm from 0 to {MAX_POSITION_MM:g} or null, not "
+                             f"{content!r}", "scatter_mm")
     return float(content)
 
 

@@ -99,7 +99,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
 
-from .data import DataFileError
+from .data import MAX_POSITION_MM, DataFileError
 from .determinability import Undetermined, plausible_error_bounds
 from .estimation import CalibrationResult, Registration, register_points
 from .metrics import rms
@@ -877,10 +877,13 @@ class _Fields:
             node = node[part]
         return node
 
-    def number(self, key: str, node: Any = None, prefix: str = "") -> float:
+    def number(self, key: str, node: Any = None, prefix: str = "", bound: float = np.inf) -> float:
+        """A number; beyond +-``bound`` (a stated range) refused."""
         value = self.get(key, node, prefix)
         if isinstance(value, bool) or not isinstance(value, (int, float)):
             raise self.fail(prefix + key, f"must be a number, not {value!r}")
+        if abs(value) > bound:
+            raise self.fail(prefix + key, f"is {value:.4g}, beyond +-{bound:.6g}: no calibration has it")
         return float(value)
 
     def optional_number(self, key: str, node: Any = None, prefix: str = "") -> float | None:
@@ -923,7 +926,7 @@ class _Fields:
             raise self.fail(key, "must be a list of strings")
         return tuple(values)
 
-    def array(self, key: str, shape: tuple[int | None, ...]) -> NDArray[np.float64]:
+    def array(self, key: str, shape: tuple[int | None, ...], bound: float = np.inf) -> NDArray[np.float64]:
         try:
             values: NDArray[np.float64] = np.asarray(self.get(key), dtype=float)
         except (TypeError, ValueError) as err:
@@ -933,6 +936,9 @@ class _Fields:
             raise self.fail(key, f"must have shape {want}, got {values.shape}")
         if not np.isfinite(values).all():
             raise self.fail(key, "holds a NaN or infinite value")
+        if (np.abs(values) > bound).any():
+            raise self.fail(key, f"holds {values[np.abs(values) > bound][0]:.4g}, beyond +-{bound:.6g}: no "
+                            "calibration has it")
         return values
 
     def outliers(self, key: str, node: Any = None, prefix: str = "") -> tuple[Outlier, ...]:
@@ -1018,7 +1024,8 @@ def _parse(text: str, path: str | Path) -> _Content:
 
     estimates_node = f.mapping("estimates", "name -> {value, std, unit}")
     estimates = tuple(
-        Estimate(name, f.number("value", e, f"estimates.{name}."), f.number("std", e, f"estimates.{name}."),
+        Estimate(name, f.number("value", e, f"estimates.{name}.", MAX_POSITION_MM),
+                 f.number("std", e, f"estimates.{name}."),
                  f.text("unit", e, f"estimates.{name}."))
         for name, e in estimates_node.items()
     )
@@ -1027,7 +1034,8 @@ def _parse(text: str, path: str | Path) -> _Content:
         node = f.mapping("instrument_estimates", "name -> {value, std, unit}")
         at = "instrument_estimates"
         instrument = tuple(
-            Estimate(name, f.number("value", e, f"{at}.{name}."), f.number("std", e, f"{at}.{name}."),
+            Estimate(name, f.number("value", e, f"{at}.{name}.", MAX_POSITION_MM),
+                     f.number("std", e, f"{at}.{name}."),
                      f.text("unit", e, f"{at}.{name}."))
             for name, e in node.items()
         )
@@ -1037,7 +1045,7 @@ def _parse(text: str, path: str | Path) -> _Content:
     poses_file = f.text("poses.file")
     if Path(poses_file).name != poses_file:
         raise f.fail("poses.file", f"must name a file beside report.json, not {poses_file!r}")
-    rotation = f.array("registration.rotation", (3, 3))
+    rotation = f.array("registration.rotation", (3, 3), 1.0 + 1e-6)
     fields = dict(
         robot=robot,
         data=data,
@@ -1052,7 +1060,8 @@ def _parse(text: str, path: str | Path) -> _Content:
         estimates=estimates,
         instrument=instrument,
         registration=RegistrationRecord(tuple(map(tuple, rotation.tolist())),
-                                        tuple(f.array("registration.translation_mm", (3,)).tolist())),
+                                        tuple(f.array("registration.translation_mm", (3,),
+                                                      MAX_POSITION_MM).tolist())),
         residuals=ResidualStatistics(f.number("rms_residual_mm"), f.number("max_residual_mm")),
         **_sigma(f, version, measurement.kind),
         nominal_registered=ResidualStatistics(f.number("nominal_registered_rms_mm"),
@@ -1089,8 +1098,9 @@ def _sigma(f: _Fields, version: int, kind: str) -> dict[str, Any]:
     """The record's ``sigma`` and ``sigma_unit``: version 5's keys, checked against its
     ``sigma_mm``; before it only ``sigma_mm``, which held px for a camera."""
     if version < 5:
-        return {"sigma": f.number("sigma_mm"), "sigma_unit": "px" if kind == "camera" else "mm"}
-    sigma, unit = f.number("sigma"), f.text("sigma_unit")
+        return {"sigma": f.number("sigma_mm", bound=MAX_POSITION_MM),
+                "sigma_unit": "px" if kind == "camera" else "mm"}
+    sigma, unit = f.number("sigma", bound=MAX_POSITION_MM), f.text("sigma_unit")
     if unit not in SIGMA_UNITS:
         raise f.fail("sigma_unit", f"is {unit!r}, not one of {', '.join(SIGMA_UNITS)}")
     sigma_mm = f.optional_number("sigma_mm")

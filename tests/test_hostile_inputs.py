@@ -292,3 +292,56 @@ def test_a_fit_summary_prints_a_huge_or_tiny_number_in_four_significant_digits()
     from identification.cli import _fixed
 
     assert (_fixed(0.0110), _fixed(1e300), _fixed(2.5e-7)) == ("0.0110", "1e+300", "2.5e-07")
+
+
+def _set(path: Path, keys: tuple, value: float) -> None:
+    import json
+
+    content = json.loads(path.read_text())
+    node = content
+    for key in keys[:-1]:
+        node = node[key]
+    node[keys[-1]] = value
+    path.write_text(json.dumps(content))
+
+
+TAMPERED = [
+    ("model.json", ("parameters", 5, "value"), "'parameters'", ["predict", "compensate"]),
+    ("model.json", ("covariance", 0, 0), "'covariance'", ["predict --interval"]),
+    ("model.json", ("registration", "translation_mm", 0), "'registration.translation_mm'", ["predict"]),
+    ("model.json", ("sigma",), "'sigma'", ["predict --interval"]),
+    ("model.json", ("scatter_mm",), "'scatter_mm'", ["predict --interval", "accuracy"]),
+    ("report.json", ("estimates", "frame1.trans_x", "value"), "'estimates.frame1.trans_x.value'",
+     ["compensate", "accuracy", "axes"]),
+    ("report.json", ("registration", "translation_mm", 0), "'registration.translation_mm'",
+     ["compensate", "accuracy", "axes"]),
+    ("report.json", ("registration", "rotation", 0, 0), "'registration.rotation'",
+     ["compensate", "accuracy"]),
+    ("report.json", ("sigma",), "'sigma'", ["accuracy"]),
+]
+
+
+TAMPERED_CASES = [(n, k, named, c) for n, k, named, commands in TAMPERED for c in commands]
+
+
+@pytest.mark.parametrize("name, keys, named, command", TAMPERED_CASES,
+                         ids=[f"{n}:{'.'.join(map(str, k))}-{c}" for n, k, _, c in TAMPERED_CASES])
+def test_a_1e308_in_model_or_report_json_is_refused_naming_the_file_and_key(fx, tmp_path, capsys,
+                                                                          name, keys, named, command):
+    """A hand-edited number of a calibration directory, before it reaches LAPACK: before,
+    eigenvalues that did not converge, overflow errors, numpy warnings or exit 0."""
+    import shutil
+
+    cal = tmp_path / "cal"
+    shutil.copytree(fx / "cal", cal)
+    _set(cal / name, keys, 1e308)
+    out = tmp_path / "out.csv"
+    args = {"predict": ["predict", str(cal), str(fx / "poses.csv"), "--out", str(out)],
+            "predict --interval": ["predict", str(cal), str(fx / "poses.csv"), "--out", str(out),
+                                   "--interval", "0.95"],
+            "compensate": ["compensate", str(cal), str(fx / "targets.csv"), "--out", str(out)],
+            "accuracy": ["accuracy", "--calibration", str(cal)],
+            "axes": ["axes", str(fx / "circles.csv"), str(cal)]}[command]
+    err = _one_line(*_run(args, capsys))
+    assert f"{cal / name}: key {named}" in err and "1e+308" in err, err
+    assert not out.exists()
