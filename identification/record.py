@@ -679,7 +679,8 @@ def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, n
     if isinstance(model, PlanesMeasurement):  # the tool point, and its foot on its estimated plane
         calibrated = result.predict_mm(data.q_rad)
         normals = model.planes(result.instrument)[0][model.plane_index(data)]
-        touched = calibrated + result.residuals[:, :1] * normals  # residual: measured - predicted
+        residual = model.observations(data) - result.predict_observations(data)  # every row, outliers too
+        touched = calibrated + residual[:, :1] * normals
         nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
         return touched, calibrated, nominal
     nominal = model.linearize(em, np.zeros(em.n_parameters), start, registration, data).predicted

@@ -345,3 +345,15 @@ def test_a_1e308_in_model_or_report_json_is_refused_naming_the_file_and_key(fx, 
     err = _one_line(*_run(args, capsys))
     assert f"{cal / name}: key {named}" in err and "1e+308" in err, err
     assert not out.exists()
+
+
+def test_a_plane_touch_left_out_as_an_outlier_is_still_written_to_poses_csv(fx, tmp_path, capsys):
+    """One touch at q1 = 9000 rad (beyond the limits: a warning): the fit leaves it out, and
+    poses.csv still has every row. Before, writing the record crashed (residuals of the kept
+    rows against every row's tool point: shapes (89, 1) and (90, 3))."""
+    data = tmp_path / "planes.csv"
+    _edited(fx / "planes.csv", data, "q1", "9000")
+    code, err = _run(["calibrate", str(data), "--out", str(tmp_path / "cal"), "--model", "geometric"], capsys)
+    assert code == 0 and "outside the robot's limits" in err, err
+    rows = (tmp_path / "cal" / "poses.csv").read_text().splitlines()[1:]
+    assert len(rows) == 90 and sum(row.endswith(",1") for row in rows) >= 1
