@@ -37,7 +37,8 @@ a unit that puts targets beyond the arm's reach within it.
 Several reflectors: their offsets from the tool point are unknown, so the units test (4)
 runs on each row's first reflector seen, with a looser tolerance (``REFLECTOR_SCALE``: an
 offset of 200 mm moves the best-fit scale by up to 12% on a Panda, and a unit moves it by
-10x or more); the other position checks are not run.
+10x or more); the glitch test (2) runs on each reflector's readings; the other position
+checks are not run.
 
 After fitting (:func:`implausible_estimates`): an identified translation above 5% of the
 reach or a rotation above 5 deg is no real arm's error. The guard is there for a wrong
@@ -184,12 +185,21 @@ def _check_values(em: ErrorModel, data: MeasurementSet) -> None:
     if len(data) > 1 and np.all(np.ptp(data.q_rad, axis=0) == 0):
         raise DataFileError(src, "every row has the same joint values: the arm never moved",
                             column="q1")
-    distance = np.linalg.norm(p - np.median(p, axis=0), axis=1)
-    far = np.flatnonzero(distance > 4.0 * em.reach_mm)
-    if 0 < len(far) <= max(1, int(GLITCH_FRACTION * len(data))):
-        raise DataFileError(src, f"data rows {_rows(far)} are {distance[far].max():.4g} mm from "
+    _check_glitches(em, data, p)
+
+
+def _check_glitches(em: ErrorModel, data: MeasurementSet, points: NDArray[np.float64],
+                    column: str | None = None) -> None:
+    """Refuse a few ``points`` (NaN: not seen) farther from their median than twice the arm's
+    diameter (module docstring, 2)."""
+    seen = np.flatnonzero(np.isfinite(points[:, 0]))
+    distance = np.linalg.norm(points[seen] - np.median(points[seen], axis=0), axis=1)
+    far = seen[distance > 4.0 * em.reach_mm]
+    if 0 < len(far) <= max(1, int(GLITCH_FRACTION * len(seen))):
+        raise DataFileError(data.source, f"data rows {_rows(far)} are {distance.max():.4g} mm from "
                             f"the other measured points, more than twice the arm's diameter "
-                            f"({2 * em.reach_mm:.4g} mm): glitches or typos; remove or correct them")
+                            f"({2 * em.reach_mm:.4g} mm): glitches or typos; remove or correct them",
+                            column=column)
 
 
 def _check_degrees(em: ErrorModel, data: MeasurementSet | JointTable) -> None:
@@ -241,9 +251,12 @@ def _check_unit(data: MeasurementSet, nominal: NDArray[np.float64], points_mm: N
 
 
 def _check_reflector_units(em: ErrorModel, data: MeasurementSet) -> None:
-    """The units test on each row's first reflector seen (module docstring)."""
+    """The glitch test on each reflector, the units test on each row's first reflector seen
+    (module docstring)."""
     assert data.readings is not None
     triples = data.readings.reshape(len(data), -1, 3)
+    for k in range(triples.shape[1]):
+        _check_glitches(em, data, triples[:, k], f"x{k + 1}")
     first = np.argmax(np.isfinite(triples[:, :, 0]), axis=1)
     nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
     _check_unit(data, nominal, triples[np.arange(len(data)), first], REFLECTOR_SCALE, REFLECTOR_SCALE, "x1")

@@ -357,3 +357,18 @@ def test_a_plane_touch_left_out_as_an_outlier_is_still_written_to_poses_csv(fx, 
     assert code == 0 and "outside the robot's limits" in err, err
     rows = (tmp_path / "cal" / "poses.csv").read_text().splitlines()[1:]
     assert len(rows) == 90 and sum(row.endswith(",1") for row in rows) >= 1
+
+
+@pytest.mark.parametrize("command, source", [("calibrate", "reflectors.csv"),
+                                             ("validate", "reflectors_held.csv")])
+@pytest.mark.parametrize("column", ["x1", "z2", "y3"])
+def test_a_reflector_reading_9_km_away_is_refused_as_a_glitch(fx, tmp_path, capsys, command, source, column):
+    """Within 10 km, so past the range check, but 9 km from the other readings: a glitch, as
+    for a tool point. Before, calibrate kept a dozen parameters at nominal and validate
+    printed an RMS of kilometres, both exit 0."""
+    data = tmp_path / source
+    _edited(fx / source, data, column, "9e6")
+    out = tmp_path / "out"
+    err = _one_line(*_run(_command(f"{command} reflectors", fx, data, out), capsys, 60.0))
+    assert f"{data}, column x{column[1]}: data rows" in err and "glitches or typos" in err, err
+    assert not out.exists()
