@@ -372,3 +372,11 @@ def test_a_reflector_reading_9_km_away_is_refused_as_a_glitch(fx, tmp_path, caps
     err = _one_line(*_run(_command(f"{command} reflectors", fx, data, out), capsys, 60.0))
     assert f"{data}, column x{column[1]}: data rows" in err and "glitches or typos" in err, err
     assert not out.exists()
+
+
+def test_a_camera_info_that_is_a_directory_is_refused_naming_it(fx, tmp_path, capsys):
+    out = tmp_path / "out"
+    err = _one_line(*_run(["calibrate", str(fx / "camera.csv"), "--camera", str(tmp_path), "--out", str(out)],
+                          capsys))
+    assert f"{tmp_path}: cannot be read as a camera_info YAML (IsADirectoryError)" in err, err
+    assert not out.exists()

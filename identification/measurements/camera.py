@@ -82,6 +82,9 @@ def read_camera_info(path: str | Path) -> CameraIntrinsics:
         content = yaml.safe_load(path.read_text(encoding="utf-8"))
     except FileNotFoundError:
         raise CalibrationError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError) as err:  # a directory, a device, not text
+        raise CalibrationError(f"{path}: cannot be read as a camera_info YAML "
+                               f"({err.__class__.__name__})") from None
     except yaml.YAMLError as err:
         raise CalibrationError(f"{path}: not valid YAML ({err.__class__.__name__})") from None
     if not isinstance(content, dict):
