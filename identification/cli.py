@@ -202,13 +202,13 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
     _robot_args(p)
     p.add_argument("--poses", type=_whole_number(1), default=100, help="calibration poses (default 100)")
     p.add_argument("--heldout", type=_whole_number(1), default=100, help="held-out poses (default 100)")
-    p.add_argument("--noise-mm", type=_non_negative, default=0.05,
-                   help="measurement noise (standard deviation per coordinate), mm (default 0.05)")
+    p.add_argument("--noise-mm", type=_in_range(0.0, NOISE_RANGES["mm"][1], "mm"), default=0.05,
+                   help="measurement noise (standard deviation per coordinate), mm (0 to 100; default 0.05)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the simulated instrument measures: the tool point, or the tool frame's "
                         "full pose (default point)")
-    p.add_argument("--rotation-noise-deg", type=_non_negative, default=0.01,
-                   help="orientation noise per axis of a pose measurement, deg (default 0.01)")
+    p.add_argument("--rotation-noise-deg", type=_in_range(0.0, NOISE_RANGES["deg"][1], "deg"), default=0.01,
+                   help="orientation noise per axis of a pose measurement, deg (0 to 10; default 0.01)")
     _seed_arg(p)
 
 
@@ -287,7 +287,15 @@ rotation noise of 1e-6 deg kept every translation at nominal and wrote a calibra
 
 def _noise(unit: str) -> Callable[[str], float]:
     """An argparse type: a stated noise in ``unit``, within NOISE_RANGES."""
-    low, high = NOISE_RANGES[unit]
+    return _in_range(*NOISE_RANGES[unit], unit)
+
+
+PAYLOAD_RANGE_KG = (0.0, 1e5)
+"""A payload option's range, as a file's payload_kg column (identification.checks.MAX_PAYLOAD_KG)."""
+
+
+def _in_range(low: float, high: float, unit: str) -> Callable[[str], float]:
+    """An argparse type: a number from ``low`` to ``high`` ``unit``."""
 
     def parse(text: str) -> float:
         try:
@@ -517,8 +525,8 @@ def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lumped-masses-kg", type=_non_negative, nargs="+", metavar="KG",
                    help="with lumped masses: one mass per chain joint, at its link's origin (default 1 kg "
                         "each: the compliances absorb the scale, not the distribution)")
-    p.add_argument("--payload-kg", type=_non_negative, default=0.0,
-                   help="mass on the tool when the data have no payload_kg column (default 0)")
+    p.add_argument("--payload-kg", type=_in_range(*PAYLOAD_RANGE_KG, "kg"), default=0.0,
+                   help="mass on the tool when the data have no payload_kg column (0 to 1e5; default 0)")
     p.add_argument("--payload-com-m", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
                    help="the payload's centre of mass in the tool frame, m (default 0 0 0)")
 

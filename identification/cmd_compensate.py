@@ -97,6 +97,8 @@ def _complete_model(directory: Path) -> CalibratedModel | None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``compensate`` to the command line's subcommands."""
+    from .cli import PAYLOAD_RANGE_KG, _in_range
+
     p = sub.add_parser("compensate", help="joint commands that reach targets on the calibrated arm")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory (report.json "
                                       "beside it gives the nominal arm and the instrument frame; "
@@ -106,8 +108,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="unit of the x, y, z columns (default mm)")
     p.add_argument("--out", required=True, help="CSV to write: q1..qn (rad),residual_mm,reachable (1/0), "
                                                 "one row per target in input order")
-    p.add_argument("--payload-kg", type=float, metavar="KG",
-                   help="payload for a calibration with a compliance model (default: the model's own)")
+    p.add_argument("--payload-kg", type=_in_range(*PAYLOAD_RANGE_KG, "kg"), metavar="KG",
+                   help="payload for a calibration with a compliance model, 0 to 1e5 (default: the "
+                        "model's own)")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2, nothing written) when a target is not reachable, or when its "
                         "joint command is beyond the calibrated range of a joint that carries a joint term "

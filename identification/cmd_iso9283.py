@@ -99,7 +99,7 @@ def _check_cycles(data: MeasurementSet, cycles: NDArray[np.float64]) -> None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``iso9283`` to the command line's subcommands."""
-    from .cli import _positive_float, _seed_arg, _strict_arg, _unit_args, _whole_number
+    from .cli import _noise, _positive_float, _seed_arg, _strict_arg, _unit_args, _whole_number
     from .cmd_plan import _triple
 
     p = sub.add_parser("iso9283", help="ISO 9283 pose accuracy AP and repeatability RP, before and after")
@@ -111,8 +111,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                    "to simulate the cycles on at the cube's P1..P5")
     p.add_argument("--cycles", type=_whole_number(2), default=30,
                    help="simulated cycles per pose (default 30)")
-    p.add_argument("--repeatability-mm", type=_positive_float, default=0.02,
-                   help="simulated noise of each attained position per coordinate, mm (default 0.02)")
+    p.add_argument("--repeatability-mm", type=_noise("mm"), default=0.02,
+                   help="simulated noise of each attained position per coordinate, mm (0.0001 to 100; "
+                        "default 0.02)")
     p.add_argument("--cube-centre", type=_triple, metavar="X,Y,Z",
                    help="centre of the test cube, mm, robot base frame (default: 55%% of the reach along x)")
     p.add_argument("--cube-side", type=_positive_float, metavar="MM",

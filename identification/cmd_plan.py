@@ -112,7 +112,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``plan`` to the command line's subcommands."""
-    from .cli import _positive_float, _robot_args, _seed_arg, _whole_number
+    from .cli import _noise, _robot_args, _seed_arg, _whole_number
 
     p = sub.add_parser("plan", help="choose the poses to measure (an exchange algorithm on the Jacobian)")
     p.add_argument("--poses", type=_whole_number(1), required=True, metavar="M", help="poses to plan")
@@ -126,8 +126,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="random candidate poses within the joint limits to choose from (default 5000)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the instrument will measure (default point)")
-    p.add_argument("--noise-mm", type=_positive_float, default=0.05,
-                   help="instrument noise per coordinate, mm, for the predicted error (default 0.05)")
+    p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
+                   help="instrument noise per coordinate, mm, for the predicted error (0.0001 to 100; "
+                        "default 0.05)")
     p.add_argument("--min-z", type=float, metavar="MM",
                    help="keep the tool above this height, mm, in the robot's base frame")
     p.add_argument("--instrument-range", type=_pair, metavar="MIN,MAX",

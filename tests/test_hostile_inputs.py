@@ -380,3 +380,24 @@ def test_a_camera_info_that_is_a_directory_is_refused_naming_it(fx, tmp_path, ca
                           capsys))
     assert f"{tmp_path}: cannot be read as a camera_info YAML (IsADirectoryError)" in err, err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("args, option", [
+    (["simulate", "--noise-mm", "1e308"], "--noise-mm"),
+    (["simulate", "--measurement", "pose", "--rotation-noise-deg", "1e308"], "--rotation-noise-deg"),
+    (["plan", "--poses", "10", "--noise-mm", "1e-300"], "--noise-mm"),
+    (["iso9283", "cal", "--truth", "sim/truth.json", "--repeatability-mm", "1e308"], "--repeatability-mm"),
+    (["compensate", "cal", "targets.csv", "--payload-kg", "nan"], "--payload-kg"),
+    (["calibrate", "point.csv", "--model", "compliance", "--payload-kg", "1e308"], "--payload-kg"),
+], ids=["simulate noise", "simulate rotation noise", "plan noise", "iso9283 repeatability",
+        "compensate payload", "calibrate payload"])
+def test_an_absurd_noise_or_payload_option_is_refused_before_any_work(fx, tmp_path, capsys, args, option):
+    """Before: a simulation with NaN positions, ISO figures of nan and inf, a NaN payload
+    accepted, an overflow warning (exit 0 or an error far from the option)."""
+    out = tmp_path / "out"
+    given = [str(fx / a) if (fx / a).exists() else a for a in args]
+    if args[0] in ("simulate", "plan", "compensate", "calibrate"):
+        given += ["--out", str(out)]
+    err = _one_line(*_run(given, capsys))
+    assert f"argument {option}: must be between" in err, err
+    assert not out.exists()
