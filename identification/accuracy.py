@@ -177,8 +177,12 @@ def record_scatter_mm(record: CalibrationRecord) -> float | None:
     gp = _residual_gp(record)
     if gp is not None:
         return gp.noise_std_mm
+    from .model import read_scatter  # checked as model.json is read: a number of mm, 0..10 km
+
     stored = _model_content(record)
-    return stored["scatter_mm"] if "scatter_mm" in stored else record.sigma_mm
+    if "scatter_mm" not in stored:
+        return record.sigma_mm
+    return read_scatter(stored["scatter_mm"], _model_path(record))
 
 
 def _residual_gp(record: CalibrationRecord) -> ResidualGP | None:

@@ -13,6 +13,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
@@ -20,7 +21,8 @@ from typing import TYPE_CHECKING, NoReturn
 from ta40_pin.errors import CalibrationError, ParameterError
 
 if TYPE_CHECKING:
-    from identification.data import MeasurementSet
+    from identification.checks import TargetSet
+    from identification.data import JointTable, MeasurementSet
     from identification.error_model import ErrorModel
     from identification.measurements import MeasurementModel
     from identification.models import Payload
@@ -213,13 +215,13 @@ def _simulation_args(p: argparse.ArgumentParser) -> None:
                    help=f"calibration poses (default 100, at most {MAX_POSES:,})")
     p.add_argument("--heldout", type=_whole_number(1, MAX_POSES), default=100,
                    help=f"held-out poses (default 100, at most {MAX_POSES:,})")
-    p.add_argument("--noise-mm", type=_non_negative, default=0.05,
-                   help="measurement noise (standard deviation per coordinate), mm (default 0.05)")
+    p.add_argument("--noise-mm", type=_in_range(0.0, NOISE_RANGES["mm"][1], "mm"), default=0.05,
+                   help="measurement noise (standard deviation per coordinate), mm (0 to 100; default 0.05)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the simulated instrument measures: the tool point, or the tool frame's "
                         "full pose (default point)")
-    p.add_argument("--rotation-noise-deg", type=_non_negative, default=0.01,
-                   help="orientation noise per axis of a pose measurement, deg (default 0.01)")
+    p.add_argument("--rotation-noise-deg", type=_in_range(0.0, NOISE_RANGES["deg"][1], "deg"), default=0.01,
+                   help="orientation noise per axis of a pose measurement, deg (0 to 10; default 0.01)")
     _seed_arg(p)
 
 
@@ -228,9 +230,9 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                    help="the camera's intrinsics for pixel data (header u1,v1,...): an OpenCV / ROS "
                         "camera_info YAML (K, D with plumb_bob, width, height); twice for two cameras "
                         "(camera 2's columns u1_cam2,v1_cam2,...), camera 1's first")
-    p.add_argument("--pixel-noise-px", type=_positive_float, default=0.5,
+    p.add_argument("--pixel-noise-px", type=_noise("px"), default=0.5,
                    help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
-                        "(default 0.5)")
+                        "(0.001 to 100; default 0.5)")
     p.add_argument("--measurement", choices=("point", "pose", "reflectors", "planes", "camera"),
                    help="what the file measures (default: what its header says: x,y,z a point; "
                         "x,y,z,qx,qy,qz,qw a pose; x1,y1,z1,x2,... several reflectors; plane: touches "
@@ -239,13 +241,14 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                    help="per-reading noise of the tracker, e.g. tracker:radial_mm=0.01,angular_urad=5 "
                         "(radial noise along the beam, angular noise across it growing with range): "
                         "readings are weighted by it, in the fit, its uncertainty and the outlier "
-                        "test (default: equal weights, the noise estimated from the residuals)")
-    p.add_argument("--position-noise-mm", type=_positive_float, default=0.05,
+                        "test (radial_mm 0.0001 to 100, angular_urad 0.01 to 1e5; default: equal weights, "
+                        "the noise estimated from the residuals)")
+    p.add_argument("--position-noise-mm", type=_noise("mm"), default=0.05,
                    help="stated position noise of a pose measurement, mm: the weight of its position "
-                        "rows (default 0.05; a point measurement estimates its own)")
-    p.add_argument("--rotation-noise-deg", type=_positive_float, default=0.01,
+                        "rows (0.0001 to 100; default 0.05; a point measurement estimates its own)")
+    p.add_argument("--rotation-noise-deg", type=_noise("deg"), default=0.01,
                    help="stated orientation noise of a pose measurement, deg: the weight of its "
-                        "orientation rows (default 0.01)")
+                        "orientation rows (0.0001 to 10; default 0.01)")
 
 
 def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
@@ -280,6 +283,45 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
     return measurement_for(em, data, kind, noise=noise)
 
 
+def check_input(em: ErrorModel, data: MeasurementSet | JointTable | TargetSet, strict: bool = False,
+                force: bool = False) -> None:
+    """Every command's input policy (:func:`identification.checks.check_input`): refuse, or
+    print its warnings on stderr."""
+    from .checks import check_input as check
+
+    for warning in check(em, data, strict, force):
+        print(f"warning: {warning}", file=sys.stderr)
+
+
+NOISE_RANGES = {"mm": (1e-4, 100.0), "deg": (1e-4, 10.0), "px": (1e-3, 100.0)}
+"""The stated noise an option may give, by unit: outside, the fit's weights are absurd (a
+rotation noise of 1e-6 deg kept every translation at nominal and wrote a calibration 36x worse)."""
+
+
+def _noise(unit: str) -> Callable[[str], float]:
+    """An argparse type: a stated noise in ``unit``, within NOISE_RANGES."""
+    return _in_range(*NOISE_RANGES[unit], unit)
+
+
+PAYLOAD_RANGE_KG = (0.0, 1e5)
+"""A payload option's range, as a file's payload_kg column (identification.checks.MAX_PAYLOAD_KG)."""
+
+
+def _in_range(low: float, high: float, unit: str) -> Callable[[str], float]:
+    """An argparse type: a number from ``low`` to ``high`` ``unit``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not low <= value <= high:  # NaN fails too
+            raise argparse.ArgumentTypeError(f"must be between {low:g} and {high:g} {unit}, got {text}")
+        return value
+
+    return parse
+
+
 def _positive_float(text: str) -> float:
     import math
 
@@ -303,9 +345,13 @@ def _json_arg(p: argparse.ArgumentParser) -> None:
                    help="print one JSON object on stdout (for scripts) instead of the text lines")
 
 
-def _unit_args(p: argparse.ArgumentParser) -> None:
+def _angle_unit_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
                    help="unit of the joint columns (default rad)")
+
+
+def _unit_args(p: argparse.ArgumentParser) -> None:
+    _angle_unit_arg(p)
     p.add_argument("--length-unit", choices=("mm", "cm", "dm", "m", "in"), default="mm",
                    help="unit of the x, y, z columns and of prismatic joint columns (default mm)")
 
@@ -390,9 +436,9 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     if px or not result.measurement.position_rows:
         position = ""
     print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
-          f"RMS {position}residual {result.rms_residual_mm:.4f} {unit}, "
-          f"max {result.max_residual_mm:.4f} {unit}, "
-          f"sigma {result.sigma_mm:.4f} {unit}, condition number {result.condition_number:.3g}")
+          f"RMS {position}residual {_fixed(result.rms_residual_mm)} {unit}, "
+          f"max {_fixed(result.max_residual_mm)} {unit}, "
+          f"sigma {_fixed(result.sigma_mm)} {unit}, condition number {result.condition_number:.3g}")
     if result.instrument.size and not px:
         names = result.measurement.instrument_layout.names
         more = ", ..." if len(names) > 3 else ""
@@ -401,6 +447,12 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
     if out is not None:
         *first, last = _written(out)
         print(f"wrote {', '.join(first)} and {last}")
+
+
+def _fixed(value: float) -> str:
+    """Four decimals where they are the significant digits (1e-3..1e4), else four significant
+    digits: a sigma of 1e300 is not 300 digits long."""
+    return f"{value:.4f}" if 1e-3 <= abs(value) < 1e4 else f"{value:.4g}"
 
 
 def _print_validation(check: Validation) -> None:
@@ -504,8 +556,8 @@ def _model_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lumped-masses-kg", type=_non_negative, nargs="+", metavar="KG",
                    help="with lumped masses: one mass per chain joint, at its link's origin (default 1 kg "
                         "each: the compliances absorb the scale, not the distribution)")
-    p.add_argument("--payload-kg", type=_non_negative, default=0.0,
-                   help="mass on the tool when the data have no payload_kg column (default 0)")
+    p.add_argument("--payload-kg", type=_in_range(*PAYLOAD_RANGE_KG, "kg"), default=0.0,
+                   help="mass on the tool when the data have no payload_kg column (0 to 1e5; default 0)")
     p.add_argument("--payload-com-m", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
                    help="the payload's centre of mass in the tool frame, m (default 0 0 0)")
 
@@ -520,6 +572,18 @@ def _nominal_for(calibrated: Path, urdf: str | None, tool_frame: str | None) -> 
     return nominal_beside(calibrated, tool_frame)  # report.json read as every command reads it
 
 
+def _same_chain(calibrated: Path, em: ErrorModel) -> bool:
+    """Whether the calibrated URDF's chain to the tool frame is the nominal robot's (``em``)."""
+    from ta40_pin.robot import Robot
+
+    from .error_model import ErrorModel
+
+    try:
+        return ErrorModel(Robot.from_urdf(calibrated, em.robot.tool_frame)).joint_names == em.joint_names
+    except CalibrationError:  # a file that cannot be read: validate says so
+        return False
+
+
 def _cmd_validate(args: argparse.Namespace) -> int:
     from .data import read_measurements
     from .error_model import ErrorModel
@@ -532,6 +596,8 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
     em = ErrorModel(nominal)
     data = read_measurements(args.heldout, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
+    if _same_chain(calibrated, em):  # else validate names both files, which do not belong together
+        check_input(em, data, args.strict)
     cameras = [read_camera_info(path) for path in args.camera or ()]
     check = validate(calibrated, data, nominal, cameras)
     if args.json:
@@ -709,6 +775,12 @@ class _Version(argparse.Action):
         parser.exit(0)
 
 
+def _strict_arg(p: argparse.ArgumentParser, also: str = "") -> None:
+    p.add_argument("--strict", action="store_true",
+                   help=f"refuse (exit 2, nothing written) joint values outside the robot's limits{also} "
+                        "(default: warn)")
+
+
 def _force_arg(p: argparse.ArgumentParser, help: str) -> None:
     p.add_argument("--force", action="store_true", help=help)
 
@@ -797,6 +869,7 @@ def _parser() -> argparse.ArgumentParser:
     _robot_args(p, urdf_default="nominal.urdf beside CALIBRATED",
                 tool_frame_default="the one in report.json beside CALIBRATED, else tool")
     _unit_args(p)
+    _strict_arg(p)
     p.set_defaults(run=_cmd_validate)
 
     p = sub.add_parser("demo", help="simulate, calibrate and validate a TA-40, with a summary")
@@ -859,6 +932,15 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _one_line_warning(command: str) -> Callable[..., None]:
+    """``warnings.showwarning`` for the command line: a library warning that got this far
+    (numpy's RuntimeWarning on a hostile input, say) is one line, without its source line."""
+    def show(message: Warning | str, category: type[Warning], *_: object, **__: object) -> None:
+        print(f"ta40-calib {command}: warning: {category.__name__}: {message}", file=sys.stderr)
+
+    return show
+
+
 def main(argv: list[str] | None = None) -> int:
     # The linear algebra here is small (a few thousand rows, a few dozen columns): BLAS
     # threads only add overhead, several-fold on a busy machine. Set before numpy loads;
@@ -873,7 +955,9 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         # SIGTERM cleans up like Ctrl-C; progress on stderr once a run lasts 2 s
-        with terminate_as_interrupt(), progress_on_stderr(f"ta40-calib {args.command}", started) as progress:
+        with (terminate_as_interrupt(), warnings.catch_warnings(),
+              progress_on_stderr(f"ta40-calib {args.command}", started) as progress):
+            warnings.showwarning = _one_line_warning(args.command)
             args.progress = progress
             return args.run(args)
     except CalibrationError as err:

@@ -21,8 +21,11 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     from ta40_pin.errors import CalibrationError
     from ta40_pin.robot import Robot
 
+    from .checks import TargetSet
+    from .cli import check_input
     from .compensation import TOLERANCE_MM, ModelPredictor, PinocchioPredictor, compensate, require_tool_point
-    from .data import read_columns
+    from .data import LENGTH_UNITS, read_columns
+    from .error_model import ErrorModel
     from .outputs import check_output_file, write_output_file
     from .record import CalibrationRecord
     from .workspace import extrapolation
@@ -35,7 +38,10 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     require_tool_point(record)
     robot = (record.calibrated_robot() if calibrated_path.is_dir()
              else Robot.from_urdf(calibrated_path, record.robot.tool_frame))
-    targets, lines = read_columns(args.targets, TARGET_COLUMNS, "targets")
+    values, lines = read_columns(args.targets, TARGET_COLUMNS, "targets")
+    targets = values * LENGTH_UNITS[args.length_unit]
+    base_mm = record.registration.transform().apply(np.zeros((1, 3)))[0]
+    check_input(ErrorModel(record.nominal_robot()), TargetSet(targets, base_mm, args.targets, lines))
     geometric = PinocchioPredictor(robot)
     model = _complete_model(directory)
     calibrated = (geometric if model is None
@@ -92,18 +98,21 @@ def _complete_model(directory: Path) -> CalibratedModel | None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``compensate`` to the command line's subcommands."""
-    from .cli import FORCE_FILE, _force_arg
+    from .cli import FORCE_FILE, PAYLOAD_RANGE_KG, _force_arg, _in_range
 
     p = sub.add_parser("compensate", help="joint commands that reach targets on the calibrated arm")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory (report.json "
                                       "beside it gives the nominal arm and the instrument frame; "
                                       "model.json, where there is one, the non-geometric terms)")
     p.add_argument("targets", help="CSV with header x,y,z: target points, mm, in the instrument frame")
+    p.add_argument("--length-unit", choices=("mm", "cm", "dm", "m", "in"), default="mm",
+                   help="unit of the x, y, z columns (default mm)")
     p.add_argument("--out", required=True, help="CSV to write: q1..qn (rad),residual_mm,reachable (1/0), "
                                                 "one row per target in input order")
     _force_arg(p, FORCE_FILE)
-    p.add_argument("--payload-kg", type=float, metavar="KG",
-                   help="payload for a calibration with a compliance model (default: the model's own)")
+    p.add_argument("--payload-kg", type=_in_range(*PAYLOAD_RANGE_KG, "kg"), metavar="KG",
+                   help="payload for a calibration with a compliance model, 0 to 1e5 (default: the "
+                        "model's own)")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2, nothing written) when a target is not reachable, or when its "
                         "joint command is beyond the calibrated range of a joint that carries a joint term "

@@ -10,6 +10,8 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
+    from .data import JointTable
+
 __all__ = ["register", "joint_columns", "read_poses", "format_poses", "CRITERIA"]
 
 CRITERIA = ("heldout", "d-optimal", "o1", "o4", "o5")
@@ -28,16 +30,19 @@ def format_poses(q_rad: NDArray[np.float64], comment: str) -> str:
     return "\n".join(lines) + "\n"
 
 
-def read_poses(path: str, n_joints: int) -> NDArray[np.float64]:
-    """The configurations of a pose file (header q1..qn, rad): (N, n)."""
+def read_poses(path: str, n_joints: int, angle_unit: str = "rad",
+               joint_types: tuple[str, ...] | None = None) -> JointTable:
+    """The configurations of a pose file (header q1..qn, rad or ``angle_unit``), with its
+    lines; at most :data:`MAX_POSE_ROWS` of them."""
     from ta40_pin.errors import CalibrationError
 
-    from .data import read_columns
+    from .data import JointTable, joint_factors, read_columns
 
-    q_rad = read_columns(path, joint_columns(n_joints), "poses")[0]
-    if len(q_rad) > MAX_POSE_ROWS:
-        raise CalibrationError(f"{path}: {len(q_rad):,} poses; at most {MAX_POSE_ROWS:,} are read")
-    return q_rad
+    values, lines = read_columns(path, joint_columns(n_joints), "poses")
+    if len(values) > MAX_POSE_ROWS:
+        raise CalibrationError(f"{path}: {len(values):,} poses; at most {MAX_POSE_ROWS:,} are read")
+    q = values * joint_factors(joint_types or ("revolute",) * n_joints, angle_unit)
+    return JointTable(q, None, str(path), lines)
 
 
 MAX_PLANNED = 10_000
@@ -121,7 +126,7 @@ def _cmd_plan(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``plan`` to the command line's subcommands."""
-    from .cli import FORCE_FILE, _force_arg, _positive_float, _robot_args, _seed_arg, _whole_number
+    from .cli import FORCE_FILE, _force_arg, _noise, _robot_args, _seed_arg, _whole_number
 
     p = sub.add_parser("plan", help="choose the poses to measure (an exchange algorithm on the Jacobian)")
     p.add_argument("--poses", type=_whole_number(1, MAX_PLANNED), required=True, metavar="M",
@@ -138,8 +143,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                         f"at most {MAX_CANDIDATES:,})")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the instrument will measure (default point)")
-    p.add_argument("--noise-mm", type=_positive_float, default=0.05,
-                   help="instrument noise per coordinate, mm, for the predicted error (default 0.05)")
+    p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
+                   help="instrument noise per coordinate, mm, for the predicted error (0.0001 to 100; "
+                        "default 0.05)")
     p.add_argument("--min-z", type=float, metavar="MM",
                    help="keep the tool above this height, mm, in the robot's base frame")
     p.add_argument("--instrument-range", type=_pair, metavar="MIN,MAX",

@@ -60,8 +60,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="for a camera calibration: the camera's intrinsics; write each target's pixel "
                         "u<j>,v<j>,std<j>_px[,bound<j>_px] (px) instead of its position in mm")
     p.add_argument("--strict", action="store_true",
-                   help="refuse (exit 2, nothing written) a pose beyond the calibrated range of a joint "
-                        "that carries a joint term (default: predict it, with a warning that counts them)")
+                   help="refuse (exit 2, nothing written) a pose outside the robot's joint limits, or "
+                        "beyond the calibrated range of a joint that carries a joint term (default: predict "
+                        "it, with a warning that counts them)")
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=run)
 
@@ -83,6 +84,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ta40_pin.errors import CalibrationError
 
+    from .cli import check_input
     from .data import joint_factors, read_joint_table
     from .model import CalibratedModel
     from .outputs import check_output_file, write_output_file
@@ -93,6 +95,7 @@ def run(args: argparse.Namespace) -> int:
     model = CalibratedModel.load(args.dir)
     em = model.error_model
     table = read_joint_table(args.poses, em.n_joints, args.angle_unit, em.joint_types)
+    check_input(em, table, args.strict)
     q_file = table.q_rad / joint_factors(em.joint_types, args.angle_unit)
     beyond = extrapolation(model, Path(args.dir), table.q_rad)
     n_beyond = 0 if beyond is None else len(beyond.rows)

@@ -149,7 +149,7 @@ def test_every_command_reads_every_calibration_or_refuses_in_one_line(root, caps
                                                                       instrument, command):
     cal = _calibration(root, model, instrument)
     ex = _experiment(root, instrument)
-    out = cal / f"{command}.out"
+    out = cal.parent / f"{cal.name}-{command}.out"  # an output inside the calibration is refused
     argv = _argv(command, cal, ex, out)
     if command == "report":  # the figures are computed; rasterising them is skipped (seconds each)
         import matplotlib.figure
