@@ -31,6 +31,7 @@ from identification.camera_accuracy import record_pixel_prediction
 from identification.error_model import ErrorModel
 from identification.measurements import CameraIntrinsics, CameraMeasurement
 from identification.measurements.camera import project
+from identification.metrics import rms
 from identification.model import CalibratedModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate_camera
@@ -63,7 +64,7 @@ def twin(name: str, seed: int, n_poses: int, n_heldout: int) -> dict:
     pixels = project(model.target_positions_mm(q).reshape(-1, 3), camera)[0].reshape(len(q), -1, 2)
     errors = np.linalg.norm(ex.heldout.readings.reshape(len(q), -1, 2) - pixels, axis=2)
     seen = np.isfinite(errors)
-    measured = float(np.sqrt(np.mean(errors[seen] ** 2)))
+    measured = rms(errors[seen])
     bound = model.target_pixel_bound_px(q, 0.95, camera)
     return {"twin": name, "model": model_name, "seed": seed, "readings": int(seen.sum()),
             "model_error_rms_px": stated.model_error_rms_px,
