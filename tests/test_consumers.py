@@ -250,7 +250,7 @@ def test_a_camera_calibrations_px_accuracy_without_intrinsics_is_refused_naming_
     cal = _calibration(root, "geometric", "camera")
     ex = _experiment(root, "camera")
     before = _files(cal)
-    names = {"cal": cal, "poses": ex["dir"] / "poses.csv", "out": cal / "refused.csv"}
+    names = {"cal": cal, "poses": ex["dir"] / "poses.csv", "out": cal.parent / f"{cal.name}-refused.csv"}
     code, _, stderr = _run(capsys, *[a.format(**names) for a in argv])
     assert code == 2 and len(stderr.strip().splitlines()) == 1 and "Traceback" not in stderr, stderr
     assert "pass --camera camera_info.yaml" in stderr and str(cal) in stderr, stderr
@@ -263,7 +263,7 @@ def test_camera_intrinsics_for_a_calibration_that_is_not_a_cameras_are_refused_b
     camera = _experiment(root, "camera")["dir"] / "camera.yaml"
     ex = _experiment(root, "point")
     argv = (["accuracy", "--calibration", cal] if command == "accuracy"
-            else ["predict", cal, ex["dir"] / "poses.csv", "--out", cal / "refused.csv"])
+            else ["predict", cal, ex["dir"] / "poses.csv", "--out", cal.parent / f"{cal.name}-refused.csv"])
     before = _files(cal)
     code, _, stderr = _run(capsys, *argv, "--camera", camera)
     assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
