@@ -221,6 +221,9 @@ def record_workspace(record: CalibrationRecord, choice: str, em: ErrorModel,
         calibrated = JointRange.of(kept) if stored is None else JointRange.from_json(stored, em.n_joints)
     except CalibrationError as err:
         raise CalibrationError(f"{_model_path(record)}: key 'calibrated_range' {err}") from err
+    if choice == "data":  # the data's own joint combinations, which a per-joint box is not
+        rows = np.random.default_rng(0).permutation(len(kept))[:n]
+        return kept[np.sort(rows)], f"{min(n, len(kept))} of the {len(kept)} poses the fit kept"
     q = workspace_poses(choice, calibrated, em, n)
     if choice == "limits":
         return q, f"{n} poses uniform within the URDF joint limits"

@@ -150,10 +150,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                        "(its identified covariance)")
     p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
                    help="instrument noise per coordinate, mm (0.0001 to 100; default 0.05)")
-    p.add_argument("--workspace", default="calibrated", metavar="calibrated|limits|POSES.csv",
+    p.add_argument("--workspace", default="calibrated", metavar="calibrated|limits|data|POSES.csv",
                    help="with --calibration, where to predict: uniform within each joint's calibrated "
                         "range (min..max over the rows the fit kept; default), within the URDF joint "
-                        "limits (extrapolates joint terms), or at the poses of a CSV q1,...,qn (rad)")
+                        "limits (extrapolates joint terms), at the poses the fit kept (data: their own "
+                        "joint combinations, at most 500), or at the poses of a CSV q1,...,qn (rad)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",
                    help="what the instrument will measure (default point)")
     p.add_argument("--camera", metavar="CAMERA_INFO.yaml",

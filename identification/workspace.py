@@ -34,8 +34,10 @@ __all__ = ["Extrapolation", "JointRange", "WORKSPACES", "calibrated_range_of", "
 
 Array = NDArray[np.float64]
 
-WORKSPACES = ("calibrated", "limits")
-"""The named workspaces of ``accuracy --calibration --workspace`` (else a pose file)."""
+WORKSPACES = ("calibrated", "limits", "data")
+"""The named workspaces of ``accuracy --calibration --workspace`` (else a pose file): uniform
+within each joint's calibrated range, uniform within the URDF limits, or the poses the fit
+kept (the data's own joint combinations; a calibration record's only)."""
 
 
 @dataclass(frozen=True)
@@ -101,6 +103,9 @@ def workspace_poses(choice: str, calibrated: JointRange, em: ErrorModel, n: int 
         return calibrated.sample(n, seed)
     if choice == "limits":
         return em.random_configurations(n, seed=seed + 1)
+    if choice == "data":
+        raise CalibrationError("the workspace 'data' is the poses of a calibration record (accuracy "
+                               "--calibration)")
     raise CalibrationError(f"the workspace is one of {', '.join(WORKSPACES)} or a pose file, not {choice!r}")
 
 

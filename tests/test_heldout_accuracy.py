@@ -342,3 +342,21 @@ def test_a_two_camera_calibrations_px_accuracy_is_refused_in_one_line(tmp_path, 
     stderr = capsys.readouterr().err
     assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
     assert "two cameras" in stderr, stderr
+
+
+def test_over_the_data_s_own_poses_the_ur5_statement_is_what_the_other_half_measures(ur5, capsys):
+    """``--workspace data`` states the error at the joint combinations the fit saw (a grid's
+    box holds combinations it never visited): within 0.8-1.25x of the other half's RMS too,
+    and below the box's statement."""
+    cal, errors, _, _ = ur5
+    stated = {}
+    for workspace in ("calibrated", "data"):
+        capsys.readouterr()
+        assert main(["accuracy", "--calibration", str(cal), "--workspace", workspace, "--json"]) == 0
+        stated[workspace] = json.loads(capsys.readouterr().out)
+    assert "poses the fit kept" in stated["data"]["workspace"]
+    ratio = stated["data"]["heldout_measured_rms_mm"] / _heldout_rms(errors)
+    print(f"UR5 over the data's poses: expected measured {stated['data']['heldout_measured_rms_mm']:.4f} mm, "
+          f"ratio {ratio:.3f}")
+    assert 0.8 <= ratio <= 1.25
+    assert stated["data"]["model_error_rms_mm"] < stated["calibrated"]["model_error_rms_mm"]
