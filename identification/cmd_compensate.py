@@ -39,7 +39,7 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     geometric = PinocchioPredictor(robot)
     model = _complete_model(directory)
     calibrated = (geometric if model is None
-                  else ModelPredictor(model, geometric.n_joints, args.payload_kg))
+                  else ModelPredictor(model, geometric.n_joints, args.payload_kg, geometric=geometric))
     nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
     result = compensate(calibrated, nominal, targets, geometric.lower_rad, geometric.upper_rad)
     missed = np.flatnonzero(~result.reachable)

@@ -8,17 +8,24 @@ rooted at the instrument frame), :class:`ModelPredictor` on a complete calibrate
 (``model.json``: geometric errors and non-geometric joint terms), or the registered nominal
 arm for the uncompensated commands a controller would send.
 
-Method, per target (:func:`compensate`):
+Method (:func:`compensate`):
 
-1. Starts: a grid of configurations inside the joint limits (3 values per joint, at 1/4,
-   1/2 and 3/4 of each range), ordered by how close the nominal tool is to the target.
+1. Starts: a table of the nominal arm's tool positions at a dense quasi-random (Sobol)
+   sample of the joint space inside the limits (:func:`joint_space_starts`, 4096
+   configurations, every inverse-kinematics branch among them), computed once per call;
+   for each target, the ``tries`` table entries whose tool is nearest the target (a
+   KD-tree), nearest first.
 2. Nominal inverse kinematics: damped Newton steps (Levenberg-Marquardt, minimum-norm
    for a redundant arm) clipped to the joint limits, scipy's bounded trust-region least
    squares (``trf``) where they stall on a limit, on the registered nominal arm, from the
    nearest starts until one reaches the target.
 3. Calibrated: the same solver on the calibrated predictor, started from the nominal
    solution (a few iterations: the two arms differ by millimetres), then from the other
-   starts if that fails.
+   starts if that fails. A complete model with joint terms (:class:`ModelPredictor`)
+   is solved first on its geometric part (calibrated.urdf: an exact Jacobian), then
+   refined on the complete model for every target at once (:func:`refine`): Newton steps
+   with the geometric Jacobian, one batched call of the model per step; a target the
+   refinement leaves short is solved on the complete model alone (finite differences).
 
 A target is reachable when the residual ``|predicted - target|`` falls below
 :data:`TOLERANCE_MM` within the joint limits. An unreachable target is never silently
@@ -30,6 +37,7 @@ solver's start: the compensated command is the one nearest the nominal solution.
 from __future__ import annotations
 
 import itertools
+import logging
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -48,9 +56,12 @@ if TYPE_CHECKING:
     from .record import CalibrationRecord
 
 __all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "ModelPredictor", "Compensation", "compensate",
-           "grid_starts", "reachable", "record_predictor", "require_tool_point"]
+           "grid_starts", "joint_space_starts", "StartTable", "STARTS", "refine", "reachable",
+           "record_predictor", "require_tool_point"]
 
 Array = NDArray[np.float64]
+
+_log = logging.getLogger(__name__)
 
 Predictor = Callable[[Array], tuple[Array, Array]]
 """q_rad (n,) -> (tool position (3,) mm, d position / d q (3, n) mm per rad)."""
@@ -86,24 +97,41 @@ class PinocchioPredictor:
         rotation = self._registration.rotation
         return rotation @ position + self._registration.translation_mm, rotation @ jac
 
+    def positions_mm(self, q_rad: Array) -> Array:
+        """Tool positions (N, 3) mm, instrument frame, at ``q_rad`` (N, n): no Jacobian."""
+        model, full = self.robot.model, pin.neutral(self.robot.model)
+        out = np.empty((len(q_rad), 3))
+        for i, q in enumerate(np.asarray(q_rad, float)):
+            full[self._q_index] = q
+            pin.forwardKinematics(model, self._data, full)
+            out[i] = pin.updateFramePlacement(model, self._data, self._tool).translation
+        return np.asarray(1e3 * out @ self._registration.rotation.T + self._registration.translation_mm)
+
 
 class ModelPredictor:
     """A complete calibrated model as a predictor: any object with ``positions_mm(q_rad (N, n),
     payload_kg=None) -> (N, 3)`` mm in the instrument frame (``identification.model.
     CalibratedModel``: geometric errors and joint terms such as gravity compliance and
     transmission harmonics). The Jacobian is by central differences of ``step_rad``, from one
-    call of 2n + 1 configurations; the residual, and so the compensation, is the model's own."""
+    call of 2n + 1 configurations; the residual, and so the compensation, is the model's own.
+    ``geometric``, the model's geometric part with an exact Jacobian (calibrated.urdf), lets
+    :func:`compensate` solve there first and refine on the model for all targets at once."""
 
     def __init__(self, model: object, n_joints: int, payload_kg: float | None = None,
-                 step_rad: float = 1e-6):
+                 step_rad: float = 1e-6, geometric: PinocchioPredictor | None = None):
         self.model, self.n_joints, self.payload_kg, self.step_rad = model, n_joints, payload_kg, step_rad
+        self.geometric = geometric
+
+    def positions_mm(self, q_rad: Array) -> Array:
+        """The model's tool positions (N, 3) mm at ``q_rad`` (N, n), in one call."""
+        q = np.asarray(q_rad, float)
+        payload = None if self.payload_kg is None else np.full(len(q), self.payload_kg)
+        return np.asarray(self.model.positions_mm(q, payload))  # type: ignore[attr-defined]
 
     def __call__(self, q_rad: Array) -> tuple[Array, Array]:
         q = np.asarray(q_rad, float)
         h = self.step_rad * np.eye(self.n_joints)
-        configurations = np.vstack([q[None], q + h, q - h])
-        payload = None if self.payload_kg is None else np.full(len(configurations), self.payload_kg)
-        p = np.asarray(self.model.positions_mm(configurations, payload))  # type: ignore[attr-defined]
+        p = self.positions_mm(np.vstack([q[None], q + h, q - h]))
         n = self.n_joints
         return p[0], (p[1: n + 1] - p[n + 1:]).T / (2.0 * self.step_rad)
 
@@ -116,9 +144,10 @@ def record_predictor(record: CalibrationRecord, payload_kg: float | None = None)
 
     require_tool_point(record)
     model = record_model(record)
+    geometric = PinocchioPredictor(record.calibrated_robot())
     if model is None or not model.beyond_geometry:
-        return PinocchioPredictor(record.calibrated_robot())
-    return ModelPredictor(model, model.n_joints, payload_kg)
+        return geometric
+    return ModelPredictor(model, model.n_joints, payload_kg, geometric=geometric)
 
 
 def require_tool_point(record: CalibrationRecord) -> None:
@@ -141,6 +170,44 @@ def grid_starts(lower_rad: Array, upper_rad: Array, per_joint: int = 3) -> Array
     return np.array(list(itertools.product(*values)))
 
 
+STARTS = 4096
+"""Configurations in the default start table (:func:`joint_space_starts`)."""
+
+
+def joint_space_starts(lower_rad: Array, upper_rad: Array, count: int = STARTS) -> Array:
+    """``count`` configurations (count, n) spread evenly over the joint space inside the
+    limits: the quasi-random R_n sequence (Roberts 2018: x_k = frac(1/2 + k alpha),
+    alpha_j = phi_n^-(j+1), phi_n the root > 1 of x^(n+1) = x + 1), deterministic."""
+    lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
+    n = len(lower)
+    phi = 2.0
+    for _ in range(64):  # fixed point of phi = (1 + phi)^(1 / (n + 1))
+        phi = (1.0 + phi) ** (1.0 / (n + 1))
+    alpha = phi ** -(np.arange(n) + 1.0)
+    unit = np.mod(0.5 + np.arange(1, count + 1)[:, None] * alpha, 1.0)
+    return np.asarray(lower + unit * (upper - lower))
+
+
+class StartTable:
+    """Starts and the tool positions of ``predictor`` there, with a KD-tree on the positions:
+    :meth:`nearest` gives the starts whose tool is nearest a target."""
+
+    def __init__(self, predictor: Predictor, starts: Array):
+        from scipy.spatial import cKDTree
+
+        self.starts = np.asarray(starts, float)
+        batch = getattr(predictor, "positions_mm", None)
+        positions = (batch(self.starts) if batch is not None
+                     else np.array([predictor(q)[0] for q in self.starts]))
+        self._tree = cKDTree(positions)
+
+    def nearest(self, target_mm: Array, count: int) -> Array:
+        """The ``count`` starts (count, n) whose tool is nearest ``target_mm``, nearest first."""
+        k = min(count, len(self.starts))
+        _, index = self._tree.query(target_mm, k=k)
+        return self.starts[np.atleast_1d(index)]
+
+
 @dataclass(frozen=True)
 class Compensation:
     """Joint commands for targets, in the targets' order."""
@@ -159,8 +226,7 @@ class Compensation:
 def _solve(predictor: Predictor, target_mm: Array, start: Array, lower: Array,
            upper: Array, max_evaluations: int = 200) -> tuple[Array, float]:
     """Damped Newton (Levenberg-Marquardt in the minimum-norm form J^T (J J^T + l I)^-1 r,
-    for an arm with more joints than 3) kept inside the limits, from ``start``; where that
-    stalls (a solution on a limit), scipy's bounded trust-region least squares: (q, residual mm)."""
+    for an arm with more joints than 3) kept inside the limits, from ``start``: (q, residual mm)."""
     q = np.clip(start, lower + 1e-9 * (upper - lower), upper - 1e-9 * (upper - lower))
     position, jac = predictor(q)
     r = position - target_mm
@@ -178,8 +244,15 @@ def _solve(predictor: Predictor, target_mm: Array, start: Array, lower: Array,
             q, r, jac, error, damping = trial, trial_r, trial_jac, trial_error, damping / 3.0
         else:
             damping = max(damping, 1e-12) * 4.0
+    return q, error
+
+
+def _on_limit(predictor: Predictor, target_mm: Array, q: Array, error: float, lower: Array,
+              upper: Array, max_evaluations: int) -> tuple[Array, float]:
+    """Where damped Newton stalls with a joint on a limit (a solution there), scipy's bounded
+    trust-region least squares from it: (q, residual mm), the better of the two."""
     at_limit = np.any((q <= lower + 1e-9 * (upper - lower)) | (q >= upper - 1e-9 * (upper - lower)))
-    if error < TOLERANCE_MM or not at_limit:
+    if not at_limit:
         return q, error
     from scipy.optimize import least_squares
 
@@ -192,39 +265,82 @@ def _solve(predictor: Predictor, target_mm: Array, start: Array, lower: Array,
 
 def _reach(predictor: Predictor, target_mm: Array, starts: Array, lower: Array, upper: Array,
            tries: int, max_evaluations: int = 200) -> tuple[Array, float]:
-    """The first of ``starts[:tries]`` whose solution reaches the target, else the closest."""
+    """The first of ``starts[:tries]`` whose damped Newton solution reaches the target; if
+    none does, the closest, polished on the limits (:func:`_on_limit`)."""
     best_q, best = starts[0], np.inf
     for start in starts[:tries]:
         q, residual = _solve(predictor, target_mm, start, lower, upper, max_evaluations)
+        if residual < TOLERANCE_MM:
+            return q, residual
         if residual < best:
             best_q, best = q, residual
-        if residual < TOLERANCE_MM:
-            break
-    return best_q, best
+    return _on_limit(predictor, target_mm, best_q, best, lower, upper, max_evaluations)
 
 
 def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, lower_rad: Array,
                upper_rad: Array, starts: Array | None = None, tries: int = 8) -> Compensation:
     """Commands reaching ``targets_mm`` (N, 3, instrument frame) on ``calibrated``,
     started from the inverse kinematics of ``nominal`` (module docstring). ``starts``
-    default to :func:`grid_starts`; ``tries`` of them, the nearest, are tried per target."""
+    default to :func:`joint_space_starts`; ``tries`` of them, those whose nominal tool is
+    nearest the target, are tried per target. Logs its progress (``identification.compensation``)."""
     targets = np.asarray(targets_mm, float)
     if targets.ndim != 2 or targets.shape[1] != 3:
         raise InputShapeError("targets", "(N, 3)", targets.shape)
     lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
-    grid = grid_starts(lower, upper) if starts is None else np.asarray(starts, float)
-    grid_positions = np.array([nominal(q)[0] for q in grid])
+    table = StartTable(nominal, joint_space_starts(lower, upper) if starts is None else starts)
+    geometric = getattr(calibrated, "geometric", None)
+    first: Predictor = calibrated if geometric is None else geometric
     n = len(lower)
     q_out, residuals = np.empty((len(targets), n)), np.empty(len(targets))
     q_nominal = np.full((len(targets), n), np.nan)
+    _log.info("compensating %d targets", len(targets))
     for i, target in enumerate(targets):
-        order = grid[np.argsort(np.linalg.norm(grid_positions - target, axis=1))]
+        order = table.nearest(target, tries)
         q_nom, nominal_residual = _reach(nominal, target, order, lower, upper, tries)
         if nominal_residual < TOLERANCE_MM:
             q_nominal[i] = q_nom
-        q_out[i], residuals[i] = _reach(calibrated, target, np.vstack([q_nom[None], order]), lower, upper,
-                                        tries + 1)
+        order = np.vstack([q_nom[None], order])
+        q_out[i], residuals[i] = _reach(first, target, order, lower, upper, tries + 1)
+        _log.debug("%d of %d targets", i + 1, len(targets))
+    if geometric is not None:
+        q_out, residuals = refine(calibrated, geometric, targets, q_out, lower, upper)
+        for k in np.flatnonzero(residuals >= TOLERANCE_MM).tolist():  # the model alone: differences
+            order = np.vstack([q_out[k][None], table.nearest(targets[k], tries)])
+            q_out[k], residuals[k] = _reach(calibrated, targets[k], order, lower, upper, tries + 1)
     return Compensation(q_out, residuals, residuals < TOLERANCE_MM, q_nominal)
+
+
+def refine(model: Predictor, geometric: Predictor, targets_mm: Array, q_rad: Array, lower_rad: Array,
+           upper_rad: Array, iterations: int = 30) -> tuple[Array, Array]:
+    """Newton steps on ``model`` (a predictor with a batched ``positions_mm``) for every target
+    at once, with the Jacobian of ``geometric``, a close model whose Jacobian is exact (the
+    joint terms move the tool by millimetres: the steps contract by about their relative
+    size). A step that does not reduce a target's residual is halved. (q (N, n), residual (N,) mm)."""
+    positions: Callable[[Array], Array] = model.positions_mm  # type: ignore[attr-defined]
+    q = np.array(q_rad, float)
+    r = positions(q) - targets_mm
+    residual, scale = np.linalg.norm(r, axis=1), np.ones(len(q))
+    for _ in range(iterations):
+        active = np.flatnonzero((residual >= 1e-3 * TOLERANCE_MM) & (scale > 1e-6))
+        if not len(active):
+            break
+        steps = np.array([_newton_step(geometric(q[i])[1], r[i]) for i in active])
+        trial = np.clip(q[active] + scale[active, None] * steps, lower_rad, upper_rad)
+        trial_r = positions(trial) - targets_mm[active]
+        trial_residual = np.linalg.norm(trial_r, axis=1)
+        better = trial_residual < residual[active]
+        kept = active[better]
+        q[kept], r[kept], residual[kept] = trial[better], trial_r[better], trial_residual[better]
+        scale[kept] = 1.0
+        scale[active[~better]] /= 2.0
+    _log.debug("refined %d targets on the complete model", len(q))
+    return q, residual
+
+
+def _newton_step(jac: Array, r: Array) -> Array:
+    """The minimum-norm Gauss-Newton step -J^T (J J^T)^-1 r, lightly damped."""
+    damping = 1e-12 * float(np.sum(jac**2))
+    return np.asarray(-jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(len(r)), r))
 
 
 def reachable(predictor: Predictor, targets_mm: Array, lower_rad: Array, upper_rad: Array,
@@ -233,11 +349,10 @@ def reachable(predictor: Predictor, targets_mm: Array, lower_rad: Array, upper_r
     (the first stage of :func:`compensate` alone, with a smaller budget per start).
     ``all_or_none``: stop at the first target out of reach (the rest are then False)."""
     lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
-    grid = grid_starts(lower, upper) if starts is None else np.asarray(starts, float)
-    grid_positions = np.array([predictor(q)[0] for q in grid])
+    table = StartTable(predictor, joint_space_starts(lower, upper) if starts is None else starts)
     out = np.zeros(len(targets_mm), bool)
     for i, target in enumerate(np.asarray(targets_mm, float)):
-        order = grid[np.argsort(np.linalg.norm(grid_positions - target, axis=1))]
+        order = table.nearest(target, tries)
         out[i] = _reach(predictor, target, order, lower, upper, tries, max_evaluations=50)[1] < TOLERANCE_MM
         if all_or_none and not out[i]:
             break

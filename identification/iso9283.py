@@ -33,7 +33,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, InputShapeError
 
-from .compensation import Predictor, compensate, grid_starts, reachable
+from .compensation import Predictor, compensate, joint_space_starts, reachable
 from .error_model import ErrorModel
 from .estimation import Registration
 
@@ -90,7 +90,7 @@ def largest_cube(nominal: Predictor, lower_rad: Array, upper_rad: Array, centre_
                  largest_side_mm: float, steps: int = 7) -> Cube:
     """The largest cube about ``centre_mm`` (base frame; ``nominal`` predicts in it) whose
     corners and test points the arm reaches: bisection on the side, ``steps`` halvings."""
-    grid = grid_starts(lower_rad, upper_rad)
+    grid = joint_space_starts(lower_rad, upper_rad)
 
     def fits(side: float) -> bool:
         points = _cube_points(Cube(np.asarray(centre_mm, float), side))

@@ -9,7 +9,14 @@ import sys
 import numpy as np
 import pytest
 
-from identification.compensation import PinocchioPredictor, compensate, grid_starts
+from identification.compensation import (
+    STARTS,
+    PinocchioPredictor,
+    StartTable,
+    compensate,
+    grid_starts,
+    joint_space_starts,
+)
 from identification.error_model import ErrorModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
@@ -19,11 +26,24 @@ from .conftest import pinocchio_tool_positions_mm as _forward_mm
 
 
 @functools.cache
-def _record() -> CalibrationRecord:
-    robot = load_robot()
+def _record(arm: str = "ta40") -> CalibrationRecord:
+    """A geometric calibration of a simulated ``arm`` (ta40, ur5 or panda)."""
+    from ta40_pin.robots import load_robot_by_name
+
+    from .conftest import UR5_DATA
+
+    robot = {"ta40": load_robot, "ur5": lambda: load_robot(UR5_DATA / "robot.urdf"),
+             "panda": lambda: load_robot_by_name("panda")}[arm]()
     experiment = simulate(ErrorModel(robot), 60, 5, seed=4)
     return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration,
                                                                             model="geometric"))
+
+
+def _predictors(arm: str = "ta40") -> tuple[PinocchioPredictor, PinocchioPredictor]:
+    """(calibrated, registered nominal) of :func:`_record`."""
+    record = _record(arm)
+    return (PinocchioPredictor(record.calibrated_robot()),
+            PinocchioPredictor(record.nominal_robot(), record.registration.transform()))
 
 
 def _targets(n: int, seed: int) -> np.ndarray:
@@ -57,6 +77,43 @@ def test_reachable_targets_are_reached_within_1e_6_mm_inside_the_joint_limits():
     assert np.isfinite(result.nominal_q_rad).all()
     miss = np.linalg.norm(_forward_mm(record.calibrated_robot(), result.nominal_q_rad) - targets, axis=1)
     assert miss.min() > 0.1
+
+
+@pytest.mark.parametrize("arm", ["ta40", "ur5", "panda"])
+def test_every_target_of_the_calibrated_arm_anywhere_in_its_joint_limits_is_reached(arm):
+    """Targets from FK of calibrated.urdf at random joints over the whole of each range (the
+    old 3-per-joint start grid missed the TA-40's near q1 = +-2.8): every one is reached to
+    1e-6 mm, as Pinocchio computes it on the URDF itself, inside the limits, and the command
+    stays by the nominal solution, on its branch and redundancy (the arms differ by
+    millimetres: the commands by tens of mrad), the redundant Panda's included."""
+    calibrated, nominal = _predictors(arm)
+    robot = _record(arm).calibrated_robot()
+    q = np.random.default_rng(21).uniform(calibrated.lower_rad, calibrated.upper_rad,
+                                          (100, calibrated.n_joints))
+    targets = _forward_mm(robot, q)
+    result = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad)
+    assert result.reachable.all(), np.flatnonzero(~result.reachable)
+    assert np.linalg.norm(_forward_mm(robot, result.q_rad) - targets, axis=1).max() < 1e-6
+    assert np.all(result.q_rad >= calibrated.lower_rad) and np.all(result.q_rad <= calibrated.upper_rad)
+    assert np.isfinite(result.nominal_q_rad).all()
+    moved = np.abs(result.q_rad - result.nominal_q_rad).max(axis=1)
+    assert np.median(moved) < 0.03 and moved.max() < 0.5  # the nominal's branch, another is > 1 rad away
+
+
+def test_the_start_table_spreads_over_every_joint_range_and_its_nearest_tool_comes_first():
+    calibrated, nominal = _predictors()
+    starts = joint_space_starts(calibrated.lower_rad, calibrated.upper_rad)
+    assert starts.shape == (STARTS, 6)
+    assert np.all(starts > calibrated.lower_rad) and np.all(starts < calibrated.upper_rad)
+    for j, joint_range in enumerate(zip(calibrated.lower_rad, calibrated.upper_rad)):
+        counts = np.histogram(starts[:, j], bins=10, range=joint_range)[0]  # every tenth of every range
+        assert counts.min() > 0.8 * STARTS / 10, (j, counts)
+    table = StartTable(nominal, starts[:500])
+    target = nominal(starts[123])[0] + 0.01
+    nearest = table.nearest(target, 3)
+    distances = [np.linalg.norm(nominal(q)[0] - target) for q in nearest]
+    brute = np.sort(np.linalg.norm(np.array([nominal(q)[0] for q in starts[:500]]) - target, axis=1))[:3]
+    np.testing.assert_allclose(distances, brute, rtol=1e-12)
 
 
 def test_a_target_out_of_reach_or_behind_the_joint_limits_is_flagged_not_returned_as_reached():
