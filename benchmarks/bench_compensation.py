@@ -18,7 +18,17 @@ and the compensated command (the calibrated URDF). Both are sent to the *true* a
 * time per target of ``compensate`` (both inverse kinematics).
 
 Target: compensated RMS within 1.5x the calibration's held-out RMS, nominal RMS more than
-10x it. Prints a table, then one JSON object; ``--json-out`` also writes it.
+10x it.
+
+Reach and speed (``--reach-targets``, default 500): per arm and model (TA-40, UR5 and Panda
+geometric; TA-40 with a compliance and with a harmonic model, fitted by ``--model full`` to
+an arm that sags 1.5 mm or whose joints carry 1 mrad harmonics), targets from the
+calibrated model's own FK at random joints over the whole of each range: how many are
+reached (to 1e-6 mm, recomputed on the model), the largest residual and the time per
+target of ``compensate``. Target: every one reached, <= 5 ms per target geometric, <= 20 ms
+with joint terms.
+
+Prints the tables, then one JSON object; ``--json-out`` also writes it.
 """
 
 from __future__ import annotations
@@ -30,7 +40,7 @@ from pathlib import Path
 import numpy as np
 from _common import emit, environment, positive_int
 
-from identification.compensation import PinocchioPredictor, compensate
+from identification.compensation import PinocchioPredictor, compensate, record_predictor
 from identification.error_model import ErrorModel
 from identification.metrics import rms
 from identification.record import CalibrationRecord
@@ -42,8 +52,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=positive_int, default=3)
     parser.add_argument("--targets", type=positive_int, default=50)
+    parser.add_argument("--reach-targets", type=positive_int, default=500)
     parser.add_argument("--json-out", type=Path)
     args = parser.parse_args()
+    reach = [reach_row(arm, model, args.reach_targets) for arm, model in REACH_CASES]
     robot = load_robot()
     em = ErrorModel(robot)
     rows = []
@@ -86,8 +98,51 @@ def main() -> None:
     met = ratio < 1.5 and gain > 10
     lines.append(f"compensated / held-out at most {ratio:.2f} (target < 1.5); nominal / held-out at "
                  f"least {gain:.1f} (target > 10): {'met' if met else 'NOT met'}")
+    reach_met = all(r["reachable"] == r["targets"] and r["ms_per_target"] <= r["budget_ms"] for r in reach)
+    lines += ["", f"{'arm':<6} {'model':<11} {'reach':>9} {'max res mm':>11} {'ms/target':>10} {'budget':>7}"]
+    lines += [" ".join([f"{r['arm']:<6} {r['model']:<11} {r['reachable']:>4}/{r['targets']:<4}",
+                        f"{r['max_residual_mm']:>11.1e} {r['ms_per_target']:>10.2f} {r['budget_ms']:>7.0f}"])
+              for r in reach]
+    lines.append(f"every target reached within its budget: {'met' if reach_met else 'NOT met'}")
     emit({"environment": environment(), "rows": rows, "worst_compensated_ratio": ratio,
-          "least_nominal_ratio": gain, "target_met": met}, "\n".join(lines), args.json_out)
+          "least_nominal_ratio": gain, "target_met": met, "reach": reach, "reach_met": reach_met},
+         "\n".join(lines), args.json_out)
+
+
+REACH_CASES = (("ta40", "geometric"), ("ur5", "geometric"), ("panda", "geometric"),
+               ("ta40", "compliance"), ("ta40", "harmonic"))
+"""(arm, model) of the reach and speed table: a joint-term model is fitted with --model full."""
+
+
+def _reach_record(arm: str, model: str) -> CalibrationRecord:
+    from ta40_pin.robots import load_robot_by_name
+
+    robot = {"ta40": load_robot, "ur5": lambda: load_robot(Path(__file__).parents[1] / "data" / "ur5_gts3800"
+                                                           / "robot.urdf"),
+             "panda": lambda: load_robot_by_name("panda")}[arm]()
+    terms = {"geometric": {}, "compliance": {"deflection_mm": 1.5}, "harmonic": {"harmonic_mrad": 1.0}}[model]
+    experiment = simulate(ErrorModel(robot), 100, 5, noise_mm=0.05, seed=1, **terms)
+    fit = calibrate_measurements(robot, experiment.calibration,
+                                 model="geometric" if model == "geometric" else "full")
+    return CalibrationRecord.from_calibration(robot, fit)
+
+
+def reach_row(arm: str, model: str, n_targets: int) -> dict:
+    """Targets from the calibrated model's FK at random joints within the limits: reached, speed."""
+    record = _reach_record(arm, model)
+    calibrated = record_predictor(record)
+    nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
+    em = ErrorModel(record.nominal_robot())
+    q = np.random.default_rng(7).uniform(em.lower_rad, em.upper_rad, (n_targets, em.n_joints))
+    positions = calibrated.positions_mm  # type: ignore[attr-defined]
+    targets = positions(q)
+    started = time.perf_counter()
+    result = compensate(calibrated, nominal, targets, em.lower_rad, em.upper_rad)
+    seconds = time.perf_counter() - started
+    residual = np.linalg.norm(positions(result.q_rad) - targets, axis=1)  # recomputed on the model
+    return {"arm": arm, "model": model, "targets": n_targets, "reachable": int(result.reachable.sum()),
+            "max_residual_mm": float(residual.max()), "ms_per_target": 1e3 * seconds / n_targets,
+            "budget_ms": 5.0 if model == "geometric" else 20.0}
 
 
 if __name__ == "__main__":

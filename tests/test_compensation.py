@@ -227,3 +227,38 @@ def test_a_complete_model_with_joint_terms_is_compensated_through_its_positions_
     geometric_only = compensate(geometric, nominal, targets, geometric.lower_rad, geometric.upper_rad)
     missed = model.positions_mm(geometric_only.q_rad, np.full(6, 5.0)) - targets
     assert np.linalg.norm(missed, axis=1).min() > 0.1  # the joint terms matter
+
+
+def test_a_complete_model_is_solved_on_its_geometric_part_then_refined_on_the_model_for_every_target():
+    """With calibrated.urdf beside it (``geometric``), a complete model is solved there and
+    refined on the model itself: targets from the model's FK over the whole joint ranges are
+    all reached, to 1e-6 mm on the model's own positions, inside the limits."""
+    from identification.compensation import ModelPredictor
+
+    geometric, nominal = _predictors()
+    model = _JointTermModel(geometric)
+    q = np.random.default_rng(23).uniform(geometric.lower_rad, geometric.upper_rad, (40, 6))
+    targets = model.positions_mm(q, np.full(len(q), 5.0))
+    predictor = ModelPredictor(model, 6, payload_kg=5.0, geometric=geometric)
+    result = compensate(predictor, nominal, targets, geometric.lower_rad, geometric.upper_rad)
+    assert result.reachable.all()
+    reached = model.positions_mm(result.q_rad, np.full(len(q), 5.0))
+    assert np.linalg.norm(reached - targets, axis=1).max() < 1e-6
+    assert np.all(result.q_rad >= geometric.lower_rad) and np.all(result.q_rad <= geometric.upper_rad)
+    on_urdf = np.linalg.norm(_forward_mm(_record().calibrated_robot(), result.q_rad) - targets, axis=1)
+    assert on_urdf.min() > 0.1  # the joint terms matter: the URDF's solution would not do
+
+
+def test_refine_takes_the_geometric_solutions_onto_a_model_with_joint_terms():
+    from identification.compensation import ModelPredictor, refine
+
+    geometric, nominal = _predictors()
+    model = _JointTermModel(geometric)
+    q = np.random.default_rng(24).uniform(0.8 * geometric.lower_rad, 0.8 * geometric.upper_rad, (20, 6))
+    targets = model.positions_mm(q, None)
+    start = compensate(geometric, nominal, targets, geometric.lower_rad, geometric.upper_rad).q_rad
+    predictor = ModelPredictor(model, 6, geometric=geometric)
+    before = np.linalg.norm(predictor.positions_mm(start) - targets, axis=1)
+    q_out, residual = refine(predictor, geometric, targets, start, geometric.lower_rad, geometric.upper_rad)
+    assert before.min() > 0.1 and residual.max() < 1e-6
+    np.testing.assert_allclose(residual, np.linalg.norm(model.positions_mm(q_out) - targets, axis=1))
