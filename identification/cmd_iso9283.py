@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import sys
 
 __all__ = ["register"]
 
@@ -14,7 +15,6 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
 
     from . import iso9283 as iso
     from .compensation import PinocchioPredictor, record_predictor
-    from .data import read_columns
     from .error_model import ErrorModel
     from .record import CalibrationRecord
 
@@ -29,13 +29,14 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     nominal = PinocchioPredictor(nominal_robot, registration)
     rows = []
     if args.measurements is not None:
-        columns = [f"q{j + 1}" for j in range(em.n_joints)] + ["x", "y", "z", "cycle"]
-        values, _ = read_columns(args.measurements, columns, "repeated measurements")
-        poses = iso.measured_iso9283(calibrated, nominal, values[:, :em.n_joints],
-                                     values[:, em.n_joints:em.n_joints + 3], values[:, -1])
-        print(f"{args.measurements}: {len(poses)} poses; commanded position = each model's at the "
-              "joint values")
-        rows = [(f"pose {k + 1}", p.before, p.after) for k, p in enumerate(poses)]
+        measured = iso.read_repeated_measurements(args.measurements, em, args.strict)
+        for warning in measured.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        data = measured.data
+        poses = iso.measured_iso9283(calibrated, nominal, data.q_rad, data.positions_mm, measured.cycles)
+        print(f"{args.measurements}: {len(poses)} poses, numbered in file order; commanded position = each "
+              "model's at the joint values")
+        rows = [(f"pose {k + 1}", p.before, p.after, p.q_rad) for k, p in enumerate(poses)]
     else:
         truth = iso.read_truth(args.truth, record)
         centre = (np.array(args.cube_centre) if args.cube_centre is not None
@@ -50,10 +51,14 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
         print(f"cube: centre {np.round(cube.centre_mm, 1).tolist()} mm (base frame), side "
               f"{cube.side_mm:.1f} mm; {args.cycles} simulated cycles, repeatability noise "
               f"{args.repeatability_mm:g} mm")
-        rows = [(f"P{j + 1}", b, a) for j, (b, a) in enumerate(zip(result.before, result.after))]
-    print(f"{'pose':<8} {'AP before mm':>13} {'AP after mm':>12} {'RP before mm':>13} {'RP after mm':>12}")
-    for name, before, after in rows:
-        print(f"{name:<8} {before.ap_mm:13.4f} {after.ap_mm:12.4f} {before.rp_mm:13.4f} {after.rp_mm:12.4f}")
+        commands = result.commands.q_rad
+        rows = [(f"P{j + 1}", b, a, commands[j]) for j, (b, a) in enumerate(zip(result.before, result.after))]
+    joints = "q (rad)" if args.measurements is not None else "compensated command q (rad)"
+    print(f"{'pose':<8} {'AP before mm':>13} {'AP after mm':>12} {'RP before mm':>13} {'RP after mm':>12}  "
+          + joints)
+    for name, before, after, q in rows:
+        print(f"{name:<8} {before.ap_mm:13.4f} {after.ap_mm:12.4f} {before.rp_mm:13.4f} {after.rp_mm:12.4f}  "
+              + ",".join(f"{v:.6g}" for v in q))
     return 0
 
 
@@ -77,5 +82,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="centre of the test cube, mm, robot base frame (default: 55%% of the reach along x)")
     p.add_argument("--cube-side", type=_positive_float, metavar="MM",
                    help="side of the test cube, mm (default: the largest the arm reaches about the centre)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse (exit 2) --measurements with joint values beyond the limits (default: warn)")
     _seed_arg(p)
     p.set_defaults(run=_cmd_iso9283)

@@ -33,7 +33,8 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, InputShapeError
 
-from .compensation import Predictor, compensate, joint_space_starts, reachable
+from .compensation import Compensation, Predictor, compensate, joint_space_starts, reachable
+from .data import DataFileError, MeasurementSet
 from .error_model import ErrorModel
 from .estimation import Registration
 
@@ -41,7 +42,8 @@ if TYPE_CHECKING:
     from .record import CalibrationRecord
 
 __all__ = ["PoseCharacteristics", "Cube", "cube_test_points", "pose_characteristics", "largest_cube",
-           "Iso9283", "simulated_iso9283", "predicted_iso9283", "Truth", "read_truth"]
+           "Iso9283", "simulated_iso9283", "predicted_iso9283", "Truth", "read_truth", "MeasuredPose",
+           "measured_iso9283", "RepeatedMeasurements", "read_repeated_measurements"]
 
 Array = NDArray[np.float64]
 
@@ -115,6 +117,8 @@ class Iso9283:
     """P1..P5 in the instrument frame."""
     before: tuple[PoseCharacteristics, ...]
     after: tuple[PoseCharacteristics, ...]
+    commands: Compensation
+    """The joint commands: nominal (before) and compensated (after)."""
 
 
 def simulated_iso9283(calibrated: Predictor, nominal: Predictor, true_arm: Callable[[Array], Array],
@@ -133,7 +137,7 @@ def simulated_iso9283(calibrated: Predictor, nominal: Predictor, true_arm: Calla
         results.append(tuple(
             pose_characteristics(reached[j] + rng.normal(0.0, repeatability_mm, (cycles, 3)), targets[j])
             for j in range(len(targets))))
-    return Iso9283(cube, targets, results[0], results[1])
+    return Iso9283(cube, targets, results[0], results[1], commands)
 
 
 @dataclass(frozen=True)
@@ -148,23 +152,91 @@ class MeasuredPose:
 
 
 def measured_iso9283(calibrated: Predictor, nominal: Predictor, q_rad: Array, measured_mm: Array,
-                     cycles: Array) -> tuple[MeasuredPose, ...]:
-    """AP and RP from repeated measurements: rows with the same joint values are one pose
-    (``cycles`` numbers its repetitions; at least 2 each). The commanded position of a pose
-    is where each model puts the tool at those joint values: the nominal model's (before)
-    or the calibrated model's (after), so AP after is the compensated command's accuracy."""
+                     cycles: NDArray[np.generic]) -> tuple[MeasuredPose, ...]:
+    """AP and RP from repeated measurements: rows with the same joint values are one pose,
+    numbered in the order of their first row (``cycles`` numbers its repetitions; at least 2
+    each). The commanded position of a pose is where each model puts the tool at those joint
+    values: the nominal model's (before) or the calibrated model's (after), so AP after is
+    the compensated command's accuracy."""
     q = np.asarray(q_rad, float)
-    keys, groups = np.unique(q, axis=0, return_inverse=True)
+    _, first, groups = np.unique(q, axis=0, return_index=True, return_inverse=True)
+    groups = groups.ravel()
     out = []
-    for k, key in enumerate(keys):
-        rows = np.flatnonzero(groups.ravel() == k)
+    for k in np.argsort(first):
+        rows = np.flatnonzero(groups == k)
         if len(np.unique(np.asarray(cycles)[rows])) < 2:
             raise CalibrationError(f"the pose of data row {rows[0] + 1} is measured in one cycle only: "
                                    "ISO 9283 needs repeated cycles of each pose")
-        attained = measured_mm[rows]
+        key, attained = q[rows[0]], measured_mm[rows]
         out.append(MeasuredPose(key, pose_characteristics(attained, nominal(key)[0]),
                                 pose_characteristics(attained, calibrated(key)[0])))
     return tuple(out)
+
+
+MEASUREMENT_COLUMNS = ("x", "y", "z", "cycle")
+"""The columns of a repeated-measurements file after q1..qn."""
+
+
+@dataclass(frozen=True)
+class RepeatedMeasurements:
+    """A ``--measurements`` file, checked: each row's joints, attained position and cycle."""
+
+    data: MeasurementSet
+    """Joints (rad) and attained positions (mm, instrument frame), with the file's lines."""
+    cycles: NDArray[np.int64]
+    warnings: tuple[str, ...]
+    """What the checks of ``calibrate`` warn of (joints slightly beyond a limit, duplicates)."""
+
+
+def read_repeated_measurements(path: str, em: ErrorModel, strict: bool = False) -> RepeatedMeasurements:
+    """Read and check repeated measurements (header q1..qn,x,y,z,cycle): the checks of
+    ``calibrate`` (:func:`identification.checks.check_measurements`: units, glitches, another
+    robot, degrees), joints absurdly beyond the limits, and cycles that are whole numbers,
+    each (pose, cycle) once. A refusal is a :class:`DataFileError` naming the file, line
+    and column."""
+    from .checks import check_measurements
+    from .data import read_columns
+
+    n = em.n_joints
+    values, lines = read_columns(path, [f"q{j + 1}" for j in range(n)] + list(MEASUREMENT_COLUMNS),
+                                 "repeated measurements")
+    data = MeasurementSet(values[:, :n], values[:, n:n + 3], str(path), lines)
+    _check_joints_within_reason(em, data)  # first: one such row would fail the units test
+    warnings = check_measurements(em, data, strict)
+    return RepeatedMeasurements(data, _cycles(data, values[:, -1]), tuple(warnings))
+
+
+def _check_joints_within_reason(em: ErrorModel, data: MeasurementSet) -> None:
+    """Refuse a joint value beyond its limit by more than the margin ``calibrate`` gives
+    round-off and degrees (5% of the larger limit + 0.05 rad): no measured arm was there."""
+    reach = np.maximum(np.abs(em.lower_rad), np.abs(em.upper_rad))
+    margin = 0.05 * reach + 0.05
+    beyond = np.argwhere((data.q_rad < em.lower_rad - margin) | (data.q_rad > em.upper_rad + margin))
+    if beyond.size:
+        row, j = (int(v) for v in beyond[0])
+        raise DataFileError(data.source, f"joint value {data.q_rad[row, j]:.6g} is beyond the joint's limits "
+                            f"({em.lower_rad[j]:.6g}..{em.upper_rad[j]:.6g}) by more than any measured arm "
+                            "could be: a glitch, or degrees (the file is in rad)", line=data.lines[row],
+                            column=f"q{j + 1}")
+
+
+def _cycles(data: MeasurementSet, cycle: Array) -> NDArray[np.int64]:
+    """The cycle numbers as integers: refuse one that is not a whole number, or a (pose, cycle)
+    pair measured twice, naming the line(s)."""
+    fractional = np.flatnonzero(cycle != np.round(cycle))
+    if len(fractional):
+        row = int(fractional[0])
+        raise DataFileError(data.source, f"cycle {cycle[row]:g} is not a whole number: a cycle counts "
+                            "the repetitions of a pose (1, 2, 3, ...)", line=data.lines[row], column="cycle")
+    keys = np.hstack([data.q_rad, cycle[:, None]])
+    _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
+    again = np.flatnonzero(first[inverse.ravel()] != np.arange(len(keys)))
+    if len(again):
+        row, earlier = int(again[0]), int(first[inverse.ravel()[again[0]]])
+        raise DataFileError(data.source, f"cycle {int(cycle[row])} of this pose is measured twice, first "
+                            f"at line {data.lines[earlier]}: each (pose, cycle) once", line=data.lines[row],
+                            column="cycle")
+    return cycle.astype(np.int64)
 
 
 @dataclass(frozen=True)

@@ -45,3 +45,127 @@ def test_repeated_measurements_are_grouped_by_pose_and_judged_against_each_model
     for pose in poses:
         assert pose.before.ap_mm == pytest.approx(0.5) and pose.after.ap_mm == pytest.approx(0.0, abs=1e-12)
         assert pose.before.rp_mm == pose.after.rp_mm
+
+
+# ---- the command line: --truth of a simulated arm with joint terms, --measurements checked ----
+
+@pytest.fixture(scope="module")
+def harmonic(tmp_path_factory):
+    """A TA-40 whose joints carry 1 mrad transmission harmonics (simulate), calibrated with the
+    geometric model and with the full one (model.json holds the harmonics)."""
+    from identification.cli import main
+
+    root = tmp_path_factory.mktemp("harmonic")
+    assert main(["simulate", "--poses", "80", "--heldout", "5", "--harmonic-mrad", "1", "--seed", "3",
+                 "--out", str(root / "sim")]) == 0
+    for model in ("geometric", "full"):
+        assert main(["calibrate", str(root / "sim" / "calibration.csv"), "--model", model,
+                     "--out", str(root / model)]) == 0
+    return root
+
+
+def _iso(capsys, *argv):
+    from identification.cli import main
+
+    capsys.readouterr()
+    code = main(["iso9283", *map(str, argv)])
+    captured = capsys.readouterr()
+    return code, captured.out, captured.err
+
+
+def test_the_truth_of_a_simulated_arm_holds_its_harmonics_and_reproduces_its_measurements(harmonic):
+    """truth.json's true arm, joint terms included, puts the tool where simulate measured it
+    (to the 0.05 mm noise); without its harmonics it misses by the harmonics' millimetre."""
+    import dataclasses
+
+    from identification.data import read_measurements
+    from identification.error_model import ErrorModel
+    from identification.iso9283 import read_truth
+    from identification.record import CalibrationRecord
+
+    record = CalibrationRecord.read(harmonic / "full")
+    truth = read_truth(str(harmonic / "sim" / "truth.json"), record)
+    assert truth.harmonics_rad is not None and np.abs(truth.harmonics_rad).max() > 1e-4
+    measured = read_measurements(harmonic / "sim" / "calibration.csv", 6)
+    em = ErrorModel(record.nominal_robot())
+    miss = np.linalg.norm(truth.positions_mm(em, measured.q_rad) - measured.positions_mm, axis=1)
+    rigid = dataclasses.replace(truth, harmonics_rad=None)
+    rigid_miss = np.linalg.norm(rigid.positions_mm(em, measured.q_rad) - measured.positions_mm, axis=1)
+    assert np.sqrt(np.mean(miss**2)) < 0.15 < 0.4 < np.sqrt(np.mean(rigid_miss**2))
+
+
+def test_iso9283_truth_judges_the_complete_model_after_calibration(harmonic, capsys):
+    """After: the compensated commands of model.json (harmonics included) on the true arm reach
+    P1..P5 near the noise; a geometric calibration's commands miss by the harmonics."""
+    ap_after = {}
+    for model in ("geometric", "full"):
+        code, out, err = _iso(capsys, harmonic / model, "--truth", harmonic / "sim" / "truth.json",
+                              "--cycles", 3)
+        assert code == 0, err
+        ap_after[model] = max(float(line.split()[2]) for line in out.splitlines() if line.startswith("P"))
+    assert ap_after["full"] < 0.15 < 0.3 < ap_after["geometric"], ap_after
+
+
+_POSES = np.array([[0.6, -0.3, 0.4, 0.2, 0.5, -0.1],  # not in sorted order: q1 falls then rises
+                   [-0.6, 0.2, -0.3, -0.4, 0.6, 0.3],
+                   [0.1, -0.5, 0.6, 0.5, -0.4, 0.2]])
+
+
+def _measurements(harmonic, path, cycles=(1, 2, 3), scale=1.0, edit=None):
+    """Repeated measurements of the true arm at :data:`_POSES`, file order pose by pose."""
+    from identification.error_model import ErrorModel
+    from identification.iso9283 import read_truth
+    from identification.record import CalibrationRecord
+
+    record = CalibrationRecord.read(harmonic / "full")
+    truth = read_truth(str(harmonic / "sim" / "truth.json"), record)
+    attained = truth.positions_mm(ErrorModel(record.nominal_robot()), _POSES)
+    rng = np.random.default_rng(5)
+    rows = [[*q, *(scale * (p + rng.normal(0, 0.01, 3))), c]
+            for q, p in zip(_POSES, attained) for c in cycles]
+    if edit is not None:
+        edit(rows)
+    header = ",".join([f"q{j + 1}" for j in range(6)] + ["x", "y", "z", "cycle"])
+    path.write_text("# repeated measurements\n" + header + "\n"
+                    + "".join(",".join(repr(float(v)) for v in row) + "\n" for row in rows))
+    return path
+
+
+def test_measured_poses_are_numbered_in_file_order_and_printed_with_their_joints(harmonic, tmp_path, capsys):
+    path = _measurements(harmonic, tmp_path / "m.csv")
+    code, out, err = _iso(capsys, harmonic / "full", "--measurements", path)
+    assert code == 0, err
+    lines = [line for line in out.splitlines() if line.startswith("pose ") and line.split()[1].isdigit()]
+    assert [line.split()[1] for line in lines] == ["1", "2", "3"]
+    for line, q in zip(lines, _POSES):
+        np.testing.assert_allclose([float(v) for v in line.split()[-1].split(",")], q, atol=1e-6)
+        assert float(line.split()[3]) < 0.15  # AP after: the complete model at the noise level
+
+
+def _refused(capsys, harmonic, path, *words):
+    code, out, err = _iso(capsys, harmonic / "full", "--measurements", path)
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "Traceback" not in err, err
+    assert not out and all(word in err for word in words), err
+
+
+def test_measurements_in_metres_are_refused_in_one_line(harmonic, tmp_path, capsys):
+    _refused(capsys, harmonic, _measurements(harmonic, tmp_path / "m.csv", scale=1e-3), "metres",
+             "--length-unit m")
+
+
+def test_a_joint_absurdly_beyond_its_limits_is_refused_naming_line_and_column(harmonic, tmp_path, capsys):
+    def nine(rows):
+        rows[4][1] = 9.0  # data row 5, q2
+
+    _refused(capsys, harmonic, _measurements(harmonic, tmp_path / "m.csv", edit=nine), "line 7", "column q2",
+             "beyond the joint's limits")
+
+
+def test_a_cycle_that_is_not_a_whole_number_is_refused(harmonic, tmp_path, capsys):
+    path = _measurements(harmonic, tmp_path / "m.csv", cycles=(1, 1.5, 3))
+    _refused(capsys, harmonic, path, "line 4", "column cycle", "not a whole number")
+
+
+def test_a_pose_measured_twice_in_one_cycle_is_refused_naming_both_lines(harmonic, tmp_path, capsys):
+    path = _measurements(harmonic, tmp_path / "m.csv", cycles=(1, 2, 2))
+    _refused(capsys, harmonic, path, "line 5", "first at line 4", "column cycle")
