@@ -262,3 +262,40 @@ def test_refine_takes_the_geometric_solutions_onto_a_model_with_joint_terms():
     q_out, residual = refine(predictor, geometric, targets, start, geometric.lower_rad, geometric.upper_rad)
     assert before.min() > 0.1 and residual.max() < 1e-6
     np.testing.assert_allclose(residual, np.linalg.norm(model.positions_mm(q_out) - targets, axis=1))
+
+
+def test_compensate_on_a_compliance_calibration_reaches_every_target_on_model_json(tmp_path, capsys):
+    """The command line on a sagging arm's full calibration: targets from model.json's own FK
+    at random joints over the whole ranges are all reachable; the written commands put
+    model.json's arm (read back independently) on them to 1e-6 mm."""
+    from identification.cli import main
+    from identification.model import CalibratedModel
+
+    assert main(["simulate", "--poses", "60", "--heldout", "5", "--deflection-mm", "1.5", "--out",
+                 str(tmp_path / "sim")]) == 0
+    assert main(["calibrate", str(tmp_path / "sim" / "calibration.csv"), "--model", "full", "--out",
+                 str(tmp_path / "cal")]) == 0
+    robot = load_robot()
+    model = CalibratedModel.load(tmp_path / "cal")
+    em = ErrorModel(robot)
+    targets = model.positions_mm(np.random.default_rng(31).uniform(em.lower_rad, em.upper_rad, (30, 6)))
+    path = tmp_path / "targets.csv"
+    path.write_text("x,y,z\n" + "".join(",".join(map(repr, t)) + "\n" for t in targets.tolist()))
+    capsys.readouterr()
+    assert main(["compensate", str(tmp_path / "cal"), str(path), "--out", str(tmp_path / "q.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "30 targets, 30 reachable" in out and "model.json" in out, out
+    values = np.loadtxt(tmp_path / "q.csv", delimiter=",", comments="#", skiprows=2)
+    assert values[:, -1].tolist() == [1] * 30
+    assert np.linalg.norm(model.positions_mm(values[:, :6]) - targets, axis=1).max() < 1e-6
+
+
+def test_compensate_logs_its_stage_and_each_target_for_the_progress_line(caplog):
+    """The command line's progress line (identification.progress) comes from these records."""
+    import logging
+
+    calibrated, nominal = _predictors()
+    with caplog.at_level(logging.DEBUG, logger="identification.compensation"):
+        compensate(calibrated, nominal, _targets(3, seed=41), calibrated.lower_rad, calibrated.upper_rad)
+    messages = [r.getMessage() for r in caplog.records if r.name == "identification.compensation"]
+    assert messages == ["compensating 3 targets", "1 of 3 targets", "2 of 3 targets", "3 of 3 targets"]
