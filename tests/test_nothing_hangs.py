@@ -150,7 +150,8 @@ def test_an_interrupted_rehearsal_ends_its_workers_at_once(poses, sig):
 
 @pytest.fixture(scope="module")
 def calibration(tmp_path_factory) -> Path:
-    """A calibration directory (demo), and 5,000 targets for compensate beside it."""
+    """A calibration directory (demo), and 7,000 targets for compensate beside it: 2,000 out of
+    reach first (each tries every start: a long run; the reachable ones take milliseconds)."""
     from .test_cli import run
 
     work = tmp_path_factory.mktemp("long")
@@ -158,7 +159,7 @@ def calibration(tmp_path_factory) -> Path:
     assert code == 0, err
     rows = (work / "demo" / "data" / "calibration.csv").read_text().splitlines()[2:]
     points = [",".join(row.split(",")[6:9]) for row in rows]
-    (work / "targets.csv").write_text("x,y,z\n" + "\n".join(points * 125) + "\n")
+    (work / "targets.csv").write_text("x,y,z\n" + "\n".join(["9e4,0,0"] * 2000 + points * 125) + "\n")
     return work / "demo" / "calibration"
 
 
