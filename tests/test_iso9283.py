@@ -111,18 +111,19 @@ _POSES = np.array([[0.6, -0.3, 0.4, 0.2, 0.5, -0.1],  # not in sorted order: q1 
                    [0.1, -0.5, 0.6, 0.5, -0.4, 0.2]])
 
 
-def _measurements(harmonic, path, cycles=(1, 2, 3), scale=1.0, edit=None):
-    """Repeated measurements of the true arm at :data:`_POSES`, file order pose by pose."""
+def _measurements(harmonic, path, cycles=(1, 2, 3), scale=1.0, edit=None, poses=_POSES):
+    """Repeated measurements of the true arm at ``poses``, file order pose by pose; ``edit``
+    changes the rows after the fact."""
     from identification.error_model import ErrorModel
     from identification.iso9283 import read_truth
     from identification.record import CalibrationRecord
 
     record = CalibrationRecord.read(harmonic / "full")
     truth = read_truth(str(harmonic / "sim" / "truth.json"), record)
-    attained = truth.positions_mm(ErrorModel(record.nominal_robot()), _POSES)
+    attained = truth.positions_mm(ErrorModel(record.nominal_robot()), poses)
     rng = np.random.default_rng(5)
     rows = [[*q, *(scale * (p + rng.normal(0, 0.01, 3))), c]
-            for q, p in zip(_POSES, attained) for c in cycles]
+            for q, p in zip(poses, attained) for c in cycles]
     if edit is not None:
         edit(rows)
     header = ",".join([f"q{j + 1}" for j in range(6)] + ["x", "y", "z", "cycle"])
@@ -169,3 +170,16 @@ def test_a_cycle_that_is_not_a_whole_number_is_refused(harmonic, tmp_path, capsy
 def test_a_pose_measured_twice_in_one_cycle_is_refused_naming_both_lines(harmonic, tmp_path, capsys):
     path = _measurements(harmonic, tmp_path / "m.csv", cycles=(1, 2, 2))
     _refused(capsys, harmonic, path, "line 5", "first at line 4", "column cycle")
+
+
+def test_a_joint_just_beyond_its_limit_warns_and_strict_refuses(harmonic, tmp_path, capsys):
+    from identification.error_model import ErrorModel
+    from identification.workflow import load_robot
+
+    poses = _POSES.copy()
+    poses[0, 1] = ErrorModel(load_robot()).upper_rad[1] + 0.01  # pose 1, every cycle
+    path = _measurements(harmonic, tmp_path / "m.csv", poses=poses)
+    code, out, err = _iso(capsys, harmonic / "full", "--measurements", path)
+    assert code == 0 and "outside the robot's limits" in err and "column q2" in err, err
+    code, out, err = _iso(capsys, harmonic / "full", "--measurements", path, "--strict")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "drop --strict" in err and not out, err
