@@ -10,15 +10,15 @@ arm for the uncompensated commands a controller would send.
 
 Method (:func:`compensate`):
 
-1. Starts: a table of the nominal arm's tool positions at a dense quasi-random (Sobol)
+1. Starts: a table of the nominal arm's tool positions at a dense quasi-random (R_n)
    sample of the joint space inside the limits (:func:`joint_space_starts`, 4096
    configurations, every inverse-kinematics branch among them), computed once per call;
    for each target, the ``tries`` table entries whose tool is nearest the target (a
    KD-tree), nearest first.
 2. Nominal inverse kinematics: damped Newton steps (Levenberg-Marquardt, minimum-norm
-   for a redundant arm) clipped to the joint limits, scipy's bounded trust-region least
-   squares (``trf``) where they stall on a limit, on the registered nominal arm, from the
-   nearest starts until one reaches the target.
+   for a redundant arm) clipped to the joint limits, on the registered nominal arm, from
+   the nearest starts until one reaches the target; when none does, scipy's bounded
+   trust-region least squares (``trf``) from the closest, should it stall on a limit.
 3. Calibrated: the same solver on the calibrated predictor, started from the nominal
    solution (a few iterations: the two arms differ by millimetres), then from the other
    starts if that fails. A complete model with joint terms (:class:`ModelPredictor`)
@@ -31,7 +31,9 @@ A target is reachable when the residual ``|predicted - target|`` falls below
 :data:`TOLERANCE_MM` within the joint limits. An unreachable target is never silently
 wrong: it is flagged (``reachable`` False), with the closest configuration found and its
 residual. Position targets leave the arm's redundant freedoms (orientation) to the
-solver's start: the compensated command is the one nearest the nominal solution.
+solver's start: the compensated command starts from the nominal solution and moves by
+minimum-norm steps, so it stays on that solution's branch and redundancy, near it (tens
+of mrad: the arms differ by millimetres).
 """
 
 from __future__ import annotations
