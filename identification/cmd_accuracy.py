@@ -23,6 +23,7 @@ if TYPE_CHECKING:
     from .record import CalibrationRecord
 
     Array = NDArray[np.float64]
+    from .error_model import ErrorModel
 
 __all__ = ["register"]
 
@@ -31,7 +32,6 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
     from ta40_pin.errors import ParameterError
 
     from .accuracy import predict_accuracy, record_prediction
-    from .cmd_plan import read_poses
     from .error_model import ErrorModel
     from .measurements import measurement_model
     from .record import CalibrationRecord
@@ -46,7 +46,7 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
         record = CalibrationRecord.read(args.calibration)
         _check_camera(record.sigma, record.sigma_unit, args.camera, args.calibration)
         workspace = (args.workspace if args.workspace in WORKSPACES
-                     else read_poses(args.workspace, len(record.robot.joints)))
+                     else _checked_poses(args, args.workspace, ErrorModel(record.nominal_robot())))
         if record.sigma_unit == "px":
             return _camera_accuracy(args, record, workspace)
         prediction, where = record_prediction(record, workspace)
@@ -56,7 +56,7 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
                 f"{record.sigma:.4g} {record.sigma_unit} per coordinate)")
     else:
         em = ErrorModel(load_robot(args.urdf, args.tool_frame))
-        q = read_poses(args.poses, em.n_joints)
+        q = _checked_poses(args, args.poses, em)
         model = (measurement_model("pose", position_noise_mm=args.noise_mm) if args.measurement == "pose"
                  else measurement_model("point"))
         prediction = predict_accuracy(em, q, args.noise_mm, model)
@@ -82,6 +82,16 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
               f"{prediction.heldout_measured_rms_mm:.4g} mm, 95th percentile "
               f"{prediction.measured_p95_mm:.4g} mm")
     return 0
+
+
+def _checked_poses(args: argparse.Namespace, path: str, em: ErrorModel) -> NDArray[np.float64]:
+    """The joints of a pose file, through the input policy (identification.checks.check_input)."""
+    from .cli import check_input
+    from .cmd_plan import read_poses
+
+    table = read_poses(path, em.n_joints, args.angle_unit, em.joint_types)
+    check_input(em, table, args.strict)
+    return table.q_rad
 
 
 def _check_camera(sigma: float, unit: str, camera: str | None, where: str) -> None:
@@ -131,15 +141,15 @@ def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, worksp
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``accuracy`` to the command line's subcommands."""
-    from .cli import _positive_float, _robot_args
+    from .cli import _angle_unit_arg, _noise, _robot_args, _strict_arg
 
     p = sub.add_parser("accuracy", help="the accuracy a pose set will reach (or a calibration has)")
     p.add_argument("poses", nargs="?", help="CSV with header q1,...,qn (rad): the poses to be measured "
                                             "(ta40-calib plan writes one)")
     p.add_argument("--calibration", metavar="DIR", help="instead: a directory written by calibrate "
                                                        "(its identified covariance)")
-    p.add_argument("--noise-mm", type=_positive_float, default=0.05,
-                   help="instrument noise per coordinate, mm (default 0.05)")
+    p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
+                   help="instrument noise per coordinate, mm (0.0001 to 100; default 0.05)")
     p.add_argument("--workspace", default="calibrated", metavar="calibrated|limits|POSES.csv",
                    help="with --calibration, where to predict: uniform within each joint's calibrated "
                         "range (min..max over the rows the fit kept; default), within the URDF joint "
@@ -150,5 +160,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="with --calibration of a camera calibration: the camera's intrinsics (as given to "
                         "calibrate and validate); the accuracy is then in px")
     _robot_args(p)
+    _angle_unit_arg(p)
+    _strict_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_accuracy)

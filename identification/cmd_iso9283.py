@@ -29,7 +29,8 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     nominal = PinocchioPredictor(nominal_robot, registration)
     rows = []
     if args.measurements is not None:
-        measured = iso.read_repeated_measurements(args.measurements, em, args.strict)
+        measured = iso.read_repeated_measurements(args.measurements, em, args.strict, args.angle_unit,
+                                                  args.length_unit)
         for warning in measured.warnings:
             print(f"warning: {warning}", file=sys.stderr)
         data = measured.data
@@ -64,7 +65,7 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``iso9283`` to the command line's subcommands."""
-    from .cli import _positive_float, _seed_arg, _whole_number
+    from .cli import _noise, _positive_float, _seed_arg, _strict_arg, _unit_args, _whole_number
     from .cmd_plan import _triple
 
     p = sub.add_parser("iso9283", help="ISO 9283 pose accuracy AP and repeatability RP, before and after")
@@ -76,13 +77,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                                                    "to simulate the cycles on at the cube's P1..P5")
     p.add_argument("--cycles", type=_whole_number(2, 10_000), default=30,
                    help="simulated cycles per pose (default 30, at most 10,000)")
-    p.add_argument("--repeatability-mm", type=_positive_float, default=0.02,
-                   help="simulated noise of each attained position per coordinate, mm (default 0.02)")
+    p.add_argument("--repeatability-mm", type=_noise("mm"), default=0.02,
+                   help="simulated noise of each attained position per coordinate, mm (0.0001 to 100; "
+                        "default 0.02)")
     p.add_argument("--cube-centre", type=_triple, metavar="X,Y,Z",
                    help="centre of the test cube, mm, robot base frame (default: 55%% of the reach along x)")
     p.add_argument("--cube-side", type=_positive_float, metavar="MM",
                    help="side of the test cube, mm (default: the largest the arm reaches about the centre)")
-    p.add_argument("--strict", action="store_true",
-                   help="refuse (exit 2) --measurements with joint values beyond the limits (default: warn)")
+    _unit_args(p)
+    _strict_arg(p)
     _seed_arg(p)
     p.set_defaults(run=_cmd_iso9283)

@@ -13,6 +13,7 @@ __all__ = ["register"]
 def _cmd_rehearse(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from .cli import check_input
     from .cmd_plan import read_poses
     from .error_model import ErrorModel
     from .metrics import rms
@@ -22,7 +23,9 @@ def _cmd_rehearse(args: argparse.Namespace) -> int:
     # the trials' own stage-by-stage log is not this command's progress: the bar (on a terminal) is
     logging.getLogger("identification").setLevel(logging.WARNING)
     em = ErrorModel(load_robot(args.urdf, args.tool_frame))
-    q = read_poses(args.poses, em.n_joints)
+    table = read_poses(args.poses, em.n_joints, args.angle_unit, em.joint_types)
+    check_input(em, table, args.strict)
+    q = table.q_rad
     setup = RehearsalSetup(q, args.urdf, args.tool_frame, args.noise_mm, args.outlier_fraction)
     bar = None
     if sys.stderr.isatty():  # a bar on a terminal only: never in a log or a pipe
@@ -74,14 +77,22 @@ def _scheduler(text: str) -> str:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rehearse`` to the command line's subcommands."""
-    from .cli import _non_negative, _positive_float, _robot_args, _seed_arg, _whole_number
+    from .cli import (
+        _angle_unit_arg,
+        _noise,
+        _non_negative,
+        _robot_args,
+        _seed_arg,
+        _strict_arg,
+        _whole_number,
+    )
 
     p = sub.add_parser("rehearse", help="simulate calibrations from a pose set: held-out accuracy, coverage")
     p.add_argument("poses", help="CSV with header q1,...,qn (rad): the poses to be measured")
     p.add_argument("--trials", type=_whole_number(1, 10_000), default=100, metavar="T",
                    help="simulated arms (default 100, at most 10,000)")
-    p.add_argument("--noise-mm", type=_positive_float, default=0.05,
-                   help="instrument noise per coordinate, mm (default 0.05)")
+    p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
+                   help="instrument noise per coordinate, mm (0.0001 to 100; default 0.05)")
     p.add_argument("--outlier-fraction", type=_non_negative, default=0.0, metavar="F",
                    help="fraction of rows displaced by 2-10 mm (blunders), below 0.5 (default 0)")
     p.add_argument("--scheduler", metavar="ADDRESS", type=_scheduler,
@@ -90,6 +101,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=_whole_number(1, 256),
                    help="local worker processes (default: one per core, at most 256)")
     _robot_args(p)
+    _angle_unit_arg(p)
+    _strict_arg(p)
     _seed_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
     p.set_defaults(run=_cmd_rehearse)

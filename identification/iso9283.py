@@ -176,6 +176,9 @@ def measured_iso9283(calibrated: Predictor, nominal: Predictor, q_rad: Array, me
 MEASUREMENT_COLUMNS = ("x", "y", "z", "cycle")
 """The columns of a repeated-measurements file after q1..qn."""
 
+MAX_CYCLE = 1e6
+"""Cycle numbers are small whole numbers (beyond: a glitch, such as 1e308)."""
+
 
 @dataclass(frozen=True)
 class RepeatedMeasurements:
@@ -188,46 +191,52 @@ class RepeatedMeasurements:
     """What the checks of ``calibrate`` warn of (joints slightly beyond a limit, duplicates)."""
 
 
-def read_repeated_measurements(path: str, em: ErrorModel, strict: bool = False) -> RepeatedMeasurements:
-    """Read and check repeated measurements (header q1..qn,x,y,z,cycle): the checks of
-    ``calibrate`` (:func:`identification.checks.check_measurements`: units, glitches, another
-    robot, degrees), joints absurdly beyond the limits, and cycles that are whole numbers,
-    each (pose, cycle) once. A refusal is a :class:`DataFileError` naming the file, line
-    and column."""
-    from .checks import check_measurements
-    from .data import read_columns
+def read_repeated_measurements(path: str, em: ErrorModel, strict: bool = False, angle_unit: str = "rad",
+                               length_unit: str = "mm") -> RepeatedMeasurements:
+    """Read and check repeated measurements (header q1..qn,x,y,z,cycle, in ``angle_unit`` and
+    ``length_unit``): joints absurdly beyond the limits, then every command's input checks
+    (:func:`identification.checks.check_input`: ranges, units, glitches, another robot,
+    degrees), and cycles that are whole numbers, each (pose, cycle) once. A refusal is a
+    :class:`DataFileError` naming the file, line and column."""
+    from .checks import check_input
+    from .data import LENGTH_UNITS, joint_factors, read_columns
 
     n = em.n_joints
     values, lines = read_columns(path, [f"q{j + 1}" for j in range(n)] + list(MEASUREMENT_COLUMNS),
                                  "repeated measurements")
-    data = MeasurementSet(values[:, :n], values[:, n:n + 3], str(path), lines)
-    _check_joints_within_reason(em, data)  # first: one such row would fail the units test
-    warnings = check_measurements(em, data, strict)
+    data = MeasurementSet(values[:, :n] * joint_factors(em.joint_types, angle_unit, length_unit),
+                          values[:, n:n + 3] * LENGTH_UNITS[length_unit], str(path), lines)
+    _check_joints_within_reason(em, data, glitches_only=True)  # first: it would fail the units test
+    warnings = check_input(em, data, strict)
+    _check_joints_within_reason(em, data, glitches_only=False)
     return RepeatedMeasurements(data, _cycles(data, values[:, -1]), tuple(warnings))
 
 
-def _check_joints_within_reason(em: ErrorModel, data: MeasurementSet) -> None:
+def _check_joints_within_reason(em: ErrorModel, data: MeasurementSet, glitches_only: bool) -> None:
     """Refuse a joint value beyond its limit by more than the margin ``calibrate`` gives
-    round-off and degrees (5% of the larger limit + 0.05 rad): no measured arm was there."""
+    round-off and degrees (5% of the larger limit + 0.05 rad): no measured arm was there.
+    ``glitches_only``: only when such rows are few (a quarter at most), as a glitch is; many
+    are a unit, which :func:`identification.checks.check_input` names first."""
     reach = np.maximum(np.abs(em.lower_rad), np.abs(em.upper_rad))
     margin = 0.05 * reach + 0.05
     beyond = np.argwhere((data.q_rad < em.lower_rad - margin) | (data.q_rad > em.upper_rad + margin))
-    if beyond.size:
-        row, j = (int(v) for v in beyond[0])
-        raise DataFileError(data.source, f"joint value {data.q_rad[row, j]:.6g} is beyond the joint's limits "
-                            f"({em.lower_rad[j]:.6g}..{em.upper_rad[j]:.6g}) by more than any measured arm "
-                            "could be: a glitch, or degrees (the file is in rad)", line=data.lines[row],
-                            column=f"q{j + 1}")
+    if not beyond.size or (glitches_only and len(np.unique(beyond[:, 0])) > 0.25 * len(data)):
+        return
+    row, j = (int(v) for v in beyond[0])
+    raise DataFileError(data.source, f"joint value {data.q_rad[row, j]:.6g} is beyond the joint's limits "
+                        f"({em.lower_rad[j]:.6g}..{em.upper_rad[j]:.6g}) by more than any measured arm "
+                        "could be: a glitch or a typo", line=data.lines[row], column=f"q{j + 1}")
 
 
 def _cycles(data: MeasurementSet, cycle: Array) -> NDArray[np.int64]:
     """The cycle numbers as integers: refuse one that is not a whole number, or a (pose, cycle)
     pair measured twice, naming the line(s)."""
-    fractional = np.flatnonzero(cycle != np.round(cycle))
-    if len(fractional):
-        row = int(fractional[0])
-        raise DataFileError(data.source, f"cycle {cycle[row]:g} is not a whole number: a cycle counts "
-                            "the repetitions of a pose (1, 2, 3, ...)", line=data.lines[row], column="cycle")
+    bad = np.flatnonzero((cycle != np.round(cycle)) | (np.abs(cycle) > MAX_CYCLE))
+    if len(bad):
+        row = int(bad[0])
+        raise DataFileError(data.source, f"cycle {cycle[row]:.6g} is not a whole number up to "
+                            f"{MAX_CYCLE:g}: a cycle counts the repetitions of a pose (1, 2, 3, ...)",
+                            line=data.lines[row], column="cycle")
     keys = np.hstack([data.q_rad, cycle[:, None]])
     _, first, inverse = np.unique(keys, axis=0, return_index=True, return_inverse=True)
     again = np.flatnonzero(first[inverse.ravel()] != np.arange(len(keys)))
