@@ -3,13 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from typing import TYPE_CHECKING
-
-if TYPE_CHECKING:
-    import numpy as np
-    from numpy.typing import NDArray
-
-    from .data import MeasurementSet
+import sys
 
 __all__ = ["register"]
 
@@ -20,9 +14,7 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     from ta40_pin.errors import ParameterError
 
     from . import iso9283 as iso
-    from .cli import check_input
     from .compensation import PinocchioPredictor, record_predictor
-    from .data import LENGTH_UNITS, MeasurementSet, joint_factors, read_columns
     from .error_model import ErrorModel
     from .record import CalibrationRecord
 
@@ -37,18 +29,15 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     nominal = PinocchioPredictor(nominal_robot, registration)
     rows = []
     if args.measurements is not None:
-        columns = [f"q{j + 1}" for j in range(em.n_joints)] + ["x", "y", "z", "cycle"]
-        values, lines = read_columns(args.measurements, columns, "repeated measurements")
-        data = MeasurementSet(values[:, :em.n_joints] * joint_factors(em.joint_types, args.angle_unit,
-                                                                      args.length_unit),
-                              values[:, em.n_joints:em.n_joints + 3] * LENGTH_UNITS[args.length_unit],
-                              args.measurements, lines)
-        _check_cycles(data, values[:, -1])
-        check_input(em, data, args.strict)
-        poses = iso.measured_iso9283(calibrated, nominal, data.q_rad, data.positions_mm, values[:, -1])
-        print(f"{args.measurements}: {len(poses)} poses; commanded position = each model's at the "
-              "joint values")
-        rows = [(f"pose {k + 1}", p.before, p.after) for k, p in enumerate(poses)]
+        measured = iso.read_repeated_measurements(args.measurements, em, args.strict, args.angle_unit,
+                                                  args.length_unit)
+        for warning in measured.warnings:
+            print(f"warning: {warning}", file=sys.stderr)
+        data = measured.data
+        poses = iso.measured_iso9283(calibrated, nominal, data.q_rad, data.positions_mm, measured.cycles)
+        print(f"{args.measurements}: {len(poses)} poses, numbered in file order; commanded position = each "
+              "model's at the joint values")
+        rows = [(f"pose {k + 1}", p.before, p.after, p.q_rad) for k, p in enumerate(poses)]
     else:
         truth = iso.read_truth(args.truth, record)
         centre = (np.array(args.cube_centre) if args.cube_centre is not None
@@ -63,28 +52,15 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
         print(f"cube: centre {np.round(cube.centre_mm, 1).tolist()} mm (base frame), side "
               f"{cube.side_mm:.1f} mm; {args.cycles} simulated cycles, repeatability noise "
               f"{args.repeatability_mm:g} mm")
-        rows = [(f"P{j + 1}", b, a) for j, (b, a) in enumerate(zip(result.before, result.after))]
-    print(f"{'pose':<8} {'AP before mm':>13} {'AP after mm':>12} {'RP before mm':>13} {'RP after mm':>12}")
-    for name, before, after in rows:
-        print(f"{name:<8} {before.ap_mm:13.4f} {after.ap_mm:12.4f} {before.rp_mm:13.4f} {after.rp_mm:12.4f}")
+        commands = result.commands.q_rad
+        rows = [(f"P{j + 1}", b, a, commands[j]) for j, (b, a) in enumerate(zip(result.before, result.after))]
+    joints = "q (rad)" if args.measurements is not None else "compensated command q (rad)"
+    print(f"{'pose':<8} {'AP before mm':>13} {'AP after mm':>12} {'RP before mm':>13} {'RP after mm':>12}  "
+          + joints)
+    for name, before, after, q in rows:
+        print(f"{name:<8} {before.ap_mm:13.4f} {after.ap_mm:12.4f} {before.rp_mm:13.4f} {after.rp_mm:12.4f}  "
+              + ",".join(f"{v:.6g}" for v in q))
     return 0
-
-
-MAX_CYCLE = 1e6
-"""Cycle numbers are small whole numbers."""
-
-
-def _check_cycles(data: MeasurementSet, cycles: NDArray[np.float64]) -> None:
-    """Refuse a cycle number beyond ``MAX_CYCLE`` (a 1e308 glitch) by its line."""
-    import numpy as np
-
-    from .data import DataFileError
-
-    beyond = np.flatnonzero(np.abs(cycles) > MAX_CYCLE)
-    if beyond.size:
-        i = int(beyond[0])
-        raise DataFileError(data.source, f"cycle {cycles[i]:.4g} (data row {i + 1}) is beyond {MAX_CYCLE:g}: "
-                            "a glitch or a typo", line=data.lines[i], column="cycle")
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -9,7 +9,14 @@ import sys
 import numpy as np
 import pytest
 
-from identification.compensation import PinocchioPredictor, compensate, grid_starts
+from identification.compensation import (
+    STARTS,
+    PinocchioPredictor,
+    StartTable,
+    compensate,
+    grid_starts,
+    joint_space_starts,
+)
 from identification.error_model import ErrorModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
@@ -19,11 +26,24 @@ from .conftest import pinocchio_tool_positions_mm as _forward_mm
 
 
 @functools.cache
-def _record() -> CalibrationRecord:
-    robot = load_robot()
+def _record(arm: str = "ta40") -> CalibrationRecord:
+    """A geometric calibration of a simulated ``arm`` (ta40, ur5 or panda)."""
+    from ta40_pin.robots import load_robot_by_name
+
+    from .conftest import UR5_DATA
+
+    robot = {"ta40": load_robot, "ur5": lambda: load_robot(UR5_DATA / "robot.urdf"),
+             "panda": lambda: load_robot_by_name("panda")}[arm]()
     experiment = simulate(ErrorModel(robot), 60, 5, seed=4)
     return CalibrationRecord.from_calibration(robot, calibrate_measurements(robot, experiment.calibration,
                                                                             model="geometric"))
+
+
+def _predictors(arm: str = "ta40") -> tuple[PinocchioPredictor, PinocchioPredictor]:
+    """(calibrated, registered nominal) of :func:`_record`."""
+    record = _record(arm)
+    return (PinocchioPredictor(record.calibrated_robot()),
+            PinocchioPredictor(record.nominal_robot(), record.registration.transform()))
 
 
 def _targets(n: int, seed: int) -> np.ndarray:
@@ -57,6 +77,43 @@ def test_reachable_targets_are_reached_within_1e_6_mm_inside_the_joint_limits():
     assert np.isfinite(result.nominal_q_rad).all()
     miss = np.linalg.norm(_forward_mm(record.calibrated_robot(), result.nominal_q_rad) - targets, axis=1)
     assert miss.min() > 0.1
+
+
+@pytest.mark.parametrize("arm", ["ta40", "ur5", "panda"])
+def test_every_target_of_the_calibrated_arm_anywhere_in_its_joint_limits_is_reached(arm):
+    """Targets from FK of calibrated.urdf at random joints over the whole of each range (the
+    old 3-per-joint start grid missed the TA-40's near q1 = +-2.8): every one is reached to
+    1e-6 mm, as Pinocchio computes it on the URDF itself, inside the limits, and the command
+    stays by the nominal solution, on its branch and redundancy (the arms differ by
+    millimetres: the commands by tens of mrad), the redundant Panda's included."""
+    calibrated, nominal = _predictors(arm)
+    robot = _record(arm).calibrated_robot()
+    q = np.random.default_rng(21).uniform(calibrated.lower_rad, calibrated.upper_rad,
+                                          (100, calibrated.n_joints))
+    targets = _forward_mm(robot, q)
+    result = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad)
+    assert result.reachable.all(), np.flatnonzero(~result.reachable)
+    assert np.linalg.norm(_forward_mm(robot, result.q_rad) - targets, axis=1).max() < 1e-6
+    assert np.all(result.q_rad >= calibrated.lower_rad) and np.all(result.q_rad <= calibrated.upper_rad)
+    assert np.isfinite(result.nominal_q_rad).all()
+    moved = np.abs(result.q_rad - result.nominal_q_rad).max(axis=1)
+    assert np.median(moved) < 0.03 and moved.max() < 0.5  # the nominal's branch, another is > 1 rad away
+
+
+def test_the_start_table_spreads_over_every_joint_range_and_its_nearest_tool_comes_first():
+    calibrated, nominal = _predictors()
+    starts = joint_space_starts(calibrated.lower_rad, calibrated.upper_rad)
+    assert starts.shape == (STARTS, 6)
+    assert np.all(starts > calibrated.lower_rad) and np.all(starts < calibrated.upper_rad)
+    for j, joint_range in enumerate(zip(calibrated.lower_rad, calibrated.upper_rad)):
+        counts = np.histogram(starts[:, j], bins=10, range=joint_range)[0]  # every tenth of every range
+        assert counts.min() > 0.8 * STARTS / 10, (j, counts)
+    table = StartTable(nominal, starts[:500])
+    target = nominal(starts[123])[0] + 0.01
+    nearest = table.nearest(target, 3)
+    distances = [np.linalg.norm(nominal(q)[0] - target) for q in nearest]
+    brute = np.sort(np.linalg.norm(np.array([nominal(q)[0] for q in starts[:500]]) - target, axis=1))[:3]
+    np.testing.assert_allclose(distances, brute, rtol=1e-12)
 
 
 def test_a_target_out_of_reach_or_behind_the_joint_limits_is_flagged_not_returned_as_reached():
@@ -170,3 +227,75 @@ def test_a_complete_model_with_joint_terms_is_compensated_through_its_positions_
     geometric_only = compensate(geometric, nominal, targets, geometric.lower_rad, geometric.upper_rad)
     missed = model.positions_mm(geometric_only.q_rad, np.full(6, 5.0)) - targets
     assert np.linalg.norm(missed, axis=1).min() > 0.1  # the joint terms matter
+
+
+def test_a_complete_model_is_solved_on_its_geometric_part_then_refined_on_the_model_for_every_target():
+    """With calibrated.urdf beside it (``geometric``), a complete model is solved there and
+    refined on the model itself: targets from the model's FK over the whole joint ranges are
+    all reached, to 1e-6 mm on the model's own positions, inside the limits."""
+    from identification.compensation import ModelPredictor
+
+    geometric, nominal = _predictors()
+    model = _JointTermModel(geometric)
+    q = np.random.default_rng(23).uniform(geometric.lower_rad, geometric.upper_rad, (40, 6))
+    targets = model.positions_mm(q, np.full(len(q), 5.0))
+    predictor = ModelPredictor(model, 6, payload_kg=5.0, geometric=geometric)
+    result = compensate(predictor, nominal, targets, geometric.lower_rad, geometric.upper_rad)
+    assert result.reachable.all()
+    reached = model.positions_mm(result.q_rad, np.full(len(q), 5.0))
+    assert np.linalg.norm(reached - targets, axis=1).max() < 1e-6
+    assert np.all(result.q_rad >= geometric.lower_rad) and np.all(result.q_rad <= geometric.upper_rad)
+    on_urdf = np.linalg.norm(_forward_mm(_record().calibrated_robot(), result.q_rad) - targets, axis=1)
+    assert on_urdf.min() > 0.1  # the joint terms matter: the URDF's solution would not do
+
+
+def test_refine_takes_the_geometric_solutions_onto_a_model_with_joint_terms():
+    from identification.compensation import ModelPredictor, refine
+
+    geometric, nominal = _predictors()
+    model = _JointTermModel(geometric)
+    q = np.random.default_rng(24).uniform(0.8 * geometric.lower_rad, 0.8 * geometric.upper_rad, (20, 6))
+    targets = model.positions_mm(q, None)
+    start = compensate(geometric, nominal, targets, geometric.lower_rad, geometric.upper_rad).q_rad
+    predictor = ModelPredictor(model, 6, geometric=geometric)
+    before = np.linalg.norm(predictor.positions_mm(start) - targets, axis=1)
+    q_out, residual = refine(predictor, geometric, targets, start, geometric.lower_rad, geometric.upper_rad)
+    assert before.min() > 0.1 and residual.max() < 1e-6
+    np.testing.assert_allclose(residual, np.linalg.norm(model.positions_mm(q_out) - targets, axis=1))
+
+
+def test_compensate_on_a_compliance_calibration_reaches_every_target_on_model_json(tmp_path, capsys):
+    """The command line on a sagging arm's full calibration: targets from model.json's own FK
+    at random joints over the whole ranges are all reachable; the written commands put
+    model.json's arm (read back independently) on them to 1e-6 mm."""
+    from identification.cli import main
+    from identification.model import CalibratedModel
+
+    assert main(["simulate", "--poses", "60", "--heldout", "5", "--deflection-mm", "1.5", "--out",
+                 str(tmp_path / "sim")]) == 0
+    assert main(["calibrate", str(tmp_path / "sim" / "calibration.csv"), "--model", "full", "--out",
+                 str(tmp_path / "cal")]) == 0
+    robot = load_robot()
+    model = CalibratedModel.load(tmp_path / "cal")
+    em = ErrorModel(robot)
+    targets = model.positions_mm(np.random.default_rng(31).uniform(em.lower_rad, em.upper_rad, (30, 6)))
+    path = tmp_path / "targets.csv"
+    path.write_text("x,y,z\n" + "".join(",".join(map(repr, t)) + "\n" for t in targets.tolist()))
+    capsys.readouterr()
+    assert main(["compensate", str(tmp_path / "cal"), str(path), "--out", str(tmp_path / "q.csv")]) == 0
+    out = capsys.readouterr().out
+    assert "30 targets, 30 reachable" in out and "model.json" in out, out
+    values = np.loadtxt(tmp_path / "q.csv", delimiter=",", comments="#", skiprows=2)
+    assert values[:, -1].tolist() == [1] * 30
+    assert np.linalg.norm(model.positions_mm(values[:, :6]) - targets, axis=1).max() < 1e-6
+
+
+def test_compensate_logs_its_stage_and_each_target_for_the_progress_line(caplog):
+    """The command line's progress line (identification.progress) comes from these records."""
+    import logging
+
+    calibrated, nominal = _predictors()
+    with caplog.at_level(logging.DEBUG, logger="identification.compensation"):
+        compensate(calibrated, nominal, _targets(3, seed=41), calibrated.lower_rad, calibrated.upper_rad)
+    messages = [r.getMessage() for r in caplog.records if r.name == "identification.compensation"]
+    assert messages == ["compensating 3 targets", "1 of 3 targets", "2 of 3 targets", "3 of 3 targets"]
