@@ -8,12 +8,14 @@ imported inside each command so that start-up stays short.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
 import math
 import os
 import sys
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, NoReturn
 
@@ -145,7 +147,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     out = check_output_dir(Path(args.dir) / REPORT_DIR, args.force)
     scene = check_output_file(Path(args.dir) / SCENE, force=True, own=(Path(args.dir) / SCENE,))
-    record = CalibrationRecord.read(args.dir)  # a bad directory fails before anything is written
+    record = CalibrationRecord.read(args.dir, args.accept_modified)  # a bad directory fails before any write
     if args.force or not scene.exists():  # the report embeds the 3D scene: export it first
         written = write_scene_html(record, scene)
         print(f"wrote {written.path} (the 3D scene)")
@@ -406,9 +408,6 @@ def _print_calibration(calibration: Calibration, out: Path | None) -> None:
 def _print_validation(check: Validation) -> None:
     from .validation import COMPARED
 
-    urdf = ""
-    if check.model != "geometric" and check.after_urdf is not None:
-        urdf = f" (calibrated.urdf alone: RMS {check.after_urdf['rms_mm']:.4f} mm)"
     unit = check.unit
 
     def errors(stats: dict[str, float]) -> str:
@@ -419,12 +418,25 @@ def _print_validation(check: Validation) -> None:
 
     if check.measurement == "point":
         print(f"held-out ({check.n_poses} poses): before (nominal, registered) {errors(check.before)}; "
-              f"after ({check.model} model) {errors(check.after)}{urdf}")
+              f"after {_validated_models(check)}")
         return
     readings = "" if check.n_readings in (None, check.n_poses) else f", {check.n_readings} readings"
     print(f"held-out {COMPARED[check.measurement]} ({check.n_poses} poses{readings}; {unit}): before "
           f"(nominal arm, instrument fitted to these data) {errors(check.before)}; after ({check.model} "
           f"model, calibrated instrument) {errors(check.after)}")
+
+
+def _validated_models(check: Validation) -> str:
+    """Each figure of a tool-point validation with the model it is: the complete model of
+    model.json, or the calibrated URDF alone (geometric errors only); the evaluated one first."""
+    def figure(what: str, stats: dict[str, float] | None) -> str | None:
+        return None if stats is None else f"{what} RMS {stats['rms_mm']:.4f} mm, max {stats['max_mm']:.4f} mm"
+
+    name = f"{check.model} " if check.evaluated == "model.json" else ""
+    complete = figure(f"complete {name}model (model.json)", check.after_complete)
+    urdf = figure("calibrated URDF alone (geometric errors only)", check.after_urdf)
+    first, second = (complete, urdf) if check.evaluated == "model.json" else (urdf, complete)
+    return "; ".join(text for text in (first, second) if text is not None)
 
 
 def _cmd_calibrate(args: argparse.Namespace) -> int:
@@ -524,21 +536,25 @@ def _cmd_validate(args: argparse.Namespace) -> int:
     from .data import read_measurements
     from .error_model import ErrorModel
     from .measurements import read_camera_info
+    from .record import REPORT_JSON, check_directory
     from .validation import validate
 
     calibrated = Path(args.calibrated)
     if calibrated.is_dir():  # the calibration directory itself
         calibrated = calibrated / "calibrated.urdf"
+    if (calibrated.parent / REPORT_JSON).exists():  # its files belong together before any is used
+        check_directory(calibrated.parent, args.accept_modified)
     nominal = _nominal_for(calibrated, args.urdf, args.tool_frame)
     em = ErrorModel(nominal)
     data = read_measurements(args.heldout, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
     cameras = [read_camera_info(path) for path in args.camera or ()]
-    check = validate(calibrated, data, nominal, cameras)
+    check = validate(args.calibrated, data, nominal, cameras, args.accept_modified)  # a directory, or a URDF
     if args.json:
         units = {"unit": check.unit, **({"orientation_unit": "deg"} if check.measurement == "pose" else {})}
         print(json.dumps({"n_poses": check.n_poses, "measurement": check.measurement, **units,
                           "n_readings": check.n_readings, "model": check.model, "before": check.before,
-                          "after": check.after, "after_urdf": check.after_urdf}))
+                          "after": check.after, "after_urdf": check.after_urdf, "evaluated": check.evaluated,
+                          "after_complete": check.after_complete}))
     else:
         _print_validation(check)
     return 0
@@ -661,7 +677,7 @@ def _cmd_view(args: argparse.Namespace) -> int:
     inputs = [directory / name for name in ("calibrated.urdf", "nominal.urdf", "report.json", "poses.csv")]
     own = (directory / "scene.html",)  # rewritten by each run
     out = check_output_file(Path(args.out) if args.out else own[0], inputs, args.force, own)
-    record = CalibrationRecord.read(directory)
+    record = CalibrationRecord.read(directory, args.accept_modified)
     with MeshcatServer() as server:
         written = write_scene_html(record, out, server)
         scene = written.scene
@@ -856,7 +872,49 @@ def _parser() -> argparse.ArgumentParser:
     cmd_rehearse.register(sub)
     cmd_iso9283.register(sub)
     cmd_predict.register(sub)
+    _accept_modified_args(sub)
     return parser
+
+
+READS_CALIBRATION = ("report", "view", "validate", "predict", "accuracy", "compensate", "iso9283",
+                     "export-dh", "axes")
+"""The commands that read a calibration directory: each checks it (identification.integrity)."""
+
+
+def _accept_modified_args(sub: argparse._SubParsersAction) -> None:
+    """``--accept-modified`` on every command that reads a calibration directory (one name
+    for all: ``--force`` is the replacement of an output)."""
+    from .integrity import ACCEPT_MODIFIED
+
+    for name in READS_CALIBRATION:
+        sub.choices[name].add_argument(
+            ACCEPT_MODIFIED, action="store_true",
+            help="use a calibration directory whose files differ from the hashes its report.json records "
+                 "(edited, replaced or deleted since calibrate), with a warning for each")
+
+
+@contextlib.contextmanager
+def _warnings_on_stderr(command: str) -> Iterator[None]:
+    """The library's warnings (logged, level WARNING) as ``ta40-calib CMD: warning: ...`` lines,
+    each once (a directory read twice warns once)."""
+    seen: set[str] = set()
+
+    def first_time(record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        new = message not in seen
+        seen.add(message)
+        return new
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setLevel(logging.WARNING)
+    handler.addFilter(first_time)
+    handler.setFormatter(logging.Formatter(f"ta40-calib {command}: warning: %(message)s"))
+    logger = logging.getLogger("identification")
+    logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -873,7 +931,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         # SIGTERM cleans up like Ctrl-C; progress on stderr once a run lasts 2 s
-        with terminate_as_interrupt(), progress_on_stderr(f"ta40-calib {args.command}", started) as progress:
+        with terminate_as_interrupt(), _warnings_on_stderr(args.command), \
+                progress_on_stderr(f"ta40-calib {args.command}", started) as progress:
             args.progress = progress
             return args.run(args)
     except CalibrationError as err:

@@ -43,7 +43,7 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
     if args.camera is not None and args.calibration is None:
         raise ParameterError("--camera is for --calibration DIR of a camera calibration")
     if args.calibration is not None:
-        record = CalibrationRecord.read(args.calibration)
+        record = CalibrationRecord.read(args.calibration, args.accept_modified)
         _check_camera(record.sigma, record.sigma_unit, args.camera, args.calibration)
         workspace = (args.workspace if args.workspace in WORKSPACES
                      else read_poses(args.workspace, len(record.robot.joints)))

@@ -40,7 +40,7 @@ def _cmd_axes(args: argparse.Namespace) -> int:
     if args.calibration is not None:
         from .record import CalibrationRecord
 
-        record = CalibrationRecord.read(args.calibration)
+        record = CalibrationRecord.read(args.calibration, args.accept_modified)
         robot = record.nominal_robot() if args.urdf is None else load_robot(args.urdf, args.tool_frame)
         against = f"the calibration {args.calibration}"
     else:

@@ -31,7 +31,7 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     directory = calibrated_path if calibrated_path.is_dir() else calibrated_path.parent
     inputs = (args.targets, args.calibrated, directory)  # nothing in the calibration directory
     out = check_output_file(args.out, inputs, args.force)
-    record = CalibrationRecord.read(directory)
+    record = CalibrationRecord.read(directory, args.accept_modified)
     require_tool_point(record)
     robot = (record.calibrated_robot() if calibrated_path.is_dir()
              else Robot.from_urdf(calibrated_path, record.robot.tool_frame))

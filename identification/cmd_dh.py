@@ -16,7 +16,7 @@ def _cmd_export_dh(args: argparse.Namespace) -> int:
     from .urdf_gap import urdf_gap, urdf_gap_warning
 
     out = check_output_file(args.out, (args.dir,), args.force)
-    record = CalibrationRecord.read(args.dir)
+    record = CalibrationRecord.read(args.dir, args.accept_modified)
     table = export_calibration(record)
     difference = max_difference_mm(table, record.calibrated_robot(), args.configurations)
     gap = urdf_gap(record)

@@ -21,7 +21,7 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
     if (args.measurements is None) == (args.truth is None):
         raise ParameterError("give --measurements CSV (repeated measurements) or --truth truth.json "
                              "(a simulated true arm), not both or neither")
-    record = CalibrationRecord.read(args.dir)
+    record = CalibrationRecord.read(args.dir, args.accept_modified)
     nominal_robot = record.nominal_robot()
     em = ErrorModel(nominal_robot)
     registration = record.registration.transform()

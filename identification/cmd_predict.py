@@ -86,10 +86,12 @@ def run(args: argparse.Namespace) -> int:
     from .data import joint_factors, read_joint_table
     from .model import CalibratedModel
     from .outputs import check_output_file, write_output_file
+    from .record import check_directory
     from .workspace import extrapolation
 
     inputs = (args.poses, args.dir, *([args.camera] if args.camera else []))  # none of them is written
     out = check_output_file(args.out, inputs, args.force)
+    check_directory(args.dir, args.accept_modified)  # its files belong together
     model = CalibratedModel.load(args.dir)
     em = model.error_model
     table = read_joint_table(args.poses, em.n_joints, args.angle_unit, em.joint_types)

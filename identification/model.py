@@ -296,6 +296,7 @@ class CalibratedModel:
             raise ModelFileError(path, f"must be 'mm' or 'px', not {unit!r}", "sigma_unit")
         if not all(np.all(np.isfinite(v)) for v in (x, rotation, translation)):
             raise ModelFileError(path, "holds a value that is not finite", "parameters")
+        _check_numbers(em, x, arrays["covariance"], rotation, path)
         target_names, offsets, target_covariance = _read_targets(get("targets") if version >= 3 else None,
                                                                  len(index), path)
         return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma,
@@ -534,6 +535,19 @@ def _read_residual_gp(content: Any, n_joints: int, path: Path) -> ResidualGP | N
         return ResidualGP.from_json(content, n_joints)
     except CalibrationError as err:
         raise ModelFileError(path, str(err), "residual_gp") from err
+
+
+def _check_numbers(em: ErrorModel, x: Array, covariance: Array, rotation: Array, path: Path) -> None:
+    """model.json's numbers are usable (:mod:`identification.integrity`): each parameter
+    plausible, the covariance symmetric positive semi-definite, the registration a rotation."""
+    from .determinability import plausible_error_bounds
+    from .integrity import check_covariance, check_parameters, check_rotation
+
+    names = list(em.names)
+    check_parameters(names, x, em.layout.units, plausible_error_bounds(em), path,
+                     lambda name: f"parameters[{names.index(name)}].value")
+    check_covariance(covariance, path, "covariance")
+    check_rotation(rotation, path, "registration.rotation")
 
 
 def record_model(record: CalibrationRecord) -> CalibratedModel | None:

@@ -12,9 +12,13 @@ the per-pose table of ``poses.csv`` (:mod:`identification.pose_table`), and the 
 nominal URDF texts. Lengths are in mm and angles in rad wherever a name does not say
 otherwise; the per-pose table's columns are the measurement's (for ``"point"``: x, y, z, mm).
 
-``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 5``::
+``report.json``, schema ``"ta40-calib/calibration"``, ``"schema_version": 6``::
 
-    schema, schema_version     what the file is; this version reads versions 2 to 5 (READ_VERSIONS)
+    schema, schema_version     what the file is; this version reads versions 2 to 6 (READ_VERSIONS)
+    files                      {name: "sha256:<hex>"}: the hash of each file calibrate wrote beside it
+                               (calibrated.urdf, nominal.urdf, poses.csv, model.json) and of
+                               report.json itself ("report.json": its JSON without this entry,
+                               keys sorted, compact); version 6 (:mod:`identification.integrity`)
     robot                      {urdf, tool_frame, joints}: the nominal URDF's source, the
                                measured frame, the chain's joints in the CSV's order
     data                       {file, n_rows}: the measurement file and its data rows
@@ -102,12 +106,13 @@ from ta40_pin.robot import Robot
 from .data import DataFileError
 from .determinability import Undetermined, plausible_error_bounds
 from .estimation import CalibrationResult, Registration, register_points
+from .integrity import REPORT_INTACT, check_parameter, check_rotation, file_hash, verify_files
 from .metrics import rms
 from .model import MODEL_JSON, model_json
 from .models.nongeometric import NonGeometricModel, terms_to_json
 from .observability import INDEX_NAMES, observability_indices
 from .outputs import atomic_output_dir
-from .pose_table import POSES_FILE, PoseTable, read_pose_table, write_pose_table
+from .pose_table import POSES_FILE, PoseTable, format_pose_table, read_pose_table
 from .redundancy import Elimination
 from .threads import single_blas_thread
 from .urdf_export import calibrated_urdf
@@ -149,7 +154,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 SCHEMA = "ta40-calib/calibration"
-SCHEMA_VERSION = 5
+SCHEMA_VERSION = 6
 """Version 2: the first with a schema; ``measurement`` became {kind, noise}. Version 3 adds
 ``instrument_estimates`` (reflector offsets); version 2 files are read with none. Version 4
 adds the error ``model`` and its cross-validated choice; versions 2 and 3 read as geometric.
@@ -157,12 +162,15 @@ Version 5 adds ``sigma`` with ``sigma_unit`` (``sigma_mm`` null for a camera, wh
 in px), ``measurement.reference`` (the planes' reference placements), and the model
 selection's ``unit`` with ``cv_rms``, ``cv_se``, ``fold_rms`` (version 4's ``cv_rms_mm``...:
 auto cross-validated point and pose data only, in mm), and ``initial_estimate`` (older
-records started from the nominal arm)."""
-READ_VERSIONS = (2, 3, 4, 5)
+records started from the nominal arm). Version 6 adds ``files``, the hashes of the directory's
+files (:mod:`identification.integrity`); an older record is read without them, with a warning."""
+READ_VERSIONS = (2, 3, 4, 5, 6)
 SIGMA_UNITS = ("mm", "px")
 REPORT_JSON = "report.json"
 CALIBRATED_URDF = "calibrated.urdf"
 NOMINAL_URDF = "nominal.urdf"
+SIDE_FILES = (CALIBRATED_URDF, NOMINAL_URDF, POSES_FILE, MODEL_JSON)
+"""The files beside report.json whose hashes it records (version 6)."""
 
 OUTLIER_RULE = (
     "candidate: standardised distance to the robust fit > threshold_mm = max(factor x sigma_hat_mm, "
@@ -456,9 +464,11 @@ class CalibrationRecord:
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of report.json, as Python values (module docstring)."""
         rejection = self.outlier_rejection
-        return {
+        files = {name: file_hash(text) for name, text in self.side_files().items()}
+        content: dict[str, Any] = {
             "schema": SCHEMA,
             "schema_version": SCHEMA_VERSION,
+            "files": files,
             "robot": {"urdf": self.robot.urdf, "tool_frame": self.robot.tool_frame,
                       "joints": list(self.robot.joints)},
             "data": {"file": self.data.file, "n_rows": self.data.n_rows},
@@ -524,6 +534,16 @@ class CalibrationRecord:
                 },
             },
         }
+        files[REPORT_JSON] = _report_hash(content)
+        return content
+
+    def side_files(self) -> dict[str, str]:
+        """The texts of the files beside report.json, by name, as :meth:`write` writes them."""
+        files = {CALIBRATED_URDF: self.calibrated_urdf, NOMINAL_URDF: self.nominal_urdf,
+                 POSES_FILE: format_pose_table(self.poses)}
+        if self.model_json:
+            files[MODEL_JSON] = self.model_json
+        return files
 
     def to_json(self) -> str:
         """The text of report.json (the per-pose table and the URDFs are its side files)."""
@@ -531,28 +551,33 @@ class CalibrationRecord:
 
     @classmethod
     def from_json(cls, text: str, *, poses: PoseTable, calibrated_urdf: str, nominal_urdf: str,
-                  source: str | Path = "<json>") -> CalibrationRecord:
+                  source: str | Path = "<json>", model_json: str = "") -> CalibrationRecord:
         """The record of a report.json text and its side files, every key checked
         (:class:`RecordFileError` names ``source`` and the key)."""
         content = _parse(text, source)
         _check_poses(content, poses, source)
         return cls(**content.fields, poses=poses, calibrated_urdf=calibrated_urdf,
-                   nominal_urdf=nominal_urdf, source=str(source))
+                   nominal_urdf=nominal_urdf, source=str(source), model_json=model_json)
 
     @classmethod
-    def read(cls, directory: str | Path) -> CalibrationRecord:
-        """The calibration in ``directory`` (written by ``calibrate``), every file checked."""
+    def read(cls, directory: str | Path, accept_modified: bool = False) -> CalibrationRecord:
+        """The calibration in ``directory`` (written by ``calibrate``), every file checked: the
+        hashes report.json records, and its numbers (:mod:`identification.integrity`;
+        ``accept_modified``: a file that differs is a warning, not an error)."""
         directory = Path(directory)
         path = _report_path(directory)
         content = _parse(_read_text(path), path)
+        verify_files(directory, content.files, content.fields["model"].name, accept_modified)
         urdfs = [_read_text(directory / name) for name in (CALIBRATED_URDF, NOMINAL_URDF)]
         poses = read_pose_table(directory / content.poses_file, len(content.robot.joints),
                                 content.fields["data"].n_rows)
         _check_poses(content, poses, path)
         model_path = directory / MODEL_JSON
         model_text = _read_text(model_path) if model_path.exists() else ""
-        return cls(**content.fields, poses=poses, calibrated_urdf=urdfs[0], nominal_urdf=urdfs[1],
-                   source=str(path), model_json=model_text)
+        record = cls(**content.fields, poses=poses, calibrated_urdf=urdfs[0], nominal_urdf=urdfs[1],
+                     source=str(path), model_json=model_text)
+        _check_estimates(record, path)
+        return record
 
     def write(self, directory: str | Path, force: bool = False) -> Path:
         """Write calibrated.urdf, nominal.urdf, report.json and poses.csv into ``directory``,
@@ -565,17 +590,14 @@ class CalibrationRecord:
         text = self.to_json()
         log.info("writing %s (%d poses)", directory, len(self.poses))
         with atomic_output_dir(directory, force, inputs=(self.data.file, self.robot.urdf)) as tmp:
-            (tmp / CALIBRATED_URDF).write_text(self.calibrated_urdf, encoding="utf-8")
-            (tmp / NOMINAL_URDF).write_text(self.nominal_urdf, encoding="utf-8")
+            for name, side in self.side_files().items():  # the bytes report.json hashes
+                (tmp / name).write_bytes(side.encode("utf-8"))
             (tmp / REPORT_JSON).write_text(text, encoding="utf-8")
             dh_urdf = _dh_offset_urdf(self)
             if dh_urdf is not None:  # the TA-40: its calibrated URDF in DH-offset form too
                 from .dh_export import DH_URDF
 
                 (tmp / DH_URDF).write_text(dh_urdf, encoding="utf-8")
-            write_pose_table(tmp / POSES_FILE, self.poses)
-            if self.model_json:
-                (tmp / MODEL_JSON).write_text(self.model_json, encoding="utf-8")
         return Path(directory)
 
     def calibrated_robot(self) -> Robot:
@@ -799,6 +821,27 @@ def read_calibration(directory: str | Path) -> CalibrationRecord:
     return CalibrationRecord.read(directory)
 
 
+def _check_estimates(record: CalibrationRecord, path: Path) -> None:
+    """Every estimate of report.json is finite, and the arm's plausible
+    (:func:`identification.integrity.check_parameter`); the instrument's (a camera's placement,
+    a reflector's offset) are not errors of the arm, and only finite."""
+    from .error_model import ErrorModel
+
+    bounds = plausible_error_bounds(ErrorModel(record.nominal_robot()))
+    for e in record.estimates:
+        check_parameter(e.name, e.value, e.unit, bounds, path, f"estimates.{e.name}.value")
+    for e in record.instrument:
+        key = f"instrument_estimates.{e.name}.value"
+        check_parameter(e.name, e.value, e.unit, (np.inf, np.inf), path, key)
+
+
+def check_directory(directory: str | Path, accept_modified: bool = False) -> None:
+    """Check a calibration directory as :meth:`CalibrationRecord.read` does (report.json, the
+    hashes of its files, model.json for a model beyond geometric), for a command that reads
+    its files itself (``predict``, ``validate``)."""
+    CalibrationRecord.read(directory, accept_modified)
+
+
 def read_robot_record(directory: str | Path) -> RobotRecord:
     """The robot of the calibration in ``directory``: its report.json read and checked
     whole, as :meth:`CalibrationRecord.read` checks it, but not the per-pose file or the
@@ -954,6 +997,9 @@ class _Content:
     poses_rows: int
     poses_columns: tuple[str, ...]
     path: str | Path
+    files: dict[str, str] | None = None
+    """The hashes of the files beside report.json, and for report.json :data:`REPORT_INTACT`
+    or not (version 6; None before)."""
 
     @property
     def robot(self) -> RobotRecord:
@@ -1039,6 +1085,7 @@ def _parse(text: str, path: str | Path) -> _Content:
     if Path(poses_file).name != poses_file:
         raise f.fail("poses.file", f"must name a file beside report.json, not {poses_file!r}")
     rotation = f.array("registration.rotation", (3, 3))
+    check_rotation(rotation, path, "registration.rotation")
     fields = dict(
         robot=robot,
         data=data,
@@ -1070,7 +1117,26 @@ def _parse(text: str, path: str | Path) -> _Content:
     )
     fields["model"] = _parse_model(f, version) if version >= 4 else ModelRecord()
     fields["initial"] = _parse_initial(f) if version >= 5 else InitialRecord()
-    return _Content(fields, poses_file, f.integer("poses.n_rows"), f.texts("poses.columns"), path)
+    files = _parse_files(f, root) if version >= 6 else None
+    return _Content(fields, poses_file, f.integer("poses.n_rows"), f.texts("poses.columns"), path, files)
+
+
+def _report_hash(root: Mapping[str, Any]) -> str:
+    """The hash of report.json's content but its own entry in ``files``: its JSON, keys sorted, compact."""
+    files = {k: v for k, v in root["files"].items() if k != REPORT_JSON}
+    return file_hash(json.dumps({**root, "files": files}, sort_keys=True, separators=(",", ":")))
+
+
+def _parse_files(f: _Fields, root: dict[str, Any]) -> dict[str, str]:
+    """report.json's ``files``: name -> hash of each file beside it, and for report.json
+    itself whether its content still has the hash it was written with."""
+    files = f.mapping("files", "name -> sha256:<hex>")
+    if not all(isinstance(v, str) for v in files.values()) or not set(files) <= {*SIDE_FILES, REPORT_JSON}:
+        raise f.fail("files", f"must map some of {', '.join((*SIDE_FILES, REPORT_JSON))} to their hashes")
+    if REPORT_JSON in files:
+        intact = files[REPORT_JSON] == _report_hash(root)
+        files = {**files, REPORT_JSON: REPORT_INTACT if intact else "edited"}
+    return files
 
 
 def _parse_initial(f: _Fields) -> InitialRecord:

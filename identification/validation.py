@@ -7,11 +7,15 @@ not seen, for every instrument, in the measurement's own units.
     check = validate("out", pixels, cameras=[read_camera_info("cam.yaml")])  # a camera's
 
 *Before* is the nominal model with the instrument best fitted to the held-out data
-themselves (the best an uncalibrated arm can do); *after* is the complete calibrated model
-as written, with no fitting: model.json (:class:`identification.model.CalibratedModel`,
-joint terms and the data's ``payload_kg`` included) where the calibration has one, else the
-calibrated URDF; *after_urdf* is the calibrated URDF alone (the geometric approximation,
-tool points only).
+themselves (the best an uncalibrated arm can do); *after* is, with no fitting, what was
+given: for a calibration (a directory, a record) its complete model, model.json
+(:class:`identification.model.CalibratedModel`, joint terms and the data's ``payload_kg``
+included) where it has one, else the calibrated URDF; for a calibrated URDF file that file
+alone. *after_urdf* is the calibrated URDF alone (the geometric approximation, tool points
+only), and *after_complete* the complete model of model.json when there is one;
+``evaluated`` says which of them *after* is. A calibration directory is checked whole first
+(:mod:`identification.integrity`: its files' hashes), so a calibrated.urdf edited beside
+its model.json is refused, or with ``accept_modified`` evaluated as it is.
 
 What is compared, per held-out file (it must be of the calibration's kind):
 
@@ -58,7 +62,6 @@ from .record import (
     RecordFileError,
     ResidualStatistics,
     as_record,
-    read_measurement_record,
     read_robot_record,
 )
 from .threads import single_blas_thread
@@ -88,6 +91,10 @@ class Validation:
     """The calibrated URDF alone (geometric errors only), no fitting."""
     model: str = "geometric"
     """The model behind ``after`` (model.json's; ``geometric`` for a URDF alone)."""
+    evaluated: str = "model.json"
+    """What ``after`` is: ``model.json`` (the complete model) or ``urdf`` (a calibrated URDF alone)."""
+    after_complete: dict[str, float] | None = None
+    """The complete model of model.json (None: there is none), tool points only."""
     measurement: str = "point"
     """What was compared: ``point`` (tool positions), ``pose``, ``reflectors``, ``camera``, ``planes``."""
     unit: str = "mm"
@@ -122,6 +129,7 @@ def validate(
     data: MeasurementSet,
     nominal: Robot | None = None,
     cameras: Sequence[CameraIntrinsics] = (),
+    accept_modified: bool = False,
 ) -> Validation:
     """Errors on held-out data before and after calibration, in the measurement's units.
 
@@ -139,16 +147,19 @@ def validate(
     Held-out readings of an instrument (a pose's orientation, several reflectors, a
     camera's pixels, plane touches) are compared as that instrument measures them (module
     docstring); ``cameras``: the intrinsics of a camera calibration, one per camera. Data
-    of another kind than the calibration's are refused, naming the file.
+    of another kind than the calibration's are refused, naming the file. A calibration
+    directory (or the one a URDF file is in) is read whole, its files' hashes checked
+    (``accept_modified``: :meth:`identification.record.CalibrationRecord.read`).
     """
     if isinstance(calibrated, (str, Path)) and not Path(calibrated).is_dir():
         beside = Path(calibrated).parent
-        kind = read_measurement_record(beside).kind if (beside / REPORT_JSON).exists() else "point"
-        compared = _compared(kind, data, str(calibrated))
-        if compared != "point":
-            return _validate_instrument(CalibrationRecord.read(beside), data, nominal, cameras)
+        record = CalibrationRecord.read(beside, accept_modified) if (beside / REPORT_JSON).exists() else None
+        compared = _compared("point" if record is None else record.measurement.kind, data, str(calibrated))
+        if record is not None and compared != "point":
+            return _validate_instrument(record, data, nominal, cameras)
     else:
-        record = as_record(calibrated)
+        record = (CalibrationRecord.read(calibrated, accept_modified) if isinstance(calibrated, (str, Path))
+                  else as_record(calibrated))
         if _compared(record.measurement.kind, data, record.source) != "point":
             return _validate_instrument(record, data, nominal, cameras)
         return _validate_points(record, data, nominal)
@@ -200,15 +211,21 @@ def _validate_points(calibrated: CalibrationRecord | Calibration | str | Path, d
             f"{em_after.n_joints} joints in its chain"
         )
     after_urdf = em_after.positions_mm(np.zeros(em_after.n_parameters), data.q_rad)
-    after = after_urdf if complete is None else complete.positions_mm(data.q_rad, data.payload_kg)
+    after_complete = None if complete is None else position_errors(
+        complete.positions_mm(data.q_rad, data.payload_kg), data.positions_mm)
+    urdf_given = isinstance(calibrated, (str, Path)) and not Path(calibrated).is_dir()
     nominal_mm = em_before.positions_mm(np.zeros(em_before.n_parameters), data.q_rad)
     registered = register_points(nominal_mm, data.positions_mm).apply(nominal_mm)
+    urdf_errors = position_errors(after_urdf, data.positions_mm)
+    evaluated = "urdf" if urdf_given or after_complete is None else "model.json"
     check = Validation(
         n_poses=len(data),
         before=position_errors(registered, data.positions_mm),
-        after=position_errors(after, data.positions_mm),
-        after_urdf=position_errors(after_urdf, data.positions_mm),
-        model="geometric" if complete is None else complete.name,
+        after=after_complete if evaluated == "model.json" and after_complete is not None else urdf_errors,
+        after_urdf=urdf_errors,
+        model="geometric" if complete is None or evaluated == "urdf" else complete.name,
+        evaluated=evaluated,
+        after_complete=after_complete,
     )
     bound = plausible_error_bounds(em_before)[0]
     if check.before["rms_mm"] > 2.0 * bound:

@@ -511,7 +511,7 @@ def test_report_with_no_singular_values_draws_the_rest_and_says_so(tmp_path, cal
     report = json.loads((cal / "report.json").read_text())
     report["observability"]["singular_values"] = []
     (cal / "report.json").write_text(json.dumps(report))
-    code, out, err = run("report", cal)
+    code, out, err = run("report", cal, "--accept-modified")  # edited by hand: accepted, with a warning
     assert code == 0, err
     page = (cal / "report" / "report.html").read_text(encoding="utf-8")
     assert "L = 0: no singular values" in page and "Estimates" in page

@@ -88,7 +88,7 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
     record = CalibrationRecord.from_calibration(robot, calibration)
     text = record.to_json()
     again = CalibrationRecord.from_json(text, poses=record.poses, calibrated_urdf=record.calibrated_urdf,
-                                        nominal_urdf=record.nominal_urdf)
+                                        nominal_urdf=record.nominal_urdf, model_json=record.model_json)
     assert again == record
     for f in dataclasses.fields(record):  # field by field, so that a failure names the field
         if f.compare:
@@ -101,7 +101,7 @@ def test_a_record_survives_its_json_and_its_directory_unchanged(request, tmp_pat
     content = json.loads(text)
     assert (content["schema"], content["schema_version"]) == (SCHEMA, SCHEMA_VERSION)
     assert content["measurement"] == {"kind": "point", "noise": {}, "reference": {}}
-    assert list(content)[:3] == ["schema", "schema_version", "robot"]
+    assert list(content)[:4] == ["schema", "schema_version", "files", "robot"]
     assert read.model_json == record.model_json != ""
     if case == "ur5_auto":
         selection = content["model"]["selection"]
@@ -185,8 +185,8 @@ MALFORMED = {  # case: (report.json text, or changes to the real one; what the m
     "written before schemas": ({"schema": ..., "schema_version": ...}, "key 'schema' is missing"),
     "another schema": ({"schema": "pose-table"},
                        "key 'schema' is 'pose-table', not 'ta40-calib/calibration'"),
-    "a newer version": ({"schema_version": 6}, "key 'schema_version' is 6, and this ta40-calib reads "
-                                               "schema version 2, 3, 4, 5 only"),
+    "a newer version": ({"schema_version": 7}, "key 'schema_version' is 7, and this ta40-calib reads "
+                                               "schema version 2, 3, 4, 5, 6 only"),
     "no instrument estimates": ({"instrument_estimates": ...}, "key 'instrument_estimates' is missing"),
     "a version as text": ({"schema_version": "2"}, "key 'schema_version' must be an integer, not '2'"),
     "no tool frame": ({"robot__tool_frame": ...}, "key 'robot.tool_frame' is missing"),
@@ -228,7 +228,7 @@ def test_report_view_and_validate_refuse_a_malformed_report_json_with_the_same_l
 
 
 def test_the_reader_says_which_versions_it_reads(ur5):
-    assert READ_VERSIONS == (2, 3, 4, SCHEMA_VERSION)
+    assert READ_VERSIONS == (2, 3, 4, 5, SCHEMA_VERSION)
     record = CalibrationRecord.from_calibration(*ur5[:2])
     old = record.to_json().replace(f'"schema_version": {SCHEMA_VERSION}', '"schema_version": 1')
     with pytest.raises(RecordFileError) as caught:
@@ -236,7 +236,7 @@ def test_the_reader_says_which_versions_it_reads(ur5):
                                     source="old.json")
     assert caught.value.key == "schema_version" and caught.value.path == Path("old.json")
     assert str(caught.value).startswith("old.json: key 'schema_version' is 1, and this ta40-calib reads "
-                                        "schema version 2, 3, 4, 5 only")
+                                        "schema version 2, 3, 4, 5, 6 only")
     # versions 2 and 3 had no model: they read as a geometric calibration
     content = json.loads(record.to_json())
     content["schema_version"] = 3
@@ -260,13 +260,16 @@ def test_a_version_2_record_is_read_with_no_instrument_estimates(ur5):
     assert back == record
 
 
-def test_validate_reads_report_json_whole_but_not_the_pose_table(tmp_path, written):
+def test_validate_of_a_urdf_reads_its_calibration_directory_whole(tmp_path, written, capsys):
+    """A calibration directory is one thing (identification.integrity): validate of its URDF
+    checks every file report.json records, the pose table included."""
     cal = tmp_path / "cal"
     shutil.copytree(written, cal)
     (cal / "poses.csv").unlink()
     assert read_robot_record(cal).tool_frame == "tool"
     code = main(["validate", str(cal / "calibrated.urdf"), str(UR5_DATA / "valid.csv"), "--json"])
-    assert code == 0
+    assert code == 2
+    assert f"{cal / 'poses.csv'} is missing, and report.json records it" in capsys.readouterr().err
 
 
 # --------------------------------------------------------------------------- drawn from memory
@@ -309,16 +312,21 @@ def test_a_scene_and_a_validation_of_a_calibration_in_memory_write_nothing_else(
     assert sorted(p.name for p in tmp_path.iterdir()) == ["rep", "scene.html"]
 
 
-def test_a_validation_from_the_directory_equals_the_one_from_its_urdf(written, ur5, capsys):
+def test_a_validation_from_the_directory_is_its_complete_model_and_from_its_urdf_that_file(
+        written, ur5, capsys):
     _, _, valid = ur5
     check = validate(written, valid)
-    assert check == validate(written / "calibrated.urdf", valid)
     assert check == validate(CalibrationRecord.read(written), valid)
-    for given in (written, written / "calibrated.urdf"):  # the command line takes either
+    of_urdf = validate(written / "calibrated.urdf", valid)
+    assert (check.evaluated, of_urdf.evaluated) == ("model.json", "urdf")
+    assert of_urdf.after == of_urdf.after_urdf == check.after_urdf and of_urdf.before == check.before
+    assert of_urdf.after_complete == check.after_complete == check.after
+    for given, evaluated in ((written, check), (written / "calibrated.urdf", of_urdf)):  # the CLI: either
         assert main(["validate", str(given), str(UR5_DATA / "valid.csv"), "--json"]) == 0
         assert json.loads(capsys.readouterr().out) == {
             "n_poses": 500, "model": "geometric", "measurement": "point", "unit": "mm", "n_readings": None,
-            "before": check.before, "after": check.after, "after_urdf": check.after_urdf}
+            "before": check.before, "after": evaluated.after, "after_urdf": check.after_urdf,
+            "evaluated": evaluated.evaluated, "after_complete": check.after_complete}
     # a geometric model.json predicts what its calibrated.urdf does
     assert check.after == pytest.approx(check.after_urdf, rel=1e-9)
 

@@ -135,9 +135,10 @@ def test_an_older_model_json_takes_the_range_from_poses_csv_and_says_so(harmonic
     assert model.calibrated_range is None and model.measured_scatter_mm == content["sigma"]
     joints = _joints_file(tmp_path / "q.csv", _beyond(harmonic[0], 50, 4))
     capsys.readouterr()
-    assert main(["predict", str(old), str(joints), "--out", str(tmp_path / "p.csv")]) == 0
+    edited = "--accept-modified"  # model.json made older by hand: not the file report.json records
+    assert main(["predict", str(old), str(joints), "--out", str(tmp_path / "p.csv"), edited]) == 0
     assert "4 of 50 poses" in (err := capsys.readouterr().err) and "poses.csv" in err
-    assert main(["accuracy", "--calibration", str(old), "--json"]) == 0
+    assert main(["accuracy", "--calibration", str(old), "--json", edited]) == 0
     assert "kept rows of poses.csv" in json.loads(capsys.readouterr().out)["workspace"]
 
 
@@ -204,8 +205,10 @@ def test_a_malformed_calibrated_range_is_refused_naming_the_file_and_key(harmoni
     content["calibrated_range"]["lower"] = content["calibrated_range"]["lower"][:3]
     (bad / "model.json").write_text(json.dumps(content))
     joints = _joints_file(tmp_path / "q.csv", harmonic[1][:3])
-    predict = ["predict", bad, joints, "--out", tmp_path / "p.csv"]
-    for command in (["accuracy", "--calibration", bad], predict):
-        err = _refused(capsys, *command)
-        assert "model.json" in err and "calibrated_range" in err, err
+    predict = ["predict", bad, joints, "--out", tmp_path / "p.csv", "--accept-modified"]
+    for command in (["accuracy", "--calibration", bad, "--accept-modified"], predict):
+        capsys.readouterr()
+        assert main([str(a) for a in command]) == 2
+        warning, error = capsys.readouterr().err.strip().splitlines()  # the edit accepted, then refused
+        assert "model.json (used anyway" in warning and "model.json" in error and "calibrated_range" in error
     assert not (tmp_path / "p.csv").exists()
