@@ -85,7 +85,11 @@ everything: JSON that is truncated or unreadable, ``{}``, ``[]`` or ``null``, a 
 a value of the wrong type, another schema, a version it does not read, or a per-pose table
 that is not the one report.json describes are each a :class:`RecordFileError` that names
 the file and the key; a missing file a :class:`CalibrationDirectoryError` saying what to
-give. :func:`read_robot_record` runs the same checks on report.json alone, for ``validate``,
+give. It also checks that the directory is one calibration (:mod:`identification.integrity`):
+each file beside report.json has the hash ``files`` records, report.json's own content
+included, a non-geometric model has its model.json, and the numbers read back are usable
+(a rotation, a positive semi-definite covariance, plausible parameters).
+:func:`read_robot_record` runs the same checks on report.json alone, for ``validate``,
 which needs no per-pose file.
 """
 
