@@ -820,9 +820,9 @@ def as_record(calibration: CalibrationRecord | Calibration | str | Path) -> Cali
     return CalibrationRecord.read(calibration)
 
 
-def read_calibration(directory: str | Path) -> CalibrationRecord:
+def read_calibration(directory: str | Path, accept_modified: bool = False) -> CalibrationRecord:
     """The calibration in ``directory``: :meth:`CalibrationRecord.read`."""
-    return CalibrationRecord.read(directory)
+    return CalibrationRecord.read(directory, accept_modified)
 
 
 def _check_estimates(record: CalibrationRecord, path: Path) -> None:

@@ -326,21 +326,21 @@ def test_malformed_values_name_the_key(tmp_path, demo_dir):
     path = calibration_dir / "report.json"
     poses = calibration_dir / "poses.csv"
     lines = poses.read_text().splitlines()
-    lines[4] = lines[4].rsplit(",", 2)[0]  # data row 4 loses two cells
+    lines[4] = lines[4].rsplit(",", 2)[0]  # data row 4 loses two cells (accepted: the parser names it)
     poses.write_text("\n".join(lines) + "\n")
     with pytest.raises(CalibrationError, match=rf"{poses}: not a table of \d+ numbers per line"):
-        read_calibration(calibration_dir)
+        read_calibration(calibration_dir, accept_modified=True)
     lines[4] = lines[4] + ",x,0"
     poses.write_text("\n".join(lines) + "\n")
     with pytest.raises(CalibrationError, match=r"could not convert string 'x'"):
-        read_calibration(calibration_dir)
+        read_calibration(calibration_dir, accept_modified=True)
     poses.write_text(lines[0].replace("calibrated_x_mm", "predicted_x_mm") + "\n")
     with pytest.raises(CalibrationError,
                        match=r"line 1: the header must be .* \(no column 'calibrated_x_mm'\)"):
-        read_calibration(calibration_dir)
+        read_calibration(calibration_dir, accept_modified=True)
     poses.unlink()
     with pytest.raises(CalibrationError, match=rf"{poses}: not found \(report.json names it\)"):
-        read_calibration(calibration_dir)
+        read_calibration(calibration_dir, accept_modified=True)
     path.write_text("{not json")
     with pytest.raises(CalibrationError, match="line 1: not valid JSON"):
         write_report(calibration_dir)

@@ -284,7 +284,7 @@ def test_bad_calibration_directories_name_the_missing_file(tmp_path, ta40_dir):
     old = tmp_path / "old"
     shutil.copytree(ta40_dir, old)
     (old / "poses.csv").unlink()
-    with pytest.raises(CalibrationError, match="poses.csv: not found"):
+    with pytest.raises(CalibrationError, match="poses.csv is missing, and report.json records it"):
         write_scene_html(old)
     report = json.loads((old / "report.json").read_text())
     del report["poses"]
