@@ -883,12 +883,12 @@ READS_CALIBRATION = ("report", "view", "validate", "predict", "accuracy", "compe
 
 def _accept_modified_args(sub: argparse._SubParsersAction) -> None:
     """``--accept-modified`` on every command that reads a calibration directory (one name
-    for all: ``--force`` is the replacement of an output)."""
-    from .integrity import ACCEPT_MODIFIED
-
+    for all: ``--force`` is the replacement of an output). Spelled here rather than imported
+    from identification.integrity (its ACCEPT_MODIFIED, in the messages), so that building the
+    parser loads no numpy; test_calibration_directory runs every command with it."""
     for name in READS_CALIBRATION:
         sub.choices[name].add_argument(
-            ACCEPT_MODIFIED, action="store_true",
+            "--accept-modified", action="store_true",
             help="use a calibration directory whose files differ from the hashes its report.json records "
                  "(edited, replaced or deleted since calibrate), with a warning for each")
 

@@ -240,3 +240,14 @@ def test_validate_of_calibrated_urdf_evaluates_that_file_and_says_which_model_ea
     assert main(["validate", str(cal), heldout, "--accept-modified"]) == 0
     line = capsys.readouterr().out
     assert line.index("complete harmonic model (model.json)") < line.index("calibrated URDF alone")
+
+
+def test_every_command_that_reads_a_calibration_takes_the_option_its_refusal_names(capsys):
+    from identification.cli import READS_CALIBRATION
+    from identification.integrity import ACCEPT_MODIFIED
+
+    assert set(READS_CALIBRATION) == {c.removesuffix("-urdf") for c in COMMANDS}
+    for command in READS_CALIBRATION:
+        with pytest.raises(SystemExit):
+            main([command, "--help"])
+        assert ACCEPT_MODIFIED in capsys.readouterr().out, command
