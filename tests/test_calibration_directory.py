@@ -110,8 +110,9 @@ def _negate_covariance(d: Path) -> None:
 
 
 def _not_a_rotation(d: Path) -> None:
+    """A reflection: every entry within +-1 (the range check passes), det -1."""
     _edit_json(d / "report.json", lambda r: r["registration"].update(
-        rotation=(1.1 * np.array(r["registration"]["rotation"])).tolist()))
+        rotation=(np.diag([1.0, 1.0, -1.0]) @ np.array(r["registration"]["rotation"])).tolist()))
 
 
 def _huge_parameter(d: Path) -> None:
@@ -133,7 +134,7 @@ TAMPERED = {  # tamper -> the file a refusal names
 UNUSABLE = {  # tampers whose numbers no command can use: refused even with --accept-modified (the key named)
     "covariance negated": "'covariance' is not positive semi-definite",
     "registration not a rotation": "'registration.rotation' is not a rotation",
-    "parameter of 1e308": "'parameters[7].value' gives frame1.trans_y = 1e+308 mm, beyond any plausible",
+    "parameter of 1e308": "'parameters' holds 1e+308",  # the input policy's range, before any other
 }
 
 

@@ -342,8 +342,11 @@ def test_a_1e308_in_model_or_report_json_is_refused_naming_the_file_and_key(fx, 
             "compensate": ["compensate", str(cal), str(fx / "targets.csv"), "--out", str(out)],
             "accuracy": ["accuracy", "--calibration", str(cal)],
             "axes": ["axes", str(fx / "circles.csv"), str(cal)]}[command]
-    err = _one_line(*_run(args, capsys))
-    assert f"{cal / name}: key {named}" in err and "1e+308" in err, err
+    code, err = _run([*args, "--accept-modified"], capsys)  # past the hash check: the number is refused
+    *warnings, refusal = err.strip().splitlines()  # a mismatch accepted warns first, if it got that far
+    assert all("warning" in w and "does not match the calibration" in w for w in warnings), err
+    _one_line(code, refusal)
+    assert f"{cal / name}: key {named}" in refusal and "1e+308" in refusal, err
     assert not out.exists()
 
 

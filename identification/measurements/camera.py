@@ -115,7 +115,12 @@ def read_camera_info(path: str | Path) -> CameraIntrinsics:
     if model != "plumb_bob":
         raise CalibrationError(f"{path}: distortion_model {model!r}: only plumb_bob (k1, k2, p1, p2, k3) "
                                "is read")
-    k = numbers("K", "k", "camera_matrix", size=9).reshape(3, 3)
+    spellings = [key for key in ("K", "k", "camera_matrix") if content.get(key) is not None]
+    k = numbers(*spellings or ["K"], size=9).reshape(3, 3)
+    for other in spellings[1:]:
+        if not np.allclose(numbers(other, size=9).reshape(3, 3), k, rtol=1e-12, atol=0.0):
+            raise CalibrationError(f"{path}: keys {spellings[0]!r} and {other!r} hold different camera "
+                                   "matrices: keep one")
     d = numbers("D", "d", "distortion_coefficients")
     if d.size not in (4, 5):
         raise CalibrationError(f"{path}: D must hold 4 or 5 plumb_bob coefficients, got {d.size}")
@@ -123,6 +128,9 @@ def read_camera_info(path: str | Path) -> CameraIntrinsics:
     _check_intrinsics(path, k, d, size)
     return CameraIntrinsics(k, np.r_[d, np.zeros(5 - d.size)], int(size[0]), int(size[1]))
 
+
+IMAGE_MARGIN_PX = 1.0
+"""How far outside its image (px) a measured pixel may lie (sub-pixel corners at the border)."""
 
 MAX_IMAGE_PX = 1e5
 """No camera image is 100,000 px across; K's focal lengths and principal point are within it."""
@@ -139,6 +147,10 @@ def _check_intrinsics(path: Path, k: Array, d: Array, size: Array) -> None:
     if not (0 < k[0, 0] <= MAX_IMAGE_PX and 0 < k[1, 1] <= MAX_IMAGE_PX):
         raise CalibrationError(f"{path}: K's focal lengths ({k[0, 0]:.4g}, {k[1, 1]:.4g} px) must be "
                                f"positive and at most {MAX_IMAGE_PX:g} px")
+    if k[0, 1] != 0.0 or k[1, 0] != 0.0:  # OpenCV's projection reads fx, fy, cx, cy only
+        raise CalibrationError(f"{path}: K has a skew ({k[0, 1]:.4g}) or a K[1][0] ({k[1, 0]:.4g}): "
+                               "OpenCV's pinhole model has none, and it would be ignored; calibrate "
+                               "the camera without skew")
     if np.abs(k[:2, 2]).max() > MAX_IMAGE_PX or not np.array_equal(k[2], [0.0, 0.0, 1.0]):
         raise CalibrationError(f"{path}: K's principal point must be within {MAX_IMAGE_PX:g} px and its last "
                                "row 0, 0, 1")
@@ -201,7 +213,30 @@ class CameraMeasurement(MeasurementModel):
         if data.cameras != cameras:
             raise CalibrationError(f"{data.source}: the file holds pixels of {data.cameras} camera(s) but "
                                    f"{cameras} camera_info file(s) were given (--camera once per camera)")
-        return cls(count=data.readings.shape[1] // (2 * cameras), **options)
+        model = cls(count=data.readings.shape[1] // (2 * cameras), **options)
+        model.check_in_image(data)
+        return model
+
+    def check_in_image(self, data: MeasurementSet) -> None:
+        """Refuse a pixel outside its camera's image (beyond ``IMAGE_MARGIN_PX``): such a reading
+        is of another camera, or of a camera_info whose size is wrong; name its line and column."""
+        from ..data import DataFileError
+
+        assert data.readings is not None  # a camera file
+        pixels = data.readings.reshape(len(data), self.cameras, self.count, 2)
+        for c, intrinsics in enumerate([self.intrinsics, self.second][: self.cameras]):
+            assert intrinsics is not None
+            size = np.array([intrinsics.width, intrinsics.height], float)
+            with np.errstate(invalid="ignore"):
+                outside = (pixels[:, c] < -IMAGE_MARGIN_PX) | (pixels[:, c] > size + IMAGE_MARGIN_PX)
+            if outside.any():
+                row, target, axis = (int(i) for i in np.argwhere(outside)[0])
+                column = f"{'uv'[axis]}{target + 1}" + ("" if c == 0 else "_cam2")
+                line = data.lines[row] if data.lines else None
+                value = pixels[row, c, target, axis]
+                raise DataFileError(data.source, f"pixel {value:.6g} is outside camera {c + 1}'s image "
+                                    f"({intrinsics.width} x {intrinsics.height} px in its camera_info): "
+                                    "another camera, or the wrong image size", line, column)
 
     @property
     def instrument_layout(self) -> ParameterLayout:
