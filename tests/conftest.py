@@ -19,6 +19,12 @@ SLOW_MODULES = {
     "test_fuzz.py": "hypothesis over the reader and the API",
     "test_heldout_accuracy.py": "the stated accuracy against held-out data on twins and the UR5",
     "test_nothing_hangs.py": "signals sent to long runs",
+    "test_hostile_inputs.py": "the hostile battery: 1e308 in every column of every input kind",
+    "test_bad_input_units.py": "every unit of every instrument, through whole calibrations",
+    "test_report.py": "report pages with their figures rendered",
+    "test_viewer.py": "the 3D scene, in a browser",
+    "test_residual_gp.py": "the residual GP on the real UR5's halves and test poses",
+    "test_model_choice_clean_rows.py": "the real UR5 with blunders, at every outlier threshold",
 }
 """Test modules of the second command (``pytest -m slow``): statistical checks, matrices and
 long runs. The README's test command (``pytest -m "not slow"``) leaves them out; CI runs both."""
