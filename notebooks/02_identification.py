@@ -804,7 +804,9 @@ print(f"report written to notebooks/{page.as_posix()}: {ur5_record.n_poses} pose
       f"{ur5_record.residuals.rms_mm:.4f} mm, held-out RMS "
       f"{validate(ur5_record, valid).after['rms_mm']:.4f} mm")
 assert ur5_record.residuals.rms_mm == ur5_result.rms_residual_mm and len(ur5_record.identifiable) == 25
-assert validate(ur5_record, valid) == check  # the record validates as the written URDF did
+from_record = validate(ur5_record, valid)  # the record's model.json validates as the written URDF did
+assert from_record.before == check.before
+assert all(abs(from_record.after[k] - check.after[k]) < 1e-9 for k in check.after)  # round-off apart
 
 # %% [markdown]
 # ## Where things are
