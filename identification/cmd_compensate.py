@@ -81,19 +81,15 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
 
 
 def _complete_model(directory: Path) -> CalibratedModel | None:
-    """The complete calibrated model of ``directory`` (model.json: geometric errors and joint
-    terms) when it has one with joint terms and this version reads it (identification.model),
-    else None: a geometric model is calibrated.urdf itself, whose Jacobian is exact."""
-    import importlib
+    """The complete calibrated model of ``directory`` (model.json) when it holds more than its
+    calibrated.urdf (joint terms or a residual GP: ``CalibratedModel.beyond_geometry``), else
+    None: a geometric model is calibrated.urdf itself, whose Jacobian is exact."""
+    from .model import CalibratedModel
 
     if not (directory / "model.json").exists():
         return None
-    try:
-        model_module = importlib.import_module("identification.model")
-    except ImportError:
-        return None
-    model = model_module.CalibratedModel.load(directory)
-    return None if getattr(model, "name", "") == "geometric" else model
+    model = CalibratedModel.load(directory)
+    return model if model.beyond_geometry else None
 
 
 def register(sub: argparse._SubParsersAction) -> None:
