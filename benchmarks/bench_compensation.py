@@ -34,6 +34,7 @@ Prints the tables, then one JSON object; ``--json-out`` also writes it.
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -99,9 +100,11 @@ def main() -> None:
     lines.append(f"compensated / held-out at most {ratio:.2f} (target < 1.5); nominal / held-out at "
                  f"least {gain:.1f} (target > 10): {'met' if met else 'NOT met'}")
     reach_met = all(r["reachable"] == r["targets"] and r["ms_per_target"] <= r["budget_ms"] for r in reach)
-    lines += ["", f"{'arm':<6} {'model':<11} {'reach':>9} {'max res mm':>11} {'ms/target':>10} {'budget':>7}"]
+    lines += ["", f"{'arm':<6} {'model':<11} {'reach':>9} {'max res mm':>11} {'ms/target':>10} {'budget':>7} "
+                  f"{'ms/t parallel':>14} {'same':>5}"]
     lines += [" ".join([f"{r['arm']:<6} {r['model']:<11} {r['reachable']:>4}/{r['targets']:<4}",
-                        f"{r['max_residual_mm']:>11.1e} {r['ms_per_target']:>10.2f} {r['budget_ms']:>7.0f}"])
+                        f"{r['max_residual_mm']:>11.1e} {r['ms_per_target']:>10.2f} {r['budget_ms']:>7.0f}",
+                        f"{r['ms_per_target_parallel']:>8.2f} ({r['workers']}) {str(r['parallel_same']):>5}"])
               for r in reach]
     lines.append(f"every target reached within its budget: {'met' if reach_met else 'NOT met'}")
     emit({"environment": environment(), "rows": rows, "worst_compensated_ratio": ratio,
@@ -139,9 +142,15 @@ def reach_row(arm: str, model: str, n_targets: int) -> dict:
     started = time.perf_counter()
     result = compensate(calibrated, nominal, targets, em.lower_rad, em.upper_rad)
     seconds = time.perf_counter() - started
+    workers = os.cpu_count() or 1
+    started = time.perf_counter()
+    parallel = compensate(calibrated, nominal, targets, em.lower_rad, em.upper_rad, workers=workers)
+    parallel_seconds = time.perf_counter() - started
     residual = np.linalg.norm(positions(result.q_rad) - targets, axis=1)  # recomputed on the model
     return {"arm": arm, "model": model, "targets": n_targets, "reachable": int(result.reachable.sum()),
             "max_residual_mm": float(residual.max()), "ms_per_target": 1e3 * seconds / n_targets,
+            "workers": workers, "ms_per_target_parallel": 1e3 * parallel_seconds / n_targets,
+            "parallel_same": bool(np.array_equal(parallel.q_rad, result.q_rad)),
             "budget_ms": 5.0 if model == "geometric" else 20.0}
 
 

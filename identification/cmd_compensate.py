@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -47,7 +48,8 @@ def _cmd_compensate(args: argparse.Namespace) -> int:
     calibrated = (geometric if model is None
                   else ModelPredictor(model, geometric.n_joints, args.payload_kg, geometric=geometric))
     nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
-    result = compensate(calibrated, nominal, targets, geometric.lower_rad, geometric.upper_rad)
+    result = compensate(calibrated, nominal, targets, geometric.lower_rad, geometric.upper_rad,
+                        workers=args.workers or os.cpu_count() or 1)
     missed = np.flatnonzero(~result.reachable)
     if len(missed) and args.strict:
         i = int(missed[0])
@@ -94,7 +96,8 @@ def _complete_model(directory: Path) -> CalibratedModel | None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``compensate`` to the command line's subcommands."""
-    from .cli import FORCE_FILE, PAYLOAD_RANGE_KG, _force_arg, _in_range
+    from .cli import FORCE_FILE, PAYLOAD_RANGE_KG, _force_arg, _in_range, _whole_number
+    from .compensation import PARALLEL_FROM
 
     p = sub.add_parser("compensate", help="joint commands that reach targets on the calibrated arm")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory (report.json "
@@ -109,6 +112,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--payload-kg", type=_in_range(*PAYLOAD_RANGE_KG, "kg"), metavar="KG",
                    help="payload for a calibration with a compliance model, 0 to 1e5 (default: the "
                         "model's own)")
+    p.add_argument("--workers", type=_whole_number(1, 256), metavar="N",
+                   help="processes solving the targets, 1 to 256 (default: every core; under "
+                        f"{PARALLEL_FROM} targets always one)")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2, nothing written) when a target is not reachable, or when its "
                         "joint command is beyond the calibrated range of a joint that carries a joint term "

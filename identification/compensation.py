@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import itertools
 import logging
+import multiprocessing
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
@@ -59,7 +60,7 @@ if TYPE_CHECKING:
 
 __all__ = ["TOLERANCE_MM", "Predictor", "PinocchioPredictor", "ModelPredictor", "Compensation", "compensate",
            "grid_starts", "joint_space_starts", "StartTable", "STARTS", "refine", "reachable",
-           "record_predictor", "require_tool_point"]
+           "record_predictor", "require_tool_point", "PARALLEL_FROM"]
 
 Array = NDArray[np.float64]
 
@@ -280,11 +281,14 @@ def _reach(predictor: Predictor, target_mm: Array, starts: Array, lower: Array, 
 
 
 def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, lower_rad: Array,
-               upper_rad: Array, starts: Array | None = None, tries: int = 8) -> Compensation:
+               upper_rad: Array, starts: Array | None = None, tries: int = 8,
+               workers: int = 1) -> Compensation:
     """Commands reaching ``targets_mm`` (N, 3, instrument frame) on ``calibrated``,
     started from the inverse kinematics of ``nominal`` (module docstring). ``starts``
     default to :func:`joint_space_starts`; ``tries`` of them, those whose nominal tool is
-    nearest the target, are tried per target. Logs its progress (``identification.compensation``)."""
+    nearest the target, are tried per target. ``workers`` > 1 solves the targets in that many
+    forked processes (:data:`PARALLEL_FROM` targets or more; the same answer, target by target).
+    Logs its progress (``identification.compensation``)."""
     targets = np.asarray(targets_mm, float)
     if targets.ndim != 2 or targets.shape[1] != 3:
         raise InputShapeError("targets", "(N, 3)", targets.shape)
@@ -292,24 +296,84 @@ def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, low
     table = StartTable(nominal, joint_space_starts(lower, upper) if starts is None else starts)
     geometric = getattr(calibrated, "geometric", None)
     first: Predictor = calibrated if geometric is None else geometric
-    n = len(lower)
-    q_out, residuals = np.empty((len(targets), n)), np.empty(len(targets))
-    q_nominal = np.full((len(targets), n), np.nan)
     _log.info("compensating %d targets", len(targets))
-    for i, target in enumerate(targets):
-        order = table.nearest(target, tries)
-        q_nom, nominal_residual = _reach(nominal, target, order, lower, upper, tries)
-        if nominal_residual < TOLERANCE_MM:
-            q_nominal[i] = q_nom
-        order = np.vstack([q_nom[None], order])
-        q_out[i], residuals[i] = _reach(first, target, order, lower, upper, tries + 1)
-        _log.debug("%d of %d targets", i + 1, len(targets))
+    job = _Job(first, nominal, table, targets, lower, upper, tries)
+    q_out, residuals, q_nominal = _solve_all(job, workers)
     if geometric is not None:
         q_out, residuals = refine(calibrated, geometric, targets, q_out, lower, upper)
         for k in np.flatnonzero(residuals >= TOLERANCE_MM).tolist():  # the model alone: differences
             order = np.vstack([q_out[k][None], table.nearest(targets[k], tries)])
             q_out[k], residuals[k] = _reach(calibrated, targets[k], order, lower, upper, tries + 1)
     return Compensation(q_out, residuals, residuals < TOLERANCE_MM, q_nominal)
+
+
+PARALLEL_FROM = 64
+"""Fewer targets than this are solved in the calling process whatever ``workers`` says: a
+fork costs more than they do."""
+
+
+@dataclass(frozen=True)
+class _Job:
+    """The first stages of :func:`compensate` (nominal, then calibrated inverse kinematics),
+    for the targets ``rows`` of :meth:`solve`."""
+
+    first: Predictor
+    nominal: Predictor
+    table: StartTable
+    targets: Array
+    lower: Array
+    upper: Array
+    tries: int
+
+    def solve(self, rows: range, log: bool = True) -> tuple[Array, Array, Array]:
+        """(q (len, n), residual (len,), nominal q (len, n), NaN where unreached) for ``rows``;
+        ``log`` a debug line per target (not in a worker: the parent logs per chunk)."""
+        n = len(self.lower)
+        q_out, residuals = np.empty((len(rows), n)), np.empty(len(rows))
+        q_nominal = np.full((len(rows), n), np.nan)
+        for k, i in enumerate(rows):
+            target = self.targets[i]
+            order = self.table.nearest(target, self.tries)
+            q_nom, nominal_residual = _reach(self.nominal, target, order, self.lower, self.upper, self.tries)
+            if nominal_residual < TOLERANCE_MM:
+                q_nominal[k] = q_nom
+            order = np.vstack([q_nom[None], order])
+            q_out[k], residuals[k] = _reach(self.first, target, order, self.lower, self.upper, self.tries + 1)
+            if log:
+                _log.debug("%d of %d targets", i + 1, len(self.targets))
+        return q_out, residuals, q_nominal
+
+
+_FORKED: _Job | None = None
+"""The job that forked workers inherit (predictors hold Pinocchio models: no pickling)."""
+
+
+def _solve_forked(rows: range) -> tuple[Array, Array, Array]:
+    assert _FORKED is not None
+    return _FORKED.solve(rows, log=False)
+
+
+def _solve_all(job: _Job, workers: int) -> tuple[Array, Array, Array]:
+    """:meth:`_Job.solve` of every target, in ``workers`` forked processes when there are enough,
+    chunk by chunk (a progress line per chunk), in the targets' order."""
+    global _FORKED
+    count = len(job.targets)
+    if workers <= 1 or count < PARALLEL_FROM or "fork" not in multiprocessing.get_all_start_methods():
+        return job.solve(range(count))
+    from .workers import process_pool
+
+    chunk = max(8, -(-count // (8 * workers)))
+    chunks = [range(start, min(start + chunk, count)) for start in range(0, count, chunk)]
+    _FORKED = job
+    try:
+        with process_pool(workers, context=multiprocessing.get_context("fork")) as pool:
+            parts = []
+            for done, part in enumerate(pool.map(_solve_forked, chunks)):
+                parts.append(part)
+                _log.debug("%d of %d targets", chunks[done].stop, count)
+    finally:
+        _FORKED = None
+    return tuple(np.concatenate(column) for column in zip(*parts))  # type: ignore[return-value]
 
 
 def refine(model: Predictor, geometric: Predictor, targets_mm: Array, q_rad: Array, lower_rad: Array,

@@ -16,6 +16,7 @@ import contextlib
 import signal
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
+from multiprocessing.context import BaseContext
 
 __all__ = ["process_pool"]
 
@@ -41,11 +42,13 @@ def _end_at_once(pool: ProcessPoolExecutor) -> None:
 
 
 @contextlib.contextmanager
-def process_pool(workers: int,
-                 initializer: Callable[[], None] | None = None) -> Iterator[ProcessPoolExecutor]:
-    """A ``ProcessPoolExecutor`` of ``workers`` processes, each running ``initializer`` first,
-    shut down normally at the end of the block and at once on any exception."""
-    pool = ProcessPoolExecutor(max_workers=workers, initializer=_start, initargs=(initializer,))
+def process_pool(workers: int, initializer: Callable[[], None] | None = None,
+                 context: BaseContext | None = None) -> Iterator[ProcessPoolExecutor]:
+    """A ``ProcessPoolExecutor`` of ``workers`` processes (started by ``context``, default the
+    platform's), each running ``initializer`` first, shut down normally at the end of the
+    block and at once on any exception."""
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_start,
+                               initargs=(initializer,))
     try:
         yield pool
     except BaseException:

@@ -299,3 +299,54 @@ def test_compensate_logs_its_stage_and_each_target_for_the_progress_line(caplog)
         compensate(calibrated, nominal, _targets(3, seed=41), calibrated.lower_rad, calibrated.upper_rad)
     messages = [r.getMessage() for r in caplog.records if r.name == "identification.compensation"]
     assert messages == ["compensating 3 targets", "1 of 3 targets", "2 of 3 targets", "3 of 3 targets"]
+
+
+def test_targets_solved_in_forked_workers_get_the_same_commands_in_the_same_order():
+    """``workers`` splits the targets into chunks solved in forked processes: each target's
+    solve is the serial one, so the commands are equal bit for bit, in the targets' order."""
+    from identification.compensation import PARALLEL_FROM
+
+    calibrated, nominal = _predictors()
+    targets = _targets(PARALLEL_FROM + 11, seed=8)
+    serial = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad)
+    parallel = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad, workers=2)
+    assert serial.reachable.all()
+    np.testing.assert_array_equal(parallel.q_rad, serial.q_rad)
+    np.testing.assert_array_equal(parallel.nominal_q_rad, serial.nominal_q_rad)
+    np.testing.assert_array_equal(parallel.residual_mm, serial.residual_mm)
+
+
+@pytest.mark.slow
+def test_compensate_on_a_terminal_shows_its_stage_and_its_progress_while_workers_solve(tmp_path):
+    """On a terminal (a pseudo-terminal here) a run longer than the progress delay prints
+    ``compensating N targets`` and then a target count, while the targets are solved in
+    two worker processes; the commands written are every target's."""
+    import os
+    import pty
+
+    directory = _record().write(tmp_path / "cal")
+    targets = _targets(4000, seed=9)
+    path = tmp_path / "targets.csv"
+    path.write_text("x,y,z\n" + "".join(",".join(map(repr, t)) + "\n" for t in targets.tolist()))
+    out = tmp_path / "commands.csv"
+    leader, follower = pty.openpty()
+    command = ["compensate", str(directory), str(path), "--out", str(out), "--workers", "2"]
+    proc = subprocess.Popen([sys.executable, "-m", "identification.cli", *command], stderr=follower,
+                            stdout=subprocess.PIPE, text=True)
+    os.close(follower)
+    seen = b""
+    while True:
+        try:
+            chunk = os.read(leader, 4096)
+        except OSError:  # the command ended: the terminal is closed
+            break
+        if not chunk:
+            break
+        seen += chunk
+    stdout, _ = proc.communicate(timeout=120)
+    os.close(leader)
+    assert proc.returncode == 0, seen
+    text = seen.decode()
+    assert "ta40-calib compensate: [" in text and "compensating 4000 targets" in text, text
+    assert " of 4000 targets" in text.split("compensating 4000 targets")[1], text  # from the workers
+    assert "4000 targets, 4000 reachable" in stdout
