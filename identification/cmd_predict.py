@@ -105,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
         line = table.lines[int(beyond.rows[0])] if table.lines else int(beyond.rows[0]) + 2
         raise CalibrationError(f"{args.poses}, line {line} (the first): {beyond.message(len(table.q_rad))}; "
                                "nothing written (--strict)")
-    names, columns, what = _columns(model, table, args, Path(args.dir) / "model.json")
+    names, columns, what = _columns_in_blocks(model, table, args, Path(args.dir) / "model.json")
     lines = [f"# predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); {what}",
              ",".join([f"q{i + 1}" for i in range(em.n_joints)] + names)]
     for row in np.hstack([q_file, columns]):
@@ -119,6 +119,29 @@ def run(args: argparse.Namespace) -> int:
     else:
         print(f"wrote {out} ({len(columns)} rows, {model.name} model)")
     return 0
+
+
+BLOCK_POSES = 20_000
+"""Poses predicted together: the Jacobians and covariances of a block (tens of MB), so the
+memory does not grow with the file."""
+
+
+def _columns_in_blocks(model: CalibratedModel, table: JointTable, args: argparse.Namespace,
+                       source: Path) -> tuple[list[str], Array, str]:
+    """:func:`_columns`, :data:`BLOCK_POSES` poses at a time (every pose is predicted alone)."""
+    import dataclasses
+
+    import numpy as np
+
+    parts = []
+    for start in range(0, max(len(table.q_rad), 1), BLOCK_POSES):
+        rows = slice(start, start + BLOCK_POSES)
+        block = dataclasses.replace(table, q_rad=table.q_rad[rows],
+                                    payload_kg=None if table.payload_kg is None else table.payload_kg[rows],
+                                    lines=table.lines[rows])
+        names, columns, what = _columns(model, block, args, source)
+        parts.append(columns)
+    return names, np.concatenate(parts), what
 
 
 STD_NOTE = "std the 1-sigma position uncertainty in mm (the model's error against the true arm)"

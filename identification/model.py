@@ -388,8 +388,8 @@ class CalibratedModel:
         :meth:`bound_mm` read it."""
         q, payload = self._inputs(q_rad, payload_kg)
         jac = self.error_model.jacobian(self.x, q, columns=self.identified, payload_kg=payload)
-        jac = np.einsum("ij,njp->nip", self.rotation, jac)
-        covariance = np.einsum("nip,pq,njq->nij", jac, self.covariance, jac)
+        jac = self.rotation @ jac
+        covariance = (jac @ self.covariance) @ jac.transpose(0, 2, 1)
         if self.residual_gp is not None:  # its latent variance, the same in each coordinate
             covariance = covariance + self.residual_gp.variance_mm2(q)[:, None, None] * np.eye(3)
         return np.asarray(covariance)

@@ -35,7 +35,7 @@ __all__ = ["normal_radius_quantile"]
 
 Array = NDArray[np.float64]
 
-POLAR_NODES, AZIMUTH_NODES = 64, 16
+POLAR_NODES, AZIMUTH_NODES = 32, 16
 """Gauss-Legendre nodes in cos(polar angle) on [0, 1] and in azimuth on [0, pi/2]."""
 ANGLE_NODES = 64
 """Gauss-Legendre nodes in the angle on [0, pi/2], in two dimensions."""
@@ -78,8 +78,9 @@ def _chi2_cdf_and_density(x: Array, dimension: int) -> tuple[Array, Array]:
         return 1 - np.exp(-x / 2), np.exp(-x / 2) / 2
     from scipy import special  # imported when a bound is asked for: not with every model.json
 
-    cdf = special.erf(np.sqrt(x / 2)) - np.sqrt(2 * x / np.pi) * np.exp(-x / 2)
-    return np.asarray(cdf), np.sqrt(x / (2 * np.pi)) * np.exp(-x / 2)
+    root = np.sqrt(0.5 * x)
+    density = root * np.exp(-0.5 * x) / np.sqrt(np.pi)  # sqrt(x / (2 pi)) exp(-x / 2)
+    return np.asarray(special.erf(root) - 2 * density), density
 
 
 def _cdf_and_density(spread: Array, t: Array, dimension: int = 3) -> tuple[Array, Array]:
@@ -92,11 +93,24 @@ def _cdf_and_density(spread: Array, t: Array, dimension: int = 3) -> tuple[Array
 
 def normal_cdf_of_radius(eigenvalues: Array, radius: Array) -> Array:
     """P(|e| <= radius[v]) (N,) for e with covariance eigenvalues (N, d), d = 3 (mm^2) or 2
-    (px^2) (module docstring)."""
+    (px^2) (module docstring); :data:`BLOCK_ROWS` rows at a time."""
     eigenvalues = np.asarray(eigenvalues, float)
+    squares = np.broadcast_to(np.asarray(radius, float) ** 2, eigenvalues.shape[:1])
     dimension = eigenvalues.shape[-1]
-    spread = eigenvalues @ _rule(dimension)[0].T  # (N, M): u^T Lambda u
-    return _cdf_and_density(spread, np.asarray(radius, float) ** 2, dimension)[0]
+    out = np.empty(len(eigenvalues))
+    for rows in _blocks(len(eigenvalues)):
+        spread = eigenvalues[rows] @ _rule(dimension)[0].T  # (rows, M): u^T Lambda u
+        out[rows] = _cdf_and_density(spread, squares[rows], dimension)[0]
+    return out
+
+
+BLOCK_ROWS = 4096
+"""Rows evaluated together: the rule's M nodes make (rows, M) arrays (4096 x 1024 doubles, 32 MB),
+so the memory does not grow with the number of poses."""
+
+
+def _blocks(count: int) -> list[slice]:
+    return [slice(start, min(start + BLOCK_ROWS, count)) for start in range(0, count, BLOCK_ROWS)]
 
 
 def _chi2_quantile(probability: float, dof: Array | float) -> Array:
@@ -114,15 +128,27 @@ def normal_radius_quantile(covariance: Array, probability: float) -> Array:
                              f"not {probability!r}")
     eigenvalues = np.linalg.eigvalsh(np.asarray(covariance, float))
     eigenvalues = np.maximum(eigenvalues, 1e-12 * eigenvalues[:, -1:] + 1e-300)
+    out = np.empty(len(eigenvalues))
+    for rows in _blocks(len(eigenvalues)):
+        out[rows] = _radius_squared(eigenvalues[rows], probability)
+    return np.sqrt(out)
+
+
+def _radius_squared(eigenvalues: Array, probability: float) -> Array:
+    """r^2 (N,) of :func:`normal_radius_quantile` for eigenvalues (N, d), ascending: Newton on
+    the rows not yet within 1e-9 in probability."""
     dimension = eigenvalues.shape[-1]
     isotropic = _chi2_quantile(probability, float(dimension))
     low, high = eigenvalues[:, 0] * isotropic, eigenvalues[:, -1] * isotropic
     scale = np.sum(eigenvalues**2, axis=1) / np.sum(eigenvalues, axis=1)  # Patnaik: t ~ scale chi2_dof
     t = scale * _chi2_quantile(probability, np.sum(eigenvalues, axis=1) / scale)
     spread = eigenvalues @ _rule(dimension)[0].T
+    active = np.arange(len(t))
     for _ in range(NEWTON_STEPS):
-        cdf, density = _cdf_and_density(spread, t, dimension)
-        if np.max(np.abs(cdf - probability)) < 1e-9:
+        cdf, density = _cdf_and_density(spread[active], t[active], dimension)
+        open_ = np.abs(cdf - probability) >= 1e-9
+        if not open_.any():
             break
-        t = np.clip(t - (cdf - probability) / density, low, high)
-    return np.asarray(np.sqrt(t))
+        active, cdf, density = active[open_], cdf[open_], density[open_]
+        t[active] = np.clip(t[active] - (cdf - probability) / density, low[active], high[active])
+    return np.asarray(t)

@@ -112,3 +112,18 @@ def test_the_pixel_radius_holds_the_stated_share_of_fresh_normal_draws():
 def test_a_probability_outside_zero_one_is_refused_by_name():
     with pytest.raises(ParameterError, match="interval probability"):
         normal_radius_quantile(np.eye(3)[None], 1.5)
+
+
+def test_rows_across_blocks_get_the_radius_each_would_get_alone(monkeypatch):
+    """The quantile is computed BLOCK_ROWS rows at a time, Newton continuing only on the rows
+    not yet converged: each row's radius is the one it gets alone."""
+    import identification.radius as radius_module
+
+    rng = np.random.default_rng(3)
+    covariances = np.array([_covariance(lam, seed) for seed, lam in
+                            enumerate(rng.uniform(0.01, 1.0, (23, 3)))])
+    alone = np.array([normal_radius_quantile(c[None], 0.95)[0] for c in covariances])
+    monkeypatch.setattr(radius_module, "BLOCK_ROWS", 5)
+    np.testing.assert_allclose(normal_radius_quantile(covariances, 0.95), alone, rtol=1e-9)
+    assert radius_module.normal_cdf_of_radius(np.linalg.eigvalsh(covariances), alone) == pytest.approx(0.95,
+                                                                                                       abs=1e-8)
