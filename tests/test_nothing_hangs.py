@@ -160,6 +160,11 @@ def calibration(tmp_path_factory) -> Path:
     rows = (work / "demo" / "data" / "calibration.csv").read_text().splitlines()[2:]
     points = [",".join(row.split(",")[6:9]) for row in rows]
     (work / "targets.csv").write_text("x,y,z\n" + "\n".join(["9e4,0,0"] * 2000 + points * 125) + "\n")
+    code, _, err = run("simulate", "--poses", "100000", "--heldout", "5", "--out", work / "big")
+    assert code == 0, err
+    joints = [",".join(row.split(",")[:6]) for row in
+              (work / "big" / "calibration.csv").read_text().splitlines() if not row.startswith("#")]
+    (work / "joints.csv").write_text("\n".join(joints) + "\n")  # its header q1..q6 included
     return work / "demo" / "calibration"
 
 
@@ -169,6 +174,10 @@ LONG_RUNS = {  # each takes far longer than the second it is given
     "export-dh": ["export-dh", "{calibration}", "--configurations", "100000", "--out", "{out}.json"],
     "simulate": ["simulate", "--poses", "1000000", "--out", "{out}"],
     "demo": ["demo", "--poses", "1000000", "--out", "{out}"],
+    "calibrate": ["calibrate", "{big}", "--out", "{out}"],
+    "predict": ["predict", "{calibration}", "{joints}", "--interval", "0.95", "--out", "{out}.csv"],
+    "accuracy": ["accuracy", "--calibration", "{calibration}", "--workspace", "{joints}"],
+    "validate": ["validate", "{calibration}/calibrated.urdf", "{big}"],
 }
 
 
@@ -185,9 +194,11 @@ def _catches_sigterm(pid: int) -> bool:
 @pytest.mark.parametrize("command", sorted(LONG_RUNS))
 def test_every_long_command_answers_a_signal_and_writes_nothing(calibration, tmp_path, command, sig):
     """Signalled a second into its work (once its handlers are in place), it ends with exit
-    status 130, one line, and no output or temporary left."""
-    names = {"out": tmp_path / "out", "calibration": calibration, "targets": calibration.parent.parent /
-             "targets.csv"}
+    status 130, one line, and no output or temporary left, within a second or so (a blocking
+    LAPACK call or a worker that ignored the signal would take the whole run: tens of seconds)."""
+    work = calibration.parent.parent
+    names = {"out": tmp_path / "out", "calibration": calibration, "targets": work / "targets.csv",
+             "big": work / "big" / "calibration.csv", "joints": work / "joints.csv"}
     argv = [a.format(**names) for a in LONG_RUNS[command]]
     proc = subprocess.Popen([sys.executable, "-m", "identification.cli", *argv], stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, preexec_fn=_as_at_a_terminal)
@@ -198,7 +209,9 @@ def test_every_long_command_answers_a_signal_and_writes_nothing(calibration, tmp
         time.sleep(1.0)
         assert proc.poll() is None, proc.communicate()
         proc.send_signal(sig)
+        signalled = time.monotonic()
         _, err = proc.communicate(timeout=10)
+        answered_s = time.monotonic() - signalled
     finally:
         if proc.returncode is None:
             proc.kill()
@@ -208,3 +221,4 @@ def test_every_long_command_answers_a_signal_and_writes_nothing(calibration, tmp
     assert err.strip().splitlines()[-1].endswith("interrupted; nothing was written")
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
+    assert answered_s < 2.0  # "within a second", with a second's margin on a shared machine
