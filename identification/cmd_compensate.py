@@ -97,7 +97,6 @@ def _complete_model(directory: Path) -> CalibratedModel | None:
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``compensate`` to the command line's subcommands."""
     from .cli import FORCE_FILE, PAYLOAD_RANGE_KG, _force_arg, _in_range, _whole_number
-    from .compensation import PARALLEL_FROM
 
     p = sub.add_parser("compensate", help="joint commands that reach targets on the calibrated arm")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory (report.json "
@@ -113,8 +112,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="payload for a calibration with a compliance model, 0 to 1e5 (default: the "
                         "model's own)")
     p.add_argument("--workers", type=_whole_number(1, 256), metavar="N",
-                   help="processes solving the targets, 1 to 256 (default: every core; under "
-                        f"{PARALLEL_FROM} targets always one)")
+                   help="processes solving the targets, 1 to 256 (default: every core; a file of "
+                        "fewer than 64 targets is solved in one)")
     p.add_argument("--strict", action="store_true",
                    help="refuse (exit 2, nothing written) when a target is not reachable, or when its "
                         "joint command is beyond the calibrated range of a joint that carries a joint term "

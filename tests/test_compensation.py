@@ -311,6 +311,9 @@ def test_targets_solved_in_forked_workers_get_the_same_commands_in_the_same_orde
     serial = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad)
     parallel = compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad, workers=2)
     assert serial.reachable.all()
+    assert f"fewer than {PARALLEL_FROM} targets" in subprocess.run(  # the help's number, without importing
+        [sys.executable, "-m", "identification.cli", "compensate", "--help"], capture_output=True,
+        text=True).stdout.replace("\n", " ").replace("  ", " ").replace("  ", " ")
     np.testing.assert_array_equal(parallel.q_rad, serial.q_rad)
     np.testing.assert_array_equal(parallel.nominal_q_rad, serial.nominal_q_rad)
     np.testing.assert_array_equal(parallel.residual_mm, serial.residual_mm)
