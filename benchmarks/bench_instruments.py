@@ -33,7 +33,7 @@ tracker's 0.01 mm it is the largest error left, and the held-out RMS exceeds the
 Cramer-Rao value (ratio ~1.3). Off the axis (27 parameters, no approximation) the same
 weights give a ratio ~1: the weights match the noise.
 
-    python benchmarks/bench_instruments.py [--seeds 5] [--json-out PATH]
+    python benchmarks/bench_instruments.py [--seeds 12] [--json-out PATH]
 """
 
 from __future__ import annotations
