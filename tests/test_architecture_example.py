@@ -1,4 +1,4 @@
-"""The worked example of docs/architecture.md ("Adding a measurement model"), run as the
+"""The worked example of docs/instruments.md ("Adding a measurement model"), run as the
 doc prints it: a laser tracker's noise model (range better than angles) added to the point
 measurement, then the whole pipeline on simulated tracker data.
 
@@ -29,7 +29,7 @@ TRACKER_MM = np.array([2000.0, 500.0, 300.0])
 
 
 def _example_blocks() -> list[str]:
-    text = (REPO / "docs" / "architecture.md").read_text(encoding="utf-8")
+    text = (REPO / "docs" / "instruments.md").read_text(encoding="utf-8")
     section = text.split("## Adding a measurement model\n", 1)[1].split("\n## ", 1)[0]
     blocks = re.findall(r"```python\n(.*?)```", section, re.S)
     assert len(blocks) == 2, "the section has the model, then its use"
@@ -40,7 +40,7 @@ def _example_blocks() -> list[str]:
 def example():
     namespace: dict = {}
     before = dict(MEASUREMENT_MODELS)
-    exec(compile(_example_blocks()[0], "docs/architecture.md (model)", "exec"), namespace)
+    exec(compile(_example_blocks()[0], "docs/instruments.md (model)", "exec"), namespace)
     yield namespace
     MEASUREMENT_MODELS.clear()  # the example registers "tracker": other tests see the two built in
     MEASUREMENT_MODELS.update(before)
@@ -79,7 +79,7 @@ def test_the_pipeline_runs_the_example_and_the_stated_noise_pays_off(example):
     true_x = random_errors(em, np.random.default_rng(0))
     data = _tracker_data(model, em, true_x, em.random_configurations(150, 0), 0)
     namespace = dict(example, robot=robot, data=data)
-    exec(compile(_example_blocks()[1], "docs/architecture.md (use)", "exec"), namespace)
+    exec(compile(_example_blocks()[1], "docs/instruments.md (use)", "exec"), namespace)
     calibration, record = namespace["calibration"], namespace["record"]
 
     assert record.measurement.kind == "tracker"
