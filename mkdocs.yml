@@ -1,0 +1,35 @@
+site_name: ta40-calib
+site_description: Model-driven kinematic calibration of serial robot arms on Pinocchio
+docs_dir: docs
+site_dir: site
+theme:
+  name: material
+  features:
+    - navigation.sections
+    - content.code.copy
+markdown_extensions:
+  - tables
+  - toc:
+      permalink: true
+  - admonition
+  - pymdownx.superfences
+nav:
+  - Home: index.md
+  - Command line: cli.md
+  - From Python: python.md
+  - Data formats: data-formats.md
+  - report.json: report-json.md
+  - Instruments: instruments.md
+  - Beyond geometry: models.md
+  - Method: method.md
+  - Architecture: architecture.md
+  - Modules: modules.md
+  - Benchmarks: benchmarks.md
+  - Limitations: limitations.md
+  - Notebooks: notebooks.md
+  - Tests: testing.md
+validation:
+  omitted_files: warn
+  absolute_links: warn
+  unrecognized_links: warn
+  anchors: warn
