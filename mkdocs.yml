@@ -7,6 +7,17 @@ theme:
   features:
     - navigation.sections
     - content.code.copy
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            heading_level: 2
 markdown_extensions:
   - tables
   - toc:
@@ -17,6 +28,7 @@ nav:
   - Home: index.md
   - Command line: cli.md
   - From Python: python.md
+  - Python API: api.md
   - Data formats: data-formats.md
   - report.json: report-json.md
   - Instruments: instruments.md
