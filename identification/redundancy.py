@@ -40,11 +40,11 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.generalized_errors import ERROR_NAMES
 
+from .elimination import Elimination, absorbed_by_next, error_frames_at_zero, tool_on_axes
 from .error_model import ErrorModel
 from .measurements import MeasurementModel, measurement_model
 from .threads import single_blas_thread
@@ -61,16 +61,6 @@ __all__ = [
     "rank_difference",
     "tool_on_axes",
 ]
-
-@dataclass(frozen=True)
-class Elimination:
-    """One parameter left out, the rule that removes it, and where its effect goes."""
-
-    parameter: str
-    rule: str
-    absorbed_by: tuple[tuple[str, float], ...] = ()
-    """(parameter, coefficient): a unit of the eliminated one equals these, to first order."""
-
 
 @dataclass(frozen=True)
 class IdentifiableSet:
@@ -112,48 +102,6 @@ class IdentifiableSet:
         )
 
 
-def error_frames_at_zero(em: ErrorModel) -> list[pin.SE3]:
-    """World placements of error frames 0..n at q = 0 and zero errors, in metres."""
-    frames = em.error_frames(np.zeros(em.n_parameters), np.zeros((1, em.n_joints)))[0]
-    return [pin.SE3(f[:3, :3], f[:3, 3] * 1e-3) for f in frames]
-
-
-def _absorbed(em: ErrorModel, frames: list[pin.SE3], k: int,
-              twist: NDArray[np.float64]) -> tuple[tuple[str, float], ...]:
-    """A unit twist of frame k expressed in frame k+1's errors (first order)."""
-    k_to_next = frames[k].inverse() * frames[k + 1]
-    coeffs = k_to_next.inverse().action @ twist
-    return tuple(
-        (f"frame{k + 1}.{ERROR_NAMES[i]}", float(c))
-        for i, c in enumerate(coeffs)
-        if abs(c) > 1e-9  # below that, round-off of the frame products
-    )
-
-
-def tool_on_axes(em: ErrorModel, frames: list[pin.SE3],
-                 axis_tolerance_mm: float) -> list[tuple[int, float, float]]:
-    """The trailing joints whose axes pass through the tool point, last joint first.
-
-    Each entry is (k, height_mm, off_axis_mm) for joint k+1, whose axis is frame k's z:
-    the point's height along that axis and its distance from it. The walk stops at the
-    first joint (from the tool back) that moves the point: a prismatic joint, or a
-    revolute one whose axis misses the point by more than ``axis_tolerance_mm``. Every
-    joint after that one leaves the point where it is, so its distance from the axes
-    before it does not depend on their angles, and q = 0 serves.
-    """
-    out = []
-    tool = frames[-1].translation / 1e-3
-    for k in range(em.n_joints - 1, -1, -1):
-        if em.joint_types[k] != "revolute":
-            break
-        point = frames[k].actInv(tool * 1e-3) / 1e-3
-        off_axis_mm = float(np.hypot(point[0], point[1]))
-        if off_axis_mm > axis_tolerance_mm:
-            break
-        out.append((k, float(point[2]), off_axis_mm))
-    return out
-
-
 def analytical_elimination(
     em: ErrorModel, measurement: str | MeasurementModel = "point", axis_tolerance_mm: float = 1.0
 ) -> IdentifiableSet:
@@ -173,7 +121,7 @@ def analytical_elimination(
             twist = np.zeros(6)
             twist[ERROR_NAMES.index(err)] = 1e-3 if err.startswith("trans") else 1.0
             absorbed = [(n, c * (1e3 if em.layout[n].is_translation else 1.0))
-                        for n, c in _absorbed(em, frames, k, twist)]
+                        for n, c in absorbed_by_next(em, frames, k, twist)]
             motion = "translation along" if err.startswith("trans") else "rotation about"
             out[f"frame{k}.{err}"] = Elimination(
                 f"frame{k}.{err}",

@@ -41,13 +41,13 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..elimination import Elimination
 from ..parameters import ParameterLayout
+from ..registration import Registration
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
-    from ..estimation import Registration
-    from ..redundancy import Elimination
 
 __all__ = ["Linearization", "MeasurementModel", "masked_linearization"]
 

@@ -43,15 +43,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
+from ..elimination import Elimination
 from ..parameters import Parameter, ParameterLayout
+from ..registration import Registration
 from .base import Array, Linearization, MeasurementModel, masked_linearization
 from .reflectors import DESIGN_OFFSETS_MM, ReflectorsMeasurement, _skew
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
-    from ..estimation import Registration
-    from ..redundancy import Elimination
 
 __all__ = ["CameraIntrinsics", "CameraMeasurement", "in_view", "read_camera_info", "project"]
 
@@ -260,8 +260,6 @@ class CameraMeasurement(MeasurementModel):
         import cv2
         import pinocchio as pin
 
-        from ..estimation import Registration
-
         placements = em.placements(np.zeros(em.n_parameters), data.q_rad)
         offsets = np.zeros((self.count, 3))
         model = placements[:, None, :3, 3] + np.einsum("nij,kj->nki", placements[:, :3, :3], offsets)
@@ -334,8 +332,6 @@ class CameraMeasurement(MeasurementModel):
 
     def _design_registration(self, em: ErrorModel) -> Registration:
         """A camera 2.5 m from the base, looking at it along -x (optical z towards the arm)."""
-        from ..estimation import Registration
-
         return Registration(self._design_registration_rotation(), np.array([0.0, 0.0, 2500.0]))
 
     def _design_instrument(self) -> Array:

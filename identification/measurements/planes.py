@@ -31,15 +31,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError
 
+from ..elimination import Elimination, absorbed_by_next, error_frames_at_zero
 from ..parameters import Parameter, ParameterLayout
+from ..registration import Registration
 from .base import Array, Linearization, MeasurementModel
 from .point import PointMeasurement
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
-    from ..estimation import Registration
-    from ..redundancy import Elimination
 
 __all__ = ["PlanesMeasurement", "DESIGN_NORMALS", "touch_planes"]
 
@@ -143,8 +143,6 @@ class PlanesMeasurement(MeasurementModel):
         return np.zeros((len(data), 1))
 
     def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
-        from ..estimation import Registration
-
         return Registration(np.eye(3), np.zeros(3))  # no instrument frame: the robot's root frame
 
     def plane_index(self, data: MeasurementSet) -> NDArray[np.intp]:
@@ -215,8 +213,6 @@ class PlanesMeasurement(MeasurementModel):
     def structural_eliminations(self, em: ErrorModel, axis_tolerance_mm: float) -> list[Elimination]:
         from ta40_pin.generalized_errors import ERROR_NAMES
 
-        from ..redundancy import Elimination, _absorbed, error_frames_at_zero
-
         rule = ("planes replace the instrument frame: a rigid motion of the whole arm moves every touch "
                 "point as the inverse motion of every plane does, so the plane parameters absorb it")
         out = [Elimination(f"frame0.{err}", rule) for err in ERROR_NAMES]
@@ -231,7 +227,7 @@ class PlanesMeasurement(MeasurementModel):
             twist = np.zeros(6)
             twist[ERROR_NAMES.index(err)] = 1e-3 if err.startswith("trans") else 1.0
             terms = [(name, abs(c) * (1e3 if name.split(".")[1].startswith("trans") else 1.0))
-                     for name, c in _absorbed(em, frames, 0, twist)]
+                     for name, c in absorbed_by_next(em, frames, 0, twist)]
             candidates = [(c, name) for name, c in terms if name.split(".")[1].startswith(err[:3])
                           and name.split(".")[1] not in own and name not in taken]
             if candidates:
@@ -251,8 +247,6 @@ class PlanesMeasurement(MeasurementModel):
         together scales every residual (zero at a touch), so one length is kept at nominal: the
         kept translation that carries most of a uniform scale of the arm (least squares of
         d p / d scale = p over random poses on the kept translations and frame 0's)."""
-        from ..redundancy import Elimination
-
         chain = set()
         for k, kind in enumerate(em.joint_types):
             moved = ("trans_z", "rot_z") if kind == "revolute" else ("trans_x", "trans_y", "trans_z", "rot_z")

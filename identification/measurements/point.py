@@ -21,14 +21,14 @@ from typing import TYPE_CHECKING, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ..elimination import Elimination, error_frames_at_zero, tool_on_axes
+from ..registration import Registration, register_points
 from .base import Array, Linearization, MeasurementModel
 from .noise import TrackerNoise
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
-    from ..estimation import Registration
-    from ..redundancy import Elimination
 
 __all__ = ["PointMeasurement"]
 
@@ -53,8 +53,6 @@ class PointMeasurement(MeasurementModel):
         return data.positions_mm
 
     def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
-        from ..estimation import register_points
-
         return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
@@ -70,8 +68,6 @@ class PointMeasurement(MeasurementModel):
         return em.jacobian(np.zeros(em.n_parameters), q_rad, columns=columns)
 
     def structural_eliminations(self, em: ErrorModel, axis_tolerance_mm: float) -> list[Elimination]:
-        from ..redundancy import Elimination, error_frames_at_zero, tool_on_axes
-
         n = em.n_joints
         out = [Elimination(f"frame{n}.{err}", "position-only measurement: a rotation of the tool frame "
                            "about its origin does not move the measured point")

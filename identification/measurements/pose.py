@@ -27,12 +27,12 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike
 
+from ..registration import Registration, register_points
 from .base import Array, Linearization, MeasurementModel
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
-    from ..estimation import Registration
 
 __all__ = ["PoseMeasurement", "DEFAULT_POSITION_NOISE_MM", "DEFAULT_ROTATION_NOISE_RAD"]
 
@@ -74,8 +74,6 @@ class PoseMeasurement(MeasurementModel):
         return np.hstack([data.positions_mm, logs.reshape(len(rotations), 3)])
 
     def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
-        from ..estimation import register_points
-
         return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,

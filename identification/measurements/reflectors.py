@@ -29,15 +29,15 @@ from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
+from ..elimination import Elimination
 from ..parameters import Parameter, ParameterLayout
+from ..registration import Registration, register_points
 from .base import Array, Linearization, MeasurementModel, masked_linearization
 from .noise import TrackerNoise
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
-    from ..estimation import Registration
-    from ..redundancy import Elimination
 
 __all__ = ["ReflectorsMeasurement", "DESIGN_OFFSETS_MM"]
 
@@ -95,8 +95,6 @@ class ReflectorsMeasurement(MeasurementModel):
         """Registration and offsets of the nominal model, alternating: Kabsch on every seen
         reflector at the current offsets, then the offsets by linear least squares
         (R_tool o_j = R_i^T (m_j - t_i) - p_tool), from offsets 0 (the flange itself)."""
-        from ..estimation import register_points
-
         placements = em.placements(np.zeros(em.n_parameters), data.q_rad)
         rotation, origin = placements[:, :3, :3], placements[:, :3, 3]
         measured = self.observations(data).reshape(len(data), self.count, 3)
@@ -174,8 +172,6 @@ class ReflectorsMeasurement(MeasurementModel):
 
     def structural_eliminations(self, em: ErrorModel, axis_tolerance_mm: float) -> list[Elimination]:
         from ta40_pin.generalized_errors import ERROR_NAMES
-
-        from ..redundancy import Elimination
 
         n = em.n_joints
         rule = ("reflector offsets: a rigid motion of the tool frame moves every reflector as a change "
