@@ -522,10 +522,6 @@ class CalibratedModel:
             return np.zeros_like(q)
         return self.error_model.joint_corrections(self.x, q, payload)
 
-    def corrected_joint_offsets(self, q_rad: Any, payload_kg: Any = None) -> Array:
-        """The same as :meth:`joint_corrections` (the name joint compensation calls)."""
-        return self.joint_corrections(q_rad, payload_kg)
-
 
 def read_scatter(content: Any, path: Path) -> float | None:
     """model.json's ``scatter_mm``: a positive number, or None."""

@@ -169,6 +169,3 @@ class ParameterVector:
         """The 6 generalized errors of frame k (mm, rad), in ERROR_NAMES order."""
         start = self.layout.index(f"frame{k}.{ERROR_NAMES[0]}")
         return self.values[start: start + 6]
-
-    def as_dict(self) -> dict[str, float]:
-        return {name: float(v) for name, v in zip(self.layout.names, self.values)}

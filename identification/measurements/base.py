@@ -110,11 +110,6 @@ class MeasurementModel(ABC):
         tests (none by default)."""
         return np.zeros((len(q_rad), self.rows, 0))
 
-    def instrument_frame_moves(self) -> bool:
-        """Whether a registration maps the robot's root into the instrument's frame (points,
-        poses, a camera); planes have none: they are placed in the robot's root frame."""
-        return True
-
     @abstractmethod
     def observations(self, data: MeasurementSet) -> Array:
         """The measured values (N, rows); NaN where not seen."""
