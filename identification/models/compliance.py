@@ -23,9 +23,10 @@ of a per cent, far below what a compliance of a few per cent of the deflection h
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -35,11 +36,13 @@ from ta40_pin.dynamics import gravity_torques, lumped_mass_model
 from ta40_pin.errors import ParameterError
 
 from ..parameters import Parameter
+from .term import JointTerm, TermBasis, register_term
 
 if TYPE_CHECKING:
     from ..error_model import ErrorModel
 
-__all__ = ["MASS_SOURCES", "GravityCompliance", "Payload", "ComplianceBasis", "chain_mass_kg"]
+__all__ = ["MASS_SOURCES", "GravityCompliance", "Payload", "ComplianceBasis", "chain_mass_kg",
+           "mass_settings_json", "mass_settings_from_json"]
 
 Array = NDArray[np.float64]
 
@@ -67,8 +70,24 @@ class Payload:
         object.__setattr__(self, "com_m", com)
 
 
+def mass_settings_json(masses: str, lumped_masses_kg: tuple[float, ...] | None,
+                       payload: Payload) -> dict[str, Any]:
+    """The masses and payload of a compliance term as JSON values (model.json)."""
+    lumped = None if lumped_masses_kg is None else list(lumped_masses_kg)
+    return {"masses": masses, "lumped_masses_kg": lumped,
+            "payload": {"mass_kg": payload.mass_kg, "com_m": list(payload.com_m)}}
+
+
+def mass_settings_from_json(value: Mapping[str, Any]) -> tuple[str, tuple[float, ...] | None, Payload]:
+    """(masses, lumped_masses_kg, payload) of :func:`mass_settings_json`'s values."""
+    lumped = value["lumped_masses_kg"]
+    payload = Payload(float(value["payload"]["mass_kg"]), tuple(map(float, value["payload"]["com_m"])))
+    return value["masses"], None if lumped is None else tuple(lumped), payload
+
+
+@register_term
 @dataclass(frozen=True)
-class GravityCompliance:
+class GravityCompliance(JointTerm):
     """One compliance per chain joint against its gravity torque (module docstring)."""
 
     masses: str = "auto"
@@ -86,7 +105,7 @@ class GravityCompliance:
                 raise ParameterError(f"lumped masses must be finite numbers of kg >= 0, got {masses}")
             object.__setattr__(self, "lumped_masses_kg", masses)
 
-    name = "compliance"
+    kind: ClassVar[str] = "compliance"
 
     def resolved(self, em: ErrorModel) -> GravityCompliance:
         """The same term with ``masses`` decided (``auto`` -> ``urdf`` or ``lumped``) and the
@@ -104,6 +123,13 @@ class GravityCompliance:
     def bind(self, em: ErrorModel) -> ComplianceBasis:
         return ComplianceBasis(self.resolved(em), em)
 
+    def to_json(self) -> dict[str, Any]:
+        return mass_settings_json(self.masses, self.lumped_masses_kg, self.payload)
+
+    @classmethod
+    def from_json(cls, value: Mapping[str, Any]) -> GravityCompliance:
+        return cls(*mass_settings_from_json(value))
+
 
 def chain_mass_kg(em: ErrorModel) -> float:
     """Total mass of the URDF inertias of the chain's links (0 for most calibration URDFs)."""
@@ -111,13 +137,11 @@ def chain_mass_kg(em: ErrorModel) -> float:
 
 
 @dataclass(frozen=True, eq=False)
-class ComplianceBasis:
+class ComplianceBasis(TermBasis):
     """The compliance term bound to one chain: its parameters and its basis."""
 
     spec: GravityCompliance
     em: ErrorModel
-
-    acts_on: ClassVar[str] = "joints"
 
     @cached_property
     def parameters(self) -> tuple[Parameter, ...]:

@@ -19,9 +19,10 @@ cross-validation keeps it out.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -29,6 +30,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import ParameterError
 
 from ..parameters import Parameter
+from .term import JointTerm, TermBasis, register_term
 
 if TYPE_CHECKING:
     from ..error_model import ErrorModel
@@ -41,8 +43,9 @@ DIFFERENTIAL_PAIRS = ((1, 2), (2, 1), (4, 5), (5, 4))
 """(corrected joint i, driving joint j), 0-based chain indices: joints 2-3 and 5-6."""
 
 
+@register_term
 @dataclass(frozen=True)
-class JointCouplings:
+class JointCouplings(JointTerm):
     """dq_i = k_ij q_j for each (i, j) of ``pairs`` (0-based chain joints)."""
 
     pairs: tuple[tuple[int, int], ...] = DIFFERENTIAL_PAIRS
@@ -52,17 +55,21 @@ class JointCouplings:
             raise ParameterError(f"couplings are pairs (i, j) of two different joints (0-based), got "
                                  f"{self.pairs!r}")
 
-    name = "couplings"
-
-    def resolved(self, em: ErrorModel) -> JointCouplings:
-        return self
+    kind: ClassVar[str] = "couplings"
 
     def bind(self, em: ErrorModel) -> CouplingBasis:
         return CouplingBasis(self, em)
 
+    def to_json(self) -> dict[str, Any]:
+        return {"pairs": [list(p) for p in self.pairs]}
+
+    @classmethod
+    def from_json(cls, value: Mapping[str, Any]) -> JointCouplings:
+        return cls(tuple((int(i), int(j)) for i, j in value["pairs"]))
+
 
 @dataclass(frozen=True, eq=False)
-class CouplingBasis:
+class CouplingBasis(TermBasis):
     spec: JointCouplings
     em: ErrorModel
 

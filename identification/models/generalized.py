@@ -23,9 +23,10 @@ the joint terms (a few tens of microseconds a pose more).
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -34,7 +35,14 @@ from numpy.typing import NDArray
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 from ..parameters import Parameter
-from .compliance import ComplianceBasis, GravityCompliance, Payload
+from .compliance import (
+    ComplianceBasis,
+    GravityCompliance,
+    Payload,
+    mass_settings_from_json,
+    mass_settings_json,
+)
+from .term import JointTerm, TermBasis, register_term
 
 if TYPE_CHECKING:
     from ..error_model import ErrorModel
@@ -47,15 +55,16 @@ WRENCH_NAMES = ("fx", "fy", "fz", "mx", "my", "mz")
 """The wrench's components: force (N), then moment (N m), in the error frame's axes."""
 
 
+@register_term
 @dataclass(frozen=True)
-class GeneralizedCompliance:
+class GeneralizedCompliance(JointTerm):
     """Frame errors linear in the transmitted wrench, frames 0 .. n-1 (module docstring)."""
 
     masses: str = "auto"
     lumped_masses_kg: tuple[float, ...] | None = None
     payload: Payload = field(default_factory=Payload)
 
-    name: ClassVar[str] = "generalized"
+    kind: ClassVar[str] = "generalized"
 
     def resolved(self, em: ErrorModel) -> GeneralizedCompliance:
         masses = GravityCompliance(self.masses, self.lumped_masses_kg, self.payload).resolved(em)
@@ -64,6 +73,13 @@ class GeneralizedCompliance:
     def bind(self, em: ErrorModel) -> GeneralizedBasis:
         return GeneralizedBasis(self.resolved(em), em)
 
+    def to_json(self) -> dict[str, Any]:
+        return mass_settings_json(self.masses, self.lumped_masses_kg, self.payload)
+
+    @classmethod
+    def from_json(cls, value: Mapping[str, Any]) -> GeneralizedCompliance:
+        return cls(*mass_settings_from_json(value))
+
 
 def _unit(error: str, wrench: str) -> str:
     length = "mm" if error.startswith("trans") else "rad"
@@ -71,7 +87,7 @@ def _unit(error: str, wrench: str) -> str:
 
 
 @dataclass(frozen=True, eq=False)
-class GeneralizedBasis:
+class GeneralizedBasis(TermBasis):
     """The term bound to a chain: its 36 n parameters and, per pose, the frame errors per
     unit of each (``frame_basis``)."""
 

@@ -14,9 +14,10 @@ parameter.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,6 +25,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import ParameterError
 
 from ..parameters import Parameter
+from .term import JointTerm, TermBasis, register_term
 
 if TYPE_CHECKING:
     from ..error_model import ErrorModel
@@ -33,8 +35,9 @@ __all__ = ["JointHarmonics", "HarmonicBasis"]
 Array = NDArray[np.float64]
 
 
+@register_term
 @dataclass(frozen=True)
-class JointHarmonics:
+class JointHarmonics(JointTerm):
     """Harmonics 1 .. ``order`` of every revolute joint's angle."""
 
     order: int = 2
@@ -43,17 +46,21 @@ class JointHarmonics:
         if self.order not in (1, 2, 3):
             raise ParameterError(f"the harmonic order must be 1, 2 or 3, got {self.order}")
 
-    name = "harmonics"
-
-    def resolved(self, em: ErrorModel) -> JointHarmonics:
-        return self
+    kind: ClassVar[str] = "harmonics"
 
     def bind(self, em: ErrorModel) -> HarmonicBasis:
         return HarmonicBasis(self, em)
 
+    def to_json(self) -> dict[str, Any]:
+        return {"order": self.order}
+
+    @classmethod
+    def from_json(cls, value: Mapping[str, Any]) -> JointHarmonics:
+        return cls(int(value["order"]))
+
 
 @dataclass(frozen=True, eq=False)
-class HarmonicBasis:
+class HarmonicBasis(TermBasis):
     spec: JointHarmonics
     em: ErrorModel
 

@@ -9,7 +9,9 @@ with B the (n, m) basis of each term (:mod:`.compliance`: gravity torques on the
 diagonal; :mod:`.harmonics`: sin(k q_i), cos(k q_i)). The parameter vector is the
 6(n+1) generalized errors, then theta, in one layout
 (:mod:`identification.parameters`: ``joint2.compliance`` in rad/Nm, ``joint1.sin1`` in
-rad), so one fit identifies them all, with one covariance.
+rad), so one fit identifies them all, with one covariance. Every term implements the
+contract of :mod:`.term` (its basis, what it acts on, its JSON) and is read from
+model.json by the kind it registered.
 
 Jacobian: d(tool)/d(theta) = J_q(x, q') B(q), J_q the tool's derivative with respect
 to the joints on the augmented model, from the same ``computeFrameJacobian`` call that
@@ -38,21 +40,16 @@ from ta40_pin.robot import Robot
 from ..error_model import ErrorModel
 from ..parameters import ParameterLayout, geometric_layout
 from ..redundancy import IdentifiableSet, dependent_columns
-from .compliance import ComplianceBasis, GravityCompliance, Payload
-from .couplings import CouplingBasis, JointCouplings
-from .generalized import GeneralizedBasis, GeneralizedCompliance
-from .harmonics import HarmonicBasis, JointHarmonics
+from .compliance import GravityCompliance, Payload
+from .couplings import JointCouplings
+from .generalized import GeneralizedCompliance
+from .harmonics import JointHarmonics
+from .term import JointTerm, TermBasis, term_class
 
 __all__ = ["MODELS", "NonGeometricModel", "error_model_for", "model_terms", "nongeometric_elimination",
            "terms_from_json", "terms_to_json", "DEPENDENCE_RTOL"]
 
 Array = NDArray[np.float64]
-
-
-Term = GravityCompliance | JointHarmonics | GeneralizedCompliance | JointCouplings
-"""A term's specification: frozen, chain-independent, what model.json records."""
-Basis = ComplianceBasis | HarmonicBasis | GeneralizedBasis | CouplingBasis
-"""A term bound to a chain: its ``parameters`` and ``basis(q_rad, payload_kg)``."""
 
 
 MODELS = ("geometric", "compliance", "harmonic1", "harmonic", "full", "coupled")
@@ -66,10 +63,10 @@ generalized compliance (:mod:`.generalized`), 36 parameters a joint, for compari
 
 
 def model_terms(name: str, payload: Payload | None = None, masses: str = "auto",
-                lumped_masses_kg: tuple[float, ...] | None = None) -> tuple[Term, ...]:
+                lumped_masses_kg: tuple[float, ...] | None = None) -> tuple[JointTerm, ...]:
     """The joint terms of the model ``name`` (one of :data:`MODELS`)."""
     compliance = GravityCompliance(masses, lumped_masses_kg, payload or Payload())
-    terms: dict[str, tuple[Term, ...]] = {
+    terms: dict[str, tuple[JointTerm, ...]] = {
         "geometric": (),
         "compliance": (compliance,),
         "harmonic1": (JointHarmonics(1),),
@@ -84,44 +81,22 @@ def model_terms(name: str, payload: Payload | None = None, masses: str = "auto",
     return terms[name]
 
 
-def terms_to_json(terms: tuple[Term, ...]) -> list[dict[str, Any]]:
-    """The terms as JSON values (model.json, report.json): each its kind and settings."""
-    out: list[dict[str, Any]] = []
-    for t in terms:
-        if isinstance(t, GravityCompliance):
-            out.append({"kind": "compliance", "masses": t.masses,
-                        "lumped_masses_kg": None if t.lumped_masses_kg is None else list(t.lumped_masses_kg),
-                        "payload": {"mass_kg": t.payload.mass_kg, "com_m": list(t.payload.com_m)}})
-        elif isinstance(t, GeneralizedCompliance):
-            out.append({"kind": "generalized", "masses": t.masses,
-                        "lumped_masses_kg": None if t.lumped_masses_kg is None else list(t.lumped_masses_kg),
-                        "payload": {"mass_kg": t.payload.mass_kg, "com_m": list(t.payload.com_m)}})
-        elif isinstance(t, JointCouplings):
-            out.append({"kind": "couplings", "pairs": [list(p) for p in t.pairs]})
-        else:
-            out.append({"kind": "harmonics", "order": t.order})
-    return out
+def terms_to_json(terms: tuple[JointTerm, ...]) -> list[dict[str, Any]]:
+    """The terms as JSON values (model.json, report.json): each its kind, then its settings
+    (:meth:`~.term.JointTerm.to_json`)."""
+    return [{"kind": t.kind, **t.to_json()} for t in terms]
 
 
-def terms_from_json(values: Any, where: str) -> tuple[Term, ...]:
-    """The terms of :func:`terms_to_json`; a :class:`ParameterError` names ``where`` and the
-    entry that is wrong."""
+def terms_from_json(values: Any, where: str) -> tuple[JointTerm, ...]:
+    """The terms of :func:`terms_to_json`, each read by the class registered for its kind
+    (:func:`~.term.register_term`); a :class:`ParameterError` names ``where`` and the entry
+    that is wrong."""
     if not isinstance(values, list):
         raise ParameterError(f"{where}: 'terms' must be a list")
-    out: list[Term] = []
+    out: list[JointTerm] = []
     for i, v in enumerate(values):
         try:
-            if v["kind"] in ("compliance", "generalized"):
-                masses = v["lumped_masses_kg"]
-                payload = Payload(float(v["payload"]["mass_kg"]), tuple(map(float, v["payload"]["com_m"])))
-                kind = GravityCompliance if v["kind"] == "compliance" else GeneralizedCompliance
-                out.append(kind(v["masses"], None if masses is None else tuple(masses), payload))
-            elif v["kind"] == "harmonics":
-                out.append(JointHarmonics(int(v["order"])))
-            elif v["kind"] == "couplings":
-                out.append(JointCouplings(tuple((int(i), int(j)) for i, j in v["pairs"])))
-            else:
-                raise ParameterError(f"unknown kind {v['kind']!r}")
+            out.append(term_class(v["kind"]).from_json(v))
         except (KeyError, TypeError, ValueError, ParameterError) as err:
             raise ParameterError(f"{where}: terms[{i}] is not a joint term ({err.__class__.__name__}: "
                                  f"{err})") from err
@@ -140,7 +115,7 @@ def error_model_for(robot: Robot, name: str = "geometric", payload: Payload | No
 class NonGeometricModel(ErrorModel):
     """Generalized errors and joint-angle terms on the chain of ``robot`` (module docstring)."""
 
-    terms: tuple[Term, ...] = ()
+    terms: tuple[JointTerm, ...] = ()
 
     @cached_property
     def geometric(self) -> ErrorModel:
@@ -148,12 +123,12 @@ class NonGeometricModel(ErrorModel):
         return ErrorModel(self.robot)
 
     @cached_property
-    def resolved_terms(self) -> tuple[Term, ...]:
+    def resolved_terms(self) -> tuple[JointTerm, ...]:
         """The terms with every choice made for this chain (masses), as model.json has them."""
         return tuple(t.resolved(self) for t in self.terms)
 
     @cached_property
-    def _bases(self) -> tuple[Basis, ...]:
+    def _bases(self) -> tuple[TermBasis, ...]:
         return tuple(t.bind(self) for t in self.terms)
 
     @property
@@ -183,7 +158,7 @@ class NonGeometricModel(ErrorModel):
     @cached_property
     def has_frame_terms(self) -> bool:
         """Whether a term changes the frames' errors with the pose (a generalized compliance)."""
-        return any(getattr(b, "acts_on", "joints") == "frames" for b in self._bases)
+        return any(b.acts_on == "frames" for b in self._bases)
 
     def basis(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """B(q, payload): (N, n_joints, m), the joint corrections per unit of each term
@@ -198,9 +173,7 @@ class NonGeometricModel(ErrorModel):
         columns for a joint term)."""
         q, _ = check_configurations(q_rad, self.n_joints)
         payload = _payload(payload_kg, len(q))
-        parts = [b.frame_basis(q, payload) if isinstance(b, GeneralizedBasis)
-                 else np.zeros((len(q), self.n_geometric, len(b.parameters))) for b in self._bases]
-        return np.concatenate(parts, axis=2)
+        return np.concatenate([b.frame_basis(q, payload) for b in self._bases], axis=2)
 
     def joint_corrections(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None
                           ) -> Array:
