@@ -41,13 +41,13 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ..elimination import Elimination
 from ..parameters import ParameterLayout
+from ..registration import Registration
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
-    from ..estimation import Registration
-    from ..redundancy import Elimination
 
 __all__ = ["Linearization", "MeasurementModel", "masked_linearization"]
 
@@ -109,11 +109,6 @@ class MeasurementModel(ABC):
         """(N, rows, n_inst) Jacobian of the instrument parameters at nominal values, for rank
         tests (none by default)."""
         return np.zeros((len(q_rad), self.rows, 0))
-
-    def instrument_frame_moves(self) -> bool:
-        """Whether a registration maps the robot's root into the instrument's frame (points,
-        poses, a camera); planes have none: they are placed in the robot's root frame."""
-        return True
 
     @abstractmethod
     def observations(self, data: MeasurementSet) -> Array:
