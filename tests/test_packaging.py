@@ -19,8 +19,8 @@ DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": 
                 "sklearn": "scikit-learn"}
 """Import name -> distribution, where they differ."""
 NOTEBOOK_ONLY = {"ipython": "viewer.inline_html runs inside a notebook, whose kernel is IPython"}
-OPTIONAL = {"dask": "cluster"}
-"""Imported only by an optional feature (rehearse --scheduler): declared in this extra instead."""
+OPTIONAL = {"dask": "cluster", "rosbags": "ros"}
+"""Imported only by an optional feature (rehearse --scheduler, import-bag): declared in this extra instead."""
 TYPE_CHECKING_ONLY = {
     "typing-extensions": "Unpack (typing.Unpack from Python 3.11) under TYPE_CHECKING: mypy reads it, "
                          "and mypy depends on it",

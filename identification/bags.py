@@ -1,0 +1,435 @@
+"""ROS bags to a measurement CSV (``ta40-calib import-bag``).
+
+A bag recorded on the robot holds the arm's ``sensor_msgs/JointState`` and an instrument's
+``geometry_msgs/PointStamped``, ``PoseStamped``, ``TransformStamped`` or ``/tf``
+(``tf2_msgs/TFMessage``, one child frame picked). The import keeps the windows where the
+arm stands still (every chain joint slower than ``still_rad_s`` for ``settle_s``), pairs
+each measurement in a window with the joint state at its stamp (linear interpolation
+between the two joint states around it), and writes one CSV row per window: the mean of
+its samples, their count and their scatter (sample standard deviation per coordinate, mm).
+
+Units: ROS is in metres (REP 103); the CSV is in mm, joint columns in rad (a prismatic
+joint's in mm, as :func:`identification.data.format_measurements` writes it). Times are
+header stamps; the measurement topic's clock may be offset from the joints' (a tracker's
+own computer): the offset is estimated from the median of header stamp minus bag receive
+time on each topic, or given. Nothing is dropped silently: every message not used is
+counted with its reason (:class:`BagImport`).
+
+The CSV reader has no per-row noise column today: each row's sample count and scatter are
+written as comment lines (``# window,...``) before the header, which
+:func:`identification.data.read_measurements` skips. ``rosbags`` (the ``ros`` extra) is
+imported only when a bag is read.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import logging
+from collections import Counter
+from collections.abc import Iterable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import CalibrationError, ParameterError
+
+if TYPE_CHECKING:
+    from ta40_pin.robot import Robot
+
+__all__ = ["BagError", "BagTopicError", "BagJointError", "BagFrameError", "NoWindowError",
+           "BagImport", "import_bag", "still_windows", "DEFAULT_STILL_RAD_S", "DEFAULT_SETTLE_S"]
+
+log = logging.getLogger(__name__)
+
+DEFAULT_STILL_RAD_S = 0.002
+"""Joint speed (rad/s; m/s for a prismatic joint) below which the arm stands still."""
+DEFAULT_SETTLE_S = 0.5
+"""How long the arm must stand still before its measurements are used, s."""
+GAP_PERIODS = 5.0
+"""A gap between joint states longer than this many median periods: the arm is not known there."""
+
+JOINT_TYPE = "sensor_msgs/JointState"
+MEASUREMENT_TYPES = {
+    "geometry_msgs/PointStamped": "point",
+    "geometry_msgs/PoseStamped": "pose",
+    "geometry_msgs/TransformStamped": "pose",
+    "tf2_msgs/TFMessage": "pose",
+}
+"""Measurement message types and the CSV kind each gives."""
+
+MOVING, NOT_SETTLED, NO_JOINTS = "arm moving", "arm not yet settled", "no joint state at its stamp"
+
+
+class BagError(CalibrationError):
+    """A bag that cannot be imported, named."""
+
+    def __init__(self, bag: str | Path, message: str):
+        self.bag = str(bag)
+        super().__init__(f"{bag}: {message}")
+
+
+class BagTopicError(BagError):
+    """A topic the bag does not hold, or of the wrong type; lists what the bag holds."""
+
+    def __init__(self, bag: str | Path, topic: str, problem: str, available: dict[str, str]):
+        self.topic, self.available = topic, dict(available)
+        held = ", ".join(f"{name} ({kind})" for name, kind in sorted(available.items())) or "no topics"
+        super().__init__(bag, f"topic {topic} {problem}; the bag holds {held}")
+
+
+class BagJointError(BagError):
+    """Chain joints the joint states never name; lists the names found."""
+
+    def __init__(self, bag: str | Path, topic: str, missing: Sequence[str], found: Iterable[str]):
+        self.topic, self.missing, self.found = topic, tuple(missing), tuple(sorted(set(found)))
+        super().__init__(bag, f"{topic} never names the chain's joint(s) {', '.join(self.missing)}; "
+                         f"it names {', '.join(self.found) or 'no joints'}")
+
+
+class BagFrameError(BagError):
+    """A child frame to pick that the transforms do not hold, or none picked among several."""
+
+    def __init__(self, bag: str | Path, topic: str, frame: str | None, available: Iterable[str]):
+        self.topic, self.frame, self.available = topic, frame, tuple(sorted(set(available)))
+        what = (f"has no transform to child frame {frame!r}" if frame else
+                "holds several child frames: pick one with --child-frame")
+        super().__init__(bag, f"{topic} {what}; its child frames are {', '.join(self.available) or 'none'}")
+
+
+class NoWindowError(BagError):
+    """No window where the arm stood still holds a measurement."""
+
+
+@dataclass(frozen=True)
+class _Series:
+    """Stamped samples of one topic: times (s, on the topic's clock), values, receive times (s)."""
+
+    t_s: NDArray[np.float64]
+    values: NDArray[np.float64]
+    received_s: NDArray[np.float64]
+
+    def clock_minus_receive_s(self) -> float:
+        return float(np.median(self.t_s - self.received_s)) if len(self.t_s) else 0.0
+
+
+@dataclass(frozen=True)
+class Windows:
+    """The still windows of a joint trajectory: settled spans (start, end) in s, and stops too short."""
+
+    spans: tuple[tuple[float, float], ...]
+    short_stops: int
+
+
+@dataclass(frozen=True)
+class BagImport:
+    """What an import read, kept and left out."""
+
+    out: Path
+    kind: str
+    """The CSV's measurement kind: ``point`` or ``pose``."""
+    rows: int
+    samples: tuple[int, ...]
+    """Measurements averaged in each row."""
+    scatter_mm: NDArray[np.float64]
+    """(rows, 3) sample standard deviation per coordinate, mm (NaN for a single sample)."""
+    clock_offset_s: float
+    """Measurement clock minus joint clock, s: what was subtracted from the measurement stamps."""
+    estimated_offset_s: float
+    offset_given: bool
+    windows_dropped: dict[str, int] = field(default_factory=dict)
+    unused: dict[tuple[str, str], int] = field(default_factory=dict)
+    """(topic, reason) -> messages (or /tf transforms) not used."""
+    topics: dict[str, str] = field(default_factory=dict)
+    """Every topic in the bag, with its type."""
+
+    def summary(self) -> list[str]:
+        """Lines for a person (the CLI prints them)."""
+        lines = [f"wrote {self.out}: {self.rows} {self.kind} rows from {sum(self.samples)} measurements "
+                 f"({min(self.samples)} to {max(self.samples)} per window)"]
+        how = "given" if self.offset_given else "estimated from header stamps vs receive times"
+        lines.append(f"clock offset, measurement minus joints: {self.clock_offset_s:+.6f} s ({how}; "
+                     f"estimate {self.estimated_offset_s:+.6f} s)")
+        dropped = ", ".join(f"{n} {why}" for why, n in sorted(self.windows_dropped.items()) if n)
+        lines.append(f"windows dropped: {dropped or 'none'}")
+        for (topic, why), n in sorted(self.unused.items()):
+            lines.append(f"not used: {n} on {topic} ({why})")
+        return lines
+
+
+def _plain_type(msgtype: str) -> str:
+    return msgtype.replace("/msg/", "/")
+
+
+def _stamp_s(header: Any, received_ns: int) -> float:
+    """A header's stamp in s; the receive time when the stamp was never set (zero)."""
+    ns = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    return (ns if ns else received_ns) * 1e-9
+
+
+def _topic(reader: Any, bag: Path, topic: str, allowed: Iterable[str]) -> tuple[list[Any], str]:
+    """The connections of ``topic`` and its type, refused with what the bag holds."""
+    available = {name: _plain_type(info.msgtype or "?") for name, info in reader.topics.items()}
+    if topic not in available:
+        raise BagTopicError(bag, topic, "is not in the bag", available)
+    allowed = tuple(allowed)
+    if available[topic] not in allowed:
+        raise BagTopicError(bag, topic, f"is a {available[topic]}, not a {' or '.join(allowed)}", available)
+    return [c for c in reader.connections if c.topic == topic], available[topic]
+
+
+def _read_joints(reader: Any, bag: Path, topic: str, names: Sequence[str],
+                 unused: Counter[tuple[str, str]]) -> _Series:
+    """The chain's joint positions (rad, or m) in chain order, by name, sorted by stamp."""
+    connections, _ = _topic(reader, bag, topic, (JOINT_TYPE,))
+    found: set[str] = set()
+    rows: list[tuple[float, float, list[float]]] = []
+    for connection, received_ns, raw in reader.messages(connections=connections):
+        msg = reader.deserialize(raw, connection.msgtype)
+        index = {name: i for i, name in enumerate(msg.name)}
+        found.update(index)
+        if len(msg.position) != len(msg.name):
+            unused[topic, "positions do not match the names"] += 1
+        elif any(name not in index for name in names):
+            unused[topic, "a chain joint is missing"] += 1
+        else:
+            rows.append((_stamp_s(msg.header, received_ns), received_ns * 1e-9,
+                         [float(msg.position[index[name]]) for name in names]))
+    if not rows:
+        raise BagJointError(bag, topic, [n for n in names if n not in found] or list(names), found)
+    rows.sort(key=lambda row: row[0])
+    return _Series(np.array([r[0] for r in rows]), np.array([r[2] for r in rows]),
+                   np.array([r[1] for r in rows]))
+
+
+def _transforms(msg: Any, msgtype: str) -> list[tuple[Any, str | None, Any, Any]]:
+    """(header, child frame, translation or point, rotation or None) of a measurement message."""
+    if msgtype == "geometry_msgs/PointStamped":
+        return [(msg.header, None, msg.point, None)]
+    if msgtype == "geometry_msgs/PoseStamped":
+        return [(msg.header, None, msg.pose.position, msg.pose.orientation)]
+    stamped = [msg] if msgtype == "geometry_msgs/TransformStamped" else list(msg.transforms)
+    return [(t.header, t.child_frame_id.lstrip("/"), t.transform.translation, t.transform.rotation)
+            for t in stamped]
+
+
+def _read_measurements(reader: Any, bag: Path, topic: str, child_frame: str | None,
+                       unused: Counter[tuple[str, str]]) -> tuple[_Series, str]:
+    """Positions (mm, from ROS's m) and, for a pose, quaternions (x, y, z, w), sorted by stamp."""
+    connections, msgtype = _topic(reader, bag, topic, MEASUREMENT_TYPES)
+    wanted = None if child_frame is None else child_frame.lstrip("/")
+    frames: Counter[str] = Counter()
+    rows: list[tuple[float, float, str | None, list[float]]] = []
+    for connection, received_ns, raw in reader.messages(connections=connections):
+        for header, child, p, r in _transforms(reader.deserialize(raw, connection.msgtype), msgtype):
+            frames[child or ""] += 1
+            values = [1000.0 * p.x, 1000.0 * p.y, 1000.0 * p.z] + ([] if r is None else [r.x, r.y, r.z, r.w])
+            rows.append((_stamp_s(header, received_ns), received_ns * 1e-9, child, values))
+    named = [f for f in frames if f]
+    if (wanted is None and len(named) > 1) or (wanted is not None and named and wanted not in named):
+        raise BagFrameError(bag, topic, wanted, named)
+    kept = [row for row in rows if wanted is None or row[2] in (None, wanted)]
+    for frame, n in frames.items():
+        if wanted is not None and frame and frame != wanted:
+            unused[topic, f"child frame {frame}, not {wanted}"] += n
+    kept.sort(key=lambda row: row[0])
+    series = _Series(np.array([r[0] for r in kept]), np.array([r[3] for r in kept]).reshape(len(kept), -1),
+                     np.array([r[1] for r in kept]))
+    return series, MEASUREMENT_TYPES[msgtype]
+
+
+def still_windows(t_s: NDArray[np.float64], q: NDArray[np.float64], still_rad_s: float,
+                  settle_s: float) -> Windows:
+    """The spans where every joint has been slower than ``still_rad_s`` for ``settle_s``.
+
+    A run of still intervals between joint states (a gap longer than :data:`GAP_PERIODS`
+    median periods ends it) that lasts ``settle_s`` gives the span from ``settle_s`` after
+    its start to its end; a shorter run is a stop that never settled.
+    """
+    if len(t_s) < 2:
+        return Windows((), 0)
+    dt = np.diff(t_s)
+    gap = GAP_PERIODS * float(np.median(dt))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed = np.max(np.abs(np.diff(q, axis=0)), axis=1) / dt
+    still = (speed < still_rad_s) & (dt <= gap) & (dt > 0)
+    spans, short, start = [], 0, None
+    for i, is_still in enumerate(np.r_[still, False]):
+        if is_still and start is None:
+            start = t_s[i]
+        elif not is_still and start is not None:
+            end = t_s[i]
+            if end - start >= settle_s:
+                spans.append((float(start + settle_s), float(end)))
+            else:
+                short += 1
+            start = None
+    return Windows(tuple(spans), short)
+
+
+def _why_unused(t: float, joints: _Series, still_rad_s: float) -> str:
+    """Why a measurement at ``t`` (joint clock) lies in no settled span."""
+    i = int(np.searchsorted(joints.t_s, t))
+    if i == 0 or i == len(joints.t_s):
+        return NO_JOINTS
+    dt = joints.t_s[i] - joints.t_s[i - 1]
+    if dt > GAP_PERIODS * float(np.median(np.diff(joints.t_s))):
+        return NO_JOINTS
+    speed = float(np.max(np.abs(joints.values[i] - joints.values[i - 1]))) / dt
+    return MOVING if speed >= still_rad_s else NOT_SETTLED
+
+
+def _window_of(t: NDArray[np.float64], spans: Sequence[tuple[float, float]]) -> NDArray[np.intp]:
+    """Index of the span holding each time, -1 for none."""
+    if not spans:
+        return np.full(len(t), -1)
+    starts, ends = np.array(spans).T
+    k = np.searchsorted(starts, t, side="right") - 1
+    inside = (k >= 0) & (t <= ends[np.clip(k, 0, None)])
+    return np.where(inside, k, -1)
+
+
+def _dropped_stretches(t: NDArray[np.float64], reasons: list[str], window: NDArray[np.intp],
+                       settle_s: float) -> Counter[str]:
+    """Windows dropped for measurements outside every settled span: each stretch of them (no
+    settled span between, no gap over ``settle_s``) is one window, named by its commonest reason."""
+    dropped: Counter[str] = Counter()
+    stretch: list[str] = []
+    previous = None
+    for ti, why, k in zip(t, reasons, window):
+        if k >= 0 or (previous is not None and ti - previous > settle_s):
+            if stretch:
+                dropped[_WINDOW_REASON[Counter(stretch).most_common(1)[0][0]]] += 1
+            stretch, previous = [], None
+        if k < 0:
+            stretch.append(why)
+            previous = ti
+    if stretch:
+        dropped[_WINDOW_REASON[Counter(stretch).most_common(1)[0][0]]] += 1
+    return dropped
+
+
+_WINDOW_REASON = {MOVING: "never settled", NOT_SETTLED: "never settled", NO_JOINTS: "joints missing"}
+
+
+def _mean_quaternion(quats: NDArray[np.float64]) -> NDArray[np.float64]:
+    """The normalised mean of unit quaternions turned to one hemisphere (close samples)."""
+    signs = np.where(quats @ quats[0] < 0, -1.0, 1.0)
+    mean = (quats * signs[:, None]).mean(axis=0)
+    return mean / np.linalg.norm(mean)
+
+
+def _average(joints: _Series, measured: _Series, t: NDArray[np.float64], window: NDArray[np.intp],
+             kept: Sequence[int]) -> tuple[NDArray[np.float64], NDArray[np.float64], list[int],
+                                           NDArray[np.float64]]:
+    """Per kept window: mean joints at the measurement stamps, mean measurement, count, scatter (mm)."""
+    q_rows, m_rows, counts, scatter = [], [], [], []
+    for k in kept:
+        members = np.flatnonzero(window == k)
+        q = np.stack([np.interp(t[members], joints.t_s, joints.values[:, j])
+                      for j in range(joints.values.shape[1])], axis=1)
+        values = measured.values[members]
+        q_rows.append(q.mean(axis=0))
+        mean = values.mean(axis=0)
+        if values.shape[1] == 7:
+            mean[3:] = _mean_quaternion(values[:, 3:])
+        m_rows.append(mean)
+        counts.append(len(members))
+        scatter.append(values[:, :3].std(axis=0, ddof=1) if len(members) > 1 else np.full(3, np.nan))
+    return np.array(q_rows), np.array(m_rows), counts, np.array(scatter)
+
+
+def _csv_text(bag: Path, joints_topic: str, measurement_topic: str, names: Sequence[str],
+              joint_types: Sequence[str], q: NDArray[np.float64], measured: NDArray[np.float64],
+              counts: Sequence[int], scatter: NDArray[np.float64]) -> str:
+    from .data import format_measurements
+
+    comment = [f"imported from {bag}: joints {joints_topic} ({', '.join(names)}), "
+               f"measurements {measurement_topic}; m converted to mm",
+               "window,samples,std_x_mm,std_y_mm,std_z_mm: per data row, the samples averaged and "
+               "their standard deviation per coordinate",
+               "window,samples,std_x_mm,std_y_mm,std_z_mm"]
+    comment += [f"{i + 1},{n},{s[0]:.6g},{s[1]:.6g},{s[2]:.6g}"
+                for i, (n, s) in enumerate(zip(counts, scatter))]
+    quats = measured[:, 3:] if measured.shape[1] == 7 else None
+    return format_measurements(q, measured[:, :3], "\n".join(comment), joint_types, quats)
+
+
+def import_bag(bag: str | Path, joints_topic: str, measurement_topic: str, robot: Robot, out: str | Path,
+               child_frame: str | None = None, still_rad_s: float = DEFAULT_STILL_RAD_S,
+               settle_s: float = DEFAULT_SETTLE_S, clock_offset_s: float | None = None,
+               position_only: bool = False, force: bool = False) -> BagImport:
+    """Read ``bag`` (a ROS 2 bag directory, sqlite3 or mcap, or a ROS 1 ``.bag``) and write
+    ``out``, a CSV that :func:`identification.data.read_measurements` reads (module docstring).
+
+    ``clock_offset_s``: the measurement clock minus the joints' clock, s (None: estimated).
+    ``position_only``: write points from pose messages (their orientation left out).
+    """
+    from .error_model import ErrorModel
+    from .outputs import check_output_file, write_output_file
+
+    if not still_rad_s > 0 or not settle_s >= 0:
+        raise ParameterError(f"still_rad_s must be > 0 and settle_s >= 0, got {still_rad_s}, {settle_s}")
+    bag = Path(bag)
+    inputs = (bag, robot.source)
+    check_output_file(out, inputs, force)
+    em = ErrorModel(robot)
+    unused: Counter[tuple[str, str]] = Counter()
+    with _open(bag) as reader:
+        topics = {name: _plain_type(info.msgtype or "?") for name, info in reader.topics.items()}
+        _topic(reader, bag, joints_topic, (JOINT_TYPE,))  # both refused before any is read
+        _topic(reader, bag, measurement_topic, MEASUREMENT_TYPES)
+        joints = _read_joints(reader, bag, joints_topic, em.joint_names, unused)
+        measured, kind = _read_measurements(reader, bag, measurement_topic, child_frame, unused)
+        for name, info in reader.topics.items():
+            if name not in (joints_topic, measurement_topic) and info.msgcount:
+                unused[name, "not asked for"] += info.msgcount
+    estimated = measured.clock_minus_receive_s() - joints.clock_minus_receive_s()
+    offset = estimated if clock_offset_s is None else float(clock_offset_s)
+    t = measured.t_s - offset
+    windows = still_windows(joints.t_s, joints.values, still_rad_s, settle_s)
+    window = _window_of(t, windows.spans)
+    reasons = [_why_unused(ti, joints, still_rad_s) if k < 0 else "" for ti, k in zip(t, window)]
+    for why in reasons:
+        if why:
+            unused[measurement_topic, why] += 1
+    dropped = _dropped_stretches(t, reasons, window, settle_s)
+    kept = sorted(set(window[window >= 0].tolist()))
+    dropped["no measurement in it"] += len(windows.spans) - len(kept)
+    dropped["never settled"] += 0
+    if not kept:
+        raise NoWindowError(bag, f"no window where the arm stood still (below {still_rad_s:g} rad/s for "
+                            f"{settle_s:g} s) holds a measurement of {measurement_topic}: "
+                            f"{len(windows.spans)} still windows, {len(t)} measurements")
+    q, values, counts, scatter = _average(joints, measured, t, window, kept)
+    if position_only:
+        values, kind = values[:, :3], "point"
+    text = _csv_text(bag, joints_topic, measurement_topic, em.joint_names, em.joint_types, q, values,
+                     counts, scatter)
+    written = write_output_file(out, text, inputs, force)
+    log.info("imported %d windows from %s", len(kept), bag)
+    return BagImport(written, kind, len(kept), tuple(counts), scatter, offset, estimated,
+                     clock_offset_s is not None, dict(dropped), dict(unused), topics)
+
+
+@contextlib.contextmanager
+def _open(bag: Path) -> Iterator[Any]:
+    """An open :class:`rosbags.highlevel.AnyReader` on ``bag`` (its errors as :class:`BagError`)."""
+    try:
+        from rosbags.highlevel import AnyReader, AnyReaderError
+        from rosbags.typesys import Stores, get_typestore
+    except ImportError as err:
+        raise BagError(bag, "reading a bag needs rosbags: pip install 'ta40-calib[ros]'") from err
+    if not bag.exists():
+        raise BagError(bag, "no such bag (a ROS 2 bag directory or a ROS 1 .bag file)")
+    try:
+        reader = AnyReader([bag], default_typestore=get_typestore(Stores.ROS2_HUMBLE))
+        reader.open()
+    except (AnyReaderError, OSError, ValueError) as err:
+        raise BagError(bag, f"cannot be read as a ROS bag: {err}") from err
+    try:
+        yield reader
+    finally:
+        reader.close()

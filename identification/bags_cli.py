@@ -1,0 +1,69 @@
+"""``ta40-calib import-bag BAG --joints TOPIC --measurement TOPIC --out data.csv``: a ROS bag
+to a measurement CSV (:mod:`identification.bags`)."""
+
+from __future__ import annotations
+
+import argparse
+
+from .bags import DEFAULT_SETTLE_S, DEFAULT_STILL_RAD_S
+
+__all__ = ["register", "run"]
+
+
+def run(args: argparse.Namespace) -> int:
+    """Import the bag, print what was kept and what was left out (with why)."""
+    from .bags import import_bag
+    from .workflow import load_robot
+
+    robot = load_robot(args.urdf, args.tool_frame)
+    result = import_bag(args.bag, args.joints, args.measurement, robot, args.out,
+                        child_frame=args.child_frame, still_rad_s=args.still_rad_s,
+                        settle_s=args.settle_s, clock_offset_s=args.clock_offset_s,
+                        position_only=args.position_only, force=args.force)
+    print("\n".join(result.summary()))
+    return 0
+
+
+def _positive(text: str) -> float:
+    value = float(text)
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
+    return value
+
+
+def _seconds(text: str) -> float:
+    value = float(text)
+    if not abs(value) < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a finite number of seconds, got {text}")
+    return value
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``import-bag`` to the command line's subcommands."""
+    p = sub.add_parser("import-bag", help="a ROS 1 or ROS 2 bag (joint states and an instrument's "
+                                          "points or poses) to a measurement CSV")
+    p.add_argument("bag", help="a ROS 2 bag directory (sqlite3 or mcap) or a ROS 1 .bag file")
+    p.add_argument("--joints", required=True, metavar="TOPIC", help="the sensor_msgs/JointState topic")
+    p.add_argument("--measurement", required=True, metavar="TOPIC",
+                   help="a geometry_msgs PointStamped, PoseStamped or TransformStamped topic, or /tf")
+    p.add_argument("--child-frame", metavar="FRAME",
+                   help="the child frame of the transforms to use (/tf, or several in one topic)")
+    p.add_argument("--urdf", help="the robot's URDF (default: the bundled TA-40); its chain's joint "
+                                  "names are looked up in the joint states")
+    p.add_argument("--tool-frame", help="the measured frame of the URDF (default: tool)")
+    p.add_argument("--out", required=True, help="the CSV to write (data.csv)")
+    p.add_argument("--still-rad-s", type=_positive, default=DEFAULT_STILL_RAD_S, metavar="RAD_S",
+                   help=f"joint speed below which the arm stands still, rad/s (m/s for a prismatic "
+                        f"joint; default {DEFAULT_STILL_RAD_S:g})")
+    p.add_argument("--settle-s", type=_positive, default=DEFAULT_SETTLE_S, metavar="S",
+                   help=f"how long the arm stands still before its measurements count, s "
+                        f"(default {DEFAULT_SETTLE_S:g})")
+    p.add_argument("--clock-offset-s", type=_seconds, metavar="S",
+                   help="the measurement topic's clock minus the joints', s (default: estimated from "
+                        "header stamps against the bag's receive times)")
+    p.add_argument("--position-only", action="store_true",
+                   help="write points from pose messages (leave their orientation out)")
+    p.add_argument("--force", action="store_true",
+                   help="replace --out if a regular file is there (never an input, a link, a device, "
+                        "a package file)")
+    p.set_defaults(run=run)
