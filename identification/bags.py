@@ -85,8 +85,9 @@ class BagJointError(BagError):
 
     def __init__(self, bag: str | Path, topic: str, missing: Sequence[str], found: Iterable[str]):
         self.topic, self.missing, self.found = topic, tuple(missing), tuple(sorted(set(found)))
-        super().__init__(bag, f"{topic} never names the chain's joint(s) {', '.join(self.missing)}; "
-                         f"it names {', '.join(self.found) or 'no joints'}")
+        what = (f"never names the chain's joint(s) {', '.join(self.missing)}" if self.missing else
+                "has no message that names every joint of the chain")
+        super().__init__(bag, f"{topic} {what}; it names {', '.join(self.found) or 'no joints'}")
 
 
 class BagFrameError(BagError):
@@ -198,7 +199,7 @@ def _read_joints(reader: Any, bag: Path, topic: str, names: Sequence[str],
             rows.append((_stamp_s(msg.header, received_ns), received_ns * 1e-9,
                          [float(msg.position[index[name]]) for name in names]))
     if not rows:
-        raise BagJointError(bag, topic, [n for n in names if n not in found] or list(names), found)
+        raise BagJointError(bag, topic, [n for n in names if n not in found], found)
     rows.sort(key=lambda row: row[0])
     return _Series(np.array([r[0] for r in rows]), np.array([r[2] for r in rows]),
                    np.array([r[1] for r in rows]))
@@ -221,12 +222,12 @@ def _read_measurements(reader: Any, bag: Path, topic: str, child_frame: str | No
     connections, msgtype = _topic(reader, bag, topic, MEASUREMENT_TYPES)
     wanted = None if child_frame is None else child_frame.lstrip("/")
     frames: Counter[str] = Counter()
-    rows: list[tuple[float, float, str | None, list[float]]] = []
+    rows: list[tuple[float, float, str | None, str, list[float]]] = []
     for connection, received_ns, raw in reader.messages(connections=connections):
         for header, child, p, r in _transforms(reader.deserialize(raw, connection.msgtype), msgtype):
             frames[child or ""] += 1
             values = [1000.0 * p.x, 1000.0 * p.y, 1000.0 * p.z] + ([] if r is None else [r.x, r.y, r.z, r.w])
-            rows.append((_stamp_s(header, received_ns), received_ns * 1e-9, child, values))
+            rows.append((_stamp_s(header, received_ns), received_ns * 1e-9, child, header.frame_id, values))
     named = [f for f in frames if f]
     if (wanted is None and len(named) > 1) or (wanted is not None and named and wanted not in named):
         raise BagFrameError(bag, topic, wanted, named)
@@ -234,8 +235,13 @@ def _read_measurements(reader: Any, bag: Path, topic: str, child_frame: str | No
     for frame, n in frames.items():
         if wanted is not None and frame and frame != wanted:
             unused[topic, f"child frame {frame}, not {wanted}"] += n
+    parents = sorted({row[3].lstrip("/") for row in kept})
+    if len(parents) > 1:
+        raise BagError(bag, f"{topic} measures in several frames ({', '.join(parents)}): one instrument "
+                       "frame per import (pick a child frame, or split the topic)")
     kept.sort(key=lambda row: row[0])
-    series = _Series(np.array([r[0] for r in kept]), np.array([r[3] for r in kept]).reshape(len(kept), -1),
+    width = 3 if MEASUREMENT_TYPES[msgtype] == "point" else 7
+    series = _Series(np.array([r[0] for r in kept]), np.array([r[4] for r in kept]).reshape(len(kept), width),
                      np.array([r[1] for r in kept]))
     return series, MEASUREMENT_TYPES[msgtype]
 
@@ -311,7 +317,18 @@ def _dropped_stretches(t: NDArray[np.float64], reasons: list[str], window: NDArr
     return dropped
 
 
-_WINDOW_REASON = {MOVING: "never settled", NOT_SETTLED: "never settled", NO_JOINTS: "joints missing"}
+_WINDOW_REASON = {MOVING: "never settled", NOT_SETTLED: "never settled", NO_JOINTS: "joints missing",
+                  "": "no measurement in it"}
+"""Why a window is dropped, by the reason its measurements were left out."""
+
+
+def _check_quaternions(bag: Path, topic: str, xyzw: NDArray[np.float64]) -> None:
+    """Refuse orientations that are not unit quaternions (an unset one is all zeros)."""
+    norm = np.linalg.norm(xyzw, axis=1)
+    bad = np.flatnonzero(~(np.abs(norm - 1.0) < 1e-3))
+    if bad.size:
+        raise BagError(bag, f"{bad.size} orientations on {topic} are not unit quaternions (norm "
+                       f"{norm[bad[0]]:.3g}: unset?); --position-only imports their positions alone")
 
 
 def _mean_quaternion(quats: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -377,32 +394,26 @@ def import_bag(bag: str | Path, joints_topic: str, measurement_topic: str, robot
     check_output_file(out, inputs, force)
     em = ErrorModel(robot)
     unused: Counter[tuple[str, str]] = Counter()
-    with _open(bag) as reader:
-        topics = {name: _plain_type(info.msgtype or "?") for name, info in reader.topics.items()}
-        _topic(reader, bag, joints_topic, (JOINT_TYPE,))  # both refused before any is read
-        _topic(reader, bag, measurement_topic, MEASUREMENT_TYPES)
-        joints = _read_joints(reader, bag, joints_topic, em.joint_names, unused)
-        measured, kind = _read_measurements(reader, bag, measurement_topic, child_frame, unused)
-        for name, info in reader.topics.items():
-            if name not in (joints_topic, measurement_topic) and info.msgcount:
-                unused[name, "not asked for"] += info.msgcount
+    topics, joints, measured, kind = _read_bag(bag, joints_topic, measurement_topic, em.joint_names,
+                                               child_frame, unused)
     estimated = measured.clock_minus_receive_s() - joints.clock_minus_receive_s()
     offset = estimated if clock_offset_s is None else float(clock_offset_s)
     t = measured.t_s - offset
     windows = still_windows(joints.t_s, joints.values, still_rad_s, settle_s)
     window = _window_of(t, windows.spans)
     reasons = [_why_unused(ti, joints, still_rad_s) if k < 0 else "" for ti, k in zip(t, window)]
-    for why in reasons:
-        if why:
-            unused[measurement_topic, why] += 1
-    dropped = _dropped_stretches(t, reasons, window, settle_s)
+    unused.update((measurement_topic, why) for why in reasons if why)
+    dropped = dict.fromkeys(_WINDOW_REASON.values(), 0) | _dropped_stretches(t, reasons, window, settle_s)
     kept = sorted(set(window[window >= 0].tolist()))
-    dropped["no measurement in it"] += len(windows.spans) - len(kept)
-    dropped["never settled"] += 0
+    dropped["no measurement in it"] = len(windows.spans) - len(kept)
     if not kept:
+        why = ", ".join(f"{n} {reason}" for (topic, reason), n in sorted(unused.items())
+                        if topic == measurement_topic) or "none"
         raise NoWindowError(bag, f"no window where the arm stood still (below {still_rad_s:g} rad/s for "
                             f"{settle_s:g} s) holds a measurement of {measurement_topic}: "
-                            f"{len(windows.spans)} still windows, {len(t)} measurements")
+                            f"{len(windows.spans)} still windows; measurements left out: {why}")
+    if measured.values.shape[1] == 7 and not position_only:
+        _check_quaternions(bag, measurement_topic, measured.values[window >= 0, 3:])
     q, values, counts, scatter = _average(joints, measured, t, window, kept)
     if position_only:
         values, kind = values[:, :3], "point"
@@ -412,6 +423,23 @@ def import_bag(bag: str | Path, joints_topic: str, measurement_topic: str, robot
     log.info("imported %d windows from %s", len(kept), bag)
     return BagImport(written, kind, len(kept), tuple(counts), scatter, offset, estimated,
                      clock_offset_s is not None, dict(dropped), dict(unused), topics)
+
+
+def _read_bag(bag: Path, joints_topic: str, measurement_topic: str, names: Sequence[str],
+              child_frame: str | None, unused: Counter[tuple[str, str]]) -> tuple[dict[str, str], _Series,
+                                                                               _Series, str]:
+    """The bag's topics with their types, its joint states and measurements, and the CSV kind;
+    messages on the other topics counted in ``unused``."""
+    with _open(bag) as reader:
+        topics = {name: _plain_type(info.msgtype or "?") for name, info in reader.topics.items()}
+        _topic(reader, bag, joints_topic, (JOINT_TYPE,))  # both refused before any is read
+        _topic(reader, bag, measurement_topic, MEASUREMENT_TYPES)
+        joints = _read_joints(reader, bag, joints_topic, names, unused)
+        measured, kind = _read_measurements(reader, bag, measurement_topic, child_frame, unused)
+        for name, info in reader.topics.items():
+            if name not in (joints_topic, measurement_topic) and info.msgcount:
+                unused[name, "not asked for"] += info.msgcount
+    return topics, joints, measured, kind
 
 
 @contextlib.contextmanager

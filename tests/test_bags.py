@@ -18,12 +18,14 @@ from identification.bags import (  # noqa: E402
     BagFrameError,
     BagJointError,
     BagTopicError,
+    NoWindowError,
     import_bag,
     still_windows,
 )
 from identification.bags_cli import register  # noqa: E402
 from identification.data import read_measurements  # noqa: E402
 from identification.error_model import ErrorModel  # noqa: E402
+from identification.outputs import OutputExistsError, OutputLocationError  # noqa: E402
 from identification.simulation import simulate  # noqa: E402
 from identification.workflow import calibrate_measurements, load_robot  # noqa: E402
 
@@ -33,7 +35,7 @@ NOISE_MM = 0.05
 SAMPLES = 7
 OFFSET_S = 0.3
 """The tracker's clock runs this far ahead of the arm's."""
-JOINT_HZ, MOVE_S, DWELL_S, REST_S, T0_S = 50.0, 0.8, 1.4, 1.0, 1000.0
+JOINT_HZ, MOVE_S, DWELL_S, REST_S, T0_S = 25.0, 0.8, 1.4, 1.0, 1000.0
 RESTLESS = 5
 """The pose where the arm never settles (it oscillates, up to 0.02 rad/s, through its dwell)."""
 SHORT = 7
@@ -295,3 +297,19 @@ def test_the_command_imports_a_bag_and_prints_what_it_left_out(ros2_bag, tmp_pat
     assert f"wrote {out}: {POSES - 1} pose rows" in printed
     assert "not used: 280 on /tracker/point (not asked for)" in printed
     assert "windows dropped: 1 joints missing, 1 never settled, 1 no measurement in it" in printed
+
+
+def test_a_bag_with_no_settled_measurement_is_refused_saying_why_the_measurements_were_left_out(
+        ros2_bag, robot, tmp_path):
+    with pytest.raises(NoWindowError, match=r"0 still windows; measurements left out: .*arm not yet settled"):
+        import_bag(ros2_bag, "/joint_states", "/tracker/point", robot, tmp_path / "data.csv", settle_s=100.0)
+    assert not (tmp_path / "data.csv").exists()
+
+
+def test_the_output_follows_the_one_output_policy(ros2_bag, robot, tmp_path):
+    (tmp_path / "data.csv").write_text("mine")
+    with pytest.raises(OutputExistsError):
+        import_bag(ros2_bag, "/joint_states", "/tracker/point", robot, tmp_path / "data.csv")
+    with pytest.raises(OutputLocationError, match="an input of this command"):
+        import_bag(ros2_bag, "/joint_states", "/tracker/point", robot, ros2_bag / "data.csv")
+    assert (tmp_path / "data.csv").read_text() == "mine"
