@@ -145,6 +145,8 @@ class BagImport:
     """(topic, reason) -> messages (or /tf transforms) not used."""
     topics: dict[str, str] = field(default_factory=dict)
     """Every topic in the bag, with its type."""
+    unstamped: dict[str, int] = field(default_factory=dict)
+    """Topic -> messages whose header stamp was unset (zero): their receive time stood in."""
 
     def summary(self) -> list[str]:
         """Lines for a person (the CLI prints them)."""
@@ -157,6 +159,8 @@ class BagImport:
         lines.append(f"windows dropped: {dropped or 'none'}")
         for (topic, why), n in sorted(self.unused.items()):
             lines.append(f"not used: {n} on {topic} ({why})")
+        for topic, n in sorted(self.unstamped.items()):
+            lines.append(f"header stamp unset on {n} messages of {topic}: their receive times used")
         return lines
 
 
@@ -164,9 +168,11 @@ def _plain_type(msgtype: str) -> str:
     return msgtype.replace("/msg/", "/")
 
 
-def _stamp_s(header: Any, received_ns: int) -> float:
-    """A header's stamp in s; the receive time when the stamp was never set (zero)."""
+def _stamp_s(header: Any, received_ns: int, topic: str, unstamped: Counter[str]) -> float:
+    """A header's stamp in s; the receive time when the stamp was never set (zero), counted."""
     ns = int(header.stamp.sec) * 1_000_000_000 + int(header.stamp.nanosec)
+    if not ns:
+        unstamped[topic] += 1
     return (ns if ns else received_ns) * 1e-9
 
 
@@ -182,7 +188,7 @@ def _topic(reader: Any, bag: Path, topic: str, allowed: Iterable[str]) -> tuple[
 
 
 def _read_joints(reader: Any, bag: Path, topic: str, names: Sequence[str],
-                 unused: Counter[tuple[str, str]]) -> _Series:
+                 unused: Counter[tuple[str, str]], unstamped: Counter[str]) -> _Series:
     """The chain's joint positions (rad, or m) in chain order, by name, sorted by stamp."""
     connections, _ = _topic(reader, bag, topic, (JOINT_TYPE,))
     found: set[str] = set()
@@ -196,7 +202,7 @@ def _read_joints(reader: Any, bag: Path, topic: str, names: Sequence[str],
         elif any(name not in index for name in names):
             unused[topic, "a chain joint is missing"] += 1
         else:
-            rows.append((_stamp_s(msg.header, received_ns), received_ns * 1e-9,
+            rows.append((_stamp_s(msg.header, received_ns, topic, unstamped), received_ns * 1e-9,
                          [float(msg.position[index[name]]) for name in names]))
     if not rows:
         raise BagJointError(bag, topic, [n for n in names if n not in found], found)
@@ -217,7 +223,7 @@ def _transforms(msg: Any, msgtype: str) -> list[tuple[Any, str | None, Any, Any]
 
 
 def _read_measurements(reader: Any, bag: Path, topic: str, child_frame: str | None,
-                       unused: Counter[tuple[str, str]]) -> tuple[_Series, str]:
+                       unused: Counter[tuple[str, str]], unstamped: Counter[str]) -> tuple[_Series, str]:
     """Positions (mm, from ROS's m) and, for a pose, quaternions (x, y, z, w), sorted by stamp."""
     connections, msgtype = _topic(reader, bag, topic, MEASUREMENT_TYPES)
     wanted = None if child_frame is None else child_frame.lstrip("/")
@@ -227,7 +233,8 @@ def _read_measurements(reader: Any, bag: Path, topic: str, child_frame: str | No
         for header, child, p, r in _transforms(reader.deserialize(raw, connection.msgtype), msgtype):
             frames[child or ""] += 1
             values = [1000.0 * p.x, 1000.0 * p.y, 1000.0 * p.z] + ([] if r is None else [r.x, r.y, r.z, r.w])
-            rows.append((_stamp_s(header, received_ns), received_ns * 1e-9, child, header.frame_id, values))
+            stamp_s = _stamp_s(header, received_ns, topic, unstamped)
+            rows.append((stamp_s, received_ns * 1e-9, child, header.frame_id, values))
     named = [f for f in frames if f]
     if (wanted is None and len(named) > 1) or (wanted is not None and named and wanted not in named):
         raise BagFrameError(bag, topic, wanted, named)
@@ -394,8 +401,9 @@ def import_bag(bag: str | Path, joints_topic: str, measurement_topic: str, robot
     check_output_file(out, inputs, force)
     em = ErrorModel(robot)
     unused: Counter[tuple[str, str]] = Counter()
+    unstamped: Counter[str] = Counter()
     topics, joints, measured, kind = _read_bag(bag, joints_topic, measurement_topic, em.joint_names,
-                                               child_frame, unused)
+                                               child_frame, unused, unstamped)
     estimated = measured.clock_minus_receive_s() - joints.clock_minus_receive_s()
     offset = estimated if clock_offset_s is None else float(clock_offset_s)
     t = measured.t_s - offset
@@ -422,20 +430,20 @@ def import_bag(bag: str | Path, joints_topic: str, measurement_topic: str, robot
     written = write_output_file(out, text, inputs, force)
     log.info("imported %d windows from %s", len(kept), bag)
     return BagImport(written, kind, len(kept), tuple(counts), scatter, offset, estimated,
-                     clock_offset_s is not None, dict(dropped), dict(unused), topics)
+                     clock_offset_s is not None, dict(dropped), dict(unused), topics, dict(unstamped))
 
 
 def _read_bag(bag: Path, joints_topic: str, measurement_topic: str, names: Sequence[str],
-              child_frame: str | None, unused: Counter[tuple[str, str]]) -> tuple[dict[str, str], _Series,
-                                                                               _Series, str]:
+              child_frame: str | None, unused: Counter[tuple[str, str]],
+              unstamped: Counter[str]) -> tuple[dict[str, str], _Series, _Series, str]:
     """The bag's topics with their types, its joint states and measurements, and the CSV kind;
-    messages on the other topics counted in ``unused``."""
+    messages on the other topics counted in ``unused``, messages without a stamp in ``unstamped``."""
     with _open(bag) as reader:
         topics = {name: _plain_type(info.msgtype or "?") for name, info in reader.topics.items()}
         _topic(reader, bag, joints_topic, (JOINT_TYPE,))  # both refused before any is read
         _topic(reader, bag, measurement_topic, MEASUREMENT_TYPES)
-        joints = _read_joints(reader, bag, joints_topic, names, unused)
-        measured, kind = _read_measurements(reader, bag, measurement_topic, child_frame, unused)
+        joints = _read_joints(reader, bag, joints_topic, names, unused, unstamped)
+        measured, kind = _read_measurements(reader, bag, measurement_topic, child_frame, unused, unstamped)
         for name, info in reader.topics.items():
             if name not in (joints_topic, measurement_topic) and info.msgcount:
                 unused[name, "not asked for"] += info.msgcount

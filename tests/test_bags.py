@@ -101,8 +101,11 @@ def recording(robot) -> Recording:
     return Recording(t[keep], q[keep], meas_t_arr, noisy, np.array(meas_pose), poses)
 
 
-def _messages(ts, ros1: bool, rec: Recording, names: list[str]) -> dict[str, tuple[str, list]]:
-    """Topic -> (type, [(receive ns, message)]): joints, a point topic and /tf with two child frames."""
+def _messages(ts, ros1: bool, rec: Recording, names: list[str], published: list[str],
+              stamped: bool = True) -> dict[str, tuple[str, list]]:
+    """Topic -> (type, [(receive ns, message)]): joints (``names`` are the chain's, ``published``
+    the message's, in its order; a name not in the chain at 0.04), a point topic and /tf with two
+    child frames."""
     types = ts.types
 
     def header(t_s: float, frame: str = "tracker") -> object:
@@ -115,17 +118,20 @@ def _messages(ts, ros1: bool, rec: Recording, names: list[str]) -> dict[str, tup
         return int(round(t_s * 1e9))
 
     empty = np.zeros(0)
-    joints = [(ns(t + 0.002), types["sensor_msgs/msg/JointState"](
-        header=header(t, ""), name=names, position=q.copy(), velocity=empty, effort=empty))
-        for t, q in zip(rec.joints_t, rec.joints_q)]
+    joints = []
+    for t, q in zip(rec.joints_t, rec.joints_q):
+        values = dict(zip(names, q))
+        joints.append((ns(t + 0.002), types["sensor_msgs/msg/JointState"](
+            header=header(t, ""), name=published, position=np.array([values.get(n, 0.04) for n in published]),
+            velocity=empty, effort=empty)))
     vec, quat = types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Quaternion"]
     points, tf = [], []
     for t, p in zip(rec.meas_t, rec.meas_mm / 1000.0):
-        stamped = header(t + OFFSET_S)
+        tracker = header(t + OFFSET_S if stamped else 0.0)
         points.append((ns(t + 0.004), types["geometry_msgs/msg/PointStamped"](
-            header=stamped, point=types["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]))))
+            header=tracker, point=types["geometry_msgs/msg/Point"](x=p[0], y=p[1], z=p[2]))))
         transforms = [types["geometry_msgs/msg/TransformStamped"](
-            header=stamped, child_frame_id=child, transform=types["geometry_msgs/msg/Transform"](
+            header=tracker, child_frame_id=child, transform=types["geometry_msgs/msg/Transform"](
                 translation=vec(x=xyz[0], y=xyz[1], z=xyz[2]), rotation=quat(*MARKER_XYZW)))
             for child, xyz in (("tool_marker", p), ("base_marker", (0.1, 0.2, 0.3)))]
         tf.append((ns(t + 0.004), types["tf2_msgs/msg/TFMessage"](transforms=transforms)))
@@ -134,8 +140,11 @@ def _messages(ts, ros1: bool, rec: Recording, names: list[str]) -> dict[str, tup
             "/tf": ("tf2_msgs/msg/TFMessage", tf)}
 
 
-def write_bag(path: Path, rec: Recording, names: list[str], storage: str = "sqlite3") -> Path:
-    """A bag of ``rec``: ROS 2 (``sqlite3``, ``mcap``) or ROS 1 (``ros1``), by rosbags' writers."""
+def write_bag(path: Path, rec: Recording, names: list[str], storage: str = "sqlite3",
+              published: list[str] | None = None, stamped: bool = True) -> Path:
+    """A bag of ``rec``: ROS 2 (``sqlite3``, ``mcap``) or ROS 1 (``ros1``), by rosbags' writers;
+    the joint states name ``published`` (default ``names``, the chain's); not ``stamped``: the
+    tracker's header stamps are left unset (zero)."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     ros1 = storage == "ros1"
@@ -143,7 +152,7 @@ def write_bag(path: Path, rec: Recording, names: list[str], storage: str = "sqli
     if ros1:  # noetic's store lacks tf2_msgs; the bag carries the definition it is written with
         ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
                                        "tf2_msgs/msg/TFMessage"))
-    topics = _messages(ts, ros1, rec, names)
+    topics = _messages(ts, ros1, rec, names, published or names, stamped)
     if ros1:
         from rosbags.rosbag1 import Writer as Writer1
 
@@ -256,12 +265,28 @@ def test_tf_with_two_child_frames_picks_one_and_counts_the_other(ros2_bag, robot
     assert read_measurements(points.out).measurement_kind == "point"
 
 
+def _first_pose(recording: Recording) -> Recording:
+    """The rest and the first pose of ``recording``, with its measurements."""
+    return Recording(recording.joints_t[:100], recording.joints_q[:100], recording.meas_t[:SAMPLES],
+                     recording.meas_mm[:SAMPLES], recording.meas_pose[:SAMPLES], recording.poses)
+
+
+def test_joints_are_matched_by_name_whatever_their_order_and_other_joints_in_the_message(
+        recording, robot, tmp_path):
+    names = ErrorModel(robot).joint_names
+    published = ["gripper_finger_joint", *names[::-1]]
+    bag = write_bag(tmp_path / "shuffled", _first_pose(recording), names, published=published)
+    result = import_bag(bag, "/joint_states", "/tracker/point", robot, tmp_path / "data.csv")
+    data = read_measurements(result.out, len(names))
+    np.testing.assert_allclose(data.q_rad, recording.poses[:1], atol=1e-12)
+    np.testing.assert_allclose(data.positions_mm, recording.meas_mm[:SAMPLES].mean(axis=0, keepdims=True),
+                               atol=1e-9)
+
+
 def test_a_renamed_joint_is_refused_naming_the_names_found(recording, robot, tmp_path):
     names = ErrorModel(robot).joint_names
     renamed = [*names[:2], "elbow", *names[3:]]
-    short = Recording(recording.joints_t[:200], recording.joints_q[:200], recording.meas_t[:3],
-                      recording.meas_mm[:3], recording.meas_pose[:3], recording.poses)
-    bag = write_bag(tmp_path / "renamed", short, renamed)
+    bag = write_bag(tmp_path / "renamed", _first_pose(recording), renamed)
     with pytest.raises(BagJointError, match=r"joint\(s\) joint3; it names elbow, joint1, joint2") as err:
         import_bag(bag, "/joint_states", "/tracker/point", robot, tmp_path / "data.csv")
     assert str(bag) in str(err.value) and "\n" not in str(err.value)
@@ -313,3 +338,13 @@ def test_the_output_follows_the_one_output_policy(ros2_bag, robot, tmp_path):
     with pytest.raises(OutputLocationError, match="an input of this command"):
         import_bag(ros2_bag, "/joint_states", "/tracker/point", robot, ros2_bag / "data.csv")
     assert (tmp_path / "data.csv").read_text() == "mine"
+
+
+def test_unset_header_stamps_fall_back_to_receive_times_and_are_counted(recording, robot, tmp_path):
+    names = ErrorModel(robot).joint_names
+    bag = write_bag(tmp_path / "unstamped", _first_pose(recording), names, stamped=False)
+    result = import_bag(bag, "/joint_states", "/tracker/point", robot, tmp_path / "data.csv")
+    assert result.unstamped == {"/tracker/point": SAMPLES}
+    assert result.estimated_offset_s == pytest.approx(0.002, abs=1e-6)  # receive 4 ms late, joints 2 ms
+    assert result.samples == (SAMPLES,)
+    assert f"header stamp unset on {SAMPLES} messages of /tracker/point" in "\n".join(result.summary())
