@@ -40,7 +40,7 @@ if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
 __all__ = ["BagError", "BagTopicError", "BagJointError", "BagFrameError", "NoWindowError",
-           "BagImport", "import_bag", "still_windows", "DEFAULT_STILL_RAD_S", "DEFAULT_SETTLE_S"]
+           "BagImport", "Windows", "import_bag", "still_windows", "DEFAULT_STILL_RAD_S", "DEFAULT_SETTLE_S"]
 
 log = logging.getLogger(__name__)
 
@@ -372,8 +372,8 @@ def _csv_text(bag: Path, joints_topic: str, measurement_topic: str, names: Seque
 
     comment = [f"imported from {bag}: joints {joints_topic} ({', '.join(names)}), "
                f"measurements {measurement_topic}; m converted to mm",
-               "window,samples,std_x_mm,std_y_mm,std_z_mm: per data row, the samples averaged and "
-               "their standard deviation per coordinate",
+               "per data row, in order: the measurements averaged and their sample standard deviation "
+               "per coordinate, mm",
                "window,samples,std_x_mm,std_y_mm,std_z_mm"]
     comment += [f"{i + 1},{n},{s[0]:.6g},{s[1]:.6g},{s[2]:.6g}"
                 for i, (n, s) in enumerate(zip(counts, scatter))]
