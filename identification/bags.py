@@ -3,7 +3,8 @@
 A bag recorded on the robot holds the arm's ``sensor_msgs/JointState`` and an instrument's
 ``geometry_msgs/PointStamped``, ``PoseStamped``, ``TransformStamped`` or ``/tf``
 (``tf2_msgs/TFMessage``, one child frame picked). The import keeps the windows where the
-arm stands still (every chain joint slower than ``still_rad_s`` for ``settle_s``), pairs
+arm stands still (every chain joint slower than ``still_rad_s``, its speed taken over
+:data:`SPEED_BASELINE_S`, for ``settle_s``), pairs
 each measurement in a window with the joint state at its stamp (linear interpolation
 between the two joint states around it), and writes one CSV row per window: the mean of
 its samples, their count and their scatter (sample standard deviation per coordinate, mm).
@@ -40,7 +41,8 @@ if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
 __all__ = ["BagError", "BagTopicError", "BagJointError", "BagFrameError", "NoWindowError",
-           "BagImport", "Windows", "import_bag", "still_windows", "DEFAULT_STILL_RAD_S", "DEFAULT_SETTLE_S"]
+           "BagImport", "Windows", "import_bag", "still_windows",
+           "DEFAULT_STILL_RAD_S", "DEFAULT_SETTLE_S", "SPEED_BASELINE_S"]
 
 log = logging.getLogger(__name__)
 
@@ -48,6 +50,8 @@ DEFAULT_STILL_RAD_S = 0.002
 """Joint speed (rad/s; m/s for a prismatic joint) below which the arm stands still."""
 DEFAULT_SETTLE_S = 0.5
 """How long the arm must stand still before its measurements are used, s."""
+SPEED_BASELINE_S = 0.1
+"""Joint speeds are taken over this long (at least one interval between joint states)."""
 GAP_PERIODS = 5.0
 """A gap between joint states longer than this many median periods: the arm is not known there."""
 
@@ -122,6 +126,10 @@ class Windows:
 
     spans: tuple[tuple[float, float], ...]
     short_stops: int
+    still: NDArray[np.bool_]
+    """Per interval between joint states (N - 1): the arm stood still in it."""
+    gap: NDArray[np.bool_]
+    """Per interval: too long (or no time at all) to know the arm in it."""
 
 
 @dataclass(frozen=True)
@@ -253,21 +261,32 @@ def _read_measurements(reader: Any, bag: Path, topic: str, child_frame: str | No
     return series, MEASUREMENT_TYPES[msgtype]
 
 
+def _still_intervals(t_s: NDArray[np.float64], q: NDArray[np.float64],
+                     still_rad_s: float) -> tuple[NDArray[np.bool_], NDArray[np.bool_]]:
+    """Per interval between joint states: still (every joint slower than ``still_rad_s`` over the
+    :data:`SPEED_BASELINE_S` ending there, so encoder jitter at a high rate is no motion), and a gap
+    (longer than :data:`GAP_PERIODS` median periods, or no time at all: the arm is not known there)."""
+    dt = np.diff(t_s)
+    gap = (dt > GAP_PERIODS * float(np.median(dt))) | (dt <= 0)
+    end = np.arange(1, len(t_s))
+    begin = np.minimum(np.clip(np.searchsorted(t_s, t_s[1:] - SPEED_BASELINE_S, side="right") - 1, 0, None),
+                       end - 1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        speed = np.max(np.abs(q[end] - q[begin]), axis=1) / (t_s[end] - t_s[begin])
+    return (speed < still_rad_s) & ~gap, gap
+
+
 def still_windows(t_s: NDArray[np.float64], q: NDArray[np.float64], still_rad_s: float,
                   settle_s: float) -> Windows:
     """The spans where every joint has been slower than ``still_rad_s`` for ``settle_s``.
 
-    A run of still intervals between joint states (a gap longer than :data:`GAP_PERIODS`
-    median periods ends it) that lasts ``settle_s`` gives the span from ``settle_s`` after
-    its start to its end; a shorter run is a stop that never settled.
+    A run of still intervals between joint states (:func:`_still_intervals`; a gap ends it)
+    that lasts ``settle_s`` gives the span from ``settle_s`` after its start to its end; a
+    shorter run is a stop that never settled.
     """
     if len(t_s) < 2:
-        return Windows((), 0)
-    dt = np.diff(t_s)
-    gap = GAP_PERIODS * float(np.median(dt))
-    with np.errstate(divide="ignore", invalid="ignore"):
-        speed = np.max(np.abs(np.diff(q, axis=0)), axis=1) / dt
-    still = (speed < still_rad_s) & (dt <= gap) & (dt > 0)
+        return Windows((), 0, np.zeros(0, bool), np.zeros(0, bool))
+    still, gap = _still_intervals(t_s, q, still_rad_s)
     spans, short, start = [], 0, None
     for i, is_still in enumerate(np.r_[still, False]):
         if is_still and start is None:
@@ -279,19 +298,15 @@ def still_windows(t_s: NDArray[np.float64], q: NDArray[np.float64], still_rad_s:
             else:
                 short += 1
             start = None
-    return Windows(tuple(spans), short)
+    return Windows(tuple(spans), short, still, gap)
 
 
-def _why_unused(t: float, joints: _Series, still_rad_s: float) -> str:
+def _why_unused(t: float, joints_t_s: NDArray[np.float64], windows: Windows) -> str:
     """Why a measurement at ``t`` (joint clock) lies in no settled span."""
-    i = int(np.searchsorted(joints.t_s, t))
-    if i == 0 or i == len(joints.t_s):
+    i = int(np.searchsorted(joints_t_s, t))
+    if i == 0 or i == len(joints_t_s) or windows.gap[i - 1]:
         return NO_JOINTS
-    dt = joints.t_s[i] - joints.t_s[i - 1]
-    if dt > GAP_PERIODS * float(np.median(np.diff(joints.t_s))):
-        return NO_JOINTS
-    speed = float(np.max(np.abs(joints.values[i] - joints.values[i - 1]))) / dt
-    return MOVING if speed >= still_rad_s else NOT_SETTLED
+    return NOT_SETTLED if windows.still[i - 1] else MOVING
 
 
 def _window_of(t: NDArray[np.float64], spans: Sequence[tuple[float, float]]) -> NDArray[np.intp]:
@@ -409,7 +424,7 @@ def import_bag(bag: str | Path, joints_topic: str, measurement_topic: str, robot
     t = measured.t_s - offset
     windows = still_windows(joints.t_s, joints.values, still_rad_s, settle_s)
     window = _window_of(t, windows.spans)
-    reasons = [_why_unused(ti, joints, still_rad_s) if k < 0 else "" for ti, k in zip(t, window)]
+    reasons = [_why_unused(ti, joints.t_s, windows) if k < 0 else "" for ti, k in zip(t, window)]
     unused.update((measurement_topic, why) for why in reasons if why)
     dropped = dict.fromkeys(_WINDOW_REASON.values(), 0) | _dropped_stretches(t, reasons, window, settle_s)
     kept = sorted(set(window[window >= 0].tolist()))

@@ -15,6 +15,7 @@ import pytest
 pytest.importorskip("rosbags")
 
 from identification.bags import (  # noqa: E402
+    SPEED_BASELINE_S,
     BagFrameError,
     BagJointError,
     BagTopicError,
@@ -305,8 +306,8 @@ def test_still_windows_start_a_settling_time_after_the_arm_stops():
     t = np.arange(0.0, 3.0, 0.01)
     q = np.where(t < 1.0, t, 1.0)[:, None]  # moves at 1 rad/s, then stands
     windows = still_windows(t, q, 0.002, 0.5)
-    assert len(windows.spans) == 1
-    assert windows.spans[0] == pytest.approx((1.5, t[-1]), abs=0.011)
+    assert len(windows.spans) == 1  # still once the speed baseline holds no motion, settled 0.5 s later
+    assert windows.spans[0] == pytest.approx((1.0 + SPEED_BASELINE_S + 0.5, t[-1]), abs=0.011)
     assert still_windows(t, q, 0.002, 2.5).short_stops == 1
 
 
@@ -348,3 +349,10 @@ def test_unset_header_stamps_fall_back_to_receive_times_and_are_counted(recordin
     assert result.estimated_offset_s == pytest.approx(0.002, abs=1e-6)  # receive 4 ms late, joints 2 ms
     assert result.samples == (SAMPLES,)
     assert f"header stamp unset on {SAMPLES} messages of /tracker/point" in "\n".join(result.summary())
+
+
+def test_encoder_jitter_at_a_high_rate_is_not_motion():
+    t = np.arange(0.0, 2.0, 0.002)  # 500 Hz, a count of 1e-5 rad flickering: 0.005 rad/s sample to sample
+    q = (1e-5 * (np.arange(len(t)) % 2))[:, None]
+    windows = still_windows(t, q, 0.002, 0.5)
+    assert len(windows.spans) == 1 and windows.spans[0] == pytest.approx((0.5, t[-1]), abs=0.11)
