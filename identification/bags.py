@@ -4,10 +4,12 @@ A bag recorded on the robot holds the arm's ``sensor_msgs/JointState`` and an in
 ``geometry_msgs/PointStamped``, ``PoseStamped``, ``TransformStamped`` or ``/tf``
 (``tf2_msgs/TFMessage``, one child frame picked). The import keeps the windows where the
 arm stands still (every chain joint slower than ``still_rad_s``, its speed taken over
-:data:`SPEED_BASELINE_S`, for ``settle_s``), pairs
-each measurement in a window with the joint state at its stamp (linear interpolation
-between the two joint states around it), and writes one CSV row per window: the mean of
-its samples, their count and their scatter (sample standard deviation per coordinate, mm).
+:data:`SPEED_BASELINE_S`, for ``settle_s``), pairs each measurement in a window with the
+joint state at its stamp (linear interpolation between the two joint states around it),
+and writes one CSV row per window: the mean of its samples, their count and their scatter
+(sample standard deviation per coordinate, mm). A stretch of measurements outside every
+settled window is one window dropped, with the commonest reason of its measurements: a
+tracker that streams through the motion between poses gives one such stretch per motion.
 
 Units: ROS is in metres (REP 103); the CSV is in mm, joint columns in rad (a prismatic
 joint's in mm, as :func:`identification.data.format_measurements` writes it). Times are
