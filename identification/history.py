@@ -1,0 +1,423 @@
+"""A calibration history in SQLite, and drift judged against the calibrations' uncertainties.
+
+A calibration is not done once: months later the arm is measured again, and someone must
+decide whether it has drifted enough to recalibrate. :func:`append` stores a calibration
+directory (written by ``calibrate``) in a database: every number of report.json and
+model.json (their texts), the nominal and calibrated URDFs, the data file's SHA-256, the
+instrument, the model, the date. :func:`entries` lists them; :func:`diff` compares two.
+
+The database (stdlib ``sqlite3``), schema ``ta40-calib/history`` version :data:`VERSION`:
+
+* ``meta(key, value)``: ``schema``, ``version``;
+* ``calibrations``: ``id`` (1, 2, ...), ``robot`` (the user's id of the arm), ``created``
+  (UTC, ISO 8601), ``instrument`` (point, pose, reflectors, camera, planes), ``model``
+  (geometric, ..., harmonic+gp), ``poses`` (in the final fit), ``heldout_rms_mm`` (the chosen
+  model's cross-validated RMS, mm; NULL without model choice), ``residual_rms_mm`` (the fit's,
+  mm), ``data_file``, ``data_sha256``, and the texts ``report_json``, ``model_json``,
+  ``nominal_urdf``, ``calibrated_urdf``.
+
+It is written in WAL mode, each append one ``BEGIN IMMEDIATE`` transaction with a 30 s busy
+timeout, so two processes appending at once both land. A file that is not a SQLite database,
+or a database without our ``meta`` table, or one written by a newer version, is refused in one
+line and never written. Reading opens the file read-only (``mode=ro``): listing and diffing
+never modify it.
+
+Drift (:func:`diff` of calibrations A and B of one arm):
+
+* the parameters identified in both. Their covariances are conditional on each calibration's
+  instrument registration, and six combinations of them move the whole tool cloud rigidly,
+  which the registration takes up (a gauge): b - a along those is not a change of the arm.
+  So the change is read off the tool points: r, B's points rigidly aligned onto A's minus A's,
+  at :data:`CHI2_POSES` poses, against the model of it r = P J d (J the position Jacobian of
+  the common parameters, P the projector that removes rigid motions) with d ~ N(0, C_A + C_B)
+  (independent calibrations: their covariances add). Whitened, P J L = U S V^T
+  (C_A + C_B = L L^T, rank k): chi^2 = |S^-1 U^T r|^2 with k degrees of freedom and its
+  p-value; per parameter the change L V S^-1 U^T r with its std from L V V^T L^T and z;
+* the tool-position change over the workspace both calibrations cover (the intersection of
+  their calibrated joint ranges; :data:`DRIFT_POSES` quasi-uniform poses): each model's tool
+  points in its robot base frame, B's rigidly aligned onto A's (Kabsch: a rigid move of the
+  whole arm is what each calibration's instrument registration absorbs, not observable),
+  then the RMS and max of the difference; its uncertainty u is the RMS over the poses of
+  sqrt(trace(S_A(q)) + trace(S_B(q))), S the models' position covariances (a slight
+  overestimate: the alignment takes up part of it);
+* the verdict against a tolerance t on the RMS change d: ``drifted`` when d - 2u > t;
+  ``within tolerance`` when d + 2u <= t; else ``cannot tell`` (d is within 2u of t, or the
+  uncertainty is larger than half the tolerance: 2u > t never concludes "within").
+"""
+
+from __future__ import annotations
+
+import datetime
+import hashlib
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from ta40_pin.errors import CalibrationError
+
+if TYPE_CHECKING:
+    from .model import CalibratedModel
+
+__all__ = ["SCHEMA", "VERSION", "DRIFT_POSES", "HistoryError", "Entry", "ParameterChange", "Drift",
+           "append", "entries", "diff", "last_two"]
+
+Array = NDArray[np.float64]
+
+SCHEMA = "ta40-calib/history"
+VERSION = 1
+BUSY_TIMEOUT_S = 30.0
+"""How long a writer waits for another's transaction."""
+DRIFT_POSES = 2000
+"""Poses over the common calibrated workspace at which the tool-position change is computed."""
+CHI2_POSES = 500
+"""The first of them, at which the parameters' chi-square is computed (any number of poses
+that determines the parameters gives the same chi-square)."""
+
+_COLUMNS = ("id", "robot", "created", "instrument", "model", "poses", "heldout_rms_mm", "residual_rms_mm",
+            "data_file", "data_sha256")
+_TABLES = """
+CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE calibrations (
+    id INTEGER PRIMARY KEY AUTOINCREMENT,
+    robot TEXT NOT NULL,
+    created TEXT NOT NULL,
+    instrument TEXT NOT NULL,
+    model TEXT NOT NULL,
+    poses INTEGER NOT NULL,
+    heldout_rms_mm REAL,
+    residual_rms_mm REAL NOT NULL,
+    data_file TEXT,
+    data_sha256 TEXT,
+    report_json TEXT NOT NULL,
+    model_json TEXT NOT NULL,
+    nominal_urdf TEXT NOT NULL,
+    calibrated_urdf TEXT NOT NULL
+);
+CREATE INDEX calibrations_robot ON calibrations (robot, id);
+"""
+
+
+class HistoryError(CalibrationError):
+    """A history database that cannot be used, or an entry that is not in it: names the file."""
+
+    def __init__(self, path: str | Path, reason: str):
+        super().__init__(f"{path}: {reason}")
+        self.path, self.reason = str(path), reason
+
+
+@dataclass(frozen=True)
+class Entry:
+    """One calibration of the history (its listing; the texts stay in the database)."""
+
+    id: int
+    robot: str
+    created: str
+    """UTC, ISO 8601."""
+    instrument: str
+    model: str
+    poses: int
+    heldout_rms_mm: float | None
+    """The chosen model's cross-validated RMS (None without model choice)."""
+    residual_rms_mm: float
+    data_file: str | None
+    data_sha256: str | None
+
+
+@contextmanager
+def _connect(path: Path, write: bool) -> Iterator[sqlite3.Connection]:
+    """A connection to ``path``, read-only unless ``write``, its errors one line naming the file."""
+    if not write and not path.is_file():
+        raise HistoryError(path, "no such history database (ta40-calib calibrate --history writes one)")
+    uri = f"file:{path.resolve()}?mode={'rwc' if write else 'ro'}"
+    try:
+        connection = sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+    except sqlite3.Error as err:
+        raise HistoryError(path, f"cannot be opened ({err})") from err
+    try:
+        yield connection
+    except sqlite3.DatabaseError as err:
+        raise HistoryError(path, f"is not a usable SQLite database ({err}); nothing written") from err
+    finally:
+        connection.close()
+
+
+def _check_ours(connection: sqlite3.Connection, path: Path, new_ok: bool) -> bool:
+    """Whether the database is ours (True) or new and empty (False, only if ``new_ok``); else
+    refused naming what it holds."""
+    tables = {row[0] for row in connection.execute("SELECT name FROM sqlite_master WHERE type = 'table'")}
+    if not tables and new_ok:
+        return False
+    if "meta" not in tables or "calibrations" not in tables:
+        held = ", ".join(sorted(tables)) or "no tables"
+        raise HistoryError(path, f"is not a ta40-calib history (it holds {held}); nothing written")
+    meta = dict(connection.execute("SELECT key, value FROM meta").fetchall())
+    if meta.get("schema") != SCHEMA:
+        raise HistoryError(path, f"is not a ta40-calib history (schema {meta.get('schema')!r}); "
+                                 "nothing written")
+    if not str(meta.get("version", "")).isdigit() or int(meta["version"]) > VERSION:
+        raise HistoryError(path, f"was written by a newer ta40-calib (history version {meta.get('version')}, "
+                                 f"this one reads {VERSION}); nothing written")
+    return True
+
+
+def _row_values(directory: Path, robot: str, data_file: str | Path | None,
+                created: str | None) -> dict[str, Any]:
+    """The columns of one calibration directory's row."""
+    from .record import read_calibration
+
+    record = read_calibration(directory)
+    if not record.model_json:
+        raise HistoryError(directory, "has no model.json (an old calibration): re-run ta40-calib calibrate")
+    chosen = [c for c in record.model.candidates if c.name == record.model.name]
+    data_hash = None
+    if data_file is not None:
+        try:
+            data_hash = hashlib.sha256(Path(data_file).read_bytes()).hexdigest()
+        except OSError as err:
+            raise HistoryError(data_file, f"cannot be read for its hash ({err.strerror})") from err
+    now = datetime.datetime.now(datetime.UTC).isoformat(timespec="seconds")
+    return {"robot": robot, "created": created or now,
+            "instrument": record.measurement.kind, "model": record.model.name, "poses": record.n_poses,
+            "heldout_rms_mm": chosen[0].cv_rms if chosen else None,
+            "residual_rms_mm": record.residuals.rms_mm,
+            "data_file": None if data_file is None else str(data_file), "data_sha256": data_hash,
+            "report_json": (directory / "report.json").read_text(encoding="utf-8"),
+            "model_json": record.model_json, "nominal_urdf": record.nominal_urdf,
+            "calibrated_urdf": record.calibrated_urdf}
+
+
+def append(database: str | Path, directory: str | Path, robot: str, data_file: str | Path | None = None,
+           created: str | None = None) -> int:
+    """Store the calibration in ``directory`` as the newest of arm ``robot`` in ``database``
+    (created if it does not exist). ``data_file``: the measurement file, whose SHA-256 is
+    kept; ``created``: the date (default now, UTC). Returns the new entry's id.
+
+    Args:
+        database: the SQLite file.
+        directory: a calibration directory written by ``calibrate`` (report.json, model.json...).
+        robot: the user's id of the arm (a serial number, a cell name); not empty.
+        data_file: the measurement file it was calibrated from, or None.
+        created: ISO 8601 date, or None for now.
+
+    Returns:
+        The id that :func:`entries` lists and :func:`diff` takes.
+    """
+    if not robot.strip():
+        raise HistoryError(database, "the robot id is empty: pass --robot ID")
+    values = _row_values(Path(directory), robot, data_file, created)
+    path = Path(database)
+    with _connect(path, write=True) as connection:
+        _check_ours(connection, path, new_ok=True)  # before anything is written to it
+        connection.execute("PRAGMA journal_mode = WAL")
+        connection.execute("BEGIN IMMEDIATE")  # then again inside: another process may have created it
+        try:
+            new_id = _insert(connection, path, values)
+            connection.execute("COMMIT")
+        except BaseException:
+            if connection.in_transaction:
+                connection.execute("ROLLBACK")
+            raise
+    return new_id
+
+
+def _insert(connection: sqlite3.Connection, path: Path, values: dict[str, Any]) -> int:
+    """Insert one row (the tables first if the database is new), inside the caller's transaction."""
+    if not _check_ours(connection, path, new_ok=True):
+        for statement in filter(str.strip, _TABLES.split(";")):  # not executescript: it commits
+            connection.execute(statement)
+        connection.executemany("INSERT INTO meta VALUES (?, ?)",
+                               [("schema", SCHEMA), ("version", str(VERSION))])
+    marks = ", ".join("?" * len(values))
+    cursor = connection.execute(f"INSERT INTO calibrations ({', '.join(values)}) VALUES ({marks})",
+                                tuple(values.values()))
+    return int(cursor.lastrowid or 0)
+
+
+def entries(database: str | Path, robot: str | None = None) -> list[Entry]:
+    """The calibrations in ``database``, oldest first (of arm ``robot`` only, if given)."""
+    path = Path(database)
+    with _connect(path, write=False) as connection:
+        _check_ours(connection, path, new_ok=False)
+        query = f"SELECT {', '.join(_COLUMNS)} FROM calibrations"
+        rows = (connection.execute(query + " WHERE robot = ? ORDER BY id", (robot,)) if robot is not None
+                else connection.execute(query + " ORDER BY id")).fetchall()
+    return [Entry(*row) for row in rows]
+
+
+def last_two(database: str | Path, robot: str) -> tuple[int, int]:
+    """The ids of arm ``robot``'s two newest calibrations (older first)."""
+    listed = entries(database, robot)
+    if len(listed) < 2:
+        raise HistoryError(database, f"robot {robot!r} has {len(listed)} calibration(s): a diff needs two")
+    return listed[-2].id, listed[-1].id
+
+
+@dataclass(frozen=True)
+class ParameterChange:
+    """One parameter of both calibrations, its values and its gauge-free change (module docstring)."""
+
+    name: str
+    unit: str
+    a: float
+    b: float
+    change: float
+    """The change the aligned tool points show, in ``unit`` (b - a less what the two
+    registrations took up differently)."""
+    std: float
+    """Its standard deviation from the two covariances; 0 for a parameter the registration
+    takes up entirely."""
+
+    @property
+    def z(self) -> float:
+        """change / std; NaN where the registration takes the parameter up entirely."""
+        return self.change / self.std if self.std > 1e-12 * max(1.0, abs(self.change)) else float("nan")
+
+
+@dataclass(frozen=True)
+class Drift:
+    """Calibration B against calibration A (module docstring)."""
+
+    a: Entry
+    b: Entry
+    parameters: tuple[ParameterChange, ...]
+    chi2: float
+    dof: int
+    p_value: float
+    change_rms_mm: float
+    change_max_mm: float
+    uncertainty_mm: float
+    """u: the 1-sigma RMS of the change that the two calibrations' uncertainties alone give."""
+    tolerance_mm: float
+    poses: int
+
+    @property
+    def verdict(self) -> str:
+        d, u, t = self.change_rms_mm, self.uncertainty_mm, self.tolerance_mm
+        if d - 2 * u > t:
+            return "drifted"
+        return "within tolerance" if d + 2 * u <= t else "cannot tell"
+
+
+def _stored(connection: sqlite3.Connection, path: Path, entry_id: int) -> tuple[Entry, str, str]:
+    row = connection.execute(f"SELECT {', '.join(_COLUMNS)}, model_json, nominal_urdf FROM calibrations "
+                             "WHERE id = ?", (entry_id,)).fetchone()
+    if row is None:
+        raise HistoryError(path, f"has no calibration {entry_id} (ta40-calib history lists them)")
+    return Entry(*row[: len(_COLUMNS)]), row[-2], row[-1]
+
+
+def _model(model_json: str, nominal_urdf: str, source: str) -> CalibratedModel:
+    import json
+
+    from ta40_pin.robot import Robot
+
+    from .model import CalibratedModel
+
+    tool = json.loads(model_json)["robot"]["tool_frame"]
+    return CalibratedModel.from_text(model_json, Robot.from_urdf(nominal_urdf, tool), source)
+
+
+def diff(database: str | Path, a: int, b: int, tolerance_mm: float, n_poses: int = DRIFT_POSES) -> Drift:
+    """How calibration ``b`` differs from ``a`` (ids of ``database``), judged against
+    ``tolerance_mm`` (module docstring).
+
+    Args:
+        database: the SQLite file.
+        a, b: the ids :func:`entries` lists (a the older, usually).
+        tolerance_mm: the RMS tool-position change the user accepts, mm (> 0).
+        n_poses: poses over the common calibrated workspace.
+
+    Returns:
+        The parameters' changes with z, the chi-square, the tool-position change and its
+        uncertainty, and the verdict.
+    """
+    if not tolerance_mm > 0:
+        raise HistoryError(database, f"the tolerance must be a positive length in mm, not {tolerance_mm!r}")
+    path = Path(database)
+    with _connect(path, write=False) as connection:
+        _check_ours(connection, path, new_ok=False)
+        (entry_a, json_a, urdf_a), (entry_b, json_b, urdf_b) = (_stored(connection, path, i) for i in (a, b))
+    if entry_a.robot != entry_b.robot:
+        raise HistoryError(path, f"calibrations {a} and {b} are of two robots ({entry_a.robot!r}, "
+                                 f"{entry_b.robot!r}): drift compares one arm with itself")
+    model_a, model_b = _model(json_a, urdf_a, f"{path} #{a}"), _model(json_b, urdf_b, f"{path} #{b}")
+    if model_a.error_model.layout.names != model_b.error_model.layout.names:
+        raise HistoryError(path, f"calibrations {a} and {b} are not of the same kinematic model; "
+                                 "their parameters cannot be compared")
+    q = _common_workspace(model_a, model_b, n_poses)
+    residual, u_mm = _position_change(model_a, model_b, q)
+    changes, chi2, dof, p_value = _parameter_changes(model_a, model_b, q[:CHI2_POSES], residual[:CHI2_POSES])
+    distance = np.linalg.norm(residual, axis=1)
+    rms_mm, max_mm = float(np.sqrt(np.mean(distance**2))), float(distance.max())
+    return Drift(entry_a, entry_b, changes, chi2, dof, p_value, rms_mm, max_mm, u_mm, tolerance_mm, n_poses)
+
+
+def _rigid_basis(points: Array) -> Array:
+    """(3N, 6) orthonormal: the tool-point changes of a rigid motion of the whole cloud."""
+    centred = points - points.mean(axis=0)
+    columns = []
+    for axis in np.eye(3):
+        columns += [np.tile(axis, (len(points), 1)).ravel(), np.cross(axis, centred).ravel()]
+    return np.linalg.qr(np.array(columns).T)[0]
+
+
+def _parameter_changes(model_a: CalibratedModel, model_b: CalibratedModel, q: Array, residual: Array
+                       ) -> tuple[tuple[ParameterChange, ...], float, int, float]:
+    """The gauge-free changes of the parameters identified in both and their chi-square (dof,
+    p-value), from ``residual`` (N, 3): B's tool points aligned onto A's minus A's, at ``q``."""
+    from scipy import stats
+
+    layout = model_a.error_model.layout
+    common = [i for i in model_a.identified if i in set(model_b.identified)]
+    in_a = [model_a.identified.index(i) for i in common]
+    in_b = [model_b.identified.index(i) for i in common]
+    covariance = model_a.covariance[np.ix_(in_a, in_a)] + model_b.covariance[np.ix_(in_b, in_b)]
+    values, vectors = np.linalg.eigh(covariance)
+    root = vectors * np.sqrt(np.clip(values, 0.0, None))  # covariance = root root^T
+    jac = model_a.error_model.jacobian(model_a.x, q, columns=tuple(common)).reshape(-1, len(common))
+    rigid = _rigid_basis(_base_points(model_a, q))
+    free = jac - rigid @ (rigid.T @ jac)  # what the registration cannot take up
+    u, sv, vt = np.linalg.svd(free @ root, full_matrices=False)
+    kept = sv > 1e-8 * sv[0] if len(sv) and sv[0] > 0 else np.zeros(len(sv), bool)
+    weights = (u[:, kept].T @ residual.ravel()) / sv[kept]
+    change = root @ vt[kept].T @ weights
+    std = np.sqrt(np.clip(np.sum((root @ vt[kept].T) ** 2, axis=1), 0.0, None))
+    changes = tuple(ParameterChange(layout.names[i], layout[i].unit, float(model_a.x[i]), float(model_b.x[i]),
+                                    float(d), float(s)) for i, d, s in zip(common, change, std))
+    dof = int(kept.sum())
+    chi2 = float(weights @ weights)
+    return changes, chi2, dof, float(stats.chi2.sf(chi2, dof)) if dof else 1.0
+
+
+def _base_points(model: CalibratedModel, q: Array) -> Array:
+    """Tool points (N, 3) mm in the model's robot base frame: its instrument registration undone."""
+    return np.asarray((model.positions_mm(q) - model.translation_mm) @ model.rotation)
+
+
+def _common_workspace(model_a: CalibratedModel, model_b: CalibratedModel, n_poses: int) -> Array:
+    """``n_poses`` poses uniform over the intersection of the two calibrated ranges."""
+    from .workspace import JointRange
+
+    ranges = [m.calibrated_range for m in (model_a, model_b) if m.calibrated_range is not None]
+    em = model_a.error_model
+    lower = np.max([r.lower for r in ranges] + [em.lower_rad], axis=0)
+    upper = np.min([r.upper for r in ranges] + [em.upper_rad], axis=0)
+    upper = np.maximum(upper, lower)  # disjoint ranges: the poses sit on the common boundary
+    return JointRange(lower, upper).sample(n_poses, seed=5)
+
+
+def _position_change(model_a: CalibratedModel, model_b: CalibratedModel, q: Array) -> tuple[Array, float]:
+    """(B's tool points aligned onto A's minus A's (N, 3) mm, the change's uncertainty u mm)."""
+    from .estimation import register_points
+
+    points_a, points_b = _base_points(model_a, q), _base_points(model_b, q)
+    residual = register_points(points_b, points_a).apply(points_b) - points_a
+    variance = (np.trace(model_a.position_covariance_mm2(q), axis1=1, axis2=2)
+                + np.trace(model_b.position_covariance_mm2(q), axis1=1, axis2=2))
+    return residual, float(np.sqrt(np.mean(variance)))

@@ -1,0 +1,199 @@
+"""The calibration history: stored, listed, refused when not ours, and drift judged right.
+
+Drift is checked against a known truth: a TA-40 twin calibrated twice from independent
+measurements of the same true arm (no drift), and once after a known 0.3 mm change of the
+true arm, whose tool-position change the test computes itself (scipy's Kabsch alignment,
+not the library's)."""
+
+from __future__ import annotations
+
+import functools
+import hashlib
+import multiprocessing
+import sqlite3
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from identification import history
+from identification.data import MeasurementSet
+from identification.error_model import ErrorModel
+from identification.record import CalibrationRecord
+from identification.simulation import simulate
+from identification.workflow import calibrate_measurements, load_robot
+
+NOISE_MM = 0.05
+DRIFT_FRAME, DRIFT_MM = 3, 0.3
+"""The drifted twin: frame 3's x translation error grows by 0.3 mm (a link stretched)."""
+
+
+@functools.cache
+def _truth():
+    robot = load_robot()
+    em = ErrorModel(robot)
+    return robot, em, simulate(em, 80, 5, noise_mm=NOISE_MM, seed=3)
+
+
+def _drifted_x(em: ErrorModel, x: np.ndarray) -> np.ndarray:
+    out = x.copy()
+    out[em.layout.index(f"frame{DRIFT_FRAME}.trans_x")] += DRIFT_MM
+    return out
+
+
+def _measure(true_x: np.ndarray, seed: int) -> MeasurementSet:
+    """A re-measure of the true arm ``true_x`` at new poses with new noise, same instrument."""
+    _, em, experiment = _truth()
+    q = simulate(em, 80, 5, seed=seed).calibration.q_rad
+    points = experiment.instrument.apply(em.positions_mm(true_x, q))
+    noise = np.random.default_rng([seed, 2]).normal(0.0, NOISE_MM, points.shape)
+    return MeasurementSet(q, points + noise)
+
+
+def _calibrated(directory: Path, data: MeasurementSet) -> Path:
+    robot, _, _ = _truth()
+    calibration = calibrate_measurements(robot, data, model="geometric")
+    return CalibrationRecord.from_calibration(robot, calibration).write(directory)
+
+
+@pytest.fixture(scope="module")
+def calibrations(tmp_path_factory) -> dict[str, Path]:
+    """first, again (same arm, new poses), drifted (the arm after the known change)."""
+    _, em, experiment = _truth()
+    work = tmp_path_factory.mktemp("history")
+    return {"first": _calibrated(work / "first", experiment.calibration),
+            "again": _calibrated(work / "again", _measure(experiment.true_x, seed=11)),
+            "drifted": _calibrated(work / "drifted", _measure(_drifted_x(em, experiment.true_x), seed=12))}
+
+
+def _true_change_rms_mm(q: np.ndarray) -> float:
+    """The true arm's RMS tool change from the drift, after the best rigid alignment (scipy)."""
+    _, em, experiment = _truth()
+    a = em.positions_mm(experiment.true_x, q)
+    b = em.positions_mm(_drifted_x(em, experiment.true_x), q)
+    rotation, _ = Rotation.align_vectors(a - a.mean(axis=0), b - b.mean(axis=0))
+    aligned = rotation.apply(b - b.mean(axis=0)) + a.mean(axis=0)
+    return float(np.sqrt(np.mean(np.sum((aligned - a) ** 2, axis=1))))
+
+
+def _sha(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_appended_calibrations_are_listed_oldest_first_with_their_numbers(tmp_path, calibrations):
+    db = tmp_path / "h.db"
+    data = tmp_path / "data.csv"
+    data.write_text("q1\n")
+    first = history.append(db, calibrations["first"], "ta40-1", data_file=data,
+                           created="2026-01-01T00:00:00+00:00")
+    second = history.append(db, calibrations["again"], "ta40-1")
+    other = history.append(db, calibrations["first"], "ta40-2")
+    listed = history.entries(db)
+    assert [e.id for e in listed] == [first, second, other] == [1, 2, 3]
+    assert [e.id for e in history.entries(db, "ta40-1")] == [1, 2]
+    record = CalibrationRecord.read(calibrations["first"])
+    entry = listed[0]
+    assert (entry.robot, entry.created, entry.instrument, entry.model) == (
+        "ta40-1", "2026-01-01T00:00:00+00:00", "point", "geometric")
+    assert entry.poses == record.n_poses and entry.residual_rms_mm == record.residuals.rms_mm
+    assert entry.data_sha256 == hashlib.sha256(b"q1\n").hexdigest() and listed[1].data_sha256 is None
+    assert history.last_two(db, "ta40-1") == (1, 2)
+    with pytest.raises(history.HistoryError, match="has 1 calibration"):
+        history.last_two(db, "ta40-2")
+    with pytest.raises(history.HistoryError, match="two robots"):
+        history.diff(db, 1, 3, 0.1)
+    with pytest.raises(history.HistoryError, match="no calibration 9"):
+        history.diff(db, 1, 9, 0.1)
+
+
+def test_a_re_measure_without_drift_is_within_tolerance_and_its_parameters_agree(tmp_path, calibrations):
+    db = tmp_path / "h.db"
+    a = history.append(db, calibrations["first"], "ta40")
+    b = history.append(db, calibrations["again"], "ta40")
+    drift = history.diff(db, a, b, tolerance_mm=0.15)
+    # independent calibrations of one arm: the change is the two estimates' errors, whose RMS
+    # is u (a slight overestimate); the chi-square of the common parameters is chi2(dof), its
+    # p-value below 0.001 by chance once in a thousand
+    assert drift.change_rms_mm < 2 * drift.uncertainty_mm
+    assert drift.p_value > 1e-3
+    assert drift.dof == len(drift.parameters) - 6 > 0  # six rigid motions: the registrations take them up
+    assert drift.verdict == "within tolerance"
+    z = np.array([p.z for p in drift.parameters])
+    assert np.nanmean(z**2) < 2.0  # E[z^2] = 1
+    assert max(abs(p.b - p.a) for p in drift.parameters) > 0.1  # the raw values moved with the gauge
+    assert history.diff(db, a, b, tolerance_mm=0.01).verdict == "cannot tell"  # u > the tolerance
+
+
+def test_a_drift_of_0_3_mm_is_found_with_its_size_and_judged_drifted(tmp_path, calibrations):
+    db = tmp_path / "h.db"
+    a = history.append(db, calibrations["first"], "ta40")
+    b = history.append(db, calibrations["drifted"], "ta40")
+    drift = history.diff(db, a, b, tolerance_mm=0.15)
+    record = CalibrationRecord.read(calibrations["first"])
+    from identification.model import CalibratedModel
+
+    ranges = CalibratedModel.load(calibrations["first"]).calibrated_range
+    assert ranges is not None and record.n_poses == 80
+    q = np.random.default_rng(1).uniform(ranges.lower, ranges.upper, (2000, len(ranges.lower)))
+    true = _true_change_rms_mm(q)
+    assert 0.1 < true < 0.35
+    assert abs(drift.change_rms_mm - true) < 3 * drift.uncertainty_mm
+    assert drift.verdict == "drifted" and drift.p_value < 1e-6
+    changed = max(drift.parameters, key=lambda p: abs(p.z))
+    assert changed.name.startswith(f"frame{DRIFT_FRAME}") or abs(changed.z) > 5
+
+
+def test_a_database_not_ours_or_corrupt_is_refused_and_never_written(tmp_path, calibrations):
+    other = tmp_path / "other.db"
+    with sqlite3.connect(other) as connection:
+        connection.execute("CREATE TABLE orders (id INTEGER)")
+    connection.close()
+    corrupt = tmp_path / "corrupt.db"
+    corrupt.write_bytes(b"not a database at all" * 100)
+    for path in (other, corrupt):
+        before = _sha(path)
+        with pytest.raises(history.HistoryError, match=str(path)):
+            history.append(path, calibrations["first"], "ta40")
+        with pytest.raises(history.HistoryError, match=str(path)):
+            history.entries(path)
+        assert _sha(path) == before
+    newer = tmp_path / "newer.db"
+    history.append(newer, calibrations["first"], "ta40")
+    with sqlite3.connect(newer) as connection:
+        connection.execute("UPDATE meta SET value = '99' WHERE key = 'version'")
+    connection.close()
+    with pytest.raises(history.HistoryError, match="newer ta40-calib"):
+        history.append(newer, calibrations["first"], "ta40")
+    with pytest.raises(history.HistoryError, match="no such history"):
+        history.entries(tmp_path / "missing.db")
+    with pytest.raises(history.HistoryError, match="robot id is empty"):
+        history.append(tmp_path / "x.db", calibrations["first"], " ")
+    assert not (tmp_path / "x.db").exists()
+
+
+def test_listing_and_diffing_never_modify_the_database(tmp_path, calibrations):
+    db = tmp_path / "h.db"
+    history.append(db, calibrations["first"], "ta40")
+    history.append(db, calibrations["again"], "ta40")
+    before = _sha(db)
+    history.entries(db)
+    history.diff(db, 1, 2, 0.1)
+    assert _sha(db) == before
+
+
+def _append_many(args: tuple[str, str, str, int]) -> list[int]:
+    db, directory, robot, count = args
+    return [history.append(db, directory, robot) for _ in range(count)]
+
+
+def test_two_processes_appending_at_once_lose_nothing(tmp_path, calibrations):
+    db = str(tmp_path / "h.db")
+    history.append(db, calibrations["first"], "seed")  # the schema exists before the race
+    jobs = [(db, str(calibrations["first"]), robot, 8) for robot in ("left", "right")]
+    with multiprocessing.get_context("spawn").Pool(2) as pool:
+        ids = pool.map(_append_many, jobs)
+    assert sorted(ids[0] + ids[1]) == list(range(2, 18))
+    listed = history.entries(db)
+    assert len(listed) == 17
+    assert [e.id for e in history.entries(db, "left")] == sorted(ids[0])
