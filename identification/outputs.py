@@ -113,6 +113,12 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
                    "singular_values.png", "expected_error_map.png"}),
     ),
     "demo": OutputKind("demo", None, directories={"data": "simulate", "calibration": "calibrate"}),
+    "export-ros": OutputKind(  # identification.ros_export
+        "export-ros", "export.json", ("schema", "calibration"), frozenset({"README.md"}),
+        {"urdf": "export-ros urdf", "config": "export-ros config"},
+    ),
+    "export-ros urdf": OutputKind("export-ros", "calibrated.urdf"),
+    "export-ros config": OutputKind("export-ros", "kinematics.yaml"),
 }
 """Every kind of output directory ta40-calib writes, by the command that writes it."""
 
