@@ -164,10 +164,22 @@ def test_rescaled_data_are_refused_naming_the_units_or_calibrated_accurately(sca
 @SETTINGS
 @given(x=arrays(np.float64, st.integers(40, 44), elements=finite_or_not))
 def test_error_model_on_random_parameter_vectors(x):
+    """A vector of the right length with finite entries gives two tool positions (at q = 0
+    both the same), finite wherever the vector's squared norm cannot overflow a double (beyond
+    about 1e153 per entry the transforms give NaN); any other vector is refused, naming the
+    length or the entry."""
+    well_formed = len(x) == EM.n_parameters and bool(np.all(np.isfinite(x)))
     try:
-        EM.positions_mm(x, np.zeros((2, 6)))
-    except CalibrationError:
-        pass
+        positions = EM.positions_mm(x, np.zeros((2, 6)))
+    except CalibrationError as err:
+        assert not well_formed, err
+        assert ("parameter vector" in str(err)) if len(x) != EM.n_parameters else ("parameter " in str(err))
+        return
+    assert well_formed
+    assert positions.shape == (2, 3)
+    np.testing.assert_array_equal(positions[0], positions[1])
+    if np.max(np.abs(x)) < 1e100:
+        assert np.all(np.isfinite(positions)), positions
 
 
 def test_valid_fixture_is_valid(tmp_path):
