@@ -133,25 +133,30 @@ def test_press_equals_explicit_leave_one_out_refits(em):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("n_poses, trials", [(30, 1500), (100, 500)])
-def test_clean_gaussian_rows_are_candidates_at_the_stated_rate_at_small_n(em, n_poses, trials):
-    """The candidate test on the linearised problem (what calibrate_robust runs): the false-flag
-    rate per row stays within 2x of P(chi_3 > 4.5) = 1.5e-4, with 3N - p residual dof."""
-    rng = np.random.default_rng(n_poses)
+def test_clean_gaussian_rows_are_candidates_at_the_stated_rate_at_small_n(em):
+    """The candidate test on the linearised problem (what calibrate_robust runs), with 3N - p
+    residual dof: over 190,000 clean rows (3,000 calibrations of 30 poses, 1,000 of 100) the
+    false flags are within a factor 2 of P(chi_3 > 4.5) = 1.5e-4 per row, E = 28.6 flags.
+
+    Chance rate: if the rate is exactly the stated one, the count is binomial(190,000, 1.5e-4)
+    (rows independent), and it falls outside [E/2, 2E] = [14.3, 57.2] with probability
+    0.2% + 1e-6 (scipy.stats.binom); a rate 3x the stated one passes with probability 0.06%,
+    one a third of it with 6%."""
     flags, rows = 0, 0
-    for t in range(trials):
-        if t % 100 == 0:
-            jac = _linear_problem(em, n_poses, seed=t + n_poses)
-            basis = np.linalg.svd(jac, full_matrices=False)[0]
-        noise = rng.normal(0.0, 0.05, 3 * n_poses)
-        residuals = (noise - basis @ (basis.T @ noise)).reshape(n_poses, 3)
-        robust, weights = _cauchy_irls(jac, residuals)
-        u, leverage = standardized_distances(jac, robust, weights)
-        flags += len(outlier_candidates(u, leverage, jac.shape[1]).rows)
-        rows += n_poses
+    for n_poses, trials in ((30, 3000), (100, 1000)):
+        rng = np.random.default_rng(n_poses)
+        for t in range(trials):
+            if t % 100 == 0:
+                jac = _linear_problem(em, n_poses, seed=t + n_poses)
+                basis = np.linalg.svd(jac, full_matrices=False)[0]
+            noise = rng.normal(0.0, 0.05, 3 * n_poses)
+            residuals = (noise - basis @ (basis.T @ noise)).reshape(n_poses, 3)
+            robust, weights = _cauchy_irls(jac, residuals)
+            u, leverage = standardized_distances(jac, robust, weights)
+            flags += len(outlier_candidates(u, leverage, jac.shape[1]).rows)
+            rows += n_poses
     expected = chi3_sf(4.5) * rows
-    assert flags <= 2.0 * expected + 3.0 * np.sqrt(2.0 * expected), (flags, expected)
-    assert flags >= 0.5 * expected - 3.0 * np.sqrt(0.5 * expected), (flags, expected)
+    assert 0.5 * expected <= flags <= 2.0 * expected, (flags, expected)
 
 
 def test_gravity_deflection_tails_are_not_blunders(em):
