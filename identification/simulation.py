@@ -86,10 +86,17 @@ class SimulatedExperiment:
     """sin1, cos1, sin2, cos2 of each revolute joint, when the true arm has transmission errors."""
     circles: MeasurementSet | None = None
     """Points measured with one joint moving at a time (:func:`circle_configurations`), if asked for."""
+    sag: str = "lumped"
+    """How the compliant arm bends (:data:`SAGS`)."""
+    harmonic_orders: tuple[int, ...] = (1, 2)
+    """The orders of ``harmonics_rad``: sin k q, cos k q of each revolute joint for each k."""
 
     def true_terms(self, n_joints: int, n_harmonics: int) -> np.ndarray:
         """The true joint terms in the full model's layout: compliances, then harmonics
         (zeros where the true arm has none)."""
+        if (self.sag, self.harmonic_orders) != ("lumped", (1, 2)):
+            raise ParameterError("the full model holds a lumped sag and harmonics 1 and 2 only, not "
+                                 f"this twin's {self.sag} sag and harmonics {self.harmonic_orders}")
         c = np.zeros(n_joints) if self.compliance_rad_per_nm is None else self.compliance_rad_per_nm
         h = np.zeros(n_harmonics) if self.harmonics_rad is None else self.harmonics_rad
         return np.r_[c, h]
@@ -104,9 +111,16 @@ class SimulatedExperiment:
             "instrument_rotation": self.instrument.rotation.tolist(),
             "instrument_translation_mm": self.instrument.translation_mm.tolist(),
             "joint_terms": {"compliance_rad_per_nm": _listed(self.compliance_rad_per_nm),
-                            "harmonics_rad": _listed(self.harmonics_rad)},
+                            "harmonics_rad": _listed(self.harmonics_rad), **self._twin_kinds()},
             "heldout_true_mm": self.heldout_true_mm.tolist(),
         }
+
+    def _twin_kinds(self) -> dict[str, object]:
+        """The sag and the harmonic orders when they are not the default (which truth.json omits)."""
+        kinds: dict[str, object] = {} if self.sag == "lumped" else {"sag": self.sag}
+        if self.harmonic_orders != (1, 2):
+            kinds["harmonic_orders"] = list(self.harmonic_orders)
+        return kinds
 
     def write(self, directory: str | Path, robot: Robot, force: bool = False) -> Path:
         """Write calibration.csv, heldout.csv, truth.json (and circles.csv) into ``directory``, atomically
@@ -130,39 +144,63 @@ def _listed(values: NDArray[np.float64] | None) -> list[float] | None:
     return None if values is None else [float(v) for v in values]
 
 
+SAGS = ("lumped", "nonlinear")
+"""The gravity sags of :func:`simulate`: ``"lumped"``, dq_i = c_i tau_i (what the compliance
+model fits); ``"nonlinear"``, dq_i = c_i tau_i |tau_i| / (1 Nm), a joint whose stiffness
+falls as it is loaded, which no compliance c_i holds exactly."""
+
+
 def joint_deflections(em: ErrorModel, q_rad: NDArray[np.float64],
-                      compliance: ArrayLike) -> NDArray[np.float64]:
-    """dq = c * tau(q) (rad), tau the gravity torques of unit masses at the chain's link origins."""
+                      compliance: ArrayLike, sag: str = "lumped") -> NDArray[np.float64]:
+    """dq = c * tau(q) (rad), tau the gravity torques of unit masses at the chain's link
+    origins; ``sag="nonlinear"``: dq = c * tau * |tau| / (1 Nm) (:data:`SAGS`)."""
     model = lumped_mass_model(em.robot, em.chain)
     full = np.tile(pin.neutral(model), (len(q_rad), 1))
     full[:, em.q_indices] = q_rad
     tau = gravity_torques(model, full)[:, [model.joints[j].idx_v for j in em.chain]]
+    if sag == "nonlinear":
+        tau = tau * np.abs(tau)
     return tau * np.asarray(compliance, float)
 
 
 def scaled_compliance(em: ErrorModel, true_x: NDArray[np.float64], q_rad: NDArray[np.float64],
-                      shape: NDArray[np.float64], deflection_mm: float) -> NDArray[np.float64]:
+                      shape: NDArray[np.float64], deflection_mm: float,
+                      sag: str = "lumped") -> NDArray[np.float64]:
     """Compliances (rad/Nm) proportional to ``shape`` that move the tool by ``deflection_mm``
     RMS over the poses ``q_rad``: scaled in two passes (deflection is nearly linear in c)."""
     rigid = em.positions_mm(true_x, q_rad)
     compliance = shape * 1e-6
     for _ in range(2):
-        bent = em.positions_mm(true_x, q_rad + joint_deflections(em, q_rad, compliance))
+        bent = em.positions_mm(true_x, q_rad + joint_deflections(em, q_rad, compliance, sag))
         moved_mm = rms(bent - rigid)
         compliance = compliance * (deflection_mm / moved_mm if moved_mm > 0 else 0.0)
     return compliance
 
 
+def harmonic_basis(em: ErrorModel, q_rad: NDArray[np.float64], orders: tuple[int, ...] = (1, 2)
+                   ) -> NDArray[np.float64]:
+    """(N, n, m): sin(k q_i), cos(k q_i) of each revolute joint i and each order k of
+    ``orders``, joint by joint; orders (1, 2) are :class:`JointHarmonics` (2)'s basis."""
+    terms = [(i, k) for i, t in enumerate(em.joint_types) if t == "revolute" for k in orders]
+    out = np.zeros((len(q_rad), em.n_joints, 2 * len(terms)))
+    for m, (i, k) in enumerate(terms):
+        out[:, i, 2 * m] = np.sin(k * q_rad[:, i])
+        out[:, i, 2 * m + 1] = np.cos(k * q_rad[:, i])
+    return out
+
+
 def true_joint_angles(em: ErrorModel, q_rad: NDArray[np.float64], compliance_rad_per_nm: ArrayLike | None,
-                      harmonics_rad: ArrayLike | None) -> NDArray[np.float64]:
+                      harmonics_rad: ArrayLike | None, sag: str = "lumped",
+                      harmonic_orders: tuple[int, ...] = (1, 2)) -> NDArray[np.float64]:
     """The true arm's joint angles at commanded ``q_rad`` (N, n): bent under gravity by
-    :func:`joint_deflections` and shifted by first and second transmission harmonics
-    (sin q, cos q, sin 2q, cos 2q of each revolute joint, rad); None: no such error."""
+    :func:`joint_deflections` (``sag``) and shifted by transmission harmonics of
+    ``harmonic_orders`` (:func:`harmonic_basis`: sin q, cos q, sin 2q, cos 2q of each
+    revolute joint by default, rad); None: no such error."""
     out = np.asarray(q_rad, float)
     if compliance_rad_per_nm is not None:
-        out = out + joint_deflections(em, q_rad, compliance_rad_per_nm)
+        out = out + joint_deflections(em, q_rad, compliance_rad_per_nm, sag)
     if harmonics_rad is not None:
-        out = out + JointHarmonics(2).bind(em).basis(q_rad) @ np.asarray(harmonics_rad, float)
+        out = out + harmonic_basis(em, q_rad, harmonic_orders) @ np.asarray(harmonics_rad, float)
     return out
 
 
@@ -402,6 +440,71 @@ def circle_configurations(em: ErrorModel, q0_rad: NDArray[np.float64], steps: in
     return np.array(rows)
 
 
+@dataclass(frozen=True)
+class _TrueArm:
+    """The arm and instrument of :func:`simulate`: what a measurement at commanded q sees."""
+
+    em: ErrorModel
+    true_x: NDArray[np.float64]
+    instrument: Registration
+    compliance: NDArray[np.float64] | None
+    harmonics: NDArray[np.float64] | None
+    sag: str = "lumped"
+    harmonic_orders: tuple[int, ...] = (1, 2)
+
+    def joints(self, q_rad: NDArray[np.float64]) -> NDArray[np.float64]:
+        return true_joint_angles(self.em, q_rad, self.compliance, self.harmonics, self.sag,
+                                 self.harmonic_orders)
+
+    def measure(self, q_rad: NDArray[np.float64], rng: np.random.Generator, noise_mm: float,
+                rotation_rng: np.random.Generator, rotation_noise_rad: float | None
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64] | None]:
+        """(exact, measured positions, quaternions xyzw or None) at commanded ``q_rad``:
+        position noise from ``rng``, orientations (a right-multiplied exp3 of normal noise
+        from ``rotation_rng``) when ``rotation_noise_rad`` is given."""
+        q_true = self.joints(q_rad)
+        exact = self.instrument.apply(self.em.positions_mm(self.true_x, q_true))
+        measured = exact + rng.normal(0.0, noise_mm, exact.shape)
+        if rotation_noise_rad is None:
+            return exact, measured, None
+        quats = []
+        for tool in self.em.placements(self.true_x, q_true)[:, :3, :3]:
+            turn = pin.exp3(rotation_rng.normal(0.0, rotation_noise_rad, 3))
+            rotation = self.instrument.rotation @ tool @ turn
+            quats.append(pin.Quaternion(rotation).coeffs())  # x, y, z, w
+        return exact, measured, np.array(quats)
+
+
+def _uniform_poses(em: ErrorModel, n: int, rng: np.random.Generator, twin_rng: np.random.Generator,
+                   frozen: Mapping[int, tuple[float, float]]) -> NDArray[np.float64]:
+    """``n`` poses uniform within the joint limits, each frozen joint j (where, width) spread
+    uniformly over ``width`` about the fraction ``where`` of its range."""
+    q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
+    for j, (where, width) in frozen.items():
+        centre = em.lower_rad[j] + where * (em.upper_rad[j] - em.lower_rad[j])
+        q[:, j] = centre + twin_rng.uniform(-0.5 * width, 0.5 * width, n)
+    return q
+
+
+def _check_twins(measurement: str, sag: str, harmonic_orders: tuple[int, ...]) -> None:
+    if measurement not in ("point", "position", "pose"):
+        raise ParameterError(f"simulate measures a point or a pose, not {measurement!r}")
+    if sag not in SAGS:
+        raise ParameterError(f"the sag is one of {', '.join(SAGS)}, not {sag!r}")
+    if not harmonic_orders or any(int(k) != k or k < 1 for k in harmonic_orders):
+        raise ParameterError(f"harmonic orders are whole numbers from 1, got {harmonic_orders!r}")
+
+
+def _simulated_circles(arm: _TrueArm, seed: int, circle_points: int, noise_mm: float) -> MeasurementSet:
+    """Points of :func:`circle_configurations` from a random configuration, positions only."""
+    em = arm.em
+    circle_rng = np.random.default_rng([seed, 4])
+    q_circ = circle_configurations(em, circle_rng.uniform(em.lower_rad, em.upper_rad), circle_points)
+    exact_circ = arm.instrument.apply(em.positions_mm(arm.true_x, arm.joints(q_circ)))
+    return MeasurementSet(q_circ, exact_circ + circle_rng.normal(0.0, noise_mm, exact_circ.shape),
+                          "<simulated circles>")
+
+
 def simulate(
     em: ErrorModel,
     n_poses: int = 100,
@@ -417,70 +520,42 @@ def simulate(
     rotation_noise_deg: float = 0.01,
     harmonic_mrad: float = 0.0,
     circle_points: int = 0,
+    sag: str = "lumped",
+    harmonic_orders: tuple[int, ...] = (1, 2),
 ) -> SimulatedExperiment:
     """A calibration set and a held-out set from one random true arm and instrument.
 
     ``frozen_joints`` maps a chain joint index (0-based) to its spread in rad;
-    ``deflection_mm`` is the RMS tool deflection of a gravity-compliant true arm;
-    ``harmonic_mrad`` the spread of its joints' transmission harmonics.
+    ``deflection_mm`` is the RMS tool deflection of a gravity-compliant true arm, bent as
+    ``sag`` says (:data:`SAGS`; ``"nonlinear"``: a twin the compliance model does not hold);
+    ``harmonic_mrad`` the spread of its joints' transmission harmonics, of ``harmonic_orders``
+    (``(3,)``: a third harmonic, an order that no candidate of ``auto`` has).
     ``measurement="pose"`` also measures the tool frame's orientation, with normal
     rotation noise of ``rotation_noise_deg`` per axis (a right-multiplied exp3 of it).
     ``circle_points`` > 0 also measures circles (:func:`circle_configurations`, that many
     points per joint, from a random configuration), positions only, with the same noise;
     the other sets are the same with or without them.
     """
-    if measurement not in ("point", "position", "pose"):
-        raise ParameterError(f"simulate measures a point or a pose, not {measurement!r}")
+    harmonic_orders = tuple(harmonic_orders)
+    _check_twins(measurement, sag, harmonic_orders)
     rng = np.random.default_rng(seed)
     twin_rng = np.random.default_rng([seed, 1])
     true_x = random_errors(em, rng, translation_mm, rotation_deg)
     instrument = random_instrument(rng, distance_m)
     frozen = {j: (twin_rng.uniform(0.25, 0.75), width) for j, width in (frozen_joints or {}).items()}
     compliance = twin_rng.uniform(0.5, 1.5, em.n_joints) if deflection_mm > 0 else None
-    n_harmonics = len(JointHarmonics(2).bind(em).parameters)
+    n_harmonics = int(harmonic_basis(em, np.zeros((1, em.n_joints)), harmonic_orders).shape[2])
     harmonics = (np.random.default_rng([seed, 3]).normal(0.0, harmonic_mrad * 1e-3, n_harmonics)
                  if harmonic_mrad > 0 else None)
-
-    def true_joints(q: np.ndarray) -> np.ndarray:
-        return true_joint_angles(em, q, compliance, harmonics)
-
-    def poses(n: int) -> NDArray[np.float64]:
-        q = rng.uniform(em.lower_rad, em.upper_rad, size=(n, em.n_joints))
-        for j, (where, width) in frozen.items():
-            centre = em.lower_rad[j] + where * (em.upper_rad[j] - em.lower_rad[j])
-            q[:, j] = centre + twin_rng.uniform(-0.5 * width, 0.5 * width, n)
-        return q
-
-    q_cal = poses(n_poses)
+    q_cal = _uniform_poses(em, n_poses, rng, twin_rng, frozen)
     if compliance is not None:
-        compliance = scaled_compliance(em, true_x, q_cal, compliance, deflection_mm)
-
+        compliance = scaled_compliance(em, true_x, q_cal, compliance, deflection_mm, sag)
+    arm = _TrueArm(em, true_x, instrument, compliance, harmonics, sag, harmonic_orders)
     rotation_rng = np.random.default_rng([seed, 2])
-
-    def measure(q: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64],
-                NDArray[np.float64] | None]:
-        q_true = true_joints(q)
-        exact = instrument.apply(em.positions_mm(true_x, q_true))
-        measured = exact + rng.normal(0.0, noise_mm, exact.shape)
-        if measurement != "pose":
-            return exact, measured, None
-        noise_rad = np.radians(rotation_noise_deg)
-        quats = []
-        for tool in em.placements(true_x, q_true)[:, :3, :3]:
-            rotation = instrument.rotation @ tool @ pin.exp3(rotation_rng.normal(0.0, noise_rad, 3))
-            quats.append(pin.Quaternion(rotation).coeffs())  # x, y, z, w
-        return exact, measured, np.array(quats)
-
-    _, measured_cal, quats_cal = measure(q_cal)
-    q_val = poses(n_heldout)
-    exact_val, measured_val, quats_val = measure(q_val)
-    circles = None
-    if circle_points > 0:
-        circle_rng = np.random.default_rng([seed, 4])
-        q_circ = circle_configurations(em, circle_rng.uniform(em.lower_rad, em.upper_rad), circle_points)
-        exact_circ = instrument.apply(em.positions_mm(true_x, true_joints(q_circ)))
-        circles = MeasurementSet(q_circ, exact_circ + circle_rng.normal(0.0, noise_mm, exact_circ.shape),
-                                 "<simulated circles>")
+    rotation_noise_rad = np.radians(rotation_noise_deg) if measurement == "pose" else None
+    _, measured_cal, quats_cal = arm.measure(q_cal, rng, noise_mm, rotation_rng, rotation_noise_rad)
+    q_val = _uniform_poses(em, n_heldout, rng, twin_rng, frozen)
+    exact_val, measured_val, quats_val = arm.measure(q_val, rng, noise_mm, rotation_rng, rotation_noise_rad)
     return SimulatedExperiment(
         calibration=MeasurementSet(q_cal, measured_cal, "<simulated calibration>",
                                    orientations_xyzw=quats_cal),
@@ -492,7 +567,9 @@ def simulate(
         seed=seed,
         compliance_rad_per_nm=compliance,
         harmonics_rad=harmonics,
-        circles=circles,
+        circles=_simulated_circles(arm, seed, circle_points, noise_mm) if circle_points > 0 else None,
+        sag=sag,
+        harmonic_orders=harmonic_orders,
     )
 
 
