@@ -76,3 +76,49 @@ def test_with_18_poses_the_largest_model_over_fits_and_auto_does_not_take_it():
     assert held["harmonic"] > held["geometric"] > 5 * held["compliance"], held
     assert auto.selection.chosen == "compliance"
     assert auto.selection.candidate("harmonic").skipped  # too many parameters for a training fold
+
+
+OUTSIDE_TWINS = {  # name: (robot, simulation, largest auto / geometric held-out error against the truth)
+    "large 6R, a sag of non-linear stiffness": (
+        "ta40", dict(n_poses=120, noise_mm=0.05, deflection_mm=0.5, sag="nonlinear"), 0.5),
+    "6R, a sag of non-linear stiffness": (
+        "ur5", dict(n_poses=300, noise_mm=0.05, deflection_mm=0.3, sag="nonlinear"), 0.5),
+    "large 6R, third harmonics": (
+        "ta40", dict(n_poses=120, noise_mm=0.05, harmonic_mrad=0.2, harmonic_orders=(3,)), 1.02),
+    "6R, third harmonics": (
+        "ur5", dict(n_poses=300, noise_mm=0.05, harmonic_mrad=0.2, harmonic_orders=(3,)), 1.02),
+}
+"""Twins whose joint errors no candidate of ``auto`` holds exactly: a sag dq_i = c_i tau_i |tau_i|
+(a joint softer as it is loaded; the compliance model has c_i tau_i) and third harmonics of each
+joint's angle (auto's models have the first and second). Auto must still take most of the sag
+out (at most half the geometric fit's error: measured 0.27-0.31 over seeds 0-2) and never do
+worse than geometric on harmonics it cannot hold (measured 0.81-0.91 on the TA-40, where auto
+takes the harmonic model and its first and second harmonics absorb part of the third; 1.000 on
+the UR5, where auto keeps geometric); and the accuracy it states must be what it has (0.8-1.25x
+the held-out measured RMS, as tests/test_heldout_accuracy.py: measured 0.89-1.04)."""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("twin", list(OUTSIDE_TWINS))
+def test_auto_on_errors_outside_its_models_beats_geometric_and_states_its_accuracy(twin, seed):
+    from identification.accuracy import record_prediction
+    from identification.model import CalibratedModel
+    from identification.record import CalibrationRecord
+
+    name, simulation, ratio = OUTSIDE_TWINS[twin]
+    robot = load_robot() if name == "ta40" else load_robot_by_name(name)
+    experiment = simulate(ErrorModel(robot), n_heldout=400, seed=seed, **simulation)
+    auto = calibrate_measurements(robot, experiment.calibration, model="auto", force=True)
+    geometric = calibrate_measurements(robot, experiment.calibration, model="geometric", force=True)
+    held_auto, held_geometric = _held_out_mm(auto, experiment), _held_out_mm(geometric, experiment)
+    record = CalibrationRecord.from_calibration(robot, auto)
+    stated = record_prediction(record)[0].heldout_measured_rms_mm
+    model = CalibratedModel.from_text(record.model_json, robot)
+    measured = float(np.sqrt(np.mean(np.sum((model.positions_mm(experiment.heldout.q_rad)
+                                              - experiment.heldout.positions_mm) ** 2, axis=1))))
+    print(f"{twin}, seed {seed}: auto {auto.selection.chosen} {held_auto:.4f} mm, geometric "
+          f"{held_geometric:.4f} mm ({held_auto / held_geometric:.3f}); stated {stated:.4f} mm, "
+          f"measured {measured:.4f} mm ({stated / measured:.3f})")
+    assert held_auto <= ratio * held_geometric, (auto.selection.chosen, held_auto, held_geometric)
+    assert 0.8 <= stated / measured <= 1.25, (auto.selection.chosen, stated, measured)
