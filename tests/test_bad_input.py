@@ -10,7 +10,9 @@ import shutil
 import signal
 import subprocess
 import sys
+import tempfile
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -421,16 +423,48 @@ def test_view_never_writes_its_html_over_an_input_or_a_directory(tmp_path):
     assert "is a directory" in err
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only directories")
+AS_NOBODY = """
+import importlib, locale, os, pkgutil, sys, warnings
+import identification
+with warnings.catch_warnings():  # every module, read while the interpreter's files can still be read
+    warnings.simplefilter("ignore")
+    for module in pkgutil.walk_packages(identification.__path__, "identification."):
+        importlib.import_module(module.name)
+from identification.cli import main
+os.setgroups([])
+os.setgid(65534)
+os.setuid(65534)
+sys.exit(main(sys.argv[1:]))
+"""
+"""The command line run as ``nobody`` (uid and gid 65534) after its modules are loaded: root
+writes into read-only directories, and the interpreter (under /root) is not nobody's to read."""
+
+
 def test_an_output_in_a_read_only_directory_is_refused_before_any_work(tmp_path):
-    locked = tmp_path / "locked"
+    """As a user (and, under root as in CI, as nobody): a read-only directory for --out is
+    refused, naming it, before the data file (which does not exist) is read."""
+    if os.geteuid() != 0:
+        home = tmp_path
+        command = [sys.executable, "-m", "identification.cli"]
+    else:  # pytest's tmp_path is root's alone (0700): a directory nobody can enter
+        home = Path(tempfile.mkdtemp(prefix="ta40-nobody-"))
+        home.chmod(0o755)
+        command = [sys.executable, "-c", AS_NOBODY]
+    locked = home / "locked"
     locked.mkdir()
     locked.chmod(0o555)
     try:
-        err = _one_line_refusal(tmp_path, "calibrate", tmp_path / "none.csv", "--out", locked / "out")
-        assert "is not writable" in err
+        before = _listing(home)
+        proc = subprocess.run([*command, "calibrate", str(home / "none.csv"), "--out", str(locked / "out")],
+                              capture_output=True, text=True, cwd=home, timeout=300)
+        assert proc.returncode == 2, (proc.stdout, proc.stderr)
+        assert "Traceback" not in proc.stderr and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+        assert "is not writable" in proc.stderr and str(locked) in proc.stderr
+        assert _listing(home) == before
     finally:
         locked.chmod(0o755)
+        if home != tmp_path:
+            shutil.rmtree(home)
 
 
 def test_an_output_where_nothing_can_be_written_is_refused_before_any_work(tmp_path):
