@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from .conftest import PLAIN_FIT_MARGIN, UR5_DATA
@@ -62,7 +63,55 @@ def test_calibrate_simulate_and_demo_print_one_json_object_with_json(tmp_path):
     demo = json.loads(out)
     assert demo["out"] is None and demo["calibration"]["files"] == []
     assert demo["validation"]["after"]["rms_mm"] < demo["validation"]["before"]["rms_mm"]
-    assert 0 < demo["true_arm_rms_mm"] and 0 < demo["cramer_rao_rms_mm"]
+    assert 0 < demo["true_arm_rms_mm"] and 0 < demo["cramer_rao_rms_mm"]  # their agreement: the test below
+
+
+@pytest.mark.slow
+def test_the_demos_error_against_the_true_arm_is_its_cramer_rao_prediction_over_seeds(tmp_path):
+    """The README's claim, the demo matches the Cramer-Rao prediction, at its defaults (100
+    poses, 100 held out, 0.05 mm) over seeds 0-3. With the estimate off by delta ~ N(0, C),
+    C = sigma^2 (J^T J)^-1 at the stated noise, each demo's squared error against the true arm
+    (truth.json) summed over the held-out poses is sum_i w_i z_i^2, w the eigenvalues of
+    C^1/2 J_v^T J_v C^1/2 (J_v at the held-out poses, from the record written); pooled over
+    the four seeds, its ratio to the sum of the w (the demos' N CR^2) lies in the central 99.9%
+    band of chi2_nu / nu, nu = (sum w)^2 / sum w^2 (Satterthwaite, about 80): chance rate 0.1%.
+    The demo's numbers are recomputed from its files: the true error from the calibrated model
+    and truth.json, the prediction from the record's covariance."""
+    from scipy import stats
+
+    from identification.accuracy import record_covariance
+    from identification.data import read_measurements
+    from identification.model import CalibratedModel
+    from identification.record import CalibrationRecord
+
+    squared_errors, weights = 0.0, []
+    for seed in range(4):
+        out = tmp_path / f"demo{seed}"
+        code, stdout, err = run("demo", "--out", out, "--seed", seed, "--json")
+        assert code == 0, err
+        demo = json.loads(stdout)
+        record = CalibrationRecord.read(out / "calibration")
+        heldout = read_measurements(out / "data" / "heldout.csv", 6)
+        truth_mm = np.array(json.loads((out / "data" / "truth.json").read_text())["heldout_true_mm"])
+        model = CalibratedModel.from_text(record.model_json, record.nominal_robot())
+        predicted_mm = model.positions_mm(heldout.q_rad)
+        error_mm2 = float(np.sum((predicted_mm - truth_mm) ** 2))
+        assert np.sqrt(error_mm2 / len(truth_mm)) == pytest.approx(demo["true_arm_rms_mm"], rel=1e-6)
+        em, covariance, columns, x = record_covariance(record)
+        covariance = covariance * (0.05 / record.sigma_mm) ** 2  # at the stated noise, as the demo's CR
+        jac = em.jacobian(x, heldout.q_rad, columns=columns).reshape(-1, len(columns))
+        root = np.linalg.cholesky(covariance)
+        w = np.linalg.eigvalsh(root.T @ jac.T @ jac @ root)
+        assert np.sqrt(w.sum() / len(truth_mm)) == pytest.approx(demo["cramer_rao_rms_mm"], rel=1e-6)
+        squared_errors += error_mm2
+        weights.extend(w)
+    w = np.array(weights)
+    nu = w.sum() ** 2 / (w**2).sum()
+    low, high = stats.chi2.ppf([0.0005, 0.9995], nu) / nu
+    ratio = squared_errors / w.sum()
+    print(f"demo seeds 0-3: (true error / Cramer-Rao)^2 = {ratio:.3f}, 99.9% band {low:.3f} .. {high:.3f} "
+          f"(nu = {nu:.1f})")
+    assert low < ratio < high
 
 
 def test_the_text_output_names_every_file_written(tmp_path):
