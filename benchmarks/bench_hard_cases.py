@@ -14,9 +14,12 @@ UR5 subsampled to 50 poses:
 
 For each: ``identification.calibrate_measurements`` with its defaults, and the reference
 (:mod:`identification.reference`: scipy ``least_squares`` with ``x_scale="jac"``, the
-complete redundant model, every row). Held-out RMS is the distance to 300 other measured
-poses (valid.csv for the real UR5). Targets: every case succeeds, no rows flagged, at most
-1.01x the reference's held-out RMS, under 2 s.
+complete redundant model, every row). Held-out RMS is the distance of the predictions at 300
+other poses to their true, noise-free positions (``heldout_true_mm``: the estimation error
+alone, which the noise of measured held-out points would dilute: at 0.05 mm noise a ratio of
+1.01 against measurements passes a fit with about 12% more estimation error); for the real
+UR5, whose truth is not known, to the measured valid.csv. Targets: every case succeeds, no
+rows flagged, at most 1.01x the reference's held-out RMS, under 2 s.
 
     python benchmarks/bench_hard_cases.py [--seeds 3] [--json-out PATH]
 """
@@ -58,7 +61,11 @@ ROBOTS_PER_CASE = {"frozen": ("ta40", "ur5", "panda"), "18 poses": ("ta40", "ur5
                    "deflection": ("ta40", "ur5", "panda"), "parallel": ("ur5",)}
 
 
-def compare(robot, calib: MeasurementSet, heldout: MeasurementSet) -> dict:
+def compare(robot, calib: MeasurementSet, heldout: MeasurementSet, heldout_true_mm=None) -> dict:
+    """The default calibration of ``calib`` against the plain fit: held-out RMS of each against
+    ``heldout_true_mm`` (a simulation's noise-free positions) where given, else against the
+    measured ``heldout``."""
+    target_mm = heldout.positions_mm if heldout_true_mm is None else heldout_true_mm
     start = time.perf_counter()
     try:
         calibration = calibrate_measurements(robot, calib, model="geometric")
@@ -66,10 +73,11 @@ def compare(robot, calib: MeasurementSet, heldout: MeasurementSet) -> dict:
         return {"succeeded": False, "error": str(err)}
     seconds = time.perf_counter() - start
     ref = plain_fit(ErrorModel(robot), calib.q_rad, calib.positions_mm)
-    ours = rms(calibration.result.predict_mm(heldout.q_rad) - heldout.positions_mm)
-    theirs = rms(ref.predict_mm(heldout.q_rad) - heldout.positions_mm)
+    ours = rms(calibration.result.predict_mm(heldout.q_rad) - target_mm)
+    theirs = rms(ref.predict_mm(heldout.q_rad) - target_mm)
     return {
         "succeeded": bool(calibration.result.converged),
+        "scored_against": "measured" if heldout_true_mm is None else "truth",
         "heldout_rms_mm": ours,
         "reference_heldout_rms_mm": theirs,
         "ratio": ours / theirs,
@@ -88,7 +96,7 @@ def run(seeds: int) -> dict:
             for seed in range(seeds):
                 ex = simulate(em, n_heldout=300, seed=seed, **options)
                 rows.append({"case": case, "robot": name, "seed": seed,
-                             **compare(arms[name], ex.calibration, ex.heldout)})
+                             **compare(arms[name], ex.calibration, ex.heldout, ex.heldout_true_mm)})
     calib = read_measurements(UR5_DATA / "calib.csv", 6)
     valid = read_measurements(UR5_DATA / "valid.csv", 6)
     sub = MeasurementSet(calib.q_rad[::10], calib.positions_mm[::10], "calib.csv[::10]")

@@ -78,7 +78,7 @@ def test_the_demos_error_against_the_true_arm_is_its_cramer_rao_prediction_over_
     The demo's numbers are recomputed from its files: the true error from the calibrated model
     and truth.json, the prediction from the record's covariance. It is notebook 02's experiment
     (TA-40, the same sizes and noise, a geometric fit; seed 7 there), whose one-seed 99.9% band
-    on the RMS ratio is 0.54-1.52 (nu about 21); pooled over four seeds it is 0.76-1.26."""
+    on the RMS ratio is 0.54-1.52 (nu about 22); pooled over four seeds it is 0.76-1.26."""
     from scipy import stats
 
     from identification.accuracy import record_covariance

@@ -1,5 +1,6 @@
 """The hard cases of benchmarks/bench_hard_cases.py, seed 0: every one succeeds with no rows
-flagged and at most 1.01x the held-out RMS of a plain complete least-squares fit (scipy)."""
+flagged and at most 1.01x the held-out RMS of a plain complete least-squares fit (scipy), both
+against the simulation's noise-free held-out positions (the real UR5's: its measured valid.csv)."""
 
 from __future__ import annotations
 
@@ -26,7 +27,7 @@ def test_default_calibration_matches_a_plain_complete_fit(arms, case, name):
     from identification.simulation import simulate
 
     ex = simulate(ErrorModel(arms[name]), n_heldout=300, seed=0, **bench.CASES[case])
-    row = bench.compare(arms[name], ex.calibration, ex.heldout)
+    row = bench.compare(arms[name], ex.calibration, ex.heldout, ex.heldout_true_mm)
     assert row["succeeded"], row
     assert row["rows_flagged"] == 0
     assert row["ratio"] <= 1.01, row
