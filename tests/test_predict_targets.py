@@ -63,7 +63,39 @@ def test_predict_gives_each_reflector_with_its_uncertainty(em, tmp_path):
     assert np.sqrt(np.mean(error[seen] ** 2)) < 0.05
     ratio = np.sqrt(np.mean(error[seen] ** 2) / np.mean(predicted[..., 3][seen] ** 2))
     print(f"reflectors: held-out {np.sqrt(np.mean(error[seen] ** 2)):.4f} mm, error / std {ratio:.3f}")
-    assert 0.6 < ratio < 1.5, ratio  # the std is each point's 1-sigma distance: ~ the RMS error
+    # the std is each point's 1-sigma distance: that it is the RMS error, over seeds, is the test below
+
+
+def _reflector_squares(em, tmp_path, seed: int) -> tuple[float, float]:
+    """(sum of squared errors of predict's reflectors against the truth, sum of their std^2), mm^2,
+    of a calibration from 80 poses at 0.05 mm, 200 held out."""
+    from identification.simulation import simulate_reflectors
+
+    tmp_path.mkdir()
+    ex = simulate_reflectors(em, REFLECTORS_MM, 80, 200, noise=0.05, seed=seed)
+    cal = _calibrate(tmp_path, ex.calibration)
+    _, table = _predict(tmp_path, cal, ex.heldout.q_rad)
+    predicted = table[:, 6:].reshape(len(table), len(REFLECTORS_MM), 4)
+    error = np.linalg.norm(predicted[..., :3] - ex.heldout_true.reshape(predicted[..., :3].shape), axis=2)
+    seen = np.isfinite(error)
+    return float(np.sum(error[seen] ** 2)), float(np.sum(predicted[..., 3][seen] ** 2))
+
+
+@pytest.mark.slow
+def test_predicts_reflector_std_is_the_rms_error_against_the_truth_over_seeds(em, tmp_path):
+    """Pooled over seeds 2-5, sum |error|^2 / sum std^2 of the predicted reflectors is 1 within
+    the central 99.9% band of chi2_nu / nu for nu = 60: the errors at every held-out pose share one
+    estimation error a seed, so a seed's squared error is a weighted chi-square of a few dozen
+    dof (the spread of the ratio over seeds 2-11, sd 0.27, gives nu = 27 a seed); 15 a seed is
+    assumed, which widens the band, to 0.71-1.31 on the RMS ratio: chance rate at most 0.1%.
+    Measured: 0.84 (RMS ratio 0.92)."""
+    from scipy import stats
+
+    squares = np.array([_reflector_squares(em, tmp_path / f"seed{seed}", seed) for seed in range(2, 6)])
+    ratio = squares[:, 0].sum() / squares[:, 1].sum()
+    low, high = stats.chi2.ppf([0.0005, 0.9995], 60) / 60
+    print(f"reflectors, seeds 2-5: error^2 / std^2 = {ratio:.3f}, 99.9% band {low:.3f} .. {high:.3f}")
+    assert low < ratio < high, squares
 
 
 def test_predict_gives_a_cameras_targets_in_its_optical_frame(em, tmp_path):
