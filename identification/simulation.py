@@ -14,10 +14,14 @@ its own random stream, so the default experiment is the same with or without the
 * ``deflection_mm``: joint deflections dq_i = c_i tau_i(q) from gravity torques of
   lumped unit masses at the link origins (:mod:`ta40_pin.dynamics`), c_i drawn uniform
   in [0.5, 1.5] and scaled so the tool moves by ``deflection_mm`` RMS over the
-  calibration poses: error that no geometric parameter holds;
+  calibration poses: error that no geometric parameter holds; ``sag="nonlinear"`` bends
+  it as dq_i = c_i tau_i |tau_i| instead, a joint softer as it is loaded, which no
+  compliance model holds exactly;
 * ``harmonic_mrad``: joint transmission errors, first and second harmonics of each
   revolute joint's own angle (:mod:`identification.models.harmonics`), amplitudes drawn
-  normal with this standard deviation (mrad): a cable or harmonic drive.
+  normal with this standard deviation (mrad): a cable or harmonic drive;
+  ``harmonic_orders`` other orders (``(3,)``: third harmonics, which no candidate of
+  ``auto`` has).
 
 Two twins of what real data do that the post-fit guard once refused: a camera whose
 target is on the tool point (:func:`simulate_camera` with offset 0: the last axis's tilts
