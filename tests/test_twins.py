@@ -122,3 +122,27 @@ def test_auto_on_errors_outside_its_models_beats_geometric_and_states_its_accura
           f"measured {measured:.4f} mm ({stated / measured:.3f})")
     assert held_auto <= ratio * held_geometric, (auto.selection.chosen, held_auto, held_geometric)
     assert 0.8 <= stated / measured <= 1.25, (auto.selection.chosen, stated, measured)
+
+
+def test_the_outside_twins_bend_the_arm_as_stated():
+    """Third harmonics shift joint i by a_i sin 3q_i + b_i cos 3q_i; the non-linear sag is
+    c_i tau_i |tau_i| with tau_i the lumped sag's torque; a wrong option is refused."""
+    from identification.simulation import joint_deflections, true_joint_angles
+    from ta40_pin import CalibrationError
+
+    em = ErrorModel(load_robot())
+    assert set(em.joint_types) == {"revolute"}
+    q = em.random_configurations(5, seed=1)
+    harmonics = np.random.default_rng(2).normal(0.0, 1e-3, 2 * em.n_joints)
+    shift = true_joint_angles(em, q, None, harmonics, harmonic_orders=(3,)) - q
+    np.testing.assert_allclose(shift, harmonics[0::2] * np.sin(3 * q) + harmonics[1::2] * np.cos(3 * q),
+                               atol=1e-15)
+    compliance = np.random.default_rng(3).uniform(0.5, 1.5, em.n_joints) * 1e-5
+    tau = joint_deflections(em, q, np.ones(em.n_joints))
+    bent = joint_deflections(em, q, compliance, "nonlinear")
+    np.testing.assert_allclose(bent, compliance * tau * np.abs(tau))
+    for wrong in (dict(sag="cubic"), dict(harmonic_orders=(0,)), dict(harmonic_orders=())):
+        with pytest.raises(CalibrationError):
+            simulate(em, 10, 2, **wrong)
+    with pytest.raises(CalibrationError, match="harmonics 1 and 2 only"):
+        simulate(em, 10, 2, harmonic_mrad=0.1, harmonic_orders=(3,)).true_terms(em.n_joints, 12)
