@@ -32,6 +32,7 @@ _EXPORTS = {
     "calibrated_urdf": "urdf_export",
     "write_report": "report",
     "Calibration": "workflow",
+    "CalibrationOptions": "workflow",
     "Outlier": "workflow",
     "UnobservableError": "workflow",
     "check_measurements": "checks",
@@ -85,4 +86,11 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from .simulation import SimulatedExperiment, simulate
     from .urdf_export import calibrated_urdf, calibrated_yourdfpy
     from .validation import Validation, validate
-    from .workflow import Calibration, Outlier, UnobservableError, calibrate_measurements, load_robot
+    from .workflow import (
+        Calibration,
+        CalibrationOptions,
+        Outlier,
+        UnobservableError,
+        calibrate_measurements,
+        load_robot,
+    )

@@ -63,7 +63,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import CalibrationError, errors_about
 
 from .data import (
     LENGTH_UNITS,
@@ -232,10 +232,8 @@ def _check_unit(data: MeasurementSet, nominal: NDArray[np.float64], points_mm: N
     """Refuse points in another unit than mm (module docstring, 4), ``nominal`` the nominal
     arm's tool points; return the best-fit scale."""
     src = data.source
-    try:
+    with errors_about(src):  # the same error (class, fields), naming the file
         _, scale = register_similarity(nominal, points_mm)
-    except CalibrationError as err:
-        raise err.at(src) from err  # the same error (class, fields), naming the file
     if abs(np.log(scale)) > np.log1p(tolerance):
         unit = _unit_of(scale, match)
         names = {"m": "metres", "dm": "decimetres", "cm": "centimetres", "in": "inches"}
@@ -322,6 +320,15 @@ def check_measurements(
     An instrument with readings of its own (several reflectors, a camera, planes) gets the
     joint checks only, and reflectors the units test: their positions are not the tool
     point's.
+
+    Args:
+        em: The error model of the arm the data should be of.
+        data: The measurements read, with their source.
+        strict: Refuse joint values beyond the limits instead of warning.
+        force: Accept glitch rows and another robot's data, with a warning.
+
+    Returns:
+        The warnings, each naming the file.
     """
     check_ranges(em, data)
     _check_degrees(em, data)
@@ -355,7 +362,17 @@ def check_input(em: ErrorModel, data: MeasurementSet | JointTable | TargetSet, s
                 force: bool = False) -> list[str]:
     """Every command's check of what it read (module docstring): refuse what cannot be this arm
     in these units (:class:`DataFileError`, naming the file, line and column, and the option that
-    fixes it); return the warnings (joint values beyond the limits; ``strict`` refuses them)."""
+    fixes it); return the warnings (joint values beyond the limits; ``strict`` refuses them).
+
+    Args:
+        em: The error model of the arm the input should be of.
+        data: What a command read: measurements, joint values or targets.
+        strict: Refuse joint values beyond the limits instead of warning.
+        force: Accept glitch rows and another robot's data, with a warning.
+
+    Returns:
+        The warnings, each naming the file.
+    """
     if isinstance(data, MeasurementSet):
         return check_measurements(em, data, strict, force)
     if isinstance(data, TargetSet):

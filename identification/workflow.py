@@ -26,7 +26,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import NDArray
 
-from ta40_pin.errors import CalibrationError, ParameterError
+from ta40_pin.errors import CalibrationError, ParameterError, errors_about
 from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import TA40_URDF_PATH
 
@@ -49,7 +49,7 @@ from .models.selection import (
     warm_start,
 )
 from .redundancy import IdentifiableSet, analytical_elimination
-from .robust import DEFAULT_THRESHOLD, first_damping, robust_fit, whitened_residuals
+from .robust import DEFAULT_THRESHOLD, RobustCalibration, first_damping, robust_fit, whitened_residuals
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
@@ -60,6 +60,7 @@ if TYPE_CHECKING:
 
 __all__ = [
     "Calibration",
+    "CalibrationOptions",
     "Outlier",
     "UnobservableError",
     "load_robot",
@@ -75,6 +76,13 @@ def load_robot(urdf: str | Path | None = None, tool_frame: str | None = None) ->
     If the tool frame is not a link on a fixed joint (say, the flange link of the last
     joint), a link ``tool`` (or ``<tool frame>_tool`` if ``tool`` is taken) is added at
     its origin, so the calibrated URDF can carry the tool frame's errors.
+
+    Args:
+        urdf: The arm's URDF file; None: the bundled TA-40.
+        tool_frame: The measured frame's name; None: ``tool``.
+
+    Returns:
+        The robot, its tool frame a link on a fixed joint.
     """
     robot = Robot.from_urdf(TA40_URDF_PATH if urdf is None else urdf, tool_frame or "tool")
     if fixed_tool_joint(robot) is not None:
@@ -165,24 +173,56 @@ class Calibration:
         return tuple(u.parameter for u in self.undetermined)
 
 
+@dataclass(frozen=True)
+class CalibrationOptions:
+    """How :func:`calibrate_measurements` calibrates; the defaults are ``ta40-calib calibrate``'s.
+
+    The threshold and the model's name are checked at construction
+    (:class:`~ta40_pin.errors.ParameterError`).
+    """
+
+    reject_outliers: bool = True
+    """Leave out blunders, when cross-validation agrees (:mod:`identification.robust`)."""
+    outlier_threshold: float = DEFAULT_THRESHOLD
+    """Standardised distance to the robust fit beyond which a row is a candidate blunder, in
+    robust standard deviations (finite, > 0)."""
+    fix_unobservable: bool = True
+    """Keep the parameters the data cannot determine at nominal (False refuses, as ``strict``)."""
+    strict: bool = False
+    """Refuse undetermined parameters and joints beyond their limits instead of warning."""
+    axis_tolerance_mm: float = 1.0
+    """A tool point within this distance (mm, >= 0) of the last joint's axis is taken as on it."""
+    force: bool = False
+    """Accept glitch rows, another robot's data and estimates beyond a real arm's errors, with a warning."""
+    measurement: MeasurementModel | str | None = None
+    """The instrument's model, or its kind (``point``, ``pose``...); None: the data's own kind."""
+    model: str = "auto"
+    """The error model (one of :data:`identification.models.MODELS`, ``+gp`` for a residual GP), or
+    ``auto``: the one cross-validation chooses."""
+    payload: Payload | None = None
+    """The tool's point mass (kg, centre of mass in m) when the data have no ``payload_kg`` column."""
+    masses: str = "auto"
+    """Where the arm's masses come from: ``auto``, ``urdf`` or ``lumped`` (compliance models)."""
+    cv_folds: int = DEFAULT_FOLDS
+    """Folds of the cross-validation that chooses the model (at most one per row)."""
+    lumped_masses_kg: tuple[float, ...] | None = None
+    """The lumped masses in kg, one per chain joint (None: 1 kg each)."""
+    circles: MeasurementSet | None = None
+    """Point rows (rad, mm) with one joint moving at a time, in the instrument frame: the fit starts
+    from their circle point analysis (None: from the nominal arm)."""
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.outlier_threshold) and self.outlier_threshold > 0):
+            raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
+                                 f"deviations (4.5 by default), got {self.outlier_threshold}")
+        if self.model not in MODELS + OTHER_MODELS + GP_MODELS + ("auto",):
+            known = ", ".join(MODELS + OTHER_MODELS + GP_MODELS)
+            raise ParameterError(f"no model {self.model!r}: choose one of {known} or auto")
+
+
 @single_blas_thread
-def calibrate_measurements(
-    robot: Robot,
-    data: MeasurementSet,
-    reject_outliers: bool = True,
-    outlier_threshold: float = DEFAULT_THRESHOLD,
-    fix_unobservable: bool = True,
-    strict: bool = False,
-    axis_tolerance_mm: float = 1.0,
-    force: bool = False,
-    measurement: MeasurementModel | str | None = None,
-    model: str = "auto",
-    payload: Payload | None = None,
-    masses: str = "auto",
-    cv_folds: int = DEFAULT_FOLDS,
-    lumped_masses_kg: tuple[float, ...] | None = None,
-    circles: MeasurementSet | None = None,
-) -> Calibration:
+def calibrate_measurements(robot: Robot, data: MeasurementSet, options: CalibrationOptions | None = None,
+                           **overrides: Any) -> Calibration:
     """Check the data, register the instrument and identify the errors.
 
     The fit starts from the nominal arm registered on the data, or, given ``circles``
@@ -221,32 +261,63 @@ def calibrate_measurements(
 
     With ``model="auto"`` and outlier rejection on, the candidates are cross-validated on
     the rows a robust geometric fit keeps (its blunders would choose the model).
+
+    Args:
+        robot: The arm, its tool frame the measured point (:func:`load_robot`).
+        data: Joint values (rad; m for a prismatic joint) and the instrument's readings (mm...).
+        options: How to calibrate (:class:`CalibrationOptions`; None: its defaults).
+        **overrides: Fields of :class:`CalibrationOptions` that replace those of ``options``
+            (``calibrate_measurements(robot, data, model="geometric")``).
+
+    Returns:
+        The final fit on the rows kept and what was done to get it (:class:`Calibration`).
+
+    Raises:
+        CalibrationError: Data or options that cannot give a calibration, naming the file and
+            what to do (:class:`UnobservableError` with ``strict``).
     """
-    if not (np.isfinite(outlier_threshold) and outlier_threshold > 0):
-        raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
-                             f"deviations (4.5 by default), got {outlier_threshold}")
-    if model not in MODELS + OTHER_MODELS + GP_MODELS + ("auto",):
-        known = ", ".join(MODELS + OTHER_MODELS + GP_MODELS)
-        raise ParameterError(f"no model {model!r}: choose one of {known} or auto")
+    options = replace(CalibrationOptions() if options is None else options, **overrides)
     em = ErrorModel(robot)
+    warnings: list[str] = []
+    problem = _checked_problem(em, data, options, warnings)
+    initial = None
+    if options.circles is not None:
+        initial = _initial_estimate(em, options.circles, problem.measurement, problem.identifiable, data,
+                                    options.strict, options.force, warnings)
+    choice = _choose_model(em, data, problem, initial, options, warnings)
+    fit = _robust_final_fit if options.reject_outliers else _final_fit
+    return fit(robot, data, problem, choice, options, warnings, initial)
+
+
+@dataclass(frozen=True)
+class _Problem:
+    """What the data checks leave to fit."""
+
+    measurement: MeasurementModel
+    identifiable: IdentifiableSet
+    """The geometric parameters the data determine."""
+    undetermined: tuple[Undetermined, ...]
+    """Those they do not, kept at nominal."""
+
+
+def _checked_problem(em: ErrorModel, data: MeasurementSet, options: CalibrationOptions,
+                     warnings: list[str]) -> _Problem:
+    """The data checked (joints, pose count, units, glitches, another robot) and the
+    parameters they determine, saying in ``warnings`` which they do not."""
     if data.n_joints != em.n_joints:
         raise DataFileError(
             data.source, f"{data.n_joints} joint columns, but the chain from the root to "
-            f"{robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
+            f"{em.robot.tool_frame!r} has {em.n_joints} joints ({', '.join(em.joint_names)})"
         )
-    mmodel = measurement_for(em, data, measurement)
-    identifiable = analytical_elimination(em, mmodel, axis_tolerance_mm)
-    try:
-        check_pose_count(len(data), identifiable.count + len(mmodel.instrument_layout), mmodel.rows)
-    except CalibrationError as err:
-        raise err.at(data.source) from err
+    measurement = measurement_for(em, data, options.measurement)
+    identifiable = analytical_elimination(em, measurement, options.axis_tolerance_mm)
+    with errors_about(data.source):
+        check_pose_count(len(data), identifiable.count + len(measurement.instrument_layout), measurement.rows)
     log.info("checking %d rows of %s", len(data), data.source)
-    warnings = check_measurements(em, data, strict, force)
-    try:
-        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data, mmodel)
-    except CalibrationError as err:  # registration: points on a line, say
-        raise err.at(data.source) from err
-    if undetermined and (strict or not fix_unobservable):
+    warnings += check_measurements(em, data, options.strict, options.force)
+    with errors_about(data.source):  # registration: points on a line, say
+        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data, measurement)
+    if undetermined and (options.strict or not options.fix_unobservable):
         raise UnobservableError(data.source, undetermined)
     if undetermined:
         for u in undetermined:
@@ -257,71 +328,106 @@ def calibrate_measurements(
         reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
         raise DataFileError(data.source, f"these data determine none of the {len(undetermined)} "
                             f"identifiable parameters ({reasons})")
-    initial = None
-    if circles is not None:
-        initial = _initial_estimate(em, circles, mmodel, identifiable, data, strict, force, warnings)
-    requested, selection = model, None
+    return _Problem(measurement, identifiable, undetermined)
+
+
+@dataclass(frozen=True)
+class _ModelChoice:
+    """The error model to fit, and where its fit starts."""
+
+    name: str
+    """As asked for, or as ``auto`` chose it (with ``+gp`` for a residual GP)."""
+    error_model: ErrorModel
+    identifiable: IdentifiableSet
+    """``error_model``'s parameters to fit."""
+    geometric: IdentifiableSet
+    """The geometric parameters to fit, once the on-axis test has had its say."""
+    start: CalibrationResult | Start | None
+    selection: ModelSelection | None
+
+
+def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem,
+                  initial: AxesEstimate | None, options: CalibrationOptions,
+                  warnings: list[str]) -> _ModelChoice:
+    """The model asked for, or the one cross-validation chooses (``auto``), with its start:
+    the selection's fit of it, or a warm start from the ``geometric`` fit."""
+    robot, model, selection = geometric.robot, options.model, None
     start: CalibrationResult | Start | None = None if initial is None else initial.start
-    try:
-        identifiable = _on_axis_check(em, data, mmodel, identifiable, axis_tolerance_mm,
-                                      None if initial is None else initial.start, warnings)
-    except CalibrationError as err:
-        raise err.at(data.source) from err
-    geometric_set = identifiable
-    try:
+    measurement, tolerance_mm = problem.measurement, options.axis_tolerance_mm
+    with errors_about(data.source):
+        geometric_set = _on_axis_check(geometric, data, measurement, problem.identifiable,
+                                       tolerance_mm, None if initial is None else initial.start, warnings)
         if model == "auto":
             selection = _select_on_kept_rows(
-                robot, data, mmodel, identifiable, outlier_threshold if reject_outliers else None,
-                None if initial is None else initial.start, axis_tolerance_mm=axis_tolerance_mm,
-                payload=payload, masses=masses, lumped_masses_kg=lumped_masses_kg, folds=cv_folds)
+                robot, data, measurement, geometric_set,
+                options.outlier_threshold if options.reject_outliers else None,
+                None if initial is None else initial.start, axis_tolerance_mm=tolerance_mm,
+                payload=options.payload, masses=options.masses, lumped_masses_kg=options.lumped_masses_kg,
+                folds=options.cv_folds)
             model = selection.chosen
             start = selection.results.get(physical_model(model), start)
-        em = error_model_for(robot, physical_model(model), payload, masses, lumped_masses_kg)
-        identifiable = identifiable_for(em, identifiable, data, mmodel, axis_tolerance_mm)
+        em = error_model_for(robot, physical_model(model), options.payload, options.masses,
+                             options.lumped_masses_kg)
+        identifiable = identifiable_for(em, geometric_set, data, measurement, tolerance_mm)
         if selection is None and isinstance(em, NonGeometricModel):
             # a model given: start from the geometric fit
-            geometric_fit = fit_data(ErrorModel(robot), data, mmodel, geometric_set, start=start)[0]
-            start = warm_start(em, identifiable, data, mmodel, geometric_fit)
-    except CalibrationError as err:
-        raise err.at(data.source) from err
-    if not reject_outliers:
-        try:
-            result, _ = fit_data(em, data, mmodel, identifiable, start=start, damping=first_damping(start))
-        except CalibrationError as err:
-            raise err.at(data.source) from err
-        result, held = _plausibility(data.source, result, data, force, warnings)
-        warnings += _conditioning_warnings(data.source, result)
-        geometric = _geometric_approximation(robot, data, mmodel, _without(geometric_set, held), result,
-                                             selection)
-        return Calibration(result, data, undetermined=undetermined + held, warnings=tuple(warnings),
-                           selection=selection, requested_model=requested, geometric=geometric,
-                           initial=initial, residual_gp=final_residual_gp(model, result, data))
-    try:
-        robust = robust_fit(em, data, mmodel, identifiable, outlier_threshold, start=start)
-    except CalibrationError as err:
-        raise err.at(data.source) from err
-    kept_rows = data.subset(np.setdiff1d(np.arange(len(data)), robust.outliers))
-    result, held = _plausibility(data.source, robust.result, kept_rows, force, warnings)
-    try:
-        geometric = _geometric_approximation(robot, kept_rows, mmodel, _without(geometric_set, held), result,
-                                             selection if not robust.outliers else None)
-    except CalibrationError as err:
-        raise err.at(data.source) from err
+            geometric_fit = fit_data(geometric, data, measurement, geometric_set, start=start)[0]
+            start = warm_start(em, identifiable, data, measurement, geometric_fit)
+    return _ModelChoice(model, em, identifiable, geometric_set, start, selection)
+
+
+def _final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, choice: _ModelChoice,
+               options: CalibrationOptions, warnings: list[str], initial: AxesEstimate | None) -> Calibration:
+    """The calibration from a fit of every row (outlier rejection off)."""
+    with errors_about(data.source):
+        result, _ = fit_data(choice.error_model, data, problem.measurement, choice.identifiable,
+                             start=choice.start, damping=first_damping(choice.start))
+    result, held = _plausibility(data.source, result, data, options.force, warnings)
     warnings += _conditioning_warnings(data.source, result)
+    geometric = _geometric_approximation(robot, data, problem.measurement, _without(choice.geometric, held),
+                                         result, choice.selection)
+    return Calibration(result, data, undetermined=problem.undetermined + held, warnings=tuple(warnings),
+                       selection=choice.selection, requested_model=options.model, geometric=geometric,
+                       initial=initial, residual_gp=final_residual_gp(choice.name, result, data))
+
+
+def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, choice: _ModelChoice,
+                      options: CalibrationOptions, warnings: list[str],
+                      initial: AxesEstimate | None) -> Calibration:
+    """The calibration from a robust fit: blunders left out when cross-validation agrees."""
+    with errors_about(data.source):
+        robust = robust_fit(choice.error_model, data, problem.measurement, choice.identifiable,
+                            options.outlier_threshold, start=choice.start)
+    fitted = np.setdiff1d(np.arange(len(data)), robust.outliers)  # the final fit's rows, in order
+    kept_rows = data.subset(fitted)
+    result, held = _plausibility(data.source, robust.result, kept_rows, options.force, warnings)
+    with errors_about(data.source):
+        geometric = _geometric_approximation(robot, kept_rows, problem.measurement,
+                                             _without(choice.geometric, held), result,
+                                             choice.selection if not robust.outliers else None)
+    warnings += _conditioning_warnings(data.source, result)
+    outliers, kept = _outlier_rows(data, robust, result, fitted)
+    if kept:
+        warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
+                        f"({robust.threshold_mm:.3g} {problem.measurement.distance_unit}) were "
+                        f"{robust.decision}")
+    return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
+                       problem.undetermined + held, tuple(warnings), kept, robust.decision, choice.selection,
+                       options.model, geometric, initial, final_residual_gp(choice.name, result, kept_rows))
+
+
+def _outlier_rows(data: MeasurementSet, robust: RobustCalibration, result: CalibrationResult,
+                  fitted: NDArray[np.intp]) -> tuple[tuple[Outlier, ...], tuple[Outlier, ...]]:
+    """The rows the robust fit left out, and the candidates it kept with their distances to
+    ``result``, the fit of the rows ``fitted``."""
     lines = data.lines or tuple(range(1, len(data) + 1))
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
-    fitted = np.setdiff1d(np.arange(len(data)), robust.outliers)  # the final fit's rows, in order
     distances = np.linalg.norm(whitened_residuals(result, data.subset(fitted)), axis=1)
     kept = tuple(Outlier(i + 1, lines[i], float(distances[np.searchsorted(fitted, i)]))
                  for i in robust.kept_candidates)
-    if kept:
-        warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
-                        f"({robust.threshold_mm:.3g} {mmodel.distance_unit}) were {robust.decision}")
-    return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
-                       undetermined + held, tuple(warnings), kept, robust.decision, selection, requested,
-                       geometric, initial, final_residual_gp(model, result, data.subset(fitted)))
+    return outliers, kept
 
 
 def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: MeasurementModel,

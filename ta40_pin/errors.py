@@ -7,10 +7,12 @@ user needs to fix the problem and says it in its message.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 
 __all__ = [
     "CalibrationError",
+    "errors_about",
     "TooFewPosesError",
     "InputShapeError",
     "NonFiniteError",
@@ -41,6 +43,26 @@ class CalibrationError(Exception):
 
     def __str__(self) -> str:
         return str(self.args[0]) if self.args else ""
+
+
+@contextmanager
+def errors_about(source: str) -> Iterator[None]:
+    """Re-raise a :class:`CalibrationError` from the block as the same error about ``source``.
+
+    For a caller that knows which file a lower layer is working on::
+
+        with errors_about(data.source):
+            check_pose_count(...)
+
+    is ``except CalibrationError as err: raise err.at(data.source) from err`` (:meth:`CalibrationError.at`).
+
+    Args:
+        source: The file or data set the block works on, as its errors should name it.
+    """
+    try:
+        yield
+    except CalibrationError as err:
+        raise err.at(source) from err
 
 
 class InputShapeError(CalibrationError, ValueError):
