@@ -37,7 +37,7 @@ from .linalg import pose_blocks, r_factor
 from .measurements import MeasurementModel, PointMeasurement, measurement_for
 from .metrics import rms
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
-from .solver import levenberg_marquardt
+from .solver import Solution, levenberg_marquardt
 from .threads import single_blas_thread
 
 __all__ = [
@@ -331,6 +331,18 @@ def calibrate(
     A Jacobian that is rank deficient at the solution (a redundant parameter left in)
     does not stop the fit: the solver's damped steps leave the undetermined directions
     alone, and those parameters get an infinite standard deviation.
+
+    Args:
+        em: The error model whose parameters are fitted.
+        q_rad: Joint values (N, n_joints), rad (m for a prismatic joint).
+        measured_mm: Measured tool positions (N, 3), mm, instrument frame.
+        identifiable: The parameters to fit; None: the analytical set for a point.
+        max_evaluations: The solver's budget; None: 100 (p + 1).
+        weights: Per-pose weights (N,) of the squared residuals; None: 1.
+        start: A fit to warm-start from, or an estimate; None: the registered nominal arm.
+
+    Returns:
+        The fit: estimates, standard deviations, conditioning and residuals (:class:`CalibrationResult`).
     """
     return fit_with_jacobian(em, q_rad, measured_mm, identifiable, max_evaluations, weights, start)[0]
 
@@ -375,63 +387,105 @@ def fit_data(
     with the arm's. Entries the data did not see (NaN: a reflector hidden in a pose, a
     pose without orientation) are masked: their residual and Jacobian rows are 0 and the
     degrees of freedom count the observed entries only.
+
+    Args:
+        em: The error model whose parameters are fitted.
+        data: Joint values (rad; m for a prismatic joint) and readings (N rows).
+        measurement: The instrument's model, or its kind; None: the data's own kind.
+        identifiable: The parameters to fit; None: the analytical set for ``measurement``.
+        max_evaluations: The solver's budget; None: 100 (p + 1).
+        weights: Per-pose weights (N,) of the squared residuals (robust fits); None: 1.
+        start: A fit to warm-start from, or an estimate; None: the registered nominal arm.
+        damping: The solver's first lambda; None: the solver's default.
+
+    Returns:
+        The fit, and the whitened Jacobian (m N, p + n_inst) at its solution, unweighted.
     """
     model = measurement_for(em, data, measurement)
     _check_data(em, data, model)
     kept = identifiable or analytical_elimination(em, model)
     idx = np.array(kept.indices, dtype=int)
-    m, n = model.rows, len(data)
-    n_inst = len(model.instrument_layout)
-    n_unknowns = len(idx) + n_inst
+    n_unknowns = len(idx) + len(model.instrument_layout)
     seen = model.mask(data)
-    n_eq = int(seen.sum())
-    if n_eq <= n_unknowns:
-        raise TooFewPosesError(n, n_unknowns, m)
-    x_full = np.zeros(em.n_parameters)
+    if int(seen.sum()) <= n_unknowns:
+        raise TooFewPosesError(len(data), n_unknowns, model.rows)
     if start is None:
         registration = model.register(em, data)
         y0 = np.r_[np.zeros(len(idx)), model.initial_instrument(em, data, registration)]
     else:
         registration, y0 = start.registration, np.r_[start.x[idx], start.instrument]
-    whitening = model.whitening(data)
-    row_weight = None if weights is None else np.repeat(np.sqrt(np.asarray(weights, float)), m)
+    row_weight = None if weights is None else np.repeat(np.sqrt(np.asarray(weights, float)), model.rows)
+    problem = _LeastSquares(em, data, model, idx, registration, model.whitening(data), row_weight)
+    log.info("fitting %d parameters to %d poses", n_unknowns, len(data))
+    solution = levenberg_marquardt(problem.residual_and_jacobian, y0, max_evaluations,
+                                   **({} if damping is None else {"damping": damping}))
+    return _fit_result(problem, kept, seen, solution)
 
-    def linearized(
-        y: NDArray[np.float64], block: slice
-    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        x = x_full.copy()
-        x[idx] = y[: len(idx)]
-        lin = model.linearize(em, x, y[len(idx):], registration, data.subset(block), columns=idx)
+
+@dataclass(frozen=True)
+class _LeastSquares:
+    """The whitened (and weighted) residual of ``data`` and its Jacobian, as functions of the
+    unknowns y: the identifiable parameters ``idx`` of ``em``, then the instrument's."""
+
+    em: ErrorModel
+    data: MeasurementSet
+    model: MeasurementModel
+    idx: NDArray[np.int_]
+    registration: Registration
+    whitening: NDArray[np.float64] | None
+    """Per pose (N, m, m), or None: the residuals are already whitened."""
+    row_weight: NDArray[np.float64] | None
+    """Square roots of the robust weights, per residual row (m N,), or None."""
+
+    @property
+    def n_unknowns(self) -> int:
+        return len(self.idx) + len(self.model.instrument_layout)
+
+    def linearized(self, y: NDArray[np.float64],
+                   block: slice) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Whitened residual (n, m) and Jacobian (n, m, p + n_inst) of the poses ``block``."""
+        x = np.zeros(self.em.n_parameters)
+        x[self.idx] = y[: len(self.idx)]
+        lin = self.model.linearize(self.em, x, y[len(self.idx):], self.registration,
+                                   self.data.subset(block), columns=self.idx)
         jac: NDArray[np.float64] = np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2)
-        if whitening is None:
+        if self.whitening is None:
             return lin.residual, jac
-        w = whitening[block]
+        w = self.whitening[block]
         whitened: NDArray[np.float64] = np.einsum("nij,nj->ni", w, lin.residual)
         return whitened, np.einsum("nij,njp->nip", w, jac)
 
-    def residual_and_jacobian(y: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    def residual_and_jacobian(
+        self, y: NDArray[np.float64]
+    ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """The solver's function: residual (m N,) and Jacobian (m N, p + n_inst), weighted."""
+        n, m, n_unknowns = len(self.data), self.model.rows, self.n_unknowns
         residual: NDArray[np.float64] = np.empty((n, m))
         jac: NDArray[np.float64] = np.empty((n, m, n_unknowns))
         for block in pose_blocks(n):  # small blocks: no second (N, m, p) array
-            residual[block], jac[block] = linearized(y, block)
+            residual[block], jac[block] = self.linearized(y, block)
         residual, jac = residual.reshape(n * m), jac.reshape(n * m, n_unknowns)
-        if row_weight is not None:
-            residual *= row_weight
-            jac *= row_weight[:, None]
+        if self.row_weight is not None:
+            residual *= self.row_weight
+            jac *= self.row_weight[:, None]
         return residual, jac
 
-    log.info("fitting %d parameters to %d poses", n_unknowns, n)
-    solution = levenberg_marquardt(residual_and_jacobian, y0, max_evaluations,
-                                   **({} if damping is None else {"damping": damping}))
+
+def _fit_result(problem: _LeastSquares, kept: IdentifiableSet, seen: NDArray[np.bool_],
+                solution: Solution) -> tuple[CalibrationResult, NDArray[np.float64]]:
+    """The result of the solver's ``solution`` (uncertainty: module docstring, 3), and the
+    unweighted whitened Jacobian at it."""
+    em, model, idx, whitening = problem.em, problem.model, problem.idx, problem.whitening
+    n, m, dof = len(problem.data), model.rows, int(seen.sum()) - problem.n_unknowns
     jac, residual = solution.jacobian, solution.residual
-    if row_weight is not None:
-        jac, residual = jac / row_weight[:, None], residual / row_weight
-    covariance, s = _covariance(jac, residual, n_eq - n_unknowns)
-    noise_scale = float(np.sqrt(float(residual @ residual) / max(n_eq - n_unknowns, 1)))
+    if problem.row_weight is not None:
+        jac, residual = jac / problem.row_weight[:, None], residual / problem.row_weight
+    covariance, s = _covariance(jac, residual, dof)
+    noise_scale = float(np.sqrt(float(residual @ residual) / max(dof, 1)))
     log.info("fit: %s after %d iterations (%d evaluations), RMS residual %.4g",
              "converged" if solution.converged else "NOT converged", solution.iterations,
              solution.evaluations, float(np.sqrt(residual @ residual / n)))
-    x = x_full.copy()
+    x = np.zeros(em.n_parameters)
     x[idx] = solution.x[: len(idx)]
     raw: NDArray[np.float64] = residual.reshape(n, m)  # predicted - measured, back in the measurement's units
     if whitening is not None:
@@ -441,7 +495,7 @@ def fit_data(
     p = len(idx)
     result = CalibrationResult(
         error_model=em,
-        registration=registration,
+        registration=problem.registration,
         identifiable=kept,
         x=x,
         std=std[:p],
