@@ -56,6 +56,7 @@ import functools
 import logging
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -429,19 +430,62 @@ def robust_fit(
     model = measurement_for(em, data, measurement)
     identifiable = identifiable or analytical_elimination(em, model)
     fit, jac = fit_data(em, data, model, identifiable, start=start, damping=first_damping(start))
-    n_unknowns = jac.shape[1]  # the arm's identifiable parameters and the instrument's
-    n, m = len(data), model.rows
     residuals = whitened_residuals(fit, data)
-    log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", n)
+    log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", len(data))
     robust, weights, irls_factor = _cauchy_irls_factored(jac, residuals)
     u, leverage = standardized_distances(jac, robust, weights, irls_factor)
-    found = outlier_candidates(u, leverage, n_unknowns, threshold, m)
-    distances = np.linalg.norm(robust, axis=1)
+    found = outlier_candidates(u, leverage, jac.shape[1], threshold, model.rows)
     if len(found.rows) == 0:
         return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
                                  decision="no row beyond the threshold")
     order = found.rows[np.argsort(-u[found.rows])]
-    judged = leverage <= MAX_LEVERAGE
+    trial = _leave_out_trial(jac, residuals, found, order, leverage <= MAX_LEVERAGE)
+    unit = model.distance_unit
+    if trial.size == 0:
+        reason = trial.reason or (
+            f"leaving them out does not lower the leave-one-out prediction error "
+            f"significantly ({trial.press_rms[0]:.4g} {unit} with every row): they look "
+            "like the data's own tail, not blunders")
+        return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
+                                 kept_candidates=tuple(int(i) for i in found.rows),
+                                 decision=f"kept: {reason}", press_rms_mm=trial.press_rms)
+    dropped = np.sort(order[:trial.size])
+    keep = np.ones(len(data), bool)
+    keep[dropped] = False
+    log.info("outliers: leaving out %d rows, refitting", len(dropped))
+    final, _ = fit_data(em, data.subset(keep), model, identifiable, start=fit)
+    distances = np.linalg.norm(robust, axis=1)
+    return RobustCalibration(
+        result=final,
+        outliers=tuple(int(i) for i in dropped),
+        outlier_distances_mm=tuple(float(distances[i]) for i in dropped),
+        sigma_hat_mm=found.sigma_hat_mm,
+        threshold_mm=found.threshold_mm,
+        kept_candidates=tuple(int(i) for i in np.sort(order[trial.size:])),
+        decision=(f"left out: the leave-one-out prediction error drops from {trial.press_rms[0]:.4g} to "
+                  f"{trial.press_rms[1]:.4g} {unit} without them, and the remaining poses determine every "
+                  "parameter"),
+        press_rms_mm=trial.press_rms,
+    )
+
+
+class _Trial(NamedTuple):
+    """What leaving out the first candidates gains (:func:`_leave_out_trial`)."""
+
+    size: int
+    """How many of the candidates, in order, to leave out (0: none)."""
+    press_rms: tuple[float, float]
+    """Leave-one-out prediction RMS with every row, and without those."""
+    reason: str | None
+    """Why the candidates cannot be left out (:func:`_why_keep_all`), or None."""
+
+
+def _leave_out_trial(jac: NDArray[np.float64], residuals: NDArray[np.float64], found: Candidates,
+                     order: NDArray[np.intp], judged: NDArray[np.bool_]) -> _Trial:
+    """The number of candidates (in ``order``, the farthest first) whose leaving out lowers
+    the PRESS of the ``judged`` rows (capped at ``PRESS_CAP`` thresholds) the most, and
+    significantly; the prefixes tried are :func:`_prefixes`."""
+    (n, m), n_unknowns = residuals.shape, jac.shape[1]
     cap = PRESS_CAP * found.threshold_mm
     # Every subset tried keeps all rows but some candidates: factor the rest once, and
     # each subset's [J r] is that factor continued with its candidates' rows.
@@ -471,33 +515,7 @@ def robust_fit(
         significant = gain.mean() > SIGNIFICANCE * gain.std(ddof=1) / np.sqrt(len(gain))
         if significant and loss.mean() < best_loss:
             best, best_loss = size, float(loss.mean())
-    press_rms = (float(np.sqrt(every.mean())), float(np.sqrt(best_loss)))
-    unit = model.distance_unit
-    if best == 0:
-        if reason is None:
-            reason = (f"leaving them out does not lower the leave-one-out prediction error "
-                      f"significantly ({np.sqrt(every.mean()):.4g} {unit} with every row): they look "
-                      "like the data's own tail, not blunders")
-        return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
-                                 kept_candidates=tuple(int(i) for i in found.rows),
-                                 decision=f"kept: {reason}", press_rms_mm=press_rms)
-    dropped = np.sort(order[:best])
-    keep = np.ones(n, bool)
-    keep[dropped] = False
-    log.info("outliers: leaving out %d rows, refitting", len(dropped))
-    final, _ = fit_data(em, data.subset(keep), model, identifiable, start=fit)
-    return RobustCalibration(
-        result=final,
-        outliers=tuple(int(i) for i in dropped),
-        outlier_distances_mm=tuple(float(distances[i]) for i in dropped),
-        sigma_hat_mm=found.sigma_hat_mm,
-        threshold_mm=found.threshold_mm,
-        kept_candidates=tuple(int(i) for i in np.sort(order[best:])),
-        decision=(f"left out: the leave-one-out prediction error drops from {press_rms[0]:.4g} to "
-                  f"{press_rms[1]:.4g} {unit} without them, and the remaining poses determine every "
-                  "parameter"),
-        press_rms_mm=press_rms,
-    )
+    return _Trial(best, (float(np.sqrt(every.mean())), float(np.sqrt(best_loss))), reason)
 
 
 def _why_keep_all(jac_factor: NDArray[np.float64], keep: NDArray[np.bool_], n_parameters: int,
