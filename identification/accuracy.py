@@ -237,7 +237,20 @@ def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
                      identifiable: IdentifiableSet | None = None, n_workspace: int = 500,
                      seed: int = 0) -> AccuracyPrediction:
     """Expected accuracy of a calibration from the poses ``q_rad`` with instrument noise
-    ``noise_mm`` (a point's; a pose measurement's model carries its own), before any data."""
+    ``noise_mm`` (a point's; a pose measurement's model carries its own), before any data.
+
+    Args:
+        em: The error model of the arm.
+        q_rad: The calibration poses (N, n_joints), rad.
+        noise_mm: The instrument's noise, mm (a point's).
+        measurement: The instrument's model, or its kind.
+        identifiable: The parameters the calibration fits; None: the analytical set.
+        n_workspace: Workspace poses over which the accuracy is predicted.
+        seed: Seed of those poses.
+
+    Returns:
+        The predicted RMS, 95th percentile and 95% bound of the held-out error, mm.
+    """
     model = measurement_model(measurement)
     kept = identifiable or analytical_elimination(em, model, 1.0)
     columns = list(kept.indices)

@@ -288,7 +288,21 @@ def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, low
     default to :func:`joint_space_starts`; ``tries`` of them, those whose nominal tool is
     nearest the target, are tried per target. ``workers`` > 1 solves the targets in that many
     forked processes (:data:`PARALLEL_FROM` targets or more; the same answer, target by target).
-    Logs its progress (``identification.compensation``)."""
+    Logs its progress (``identification.compensation``).
+
+    Args:
+        calibrated: The calibrated model: q_rad -> (tool position mm, its Jacobian).
+        nominal: The nominal model, the same way.
+        targets_mm: Targets (N, 3), mm, instrument frame.
+        lower_rad: Lower joint limits (n,), rad.
+        upper_rad: Upper joint limits (n,), rad.
+        starts: Joint-space starts (K, n), rad; None: :func:`joint_space_starts`.
+        tries: Starts tried per target.
+        workers: Processes solving the targets.
+
+    Returns:
+        The commands, their residuals (mm) and which reach their target, in the targets' order.
+    """
     targets = np.asarray(targets_mm, float)
     if targets.ndim != 2 or targets.shape[1] != 3:
         raise InputShapeError("targets", "(N, 3)", targets.shape)

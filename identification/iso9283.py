@@ -56,7 +56,15 @@ class PoseCharacteristics:
 
 
 def pose_characteristics(attained_mm: Array, commanded_mm: Array) -> PoseCharacteristics:
-    """AP and RP of ``attained_mm`` (n, 3) for one ``commanded_mm`` (3,) (module docstring)."""
+    """AP and RP of ``attained_mm`` (n, 3) for one ``commanded_mm`` (3,) (module docstring).
+
+    Args:
+        attained_mm: Attained positions (n >= 2, 3), mm, one per cycle.
+        commanded_mm: The commanded position (3,), mm.
+
+    Returns:
+        Pose accuracy AP and repeatability RP (mm), and the number of cycles.
+    """
     attained = np.asarray(attained_mm, float)
     if attained.ndim != 2 or attained.shape[1] != 3 or len(attained) < 2:
         raise InputShapeError("attained positions (at least 2 cycles)", "(n >= 2, 3)", attained.shape)

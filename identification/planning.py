@@ -376,7 +376,23 @@ def plan_poses(em: ErrorModel, m: int, criterion: str = "heldout", n_candidates:
                constraints: Constraints | None = None, noise_mm: float = 0.05, n_random: int = 100,
                n_workspace: int = 500) -> Plan:
     """Choose ``m`` of ``n_candidates`` random poses (within the joint limits and
-    ``constraints``) by ``criterion``; compare with ``n_random`` random sets of ``m``."""
+    ``constraints``) by ``criterion``; compare with ``n_random`` random sets of ``m``.
+
+    Args:
+        em: The error model of the arm.
+        m: How many poses to plan.
+        criterion: One of :data:`CRITERIA` (``heldout``: the predicted held-out RMS).
+        n_candidates: Random candidate poses to choose from.
+        measurement: The instrument's model, or its kind.
+        seed: Seed of the candidates and the random sets.
+        constraints: Limits on the candidates beyond the joint limits; None: none.
+        noise_mm: The instrument's noise (mm, a point's) behind the predicted RMS.
+        n_random: Random sets of ``m`` to compare with.
+        n_workspace: Workspace poses over which the held-out RMS is predicted.
+
+    Returns:
+        The planned poses, their indices and predicted RMS, and those of the random sets.
+    """
     if criterion not in CRITERIA:
         raise ParameterError(f"the criterion must be one of {', '.join(CRITERIA)}, got {criterion!r}")
     if m > n_candidates:

@@ -118,7 +118,16 @@ def write_pose_table(path: str | Path, table: PoseTable) -> None:
 
 
 def read_pose_table(path: str | Path, n_joints: int, n_rows: int | None = None) -> PoseTable:
-    """Read a poses.csv for a chain of ``n_joints`` joints (and ``n_rows`` rows, if given)."""
+    """Read a poses.csv for a chain of ``n_joints`` joints (and ``n_rows`` rows, if given).
+
+    Args:
+        path: The poses.csv file.
+        n_joints: Joints of the chain.
+        n_rows: Rows the table must have; None: any.
+
+    Returns:
+        Per data row: its origin, joints, measured and modelled positions (mm).
+    """
     path = Path(path)
     log.info("reading %s", path)
     expected = pose_columns(n_joints)

@@ -158,7 +158,17 @@ def analytical_elimination(
     em: ErrorModel, measurement: str | MeasurementModel = "point", axis_tolerance_mm: float = 1.0
 ) -> IdentifiableSet:
     """The identifiable parameters from the chain's rules (1, 2) and the measurement's (3, 4 for
-    a point: :meth:`MeasurementModel.structural_eliminations`)."""
+    a point: :meth:`MeasurementModel.structural_eliminations`).
+
+    Args:
+        em: The error model of the chain.
+        measurement: The instrument's model, or its kind (``point``, ``pose``...).
+        axis_tolerance_mm: A tool point within this distance (mm) of the last joint's axis is
+            taken as on it (rule 4).
+
+    Returns:
+        The parameters kept, and for each one left out the rule and what absorbs it.
+    """
     model = measurement_model(measurement)
     frames = error_frames_at_zero(em)
     out: dict[str, Elimination] = {}
@@ -225,6 +235,16 @@ def stacked_jacobian(
 
     Poses are ``q_rad`` if given, else ``n_poses`` uniform over the joint limits; the rows
     are the measurement's (:meth:`MeasurementModel.design_jacobian`).
+
+    Args:
+        em: The error model of the chain.
+        measurement: The instrument's model, or its kind.
+        n_poses: Random poses when ``q_rad`` is None.
+        seed: Seed of those poses.
+        q_rad: Joint values (N, n_joints), rad; None: random poses.
+
+    Returns:
+        The Jacobian (rows * N, 6(n+1)): readings per parameter (mm per mm, mm per rad for a point).
     """
     q = em.random_configurations(n_poses, seed) if q_rad is None else np.asarray(q_rad, float)
     return measurement_model(measurement).design_jacobian(em, q).reshape(-1, em.n_parameters)
@@ -259,6 +279,17 @@ def numerical_elimination(
     Column-pivoted QR orders the columns; the rank counts |R_ii| > rtol * |R_00|; the
     first ``rank`` pivots are kept. Each eliminated column is written, by least squares,
     as a combination of the kept ones (``absorbed_by``).
+
+    Args:
+        em: The error model of the chain.
+        measurement: The instrument's model, or its kind.
+        n_poses: Random poses when ``q_rad`` is None.
+        seed: Seed of those poses.
+        rtol: A pivot |R_ii| counts in the rank above rtol * |R_00|.
+        q_rad: Joint values (N, n_joints), rad; None: random poses.
+
+    Returns:
+        The parameters kept, and for each one left out the kept ones that absorb it.
     """
     import scipy.linalg  # here, not at the top: scipy costs start-up time the CLI does not need
 

@@ -235,6 +235,17 @@ def rehearse(setup: RehearsalSetup, trials: int, seed: int = 0, workers: int | N
 
     ``workers`` local processes (default: every core; 1 runs in this process), or the Dask
     cluster at ``scheduler``. ``progress`` is called once per finished trial.
+
+    Args:
+        setup: The arm, poses, noise and options of the calibration to rehearse.
+        trials: How many simulated calibrations (>= 1).
+        seed: Seed of the trials' true arms and noise.
+        workers: Local processes; None: every core.
+        scheduler: A Dask scheduler's address; None: local processes.
+        progress: Called once per finished trial; None: nothing.
+
+    Returns:
+        The trials and the predicted RMS and 95% bound they test.
     """
     from .accuracy import predict_accuracy
     from .error_model import ErrorModel

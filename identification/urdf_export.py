@@ -84,7 +84,15 @@ def fixed_tool_joint(robot: Robot) -> str | None:
 
 
 def calibrated_urdf(result: CalibrationResult, instrument_link: str = "instrument") -> str:
-    """URDF text of the calibrated arm, rooted at the instrument frame."""
+    """URDF text of the calibrated arm, rooted at the instrument frame.
+
+    Args:
+        result: The fit whose errors the URDF carries.
+        instrument_link: The name of the root link (the instrument frame).
+
+    Returns:
+        The URDF text.
+    """
     em = result.error_model
     robot = em.robot
     tree = _parse(robot)
@@ -129,6 +137,14 @@ def calibrated_yourdfpy(result: CalibrationResult, instrument_link: str = "instr
 
     ``options`` go to :func:`ta40_pin.urdf_io.load_yourdfpy` (``load_meshes=True`` with
     ``package_dirs`` for a scene with the robot's meshes).
+
+    Args:
+        result: The fit whose errors the URDF carries.
+        instrument_link: The name of the root link (the instrument frame).
+        **options: Options of :func:`ta40_pin.urdf_io.load_yourdfpy`.
+
+    Returns:
+        The calibrated arm as a ``yourdfpy.URDF``.
     """
     text = calibrated_urdf(result, instrument_link)
     return load_yourdfpy(text, f"calibrated {result.error_model.robot.source}", **options)

@@ -150,6 +150,16 @@ def validate(
     of another kind than the calibration's are refused, naming the file. A calibration
     directory (or the one a URDF file is in) is read whole, its files' hashes checked
     (``accept_modified``: :meth:`identification.record.CalibrationRecord.read`).
+
+    Args:
+        calibrated: A calibration, a calibration directory, or a calibrated URDF file.
+        data: Held-out measurements, of the calibration's kind.
+        nominal: The nominal robot; None: the calibration's own.
+        cameras: A camera calibration's intrinsics, one per camera.
+        accept_modified: Read a calibration directory whose files' hashes do not match.
+
+    Returns:
+        The errors before (registered nominal) and after calibration, in the measurement's units.
     """
     if isinstance(calibrated, (str, Path)) and not Path(calibrated).is_dir():
         beside = Path(calibrated).parent
