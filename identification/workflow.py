@@ -275,6 +275,7 @@ def calibrate_measurements(robot: Robot, data: MeasurementSet, options: Calibrat
     Raises:
         CalibrationError: Data or options that cannot give a calibration, naming the file and
             what to do (:class:`UnobservableError` with ``strict``).
+        TypeError: An override that is no field of :class:`CalibrationOptions`.
     """
     options = replace(CalibrationOptions() if options is None else options, **overrides)
     em = ErrorModel(robot)
