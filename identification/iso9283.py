@@ -25,7 +25,6 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -345,8 +344,8 @@ def read_truth(path: str, record: CalibrationRecord) -> Truth:
     :data:`NOMINAL_TOLERANCE_MM` at random configurations), as ``validate`` refuses
     held-out data of another robot. A planes calibration is refused: its frame is its
     planes', in which the truth's arm is not known."""
-    import json
-
+    from .simulation import not_a_truth
+    from .simulation import read_truth as read_truth_file
     from .workflow import load_robot
 
     if record.measurement.kind == "planes":
@@ -354,25 +353,15 @@ def read_truth(path: str, record: CalibrationRecord) -> Truth:
             f"{path}: a planes calibration places the arm in its planes' frame, which the touches fix and "
             "a simulated truth does not share (the planes take up the base's errors): test it with "
             "--measurements, repeated measurements in that frame")
-    try:
-        truth = json.loads(open(path, encoding="utf-8").read())
-        robot_info = truth["robot"]
-        urdf = Path(robot_info["urdf"])
-        if not urdf.is_absolute() and not urdf.exists():
-            urdf = Path(path).parent / urdf
-        truth_robot = load_robot(urdf, robot_info["tool_frame"])
+    truth = read_truth_file(path)
+    try:  # its arm too: a URDF without the tool frame is no truth of simulate either
+        truth_robot = load_robot(truth.urdf, truth.tool_frame)
         em = ErrorModel(record.nominal_robot())
         _check_same_robot(path, ErrorModel(truth_robot), em)
-        true_x = np.array([float(truth["true_errors"][name]) for name in em.names])
-        instrument = Registration(np.array(truth["instrument_rotation"], float).reshape(3, 3),
-                                  np.array(truth["instrument_translation_mm"], float).reshape(3))
-        terms = truth.get("joint_terms") or {}  # older truth.json: a rigid arm
-        compliance, harmonics = (None if terms.get(key) is None else np.array(terms[key], float)
-                                 for key in ("compliance_rad_per_nm", "harmonics_rad"))
+        true_x = truth.errors_of(em.names)
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise CalibrationError(f"{path}: not a truth.json of ta40-calib simulate "
-                               f"({err.__class__.__name__}: {err})") from err
-    return Truth(true_x, instrument, compliance, harmonics)
+        raise not_a_truth(path, err) from err
+    return Truth(true_x, truth.instrument, truth.compliance_rad_per_nm, truth.harmonics_rad)
 
 
 def _check_same_robot(path: str, truth: ErrorModel, calibration: ErrorModel) -> None:

@@ -33,7 +33,7 @@ so a calibration with that model can be compared with them.
 from __future__ import annotations
 
 import json
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -43,7 +43,7 @@ import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.dynamics import gravity_torques, lumped_mass_model
-from ta40_pin.errors import ParameterError
+from ta40_pin.errors import CalibrationError, ParameterError
 from ta40_pin.robot import Robot
 
 from .data import MeasurementSet, write_measurements
@@ -61,7 +61,8 @@ from .outputs import atomic_output_dir
 
 __all__ = ["SIMULATION_FILES", "CIRCLES_FILE", "SimulatedExperiment", "InstrumentExperiment", "simulate",
            "circle_configurations", "simulate_wrench_compliant", "grid_configurations", "simulate_commanded",
-           "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument"]
+           "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument",
+           "TruthFile", "read_truth", "not_a_truth"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 CIRCLES_FILE = "circles.csv"
@@ -128,6 +129,54 @@ class SimulatedExperiment:
 
 def _listed(values: NDArray[np.float64] | None) -> list[float] | None:
     return None if values is None else [float(v) for v in values]
+
+
+@dataclass(frozen=True)
+class TruthFile:
+    """truth.json of ``ta40-calib simulate``, read back (:func:`read_truth`): the true arm."""
+
+    path: str
+    urdf: Path
+    """The simulated arm's URDF (a relative path not found as written: beside truth.json)."""
+    tool_frame: str
+    true_errors: Mapping[str, float]
+    """Every geometric error by name (mm, rad), as :meth:`SimulatedExperiment.truth` wrote them."""
+    instrument: Registration
+    """True instrument <- base."""
+    compliance_rad_per_nm: NDArray[np.float64] | None
+    harmonics_rad: NDArray[np.float64] | None
+
+    def errors_of(self, names: Sequence[str]) -> NDArray[np.float64]:
+        """The true errors in the layout ``names`` (an error model's); refused if one is missing."""
+        try:
+            return np.array([float(self.true_errors[name]) for name in names])
+        except (ValueError, KeyError, TypeError) as err:
+            raise not_a_truth(self.path, err) from err
+
+
+def read_truth(path: str) -> TruthFile:
+    """truth.json at ``path`` (:meth:`SimulatedExperiment.write`), refused in one line if it is not one."""
+    try:
+        truth = json.loads(open(path, encoding="utf-8").read())
+        robot_info = truth["robot"]
+        urdf = Path(robot_info["urdf"])
+        if not urdf.is_absolute() and not urdf.exists():
+            urdf = Path(path).parent / urdf
+        instrument = Registration(np.array(truth["instrument_rotation"], float).reshape(3, 3),
+                                  np.array(truth["instrument_translation_mm"], float).reshape(3))
+        terms = truth.get("joint_terms") or {}  # older truth.json: a rigid arm
+        compliance, harmonics = (None if terms.get(key) is None else np.array(terms[key], float)
+                                 for key in ("compliance_rad_per_nm", "harmonics_rad"))
+        return TruthFile(path, urdf, robot_info["tool_frame"], truth["true_errors"], instrument, compliance,
+                         harmonics)
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise not_a_truth(path, err) from err
+
+
+def not_a_truth(path: str, err: Exception) -> CalibrationError:
+    """The refusal of a file at ``path`` that is not a truth.json (``err``: why)."""
+    return CalibrationError(f"{path}: not a truth.json of ta40-calib simulate "
+                            f"({err.__class__.__name__}: {err})")
 
 
 def joint_deflections(em: ErrorModel, q_rad: NDArray[np.float64],

@@ -301,6 +301,14 @@ def test_compensate_logs_its_stage_and_each_target_for_the_progress_line(caplog)
     assert messages == ["compensating 3 targets", "1 of 3 targets", "2 of 3 targets", "3 of 3 targets"]
 
 
+def test_compensate_help_states_the_librarys_parallel_threshold():
+    """--help spells PARALLEL_FROM out (building the parser loads no Pinocchio): the two agree."""
+    from identification.cli import compensate as command
+    from identification.compensation import PARALLEL_FROM
+
+    assert command.PARALLEL_FROM == PARALLEL_FROM
+
+
 def test_targets_solved_in_forked_workers_get_the_same_commands_in_the_same_order():
     """``workers`` splits the targets into chunks solved in forked processes: each target's
     solve is the serial one, so the commands are equal bit for bit, in the targets' order."""

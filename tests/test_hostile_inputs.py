@@ -276,22 +276,22 @@ def test_an_absurd_instrument_noise_of_a_pose_set_is_refused(fx, capsys, command
 def test_a_library_warning_reaches_the_user_as_one_line_without_its_source(monkeypatch, capsys):
     """The last resort: numpy's RuntimeWarning that no check prevented is one line, not the
     source line numpy's default display prints."""
-    import identification.cli as cli
+    from identification.cli import verify
 
     def run(args):
         warnings.warn("overflow encountered in multiply", RuntimeWarning, stacklevel=1)
         return 0
 
-    monkeypatch.setattr(cli, "_cmd_verify", run)  # the parser takes it when main builds it
+    monkeypatch.setattr(verify, "run", run)  # the parser takes it when main builds it
     assert main(["verify"]) == 0
     err = capsys.readouterr().err
     assert err == "ta40-calib verify: warning: RuntimeWarning: overflow encountered in multiply\n", err
 
 
 def test_a_fit_summary_prints_a_huge_or_tiny_number_in_four_significant_digits():
-    from identification.cli import _fixed
+    from identification.cli.summaries import fixed
 
-    assert (_fixed(0.0110), _fixed(1e300), _fixed(2.5e-7)) == ("0.0110", "1e+300", "2.5e-07")
+    assert (fixed(0.0110), fixed(1e300), fixed(2.5e-7)) == ("0.0110", "1e+300", "2.5e-07")
 
 
 def _set(path: Path, keys: tuple, value: float) -> None:

@@ -13,7 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from identification import cmd_plan, rehearsal
+from identification import rehearsal
+from identification.cli import args as cli_args
 from identification.cli import main
 
 from .test_bad_input import INTERRUPTS, _as_at_a_terminal
@@ -75,7 +76,7 @@ def test_every_size_option_has_a_bound_refused_in_one_line(capsys, tmp_path, mon
 def test_a_pose_file_beyond_the_bound_is_refused_in_one_line(capsys, tmp_path, monkeypatch, poses):
     """accuracy and rehearse build a block of the information matrix per pose: the file's size is
     bounded too (here at 29 poses, the bound lowered so that the test file stays small)."""
-    monkeypatch.setattr(cmd_plan, "MAX_POSE_ROWS", 29)
+    monkeypatch.setattr(cli_args, "MAX_POSE_ROWS", 29)
     for argv in (["accuracy", poses], ["rehearse", poses, "--trials", "1"]):
         err = _refused(capsys, argv)
         assert str(poses) in err and "30 poses; at most 29" in err

@@ -175,7 +175,8 @@ def test_every_one_file_output_command_has_force():
 
 def test_commands_write_files_only_through_the_output_policy():
     """No command module writes a file past :func:`identification.outputs.write_output_file`."""
-    sources = [REPO / "identification" / "cli.py", *sorted((REPO / "identification").glob("cmd_*.py"))]
+    sources = sorted((REPO / "identification" / "cli").glob("*.py"))
+    assert len(sources) > 17  # a module per command
     for source in sources:
         text = source.read_text()
         for writer in ("write_text_atomic", "write_text(", "write_bytes(", '"w"'):

@@ -116,7 +116,7 @@ def test_the_command_line_lists_the_planning_criteria_without_importing_pinocchi
             "print(sorted(m for m in ('pinocchio', 'numpy', 'scipy', 'dask', 'tqdm') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60).stdout
     assert out.strip() == "[]"
-    from identification.cmd_plan import CRITERIA
+    from identification.cli.plan import CRITERIA
 
     assert CRITERIA == P.CRITERIA
 

@@ -8,19 +8,20 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from .data import MeasurementSet
-    from .error_model import ErrorModel
-    from .estimation import CalibrationResult
-    from .record import CalibrationRecord
+from .args import check_input, strict_arg, unit_args
 
-__all__ = ["register"]
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
+    from ..estimation import CalibrationResult
+    from ..record import CalibrationRecord
+
+__all__ = ["register", "run"]
 # numpy and the rest are imported inside the functions: `ta40-calib --help` stays light.
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from .cli import _strict_arg, _unit_args
-
+    """Add ``axes`` to the command line's subcommands."""
     p = sub.add_parser("axes", help="joint axes from circles (one joint moving at a time), against a "
                                     "calibration's axes")
     p.add_argument("data", help="point CSV (q1..qn,x,y,z) with rows where one joint alone moves")
@@ -29,21 +30,20 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "these points)")
     p.add_argument("--urdf", help="robot URDF (default: the bundled TA-40, or the calibration's)")
     p.add_argument("--tool-frame", help="frame whose position is measured (default: tool)")
-    _unit_args(p)
-    _strict_arg(p)
+    unit_args(p)
+    strict_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(run=_cmd_axes)
+    p.set_defaults(run=run)
 
 
-def _cmd_axes(args: argparse.Namespace) -> int:
-    from .axes import check_circles, compare_axes, joint_circles
-    from .cli import check_input
-    from .data import read_measurements
-    from .error_model import ErrorModel
-    from .workflow import load_robot
+def run(args: argparse.Namespace) -> int:
+    from ..axes import check_circles, compare_axes, joint_circles
+    from ..data import read_measurements
+    from ..error_model import ErrorModel
+    from ..workflow import load_robot
 
     if args.calibration is not None:
-        from .record import CalibrationRecord
+        from ..record import CalibrationRecord
 
         record = CalibrationRecord.read(args.calibration, args.accept_modified)
         robot = record.nominal_robot() if args.urdf is None else load_robot(args.urdf, args.tool_frame)
@@ -87,8 +87,8 @@ def _model(em: ErrorModel, data: MeasurementSet, record: CalibrationRecord | Non
     registration), else the nominal arm registered on the points (Kabsch)."""
     import numpy as np
 
-    from .estimation import CalibrationResult, Registration, register_points
-    from .redundancy import analytical_elimination
+    from ..estimation import CalibrationResult, Registration, register_points
+    from ..redundancy import analytical_elimination
 
     identifiable = analytical_elimination(em, "point")
     if record is None:

@@ -7,18 +7,28 @@ import json
 import logging
 import sys
 
-__all__ = ["register"]
+from .args import (
+    angle_unit_arg,
+    check_input,
+    non_negative,
+    read_poses,
+    robot_args,
+    seed_arg,
+    stated_noise,
+    strict_arg,
+    whole_number,
+)
+
+__all__ = ["register", "run"]
 
 
-def _cmd_rehearse(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .cli import check_input
-    from .cmd_plan import read_poses
-    from .error_model import ErrorModel
-    from .metrics import rms
-    from .rehearsal import RehearsalSetup, rehearse
-    from .workflow import load_robot
+    from ..error_model import ErrorModel
+    from ..metrics import rms
+    from ..rehearsal import RehearsalSetup, rehearse
+    from ..workflow import load_robot
 
     # the trials' own stage-by-stage log is not this command's progress: the bar (on a terminal) is
     logging.getLogger("identification").setLevel(logging.WARNING)
@@ -67,7 +77,7 @@ def _scheduler(text: str) -> str:
     """An argparse type: tcp://HOST:PORT (identification.rehearsal.check_scheduler_address)."""
     from ta40_pin.errors import ParameterError
 
-    from .rehearsal import check_scheduler_address
+    from ..rehearsal import check_scheduler_address
 
     try:
         return check_scheduler_address(text)
@@ -77,32 +87,23 @@ def _scheduler(text: str) -> str:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``rehearse`` to the command line's subcommands."""
-    from .cli import (
-        _angle_unit_arg,
-        _noise,
-        _non_negative,
-        _robot_args,
-        _seed_arg,
-        _strict_arg,
-        _whole_number,
-    )
 
     p = sub.add_parser("rehearse", help="simulate calibrations from a pose set: held-out accuracy, coverage")
     p.add_argument("poses", help="CSV with header q1,...,qn (rad): the poses to be measured")
-    p.add_argument("--trials", type=_whole_number(1, 10_000), default=100, metavar="T",
+    p.add_argument("--trials", type=whole_number(1, 10_000), default=100, metavar="T",
                    help="simulated arms (default 100, at most 10,000)")
-    p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
+    p.add_argument("--noise-mm", type=stated_noise("mm"), default=0.05,
                    help="instrument noise per coordinate, mm (0.0001 to 100; default 0.05)")
-    p.add_argument("--outlier-fraction", type=_non_negative, default=0.0, metavar="F",
+    p.add_argument("--outlier-fraction", type=non_negative, default=0.0, metavar="F",
                    help="fraction of rows displaced by 2-10 mm (blunders), below 0.5 (default 0)")
     p.add_argument("--scheduler", metavar="ADDRESS", type=_scheduler,
                    help="run the trials on this Dask cluster (tcp://HOST:PORT, tried for 5 s; needs the "
                         "cluster extra)")
-    p.add_argument("--workers", type=_whole_number(1, 256),
+    p.add_argument("--workers", type=whole_number(1, 256),
                    help="local worker processes (default: one per core, at most 256)")
-    _robot_args(p)
-    _angle_unit_arg(p)
-    _strict_arg(p)
-    _seed_arg(p)
+    robot_args(p)
+    angle_unit_arg(p)
+    strict_arg(p)
+    seed_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(run=_cmd_rehearse)
+    p.set_defaults(run=run)

@@ -5,18 +5,20 @@ from __future__ import annotations
 import argparse
 import sys
 
-__all__ = ["register"]
+from .args import positive_float, seed_arg, stated_noise, strict_arg, triple, unit_args, whole_number
+
+__all__ = ["register", "run"]
 
 
-def _cmd_iso9283(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ta40_pin.errors import ParameterError
 
-    from . import iso9283 as iso
-    from .compensation import PinocchioPredictor, record_predictor
-    from .error_model import ErrorModel
-    from .record import CalibrationRecord
+    from .. import iso9283 as iso
+    from ..compensation import PinocchioPredictor, record_predictor
+    from ..error_model import ErrorModel
+    from ..record import CalibrationRecord
 
     if (args.measurements is None) == (args.truth is None):
         raise ParameterError("give --measurements CSV (repeated measurements) or --truth truth.json "
@@ -65,8 +67,6 @@ def _cmd_iso9283(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``iso9283`` to the command line's subcommands."""
-    from .cli import _noise, _positive_float, _seed_arg, _strict_arg, _unit_args, _whole_number
-    from .cmd_plan import _triple
 
     p = sub.add_parser("iso9283", help="ISO 9283 pose accuracy AP and repeatability RP, before and after")
     p.add_argument("dir", help="a directory written by calibrate")
@@ -75,16 +75,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "frame); rows with the same joint values are one pose")
     p.add_argument("--truth", metavar="JSON", help="instead: truth.json of ta40-calib simulate, the true arm "
                                                    "to simulate the cycles on at the cube's P1..P5")
-    p.add_argument("--cycles", type=_whole_number(2, 10_000), default=30,
+    p.add_argument("--cycles", type=whole_number(2, 10_000), default=30,
                    help="simulated cycles per pose (default 30, at most 10,000)")
-    p.add_argument("--repeatability-mm", type=_noise("mm"), default=0.02,
+    p.add_argument("--repeatability-mm", type=stated_noise("mm"), default=0.02,
                    help="simulated noise of each attained position per coordinate, mm (0.0001 to 100; "
                         "default 0.02)")
-    p.add_argument("--cube-centre", type=_triple, metavar="X,Y,Z",
+    p.add_argument("--cube-centre", type=triple, metavar="X,Y,Z",
                    help="centre of the test cube, mm, robot base frame (default: 55%% of the reach along x)")
-    p.add_argument("--cube-side", type=_positive_float, metavar="MM",
+    p.add_argument("--cube-side", type=positive_float, metavar="MM",
                    help="side of the test cube, mm (default: the largest the arm reaches about the centre)")
-    _unit_args(p)
-    _strict_arg(p)
-    _seed_arg(p)
-    p.set_defaults(run=_cmd_iso9283)
+    unit_args(p)
+    strict_arg(p)
+    seed_arg(p)
+    p.set_defaults(run=run)

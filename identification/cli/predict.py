@@ -31,26 +31,29 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from .args import FORCE_FILE, check_input, force_arg
+
 if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
-    from .data import JointTable
-    from .model import CalibratedModel
+    from ..data import JointTable
+    from ..model import CalibratedModel
 
     Array = NDArray[np.float64]
 
+__all__ = ["register", "run"]
+
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from .cli import FORCE_FILE, _force_arg
-
+    """Add ``predict`` to the command line's subcommands."""
     p = sub.add_parser("predict", help="tool positions at given joints, from a calibration's complete model")
     p.add_argument("dir", help="a directory written by calibrate (model.json, nominal.urdf)")
     p.add_argument("poses", help="CSV: q1..qn (rad by default), optionally payload_kg")
     p.add_argument("--out", required=True,
                    help="CSV to write: q1..qn,x,y,z,std_mm[,bound_mm] (mm, instrument frame); with "
                         "reflectors or camera targets x1,y1,z1,std1_mm,...; with --camera u1,v1,std1_px,...")
-    _force_arg(p, FORCE_FILE)
+    force_arg(p, FORCE_FILE)
     p.add_argument("--angle-unit", choices=("rad", "deg"), default="rad",
                    help="unit of the revolute joint columns (default rad; the output keeps it)")
     p.add_argument("--interval", type=_probability, metavar="P",
@@ -84,12 +87,11 @@ def run(args: argparse.Namespace) -> int:
 
     from ta40_pin.errors import CalibrationError
 
-    from .cli import check_input
-    from .data import joint_factors, read_joint_table
-    from .model import CalibratedModel
-    from .outputs import check_output_file, write_output_file
-    from .record import check_directory
-    from .workspace import extrapolation
+    from ..data import joint_factors, read_joint_table
+    from ..model import CalibratedModel
+    from ..outputs import check_output_file, write_output_file
+    from ..record import check_directory
+    from ..workspace import extrapolation
 
     inputs = (args.poses, args.dir, *([args.camera] if args.camera else []))  # none of them is written
     out = check_output_file(args.out, inputs, args.force)
@@ -172,7 +174,7 @@ def _pixel_columns(model: CalibratedModel, table: JointTable, camera_info: str,
     """(column names, columns (N, 3k or 4k), what they are) of each camera target's pixel, px."""
     import numpy as np
 
-    from .measurements import read_camera_info
+    from ..measurements import read_camera_info
 
     camera = read_camera_info(camera_info)
     pixels, _ = model.target_pixel_jacobians(table.q_rad, camera, table.payload_kg)

@@ -4,16 +4,18 @@ from __future__ import annotations
 
 import argparse
 
-__all__ = ["register"]
+from .args import FORCE_FILE, MAX_CONFIGURATIONS, force_arg, whole_number
+
+__all__ = ["register", "run"]
 
 
-def _cmd_export_dh(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     import sys
 
-    from .dh_export import PARALLEL_DEG, export_calibration, max_difference_mm
-    from .outputs import check_output_file, write_output_file
-    from .record import CalibrationRecord
-    from .urdf_gap import urdf_gap, urdf_gap_warning
+    from ..dh_export import PARALLEL_DEG, export_calibration, max_difference_mm
+    from ..outputs import check_output_file, write_output_file
+    from ..record import CalibrationRecord
+    from ..urdf_gap import urdf_gap, urdf_gap_warning
 
     out = check_output_file(args.out, (args.dir,), args.force)
     record = CalibrationRecord.read(args.dir, args.accept_modified)
@@ -40,13 +42,12 @@ def _cmd_export_dh(args: argparse.Namespace) -> int:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``export-dh`` to the command line's subcommands."""
-    from .cli import FORCE_FILE, MAX_CONFIGURATIONS, _force_arg, _whole_number
 
     p = sub.add_parser("export-dh", help="the calibrated arm as a DH table (JSON) for a controller")
     p.add_argument("dir", help="a directory written by calibrate (report.json, calibrated.urdf)")
     p.add_argument("--out", required=True, help="the JSON file to write (dh.json)")
-    _force_arg(p, FORCE_FILE)
-    p.add_argument("--configurations", type=_whole_number(1, MAX_CONFIGURATIONS), default=1000, metavar="N",
+    force_arg(p, FORCE_FILE)
+    p.add_argument("--configurations", type=whole_number(1, MAX_CONFIGURATIONS), default=1000, metavar="N",
                    help="random configurations the table is checked at against calibrated.urdf "
                         f"(default 1000, at most {MAX_CONFIGURATIONS:,})")
-    p.set_defaults(run=_cmd_export_dh)
+    p.set_defaults(run=run)

@@ -16,27 +16,29 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
+from .args import angle_unit_arg, check_input, read_poses, robot_args, stated_noise, strict_arg
+
 if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
-    from .record import CalibrationRecord
+    from ..record import CalibrationRecord
 
     Array = NDArray[np.float64]
-    from .error_model import ErrorModel
+    from ..error_model import ErrorModel
 
-__all__ = ["register"]
+__all__ = ["register", "run"]
 
 
-def _cmd_accuracy(args: argparse.Namespace) -> int:
+def run(args: argparse.Namespace) -> int:
     from ta40_pin.errors import ParameterError
 
-    from .accuracy import predict_accuracy, record_prediction
-    from .error_model import ErrorModel
-    from .measurements import measurement_model
-    from .record import CalibrationRecord
-    from .workflow import load_robot
-    from .workspace import WORKSPACES
+    from ..accuracy import predict_accuracy, record_prediction
+    from ..error_model import ErrorModel
+    from ..measurements import measurement_model
+    from ..record import CalibrationRecord
+    from ..workflow import load_robot
+    from ..workspace import WORKSPACES
 
     if (args.poses is None) == (args.calibration is None):
         raise ParameterError("give a pose file (POSES.csv) or --calibration DIR, not both or neither")
@@ -86,8 +88,6 @@ def _cmd_accuracy(args: argparse.Namespace) -> int:
 
 def _checked_poses(args: argparse.Namespace, path: str, em: ErrorModel) -> NDArray[np.float64]:
     """The joints of a pose file, through the input policy (identification.checks.check_input)."""
-    from .cli import check_input
-    from .cmd_plan import read_poses
 
     table = read_poses(path, em.n_joints, args.angle_unit, em.joint_types)
     check_input(em, table, args.strict)
@@ -109,8 +109,8 @@ def _check_camera(sigma: float, unit: str, camera: str | None, where: str) -> No
 
 def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, workspace: str | Array) -> int:
     """``accuracy --calibration DIR --camera CAM.yaml`` of a camera calibration: px."""
-    from .camera_accuracy import record_pixel_prediction
-    from .measurements import read_camera_info
+    from ..camera_accuracy import record_pixel_prediction
+    from ..measurements import read_camera_info
 
     prediction, where = record_pixel_prediction(record, read_camera_info(args.camera), workspace)
     if not isinstance(workspace, str):
@@ -141,14 +141,13 @@ def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, worksp
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``accuracy`` to the command line's subcommands."""
-    from .cli import _angle_unit_arg, _noise, _robot_args, _strict_arg
 
     p = sub.add_parser("accuracy", help="the accuracy a pose set will reach (or a calibration has)")
     p.add_argument("poses", nargs="?", help="CSV with header q1,...,qn (rad): the poses to be measured "
                                             "(ta40-calib plan writes one)")
     p.add_argument("--calibration", metavar="DIR", help="instead: a directory written by calibrate "
                                                        "(its identified covariance)")
-    p.add_argument("--noise-mm", type=_noise("mm"), default=0.05,
+    p.add_argument("--noise-mm", type=stated_noise("mm"), default=0.05,
                    help="instrument noise per coordinate, mm (0.0001 to 100; default 0.05)")
     p.add_argument("--workspace", default="calibrated", metavar="calibrated|limits|data|POSES.csv",
                    help="with --calibration, where to predict: uniform within each joint's calibrated "
@@ -160,8 +159,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", metavar="CAMERA_INFO.yaml",
                    help="with --calibration of a camera calibration: the camera's intrinsics (as given to "
                         "calibrate and validate); the accuracy is then in px")
-    _robot_args(p)
-    _angle_unit_arg(p)
-    _strict_arg(p)
+    robot_args(p)
+    angle_unit_arg(p)
+    strict_arg(p)
     p.add_argument("--json", action="store_true", help="print one JSON object")
-    p.set_defaults(run=_cmd_accuracy)
+    p.set_defaults(run=run)

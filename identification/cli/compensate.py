@@ -8,28 +8,39 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-if TYPE_CHECKING:
-    from .model import CalibratedModel
+from .args import FORCE_FILE, PAYLOAD_RANGE_KG, check_input, force_arg, in_range, whole_number
 
-__all__ = ["register", "TARGET_COLUMNS"]
+if TYPE_CHECKING:
+    from ..model import CalibratedModel
+
+__all__ = ["register", "run", "TARGET_COLUMNS", "PARALLEL_FROM"]
 
 TARGET_COLUMNS = ["x", "y", "z"]
 
+PARALLEL_FROM = 64
+"""identification.compensation.PARALLEL_FROM, spelled out so that ``--help`` loads neither numpy nor
+Pinocchio (a test checks they are the same)."""
 
-def _cmd_compensate(args: argparse.Namespace) -> int:
+
+def run(args: argparse.Namespace) -> int:
     import numpy as np
 
     from ta40_pin.errors import CalibrationError
     from ta40_pin.robot import Robot
 
-    from .checks import TargetSet
-    from .cli import check_input
-    from .compensation import TOLERANCE_MM, ModelPredictor, PinocchioPredictor, compensate, require_tool_point
-    from .data import LENGTH_UNITS, read_columns
-    from .error_model import ErrorModel
-    from .outputs import check_output_file, write_output_file
-    from .record import CalibrationRecord
-    from .workspace import extrapolation
+    from ..checks import TargetSet
+    from ..compensation import (
+        TOLERANCE_MM,
+        ModelPredictor,
+        PinocchioPredictor,
+        compensate,
+        require_tool_point,
+    )
+    from ..data import LENGTH_UNITS, read_columns
+    from ..error_model import ErrorModel
+    from ..outputs import check_output_file, write_output_file
+    from ..record import CalibrationRecord
+    from ..workspace import extrapolation
 
     calibrated_path = Path(args.calibrated)
     directory = calibrated_path if calibrated_path.is_dir() else calibrated_path.parent
@@ -86,7 +97,7 @@ def _complete_model(directory: Path) -> CalibratedModel | None:
     """The complete calibrated model of ``directory`` (model.json) when it holds more than its
     calibrated.urdf (joint terms or a residual GP: ``CalibratedModel.beyond_geometry``), else
     None: a geometric model is calibrated.urdf itself, whose Jacobian is exact."""
-    from .model import CalibratedModel
+    from ..model import CalibratedModel
 
     if not (directory / "model.json").exists():
         return None
@@ -96,9 +107,6 @@ def _complete_model(directory: Path) -> CalibratedModel | None:
 
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``compensate`` to the command line's subcommands."""
-    from .cli import FORCE_FILE, PAYLOAD_RANGE_KG, _force_arg, _in_range, _whole_number
-    from .compensation import PARALLEL_FROM
-
     p = sub.add_parser("compensate", help="joint commands that reach targets on the calibrated arm")
     p.add_argument("calibrated", help="calibrated.urdf written by calibrate, or its directory (report.json "
                                       "beside it gives the nominal arm and the instrument frame; "
@@ -108,11 +116,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="unit of the x, y, z columns (default mm)")
     p.add_argument("--out", required=True, help="CSV to write: q1..qn (rad),residual_mm,reachable (1/0), "
                                                 "one row per target in input order")
-    _force_arg(p, FORCE_FILE)
-    p.add_argument("--payload-kg", type=_in_range(*PAYLOAD_RANGE_KG, "kg"), metavar="KG",
+    force_arg(p, FORCE_FILE)
+    p.add_argument("--payload-kg", type=in_range(*PAYLOAD_RANGE_KG, "kg"), metavar="KG",
                    help="payload for a calibration with a compliance model, 0 to 1e5 (default: the "
                         "model's own)")
-    p.add_argument("--workers", type=_whole_number(1, 256), metavar="N",
+    p.add_argument("--workers", type=whole_number(1, 256), metavar="N",
                    help="processes solving the targets, 1 to 256 (default: every core; under "
                         f"{PARALLEL_FROM} targets always one)")
     p.add_argument("--strict", action="store_true",
@@ -120,4 +128,4 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "joint command is beyond the calibrated range of a joint that carries a joint term "
                         "(default: write every row, unreachable ones flagged reachable 0, with warnings "
                         "that count both)")
-    p.set_defaults(run=_cmd_compensate)
+    p.set_defaults(run=run)

@@ -1,0 +1,177 @@
+"""The ``ta40-calib`` command line.
+
+It sits on top of both packages and is the only place that talks to people: one line
+on a user error (exit status 2), never a traceback for bad input. Each command is one
+module of this package with ``register(sub)`` (its subparser and options) and ``run(args)``;
+:data:`COMMANDS` lists them in ``--help`` order, one line per command. The shared argument
+types are in :mod:`identification.cli.args`. Heavy modules are imported inside each
+``run`` so that start-up stays short.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import logging
+import os
+import sys
+import time
+import warnings
+from collections.abc import Callable, Iterator, Sequence
+from typing import NoReturn
+
+from ta40_pin.errors import CalibrationError
+
+from . import (
+    accuracy,
+    axes,
+    calibrate,
+    compensate,
+    demo,
+    export_dh,
+    iso9283,
+    make_urdf,
+    parameters,
+    plan,
+    predict,
+    rehearse,
+    report,
+    simulate,
+    validate,
+    verify,
+    view,
+)
+
+__all__ = ["main", "COMMANDS", "READS_CALIBRATION"]
+
+COMMANDS = (verify, simulate, calibrate, validate, demo, parameters, axes, report, view, make_urdf, export_dh,
+            compensate, plan, accuracy, rehearse, iso9283, predict)
+"""The command modules, in ``--help`` order: a new command is a module and a line here."""
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse, with a usage error in one line (as every other user error)."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
+class _Version(argparse.Action):
+    """--version: the installed package's version (pyproject.toml), read only when asked."""
+
+    def __init__(self, option_strings: Sequence[str], dest: str = argparse.SUPPRESS,
+                 default: str = argparse.SUPPRESS, help: str | None = None) -> None:
+        super().__init__(option_strings, dest=dest, default=default, nargs=0, help=help)
+
+    def __call__(self, parser: argparse.ArgumentParser, namespace: argparse.Namespace,
+                 values: object, option_string: str | None = None) -> NoReturn:
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            installed = version("ta40-calib")
+        except PackageNotFoundError:
+            installed = "(not installed: run scripts/setup.sh)"
+        print(f"ta40-calib {installed}")
+        parser.exit(0)
+
+
+def _parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog="ta40-calib",
+        description="Kinematic calibration of serial arms (TA-40 first) on Pinocchio.",
+    )
+    parser.add_argument("--version", action=_Version, help="print the version and exit")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
+                                help="one of these (ta40-calib COMMAND --help for its options):")
+    for command in COMMANDS:
+        command.register(sub)
+    _accept_modified_args(sub)
+    return parser
+
+
+def _one_line_warning(command: str) -> Callable[..., None]:
+    """``warnings.showwarning`` for the command line: a library warning that got this far
+    (numpy's RuntimeWarning on a hostile input, say) is one line, without its source line."""
+    def show(message: Warning | str, category: type[Warning], *_: object, **__: object) -> None:
+        print(f"ta40-calib {command}: warning: {category.__name__}: {message}", file=sys.stderr)
+
+    return show
+
+
+READS_CALIBRATION = ("report", "view", "validate", "predict", "accuracy", "compensate", "iso9283",
+                     "export-dh", "axes")
+"""The commands that read a calibration directory: each checks it (identification.integrity)."""
+
+
+def _accept_modified_args(sub: argparse._SubParsersAction) -> None:
+    """``--accept-modified`` on every command that reads a calibration directory (one name
+    for all: ``--force`` is the replacement of an output). Spelled here rather than imported
+    from identification.integrity (its ACCEPT_MODIFIED, in the messages), so that building the
+    parser loads no numpy; test_calibration_directory runs every command with it."""
+    for name in READS_CALIBRATION:
+        sub.choices[name].add_argument(
+            "--accept-modified", action="store_true",
+            help="use a calibration directory whose files differ from the hashes its report.json records "
+                 "(edited, replaced or deleted since calibrate), with a warning for each")
+
+
+@contextlib.contextmanager
+def _warnings_on_stderr(command: str) -> Iterator[None]:
+    """The library's warnings (logged, level WARNING) as ``ta40-calib CMD: warning: ...`` lines,
+    each once (a directory read twice warns once)."""
+    seen: set[str] = set()
+
+    def first_time(record: logging.LogRecord) -> bool:
+        message = record.getMessage()
+        new = message not in seen
+        seen.add(message)
+        return new
+
+    handler = logging.StreamHandler(sys.stderr)
+    handler.setLevel(logging.WARNING)
+    handler.addFilter(first_time)
+    handler.setFormatter(logging.Formatter(f"ta40-calib {command}: warning: %(message)s"))
+    logger = logging.getLogger("identification")
+    logger.addHandler(handler)
+    try:
+        yield
+    finally:
+        logger.removeHandler(handler)
+
+
+def main(argv: list[str] | None = None) -> int:
+    # The linear algebra here is small (a few thousand rows, a few dozen columns): BLAS
+    # threads only add overhead, several-fold on a busy machine. Set before numpy loads;
+    # a variable the user set wins.
+    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(var, "1")
+    started = time.monotonic()
+    parser = _parser()
+    args = parser.parse_args(argv)
+    from ..outputs import terminate_as_interrupt
+    from ..progress import progress_on_stderr
+
+    try:
+        # SIGTERM cleans up like Ctrl-C; progress on stderr once a run lasts 2 s
+        with (terminate_as_interrupt(), warnings.catch_warnings(), _warnings_on_stderr(args.command),
+              progress_on_stderr(f"ta40-calib {args.command}", started) as progress):
+            warnings.showwarning = _one_line_warning(args.command)
+            args.progress = progress
+            return args.run(args)
+    except CalibrationError as err:
+        print(f"ta40-calib {args.command}: error: {err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"ta40-calib {args.command}: interrupted; nothing was written", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # output piped into a program that stopped reading (| head)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
+    except Exception as err:  # a bug, not bad input: still one line, the traceback on request
+        if os.environ.get("TA40_CALIB_DEBUG"):
+            raise
+        print(f"ta40-calib {args.command}: internal error: {err.__class__.__name__}: {err} "
+              "(set TA40_CALIB_DEBUG=1 to see the traceback)", file=sys.stderr)
+        return 1
+
+

@@ -1,0 +1,209 @@
+"""``ta40-calib calibrate DATA --out DIR``: identify the arm from a measurement CSV
+(:func:`identification.workflow.calibrate_measurements`), and write the calibration directory."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from typing import TYPE_CHECKING
+
+from ta40_pin.errors import ParameterError
+
+from .args import (
+    PAYLOAD_RANGE_KG,
+    force_arg,
+    in_range,
+    json_arg,
+    non_negative,
+    positive_float,
+    robot_args,
+    stated_noise,
+    unit_args,
+    whole_number,
+)
+from .summaries import calibration_summary, print_calibration, warn
+
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
+    from ..measurements import MeasurementModel
+    from ..models import Payload
+    from ..urdf_gap import UrdfGap
+
+__all__ = ["register", "run"]
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    """Add ``calibrate`` to the command line's subcommands."""
+    p = sub.add_parser("calibrate", help="identify the arm from a measurement CSV")
+    p.add_argument("data", help="CSV: q1..qn,x,y,z (a point) or q1..qn,x,y,z,qx,qy,qz,qw (a pose); "
+                                "rad and mm by default")
+    p.add_argument("--out", required=True,
+                   help="directory to create for calibrated.urdf, nominal.urdf, report.json")
+    force_arg(p, "replace --out if it holds a previous output of ta40-calib; accept data and "
+                  "estimates beyond any real arm's errors (another robot's data, implausible estimates)")
+    robot_args(p)
+    unit_args(p)
+    _noise_args(p)
+    json_arg(p)
+    p.add_argument("--no-outlier-rejection", action="store_true",
+                   help="use every row (default: leave out gross outliers, see report.json)")
+    p.add_argument("--outlier-threshold", type=positive_float, default=4.5, metavar="K",
+                   help="outlier candidate: distance > K x robust noise sigma, or beyond the data's own "
+                        "fence (scaled with K) where its tails are heavier; left out only if "
+                        "cross-validation agrees (default 4.5)")
+    p.add_argument("--fix-unobservable", action="store_true",
+                   help="keep parameters the data cannot determine at nominal (the default; "
+                        "kept for old scripts)")
+    p.add_argument("--strict", action="store_true",
+                   help="refuse joint values outside the robot's limits and parameters the data "
+                        "cannot determine (default: warn, and keep those parameters at nominal)")
+    _model_args(p)
+    p.add_argument("--initial", choices=("nominal", "axes"), default="nominal",
+                   help="where the fit starts: the nominal arm registered on the data (default), or the "
+                        "circle point analysis of --circles (each joint's axis from the circle it traces)")
+    p.add_argument("--circles", metavar="CSV",
+                   help="point CSV (q1..qn,x,y,z, same units as DATA) with rows where one joint alone "
+                        "moves, for --initial axes (default: DATA itself); implies --initial axes")
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from ..data import read_measurements
+    from ..error_model import ErrorModel
+    from ..outputs import check_output_dir
+    from ..record import CalibrationRecord
+    from ..urdf_gap import urdf_gap, urdf_gap_warning
+    from ..workflow import calibrate_measurements, load_robot
+
+    inputs = (args.data, args.urdf, args.circles)
+    out = check_output_dir(args.out, args.force, inputs=inputs)  # before any work
+    robot = load_robot(args.urdf, args.tool_frame)
+    em = ErrorModel(robot)
+    data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
+    circles = None
+    if args.initial == "axes" or args.circles is not None:
+        circles = data if args.circles is None else read_measurements(
+            args.circles, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
+    calibration = calibrate_measurements(
+        robot, data, reject_outliers=not args.no_outlier_rejection,
+        outlier_threshold=args.outlier_threshold, strict=args.strict, force=args.force,
+        measurement=_measurement_for(args, em, data), model=args.model, payload=_payload(args),
+        masses=args.masses, cv_folds=args.cv_folds,
+        lumped_masses_kg=None if args.lumped_masses_kg is None else tuple(args.lumped_masses_kg),
+        circles=circles)
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    record.write(out, force=args.force)
+    gap = urdf_gap(record)
+    gap_warning = urdf_gap_warning(gap)
+    warn(calibration, gap_warning)
+    if args.json:
+        print(json.dumps({"out": str(out), **calibration_summary(record, out), "urdf_gap": _gap_json(gap)},
+                         indent=1))
+    else:
+        print_calibration(calibration, out)
+        if gap is not None and gap_warning is None:
+            print(gap.describe())
+    return 0
+
+
+def _gap_json(gap: UrdfGap | None) -> dict | None:
+    """calibrated.urdf against the complete model (identification.urdf_gap), for --json."""
+    if gap is None:
+        return None
+    return {"model": gap.model, "rms_mm": gap.rms_mm, "max_mm": gap.max_mm, "n_poses": gap.n_poses,
+            "noise_mm": gap.noise_mm, "beyond_noise": gap.beyond_noise}
+
+
+def _payload(args: argparse.Namespace) -> Payload:
+    from ..models import Payload
+
+    return Payload(args.payload_kg, tuple(args.payload_com_m))
+
+
+MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "coupled", "generalized", "auto",
+                 "geometric+gp", "compliance+gp", "harmonic1+gp", "harmonic+gp", "full+gp", "coupled+gp")
+"""identification.models.MODELS, OTHER_MODELS, auto and GP_MODELS, spelled out: importing the
+models loads Pinocchio."""
+
+
+def _model_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--model", choices=MODEL_CHOICES, default="auto",
+                   help="error model: geometric errors only; + gravity compliance per joint; + first "
+                        "(harmonic1) or first and second (harmonic) harmonics of each joint angle; full: "
+                        "compliance and harmonics; coupled: harmonics and joint couplings 2-3, 5-6 (a "
+                        "cable differential's); generalized: Meggiolaro's, each frame's errors linear in "
+                        "the wrench it carries (slower, for comparison); auto (default): the smallest of "
+                        "geometric..full that k-fold cross-validation does not find beaten, never worse "
+                        "than geometric on it, then with a Gaussian process over its residual (+gp, tool "
+                        "points only) if that cross-validates better by more than its standard error")
+    p.add_argument("--cv-folds", type=whole_number(2, 100), default=5, metavar="K",
+                   help="folds of the cross-validation of --model auto (default 5, at most 100)")
+    p.add_argument("--masses", choices=("auto", "urdf", "lumped"), default="auto",
+                   help="masses behind the gravity torques: the URDF's inertias, or 1 kg at each link's "
+                        "origin (lumped); auto: the URDF's when its chain weighs >= 1 kg")
+    p.add_argument("--lumped-masses-kg", type=non_negative, nargs="+", metavar="KG",
+                   help="with lumped masses: one mass per chain joint, at its link's origin (default 1 kg "
+                        "each: the compliances absorb the scale, not the distribution)")
+    p.add_argument("--payload-kg", type=in_range(*PAYLOAD_RANGE_KG, "kg"), default=0.0,
+                   help="mass on the tool when the data have no payload_kg column (0 to 1e5; default 0)")
+    p.add_argument("--payload-com-m", type=float, nargs=3, default=(0.0, 0.0, 0.0), metavar=("X", "Y", "Z"),
+                   help="the payload's centre of mass in the tool frame, m (default 0 0 0)")
+
+
+def _noise_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml", action="append",
+                   help="the camera's intrinsics for pixel data (header u1,v1,...): an OpenCV / ROS "
+                        "camera_info YAML (K, D with plumb_bob, width, height); twice for two cameras "
+                        "(camera 2's columns u1_cam2,v1_cam2,...), camera 1's first")
+    p.add_argument("--pixel-noise-px", type=stated_noise("px"), default=0.5,
+                   help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
+                        "(0.001 to 100; default 0.5)")
+    p.add_argument("--measurement", choices=("point", "pose", "reflectors", "planes", "camera"),
+                   help="what the file measures (default: what its header says: x,y,z a point; "
+                        "x,y,z,qx,qy,qz,qw a pose; x1,y1,z1,x2,... several reflectors; plane: touches "
+                        "of planes); 'point' reads only the positions of a pose file")
+    p.add_argument("--noise-model", metavar="SPEC",
+                   help="per-reading noise of the tracker, e.g. tracker:radial_mm=0.01,angular_urad=5 "
+                        "(radial noise along the beam, angular noise across it growing with range): "
+                        "readings are weighted by it, in the fit, its uncertainty and the outlier "
+                        "test (radial_mm 0.0001 to 100, angular_urad 0.01 to 1e5; default: equal weights, "
+                        "the noise estimated from the residuals)")
+    p.add_argument("--position-noise-mm", type=stated_noise("mm"), default=0.05,
+                   help="stated position noise of a pose measurement, mm: the weight of its position "
+                        "rows (0.0001 to 100; default 0.05; a point measurement estimates its own)")
+    p.add_argument("--rotation-noise-deg", type=stated_noise("deg"), default=0.01,
+                   help="stated orientation noise of a pose measurement, deg: the weight of its "
+                        "orientation rows (0.0001 to 10; default 0.01)")
+
+
+def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
+    """The measurement model of ``data`` (its header, or --measurement), with the stated noise."""
+
+    from ..measurements import measurement_for, parse_noise_model
+
+    kind = args.measurement or data.measurement_kind
+    noise = None if args.noise_model is None else parse_noise_model(args.noise_model)
+    if kind == "pose":
+        if noise is not None:
+            raise ParameterError("--noise-model is for point and reflector readings; a pose's noise is "
+                                 "--position-noise-mm and --rotation-noise-deg")
+        return measurement_for(em, data, "pose", position_noise_mm=args.position_noise_mm,
+                               rotation_noise_rad=math.radians(args.rotation_noise_deg))
+    if kind == "camera":
+        if args.camera is None:
+            raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
+                                 "camera_info.yaml")
+        from ..measurements import read_camera_info
+
+        if len(args.camera) > 2:
+            raise ParameterError(f"--camera is given {len(args.camera)} times: at most two cameras are read")
+        cameras = [read_camera_info(path) for path in args.camera]
+        return measurement_for(em, data, kind, intrinsics=cameras[0], pixel_noise_px=args.pixel_noise_px,
+                               second=cameras[1] if len(cameras) == 2 else None)
+    if kind == "planes":
+        if noise is not None:
+            raise ParameterError("--noise-model is for point and reflector readings, not plane touches")
+        return measurement_for(em, data, kind)
+    return measurement_for(em, data, kind, noise=noise)
