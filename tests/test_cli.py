@@ -203,3 +203,29 @@ def test_parameters_lists_the_identifiable_set_with_the_rules():
     assert set(report["identifiable_parameters"]).isdisjoint(eliminated)
     code, out, _ = run("parameters", "--measurement", "pose", "--json")
     assert json.loads(out)["count"] == 30  # 4R + 6 for six revolute joints
+
+
+def test_each_command_is_a_module_of_the_package_listed_once_and_none_imports_the_package():
+    """identification/cli/: a command is a module with register(sub) and run(args) and one line
+    in COMMANDS; the modules import cli.args and the library below, never the package itself
+    (whose __init__ imports them: that would be a cycle)."""
+    import ast
+
+    import identification.cli as cli
+
+    package = Path(cli.__file__).parent
+    helpers = {"__init__", "__main__", "args", "summaries"}
+    modules = {p.stem for p in package.glob("*.py")} - helpers
+    assert sorted(m.__name__.rsplit(".", 1)[1] for m in cli.COMMANDS) == sorted(modules)
+    assert all(callable(m.register) and callable(m.run) for m in cli.COMMANDS)
+    for source in sorted(package.glob("*.py")):
+        if source.stem in ("__init__", "__main__"):
+            continue
+        for node in ast.walk(ast.parse(source.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.ImportFrom):
+                absolute = node.module if node.level == 0 else None
+                assert not (node.level == 1 and node.module is None), f"{source.name}: from . import"
+                assert not (node.level == 2 and node.module == "cli"), f"{source.name}: from ..cli import"
+                assert absolute != "identification.cli", f"{source.name}: from identification.cli import"
+            if isinstance(node, ast.Import):
+                assert "identification.cli" not in {a.name for a in node.names}, source.name
