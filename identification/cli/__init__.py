@@ -4,8 +4,9 @@ It sits on top of both packages and is the only place that talks to people: one 
 on a user error (exit status 2), never a traceback for bad input. Each command is one
 module of this package with ``register(sub)`` (its subparser and options) and ``run(args)``;
 :data:`COMMANDS` lists them in ``--help`` order, one line per command. The shared argument
-types are in :mod:`identification.cli.args`. Heavy modules are imported inside each
-``run`` so that start-up stays short.
+types are in :mod:`identification.cli.args`, the printed summaries of a calibration and a
+validation in :mod:`identification.cli.summaries`; no command imports this package. Heavy
+modules are imported inside each ``run`` so that start-up stays short.
 """
 
 from __future__ import annotations
