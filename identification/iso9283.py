@@ -25,7 +25,6 @@ from __future__ import annotations
 import functools
 from collections.abc import Callable
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -333,13 +332,17 @@ class Truth:
     compliance_rad_per_nm: Array | None = None
     """Per chain joint, when the true arm sags under gravity (lumped unit masses)."""
     harmonics_rad: Array | None = None
-    """Its joints' transmission harmonics (sin q, cos q, sin 2q, cos 2q per revolute joint)."""
+    """Its joints' transmission harmonics (sin q, cos q, sin 2q, cos 2q per revolute joint by default)."""
+    sag: str = "lumped"
+    """How it sags (:data:`identification.simulation.SAGS`)."""
+    harmonic_orders: tuple[int, ...] = (1, 2)
 
     def positions_mm(self, em: ErrorModel, q_rad: Array) -> Array:
         """Where the true arm puts the tool at commanded ``q_rad`` (N, n): instrument frame, mm."""
         from .simulation import true_joint_angles
 
-        q_true = true_joint_angles(em, q_rad, self.compliance_rad_per_nm, self.harmonics_rad)
+        q_true = true_joint_angles(em, q_rad, self.compliance_rad_per_nm, self.harmonics_rad, self.sag,
+                                   self.harmonic_orders)
         return self.instrument.apply(em.positions_mm(self.true_x, q_true))
 
 
@@ -353,8 +356,8 @@ def read_truth(path: str, record: CalibrationRecord) -> Truth:
     :data:`NOMINAL_TOLERANCE_MM` at random configurations), as ``validate`` refuses
     held-out data of another robot. A planes calibration is refused: its frame is its
     planes', in which the truth's arm is not known."""
-    import json
-
+    from .simulation import not_a_truth
+    from .simulation import read_truth as read_truth_file
     from .workflow import load_robot
 
     if record.measurement.kind == "planes":
@@ -362,25 +365,16 @@ def read_truth(path: str, record: CalibrationRecord) -> Truth:
             f"{path}: a planes calibration places the arm in its planes' frame, which the touches fix and "
             "a simulated truth does not share (the planes take up the base's errors): test it with "
             "--measurements, repeated measurements in that frame")
-    try:
-        truth = json.loads(open(path, encoding="utf-8").read())
-        robot_info = truth["robot"]
-        urdf = Path(robot_info["urdf"])
-        if not urdf.is_absolute() and not urdf.exists():
-            urdf = Path(path).parent / urdf
-        truth_robot = load_robot(urdf, robot_info["tool_frame"])
+    truth = read_truth_file(path)
+    try:  # its arm too: a URDF without the tool frame is no truth of simulate either
+        truth_robot = load_robot(truth.urdf, truth.tool_frame)
         em = ErrorModel(record.nominal_robot())
         _check_same_robot(path, ErrorModel(truth_robot), em)
-        true_x = np.array([float(truth["true_errors"][name]) for name in em.names])
-        instrument = Registration(np.array(truth["instrument_rotation"], float).reshape(3, 3),
-                                  np.array(truth["instrument_translation_mm"], float).reshape(3))
-        terms = truth.get("joint_terms") or {}  # older truth.json: a rigid arm
-        compliance, harmonics = (None if terms.get(key) is None else np.array(terms[key], float)
-                                 for key in ("compliance_rad_per_nm", "harmonics_rad"))
+        true_x = truth.errors_of(em.names)
     except (OSError, ValueError, KeyError, TypeError) as err:
-        raise CalibrationError(f"{path}: not a truth.json of ta40-calib simulate "
-                               f"({err.__class__.__name__}: {err})") from err
-    return Truth(true_x, instrument, compliance, harmonics)
+        raise not_a_truth(path, err) from err
+    return Truth(true_x, truth.instrument, truth.compliance_rad_per_nm, truth.harmonics_rad, truth.sag,
+                 truth.harmonic_orders)
 
 
 def _check_same_robot(path: str, truth: ErrorModel, calibration: ErrorModel) -> None:

@@ -183,3 +183,29 @@ def test_a_joint_just_beyond_its_limit_warns_and_strict_refuses(harmonic, tmp_pa
     assert code == 0 and "outside the robot's limits" in err and "column q2" in err, err
     code, out, err = _iso(capsys, harmonic / "full", "--measurements", path, "--strict")
     assert code == 2 and len(err.strip().splitlines()) == 1 and "drop --strict" in err and not out, err
+
+
+def test_a_truth_outside_the_fitted_families_is_read_back_whole(tmp_path):
+    """A twin with a non-linear sag and third harmonics (simulate's sag= and harmonic_orders=):
+    truth.json keeps both, and the truth read back reproduces the noise-free held-out points
+    to round-off; read as a lumped sag with first and second harmonics it would miss."""
+    import dataclasses
+
+    from identification.error_model import ErrorModel
+    from identification.iso9283 import Truth
+    from identification.simulation import read_truth, simulate
+    from identification.workflow import load_robot
+
+    robot = load_robot()
+    em = ErrorModel(robot)
+    experiment = simulate(em, 20, 30, seed=4, deflection_mm=1.0, harmonic_mrad=1.0, sag="nonlinear",
+                          harmonic_orders=(3,))
+    experiment.write(tmp_path / "sim", robot)
+    file = read_truth(str(tmp_path / "sim" / "truth.json"))
+    assert (file.sag, file.harmonic_orders) == ("nonlinear", (3,))
+    truth = Truth(file.errors_of(em.names), file.instrument, file.compliance_rad_per_nm, file.harmonics_rad,
+                  file.sag, file.harmonic_orders)
+    q = experiment.heldout.q_rad
+    np.testing.assert_allclose(truth.positions_mm(em, q), experiment.heldout_true_mm, atol=1e-9)
+    lumped = dataclasses.replace(truth, sag="lumped", harmonic_orders=(1,))
+    assert np.abs(lumped.positions_mm(em, q) - experiment.heldout_true_mm).max() > 0.05
