@@ -34,6 +34,7 @@ nav:
   - Instruments: instruments.md
   - Beyond geometry: models.md
   - Method: method.md
+  - From the robot and back: history-and-export.md
   - Architecture: architecture.md
   - Modules: modules.md
   - Benchmarks: benchmarks.md

@@ -65,7 +65,7 @@ if TYPE_CHECKING:
     from .model import CalibratedModel
 
 __all__ = ["SCHEMA", "VERSION", "DRIFT_POSES", "HistoryError", "Entry", "ParameterChange", "Drift",
-           "append", "entries", "diff", "last_two"]
+           "append", "check_database", "entries", "diff", "last_two"]
 
 Array = NDArray[np.float64]
 
@@ -237,6 +237,18 @@ def _insert(connection: sqlite3.Connection, path: Path, values: dict[str, Any]) 
     cursor = connection.execute(f"INSERT INTO calibrations ({', '.join(values)}) VALUES ({marks})",
                                 tuple(values.values()))
     return int(cursor.lastrowid or 0)
+
+
+def check_database(database: str | Path) -> None:
+    """Refuse, before any work, a database :func:`append` would refuse (not ours, corrupt,
+    newer); a missing one is fine (append creates it). Nothing is written."""
+    path = Path(database)
+    if not path.exists():
+        if not path.parent.is_dir():
+            raise HistoryError(path, f"its directory {path.parent} does not exist")
+        return
+    with _connect(path, write=False) as connection:
+        _check_ours(connection, path, new_ok=True)
 
 
 def entries(database: str | Path, robot: str | None = None) -> list[Entry]:

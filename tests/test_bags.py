@@ -23,7 +23,7 @@ from identification.bags import (  # noqa: E402
     import_bag,
     still_windows,
 )
-from identification.bags_cli import register  # noqa: E402
+from identification.cli.import_bag import register  # noqa: E402
 from identification.data import read_measurements  # noqa: E402
 from identification.error_model import ErrorModel  # noqa: E402
 from identification.outputs import OutputExistsError, OutputLocationError  # noqa: E402
@@ -356,3 +356,12 @@ def test_encoder_jitter_at_a_high_rate_is_not_motion():
     q = (1e-5 * (np.arange(len(t)) % 2))[:, None]
     windows = still_windows(t, q, 0.002, 0.5)
     assert len(windows.spans) == 1 and windows.spans[0] == pytest.approx((0.5, t[-1]), abs=0.11)
+
+
+def test_the_command_line_spells_the_bag_defaults_as_the_library_has_them():
+    """--help names them without importing numpy: the two agree."""
+    from identification import bags
+    from identification.cli import import_bag
+
+    assert (import_bag.DEFAULT_STILL_RAD_S, import_bag.DEFAULT_SETTLE_S) == (bags.DEFAULT_STILL_RAD_S,
+                                                                             bags.DEFAULT_SETTLE_S)

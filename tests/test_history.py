@@ -197,3 +197,49 @@ def test_two_processes_appending_at_once_lose_nothing(tmp_path, calibrations):
     listed = history.entries(db)
     assert len(listed) == 17
     assert [e.id for e in history.entries(db, "left")] == sorted(ids[0])
+
+
+def _cli(*argv) -> tuple[int, str, str]:
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "identification.cli", *map(str, argv)], capture_output=True,
+                          text=True, timeout=300)
+    return proc.returncode, proc.stdout, proc.stderr
+
+
+def test_calibrate_history_then_history_lists_and_judges_from_the_command_line(tmp_path, calibrations):
+    """calibrate --history appends (the data file's hash kept); history lists, --robot --diff
+    compares the last two; bad pairs of options and a database not ours are one line, before
+    any work (no calibration directory written)."""
+    from identification.data import write_measurements
+
+    _, em, experiment = _truth()
+    data = tmp_path / "data.csv"
+    write_measurements(data, experiment.calibration, "simulated", em.joint_types)
+    db = tmp_path / "h.db"
+    for out in ("one", "two"):
+        code, stdout, err = _cli("calibrate", data, "--out", tmp_path / out, "--model", "geometric",
+                                 "--history", db, "--robot", "ta40-7")
+        assert code == 0, err
+        assert f"added to {db} as calibration" in stdout
+    code, stdout, _ = _cli("history", db)
+    assert code == 0 and stdout.count("ta40-7") == 2
+    code, stdout, _ = _cli("history", db, "--robot", "ta40-7", "--diff", "--json")
+    import json
+
+    drift = json.loads(stdout)
+    assert code == 0 and drift["change_rms_mm"] < 1e-9 and drift["verdict"] == "within tolerance"
+    assert history.entries(db)[0].data_sha256 == hashlib.sha256(data.read_bytes()).hexdigest()
+    code, _, err = _cli("calibrate", data, "--out", tmp_path / "three", "--history", db)
+    assert code == 2 and "--history DB and --robot ID go together" in err
+    assert not (tmp_path / "three").exists()
+    other = tmp_path / "other.db"
+    with sqlite3.connect(other) as connection:
+        connection.execute("CREATE TABLE orders (id INTEGER)")
+    connection.close()
+    code, _, err = _cli("calibrate", data, "--out", tmp_path / "four", "--history", other, "--robot", "x")
+    assert code == 2 and "not a ta40-calib history" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "four").exists()
+    code, _, err = _cli("history", db, "--diff", "1")
+    assert code == 2 and "--diff takes two ids" in err

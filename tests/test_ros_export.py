@@ -115,3 +115,18 @@ def test_a_compliance_calibration_says_what_the_urdf_cannot_hold_and_another_arm
     with pytest.raises(Exception, match="cal"):
         export_ros(directory, directory / "pkg")  # never inside the calibration it reads
     assert not (directory / "pkg").exists()
+
+
+def test_export_ros_from_the_command_line_writes_the_folder_and_says_what_it_cannot_hold(tmp_path):
+    import subprocess
+    import sys
+
+    directory = _ur5_record().write(tmp_path / "cal")
+    command = [sys.executable, "-m", "identification.cli", "export-ros", str(directory), "--out", str(tmp_path / "pkg")]
+    proc = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "config/kinematics.yaml" in proc.stdout and "warning:" in proc.stderr and "tool" in proc.stderr
+    again = subprocess.run(command, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 2 and len(again.stderr.strip().splitlines()) == 1
+    forced = subprocess.run([*command, "--force"], capture_output=True, text=True, timeout=300)
+    assert forced.returncode == 0, forced.stderr

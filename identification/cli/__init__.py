@@ -30,6 +30,9 @@ from . import (
     compensate,
     demo,
     export_dh,
+    export_ros,
+    history,
+    import_bag,
     iso9283,
     make_urdf,
     parameters,
@@ -46,7 +49,7 @@ from . import (
 __all__ = ["main", "COMMANDS", "READS_CALIBRATION"]
 
 COMMANDS = (verify, simulate, calibrate, validate, demo, parameters, axes, report, view, make_urdf, export_dh,
-            compensate, plan, accuracy, rehearse, iso9283, predict)
+            compensate, plan, accuracy, rehearse, iso9283, predict, import_bag, history, export_ros)
 """The command modules, in ``--help`` order: a new command is a module and a line here."""
 
 
@@ -100,7 +103,7 @@ def _one_line_warning(command: str) -> Callable[..., None]:
 
 
 READS_CALIBRATION = ("report", "view", "validate", "predict", "accuracy", "compensate", "iso9283",
-                     "export-dh", "axes")
+                     "export-dh", "axes", "export-ros")
 """The commands that read a calibration directory: each checks it (identification.integrity)."""
 
 

@@ -22,6 +22,7 @@ from .args import (
     unit_args,
     whole_number,
 )
+from .history import history_args
 from .summaries import calibration_summary, print_calibration, warn
 
 if TYPE_CHECKING:
@@ -66,6 +67,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--circles", metavar="CSV",
                    help="point CSV (q1..qn,x,y,z, same units as DATA) with rows where one joint alone "
                         "moves, for --initial axes (default: DATA itself); implies --initial axes")
+    history_args(p)
     p.set_defaults(run=run)
 
 
@@ -79,6 +81,7 @@ def run(args: argparse.Namespace) -> int:
 
     inputs = (args.data, args.urdf, args.circles)
     out = check_output_dir(args.out, args.force, inputs=inputs)  # before any work
+    _check_history(args)
     robot = load_robot(args.urdf, args.tool_frame)
     em = ErrorModel(robot)
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
@@ -95,6 +98,11 @@ def run(args: argparse.Namespace) -> int:
         circles=circles)
     record = CalibrationRecord.from_calibration(robot, calibration)
     record.write(out, force=args.force)
+    if args.history is not None:
+        from ..history import append
+
+        entry = append(args.history, out, args.robot, data_file=args.data)
+        print(f"added to {args.history} as calibration {entry} of robot {args.robot}")
     gap = urdf_gap(record)
     gap_warning = urdf_gap_warning(gap)
     warn(calibration, gap_warning)
@@ -106,6 +114,18 @@ def run(args: argparse.Namespace) -> int:
         if gap is not None and gap_warning is None:
             print(gap.describe())
     return 0
+
+
+def _check_history(args: argparse.Namespace) -> None:
+    """--history and --robot go together, and the database is usable: refused before any work."""
+    from ta40_pin.errors import ParameterError
+
+    if (args.history is None) != (args.robot is None):
+        raise ParameterError("--history DB and --robot ID go together")
+    if args.history is not None:
+        from ..history import check_database
+
+        check_database(args.history)
 
 
 def _gap_json(gap: UrdfGap | None) -> dict | None:

@@ -5,15 +5,18 @@ from __future__ import annotations
 
 import argparse
 
-from .bags import DEFAULT_SETTLE_S, DEFAULT_STILL_RAD_S
+from .args import FORCE_FILE, force_arg, positive_float, robot_args
 
-__all__ = ["register", "run"]
+__all__ = ["register", "run", "DEFAULT_STILL_RAD_S", "DEFAULT_SETTLE_S"]
+
+DEFAULT_STILL_RAD_S, DEFAULT_SETTLE_S = 0.002, 0.5
+"""identification.bags's defaults, spelled out so that ``--help`` loads no numpy (a test ties them)."""
 
 
 def run(args: argparse.Namespace) -> int:
     """Import the bag, print what was kept and what was left out (with why)."""
-    from .bags import import_bag
-    from .workflow import load_robot
+    from ..bags import import_bag
+    from ..workflow import load_robot
 
     robot = load_robot(args.urdf, args.tool_frame)
     result = import_bag(args.bag, args.joints, args.measurement, robot, args.out,
@@ -22,13 +25,6 @@ def run(args: argparse.Namespace) -> int:
                         position_only=args.position_only, force=args.force)
     print("\n".join(result.summary()))
     return 0
-
-
-def _positive(text: str) -> float:
-    value = float(text)
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text}")
-    return value
 
 
 def _seconds(text: str) -> float:
@@ -48,14 +44,12 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="a geometry_msgs PointStamped, PoseStamped or TransformStamped topic, or /tf")
     p.add_argument("--child-frame", metavar="FRAME",
                    help="the child frame of the transforms to use (/tf, or several in one topic)")
-    p.add_argument("--urdf", help="the robot's URDF (default: the bundled TA-40); its chain's joint "
-                                  "names are looked up in the joint states")
-    p.add_argument("--tool-frame", help="the measured frame of the URDF (default: tool)")
+    robot_args(p)  # its chain's joint names are looked up in the joint states
     p.add_argument("--out", required=True, help="the CSV to write (data.csv)")
-    p.add_argument("--still-rad-s", type=_positive, default=DEFAULT_STILL_RAD_S, metavar="RAD_S",
+    p.add_argument("--still-rad-s", type=positive_float, default=DEFAULT_STILL_RAD_S, metavar="RAD_S",
                    help=f"joint speed below which the arm stands still, rad/s (m/s for a prismatic "
                         f"joint; default {DEFAULT_STILL_RAD_S:g})")
-    p.add_argument("--settle-s", type=_positive, default=DEFAULT_SETTLE_S, metavar="S",
+    p.add_argument("--settle-s", type=positive_float, default=DEFAULT_SETTLE_S, metavar="S",
                    help=f"how long the arm stands still before its measurements count, s "
                         f"(default {DEFAULT_SETTLE_S:g})")
     p.add_argument("--clock-offset-s", type=_seconds, metavar="S",
@@ -63,7 +57,5 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "header stamps against the bag's receive times)")
     p.add_argument("--position-only", action="store_true",
                    help="write points from pose messages (leave their orientation out)")
-    p.add_argument("--force", action="store_true",
-                   help="replace --out if a regular file is there (never an input, a link, a device, "
-                        "a package file)")
+    force_arg(p, FORCE_FILE)
     p.set_defaults(run=run)
