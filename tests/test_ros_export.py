@@ -122,7 +122,8 @@ def test_export_ros_from_the_command_line_writes_the_folder_and_says_what_it_can
     import sys
 
     directory = _ur5_record().write(tmp_path / "cal")
-    command = [sys.executable, "-m", "identification.cli", "export-ros", str(directory), "--out", str(tmp_path / "pkg")]
+    command = [sys.executable, "-m", "identification.cli", "export-ros", str(directory),
+               "--out", str(tmp_path / "pkg")]
     proc = subprocess.run(command, capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "config/kinematics.yaml" in proc.stdout and "warning:" in proc.stderr and "tool" in proc.stderr
