@@ -39,6 +39,7 @@ import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Protocol
 
 import numpy as np
 import pinocchio as pin
@@ -52,8 +53,9 @@ from ta40_pin.urdf_gen import dh_to_urdf
 from .error_model import ErrorModel
 from .estimation import Registration
 
-__all__ = ["CONVENTION", "DH_URDF", "DHRow", "CalibratedDH", "export_dh", "export_calibration",
-           "dh_tool_positions_mm", "max_difference_mm", "ta40_table_of", "dh_offset_urdf"]
+__all__ = ["CONVENTION", "DH_URDF", "DHRow", "CalibratedArm", "CalibratedDH", "export_dh",
+           "export_calibration", "dh_tool_positions_mm", "max_difference_mm", "ta40_table_of",
+           "dh_offset_urdf"]
 
 DH_URDF = "ta40_calibrated_dh.urdf"
 """The TA-40's calibrated URDF in DH-offset form, written by ``calibrate`` beside calibrated.urdf."""
@@ -254,12 +256,28 @@ def max_difference_mm(table: CalibratedDH, calibrated: Robot, n_configurations: 
     return float(np.linalg.norm(dh_tool_positions_mm(table, q) - reference, axis=1).max())
 
 
-def export_calibration(calibration: str | Path | object) -> CalibratedDH:
-    """The DH table of a calibration record or directory (``calibrated.urdf`` and the
-    nominal arm and registration of its report.json)."""
-    from .record import as_record
+class _Placement(Protocol):
+    def transform(self) -> Registration: ...
 
-    record = as_record(calibration)  # type: ignore[arg-type]
+
+class CalibratedArm(Protocol):
+    """What :func:`export_calibration` reads of a calibration: a
+    :class:`~identification.record.CalibrationRecord` has it."""
+
+    @property
+    def registration(self) -> _Placement: ...
+
+    def calibrated_robot(self) -> Robot: ...
+
+    def nominal_robot(self) -> Robot: ...
+
+
+def export_calibration(record: CalibratedArm) -> CalibratedDH:
+    """The DH table of a calibration record (its calibrated arm, and the nominal arm and
+    registration of its report.json); for a directory, ``export_calibration(read_calibration(DIR))``."""
+    if isinstance(record, (str, Path)):
+        raise TypeError(f"export_calibration takes a calibration record, not {record!r}: "
+                        "export_calibration(identification.record.read_calibration(directory))")
     return export_dh(record.calibrated_robot(), record.nominal_robot(), record.registration.transform())
 
 
