@@ -257,7 +257,6 @@ def _initial_record(calibration: Calibration) -> InitialRecord:
                          estimate.data_rms_mm, estimate.nominal_rms_mm)
 
 
-
 def _dh_offset_urdf(nominal: Robot, calibrated_text: str, registration: Registration) -> str:
     """The calibrated arm in the TA-40's DH-offset form (``dh_export.DH_URDF``), or "" for another
     arm. The calibrated arm is calibrated.urdf's, as Pinocchio reads it: the DH-offset URDF is
