@@ -20,9 +20,6 @@ from .conftest import REPO
 
 README_MAX_LINES = 250
 PAGES = [REPO / "README.md", REPO / "benchmarks" / "README.md", *sorted((REPO / "docs").glob("*.md"))]
-PENDING = {REPO / "docs" / "report-json.md"}
-"""Pages issue 20 writes in another branch (report.json's schema, from the record's docstring):
-a link to one is checked once it exists."""
 LINK = re.compile(r"(?<!!)\[[^\]]*\]\(([^)\s]+)\)")
 CODE = re.compile(r"```.*?```|`[^`\n]*`", re.S)
 
@@ -57,8 +54,6 @@ def test_every_relative_link_and_anchor_resolves(page: Path):
             continue
         path, _, anchor = target.partition("#")
         resolved = (page.parent / path).resolve() if path else page
-        if not resolved.exists() and resolved in PENDING:
-            continue
         if not resolved.exists():
             broken.append(f"{target}: no file {resolved.relative_to(REPO)}")
         elif anchor and resolved.suffix == ".md" and anchor not in _anchors(resolved):
@@ -69,7 +64,7 @@ def test_every_relative_link_and_anchor_resolves(page: Path):
 def test_docs_index_links_every_page():
     index = REPO / "docs" / "index.md"
     linked = {Path(target.partition("#")[0]).name for target in _links(index)}
-    pages = {page.name for page in (REPO / "docs").glob("*.md")} - {"index.md"} | {p.name for p in PENDING}
+    pages = {page.name for page in (REPO / "docs").glob("*.md")} - {"index.md"}
     assert pages - linked == set(), "docs/index.md is the map of docs/: every page is on it"
 
 
