@@ -61,6 +61,8 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
+from .metrics import rms
+
 if TYPE_CHECKING:
     from .model import CalibratedModel
 
@@ -366,7 +368,7 @@ def diff(database: str | Path, a: int, b: int, tolerance_mm: float, n_poses: int
     residual, u_mm = _position_change(model_a, model_b, q)
     changes, chi2, dof, p_value = _parameter_changes(model_a, model_b, q[:CHI2_POSES], residual[:CHI2_POSES])
     distance = np.linalg.norm(residual, axis=1)
-    rms_mm, max_mm = float(np.sqrt(np.mean(distance**2))), float(distance.max())
+    rms_mm, max_mm = rms(distance), float(distance.max())
     return Drift(entry_a, entry_b, changes, chi2, dof, p_value, rms_mm, max_mm, u_mm, tolerance_mm, n_poses)
 
 
@@ -432,4 +434,4 @@ def _position_change(model_a: CalibratedModel, model_b: CalibratedModel, q: Arra
     residual = register_points(points_b, points_a).apply(points_b) - points_a
     variance = (np.trace(model_a.position_covariance_mm2(q), axis1=1, axis2=2)
                 + np.trace(model_b.position_covariance_mm2(q), axis1=1, axis2=2))
-    return residual, float(np.sqrt(np.mean(variance)))
+    return residual, rms(np.sqrt(variance))

@@ -143,7 +143,8 @@ def _gap_warning(record: CalibrationRecord) -> str | None:
             f"({gap.max_mm:.3g} mm max) from the complete model (which ta40-calib compensate uses)")
 
 
-def export_ros(directory: str | Path, out: str | Path, force: bool = False) -> RosExport:
+def export_ros(directory: str | Path, out: str | Path, force: bool = False,
+               accept_modified: bool = False) -> RosExport:
     """Write the description folder ``out`` from the calibration in ``directory`` (module
     docstring). The folder is written whole or not at all (a temporary, then a rename).
 
@@ -151,6 +152,8 @@ def export_ros(directory: str | Path, out: str | Path, force: bool = False) -> R
         directory: a calibration directory written by ``calibrate``.
         out: the folder to write; an existing one only with ``force``.
         force: replace an existing ``out``.
+        accept_modified: use a directory whose files differ from report.json's hashes, with a
+            warning (:mod:`identification.integrity`).
 
     Returns:
         The files written and the warnings (what the URDF or kinematics.yaml cannot hold).
@@ -159,7 +162,7 @@ def export_ros(directory: str | Path, out: str | Path, force: bool = False) -> R
     from .outputs import atomic_output_dir
     from .record import read_calibration
 
-    record = read_calibration(directory)
+    record = read_calibration(directory, accept_modified)
     base_urdf = base_rooted_urdf(record.calibrated_urdf)
     ur_joints = _ur_joint_names(record.robot.joints)
     warnings = [w for w in [_gap_warning(record)] if w]

@@ -429,7 +429,8 @@ import identification
 with warnings.catch_warnings():  # every module, read while the interpreter's files can still be read
     warnings.simplefilter("ignore")
     for module in pkgutil.walk_packages(identification.__path__, "identification."):
-        importlib.import_module(module.name)
+        if not module.name.endswith(".__main__"):  # cli/__main__ would run the command, as root
+            importlib.import_module(module.name)
 from identification.cli import main
 os.setgroups([])
 os.setgid(65534)

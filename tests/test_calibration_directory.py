@@ -65,6 +65,7 @@ def consumers(d: Path, sim: Path, out: Path) -> dict[str, list[str]]:
         "iso9283": ["iso9283", str(d), "--truth", str(sim / "truth.json"), "--cycles", "3"],
         "export-dh": ["export-dh", str(d), "--out", str(out / "dh.json")],
         "axes": ["axes", str(sim / "circles.csv"), str(d)],
+        "export-ros": ["export-ros", str(d), "--out", str(out / "pkg")],
     }
 
 

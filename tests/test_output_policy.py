@@ -48,10 +48,11 @@ COMMANDS = {  # command: (argv before --out, relative to the work directory; kin
     "calibrate": (("calibrate", "demo/data/calibration.csv"), "dir"),
     "simulate": (("simulate", "--urdf", "robot.urdf", "--poses", "30", "--heldout", "5"), "dir"),
     "demo": (("demo", "--urdf", "robot.urdf", "--poses", "40", "--heldout", "5"), "dir"),
+    "export-ros": (("export-ros", CAL), "dir"),
 }
 INPUT = {"predict": "poses.csv", "compensate": "targets.csv", "export-dh": f"{CAL}/report.json",
          "plan": "robot.urdf", "view": f"{CAL}/report.json", "calibrate": "demo/data/calibration.csv",
-         "simulate": "robot.urdf", "demo": "robot.urdf"}
+         "simulate": "robot.urdf", "demo": "robot.urdf", "export-ros": f"{CAL}/report.json"}
 """A file each command reads (make-urdf reads none)."""
 IN_CALIBRATION = {"predict": f"{CAL}/nominal.urdf", "compensate": f"{CAL}/model.json",
                   "export-dh": f"{CAL}/report.json", "view": f"{CAL}/calibrated.urdf"}
@@ -169,7 +170,8 @@ def test_every_one_file_output_command_has_force():
         options = {o for a in parser._actions for o in a.option_strings}
         if "--out" in options:
             assert "--force" in options, name
-    assert set(FILE_WRITERS) | {"calibrate", "simulate", "demo"} == {
+    # import-bag needs a bag: tests/test_bags.py holds it to the same policy
+    assert set(FILE_WRITERS) | {"calibrate", "simulate", "demo", "export-ros", "import-bag"} == {
         n for n, p in sub.choices.items() if "--out" in {o for a in p._actions for o in a.option_strings}}
 
 

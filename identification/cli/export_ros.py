@@ -12,11 +12,9 @@ __all__ = ["register", "run"]
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    from ..record import check_directory
     from ..ros_export import export_ros
 
-    check_directory(args.dir, args.accept_modified)
-    result = export_ros(args.dir, args.out, args.force)
+    result = export_ros(args.dir, args.out, args.force, args.accept_modified)  # the directory checked
     for warning in result.warnings:
         print(f"warning: {warning}", file=sys.stderr)
     print(f"wrote {args.out}: " + ", ".join(str(path.relative_to(args.out)) for path in result.files))
