@@ -78,6 +78,7 @@ from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, register_points, register_similarity
 from .metrics import rms
+from .spelling import drop_option, option, pass_option
 
 __all__ = [
     "ImplausibleEstimateError",
@@ -125,7 +126,7 @@ class ImplausibleEstimateError(CalibrationError):
         super().__init__(
             f"{source}: the fit puts {parameter} at {shown}, beyond {limit}: no real arm is that "
             "far from its nominal geometry. Check the length unit (--length-unit), the robot "
-            "(--urdf) and the tool frame (--tool-frame), or pass --force to accept it")
+            f"(--urdf) and the tool frame (--tool-frame), or {pass_option('force')} to accept it")
 
 
 def _rows(indices: Sequence[int] | NDArray[np.intp]) -> str:
@@ -280,7 +281,7 @@ def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) ->
                             f"points by {rms_mm:.4g} mm RMS after best-fit registration, more than "
                             f"twice any real arm's error ({bound:.4g} mm, 5% of its reach): the "
                             "data may belong to another robot (pass its URDF with --urdf) or "
-                            "another tool frame (--tool-frame); --force calibrates anyway")
+                            f"another tool frame (--tool-frame); {option('force')} calibrates anyway")
     return warnings
 
 
@@ -296,7 +297,7 @@ def _limit_warnings(em: ErrorModel, data: MeasurementSet | JointTable, strict: b
                    f"robot's limits (first: data row {row + 1}, column q{j + 1} = "
                    f"{data.q_rad[row, j]:.6g} rad, limits {em.lower_rad[j]:.6g}..{em.upper_rad[j]:.6g})")
         if strict:
-            raise DataFileError(src, message.split(": ", 1)[1] + "; drop --strict to accept them")
+            raise DataFileError(src, message.split(": ", 1)[1] + f"; {drop_option('strict')} to accept them")
         warnings.append(message)
     return warnings
 

@@ -42,6 +42,8 @@ from typing import NoReturn
 
 from ta40_pin.errors import CalibrationError
 
+from .spelling import option, output_option, pass_option
+
 __all__ = [
     "OUTPUT_KINDS",
     "OutputExistsError",
@@ -65,8 +67,8 @@ class OutputExistsError(CalibrationError):
 
     def __init__(self, path: Path):
         self.path = path
-        super().__init__(f"{path} already exists: choose another --out or pass --force "
-                         "(force=True in Python) to replace it")
+        super().__init__(f"{path} already exists: choose another {output_option()} or "
+                         f"{pass_option('force')} to replace it")
 
 
 class OutputLocationError(CalibrationError):
@@ -243,24 +245,24 @@ def _refuse_protected(path: Path, inputs: Iterable[str | Path], own: Iterable[st
     or inside an input directory, or inside the package (unless it is one of ``own``)."""
     if path.is_symlink():
         raise OutputLocationError(path, "is a symbolic link: ta40-calib never writes through one or "
-                                  "replaces it; choose another --out")
+                                  f"replaces it; choose another {output_option()}")
     mode = path.stat().st_mode if path.exists() else 0
     for is_kind, kind in SPECIAL_FILES:
         if is_kind(mode):
             raise OutputLocationError(path, f"is {kind}, not a regular file: ta40-calib writes regular "
-                                      "files only; choose another --out")
+                                      f"files only; choose another {output_option()}")
     target = path.resolve()
     for item in inputs:
         if item is not None and Path(item).exists() and _within(target, Path(item).resolve()):
             where = "is" if target == Path(item).resolve() else f"is inside {item}, which is"
             raise OutputLocationError(path, f"{where} an input of this command: it is never written; "
-                                      "choose another --out", (str(item),))
+                                      f"choose another {output_option()}", (str(item),))
     if any(target == Path(o).resolve() for o in own):
         return
     for directory in bundled_directories():
         if _within(target, directory):
             raise OutputLocationError(path, f"is inside {directory}, the files of the ta40-calib package: "
-                                      "they are never written; choose another --out")
+                                      f"they are never written; choose another {output_option()}")
 
 
 def check_output_dir(out: str | Path, force: bool = False, inputs: Iterable[str | Path] = ()) -> Path:
@@ -276,20 +278,21 @@ def check_output_dir(out: str | Path, force: bool = False, inputs: Iterable[str 
     if out.exists():
         if not out.is_dir():
             raise OutputLocationError(out, "is a file, not a directory: it is never replaced; "
-                                      "choose another --out")
+                                      f"choose another {output_option()}")
         cwd = Path.cwd().resolve()
         if out.resolve() == cwd or out.resolve() in cwd.parents:
             raise OutputLocationError(out, "is the current directory or holds it: it is never "
-                                      "replaced; choose another --out")
+                                      f"replaced; choose another {output_option()}")
         held = _inputs_inside(out, inputs)
         if held:
             raise OutputLocationError(out, f"holds {_listed(held)}, an input of this command: it is "
-                                      "never replaced; choose another --out", held)
+                                      f"never replaced; choose another {output_option()}", held)
         if recognise_output(out) is None and os.listdir(out):
             foreign = _what_is_in(out)
             raise OutputLocationError(
                 out, f"already exists and holds files ta40-calib did not write ({_listed(foreign)}): "
-                "--force replaces only a previous output of ta40-calib; choose another --out", foreign)
+                f"{option('force')} replaces only a previous output of ta40-calib; choose another "
+                f"{output_option()}", foreign)
         if not force:
             raise OutputExistsError(out)
     _check_parent(out)

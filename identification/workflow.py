@@ -50,6 +50,7 @@ from .models.selection import (
 )
 from .redundancy import IdentifiableSet, analytical_elimination
 from .robust import DEFAULT_THRESHOLD, first_damping, robust_fit, whitened_residuals
+from .spelling import drop_option, option
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
@@ -90,7 +91,7 @@ class UnobservableError(CalibrationError):
         self.undetermined = undetermined
         self.names = [u.parameter for u in undetermined]
         super().__init__(f"{source}: these data cannot determine {_grouped(undetermined)}; "
-                         "drop --strict to keep them at nominal")
+                         f"{drop_option('strict')} to keep them at nominal")
 
 
 def _grouped(undetermined: tuple[Undetermined, ...]) -> str:
@@ -447,8 +448,8 @@ def _plausibility(source: str, result: CalibrationResult, rows: MeasurementSet, 
     until no estimate is beyond the bound."""
     found = implausible_estimates(result) if result.converged else []
     if force:
-        warnings += [f"{source}: accepted with --force: {f.parameter} = {f.value:.4g} {f.unit}, beyond a "
-                     f"real arm's errors ({f.bound:.4g} {f.unit})" for f in found]
+        warnings += [f"{source}: accepted with {option('force')}: {f.parameter} = {f.value:.4g} {f.unit}, "
+                     f"beyond a real arm's errors ({f.bound:.4g} {f.unit})" for f in found]
         return result, ()
     if not found:
         return result, ()

@@ -89,11 +89,11 @@ def test_an_estimate_no_real_arm_has_is_refused_unless_forced(experiment):
     p = experiment.instrument.apply(em.positions_mm(x, experiment.calibration.q_rad))
     data = MeasurementSet(experiment.calibration.q_rad, p, "tilted.csv")
     with pytest.raises(ImplausibleEstimateError, match=r"^tilted.csv: the fit puts frame3.rot_x at 8 deg, "
-                       r"beyond 5 deg.*--force to accept it"):
+                       r"beyond 5 deg.*pass force=True to accept it"):
         calibrate_measurements(em.robot, data, model="geometric")
     forced = calibrate_measurements(em.robot, data, force=True, model="geometric")
     assert forced.result.estimates["frame3.rot_x"][0] == pytest.approx(np.radians(8.0), abs=1e-3)
-    assert any("accepted with --force: frame3.rot_x" in w for w in forced.warnings)
+    assert any("accepted with force=True: frame3.rot_x" in w for w in forced.warnings)
 
 
 def test_validate_refuses_files_that_do_not_belong_together(tmp_path, experiment):

@@ -21,6 +21,7 @@ from identification.outputs import (
     recognise_output,
     remove_stale_temporaries,
 )
+from identification.spelling import command_line_spelling
 from ta40_pin.errors import CalibrationError
 
 from .test_cli import run
@@ -81,11 +82,26 @@ def test_one_foreign_file_makes_a_directory_unrecognised(tmp_path):
 
 def test_force_replaces_a_previous_output_of_the_tool(tmp_path):
     out = _calibration_dir(tmp_path / "out", extra=["scene.html"])
-    with pytest.raises(OutputExistsError, match=r"pass --force \(force=True in Python\)"):
+    with pytest.raises(OutputExistsError, match=r"pass force=True to replace it"):
         _write_into(out)
     _write_into(out, force=True)
     assert sorted(p.name for p in out.iterdir()) == ["new.txt"]
     assert [p.name for p in tmp_path.iterdir()] == ["out"]
+
+
+def test_a_message_names_force_as_its_caller_spells_it(tmp_path):
+    """Python's keyword from the API, the flag on the command line (issue 20)."""
+    out = _calibration_dir(tmp_path / "out")
+    with pytest.raises(OutputExistsError) as from_python:
+        check_output_dir(out)
+    with command_line_spelling(), pytest.raises(OutputExistsError) as from_the_command_line:
+        check_output_dir(out)
+    assert str(from_python.value) == f"{out} already exists: choose another output path or pass " \
+        "force=True to replace it"
+    assert str(from_the_command_line.value) == f"{out} already exists: choose another --out or pass " \
+        "--force to replace it"
+    code, _, err = run("simulate", "--out", str(out), "--poses", "4")
+    assert code == 2 and "pass --force to replace it" in err and "force=True" not in err
 
 
 def test_force_never_replaces_a_directory_holding_other_files(tmp_path):
@@ -94,7 +110,7 @@ def test_force_never_replaces_a_directory_holding_other_files(tmp_path):
             as caught:
         _write_into(out, force=True)
     assert caught.value.in_the_way == ("thesis.tex",)
-    assert "--force replaces only a previous output" in str(caught.value)
+    assert "force=True replaces only a previous output" in str(caught.value)
     assert (out / "thesis.tex").read_text() == "<robot/>"
     plain = tmp_path / "plain"
     plain.mkdir()
@@ -156,7 +172,7 @@ def test_a_one_file_output_is_never_a_directory_or_an_input(tmp_path):
     with pytest.raises(OutputLocationError, match="is an input of this command"):
         check_output_file(tmp_path / "report.json", inputs=[tmp_path / "report.json"])
     (tmp_path / "scene.html").write_text("old")
-    with pytest.raises(OutputExistsError, match="pass --force"):  # replaced only with force (issue 19)
+    with pytest.raises(OutputExistsError, match="pass force=True"):  # replaced only with force (issue 19)
         check_output_file(tmp_path / "scene.html")
     assert check_output_file(tmp_path / "scene.html", force=True) == tmp_path / "scene.html"
 

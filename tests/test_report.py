@@ -289,7 +289,7 @@ def test_an_existing_report_is_refused_unless_force(tmp_path, demo_dir):
     shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report"))
     page = write_report(calibration_dir)
     page.write_text("an older report")
-    with pytest.raises(OutputExistsError, match="report already exists: pass --force"):
+    with pytest.raises(OutputExistsError, match="report already exists: pass force=True"):
         write_report(calibration_dir)
     assert page.read_text() == "an older report"
     assert write_report(calibration_dir, force=True) == page

@@ -11,6 +11,7 @@ from ta40_pin.errors import CalibrationError, ParameterError
 
 from ..outputs import OutputExistsError, atomic_output_dir
 from ..record import CalibrationRecord, as_record
+from ..spelling import pass_option
 from ..workflow import Calibration
 from .figures import FIGURES, PLOTS
 from .page import SCENE, render_page
@@ -27,7 +28,7 @@ PAGE = "report.html"
 class ReportExistsError(OutputExistsError):
     def __init__(self, path: Path):
         self.path = path
-        CalibrationError.__init__(self, f"{path} already exists: pass --force to replace it")
+        CalibrationError.__init__(self, f"{path} already exists: {pass_option('force')} to replace it")
 
 
 def _link_or_copy(source: Path, target: Path) -> None:

@@ -1,0 +1,49 @@
+"""How a message names one of its caller's options: ``--force`` on the command line,
+``force=True`` in Python.
+
+A library message says what to do ("pass force=True to replace it"). The option is the
+same for both callers, its spelling is not: the API's keyword by default, the command
+line's flag inside :func:`command_line_spelling`, which the command line enters around
+each command.
+"""
+
+from __future__ import annotations
+
+import contextlib
+from collections.abc import Iterator
+from contextvars import ContextVar
+
+__all__ = ["command_line_spelling", "drop_option", "option", "output_option", "pass_option"]
+
+_ON_COMMAND_LINE: ContextVar[bool] = ContextVar("on_command_line", default=False)
+
+
+@contextlib.contextmanager
+def command_line_spelling() -> Iterator[None]:
+    """Messages raised in this block name options as the command line's flags."""
+    token = _ON_COMMAND_LINE.set(True)
+    try:
+        yield
+    finally:
+        _ON_COMMAND_LINE.reset(token)
+
+
+def option(name: str) -> str:
+    """A boolean option turned on, as the caller spells it: ``--axis-tolerance`` or
+    ``axis_tolerance=True``."""
+    return "--" + name.replace("_", "-") if _ON_COMMAND_LINE.get() else f"{name}=True"
+
+
+def pass_option(name: str) -> str:
+    """'pass --force' or 'pass force=True'."""
+    return f"pass {option(name)}"
+
+
+def drop_option(name: str) -> str:
+    """'drop --strict' or 'pass strict=False'."""
+    return f"drop --{name.replace('_', '-')}" if _ON_COMMAND_LINE.get() else f"pass {name}=False"
+
+
+def output_option() -> str:
+    """What names the output: the command line's ``--out``, the API's path."""
+    return "--out" if _ON_COMMAND_LINE.get() else "output path"
