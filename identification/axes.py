@@ -114,6 +114,9 @@ class Circle:
     circle_rms_mm: float
     q_rad: Array
     """The configuration of its first point (the other joints' fixed values)."""
+    n_points: int
+    """Its points: the distinct values of the joint. The reference pose that every joint's
+    sweep starts from is in each joint's ``rows`` once per sweep; it is one point."""
 
 
 def joint_circles(data: MeasurementSet, tolerance_rad: float = 1e-9,
@@ -151,7 +154,8 @@ def _circle(joint: int, rows: NDArray[np.intp], q: Array, points: Array) -> Circ
     angles = np.unwrap(np.arctan2(local[order, 1] - centre_2d[1], local[order, 0] - centre_2d[0]))
     if angles[-1] < angles[0]:
         normal = -normal
-    return Circle(joint, tuple(int(r) for r in rows), normal, centre, radius, plane_rms, circle_rms, q[0])
+    return Circle(joint, tuple(int(r) for r in rows), normal, centre, radius, plane_rms, circle_rms, q[0],
+                  len(np.unique(q[:, joint])))
 
 
 @dataclass(frozen=True)
@@ -225,7 +229,7 @@ def initial_estimate(em: ErrorModel, data: MeasurementSet, identifiable: Identif
     circles = joint_circles(data, min_radius_ratio=INITIAL_RADIUS_RATIO)
     check_circles(circles, data.source)
     used: dict[int, Circle] = {}
-    for c in sorted(circles, key=lambda c: (len(c.rows), c.radius_mm)):
+    for c in sorted(circles, key=lambda c: (c.n_points, c.radius_mm)):
         used[c.joint] = c  # per joint, the circle with the most points (then the largest)
     if registration is None:
         nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)

@@ -78,7 +78,7 @@ from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import CalibrationResult, register_points, register_similarity
 from .metrics import rms
-from .spelling import drop_option, option, pass_option
+from .spelling import drop_option, option, pass_option, plural
 
 __all__ = [
     "ImplausibleEstimateError",
@@ -293,8 +293,9 @@ def _limit_warnings(em: ErrorModel, data: MeasurementSet | JointTable, strict: b
     outside = np.argwhere((data.q_rad < low) | (data.q_rad > high))
     if outside.size:
         row, j = outside[0]
-        message = (f"{src}: {len(np.unique(outside[:, 0]))} rows have joint values outside the "
-                   f"robot's limits (first: data row {row + 1}, column q{j + 1} = "
+        n_rows = len(np.unique(outside[:, 0]))
+        message = (f"{src}: {plural(n_rows, 'row')} {'has' if n_rows == 1 else 'have'} joint values "
+                   f"outside the robot's limits (first: data row {row + 1}, column q{j + 1} = "
                    f"{data.q_rad[row, j]:.6g} rad, limits {em.lower_rad[j]:.6g}..{em.upper_rad[j]:.6g})")
         if strict:
             raise DataFileError(src, message.split(": ", 1)[1] + f"; {drop_option('strict')} to accept them")

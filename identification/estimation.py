@@ -38,6 +38,7 @@ from .measurements import MeasurementModel, PointMeasurement, measurement_for
 from .metrics import rms
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .solver import levenberg_marquardt
+from .spelling import plural
 from .threads import single_blas_thread
 
 __all__ = [
@@ -428,9 +429,9 @@ def fit_data(
         jac, residual = jac / row_weight[:, None], residual / row_weight
     covariance, s = _covariance(jac, residual, n_eq - n_unknowns)
     noise_scale = float(np.sqrt(float(residual @ residual) / max(n_eq - n_unknowns, 1)))
-    log.info("fit: %s after %d iterations (%d evaluations), RMS residual %.4g",
-             "converged" if solution.converged else "NOT converged", solution.iterations,
-             solution.evaluations, float(np.sqrt(residual @ residual / n)))
+    log.info("fit: %s after %s (%s), RMS residual %.4g",
+             "converged" if solution.converged else "NOT converged", plural(solution.iterations, "iteration"),
+             plural(solution.evaluations, "evaluation"), float(np.sqrt(residual @ residual / n)))
     x = x_full.copy()
     x[idx] = solution.x[: len(idx)]
     raw: NDArray[np.float64] = residual.reshape(n, m)  # predicted - measured, back in the measurement's units

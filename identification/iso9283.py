@@ -358,8 +358,9 @@ def read_truth(path: str, record: CalibrationRecord) -> Truth:
         truth = json.loads(open(path, encoding="utf-8").read())
         robot_info = truth["robot"]
         urdf = Path(robot_info["urdf"])
-        if not urdf.is_absolute() and not urdf.exists():
-            urdf = Path(path).parent / urdf
+        beside = Path(path).parent / urdf  # relative to truth.json's directory, as simulate writes it
+        if not urdf.is_absolute() and (beside.exists() or not urdf.exists()):  # else an older truth.json
+            urdf = beside
         truth_robot = load_robot(urdf, robot_info["tool_frame"])
         em = ErrorModel(record.nominal_robot())
         _check_same_robot(path, ErrorModel(truth_robot), em)

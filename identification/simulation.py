@@ -33,6 +33,7 @@ so a calibration with that model can be compared with them.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -122,8 +123,23 @@ class SimulatedExperiment:
             if self.circles is not None:
                 write_measurements(tmp / CIRCLES_FILE, self.circles, note + "; one joint moving at a time",
                                    joint_types)
-            (tmp / truth).write_text(json.dumps(self.truth(robot), indent=1) + "\n")
+            stored = _urdf_relative(self.truth(robot), Path(directory))  # the URDF relative to truth.json
+            (tmp / truth).write_text(json.dumps(stored, indent=1) + "\n")
         return Path(directory)
+
+
+def _urdf_relative(truth: dict, directory: Path) -> dict:
+    """``truth`` with its robot's URDF relative to ``directory``, where truth.json lies (a
+    copy of the repository elsewhere, with its simulations, still finds it): as it is when
+    it names no file, or one on another drive."""
+    urdf = truth["robot"]["urdf"]
+    if not Path(urdf).is_file():
+        return truth
+    try:
+        relative = os.path.relpath(Path(urdf).resolve(), directory.resolve())
+    except ValueError:  # Windows: another drive
+        return truth
+    return {**truth, "robot": {**truth["robot"], "urdf": Path(relative).as_posix()}}
 
 
 def _listed(values: NDArray[np.float64] | None) -> list[float] | None:

@@ -1,5 +1,5 @@
-"""How a message names one of its caller's options: ``--force`` on the command line,
-``force=True`` in Python.
+"""How a message spells what it names: one of its caller's options (``--force`` on the
+command line, ``force=True`` in Python), and a count (:func:`plural`: "1 row", "2 rows").
 
 A library message says what to do ("pass force=True to replace it"). The option is the
 same for both callers, its spelling is not: the API's keyword by default, the command
@@ -13,7 +13,7 @@ import contextlib
 from collections.abc import Iterator
 from contextvars import ContextVar
 
-__all__ = ["command_line_spelling", "drop_option", "option", "output_option", "pass_option"]
+__all__ = ["command_line_spelling", "drop_option", "option", "output_option", "pass_option", "plural"]
 
 _ON_COMMAND_LINE: ContextVar[bool] = ContextVar("on_command_line", default=False)
 
@@ -47,3 +47,8 @@ def drop_option(name: str) -> str:
 def output_option() -> str:
     """What names the output: the command line's ``--out``, the API's path."""
     return "--out" if _ON_COMMAND_LINE.get() else "output path"
+
+
+def plural(count: int, word: str, words: str | None = None) -> str:
+    """'1 row', '2 rows', '0 rows'; ``words`` for a plural that is not ``word`` + 's'."""
+    return f"{count} {word if count == 1 else words or word + 's'}"

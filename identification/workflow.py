@@ -50,7 +50,7 @@ from .models.selection import (
 )
 from .redundancy import IdentifiableSet, analytical_elimination
 from .robust import DEFAULT_THRESHOLD, first_damping, robust_fit, whitened_residuals
-from .spelling import drop_option, option
+from .spelling import drop_option, option, plural
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
@@ -318,8 +318,9 @@ def calibrate_measurements(
     kept = tuple(Outlier(i + 1, lines[i], float(distances[np.searchsorted(fitted, i)]))
                  for i in robust.kept_candidates)
     if kept:
-        warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
-                        f"({robust.threshold_mm:.3g} {mmodel.distance_unit}) were {robust.decision}")
+        were = "was" if len(kept) == 1 else "were"
+        warnings.append(f"{data.source}: {plural(len(kept), 'row')} beyond the outlier threshold "
+                        f"({robust.threshold_mm:.3g} {mmodel.distance_unit}) {were} {robust.decision}")
     return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        undetermined + held, tuple(warnings), kept, robust.decision, selection, requested,
                        geometric, initial, final_residual_gp(model, result, data.subset(fitted)))

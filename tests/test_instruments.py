@@ -725,6 +725,19 @@ def test_circle_axes_are_the_true_arms_axes_from_noise_free_points():
         assert c.angle_rad < 1e-9 and c.distance_mm < 1e-7, c
 
 
+def test_a_circle_counts_the_shared_reference_pose_once():
+    """simulate --circle-points 9: each joint's sweep passes through the same reference pose,
+    which is in every circle's rows (9 + 5 for six joints) but is one of its 9 points (issue 20)."""
+    from identification.axes import joint_circles
+    from identification.simulation import circle_configurations
+
+    em = _off_axis_em()
+    q = circle_configurations(em, np.zeros(em.n_joints), 9)
+    circles = joint_circles(MeasurementSet(q, em.positions_mm(np.zeros(em.n_parameters), q)))
+    assert [len(c.rows) for c in circles] == [9 + em.n_joints - 1] * em.n_joints
+    assert [c.n_points for c in circles] == [9] * em.n_joints
+
+
 def test_axes_command_compares_the_circles_with_a_calibration(tmp_path, capsys):
     """Circles measured on the arm a calibration identified: its axes are closer to them
     than the nominal model's are."""

@@ -94,6 +94,24 @@ def test_the_truth_of_a_simulated_arm_holds_its_harmonics_and_reproduces_its_mea
     assert np.sqrt(np.mean(miss**2)) < 0.15 < 0.4 < np.sqrt(np.mean(rigid_miss**2))
 
 
+def test_truth_json_names_its_urdf_relative_to_itself(harmonic, tmp_path, monkeypatch):
+    """No absolute path of the machine it was written on (issue 20): the URDF relative to
+    truth.json's directory, read back from there whatever the current directory."""
+    import json
+    from pathlib import Path
+
+    from identification.iso9283 import read_truth
+    from identification.record import CalibrationRecord
+    from ta40_pin.urdf_gen import TA40_URDF_PATH
+
+    stored = json.loads((harmonic / "sim" / "truth.json").read_text())["robot"]["urdf"]
+    assert not Path(stored).is_absolute()
+    assert (harmonic / "sim" / stored).resolve() == Path(TA40_URDF_PATH).resolve()
+    monkeypatch.chdir(tmp_path)
+    record = CalibrationRecord.read(harmonic / "full")
+    assert read_truth(str(harmonic / "sim" / "truth.json"), record).true_x.size == 42
+
+
 def test_iso9283_truth_judges_the_complete_model_after_calibration(harmonic, capsys):
     """After: the compensated commands of model.json (harmonics included) on the true arm reach
     P1..P5 near the noise; a geometric calibration's commands miss by the harmonics."""

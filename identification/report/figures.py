@@ -20,6 +20,7 @@ from ta40_pin.errors import CalibrationError
 
 from ..metrics import rms
 from ..record import CalibrationRecord, Estimate
+from ..spelling import plural
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -71,7 +72,7 @@ def plot_histograms(r: CalibrationRecord, path: Path) -> None:
         ax.set_ylabel("poses (count)")
         ax.set_xlim(left=0)
         ax.legend(frameon=False)
-    left_out = f"; {len(r.outliers)} outliers left out, see the table" if r.outliers else ""
+    left_out = f"; {plural(len(r.outliers), 'outlier')} left out, see the table" if r.outliers else ""
     fig.suptitle(f"Position error over the {int(inliers.sum())} poses of the fit{left_out}")
     fig.savefig(path)
 
