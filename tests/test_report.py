@@ -438,3 +438,45 @@ def test_a_pose_report_says_which_numbers_are_positions_and_which_are_in_sigma(t
     assert parsed.tables["outliers"][0][-1] == "distance to the robust fit (sigma)"
     threshold = record.outlier_rejection.threshold_mm
     assert all(o.distance_mm > threshold for o in record.outliers)  # the same unit as the threshold
+
+
+# ---- what a newcomer hit (issue 20) -------------------------------------------------------------
+
+def test_every_column_of_the_model_selection_table_has_a_header(reports):
+    _, page = reports["messy"]  # calibrated with --model auto: a table of the candidates
+    headers = _parse(page).tables["model-candidates"][0]
+    assert all(headers) and "status" in headers, headers
+
+
+def test_the_iso9283_coordinates_are_millimetres_to_a_tenth(reports):
+    """Not one significant digit ('centre 1e+03, 0, 0 mm')."""
+    import re
+
+    _, page = reports["demo"]
+    text = page.read_text(encoding="utf-8")
+    centre = re.search(r"centre (\S+), (\S+), (\S+) mm \(robot base frame\), side (\S+) mm", text)
+    assert centre is not None and all(re.fullmatch(r"-?\d+\.\d", v) for v in centre.groups()), centre
+    assert "e+" not in centre.group(0) and "-0.0," not in centre.group(0)
+    for row in _body(_parse(page), "iso9283"):
+        assert all(re.fullmatch(r"-?\d+\.\d", v) for v in row[1:4]), row
+
+
+@pytest.mark.parametrize("plot", ["histograms", "per_pose"])
+def test_no_line_runs_through_a_legend(messy_dir, monkeypatch, tmp_path, plot):
+    """The max and threshold lines are drawn inside the axes; each legend lies outside them,
+    clear of the title beside it."""
+    from identification.report import figures
+
+    drawn = []
+    make = figures._figure
+    monkeypatch.setattr(figures, "_figure", lambda *size: drawn.append(make(*size)) or drawn[-1])
+    figures.PLOTS[plot](read_calibration(messy_dir), tmp_path / "figure.png")
+    (fig,) = drawn
+    renderer = fig.canvas.get_renderer()
+    legends = [(ax, ax.get_legend()) for ax in fig.axes if ax.get_legend() is not None]
+    assert legends
+    for ax, legend in legends:
+        box, inside = legend.get_window_extent(renderer), ax.get_window_extent(renderer)
+        assert box.y0 >= inside.y1 - 1, (plot, box, inside)  # above the axes (a pixel's rounding)
+        title = ax.title if ax.title.get_text() else ax._left_title
+        assert not box.overlaps(title.get_window_extent(renderer)), (plot, legend, title)

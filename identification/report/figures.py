@@ -55,6 +55,13 @@ def _figure(width_in: float, height_in: float) -> Figure:
     return fig
 
 
+def _legend_above(ax: Axes) -> None:
+    """The legend above the axes' top right corner, the title at the left: outside the axes,
+    so no line drawn in them (a histogram's max, the outlier threshold) runs through it."""
+    ax.legend(frameon=False, loc="lower right", bbox_to_anchor=(1.0, 1.0), borderaxespad=0.2,
+              fontsize="small")
+
+
 def plot_histograms(r: CalibrationRecord, path: Path) -> None:
     inliers = ~r.poses.outlier
     fig = _figure(10, 3.8)
@@ -67,11 +74,11 @@ def plot_histograms(r: CalibrationRecord, path: Path) -> None:
         value = rms(dist)
         ax.axvline(value, color="black", linestyle="--", linewidth=1.2, label=f"RMS {value:.4g} mm")
         ax.axvline(dist.max(), color="black", linestyle=":", linewidth=1.2, label=f"max {dist.max():.4g} mm")
-        ax.set_title(title)
+        ax.set_title(title, loc="left", fontsize="medium")
         ax.set_xlabel("distance, model to measured point (mm)")
         ax.set_ylabel("poses (count)")
         ax.set_xlim(left=0)
-        ax.legend(frameon=False)
+        _legend_above(ax)
     left_out = f"; {plural(len(r.outliers), 'outlier')} left out, see the table" if r.outliers else ""
     fig.suptitle(f"Position error over the {int(inliers.sum())} poses of the fit{left_out}")
     fig.savefig(path)
@@ -107,7 +114,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
         bottom.set_ylabel("distance (mm, log scale)")
     for ax in (top, bottom):
         if ax.get_legend_handles_labels()[0]:
-            ax.legend(frameon=False, loc="upper right", fontsize="small")
+            _legend_above(ax)
     bottom.set_xlabel("data row (1-based, data rows only)")
     bottom.set_xlim(0.5, rows[-1] + 0.5)
     fig.savefig(path)

@@ -87,6 +87,11 @@ def _num(value: float | None, digits: int = 4) -> str:
     return "-" if value is None else f"{value:.{digits}g}"
 
 
+def _mm(value: float) -> str:
+    """A coordinate in mm to a tenth: '1000.0', not '1e+03' (never '-0.0')."""
+    return f"{round(float(value), 1) + 0.0:.1f}"
+
+
 def _is_number(text: str) -> bool:
     try:
         float(text)
@@ -257,7 +262,7 @@ def _model(r: CalibrationRecord) -> dict:
                      c.skipped or ""])
     table = None if not rows else _table(
         "model-candidates", ["model", "identified parameters", f"CV RMS ({m.unit})",
-                             f"standard error ({m.unit})", "", "why skipped"], rows, {1, 2, 3})
+                             f"standard error ({m.unit})", "status", "why skipped"], rows, {1, 2, 3})
     return {"name": m.name, "requested": m.requested, "terms": terms, "table": table, "folds": m.folds,
             "seed": m.seed, "reason": m.reason, "rule": m.rule}
 
@@ -306,13 +311,13 @@ def _iso9283(r: CalibrationRecord) -> dict:
         cube, poses = predicted_iso9283(r)
     except CalibrationError as err:
         return {"error": str(err), "table": None, "cube": None}
-    rows = [[p.name, *(_num(v, 1) for v in p.target_mm), _num(p.ap_before_mm), _num(p.ap_after_mm)]
+    rows = [[p.name, *(_mm(v) for v in p.target_mm), _num(p.ap_before_mm), _num(p.ap_after_mm)]
             for p in poses]
     table = _table("iso9283", ["pose", "x (mm)", "y (mm)", "z (mm)", "AP before (mm)", "AP after (mm)"],
                    rows, numeric={1, 2, 3, 4, 5})
     return {"error": None, "table": table,
-            "cube": f"centre {_num(cube.centre_mm[0], 1)}, {_num(cube.centre_mm[1], 1)}, "
-                    f"{_num(cube.centre_mm[2], 1)} mm (robot base frame), side {_num(cube.side_mm, 1)} mm"}
+            "cube": f"centre {', '.join(_mm(v) for v in cube.centre_mm)} mm (robot base frame), "
+                    f"side {_mm(cube.side_mm)} mm"}
 
 
 def _scene(scene: Path | None, calibration_dir: Path | None) -> dict:
