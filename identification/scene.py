@@ -130,9 +130,10 @@ class CalibrationScene:
     """Role (``calibrated``, ``nominal``, ``measured``, ...) -> meshcat path."""
 
 
-def _fit_view(registration: NDArray[np.float64],
-              measured_mm: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64], float]:
-    """Scene-root placement (instrument -> world), workspace centre and radius in base axes (m).
+def _fit_view(registration: NDArray[np.float64], measured_mm: NDArray[np.float64]
+              ) -> tuple[NDArray[np.float64], NDArray[np.float64], float, float]:
+    """Scene-root placement (instrument -> world), workspace centre and radius in base axes (m),
+    and the floor: the world height of the lowest of them.
 
     World: the base's axes, origin at the centre of the box that holds the base and
     every measured point; the radius is the farthest of them from that centre.
@@ -145,7 +146,7 @@ def _fit_view(registration: NDArray[np.float64],
     radius = max(float(np.linalg.norm(points - centre, axis=1).max()), 0.1)
     root = np.eye(4)
     root[:3, 3] = -centre
-    return root @ base_from_instrument, centre, radius
+    return root @ base_from_instrument, centre, radius, float(low[2] - centre[2])
 
 
 def _legend_lines(n: int, drawn: int, k: int, scale: float, rms_mm: float,
@@ -217,7 +218,7 @@ def build_scene(
     n_poses = len(poses)
     drawn = scene_poses(poses.outlier, max_poses)
     log.info("scene: drawing %d of %d poses", len(drawn), n_poses)
-    root_placement, centre_m, radius_m = _fit_view(registration, poses.measured_mm)
+    root_placement, centre_m, radius_m, floor_m = _fit_view(registration, poses.measured_mm)
     vis[ROOT].delete()
     vis[ROOT].set_transform(root_placement)
     paths = {role: f"{ROOT}/{role}" for role in
@@ -262,7 +263,8 @@ def build_scene(
     distance = 1.05 * radius_m / np.tan(CAMERA_FOV_RAD / 2)
     direction = CAMERA_DIRECTION / np.linalg.norm(CAMERA_DIRECTION)
     set_background(vis)
-    set_camera(vis, distance * direction, grid_height_m=-float(centre_m[2]))  # the grid under the base
+    # the grid under the base and every point (an arm that reaches below its base), the camera above
+    set_camera(vis, distance * direction, grid_height_m=floor_m)
     distances = np.linalg.norm(residual_all_mm[inliers_all], axis=1)
     rms_mm = rms(distances) if distances.size else 0.0
     longest = float(distances.max()) if distances.size else 0.0

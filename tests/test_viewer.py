@@ -168,6 +168,27 @@ def test_ur5_scene_reports_the_residual_scale_it_draws(ur5_scene, ur5_dir):
     assert not objects_under(commands, "/meshcat/calibration/outliers/")
 
 
+@pytest.mark.parametrize("case", ["ta40", "ur5"])
+def test_the_camera_starts_above_the_floor_grid_and_the_grid_lies_under_every_point(case, ta40_scene,
+                                                                                     ur5_scene):
+    """Not below the floor (issue 20): the camera's start (meshcat's y-up camera frame: world z
+    is its second coordinate) is above the grid, and the grid is under the base and every
+    measured point, the TA-40's reaching below its base included."""
+    _, commands = {"ta40": ta40_scene, "ur5": ur5_scene}[case]
+    # the server's history holds earlier scenes' commands too: the last of each is this scene's
+    *_, camera = [c["value"] for c in commands if c["type"] == "set_property"
+                  and c["path"] == "/Cameras/default/rotated/<object>" and c["property"] == "position"]
+    *_, grid = [c["matrix"] for c in commands if c["type"] == "set_transform" and c["path"] == "/Grid"]
+    grid_z = np.array(grid).reshape(4, 4).T[2, 3]
+    *_, root = [c["matrix"] for c in commands if c["type"] == "set_transform"
+                and c["path"] == "/meshcat/calibration"]
+    world_from_instrument = np.array(root).reshape(4, 4).T
+    measured = vertices(objects_under(commands, "/meshcat/calibration/")["/meshcat/calibration/measured"])
+    measured_z = measured @ world_from_instrument[2, :3] + world_from_instrument[2, 3]
+    assert camera[1] > grid_z + 0.1, (camera, grid_z)
+    assert grid_z <= measured_z.min() + 1e-6, (grid_z, measured_z.min())
+
+
 def test_animation_steps_both_arms_and_the_marker_through_every_pose(ta40_scene):
     scene, commands = ta40_scene
     (animation,) = [c for c in commands if c["type"] == "set_animation"]
