@@ -50,21 +50,17 @@ import ta40_pin
 from identification.metrics import rms
 from ta40_pin import TA40_DH, appendix_a
 from ta40_pin.verify import TOLERANCE_MM, error_sensitivities, verify
-from ta40_pin.viewer import MeshcatServer, show_arm
+from ta40_pin.viewer import MeshcatServer, show_arm, show_scene_file
 
 np.set_printoptions(precision=4, suppress=True)
-SCENES = Path("scenes")  # interactive 3D scenes written by this notebook (not committed)
+SCENES = Path("scenes")  # 3D scenes written by this notebook (not committed; their still pictures are)
 
 
-def show_scene(path, height_px=480):
-    """Say where a scene file is (any viewer shows this), and show it inline: an iframe on
-    the file, which a live Jupyter displays (a code host strips it)."""
+def show_scene(path):
+    """Say where a scene file is (any viewer shows this), then show it (a still picture,
+    which the notebook keeps, and the live scene in a running Jupyter)."""
     print(f"3D scene written to notebooks/{path.as_posix()}: open it in a browser")
-    display({
-        "text/html": f'<iframe src="{path.as_posix()}" width="100%" height="{height_px}" '
-                     'style="border: 1px solid #ccc"></iframe>',
-        "text/plain": f"3D scene: notebooks/{path.as_posix()}",
-    }, raw=True)
+    show_scene_file(path)
 
 # %% [markdown]
 # ## 1. The DH table
@@ -248,7 +244,7 @@ plt.show()
 # opens in any browser without a server. Run in Jupyter, the cell shows it inline:
 # drag to turn the view, scroll to zoom. (The page embeds three.js, about 1 MB: it is
 # shown from its file rather than stored in the notebook, which a code host would
-# not run anyway.)
+# not run anyway; a still picture of it, by headless Chromium, is stored instead.)
 
 # %%
 with MeshcatServer() as server:

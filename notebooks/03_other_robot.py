@@ -74,9 +74,10 @@ from identification.metrics import rms
 from identification.redundancy import column_scales
 from identification.scene import write_scene_html
 from ta40_pin.robots import example_robots_dir, load_robot_by_name
+from ta40_pin.viewer import show_scene_file
 
 np.set_printoptions(precision=4, suppress=True)
-SCENES = Path("scenes")  # interactive 3D scenes written by this notebook (not committed)
+SCENES = Path("scenes")  # 3D scenes written by this notebook (not committed; their still pictures are)
 
 
 def chi2_band(weights, level=0.999):
@@ -101,15 +102,11 @@ def cramer_rao_check(fit, q_rad, truth_mm, sigma_mm):
     return ratio, np.sqrt(low), np.sqrt(high)
 
 
-def show_scene(path, height_px=480):
-    """Say where a scene file is (any viewer shows this), and show it inline: an iframe on
-    the file, which a live Jupyter displays (a code host strips it)."""
+def show_scene(path):
+    """Say where a scene file is (any viewer shows this), then show it (a still picture,
+    which the notebook keeps, and the live scene in a running Jupyter)."""
     print(f"3D scene written to notebooks/{path.as_posix()}: open it in a browser")
-    display({
-        "text/html": f'<iframe src="{path.as_posix()}" width="100%" height="{height_px}" '
-                     'style="border: 1px solid #ccc"></iframe>',
-        "text/plain": f"3D scene: notebooks/{path.as_posix()}",
-    }, raw=True)
+    show_scene_file(path)
 
 
 # %% [markdown]

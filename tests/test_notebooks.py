@@ -15,6 +15,7 @@ from __future__ import annotations
 import difflib
 import hashlib
 import json
+import math
 import os
 import re
 import tempfile
@@ -104,12 +105,57 @@ def test_every_notebook_is_a_percent_script_paired_with_an_ipynb():
     assert orphans == [], f"{orphans}: .ipynb without a .py source"
 
 
+NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
+PRINTED_RTOL, PRINTED_ATOL = 1e-3, 1e-6
+"""How far a number a notebook prints may move between machines (BLAS, platform; round-off
+residuals of 1e-10 mm move by orders of magnitude): a
+committed output further from a fresh run's is stale."""
+
+
+def printed(nb) -> list[str]:
+    """What each code cell printed: its stdout, and the plain text of its result. Displays
+    (figures, a scene's still picture, which needs Chromium) and stderr are left aside."""
+    texts = []
+    for cell in (c for c in nb.cells if c.cell_type == "code"):
+        text = ""
+        for out in cell.get("outputs", []):
+            if out.output_type == "stream" and out.name == "stdout":
+                text += out.text
+            elif out.output_type == "execute_result":
+                text += out.get("data", {}).get("text/plain", "") + "\n"
+        texts.append(text)
+    return texts
+
+
+def stale_outputs(committed, fresh) -> list[str]:
+    """Where the committed notebook's printed output is not a fresh run's: its text (numbers
+    aside) differs, or a number is beyond PRINTED_RTOL / PRINTED_ATOL of the fresh one."""
+    found = []
+    for k, (old, new) in enumerate(zip(printed(committed), printed(fresh), strict=True)):
+        if NUMBER.sub("#", old) != NUMBER.sub("#", new):
+            found.append(f"code cell {k + 1} prints other text: {old[:200]!r} -> {new[:200]!r}")
+            continue
+        for a, b in zip(map(float, NUMBER.findall(old)), map(float, NUMBER.findall(new))):
+            if not math.isclose(a, b, rel_tol=PRINTED_RTOL, abs_tol=PRINTED_ATOL):
+                found.append(f"code cell {k + 1} printed {a:g}, a fresh run prints {b:g}")
+                break
+    return found
+
+
 @pytest.mark.parametrize("source", SOURCES, ids=[p.stem for p in SOURCES])
-def test_notebook_executes_from_its_source(source):
-    """Every cell runs, its asserts included (CellExecutionError otherwise)."""
+def test_notebook_executes_from_its_source_and_prints_what_its_ipynb_shows(source):
+    """Every cell runs, its asserts included (CellExecutionError otherwise), and prints what
+    the committed .ipynb shows, its numbers to PRINTED_RTOL: a library change that moves a
+    number the notebook prints makes the committed outputs stale, and this fails (issue 20;
+    the digest test below sees only the sources)."""
     nb = execute(source)
     if UPDATE:
         write_executed(nb, source.with_suffix(".ipynb"))
+        return
+    committed = nbformat.read(source.with_suffix(".ipynb"), as_version=4)
+    stale = stale_outputs(committed, nb)
+    assert stale == [], (f"{source.with_suffix('.ipynb').name} is stale: {stale[:3]}; "
+                         "TA40_UPDATE_NOTEBOOKS=1 pytest tests/test_notebooks.py")
 
 
 @pytest.mark.parametrize("source", SOURCES, ids=[p.stem for p in SOURCES])
@@ -151,3 +197,21 @@ def test_committed_ipynb_is_executed_small_and_machine_independent(source):
         assert place not in outputs, f"{committed.name}: an output names {place}"
     size = committed.stat().st_size
     assert size < MAX_NOTEBOOK_BYTES, f"{committed.name} is {size} bytes: embed less"
+
+
+def _printing(*texts):
+    """A notebook whose code cells printed ``texts`` (a stream on stdout each)."""
+    nb = nbformat.v4.new_notebook()
+    nb.cells = [nbformat.v4.new_code_cell("print()", outputs=[nbformat.v4.new_output(
+        "stream", name="stdout", text=text)]) for text in texts]
+    return nb
+
+
+def test_a_committed_output_whose_numbers_or_text_moved_is_stale():
+    committed = _printing("RMS 0.0500 mm after 3 iterations\n", "written: ['report.json']\n")
+    assert stale_outputs(committed, _printing("RMS 0.05000001 mm after 3 iterations\n",
+                                              "written: ['report.json']\n")) == []
+    moved = stale_outputs(committed, _printing("RMS 0.0600 mm after 3 iterations\n",
+                                               "written: ['model.json', 'report.json']\n"))
+    assert len(moved) == 2 and "printed 0.05, a fresh run prints 0.06" in moved[0]
+    assert "code cell 2 prints other text" in moved[1]

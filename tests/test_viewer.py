@@ -32,11 +32,19 @@ from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin import CalibrationError
 from ta40_pin.robots import load_robot_by_name
-from ta40_pin.viewer import MeshcatServer, residual_scale, show_arm, show_ghost, write_static_html
+from ta40_pin.viewer import (
+    MeshcatServer,
+    chromium,
+    residual_scale,
+    show_arm,
+    show_ghost,
+    snapshot_png,
+    write_static_html,
+)
 
 from .conftest import UR5_DATA
 
-CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+CHROMIUM = chromium()
 TA40_POSES, OUTLIER_ROW = 40, 7
 
 
@@ -386,13 +394,7 @@ def screenshot(html: Path, png: Path, profile: Path) -> np.ndarray:
     """Headless Chromium's 800x600 rendering of ``html`` (WebGL by SwiftShader), RGB."""
     from PIL import Image
 
-    cmd = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
-           "--enable-unsafe-swiftshader", "--disable-background-networking",
-           "--disable-component-update", "--disable-sync", "--no-first-run",
-           f"--user-data-dir={profile}", f"--screenshot={png}", "--window-size=800,600",
-           "--virtual-time-budget=3000", html.resolve().as_uri()]
-    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
-    assert proc.returncode == 0 and png.exists(), proc.stderr[-2000:]
+    assert snapshot_png(html, png, (800, 600), profile) == png
     return np.asarray(Image.open(png).convert("RGB")).astype(float)
 
 

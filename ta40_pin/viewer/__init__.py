@@ -14,7 +14,8 @@ matrices (or ``pin.SE3``) in m; joint values ``q_rad``.
 
 One concept per module: ``server`` (the meshcat server process, static HTML), ``arm``
 (arms and ghosts), ``shapes`` (points, residuals, triads), ``label`` (the legend),
-``camera`` (view and background), ``animation``. meshcat and Pillow are imported inside
+``camera`` (view and background), ``animation``; ``snapshot_png`` a still picture of a
+static page, by headless Chromium. meshcat and Pillow are imported inside
 the functions that use them: importing this package costs neither.
 """
 
@@ -25,7 +26,7 @@ from .animation import animate_poses
 from .arm import GHOST_RGBA, PRIMITIVE_RGBA, ArmView, show_arm, show_ghost
 from .camera import set_background, set_camera
 from .label import draw_label
-from .server import MeshcatServer, inline_html, write_static_html
+from .server import MeshcatServer, chromium, inline_html, show_scene_file, snapshot_png, write_static_html
 from .shapes import ResidualVectors, draw_points, draw_residuals, draw_spheres, draw_triad, residual_scale
 
 __all__ = [
@@ -36,6 +37,7 @@ __all__ = [
     "ResidualVectors",
     "ViewerError",
     "animate_poses",
+    "chromium",
     "draw_label",
     "draw_points",
     "draw_residuals",
@@ -47,5 +49,7 @@ __all__ = [
     "set_camera",
     "show_arm",
     "show_ghost",
+    "show_scene_file",
+    "snapshot_png",
     "write_static_html",
 ]

@@ -155,3 +155,60 @@ def inline_html(html: str, height_px: int = 480) -> HTML:
         f'<iframe srcdoc="{html_lib.escape(html, quote=True)}" width="100%" '
         f'height="{int(height_px)}" style="border: 1px solid #ccc"></iframe>'
     )
+
+
+def chromium() -> str | None:
+    """The Chromium executable on PATH (``chromium`` or ``chromium-browser``), or None."""
+    import shutil
+
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+def snapshot_png(html: str | Path, png: str | Path, size_px: tuple[int, int] = (800, 600),
+                 profile: str | Path | None = None, timeout_s: float = 120.0) -> Path | None:
+    """A still picture of a static scene page (:func:`write_static_html`): headless
+    Chromium's rendering of ``html`` at ``size_px``, WebGL by SwiftShader, written to
+    ``png``. For where a page cannot run (a notebook on a code host strips iframes and
+    scripts). None when no Chromium is installed; a :class:`ViewerError` when it fails or
+    takes over ``timeout_s`` (a scene of many meshes, 18 MB, may never finish in SwiftShader).
+    ``profile`` is Chromium's user-data directory (default: a temporary one)."""
+    import tempfile
+
+    executable = chromium()
+    if executable is None:
+        return None
+    png = Path(png)
+    with tempfile.TemporaryDirectory(prefix="ta40-chromium-") as scratch:
+        cmd = [executable, "--headless", "--no-sandbox", "--disable-gpu", "--use-angle=swiftshader",
+               "--enable-unsafe-swiftshader", "--disable-background-networking",
+               "--disable-component-update", "--disable-sync", "--no-first-run",
+               f"--user-data-dir={profile or scratch}", f"--screenshot={png.resolve()}",
+               f"--window-size={int(size_px[0])},{int(size_px[1])}", "--virtual-time-budget=3000",
+               Path(html).resolve().as_uri()]
+        try:
+            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout_s)
+        except subprocess.TimeoutExpired as err:
+            raise ViewerError(f"chromium did not render {html} within {timeout_s:g} s") from err
+    if proc.returncode != 0 or not png.exists():
+        raise ViewerError(f"chromium could not render {html}: {proc.stderr[-500:]}")
+    return png
+
+
+def show_scene_file(path: str | Path, height_px: int = 480, timeout_s: float = 90.0) -> None:
+    """In a notebook, a scene file (:func:`write_static_html`): a still picture of it, which
+    the notebook keeps, so that a code host and a fresh clone show the scene too
+    (:func:`snapshot_png`; none without Chromium, or when it fails: said on stderr), and the
+    live scene, an iframe on the file, which a running Jupyter displays (a code host strips it)."""
+    from IPython.display import Image, display
+
+    path = Path(path)
+    try:
+        still = snapshot_png(path, path.with_suffix(".png"), (720, 480), timeout_s=timeout_s)
+    except ViewerError as err:  # a scene too heavy for a software renderer: no picture
+        print(f"no still picture: {err}", file=sys.stderr)
+        still = None
+    if still is not None:
+        display(Image(filename=str(still)))
+    display({"text/html": f'<iframe src="{path.as_posix()}" width="100%" height="{int(height_px)}" '
+                          'style="border: 1px solid #ccc"></iframe>',
+             "text/plain": f"3D scene: {path.as_posix()}"}, raw=True)
