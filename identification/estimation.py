@@ -39,6 +39,7 @@ from .metrics import rms
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .registration import Registration, RegistrationError, register_points, register_similarity
 from .solver import Solution, levenberg_marquardt
+from .spelling import plural
 from .threads import single_blas_thread
 
 __all__ = [
@@ -424,9 +425,9 @@ def _fit_result(problem: _LeastSquares, kept: IdentifiableSet, seen: NDArray[np.
         jac, residual = jac / problem.row_weight[:, None], residual / problem.row_weight
     covariance, s = _covariance(jac, residual, dof)
     noise_scale = float(np.sqrt(float(residual @ residual) / max(dof, 1)))
-    log.info("fit: %s after %d iterations (%d evaluations), RMS residual %.4g",
-             "converged" if solution.converged else "NOT converged", solution.iterations,
-             solution.evaluations, float(np.sqrt(residual @ residual / n)))
+    log.info("fit: %s after %s (%s), RMS residual %.4g",
+             "converged" if solution.converged else "NOT converged", plural(solution.iterations, "iteration"),
+             plural(solution.evaluations, "evaluation"), float(np.sqrt(residual @ residual / n)))
     x = np.zeros(em.n_parameters)
     x[idx] = solution.x[: len(idx)]
     raw: NDArray[np.float64] = residual.reshape(n, m)  # predicted - measured, back in the measurement's units

@@ -37,6 +37,7 @@ so a calibration with that model can be compared with them.
 from __future__ import annotations
 
 import json
+import os
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -141,8 +142,23 @@ class SimulatedExperiment:
             if self.circles is not None:
                 write_measurements(tmp / CIRCLES_FILE, self.circles, note + "; one joint moving at a time",
                                    joint_types)
-            (tmp / truth).write_text(json.dumps(self.truth(robot), indent=1) + "\n")
+            stored = _urdf_relative(self.truth(robot), Path(directory))  # the URDF relative to truth.json
+            (tmp / truth).write_text(json.dumps(stored, indent=1) + "\n")
         return Path(directory)
+
+
+def _urdf_relative(truth: dict, directory: Path) -> dict:
+    """``truth`` with its robot's URDF relative to ``directory``, where truth.json lies (a
+    copy of the repository elsewhere, with its simulations, still finds it): as it is when
+    it names no file, or one on another drive."""
+    urdf = truth["robot"]["urdf"]
+    if not Path(urdf).is_file():
+        return truth
+    try:
+        relative = os.path.relpath(Path(urdf).resolve(), directory.resolve())
+    except ValueError:  # Windows: another drive
+        return truth
+    return {**truth, "robot": {**truth["robot"], "urdf": Path(relative).as_posix()}}
 
 
 def _listed(values: NDArray[np.float64] | None) -> list[float] | None:
@@ -188,8 +204,9 @@ def read_truth(path: str) -> TruthFile:
         truth = json.loads(open(path, encoding="utf-8").read())
         robot_info = truth["robot"]
         urdf = Path(robot_info["urdf"])
-        if not urdf.is_absolute() and not urdf.exists():
-            urdf = Path(path).parent / urdf
+        beside = Path(path).parent / urdf  # relative to truth.json's directory, as simulate writes it
+        if not urdf.is_absolute() and (beside.exists() or not urdf.exists()):  # else an older truth.json
+            urdf = beside
         instrument = Registration(np.array(truth["instrument_rotation"], float).reshape(3, 3),
                                   np.array(truth["instrument_translation_mm"], float).reshape(3))
         terms = truth.get("joint_terms") or {}  # older truth.json: a rigid arm

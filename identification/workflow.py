@@ -50,6 +50,7 @@ from .models.selection import (
 )
 from .redundancy import IdentifiableSet, analytical_elimination
 from .robust import DEFAULT_THRESHOLD, RobustCalibration, first_damping, robust_fit, whitened_residuals
+from .spelling import drop_option, option, plural
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
@@ -98,7 +99,7 @@ class UnobservableError(CalibrationError):
         self.undetermined = undetermined
         self.names = [u.parameter for u in undetermined]
         super().__init__(f"{source}: these data cannot determine {_grouped(undetermined)}; "
-                         "drop --strict to keep them at nominal")
+                         f"{drop_option('strict')} to keep them at nominal")
 
 
 def _grouped(undetermined: tuple[Undetermined, ...]) -> str:
@@ -409,8 +410,9 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
     warnings += _conditioning_warnings(data.source, result)
     outliers, kept = _outlier_rows(data, robust, result, fitted)
     if kept:
-        warnings.append(f"{data.source}: {len(kept)} rows beyond the outlier threshold "
-                        f"({robust.threshold_mm:.3g} {problem.measurement.distance_unit}) were "
+        were = "was" if len(kept) == 1 else "were"
+        warnings.append(f"{data.source}: {plural(len(kept), 'row')} beyond the outlier threshold "
+                        f"({robust.threshold_mm:.3g} {problem.measurement.distance_unit}) {were} "
                         f"{robust.decision}")
     return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        problem.undetermined + held, tuple(warnings), kept, robust.decision, choice.selection,
@@ -554,8 +556,8 @@ def _plausibility(source: str, result: CalibrationResult, rows: MeasurementSet, 
     until no estimate is beyond the bound."""
     found = implausible_estimates(result) if result.converged else []
     if force:
-        warnings += [f"{source}: accepted with --force: {f.parameter} = {f.value:.4g} {f.unit}, beyond a "
-                     f"real arm's errors ({f.bound:.4g} {f.unit})" for f in found]
+        warnings += [f"{source}: accepted with {option('force')}: {f.parameter} = {f.value:.4g} {f.unit}, "
+                     f"beyond a real arm's errors ({f.bound:.4g} {f.unit})" for f in found]
         return result, ()
     if not found:
         return result, ()

@@ -154,10 +154,12 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     from ..outputs import terminate_as_interrupt
     from ..progress import progress_on_stderr
+    from ..spelling import command_line_spelling
 
     try:
         # SIGTERM cleans up like Ctrl-C; progress on stderr once a run lasts 2 s
-        with (terminate_as_interrupt(), warnings.catch_warnings(), _warnings_on_stderr(args.command),
+        with (terminate_as_interrupt(), command_line_spelling(), warnings.catch_warnings(),
+              _warnings_on_stderr(args.command),
               progress_on_stderr(f"ta40-calib {args.command}", started) as progress):
             warnings.showwarning = _one_line_warning(args.command)
             args.progress = progress

@@ -8,6 +8,7 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
+from ..spelling import plural
 from .args import check_input, strict_arg, unit_args
 
 if TYPE_CHECKING:
@@ -65,14 +66,15 @@ def run(args: argparse.Namespace) -> int:
     rows = []
     for c in compare_axes(circles, result):
         rows.append({"joint": em.joint_names[c.circle.joint], "q_column": f"q{c.circle.joint + 1}",
-                     "points": len(c.circle.rows), "direction": c.circle.direction.tolist(),
+                     "points": c.circle.n_points, "direction": c.circle.direction.tolist(),
                      "position_mm": c.circle.centre_mm.tolist(), "radius_mm": c.circle.radius_mm,
                      "circle_rms_mm": c.circle.circle_rms_mm, "plane_rms_mm": c.circle.plane_rms_mm,
                      "angle_to_model_mrad": 1e3 * c.angle_rad, "distance_to_model_mm": c.distance_mm})
     if args.json:
         print(json.dumps({"data": data.source, "against": against, "axes": rows}, indent=1))
         return 0
-    print(f"{len(rows)} circles in {data.source}; axes in the instrument frame (mm), against {against}:")
+    print(f"{plural(len(rows), 'circle')} in {data.source}; axes in the instrument frame (mm), "
+          f"against {against}:")
     for r in rows:
         d, p = r["direction"], r["position_mm"]
         print(f"  {r['q_column']} ({r['joint']}, {r['points']} points, radius {r['radius_mm']:.1f} mm, "

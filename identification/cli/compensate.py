@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ..spelling import plural
 from .args import FORCE_FILE, PAYLOAD_RANGE_KG, check_input, force_arg, in_range, whole_number
 
 if TYPE_CHECKING:
@@ -66,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         i = int(missed[0])
         raise CalibrationError(f"{args.targets}, line {lines[i]} (target {i + 1}): not reachable within the "
                                f"joint limits (closest {result.residual_mm[i]:.4g} mm); "
-                               f"{len(missed)} targets unreachable, nothing written")
+                               f"{plural(len(missed), 'target')} unreachable, nothing written")
     beyond = None if model is None else extrapolation(model, directory, result.q_rad)
     if beyond is not None and len(beyond.rows) and args.strict:
         i = int(beyond.rows[0])

@@ -6,6 +6,8 @@ import sys
 from pathlib import Path
 from typing import TYPE_CHECKING
 
+from ..spelling import plural
+
 if TYPE_CHECKING:
     from ..record import CalibrationRecord
     from ..validation import Validation
@@ -52,14 +54,13 @@ def print_calibration(calibration: Calibration, out: Path | None) -> None:
     if calibration.threshold_mm is None:
         print("outlier rejection off")
     elif calibration.kept_candidates:
-        print(f"{len(calibration.kept_candidates)} rows beyond the outlier threshold "
-              f"({calibration.threshold_mm:.3g} {unit}) {calibration.outlier_decision}")
+        pass  # said once, on stderr: calibrate_measurements' warning
     elif calibration.outliers:
         sigma_hat_mm = calibration.sigma_hat_mm
         assert sigma_hat_mm is not None  # the robust fit sets it with the threshold
         rows = ", ".join(f"row {o.row} ({o.distance_mm:.3g} {unit})" for o in calibration.outliers[:10])
         more = " ..." if len(calibration.outliers) > 10 else ""
-        print(f"{len(calibration.outliers)} outliers left out: {rows}{more}; threshold "
+        print(f"{plural(len(calibration.outliers), 'outlier')} left out: {rows}{more}; threshold "
               f"{calibration.threshold_mm:.3g} {unit} = "
               f"{calibration.threshold_mm / sigma_hat_mm:.3g} x robust sigma "
               f"{calibration.sigma_hat_mm:.3g} {unit}")
@@ -91,7 +92,7 @@ def print_calibration(calibration: Calibration, out: Path | None) -> None:
     position = "" if len(result.measurement.position_rows) == result.measurement.rows else "position "
     if px or not result.measurement.position_rows:
         position = ""
-    print(f"calibration: {result.n_poses} poses, {state} after {result.iterations} iterations; "
+    print(f"calibration: {result.n_poses} poses, {state} after {plural(result.iterations, 'iteration')}; "
           f"RMS {position}residual {fixed(result.rms_residual_mm)} {unit}, "
           f"max {fixed(result.max_residual_mm)} {unit}, "
           f"sigma {fixed(result.sigma_mm)} {unit}, condition number {result.condition_number:.3g}")
