@@ -27,6 +27,7 @@ refused with a message that says so.
 from __future__ import annotations
 
 import functools
+import logging
 import math
 import os
 import re
@@ -44,6 +45,8 @@ from ta40_pin.errors import CalibrationError, ParameterError
 
 __all__ = ["DataFileError", "JointTable", "MeasurementSet", "read_joint_table", "read_measurements",
            "write_measurements", "read_columns"]
+
+log = logging.getLogger(__name__)
 
 ANGLE_UNITS = {"rad": 1.0, "deg": math.pi / 180.0}
 LENGTH_UNITS = {"mm": 1.0, "cm": 10.0, "dm": 100.0, "m": 1000.0, "in": 25.4}
@@ -275,8 +278,11 @@ def read_measurements(
         )
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
-    values = _cells(path, names, rows[1:], n, _optional_groups(kind, names[n:]))
+    values = _cells(path, names, rows[1:], n, _optional_groups(kind, names[n:]), blank_rows=kind == "camera")
     lines = tuple(number for number, _ in rows[1:])
+    if kind == "camera":  # an image in which no target was found
+        pixels = slice(n, len(names) - (names[-1] == PAYLOAD_COLUMN))
+        values, lines = _without_blank_rows(path, values, lines, pixels)
     payload = None
     if names[-1] == PAYLOAD_COLUMN:
         payload = values[:, -1]
@@ -306,11 +312,12 @@ def read_measurements(
 
 
 def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0,
-           groups: Sequence[Sequence[int]] = ()) -> np.ndarray:
+           groups: Sequence[Sequence[int]] = (), blank_rows: bool = False) -> np.ndarray:
     """The numbers of data ``rows`` ((file line, text) pairs) under the header ``names``:
     one clear error naming the line, row and column for a cell that is not a plain decimal.
     ``groups`` (column indices after the ``n`` joint columns) may be left empty together
-    (an unseen target, a pose's orientation): NaN."""
+    (an unseen target, a pose's orientation): NaN. ``blank_rows``: every group of a row may
+    be empty (an image in which no target was found)."""
     width = len(names)
     plain = _plain_row(width)
     values = np.empty((len(rows), width))
@@ -328,7 +335,7 @@ def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0
                 path, f"expected {width} cells, found {len(cells)} (data row {r + 1}){hint}", line=number
             )
         empty = [c for c, cell in enumerate(cells) if not cell.strip(" \t")]
-        _check_empty(path, number, r, names, n, empty, groups)
+        _check_empty(path, number, r, names, n, empty, groups, blank_rows)
         for c, cell in enumerate(cells):
             cell = cell.strip(" \t")
             if not cell and groups:
@@ -364,9 +371,9 @@ def _optional_groups(kind: str, columns: list[str]) -> list[list[int]]:
 
 
 def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empty: list[int],
-                 groups: Sequence[Sequence[int]]) -> None:
+                 groups: Sequence[Sequence[int]], blank_rows: bool = False) -> None:
     """Refuse an empty cell unless its whole group is empty (a target not seen, a pose
-    without orientation), and a row that saw nothing."""
+    without orientation), and a row that saw nothing (unless ``blank_rows``)."""
     if not empty or not groups:  # no cell of this kind may be empty: the number check says so
         return
     for c in empty:
@@ -380,9 +387,24 @@ def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empt
             raise DataFileError(path, f"empty cell (data row {row + 1}) beside {', '.join(missing)}: "
                                 "leave all of a target's (or an orientation's) cells empty, or none",
                                 line=line, column=names[c])
-    if groups and all(n + g in empty for group in groups for g in group) and len(groups) > 1:
+    if groups and all(n + g in empty for group in groups for g in group) and len(groups) > 1 \
+            and not blank_rows:
         raise DataFileError(path, f"data row {row + 1} saw no target: every cell after the joints is "
                             "empty", line=line)
+
+
+def _without_blank_rows(path: Path, values: np.ndarray, lines: tuple[int, ...],
+                        pixels: slice) -> tuple[np.ndarray, tuple[int, ...]]:
+    """A camera file's rows without the ones whose every pixel cell is empty (an image in which
+    ``detect`` found no target keeps its row): they hold no reading. A file of such rows only
+    is refused."""
+    blank = np.isnan(values[:, pixels]).all(axis=1)
+    if blank.all():
+        raise DataFileError(path, "no data row holds a pixel: every cell after the joints is empty")
+    if blank.any():
+        log.info("%s: %d row(s) without a pixel (lines %s) left out", path, int(blank.sum()),
+                 ", ".join(str(lines[i]) for i in np.flatnonzero(blank)[:5]))
+    return values[~blank], tuple(line for line, b in zip(lines, blank) if not b)
 
 
 MAX_POSITION_MM = 1e7

@@ -94,6 +94,8 @@ class OutputKind:
     """The other files it may hold."""
     directories: Mapping[str, str] = field(default_factory=dict)
     """Sub-directories it may hold, each itself an output of the named kind."""
+    patterns: tuple[str, ...] = ()
+    """Regular expressions of the other files it may hold, when their names are numbered."""
 
 
 OUTPUT_KINDS: dict[str, OutputKind] = {
@@ -113,6 +115,10 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
                    "singular_values.png", "expected_error_map.png"}),
     ),
     "demo": OutputKind("demo", None, directories={"data": "simulate", "calibration": "calibrate"}),
+    "detect": OutputKind("detect", "target.json", ("points", "image_size", "images"),
+                         frozenset({"pixels.csv"})),
+    "render": OutputKind("render", "render.json", ("target", "camera", "images"),  # identification.images
+                         frozenset({"images.csv"}), patterns=(r"image_\d{4,}\.png",)),
 }
 """Every kind of output directory ta40-calib writes, by the command that writes it."""
 
@@ -157,7 +163,7 @@ def _foreign(path: Path, kind: OutputKind) -> list[str] | None:
         if entry in kind.directories:
             ok = not full.is_symlink() and full.is_dir() and \
                 _foreign(full, OUTPUT_KINDS[kind.directories[entry]]) == []
-        elif entry in kind.files:
+        elif entry in kind.files or any(re.fullmatch(p, entry) for p in kind.patterns):
             ok = not full.is_symlink() and full.is_file()
         else:
             ok = _is_own_temporary(entry, members)
