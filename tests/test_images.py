@@ -1,0 +1,336 @@
+"""From images to pixels: ChArUco boards rendered at known poses through a distorting camera
+(identification.images.render), found by the detector (identification.images.detect) and
+compared with the rendered truth; IMAGES.csv -> pixels.csv + target.json, read by the
+camera instrument.
+
+Measured here (960 x 600 px, f = 1000 px, k1 = -0.12; board 7x5 of 30 mm at 0.4-0.55 m): the
+corner error against the truth is about 0.08 px RMS on clean renders (asserted < 0.12 px), and
+about 0.06-0.1 px with a 1.2 px blur, noise of 4 grey levels and a 40% uneven light (< 0.2 px).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+import re
+import shutil
+
+import numpy as np
+import pytest
+
+from identification.data import DataFileError, read_measurements
+from identification.estimation import Registration
+from identification.images import (
+    CharucoTarget,
+    RenderOptions,
+    TargetMismatchError,
+    detect_charuco,
+    detect_images,
+    parse_target_spec,
+    render_charuco,
+    write_image_set,
+)
+from identification.images.detect import Detection, homography_check
+from identification.measurements.camera import CameraIntrinsics
+from identification.outputs import OutputExistsError
+from ta40_pin.errors import CalibrationError, ParameterError
+
+SPEC = "charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100"
+CAMERA = CameraIntrinsics(np.array([[1000.0, 0.0, 480.0], [0.0, 1000.0, 300.0], [0.0, 0.0, 1.0]]),
+                          np.array([-0.12, 0.05, 0.0008, -0.0004, 0.0]), 960, 600)
+CENTRE_MM = np.array([105.0, 75.0, 0.0])  # the board's centre in its frame
+
+
+def board_pose(rotation_vector, centre_in_camera_mm) -> Registration:
+    """Camera <- board with the board's centre at ``centre_in_camera_mm``."""
+    import cv2
+
+    rotation = cv2.Rodrigues(np.asarray(rotation_vector, float))[0]
+    return Registration(rotation, np.asarray(centre_in_camera_mm, float) - rotation @ CENTRE_MM)
+
+
+CLEAN_POSES = [board_pose([0.1, -0.2, 0.05], [0.0, 0.0, 450.0]),
+               board_pose([-0.5, 0.3, 0.4], [-60.0, 40.0, 520.0]),
+               board_pose([0.3, 0.5, -0.2], [50.0, -30.0, 480.0])]
+OUTSIDE_POSE = board_pose([0.05, 0.1, 0.0], [189.0, 0.0, 450.0])  # centre at u = 900 of 960
+EMPTY_POSE = board_pose([0.0, 0.0, 0.0], [2000.0, 0.0, 450.0])  # far right of the view: nothing seen
+
+
+def rms(detection: Detection, truth: np.ndarray) -> float:
+    error = detection.corners_px - truth[detection.ids]
+    return float(np.sqrt(np.mean(np.sum(error ** 2, axis=1))))
+
+
+@pytest.fixture(scope="module")
+def target() -> CharucoTarget:
+    return parse_target_spec(SPEC)
+
+
+@pytest.fixture(scope="module")
+def image_set(target, tmp_path_factory):
+    """image_0001-3: clean poses; 0004: partly outside the view; 0005: no board in the view."""
+    poses = CLEAN_POSES + [OUTSIDE_POSE, EMPTY_POSE]
+    rendered = [render_charuco(target, CAMERA, pose, RenderOptions(seed=i)) for i, pose in enumerate(poses)]
+    q = np.arange(len(poses) * 6, dtype=float).reshape(-1, 6) / 10.0
+    out = write_image_set(tmp_path_factory.mktemp("images") / "set", target, CAMERA, rendered, poses, q)
+    return out, rendered
+
+
+@pytest.fixture(scope="module")
+def detected(image_set, target, tmp_path_factory):
+    out = tmp_path_factory.mktemp("detected") / "det"
+    return detect_images(image_set[0] / "images.csv", SPEC, out, workers=1), out
+
+
+def test_clean_renders_are_detected_to_about_a_tenth_of_a_pixel(image_set, target):
+    for image in image_set[1][:3]:
+        detection = detect_charuco(image.image, target)
+        assert list(detection.ids) == list(range(24))
+        assert rms(detection, image.corners_px) < 0.12
+
+
+def test_blur_noise_and_uneven_light_keep_the_corners_within_two_tenths(target):
+    options = RenderOptions(blur_px=1.2, noise=4.0, light=0.4, seed=3)
+    image = render_charuco(target, CAMERA, CLEAN_POSES[1], options)
+    detection = detect_charuco(image.image, target)
+    assert len(detection.ids) == 24
+    assert rms(detection, image.corners_px) < 0.2
+
+
+def test_a_render_is_the_same_for_the_same_seed_and_its_noise_changes_with_it(target):
+    small = CameraIntrinsics(np.array([[300.0, 0.0, 160.0], [0.0, 300.0, 100.0], [0.0, 0.0, 1.0]]),
+                             np.zeros(5), 320, 200)
+    pose = board_pose([0.0, 0.0, 0.0], [0.0, 0.0, 450.0])
+    first, again, other = (render_charuco(target, small, pose, RenderOptions(noise=3.0, seed=s)).image
+                           for s in (1, 1, 2))
+    np.testing.assert_array_equal(first, again)
+    assert (first != other).any()
+
+
+def test_a_board_partly_outside_the_view_gives_the_corners_inside_and_empty_cells_for_the_rest(
+        detected, image_set):
+    truth = image_set[1][3].corners_px
+    inside = np.flatnonzero(np.isfinite(truth[:, 0]))
+    assert 0 < len(inside) < 24
+    result, out = detected
+    row = result.pixels[3].reshape(-1, 2)
+    seen = np.flatnonzero(np.isfinite(row[:, 0]))
+    assert set(seen) <= set(inside) and len(seen) >= len(inside) // 2
+    assert np.sqrt(np.mean(np.sum((row[seen] - truth[seen]) ** 2, axis=1))) < 0.15
+    cells = (out / "pixels.csv").read_text().splitlines()[4].split(",")[6:]
+    assert [cells[2 * k] == "" for k in range(24)] == [k not in seen for k in range(24)]
+
+
+def test_pixels_csv_has_a_row_per_image_in_order_and_a_skipped_image_keeps_an_empty_row(
+        detected, image_set, caplog):
+    result, out = detected
+    lines = (out / "pixels.csv").read_text().splitlines()
+    header = [f"q{j}" for j in range(1, 7)] + [f"{a}{k}" for k in range(1, 25) for a in "uv"]
+    assert lines[0] == ",".join(header)
+    assert len(lines) == 6
+    images = (image_set[0] / "images.csv").read_text().splitlines()
+    for line, image_line in zip(lines[1:], images[1:]):
+        assert line.split(",")[:6] == image_line.split(",")[1:]  # the joints as written
+    assert lines[5].split(",")[6:] == [""] * 48  # image_0005: no board
+    for i in range(3):
+        np.testing.assert_allclose(result.pixels[i].reshape(-1, 2), image_set[1][i].corners_px, atol=0.5)
+
+
+def test_a_skipped_image_is_warned_by_name(image_set, tmp_path, caplog):
+    with caplog.at_level(logging.WARNING, logger="identification.images.detect"):
+        detect_images(image_set[0] / "images.csv", SPEC, tmp_path / "det", workers=1)
+    warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
+    assert len(warnings) == 1 and "image_0005.png" in warnings[0] and "no corner" in warnings[0]
+
+
+def test_target_json_holds_the_board_geometry_image_size_and_the_report(detected, target):
+    _, out = detected
+    record = json.loads((out / "target.json").read_text())
+    points = record["points"]
+    assert [p["id"] for p in points] == list(range(24))
+    xyz = np.array([p["xyz_mm"] for p in points])
+    np.testing.assert_allclose(xyz[0], [30.0, 30.0, 0.0])
+    np.testing.assert_allclose(np.diff(xyz[:6, 0]), 30.0)  # along a row: square_mm
+    np.testing.assert_allclose(xyz[6] - xyz[0], [0.0, 30.0, 0.0])  # the next row
+    assert (xyz[:, 2] == 0).all()
+    assert record["image_size"] == {"width": 960, "height": 600}
+    assert record["target"] == SPEC
+    report = record["images"]
+    assert [r["image"] for r in report] == [f"image_{i:04d}.png" for i in range(1, 6)]
+    assert [r["points_found"] for r in report[:3]] == [24, 24, 24]
+    assert all(0 < r["homography_rms_px"] < 3.0 for r in report[:4])  # the lens's distortion
+    assert report[4]["points_found"] == 0 and report[4]["homography_rms_px"] is None
+    assert record["rejected"] == [{"image": "image_0005.png", "line": 6,
+                                   "reason": "no corner of the target found"}]
+
+
+def test_rows_follow_the_csv_order_and_workers_give_the_serial_result(image_set, detected, tmp_path):
+    source, _ = image_set
+    rows = (source / "images.csv").read_text().splitlines()
+    shutil.copytree(source, tmp_path / "set")
+    order = [3, 1, 5, 2, 4] * 2  # 10 images: the pool is used
+    (tmp_path / "set" / "images.csv").write_text("\n".join([rows[0]] + [rows[i] for i in order]) + "\n")
+    serial = detect_images(tmp_path / "set" / "images.csv", SPEC, tmp_path / "one", workers=1)
+    pooled = detect_images(tmp_path / "set" / "images.csv", SPEC, tmp_path / "two", workers=2)
+    np.testing.assert_array_equal(serial.pixels, pooled.pixels)
+    np.testing.assert_array_equal(serial.pixels, detected[0].pixels[[i - 1 for i in order]])
+    assert (tmp_path / "one" / "pixels.csv").read_text() == (tmp_path / "two" / "pixels.csv").read_text()
+
+
+def test_input_images_are_never_modified_and_an_output_is_not_replaced_without_force(image_set, tmp_path):
+    source, _ = image_set
+    digest = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(source.iterdir())}
+    detect_images(source / "images.csv", SPEC, tmp_path / "det", workers=1)
+    with pytest.raises(OutputExistsError):
+        detect_images(source / "images.csv", SPEC, tmp_path / "det", workers=1)
+    detect_images(source / "images.csv", SPEC, tmp_path / "det", workers=1, force=True)
+    assert digest == {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(source.iterdir())}
+    with pytest.raises(CalibrationError, match="input of this command"):
+        detect_images(source / "images.csv", SPEC, source, workers=1, force=True)
+
+
+def _csv_with(image_set, tmp_path, third: str) -> str:
+    shutil.copytree(image_set[0], tmp_path / "set")
+    rows = (tmp_path / "set" / "images.csv").read_text().splitlines()
+    rows[3] = third + rows[3][rows[3].index(","):]
+    (tmp_path / "set" / "images.csv").write_text("\n".join(rows) + "\n")
+    return str(tmp_path / "set" / "images.csv")
+
+
+def test_a_missing_image_is_one_error_naming_the_csv_line(image_set, tmp_path):
+    path = _csv_with(image_set, tmp_path, "gone.png")
+    with pytest.raises(DataFileError, match=re.escape("images.csv, line 4, column image: image 'gone.png': "
+                                                      "no such file")):
+        detect_images(path, SPEC, tmp_path / "det", workers=1)
+    assert not (tmp_path / "det").exists()
+
+
+def test_an_unreadable_image_is_one_error_naming_the_csv_line(image_set, tmp_path):
+    path = _csv_with(image_set, tmp_path, "notes.png")
+    (tmp_path / "set" / "notes.png").write_text("not an image")
+    message = "line 4, column image: image 'notes.png' cannot be read as an image"
+    with pytest.raises(DataFileError, match=re.escape(message)):
+        detect_images(path, SPEC, tmp_path / "det", workers=1)
+    assert not (tmp_path / "det").exists()
+
+
+@pytest.mark.parametrize("csv, message", [
+    ("photo,q1\na.png,0\n", "header must be image,q1,...,qn"),
+    ("image,q1,q2\nimage_0001.png,0\n", "line 2: expected 3 cells, found 2"),
+    ("image,q1\nimage_0001.png,zero\n", "line 2, column q1: 'zero' is not a finite number"),
+    ("image,q1\n", "a header but no images"),
+])
+def test_a_bad_images_csv_is_one_error_naming_the_line(image_set, tmp_path, csv, message):
+    shutil.copytree(image_set[0], tmp_path / "set")
+    (tmp_path / "set" / "bad.csv").write_text(csv)
+    with pytest.raises(DataFileError, match=re.escape(message)):
+        detect_images(tmp_path / "set" / "bad.csv", SPEC, tmp_path / "det", workers=1)
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("charuco:squares=7x5,square_mm=30,marker_mm=22", "key 'dictionary' is missing"),
+    ("charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100,size=3", "unknown key 'size'"),
+    ("charuco:squares=7by5,square_mm=30,marker_mm=22,dictionary=5X5_100", "key 'squares' must be"),
+    ("charuco:squares=7x5,square_mm=thirty,marker_mm=22,dictionary=5X5_100",
+     "key 'square_mm' must be a number"),
+    ("charuco:squares=7x5,square_mm=30,marker_mm=32,dictionary=5X5_100", "marker_mm=32 must be positive and "
+                                                                        "smaller than square_mm=30"),
+    ("charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_9", "dictionary='5X5_9' is not an OpenCV"),
+    ("charuco:squares=20x20,square_mm=30,marker_mm=22,dictionary=4X4_50", "needs 200 markers"),
+    ("charuco:squares=7x5,square_mm=30,square_mm=30,marker_mm=22,dictionary=5X5_100",
+     "'square_mm' is given twice"),
+    ("aruco:squares=7x5", "must start with one of charuco"),
+])
+def test_a_bad_target_spec_is_one_parameter_error_naming_the_key(spec, message):
+    with pytest.raises(ParameterError, match=re.escape(message)) as error:
+        parse_target_spec(spec)
+    assert "\n" not in str(error.value)
+
+
+def test_a_spec_round_trips_and_its_board_is_opencvs(target):
+    assert parse_target_spec(target.spec) == target
+    np.testing.assert_allclose(target.points_mm(), target.board().getChessboardCorners())
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=6X6_250", "0 corners"),
+    ("charuco:squares=5x4,square_mm=30,marker_mm=22,dictionary=5X5_100", "with ids beyond this board's 0-9"),
+])
+def test_a_spec_that_does_not_match_the_images_is_refused_with_what_was_found(image_set, tmp_path, spec,
+                                                                              message):
+    with pytest.raises(TargetMismatchError, match=re.escape(message)):
+        detect_images(image_set[0] / "images.csv", spec, tmp_path / "det", workers=1)
+    assert not (tmp_path / "det").exists()
+
+
+def test_too_few_corners_or_corners_on_one_line_give_no_homography(target):
+    def detection(ids):
+        ids = np.asarray(ids)
+        return Detection(ids, target.points_mm()[ids, :2] * 2.0, 1, 0, (960, 600))
+
+    assert homography_check(target, detection([0, 1, 7]))[1] == "3 corner(s) found: a homography needs 4"
+    assert "on one line" in str(homography_check(target, detection([0, 1, 2, 3, 4]))[1])
+    rms_px, why = homography_check(target, detection([0, 1, 6, 7]))
+    assert why is None and rms_px is not None and rms_px < 1e-9
+
+
+def test_pixels_csv_is_a_camera_file_whose_skipped_rows_are_left_out(detected):
+    from identification.error_model import ErrorModel
+    from identification.measurements import CameraMeasurement
+    from ta40_pin import load_ta40
+
+    result, out = detected
+    data = read_measurements(out / "pixels.csv", 6)
+    assert data.kind == "camera" and data.readings is not None and data.readings.shape == (4, 48)
+    assert data.lines == (2, 3, 4, 5)  # line 6, image_0005: no pixel
+    np.testing.assert_allclose(data.readings, result.pixels[:4], atol=1e-4, equal_nan=True)
+    points = np.array([p["xyz_mm"] for p in json.loads((out / "target.json").read_text())["points"]])
+    model = CameraMeasurement.for_data(ErrorModel(load_ta40()), data, intrinsics=CAMERA,
+                                       design_offsets_mm=points)
+    assert model.count == 24
+
+
+def test_images_of_a_board_on_a_simulated_arm_give_the_pixels_the_camera_instrument_predicts(target,
+                                                                                              tmp_path):
+    """A board on the TA-40's flange (its pose fixed in the tool frame), a camera fixed in the cell
+    1.2 m away; joints -> the true arm's flange (with errors) -> board pose in the camera -> image.
+    The camera instrument, at the true arm, the true camera pose and the corners' true offsets in
+    the tool frame, predicts the detected pixels to the detector's accuracy."""
+    from identification.error_model import ErrorModel
+    from identification.measurements import CameraMeasurement
+    from identification.simulation import look_at, random_errors
+    from ta40_pin import load_ta40
+
+    em = ErrorModel(load_ta40())
+    rng = np.random.default_rng(0)
+    true_x = random_errors(em, rng, 1.0, 0.2)
+    q0 = np.array([0.3, -0.6, 0.9, 0.2, 0.5, 0.1])
+    flange0 = em.placements(true_x, q0[None])[0]
+    direction = np.array([0.6, 0.6, 0.52]) / np.linalg.norm([0.6, 0.6, 0.52])
+    camera = look_at(flange0[:3, 3] + 1200.0 * direction, flange0[:3, 3])
+    rotation_tb = flange0[:3, :3].T @ camera.rotation.T  # the board faces the camera at q0
+    translation_tb = -rotation_tb @ CENTRE_MM + np.array([0.0, 0.0, 80.0])
+    q = q0 + rng.uniform(-0.12, 0.12, (6, 6))
+    flanges = em.placements(true_x, q)
+    poses = [Registration(camera.rotation @ f[:3, :3] @ rotation_tb,
+                          camera.apply(f[:3, :3] @ translation_tb + f[:3, 3])) for f in flanges]
+    rendered = [render_charuco(target, CAMERA, pose, RenderOptions(noise=2.0, seed=i))
+                for i, pose in enumerate(poses)]
+    write_image_set(tmp_path / "set", target, CAMERA, rendered, poses, q)
+    detect_images(tmp_path / "set" / "images.csv", SPEC, tmp_path / "det", workers=1)
+    data = read_measurements(tmp_path / "det" / "pixels.csv", 6)
+    np.testing.assert_allclose(data.q_rad, q)
+    offsets_tool_mm = target.points_mm() @ rotation_tb.T + translation_tb  # each corner in the tool frame
+    model = CameraMeasurement.for_data(em, data, intrinsics=CAMERA, design_offsets_mm=offsets_tool_mm)
+    residual = model.linearize(em, true_x, offsets_tool_mm.ravel(), camera, data).residual
+    seen = np.isfinite(data.readings)
+    assert seen.mean() > 0.9
+    assert np.sqrt(np.mean(residual[seen] ** 2) * 2) < 0.15  # px per corner
+
+
+def test_a_camera_file_of_blank_rows_only_is_refused(tmp_path):
+    path = tmp_path / "px.csv"
+    path.write_text("q1,q2,q3,q4,q5,q6,u1,v1,u2,v2\n0,0,0,0,0,0,,,,\n")
+    with pytest.raises(DataFileError, match="no data row holds a pixel"):
+        read_measurements(path, 6)
