@@ -1,17 +1,19 @@
 """Benchmark: target detection in images against rendered truth, accuracy and speed.
 
-    python benchmarks/bench_images.py [--images 12] [--seed 0] [--json-out PATH]
+    python benchmarks/bench_images.py [--images 8] [--seed 0] [--json-out PATH]
 
-ChArUco 7x5 squares of 30 mm (markers 22 mm, DICT_5X5_100) rendered by
-``identification.images.render`` at random poses (0.5-0.9 m, tilted up to 40 degrees, the
-board's centre anywhere in the middle 60% of the view) through a 1920 x 1200 px camera
-(f = 1400 px, k1 = -0.2, k2 = 0.08, p1 = 0.001, p2 = -0.0005), in two conditions:
+Per target kind: a ChArUco board of 7x5 squares of 30 mm (markers 22 mm, DICT_5X5_100), and an
+image target (``identification.images.render.texture``, 400 x 300 px printed 240 mm wide; its
+20 grid points by SIFT + RANSAC), rendered by ``identification.images.render`` at random poses
+(0.5-0.9 m, tilted up to 40 degrees, the target's centre anywhere in the middle 60% of the
+view) through a 1920 x 1200 px camera (f = 1400 px, k1 = -0.2, k2 = 0.08, p1 = 0.001,
+p2 = -0.0005), in two conditions:
 
 * **clean**: no blur, no noise, even light;
 * **realistic**: Gaussian blur of sigma 1 px, noise of 3 grey levels, a 40% uneven light.
 
-For each it prints the corner error against the truth (RMS and 95th percentile over every
-corner found, px; the share of the corners in view that were found) and the detection time
+For each it prints the point error against the truth (RMS and 95th percentile over every
+point found, px; the share of the points in view that were found) and the detection time
 per image: ``detect_charuco`` on a decoded image in this process, and ``detect_images``
 (IMAGES.csv -> pixels.csv and target.json, PNG decoding included) with 1 worker and with
 every core (ms per image; the issue's budget is 50 ms per 1920 x 1200 image).
@@ -32,12 +34,14 @@ from _common import emit, environment, positive_int
 from identification.estimation import Registration
 from identification.images import (
     RenderOptions,
-    detect_charuco,
+    Target,
     detect_images,
+    detect_target,
     parse_target_spec,
-    render_charuco,
+    render_target,
     write_image_set,
 )
+from identification.images.render import texture
 from identification.measurements.camera import CameraIntrinsics
 
 SPEC = "charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100"
@@ -46,10 +50,9 @@ CAMERA = CameraIntrinsics(np.array([[1400.0, 0.0, 960.0], [0.0, 1400.0, 600.0], 
 CONDITIONS = {"clean": RenderOptions(), "realistic": RenderOptions(blur_px=1.0, noise=3.0, light=0.4)}
 
 
-def random_poses(n: int, seed: int) -> list[Registration]:
-    """Camera <- board: the board's centre at 0.5-0.9 m in the middle 60% of the view, tilted up to 40 deg."""
+def random_poses(target: Target, n: int, seed: int) -> list[Registration]:
+    """Camera <- target: its centre at 0.5-0.9 m in the middle 60% of the view, tilted up to 40 deg."""
     rng = np.random.default_rng(seed)
-    target = parse_target_spec(SPEC)
     centre = np.r_[np.array(target.size_mm) / 2, 0.0]
     poses = []
     for _ in range(n):
@@ -62,56 +65,63 @@ def random_poses(n: int, seed: int) -> list[Registration]:
     return poses
 
 
-def condition(name: str, n: int, seed: int, workdir: Path) -> dict:
-    target = parse_target_spec(SPEC)
-    poses = random_poses(n, seed)
+def condition(target: Target, name: str, n: int, seed: int, workdir: Path) -> dict:
+    poses = random_poses(target, n, seed)
     options = CONDITIONS[name]
-    rendered = [render_charuco(target, CAMERA, pose, RenderOptions(**{**options.__dict__, "seed": seed + i}))
+    rendered = [render_target(target, CAMERA, pose, RenderOptions(**{**options.__dict__, "seed": seed + i}))
                 for i, pose in enumerate(poses)]
     errors, found, in_view, in_process = [], 0, 0, []
     for image in rendered:
         start = time.perf_counter()
-        detection = detect_charuco(image.image, target)
+        detection = detect_target(image.image, target)
         in_process.append(time.perf_counter() - start)
         errors += list(np.linalg.norm(detection.corners_px - image.corners_px[detection.ids], axis=1))
         found += len(detection.ids)
         in_view += int(np.isfinite(image.corners_px[:, 0]).sum())
-    images = write_image_set(workdir / name, target, CAMERA, rendered, poses, np.zeros((n, 6)))
+    where = workdir / f"{target.kind}-{name}"
+    images = write_image_set(where, target, CAMERA, rendered, poses, np.zeros((n, 6)))
     timings = {}
     for workers in sorted({1, os.cpu_count() or 1}):
         start = time.perf_counter()
-        detect_images(images / "images.csv", SPEC, workdir / f"{name}-{workers}", workers=workers)
+        detect_images(images / "images.csv", target, Path(f"{where}-{workers}"), workers=workers)
         timings[str(workers)] = 1e3 * (time.perf_counter() - start) / n
     error = np.asarray(errors)
     return {"images": n, "corner_rms_px": float(np.sqrt(np.mean(error ** 2))),
             "corner_p95_px": float(np.percentile(error, 95)), "found_share": found / max(in_view, 1),
-            "detect_charuco_ms": 1e3 * float(np.median(in_process)), "detect_images_ms_per_image": timings}
+            "detect_in_process_ms": 1e3 * float(np.median(in_process)), "detect_images_ms_per_image": timings}
 
 
 def table(report: dict) -> str:
-    lines = [f"ChArUco {SPEC[8:]}, {CAMERA.width} x {CAMERA.height} px, {report['images']} images per "
-             f"condition; load average {report['load_average']:.1f} on {report['cores']} cores",
-             f"{'condition':<10} {'RMS px':>7} {'p95 px':>7} {'found':>6} {'in-proc ms':>10}  "
+    lines = [f"{CAMERA.width} x {CAMERA.height} px, {report['images']} images per kind and condition; "
+             f"load average {report['load_average']:.1f} on {report['cores']} cores",
+             f"{'kind':<8} {'condition':<10} {'RMS px':>7} {'p95 px':>7} {'found':>6} {'in-proc ms':>10}  "
              "detect_images ms/image"]
-    for name, row in report["conditions"].items():
-        per = ", ".join(f"{w} worker(s) {ms:.1f}" for w, ms in row["detect_images_ms_per_image"].items())
-        lines.append(f"{name:<10} {row['corner_rms_px']:>7.3f} {row['corner_p95_px']:>7.3f} "
-                     f"{100 * row['found_share']:>5.0f}% {row['detect_charuco_ms']:>10.1f}  {per}")
+    for kind, conditions in report["kinds"].items():
+        for name, row in conditions.items():
+            per = ", ".join(f"{w} worker(s) {ms:.1f}" for w, ms in row["detect_images_ms_per_image"].items())
+            lines.append(f"{kind:<8} {name:<10} {row['corner_rms_px']:>7.3f} {row['corner_p95_px']:>7.3f} "
+                         f"{100 * row['found_share']:>5.0f}% {row['detect_in_process_ms']:>10.1f}  {per}")
     return "\n".join(lines)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--images", type=positive_int, default=12)
+    parser.add_argument("--images", type=positive_int, default=8)
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json-out", type=Path)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as workdir:
-        conditions = {name: condition(name, args.images, args.seed, Path(workdir)) for name in CONDITIONS}
-    report = {"benchmark": "bench_images", "images": args.images, "seed": args.seed, "target": SPEC,
+        poster = Path(workdir) / "poster.png"
+        cv2.imwrite(str(poster), texture(400, 300, args.seed))
+        targets = [parse_target_spec(SPEC), parse_target_spec(f"image:{poster},width_mm=240")]
+        kinds = {t.kind: {name: condition(t, name, args.images, args.seed, Path(workdir))
+                          for name in CONDITIONS} for t in targets}
+    report = {"benchmark": "bench_images", "images": args.images, "seed": args.seed,
+              "targets": {"charuco": SPEC,
+                          "image": "image:poster.png,width_mm=240 (texture(400, 300, seed))"},
               "camera": {"width": CAMERA.width, "height": CAMERA.height, "K": CAMERA.matrix.ravel().tolist(),
                          "D": CAMERA.distortion.tolist()},
-              "conditions": conditions, "cores": os.cpu_count(), "load_average": os.getloadavg()[0],
+              "kinds": kinds, "cores": os.cpu_count(), "load_average": os.getloadavg()[0],
               "environment": environment(opencv=cv2.__version__)}
     emit(report, table(report), args.json_out)
 

@@ -27,8 +27,9 @@ from identification.images import (
     TargetMismatchError,
     detect_charuco,
     detect_images,
+    detect_target,
     parse_target_spec,
-    render_charuco,
+    render_target,
     write_image_set,
 )
 from identification.images.detect import Detection, homography_check
@@ -71,7 +72,7 @@ def target() -> CharucoTarget:
 def image_set(target, tmp_path_factory):
     """image_0001-3: clean poses; 0004: partly outside the view; 0005: no board in the view."""
     poses = CLEAN_POSES + [OUTSIDE_POSE, EMPTY_POSE]
-    rendered = [render_charuco(target, CAMERA, pose, RenderOptions(seed=i)) for i, pose in enumerate(poses)]
+    rendered = [render_target(target, CAMERA, pose, RenderOptions(seed=i)) for i, pose in enumerate(poses)]
     q = np.arange(len(poses) * 6, dtype=float).reshape(-1, 6) / 10.0
     out = write_image_set(tmp_path_factory.mktemp("images") / "set", target, CAMERA, rendered, poses, q)
     return out, rendered
@@ -92,7 +93,7 @@ def test_clean_renders_are_detected_to_about_a_tenth_of_a_pixel(image_set, targe
 
 def test_blur_noise_and_uneven_light_keep_the_corners_within_two_tenths(target):
     options = RenderOptions(blur_px=1.2, noise=4.0, light=0.4, seed=3)
-    image = render_charuco(target, CAMERA, CLEAN_POSES[1], options)
+    image = render_target(target, CAMERA, CLEAN_POSES[1], options)
     detection = detect_charuco(image.image, target)
     assert len(detection.ids) == 24
     assert rms(detection, image.corners_px) < 0.2
@@ -102,7 +103,7 @@ def test_a_render_is_the_same_for_the_same_seed_and_its_noise_changes_with_it(ta
     small = CameraIntrinsics(np.array([[300.0, 0.0, 160.0], [0.0, 300.0, 100.0], [0.0, 0.0, 1.0]]),
                              np.zeros(5), 320, 200)
     pose = board_pose([0.0, 0.0, 0.0], [0.0, 0.0, 450.0])
-    first, again, other = (render_charuco(target, small, pose, RenderOptions(noise=3.0, seed=s)).image
+    first, again, other = (render_target(target, small, pose, RenderOptions(noise=3.0, seed=s)).image
                            for s in (1, 1, 2))
     np.testing.assert_array_equal(first, again)
     assert (first != other).any()
@@ -254,7 +255,8 @@ def test_a_spec_round_trips_and_its_board_is_opencvs(target):
 
 
 @pytest.mark.parametrize("spec, message", [
-    ("charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=6X6_250", "0 corners"),
+    ("charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=6X6_250",
+     "0 points and 0 markers of DICT_6X6_250"),
     ("charuco:squares=5x4,square_mm=30,marker_mm=22,dictionary=5X5_100", "with ids beyond this board's 0-9"),
 ])
 def test_a_spec_that_does_not_match_the_images_is_refused_with_what_was_found(image_set, tmp_path, spec,
@@ -315,7 +317,7 @@ def test_images_of_a_board_on_a_simulated_arm_give_the_pixels_the_camera_instrum
     flanges = em.placements(true_x, q)
     poses = [Registration(camera.rotation @ f[:3, :3] @ rotation_tb,
                           camera.apply(f[:3, :3] @ translation_tb + f[:3, 3])) for f in flanges]
-    rendered = [render_charuco(target, CAMERA, pose, RenderOptions(noise=2.0, seed=i))
+    rendered = [render_target(target, CAMERA, pose, RenderOptions(noise=2.0, seed=i))
                 for i, pose in enumerate(poses)]
     write_image_set(tmp_path / "set", target, CAMERA, rendered, poses, q)
     detect_images(tmp_path / "set" / "images.csv", SPEC, tmp_path / "det", workers=1)
@@ -327,6 +329,54 @@ def test_images_of_a_board_on_a_simulated_arm_give_the_pixels_the_camera_instrum
     seen = np.isfinite(data.readings)
     assert seen.mean() > 0.9
     assert np.sqrt(np.mean(residual[seen] ** 2) * 2) < 0.15  # px per corner
+
+
+@pytest.fixture(scope="module")
+def poster(tmp_path_factory):
+    """A textured reference image (blurred noise and discs, 400 x 300 px), printed 240 mm wide."""
+    import cv2
+
+    from identification.images.render import texture
+
+    path = tmp_path_factory.mktemp("poster") / "poster.png"
+    cv2.imwrite(str(path), texture(400, 300, seed=0))
+    return path
+
+
+def test_an_image_target_is_found_by_sift_and_ransac_to_a_quarter_pixel(poster, tmp_path):
+    """Its grid points, mapped by local homographies of the RANSAC inliers, against the truth:
+    measured 0.12-0.23 px RMS (clean and realistic renders at the clean poses)."""
+    target = parse_target_spec(f"image:{poster},width_mm=240")
+    assert target.size_mm == (240.0, 180.0) and len(target.ids) == 20
+    centre = np.r_[np.array(target.size_mm) / 2, 0.0]
+    poses = [Registration(p.rotation, p.translation_mm + p.rotation @ (CENTRE_MM - centre))
+             for p in CLEAN_POSES[:2]]
+    rendered = [render_target(target, CAMERA, pose, RenderOptions(blur_px=1.0, noise=3.0, light=0.4, seed=i))
+                for i, pose in enumerate(poses)]
+    for image in rendered:
+        detection = detect_target(image.image, target)
+        assert len(detection.ids) == 20 and detection.features > 100
+        assert rms(detection, image.corners_px) < 0.35
+    write_image_set(tmp_path / "set", target, CAMERA, rendered, poses, np.zeros((2, 6)))
+    detect_images(tmp_path / "set" / "images.csv", target, tmp_path / "det", workers=1)
+    record = json.loads((tmp_path / "det" / "target.json").read_text())
+    assert record["kind"] == "image" and record["target"] == target.spec
+    np.testing.assert_allclose([p["xyz_mm"] for p in record["points"]][:2],
+                               [[24.0, 22.5, 0.0], [72.0, 22.5, 0.0]])
+    with pytest.raises(TargetMismatchError, match=re.escape("0 points and")):
+        detect_images(tmp_path / "set" / "images.csv", SPEC.replace("5X5_100", "6X6_250"), tmp_path / "no",
+                      workers=1)
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("image:missing.png,width_mm=200", "reference image 'missing.png': no such file"),
+    ("image:width_mm=200", "the reference image comes first"),
+    ("image:{poster}", "key 'width_mm' is missing"),
+    ("image:{poster},width_mm=-3", "width_mm=-3 must be a positive length"),
+])
+def test_a_bad_image_target_spec_is_one_parameter_error(poster, spec, message):
+    with pytest.raises(ParameterError, match=re.escape(message)):
+        parse_target_spec(spec.format(poster=poster))
 
 
 def test_a_camera_file_of_blank_rows_only_is_refused(tmp_path):

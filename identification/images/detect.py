@@ -42,10 +42,10 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError
 
 from ..data import DataFileError
-from .targets import CharucoTarget, parse_target_spec
+from .targets import CharucoTarget, ImageTarget, Target, parse_target_spec
 
 __all__ = ["Detection", "DetectionResult", "ImageReport", "TargetMismatchError", "detect_charuco",
-           "detect_images", "parse_target_spec", "read_image_table"]
+           "detect_images", "detect_target", "parse_target_spec", "read_image_table"]
 
 log = logging.getLogger(__name__)
 
@@ -53,6 +53,12 @@ Array = NDArray[np.float64]
 
 MIN_CORNERS = 4
 """A homography needs four corners, not all on one line."""
+
+FRAMES = {"charuco": "the board's: origin at the chessboard's outer top-left corner, x along the columns, "
+                     "y down the rows, z into the board; mm",
+          "image": "the reference image's: origin at its outer top-left corner, x right, y down, z into "
+                   "it; mm"}
+"""target.json's statement of the target's frame, by kind."""
 
 PARALLEL_FROM = 8
 """Fewer images than this are detected in this process (a pool costs more than it saves)."""
@@ -64,13 +70,14 @@ class TargetMismatchError(CalibrationError):
 
 @dataclass(frozen=True)
 class Detection:
-    """One image's corners: ``ids`` (m,) and ``corners_px`` (m, 2), the markers found and how
-    many of them have an id the board does not have."""
+    """One image's points: ``ids`` (m,) and ``corners_px`` (m, 2); the features found on the way
+    (ChArUco: markers; an image target: RANSAC inliers) and how many are foreign (markers with
+    an id the board does not have); the image's size (width, height) px."""
 
     ids: NDArray[np.intp]
     corners_px: Array
-    markers: int
-    off_board_markers: int
+    features: int
+    foreign: int
     size: tuple[int, int]
 
 
@@ -97,7 +104,7 @@ class ImageTable:
 
 @dataclass(frozen=True)
 class DetectionResult:
-    target: CharucoTarget
+    target: Target
     pixels: Array
     """(N, 2K) u1, v1, ... per image, NaN where not seen."""
     reports: list[ImageReport]
@@ -127,7 +134,16 @@ def detect_charuco(image: NDArray[np.uint8], target: CharucoTarget) -> Detection
                      int((markers >= target.n_markers).sum()), (grey.shape[1], grey.shape[0]))
 
 
-def homography_check(target: CharucoTarget, detection: Detection) -> tuple[float | None, str | None]:
+def detect_target(image: NDArray[np.uint8], target: Target) -> Detection:
+    """The points of any target kind in ``image``."""
+    if isinstance(target, ImageTarget):
+        from .sift import detect_image_target
+
+        return detect_image_target(image, target)
+    return detect_charuco(image, target)
+
+
+def homography_check(target: Target, detection: Detection) -> tuple[float | None, str | None]:
     """(RMS reprojection px of the least-squares homography, None) or (None, why it is degenerate)."""
     import cv2
 
@@ -138,7 +154,7 @@ def homography_check(target: CharucoTarget, detection: Detection) -> tuple[float
         return None, f"{n} corner(s) found: a homography needs {MIN_CORNERS}"
     board = target.points_mm()[detection.ids, :2]
     spread = np.linalg.svd(board - board.mean(axis=0), compute_uv=False)
-    if spread[1] < 0.5 * target.square_mm:
+    if spread[1] < 0.5 * target.spacing_mm:
         return None, f"the {n} corners found are on one line of the board: the homography is degenerate"
     homography, _ = cv2.findHomography(board, detection.corners_px, 0)
     if homography is None or not np.isfinite(homography).all() or abs(np.linalg.det(homography)) < 1e-12:
@@ -191,15 +207,15 @@ def read_image_table(path: str | Path) -> ImageTable:
     return table
 
 
-def _detect_file(path: str, target: CharucoTarget) -> Detection | None:
+def _detect_file(path: str, target: Target) -> Detection | None:
     """One image's detection, or None if it cannot be read as an image."""
     import cv2
 
     image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
-    return None if image is None else detect_charuco(np.asarray(image, np.uint8), target)
+    return None if image is None else detect_target(np.asarray(image, np.uint8), target)
 
 
-def _detect_all(table: ImageTable, target: CharucoTarget, workers: int) -> list[Detection | None]:
+def _detect_all(table: ImageTable, target: Target, workers: int) -> list[Detection | None]:
     """Every image's detection, in order, in ``workers`` processes; a line per tenth done."""
     from ..workers import process_pool
 
@@ -222,7 +238,7 @@ def _detect_all(table: ImageTable, target: CharucoTarget, workers: int) -> list[
     return results
 
 
-def _check_detections(table: ImageTable, target: CharucoTarget,
+def _check_detections(table: ImageTable, target: Target,
                       detections: Sequence[Detection | None]) -> tuple[int, int]:
     """The image size; an unreadable image or one of another size is a DataFileError, a spec
     the images do not match a TargetMismatchError (module docstring)."""
@@ -238,19 +254,20 @@ def _check_detections(table: ImageTable, target: CharucoTarget,
         size = detection.size
     assert size is not None  # the table has an image
     found = [d for d in detections if d is not None]
-    corners, markers = sum(len(d.ids) for d in found), sum(d.markers for d in found)
-    off_board = sum(d.off_board_markers for d in found)
-    if corners == 0 or off_board:
-        where = next((name for d, name in zip(found, table.names) if d.off_board_markers), None)
-        detail = (f"; {off_board} with ids beyond this board's 0-{target.n_markers - 1} (first in {where}): "
-                  "a board of other squares?" if off_board else "")
+    corners, features = sum(len(d.ids) for d in found), sum(d.features for d in found)
+    foreign = sum(d.foreign for d in found)
+    if corners == 0 or foreign:
+        where = next((name for d, name in zip(found, table.names) if d.foreign), None)
+        last = target.n_markers - 1 if isinstance(target, CharucoTarget) else 0
+        detail = (f"; {foreign} with ids beyond this board's 0-{last} (first in {where}): "
+                  "a board of other squares?" if foreign else "")
         raise TargetMismatchError(f"{table.source}: the target {target.spec} does not match the images: "
-                                  f"{corners} corners and {markers} markers of DICT_{target.dictionary} "
+                                  f"{corners} points and {features} {target.features} "
                                   f"found in {len(found)} images{detail}; check the target spec")
     return size
 
 
-def detect_images(images_csv: str | Path, spec: str | CharucoTarget, out_dir: str | Path,
+def detect_images(images_csv: str | Path, spec: str | Target, out_dir: str | Path,
                   workers: int | None = None, force: bool = False) -> DetectionResult:
     """Detect ``spec``'s target in every image of ``images_csv`` and write ``out_dir``'s
     pixels.csv and target.json (module docstring). ``workers``: processes (default every core)."""
@@ -267,7 +284,7 @@ def detect_images(images_csv: str | Path, spec: str | CharucoTarget, out_dir: st
     return result
 
 
-def _assemble(table: ImageTable, target: CharucoTarget, detections: Sequence[Detection],
+def _assemble(table: ImageTable, target: Target, detections: Sequence[Detection],
               size: tuple[int, int]) -> DetectionResult:
     """The pixel table and the reports; a skipped image warned with its file."""
     pixels = np.full((len(detections), 2 * len(target.ids)), np.nan)
@@ -297,9 +314,8 @@ def target_record(result: DetectionResult) -> dict[str, object]:
     target = result.target
     return {
         "target": target.spec,
-        "kind": "charuco",
-        "frame": "the board's: origin at the chessboard's outer top-left corner, x along the columns, "
-                 "y down the rows, z into the board; mm",
+        "kind": target.kind,
+        "frame": FRAMES[target.kind],
         "points": [{"id": int(i), "xyz_mm": [float(v) for v in p]}
                    for i, p in zip(target.ids, target.points_mm())],
         "image_size": {"width": result.image_size[0], "height": result.image_size[1]},

@@ -1,4 +1,5 @@
-"""Rendered truth: a ChArUco board drawn into an image through a camera with plumb_bob distortion.
+"""Rendered truth: a target (a ChArUco board, or an image target's reference) drawn into an
+image through a camera with plumb_bob distortion.
 
 Each image pixel (OpenCV's convention: pixel (u, v) is centred at (u, v)) is sampled
 ``supersample`` x ``supersample`` times; each sample's ray is undistorted
@@ -29,9 +30,9 @@ from numpy.typing import NDArray
 
 from ..estimation import Registration
 from ..measurements.camera import MIN_DEPTH_MM, CameraIntrinsics, in_view, project
-from .targets import CharucoTarget
+from .targets import ImageTarget, Target
 
-__all__ = ["RenderOptions", "Rendered", "render_charuco", "write_image_set"]
+__all__ = ["RenderOptions", "Rendered", "render_target", "texture", "write_image_set"]
 
 Array = NDArray[np.float64]
 
@@ -65,13 +66,17 @@ class Rendered:
     """(K, 2) the true pixels of the board's corners in id order, NaN where not in the image."""
 
 
-def _printed(target: CharucoTarget, margin_mm: float) -> tuple[NDArray[np.uint8], float]:
-    """The board's image at :data:`PRINT_PX_PER_MM` with a white border, and its border in px."""
-    margin_px = int(round(margin_mm * PRINT_PX_PER_MM))
+def _printed(target: Target, margin_squares: float) -> tuple[NDArray[np.uint8], float, float]:
+    """The target's printed image, its border in px and its px per mm: a ChArUco board at
+    :data:`PRINT_PX_PER_MM` with a white border of ``margin_squares``; an image target's reference."""
+    if isinstance(target, ImageTarget):
+        return np.asarray(target.image()), 0.0, target.px_per_mm
+    margin_px = int(round(margin_squares * target.square_mm * PRINT_PX_PER_MM))
     width_mm, height_mm = target.size_mm
     size = (int(round(width_mm * PRINT_PX_PER_MM)) + 2 * margin_px,
             int(round(height_mm * PRINT_PX_PER_MM)) + 2 * margin_px)
-    return np.asarray(target.board().generateImage(size, marginSize=margin_px), np.uint8), float(margin_px)
+    board = np.asarray(target.board().generateImage(size, marginSize=margin_px), np.uint8)
+    return board, float(margin_px), PRINT_PX_PER_MM
 
 
 def _rays(intrinsics: CameraIntrinsics, supersample: int) -> tuple[Array, Array]:
@@ -109,8 +114,9 @@ def _grid_rays(matrix: bytes, distortion: bytes, width: int, height: int,
     return x, y
 
 
-def _sample(printed: NDArray[np.uint8], margin_px: float, pose: Registration, x: Array, y: Array,
-            supersample: int, intrinsics: CameraIntrinsics) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
+def _sample(printed: NDArray[np.uint8], margin_px: float, px_per_mm: float, pose: Registration, x: Array,
+            y: Array, supersample: int,
+            intrinsics: CameraIntrinsics) -> tuple[NDArray[np.float32], NDArray[np.bool_]]:
     """The printed board seen at every sample (grey 0-1) and where the board is."""
     import cv2
 
@@ -123,14 +129,14 @@ def _sample(printed: NDArray[np.uint8], margin_px: float, pose: Registration, x:
     focal = float(np.sqrt(intrinsics.matrix[0, 0] * intrinsics.matrix[1, 1]))
     depth_mm = abs(float(pose.translation_mm[2]))
     sample_mm = depth_mm / focal / supersample  # about one sample's size on the board
-    scale = min(1.0, 1.0 / (sample_mm * PRINT_PX_PER_MM))
+    scale = min(1.0, 1.0 / (sample_mm * px_per_mm))
     source = printed
     if scale < 1.0:
         size = (max(1, int(round(printed.shape[1] * scale))), max(1, int(round(printed.shape[0] * scale))))
         source = np.asarray(cv2.resize(printed, size, interpolation=cv2.INTER_AREA), np.uint8)
     sx, sy = source.shape[1] / printed.shape[1], source.shape[0] / printed.shape[0]
-    map_x = ((bx * PRINT_PX_PER_MM + margin_px) * sx - 0.5).astype(np.float32)
-    map_y = ((by * PRINT_PX_PER_MM + margin_px) * sy - 0.5).astype(np.float32)
+    map_x = ((bx * px_per_mm + margin_px) * sx - 0.5).astype(np.float32)
+    map_y = ((by * px_per_mm + margin_px) * sy - 0.5).astype(np.float32)
     on_board = (w > 0) & (map_x >= -0.5) & (map_x <= source.shape[1] - 0.5) \
         & (map_y >= -0.5) & (map_y <= source.shape[0] - 0.5)
     map_x[~on_board], map_y[~on_board] = -10.0, -10.0
@@ -148,16 +154,16 @@ def _light(width: int, height: int, light: float, rng: np.random.Generator) -> A
     return np.asarray(1.0 + light * (gradient - vignette), np.float32)
 
 
-def render_charuco(target: CharucoTarget, intrinsics: CameraIntrinsics, pose: Registration,
-                   options: RenderOptions = RenderOptions()) -> Rendered:
-    """The board at ``pose`` (camera <- board: p_camera = R p_board + t, mm) seen by a camera
+def render_target(target: Target, intrinsics: CameraIntrinsics, pose: Registration,
+                  options: RenderOptions = RenderOptions()) -> Rendered:
+    """The target at ``pose`` (camera <- target: p_camera = R p_target + t, mm) seen by a camera
     with ``intrinsics`` (module docstring)."""
     import cv2
 
     s = int(options.supersample)
     x, y = _rays(intrinsics, s)
-    printed, margin_px = _printed(target, options.margin_squares * target.square_mm)
-    grey, on_board = _sample(printed, margin_px, pose, x, y, s, intrinsics)
+    printed, margin_px, px_per_mm = _printed(target, options.margin_squares)
+    grey, on_board = _sample(printed, margin_px, px_per_mm, pose, x, y, s, intrinsics)
     fine = np.where(on_board, options.black + (options.white - options.black) * grey, options.background)
     image = cv2.resize(fine.astype(np.float32), (intrinsics.width, intrinsics.height),
                        interpolation=cv2.INTER_AREA)
@@ -171,7 +177,7 @@ def render_charuco(target: CharucoTarget, intrinsics: CameraIntrinsics, pose: Re
     return Rendered(np.clip(np.round(image), 0, 255).astype(np.uint8), true_corners(target, intrinsics, pose))
 
 
-def true_corners(target: CharucoTarget, intrinsics: CameraIntrinsics, pose: Registration) -> Array:
+def true_corners(target: Target, intrinsics: CameraIntrinsics, pose: Registration) -> Array:
     """(K, 2) the board's corners projected at ``pose``, NaN where not in the image."""
     points = pose.apply(target.points_mm())
     pixels = project(points, intrinsics)[0]
@@ -179,7 +185,21 @@ def true_corners(target: CharucoTarget, intrinsics: CameraIntrinsics, pose: Regi
     return pixels
 
 
-def write_image_set(out_dir: str | Path, target: CharucoTarget, intrinsics: CameraIntrinsics,
+def texture(width: int = 400, height: int = 300, seed: int = 0) -> NDArray[np.uint8]:
+    """A textured grey image to print as an image target: blurred noise (sigma 3 px) under 40
+    discs of random grey, places and radii 5-30 px; the same for the same ``seed``."""
+    import cv2
+
+    rng = np.random.default_rng(seed)
+    noise = cv2.GaussianBlur(rng.uniform(0, 255, (height, width)).astype(np.float32), (0, 0), 3)
+    image = np.asarray(cv2.normalize(noise, None, 0, 255, cv2.NORM_MINMAX), np.float32).astype(np.uint8)
+    for _ in range(40):
+        centre = (int(rng.integers(0, width)), int(rng.integers(0, height)))
+        cv2.circle(image, centre, int(rng.integers(5, 30)), int(rng.integers(0, 255)), -1)
+    return image
+
+
+def write_image_set(out_dir: str | Path, target: Target, intrinsics: CameraIntrinsics,
                     rendered: Sequence[Rendered], poses: Sequence[Registration], q: Array,
                     force: bool = False) -> Path:
     """``out_dir`` with ``image_0001.png``, ... and ``images.csv`` (header ``image,q1,...,qn``, one

@@ -1,4 +1,5 @@
-"""Target specs and their geometry: ``charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100``.
+"""Target specs and their geometry: ``charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100``
+and ``image:FILE.png,width_mm=W``.
 
 A ChArUco board of ``squares`` = C x R chessboard squares (C across, R down) of ``square_mm``,
 with ArUco markers of ``marker_mm`` from OpenCV's predefined dictionary ``DICT_<dictionary>`` in
@@ -8,11 +9,20 @@ The board's frame is OpenCV's: its origin at the outer top-left corner of the ch
 along the columns, y down the rows, z into the board (x right, y down as the board is seen from
 the front), mm. Its (C - 1) x (R - 1) inner corners are the points: corner id
 k = r (C - 1) + c at ((c + 1) square_mm, (r + 1) square_mm, 0), ids in that order.
+
+An image target is any textured planar target printed from the reference image FILE (grey,
+relative to the current directory), ``width_mm`` wide (its height in proportion). Its frame:
+the origin at the reference's outer top-left corner, x right, y down, z into it, mm; reference
+pixel (i, j) is centred at ((i + 0.5) s, (j + 0.5) s, 0), s = width_mm / width px. Its points are
+a grid of :data:`IMAGE_GRID` = 5 x 4 cell centres, id k = r 5 + c at ((c + 0.5) W / 5,
+(r + 0.5) H / 4, 0).
 """
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -23,14 +33,17 @@ from ta40_pin.errors import ParameterError
 if TYPE_CHECKING:
     import cv2
 
-__all__ = ["CharucoTarget", "parse_target_spec"]
+__all__ = ["CharucoTarget", "ImageTarget", "Target", "parse_target_spec"]
 
 Array = NDArray[np.float64]
 
-KINDS = ("charuco",)
+KINDS = ("charuco", "image")
 """The target kinds read, in the order of the spec's ``KIND:`` prefix."""
 
 CHARUCO_KEYS = ("squares", "square_mm", "marker_mm", "dictionary")
+
+IMAGE_GRID = (5, 4)
+"""The image target's points: a grid of this many cell centres across and down the reference."""
 
 
 @dataclass(frozen=True)
@@ -69,6 +82,18 @@ class CharucoTarget:
         return (f"charuco:squares={self.columns}x{self.rows},square_mm={self.square_mm:g},"
                 f"marker_mm={self.marker_mm:g},dictionary={self.dictionary}")
 
+    kind = "charuco"
+
+    @property
+    def spacing_mm(self) -> float:
+        """The distance between neighbouring points."""
+        return self.square_mm
+
+    @property
+    def features(self) -> str:
+        """What the detector counts on the way to the points."""
+        return f"markers of DICT_{self.dictionary}"
+
     @property
     def n_markers(self) -> int:
         """Markers on the board: one per white square."""
@@ -97,6 +122,82 @@ class CharucoTarget:
         return cv2.aruco.CharucoBoard((self.columns, self.rows), self.square_mm, self.marker_mm, dictionary)
 
 
+@dataclass(frozen=True)
+class ImageTarget:
+    """A textured planar target and its reference image (module docstring)."""
+
+    reference: Path
+    width_mm: float
+
+    kind = "image"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.width_mm) and self.width_mm > 0):
+            raise ParameterError(f"image target: width_mm={self.width_mm:g} must be a positive length")
+        if not self.reference.is_file():
+            raise ParameterError(f"image target: reference image {str(self.reference)!r}: no such file")
+        self.image()  # read it now: an unreadable reference is named before any work
+
+    def image(self) -> NDArray[np.uint8]:
+        """The reference image, grey (read once per process)."""
+        return _reference(str(self.reference))
+
+    @property
+    def spec(self) -> str:
+        return f"image:{self.reference},width_mm={self.width_mm:g}"
+
+    @property
+    def px_per_mm(self) -> float:
+        return self.image().shape[1] / self.width_mm
+
+    @property
+    def size_mm(self) -> tuple[float, float]:
+        return self.width_mm, self.image().shape[0] / self.px_per_mm
+
+    @property
+    def spacing_mm(self) -> float:
+        return min(self.size_mm[0] / IMAGE_GRID[0], self.size_mm[1] / IMAGE_GRID[1])
+
+    @property
+    def features(self) -> str:
+        return "SIFT matches (RANSAC inliers)"
+
+    @property
+    def ids(self) -> NDArray[np.intp]:
+        return np.arange(IMAGE_GRID[0] * IMAGE_GRID[1])
+
+    def points_mm(self) -> Array:
+        """(K, 3) the grid's cell centres in the target's frame, in id order."""
+        width_mm, height_mm = self.size_mm
+        c, r = np.meshgrid(np.arange(IMAGE_GRID[0]) + 0.5, np.arange(IMAGE_GRID[1]) + 0.5)
+        return np.column_stack([c.ravel() * width_mm / IMAGE_GRID[0], r.ravel() * height_mm / IMAGE_GRID[1],
+                                np.zeros(c.size)])
+
+
+@functools.lru_cache(maxsize=4)
+def _reference(path: str) -> NDArray[np.uint8]:
+    import cv2
+
+    image = cv2.imread(path, cv2.IMREAD_GRAYSCALE)
+    if image is None:
+        raise ParameterError(f"image target: reference image {path!r} cannot be read as an image")
+    image = np.asarray(image, np.uint8)
+    image.flags.writeable = False
+    return image
+
+
+Target = CharucoTarget | ImageTarget
+"""A target kind the detector finds."""
+
+
+def _image(body: str) -> ImageTarget:
+    file, _, rest = body.partition(",")
+    if not file.strip() or "=" in file:
+        raise ParameterError("image target: the reference image comes first: image:FILE.png,width_mm=W")
+    options = _options("image", rest, ("width_mm",))
+    return ImageTarget(Path(file.strip()), _number("image", "width_mm", options["width_mm"]))
+
+
 def _options(kind: str, body: str, keys: tuple[str, ...]) -> dict[str, str]:
     """``key=value`` pairs of a spec's body; an unknown, repeated or missing key is named."""
     options: dict[str, str] = {}
@@ -112,8 +213,8 @@ def _options(kind: str, body: str, keys: tuple[str, ...]) -> dict[str, str]:
         options[key] = value.strip()
     missing = [key for key in keys if key not in options]
     if missing:
-        raise ParameterError(f"{kind} target: key {missing[0]!r} is missing "
-                             f"(e.g. charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100)")
+        example = EXAMPLES.get(kind, "")
+        raise ParameterError(f"{kind} target: key {missing[0]!r} is missing (e.g. {example})")
     return options
 
 
@@ -137,13 +238,17 @@ def _charuco(body: str) -> CharucoTarget:
                          _number("charuco", "marker_mm", options["marker_mm"]), options["dictionary"].upper())
 
 
-def parse_target_spec(spec: str) -> CharucoTarget:
+EXAMPLES = {"charuco": "charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100",
+            "image": "image:poster.png,width_mm=400"}
+
+
+def parse_target_spec(spec: str) -> Target:
     """The target of ``KIND:key=value,...`` (module docstring); a bad spec is one
     :class:`ParameterError` line naming the key."""
     kind, sep, body = spec.strip().partition(":")
-    parsers: dict[str, Any] = {"charuco": _charuco}
+    parsers: dict[str, Any] = {"charuco": _charuco, "image": _image}
     if not sep or kind.strip().lower() not in parsers:
         raise ParameterError(f"target spec {spec!r}: must start with one of {', '.join(KINDS)} and a colon "
-                             "(e.g. charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100)")
-    target: CharucoTarget = parsers[kind.strip().lower()](body)
+                             f"(e.g. {' or '.join(EXAMPLES.values())})")
+    target: Target = parsers[kind.strip().lower()](body)
     return target
