@@ -142,7 +142,7 @@ def test_a_skipped_image_is_warned_by_name(image_set, tmp_path, caplog):
     with caplog.at_level(logging.WARNING, logger="identification.images.detect"):
         detect_images(image_set[0] / "images.csv", SPEC, tmp_path / "det", workers=1)
     warnings = [r.getMessage() for r in caplog.records if r.levelno == logging.WARNING]
-    assert len(warnings) == 1 and "image_0005.png" in warnings[0] and "no corner" in warnings[0]
+    assert len(warnings) == 1 and "image_0005.png" in warnings[0] and "no point" in warnings[0]
 
 
 def test_target_json_holds_the_board_geometry_image_size_and_the_report(detected, target):
@@ -163,7 +163,7 @@ def test_target_json_holds_the_board_geometry_image_size_and_the_report(detected
     assert all(0 < r["homography_rms_px"] < 3.0 for r in report[:4])  # the lens's distortion
     assert report[4]["points_found"] == 0 and report[4]["homography_rms_px"] is None
     assert record["rejected"] == [{"image": "image_0005.png", "line": 6,
-                                   "reason": "no corner of the target found"}]
+                                   "reason": "no point of the target found"}]
 
 
 def test_rows_follow_the_csv_order_and_workers_give_the_serial_result(image_set, detected, tmp_path):
@@ -377,6 +377,40 @@ def test_an_image_target_is_found_by_sift_and_ransac_to_a_quarter_pixel(poster, 
 def test_a_bad_image_target_spec_is_one_parameter_error(poster, spec, message):
     with pytest.raises(ParameterError, match=re.escape(message)):
         parse_target_spec(spec.format(poster=poster))
+
+
+@pytest.mark.parametrize("tilt_deg", [0.0, 20.0, 45.0, 60.0])
+def test_a_circle_centre_is_the_ellipse_centre_off_the_true_centre_by_the_stated_perspective_bias(tilt_deg):
+    """identification.images.circle: delta = f r^2 sin cos / (Z^2 - r^2 sin^2), here up to 1.25 px."""
+    import cv2
+
+    target = parse_target_spec("circle:diameter_mm=50")
+    pinhole = CameraIntrinsics(CAMERA.matrix, np.zeros(5), CAMERA.width, CAMERA.height)
+    tilt = np.deg2rad(tilt_deg)
+    pose = Registration(cv2.Rodrigues(np.array([0.0, tilt, 0.0]))[0], np.array([0.0, 0.0, 500.0]))
+    image = render_target(target, pinhole, pose, RenderOptions(blur_px=1.0, noise=3.0, light=0.4))
+    detection = detect_target(image.image, target)
+    assert detection.ellipse_px is not None
+    bias_px = 1000.0 * 25.0 ** 2 * np.sin(tilt) * np.cos(tilt) / (500.0 ** 2 - 25.0 ** 2 * np.sin(tilt) ** 2)
+    np.testing.assert_allclose(detection.corners_px[0] - image.corners_px[0], [bias_px, 0.0], atol=0.1)
+    assert detection.ellipse_px[0] == pytest.approx(50.0, abs=0.5)  # f r / Z
+    assert detection.ellipse_px[1] == pytest.approx(50.0 * np.cos(tilt), abs=0.6)
+
+
+def test_a_circle_target_writes_one_point_and_its_ellipse(tmp_path):
+    target = parse_target_spec("circle:diameter_mm=50")
+    poses = [board_pose([0.0, 0.3, 0.0], CENTRE_MM), Registration(np.eye(3), np.array([0.0, 0.0, -500.0]))]
+    poses[0] = Registration(poses[0].rotation, np.array([20.0, 10.0, 500.0]))  # the second: behind the camera
+    rendered = [render_target(target, CAMERA, pose) for pose in poses]
+    write_image_set(tmp_path / "set", target, CAMERA, rendered, poses, np.zeros((2, 6)))
+    result = detect_images(tmp_path / "set" / "images.csv", target, tmp_path / "det", workers=1)
+    assert np.isfinite(result.pixels[0]).all() and np.isnan(result.pixels[1]).all()
+    record = json.loads((tmp_path / "det" / "target.json").read_text())
+    assert record["points"] == [{"id": 0, "xyz_mm": [0.0, 0.0, 0.0]}] and record["kind"] == "circle"
+    assert record["images"][0]["ellipse_px"]["semi_major"] == pytest.approx(50.0, abs=1.0)
+    assert record["rejected"][0]["image"] == "image_0002.png"
+    with pytest.raises(ParameterError, match="key 'diameter_mm' is missing"):
+        parse_target_spec("circle:")
 
 
 def test_a_camera_file_of_blank_rows_only_is_refused(tmp_path):

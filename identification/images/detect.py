@@ -2,27 +2,29 @@
 
 ``IMAGES.csv`` has the header ``image,q1,...,qn``: an image file, relative to the CSV, and the
 joint values at which it was taken (copied as written: their unit is the one ``calibrate``
-is told). Each image is read as 8-bit grey (never written) and its ChArUco corners are found
-by ``cv2.aruco.CharucoDetector`` (markers refined to sub-pixel, ``CORNER_REFINE_SUBPIX``; the
-corners interpolated from them, then ``cv2.cornerSubPix``). Pixels are OpenCV's: (0, 0) is
+is told). Each image is read as 8-bit grey (never written) and the target's points are found
+by its kind (:mod:`.targets`): a ChArUco board's corners by ``cv2.aruco.CharucoDetector``
+(markers refined to sub-pixel, ``CORNER_REFINE_SUBPIX``; the corners interpolated from them,
+then ``cv2.cornerSubPix``); an image target's grid by SIFT and RANSAC (:mod:`.sift`); a
+circle's centre by Hough and an ellipse fit (:mod:`.circle`). Pixels are OpenCV's: (0, 0) is
 the centre of the top-left pixel, u right, v down.
 
-``pixels.csv`` is a camera measurement file (``q1..qn,u1,v1,...,uK,vK``): the K columns pairs
-are every corner of the board in id order, empty where a corner is not seen; one row per
+``pixels.csv`` is a camera measurement file (``q1..qn,u1,v1,...,uK,vK``): the K column pairs
+are every point of the target in id order, empty where a corner is not seen; one row per
 image, in order; a skipped image keeps its row, every pixel cell empty.
 
 ``target.json`` holds the board's points in the order of those columns, in the board's frame
-(:mod:`.targets`), the image size, and a report per image: the corners found and the RMS
-reprojection (px) of the board-to-image homography fitted to them (least squares; it
-includes the lens's distortion, so it is a check, not the detector's accuracy), and the
-rejected images with why.
+(:mod:`.targets`), the image size, and a report per image: the points found and the RMS
+reprojection (px) of the target-to-image homography fitted to them (least squares; it
+includes the lens's distortion, so it is a check, not the detector's accuracy; none for a
+circle, one point, whose ellipse is reported instead), and the rejected images with why.
 
-An image where no corner is found, or whose corners do not fix a homography (fewer than
+An image where no point is found, or whose points do not fix a homography (fewer than
 :data:`MIN_CORNERS`, or all on one line of the board), is skipped: a warning names the file
 (logged; the command line prints it). A missing or unreadable image, or one of another size,
 is one :class:`~identification.data.DataFileError` naming the CSV's line. A spec that does not
-match the images (no corner in any image, or markers whose ids the board does not have) is
-refused, with the count of corners and markers found.
+match the images (no point in any image, or markers whose ids the board does not have) is
+refused, with the count of points and features (markers, matches, circles) found.
 """
 
 from __future__ import annotations
@@ -42,7 +44,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError
 
 from ..data import DataFileError
-from .targets import CharucoTarget, ImageTarget, Target, parse_target_spec
+from .targets import CharucoTarget, CircleTarget, ImageTarget, Target, parse_target_spec
 
 __all__ = ["Detection", "DetectionResult", "ImageReport", "TargetMismatchError", "detect_charuco",
            "detect_images", "detect_target", "parse_target_spec", "read_image_table"]
@@ -56,6 +58,7 @@ MIN_CORNERS = 4
 
 FRAMES = {"charuco": "the board's: origin at the chessboard's outer top-left corner, x along the columns, "
                      "y down the rows, z into the board; mm",
+          "circle": "the disc's: origin at its centre, x right, y down, z into it; mm",
           "image": "the reference image's: origin at its outer top-left corner, x right, y down, z into "
                    "it; mm"}
 """target.json's statement of the target's frame, by kind."""
@@ -79,6 +82,8 @@ class Detection:
     features: int
     foreign: int
     size: tuple[int, int]
+    ellipse_px: tuple[float, float, float] | None = None
+    """A circle target's ellipse: semi-major and semi-minor axes (px), orientation (deg)."""
 
 
 @dataclass(frozen=True)
@@ -88,6 +93,7 @@ class ImageReport:
     points_found: int
     homography_rms_px: float | None
     rejected: str | None = None
+    ellipse_px: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -140,6 +146,10 @@ def detect_target(image: NDArray[np.uint8], target: Target) -> Detection:
         from .sift import detect_image_target
 
         return detect_image_target(image, target)
+    if isinstance(target, CircleTarget):
+        from .circle import detect_circle
+
+        return detect_circle(image, target)
     return detect_charuco(image, target)
 
 
@@ -149,7 +159,9 @@ def homography_check(target: Target, detection: Detection) -> tuple[float | None
 
     n = len(detection.ids)
     if n == 0:
-        return None, "no corner of the target found"
+        return None, "no point of the target found"
+    if len(target.ids) < MIN_CORNERS:  # a circle: one point, no homography
+        return None, None
     if n < MIN_CORNERS:
         return None, f"{n} corner(s) found: a homography needs {MIN_CORNERS}"
     board = target.points_mm()[detection.ids, :2]
@@ -296,7 +308,7 @@ def _assemble(table: ImageTable, target: Target, detections: Sequence[Detection]
         else:
             rows = pixels[i].reshape(-1, 2)
             rows[detection.ids] = detection.corners_px
-        reports.append(ImageReport(name, line, len(detection.ids), rms, why))
+        reports.append(ImageReport(name, line, len(detection.ids), rms, why, detection.ellipse_px))
     return DetectionResult(target, pixels, reports, size)
 
 
@@ -319,11 +331,20 @@ def target_record(result: DetectionResult) -> dict[str, object]:
         "points": [{"id": int(i), "xyz_mm": [float(v) for v in p]}
                    for i, p in zip(target.ids, target.points_mm())],
         "image_size": {"width": result.image_size[0], "height": result.image_size[1]},
-        "images": [{"image": r.image, "line": r.line, "points_found": r.points_found,
-                    "homography_rms_px": r.homography_rms_px} for r in result.reports],
+        "images": [_image_record(r) for r in result.reports],
         "rejected": [{"image": r.image, "line": r.line, "reason": r.rejected} for r in result.reports
                      if r.rejected is not None],
     }
+
+
+def _image_record(report: ImageReport) -> dict[str, object]:
+    out: dict[str, object] = {"image": report.image, "line": report.line, "points_found": report.points_found}
+    out["homography_rms_px"] = report.homography_rms_px
+    if report.ellipse_px is not None:  # a circle: its perspective bias (identification.images.circle)
+        major, minor, angle = report.ellipse_px
+        out["ellipse_px"] = {"semi_major": major, "semi_minor": minor, "angle_deg": angle,
+                             "centre_bias_bound": "semi_major^2 / (2 f), f the focal length in px"}
+    return out
 
 
 def write_detection(out_dir: str | Path, table: ImageTable, result: DetectionResult, force: bool = False,

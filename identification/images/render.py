@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from ..estimation import Registration
 from ..measurements.camera import MIN_DEPTH_MM, CameraIntrinsics, in_view, project
-from .targets import ImageTarget, Target
+from .targets import CircleTarget, ImageTarget, Target
 
 __all__ = ["RenderOptions", "Rendered", "render_target", "texture", "write_image_set"]
 
@@ -71,6 +71,13 @@ def _printed(target: Target, margin_squares: float) -> tuple[NDArray[np.uint8], 
     :data:`PRINT_PX_PER_MM` with a white border of ``margin_squares``; an image target's reference."""
     if isinstance(target, ImageTarget):
         return np.asarray(target.image()), 0.0, target.px_per_mm
+    if isinstance(target, CircleTarget):  # a disc 400 px across on a square twice its size
+        import cv2
+
+        side, centre = 800, int((800 / 2 - 0.5) * 16)  # the origin at px 399.5 (pixel centres at integers)
+        disc = np.full((side, side), 255, np.uint8)
+        cv2.circle(disc, (centre, centre), 200 * 16, 0, -1, cv2.LINE_AA, shift=4)
+        return disc, side / 2, 400.0 / target.diameter_mm
     margin_px = int(round(margin_squares * target.square_mm * PRINT_PX_PER_MM))
     width_mm, height_mm = target.size_mm
     size = (int(round(width_mm * PRINT_PX_PER_MM)) + 2 * margin_px,

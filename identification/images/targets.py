@@ -16,6 +16,9 @@ the origin at the reference's outer top-left corner, x right, y down, z into it,
 pixel (i, j) is centred at ((i + 0.5) s, (j + 0.5) s, 0), s = width_mm / width px. Its points are
 a grid of :data:`IMAGE_GRID` = 5 x 4 cell centres, id k = r 5 + c at ((c + 0.5) W / 5,
 (r + 0.5) H / 4, 0).
+
+A circle target (``circle:diameter_mm=D``) is one dark disc of diameter D on a light ground;
+its one point, id 0, is the disc's centre, the origin of its frame (x right, y down, z into it).
 """
 
 from __future__ import annotations
@@ -33,11 +36,11 @@ from ta40_pin.errors import ParameterError
 if TYPE_CHECKING:
     import cv2
 
-__all__ = ["CharucoTarget", "ImageTarget", "Target", "parse_target_spec"]
+__all__ = ["CharucoTarget", "CircleTarget", "ImageTarget", "Target", "parse_target_spec"]
 
 Array = NDArray[np.float64]
 
-KINDS = ("charuco", "image")
+KINDS = ("charuco", "image", "circle")
 """The target kinds read, in the order of the spec's ``KIND:`` prefix."""
 
 CHARUCO_KEYS = ("squares", "square_mm", "marker_mm", "dictionary")
@@ -186,7 +189,41 @@ def _reference(path: str) -> NDArray[np.uint8]:
     return image
 
 
-Target = CharucoTarget | ImageTarget
+@dataclass(frozen=True)
+class CircleTarget:
+    """One dark disc (module docstring)."""
+
+    diameter_mm: float
+
+    kind = "circle"
+    features = "circles (Hough)"
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.diameter_mm) and self.diameter_mm > 0):
+            raise ParameterError(f"circle target: diameter_mm={self.diameter_mm:g} must be a positive length")
+
+    @property
+    def spec(self) -> str:
+        return f"circle:diameter_mm={self.diameter_mm:g}"
+
+    @property
+    def spacing_mm(self) -> float:
+        return self.diameter_mm
+
+    @property
+    def ids(self) -> NDArray[np.intp]:
+        return np.arange(1)
+
+    def points_mm(self) -> Array:
+        return np.zeros((1, 3))
+
+
+def _circle(body: str) -> CircleTarget:
+    options = _options("circle", body, ("diameter_mm",))
+    return CircleTarget(_number("circle", "diameter_mm", options["diameter_mm"]))
+
+
+Target = CharucoTarget | ImageTarget | CircleTarget
 """A target kind the detector finds."""
 
 
@@ -239,14 +276,14 @@ def _charuco(body: str) -> CharucoTarget:
 
 
 EXAMPLES = {"charuco": "charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100",
-            "image": "image:poster.png,width_mm=400"}
+            "image": "image:poster.png,width_mm=400", "circle": "circle:diameter_mm=50"}
 
 
 def parse_target_spec(spec: str) -> Target:
     """The target of ``KIND:key=value,...`` (module docstring); a bad spec is one
     :class:`ParameterError` line naming the key."""
     kind, sep, body = spec.strip().partition(":")
-    parsers: dict[str, Any] = {"charuco": _charuco, "image": _image}
+    parsers: dict[str, Any] = {"charuco": _charuco, "image": _image, "circle": _circle}
     if not sep or kind.strip().lower() not in parsers:
         raise ParameterError(f"target spec {spec!r}: must start with one of {', '.join(KINDS)} and a colon "
                              f"(e.g. {' or '.join(EXAMPLES.values())})")
