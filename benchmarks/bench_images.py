@@ -4,7 +4,9 @@
 
 Per target kind: a ChArUco board of 7x5 squares of 30 mm (markers 22 mm, DICT_5X5_100), and an
 image target (``identification.images.render.texture``, 400 x 300 px printed 240 mm wide; its
-20 grid points by SIFT + RANSAC), rendered by ``identification.images.render`` at random poses
+20 grid points by SIFT + RANSAC) and a circle of 60 mm (its centre by Hough + an ellipse fit: its
+error includes the ellipse centre's perspective bias, up to f r^2 / (2 Z^2) = 2.5 px at 0.5 m,
+``identification.images.circle``), rendered by ``identification.images.render`` at random poses
 (0.5-0.9 m, tilted up to 40 degrees, the target's centre anywhere in the middle 60% of the
 view) through a 1920 x 1200 px camera (f = 1400 px, k1 = -0.2, k2 = 0.08, p1 = 0.001,
 p2 = -0.0005), in two conditions:
@@ -47,13 +49,14 @@ from identification.measurements.camera import CameraIntrinsics
 SPEC = "charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100"
 CAMERA = CameraIntrinsics(np.array([[1400.0, 0.0, 960.0], [0.0, 1400.0, 600.0], [0.0, 0.0, 1.0]]),
                           np.array([-0.2, 0.08, 0.001, -0.0005, 0.0]), 1920, 1200)
+CIRCLE = "circle:diameter_mm=60"
 CONDITIONS = {"clean": RenderOptions(), "realistic": RenderOptions(blur_px=1.0, noise=3.0, light=0.4)}
 
 
 def random_poses(target: Target, n: int, seed: int) -> list[Registration]:
     """Camera <- target: its centre at 0.5-0.9 m in the middle 60% of the view, tilted up to 40 deg."""
     rng = np.random.default_rng(seed)
-    centre = np.r_[np.array(target.size_mm) / 2, 0.0]
+    centre = target.points_mm().mean(axis=0)  # the middle of its points
     poses = []
     for _ in range(n):
         axis = rng.normal(size=3)
@@ -113,11 +116,12 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as workdir:
         poster = Path(workdir) / "poster.png"
         cv2.imwrite(str(poster), texture(400, 300, args.seed))
-        targets = [parse_target_spec(SPEC), parse_target_spec(f"image:{poster},width_mm=240")]
+        targets = [parse_target_spec(SPEC), parse_target_spec(f"image:{poster},width_mm=240"),
+                   parse_target_spec(CIRCLE)]
         kinds = {t.kind: {name: condition(t, name, args.images, args.seed, Path(workdir))
                           for name in CONDITIONS} for t in targets}
     report = {"benchmark": "bench_images", "images": args.images, "seed": args.seed,
-              "targets": {"charuco": SPEC,
+              "targets": {"charuco": SPEC, "circle": CIRCLE,
                           "image": "image:poster.png,width_mm=240 (texture(400, 300, seed))"},
               "camera": {"width": CAMERA.width, "height": CAMERA.height, "K": CAMERA.matrix.ravel().tolist(),
                          "D": CAMERA.distortion.tolist()},
