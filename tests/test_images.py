@@ -300,6 +300,7 @@ def test_images_of_a_board_on_a_simulated_arm_give_the_pixels_the_camera_instrum
     The camera instrument, at the true arm, the true camera pose and the corners' true offsets in
     the tool frame, predicts the detected pixels to the detector's accuracy."""
     from identification.error_model import ErrorModel
+    from identification.images.render import poses_on_arm
     from identification.measurements import CameraMeasurement
     from identification.simulation import look_at, random_errors
     from ta40_pin import load_ta40
@@ -314,9 +315,7 @@ def test_images_of_a_board_on_a_simulated_arm_give_the_pixels_the_camera_instrum
     rotation_tb = flange0[:3, :3].T @ camera.rotation.T  # the board faces the camera at q0
     translation_tb = -rotation_tb @ CENTRE_MM + np.array([0.0, 0.0, 80.0])
     q = q0 + rng.uniform(-0.12, 0.12, (6, 6))
-    flanges = em.placements(true_x, q)
-    poses = [Registration(camera.rotation @ f[:3, :3] @ rotation_tb,
-                          camera.apply(f[:3, :3] @ translation_tb + f[:3, 3])) for f in flanges]
+    poses = poses_on_arm(em, true_x, q, camera, Registration(rotation_tb, translation_tb))
     rendered = [render_target(target, CAMERA, pose, RenderOptions(noise=2.0, seed=i))
                 for i, pose in enumerate(poses)]
     write_image_set(tmp_path / "set", target, CAMERA, rendered, poses, q)
@@ -411,6 +410,32 @@ def test_a_circle_target_writes_one_point_and_its_ellipse(tmp_path):
     assert record["rejected"][0]["image"] == "image_0002.png"
     with pytest.raises(ParameterError, match="key 'diameter_mm' is missing"):
         parse_target_spec("circle:")
+
+
+def test_the_detect_command_registers_without_numpy_and_writes_the_directory(image_set, tmp_path, capsys):
+    """identification.images.command: what ``ta40-calib detect`` runs (hooked into the command line
+    by ``register(sub)``); building its parser loads neither numpy nor OpenCV."""
+    import argparse
+    import subprocess
+    import sys
+
+    code = ("import argparse, sys; from identification.images import command; "
+            "command.register(argparse.ArgumentParser().add_subparsers()); "
+            "print('numpy' in sys.modules, 'cv2' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True).stdout.split() == ["False", "False"]
+    from identification.images import command
+
+    parser = argparse.ArgumentParser()
+    command.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["detect", str(image_set[0] / "images.csv"), "--target", SPEC, "--out",
+                              str(tmp_path / "det"), "--workers", "1"])
+    assert args.run(args) == 0
+    out = capsys.readouterr().out  # 3 x 24 corners and 12 of the board partly outside
+    assert "5 images (960 x 600 px), 84 points found (24 per image), 1 image(s) skipped" in out
+    assert (tmp_path / "det" / "pixels.csv").is_file() and (tmp_path / "det" / "target.json").is_file()
+    with pytest.raises(SystemExit):
+        parser.parse_args(["detect", "x.csv", "--target", SPEC, "--out", "d", "--workers", "0"])
 
 
 def test_a_camera_file_of_blank_rows_only_is_refused(tmp_path):

@@ -24,6 +24,7 @@ import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +33,10 @@ from ..estimation import Registration
 from ..measurements.camera import MIN_DEPTH_MM, CameraIntrinsics, in_view, project
 from .targets import CircleTarget, ImageTarget, Target
 
-__all__ = ["RenderOptions", "Rendered", "render_target", "texture", "write_image_set"]
+if TYPE_CHECKING:
+    from ..error_model import ErrorModel
+
+__all__ = ["RenderOptions", "Rendered", "poses_on_arm", "render_target", "texture", "write_image_set"]
 
 Array = NDArray[np.float64]
 
@@ -190,6 +194,17 @@ def true_corners(target: Target, intrinsics: CameraIntrinsics, pose: Registratio
     pixels = project(points, intrinsics)[0]
     pixels[~in_view(points, pixels, intrinsics) | (points[:, 2] < MIN_DEPTH_MM)] = np.nan
     return pixels
+
+
+def poses_on_arm(em: ErrorModel, x: Array, q_rad: Array, camera: Registration,
+                 target_in_tool: Registration) -> list[Registration]:
+    """Camera <- target at each configuration of ``q_rad`` (N, n), for a target fixed on the tool
+    (``target_in_tool``: tool <- target) of the arm ``em`` with errors ``x``, seen by a camera fixed
+    in the cell (``camera``: camera <- base, as :func:`identification.simulation.look_at`)."""
+    tools = em.placements(x, np.atleast_2d(q_rad))
+    return [Registration(camera.rotation @ tool[:3, :3] @ target_in_tool.rotation,
+                         camera.apply(tool[:3, :3] @ target_in_tool.translation_mm + tool[:3, 3]))
+            for tool in tools]
 
 
 def texture(width: int = 400, height: int = 300, seed: int = 0) -> NDArray[np.uint8]:
