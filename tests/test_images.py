@@ -191,6 +191,19 @@ def test_input_images_are_never_modified_and_an_output_is_not_replaced_without_f
         detect_images(source / "images.csv", SPEC, source, workers=1, force=True)
 
 
+def test_rendered_and_detected_directories_are_outputs_the_policy_recognises(image_set, detected, tmp_path):
+    from identification.outputs import OUTPUT_KINDS, recognise_output
+
+    assert recognise_output(image_set[0]) is OUTPUT_KINDS["render"]
+    assert recognise_output(detected[1]) is OUTPUT_KINDS["detect"]
+    shutil.copytree(image_set[0], tmp_path / "set")
+    (tmp_path / "set" / "notes.txt").write_text("mine")
+    assert recognise_output(tmp_path / "set") is None  # a file detect did not write: never replaced
+    truth = json.loads((image_set[0] / "render.json").read_text())
+    assert truth["target"] == SPEC and len(truth["images"]) == 5 and truth["camera"]["width"] == 960
+    np.testing.assert_allclose(np.array(truth["images"][0]["corners_px"]), image_set[1][0].corners_px)
+
+
 def _csv_with(image_set, tmp_path, third: str) -> str:
     shutil.copytree(image_set[0], tmp_path / "set")
     rows = (tmp_path / "set" / "images.csv").read_text().splitlines()
@@ -293,13 +306,17 @@ def test_pixels_csv_is_a_camera_file_whose_skipped_rows_are_left_out(detected):
     assert model.count == 24
 
 
-def test_images_of_a_board_on_a_simulated_arm_give_the_pixels_the_camera_instrument_predicts(target,
-                                                                                              tmp_path):
+def test_images_of_a_board_on_a_simulated_arm_calibrate_the_arm_to_the_detectors_noise(target, tmp_path):
     """A board on the TA-40's flange (its pose fixed in the tool frame), a camera fixed in the cell
-    1.2 m away; joints -> the true arm's flange (with errors) -> board pose in the camera -> image.
-    The camera instrument, at the true arm, the true camera pose and the corners' true offsets in
-    the tool frame, predicts the detected pixels to the detector's accuracy."""
+    1.2 m away (800 x 500 px, f = 1000 px, distorting); joints -> the true arm's flange (with
+    errors) -> board pose in the camera -> image -> detect -> pixels.csv. The camera instrument,
+    at the true arm, camera pose and corner offsets in the tool frame, predicts the detected
+    pixels to the detector's accuracy; started from the robot-world/hand-eye solution
+    (identification.images.handeye, the nominal arm) its fit converges there: measured 0.077 px
+    per coordinate (noise scale 0.77 of the 0.1 px stated)."""
     from identification.error_model import ErrorModel
+    from identification.estimation import fit_data
+    from identification.images.handeye import board_on_tool
     from identification.images.render import poses_on_arm
     from identification.measurements import CameraMeasurement
     from identification.simulation import look_at, random_errors
@@ -308,26 +325,42 @@ def test_images_of_a_board_on_a_simulated_arm_give_the_pixels_the_camera_instrum
     em = ErrorModel(load_ta40())
     rng = np.random.default_rng(0)
     true_x = random_errors(em, rng, 1.0, 0.2)
+    camera_info = CameraIntrinsics(np.array([[1000.0, 0.0, 400.0], [0.0, 1000.0, 250.0], [0.0, 0.0, 1.0]]),
+                                   CAMERA.distortion, 800, 500)
     q0 = np.array([0.3, -0.6, 0.9, 0.2, 0.5, 0.1])
     flange0 = em.placements(true_x, q0[None])[0]
     direction = np.array([0.6, 0.6, 0.52]) / np.linalg.norm([0.6, 0.6, 0.52])
     camera = look_at(flange0[:3, 3] + 1200.0 * direction, flange0[:3, 3])
     rotation_tb = flange0[:3, :3].T @ camera.rotation.T  # the board faces the camera at q0
-    translation_tb = -rotation_tb @ CENTRE_MM + np.array([0.0, 0.0, 80.0])
-    q = q0 + rng.uniform(-0.12, 0.12, (6, 6))
-    poses = poses_on_arm(em, true_x, q, camera, Registration(rotation_tb, translation_tb))
-    rendered = [render_target(target, CAMERA, pose, RenderOptions(noise=2.0, seed=i))
+    board_in_tool = Registration(rotation_tb, -rotation_tb @ CENTRE_MM + np.array([0.0, 0.0, 80.0]))
+    q = q0 + rng.uniform(-0.2, 0.2, (24, 6))
+    poses = poses_on_arm(em, true_x, q, camera, board_in_tool)
+    rendered = [render_target(target, camera_info, pose, RenderOptions(noise=2.0, seed=i))
                 for i, pose in enumerate(poses)]
-    write_image_set(tmp_path / "set", target, CAMERA, rendered, poses, q)
+    write_image_set(tmp_path / "set", target, camera_info, rendered, poses, q)
     detect_images(tmp_path / "set" / "images.csv", SPEC, tmp_path / "det", workers=1)
     data = read_measurements(tmp_path / "det" / "pixels.csv", 6)
-    np.testing.assert_allclose(data.q_rad, q)
-    offsets_tool_mm = target.points_mm() @ rotation_tb.T + translation_tb  # each corner in the tool frame
-    model = CameraMeasurement.for_data(em, data, intrinsics=CAMERA, design_offsets_mm=offsets_tool_mm)
-    residual = model.linearize(em, true_x, offsets_tool_mm.ravel(), camera, data).residual
+    assert len(data) >= 20 and np.isfinite(data.readings).mean() > 0.9
+    record = json.loads((tmp_path / "det" / "target.json").read_text())
+    points = np.array([p["xyz_mm"] for p in record["points"]])
+    true_offsets = board_in_tool.apply(points)  # each corner in the tool frame
+    model = CameraMeasurement.for_data(em, data, intrinsics=camera_info, design_offsets_mm=true_offsets)
+    residual = model.linearize(em, true_x, true_offsets.ravel(), camera, data).residual
     seen = np.isfinite(data.readings)
-    assert seen.mean() > 0.9
-    assert np.sqrt(np.mean(residual[seen] ** 2) * 2) < 0.15  # px per corner
+    assert np.sqrt(np.mean(residual[seen] ** 2)) < 0.12  # px per coordinate
+
+    start = board_on_tool(em, data.q_rad, data.readings, points, camera_info)
+    assert start.views == len(data)
+
+    class FromHandEye(CameraMeasurement):
+        def register(self, em, data):
+            return start.camera
+
+        def initial_instrument(self, em, data, registration):
+            return start.offsets_mm(points).ravel()
+
+    result, _ = fit_data(em, data, FromHandEye(camera_info, 24, 0.1, start.offsets_mm(points)))
+    assert result.converged and 0.5 < result.noise_scale < 1.2
 
 
 @pytest.fixture(scope="module")
