@@ -227,6 +227,13 @@ def _detect_file(path: str, target: Target) -> Detection | None:
     return None if image is None else detect_target(np.asarray(image, np.uint8), target)
 
 
+def _one_thread() -> None:
+    """A worker's OpenCV runs one thread: the pool is the parallelism (no oversubscription)."""
+    import cv2
+
+    cv2.setNumThreads(1)
+
+
 def _detect_all(table: ImageTable, target: Target, workers: int) -> list[Detection | None]:
     """Every image's detection, in order, in ``workers`` processes; a line per tenth done."""
     from ..workers import process_pool
@@ -242,7 +249,7 @@ def _detect_all(table: ImageTable, target: Target, workers: int) -> list[Detecti
         return out
     chunk = max(1, min(32, n // (4 * workers)))
     results: list[Detection | None] = []
-    with process_pool(workers) as pool:
+    with process_pool(workers, _one_thread) as pool:
         for i, detection in enumerate(pool.map(_detect_file, paths, [target] * n, chunksize=chunk)):
             results.append(detection)
             if (i + 1) % max(1, n // 10) == 0:
