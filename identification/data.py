@@ -279,14 +279,10 @@ def read_measurements(
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
     values = _cells(path, names, rows[1:], n, _optional_groups(kind, names[n:]), blank_rows=kind == "camera")
-    lines = tuple(number for number, _ in rows[1:])
-    if kind == "camera":  # an image in which no target was found
-        pixels = slice(n, len(names) - (names[-1] == PAYLOAD_COLUMN))
-        values, lines = _without_blank_rows(path, values, lines, pixels)
+    values, lines = _without_blank_rows(path, kind, names, values, tuple(number for number, _ in rows[1:]), n)
     payload = None
     if names[-1] == PAYLOAD_COLUMN:
-        payload = values[:, -1]
-        values = values[:, :-1]
+        payload, values = values[:, -1], values[:, :-1]
         negative = np.flatnonzero(payload < 0)
         if negative.size:
             i = int(negative[0])
@@ -393,11 +389,14 @@ def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empt
                             "empty", line=line)
 
 
-def _without_blank_rows(path: Path, values: np.ndarray, lines: tuple[int, ...],
-                        pixels: slice) -> tuple[np.ndarray, tuple[int, ...]]:
+def _without_blank_rows(path: Path, kind: str, names: list[str], values: np.ndarray, lines: tuple[int, ...],
+                        n: int) -> tuple[np.ndarray, tuple[int, ...]]:
     """A camera file's rows without the ones whose every pixel cell is empty (an image in which
     ``detect`` found no target keeps its row): they hold no reading. A file of such rows only
-    is refused."""
+    is refused. Other kinds' rows as they are."""
+    if kind != "camera":
+        return values, lines
+    pixels = slice(n, len(names) - (names[-1] == PAYLOAD_COLUMN))
     blank = np.isnan(values[:, pixels]).all(axis=1)
     if blank.all():
         raise DataFileError(path, "no data row holds a pixel: every cell after the joints is empty")
