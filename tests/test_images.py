@@ -166,6 +166,20 @@ def test_target_json_holds_the_board_geometry_image_size_and_the_report(detected
                                    "reason": "no point of the target found"}]
 
 
+def test_target_json_is_read_back_for_calibrate_and_a_bad_one_is_named(detected, target, tmp_path):
+    from identification.images import read_target_file
+
+    _, out = detected
+    read = read_target_file(out / "target.json")
+    assert list(read.ids) == list(range(24)) and (read.width, read.height) == (960, 600)
+    np.testing.assert_array_equal(read.points_mm, target.points_mm())
+    (tmp_path / "bad.json").write_text('{"points": [{"id": 0}], "image_size": {"width": 1, "height": 1}}')
+    with pytest.raises(CalibrationError, match=re.escape("bad.json: not a target.json written by detect")):
+        read_target_file(tmp_path / "bad.json")
+    with pytest.raises(CalibrationError, match="no such file"):
+        read_target_file(tmp_path / "none.json")
+
+
 def test_rows_follow_the_csv_order_and_workers_give_the_serial_result(image_set, detected, tmp_path):
     source, _ = image_set
     rows = (source / "images.csv").read_text().splitlines()

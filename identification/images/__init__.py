@@ -13,12 +13,12 @@ import importlib
 from typing import Any
 
 __all__ = ["CharucoTarget", "CircleTarget", "DetectionResult", "ImageTarget", "RenderOptions", "Rendered",
-           "Target", "TargetMismatchError", "detect_charuco", "detect_images", "detect_target",
-           "parse_target_spec", "render_target", "write_image_set"]
+           "Target", "TargetFile", "TargetMismatchError", "detect_charuco", "detect_images", "detect_target",
+           "parse_target_spec", "read_target_file", "render_target", "write_image_set"]
 
 _HOME = {
     "CharucoTarget": "targets", "CircleTarget": "targets", "ImageTarget": "targets", "Target": "targets",
-    "parse_target_spec": "targets",
+    "parse_target_spec": "targets", "TargetFile": "targets", "read_target_file": "targets",
     "DetectionResult": "detect", "TargetMismatchError": "detect", "detect_charuco": "detect",
     "detect_images": "detect", "detect_target": "detect",
     "RenderOptions": "render", "Rendered": "render", "render_target": "render", "write_image_set": "render",

@@ -36,7 +36,8 @@ from ta40_pin.errors import ParameterError
 if TYPE_CHECKING:
     import cv2
 
-__all__ = ["CharucoTarget", "CircleTarget", "ImageTarget", "Target", "parse_target_spec"]
+__all__ = ["CharucoTarget", "CircleTarget", "ImageTarget", "Target", "TargetFile", "parse_target_spec",
+           "read_target_file"]
 
 Array = NDArray[np.float64]
 
@@ -289,3 +290,44 @@ def parse_target_spec(spec: str) -> Target:
                              f"(e.g. {' or '.join(EXAMPLES.values())})")
     target: Target = parsers[kind.strip().lower()](body)
     return target
+
+
+@dataclass(frozen=True)
+class TargetFile:
+    """target.json as ``detect`` writes it: the points in the order of pixels.csv's u_k, v_k."""
+
+    source: str
+    ids: NDArray[np.intp]
+    points_mm: Array
+    """(K, 3) in the target's frame."""
+    width: int
+    height: int
+    spec: str
+
+
+def read_target_file(path: str | Path) -> TargetFile:
+    """``detect``'s target.json (``points``: ``[{"id", "xyz_mm"}, ...]``, ``image_size``): what
+    ``calibrate --target`` reads; a missing or malformed key is one error naming the file."""
+    import json
+
+    from ta40_pin.errors import CalibrationError
+
+    path = Path(path)
+    try:
+        content = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise CalibrationError(f"{path}: no such file") from None
+    except (OSError, UnicodeDecodeError, ValueError) as err:
+        raise CalibrationError(f"{path}: not a target.json ({err.__class__.__name__})") from None
+    try:
+        points = content["points"]
+        ids = np.array([int(p["id"]) for p in points], np.intp)
+        xyz = np.array([[float(v) for v in p["xyz_mm"]] for p in points], np.float64).reshape(len(points), 3)
+        size = content["image_size"]
+        width, height = int(size["width"]), int(size["height"])
+    except (KeyError, TypeError, ValueError) as err:
+        raise CalibrationError(f"{path}: not a target.json written by detect (points with id and xyz_mm, "
+                               f"image_size with width and height): {err.__class__.__name__} {err}") from None
+    if not len(ids) or not np.isfinite(xyz).all() or len(set(ids.tolist())) != len(ids):
+        raise CalibrationError(f"{path}: it needs at least one point, with distinct ids and finite xyz_mm")
+    return TargetFile(str(path), ids, xyz, width, height, str(content.get("target", "")))
