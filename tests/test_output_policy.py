@@ -170,8 +170,8 @@ def test_every_one_file_output_command_has_force():
         options = {o for a in parser._actions for o in a.option_strings}
         if "--out" in options:
             assert "--force" in options, name
-    # import-bag needs a bag: tests/test_bags.py holds it to the same policy
-    assert set(FILE_WRITERS) | {"calibrate", "simulate", "demo", "export-ros", "import-bag"} == {
+    # import-bag and detect need a bag, images: tests/test_bags.py and test_images.py hold them to it
+    assert set(FILE_WRITERS) | {"calibrate", "simulate", "demo", "export-ros", "import-bag", "detect"} == {
         n for n, p in sub.choices.items() if "--out" in {o for a in p._actions for o in a.option_strings}}
 
 

@@ -29,6 +29,7 @@ from . import (
     calibrate,
     compensate,
     demo,
+    detect,
     export_dh,
     export_ros,
     history,
@@ -49,7 +50,7 @@ from . import (
 __all__ = ["main", "COMMANDS", "READS_CALIBRATION"]
 
 COMMANDS = (verify, simulate, calibrate, validate, demo, parameters, axes, report, view, make_urdf, export_dh,
-            compensate, plan, accuracy, rehearse, iso9283, predict, import_bag, history, export_ros)
+            compensate, plan, accuracy, rehearse, iso9283, predict, detect, import_bag, history, export_ros)
 """The command modules, in ``--help`` order: a new command is a module and a line here."""
 
 
