@@ -377,6 +377,118 @@ def bench_threads(repeats: int) -> dict:
     return out
 
 
+# ---- (e), (f) issue 22: paired with the bare import, and the scaling in N -----------------
+BASELINE_IMPORT = 'python -c "import pinocchio, numpy"'
+TARGET_RATIO = {"auto": 2.0, "geometric": 1.6}
+"""Issue 22: calibrate 1,000 poses within these multiples of the bare import."""
+
+
+def run_measured(cmd: list[str], cwd: Path) -> tuple[float, float]:
+    """(wall s, peak RSS MB) of one process (``os.wait4``: that process alone)."""
+    start = time.perf_counter()
+    proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    _, status, usage = os.wait4(proc.pid, 0)
+    wall = time.perf_counter() - start
+    stderr = proc.stderr.read().decode() if proc.stderr else ""
+    if os.waitstatus_to_exitcode(status) != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed:\n{stderr}")
+    return wall, usage.ru_maxrss / 1024  # Linux: kB
+
+
+def _calibrate_cmd(python: str, data: Path, out: Path, model: str) -> list[str]:
+    return [python, "-m", "identification.cli", "calibrate", str(data), "--out", str(out),
+            "--model", model, "--force"]
+
+
+def bench_paired(python: str, tmp: Path, n_poses: int, repeats: int) -> dict:
+    """``calibrate`` of ``n_poses`` poses, default and geometric, each run right after the
+    bare import (median of ``repeats`` pairs, and the median of the ratios)."""
+    data = _simulated(python, tmp, n_poses)
+    baseline = [python, "-c", "import pinocchio, numpy"]
+    out: dict = {"n_poses": n_poses, "repeats": repeats, "baseline": BASELINE_IMPORT}
+    for model in ("auto", "geometric"):
+        cmd = _calibrate_cmd(python, data, tmp / f"paired_{model}", model)
+        run_measured(cmd, tmp)  # warm-up (bytecode, page cache)
+        pairs = [(run_measured(baseline, tmp)[0], run_measured(cmd, tmp)[0]) for _ in range(repeats)]
+        out[model] = {
+            "median_s": float(np.median([c for _, c in pairs])),
+            "median_baseline_s": float(np.median([b for b, _ in pairs])),
+            "median_ratio": float(np.median([c / b for b, c in pairs])),
+            "pairs_s": pairs,
+            "target_ratio": TARGET_RATIO[model],
+        }
+    return out
+
+
+def _simulated(python: str, tmp: Path, n_poses: int) -> Path:
+    """``ta40-calib simulate --poses n_poses`` (seed 0), made once per run."""
+    sim = tmp / f"sim_{n_poses}"
+    if not sim.exists():
+        run_process([python, "-m", "identification.cli", "simulate", "--out", str(sim), "--poses",
+                     str(n_poses), "--seed", "0"], tmp)
+    return sim / "calibration.csv"
+
+
+def bench_scaling(python: str, tmp: Path, sizes: list[int]) -> dict:
+    """One ``calibrate`` per size and model: wall time, peak RSS, and the log-log slope of
+    time against N (over all sizes, and between the two largest)."""
+    rows: dict = {"geometric": {}, "auto": {}}
+    for n in sizes:
+        data = _simulated(python, tmp, n)
+        for model in rows:
+            wall, peak = run_measured(_calibrate_cmd(python, data, tmp / f"scale_{model}", model), tmp)
+            rows[model][str(n)] = {"n_poses": n, "wall_s": wall, "peak_rss_mb": peak}
+    out: dict = {"sizes": sizes, "models": rows}
+    for model, by_n in rows.items():
+        n = np.log([r["n_poses"] for r in by_n.values()])
+        t = np.log([r["wall_s"] for r in by_n.values()])
+        if len(n) >= 2:
+            out[f"{model}_loglog_slope"] = float(np.polyfit(n, t, 1)[0])
+            out[f"{model}_loglog_slope_largest_two"] = float((t[-1] - t[-2]) / (n[-1] - n[-2]))
+    return out
+
+
+def run_issue22(args: argparse.Namespace, report: dict) -> None:
+    """(e) and (f) into ``report``, in a temporary directory of their own. The timed
+    processes write bytecode (``PYTHONDONTWRITEBYTECODE`` unset), as an installed package has."""
+    tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-issue22-"))
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
+    try:
+        report["paired"] = bench_paired(sys.executable, tmp, 1000, args.paired_repeats)
+        if args.scaling_sizes:
+            report["scaling"] = bench_scaling(sys.executable, tmp, sorted(args.scaling_sizes))
+    finally:
+        if not args.keep:
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def format_issue22(report: dict) -> list[str]:
+    lines = []
+    if "paired" in report:
+        p = report["paired"]
+        lines += ["", f"(e) calibrate {p['n_poses']} TA-40 poses, each run paired with "
+                      f"{p['baseline']}, median of {p['repeats']}",
+                  f"{'model':<10} {'calibrate s':>11} {'import s':>9} {'ratio':>6} {'target':>7}"]
+        for model in ("auto", "geometric"):
+            r = p[model]
+            met = "met" if r["median_ratio"] <= r["target_ratio"] else "MISSED"
+            lines.append(f"{model:<10} {r['median_s']:11.3f} {r['median_baseline_s']:9.3f} "
+                         f"{r['median_ratio']:6.2f} {r['target_ratio']:6.1f}x {met}")
+    if "scaling" in report:
+        s = report["scaling"]
+        lines += ["", "(f) calibrate, one process per size: wall s / peak RSS MB",
+                  f"{'poses':>8} {'geometric s':>12} {'MB':>7} {'auto s':>8} {'MB':>7}"]
+        for n in s["sizes"]:
+            g, a = s["models"]["geometric"][str(n)], s["models"]["auto"][str(n)]
+            lines.append(f"{n:>8} {g['wall_s']:12.3f} {g['peak_rss_mb']:7.0f} {a['wall_s']:8.3f} "
+                         f"{a['peak_rss_mb']:7.0f}")
+        for model in ("geometric", "auto"):
+            if f"{model}_loglog_slope" in s:
+                lines.append(f"log-log slope of time against N, {model}: {s[f'{model}_loglog_slope']:.2f} "
+                             f"(two largest sizes: {s[f'{model}_loglog_slope_largest_two']:.2f})")
+    return lines
+
+
 # ---- report -----------------------------------------------------------------------------
 def _source_state() -> dict:
     """Which code was timed: HEAD (read-only git query) and a hash of the solver's files."""
@@ -394,12 +506,12 @@ def _source_state() -> dict:
 
 
 def format_table(report: dict) -> str:
-    a = report["jacobian"]
-    lines = [
-        f"(a) identification Jacobian, TA-40 at zero errors: N = {a['n_configurations']}, "
-        f"best of {a['repeats']}",
-        f"{'method':<44} {'us/pose':>8} {'x Jac':>7} {'x FK+Jac':>9}",
-    ]
+    lines = []
+    a = report.get("jacobian", {"n_configurations": 0, "repeats": 0, "results": {}})
+    if a["results"]:
+        lines += [f"(a) identification Jacobian, TA-40 at zero errors: N = {a['n_configurations']}, "
+                  f"best of {a['repeats']}",
+                  f"{'method':<44} {'us/pose':>8} {'x Jac':>7} {'x FK+Jac':>9}"]
     for r in a["results"].values():
         lines.append(f"{r['label']:<44} {r['us_per_pose']:8.2f} {r['ratio_to_bare_jacobian']:7.2f} "
                      f"{r['ratio_to_bare_fk_jacobian']:9.2f}")
@@ -458,7 +570,7 @@ def format_table(report: dict) -> str:
         lines.append(f"target: the API with default threads as fast as the CLI with every core busy: "
                      f"{'met' if ratio < 1.2 else 'MISSED'} ({ratio:.2f}x; before the scope "
                      f"{t['every_core_busy']['unscoped']['ratio_to_cli']:.2f}x)")
-    return "\n".join(lines)
+    return "\n".join(lines + format_issue22(report))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -477,6 +589,12 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--skip-processes", action="store_true", help="skip parts (b) and (c)")
     parser.add_argument("--skip-real", action="store_true", help="skip part (c)")
     parser.add_argument("--skip-threads", action="store_true", help="skip part (d)")
+    parser.add_argument("--paired-repeats", type=positive_int, default=5,
+                        help="pairs (bare import, calibrate) in (e); the median is reported (default 5)")
+    parser.add_argument("--scaling-sizes", type=positive_int, nargs="*", default=[1000, 10_000, 100_000],
+                        help="poses of the scaling table (f) (default 1000 10000 100000; none skips it)")
+    parser.add_argument("--only-issue22", action="store_true",
+                        help="run (e) and (f) only: skip (a) to (d)")
     parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
     parser.add_argument("--json-out", type=Path, metavar="PATH",
                         help="also write the JSON object to PATH")
@@ -501,9 +619,10 @@ def main(argv: list[str] | None = None) -> int:
             "ur5_calibrate_s": TARGET_UR5_S,
             "ur5_heldout_rms_mm": TARGET_UR5_RMS_MM,
         },
-        "jacobian": bench_jacobian(args.n, args.jacobian_repeats, args.seed),
     }
-    if not args.skip_processes:
+    if not args.only_issue22:
+        report["jacobian"] = bench_jacobian(args.n, args.jacobian_repeats, args.seed)
+    if not args.skip_processes and not args.only_issue22:
         if not Path(args.cli).exists():
             parser.error(f"{args.cli} not found: pass the ta40-calib executable with --cli")
         tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-speed-"))
@@ -518,8 +637,9 @@ def main(argv: list[str] | None = None) -> int:
         finally:
             if not args.keep:
                 shutil.rmtree(tmp, ignore_errors=True)
-    if not args.skip_threads:
+    if not args.skip_threads and not args.only_issue22:
         report["threads"] = bench_threads(args.repeats)
+    run_issue22(args, report)
     emit(report, format_table(report), args.json_out)
     return 0
 

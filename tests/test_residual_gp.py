@@ -60,6 +60,40 @@ def test_the_stored_gp_predicts_as_scikit_learn_does():
     assert np.abs(gp.mean_mm(q_new)[:, :1] - 0.1 * np.sin(3 * q_new[:, :1])).mean() < 0.05
 
 
+@pytest.mark.parametrize(("n", "n_joints", "noise_std_mm"), [(120, 6, None), (400, 6, None), (60, 1, None),
+                                                          (150, 3, 0.01)])
+def test_the_hyperparameters_are_scikit_learns_to_the_last_bit(n, n_joints, noise_std_mm):
+    """The numpy marginal-likelihood fit (no scikit-learn import, issue 22) gives the
+    hyperparameters of scikit-learn's GaussianProcessRegressor exactly: same start, bounds,
+    kernel gradients and L-BFGS-B call (the 1-joint kernel is scikit-learn's isotropic one)."""
+    import warnings
+
+    from sklearn.exceptions import ConvergenceWarning
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+
+    from identification.models import residual_gp as G
+
+    q, r = _smooth_residual(n, n)
+    q = q[:, :n_joints]
+    sample = G._sample(n, G.ML_MAX_ROWS, np.random.default_rng(7))
+    variance = float(np.mean(r * r))
+    start = np.clip(np.ptp(q, axis=0) / 5.0, 0.05, 10.0)
+    white = (WhiteKernel(variance / 2, (variance * 1e-6, variance * 10)) if noise_std_mm is None
+             else WhiteKernel(noise_std_mm**2, "fixed"))
+    kernel = ConstantKernel(variance / 2, (variance * 1e-4, variance * 1e2)) * Matern(
+        start, G.LENGTH_BOUNDS_RAD, nu=2.5) + white
+    reference = GaussianProcessRegressor(kernel, alpha=G.JITTER_MM2, optimizer=G._lbfgs)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=ConvergenceWarning)
+        fitted = reference.fit(q[sample], r[sample]).kernel_
+    expected = (float(fitted.k1.k1.constant_value), np.atleast_1d(fitted.k1.k2.length_scale).astype(float),
+                float(fitted.k2.noise_level))
+    found = G._maximum_likelihood(q[sample], r[sample], q, r, noise_std_mm)
+    assert (found[0], found[2]) == (expected[0], expected[2])
+    assert np.array_equal(found[1], expected[1])
+
+
 def test_a_gp_with_a_tiny_noise_reproduces_its_data():
     q, r = _smooth_residual(80, 2)
     gp = fit_residual_gp(q, r, noise_std_mm=1e-5)

@@ -10,7 +10,8 @@ noise (Rasmussen & Williams 2006, eq. 4.17 and 5.1):
 
 The length scales l_i (rad) say which joints carry the residual (a joint with l_i of
 100 rad does not). s, n and l are chosen by maximum marginal likelihood (scikit-learn's
-``GaussianProcessRegressor``, L-BFGS-B from a fixed start, on a seeded sample of at
+``GaussianProcessRegressor``'s arithmetic in numpy and scipy, without importing it: 1 s;
+L-BFGS-B from a fixed start, on a seeded sample of at
 most :data:`ML_MAX_ROWS` rows: the optimisation is O(N^3) per step).
 
 With K the kernel matrix of the N training poses Q and R their residuals (N, 3), the
@@ -27,7 +28,6 @@ the training poses to s^2 far from them: the GP says where it has no data.
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -140,7 +140,9 @@ def fit_residual_gp(q_rad: Array, residual_mm: Array, seed: int = 0,
     ``seed``), started at a fifth of each joint's range in the data; ``noise_std_mm`` fixes
     the noise instead of fitting it. The GP then conditions on at most
     :data:`GP_MAX_ROWS` rows."""
-    import sklearn.gaussian_process  # noqa: F401  its libraries loaded before the BLAS limit of _fit
+    import scipy.linalg  # noqa: F401  loaded before the BLAS limit of _fit
+    import scipy.optimize  # noqa: F401
+    import scipy.spatial.distance  # noqa: F401
 
     return _fit(np.asarray(q_rad, float), np.asarray(residual_mm, float), seed, noise_std_mm)
 
@@ -148,24 +150,15 @@ def fit_residual_gp(q_rad: Array, residual_mm: Array, seed: int = 0,
 @single_blas_thread
 def _fit(q: Array, r: Array, seed: int, noise_std_mm: float | None) -> ResidualGP:
     """:func:`fit_residual_gp` with one BLAS thread: the calibration's limit holds only for
-    the libraries loaded before it began, and scikit-learn's first import loads more
-    (a 150 x 150 Cholesky then took 32 ms instead of 0.3 ms on two busy cores)."""
-    from sklearn.exceptions import ConvergenceWarning
-    from sklearn.gaussian_process import GaussianProcessRegressor
+    the libraries loaded before it began (a first import of scipy's may load more)."""
+    from scipy.linalg import cho_solve
 
     rng = np.random.default_rng(seed)
     sample = _sample(len(q), ML_MAX_ROWS, rng)
-    regressor = GaussianProcessRegressor(_kernel(q, r, noise_std_mm), alpha=JITTER_MM2, optimizer=_lbfgs,
-                                         copy_X_train=False)
-    with warnings.catch_warnings():  # a length scale at its 100 rad bound: a joint without effect
-        warnings.filterwarnings("ignore", category=ConvergenceWarning)
-        regressor.fit(q[sample], r[sample])
-    signal_var, length_scales, noise_var = _hyperparameters(regressor.kernel_)
+    signal_var, length_scales, noise_var = _maximum_likelihood(q[sample], r[sample], q, r, noise_std_mm)
     rows = _sample(len(q), GP_MAX_ROWS, rng)
     gp = ResidualGP(q[rows], length_scales, float(np.sqrt(signal_var)), float(np.sqrt(noise_var)),
                     np.zeros((len(rows), 3)))
-    from scipy.linalg import cho_solve
-
     alpha = cho_solve((gp._cholesky, True), r[rows])
     return ResidualGP(gp.inputs_rad, length_scales, gp.signal_std_mm, gp.noise_std_mm, alpha)
 
@@ -174,26 +167,83 @@ def _sample(n: int, most: int, rng: np.random.Generator) -> NDArray[np.intp]:
     return np.arange(n) if n <= most else np.sort(rng.choice(n, most, replace=False))
 
 
-def _kernel(q: Array, r: Array, noise_std_mm: float | None) -> Any:
-    from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
+def _maximum_likelihood(x: Array, y: Array, q: Array, r: Array,
+                        noise_std_mm: float | None) -> tuple[float, Array, float]:
+    """(s^2 mm^2, l (n,) rad, n^2 mm^2) maximising the log marginal likelihood of the rows
+    ``x``, ``y`` (R&W eq. 5.8 and 5.9), started and bounded from all rows ``q``, ``r``.
 
+    This is scikit-learn's ``GaussianProcessRegressor(C * Matern(nu=2.5) + White)`` fit,
+    operation for operation (the same theta = log hyperparameters, bounds, kernel
+    gradients and L-BFGS-B call, so the same hyperparameters to the last bit; tested
+    against it), without importing scikit-learn (about 1 s)."""
     variance = float(np.mean(r * r)) or 1e-6
     start = np.clip(np.ptp(q, axis=0) / 5.0, 0.05, 10.0)
-    noise = (WhiteKernel(variance / 2, (variance * 1e-6, variance * 10)) if noise_std_mm is None
-             else WhiteKernel(noise_std_mm**2, "fixed"))
-    return (ConstantKernel(variance / 2, (variance * 1e-4, variance * 1e2))
-            * Matern(start, LENGTH_BOUNDS_RAD, nu=2.5) + noise)
+    theta = [np.log(variance / 2), *np.log(start)]
+    bounds = [(variance * 1e-4, variance * 1e2)] + [LENGTH_BOUNDS_RAD] * len(start)
+    if noise_std_mm is None:
+        theta.append(np.log(variance / 2))
+        bounds.append((variance * 1e-6, variance * 10))
+    fixed_noise = None if noise_std_mm is None else noise_std_mm**2
+    found, _ = _lbfgs(lambda t: _negative_log_likelihood(t, x, y, fixed_noise), np.array(theta),
+                      np.log(np.vstack(bounds)))
+    params = np.exp(found)
+    noise_var = params[-1] if fixed_noise is None else fixed_noise
+    return float(params[0]), params[1:1 + x.shape[1]].astype(float), float(noise_var)
 
 
-def _hyperparameters(kernel: Any) -> tuple[float, Array, float]:
-    """(s^2 mm^2, l (n,) rad, n^2 mm^2) of a fitted ``C * Matern + White`` kernel."""
-    product, white = kernel.k1, kernel.k2
-    return float(product.k1.constant_value), np.atleast_1d(product.k2.length_scale).astype(float), \
-        float(white.noise_level)
+def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> tuple[Array, Array]:
+    """K (N, N) and dK/dtheta (N, N, len(theta)) of C * Matern(nu=2.5) + White at ``x``
+    (scikit-learn's ``Sum(Product(ConstantKernel, Matern), WhiteKernel)``)."""
+    from scipy.spatial.distance import pdist, squareform
+
+    n, d = x.shape
+    constant = np.exp(theta[0])
+    length_scale = np.squeeze(np.exp(theta[1:1 + d])).astype(float)
+    dists = pdist(x / length_scale, metric="euclidean")
+    k = dists * np.sqrt(5)
+    k = squareform((1.0 + k + k**2 / 3.0) * np.exp(-k))
+    np.fill_diagonal(k, 1)
+    if d > 1:
+        dd = (x[:, np.newaxis, :] - x[np.newaxis, :, :]) ** 2 / (length_scale**2)
+    else:
+        dd = squareform(dists**2)[:, :, np.newaxis]
+    tmp = np.sqrt(5 * dd.sum(-1))[..., np.newaxis]
+    k_gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
+    if d == 1:
+        k_gradient = k_gradient[:, :].sum(-1)[:, :, np.newaxis]
+    c = np.full((n, n), constant, dtype=np.array(constant).dtype)
+    c_gradient = np.full((n, n, 1), constant, dtype=np.array(constant).dtype)
+    product = c * k, np.dstack((c_gradient * k[:, :, np.newaxis], k_gradient * c[:, :, np.newaxis]))
+    noise = np.exp(theta[-1]) if fixed_noise is None else fixed_noise
+    white = noise * np.eye(n)
+    white_gradient = white[:, :, np.newaxis] if fixed_noise is None else np.empty((n, n, 0))
+    return product[0] + white, np.dstack((product[1], white_gradient))
+
+
+def _negative_log_likelihood(theta: Array, x: Array, y: Array, fixed_noise: float | None
+                             ) -> tuple[float, Array]:
+    """Minus the log marginal likelihood and its gradient in theta (scikit-learn's
+    ``log_marginal_likelihood(theta, eval_gradient=True)``, negated)."""
+    from scipy.linalg import cho_solve, cholesky
+
+    k, k_gradient = _kernel_with_gradient(theta, x, fixed_noise)
+    k[np.diag_indices_from(k)] += JITTER_MM2
+    try:
+        lower = cholesky(k, lower=True, check_finite=False)
+    except np.linalg.LinAlgError:
+        return np.inf, -np.zeros_like(theta)
+    alpha = cho_solve((lower, True), y, check_finite=False)
+    per_dim = -0.5 * np.einsum("ik,ik->k", y, alpha)
+    per_dim -= np.log(np.diag(lower)).sum()
+    per_dim -= k.shape[0] / 2 * np.log(2 * np.pi)
+    inner = np.einsum("ik,jk->ijk", alpha, alpha)
+    inner -= cho_solve((lower, True), np.eye(k.shape[0]), check_finite=False)[..., np.newaxis]
+    gradient = 0.5 * np.einsum("ijl,jik->kl", inner, k_gradient)
+    return -per_dim.sum(axis=-1), -gradient.sum(axis=-1)
 
 
 def _lbfgs(objective: Any, theta: Array, bounds: Array) -> tuple[Array, float]:
-    """scikit-learn's optimizer, with at most :data:`ML_MAX_ITERATIONS` iterations."""
+    """L-BFGS-B from ``theta`` within ``bounds``, at most :data:`ML_MAX_ITERATIONS` iterations."""
     from scipy.optimize import minimize
 
     found = minimize(objective, theta, method="L-BFGS-B", jac=True, bounds=bounds,

@@ -15,6 +15,7 @@ from __future__ import annotations
 import json
 import logging
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -191,10 +192,16 @@ class CalibrationRecord:
         """The texts of the files beside report.json whose hashes it records, by name, as
         :meth:`write` writes them."""
         files = {CALIBRATED_URDF: self.calibrated_urdf, NOMINAL_URDF: self.nominal_urdf,
-                 POSES_FILE: format_pose_table(self.poses)}
+                 POSES_FILE: self._poses_text}
         if self.model_json:
             files[MODEL_JSON] = self.model_json
         return files
+
+    @cached_property
+    def _poses_text(self) -> str:
+        """poses.csv's text, formatted once: report.json records its hash, then it is written
+        (formatting 100,000 rows takes about a second)."""
+        return format_pose_table(self.poses)
 
     def to_json(self) -> str:
         """The text of report.json (the per-pose table and the URDFs are its side files)."""

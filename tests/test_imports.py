@@ -1,0 +1,47 @@
+"""A command imports only what it uses (issue 22): ``calibrate`` of a tracker file loads no
+OpenCV (cameras), matplotlib or Jinja2 (the report), nor scikit-learn: the residual GP's
+marginal likelihood is numpy and scipy (scikit-learn's arithmetic, tested to the bit).
+Each run is a fresh interpreter: ``sys.modules`` after ``main``."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+UR5 = Path(__file__).resolve().parent.parent / "data" / "ur5_gts3800"
+HEAVY = ("cv2", "matplotlib", "jinja2", "sklearn")
+
+_CHILD = """
+import json, sys
+from identification.cli import main
+status = main(sys.argv[1:])
+print(json.dumps({"status": status, "loaded": sorted(m for m in %r if m in sys.modules)}))
+""" % (HEAVY,)
+
+
+def loaded_after(args: list[str]) -> list[str]:
+    """The :data:`HEAVY` packages in ``sys.modules`` after ``ta40-calib ARGS`` in a new process."""
+    proc = subprocess.run([sys.executable, "-c", _CHILD, *args], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["status"] == 0, proc.stderr
+    return list(result["loaded"])
+
+
+def test_a_geometric_calibration_of_a_tracker_file_imports_no_camera_report_or_gp_library(tmp_path):
+    args = ["calibrate", str(UR5 / "calib.csv"), "--urdf", str(UR5 / "robot.urdf"),
+            "--out", str(tmp_path / "out"), "--model", "geometric"]
+    assert loaded_after(args) == []
+
+
+@pytest.mark.slow
+def test_the_default_calibration_fits_its_residual_gp_without_scikit_learn(tmp_path):
+    """``auto`` cross-validates ``<chosen>+gp`` on the UR5's tracker file (and takes it):
+    the GP is fitted without importing scikit-learn (about 1 s), OpenCV, matplotlib or Jinja2."""
+    args = ["calibrate", str(UR5 / "calib.csv"), "--urdf", str(UR5 / "robot.urdf"),
+            "--out", str(tmp_path / "out")]
+    assert loaded_after(args) == []
