@@ -26,8 +26,8 @@ at once: log det(A + J_c^T J_c) = log det A + log det(I + J_c A^-1 J_c^T) and
 trace(W (A + J_c^T J_c)^-1) = trace(W A^-1) - trace((I + G_c)^-1 J_c A^-1 W A^-1 J_c^T),
 G_c = J_c A^-1 J_c^T; A^-1 follows by Woodbury, with no refactorisation (a fresh inverse
 every :data:`REFRESH` updates bounds round-off). ``o4`` and ``o5`` start from the D-optimal
-plan and exchange on the eigenvalues of each candidate set (a batched eigendecomposition
-per step).
+plan and exchange on the eigenvalues of each candidate set: a Schur-Horn upper bound of
+every candidate (matrix products) leaves an eigendecomposition for the few that can win.
 
 The predicted held-out error of a set is the Cramer-Rao RMS over a workspace sample V:
 sqrt(mean_v trace(J_v A^-1 J_v^T)) (mm), J_v the position rows at pose v.
@@ -259,6 +259,13 @@ def _exchange_det(d: Design, m: int, criterion: str, max_iterations: int) -> NDA
     return np.array(chosen)
 
 
+BOUND_SLACK = 1e-9
+"""Relative widening of the O4/O5 upper bound against round-off (its own is ~1e-15)."""
+FIRST_EXACT = 32
+"""Candidates of the largest bound whose criterion is computed first (the best among them
+sets the bar the rest's bounds must reach)."""
+
+
 def _spectral(criterion: str) -> Callable[[Array], Array]:
     """The criterion from the eigenvalues (K, p) of column-scaled information matrices."""
     def o4(lam: Array) -> Array:
@@ -276,6 +283,46 @@ def _scaled_eigenvalues(infos: Array) -> Array:
     return np.clip(lam, 1e-300, None)
 
 
+def _spectral_upper_bound(info: Array, rows: Array, criterion: str) -> Array:
+    """An upper bound (K,) of O4 or O5 of each candidate set ``info + rows[k]^T rows[k]``, in
+    two matrix products over all candidates instead of an eigendecomposition each.
+
+    The diagonal a of Q^T M Q, for the orthonormal eigenvectors Q of the current set's
+    scaled matrix and M a candidate set's scaled matrix D (A + J^T J) D, is majorised by
+    M's eigenvalues (Schur-Horn): sum a_i^-1/2 <= sum lam_i^-1/2, lam_min <= min a,
+    lam_max >= max a, so 1 / sum a^-1/2 >= O5 and min a / sqrt(max a) >= O4. Near the
+    optimum a is within a few 1e-4 of lam (one pose among a hundred), so the bound leaves
+    few candidates to check. a_i = sum_pq g_p g_q A_pq Q_pi Q_qi + |J (g * Q_i)|^2, g the
+    candidate's 1/sqrt(diag)."""
+    p = len(info)
+    diag = np.sqrt(np.diag(info))
+    _, q = np.linalg.eigh(info / diag[:, None] / diag[None, :])
+    g = 1.0 / np.sqrt(np.diag(info)[None, :] + np.einsum("kip,kip->kp", rows, rows))
+    moments = (info[:, :, None] * q[:, None, :] * q[None, :, :]).reshape(p, p * p)
+    a = np.einsum("kqi,kq->ki", (g @ moments).reshape(-1, p, p), g)
+    projected = ((rows * g[:, None, :]).reshape(-1, p) @ q).reshape(rows.shape)
+    a = np.clip(a + np.einsum("kri,kri->ki", projected, projected), 1e-300, None)
+    if criterion == "o4":
+        return np.asarray(a.min(axis=1) / np.sqrt(a.max(axis=1)))
+    return np.asarray(1.0 / np.sum(1.0 / np.sqrt(a), axis=1))
+
+
+def _best_addition(info: Array, blocks: Array, rows: Array, pool: NDArray[np.intp], criterion: str) -> int:
+    """``pool[np.argmax(...)]`` of the criterion of every ``info + blocks[pool]`` (``blocks[k]``
+    = ``rows[k]^T rows[k]``), the same pose to the bit, with an eigendecomposition only of
+    the candidates whose upper bound (:func:`_spectral_upper_bound`, widened by 1e-9 for
+    round-off) reaches the best exact value: every other candidate is strictly worse."""
+    value = _spectral(criterion)
+    bound = _spectral_upper_bound(info, rows[pool], criterion) * (1.0 + BOUND_SLACK)
+    exact = np.full(len(pool), -np.inf)
+    first = np.argsort(-bound, kind="stable")[:FIRST_EXACT]
+    exact[first] = value(_scaled_eigenvalues(info[None] + blocks[pool[first]]))
+    rest = np.flatnonzero((bound >= exact.max()) & np.isneginf(exact))
+    if len(rest):
+        exact[rest] = value(_scaled_eigenvalues(info[None] + blocks[pool[rest]]))
+    return int(pool[np.argmax(exact)])
+
+
 def _exchange_spectral(d: Design, start: NDArray[np.int_], criterion: str,
                        max_iterations: int) -> NDArray[np.int_]:
     """DETMAX exchange on O4 or O5, from ``start``: batched eigenvalues of every candidate set."""
@@ -287,7 +334,7 @@ def _exchange_spectral(d: Design, start: NDArray[np.int_], criterion: str,
     info = blocks[chosen].sum(axis=0)
     for _ in range(max_iterations):
         pool = np.flatnonzero(available)
-        added = int(pool[np.argmax(value(_scaled_eigenvalues(info[None] + blocks[pool])))])
+        added = _best_addition(info, blocks, d.rows, pool, criterion)
         info = info + blocks[added]
         members = np.array(chosen + [added])
         removed = int(members[np.argmax(value(_scaled_eigenvalues(info[None] - blocks[members])))])

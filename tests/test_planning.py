@@ -152,3 +152,19 @@ def test_no_planned_set_of_the_ta40_beats_the_design_bound():
     # most), and the DETMAX plan is within 5% of the bound
     assert 1.0 - bound.rms_mm(30) / plan.random_median_rms_mm < 0.20
     assert plan.predicted_rms_mm < 1.05 * bound.rms_mm(30)
+
+
+@pytest.mark.parametrize("criterion", ["o4", "o5"])
+def test_the_spectral_bound_holds_and_picks_the_pose_a_full_eigendecomposition_picks(criterion):
+    """O4/O5 exchange (issue 22): the Schur-Horn bound is above every candidate's exact value,
+    and the pose it leads to is np.argmax over every candidate's eigenvalues."""
+    d = P.pool_design(_em(), 600, "point", seed=2)
+    blocks = np.einsum("kip,kiq->kpq", d.rows, d.rows)
+    for m in (30, 60):
+        chosen = np.random.default_rng(m).choice(len(d.rows), m, replace=False)
+        info = blocks[chosen].sum(axis=0)
+        pool = np.setdiff1d(np.arange(len(d.rows)), chosen)
+        exact = P._spectral(criterion)(P._scaled_eigenvalues(info[None] + blocks[pool]))
+        bound = P._spectral_upper_bound(info, d.rows[pool], criterion)
+        assert np.all(bound >= exact * (1 - 1e-12))
+        assert P._best_addition(info, blocks, d.rows, pool, criterion) == pool[np.argmax(exact)]
