@@ -41,6 +41,17 @@
     (``OPENBLAS_NUM_THREADS=1`` etc., as ``ta40-calib`` sets them before numpy loads).
     Ratios to the CLI's compute; the scope's target is 1.0x. ``--skip-threads`` skips it.
 
+(e) **Issue 22, paired with the bare import**: ``calibrate`` of 1,000 simulated TA-40 poses
+    (``ta40-calib simulate --poses 1000``, seed 0), default (``--model auto``) and
+    ``--model geometric``, and ``plan --criterion o5 --poses 100`` of 5,000 candidates,
+    each run right after ``python -c "import pinocchio, numpy"`` in the same loop: the
+    median of ``--paired-repeats`` (5) times and of the ratios. Targets: 2x, 1.6x, 2 s.
+(f) **Scaling**: one ``calibrate`` per ``--scaling-sizes`` N (1k, 10k, 100k) and model
+    (geometric, default): wall time, peak RSS of that process (``os.wait4``'s rusage) and
+    the log-log slope of time against N (all sizes; the two largest). ``--only-issue22``
+    runs (e) and (f) alone. Their processes write bytecode (``PYTHONDONTWRITEBYTECODE``
+    unset), as an installed package has.
+
 The timed processes inherit this script's environment: run it under
 ``OPENBLAS_NUM_THREADS=1`` to time single-threaded BLAS (on a 2-core machine with other
 work running, OpenBLAS threads slow the small least-squares solves several times over).
@@ -379,8 +390,10 @@ def bench_threads(repeats: int) -> dict:
 
 # ---- (e), (f) issue 22: paired with the bare import, and the scaling in N -----------------
 BASELINE_IMPORT = 'python -c "import pinocchio, numpy"'
-TARGET_RATIO = {"auto": 2.0, "geometric": 1.6}
-"""Issue 22: calibrate 1,000 poses within these multiples of the bare import."""
+PLAN_O5 = "plan o5 100 of 5000"
+TARGET_RATIO = {"auto": 2.0, "geometric": 1.6, PLAN_O5: 2.0 / 0.243}
+"""Issue 22: calibrate 1,000 poses within these multiples of the bare import; plan
+--criterion o5, 100 of 5,000 candidates, under 2 s (at the issue's 0.243 s import)."""
 
 
 def run_measured(cmd: list[str], cwd: Path) -> tuple[float, float]:
@@ -406,8 +419,10 @@ def bench_paired(python: str, tmp: Path, n_poses: int, repeats: int) -> dict:
     data = _simulated(python, tmp, n_poses)
     baseline = [python, "-c", "import pinocchio, numpy"]
     out: dict = {"n_poses": n_poses, "repeats": repeats, "baseline": BASELINE_IMPORT}
-    for model in ("auto", "geometric"):
-        cmd = _calibrate_cmd(python, data, tmp / f"paired_{model}", model)
+    plan = [python, "-m", "identification.cli", "plan", "--poses", "100", "--criterion", "o5",
+            "--out", str(tmp / "plan.csv"), "--force"]
+    for model in ("auto", "geometric", PLAN_O5):
+        cmd = plan if model == PLAN_O5 else _calibrate_cmd(python, data, tmp / f"paired_{model}", model)
         run_measured(cmd, tmp)  # warm-up (bytecode, page cache)
         pairs = [(run_measured(baseline, tmp)[0], run_measured(cmd, tmp)[0]) for _ in range(repeats)]
         out[model] = {
@@ -468,11 +483,11 @@ def format_issue22(report: dict) -> list[str]:
         p = report["paired"]
         lines += ["", f"(e) calibrate {p['n_poses']} TA-40 poses, each run paired with "
                       f"{p['baseline']}, median of {p['repeats']}",
-                  f"{'model':<10} {'calibrate s':>11} {'import s':>9} {'ratio':>6} {'target':>7}"]
-        for model in ("auto", "geometric"):
+                  f"{'command':<20} {'time s':>8} {'import s':>9} {'ratio':>6} {'target':>7}"]
+        for model in ("auto", "geometric", PLAN_O5):
             r = p[model]
             met = "met" if r["median_ratio"] <= r["target_ratio"] else "MISSED"
-            lines.append(f"{model:<10} {r['median_s']:11.3f} {r['median_baseline_s']:9.3f} "
+            lines.append(f"{model:<20} {r['median_s']:8.3f} {r['median_baseline_s']:9.3f} "
                          f"{r['median_ratio']:6.2f} {r['target_ratio']:6.1f}x {met}")
     if "scaling" in report:
         s = report["scaling"]
