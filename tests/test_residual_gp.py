@@ -305,3 +305,15 @@ def test_a_gp_model_asked_for_pose_readings_says_it_models_tool_points():
     experiment = simulate(ErrorModel(robot), 40, 1, seed=2, measurement="pose")
     with pytest.raises(CalibrationError, match="models tool points: measure x,y,z or choose 'geometric'"):
         calibrate_measurements(robot, experiment.calibration, model="geometric+gp")
+
+
+@pytest.mark.parametrize("n_joints", [1, 2, 6, 7, 8, 9])
+def test_the_kernel_summed_joint_by_joint_equals_the_broadcast_sum_to_the_bit(n_joints):
+    """matern52's d^2 accumulated joint by joint (issue 22: a quarter of the time) is numpy's
+    np.sum over the joints exactly, so model.json and every prediction are unchanged."""
+    rng = np.random.default_rng(n_joints)
+    a, b = rng.uniform(-2, 2, (70, n_joints)), rng.uniform(-2, 2, (50, n_joints))
+    scales = rng.uniform(0.1, 3.0, n_joints)
+    diff = (a[:, None, :] - b[None, :, :]) / scales
+    d = np.sqrt(5.0 * np.sum(diff * diff, axis=2))
+    assert np.array_equal(matern52(a, b, scales, 0.3), 0.3**2 * (1.0 + d + d * d / 3.0) * np.exp(-d))
