@@ -396,8 +396,9 @@ TARGET_RATIO = {"auto": 2.0, "geometric": 1.6, PLAN_O5: 2.0 / 0.243}
 --criterion o5, 100 of 5,000 candidates, under 2 s (at the issue's 0.243 s import)."""
 
 
-def run_measured(cmd: list[str], cwd: Path) -> tuple[float, float]:
-    """(wall s, peak RSS MB) of one process (``os.wait4``: that process alone)."""
+def run_measured(cmd: list[str], cwd: Path) -> tuple[float, float, float]:
+    """(wall s, peak RSS MB, CPU s: user + system) of one process (``os.wait4``: that
+    process alone; the CPU time depends less on the other work on the machine)."""
     start = time.perf_counter()
     proc = subprocess.Popen(cmd, cwd=cwd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     _, status, usage = os.wait4(proc.pid, 0)
@@ -405,7 +406,7 @@ def run_measured(cmd: list[str], cwd: Path) -> tuple[float, float]:
     stderr = proc.stderr.read().decode() if proc.stderr else ""
     if os.waitstatus_to_exitcode(status) != 0:
         raise RuntimeError(f"{' '.join(cmd)} failed:\n{stderr}")
-    return wall, usage.ru_maxrss / 1024  # Linux: kB
+    return wall, usage.ru_maxrss / 1024, usage.ru_utime + usage.ru_stime  # Linux: kB
 
 
 def _calibrate_cmd(python: str, data: Path, out: Path, model: str) -> list[str]:
@@ -424,12 +425,15 @@ def bench_paired(python: str, tmp: Path, n_poses: int, repeats: int) -> dict:
     for model in ("auto", "geometric", PLAN_O5):
         cmd = plan if model == PLAN_O5 else _calibrate_cmd(python, data, tmp / f"paired_{model}", model)
         run_measured(cmd, tmp)  # warm-up (bytecode, page cache)
-        pairs = [(run_measured(baseline, tmp)[0], run_measured(cmd, tmp)[0]) for _ in range(repeats)]
+        pairs = [(run_measured(baseline, tmp), run_measured(cmd, tmp)) for _ in range(repeats)]
         out[model] = {
-            "median_s": float(np.median([c for _, c in pairs])),
-            "median_baseline_s": float(np.median([b for b, _ in pairs])),
-            "median_ratio": float(np.median([c / b for b, c in pairs])),
-            "pairs_s": pairs,
+            "median_s": float(np.median([c[0] for _, c in pairs])),
+            "median_baseline_s": float(np.median([b[0] for b, _ in pairs])),
+            "median_ratio": float(np.median([c[0] / b[0] for b, c in pairs])),
+            "median_cpu_s": float(np.median([c[2] for _, c in pairs])),
+            "median_baseline_cpu_s": float(np.median([b[2] for b, _ in pairs])),
+            "median_cpu_ratio": float(np.median([c[2] / b[2] for b, c in pairs])),
+            "pairs_wall_s": [(b[0], c[0]) for b, c in pairs],
             "target_ratio": TARGET_RATIO[model],
         }
     return out
@@ -451,15 +455,16 @@ def bench_scaling(python: str, tmp: Path, sizes: list[int]) -> dict:
     for n in sizes:
         data = _simulated(python, tmp, n)
         for model in rows:
-            wall, peak = run_measured(_calibrate_cmd(python, data, tmp / f"scale_{model}", model), tmp)
-            rows[model][str(n)] = {"n_poses": n, "wall_s": wall, "peak_rss_mb": peak}
+            wall, peak, cpu = run_measured(_calibrate_cmd(python, data, tmp / f"scale_{model}", model), tmp)
+            rows[model][str(n)] = {"n_poses": n, "wall_s": wall, "cpu_s": cpu, "peak_rss_mb": peak}
     out: dict = {"sizes": sizes, "models": rows}
     for model, by_n in rows.items():
         n = np.log([r["n_poses"] for r in by_n.values()])
-        t = np.log([r["wall_s"] for r in by_n.values()])
-        if len(n) >= 2:
-            out[f"{model}_loglog_slope"] = float(np.polyfit(n, t, 1)[0])
-            out[f"{model}_loglog_slope_largest_two"] = float((t[-1] - t[-2]) / (n[-1] - n[-2]))
+        for kind in ("wall", "cpu"):
+            t = np.log([r[f"{kind}_s"] for r in by_n.values()])
+            if len(n) >= 2:
+                out[f"{model}_{kind}_loglog_slope"] = float(np.polyfit(n, t, 1)[0])
+                out[f"{model}_{kind}_loglog_slope_largest_two"] = float((t[-1] - t[-2]) / (n[-1] - n[-2]))
     return out
 
 
@@ -483,24 +488,30 @@ def format_issue22(report: dict) -> list[str]:
         p = report["paired"]
         lines += ["", f"(e) calibrate {p['n_poses']} TA-40 poses, each run paired with "
                       f"{p['baseline']}, median of {p['repeats']}",
-                  f"{'command':<20} {'time s':>8} {'import s':>9} {'ratio':>6} {'target':>7}"]
+                  f"{'command':<20} {'wall s':>7} {'import':>7} {'ratio':>6} {'CPU s':>6} {'import':>7} "
+                  f"{'ratio':>6} {'target':>7}"]
         for model in ("auto", "geometric", PLAN_O5):
             r = p[model]
             met = "met" if r["median_ratio"] <= r["target_ratio"] else "MISSED"
-            lines.append(f"{model:<20} {r['median_s']:8.3f} {r['median_baseline_s']:9.3f} "
-                         f"{r['median_ratio']:6.2f} {r['target_ratio']:6.1f}x {met}")
+            lines.append(f"{model:<20} {r['median_s']:7.3f} {r['median_baseline_s']:7.3f} "
+                         f"{r['median_ratio']:6.2f} {r['median_cpu_s']:6.3f} "
+                         f"{r['median_baseline_cpu_s']:7.3f} {r['median_cpu_ratio']:6.2f} "
+                         f"{r['target_ratio']:6.1f}x {met} (wall)")
     if "scaling" in report:
         s = report["scaling"]
-        lines += ["", "(f) calibrate, one process per size: wall s / peak RSS MB",
-                  f"{'poses':>8} {'geometric s':>12} {'MB':>7} {'auto s':>8} {'MB':>7}"]
+        lines += ["", "(f) calibrate, one process per size: wall s, CPU s, peak RSS MB",
+                  f"{'poses':>8} {'geometric':>10} {'CPU':>7} {'MB':>5} {'auto':>8} {'CPU':>7} {'MB':>5}"]
         for n in s["sizes"]:
             g, a = s["models"]["geometric"][str(n)], s["models"]["auto"][str(n)]
-            lines.append(f"{n:>8} {g['wall_s']:12.3f} {g['peak_rss_mb']:7.0f} {a['wall_s']:8.3f} "
-                         f"{a['peak_rss_mb']:7.0f}")
+            lines.append(f"{n:>8} {g['wall_s']:10.3f} {g['cpu_s']:7.3f} {g['peak_rss_mb']:5.0f} "
+                         f"{a['wall_s']:8.3f} {a['cpu_s']:7.3f} {a['peak_rss_mb']:5.0f}")
         for model in ("geometric", "auto"):
-            if f"{model}_loglog_slope" in s:
-                lines.append(f"log-log slope of time against N, {model}: {s[f'{model}_loglog_slope']:.2f} "
-                             f"(two largest sizes: {s[f'{model}_loglog_slope_largest_two']:.2f})")
+            if f"{model}_wall_loglog_slope" in s:
+                lines.append(f"log-log slope of time against N, {model}: wall "
+                             f"{s[f'{model}_wall_loglog_slope']:.2f}, "
+                             f"CPU {s[f'{model}_cpu_loglog_slope']:.2f} (two largest sizes: wall "
+                             f"{s[f'{model}_wall_loglog_slope_largest_two']:.2f}, CPU "
+                             f"{s[f'{model}_cpu_loglog_slope_largest_two']:.2f})")
     return lines
 
 
