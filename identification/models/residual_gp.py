@@ -222,13 +222,16 @@ def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> 
     k_gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
     if d == 1:
         k_gradient = k_gradient[:, :].sum(-1)[:, :, np.newaxis]
-    c = np.full((n, n), constant, dtype=np.array(constant).dtype)
-    c_gradient = np.full((n, n, 1), constant, dtype=np.array(constant).dtype)
-    product = c * k, np.dstack((c_gradient * k[:, :, np.newaxis], k_gradient * c[:, :, np.newaxis]))
+    # the product and sum rules, element by element as scikit-learn's full arrays, written
+    # into one gradient array instead of stacked copies
+    gradient = np.empty((n, n, len(theta)))
+    np.multiply(constant, k, out=gradient[:, :, 0])
+    np.multiply(k_gradient, constant, out=gradient[:, :, 1:1 + k_gradient.shape[2]])
     noise = np.exp(theta[-1]) if fixed_noise is None else fixed_noise
     white = noise * np.eye(n)
-    white_gradient = white[:, :, np.newaxis] if fixed_noise is None else np.empty((n, n, 0))
-    return product[0] + white, np.dstack((product[1], white_gradient))
+    if fixed_noise is None:
+        gradient[:, :, -1] = white
+    return gradient[:, :, 0] + white, gradient
 
 
 def _negative_log_likelihood(theta: Array, x: Array, y: Array, fixed_noise: float | None
