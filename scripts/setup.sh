@@ -11,4 +11,4 @@ fi
 # BuildBackendWarning box even with -q. It is information, not a problem: the folders it warns
 # about are these very packages. A .pth of the whole checkout would avoid it, and would make
 # tests/ and benchmarks/ importable from anywhere; so filter that one message instead.
-PYTHONWARNINGS="ignore:Editable installation" .venv/bin/python -m pip install -q -e ".[test]"
+PYTHONWARNINGS="ignore:Editable installation" .venv/bin/python -m pip install -q -e ".[test,docs]"
