@@ -121,6 +121,9 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
         "export-ros", "export.json", ("schema", "calibration"), frozenset({"README.md"}),
         {"urdf": "export-ros urdf", "config": "export-ros config"},
     ),
+    "import-bag images": OutputKind(  # identification.bag_images
+        "import-bag", "import.json", ("schema", "images"), frozenset({"images.csv", "camera_info.yaml"}),
+        patterns=(r"image_\d{4,}\.png",)),
     "export-ros urdf": OutputKind("export-ros", "calibrated.urdf"),
     "export-ros config": OutputKind("export-ros", "kinematics.yaml"),
     "detect": OutputKind("detect", "target.json", ("points", "image_size", "images"),

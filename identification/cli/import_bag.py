@@ -15,10 +15,24 @@ DEFAULT_STILL_RAD_S, DEFAULT_SETTLE_S = 0.002, 0.5
 
 def run(args: argparse.Namespace) -> int:
     """Import the bag, print what was kept and what was left out (with why)."""
+    from ta40_pin.errors import ParameterError
+
     from ..bags import import_bag
     from ..workflow import load_robot
 
+    if (args.measurement is None) == (args.images is None):
+        raise ParameterError("import-bag takes one of --measurement TOPIC (a CSV) and --images TOPIC "
+                             "(a folder)")
+    if args.camera_info is not None and args.images is None:
+        raise ParameterError("--camera-info goes with --images")
     robot = load_robot(args.urdf, args.tool_frame)
+    if args.images is not None:
+        from ..bag_images import import_bag_images
+
+        images = import_bag_images(args.bag, args.joints, args.images, robot, args.out, args.camera_info,
+                                   args.still_rad_s, args.settle_s, args.force)
+        print("\n".join(images.summary()))
+        return 0
     result = import_bag(args.bag, args.joints, args.measurement, robot, args.out,
                         child_frame=args.child_frame, still_rad_s=args.still_rad_s,
                         settle_s=args.settle_s, clock_offset_s=args.clock_offset_s,
@@ -40,12 +54,18 @@ def register(sub: argparse._SubParsersAction) -> None:
                                           "points or poses) to a measurement CSV")
     p.add_argument("bag", help="a ROS 2 bag directory (sqlite3 or mcap) or a ROS 1 .bag file")
     p.add_argument("--joints", required=True, metavar="TOPIC", help="the sensor_msgs/JointState topic")
-    p.add_argument("--measurement", required=True, metavar="TOPIC",
-                   help="a geometry_msgs PointStamped, PoseStamped or TransformStamped topic, or /tf")
+    p.add_argument("--measurement", metavar="TOPIC",
+                   help="a geometry_msgs PointStamped, PoseStamped or TransformStamped topic, or /tf: "
+                        "--out is then a measurement CSV")
+    p.add_argument("--images", metavar="TOPIC",
+                   help="a sensor_msgs/Image topic instead: --out is then a folder of one PNG per still "
+                        "window and images.csv (image,q1..qn) for ta40-calib detect")
+    p.add_argument("--camera-info", metavar="TOPIC",
+                   help="with --images, a sensor_msgs/CameraInfo topic written as camera_info.yaml")
     p.add_argument("--child-frame", metavar="FRAME",
                    help="the child frame of the transforms to use (/tf, or several in one topic)")
     robot_args(p)  # its chain's joint names are looked up in the joint states
-    p.add_argument("--out", required=True, help="the CSV to write (data.csv)")
+    p.add_argument("--out", required=True, help="the CSV to write (data.csv); with --images, the folder")
     p.add_argument("--still-rad-s", type=positive_float, default=DEFAULT_STILL_RAD_S, metavar="RAD_S",
                    help=f"joint speed below which the arm stands still, rad/s (m/s for a prismatic "
                         f"joint; default {DEFAULT_STILL_RAD_S:g})")
