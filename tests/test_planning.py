@@ -168,3 +168,29 @@ def test_the_spectral_bound_holds_and_picks_the_pose_a_full_eigendecomposition_p
         bound = P._spectral_upper_bound(info, d.rows[pool], criterion)
         assert np.all(bound >= exact * (1 - 1e-12))
         assert P._best_addition(info, blocks, d.rows, pool, criterion) == pool[np.argmax(exact)]
+
+
+def test_a_plan_holds_its_prediction_on_poses_it_has_never_seen_on_a_perturbed_arm():
+    """The exchange minimises the predicted held-out error over its own workspace sample; on a
+    fresh sample of 5,000 poses (another seed), with the Jacobian of an arm that carries every
+    error (1 mm, 0.2 deg) rather than the nominal one it planned on, the 30-pose plan's
+    Cramer-Rao RMS stays within 2% of what it stated and within 5% of the design bound (the
+    continuous optimum, which no set of 30 beats): it does not fit its validation sample.
+    Measured: stated 0.0454, fresh 0.0455, bound 0.0445 mm (1.02x)."""
+    from identification.planning import candidate_poses, design_bound, plan_poses, pool_design
+    from identification.simulation import random_errors
+
+    em = ErrorModel(load_robot())
+    plan = plan_poses(em, 30, n_random=5)
+    bound = design_bound(pool_design(em, 5000, "point", 0, None, 0.05, 500, plan.identifiable)).rms_mm(30)
+    columns = list(plan.identifiable.indices)
+    fresh_q = candidate_poses(em, 5000, seed=424242)
+    for seed in range(2):
+        x = random_errors(em, np.random.default_rng(seed), 1.0, 0.2)
+        rows = em.jacobian(x, plan.q_rad, columns=columns) / 0.05
+        fresh = em.jacobian(x, fresh_q, columns=columns)
+        information = np.einsum("nip,niq->pq", rows, rows)
+        moment = np.einsum("nip,niq->pq", fresh, fresh) / len(fresh_q)
+        rms = float(np.sqrt(np.trace(np.linalg.solve(information, moment))))
+        assert abs(rms / plan.predicted_rms_mm - 1) < 0.02
+        assert bound <= rms < 1.05 * bound
