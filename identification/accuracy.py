@@ -49,7 +49,7 @@ from ta40_pin.errors import CalibrationError
 
 from .error_model import ErrorModel
 from .linalg import pose_blocks
-from .measurements import MeasurementModel, PoseMeasurement, measurement_model
+from .measurements import MeasurementModel, measurement_model
 from .models.residual_gp import ResidualGP
 from .redundancy import IdentifiableSet, analytical_elimination
 from .workspace import JointRange, workspace_poses
@@ -83,10 +83,8 @@ def _information(em: ErrorModel, q_rad: Array, columns: list[int], model: Measur
     """J^T W^T W J over the poses (at zero errors, or at the estimate ``x``): a point's rows
     divided by ``noise_mm``, a pose's whitened by its stated noise. In blocks of poses: no
     (N, rows, p) array at 200,000 poses."""
-    if isinstance(model, PoseMeasurement):
-        weights = np.r_[np.full(3, 1 / model.position_noise_mm), np.full(3, 1 / model.rotation_noise_rad)]
-    else:
-        weights = np.full(model.rows, 1 / noise_mm)
+    stated = model.stated_weights()
+    weights = np.full(model.rows, 1 / noise_mm) if stated is None else stated
     info = np.zeros((len(columns), len(columns)))
     for block in pose_blocks(len(q_rad)):
         jac = (model.design_jacobian(em, q_rad[block], columns=columns) if x is None
@@ -297,9 +295,10 @@ def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, li
         x[names.index(estimate.name)] = estimate.value
     kept = ~np.asarray(record.poses.outlier, bool)
     model = measurement_model(record.measurement.kind, **record.measurement.noise)
-    noise = record.sigma if not isinstance(model, PoseMeasurement) else 1.0  # a point's or a pose's: mm
+    whitened = model.stated_weights() is not None  # a pose's: whitened by its stated noise
+    noise = 1.0 if whitened else record.sigma  # a point's: the fitted sigma, mm
     info = _information(em, record.poses.q_rad[kept], columns, model, noise, x)
-    if isinstance(model, PoseMeasurement):
-        info = info / (record.sigma / model.position_noise_mm) ** 2
+    if whitened:  # the stated noise scaled by the fitted one (sigma: the position noise, mm)
+        info = info / (record.sigma / model.position_sigma_mm(1.0)) ** 2
     covariance = np.asarray(np.linalg.inv(info), dtype=np.float64)
     return em, covariance, columns, x

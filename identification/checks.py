@@ -67,12 +67,10 @@ from ta40_pin.errors import CalibrationError, errors_about
 
 from .data import (
     LENGTH_UNITS,
-    MAX_PLANE_ID,
     MAX_POSITION_MM,
     DataFileError,
     JointTable,
     MeasurementSet,
-    expected_header,
 )
 from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
@@ -169,12 +167,12 @@ def check_ranges(em: ErrorModel, data: MeasurementSet | JointTable) -> None:
     if data.readings is None:
         _refuse_beyond(data, data.positions_mm, MAX_POSITION_MM, "xyz", "any instrument's range (10 km)")
         return
-    bound, what = {"reflectors": (MAX_POSITION_MM, "any instrument's range (10 km)"),
-                   "camera": (MAX_PIXEL, f"any camera image ({MAX_PIXEL:g} px)"),
-                   "planes": (MAX_PLANE_ID, f"any plane id ({MAX_PLANE_ID:g})")}[data.kind]
-    count = data.readings.shape[1] // data.cameras // (3 if data.kind == "reflectors" else 2)
-    columns = ["plane"] if data.kind == "planes" else expected_header(n, data.kind, count, data.cameras)[n:]
-    _refuse_beyond(data, data.readings, bound, columns, what)
+    from .measurements import instrument_class
+
+    instrument = instrument_class(data.kind)
+    bound, what = instrument.reading_limit
+    count = data.readings.shape[1] // data.cameras // len(instrument.reading_columns)
+    _refuse_beyond(data, data.readings, bound, instrument.columns(n, count, data.cameras)[n:], what)
 
 
 def _check_values(em: ErrorModel, data: MeasurementSet) -> None:

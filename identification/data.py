@@ -36,11 +36,15 @@ import stat
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
+
+if TYPE_CHECKING:
+    from .measurements import MeasurementModel
 
 __all__ = ["DataFileError", "JointTable", "MeasurementSet", "read_joint_table", "read_measurements",
            "write_measurements", "read_columns"]
@@ -167,35 +171,23 @@ class MeasurementSet:
         return self.q_rad.shape[1]
 
 
-MEASUREMENT_COLUMNS = {
-    "point": ("x", "y", "z"),
-    "pose": ("x", "y", "z", "qx", "qy", "qz", "qw"),
-    "planes": ("plane",),
-}
-"""The columns after q1..qn, by measurement kind: a point (mm), a pose (mm and a unit
-quaternion, scalar last, ROS order), a plane touch (the plane's integer id)."""
-
-TARGET_COLUMNS = {"reflectors": ("x", "y", "z"), "camera": ("u", "v")}
-"""Kinds with numbered targets: reflector k's x{k}, y{k}, z{k} (mm) or a camera's u{k}, v{k}
-(px), k = 1, 2, ...; an empty cell: that target was not seen in that pose."""
-
-OPTIONAL_GROUPS = {"pose": (("qx", "qy", "qz", "qw"),)}
-"""Column groups that may be empty together: a pose row without its orientation."""
-
 QUATERNION_TOLERANCE = 1e-3
 """A quaternion whose norm is this close to 1 is normalised (printed digits); further: refused."""
 
 
-def target_columns(kind: str, count: int, cameras: int = 1) -> list[str]:
-    """x1, y1, z1, x2, ... for ``count`` reflectors; u1, v1, ... for camera targets, then
-    u1_cam2, v1_cam2, ... for a second camera's."""
-    first = [f"{c}{k + 1}" for k in range(count) for c in TARGET_COLUMNS[kind]]
-    return first + [f"{name}_cam2" for name in first] * (cameras - 1)
+def _instruments() -> dict[str, type[MeasurementModel]]:
+    """The registered instruments (:data:`identification.measurements.MEASUREMENT_MODELS`): each
+    states its own columns (``MeasurementModel.columns``) and how its cells are read (``parse``).
+    Imported when a file is read or written, not with this module: the instruments' files sit
+    on the data types here."""
+    from .measurements import MEASUREMENT_MODELS
+
+    return MEASUREMENT_MODELS
 
 
 def expected_header(n_joints: int, kind: str = "point", count: int = 1, cameras: int = 1) -> list[str]:
-    tail = target_columns(kind, count, cameras) if kind in TARGET_COLUMNS else list(MEASUREMENT_COLUMNS[kind])
-    return [f"q{i + 1}" for i in range(n_joints)] + tail
+    """q1..qn and the columns of instrument ``kind`` (``count`` targets, ``cameras`` cameras)."""
+    return _instruments()[kind].columns(n_joints, count, cameras)
 
 
 PAYLOAD_COLUMN = "payload_kg"
@@ -207,19 +199,13 @@ def _header_kind(names: list[str]) -> tuple[int, str, int] | None:
     (an optional last ``payload_kg`` column aside)."""
     if names and names[-1] == PAYLOAD_COLUMN:
         names = names[:-1]
-    for kind, columns in MEASUREMENT_COLUMNS.items():
-        n = len(names) - len(columns)
-        if n >= 1 and names == expected_header(n, kind):
-            return n, kind, 1
     n = sum(1 for name in names if re.fullmatch(r"q[0-9]+", name))
-    for kind, columns in TARGET_COLUMNS.items():
-        width = len(names) - n
-        if n >= 1 and width % len(columns) == 0 and width > 0 \
-                and names == expected_header(n, kind, width // len(columns)):
-            return n, kind, 1
-        if kind == "camera" and n >= 1 and width % 4 == 0 and width > 0 \
-                and names == expected_header(n, kind, width // 4, cameras=2):
-            return n, kind, 2
+    if n < 1:
+        return None
+    for kind, instrument in _instruments().items():
+        for count, cameras in instrument.header_sizes(len(names) - n):
+            if names == instrument.columns(n, count, cameras):
+                return n, kind, cameras
     return None
 
 
@@ -275,7 +261,8 @@ def read_measurements(
         )
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
-    values = _cells(path, names, rows[1:], n, _optional_groups(kind, names[n:]))
+    instrument = _instruments()[kind]
+    values = _cells(path, names, rows[1:], n, instrument.optional_groups(names[n:]))
     lines = tuple(number for number, _ in rows[1:])
     payload = None
     if names[-1] == PAYLOAD_COLUMN:
@@ -287,22 +274,10 @@ def read_measurements(
             raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass "
                                 "in kg >= 0", line=lines[i], column=PAYLOAD_COLUMN)
     q_rad = values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit)
-    if kind in ("point", "pose"):
-        return MeasurementSet(
-            q_rad=q_rad,
-            positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
-            source=str(path),
-            lines=lines,
-            orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
-            payload_kg=payload,
-        )
-    readings = values[:, n:]
-    if kind == "reflectors":
-        readings = readings * LENGTH_UNITS[length_unit]
-    if kind == "planes":
-        _check_plane_ids(path, readings[:, 0], lines)
-    return MeasurementSet(q_rad, np.full((len(q_rad), 3), np.nan), str(path), lines,
-                          readings=readings, kind=kind, payload_kg=payload, cameras=cameras)
+    fields = instrument.parse(str(path), values[:, n:], lines, LENGTH_UNITS[length_unit])
+    if "readings" in fields:  # an instrument's own readings: no tool position
+        fields = {"positions_mm": np.full((len(q_rad), 3), np.nan), "cameras": cameras, **fields}
+    return MeasurementSet(q_rad=q_rad, source=str(path), lines=lines, payload_kg=payload, **fields)
 
 
 def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0,
@@ -355,14 +330,6 @@ def _plain_row(width: int) -> re.Pattern[str]:
     return re.compile(rf"{cell}(?:,{cell}){{{width - 1}}}")
 
 
-def _optional_groups(kind: str, columns: list[str]) -> list[list[int]]:
-    """Column indices (counted from the first measurement column) that may be empty together."""
-    if kind in TARGET_COLUMNS:
-        size = len(TARGET_COLUMNS[kind])
-        return [list(range(k, k + size)) for k in range(0, len(columns), size)]
-    return [[columns.index(c) for c in group] for group in OPTIONAL_GROUPS.get(kind, ())]
-
-
 def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empty: list[int],
                  groups: Sequence[Sequence[int]]) -> None:
     """Refuse an empty cell unless its whole group is empty (a target not seen, a pose
@@ -393,7 +360,7 @@ MAX_PLANE_ID = 1e6
 """Plane ids are small whole numbers (a 1e308 one overflowed numpy's integers)."""
 
 
-def _check_plane_ids(path: Path, ids: np.ndarray, lines: tuple[int, ...]) -> None:
+def check_plane_ids(path: str | Path, ids: np.ndarray, lines: tuple[int, ...]) -> None:
     bad = np.flatnonzero((ids != np.round(ids)) | (ids < 0) | (ids > MAX_PLANE_ID))
     if bad.size:
         i = int(bad[0])
@@ -465,7 +432,8 @@ def read_joint_table(path: str | Path, n_joints: int, angle_unit: str = "rad",
     return JointTable(q, payload, str(path), lines)
 
 
-def _quaternions(path: Path, xyzw: NDArray[np.float64], lines: tuple[int, ...]) -> NDArray[np.float64]:
+def unit_quaternions(path: str | Path, xyzw: NDArray[np.float64],
+                     lines: tuple[int, ...]) -> NDArray[np.float64]:
     """Unit quaternions from the file's columns; a norm off 1 by more than printed digits
     can explain is refused with its row."""
     with np.errstate(over="ignore"):  # a 1e308 cell: norm inf, refused below
@@ -585,7 +553,8 @@ def format_readings(data: MeasurementSet, comment: str = "", joint_types: Sequen
     if data.readings is None:
         raise ParameterError(f"{data.source}: no instrument readings to write")
     kind, width = data.kind, data.readings.shape[1]
-    count = width // len(TARGET_COLUMNS[kind]) // data.cameras if kind in TARGET_COLUMNS else 1
+    instrument = _instruments()[kind]
+    count = width // len(instrument.reading_columns) // data.cameras if instrument.numbered else 1
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
     lines.append(",".join(expected_header(data.n_joints, kind, count, data.cameras)))
     q_file = data.q_rad / joint_factors(joint_types or ("revolute",) * data.n_joints)

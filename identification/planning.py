@@ -44,7 +44,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError, ParameterError
 
 from .error_model import ErrorModel
-from .measurements import MeasurementModel, PoseMeasurement, measurement_model
+from .measurements import MeasurementModel, measurement_model
 from .observability import observability_indices
 from .redundancy import IdentifiableSet, analytical_elimination
 
@@ -130,11 +130,8 @@ def design(em: ErrorModel, candidates_q: Array, workspace_q: Array,
     kept = identifiable or analytical_elimination(em, model, 1.0)
     columns = list(kept.indices)
     jac = model.design_jacobian(em, candidates_q, columns=columns)
-    if isinstance(model, PoseMeasurement):
-        weights = np.r_[np.full(3, 1.0 / model.position_noise_mm), np.full(3, 1.0 / model.rotation_noise_rad)]
-        jac = jac * weights[None, :, None]
-    else:
-        jac = jac / noise_mm
+    weights = model.stated_weights()  # a pose's stated noise; None: unit weights at noise_mm
+    jac = jac / noise_mm if weights is None else jac * weights[None, :, None]
     scales = np.sqrt(np.sum(jac**2, axis=(0, 1)) / len(jac))
     scales[scales == 0] = 1.0
     rows = jac / scales

@@ -41,19 +41,18 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
-from ta40_pin.errors import ParameterError, URDFError
+from ta40_pin.errors import URDFError
 from ta40_pin.robot import Robot
 
 from .data import DataFileError, MeasurementSet
 from .determinability import plausible_error_bounds
 from .error_model import ErrorModel
 from .estimation import register_points
-from .metrics import rms
 from .model import MODEL_JSON, CalibratedModel
 from .record import (
     NOMINAL_URDF,
@@ -68,17 +67,9 @@ from .threads import single_blas_thread
 from .workflow import Calibration, load_robot
 
 if TYPE_CHECKING:
-    from .measurements import CameraIntrinsics, MeasurementModel, PlanesMeasurement
+    from .measurements import CameraIntrinsics, MeasurementModel
 
 __all__ = ["Validation", "nominal_beside", "position_errors", "validate"]
-
-HEADERS = {"point": "q1..qn,x,y,z", "pose": "q1..qn,x,y,z,qx,qy,qz,qw",
-           "reflectors": "q1..qn,x1,y1,z1,x2,...", "camera": "q1..qn,u1,v1,...", "planes": "q1..qn,plane"}
-"""The header of each kind of held-out file, for messages."""
-COMPARED = {"point": "tool points", "pose": "poses", "reflectors": "reflector readings",
-            "camera": "target pixels", "planes": "plane touches"}
-"""What ``validate`` compares for each kind, for the CLI's line."""
-
 
 @dataclass(frozen=True)
 class Validation:
@@ -180,15 +171,26 @@ def _compared(kind: str, data: MeasurementSet, calibration: str) -> str:
     """What to compare held-out ``data`` on for a calibration of ``kind``: ``point`` (tool
     positions; a point or a pose calibration, a point or pose file), or the instrument's own
     readings; data of another kind are refused."""
+    from .measurements import MEASUREMENT_MODELS
+
     given = data.measurement_kind
-    if kind in ("point", "pose") and given in ("point", "pose"):
-        return "pose" if kind == given == "pose" else "point"
+    recorded, held_out = MEASUREMENT_MODELS.get(kind), MEASUREMENT_MODELS.get(given)
+    if recorded is not None and held_out is not None and recorded.tool_points and held_out.tool_points:
+        return given if kind == given and given != "point" else "point"
     if given != kind:
         raise DataFileError(
-            data.source, f"holds {given} readings (header {HEADERS.get(given, given)}), but the calibration "
+            data.source, f"holds {given} readings (header {_header(given)}), but the calibration "
             f"{calibration} was made from {kind} readings: validate it with held-out data of its kind "
-            f"(header {HEADERS.get(kind, kind)})")
+            f"(header {_header(kind)})")
     return kind
+
+
+def _header(kind: str) -> str:
+    """The header of held-out data of ``kind``, for messages (the kind itself if none is registered)."""
+    from .measurements import MEASUREMENT_MODELS
+
+    instrument = MEASUREMENT_MODELS.get(kind)
+    return instrument.header if instrument is not None and instrument.header else kind
 
 
 def _validate_points(calibrated: CalibrationRecord | Calibration | str | Path, data: MeasurementSet,
@@ -259,7 +261,6 @@ def _validate_instrument(record: CalibrationRecord, data: MeasurementSet, nomina
                          cameras: Sequence[CameraIntrinsics]) -> Validation:
     """An instrument's own readings (a pose, reflectors, a camera, planes): module docstring."""
     from .estimation import fit_data
-    from .measurements import measurement_for
     from .redundancy import analytical_elimination
 
     nominal = record.nominal_robot() if nominal is None else nominal
@@ -268,9 +269,7 @@ def _validate_instrument(record: CalibrationRecord, data: MeasurementSet, nomina
         raise DataFileError(data.source, f"{data.n_joints} joint columns, but {nominal.source} has "
                             f"{em.n_joints} joints in its chain")
     kind = record.measurement.kind
-    options = _model_options(record, data, cameras)
-    model = (_recorded_planes(record, data, options) if kind == "planes"
-             else measurement_for(em, data, kind, **options))  # sized to the held-out data
+    model = _recorded_model(record, em, data, cameras)  # sized to the held-out data
     recorded = tuple(e.name for e in record.instrument)
     names = tuple(model.instrument_layout.names)
     if names != recorded:
@@ -287,14 +286,13 @@ def _validate_instrument(record: CalibrationRecord, data: MeasurementSet, nomina
     instrument = np.array([e.value for e in record.instrument])
     after = model.linearize(em_after, x_after, instrument, record.registration.transform(), data)
     unit = model.sigma_unit  # mm, or px for a camera: the unit of a reading
-    after_errors, n_readings = _reading_errors(model, after.residual, model.mask(data), unit)
+    after_errors, n_readings = model.reading_errors(after.residual, model.mask(data), unit)
 
-    # planes start from the planes fitted to the nominal arm's touches, as calibrate does
-    start = measurement_for(em, data, kind, **options) if kind == "planes" else model
+    start = model.held_out_start(em, data)  # planes: fitted to the nominal arm's touches, as calibrate does
     kept = analytical_elimination(em, start)  # the nominal arm: only the instrument frame (frame 0) moves
     frame0 = kept.without([n for n in kept.names if not n.startswith("frame0.")], "validate: the nominal arm")
     fitted, _ = fit_data(em, data, start, frame0)
-    before_errors, _ = _reading_errors(start, fitted.residuals, start.mask(data), unit)
+    before_errors, _ = start.reading_errors(fitted.residuals, start.mask(data), unit)
     check = Validation(n_poses=len(data), before=before_errors, after=after_errors, model=name,
                        measurement=kind, unit=unit, n_readings=n_readings)
     rms_after, rms_before = after_errors[f"rms_{unit}"], before_errors[f"rms_{unit}"]
@@ -307,43 +305,19 @@ def _validate_instrument(record: CalibrationRecord, data: MeasurementSet, nomina
     return check
 
 
-def _model_options(record: CalibrationRecord, data: MeasurementSet,
-                   cameras: Sequence[CameraIntrinsics]) -> dict[str, Any]:
-    """The measurement model's settings of the calibration: its stated noise, the cameras."""
-    from .measurements import TrackerNoise
+def _recorded_model(record: CalibrationRecord, em: ErrorModel, data: MeasurementSet,
+                    cameras: Sequence[CameraIntrinsics]) -> MeasurementModel:
+    """The calibration's instrument (``MeasurementModel.from_settings`` of the record's noise and
+    reference), sized to held-out ``data`` (of its kind: :func:`_compared`)."""
+    from .measurements import SettingsError, instrument_class
 
-    noise = dict(record.measurement.noise)
-    options: dict[str, Any] = {k: v for k, v in noise.items() if not k.startswith("tracker_")}
-    if "tracker_radial_mm" in noise and "tracker_angular_urad" in noise:
-        options["noise"] = TrackerNoise(noise["tracker_radial_mm"], noise["tracker_angular_urad"])
-    if record.measurement.kind == "camera":
-        if not cameras:
-            raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
-                                 "camera_info.yaml (once per camera, as to calibrate)")
-        if len(cameras) > 2:
-            raise ParameterError(f"{len(cameras)} cameras given: at most two cameras are read")
-        options.update(intrinsics=cameras[0], second=cameras[1] if len(cameras) == 2 else None)
-    return options
-
-
-def _recorded_planes(record: CalibrationRecord, data: MeasurementSet, options: dict[str, Any]
-                     ) -> PlanesMeasurement:
-    """The calibration's planes: its parameters are relative to the reference planes of the
-    record; every plane of ``data`` must be one of them."""
-    from .measurements import PlanesMeasurement
-
-    reference = record.measurement.reference
+    instrument = instrument_class(record.measurement.kind)
     try:
-        ids = [int(i) for i in reference["plane_ids"]]
-        normals = np.array(reference["normals"], float).reshape(len(ids), 3)
-        distances = np.array(reference["distances_mm"], float).reshape(len(ids))
-    except (KeyError, TypeError, ValueError) as err:
-        raise RecordFileError(record.source, "must hold the planes' plane_ids, normals and distances_mm "
-                              "(written from schema version 5 on)", "measurement.reference",
-                              fix="re-run ta40-calib calibrate to validate plane touches") from err
-    planes = PlanesMeasurement(ids, normals, distances, **options)
-    planes.plane_index(data)  # refuses a plane the calibration has not seen, naming the file
-    return planes
+        return instrument.from_settings(em, data, dict(record.measurement.noise),
+                                        dict(record.measurement.reference), tuple(cameras), record.source)
+    except SettingsError as err:
+        raise RecordFileError(record.source, str(err), "measurement.reference",
+                              fix=err.fix) from err.__cause__
 
 
 def _estimates(record: CalibrationRecord, em: ErrorModel) -> NDArray[np.float64]:
@@ -358,28 +332,3 @@ def _estimates(record: CalibrationRecord, em: ErrorModel) -> NDArray[np.float64]
 def _listed(names: Sequence[str]) -> str:
     more = ", ..." if len(names) > 4 else ""
     return f"{len(names)} ({', '.join(names[:4])}{more})" if names else "none"
-
-
-def _reading_errors(model: MeasurementModel, residual: NDArray[np.float64], seen: NDArray[np.bool_],
-                    unit: str) -> tuple[dict[str, float], int]:
-    """RMS and max of each seen reading's error, keys ``rms_<unit>``, ``max_<unit>``: a
-    point's distance, a pixel's, a touch's distance from its plane; for a pose, the position
-    distance (mm) and the orientation error's angle (``rms_deg``, ``max_deg``; poses with an
-    orientation). Returns them and the number of readings."""
-    from .measurements import PoseMeasurement
-
-    n = len(residual)
-    if isinstance(model, PoseMeasurement):
-        out = _rms_max(np.linalg.norm(residual[:, :3], axis=1), "mm")
-        oriented = seen[:, 3:].all(axis=1)
-        if oriented.any():
-            out.update(_rms_max(np.degrees(np.linalg.norm(residual[oriented, 3:], axis=1)), "deg"))
-        return out, n
-    size = model.reading_size
-    per_reading = np.linalg.norm(residual.reshape(n, -1, size), axis=2)
-    observed = seen.reshape(n, -1, size).all(axis=2)
-    return _rms_max(per_reading[observed], unit), int(observed.sum())
-
-
-def _rms_max(values: NDArray[np.float64], unit: str) -> dict[str, float]:
-    return {f"rms_{unit}": rms(values), f"max_{unit}": float(values.max()) if values.size else float("nan")}

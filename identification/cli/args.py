@@ -59,6 +59,12 @@ MAX_CONFIGURATIONS = 100_000
 """The most random configurations verify and export-dh check at (10^8 took 17 GB)."""
 
 
+MEASUREMENT_KINDS = ("point", "pose", "reflectors", "planes", "camera")
+"""identification.measurements.MEASUREMENT_MODELS's kinds, spelled out: importing the instruments
+loads numpy and Pinocchio, and building the parser must not (tests/test_instrument_contract.py
+ties the two)."""
+
+
 def seed_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=whole_number(0), default=0,
                    help="seed of the random numbers; the same seed gives the same output (default 0)")

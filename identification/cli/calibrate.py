@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from ta40_pin.errors import ParameterError
 
 from .args import (
+    MEASUREMENT_KINDS,
     PAYLOAD_RANGE_KG,
     force_arg,
     in_range,
@@ -180,7 +181,7 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pixel-noise-px", type=stated_noise("px"), default=0.5,
                    help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
                         "(0.001 to 100; default 0.5)")
-    p.add_argument("--measurement", choices=("point", "pose", "reflectors", "planes", "camera"),
+    p.add_argument("--measurement", choices=MEASUREMENT_KINDS,
                    help="what the file measures (default: what its header says: x,y,z a point; "
                         "x,y,z,qx,qy,qz,qw a pose; x1,y1,z1,x2,... several reflectors; plane: touches "
                         "of planes); 'point' reads only the positions of a pose file")
@@ -199,31 +200,18 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
 
 
 def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
-    """The measurement model of ``data`` (its header, or --measurement), with the stated noise."""
+    """The measurement model of ``data`` (its header, or --measurement), from the options given:
+    each instrument takes its own (``MeasurementModel.from_options``) and refuses the others'."""
+    from ..measurements import MeasurementOptions, measurement_for, parse_noise_model, read_camera_info
 
-    from ..measurements import measurement_for, parse_noise_model
-
-    kind = args.measurement or data.measurement_kind
     noise = None if args.noise_model is None else parse_noise_model(args.noise_model)
-    if kind == "pose":
-        if noise is not None:
-            raise ParameterError("--noise-model is for point and reflector readings; a pose's noise is "
-                                 "--position-noise-mm and --rotation-noise-deg")
-        return measurement_for(em, data, "pose", position_noise_mm=args.position_noise_mm,
-                               rotation_noise_rad=math.radians(args.rotation_noise_deg))
-    if kind == "camera":
-        if args.camera is None:
-            raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
-                                 "camera_info.yaml")
-        from ..measurements import read_camera_info
-
+    kind = args.measurement or data.measurement_kind
+    cameras: tuple = ()
+    if kind == "camera" and args.camera is not None:
         if len(args.camera) > 2:
             raise ParameterError(f"--camera is given {len(args.camera)} times: at most two cameras are read")
-        cameras = [read_camera_info(path) for path in args.camera]
-        return measurement_for(em, data, kind, intrinsics=cameras[0], pixel_noise_px=args.pixel_noise_px,
-                               second=cameras[1] if len(cameras) == 2 else None)
-    if kind == "planes":
-        if noise is not None:
-            raise ParameterError("--noise-model is for point and reflector readings, not plane touches")
-        return measurement_for(em, data, kind)
-    return measurement_for(em, data, kind, noise=noise)
+        cameras = tuple(read_camera_info(path) for path in args.camera)
+    options = MeasurementOptions(noise=noise, position_noise_mm=args.position_noise_mm,
+                                 rotation_noise_rad=math.radians(args.rotation_noise_deg),
+                                 cameras=cameras, pixel_noise_px=args.pixel_noise_px)
+    return measurement_for(em, data, kind, options)

@@ -112,7 +112,7 @@ def fixed(value: float) -> str:
 
 
 def print_validation(check: Validation) -> None:
-    from ..validation import COMPARED
+    from ..measurements import MEASUREMENT_MODELS
 
     unit = check.unit
 
@@ -127,7 +127,8 @@ def print_validation(check: Validation) -> None:
               f"after {_validated_models(check)}")
         return
     readings = "" if check.n_readings in (None, check.n_poses) else f", {check.n_readings} readings"
-    print(f"held-out {COMPARED[check.measurement]} ({check.n_poses} poses{readings}; {unit}): before "
+    compared = MEASUREMENT_MODELS[check.measurement].compared
+    print(f"held-out {compared} ({check.n_poses} poses{readings}; {unit}): before "
           f"(nominal arm, instrument fitted to these data) {errors(check.before)}; after ({check.model} "
           f"model, calibrated instrument) {errors(check.after)}")
 

@@ -5,7 +5,9 @@
     measurement_model("reflectors", count=3)   # several reflectors, offsets estimated
     measurement_for(em, data)           # the model a data set's header names, sized to it
 
-``"position"`` is accepted as the old name of ``"point"``.
+``"position"`` is accepted as the old name of ``"point"``. A new instrument is one file (a
+:class:`MeasurementModel`) and one line here, ``MEASUREMENT_MODELS[Gauge.kind] = Gauge``: the
+files, the command line's API, the record and ``validate`` reach it through its contract.
 """
 
 from __future__ import annotations
@@ -14,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 
 from ta40_pin.errors import ParameterError
 
-from .base import Linearization, MeasurementModel
+from .base import Linearization, MeasurementModel, MeasurementOptions, RecordPositions, SettingsError
 from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
 from .noise import TrackerNoise, parse_noise_model
 from .planes import PlanesMeasurement
@@ -26,7 +28,8 @@ if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
 
-__all__ = ["Linearization", "MeasurementModel", "PointMeasurement", "PoseMeasurement",
+__all__ = ["Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions", "SettingsError",
+           "instrument_class", "PointMeasurement", "PoseMeasurement",
            "ReflectorsMeasurement", "PlanesMeasurement", "CameraMeasurement", "CameraIntrinsics",
            "read_camera_info", "TrackerNoise", "parse_noise_model",
            "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
@@ -41,10 +44,20 @@ MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
 _ALIASES = {"position": "point"}
 
 
+def instrument_class(kind: str) -> type[MeasurementModel]:
+    """The registered instrument named ``kind`` (or its old name)."""
+    name = _ALIASES.get(kind, kind)
+    if name not in MEASUREMENT_MODELS:
+        raise ParameterError(f"unknown measurement {kind!r}; known: {', '.join(MEASUREMENT_MODELS)}")
+    return MEASUREMENT_MODELS[name]
+
+
 def measurement_for(em: ErrorModel, data: MeasurementSet, measurement: str | MeasurementModel | None = None,
-                    **options: Any) -> MeasurementModel:
+                    options: MeasurementOptions | None = None, **settings: Any) -> MeasurementModel:
     """The model of ``data``: ``measurement`` if it is one, else the kind it names (the
-    data's own by default), sized to the data (its number of reflectors or targets)."""
+    data's own by default), sized to the data (its number of reflectors or targets): from the
+    command line's or the API's ``options`` if given (:meth:`MeasurementModel.from_options`),
+    else with ``settings`` as its constructor's keywords."""
     if isinstance(measurement, MeasurementModel):
         return measurement
     kind = _ALIASES.get(measurement or data.measurement_kind, measurement or data.measurement_kind)
@@ -60,7 +73,9 @@ def measurement_for(em: ErrorModel, data: MeasurementSet, measurement: str | Mea
                  "camera": "pixel columns u1,v1,...", "planes": "a plane column"}.get(kind, f"{kind} columns")
         raise DataFileError(data.source, f"a {kind} measurement needs {needs}; the header says "
                             f"{data.measurement_kind} data")
-    return MEASUREMENT_MODELS[kind].for_data(em, data, **options)
+    if options is not None:
+        return MEASUREMENT_MODELS[kind].from_options(em, data, options)
+    return MEASUREMENT_MODELS[kind].for_data(em, data, **settings)
 
 
 def measurement_model(kind: str | MeasurementModel, **options: Any) -> MeasurementModel:

@@ -27,6 +27,21 @@ touched planes, is a :class:`MeasurementModel` that states:
   chain's own (:mod:`identification.redundancy`): for a point, the tool frame's
   rotations and the tilts of axes through the point.
 
+And what the files, the command line, the record and ``validate`` need of it, so that an
+instrument is its own file and one line in ``MEASUREMENT_MODELS``:
+
+* :meth:`columns` and :meth:`parse`: its columns after q1..qn in a measurement file and
+  the :class:`~identification.data.MeasurementSet` fields their cells give
+  (:func:`identification.data.read_measurements` asks every registered instrument);
+* :meth:`from_options`: the model that the command line's and the API's options
+  (:class:`MeasurementOptions`) give for a data set;
+* :meth:`settings` and :meth:`from_settings`: what the record keeps of it (its stated noise,
+  what it was built on) and the model that a record and held-out data give back;
+* :meth:`record_positions`: the measured, calibrated and nominal points per row that a
+  record's pose table and the 3D scene show;
+* :meth:`reading_errors` and ``compared``: how ``validate`` scores held-out readings;
+* :meth:`stated_weights`: the weights of the design's rows, for planning and accuracy.
+
 The estimator (:mod:`identification.estimation`), the robust fit, the redundancy and
 determinability analyses and the report reach an instrument through this contract only.
 ``docs/architecture.md`` has a worked example of adding one.
@@ -36,20 +51,24 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from ta40_pin.errors import CalibrationError
+
 from ..elimination import Elimination
+from ..metrics import rms
 from ..parameters import ParameterLayout
-from ..registration import Registration
+from ..registration import Registration, register_points
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..error_model import ErrorModel
 
-__all__ = ["Linearization", "MeasurementModel", "masked_linearization"]
+__all__ = ["Fit", "Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions",
+           "SettingsError", "masked_linearization", "rms_max"]
 
 Array = NDArray[np.float64]
 
@@ -66,6 +85,62 @@ class Linearization:
     """(N, rows, 6(n+1)): d residual / d generalized errors; 0 rows where not observed."""
     instrument_jacobian: Array
     """(N, rows, n_inst): d residual / d instrument parameters."""
+
+
+class SettingsError(CalibrationError):
+    """A record's settings of an instrument that cannot give its model back; ``fix`` says what to do
+    (the record names its file and field)."""
+
+    def __init__(self, message: str, fix: str = ""):
+        self.fix = fix
+        super().__init__(message)
+
+
+@dataclass(frozen=True)
+class MeasurementOptions:
+    """What the command line and the API say of an instrument beyond its kind; each instrument
+    takes what is its own (:meth:`MeasurementModel.from_options`) and refuses what is not."""
+
+    noise: Any = None
+    """A tracker's noise model (:class:`~identification.measurements.noise.TrackerNoise`), or None."""
+    position_noise_mm: float = 0.05
+    """A pose's stated position noise, mm per coordinate."""
+    rotation_noise_rad: float = float(np.radians(0.01))
+    """A pose's stated orientation noise, rad per axis."""
+    cameras: tuple[Any, ...] = ()
+    """A camera's intrinsics (:class:`~identification.measurements.camera.CameraIntrinsics`), one or two."""
+    pixel_noise_px: float = 0.5
+    """A camera's stated pixel noise, px per coordinate."""
+
+
+class Fit(Protocol):
+    """What :meth:`MeasurementModel.record_positions` reads of a fit (an
+    :class:`~identification.estimation.CalibrationResult`, which sits above this contract)."""
+
+    @property
+    def error_model(self) -> ErrorModel: ...
+    @property
+    def x(self) -> Array: ...
+    @property
+    def instrument(self) -> Array: ...
+    @property
+    def registration(self) -> Registration: ...
+    def predict_mm(self, q_rad: Array) -> Array: ...
+    def predict_observations(self, data: MeasurementSet) -> Array: ...
+
+
+class RecordPositions(NamedTuple):
+    """Per data row, (N, 3) mm: what a record's pose table and the 3D scene show of a pose."""
+
+    measured: Array
+    calibrated: Array
+    nominal: Array
+    """The nominal arm, registered (or with the instrument parameters the fit started from)."""
+
+
+def rms_max(values: Array, unit: str) -> dict[str, float]:
+    """``rms_<unit>`` and ``max_<unit>`` of ``values`` (NaN max when there are none)."""
+    return {f"rms_{unit}": rms(values), f"max_{unit}": float(values.max()) if values.size else float("nan")}
 
 
 def masked_linearization(predicted: Array, measured: Array, arm: Array, instrument: Array) -> Linearization:
@@ -95,10 +170,107 @@ class MeasurementModel(ABC):
     """Unit of :meth:`position_sigma_mm`'s value, the fit's noise per coordinate (the
     result's ``sigma_mm``, the record's ``sigma``): "mm", or "px" for a camera."""
 
+    reading_columns: ClassVar[tuple[str, ...]] = ()
+    """Its columns after q1..qn in a measurement file; numbered per target (x1, y1, z1, x2,
+    ...) when ``numbered``."""
+    numbered: ClassVar[bool] = False
+    """Whether its file has numbered targets (several reflectors, camera targets)."""
+    header: ClassVar[str] = ""
+    """Its file's header, for messages (``q1..qn,x,y,z``)."""
+    compared: ClassVar[str] = "readings"
+    """What ``validate`` compares of held-out data of its kind, for the command line's line."""
+    tool_points: ClassVar[bool] = False
+    """Whether its file's first columns after the joints are the tool point x, y, z (mm): a point
+    or a pose, which ``validate`` compares as tool points."""
+    reading_limit: ClassVar[tuple[float, str]] = (1e7, "any instrument's range (10 km)")
+    """The largest reading of any instrument of its kind, and what that is, for the input checks."""
+
     @property
     def instrument_layout(self) -> ParameterLayout:
         """The instrument's own parameters (empty by default)."""
         return ParameterLayout(())
+
+    @classmethod
+    def columns(cls, n_joints: int, count: int = 1, cameras: int = 1) -> list[str]:
+        """Its file's header: q1..qn, then its columns (numbered for ``count`` targets, then
+        ``_cam2`` copies for a second camera)."""
+        tail = list(cls.reading_columns)
+        if cls.numbered:
+            tail = [f"{c}{k + 1}" for k in range(count) for c in cls.reading_columns]
+            tail += [f"{name}_cam2" for name in tail] * (cameras - 1)
+        return [f"q{i + 1}" for i in range(n_joints)] + tail
+
+    @classmethod
+    def header_sizes(cls, width: int) -> list[tuple[int, int]]:
+        """The (targets, cameras) a header of ``width`` columns after the joints may have."""
+        if not cls.numbered:
+            return [(1, 1)] if width == len(cls.reading_columns) else []
+        size = len(cls.reading_columns)
+        return [(width // size, 1)] if width > 0 and width % size == 0 else []
+
+    @classmethod
+    def optional_groups(cls, columns: list[str]) -> list[list[int]]:
+        """Column indices (from the first column after the joints) that may be empty together:
+        each numbered target's (not seen in that pose); none by default."""
+        if not cls.numbered:
+            return []
+        size = len(cls.reading_columns)
+        return [list(range(k, k + size)) for k in range(0, len(columns), size)]
+
+    @classmethod
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
+        """The :class:`~identification.data.MeasurementSet` fields of the cells after the joints,
+        (N, k) as the file writes them (``mm_per_unit``: the file's length unit in mm): by default
+        its ``readings`` as written, and its ``kind``."""
+        return {"readings": values, "kind": cls.kind}
+
+    @classmethod
+    def from_options(cls, em: ErrorModel, data: MeasurementSet,
+                     options: MeasurementOptions) -> MeasurementModel:
+        """The model that the command line's (or the API's) ``options`` give for ``data``; by
+        default :meth:`for_data`, with no options of its own."""
+        return cls.for_data(em, data)
+
+    def settings(self) -> tuple[dict[str, float], dict[str, Any]]:
+        """What the record keeps of it (``measurement.noise``, ``measurement.reference``): its stated
+        noise by name with its unit, and what it was built on, as JSON values; none by default."""
+        return {}, {}
+
+    @classmethod
+    def from_settings(cls, em: ErrorModel, data: MeasurementSet, noise: dict[str, float],
+                      reference: dict[str, Any], cameras: tuple[Any, ...] = (),
+                      source: str = "") -> MeasurementModel:
+        """The model of a record's :meth:`settings`, sized to held-out ``data`` (``source``: the
+        record, for messages); by default ``for_data`` with the noise as options."""
+        return cls.for_data(em, data, **noise)
+
+    def held_out_start(self, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
+        """The model ``validate`` fits the nominal arm's instrument with on held-out ``data``, as
+        calibrate started: itself by default."""
+        return self
+
+    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+        """What a record shows of each row: by default the tool point, measured (``positions_mm``),
+        calibrated, and nominal registered on the data."""
+        em = result.error_model
+        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+        registered = register_points(nominal, data.positions_mm).apply(nominal)
+        return RecordPositions(data.positions_mm, result.predict_mm(data.q_rad), registered)
+
+    def reading_errors(self, residual: Array, seen: NDArray[np.bool_],
+                       unit: str) -> tuple[dict[str, float], int]:
+        """RMS and max of each seen reading's error, keys ``rms_<unit>``, ``max_<unit>`` (each
+        reading of ``reading_size`` rows: its distance), and the number of readings."""
+        n = len(residual)
+        size = self.reading_size
+        per_reading = np.linalg.norm(residual.reshape(n, -1, size), axis=2)
+        observed = seen.reshape(n, -1, size).all(axis=2)
+        return rms_max(per_reading[observed], unit), int(observed.sum())
+
+    def stated_weights(self) -> Array | None:
+        """(rows,) weights of its rows by their stated noise, for the design of planning and
+        accuracy; None (by default) for unit weights, whose noise the fit estimates."""
+        return None
 
     @classmethod
     def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> MeasurementModel:

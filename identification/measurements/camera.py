@@ -46,7 +46,15 @@ from ta40_pin.errors import CalibrationError, ParameterError
 from ..elimination import Elimination
 from ..parameters import Parameter, ParameterLayout
 from ..registration import Registration
-from .base import Array, Linearization, MeasurementModel, masked_linearization
+from .base import (
+    Array,
+    Fit,
+    Linearization,
+    MeasurementModel,
+    MeasurementOptions,
+    RecordPositions,
+    masked_linearization,
+)
 from .reflectors import DESIGN_OFFSETS_MM, ReflectorsMeasurement, _skew
 
 if TYPE_CHECKING:
@@ -185,6 +193,11 @@ class CameraMeasurement(MeasurementModel):
     position_rows: tuple[int, ...] = ()
     reading_size = 2
     sigma_unit = "px"
+    reading_columns: ClassVar[tuple[str, ...]] = ("u", "v")
+    numbered: ClassVar[bool] = True
+    header: ClassVar[str] = "q1..qn,u1,v1,..."
+    compared: ClassVar[str] = "target pixels"
+    reading_limit: ClassVar[tuple[float, str]] = (1e6, f"any camera image ({1e6:g} px)")
 
     def __init__(self, intrinsics: CameraIntrinsics | None = None, count: int = 1,
                  pixel_noise_px: float = 0.5, design_offsets_mm: Array | None = None,
@@ -216,6 +229,50 @@ class CameraMeasurement(MeasurementModel):
         model = cls(count=data.readings.shape[1] // (2 * cameras), **options)
         model.check_in_image(data)
         return model
+
+    @classmethod
+    def header_sizes(cls, width: int) -> list[tuple[int, int]]:
+        """One camera's targets u1, v1, ..., or two cameras' (camera 2's u1_cam2, v1_cam2, ... after)."""
+        return super().header_sizes(width) + ([(width // 4, 2)] if width > 0 and width % 4 == 0 else [])
+
+    @classmethod
+    def from_options(cls, em: ErrorModel, data: MeasurementSet,
+                     options: MeasurementOptions) -> MeasurementModel:
+        if not options.cameras:
+            raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
+                                 "camera_info.yaml")
+        return cls.for_data(em, data, intrinsics=options.cameras[0], pixel_noise_px=options.pixel_noise_px,
+                            second=options.cameras[1] if len(options.cameras) == 2 else None)
+
+    def settings(self) -> tuple[dict[str, float], dict[str, Any]]:
+        return {"pixel_noise_px": self.pixel_noise_px}, {}
+
+    @classmethod
+    def from_settings(cls, em: ErrorModel, data: MeasurementSet, noise: dict[str, float],
+                      reference: dict[str, Any], cameras: tuple[Any, ...] = (),
+                      source: str = "") -> MeasurementModel:
+        """The calibration's camera(s), with the intrinsics given again (a record keeps none)."""
+        if not cameras:
+            raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
+                                 "camera_info.yaml (once per camera, as to calibrate)")
+        if len(cameras) > 2:
+            raise ParameterError(f"{len(cameras)} cameras given: at most two cameras are read")
+        return cls.for_data(em, data, **noise, intrinsics=cameras[0],
+                            second=cameras[1] if len(cameras) == 2 else None)
+
+    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+        """The first target camera 1 sees in each row, else camera 2's, its pixel as the point on its
+        ray at the calibrated depth (camera 1's frame); nominal: the arm at zero errors with the
+        offsets and registration the fit started from."""
+        em = result.error_model
+        registration = self.register(em, data)
+        start = self.initial_instrument(em, data, registration)
+        targets = self.target_positions_mm(em, result.x, result.instrument, result.registration, data.q_rad)
+        zero = np.zeros(em.n_parameters)
+        start_targets = self.target_positions_mm(em, zero, start, registration, data.q_rad)
+        measured, first = self.ray_points_mm(data, targets, result.instrument)
+        rows = np.arange(len(data))
+        return RecordPositions(measured, targets[rows, first], start_targets[rows, first])
 
     def check_in_image(self, data: MeasurementSet) -> None:
         """Refuse a pixel outside its camera's image (beyond ``IMAGE_MARGIN_PX``): such a reading

@@ -19,13 +19,20 @@ Configured on the command line as ``--noise-model tracker:radial_mm=0.01,angular
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ta40_pin.errors import ParameterError
 
-__all__ = ["TrackerNoise", "parse_noise_model"]
+from .base import MeasurementModel, MeasurementOptions
+
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..error_model import ErrorModel
+
+__all__ = ["TrackerNoise", "TrackerWeighted", "parse_noise_model"]
 
 Array = NDArray[np.float64]
 
@@ -103,3 +110,32 @@ def parse_noise_model(spec: str) -> TrackerNoise:
             raise ParameterError(f"noise model {spec!r}: {name} must be a number, "
                                  f"got {text.strip()!r}") from None
     return TrackerNoise(**values)
+
+
+class TrackerWeighted(MeasurementModel):
+    """An instrument whose readings a tracker's noise model may weigh (``noise``; None: unit
+    weights): a point, several reflectors. Its options, and what a record keeps, are that model."""
+
+    noise: TrackerNoise | None
+
+    @classmethod
+    def from_options(cls, em: ErrorModel, data: MeasurementSet,
+                     options: MeasurementOptions) -> MeasurementModel:
+        return cls.for_data(em, data, noise=options.noise)
+
+    def settings(self) -> tuple[dict[str, float], dict[str, Any]]:
+        """``tracker_radial_mm``, ``tracker_angular_urad``; none for unit weights, whose noise the
+        fit estimates."""
+        if self.noise is None:
+            return {}, {}
+        return {"tracker_radial_mm": float(self.noise.radial_mm),
+                "tracker_angular_urad": float(self.noise.angular_urad)}, {}
+
+    @classmethod
+    def from_settings(cls, em: ErrorModel, data: MeasurementSet, noise: dict[str, float],
+                      reference: dict[str, Any], cameras: tuple[Any, ...] = (),
+                      source: str = "") -> MeasurementModel:
+        if "tracker_radial_mm" in noise and "tracker_angular_urad" in noise:
+            tracker = TrackerNoise(noise["tracker_radial_mm"], noise["tracker_angular_urad"])
+            return cls.for_data(em, data, noise=tracker)
+        return cls.for_data(em, data)

@@ -29,12 +29,20 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import CalibrationError, ParameterError
 
 from ..elimination import Elimination, absorbed_by_next, error_frames_at_zero
 from ..parameters import Parameter, ParameterLayout
 from ..registration import Registration
-from .base import Array, Linearization, MeasurementModel
+from .base import (
+    Array,
+    Fit,
+    Linearization,
+    MeasurementModel,
+    MeasurementOptions,
+    RecordPositions,
+    SettingsError,
+)
 from .point import PointMeasurement
 
 if TYPE_CHECKING:
@@ -90,6 +98,10 @@ class PlanesMeasurement(MeasurementModel):
     rows = 1
     position_rows: tuple[int, ...] = ()
     reading_size = 1
+    reading_columns: ClassVar[tuple[str, ...]] = ("plane",)
+    header: ClassVar[str] = "q1..qn,plane"
+    compared: ClassVar[str] = "plane touches"
+    reading_limit: ClassVar[tuple[float, str]] = (1e6, f"any plane id ({1e6:g})")
 
     def __init__(self, plane_ids: Sequence[int] = (0, 1, 2), normals: ArrayLike | None = None,
                  distances_mm: ArrayLike | None = None) -> None:
@@ -129,6 +141,57 @@ class PlanesMeasurement(MeasurementModel):
             raise CalibrationError(f"{data.source}: the planes' normals are (nearly) in one plane (parallel "
                                    "planes): three or more non-parallel planes are needed")
         return cls(unique, normals_array, distances, **options)
+
+    @classmethod
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
+        """The plane ids, whole numbers (others refused with their row)."""
+        from ..data import check_plane_ids
+
+        check_plane_ids(path, values[:, 0], lines)
+        return {"readings": values, "kind": cls.kind}
+
+    @classmethod
+    def from_options(cls, em: ErrorModel, data: MeasurementSet,
+                     options: MeasurementOptions) -> MeasurementModel:
+        if options.noise is not None:
+            raise ParameterError("--noise-model is for point and reflector readings, not plane touches")
+        return cls.for_data(em, data)
+
+    def settings(self) -> tuple[dict[str, float], dict[str, Any]]:
+        """The reference planes (its parameters are small changes of them)."""
+        return {}, {"plane_ids": list(self.plane_ids), "normals": self.normals.tolist(),
+                    "distances_mm": np.asarray(self.distances_mm, float).tolist()}
+
+    @classmethod
+    def from_settings(cls, em: ErrorModel, data: MeasurementSet, noise: dict[str, float],
+                      reference: dict[str, Any], cameras: tuple[Any, ...] = (),
+                      source: str = "") -> MeasurementModel:
+        """The calibration's planes; every plane of ``data`` must be one of them."""
+        try:
+            ids = [int(i) for i in reference["plane_ids"]]
+            normals = np.array(reference["normals"], float).reshape(len(ids), 3)
+            distances = np.array(reference["distances_mm"], float).reshape(len(ids))
+        except (KeyError, TypeError, ValueError) as err:
+            raise SettingsError("must hold the planes' plane_ids, normals and distances_mm (written from "
+                                "schema version 5 on)", fix="re-run ta40-calib calibrate to validate plane "
+                                "touches") from err
+        planes = cls(ids, normals, distances, **noise)
+        planes.plane_index(data)  # refuses a plane the calibration has not seen, naming the file
+        return planes
+
+    def held_out_start(self, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
+        """The planes fitted to the nominal arm's touches of ``data``, as calibrate starts."""
+        return type(self).for_data(em, data)
+
+    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+        """The calibrated tool point, its foot on its estimated plane as "measured", the nominal
+        arm's point (robot root frame)."""
+        em = result.error_model
+        calibrated = result.predict_mm(data.q_rad)
+        normals = self.planes(result.instrument)[0][self.plane_index(data)]
+        residual = self.observations(data) - result.predict_observations(data)  # every row, outliers too
+        touched = calibrated + residual[:, :1] * normals
+        return RecordPositions(touched, calibrated, em.positions_mm(np.zeros(em.n_parameters), data.q_rad))
 
     @property
     def instrument_layout(self) -> ParameterLayout:

@@ -16,15 +16,15 @@ again for every earlier axis the point is on (a wrist centre).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from ..elimination import Elimination, error_frames_at_zero, tool_on_axes
 from ..registration import Registration, register_points
-from .base import Array, Linearization, MeasurementModel
-from .noise import TrackerNoise
+from .base import Array, Linearization
+from .noise import TrackerNoise, TrackerWeighted
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -33,14 +33,22 @@ if TYPE_CHECKING:
 __all__ = ["PointMeasurement"]
 
 
-class PointMeasurement(MeasurementModel):
+class PointMeasurement(TrackerWeighted):
     kind: ClassVar[str] = "point"
     rows = 3
+    reading_columns: ClassVar[tuple[str, ...]] = ("x", "y", "z")
+    header: ClassVar[str] = "q1..qn,x,y,z"
+    compared: ClassVar[str] = "tool points"
+    tool_points: ClassVar[bool] = True
 
     def __init__(self, noise: TrackerNoise | None = None):
         self.noise = noise
         if noise is not None:
             self.distance_unit = "sigma"
+
+    @classmethod
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
+        return {"positions_mm": values[:, :3] * mm_per_unit}
 
     def position_sigma_mm(self, noise_scale: float) -> float:
         """Unit weights: the scale itself; a tracker model: the scale times its radial noise."""

@@ -21,14 +21,16 @@ orientation rows are masked (residual and Jacobian 0), so it counts 3 equations.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, NDArray
+
+from ta40_pin.errors import ParameterError
 
 from ..registration import Registration, register_points
-from .base import Array, Linearization, MeasurementModel
+from .base import Array, Linearization, MeasurementModel, MeasurementOptions, rms_max
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -49,11 +51,54 @@ class PoseMeasurement(MeasurementModel):
     kind: ClassVar[str] = "pose"
     rows = 6
     distance_unit = "sigma"
+    reading_columns: ClassVar[tuple[str, ...]] = ("x", "y", "z", "qx", "qy", "qz", "qw")
+    header: ClassVar[str] = "q1..qn,x,y,z,qx,qy,qz,qw"
+    compared: ClassVar[str] = "poses"
+    tool_points: ClassVar[bool] = True
 
     def __init__(self, position_noise_mm: float = DEFAULT_POSITION_NOISE_MM,
                  rotation_noise_rad: float = DEFAULT_ROTATION_NOISE_RAD):
         self.position_noise_mm = float(position_noise_mm)
         self.rotation_noise_rad = float(rotation_noise_rad)
+
+    @classmethod
+    def optional_groups(cls, columns: list[str]) -> list[list[int]]:
+        """A pose row without its orientation: the four quaternion cells empty together."""
+        return [[columns.index(c) for c in ("qx", "qy", "qz", "qw")]]
+
+    @classmethod
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
+        """The position (mm) and the unit quaternion (normalised within 1e-3; others refused)."""
+        from ..data import unit_quaternions
+
+        return {"positions_mm": values[:, :3] * mm_per_unit,
+                "orientations_xyzw": unit_quaternions(path, values[:, 3:], lines)}
+
+    @classmethod
+    def from_options(cls, em: ErrorModel, data: MeasurementSet,
+                     options: MeasurementOptions) -> MeasurementModel:
+        if options.noise is not None:
+            raise ParameterError("--noise-model is for point and reflector readings; a pose's noise is "
+                                 "--position-noise-mm and --rotation-noise-deg")
+        return cls.for_data(em, data, position_noise_mm=options.position_noise_mm,
+                            rotation_noise_rad=options.rotation_noise_rad)
+
+    def settings(self) -> tuple[dict[str, float], dict[str, Any]]:
+        noise = {"position_noise_mm": self.position_noise_mm, "rotation_noise_rad": self.rotation_noise_rad}
+        return noise, {}
+
+    def reading_errors(self, residual: Array, seen: NDArray[np.bool_],
+                       unit: str) -> tuple[dict[str, float], int]:
+        """The position distance (mm) and the orientation error's angle (``rms_deg``, ``max_deg``;
+        poses with an orientation); one reading per pose."""
+        out = rms_max(np.linalg.norm(residual[:, :3], axis=1), "mm")
+        oriented = seen[:, 3:].all(axis=1)
+        if oriented.any():
+            out.update(rms_max(np.degrees(np.linalg.norm(residual[oriented, 3:], axis=1)), "deg"))
+        return out, len(residual)
+
+    def stated_weights(self) -> Array:
+        return np.r_[np.full(3, 1 / self.position_noise_mm), np.full(3, 1 / self.rotation_noise_rad)]
 
     def _measured_rotations(self, data: MeasurementSet) -> Array:
         """(N, 3, 3); NaN for a row without orientation."""

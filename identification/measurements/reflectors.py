@@ -32,8 +32,14 @@ from ta40_pin.errors import CalibrationError, ParameterError
 from ..elimination import Elimination
 from ..parameters import Parameter, ParameterLayout
 from ..registration import Registration, register_points
-from .base import Array, Linearization, MeasurementModel, masked_linearization
-from .noise import TrackerNoise
+from .base import (
+    Array,
+    Fit,
+    Linearization,
+    RecordPositions,
+    masked_linearization,
+)
+from .noise import TrackerNoise, TrackerWeighted
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -55,9 +61,13 @@ def _skew(v: Array) -> Array:
     return out
 
 
-class ReflectorsMeasurement(MeasurementModel):
+class ReflectorsMeasurement(TrackerWeighted):
     kind: ClassVar[str] = "reflectors"
     rows = 3  # per instance: 3 per reflector; every row a position
+    reading_columns: ClassVar[tuple[str, ...]] = ("x", "y", "z")
+    numbered: ClassVar[bool] = True
+    header: ClassVar[str] = "q1..qn,x1,y1,z1,x2,..."
+    compared: ClassVar[str] = "reflector readings"
 
     def __init__(self, count: int = 3, noise: TrackerNoise | None = None,
                  design_offsets_mm: Array | None = None):
@@ -79,6 +89,27 @@ class ReflectorsMeasurement(MeasurementModel):
         if data.readings is None or data.kind != cls.kind:
             raise CalibrationError(f"{data.source}: not a reflectors file (header q1..qn,x1,y1,z1,x2,...)")
         return cls(data.readings.shape[1] // 3, **options)
+
+    @classmethod
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
+        return {"readings": values * mm_per_unit, "kind": cls.kind}
+
+    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+        """The first reflector seen in each row: measured, calibrated, and the nominal arm with
+        the offsets and registration the fit started from."""
+        em = result.error_model
+        registration = self.register(em, data)
+        start = self.initial_instrument(em, data, registration)
+        nominal = self.linearize(em, np.zeros(em.n_parameters), start, registration, data).predicted
+        calibrated = result.predict_observations(data)
+        seen = self.mask(data).reshape(len(data), -1, 3).all(axis=2)
+        first = np.argmax(seen, axis=1)
+        rows = np.arange(len(data))
+
+        def pick(values: Array) -> Array:
+            return values.reshape(len(data), -1, 3)[rows, first]
+
+        return RecordPositions(pick(self.observations(data)), pick(calibrated), pick(nominal))
 
     @property
     def instrument_layout(self) -> ParameterLayout:

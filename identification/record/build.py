@@ -9,7 +9,7 @@ writing its texts.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -19,7 +19,7 @@ from ta40_pin.robot import Robot
 from ..data import DataFileError
 from ..determinability import plausible_error_bounds
 from ..dh_export import dh_offset_urdf, export_dh, ta40_table_of
-from ..estimation import CalibrationResult, Registration, register_points
+from ..estimation import CalibrationResult, Registration
 from ..model import model_json
 from ..models.nongeometric import NonGeometricModel, terms_to_json
 from ..observability import INDEX_NAMES, observability_indices
@@ -41,9 +41,6 @@ from .values import (
     ResidualStatistics,
     RobotRecord,
 )
-
-if TYPE_CHECKING:
-    from ..measurements import MeasurementModel
 
 __all__ = ["OUTLIER_RULE", "record_fields"]
 
@@ -83,30 +80,6 @@ def _likely_cause(calibration: Calibration) -> str:
 
 
 
-def _noise_settings(model: MeasurementModel) -> dict[str, float]:
-    """A measurement model's stated noise, by attribute name with its unit (``position_noise_mm``,
-    ``rotation_noise_rad`` of a pose; ``tracker_radial_mm``, ``tracker_angular_urad`` of a
-    tracker's noise model); none for unit weights, whose noise is estimated."""
-    out = {name: float(value) for name, value in vars(model).items()
-           if "noise" in name and isinstance(value, (int, float))}
-    tracker = getattr(model, "noise", None)
-    if tracker is not None:
-        out.update(tracker_radial_mm=float(tracker.radial_mm),
-                   tracker_angular_urad=float(tracker.angular_urad))
-    return out
-
-
-def _reference_settings(model: MeasurementModel) -> dict[str, Any]:
-    """What ``model`` was built on beyond its noise, as JSON values: the reference planes of
-    planes (their parameters are small changes of them); nothing for the others."""
-    from ..measurements import PlanesMeasurement
-
-    if not isinstance(model, PlanesMeasurement):
-        return {}
-    return {"plane_ids": list(model.plane_ids), "normals": model.normals.tolist(),
-            "distances_mm": np.asarray(model.distances_mm, float).tolist()}
-
-
 def _fit_residuals(result: CalibrationResult, measured: NDArray[np.float64],
                    calibrated: NDArray[np.float64],
                    outlier: NDArray[np.bool_]) -> ResidualStatistics:
@@ -117,58 +90,12 @@ def _fit_residuals(result: CalibrationResult, measured: NDArray[np.float64],
     return ResidualStatistics.of(calibrated[~outlier], measured[~outlier])
 
 
-def _pose_positions(calibration: Calibration) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """(measured, calibrated, nominal registered) positions per data row, (N, 3) mm.
-
-    For a point or a pose, the tool point; for several reflectors, the first reflector seen
-    in that row (for a camera the first target camera 1 sees, else camera 2, its pixel as the
-    point on its ray at the calibrated depth, in camera 1's frame), and the nominal model is
-    the arm at zero errors with the offsets and registration the fit started from; for plane
-    touches (robot root frame), the calibrated tool point, its foot on its estimated plane as
-    "measured", and the nominal arm's point.
-    """
-    result, data = calibration.result, calibration.data
-    em, model = result.error_model, result.measurement
-    if data.readings is None:
-        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
-        registered = register_points(nominal, data.positions_mm).apply(nominal)
-        return data.positions_mm, result.predict_mm(data.q_rad), registered
-    registration = model.register(em, data)
-    start = model.initial_instrument(em, data, registration)
-    from ..measurements import CameraMeasurement, PlanesMeasurement
-
-    if isinstance(model, CameraMeasurement):  # targets in the optical frame; a pixel as its ray's point
-        targets = model.target_positions_mm(em, result.x, result.instrument, result.registration, data.q_rad)
-        zero = np.zeros(em.n_parameters)
-        start_targets = model.target_positions_mm(em, zero, start, registration, data.q_rad)
-        measured, first = model.ray_points_mm(data, targets, result.instrument)
-        rows = np.arange(len(data))
-        return measured, targets[rows, first], start_targets[rows, first]
-    if isinstance(model, PlanesMeasurement):  # the tool point, and its foot on its estimated plane
-        calibrated = result.predict_mm(data.q_rad)
-        normals = model.planes(result.instrument)[0][model.plane_index(data)]
-        residual = model.observations(data) - result.predict_observations(data)  # every row, outliers too
-        touched = calibrated + residual[:, :1] * normals
-        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
-        return touched, calibrated, nominal
-    nominal = model.linearize(em, np.zeros(em.n_parameters), start, registration, data).predicted
-    calibrated = result.predict_observations(data)
-    seen = model.mask(data).reshape(len(data), -1, 3).all(axis=2)
-    first = np.argmax(seen, axis=1)
-    rows = np.arange(len(data))
-
-    def pick(values: np.ndarray) -> np.ndarray:
-        return values.reshape(len(data), -1, 3)[rows, first]
-
-    return pick(model.observations(data)), pick(calibrated), pick(nominal)
-
-
 @single_blas_thread
 def _from_calibration(robot: Robot, calibration: Calibration) -> dict[str, Any]:
     """The record's fields: every value computed from the calibration, the texts of its files too."""
     result, data = calibration.result, calibration.data
     em = result.error_model
-    measured, calibrated, nominal_registered = _pose_positions(calibration)
+    measured, calibrated, nominal_registered = result.measurement.record_positions(result, data)
     outlier = np.zeros(len(data), bool)
     outlier[[o.row - 1 for o in calibration.outliers]] = True
     poses = PoseTable(
@@ -185,8 +112,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> dict[str, Any]:
     return dict(
         robot=RobotRecord(robot.source, robot.tool_frame, tuple(em.joint_names)),
         data=DataRecord(data.source, len(data)),
-        measurement=MeasurementRecord(result.measurement.kind, _noise_settings(result.measurement),
-                                      _reference_settings(result.measurement)),
+        measurement=MeasurementRecord(result.measurement.kind, *result.measurement.settings()),
         n_poses=result.n_poses,
         outliers=calibration.outliers,
         outlier_rejection=OutlierRejection(
