@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import json
 
-from .args import non_negative, robot_args, whole_number
+from .args import MEASUREMENT_KINDS, non_negative, robot_args, whole_number
 
 __all__ = ["register", "run"]
 
@@ -15,7 +15,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     """Add ``parameters`` to the command line's subcommands."""
     p = sub.add_parser("parameters", help="which errors a robot and measurement can identify, and why")
     robot_args(p)
-    p.add_argument("--measurement", choices=("point", "position", "pose", "reflectors", "planes", "camera"),
+    p.add_argument("--measurement", choices=(MEASUREMENT_KINDS[0], "position", *MEASUREMENT_KINDS[1:]),
                    default="point",
                    help="what the instrument measures: the tool point's position (3 coordinates a "
                         "pose; 'position' is an old name for it), its full pose (6), several "
@@ -33,17 +33,13 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..error_model import ErrorModel
-    from ..measurements import measurement_model
+    from ..measurements import instrument_class
     from ..redundancy import analytical_elimination, numerical_elimination, rank_difference
     from ..workflow import load_robot
 
     em = ErrorModel(load_robot(args.urdf, args.tool_frame))
-    options: dict = {"count": args.reflectors} if args.measurement == "reflectors" else {}
-    if args.measurement == "planes":
-        options = {"plane_ids": tuple(range(args.planes))}
-    if args.measurement == "camera":
-        options = {"count": args.reflectors}
-    model = measurement_model(args.measurement, **options)
+    model = instrument_class(args.measurement).for_design(args.planes if args.measurement == "planes"
+                                                          else args.reflectors)
     rules = analytical_elimination(em, model, args.axis_tolerance_mm)
     numeric = numerical_elimination(em, model, n_poses=200, seed=0)
     why = rank_difference(em, rules, numeric, args.axis_tolerance_mm)

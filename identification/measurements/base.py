@@ -225,6 +225,12 @@ class MeasurementModel(ABC):
         return {"readings": values, "kind": cls.kind}
 
     @classmethod
+    def for_design(cls, count: int) -> MeasurementModel:
+        """The model for rank tests without data (``parameters``), with ``count`` targets or planes
+        where it has them; by default ``cls()``."""
+        return cls()
+
+    @classmethod
     def from_options(cls, em: ErrorModel, data: MeasurementSet,
                      options: MeasurementOptions) -> MeasurementModel:
         """The model that the command line's (or the API's) ``options`` give for ``data``; by

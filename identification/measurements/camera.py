@@ -231,6 +231,10 @@ class CameraMeasurement(MeasurementModel):
         return model
 
     @classmethod
+    def for_design(cls, count: int) -> CameraMeasurement:
+        return cls(count=count)
+
+    @classmethod
     def header_sizes(cls, width: int) -> list[tuple[int, int]]:
         """One camera's targets u1, v1, ..., or two cameras' (camera 2's u1_cam2, v1_cam2, ... after)."""
         return super().header_sizes(width) + ([(width // 4, 2)] if width > 0 and width % 4 == 0 else [])

@@ -143,6 +143,10 @@ class PlanesMeasurement(MeasurementModel):
         return cls(unique, normals_array, distances, **options)
 
     @classmethod
+    def for_design(cls, count: int) -> PlanesMeasurement:
+        return cls(plane_ids=tuple(range(count)))
+
+    @classmethod
     def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
         """The plane ids, whole numbers (others refused with their row)."""
         from ..data import check_plane_ids

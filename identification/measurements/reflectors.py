@@ -91,6 +91,10 @@ class ReflectorsMeasurement(TrackerWeighted):
         return cls(data.readings.shape[1] // 3, **options)
 
     @classmethod
+    def for_design(cls, count: int) -> ReflectorsMeasurement:
+        return cls(count)
+
+    @classmethod
     def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
         return {"readings": values * mm_per_unit, "kind": cls.kind}
 
