@@ -18,9 +18,11 @@ own computer): the offset is estimated from the median of header stamp minus bag
 time on each topic, or given. Nothing is dropped silently: every message not used is
 counted with its reason (:class:`BagImport`).
 
-The CSV reader has no per-row noise column today: each row's sample count and scatter are
-written as comment lines (``# window,...``) before the header, which
-:func:`identification.data.read_measurements` skips. ``rosbags`` (the ``ros`` extra) is
+Each row's sample count and scatter are written as comment lines (``# window,...``) before
+the header, which :func:`identification.data.read_measurements` skips; a point file also
+gets each row's standard error, the scatter over the square root of the count, as its
+columns ``sigma_x_mm,sigma_y_mm,sigma_z_mm`` (the fit weighs each row by them), when every
+row has two samples or more and a scatter above zero. ``rosbags`` (the ``ros`` extra) is
 imported only when a bag is read.
 """
 
@@ -395,7 +397,10 @@ def _csv_text(bag: Path, joints_topic: str, measurement_topic: str, names: Seque
     comment += [f"{i + 1},{n},{s[0]:.6g},{s[1]:.6g},{s[2]:.6g}"
                 for i, (n, s) in enumerate(zip(counts, scatter))]
     quats = measured[:, 3:] if measured.shape[1] == 7 else None
-    return format_measurements(q, measured[:, :3], "\n".join(comment), joint_types, quats)
+    sigma = scatter / np.sqrt(np.asarray(counts, float))[:, None]
+    stated = quats is None and bool(np.all(np.isfinite(sigma) & (sigma > 0)))
+    return format_measurements(q, measured[:, :3], "\n".join(comment), joint_types, quats,
+                               sigma_mm=sigma if stated else None)
 
 
 def import_bag(bag: str | Path, joints_topic: str, measurement_topic: str, robot: Robot, out: str | Path,

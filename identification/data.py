@@ -96,6 +96,10 @@ class MeasurementSet:
     """(N,) mass on the tool per pose, kg; None when the file has no ``payload_kg`` column."""
     cameras: int = 1
     """Cameras of a camera file: 2 when camera 2's columns u1_cam2, v1_cam2, ... follow camera 1's."""
+    sigma_mm: NDArray[np.float64] | None = None
+    """(N, 3) each row's standard error of x, y, z in mm (a point file's ``sigma_x_mm,sigma_y_mm,
+    sigma_z_mm``: the scatter of the samples a row averages over the square root of their
+    number); None when the file has none."""
 
     def __post_init__(self) -> None:
         q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
@@ -139,6 +143,21 @@ class MeasurementSet:
                 raise DataFileError(self.source, f"payload_kg at data row {wrong[0] + 1} is "
                                     f"{payload[wrong[0]]:.6g}: a mass in kg >= 0", column="payload_kg")
             object.__setattr__(self, "payload_kg", payload)
+        if self.sigma_mm is not None:
+            self._check_sigma(np.asarray(self.sigma_mm, float))
+
+    def _check_sigma(self, sigma: NDArray[np.float64]) -> None:
+        """Per-row standard errors: (N, 3), finite and > 0, named by row and column when not."""
+        if sigma.shape != (len(self.q_rad), 3):
+            raise DataFileError(self.source, f"sigma_mm must be ({len(self.q_rad)}, 3), got shape "
+                                f"{sigma.shape}")
+        bad = np.argwhere(~np.isfinite(sigma) | (sigma <= 0))
+        if bad.size:
+            row, col = int(bad[0][0]), int(bad[0][1])
+            raise DataFileError(self.source, f"sigma_{'xyz'[col]}_mm at data row {row + 1} is "
+                                f"{sigma[row, col]:.6g}: a standard error in mm > 0",
+                                line=self.lines[row] if self.lines else None, column=f"sigma_{'xyz'[col]}_mm")
+        object.__setattr__(self, "sigma_mm", sigma)
 
     def __len__(self) -> int:
         return len(self.q_rad)
@@ -164,6 +183,7 @@ class MeasurementSet:
             self.kind,
             None if self.payload_kg is None else self.payload_kg[index],
             self.cameras,
+            None if self.sigma_mm is None else self.sigma_mm[index],
         )
 
     @property
@@ -203,6 +223,10 @@ def _header_kind(names: list[str]) -> tuple[int, str, int] | None:
     if n < 1:
         return None
     for kind, instrument in _instruments().items():
+        optional = len(instrument.optional_columns)
+        if optional and names[-optional:] == list(instrument.optional_columns):
+            if names[:-optional] == instrument.columns(n, 1, 1):
+                return n, kind, 1
         for count, cameras in instrument.header_sizes(len(names) - n):
             if names == instrument.columns(n, count, cameras):
                 return n, kind, cameras
@@ -530,16 +554,24 @@ def format_measurements(
     q_rad: NDArray[np.float64], positions_mm: NDArray[np.float64], comment: str = "",
     joint_types: Sequence[str] | None = None,
     orientations_xyzw: NDArray[np.float64] | None = None, payload_kg: NDArray[np.float64] | None = None,
+    sigma_mm: NDArray[np.float64] | None = None,
 ) -> str:
     """CSV text in the default units (rad, mm; a prismatic joint's column in mm); a pose's
-    quaternion columns follow the position when ``orientations_xyzw`` is given, and the
-    ``payload_kg`` column comes last when ``payload_kg`` is."""
+    quaternion columns follow the position when ``orientations_xyzw`` is given, a point's
+    ``sigma_x_mm,sigma_y_mm,sigma_z_mm`` when ``sigma_mm`` is, and the ``payload_kg`` column
+    comes last when ``payload_kg`` is."""
     kind = "point" if orientations_xyzw is None else "pose"
+    instrument = _instruments()[kind]
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
     lines.append(",".join(expected_header(q_rad.shape[1], kind)
+                          + (list(instrument.optional_columns) if sigma_mm is not None else [])
                           + ([PAYLOAD_COLUMN] if payload_kg is not None else [])))
     q_file = q_rad / joint_factors(joint_types or ("revolute",) * q_rad.shape[1])
     measured = positions_mm if orientations_xyzw is None else np.hstack([positions_mm, orientations_xyzw])
+    if sigma_mm is not None:
+        if orientations_xyzw is not None:
+            raise ParameterError("per-row sigma columns are a point file's, not a pose file's")
+        measured = np.hstack([measured, sigma_mm])
     if payload_kg is not None:
         measured = np.hstack([measured, np.reshape(payload_kg, (-1, 1))])
     for q, p in zip(q_file, measured):
@@ -571,7 +603,8 @@ def write_measurements(path: str | Path, data: MeasurementSet, comment: str = ""
         Path(path).write_text(format_readings(data, comment, joint_types))
         return
     quats = data.orientations_xyzw
-    text = format_measurements(data.q_rad, data.positions_mm, comment, joint_types, quats, data.payload_kg)
+    text = format_measurements(data.q_rad, data.positions_mm, comment, joint_types, quats, data.payload_kg,
+                               data.sigma_mm)
     if quats is not None:  # a pose row without orientation: its four cells empty
         text = text.replace("nan", "")
     Path(path).write_text(text)

@@ -174,6 +174,9 @@ class MeasurementModel(ABC):
     """Its columns after q1..qn in a measurement file; numbered per target (x1, y1, z1, x2,
     ...) when ``numbered``."""
     numbered: ClassVar[bool] = False
+    optional_columns: ClassVar[tuple[str, ...]] = ()
+    """Columns a file may add after its own (a point's per-row ``sigma_x_mm,...``), passed to
+    :meth:`parse` with them."""
     """Whether its file has numbered targets (several reflectors, camera targets)."""
     header: ClassVar[str] = ""
     """Its file's header, for messages (``q1..qn,x,y,z``)."""

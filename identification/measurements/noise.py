@@ -135,7 +135,8 @@ class TrackerWeighted(MeasurementModel):
     def from_settings(cls, em: ErrorModel, data: MeasurementSet, noise: dict[str, float],
                       reference: dict[str, Any], cameras: tuple[Any, ...] = (),
                       source: str = "") -> MeasurementModel:
+        """Its stated noise as its constructor's keywords, the tracker's as a noise model."""
+        options: dict[str, Any] = {k: v for k, v in noise.items() if not k.startswith("tracker_")}
         if "tracker_radial_mm" in noise and "tracker_angular_urad" in noise:
-            tracker = TrackerNoise(noise["tracker_radial_mm"], noise["tracker_angular_urad"])
-            return cls.for_data(em, data, noise=tracker)
-        return cls.for_data(em, data)
+            options["noise"] = TrackerNoise(noise["tracker_radial_mm"], noise["tracker_angular_urad"])
+        return cls.for_data(em, data, **options)

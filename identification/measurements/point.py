@@ -21,9 +21,11 @@ from typing import TYPE_CHECKING, Any, ClassVar
 import numpy as np
 from numpy.typing import ArrayLike
 
+from ta40_pin.errors import ParameterError
+
 from ..elimination import Elimination, error_frames_at_zero, tool_on_axes
 from ..registration import Registration, register_points
-from .base import Array, Linearization
+from .base import Array, Linearization, MeasurementModel, MeasurementOptions
 from .noise import TrackerNoise, TrackerWeighted
 
 if TYPE_CHECKING:
@@ -40,6 +42,7 @@ class PointMeasurement(TrackerWeighted):
     header: ClassVar[str] = "q1..qn,x,y,z"
     compared: ClassVar[str] = "tool points"
     tool_points: ClassVar[bool] = True
+    optional_columns: ClassVar[tuple[str, ...]] = ("sigma_x_mm", "sigma_y_mm", "sigma_z_mm")
 
     def __init__(self, noise: TrackerNoise | None = None):
         self.noise = noise
@@ -48,14 +51,31 @@ class PointMeasurement(TrackerWeighted):
 
     @classmethod
     def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
-        return {"positions_mm": values[:, :3] * mm_per_unit}
+        """The position, and each row's standard errors when the file gives them (mm, as named)."""
+        sigma = values[:, 3:6] if values.shape[1] > 3 else None
+        return {"positions_mm": values[:, :3] * mm_per_unit, "sigma_mm": sigma}
+
+    @classmethod
+    def from_options(cls, em: ErrorModel, data: MeasurementSet,
+                     options: MeasurementOptions) -> MeasurementModel:
+        if options.noise is not None and data.sigma_mm is not None:
+            raise ParameterError(f"{data.source}: the file states each row's noise (sigma_x_mm,...): "
+                                 "--noise-model would be a second noise model; give one")
+        return super().from_options(em, data, options)
 
     def position_sigma_mm(self, noise_scale: float) -> float:
         """Unit weights: the scale itself; a tracker model: the scale times its radial noise."""
         return noise_scale if self.noise is None else noise_scale * self.noise.radial_mm
 
     def whitening(self, data: MeasurementSet) -> Array | None:
-        return None if self.noise is None else self.noise.whitening(data.positions_mm)
+        """A tracker's noise model; or each row's stated standard errors, W_i = diag(median / sigma_i)
+        (the median of all of them: the fit's noise scale stays in mm); else unit weights."""
+        if self.noise is not None:
+            return self.noise.whitening(data.positions_mm)
+        if data.sigma_mm is None:
+            return None
+        weights = np.median(data.sigma_mm) / data.sigma_mm
+        return np.einsum("ni,ij->nij", weights, np.eye(3))
 
     def observations(self, data: MeasurementSet) -> Array:
         return data.positions_mm
