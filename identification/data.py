@@ -7,9 +7,13 @@ Format::
     0.1,0.2,...,0.6,1234.5,-20.25,310.0
 
 One header row naming the n joints of the chain (in chain order) ``q1 .. qn`` and the
-position columns ``x, y, z``, optionally followed by ``payload_kg``, the mass the tool
-carries in that pose (kg, >= 0; the compliance models of :mod:`identification.models`
-bend the arm under it, the geometric model ignores it); then one data row per pose.
+position columns ``x, y, z`` (or another registered instrument's columns: each
+:class:`~identification.measurements.MeasurementModel` states its own and parses their
+cells), optionally followed by ``payload_kg``, the mass the tool carries in that pose (kg,
+>= 0; the compliance models of :mod:`identification.models` bend the arm under it, the
+geometric model ignores it); then one data row per pose. A point file may add, before
+``payload_kg``, ``sigma_x_mm,sigma_y_mm,sigma_z_mm``: each row's standard error in mm
+(``MeasurementSet.sigma_mm``; the fit weighs each row by them).
 By default joint angles are in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
 ``length_unit`` ("m", "dm", "cm", "in") read other units (they are converted here,
 once). A prismatic joint's column is a length, in the same unit as the positions (mm by
@@ -592,7 +596,8 @@ def format_readings(data: MeasurementSet, comment: str = "", joint_types: Sequen
     q_file = data.q_rad / joint_factors(joint_types or ("revolute",) * data.n_joints)
     for q, reading in zip(q_file, data.readings):
         cells = [repr(float(v)) for v in q]
-        cells += ["" if np.isnan(v) else str(int(v)) if kind == "planes" else repr(float(v)) for v in reading]
+        cells += ["" if np.isnan(v) else str(int(v)) if instrument.whole_readings else repr(float(v))
+                  for v in reading]
         lines.append(",".join(cells))
     return "\n".join(lines) + "\n"
 

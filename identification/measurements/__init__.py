@@ -66,11 +66,10 @@ def measurement_for(em: ErrorModel, data: MeasurementSet, measurement: str | Mea
     reads = MEASUREMENT_MODELS.get(data.measurement_kind)  # the model of the data's own columns
     compatible = reads is not None and issubclass(MEASUREMENT_MODELS[kind], reads)
     if not compatible and not (issubclass(MEASUREMENT_MODELS[kind], PointMeasurement)
-                               and data.measurement_kind == "pose"):  # a pose file's positions
+                               and reads is not None and reads.tool_points):  # a pose file's positions
         from ..data import DataFileError
 
-        needs = {"pose": "orientations (columns qx,qy,qz,qw)", "reflectors": "columns x1,y1,z1,x2,...",
-                 "camera": "pixel columns u1,v1,...", "planes": "a plane column"}.get(kind, f"{kind} columns")
+        needs = MEASUREMENT_MODELS[kind].needs or f"{kind} columns"
         raise DataFileError(data.source, f"a {kind} measurement needs {needs}; the header says "
                             f"{data.measurement_kind} data")
     if options is not None:

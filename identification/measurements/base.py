@@ -180,6 +180,11 @@ class MeasurementModel(ABC):
     """Whether its file has numbered targets (several reflectors, camera targets)."""
     header: ClassVar[str] = ""
     """Its file's header, for messages (``q1..qn,x,y,z``)."""
+    needs: ClassVar[str] = ""
+    """What its file must hold, for the message that refuses another kind's (``pixel columns
+    u1,v1,...``); empty: "<kind> columns"."""
+    whole_readings: ClassVar[bool] = False
+    """Whether its readings are whole numbers (plane ids), written without a decimal point."""
     compared: ClassVar[str] = "readings"
     """What ``validate`` compares of held-out data of its kind, for the command line's line."""
     tool_points: ClassVar[bool] = False

@@ -197,6 +197,7 @@ class CameraMeasurement(MeasurementModel):
     numbered: ClassVar[bool] = True
     header: ClassVar[str] = "q1..qn,u1,v1,..."
     compared: ClassVar[str] = "target pixels"
+    needs: ClassVar[str] = "pixel columns u1,v1,..."
     reading_limit: ClassVar[tuple[float, str]] = (1e6, f"any camera image ({1e6:g} px)")
 
     def __init__(self, intrinsics: CameraIntrinsics | None = None, count: int = 1,

@@ -101,6 +101,8 @@ class PlanesMeasurement(MeasurementModel):
     reading_columns: ClassVar[tuple[str, ...]] = ("plane",)
     header: ClassVar[str] = "q1..qn,plane"
     compared: ClassVar[str] = "plane touches"
+    needs: ClassVar[str] = "a plane column"
+    whole_readings: ClassVar[bool] = True
     reading_limit: ClassVar[tuple[float, str]] = (1e6, f"any plane id ({1e6:g})")
 
     def __init__(self, plane_ids: Sequence[int] = (0, 1, 2), normals: ArrayLike | None = None,

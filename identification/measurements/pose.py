@@ -54,6 +54,7 @@ class PoseMeasurement(MeasurementModel):
     reading_columns: ClassVar[tuple[str, ...]] = ("x", "y", "z", "qx", "qy", "qz", "qw")
     header: ClassVar[str] = "q1..qn,x,y,z,qx,qy,qz,qw"
     compared: ClassVar[str] = "poses"
+    needs: ClassVar[str] = "orientations (columns qx,qy,qz,qw)"
     tool_points: ClassVar[bool] = True
 
     def __init__(self, position_noise_mm: float = DEFAULT_POSITION_NOISE_MM,

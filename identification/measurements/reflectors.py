@@ -68,6 +68,7 @@ class ReflectorsMeasurement(TrackerWeighted):
     numbered: ClassVar[bool] = True
     header: ClassVar[str] = "q1..qn,x1,y1,z1,x2,..."
     compared: ClassVar[str] = "reflector readings"
+    needs: ClassVar[str] = "columns x1,y1,z1,x2,..."
 
     def __init__(self, count: int = 3, noise: TrackerNoise | None = None,
                  design_offsets_mm: Array | None = None):
