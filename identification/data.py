@@ -7,9 +7,13 @@ Format::
     0.1,0.2,...,0.6,1234.5,-20.25,310.0
 
 One header row naming the n joints of the chain (in chain order) ``q1 .. qn`` and the
-position columns ``x, y, z``, optionally followed by ``payload_kg``, the mass the tool
-carries in that pose (kg, >= 0; the compliance models of :mod:`identification.models`
-bend the arm under it, the geometric model ignores it); then one data row per pose.
+position columns ``x, y, z`` (or another registered instrument's columns: each
+:class:`~identification.measurements.MeasurementModel` states its own and parses their
+cells), optionally followed by ``payload_kg``, the mass the tool carries in that pose (kg,
+>= 0; the compliance models of :mod:`identification.models` bend the arm under it, the
+geometric model ignores it); then one data row per pose. A point file may add, before
+``payload_kg``, ``sigma_x_mm,sigma_y_mm,sigma_z_mm``: each row's standard error in mm
+(``MeasurementSet.sigma_mm``; the fit weighs each row by them).
 By default joint angles are in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
 ``length_unit`` ("m", "dm", "cm", "in") read other units (they are converted here,
 once). A prismatic joint's column is a length, in the same unit as the positions (mm by
@@ -37,11 +41,15 @@ import stat
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
+
+if TYPE_CHECKING:
+    from .measurements import MeasurementModel
 
 __all__ = ["DataFileError", "JointTable", "MeasurementSet", "read_joint_table", "read_measurements",
            "write_measurements", "read_columns"]
@@ -95,6 +103,10 @@ class MeasurementSet:
     """(N,) mass on the tool per pose, kg; None when the file has no ``payload_kg`` column."""
     cameras: int = 1
     """Cameras of a camera file: 2 when camera 2's columns u1_cam2, v1_cam2, ... follow camera 1's."""
+    sigma_mm: NDArray[np.float64] | None = None
+    """(N, 3) each row's standard error of x, y, z in mm (a point file's ``sigma_x_mm,sigma_y_mm,
+    sigma_z_mm``: the scatter of the samples a row averages over the square root of their
+    number); None when the file has none."""
 
     def __post_init__(self) -> None:
         q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
@@ -138,6 +150,21 @@ class MeasurementSet:
                 raise DataFileError(self.source, f"payload_kg at data row {wrong[0] + 1} is "
                                     f"{payload[wrong[0]]:.6g}: a mass in kg >= 0", column="payload_kg")
             object.__setattr__(self, "payload_kg", payload)
+        if self.sigma_mm is not None:
+            self._check_sigma(np.asarray(self.sigma_mm, float))
+
+    def _check_sigma(self, sigma: NDArray[np.float64]) -> None:
+        """Per-row standard errors: (N, 3), finite and > 0, named by row and column when not."""
+        if sigma.shape != (len(self.q_rad), 3):
+            raise DataFileError(self.source, f"sigma_mm must be ({len(self.q_rad)}, 3), got shape "
+                                f"{sigma.shape}")
+        bad = np.argwhere(~np.isfinite(sigma) | (sigma <= 0))
+        if bad.size:
+            row, col = int(bad[0][0]), int(bad[0][1])
+            raise DataFileError(self.source, f"sigma_{'xyz'[col]}_mm at data row {row + 1} is "
+                                f"{sigma[row, col]:.6g}: a standard error in mm > 0",
+                                line=self.lines[row] if self.lines else None, column=f"sigma_{'xyz'[col]}_mm")
+        object.__setattr__(self, "sigma_mm", sigma)
 
     def __len__(self) -> int:
         return len(self.q_rad)
@@ -163,6 +190,7 @@ class MeasurementSet:
             self.kind,
             None if self.payload_kg is None else self.payload_kg[index],
             self.cameras,
+            None if self.sigma_mm is None else self.sigma_mm[index],
         )
 
     @property
@@ -170,35 +198,23 @@ class MeasurementSet:
         return self.q_rad.shape[1]
 
 
-MEASUREMENT_COLUMNS = {
-    "point": ("x", "y", "z"),
-    "pose": ("x", "y", "z", "qx", "qy", "qz", "qw"),
-    "planes": ("plane",),
-}
-"""The columns after q1..qn, by measurement kind: a point (mm), a pose (mm and a unit
-quaternion, scalar last, ROS order), a plane touch (the plane's integer id)."""
-
-TARGET_COLUMNS = {"reflectors": ("x", "y", "z"), "camera": ("u", "v")}
-"""Kinds with numbered targets: reflector k's x{k}, y{k}, z{k} (mm) or a camera's u{k}, v{k}
-(px), k = 1, 2, ...; an empty cell: that target was not seen in that pose."""
-
-OPTIONAL_GROUPS = {"pose": (("qx", "qy", "qz", "qw"),)}
-"""Column groups that may be empty together: a pose row without its orientation."""
-
 QUATERNION_TOLERANCE = 1e-3
 """A quaternion whose norm is this close to 1 is normalised (printed digits); further: refused."""
 
 
-def target_columns(kind: str, count: int, cameras: int = 1) -> list[str]:
-    """x1, y1, z1, x2, ... for ``count`` reflectors; u1, v1, ... for camera targets, then
-    u1_cam2, v1_cam2, ... for a second camera's."""
-    first = [f"{c}{k + 1}" for k in range(count) for c in TARGET_COLUMNS[kind]]
-    return first + [f"{name}_cam2" for name in first] * (cameras - 1)
+def _instruments() -> dict[str, type[MeasurementModel]]:
+    """The registered instruments (:data:`identification.measurements.MEASUREMENT_MODELS`): each
+    states its own columns (``MeasurementModel.columns``) and how its cells are read (``parse``).
+    Imported when a file is read or written, not with this module: the instruments' files sit
+    on the data types here."""
+    from .measurements import MEASUREMENT_MODELS
+
+    return MEASUREMENT_MODELS
 
 
 def expected_header(n_joints: int, kind: str = "point", count: int = 1, cameras: int = 1) -> list[str]:
-    tail = target_columns(kind, count, cameras) if kind in TARGET_COLUMNS else list(MEASUREMENT_COLUMNS[kind])
-    return [f"q{i + 1}" for i in range(n_joints)] + tail
+    """q1..qn and the columns of instrument ``kind`` (``count`` targets, ``cameras`` cameras)."""
+    return _instruments()[kind].columns(n_joints, count, cameras)
 
 
 PAYLOAD_COLUMN = "payload_kg"
@@ -210,19 +226,17 @@ def _header_kind(names: list[str]) -> tuple[int, str, int] | None:
     (an optional last ``payload_kg`` column aside)."""
     if names and names[-1] == PAYLOAD_COLUMN:
         names = names[:-1]
-    for kind, columns in MEASUREMENT_COLUMNS.items():
-        n = len(names) - len(columns)
-        if n >= 1 and names == expected_header(n, kind):
-            return n, kind, 1
     n = sum(1 for name in names if re.fullmatch(r"q[0-9]+", name))
-    for kind, columns in TARGET_COLUMNS.items():
-        width = len(names) - n
-        if n >= 1 and width % len(columns) == 0 and width > 0 \
-                and names == expected_header(n, kind, width // len(columns)):
-            return n, kind, 1
-        if kind == "camera" and n >= 1 and width % 4 == 0 and width > 0 \
-                and names == expected_header(n, kind, width // 4, cameras=2):
-            return n, kind, 2
+    if n < 1:
+        return None
+    for kind, instrument in _instruments().items():
+        optional = len(instrument.optional_columns)
+        if optional and names[-optional:] == list(instrument.optional_columns):
+            if names[:-optional] == instrument.columns(n, 1, 1):
+                return n, kind, 1
+        for count, cameras in instrument.header_sizes(len(names) - n):
+            if names == instrument.columns(n, count, cameras):
+                return n, kind, cameras
     return None
 
 
@@ -278,7 +292,9 @@ def read_measurements(
         )
     if len(rows) == 1:
         raise DataFileError(path, "the file has a header but no data rows")
-    values = _cells(path, names, rows[1:], n, _optional_groups(kind, names[n:]), blank_rows=kind == "camera")
+    instrument = _instruments()[kind]
+    values = _cells(path, names, rows[1:], n, instrument.optional_groups(names[n:]),
+                    blank_rows=kind == "camera")
     values, lines = _without_blank_rows(path, kind, names, values, tuple(number for number, _ in rows[1:]), n)
     payload = None
     if names[-1] == PAYLOAD_COLUMN:
@@ -289,22 +305,10 @@ def read_measurements(
             raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass "
                                 "in kg >= 0", line=lines[i], column=PAYLOAD_COLUMN)
     q_rad = values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit)
-    if kind in ("point", "pose"):
-        return MeasurementSet(
-            q_rad=q_rad,
-            positions_mm=values[:, n: n + 3] * LENGTH_UNITS[length_unit],
-            source=str(path),
-            lines=lines,
-            orientations_xyzw=_quaternions(path, values[:, n + 3:], lines) if kind == "pose" else None,
-            payload_kg=payload,
-        )
-    readings = values[:, n:]
-    if kind == "reflectors":
-        readings = readings * LENGTH_UNITS[length_unit]
-    if kind == "planes":
-        _check_plane_ids(path, readings[:, 0], lines)
-    return MeasurementSet(q_rad, np.full((len(q_rad), 3), np.nan), str(path), lines,
-                          readings=readings, kind=kind, payload_kg=payload, cameras=cameras)
+    fields = instrument.parse(str(path), values[:, n:], lines, LENGTH_UNITS[length_unit])
+    if "readings" in fields:  # an instrument's own readings: no tool position
+        fields = {"positions_mm": np.full((len(q_rad), 3), np.nan), "cameras": cameras, **fields}
+    return MeasurementSet(q_rad=q_rad, source=str(path), lines=lines, payload_kg=payload, **fields)
 
 
 def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0,
@@ -358,14 +362,6 @@ def _plain_row(width: int) -> re.Pattern[str]:
     return re.compile(rf"{cell}(?:,{cell}){{{width - 1}}}")
 
 
-def _optional_groups(kind: str, columns: list[str]) -> list[list[int]]:
-    """Column indices (counted from the first measurement column) that may be empty together."""
-    if kind in TARGET_COLUMNS:
-        size = len(TARGET_COLUMNS[kind])
-        return [list(range(k, k + size)) for k in range(0, len(columns), size)]
-    return [[columns.index(c) for c in group] for group in OPTIONAL_GROUPS.get(kind, ())]
-
-
 def _check_empty(path: Path, line: int, row: int, names: list[str], n: int, empty: list[int],
                  groups: Sequence[Sequence[int]], blank_rows: bool = False) -> None:
     """Refuse an empty cell unless its whole group is empty (a target not seen, a pose
@@ -414,7 +410,7 @@ MAX_PLANE_ID = 1e6
 """Plane ids are small whole numbers (a 1e308 one overflowed numpy's integers)."""
 
 
-def _check_plane_ids(path: Path, ids: np.ndarray, lines: tuple[int, ...]) -> None:
+def check_plane_ids(path: str | Path, ids: np.ndarray, lines: tuple[int, ...]) -> None:
     bad = np.flatnonzero((ids != np.round(ids)) | (ids < 0) | (ids > MAX_PLANE_ID))
     if bad.size:
         i = int(bad[0])
@@ -486,7 +482,8 @@ def read_joint_table(path: str | Path, n_joints: int, angle_unit: str = "rad",
     return JointTable(q, payload, str(path), lines)
 
 
-def _quaternions(path: Path, xyzw: NDArray[np.float64], lines: tuple[int, ...]) -> NDArray[np.float64]:
+def unit_quaternions(path: str | Path, xyzw: NDArray[np.float64],
+                     lines: tuple[int, ...]) -> NDArray[np.float64]:
     """Unit quaternions from the file's columns; a norm off 1 by more than printed digits
     can explain is refused with its row."""
     with np.errstate(over="ignore"):  # a 1e308 cell: norm inf, refused below
@@ -583,16 +580,24 @@ def format_measurements(
     q_rad: NDArray[np.float64], positions_mm: NDArray[np.float64], comment: str = "",
     joint_types: Sequence[str] | None = None,
     orientations_xyzw: NDArray[np.float64] | None = None, payload_kg: NDArray[np.float64] | None = None,
+    sigma_mm: NDArray[np.float64] | None = None,
 ) -> str:
     """CSV text in the default units (rad, mm; a prismatic joint's column in mm); a pose's
-    quaternion columns follow the position when ``orientations_xyzw`` is given, and the
-    ``payload_kg`` column comes last when ``payload_kg`` is."""
+    quaternion columns follow the position when ``orientations_xyzw`` is given, a point's
+    ``sigma_x_mm,sigma_y_mm,sigma_z_mm`` when ``sigma_mm`` is, and the ``payload_kg`` column
+    comes last when ``payload_kg`` is."""
     kind = "point" if orientations_xyzw is None else "pose"
+    instrument = _instruments()[kind]
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
     lines.append(",".join(expected_header(q_rad.shape[1], kind)
+                          + (list(instrument.optional_columns) if sigma_mm is not None else [])
                           + ([PAYLOAD_COLUMN] if payload_kg is not None else [])))
     q_file = q_rad / joint_factors(joint_types or ("revolute",) * q_rad.shape[1])
     measured = positions_mm if orientations_xyzw is None else np.hstack([positions_mm, orientations_xyzw])
+    if sigma_mm is not None:
+        if orientations_xyzw is not None:
+            raise ParameterError("per-row sigma columns are a point file's, not a pose file's")
+        measured = np.hstack([measured, sigma_mm])
     if payload_kg is not None:
         measured = np.hstack([measured, np.reshape(payload_kg, (-1, 1))])
     for q, p in zip(q_file, measured):
@@ -606,13 +611,15 @@ def format_readings(data: MeasurementSet, comment: str = "", joint_types: Sequen
     if data.readings is None:
         raise ParameterError(f"{data.source}: no instrument readings to write")
     kind, width = data.kind, data.readings.shape[1]
-    count = width // len(TARGET_COLUMNS[kind]) // data.cameras if kind in TARGET_COLUMNS else 1
+    instrument = _instruments()[kind]
+    count = width // len(instrument.reading_columns) // data.cameras if instrument.numbered else 1
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
     lines.append(",".join(expected_header(data.n_joints, kind, count, data.cameras)))
     q_file = data.q_rad / joint_factors(joint_types or ("revolute",) * data.n_joints)
     for q, reading in zip(q_file, data.readings):
         cells = [repr(float(v)) for v in q]
-        cells += ["" if np.isnan(v) else str(int(v)) if kind == "planes" else repr(float(v)) for v in reading]
+        cells += ["" if np.isnan(v) else str(int(v)) if instrument.whole_readings else repr(float(v))
+                  for v in reading]
         lines.append(",".join(cells))
     return "\n".join(lines) + "\n"
 
@@ -623,7 +630,8 @@ def write_measurements(path: str | Path, data: MeasurementSet, comment: str = ""
         Path(path).write_text(format_readings(data, comment, joint_types))
         return
     quats = data.orientations_xyzw
-    text = format_measurements(data.q_rad, data.positions_mm, comment, joint_types, quats, data.payload_kg)
+    text = format_measurements(data.q_rad, data.positions_mm, comment, joint_types, quats, data.payload_kg,
+                               data.sigma_mm)
     if quats is not None:  # a pose row without orientation: its four cells empty
         text = text.replace("nan", "")
     Path(path).write_text(text)
