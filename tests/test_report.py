@@ -480,3 +480,62 @@ def test_no_line_runs_through_a_legend(messy_dir, monkeypatch, tmp_path, plot):
         assert box.y0 >= inside.y1 - 1, (plot, box, inside)  # above the axes (a pixel's rounding)
         title = ax.title if ax.title.get_text() else ax._left_title
         assert not box.overlaps(title.get_window_extent(renderer)), (plot, legend, title)
+
+
+# ---- the per-row figure at every size (issue 22) ------------------------------------------------
+
+def _per_pose_axes(record, monkeypatch, tmp_path):
+    from identification.report import figures
+
+    drawn = []
+    make = figures._figure
+    monkeypatch.setattr(figures, "_figure", lambda *size: drawn.append(make(*size)) or drawn[-1])
+    figures.plot_per_pose(record, tmp_path / "per_pose.png")
+    (fig,) = drawn
+    return fig.axes
+
+
+def test_the_per_row_bars_draw_every_row_and_every_outlier_red(messy_dir, monkeypatch, tmp_path):
+    """One filled step outline for the inliers' bars (not a patch per row), the outliers'
+    bars on top: each row's bar at its distance, every outlier's red."""
+    from matplotlib.colors import to_hex
+    from matplotlib.patches import StepPatch
+
+    from identification.report.figures import _OUTLIER
+
+    record = read_calibration(messy_dir)
+    flags = record.poses.outlier
+    assert flags.any() and (~flags).any()
+    rows = np.arange(1, len(flags) + 1)
+    for ax, dist in zip(_per_pose_axes(record, monkeypatch, tmp_path),
+                        (record.poses.nominal_distance_mm, record.poses.calibrated_distance_mm)):
+        (steps,) = [p for p in ax.patches if isinstance(p, StepPatch)]
+        values, edges, _ = steps.get_data()
+        np.testing.assert_array_equal(values, np.where(flags, 0.0, dist))
+        np.testing.assert_array_equal(edges, np.append(rows - 0.5, rows[-1] + 0.5))
+        red = [p for p in ax.patches if not isinstance(p, StepPatch)]
+        assert [to_hex(p.get_facecolor()) for p in red] == [_OUTLIER] * int(flags.sum())
+        assert [p.get_x() + p.get_width() / 2 for p in red] == list(rows[flags])
+        assert [p.get_height() for p in red] == list(dist[flags])
+
+
+def test_past_the_bars_every_outlier_is_marked_and_every_bins_extremes_kept(messy_dir, monkeypatch,
+                                                                           tmp_path):
+    """The summary of many rows (a band per bin) keeps the largest distance of each bin and
+    marks every outlier at its row and distance."""
+    from identification.report import figures
+
+    monkeypatch.setattr(figures, "PER_POSE_BARS", 10)
+    monkeypatch.setattr(figures, "PER_POSE_BINS", 7)
+    record = read_calibration(messy_dir)
+    flags = record.poses.outlier
+    rows = np.arange(1, len(flags) + 1)
+    edges = np.linspace(0, len(rows), 8).round().astype(int)
+    for ax, dist in zip(_per_pose_axes(record, monkeypatch, tmp_path),
+                        (record.poses.nominal_distance_mm, record.poses.calibrated_distance_mm)):
+        (marks,) = [line for line in ax.get_lines() if line.get_marker() == "v"]
+        np.testing.assert_array_equal(marks.get_xdata(), rows[flags])
+        np.testing.assert_array_equal(marks.get_ydata(), dist[flags])
+        (band,) = ax.collections
+        top = band.get_paths()[0].vertices[:, 1].max()
+        assert top == max(dist[a:b].max() for a, b in zip(edges[:-1], edges[1:]))

@@ -95,7 +95,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
     )
     for ax, dist, title, color in panels:
         if len(rows) <= PER_POSE_BARS:
-            ax.bar(rows, dist, width=1.0, color=np.where(flags, _OUTLIER, color), linewidth=0)
+            _bars(ax, rows, dist, color, flags)
         else:
             _binned(ax, rows, dist, color)
         if flags.any():
@@ -118,6 +118,16 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
     bottom.set_xlabel("data row (1-based, data rows only)")
     bottom.set_xlim(0.5, rows[-1] + 0.5)
     fig.savefig(path)
+
+
+def _bars(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: str,
+          flags: NDArray[np.bool_]) -> None:
+    """A bar of width 1 per row, outliers' bars red: the inliers' bars as one filled step
+    outline (one polygon, not a patch per row: 500 bars drew in 1 s), the outliers' on top."""
+    ax.stairs(np.where(flags, 0.0, dist), np.append(rows - 0.5, rows[-1] + 0.5), baseline=0.0,
+              fill=True, color=color, linewidth=0)
+    if flags.any():
+        ax.bar(rows[flags], dist[flags], width=1.0, color=_OUTLIER, linewidth=0)
 
 
 def _binned(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: str) -> None:

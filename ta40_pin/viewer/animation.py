@@ -14,7 +14,7 @@ from .arm import ArmView
 
 if TYPE_CHECKING:
     from meshcat import Visualizer
-    from meshcat.animation import Animation
+    from meshcat.animation import Animation, js_position, js_quaternion
 
 __all__ = ["animate_poses"]
 
@@ -34,7 +34,7 @@ def animate_poses(
     Returns the ``meshcat.animation.Animation``, already sent (``play=False``: press
     *play* in the viewer's Animations panel).
     """
-    from meshcat.animation import Animation
+    from meshcat.animation import Animation, js_position, js_quaternion
 
     if not 0 <= hold_fraction < 1:
         raise ParameterError(f"hold_fraction must be in [0, 1), got {hold_fraction}")
@@ -52,9 +52,14 @@ def animate_poses(
         frames = [k * per_pose] + ([k * per_pose + hold_fraction * per_pose] if hold_fraction else [])
         transforms = [t for arm, q in sequences for t in arm.joint_transforms(q[k])]
         transforms += [(path, translation_matrix(p[k])) for path, p in markers.items()]
+        # each pose's quaternions once, not once per frame (an eigendecomposition each):
+        # the same values as set_transform's, set at both frames
+        values = [(path, js_position(matrix), js_quaternion(matrix)) for path, matrix in transforms]
         for frame in frames:
             with animation.at_frame(vis, frame) as frame_vis:
-                for path, matrix in transforms:
-                    frame_vis[path].set_transform(matrix)
+                for path, position, quaternion in values:
+                    node = frame_vis[path]
+                    node.set_property("position", "vector3", position)
+                    node.set_property("quaternion", "quaternion", quaternion)
     vis.set_animation(animation, play=play, repetitions=1)
     return animation
