@@ -23,6 +23,7 @@ angular rows of a full-pose Jacobian in rad/mm and rad/rad).
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
@@ -42,6 +43,9 @@ from .parameters import ParameterLayout, geometric_layout
 __all__ = ["ErrorModel", "parameter_names"]
 
 _MM = 1e-3
+_REACH_MM: weakref.WeakKeyDictionary[Robot, float] = weakref.WeakKeyDictionary()
+""":attr:`ErrorModel.reach_mm` by robot (a Robot is immutable, and every ErrorModel of it
+has the same reach): each calibration builds its error models anew, a rehearsal 100 times."""
 
 
 def parameter_names(n_frames: int) -> list[str]:
@@ -155,11 +159,16 @@ class ErrorModel:
 
     @cached_property
     def reach_mm(self) -> float:
-        """Largest distance of the nominal tool from error frame 0 over 2000 random poses, mm."""
-        q = self.random_configurations(2000, seed=0)
-        zero = np.zeros(self.n_parameters)
-        origin = self.error_frames(zero, q[:1])[0, 0, :3, 3]
-        return float(np.linalg.norm(self.positions_mm(zero, q) - origin, axis=1).max())
+        """Largest distance of the nominal tool from error frame 0 over 2000 random poses, mm
+        (computed once per robot)."""
+        reach = _REACH_MM.get(self.robot)
+        if reach is None:
+            q = self.random_configurations(2000, seed=0)
+            zero = np.zeros(self.n_parameters)
+            origin = self.error_frames(zero, q[:1])[0, 0, :3, 3]
+            reach = _REACH_MM[self.robot] = float(np.linalg.norm(self.positions_mm(zero, q) - origin,
+                                                                 axis=1).max())
+        return reach
 
     def random_configurations(self, n: int, seed: int = 0) -> NDArray[np.float64]:
         """``n`` chain configurations uniform over the joint limits: (n, n_joints), rad."""

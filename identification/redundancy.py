@@ -36,6 +36,7 @@ when the data see them (``calibrate_measurements`` does).
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Iterable
 from dataclasses import dataclass
 
@@ -43,6 +44,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.generalized_errors import ERROR_NAMES
+from ta40_pin.robot import Robot
 
 from .elimination import Elimination, absorbed_by_next, error_frames_at_zero, tool_on_axes
 from .error_model import ErrorModel
@@ -102,22 +104,17 @@ class IdentifiableSet:
         )
 
 
-def analytical_elimination(
-    em: ErrorModel, measurement: str | MeasurementModel = "point", axis_tolerance_mm: float = 1.0
-) -> IdentifiableSet:
-    """The identifiable parameters from the chain's rules (1, 2) and the measurement's (3, 4 for
-    a point: :meth:`MeasurementModel.structural_eliminations`).
+_CHAIN_ELIMINATIONS: weakref.WeakKeyDictionary[Robot, dict[str, Elimination]] = weakref.WeakKeyDictionary()
+"""Rules 1 and 2 by robot: they depend on the chain alone (a Robot is immutable), and each
+calibration builds its error models anew, a rehearsal 100 times."""
 
-    Args:
-        em: The error model of the chain.
-        measurement: The instrument's model, or its kind (``point``, ``pose``...).
-        axis_tolerance_mm: A tool point within this distance (mm) of the last joint's axis is
-            taken as on it (rule 4).
 
-    Returns:
-        The parameters kept, and for each one left out the rule and what absorbs it.
-    """
-    model = measurement_model(measurement)
+def _chain_eliminations(em: ErrorModel) -> dict[str, Elimination]:
+    """Rules 1 and 2: each joint's own motions, absorbed by the next frame (not to be changed:
+    shared between the calls on one robot)."""
+    cached = _CHAIN_ELIMINATIONS.get(em.robot)
+    if cached is not None:
+        return cached
     frames = error_frames_at_zero(em)
     out: dict[str, Elimination] = {}
     for k, (kind, joint) in enumerate(zip(em.joint_types, em.chain)):
@@ -139,6 +136,27 @@ def analytical_elimination(
                 f"motion and moves into frame{k + 1}",
                 tuple(absorbed),
             )
+    _CHAIN_ELIMINATIONS[em.robot] = out
+    return out
+
+
+def analytical_elimination(
+    em: ErrorModel, measurement: str | MeasurementModel = "point", axis_tolerance_mm: float = 1.0
+) -> IdentifiableSet:
+    """The identifiable parameters from the chain's rules (1, 2) and the measurement's (3, 4 for
+    a point: :meth:`MeasurementModel.structural_eliminations`).
+
+    Args:
+        em: The error model of the chain.
+        measurement: The instrument's model, or its kind (``point``, ``pose``...).
+        axis_tolerance_mm: A tool point within this distance (mm) of the last joint's axis is
+            taken as on it (rule 4).
+
+    Returns:
+        The parameters kept, and for each one left out the rule and what absorbs it.
+    """
+    model = measurement_model(measurement)
+    out = dict(_chain_eliminations(em))
     for elimination in model.structural_eliminations(em, axis_tolerance_mm):
         out[elimination.parameter] = elimination
     kept = [i for i, name in enumerate(em.names) if name not in out]

@@ -128,3 +128,24 @@ def test_rules_and_rank_agree_for_every_link_as_the_tool(name, urdf, links):
             rules = analytical_elimination(em, measurement).count
             rank = numerical_elimination(em, measurement).count
             assert rules == rank, (name, link, measurement, rules, rank)
+
+
+def test_the_chain_rules_and_the_reach_are_computed_once_per_robot_and_unchanged_by_a_call():
+    """Each calibration builds its error models anew (a rehearsal, 100 times): the chain's
+    rules and the reach are kept per robot, the same as computed afresh, and a call that
+    adds the measurement's rules does not add them to the kept ones."""
+    import identification.error_model as error_model
+    import identification.redundancy as redundancy
+
+    robot = ta40_from_dh()
+    first = analytical_elimination(ErrorModel(robot), "point", 1.0)
+    kept = dict(redundancy._CHAIN_ELIMINATIONS[robot])
+    again = analytical_elimination(ErrorModel(robot), "pose", 1.0)
+    assert redundancy._CHAIN_ELIMINATIONS[robot] == kept  # the pose's rules were not added to it
+    assert analytical_elimination(ErrorModel(robot), "point", 1.0) == first
+    redundancy._CHAIN_ELIMINATIONS.pop(robot)
+    assert analytical_elimination(ErrorModel(robot), "point", 1.0) == first
+    assert again == analytical_elimination(ErrorModel(robot), "pose", 1.0)
+    reach = ErrorModel(robot).reach_mm
+    error_model._REACH_MM.pop(robot)
+    assert ErrorModel(robot).reach_mm == reach
