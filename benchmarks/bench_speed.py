@@ -468,12 +468,38 @@ def bench_scaling(python: str, tmp: Path, sizes: list[int]) -> dict:
     return out
 
 
+def bench_report_view(python: str, tmp: Path, repeats: int) -> dict:
+    """(g) ``report --force`` and ``view --no-serve --force`` of the shared UR5's 500 poses
+    (calibrated once, by default): median wall and CPU s of ``repeats`` runs after a warm-up."""
+    out = tmp / "ur5_report"
+    run_process([python, "-m", "identification.cli", "calibrate", str(UR5 / "calib.csv"), "--urdf",
+                 str(UR5 / "robot.urdf"), "--out", str(out), "--force"], tmp)
+    result: dict = {"n_poses": 500, "repeats": repeats}
+    for command in ("report", "view"):
+        cmd = [python, "-m", "identification.cli", command, str(out), "--force"]
+        cmd += ["--no-serve"] if command == "view" else []
+        run_measured(cmd, tmp)  # warm-up
+        runs = [run_measured(cmd, tmp) for _ in range(repeats)]
+        result[command] = {"median_s": float(np.median([r[0] for r in runs])),
+                           "median_cpu_s": float(np.median([r[2] for r in runs])),
+                           "peak_rss_mb": float(max(r[1] for r in runs)),
+                           "target_s": TARGET_REPORT_VIEW_S[command]}
+    return result
+
+
+TARGET_REPORT_VIEW_S = {"report": 1.5, "view": 1.0}
+"""Issue 22: the 500-pose report under 1.5 s, ``view --no-serve`` under 1 s."""
+
+
 def run_issue22(args: argparse.Namespace, report: dict) -> None:
     """(e) and (f) into ``report``, in a temporary directory of their own. The timed
     processes write bytecode (``PYTHONDONTWRITEBYTECODE`` unset), as an installed package has."""
     tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-issue22-"))
     os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
     try:
+        report["report_view"] = bench_report_view(sys.executable, tmp, args.paired_repeats)
+        if args.only_report_view:
+            return
         report["paired"] = bench_paired(sys.executable, tmp, 1000, args.paired_repeats)
         if args.scaling_sizes:
             report["scaling"] = bench_scaling(sys.executable, tmp, sorted(args.scaling_sizes))
@@ -484,6 +510,15 @@ def run_issue22(args: argparse.Namespace, report: dict) -> None:
 
 def format_issue22(report: dict) -> list[str]:
     lines = []
+    if "report_view" in report:
+        g = report["report_view"]
+        lines += ["", f"(g) the shared UR5 ({g['n_poses']} poses), median of {g['repeats']}: "
+                      "wall s, CPU s, peak RSS MB"]
+        for command in ("report", "view"):
+            r = g[command]
+            met = "met" if r["median_s"] < r["target_s"] else "MISSED"
+            lines.append(f"{command:<8} {r['median_s']:7.3f} {r['median_cpu_s']:7.3f} "
+                         f"{r['peak_rss_mb']:5.0f}  target < {r['target_s']:g} s {met} (wall)")
     if "paired" in report:
         p = report["paired"]
         lines += ["", f"(e) calibrate {p['n_poses']} TA-40 poses, each run paired with "
@@ -620,7 +655,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--scaling-sizes", type=positive_int, nargs="*", default=[1000, 10_000, 100_000],
                         help="poses of the scaling table (f) (default 1000 10000 100000; none skips it)")
     parser.add_argument("--only-issue22", action="store_true",
-                        help="run (e) and (f) only: skip (a) to (d)")
+                        help="run (e), (f) and (g) only: skip (a) to (d)")
+    parser.add_argument("--only-report-view", action="store_true",
+                        help="with --only-issue22: run (g) only")
     parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
     parser.add_argument("--json-out", type=Path, metavar="PATH",
                         help="also write the JSON object to PATH")
