@@ -440,3 +440,19 @@ def test_the_static_html_renders_the_arm_in_a_browser(tmp_path, server, ta40_dir
     print(f"scene rendered: {stats}")
     for broken in ("without_arms", "blank", "garbled"):
         assert not shows_the_arm(shots[broken], shots["without_arms"])[0], broken
+
+
+def test_the_animations_quaternions_are_meshcats_to_the_bit():
+    """The animation's quaternions, one stacked eigendecomposition for all poses (issue 22),
+    are those of meshcat's set_transform, one call per matrix: random rotations, the identity
+    and the half turns (where K has repeated eigenvalues)."""
+    import pinocchio as pin
+    from meshcat.animation import js_quaternion
+
+    from ta40_pin.viewer.animation import js_quaternions
+
+    np.random.seed(0)  # pin.SE3.Random draws from numpy's global generator
+    matrices = np.array([pin.SE3.Random().homogeneous for _ in range(2000)]
+                        + [np.eye(4), np.diag([1.0, -1, -1, 1]), np.diag([-1.0, 1, -1, 1]),
+                           np.diag([-1.0, -1, 1, 1])])
+    assert js_quaternions(matrices) == [js_quaternion(m) for m in matrices]
