@@ -194,6 +194,24 @@ class SceneOptions(TypedDict, total=False):
     max_poses: int
 
 
+def _residual_summary(residual_mm: NDArray[np.float64]) -> tuple[float, float]:
+    """(RMS, longest) of the inlier residuals, mm; 0 without any."""
+    distances = np.linalg.norm(residual_mm, axis=1)
+    return (rms(distances), float(distances.max())) if distances.size else (0.0, 0.0)
+
+
+def _camera_and_legend(vis: Visualizer, radius_m: float, floor_m: float,
+                       lines: list[tuple[str, tuple[float, ...] | None]]) -> None:
+    """The background, the camera framing the workspace, and the legend in its top left corner."""
+    distance = 1.05 * radius_m / np.tan(CAMERA_FOV_RAD / 2)
+    direction = CAMERA_DIRECTION / np.linalg.norm(CAMERA_DIRECTION)
+    set_background(vis)
+    # the grid under the base and every point (an arm that reaches below its base), the camera above
+    set_camera(vis, distance * direction, grid_height_m=floor_m)
+    placement, line_height = _legend_placement(direction, distance)
+    draw_label(vis, "legend", lines, placement, line_height, anchor="top_left")
+
+
 def build_scene(
     vis: Visualizer,
     calibration: CalibrationRecord | Calibration | str | Path,
@@ -260,18 +278,9 @@ def build_scene(
     animate_poses(vis, [(calibrated, q_calibrated), (nominal, q_nominal)],
                   {paths["current"]: poses.measured_mm[animated]}, seconds_per_pose=seconds_per_pose)
 
-    distance = 1.05 * radius_m / np.tan(CAMERA_FOV_RAD / 2)
-    direction = CAMERA_DIRECTION / np.linalg.norm(CAMERA_DIRECTION)
-    set_background(vis)
-    # the grid under the base and every point (an arm that reaches below its base), the camera above
-    set_camera(vis, distance * direction, grid_height_m=floor_m)
-    distances = np.linalg.norm(residual_all_mm[inliers_all], axis=1)
-    rms_mm = rms(distances) if distances.size else 0.0
-    longest = float(distances.max()) if distances.size else 0.0
-    lines = _legend_lines(n_poses, len(drawn), n_outliers, residual_scale, rms_mm, longest)
     paths["legend"] = "legend"
-    placement, line_height = _legend_placement(direction, distance)
-    draw_label(vis, paths["legend"], lines, placement, line_height, anchor="top_left")
+    _camera_and_legend(vis, radius_m, floor_m, _legend_lines(n_poses, len(drawn), n_outliers, residual_scale,
+                                                             *_residual_summary(residual_all_mm[inliers_all])))
     return CalibrationScene(
         source=record.source, n_poses=n_poses, n_measured=n_measured, n_predicted=n_predicted,
         n_residuals=n_residuals, n_outliers=n_outliers, residual_scale=float(residual_scale),
