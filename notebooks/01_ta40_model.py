@@ -44,7 +44,6 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from IPython.display import display
 
 import ta40_pin
 from identification.metrics import rms
