@@ -92,6 +92,7 @@ if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
     from .estimation import CalibrationResult
+    from .measurements.board import BoardMeasurement
     from .measurements.camera import CameraIntrinsics
     from .record import CalibrationRecord
 
@@ -186,13 +187,35 @@ def _target_names(result: CalibrationResult) -> list[str]:
 
 
 def _targets_json(result: CalibrationResult) -> dict[str, Any] | None:
+    from .measurements.board import BoardMeasurement
+
+    if isinstance(result.measurement, BoardMeasurement):
+        return _board_targets_json(result, result.measurement)
     names = _target_names(result)
     if not names or result.joint_covariance is None:
         return None
     k3, p = 3 * len(names), len(result.identifiable.indices)
     kept = list(range(p)) + [p + i for i in range(k3)]
     covariance = result.joint_covariance[np.ix_(kept, kept)]
-    return {"names": names, "offsets_mm": result.instrument[:k3].reshape(-1, 3).tolist(),
+    return _offsets_json(names, result.instrument[:k3], covariance)
+
+
+def _board_targets_json(result: CalibrationResult, board: BoardMeasurement) -> dict[str, Any] | None:
+    """A board's points as camera targets: their offsets in the tool frame at the fitted board
+    pose, the covariance taken through d offsets / d pose (rank 6 in the offsets)."""
+    if result.joint_covariance is None:
+        return None
+    offsets, d_offsets = board.tool_targets(result.instrument)
+    p = len(result.identifiable.indices)
+    jac = np.zeros((p + d_offsets.shape[0], p + d_offsets.shape[1]))
+    jac[:p, :p], jac[p:, p:] = np.eye(p), d_offsets
+    kept = list(range(p + d_offsets.shape[1]))
+    covariance = jac @ result.joint_covariance[np.ix_(kept, kept)] @ jac.T
+    return _offsets_json([f"target{k + 1}" for k in range(board.count)], offsets, covariance)
+
+
+def _offsets_json(names: list[str], offsets_mm: Array, covariance: Array) -> dict[str, Any]:
+    return {"names": names, "offsets_mm": np.asarray(offsets_mm).reshape(-1, 3).tolist(),
             "covariance": [[float(c) if np.isfinite(c) else None for c in row] for row in covariance]}
 
 
@@ -432,7 +455,7 @@ class CalibratedModel:
             raise CalibrationError("this calibration has no reflectors or camera targets: its tool point "
                                    "is positions_mm")
         q, payload = self._inputs(q_rad, payload_kg)
-        targets = ReflectorsMeasurement(len(self.target_names))
+        targets = ReflectorsMeasurement(len(self.target_names), design_offsets_mm=self.target_offsets_mm)
         return targets._jacobians(self.error_model, self.x, self.target_offsets_mm.ravel(), q, self.rotation,
                                   self.identified, payload)
 
@@ -476,7 +499,7 @@ class CalibratedModel:
                                    "(target_positions_mm, positions_mm)")
         q, payload = self._inputs(q_rad, payload_kg)
         k = len(self.target_names)
-        pixels, arm, inst = CameraMeasurement(camera, k)._linearize(
+        pixels, arm, inst = CameraMeasurement(camera, k, design_offsets_mm=self.target_offsets_mm)._linearize(
             self.error_model, self.x, self.target_offsets_mm.ravel(), q,
             Registration(self.rotation, self.translation_mm), self.identified, payload)
         jac = np.concatenate([arm, inst], axis=2).reshape(len(q), k, 2, -1)

@@ -73,10 +73,11 @@ if TYPE_CHECKING:
 __all__ = ["Validation", "nominal_beside", "position_errors", "validate"]
 
 HEADERS = {"point": "q1..qn,x,y,z", "pose": "q1..qn,x,y,z,qx,qy,qz,qw",
-           "reflectors": "q1..qn,x1,y1,z1,x2,...", "camera": "q1..qn,u1,v1,...", "planes": "q1..qn,plane"}
+           "reflectors": "q1..qn,x1,y1,z1,x2,...", "camera": "q1..qn,u1,v1,...", "planes": "q1..qn,plane",
+           "board": "q1..qn,u1,v1,..."}
 """The header of each kind of held-out file, for messages."""
 COMPARED = {"point": "tool points", "pose": "poses", "reflectors": "reflector readings",
-            "camera": "target pixels", "planes": "plane touches"}
+            "camera": "target pixels", "planes": "plane touches", "board": "board point pixels"}
 """What ``validate`` compares for each kind, for the CLI's line."""
 
 
@@ -183,7 +184,7 @@ def _compared(kind: str, data: MeasurementSet, calibration: str) -> str:
     given = data.measurement_kind
     if kind in ("point", "pose") and given in ("point", "pose"):
         return "pose" if kind == given == "pose" else "point"
-    if given != kind:
+    if given != kind and not (kind == "board" and given == "camera"):  # a board's pixels are a camera's
         raise DataFileError(
             data.source, f"holds {given} readings (header {HEADERS.get(given, given)}), but the calibration "
             f"{calibration} was made from {kind} readings: validate it with held-out data of its kind "
@@ -316,14 +317,25 @@ def _model_options(record: CalibrationRecord, data: MeasurementSet,
     options: dict[str, Any] = {k: v for k, v in noise.items() if not k.startswith("tracker_")}
     if "tracker_radial_mm" in noise and "tracker_angular_urad" in noise:
         options["noise"] = TrackerNoise(noise["tracker_radial_mm"], noise["tracker_angular_urad"])
-    if record.measurement.kind == "camera":
+    if record.measurement.kind in ("camera", "board"):
         if not cameras:
             raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
                                  "camera_info.yaml (once per camera, as to calibrate)")
         if len(cameras) > 2:
             raise ParameterError(f"{len(cameras)} cameras given: at most two cameras are read")
         options.update(intrinsics=cameras[0], second=cameras[1] if len(cameras) == 2 else None)
+    if record.measurement.kind == "board":
+        options.update(_board_options(record))
     return options
+
+
+def _board_options(record: CalibrationRecord) -> dict[str, Any]:
+    """A board calibration's points (mm, board frame), from the record's measurement reference."""
+    try:
+        return {"points_mm": np.array(record.measurement.reference["points_mm"], float).reshape(-1, 3)}
+    except (KeyError, TypeError, ValueError) as err:
+        raise RecordFileError(record.source, f"holds no board points ({err.__class__.__name__}): a board "
+                              "calibration keeps them there", "measurement.reference.points_mm") from None
 
 
 def _recorded_planes(record: CalibrationRecord, data: MeasurementSet, options: dict[str, Any]

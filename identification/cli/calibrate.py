@@ -177,6 +177,10 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                    help="the camera's intrinsics for pixel data (header u1,v1,...): an OpenCV / ROS "
                         "camera_info YAML (K, D with plumb_bob, width, height); twice for two cameras "
                         "(camera 2's columns u1_cam2,v1_cam2,...), camera 1's first")
+    p.add_argument("--target", metavar="TARGET.json",
+                   help="for pixel data of a board on the tool: detect's target.json (the board's points in "
+                        "its own frame, in the order of u1,v1,...); the board's pose on the flange is "
+                        "estimated (6 parameters board.trans_*, board.rot_*), started by hand-eye")
     p.add_argument("--pixel-noise-px", type=stated_noise("px"), default=0.5,
                    help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
                         "(0.001 to 100; default 0.5)")
@@ -211,6 +215,8 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
                                  "--position-noise-mm and --rotation-noise-deg")
         return measurement_for(em, data, "pose", position_noise_mm=args.position_noise_mm,
                                rotation_noise_rad=math.radians(args.rotation_noise_deg))
+    if args.target is not None:
+        return _board_for(args, em, data, kind)
     if kind == "camera":
         if args.camera is None:
             raise ParameterError(f"{data.source}: pixel data need the camera's intrinsics: pass --camera "
@@ -227,3 +233,25 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
             raise ParameterError("--noise-model is for point and reflector readings, not plane touches")
         return measurement_for(em, data, kind)
     return measurement_for(em, data, kind, noise=noise)
+
+
+def _board_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet, kind: str) -> MeasurementModel:
+    """A board of known geometry on the tool (``--target``), seen by one camera (``--camera``):
+    the camera_info's image size must be target.json's."""
+    from ..images.targets import read_target_file
+    from ..measurements import measurement_for, read_camera_info
+
+    if kind != "camera":
+        raise ParameterError(f"--target {args.target} is for pixel data (header u1,v1,...), not {kind} "
+                             "readings")
+    if args.camera is None or len(args.camera) != 1:
+        raise ParameterError(f"--target {args.target}: a board on the tool is seen by one camera: pass "
+                             "--camera camera_info.yaml once")
+    target = read_target_file(args.target)
+    camera = read_camera_info(args.camera[0])
+    if (camera.width, camera.height) != (target.width, target.height):
+        raise ParameterError(f"--camera {args.camera[0]} is of {camera.width} x {camera.height} px images, "
+                             f"but --target {args.target} was detected in {target.width} x {target.height} "
+                             "px images: give the camera_info of the camera that took them")
+    return measurement_for(em, data, "board", intrinsics=camera, points_mm=target.points_mm,
+                           pixel_noise_px=args.pixel_noise_px)

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from ta40_pin.errors import ParameterError
 
 from .base import Linearization, MeasurementModel
+from .board import BoardMeasurement
 from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
 from .noise import TrackerNoise, parse_noise_model
 from .planes import PlanesMeasurement
@@ -28,7 +29,7 @@ if TYPE_CHECKING:
 
 __all__ = ["Linearization", "MeasurementModel", "PointMeasurement", "PoseMeasurement",
            "ReflectorsMeasurement", "PlanesMeasurement", "CameraMeasurement", "CameraIntrinsics",
-           "read_camera_info", "TrackerNoise", "parse_noise_model",
+           "read_camera_info", "BoardMeasurement", "TrackerNoise", "parse_noise_model",
            "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
 
 MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
@@ -37,6 +38,7 @@ MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     ReflectorsMeasurement.kind: ReflectorsMeasurement,
     PlanesMeasurement.kind: PlanesMeasurement,
     CameraMeasurement.kind: CameraMeasurement,
+    BoardMeasurement.kind: BoardMeasurement,
 }
 _ALIASES = {"position": "point"}
 

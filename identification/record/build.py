@@ -98,9 +98,11 @@ def _noise_settings(model: MeasurementModel) -> dict[str, float]:
 
 def _reference_settings(model: MeasurementModel) -> dict[str, Any]:
     """What ``model`` was built on beyond its noise, as JSON values: the reference planes of
-    planes (their parameters are small changes of them); nothing for the others."""
-    from ..measurements import PlanesMeasurement
+    planes (their parameters are small changes of them), a board's points; nothing for the others."""
+    from ..measurements import BoardMeasurement, PlanesMeasurement
 
+    if isinstance(model, BoardMeasurement):
+        return model.reference_settings()
     if not isinstance(model, PlanesMeasurement):
         return {}
     return {"plane_ids": list(model.plane_ids), "normals": model.normals.tolist(),
