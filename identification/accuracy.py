@@ -140,8 +140,13 @@ def predict_from_covariance(em: ErrorModel, covariance: Array, columns: list[int
 
 
 def covariance_draws(covariance: Array, n_draws: int, rng: np.random.Generator) -> Array:
-    """(n_draws, p) draws of delta ~ N(0, covariance) (a tiny ridge: a semi-definite one too)."""
-    factor = np.linalg.cholesky(covariance + 1e-18 * np.trace(covariance) * np.eye(len(covariance)))
+    """(n_draws, p) draws of delta ~ N(0, covariance) (a tiny ridge: a semi-definite one too; one of
+    lower rank, as a board's point offsets through its 6-parameter pose, by its eigenvectors)."""
+    try:
+        factor = np.linalg.cholesky(covariance + 1e-18 * np.trace(covariance) * np.eye(len(covariance)))
+    except np.linalg.LinAlgError:
+        values, vectors = np.linalg.eigh(covariance)
+        factor = vectors * np.sqrt(np.clip(values, 0.0, None))
     return np.asarray(rng.standard_normal((n_draws, len(covariance))) @ factor.T)
 
 

@@ -213,7 +213,8 @@ def test_held_out_board_corners_are_within_the_stated_accuracy_of_the_true_arm(e
     assert rms < 3.0 * stated and rms < 0.5, (rms, stated)  # mm
 
 
-def test_validate_report_and_predict_work_on_a_board_calibration(em, cell, calibrated, tmp_path, capsys):
+def test_validate_accuracy_report_and_predict_work_on_a_board_calibration(em, cell, calibrated, tmp_path,
+                                                                          capsys):
     from identification.cli import main
 
     truth, out, heldout_q = cell
@@ -222,6 +223,9 @@ def test_validate_report_and_predict_work_on_a_board_calibration(em, cell, calib
     line = capsys.readouterr().out  # measured: after RMS 0.141 px, the noise (0.1 px per coordinate) x sqrt 2
     after = float(re.search(r"after .*RMS ([0-9.]+) px", line).group(1))
     assert "board point pixels" in line and after < 1.3 * np.sqrt(2) * NOISE_PX, line
+    # the offsets' covariance has rank 6 (the board pose): accuracy draws from it all the same
+    assert main(["accuracy", "--calibration", str(calibrated), "--camera", camera]) == 0
+    assert "expected held-out measured reprojection error" in capsys.readouterr().out
     assert main(["report", str(calibrated)]) == 0
     assert "board.trans_x" in (calibrated / "report" / "report.html").read_text()
     np.savetxt(tmp_path / "q.csv", heldout_q[:5], delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="")
