@@ -27,12 +27,12 @@ from pathlib import Path
 import numpy as np
 from _common import emit, environment, positive_int
 
+from identification.calibrated_model import CalibratedModel
 from identification.camera_accuracy import record_pixel_prediction
-from identification.error_model import ErrorModel
-from identification.measurements import CameraIntrinsics, CameraMeasurement
-from identification.measurements.camera import project
+from identification.instruments import CameraIntrinsics, CameraMeasurement
+from identification.instruments.camera import project
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
-from identification.model import CalibratedModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate_camera
 from identification.workflow import calibrate_measurements, load_robot

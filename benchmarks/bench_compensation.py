@@ -42,7 +42,7 @@ import numpy as np
 from _common import emit, environment, positive_int
 
 from identification.compensation import PinocchioPredictor, compensate, record_predictor
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.record import CalibrationRecord
 from identification.simulation import simulate

@@ -8,7 +8,7 @@ proportion to its partner's, dq_i = k_ij q_j. The twin is a Panda (example-robot
 coordinate, 216 poses over half the joint ranges (a grid-sized set, as the WAM's) and
 500 held-out poses. For each coupling size it prints the held-out RMS against the true
 arm of: geometric; harmonic; harmonic with the residual GP; ``auto`` (whatever it chooses);
-``coupled``, harmonics and the coupling term (:mod:`identification.models.couplings`).
+``coupled``, harmonics and the coupling term (:mod:`identification.terms.couplings`).
 
     python benchmarks/bench_couplings.py [--seeds 3] [--json-out benchmarks/results/couplings.json]
 """
@@ -26,13 +26,13 @@ import pinocchio as pin
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import emit, environment, positive_int  # noqa: E402
 
+from identification.calibrated_model import CalibratedModel  # noqa: E402
 from identification.data import MeasurementSet  # noqa: E402
-from identification.error_model import ErrorModel  # noqa: E402
+from identification.kinematic_errors import ErrorModel  # noqa: E402
 from identification.metrics import rms  # noqa: E402
-from identification.model import CalibratedModel  # noqa: E402
-from identification.models import JointHarmonics  # noqa: E402
-from identification.models.couplings import DIFFERENTIAL_PAIRS, JointCouplings  # noqa: E402
 from identification.simulation import random_errors, random_instrument  # noqa: E402
+from identification.terms import JointHarmonics  # noqa: E402
+from identification.terms.couplings import DIFFERENTIAL_PAIRS, JointCouplings  # noqa: E402
 from identification.workflow import calibrate_measurements  # noqa: E402
 from ta40_pin.robots import load_robot_by_name  # noqa: E402
 

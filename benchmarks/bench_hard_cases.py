@@ -32,7 +32,7 @@ from pathlib import Path
 from _common import environment, seeds_main
 
 from identification.data import MeasurementSet, read_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.reference import plain_fit
 from identification.simulation import simulate

@@ -44,7 +44,7 @@ from identification.images import (
     write_image_set,
 )
 from identification.images.render import texture
-from identification.measurements.camera import CameraIntrinsics
+from identification.instruments.camera import CameraIntrinsics
 
 SPEC = "charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100"
 CAMERA = CameraIntrinsics(np.array([[1400.0, 0.0, 960.0], [0.0, 1400.0, 600.0], [0.0, 0.0, 1.0]]),

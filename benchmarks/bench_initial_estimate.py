@@ -25,8 +25,8 @@ import numpy as np
 from _common import emit, environment, positive_int
 
 from identification.axes import initial_estimate
-from identification.error_model import ErrorModel
 from identification.estimation import fit_data, register_points
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.redundancy import analytical_elimination
 from identification.simulation import simulate

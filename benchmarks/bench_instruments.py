@@ -45,9 +45,9 @@ import numpy as np
 from _common import environment, seeds_main
 
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
 from identification.estimation import fit_data, register_similarity
-from identification.measurements import PointMeasurement, PoseMeasurement, TrackerNoise
+from identification.instruments import PointMeasurement, PoseMeasurement, TrackerNoise
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.simulation import simulate, simulate_reflectors
 from identification.workflow import calibrate_measurements, load_robot
@@ -92,7 +92,7 @@ def _case(em: ErrorModel, name: str, seed: int) -> dict:
         achieved = _rms(moved, ex_pl.heldout_true)
         predicted = result.predicted_rms_mm(ex_pl.heldout.q_rad, up_to_similarity=True)
     elif name == "camera":
-        from identification.measurements import CameraIntrinsics, CameraMeasurement
+        from identification.instruments import CameraIntrinsics, CameraMeasurement
         from identification.simulation import simulate_camera
 
         intrinsics = CameraIntrinsics.ideal(1200.0, 1280, 960)

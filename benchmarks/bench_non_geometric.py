@@ -47,11 +47,11 @@ import numpy as np
 from _common import emit, environment
 
 from identification.data import MeasurementSet, read_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
-from identification.models import MODELS, Payload
-from identification.models.nongeometric import OTHER_MODELS
 from identification.simulation import simulate, simulate_wrench_compliant
+from identification.terms import MODELS, Payload
+from identification.terms.nongeometric import OTHER_MODELS
 from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin.robots import load_robot_by_name
 

@@ -29,8 +29,8 @@ import time
 
 import numpy as np
 
-from identification.error_model import ErrorModel
 from identification.estimation import calibrate
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.redundancy import analytical_elimination
 from identification.robust import (

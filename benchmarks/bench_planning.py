@@ -22,7 +22,7 @@ from pathlib import Path
 
 from _common import emit, environment, positive_int
 
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.planning import CRITERIA, design_bound, plan_poses, pool_design
 from identification.workflow import load_robot
 

@@ -30,8 +30,8 @@ from _common import emit, environment
 
 from identification.checks import ImplausibleEstimateError
 from identification.data import MeasurementSet, read_measurements
-from identification.error_model import ErrorModel
-from identification.measurements import CameraIntrinsics, CameraMeasurement
+from identification.instruments import CameraIntrinsics, CameraMeasurement
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.simulation import grid_configurations, simulate_camera, simulate_commanded
 from identification.workflow import calibrate_measurements, load_robot

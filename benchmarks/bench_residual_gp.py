@@ -27,11 +27,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from _common import emit, environment  # noqa: E402
 
+from identification.calibrated_model import CalibratedModel  # noqa: E402
 from identification.data import MeasurementSet, read_measurements  # noqa: E402
 from identification.metrics import rms  # noqa: E402
-from identification.model import CalibratedModel  # noqa: E402
-from identification.models import MODELS  # noqa: E402
 from identification.record import CalibrationRecord  # noqa: E402
+from identification.terms import MODELS  # noqa: E402
 from identification.validation import validate  # noqa: E402
 from identification.workflow import calibrate_measurements, load_robot  # noqa: E402
 

@@ -31,13 +31,13 @@ import numpy as np
 from _common import emit, environment, positive_int
 
 from identification.accuracy import record_prediction
+from identification.calibrated_model import CalibratedModel
 from identification.data import read_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
-from identification.model import CalibratedModel
-from identification.models.nongeometric import MODELS
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
+from identification.terms.nongeometric import MODELS
 from identification.workflow import calibrate_measurements, load_robot
 
 UR5 = Path(__file__).resolve().parent.parent / "data" / "ur5_gts3800"

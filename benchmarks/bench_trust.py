@@ -77,7 +77,7 @@ def ur5_test_poses(robot, sets: dict) -> dict:
                           np.vstack([calib.positions_mm, valid.positions_mm]), "<calib.csv + valid.csv>")
     record, wall, cpu = _timed_record(robot, both)
     row = stated_and_measured(record, robot, test)
-    from identification.model import CalibratedModel
+    from identification.calibrated_model import CalibratedModel
 
     model = CalibratedModel.from_text(record.model_json, robot)
     errors = np.linalg.norm(model.positions_mm(test.q_rad) - test.positions_mm, axis=1)

@@ -15,8 +15,8 @@ _EXPORTS = {
     "MeasurementSet": "data",
     "read_measurements": "data",
     "write_measurements": "data",
-    "ErrorModel": "error_model",
-    "parameter_names": "error_model",
+    "ErrorModel": "kinematic_errors",
+    "parameter_names": "kinematic_errors",
     "CalibrationResult": "estimation",
     "Registration": "estimation",
     "calibrate": "estimation",
@@ -68,9 +68,9 @@ if TYPE_CHECKING:  # for type checkers and editors: the same names, imported eag
     from .compensation import PinocchioPredictor, compensate
     from .data import DataFileError, MeasurementSet, read_measurements, write_measurements
     from .dh_export import export_dh
-    from .error_model import ErrorModel, parameter_names
     from .estimation import CalibrationResult, Registration, calibrate, register_points
     from .iso9283 import pose_characteristics
+    from .kinematic_errors import ErrorModel, parameter_names
     from .planning import plan_poses
     from .pose_table import PoseTable, read_pose_table
     from .record import CalibrationRecord, RecordFileError, read_calibration, write_calibration

@@ -47,11 +47,11 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
-from .error_model import ErrorModel
+from .instruments import MeasurementModel, measurement_model
+from .kinematic_errors import ErrorModel
 from .linalg import pose_blocks
-from .measurements import MeasurementModel, measurement_model
-from .models.residual_gp import ResidualGP
 from .redundancy import IdentifiableSet, analytical_elimination
+from .terms.residual_gp import ResidualGP
 from .workspace import JointRange, workspace_poses
 
 if TYPE_CHECKING:
@@ -175,12 +175,12 @@ def record_prediction(record: CalibrationRecord,
 def record_scatter_mm(record: CalibrationRecord) -> float | None:
     """The scatter per coordinate a new measurement adds to the complete model's prediction,
     mm: a residual GP's noise where there is one (what it leaves), else model.json's
-    ``scatter_mm`` (:func:`identification.model.position_scatter_mm`); before model.json
+    ``scatter_mm`` (:func:`identification.calibrated_model.position_scatter_mm`); before model.json
     version 4, sigma."""
     gp = _residual_gp(record)
     if gp is not None:
         return gp.noise_std_mm
-    from .model import read_scatter  # checked as model.json is read: a number of mm, 0..10 km
+    from .calibrated_model import read_scatter  # checked as model.json is read: a number of mm, 0..10 km
 
     stored = _model_content(record)
     if "scatter_mm" not in stored:
@@ -289,7 +289,7 @@ def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, li
                                f"for a point (equal weights) or a pose measurement, not for {kind} "
                                f"readings{' with a noise model' if kind == 'point' else ''}; ta40-calib "
                                "predict gives each prediction's std (the model's error)")
-    from .models.nongeometric import NonGeometricModel, terms_from_json
+    from .terms.nongeometric import NonGeometricModel, terms_from_json
 
     terms = terms_from_json(list(record.model.terms), record.source) if record.model.terms else ()
     em = NonGeometricModel(record.nominal_robot(), terms) if terms else ErrorModel(record.nominal_robot())

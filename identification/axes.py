@@ -46,8 +46,8 @@ from .data import MeasurementSet
 from .metrics import rms
 
 if TYPE_CHECKING:
-    from .error_model import ErrorModel
     from .estimation import CalibrationResult, Registration, Start
+    from .kinematic_errors import ErrorModel
     from .redundancy import IdentifiableSet
 
 __all__ = ["Circle", "AxisComparison", "AxesEstimate", "fit_plane", "fit_circle", "joint_circles",

@@ -136,7 +136,7 @@ def import_bag_images(bag: str | Path, joints_topic: str, image_topic: str, robo
     Returns:
         What was written and left out.
     """
-    from .error_model import ErrorModel
+    from .kinematic_errors import ErrorModel
     from .outputs import atomic_output_dir
 
     bag = Path(bag)

@@ -413,7 +413,7 @@ def import_bag(bag: str | Path, joints_topic: str, measurement_topic: str, robot
     ``clock_offset_s``: the measurement clock minus the joints' clock, s (None: estimated).
     ``position_only``: write points from pose messages (their orientation left out).
     """
-    from .error_model import ErrorModel
+    from .kinematic_errors import ErrorModel
     from .outputs import check_output_file, write_output_file
 
     if not still_rad_s > 0 or not settle_s >= 0:

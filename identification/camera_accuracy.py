@@ -5,11 +5,11 @@ for positions).
 distance between the measured and the predicted pixel, RMS over the seen readings. At a
 workspace pose v the prediction of target j is off by e_vj = J_vj delta, J_vj (2 x (p + 3k))
 the pixel's Jacobian in the identified parameters and the k targets' offsets
-(:meth:`identification.model.CalibratedModel.target_pixel_jacobians`) and delta ~ N(0, C), C
+(:meth:`identification.calibrated_model.CalibratedModel.target_pixel_jacobians`) and delta ~ N(0, C), C
 their joint covariance (model.json's ``targets.covariance``). A new reading adds the fit's
 scatter n ~ N(0, sigma^2 I), sigma px per coordinate (the record's ``sigma``). Over the
 readings R the camera would see at the workspace poses (a target in front of it and inside
-the image; :func:`identification.measurements.camera.in_view`):
+the image; :func:`identification.instruments.camera.in_view`):
 
 * ``model_error_rms_px``: sqrt(mean_R trace(J C J^T)), the model's error against the true
   arm's pixels;
@@ -36,11 +36,11 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError
 
 from .accuracy import covariance_draws, record_workspace
-from .model import record_model
+from .calibrated_model import record_model
 
 if TYPE_CHECKING:
-    from .measurements.camera import CameraIntrinsics
-    from .model import CalibratedModel
+    from .calibrated_model import CalibratedModel
+    from .instruments.camera import CameraIntrinsics
     from .record import CalibrationRecord
 
 __all__ = ["PixelAccuracy", "predict_pixel_accuracy", "record_pixel_prediction"]

@@ -73,8 +73,8 @@ from .data import (
     MeasurementSet,
 )
 from .determinability import plausible_error_bounds
-from .error_model import ErrorModel
 from .estimation import CalibrationResult, register_points, register_similarity
+from .kinematic_errors import ErrorModel
 from .metrics import rms
 from .spelling import drop_option, option, pass_option, plural
 
@@ -168,7 +168,7 @@ def check_ranges(em: ErrorModel, data: MeasurementSet | JointTable) -> None:
     if data.readings is None:
         _refuse_beyond(data, data.positions_mm, MAX_POSITION_MM, "xyz", "any instrument's range (10 km)")
         return
-    from .measurements import instrument_class
+    from .instruments import instrument_class
 
     instrument = instrument_class(data.kind)
     bound, what = instrument.reading_limit

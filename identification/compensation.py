@@ -52,8 +52,8 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError, InputShapeError
 from ta40_pin.robot import Robot
 
-from .error_model import ErrorModel
 from .estimation import Registration
+from .kinematic_errors import ErrorModel
 
 if TYPE_CHECKING:
     from .record import CalibrationRecord
@@ -113,7 +113,7 @@ class PinocchioPredictor:
 
 class ModelPredictor:
     """A complete calibrated model as a predictor: any object with ``positions_mm(q_rad (N, n),
-    payload_kg=None) -> (N, 3)`` mm in the instrument frame (``identification.model.
+    payload_kg=None) -> (N, 3)`` mm in the instrument frame (``identification.calibrated_model.
     CalibratedModel``: geometric errors and joint terms such as gravity compliance and
     transmission harmonics). The Jacobian is by central differences of ``step_rad``, from one
     call of 2n + 1 configurations; the residual, and so the compensation, is the model's own.
@@ -143,7 +143,7 @@ def record_predictor(record: CalibrationRecord, payload_kg: float | None = None)
     """The complete calibrated arm of a record, in the instrument frame: model.json's model
     when it has joint terms or a residual GP (a :class:`ModelPredictor`; ``payload_kg`` None:
     the model's own), else calibrated.urdf, which then holds every error (exact Jacobian)."""
-    from .model import record_model
+    from .calibrated_model import record_model
 
     require_tool_point(record)
     model = record_model(record)

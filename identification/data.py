@@ -8,9 +8,9 @@ Format::
 
 One header row naming the n joints of the chain (in chain order) ``q1 .. qn`` and the
 position columns ``x, y, z`` (or another registered instrument's columns: each
-:class:`~identification.measurements.MeasurementModel` states its own and parses their
+:class:`~identification.instruments.MeasurementModel` states its own and parses their
 cells), optionally followed by ``payload_kg``, the mass the tool carries in that pose (kg,
->= 0; the compliance models of :mod:`identification.models` bend the arm under it, the
+>= 0; the compliance models of :mod:`identification.terms` bend the arm under it, the
 geometric model ignores it); then one data row per pose. A point file may add, before
 ``payload_kg``, ``sigma_x_mm,sigma_y_mm,sigma_z_mm``: each row's standard error in mm
 (``MeasurementSet.sigma_mm``; the fit weighs each row by them).
@@ -49,7 +49,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError, ParameterError
 
 if TYPE_CHECKING:
-    from .measurements import MeasurementModel
+    from .instruments import MeasurementModel
 
 __all__ = ["DataFileError", "JointTable", "MeasurementSet", "read_joint_table", "read_measurements",
            "write_measurements", "read_columns"]
@@ -203,11 +203,11 @@ QUATERNION_TOLERANCE = 1e-3
 
 
 def _instruments() -> dict[str, type[MeasurementModel]]:
-    """The registered instruments (:data:`identification.measurements.MEASUREMENT_MODELS`): each
+    """The registered instruments (:data:`identification.instruments.MEASUREMENT_MODELS`): each
     states its own columns (``MeasurementModel.columns``) and how its cells are read (``parse``).
     Imported when a file is read or written, not with this module: the instruments' files sit
     on the data types here."""
-    from .measurements import MEASUREMENT_MODELS
+    from .instruments import MEASUREMENT_MODELS
 
     return MEASUREMENT_MODELS
 

@@ -37,9 +37,9 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
-from .error_model import ErrorModel
+from .instruments import MeasurementModel, PointMeasurement, measurement_model
+from .kinematic_errors import ErrorModel
 from .linalg import lstsq_from_factor, pose_blocks, r_factor
-from .measurements import MeasurementModel, PointMeasurement, measurement_model
 from .parameters import ParameterLayout
 from .redundancy import IdentifiableSet, column_scales, dependent_columns
 from .robust import chi_median, standardized_distances

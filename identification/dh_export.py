@@ -50,8 +50,8 @@ from ta40_pin.errors import CalibrationError
 from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import dh_to_urdf
 
-from .error_model import ErrorModel
 from .estimation import Registration
+from .kinematic_errors import ErrorModel
 
 __all__ = ["CONVENTION", "DH_URDF", "DHRow", "CalibratedArm", "CalibratedDH", "export_dh",
            "export_calibration", "dh_tool_positions_mm", "max_difference_mm", "ta40_table_of",

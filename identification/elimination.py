@@ -1,6 +1,6 @@
 """An eliminated parameter, and the chain's geometry at zero that the elimination rules read.
 
-Below the measurement models (:mod:`identification.measurements`), whose rules name
+Below the measurement models (:mod:`identification.instruments`), whose rules name
 what they eliminate, and :mod:`identification.redundancy`, which applies them and
 re-exports these names.
 """
@@ -17,7 +17,7 @@ from numpy.typing import NDArray
 from ta40_pin.generalized_errors import ERROR_NAMES
 
 if TYPE_CHECKING:
-    from .error_model import ErrorModel
+    from .kinematic_errors import ErrorModel
 
 __all__ = ["Elimination", "absorbed_by_next", "error_frames_at_zero", "tool_on_axes"]
 

@@ -1,7 +1,7 @@
 """Registration of the instrument frame, then nonlinear least squares on the errors.
 
 The estimator reaches the instrument through the measurement-model contract
-(:mod:`identification.measurements`) only:
+(:mod:`identification.instruments`) only:
 
 1. Registration (the measurement's :meth:`register`; Kabsch for points): the rigid
    transform that best maps the nominal model's tool positions onto the measured ones.
@@ -9,7 +9,7 @@ The estimator reaches the instrument through the measurement-model contract
    base error is small, and frame 0's generalized errors refine it.
 2. Levenberg-Marquardt (:mod:`identification.solver`) on the identifiable parameters and
    the instrument's own, with the exact error transforms of
-   :class:`~identification.error_model.ErrorModel`, the measurement's exact residuals and
+   :class:`~identification.kinematic_errors.ErrorModel`, the measurement's exact residuals and
    Jacobians, whitened by its noise model, and columns scaled by their norms.
 3. Uncertainty: s^2 = RSS_w / (m N - p) for the whitened residuals (m rows per pose) and
    covariance s^2 (J_w^T J_w)^-1 at the solution (through the SVD of the column-scaled
@@ -32,9 +32,9 @@ from numpy.typing import ArrayLike, NDArray
 from ta40_pin.errors import InputShapeError, NonFiniteError, TooFewPosesError
 
 from .data import MeasurementSet
-from .error_model import ErrorModel
+from .instruments import MeasurementModel, PointMeasurement, measurement_for
+from .kinematic_errors import ErrorModel
 from .linalg import pose_blocks, r_factor
-from .measurements import MeasurementModel, PointMeasurement, measurement_for
 from .metrics import rms
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .registration import Registration, RegistrationError, register_points, register_similarity

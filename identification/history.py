@@ -64,7 +64,7 @@ from ta40_pin.errors import CalibrationError
 from .metrics import rms
 
 if TYPE_CHECKING:
-    from .model import CalibratedModel
+    from .calibrated_model import CalibratedModel
 
 __all__ = ["SCHEMA", "VERSION", "DRIFT_POSES", "HistoryError", "Entry", "ParameterChange", "Drift",
            "append", "check_database", "entries", "diff", "last_two"]
@@ -331,7 +331,7 @@ def _model(model_json: str, nominal_urdf: str, source: str) -> CalibratedModel:
 
     from ta40_pin.robot import Robot
 
-    from .model import CalibratedModel
+    from .calibrated_model import CalibratedModel
 
     tool = json.loads(model_json)["robot"]["tool_frame"]
     return CalibratedModel.from_text(model_json, Robot.from_urdf(nominal_urdf, tool), source)

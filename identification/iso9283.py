@@ -34,8 +34,8 @@ from ta40_pin.errors import CalibrationError, InputShapeError
 
 from .compensation import Compensation, Predictor, compensate, joint_space_starts, reachable
 from .data import DataFileError, MeasurementSet
-from .error_model import ErrorModel
 from .estimation import Registration
+from .kinematic_errors import ErrorModel
 
 if TYPE_CHECKING:
     from .record import CalibrationRecord
@@ -309,7 +309,7 @@ def _expected_error_mm(record: CalibrationRecord, q_rad: Array) -> Array:
     """Cramer-Rao RMS position error (N,) mm of the calibrated arm at ``q_rad``: the complete
     model's (model.json's covariance), or for a record without model.json the covariance
     rebuilt from poses.csv (a geometric fit)."""
-    from .model import record_model
+    from .calibrated_model import record_model
 
     model = record_model(record)
     if model is not None:

@@ -20,7 +20,7 @@ than noise is in their directions). Above ``SIGNIFICANCE`` (p below 1e-3) the da
 them: they are restored and estimated with the rest. Nothing is restored when the fitted
 point is on the axis (J_T is then zero: the rule is exact) or the data do not reach
 significance (the tilts are then as good as zero, whatever the offset). The test needs
-one fit, on at most ``identification.models.selection.CV_MAX_POSES`` poses.
+one fit, on at most ``identification.terms.selection.CV_MAX_POSES`` poses.
 """
 
 from __future__ import annotations
@@ -33,9 +33,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .data import MeasurementSet
-from .error_model import ErrorModel
 from .estimation import CalibrationResult, Start, fit_data
-from .measurements import MeasurementModel
+from .instruments import MeasurementModel
+from .kinematic_errors import ErrorModel
 from .redundancy import IdentifiableSet, analytical_elimination
 from .robust import chi_sf
 

@@ -40,7 +40,7 @@ class Parameter:
     for a joint term of the i-th chain joint (1-based, as the CSV's q{i})."""
     kind: str
     """``trans`` or ``rot`` for a generalized error; ``compliance``, ``sin1``, ``cos1``, ...
-    for a joint term (:mod:`identification.models`)."""
+    for a joint term (:mod:`identification.terms`)."""
     axis: str = ""
     """``x``, ``y`` or ``z``, or empty for a scalar of its kind."""
     unit: str = "mm"

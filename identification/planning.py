@@ -43,8 +43,8 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
-from .error_model import ErrorModel
-from .measurements import MeasurementModel, measurement_model
+from .instruments import MeasurementModel, measurement_model
+from .kinematic_errors import ErrorModel
 from .observability import observability_indices
 from .redundancy import IdentifiableSet, analytical_elimination
 

@@ -2,7 +2,7 @@
 
 *Analytical* (:func:`analytical_elimination`), from the chain's structure (Meggiolaro &
 Dubowsky 2000; error frame k has z along joint k+1's axis, see
-:mod:`identification.error_model`):
+:mod:`identification.kinematic_errors`):
 
 1. revolute joint k+1: frame k's ``trans_z`` and ``rot_z`` (along and about the axis)
    commute with the joint's rotation, so they move exactly into frame k+1;
@@ -47,8 +47,8 @@ from ta40_pin.generalized_errors import ERROR_NAMES
 from ta40_pin.robot import Robot
 
 from .elimination import Elimination, absorbed_by_next, error_frames_at_zero, tool_on_axes
-from .error_model import ErrorModel
-from .measurements import MeasurementModel, measurement_model
+from .instruments import MeasurementModel, measurement_model
+from .kinematic_errors import ErrorModel
 from .threads import single_blas_thread
 
 __all__ = [

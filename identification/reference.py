@@ -23,8 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .error_model import ErrorModel
 from .estimation import Registration, register_points
+from .kinematic_errors import ErrorModel
 from .redundancy import IdentifiableSet, column_scales
 
 __all__ = ["ReferenceFit", "plain_fit"]

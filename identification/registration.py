@@ -1,6 +1,6 @@
 """The instrument frame registered on the arm: Kabsch's rigid fit and Umeyama's similarity.
 
-Below the measurement models (:mod:`identification.measurements`), which register
+Below the measurement models (:mod:`identification.instruments`), which register
 their instrument with it, and the estimator (:mod:`identification.estimation`), which
 re-exports it. Positions in mm.
 """

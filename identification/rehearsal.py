@@ -115,7 +115,7 @@ def _robot(urdf: str | None, tool_frame: str | None) -> Robot:
 def run_trial(setup: RehearsalSetup, index: int, seed: np.random.SeedSequence) -> Trial:
     """One simulated arm through the default pipeline (module docstring)."""
     from .data import MeasurementSet
-    from .error_model import ErrorModel
+    from .kinematic_errors import ErrorModel
     from .metrics import rms
     from .simulation import random_errors, random_instrument
     from .workflow import calibrate_measurements
@@ -248,7 +248,7 @@ def rehearse(setup: RehearsalSetup, trials: int, seed: int = 0, workers: int | N
         The trials and the predicted RMS and 95% bound they test.
     """
     from .accuracy import predict_accuracy
-    from .error_model import ErrorModel
+    from .kinematic_errors import ErrorModel
 
     if trials < 1:
         raise ParameterError(f"the number of trials must be at least 1, got {trials}")

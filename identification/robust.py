@@ -62,10 +62,10 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
-from .error_model import ErrorModel
 from .estimation import CalibrationResult, Start, _point_set, fit_data
+from .instruments import MeasurementModel, measurement_for
+from .kinematic_errors import ErrorModel
 from .linalg import hat_blocks, lstsq_from_factor, pose_blocks, r_factor
-from .measurements import MeasurementModel, measurement_for
 from .redundancy import IdentifiableSet, analytical_elimination, dependent_columns
 from .threads import single_blas_thread
 

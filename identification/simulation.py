@@ -18,7 +18,7 @@ its own random stream, so the default experiment is the same with or without the
   it as dq_i = c_i tau_i |tau_i| instead, a joint softer as it is loaded, which no
   compliance model holds exactly;
 * ``harmonic_mrad``: joint transmission errors, first and second harmonics of each
-  revolute joint's own angle (:mod:`identification.models.harmonics`), amplitudes drawn
+  revolute joint's own angle (:mod:`identification.terms.harmonics`), amplitudes drawn
   normal with this standard deviation (mrad): a cable or harmonic drive;
   ``harmonic_orders`` other orders (``(3,)``: third harmonics, which no candidate of
   ``auto`` has).
@@ -52,16 +52,16 @@ from ta40_pin.errors import CalibrationError, ParameterError
 from ta40_pin.robot import Robot
 
 from .data import MeasurementSet, write_measurements
-from .error_model import ErrorModel
 from .estimation import Registration
-from .measurements.planes import touch_planes
+from .instruments.planes import touch_planes
+from .kinematic_errors import ErrorModel
 from .metrics import rms
-from .models.harmonics import JointHarmonics
+from .terms.harmonics import JointHarmonics
 
 if TYPE_CHECKING:
-    from .measurements.camera import CameraIntrinsics
-    from .measurements.noise import TrackerNoise
-    from .models.compliance import Payload
+    from .instruments.camera import CameraIntrinsics
+    from .instruments.noise import TrackerNoise
+    from .terms.compliance import Payload
 from .outputs import atomic_output_dir
 
 __all__ = ["SIMULATION_FILES", "CIRCLES_FILE", "SimulatedExperiment", "InstrumentExperiment", "simulate",
@@ -332,7 +332,7 @@ def simulate_reflectors(
     The readings are computed here from the true arm's tool placements, p + R o_j, not by
     the measurement model. Each reflector is seen in a pose with probability ``visible``
     (at least one per pose); ``noise`` is a standard deviation per coordinate in mm, or a
-    :class:`~identification.measurements.noise.TrackerNoise` (radial and angular).
+    :class:`~identification.instruments.noise.TrackerNoise` (radial and angular).
     """
     offsets = np.asarray(offsets_mm, float).reshape(-1, 3)
     rng = np.random.default_rng(seed)
@@ -399,7 +399,7 @@ def simulate_camera(
     by that much RMS over 300 random poses."""
     import pinocchio as pin
 
-    from .measurements.camera import CameraIntrinsics, in_view, project
+    from .instruments.camera import CameraIntrinsics, in_view, project
 
     intrinsics = intrinsics or CameraIntrinsics.ideal()
     offsets = np.asarray(offsets_mm, float).reshape(-1, 3)
@@ -733,8 +733,8 @@ def simulate_wrench_compliant(robot: Robot, truth_entries: Mapping[str, float], 
     ``payload`` on the tool): random geometric errors (seed ``seed``), the compliance entries
     ``truth_entries`` (names of that model, e.g. ``frame1.rot_x_per_mx``), a per-row payload
     of 0-10 kg, 250 calibration and 300 held-out poses at 0.03 mm noise per coordinate."""
-    from .models.generalized import GeneralizedCompliance
-    from .models.nongeometric import NonGeometricModel
+    from .terms.generalized import GeneralizedCompliance
+    from .terms.nongeometric import NonGeometricModel
 
     truth = NonGeometricModel(robot, (GeneralizedCompliance("lumped", None, payload),))
     x = np.r_[random_errors(ErrorModel(robot), np.random.default_rng(seed)),

@@ -3,7 +3,7 @@
 * A new root link (``instrument`` by default) is the measuring instrument's frame; a
   fixed joint ``instrument_to_<old root>`` carries the registered base transform.
 * Joint k+1 of the chain gets ``origin * A E(e_k) A^-1`` (A: the error frame's axis
-  alignment, :mod:`identification.error_model`).
+  alignment, :mod:`identification.kinematic_errors`).
 * The fixed joint that carries the tool link gets ``origin * E(e_n)``.
 
 Everything else (joint names and order, limits, other links, visuals, transmissions,

@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from .error_model import ErrorModel
+from .kinematic_errors import ErrorModel
 from .metrics import rms
 
 if TYPE_CHECKING:
@@ -60,7 +60,7 @@ def urdf_gap(record: CalibrationRecord) -> UrdfGap | None:
     """The gap of a calibration record (module docstring); None when its model has no joint
     terms and no residual GP, or the record has no model.json (calibrated.urdf is then the
     complete model)."""
-    from .model import record_model
+    from .calibrated_model import record_model
 
     model = record_model(record)
     if model is None or not model.beyond_geometry:

@@ -9,7 +9,7 @@ not seen, for every instrument, in the measurement's own units.
 *Before* is the nominal model with the instrument best fitted to the held-out data
 themselves (the best an uncalibrated arm can do); *after* is, with no fitting, what was
 given: for a calibration (a directory, a record) its complete model, model.json
-(:class:`identification.model.CalibratedModel`, joint terms and the data's ``payload_kg``
+(:class:`identification.calibrated_model.CalibratedModel`, joint terms and the data's ``payload_kg``
 included) where it has one, else the calibrated URDF; for a calibrated URDF file that file
 alone. *after_urdf* is the calibrated URDF alone (the geometric approximation, tool points
 only), and *after_complete* the complete model of model.json when there is one;
@@ -49,11 +49,11 @@ from numpy.typing import NDArray
 from ta40_pin.errors import URDFError
 from ta40_pin.robot import Robot
 
+from .calibrated_model import MODEL_JSON, CalibratedModel
 from .data import DataFileError, MeasurementSet
 from .determinability import plausible_error_bounds
-from .error_model import ErrorModel
 from .estimation import register_points
-from .model import MODEL_JSON, CalibratedModel
+from .kinematic_errors import ErrorModel
 from .record import (
     NOMINAL_URDF,
     REPORT_JSON,
@@ -67,7 +67,7 @@ from .threads import single_blas_thread
 from .workflow import Calibration, load_robot
 
 if TYPE_CHECKING:
-    from .measurements import CameraIntrinsics, MeasurementModel
+    from .instruments import CameraIntrinsics, MeasurementModel
 
 __all__ = ["Validation", "nominal_beside", "position_errors", "validate"]
 
@@ -171,7 +171,7 @@ def _compared(kind: str, data: MeasurementSet, calibration: str) -> str:
     """What to compare held-out ``data`` on for a calibration of ``kind``: ``point`` (tool
     positions; a point or a pose calibration, a point or pose file), or the instrument's own
     readings; data of another kind are refused."""
-    from .measurements import MEASUREMENT_MODELS
+    from .instruments import MEASUREMENT_MODELS
 
     given = data.measurement_kind
     recorded, held_out = MEASUREMENT_MODELS.get(kind), MEASUREMENT_MODELS.get(given)
@@ -187,7 +187,7 @@ def _compared(kind: str, data: MeasurementSet, calibration: str) -> str:
 
 def _header(kind: str) -> str:
     """The header of held-out data of ``kind``, for messages (the kind itself if none is registered)."""
-    from .measurements import MEASUREMENT_MODELS
+    from .instruments import MEASUREMENT_MODELS
 
     instrument = MEASUREMENT_MODELS.get(kind)
     return instrument.header if instrument is not None and instrument.header else kind
@@ -309,7 +309,7 @@ def _recorded_model(record: CalibrationRecord, em: ErrorModel, data: Measurement
                     cameras: Sequence[CameraIntrinsics]) -> MeasurementModel:
     """The calibration's instrument (``MeasurementModel.from_settings`` of the record's noise and
     reference), sized to held-out ``data`` (of its kind: :func:`_compared`)."""
-    from .measurements import SettingsError, instrument_class
+    from .instruments import SettingsError, instrument_class
 
     instrument = instrument_class(record.measurement.kind)
     try:

@@ -11,7 +11,7 @@ checked on held-out data by :func:`identification.validation.validate`.
 Defaults are the command line's: position measurement, analytical elimination with a
 1 mm on-axis tolerance, parameters the data cannot determine kept at nominal (with a
 warning naming them and why), blunders left out when cross-validation agrees, and the
-model chosen by cross-validation (``model="auto"``, :mod:`identification.models.selection`):
+model chosen by cross-validation (``model="auto"``, :mod:`identification.terms.selection`):
 this function and ``ta40-calib calibrate`` give the same answer on the same data.
 """
 
@@ -33,14 +33,17 @@ from ta40_pin.urdf_gen import TA40_URDF_PATH
 from .checks import check_measurements, implausible_estimates
 from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, undetermined_parameters
-from .error_model import ErrorModel
 from .estimation import CalibrationResult, Start, check_pose_count, fit_data
-from .measurements import MeasurementModel, measurement_for
+from .instruments import MeasurementModel, measurement_for
+from .kinematic_errors import ErrorModel
 from .metrics import rms
-from .models import MODELS, NonGeometricModel, Payload, error_model_for
-from .models.gp_candidate import GP_MODELS, final_residual_gp, physical_model
-from .models.nongeometric import OTHER_MODELS
-from .models.selection import (
+from .redundancy import IdentifiableSet, analytical_elimination
+from .robust import DEFAULT_THRESHOLD, RobustCalibration, first_damping, robust_fit, whitened_residuals
+from .spelling import drop_option, option, plural
+from .terms import MODELS, NonGeometricModel, Payload, error_model_for
+from .terms.gp_candidate import GP_MODELS, final_residual_gp, physical_model
+from .terms.nongeometric import OTHER_MODELS
+from .terms.selection import (
     DEFAULT_FOLDS,
     ModelSelection,
     cv_sample,
@@ -48,16 +51,13 @@ from .models.selection import (
     select_model,
     warm_start,
 )
-from .redundancy import IdentifiableSet, analytical_elimination
-from .robust import DEFAULT_THRESHOLD, RobustCalibration, first_damping, robust_fit, whitened_residuals
-from .spelling import drop_option, option, plural
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
 if TYPE_CHECKING:
     from .axes import AxesEstimate
-    from .model import CalibratedModel
-    from .models.residual_gp import ResidualGP
+    from .calibrated_model import CalibratedModel
+    from .terms.residual_gp import ResidualGP
 
 __all__ = [
     "Calibration",
@@ -142,14 +142,14 @@ class Calibration:
     selection: ModelSelection | None = None
     """The cross-validated choice of the model (``model="auto"``), else None."""
     requested_model: str = "geometric"
-    """The model asked for: one of :data:`identification.models.MODELS`, or ``auto``."""
+    """The model asked for: one of :data:`identification.terms.MODELS`, or ``auto``."""
     geometric: CalibrationResult | None = None
     """For a model beyond geometric: the geometric-only fit of the same rows, the best
     geometric approximation that calibrated.urdf carries (None: ``result`` is geometric)."""
     initial: AxesEstimate | None = None
     """The circle point analysis the fit started from (None: the nominal arm)."""
     residual_gp: ResidualGP | None = None
-    """For a ``+gp`` model, the GP over ``result``'s residual (:mod:`identification.models.residual_gp`)."""
+    """For a ``+gp`` model, the GP over ``result``'s residual (:mod:`identification.terms.residual_gp`)."""
 
     @property
     def geometric_result(self) -> CalibrationResult:
@@ -158,8 +158,8 @@ class Calibration:
 
     def complete_model(self) -> CalibratedModel:
         """The complete model in memory, as model.json holds it: joint terms and the residual
-        GP (:class:`identification.model.CalibratedModel`)."""
-        from .model import CalibratedModel
+        GP (:class:`identification.calibrated_model.CalibratedModel`)."""
+        from .calibrated_model import CalibratedModel
         from .workspace import JointRange
 
         name = self.selection.chosen if self.selection is not None else self.requested_model
@@ -198,7 +198,7 @@ class CalibrationOptions:
     measurement: MeasurementModel | str | None = None
     """The instrument's model, or its kind (``point``, ``pose``...); None: the data's own kind."""
     model: str = "auto"
-    """The error model (one of :data:`identification.models.MODELS`, ``+gp`` for a residual GP), or
+    """The error model (one of :data:`identification.terms.MODELS`, ``+gp`` for a residual GP), or
     ``auto``: the one cross-validation chooses."""
     payload: Payload | None = None
     """The tool's point mass (kg, centre of mass in m) when the data have no ``payload_kg`` column."""
@@ -230,18 +230,18 @@ def calibrate_measurements(robot: Robot, data: MeasurementSet, options: Calibrat
     (point rows with one joint moving at a time, in the instrument frame), from their
     circle point analysis (:func:`identification.axes.initial_estimate`).
 
-    ``model`` is the error model (:data:`identification.models.MODELS`: ``geometric``,
+    ``model`` is the error model (:data:`identification.terms.MODELS`: ``geometric``,
     ``compliance``, ``harmonic1``, ``harmonic``, ``full``) or ``auto``: the one that
     ``cv_folds``-fold cross-validation on the data's rows chooses
-    (:mod:`identification.models.selection`); one of them with ``+gp`` (``harmonic+gp``) adds
+    (:mod:`identification.terms.selection`); one of them with ``+gp`` (``harmonic+gp``) adds
     a Gaussian process over its residual (tool points only;
-    :mod:`identification.models.residual_gp`), which ``auto`` tries on the model it
+    :mod:`identification.terms.residual_gp`), which ``auto`` tries on the model it
     chooses and keeps when cross-validation says it pays. ``payload`` is the tool's point mass when
     the data have no ``payload_kg`` column; ``masses`` where the arm's masses come from
     and ``lumped_masses_kg`` the lumped ones, one per chain joint (1 kg each by default;
-    :mod:`identification.models.compliance`).
+    :mod:`identification.terms.compliance`).
 
-    ``measurement`` is the instrument's model (:mod:`identification.measurements`), by
+    ``measurement`` is the instrument's model (:mod:`identification.instruments`), by
     default the data's own kind: ``point`` for positions, ``pose`` for positions with
     orientations (noise 0.05 mm and 0.01 deg unless a configured model is passed).
 

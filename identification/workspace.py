@@ -26,8 +26,8 @@ from ta40_pin.errors import CalibrationError
 if TYPE_CHECKING:
     from pathlib import Path
 
-    from .error_model import ErrorModel
-    from .model import CalibratedModel
+    from .calibrated_model import CalibratedModel
+    from .kinematic_errors import ErrorModel
 
 __all__ = ["Extrapolation", "JointRange", "WORKSPACES", "calibrated_range_of", "extrapolation",
            "extrapolated_rows", "term_joints", "workspace_poses"]

@@ -49,12 +49,12 @@ import numpy as np
 import pinocchio as pin
 
 from identification import calibrate_measurements, load_robot, write_calibration
+from identification.calibrated_model import CalibratedModel
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
-from identification.model import CalibratedModel
-from identification.models import NonGeometricModel, Payload, model_terms
 from identification.simulation import random_errors
+from identification.terms import NonGeometricModel, Payload, model_terms
 
 np.set_printoptions(precision=4, suppress=True)
 

@@ -44,9 +44,8 @@ from scipy import stats
 
 from identification.axes import compare_axes, initial_estimate, joint_circles
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
 from identification.estimation import fit_data, register_points, register_similarity
-from identification.measurements import (
+from identification.instruments import (
     CameraIntrinsics,
     CameraMeasurement,
     PlanesMeasurement,
@@ -55,6 +54,7 @@ from identification.measurements import (
     ReflectorsMeasurement,
     TrackerNoise,
 )
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.redundancy import analytical_elimination, numerical_elimination
 from identification.simulation import (

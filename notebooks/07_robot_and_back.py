@@ -39,7 +39,7 @@ from rosbags.typesys import Stores, get_typestore
 from identification import history
 from identification.bags import import_bag
 from identification.data import read_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
 from identification.ros_export import export_ros
 from identification.simulation import simulate

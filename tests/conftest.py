@@ -61,7 +61,7 @@ def plain_heldout_rms_mm(robot, calib, valid, rows=None) -> float:
     no parameter kept at nominal (:func:`identification.reference.plain_fit`). The
     complete redundant model gives the same held-out RMS on the UR5 data to 0.1% but
     takes 1,000 evaluations instead of 10."""
-    from identification.error_model import ErrorModel
+    from identification.kinematic_errors import ErrorModel
     from identification.redundancy import analytical_elimination
     from identification.reference import plain_fit
 
@@ -90,7 +90,7 @@ def pinocchio_tool_positions_mm(robot, q_chain: np.ndarray) -> np.ndarray:
     code of the project), mm: the independent reference of the compensation and DH tests."""
     import pinocchio as pin
 
-    from identification.error_model import ErrorModel
+    from identification.kinematic_errors import ErrorModel
 
     em = ErrorModel(robot)
     model, data = robot.model, robot.model.createData()

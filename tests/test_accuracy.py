@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from identification.accuracy import predict_from_covariance, record_covariance, record_prediction
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
 from identification.report.page import render_page
 from identification.simulation import simulate

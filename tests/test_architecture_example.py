@@ -16,8 +16,8 @@ import numpy as np
 import pytest
 
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
-from identification.measurements import MEASUREMENT_MODELS, PointMeasurement
+from identification.instruments import MEASUREMENT_MODELS, PointMeasurement
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.simulation import random_errors
 from ta40_pin import load_ta40

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
-from identification.measurements import CameraIntrinsics, CameraMeasurement
+from identification.instruments import CameraIntrinsics, CameraMeasurement
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.record import CalibrationRecord
 from identification.simulation import (
@@ -90,8 +90,8 @@ def test_a_reflector_on_the_tool_point_bends_under_each_rows_payload_as_the_poin
     zero offset is the tool point, so with a compliance model and a per-row payload_kg its
     predictions and Jacobian equal the point measurement's (they ignored the payload)."""
     from identification.estimation import Registration
-    from identification.measurements import PointMeasurement, ReflectorsMeasurement
-    from identification.models import Payload, error_model_for
+    from identification.instruments import PointMeasurement, ReflectorsMeasurement
+    from identification.terms import Payload, error_model_for
 
     robot = load_robot()
     em = error_model_for(robot, "compliance", Payload(20.0, (0.0, 0.0, 0.1)), masses="lumped")

@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from identification.data import MeasurementSet, format_measurements, write_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import simulate
 from ta40_pin import load_ta40
 

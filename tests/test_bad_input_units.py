@@ -11,7 +11,7 @@ import pytest
 
 from identification.checks import ImplausibleEstimateError
 from identification.data import MeasurementSet, read_measurements, write_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin import load_ta40

@@ -12,8 +12,8 @@ pytest.importorskip("rosbags")
 
 from identification.bag_images import import_bag_images  # noqa: E402
 from identification.bags import BagError  # noqa: E402
-from identification.error_model import ErrorModel  # noqa: E402
-from identification.measurements import read_camera_info  # noqa: E402
+from identification.instruments import read_camera_info  # noqa: E402
+from identification.kinematic_errors import ErrorModel  # noqa: E402
 from identification.workflow import load_robot  # noqa: E402
 
 POSES, HZ, MOVE_S, DWELL_S = 6, 25.0, 0.8, 1.6

@@ -25,7 +25,7 @@ from identification.bags import (  # noqa: E402
 )
 from identification.cli.import_bag import register  # noqa: E402
 from identification.data import read_measurements  # noqa: E402
-from identification.error_model import ErrorModel  # noqa: E402
+from identification.kinematic_errors import ErrorModel  # noqa: E402
 from identification.outputs import OutputExistsError, OutputLocationError  # noqa: E402
 from identification.simulation import simulate  # noqa: E402
 from identification.workflow import calibrate_measurements, load_robot  # noqa: E402

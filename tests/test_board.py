@@ -22,11 +22,11 @@ import pytest
 import yaml
 
 from identification.data import MeasurementSet, read_measurements, write_measurements
-from identification.error_model import ErrorModel
 from identification.estimation import Registration
-from identification.measurements import BoardMeasurement, measurement_for
-from identification.measurements.board import board_offsets
-from identification.measurements.camera import CameraIntrinsics, in_view
+from identification.instruments import BoardMeasurement, measurement_for
+from identification.instruments.board import board_offsets
+from identification.instruments.camera import CameraIntrinsics, in_view
+from identification.kinematic_errors import ErrorModel
 from ta40_pin import load_ta40
 from ta40_pin.errors import ParameterError
 
@@ -199,7 +199,7 @@ def test_calibrate_with_a_target_records_the_board_pose_with_its_std(calibrated,
 
 
 def test_held_out_board_corners_are_within_the_stated_accuracy_of_the_true_arm(em, cell, calibrated):
-    from identification.model import record_model
+    from identification.calibrated_model import record_model
     from identification.record import CalibrationRecord
 
     truth, _, heldout_q = cell

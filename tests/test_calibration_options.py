@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from identification import CalibrationOptions, calibrate_measurements, load_robot
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import simulate
 from ta40_pin.errors import CalibrationError, ParameterError, TooFewPosesError, errors_about
 

@@ -8,8 +8,8 @@ import pytest
 
 from identification.cli import main
 from identification.data import write_measurements
-from identification.error_model import ErrorModel
-from identification.measurements import read_camera_info
+from identification.instruments import read_camera_info
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import simulate_camera
 from identification.workflow import load_robot
 from ta40_pin.errors import CalibrationError

@@ -82,8 +82,8 @@ def test_the_demos_error_against_the_true_arm_is_its_cramer_rao_prediction_over_
     from scipy import stats
 
     from identification.accuracy import record_covariance
+    from identification.calibrated_model import CalibratedModel
     from identification.data import read_measurements
-    from identification.model import CalibratedModel
     from identification.record import CalibrationRecord
 
     squared_errors, weights = 0.0, []

@@ -17,7 +17,7 @@ from identification.compensation import (
     grid_starts,
     joint_space_starts,
 )
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
@@ -268,8 +268,8 @@ def test_compensate_on_a_compliance_calibration_reaches_every_target_on_model_js
     """The command line on a sagging arm's full calibration: targets from model.json's own FK
     at random joints over the whole ranges are all reachable; the written commands put
     model.json's arm (read back independently) on them to 1e-6 mm."""
+    from identification.calibrated_model import CalibratedModel
     from identification.cli import main
-    from identification.model import CalibratedModel
 
     assert main(["simulate", "--poses", "60", "--heldout", "5", "--deflection-mm", "1.5", "--out",
                  str(tmp_path / "sim")]) == 0

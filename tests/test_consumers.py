@@ -21,12 +21,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from identification.calibrated_model import CalibratedModel
 from identification.cli import main
 from identification.data import write_measurements
-from identification.error_model import ErrorModel
+from identification.instruments import read_camera_info
 from identification.iso9283 import read_truth
-from identification.measurements import read_camera_info
-from identification.model import CalibratedModel
+from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate, simulate_camera, simulate_planes, simulate_reflectors
 from identification.workflow import load_robot

@@ -12,15 +12,15 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from identification.calibrated_model import CalibratedModel
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
-from identification.model import CalibratedModel
-from identification.models import NonGeometricModel, model_terms
-from identification.models.couplings import DIFFERENTIAL_PAIRS, JointCouplings
-from identification.models.nongeometric import terms_from_json, terms_to_json
 from identification.record import CalibrationRecord
 from identification.simulation import random_errors, random_instrument
+from identification.terms import NonGeometricModel, model_terms
+from identification.terms.couplings import DIFFERENTIAL_PAIRS, JointCouplings
+from identification.terms.nongeometric import terms_from_json, terms_to_json
 from identification.workflow import calibrate_measurements
 from ta40_pin.errors import ParameterError
 from ta40_pin.robots import load_robot_by_name

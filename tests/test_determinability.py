@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from identification.determinability import undetermined_parameters
-from identification.error_model import ErrorModel
 from identification.estimation import calibrate
+from identification.kinematic_errors import ErrorModel
 from identification.redundancy import IdentifiableSet, analytical_elimination
 from identification.reference import plain_fit
 from identification.simulation import simulate
@@ -99,8 +99,8 @@ def test_the_noise_levels_factor_stands_for_the_design_jacobians_for_unit_weight
         _undetermined,
         plausible_error_bounds,
     )
+    from identification.instruments import PointMeasurement
     from identification.linalg import r_factor
-    from identification.measurements import PointMeasurement
 
     em = ErrorModel(load_robot())
     model = PointMeasurement()
@@ -124,8 +124,8 @@ def test_a_measurement_model_derived_from_the_point_gets_its_own_design_factor()
     the architecture example's tracker) or a point with a noise model gets the design
     Jacobian's factor, computed afresh."""
     from identification.determinability import _design_factor, _jacobian
+    from identification.instruments import PointMeasurement
     from identification.linalg import r_factor
-    from identification.measurements import PointMeasurement
 
     class Derived(PointMeasurement):
         pass

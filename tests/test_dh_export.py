@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from identification.dh_export import CONVENTION, dh_tool_positions_mm, export_calibration, export_dh
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot

@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import random_errors
 from ta40_pin import (
     TA40_DH,

@@ -8,8 +8,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from identification.data import read_measurements
-from identification.error_model import ErrorModel
 from identification.estimation import calibrate, register_points
+from identification.kinematic_errors import ErrorModel
 from identification.record import write_calibration
 from identification.simulation import simulate
 from identification.urdf_export import calibrated_urdf

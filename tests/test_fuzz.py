@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from identification.data import MeasurementSet, format_measurements, read_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.record import write_calibration
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from identification.models import NonGeometricModel, Payload
-from identification.models.compliance import GravityCompliance
-from identification.models.generalized import GeneralizedCompliance
 from identification.simulation import simulate_wrench_compliant
+from identification.terms import NonGeometricModel, Payload
+from identification.terms.compliance import GravityCompliance
+from identification.terms.generalized import GeneralizedCompliance
 from identification.workflow import calibrate_measurements
 from ta40_pin.robots import load_robot_by_name
 

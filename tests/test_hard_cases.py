@@ -23,7 +23,7 @@ def arms():
 
 @pytest.mark.parametrize("case, name", CASES, ids=[f"{c}-{n}" for c, n in CASES])
 def test_default_calibration_matches_a_plain_complete_fit(arms, case, name):
-    from identification.error_model import ErrorModel
+    from identification.kinematic_errors import ErrorModel
     from identification.simulation import simulate
 
     ex = simulate(ErrorModel(arms[name]), n_heldout=300, seed=0, **bench.CASES[case])

@@ -24,13 +24,13 @@ import numpy as np
 import pytest
 
 from identification.accuracy import record_prediction
+from identification.calibrated_model import CalibratedModel
 from identification.cli import main
 from identification.data import read_measurements
-from identification.error_model import ErrorModel
-from identification.model import CalibratedModel
-from identification.models.nongeometric import MODELS
+from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
+from identification.terms.nongeometric import MODELS
 from identification.workflow import calibrate_measurements, load_robot
 
 from .conftest import UR5_DATA
@@ -203,7 +203,7 @@ camera_matrix: {rows: 3, cols: 3, data: [1200, 0, 640, 0, 1200, 480, 0, 0, 1]}
 distortion_model: plumb_bob
 distortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}
 """
-"""identification.measurements.CameraIntrinsics.ideal() as a camera_info file."""
+"""identification.instruments.CameraIntrinsics.ideal() as a camera_info file."""
 CAMERA_TWINS = {
     "rigid-geometric": {"model": "geometric", "deflection_mm": 0.0},
     "sagging-geometric": {"model": "geometric", "deflection_mm": 1.5},  # the sag is model error: scatter
@@ -228,8 +228,8 @@ def _camera_twin(root, name: str) -> tuple[dict, np.ndarray, np.ndarray]:
     errors are computed here: the measured pixels against the projection (cv2) of the
     calibrated targets' positions in the camera frame."""
     from identification.data import write_measurements
-    from identification.measurements import read_camera_info
-    from identification.measurements.camera import project
+    from identification.instruments import read_camera_info
+    from identification.instruments.camera import project
     from identification.simulation import simulate_camera
 
     from .test_instruments import CAMERA_INFO, TARGETS_MM
@@ -291,8 +291,8 @@ def test_a_cameras_pixel_covariance_is_the_spread_of_pixels_under_draws_of_its_p
     projection (cv2) of the targets (the tool placement's position plus its rotation times
     the offset, in the camera frame) of arms whose identified parameters and offsets are
     drawn from C: the Jacobian's columns are the covariance's (parameters, then offsets)."""
-    from identification.measurements import CameraIntrinsics, CameraMeasurement
-    from identification.measurements.camera import project
+    from identification.instruments import CameraIntrinsics, CameraMeasurement
+    from identification.instruments.camera import project
     from identification.simulation import simulate_camera
 
     from .test_instruments import TARGETS_MM
@@ -325,7 +325,7 @@ def test_a_cameras_pixel_covariance_is_the_spread_of_pixels_under_draws_of_its_p
 def test_a_two_camera_calibrations_px_accuracy_is_refused_in_one_line(tmp_path, capsys):
     """model.json holds no covariance of camera 2's pose: one camera's accuracy is stated."""
     from identification.data import write_measurements
-    from identification.measurements import read_camera_info
+    from identification.instruments import read_camera_info
     from identification.simulation import simulate_camera
 
     from .test_instruments import CAMERA_INFO, TARGETS_MM

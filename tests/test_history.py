@@ -19,7 +19,7 @@ from scipy.spatial.transform import Rotation
 
 from identification import history
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
@@ -131,7 +131,7 @@ def test_a_drift_of_0_3_mm_is_found_with_its_size_and_judged_drifted(tmp_path, c
     b = history.append(db, calibrations["drifted"], "ta40")
     drift = history.diff(db, a, b, tolerance_mm=0.15)
     record = CalibrationRecord.read(calibrations["first"])
-    from identification.model import CalibratedModel
+    from identification.calibrated_model import CalibratedModel
 
     ranges = CalibratedModel.load(calibrations["first"]).calibrated_range
     assert ranges is not None and record.n_poses == 80

@@ -24,7 +24,7 @@ import pytest
 
 from identification.cli import main
 from identification.data import write_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from ta40_pin import load_ta40
 
 from .test_instruments import CAMERA_INFO, OFFSETS_MM, TARGETS_MM
@@ -41,7 +41,7 @@ POSITIONS = {"x", "y", "z", "x1", "y1", "z1", "x2", "y2", "z2", "x3", "y3", "z3"
 @pytest.fixture(scope="module")
 def fx(tmp_path_factory):
     """One calibration per instrument, its held-out file, and the other input kinds."""
-    from identification.measurements import read_camera_info
+    from identification.instruments import read_camera_info
     from identification.simulation import simulate, simulate_camera, simulate_planes, simulate_reflectors
 
     root = tmp_path_factory.mktemp("hostile")

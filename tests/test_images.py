@@ -33,7 +33,7 @@ from identification.images import (
     write_image_set,
 )
 from identification.images.detect import Detection, homography_check
-from identification.measurements.camera import CameraIntrinsics
+from identification.instruments.camera import CameraIntrinsics
 from identification.outputs import OutputExistsError
 from ta40_pin.errors import CalibrationError, ParameterError
 
@@ -305,8 +305,8 @@ def test_too_few_corners_or_corners_on_one_line_give_no_homography(target):
 
 
 def test_pixels_csv_is_a_camera_file_whose_skipped_rows_are_left_out(detected):
-    from identification.error_model import ErrorModel
-    from identification.measurements import CameraMeasurement
+    from identification.instruments import CameraMeasurement
+    from identification.kinematic_errors import ErrorModel
     from ta40_pin import load_ta40
 
     result, out = detected
@@ -328,11 +328,11 @@ def test_images_of_a_board_on_a_simulated_arm_calibrate_the_arm_to_the_detectors
     pixels to the detector's accuracy; started from the robot-world/hand-eye solution
     (identification.images.handeye, the nominal arm) its fit converges there: measured 0.077 px
     per coordinate (noise scale 0.77 of the 0.1 px stated)."""
-    from identification.error_model import ErrorModel
     from identification.estimation import fit_data
     from identification.images.handeye import board_on_tool
     from identification.images.render import poses_on_arm
-    from identification.measurements import CameraMeasurement
+    from identification.instruments import CameraMeasurement
+    from identification.kinematic_errors import ErrorModel
     from identification.simulation import look_at, random_errors
     from ta40_pin import load_ta40
 

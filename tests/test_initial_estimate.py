@@ -14,8 +14,8 @@ import pytest
 from identification.axes import initial_estimate
 from identification.cli import main
 from identification.data import MeasurementSet, read_measurements, write_measurements
-from identification.error_model import ErrorModel
 from identification.estimation import fit_data, register_points
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.record import CalibrationRecord
 from identification.redundancy import analytical_elimination

@@ -24,14 +24,14 @@ import pytest
 from identification.cli.args import MEASUREMENT_KINDS
 from identification.data import MeasurementSet, read_measurements
 from identification.elimination import Elimination
-from identification.error_model import ErrorModel
-from identification.measurements import (
+from identification.instruments import (
     MEASUREMENT_MODELS,
     MeasurementModel,
     PointMeasurement,
     RecordPositions,
 )
-from identification.measurements.base import Array, Linearization
+from identification.instruments.base import Array, Linearization
+from identification.kinematic_errors import ErrorModel
 from identification.parameters import Parameter, ParameterLayout
 from identification.record import CalibrationRecord, read_calibration
 from identification.redundancy import analytical_elimination, numerical_elimination

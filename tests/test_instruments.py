@@ -12,15 +12,15 @@ import pinocchio as pin
 import pytest
 
 from identification.data import MeasurementSet, read_measurements, write_measurements
-from identification.error_model import ErrorModel
 from identification.estimation import Registration, fit_data
-from identification.measurements import (
+from identification.instruments import (
     PointMeasurement,
     ReflectorsMeasurement,
     TrackerNoise,
     measurement_for,
     parse_noise_model,
 )
+from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination, numerical_elimination
 from identification.simulation import random_errors, simulate, simulate_reflectors
 from ta40_pin import load_ta40
@@ -434,7 +434,7 @@ def test_plane_rules_agree_with_the_rank_at_touches(robot_name, count):
     """Frame 0 (the instrument frame), the directions joint 1's rule moves into frame 1, and
     one length (the scale) are not identifiable: rules and rank agree, and the kept columns
     with the planes' reproduce any full error vector at touches."""
-    from identification.measurements import PlanesMeasurement
+    from identification.instruments import PlanesMeasurement
 
     em = ErrorModel(load_robot_by_name(robot_name))
     model = PlanesMeasurement(tuple(range(count)))
@@ -452,7 +452,7 @@ def test_plane_rules_agree_with_the_rank_at_touches(robot_name, count):
 
 
 def test_three_planes_identify_18_ta40_parameters_and_9_plane_parameters(em):
-    from identification.measurements import PlanesMeasurement
+    from identification.instruments import PlanesMeasurement
 
     model = PlanesMeasurement((0, 1, 2))
     assert (analytical_elimination(em, model).count, len(model.instrument_layout)) == (18, 9)
@@ -535,7 +535,7 @@ TARGETS_MM = [[80.0, 0.0, 40.0], [-40.0, 70.0, 40.0]]
 
 @pytest.fixture(scope="module")
 def intrinsics(tmp_path_factory):
-    from identification.measurements import read_camera_info
+    from identification.instruments import read_camera_info
 
     path = tmp_path_factory.mktemp("camera") / "camera.yaml"
     path.write_text(CAMERA_INFO)
@@ -543,7 +543,7 @@ def intrinsics(tmp_path_factory):
 
 
 def test_camera_info_is_read_and_bad_files_are_named(intrinsics, tmp_path):
-    from identification.measurements import read_camera_info
+    from identification.instruments import read_camera_info
 
     assert intrinsics.matrix[1, 1] == 1210 and (intrinsics.width, intrinsics.height) == (1280, 960)
     np.testing.assert_array_equal(intrinsics.distortion, [0.05, -0.02, 0.001, -0.001, 0.003])
@@ -559,7 +559,7 @@ def test_camera_info_is_read_and_bad_files_are_named(intrinsics, tmp_path):
 def test_the_projection_is_the_plumb_bob_model(intrinsics):
     """cv2.projectPoints against the plumb_bob formulas written out, and its Jacobian in the
     point against central differences."""
-    from identification.measurements.camera import project
+    from identification.instruments.camera import project
 
     points = np.random.default_rng(0).uniform([-800, -600, 2000], [800, 600, 5000], (20, 3))
     pixels, jac = project(points, intrinsics)
@@ -580,7 +580,7 @@ def test_the_projection_is_the_plumb_bob_model(intrinsics):
 
 
 def test_camera_jacobians_match_finite_differences(em, intrinsics):
-    from identification.measurements import CameraMeasurement
+    from identification.instruments import CameraMeasurement
     from identification.simulation import simulate_camera
 
     ex = simulate_camera(em, TARGETS_MM, intrinsics, 5, 1, pixel_noise_px=0.5, seed=2)
@@ -594,7 +594,7 @@ def test_camera_jacobians_match_finite_differences(em, intrinsics):
 @pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
 def test_camera_rules_agree_with_the_rank(robot_name):
     """Frame n into the target offsets, and one length (a ray has none): TA-40 23 + 3k."""
-    from identification.measurements import CameraMeasurement
+    from identification.instruments import CameraMeasurement
 
     em = ErrorModel(load_robot_by_name(robot_name))
     for count in (1, 2):
@@ -609,7 +609,7 @@ def test_camera_rules_agree_with_the_rank(robot_name):
 def test_a_camera_recovers_the_arm_noise_free_and_reaches_the_cramer_rao_level(em, intrinsics):
     """Noise-free: held-out pixels to 1e-6 px. With 0.5 px noise, 8 seeds: held-out pixel
     RMS against the Cramer-Rao prediction of the same fit (camera pose and targets included)."""
-    from identification.measurements import CameraMeasurement
+    from identification.instruments import CameraMeasurement
     from identification.simulation import simulate_camera
 
     model = CameraMeasurement(intrinsics, 2, pixel_noise_px=0.5)
@@ -772,7 +772,7 @@ def test_axes_command_compares_the_circles_with_a_calibration(tmp_path, capsys):
 
 def test_two_camera_jacobians_match_finite_differences(em, intrinsics):
     """Arm, target offsets and camera 2's pose (t_21 mm, rotation vector rad) by central differences."""
-    from identification.measurements import CameraMeasurement
+    from identification.instruments import CameraMeasurement
     from identification.simulation import simulate_camera
 
     ex = simulate_camera(em, TARGETS_MM, intrinsics, 5, 1, pixel_noise_px=0.5, seed=2,
@@ -792,7 +792,7 @@ def test_two_camera_jacobians_match_finite_differences(em, intrinsics):
 @pytest.mark.parametrize("robot_name", ["ta40", "ur5", "panda"])
 def test_two_camera_rules_agree_with_the_rank(robot_name):
     """Camera 2's pose adds 6 full-rank instrument columns: the rules stay those of one camera."""
-    from identification.measurements import CameraIntrinsics, CameraMeasurement
+    from identification.instruments import CameraIntrinsics, CameraMeasurement
 
     em = ErrorModel(load_robot_by_name(robot_name))
     for count in (1, 2):
@@ -821,7 +821,7 @@ def test_two_cameras_recover_the_arm_and_camera_2_and_see_depth_better_than_one(
     same poses (measured 0.73-0.78: about the 1/sqrt(2) of twice the pixels, not a triangulation,
     since camera 2's baseline is estimated with the arm; the one length kept at nominal is the
     only scale either has)."""
-    from identification.measurements import CameraMeasurement
+    from identification.instruments import CameraMeasurement
     from identification.simulation import simulate_camera
 
     model = CameraMeasurement(intrinsics, 2, pixel_noise_px=0.5, second=intrinsics)

@@ -79,8 +79,8 @@ def test_the_truth_of_a_simulated_arm_holds_its_harmonics_and_reproduces_its_mea
     import dataclasses
 
     from identification.data import read_measurements
-    from identification.error_model import ErrorModel
     from identification.iso9283 import read_truth
+    from identification.kinematic_errors import ErrorModel
     from identification.record import CalibrationRecord
 
     record = CalibrationRecord.read(harmonic / "full")
@@ -132,8 +132,8 @@ _POSES = np.array([[0.6, -0.3, 0.4, 0.2, 0.5, -0.1],  # not in sorted order: q1 
 def _measurements(harmonic, path, cycles=(1, 2, 3), scale=1.0, edit=None, poses=_POSES):
     """Repeated measurements of the true arm at ``poses``, file order pose by pose; ``edit``
     changes the rows after the fact."""
-    from identification.error_model import ErrorModel
     from identification.iso9283 import read_truth
+    from identification.kinematic_errors import ErrorModel
     from identification.record import CalibrationRecord
 
     record = CalibrationRecord.read(harmonic / "full")
@@ -191,7 +191,7 @@ def test_a_pose_measured_twice_in_one_cycle_is_refused_naming_both_lines(harmoni
 
 
 def test_a_joint_just_beyond_its_limit_warns_and_strict_refuses(harmonic, tmp_path, capsys):
-    from identification.error_model import ErrorModel
+    from identification.kinematic_errors import ErrorModel
     from identification.workflow import load_robot
 
     poses = _POSES.copy()
@@ -209,8 +209,8 @@ def test_a_truth_outside_the_fitted_families_is_read_back_whole(tmp_path):
     to round-off; read as a lumped sag with first and second harmonics it would miss."""
     import dataclasses
 
-    from identification.error_model import ErrorModel
     from identification.iso9283 import Truth
+    from identification.kinematic_errors import ErrorModel
     from identification.simulation import read_truth, simulate
     from identification.workflow import load_robot
 

@@ -52,19 +52,19 @@ def offending(path: Path, forbidden: tuple[str, ...]) -> list[str]:
 
 def test_imports_are_resolved_to_absolute_modules() -> None:
     """The reader itself: relative imports resolve against the module's package."""
-    found = imported_modules(PACKAGE / "measurements" / "point.py")
-    assert "identification.registration" in found and "identification.measurements.base" in found
+    found = imported_modules(PACKAGE / "instruments" / "point.py")
+    assert "identification.registration" in found and "identification.instruments.base" in found
     assert "identification.estimation" in imported_modules(PACKAGE / "workflow.py")
 
 
-@pytest.mark.parametrize("path", sorted((PACKAGE / "measurements").glob("*.py")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted((PACKAGE / "instruments").glob("*.py")), ids=lambda p: p.name)
 def test_measurements_import_nothing_above_them(path: Path) -> None:
     """The instrument contract layer imports neither the estimator nor the redundancy
     analysis (which call it), nor the workflow, record or command line."""
     assert offending(path, ABOVE_MEASUREMENTS) == []
 
 
-@pytest.mark.parametrize("path", sorted((PACKAGE / "models").glob("*.py")), ids=lambda p: p.name)
+@pytest.mark.parametrize("path", sorted((PACKAGE / "terms").glob("*.py")), ids=lambda p: p.name)
 def test_joint_terms_import_neither_record_nor_cli(path: Path) -> None:
     assert offending(path, ABOVE_TERMS) == []
 
@@ -72,4 +72,4 @@ def test_joint_terms_import_neither_record_nor_cli(path: Path) -> None:
 def test_registration_and_elimination_are_below_measurements() -> None:
     """The modules measurements/ registers and eliminates with import no measurement model."""
     for name in ("registration.py", "elimination.py"):
-        assert offending(PACKAGE / name, ("measurements",) + ABOVE_MEASUREMENTS) == []
+        assert offending(PACKAGE / name, ("instruments",) + ABOVE_MEASUREMENTS) == []

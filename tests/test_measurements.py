@@ -7,13 +7,13 @@ import pinocchio as pin
 import pytest
 
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
 from identification.estimation import Registration
-from identification.measurements import (
+from identification.instruments import (
     PointMeasurement,
     PoseMeasurement,
     measurement_model,
 )
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import random_errors
 from ta40_pin import load_ta40
 from ta40_pin.robots import load_robot_by_name

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from identification.data import MeasurementSet, read_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
 from tests.conftest import UR5_DATA

@@ -24,8 +24,8 @@ import pytest
 from identification.checks import ImplausibleEstimateError
 from identification.cli import main
 from identification.data import MeasurementSet, write_measurements
-from identification.error_model import ErrorModel
-from identification.measurements import CameraIntrinsics, CameraMeasurement
+from identification.instruments import CameraIntrinsics, CameraMeasurement
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.simulation import grid_configurations, simulate, simulate_camera, simulate_commanded
 from identification.workflow import calibrate_measurements, load_robot

@@ -12,13 +12,13 @@ import numpy as np
 import pytest
 
 from identification.data import MeasurementSet, read_measurements, write_measurements
-from identification.error_model import ErrorModel
 from identification.estimation import fit_data
-from identification.measurements import PointMeasurement
-from identification.models import NonGeometricModel, Payload, error_model_for, model_terms
-from identification.models.selection import _cross_validate, cv_folds, identifiable_for, select_model
+from identification.instruments import PointMeasurement
+from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination
 from identification.simulation import simulate
+from identification.terms import NonGeometricModel, Payload, error_model_for, model_terms
+from identification.terms.selection import _cross_validate, cv_folds, identifiable_for, select_model
 from identification.workflow import load_robot
 from ta40_pin.errors import CalibrationError
 from ta40_pin.robots import load_robot_by_name
@@ -219,8 +219,8 @@ def test_the_default_calibrate_meets_the_ur5_target_and_predict_writes_the_compl
     predict: header q1..q6,x,y,z,std_mm, rows in input order, the model's own numbers."""
     import json
 
+    from identification.calibrated_model import CalibratedModel
     from identification.cli import main
-    from identification.model import CalibratedModel
 
     from .conftest import UR5_DATA
 
@@ -258,7 +258,7 @@ def test_the_default_calibrate_meets_the_ur5_target_and_predict_writes_the_compl
 def test_a_model_json_that_is_not_one_is_refused_with_its_key(tmp_path):
     import json
 
-    from identification.model import CalibratedModel, ModelFileError
+    from identification.calibrated_model import CalibratedModel, ModelFileError
     from identification.record import CalibrationRecord
     from identification.workflow import calibrate_measurements
 
@@ -319,7 +319,7 @@ def test_with_noise_the_full_model_predicts_at_the_cramer_rao_level_over_seeds()
 
 
 def test_auto_cross_validates_a_large_data_set_on_a_sample_and_fits_every_row(monkeypatch):
-    import identification.models.selection as selection_module
+    import identification.terms.selection as selection_module
     import identification.workflow as workflow
 
     robot = load_robot_by_name("ur5")

@@ -8,9 +8,9 @@ import numpy as np
 import pinocchio as pin
 
 from identification.data import MeasurementSet, read_measurements
-from identification.error_model import ErrorModel
 from identification.estimation import fit_data
-from identification.measurements import PointMeasurement
+from identification.instruments import PointMeasurement
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
 from identification.onaxis import axis_rule_parameters, tilt_test
 from identification.redundancy import analytical_elimination

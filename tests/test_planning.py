@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from identification import planning as P
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination
 from identification.workflow import load_robot
 

@@ -10,9 +10,9 @@ import json
 import numpy as np
 import pytest
 
+from identification.calibrated_model import CalibratedModel
 from identification.cli import main
-from identification.error_model import ErrorModel
-from identification.model import CalibratedModel
+from identification.kinematic_errors import ErrorModel
 from ta40_pin import load_ta40
 
 from .test_instruments import CAMERA_INFO, TARGETS_MM
@@ -103,7 +103,7 @@ def test_predict_gives_a_cameras_targets_in_its_optical_frame(em, tmp_path):
     of the calibration; the same positions as the model in memory."""
     import cv2
 
-    from identification.measurements import read_camera_info
+    from identification.instruments import read_camera_info
     from identification.simulation import simulate_camera
 
     (tmp_path / "camera.yaml").write_text(CAMERA_INFO)

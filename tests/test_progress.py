@@ -6,7 +6,7 @@ from __future__ import annotations
 import io
 import logging
 
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.progress import ProgressHandler
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements

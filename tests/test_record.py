@@ -14,8 +14,7 @@ import pytest
 
 from identification.cli import main
 from identification.data import MeasurementSet, read_measurements, write_measurements
-from identification.error_model import ErrorModel
-from identification.models import MODELS
+from identification.kinematic_errors import ErrorModel
 from identification.record import (
     READ_VERSIONS,
     SCHEMA,
@@ -26,6 +25,7 @@ from identification.record import (
 )
 from identification.report import FIGURES, write_report
 from identification.simulation import simulate
+from identification.terms import MODELS
 from identification.validation import validate
 from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin.robot import Robot

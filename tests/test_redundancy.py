@@ -6,7 +6,7 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.redundancy import (
     analytical_elimination,
     column_scales,
@@ -134,7 +134,7 @@ def test_the_chain_rules_and_the_reach_are_computed_once_per_robot_and_unchanged
     """Each calibration builds its error models anew (a rehearsal, 100 times): the chain's
     rules and the reach are kept per robot, the same as computed afresh, and a call that
     adds the measurement's rules does not add them to the kept ones."""
-    import identification.error_model as error_model
+    import identification.kinematic_errors as error_model
     import identification.redundancy as redundancy
 
     robot = ta40_from_dh()

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from identification.accuracy import predict_accuracy
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.planning import plan_poses
 from identification.rehearsal import RehearsalSetup, rehearse
 from identification.workflow import load_robot

@@ -15,7 +15,7 @@ import pytest
 from PIL import Image
 
 from identification.data import MeasurementSet, write_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.outputs import OutputExistsError
 from identification.record import RecordFileError, read_calibration
 from identification.report import FIGURES, write_report

@@ -14,13 +14,13 @@ import json
 import numpy as np
 import pytest
 
+from identification.calibrated_model import CalibratedModel
 from identification.data import MeasurementSet, read_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.metrics import rms
-from identification.model import CalibratedModel
-from identification.models.residual_gp import ResidualGP, fit_residual_gp, matern52
 from identification.record import CalibrationRecord
 from identification.simulation import simulate
+from identification.terms.residual_gp import ResidualGP, fit_residual_gp, matern52
 from identification.validation import validate
 from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin.errors import CalibrationError
@@ -72,7 +72,7 @@ def test_the_hyperparameters_are_scikit_learns_to_the_last_bit(n, n_joints, nois
     from sklearn.gaussian_process import GaussianProcessRegressor
     from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
-    from identification.models import residual_gp as G
+    from identification.terms import residual_gp as G
 
     q, r = _smooth_residual(n, n)
     q = q[:, :n_joints]
@@ -265,10 +265,10 @@ def test_the_gp_cross_validation_matches_refitting_every_fold():
     a GP fitted on their residuals in the base frame (not the instrument's: the kernel is
     the same for x, y, z, so the frame must not matter), the held-out RMS after both."""
     from identification.estimation import fit_data
-    from identification.measurements import PointMeasurement
-    from identification.models.gp_candidate import gp_candidate
-    from identification.models.selection import Candidate, cv_folds, identifiable_for
+    from identification.instruments import PointMeasurement
     from identification.redundancy import analytical_elimination
+    from identification.terms.gp_candidate import gp_candidate
+    from identification.terms.selection import Candidate, cv_folds, identifiable_for
     from ta40_pin.robots import load_robot_by_name
 
     robot, point = load_robot_by_name("ur5"), PointMeasurement()
@@ -290,7 +290,7 @@ def test_the_gp_cross_validation_matches_refitting_every_fold():
 
 
 def test_a_model_json_with_a_broken_gp_names_the_key(ur5, ur5_on_calib):
-    from identification.model import ModelFileError
+    from identification.calibrated_model import ModelFileError
 
     robot, _ = ur5
     content = json.loads(CalibrationRecord.from_calibration(robot, ur5_on_calib).model_json)

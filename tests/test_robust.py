@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
 from identification.estimation import calibrate
+from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination
 from identification.robust import (
     _cauchy_irls,

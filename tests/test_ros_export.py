@@ -98,7 +98,7 @@ def test_the_base_rooted_urdf_is_calibrated_urdf_without_the_instrument(tmp_path
 
 
 def test_a_compliance_calibration_says_what_the_urdf_cannot_hold_and_another_arm_gets_no_ur_yaml(tmp_path):
-    from identification.error_model import ErrorModel
+    from identification.kinematic_errors import ErrorModel
 
     robot = load_robot()
     experiment = simulate(ErrorModel(robot), 80, 5, noise_mm=0.05, seed=2, deflection_mm=1.5)

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from identification.data import DataFileError, MeasurementSet, read_measurements, write_measurements
-from identification.error_model import ErrorModel
 from identification.estimation import fit_data
-from identification.measurements import PointMeasurement, measurement_for
+from identification.instruments import PointMeasurement, measurement_for
+from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination
 from identification.simulation import simulate
 from identification.workflow import load_robot
@@ -90,7 +90,7 @@ def test_a_row_with_a_ten_times_larger_sigma_weighs_a_hundred_times_less(experim
 
 
 def test_a_noise_model_beside_the_files_sigmas_is_refused(experiment):
-    from identification.measurements import MeasurementOptions, TrackerNoise
+    from identification.instruments import MeasurementOptions, TrackerNoise
     from ta40_pin.errors import ParameterError
 
     robot, ex = experiment

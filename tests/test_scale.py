@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.linalg import BLOCK_ROWS, hat_blocks, lstsq_from_factor, r_factor
 from identification.pose_table import POSES_FILE, pose_columns, read_pose_table
 from identification.record import CalibrationRecord, write_calibration

@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import scipy.optimize
 
-from identification.error_model import ErrorModel
 from identification.estimation import register_points
+from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination
 from identification.simulation import simulate
 from identification.solver import levenberg_marquardt

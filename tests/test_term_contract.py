@@ -1,10 +1,10 @@
 """The joint-term contract: a term defined in this file alone runs through the package.
 
 ``JointScale`` (a gear-ratio error: joint i turns by (1 + s_i) times its command, so
-dq_i = s_i q_i, rad per rad) is one :class:`~identification.models.JointTerm`, its
-:class:`~identification.models.TermBasis` and one :func:`register_term` line. Nothing in
+dq_i = s_i q_i, rad per rad) is one :class:`~identification.terms.JointTerm`, its
+:class:`~identification.terms.TermBasis` and one :func:`register_term` line. Nothing in
 the package names it; the fit, model.json (written and read back) and the predictions
-of :class:`~identification.model.CalibratedModel` take it as they take the bundled terms.
+of :class:`~identification.calibrated_model.CalibratedModel` take it as they take the bundled terms.
 The truth is a UR5 with exactly that error (and small geometric errors), measured with
 0.05 mm of noise: the fit must give the scales back within their stated standard
 deviations, and the loaded model must predict new poses at the noise's level.
@@ -23,17 +23,17 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
+from identification.calibrated_model import MODEL_JSON, CalibratedModel, model_json
 from identification.data import MeasurementSet
-from identification.error_model import ErrorModel
 from identification.estimation import fit_data
-from identification.measurements import PointMeasurement
-from identification.model import MODEL_JSON, CalibratedModel, model_json
-from identification.models import TERMS, JointTerm, NonGeometricModel, TermBasis, register_term
-from identification.models.nongeometric import terms_from_json, terms_to_json
-from identification.models.selection import identifiable_for
+from identification.instruments import PointMeasurement
+from identification.kinematic_errors import ErrorModel
 from identification.parameters import Parameter
 from identification.redundancy import analytical_elimination
 from identification.registration import Registration
+from identification.terms import TERMS, JointTerm, NonGeometricModel, TermBasis, register_term
+from identification.terms.nongeometric import terms_from_json, terms_to_json
+from identification.terms.selection import identifiable_for
 from ta40_pin.errors import ParameterError
 from ta40_pin.robots import load_robot_by_name
 

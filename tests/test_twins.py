@@ -22,7 +22,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import simulate
 from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin.robots import load_robot_by_name
@@ -103,7 +103,7 @@ the held-out measured RMS, as tests/test_heldout_accuracy.py: measured 0.89-1.04
 @pytest.mark.parametrize("twin", list(OUTSIDE_TWINS))
 def test_auto_on_errors_outside_its_models_beats_geometric_and_states_its_accuracy(twin, seed):
     from identification.accuracy import record_prediction
-    from identification.model import CalibratedModel
+    from identification.calibrated_model import CalibratedModel
     from identification.record import CalibrationRecord
 
     name, simulation, ratio = OUTSIDE_TWINS[twin]

@@ -59,8 +59,8 @@ def test_pinocchio_reads_a_written_origin_at_gimbal_lock_as_the_placement(pitch)
 
 
 def _calibrated(name: str, n_poses: int = 60):
-    from identification.error_model import ErrorModel
     from identification.estimation import calibrate
+    from identification.kinematic_errors import ErrorModel
     from identification.simulation import simulate
     from identification.workflow import load_robot
     from ta40_pin.robots import load_robot_by_name

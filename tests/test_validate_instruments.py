@@ -17,7 +17,7 @@ import pytest
 
 from identification.cli import main
 from identification.data import read_measurements, write_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
 from ta40_pin import load_ta40
 from ta40_pin.robot import Robot
@@ -75,7 +75,7 @@ def _rms(values):
 def test_validate_compares_reflector_readings_in_mm(em, tmp_path, capsys):
     """3 reflectors, 0.05 mm per coordinate: after = the noise's 3D distance (0.087 mm)."""
     from identification.estimation import fit_data
-    from identification.measurements import ReflectorsMeasurement
+    from identification.instruments import ReflectorsMeasurement
     from identification.simulation import simulate_reflectors
 
     ex = simulate_reflectors(em, REFLECTORS_MM, 80, 100, noise=0.05, seed=1)
@@ -112,7 +112,7 @@ def test_validate_compares_a_cameras_pixels_in_px(em, tmp_path, capsys):
     intrinsics must be given as to calibrate; report.json's sigma is in px."""
     import cv2
 
-    from identification.measurements import read_camera_info
+    from identification.instruments import read_camera_info
     from identification.simulation import simulate_camera
 
     (tmp_path / "camera.yaml").write_text(CAMERA_INFO)
@@ -150,7 +150,7 @@ def test_validate_compares_a_cameras_pixels_in_px(em, tmp_path, capsys):
 
 def test_validate_takes_two_cameras_as_calibrate_does(em, tmp_path, capsys):
     """Camera 2's pixels follow camera 1's: --camera twice; once is refused, naming the file."""
-    from identification.measurements import read_camera_info
+    from identification.instruments import read_camera_info
     from identification.simulation import simulate_camera
 
     (tmp_path / "camera.yaml").write_text(CAMERA_INFO)
@@ -189,7 +189,7 @@ def test_validate_takes_two_cameras_as_calibrate_does(em, tmp_path, capsys):
 def test_validate_compares_plane_touches_in_mm_of_plane_distance(em, tmp_path, capsys):
     """Three planes, 0.01 mm probe noise; a quarter of the touches held out: after = the
     noise (plus the fit's spread, 27 unknowns on 135 touches), before = the nominal arm."""
-    from identification.measurements import PlanesMeasurement
+    from identification.instruments import PlanesMeasurement
     from identification.simulation import simulate_planes
 
     ex = simulate_planes(em, 3, 60, 1, noise_mm=0.01, seed=3)
@@ -299,8 +299,8 @@ def test_a_point_calibration_validates_in_mm_and_keeps_its_sigma_in_mm(em, tmp_p
 def test_older_reports_read_their_sigma_in_the_unit_it_was_in(em, tmp_path):
     """Schema 4 held only sigma_mm, px for a camera: read as sigma in px (sigma_mm None),
     a point's as mm; model.json version 1 reads too."""
-    from identification.measurements import CameraMeasurement, read_camera_info
-    from identification.model import CalibratedModel
+    from identification.calibrated_model import CalibratedModel
+    from identification.instruments import CameraMeasurement, read_camera_info
     from identification.simulation import simulate, simulate_camera
     from identification.workflow import calibrate_measurements
 

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 
 from identification.data import read_measurements
-from identification.error_model import ErrorModel
+from identification.kinematic_errors import ErrorModel
 from identification.pose_table import read_pose_table
 from identification.record import read_calibration, write_calibration
 from identification.scene import build_scene, write_scene_html

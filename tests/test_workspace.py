@@ -10,10 +10,10 @@ import json
 import numpy as np
 import pytest
 
+from identification.calibrated_model import CalibratedModel
 from identification.cli import main
 from identification.data import write_measurements
-from identification.error_model import ErrorModel
-from identification.model import CalibratedModel
+from identification.kinematic_errors import ErrorModel
 from identification.simulation import simulate
 from identification.workflow import load_robot
 
@@ -177,7 +177,7 @@ def test_predict_refuses_an_interval_that_is_not_a_probability(harmonic, tmp_pat
 
 
 def test_a_cameras_measured_accuracy_is_refused_in_one_line_naming_px(tmp_path, capsys):
-    from identification.measurements import read_camera_info
+    from identification.instruments import read_camera_info
     from identification.simulation import simulate_camera
 
     from .test_instruments import CAMERA_INFO, TARGETS_MM

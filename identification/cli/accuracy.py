@@ -25,7 +25,7 @@ if TYPE_CHECKING:
     from ..record import CalibrationRecord
 
     Array = NDArray[np.float64]
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["register", "run"]
 
@@ -34,8 +34,8 @@ def run(args: argparse.Namespace) -> int:
     from ta40_pin.errors import ParameterError
 
     from ..accuracy import predict_accuracy, record_prediction
-    from ..error_model import ErrorModel
-    from ..measurements import measurement_model
+    from ..instruments import measurement_model
+    from ..kinematic_errors import ErrorModel
     from ..record import CalibrationRecord
     from ..workflow import load_robot
     from ..workspace import WORKSPACES
@@ -110,7 +110,7 @@ def _check_camera(sigma: float, unit: str, camera: str | None, where: str) -> No
 def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, workspace: str | Array) -> int:
     """``accuracy --calibration DIR --camera CAM.yaml`` of a camera calibration: px."""
     from ..camera_accuracy import record_pixel_prediction
-    from ..measurements import read_camera_info
+    from ..instruments import read_camera_info
 
     prediction, where = record_pixel_prediction(record, read_camera_info(args.camera), workspace)
     if not isinstance(workspace, str):

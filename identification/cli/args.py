@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from identification.checks import TargetSet
     from identification.data import JointTable, MeasurementSet
-    from identification.error_model import ErrorModel
+    from identification.kinematic_errors import ErrorModel
 
 
 def whole_number(minimum: int, maximum: int | None = None) -> Callable[[str], int]:
@@ -60,7 +60,7 @@ MAX_CONFIGURATIONS = 100_000
 
 
 MEASUREMENT_KINDS = ("point", "pose", "reflectors", "planes", "camera", "board")
-"""identification.measurements.MEASUREMENT_MODELS's kinds, spelled out: importing the instruments
+"""identification.instruments.MEASUREMENT_MODELS's kinds, spelled out: importing the instruments
 loads numpy and Pinocchio, and building the parser must not (tests/test_instrument_contract.py
 ties the two)."""
 

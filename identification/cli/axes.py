@@ -13,8 +13,8 @@ from .args import check_input, strict_arg, unit_args
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
     from ..estimation import CalibrationResult
+    from ..kinematic_errors import ErrorModel
     from ..record import CalibrationRecord
 
 __all__ = ["register", "run"]
@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ..axes import check_circles, compare_axes, joint_circles
     from ..data import read_measurements
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
     from ..workflow import load_robot
 
     if args.calibration is not None:

@@ -28,9 +28,9 @@ from .summaries import calibration_summary, print_calibration, warn
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
-    from ..measurements import MeasurementModel
-    from ..models import Payload
+    from ..instruments import MeasurementModel
+    from ..kinematic_errors import ErrorModel
+    from ..terms import Payload
     from ..urdf_gap import UrdfGap
 
 __all__ = ["register", "run"]
@@ -74,7 +74,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from ..data import read_measurements
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
     from ..outputs import check_output_dir
     from ..record import CalibrationRecord
     from ..urdf_gap import urdf_gap, urdf_gap_warning
@@ -138,14 +138,14 @@ def _gap_json(gap: UrdfGap | None) -> dict | None:
 
 
 def _payload(args: argparse.Namespace) -> Payload:
-    from ..models import Payload
+    from ..terms import Payload
 
     return Payload(args.payload_kg, tuple(args.payload_com_m))
 
 
 MODEL_CHOICES = ("geometric", "compliance", "harmonic1", "harmonic", "full", "coupled", "generalized", "auto",
                  "geometric+gp", "compliance+gp", "harmonic1+gp", "harmonic+gp", "full+gp", "coupled+gp")
-"""identification.models.MODELS, OTHER_MODELS, auto and GP_MODELS, spelled out: importing the
+"""identification.terms.MODELS, OTHER_MODELS, auto and GP_MODELS, spelled out: importing the
 models loads Pinocchio."""
 
 
@@ -206,7 +206,7 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
 def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
     """The measurement model of ``data`` (its header, or --measurement), from the options given:
     each instrument takes its own (``MeasurementModel.from_options``) and refuses the others'."""
-    from ..measurements import MeasurementOptions, measurement_for, parse_noise_model, read_camera_info
+    from ..instruments import MeasurementOptions, measurement_for, parse_noise_model, read_camera_info
 
     noise = None if args.noise_model is None else parse_noise_model(args.noise_model)
     kind = args.measurement or data.measurement_kind
@@ -227,7 +227,7 @@ def _board_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet, k
     """A board of known geometry on the tool (``--target``), seen by one camera (``--camera``):
     the camera_info's image size must be target.json's."""
     from ..images.targets import read_target_file
-    from ..measurements import measurement_for, read_camera_info
+    from ..instruments import measurement_for, read_camera_info
 
     if kind != "camera":
         raise ParameterError(f"--target {args.target} is for pixel data (header u1,v1,...), not {kind} "

@@ -12,7 +12,7 @@ from ..spelling import plural
 from .args import FORCE_FILE, PAYLOAD_RANGE_KG, check_input, force_arg, in_range, whole_number
 
 if TYPE_CHECKING:
-    from ..model import CalibratedModel
+    from ..calibrated_model import CalibratedModel
 
 __all__ = ["register", "run", "TARGET_COLUMNS", "PARALLEL_FROM"]
 
@@ -38,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
         require_tool_point,
     )
     from ..data import LENGTH_UNITS, read_columns
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
     from ..outputs import check_output_file, write_output_file
     from ..record import CalibrationRecord
     from ..workspace import extrapolation
@@ -98,7 +98,7 @@ def _complete_model(directory: Path) -> CalibratedModel | None:
     """The complete calibrated model of ``directory`` (model.json) when it holds more than its
     calibrated.urdf (joint terms or a residual GP: ``CalibratedModel.beyond_geometry``), else
     None: a geometric model is calibrated.urdf itself, whose Jacobian is exact."""
-    from ..model import CalibratedModel
+    from ..calibrated_model import CalibratedModel
 
     if not (directory / "model.json").exists():
         return None

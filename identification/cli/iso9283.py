@@ -17,7 +17,7 @@ def run(args: argparse.Namespace) -> int:
 
     from .. import iso9283 as iso
     from ..compensation import PinocchioPredictor, record_predictor
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
     from ..record import CalibrationRecord
 
     if (args.measurements is None) == (args.truth is None):

@@ -32,8 +32,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ..error_model import ErrorModel
-    from ..measurements import instrument_class
+    from ..instruments import instrument_class
+    from ..kinematic_errors import ErrorModel
     from ..redundancy import analytical_elimination, numerical_elimination, rank_difference
     from ..workflow import load_robot
 

@@ -46,8 +46,8 @@ MAX_CANDIDATES = 100_000
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..error_model import ErrorModel
-    from ..measurements import measurement_model
+    from ..instruments import measurement_model
+    from ..kinematic_errors import ErrorModel
     from ..observability import INDEX_NAMES
     from ..outputs import check_output_file, write_output_file
     from ..planning import Constraints, plan_poses

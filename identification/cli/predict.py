@@ -3,7 +3,7 @@
 Input: a CSV with the header ``q1,...,qn`` (rad by default), optionally ``payload_kg``.
 Output: ``q1,...,qn,x,y,z,std_mm``, one row per input row in input order: the joints as
 given (rad, a prismatic joint in mm), the predicted tool position in mm in the instrument
-frame, from ``model.json`` (:class:`identification.model.CalibratedModel`: geometric errors
+frame, from ``model.json`` (:class:`identification.calibrated_model.CalibratedModel`: geometric errors
 and joint terms), and its 1-sigma position uncertainty in mm. A calibration with reflectors
 or camera targets gives each one instead: ``q1..qn,x1,y1,z1,std1_mm,x2,...`` (for a camera
 in camera 1's optical frame: x right, y down, z forward). Written atomically.
@@ -11,13 +11,13 @@ in camera 1's optical frame: x right, y down, z forward). Written atomically.
 ``std_mm`` is the model's error against the true arm (the parameters' covariance);
 ``--interval P`` adds ``bound_mm``, the radius within which a new *measurement* at the pose
 falls with probability P: that covariance plus the fit's position scatter s^2 I per coordinate
-(:meth:`identification.model.CalibratedModel.bound_mm`; with reflectors ``bound1_mm``... after
+(:meth:`identification.calibrated_model.CalibratedModel.bound_mm`; with reflectors ``bound1_mm``... after
 each ``std1_mm``). A camera calibration with ``--camera CAMERA_INFO.yaml`` (its intrinsics, as
 given to calibrate) gives each target's predicted pixel in camera 1 instead,
 ``u1,v1,std1_px[,bound1_px],u2,...`` (px; NaN where the camera would not see the target):
 std the model's error against the true arm's pixel, bound the radius within which a new
 reading falls with probability P, from J C J^T + sigma^2 I (2 x 2, px^2; sigma the fit's
-scatter per pixel coordinate: :meth:`identification.model.CalibratedModel.target_pixel_bound_px`);
+scatter per pixel coordinate: :meth:`identification.calibrated_model.CalibratedModel.target_pixel_bound_px`);
 without ``--camera`` its targets' positions in mm, and ``--interval`` is refused (its
 scatter is in px). A pose beyond the calibrated range
 of a joint that carries a joint term is counted in a warning (the term is extrapolated
@@ -37,8 +37,8 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
+    from ..calibrated_model import CalibratedModel
     from ..data import JointTable
-    from ..model import CalibratedModel
 
     Array = NDArray[np.float64]
 
@@ -87,8 +87,8 @@ def run(args: argparse.Namespace) -> int:
 
     from ta40_pin.errors import CalibrationError
 
+    from ..calibrated_model import CalibratedModel
     from ..data import joint_factors, read_joint_table
-    from ..model import CalibratedModel
     from ..outputs import check_output_file, write_output_file
     from ..record import check_directory
     from ..workspace import extrapolation
@@ -174,7 +174,7 @@ def _pixel_columns(model: CalibratedModel, table: JointTable, camera_info: str,
     """(column names, columns (N, 3k or 4k), what they are) of each camera target's pixel, px."""
     import numpy as np
 
-    from ..measurements import read_camera_info
+    from ..instruments import read_camera_info
 
     camera = read_camera_info(camera_info)
     pixels, _ = model.target_pixel_jacobians(table.q_rad, camera, table.payload_kg)

@@ -25,7 +25,7 @@ __all__ = ["register", "run"]
 def run(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
     from ..metrics import rms
     from ..rehearsal import RehearsalSetup, rehearse
     from ..workflow import load_robot

@@ -51,7 +51,7 @@ def write_simulation(out: Path, robot: Robot, experiment: SimulatedExperiment, f
 
 
 def simulated(args: argparse.Namespace) -> tuple[Robot, SimulatedExperiment]:
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
     from ..simulation import simulate
     from ..workflow import load_robot
 

@@ -113,7 +113,7 @@ def fixed(value: float) -> str:
 
 
 def print_validation(check: Validation) -> None:
-    from ..measurements import MEASUREMENT_MODELS
+    from ..instruments import MEASUREMENT_MODELS
 
     unit = check.unit
 

@@ -16,7 +16,7 @@ from .summaries import print_validation
 if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["register", "run"]
 
@@ -54,7 +54,7 @@ def _same_chain(calibrated: Path, em: ErrorModel) -> bool:
     """Whether the calibrated URDF's chain to the tool frame is the nominal robot's (``em``)."""
     from ta40_pin.robot import Robot
 
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
     try:
         return ErrorModel(Robot.from_urdf(calibrated, em.robot.tool_frame)).joint_names == em.joint_names
@@ -64,8 +64,8 @@ def _same_chain(calibrated: Path, em: ErrorModel) -> bool:
 
 def run(args: argparse.Namespace) -> int:
     from ..data import read_measurements
-    from ..error_model import ErrorModel
-    from ..measurements import read_camera_info
+    from ..instruments import read_camera_info
+    from ..kinematic_errors import ErrorModel
     from ..record import REPORT_JSON, check_directory
     from ..validation import validate
 

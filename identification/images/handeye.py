@@ -28,8 +28,8 @@ from ta40_pin.errors import CalibrationError
 from ..estimation import Registration
 
 if TYPE_CHECKING:
-    from ..error_model import ErrorModel
-    from ..measurements.camera import CameraIntrinsics
+    from ..instruments.camera import CameraIntrinsics
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["BoardOnTool", "board_on_tool"]
 

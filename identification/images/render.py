@@ -30,11 +30,11 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ..estimation import Registration
-from ..measurements.camera import MIN_DEPTH_MM, CameraIntrinsics, in_view, project
+from ..instruments.camera import MIN_DEPTH_MM, CameraIntrinsics, in_view, project
 from .targets import CircleTarget, ImageTarget, Target
 
 if TYPE_CHECKING:
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["RenderOptions", "Rendered", "poses_on_arm", "render_target", "texture", "write_image_set"]
 

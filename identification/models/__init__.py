@@ -1,22 +1,16 @@
-"""Models beyond the generalized errors: gravity compliance, joint transmission errors,
-and the cross-validated choice between them (:mod:`.selection`)."""
+"""Deprecated: ``identification.models`` is ``identification.terms`` (renamed so that "model"
+means one thing); this alias and its submodules go in the next release."""
 
-from .compliance import GravityCompliance, Payload
-from .harmonics import JointHarmonics
-from .nongeometric import MODELS, NonGeometricModel, error_model_for, model_terms, nongeometric_elimination
-from .term import TERMS, JointTerm, TermBasis, register_term
+import importlib
+import pkgutil
+import sys
+import warnings
 
-__all__ = [
-    "MODELS",
-    "TERMS",
-    "GravityCompliance",
-    "JointHarmonics",
-    "JointTerm",
-    "NonGeometricModel",
-    "Payload",
-    "TermBasis",
-    "error_model_for",
-    "model_terms",
-    "nongeometric_elimination",
-    "register_term",
-]
+from .. import terms as _new
+
+warnings.warn("identification.models is now identification.terms; "
+              "the old name goes in the next release", DeprecationWarning, stacklevel=2)
+for _module in pkgutil.iter_modules(_new.__path__):
+    sys.modules[f"{__name__}.{_module.name}"] = importlib.import_module(
+        f"{_new.__name__}.{_module.name}")
+sys.modules[__name__] = _new

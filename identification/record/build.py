@@ -16,14 +16,14 @@ from numpy.typing import NDArray
 
 from ta40_pin.robot import Robot
 
+from ..calibrated_model import model_json
 from ..data import DataFileError
 from ..determinability import plausible_error_bounds
 from ..dh_export import dh_offset_urdf, export_dh, ta40_table_of
 from ..estimation import CalibrationResult, Registration
-from ..model import model_json
-from ..models.nongeometric import NonGeometricModel, terms_to_json
 from ..observability import INDEX_NAMES, observability_indices
 from ..pose_table import PoseTable
+from ..terms.nongeometric import NonGeometricModel, terms_to_json
 from ..threads import single_blas_thread
 from ..urdf_export import calibrated_urdf
 from ..workflow import Calibration

@@ -22,10 +22,10 @@ from typing import Any
 from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
 
+from ..calibrated_model import MODEL_JSON
 from ..determinability import Undetermined
 from ..dh_export import DH_URDF
 from ..integrity import file_hash
-from ..model import MODEL_JSON
 from ..pose_table import POSES_FILE, PoseTable, format_pose_table
 from ..redundancy import Elimination
 from ..workflow import Calibration, Outlier
@@ -106,7 +106,7 @@ class CalibrationRecord:
     """Where it was read from: a report.json, or ``<calibration in memory>``."""
     model: ModelRecord = field(default_factory=ModelRecord)
     model_json: str = field(default="", repr=False, compare=False)
-    """The text of model.json, the complete model (:mod:`identification.model`); empty for a
+    """The text of model.json, the complete model (:mod:`identification.calibrated_model`); empty for a
     record read from a directory without one (schema version 2)."""
     instrument: tuple[Estimate, ...] = ()
     """The instrument's own parameters estimated with the arm (reflector offsets, mm in the

@@ -21,11 +21,11 @@ import numpy as np
 from ta40_pin.errors import CalibrationError
 from ta40_pin.robot import Robot
 
+from ..calibrated_model import MODEL_JSON
 from ..determinability import plausible_error_bounds
 from ..dh_export import DH_URDF
-from ..error_model import ErrorModel
 from ..integrity import check_parameter, verify_files
-from ..model import MODEL_JSON
+from ..kinematic_errors import ErrorModel
 from ..outputs import atomic_output_dir
 from ..pose_table import PoseTable, read_pose_table
 from .schema import (

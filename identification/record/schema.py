@@ -19,10 +19,10 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
+from ..calibrated_model import MODEL_JSON
 from ..data import MAX_POSITION_MM
 from ..determinability import Undetermined
 from ..integrity import REPORT_INTACT, check_rotation, file_hash
-from ..model import MODEL_JSON
 from ..pose_table import POSES_FILE, PoseTable
 from ..redundancy import Elimination
 from ..workflow import Outlier

@@ -58,7 +58,7 @@ class DataRecord:
 @dataclass(frozen=True)
 class MeasurementRecord:
     kind: str
-    """What a pose's observation is (:mod:`identification.measurements`): ``"point"``, ``"pose"``."""
+    """What a pose's observation is (:mod:`identification.instruments`): ``"point"``, ``"pose"``."""
     noise: Mapping[str, float] = field(default_factory=dict)
     """The measurement model's stated noise, by name with its unit (a pose's
     ``position_noise_mm``, ``rotation_noise_rad``; none for a point)."""
@@ -70,7 +70,7 @@ class MeasurementRecord:
     def distance_unit(self) -> str:
         """Unit of the outlier distances, ``sigma_hat_mm`` and ``threshold_mm``: "mm" for a
         point (unit weights), "sigma" (multiples of the stated noise) for a whitened one."""
-        from ..measurements import MEASUREMENT_MODELS
+        from ..instruments import MEASUREMENT_MODELS
 
         model = MEASUREMENT_MODELS.get(self.kind)  # stated noise: whitened (a tracker's, a pose's, px)
         return "sigma" if self.noise else (model.distance_unit if model else "mm")
@@ -78,7 +78,7 @@ class MeasurementRecord:
     @property
     def position_only(self) -> bool:
         """Whether every residual row is a position (mm): a point, not a pose."""
-        from ..measurements import MEASUREMENT_MODELS
+        from ..instruments import MEASUREMENT_MODELS
 
         model = MEASUREMENT_MODELS.get(self.kind)
         return model is not None and len(model.position_rows) == model.rows
@@ -151,7 +151,7 @@ class Observability:
 
 @dataclass(frozen=True)
 class CandidateRecord:
-    """One model's cross-validation (:class:`identification.models.selection.Candidate`)."""
+    """One model's cross-validation (:class:`identification.terms.selection.Candidate`)."""
 
     name: str
     n_parameters: int
@@ -195,7 +195,7 @@ class ModelRecord:
     name: str = "geometric"
     requested: str = "geometric"
     terms: tuple[Mapping[str, Any], ...] = ()
-    """The joint terms, as model.json holds them (:func:`identification.models.terms_to_json`)."""
+    """The joint terms, as model.json holds them (:func:`identification.terms.terms_to_json`)."""
     candidates: tuple[CandidateRecord, ...] = ()
     """Every candidate of ``auto``, smallest first; empty when the model was given."""
     folds: int | None = None

@@ -14,10 +14,10 @@ error frame k (joint k+1's placement, z on its axis), with the masses of
 :mod:`.compliance` (URDF inertias or lumped point masses) and the payload on the tool.
 A chain of n joints has 36 n parameters: most of them the poses cannot tell from the
 geometric errors or from each other, and the rank test of the fit keeps the rest
-(:func:`identification.models.nongeometric_elimination`).
+(:func:`identification.terms.nongeometric_elimination`).
 
 The frame errors change with the pose, so the model is evaluated pose by pose
-(:meth:`identification.error_model.ErrorModel._evaluate_per_pose`): exact, and slower than
+(:meth:`identification.kinematic_errors.ErrorModel._evaluate_per_pose`): exact, and slower than
 the joint terms (a few tens of microseconds a pose more).
 """
 
@@ -45,7 +45,7 @@ from .compliance import (
 from .term import JointTerm, TermBasis, register_term
 
 if TYPE_CHECKING:
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["WRENCH_NAMES", "GeneralizedCompliance", "GeneralizedBasis"]
 

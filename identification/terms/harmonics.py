@@ -8,7 +8,7 @@ drives. A prismatic joint has no angle and gets none.
 A constant term is the joint's offset, already a geometric error (frame rot_z); whether
 a harmonic can be told apart from the geometric errors depends on the joint's range in
 the data and on the chain, so it is left to the rank test of the fit
-(:func:`identification.models.nongeometric.nongeometric_elimination`), like every
+(:func:`identification.terms.nongeometric.nongeometric_elimination`), like every
 parameter.
 """
 
@@ -28,7 +28,7 @@ from ..parameters import Parameter
 from .term import JointTerm, TermBasis, register_term
 
 if TYPE_CHECKING:
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["JointHarmonics", "HarmonicBasis"]
 

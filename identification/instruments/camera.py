@@ -59,7 +59,7 @@ from .reflectors import DESIGN_OFFSETS_MM, ReflectorsMeasurement, _skew
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["CameraIntrinsics", "CameraMeasurement", "in_view", "read_camera_info", "project"]
 

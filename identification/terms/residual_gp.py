@@ -117,7 +117,7 @@ class ResidualGP:
         return np.asarray(np.maximum(self.signal_std_mm**2 - np.sum(v * v, axis=0), 0.0))
 
     def to_json(self) -> dict[str, Any]:
-        """model.json's ``residual_gp`` (:mod:`identification.model`)."""
+        """model.json's ``residual_gp`` (:mod:`identification.calibrated_model`)."""
         return {"kernel": "matern52", "frame": "base", "inputs_rad": self.inputs_rad.tolist(),
                 "length_scales_rad": self.length_scales_rad.tolist(), "signal_std_mm": self.signal_std_mm,
                 "noise_std_mm": self.noise_std_mm, "alpha_per_mm": self.alpha_per_mm.tolist()}

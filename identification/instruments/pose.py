@@ -34,7 +34,7 @@ from .base import Array, Linearization, MeasurementModel, MeasurementOptions, rm
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["PoseMeasurement", "DEFAULT_POSITION_NOISE_MM", "DEFAULT_ROTATION_NOISE_RAD"]
 

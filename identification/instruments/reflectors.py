@@ -43,7 +43,7 @@ from .noise import TrackerNoise, TrackerWeighted
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["ReflectorsMeasurement", "DESIGN_OFFSETS_MM"]
 

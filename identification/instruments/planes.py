@@ -47,7 +47,7 @@ from .point import PointMeasurement
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["PlanesMeasurement", "DESIGN_NORMALS", "touch_planes"]
 

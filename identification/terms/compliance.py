@@ -39,7 +39,7 @@ from ..parameters import Parameter
 from .term import JointTerm, TermBasis, register_term
 
 if TYPE_CHECKING:
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["MASS_SOURCES", "GravityCompliance", "Payload", "ComplianceBasis", "chain_mass_kg",
            "mass_settings_json", "mass_settings_from_json"]

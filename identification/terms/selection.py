@@ -1,6 +1,6 @@
 """Which model to fit: k-fold cross-validation on the calibration rows.
 
-Each candidate (:data:`identification.models.MODELS`, smallest first) is fitted on k-1
+Each candidate (:data:`identification.terms.MODELS`, smallest first) is fitted on k-1
 folds of the rows and predicts the k-th, k times (folds from a seeded permutation of
 the rows, so the choice is the same on every run). Its CV error is the RMS distance of
 the held-out predictions over all rows; its standard error the spread of the k fold
@@ -21,7 +21,7 @@ CV 0.64 mm, and geometric the choice, against harmonic at 0.095 mm without them)
 
 Each candidate is fitted once on all rows (plain least squares, warm-started from the
 geometric fit; the final fit of the chosen model rejects outliers), with its own
-redundancy analysis (:func:`identification.models.nongeometric_elimination`); the folds
+redundancy analysis (:func:`identification.terms.nongeometric_elimination`); the folds
 are Gauss-Newton steps on that fit's linearisation (:func:`_cross_validate`).
 """
 
@@ -43,9 +43,9 @@ if TYPE_CHECKING:
     from ta40_pin.robot import Robot
 
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
     from ..estimation import CalibrationResult, Start
-    from ..measurements import MeasurementModel
+    from ..instruments import MeasurementModel
+    from ..kinematic_errors import ErrorModel
     from ..redundancy import IdentifiableSet
     from .compliance import Payload
 
@@ -132,7 +132,7 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
                      measurement: MeasurementModel, axis_tolerance_mm: float = 1.0) -> IdentifiableSet:
     """The geometric identifiable set ``geometric`` with ``em``'s joint terms added, less the
     terms that cannot move what is measured and those the data's poses cannot separate
-    from the rest (the rank test, :func:`identification.models.nongeometric_elimination`).
+    from the rest (the rank test, :func:`identification.terms.nongeometric_elimination`).
     Geometric errors come first in every layout, so their indices are the same in ``em``.
 
     A point on a joint's axis (within ``axis_tolerance_mm``, rule 4 of
@@ -266,7 +266,7 @@ def select_model(
     to it. The fit of all rows of each candidate is kept in ``results``. ``start``: where
     the geometric fit starts (the nominal arm if None, or a fit to warm-start from); the
     others start from it. ``residual_gp``: also cross-validate the chosen model with the
-    residual GP (:mod:`identification.models.gp_candidate`), taken as ``<chosen>+gp`` when
+    residual GP (:mod:`identification.terms.gp_candidate`), taken as ``<chosen>+gp`` when
     it pays."""
     from ..estimation import fit_data
 

@@ -30,7 +30,7 @@ from .base import MeasurementModel, MeasurementOptions
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["TrackerNoise", "TrackerWeighted", "parse_noise_model"]
 

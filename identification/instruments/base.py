@@ -65,7 +65,7 @@ from ..registration import Registration, register_points
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["Fit", "Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions",
            "SettingsError", "masked_linearization", "rms_max"]
@@ -102,13 +102,13 @@ class MeasurementOptions:
     takes what is its own (:meth:`MeasurementModel.from_options`) and refuses what is not."""
 
     noise: Any = None
-    """A tracker's noise model (:class:`~identification.measurements.noise.TrackerNoise`), or None."""
+    """A tracker's noise model (:class:`~identification.instruments.noise.TrackerNoise`), or None."""
     position_noise_mm: float = 0.05
     """A pose's stated position noise, mm per coordinate."""
     rotation_noise_rad: float = float(np.radians(0.01))
     """A pose's stated orientation noise, rad per axis."""
     cameras: tuple[Any, ...] = ()
-    """A camera's intrinsics (:class:`~identification.measurements.camera.CameraIntrinsics`), one or two."""
+    """A camera's intrinsics (:class:`~identification.instruments.camera.CameraIntrinsics`), one or two."""
     pixel_noise_px: float = 0.5
     """A camera's stated pixel noise, px per coordinate."""
 

@@ -9,7 +9,7 @@ gets no parameter.
 
 The constant part of k_ij q_j (q_j's mean over the data) trades with joint i's offset,
 a geometric error: the rank test of the fit decides
-(:func:`identification.models.nongeometric.nongeometric_elimination`).
+(:func:`identification.terms.nongeometric.nongeometric_elimination`).
 
 Measured on a Panda twin with the WAM's couplings (``benchmarks/bench_couplings.py``):
 with couplings of 3 mrad/rad the term halves the held-out error of harmonics and of the
@@ -33,7 +33,7 @@ from ..parameters import Parameter
 from .term import JointTerm, TermBasis, register_term
 
 if TYPE_CHECKING:
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["DIFFERENTIAL_PAIRS", "JointCouplings", "CouplingBasis"]
 

@@ -1,6 +1,6 @@
 """The residual GP (:mod:`.residual_gp`) as a candidate of ``auto``: ``<physical>+gp``.
 
-The physical candidates are chosen first (:func:`identification.models.selection._choose`);
+The physical candidates are chosen first (:func:`identification.terms.selection._choose`);
 the GP then models the chosen one's residual, and is cross-validated on the same folds:
 in each fold the physical model is the Gauss-Newton step of the training rows (as for
 its own CV), the GP is fitted (hyperparameters included) to those rows' residuals, and
@@ -29,7 +29,7 @@ from .residual_gp import ResidualGP, fit_residual_gp
 if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..estimation import CalibrationResult
-    from ..measurements import MeasurementModel
+    from ..instruments import MeasurementModel
     from .selection import Candidate
 
 __all__ = ["GP_SUFFIX", "GP_MODELS", "physical_model", "gp_candidate", "final_residual_gp"]

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import ParameterError
 
 if TYPE_CHECKING:
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
     from ..parameters import Parameter
 
 __all__ = ["JointTerm", "TermBasis", "TERMS", "register_term", "term_class"]

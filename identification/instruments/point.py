@@ -4,7 +4,7 @@ Observations: the reflector's position (x, y, z) in mm, 3 rows per pose. The ins
 frame is registered on the nominal model (Kabsch) and refined by frame 0's generalized
 errors, so the model has no instrument parameters of its own. Unit weights by default:
 residuals stay in mm, and the fit's noise level is in mm. With a noise model
-(:class:`~identification.measurements.noise.TrackerNoise`: radial and angular noise of
+(:class:`~identification.instruments.noise.TrackerNoise`: radial and angular noise of
 a tracker at the instrument frame's origin) each reading is whitened by its own
 covariance and the noise level is in multiples of the stated noise.
 
@@ -30,7 +30,7 @@ from .noise import TrackerNoise, TrackerWeighted
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["PointMeasurement"]
 

@@ -42,7 +42,7 @@ from .reflectors import _skew
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
-    from ..error_model import ErrorModel
+    from ..kinematic_errors import ErrorModel
 
 __all__ = ["BoardMeasurement", "board_offsets"]
 

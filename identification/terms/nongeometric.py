@@ -18,7 +18,7 @@ to the joints on the augmented model, from the same ``computeFrameJacobian`` cal
 gives the generalized errors' columns; B does not depend on theta or x, so the
 Jacobian is exact (tests check it by finite differences).
 
-:class:`NonGeometricModel` is an :class:`~identification.error_model.ErrorModel` with a
+:class:`NonGeometricModel` is an :class:`~identification.kinematic_errors.ErrorModel` with a
 longer parameter vector, so the estimator, the robust fit and the record take it as
 they are; :meth:`perturbed_model` and the calibrated URDF carry the geometric part.
 """
@@ -37,7 +37,7 @@ from ta40_pin.errors import InputShapeError, NonFiniteError, ParameterError
 from ta40_pin.kinematics import check_configurations
 from ta40_pin.robot import Robot
 
-from ..error_model import ErrorModel
+from ..kinematic_errors import ErrorModel
 from ..parameters import ParameterLayout, geometric_layout
 from ..redundancy import IdentifiableSet, dependent_columns
 from .compliance import GravityCompliance, Payload
@@ -106,7 +106,7 @@ def terms_from_json(values: Any, where: str) -> tuple[JointTerm, ...]:
 def error_model_for(robot: Robot, name: str = "geometric", payload: Payload | None = None,
                     masses: str = "auto", lumped_masses_kg: tuple[float, ...] | None = None) -> ErrorModel:
     """The error model ``name`` (:data:`MODELS`) of ``robot``: a plain
-    :class:`~identification.error_model.ErrorModel` for ``geometric``."""
+    :class:`~identification.kinematic_errors.ErrorModel` for ``geometric``."""
     terms = model_terms(name, payload, masses, lumped_masses_kg)
     return NonGeometricModel(robot, terms) if terms else ErrorModel(robot)
 

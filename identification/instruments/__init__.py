@@ -1,0 +1,89 @@
+"""Measurement models: one contract (:mod:`.base`), one small file per instrument.
+
+    measurement_model("point")          # a tracker following one reflector
+    measurement_model("pose", position_noise_mm=0.05, rotation_noise_rad=1.7e-4)
+    measurement_model("reflectors", count=3)   # several reflectors, offsets estimated
+    measurement_for(em, data)           # the model a data set's header names, sized to it
+
+``"position"`` is accepted as the old name of ``"point"``. A new instrument is one file (a
+:class:`MeasurementModel`) and one line here, ``MEASUREMENT_MODELS[Gauge.kind] = Gauge``: the
+files, the command line's API, the record and ``validate`` reach it through its contract.
+"""
+
+from __future__ import annotations
+
+from typing import TYPE_CHECKING, Any
+
+from ta40_pin.errors import ParameterError
+
+from .base import Linearization, MeasurementModel, MeasurementOptions, RecordPositions, SettingsError
+from .board import BoardMeasurement
+from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
+from .noise import TrackerNoise, parse_noise_model
+from .planes import PlanesMeasurement
+from .point import PointMeasurement
+from .pose import PoseMeasurement
+from .reflectors import ReflectorsMeasurement
+
+if TYPE_CHECKING:
+    from ..data import MeasurementSet
+    from ..kinematic_errors import ErrorModel
+
+__all__ = ["Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions", "SettingsError",
+           "instrument_class", "PointMeasurement", "PoseMeasurement",
+           "ReflectorsMeasurement", "PlanesMeasurement", "CameraMeasurement", "CameraIntrinsics",
+           "read_camera_info", "BoardMeasurement", "TrackerNoise", "parse_noise_model",
+           "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
+
+MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
+    PointMeasurement.kind: PointMeasurement,
+    PoseMeasurement.kind: PoseMeasurement,
+    ReflectorsMeasurement.kind: ReflectorsMeasurement,
+    PlanesMeasurement.kind: PlanesMeasurement,
+    CameraMeasurement.kind: CameraMeasurement,
+    BoardMeasurement.kind: BoardMeasurement,
+}
+_ALIASES = {"position": "point"}
+
+
+def instrument_class(kind: str) -> type[MeasurementModel]:
+    """The registered instrument named ``kind`` (or its old name)."""
+    name = _ALIASES.get(kind, kind)
+    if name not in MEASUREMENT_MODELS:
+        raise ParameterError(f"unknown measurement {kind!r}; known: {', '.join(MEASUREMENT_MODELS)}")
+    return MEASUREMENT_MODELS[name]
+
+
+def measurement_for(em: ErrorModel, data: MeasurementSet, measurement: str | MeasurementModel | None = None,
+                    options: MeasurementOptions | None = None, **settings: Any) -> MeasurementModel:
+    """The model of ``data``: ``measurement`` if it is one, else the kind it names (the
+    data's own by default), sized to the data (its number of reflectors or targets): from the
+    command line's or the API's ``options`` if given (:meth:`MeasurementModel.from_options`),
+    else with ``settings`` as its constructor's keywords."""
+    if isinstance(measurement, MeasurementModel):
+        return measurement
+    kind = _ALIASES.get(measurement or data.measurement_kind, measurement or data.measurement_kind)
+    if kind not in MEASUREMENT_MODELS:
+        raise ParameterError(f"unknown measurement {kind!r}; known: {', '.join(MEASUREMENT_MODELS)}")
+    reads = MEASUREMENT_MODELS.get(data.measurement_kind)  # the model of the data's own columns
+    compatible = reads is not None and issubclass(MEASUREMENT_MODELS[kind], reads)
+    if not compatible and not (issubclass(MEASUREMENT_MODELS[kind], PointMeasurement)
+                               and reads is not None and reads.tool_points):  # a pose file's positions
+        from ..data import DataFileError
+
+        needs = MEASUREMENT_MODELS[kind].needs or f"{kind} columns"
+        raise DataFileError(data.source, f"a {kind} measurement needs {needs}; the header says "
+                            f"{data.measurement_kind} data")
+    if options is not None:
+        return MEASUREMENT_MODELS[kind].from_options(em, data, options)
+    return MEASUREMENT_MODELS[kind].for_data(em, data, **settings)
+
+
+def measurement_model(kind: str | MeasurementModel, **options: Any) -> MeasurementModel:
+    """The measurement model named ``kind`` (or ``kind`` itself if it already is one)."""
+    if isinstance(kind, MeasurementModel):
+        return kind
+    name = _ALIASES.get(kind, kind)
+    if name not in MEASUREMENT_MODELS:
+        raise ParameterError(f"unknown measurement {kind!r}; known: {', '.join(MEASUREMENT_MODELS)}")
+    return MEASUREMENT_MODELS[name](**options)
