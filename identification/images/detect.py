@@ -249,7 +249,11 @@ def _detect_all(table: ImageTable, target: Target, workers: int) -> list[Detecti
         return out
     chunk = max(1, min(32, n // (4 * workers)))
     results: list[Detection | None] = []
-    with process_pool(workers, _one_thread) as pool:
+    import multiprocessing
+
+    # spawned, not forked: a fork of a process whose OpenCV has started its threads deadlocks in the
+    # child's first OpenCV call (seen in the test suite, after the camera tests had run OpenCV)
+    with process_pool(workers, _one_thread, context=multiprocessing.get_context("spawn")) as pool:
         for i, detection in enumerate(pool.map(_detect_file, paths, [target] * n, chunksize=chunk)):
             results.append(detection)
             if (i + 1) % max(1, n // 10) == 0:
