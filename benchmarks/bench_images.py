@@ -45,6 +45,7 @@ from identification.images import (
 )
 from identification.images.render import texture
 from identification.instruments.camera import CameraIntrinsics
+from identification.metrics import rms
 
 SPEC = "charuco:squares=7x5,square_mm=30,marker_mm=22,dictionary=5X5_100"
 CAMERA = CameraIntrinsics(np.array([[1400.0, 0.0, 960.0], [0.0, 1400.0, 600.0], [0.0, 0.0, 1.0]]),
@@ -89,7 +90,7 @@ def condition(target: Target, name: str, n: int, seed: int, workdir: Path) -> di
         detect_images(images / "images.csv", target, Path(f"{where}-{workers}"), workers=workers)
         timings[str(workers)] = 1e3 * (time.perf_counter() - start) / n
     error = np.asarray(errors)
-    return {"images": n, "corner_rms_px": float(np.sqrt(np.mean(error ** 2))),
+    return {"images": n, "corner_rms_px": rms(error),
             "corner_p95_px": float(np.percentile(error, 95)), "found_share": found / max(in_view, 1),
             "detect_in_process_ms": 1e3 * float(np.median(in_process)), "detect_images_ms_per_image": timings}
 

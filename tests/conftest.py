@@ -25,6 +25,11 @@ SLOW_MODULES = {
     "test_viewer.py": "the 3D scene, in a browser",
     "test_residual_gp.py": "the residual GP on the real UR5's halves and test poses",
     "test_model_choice_clean_rows.py": "the real UR5 with blunders, at every outlier threshold",
+    "test_lint.py": "mypy on both packages (20 s) and ruff",
+    "test_history.py": "calibrations into a history, drift between them, two processes at once",
+    "test_board.py": "a board on the tool through calibrate, validate, predict and report",
+    "test_ros_export.py": "the UR5 calibration exported and rebuilt as ur_description does",
+    "test_bag_images.py": "camera images out of bags written for the test",
 }
 """Test modules of the second command (``pytest -m slow``): statistical checks, matrices and
 long runs. The README's test command (``pytest -m "not slow"``) leaves them out; CI runs both."""

@@ -44,6 +44,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError
 
 from ..data import DataFileError
+from ..metrics import rms
 from .targets import CharucoTarget, CircleTarget, ImageTarget, Target, parse_target_spec
 
 __all__ = ["Detection", "DetectionResult", "ImageReport", "TargetMismatchError", "detect_charuco",
@@ -172,7 +173,7 @@ def homography_check(target: Target, detection: Detection) -> tuple[float | None
     if homography is None or not np.isfinite(homography).all() or abs(np.linalg.det(homography)) < 1e-12:
         return None, f"the homography of the {n} corners found is degenerate"
     mapped = cv2.perspectiveTransform(board.reshape(-1, 1, 2), homography).reshape(-1, 2)
-    return float(np.sqrt(np.mean(np.sum((mapped - detection.corners_px) ** 2, axis=1)))), None
+    return rms(mapped - detection.corners_px), None
 
 
 def read_image_table(path: str | Path) -> ImageTable:
