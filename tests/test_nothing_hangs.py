@@ -222,4 +222,5 @@ def test_every_long_command_answers_a_signal_and_writes_nothing(calibration, tmp
     assert err.strip().splitlines()[-1].endswith("interrupted; nothing was written")
     assert "Traceback" not in err
     assert list(tmp_path.iterdir()) == []
-    assert answered_s < 4.0  # "within a second", with margin for a loaded CI machine; a deaf run takes 10 s or more
+    # "within a second", with margin for a loaded CI machine; a run deaf to it takes 10 s or more
+    assert answered_s < 4.0
