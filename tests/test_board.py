@@ -103,17 +103,35 @@ def write_target(path, points_mm: np.ndarray, width: int = CAMERA.width, height:
                                 "points": points}))
 
 
+def write_cell(truth, em: ErrorModel, out) -> np.ndarray:
+    """60 calibration poses and 40 held-out ones of ``truth`` in ``out``, written as detect writes
+    them (pixels.csv, heldout.csv, cam.yaml, target.json); returns the held-out joints."""
+    q, heldout_q = truth.configurations(60), truth.configurations(40)
+    write_measurements(out / "pixels.csv", camera_file(q, truth.pixels(em, q), "pixels"))
+    write_measurements(out / "heldout.csv", camera_file(heldout_q, truth.pixels(em, heldout_q), "heldout"))
+    write_camera_info(out / "cam.yaml", CAMERA)
+    write_target(out / "target.json", truth.points_mm)
+    return heldout_q
+
+
+def assert_central_differences(pixels_of, value: np.ndarray, jacobian: np.ndarray,
+                               atol: float = 1e-5) -> None:
+    """``jacobian`` (N, rows, len(value)) is the central difference (step 1e-6) of ``pixels_of`` at
+    ``value``, column by column."""
+    step = 1e-6
+    for i in range(len(value)):
+        dv = np.zeros(len(value))
+        dv[i] = step
+        difference = (pixels_of(value + dv) - pixels_of(value - dv)) / (2 * step)
+        np.testing.assert_allclose(jacobian[:, :, i], difference, rtol=1e-5, atol=atol)
+
+
 @pytest.fixture(scope="module")
 def cell(em, points_mm, tmp_path_factory):
     """The truth, 60 calibration poses and 40 held-out ones, written as detect writes them."""
     truth = Truth(em, points_mm)
-    q, heldout_q = truth.configurations(60), truth.configurations(40)
     out = tmp_path_factory.mktemp("board")
-    write_measurements(out / "pixels.csv", camera_file(q, truth.pixels(em, q), "pixels"))
-    write_measurements(out / "heldout.csv", camera_file(heldout_q, truth.pixels(em, heldout_q), "heldout"))
-    write_camera_info(out / "cam.yaml", CAMERA)
-    write_target(out / "target.json", points_mm)
-    return truth, out, heldout_q
+    return truth, out, write_cell(truth, em, out)
 
 
 def test_the_board_jacobian_is_the_finite_difference_of_its_pixels(em, points_mm, cell):
@@ -121,13 +139,8 @@ def test_the_board_jacobian_is_the_finite_difference_of_its_pixels(em, points_mm
     model = BoardMeasurement(CAMERA, points_mm)
     q = truth.configurations(3)
     _, _, inst = model._linearize(em, truth.x, truth.pose, q, truth.camera)
-    step = 1e-6
-    for i in range(6):
-        dp = np.zeros(6)
-        dp[i] = step
-        plus = model._linearize(em, truth.x, truth.pose + dp, q, truth.camera)[0]
-        minus = model._linearize(em, truth.x, truth.pose - dp, q, truth.camera)[0]
-        np.testing.assert_allclose(inst[:, :, i], (plus - minus) / (2 * step), rtol=1e-5, atol=1e-5)
+    assert_central_differences(lambda pose: model._linearize(em, truth.x, pose, q, truth.camera)[0],
+                               truth.pose, inst)
     offsets, jac = board_offsets(points_mm, truth.pose)
     np.testing.assert_allclose(offsets, truth.board_in_tool.apply(points_mm), atol=1e-9)
     assert jac.shape == (3 * len(points_mm), 6)

@@ -44,7 +44,7 @@ if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..kinematic_errors import ErrorModel
 
-__all__ = ["BoardMeasurement", "board_offsets"]
+__all__ = ["BoardMeasurement", "KnownBoard", "board_offsets"]
 
 DESIGN_LIFT_MM = 60.0
 """The rank tests' board: its centre this far out along the flange's z, its plane the flange's."""
@@ -62,9 +62,13 @@ def board_offsets(points_mm: Array, pose: Array) -> tuple[Array, Array]:
     return offsets, d_pose.reshape(-1, 6)
 
 
-class BoardMeasurement(CameraMeasurement):
-    kind: ClassVar[str] = "board"
-    compared: ClassVar[str] = "board point pixels"
+class KnownBoard(CameraMeasurement):
+    """A camera seeing a board of known points (target.json): what the board on the tool
+    (:class:`BoardMeasurement`) and the camera on the tool (:mod:`.eye_in_hand`) share, their
+    points, their files and their record."""
+
+    where: ClassVar[str] = "on the tool"
+    """Where the board is, for messages."""
 
     def __init__(self, intrinsics: CameraIntrinsics | None = None, points_mm: ArrayLike | None = None,
                  pixel_noise_px: float = 0.5, second: CameraIntrinsics | None = None):
@@ -75,7 +79,7 @@ class BoardMeasurement(CameraMeasurement):
             raise ParameterError("a board is calibrated with one camera: give --camera once")
         spread = np.linalg.svd(points - points.mean(axis=0), compute_uv=False) if len(points) >= 3 else [0.0]
         if len(points) < 3 or spread[1] < 1e-6 * max(spread[0], 1.0):
-            raise ParameterError(f"a board's pose on the tool needs 3 points or more not on one line; the "
+            raise ParameterError(f"a board's pose {self.where} needs 3 points or more not on one line; the "
                                  f"target has {len(points)}{' on one line' if len(points) >= 3 else ''} "
                                  "(calibrate its points as camera targets without --target)")
         self.points_mm = points
@@ -91,7 +95,7 @@ class BoardMeasurement(CameraMeasurement):
         return board_offsets(points_mm, cls.design_pose(points_mm))[0]
 
     @classmethod
-    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> BoardMeasurement:
+    def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> KnownBoard:
         if data.readings is None or data.measurement_kind != "camera":
             raise CalibrationError(f"{data.source}: not a camera file (header q1..qn,u1,v1,...)")
         if options.get("intrinsics") is None:
@@ -104,6 +108,43 @@ class BoardMeasurement(CameraMeasurement):
                                    "(2 columns u_k, v_k each): the pixels and target.json of one detect")
         model.check_in_image(data)
         return model
+
+    def reference_settings(self) -> dict[str, Any]:
+        """What the record keeps to rebuild this model: the board's points (mm, board frame)."""
+        return {"points_mm": self.points_mm.tolist()}
+
+    def settings(self) -> tuple[dict[str, float], dict[str, Any]]:
+        return {"pixel_noise_px": self.pixel_noise_px}, self.reference_settings()
+
+    @classmethod
+    def from_options(cls, em: ErrorModel, data: MeasurementSet,
+                     options: MeasurementOptions) -> MeasurementModel:
+        raise ParameterError(f"{data.source}: a board {cls.where} needs its points: pass --target "
+                             "target.json (ta40-calib detect writes it)")
+
+    @classmethod
+    def from_settings(cls, em: ErrorModel, data: MeasurementSet, noise: dict[str, float],
+                      reference: dict[str, Any], cameras: tuple[Any, ...] = (),
+                      source: str = "") -> MeasurementModel:
+        """The calibration's board (its points from the record) seen by ``cameras`` (one)."""
+        if len(cameras) != 1:
+            raise ParameterError(f"{data.source}: a board calibration's pixels need its camera's intrinsics: "
+                                 "pass --camera camera_info.yaml once")
+        try:
+            points = np.array(reference["points_mm"], float).reshape(-1, 3)
+        except (KeyError, TypeError, ValueError) as err:
+            raise SettingsError("must hold the board's points_mm (a board calibration keeps them there)",
+                                fix="re-run ta40-calib calibrate with --target") from err
+        settings = {key: value for key, value in reference.items() if key in cls.reference_options}
+        return cls.for_data(em, data, **noise, intrinsics=cameras[0], points_mm=points, **settings)
+
+    reference_options: ClassVar[tuple[str, ...]] = ()
+    """Keys of :meth:`reference_settings` beyond the points that are constructor options."""
+
+
+class BoardMeasurement(KnownBoard):
+    kind: ClassVar[str] = "board"
+    compared: ClassVar[str] = "board point pixels"
 
     @property
     def instrument_layout(self) -> ParameterLayout:
@@ -145,31 +186,3 @@ class BoardMeasurement(CameraMeasurement):
     def structural_eliminations(self, em: ErrorModel, axis_tolerance_mm: float) -> list[Elimination]:
         """Frame n's six errors (module docstring); the scale is measured by the board."""
         return self._targets.structural_eliminations(em, axis_tolerance_mm)
-
-    def reference_settings(self) -> dict[str, Any]:
-        """What the record keeps to rebuild this model: the board's points (mm, board frame)."""
-        return {"points_mm": self.points_mm.tolist()}
-
-    def settings(self) -> tuple[dict[str, float], dict[str, Any]]:
-        return {"pixel_noise_px": self.pixel_noise_px}, self.reference_settings()
-
-    @classmethod
-    def from_options(cls, em: ErrorModel, data: MeasurementSet,
-                     options: MeasurementOptions) -> MeasurementModel:
-        raise ParameterError(f"{data.source}: a board on the tool needs its points: pass --target "
-                             "target.json (ta40-calib detect writes it)")
-
-    @classmethod
-    def from_settings(cls, em: ErrorModel, data: MeasurementSet, noise: dict[str, float],
-                      reference: dict[str, Any], cameras: tuple[Any, ...] = (),
-                      source: str = "") -> MeasurementModel:
-        """The calibration's board (its points from the record) seen by ``cameras`` (one)."""
-        if len(cameras) != 1:
-            raise ParameterError(f"{data.source}: a board calibration's pixels need its camera's intrinsics: "
-                                 "pass --camera camera_info.yaml once")
-        try:
-            points = np.array(reference["points_mm"], float).reshape(-1, 3)
-        except (KeyError, TypeError, ValueError) as err:
-            raise SettingsError("must hold the board's points_mm (a board calibration keeps them there)",
-                                fix="re-run ta40-calib calibrate with --target") from err
-        return cls.for_data(em, data, **noise, intrinsics=cameras[0], points_mm=points)
