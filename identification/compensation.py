@@ -155,13 +155,16 @@ def record_predictor(record: CalibrationRecord, payload_kg: float | None = None)
 
 def require_tool_point(record: CalibrationRecord) -> None:
     """Refuse a calibration whose data do not determine its tool point: reflectors or camera
-    targets, whose estimated offsets take up the tool frame's errors."""
+    targets, whose estimated offsets take up the tool frame's errors, or a camera on the tool,
+    whose hand-eye transform takes them up."""
     kind = record.measurement.kind
-    if kind in ("reflectors", "camera", "board"):
-        seen = "reflectors" if kind == "reflectors" else "camera targets"
+    if kind in ("reflectors", "camera", "board", "eye_in_hand"):
+        seen = {"reflectors": "reflectors are", "eye_in_hand": "camera is on the flange"}.get(
+            kind, "camera targets are")
+        raised = "in the hand-eye transform" if kind == "eye_in_hand" else "in their offsets"
         raise CalibrationError(
-            f"{record.source}: a calibration from {kind} readings determines where its {seen} are "
-            "(ta40-calib predict), not the tool point, whose errors are in their offsets: a tool-point "
+            f"{record.source}: a calibration from {kind} readings determines where its {seen} "
+            f"(ta40-calib predict), not the tool point, whose errors are {raised}: a tool-point "
             "target (compensate, ISO 9283) needs a point, pose or planes calibration")
 
 

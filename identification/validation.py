@@ -177,7 +177,8 @@ def _compared(kind: str, data: MeasurementSet, calibration: str) -> str:
     recorded, held_out = MEASUREMENT_MODELS.get(kind), MEASUREMENT_MODELS.get(given)
     if recorded is not None and held_out is not None and recorded.tool_points and held_out.tool_points:
         return given if kind == given and given != "point" else "point"
-    if given != kind and not (kind == "board" and given == "camera"):  # a board's pixels are a camera's
+    if given != kind and not (recorded is not None and held_out is not None
+                              and issubclass(recorded, held_out)):  # a board's pixels are a camera's
         raise DataFileError(
             data.source, f"holds {given} readings (header {_header(given)}), but the calibration "
             f"{calibration} was made from {kind} readings: validate it with held-out data of its kind "

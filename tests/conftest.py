@@ -28,6 +28,7 @@ SLOW_MODULES = {
     "test_lint.py": "mypy on both packages (20 s) and ruff",
     "test_history.py": "calibrations into a history, drift between them, two processes at once",
     "test_board.py": "a board on the tool through calibrate, validate, predict and report",
+    "test_eye_in_hand.py": "a camera on the tool through calibrate, validate and predict, and from images",
     "test_ros_export.py": "the UR5 calibration exported and rebuilt as ur_description does",
     "test_bag_images.py": "camera images out of bags written for the test",
 }

@@ -182,6 +182,10 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
                    help="for pixel data of a board on the tool: detect's target.json (the board's points in "
                         "its own frame, in the order of u1,v1,...); the board's pose on the flange is "
                         "estimated (6 parameters board.trans_*, board.rot_*), started by hand-eye")
+    p.add_argument("--camera-on-tool", action="store_true",
+                   help="with --target: the camera is on the tool and the board fixed in the cell "
+                        "(eye-in-hand); the camera's pose on the flange is estimated (camera.trans_*, "
+                        "camera.rot_*) and the board's in the cell, started by cv2.calibrateHandEye (Tsai)")
     p.add_argument("--pixel-noise-px", type=stated_noise("px"), default=0.5,
                    help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
                         "(0.001 to 100; default 0.5)")
@@ -212,6 +216,8 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
     kind = args.measurement or data.measurement_kind
     if args.target is not None:
         return _board_for(args, em, data, kind)
+    if args.camera_on_tool:
+        raise ParameterError("--camera-on-tool needs the board's points: pass --target target.json")
     cameras: tuple = ()
     if kind == "camera" and args.camera is not None:
         if len(args.camera) > 2:
@@ -229,7 +235,7 @@ def _board_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet, k
     from ..images.targets import read_target_file
     from ..instruments import measurement_for, read_camera_info
 
-    if kind != "camera":
+    if kind not in ("camera", "eye_in_hand"):
         raise ParameterError(f"--target {args.target} is for pixel data (header u1,v1,...), not {kind} "
                              "readings")
     if args.camera is None or len(args.camera) != 1:
@@ -241,5 +247,6 @@ def _board_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet, k
         raise ParameterError(f"--camera {args.camera[0]} is of {camera.width} x {camera.height} px images, "
                              f"but --target {args.target} was detected in {target.width} x {target.height} "
                              "px images: give the camera_info of the camera that took them")
-    return measurement_for(em, data, "board", intrinsics=camera, points_mm=target.points_mm,
+    board = "eye_in_hand" if args.camera_on_tool or kind == "eye_in_hand" else "board"
+    return measurement_for(em, data, board, intrinsics=camera, points_mm=target.points_mm,
                            pixel_noise_px=args.pixel_noise_px)

@@ -26,12 +26,13 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError
 
 from ..estimation import Registration
+from ..instruments.eye_in_hand import HAND_EYE_METHODS
 
 if TYPE_CHECKING:
     from ..instruments.camera import CameraIntrinsics
     from ..kinematic_errors import ErrorModel
 
-__all__ = ["BoardOnTool", "board_on_tool"]
+__all__ = ["BoardOnTool", "CameraOnTool", "board_on_tool", "board_views", "camera_on_tool"]
 
 Array = NDArray[np.float64]
 
@@ -61,30 +62,41 @@ def _inverse(rotation: Array, translation: Array) -> tuple[Array, Array]:
     return rotation.T, -rotation.T @ translation
 
 
-def board_on_tool(em: ErrorModel, q_rad: Array, pixels: Array, points_mm: Array, intrinsics: CameraIntrinsics,
-                  x: Array | None = None) -> BoardOnTool:
-    """The camera and the board on the tool (module docstring) from ``pixels`` (N, 2K; NaN where
-    not seen) at ``q_rad`` (N, n) of the arm ``em`` with errors ``x`` (default nominal)."""
+def board_views(pixels: Array, points_mm: Array, intrinsics: CameraIntrinsics) -> dict[int, Registration]:
+    """Camera <- board of each image (row of ``pixels``, (N, 2K), NaN where not seen) whose board
+    pose is fixed by at least :data:`MIN_CORNERS` corners, by ``cv2.solvePnP`` on the board's
+    points (K, 3) mm: {row: pose}."""
     import cv2
 
     points = np.asarray(points_mm, float).reshape(-1, 3)
-    pixels = np.asarray(pixels, float).reshape(len(q_rad), -1, 2)
-    tools = em.placements(np.zeros(em.n_parameters) if x is None else x, np.atleast_2d(q_rad))
-    board_camera, tool_base = [], []
-    for seen_px, tool in zip(pixels, tools):
+    pixels = np.asarray(pixels, float).reshape(len(pixels), -1, 2)
+    out = {}
+    for i, seen_px in enumerate(pixels):
         seen = np.isfinite(seen_px).all(axis=1)
         if seen.sum() < MIN_CORNERS:
             continue
         ok, rvec, tvec = cv2.solvePnP(points[seen].reshape(-1, 1, 3), seen_px[seen].reshape(-1, 1, 2),
                                       intrinsics.matrix, intrinsics.distortion, flags=cv2.SOLVEPNP_ITERATIVE)
         if ok:
-            rotation = np.asarray(cv2.Rodrigues(rvec)[0], np.float64)
-            board_camera.append(_inverse(rotation, np.asarray(tvec, np.float64).ravel()))
-            tool_base.append(_inverse(tool[:3, :3], tool[:3, 3]))
-    if len(board_camera) < MIN_VIEWS:
-        raise CalibrationError(f"the board's pose is fixed in {len(board_camera)} image(s) (at least "
+            out[i] = Registration(np.asarray(cv2.Rodrigues(rvec)[0], np.float64),
+                                  np.asarray(tvec, np.float64).ravel())
+    return out
+
+
+def board_on_tool(em: ErrorModel, q_rad: Array, pixels: Array, points_mm: Array, intrinsics: CameraIntrinsics,
+                  x: Array | None = None) -> BoardOnTool:
+    """The camera and the board on the tool (module docstring) from ``pixels`` (N, 2K; NaN where
+    not seen) at ``q_rad`` (N, n) of the arm ``em`` with errors ``x`` (default nominal)."""
+    import cv2
+
+    tools = em.placements(np.zeros(em.n_parameters) if x is None else x, np.atleast_2d(q_rad))
+    views = board_views(pixels, points_mm, intrinsics)
+    if len(views) < MIN_VIEWS:
+        raise CalibrationError(f"the board's pose is fixed in {len(views)} image(s) (at least "
                                f"{MIN_CORNERS} corners each): the camera and the board on the tool need "
                                f"{MIN_VIEWS} or more")
+    board_camera = [_inverse(view.rotation, view.translation_mm) for view in views.values()]
+    tool_base = [_inverse(tools[i][:3, :3], tools[i][:3, 3]) for i in views]
     r_cb, t_cb, r_bt, t_bt = cv2.calibrateRobotWorldHandEye(
         [r for r, _ in board_camera], [t.reshape(3, 1) for _, t in board_camera],
         [r for r, _ in tool_base], [t.reshape(3, 1) for _, t in tool_base],
@@ -92,3 +104,76 @@ def board_on_tool(em: ErrorModel, q_rad: Array, pixels: Array, points_mm: Array,
     camera = Registration(np.asarray(r_cb, np.float64), np.asarray(t_cb, np.float64).ravel())
     rotation_tb, translation_tb = _inverse(np.asarray(r_bt, np.float64), np.asarray(t_bt, np.float64).ravel())
     return BoardOnTool(camera, Registration(rotation_tb, translation_tb), len(board_camera), "Shah")
+
+
+@dataclass(frozen=True)
+class CameraOnTool:
+    """The start of a camera on the tool looking at a board fixed in the cell (eye-in-hand)."""
+
+    camera_in_tool: Registration
+    """camera <- tool, the hand-eye transform X."""
+    board: Registration
+    """board <- base (the eye-in-hand instrument's registration)."""
+    views: int
+    """The images used."""
+    method: str
+    """The ``cv2.calibrateHandEye`` method used (one of :data:`HAND_EYE_METHODS`)."""
+    rms_px: dict[str, float]
+    """Each method's reprojection RMS per pixel coordinate on the arm it was found on, px."""
+
+
+def camera_on_tool(em: ErrorModel, q_rad: Array, pixels: Array, points_mm: Array,
+                   intrinsics: CameraIntrinsics, method: str = "tsai",
+                   x: Array | None = None) -> CameraOnTool:
+    """The camera on the tool and the board in the cell from ``pixels`` (N, 2K; NaN where not seen)
+    of the board's ``points_mm`` (K, 3) at ``q_rad`` (N, n) of the arm ``em`` with errors ``x``
+    (default nominal): each image's ``solvePnP`` (camera <- board), then ``cv2.calibrateHandEye``
+    (AX = XB: its "gripper" the tool, its "target" the board; inputs base <- tool and camera <-
+    board, answer tool <- camera) by every method of :data:`HAND_EYE_METHODS`, ``method``'s kept;
+    the board's pose in the base is the mean over the images of (base <- tool)(tool <- camera)
+    (camera <- board) (the rotations' mean projected on SO(3))."""
+    import cv2
+
+    tools = em.placements(np.zeros(em.n_parameters) if x is None else x, np.atleast_2d(q_rad))
+    views = board_views(pixels, points_mm, intrinsics)
+    if len(views) < MIN_VIEWS:
+        raise CalibrationError(f"the board's pose is fixed in {len(views)} image(s) (at least {MIN_CORNERS} "
+                               f"corners each): a camera on the tool and the board need {MIN_VIEWS} or more")
+    found = {}
+    for name in HAND_EYE_METHODS:
+        r_tc, t_tc = cv2.calibrateHandEye(
+            [tools[i][:3, :3] for i in views], [tools[i][:3, 3].reshape(3, 1) for i in views],
+            [v.rotation for v in views.values()], [v.translation_mm.reshape(3, 1) for v in views.values()],
+            method=getattr(cv2, f"CALIB_HAND_EYE_{name.upper()}"))
+        camera = Registration(*_inverse(np.asarray(r_tc, np.float64), np.asarray(t_tc, np.float64).ravel()))
+        board = _board_in_base(tools, views, camera)
+        found[name] = (camera, board, _reprojection_rms(tools, camera, board, pixels, points_mm, intrinsics))
+    camera, board, _ = found[method]
+    return CameraOnTool(camera, board, len(views), method, {name: f[2] for name, f in found.items()})
+
+
+def _board_in_base(tools: Array, views: dict[int, Registration], camera: Registration) -> Registration:
+    """board <- base: the mean of base <- board = (base <- tool)(tool <- camera)(camera <- board)."""
+    rotation_tc, translation_tc = _inverse(camera.rotation, camera.translation_mm)
+    rotations, translations = [], []
+    for i, view in views.items():
+        rotation_bt, origin = tools[i][:3, :3] @ rotation_tc, tools[i][:3, :3] @ translation_tc
+        origin = origin + tools[i][:3, 3]
+        rotations.append(rotation_bt @ view.rotation)
+        translations.append(rotation_bt @ view.translation_mm + origin)
+    u, _, vt = np.linalg.svd(np.sum(rotations, axis=0))
+    mean = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return Registration(*_inverse(mean, np.mean(translations, axis=0)))
+
+
+def _reprojection_rms(tools: Array, camera: Registration, board: Registration, pixels: Array,
+                      points_mm: Array, intrinsics: CameraIntrinsics) -> float:
+    """RMS per coordinate (px) of the seen ``pixels`` (N, 2K) against the board's points projected
+    through (camera <- tool)(tool <- base)(base <- board) at the arm's ``tools`` (N, 4, 4)."""
+    from ..instruments.camera import project
+
+    in_base = (np.asarray(points_mm, float).reshape(-1, 3) - board.translation_mm) @ board.rotation
+    in_tool = np.einsum("nji,nkj->nki", tools[:, :3, :3], in_base[None] - tools[:, None, :3, 3])
+    predicted = project(camera.apply(in_tool.reshape(-1, 3)), intrinsics)[0].reshape(len(tools), -1)
+    error = predicted - np.asarray(pixels, float).reshape(len(tools), -1)
+    return float(np.sqrt(np.nanmean(error ** 2)))

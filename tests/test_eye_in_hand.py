@@ -1,0 +1,265 @@
+"""A calibrated camera on the TA-40's flange looking at a board fixed in the cell (eye-in-hand):
+``calibrate pixels.csv --camera cam.yaml --target target.json --camera-on-tool`` estimates the arm
+with the camera's pose on the flange (the hand-eye transform, 6 instrument parameters) and the
+board's pose in the cell (the registration, refined by frame 0's errors), started from
+``cv2.calibrateHandEye`` (Tsai) on the nominal arm.
+
+The truth: a simulated TA-40 with random errors (1 mm, 0.2 deg per error) except those a camera
+on the tool cannot tell from its hand-eye transform (frame n's six, and frame n-1's along and
+about the last axis: zero, so that the tool point is determined); a camera 70 mm out on the
+flange (800 x 500 px, f = 1000 px, distorting), a 7x5 ChArUco board of 30 mm squares (24
+corners) 0.5 m in front of it at the first pose; poses around it that see 12 corners or more;
+0.1 px noise on the projected corners (one test renders the images and detects them).
+
+Measured (seed 0, 60 poses, 40 held out): the Tsai start 1.1, 0.5, 2.4 mm and 0.23 deg off the
+exact hand-eye transform (1.56 px RMS per coordinate on the nominal arm; Park 1.50 px, Daniilidis
+1.36 px); the joint fit 0.10 px, its hand-eye transform within 1 stated std (errors 0.02-0.09 mm
+and 0.001-0.009 deg, std 0.02-0.12 mm and 0.001-0.011 deg); held-out pixels 0.099 px, against
+1.89 px for the Tsai start and 1.12 px for the hand-eye transform and board pose refined on the
+nominal arm (no arm errors); the tool point in the board's frame 0.15 mm RMS off the truth,
+against 2.9 mm for the nominal arm with the Tsai start (4.9 mm refined on the nominal arm).
+"""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+
+from identification.data import MeasurementSet, read_measurements
+from identification.estimation import Registration, Start, fit_data
+from identification.instruments import EyeInHandMeasurement, measurement_for
+from identification.instruments.camera import in_view
+from identification.kinematic_errors import ErrorModel
+from identification.redundancy import analytical_elimination, numerical_elimination
+from ta40_pin.errors import ParameterError
+
+from . import test_board as board
+from .test_board import CAMERA, CENTRE_MM, NOISE_PX, assert_central_differences, write_cell
+
+em, points_mm = board.em, board.points_mm  # the board's fixtures: the TA-40, the board's corners
+
+MIN_SEEN = 12
+"""Corners a simulated pose sees at least."""
+
+
+class Truth:
+    """The simulated cell: the arm's errors, the camera on the flange (camera <- tool), the board
+    in the cell (board <- base)."""
+
+    def __init__(self, em: ErrorModel, points_mm: np.ndarray, seed: int = 0):
+        import pinocchio as pin
+
+        from identification.simulation import random_errors
+
+        rng = np.random.default_rng(seed)
+        n = em.n_joints
+        self.x = random_errors(em, rng, 1.0, 0.2)
+        self.x[6 * n:] = 0.0  # the tool frame's errors: the hand-eye transform's
+        self.x[6 * (n - 1) + 2] = self.x[6 * (n - 1) + 5] = 0.0  # frame n-1's along and about the last axis
+        rotation = pin.exp3(np.array([0.02, -0.03, 0.05]))
+        centre_in_tool = np.array([15.0, -10.0, 70.0])
+        self.hand_eye = np.r_[-rotation @ centre_in_tool, pin.log3(rotation)]  # camera <- tool (t, r)
+        self.q0 = np.array([0.3, -0.6, 0.9, 0.2, 0.5, 0.1])
+        tool0 = em.placements(self.x, self.q0[None])[0]
+        camera_in_base = tool0[:3, :3] @ rotation.T  # the board faces the camera at q0, 0.5 m away
+        origin = tool0[:3, :3] @ centre_in_tool + tool0[:3, 3] + 500.0 * camera_in_base[:, 2]
+        origin -= camera_in_base @ CENTRE_MM
+        self.board = Registration(camera_in_base.T, -camera_in_base.T @ origin)  # board <- base
+        self.model = EyeInHandMeasurement(CAMERA, points_mm, NOISE_PX)
+        self.em, self.rng, self.points_mm = em, rng, points_mm
+
+    def configurations(self, n: int) -> np.ndarray:
+        """``n`` poses around q0 that see at least :data:`MIN_SEEN` corners."""
+        out: list[np.ndarray] = []
+        while len(out) < n:
+            q = self.q0 + self.rng.uniform(-0.35, 0.35, (200, 6))
+            out += list(q[self.seen(q).sum(axis=1) >= MIN_SEEN])
+        return np.array(out[:n])
+
+    def seen(self, q_rad: np.ndarray) -> np.ndarray:
+        pixels = self.model._linearize(self.em, self.x, self.hand_eye, q_rad, self.board)[0]
+        pixels = pixels.reshape(len(q_rad), -1, 2)
+        return in_view(self.corners_in_camera_mm(q_rad), pixels, CAMERA)
+
+    def corners_in_camera_mm(self, q_rad: np.ndarray) -> np.ndarray:
+        return self.model.target_positions_mm(self.em, self.x, self.hand_eye, self.board, q_rad)
+
+    def pixels(self, em: ErrorModel, q_rad: np.ndarray, noise_px: float = NOISE_PX) -> np.ndarray:
+        """(N, 2K) the corners' pixels with noise, NaN where the camera does not see them."""
+        pixels = self.model._linearize(em, self.x, self.hand_eye, q_rad, self.board)[0]
+        pixels = pixels.reshape(len(q_rad), -1, 2)
+        noisy = pixels + self.rng.normal(0.0, noise_px, pixels.shape)
+        noisy[~self.seen(q_rad)] = np.nan
+        return noisy.reshape(len(q_rad), -1)
+
+    def tool_points_mm(self, em: ErrorModel, q_rad: np.ndarray) -> np.ndarray:
+        """The true tool points in the board's frame, mm."""
+        return self.board.apply(em.positions_mm(self.x, q_rad))
+
+
+def camera_file(q: np.ndarray, pixels: np.ndarray, source: str) -> MeasurementSet:
+    return MeasurementSet(q, np.full((len(q), 3), np.nan), source, readings=pixels, kind="camera")
+
+
+@pytest.fixture(scope="module")
+def cell(em, points_mm, tmp_path_factory):
+    """The truth, 60 calibration poses and 40 held-out ones, written as detect writes them."""
+    truth = Truth(em, points_mm)
+    out = tmp_path_factory.mktemp("eye_in_hand")
+    return truth, out, write_cell(truth, em, out)
+
+
+def test_the_jacobians_are_the_finite_differences_of_the_pixels(em, cell):
+    """d pixels / d (every generalized error) and d pixels / d (hand-eye transform), central
+    differences of the exact projection, at the truth's errors."""
+    truth = cell[0]
+    model, q = truth.model, truth.configurations(3)
+    _, arm, inst = model._linearize(em, truth.x, truth.hand_eye, q, truth.board)
+    assert_central_differences(lambda pose: model._linearize(em, truth.x, pose, q, truth.board)[0],
+                               truth.hand_eye, inst)
+    assert_central_differences(lambda x: model._linearize(em, x, truth.hand_eye, q, truth.board)[0],
+                               truth.x, arm, atol=1e-4)
+
+
+def test_the_hand_eye_transform_absorbs_frame_n_and_the_rules_agree_with_the_rank(em, points_mm):
+    model = EyeInHandMeasurement(CAMERA, points_mm)
+    six = [f"{kind}_{axis}" for kind in ("trans", "rot") for axis in "xyz"]
+    assert [e.parameter for e in model.structural_eliminations(em, 1.0)] == [f"frame6.{e}" for e in six]
+    assert model.instrument_layout.names == tuple(f"camera.{e}" for e in six)
+    rules, numeric = analytical_elimination(em, model), numerical_elimination(em, model, n_poses=200)
+    assert rules.count == numeric.count == 24
+
+
+def test_an_unknown_hand_eye_method_is_refused_naming_the_known(points_mm):
+    with pytest.raises(ParameterError, match="tsai, park, daniilidis"):
+        EyeInHandMeasurement(CAMERA, points_mm, hand_eye_method="horaud")
+
+
+@pytest.fixture(scope="module")
+def fits(em, cell):
+    """The model of the calibration pixels, its joint fit, and the exact values: the fit of
+    noise-free pixels from the same registration (the true errors in the identified parameters:
+    frame 0's with the board's pose, the last axis' with the hand-eye transform)."""
+    truth, out, _ = cell
+    data = read_measurements(out / "pixels.csv", 6)
+    model = measurement_for(em, data, "eye_in_hand", intrinsics=CAMERA, points_mm=truth.model.points_mm,
+                            pixel_noise_px=NOISE_PX)
+    registration = model.register(em, data)
+    start = model.initial_instrument(em, data, registration)
+    result, _ = fit_data(em, data, model)
+    exact_data = camera_file(data.q_rad, truth.pixels(em, data.q_rad, noise_px=0.0), "noise-free")
+    exact, _ = fit_data(em, exact_data, model, start=Start(registration, np.zeros(em.n_parameters), start))
+    assert exact.converged and np.abs(exact.residuals).max() < 1e-6
+    return model, start, result, exact
+
+
+def test_the_hand_eye_start_is_near_the_truth_and_tsai_s_is_recorded(fits):
+    model, start, _, exact = fits
+    assert np.abs(start[:3] - exact.instrument[:3]).max() < 10.0  # mm: the nominal arm's hand-eye
+    assert np.degrees(np.abs(start[3:] - exact.instrument[3:]).max()) < 2.0
+    assert model.start["method"] == "tsai" and model.start["views"] == 60
+    assert set(model.start["rms_px"]) == {"tsai", "park", "daniilidis"}
+    assert all(rms < 5.0 for rms in model.start["rms_px"].values())  # px: the nominal arm's errors
+
+
+def test_the_joint_fit_recovers_the_hand_eye_transform_and_the_board_pose_within_their_std(fits):
+    _, _, result, exact = fits
+    assert result.converged and 0.7 < result.noise_scale < 1.3  # the fit reaches the 0.1 px noise
+    error = result.instrument - exact.instrument
+    std = result.instrument_std
+    assert np.all(np.abs(error) < 3 * std), (error, std)
+    assert std[:3].max() < 0.5 and np.degrees(std[3:].max()) < 0.05  # mm, deg
+    frame0 = [i for i, name in enumerate(result.identifiable.names) if name.startswith("frame0.")]
+    indices = np.asarray(result.identifiable.indices)[frame0]
+    board = result.x[indices] - exact.x[indices]
+    assert np.all(np.abs(board) < 3 * result.std[frame0]), (board, result.std[frame0])
+
+
+def test_held_out_pixels_and_tool_points_beat_the_hand_eye_transform_alone(em, cell, fits):
+    """Against calibrateHandEye alone on the nominal arm (its start), and against the hand-eye
+    transform and board pose refined on the nominal arm (no arm errors)."""
+    truth, out, heldout_q = cell
+    model, start, result, _ = fits
+    data, heldout = read_measurements(out / "pixels.csv", 6), read_measurements(out / "heldout.csv", 6)
+    seen = np.isfinite(heldout.readings)
+    registration = model.register(em, data)
+    zero = np.zeros(em.n_parameters)
+
+    def held_out_px(x, instrument, reg) -> float:
+        residual = model.linearize(em, x, instrument, reg, heldout).residual
+        return float(np.sqrt(np.mean(residual[seen] ** 2)))
+
+    kept = analytical_elimination(em, model)
+    frame0 = kept.without([n for n in kept.names if not n.startswith("frame0.")], "nominal arm")
+    nominal_fit, _ = fit_data(em, data, model, frame0)
+    after = held_out_px(result.x, result.instrument, result.registration)
+    tsai = held_out_px(zero, start, registration)
+    refined = held_out_px(nominal_fit.x, nominal_fit.instrument, nominal_fit.registration)
+    assert after < 1.3 * NOISE_PX and tsai > 5 * after and refined > 3 * after, (after, tsai, refined)
+    truth_mm = truth.tool_points_mm(em, heldout_q)
+    calibrated = np.linalg.norm(result.predict_mm(heldout_q) - truth_mm, axis=1)
+    nominal = np.linalg.norm(registration.apply(em.positions_mm(zero, heldout_q)) - truth_mm, axis=1)
+    rms_calibrated, rms_nominal = np.sqrt(np.mean(calibrated ** 2)), np.sqrt(np.mean(nominal ** 2))
+    assert rms_calibrated < rms_nominal / 10 and rms_calibrated < 0.3, (rms_calibrated, rms_nominal)
+
+
+@pytest.fixture(scope="module")
+def calibrated(cell, tmp_path_factory):
+    from identification.cli import main
+
+    _, out, _ = cell
+    calibration = tmp_path_factory.mktemp("calibrated") / "cal"
+    code = main(["calibrate", str(out / "pixels.csv"), "--camera", str(out / "cam.yaml"), "--target",
+                 str(out / "target.json"), "--camera-on-tool", "--pixel-noise-px", str(NOISE_PX), "--model",
+                 "geometric", "--out", str(calibration)])
+    assert code == 0
+    return calibration
+
+
+def test_calibrate_with_camera_on_tool_records_the_hand_eye_transform_and_its_start(calibrated, fits):
+    _, _, _, exact = fits
+    report = json.loads((calibrated / "report.json").read_text())
+    assert report["measurement"]["kind"] == "eye_in_hand"
+    reference = report["measurement"]["reference"]
+    assert reference["hand_eye_method"] == "tsai" and reference["start"]["method"] == "tsai"
+    assert set(reference["start"]["rms_px"]) == {"tsai", "park", "daniilidis"}
+    camera = report["instrument_estimates"]
+    names = [f"camera.{kind}_{axis}" for kind in ("trans", "rot") for axis in "xyz"]  # (t mm, r rad)
+    assert list(camera) == names
+    error = np.array([camera[n]["value"] for n in names]) - exact.instrument
+    std = np.array([camera[n]["std"] for n in names])
+    assert np.all(np.abs(error) < 3 * std), (error, std)
+    assert report["sigma_unit"] == "px" and report["sigma"] < 1.3 * NOISE_PX
+
+
+def test_validate_and_predict_work_on_a_camera_on_the_tool(em, cell, calibrated, tmp_path, capsys):
+    """validate: held-out board pixels at the noise; predict: the tool point in the board's
+    frame, within its stated std of the truth."""
+    from identification.cli import main
+
+    truth, out, heldout_q = cell
+    camera = str(out / "cam.yaml")
+    assert main(["validate", str(calibrated), str(out / "heldout.csv"), "--camera", camera]) == 0
+    line = capsys.readouterr().out
+    after = float(re.search(r"after .*RMS ([0-9.]+) px", line).group(1))
+    before = float(re.search(r"before [^;]*RMS ([0-9.]+) px", line).group(1))
+    assert "camera on the tool" in line and after < 1.3 * np.sqrt(2) * NOISE_PX < before, line
+    np.savetxt(tmp_path / "q.csv", heldout_q[:10], delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="")
+    assert main(["predict", str(calibrated), str(tmp_path / "q.csv"), "--out", str(tmp_path / "p.csv")]) == 0
+    predicted = np.genfromtxt(tmp_path / "p.csv", delimiter=",", names=True, skip_header=1)
+    error = np.linalg.norm(np.column_stack([predicted[c] for c in "xyz"])
+                           - truth.tool_points_mm(em, heldout_q[:10]), axis=1)
+    assert np.sqrt(np.mean(error ** 2)) < 3.0 * np.sqrt(np.mean(predicted["std_mm"] ** 2)), error
+
+
+def test_camera_on_tool_without_a_target_is_refused(cell, tmp_path, capsys):
+    from identification.cli import main
+
+    _, out, _ = cell
+    assert main(["calibrate", str(out / "pixels.csv"), "--camera", str(out / "cam.yaml"), "--camera-on-tool",
+                 "--out", str(tmp_path / "cal")]) == 2
+    assert "--camera-on-tool needs the board's points: pass --target" in capsys.readouterr().err
+    assert not (tmp_path / "cal").exists()
