@@ -287,6 +287,19 @@ def test_rendered_images_of_the_board_calibrate_through_detect_and_the_target_fi
                                                                                    capsys):
     """The chain from images: the truth's poses rendered (noise 2 grey levels), detected, calibrated
     with --target: the fit reaches the detector's noise (about 0.08 px per coordinate)."""
+    from identification.images.render import poses_on_arm
+
+    truth = Truth(em, points_mm, seed=1)
+    q = truth.configurations(30)
+    poses = poses_on_arm(em, truth.x, q, truth.camera, truth.board_in_tool)
+    report = render_detect_and_calibrate(tmp_path, q, poses)
+    summary = json.loads(capsys.readouterr().out)
+    assert report["measurement"]["kind"] == "board" and report["sigma"] < 0.12, summary  # px
+
+
+def render_detect_and_calibrate(tmp_path, q, poses, *options: str) -> dict:
+    """The board rendered at ``poses`` (camera <- board, noise 2 grey levels), detected, and
+    calibrated with ``--target`` and ``options`` (--json): report.json."""
     from identification.cli import main
     from identification.images import (
         RenderOptions,
@@ -295,12 +308,8 @@ def test_rendered_images_of_the_board_calibrate_through_detect_and_the_target_fi
         render_target,
         write_image_set,
     )
-    from identification.images.render import poses_on_arm
 
-    truth = Truth(em, points_mm, seed=1)
-    q = truth.configurations(30)
     target = parse_target_spec(SPEC)
-    poses = poses_on_arm(em, truth.x, q, truth.camera, truth.board_in_tool)
     rendered = [render_target(target, CAMERA, pose, RenderOptions(noise=2.0, seed=i))
                 for i, pose in enumerate(poses)]
     write_image_set(tmp_path / "set", target, CAMERA, rendered, poses, q)
@@ -308,7 +317,5 @@ def test_rendered_images_of_the_board_calibrate_through_detect_and_the_target_fi
     write_camera_info(tmp_path / "cam.yaml", CAMERA)
     assert main(["calibrate", str(tmp_path / "det" / "pixels.csv"), "--camera", str(tmp_path / "cam.yaml"),
                  "--target", str(tmp_path / "det" / "target.json"), "--pixel-noise-px", "0.1", "--model",
-                 "geometric", "--out", str(tmp_path / "cal"), "--json"]) == 0
-    summary = json.loads(capsys.readouterr().out)
-    report = json.loads((tmp_path / "cal" / "report.json").read_text())
-    assert report["measurement"]["kind"] == "board" and report["sigma"] < 0.12, summary  # px
+                 "geometric", "--out", str(tmp_path / "cal"), "--json", *options]) == 0
+    return json.loads((tmp_path / "cal" / "report.json").read_text())

@@ -37,7 +37,14 @@ from identification.redundancy import analytical_elimination, numerical_eliminat
 from ta40_pin.errors import ParameterError
 
 from . import test_board as board
-from .test_board import CAMERA, CENTRE_MM, NOISE_PX, assert_central_differences, write_cell
+from .test_board import (
+    CAMERA,
+    CENTRE_MM,
+    NOISE_PX,
+    assert_central_differences,
+    render_detect_and_calibrate,
+    write_cell,
+)
 
 em, points_mm = board.em, board.points_mm  # the board's fixtures: the TA-40, the board's corners
 
@@ -263,3 +270,32 @@ def test_camera_on_tool_without_a_target_is_refused(cell, tmp_path, capsys):
                  "--out", str(tmp_path / "cal")]) == 2
     assert "--camera-on-tool needs the board's points: pass --target" in capsys.readouterr().err
     assert not (tmp_path / "cal").exists()
+
+
+def test_rendered_images_of_the_board_calibrate_a_camera_on_the_tool_through_detect(em, points_mm, tmp_path,
+                                                                                    capsys):
+    """The chain from images: the truth's poses rendered as the camera on the tool sees the board
+    (noise 2 grey levels), detected, calibrated with --target --camera-on-tool: the fit reaches the
+    detector's noise (measured 0.04 px per coordinate) and the hand-eye transform is the truth's
+    within 0.5 mm and 0.05 deg (measured 0.12 mm, 0.011 deg; frame n-1's errors along and about
+    the last axis are zero, so the hand-eye transform is the true one)."""
+    from identification.images.render import poses_from_arm
+
+    truth = Truth(em, points_mm, seed=1)
+    q = truth.configurations(30)
+    poses = poses_from_arm(em, truth.x, q, Registration(*_hand_eye_transform(truth.hand_eye)), truth.board)
+    report = render_detect_and_calibrate(tmp_path, q, poses, "--camera-on-tool")
+    summary = json.loads(capsys.readouterr().out)
+    assert report["measurement"]["kind"] == "eye_in_hand" and report["sigma"] < 0.12, summary  # px
+    camera = report["instrument_estimates"]
+    estimate = np.array([camera[f"camera.{kind}_{axis}"]["value"] for kind in ("trans", "rot")
+                         for axis in "xyz"])
+    assert np.abs(estimate[:3] - truth.hand_eye[:3]).max() < 0.5  # mm
+    assert np.degrees(np.abs(estimate[3:] - truth.hand_eye[3:]).max()) < 0.05
+
+
+def _hand_eye_transform(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(rotation, translation mm) of a hand-eye pose (t mm, r rad)."""
+    import pinocchio as pin
+
+    return pin.exp3(pose[3:6]), pose[:3]

@@ -207,6 +207,21 @@ def poses_on_arm(em: ErrorModel, x: Array, q_rad: Array, camera: Registration,
             for tool in tools]
 
 
+def poses_from_arm(em: ErrorModel, x: Array, q_rad: Array, camera_in_tool: Registration,
+                   target: Registration) -> list[Registration]:
+    """Camera <- target at each configuration of ``q_rad`` (N, n), for a camera on the tool
+    (``camera_in_tool``: camera <- tool) of the arm ``em`` with errors ``x``, looking at a target
+    fixed in the cell (``target``: target <- base, the eye-in-hand registration)."""
+    rotation_bt = target.rotation.T  # base <- target
+    translation_bt = -rotation_bt @ target.translation_mm
+    out = []
+    for tool in em.placements(x, np.atleast_2d(q_rad)):
+        rotation_tb = camera_in_tool.rotation @ tool[:3, :3].T  # camera <- base
+        out.append(Registration(rotation_tb @ rotation_bt,
+                                rotation_tb @ (translation_bt - tool[:3, 3]) + camera_in_tool.translation_mm))
+    return out
+
+
 def texture(width: int = 400, height: int = 300, seed: int = 0) -> NDArray[np.uint8]:
     """A textured grey image to print as an image target: blurred noise (sigma 3 px) under 40
     discs of random grey, places and radii 5-30 px; the same for the same ``seed``."""
