@@ -494,6 +494,11 @@ class CalibratedModel:
         from .estimation import Registration
         from .instruments.camera import CameraMeasurement
 
+        if self.sigma_unit == "px" and not self.target_names:  # a camera on the tool (eye-in-hand)
+            raise CalibrationError("this camera calibration has no targets on the tool (a camera on the "
+                                   "tool): its predictions are the tool point's positions in mm "
+                                   "(positions_mm; predict without --camera), its pixels validate's on "
+                                   "held-out images")
         if self.sigma_unit != "px" or not self.target_names:
             raise CalibrationError("this calibration is not a camera's: its predictions are positions in mm "
                                    "(target_positions_mm, positions_mm)")

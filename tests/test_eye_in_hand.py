@@ -260,6 +260,11 @@ def test_validate_and_predict_work_on_a_camera_on_the_tool(em, cell, calibrated,
     error = np.linalg.norm(np.column_stack([predicted[c] for c in "xyz"])
                            - truth.tool_points_mm(em, heldout_q[:10]), axis=1)
     assert np.sqrt(np.mean(error ** 2)) < 3.0 * np.sqrt(np.mean(predicted["std_mm"] ** 2)), error
+    pixels = ["predict", str(calibrated), str(tmp_path / "q.csv"), "--camera", camera, "--out",
+              str(tmp_path / "u.csv")]
+    for command in (pixels, ["accuracy", "--calibration", str(calibrated), "--camera", camera]):
+        assert main(command) == 2
+        assert "no targets on the tool (a camera on the tool)" in capsys.readouterr().err
 
 
 def test_camera_on_tool_without_a_target_is_refused(cell, tmp_path, capsys):
@@ -299,3 +304,13 @@ def _hand_eye_transform(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     import pinocchio as pin
 
     return pin.exp3(pose[3:6]), pose[:3]
+
+
+def test_a_camera_on_the_tool_is_no_tool_point_target(calibrated):
+    """compensate and ISO 9283 need the tool point: the tool frame's errors are in the hand-eye."""
+    from identification.compensation import require_tool_point
+    from identification.record import CalibrationRecord
+    from ta40_pin.errors import CalibrationError
+
+    with pytest.raises(CalibrationError, match="camera is on the flange .* in the hand-eye transform"):
+        require_tool_point(CalibrationRecord.read(calibrated))
