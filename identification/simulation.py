@@ -60,6 +60,7 @@ from .terms.harmonics import JointHarmonics
 
 if TYPE_CHECKING:
     from .instruments.camera import CameraIntrinsics
+    from .instruments.eye_in_hand import EyeInHandMeasurement
     from .instruments.noise import TrackerNoise
     from .terms.compliance import Payload
 from .outputs import atomic_output_dir
@@ -67,7 +68,7 @@ from .outputs import atomic_output_dir
 __all__ = ["SIMULATION_FILES", "CIRCLES_FILE", "SimulatedExperiment", "InstrumentExperiment", "simulate",
            "circle_configurations", "simulate_wrench_compliant", "grid_configurations", "simulate_commanded",
            "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument",
-           "TruthFile", "read_truth", "not_a_truth"]
+           "TruthFile", "read_truth", "not_a_truth", "EyeInHandCell", "eye_in_hand_cell"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 CIRCLES_FILE = "circles.csv"
@@ -452,6 +453,77 @@ def simulate_camera(
     calibration, _ = measure(n_poses, "<simulated camera>")
     heldout, heldout_true = measure(n_heldout, "<simulated camera held-out>")
     return InstrumentExperiment(calibration, heldout, heldout_true, true_x, camera, true_instrument, seed)
+
+
+@dataclass(frozen=True)
+class EyeInHandCell:
+    """A simulated camera on the tool looking at a board fixed in the cell (eye-in-hand): the true
+    arm's errors, the hand-eye transform and the board's pose; pixels with normal noise at poses
+    around ``q0`` that see enough of the board (:func:`eye_in_hand_cell`)."""
+
+    model: EyeInHandMeasurement
+    """The camera (its intrinsics) and the board (its points)."""
+    x: NDArray[np.float64]
+    """The true errors: every error but those the hand-eye transform absorbs (frame n's six,
+    frame n-1's along and about the last axis), so that the tool point is determined."""
+    hand_eye: NDArray[np.float64]
+    """camera <- tool: (t mm, r rad)."""
+    board: Registration
+    """board <- base."""
+    q0: NDArray[np.float64]
+
+    def seen(self, em: ErrorModel, q_rad: NDArray[np.float64]) -> NDArray[np.bool_]:
+        """(N, K): whether the camera sees each board point (in front of it, inside the image)."""
+        from .instruments.camera import in_view
+
+        pixels = self.model._linearize(em, self.x, self.hand_eye, q_rad, self.board)[0]
+        in_camera = self.model.target_positions_mm(em, self.x, self.hand_eye, self.board, q_rad)
+        return in_view(in_camera, pixels.reshape(len(q_rad), -1, 2), self.model.intrinsics)
+
+    def configurations(self, em: ErrorModel, n: int, rng: np.random.Generator, spread_rad: float = 0.35,
+                       min_seen: int = 12) -> NDArray[np.float64]:
+        """``n`` poses uniform within ``spread_rad`` of q0 that see ``min_seen`` points or more."""
+        out: list[NDArray[np.float64]] = []
+        while len(out) < n:
+            q = self.q0 + rng.uniform(-spread_rad, spread_rad, (200, len(self.q0)))
+            out += list(q[self.seen(em, q).sum(axis=1) >= min_seen])
+        return np.array(out[:n])
+
+    def pixels(self, em: ErrorModel, q_rad: NDArray[np.float64], noise_px: float,
+               rng: np.random.Generator) -> NDArray[np.float64]:
+        """(N, 2K) the board points' pixels with normal noise, NaN where the camera does not see them."""
+        pixels = self.model._linearize(em, self.x, self.hand_eye, q_rad, self.board)[0]
+        noisy = pixels.reshape(len(q_rad), -1, 2)
+        noisy = noisy + rng.normal(0.0, noise_px, noisy.shape)
+        noisy[~self.seen(em, q_rad)] = np.nan
+        return noisy.reshape(len(q_rad), -1)
+
+    def tool_points_mm(self, em: ErrorModel, q_rad: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, 3) the true tool points in the board's frame, mm."""
+        return self.board.apply(em.positions_mm(self.x, q_rad))
+
+
+def eye_in_hand_cell(em: ErrorModel, intrinsics: CameraIntrinsics, points_mm: ArrayLike,
+                     rng: np.random.Generator, distance_mm: float = 500.0) -> EyeInHandCell:
+    """The TA-40's cell of ``tests/test_eye_in_hand.py``: errors of 1 mm and 0.2 deg (but those
+    :attr:`EyeInHandCell.x` says), a camera 70 mm out on the flange, turned a little, and the board
+    ``distance_mm`` in front of it at q0, facing it, its points' centre on the optical axis."""
+    from .instruments.eye_in_hand import EyeInHandMeasurement
+
+    n = em.n_joints
+    x = random_errors(em, rng, 1.0, 0.2)
+    x[6 * n:] = 0.0
+    x[6 * (n - 1) + 2] = x[6 * (n - 1) + 5] = 0.0
+    rotation = pin.exp3(np.array([0.02, -0.03, 0.05]))
+    centre_in_tool = np.array([15.0, -10.0, 70.0])
+    q0 = np.array([0.3, -0.6, 0.9, 0.2, 0.5, 0.1])
+    tool0 = em.placements(x, q0[None])[0]
+    camera_in_base = tool0[:3, :3] @ rotation.T
+    model = EyeInHandMeasurement(intrinsics, points_mm)
+    origin = tool0[:3, :3] @ centre_in_tool + tool0[:3, 3] + distance_mm * camera_in_base[:, 2]
+    origin -= camera_in_base @ model.points_mm.mean(axis=0)
+    return EyeInHandCell(model, x, np.r_[-rotation @ centre_in_tool, pin.log3(rotation)],
+                         Registration(camera_in_base.T, -camera_in_base.T @ origin), q0)
 
 
 PLANE_NORMALS = np.array([[1.0, 0.1, 0.3], [0.2, 1.0, -0.2], [-0.1, 0.3, 1.0], [1.0, -1.0, 0.5]])

@@ -4,7 +4,8 @@ with the camera's pose on the flange (the hand-eye transform, 6 instrument param
 board's pose in the cell (the registration, refined by frame 0's errors), started from
 ``cv2.calibrateHandEye`` (Tsai) on the nominal arm.
 
-The truth: a simulated TA-40 with random errors (1 mm, 0.2 deg per error) except those a camera
+The truth (:func:`identification.simulation.eye_in_hand_cell`): a simulated TA-40 with random
+errors (1 mm, 0.2 deg per error) except those a camera
 on the tool cannot tell from its hand-eye transform (frame n's six, and frame n-1's along and
 about the last axis: zero, so that the tool point is determined); a camera 70 mm out on the
 flange (800 x 500 px, f = 1000 px, distorting), a 7x5 ChArUco board of 30 mm squares (24
@@ -31,7 +32,6 @@ import pytest
 from identification.data import MeasurementSet, read_measurements
 from identification.estimation import Registration, Start, fit_data
 from identification.instruments import EyeInHandMeasurement, measurement_for
-from identification.instruments.camera import in_view
 from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination, numerical_elimination
 from ta40_pin.errors import ParameterError
@@ -39,7 +39,6 @@ from ta40_pin.errors import ParameterError
 from . import test_board as board
 from .test_board import (
     CAMERA,
-    CENTRE_MM,
     NOISE_PX,
     assert_central_differences,
     render_detect_and_calibrate,
@@ -48,63 +47,27 @@ from .test_board import (
 
 em, points_mm = board.em, board.points_mm  # the board's fixtures: the TA-40, the board's corners
 
-MIN_SEEN = 12
-"""Corners a simulated pose sees at least."""
-
-
 class Truth:
-    """The simulated cell: the arm's errors, the camera on the flange (camera <- tool), the board
-    in the cell (board <- base)."""
+    """The simulated cell (:func:`identification.simulation.eye_in_hand_cell`) and its random stream."""
 
     def __init__(self, em: ErrorModel, points_mm: np.ndarray, seed: int = 0):
-        import pinocchio as pin
+        from identification.simulation import eye_in_hand_cell
 
-        from identification.simulation import random_errors
-
-        rng = np.random.default_rng(seed)
-        n = em.n_joints
-        self.x = random_errors(em, rng, 1.0, 0.2)
-        self.x[6 * n:] = 0.0  # the tool frame's errors: the hand-eye transform's
-        self.x[6 * (n - 1) + 2] = self.x[6 * (n - 1) + 5] = 0.0  # frame n-1's along and about the last axis
-        rotation = pin.exp3(np.array([0.02, -0.03, 0.05]))
-        centre_in_tool = np.array([15.0, -10.0, 70.0])
-        self.hand_eye = np.r_[-rotation @ centre_in_tool, pin.log3(rotation)]  # camera <- tool (t, r)
-        self.q0 = np.array([0.3, -0.6, 0.9, 0.2, 0.5, 0.1])
-        tool0 = em.placements(self.x, self.q0[None])[0]
-        camera_in_base = tool0[:3, :3] @ rotation.T  # the board faces the camera at q0, 0.5 m away
-        origin = tool0[:3, :3] @ centre_in_tool + tool0[:3, 3] + 500.0 * camera_in_base[:, 2]
-        origin -= camera_in_base @ CENTRE_MM
-        self.board = Registration(camera_in_base.T, -camera_in_base.T @ origin)  # board <- base
-        self.model = EyeInHandMeasurement(CAMERA, points_mm, NOISE_PX)
-        self.em, self.rng, self.points_mm = em, rng, points_mm
+        self.em, self.rng, self.points_mm = em, np.random.default_rng(seed), points_mm
+        self.cell = eye_in_hand_cell(em, CAMERA, points_mm, self.rng)
+        self.model, self.x, self.hand_eye, self.board = (self.cell.model, self.cell.x, self.cell.hand_eye,
+                                                         self.cell.board)
 
     def configurations(self, n: int) -> np.ndarray:
-        """``n`` poses around q0 that see at least :data:`MIN_SEEN` corners."""
-        out: list[np.ndarray] = []
-        while len(out) < n:
-            q = self.q0 + self.rng.uniform(-0.35, 0.35, (200, 6))
-            out += list(q[self.seen(q).sum(axis=1) >= MIN_SEEN])
-        return np.array(out[:n])
-
-    def seen(self, q_rad: np.ndarray) -> np.ndarray:
-        pixels = self.model._linearize(self.em, self.x, self.hand_eye, q_rad, self.board)[0]
-        pixels = pixels.reshape(len(q_rad), -1, 2)
-        return in_view(self.corners_in_camera_mm(q_rad), pixels, CAMERA)
-
-    def corners_in_camera_mm(self, q_rad: np.ndarray) -> np.ndarray:
-        return self.model.target_positions_mm(self.em, self.x, self.hand_eye, self.board, q_rad)
+        """``n`` poses around q0 that see at least 12 corners."""
+        return self.cell.configurations(self.em, n, self.rng)
 
     def pixels(self, em: ErrorModel, q_rad: np.ndarray, noise_px: float = NOISE_PX) -> np.ndarray:
         """(N, 2K) the corners' pixels with noise, NaN where the camera does not see them."""
-        pixels = self.model._linearize(em, self.x, self.hand_eye, q_rad, self.board)[0]
-        pixels = pixels.reshape(len(q_rad), -1, 2)
-        noisy = pixels + self.rng.normal(0.0, noise_px, pixels.shape)
-        noisy[~self.seen(q_rad)] = np.nan
-        return noisy.reshape(len(q_rad), -1)
+        return self.cell.pixels(em, q_rad, noise_px, self.rng)
 
     def tool_points_mm(self, em: ErrorModel, q_rad: np.ndarray) -> np.ndarray:
-        """The true tool points in the board's frame, mm."""
-        return self.board.apply(em.positions_mm(self.x, q_rad))
+        return self.cell.tool_points_mm(em, q_rad)
 
 
 def camera_file(q: np.ndarray, pixels: np.ndarray, source: str) -> MeasurementSet:
