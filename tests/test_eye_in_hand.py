@@ -5,12 +5,12 @@ board's pose in the cell (the registration, refined by frame 0's errors), starte
 ``cv2.calibrateHandEye`` (Tsai) on the nominal arm.
 
 The truth (:func:`identification.simulation.eye_in_hand_cell`): a simulated TA-40 with random
-errors (1 mm, 0.2 deg per error) except those a camera
-on the tool cannot tell from its hand-eye transform (frame n's six, and frame n-1's along and
-about the last axis: zero, so that the tool point is determined); a camera 70 mm out on the
-flange (800 x 500 px, f = 1000 px, distorting), a 7x5 ChArUco board of 30 mm squares (24
-corners) 0.5 m in front of it at the first pose; poses around it that see 12 corners or more;
-0.1 px noise on the projected corners (one test renders the images and detects them).
+errors (1 mm, 0.2 deg per error) except those a camera on the tool cannot tell from its hand-eye
+transform (frame n's six, and frame n-1's along and about the last axis: zero, so that the tool
+point is determined); a camera 70 mm out on the flange (800 x 500 px, f = 1000 px, distorting),
+a 7x5 ChArUco board of 30 mm squares (24 corners) 0.5 m in front of it at the first pose; poses
+around it that see 12 corners or more; 0.1 px noise on the projected corners (one test renders
+the images and detects them).
 
 Measured (seed 0, 60 poses, 40 held out): the Tsai start 1.1, 0.5, 2.4 mm and 0.23 deg off the
 exact hand-eye transform (1.56 px RMS per coordinate on the nominal arm; Park 1.50 px, Daniilidis
