@@ -19,6 +19,16 @@ point found, px; the share of the points in view that were found) and the detect
 per image: ``detect_charuco`` on a decoded image in this process, and ``detect_images``
 (IMAGES.csv -> pixels.csv and target.json, PNG decoding included) with 1 worker and with
 every core (ms per image; the issue's budget is 50 ms per 1920 x 1200 image).
+
+**Eye-in-hand** (``--eye-in-hand-seeds``, default 3): the same camera on the TA-40's flange looking at
+the ChArUco board fixed in the cell (:func:`identification.simulation.eye_in_hand_cell`: 1 mm / 0.2
+deg arm errors, 60 poses that see 12 corners or more, 40 held out, 0.1 px noise on the projected
+corners). Per ``cv2.calibrateHandEye`` method (Tsai, Park, Daniilidis) on the nominal arm: the
+hand-eye error against the exact one (the noise-free fit's, mm and deg) and the held-out
+reprojection RMS per coordinate (px); then the same start's hand-eye transform and board pose
+refined on the nominal arm (no arm errors), and the joint fit with the arm (Tsai's start): the
+hand-eye error in its stated std, the held-out px, the tool point's RMS error in the board's
+frame against the truth (mm) and the fit's time.
 """
 
 from __future__ import annotations
@@ -33,6 +43,7 @@ import cv2
 import numpy as np
 from _common import emit, environment, positive_int
 
+from identification.data import MeasurementSet
 from identification.estimation import Registration
 from identification.images import (
     RenderOptions,
@@ -95,6 +106,75 @@ def condition(target: Target, name: str, n: int, seed: int, workdir: Path) -> di
             "detect_in_process_ms": 1e3 * float(np.median(in_process)), "detect_images_ms_per_image": timings}
 
 
+def eye_in_hand(seed: int, n_poses: int = 60, n_heldout: int = 40, noise_px: float = 0.1) -> dict:
+    """One simulated eye-in-hand cell (module docstring): each start, refined on the nominal arm, joint."""
+    from identification.estimation import Start, fit_data
+    from identification.instruments.eye_in_hand import HAND_EYE_METHODS, EyeInHandMeasurement
+    from identification.kinematic_errors import ErrorModel
+    from identification.redundancy import analytical_elimination
+    from identification.simulation import eye_in_hand_cell
+    from ta40_pin import load_ta40
+
+    em, rng = ErrorModel(load_ta40()), np.random.default_rng(seed)
+    cell = eye_in_hand_cell(em, CAMERA, parse_target_spec(SPEC).points_mm(), rng)
+    q, heldout_q = cell.configurations(em, n_poses, rng), cell.configurations(em, n_heldout, rng)
+    def pixels(qs: np.ndarray, name: str, noise: float) -> MeasurementSet:
+        return MeasurementSet(qs, np.full((len(qs), 3), np.nan), name, kind="camera",
+                              readings=cell.pixels(em, qs, noise, rng))
+
+    data, heldout = pixels(q, "calibration", noise_px), pixels(heldout_q, "heldout", noise_px)
+    exact_data = pixels(q, "noise-free", 0.0)
+    model = EyeInHandMeasurement(CAMERA, cell.model.points_mm, noise_px)
+    registration, start = model._initial(em, data)
+    exact = fit_data(em, exact_data, model, start=Start(registration, np.zeros(em.n_parameters), start))[0]
+    seen = np.isfinite(heldout.readings)
+
+    def row(x: np.ndarray, hand_eye: np.ndarray, reg: Registration) -> dict:
+        residual = model.linearize(em, x, hand_eye, reg, heldout).residual
+        error = hand_eye - exact.instrument
+        tool = reg.apply(em.positions_mm(x, heldout_q)) - cell.tool_points_mm(em, heldout_q)
+        return {"hand_eye_error_mm": float(np.abs(error[:3]).max()),
+                "hand_eye_error_deg": float(np.degrees(np.abs(error[3:]).max())),
+                "heldout_px": rms(residual[seen]), "tool_rms_mm": rms(np.linalg.norm(tool, axis=1))}
+
+    zero = np.zeros(em.n_parameters)
+    out: dict = {"starts": {}}
+    for method in HAND_EYE_METHODS:
+        start_of = EyeInHandMeasurement(CAMERA, model.points_mm, noise_px, hand_eye_method=method)
+        reg, hand_eye = start_of._initial(em, data)
+        out["starts"][method] = row(zero, hand_eye, reg)
+    kept = analytical_elimination(em, model)
+    frame0 = kept.without([n for n in kept.names if not n.startswith("frame0.")], "the nominal arm")
+    nominal = fit_data(em, data, model, frame0)[0]
+    out["refined_on_nominal_arm"] = row(nominal.x, nominal.instrument, nominal.registration)
+    began = time.perf_counter()
+    joint = fit_data(em, data, model)[0]
+    out["joint"] = {**row(joint.x, joint.instrument, joint.registration),
+                    "fit_s": time.perf_counter() - began, "sigma_px": joint.noise_scale * noise_px,
+                    "hand_eye_error_in_std": float(np.abs((joint.instrument - exact.instrument)
+                                                          / joint.instrument_std).max())}
+    return out
+
+
+def eye_in_hand_table(cells: list[dict]) -> str:
+    """Mean over the seeds of each row of :func:`eye_in_hand`."""
+    lines = [f"eye-in-hand, {len(cells)} seed(s) (mean): hand-eye error (max over axes) against the exact "
+             "one, held-out reprojection per coordinate, tool point against the truth",
+             f"{'':<34} {'hand-eye mm':>11} {'deg':>7} {'held-out px':>11} {'tool mm':>8}"]
+    names = [(f"calibrateHandEye {m} alone", ("starts", m)) for m in cells[0]["starts"]]
+    names += [("refined on the nominal arm", ("refined_on_nominal_arm",)), ("joint with the arm", ("joint",))]
+    for label, keys in names:
+        rows = [cell[keys[0]][keys[1]] if len(keys) == 2 else cell[keys[0]] for cell in cells]
+        mean = {k: float(np.mean([r[k] for r in rows])) for k in rows[0]}
+        lines.append(f"{label:<34} {mean['hand_eye_error_mm']:>11.3f} {mean['hand_eye_error_deg']:>7.3f} "
+                     f"{mean['heldout_px']:>11.3f} {mean['tool_rms_mm']:>8.3f}")
+    joint = [cell["joint"] for cell in cells]
+    lines.append(f"joint fit: sigma {np.mean([j['sigma_px'] for j in joint]):.3f} px, hand-eye error at most "
+                 f"{max(j['hand_eye_error_in_std'] for j in joint):.2f} std, "
+                 f"{np.mean([j['fit_s'] for j in joint]):.2f} s per fit")
+    return "\n".join(lines)
+
+
 def table(report: dict) -> str:
     lines = [f"{CAMERA.width} x {CAMERA.height} px, {report['images']} images per kind and condition; "
              f"load average {report['load_average']:.1f} on {report['cores']} cores",
@@ -112,6 +192,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=positive_int, default=8)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--eye-in-hand-seeds", type=int, default=3, help="eye-in-hand cells (0: none)")
     parser.add_argument("--json-out", type=Path)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as workdir:
@@ -128,7 +209,9 @@ def main() -> None:
                          "D": CAMERA.distortion.tolist()},
               "kinds": kinds, "cores": os.cpu_count(), "load_average": os.getloadavg()[0],
               "environment": environment(opencv=cv2.__version__)}
-    emit(report, table(report), args.json_out)
+    cells = [eye_in_hand(args.seed + k) for k in range(args.eye_in_hand_seeds)]
+    report["eye_in_hand"] = cells
+    emit(report, table(report) + ("\n\n" + eye_in_hand_table(cells) if cells else ""), args.json_out)
 
 
 if __name__ == "__main__":
