@@ -103,6 +103,17 @@ def test_the_hand_eye_transform_absorbs_frame_n_and_the_rules_agree_with_the_ran
     assert rules.count == numeric.count == 24
 
 
+@pytest.mark.parametrize("kind", ["board", "eye_in_hand"])
+def test_parameters_names_what_a_board_identifies(kind, capsys):
+    """``parameters --measurement board|eye_in_hand``: the rules and the rank agree on 24 arm
+    parameters, and the 6 instrument parameters are named."""
+    from identification.cli import main
+
+    assert main(["parameters", "--measurement", kind, "--json"]) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["count"] == out["numerical_rank"] == 24 and len(out["instrument_parameters"]) == 6
+
+
 def test_an_unknown_hand_eye_method_is_refused_naming_the_known(points_mm):
     with pytest.raises(ParameterError, match="tsai, park, daniilidis"):
         EyeInHandMeasurement(CAMERA, points_mm, hand_eye_method="horaud")

@@ -85,6 +85,13 @@ class KnownBoard(CameraMeasurement):
         self.points_mm = points
         super().__init__(intrinsics, len(points), pixel_noise_px, self.design_offsets(points))
 
+    @classmethod
+    def for_design(cls, count: int) -> KnownBoard:
+        """The rank tests' board (``parameters``): a 7x5 ChArUco board's 24 corners, 30 mm apart (a
+        board's points are its own: ``count`` is not read)."""
+        grid = np.stack(np.meshgrid(30.0 * np.arange(1, 7), 30.0 * np.arange(1, 5)), axis=-1).reshape(-1, 2)
+        return cls(points_mm=np.column_stack([grid, np.zeros(len(grid))]))
+
     @staticmethod
     def design_pose(points_mm: Array) -> Array:
         """The rank tests' board pose: its plane the flange's, centred ``DESIGN_LIFT_MM`` out."""
