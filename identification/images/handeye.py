@@ -13,6 +13,17 @@ base and board <- tool. The camera instrument's target offsets are then the boar
 the tool frame (tool <- board applied to them), from which its fit reaches the detector's
 noise; started from zero offsets (every corner at the flange) it does not
 (tests/test_images.py).
+
+A camera on the tool looking at a board fixed in the cell (eye-in-hand,
+:mod:`identification.instruments.eye_in_hand`) has the views
+
+    camera <- board = (camera <- tool) (tool <- base) (base <- board),
+
+the hand-eye problem AX = XB, solved by ``cv2.calibrateHandEye`` (:func:`camera_on_tool`): its
+"gripper" is the tool and its "target" the board, so its inputs are base <- tool and camera <-
+board and its answer tool <- camera; the board's pose in the base is then the mean over the views.
+Tsai's method by default; Park's and Daniilidis' are computed as well, and each one's
+reprojection RMS on the arm it was found on is returned for the record.
 """
 
 from __future__ import annotations
