@@ -119,6 +119,27 @@ def test_an_unknown_hand_eye_method_is_refused_naming_the_known(points_mm):
         EyeInHandMeasurement(CAMERA, points_mm, hand_eye_method="horaud")
 
 
+def test_too_few_images_of_the_board_are_refused_with_the_count(em, cell):
+    """The hand-eye start needs 3 images whose board pose is fixed (6 corners or more each)."""
+    from ta40_pin.errors import CalibrationError
+
+    truth, out, _ = cell
+    data = read_measurements(out / "pixels.csv", 6).subset(slice(0, 2))
+    with pytest.raises(CalibrationError, match=r"fixed in 2 image\(s\) .* need 3 or more"):
+        truth.model.register(em, data)
+
+
+def test_park_s_method_starts_as_asked(em, cell):
+    truth, out, _ = cell
+    data = read_measurements(out / "pixels.csv", 6)
+    model = EyeInHandMeasurement(CAMERA, truth.points_mm, NOISE_PX, hand_eye_method="park")
+    model.register(em, data)
+    assert model.start["method"] == "park" and model.reference_settings()["hand_eye_method"] == "park"
+    noise, reference = model.settings()
+    again = EyeInHandMeasurement.from_settings(em, data, noise, reference, (CAMERA,))  # as validate does
+    assert again.hand_eye_method == "park" and np.array_equal(again.points_mm, model.points_mm)
+
+
 @pytest.fixture(scope="module")
 def fits(em, cell):
     """The model of the calibration pixels, its joint fit, and the exact values: the fit of
