@@ -111,6 +111,10 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
         "simulate", "truth.json", ("true_errors", "seed", "noise_mm"),
         frozenset({"calibration.csv", "heldout.csv"}),
     ),
+    "simulate images": OutputKind(  # identification.images.simulated: simulate --images
+        "simulate", "truth.json", ("true_errors", "seed", "noise_mm", "board_in_tool"),
+        frozenset({"images.csv", "heldout_images.csv", "target.txt", "render.json"}),
+        patterns=(r"image_\d{4,}\.png", r"heldout_\d{4,}\.png")),
     "report": OutputKind(  # identification.report: PAGE, FIGURES, SCENE
         "report", "report.html", (),
         frozenset({"scene.html", "errors_histogram.png", "errors_per_pose.png", "estimates.png",

@@ -39,7 +39,7 @@ from __future__ import annotations
 import json
 import os
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -67,7 +67,8 @@ from .outputs import atomic_output_dir
 __all__ = ["SIMULATION_FILES", "CIRCLES_FILE", "SimulatedExperiment", "InstrumentExperiment", "simulate",
            "circle_configurations", "simulate_wrench_compliant", "grid_configurations", "simulate_commanded",
            "simulate_reflectors", "simulate_planes", "simulate_camera", "random_errors", "random_instrument",
-           "TruthFile", "read_truth", "not_a_truth"]
+           "TruthFile", "read_truth", "not_a_truth", "BoardExperiment", "simulate_board", "poses_on_arm",
+           "truth_content", "urdf_relative"]
 
 SIMULATION_FILES = ("calibration.csv", "heldout.csv", "truth.json")
 CIRCLES_FILE = "circles.csv"
@@ -109,17 +110,10 @@ class SimulatedExperiment:
 
     def truth(self, robot: Robot) -> dict:
         """The content of truth.json: what a calibration of ``robot`` should find (mm, rad)."""
-        return {
-            "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame},
-            "seed": self.seed,
-            "noise_mm": self.noise_mm,
-            "true_errors": {n: float(v) for n, v in zip(ErrorModel(robot).names, self.true_x)},
-            "instrument_rotation": self.instrument.rotation.tolist(),
-            "instrument_translation_mm": self.instrument.translation_mm.tolist(),
-            "joint_terms": {"compliance_rad_per_nm": _listed(self.compliance_rad_per_nm),
-                            "harmonics_rad": _listed(self.harmonics_rad), **self._twin_kinds()},
-            "heldout_true_mm": self.heldout_true_mm.tolist(),
-        }
+        return truth_content(robot, self.seed, self.noise_mm, self.true_x, self.instrument,
+                             {"compliance_rad_per_nm": _listed(self.compliance_rad_per_nm),
+                              "harmonics_rad": _listed(self.harmonics_rad), **self._twin_kinds()},
+                             self.heldout_true_mm)
 
     def _twin_kinds(self) -> dict[str, object]:
         """The sag and the harmonic orders when they are not the default (which truth.json omits)."""
@@ -142,12 +136,28 @@ class SimulatedExperiment:
             if self.circles is not None:
                 write_measurements(tmp / CIRCLES_FILE, self.circles, note + "; one joint moving at a time",
                                    joint_types)
-            stored = _urdf_relative(self.truth(robot), Path(directory))  # the URDF relative to truth.json
+            stored = urdf_relative(self.truth(robot), Path(directory))  # the URDF relative to truth.json
             (tmp / truth).write_text(json.dumps(stored, indent=1) + "\n")
         return Path(directory)
 
 
-def _urdf_relative(truth: dict, directory: Path) -> dict:
+def truth_content(robot: Robot, seed: int, noise_mm: float | None, true_x: NDArray[np.float64],
+                  instrument: Registration, joint_terms: Mapping[str, object],
+                  heldout_true_mm: NDArray[np.float64]) -> dict:
+    """truth.json's common keys (:meth:`SimulatedExperiment.truth`, :meth:`BoardExperiment.truth`)."""
+    return {
+        "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame},
+        "seed": seed,
+        "noise_mm": noise_mm,
+        "true_errors": {n: float(v) for n, v in zip(ErrorModel(robot).names, true_x)},
+        "instrument_rotation": instrument.rotation.tolist(),
+        "instrument_translation_mm": instrument.translation_mm.tolist(),
+        "joint_terms": dict(joint_terms),
+        "heldout_true_mm": np.asarray(heldout_true_mm).tolist(),
+    }
+
+
+def urdf_relative(truth: dict, directory: Path) -> dict:
     """``truth`` with its robot's URDF relative to ``directory``, where truth.json lies (a
     copy of the repository elsewhere, with its simulations, still finds it): as it is when
     it names no file, or one on another drive."""
@@ -452,6 +462,148 @@ def simulate_camera(
     calibration, _ = measure(n_poses, "<simulated camera>")
     heldout, heldout_true = measure(n_heldout, "<simulated camera held-out>")
     return InstrumentExperiment(calibration, heldout, heldout_true, true_x, camera, true_instrument, seed)
+
+
+def poses_on_arm(em: ErrorModel, x: NDArray[np.float64], q_rad: NDArray[np.float64], camera: Registration,
+                 target_in_tool: Registration) -> list[Registration]:
+    """Camera <- target at each configuration of ``q_rad`` (N, n), for a target fixed on the tool
+    (``target_in_tool``: tool <- target) of the arm ``em`` with errors ``x``, seen by a camera fixed
+    in the cell (``camera``: camera <- base, as :func:`look_at`)."""
+    tools = em.placements(x, np.atleast_2d(q_rad))
+    return [Registration(camera.rotation @ tool[:3, :3] @ target_in_tool.rotation,
+                         camera.apply(tool[:3, :3] @ target_in_tool.translation_mm + tool[:3, 3]))
+            for tool in tools]
+
+
+@dataclass(frozen=True)
+class BoardExperiment:
+    """A board on the tool of a randomly perturbed arm, a camera fixed in the cell (eye-to-hand):
+    what :func:`simulate_board` draws; the images are rendered from it
+    (:mod:`identification.images.simulated`)."""
+
+    q_calibration: NDArray[np.float64]
+    q_heldout: NDArray[np.float64]
+    true_x: NDArray[np.float64]
+    camera: Registration
+    """True camera <- base (the instrument)."""
+    board_in_tool: Registration
+    """True tool <- board: p_tool = R p_board + t (mm)."""
+    seed: int
+
+    def board_poses(self, em: ErrorModel, q_rad: NDArray[np.float64]) -> list[Registration]:
+        """Camera <- board at each configuration of ``q_rad`` (N, n), on the true arm."""
+        return poses_on_arm(em, self.true_x, q_rad, self.camera, self.board_in_tool)
+
+    def points_in_camera_mm(self, em: ErrorModel, q_rad: NDArray[np.float64],
+                            points_mm: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, K, 3) the board's points ``points_mm`` (board frame) in the camera frame, true arm."""
+        return np.array([pose.apply(points_mm) for pose in self.board_poses(em, q_rad)])
+
+    def truth(self, robot: Robot, points_mm: NDArray[np.float64]) -> dict:
+        """truth.json of an image set: :meth:`SimulatedExperiment.truth`'s keys (the instrument
+        is the camera; no position noise: ``noise_mm`` null; ``heldout_true_mm`` the held-out
+        flange positions in the camera frame), the board's pose on the tool and
+        ``heldout_true_targets_mm``, the held-out board points in the camera frame (N, K, 3):
+        what a board calibration predicts (``target_positions_mm``)."""
+        em = ErrorModel(robot)
+        flange = self.camera.apply(em.positions_mm(self.true_x, self.q_heldout))
+        content = truth_content(robot, self.seed, None, self.true_x, self.camera,
+                                {"compliance_rad_per_nm": None, "harmonics_rad": None}, flange)
+        content["board_in_tool"] = {"rotation": self.board_in_tool.rotation.tolist(),
+                                    "translation_mm": self.board_in_tool.translation_mm.tolist()}
+        content["heldout_true_targets_mm"] = self.points_in_camera_mm(em, self.q_heldout, points_mm).tolist()
+        return content
+
+
+def _well_conditioned(em: ErrorModel, true_x: NDArray[np.float64], rng: np.random.Generator,
+                      candidates: int = 20) -> NDArray[np.float64]:
+    """Of ``candidates`` configurations drawn within the middle half of each joint's range, the
+    one whose flange pose moves most evenly with the joints (the largest smallest singular value
+    of d (position mm, rotation rad x 1000 mm) / d q, by central differences): no singularity."""
+    low = 0.75 * em.lower_rad + 0.25 * em.upper_rad
+    high = 0.25 * em.lower_rad + 0.75 * em.upper_rad
+    q = rng.uniform(low, high, size=(candidates, em.n_joints))
+    step = 1e-5
+
+    def pose(qs: NDArray[np.float64]) -> NDArray[np.float64]:
+        placements = em.placements(true_x, qs)
+        turn = np.array([pin.log3(m[:3, :3]) for m in placements])
+        return np.hstack([placements[:, :3, 3], 1e3 * turn])
+
+    jac = np.stack([(pose(q + step * e) - pose(q - step * e)) / (2 * step) for e in np.eye(em.n_joints)],
+                   axis=2)
+    return q[int(np.argmax(np.linalg.svd(jac, compute_uv=False)[:, -1]))]
+
+
+def simulate_board(
+    em: ErrorModel,
+    points_mm: ArrayLike,
+    n_poses: int = 30,
+    n_heldout: int = 20,
+    seed: int = 0,
+    distance_mm: float = 1200.0,
+    spread_rad: float = 0.25,
+    lift_mm: float = 80.0,
+    translation_mm: float = 1.0,
+    rotation_deg: float = 0.2,
+    intrinsics: CameraIntrinsics | None = None,
+) -> BoardExperiment:
+    """A board (its points ``points_mm`` in its own frame) ``lift_mm`` out along the flange's z
+    of a true arm with random errors (``translation_mm``, ``rotation_deg``; frame n's included:
+    the board pose absorbs them), seen by a camera ``distance_mm`` from the flange.
+
+    The arm stands about a well-conditioned configuration q0 (:func:`_well_conditioned`);
+    the camera looks at the flange at q0 from outside the arm (away from the base's z axis,
+    raised at 40 degrees) and the board faces it there; each pose is q0 plus uniform
+    +-``spread_rad`` on every joint (clipped to the limits), so the board turns and moves in
+    the view and some poses see it partly. A pose is kept when the board's centre is in the
+    middle 70% of the image of ``intrinsics`` and the board faces the camera within 60 degrees
+    (:func:`_board_in_view`)."""
+    points = np.asarray(points_mm, float).reshape(-1, 3)
+    rng = np.random.default_rng([seed, 8])
+    true_x = random_errors(em, rng, translation_mm, rotation_deg)
+    q0 = _well_conditioned(em, true_x, rng)
+    flange0 = em.placements(true_x, q0[None])[0]
+    outward = np.r_[flange0[:2, 3], 0.0]
+    outward = outward / np.linalg.norm(outward) if np.linalg.norm(outward) > 1.0 else np.r_[1.0, 0.0, 0.0]
+    direction = np.cos(np.radians(40.0)) * outward + np.r_[0.0, 0.0, np.sin(np.radians(40.0))]
+    camera = look_at(flange0[:3, 3] + distance_mm * direction, flange0[:3, 3])
+    rotation_tb = flange0[:3, :3].T @ camera.rotation.T  # the board's z along the camera's at q0
+    board = Registration(rotation_tb, np.array([0.0, 0.0, lift_mm]) - rotation_tb @ points.mean(axis=0))
+
+    none = np.zeros((0, em.n_joints))
+    experiment = BoardExperiment(none, none, true_x, camera, board, seed)
+
+    def poses(n: int) -> NDArray[np.float64]:
+        kept: list[NDArray[np.float64]] = []
+        for _ in range(100):
+            q = np.clip(q0 + rng.uniform(-spread_rad, spread_rad, (n, em.n_joints)),
+                        em.lower_rad, em.upper_rad)
+            kept += list(q[_board_in_view(experiment, em, q, points, intrinsics)])
+            if len(kept) >= n:
+                return np.array(kept[:n])
+        raise ParameterError(f"the camera {distance_mm:g} mm from the flange hardly sees the board at "
+                             f"+-{spread_rad:g} rad about q0: place it farther")
+
+    return replace(experiment, q_calibration=poses(n_poses), q_heldout=poses(n_heldout))
+
+
+def _board_in_view(experiment: BoardExperiment, em: ErrorModel, q_rad: NDArray[np.float64],
+                   points_mm: NDArray[np.float64], intrinsics: CameraIntrinsics | None) -> NDArray[np.bool_]:
+    """(N,) whether the board's centre is in the middle 70% of the image (any point in front of
+    the camera without ``intrinsics``) and it faces the camera within 60 degrees: a pose an
+    operator would keep."""
+    from .instruments.camera import project
+
+    centre = experiment.points_in_camera_mm(em, q_rad, points_mm.mean(axis=0)[None])[:, 0]
+    normals = np.array([pose.rotation[:, 2] for pose in experiment.board_poses(em, q_rad)])
+    facing = np.sum(normals * centre, axis=1) / np.linalg.norm(centre, axis=1) > 0.5  # z into the board
+    if intrinsics is None:
+        return np.asarray(facing & (centre[:, 2] > 0))
+    pixels = project(centre, intrinsics)[0]
+    size = np.array([intrinsics.width, intrinsics.height])
+    inside = np.all((pixels > 0.15 * size) & (pixels < 0.85 * size), axis=1)
+    return np.asarray(facing & inside & (centre[:, 2] > 0))
 
 
 PLANE_NORMALS = np.array([[1.0, 0.1, 0.3], [0.2, 1.0, -0.2], [-0.1, 0.3, 1.0], [1.0, -1.0, 0.5]])

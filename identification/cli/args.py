@@ -70,12 +70,15 @@ def seed_arg(p: argparse.ArgumentParser) -> None:
                    help="seed of the random numbers; the same seed gives the same output (default 0)")
 
 
-def simulation_args(p: argparse.ArgumentParser) -> None:
+def simulation_args(p: argparse.ArgumentParser, images: bool = False) -> None:
+    """The options of a simulation; ``images``: --poses and --heldout default to None, and
+    their help states simulate --images's defaults (30, 20) beside 100."""
     robot_args(p)
-    p.add_argument("--poses", type=whole_number(1, MAX_POSES), default=100,
-                   help=f"calibration poses (default 100, at most {MAX_POSES:,})")
-    p.add_argument("--heldout", type=whole_number(1, MAX_POSES), default=100,
-                   help=f"held-out poses (default 100, at most {MAX_POSES:,})")
+    also = (", with --images 30", ", with --images 20") if images else ("", "")
+    p.add_argument("--poses", type=whole_number(1, MAX_POSES), default=None if images else 100,
+                   help=f"calibration poses (default 100{also[0]}; at most {MAX_POSES:,})")
+    p.add_argument("--heldout", type=whole_number(1, MAX_POSES), default=None if images else 100,
+                   help=f"held-out poses (default 100{also[1]}; at most {MAX_POSES:,})")
     p.add_argument("--noise-mm", type=in_range(0.0, NOISE_RANGES["mm"][1], "mm"), default=0.05,
                    help="measurement noise (standard deviation per coordinate), mm (0 to 100; default 0.05)")
     p.add_argument("--measurement", choices=("point", "pose"), default="point",

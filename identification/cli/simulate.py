@@ -1,5 +1,7 @@
 """``ta40-calib simulate --out DIR``: a synthetic data set from a randomly perturbed arm
-(:mod:`identification.simulation`); demo runs the same simulation."""
+(:mod:`identification.simulation`); demo runs the same simulation. ``simulate --images DIR
+--camera cam.yaml``: images of a board on such an arm, for detect and calibrate
+(:mod:`identification.images.simulated`)."""
 
 from __future__ import annotations
 
@@ -8,7 +10,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .args import force_arg, json_arg, non_negative, simulation_args, whole_number
+from .args import force_arg, in_range, json_arg, non_negative, simulation_args, whole_number
 
 if TYPE_CHECKING:
     from ta40_pin.robot import Robot
@@ -21,7 +23,7 @@ __all__ = ["register", "run", "simulated", "write_simulation"]
 def register(sub: argparse._SubParsersAction) -> None:
     """Add ``simulate`` to the command line's subcommands."""
     p = sub.add_parser("simulate", help="a synthetic data set from a randomly perturbed arm")
-    simulation_args(p)
+    simulation_args(p, images=True)
     p.add_argument("--deflection-mm", type=non_negative, default=0.0,
                    help="RMS tool deflection of a gravity-compliant true arm (lumped unit masses; default 0)")
     p.add_argument("--harmonic-mrad", type=non_negative, default=0.0,
@@ -31,11 +33,32 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="also write circles.csv: N points per joint, one joint moving at a time through "
                         "+-1 rad, for circle point analysis (ta40-calib axes, calibrate --initial axes; "
                         "default 0: none; at most 10,000)")
-    p.add_argument("--out", required=True,
-                   help="directory to create for calibration.csv, heldout.csv, truth.json")
-    force_arg(p, "replace --out if it holds a previous output of ta40-calib")
+    where = p.add_mutually_exclusive_group(required=True)
+    where.add_argument("--out", help="directory to create for calibration.csv, heldout.csv, truth.json")
+    where.add_argument("--images", metavar="DIR",
+                       help="instead: directory to create for images of a board on the tool seen by a camera "
+                            "fixed in the cell (images.csv, heldout_images.csv, target.txt, render.json, "
+                            "truth.json): detect, then calibrate --target; needs --camera")
+    image_args(p)
+    force_arg(p, "replace --out (--images) if it holds a previous output of ta40-calib")
     json_arg(p)
     p.set_defaults(run=run)
+
+
+def image_args(p: argparse.ArgumentParser) -> None:
+    """The options of ``simulate --images``."""
+    p.add_argument("--camera", metavar="CAMERA_INFO.yaml",
+                   help="with --images: the camera's intrinsics (OpenCV / ROS camera_info YAML)")
+    p.add_argument("--board", metavar="SPEC", default=None,
+                   help="with --images: the board (default charuco:squares=7x5,square_mm=30,marker_mm=22,"
+                        "dictionary=5X5_100)")
+    p.add_argument("--blur-px", type=in_range(0.0, 10.0, "px"), default=0.5,
+                   help="with --images: Gaussian blur of the images, its sigma in px (0 to 10; default 0.5)")
+    p.add_argument("--image-noise", type=in_range(0.0, 50.0, "grey levels"), default=2.0,
+                   help="with --images: Gaussian image noise, grey levels of 255 (0 to 50; default 2)")
+    p.add_argument("--distance-mm", type=in_range(200.0, 10_000.0, "mm"), default=None,
+                   help="with --images: the camera's distance from the flange (200 to 10,000; default: where "
+                        f"a square of the board is {SQUARE_PX:g} px wide, f square_mm / {SQUARE_PX:g})")
 
 
 def write_simulation(out: Path, robot: Robot, experiment: SimulatedExperiment, force: bool) -> dict:
@@ -64,10 +87,71 @@ def simulated(args: argparse.Namespace) -> tuple[Robot, SimulatedExperiment]:
     return robot, experiment
 
 
+SQUARE_PX = 32.0
+"""simulate --images's default distance puts the camera where a board square is this wide."""
+
+IMAGE_POSES = (30, 20)
+"""simulate --images's default numbers of calibration and held-out images (--poses, --heldout)."""
+
+
+def _refuse_point_options(args: argparse.Namespace) -> None:
+    from ta40_pin.errors import ParameterError
+
+    given = [f"--{name.replace('_', '-')}" for name in ("deflection_mm", "harmonic_mrad", "circle_points")
+             if getattr(args, name)] + (["--measurement pose"] if args.measurement == "pose" else [])
+    if args.images is None and args.camera is not None:
+        raise ParameterError("--camera is for --images (a rendered image set); leave it out with --out")
+    if args.images is not None and args.camera is None:
+        raise ParameterError("--images renders through a camera: pass --camera camera_info.yaml")
+    if args.images is not None and given:
+        raise ParameterError(f"{', '.join(given)}: not simulated with --images (a rigid arm, a board seen "
+                             "by a camera); leave it out or use --out")
+
+
+def run_images(args: argparse.Namespace) -> int:
+    """``simulate --images DIR --camera cam.yaml``."""
+    import numpy as np
+
+    from ..images import parse_target_spec
+    from ..images.render import RenderOptions
+    from ..images.simulated import BOARD_SPEC, write_board_simulation
+    from ..instruments import read_camera_info
+    from ..kinematic_errors import ErrorModel
+    from ..outputs import check_output_dir
+    from ..simulation import simulate_board
+    from ..workflow import load_robot
+
+    out = check_output_dir(args.images, args.force, inputs=(args.urdf, args.camera))
+    intrinsics = read_camera_info(args.camera)
+    target = parse_target_spec(args.board or BOARD_SPEC)
+    robot = load_robot(args.urdf, args.tool_frame)
+    given = (args.poses, args.heldout)
+    n_poses, n_heldout = (default if n is None else n for default, n in zip(IMAGE_POSES, given))
+    focal_px = float(np.sqrt(intrinsics.matrix[0, 0] * intrinsics.matrix[1, 1]))
+    distance_mm = args.distance_mm or focal_px * target.spacing_mm / SQUARE_PX
+    experiment = simulate_board(ErrorModel(robot), target.points_mm(), n_poses, n_heldout, args.seed,
+                                distance_mm=distance_mm, intrinsics=intrinsics)
+    options = RenderOptions(blur_px=args.blur_px, noise=args.image_noise, light=0.2, seed=args.seed)
+    write_board_simulation(out, robot, experiment, target, intrinsics, options, args.force)
+    if args.json:
+        print(json.dumps({"out": str(out), "images": n_poses, "heldout_images": n_heldout,
+                          "target": target.spec, "camera": args.camera, "seed": args.seed,
+                          "robot": {"urdf": robot.source, "tool_frame": robot.tool_frame}}, indent=1))
+        return 0
+    print(f"wrote {out}: {n_poses} images (images.csv), {n_heldout} held-out (heldout_images.csv), "
+          f"target.txt, render.json and truth.json; next: ta40-calib detect {out / 'images.csv'} "
+          f"--target {target.spec} --out DIR")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from ..outputs import check_output_dir
     from ..simulation import CIRCLES_FILE
 
+    _refuse_point_options(args)
+    if args.images is not None:
+        return run_images(args)
+    args.poses, args.heldout = (100 if n is None else n for n in (args.poses, args.heldout))
     out = check_output_dir(args.out, args.force, inputs=(args.urdf,))
     robot, experiment = simulated(args)
     written = write_simulation(out, robot, experiment, args.force)

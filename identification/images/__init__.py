@@ -1,7 +1,8 @@
 """From images to pixels: target specs (:mod:`.targets`), detection (:mod:`.detect`) and a
 renderer that draws targets at known poses, the truth the detector is measured against
 (:mod:`.render`); SIFT matching for image targets (:mod:`.sift`), circles (:mod:`.circle`),
-the ``detect`` command (:mod:`.command`).
+the ``detect`` command (:mod:`.command`), a board on a simulated arm rendered into an image
+set (:mod:`.simulated`, ``simulate --images``).
 
 Names load on first use: the command line imports :mod:`.command` to build its parser
 without numpy or OpenCV.

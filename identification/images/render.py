@@ -24,17 +24,14 @@ import functools
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from ..estimation import Registration
 from ..instruments.camera import MIN_DEPTH_MM, CameraIntrinsics, in_view, project
+from ..simulation import poses_on_arm
 from .targets import CircleTarget, ImageTarget, Target
-
-if TYPE_CHECKING:
-    from ..kinematic_errors import ErrorModel
 
 __all__ = ["RenderOptions", "Rendered", "poses_on_arm", "render_target", "texture", "write_image_set"]
 
@@ -196,17 +193,6 @@ def true_corners(target: Target, intrinsics: CameraIntrinsics, pose: Registratio
     return pixels
 
 
-def poses_on_arm(em: ErrorModel, x: Array, q_rad: Array, camera: Registration,
-                 target_in_tool: Registration) -> list[Registration]:
-    """Camera <- target at each configuration of ``q_rad`` (N, n), for a target fixed on the tool
-    (``target_in_tool``: tool <- target) of the arm ``em`` with errors ``x``, seen by a camera fixed
-    in the cell (``camera``: camera <- base, as :func:`identification.simulation.look_at`)."""
-    tools = em.placements(x, np.atleast_2d(q_rad))
-    return [Registration(camera.rotation @ tool[:3, :3] @ target_in_tool.rotation,
-                         camera.apply(tool[:3, :3] @ target_in_tool.translation_mm + tool[:3, 3]))
-            for tool in tools]
-
-
 def texture(width: int = 400, height: int = 300, seed: int = 0) -> NDArray[np.uint8]:
     """A textured grey image to print as an image target: blurred noise (sigma 3 px) under 40
     discs of random grey, places and radii 5-30 px; the same for the same ``seed``."""
@@ -230,26 +216,37 @@ def write_image_set(out_dir: str | Path, target: Target, intrinsics: CameraIntri
     Written whole (:func:`identification.outputs.atomic_output_dir`)."""
     import json
 
-    import cv2
-
     from ..outputs import atomic_output_dir
+
+    with atomic_output_dir(out_dir, force) as tmp:
+        truth = write_images(tmp, "images.csv", "image", rendered, poses, q)
+        record = {"target": target.spec, "camera": camera_record(intrinsics), "images": truth}
+        (tmp / "render.json").write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
+    return Path(out_dir)
+
+
+def camera_record(intrinsics: CameraIntrinsics) -> dict[str, object]:
+    """render.json's camera: K (row by row), D, the image size."""
+    return {"K": intrinsics.matrix.ravel().tolist(), "D": intrinsics.distortion.tolist(),
+            "width": intrinsics.width, "height": intrinsics.height}
+
+
+def write_images(directory: Path, csv_name: str, prefix: str, rendered: Sequence[Rendered],
+                 poses: Sequence[Registration], q: Array) -> list[dict[str, object]]:
+    """``PREFIX_0001.png``, ... and the table ``csv_name`` (header ``image,q1,...,qn``) into
+    ``directory``; returns render.json's record of each image (its board pose, true corners)."""
+    import cv2
 
     q = np.asarray(q, float).reshape(len(rendered), -1)
     lines = [",".join(["image"] + [f"q{j + 1}" for j in range(q.shape[1])])]
-    truth = []
-    with atomic_output_dir(out_dir, force) as tmp:
-        for i, (image, pose) in enumerate(zip(rendered, poses)):
-            name = f"image_{i + 1:04d}.png"
-            if not cv2.imwrite(str(tmp / name), image.image):
-                raise OSError(f"{tmp / name}: the PNG could not be written")
-            lines.append(",".join([name] + [repr(float(v)) for v in q[i]]))
-            truth.append({"image": name, "rotation": pose.rotation.tolist(),
-                          "translation_mm": pose.translation_mm.tolist(),
-                          "corners_px": [None if np.isnan(p).any() else p.tolist()
-                                         for p in image.corners_px]})
-        (tmp / "images.csv").write_text("\n".join(lines) + "\n", encoding="utf-8")
-        camera = {"K": intrinsics.matrix.ravel().tolist(), "D": intrinsics.distortion.tolist(),
-                  "width": intrinsics.width, "height": intrinsics.height}
-        record = {"target": target.spec, "camera": camera, "images": truth}
-        (tmp / "render.json").write_text(json.dumps(record, indent=1) + "\n", encoding="utf-8")
-    return Path(out_dir)
+    truth: list[dict[str, object]] = []
+    for i, (image, pose) in enumerate(zip(rendered, poses)):
+        name = f"{prefix}_{i + 1:04d}.png"
+        if not cv2.imwrite(str(directory / name), image.image):
+            raise OSError(f"{directory / name}: the PNG could not be written")
+        lines.append(",".join([name] + [repr(float(v)) for v in q[i]]))
+        truth.append({"image": name, "rotation": pose.rotation.tolist(),
+                      "translation_mm": pose.translation_mm.tolist(),
+                      "corners_px": [None if np.isnan(p).any() else p.tolist() for p in image.corners_px]})
+    (directory / csv_name).write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return truth
