@@ -24,14 +24,17 @@ every core (ms per image; the issue's budget is 50 ms per 1920 x 1200 image).
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import cv2
 import numpy as np
 from _common import emit, environment, positive_int
+from numpy.typing import NDArray
 
 from identification.estimation import Registration
 from identification.images import (
@@ -108,13 +111,144 @@ def table(report: dict) -> str:
     return "\n".join(lines)
 
 
+CHAIN_OPTIONS = RenderOptions(blur_px=0.5, noise=2.0, light=0.2)
+"""The chain's images: simulate --images's defaults."""
+CHAIN_CAMERA = CameraIntrinsics(np.array([[1000.0, 0.0, 480.0], [0.0, 1000.0, 300.0], [0.0, 0.0, 1.0]]),
+                                np.array([-0.12, 0.05, 0.0008, -0.0004, 0.0]), 960, 600)
+"""The chain's camera (tests/test_images.py's): 960 x 600 px, a quarter of the pixels of ``CAMERA``."""
+
+
+def detector_errors(sim: Path, detected: Path) -> tuple[NDArray[np.float64], NDArray[np.intp]]:
+    """(M, 2) detected minus true pixels of every corner found in the calibration images, and the
+    image of each (M,): render.json holds the truth."""
+    from identification.data import read_measurements
+
+    truth = json.loads((sim / "render.json").read_text())["images"]
+    data = read_measurements(detected / "pixels.csv", 6)
+    rows = np.array(data.lines) - 2  # the images with corners
+    true = np.array([[[np.nan, np.nan] if c is None else c for c in truth[r]["corners_px"]] for r in rows])
+    found = np.asarray(data.readings, float).reshape(true.shape)
+    seen = np.isfinite(found).all(axis=2) & np.isfinite(true).all(axis=2)
+    return np.asarray(found[seen] - true[seen]), np.nonzero(seen)[0]
+
+
+def coherence(errors: NDArray[np.float64], image: NDArray[np.intp]) -> float:
+    """Var(per-image mean error) / (sigma^2 / corners per image), per coordinate: 1 for independent
+    corner errors, more when an image's corners move together (blur, distortion, a sub-pixel bias)."""
+    means, expected = [], []
+    sigma2 = float(np.mean(errors ** 2))
+    for i in np.unique(image):
+        mine = errors[image == i]
+        means.append(mine.mean(axis=0))
+        expected.append(sigma2 / len(mine))
+    return float(np.mean(np.square(means)) / np.mean(expected))
+
+
+def chain(seed: int, n_images: int, n_heldout: int, workdir: Path) -> dict:
+    """simulate --images (seed), detect, calibrate --target (geometric), then the held-out images."""
+    import contextlib
+    import io
+
+    from identification.calibrated_model import record_model
+    from identification.cli import main as cli
+    from identification.data import read_measurements
+    from identification.images.simulated import BOARD_SPEC, write_board_simulation
+    from identification.kinematic_errors import ErrorModel
+    from identification.record import CalibrationRecord
+    from identification.simulation import simulate_board
+    from ta40_pin import load_ta40
+
+    robot = load_ta40()
+    em, target = ErrorModel(robot), parse_target_spec(BOARD_SPEC)
+    focal_px = CHAIN_CAMERA.matrix[0, 0]
+    where = workdir / f"chain-{seed}"
+    experiment = simulate_board(em, target.points_mm(), n_images, n_heldout, seed,
+                                distance_mm=focal_px * target.spacing_mm / 32.0, intrinsics=CHAIN_CAMERA)
+    start = time.perf_counter()
+    options = replace(CHAIN_OPTIONS, seed=seed)
+    write_board_simulation(where / "sim", robot, experiment, target, CHAIN_CAMERA, options)
+    render_s = time.perf_counter() - start
+    write_camera_info(where / "cam.yaml")
+    start = time.perf_counter()
+    for csv, out in (("images.csv", "det"), ("heldout_images.csv", "heldout")):
+        detect_images(where / "sim" / csv, target, where / out, workers=1)
+    detect_s = time.perf_counter() - start
+    start = time.perf_counter()
+    with contextlib.redirect_stdout(io.StringIO()), contextlib.redirect_stderr(io.StringIO()):
+        code = cli(["calibrate", str(where / "det" / "pixels.csv"), "--camera", str(where / "cam.yaml"),
+                    "--target", str(where / "det" / "target.json"), "--pixel-noise-px", "0.1", "--model",
+                    "geometric", "--out", str(where / "cal")])
+    calibrate_s = time.perf_counter() - start
+    if code != 0:
+        raise RuntimeError(f"calibrate failed on seed {seed}")
+    model = record_model(CalibrationRecord.read(where / "cal"))
+    assert model is not None
+    detector, image = detector_errors(where / "sim", where / "det")
+    detector_px = float(np.sqrt(np.mean(detector ** 2)))  # per coordinate
+    heldout = read_measurements(where / "heldout" / "pixels.csv", 6)
+    truth = json.loads((where / "sim" / "truth.json").read_text())
+    rows = np.array(heldout.lines) - 2  # the held-out images detected
+    true_mm = np.array(truth["heldout_true_targets_mm"])[rows]
+    error_mm = np.linalg.norm(model.target_positions_mm(heldout.q_rad) - true_mm, axis=2)
+    std_mm = model.target_std_mm(heldout.q_rad)
+    predicted_px, _ = model.target_pixel_jacobians(heldout.q_rad, CHAIN_CAMERA)
+    measured_px = np.asarray(heldout.readings, float).reshape(len(heldout), -1, 2)
+    reading = np.linalg.norm(predicted_px - measured_px, axis=2)
+    seen = np.isfinite(reading)
+    stated_mm = float(np.sqrt(np.mean(std_mm ** 2)))
+    cramer_rao_mm = stated_mm * detector_px / model.sigma  # the stated covariance at the detector's noise
+    model_px2 = np.trace(model.target_pixel_covariance_px2(heldout.q_rad, CHAIN_CAMERA), axis1=2, axis2=3)
+    expected_px = np.sqrt(np.mean(model_px2[seen]) + 2 * model.sigma ** 2)  # what validate measures
+    return {"seed": seed, "images": n_images, "images_used": int(np.isfinite(
+                read_measurements(where / "det" / "pixels.csv", 6).readings).any(axis=1).sum()),
+            "heldout_images_used": len(heldout),
+            "detector_rms_px": detector_px, "detector_mean_px": detector.mean(axis=0).tolist(),
+            "detector_coherence": coherence(detector, image),
+            "fit_sigma_px": model.sigma,
+            "heldout_reprojection_rms_px": float(np.sqrt(np.mean(reading[seen] ** 2))),
+            "heldout_reprojection_expected_px": float(expected_px),
+            "tool_error_rms_mm": float(np.sqrt(np.mean(error_mm ** 2))), "tool_stated_mm": stated_mm,
+            "tool_cramer_rao_mm": cramer_rao_mm,
+            "seconds": {"render": render_s, "detect": detect_s, "calibrate": calibrate_s}}
+
+
+def write_camera_info(path: Path) -> None:
+    import yaml
+
+    camera = CHAIN_CAMERA
+    path.write_text(yaml.safe_dump({"image_width": camera.width, "image_height": camera.height,
+                                    "camera_matrix": {"data": camera.matrix.ravel().tolist()},
+                                    "distortion_model": "plumb_bob",
+                                    "distortion_coefficients": {"data": camera.distortion.tolist()}}))
+
+
+def chain_table(rows: list[dict]) -> str:
+    head = "the chain, images -> pixels -> calibration (a 7x5 board on a simulated TA-40; held-out images):"
+    columns = [("seed", "seed", "d"), ("images", "images_used", "d"), ("det px", "detector_rms_px", ".3f"),
+               ("fit px", "fit_sigma_px", ".3f"), ("reproj px", "heldout_reprojection_rms_px", ".3f"),
+               ("expected", "heldout_reprojection_expected_px", ".3f"),
+               ("tool mm", "tool_error_rms_mm", ".4f"), ("stated", "tool_stated_mm", ".4f"),
+               ("CR mm", "tool_cramer_rao_mm", ".4f")]
+    lines = [head, " ".join(f"{name:>9}" for name, _, _ in columns) + f" {'tool/CR':>9}"]
+    for r in rows:
+        cells = [f"{r[key]:>9{form}}" for _, key, form in columns]
+        lines.append(" ".join(cells) + f" {r['tool_error_rms_mm'] / r['tool_cramer_rao_mm']:>9.2f}")
+    ratio = np.mean([(r["tool_error_rms_mm"] / r["tool_cramer_rao_mm"]) ** 2 for r in rows])
+    lines.append(f"mean (tool error / Cramer-Rao)^2 over the seeds: {ratio:.2f} (about 1 when the detector's "
+                 "noise is white and the stated accuracy holds)")
+    return "\n".join(lines)
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=positive_int, default=8)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--chain-seeds", type=int, default=3,
+                        help="seeds of the chain images -> pixels -> calibration (0: none; default 3)")
+    parser.add_argument("--chain-images", type=positive_int, default=30)
     parser.add_argument("--json-out", type=Path)
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as workdir:
+        chains = [chain(seed, args.chain_images, 20, Path(workdir)) for seed in range(args.chain_seeds)]
         poster = Path(workdir) / "poster.png"
         cv2.imwrite(str(poster), texture(400, 300, args.seed))
         targets = [parse_target_spec(SPEC), parse_target_spec(f"image:{poster},width_mm=240"),
@@ -126,9 +260,9 @@ def main() -> None:
                           "image": "image:poster.png,width_mm=240 (texture(400, 300, seed))"},
               "camera": {"width": CAMERA.width, "height": CAMERA.height, "K": CAMERA.matrix.ravel().tolist(),
                          "D": CAMERA.distortion.tolist()},
-              "kinds": kinds, "cores": os.cpu_count(), "load_average": os.getloadavg()[0],
+              "kinds": kinds, "chain": chains, "cores": os.cpu_count(), "load_average": os.getloadavg()[0],
               "environment": environment(opencv=cv2.__version__)}
-    emit(report, table(report), args.json_out)
+    emit(report, table(report) + ("\n\n" + chain_table(chains) if chains else ""), args.json_out)
 
 
 if __name__ == "__main__":

@@ -62,6 +62,10 @@ class PixelAccuracy:
     """Target readings the camera would see at the workspace poses."""
     n_workspace: int
     n_parameters: int
+    """The rows of the covariance drawn from: the arm's identified parameters and every target's
+    offset (3 each; a board's follow from its pose, 6 parameters)."""
+    n_arm_parameters: int = 0
+    """The arm's identified parameters among them."""
 
 
 def predict_pixel_accuracy(model: CalibratedModel, camera: CameraIntrinsics, q_rad: Array,
@@ -84,7 +88,8 @@ def predict_pixel_accuracy(model: CalibratedModel, camera: CameraIntrinsics, q_r
         rms_bound95_px=float(np.percentile(np.sqrt(np.einsum("kp,pq,kq->k", delta, moment, delta)), 95)),
         heldout_measured_rms_px=float(np.sqrt(per_reading.mean() + 2 * sigma**2)),
         measured_p95_px=float(np.percentile(np.linalg.norm(errors + scatter, axis=2), 95)),
-        sigma_px=sigma, n_readings=len(jac), n_workspace=len(q_rad), n_parameters=len(covariance))
+        sigma_px=sigma, n_readings=len(jac), n_workspace=len(q_rad), n_parameters=len(covariance),
+        n_arm_parameters=len(model.identified))
 
 
 def record_pixel_prediction(record: CalibrationRecord, camera: CameraIntrinsics,

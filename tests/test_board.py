@@ -9,7 +9,8 @@ the corners directly with 0.1 px noise; one test renders the images and detects 
 
 Measured (seed 0, 60 poses): fit 0.10 px RMS per coordinate; board pose error within its stated
 std (below 3 sigma on every parameter); held-out board corners, against the true arm's, within
-their stated std.
+3 times their stated std (0.20 mm against 0.075 mm: a draw in the tail, mostly along the line of
+sight); over 24 arms the stated figure holds (mean (RMS / stated)^2 0.98, normalised error 1.05).
 """
 
 from __future__ import annotations
@@ -208,9 +209,51 @@ def test_held_out_board_corners_are_within_the_stated_accuracy_of_the_true_arm(e
     error = np.linalg.norm(predicted - truth.corners_in_camera_mm(em, heldout_q), axis=2)
     std = model.target_std_mm(heldout_q)
     rms, stated = float(np.sqrt(np.mean(error ** 2))), float(np.sqrt(np.mean(std ** 2)))
-    # the error is mostly along the camera's line of sight (the weak depth axis), nearly one
-    # direction: 3 sigma in RMS; over 12 noise draws mean (rms / stated)^2 was 1.46, here 0.20 / 0.075 mm
+    # the error is mostly along the camera's line of sight (the weak depth axis: 78% of the stated
+    # variance), nearly one direction, so one draw's (rms / stated)^2 spreads like chi^2 with 1.6
+    # degrees of freedom: this draw's 0.20 / 0.075 mm (7.1) is one in 300; over many draws the
+    # stated figure holds (test_the_stated_accuracy_of_a_board_holds_over_many_arms)
     assert rms < 3.0 * stated and rms < 0.5, (rms, stated)  # mm
+
+
+def heldout_check(em: ErrorModel, points_mm: np.ndarray, seed: int) -> tuple[float, float]:
+    """One arm (``Truth(seed)``), 60 calibration and 40 held-out poses at 0.1 px: the held-out
+    board corners' (RMS error / stated RMS)^2 against the true arm's, and their normalised
+    estimation error squared per degree of freedom, e^T (J C J^T)^+ e / r: the corner errors e
+    whitened by their stated covariance, r = the identified parameters + the board's pose."""
+    from identification.calibrated_model import CalibratedModel
+    from identification.estimation import fit_data
+
+    truth = Truth(em, points_mm, seed=seed)
+    q, heldout_q = truth.configurations(60), truth.configurations(40)
+    result, _ = fit_data(em, camera_file(q, truth.pixels(em, q), "pixels"),
+                         BoardMeasurement(CAMERA, points_mm, NOISE_PX))
+    model = CalibratedModel.from_result(result)
+    error = (model.target_positions_mm(heldout_q) - truth.corners_in_camera_mm(em, heldout_q)).ravel()
+    ratio = float(error @ error / np.sum(model.target_std_mm(heldout_q) ** 2))
+    _, arm, inst = model._target_jacobians(heldout_q, None)
+    jac = np.concatenate([arm, inst], axis=2).reshape(len(error), -1)
+    values, vectors = np.linalg.eigh(model.determined_target_covariance())
+    u, s, _ = np.linalg.svd(jac @ (vectors * np.sqrt(np.clip(values, 0.0, None))), full_matrices=False)
+    r = len(model.identified) + 6
+    whitened = (u[:, :r].T @ error) / s[:r]
+    return ratio, float(whitened @ whitened / r)
+
+
+def test_the_stated_accuracy_of_a_board_holds_over_many_arms(em, points_mm):
+    """24 arms (seeds 1-24; new errors, camera noise and poses each): held-out board corners
+    against the true arm's. Both statistics are 1 on average when the stated covariance is
+    right. The mean (RMS / stated)^2 is in [0.5, 1.7] (by the chi^2 mixture of each arm's
+    stated covariance, 75-82% of it along the line of sight, a right one falls outside with
+    probability 0.7%); measured 0.98. The normalised error squared per degree of freedom (30 per
+    arm, 720 in all) is in [0.85, 1.17] (chi^2 with 720 degrees of freedom: outside with
+    probability 0.25%); measured 1.05.
+    Measured on more draws: 150 noise draws of seed 0's arm, mean (RMS / stated)^2 1.05 +- 0.08
+    and normalised error 1.03 +- 0.03 (100 draws); 100 arms, 1.13 +- 0.12."""
+    checks = np.array([heldout_check(em, points_mm, seed) for seed in range(1, 25)])
+    ratio, nees = checks.mean(axis=0)
+    assert 0.5 < ratio < 1.7, checks[:, 0]
+    assert 0.85 < nees < 1.17, checks[:, 1]
 
 
 def test_validate_accuracy_report_and_predict_work_on_a_board_calibration(em, cell, calibrated, tmp_path,
@@ -225,7 +268,13 @@ def test_validate_accuracy_report_and_predict_work_on_a_board_calibration(em, ce
     assert "board point pixels" in line and after < 1.3 * np.sqrt(2) * NOISE_PX, line
     # the offsets' covariance has rank 6 (the board pose): accuracy draws from it all the same
     assert main(["accuracy", "--calibration", str(calibrated), "--camera", camera]) == 0
-    assert "expected held-out measured reprojection error" in capsys.readouterr().out
+    printed = capsys.readouterr().out  # the unknowns: not "96 identified parameters and offsets"
+    assert "expected held-out measured reprojection error" in printed
+    assert "24 identified arm parameters and the board's pose on the tool (6 parameters; its 24" in printed
+    assert main(["accuracy", "--calibration", str(calibrated), "--camera", camera, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert (summary["n_parameters"], summary["n_arm_parameters"]) == (30, 24)
+    assert summary["instrument_parameters"][0] == "board.trans_x"
     assert main(["report", str(calibrated)]) == 0
     assert "board.trans_x" in (calibrated / "report" / "report.html").read_text()
     np.savetxt(tmp_path / "q.csv", heldout_q[:5], delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="")

@@ -22,6 +22,7 @@ if TYPE_CHECKING:
     import numpy as np
     from numpy.typing import NDArray
 
+    from ..camera_accuracy import PixelAccuracy
     from ..record import CalibrationRecord
 
     Array = NDArray[np.float64]
@@ -118,8 +119,12 @@ def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, worksp
     what = (f"{args.calibration}: the identified covariance of the parameters and the target offsets "
             f"({record.n_poses} poses, sigma {prediction.sigma_px:.4g} px per pixel coordinate), camera "
             f"{args.camera}")
+    instrument = [e.name for e in record.instrument]
     if args.json:
-        print(json.dumps({"source": what, "unit": "px", "n_parameters": prediction.n_parameters,
+        print(json.dumps({"source": what, "unit": "px",
+                          "n_parameters": prediction.n_arm_parameters + len(instrument),
+                          "n_arm_parameters": prediction.n_arm_parameters,
+                          "instrument_parameters": instrument,
                           "workspace": where, "model_error_rms_px": prediction.model_error_rms_px,
                           "model_error_p95_px": prediction.model_error_p95_px,
                           "heldout_rms_bound95_px": prediction.rms_bound95_px,
@@ -128,8 +133,8 @@ def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, worksp
                           "workspace_poses": prediction.n_workspace, "readings": prediction.n_readings},
                          indent=1))
         return 0
-    print(f"predicted accuracy from {what}; {prediction.n_parameters} identified parameters and offsets; "
-          f"over the {prediction.n_readings} target readings the camera sees at {where} (Cramer-Rao):")
+    print(f"predicted accuracy from {what}; {_estimated(prediction, instrument)}; over the "
+          f"{prediction.n_readings} target readings the camera sees at {where} (Cramer-Rao):")
     print(f"  model error against the true arm's pixels: RMS {prediction.model_error_rms_px:.4g} px, 95th "
           f"percentile {prediction.model_error_p95_px:.4g} px; one calibration's RMS below "
           f"{prediction.rms_bound95_px:.4g} px with 95% probability")
@@ -137,6 +142,16 @@ def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, worksp
           f"scatter): RMS {prediction.heldout_measured_rms_px:.4g} px, 95th percentile "
           f"{prediction.measured_p95_px:.4g} px")
     return 0
+
+
+def _estimated(prediction: PixelAccuracy, instrument: list[str]) -> str:
+    """What a camera calibration estimated: the arm's parameters and the board's pose, or the
+    targets' offsets (a board's 6 parameters, not its points' 3 K offsets, are the unknowns)."""
+    arm = f"{prediction.n_arm_parameters} identified arm parameters"
+    if any(name.startswith("board.") for name in instrument):
+        points = (prediction.n_parameters - prediction.n_arm_parameters) // 3
+        return f"{arm} and the board's pose on the tool (6 parameters; its {points} points follow from it)"
+    return f"{arm} and {len(instrument)} instrument parameters (the targets' offsets, 3 each)"
 
 
 def register(sub: argparse._SubParsersAction) -> None:
