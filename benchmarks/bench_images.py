@@ -1,6 +1,7 @@
 """Benchmark: target detection in images against rendered truth, accuracy and speed.
 
-    python benchmarks/bench_images.py [--images 8] [--seed 0] [--json-out PATH]
+    python benchmarks/bench_images.py [--images 8] [--seed 0] [--chain-seeds 3] [--chain-images 30]
+                                      [--json-out PATH]
 
 Per target kind: a ChArUco board of 7x5 squares of 30 mm (markers 22 mm, DICT_5X5_100), and an
 image target (``identification.images.render.texture``, 400 x 300 px printed 240 mm wide; its
@@ -19,6 +20,18 @@ point found, px; the share of the points in view that were found) and the detect
 per image: ``detect_charuco`` on a decoded image in this process, and ``detect_images``
 (IMAGES.csv -> pixels.csv and target.json, PNG decoding included) with 1 worker and with
 every core (ms per image; the issue's budget is 50 ms per 1920 x 1200 image).
+
+Then **the chain**, images -> pixels -> calibration, once per seed of ``--chain-seeds``: ``simulate
+--images``'s experiment (a 7x5 board 80 mm out on a simulated TA-40's flange, random errors, a
+camera 960 x 600 px, f = 1000 px, k1 = -0.12, where a square is 32 px wide; blur 0.5 px, noise 2
+grey levels, 20% uneven light), ``--chain-images`` calibration and 20 held-out images rendered,
+``detect``, ``calibrate --target --model geometric``. Per seed: the detector's error against the
+rendered truth (RMS per coordinate, px; its coherence: the variance of an image's mean corner
+error over sigma^2 / K, 1 for independent corners), the fit's sigma, the held-out reprojection
+RMS against the detected held-out pixels and what ``accuracy`` expects of it, the held-out board
+points against the true arm's (RMS mm), the stated RMS and the Cramer-Rao level at the
+detector's noise (the stated covariance scaled by (detector px / fit sigma)^2); and the mean
+(error / Cramer-Rao)^2 over the seeds, about 1 when the detector's noise is white.
 """
 
 from __future__ import annotations
@@ -242,7 +255,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--images", type=positive_int, default=8)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--chain-seeds", type=int, default=3,
+    parser.add_argument("--chain-seeds", type=lambda text: max(0, int(text)), default=3,
                         help="seeds of the chain images -> pixels -> calibration (0: none; default 3)")
     parser.add_argument("--chain-images", type=positive_int, default=30)
     parser.add_argument("--json-out", type=Path)
