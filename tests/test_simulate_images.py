@@ -93,9 +93,12 @@ def test_simulate_images_refuses_to_replace_without_force_and_never_an_input(cha
     (["--out", "D", "--camera", "C"], "--camera is for --images"),
     (["--images", "D", "--camera", "C", "--circle-points", "5"],
      "--circle-points: not simulated with --images"),
+    (["--images", "D", "--camera", "CAM", "--board", "circle:diameter_mm=50"],
+     "1 point(s); a board's pose on the tool needs a ChArUco board or an image target"),
 ])
 def test_simulate_refuses_options_of_the_other_kind_of_output(argv, message, tmp_path, capsys):
-    argv = [a if a not in ("D", "C") else str(tmp_path / a) for a in argv]
+    write_camera_info(tmp_path / "CAM", CAMERA)
+    argv = [a if a not in ("D", "C", "CAM") else str(tmp_path / a) for a in argv]
     assert main(["simulate", *argv]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "D").exists()

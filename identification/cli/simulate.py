@@ -112,6 +112,8 @@ def run_images(args: argparse.Namespace) -> int:
     """``simulate --images DIR --camera cam.yaml``."""
     import numpy as np
 
+    from ta40_pin.errors import ParameterError
+
     from ..images import parse_target_spec
     from ..images.render import RenderOptions
     from ..images.simulated import BOARD_SPEC, write_board_simulation
@@ -124,6 +126,9 @@ def run_images(args: argparse.Namespace) -> int:
     out = check_output_dir(args.images, args.force, inputs=(args.urdf, args.camera))
     intrinsics = read_camera_info(args.camera)
     target = parse_target_spec(args.board or BOARD_SPEC)
+    if len(target.ids) < 4:
+        raise ParameterError(f"--board {target.spec}: {len(target.ids)} point(s); a board's pose on the tool "
+                             "needs a ChArUco board or an image target (a grid of points)")
     robot = load_robot(args.urdf, args.tool_frame)
     given = (args.poses, args.heldout)
     n_poses, n_heldout = (default if n is None else n for default, n in zip(IMAGE_POSES, given))
