@@ -317,3 +317,22 @@ def test_the_kernel_summed_joint_by_joint_equals_the_broadcast_sum_to_the_bit(n_
     diff = (a[:, None, :] - b[None, :, :]) / scales
     d = np.sqrt(5.0 * np.sum(diff * diff, axis=2))
     assert np.array_equal(matern52(a, b, scales, 0.3), 0.3**2 * (1.0 + d + d * d / 3.0) * np.exp(-d))
+
+
+@pytest.mark.parametrize("n_joints", [2, 6, 7, 8, 9])
+def test_the_likelihood_gradient_joint_by_joint_is_scikit_learns_to_the_bit(n_joints):
+    """The kernel gradient of the marginal-likelihood search, computed joint by joint
+    (issue 22: a seventh of the time), is scikit-learn's (N, N, d) broadcast formula
+    exactly (one joint keeps scikit-learn's isotropic code), so every hyperparameter and
+    cross-validation figure is unchanged."""
+    from identification.terms.residual_gp import _kernel_with_gradient
+
+    rng = np.random.default_rng(n_joints)
+    x = rng.uniform(-2, 2, (90, n_joints))
+    theta = np.log(np.concatenate([[0.7], rng.uniform(0.05, 3.0, n_joints), [0.01]]))
+    scales = np.exp(theta[1:1 + n_joints])
+    dd = (x[:, None, :] - x[None, :, :]) ** 2 / scales**2
+    tmp = np.sqrt(5 * dd.sum(-1))[..., None]
+    gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
+    _, found = _kernel_with_gradient(theta, x, None)
+    assert np.array_equal(found[:, :, 1:1 + n_joints], gradient * np.exp(theta[0]))

@@ -69,11 +69,25 @@ def matern52(a_rad: Array, b_rad: Array, length_scales_rad: Array, signal_std_mm
         squared = np.sum(diff * diff, axis=2)
     else:
         squared = np.zeros((len(a_rad), len(b_rad)))
+        step = np.empty_like(squared)
         for k in range(a_rad.shape[1]):
-            step = (a_rad[:, k, None] - b_rad[None, :, k]) / length_scales_rad[k]
-            squared += step * step
-    d = np.sqrt(5.0 * squared)
-    return np.asarray(signal_std_mm**2 * (1.0 + d + d * d / 3.0) * np.exp(-d))
+            np.subtract(a_rad[:, k, None], b_rad[None, :, k], out=step)
+            step /= length_scales_rad[k]
+            squared += np.multiply(step, step, out=step)
+    return _matern52_of_squared(squared, signal_std_mm)
+
+
+def _matern52_of_squared(squared: Array, signal_std_mm: float) -> Array:
+    """s^2 (1 + d + d^2 / 3) exp(-d), d = sqrt(5 squared), operation for operation (so to the
+    bit), in place: three (len(a), len(b)) arrays instead of seven (issue 22)."""
+    d = np.sqrt(np.multiply(squared, 5.0, out=squared), out=squared)
+    out = d + 1.0
+    quadratic = np.multiply(d, d)
+    quadratic /= 3.0
+    out += quadratic
+    out *= signal_std_mm**2
+    out *= np.exp(np.negative(d, out=d), out=d)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -214,6 +228,46 @@ def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> 
     k = dists * np.sqrt(5)
     k = squareform((1.0 + k + k**2 / 3.0) * np.exp(-k))
     np.fill_diagonal(k, 1)
+    gradient = np.empty((n, n, len(theta)))
+    np.multiply(constant, k, out=gradient[:, :, 0])
+    if 1 < d < 8:
+        _anisotropic_gradient(x, length_scale, constant, gradient[:, :, 1:1 + d])
+    else:
+        _broadcast_gradient(x, length_scale, dists, constant, gradient)
+    noise = np.exp(theta[-1]) if fixed_noise is None else fixed_noise
+    white = noise * np.eye(n)
+    if fixed_noise is None:
+        gradient[:, :, -1] = white
+    return gradient[:, :, 0] + white, gradient
+
+
+def _anisotropic_gradient(x: Array, length_scale: Array, constant: float, out: Array) -> None:
+    """Write C dk/dlog(l_i) (N, N, d) into ``out``: scikit-learn's 5/3 dd (tmp + 1)
+    exp(-tmp), element by element the same operations, joint by joint (N, N) arrays: a
+    seventh of the time of the (N, N, d) broadcasts, whose inner loops are d long. The
+    sum of dd over the d < 8 joints is in order, as numpy's is (tested to the bit)."""
+    n, d = x.shape
+    scale2 = length_scale**2
+    dd = np.empty((d, n, n))
+    squared = np.zeros((n, n))
+    for i in range(d):
+        np.subtract(x[:, i, None], x[None, :, i], out=dd[i])
+        np.square(dd[i], out=dd[i])
+        dd[i] /= scale2[i]
+        squared += dd[i]
+    tmp = np.sqrt(5 * squared)
+    plus_one, decay = tmp + 1, np.exp(-tmp)
+    for i in range(d):
+        out[:, :, i] = 5.0 / 3.0 * dd[i] * plus_one * decay * constant
+
+
+def _broadcast_gradient(x: Array, length_scale: Array, dists: Array, constant: float,
+                        gradient: Array) -> None:
+    """:func:`_anisotropic_gradient` as scikit-learn writes it, for 1 joint (its isotropic
+    kernel) or 8 and more (numpy's pairwise sum over the joints)."""
+    from scipy.spatial.distance import squareform
+
+    d = x.shape[1]
     if d > 1:
         dd = (x[:, np.newaxis, :] - x[np.newaxis, :, :]) ** 2 / (length_scale**2)
     else:
@@ -222,16 +276,8 @@ def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> 
     k_gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
     if d == 1:
         k_gradient = k_gradient[:, :].sum(-1)[:, :, np.newaxis]
-    # the product and sum rules, element by element as scikit-learn's full arrays, written
-    # into one gradient array instead of stacked copies
-    gradient = np.empty((n, n, len(theta)))
-    np.multiply(constant, k, out=gradient[:, :, 0])
+    # the product rule, element by element as scikit-learn's full arrays
     np.multiply(k_gradient, constant, out=gradient[:, :, 1:1 + k_gradient.shape[2]])
-    noise = np.exp(theta[-1]) if fixed_noise is None else fixed_noise
-    white = noise * np.eye(n)
-    if fixed_noise is None:
-        gradient[:, :, -1] = white
-    return gradient[:, :, 0] + white, gradient
 
 
 def _negative_log_likelihood(theta: Array, x: Array, y: Array, fixed_noise: float | None
