@@ -1,6 +1,7 @@
 """Benchmark: ``calibrate``, ``report`` and ``view`` end to end on a very large data set.
 
     python benchmarks/bench_scale.py [--poses 200000] [--seed 0] [--keep] [--json-out PATH]
+    python benchmarks/bench_scale.py --sizes 1000 10000 100000 1000000 [--json-out PATH]
 
 ``ta40-calib simulate --poses N --heldout 10`` makes a TA-40 file of N poses (0.05 mm
 noise); then, each as its own process, timed from start to exit:
@@ -19,6 +20,14 @@ The table states the targets of issue 9 and whether they are met:
   written once (the report's copy is a hard link to it, not a second file);
 * report.json without per-pose data (they are in ``poses.csv``).
 
+With ``--sizes``, the same three commands at each size (a new simulation each), then for
+each command the log-log slope of wall time, CPU time and peak memory against N, between
+consecutive sizes and fitted over all of them (1 is linear; peak memory includes the
+interpreter's fixed ~100 MB, so its slope is below 1 at small N), with the targets of
+issue 22: ``calibrate`` of 100,000 poses under 5 s and 1 GB, of 1,000,000 within 4 GB, and
+no command whose time grows faster than linearly (slope between the two largest sizes at
+most :data:`LINEAR_SLOPE`).
+
 Wall times depend on the machine's load (other processes share the cores); CPU times
 less so. Files go under a new temporary directory, removed at the end unless ``--keep``.
 """
@@ -35,6 +44,7 @@ import tempfile
 import time
 from pathlib import Path
 
+import numpy as np
 from _common import emit, environment, positive_int
 
 TARGETS = {
@@ -46,6 +56,13 @@ TARGETS = {
     "view_peak_mb": 1000.0,
     "scene_max_poses": 2000,
 }
+
+ISSUE22 = {"calibrate_100k_s": 5.0, "calibrate_100k_peak_mb": 1000.0, "calibrate_1m_peak_mb": 4000.0}
+LINEAR_SLOPE = 1.15
+"""The largest log-log slope of time against N still called linear (timing noise: a
+process that shares its cores varies by 10% from run to run)."""
+STEPS = ("calibrate", "report", "view")
+METRICS = ("wall_s", "cpu_s", "peak_rss_mb")
 
 
 def run_measured(cmd: list[str], cwd: Path) -> dict:
@@ -148,6 +165,89 @@ def format_table(report: dict) -> str:
     return "\n".join(lines)
 
 
+def loglog_slopes(n: list[int], values: list[float]) -> dict:
+    """d log(value) / d log(N): between consecutive sizes, and fitted over all of them."""
+    x, y = np.log(n), np.log(np.maximum(values, 1e-9))
+    return {"between": [float((y[k + 1] - y[k]) / (x[k + 1] - x[k])) for k in range(len(x) - 1)],
+            "fitted": float(np.polyfit(x, y, 1)[0]) if len(x) >= 2 else float("nan")}
+
+
+def scaling(cli: str, sizes: list[int], seed: int, tmp: Path, keep: bool) -> dict:
+    """:func:`bench` at each size (its own directory, removed after unless ``keep``) and the
+    slopes of every command's time and memory against N."""
+    results = []
+    for n in sizes:
+        where = tmp / f"n{n}"
+        where.mkdir()
+        results.append(bench(cli, n, seed, where))
+        if not keep:
+            shutil.rmtree(where, ignore_errors=True)
+    slopes = {step: {metric: loglog_slopes(sizes, [r["runs"][step][metric] for r in results])
+                     for metric in METRICS} for step in STEPS}
+    return {"sizes": sizes, "results": results, "slopes": slopes}
+
+
+def scaling_verdicts(report: dict) -> dict[str, bool]:
+    """Issue 22's targets, for the sizes that were run."""
+    by_n = {r["poses"]: r["runs"]["calibrate"] for r in report["results"]}
+    out = {}
+    if 100_000 in by_n:
+        run = by_n[100_000]
+        out["calibrate 100,000 poses under 5 s"] = run["wall_s"] < ISSUE22["calibrate_100k_s"]
+        out["calibrate 100,000 poses under 1 GB"] = run["peak_rss_mb"] < ISSUE22["calibrate_100k_peak_mb"]
+    if 1_000_000 in by_n:
+        run = by_n[1_000_000]
+        out["calibrate 1,000,000 poses within 4 GB"] = run["peak_rss_mb"] < ISSUE22["calibrate_1m_peak_mb"]
+    for step, by_metric in report["slopes"].items():
+        for metric in ("wall_s", "cpu_s"):
+            between = by_metric[metric]["between"]
+            if between:
+                out[f"{step} {metric[:-2]} time at most linear in N (two largest sizes)"] = (
+                    between[-1] <= LINEAR_SLOPE)
+    return out
+
+
+def format_scaling(report: dict) -> str:
+    s = report["result"]
+    lines = [f"ta40-calib on simulated TA-40 poses (seed {report['seed']}), one process per command and size",
+             f"{'command':<10} {'poses':>9} {'wall s':>8} {'CPU s':>8} {'peak MB':>8}"]
+    for step in STEPS:
+        for r in s["results"]:
+            run = r["runs"][step]
+            lines.append(f"{step:<10} {r['poses']:>9} {run['wall_s']:8.2f} {run['cpu_s']:8.2f} "
+                         f"{run['peak_rss_mb']:8.0f}")
+    lines += ["", "log-log slope against N (between consecutive sizes; fitted over all):"]
+    for step, by_metric in s["slopes"].items():
+        for metric, slope in by_metric.items():
+            between = ", ".join(f"{b:.2f}" for b in slope["between"])
+            lines.append(f"  {step:<10} {metric:<12} {between}; fitted {slope['fitted']:.2f}")
+    lines += ["", "targets (issue 22):"]
+    lines += [f"  {'met   ' if ok else 'MISSED'} {what}" for what, ok in report["verdicts"].items()]
+    return "\n".join(lines)
+
+
+def main_scaling(args: argparse.Namespace) -> int:
+    load_at_start = os.getloadavg()[0]
+    tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-scale-"))
+    try:
+        result = scaling(args.cli, sorted(args.sizes), args.seed, tmp, args.keep)
+    finally:
+        if not args.keep:
+            shutil.rmtree(tmp, ignore_errors=True)
+    report = {
+        "benchmark": "scale-slopes",
+        "environment": environment(cpus=str(os.cpu_count()),
+                                   load_average_1min_at_start=f"{load_at_start:.2f}"),
+        "seed": args.seed,
+        "targets": {**ISSUE22, "linear_slope": LINEAR_SLOPE},
+        "result": result,
+        "verdicts": scaling_verdicts(result),
+        "temporary_directory": str(tmp) if args.keep else None,
+    }
+    emit(report, format_scaling(report), args.json_out)
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--poses", type=positive_int, default=200_000, help="poses (default 200000)")
@@ -156,9 +256,13 @@ def main(argv: list[str] | None = None) -> int:
                         help="the ta40-calib executable (default: next to this Python)")
     parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
     parser.add_argument("--json-out", type=Path, metavar="PATH", help="also write the JSON object to PATH")
+    parser.add_argument("--sizes", type=positive_int, nargs="+", metavar="N",
+                        help="run at each of these sizes and print the slopes against N (issue 22)")
     args = parser.parse_args(argv)
     if not Path(args.cli).exists():
         parser.error(f"{args.cli} not found: pass the ta40-calib executable with --cli")
+    if args.sizes:
+        return main_scaling(args)
     load_at_start = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-scale-"))
     try:
