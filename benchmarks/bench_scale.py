@@ -42,6 +42,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -226,25 +227,29 @@ def format_scaling(report: dict) -> str:
     return "\n".join(lines)
 
 
-def main_scaling(args: argparse.Namespace) -> int:
+def run_and_emit(args: argparse.Namespace, name: str, work: Callable[[Path], dict],
+                 judge: Callable[[dict], dict[str, bool]], targets: dict,
+                 table: Callable[[dict], str]) -> int:
+    """``work`` in a new temporary directory (removed unless ``--keep``), then the report
+    ``name`` with the environment, ``targets`` and ``judge``'s verdicts, as a table and JSON."""
     load_at_start = os.getloadavg()[0]
     tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-scale-"))
     try:
-        result = scaling(args.cli, sorted(args.sizes), args.seed, tmp, args.keep)
+        result = work(tmp)
     finally:
         if not args.keep:
             shutil.rmtree(tmp, ignore_errors=True)
     report = {
-        "benchmark": "scale-slopes",
+        "benchmark": name,
         "environment": environment(cpus=str(os.cpu_count()),
                                    load_average_1min_at_start=f"{load_at_start:.2f}"),
         "seed": args.seed,
-        "targets": {**ISSUE22, "linear_slope": LINEAR_SLOPE},
+        "targets": targets,
         "result": result,
-        "verdicts": scaling_verdicts(result),
+        "verdicts": judge(result),
         "temporary_directory": str(tmp) if args.keep else None,
     }
-    emit(report, format_scaling(report), args.json_out)
+    emit(report, table(report), args.json_out)
     return 0
 
 
@@ -262,25 +267,11 @@ def main(argv: list[str] | None = None) -> int:
     if not Path(args.cli).exists():
         parser.error(f"{args.cli} not found: pass the ta40-calib executable with --cli")
     if args.sizes:
-        return main_scaling(args)
-    load_at_start = os.getloadavg()[0]
-    tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-scale-"))
-    try:
-        result = bench(args.cli, args.poses, args.seed, tmp)
-    finally:
-        if not args.keep:
-            shutil.rmtree(tmp, ignore_errors=True)
-    report = {
-        "benchmark": "scale",
-        "environment": environment(cpus=str(os.cpu_count()),
-                                   load_average_1min_at_start=f"{load_at_start:.2f}"),
-        "targets": TARGETS,
-        "result": result,
-        "verdicts": verdicts(result),
-        "temporary_directory": str(tmp) if args.keep else None,
-    }
-    emit(report, format_table(report), args.json_out)
-    return 0
+        return run_and_emit(args, "scale-slopes",
+                            lambda tmp: scaling(args.cli, sorted(args.sizes), args.seed, tmp, args.keep),
+                            scaling_verdicts, {**ISSUE22, "linear_slope": LINEAR_SLOPE}, format_scaling)
+    return run_and_emit(args, "scale", lambda tmp: bench(args.cli, args.poses, args.seed, tmp),
+                        verdicts, TARGETS, format_table)
 
 
 if __name__ == "__main__":

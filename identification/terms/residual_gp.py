@@ -257,8 +257,12 @@ def _anisotropic_gradient(x: Array, length_scale: Array, constant: float, out: A
         squared += dd[i]
     tmp = np.sqrt(5 * squared)
     plus_one, decay = tmp + 1, np.exp(-tmp)
-    for i in range(d):
-        out[:, :, i] = 5.0 / 3.0 * dd[i] * plus_one * decay * constant
+    for step in dd:  # ((5/3 dd) (tmp + 1)) exp(-tmp) C, in place
+        step *= 5.0 / 3.0
+        step *= plus_one
+        step *= decay
+        step *= constant
+    out[...] = dd.transpose(1, 2, 0)
 
 
 def _broadcast_gradient(x: Array, length_scale: Array, dists: Array, constant: float,
