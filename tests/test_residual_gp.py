@@ -336,3 +336,17 @@ def test_the_likelihood_gradient_joint_by_joint_is_scikit_learns_to_the_bit(n_jo
     gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
     _, found = _kernel_with_gradient(theta, x, None)
     assert np.array_equal(found[:, :, 1:1 + n_joints], gradient * np.exp(theta[0]))
+
+
+def test_predictions_in_chunks_are_the_whole_products_to_the_bit(monkeypatch):
+    """The mean is made a chunk of poses at a time (issue 22: a million poses on 2,000
+    inputs would be a 16 GB kernel), with the numbers of the one product."""
+    from identification.terms import residual_gp as G
+
+    monkeypatch.setattr(G, "PREDICT_CHUNK_ROWS", 64)
+    q, r = _smooth_residual(300, 4)
+    gp = fit_residual_gp(q, r)
+    q_new = np.random.default_rng(5).uniform(-1.5, 1.5, (64 * 3 + 1, 6))
+    assert len(G._row_chunks(len(q_new))) == 4
+    k = matern52(q_new, gp.inputs_rad, gp.length_scales_rad, gp.signal_std_mm)
+    assert np.array_equal(gp.mean_mm(q_new), k @ gp.alpha_per_mm)

@@ -50,6 +50,8 @@ give 0.0829, 0.0827 and 0.0821 mm held-out; the 1000-pose calibration takes 2.8 
 with 150 rows and 4.1 s with 200 (two busy cores)."""
 GP_MAX_ROWS = 2000
 """The GP conditions on at most this many rows (seeded sample): K is N x N."""
+PREDICT_CHUNK_ROWS = 4096
+"""Predictions are made this many poses at a time at most (:func:`_row_chunks`)."""
 ML_MAX_ITERATIONS = 40
 """L-BFGS-B iterations of the marginal-likelihood search (60 gives the same UR5 fit)."""
 JITTER_MM2 = 1e-10
@@ -117,9 +119,10 @@ class ResidualGP:
 
     def mean_mm(self, q_rad: Array) -> Array:
         """(M, 3) the predicted residual (measured - physical model), mm, base frame."""
-        k_star = matern52(np.asarray(q_rad, float), self.inputs_rad, self.length_scales_rad,
-                          self.signal_std_mm)
-        return np.asarray(k_star @ self.alpha_per_mm)
+        q = np.asarray(q_rad, float)
+        parts = [matern52(q[rows], self.inputs_rad, self.length_scales_rad, self.signal_std_mm)
+                 @ self.alpha_per_mm for rows in _row_chunks(len(q))]
+        return np.asarray(parts[0] if len(parts) == 1 else np.concatenate(parts))
 
     def variance_mm2(self, q_rad: Array) -> Array:
         """(M,) the latent residual's variance per coordinate, mm^2 (no white noise)."""
@@ -155,6 +158,17 @@ class ResidualGP:
         if not all(np.all(np.isfinite(v)) for v in values) or np.any(gp.length_scales_rad <= 0):
             raise ParameterError("holds a value that is not finite, or a length scale that is not positive")
         return gp
+
+
+def _row_chunks(n: int) -> list[slice]:
+    """Rows 0..n in near-equal chunks of at most :data:`PREDICT_CHUNK_ROWS` (one chunk up to
+    there), for :meth:`ResidualGP.mean_mm`: the (chunk, N) kernel instead of (n, N), 16 GB
+    for a million poses on 2,000. Every chunk has at least half that many rows: a product
+    of one row is computed otherwise (not the same bits; chunks of 2 rows or more are, as
+    tested). Not the variance: the triangular solve of a chunk is not the same bits."""
+    count = max(1, -(-n // PREDICT_CHUNK_ROWS))
+    edges = np.linspace(0, n, count + 1).round().astype(int)
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 
 def fit_residual_gp(q_rad: Array, residual_mm: Array, seed: int = 0,
