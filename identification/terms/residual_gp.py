@@ -50,6 +50,8 @@ give 0.0829, 0.0827 and 0.0821 mm held-out; the 1000-pose calibration takes 2.8 
 with 150 rows and 4.1 s with 200 (two busy cores)."""
 GP_MAX_ROWS = 2000
 """The GP conditions on at most this many rows (seeded sample): K is N x N."""
+PREDICT_CHUNK_ROWS = 4096
+"""Predictions are made this many poses at a time at most (:func:`_row_chunks`)."""
 ML_MAX_ITERATIONS = 40
 """L-BFGS-B iterations of the marginal-likelihood search (60 gives the same UR5 fit)."""
 JITTER_MM2 = 1e-10
@@ -69,11 +71,25 @@ def matern52(a_rad: Array, b_rad: Array, length_scales_rad: Array, signal_std_mm
         squared = np.sum(diff * diff, axis=2)
     else:
         squared = np.zeros((len(a_rad), len(b_rad)))
+        step = np.empty_like(squared)
         for k in range(a_rad.shape[1]):
-            step = (a_rad[:, k, None] - b_rad[None, :, k]) / length_scales_rad[k]
-            squared += step * step
-    d = np.sqrt(5.0 * squared)
-    return np.asarray(signal_std_mm**2 * (1.0 + d + d * d / 3.0) * np.exp(-d))
+            np.subtract(a_rad[:, k, None], b_rad[None, :, k], out=step)
+            step /= length_scales_rad[k]
+            squared += np.multiply(step, step, out=step)
+    return _matern52_of_squared(squared, signal_std_mm)
+
+
+def _matern52_of_squared(squared: Array, signal_std_mm: float) -> Array:
+    """s^2 (1 + d + d^2 / 3) exp(-d), d = sqrt(5 squared), operation for operation (so to the
+    bit), in place: three (len(a), len(b)) arrays instead of seven (issue 22)."""
+    d = np.sqrt(np.multiply(squared, 5.0, out=squared), out=squared)
+    out = d + 1.0
+    quadratic = np.multiply(d, d)
+    quadratic /= 3.0
+    out += quadratic
+    out *= signal_std_mm**2
+    out *= np.exp(np.negative(d, out=d), out=d)
+    return out
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,9 +119,10 @@ class ResidualGP:
 
     def mean_mm(self, q_rad: Array) -> Array:
         """(M, 3) the predicted residual (measured - physical model), mm, base frame."""
-        k_star = matern52(np.asarray(q_rad, float), self.inputs_rad, self.length_scales_rad,
-                          self.signal_std_mm)
-        return np.asarray(k_star @ self.alpha_per_mm)
+        q = np.asarray(q_rad, float)
+        parts = [matern52(q[rows], self.inputs_rad, self.length_scales_rad, self.signal_std_mm)
+                 @ self.alpha_per_mm for rows in _row_chunks(len(q))]
+        return np.asarray(parts[0] if len(parts) == 1 else np.concatenate(parts))
 
     def variance_mm2(self, q_rad: Array) -> Array:
         """(M,) the latent residual's variance per coordinate, mm^2 (no white noise)."""
@@ -141,6 +158,17 @@ class ResidualGP:
         if not all(np.all(np.isfinite(v)) for v in values) or np.any(gp.length_scales_rad <= 0):
             raise ParameterError("holds a value that is not finite, or a length scale that is not positive")
         return gp
+
+
+def _row_chunks(n: int) -> list[slice]:
+    """Rows 0..n in near-equal chunks of at most :data:`PREDICT_CHUNK_ROWS` (one chunk up to
+    there), for :meth:`ResidualGP.mean_mm`: the (chunk, N) kernel instead of (n, N), 16 GB
+    for a million poses on 2,000. Every chunk has at least half that many rows: a product
+    of one row is computed otherwise (not the same bits; chunks of 2 rows or more are, as
+    tested). Not the variance: the triangular solve of a chunk is not the same bits."""
+    count = max(1, -(-n // PREDICT_CHUNK_ROWS))
+    edges = np.linspace(0, n, count + 1).round().astype(int)
+    return [slice(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:])]
 
 
 def fit_residual_gp(q_rad: Array, residual_mm: Array, seed: int = 0,
@@ -214,6 +242,50 @@ def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> 
     k = dists * np.sqrt(5)
     k = squareform((1.0 + k + k**2 / 3.0) * np.exp(-k))
     np.fill_diagonal(k, 1)
+    gradient = np.empty((n, n, len(theta)))
+    np.multiply(constant, k, out=gradient[:, :, 0])
+    if 1 < d < 8:
+        _anisotropic_gradient(x, length_scale, constant, gradient[:, :, 1:1 + d])
+    else:
+        _broadcast_gradient(x, length_scale, dists, constant, gradient)
+    noise = np.exp(theta[-1]) if fixed_noise is None else fixed_noise
+    white = noise * np.eye(n)
+    if fixed_noise is None:
+        gradient[:, :, -1] = white
+    return gradient[:, :, 0] + white, gradient
+
+
+def _anisotropic_gradient(x: Array, length_scale: Array, constant: float, out: Array) -> None:
+    """Write C dk/dlog(l_i) (N, N, d) into ``out``: scikit-learn's 5/3 dd (tmp + 1)
+    exp(-tmp), element by element the same operations, joint by joint (N, N) arrays: a
+    seventh of the time of the (N, N, d) broadcasts, whose inner loops are d long. The
+    sum of dd over the d < 8 joints is in order, as numpy's is (tested to the bit)."""
+    n, d = x.shape
+    scale2 = length_scale**2
+    dd = np.empty((d, n, n))
+    squared = np.zeros((n, n))
+    for i in range(d):
+        np.subtract(x[:, i, None], x[None, :, i], out=dd[i])
+        np.square(dd[i], out=dd[i])
+        dd[i] /= scale2[i]
+        squared += dd[i]
+    tmp = np.sqrt(5 * squared)
+    plus_one, decay = tmp + 1, np.exp(-tmp)
+    for step in dd:  # ((5/3 dd) (tmp + 1)) exp(-tmp) C, in place
+        step *= 5.0 / 3.0
+        step *= plus_one
+        step *= decay
+        step *= constant
+    out[...] = dd.transpose(1, 2, 0)
+
+
+def _broadcast_gradient(x: Array, length_scale: Array, dists: Array, constant: float,
+                        gradient: Array) -> None:
+    """:func:`_anisotropic_gradient` as scikit-learn writes it, for 1 joint (its isotropic
+    kernel) or 8 and more (numpy's pairwise sum over the joints)."""
+    from scipy.spatial.distance import squareform
+
+    d = x.shape[1]
     if d > 1:
         dd = (x[:, np.newaxis, :] - x[np.newaxis, :, :]) ** 2 / (length_scale**2)
     else:
@@ -222,16 +294,8 @@ def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> 
     k_gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
     if d == 1:
         k_gradient = k_gradient[:, :].sum(-1)[:, :, np.newaxis]
-    # the product and sum rules, element by element as scikit-learn's full arrays, written
-    # into one gradient array instead of stacked copies
-    gradient = np.empty((n, n, len(theta)))
-    np.multiply(constant, k, out=gradient[:, :, 0])
+    # the product rule, element by element as scikit-learn's full arrays
     np.multiply(k_gradient, constant, out=gradient[:, :, 1:1 + k_gradient.shape[2]])
-    noise = np.exp(theta[-1]) if fixed_noise is None else fixed_noise
-    white = noise * np.eye(n)
-    if fixed_noise is None:
-        gradient[:, :, -1] = white
-    return gradient[:, :, 0] + white, gradient
 
 
 def _negative_log_likelihood(theta: Array, x: Array, y: Array, fixed_noise: float | None
