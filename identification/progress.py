@@ -5,8 +5,8 @@ INFO for a stage, such as "fitting 25 parameters to 200000 poses", DEBUG for a s
 step). The command line attaches a :class:`ProgressHandler` for the duration of a
 command (:func:`progress_on_stderr`), with this policy:
 
-* nothing at all while the command has run for less than ``delay_s`` (2 s): a short run
-  prints only its result;
+* nothing at all while the command has run for less than ``delay_s`` (2 s, or
+  ``TA40_CALIB_PROGRESS_DELAY_S`` from the environment): a short run prints only its result;
 * from then on every stage as one line, with the time since the command started; the
   stage under way when ``delay_s`` passes is printed then, not when the next one starts;
 * solver steps at most one line per ``interval_s`` (5 s): a periodic line, never a flood.
@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import contextlib
 import logging
+import math
 import os
 import sys
 import threading
@@ -25,10 +26,14 @@ import time
 from collections.abc import Callable, Iterator
 from typing import TextIO
 
-__all__ = ["ProgressHandler", "progress_on_stderr", "DELAY_S", "INTERVAL_S"]
+__all__ = ["ProgressHandler", "progress_on_stderr", "progress_delay_s", "DELAY_S", "INTERVAL_S"]
 
 DELAY_S = 2.0
 """Runs shorter than this show no progress."""
+
+DELAY_VARIABLE = "TA40_CALIB_PROGRESS_DELAY_S"
+"""The environment variable that sets the delay in seconds instead of :data:`DELAY_S`
+(``0``: a line for every stage from the start; a test of the lines need not run 2 s)."""
 
 INTERVAL_S = 5.0
 """At most one solver-step line per this many seconds."""
@@ -84,6 +89,17 @@ class ProgressHandler(logging.Handler):
             self.handleError(record)
 
 
+def progress_delay_s() -> float:
+    """The delay before the first progress line: :data:`DELAY_VARIABLE` when it holds a
+    number of seconds >= 0, else :data:`DELAY_S` (a malformed value must not stop a run)."""
+    text = os.environ.get(DELAY_VARIABLE, "")
+    try:
+        value = float(text)
+    except ValueError:
+        return DELAY_S
+    return value if value >= 0.0 and math.isfinite(value) else DELAY_S
+
+
 def _is_terminal(stream: TextIO) -> bool:
     try:
         return bool(stream.isatty())
@@ -97,7 +113,7 @@ def progress_on_stderr(prefix: str, start: float | None = None,
     """Attach a :class:`ProgressHandler` to the ``identification`` logger for the block.
 
     ``start`` is when the command started (``time.monotonic()``; default: now). A timer
-    prints the stage under way once ``DELAY_S`` have passed since then.
+    prints the stage under way once :func:`progress_delay_s` have passed since then.
 
     Only a person watching a terminal needs progress: when ``stream`` is not a terminal (a
     script, a log file, a test capturing stderr) nothing is attached, unless the
@@ -105,7 +121,7 @@ def progress_on_stderr(prefix: str, start: float | None = None,
     a progress line before a one-line error that a script reads.
     """
     out = stream or sys.stderr
-    handler = ProgressHandler(out, prefix, start)
+    handler = ProgressHandler(out, prefix, start, delay_s=progress_delay_s())
     if not (_is_terminal(out) or os.environ.get("TA40_CALIB_PROGRESS") == "1"):
         yield handler
         return

@@ -324,23 +324,27 @@ def test_targets_solved_in_forked_workers_get_the_same_commands_in_the_same_orde
     np.testing.assert_array_equal(parallel.residual_mm, serial.residual_mm)
 
 
-@pytest.mark.slow
 def test_compensate_on_a_terminal_shows_its_stage_and_its_progress_while_workers_solve(tmp_path):
-    """On a terminal (a pseudo-terminal here) a run longer than the progress delay prints
-    ``compensating N targets`` and then a target count, while the targets are solved in
-    two worker processes; the commands written are every target's."""
+    """On a terminal (a pseudo-terminal here) a run prints ``compensating N targets`` and
+    then a target count, while the targets are solved in two worker processes; the commands
+    written are every target's. The progress delay is 0 (TA40_CALIB_PROGRESS_DELAY_S): the
+    lines do not depend on how long the run takes."""
     import os
     import pty
 
+    from identification.compensation import PARALLEL_FROM
+
     directory = _record().write(tmp_path / "cal")
-    targets = _targets(4000, seed=9)
+    count = 2 * PARALLEL_FROM
+    targets = _targets(count, seed=9)
     path = tmp_path / "targets.csv"
     path.write_text("x,y,z\n" + "".join(",".join(map(repr, t)) + "\n" for t in targets.tolist()))
     out = tmp_path / "commands.csv"
     leader, follower = pty.openpty()
     command = ["compensate", str(directory), str(path), "--out", str(out), "--workers", "2"]
+    env = {**os.environ, "TA40_CALIB_PROGRESS_DELAY_S": "0"}
     proc = subprocess.Popen([sys.executable, "-m", "identification.cli", *command], stderr=follower,
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, text=True, env=env)
     os.close(follower)
     seen = b""
     while True:
@@ -355,6 +359,6 @@ def test_compensate_on_a_terminal_shows_its_stage_and_its_progress_while_workers
     os.close(leader)
     assert proc.returncode == 0, seen
     text = seen.decode()
-    assert "ta40-calib compensate: [" in text and "compensating 4000 targets" in text, text
-    assert " of 4000 targets" in text.split("compensating 4000 targets")[1], text  # from the workers
-    assert "4000 targets, 4000 reachable" in stdout
+    assert "ta40-calib compensate: [" in text and f"compensating {count} targets" in text, text
+    assert f" of {count} targets" in text.split(f"compensating {count} targets")[1], text  # from the workers
+    assert f"{count} targets, {count} reachable" in stdout

@@ -98,6 +98,29 @@ def test_library_calls_run_with_one_blas_thread_and_restore_the_callers(monkeypa
     assert before == after == {2}
 
 
+def test_the_progress_delay_comes_from_the_environment_when_it_is_set(monkeypatch):
+    """TA40_CALIB_PROGRESS_DELAY_S=0 prints the first stage of a run that has just started
+    (a test of the lines need not last 2 s); a value that is not a delay keeps the 2 s."""
+    import io
+    import logging
+    import time
+
+    from identification.progress import DELAY_S, progress_delay_s, progress_on_stderr
+
+    log = logging.getLogger("identification.test")
+    monkeypatch.setenv("TA40_CALIB_PROGRESS", "1")
+    monkeypatch.setenv("TA40_CALIB_PROGRESS_DELAY_S", "0")
+    stream = io.StringIO()
+    with progress_on_stderr("p", start=time.monotonic(), stream=stream):
+        log.info("a stage")
+    assert "] a stage" in stream.getvalue()
+    for text in ("", "soon", "-1", "inf", "nan"):
+        monkeypatch.setenv("TA40_CALIB_PROGRESS_DELAY_S", text)
+        assert progress_delay_s() == DELAY_S, text
+    monkeypatch.setenv("TA40_CALIB_PROGRESS_DELAY_S", "0.5")
+    assert progress_delay_s() == 0.5
+
+
 def test_progress_lines_go_to_a_terminal_only(monkeypatch):
     """A captured stderr (a script, a test) never gets progress lines, however slow the run."""
     import io
