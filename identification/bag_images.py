@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import json
 from collections import Counter
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -148,32 +149,39 @@ def import_bag_images(bag: str | Path, joints_topic: str, image_topic: str, robo
         connections, _ = _topic(reader, bag, image_topic, (IMAGE_TYPE,))
         joints = _read_joints(reader, bag, joints_topic, em.joint_names, unused, unstamped)
         windows = still_windows(joints.t_s, joints.values, still_rad_s, settle_s)
-        stamps = [(_stamp_s(reader.deserialize(raw, c.msgtype).header, ns, image_topic, unstamped), ns)
-                  for c, ns, raw in reader.messages(connections=connections)]
-        chosen = _one_per_window([t for t, _ in stamps], windows.spans)
-        wanted = {stamps[i][1]: k for k, i in chosen.items()}
-        images: dict[int, NDArray[Any]] = {}
-        for c, ns, raw in reader.messages(connections=connections):
-            if ns in wanted and wanted[ns] not in images:
-                images[wanted[ns]] = _pixels(reader.deserialize(raw, c.msgtype), bag, image_topic)
+        messages = ((reader.deserialize(raw, c.msgtype), ns)
+                    for c, ns, raw in reader.messages(connections=connections))
+        nearest, count = _one_per_window(((msg, _stamp_s(msg.header, ns, image_topic, unstamped))
+                                          for msg, ns in messages), windows.spans)
+        images = {k: _pixels(msg, bag, image_topic) for k, msg in nearest.items()}
         info = _read_info(reader, bag, camera_info_topic) if camera_info_topic else None
     if not images:
         raise BagError(bag, f"{image_topic}: no image in any of the {len(windows.spans)} windows where "
                             f"the arm stood still (below {still_rad_s:g} rad/s for {settle_s:g} s)")
-    left = {"outside the still windows or not the nearest the middle": len(stamps) - len(images)}
+    left = {"outside the still windows or not the nearest the middle": count - len(images)}
     _write(Path(out), bag, robot, images, joints, windows.spans, info, left, force, atomic_output_dir)
     return ImageImport(Path(out), len(images), len(windows.spans), left, info is not None)
 
 
-def _one_per_window(t_s: list[float], spans: tuple[tuple[float, float], ...]) -> dict[int, int]:
-    """Window index -> the index of the image nearest its middle, for the windows holding one."""
-    t = np.asarray(t_s, float)
-    out = {}
-    for k, (start, end) in enumerate(spans):
-        inside = np.flatnonzero((t >= start) & (t <= end))
-        if len(inside):
-            out[k] = int(inside[np.argmin(np.abs(t[inside] - 0.5 * (start + end)))])
-    return out
+def _one_per_window(stamped: Iterable[tuple[Any, float]],
+                    spans: tuple[tuple[float, float], ...]) -> tuple[dict[int, Any], int]:
+    """Window index -> the message nearest its middle (the first of equals), for the windows
+    holding one, in one pass over ``(message, t_s)``; and the number of messages.
+
+    ``spans`` are sorted and disjoint (:func:`identification.bags.still_windows`): a
+    message lies in at most one."""
+    starts = np.array([start for start, _ in spans], float)
+    best: dict[int, tuple[float, Any]] = {}
+    count = 0
+    for msg, t in stamped:
+        count += 1
+        k = int(np.searchsorted(starts, t, side="right")) - 1
+        if k < 0 or t > spans[k][1]:
+            continue
+        distance = abs(t - 0.5 * (spans[k][0] + spans[k][1]))
+        if k not in best or distance < best[k][0]:
+            best[k] = (distance, msg)
+    return {k: msg for k, (_, msg) in sorted(best.items())}, count
 
 
 def _write(out: Path, bag: Path, robot: Robot, images: dict[int, NDArray[Any]], joints: Any,

@@ -120,6 +120,36 @@ def test_one_image_per_still_window_is_written_losslessly_with_its_joints_and_ca
     assert result.unused == {"outside the still windows or not the nearest the middle": 3 * POSES}
 
 
+def test_each_image_message_is_deserialized_once(tmp_path, arm, monkeypatch):
+    """One pass over the image topic: every image message is deserialized once (the stamps
+    and the pixels of the one nearest each window's middle come from the same message)."""
+    import contextlib
+
+    import identification.bag_images as bag_images
+
+    robot, em, poses = arm
+    bag = _write_bag(tmp_path / "run", poses, em.joint_names)
+    counts: dict[str, int] = {}
+    opened = bag_images._open
+
+    @contextlib.contextmanager
+    def counting(path):
+        with opened(path) as reader:
+            deserialize = reader.deserialize
+
+            def counted(raw, msgtype):
+                counts[msgtype] = counts.get(msgtype, 0) + 1
+                return deserialize(raw, msgtype)
+
+            reader.deserialize = counted
+            yield reader
+
+    monkeypatch.setattr(bag_images, "_open", counting)
+    result = import_bag_images(bag, "/joint_states", "/camera/image_raw", robot, tmp_path / "out")
+    assert result.images == POSES
+    assert counts["sensor_msgs/msg/Image"] == 4 * POSES  # the bag's images: four a pose
+
+
 def test_a_camera_whose_intrinsics_change_and_an_unknown_encoding_are_refused(tmp_path, arm):
     robot, em, poses = arm
     bag = _write_bag(tmp_path / "run", poses, em.joint_names, infos=2)
