@@ -19,7 +19,11 @@ The database (stdlib ``sqlite3``), schema ``ta40-calib/history`` version :data:`
 It is written in WAL mode, each append one ``BEGIN IMMEDIATE`` transaction with a 30 s busy
 timeout, so two processes appending at once both land. A file that is not a SQLite database,
 or a database without our ``meta`` table, or one written by a newer version, is refused in one
-line and never written. Reading opens the file read-only (``mode=ro``): listing and diffing
+line and never written; :func:`check_database` refuses it before any work, and also one that
+is read-only (or sits in a read-only directory) or stays locked by another process.
+``calibrate --history`` inserts the row while the calibration's files sit in their staging
+directory and commits once that has become the calibration directory (:func:`appending`):
+an append that fails leaves neither. Reading opens the file read-only (``mode=ro``): listing and diffing
 never modify it.
 
 Drift (:func:`diff` of calibrations A and B of one arm):
@@ -47,8 +51,10 @@ Drift (:func:`diff` of calibrations A and B of one arm):
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
+import os
 import sqlite3
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -67,7 +73,7 @@ if TYPE_CHECKING:
     from .calibrated_model import CalibratedModel
 
 __all__ = ["SCHEMA", "VERSION", "DRIFT_POSES", "HistoryError", "Entry", "ParameterChange", "Drift",
-           "append", "check_database", "entries", "diff", "last_two"]
+           "Appending", "append", "appending", "check_database", "entries", "diff", "last_two"]
 
 Array = NDArray[np.float64]
 
@@ -131,20 +137,34 @@ class Entry:
     data_sha256: str | None
 
 
-@contextmanager
-def _connect(path: Path, write: bool) -> Iterator[sqlite3.Connection]:
-    """A connection to ``path``, read-only unless ``write``, its errors one line naming the file."""
+def _open(path: Path, write: bool) -> sqlite3.Connection:
+    """A connection to ``path``, read-only unless ``write``; one that fails names the file."""
     if not write and not path.is_file():
         raise HistoryError(path, "no such history database (ta40-calib calibrate --history writes one)")
     uri = f"file:{path.resolve()}?mode={'rwc' if write else 'ro'}"
     try:
-        connection = sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        return sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
     except sqlite3.Error as err:
         raise HistoryError(path, f"cannot be opened ({err})") from err
+
+
+@contextmanager
+def _one_line(path: Path) -> Iterator[None]:
+    """SQLite's errors in the block as one :class:`HistoryError` naming ``path``."""
     try:
-        yield connection
+        yield
     except sqlite3.DatabaseError as err:
         raise HistoryError(path, f"is not a usable SQLite database ({err}); nothing written") from err
+
+
+@contextmanager
+def _connect(path: Path, write: bool) -> Iterator[sqlite3.Connection]:
+    """A connection to ``path`` for the block, read-only unless ``write``, its errors one line
+    naming the file."""
+    connection = _open(path, write)
+    try:
+        with _one_line(path):
+            yield connection
     finally:
         connection.close()
 
@@ -210,22 +230,61 @@ def append(database: str | Path, directory: str | Path, robot: str, data_file: s
     Returns:
         The id that :func:`entries` lists and :func:`diff` takes.
     """
+    with appending(database, directory, robot, data_file, created) as add:
+        add()
+    return add.id
+
+
+class Appending:
+    """The function :func:`appending` yields: ``add(files)`` inserts the calibration's row
+    (``files``: where its files are now, default its directory), not yet committed."""
+
+    def __init__(self, database: Path, directory: Path, robot: str, data_file: str | Path | None,
+                 created: str | None):
+        self.database, self.directory, self.robot = database, directory, robot
+        self.data_file, self.created = data_file, created
+        self.connection: sqlite3.Connection | None = None
+        self.id = 0
+
+    def __call__(self, files: str | Path | None = None) -> None:
+        values = _row_values(Path(files or self.directory), self.robot, self.data_file, self.created)
+        self.connection = connection = _open(self.database, write=True)
+        with _one_line(self.database):
+            _check_ours(connection, self.database, new_ok=True)  # before anything is written to it
+            connection.execute("PRAGMA journal_mode = WAL")
+            connection.execute("BEGIN IMMEDIATE")  # then again inside: another process may have created it
+            self.id = _insert(connection, self.database, values)
+
+
+@contextmanager
+def appending(database: str | Path, directory: str | Path, robot: str, data_file: str | Path | None = None,
+              created: str | None = None) -> Iterator[Appending]:
+    """Append one calibration (:func:`append`'s arguments) in two steps: the block calls the
+    yielded :class:`Appending` once the calibration's files are complete, which inserts its
+    row in a transaction; the row is committed when the block ends, rolled back if it raises.
+
+    ``calibrate --history`` calls it with the files in their staging directory, then renames
+    that into ``directory``: an error before the rename leaves neither the directory nor the
+    row. Only a commit that fails after the rename leaves the directory not recorded, and
+    the error says so.
+    """
     if not robot.strip():
         raise HistoryError(database, "the robot id is empty: pass --robot ID")
-    values = _row_values(Path(directory), robot, data_file, created)
-    path = Path(database)
-    with _connect(path, write=True) as connection:
-        _check_ours(connection, path, new_ok=True)  # before anything is written to it
-        connection.execute("PRAGMA journal_mode = WAL")
-        connection.execute("BEGIN IMMEDIATE")  # then again inside: another process may have created it
-        try:
-            new_id = _insert(connection, path, values)
-            connection.execute("COMMIT")
-        except BaseException:
-            if connection.in_transaction:
-                connection.execute("ROLLBACK")
-            raise
-    return new_id
+    add = Appending(Path(database), Path(directory), robot, data_file, created)
+    try:
+        yield add
+        if add.connection is not None:
+            try:
+                add.connection.execute("COMMIT")
+            except sqlite3.Error as err:
+                raise HistoryError(database, f"{directory} was written, but not recorded in this history: "
+                                             f"the commit failed ({err})") from err
+    finally:
+        if add.connection is not None:
+            with contextlib.suppress(sqlite3.Error):  # the error under way is the one to tell
+                if add.connection.in_transaction:
+                    add.connection.execute("ROLLBACK")
+            add.connection.close()
 
 
 def _insert(connection: sqlite3.Connection, path: Path, values: dict[str, Any]) -> int:
@@ -242,15 +301,34 @@ def _insert(connection: sqlite3.Connection, path: Path, values: dict[str, Any]) 
 
 
 def check_database(database: str | Path) -> None:
-    """Refuse, before any work, a database :func:`append` would refuse (not ours, corrupt,
-    newer); a missing one is fine (append creates it). Nothing is written."""
+    """Refuse, before any work, a database :func:`append` could not write: not ours, corrupt,
+    newer, read-only (the file, or its directory, where SQLite keeps the -wal and -shm files
+    beside it), or locked by another process for longer than :data:`BUSY_TIMEOUT_S`. A
+    missing one is fine if its directory can take it (append creates it). Nothing is written."""
     path = Path(database)
+    directory = path.parent
     if not path.exists():
-        if not path.parent.is_dir():
-            raise HistoryError(path, f"its directory {path.parent} does not exist")
+        if not directory.is_dir():
+            raise HistoryError(path, f"its directory {directory} does not exist")
+        if not os.access(directory, os.W_OK):
+            raise HistoryError(path, f"cannot be created: its directory {directory} is read-only")
         return
-    with _connect(path, write=False) as connection:
+    if not os.access(path, os.R_OK | os.W_OK):
+        raise HistoryError(path, "is read-only (or unreadable) for this user: a calibration cannot be "
+                                 "appended")
+    if not os.access(directory, os.W_OK):
+        raise HistoryError(path, f"cannot be written: its directory {directory} is read-only (SQLite keeps "
+                                 "the database's -wal and -shm files beside it)")
+    with _connect(path, write=True) as connection:
         _check_ours(connection, path, new_ok=True)
+        try:
+            connection.execute("BEGIN IMMEDIATE")  # the write lock, taken and given back
+        except sqlite3.OperationalError as err:
+            if "locked" not in str(err) and "busy" not in str(err):
+                raise
+            raise HistoryError(path, f"is locked by another process (still after {BUSY_TIMEOUT_S:g} s); "
+                                     "nothing written") from err
+        connection.execute("ROLLBACK")
 
 
 def entries(database: str | Path, robot: str | None = None) -> list[Entry]:

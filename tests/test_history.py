@@ -7,10 +7,14 @@ not the library's)."""
 
 from __future__ import annotations
 
+import contextlib
 import functools
 import hashlib
 import multiprocessing
+import os
+import shutil
 import sqlite3
+import subprocess
 from pathlib import Path
 
 import numpy as np
@@ -170,6 +174,94 @@ def test_a_database_not_ours_or_corrupt_is_refused_and_never_written(tmp_path, c
     with pytest.raises(history.HistoryError, match="robot id is empty"):
         history.append(tmp_path / "x.db", calibrations["first"], " ")
     assert not (tmp_path / "x.db").exists()
+
+
+@contextlib.contextmanager
+def _read_only(path: Path):
+    """``path`` read-only for this process: immutable (chattr +i) as root, whom a file mode
+    does not stop, else mode 0444 (0555 for a directory)."""
+    if os.geteuid() == 0:
+        if shutil.which("chattr") is None or subprocess.run(["chattr", "+i", str(path)]).returncode:
+            pytest.skip("root, and no chattr +i here: nothing makes a file read-only")
+        try:
+            yield
+        finally:
+            subprocess.run(["chattr", "-i", str(path)], check=True)
+        return
+    mode = path.stat().st_mode
+    path.chmod(0o555 if path.is_dir() else 0o444)
+    try:
+        yield
+    finally:
+        path.chmod(mode)
+
+
+def test_a_database_that_cannot_be_written_or_is_locked_is_refused_before_any_work(tmp_path, calibrations,
+                                                                                   monkeypatch, capsys):
+    """check_database (calibrate runs it before the fit) refuses a read-only database, one in a
+    read-only directory (WAL needs its -wal and -shm beside it) and one another process holds
+    locked longer than the busy timeout, in one line naming the file; nothing is written."""
+    from identification.cli import main
+
+    db = tmp_path / "h.db"
+    history.append(db, calibrations["first"], "ta40")
+    before = _sha(db)
+    with _read_only(db), pytest.raises(history.HistoryError, match=f"{db}: .*read-only"):
+        history.check_database(db)
+    with _read_only(db):  # calibrate: one line before the fit (the data file need not even exist)
+        code = main(["calibrate", str(tmp_path / "data.csv"), "--out", str(tmp_path / "cal"),
+                     "--history", str(db), "--robot", "ta40"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and err.startswith(f"ta40-calib calibrate: error: {db}: is read-only"), err
+    assert "\n" not in err and not (tmp_path / "cal").exists()
+    with _read_only(tmp_path), pytest.raises(history.HistoryError, match=f"{db}: .*read-only"):
+        history.check_database(db)
+    new = tmp_path / "new.db"
+    with _read_only(tmp_path), pytest.raises(history.HistoryError, match=f"{new}: .*read-only"):
+        history.check_database(new)
+    monkeypatch.setattr(history, "BUSY_TIMEOUT_S", 0.2)
+    holder = sqlite3.connect(db, isolation_level=None)
+    try:
+        holder.execute("BEGIN IMMEDIATE")
+        with pytest.raises(history.HistoryError, match=f"{db}: .*locked by another process"):
+            history.check_database(db)
+    finally:
+        holder.close()
+    history.check_database(db)  # the lock released: fine
+    assert _sha(db) == before and sorted(p.name for p in tmp_path.iterdir()) == ["h.db"]
+
+
+def test_calibrate_whose_history_append_fails_leaves_no_calibration_directory(tmp_path, calibrations,
+                                                                              monkeypatch, capsys):
+    """The row is inserted while the calibration's files sit in their staging directory, and
+    committed once that became DIR: an append that fails leaves neither a new DIR (an old one
+    replaced with --force stays as it was) nor a row, and says nothing was written."""
+    from identification.cli import main
+    from identification.data import write_measurements
+
+    _, em, experiment = _truth()
+    data = tmp_path / "data.csv"
+    write_measurements(data, experiment.calibration, "simulated", em.joint_types)
+    db, out = tmp_path / "h.db", tmp_path / "cal"
+    history.append(db, calibrations["first"], "ta40")
+
+    def failing(*args):
+        raise sqlite3.OperationalError("disk I/O error")
+
+    monkeypatch.setattr(history, "_insert", failing)
+    command = ["calibrate", str(data), "--out", str(out), "--model", "geometric", "--history", str(db),
+               "--robot", "ta40"]
+    report = None
+    for force in ([], ["--force"]):  # a new DIR; then an old one that --force would replace
+        code = main(command + force)
+        err = capsys.readouterr().err
+        assert code == 2 and f"{db}: " in err and "nothing written" in err, err
+        assert len(err.strip().splitlines()) == 1, err
+        assert [e.id for e in history.entries(db)] == [1]
+        assert (out / "report.json").read_bytes() == report if force else not out.exists()
+        if not force:
+            report = (_calibrated(out, experiment.calibration) / "report.json").read_bytes()
+    assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("h.db")) == ["cal", "data.csv"]
 
 
 def test_listing_and_diffing_never_modify_the_database(tmp_path, calibrations):

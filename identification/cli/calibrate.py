@@ -27,9 +27,12 @@ from .history import history_args
 from .summaries import calibration_summary, print_calibration, warn
 
 if TYPE_CHECKING:
+    from pathlib import Path
+
     from ..data import MeasurementSet
     from ..instruments import MeasurementModel
     from ..kinematic_errors import ErrorModel
+    from ..record import CalibrationRecord
     from ..terms import Payload
     from ..urdf_gap import UrdfGap
 
@@ -98,12 +101,7 @@ def run(args: argparse.Namespace) -> int:
         lumped_masses_kg=None if args.lumped_masses_kg is None else tuple(args.lumped_masses_kg),
         circles=circles)
     record = CalibrationRecord.from_calibration(robot, calibration)
-    record.write(out, force=args.force)
-    if args.history is not None:
-        from ..history import append
-
-        entry = append(args.history, out, args.robot, data_file=args.data)
-        print(f"added to {args.history} as calibration {entry} of robot {args.robot}")
+    _write(record, out, args)
     gap = urdf_gap(record)
     gap_warning = urdf_gap_warning(gap)
     warn(calibration, gap_warning)
@@ -115,6 +113,20 @@ def run(args: argparse.Namespace) -> int:
         if gap is not None and gap_warning is None:
             print(gap.describe())
     return 0
+
+
+def _write(record: CalibrationRecord, out: Path, args: argparse.Namespace) -> None:
+    """Write the calibration directory, and with --history append it: the row is inserted while
+    the files are staged and committed once they are ``out``, so an append that fails leaves
+    no directory (:func:`identification.history.appending`)."""
+    if args.history is None:
+        record.write(out, force=args.force)
+        return
+    from ..history import appending
+
+    with appending(args.history, out, args.robot, data_file=args.data) as add:
+        record.write(out, force=args.force, staged=add)
+    print(f"added to {args.history} as calibration {add.id} of robot {args.robot}")
 
 
 def _check_history(args: argparse.Namespace) -> None:

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -230,17 +231,21 @@ class CalibrationRecord:
         check_estimates(record.estimates, record.instrument, record.nominal_robot(), found.report)
         return record
 
-    def write(self, directory: str | Path, force: bool = False) -> Path:
+    def write(self, directory: str | Path, force: bool = False,
+              staged: Callable[[Path], object] | None = None) -> Path:
         """Write calibrated.urdf, nominal.urdf, report.json and poses.csv into ``directory``,
         atomically (all of them or none); return it. For the TA-40 also
         ta40_calibrated_dh.urdf, the same arm in DH-offset form (:mod:`identification.dh_export`).
 
         ``force`` replaces a previous output of ta40-calib only, never a directory that
         holds the data file or the URDF (:func:`identification.outputs.check_output_dir`).
+        ``staged``: called with the complete files' staging directory before it becomes
+        ``directory`` (``calibrate --history`` appends there); an error in it writes nothing.
         """
         texts = {REPORT_JSON: self.to_json(), **({DH_URDF: self.dh_urdf} if self.dh_urdf else {})}
         log.info("writing %s (%d poses)", directory, len(self.poses))
-        return write_directory(directory, self.side_files(), texts, force, (self.data.file, self.robot.urdf))
+        return write_directory(directory, self.side_files(), texts, force, (self.data.file, self.robot.urdf),
+                               staged)
 
     def calibrated_robot(self) -> Robot:
         """The calibrated arm (rooted at the instrument frame), from its URDF text."""

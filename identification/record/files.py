@@ -12,7 +12,7 @@ missing file is a :class:`CalibrationDirectoryError` saying what to give.
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -74,20 +74,24 @@ class CalibrationFiles:
     """ta40_calibrated_dh.urdf; empty when there is none (another arm than the TA-40)."""
 
 
-def write_directory(directory: str | Path, hashed: Mapping[str, str], texts: Mapping[str, str],
-                    force: bool, inputs: Iterable[str]) -> Path:
+def write_directory(directory: str | Path, hashed: Mapping[str, str], texts: Mapping[str, str], force: bool,
+                    inputs: Iterable[str], staged: Callable[[Path], object] | None = None) -> Path:
     """Write the files of a calibration into ``directory``, atomically (all of them or none);
     return it. ``hashed``: name -> text of the files report.json records the hashes of, written
     as exactly those bytes; ``texts``: the others (report.json itself, the DH-offset URDF).
 
     ``force`` replaces a previous output of ta40-calib only, never a directory that holds one of
-    ``inputs`` (:func:`identification.outputs.check_output_dir`).
+    ``inputs`` (:func:`identification.outputs.check_output_dir`). ``staged``, if given, is
+    called with the staging directory once every file is in it, before it becomes
+    ``directory``: an error there leaves nothing written.
     """
     with atomic_output_dir(directory, force, inputs=tuple(inputs)) as tmp:
         for name, side in hashed.items():  # the bytes report.json hashes
             (tmp / name).write_bytes(side.encode("utf-8"))
         for name, text in texts.items():
             (tmp / name).write_text(text, encoding="utf-8")
+        if staged is not None:
+            staged(tmp)
     return Path(directory)
 
 
