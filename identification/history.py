@@ -23,8 +23,8 @@ line and never written; :func:`check_database` refuses it before any work, and a
 is read-only (or sits in a read-only directory) or stays locked by another process.
 ``calibrate --history`` inserts the row while the calibration's files sit in their staging
 directory and commits once that has become the calibration directory (:func:`appending`):
-an append that fails leaves neither. Reading opens the file read-only (``mode=ro``): listing and diffing
-never modify it.
+an append that fails leaves neither. Listing and diffing never modify the database or its
+directory (no -wal or -shm left beside it; :func:`_read`).
 
 Drift (:func:`diff` of calibrations A and B of one arm):
 
@@ -56,11 +56,11 @@ import datetime
 import hashlib
 import os
 import sqlite3
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -76,6 +76,7 @@ __all__ = ["SCHEMA", "VERSION", "DRIFT_POSES", "HistoryError", "Entry", "Paramet
            "Appending", "append", "appending", "check_database", "entries", "diff", "last_two"]
 
 Array = NDArray[np.float64]
+T = TypeVar("T")
 
 SCHEMA = "ta40-calib/history"
 VERSION = 1
@@ -137,11 +138,12 @@ class Entry:
     data_sha256: str | None
 
 
-def _open(path: Path, write: bool) -> sqlite3.Connection:
-    """A connection to ``path``, read-only unless ``write``; one that fails names the file."""
+def _open(path: Path, write: bool, immutable: bool = False) -> sqlite3.Connection:
+    """A connection to ``path``, read-only unless ``write`` (``immutable``: read as a file no
+    one changes, :func:`_read`); one that fails names the file."""
     if not write and not path.is_file():
         raise HistoryError(path, "no such history database (ta40-calib calibrate --history writes one)")
-    uri = f"file:{path.resolve()}?mode={'rwc' if write else 'ro'}"
+    uri = f"file:{path.resolve()}?mode={'rwc' if write else 'ro'}" + ("&immutable=1" if immutable else "")
     try:
         return sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
     except sqlite3.Error as err:
@@ -158,10 +160,9 @@ def _one_line(path: Path) -> Iterator[None]:
 
 
 @contextmanager
-def _connect(path: Path, write: bool) -> Iterator[sqlite3.Connection]:
-    """A connection to ``path`` for the block, read-only unless ``write``, its errors one line
-    naming the file."""
-    connection = _open(path, write)
+def _connect(path: Path, write: bool, immutable: bool = False) -> Iterator[sqlite3.Connection]:
+    """A connection to ``path`` for the block (:func:`_open`), its errors one line naming the file."""
+    connection = _open(path, write, immutable)
     try:
         with _one_line(path):
             yield connection
@@ -331,15 +332,46 @@ def check_database(database: str | Path) -> None:
         connection.execute("ROLLBACK")
 
 
+def _read(path: Path, query: Callable[[sqlite3.Connection], T]) -> T:
+    """``query`` on ``path`` opened so that neither the database nor its directory changes.
+
+    SQLite's plain read-only mode (``mode=ro``) on a WAL database creates the -wal and -shm
+    files beside it and, read-only, cannot remove them (and fails in a read-only directory).
+    With no -wal beside it, every committed row is in the file itself, which is then read as
+    ``immutable=1`` (no -shm, no locks); a writer that began meanwhile changes the file or
+    creates a -wal, and the read is made again. A -wal already there (a writer has the
+    database open, or one was killed) holds committed rows the file lacks: ``mode=ro`` reads
+    them through the -shm that writer keeps.
+    """
+    wal = path.with_name(path.name + "-wal")
+    for _ in range(3):
+        if wal.exists():
+            break
+        with _connect(path, write=False, immutable=True) as connection:  # no file yet: refused here
+            before = _file_state(path)
+            result = query(connection)
+        if not wal.exists() and _file_state(path) == before:
+            return result
+    with _connect(path, write=False) as connection:
+        return query(connection)
+
+
+def _file_state(path: Path) -> tuple[int, int, int]:
+    stat = path.stat()
+    return stat.st_ino, stat.st_size, stat.st_mtime_ns
+
+
 def entries(database: str | Path, robot: str | None = None) -> list[Entry]:
     """The calibrations in ``database``, oldest first (of arm ``robot`` only, if given)."""
     path = Path(database)
-    with _connect(path, write=False) as connection:
+
+    def query(connection: sqlite3.Connection) -> list[Any]:
         _check_ours(connection, path, new_ok=False)
-        query = f"SELECT {', '.join(_COLUMNS)} FROM calibrations"
-        rows = (connection.execute(query + " WHERE robot = ? ORDER BY id", (robot,)) if robot is not None
-                else connection.execute(query + " ORDER BY id")).fetchall()
-    return [Entry(*row) for row in rows]
+        select = f"SELECT {', '.join(_COLUMNS)} FROM calibrations"
+        return (connection.execute(select + " WHERE robot = ? ORDER BY id", (robot,)) if robot is not None
+                else connection.execute(select + " ORDER BY id")).fetchall()
+
+    return [Entry(*row) for row in _read(path, query)]
 
 
 def last_two(database: str | Path, robot: str) -> tuple[int, int]:
@@ -432,9 +464,12 @@ def diff(database: str | Path, a: int, b: int, tolerance_mm: float, n_poses: int
     if not tolerance_mm > 0:
         raise HistoryError(database, f"the tolerance must be a positive length in mm, not {tolerance_mm!r}")
     path = Path(database)
-    with _connect(path, write=False) as connection:
+
+    def query(connection: sqlite3.Connection) -> list[tuple[Entry, str, str]]:
         _check_ours(connection, path, new_ok=False)
-        (entry_a, json_a, urdf_a), (entry_b, json_b, urdf_b) = (_stored(connection, path, i) for i in (a, b))
+        return [_stored(connection, path, i) for i in (a, b)]
+
+    (entry_a, json_a, urdf_a), (entry_b, json_b, urdf_b) = _read(path, query)
     if entry_a.robot != entry_b.robot:
         raise HistoryError(path, f"calibrations {a} and {b} are of two robots ({entry_a.robot!r}, "
                                  f"{entry_b.robot!r}): drift compares one arm with itself")

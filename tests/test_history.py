@@ -264,14 +264,40 @@ def test_calibrate_whose_history_append_fails_leaves_no_calibration_directory(tm
     assert sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("h.db")) == ["cal", "data.csv"]
 
 
-def test_listing_and_diffing_never_modify_the_database(tmp_path, calibrations):
+def _state(directory: Path) -> dict[str, tuple[str, int]]:
+    """Every file of ``directory``: its SHA-256 and modification time (ns)."""
+    return {p.name: (_sha(p), p.stat().st_mtime_ns) for p in sorted(directory.iterdir())}
+
+
+def test_listing_and_diffing_never_modify_the_database_or_its_directory(tmp_path, calibrations, capsys):
+    """``history DB`` and ``--diff`` leave the database's bytes and its directory's listing as
+    they were (no -wal or -shm beside it), read a database in a read-only directory, and see
+    the rows a writer still holding the database open has committed (they are in its WAL)."""
+    from identification.cli import main
+
     db = tmp_path / "h.db"
     history.append(db, calibrations["first"], "ta40")
     history.append(db, calibrations["again"], "ta40")
-    before = _sha(db)
+    before = _state(tmp_path)
+    assert list(before) == ["h.db"]
     history.entries(db)
     history.diff(db, 1, 2, 0.1)
-    assert _sha(db) == before
+    assert main(["history", str(db)]) == 0 and main(["history", str(db), "--diff", "1", "2"]) == 0
+    assert "verdict" in capsys.readouterr().out
+    assert _state(tmp_path) == before
+    with _read_only(tmp_path):
+        assert [e.id for e in history.entries(db)] == [1, 2]
+    writer = sqlite3.connect(db, isolation_level=None)
+    try:
+        writer.execute("INSERT INTO calibrations (robot, created, instrument, model, poses, residual_rms_mm, "
+                       "report_json, model_json, nominal_urdf, calibrated_urdf) SELECT 'other', created, "
+                       "instrument, model, poses, residual_rms_mm, report_json, model_json, nominal_urdf, "
+                       "calibrated_urdf FROM calibrations WHERE id = 1")
+        assert (tmp_path / "h.db-wal").stat().st_size > 0  # committed, not yet in h.db
+        assert [e.robot for e in history.entries(db)] == ["ta40", "ta40", "other"]
+    finally:
+        writer.close()
+    assert list(_state(tmp_path)) == ["h.db"]
 
 
 def _append_many(args: tuple[str, str, str, int]) -> list[int]:
