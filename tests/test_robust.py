@@ -202,6 +202,28 @@ def test_workflow_reports_outlier_rows_one_based_and_can_be_turned_off(em):
     assert everything.outliers == () and everything.result.n_poses == 80
 
 
+def test_the_summary_names_the_rows_left_out_also_when_other_candidates_were_kept(em, capsys):
+    """calibrate's text summary: rows left out are listed whether or not other candidates were
+    kept; with candidates kept and none left out it says neither "no outliers" nor a list (the
+    warning on stderr says what was kept)."""
+    import dataclasses
+
+    from identification.cli.summaries import print_calibration
+    from identification.workflow import Outlier
+
+    ex = simulate(em, n_poses=80, n_heldout=1, noise_mm=0.05, seed=2)
+    measured = ex.calibration.positions_mm.copy()
+    measured[[0, 41]] += [6.0, 0.0, 0.0]
+    calibration = calibrate_measurements(em.robot, MeasurementSet(ex.calibration.q_rad, measured, "sim.csv"),
+                                         model="geometric")
+    kept = (Outlier(7, 7, 0.4),)
+    print_calibration(dataclasses.replace(calibration, kept_candidates=kept), None)
+    assert "2 outliers left out: row 1 (" in capsys.readouterr().out
+    print_calibration(dataclasses.replace(calibration, outliers=(), kept_candidates=kept), None)
+    out = capsys.readouterr().out
+    assert "no outliers" not in out and "left out" not in out
+
+
 def test_real_ur5_with_injected_outliers_keeps_its_clean_accuracy():
     """Laser-tracker data plus 25 rows (5%) displaced by 2-10 mm: all found, and the
     held-out RMS within 1% of a plain least-squares fit on the 475 clean rows (conftest)."""

@@ -53,8 +53,6 @@ def print_calibration(calibration: Calibration, out: Path | None) -> None:
     unit = calibration.result.measurement.distance_unit
     if calibration.threshold_mm is None:
         print("outlier rejection off")
-    elif calibration.kept_candidates:
-        pass  # said once, on stderr: calibrate_measurements' warning
     elif calibration.outliers:
         sigma_hat_mm = calibration.sigma_hat_mm
         assert sigma_hat_mm is not None  # the robust fit sets it with the threshold
@@ -64,7 +62,7 @@ def print_calibration(calibration: Calibration, out: Path | None) -> None:
               f"{calibration.threshold_mm:.3g} {unit} = "
               f"{calibration.threshold_mm / sigma_hat_mm:.3g} x robust sigma "
               f"{calibration.sigma_hat_mm:.3g} {unit}")
-    else:
+    elif not calibration.kept_candidates:  # candidates kept: calibrate_measurements' warning says so
         print(f"no outliers (threshold {calibration.threshold_mm:.3g} {unit})")
     result = calibration.result
     ident = result.identifiable
