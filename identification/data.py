@@ -158,11 +158,12 @@ class MeasurementSet:
         if sigma.shape != (len(self.q_rad), 3):
             raise DataFileError(self.source, f"sigma_mm must be ({len(self.q_rad)}, 3), got shape "
                                 f"{sigma.shape}")
-        bad = np.argwhere(~np.isfinite(sigma) | (sigma <= 0))
+        bad = np.argwhere(~np.isfinite(sigma) | (sigma < MIN_SIGMA_MM) | (sigma > MAX_POSITION_MM))
         if bad.size:
             row, col = int(bad[0][0]), int(bad[0][1])
             raise DataFileError(self.source, f"sigma_{'xyz'[col]}_mm at data row {row + 1} is "
-                                f"{sigma[row, col]:.6g}: a standard error in mm > 0",
+                                f"{sigma[row, col]:.6g}: a standard error in mm > 0, from {MIN_SIGMA_MM:g} "
+                                f"to {MAX_POSITION_MM:g} (the fit weighs a row by 1/sigma^2)",
                                 line=self.lines[row] if self.lines else None, column=f"sigma_{'xyz'[col]}_mm")
         object.__setattr__(self, "sigma_mm", sigma)
 
@@ -416,6 +417,11 @@ def _without_blank_rows(path: Path, kind: str, names: list[str], values: np.ndar
 MAX_POSITION_MM = 1e7
 """No instrument measures a point 10 km away (nor does a prismatic joint travel that far, nor
 is a calibration's number of mm beyond it)."""
+
+MIN_SIGMA_MM = 1e-100
+"""A stated standard error below this is a glitch: below about 1e-154 mm its inverse square
+(the row's weight) overflows, and the fit's linear algebra failed (no instrument resolves
+1e-12 mm; a scatter of identical float samples is above 1e-20)."""
 
 MAX_PLANE_ID = 1e6
 """Plane ids are small whole numbers (a 1e308 one overflowed numpy's integers)."""

@@ -32,7 +32,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from ta40_pin.errors import InputShapeError, NonFiniteError, URDFError
+from ta40_pin.errors import InputShapeError, NonFiniteError, ParameterError, URDFError
 from ta40_pin.generalized_errors import error_transform
 from ta40_pin.kinematics import check_configurations
 from ta40_pin.robot import Robot
@@ -40,9 +40,15 @@ from ta40_pin.robot import Robot
 from .linalg import POSE_BLOCK, pose_blocks
 from .parameters import ParameterLayout, geometric_layout
 
-__all__ = ["ErrorModel", "parameter_names"]
+__all__ = ["ErrorModel", "parameter_names", "MAX_TRANSLATION_MM", "MAX_ROTATION_RAD"]
 
 _MM = 1e-3
+MAX_TRANSLATION_MM = 1e9
+"""A translation error beyond 1000 km (100 times any instrument's range) is a glitch."""
+MAX_ROTATION_RAD = 1e4
+"""A rotation error beyond 1e4 rad (as a joint's travel, identification.checks.MAX_JOINT_RAD)
+is a glitch: beyond about 1e154 its square overflows and the transforms give NaN."""
+
 _REACH_MM: weakref.WeakKeyDictionary[Robot, float] = weakref.WeakKeyDictionary()
 """:attr:`ErrorModel.reach_mm` by robot (a Robot is immutable, and every ErrorModel of it
 has the same reach): each calibration builds its error models anew, a rehearsal 100 times."""
@@ -184,6 +190,12 @@ class ErrorModel:
         if not np.all(np.isfinite(x)):
             raise NonFiniteError(f"parameter {self.names[int(np.argmin(np.isfinite(x)))]}",
                                  (int(np.argmin(np.isfinite(x))),))
+        bound = np.where(np.asarray(self.layout.units) == "mm", MAX_TRANSLATION_MM, MAX_ROTATION_RAD)
+        beyond = np.flatnonzero(np.abs(x) > bound)
+        if beyond.size:
+            i, unit = int(beyond[0]), self.layout[int(beyond[0])].unit
+            raise ParameterError(f"parameter {self.names[i]} is {x[i]:.6g} {unit}: beyond any arm's or "
+                                 f"instrument's error (|value| <= {bound[i]:g} {unit}): a glitch")
         return x
 
     # ---- the augmented model -----------------------------------------------------

@@ -161,14 +161,23 @@ def test_rescaled_data_are_refused_naming_the_units_or_calibrated_accurately(sca
     assert np.sqrt(np.mean(np.sum(error**2, axis=1))) < ACCURATE_MM
 
 
+def _huge_rotation() -> np.ndarray:
+    x = np.zeros(EM.n_parameters)
+    x[EM.layout.units.index("rad")] = 1e155  # its square overflows: the transforms gave NaN
+    return x
+
+
 @SETTINGS
 @given(x=arrays(np.float64, st.integers(40, 44), elements=finite_or_not))
+@example(x=_huge_rotation())
 def test_error_model_on_random_parameter_vectors(x):
-    """A vector of the right length with finite entries gives two tool positions (at q = 0
-    both the same), finite wherever the vector's squared norm cannot overflow a double (beyond
-    about 1e153 per entry the transforms give NaN); any other vector is refused, naming the
-    length or the entry."""
-    well_formed = len(x) == EM.n_parameters and bool(np.all(np.isfinite(x)))
+    """A vector of the right length with finite entries within a real error's bounds (1e9 mm,
+    1e4 rad: far below where a square overflows, near 1e154) gives two tool positions, finite
+    and at q = 0 both the same; any other vector is refused, naming the length or the entry."""
+    from identification.kinematic_errors import MAX_ROTATION_RAD, MAX_TRANSLATION_MM
+
+    bound = np.where(np.array(EM.layout.units) == "mm", MAX_TRANSLATION_MM, MAX_ROTATION_RAD)
+    well_formed = len(x) == EM.n_parameters and bool(np.all(np.isfinite(x)) and np.all(np.abs(x) <= bound))
     try:
         positions = EM.positions_mm(x, np.zeros((2, 6)))
     except CalibrationError as err:
@@ -178,8 +187,7 @@ def test_error_model_on_random_parameter_vectors(x):
     assert well_formed
     assert positions.shape == (2, 3)
     np.testing.assert_array_equal(positions[0], positions[1])
-    if np.max(np.abs(x)) < 1e100:
-        assert np.all(np.isfinite(positions)), positions
+    assert np.all(np.isfinite(positions)), positions
 
 
 def test_valid_fixture_is_valid(tmp_path):

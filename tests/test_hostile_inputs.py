@@ -183,6 +183,26 @@ def test_a_1e308_cell_in_any_column_is_refused_naming_its_line_and_column(fx, tm
     assert not out.exists() and not list(tmp_path.glob(".*"))
 
 
+@pytest.mark.parametrize("value", [HUGE, "1e-200"])
+def test_a_stated_standard_error_whose_square_overflows_is_refused_naming_its_line_and_column(
+        fx, tmp_path, capsys, value):
+    """A point file's sigma_x_mm,sigma_y_mm,sigma_z_mm weigh each row by 1/sigma^2: 1e308 (its
+    square infinite, the row silently weightless) and 1e-200 (its weight infinite: the fit's
+    linear algebra failed) are refused in one line naming the line and column."""
+    lines = [line for line in (fx / "point.csv").read_text().splitlines() if not line.startswith("#")]
+    stated = tmp_path / "stated.csv"
+    stated.write_text("\n".join([lines[0] + ",sigma_x_mm,sigma_y_mm,sigma_z_mm"]
+                                + [line + ",0.05,0.05,0.05" for line in lines[1:]]) + "\n")
+    out = tmp_path / "out"
+    assert main(["calibrate", str(stated), "--out", str(out), "--model", "geometric"]) == 0
+    data = tmp_path / "glitch.csv"
+    line = _edited(stated, data, "sigma_y_mm", value)
+    err = _one_line(*_run(["calibrate", str(data), "--out", str(tmp_path / "glitch"), "--model", "geometric"],
+                          capsys))
+    assert f"{data}, line {line}, column sigma_y_mm:" in err, err
+    assert not (tmp_path / "glitch").exists()
+
+
 def _units_cases() -> list[tuple[str, str, str, float, float]]:
     deg, m = 180.0 / math.pi, 1e-3
     cases = []
