@@ -27,6 +27,7 @@ SLOW_MODULES = {
     "test_model_choice_clean_rows.py": "the real UR5 with blunders, at every outlier threshold",
     "test_lint.py": "mypy on both packages (20 s) and ruff",
     "test_history.py": "calibrations into a history, drift between them, two processes at once",
+    "test_drift_twins.py": "drift on hard twins: 18 poses, a joint that hardly moved, 20 no-drift pairs",
     "test_board.py": "a board on the tool through calibrate, validate, predict and report",
     "test_ros_export.py": "the UR5 calibration exported and rebuilt as ur_description does",
     "test_bag_images.py": "camera images out of bags written for the test",
