@@ -28,6 +28,13 @@ reached (to 1e-6 mm, recomputed on the model), the largest residual and the time
 target of ``compensate``. Target: every one reached, <= 5 ms per target geometric, <= 20 ms
 with joint terms.
 
+Start methods (``--start-methods``, only this table): the targets' first stages
+(:func:`identification.compensation._solve_all`) in the calling process, in two forked and
+in two spawned workers, for 128 and 1000 targets of the TA-40 (geometric and compliance):
+seconds, and whether each gives the serial commands bit for bit. Why the workers are forked
+(``compensation.START_METHOD``): a spawned worker's start (a Python, numpy, scipy and
+Pinocchio imported, the job unpickled) costs more than hundreds of targets.
+
 Prints the tables, then one JSON object; ``--json-out`` also writes it.
 """
 
@@ -55,7 +62,16 @@ def main() -> None:
     parser.add_argument("--targets", type=positive_int, default=50)
     parser.add_argument("--reach-targets", type=positive_int, default=500)
     parser.add_argument("--json-out", type=Path)
+    parser.add_argument("--start-methods", action="store_true", help="only the start methods' table")
     args = parser.parse_args()
+    if args.start_methods:
+        rows = [start_method_row(model, n) for model in ("geometric", "compliance") for n in (128, 1000)]
+        lines = [f"{'model':<11} {'targets':>7} {'serial s':>9} {'fork(2) s':>10} {'spawn(2) s':>11} "
+                 f"{'same':>5}"]
+        lines += [f"{r['model']:<11} {r['targets']:>7} {r['serial_s']:>9.2f} {r['fork_s']:>10.2f} "
+                  f"{r['spawn_s']:>11.2f} {str(r['same']):>5}" for r in rows]
+        emit({"environment": environment(), "start_methods": rows}, "\n".join(lines), args.json_out)
+        return
     reach = [reach_row(arm, model, args.reach_targets) for arm, model in REACH_CASES]
     robot = load_robot()
     em = ErrorModel(robot)
@@ -152,6 +168,29 @@ def reach_row(arm: str, model: str, n_targets: int) -> dict:
             "workers": workers, "ms_per_target_parallel": 1e3 * parallel_seconds / n_targets,
             "parallel_same": bool(np.array_equal(parallel.q_rad, result.q_rad)),
             "budget_ms": 5.0 if model == "geometric" else 20.0}
+
+
+def start_method_row(model: str, n_targets: int) -> dict:
+    """The first stages of compensate on ``n_targets``: serial, two forked and two spawned workers."""
+    from identification import compensation
+
+    record = _reach_record("ta40", model)
+    calibrated = record_predictor(record)
+    first = getattr(calibrated, "geometric", None) or calibrated
+    nominal = PinocchioPredictor(record.nominal_robot(), record.registration.transform())
+    em = ErrorModel(record.nominal_robot())
+    q = np.random.default_rng(7).uniform(0.8 * em.lower_rad, 0.8 * em.upper_rad, (n_targets, em.n_joints))
+    table = compensation.StartTable(nominal, compensation.joint_space_starts(em.lower_rad, em.upper_rad))
+    job = compensation._Job(first, nominal, table, first.positions_mm(q), em.lower_rad, em.upper_rad, 8)
+    row: dict = {"model": model, "targets": n_targets}
+    results = {}
+    for name, workers, method in (("serial", 1, "fork"), ("fork", 2, "fork"), ("spawn", 2, "spawn")):
+        started = time.perf_counter()
+        results[name] = compensation._solve_all(job, workers, method)
+        row[f"{name}_s"] = time.perf_counter() - started
+    row["same"] = all(np.array_equal(a, b, equal_nan=True) for name in ("fork", "spawn")
+                      for a, b in zip(results["serial"], results[name]))
+    return row
 
 
 if __name__ == "__main__":

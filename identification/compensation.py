@@ -38,6 +38,7 @@ of mrad: the arms differ by millimetres).
 
 from __future__ import annotations
 
+import functools
 import itertools
 import logging
 import multiprocessing
@@ -358,35 +359,48 @@ class _Job:
         return q_out, residuals, q_nominal
 
 
-_FORKED: _Job | None = None
-"""The job that forked workers inherit (predictors hold Pinocchio models: no pickling)."""
+START_METHOD = "fork"
+"""How the workers start. Forked, not spawned: a spawned worker starts a Python and imports
+numpy, scipy and Pinocchio (1.2 s each, measured) and receives the job pickled (0.8 MB, bit
+for bit the same commands), so two spawned workers took 4.9 s to solve 128 targets that the
+calling process solves in 0.26 s and two forked ones in 0.35 s (benchmarks/bench_compensation.py
+--start-methods). The hazard of a fork, a lock copied while another thread held it (detect's
+forked workers deadlocked in OpenCV, which is why they are spawned), does not reach these
+workers: they call numpy, scipy's KD-tree and Pinocchio, never OpenCV, and the library runs
+BLAS on one thread (tests/test_compensation.py forks them after OpenCV started its threads)."""
+
+_JOB: _Job | None = None
+"""The job of this worker process (:func:`_receive`)."""
 
 
-def _solve_forked(rows: range) -> tuple[Array, Array, Array]:
-    assert _FORKED is not None
-    return _FORKED.solve(rows, log=False)
+def _receive(job: _Job) -> None:
+    """A worker's initializer: keep the job (inherited by a fork, pickled to a spawned worker;
+    once per worker, not per chunk)."""
+    global _JOB
+    _JOB = job
 
 
-def _solve_all(job: _Job, workers: int) -> tuple[Array, Array, Array]:
-    """:meth:`_Job.solve` of every target, in ``workers`` forked processes when there are enough,
+def _solve_in_worker(rows: range) -> tuple[Array, Array, Array]:
+    assert _JOB is not None
+    return _JOB.solve(rows, log=False)
+
+
+def _solve_all(job: _Job, workers: int, start_method: str = START_METHOD) -> tuple[Array, Array, Array]:
+    """:meth:`_Job.solve` of every target, in ``workers`` processes when there are enough,
     chunk by chunk (a progress line per chunk), in the targets' order."""
-    global _FORKED
     count = len(job.targets)
-    if workers <= 1 or count < PARALLEL_FROM or "fork" not in multiprocessing.get_all_start_methods():
+    if workers <= 1 or count < PARALLEL_FROM or start_method not in multiprocessing.get_all_start_methods():
         return job.solve(range(count))
     from .workers import process_pool
 
     chunk = max(8, -(-count // (8 * workers)))
     chunks = [range(start, min(start + chunk, count)) for start in range(0, count, chunk)]
-    _FORKED = job
-    try:
-        with process_pool(workers, context=multiprocessing.get_context("fork")) as pool:
-            parts = []
-            for done, part in enumerate(pool.map(_solve_forked, chunks)):
-                parts.append(part)
-                _log.debug("%d of %d targets", chunks[done].stop, count)
-    finally:
-        _FORKED = None
+    context = multiprocessing.get_context(start_method)
+    with process_pool(workers, functools.partial(_receive, job), context=context) as pool:
+        parts = []
+        for done, part in enumerate(pool.map(_solve_in_worker, chunks)):
+            parts.append(part)
+            _log.debug("%d of %d targets", chunks[done].stop, count)
     return tuple(np.concatenate(column) for column in zip(*parts))  # type: ignore[return-value]
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import functools
+import os
 import subprocess
 import sys
 
@@ -324,12 +325,39 @@ def test_targets_solved_in_forked_workers_get_the_same_commands_in_the_same_orde
     np.testing.assert_array_equal(parallel.residual_mm, serial.residual_mm)
 
 
+FORK_AFTER_OPENCV = """
+import numpy as np, cv2
+cv2.setNumThreads(4)
+cv2.GaussianBlur(np.zeros((2000, 2000), np.float32), (31, 31), 5)  # OpenCV's thread pool is up
+from identification.compensation import PARALLEL_FROM, compensate
+from tests.test_compensation import _predictors, _targets
+calibrated, nominal = _predictors()
+targets = _targets(2 * PARALLEL_FROM, seed=8)
+serial, parallel = (compensate(calibrated, nominal, targets, calibrated.lower_rad, calibrated.upper_rad,
+                               workers=w) for w in (1, 2))
+assert np.array_equal(parallel.q_rad, serial.q_rad) and serial.reachable.all()
+print("same")
+"""
+
+
+def test_workers_forked_after_opencv_started_its_threads_finish_with_the_serial_commands():
+    """The workers are forked (compensation.START_METHOD: a spawn costs seconds of imports a
+    worker): a fork copies every lock of the parent, held or not, and detect's forked workers
+    deadlocked in OpenCV. Compensation's never call it: forked from a process whose OpenCV
+    pool runs, they end within the timeout with the serial commands."""
+    pytest.importorskip("cv2")
+    from .conftest import REPO
+
+    proc = subprocess.run([sys.executable, "-c", FORK_AFTER_OPENCV], cwd=REPO, capture_output=True, text=True,
+                          timeout=300, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.returncode == 0 and proc.stdout.strip() == "same", proc.stderr
+
+
 def test_compensate_on_a_terminal_shows_its_stage_and_its_progress_while_workers_solve(tmp_path):
     """On a terminal (a pseudo-terminal here) a run prints ``compensating N targets`` and
     then a target count, while the targets are solved in two worker processes; the commands
     written are every target's. The progress delay is 0 (TA40_CALIB_PROGRESS_DELAY_S): the
     lines do not depend on how long the run takes."""
-    import os
     import pty
 
     from identification.compensation import PARALLEL_FROM
