@@ -35,8 +35,9 @@ Drift (:func:`diff` of calibrations A and B of one arm):
   at :data:`CHI2_POSES` poses, against the model of it r = P J d (J the position Jacobian of
   the common parameters, P the projector that removes rigid motions) with d ~ N(0, C_A + C_B)
   (independent calibrations: their covariances add). Whitened, P J L = U S V^T
-  (C_A + C_B = L L^T, rank k): chi^2 = |S^-1 U^T r|^2 with k degrees of freedom and its
-  p-value; per parameter the change L V S^-1 U^T r with its std from L V V^T L^T and z;
+  (C_A + C_B = L L^T): chi^2 = |S^-1 U^T r|^2 over the k directions whose singular value is
+  :data:`SEEN_FRACTION` of the median or more, with k degrees of freedom and its p-value; per
+  parameter the change L V S^-1 U^T r with its std from L V V^T L^T and z;
 * the tool-position change over the workspace both calibrations cover (the intersection of
   their calibrated joint ranges; :data:`DRIFT_POSES` quasi-uniform poses): each model's tool
   points in its robot base frame, B's rigidly aligned onto A's (Kabsch: a rigid move of the
@@ -84,6 +85,14 @@ BUSY_TIMEOUT_S = 30.0
 """How long a writer waits for another's transaction."""
 DRIFT_POSES = 2000
 """Poses over the common calibrated workspace at which the tool-position change is computed."""
+SEEN_FRACTION = 0.2
+"""The chi-square keeps the directions of the common parameters along which a 1-sigma change
+moves the tool points by this fraction of the median direction's or more. A direction that
+the common workspace hardly sees (a joint that hardly moved in one calibration: 0.15 of the
+median, down to 1e-9) is poorly determined in one calibration, and there the linearised
+model r = P J d is not exact enough to test: kept, such a direction made an unchanged arm's
+chi-square 4e5 on 19 degrees of freedom (p = 0). Two calibrations of 80 poses over the whole
+workspace see every direction at 0.6 of the median or more: none is left out."""
 CHI2_POSES = 500
 """The first of them, at which the parameters' chi-square is computed (any number of poses
 that determines the parameters gives the same chi-square)."""
@@ -511,7 +520,8 @@ def _parameter_changes(model_a: CalibratedModel, model_b: CalibratedModel, q: Ar
     rigid = _rigid_basis(_base_points(model_a, q))
     free = jac - rigid @ (rigid.T @ jac)  # what the registration cannot take up
     u, sv, vt = np.linalg.svd(free @ root, full_matrices=False)
-    kept = sv > 1e-8 * sv[0] if len(sv) and sv[0] > 0 else np.zeros(len(sv), bool)
+    rank = sv > 1e-8 * sv[0] if len(sv) and sv[0] > 0 else np.zeros(len(sv), bool)
+    kept = rank & (sv >= SEEN_FRACTION * np.median(sv[rank])) if rank.any() else rank
     weights = (u[:, kept].T @ residual.ravel()) / sv[kept]
     change = root @ vt[kept].T @ weights
     std = np.sqrt(np.clip(np.sum((root @ vt[kept].T) ** 2, axis=1), 0.0, None))

@@ -1,6 +1,6 @@
 """Drift judged on hard twins (``history --diff``): a re-measure of only 18 poses, a joint that
-hardly moved in one of the two calibrations, and the chi-square's false alarms over 20 pairs
-of calibrations of one unchanged arm.
+hardly moved in one of the two calibrations (whose chi-square was a false alarm), and the
+chi-square's false alarms over 20 pairs of calibrations of one unchanged arm.
 
 The verdict is right or "cannot tell", never a false "drifted" nor a false "within
 tolerance": right against the truth the test computes itself, the true arms' RMS tool change
@@ -94,7 +94,10 @@ def test_a_joint_that_hardly_moved_in_one_calibration_is_judged_right_or_cannot_
                                                                                     parameter, change):
     """Joint ``still`` within 1 mrad in the re-measure (its parameters poorly determined, some
     kept at nominal): the same arm, and the arm with the parameter next to that joint drifted,
-    are each judged right over the common workspace, or "cannot tell"."""
+    are each judged right over the common workspace, or "cannot tell"; and the same arm's
+    chi-square is no alarm at 0.001 (it was 4e5 on 19 degrees of freedom, p = 0, before the
+    chi-square left out the directions the common workspace hardly sees: history.SEEN_FRACTION;
+    measured p: 0.19, 0.0035, 0.38, 0.46)."""
     _, em, experiment = _truth()
     drifted = experiment.true_x.copy()
     drifted[em.layout.index(parameter)] += change
@@ -102,16 +105,8 @@ def test_a_joint_that_hardly_moved_in_one_calibration_is_judged_right_or_cannot_
         drift, directory = _diff(tmp_path / name, first, _remeasure(true_x, 200 + still, still=still))
         true = _true_change_mm(first, directory, experiment.true_x, true_x)
         assert _judged(drift.verdict, true), (drift.verdict, true, drift.change_rms_mm, drift.uncertainty_mm)
-
-
-@pytest.mark.xfail(strict=True, reason="known: with a joint within 1 mrad in one calibration the chi-square "
-                   "keeps directions the common workspace hardly sees (singular values 1e-4 of the largest) "
-                   "and the unchanged arm's chi-square is 4e5 on 19 degrees of freedom (p = 0); the verdict, "
-                   "from the tool-position change, stays right")
-def test_the_chi_square_of_an_unchanged_arm_whose_joint_hardly_moved_is_not_a_false_alarm(tmp_path, first):
-    _, _, experiment = _truth()
-    drift, _ = _diff(tmp_path / "same", first, _remeasure(experiment.true_x, 201, still=1))
-    assert drift.p_value > 1e-3, (drift.chi2, drift.dof)
+        if name == "same":
+            assert drift.p_value > 1e-3, (drift.chi2, drift.dof)
 
 
 PAIRS = 20
