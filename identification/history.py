@@ -19,8 +19,12 @@ The database (stdlib ``sqlite3``), schema ``ta40-calib/history`` version :data:`
 It is written in WAL mode, each append one ``BEGIN IMMEDIATE`` transaction with a 30 s busy
 timeout, so two processes appending at once both land. A file that is not a SQLite database,
 or a database without our ``meta`` table, or one written by a newer version, is refused in one
-line and never written. Reading opens the file read-only (``mode=ro``): listing and diffing
-never modify it.
+line and never written; :func:`check_database` refuses it before any work, and also one that
+is read-only (or sits in a read-only directory) or stays locked by another process.
+``calibrate --history`` inserts the row while the calibration's files sit in their staging
+directory and commits once that has become the calibration directory (:func:`appending`):
+an append that fails leaves neither. Listing and diffing never modify the database or its
+directory (no -wal or -shm left beside it; :func:`_read`).
 
 Drift (:func:`diff` of calibrations A and B of one arm):
 
@@ -31,8 +35,9 @@ Drift (:func:`diff` of calibrations A and B of one arm):
   at :data:`CHI2_POSES` poses, against the model of it r = P J d (J the position Jacobian of
   the common parameters, P the projector that removes rigid motions) with d ~ N(0, C_A + C_B)
   (independent calibrations: their covariances add). Whitened, P J L = U S V^T
-  (C_A + C_B = L L^T, rank k): chi^2 = |S^-1 U^T r|^2 with k degrees of freedom and its
-  p-value; per parameter the change L V S^-1 U^T r with its std from L V V^T L^T and z;
+  (C_A + C_B = L L^T): chi^2 = |S^-1 U^T r|^2 over the k directions whose singular value is
+  :data:`SEEN_FRACTION` of the median or more, with k degrees of freedom and its p-value; per
+  parameter the change L V S^-1 U^T r with its std from L V V^T L^T and z;
 * the tool-position change over the workspace both calibrations cover (the intersection of
   their calibrated joint ranges; :data:`DRIFT_POSES` quasi-uniform poses): each model's tool
   points in its robot base frame, B's rigidly aligned onto A's (Kabsch: a rigid move of the
@@ -47,14 +52,16 @@ Drift (:func:`diff` of calibrations A and B of one arm):
 
 from __future__ import annotations
 
+import contextlib
 import datetime
 import hashlib
+import os
 import sqlite3
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -67,9 +74,10 @@ if TYPE_CHECKING:
     from .calibrated_model import CalibratedModel
 
 __all__ = ["SCHEMA", "VERSION", "DRIFT_POSES", "HistoryError", "Entry", "ParameterChange", "Drift",
-           "append", "check_database", "entries", "diff", "last_two"]
+           "Appending", "append", "appending", "check_database", "entries", "diff", "last_two"]
 
 Array = NDArray[np.float64]
+T = TypeVar("T")
 
 SCHEMA = "ta40-calib/history"
 VERSION = 1
@@ -77,6 +85,14 @@ BUSY_TIMEOUT_S = 30.0
 """How long a writer waits for another's transaction."""
 DRIFT_POSES = 2000
 """Poses over the common calibrated workspace at which the tool-position change is computed."""
+SEEN_FRACTION = 0.2
+"""The chi-square keeps the directions of the common parameters along which a 1-sigma change
+moves the tool points by this fraction of the median direction's or more. A direction that
+the common workspace hardly sees (a joint that hardly moved in one calibration: 0.15 of the
+median, down to 1e-9) is poorly determined in one calibration, and there the linearised
+model r = P J d is not exact enough to test: kept, such a direction made an unchanged arm's
+chi-square 4e5 on 19 degrees of freedom (p = 0). Two calibrations of 80 poses over the whole
+workspace see every direction at 0.6 of the median or more: none is left out."""
 CHI2_POSES = 500
 """The first of them, at which the parameters' chi-square is computed (any number of poses
 that determines the parameters gives the same chi-square)."""
@@ -131,20 +147,34 @@ class Entry:
     data_sha256: str | None
 
 
-@contextmanager
-def _connect(path: Path, write: bool) -> Iterator[sqlite3.Connection]:
-    """A connection to ``path``, read-only unless ``write``, its errors one line naming the file."""
+def _open(path: Path, write: bool, immutable: bool = False) -> sqlite3.Connection:
+    """A connection to ``path``, read-only unless ``write`` (``immutable``: read as a file no
+    one changes, :func:`_read`); one that fails names the file."""
     if not write and not path.is_file():
         raise HistoryError(path, "no such history database (ta40-calib calibrate --history writes one)")
-    uri = f"file:{path.resolve()}?mode={'rwc' if write else 'ro'}"
+    uri = f"file:{path.resolve()}?mode={'rwc' if write else 'ro'}" + ("&immutable=1" if immutable else "")
     try:
-        connection = sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        return sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
     except sqlite3.Error as err:
         raise HistoryError(path, f"cannot be opened ({err})") from err
+
+
+@contextmanager
+def _one_line(path: Path) -> Iterator[None]:
+    """SQLite's errors in the block as one :class:`HistoryError` naming ``path``."""
     try:
-        yield connection
+        yield
     except sqlite3.DatabaseError as err:
         raise HistoryError(path, f"is not a usable SQLite database ({err}); nothing written") from err
+
+
+@contextmanager
+def _connect(path: Path, write: bool, immutable: bool = False) -> Iterator[sqlite3.Connection]:
+    """A connection to ``path`` for the block (:func:`_open`), its errors one line naming the file."""
+    connection = _open(path, write, immutable)
+    try:
+        with _one_line(path):
+            yield connection
     finally:
         connection.close()
 
@@ -210,22 +240,61 @@ def append(database: str | Path, directory: str | Path, robot: str, data_file: s
     Returns:
         The id that :func:`entries` lists and :func:`diff` takes.
     """
+    with appending(database, directory, robot, data_file, created) as add:
+        add()
+    return add.id
+
+
+class Appending:
+    """The function :func:`appending` yields: ``add(files)`` inserts the calibration's row
+    (``files``: where its files are now, default its directory), not yet committed."""
+
+    def __init__(self, database: Path, directory: Path, robot: str, data_file: str | Path | None,
+                 created: str | None):
+        self.database, self.directory, self.robot = database, directory, robot
+        self.data_file, self.created = data_file, created
+        self.connection: sqlite3.Connection | None = None
+        self.id = 0
+
+    def __call__(self, files: str | Path | None = None) -> None:
+        values = _row_values(Path(files or self.directory), self.robot, self.data_file, self.created)
+        self.connection = connection = _open(self.database, write=True)
+        with _one_line(self.database):
+            _check_ours(connection, self.database, new_ok=True)  # before anything is written to it
+            connection.execute("PRAGMA journal_mode = WAL")
+            connection.execute("BEGIN IMMEDIATE")  # then again inside: another process may have created it
+            self.id = _insert(connection, self.database, values)
+
+
+@contextmanager
+def appending(database: str | Path, directory: str | Path, robot: str, data_file: str | Path | None = None,
+              created: str | None = None) -> Iterator[Appending]:
+    """Append one calibration (:func:`append`'s arguments) in two steps: the block calls the
+    yielded :class:`Appending` once the calibration's files are complete, which inserts its
+    row in a transaction; the row is committed when the block ends, rolled back if it raises.
+
+    ``calibrate --history`` calls it with the files in their staging directory, then renames
+    that into ``directory``: an error before the rename leaves neither the directory nor the
+    row. Only a commit that fails after the rename leaves the directory not recorded, and
+    the error says so.
+    """
     if not robot.strip():
         raise HistoryError(database, "the robot id is empty: pass --robot ID")
-    values = _row_values(Path(directory), robot, data_file, created)
-    path = Path(database)
-    with _connect(path, write=True) as connection:
-        _check_ours(connection, path, new_ok=True)  # before anything is written to it
-        connection.execute("PRAGMA journal_mode = WAL")
-        connection.execute("BEGIN IMMEDIATE")  # then again inside: another process may have created it
-        try:
-            new_id = _insert(connection, path, values)
-            connection.execute("COMMIT")
-        except BaseException:
-            if connection.in_transaction:
-                connection.execute("ROLLBACK")
-            raise
-    return new_id
+    add = Appending(Path(database), Path(directory), robot, data_file, created)
+    try:
+        yield add
+        if add.connection is not None:
+            try:
+                add.connection.execute("COMMIT")
+            except sqlite3.Error as err:
+                raise HistoryError(database, f"{directory} was written, but not recorded in this history: "
+                                             f"the commit failed ({err})") from err
+    finally:
+        if add.connection is not None:
+            with contextlib.suppress(sqlite3.Error):  # the error under way is the one to tell
+                if add.connection.in_transaction:
+                    add.connection.execute("ROLLBACK")
+            add.connection.close()
 
 
 def _insert(connection: sqlite3.Connection, path: Path, values: dict[str, Any]) -> int:
@@ -242,26 +311,76 @@ def _insert(connection: sqlite3.Connection, path: Path, values: dict[str, Any]) 
 
 
 def check_database(database: str | Path) -> None:
-    """Refuse, before any work, a database :func:`append` would refuse (not ours, corrupt,
-    newer); a missing one is fine (append creates it). Nothing is written."""
+    """Refuse, before any work, a database :func:`append` could not write: not ours, corrupt,
+    newer, read-only (the file, or its directory, where SQLite keeps the -wal and -shm files
+    beside it), or locked by another process for longer than :data:`BUSY_TIMEOUT_S`. A
+    missing one is fine if its directory can take it (append creates it). Nothing is written."""
     path = Path(database)
+    directory = path.parent
     if not path.exists():
-        if not path.parent.is_dir():
-            raise HistoryError(path, f"its directory {path.parent} does not exist")
+        if not directory.is_dir():
+            raise HistoryError(path, f"its directory {directory} does not exist")
+        if not os.access(directory, os.W_OK):
+            raise HistoryError(path, f"cannot be created: its directory {directory} is read-only")
         return
-    with _connect(path, write=False) as connection:
+    if not os.access(path, os.R_OK | os.W_OK):
+        raise HistoryError(path, "is read-only (or unreadable) for this user: a calibration cannot be "
+                                 "appended")
+    if not os.access(directory, os.W_OK):
+        raise HistoryError(path, f"cannot be written: its directory {directory} is read-only (SQLite keeps "
+                                 "the database's -wal and -shm files beside it)")
+    with _connect(path, write=True) as connection:
         _check_ours(connection, path, new_ok=True)
+        try:
+            connection.execute("BEGIN IMMEDIATE")  # the write lock, taken and given back
+        except sqlite3.OperationalError as err:
+            if "locked" not in str(err) and "busy" not in str(err):
+                raise
+            raise HistoryError(path, f"is locked by another process (still after {BUSY_TIMEOUT_S:g} s); "
+                                     "nothing written") from err
+        connection.execute("ROLLBACK")
+
+
+def _read(path: Path, query: Callable[[sqlite3.Connection], T]) -> T:
+    """``query`` on ``path`` opened so that neither the database nor its directory changes.
+
+    SQLite's plain read-only mode (``mode=ro``) on a WAL database creates the -wal and -shm
+    files beside it and, read-only, cannot remove them (and fails in a read-only directory).
+    With no -wal beside it, every committed row is in the file itself, which is then read as
+    ``immutable=1`` (no -shm, no locks); a writer that began meanwhile changes the file or
+    creates a -wal, and the read is made again. A -wal already there (a writer has the
+    database open, or one was killed) holds committed rows the file lacks: ``mode=ro`` reads
+    them through the -shm that writer keeps.
+    """
+    wal = path.with_name(path.name + "-wal")
+    for _ in range(3):
+        if wal.exists():
+            break
+        with _connect(path, write=False, immutable=True) as connection:  # no file yet: refused here
+            before = _file_state(path)
+            result = query(connection)
+        if not wal.exists() and _file_state(path) == before:
+            return result
+    with _connect(path, write=False) as connection:
+        return query(connection)
+
+
+def _file_state(path: Path) -> tuple[int, int, int]:
+    stat = path.stat()
+    return stat.st_ino, stat.st_size, stat.st_mtime_ns
 
 
 def entries(database: str | Path, robot: str | None = None) -> list[Entry]:
     """The calibrations in ``database``, oldest first (of arm ``robot`` only, if given)."""
     path = Path(database)
-    with _connect(path, write=False) as connection:
+
+    def query(connection: sqlite3.Connection) -> list[Any]:
         _check_ours(connection, path, new_ok=False)
-        query = f"SELECT {', '.join(_COLUMNS)} FROM calibrations"
-        rows = (connection.execute(query + " WHERE robot = ? ORDER BY id", (robot,)) if robot is not None
-                else connection.execute(query + " ORDER BY id")).fetchall()
-    return [Entry(*row) for row in rows]
+        select = f"SELECT {', '.join(_COLUMNS)} FROM calibrations"
+        return (connection.execute(select + " WHERE robot = ? ORDER BY id", (robot,)) if robot is not None
+                else connection.execute(select + " ORDER BY id")).fetchall()
+
+    return [Entry(*row) for row in _read(path, query)]
 
 
 def last_two(database: str | Path, robot: str) -> tuple[int, int]:
@@ -354,9 +473,12 @@ def diff(database: str | Path, a: int, b: int, tolerance_mm: float, n_poses: int
     if not tolerance_mm > 0:
         raise HistoryError(database, f"the tolerance must be a positive length in mm, not {tolerance_mm!r}")
     path = Path(database)
-    with _connect(path, write=False) as connection:
+
+    def query(connection: sqlite3.Connection) -> list[tuple[Entry, str, str]]:
         _check_ours(connection, path, new_ok=False)
-        (entry_a, json_a, urdf_a), (entry_b, json_b, urdf_b) = (_stored(connection, path, i) for i in (a, b))
+        return [_stored(connection, path, i) for i in (a, b)]
+
+    (entry_a, json_a, urdf_a), (entry_b, json_b, urdf_b) = _read(path, query)
     if entry_a.robot != entry_b.robot:
         raise HistoryError(path, f"calibrations {a} and {b} are of two robots ({entry_a.robot!r}, "
                                  f"{entry_b.robot!r}): drift compares one arm with itself")
@@ -398,7 +520,8 @@ def _parameter_changes(model_a: CalibratedModel, model_b: CalibratedModel, q: Ar
     rigid = _rigid_basis(_base_points(model_a, q))
     free = jac - rigid @ (rigid.T @ jac)  # what the registration cannot take up
     u, sv, vt = np.linalg.svd(free @ root, full_matrices=False)
-    kept = sv > 1e-8 * sv[0] if len(sv) and sv[0] > 0 else np.zeros(len(sv), bool)
+    rank = sv > 1e-8 * sv[0] if len(sv) and sv[0] > 0 else np.zeros(len(sv), bool)
+    kept = rank & (sv >= SEEN_FRACTION * np.median(sv[rank])) if rank.any() else rank
     weights = (u[:, kept].T @ residual.ravel()) / sv[kept]
     change = root @ vt[kept].T @ weights
     std = np.sqrt(np.clip(np.sum((root @ vt[kept].T) ** 2, axis=1), 0.0, None))
