@@ -3,7 +3,7 @@ written by ``calibrate``.
 
     with MeshcatServer() as server:
         vis, scene = calibration_visualizer("out", server)     # live, at server.web_url
-    write_scene_html("out")                                    # out/scene.html, self-contained
+    write_scene_html("out")                                    # out/scene.html, self-contained, no server
     write_scene_html(record, "scene.html")                     # a CalibrationRecord, no directory
 
 What is drawn, in the instrument's frame (the calibrated URDF's root):
@@ -49,6 +49,7 @@ from ta40_pin.viewer import (
     draw_residuals,
     draw_spheres,
     draw_triad,
+    recording_visualizer,
     set_background,
     set_camera,
     show_arm,
@@ -345,23 +346,19 @@ def write_scene_html(
     ``DIR/scene.html`` for a calibration directory (a calibration in memory needs ``out_path``).
 
     It is meshcat's static export (``Visualizer.static_html()``): open it from disk, no
-    server needed. A temporary server on 127.0.0.1 builds it unless ``server`` is given.
+    server needed. The scene is built in this process
+    (:class:`ta40_pin.viewer.SceneRecorder`: the server's own scene tree and page) unless a
+    ``server`` is given, which then holds the live scene too.
     The file is written beside its target and renamed into place.
     """
     if out_path is None:
         if not isinstance(calibration, (str, Path)):
             raise ParameterError("a calibration in memory has no directory: give out_path, the scene's file")
         out_path = Path(calibration) / "scene.html"
-    record = as_record(calibration)  # bad input fails before a server starts
-    if server is None:
-        with MeshcatServer() as own:
-            return _write_scene_html(record, Path(out_path), own, options)
-    return _write_scene_html(record, Path(out_path), server, options)
-
-
-def _write_scene_html(record: CalibrationRecord, out: Path, server: MeshcatServer,
-                      options: SceneOptions) -> SceneHTML:
-    vis, scene = calibration_visualizer(record, server, **options)
+    record = as_record(calibration)  # bad input fails before any drawing
+    vis = recording_visualizer() if server is None else server.visualizer()
+    scene = build_scene(vis, record, **options)
+    out = Path(out_path)
     log.info("scene: writing %s", out)
     write_static_html(vis, out)
     return SceneHTML(out, out.stat().st_size, scene)

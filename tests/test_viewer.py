@@ -456,3 +456,76 @@ def test_the_animations_quaternions_are_meshcats_to_the_bit():
                         + [np.eye(4), np.diag([1.0, -1, -1, 1]), np.diag([-1.0, 1, -1, 1]),
                            np.diag([-1.0, -1, 1, 1])])
     assert js_quaternions(matrices) == [js_quaternion(m) for m in matrices]
+
+
+# --------------------------------------------------------------------------- without a server (issue 22)
+
+
+def test_a_scene_built_without_a_server_is_the_servers_page_byte_for_byte(ta40_dir):
+    """The recorder (meshcat's own scene tree and page, in this process) writes what a
+    server writes for the same commands: each command it received, replayed to a server."""
+    from ta40_pin.viewer import recording_visualizer
+
+    vis = recording_visualizer()
+    build_scene(vis, ta40_dir)
+    frames = vis.window.frames
+    assert {f[0] for f in frames} >= {b"set_object", b"set_transform", b"set_animation", b"delete"}
+    with MeshcatServer() as own:
+        socket = own.visualizer().window.zmq_socket
+        for frame in frames:
+            socket.send_multipart(list(frame))
+            assert socket.recv() == b"ok"
+        assert own.visualizer().static_html() == vis.static_html()
+
+
+@pytest.mark.parametrize("seconds_per_pose, hold_fraction", [(1.0, 0.5), (0.7, 0.0), (1, 0.5)])
+def test_the_animations_message_is_umsgpacks_to_the_byte(ta40_dir, seconds_per_pose, hold_fraction):
+    """Packed by numpy where every key is floats, by umsgpack where not (an int time, from a
+    whole number of seconds): the bytes of meshcat's own ``set_animation``."""
+    import umsgpack
+    from meshcat.commands import SetAnimation
+
+    from identification.scene import configurations
+    from ta40_pin.viewer import recording_visualizer
+    from ta40_pin.viewer.animation import animate_poses, packed_set_animation
+
+    record = read_calibration(ta40_dir)
+    robot = record.calibrated_robot()
+    vis = recording_visualizer()
+    arm = show_arm(vis, robot, None, "arm")
+    q = configurations(robot, record.robot.joints, record.poses.q_rad)
+    animation = animate_poses(vis, [(arm, q), (arm, q[::-1])], {"marker": record.poses.measured_mm},
+                              seconds_per_pose=seconds_per_pose, hold_fraction=hold_fraction)
+    expected = umsgpack.packb(SetAnimation(animation, play=False, repetitions=1).lower())
+    assert packed_set_animation(animation, play=False) == expected
+    assert vis.window.frames[-1] == (b"set_animation", b"", expected)
+    (track,) = [t for t in animation.clips[vis["marker"].path].tracks.values() if t.name == "position"]
+    assert len(track.frames) == (2 if hold_fraction else 1) * len(q)
+
+
+def test_a_urdf_without_meshes_is_drawn_from_pinocchios_geometry_as_yourdfpy_reads_it(monkeypatch):
+    """Boxes, cylinders, spheres, named and inline materials: the visuals Pinocchio's geometry
+    model gives (no yourdfpy import) are yourdfpy's: names, joints, sizes, colours, and
+    placements to 1e-15."""
+    from ta40_pin.robot import Robot
+    from ta40_pin.urdf_gen import TA40_URDF_PATH
+    from ta40_pin.viewer import meshes
+
+    extra = """<material name="red"><color rgba="1 0 0 1"/></material>
+<link name="extra"><visual><origin xyz="0.1 0.2 0.3" rpy="0.3 -0.2 1.1"/><geometry><box size="0.1 0.2 0.3"/>
+</geometry><material name="red"/></visual><visual><geometry><sphere radius="0.05"/></geometry>
+<material name="green"><color rgba="0 0.5 0 0.5"/></material></visual></link>
+<joint name="extra_joint" type="fixed"><parent link="frame6"/><child link="extra"/>
+<origin xyz="0 0 0.1" rpy="0 0.5 0"/></joint>
+"""
+    robot = Robot.from_urdf(Path(TA40_URDF_PATH).read_text().replace("</robot>", extra + "</robot>"), "tool")
+    fast = {s.name: s for s in meshes.visual_shapes(robot)}
+    monkeypatch.setattr(meshes, "_primitive_shapes", lambda *args: None)
+    slow = {s.name: s for s in meshes.visual_shapes(robot)}
+    assert fast.keys() == slow.keys() and {"extra_0", "extra_1", "link6_1"} <= fast.keys()
+    for name, shape in fast.items():
+        other = slow[name]
+        assert (shape.parent_joint, shape.kind, shape.size, shape.rgba, shape.mesh_path) == \
+            (other.parent_joint, other.kind, other.size, other.rgba, other.mesh_path), name
+        np.testing.assert_allclose(shape.placement, other.placement, rtol=0, atol=1e-15)
+    assert fast["extra_0"].rgba == (1.0, 0.0, 0.0, 1.0) and fast["extra_1"].rgba == (0.0, 0.5, 0.0, 0.5)

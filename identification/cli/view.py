@@ -6,8 +6,12 @@ from __future__ import annotations
 import argparse
 import time
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from .args import FORCE_FILE, force_arg
+
+if TYPE_CHECKING:
+    from ..scene import SceneHTML
 
 __all__ = ["register", "run"]
 
@@ -36,15 +40,11 @@ def run(args: argparse.Namespace) -> int:
     own = (directory / "scene.html",)  # rewritten by each run
     out = check_output_file(Path(args.out) if args.out else own[0], inputs, args.force, own)
     record = CalibrationRecord.read(directory, args.accept_modified)
+    if args.no_serve:  # the file alone: built in this process, no server
+        _print_written(write_scene_html(record, out))
+        return 0
     with MeshcatServer() as server:
-        written = write_scene_html(record, out, server)
-        scene = written.scene
-        outliers = f", {scene.n_outliers} outliers" if scene.n_outliers else ""
-        drawn = "" if scene.n_measured == scene.n_poses else f" ({scene.n_measured} drawn)"
-        print(f"wrote {out} ({written.size_bytes / 1e6:.1f} MB): {scene.n_poses} poses{drawn}, residuals "
-              f"drawn x{scene.residual_scale:g}{outliers}")
-        if args.no_serve:
-            return 0
+        _print_written(write_scene_html(record, out, server))
         args.progress.idle()  # serving: no stage under way
         try:  # from the moment the URL is out, Ctrl-C stops the server (and is no error)
             print(f"meshcat is serving the scene at {server.web_url} (this machine only); "
@@ -55,3 +55,11 @@ def run(args: argparse.Namespace) -> int:
             print("stopped")
             return 0
     raise ViewerError("the meshcat server stopped unexpectedly")
+
+
+def _print_written(written: SceneHTML) -> None:
+    scene = written.scene
+    outliers = f", {scene.n_outliers} outliers" if scene.n_outliers else ""
+    drawn = "" if scene.n_measured == scene.n_poses else f" ({scene.n_measured} drawn)"
+    print(f"wrote {written.path} ({written.size_bytes / 1e6:.1f} MB): {scene.n_poses} poses{drawn}, "
+          f"residuals drawn x{scene.residual_scale:g}{outliers}")

@@ -14,7 +14,8 @@ matrices (or ``pin.SE3``) in m; joint values ``q_rad``.
 
 One concept per module: ``server`` (the meshcat server process, static HTML), ``arm``
 (arms and ghosts), ``shapes`` (points, residuals, triads), ``label`` (the legend),
-``camera`` (view and background), ``animation``; ``snapshot_png`` a still picture of a
+``camera`` (view and background), ``animation``, ``recorder`` (a scene kept in this process,
+for a static page without a server); ``snapshot_png`` a still picture of a
 static page, by headless Chromium. meshcat and Pillow are imported inside
 the functions that use them: importing this package costs neither.
 """
@@ -26,6 +27,7 @@ from .animation import animate_poses
 from .arm import GHOST_RGBA, PRIMITIVE_RGBA, ArmView, show_arm, show_ghost
 from .camera import set_background, set_camera
 from .label import draw_label
+from .recorder import SceneRecorder, recording_visualizer
 from .server import MeshcatServer, chromium, inline_html, show_scene_file, snapshot_png, write_static_html
 from .shapes import ResidualVectors, draw_points, draw_residuals, draw_spheres, draw_triad, residual_scale
 
@@ -35,6 +37,7 @@ __all__ = [
     "ArmView",
     "MeshcatServer",
     "ResidualVectors",
+    "SceneRecorder",
     "ViewerError",
     "animate_poses",
     "chromium",
@@ -44,6 +47,7 @@ __all__ = [
     "draw_spheres",
     "draw_triad",
     "inline_html",
+    "recording_visualizer",
     "residual_scale",
     "set_background",
     "set_camera",

@@ -55,10 +55,19 @@ class ArmView:
     def joint_transforms(self, q_rad: ArrayLike) -> list[tuple[str, NDArray[np.float64]]]:
         """(node path, placement of the joint in its parent joint, 4x4 m) for every joint."""
         q = check_configurations(q_rad, self.robot.nq)[0][0]
+        return list(zip(self.joint_paths[1:], self.joint_placements(q[None, :])[0]))
+
+    def joint_placements(self, q_rad: NDArray[np.float64]) -> NDArray[np.float64]:
+        """(N, njoints - 1, 4, 4) m: at each row of ``q_rad`` (N, nq), every joint's placement in its
+        parent joint (Pinocchio's ``liMi``), the nodes ``joint_paths[1:]``."""
         model = self.robot.model
         data = model.createData()
-        pin.forwardKinematics(model, data, q)
-        return [(self.joint_paths[j], np.array(data.liMi[j].homogeneous)) for j in range(1, model.njoints)]
+        out = np.empty((len(q_rad), model.njoints - 1, 4, 4))
+        for k, q in enumerate(q_rad):
+            pin.forwardKinematics(model, data, q)
+            for j in range(1, model.njoints):
+                out[k, j - 1] = data.liMi[j].homogeneous
+        return out
 
     def display(self, vis: Visualizer, q_rad: ArrayLike) -> None:
         """Put the arm at configuration ``q_rad`` (shape (nq,))."""

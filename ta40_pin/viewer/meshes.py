@@ -74,8 +74,12 @@ def visual_shapes(robot: Robot, package_dirs: Iterable[str | Path] = ()) -> list
     ``package://`` and relative mesh names are found by
     :func:`ta40_pin.urdf_io.resolve_mesh_path` in ``package_dirs`` and beside the URDF file.
     """
-    if robot.urdf is None:
+    if robot.urdf is None or "<visual" not in robot.urdf:  # none: no need to import yourdfpy (1 s)
         return None
+    if "<mesh" not in robot.urdf:  # boxes, cylinders and spheres: Pinocchio reads them, in 10 ms
+        shapes = _primitive_shapes(robot, robot.urdf)
+        if shapes is not None:
+            return shapes
     try:
         urdf = load_yourdfpy(robot.urdf, robot.source, build_scene_graph=False)
     except URDFError as err:
@@ -106,6 +110,33 @@ def visual_shapes(robot: Robot, package_dirs: Iterable[str | Path] = ()) -> list
             kind, size, mesh_path = shape
             shapes.append(VisualShape(f"{link.name}_{i}", int(frame.parentJoint), link_in_joint @ origin,
                                       kind, size, _rgba(visual.material, colours), mesh_path))
+    return shapes or None
+
+
+_PRIMITIVES = {"Box": "box", "Cylinder": "cylinder", "Sphere": "sphere"}
+"""Pinocchio's (coal's) geometry types of URDF's primitives, by class name."""
+
+
+def _primitive_shapes(robot: Robot, urdf: str) -> list[VisualShape] | None:
+    """The visuals of a URDF without meshes from Pinocchio's own visual geometry model (the
+    same names, joints, placements to 1e-16 and colours as through yourdfpy); None where it
+    cannot build one or finds another kind of geometry (yourdfpy then reads ``urdf``, the text)."""
+    try:
+        geometry = pin.buildGeomFromUrdfString(robot.model, urdf, pin.GeometryType.VISUAL)
+    except (RuntimeError, ValueError) as err:
+        log.debug("%s: Pinocchio builds no visual geometry (%s); reading it with yourdfpy", robot.source, err)
+        return None
+    shapes = []
+    for item in geometry.geometryObjects:
+        shape, kind = item.geometry, _PRIMITIVES.get(type(item.geometry).__name__)
+        if kind is None:
+            return None
+        size = (tuple(float(s) for s in 2 * shape.halfSide) if kind == "box"
+                else (float(shape.radius), float(2 * shape.halfLength)) if kind == "cylinder"
+                else (float(shape.radius),))
+        red, green, blue, alpha = (float(c) for c in item.meshColor)
+        shapes.append(VisualShape(item.name, int(item.parentJoint), np.array(item.placement.homogeneous),
+                                  kind, size, (red, green, blue, alpha)))
     return shapes or None
 
 
