@@ -40,7 +40,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, TypeVar
 
 import numpy as np
 from numpy.typing import NDArray
@@ -55,12 +55,15 @@ from .terms.residual_gp import ResidualGP
 from .workspace import JointRange, workspace_poses
 
 if TYPE_CHECKING:
+    from collections.abc import Callable
+
     from .record import CalibrationRecord
 
 __all__ = ["AccuracyPrediction", "covariance_draws", "predict_accuracy", "predict_from_covariance",
            "record_covariance", "record_prediction", "record_workspace"]
 
 Array = NDArray[np.float64]
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -160,7 +163,15 @@ def _measured(model_errors: Array, per_pose: Array, sigma_mm: float,
 def record_prediction(record: CalibrationRecord,
                       workspace: str | Array = "calibrated") -> tuple[AccuracyPrediction, str]:
     """(prediction, where) of a calibration record over ``workspace`` (a name of
-    :data:`identification.workspace.WORKSPACES`, or poses (N, n) rad), with its scatter."""
+    :data:`identification.workspace.WORKSPACES`, or poses (N, n) rad), with its scatter.
+    For a named workspace the last record's answer is kept (:func:`record_covariance`)."""
+    if isinstance(workspace, str):
+        name = workspace
+        return _LAST_RECORD.get(record, f"prediction {name}", lambda: _record_prediction(record, name))
+    return _record_prediction(record, workspace)
+
+
+def _record_prediction(record: CalibrationRecord, workspace: str | Array) -> tuple[AccuracyPrediction, str]:
     em, covariance, columns, x = record_covariance(record)
     if isinstance(workspace, str):
         q, where = record_workspace(record, workspace, em)
@@ -267,19 +278,30 @@ def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
                                    sigma_mm=noise_mm)
 
 
-_last_covariance: list[tuple[CalibrationRecord, tuple[ErrorModel, Array, list[int], Array]]] = []
-"""The last record's covariance: the report's figure and page ask for the same one."""
+class _LastRecords:
+    """The answers for the last record asked about, by question (records are values: the same
+    record, the same answer): the report's figure and page ask for the same ones."""
+
+    def __init__(self) -> None:
+        self._record: CalibrationRecord | None = None
+        self._answers: dict[str, Any] = {}
+
+    def get(self, record: CalibrationRecord, question: str, compute: Callable[[], T]) -> T:
+        if record is not self._record:
+            self._record, self._answers = record, {}
+        if question not in self._answers:
+            self._answers[question] = compute()
+        return self._answers[question]  # type: ignore[no-any-return]
+
+
+_LAST_RECORD = _LastRecords()
 
 
 def record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
     """(error model of the nominal arm, covariance, columns, estimate x) of a calibration
     record: s^2 (J^T J)^-1 at the estimate, on the poses the fit kept (a point measurement).
     The last record's answer is kept (records are values: the same record, the same answer)."""
-    if _last_covariance and _last_covariance[0][0] is record:
-        return _last_covariance[0][1]
-    answer = _record_covariance(record)
-    _last_covariance[:] = [(record, answer)]
-    return answer
+    return _LAST_RECORD.get(record, "covariance", lambda: _record_covariance(record))
 
 
 def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:

@@ -67,7 +67,7 @@ if TYPE_CHECKING:
     from .calibrated_model import CalibratedModel
 
 __all__ = ["SCHEMA", "VERSION", "DRIFT_POSES", "HistoryError", "Entry", "ParameterChange", "Drift",
-           "append", "check_database", "entries", "diff", "last_two"]
+           "append", "check_database", "entries", "diff", "find_entry", "last_two"]
 
 Array = NDArray[np.float64]
 
@@ -262,6 +262,17 @@ def entries(database: str | Path, robot: str | None = None) -> list[Entry]:
         rows = (connection.execute(query + " WHERE robot = ? ORDER BY id", (robot,)) if robot is not None
                 else connection.execute(query + " ORDER BY id")).fetchall()
     return [Entry(*row) for row in rows]
+
+
+def find_entry(database: str | Path, report_json: str) -> Entry | None:
+    """The calibration whose report.json is the text ``report_json`` (the newest, if stored
+    twice), or None: which entry a calibration directory is."""
+    path = Path(database)
+    with _connect(path, write=False) as connection:
+        _check_ours(connection, path, new_ok=False)
+        row = connection.execute(f"SELECT {', '.join(_COLUMNS)} FROM calibrations WHERE report_json = ? "
+                                 "ORDER BY id DESC", (report_json,)).fetchone()
+    return None if row is None else Entry(*row)
 
 
 def last_two(database: str | Path, robot: str) -> tuple[int, int]:

@@ -243,3 +243,71 @@ def test_calibrate_history_then_history_lists_and_judges_from_the_command_line(t
     assert not (tmp_path / "four").exists()
     code, _, err = _cli("history", db, "--diff", "1")
     assert code == 2 and "--diff takes two ids" in err
+
+
+# ---- the report's trend (issue 23, item 2) ------------------------------------------------------
+
+def _history_of_three(tmp_path: Path, calibrations: dict[str, Path]) -> Path:
+    db = tmp_path / "h.db"
+    for month, name in enumerate(("first", "again", "drifted"), start=1):
+        history.append(db, calibrations[name], "ta40", created=f"2026-0{month}-01T00:00:00+00:00")
+    return db
+
+
+def _page_tables(page: Path) -> dict[str, list[list[str]]]:
+    from .test_report import _parse
+
+    return _parse(page).tables
+
+
+def test_the_report_draws_the_trend_with_the_numbers_of_history_diff(tmp_path, calibrations):
+    """Three calibrations of one arm, the third after a 0.3 mm drift: the report of the third
+    (its robot found from its report.json) lists all three and, for each neighbouring pair,
+    the numbers ``history --diff`` prints; the database is not modified."""
+    import json
+    import shutil
+
+    db = _history_of_three(tmp_path, calibrations)
+    before = _sha(db)
+    directory = tmp_path / "drifted"
+    shutil.copytree(calibrations["drifted"], directory)
+    code, out, err = _cli("report", directory, "--history", db)
+    assert code == 0, err
+    page = directory / "report" / "report.html"
+    assert (directory / "report" / "history_trend.png").stat().st_size > 10_000
+    tables = _page_tables(page)
+    entries = tables["history-entries"][1:]
+    assert [row[0] for row in entries] == ["1", "2", "3"] and entries[2][-1] == "this report"
+    assert [row[5] for row in entries] == [f"{e.residual_rms_mm:.4f}" for e in history.entries(db)]
+    rows = tables["history-drifts"][1:]
+    assert [row[0] for row in rows] == ["1 -> 2", "2 -> 3"]
+    for row, (a, b) in zip(rows, [(1, 2), (2, 3)]):
+        code, out, _ = _cli("history", db, "--diff", a, b, "--json")
+        drift = json.loads(out)
+        assert code == 0
+        assert row[1:] == [f"{drift['change_rms_mm']:.4f}", f"{drift['change_max_mm']:.4f}",
+                           f"{drift['uncertainty_mm']:.4f}", f"{drift['chi2']:.3g} ({drift['dof']})",
+                           f"{drift['p_value']:.3g}", drift["verdict"]]
+    assert rows[1][-1] == "drifted"
+    assert _sha(db) == before  # read only
+
+
+def test_a_report_without_history_has_no_history_section_and_a_missing_database_is_one_line(
+        tmp_path, calibrations):
+    import shutil
+
+    directory = tmp_path / "first"
+    shutil.copytree(calibrations["first"], directory)
+    code, _, err = _cli("report", directory, "--history", tmp_path / "missing.db")
+    assert code == 2 and len(err.strip().splitlines()) == 1 and "no such history database" in err
+    assert not (directory / "report").exists() and not (tmp_path / "missing.db").exists()
+    code, _, err = _cli("report", directory, "--robot", "ta40")
+    assert code == 2 and "--robot ID goes with --history DB" in err
+    db = _history_of_three(tmp_path, calibrations)
+    code, _, err = _cli("report", directory, "--history", db, "--robot", "nobody")
+    assert code == 2 and "has no calibrations of robot 'nobody'" in err
+    code, _, err = _cli("report", directory)
+    assert code == 0, err
+    assert "history" not in _page_tables(directory / "report" / "report.html")
+    assert 'id="history"' not in (directory / "report" / "report.html").read_text()
+    assert not (directory / "report" / "history_trend.png").exists()

@@ -16,13 +16,16 @@ Three modules: :mod:`.figures` (matplotlib, imported only when a figure is drawn
 :mod:`.writer` (the directory, whole or not at all: :func:`identification.outputs.atomic_output_dir`).
 The page has no external CSS, JS or network access: it needs only the PNG files beside it
 (and its copy of the scene: a hard link where the file system has them, so a large scene
-is on disk once).
+is on disk once). Given a history database (:mod:`.trend`, ``report DIR --history DB``),
+the page adds the robot's calibrations over time and the drift between consecutive ones.
 """
 
 from __future__ import annotations
 
-from .figures import FIGURES
+from .figures import FIGURES, HISTORY_FIGURE
 from .page import SCENE
+from .trend import HistoryTrend, history_trend
 from .writer import PAGE, REPORT_DIR, ReportExistsError, write_report
 
-__all__ = ["FIGURES", "PAGE", "REPORT_DIR", "SCENE", "ReportExistsError", "write_report"]
+__all__ = ["FIGURES", "HISTORY_FIGURE", "PAGE", "REPORT_DIR", "SCENE", "HistoryTrend", "ReportExistsError",
+           "history_trend", "write_report"]

@@ -26,7 +26,9 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
-__all__ = ["FIGURES", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups"]
+    from .trend import HistoryTrend
+
+__all__ = ["FIGURES", "HISTORY_FIGURE", "NO_SINGULAR_VALUES", "PLOTS", "estimate_groups", "plot_history"]
 
 FIGURES = {
     "histograms": "errors_histogram.png",
@@ -36,6 +38,8 @@ FIGURES = {
     "accuracy_map": "expected_error_map.png",
 }
 """The PNG files of a report, by figure."""
+HISTORY_FIGURE = "history_trend.png"
+"""The robot's calibrations over time: only in a report given a history (``report --history``)."""
 
 _BEFORE, _AFTER, _OUTLIER = "#7f7f7f", "#1f77b4", "#d62728"
 PER_POSE_BARS = 2000
@@ -249,3 +253,46 @@ PLOTS: dict[str, Callable[[CalibrationRecord, Path], None]] = {
     "accuracy_map": plot_accuracy_map,
 }
 """Each figure's plot, by the keys of :data:`FIGURES`."""
+
+
+def plot_history(trend: HistoryTrend, path: Path) -> None:
+    """The robot's calibrations in order: each one's held-out and residual RMS (top); between
+    consecutive ones the tool-position change, +-2 u, against the tolerance (bottom)."""
+    entries = trend.entries
+    at = np.arange(1, len(entries) + 1)
+    fig = _figure(10, 5.6)
+    top, bottom = fig.subplots(2, 1, sharex=True)
+    heldout = [(i, e.heldout_rms_mm) for i, e in zip(at, entries) if e.heldout_rms_mm is not None]
+    if heldout:
+        top.plot(*zip(*heldout), "o-", color=_AFTER, label="held-out RMS (cross-validated)")
+    top.plot(at, [e.residual_rms_mm for e in entries], "s--", color=_BEFORE, label="residual RMS of the fit")
+    if trend.current is not None:
+        mine = [i for i, e in zip(at, entries) if e.id == trend.current]
+        top.axvline(mine[0], color="black", linewidth=0.8, linestyle=":", label="this calibration")
+    top.set_ylabel("RMS (mm)")
+    top.set_ylim(bottom=0)
+    top.set_title(f"Calibrations of robot {trend.robot} ({len(entries)})", loc="left", fontsize="medium")
+    if trend.drifts:
+        middle = at[:-1] + 0.5
+        change = np.array([d.change_rms_mm for d in trend.drifts])
+        band = 2 * np.array([d.uncertainty_mm for d in trend.drifts])
+        bottom.errorbar(middle, change, yerr=band, fmt="o", color=_AFTER, ecolor=_AFTER, capsize=4,
+                        label="tool-position change, RMS ± 2 u")
+        drifted = np.array([d.verdict == "drifted" for d in trend.drifts])
+        if drifted.any():
+            bottom.plot(middle[drifted], change[drifted], "o", color=_OUTLIER, markersize=9,
+                        label="drifted", zorder=3)
+    else:
+        bottom.text(0.5, 0.5, "one calibration: no change to show yet", ha="center", va="center",
+                    transform=bottom.transAxes)
+    bottom.axhline(trend.tolerance_mm, color=_OUTLIER, linestyle="--", linewidth=1,
+                   label=f"tolerance {trend.tolerance_mm:g} mm")
+    bottom.set_ylim(bottom=0)
+    bottom.set_ylabel("change from the previous (mm)")
+    bottom.set_xticks(at, [f"#{e.id}\n{e.created[:10]}" for e in entries], fontsize="small")
+    bottom.set_xlim(0.5, len(entries) + 0.5)
+    bottom.set_xlabel("calibration (history id, date)")
+    for ax in (top, bottom):
+        ax.grid(axis="y", alpha=0.3)
+        _legend_above(ax)
+    fig.savefig(path)

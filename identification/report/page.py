@@ -28,9 +28,10 @@ from ta40_pin.generalized_errors import ERROR_NAMES
 from ..metrics import rms
 from ..parameters import ParameterLayout, geometric_layout
 from ..record import CalibrationRecord
-from .figures import FIGURES, NO_SINGULAR_VALUES, estimate_groups
+from .figures import FIGURES, HISTORY_FIGURE, NO_SINGULAR_VALUES, estimate_groups
+from .trend import HistoryTrend
 
-__all__ = ["SCENE", "SECTIONS", "Cell", "Table", "render_page"]
+__all__ = ["HISTORY_SECTION", "SCENE", "SECTIONS", "Cell", "Table", "render_page"]
 
 SCENE = "scene.html"
 SECTIONS = (
@@ -46,7 +47,9 @@ SECTIONS = (
     ("notes", "Warnings and fixed parameters"),
     ("scene", "3D scene"),
 )
-"""The page's sections, in order: (id, heading)."""
+"""The page's sections, in order: (id, heading); a report given a history adds
+:data:`HISTORY_SECTION` before the scene."""
+HISTORY_SECTION = ("history", "Calibration history")
 
 
 @dataclass(frozen=True)
@@ -329,17 +332,42 @@ def _scene(scene: Path | None, calibration_dir: Path | None) -> dict:
             "report": f"ta40-calib report {d} --force"}
 
 
+def _history(trend: HistoryTrend | None) -> dict | None:
+    """The history section: the robot's calibrations, and the drift between consecutive ones
+    in the numbers and formats of ``ta40-calib history --diff``."""
+    if trend is None:
+        return None
+    listed = [[e.id, e.created, e.model, e.poses, _num(e.heldout_rms_mm), f"{e.residual_rms_mm:.4f}",
+               Cell("this report", "kept") if e.id == trend.current else ""] for e in trend.entries]
+    drifts = [[f"{d.a.id} -> {d.b.id}", f"{d.change_rms_mm:.4f}", f"{d.change_max_mm:.4f}",
+               f"{d.uncertainty_mm:.4f}", f"{d.chi2:.3g} ({d.dof})", f"{d.p_value:.3g}",
+               Cell(d.verdict, "bad" if d.verdict == "drifted" else "")] for d in trend.drifts]
+    return {
+        "database": trend.database, "robot": trend.robot, "tolerance": f"{trend.tolerance_mm:g}",
+        "entries": _table("history-entries", ["history id", "created (UTC)", "model", "poses (count)",
+                                              "held-out RMS (mm)", "residual RMS (mm)", ""], listed,
+                          {0, 3, 4, 5}),
+        "drifts": None if not drifts else _table(
+            "history-drifts", ["calibrations (A -> B)", "tool-position change, RMS (mm)", "max (mm)",
+                               "uncertainty u, 1 sigma (mm)", "chi-square (degrees of freedom)",
+                               "p-value (dimensionless)", f"verdict (tolerance {trend.tolerance_mm:g} mm)"],
+            drifts, {1, 2, 3, 5}),
+    }
+
+
 def render_page(record: CalibrationRecord, scene: Path | None = None,
-                calibration_dir: Path | None = None) -> str:
+                calibration_dir: Path | None = None, history: HistoryTrend | None = None) -> str:
     """The HTML of the report of ``record``: ``scene`` is the scene file copied beside the
     page as ``scene.html`` (None: no scene), ``calibration_dir`` the directory the record was
-    read from (None: in memory), named in how to make a scene."""
+    read from (None: in memory), named in how to make a scene; ``history`` the robot's
+    calibrations over time (None: no history section)."""
     r = record
+    sections = SECTIONS if history is None else (*SECTIONS[:-1], HISTORY_SECTION, SECTIONS[-1])
     return _ENVIRONMENT.get_template("report.html.j2").render(
         title=f"Calibration of {Path(r.robot.urdf).name} ({r.robot.tool_frame})",
         r=r,
-        sections=SECTIONS,
-        figures=FIGURES,
+        sections=sections,
+        figures={**FIGURES, "history": HISTORY_FIGURE},
         scene_file=SCENE,
         summary=_summary(r),
         estimate_groups=_estimates(r),
@@ -349,6 +377,7 @@ def render_page(record: CalibrationRecord, scene: Path | None = None,
         iso9283=_iso9283(r),
         outliers=_outliers(r),
         model=_model(r),
+        history=_history(history),
         rejection_factor=_num(r.outlier_rejection.factor, 3),
         num=_num,
         scene={"embedded": scene is not None, **_scene(scene, calibration_dir)},

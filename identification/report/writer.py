@@ -13,8 +13,9 @@ from ..outputs import OutputExistsError, atomic_output_dir
 from ..record import CalibrationRecord, as_record
 from ..spelling import pass_option
 from ..workflow import Calibration
-from .figures import FIGURES, PLOTS
+from .figures import FIGURES, HISTORY_FIGURE, PLOTS, plot_history
 from .page import SCENE, render_page
+from .trend import HistoryTrend
 
 __all__ = ["PAGE", "REPORT_DIR", "ReportExistsError", "write_report"]
 
@@ -45,6 +46,7 @@ def write_report(
     *,
     force: bool = False,
     scene: str | Path | None = None,
+    history: HistoryTrend | None = None,
 ) -> Path:
     """Write the report of ``calibration`` (report.html and its PNGs); return the page's path.
 
@@ -53,7 +55,9 @@ def write_report(
     memory, a :class:`~identification.record.CalibrationRecord` or a
     :class:`~identification.workflow.Calibration` (``out_dir`` is then needed, and nothing
     else is written). ``scene`` is a scene file to embed
-    (:func:`identification.scene.write_scene_html`). An existing report directory is
+    (:func:`identification.scene.write_scene_html`); ``history`` the robot's calibrations
+    over time (:func:`identification.report.trend.history_trend`: a section and its figure
+    :data:`~identification.report.figures.HISTORY_FIGURE`). An existing report directory is
     refused unless ``force``; on any error nothing is left behind (and a replaced report
     stays as it was).
     """
@@ -73,8 +77,10 @@ def write_report(
         for key, plot in PLOTS.items():
             log.info("report: figure %s", FIGURES[key])
             plot(record, tmp / FIGURES[key])
+        if history is not None:
+            plot_history(history, tmp / HISTORY_FIGURE)
         if scene is not None:
             _link_or_copy(Path(scene), tmp / SCENE)
-        page = render_page(record, None if scene is None else Path(scene), calibration_dir)
+        page = render_page(record, None if scene is None else Path(scene), calibration_dir, history)
         (tmp / PAGE).write_text(page, encoding="utf-8")
     return out / PAGE
