@@ -468,9 +468,11 @@ def bench_scaling(python: str, tmp: Path, sizes: list[int]) -> dict:
     return out
 
 
-def bench_report_view(python: str, tmp: Path, repeats: int) -> dict:
+def bench_report_view(python: str, tmp: Path, repeats: int, large_poses: int = 0) -> dict:
     """(g) ``report --force`` and ``view --no-serve --force`` of the shared UR5's 500 poses
-    (calibrated once, by default): median wall and CPU s of ``repeats`` runs after a warm-up."""
+    (calibrated once, by default), and ``report --force`` of ``large_poses`` simulated TA-40
+    poses (geometric; 0: not run): median wall and CPU s of ``repeats`` runs after a warm-up.
+    ``report --force`` rewrites the scene too (DIR/scene.html, as ``view --no-serve``)."""
     out = tmp / "ur5_report"
     run_process([python, "-m", "identification.cli", "calibrate", str(UR5 / "calib.csv"), "--urdf",
                  str(UR5 / "robot.urdf"), "--out", str(out), "--force"], tmp)
@@ -478,17 +480,29 @@ def bench_report_view(python: str, tmp: Path, repeats: int) -> dict:
     for command in ("report", "view"):
         cmd = [python, "-m", "identification.cli", command, str(out), "--force"]
         cmd += ["--no-serve"] if command == "view" else []
-        run_measured(cmd, tmp)  # warm-up
-        runs = [run_measured(cmd, tmp) for _ in range(repeats)]
-        result[command] = {"median_s": float(np.median([r[0] for r in runs])),
-                           "median_cpu_s": float(np.median([r[2] for r in runs])),
-                           "peak_rss_mb": float(max(r[1] for r in runs)),
-                           "target_s": TARGET_REPORT_VIEW_S[command]}
+        result[command] = _median_runs(cmd, tmp, repeats, TARGET_REPORT_VIEW_S[command])
+    if large_poses:
+        large = tmp / f"report_{large_poses}"
+        run_process(_calibrate_cmd(python, _simulated(python, tmp, large_poses), large, "geometric"), tmp)
+        cmd = [python, "-m", "identification.cli", "report", str(large), "--force"]
+        result["report_large"] = {"n_poses": large_poses,
+                                  **_median_runs(cmd, tmp, repeats, TARGET_REPORT_LARGE_S)}
     return result
+
+
+def _median_runs(cmd: list[str], tmp: Path, repeats: int, target_s: float) -> dict:
+    """Median wall and CPU s and peak RSS of ``repeats`` runs of ``cmd`` after a warm-up."""
+    run_measured(cmd, tmp)  # warm-up
+    runs = [run_measured(cmd, tmp) for _ in range(repeats)]
+    return {"median_s": float(np.median([r[0] for r in runs])),
+            "median_cpu_s": float(np.median([r[2] for r in runs])),
+            "peak_rss_mb": float(max(r[1] for r in runs)), "target_s": target_s}
 
 
 TARGET_REPORT_VIEW_S = {"report": 1.5, "view": 1.0}
 """Issue 22: the 500-pose report under 1.5 s, ``view --no-serve`` under 1 s."""
+TARGET_REPORT_LARGE_S = 5.0
+"""Issue 22: the report of 100,000 poses under 5 s."""
 
 
 def run_issue22(args: argparse.Namespace, report: dict) -> None:
@@ -497,7 +511,7 @@ def run_issue22(args: argparse.Namespace, report: dict) -> None:
     tmp = Path(tempfile.mkdtemp(prefix="ta40-bench-issue22-"))
     os.environ.pop("PYTHONDONTWRITEBYTECODE", None)
     try:
-        report["report_view"] = bench_report_view(sys.executable, tmp, args.paired_repeats)
+        report["report_view"] = bench_report_view(sys.executable, tmp, args.paired_repeats, args.report_poses)
         if args.only_report_view:
             return
         report["paired"] = bench_paired(sys.executable, tmp, 1000, args.paired_repeats)
@@ -514,10 +528,13 @@ def format_issue22(report: dict) -> list[str]:
         g = report["report_view"]
         lines += ["", f"(g) the shared UR5 ({g['n_poses']} poses), median of {g['repeats']}: "
                       "wall s, CPU s, peak RSS MB"]
-        for command in ("report", "view"):
+        for command in ("report", "view", "report_large"):
+            if command not in g:
+                continue
             r = g[command]
+            label = f"report {r['n_poses']}" if command == "report_large" else command
             met = "met" if r["median_s"] < r["target_s"] else "MISSED"
-            lines.append(f"{command:<8} {r['median_s']:7.3f} {r['median_cpu_s']:7.3f} "
+            lines.append(f"{label:<13} {r['median_s']:7.3f} {r['median_cpu_s']:7.3f} "
                          f"{r['peak_rss_mb']:5.0f}  target < {r['target_s']:g} s {met} (wall)")
     if "paired" in report:
         p = report["paired"]
@@ -658,6 +675,8 @@ def main(argv: list[str] | None = None) -> int:
                         help="run (e), (f) and (g) only: skip (a) to (d)")
     parser.add_argument("--only-report-view", action="store_true",
                         help="with --only-issue22: run (g) only")
+    parser.add_argument("--report-poses", type=int, default=100_000, metavar="N",
+                        help="simulated poses of (g)'s large report (default 100000; 0 skips it)")
     parser.add_argument("--keep", action="store_true", help="keep the temporary directory")
     parser.add_argument("--json-out", type=Path, metavar="PATH",
                         help="also write the JSON object to PATH")
