@@ -529,3 +529,17 @@ def test_a_urdf_without_meshes_is_drawn_from_pinocchios_geometry_as_yourdfpy_rea
             (other.parent_joint, other.kind, other.size, other.rgba, other.mesh_path), name
         np.testing.assert_allclose(shape.placement, other.placement, rtol=0, atol=1e-15)
     assert fast["extra_0"].rgba == (1.0, 0.0, 0.0, 1.0) and fast["extra_1"].rgba == (0.0, 0.5, 0.0, 0.5)
+
+
+def test_writing_a_scene_file_starts_no_server(tmp_path, ta40_dir, monkeypatch):
+    """``write_scene_html`` without a server (``view --no-serve``, ``report``) builds the scene
+    in this process: no meshcat server, no child process."""
+    import ta40_pin.viewer.server as server_module
+
+    def no_process(*args, **kwargs):
+        raise AssertionError("a process was started")
+
+    monkeypatch.setattr(server_module.subprocess, "Popen", no_process)
+    written = write_scene_html(ta40_dir, tmp_path / "scene.html")
+    assert written.scene.n_poses == TA40_POSES
+    assert "new MeshCat.Viewer" in (tmp_path / "scene.html").read_text()
