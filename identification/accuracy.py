@@ -40,7 +40,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, TypeVar
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,20 +50,18 @@ from ta40_pin.errors import CalibrationError
 from .instruments import MeasurementModel, measurement_model
 from .kinematic_errors import ErrorModel
 from .linalg import pose_blocks
+from .memo import last_record_answer
 from .redundancy import IdentifiableSet, analytical_elimination
 from .terms.residual_gp import ResidualGP
 from .workspace import JointRange, workspace_poses
 
 if TYPE_CHECKING:
-    from collections.abc import Callable
-
     from .record import CalibrationRecord
 
 __all__ = ["AccuracyPrediction", "covariance_draws", "predict_accuracy", "predict_from_covariance",
            "record_covariance", "record_prediction", "record_workspace"]
 
 Array = NDArray[np.float64]
-T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -167,7 +165,7 @@ def record_prediction(record: CalibrationRecord,
     For a named workspace the last record's answer is kept (:func:`record_covariance`)."""
     if isinstance(workspace, str):
         name = workspace
-        return _LAST_RECORD.get(record, f"prediction {name}", lambda: _record_prediction(record, name))
+        return last_record_answer(record, f"prediction {name}", lambda: _record_prediction(record, name))
     return _record_prediction(record, workspace)
 
 
@@ -200,7 +198,12 @@ def record_scatter_mm(record: CalibrationRecord) -> float | None:
 
 
 def _residual_gp(record: CalibrationRecord) -> ResidualGP | None:
-    """The record's residual GP (model.json's ``residual_gp``), or None."""
+    """The record's residual GP (model.json's ``residual_gp``), or None; one object per record
+    (its Cholesky factor is computed once)."""
+    return last_record_answer(record, "residual gp", lambda: _read_residual_gp(record))
+
+
+def _read_residual_gp(record: CalibrationRecord) -> ResidualGP | None:
     stored = _model_content(record).get("residual_gp")
     if stored is None:
         return None
@@ -278,30 +281,11 @@ def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
                                    sigma_mm=noise_mm)
 
 
-class _LastRecords:
-    """The answers for the last record asked about, by question (records are values: the same
-    record, the same answer): the report's figure and page ask for the same ones."""
-
-    def __init__(self) -> None:
-        self._record: CalibrationRecord | None = None
-        self._answers: dict[str, Any] = {}
-
-    def get(self, record: CalibrationRecord, question: str, compute: Callable[[], T]) -> T:
-        if record is not self._record:
-            self._record, self._answers = record, {}
-        if question not in self._answers:
-            self._answers[question] = compute()
-        return self._answers[question]  # type: ignore[no-any-return]
-
-
-_LAST_RECORD = _LastRecords()
-
-
 def record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
     """(error model of the nominal arm, covariance, columns, estimate x) of a calibration
     record: s^2 (J^T J)^-1 at the estimate, on the poses the fit kept (a point measurement).
     The last record's answer is kept (records are values: the same record, the same answer)."""
-    return _LAST_RECORD.get(record, "covariance", lambda: _record_covariance(record))
+    return last_record_answer(record, "covariance", lambda: _record_covariance(record))
 
 
 def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:

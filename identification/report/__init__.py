@@ -11,8 +11,9 @@ the observability of the pose set (singular values of the column-scaled identifi
 Jacobian, indices O1..O5); outliers, warnings, fixed parameters; and the 3D scene
 (``DIR/scene.html`` if ``ta40-calib view DIR --no-serve`` has written one).
 
-Three modules: :mod:`.figures` (matplotlib, imported only when a figure is drawn),
-:mod:`.page` (the Jinja2 template ``templates/report.html.j2``, escaping every value) and
+Four modules: :mod:`.figures` (matplotlib, imported only when a figure is drawn),
+:mod:`.page` (the Jinja2 template ``templates/report.html.j2``, escaping every value),
+:mod:`.trend` (a robot's calibrations from a history database, read-only) and
 :mod:`.writer` (the directory, whole or not at all: :func:`identification.outputs.atomic_output_dir`).
 The page has no external CSS, JS or network access: it needs only the PNG files beside it
 (and its copy of the scene: a hard link where the file system has them, so a large scene
