@@ -16,7 +16,7 @@ REPO = Path(__file__).resolve().parent.parent
 PACKAGES = ("ta40_pin", "identification")
 DISTRIBUTION = {"pinocchio": "pin", "PIL": "pillow", "zmq": "pyzmq", "IPython": "ipython",
                 "typing_extensions": "typing-extensions", "cv2": "opencv-python-headless", "yaml": "pyyaml",
-                "sklearn": "scikit-learn"}
+                "sklearn": "scikit-learn", "umsgpack": "u-msgpack-python"}
 """Import name -> distribution, where they differ."""
 NOTEBOOK_ONLY = {"ipython": "viewer.inline_html runs inside a notebook, whose kernel is IPython"}
 OPTIONAL = {"dask": "cluster", "rosbags": "ros"}
