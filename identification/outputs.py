@@ -111,10 +111,10 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
         "simulate", "truth.json", ("true_errors", "seed", "noise_mm"),
         frozenset({"calibration.csv", "heldout.csv"}),
     ),
-    "report": OutputKind(  # identification.report: PAGE, FIGURES, SCENE
+    "report": OutputKind(  # identification.report: PAGE, FIGURES, SCENE, HISTORY_FIGURE
         "report", "report.html", (),
         frozenset({"scene.html", "errors_histogram.png", "errors_per_pose.png", "estimates.png",
-                   "singular_values.png", "expected_error_map.png"}),
+                   "singular_values.png", "expected_error_map.png", "history_trend.png"}),
     ),
     "demo": OutputKind("demo", None, directories={"data": "simulate", "calibration": "calibrate"}),
     "export-ros": OutputKind(  # identification.ros_export

@@ -289,6 +289,8 @@ def test_the_report_draws_the_trend_with_the_numbers_of_history_diff(tmp_path, c
                            f"{drift['uncertainty_mm']:.4f}", f"{drift['chi2']:.3g} ({drift['dof']})",
                            f"{drift['p_value']:.3g}", drift["verdict"]]
     assert rows[1][-1] == "drifted"
+    code, _, err = _cli("report", directory, "--history", db, "--force")  # its own figure: replaced
+    assert code == 0, err
     assert _sha(db) == before  # read only
 
 

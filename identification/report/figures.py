@@ -270,7 +270,7 @@ def plot_history(trend: HistoryTrend, path: Path) -> None:
         mine = [i for i, e in zip(at, entries) if e.id == trend.current]
         top.axvline(mine[0], color="black", linewidth=0.8, linestyle=":", label="this calibration")
     top.set_ylabel("RMS (mm)")
-    top.set_ylim(bottom=0)
+    top.set_ylim(0, 1.15 * max([e.residual_rms_mm for e in entries] + [v for _, v in heldout]))
     top.set_title(f"Calibrations of robot {trend.robot} ({len(entries)})", loc="left", fontsize="medium")
     if trend.drifts:
         middle = at[:-1] + 0.5
@@ -287,7 +287,8 @@ def plot_history(trend: HistoryTrend, path: Path) -> None:
                     transform=bottom.transAxes)
     bottom.axhline(trend.tolerance_mm, color=_OUTLIER, linestyle="--", linewidth=1,
                    label=f"tolerance {trend.tolerance_mm:g} mm")
-    bottom.set_ylim(bottom=0)
+    highest = max([trend.tolerance_mm] + [d.change_rms_mm + 2 * d.uncertainty_mm for d in trend.drifts])
+    bottom.set_ylim(0, 1.15 * highest)
     bottom.set_ylabel("change from the previous (mm)")
     bottom.set_xticks(at, [f"#{e.id}\n{e.created[:10]}" for e in entries], fontsize="small")
     bottom.set_xlim(0.5, len(entries) + 0.5)
