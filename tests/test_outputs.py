@@ -64,10 +64,10 @@ def test_every_kind_of_output_the_tool_writes_is_recognised(real_outputs):
 
 
 def test_the_report_kind_lists_the_files_the_report_writes():
-    from identification.report import FIGURES, PAGE, SCENE
+    from identification.report import FIGURES, HISTORY_FIGURE, PAGE, SCENE
 
     kind = OUTPUT_KINDS["report"]
-    assert {kind.marker, *kind.files} == {PAGE, SCENE, *FIGURES.values()}
+    assert {kind.marker, *kind.files} == {PAGE, SCENE, HISTORY_FIGURE, *FIGURES.values()}
 
 
 def test_one_foreign_file_makes_a_directory_unrecognised(tmp_path):
