@@ -50,6 +50,7 @@ from ta40_pin.errors import CalibrationError
 from .instruments import MeasurementModel, measurement_model
 from .kinematic_errors import ErrorModel
 from .linalg import pose_blocks
+from .memo import last_record_answer
 from .redundancy import IdentifiableSet, analytical_elimination
 from .terms.residual_gp import ResidualGP
 from .workspace import JointRange, workspace_poses
@@ -160,7 +161,15 @@ def _measured(model_errors: Array, per_pose: Array, sigma_mm: float,
 def record_prediction(record: CalibrationRecord,
                       workspace: str | Array = "calibrated") -> tuple[AccuracyPrediction, str]:
     """(prediction, where) of a calibration record over ``workspace`` (a name of
-    :data:`identification.workspace.WORKSPACES`, or poses (N, n) rad), with its scatter."""
+    :data:`identification.workspace.WORKSPACES`, or poses (N, n) rad), with its scatter.
+    For a named workspace the last record's answer is kept (:func:`record_covariance`)."""
+    if isinstance(workspace, str):
+        name = workspace
+        return last_record_answer(record, f"prediction {name}", lambda: _record_prediction(record, name))
+    return _record_prediction(record, workspace)
+
+
+def _record_prediction(record: CalibrationRecord, workspace: str | Array) -> tuple[AccuracyPrediction, str]:
     em, covariance, columns, x = record_covariance(record)
     if isinstance(workspace, str):
         q, where = record_workspace(record, workspace, em)
@@ -189,7 +198,12 @@ def record_scatter_mm(record: CalibrationRecord) -> float | None:
 
 
 def _residual_gp(record: CalibrationRecord) -> ResidualGP | None:
-    """The record's residual GP (model.json's ``residual_gp``), or None."""
+    """The record's residual GP (model.json's ``residual_gp``), or None; one object per record
+    (its Cholesky factor is computed once)."""
+    return last_record_answer(record, "residual gp", lambda: _read_residual_gp(record))
+
+
+def _read_residual_gp(record: CalibrationRecord) -> ResidualGP | None:
     stored = _model_content(record).get("residual_gp")
     if stored is None:
         return None
@@ -267,19 +281,11 @@ def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
                                    sigma_mm=noise_mm)
 
 
-_last_covariance: list[tuple[CalibrationRecord, tuple[ErrorModel, Array, list[int], Array]]] = []
-"""The last record's covariance: the report's figure and page ask for the same one."""
-
-
 def record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
     """(error model of the nominal arm, covariance, columns, estimate x) of a calibration
     record: s^2 (J^T J)^-1 at the estimate, on the poses the fit kept (a point measurement).
     The last record's answer is kept (records are values: the same record, the same answer)."""
-    if _last_covariance and _last_covariance[0][0] is record:
-        return _last_covariance[0][1]
-    answer = _record_covariance(record)
-    _last_covariance[:] = [(record, answer)]
-    return answer
+    return last_record_answer(record, "covariance", lambda: _record_covariance(record))
 
 
 def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:

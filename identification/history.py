@@ -74,7 +74,7 @@ if TYPE_CHECKING:
     from .calibrated_model import CalibratedModel
 
 __all__ = ["SCHEMA", "VERSION", "DRIFT_POSES", "HistoryError", "Entry", "ParameterChange", "Drift",
-           "Appending", "append", "appending", "check_database", "entries", "diff", "last_two"]
+           "Appending", "append", "appending", "check_database", "entries", "diff", "find_entry", "last_two"]
 
 Array = NDArray[np.float64]
 T = TypeVar("T")
@@ -381,6 +381,20 @@ def entries(database: str | Path, robot: str | None = None) -> list[Entry]:
                 else connection.execute(select + " ORDER BY id")).fetchall()
 
     return [Entry(*row) for row in _read(path, query)]
+
+
+def find_entry(database: str | Path, report_json: str) -> Entry | None:
+    """The calibration whose report.json is the text ``report_json`` (the newest, if stored
+    twice), or None: which entry a calibration directory is."""
+    path = Path(database)
+
+    def query(connection: sqlite3.Connection) -> Any:
+        _check_ours(connection, path, new_ok=False)
+        return connection.execute(f"SELECT {', '.join(_COLUMNS)} FROM calibrations WHERE report_json = ? "
+                                  "ORDER BY id DESC", (report_json,)).fetchone()
+
+    row = _read(path, query)
+    return None if row is None else Entry(*row)
 
 
 def last_two(database: str | Path, robot: str) -> tuple[int, int]:
