@@ -262,6 +262,32 @@ def test_validate_and_predict_work_on_a_camera_on_the_tool(em, cell, calibrated,
         assert "no targets on the tool (a camera on the tool)" in capsys.readouterr().err
 
 
+def test_the_hand_eye_method_option_reaches_the_record_and_is_reloaded(em, cell, tmp_path, capsys):
+    """calibrate --hand-eye-method daniilidis: the start is Daniilidis', report.json says so, and
+    validate's instrument, rebuilt from the record, has the same method; the option without a camera
+    on the tool is refused in one line; the parser's list of methods is the instrument's."""
+    from identification.cli import main
+    from identification.cli.args import HAND_EYE_METHODS as PARSER_METHODS
+    from identification.instruments.eye_in_hand import HAND_EYE_METHODS
+    from identification.record.calibration import read_calibration
+    from identification.validation import _recorded_model
+
+    assert PARSER_METHODS == HAND_EYE_METHODS
+    _, out, _ = cell
+    given = ["calibrate", str(out / "pixels.csv"), "--camera", str(out / "cam.yaml"), "--target",
+             str(out / "target.json"), "--hand-eye-method", "daniilidis", "--pixel-noise-px", str(NOISE_PX),
+             "--model", "geometric", "--out", str(tmp_path / "cal")]
+    assert main(given) == 2
+    refusal = "--hand-eye-method starts a camera on the tool: pass it with --camera-on-tool"
+    assert refusal in capsys.readouterr().err
+    assert main([*given, "--camera-on-tool"]) == 0
+    reference = json.loads((tmp_path / "cal" / "report.json").read_text())["measurement"]["reference"]
+    assert reference["hand_eye_method"] == "daniilidis" and reference["start"]["method"] == "daniilidis"
+    data = read_measurements(out / "heldout.csv", 6)
+    again = _recorded_model(read_calibration(tmp_path / "cal"), em, data, (CAMERA,))
+    assert isinstance(again, EyeInHandMeasurement) and again.hand_eye_method == "daniilidis"
+
+
 def test_camera_on_tool_without_a_target_is_refused(cell, tmp_path, capsys):
     from identification.cli import main
 

@@ -64,6 +64,10 @@ MEASUREMENT_KINDS = ("point", "pose", "reflectors", "planes", "camera", "board",
 loads numpy and Pinocchio, and building the parser must not (tests/test_instrument_contract.py
 ties the two)."""
 
+HAND_EYE_METHODS = ("tsai", "park", "daniilidis")
+"""identification.instruments.eye_in_hand.HAND_EYE_METHODS, spelled out for the same reason
+(tests/test_eye_in_hand.py ties the two)."""
+
 
 def seed_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=whole_number(0), default=0,

@@ -11,6 +11,7 @@ from typing import TYPE_CHECKING
 from ta40_pin.errors import ParameterError
 
 from .args import (
+    HAND_EYE_METHODS,
     MEASUREMENT_KINDS,
     PAYLOAD_RANGE_KG,
     force_arg,
@@ -185,7 +186,10 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--camera-on-tool", action="store_true",
                    help="with --target: the camera is on the tool and the board fixed in the cell "
                         "(eye-in-hand); the camera's pose on the flange is estimated (camera.trans_*, "
-                        "camera.rot_*) and the board's in the cell, started by cv2.calibrateHandEye (Tsai)")
+                        "camera.rot_*) and the board's in the cell, started by cv2.calibrateHandEye")
+    p.add_argument("--hand-eye-method", choices=HAND_EYE_METHODS,
+                   help="with --camera-on-tool: cv2.calibrateHandEye's method of the start (Tsai & Lenz, "
+                        "Park & Martin, Daniilidis; default tsai); recorded in report.json")
     p.add_argument("--pixel-noise-px", type=stated_noise("px"), default=0.5,
                    help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
                         "(0.001 to 100; default 0.5)")
@@ -214,6 +218,8 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
 
     noise = None if args.noise_model is None else parse_noise_model(args.noise_model)
     kind = args.measurement or data.measurement_kind
+    if args.hand_eye_method is not None and not (args.camera_on_tool or kind == "eye_in_hand"):
+        raise ParameterError("--hand-eye-method starts a camera on the tool: pass it with --camera-on-tool")
     if args.target is not None:
         return _board_for(args, em, data, kind)
     if args.camera_on_tool:
@@ -247,6 +253,9 @@ def _board_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet, k
         raise ParameterError(f"--camera {args.camera[0]} is of {camera.width} x {camera.height} px images, "
                              f"but --target {args.target} was detected in {target.width} x {target.height} "
                              "px images: give the camera_info of the camera that took them")
-    board = "eye_in_hand" if args.camera_on_tool or kind == "eye_in_hand" else "board"
-    return measurement_for(em, data, board, intrinsics=camera, points_mm=target.points_mm,
+    if args.camera_on_tool or kind == "eye_in_hand":
+        method = args.hand_eye_method or "tsai"
+        return measurement_for(em, data, "eye_in_hand", intrinsics=camera, points_mm=target.points_mm,
+                               pixel_noise_px=args.pixel_noise_px, hand_eye_method=method)
+    return measurement_for(em, data, "board", intrinsics=camera, points_mm=target.points_mm,
                            pixel_noise_px=args.pixel_noise_px)
