@@ -490,3 +490,35 @@ def test_a_camera_file_of_blank_rows_only_is_refused(tmp_path):
     path.write_text("q1,q2,q3,q4,q5,q6,u1,v1,u2,v2\n0,0,0,0,0,0,,,,\n")
     with pytest.raises(DataFileError, match="no data row holds a pixel"):
         read_measurements(path, 6)
+
+
+HD_CAMERA = CameraIntrinsics(np.array([[1400.0, 0.0, 960.0], [0.0, 1400.0, 600.0], [0.0, 0.0, 1.0]]),
+                             np.array([-0.2, 0.08, 0.001, -0.0005, 0.0]), 1920, 1200)  # bench_images' camera
+
+
+def test_an_image_target_is_searched_at_full_resolution_only_where_a_coarse_pass_puts_it(poster, monkeypatch):
+    """SIFT runs on the image shrunk 4 times, then at full resolution in a window around the target
+    only; the grid points keep the whole-image search's accuracy against the renderer's truth
+    (bench_images measured 0.25 px RMS before and 0.26 px after on its realistic renders): each
+    image's RMS under 0.35 px with every point found. Without a coarse homography the whole image
+    is searched, as before (here 19 of the 20 points)."""
+    from identification.images import sift
+
+    target = parse_target_spec(f"image:{poster},width_mm=240")
+    centre = np.r_[np.array(target.size_mm) / 2, 0.0]
+    poses = [Registration(p.rotation, p.translation_mm * 1.3 + p.rotation @ -centre) for p in CLEAN_POSES]
+    searched: list[tuple[int, ...]] = []
+    matches = sift._matches
+    monkeypatch.setattr(sift, "_matches", lambda t, grey: searched.append(grey.shape) or matches(t, grey))
+    for i, pose in enumerate(poses):
+        options = RenderOptions(blur_px=1.0, noise=3.0, light=0.4, seed=i)
+        image = render_target(target, HD_CAMERA, pose, options)
+        searched.clear()
+        detection = detect_target(image.image, target)
+        assert len(detection.ids) == 20 and rms(detection, image.corners_px) < 0.35
+        assert searched[0] == (300, 480) and searched[1][0] * searched[1][1] < 0.25 * 1920 * 1200, searched
+    monkeypatch.setattr(sift, "COARSE_SCALE", 64)  # a 30 x 19 px image: no homography
+    searched.clear()
+    detection = detect_target(image.image, target)
+    assert searched[-1] == (1200, 1920)
+    assert len(detection.ids) >= 19 and rms(detection, image.corners_px) < 0.35
