@@ -283,6 +283,26 @@ def test_a_target_of_points_on_one_line_is_refused(points_mm):
         BoardMeasurement(CAMERA, points_mm[:5])
 
 
+def test_views_that_turn_only_joint_6_are_refused_and_the_normal_set_is_not(em, points_mm, cell):
+    """Hand-eye needs relative rotations about two axes (Tsai & Lenz): a twin of the cell whose 30
+    poses turn only joint 6 spreads its tool's rotation axes by 0 deg and is refused, naming the views
+    and the spread; the calibration set spreads them by about 18 deg (the threshold is 1 deg)."""
+    from identification.images.handeye import MIN_SPREAD_DEG, rotation_spread_deg
+    from ta40_pin.errors import CalibrationError
+
+    truth, out, _ = cell
+    q = np.repeat(truth.q0[None], 30, axis=0)
+    q[:, 5] += np.linspace(-0.25, 0.25, 30)
+    twin = camera_file(q, truth.pixels(em, q), "joint 6 only")
+    model = BoardMeasurement(CAMERA, points_mm, NOISE_PX)
+    with pytest.raises(CalibrationError, match=r"the 30 views rotate about one axis only \(spread 0.0 deg.*"
+                                               r"add views that turn the tool about another axis"):
+        model.register(em, twin)
+    data = read_measurements(out / "pixels.csv", 6)
+    spread = rotation_spread_deg(em.placements(np.zeros(em.n_parameters), data.q_rad)[:, :3, :3])
+    assert spread > 10 * MIN_SPREAD_DEG, spread
+
+
 def test_rendered_images_of_the_board_calibrate_through_detect_and_the_target_file(em, points_mm, tmp_path,
                                                                                    capsys):
     """The chain from images: the truth's poses rendered (noise 2 grey levels), detected, calibrated

@@ -129,6 +129,29 @@ def test_too_few_images_of_the_board_are_refused_with_the_count(em, cell):
         truth.model.register(em, data)
 
 
+def test_a_camera_turned_only_by_joint_6_is_refused_in_one_line(em, cell, tmp_path, capsys):
+    """The eye-in-hand twin: 30 poses that turn only joint 6 (the tool's rotation axes spread by 0 deg)
+    are refused by calibrate in one line, naming the views and the spread; the calibration set spreads
+    them by about 12 deg (the threshold is 1 deg)."""
+    from identification.cli import main
+    from identification.data import write_measurements
+    from identification.images.handeye import MIN_SPREAD_DEG, rotation_spread_deg
+
+    truth, out, _ = cell
+    q = np.repeat(truth.configurations(1), 30, axis=0)
+    q[:, 5] += np.linspace(-0.3, 0.3, 30)
+    write_measurements(tmp_path / "twin.csv", camera_file(q, truth.pixels(em, q), "joint 6 only"))
+    assert main(["calibrate", str(tmp_path / "twin.csv"), "--camera", str(out / "cam.yaml"), "--target",
+                 str(out / "target.json"), "--camera-on-tool", "--model", "geometric", "--out",
+                 str(tmp_path / "cal")]) == 2
+    error = capsys.readouterr().err
+    refusal = r"the 30 views rotate about one axis only \(spread 0.0 deg.*add views that turn the tool about"
+    assert re.search(refusal, error) and len(error.strip().splitlines()) == 1, error
+    data = read_measurements(out / "pixels.csv", 6)
+    spread = rotation_spread_deg(em.placements(np.zeros(em.n_parameters), data.q_rad)[:, :3, :3])
+    assert spread > 10 * MIN_SPREAD_DEG, spread
+
+
 def test_park_s_method_starts_as_asked(em, cell):
     truth, out, _ = cell
     data = read_measurements(out / "pixels.csv", 6)

@@ -43,7 +43,8 @@ if TYPE_CHECKING:
     from ..instruments.camera import CameraIntrinsics
     from ..kinematic_errors import ErrorModel
 
-__all__ = ["BoardOnTool", "CameraOnTool", "board_on_tool", "board_views", "camera_on_tool"]
+__all__ = ["BoardOnTool", "CameraOnTool", "board_on_tool", "board_views", "camera_on_tool",
+           "rotation_spread_deg"]
 
 Array = NDArray[np.float64]
 
@@ -52,6 +53,10 @@ MIN_CORNERS = 6
 
 MIN_VIEWS = 3
 """Views the robot-world/hand-eye solution needs (two rotations about different axes, and more)."""
+
+MIN_SPREAD_DEG = 1.0
+"""The least spread of the tool's rotation axes (:func:`rotation_spread_deg`) the hand-eye starts
+accept: AX = XB is fixed only by two relative rotations about non-parallel axes (Tsai & Lenz 1989)."""
 
 
 @dataclass(frozen=True)
@@ -71,6 +76,33 @@ class BoardOnTool:
 
 def _inverse(rotation: Array, translation: Array) -> tuple[Array, Array]:
     return rotation.T, -rotation.T @ translation
+
+
+def rotation_spread_deg(rotations: Array) -> float:
+    """How far the relative rotations between the tool's (N, 3, 3) ``rotations`` (base <- tool)
+    turn about more than one axis, deg: each pair's relative rotation R_i^T R_j as a rotation vector
+    in the tool frame (unit axis times angle), stacked; the second singular value of the stack over
+    the square root of the number of pairs, the RMS angle about axes across the main one. 0 when
+    every view turns about one axis only (only joint 6, say): hand-eye cannot fix the transform."""
+    from scipy.spatial.transform import Rotation
+
+    rotations = np.asarray(rotations, float)
+    first, second = np.triu_indices(len(rotations), k=1)
+    if len(first) < 2:
+        return 0.0
+    relative = np.einsum("nji,njk->nik", rotations[first], rotations[second])
+    vectors = Rotation.from_matrix(relative).as_rotvec()
+    singular = np.linalg.svd(vectors, compute_uv=False)
+    return float(np.degrees(singular[1] / np.sqrt(len(vectors))))
+
+
+def _check_rotations(tools: Array, views: dict[int, Registration]) -> None:
+    """Refuse views whose tool turns about one axis only (:data:`MIN_SPREAD_DEG`)."""
+    spread = rotation_spread_deg(tools[list(views), :3, :3])
+    if spread < MIN_SPREAD_DEG:
+        raise CalibrationError(f"the {len(views)} views rotate about one axis only (spread {spread:.1f} "
+                               f"deg, hand-eye needs {MIN_SPREAD_DEG:g} deg or more); add views that turn "
+                               "the tool about another axis")
 
 
 def board_views(pixels: Array, points_mm: Array, intrinsics: CameraIntrinsics) -> dict[int, Registration]:
@@ -106,6 +138,7 @@ def board_on_tool(em: ErrorModel, q_rad: Array, pixels: Array, points_mm: Array,
         raise CalibrationError(f"the board's pose is fixed in {len(views)} image(s) (at least "
                                f"{MIN_CORNERS} corners each): the camera and the board on the tool need "
                                f"{MIN_VIEWS} or more")
+    _check_rotations(tools, views)
     board_camera = [_inverse(view.rotation, view.translation_mm) for view in views.values()]
     tool_base = [_inverse(tools[i][:3, :3], tools[i][:3, 3]) for i in views]
     r_cb, t_cb, r_bt, t_bt = cv2.calibrateRobotWorldHandEye(
@@ -150,6 +183,7 @@ def camera_on_tool(em: ErrorModel, q_rad: Array, pixels: Array, points_mm: Array
     if len(views) < MIN_VIEWS:
         raise CalibrationError(f"the board's pose is fixed in {len(views)} image(s) (at least {MIN_CORNERS} "
                                f"corners each): a camera on the tool and the board need {MIN_VIEWS} or more")
+    _check_rotations(tools, views)
     found = {}
     for name in HAND_EYE_METHODS:
         r_tc, t_tc = cv2.calibrateHandEye(
