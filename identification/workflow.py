@@ -410,13 +410,23 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
     warnings += _conditioning_warnings(data.source, result)
     outliers, kept = _outlier_rows(data, robust, result, fitted)
     if kept:
-        were = "was" if len(kept) == 1 else "were"
-        warnings.append(f"{data.source}: {plural(len(kept), 'row')} beyond the outlier threshold "
-                        f"({robust.threshold_mm:.3g} {problem.measurement.distance_unit}) {were} "
-                        f"{robust.decision}")
+        warnings.append(_kept_warning(data.source, len(kept), robust, problem.measurement.distance_unit))
     return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        problem.undetermined + held, tuple(warnings), kept, robust.decision, choice.selection,
                        options.model, geometric, initial, final_residual_gp(choice.name, result, kept_rows))
+
+
+def _kept_warning(source: str, n_kept: int, robust: RobustCalibration, unit: str) -> str:
+    """The warning for ``n_kept`` rows beyond the outlier threshold that the fit keeps: why, when
+    none were left out (``robust.decision`` says it); when others were, that leaving these out
+    too did not lower the leave-one-out prediction error."""
+    were = "was" if n_kept == 1 else "were"
+    beyond = (f"{source}: {plural(n_kept, 'row')} beyond the outlier threshold "
+              f"({robust.threshold_mm:.3g} {unit})")
+    if not robust.outliers:
+        return f"{beyond} {were} {robust.decision}"
+    return (f"{beyond} {were} kept: {plural(len(robust.outliers), 'row')} beyond it {robust.decision}; "
+            "leaving these out too does not lower that error")
 
 
 def _outlier_rows(data: MeasurementSet, robust: RobustCalibration, result: CalibrationResult,

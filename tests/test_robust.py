@@ -271,3 +271,23 @@ def test_the_reweighting_hands_on_the_factor_of_its_last_weights(em):
     u_fresh, leverage_fresh = standardized_distances(jac, e, weights)
     np.testing.assert_allclose(u, u_fresh, rtol=1e-9)
     np.testing.assert_allclose(leverage, leverage_fresh, rtol=1e-9)
+
+
+def test_the_warning_for_kept_candidates_counts_them_and_says_why_when_others_were_left_out():
+    """When the fit leaves some candidates out and keeps others, the warning counts the kept ones
+    as kept (it said "2 rows ... were left out: ..." of the 2 kept), and names the rows left out."""
+    from identification.robust import RobustCalibration
+    from identification.workflow import _kept_warning
+
+    decision = "left out: the leave-one-out prediction error drops from 0.3 to 0.1 mm without them"
+    partial = RobustCalibration(None, (3, 9, 12), (6.0, 5.0, 4.0), 0.05, 0.2, kept_candidates=(20, 30),
+                                decision=decision)
+    text = _kept_warning("sim.csv", 2, partial, "mm")
+    assert text.startswith("sim.csv: 2 rows beyond the outlier threshold (0.2 mm) were kept: "
+                           "3 rows beyond it left out: the leave-one-out")
+    assert text.endswith("leaving these out too does not lower that error")
+    only_kept = RobustCalibration(None, (), (), 0.05, 0.2, kept_candidates=(20,), decision="kept: they look "
+                                  "like the data's own tail")
+    expected = ("sim.csv: 1 row beyond the outlier threshold (0.2 mm) was kept: they look like the data's "
+                "own tail")
+    assert _kept_warning("sim.csv", 1, only_kept, "mm") == expected
