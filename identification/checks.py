@@ -165,15 +165,8 @@ def check_ranges(em: ErrorModel, data: MeasurementSet | JointTable) -> None:
                        f"any arm's payload ({MAX_PAYLOAD_KG:g} kg)")
     if not isinstance(data, MeasurementSet):
         return
-    if data.readings is None:
-        _refuse_beyond(data, data.positions_mm, MAX_POSITION_MM, "xyz", "any instrument's range (10 km)")
-        return
-    from .instruments import instrument_class
-
-    instrument = instrument_class(data.kind)
-    bound, what = instrument.reading_limit
-    count = data.readings.shape[1] // data.cameras // len(instrument.reading_columns)
-    _refuse_beyond(data, data.readings, bound, instrument.columns(n, count, data.cameras)[n:], what)
+    bound, what = data.instrument_class.reading_limit
+    _refuse_beyond(data, data.observations, bound, data.columns, what)
 
 
 def _check_values(em: ErrorModel, data: MeasurementSet) -> None:
@@ -250,8 +243,7 @@ def _check_unit(data: MeasurementSet, nominal: NDArray[np.float64], points_mm: N
 def _check_reflector_units(em: ErrorModel, data: MeasurementSet) -> None:
     """The glitch test on each reflector, the units test on each row's first reflector seen
     (module docstring)."""
-    assert data.readings is not None
-    triples = data.readings.reshape(len(data), -1, 3)
+    triples = data.observations.reshape(len(data), -1, 3)
     for k in range(triples.shape[1]):
         _check_glitches(em, data, triples[:, k], f"x{k + 1}")
     first = np.argmax(np.isfinite(triples[:, :, 0]), axis=1)
@@ -302,7 +294,8 @@ def _limit_warnings(em: ErrorModel, data: MeasurementSet | JointTable, strict: b
 def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
     src = data.source
     warnings = _limit_warnings(em, data, strict)
-    measured = data.positions_mm if data.readings is None else np.nan_to_num(data.readings, nan=-1e300)
+    tool_points = data.instrument_class.tool_points
+    measured = data.positions_mm if tool_points else np.nan_to_num(data.observations, nan=-1e300)
     rows = np.hstack([data.q_rad, measured])
     _, first, counts = np.unique(rows, axis=0, return_index=True, return_counts=True)
     if (counts > 1).any():
@@ -332,7 +325,7 @@ def check_measurements(
     """
     check_ranges(em, data)
     _check_degrees(em, data)
-    if data.readings is not None:
+    if not data.instrument_class.tool_points:
         if data.measurement_kind == "reflectors":
             _check_reflector_units(em, data)
         return _warnings(em, data, strict)

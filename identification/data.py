@@ -39,12 +39,12 @@ import select
 import signal
 import stat
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import KW_ONLY, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
-from numpy.typing import NDArray
+from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
@@ -79,103 +79,183 @@ class DataFileError(CalibrationError):
 
 @dataclass(frozen=True)
 class MeasurementSet:
-    """Poses and measured positions: ``q_rad`` (N, n), ``positions_mm`` (N, 3).
+    """Poses and what an instrument measured in each: ``q_rad`` (N, n), ``observations`` (N, k).
 
     ``q_rad`` is the chain's configuration as Pinocchio takes it: rad for a revolute
-    joint, m for a prismatic one.
+    joint, m for a prismatic one. ``observations`` are the measured columns of the
+    instrument ``kind`` (``columns``: its file's columns after q1..qn), in its units (a
+    length in mm, converted once from the file's; a quaternion, a pixel, a plane id as
+    written), NaN where an entry was not seen. What the columns mean is the instrument's
+    (:class:`~identification.instruments.MeasurementModel`); the views below read them by
+    name: ``positions_mm`` (a point's or a pose's x, y, z), ``orientations_xyzw`` (a pose's
+    quaternion), ``readings`` (another instrument's columns), ``cameras``.
+
+    A point set is ``MeasurementSet(q_rad, positions_mm)``; a pose set
+    :meth:`MeasurementSet.poses`; another instrument's
+    ``MeasurementSet(q_rad, readings, kind="reflectors")``.
     """
 
     q_rad: NDArray[np.float64]
-    positions_mm: NDArray[np.float64]
+    observations: NDArray[np.float64]
     source: str = "<memory>"
     lines: tuple[int, ...] = ()
     """File line of each data row (for messages)."""
-    orientations_xyzw: NDArray[np.float64] | None = None
-    """(N, 4) unit quaternions, scalar last, of a pose measurement (NaN rows: a pose whose
-    orientation was not measured); None for points."""
-    readings: NDArray[np.float64] | None = None
-    """(N, k) the raw columns of an instrument other than a point or a pose (several
-    reflectors: x1, y1, z1, ... mm; a camera: u1, v1, ... px; planes: the plane id), NaN
-    where an entry was not seen; ``positions_mm`` is then NaN where it has no meaning."""
-    kind: str = ""
-    """The measurement kind when ``readings`` are given (``reflectors``, ``camera``, ``planes``)."""
+    _: KW_ONLY
+    kind: str = "point"
+    """The registered instrument whose columns these are (``point``, ``pose``, ``reflectors``...)."""
+    columns: tuple[str, ...] = ()
+    """The observation columns' names; by default the kind's for their number (one camera)."""
     payload_kg: NDArray[np.float64] | None = None
     """(N,) mass on the tool per pose, kg; None when the file has no ``payload_kg`` column."""
-    cameras: int = 1
-    """Cameras of a camera file: 2 when camera 2's columns u1_cam2, v1_cam2, ... follow camera 1's."""
-    sigma_mm: NDArray[np.float64] | None = None
-    """(N, 3) each row's standard error of x, y, z in mm (a point file's ``sigma_x_mm,sigma_y_mm,
-    sigma_z_mm``: the scatter of the samples a row averages over the square root of their
-    number); None when the file has none."""
+    sigma: NDArray[np.float64] | None = None
+    """(N, k) each row's standard error of each observation column, in its unit (a point file's
+    ``sigma_x_mm,sigma_y_mm,sigma_z_mm``: the scatter of the samples a row averages over the
+    square root of their number); None when the file has none."""
 
     def __post_init__(self) -> None:
-        q, p = np.asarray(self.q_rad, float), np.asarray(self.positions_mm, float)
+        q, observed = np.asarray(self.q_rad, float), np.asarray(self.observations, float)
         if q.ndim != 2 or q.shape[0] < 1 or q.shape[1] < 1:
             raise DataFileError(self.source, f"joint data must be (N >= 1, n) values, got shape {q.shape}")
-        if p.shape != (q.shape[0], 3):
-            raise DataFileError(self.source, f"positions must be ({q.shape[0]}, 3), got shape {p.shape}")
-        if self.readings is not None:
-            readings = np.asarray(self.readings, float)
-            if readings.ndim != 2 or len(readings) != len(q):
-                raise DataFileError(self.source, f"readings must be ({len(q)}, k), got {readings.shape}")
-            if np.isinf(readings).any():
-                raise DataFileError(self.source, "a reading is infinite")
-            object.__setattr__(self, "readings", readings)
-        checked = ((q, "joint"),) if self.readings is not None else ((q, "joint"), (p, "position"))
-        for values, label in checked:
-            bad = np.argwhere(~np.isfinite(values))
+        object.__setattr__(self, "q_rad", q)
+        object.__setattr__(self, "observations", observed)
+        object.__setattr__(self, "columns", self._checked_columns(observed))
+        for values, label in (q, "joint"), (self.values("x", "y", "z"), "position"):
+            bad = np.argwhere(~np.isfinite(values)) if values is not None else np.empty((0, 2))
             if bad.size:
                 raise DataFileError(self.source, f"{label} value at data row {bad[0][0] + 1}, "
                                     f"column {bad[0][1] + 1} is not finite")
-        object.__setattr__(self, "q_rad", q)
-        object.__setattr__(self, "positions_mm", p)
-        if self.orientations_xyzw is not None:
-            quat = np.asarray(self.orientations_xyzw, float)
-            if quat.shape != (q.shape[0], 4):
-                raise DataFileError(self.source, f"orientations must be ({q.shape[0]}, 4) quaternions "
-                                    f"(x, y, z, w), got shape {quat.shape}")
-            norm = np.linalg.norm(quat, axis=1)
-            off = np.flatnonzero(~np.isnan(norm) & (~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6)))
-            if off.size:
-                raise DataFileError(self.source, f"the quaternion at data row {off[0] + 1} is not a unit "
-                                    f"quaternion (norm {norm[off[0]]:.6g})")
-            object.__setattr__(self, "orientations_xyzw", quat)
+        self._check_quaternions()
+        if np.isinf(observed).any():
+            raise DataFileError(self.source, "a reading is infinite")
         if self.payload_kg is not None:
-            payload = np.asarray(self.payload_kg, float)
-            if payload.shape != (q.shape[0],):
-                raise DataFileError(self.source, f"payload_kg must be ({q.shape[0]},), got shape "
-                                    f"{payload.shape}", column="payload_kg")
-            wrong = np.flatnonzero(~np.isfinite(payload) | (payload < 0))
-            if wrong.size:
-                raise DataFileError(self.source, f"payload_kg at data row {wrong[0] + 1} is "
-                                    f"{payload[wrong[0]]:.6g}: a mass in kg >= 0", column="payload_kg")
-            object.__setattr__(self, "payload_kg", payload)
-        if self.sigma_mm is not None:
-            self._check_sigma(np.asarray(self.sigma_mm, float))
+            self._check_payload(np.asarray(self.payload_kg, float))
+        if self.sigma is not None:
+            self._check_sigma(np.asarray(self.sigma, float))
+
+    def _checked_columns(self, observed: NDArray[np.float64]) -> tuple[str, ...]:
+        """The observations' column names, as given or the kind's for their number; the shape
+        (N, k) checked against them."""
+        n, instrument = len(self.q_rad), self.instrument_class
+        columns = self.columns
+        if not columns and observed.ndim == 2 and len(observed) == n:
+            sizes = instrument.header_sizes(observed.shape[1])
+            columns = tuple(instrument.columns(0, *sizes[0])) if sizes else ()
+        if observed.shape != (n, len(columns)) or not columns:
+            expected = ",".join(columns or instrument.columns(0)) + ("..." if instrument.numbered else "")
+            raise DataFileError(self.source, f"{self.kind} observations must be ({n}, k) values of "
+                                f"{expected}, got shape {observed.shape}")
+        return tuple(columns)
+
+    def _check_quaternions(self) -> None:
+        """A pose's quaternions: unit (a row not measured: NaN)."""
+        quat = self.values("qx", "qy", "qz", "qw")
+        if quat is None:
+            return
+        norm = np.linalg.norm(quat, axis=1)
+        off = np.flatnonzero(~np.isnan(norm) & (~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6)))
+        if off.size:
+            raise DataFileError(self.source, f"the quaternion at data row {off[0] + 1} is not a unit "
+                                f"quaternion (norm {norm[off[0]]:.6g})")
+
+    def _check_payload(self, payload: NDArray[np.float64]) -> None:
+        if payload.shape != (len(self.q_rad),):
+            raise DataFileError(self.source, f"payload_kg must be ({len(self.q_rad)},), got shape "
+                                f"{payload.shape}", column="payload_kg")
+        wrong = np.flatnonzero(~np.isfinite(payload) | (payload < 0))
+        if wrong.size:
+            raise DataFileError(self.source, f"payload_kg at data row {wrong[0] + 1} is "
+                                f"{payload[wrong[0]]:.6g}: a mass in kg >= 0", column="payload_kg")
+        object.__setattr__(self, "payload_kg", payload)
 
     def _check_sigma(self, sigma: NDArray[np.float64]) -> None:
-        """Per-row standard errors: (N, 3), finite and > 0, named by row and column when not."""
-        if sigma.shape != (len(self.q_rad), 3):
-            raise DataFileError(self.source, f"sigma_mm must be ({len(self.q_rad)}, 3), got shape "
-                                f"{sigma.shape}")
+        """Per-row standard errors: (N, k), finite and > 0, named by row and column when not."""
+        if sigma.shape != self.observations.shape:
+            raise DataFileError(self.source, f"sigma must be {self.observations.shape} (one per "
+                                f"observation), got shape {sigma.shape}")
         bad = np.argwhere(~np.isfinite(sigma) | (sigma <= 0))
         if bad.size:
             row, col = int(bad[0][0]), int(bad[0][1])
-            raise DataFileError(self.source, f"sigma_{'xyz'[col]}_mm at data row {row + 1} is "
-                                f"{sigma[row, col]:.6g}: a standard error in mm > 0",
-                                line=self.lines[row] if self.lines else None, column=f"sigma_{'xyz'[col]}_mm")
-        object.__setattr__(self, "sigma_mm", sigma)
+            name = self.sigma_columns[col]
+            unit = " in mm" if name.endswith("_mm") else ""
+            raise DataFileError(self.source, f"{name} at data row {row + 1} is {sigma[row, col]:.6g}: "
+                                f"a standard error{unit} > 0",
+                                line=self.lines[row] if self.lines else None, column=name)
+        object.__setattr__(self, "sigma", sigma)
+
+    @classmethod
+    def poses(cls, q_rad: ArrayLike, positions_mm: ArrayLike, orientations_xyzw: ArrayLike,
+              source: str = "<memory>", lines: tuple[int, ...] = (),
+              payload_kg: NDArray[np.float64] | None = None) -> MeasurementSet:
+        """A pose instrument's set: the tool point (N, 3) mm and the tool frame's orientation
+        (N, 4) unit quaternions, scalar last (a NaN row: a pose whose orientation was not
+        measured)."""
+        p, quat = np.asarray(positions_mm, float), np.asarray(orientations_xyzw, float)
+        if quat.ndim != 2 or quat.shape != (len(p), 4):
+            raise DataFileError(source, f"orientations must be ({len(p)}, 4) quaternions "
+                                f"(x, y, z, w), got shape {quat.shape}")
+        return cls(np.asarray(q_rad, float), np.hstack([p, quat]), source, lines, kind="pose",
+                   payload_kg=payload_kg)
 
     def __len__(self) -> int:
         return len(self.q_rad)
 
     @property
+    def instrument_class(self) -> type[MeasurementModel]:
+        """The registered instrument of ``kind``, which says what the columns mean."""
+        instruments = _instruments()
+        if self.kind not in instruments:
+            raise ParameterError(f"unknown measurement {self.kind!r}; known: {', '.join(instruments)}")
+        return instruments[self.kind]
+
+    @property
     def measurement_kind(self) -> str:
-        """``pose`` when orientations were measured, the instrument's ``kind`` for other
-        readings, else ``point``."""
-        if self.kind:
-            return self.kind
-        return "point" if self.orientations_xyzw is None else "pose"
+        """The instrument's ``kind`` (``point``, ``pose``, ``reflectors``...)."""
+        return self.kind
+
+    def values(self, *names: str) -> NDArray[np.float64] | None:
+        """The observation columns ``names``, (N, len(names)), or None when the set has not all
+        of them (a view when they are side by side)."""
+        if not all(name in self.columns for name in names):
+            return None
+        index = [self.columns.index(name) for name in names]
+        if index == list(range(index[0], index[0] + len(index))):
+            return self.observations[:, index[0]:index[0] + len(index)]
+        return self.observations[:, index]
+
+    @functools.cached_property
+    def positions_mm(self) -> NDArray[np.float64]:
+        """(N, 3) the tool point of a point or a pose set (its x, y, z columns), mm; NaN for
+        another instrument's readings (several reflectors' x1, y1, z1, ...)."""
+        xyz = self.values("x", "y", "z")
+        return np.full((len(self), 3), np.nan) if xyz is None else np.ascontiguousarray(xyz)
+
+    @functools.cached_property
+    def orientations_xyzw(self) -> NDArray[np.float64] | None:
+        """(N, 4) a pose set's unit quaternions, scalar last (NaN rows: a pose whose orientation
+        was not measured); None for another instrument's."""
+        quat = self.values("qx", "qy", "qz", "qw")
+        return None if quat is None else np.ascontiguousarray(quat)
+
+    @property
+    def readings(self) -> NDArray[np.float64] | None:
+        """(N, k) the observations of an instrument other than a point or a pose (several
+        reflectors: x1, y1, z1, ... mm; a camera: u1, v1, ... px; planes: the plane id); None
+        for a point's or a pose's, whose columns are the tool point's (``tool_points``)."""
+        return None if self.instrument_class.tool_points else self.observations
+
+    @property
+    def cameras(self) -> int:
+        """Cameras of a camera set: 2 when camera 2's columns u1_cam2, v1_cam2, ... follow camera 1's."""
+        return 2 if any(name.endswith("_cam2") for name in self.columns) else 1
+
+    @property
+    def sigma_columns(self) -> tuple[str, ...]:
+        """The names of ``sigma``'s columns: the instrument's optional columns (a point's
+        ``sigma_x_mm``, ...), else ``sigma_<column>``."""
+        stated = self.instrument_class.optional_columns
+        if len(stated) == len(self.columns):
+            return tuple(stated)
+        return tuple(f"sigma_{c}" for c in self.columns)
 
     def subset(self, rows: slice | Sequence[int] | NDArray[np.intp] | NDArray[np.bool_]) -> MeasurementSet:
         """The rows ``rows`` (indices or a boolean mask), with their file lines (a slice, as
@@ -184,13 +264,9 @@ class MeasurementSet:
         lines = () if not self.lines else (
             self.lines[rows] if isinstance(rows, slice) else tuple(self.lines[i] for i in index))
         return MeasurementSet(
-            self.q_rad[index], self.positions_mm[index], self.source, lines,
-            None if self.orientations_xyzw is None else self.orientations_xyzw[index],
-            None if self.readings is None else self.readings[index],
-            self.kind,
-            None if self.payload_kg is None else self.payload_kg[index],
-            self.cameras,
-            None if self.sigma_mm is None else self.sigma_mm[index],
+            self.q_rad[index], self.observations[index], self.source, lines, kind=self.kind,
+            columns=self.columns, payload_kg=None if self.payload_kg is None else self.payload_kg[index],
+            sigma=None if self.sigma is None else self.sigma[index],
         )
 
     @property
@@ -221,9 +297,9 @@ PAYLOAD_COLUMN = "payload_kg"
 """The optional last column: the tool's payload in that pose, kg."""
 
 
-def _header_kind(names: list[str]) -> tuple[int, str, int] | None:
-    """(number of joints, measurement kind, cameras) of a header, or None if it is not one we read
-    (an optional last ``payload_kg`` column aside)."""
+def _header_kind(names: list[str]) -> tuple[int, str] | None:
+    """(number of joints, measurement kind) of a header, or None if it is not one we read (an
+    optional last ``payload_kg`` column aside)."""
     if names and names[-1] == PAYLOAD_COLUMN:
         names = names[:-1]
     n = sum(1 for name in names if re.fullmatch(r"q[0-9]+", name))
@@ -233,10 +309,10 @@ def _header_kind(names: list[str]) -> tuple[int, str, int] | None:
         optional = len(instrument.optional_columns)
         if optional and names[-optional:] == list(instrument.optional_columns):
             if names[:-optional] == instrument.columns(n, 1, 1):
-                return n, kind, 1
+                return n, kind
         for count, cameras in instrument.header_sizes(len(names) - n):
             if names == instrument.columns(n, count, cameras):
-                return n, kind, cameras
+                return n, kind
     return None
 
 
@@ -282,7 +358,7 @@ def read_measurements(
             f"got {header.strip()!r}",
             line=header_line,
         )
-    n, kind, cameras = found
+    n, kind = found
     if n_joints is not None and n != n_joints:
         raise DataFileError(
             path,
@@ -305,10 +381,10 @@ def read_measurements(
             raise DataFileError(path, f"{payload[i]:.6g} is not a payload (data row {i + 1}): a mass "
                                 "in kg >= 0", line=lines[i], column=PAYLOAD_COLUMN)
     q_rad = values[:, :n] * joint_factors(joint_types or ("revolute",) * n, angle_unit, length_unit)
-    fields = instrument.parse(str(path), values[:, n:], lines, LENGTH_UNITS[length_unit])
-    if "readings" in fields:  # an instrument's own readings: no tool position
-        fields = {"positions_mm": np.full((len(q_rad), 3), np.nan), "cameras": cameras, **fields}
-    return MeasurementSet(q_rad=q_rad, source=str(path), lines=lines, payload_kg=payload, **fields)
+    cells = instrument.parse(str(path), values[:, n:], lines, LENGTH_UNITS[length_unit])
+    return MeasurementSet(q_rad, cells.observations, str(path), lines, kind=kind,
+                          columns=tuple(names[n:n + cells.observations.shape[1]]), payload_kg=payload,
+                          sigma=cells.sigma)
 
 
 def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0,
@@ -597,52 +673,51 @@ def format_measurements(
     quaternion columns follow the position when ``orientations_xyzw`` is given, a point's
     ``sigma_x_mm,sigma_y_mm,sigma_z_mm`` when ``sigma_mm`` is, and the ``payload_kg`` column
     comes last when ``payload_kg`` is."""
-    kind = "point" if orientations_xyzw is None else "pose"
+    if orientations_xyzw is None:
+        kind, observed = "point", positions_mm
+    else:
+        kind, observed = "pose", np.hstack([positions_mm, orientations_xyzw])
     instrument = _instruments()[kind]
-    lines = [f"# {c}" for c in comment.splitlines()] if comment else []
-    lines.append(",".join(expected_header(q_rad.shape[1], kind)
-                          + (list(instrument.optional_columns) if sigma_mm is not None else [])
-                          + ([PAYLOAD_COLUMN] if payload_kg is not None else [])))
-    q_file = q_rad / joint_factors(joint_types or ("revolute",) * q_rad.shape[1])
-    measured = positions_mm if orientations_xyzw is None else np.hstack([positions_mm, orientations_xyzw])
-    if sigma_mm is not None:
-        if orientations_xyzw is not None:
-            raise ParameterError("per-row sigma columns are a point file's, not a pose file's")
-        measured = np.hstack([measured, sigma_mm])
-    if payload_kg is not None:
-        measured = np.hstack([measured, np.reshape(payload_kg, (-1, 1))])
-    for q, p in zip(q_file, measured):
-        lines.append(",".join(repr(float(v)) for v in (*q, *p)))
-    return "\n".join(lines) + "\n"
+    if sigma_mm is not None and not instrument.optional_columns:
+        raise ParameterError("per-row sigma columns are a point file's, not a pose file's")
+    return _csv_text(comment, q_rad, joint_types, expected_header(0, kind), observed, False,
+                     [(list(instrument.optional_columns), sigma_mm), ([PAYLOAD_COLUMN], payload_kg)])
 
 
-def format_readings(data: MeasurementSet, comment: str = "", joint_types: Sequence[str] | None = None) -> str:
-    """CSV text of an instrument's readings (several reflectors, a camera, planes): an
-    unseen entry is an empty cell; a plane id is written as a whole number."""
-    if data.readings is None:
-        raise ParameterError(f"{data.source}: no instrument readings to write")
-    kind, width = data.kind, data.readings.shape[1]
-    instrument = _instruments()[kind]
-    count = width // len(instrument.reading_columns) // data.cameras if instrument.numbered else 1
+def format_set(data: MeasurementSet, comment: str = "", joint_types: Sequence[str] | None = None) -> str:
+    """CSV text of ``data`` in the default units (rad, mm; a prismatic joint's column in mm):
+    q1..qn and its columns, an unseen entry an empty cell, a whole-number reading (a plane id)
+    without a decimal point; its sigma columns, then ``payload_kg``, when it has them."""
+    instrument = data.instrument_class
+    if data.sigma is not None and len(instrument.optional_columns) != len(data.columns):
+        raise ParameterError(f"{data.source}: per-row sigma columns are a point file's, not a "
+                             f"{data.kind} file's")
+    return _csv_text(comment, data.q_rad, joint_types, list(data.columns), data.observations,
+                     instrument.whole_readings,
+                     [(list(data.sigma_columns), data.sigma), ([PAYLOAD_COLUMN], data.payload_kg)])
+
+
+def _csv_text(comment: str, q_rad: NDArray[np.float64], joint_types: Sequence[str] | None, columns: list[str],
+              observed: NDArray[np.float64], whole: bool,
+              extra: list[tuple[list[str], NDArray[np.float64] | None]]) -> str:
+    """The lines of a measurement file: the comment, the header, a row per pose (the joints in
+    the file's units, the observations, then the ``extra`` columns given, as (names, values))."""
+    n = q_rad.shape[1]
+    given = [(names, np.reshape(values, (len(q_rad), -1))) for names, values in extra if values is not None]
     lines = [f"# {c}" for c in comment.splitlines()] if comment else []
-    lines.append(",".join(expected_header(data.n_joints, kind, count, data.cameras)))
-    q_file = data.q_rad / joint_factors(joint_types or ("revolute",) * data.n_joints)
-    for q, reading in zip(q_file, data.readings):
+    lines.append(",".join([f"q{i + 1}" for i in range(n)] + columns
+                          + [name for names, _ in given for name in names]))
+    q_file = q_rad / joint_factors(joint_types or ("revolute",) * n)
+    tail = np.hstack([values for _, values in given]) if given else np.empty((len(q_rad), 0))
+    for q, observation, more in zip(q_file, observed, tail):
         cells = [repr(float(v)) for v in q]
-        cells += ["" if np.isnan(v) else str(int(v)) if instrument.whole_readings else repr(float(v))
-                  for v in reading]
+        cells += ["" if np.isnan(v) else str(int(v)) if whole else repr(float(v)) for v in observation]
+        cells += [repr(float(v)) for v in more]
         lines.append(",".join(cells))
     return "\n".join(lines) + "\n"
 
 
 def write_measurements(path: str | Path, data: MeasurementSet, comment: str = "",
                        joint_types: Sequence[str] | None = None) -> None:
-    if data.readings is not None:
-        Path(path).write_text(format_readings(data, comment, joint_types))
-        return
-    quats = data.orientations_xyzw
-    text = format_measurements(data.q_rad, data.positions_mm, comment, joint_types, quats, data.payload_kg,
-                               data.sigma_mm)
-    if quats is not None:  # a pose row without orientation: its four cells empty
-        text = text.replace("nan", "")
-    Path(path).write_text(text)
+    """Write ``data`` as a measurement file :func:`read_measurements` reads back (:func:`format_set`)."""
+    Path(path).write_text(format_set(data, comment, joint_types))

@@ -354,7 +354,7 @@ def simulate_reflectors(
         measured[~seen] = np.nan
         exact[~seen] = np.nan
         readings = measured.reshape(n, -1)
-        data = MeasurementSet(q, np.full((n, 3), np.nan), source, readings=readings, kind="reflectors")
+        data = MeasurementSet(q, readings, source, kind="reflectors")
         return data, exact.reshape(n, -1)
 
     calibration, _ = measure(n_poses, "<simulated reflectors>")
@@ -399,7 +399,7 @@ def simulate_camera(
     by that much RMS over 300 random poses."""
     import pinocchio as pin
 
-    from .instruments.camera import CameraIntrinsics, in_view, project
+    from .instruments.camera import CameraIntrinsics, CameraMeasurement, in_view, project
 
     intrinsics = intrinsics or CameraIntrinsics.ideal()
     offsets = np.asarray(offsets_mm, float).reshape(-1, 3)
@@ -445,8 +445,8 @@ def simulate_camera(
             rows_px += list(noisy[keep].reshape(-1, 2 * points.shape[1]))
             rows_true += list(pixels[keep].reshape(-1, 2 * points.shape[1]))
         q_all = np.array(rows_q[:n])
-        data = MeasurementSet(q_all, np.full((n, 3), np.nan), source, readings=np.array(rows_px[:n]),
-                              kind="camera", cameras=len(cameras))
+        data = MeasurementSet(q_all, np.array(rows_px[:n]), source, kind="camera",
+                              columns=tuple(CameraMeasurement.columns(0, len(offsets), len(cameras))))
         return data, np.array(rows_true[:n])
 
     calibration, _ = measure(n_poses, "<simulated camera>")
@@ -495,8 +495,7 @@ def simulate_planes(
         ids += [k] * touches_per_plane
     q_cal = np.array(q)
     readings = np.array(ids, float)[:, None]
-    calibration = MeasurementSet(q_cal, np.full((len(q_cal), 3), np.nan), "<simulated planes>",
-                                 readings=readings, kind="planes")
+    calibration = MeasurementSet(q_cal, readings, "<simulated planes>", kind="planes")
     q_val = rng.uniform(em.lower_rad, em.upper_rad, size=(n_heldout, em.n_joints))
     true_val = em.positions_mm(true_x, q_val)
     heldout = MeasurementSet(q_val, true_val, "<simulated planes held-out>")
@@ -583,6 +582,14 @@ def _simulated_circles(arm: _TrueArm, seed: int, circle_points: int, noise_mm: f
                           "<simulated circles>")
 
 
+def _tool_set(q_rad: NDArray[np.float64], positions_mm: NDArray[np.float64],
+              orientations_xyzw: NDArray[np.float64] | None, source: str) -> MeasurementSet:
+    """A point set, or a pose set when orientations are given."""
+    if orientations_xyzw is None:
+        return MeasurementSet(q_rad, positions_mm, source)
+    return MeasurementSet.poses(q_rad, positions_mm, orientations_xyzw, source)
+
+
 def simulate(
     em: ErrorModel,
     n_poses: int = 100,
@@ -635,9 +642,8 @@ def simulate(
     q_val = _uniform_poses(em, n_heldout, rng, twin_rng, frozen)
     exact_val, measured_val, quats_val = arm.measure(q_val, rng, noise_mm, rotation_rng, rotation_noise_rad)
     return SimulatedExperiment(
-        calibration=MeasurementSet(q_cal, measured_cal, "<simulated calibration>",
-                                   orientations_xyzw=quats_cal),
-        heldout=MeasurementSet(q_val, measured_val, "<simulated held-out>", orientations_xyzw=quats_val),
+        calibration=_tool_set(q_cal, measured_cal, quats_cal, "<simulated calibration>"),
+        heldout=_tool_set(q_val, measured_val, quats_val, "<simulated held-out>"),
         heldout_true_mm=exact_val,
         true_x=true_x,
         instrument=instrument,

@@ -500,7 +500,7 @@ def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: Meas
     if len(measurement.instrument_layout):
         raise ParameterError(f"an initial estimate from circles is built for point and pose measurements, "
                              f"not {measurement.kind} (its instrument's own parameters need a start too)")
-    if circles.readings is not None:
+    if not circles.instrument_class.tool_points:
         raise DataFileError(circles.source, f"circle point analysis takes tool points (header q1..qn,x,y,z), "
                                             f"not {circles.measurement_kind} readings")
     if circles.n_joints != em.n_joints:

@@ -65,8 +65,7 @@ def _compliant_reflectors(seed: int, n_poses: int):
         return exact + rng.normal(0.0, noise_mm, exact.shape)
 
     def data(q: np.ndarray, noise_mm: float, source: str) -> MeasurementSet:
-        return MeasurementSet(q, np.full((len(q), 3), np.nan), source, readings=readings(q, noise_mm),
-                              kind="reflectors")
+        return MeasurementSet(q, readings(q, noise_mm), source, kind="reflectors")
 
     return (data(twin.calibration.q_rad, 0.05, "<compliant reflectors>"),
             data(twin.heldout.q_rad, 0.0, "<compliant reflectors, noise-free held-out>"))
@@ -101,13 +100,11 @@ def test_a_reflector_on_the_tool_point_bends_under_each_rows_payload_as_the_poin
     payload = rng.uniform(0.0, 150.0, len(q))
     registration = Registration(np.eye(3), np.zeros(3))
     point_data = MeasurementSet(q, np.zeros((len(q), 3)), payload_kg=payload)
-    reflector_data = MeasurementSet(q, np.full((len(q), 3), np.nan), readings=np.zeros((len(q), 3)),
-                                    kind="reflectors", payload_kg=payload)
+    reflector_data = MeasurementSet(q, np.zeros((len(q), 3)), kind="reflectors", payload_kg=payload)
     point = PointMeasurement().linearize(em, x, np.zeros(0), registration, point_data)
     reflector = ReflectorsMeasurement(1).linearize(em, x, np.zeros(3), registration, reflector_data)
     np.testing.assert_allclose(reflector.predicted, point.predicted, atol=1e-9)
     np.testing.assert_allclose(reflector.arm_jacobian, point.arm_jacobian, atol=1e-9)
-    no_payload = MeasurementSet(q, np.full((len(q), 3), np.nan), readings=np.zeros((len(q), 3)),
-                                kind="reflectors")
+    no_payload = MeasurementSet(q, np.zeros((len(q), 3)), kind="reflectors")
     without = ReflectorsMeasurement(1).linearize(em, x, np.zeros(3), registration, no_payload)
     assert np.abs(without.predicted - point.predicted).max() > 0.1  # the payload moves the tool (mm)

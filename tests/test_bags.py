@@ -205,7 +205,7 @@ def test_a_ros2_bag_imports_to_a_csv_of_the_still_windows_in_mm_and_chain_order(
     np.testing.assert_array_equal(scatter[:, 0], counts)
     np.testing.assert_allclose(scatter[:, 1:], stds, rtol=1e-5)
     np.testing.assert_allclose(imported.scatter_mm, stds, rtol=1e-9)
-    np.testing.assert_allclose(data.sigma_mm, stds / np.sqrt(counts)[:, None], rtol=1e-5)  # standard errors
+    np.testing.assert_allclose(data.sigma, stds / np.sqrt(counts)[:, None], rtol=1e-5)  # standard errors
 
 
 def test_the_report_counts_every_dropped_window_and_unused_message(imported):

@@ -87,7 +87,7 @@ class Truth:
 
 
 def camera_file(data_q: np.ndarray, pixels: np.ndarray, source: str) -> MeasurementSet:
-    return MeasurementSet(data_q, np.full((len(data_q), 3), np.nan), source, readings=pixels, kind="camera")
+    return MeasurementSet(data_q, pixels, source, kind="camera")
 
 
 def write_camera_info(path, camera: CameraIntrinsics) -> None:

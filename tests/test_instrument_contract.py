@@ -30,7 +30,7 @@ from identification.instruments import (
     PointMeasurement,
     RecordPositions,
 )
-from identification.instruments.base import Array, Linearization
+from identification.instruments.base import Array, Cells, Linearization
 from identification.kinematic_errors import ErrorModel
 from identification.parameters import Parameter, ParameterLayout
 from identification.record import CalibrationRecord, read_calibration
@@ -61,8 +61,8 @@ class BallbarMeasurement(MeasurementModel):
         self.design_pivot_mm = np.asarray(design_pivot_mm, float)
 
     @classmethod
-    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
-        return {"readings": values * mm_per_unit, "kind": cls.kind}
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> Cells:
+        return Cells(values * mm_per_unit)
 
     @property
     def instrument_layout(self) -> ParameterLayout:
@@ -195,8 +195,8 @@ def test_a_ballbar_defined_here_calibrates_validates_predicts_and_reports(ballba
     assert check.measurement == "ballbar" and check.unit == "mm"
     assert check.after["rms_mm"] < 1.5 * NOISE_MM < check.before["rms_mm"]
 
-    predicted_length = result.predict_observations(MeasurementSet(
-        q_held, np.full((len(q_held), 3), np.nan), readings=measured_held[:, None], kind="ballbar"))[:, 0]
+    predicted_length = result.predict_observations(MeasurementSet(q_held, measured_held[:, None],
+                                                                  kind="ballbar"))[:, 0]
     error = np.sqrt(np.mean((predicted_length - true_held) ** 2))
     assert error < 0.5 * NOISE_MM, error  # the fit's prediction error: ~ noise sqrt(p / N)
 

@@ -156,8 +156,7 @@ def test_reflector_offsets_have_an_uncertainty_that_matches_their_scatter(em):
     rng = np.random.default_rng(1)
     for _ in range(12):
         noisy = base.calibration.readings + rng.normal(0, 0.05, base.calibration.readings.shape)
-        data = MeasurementSet(base.calibration.q_rad, base.calibration.positions_mm, readings=noisy,
-                              kind="reflectors")
+        data = MeasurementSet(base.calibration.q_rad, noisy, kind="reflectors")
         result, _ = fit_data(em, data)
         estimates.append(result.instrument)
         stds.append(result.instrument_std)
@@ -198,8 +197,7 @@ def test_reflectors_in_another_unit_are_refused_before_the_fit_with_the_flag_tha
     data = ex.calibration
     for unit, factor in (("cm", 10.0), ("m", 1000.0)):
         path = tmp_path / f"reflectors_{unit}.csv"
-        scaled = MeasurementSet(data.q_rad, data.positions_mm, readings=data.readings / factor,
-                                kind="reflectors")
+        scaled = MeasurementSet(data.q_rad, data.readings / factor, kind="reflectors")
         write_measurements(path, scaled)
         code, _, err = run("calibrate", path, "--out", tmp_path / f"out_{unit}", "--model", "geometric")
         assert code == 2 and f"--length-unit {unit}" in err and "column x1" in err and path.name in err, err
@@ -232,7 +230,7 @@ def test_pose_rows_without_orientation_count_their_position_only(em, tmp_path):
                   rotation_noise_deg=0.0)
     quats = ex.calibration.orientations_xyzw.copy()
     quats[::2] = np.nan
-    data = MeasurementSet(ex.calibration.q_rad, ex.calibration.positions_mm, orientations_xyzw=quats)
+    data = MeasurementSet.poses(ex.calibration.q_rad, ex.calibration.positions_mm, quats)
     write_measurements(tmp_path / "mixed.csv", data)
     back = read_measurements(tmp_path / "mixed.csv", 6)
     assert np.isnan(back.orientations_xyzw[::2]).all() and np.isfinite(back.orientations_xyzw[1::2]).all()
@@ -841,8 +839,8 @@ def test_two_cameras_recover_the_arm_and_camera_2_and_see_depth_better_than_one(
         achieved = np.sqrt(np.nanmean(np.sum(d**2, axis=2)))
         ratios.append(achieved / result.predicted_observation_rms(ex.heldout))
         scales.append(result.noise_scale)
-        one_camera = MeasurementSet(ex.calibration.q_rad, ex.calibration.positions_mm, "<camera 1 alone>",
-                                    readings=ex.calibration.readings[:, :4], kind="camera")
+        one_camera = MeasurementSet(ex.calibration.q_rad, ex.calibration.readings[:, :4], "<camera 1 alone>",
+                                    kind="camera")
         one, _ = fit_data(em, one_camera, CameraMeasurement(intrinsics, 2, pixel_noise_px=0.5))
         depth.append(_depth_std_mm(result, ex.heldout) / _depth_std_mm(one, ex.heldout))
     assert 0.85 < np.mean(ratios) < 1.15, ratios

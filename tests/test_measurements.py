@@ -28,7 +28,7 @@ def _pose_data(em, x, registration, q, rng, noise_mm=0.0, noise_rad=0.0):
         rotation = registration.rotation @ t[:3, :3] @ pin.exp3(rng.normal(0, noise_rad, 3) * (noise_rad > 0))
         c = pin.Quaternion(rotation).coeffs()  # x, y, z, w
         quats.append(c / np.linalg.norm(c))
-    return MeasurementSet(q, positions, "<pose>", orientations_xyzw=np.array(quats))
+    return MeasurementSet.poses(q, positions, np.array(quats), "<pose>")
 
 
 @pytest.fixture(scope="module", params=["ta40", "panda"])
@@ -80,7 +80,7 @@ def test_pose_residual_is_zero_at_the_true_arm_and_instrument(setting):
 def test_pose_whitening_divides_by_the_stated_noise():
     em = ErrorModel(load_ta40())
     q = em.random_configurations(3, seed=1)
-    data = MeasurementSet(q, np.zeros((3, 3)), orientations_xyzw=np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
+    data = MeasurementSet.poses(q, np.zeros((3, 3)), np.tile([0.0, 0.0, 0.0, 1.0], (3, 1)))
     w = PoseMeasurement(position_noise_mm=0.1, rotation_noise_rad=0.002).whitening(data)
     np.testing.assert_allclose(np.diag(w[0]), [10, 10, 10, 500, 500, 500])
 
@@ -93,8 +93,7 @@ def test_unknown_measurements_are_named():
 
 def test_a_quaternion_that_is_not_normalised_is_refused_with_its_row():
     with pytest.raises(Exception, match="data row 2 is not a unit quaternion"):
-        MeasurementSet(np.zeros((2, 6)), np.zeros((2, 3)),
-                       orientations_xyzw=np.array([[0, 0, 0, 1.0], [0, 0, 0, 2.0]]))
+        MeasurementSet.poses(np.zeros((2, 6)), np.zeros((2, 3)), np.array([[0, 0, 0, 1.0], [0, 0, 0, 2.0]]))
 
 
 # ---- full-pose calibration through the contract ------------------------------------------------
@@ -156,8 +155,8 @@ def test_blunders_in_full_pose_data_are_found():
     ex = simulate(em, n_poses=80, n_heldout=1, noise_mm=0.05, seed=3, measurement="pose")
     positions = ex.calibration.positions_mm.copy()
     positions[[4, 50]] += [[5.0, 0, 0], [0, -8.0, 0]]
-    data = MeasurementSet(ex.calibration.q_rad, positions, "blunders.csv",
-                          orientations_xyzw=ex.calibration.orientations_xyzw)
+    data = MeasurementSet.poses(ex.calibration.q_rad, positions, ex.calibration.orientations_xyzw,
+                                "blunders.csv")
     calibration = calibrate_measurements(em.robot, data, model="geometric")
     assert [o.row for o in calibration.outliers] == [5, 51]
 

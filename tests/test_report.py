@@ -420,7 +420,7 @@ def test_a_pose_report_says_which_numbers_are_positions_and_which_are_in_sigma(t
     data = ex.calibration
     positions = data.positions_mm.copy()
     positions[[r - 1 for r in OUTLIER_ROWS]] += [[5.0, 0.0, 0.0], [0.0, -4.0, 0.0], [0.0, 3.0, 3.0]]
-    data = MeasurementSet(data.q_rad, positions, "pose.csv", orientations_xyzw=data.orientations_xyzw)
+    data = MeasurementSet.poses(data.q_rad, positions, data.orientations_xyzw, "pose.csv")
     calibration = calibrate_measurements(robot, data, model="geometric")
     record = CalibrationRecord.from_calibration(robot, calibration)
     assert record.measurement.distance_unit == "sigma" and not record.measurement.position_only

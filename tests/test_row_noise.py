@@ -24,7 +24,7 @@ def experiment():
 
 
 def _with_sigma(data: MeasurementSet, sigma: np.ndarray) -> MeasurementSet:
-    return MeasurementSet(data.q_rad, data.positions_mm, data.source, data.lines, sigma_mm=sigma)
+    return MeasurementSet(data.q_rad, data.positions_mm, data.source, data.lines, sigma=sigma)
 
 
 def _fit(em: ErrorModel, data: MeasurementSet):
@@ -41,10 +41,10 @@ def test_a_point_file_with_sigma_columns_round_trips(experiment, tmp_path):
     assert header.endswith("x,y,z,sigma_x_mm,sigma_y_mm,sigma_z_mm")
     back = read_measurements(tmp_path / "d.csv")
     assert back.measurement_kind == "point"
-    np.testing.assert_allclose(back.sigma_mm, sigma, rtol=0, atol=0)
+    np.testing.assert_allclose(back.sigma, sigma, rtol=0, atol=0)
     np.testing.assert_allclose(back.positions_mm, ex.calibration.positions_mm, rtol=0, atol=1e-12)
-    assert back.subset([5]).sigma_mm.tolist() == [[0.1, 0.2, 0.3]]
-    assert read_measurements(tmp_path / "d.csv", length_unit="m").sigma_mm[0, 0] == 0.02  # mm, as named
+    assert back.subset([5]).sigma.tolist() == [[0.1, 0.2, 0.3]]
+    assert read_measurements(tmp_path / "d.csv", length_unit="m").sigma[0, 0] == 0.02  # mm, as named
 
 
 def test_a_sigma_that_is_not_a_positive_standard_error_is_refused_with_its_row(experiment, tmp_path):

@@ -258,8 +258,7 @@ def test_validate_refuses_held_out_data_that_do_not_fit_the_calibration(em, tmp_
     write_measurements(tmp_path / "points.csv", points)
     err = _refused(capsys, "validate", cal, tmp_path / "points.csv")
     assert "points.csv" in err and "point readings" in err and "reflectors" in err and "x1,y1,z1" in err
-    two = MeasurementSet(ex.heldout.q_rad, ex.heldout.positions_mm, readings=ex.heldout.readings[:, :6],
-                         kind="reflectors")
+    two = MeasurementSet(ex.heldout.q_rad, ex.heldout.readings[:, :6], kind="reflectors")
     write_measurements(tmp_path / "two.csv", two)
     err = _refused(capsys, "validate", cal, tmp_path / "two.csv")
     assert "two.csv" in err and "instrument parameters 6" in err and "estimated 9" in err

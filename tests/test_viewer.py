@@ -65,7 +65,7 @@ def ta40_dir(tmp_path_factory):
     experiment = simulate(ErrorModel(robot), TA40_POSES, 1, noise_mm=0.05, seed=3)
     measured = experiment.calibration.positions_mm.copy()
     measured[OUTLIER_ROW] += [6.0, -3.0, 2.0]
-    data = dataclasses.replace(experiment.calibration, positions_mm=measured)
+    data = dataclasses.replace(experiment.calibration, observations=measured)
     out = tmp_path_factory.mktemp("view") / "ta40"
     write_calibration(out, robot, calibrate_measurements(robot, data, model="geometric"))
     return out

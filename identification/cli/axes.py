@@ -55,7 +55,7 @@ def run(args: argparse.Namespace) -> int:
     em = ErrorModel(robot)
     data = read_measurements(args.data, em.n_joints, args.angle_unit, args.length_unit, em.joint_types)
     check_input(em, data, args.strict)
-    if data.readings is not None:
+    if not data.instrument_class.tool_points:
         from ta40_pin.errors import CalibrationError
 
         raise CalibrationError(f"{data.source}: circle point analysis takes tool points (header "

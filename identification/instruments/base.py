@@ -31,7 +31,8 @@ And what the files, the command line, the record and ``validate`` need of it, so
 instrument is its own file and one line in ``MEASUREMENT_MODELS``:
 
 * :meth:`columns` and :meth:`parse`: its columns after q1..qn in a measurement file and
-  the :class:`~identification.data.MeasurementSet` fields their cells give
+  the observations (:class:`Cells`) their cells give, which a
+  :class:`~identification.data.MeasurementSet` holds with their column names
   (:func:`identification.data.read_measurements` asks every registered instrument);
 * :meth:`from_options`: the model that the command line's and the API's options
   (:class:`MeasurementOptions`) give for a data set;
@@ -67,7 +68,7 @@ if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..kinematic_errors import ErrorModel
 
-__all__ = ["Fit", "Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions",
+__all__ = ["Cells", "Fit", "Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions",
            "SettingsError", "masked_linearization", "rms_max"]
 
 Array = NDArray[np.float64]
@@ -129,6 +130,16 @@ class Fit(Protocol):
     def predict_observations(self, data: MeasurementSet) -> Array: ...
 
 
+class Cells(NamedTuple):
+    """What :meth:`MeasurementModel.parse` reads of a measurement file's cells after the joints."""
+
+    observations: Array
+    """(N, k) its columns in its units (a length in mm), NaN where not seen: the
+    :class:`~identification.data.MeasurementSet`'s ``observations``."""
+    sigma: Array | None = None
+    """(N, k) each row's standard errors, from its optional columns; None without them."""
+
+
 class RecordPositions(NamedTuple):
     """Per data row, (N, 3) mm: what a record's pose table and the 3D scene show of a pose."""
 
@@ -174,10 +185,10 @@ class MeasurementModel(ABC):
     """Its columns after q1..qn in a measurement file; numbered per target (x1, y1, z1, x2,
     ...) when ``numbered``."""
     numbered: ClassVar[bool] = False
-    optional_columns: ClassVar[tuple[str, ...]] = ()
-    """Columns a file may add after its own (a point's per-row ``sigma_x_mm,...``), passed to
-    :meth:`parse` with them."""
     """Whether its file has numbered targets (several reflectors, camera targets)."""
+    optional_columns: ClassVar[tuple[str, ...]] = ()
+    """Columns a file may add after its own, one per column (a point's per-row standard errors
+    ``sigma_x_mm,...``), passed to :meth:`parse` with them: a set's ``sigma``."""
     header: ClassVar[str] = ""
     """Its file's header, for messages (``q1..qn,x,y,z``)."""
     needs: ClassVar[str] = ""
@@ -226,11 +237,10 @@ class MeasurementModel(ABC):
         return [list(range(k, k + size)) for k in range(0, len(columns), size)]
 
     @classmethod
-    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
-        """The :class:`~identification.data.MeasurementSet` fields of the cells after the joints,
-        (N, k) as the file writes them (``mm_per_unit``: the file's length unit in mm): by default
-        its ``readings`` as written, and its ``kind``."""
-        return {"readings": values, "kind": cls.kind}
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> Cells:
+        """The observations of the cells after the joints, (N, k) as the file writes them
+        (``mm_per_unit``: the file's length unit in mm), in its units: by default as written."""
+        return Cells(values)
 
     @classmethod
     def for_design(cls, count: int) -> MeasurementModel:

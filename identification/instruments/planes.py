@@ -36,6 +36,7 @@ from ..parameters import Parameter, ParameterLayout
 from ..registration import Registration
 from .base import (
     Array,
+    Cells,
     Fit,
     Linearization,
     MeasurementModel,
@@ -117,9 +118,9 @@ class PlanesMeasurement(MeasurementModel):
     @classmethod
     def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> PlanesMeasurement:
         """Reference planes: each plane's best fit (SVD) to the nominal model's touch points."""
-        if data.readings is None or data.kind != cls.kind:
+        if data.kind != cls.kind:
             raise CalibrationError(f"{data.source}: not a planes file (header q1..qn,plane)")
-        ids = data.readings[:, 0].astype(int)
+        ids = data.observations[:, 0].astype(int)
         unique = sorted(set(ids.tolist()))
         if len(unique) < 3:
             raise CalibrationError(f"{data.source}: touches of {len(unique)} plane(s) ({unique}): three or "
@@ -149,12 +150,12 @@ class PlanesMeasurement(MeasurementModel):
         return cls(plane_ids=tuple(range(count)))
 
     @classmethod
-    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> Cells:
         """The plane ids, whole numbers (others refused with their row)."""
         from ..data import check_plane_ids
 
         check_plane_ids(path, values[:, 0], lines)
-        return {"readings": values, "kind": cls.kind}
+        return Cells(values)
 
     @classmethod
     def from_options(cls, em: ErrorModel, data: MeasurementSet,
@@ -219,10 +220,11 @@ class PlanesMeasurement(MeasurementModel):
         return self._plane_index(data)
 
     def _plane_index(self, data: MeasurementSet) -> NDArray[np.intp]:
-        if data.readings is None:
+        touched = data.values("plane")
+        if touched is None:
             raise CalibrationError(f"{data.source}: plane touches need the plane column")
         where = {plane: i for i, plane in enumerate(self.plane_ids)}
-        ids = data.readings[:, 0].astype(int)
+        ids = touched[:, 0].astype(int)
         unknown = sorted(set(ids.tolist()) - set(where))
         if unknown:
             raise CalibrationError(f"{data.source}: plane ids {unknown} are not among {list(self.plane_ids)}")

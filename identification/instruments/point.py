@@ -16,7 +16,7 @@ again for every earlier axis the point is on (a wrist centre).
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -25,7 +25,7 @@ from ta40_pin.errors import ParameterError
 
 from ..elimination import Elimination, error_frames_at_zero, tool_on_axes
 from ..registration import Registration, register_points
-from .base import Array, Linearization, MeasurementModel, MeasurementOptions
+from .base import Array, Cells, Linearization, MeasurementModel, MeasurementOptions
 from .noise import TrackerNoise, TrackerWeighted
 
 if TYPE_CHECKING:
@@ -50,15 +50,14 @@ class PointMeasurement(TrackerWeighted):
             self.distance_unit = "sigma"
 
     @classmethod
-    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> Cells:
         """The position, and each row's standard errors when the file gives them (mm, as named)."""
-        sigma = values[:, 3:6] if values.shape[1] > 3 else None
-        return {"positions_mm": values[:, :3] * mm_per_unit, "sigma_mm": sigma}
+        return Cells(values[:, :3] * mm_per_unit, values[:, 3:6] if values.shape[1] > 3 else None)
 
     @classmethod
     def from_options(cls, em: ErrorModel, data: MeasurementSet,
                      options: MeasurementOptions) -> MeasurementModel:
-        if options.noise is not None and data.sigma_mm is not None:
+        if options.noise is not None and data.sigma is not None:
             raise ParameterError(f"{data.source}: the file states each row's noise (sigma_x_mm,...): "
                                  "--noise-model would be a second noise model; give one")
         return super().from_options(em, data, options)
@@ -72,9 +71,9 @@ class PointMeasurement(TrackerWeighted):
         (the median of all of them: the fit's noise scale stays in mm); else unit weights."""
         if self.noise is not None:
             return self.noise.whitening(data.positions_mm)
-        if data.sigma_mm is None:
+        if data.sigma is None:
             return None
-        weights = np.median(data.sigma_mm) / data.sigma_mm
+        weights = np.median(data.sigma) / data.sigma
         return np.einsum("ni,ij->nij", weights, np.eye(3))
 
     def observations(self, data: MeasurementSet) -> Array:

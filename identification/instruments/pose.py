@@ -30,7 +30,7 @@ from numpy.typing import ArrayLike, NDArray
 from ta40_pin.errors import ParameterError
 
 from ..registration import Registration, register_points
-from .base import Array, Linearization, MeasurementModel, MeasurementOptions, rms_max
+from .base import Array, Cells, Linearization, MeasurementModel, MeasurementOptions, rms_max
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -68,12 +68,11 @@ class PoseMeasurement(MeasurementModel):
         return [[columns.index(c) for c in ("qx", "qy", "qz", "qw")]]
 
     @classmethod
-    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> Cells:
         """The position (mm) and the unit quaternion (normalised within 1e-3; others refused)."""
         from ..data import unit_quaternions
 
-        return {"positions_mm": values[:, :3] * mm_per_unit,
-                "orientations_xyzw": unit_quaternions(path, values[:, 3:], lines)}
+        return Cells(np.hstack([values[:, :3] * mm_per_unit, unit_quaternions(path, values[:, 3:], lines)]))
 
     @classmethod
     def from_options(cls, em: ErrorModel, data: MeasurementSet,

@@ -34,6 +34,7 @@ from ..parameters import Parameter, ParameterLayout
 from ..registration import Registration, register_points
 from .base import (
     Array,
+    Cells,
     Fit,
     Linearization,
     RecordPositions,
@@ -87,17 +88,17 @@ class ReflectorsMeasurement(TrackerWeighted):
 
     @classmethod
     def for_data(cls, em: ErrorModel, data: MeasurementSet, **options: Any) -> ReflectorsMeasurement:
-        if data.readings is None or data.kind != cls.kind:
+        if data.kind != cls.kind:
             raise CalibrationError(f"{data.source}: not a reflectors file (header q1..qn,x1,y1,z1,x2,...)")
-        return cls(data.readings.shape[1] // 3, **options)
+        return cls(data.observations.shape[1] // 3, **options)
 
     @classmethod
     def for_design(cls, count: int) -> ReflectorsMeasurement:
         return cls(count)
 
     @classmethod
-    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> dict[str, Any]:
-        return {"readings": values * mm_per_unit, "kind": cls.kind}
+    def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> Cells:
+        return Cells(values * mm_per_unit)
 
     def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
         """The first reflector seen in each row: measured, calibrated, and the nominal arm with
@@ -122,10 +123,10 @@ class ReflectorsMeasurement(TrackerWeighted):
                                      for j in range(self.count) for axis in "xyz"))
 
     def observations(self, data: MeasurementSet) -> Array:
-        if data.readings is None or data.readings.shape[1] != self.rows:
+        if data.kind != self.kind or data.observations.shape[1] != self.rows:
             raise CalibrationError(f"{data.source}: {self.count} reflectors need {self.rows} columns "
                                    "x1,y1,z1,...")
-        return data.readings
+        return data.observations
 
     def _initial(self, em: ErrorModel, data: MeasurementSet) -> tuple[Registration, Array]:
         """Registration and offsets of the nominal model, alternating: Kabsch on every seen
