@@ -13,7 +13,7 @@ cells), optionally followed by ``payload_kg``, the mass the tool carries in that
 >= 0; the compliance models of :mod:`identification.terms` bend the arm under it, the
 geometric model ignores it); then one data row per pose. A point file may add, before
 ``payload_kg``, ``sigma_x_mm,sigma_y_mm,sigma_z_mm``: each row's standard error in mm
-(``MeasurementSet.sigma_mm``; the fit weighs each row by them).
+(``MeasurementSet.sigma``; the fit weighs each row by them).
 By default joint angles are in rad and positions in mm, in the instrument's frame; ``angle_unit="deg"`` and
 ``length_unit`` ("m", "dm", "cm", "in") read other units (they are converted here,
 once). A prismatic joint's column is a length, in the same unit as the positions (mm by
@@ -26,6 +26,11 @@ Cells are plain ASCII decimals (``-12.5``, ``1.2e-3``): no digit separators (``1
 no other scripts' digits, no decimal commas; ``nan`` and ``inf`` are refused as not
 finite. A file separated by semicolons or tabs (Excel in many European locales) is
 refused with a message that says so.
+
+A file read is a :class:`MeasurementSet`: the joints and one observation matrix, the
+instrument's columns by name (whatever the instrument: it is the registered kind's
+``parse`` that turns cells into observations), with each row's file line, payload and
+stated standard errors; :func:`write_measurements` writes any kind back.
 """
 
 from __future__ import annotations
@@ -119,14 +124,13 @@ class MeasurementSet:
         object.__setattr__(self, "q_rad", q)
         object.__setattr__(self, "observations", observed)
         object.__setattr__(self, "columns", self._checked_columns(observed))
-        for values, label in (q, "joint"), (self.values("x", "y", "z"), "position"):
-            bad = np.argwhere(~np.isfinite(values)) if values is not None else np.empty((0, 2))
-            if bad.size:
-                raise DataFileError(self.source, f"{label} value at data row {bad[0][0] + 1}, "
-                                    f"column {bad[0][1] + 1} is not finite")
+        joints = [f"q{j + 1}" for j in range(q.shape[1])]
+        self._refuse(~np.isfinite(q), joints, "joint value", "is not finite")
+        xyz = self.values("x", "y", "z")
+        if xyz is not None:  # a tool point is always seen
+            self._refuse(~np.isfinite(xyz), ["x", "y", "z"], "position value", "is not finite")
         self._check_quaternions()
-        if np.isinf(observed).any():
-            raise DataFileError(self.source, "a reading is infinite")
+        self._refuse(np.isinf(observed), self.columns, "reading", "is infinite")
         if self.payload_kg is not None:
             self._check_payload(np.asarray(self.payload_kg, float))
         if self.sigma is not None:
@@ -141,10 +145,24 @@ class MeasurementSet:
             sizes = instrument.header_sizes(observed.shape[1])
             columns = tuple(instrument.columns(0, *sizes[0])) if sizes else ()
         if observed.shape != (n, len(columns)) or not columns:
-            expected = ",".join(columns or instrument.columns(0)) + ("..." if instrument.numbered else "")
-            raise DataFileError(self.source, f"{self.kind} observations must be ({n}, k) values of "
-                                f"{expected}, got shape {observed.shape}")
+            names, width = ",".join(columns), str(len(columns))
+            if not columns:  # numbered targets: any number of them
+                names = ",".join(instrument.columns(0)) + ("..." if instrument.numbered else "")
+                width = "k" if instrument.numbered else str(len(instrument.reading_columns))
+            raise DataFileError(self.source, f"{self.kind} observations must be ({n}, {width}) values "
+                                f"({names}), got shape {observed.shape}")
         return tuple(columns)
+
+    def _line(self, row: int) -> int | None:
+        return self.lines[row] if self.lines else None
+
+    def _refuse(self, bad: NDArray[np.bool_], names: Sequence[str], what: str, why: str) -> None:
+        """Refuse the first True entry of ``bad`` (N, k), naming its row, file line and column."""
+        where = np.argwhere(bad)
+        if where.size:
+            row, col = int(where[0][0]), int(where[0][1])
+            raise DataFileError(self.source, f"{what} at data row {row + 1} {why}", line=self._line(row),
+                                column=names[col])
 
     def _check_quaternions(self) -> None:
         """A pose's quaternions: unit (a row not measured: NaN)."""
@@ -155,7 +173,8 @@ class MeasurementSet:
         off = np.flatnonzero(~np.isnan(norm) & (~np.isfinite(norm) | (np.abs(norm - 1.0) > 1e-6)))
         if off.size:
             raise DataFileError(self.source, f"the quaternion at data row {off[0] + 1} is not a unit "
-                                f"quaternion (norm {norm[off[0]]:.6g})")
+                                f"quaternion (norm {norm[off[0]]:.6g})", line=self._line(int(off[0])),
+                                column="qw")
 
     def _check_payload(self, payload: NDArray[np.float64]) -> None:
         if payload.shape != (len(self.q_rad),):
@@ -164,7 +183,8 @@ class MeasurementSet:
         wrong = np.flatnonzero(~np.isfinite(payload) | (payload < 0))
         if wrong.size:
             raise DataFileError(self.source, f"payload_kg at data row {wrong[0] + 1} is "
-                                f"{payload[wrong[0]]:.6g}: a mass in kg >= 0", column="payload_kg")
+                                f"{payload[wrong[0]]:.6g}: a mass in kg >= 0", line=self._line(int(wrong[0])),
+                                column="payload_kg")
         object.__setattr__(self, "payload_kg", payload)
 
     def _check_sigma(self, sigma: NDArray[np.float64]) -> None:
@@ -179,7 +199,7 @@ class MeasurementSet:
             unit = " in mm" if name.endswith("_mm") else ""
             raise DataFileError(self.source, f"{name} at data row {row + 1} is {sigma[row, col]:.6g}: "
                                 f"a standard error{unit} > 0",
-                                line=self.lines[row] if self.lines else None, column=name)
+                                line=self._line(row), column=name)
         object.__setattr__(self, "sigma", sigma)
 
     @classmethod

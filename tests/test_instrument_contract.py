@@ -208,7 +208,7 @@ def test_a_ballbar_file_is_a_measurement_set_of_its_own_column(ballbar, tmp_path
     write_measurements(tmp_path / "back.csv", data)
     back = read_measurements(tmp_path / "back.csv", em.n_joints)
     assert back.columns == data.columns and back.observations.tolist() == data.observations.tolist()
-    with pytest.raises(DataFileError, match=r"ballbar observations must be \(20, k\) values of length"):
+    with pytest.raises(DataFileError, match=r"ballbar observations must be \(20, 1\) values \(length\)"):
         MeasurementSet(q, np.zeros((20, 2)), "two.csv", kind="ballbar")
 
 
