@@ -234,9 +234,12 @@ class MeasurementSet:
 
     def values(self, *names: str) -> NDArray[np.float64] | None:
         """The observation columns ``names``, (N, len(names)), or None when the set has not all
-        of them (a view when they are side by side)."""
+        of them (``observations`` itself when they are all its columns, a view when they are
+        side by side)."""
         if not all(name in self.columns for name in names):
             return None
+        if names == self.columns:
+            return self.observations
         index = [self.columns.index(name) for name in names]
         if index == list(range(index[0], index[0] + len(index))):
             return self.observations[:, index[0]:index[0] + len(index)]
@@ -247,7 +250,9 @@ class MeasurementSet:
         """(N, 3) the tool point of a point or a pose set (its x, y, z columns), mm; NaN for
         another instrument's readings (several reflectors' x1, y1, z1, ...)."""
         xyz = self.values("x", "y", "z")
-        return np.full((len(self), 3), np.nan) if xyz is None else np.ascontiguousarray(xyz)
+        if xyz is None:
+            return np.full((len(self), 3), np.nan)
+        return xyz if xyz is self.observations else np.ascontiguousarray(xyz)  # a pose's: a copy
 
     @functools.cached_property
     def orientations_xyzw(self) -> NDArray[np.float64] | None:

@@ -123,10 +123,10 @@ class ReflectorsMeasurement(TrackerWeighted):
                                      for j in range(self.count) for axis in "xyz"))
 
     def observations(self, data: MeasurementSet) -> Array:
-        if data.kind != self.kind or data.observations.shape[1] != self.rows:
+        if data.readings is None or data.readings.shape[1] != self.rows:
             raise CalibrationError(f"{data.source}: {self.count} reflectors need {self.rows} columns "
                                    "x1,y1,z1,...")
-        return data.observations
+        return data.readings
 
     def _initial(self, em: ErrorModel, data: MeasurementSet) -> tuple[Registration, Array]:
         """Registration and offsets of the nominal model, alternating: Kabsch on every seen
