@@ -134,8 +134,7 @@ def eye_in_hand(seed: int, n_poses: int = 60, n_heldout: int = 40, noise_px: flo
     cell = eye_in_hand_cell(em, CAMERA, parse_target_spec(SPEC).points_mm(), rng)
     q, heldout_q = cell.configurations(em, n_poses, rng), cell.configurations(em, n_heldout, rng)
     def pixels(qs: np.ndarray, name: str, noise: float) -> MeasurementSet:
-        return MeasurementSet(qs, np.full((len(qs), 3), np.nan), name, kind="camera",
-                              readings=cell.pixels(em, qs, noise, rng))
+        return MeasurementSet(qs, cell.pixels(em, qs, noise, rng), name, kind="camera")
 
     data, heldout = pixels(q, "calibration", noise_px), pixels(heldout_q, "heldout", noise_px)
     exact_data = pixels(q, "noise-free", 0.0)

@@ -71,7 +71,7 @@ class Truth:
 
 
 def camera_file(q: np.ndarray, pixels: np.ndarray, source: str) -> MeasurementSet:
-    return MeasurementSet(q, np.full((len(q), 3), np.nan), source, readings=pixels, kind="camera")
+    return MeasurementSet(q, pixels, source, kind="camera")
 
 
 @pytest.fixture(scope="module")
