@@ -18,7 +18,7 @@ from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination
 from identification.simulation import simulate
 from identification.terms import NonGeometricModel, Payload, error_model_for, model_terms
-from identification.terms.selection import _cross_validate, cv_folds, identifiable_for, select_model
+from identification.terms.selection import cross_validate, cv_folds, identifiable_for, select_model
 from identification.workflow import load_robot
 from ta40_pin.errors import CalibrationError
 from ta40_pin.robots import load_robot_by_name
@@ -150,7 +150,7 @@ def test_linearised_cross_validation_matches_refitting_every_fold():
         em = error_model_for(robot, name, masses="lumped")
         identifiable = identifiable_for(em, geometric, ex.calibration, POINT)
         result, jac = fit_data(em, ex.calibration, POINT, identifiable)
-        linear, _, per_fold = _cross_validate(result, jac, ex.calibration, POINT, folds)
+        linear, _, per_fold = cross_validate(result, jac, ex.calibration, POINT, folds)
         refits = []
         for test in folds:
             train = np.setdiff1d(np.arange(len(ex.calibration)), test)

@@ -22,7 +22,7 @@ CV 0.64 mm, and geometric the choice, against harmonic at 0.095 mm without them)
 Each candidate is fitted once on all rows (plain least squares, warm-started from the
 geometric fit; the final fit of the chosen model rejects outliers), with its own
 redundancy analysis (:func:`identification.terms.nongeometric_elimination`); the folds
-are Gauss-Newton steps on that fit's linearisation (:func:`_cross_validate`).
+are Gauss-Newton steps on that fit's linearisation (:func:`cross_validate`).
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ if TYPE_CHECKING:
     from .compliance import Payload
 
 __all__ = ["Candidate", "ModelSelection", "DEFAULT_FOLDS", "CV_MAX_POSES", "cv_sample", "identifiable_for",
-           "select_model", "cv_folds", "warm_start"]
+           "select_model", "cv_folds", "cross_validate", "first_unbeaten", "warm_start"]
 
 log = logging.getLogger(__name__)
 
@@ -203,7 +203,7 @@ def _scaled_lstsq(jac: Array, rhs: Array) -> Array:
     return step / scales
 
 
-def _cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
+def cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
                     measurement: MeasurementModel,
                     folds: list[np.ndarray]) -> tuple[float, float, tuple[float, ...]]:
     """(CV RMS, its standard error, fold RMS values), from the linearisation at the fit of
@@ -295,7 +295,7 @@ def select_model(
             continue
         if geometric_fit is None:
             geometric_fit = result
-        cv, se, per_fold = _cross_validate(result, jac, data, measurement, parts)
+        cv, se, per_fold = cross_validate(result, jac, data, measurement, parts)
         log.info("model %s: %d parameters, CV RMS %.4g mm (SE %.2g)", name, identifiable.count, cv, se)
         candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
         results[name], jacobians[name] = result, jac
@@ -314,6 +314,15 @@ def select_model(
     return ModelSelection(tuple(ordered), chosen, folds, seed, reason, results, measurement.sigma_unit)
 
 
+def first_unbeaten(fitted: list[Candidate]) -> Candidate | None:
+    """The one-standard-error rule on ``fitted`` (smallest first): the first candidate that no larger
+    one beats by more than that larger one's standard error (module docstring)."""
+    for i, c in enumerate(fitted):
+        if not any(L.cv_rms < c.cv_rms - L.cv_se for L in fitted[i + 1:]):
+            return c
+    return None
+
+
 def _choose(candidates: list[Candidate], unit: str = "mm") -> tuple[str, str]:
     """The one-standard-error rule, never worse than geometric on CV."""
     fitted = sorted((c for c in candidates if not c.skipped), key=lambda c: c.n_parameters)
@@ -321,10 +330,8 @@ def _choose(candidates: list[Candidate], unit: str = "mm") -> tuple[str, str]:
     if geometric.skipped:
         raise CalibrationError(f"too few poses to cross-validate even the geometric model "
                                f"({geometric.skipped})")
-    for i, c in enumerate(fitted):
-        better = [L for L in fitted[i + 1:] if L.cv_rms < c.cv_rms - L.cv_se]
-        if better:
-            continue
+    c = first_unbeaten(fitted)
+    if c is not None:
         if c.cv_rms > geometric.cv_rms:
             return "geometric", (f"{c.name} is worse than geometric on CV: geometric kept")
         if c.name == "geometric":
