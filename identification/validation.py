@@ -177,7 +177,9 @@ def _compared(kind: str, data: MeasurementSet, calibration: str) -> str:
     recorded, held_out = MEASUREMENT_MODELS.get(kind), MEASUREMENT_MODELS.get(given)
     if recorded is not None and held_out is not None and recorded.tool_points and held_out.tool_points:
         return given if kind == given and given != "point" else "point"
-    if given != kind and not (kind == "board" and given == "camera"):  # a board's pixels are a camera's
+    # a board's pixels are a camera's: data of the kind whose instrument the recorded one extends
+    extends = recorded is not None and held_out is not None and issubclass(recorded, held_out)
+    if given != kind and not extends:
         raise DataFileError(
             data.source, f"holds {given} readings (header {_header(given)}), but the calibration "
             f"{calibration} was made from {kind} readings: validate it with held-out data of its kind "

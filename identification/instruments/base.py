@@ -37,6 +37,8 @@ instrument is its own file and one line in ``MEASUREMENT_MODELS``:
   (:class:`MeasurementOptions`) give for a data set;
 * :meth:`settings` and :meth:`from_settings`: what the record keeps of it (its stated noise,
   what it was built on) and the model that a record and held-out data give back;
+  :meth:`fitted_settings` and :meth:`fitted_files`: what it adds after a fit (a camera's
+  estimated intrinsics, and their camera_info.yaml);
 * :meth:`record_positions`: the measured, calibrated and nominal points per row that a
   record's pose table and the 3D scene show;
 * :meth:`reading_errors` and ``compared``: how ``validate`` scores held-out readings;
@@ -123,6 +125,8 @@ class Fit(Protocol):
     def x(self) -> Array: ...
     @property
     def instrument(self) -> Array: ...
+    @property
+    def instrument_estimates(self) -> dict[str, tuple[float, float]]: ...
     @property
     def registration(self) -> Registration: ...
     def predict_mm(self, q_rad: Array) -> Array: ...
@@ -249,6 +253,16 @@ class MeasurementModel(ABC):
         """What the record keeps of it (``measurement.noise``, ``measurement.reference``): its stated
         noise by name with its unit, and what it was built on, as JSON values; none by default."""
         return {}, {}
+
+    def fitted_settings(self, result: Fit) -> tuple[dict[str, float], dict[str, Any]]:
+        """What the record keeps of it after ``result``: :meth:`settings` by default; an instrument
+        that estimates its own constants (a camera's intrinsics) adds them."""
+        return self.settings()
+
+    def fitted_files(self, result: Fit) -> dict[str, str]:
+        """Files the record writes beside calibrated.urdf for ``result``, name -> text (a camera's
+        fitted camera_info.yaml); none by default."""
+        return {}
 
     @classmethod
     def from_settings(cls, em: ErrorModel, data: MeasurementSet, noise: dict[str, float],

@@ -117,11 +117,16 @@ class BoardMeasurement(CameraMeasurement):
 
     def _initial(self, em: ErrorModel, data: MeasurementSet) -> tuple[Registration, Array]:
         """The hand-eye start (module docstring)."""
+        return self._hand_eye(em, data, self.intrinsics)
+
+    def _hand_eye(self, em: ErrorModel, data: MeasurementSet,
+                  intrinsics: CameraIntrinsics) -> tuple[Registration, Array]:
+        """camera <- base and the board pose (t mm, r rad) by hand-eye through ``intrinsics``."""
         import pinocchio as pin
 
         from ..images.handeye import board_on_tool
 
-        start = board_on_tool(em, data.q_rad, self.observations(data), self.points_mm, self.intrinsics)
+        start = board_on_tool(em, data.q_rad, self.observations(data), self.points_mm, intrinsics)
         board = start.board_in_tool
         return start.camera, np.r_[board.translation_mm, pin.log3(board.rotation)]
 

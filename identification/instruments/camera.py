@@ -61,7 +61,8 @@ if TYPE_CHECKING:
     from ..data import MeasurementSet
     from ..kinematic_errors import ErrorModel
 
-__all__ = ["CameraIntrinsics", "CameraMeasurement", "in_view", "read_camera_info", "project"]
+__all__ = ["CameraIntrinsics", "CameraMeasurement", "camera_info_text", "in_view", "read_camera_info",
+           "project"]
 
 MIN_DEPTH_MM = 100.0
 """A target nearer the camera than this (or behind it) is not seen."""
@@ -135,6 +136,26 @@ def read_camera_info(path: str | Path) -> CameraIntrinsics:
     size = np.r_[numbers("width", "image_width", size=1), numbers("height", "image_height", size=1)]
     _check_intrinsics(path, k, d, size)
     return CameraIntrinsics(k, np.r_[d, np.zeros(5 - d.size)], int(size[0]), int(size[1]))
+
+
+def camera_info_text(intrinsics: CameraIntrinsics, camera_name: str = "camera") -> str:
+    """A ROS ``camera_info`` YAML of ``intrinsics`` (image_width, image_height, camera_name,
+    camera_matrix, distortion_model plumb_bob, distortion_coefficients, rectification_matrix I,
+    projection_matrix [K | 0]), which :func:`read_camera_info` reads back."""
+    import yaml
+
+    k = np.asarray(intrinsics.matrix, float)
+    projection = np.c_[k, np.zeros(3)]
+
+    def matrix(rows: int, cols: int, values: Array) -> dict[str, Any]:
+        return {"rows": rows, "cols": cols, "data": [float(v) for v in np.ravel(values)]}
+
+    content = {"image_width": int(intrinsics.width), "image_height": int(intrinsics.height),
+               "camera_name": camera_name, "camera_matrix": matrix(3, 3, k),
+               "distortion_model": "plumb_bob",
+               "distortion_coefficients": matrix(1, 5, np.asarray(intrinsics.distortion, float)[:5]),
+               "rectification_matrix": matrix(3, 3, np.eye(3)), "projection_matrix": matrix(3, 4, projection)}
+    return yaml.safe_dump(content, sort_keys=False, default_flow_style=None)
 
 
 IMAGE_MARGIN_PX = 1.0

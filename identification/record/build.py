@@ -112,7 +112,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> dict[str, Any]:
     return dict(
         robot=RobotRecord(robot.source, robot.tool_frame, tuple(em.joint_names)),
         data=DataRecord(data.source, len(data)),
-        measurement=MeasurementRecord(result.measurement.kind, *result.measurement.settings()),
+        measurement=MeasurementRecord(result.measurement.kind, *result.measurement.fitted_settings(result)),
         n_poses=result.n_poses,
         outliers=calibration.outliers,
         outlier_rejection=OutlierRejection(
@@ -144,6 +144,7 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> dict[str, Any]:
         calibrated_urdf=urdf,
         nominal_urdf=robot.urdf or "",
         dh_urdf=_dh_offset_urdf(robot, urdf, registration.transform()),
+        instrument_files=result.measurement.fitted_files(result),
         model=_model_record(calibration),
         model_json=model_json(result, _model_name(calibration), JointRange.of(data.q_rad[~outlier]),
                               calibration.residual_gp),

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import json
 import logging
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
@@ -118,6 +119,10 @@ class CalibrationRecord:
     dh_urdf: str = field(default="", repr=False, compare=False)
     """The TA-40's calibrated URDF in DH-offset form (``dh_export.DH_URDF``), computed with the
     record; empty for another arm, or a record read from text or a directory without one."""
+    instrument_files: Mapping[str, str] = field(default_factory=dict, repr=False, compare=False)
+    """Files of the instrument written beside calibrated.urdf, name -> text (a camera's fitted
+    camera_info.yaml: :meth:`~identification.instruments.MeasurementModel.fitted_files`), computed
+    with the record; empty for a record read back."""
 
     @property
     def sigma_mm(self) -> float | None:
@@ -233,12 +238,14 @@ class CalibrationRecord:
     def write(self, directory: str | Path, force: bool = False) -> Path:
         """Write calibrated.urdf, nominal.urdf, report.json and poses.csv into ``directory``,
         atomically (all of them or none); return it. For the TA-40 also
-        ta40_calibrated_dh.urdf, the same arm in DH-offset form (:mod:`identification.dh_export`).
+        ta40_calibrated_dh.urdf, the same arm in DH-offset form (:mod:`identification.dh_export`), and
+        the instrument's files (a fitted camera_info.yaml).
 
         ``force`` replaces a previous output of ta40-calib only, never a directory that
         holds the data file or the URDF (:func:`identification.outputs.check_output_dir`).
         """
-        texts = {REPORT_JSON: self.to_json(), **({DH_URDF: self.dh_urdf} if self.dh_urdf else {})}
+        texts = {REPORT_JSON: self.to_json(), **({DH_URDF: self.dh_urdf} if self.dh_urdf else {}),
+                 **self.instrument_files}
         log.info("writing %s (%d poses)", directory, len(self.poses))
         return write_directory(directory, self.side_files(), texts, force, (self.data.file, self.robot.urdf))
 
