@@ -157,7 +157,7 @@ def require_tool_point(record: CalibrationRecord) -> None:
     """Refuse a calibration whose data do not determine its tool point: reflectors or camera
     targets, whose estimated offsets take up the tool frame's errors."""
     kind = record.measurement.kind
-    if kind in ("reflectors", "camera", "board"):
+    if kind in ("reflectors", "camera", "board", "board_intrinsics"):
         seen = "reflectors" if kind == "reflectors" else "camera targets"
         raise CalibrationError(
             f"{record.source}: a calibration from {kind} readings determines where its {seen} are "

@@ -59,7 +59,7 @@ MAX_CONFIGURATIONS = 100_000
 """The most random configurations verify and export-dh check at (10^8 took 17 GB)."""
 
 
-MEASUREMENT_KINDS = ("point", "pose", "reflectors", "planes", "camera", "board")
+MEASUREMENT_KINDS = ("point", "pose", "reflectors", "planes", "camera", "board", "board_intrinsics")
 """identification.instruments.MEASUREMENT_MODELS's kinds, spelled out: importing the instruments
 loads numpy and Pinocchio, and building the parser must not (tests/test_instrument_contract.py
 ties the two)."""

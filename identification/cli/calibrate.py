@@ -181,7 +181,9 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--target", metavar="TARGET.json",
                    help="for pixel data of a board on the tool: detect's target.json (the board's points in "
                         "its own frame, in the order of u1,v1,...); the board's pose on the flange is "
-                        "estimated (6 parameters board.trans_*, board.rot_*), started by hand-eye")
+                        "estimated (6 parameters board.trans_*, board.rot_*), started by hand-eye; without "
+                        "--camera the camera's intrinsics too (camera.fx.., distortion terms by "
+                        "cross-validation, started by calibrateCamera), written as camera_info.yaml")
     p.add_argument("--pixel-noise-px", type=stated_noise("px"), default=0.5,
                    help="stated pixel noise of a camera, px per coordinate: the weight of its rows "
                         "(0.001 to 100; default 0.5)")
@@ -225,17 +227,23 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
 
 def _board_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet, kind: str) -> MeasurementModel:
     """A board of known geometry on the tool (``--target``), seen by one camera (``--camera``):
-    the camera_info's image size must be target.json's."""
+    the camera_info's image size must be target.json's; without ``--camera``, the camera's
+    intrinsics are estimated with the arm (:mod:`identification.instruments.board_intrinsics`)."""
     from ..images.targets import read_target_file
     from ..instruments import measurement_for, read_camera_info
 
     if kind != "camera":
         raise ParameterError(f"--target {args.target} is for pixel data (header u1,v1,...), not {kind} "
                              "readings")
-    if args.camera is None or len(args.camera) != 1:
+    if args.camera is not None and len(args.camera) != 1:
         raise ParameterError(f"--target {args.target}: a board on the tool is seen by one camera: pass "
-                             "--camera camera_info.yaml once")
+                             "--camera camera_info.yaml once (or not at all: its intrinsics are estimated)")
     target = read_target_file(args.target)
+    if args.camera is None:  # the intrinsics estimated with the arm, their distortion terms cross-validated
+        from ..images.intrinsics import choose_distortion
+
+        return choose_distortion(em, data, target.points_mm, target.width, target.height, args.pixel_noise_px,
+                                 args.cv_folds)
     camera = read_camera_info(args.camera[0])
     if (camera.width, camera.height) != (target.width, target.height):
         raise ParameterError(f"--camera {args.camera[0]} is of {camera.width} x {camera.height} px images, "

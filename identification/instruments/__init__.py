@@ -18,6 +18,7 @@ from ta40_pin.errors import ParameterError
 
 from .base import Linearization, MeasurementModel, MeasurementOptions, RecordPositions, SettingsError
 from .board import BoardMeasurement
+from .board_intrinsics import BoardIntrinsicsMeasurement
 from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
 from .noise import TrackerNoise, parse_noise_model
 from .planes import PlanesMeasurement
@@ -32,7 +33,8 @@ if TYPE_CHECKING:
 __all__ = ["Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions", "SettingsError",
            "instrument_class", "PointMeasurement", "PoseMeasurement",
            "ReflectorsMeasurement", "PlanesMeasurement", "CameraMeasurement", "CameraIntrinsics",
-           "read_camera_info", "BoardMeasurement", "TrackerNoise", "parse_noise_model",
+           "read_camera_info", "BoardMeasurement", "BoardIntrinsicsMeasurement", "TrackerNoise",
+           "parse_noise_model",
            "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
 
 MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
@@ -42,6 +44,7 @@ MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     PlanesMeasurement.kind: PlanesMeasurement,
     CameraMeasurement.kind: CameraMeasurement,
     BoardMeasurement.kind: BoardMeasurement,
+    BoardIntrinsicsMeasurement.kind: BoardIntrinsicsMeasurement,
 }
 _ALIASES = {"position": "point"}
 
