@@ -104,7 +104,7 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
     "calibrate": OutputKind(
         "calibrate", "report.json", ("robot", "estimates", "identifiable_parameters"),
         frozenset({"calibrated.urdf", "nominal.urdf", "poses.csv", "model.json",
-                   "scene.html", "ta40_calibrated_dh.urdf"}),  # scene.html: `view`
+                   "scene.html", "ta40_calibrated_dh.urdf", "camera_info.yaml"}),  # scene.html: `view`
         {"report": "report"},  # `report DIR`
     ),
     "simulate": OutputKind(

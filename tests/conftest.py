@@ -30,7 +30,7 @@ SLOW_MODULES = {
     "test_board.py": "a board on the tool through calibrate, validate, predict and report",
     "test_ros_export.py": "the UR5 calibration exported and rebuilt as ur_description does",
     "test_bag_images.py": "camera images out of bags written for the test",
-    "test_board_intrinsics.py": "the camera's intrinsics with the arm: 5 seeds, two distortion choices (35 s)",
+    "test_board_intrinsics.py": "the camera's intrinsics with the arm: 5 seeds, two distortion choices",
 }
 """Test modules of the second command (``pytest -m slow``): statistical checks, matrices and
 long runs. The README's test command (``pytest -m "not slow"``) leaves them out; CI runs both."""

@@ -198,6 +198,13 @@ def test_the_camera_info_beside_calibrated_urdf_is_the_fitted_camera(calibrated)
     assert (camera.width, camera.height) == (800, 500)
 
 
+def test_calibrate_force_replaces_its_own_output_with_a_camera_info(calibrated):
+    """camera_info.yaml is one of calibrate's files: --force replaces a directory holding it."""
+    from identification.outputs import check_output_dir
+
+    assert check_output_dir(calibrated / "cal", force=True) == calibrated / "cal"
+
+
 def test_validate_reads_the_intrinsics_from_the_calibration(calibrated, capsys):
     """Held-out pixels of the same cell: after calibration at the noise (0.1 px x sqrt 2 per pixel)."""
     import re
