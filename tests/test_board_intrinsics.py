@@ -16,6 +16,8 @@ the noisy detections both are the noise, 0.129-0.134 px.
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 
 import numpy as np
@@ -166,8 +168,12 @@ def calibrated(em, points_mm, tmp_path_factory):
     write_measurements(out / "pixels.csv", cell.data)
     write_measurements(out / "heldout.csv", camera_file(cell.heldout_q, cell.heldout, "heldout"))
     write_target(out / "target.json", points_mm)
-    assert main(["calibrate", str(out / "pixels.csv"), "--target", str(out / "target.json"),
-                 "--pixel-noise-px", str(NOISE_PX), "--model", "geometric", "--out", str(out / "cal")]) == 0
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed):
+        assert main(["calibrate", str(out / "pixels.csv"), "--target", str(out / "target.json"),
+                     "--pixel-noise-px", str(NOISE_PX), "--model", "geometric",
+                     "--out", str(out / "cal")]) == 0
+    (out / "printed.txt").write_text(printed.getvalue())
     return out
 
 
@@ -185,6 +191,10 @@ def test_calibrate_without_a_camera_chooses_k1_k2_and_records_the_intrinsics_wit
         assert intrinsic["determined"] and intrinsic["std"] == estimates[name]["std"]
         assert abs(estimates[name]["value"] - true) < 4 * intrinsic["std"], (name, intrinsic, true)
     assert report["sigma_unit"] == "px" and report["sigma"] < 1.2 * NOISE_PX
+    printed = (calibrated / "printed.txt").read_text()
+    line = "camera intrinsics (distortion terms: k1, k2, by 5-fold cross-validation): fx 1"
+    assert line in printed, printed
+    assert "camera_info.yaml" in printed
 
 
 def test_the_camera_info_beside_calibrated_urdf_is_the_fitted_camera(calibrated):

@@ -9,6 +9,7 @@ from typing import TYPE_CHECKING
 from ..spelling import plural
 
 if TYPE_CHECKING:
+    from ..estimation import CalibrationResult
     from ..record import CalibrationRecord
     from ..validation import Validation
     from ..workflow import Calibration
@@ -20,8 +21,24 @@ DH_FILE = "ta40_calibrated_dh.urdf"
 
 
 def _written(out: Path) -> list[str]:
-    """The files a calibration wrote into ``out``: CALIBRATION_FILES, and the DH-offset URDF of a TA-40."""
-    return [str(out / name) for name in (*CALIBRATION_FILES, DH_FILE) if (out / name).exists()]
+    """The files a calibration wrote into ``out``: CALIBRATION_FILES, the DH-offset URDF of a TA-40 and
+    the fitted camera_info.yaml of a camera whose intrinsics were estimated."""
+    return [str(out / name) for name in (*CALIBRATION_FILES, DH_FILE, "camera_info.yaml")
+            if (out / name).exists()]
+
+
+def _print_intrinsics(result: CalibrationResult) -> None:
+    """A camera's intrinsics estimated with the arm (``measurement.reference.intrinsics``): each with
+    its std, or 'not determined', and how its distortion terms were chosen."""
+    reference = result.measurement.fitted_settings(result)[1]
+    if "intrinsics" not in reference:
+        return
+    cells = [f"{name.split('.', 1)[1]} {e['value']:.6g} +- {e['std']:.2g}" if e["determined"]
+             else f"{name.split('.', 1)[1]} not determined" for name, e in reference["intrinsics"].items()]
+    choice = reference.get("distortion_choice", {})
+    how = f", by {choice['folds']}-fold cross-validation" if choice else ""
+    print(f"camera intrinsics (distortion terms: {', '.join(reference['distortion_terms']) or 'none'}{how}): "
+          f"{'; '.join(cells)}")
 
 
 def warn(calibration: Calibration, *more: str | None) -> None:
@@ -101,6 +118,7 @@ def print_calibration(calibration: Calibration, out: Path | None) -> None:
         more = ", ..." if len(names) > 3 else ""
         print(f"instrument parameters: {len(names)} ({', '.join(names[:3])}{more}), "
               "in report.json's instrument_estimates")
+    _print_intrinsics(result)
     if out is not None:
         *first, last = _written(out)
         print(f"wrote {', '.join(first)} and {last}")
