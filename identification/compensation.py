@@ -159,7 +159,7 @@ def require_tool_point(record: CalibrationRecord) -> None:
     targets, whose estimated offsets take up the tool frame's errors, or a camera on the tool,
     whose hand-eye transform takes them up."""
     kind = record.measurement.kind
-    if kind in ("reflectors", "camera", "board", "eye_in_hand"):
+    if kind in ("reflectors", "camera", "board", "board_intrinsics", "eye_in_hand"):
         seen = {"reflectors": "reflectors are", "eye_in_hand": "camera is on the flange"}.get(
             kind, "camera targets are")
         raised = "in the hand-eye transform" if kind == "eye_in_hand" else "in their offsets"

@@ -53,6 +53,7 @@ from identification.images import RenderOptions, detect_charuco, parse_target_sp
 from identification.images.simulated import BOARD_SPEC
 from identification.instruments import CameraIntrinsics
 from identification.kinematic_errors import ErrorModel
+from identification.metrics import rms
 from identification.record import CalibrationRecord
 from identification.simulation import simulate_board
 from ta40_pin import load_ta40
@@ -84,8 +85,8 @@ image = render_target(board, camera, pose, RenderOptions(blur_px=0.5, noise=2.0,
 found = detect_charuco(image.image, board)
 error_px = found.corners_px - image.corners_px[found.ids]
 print(f"{len(found.ids)} of {len(board.ids)} corners found; error against the truth "
-      f"{np.sqrt(np.mean(error_px ** 2)):.3f} px RMS per coordinate, largest {np.abs(error_px).max():.3f} px")
-assert len(found.ids) == 24 and np.sqrt(np.mean(error_px ** 2)) < 0.15
+      f"{rms(np.ravel(error_px)):.3f} px RMS per coordinate, largest {np.abs(error_px).max():.3f} px")
+assert len(found.ids) == 24 and rms(np.ravel(error_px)) < 0.15
 
 fig, (whole, close) = plt.subplots(1, 2, figsize=(11, 3.6))
 for ax in (whole, close):
@@ -152,12 +153,12 @@ model = record_model(CalibrationRecord.read(work / "cal"))
 heldout_q = np.loadtxt(work / "sim" / "heldout_images.csv", delimiter=",", skiprows=1, usecols=range(1, 7))
 true_mm = np.array(truth["heldout_true_targets_mm"])
 error_mm = np.linalg.norm(model.target_positions_mm(heldout_q) - true_mm, axis=2)
-stated_mm = np.sqrt(np.mean(model.target_std_mm(heldout_q) ** 2))
-print(f"detector: {len(detector)} corners in {len(pixels)} images, {np.sqrt(np.mean(detector ** 2)):.3f} px RMS "
+stated_mm = rms(np.ravel(model.target_std_mm(heldout_q)))
+print(f"detector: {len(detector)} corners in {len(pixels)} images, {rms(np.ravel(detector)):.3f} px RMS "
       f"per coordinate; the fit's sigma {model.sigma:.3f} px")
-print(f"held-out board points ({error_mm.size}): calibrated arm {np.sqrt(np.mean(error_mm ** 2)):.3f} mm RMS "
+print(f"held-out board points ({error_mm.size}): calibrated arm {rms(np.ravel(error_mm)):.3f} mm RMS "
       f"against the truth, stated {stated_mm:.3f} mm; largest {error_mm.max():.3f} mm")
-assert np.sqrt(np.mean(error_mm ** 2)) < 3 * stated_mm
+assert rms(np.ravel(error_mm)) < 3 * stated_mm
 
 # %% [markdown]
 # Most of that error lies along the camera's line of sight: a camera measures directions, and
@@ -170,5 +171,5 @@ assert np.sqrt(np.mean(error_mm ** 2)) < 3 * stated_mm
 # %%
 sight = true_mm / np.linalg.norm(true_mm, axis=2, keepdims=True)
 along = np.sum((model.target_positions_mm(heldout_q) - true_mm) * sight, axis=2)
-print(f"along the line of sight: {np.sqrt(np.mean(along ** 2)):.3f} mm RMS of the "
-      f"{np.sqrt(np.mean(error_mm ** 2)):.3f} mm")
+print(f"along the line of sight: {rms(np.ravel(along)):.3f} mm RMS of the "
+      f"{rms(np.ravel(error_mm)):.3f} mm")

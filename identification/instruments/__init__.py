@@ -18,6 +18,7 @@ from ta40_pin.errors import ParameterError
 
 from .base import Linearization, MeasurementModel, MeasurementOptions, RecordPositions, SettingsError
 from .board import BoardMeasurement
+from .board_intrinsics import BoardIntrinsicsMeasurement
 from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
 from .eye_in_hand import EyeInHandMeasurement
 from .noise import TrackerNoise, parse_noise_model
@@ -33,7 +34,8 @@ if TYPE_CHECKING:
 __all__ = ["Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions", "SettingsError",
            "instrument_class", "PointMeasurement", "PoseMeasurement",
            "ReflectorsMeasurement", "PlanesMeasurement", "CameraMeasurement", "CameraIntrinsics",
-           "read_camera_info", "BoardMeasurement", "EyeInHandMeasurement", "TrackerNoise",
+           "read_camera_info", "BoardMeasurement", "EyeInHandMeasurement", "BoardIntrinsicsMeasurement",
+           "TrackerNoise",
            "parse_noise_model",
            "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
 
@@ -45,6 +47,7 @@ MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
     CameraMeasurement.kind: CameraMeasurement,
     BoardMeasurement.kind: BoardMeasurement,
     EyeInHandMeasurement.kind: EyeInHandMeasurement,
+    BoardIntrinsicsMeasurement.kind: BoardIntrinsicsMeasurement,
 }
 _ALIASES = {"position": "point"}
 
