@@ -339,3 +339,23 @@ def test_auto_cross_validates_a_large_data_set_on_a_sample_and_fits_every_row(mo
     sample = selection_module.cv_sample(300)
     assert sample is not None and len(np.unique(sample)) == 150 and np.all(np.diff(sample) > 0)
     assert selection_module.cv_sample(150) is None
+
+
+def test_a_candidate_that_does_not_converge_within_its_budget_is_reported_not_chosen(monkeypatch):
+    """A candidate beyond geometric has CANDIDATE_EVALUATIONS (p + 1) evaluations from its warm
+    start (on 29 camera images two candidates crawled for 5,000 evaluations each): given none, every
+    one of them is reported as not converged, not cross-validated, and geometric is chosen; with the
+    default budget, every candidate of a compliant UR5 twin converges and compliance is chosen."""
+    import identification.terms.selection as selection_module
+
+    robot = load_robot_by_name("ur5")
+    geometric = analytical_elimination(ErrorModel(robot), POINT)
+    ex = simulate(ErrorModel(robot), n_poses=120, n_heldout=1, noise_mm=0.05, seed=3, deflection_mm=1.0)
+    names = ("geometric", "compliance", "harmonic1")
+    fitted = select_model(robot, ex.calibration, POINT, geometric, names=names, residual_gp=False)
+    assert all(not c.skipped for c in fitted.candidates) and fitted.chosen == "compliance", fitted
+    monkeypatch.setattr(selection_module, "CANDIDATE_EVALUATIONS", 0)
+    starved = select_model(robot, ex.calibration, POINT, geometric, names=names, residual_gp=False)
+    assert starved.chosen == "geometric"
+    for c in starved.candidates[1:]:
+        assert c.skipped.startswith("did not converge in 0 evaluations"), c

@@ -58,6 +58,12 @@ Array = NDArray[np.float64]
 
 WARM_DAMPING = 1e-10
 """The solver's first lambda from a warm start (:func:`warm_start`)."""
+CANDIDATE_EVALUATIONS = 10
+"""A candidate beyond geometric, warm-started next to its minimum, is fitted within this many
+evaluations per parameter (+1), a tenth of the solver's default budget: one that has not
+converged by then crawls along a direction its data hardly determine (on 29 camera images the
+harmonic and full candidates ran 4,900 and 5,000 evaluations, 2 minutes each, and did not
+converge) and is not a model to choose; it is reported as not converged and not cross-validated."""
 
 DEFAULT_FOLDS = 5
 DEFAULT_SEED = 0
@@ -289,7 +295,12 @@ def select_model(
                 result, jac = fit_data(em, data, measurement, identifiable, start=start)
             else:
                 warm = warm_start(em, identifiable, data, measurement, geometric_fit)
-                result, jac = fit_data(em, data, measurement, identifiable, start=warm, damping=WARM_DAMPING)
+                budget = CANDIDATE_EVALUATIONS * (identifiable.count + 1)
+                result, jac = fit_data(em, data, measurement, identifiable, start=warm, damping=WARM_DAMPING,
+                                       max_evaluations=budget)
+                if not result.converged:
+                    raise CalibrationError(f"did not converge in {budget} evaluations: it crawls along a "
+                                           "direction the data hardly determine")
         except CalibrationError as err:
             candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (), str(err)))
             continue
