@@ -93,6 +93,30 @@ SQUARE_PX = 32.0
 IMAGE_POSES = (30, 20)
 """simulate --images's default numbers of calibration and held-out images (--poses, --heldout)."""
 
+MAX_IMAGE_PX = 25_000_000
+"""The largest camera simulate --images renders, pixels per image (its rays, 2 x 2 samples a
+pixel in float32, take about 40 times that in bytes)."""
+
+MAX_RENDERED_PX = 1_000_000_000
+"""The pixels of all the images simulate --images renders (held in memory, 8 bits each, until
+they are written: 1 GB; 2,500 images of 800 x 500 px)."""
+
+
+def _check_image_budget(n_images: int, width: int, height: int, camera: str) -> None:
+    """Refuse, before rendering, a set of images too large to hold: ``--poses 1000000`` would
+    need 400 GB of 800 x 500 px images, and a 10^10 px camera 160 GB for one image's rays."""
+    from ta40_pin.errors import ParameterError
+
+    size = f"{width} x {height} px"
+    if width * height > MAX_IMAGE_PX:
+        raise ParameterError(f"--camera {camera}: images of {size} are more than simulate --images renders "
+                             f"({MAX_IMAGE_PX:,} px each); use a smaller camera_info")
+    if n_images * width * height > MAX_RENDERED_PX:
+        most = MAX_RENDERED_PX // (width * height)
+        raise ParameterError(f"--poses + --heldout: {n_images:,} images of {size} are more than simulate "
+                             f"--images holds ({MAX_RENDERED_PX:.0e} px in all): at most {most:,} with "
+                             "this camera")
+
 
 def _refuse_point_options(args: argparse.Namespace) -> None:
     from ta40_pin.errors import ParameterError
@@ -129,9 +153,10 @@ def run_images(args: argparse.Namespace) -> int:
     if len(target.ids) < 4:
         raise ParameterError(f"--board {target.spec}: {len(target.ids)} point(s); a board's pose on the tool "
                              "needs a ChArUco board or an image target (a grid of points)")
-    robot = load_robot(args.urdf, args.tool_frame)
     given = (args.poses, args.heldout)
     n_poses, n_heldout = (default if n is None else n for default, n in zip(IMAGE_POSES, given))
+    _check_image_budget(n_poses + n_heldout, intrinsics.width, intrinsics.height, args.camera)
+    robot = load_robot(args.urdf, args.tool_frame)
     focal_px = float(np.sqrt(intrinsics.matrix[0, 0] * intrinsics.matrix[1, 1]))
     distance_mm = args.distance_mm or focal_px * target.spacing_mm / SQUARE_PX
     experiment = simulate_board(ErrorModel(robot), target.points_mm(), n_poses, n_heldout, args.seed,

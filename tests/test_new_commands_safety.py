@@ -1,0 +1,44 @@
+"""A hostile user's inputs to the commands added in session 26 (simulate --images, calibrate
+--camera-on-tool, report --history, detect --target image:...): each is refused in one line
+naming the option or file, with exit status 2, before any work."""
+
+from __future__ import annotations
+
+import pytest
+
+from identification.cli import main
+
+from .test_board import CAMERA, write_camera_info
+
+
+@pytest.fixture
+def camera(tmp_path):
+    write_camera_info(tmp_path / "cam.yaml", CAMERA)
+    return tmp_path / "cam.yaml"
+
+
+def refusal(capsys) -> str:
+    """The one line of the refusal just printed."""
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "Traceback" not in error, error
+    return error
+
+
+def test_simulate_images_refuses_more_images_than_it_can_hold(tmp_path, camera, capsys):
+    """--poses 1000000 with --images would render 400 GB of images into memory: refused, with the
+    most this camera allows, and nothing written."""
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera),
+                 "--poses", "1000000"]) == 2
+    assert "1,000,020 images of 800 x 500 px" in refusal(capsys) and not (tmp_path / "sim").exists()
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera),
+                 "--poses", "2480", "--heldout", "21"]) == 2
+    assert "at most 2,500 with this camera" in refusal(capsys)
+
+
+def test_simulate_images_refuses_a_camera_too_large_to_render(tmp_path, capsys):
+    from dataclasses import replace
+
+    write_camera_info(tmp_path / "big.yaml", replace(CAMERA, width=100_000, height=100_000))
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(tmp_path / "big.yaml"),
+                 "--poses", "2", "--heldout", "1"]) == 2
+    assert f"--camera {tmp_path / 'big.yaml'}: images of 100000 x 100000 px" in refusal(capsys)
