@@ -419,6 +419,10 @@ def test_an_image_target_is_found_by_sift_and_ransac_to_a_quarter_pixel(poster, 
     ("image:width_mm=200", "the reference image comes first"),
     ("image:{poster}", "key 'width_mm' is missing"),
     ("image:{poster},width_mm=-3", "width_mm=-3 must be a positive length"),
+    ("image:{poster},width_mm=1e308", "width_mm=1e+308 must be a positive length of at most 10,000 mm"),
+    ("charuco:squares=7x5,square_mm=1e308,marker_mm=22,dictionary=5X5_100",
+     "square_mm=1e+308 must be a positive length of at most 10,000 mm"),
+    ("circle:diameter_mm=1e5", "diameter_mm=100000 must be a positive length of at most 10,000 mm"),
 ])
 def test_a_bad_image_target_spec_is_one_parameter_error(poster, spec, message):
     with pytest.raises(ParameterError, match=re.escape(message)):

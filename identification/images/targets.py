@@ -64,8 +64,7 @@ class CharucoTarget:
         if self.columns < 2 or self.rows < 2 or self.columns * self.rows < 5:
             raise ParameterError(f"charuco target: squares={self.columns}x{self.rows} has no inner corner "
                                  "to find: at least 3x2 squares")
-        if not (np.isfinite(self.square_mm) and self.square_mm > 0):
-            raise ParameterError(f"charuco target: square_mm={self.square_mm:g} must be a positive length")
+        _check_length("charuco", "square_mm", self.square_mm)
         if not (np.isfinite(self.marker_mm) and 0 < self.marker_mm < self.square_mm):
             raise ParameterError(f"charuco target: marker_mm={self.marker_mm:g} must be positive and smaller "
                                  f"than square_mm={self.square_mm:g}")
@@ -136,8 +135,7 @@ class ImageTarget:
     kind = "image"
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.width_mm) and self.width_mm > 0):
-            raise ParameterError(f"image target: width_mm={self.width_mm:g} must be a positive length")
+        _check_length("image", "width_mm", self.width_mm)
         if not self.reference.is_file():
             raise ParameterError(f"image target: reference image {str(self.reference)!r}: no such file")
         self.image()  # read it now: an unreadable reference is named before any work
@@ -200,8 +198,7 @@ class CircleTarget:
     features = "circles (Hough)"
 
     def __post_init__(self) -> None:
-        if not (np.isfinite(self.diameter_mm) and self.diameter_mm > 0):
-            raise ParameterError(f"circle target: diameter_mm={self.diameter_mm:g} must be a positive length")
+        _check_length("circle", "diameter_mm", self.diameter_mm)
 
     @property
     def spec(self) -> str:
@@ -254,6 +251,17 @@ def _options(kind: str, body: str, keys: tuple[str, ...]) -> dict[str, str]:
         example = EXAMPLES.get(kind, "")
         raise ParameterError(f"{kind} target: key {missing[0]!r} is missing (e.g. {example})")
     return options
+
+
+MAX_TARGET_MM = 10_000.0
+"""The largest length of a target's spec (a square, an image's width, a circle's diameter): 10 m,
+beyond any printed target; 1e308 reached the renderer and the pose solvers as inf."""
+
+
+def _check_length(kind: str, key: str, value: float) -> None:
+    if not (np.isfinite(value) and 0 < value <= MAX_TARGET_MM):
+        raise ParameterError(f"{kind} target: {key}={value:g} must be a positive length of at most "
+                             f"{MAX_TARGET_MM:,.0f} mm")
 
 
 def _number(kind: str, key: str, value: str) -> float:
