@@ -42,3 +42,21 @@ def test_simulate_images_refuses_a_camera_too_large_to_render(tmp_path, capsys):
     assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(tmp_path / "big.yaml"),
                  "--poses", "2", "--heldout", "1"]) == 2
     assert f"--camera {tmp_path / 'big.yaml'}: images of 100000 x 100000 px" in refusal(capsys)
+
+
+def test_simulate_images_prints_a_board_of_metres_coarser_instead_of_asking_for_77_gb(tmp_path, camera):
+    """A board 35 m wide at 8 px per mm was a 280,000 px print (OpenCV: 'Failed to allocate 76800000000
+    bytes', an internal error); the print is now at most 8000 px a side."""
+    board = "charuco:squares=7x5,square_mm=5000,marker_mm=3000,dictionary=5X5_100"
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera), "--poses", "2",
+                 "--heldout", "1", "--board", board, "--distance-mm", "10000"]) == 0
+    assert (tmp_path / "sim" / "image_0002.png").is_file()
+
+
+def test_a_marker_too_small_for_its_square_is_refused_naming_both(tmp_path, camera, capsys):
+    """marker_mm=22 in squares of 5000 mm is under a pixel in the print (an OpenCV assertion)."""
+    board = "charuco:squares=7x5,square_mm=5000,marker_mm=22,dictionary=5X5_100"
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera), "--poses", "2",
+                 "--heldout", "1", "--board", board]) == 2
+    assert "marker_mm=22 must be positive and smaller than square_mm=5000, and at least a tenth" in refusal(
+        capsys)

@@ -48,6 +48,10 @@ MAP_STEP_PX = 16
 PRINT_PX_PER_MM = 8.0
 """Resolution of the board's printed image before it is reduced to the view."""
 
+MAX_PRINT_PX = 8000
+"""The longest side of a board's printed image, px: a board larger than 1 m is printed coarser
+than :data:`PRINT_PX_PER_MM` (at 8 px per mm a 35 m board asked OpenCV for 77 GB)."""
+
 
 @dataclass(frozen=True)
 class RenderOptions:
@@ -84,12 +88,14 @@ def _printed(target: Target, margin_squares: float) -> tuple[NDArray[np.uint8], 
         disc = np.full((side, side), 255, np.uint8)
         cv2.circle(disc, (centre, centre), 200 * 16, 0, -1, cv2.LINE_AA, shift=4)
         return disc, side / 2, 400.0 / target.diameter_mm
-    margin_px = int(round(margin_squares * target.square_mm * PRINT_PX_PER_MM))
     width_mm, height_mm = target.size_mm
-    size = (int(round(width_mm * PRINT_PX_PER_MM)) + 2 * margin_px,
-            int(round(height_mm * PRINT_PX_PER_MM)) + 2 * margin_px)
+    side_mm = max(width_mm, height_mm) + 2 * margin_squares * target.square_mm
+    px_per_mm = min(PRINT_PX_PER_MM, MAX_PRINT_PX / side_mm)
+    margin_px = int(round(margin_squares * target.square_mm * px_per_mm))
+    size = (int(round(width_mm * px_per_mm)) + 2 * margin_px,
+            int(round(height_mm * px_per_mm)) + 2 * margin_px)
     board = np.asarray(target.board().generateImage(size, marginSize=margin_px), np.uint8)
-    return board, float(margin_px), PRINT_PX_PER_MM
+    return board, float(margin_px), px_per_mm
 
 
 def _rays(intrinsics: CameraIntrinsics, supersample: int) -> tuple[Array, Array]:

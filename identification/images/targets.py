@@ -65,9 +65,9 @@ class CharucoTarget:
             raise ParameterError(f"charuco target: squares={self.columns}x{self.rows} has no inner corner "
                                  "to find: at least 3x2 squares")
         _check_length("charuco", "square_mm", self.square_mm)
-        if not (np.isfinite(self.marker_mm) and 0 < self.marker_mm < self.square_mm):
+        if not (np.isfinite(self.marker_mm) and self.square_mm / 10 <= self.marker_mm < self.square_mm):
             raise ParameterError(f"charuco target: marker_mm={self.marker_mm:g} must be positive and smaller "
-                                 f"than square_mm={self.square_mm:g}")
+                                 f"than square_mm={self.square_mm:g}, and at least a tenth of it")
         import cv2
 
         name = f"DICT_{self.dictionary}"
