@@ -60,3 +60,12 @@ def test_a_marker_too_small_for_its_square_is_refused_naming_both(tmp_path, came
                  "--heldout", "1", "--board", board]) == 2
     assert "marker_mm=22 must be positive and smaller than square_mm=5000, and at least a tenth" in refusal(
         capsys)
+
+
+def test_a_board_whose_default_distance_is_out_of_range_asks_for_distance_mm(tmp_path, camera, capsys):
+    """1 mm squares put the default camera 31 mm from the flange, where it 'hardly sees the board:
+    place it farther' (no option named); now the range of --distance-mm is checked, and it is named."""
+    board = "charuco:squares=7x5,square_mm=1,marker_mm=0.5,dictionary=5X5_100"
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera), "--poses", "2",
+                 "--heldout", "1", "--board", board]) == 2
+    assert "its 1 mm squares put the camera 31 mm from the flange" in refusal(capsys)

@@ -56,7 +56,7 @@ def image_args(p: argparse.ArgumentParser) -> None:
                    help="with --images: Gaussian blur of the images, its sigma in px (0 to 10; default 0.5)")
     p.add_argument("--image-noise", type=in_range(0.0, 50.0, "grey levels"), default=2.0,
                    help="with --images: Gaussian image noise, grey levels of 255 (0 to 50; default 2)")
-    p.add_argument("--distance-mm", type=in_range(200.0, 10_000.0, "mm"), default=None,
+    p.add_argument("--distance-mm", type=in_range(*DISTANCE_RANGE_MM, "mm"), default=None,
                    help="with --images: the camera's distance from the flange (200 to 10,000; default: where "
                         f"a square of the board is {SQUARE_PX:g} px wide, f square_mm / {SQUARE_PX:g})")
 
@@ -100,6 +100,23 @@ pixel in float32, take about 40 times that in bytes)."""
 MAX_RENDERED_PX = 1_000_000_000
 """The pixels of all the images simulate --images renders (held in memory, 8 bits each, until
 they are written: 1 GB; 2,500 images of 800 x 500 px)."""
+
+
+DISTANCE_RANGE_MM = (200.0, 10_000.0)
+"""simulate --images's camera distances from the flange (--distance-mm)."""
+
+
+def _default_distance_mm(focal_px: float, spacing_mm: float, board: str) -> float:
+    """Where a board square is :data:`SQUARE_PX` wide, inside :data:`DISTANCE_RANGE_MM`."""
+    from ta40_pin.errors import ParameterError
+
+    distance_mm = focal_px * spacing_mm / SQUARE_PX
+    low, high = DISTANCE_RANGE_MM
+    if not low <= distance_mm <= high:
+        raise ParameterError(f"--board {board}: its {spacing_mm:g} mm squares put the camera "
+                             f"{distance_mm:,.0f} mm from the flange (f square_mm / {SQUARE_PX:g} px), "
+                             f"outside {low:,.0f} to {high:,.0f} mm: pass --distance-mm")
+    return distance_mm
 
 
 def _check_image_budget(n_images: int, width: int, height: int, camera: str) -> None:
@@ -158,7 +175,7 @@ def run_images(args: argparse.Namespace) -> int:
     _check_image_budget(n_poses + n_heldout, intrinsics.width, intrinsics.height, args.camera)
     robot = load_robot(args.urdf, args.tool_frame)
     focal_px = float(np.sqrt(intrinsics.matrix[0, 0] * intrinsics.matrix[1, 1]))
-    distance_mm = args.distance_mm or focal_px * target.spacing_mm / SQUARE_PX
+    distance_mm = args.distance_mm or _default_distance_mm(focal_px, target.spacing_mm, target.spec)
     experiment = simulate_board(ErrorModel(robot), target.points_mm(), n_poses, n_heldout, args.seed,
                                 distance_mm=distance_mm, intrinsics=intrinsics)
     options = RenderOptions(blur_px=args.blur_px, noise=args.image_noise, light=0.2, seed=args.seed)
