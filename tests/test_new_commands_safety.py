@@ -69,3 +69,12 @@ def test_a_board_whose_default_distance_is_out_of_range_asks_for_distance_mm(tmp
     assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera), "--poses", "2",
                  "--heldout", "1", "--board", board]) == 2
     assert "its 1 mm squares put the camera 31 mm from the flange" in refusal(capsys)
+
+
+@pytest.mark.parametrize("command", [["history", "h.db", "--diff"], ["report", "cal", "--history", "h.db"]])
+def test_a_tolerance_beyond_a_metre_is_refused_before_the_database_is_read(command, tmp_path, capsys):
+    """--tolerance-mm 1e308 was accepted, and overflowed report's trend drawing."""
+    for value, message in (("1e308", "must be at most 1000 mm, got 1e308"), ("0", "must be a positive")):
+        with pytest.raises(SystemExit) as exit_status:
+            main([*command, "--tolerance-mm", value])
+        assert exit_status.value.code == 2 and f"argument --tolerance-mm: {message}" in refusal(capsys)

@@ -137,6 +137,19 @@ def positive_float(text: str) -> float:
     return value
 
 
+MAX_TOLERANCE_MM = 1000.0
+"""The largest --tolerance-mm (history --diff, report --history): 1 m, beyond any arm's drift;
+1e308 overflowed the trend's drawing."""
+
+
+def tolerance_mm(text: str) -> float:
+    """An argparse type: a tool-position tolerance, > 0 and at most :data:`MAX_TOLERANCE_MM` mm."""
+    value = positive_float(text)
+    if value > MAX_TOLERANCE_MM:
+        raise argparse.ArgumentTypeError(f"must be at most {MAX_TOLERANCE_MM:g} mm, got {text}")
+    return value
+
+
 def robot_args(p: argparse.ArgumentParser, urdf_default: str = "the bundled TA-40",
                tool_frame_default: str = "tool") -> None:
     p.add_argument("--urdf", help=f"robot URDF (default: {urdf_default})")

@@ -7,7 +7,7 @@ import argparse
 import json
 from typing import TYPE_CHECKING
 
-from .args import json_arg, positive_float, whole_number
+from .args import MAX_TOLERANCE_MM, json_arg, tolerance_mm, whole_number
 
 if TYPE_CHECKING:
     from ..history import Drift, Entry
@@ -88,8 +88,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--diff", nargs="*", type=whole_number(1), metavar="ID",
                    help="compare calibrations A B (ids the listing gives); with --robot and no ids, that "
                         "robot's last two")
-    p.add_argument("--tolerance-mm", type=positive_float, default=DEFAULT_TOLERANCE_MM, metavar="MM",
+    p.add_argument("--tolerance-mm", type=tolerance_mm, default=DEFAULT_TOLERANCE_MM, metavar="MM",
                    help="the RMS tool-position change accepted, mm (default "
-                        f"{DEFAULT_TOLERANCE_MM:g}): within tolerance, drifted, or cannot tell")
+                        f"{DEFAULT_TOLERANCE_MM:g}; at most {MAX_TOLERANCE_MM:g}): within tolerance, "
+                        "drifted, or cannot tell")
     json_arg(p)
     p.set_defaults(run=run)

@@ -7,7 +7,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .args import force_arg, positive_float
+from .args import MAX_TOLERANCE_MM, force_arg, tolerance_mm
 from .history import DEFAULT_TOLERANCE_MM
 
 if TYPE_CHECKING:
@@ -27,9 +27,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--robot", metavar="ID",
                    help="with --history: the arm whose calibrations to draw (default: the one this "
                         "calibration is stored under)")
-    p.add_argument("--tolerance-mm", type=positive_float, default=DEFAULT_TOLERANCE_MM, metavar="MM",
-                   help="with --history: the RMS tool-position change accepted between two calibrations, mm "
-                        f"(default {DEFAULT_TOLERANCE_MM:g}, as history --diff)")
+    p.add_argument("--tolerance-mm", type=tolerance_mm, default=DEFAULT_TOLERANCE_MM, metavar="MM",
+                   help="with --history: the RMS tool-position change accepted between two calibrations, "
+                        f"mm (default {DEFAULT_TOLERANCE_MM:g}, as history --diff; at most "
+                        f"{MAX_TOLERANCE_MM:g})")
     p.set_defaults(run=run)
 
 
