@@ -358,3 +358,24 @@ def test_a_camera_on_the_tool_is_no_tool_point_target(calibrated):
 
     with pytest.raises(CalibrationError, match="camera is on the flange .* in the hand-eye transform"):
         require_tool_point(CalibrationRecord.read(calibrated))
+
+
+def test_images_of_the_other_set_up_are_refused_naming_the_option(em, points_mm, cell, tmp_path, capsys):
+    """A camera on the tool's pixels without --camera-on-tool, and a board on the tool's with it, were
+    fitted on to 'frame5.trans_y at -956 mm' or a 232 px residual blaming the length unit or the robot;
+    the hand-eye start misses them by tens of px (a right set-up by about 1), and says which option."""
+    from identification.cli import main
+
+    eye_in_hand = cell[1]
+    on_tool = tmp_path / "board"
+    on_tool.mkdir()
+    write_cell(board.Truth(em, points_mm), em, on_tool)
+    cases = ((eye_in_hand, [], "is the camera on the tool? pass --camera-on-tool"),
+             (on_tool, ["--camera-on-tool"], "is the board on the tool? drop --camera-on-tool"))
+    for out, flag, advice in cases:
+        assert main(["calibrate", str(out / "pixels.csv"), "--camera", str(out / "cam.yaml"), "--target",
+                     str(out / "target.json"), *flag, "--model", "geometric", "--out",
+                     str(tmp_path / "cal")]) == 2
+        error = capsys.readouterr().err.strip()
+        assert "these images do not fit" in error and error.endswith(advice), error
+        assert len(error.splitlines()) == 1 and not (tmp_path / "cal").exists()

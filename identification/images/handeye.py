@@ -38,6 +38,7 @@ from ta40_pin.errors import CalibrationError
 
 from ..estimation import Registration
 from ..instruments.eye_in_hand import HAND_EYE_METHODS
+from ..spelling import drop_option, pass_option
 
 if TYPE_CHECKING:
     from ..instruments.camera import CameraIntrinsics
@@ -53,6 +54,13 @@ MIN_CORNERS = 6
 
 MIN_VIEWS = 3
 """Views the robot-world/hand-eye solution needs (two rotations about different axes, and more)."""
+
+MAX_START_PX = 20.0
+"""The largest median image reprojection RMS (px) of a hand-eye start on the nominal arm: a right
+set-up starts within 1.5 px RMS (a simulated TA-40, 0.65 px with the board on the tool, 1.4 px with
+the camera on it); the other set-up's start misses by 38 to 300 px in the median image, and the
+fit went on to 'frame5.trans_y at -956 mm' or a 232 px residual, blaming the length unit or the
+robot."""
 
 MIN_SPREAD_DEG = 1.0
 """The least spread of the tool's rotation axes (:func:`rotation_spread_deg`) the hand-eye starts
@@ -147,7 +155,11 @@ def board_on_tool(em: ErrorModel, q_rad: Array, pixels: Array, points_mm: Array,
         method=cv2.CALIB_ROBOT_WORLD_HAND_EYE_SHAH)
     camera = Registration(np.asarray(r_cb, np.float64), np.asarray(t_cb, np.float64).ravel())
     rotation_tb, translation_tb = _inverse(np.asarray(r_bt, np.float64), np.asarray(t_bt, np.float64).ravel())
-    return BoardOnTool(camera, Registration(rotation_tb, translation_tb), len(board_camera), "Shah")
+    start = BoardOnTool(camera, Registration(rotation_tb, translation_tb), len(board_camera), "Shah")
+    in_base = np.einsum("nij,kj->nki", tools[:, :3, :3], start.offsets_mm(points_mm)) + tools[:, None, :3, 3]
+    _check_set_up(in_base, camera, pixels, intrinsics, "a board on the tool seen by a camera fixed in the "
+                  "cell", f"is the camera on the tool? {pass_option('camera_on_tool')}")
+    return start
 
 
 @dataclass(frozen=True)
@@ -194,7 +206,28 @@ def camera_on_tool(em: ErrorModel, q_rad: Array, pixels: Array, points_mm: Array
         board = _board_in_base(tools, views, camera)
         found[name] = (camera, board, _reprojection_rms(tools, camera, board, pixels, points_mm, intrinsics))
     camera, board, _ = found[method]
+    in_base = (np.asarray(points_mm, float).reshape(-1, 3) - board.translation_mm) @ board.rotation
+    in_tool = np.einsum("nji,nkj->nki", tools[:, :3, :3], in_base[None] - tools[:, None, :3, 3])
+    _check_set_up(in_tool, camera, pixels, intrinsics, f"a camera on the tool looking at a board fixed in "
+                  f"the cell (hand-eye method {method})",
+                  f"is the board on the tool? {drop_option('camera_on_tool')}")
     return CameraOnTool(camera, board, len(views), method, {name: f[2] for name, f in found.items()})
+
+
+def _check_set_up(points_mm: Array, camera: Registration, pixels: Array, intrinsics: CameraIntrinsics,
+                  set_up: str, other: str) -> None:
+    """Refuse a start whose median image misses its pixels by more than :data:`MAX_START_PX` RMS:
+    the images are of the other set-up. ``points_mm`` (N, K, 3): the board in ``camera``'s frame."""
+    from ..instruments.camera import project
+
+    predicted = project(camera.apply(points_mm.reshape(-1, 3)), intrinsics)[0].reshape(len(points_mm), -1)
+    error = (predicted - np.asarray(pixels, float).reshape(len(points_mm), -1)) ** 2
+    seen = np.isfinite(error).any(axis=1)
+    median_px = float(np.median(np.sqrt(np.nanmean(error[seen], axis=1)))) if seen.any() else 0.0
+    if median_px > MAX_START_PX:
+        raise CalibrationError(f"these images do not fit {set_up}: its start on the nominal arm misses "
+                               f"the board's pixels by {median_px:.0f} px RMS in the median image (a right "
+                               f"set-up by a few); {other}")
 
 
 def _board_in_base(tools: Array, views: dict[int, Registration], camera: Registration) -> Registration:
