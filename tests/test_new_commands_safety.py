@@ -78,3 +78,18 @@ def test_a_tolerance_beyond_a_metre_is_refused_before_the_database_is_read(comma
         with pytest.raises(SystemExit) as exit_status:
             main([*command, "--tolerance-mm", value])
         assert exit_status.value.code == 2 and f"argument --tolerance-mm: {message}" in refusal(capsys)
+
+
+def test_a_target_json_point_beyond_10_km_is_refused_naming_the_file_and_point(tmp_path):
+    """xyz_mm 1e308 was read, and refused later as '24 points on one line', naming no file."""
+    import json
+
+    from identification.images import read_target_file
+    from ta40_pin.errors import CalibrationError
+
+    points = [{"id": i, "xyz_mm": [30.0 * i, 30.0 * (i % 2), 0.0]} for i in range(4)]
+    points[2]["xyz_mm"][0] = 1e308
+    (tmp_path / "target.json").write_text(json.dumps({"points": points,
+                                                      "image_size": {"width": 800, "height": 500}}))
+    with pytest.raises(CalibrationError, match=r"target.json: point 2's xyz_mm \[1e\+308, 0.0, 0.0\] is "):
+        read_target_file(tmp_path / "target.json")

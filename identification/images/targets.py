@@ -320,6 +320,8 @@ def read_target_file(path: str | Path) -> TargetFile:
 
     from ta40_pin.errors import CalibrationError
 
+    from ..data import MAX_POSITION_MM
+
     path = Path(path)
     try:
         content = json.loads(path.read_text(encoding="utf-8"))
@@ -338,4 +340,8 @@ def read_target_file(path: str | Path) -> TargetFile:
                                f"image_size with width and height): {err.__class__.__name__} {err}") from None
     if not len(ids) or not np.isfinite(xyz).all() or len(set(ids.tolist())) != len(ids):
         raise CalibrationError(f"{path}: it needs at least one point, with distinct ids and finite xyz_mm")
+    beyond = np.flatnonzero(np.abs(xyz).max(axis=1) > MAX_POSITION_MM)
+    if len(beyond):
+        raise CalibrationError(f"{path}: point {ids[beyond[0]]}'s xyz_mm {xyz[beyond[0]].tolist()} is beyond "
+                               f"{MAX_POSITION_MM:g} mm: not a target's geometry")
     return TargetFile(str(path), ids, xyz, width, height, str(content.get("target", "")))
