@@ -1,0 +1,95 @@
+"""A hostile user's inputs to the commands added in session 26 (simulate --images, calibrate
+--camera-on-tool, report --history, detect --target image:...): each is refused in one line
+naming the option or file, with exit status 2, before any work."""
+
+from __future__ import annotations
+
+import pytest
+
+from identification.cli import main
+
+from .test_board import CAMERA, write_camera_info
+
+
+@pytest.fixture
+def camera(tmp_path):
+    write_camera_info(tmp_path / "cam.yaml", CAMERA)
+    return tmp_path / "cam.yaml"
+
+
+def refusal(capsys) -> str:
+    """The one line of the refusal just printed."""
+    error = capsys.readouterr().err.strip()
+    assert len(error.splitlines()) == 1 and "Traceback" not in error, error
+    return error
+
+
+def test_simulate_images_refuses_more_images_than_it_can_hold(tmp_path, camera, capsys):
+    """--poses 1000000 with --images would render 400 GB of images into memory: refused, with the
+    most this camera allows, and nothing written."""
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera),
+                 "--poses", "1000000"]) == 2
+    assert "1,000,020 images of 800 x 500 px" in refusal(capsys) and not (tmp_path / "sim").exists()
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera),
+                 "--poses", "2480", "--heldout", "21"]) == 2
+    assert "at most 2,500 with this camera" in refusal(capsys)
+
+
+def test_simulate_images_refuses_a_camera_too_large_to_render(tmp_path, capsys):
+    from dataclasses import replace
+
+    write_camera_info(tmp_path / "big.yaml", replace(CAMERA, width=100_000, height=100_000))
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(tmp_path / "big.yaml"),
+                 "--poses", "2", "--heldout", "1"]) == 2
+    assert f"--camera {tmp_path / 'big.yaml'}: images of 100000 x 100000 px" in refusal(capsys)
+
+
+def test_simulate_images_prints_a_board_of_metres_coarser_instead_of_asking_for_77_gb(tmp_path, camera):
+    """A board 35 m wide at 8 px per mm was a 280,000 px print (OpenCV: 'Failed to allocate 76800000000
+    bytes', an internal error); the print is now at most 8000 px a side."""
+    board = "charuco:squares=7x5,square_mm=5000,marker_mm=3000,dictionary=5X5_100"
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera), "--poses", "2",
+                 "--heldout", "1", "--board", board, "--distance-mm", "10000"]) == 0
+    assert (tmp_path / "sim" / "image_0002.png").is_file()
+
+
+def test_a_marker_too_small_for_its_square_is_refused_naming_both(tmp_path, camera, capsys):
+    """marker_mm=22 in squares of 5000 mm is under a pixel in the print (an OpenCV assertion)."""
+    board = "charuco:squares=7x5,square_mm=5000,marker_mm=22,dictionary=5X5_100"
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera), "--poses", "2",
+                 "--heldout", "1", "--board", board]) == 2
+    assert "marker_mm=22 must be positive and smaller than square_mm=5000, and at least a tenth" in refusal(
+        capsys)
+
+
+def test_a_board_whose_default_distance_is_out_of_range_asks_for_distance_mm(tmp_path, camera, capsys):
+    """1 mm squares put the default camera 31 mm from the flange, where it 'hardly sees the board:
+    place it farther' (no option named); now the range of --distance-mm is checked, and it is named."""
+    board = "charuco:squares=7x5,square_mm=1,marker_mm=0.5,dictionary=5X5_100"
+    assert main(["simulate", "--images", str(tmp_path / "sim"), "--camera", str(camera), "--poses", "2",
+                 "--heldout", "1", "--board", board]) == 2
+    assert "its 1 mm squares put the camera 31 mm from the flange" in refusal(capsys)
+
+
+@pytest.mark.parametrize("command", [["history", "h.db", "--diff"], ["report", "cal", "--history", "h.db"]])
+def test_a_tolerance_beyond_a_metre_is_refused_before_the_database_is_read(command, tmp_path, capsys):
+    """--tolerance-mm 1e308 was accepted, and overflowed report's trend drawing."""
+    for value, message in (("1e308", "must be at most 1000 mm, got 1e308"), ("0", "must be a positive")):
+        with pytest.raises(SystemExit) as exit_status:
+            main([*command, "--tolerance-mm", value])
+        assert exit_status.value.code == 2 and f"argument --tolerance-mm: {message}" in refusal(capsys)
+
+
+def test_a_target_json_point_beyond_10_km_is_refused_naming_the_file_and_point(tmp_path):
+    """xyz_mm 1e308 was read, and refused later as '24 points on one line', naming no file."""
+    import json
+
+    from identification.images import read_target_file
+    from ta40_pin.errors import CalibrationError
+
+    points = [{"id": i, "xyz_mm": [30.0 * i, 30.0 * (i % 2), 0.0]} for i in range(4)]
+    points[2]["xyz_mm"][0] = 1e308
+    (tmp_path / "target.json").write_text(json.dumps({"points": points,
+                                                      "image_size": {"width": 800, "height": 500}}))
+    with pytest.raises(CalibrationError, match=r"target.json: point 2's xyz_mm \[1e\+308, 0.0, 0.0\] is "):
+        read_target_file(tmp_path / "target.json")
