@@ -373,3 +373,27 @@ def test_the_page_shows_every_candidate_model_with_its_cross_validation_and_the_
     # the identifiable grid holds the frames; the joint terms are listed by the model section
     grid = _body(_parse(page), "identifiable")
     assert all(row[0].startswith("frame") for row in grid)
+
+
+def test_a_camera_fit_that_did_not_converge_is_refused_in_pixels_not_as_another_robot():
+    """The refusal of an unconverged fit states its residual in the fit's unit: a camera's 232 px
+    were printed as "232 mm" and blamed on another robot's data (whose bound is in mm)."""
+    from types import SimpleNamespace
+
+    from identification.data import DataFileError
+    from identification.instruments import CameraIntrinsics, CameraMeasurement
+    from identification.record.build import record_fields
+
+    from ta40_pin import load_ta40
+
+    robot = load_ta40()
+    em = ErrorModel(robot)
+    for measurement, unit, cause in ((CameraMeasurement(CameraIntrinsics.ideal()), "px", "ill-conditioned"),
+                                     (None, "mm", "another robot")):
+        result = SimpleNamespace(converged=False, message="stopped after 10 evaluations",
+                                 rms_residual_mm=232.0, error_model=em, condition_number=10.0,
+                                 measurement=measurement or SimpleNamespace(sigma_unit="mm"))
+        calibration = SimpleNamespace(result=result, data=SimpleNamespace(source="pixels.csv"))
+        expected = rf"last RMS residual 232 {unit}; .*{cause}.*Nothing was written"
+        with pytest.raises(DataFileError, match=expected):
+            record_fields(robot, calibration)

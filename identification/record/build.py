@@ -60,7 +60,8 @@ def record_fields(robot: Robot, calibration: Calibration) -> dict[str, Any]:
     if not result.converged:
         raise DataFileError(
             calibration.data.source, f"the solver did not converge ({result.message}); last RMS "
-            f"residual {result.rms_residual_mm:.4g} mm; {_likely_cause(calibration)}. Nothing was written"
+            f"residual {result.rms_residual_mm:.4g} {result.measurement.sigma_unit}; "
+            f"{_likely_cause(calibration)}. Nothing was written"
         )
     return _from_calibration(robot, calibration)
 
@@ -69,7 +70,7 @@ def _likely_cause(calibration: Calibration) -> str:
     """The most likely reason a fit did not converge, for the message."""
     result = calibration.result
     bound_mm = plausible_error_bounds(result.error_model)[0]
-    if result.rms_residual_mm > bound_mm:
+    if result.measurement.sigma_unit == "mm" and result.rms_residual_mm > bound_mm:  # not pixels
         return (f"the residuals are larger than any real arm's error ({bound_mm:.3g} mm, 5% of the "
                 f"reach): the data may belong to another robot (pass its URDF with --urdf) or be in "
                 "other units")
