@@ -383,7 +383,6 @@ def test_a_camera_fit_that_did_not_converge_is_refused_in_pixels_not_as_another_
     from identification.data import DataFileError
     from identification.instruments import CameraIntrinsics, CameraMeasurement
     from identification.record.build import record_fields
-
     from ta40_pin import load_ta40
 
     robot = load_ta40()
