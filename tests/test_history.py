@@ -426,6 +426,8 @@ def test_a_report_without_history_has_no_history_section_and_a_missing_database_
     db = _history_of_three(tmp_path, calibrations)
     code, _, err = _cli("report", directory, "--history", db, "--robot", "nobody")
     assert code == 2 and "has no calibrations of robot 'nobody'" in err
+    code, out, err = _cli("history", db, "--robot", "nobody")  # a mistyped robot, as report says
+    assert code == 2 and "has no calibrations of robot 'nobody' (robots there: " in err and not out
     code, _, err = _cli("report", directory)
     assert code == 0, err
     assert "history" not in _page_tables(directory / "report" / "report.html")

@@ -24,6 +24,10 @@ def run(args: argparse.Namespace) -> int:
 
     if args.diff is None:
         listed = history.entries(args.database, args.robot)
+        if not listed and args.robot is not None:  # a mistyped robot, not an empty history
+            robots = sorted({e.robot for e in history.entries(args.database)})
+            raise ParameterError(f"{args.database} has no calibrations of robot {args.robot!r} "
+                                 f"(robots there: {', '.join(robots) or 'none'})")
         print(json.dumps([e.__dict__ for e in listed], indent=1) if args.json else _listing(listed))
         return 0
     if len(args.diff) == 2:
