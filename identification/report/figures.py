@@ -49,14 +49,29 @@ PER_POSE_BINS = 500
 
 
 def _figure(width_in: float, height_in: float) -> Figure:
+    """A figure on its own Agg canvas, its axes placed by the caller with :func:`_margins`:
+    no automatic layout (constrained layout measured every label, 40% of the figures' time)."""
     try:
         from matplotlib.backends.backend_agg import FigureCanvasAgg
         from matplotlib.figure import Figure
     except ImportError as err:
         raise CalibrationError("the HTML report needs matplotlib: pip install matplotlib") from err
-    fig = Figure(figsize=(width_in, height_in), dpi=110, layout="constrained")
+    fig = Figure(figsize=(width_in, height_in), dpi=110)
     FigureCanvasAgg(fig)
     return fig
+
+
+def _margins(fig: Figure, left: float, right: float, bottom: float, top: float,
+             wspace: float = 0.0, hspace: float = 0.0) -> None:
+    """Fixed margins and gaps between the axes of ``fig``'s grid, all in inches."""
+    width, height = fig.get_size_inches()
+    spec = fig.axes[0].get_subplotspec()
+    assert spec is not None, "axes placed by fig.subplots"
+    rows, cols = spec.get_gridspec().get_geometry()
+    axis_w = (width - left - right - (cols - 1) * wspace) / cols
+    axis_h = (height - bottom - top - (rows - 1) * hspace) / rows
+    fig.subplots_adjust(left=left / width, right=1 - right / width, bottom=bottom / height,
+                        top=1 - top / height, wspace=wspace / axis_w, hspace=hspace / axis_h)
 
 
 def _legend_above(ax: Axes) -> None:
@@ -85,6 +100,7 @@ def plot_histograms(r: CalibrationRecord, path: Path) -> None:
         _legend_above(ax)
     left_out = f"; {plural(len(r.outliers), 'outlier')} left out, see the table" if r.outliers else ""
     fig.suptitle(f"Position error over the {int(inliers.sum())} poses of the fit{left_out}")
+    _margins(fig, left=0.6, right=0.15, bottom=0.5, top=0.85, wspace=0.75)
     fig.savefig(path)
 
 
@@ -121,6 +137,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
             _legend_above(ax)
     bottom.set_xlabel("data row (1-based, data rows only)")
     bottom.set_xlim(0.5, rows[-1] + 0.5)
+    _margins(fig, left=0.7, right=0.15, bottom=0.5, top=0.5, hspace=0.6)
     fig.savefig(path)
 
 
@@ -179,6 +196,8 @@ def plot_estimates(r: CalibrationRecord, path: Path) -> None:
         ax.set_xlabel(f"estimate ({unit}); red bars: ±2 std")
         ax.set_title(f"{title} ({unit})")
         ax.grid(axis="x", alpha=0.3)
+    names_in = 0.2 + 0.065 * max((len(e.name) for e in r.estimates), default=0)  # the y tick labels
+    _margins(fig, left=names_in, right=0.15, bottom=0.5, top=0.3, wspace=names_in + 0.1)
     fig.savefig(path)
 
 
@@ -189,6 +208,7 @@ def plot_singular_values(r: CalibrationRecord, path: Path) -> None:
     s = np.sort(np.asarray(r.observability.singular_values, float))[::-1]
     fig = _figure(7, 3.8)
     ax = fig.subplots()
+    _margins(fig, left=0.95, right=0.15, bottom=0.5, top=0.5)
     if s.size == 0:  # draw what exists: an empty frame that says so
         ax.text(0.5, 0.5, NO_SINGULAR_VALUES, ha="center", va="center", transform=ax.transAxes)
         ax.set_axis_off()
@@ -222,7 +242,7 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
     try:
         p, _ = record_prediction(r)
     except CalibrationError as err:  # an instrument with parameters of its own, a weighted point
-        fig = _figure(6, 1.5)
+        fig = _figure(6, 1.5)  # text only: no axes to place
         why = str(err).split(": ", 1)[-1]
         fig.text(0.5, 0.5, f"expected-error map: not computed for this measurement\n{why}",
                  ha="center", va="center", fontsize=8, wrap=True)
@@ -230,6 +250,7 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
         return
     fig = _figure(10, 4.2)
     axes = fig.subplots(1, 2)
+    _margins(fig, left=0.7, right=0.8, bottom=0.5, top=0.55, wspace=1.1)  # before the colorbar takes its part
     order = np.argsort(p.per_pose_rms_mm)  # the largest drawn last, on top
     xyz = p.workspace_mm[order]
     for ax, (i, j, label) in zip(axes, ((0, 1, "top view: x, y"), (0, 2, "side view: x, z"))):
@@ -296,4 +317,5 @@ def plot_history(trend: HistoryTrend, path: Path) -> None:
     for ax in (top, bottom):
         ax.grid(axis="y", alpha=0.3)
         _legend_above(ax)
+    _margins(fig, left=0.7, right=0.15, bottom=0.9, top=0.75, hspace=0.85)
     fig.savefig(path)
