@@ -74,6 +74,11 @@ def _margins(fig: Figure, left: float, right: float, bottom: float, top: float,
                         top=1 - top / height, wspace=wspace / axis_w, hspace=hspace / axis_h)
 
 
+def _save(fig: Figure, path: Path) -> None:
+    """The PNG at zlib level 1: 10-25% larger than the default 6, written in half the time."""
+    fig.savefig(path, pil_kwargs={"compress_level": 1})
+
+
 def _legend_above(ax: Axes) -> None:
     """The legend above the axes' top right corner, the title at the left: outside the axes,
     so no line drawn in them (a histogram's max, the outlier threshold) runs through it."""
@@ -101,7 +106,7 @@ def plot_histograms(r: CalibrationRecord, path: Path) -> None:
     left_out = f"; {plural(len(r.outliers), 'outlier')} left out, see the table" if r.outliers else ""
     fig.suptitle(f"Position error over the {int(inliers.sum())} poses of the fit{left_out}")
     _margins(fig, left=0.6, right=0.15, bottom=0.5, top=0.85, wspace=0.75)
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
@@ -138,7 +143,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
     bottom.set_xlabel("data row (1-based, data rows only)")
     bottom.set_xlim(0.5, rows[-1] + 0.5)
     _margins(fig, left=0.7, right=0.15, bottom=0.5, top=0.5, hspace=0.6)
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def _bars(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: str,
@@ -198,7 +203,7 @@ def plot_estimates(r: CalibrationRecord, path: Path) -> None:
         ax.grid(axis="x", alpha=0.3)
     names_in = 0.2 + 0.065 * max((len(e.name) for e in r.estimates), default=0)  # the y tick labels
     _margins(fig, left=names_in, right=0.15, bottom=0.5, top=0.3, wspace=names_in + 0.1)
-    fig.savefig(path)
+    _save(fig, path)
 
 
 NO_SINGULAR_VALUES = "no singular values (report.json lists none)"
@@ -212,7 +217,7 @@ def plot_singular_values(r: CalibrationRecord, path: Path) -> None:
     if s.size == 0:  # draw what exists: an empty frame that says so
         ax.text(0.5, 0.5, NO_SINGULAR_VALUES, ha="center", va="center", transform=ax.transAxes)
         ax.set_axis_off()
-        fig.savefig(path)
+        _save(fig, path)
         return
     i = np.arange(1, s.size + 1)
     ax.semilogy(i, s, "o-", color=_AFTER)
@@ -232,7 +237,7 @@ def plot_singular_values(r: CalibrationRecord, path: Path) -> None:
     ax.yaxis.set_major_formatter(plain)  # 0.2, not 2 x 10^-1
     ax.yaxis.set_minor_formatter(plain if s[0] < 30 * s[-1] else NullFormatter())
     ax.grid(True, which="both", alpha=0.3)
-    fig.savefig(path)
+    _save(fig, path)
 
 
 def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
@@ -246,7 +251,7 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
         why = str(err).split(": ", 1)[-1]
         fig.text(0.5, 0.5, f"expected-error map: not computed for this measurement\n{why}",
                  ha="center", va="center", fontsize=8, wrap=True)
-        fig.savefig(path)
+        _save(fig, path)
         return
     fig = _figure(10, 4.2)
     axes = fig.subplots(1, 2)
@@ -263,7 +268,7 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
     fig.suptitle(f"Expected error of the calibrated model at {len(p.per_pose_rms_mm)} random poses of the "
                  "calibrated range: "
                  f"RMS {p.rms_mm:.3g} mm, 95th percentile {p.p95_mm:.3g} mm", fontsize="medium")
-    fig.savefig(path)
+    _save(fig, path)
 
 
 PLOTS: dict[str, Callable[[CalibrationRecord, Path], None]] = {
@@ -318,4 +323,4 @@ def plot_history(trend: HistoryTrend, path: Path) -> None:
         ax.grid(axis="y", alpha=0.3)
         _legend_above(ax)
     _margins(fig, left=0.7, right=0.15, bottom=0.9, top=0.75, hspace=0.85)
-    fig.savefig(path)
+    _save(fig, path)
