@@ -441,12 +441,15 @@ def _newton_step(jac: Array, r: Array) -> Array:
 
 
 def reachable(predictor: Predictor, targets_mm: Array, lower_rad: Array, upper_rad: Array,
-              starts: Array | None = None, tries: int = 4, all_or_none: bool = False) -> NDArray[np.bool_]:
+              starts: Array | StartTable | None = None, tries: int = 4,
+              all_or_none: bool = False) -> NDArray[np.bool_]:
     """Whether inverse kinematics on ``predictor`` reaches each target within the limits
     (the first stage of :func:`compensate` alone, with a smaller budget per start).
-    ``all_or_none``: stop at the first target out of reach (the rest are then False)."""
+    ``starts``: a :class:`StartTable` of ``predictor`` to share between calls, or the starts
+    of one. ``all_or_none``: stop at the first target out of reach (the rest are then False)."""
     lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
-    table = StartTable(predictor, joint_space_starts(lower, upper) if starts is None else starts)
+    table = (starts if isinstance(starts, StartTable)
+             else StartTable(predictor, joint_space_starts(lower, upper) if starts is None else starts))
     out = np.zeros(len(targets_mm), bool)
     for i, target in enumerate(np.asarray(targets_mm, float)):
         order = table.nearest(target, tries)

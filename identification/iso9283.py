@@ -32,7 +32,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, InputShapeError
 
-from .compensation import Compensation, Predictor, compensate, joint_space_starts, reachable
+from .compensation import Compensation, Predictor, StartTable, compensate, joint_space_starts, reachable
 from .data import DataFileError, MeasurementSet
 from .estimation import Registration
 from .kinematic_errors import ErrorModel
@@ -99,11 +99,11 @@ def largest_cube(nominal: Predictor, lower_rad: Array, upper_rad: Array, centre_
                  largest_side_mm: float, steps: int = 7) -> Cube:
     """The largest cube about ``centre_mm`` (base frame; ``nominal`` predicts in it) whose
     corners and test points the arm reaches: bisection on the side, ``steps`` halvings."""
-    grid = joint_space_starts(lower_rad, upper_rad)
+    table = StartTable(nominal, joint_space_starts(lower_rad, upper_rad))  # one for every side tried
 
     def fits(side: float) -> bool:
         points = _cube_points(Cube(np.asarray(centre_mm, float), side))
-        return bool(reachable(nominal, points, lower_rad, upper_rad, grid, tries=3, all_or_none=True).all())
+        return bool(reachable(nominal, points, lower_rad, upper_rad, table, tries=3, all_or_none=True).all())
 
     if not fits(0.0):
         raise CalibrationError(f"the cube centre {np.round(centre_mm, 1).tolist()} mm is out of the "
