@@ -13,9 +13,11 @@ import contextlib
 from collections.abc import Iterator
 from contextvars import ContextVar
 
-__all__ = ["command_line_spelling", "drop_option", "option", "output_option", "pass_option", "plural"]
+__all__ = ["command_line_spelling", "drop_option", "option", "output_option", "output_named", "pass_option",
+           "plural"]
 
 _ON_COMMAND_LINE: ContextVar[bool] = ContextVar("on_command_line", default=False)
+_OUTPUT_FLAG: ContextVar[str] = ContextVar("output_flag", default="--out")
 
 
 @contextlib.contextmanager
@@ -45,8 +47,20 @@ def drop_option(name: str) -> str:
 
 
 def output_option() -> str:
-    """What names the output: the command line's ``--out``, the API's path."""
-    return "--out" if _ON_COMMAND_LINE.get() else "output path"
+    """What names the output: the command line's ``--out`` (or the flag :func:`output_named`
+    set), the API's path."""
+    return _OUTPUT_FLAG.get() if _ON_COMMAND_LINE.get() else "output path"
+
+
+@contextlib.contextmanager
+def output_named(flag: str) -> Iterator[None]:
+    """Messages raised in this block name the output as ``flag`` on the command line (a
+    command whose output option is not ``--out``: ``simulate --images``)."""
+    token = _OUTPUT_FLAG.set(flag)
+    try:
+        yield
+    finally:
+        _OUTPUT_FLAG.reset(token)
 
 
 def plural(count: int, word: str, words: str | None = None) -> str:

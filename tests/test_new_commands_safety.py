@@ -93,3 +93,17 @@ def test_a_target_json_point_beyond_10_km_is_refused_naming_the_file_and_point(t
                                                       "image_size": {"width": 800, "height": 500}}))
     with pytest.raises(CalibrationError, match=r"target.json: point 2's xyz_mm \[1e\+308, 0.0, 0.0\] is "):
         read_target_file(tmp_path / "target.json")
+
+
+def test_simulate_images_refusals_of_its_output_name_images_not_out(tmp_path, camera, capsys):
+    """An --images DIR that is a file (or an input's directory) is refused naming --images, the
+    option the user gave (it said "choose another --out"); simulate's own --out is unchanged."""
+    existing = tmp_path / "taken.txt"
+    existing.write_text("a user's file\n")
+    assert main(["simulate", "--images", str(existing), "--camera", str(camera), "--poses", "2",
+                 "--heldout", "1"]) == 2
+    error = refusal(capsys)
+    assert "choose another --images" in error and "--out" not in error, error
+    assert existing.read_text() == "a user's file\n"
+    assert main(["simulate", "--out", str(existing)]) == 2
+    assert "choose another --out" in refusal(capsys)

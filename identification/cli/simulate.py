@@ -150,6 +150,14 @@ def _refuse_point_options(args: argparse.Namespace) -> None:
 
 
 def run_images(args: argparse.Namespace) -> int:
+    """simulate --images: the output refusals name --images, not --out."""
+    from ..spelling import output_named
+
+    with output_named("--images"):
+        return _run_images(args)
+
+
+def _run_images(args: argparse.Namespace) -> int:
     """``simulate --images DIR --camera cam.yaml``."""
     import numpy as np
 
