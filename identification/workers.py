@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import signal
+import threading
 from collections.abc import Callable, Iterator
 from concurrent.futures import ProcessPoolExecutor
 from multiprocessing.context import BaseContext
@@ -31,8 +32,22 @@ def _start(initializer: Callable[[], None] | None) -> None:
         initializer()
 
 
+def _quiet_manager(previous: Callable[[threading.ExceptHookArgs], object]
+                   ) -> Callable[[threading.ExceptHookArgs], object]:
+    """A thread excepthook that drops the pipe errors (EBADF, EOF) of a killed pool's manager
+    thread, which reads its workers' pipes after they are gone (seen once in CI: 'OSError:
+    [Errno 9] Bad file descriptor' after 'interrupted; nothing was written'), and passes on the rest."""
+    def hook(args: threading.ExceptHookArgs) -> object:
+        manager = type(args.thread).__name__ == "_ExecutorManagerThread"
+        if manager and isinstance(args.exc_value, (OSError, EOFError)):
+            return None
+        return previous(args)
+    return hook
+
+
 def _end_at_once(pool: ProcessPoolExecutor) -> None:
     """Cancel the queued tasks and end the workers now."""
+    threading.excepthook = _quiet_manager(threading.excepthook)
     processes = list((getattr(pool, "_processes", None) or {}).values())  # no public API before 3.14
     pool.shutdown(wait=False, cancel_futures=True)
     for process in processes:
