@@ -1,16 +1,7 @@
 """Deprecated: ``identification.models`` is ``identification.terms`` (renamed so that "model"
 means one thing); this alias and its submodules go in the next release."""
 
-import importlib
-import pkgutil
-import sys
-import warnings
-
 from .. import terms as _new
+from .._deprecated import alias
 
-warnings.warn("identification.models is now identification.terms; "
-              "the old name goes in the next release", DeprecationWarning, stacklevel=2)
-for _module in pkgutil.iter_modules(_new.__path__):
-    sys.modules[f"{__name__}.{_module.name}"] = importlib.import_module(
-        f"{_new.__name__}.{_module.name}")
-sys.modules[__name__] = _new
+alias(__name__, _new)
