@@ -97,6 +97,22 @@ def test_a_scheduler_nobody_listens_at_is_one_line_after_the_set_timeout(capsys,
     assert f"within {rehearsal.CONNECT_TIMEOUT_S:g} s" in err
 
 
+WHERE_IT_WAS = {**os.environ, "PYTHONFAULTHANDLER": "1"}
+"""A child's environment: on SIGABRT it prints every thread's stack before it dies, even one
+stuck in a C call (``faulthandler``), so that a run deaf to a signal says where it was."""
+
+
+def _answer(proc: subprocess.Popen, timeout_s: float) -> tuple[str, str]:
+    """``proc``'s output once it ends within ``timeout_s``; a run still going then fails the test
+    with the stack of each of its threads at that moment."""
+    try:
+        return proc.communicate(timeout=timeout_s)
+    except subprocess.TimeoutExpired:
+        proc.send_signal(signal.SIGABRT)
+        _, err = proc.communicate()
+        pytest.fail(f"no answer {timeout_s:g} s after the signal; where it was:\n{err[-4000:]}")
+
+
 def _children(pid: int) -> list[int]:
     try:
         return [int(c) for c in Path(f"/proc/{pid}/task/{pid}/children").read_text().split()]
@@ -124,7 +140,7 @@ def test_an_interrupted_rehearsal_ends_its_workers_at_once(poses, sig):
     proc = subprocess.Popen(
         [sys.executable, "-m", "identification.cli", "rehearse", str(poses), "--trials", "2000",
          "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-        preexec_fn=_as_at_a_terminal, start_new_session=True)
+        preexec_fn=_as_at_a_terminal, start_new_session=True, env=WHERE_IT_WAS)
     workers: list[int] = []
     try:
         deadline = time.monotonic() + 120
@@ -137,7 +153,7 @@ def test_an_interrupted_rehearsal_ends_its_workers_at_once(poses, sig):
             os.killpg(proc.pid, sig)
         else:
             proc.send_signal(sig)
-        out, err = proc.communicate(timeout=10)  # a hang: TimeoutExpired
+        out, err = _answer(proc, 10)
     finally:  # a test that failed: nothing of it left running
         for pid in [proc.pid, *workers]:
             if _alive(pid):
@@ -202,7 +218,7 @@ def test_every_long_command_answers_a_signal_and_writes_nothing(calibration, tmp
              "big": work / "big" / "calibration.csv", "joints": work / "joints.csv"}
     argv = [a.format(**names) for a in LONG_RUNS[command]]
     proc = subprocess.Popen([sys.executable, "-m", "identification.cli", *argv], stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, preexec_fn=_as_at_a_terminal)
+                            stderr=subprocess.PIPE, text=True, preexec_fn=_as_at_a_terminal, env=WHERE_IT_WAS)
     try:
         deadline = time.monotonic() + 120
         while proc.poll() is None and not _catches_sigterm(proc.pid) and time.monotonic() < deadline:
@@ -211,7 +227,7 @@ def test_every_long_command_answers_a_signal_and_writes_nothing(calibration, tmp
         assert proc.poll() is None, proc.communicate()
         proc.send_signal(sig)
         signalled = time.monotonic()
-        _, err = proc.communicate(timeout=10)
+        _, err = _answer(proc, 10)
         answered_s = time.monotonic() - signalled
     finally:
         if proc.returncode is None:
