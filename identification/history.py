@@ -83,6 +83,10 @@ SCHEMA = "ta40-calib/history"
 VERSION = 1
 BUSY_TIMEOUT_S = 30.0
 """How long a writer waits for another's transaction."""
+CHECK_TIMEOUT_S = 2.0
+"""How long :func:`check_database`, before a calibration's work, waits for another's write lock:
+an append holds it for milliseconds, so one still held then is a long transaction (a database
+browser, say), refused at once rather than after :data:`BUSY_TIMEOUT_S`."""
 DRIFT_POSES = 2000
 """Poses over the common calibrated workspace at which the tool-position change is computed."""
 SEEN_FRACTION = 0.2
@@ -147,14 +151,17 @@ class Entry:
     data_sha256: str | None
 
 
-def _open(path: Path, write: bool, immutable: bool = False) -> sqlite3.Connection:
+def _open(path: Path, write: bool, immutable: bool = False, timeout_s: float | None = None
+          ) -> sqlite3.Connection:
     """A connection to ``path``, read-only unless ``write`` (``immutable``: read as a file no
-    one changes, :func:`_read`); one that fails names the file."""
+    one changes, :func:`_read`), waiting ``timeout_s`` (:data:`BUSY_TIMEOUT_S`) for another's
+    lock; one that fails names the file."""
     if not write and not path.is_file():
         raise HistoryError(path, "no such history database (ta40-calib calibrate --history writes one)")
     uri = f"file:{path.resolve()}?mode={'rwc' if write else 'ro'}" + ("&immutable=1" if immutable else "")
     try:
-        return sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S, isolation_level=None)
+        return sqlite3.connect(uri, uri=True, timeout=BUSY_TIMEOUT_S if timeout_s is None else timeout_s,
+                               isolation_level=None)
     except sqlite3.Error as err:
         raise HistoryError(path, f"cannot be opened ({err})") from err
 
@@ -169,9 +176,10 @@ def _one_line(path: Path) -> Iterator[None]:
 
 
 @contextmanager
-def _connect(path: Path, write: bool, immutable: bool = False) -> Iterator[sqlite3.Connection]:
+def _connect(path: Path, write: bool, immutable: bool = False, timeout_s: float | None = None
+             ) -> Iterator[sqlite3.Connection]:
     """A connection to ``path`` for the block (:func:`_open`), its errors one line naming the file."""
-    connection = _open(path, write, immutable)
+    connection = _open(path, write, immutable, timeout_s)
     try:
         with _one_line(path):
             yield connection
@@ -313,7 +321,7 @@ def _insert(connection: sqlite3.Connection, path: Path, values: dict[str, Any]) 
 def check_database(database: str | Path) -> None:
     """Refuse, before any work, a database :func:`append` could not write: not ours, corrupt,
     newer, read-only (the file, or its directory, where SQLite keeps the -wal and -shm files
-    beside it), or locked by another process for longer than :data:`BUSY_TIMEOUT_S`. A
+    beside it), or locked by another process for longer than :data:`CHECK_TIMEOUT_S`. A
     missing one is fine if its directory can take it (append creates it). Nothing is written."""
     path = Path(database)
     directory = path.parent
@@ -329,14 +337,14 @@ def check_database(database: str | Path) -> None:
     if not os.access(directory, os.W_OK):
         raise HistoryError(path, f"cannot be written: its directory {directory} is read-only (SQLite keeps "
                                  "the database's -wal and -shm files beside it)")
-    with _connect(path, write=True) as connection:
+    with _connect(path, write=True, timeout_s=CHECK_TIMEOUT_S) as connection:
         _check_ours(connection, path, new_ok=True)
         try:
             connection.execute("BEGIN IMMEDIATE")  # the write lock, taken and given back
         except sqlite3.OperationalError as err:
             if "locked" not in str(err) and "busy" not in str(err):
                 raise
-            raise HistoryError(path, f"is locked by another process (still after {BUSY_TIMEOUT_S:g} s); "
+            raise HistoryError(path, f"is locked by another process (still after {CHECK_TIMEOUT_S:g} s); "
                                      "nothing written") from err
         connection.execute("ROLLBACK")
 

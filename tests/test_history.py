@@ -15,6 +15,7 @@ import os
 import shutil
 import sqlite3
 import subprocess
+import time
 from pathlib import Path
 
 import numpy as np
@@ -219,12 +220,14 @@ def test_a_database_that_cannot_be_written_or_is_locked_is_refused_before_any_wo
     new = tmp_path / "new.db"
     with _read_only(tmp_path), pytest.raises(history.HistoryError, match=f"{new}: .*read-only"):
         history.check_database(new)
-    monkeypatch.setattr(history, "BUSY_TIMEOUT_S", 0.2)
+    monkeypatch.setattr(history, "BUSY_TIMEOUT_S", 600.0)  # the check does not wait for it
     holder = sqlite3.connect(db, isolation_level=None)
     try:
         holder.execute("BEGIN IMMEDIATE")
-        with pytest.raises(history.HistoryError, match=f"{db}: .*locked by another process"):
+        started = time.monotonic()
+        with pytest.raises(history.HistoryError, match=f"{db}: .*locked by another process .still after 2 s"):
             history.check_database(db)
+        assert history.CHECK_TIMEOUT_S <= time.monotonic() - started < 60
     finally:
         holder.close()
     history.check_database(db)  # the lock released: fine
