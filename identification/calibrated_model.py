@@ -50,6 +50,11 @@ versions 1-3 have no ``calibrated_range``)::
                            :mod:`identification.workspace`)
     scatter_mm             the fit's position scatter per coordinate, mm (version 4;
                            :func:`position_scatter_mm`); null without measured points
+    targets.intrinsics     a board calibration with the camera's intrinsics estimated: {names, values,
+                           cross, covariance} (:mod:`identification.estimated_intrinsics`); absent
+                           otherwise
+    hand_eye               a camera on the tool: {names, values, board_points_mm, covariance}
+                           (:mod:`identification.hand_eye_record`); absent otherwise
     residual_gp            for a ``<model>+gp``: the Gaussian process over the physical model's
                            residual (:mod:`identification.terms.residual_gp`), {kernel: "matern52",
                            frame: "base", inputs_rad (N x n), length_scales_rad (n), signal_std_mm,
@@ -64,7 +69,9 @@ where each one is (``ta40-calib predict`` writes them instead of the tool point)
 camera, given its intrinsics (not stored: ``--camera camera_info.yaml``),
 :meth:`CalibratedModel.target_pixel_jacobians`, ``target_pixel_covariance_px2`` and
 ``target_pixel_bound_px`` predict each target's pixel, its error against the true arm's and
-the radius (px) a new reading falls within: the camera's accuracy in its own unit.
+the radius (px) a new reading falls within: the camera's accuracy in its own unit (with
+intrinsics estimated with the arm, their uncertainty included; for a camera on the tool, each
+board point's pixel from the hand-eye transform).
 """
 
 from __future__ import annotations
@@ -92,7 +99,9 @@ if TYPE_CHECKING:
 
     from ta40_pin.robot import Robot
 
+    from .estimated_intrinsics import EstimatedIntrinsics
     from .estimation import CalibrationResult
+    from .hand_eye_record import HandEyeRecord
     from .instruments.board import BoardMeasurement
     from .instruments.camera import CameraIntrinsics
     from .record import CalibrationRecord
@@ -139,6 +148,8 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
                residual_gp: ResidualGP | None = None) -> str:
     """The text of model.json for a fit (module docstring); ``calibrated_range`` the joints'
     range over the rows the fit kept; its residual GP if any."""
+    from .hand_eye_record import HandEyeRecord
+
     em = result.error_model
     terms = em.resolved_terms if isinstance(em, NonGeometricModel) else ()
     content = {
@@ -161,6 +172,9 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
         "scatter_mm": position_scatter_mm(result),
         "residual_gp": None if residual_gp is None else residual_gp.to_json(),
     }
+    hand_eye = HandEyeRecord.of(result)
+    if hand_eye is not None:  # a camera on the tool (only then: other model.json are as before)
+        content["hand_eye"] = hand_eye.to_json(list(result.measurement.instrument_layout.names))
     return json.dumps(content, indent=1) + "\n"
 
 
@@ -203,7 +217,11 @@ def _targets_json(result: CalibrationResult) -> dict[str, Any] | None:
 
 def _board_targets_json(result: CalibrationResult, board: BoardMeasurement) -> dict[str, Any] | None:
     """A board's points as camera targets: their offsets in the tool frame at the fitted board
-    pose, the covariance taken through d offsets / d pose (rank 6 in the offsets)."""
+    pose, the covariance taken through d offsets / d pose (rank 6 in the offsets); with estimated
+    intrinsics, theirs too (:mod:`identification.estimated_intrinsics`)."""
+    from .estimated_intrinsics import EstimatedIntrinsics
+    from .instruments.board_intrinsics import BoardIntrinsicsMeasurement
+
     if result.joint_covariance is None:
         return None
     offsets, d_offsets = board.tool_targets(result.instrument)
@@ -212,7 +230,14 @@ def _board_targets_json(result: CalibrationResult, board: BoardMeasurement) -> d
     jac[:p, :p], jac[p:, p:] = np.eye(p), d_offsets
     kept = list(range(p + d_offsets.shape[1]))
     covariance = jac @ result.joint_covariance[np.ix_(kept, kept)] @ jac.T
-    return _offsets_json([f"target{k + 1}" for k in range(board.count)], offsets, covariance)
+    targets = _offsets_json([f"target{k + 1}" for k in range(board.count)], offsets, covariance)
+    if isinstance(board, BoardIntrinsicsMeasurement):
+        intrinsic = list(range(len(kept), len(result.joint_covariance)))
+        cross = jac @ result.joint_covariance[np.ix_(kept, intrinsic)]
+        own = result.joint_covariance[np.ix_(intrinsic, intrinsic)]
+        targets["intrinsics"] = EstimatedIntrinsics(board.intrinsic_names, result.instrument[6:], cross,
+                                                    own).to_json()
+    return targets
 
 
 def _offsets_json(names: list[str], offsets_mm: Array, covariance: Array) -> dict[str, Any]:
@@ -252,6 +277,12 @@ class CalibratedModel:
     no point is measured, or for a model.json before version 4."""
     residual_gp: ResidualGP | None = None
     """For a ``<model>+gp``, the GP over the physical model's residual (base frame)."""
+    target_intrinsics: EstimatedIntrinsics | None = None
+    """A board calibration's camera intrinsics estimated with the arm, with their covariance
+    (:mod:`identification.estimated_intrinsics`); None when they were given (``--camera``)."""
+    hand_eye: HandEyeRecord | None = None
+    """A camera on the tool: its hand-eye transform, the board's points and their joint covariance
+    with the identified parameters (:mod:`identification.hand_eye_record`); None otherwise."""
 
     @property
     def sigma_mm(self) -> float | None:
@@ -285,6 +316,8 @@ class CalibratedModel:
     @classmethod
     def from_json(cls, content: Any, robot_for: Callable[[str, str], Robot], path: Path) -> CalibratedModel:
         """The model of model.json's content; ``robot_for(urdf, tool_frame)`` gives its nominal robot."""
+        from .hand_eye_record import read_hand_eye
+
         def get(key: str) -> Any:
             if not isinstance(content, dict) or key not in content:
                 raise ModelFileError(path, "is missing", key)
@@ -341,28 +374,31 @@ class CalibratedModel:
                                  "registration.translation_mm": (translation, MAX_POSITION_MM),
                                  sigma_key: (np.array([sigma]), MAX_POSITION_MM)}, arrays["covariance"])
         _check_numbers(em, x, arrays["covariance"], rotation, path)
-        target_names, offsets, target_covariance = _read_targets(get("targets") if version >= 3 else None,
-                                                                 len(index), path)
+        target_names, offsets, target_covariance, intrinsics = _read_targets(
+            get("targets") if version >= 3 else None, len(index), path)
         return cls(em, str(get("model")), x, index, arrays["covariance"], rotation, translation, sigma,
                    str(unit), target_names, offsets, target_covariance,
                    calibrated_range=_read_range(get("calibrated_range") if version >= 4 else None,
                                                 em.n_joints, path),
                    scatter_mm=read_scatter(get("scatter_mm") if version >= 4 else None, path),
                    residual_gp=_read_residual_gp(get("residual_gp") if version >= 4 else None, em.n_joints,
-                                                 path))
+                                                 path), target_intrinsics=intrinsics,
+                   hand_eye=read_hand_eye(content.get("hand_eye"), len(index), path))
 
     @classmethod
     def from_result(cls, result: CalibrationResult, name: str = "",
                     calibrated_range: JointRange | None = None,
                     residual_gp: ResidualGP | None = None) -> CalibratedModel:
         """The model of a fit held in memory (with its residual GP, for a ``+gp`` model)."""
+        from .hand_eye_record import HandEyeRecord
+
         targets = _targets_json(result)
-        names, offsets, covariance = _read_targets(json.loads(json.dumps(targets)),
+        names, offsets, covariance, intrinsics = _read_targets(json.loads(json.dumps(targets)),
                                                    len(result.identifiable.indices), Path("<in memory>"))
         return cls(result.error_model, name, result.x, tuple(result.identifiable.indices), result.covariance,
                    result.registration.rotation, result.registration.translation_mm, result.sigma_mm,
                    result.measurement.sigma_unit, names, offsets, covariance, calibrated_range,
-                   position_scatter_mm(result), residual_gp)
+                   position_scatter_mm(result), residual_gp, intrinsics, HandEyeRecord.of(result))
 
     @property
     def n_joints(self) -> int:
@@ -491,15 +527,19 @@ class CalibratedModel:
         """(pixels (N, k, 2) px, d pixel / d (identified parameters, offsets) (N, k, 2, p + 3k)):
         each camera target's predicted pixel in camera 1 (intrinsics ``camera``; the model's
         registration is that camera's pose) and its Jacobian, from
-        :class:`~identification.instruments.CameraMeasurement`'s projection."""
+        :class:`~identification.instruments.CameraMeasurement`'s projection; with intrinsics
+        estimated with the arm (:attr:`target_intrinsics`), d pixel / d them too (p + 3k + m
+        columns, :meth:`determined_target_covariance`'s order)."""
         from .estimation import Registration
         from .instruments.camera import CameraMeasurement
 
-        if self.sigma_unit == "px" and not self.target_names:  # a camera on the tool (eye-in-hand)
+        if self.hand_eye is not None:
+            return self._hand_eye_pixels(q_rad, camera, payload_kg)[:2]
+        if self.sigma_unit == "px" and not self.target_names:  # a camera on the tool before hand_eye
             raise CalibrationError("this camera calibration has no targets on the tool (a camera on the "
-                                   "tool): its predictions are the tool point's positions in mm "
-                                   "(positions_mm; predict without --camera), its pixels validate's on "
-                                   "held-out images")
+                                   "tool) and its model.json no hand-eye covariance (key 'hand_eye': "
+                                   "written before it was kept): re-run ta40-calib calibrate for its pixels' "
+                                   "accuracy; predict without --camera gives the tool point in mm")
         if self.sigma_unit != "px" or not self.target_names:
             raise CalibrationError("this calibration is not a camera's: its predictions are positions in mm "
                                    "(target_positions_mm, positions_mm)")
@@ -509,14 +549,38 @@ class CalibratedModel:
             self.error_model, self.x, self.target_offsets_mm.ravel(), q,
             Registration(self.rotation, self.translation_mm), self.identified, payload)
         jac = np.concatenate([arm, inst], axis=2).reshape(len(q), k, 2, -1)
+        if self.target_intrinsics is not None:
+            in_camera = self.target_positions_mm(q, payload).reshape(-1, 3)
+            d_camera = self.target_intrinsics.pixel_jacobian(in_camera, camera).reshape(len(q), k, 2, -1)
+            jac = np.concatenate([jac, d_camera], axis=3)
         return pixels.reshape(len(q), k, 2), jac
+
+    def _hand_eye_pixels(self, q_rad: Any, camera: CameraIntrinsics,
+                         payload_kg: Any) -> tuple[Array, Array, Array]:
+        """A camera on the tool's board pixels, their Jacobian and the points in the camera frame
+        (:meth:`identification.hand_eye_record.HandEyeRecord.pixels`)."""
+        from .registration import Registration
+
+        assert self.hand_eye is not None  # the caller's branch
+        q, payload = self._inputs(q_rad, payload_kg)
+        board = Registration(self.rotation, self.translation_mm)  # board <- base
+        return self.hand_eye.pixels(self.error_model, self.x, q, board, self.identified, camera, payload)
+
+    @property
+    def pixel_target_names(self) -> tuple[str, ...]:
+        """The targets whose pixels :meth:`target_pixel_jacobians` predicts: the targets on the
+        tool, or a camera on the tool's board points."""
+        return self.hand_eye.names if self.hand_eye is not None else self.target_names
 
     def target_in_view(self, q_rad: Any, camera: CameraIntrinsics,
                        payload_kg: Any = None) -> NDArray[np.bool_]:
-        """(N, k) bool: whether camera 1 sees each predicted target (in front of it, inside the
-        image: :func:`~identification.instruments.camera.in_view`)."""
+        """(N, k) bool: whether camera 1 (or the camera on the tool) sees each predicted target (in
+        front of it, inside the image: :func:`~identification.instruments.camera.in_view`)."""
         from .instruments.camera import in_view
 
+        if self.hand_eye is not None:
+            pixels, _, in_camera = self._hand_eye_pixels(q_rad, camera, payload_kg)
+            return in_view(in_camera, pixels, camera)
         pixels, _ = self.target_pixel_jacobians(q_rad, camera, payload_kg)
         return in_view(self.target_positions_mm(q_rad, payload_kg), pixels, camera)
 
@@ -536,12 +600,16 @@ class CalibratedModel:
         return normal_radius_quantile(covariance.reshape(-1, 2, 2), probability).reshape(covariance.shape[:2])
 
     def determined_target_covariance(self) -> Array:
-        """:attr:`target_covariance`, refused when it is missing or not determined."""
-        if self.target_covariance is None or not np.all(np.isfinite(self.target_covariance)):
+        """:attr:`target_covariance` (with :attr:`target_intrinsics`, the joint covariance of the
+        parameters, offsets and intrinsics), refused when it is missing or not determined."""
+        covariance = self.target_covariance if self.hand_eye is None else self.hand_eye.covariance
+        if covariance is not None and self.target_intrinsics is not None:
+            covariance = self.target_intrinsics.joint(covariance)
+        if covariance is None or not np.all(np.isfinite(covariance)):
             raise CalibrationError("the covariance of the identified parameters and the target offsets is "
                                    "not determined (model.json key 'targets'): re-run calibrate with more "
                                    "varied poses")
-        return self.target_covariance
+        return covariance
 
     def joint_corrections(self, q_rad: Any, payload_kg: Any = None) -> Array:
         """dq (N, n): the arm at commanded joints q sits where the geometric part puts q + dq
@@ -607,10 +675,13 @@ def record_model(record: CalibrationRecord) -> CalibratedModel | None:
 
 
 def _read_targets(content: Any, n_identified: int,
-                  path: Path) -> tuple[tuple[str, ...], Array, Array | None]:
-    """model.json's ``targets``: (names, offsets (k, 3) mm, covariance), or none."""
+                  path: Path) -> tuple[tuple[str, ...], Array, Array | None, EstimatedIntrinsics | None]:
+    """model.json's ``targets``: (names, offsets (k, 3) mm, covariance, the estimated intrinsics),
+    or none."""
+    from .estimated_intrinsics import read_estimated_intrinsics
+
     if content is None:
-        return (), np.zeros((0, 3)), None
+        return (), np.zeros((0, 3)), None, None
     try:
         names = tuple(str(n) for n in content["names"])
         offsets = np.array(content["offsets_mm"], float).reshape(len(names), 3)
@@ -622,4 +693,4 @@ def _read_targets(content: Any, n_identified: int,
                              "targets") from err
     if not np.all(np.isfinite(offsets)):
         raise ModelFileError(path, "holds a value that is not finite", "targets")
-    return names, offsets, covariance
+    return names, offsets, covariance, read_estimated_intrinsics(content.get("intrinsics"), size, path)

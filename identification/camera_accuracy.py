@@ -20,7 +20,11 @@ the image; :func:`identification.instruments.camera.in_view`):
   RMS that ``validate`` measures;
 * ``heldout_measured_p95_px``: the 95th percentile of |e + n|.
 
-The camera's intrinsics are not in the record: they come from ``--camera`` as for validate.
+The camera's intrinsics come from ``--camera`` as for validate. When the calibration estimated
+them with the arm (a board without ``--camera``: pass the camera_info.yaml it wrote), their
+uncertainty is in C too: J gains d pixel / d intrinsics and C is the joint covariance of the
+parameters, offsets and intrinsics (:mod:`identification.estimated_intrinsics`; without their
+correlation with the arm's parameters the figures are some 30 times too large).
 Camera 1's pixels only: a calibration with two cameras is refused (the second camera's pose
 is not in model.json's covariance).
 """
@@ -66,6 +70,8 @@ class PixelAccuracy:
     offset (3 each; a board's follow from its pose, 6 parameters)."""
     n_arm_parameters: int = 0
     """The arm's identified parameters among them."""
+    intrinsics: tuple[str, ...] = ()
+    """The camera's intrinsics among them, estimated with the arm (none when given)."""
 
 
 def predict_pixel_accuracy(model: CalibratedModel, camera: CameraIntrinsics, q_rad: Array,
@@ -89,7 +95,8 @@ def predict_pixel_accuracy(model: CalibratedModel, camera: CameraIntrinsics, q_r
         heldout_measured_rms_px=float(np.sqrt(per_reading.mean() + 2 * sigma**2)),
         measured_p95_px=float(np.percentile(np.linalg.norm(errors + scatter, axis=2), 95)),
         sigma_px=sigma, n_readings=len(jac), n_workspace=len(q_rad), n_parameters=len(covariance),
-        n_arm_parameters=len(model.identified))
+        n_arm_parameters=len(model.identified),
+        intrinsics=() if model.target_intrinsics is None else model.target_intrinsics.names)
 
 
 def record_pixel_prediction(record: CalibrationRecord, camera: CameraIntrinsics,

@@ -225,3 +225,58 @@ def test_validate_reads_the_intrinsics_from_the_calibration(calibrated, capsys):
     line = capsys.readouterr().out
     after = float(re.search(r"after .*RMS ([0-9.]+) px", line).group(1))
     assert "board point pixels" in line and after < 1.3 * np.sqrt(2) * NOISE_PX, line
+
+
+def test_the_stated_pixel_accuracy_holds_with_estimated_intrinsics(fits):
+    """Held-out board pixels (5 seeds x 30 views, 60 calibration views, 0.1 px, k1 = -0.25): each
+    fit's predicted pixel through its own intrinsics against the noise-free one, and the model error
+    model.json states (the joint covariance of the arm, the board's points and the intrinsics).
+    Pooled RMS measured / stated in 0.8-1.25 and the share within each reading's 95% radius in
+    0.90-0.99. Were the statement right, chance leaves the band 3.6% of the time (0.3% the ratio,
+    3.4% the coverage: 4,000 draws of each fit's error from its covariance through these readings).
+    Measured: ratio 0.96, coverage 0.94. Without the intrinsics (the covariance of the arm and the
+    board's points alone) the stated RMS is 0.71-0.90 px against 0.015-0.019 px measured."""
+    from identification.calibrated_model import CalibratedModel
+    from identification.radius import normal_radius_quantile
+
+    errors, variances, radii = [], [], []
+    for cell, model, result in fits:
+        calibrated = CalibratedModel.from_result(result)
+        camera = model.camera_at(result.instrument)
+        pixels, _ = calibrated.target_pixel_jacobians(cell.heldout_q, camera)
+        seen = np.isfinite(cell.heldout_exact.reshape(pixels.shape)).all(axis=2)
+        covariance = calibrated.target_pixel_covariance_px2(cell.heldout_q, camera)[seen]
+        errors.append((pixels - cell.heldout_exact.reshape(pixels.shape))[seen])
+        variances.append(np.trace(covariance, axis1=1, axis2=2))
+        radii.append(normal_radius_quantile(covariance, 0.95))
+    error = np.concatenate(errors)
+    ratio = np.sqrt(np.sum(error**2) / np.sum(np.concatenate(variances)))
+    coverage = np.mean(np.linalg.norm(error, axis=1) <= np.concatenate(radii))
+    assert 0.8 < ratio < 1.25 and 0.90 < coverage < 0.99, (ratio, coverage)
+
+
+def test_accuracy_and_predict_of_estimated_intrinsics_include_their_uncertainty(calibrated, capsys):
+    """accuracy --camera states the held-out reprojection error validate measures (ratio within
+    0.8-1.25; 690 readings of 0.1 px noise: chance leaves it less than once in 10^6) and says the
+    intrinsics' uncertainty is in it; predict --camera says so in its header."""
+    import re
+
+    from identification.cli import main
+
+    cal, camera = calibrated / "cal", str(calibrated / "cal" / CAMERA_INFO)
+    assert main(["accuracy", "--calibration", str(cal), "--camera", camera, "--json"]) == 0
+    stated = json.loads(capsys.readouterr().out)
+    assert stated["intrinsics_uncertainty"] == "included"
+    assert stated["estimated_intrinsics"] == ["camera.fx", "camera.fy", "camera.cx", "camera.cy", "camera.k1",
+                                              "camera.k2"]
+    assert "the camera's intrinsics" in stated["source"]
+    assert main(["validate", str(cal), str(calibrated / "heldout.csv")]) == 0
+    measured = float(re.search(r"after .*RMS ([0-9.]+) px", capsys.readouterr().out).group(1))
+    assert 0.8 < measured / stated["heldout_measured_rms_px"] < 1.25, (measured, stated)
+    poses = calibrated / "poses_only.csv"
+    rows = (calibrated / "heldout.csv").read_text().splitlines()
+    poses.write_text("\n".join(",".join(row.split(",")[:6]) for row in rows) + "\n")
+    out = calibrated / "predicted.csv"
+    assert main(["predict", str(cal), str(poses), "--camera", camera, "--out", str(out)]) == 0
+    header = out.read_text().splitlines()[0]
+    assert "includes the uncertainty of the camera's intrinsics" in header, header

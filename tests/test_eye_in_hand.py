@@ -278,11 +278,36 @@ def test_validate_and_predict_work_on_a_camera_on_the_tool(em, cell, calibrated,
     error = np.linalg.norm(np.column_stack([predicted[c] for c in "xyz"])
                            - truth.tool_points_mm(em, heldout_q[:10]), axis=1)
     assert np.sqrt(np.mean(error ** 2)) < 3.0 * np.sqrt(np.mean(predicted["std_mm"] ** 2)), error
-    pixels = ["predict", str(calibrated), str(tmp_path / "q.csv"), "--camera", camera, "--out",
-              str(tmp_path / "u.csv")]
-    for command in (pixels, ["accuracy", "--calibration", str(calibrated), "--camera", camera]):
-        assert main(command) == 2
-        assert "no targets on the tool (a camera on the tool)" in capsys.readouterr().err
+
+
+def test_accuracy_and_predict_of_a_camera_on_the_tool_state_its_pixels(cell, calibrated, tmp_path, capsys):
+    """model.json keeps the hand-eye transform's covariance with the arm's: accuracy --camera states
+    the held-out reprojection error validate measures (ratio within 0.8-1.25: 40 views of 0.1 px
+    noise, chance leaves it less than once in 10^6), predict --camera each board point's pixel
+    within its stated bound of the held-out reading."""
+    from identification.cli import main
+
+    truth, out, heldout_q = cell
+    camera = str(out / "cam.yaml")
+    assert main(["accuracy", "--calibration", str(calibrated), "--camera", camera, "--json"]) == 0
+    stated = json.loads(capsys.readouterr().out)
+    assert "the hand-eye transform" in stated["source"], stated["source"]
+    assert main(["validate", str(calibrated), str(out / "heldout.csv"), "--camera", camera]) == 0
+    measured = float(re.search(r"after .*RMS ([0-9.]+) px", capsys.readouterr().out).group(1))
+    assert 0.8 < measured / stated["heldout_measured_rms_px"] < 1.25, (measured, stated)
+    np.savetxt(tmp_path / "q.csv", heldout_q, delimiter=",", header="q1,q2,q3,q4,q5,q6", comments="")
+    assert main(["predict", str(calibrated), str(tmp_path / "q.csv"), "--camera", camera, "--interval",
+                 "0.95", "--out", str(tmp_path / "u.csv")]) == 0
+    assert "in the camera on the tool" in (tmp_path / "u.csv").read_text().splitlines()[0]
+    predicted = np.genfromtxt(tmp_path / "u.csv", delimiter=",", names=True, skip_header=1)
+    k = len(truth.points_mm)
+    pixels = np.stack([np.column_stack([predicted[f"u{j}"], predicted[f"v{j}"]]) for j in range(1, k + 1)],
+                      axis=1)
+    bound = np.column_stack([predicted[f"bound{j}_px"] for j in range(1, k + 1)])
+    readings = read_measurements(out / "heldout.csv", 6).readings.reshape(len(heldout_q), k, 2)
+    seen = np.isfinite(readings).all(axis=2) & np.isfinite(bound)
+    inside = np.linalg.norm(pixels - readings, axis=2)[seen] <= bound[seen]
+    assert 0.90 < inside.mean() < 0.99, inside.mean()
 
 
 def test_the_hand_eye_method_option_reaches_the_record_and_is_reloaded(em, cell, tmp_path, capsys):

@@ -116,10 +116,15 @@ def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, worksp
     prediction, where = record_pixel_prediction(record, read_camera_info(args.camera), workspace)
     if not isinstance(workspace, str):
         where = f"the {len(workspace)} poses of {args.workspace}"
-    what = (f"{args.calibration}: the identified covariance of the parameters and the target offsets "
-            f"({record.n_poses} poses, sigma {prediction.sigma_px:.4g} px per pixel coordinate), camera "
-            f"{args.camera}")
     instrument = [e.name for e in record.instrument]
+    covariance = "the parameters and the target offsets"
+    if _on_the_tool(instrument):
+        covariance = "the parameters and the hand-eye transform (the camera on the tool)"
+    if prediction.intrinsics:
+        covariance = ("the parameters, the target offsets and the camera's intrinsics (estimated with the "
+                      "arm: their uncertainty included)")
+    what = (f"{args.calibration}: the identified covariance of {covariance} ({record.n_poses} poses, sigma "
+            f"{prediction.sigma_px:.4g} px per pixel coordinate), camera {args.camera}")
     if args.json:
         print(json.dumps({"source": what, "unit": "px",
                           "n_parameters": prediction.n_arm_parameters + len(instrument),
@@ -130,7 +135,9 @@ def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, worksp
                           "heldout_rms_bound95_px": prediction.rms_bound95_px,
                           "heldout_measured_rms_px": prediction.heldout_measured_rms_px,
                           "heldout_measured_p95_px": prediction.measured_p95_px,
-                          "workspace_poses": prediction.n_workspace, "readings": prediction.n_readings},
+                          "workspace_poses": prediction.n_workspace, "readings": prediction.n_readings,
+                          **({"estimated_intrinsics": [f"camera.{n}" for n in prediction.intrinsics],
+                              "intrinsics_uncertainty": "included"} if prediction.intrinsics else {})},
                          indent=1))
         return 0
     print(f"predicted accuracy from {what}; {_estimated(prediction, instrument)}; over the "
@@ -144,13 +151,23 @@ def _camera_accuracy(args: argparse.Namespace, record: CalibrationRecord, worksp
     return 0
 
 
+def _on_the_tool(instrument: list[str]) -> bool:
+    """Whether a camera calibration's instrument is a camera on the tool (its hand-eye transform)."""
+    return any(name.startswith("camera.trans_") for name in instrument)
+
+
 def _estimated(prediction: PixelAccuracy, instrument: list[str]) -> str:
-    """What a camera calibration estimated: the arm's parameters and the board's pose, or the
-    targets' offsets (a board's 6 parameters, not its points' 3 K offsets, are the unknowns)."""
+    """What a camera calibration estimated: the arm's parameters and the board's pose (and the
+    intrinsics), the camera's pose on the flange, or the targets' offsets (a board's 6 parameters,
+    not its points' 3 K offsets, are the unknowns)."""
     arm = f"{prediction.n_arm_parameters} identified arm parameters"
+    if _on_the_tool(instrument):
+        return f"{arm} and the camera's pose on the flange (6 parameters; the board's pose: the registration)"
     if any(name.startswith("board.") for name in instrument):
-        points = (prediction.n_parameters - prediction.n_arm_parameters) // 3
-        return f"{arm} and the board's pose on the tool (6 parameters; its {points} points follow from it)"
+        m = len(prediction.intrinsics)
+        points = (prediction.n_parameters - prediction.n_arm_parameters - m) // 3
+        board = f"{arm} and the board's pose on the tool (6 parameters; its {points} points follow from it)"
+        return board + (f" and the camera's {m} intrinsics ({', '.join(prediction.intrinsics)})" if m else "")
     return f"{arm} and {len(instrument)} instrument parameters (the targets' offsets, 3 each)"
 
 

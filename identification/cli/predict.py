@@ -19,9 +19,11 @@ std the model's error against the true arm's pixel, bound the radius within whic
 reading falls with probability P, from J C J^T + sigma^2 I (2 x 2, px^2; sigma the fit's
 scatter per pixel coordinate: :meth:`identification.calibrated_model.CalibratedModel.target_pixel_bound_px`);
 without ``--camera`` its targets' positions in mm, and ``--interval`` is refused (its
-scatter is in px). A pose beyond the calibrated range
-of a joint that carries a joint term is counted in a warning (the term is extrapolated
-there; :mod:`identification.workspace`); ``--strict`` refuses it, nothing written.
+scatter is in px). With the intrinsics estimated with the arm (calibrate without ``--camera``:
+pass its camera_info.yaml) std includes their uncertainty, and the header says so; a camera on
+the tool gives its board points' pixels (``target1``...) from model.json's ``hand_eye``. A
+pose beyond the calibrated range of a joint that carries a joint term is counted in a warning
+(the term is extrapolated there; :mod:`identification.workspace`); ``--strict`` refuses it, nothing written.
 """
 
 from __future__ import annotations
@@ -117,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"warning: {args.poses}: {beyond.message(len(table.q_rad))}", file=sys.stderr)
     if args.json:
         print(json.dumps({"out": str(out), "n_rows": len(columns), "model": model.name,
-                          "targets": list(model.target_names), "beyond_calibrated_range": n_beyond}))
+                          "targets": list(model.pixel_target_names if args.camera else model.target_names),
+                          "beyond_calibrated_range": n_beyond}))
     else:
         print(f"wrote {out} ({len(columns)} rows, {model.name} model)")
     return 0
@@ -186,10 +189,14 @@ def _pixel_columns(model: CalibratedModel, table: JointTable, camera_info: str,
     seen = model.target_in_view(table.q_rad, camera, table.payload_kg)
     columns = np.where(seen[..., None], np.concatenate(parts, axis=2), np.nan).reshape(len(table.q_rad), -1)
     names = [f"{c}{j + 1}" + ("_px" if c in ("std", "bound") else "")
-             for j in range(len(model.target_names)) for c in kinds]
-    what = (f"{', '.join(model.target_names)}: u, v the predicted pixel (px) in camera 1 ({camera_info}), "
+             for j in range(len(model.pixel_target_names)) for c in kinds]
+    seen_by = "the camera on the tool" if model.hand_eye is not None else "camera 1"
+    what = (f"{', '.join(model.pixel_target_names)}: u, v the predicted pixel (px) in {seen_by} "
+            f"({camera_info}), "
             "std the model's 1-sigma error against the true arm's pixel (px), NaN where the camera would "
             "not see the target")
+    if model.target_intrinsics is not None:
+        what += "; std includes the uncertainty of the camera's intrinsics, estimated with the arm"
     if interval is not None:
         what += (f"; bound<j>_px the radius (px) within which a new reading falls with probability "
                  f"{interval:g} (std plus the fit's scatter {model.sigma:.4g} px per pixel coordinate)")

@@ -1,0 +1,91 @@
+"""A camera's intrinsics estimated with the arm, as model.json keeps them for the pixels' accuracy.
+
+A board calibration without ``--camera`` (:mod:`identification.instruments.board_intrinsics`)
+fits fx, fy, cx, cy and the chosen plumb_bob terms with the arm. A pixel predicted through them
+is off by J_a delta_a + J_i delta_i: J_a d pixel / d (identified parameters, the board points'
+offsets), J_i d pixel / d intrinsics (OpenCV's analytic Jacobian,
+:func:`identification.instruments.board_intrinsics.intrinsics_jacobian`), and (delta_a, delta_i)
+of the fit's joint covariance. The two are strongly correlated (fx with the camera's distance,
+cx, cy with its rotation): the covariance of delta_a alone, taken through J_a, overstates the
+pixels' error about 30-fold on a simulated cell (docs/instruments.md), so the pixel accuracy
+(``accuracy --camera``, ``predict --camera``) uses the joint one.
+
+model.json (``targets.intrinsics``, for such a calibration only)::
+
+    names        ["fx", "fy", "cx", "cy", "k1", ...]: the intrinsics estimated, in px and 1
+    values       their estimates
+    cross        (p + 3k) x m: their covariance with targets.covariance's rows
+    covariance   m x m: their own covariance
+
+A position in mm does not depend on the intrinsics: ``targets.covariance`` (the marginal of the
+fit's covariance) is already the whole of a position's uncertainty.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+if TYPE_CHECKING:
+    from .instruments.camera import CameraIntrinsics
+
+__all__ = ["EstimatedIntrinsics", "read_estimated_intrinsics"]
+
+Array = NDArray[np.float64]
+
+
+def _numbers(rows: Any) -> list[Any]:
+    """A matrix as JSON: null where not finite (a parameter not determined)."""
+    return [[float(c) if np.isfinite(c) else None for c in row] for row in np.atleast_2d(rows)]
+
+
+@dataclass(frozen=True, eq=False)
+class EstimatedIntrinsics:
+    """The intrinsics a calibration estimated and their covariance (module docstring)."""
+
+    names: tuple[str, ...]
+    values: Array
+    cross: Array
+    """(p + 3k, m): their covariance with the identified parameters and the targets' offsets."""
+    covariance: Array
+    """(m, m)."""
+
+    def to_json(self) -> dict[str, Any]:
+        return {"names": list(self.names), "values": [float(v) for v in self.values],
+                "cross": _numbers(self.cross), "covariance": _numbers(self.covariance)}
+
+    def joint(self, target_covariance: Array) -> Array:
+        """The covariance of (identified parameters, offsets, intrinsics)."""
+        return np.block([[target_covariance, self.cross], [self.cross.T, self.covariance]])
+
+    def pixel_jacobian(self, points_camera_mm: Array, camera: CameraIntrinsics) -> Array:
+        """(N, 2, m) d pixel / d the estimated intrinsics at points (N, 3) in the camera frame."""
+        from .instruments.board_intrinsics import DISTORTION_TERMS, FOCAL_TERMS, intrinsics_jacobian
+
+        order = FOCAL_TERMS + DISTORTION_TERMS
+        return intrinsics_jacobian(points_camera_mm, camera)[:, :, [order.index(n) for n in self.names]]
+
+
+def read_estimated_intrinsics(content: Any, size: int, path: Path) -> EstimatedIntrinsics | None:
+    """model.json's ``targets.intrinsics`` beside a (``size`` x ``size``) targets.covariance, or None."""
+    from .calibrated_model import ModelFileError
+
+    if content is None:
+        return None
+    try:
+        names = tuple(str(n) for n in content["names"])
+        m = len(names)
+        values = np.array(content["values"], float).reshape(m)
+        cross, covariance = (np.array([[np.inf if c is None else c for c in row] for row in content[key]],
+                                      float).reshape(shape)
+                             for key, shape in (("cross", (size, m)), ("covariance", (m, m))))
+    except (TypeError, KeyError, ValueError) as err:
+        raise ModelFileError(path, f"must be {{names, values, cross ({size} x m), covariance (m x m)}} or "
+                             "absent", "targets.intrinsics") from err
+    if not np.all(np.isfinite(values)):
+        raise ModelFileError(path, "holds a value that is not finite", "targets.intrinsics")
+    return EstimatedIntrinsics(names, values, cross, covariance)
