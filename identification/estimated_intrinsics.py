@@ -7,7 +7,7 @@ offsets), J_i d pixel / d intrinsics (OpenCV's analytic Jacobian,
 :func:`identification.instruments.board_intrinsics.intrinsics_jacobian`), and (delta_a, delta_i)
 of the fit's joint covariance. The two are strongly correlated (fx with the camera's distance,
 cx, cy with its rotation): the covariance of delta_a alone, taken through J_a, overstates the
-pixels' error about 30-fold on a simulated cell (docs/instruments.md), so the pixel accuracy
+pixels' error 30- to 60-fold on simulated cells (docs/instruments.md), so the pixel accuracy
 (``accuracy --camera``, ``predict --camera``) uses the joint one.
 
 model.json (``targets.intrinsics``, for such a calibration only)::
@@ -73,6 +73,7 @@ class EstimatedIntrinsics:
 def read_estimated_intrinsics(content: Any, size: int, path: Path) -> EstimatedIntrinsics | None:
     """model.json's ``targets.intrinsics`` beside a (``size`` x ``size``) targets.covariance, or None."""
     from .calibrated_model import ModelFileError
+    from .integrity import check_covariance
 
     if content is None:
         return None
@@ -88,4 +89,5 @@ def read_estimated_intrinsics(content: Any, size: int, path: Path) -> EstimatedI
                              "absent", "targets.intrinsics") from err
     if not np.all(np.isfinite(values)):
         raise ModelFileError(path, "holds a value that is not finite", "targets.intrinsics")
+    check_covariance(covariance, path, "targets.intrinsics.covariance")
     return EstimatedIntrinsics(names, values, cross, covariance)

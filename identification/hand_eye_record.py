@@ -82,6 +82,7 @@ class HandEyeRecord:
 def read_hand_eye(content: Any, n_identified: int, path: Path) -> HandEyeRecord | None:
     """model.json's ``hand_eye``, or None (absent: not a camera on the tool)."""
     from .calibrated_model import ModelFileError
+    from .integrity import check_covariance
 
     if content is None:
         return None
@@ -96,4 +97,5 @@ def read_hand_eye(content: Any, n_identified: int, path: Path) -> HandEyeRecord 
                              f"({size} x {size})}} or absent", "hand_eye") from err
     if not (np.all(np.isfinite(values)) and np.all(np.isfinite(points)) and len(points)):
         raise ModelFileError(path, "holds a value that is not finite, or no board point", "hand_eye")
+    check_covariance(covariance, path, "hand_eye.covariance")
     return HandEyeRecord(values, points, covariance)

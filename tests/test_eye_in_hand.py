@@ -404,3 +404,23 @@ def test_images_of_the_other_set_up_are_refused_naming_the_option(em, points_mm,
         error = capsys.readouterr().err.strip()
         assert "these images do not fit" in error and error.endswith(advice), error
         assert len(error.splitlines()) == 1 and not (tmp_path / "cal").exists()
+
+
+def test_a_camera_on_the_tool_without_the_hand_eye_covariance_is_refused_naming_calibrate(cell, calibrated,
+                                                                                          tmp_path, capsys):
+    """A model.json written before it kept ``hand_eye``: accuracy --camera refuses in one line,
+    naming re-running calibrate (its pixels' covariance is not in the file)."""
+    import shutil
+
+    from identification.cli import main
+
+    _, out, _ = cell
+    old = tmp_path / "old"
+    shutil.copytree(calibrated, old)
+    content = json.loads((old / "model.json").read_text())
+    del content["hand_eye"]
+    (old / "model.json").write_text(json.dumps(content, indent=1) + "\n")
+    command = ["accuracy", "--calibration", str(old), "--camera", str(out / "cam.yaml"), "--accept-modified"]
+    assert main(command) == 2
+    error = capsys.readouterr().err
+    assert "no hand-eye covariance" in error and "re-run ta40-calib calibrate" in error, error
