@@ -350,3 +350,42 @@ def test_predictions_in_chunks_are_the_whole_products_to_the_bit(monkeypatch):
     assert len(G._row_chunks(len(q_new))) == 4
     k = matern52(q_new, gp.inputs_rad, gp.length_scales_rad, gp.signal_std_mm)
     assert np.array_equal(gp.mean_mm(q_new), k @ gp.alpha_per_mm)
+
+
+@pytest.mark.parametrize("n_joints", [1, 2, 6, 8, 11])
+def test_the_distances_without_scipy_spatial_are_pdists_to_the_bit(n_joints):
+    """The kernel's distances, summed column by column in numpy (issue 22: no scipy.spatial
+    import), are scipy's ``squareform(pdist(x))`` exactly."""
+    from scipy.spatial.distance import pdist, squareform
+
+    from identification.terms.residual_gp import _distances
+
+    rng = np.random.default_rng(n_joints)
+    x = rng.uniform(-2, 2, (80, n_joints)) / rng.uniform(0.01, 5.0, n_joints)
+    assert np.array_equal(_distances(x), squareform(pdist(x)))
+
+
+@pytest.mark.parametrize(("n_joints", "max_iterations", "start"),
+                         [(6, 40, 0.8), (2, 40, 0.3), (1, 40, 2.0), (8, 40, 0.5), (6, 3, 0.8), (3, 40, 500.)])
+def test_l_bfgs_b_without_scipy_optimize_ends_where_minimize_does_to_the_bit(n_joints, max_iterations, start):
+    """:func:`identification.lbfgsb.minimize_lbfgsb` (scipy's routine without its package's
+    import, issue 22) ends where ``scipy.optimize.minimize(method="L-BFGS-B")`` does, to the
+    bit, on the GP's marginal likelihood: converged, stopped by the iteration limit, and
+    from a start beyond the bounds (clipped, as minimize does)."""
+    from scipy.optimize import minimize
+
+    from identification.lbfgsb import minimize_lbfgsb
+    from identification.terms.residual_gp import _negative_log_likelihood
+
+    q, r = _smooth_residual(90, n_joints)
+    q = q[:, :n_joints]
+    theta = np.log(np.concatenate([[0.005], np.full(n_joints, start), [0.002]]))
+    bounds = np.log(np.vstack([(1e-6, 1.0)] + [(1e-2, 1e2)] * n_joints + [(1e-8, 1.0)]))
+
+    def objective(t: np.ndarray) -> tuple[float, np.ndarray]:
+        return _negative_log_likelihood(t, q, r, None)
+
+    expected = minimize(objective, theta, method="L-BFGS-B", jac=True, bounds=bounds,
+                        options={"maxiter": max_iterations})
+    x, value = minimize_lbfgsb(objective, theta, bounds, max_iterations)
+    assert np.array_equal(x, expected.x) and value == float(expected.fun)
