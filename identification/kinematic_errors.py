@@ -23,6 +23,7 @@ angular rows of a full-pose Jacobian in rad/mm and rad/rad).
 
 from __future__ import annotations
 
+import threading
 import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -233,6 +234,20 @@ class ErrorModel:
         return aug, fid, np.array(joint_q), np.array(err_q), np.array(err_v)
 
     @cached_property
+    def _thread_data(self) -> threading.local:
+        return threading.local()
+
+    def _augmented_data(self) -> pin.Data:
+        """A Pinocchio data of the augmented model, made once per error model and thread
+        (issue 22: making one costs 4 ms, its second-order tensors being nv^3, and an error
+        model is evaluated dozens of times a calibration). Every algorithm here writes what it
+        reads, as from pose to pose within one call, so the numbers are those of a new one."""
+        local = self._thread_data
+        if not hasattr(local, "data"):
+            local.data = self._augmented[0].createData()
+        return local.data
+
+    @cached_property
     def _joint_v(self) -> NDArray[np.int64]:
         """Velocity index of each chain joint in the augmented model."""
         aug = self._augmented[0]
@@ -306,7 +321,7 @@ class ErrorModel:
         sum_i w_i x c_i = -2 (p - o).
         """
         aug, fid, _, _, err_v = self._augmented
-        data = aug.createData()
+        data = self._augmented_data()
         frame0 = error_transform(x[:6])
         o0 = (self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0] * frame0).translation
         v0 = err_v[0]
@@ -341,7 +356,7 @@ class ErrorModel:
         :mod:`identification.terms.generalized`). Exact, one Pinocchio call per pose as
         there, but the error transforms and their derivatives are made pose by pose."""
         aug, fid, joint_q, _, err_v = self._augmented
-        data = aug.createData()
+        data = self._augmented_data()
         n_geometric = 6 * self.n_frames
         n_columns = n_geometric + (self.n_joints if with_joints else 0)
         to_parameters = np.zeros((aug.nv, n_columns))
@@ -375,7 +390,7 @@ class ErrorModel:
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
         aug = self._augmented[0]
-        data = aug.createData()
+        data = self._augmented_data()
         joints = [aug.getJointId(f"error_frame{k}") for k in range(self.n_frames)]
         out = np.empty((len(q), self.n_frames, 4, 4))
         for block, configurations in self._augmented_configurations(x, q):
@@ -405,7 +420,7 @@ class ErrorModel:
 
     def _placements(self, x: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
         aug, fid, _, _, _ = self._augmented
-        data = aug.createData()
+        data = self._augmented_data()
         out = np.empty((len(q), 4, 4))
         for block, configurations in self._augmented_configurations(x, q):
             for i, qa in enumerate(configurations, start=block.start):
@@ -419,7 +434,7 @@ class ErrorModel:
         """:meth:`placements` with errors of their own at every pose, ``x_poses`` (N, 6(n+1))
         (a generalized compliance), on one Pinocchio data: (N, 4, 4), translations in mm."""
         aug, fid, joint_q, _, _ = self._augmented
-        data = aug.createData()
+        data = self._augmented_data()
         out = np.empty((len(q), 4, 4))
         for i, (xi, qi) in enumerate(zip(x_poses, q)):
             qa = self._augmented_q(xi)
