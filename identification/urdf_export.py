@@ -26,6 +26,7 @@ and the tests read calibrated URDFs back with it and with Pinocchio.
 
 from __future__ import annotations
 
+import functools
 import re
 import xml.etree.ElementTree as ET
 from typing import TYPE_CHECKING, Any
@@ -150,14 +151,22 @@ def calibrated_yourdfpy(result: CalibrationResult, instrument_link: str = "instr
     return load_yourdfpy(text, f"calibrated {result.error_model.robot.source}", **options)
 
 
-_NOT_XML = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
-"""Characters XML 1.0 does not allow anywhere (control characters, lone surrogates)."""
+_XML_ASCII = frozenset("\t\n\r" + "".join(map(chr, range(0x20, 0x80))))
+"""The ASCII characters XML 1.0 allows: text of these alone needs no :func:`_not_xml`."""
+
+
+@functools.cache
+def _not_xml() -> re.Pattern[str]:
+    """Characters XML 1.0 does not allow anywhere (control characters, lone surrogates);
+    compiled when first needed (15 ms, issue 22: a path is mostly ASCII)."""
+    return re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
 
 
 def _comment_text(text: str) -> str:
     """``text`` made fit for an XML comment, which must not hold ``--`` (a path may):
     every ``--`` becomes ``- -``, and characters XML does not allow become ``?``."""
-    text = _NOT_XML.sub("?", text)
+    if not _XML_ASCII.issuperset(text):
+        text = _not_xml().sub("?", text)
     while "--" in text:
         text = text.replace("--", "- -")
     return text

@@ -36,6 +36,7 @@ if TYPE_CHECKING:
     from ..record import CalibrationRecord
     from ..terms import Payload
     from ..urdf_gap import UrdfGap
+    from ..workflow import Calibration
 
 __all__ = ["register", "run"]
 
@@ -103,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
         circles=circles)
     record = CalibrationRecord.from_calibration(robot, calibration)
     _write(record, out, args)
-    gap = urdf_gap(record)
+    gap = urdf_gap(record) if _beyond_geometry(calibration) else None
     gap_warning = urdf_gap_warning(gap)
     warn(calibration, gap_warning)
     if args.json:
@@ -114,6 +115,16 @@ def run(args: argparse.Namespace) -> int:
         if gap is not None and gap_warning is None:
             print(gap.describe())
     return 0
+
+
+def _beyond_geometry(calibration: Calibration) -> bool:
+    """Whether the fit's model holds more than calibrated.urdf (joint terms, a residual GP):
+    :func:`identification.urdf_gap.urdf_gap` is None otherwise, known without reading
+    model.json back (model.json holds terms only for such a model, issue 22)."""
+    from ..terms.nongeometric import NonGeometricModel
+
+    model = calibration.result.error_model
+    return isinstance(model, NonGeometricModel) or calibration.residual_gp is not None
 
 
 def _write(record: CalibrationRecord, out: Path, args: argparse.Namespace) -> None:
