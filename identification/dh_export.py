@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import json
 import math
+import weakref
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Protocol
@@ -135,14 +136,26 @@ def dh_tool_positions_mm(table: CalibratedDH, q_rad: Array) -> Array:
     return out
 
 
-def _frames_at_zero(robot: Robot) -> tuple[ErrorModel, Array]:
-    """The chain's error frames at q = 0 and zero errors, (n+1, 4, 4) mm, in the root frame."""
+_FRAMES_AT_ZERO: weakref.WeakKeyDictionary[Robot, tuple[list[str], Array]] = weakref.WeakKeyDictionary()
+""":func:`_frames_at_zero` by robot (immutable): a calibration's DH-offset URDF asks for the
+nominal arm's three times (issue 22; :func:`ta40_table_of` exports it on itself)."""
+
+
+def _frames_at_zero(robot: Robot) -> tuple[list[str], Array]:
+    """The chain's joint names and error frames at q = 0 and zero errors, (n+1, 4, 4) mm, in
+    the root frame (read only)."""
+    known = _FRAMES_AT_ZERO.get(robot)
+    if known is not None:
+        return known
     em = ErrorModel(robot)
     prismatic = [name for name, kind in zip(em.joint_names, em.joint_types) if kind != "revolute"]
     if prismatic:
         raise CalibrationError(f"{robot.source}: a DH table holds revolute joints only; "
                                f"{', '.join(prismatic)} {'is' if len(prismatic) == 1 else 'are'} prismatic")
-    return em, em.error_frames(np.zeros(em.n_parameters), np.zeros((1, em.n_joints)))[0]
+    frames = em.error_frames(np.zeros(em.n_parameters), np.zeros((1, em.n_joints)))[0]
+    frames.setflags(write=False)
+    _FRAMES_AT_ZERO[robot] = (list(em.joint_names), frames)
+    return _FRAMES_AT_ZERO[robot]
 
 
 def _unit(v: Array) -> Array:
@@ -230,11 +243,11 @@ def export_dh(calibrated: Robot, nominal: Robot, registration: Registration | No
     ``CalibrationRecord.calibrated_robot()`` gives it), signs and frame 0 from ``nominal``
     (rooted at the robot's base; ``registration`` is the instrument <- base transform, by
     which the nominal references are seen from the instrument)."""
-    em_nominal, nominal_frames = _frames_at_zero(nominal)
-    em, frames = _frames_at_zero(calibrated)
-    if em.joint_names != em_nominal.joint_names:
-        raise CalibrationError(f"{calibrated.source}: its chain ({', '.join(em.joint_names)}) is not "
-                               f"the nominal arm's ({', '.join(em_nominal.joint_names)})")
+    nominal_joints, nominal_frames = _frames_at_zero(nominal)
+    joints, frames = _frames_at_zero(calibrated)
+    if joints != nominal_joints:
+        raise CalibrationError(f"{calibrated.source}: its chain ({', '.join(joints)}) is not "
+                               f"the nominal arm's ({', '.join(nominal_joints)})")
     parallel = _parallel_pairs(nominal_frames)
     _, nominal_x = _table(nominal, nominal_frames, nominal_frames[:, :3, 0], nominal_frames[0, :3, 3],
                           parallel)

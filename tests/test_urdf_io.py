@@ -120,3 +120,20 @@ def test_the_calibrated_yourdfpy_urdf_predicts_what_the_calibrated_model_does(na
         position_mm = urdf.get_transform(em.robot.tool_frame, "instrument")[:3, 3] * 1e3
         assert np.abs(position_mm - expected_mm).max() < 1e-9
     assert urdf.actuated_joint_names[:len(em.joint_names)] == em.joint_names
+
+
+@pytest.mark.parametrize("text", ["/data/arm--v2/ta40.urdf", "tab\tand\nnewline", "bell\x07 del\x7f",
+                                  "caf\u00e9 \u20ac", "lone \ud800 surrogate", "\ufffe\uffff",
+                                  "\U0001f916 arm"])
+def test_the_urdf_comment_filter_replaces_what_xml_forbids_ascii_or_not(text):
+    """calibrated.urdf's comment: ASCII text skips the regex of every allowed code point
+    (compiled only when needed, issue 22) with the result the regex gives."""
+    import re
+
+    from identification.urdf_export import _comment_text
+
+    forbidden = re.compile("[^\t\n\r\x20-\ud7ff\ue000-\ufffd\U00010000-\U0010ffff]")
+    expected = forbidden.sub("?", text)
+    while "--" in expected:
+        expected = expected.replace("--", "- -")
+    assert _comment_text(text) == expected
