@@ -144,12 +144,43 @@ def _warnings_on_stderr(command: str) -> Iterator[None]:
         logger.removeHandler(handler)
 
 
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+"""glibc's ``mallopt`` parameters (malloc.h)."""
+KEEP_FREED_BYTES = 32 * 2**20
+"""Freed memory the allocator keeps for the next allocations instead of returning it."""
+HEAP_BELOW_BYTES = 4 * 2**20
+"""Blocks below this size come from that kept memory, not from pages mapped for each."""
+
+
+def _keep_freed_memory() -> None:
+    """glibc's allocator keeps up to :data:`KEEP_FREED_BYTES` of freed memory and serves blocks
+    below :data:`HEAP_BELOW_BYTES` from it, instead of returning each freed megabyte to the
+    system and faulting it back in, zeroed, at the next allocation: those page faults were a
+    sixth of a default calibration's CPU (issue 22: the residual GP's marginal likelihood makes
+    a dozen arrays of a megabyte at each of its 250 steps). Numbers are unchanged; the memory a
+    process keeps grows by what it freed last, up to that bound. As the BLAS variables: not
+    where the user set ``MALLOC_TRIM_THRESHOLD_`` or ``MALLOC_MMAP_THRESHOLD_``; nothing
+    without glibc."""
+    if sys.platform != "linux" or {"MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_"} & set(os.environ):
+        return
+    import ctypes
+
+    try:
+        libc = ctypes.CDLL("libc.so.6")
+        libc.gnu_get_libc_version  # noqa: B018  glibc's alone: another C library's mallopt differs
+    except (OSError, AttributeError):
+        return
+    libc.mallopt(M_TRIM_THRESHOLD, KEEP_FREED_BYTES)
+    libc.mallopt(M_MMAP_THRESHOLD, HEAP_BELOW_BYTES)
+
+
 def main(argv: list[str] | None = None) -> int:
     # The linear algebra here is small (a few thousand rows, a few dozen columns): BLAS
     # threads only add overhead, several-fold on a busy machine. Set before numpy loads;
     # a variable the user set wins.
     for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
         os.environ.setdefault(var, "1")
+    _keep_freed_memory()
     started = time.monotonic()
     parser = _parser()
     args = parser.parse_args(argv)
