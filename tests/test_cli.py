@@ -280,3 +280,35 @@ def test_each_command_is_a_module_of_the_package_listed_once_and_none_imports_th
                 assert absolute != "identification.cli", f"{source.name}: from identification.cli import"
             if isinstance(node, ast.Import):
                 assert "identification.cli" not in {a.name for a in node.names}, source.name
+
+
+class _FakeLibc:
+    """A C library that records ``mallopt`` calls (glibc's: it has ``gnu_get_libc_version``)."""
+
+    def __init__(self) -> None:
+        self.calls: list[tuple[int, int]] = []
+        self.gnu_get_libc_version = lambda: b"2.36"
+
+    def mallopt(self, parameter: int, value: int) -> int:
+        self.calls.append((parameter, value))
+        return 1
+
+
+@pytest.mark.parametrize("user_variable", [None, "MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_"])
+def test_the_command_line_keeps_freed_memory_unless_the_user_tuned_the_allocator(monkeypatch, user_variable):
+    """glibc keeps freed memory for the next arrays (issue 22: the residual GP's page faults),
+    set at start as the BLAS variables are: a MALLOC_*_THRESHOLD_ the user set wins."""
+    import ctypes
+
+    import identification.cli as cli
+
+    libc = _FakeLibc()
+    monkeypatch.setattr(ctypes, "CDLL", lambda name: libc)
+    monkeypatch.setattr(sys, "platform", "linux")
+    for name in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_"):
+        monkeypatch.delenv(name, raising=False)
+    if user_variable is not None:
+        monkeypatch.setenv(user_variable, "131072")
+    cli._keep_freed_memory()
+    expected = [(cli.M_TRIM_THRESHOLD, cli.KEEP_FREED_BYTES), (cli.M_MMAP_THRESHOLD, cli.HEAP_BELOW_BYTES)]
+    assert libc.calls == ([] if user_variable else expected)
