@@ -136,12 +136,12 @@ def dh_tool_positions_mm(table: CalibratedDH, q_rad: Array) -> Array:
     return out
 
 
-_FRAMES_AT_ZERO: weakref.WeakKeyDictionary[Robot, tuple[list[str], Array]] = weakref.WeakKeyDictionary()
+_FRAMES_AT_ZERO: weakref.WeakKeyDictionary[Robot, tuple[tuple[str, ...], Array]] = weakref.WeakKeyDictionary()
 """:func:`_frames_at_zero` by robot (immutable): a calibration's DH-offset URDF asks for the
 nominal arm's three times (issue 22; :func:`ta40_table_of` exports it on itself)."""
 
 
-def _frames_at_zero(robot: Robot) -> tuple[list[str], Array]:
+def _frames_at_zero(robot: Robot) -> tuple[tuple[str, ...], Array]:
     """The chain's joint names and error frames at q = 0 and zero errors, (n+1, 4, 4) mm, in
     the root frame (read only)."""
     known = _FRAMES_AT_ZERO.get(robot)
@@ -154,7 +154,7 @@ def _frames_at_zero(robot: Robot) -> tuple[list[str], Array]:
                                f"{', '.join(prismatic)} {'is' if len(prismatic) == 1 else 'are'} prismatic")
     frames = em.error_frames(np.zeros(em.n_parameters), np.zeros((1, em.n_joints)))[0]
     frames.setflags(write=False)
-    _FRAMES_AT_ZERO[robot] = (list(em.joint_names), frames)
+    _FRAMES_AT_ZERO[robot] = (tuple(em.joint_names), frames)
     return _FRAMES_AT_ZERO[robot]
 
 
