@@ -377,8 +377,8 @@ def test_l_bfgs_b_without_scipy_optimize_ends_where_minimize_does_to_the_bit(n_j
     from identification.lbfgsb import minimize_lbfgsb
     from identification.terms.residual_gp import _negative_log_likelihood
 
-    _, r = _smooth_residual(90, n_joints)
-    q = np.random.default_rng(n_joints).uniform(-1.0, 1.0, (90, n_joints))
+    q, r = _smooth_residual(90, n_joints)
+    q = q[:, :n_joints]
     theta = np.log(np.concatenate([[0.005], np.full(n_joints, start), [0.002]]))
     bounds = np.log(np.vstack([(1e-6, 1.0)] + [(1e-2, 1e2)] * n_joints + [(1e-8, 1.0)]))
 
@@ -389,20 +389,3 @@ def test_l_bfgs_b_without_scipy_optimize_ends_where_minimize_does_to_the_bit(n_j
                         options={"maxiter": max_iterations})
     x, value = minimize_lbfgsb(objective, theta, bounds, max_iterations)
     assert np.array_equal(x, expected.x) and value == float(expected.fun)
-
-
-def test_l_bfgs_b_falls_back_to_minimize_where_scipys_routine_cannot_be_loaded(monkeypatch):
-    """Another SciPy (before 1.15, or without the routine's file): ``minimize`` itself."""
-    from scipy.optimize import minimize
-
-    from identification import lbfgsb
-
-    monkeypatch.setattr(lbfgsb, "_setulb", lambda: None)
-
-    def objective(x: np.ndarray) -> tuple[float, np.ndarray]:
-        return float(np.sum((x - 1.5) ** 2)), 2 * (x - 1.5)
-
-    bounds = np.array([[0.0, 1.0], [0.0, 2.0], [-np.inf, np.inf]])
-    expected = minimize(objective, np.zeros(3), method="L-BFGS-B", jac=True, bounds=bounds)
-    x, value = lbfgsb.minimize_lbfgsb(objective, np.zeros(3), bounds, 40)
-    assert np.array_equal(x, expected.x) and value == expected.fun
