@@ -1,8 +1,6 @@
 """A command imports only what it uses (issue 22): ``calibrate`` of a tracker file loads no
 OpenCV (cameras), matplotlib or Jinja2 (the report), nor scikit-learn: the residual GP's
-marginal likelihood is numpy and scipy (scikit-learn's arithmetic, tested to the bit), and of
-scipy only ``scipy.linalg`` and the L-BFGS-B routine (no ``scipy.optimize`` package, 0.15-0.2 s,
-nor ``scipy.spatial``).
+marginal likelihood is numpy and scipy (scikit-learn's arithmetic, tested to the bit).
 Each run is a fresh interpreter: ``sys.modules`` after ``main``."""
 
 from __future__ import annotations
@@ -15,7 +13,7 @@ from pathlib import Path
 import pytest
 
 UR5 = Path(__file__).resolve().parent.parent / "data" / "ur5_gts3800"
-HEAVY = ("cv2", "matplotlib", "jinja2", "sklearn", "scipy.optimize", "scipy.spatial")
+HEAVY = ("cv2", "matplotlib", "jinja2", "sklearn")
 
 _CHILD = """
 import json, sys
@@ -43,8 +41,7 @@ def test_a_geometric_calibration_of_a_tracker_file_imports_no_camera_report_or_g
 @pytest.mark.slow
 def test_the_default_calibration_fits_its_residual_gp_without_scikit_learn(tmp_path):
     """``auto`` cross-validates ``<chosen>+gp`` on the UR5's tracker file (and takes it):
-    the GP is fitted without importing scikit-learn (about 1 s), OpenCV, matplotlib or Jinja2,
-    nor the ``scipy.optimize`` and ``scipy.spatial`` packages."""
+    the GP is fitted without importing scikit-learn (about 1 s), OpenCV, matplotlib or Jinja2."""
     args = ["calibrate", str(UR5 / "calib.csv"), "--urdf", str(UR5 / "robot.urdf"),
             "--out", str(tmp_path / "out")]
     assert loaded_after(args) == []

@@ -180,10 +180,8 @@ def fit_residual_gp(q_rad: Array, residual_mm: Array, seed: int = 0,
     the noise instead of fitting it. The GP then conditions on at most
     :data:`GP_MAX_ROWS` rows."""
     import scipy.linalg  # noqa: F401  loaded before the BLAS limit of _fit
-
-    from ..lbfgsb import load_lbfgsb
-
-    load_lbfgsb()
+    import scipy.optimize  # noqa: F401
+    import scipy.spatial.distance  # noqa: F401
 
     return _fit(np.asarray(q_rad, float), np.asarray(residual_mm, float), seed, noise_std_mm)
 
@@ -235,12 +233,14 @@ def _maximum_likelihood(x: Array, y: Array, q: Array, r: Array,
 def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> tuple[Array, Array]:
     """K (N, N) and dK/dtheta (N, N, len(theta)) of C * Matern(nu=2.5) + White at ``x``
     (scikit-learn's ``Sum(Product(ConstantKernel, Matern), WhiteKernel)``)."""
+    from scipy.spatial.distance import pdist, squareform
+
     n, d = x.shape
     constant = np.exp(theta[0])
     length_scale = np.squeeze(np.exp(theta[1:1 + d])).astype(float)
-    dists = _distances(x / length_scale)
+    dists = pdist(x / length_scale, metric="euclidean")
     k = dists * np.sqrt(5)
-    k = (1.0 + k + k**2 / 3.0) * np.exp(-k)
+    k = squareform((1.0 + k + k**2 / 3.0) * np.exp(-k))
     np.fill_diagonal(k, 1)
     gradient = np.empty((n, n, len(theta)))
     np.multiply(constant, k, out=gradient[:, :, 0])
@@ -253,18 +253,6 @@ def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> 
     if fixed_noise is None:
         gradient[:, :, -1] = white
     return gradient[:, :, 0] + white, gradient
-
-
-def _distances(x: Array) -> Array:
-    """(N, N) the Euclidean distances between the rows of ``x``: scipy's
-    ``squareform(pdist(x))`` to the bit (its sum over the columns is in order, as here; tested),
-    without importing ``scipy.spatial`` (issue 22)."""
-    squared = np.zeros((len(x), len(x)))
-    step = np.empty_like(squared)
-    for k in range(x.shape[1]):
-        np.subtract(x[:, k, None], x[None, :, k], out=step)
-        squared += np.multiply(step, step, out=step)
-    return np.sqrt(squared, out=squared)
 
 
 def _anisotropic_gradient(x: Array, length_scale: Array, constant: float, out: Array) -> None:
@@ -295,11 +283,13 @@ def _broadcast_gradient(x: Array, length_scale: Array, dists: Array, constant: f
                         gradient: Array) -> None:
     """:func:`_anisotropic_gradient` as scikit-learn writes it, for 1 joint (its isotropic
     kernel) or 8 and more (numpy's pairwise sum over the joints)."""
+    from scipy.spatial.distance import squareform
+
     d = x.shape[1]
     if d > 1:
         dd = (x[:, np.newaxis, :] - x[np.newaxis, :, :]) ** 2 / (length_scale**2)
     else:
-        dd = (dists**2)[:, :, np.newaxis]
+        dd = squareform(dists**2)[:, :, np.newaxis]
     tmp = np.sqrt(5 * dd.sum(-1))[..., np.newaxis]
     k_gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
     if d == 1:
@@ -332,6 +322,8 @@ def _negative_log_likelihood(theta: Array, x: Array, y: Array, fixed_noise: floa
 
 def _lbfgs(objective: Any, theta: Array, bounds: Array) -> tuple[Array, float]:
     """L-BFGS-B from ``theta`` within ``bounds``, at most :data:`ML_MAX_ITERATIONS` iterations."""
-    from ..lbfgsb import minimize_lbfgsb
+    from scipy.optimize import minimize
 
-    return minimize_lbfgsb(objective, theta, bounds, ML_MAX_ITERATIONS)
+    found = minimize(objective, theta, method="L-BFGS-B", jac=True, bounds=bounds,
+                     options={"maxiter": ML_MAX_ITERATIONS})
+    return found.x, float(found.fun)
