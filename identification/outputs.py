@@ -117,7 +117,10 @@ OUTPUT_KINDS: dict[str, OutputKind] = {
         patterns=(r"image_\d{4,}\.png", r"heldout_\d{4,}\.png")),
     "report": OutputKind(  # identification.report: PAGE, FIGURES, SCENE, HISTORY_FIGURE
         "report", "report.html", (),
-        frozenset({"scene.html", "errors_histogram.png", "errors_per_pose.png", "estimates.png",
+        frozenset({"scene.html", "errors_histogram.svg", "errors_per_pose.svg", "estimates.svg",
+                   "singular_values.svg", "expected_error_map.svg", "history_trend.svg",
+                   # the PNGs of reports before the SVG figures (so --force replaces those too)
+                   "errors_histogram.png", "errors_per_pose.png", "estimates.png",
                    "singular_values.png", "expected_error_map.png", "history_trend.png"}),
     ),
     "demo": OutputKind("demo", None, directories={"data": "simulate", "calibration": "calibrate"}),

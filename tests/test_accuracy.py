@@ -66,5 +66,5 @@ def test_the_report_states_the_model_error_and_the_measured_error_over_the_calib
     assert f"RMS {p.rms_mm:.4g} mm, 95th percentile" in page
     assert p.heldout_measured_rms_mm is not None
     assert f"RMS {p.heldout_measured_rms_mm:.4g} mm, 95th percentile" in page
-    assert "expected_error_map.png" in page
+    assert "expected_error_map.svg" in page
     assert page.count(">P") >= 5 and "AP before" in page

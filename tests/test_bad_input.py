@@ -551,7 +551,8 @@ def test_report_with_no_singular_values_draws_the_rest_and_says_so(tmp_path, cal
     page = (cal / "report" / "report.html").read_text(encoding="utf-8")
     assert "L = 0: no singular values" in page and "Estimates" in page
     assert all((cal / "report" / name).stat().st_size > 1000
-               for name in ("singular_values.png", "estimates.png", "errors_histogram.png"))
+               for name in ("estimates.svg", "errors_histogram.svg"))
+    assert "no singular values" in (cal / "report" / "singular_values.svg").read_text(encoding="utf-8")
 
 
 # --------------------------------------------------------------------------- odd but valid input

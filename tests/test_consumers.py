@@ -145,17 +145,12 @@ CELLS += [pytest.param(m, "point", c, id=f"{m}-point-{c}") for m in GP_MODELS fo
 
 
 @pytest.mark.parametrize(("model", "instrument", "command"), CELLS)
-def test_every_command_reads_every_calibration_or_refuses_in_one_line(root, capsys, monkeypatch, model,
-                                                                      instrument, command):
+def test_every_command_reads_every_calibration_or_refuses_in_one_line(root, capsys, model, instrument,
+                                                                      command):
     cal = _calibration(root, model, instrument)
     ex = _experiment(root, instrument)
     out = cal.parent / f"{cal.name}-{command}.out"  # an output inside the calibration is refused
     argv = _argv(command, cal, ex, out)
-    if command == "report":  # the figures are computed; rasterising them is skipped (seconds each)
-        import matplotlib.figure
-
-        monkeypatch.setattr(matplotlib.figure.Figure, "savefig",
-                            lambda self, path, **kw: Path(path).write_bytes(b""))
     before = _files(cal)
     code, stdout, stderr = _run(capsys, *argv)
     reason = REFUSED.get((instrument, command))

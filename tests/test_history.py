@@ -392,7 +392,8 @@ def test_the_report_draws_the_trend_with_the_numbers_of_history_diff(tmp_path, c
     code, out, err = _cli("report", directory, "--history", db)
     assert code == 0, err
     page = directory / "report" / "report.html"
-    assert (directory / "report" / "history_trend.png").stat().st_size > 10_000
+    figure = (directory / "report" / "history_trend.svg").read_text(encoding="utf-8")
+    assert all(f">#{i}</tspan>" in figure for i in (1, 2, 3)) and "tolerance" in figure  # the SVG text
     tables = _page_tables(page)
     entries = tables["history-entries"][1:]
     assert [row[0] for row in entries] == ["1", "2", "3"] and entries[2][-1] == "this report"
@@ -432,4 +433,4 @@ def test_a_report_without_history_has_no_history_section_and_a_missing_database_
     assert code == 0, err
     assert "history" not in _page_tables(directory / "report" / "report.html")
     assert 'id="history"' not in (directory / "report" / "report.html").read_text()
-    assert not (directory / "report" / "history_trend.png").exists()
+    assert not (directory / "report" / "history_trend.svg").exists()

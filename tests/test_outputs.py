@@ -67,7 +67,9 @@ def test_the_report_kind_lists_the_files_the_report_writes():
     from identification.report import FIGURES, HISTORY_FIGURE, PAGE, SCENE
 
     kind = OUTPUT_KINDS["report"]
-    assert {kind.marker, *kind.files} == {PAGE, SCENE, HISTORY_FIGURE, *FIGURES.values()}
+    written = {PAGE, SCENE, HISTORY_FIGURE, *FIGURES.values()}
+    earlier = {name.replace(".svg", ".png") for name in (HISTORY_FIGURE, *FIGURES.values())}  # PNG figures
+    assert {kind.marker, *kind.files} == written | earlier
 
 
 def test_one_foreign_file_makes_a_directory_unrecognised(tmp_path):

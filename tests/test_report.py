@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import html
 import json
+import re
 import shutil
 import subprocess
 import sys
 from html.parser import HTMLParser
 from pathlib import Path
+from xml.etree import ElementTree
 
 import numpy as np
 import pytest
-from PIL import Image
 
 from identification.data import MeasurementSet, write_measurements
 from identification.kinematic_errors import ErrorModel
@@ -121,22 +122,29 @@ def reports(demo_dir, ur5_dir, messy_dir):
 CASES = ["demo", "ur5", "messy"]
 
 
+SVG = "{http://www.w3.org/2000/svg}"
+
+
 @pytest.mark.parametrize("case", CASES)
-def test_the_report_is_a_page_and_valid_nontrivial_pngs_in_one_folder(reports, case):
+def test_the_report_is_a_page_and_valid_nontrivial_svgs_in_one_folder(reports, case):
+    """Each figure is an SVG file that parses, of a fair size, with many marks drawn and
+    its axes labelled with units."""
     calibration_dir, page = reports[case]
     assert page == calibration_dir / "report" / "report.html"
     assert sorted(p.name for p in page.parent.iterdir()) == sorted([*FIGURES.values(), "report.html"])
     parsed = _parse(page)
     assert sorted(parsed.sources["img"]) == sorted(FIGURES.values())
     for name in FIGURES.values():
-        with Image.open(page.parent / name) as image:
-            assert image.format == "PNG"
-            image.verify()
-        with Image.open(page.parent / name) as image:
-            width, height = image.size
-            assert width >= 600 and height >= 300
-            colours = image.convert("RGB").getcolors(maxcolors=1 << 16)
-            assert colours is None or len(colours) > 10, f"{name} is (nearly) blank"
+        root = ElementTree.parse(page.parent / name).getroot()
+        assert root.tag == f"{SVG}svg"
+        assert float(root.get("width")) >= 600 and float(root.get("height")) >= 300
+        plots = [g for g in root.iter(f"{SVG}g") if g.get("clip-path")]  # what is drawn inside the axes
+        assert plots and all(len(g) for g in plots), f"{name}: an empty axes"
+        points = sum(len(re.findall(r"-?\d+(?:\.\d+)?", " ".join((e.get("d") or e.get("points") or "x=0")
+                                                                   for e in g.iter()))) for g in plots)
+        assert points > 20, f"{name} is (nearly) blank"
+        texts = ["".join(e.itertext()) for e in root.iter(f"{SVG}text")]
+        assert any("(mm" in t or "(dimensionless)" in t for t in texts), (name, texts)
 
 
 @pytest.mark.parametrize("case", CASES)
@@ -374,8 +382,12 @@ def test_an_error_while_drawing_leaves_no_report_and_no_temporary_files(tmp_path
     assert sorted(p.name for p in calibration_dir.iterdir()) == sorted([*before, "report"])
 
 
-def test_importing_the_module_does_not_import_matplotlib():
-    code = "import sys, identification.report; print('matplotlib' in sys.modules)"
+def test_writing_a_report_imports_no_plotting_library(tmp_path, demo_dir):
+    """The figures are SVG text written from numpy: no matplotlib (0.5-1 s of import), no PIL."""
+    shutil.copytree(demo_dir, tmp_path / "cal", ignore=shutil.ignore_patterns("report"))
+    code = ("import sys; from identification.report import write_report; "
+            f"write_report({str(tmp_path / 'cal')!r}); "
+            "print('matplotlib' in sys.modules or 'PIL' in sys.modules)")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120,
                           cwd=Path(__file__).resolve().parent.parent)
     assert proc.returncode == 0, proc.stderr
@@ -450,8 +462,6 @@ def test_every_column_of_the_model_selection_table_has_a_header(reports):
 
 def test_the_iso9283_coordinates_are_millimetres_to_a_tenth(reports):
     """Not one significant digit ('centre 1e+03, 0, 0 mm')."""
-    import re
-
     _, page = reports["demo"]
     text = page.read_text(encoding="utf-8")
     centre = re.search(r"centre (\S+), (\S+), (\S+) mm \(robot base frame\), side (\S+) mm", text)
@@ -461,25 +471,33 @@ def test_the_iso9283_coordinates_are_millimetres_to_a_tenth(reports):
         assert all(re.fullmatch(r"-?\d+\.\d", v) for v in row[1:4]), row
 
 
+def _charts(monkeypatch) -> list:
+    """The charts the figures module draws from now on (as data, before their SVG)."""
+    from identification.report import figures
+
+    drawn = []
+    make = figures._figure
+    monkeypatch.setattr(figures, "_figure", lambda *size: drawn.append(make(*size)) or drawn[-1])
+    return drawn
+
+
 @pytest.mark.parametrize("plot", ["histograms", "per_pose"])
 def test_no_line_runs_through_a_legend(messy_dir, monkeypatch, tmp_path, plot):
     """The max and threshold lines are drawn inside the axes; each legend lies outside them,
     clear of the title beside it."""
     from identification.report import figures
 
-    drawn = []
-    make = figures._figure
-    monkeypatch.setattr(figures, "_figure", lambda *size: drawn.append(make(*size)) or drawn[-1])
-    figures.PLOTS[plot](read_calibration(messy_dir), tmp_path / "figure.png")
+    drawn = _charts(monkeypatch)
+    figures.PLOTS[plot](read_calibration(messy_dir), tmp_path / "figure.svg")
     (fig,) = drawn
-    renderer = fig.canvas.get_renderer()
-    legends = [(ax, ax.get_legend()) for ax in fig.axes if ax.get_legend() is not None]
+    fig.svg()  # places the legends and titles
+    legends = [ax for ax in fig.axes if ax.legend]
     assert legends
-    for ax, legend in legends:
-        box, inside = legend.get_window_extent(renderer), ax.get_window_extent(renderer)
-        assert box.y0 >= inside.y1 - 1, (plot, box, inside)  # above the axes (a pixel's rounding)
-        title = ax.title if ax.title.get_text() else ax._left_title
-        assert not box.overlaps(title.get_window_extent(renderer)), (plot, legend, title)
+    for ax in legends:
+        left, top, right, bottom = ax.legend_box
+        assert bottom <= ax.top, (plot, ax.legend_box, ax.top)  # above the axes
+        t_left, t_top, t_right, t_bottom = ax.title_box
+        assert right <= t_left or left >= t_right or bottom <= t_top or top >= t_bottom, (plot, ax.title)
 
 
 # ---- the per-row figure at every size (issue 22) ------------------------------------------------
@@ -487,20 +505,15 @@ def test_no_line_runs_through_a_legend(messy_dir, monkeypatch, tmp_path, plot):
 def _per_pose_axes(record, monkeypatch, tmp_path):
     from identification.report import figures
 
-    drawn = []
-    make = figures._figure
-    monkeypatch.setattr(figures, "_figure", lambda *size: drawn.append(make(*size)) or drawn[-1])
-    figures.plot_per_pose(record, tmp_path / "per_pose.png")
+    drawn = _charts(monkeypatch)
+    figures.plot_per_pose(record, tmp_path / "per_pose.svg")
     (fig,) = drawn
     return fig.axes
 
 
 def test_the_per_row_bars_draw_every_row_and_every_outlier_red(messy_dir, monkeypatch, tmp_path):
-    """One filled step outline for the inliers' bars (not a patch per row), the outliers'
-    bars on top: each row's bar at its distance, every outlier's red."""
-    from matplotlib.colors import to_hex
-    from matplotlib.patches import StepPatch
-
+    """One filled step outline for the inliers' bars (not a shape per row), the outliers'
+    bars on top: each row's bar at its distance, every outlier's red and marked."""
     from identification.report.figures import _OUTLIER
 
     record = read_calibration(messy_dir)
@@ -509,14 +522,16 @@ def test_the_per_row_bars_draw_every_row_and_every_outlier_red(messy_dir, monkey
     rows = np.arange(1, len(flags) + 1)
     for ax, dist in zip(_per_pose_axes(record, monkeypatch, tmp_path),
                         (record.poses.nominal_distance_mm, record.poses.calibrated_distance_mm)):
-        (steps,) = [p for p in ax.patches if isinstance(p, StepPatch)]
-        values, edges, _ = steps.get_data()
-        np.testing.assert_array_equal(values, np.where(flags, 0.0, dist))
-        np.testing.assert_array_equal(edges, np.append(rows - 0.5, rows[-1] + 0.5))
-        red = [p for p in ax.patches if not isinstance(p, StepPatch)]
-        assert [to_hex(p.get_facecolor()) for p in red] == [_OUTLIER] * int(flags.sum())
-        assert [p.get_x() + p.get_width() / 2 for p in red] == list(rows[flags])
-        assert [p.get_height() for p in red] == list(dist[flags])
+        (steps,) = [m for m in ax.marks if m.kind == "steps"]
+        np.testing.assert_array_equal(steps.y, np.where(flags, 0.0, dist))
+        np.testing.assert_array_equal(steps.extra, np.append(rows - 0.5, rows[-1] + 0.5))
+        (red,) = [m for m in ax.marks if m.kind == "bars"]
+        assert red.style["color"] == _OUTLIER
+        np.testing.assert_array_equal(red.x, rows[flags])
+        np.testing.assert_array_equal(red.y, dist[flags])
+        np.testing.assert_array_equal(red.extra, 1.0)
+        (marks,) = [m for m in ax.marks if m.style.get("marker") == "v"]
+        np.testing.assert_array_equal(marks.x, rows[flags])
 
 
 def test_past_the_bars_every_outlier_is_marked_and_every_bins_extremes_kept(messy_dir, monkeypatch,
@@ -533,9 +548,10 @@ def test_past_the_bars_every_outlier_is_marked_and_every_bins_extremes_kept(mess
     edges = np.linspace(0, len(rows), 8).round().astype(int)
     for ax, dist in zip(_per_pose_axes(record, monkeypatch, tmp_path),
                         (record.poses.nominal_distance_mm, record.poses.calibrated_distance_mm)):
-        (marks,) = [line for line in ax.get_lines() if line.get_marker() == "v"]
-        np.testing.assert_array_equal(marks.get_xdata(), rows[flags])
-        np.testing.assert_array_equal(marks.get_ydata(), dist[flags])
-        (band,) = ax.collections
-        top = band.get_paths()[0].vertices[:, 1].max()
-        assert top == max(dist[a:b].max() for a, b in zip(edges[:-1], edges[1:]))
+        (marks,) = [m for m in ax.marks if m.style.get("marker") == "v"]
+        np.testing.assert_array_equal(marks.x, rows[flags])
+        np.testing.assert_array_equal(marks.y, dist[flags])
+        (band,) = [m for m in ax.marks if m.kind == "band"]
+        np.testing.assert_array_equal(band.extra, [dist[a:b].max() for a, b in zip(edges[:-1], edges[1:])])
+        np.testing.assert_array_equal(band.y, [dist[a:b].min() for a, b in zip(edges[:-1], edges[1:])])
+        assert not [m for m in ax.marks if m.kind in ("steps", "bars")]  # no bar per row

@@ -48,7 +48,7 @@ def write_report(
     scene: str | Path | None = None,
     history: HistoryTrend | None = None,
 ) -> Path:
-    """Write the report of ``calibration`` (report.html and its PNGs); return the page's path.
+    """Write the report of ``calibration`` (report.html and its SVG figures); return the page's path.
 
     ``calibration`` is a calibration directory (written by ``calibrate``: the report goes
     to ``DIR/report`` and embeds ``DIR/scene.html`` if there is one) or a calibration in
