@@ -13,8 +13,8 @@ Method (:func:`compensate`):
 1. Starts: a table of the nominal arm's tool positions at a dense quasi-random (R_n)
    sample of the joint space inside the limits (:func:`joint_space_starts`, 4096
    configurations, every inverse-kinematics branch among them), computed once per call;
-   for each target, the ``tries`` table entries whose tool is nearest the target (a
-   KD-tree), nearest first.
+   for each target, the ``tries`` table entries whose tool is nearest the target (every
+   distance computed), nearest first.
 2. Nominal inverse kinematics: damped Newton steps (Levenberg-Marquardt, minimum-norm
    for a redundant arm) clipped to the joint limits, on the registered nominal arm, from
    the nearest starts until one reaches the target; when none does, scipy's bounded
@@ -196,23 +196,22 @@ def joint_space_starts(lower_rad: Array, upper_rad: Array, count: int = STARTS) 
 
 
 class StartTable:
-    """Starts and the tool positions of ``predictor`` there, with a KD-tree on the positions:
-    :meth:`nearest` gives the starts whose tool is nearest a target."""
+    """Starts and the tool positions of ``predictor`` there: :meth:`nearest` gives the starts
+    whose tool is nearest a target (every distance computed: 4,096 starts take 0.05 ms a
+    target, and no KD-tree means no scipy.spatial to import, 0.1-0.2 s)."""
 
     def __init__(self, predictor: Predictor, starts: Array):
-        from scipy.spatial import cKDTree
-
         self.starts = np.asarray(starts, float)
         batch = getattr(predictor, "positions_mm", None)
-        positions = (batch(self.starts) if batch is not None
-                     else np.array([predictor(q)[0] for q in self.starts]))
-        self._tree = cKDTree(positions)
+        self._positions = np.asarray(batch(self.starts) if batch is not None
+                                     else np.array([predictor(q)[0] for q in self.starts]), float)
 
     def nearest(self, target_mm: Array, count: int) -> Array:
         """The ``count`` starts (count, n) whose tool is nearest ``target_mm``, nearest first."""
         k = min(count, len(self.starts))
-        _, index = self._tree.query(target_mm, k=k)
-        return self.starts[np.atleast_1d(index)]
+        squared = np.sum((self._positions - np.asarray(target_mm, float)) ** 2, axis=1)
+        index = np.argpartition(squared, k - 1)[:k] if k < len(squared) else np.arange(len(squared))
+        return self.starts[index[np.argsort(squared[index], kind="stable")]]
 
 
 @dataclass(frozen=True)
@@ -369,7 +368,7 @@ for bit the same commands), so two spawned workers took 4.9 s to solve 128 targe
 calling process solves in 0.26 s and two forked ones in 0.35 s (benchmarks/bench_compensation.py
 --start-methods). The hazard of a fork, a lock copied while another thread held it (detect's
 forked workers deadlocked in OpenCV, which is why they are spawned), does not reach these
-workers: they call numpy, scipy's KD-tree and Pinocchio, never OpenCV, and the library runs
+workers: they call numpy, scipy and Pinocchio, never OpenCV, and the library runs
 BLAS on one thread (tests/test_compensation.py forks them after OpenCV started its threads)."""
 
 _JOB: _Job | None = None
