@@ -23,6 +23,7 @@ angular rows of a full-pose Jacobian in rad/mm and rad/rad).
 
 from __future__ import annotations
 
+import threading
 import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -54,6 +55,8 @@ _REACH_MM: weakref.WeakKeyDictionary[Robot, float] = weakref.WeakKeyDictionary()
 has the same reach): each calibration builds its error models anew, a rehearsal 100 times."""
 _Remembered = tuple[tuple[bytes, tuple[int, ...], bytes], NDArray[np.float64]]
 _LAST_PLACEMENTS: weakref.WeakKeyDictionary[Robot, _Remembered] = weakref.WeakKeyDictionary()
+_SCRATCH = threading.local()
+"""Per thread: each error model's Pinocchio data (:meth:`ErrorModel._scratch_data`)."""
 """((x, q) as bytes, placements) of the last :meth:`ErrorModel.placements` of each robot:
 a calibration asks for the nominal tool points of the same rows three times (the data checks, the
 registration, the record's nominal column); a copy of the same numbers is returned."""
@@ -260,6 +263,19 @@ class ErrorModel:
         return blocks
 
     # ---- predictions and Jacobians ----------------------------------------------
+    def _scratch_data(self) -> pin.Data:
+        """This thread's Pinocchio data of the augmented model, made once per model and
+        thread: ``createData`` costs 1-9 ms, most of a one-pose :meth:`placements` (the
+        inverse kinematics of compensate and ISO 9283 make hundreds). Every use runs the
+        forward pass of a pose and reads its result at once, as the poses of one call did."""
+        made = getattr(_SCRATCH, "data", None)
+        if made is None:
+            made = _SCRATCH.data = weakref.WeakKeyDictionary()
+        data = made.get(self)
+        if data is None:
+            data = made[self] = self._augmented[0].createData()
+        return data
+
     def _augmented_configurations(
         self, x: NDArray[np.float64], q: NDArray[np.float64]
     ) -> Iterator[tuple[slice, NDArray[np.float64]]]:
@@ -306,7 +322,7 @@ class ErrorModel:
         sum_i w_i x c_i = -2 (p - o).
         """
         aug, fid, _, _, err_v = self._augmented
-        data = aug.createData()
+        data = self._scratch_data()
         frame0 = error_transform(x[:6])
         o0 = (self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0] * frame0).translation
         v0 = err_v[0]
@@ -341,7 +357,7 @@ class ErrorModel:
         :mod:`identification.terms.generalized`). Exact, one Pinocchio call per pose as
         there, but the error transforms and their derivatives are made pose by pose."""
         aug, fid, joint_q, _, err_v = self._augmented
-        data = aug.createData()
+        data = self._scratch_data()
         n_geometric = 6 * self.n_frames
         n_columns = n_geometric + (self.n_joints if with_joints else 0)
         to_parameters = np.zeros((aug.nv, n_columns))
@@ -375,7 +391,7 @@ class ErrorModel:
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
         aug = self._augmented[0]
-        data = aug.createData()
+        data = self._scratch_data()
         joints = [aug.getJointId(f"error_frame{k}") for k in range(self.n_frames)]
         out = np.empty((len(q), self.n_frames, 4, 4))
         for block, configurations in self._augmented_configurations(x, q):
@@ -405,7 +421,7 @@ class ErrorModel:
 
     def _placements(self, x: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
         aug, fid, _, _, _ = self._augmented
-        data = aug.createData()
+        data = self._scratch_data()
         out = np.empty((len(q), 4, 4))
         for block, configurations in self._augmented_configurations(x, q):
             for i, qa in enumerate(configurations, start=block.start):
@@ -419,7 +435,7 @@ class ErrorModel:
         """:meth:`placements` with errors of their own at every pose, ``x_poses`` (N, 6(n+1))
         (a generalized compliance), on one Pinocchio data: (N, 4, 4), translations in mm."""
         aug, fid, joint_q, _, _ = self._augmented
-        data = aug.createData()
+        data = self._scratch_data()
         out = np.empty((len(q), 4, 4))
         for i, (xi, qi) in enumerate(zip(x_poses, q)):
             qa = self._augmented_q(xi)

@@ -196,3 +196,23 @@ def test_remembered_placements_are_the_computed_ones(ta40):
     assert not np.array_equal(ErrorModel(ta40).placements(x, moved)[0], first[0])
     nominal = np.zeros_like(x)
     assert np.array_equal(ErrorModel(ta40).placements(nominal, q), ErrorModel(ta40)._placements(nominal, q))
+
+
+def test_one_pose_calls_from_many_threads_give_the_numbers_of_one_call_over_all_poses(em):
+    """Each thread keeps its own Pinocchio data per model (made once, not per call): poses
+    evaluated one by one in four threads at once equal, to the bit, all poses in one call."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    x = _errors(em, seed=5)
+    q = np.random.default_rng(5).uniform(em.lower_rad, em.upper_rad, (64, em.n_joints))
+    placements = ErrorModel(em.robot)._placements(x, q)  # a model of its own: data made for this call
+    positions, jac = em.evaluate(x, q)
+
+    def one(i: int) -> tuple:
+        return em._placements(x, q[i:i + 1])[0], *(a[0] for a in em.evaluate(x, q[i:i + 1]))
+
+    with ThreadPoolExecutor(4) as pool:
+        results = list(pool.map(one, range(len(q))))
+    np.testing.assert_array_equal(np.array([r[0] for r in results]), placements)
+    np.testing.assert_array_equal(np.array([r[1] for r in results]), positions)
+    np.testing.assert_array_equal(np.array([r[2] for r in results]), jac)
