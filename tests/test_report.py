@@ -583,3 +583,26 @@ def test_past_the_bars_every_outlier_is_marked_and_every_bins_extremes_kept(mess
         np.testing.assert_array_equal(band.extra, [dist[a:b].max() for a, b in zip(edges[:-1], edges[1:])])
         np.testing.assert_array_equal(band.y, [dist[a:b].min() for a, b in zip(edges[:-1], edges[1:])])
         assert not [m for m in ax.marks if m.kind in ("steps", "bars")]  # no bar per row
+
+
+def test_a_browser_draws_each_outlier_red_and_the_other_rows_blue(reports, tmp_path):
+    """Headless Chromium's picture of the messy calibration's per-row figure (an SVG the page
+    shows as an image): red outlier bars and blue bars of the fit's rows, on white."""
+    from PIL import Image
+
+    from identification.report.figures import _AFTER, _OUTLIER
+    from ta40_pin.viewer import chromium, snapshot_png
+
+    if chromium() is None:
+        pytest.skip("chromium is not installed")
+    _, page = reports["messy"]
+    png = snapshot_png(page.parent / FIGURES["per_pose"], tmp_path / "per_pose.png", (1100, 572),
+                       tmp_path / "profile")
+    image = np.asarray(Image.open(png).convert("RGB")).astype(int)
+
+    def share(colour: str) -> float:
+        rgb = np.array([int(colour[i:i + 2], 16) for i in (1, 3, 5)])
+        return float((np.abs(image - rgb).max(axis=2) < 40).mean())
+
+    assert share("#ffffff") > 0.3
+    assert share(_AFTER) > 0.03 and share(_OUTLIER) > 0.005, (share(_AFTER), share(_OUTLIER))
