@@ -476,7 +476,7 @@ def bench_report_view(python: str, tmp: Path, repeats: int, large_poses: int = 0
     out = tmp / "ur5_report"
     run_process([python, "-m", "identification.cli", "calibrate", str(UR5 / "calib.csv"), "--urdf",
                  str(UR5 / "robot.urdf"), "--out", str(out), "--force"], tmp)
-    result: dict = {"n_poses": 500, "repeats": repeats}
+    result: dict = {"n_poses": 500, "repeats": repeats, "load_1min_at_start": os.getloadavg()[0]}
     for command in ("report", "view"):
         cmd = [python, "-m", "identification.cli", command, str(out), "--force"]
         cmd += ["--no-serve"] if command == "view" else []
@@ -487,6 +487,7 @@ def bench_report_view(python: str, tmp: Path, repeats: int, large_poses: int = 0
         cmd = [python, "-m", "identification.cli", "report", str(large), "--force"]
         result["report_large"] = {"n_poses": large_poses,
                                   **_median_runs(cmd, tmp, repeats, TARGET_REPORT_LARGE_S)}
+    result["load_1min_at_end"] = os.getloadavg()[0]  # wall times grow with it: 2 cores shared
     return result
 
 
@@ -526,8 +527,10 @@ def format_issue22(report: dict) -> list[str]:
     lines = []
     if "report_view" in report:
         g = report["report_view"]
+        start, end = (g.get(f"load_1min_at_{at}", float("nan")) for at in ("start", "end"))
+        load = f"load {start:.1f}-{end:.1f}"
         lines += ["", f"(g) the shared UR5 ({g['n_poses']} poses), median of {g['repeats']}: "
-                      "wall s, CPU s, peak RSS MB"]
+                      f"wall s, CPU s (children included), peak RSS MB; {load}"]
         for command in ("report", "view", "report_large"):
             if command not in g:
                 continue
