@@ -61,13 +61,17 @@ def linear_ticks(low: float, high: float, most: int = 8) -> Array:
 def log_ticks(low: float, high: float) -> tuple[Array, Array]:
     """(major, minor) ticks of a log axis: the powers of ten, and 2..9 times each."""
     lo, hi = math.floor(math.log10(low)), math.ceil(math.log10(high))
-    decades = 10.0 ** np.arange(lo, hi + 1)
-    minor = (decades[:, None] * np.arange(2, 10)).ravel()
-    inside = lambda v: v[(v >= low * (1 - 1e-9)) & (v <= high * (1 + 1e-9))]  # noqa: E731
-    return inside(decades), inside(minor)
+    decades = np.power(10.0, np.arange(lo, hi + 1, dtype=float))
+    minor = np.asarray((decades[:, None] * np.arange(2, 10)).ravel(), float)
+    return decades[_within(decades, low, high)], minor[_within(minor, low, high)]
 
 
-def tick_text(value: float) -> str:
+def _within(values: Array, low: float, high: float) -> NDArray[np.bool_]:
+    """``low`` <= values <= ``high``, but for a billionth (a limit that is a tick keeps it)."""
+    return (values >= low * (1 - 1e-9)) & (values <= high * (1 + 1e-9))
+
+
+def _tick_text(value: float) -> str:
     return f"{value:g}".replace("-", "−")
 
 
@@ -201,18 +205,17 @@ def _points(x: Array, y: Array) -> str:
 
 
 def _text(x: float, y: float, text: str, size: float = FONT_PX, anchor: str = "middle",
-          rotate: float = 0.0, baseline: str = "auto", weight: str = "") -> str:
+          rotate: float = 0.0, baseline: str = "auto") -> str:
     """A text element; lines of ``text`` stacked below ``y``."""
     turn = f' transform="rotate({_f(rotate)} {_f(x)} {_f(y)})"' if rotate else ""
-    bold = f' font-weight="{weight}"' if weight else ""
     shift = "" if baseline == "auto" else f' dominant-baseline="{baseline}"'
     lines = text.split("\n")
     if len(lines) == 1:
-        return (f'<text x="{_f(x)}" y="{_f(y)}" font-size="{_f(size)}" text-anchor="{anchor}"{shift}{bold}'
+        return (f'<text x="{_f(x)}" y="{_f(y)}" font-size="{_f(size)}" text-anchor="{anchor}"{shift}'
                 f'{turn}>{html.escape(text)}</text>')
     spans = "".join(f'<tspan x="{_f(x)}" dy="{0 if i == 0 else _f(1.2 * size)}">{html.escape(line)}</tspan>'
                     for i, line in enumerate(lines))
-    return (f'<text y="{_f(y)}" font-size="{_f(size)}" text-anchor="{anchor}"{shift}{bold}{turn}>'
+    return (f'<text y="{_f(y)}" font-size="{_f(size)}" text-anchor="{anchor}"{shift}{turn}>'
             f'{spans}</text>')
 
 
@@ -279,7 +282,7 @@ def _draw_axes(ax: Axes, clip: str) -> str:
     return "\n".join(out)
 
 
-def _ticks(scale: _Scale, given: tuple[Array, list[str]] | None, low: float, high: float,
+def _ticks(given: tuple[Array, list[str]] | None, low: float, high: float,
            log: bool) -> tuple[Array, list[str], Array, list[str]]:
     """(major values, their labels, minor values, their labels) inside ``low``..``high``."""
     if given is not None:
@@ -287,10 +290,10 @@ def _ticks(scale: _Scale, given: tuple[Array, list[str]] | None, low: float, hig
     lo, hi = min(low, high), max(low, high)
     if not log:
         major = linear_ticks(lo, hi)
-        return major, [tick_text(v) for v in major], np.array([]), []
+        return major, [_tick_text(v) for v in major], np.array([]), []
     major, minor = log_ticks(lo, hi)
-    minor_labels = [tick_text(float(f"{v:.3g}")) for v in minor] if hi < 30 * lo else [""] * len(minor)
-    return major, [tick_text(v) for v in major], minor, minor_labels
+    minor_labels = [_tick_text(float(f"{v:.3g}")) for v in minor] if hi < 30 * lo else [""] * len(minor)
+    return major, [_tick_text(v) for v in major], minor, minor_labels
 
 
 def _draw_ticks(ax: Axes, sx: _Scale, sy: _Scale) -> list[str]:
@@ -299,7 +302,7 @@ def _draw_ticks(ax: Axes, sx: _Scale, sy: _Scale) -> list[str]:
     out = []
     for axis, scale, lim, log, given in (("x", sx, (x0, x1), ax.xlog, ax.xticks),
                                          ("y", sy, (y0, y1), ax.ylog, ax.yticks)):
-        major, labels, minor, minor_labels = _ticks(scale, given, *lim, log)
+        major, labels, minor, minor_labels = _ticks(given, *lim, log)
         for values, texts, length in ((major, labels, 4.0), (minor, minor_labels, 2.0)):
             grid = ax.grid in (axis, "both") and (length > 3 or ax.grid == "both")
             for v, label in zip(values, texts):
@@ -328,7 +331,7 @@ def _tick(ax: Axes, axis: str, p: float, label: str, length: float, grid: bool) 
 def _y_label_room(ax: Axes) -> float:
     """How far left of the axes the y tick labels reach (px), so the y label sits beyond them."""
     (_, _), (y0, y1) = ax.limits()
-    labels = _ticks(_Scale(0, 1, 0, 1, False), ax.yticks, y0, y1, ax.ylog)
+    labels = _ticks(ax.yticks, y0, y1, ax.ylog)
     texts = [t for t in labels[1] + labels[3] if t]
     return 7 + max((text_width(t, SMALL_PX) for t in texts), default=0.0)
 
@@ -484,8 +487,8 @@ def _draw_colorbar(box: tuple[float, float, float, float], low: float, high: flo
         p = float(scale(v))
         out.append(f'<line x1="{_f(left + width)}" y1="{_f(p)}" x2="{_f(left + width + 4)}" y2="{_f(p)}" '
                    'stroke="black" stroke-width="0.8"/>')
-        out.append(_text(left + width + 7, p, tick_text(v), SMALL_PX, "start", baseline="central"))
-    room = max((text_width(tick_text(v), SMALL_PX) for v in ticks), default=0.0)
+        out.append(_text(left + width + 7, p, _tick_text(v), SMALL_PX, "start", baseline="central"))
+    room = max((text_width(_tick_text(v), SMALL_PX) for v in ticks), default=0.0)
     out.append(_text(left + width + 12 + room + FONT_PX / 2, top + height / 2, label, rotate=-90.0,
                      baseline="central"))
     return "\n".join(out)
