@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import gc
 import os
 import signal
 import sys
@@ -87,6 +88,7 @@ def _forked(work: Callable[[], object]) -> int | None:
         return None
     sys.stdout.flush()
     sys.stderr.flush()
+    gc.freeze()  # the objects made so far: no collection in either process copies their pages
     child = os.fork()
     if child:
         return child
