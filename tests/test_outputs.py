@@ -202,3 +202,14 @@ def test_the_temporary_directory_is_named_after_its_process(tmp_path):
     with atomic_output_dir(tmp_path / "out") as tmp:
         assert tmp.name.startswith(f".out.tmp-{os.getpid()}-")
     assert not tmp.exists()
+
+
+def test_a_report_with_the_png_figures_of_before_is_still_a_report(tmp_path):
+    """Reports were PNG figures before they were SVG: `report DIR --force` replaces one."""
+    from identification.report import FIGURES, HISTORY_FIGURE, PAGE
+
+    old = tmp_path / "report"
+    old.mkdir()
+    for name in (PAGE, *(n.replace(".svg", ".png") for n in (HISTORY_FIGURE, *FIGURES.values()))):
+        (old / name).write_text("")
+    assert recognise_output(old) is OUTPUT_KINDS["report"]
