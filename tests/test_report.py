@@ -408,21 +408,15 @@ def test_report_command_writes_the_page(tmp_path):
 
 def test_a_scene_that_fails_is_one_line_of_error_and_nothing_is_written(tmp_path, demo_dir, monkeypatch,
                                                                         capsys):
-    """``report`` writes the scene in a forked process while it computes the page: a scene
-    that fails there is written again in the command's own process, whose error is the
-    usual one line (exit 2); neither the scene nor the report is left behind."""
-    import os
-
+    """A scene that cannot be written is the usual one line of error (exit 2), and neither the
+    scene nor the report is left behind."""
     import identification.scene
     from identification.cli import main
 
     calibration_dir = tmp_path / "cal"
     shutil.copytree(demo_dir, calibration_dir, ignore=shutil.ignore_patterns("report", "scene.html"))
-    tried = tmp_path / "tried"
 
     def broken(record, path, **options):
-        with tried.open("a") as f:
-            f.write(f"{os.getpid()}\n")
         raise CalibrationError("no room for the scene")
 
     monkeypatch.setattr(identification.scene, "write_scene_html", broken)
@@ -430,8 +424,6 @@ def test_a_scene_that_fails_is_one_line_of_error_and_nothing_is_written(tmp_path
     assert capsys.readouterr().err.splitlines() == ["ta40-calib report: error: no room for the scene"]
     before = sorted(p.name for p in demo_dir.iterdir() if p.name not in ("report", "scene.html"))
     assert sorted(p.name for p in calibration_dir.iterdir()) == before
-    pids = tried.read_text().split()
-    assert pids[-1] == str(os.getpid()) and len(pids) == (2 if sys.platform == "linux" else 1)
 
 
 def test_the_page_template_is_package_data_so_that_every_install_has_it():

@@ -4,11 +4,6 @@
 from __future__ import annotations
 
 import argparse
-import gc
-import os
-import signal
-import sys
-from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -16,7 +11,6 @@ from .args import MAX_TOLERANCE_MM, force_arg, tolerance_mm
 from .history import DEFAULT_TOLERANCE_MM
 
 if TYPE_CHECKING:
-    from ..record import CalibrationRecord
     from ..report import HistoryTrend
 
 __all__ = ["register", "run"]
@@ -50,54 +44,13 @@ def run(args: argparse.Namespace) -> int:
     record = CalibrationRecord.read(args.dir, args.accept_modified)  # a bad directory fails before any write
     trend = _trend(args)
     if args.force or not scene.exists():  # the report embeds the 3D scene: export it first
-        _write_scene(record, scene)
+        from ..scene import write_scene_html
+
+        write_scene_html(record, scene)
         print(f"wrote {scene} (the 3D scene)")
     page = write_report(record, out, force=args.force, scene=scene, history=trend)
     print(f"wrote {page} (open it in a browser)")
     return 0
-
-
-def _write_scene(record: CalibrationRecord, scene: Path) -> None:
-    """Write the scene; where the system forks, in a child process while this one computes
-    the page's accuracy prediction and ISO 9283 poses (the scene and its meshcat import are
-    a third to a half of a report). A child that fails is followed by the scene written
-    here, which raises the error itself; one still running when this process is
-    interrupted is ended first (SIGTERM: it removes its temporary file)."""
-    from ..report import prepare
-    from ..scene import write_scene_html
-
-    child = _forked(lambda: write_scene_html(record, scene))
-    try:
-        if child is not None:
-            prepare(record)
-            _, status = os.waitpid(child, 0)
-            child = None
-            if os.waitstatus_to_exitcode(status) == 0:
-                return
-        write_scene_html(record, scene)
-    finally:
-        if child is not None:
-            os.kill(child, signal.SIGTERM)
-            os.waitpid(child, 0)
-
-
-def _forked(work: Callable[[], object]) -> int | None:
-    """The process id of a forked child that runs ``work`` and exits (status 0 if it
-    returned, 1 if it raised); None where os.fork is missing or unsafe (macOS, Windows)."""
-    if sys.platform != "linux":
-        return None
-    sys.stdout.flush()
-    sys.stderr.flush()
-    gc.freeze()  # the objects made so far: no collection in either process copies their pages
-    child = os.fork()
-    if child:
-        return child
-    status = 1
-    try:
-        work()
-        status = 0
-    finally:
-        os._exit(status)  # no cleanup of the parent's: its handlers and files are its own
 
 
 def _trend(args: argparse.Namespace) -> HistoryTrend | None:

@@ -24,9 +24,9 @@ the page adds the robot's calibrations over time and the drift between consecuti
 from __future__ import annotations
 
 from .figures import FIGURES, HISTORY_FIGURE
-from .page import SCENE, prepare
+from .page import SCENE
 from .trend import HistoryTrend, history_trend
 from .writer import PAGE, REPORT_DIR, ReportExistsError, write_report
 
 __all__ = ["FIGURES", "HISTORY_FIGURE", "PAGE", "REPORT_DIR", "SCENE", "HistoryTrend", "ReportExistsError",
-           "history_trend", "prepare", "write_report"]
+           "history_trend", "write_report"]

@@ -31,7 +31,7 @@ from ..record import CalibrationRecord
 from .figures import FIGURES, HISTORY_FIGURE, NO_SINGULAR_VALUES, estimate_groups
 from .trend import HistoryTrend
 
-__all__ = ["HISTORY_SECTION", "SCENE", "SECTIONS", "Cell", "Table", "prepare", "render_page"]
+__all__ = ["HISTORY_SECTION", "SCENE", "SECTIONS", "Cell", "Table", "render_page"]
 
 SCENE = "scene.html"
 SECTIONS = (
@@ -353,14 +353,6 @@ def _history(trend: HistoryTrend | None) -> dict | None:
                                "p-value (dimensionless)", f"verdict (tolerance {trend.tolerance_mm:g} mm)"],
             drifts, {1, 2, 3, 5}),
     }
-
-
-def prepare(record: CalibrationRecord) -> None:
-    """Compute now what the page and its figures take longest over, the accuracy prediction
-    and the ISO 9283 poses, kept for ``record`` (:mod:`identification.memo`): ``report``
-    does it while another process writes the scene."""
-    _accuracy(record)
-    _iso9283(record)
 
 
 def render_page(record: CalibrationRecord, scene: Path | None = None,
