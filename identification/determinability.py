@@ -32,11 +32,13 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
+from .estimation import NominalLinearization
 from .instruments import MeasurementModel, PointMeasurement, measurement_model
 from .kinematic_errors import ErrorModel
 from .linalg import lstsq_from_factor, pose_blocks, r_factor
@@ -47,6 +49,8 @@ from .threads import single_blas_thread
 
 __all__ = [
     "Undetermined",
+    "Determinability",
+    "determinability",
     "undetermined_parameters",
     "plausible_error_bounds",
     "PLAUSIBLE_TRANSLATION_FRACTION",
@@ -112,13 +116,22 @@ def _row_weights(model: MeasurementModel, data: MeasurementSet) -> NDArray[np.fl
     return np.mean(np.diagonal(whitening, axis1=1, axis2=2), axis=0)
 
 
+class _NoiseLevel(NamedTuple):
+    sigma: float
+    """The robust noise level, in the measurement's whitened units (mm for a point)."""
+    factor: NDArray[np.float64]
+    """The triangular factor R of the whitened Jacobian at the registered nominal model."""
+    nominal: NominalLinearization
+    """That linearisation, for a fit from the nominal arm to start from."""
+
+
 def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
-                 identifiable: IdentifiableSet) -> tuple[float, NDArray[np.float64]]:
+                 identifiable: IdentifiableSet) -> _NoiseLevel:
     """Robust noise level of the linear fit at the registered nominal model, in the
     measurement's whitened units (mm for a point): the median standardised distance over
-    the median of chi with ``rows`` degrees of freedom; and the triangular factor R of
+    the median of chi with ``rows`` degrees of freedom; the triangular factor R of
     the whitened Jacobian of that fit (:func:`r_factor`; the arm's identifiable columns,
-    then the instrument's)."""
+    then the instrument's), and the linearisation itself."""
     registration = model.register(em, data)
     instrument = model.initial_instrument(em, data, registration)
     whitening = model.whitening(data)
@@ -138,7 +151,8 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
     delta = lstsq_from_factor(augmented, len(flat))
     linear = residual - (flat @ delta).reshape(n, m)
     u, _ = standardized_distances(flat, linear, factor=augmented[:p, :p])
-    return float(np.median(u) / chi_median(m)), augmented[:p, :p]
+    nominal = NominalLinearization(registration, instrument, tuple(identifiable.indices), residual, jac)
+    return _NoiseLevel(float(np.median(u) / chi_median(m)), augmented[:p, :p], nominal)
 
 
 def _design_factor(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.float64],
@@ -185,7 +199,6 @@ def _undetermined(jac_factor: NDArray[np.float64], layout: ParameterLayout, sigm
     return out
 
 
-@single_blas_thread
 def undetermined_parameters(
     em: ErrorModel, identifiable: IdentifiableSet, q_rad: ArrayLike,
     measured: MeasurementSet | ArrayLike | None = None,
@@ -199,22 +212,50 @@ def undetermined_parameters(
     noise-free test runs. ``measurement`` is the model (default: the set's kind, with its
     default settings).
     """
+    return determinability(em, identifiable, q_rad, measured, measurement).undetermined
+
+
+class Determinability(NamedTuple):
+    """What :func:`determinability` found."""
+
+    undetermined: tuple[Undetermined, ...]
+    """The parameters the data cannot determine (:func:`undetermined_parameters`)."""
+    nominal: NominalLinearization | None
+    """The data's linearisation at the registered nominal arm that the noise-level test
+    computed (None without measurements): a fit of every row from nominal starts from it."""
+
+
+@single_blas_thread
+def determinability(
+    em: ErrorModel, identifiable: IdentifiableSet, q_rad: ArrayLike,
+    measured: MeasurementSet | ArrayLike | None = None,
+    measurement: MeasurementModel | None = None,
+) -> Determinability:
+    """:func:`undetermined_parameters`, and the linearisation its noise-level test made."""
     q = np.asarray(q_rad, float)
     names = list(identifiable.names)
     model = measurement or measurement_model(identifiable.measurement)
     log.info("determinability: %d parameters, %d poses", len(names), len(q))
-    sigma, weights, linearized = None, None, None
+    sigma, weights, linearized, nominal = None, None, None, None
     if measured is not None and model.rows * len(q) > len(names):
         data = (measured if isinstance(measured, MeasurementSet)
                 else MeasurementSet(q, np.asarray(measured, float)))
-        sigma, linearized = _noise_level(em, model, data, identifiable)
+        sigma, linearized, nominal = _noise_level(em, model, data, identifiable)
         weights = _row_weights(model, data)
     bounds = plausible_error_bounds(em)
     layout = em.layout.subset(identifiable.indices)
     factor = _design_factor(em, identifiable, q, weights, model, linearized)
     flagged = _undetermined(factor, layout, sigma, bounds)
     if not flagged:
-        return ()
+        return Determinability((), nominal)
+    return Determinability(_causes(em, identifiable, q, flagged, sigma, bounds, weights, model), nominal)
+
+
+def _causes(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.float64], flagged: list[str],
+            sigma: float | None, bounds: tuple[float, float], weights: NDArray[np.float64] | None,
+            model: MeasurementModel) -> tuple[Undetermined, ...]:
+    """Each ``flagged`` parameter with its cause: structural, a joint to blame, or the poses."""
+    layout = em.layout.subset(identifiable.indices)
     random_poses = em.random_configurations(200, seed=0)
     structural = set(_undetermined(r_factor(_jacobian(em, identifiable, random_poses, model=model)), layout,
                                    None, bounds))

@@ -46,6 +46,7 @@ __all__ = [
     "Registration",
     "RegistrationError",
     "Start",
+    "NominalLinearization",
     "CalibrationResult",
     "register_points",
     "register_similarity",
@@ -69,6 +70,24 @@ class Start:
     """All 6(n+1) errors; only the identifiable ones are read."""
     instrument: NDArray[np.float64] = field(default_factory=lambda: np.zeros(0))
     """The instrument's own parameters, if it has any."""
+
+
+@dataclass(frozen=True, eq=False)
+class NominalLinearization:
+    """Every row's whitened residual and Jacobian at the registered nominal arm (zero errors),
+    as :func:`identification.determinability.determinability` computed them: what a fit of
+    the same rows from the nominal arm evaluates first (:func:`fit_data`'s ``nominal``)."""
+
+    registration: Registration
+    """The measurement's registration of the nominal arm on the data."""
+    instrument: NDArray[np.float64]
+    """The instrument's initial parameters on that registration."""
+    columns: tuple[int, ...]
+    """The parameter indices of the Jacobian's arm columns, in order."""
+    residual: NDArray[np.float64]
+    """(N, m), whitened."""
+    jacobian: NDArray[np.float64]
+    """(N, m, len(columns) + n_inst), whitened: the arm's ``columns``, then the instrument's."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -319,12 +338,16 @@ def fit_data(
     weights: ArrayLike | None = None,
     start: CalibrationResult | Start | None = None,
     damping: float | None = None,
+    nominal: NominalLinearization | None = None,
 ) -> tuple[CalibrationResult, NDArray[np.float64]]:
     """Fit the errors of ``em`` to ``data`` through ``measurement`` (the data's own kind
     by default); return the result and the whitened Jacobian (m N, p + n_inst) at the
     solution (the identifiable columns, then the instrument's), without the robust
     ``weights``. Arguments as in :func:`calibrate`; ``damping``, the solver's first lambda
-    (its default if None), for a start at the linearised minimum.
+    (its default if None), for a start at the linearised minimum; ``nominal``, these rows'
+    linearisation at the registered nominal arm of a geometric ``em`` with ``measurement``,
+    if the caller has it: a fit from nominal (``start`` None) takes its registration, and
+    its first evaluation when the columns are the same, instead of computing them again.
 
     The instrument's own parameters (reflector offsets, plane parameters) are estimated
     with the arm's. Entries the data did not see (NaN: a reflector hidden in a pose, a
@@ -352,7 +375,12 @@ def fit_data(
     seen = model.mask(data)
     if int(seen.sum()) <= n_unknowns:
         raise TooFewPosesError(len(data), n_unknowns, model.rows)
-    if start is None:
+    first = None
+    if start is None and nominal is not None:
+        registration, y0 = nominal.registration, np.r_[np.zeros(len(idx)), nominal.instrument]
+        if nominal.columns == kept.indices and weights is None:
+            first = (nominal.residual.reshape(-1), nominal.jacobian.reshape(-1, nominal.jacobian.shape[2]))
+    elif start is None:
         registration = model.register(em, data)
         y0 = np.r_[np.zeros(len(idx)), model.initial_instrument(em, data, registration)]
     else:
@@ -361,7 +389,7 @@ def fit_data(
     problem = _LeastSquares(em, data, model, idx, registration, model.whitening(data), row_weight)
     log.info("fitting %d parameters to %d poses", n_unknowns, len(data))
     solution = levenberg_marquardt(problem.residual_and_jacobian, y0, max_evaluations,
-                                   **({} if damping is None else {"damping": damping}))
+                                   **({} if damping is None else {"damping": damping}), first=first)
     return _fit_result(problem, kept, seen, solution)
 
 

@@ -62,7 +62,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
-from .estimation import CalibrationResult, Start, _point_set, fit_data
+from .estimation import CalibrationResult, NominalLinearization, Start, _point_set, fit_data
 from .instruments import MeasurementModel, measurement_for
 from .kinematic_errors import ErrorModel
 from .linalg import hat_blocks, lstsq_from_factor, pose_blocks, r_factor
@@ -419,17 +419,20 @@ def robust_fit(
     identifiable: IdentifiableSet | None = None,
     threshold: float = DEFAULT_THRESHOLD,
     start: CalibrationResult | Start | None = None,
+    nominal: NominalLinearization | None = None,
 ) -> RobustCalibration:
     """Calibrate ``data`` through ``measurement`` with blunders detected and excluded.
 
     Distances and thresholds are in the measurement's whitened units: mm for a point.
     ``start``: a fit of all rows with the same identifiable set to start from (the model
     selection's), so the first fit takes an iteration or two; or an estimate to start
-    from (:class:`~identification.estimation.Start`).
+    from (:class:`~identification.estimation.Start`). ``nominal``: the rows' linearisation
+    at the registered nominal arm, for the first fit from nominal (:func:`fit_data`).
     """
     model = measurement_for(em, data, measurement)
     identifiable = identifiable or analytical_elimination(em, model)
-    fit, jac = fit_data(em, data, model, identifiable, start=start, damping=first_damping(start))
+    fit, jac = fit_data(em, data, model, identifiable, start=start, damping=first_damping(start),
+                        nominal=nominal)
     residuals = whitened_residuals(fit, data)
     log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", len(data))
     robust, weights, irls_factor = _cauchy_irls_factored(jac, residuals)

@@ -79,6 +79,7 @@ def levenberg_marquardt(
     ftol: float = 1e-10,
     gtol: float = 1e-10,
     damping: float = 1e-3,
+    first: tuple[NDArray[np.float64], NDArray[np.float64]] | None = None,
 ) -> Solution:
     """Minimise ||r(x)||^2; ``fun(x)`` returns (r, J) with J = dr/dx.
 
@@ -86,11 +87,12 @@ def levenberg_marquardt(
     lambda, relative to the squared column norms: a start already at the linearised
     minimum (a warm start) takes a small one, so that ill-conditioned directions are not
     damped for the dozen iterations lambda takes to shrink (a factor of at most 3 each).
+    ``first`` is ``fun(x0)`` when the caller already has it (counted as an evaluation).
     """
     x = np.asarray(x0, float).copy()
     n = len(x)
     budget = 100 * (n + 1) if max_evaluations is None else max_evaluations
-    r, jac = fun(x)
+    r, jac = fun(x) if first is None else first
     cost = float(r @ r)
     tri, qtr = triangular_factor(jac, r)
     scale = np.linalg.norm(tri, axis=0)

@@ -32,8 +32,8 @@ from ta40_pin.urdf_gen import TA40_URDF_PATH
 
 from .checks import check_measurements, implausible_estimates
 from .data import DataFileError, MeasurementSet
-from .determinability import Undetermined, undetermined_parameters
-from .estimation import CalibrationResult, Start, check_pose_count, fit_data
+from .determinability import Undetermined, determinability
+from .estimation import CalibrationResult, NominalLinearization, Start, check_pose_count, fit_data
 from .instruments import MeasurementModel, measurement_for
 from .kinematic_errors import ErrorModel
 from .metrics import rms
@@ -300,6 +300,9 @@ class _Problem:
     """The geometric parameters the data determine."""
     undetermined: tuple[Undetermined, ...]
     """Those they do not, kept at nominal."""
+    nominal: NominalLinearization | None = None
+    """Every row's linearisation at the registered nominal arm, as the determinability test
+    made it: where a geometric fit of every row from nominal starts (:func:`_nominal_start`)."""
 
 
 def _checked_problem(em: ErrorModel, data: MeasurementSet, options: CalibrationOptions,
@@ -318,7 +321,8 @@ def _checked_problem(em: ErrorModel, data: MeasurementSet, options: CalibrationO
     log.info("checking %d rows of %s", len(data), data.source)
     warnings += check_measurements(em, data, options.strict, options.force)
     with errors_about(data.source):  # registration: points on a line, say
-        undetermined = undetermined_parameters(em, identifiable, data.q_rad, data, measurement)
+        found = determinability(em, identifiable, data.q_rad, data, measurement)
+    undetermined = found.undetermined
     if undetermined and (options.strict or not options.fix_unobservable):
         raise UnobservableError(data.source, undetermined)
     if undetermined:
@@ -330,7 +334,7 @@ def _checked_problem(em: ErrorModel, data: MeasurementSet, options: CalibrationO
         reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
         raise DataFileError(data.source, f"these data determine none of the {len(undetermined)} "
                             f"identifiable parameters ({reasons})")
-    return _Problem(measurement, identifiable, undetermined)
+    return _Problem(measurement, identifiable, undetermined, found.nominal)
 
 
 @dataclass(frozen=True)
@@ -378,12 +382,19 @@ def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem
     return _ModelChoice(model, em, identifiable, geometric_set, start, selection)
 
 
+def _nominal_start(problem: _Problem, choice: _ModelChoice) -> NominalLinearization | None:
+    """``problem.nominal`` for a fit of ``choice`` that starts from the nominal arm of a
+    geometric model (the one the determinability test linearised), else None."""
+    return problem.nominal if choice.start is None and type(choice.error_model) is ErrorModel else None
+
+
 def _final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, choice: _ModelChoice,
                options: CalibrationOptions, warnings: list[str], initial: AxesEstimate | None) -> Calibration:
     """The calibration from a fit of every row (outlier rejection off)."""
     with errors_about(data.source):
         result, _ = fit_data(choice.error_model, data, problem.measurement, choice.identifiable,
-                             start=choice.start, damping=first_damping(choice.start))
+                             start=choice.start, damping=first_damping(choice.start),
+                             nominal=_nominal_start(problem, choice))
     result, held = _plausibility(data.source, result, data, options.force, warnings)
     warnings += _conditioning_warnings(data.source, result)
     geometric = _geometric_approximation(robot, data, problem.measurement, _without(choice.geometric, held),
@@ -399,7 +410,8 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
     """The calibration from a robust fit: blunders left out when cross-validation agrees."""
     with errors_about(data.source):
         robust = robust_fit(choice.error_model, data, problem.measurement, choice.identifiable,
-                            options.outlier_threshold, start=choice.start)
+                            options.outlier_threshold, start=choice.start,
+                            nominal=_nominal_start(problem, choice))
     fitted = np.setdiff1d(np.arange(len(data)), robust.outliers)  # the final fit's rows, in order
     kept_rows = data.subset(fitted)
     result, held = _plausibility(data.source, robust.result, kept_rows, options.force, warnings)

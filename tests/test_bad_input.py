@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from identification.data import MeasurementSet, format_measurements, write_measurements
+from identification.determinability import Determinability
 from identification.kinematic_errors import ErrorModel
 from identification.simulation import simulate
 from ta40_pin import load_ta40
@@ -696,7 +697,7 @@ def test_data_that_determine_no_parameter_are_refused_instead_of_crashing_the_so
     experiment = simulate(em, n_poses=40, n_heldout=1, noise_mm=0.05, seed=3)
     everything = [workflow.Undetermined(name, "poses", "too few poses, say") for name in
                   workflow.analytical_elimination(em, "position").names]
-    monkeypatch.setattr(workflow, "undetermined_parameters", lambda *args: tuple(everything))
+    monkeypatch.setattr(workflow, "determinability", lambda *args: Determinability(tuple(everything), None))
     with pytest.raises(CalibrationError, match=r"^<simulated calibration>: these data determine none of "
                                                r"the 25 identifiable parameters \(too few poses, say\)$"):
         workflow.calibrate_measurements(em.robot, experiment.calibration, model="geometric")

@@ -108,7 +108,7 @@ def test_the_noise_levels_factor_stands_for_the_design_jacobians_for_unit_weight
         ex = simulate(em, n_poses=60, n_heldout=1, noise_mm=0.05, seed=4, frozen_joints=frozen)
         data = ex.calibration
         identifiable = analytical_elimination(em, model)
-        sigma, linearized = _noise_level(em, model, data, identifiable)
+        sigma, linearized, _ = _noise_level(em, model, data, identifiable)
         recomputed = r_factor(_jacobian(em, identifiable, data.q_rad, None, model))
         assert _design_factor(em, identifiable, data.q_rad, None, model, linearized) is linearized
         gram, reference = linearized.T @ linearized, recomputed.T @ recomputed
