@@ -138,3 +138,37 @@ def test_a_measurement_model_derived_from_the_point_gets_its_own_design_factor()
     assert _design_factor(em, identifiable, q, None, PointMeasurement(), stand_in) is stand_in
     np.testing.assert_array_equal(_design_factor(em, identifiable, q, None, Derived(), stand_in), fresh)
     assert _design_factor(em, identifiable, q, None, PointMeasurement(), None) is not stand_in
+
+
+@pytest.mark.parametrize("noise", [None, "tracker"])
+def test_a_fit_from_the_determinability_tests_linearisation_is_the_fit_from_nominal_to_the_bit(noise,
+                                                                                             monkeypatch):
+    """fit_data given the noise-level test's linearisation at the registered nominal arm (its
+    registration and first evaluation, not computed again) returns the same fit, bit for bit,
+    as without it: for the same columns (the evaluation reused), for fewer columns (only the
+    registration reused), and for a whitened point (a tracker's noise model)."""
+    from identification.determinability import determinability
+    from identification.estimation import fit_data
+    from identification.instruments import PointMeasurement, TrackerNoise
+
+    em = ErrorModel(load_robot())
+    ex = simulate(em, n_poses=300, n_heldout=1, noise_mm=0.05, seed=5)
+    model = PointMeasurement() if noise is None else PointMeasurement(noise=TrackerNoise())
+    identifiable = analytical_elimination(em, model)
+    found = determinability(em, identifiable, ex.calibration.q_rad, ex.calibration, model)
+    assert found.undetermined == () and found.nominal is not None
+    assert found.nominal.columns == identifiable.indices
+    calls = []
+    linearize = PointMeasurement.linearize
+    monkeypatch.setattr(PointMeasurement, "linearize", lambda *a, **k: calls.append(1) or linearize(*a, **k))
+    for kept, saved in ((identifiable, 1), (identifiable.without([identifiable.names[3]], "a test"), 0)):
+        plain, plain_jac = fit_data(em, ex.calibration, model, kept)
+        evaluations = len(calls)
+        shared, shared_jac = fit_data(em, ex.calibration, model, kept, nominal=found.nominal)
+        assert len(calls) - evaluations == evaluations - saved  # one pose block: a call per evaluation
+        calls.clear()
+        assert np.array_equal(shared_jac, plain_jac) and shared.iterations == plain.iterations
+        for name in ("x", "std", "covariance", "residuals", "instrument", "singular_values"):
+            assert np.array_equal(getattr(shared, name), getattr(plain, name)), name
+        assert np.array_equal(shared.registration.rotation, plain.registration.rotation)
+        assert np.array_equal(shared.registration.translation_mm, plain.registration.translation_mm)
