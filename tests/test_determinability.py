@@ -108,7 +108,8 @@ def test_the_noise_levels_factor_stands_for_the_design_jacobians_for_unit_weight
         ex = simulate(em, n_poses=60, n_heldout=1, noise_mm=0.05, seed=4, frozen_joints=frozen)
         data = ex.calibration
         identifiable = analytical_elimination(em, model)
-        sigma, linearized, _ = _noise_level(em, model, data, identifiable)
+        level = _noise_level(em, model, data, identifiable)
+        sigma, linearized = level.sigma(), level.factor
         recomputed = r_factor(_jacobian(em, identifiable, data.q_rad, None, model))
         assert _design_factor(em, identifiable, data.q_rad, None, model, linearized) is linearized
         gram, reference = linearized.T @ linearized, recomputed.T @ recomputed
@@ -172,3 +173,42 @@ def test_a_fit_from_the_determinability_tests_linearisation_is_the_fit_from_nomi
             assert np.array_equal(getattr(shared, name), getattr(plain, name)), name
         assert np.array_equal(shared.registration.rotation, plain.registration.rotation)
         assert np.array_equal(shared.registration.translation_mm, plain.registration.translation_mm)
+
+
+def test_the_noise_levels_bound_gives_the_same_parameters_as_the_noise_level_itself():
+    """The noise-level test skips the hat blocks when an upper bound of sigma_hat flags nothing
+    (module docstring, *the bound*): the bound is above sigma_hat, close to it with many poses,
+    and determinability names the same parameters as the test at sigma_hat itself, on twins
+    with well spread poses, with a joint that hardly moves, with few poses, and on the real UR5."""
+    from identification.data import read_measurements
+    from identification.determinability import (
+        _design_factor,
+        _noise_level,
+        _undetermined,
+        determinability,
+        plausible_error_bounds,
+    )
+    from identification.instruments import PointMeasurement
+    from tests.conftest import UR5_DATA
+
+    ta40 = ErrorModel(load_robot())
+    ur5 = ErrorModel(load_robot(UR5_DATA / "robot.urdf"))
+    twins = ((3000, 0.05, 0, {}), (300, 0.5, 1, {}), (200, 0.05, 2, {1: 1e-4}), (12, 0.05, 3, {}))
+    cases = [(ta40, simulate(ta40, n_poses=n, n_heldout=1, noise_mm=noise, seed=seed,
+                             frozen_joints=frozen).calibration) for n, noise, seed, frozen in twins]
+    cases.append((ur5, read_measurements(UR5_DATA / "calib.csv", 6)))
+    model, flagged = PointMeasurement(), []
+    for em, data in cases:
+        identifiable = analytical_elimination(em, model)
+        level = _noise_level(em, model, data, identifiable)
+        sigma, bound = level.sigma(), level.sigma_bound()
+        assert sigma <= bound
+        if len(data) >= 3000:  # 3 N rows for 25 columns: the bound 12% above it; 0.3% at 100,000
+            assert bound <= 1.2 * sigma
+        layout, limits = em.layout.subset(identifiable.indices), plausible_error_bounds(em)
+        factor = _design_factor(em, identifiable, data.q_rad, None, model, level.factor)
+        at_sigma = _undetermined(factor, layout, sigma, limits)
+        found = determinability(em, identifiable, data.q_rad, data, model).undetermined
+        assert [u.parameter for u in found] == at_sigma, len(data)
+        flagged.append(bool(at_sigma))
+    assert flagged == [False, False, True, False, False], flagged  # both ways through the test
