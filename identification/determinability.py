@@ -50,7 +50,7 @@ from .data import MeasurementSet
 from .estimation import NominalLinearization
 from .instruments import MeasurementModel, PointMeasurement, measurement_model
 from .kinematic_errors import ErrorModel
-from .linalg import lstsq_from_factor, pose_blocks, r_factor
+from .linalg import leverage_bounds, lstsq_from_factor, pose_blocks, r_factor
 from .parameters import ParameterLayout
 from .redundancy import IdentifiableSet, column_scales, dependent_columns
 from .robust import chi_median, standardized_distances
@@ -146,20 +146,9 @@ class _NoiseLevel(NamedTuple):
         """An upper bound of :meth:`sigma` from each pose's row norms, without its hat block
         (inf where it gives none; module docstring, *the bound*)."""
         n, m = self.linear.shape
-        _, s, _ = np.linalg.svd(self.factor)
-        if not s[-1] > 1e-9 * s[0]:  # sigma's pseudo-inverse may drop a direction: no bound
-            return float("inf")
         scales = column_scales(self.factor)  # J's column norms
-        scaled = np.linalg.svd(self.factor / scales, compute_uv=False)
-        s_min = scaled[-1]
-        if not s_min > 1e-8 * scaled[0]:  # too ill-conditioned for the round-off margin below
-            return float("inf")
-        flat = self.nominal.jacobian.reshape(n * m, -1)
-        leverage = np.empty(n)
-        for block in pose_blocks(n):
-            rows = flat[m * block.start: m * block.stop] / scales
-            leverage[block] = np.sum(rows**2, axis=1).reshape(-1, m).sum(axis=1)
-        leverage = leverage / s_min**2 * (1.0 + 1e-6) + 1e-12  # round-off of the exact bound
+        scaled = np.asarray(np.linalg.svd(self.factor / scales, compute_uv=False), dtype=np.float64)
+        leverage = leverage_bounds(self.nominal.jacobian.reshape(n * m, -1), scales, scaled, m)
         distance = np.linalg.norm(self.linear, axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.where(leverage < 1.0, distance / np.sqrt(1.0 - leverage), np.inf)

@@ -28,7 +28,8 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import InputShapeError
 
-__all__ = ["BLOCK_ROWS", "POSE_BLOCK", "r_factor", "lstsq_from_factor", "hat_blocks", "pose_blocks"]
+__all__ = ["BLOCK_ROWS", "POSE_BLOCK", "r_factor", "lstsq_from_factor", "hat_blocks", "leverage_bounds",
+           "pose_blocks"]
 
 BLOCK_ROWS = 1024
 """Rows per QR block: small enough to stay in cache (measured fastest at 512-1024)."""
@@ -108,3 +109,27 @@ def hat_blocks(a: NDArray[np.float64], r: NDArray[np.float64], rows: int = 3,
         b = (a[block.start * rows: block.stop * rows] @ basis).reshape(-1, rows, basis.shape[1])
         out[block] = b @ b.transpose(0, 2, 1)
     return out
+
+
+def leverage_bounds(a: NDArray[np.float64], scales: NDArray[np.float64],
+                    scaled_singular_values: NDArray[np.float64], rows: int = 3) -> NDArray[np.float64]:
+    """Upper bounds (N,) of the largest eigenvalue of each pose's block of :func:`hat_blocks`,
+    without the blocks.
+
+    With S = diag(1 / ``scales``) (``a``'s column norms) and s the singular values of a S
+    (``scaled_singular_values``), lambda_max(H_ii) <= trace(H_ii) = ||a_i S (a S)^+ ||_F^2
+    <= ||a_i S||_F^2 / s_min^2 (H does not change with the columns' scales); a relative
+    margin of 1e-6 covers round-off. inf for every pose where that would not bound the
+    blocks :func:`hat_blocks` computes: a condition of ``a`` that may drop a direction
+    there (rtol 1e-12), or of a S beyond 1e8 (round-off beyond the margin).
+    """
+    s = scaled_singular_values
+    n = len(a) // rows
+    if not (s[-1] > 1e-8 * s[0] and np.isfinite(scales).all()
+            and s[0] / s[-1] * (scales.max() / scales.min()) < 1e11):
+        return np.full(n, np.inf)
+    out = np.empty(n)
+    for block in pose_blocks(n):
+        part = a[rows * block.start: rows * block.stop] / scales
+        out[block] = np.sum(part**2, axis=1).reshape(-1, rows).sum(axis=1)
+    return np.asarray(out / s[-1] ** 2 * (1.0 + 1e-6) + 1e-12, dtype=np.float64)

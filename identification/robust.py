@@ -65,8 +65,8 @@ from .data import MeasurementSet
 from .estimation import CalibrationResult, NominalLinearization, Start, _point_set, fit_data
 from .instruments import MeasurementModel, measurement_for
 from .kinematic_errors import ErrorModel
-from .linalg import hat_blocks, lstsq_from_factor, pose_blocks, r_factor
-from .redundancy import IdentifiableSet, analytical_elimination, dependent_columns
+from .linalg import hat_blocks, leverage_bounds, lstsq_from_factor, pose_blocks, r_factor
+from .redundancy import IdentifiableSet, analytical_elimination, column_scales, dependent_columns
 from .threads import single_blas_thread
 
 __all__ = [
@@ -195,6 +195,15 @@ def standardized_distances(
     ``factor`` if the caller has it, and the blocks are formed a block of poses at a time:
     nothing of size (3N, p) is made.
     """
+    u, cov = _distances(jac, residuals_mm, weights, factor)
+    return u, _leverage(jac, cov, weights is not None)
+
+
+def _distances(
+    jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], weights: NDArray[np.float64] | None,
+    factor: NDArray[np.float64] | None,
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """u of :func:`standardized_distances`, and the covariance blocks C_ii (N, m, m)."""
     n, rows = residuals_mm.shape
     w = np.ones(n) if weights is None else np.asarray(weights, float)
     w3 = np.repeat(w, rows)
@@ -225,8 +234,30 @@ def standardized_distances(
         values, vectors = np.linalg.eigh(cov[~regular])
         coords = np.einsum("nji,nj->ni", vectors, residuals_mm[~regular])
         u[~regular] = np.linalg.norm(coords / np.sqrt(np.maximum(values, 1e-12)), axis=1)
-    hat = eye - cov if weights is None else hat_blocks(jac, r_factor(jac), rows=rows)
-    return u, np.asarray(np.linalg.eigvalsh(hat)[:, -1], dtype=np.float64)
+    return u, cov
+
+
+def _leverage(jac: NDArray[np.float64], cov: NDArray[np.float64], weighted: bool) -> NDArray[np.float64]:
+    """The largest eigenvalue of each pose's block of the unweighted hat matrix: I - C_ii for
+    a fit without weights, else from J's own factor."""
+    rows = cov.shape[1]
+    hat = np.eye(rows) - cov if not weighted else hat_blocks(jac, r_factor(jac), rows=rows)
+    return np.asarray(np.linalg.eigvalsh(hat)[:, -1], dtype=np.float64)
+
+
+def _judged_distances(
+    jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], weights: NDArray[np.float64],
+    factor: NDArray[np.float64] | None, scaled_singular_values: NDArray[np.float64],
+) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`standardized_distances` for :func:`robust_fit`, whose leverages only decide which
+    poses are judged (at most ``MAX_LEVERAGE``): where every pose's upper bound
+    (:func:`identification.linalg.leverage_bounds`, from the singular values of the column-
+    scaled J) is at most that, the bounds (the same poses judged), else the leverages."""
+    u, cov = _distances(jac, residuals_mm, weights, factor)
+    bounds = leverage_bounds(jac, column_scales(jac), scaled_singular_values, residuals_mm.shape[1])
+    if np.all(bounds <= MAX_LEVERAGE):
+        return u, bounds
+    return u, _leverage(jac, cov, True)
 
 
 def _smallest_eigenvalue_above(blocks: NDArray[np.float64], tol: float) -> NDArray[np.bool_]:
@@ -436,7 +467,7 @@ def robust_fit(
     residuals = whitened_residuals(fit, data)
     log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", len(data))
     robust, weights, irls_factor = _cauchy_irls_factored(jac, residuals)
-    u, leverage = standardized_distances(jac, robust, weights, irls_factor)
+    u, leverage = _judged_distances(jac, robust, weights, irls_factor, fit.singular_values)
     found = outlier_candidates(u, leverage, jac.shape[1], threshold, model.rows)
     if len(found.rows) == 0:
         return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,

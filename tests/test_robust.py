@@ -291,3 +291,34 @@ def test_the_warning_for_kept_candidates_counts_them_and_says_why_when_others_we
     expected = ("sim.csv: 1 row beyond the outlier threshold (0.2 mm) was kept: they look like the data's "
                 "own tail")
     assert _kept_warning("sim.csv", 1, only_kept, "mm") == expected
+
+
+@pytest.mark.parametrize("n_poses, fraction", [(2000, 0.0), (2000, 0.02), (40, 0.05), (12, 0.0)])
+def test_the_leverage_bound_judges_the_same_poses_as_the_leverage(em, n_poses, fraction):
+    """The robust fit judges a pose by its leverage only through ``leverage <= MAX_LEVERAGE``,
+    and takes each pose's upper bound instead when every bound settles it (robust._judged_distances):
+    the bounds are above the leverages, and the same poses are judged, with the same distances
+    to the bit, on twins with many poses (the bound used), with blunders, and with few (the
+    leverages themselves)."""
+    from identification.estimation import fit_data
+    from identification.linalg import leverage_bounds
+    from identification.redundancy import column_scales
+    from identification.robust import (
+        MAX_LEVERAGE,
+        _cauchy_irls_factored,
+        _judged_distances,
+        whitened_residuals,
+    )
+
+    ex = simulate(em, n_poses=n_poses, n_heldout=1, noise_mm=0.05, seed=7)
+    measured, _ = _with_outliers(ex, fraction, 8)
+    data = MeasurementSet(ex.calibration.q_rad, measured)
+    fit, jac = fit_data(em, data, "point")
+    robust, weights, factor = _cauchy_irls_factored(jac, whitened_residuals(fit, data))
+    u, leverage = standardized_distances(jac, robust, weights, factor)
+    judged_u, judged_leverage = _judged_distances(jac, robust, weights, factor, fit.singular_values)
+    np.testing.assert_array_equal(judged_u, u)
+    np.testing.assert_array_equal(judged_leverage <= MAX_LEVERAGE, leverage <= MAX_LEVERAGE)
+    bounds = leverage_bounds(jac, column_scales(jac), fit.singular_values)
+    assert np.all(bounds >= leverage)
+    assert (bounds.max() <= MAX_LEVERAGE) == (n_poses >= 2000)  # which way the test went
