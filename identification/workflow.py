@@ -286,6 +286,8 @@ def calibrate_measurements(robot: Robot, data: MeasurementSet, options: Calibrat
     if options.circles is not None:
         initial = _initial_estimate(em, options.circles, problem.measurement, problem.identifiable, data,
                                     options.strict, options.force, warnings)
+    if options.model == "auto" or initial is not None or physical_model(options.model) != "geometric":
+        problem = replace(problem, nominal=None)  # the fit starts elsewhere: free its Jacobian now
     choice = _choose_model(em, data, problem, initial, options, warnings)
     fit = _robust_final_fit if options.reject_outliers else _final_fit
     return fit(robot, data, problem, choice, options, warnings, initial)
