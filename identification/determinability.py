@@ -26,20 +26,31 @@ converge):
    1 deg for a rotation) is not determined: the data cannot tell its value from any
    other plausible one. The worst such parameter is fixed first and the covariance
    recomputed, until every remaining one is determined.
+
+*The bound.* sigma_hat needs every pose's 3 x 3 hat block H_ii; an upper bound of it does
+not: the smallest eigenvalue of I - H_ii is at least 1 - trace(H_ii), and trace(H_ii) =
+||J_i S (R S)^-1||_F^2 <= ||J_i S||_F^2 / s_min(R S)^2 with S the inverse column norms (H
+does not change with the columns' scales), so u_i <= ||r_i|| / sqrt(1 - that), and the
+median of these bounds is at least the median of the u_i (with a margin for round-off).
+Every standard deviation of test 2 grows with sigma_hat (so does its rounded value):
+when the bound flags nothing, sigma_hat does not either, and it is not computed
+(100,000 poses: the bound is within 0.1% of sigma_hat; the hat blocks took 0.2 s).
 """
 
 from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
+from .estimation import NominalLinearization
 from .instruments import MeasurementModel, PointMeasurement, measurement_model
 from .kinematic_errors import ErrorModel
-from .linalg import lstsq_from_factor, pose_blocks, r_factor
+from .linalg import leverage_bounds, lstsq_from_factor, pose_blocks, r_factor
 from .parameters import ParameterLayout
 from .redundancy import IdentifiableSet, column_scales, dependent_columns
 from .robust import chi_median, standardized_distances
@@ -47,6 +58,8 @@ from .threads import single_blas_thread
 
 __all__ = [
     "Undetermined",
+    "Determinability",
+    "determinability",
     "undetermined_parameters",
     "plausible_error_bounds",
     "PLAUSIBLE_TRANSLATION_FRACTION",
@@ -112,13 +125,42 @@ def _row_weights(model: MeasurementModel, data: MeasurementSet) -> NDArray[np.fl
     return np.mean(np.diagonal(whitening, axis1=1, axis2=2), axis=0)
 
 
+class _NoiseLevel(NamedTuple):
+    """The noise-level test's linear fit at the registered nominal model (:func:`_noise_level`)."""
+
+    factor: NDArray[np.float64]
+    """The triangular factor R of the whitened Jacobian at the registered nominal model."""
+    nominal: NominalLinearization
+    """That linearisation, for a fit from the nominal arm to start from."""
+    linear: NDArray[np.float64]
+    """(N, m) residuals of the linear fit from there."""
+
+    def sigma(self) -> float:
+        """The robust noise level, in the measurement's whitened units (mm for a point): the
+        median standardised distance over the median of chi with ``rows`` degrees of freedom."""
+        flat = self.nominal.jacobian.reshape(self.linear.size, -1)
+        u, _ = standardized_distances(flat, self.linear, factor=self.factor)
+        return float(np.median(u) / chi_median(self.linear.shape[1]))
+
+    def sigma_bound(self) -> float:
+        """An upper bound of :meth:`sigma` from each pose's row norms, without its hat block
+        (inf where it gives none; module docstring, *the bound*)."""
+        n, m = self.linear.shape
+        scales = column_scales(self.factor)  # J's column norms
+        scaled = np.asarray(np.linalg.svd(self.factor / scales, compute_uv=False), dtype=np.float64)
+        leverage = leverage_bounds(self.nominal.jacobian.reshape(n * m, -1), scales, scaled, m)
+        distance = np.linalg.norm(self.linear, axis=1)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.where(leverage < 1.0, distance / np.sqrt(1.0 - leverage), np.inf)
+        return float(np.median(u) / chi_median(m)) * (1.0 + 1e-6)
+
+
 def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
-                 identifiable: IdentifiableSet) -> tuple[float, NDArray[np.float64]]:
-    """Robust noise level of the linear fit at the registered nominal model, in the
-    measurement's whitened units (mm for a point): the median standardised distance over
-    the median of chi with ``rows`` degrees of freedom; and the triangular factor R of
-    the whitened Jacobian of that fit (:func:`r_factor`; the arm's identifiable columns,
-    then the instrument's)."""
+                 identifiable: IdentifiableSet) -> _NoiseLevel:
+    """The linear fit at the registered nominal model, in the measurement's whitened units:
+    the triangular factor R of its whitened Jacobian (:func:`r_factor`; the arm's
+    identifiable columns, then the instrument's), the linearisation itself and the fit's
+    residuals, from which :meth:`_NoiseLevel.sigma` is the robust noise level."""
     registration = model.register(em, data)
     instrument = model.initial_instrument(em, data, registration)
     whitening = model.whitening(data)
@@ -137,8 +179,8 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
     augmented = r_factor(flat, residual.ravel())  # R of [J r]: R[:p, :p] is the factor of J
     delta = lstsq_from_factor(augmented, len(flat))
     linear = residual - (flat @ delta).reshape(n, m)
-    u, _ = standardized_distances(flat, linear, factor=augmented[:p, :p])
-    return float(np.median(u) / chi_median(m)), augmented[:p, :p]
+    nominal = NominalLinearization(registration, instrument, tuple(identifiable.indices), residual, jac)
+    return _NoiseLevel(augmented[:p, :p], nominal, linear)
 
 
 def _design_factor(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.float64],
@@ -185,7 +227,6 @@ def _undetermined(jac_factor: NDArray[np.float64], layout: ParameterLayout, sigm
     return out
 
 
-@single_blas_thread
 def undetermined_parameters(
     em: ErrorModel, identifiable: IdentifiableSet, q_rad: ArrayLike,
     measured: MeasurementSet | ArrayLike | None = None,
@@ -199,22 +240,55 @@ def undetermined_parameters(
     noise-free test runs. ``measurement`` is the model (default: the set's kind, with its
     default settings).
     """
+    return determinability(em, identifiable, q_rad, measured, measurement).undetermined
+
+
+class Determinability(NamedTuple):
+    """What :func:`determinability` found."""
+
+    undetermined: tuple[Undetermined, ...]
+    """The parameters the data cannot determine (:func:`undetermined_parameters`)."""
+    nominal: NominalLinearization | None
+    """The data's linearisation at the registered nominal arm that the noise-level test
+    computed (None without measurements): a fit of every row from nominal starts from it."""
+
+
+@single_blas_thread
+def determinability(
+    em: ErrorModel, identifiable: IdentifiableSet, q_rad: ArrayLike,
+    measured: MeasurementSet | ArrayLike | None = None,
+    measurement: MeasurementModel | None = None,
+) -> Determinability:
+    """:func:`undetermined_parameters`, and the linearisation its noise-level test made."""
     q = np.asarray(q_rad, float)
     names = list(identifiable.names)
     model = measurement or measurement_model(identifiable.measurement)
     log.info("determinability: %d parameters, %d poses", len(names), len(q))
-    sigma, weights, linearized = None, None, None
+    level, weights = None, None
     if measured is not None and model.rows * len(q) > len(names):
         data = (measured if isinstance(measured, MeasurementSet)
                 else MeasurementSet(q, np.asarray(measured, float)))
-        sigma, linearized = _noise_level(em, model, data, identifiable)
+        level = _noise_level(em, model, data, identifiable)
         weights = _row_weights(model, data)
     bounds = plausible_error_bounds(em)
     layout = em.layout.subset(identifiable.indices)
-    factor = _design_factor(em, identifiable, q, weights, model, linearized)
+    factor = _design_factor(em, identifiable, q, weights, model, None if level is None else level.factor)
+    nominal = None if level is None else level.nominal
+    bound = np.inf if level is None else level.sigma_bound()
+    if np.isfinite(bound) and not _undetermined(factor, layout, bound, bounds):
+        return Determinability((), nominal)  # none at the bound: none at sigma (module docstring)
+    sigma = None if level is None else level.sigma()
     flagged = _undetermined(factor, layout, sigma, bounds)
     if not flagged:
-        return ()
+        return Determinability((), nominal)
+    return Determinability(_causes(em, identifiable, q, flagged, sigma, bounds, weights, model), nominal)
+
+
+def _causes(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.float64], flagged: list[str],
+            sigma: float | None, bounds: tuple[float, float], weights: NDArray[np.float64] | None,
+            model: MeasurementModel) -> tuple[Undetermined, ...]:
+    """Each ``flagged`` parameter with its cause: structural, a joint to blame, or the poses."""
+    layout = em.layout.subset(identifiable.indices)
     random_poses = em.random_configurations(200, seed=0)
     structural = set(_undetermined(r_factor(_jacobian(em, identifiable, random_poses, model=model)), layout,
                                    None, bounds))
