@@ -86,6 +86,8 @@ __all__ = [
     "Implausible",
     "STD_MARGIN",
     "check_measurements",
+    "checked_measurements",
+    "CheckedMeasurements",
     "implausible_estimates",
     "MAX_POSITION_MM",
     "SCALE_TOLERANCE",
@@ -251,9 +253,10 @@ def _check_reflector_units(em: ErrorModel, data: MeasurementSet) -> None:
     _check_unit(data, nominal, triples[np.arange(len(data)), first], REFLECTOR_SCALE, REFLECTOR_SCALE, "x1")
 
 
-def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool) -> list[str]:
+def _check_scale_and_robot(em: ErrorModel, data: MeasurementSet, force: bool,
+                           nominal: NDArray[np.float64]) -> list[str]:
+    """The units test and the other-robot test of tool points, ``nominal`` the nominal arm's."""
     src = data.source
-    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
     scale = _check_unit(data, nominal, data.positions_mm, SCALE_TOLERANCE, UNIT_MATCH)
     warnings = []
     if abs(np.log(scale)) > np.log1p(SCALE_WARNING):
@@ -305,10 +308,28 @@ def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
     return warnings
 
 
+class CheckedMeasurements(NamedTuple):
+    """What :func:`checked_measurements` found."""
+
+    warnings: list[str]
+    """Each naming the file."""
+    nominal_mm: NDArray[np.float64] | None
+    """The nominal arm's tool point of every row, (N, 3) mm, as the checks computed them: the
+    calibration's registration and record use them (None: an instrument with readings of its own)."""
+
+
 def check_measurements(
     em: ErrorModel, data: MeasurementSet, strict: bool = False, force: bool = False
 ) -> list[str]:
-    """Refuse data that cannot be this arm in these units (module docstring); return warnings.
+    """The warnings of :func:`checked_measurements` (module docstring)."""
+    return checked_measurements(em, data, strict, force).warnings
+
+
+def checked_measurements(
+    em: ErrorModel, data: MeasurementSet, strict: bool = False, force: bool = False
+) -> CheckedMeasurements:
+    """Refuse data that cannot be this arm in these units (module docstring); return warnings,
+    and the nominal tool points the checks computed.
 
     An instrument with readings of its own (several reflectors, a camera, planes) gets the
     joint checks only, and reflectors the units test: their positions are not the tool
@@ -321,16 +342,18 @@ def check_measurements(
         force: Accept glitch rows and another robot's data, with a warning.
 
     Returns:
-        The warnings, each naming the file.
+        The warnings, each naming the file, and the nominal arm's tool points of the rows.
     """
     check_ranges(em, data)
     _check_degrees(em, data)
     if not data.instrument_class.tool_points:
         if data.measurement_kind == "reflectors":
             _check_reflector_units(em, data)
-        return _warnings(em, data, strict)
+        return CheckedMeasurements(_warnings(em, data, strict), None)
     _check_values(em, data)
-    return _check_scale_and_robot(em, data, force) + _warnings(em, data, strict)
+    nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
+    warnings = _check_scale_and_robot(em, data, force, nominal) + _warnings(em, data, strict)
+    return CheckedMeasurements(warnings, nominal)
 
 
 def _check_targets(em: ErrorModel, targets: TargetSet) -> None:

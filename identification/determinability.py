@@ -156,12 +156,13 @@ class _NoiseLevel(NamedTuple):
 
 
 def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
-                 identifiable: IdentifiableSet) -> _NoiseLevel:
+                 identifiable: IdentifiableSet, nominal_mm: NDArray[np.float64] | None = None) -> _NoiseLevel:
     """The linear fit at the registered nominal model, in the measurement's whitened units:
     the triangular factor R of its whitened Jacobian (:func:`r_factor`; the arm's
     identifiable columns, then the instrument's), the linearisation itself and the fit's
-    residuals, from which :meth:`_NoiseLevel.sigma` is the robust noise level."""
-    registration = model.register(em, data)
+    residuals, from which :meth:`_NoiseLevel.sigma` is the robust noise level (``nominal_mm``:
+    the nominal tool points of the rows if the caller has them, for the registration)."""
+    registration = model.register_on(em, data, nominal_mm)
     instrument = model.initial_instrument(em, data, registration)
     whitening = model.whitening(data)
     n, m, p = len(data), model.rows, identifiable.count + len(instrument)
@@ -257,9 +258,11 @@ class Determinability(NamedTuple):
 def determinability(
     em: ErrorModel, identifiable: IdentifiableSet, q_rad: ArrayLike,
     measured: MeasurementSet | ArrayLike | None = None,
-    measurement: MeasurementModel | None = None,
+    measurement: MeasurementModel | None = None, nominal_mm: NDArray[np.float64] | None = None,
 ) -> Determinability:
-    """:func:`undetermined_parameters`, and the linearisation its noise-level test made."""
+    """:func:`undetermined_parameters`, and the linearisation its noise-level test made
+    (``nominal_mm``: the nominal arm's tool point of each measured row, (N, 3) mm, when the
+    caller has computed them; None: computed if needed)."""
     q = np.asarray(q_rad, float)
     names = list(identifiable.names)
     model = measurement or measurement_model(identifiable.measurement)
@@ -268,7 +271,7 @@ def determinability(
     if measured is not None and model.rows * len(q) > len(names):
         data = (measured if isinstance(measured, MeasurementSet)
                 else MeasurementSet(q, np.asarray(measured, float)))
-        level = _noise_level(em, model, data, identifiable)
+        level = _noise_level(em, model, data, identifiable, nominal_mm)
         weights = _row_weights(model, data)
     bounds = plausible_error_bounds(em)
     layout = em.layout.subset(identifiable.indices)

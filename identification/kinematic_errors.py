@@ -53,13 +53,6 @@ is a glitch: beyond about 1e154 its square overflows and the transforms give NaN
 _REACH_MM: weakref.WeakKeyDictionary[Robot, float] = weakref.WeakKeyDictionary()
 """:attr:`ErrorModel.reach_mm` by robot (a Robot is immutable, and every ErrorModel of it
 has the same reach): each calibration builds its error models anew, a rehearsal 100 times."""
-_Remembered = tuple[tuple[bytes, tuple[int, ...], bytes], NDArray[np.float64]]
-_LAST_PLACEMENTS: weakref.WeakKeyDictionary[Robot, _Remembered] = weakref.WeakKeyDictionary()
-"""((x, q) as bytes, placements) of the last :meth:`ErrorModel.placements` of each robot:
-a calibration asks for the nominal tool points of the same rows three times (the data checks, the
-registration, the record's nominal column); a copy of the same numbers is returned."""
-REMEMBER_MIN_POSES = 1000
-"""Placements of fewer poses are not remembered (cheaper to compute than to compare)."""
 
 
 def parameter_names(n_frames: int) -> list[str]:
@@ -404,19 +397,10 @@ class ErrorModel:
     def placements(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None
                    ) -> NDArray[np.float64]:
         """Tool placements (N, 4, 4) in the root frame, translations in mm (``payload_kg``
-        ignored, as in :meth:`evaluate`). The last ones of each robot are remembered
-        (:data:`_LAST_PLACEMENTS`)."""
+        ignored, as in :meth:`evaluate`)."""
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
-        remembered = type(self) is ErrorModel and len(q) >= REMEMBER_MIN_POSES
-        key = (x.tobytes(), q.shape, q.tobytes()) if remembered else None
-        last = _LAST_PLACEMENTS.get(self.robot) if remembered else None
-        if last is not None and last[0] == key:  # the same bits: the same numbers
-            return last[1].copy()
-        out = self._placements(x, q)
-        if key is not None:
-            _LAST_PLACEMENTS[self.robot] = (key, out.copy())
-        return out
+        return self._placements(x, q)
 
     def _placements(self, x: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
         aug, fid, _, _, _ = self._augmented

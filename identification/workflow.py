@@ -18,7 +18,7 @@ this function and ``ta40-calib calibrate`` give the same answer on the same data
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -30,7 +30,7 @@ from ta40_pin.errors import CalibrationError, ParameterError, errors_about
 from ta40_pin.robot import Robot
 from ta40_pin.urdf_gen import TA40_URDF_PATH
 
-from .checks import check_measurements, implausible_estimates
+from .checks import check_measurements, checked_measurements, implausible_estimates
 from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, determinability
 from .estimation import CalibrationResult, NominalLinearization, Start, check_pose_count, fit_data
@@ -150,6 +150,9 @@ class Calibration:
     """The circle point analysis the fit started from (None: the nominal arm)."""
     residual_gp: ResidualGP | None = None
     """For a ``+gp`` model, the GP over ``result``'s residual (:mod:`identification.terms.residual_gp`)."""
+    nominal_mm: NDArray[np.float64] | None = field(default=None, compare=False, repr=False)
+    """The tool point of each row of ``data`` of ``result``'s arm at zero errors, (N, 3) mm, as
+    the data checks computed them, for the record (None: the record computes what it needs)."""
 
     @property
     def geometric_result(self) -> CalibrationResult:
@@ -305,6 +308,9 @@ class _Problem:
     nominal: NominalLinearization | None = None
     """Every row's linearisation at the registered nominal arm, as the determinability test
     made it: where a geometric fit of every row from nominal starts (:func:`_nominal_start`)."""
+    nominal_mm: NDArray[np.float64] | None = None
+    """The nominal arm's tool point of every row, (N, 3) mm, as the data checks computed them
+    (None: an instrument with readings of its own): the registration and the record use them."""
 
 
 def _checked_problem(em: ErrorModel, data: MeasurementSet, options: CalibrationOptions,
@@ -321,9 +327,10 @@ def _checked_problem(em: ErrorModel, data: MeasurementSet, options: CalibrationO
     with errors_about(data.source):
         check_pose_count(len(data), identifiable.count + len(measurement.instrument_layout), measurement.rows)
     log.info("checking %d rows of %s", len(data), data.source)
-    warnings += check_measurements(em, data, options.strict, options.force)
+    checked = checked_measurements(em, data, options.strict, options.force)
+    warnings += checked.warnings
     with errors_about(data.source):  # registration: points on a line, say
-        found = determinability(em, identifiable, data.q_rad, data, measurement)
+        found = determinability(em, identifiable, data.q_rad, data, measurement, checked.nominal_mm)
     undetermined = found.undetermined
     if undetermined and (options.strict or not options.fix_unobservable):
         raise UnobservableError(data.source, undetermined)
@@ -336,7 +343,7 @@ def _checked_problem(em: ErrorModel, data: MeasurementSet, options: CalibrationO
         reasons = "; ".join(dict.fromkeys(u.reason for u in undetermined))
         raise DataFileError(data.source, f"these data determine none of the {len(undetermined)} "
                             f"identifiable parameters ({reasons})")
-    return _Problem(measurement, identifiable, undetermined, found.nominal)
+    return _Problem(measurement, identifiable, undetermined, found.nominal, checked.nominal_mm)
 
 
 @dataclass(frozen=True)
@@ -390,6 +397,13 @@ def _nominal_start(problem: _Problem, choice: _ModelChoice) -> NominalLinearizat
     return problem.nominal if choice.start is None and type(choice.error_model) is ErrorModel else None
 
 
+def _record_nominal(problem: _Problem, choice: _ModelChoice) -> NDArray[np.float64] | None:
+    """``problem.nominal_mm`` for the record of a fit of ``choice``'s model when they are its
+    nominal points (a geometric model), else None (the record computes them: a model with joint
+    terms computes its own)."""
+    return problem.nominal_mm if type(choice.error_model) is ErrorModel else None
+
+
 def _final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, choice: _ModelChoice,
                options: CalibrationOptions, warnings: list[str], initial: AxesEstimate | None) -> Calibration:
     """The calibration from a fit of every row (outlier rejection off)."""
@@ -403,7 +417,8 @@ def _final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, choice: _M
                                          result, choice.selection)
     return Calibration(result, data, undetermined=problem.undetermined + held, warnings=tuple(warnings),
                        selection=choice.selection, requested_model=options.model, geometric=geometric,
-                       initial=initial, residual_gp=final_residual_gp(choice.name, result, data))
+                       initial=initial, residual_gp=final_residual_gp(choice.name, result, data),
+                       nominal_mm=_record_nominal(problem, choice))
 
 
 def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, choice: _ModelChoice,
@@ -427,7 +442,8 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
         warnings.append(_kept_warning(data.source, len(kept), robust, problem.measurement.distance_unit))
     return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        problem.undetermined + held, tuple(warnings), kept, robust.decision, choice.selection,
-                       options.model, geometric, initial, final_residual_gp(choice.name, result, kept_rows))
+                       options.model, geometric, initial, final_residual_gp(choice.name, result, kept_rows),
+                       _record_nominal(problem, choice))
 
 
 def _kept_warning(source: str, n_kept: int, robust: RobustCalibration, unit: str) -> str:

@@ -175,29 +175,6 @@ def test_error_frames_carry_their_own_errors(em):
     assert np.abs(perturbed_last[:, :3, 3] - nominal_last[:, :3, 3]).max() > 0.5
 
 
-def test_remembered_placements_are_the_computed_ones(ta40):
-    """The last placements of a robot are remembered (issue 22: a calibration asks for the
-    nominal points of the same rows three times): any ErrorModel of the robot gets a copy
-    of the same numbers, and other errors or joints are computed anew."""
-    from identification.kinematic_errors import REMEMBER_MIN_POSES
-
-    rng = np.random.default_rng(3)
-    q = rng.uniform(-2, 2, (REMEMBER_MIN_POSES + 5, 6))
-    x = random_errors(ErrorModel(ta40), rng, 1.0, 0.2)
-    first = ErrorModel(ta40).placements(x, q)
-    again = ErrorModel(ta40).placements(x, q)
-    assert np.array_equal(first, again) and again is not first
-    again[:] = 0.0  # a caller's copy: the remembered numbers do not change
-    assert np.array_equal(ErrorModel(ta40).placements(x, q), first)
-    fresh = ErrorModel(ta40)._placements(x, q)
-    assert np.array_equal(first, fresh)
-    moved = q.copy()
-    moved[0, 0] += 1e-9
-    assert not np.array_equal(ErrorModel(ta40).placements(x, moved)[0], first[0])
-    nominal = np.zeros_like(x)
-    assert np.array_equal(ErrorModel(ta40).placements(nominal, q), ErrorModel(ta40)._placements(nominal, q))
-
-
 def test_one_pose_calls_from_many_threads_give_the_numbers_of_one_call_over_all_poses(em):
     """Each thread keeps its own Pinocchio data per model (made once, not per call): poses
     evaluated one by one in four threads at once equal, to the bit, all poses in one call."""

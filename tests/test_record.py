@@ -152,6 +152,38 @@ def test_the_record_holds_what_the_calibration_found(ta40):
     np.testing.assert_array_equal(record.registration.homogeneous_m()[:3, :3], result.registration.rotation)
 
 
+@pytest.mark.parametrize("measurement", ["point", "pose"])
+def test_a_calibration_computes_the_nominal_tool_points_of_its_rows_once(monkeypatch, measurement):
+    """The data checks compute the nominal arm's tool point of every row; the determinability
+    test's registration and the record's nominal column are given them (not computed again),
+    and hold the numbers they compute on their own."""
+    import traceback
+
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), n_poses=60, n_heldout=5, seed=7, measurement=measurement)
+    data = experiment.calibration
+    computed = []
+    placements = ErrorModel._placements
+
+    def counted(self, x, q):
+        if not np.any(x) and len(q) == len(data):
+            computed.append({name for frame in traceback.extract_stack()
+                             for name in (Path(frame.filename).name, frame.name)})
+        return placements(self, x, q)
+
+    monkeypatch.setattr(ErrorModel, "_placements", counted)
+    calibration = calibrate_measurements(robot, data, model="geometric")
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    assert sum("checks.py" in names for names in computed) == 1 and calibration.nominal_mm is not None
+    assert not any({"_noise_level", "register_on"} <= names or "build.py" in names for names in computed)
+    result = calibration.result
+    own = result.measurement.record_positions(result, data)
+    np.testing.assert_array_equal(record.poses.nominal_registered_mm, np.round(own.nominal, 9))
+    np.testing.assert_array_equal(result.measurement.register(result.error_model, data).rotation,
+                                  result.measurement.register_on(result.error_model, data,
+                                                                 calibration.nominal_mm).rotation)
+
+
 def test_a_json_text_that_disagrees_with_its_pose_table_names_the_key(ur5):
     record = CalibrationRecord.from_calibration(*ur5[:2])
     half = dataclasses.replace(record.poses, **{f.name: getattr(record.poses, f.name)[:250]

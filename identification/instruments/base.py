@@ -71,7 +71,7 @@ if TYPE_CHECKING:
     from ..kinematic_errors import ErrorModel
 
 __all__ = ["Cells", "Fit", "Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions",
-           "SettingsError", "masked_linearization", "rms_max"]
+           "SettingsError", "ToolPointRegistration", "masked_linearization", "nominal_tool_points", "rms_max"]
 
 Array = NDArray[np.float64]
 
@@ -290,10 +290,13 @@ class MeasurementModel(ABC):
     def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
         """What a record shows of each row: by default the tool point, measured (``positions_mm``),
         calibrated, and nominal registered on the data."""
-        em = result.error_model
-        nominal = em.positions_mm(np.zeros(em.n_parameters), data.q_rad)
-        registered = register_points(nominal, data.positions_mm).apply(nominal)
-        return RecordPositions(data.positions_mm, result.predict_mm(data.q_rad), registered)
+        return tool_point_positions(result, data, None)
+
+    def record_positions_on(self, result: Fit, data: MeasurementSet,
+                            nominal_mm: Array | None) -> RecordPositions:
+        """:meth:`record_positions`, given the nominal arm's tool point of each row of ``data``
+        (as :meth:`register_on`); by default: :meth:`record_positions`."""
+        return self.record_positions(result, data)
 
     def reading_errors(self, residual: Array, seen: NDArray[np.bool_],
                        unit: str) -> tuple[dict[str, float], int]:
@@ -328,6 +331,12 @@ class MeasurementModel(ABC):
     def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
         """The instrument <- base transform, from the nominal model and the data."""
 
+    def register_on(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None) -> Registration:
+        """:meth:`register`, given the nominal arm's tool point of each row of ``data``, (N, 3) mm,
+        when the caller has computed them (None: it has not). An instrument that registers on
+        those points uses them (:class:`ToolPointRegistration`); by default: :meth:`register`."""
+        return self.register(em, data)
+
     def initial_instrument(self, em: ErrorModel, data: MeasurementSet, registration: Registration) -> Array:
         """Starting values of the instrument parameters (zeros by default)."""
         return np.zeros(len(self.instrument_layout))
@@ -361,3 +370,33 @@ class MeasurementModel(ABC):
     def mask(self, data: MeasurementSet) -> NDArray[np.bool_]:
         """(N, rows): True where an entry was observed."""
         return np.isfinite(self.observations(data))
+
+
+def nominal_tool_points(em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None = None) -> Array:
+    """The nominal arm's tool point of each row of ``data``, (N, 3) mm: ``nominal_mm`` when the
+    caller has computed them, else computed."""
+    return em.positions_mm(np.zeros(em.n_parameters), data.q_rad) if nominal_mm is None else nominal_mm
+
+
+def tool_point_positions(result: Fit, data: MeasurementSet, nominal_mm: Array | None) -> RecordPositions:
+    """The tool point of each row, measured (``positions_mm``), calibrated, and nominal
+    (``nominal_mm``, or computed: :func:`nominal_tool_points`) registered on the data."""
+    nominal = nominal_tool_points(result.error_model, data, nominal_mm)
+    registered = register_points(nominal, data.positions_mm).apply(nominal)
+    return RecordPositions(data.positions_mm, result.predict_mm(data.q_rad), registered)
+
+
+class ToolPointRegistration:
+    """For an instrument that measures the tool point (a point's, a pose's): the registration
+    on the nominal arm's tool points, and the record of them, using those points when the
+    caller has computed them (the calibration computes them once, for its data checks)."""
+
+    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
+        return self.register_on(em, data, None)
+
+    def register_on(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None) -> Registration:
+        return register_points(nominal_tool_points(em, data, nominal_mm), data.positions_mm)
+
+    def record_positions_on(self, result: Fit, data: MeasurementSet,
+                            nominal_mm: Array | None) -> RecordPositions:
+        return tool_point_positions(result, data, nominal_mm)

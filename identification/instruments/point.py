@@ -24,8 +24,8 @@ from numpy.typing import ArrayLike
 from ta40_pin.errors import ParameterError
 
 from ..elimination import Elimination, error_frames_at_zero, tool_on_axes
-from ..registration import Registration, register_points
-from .base import Array, Cells, Linearization, MeasurementModel, MeasurementOptions
+from ..registration import Registration
+from .base import Array, Cells, Linearization, MeasurementModel, MeasurementOptions, ToolPointRegistration
 from .noise import TrackerNoise, TrackerWeighted
 
 if TYPE_CHECKING:
@@ -35,7 +35,7 @@ if TYPE_CHECKING:
 __all__ = ["PointMeasurement"]
 
 
-class PointMeasurement(TrackerWeighted):
+class PointMeasurement(ToolPointRegistration, TrackerWeighted):
     kind: ClassVar[str] = "point"
     rows = 3
     reading_columns: ClassVar[tuple[str, ...]] = ("x", "y", "z")
@@ -78,9 +78,6 @@ class PointMeasurement(TrackerWeighted):
 
     def observations(self, data: MeasurementSet) -> Array:
         return data.positions_mm
-
-    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
-        return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:

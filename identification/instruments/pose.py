@@ -29,8 +29,16 @@ from numpy.typing import ArrayLike, NDArray
 
 from ta40_pin.errors import ParameterError
 
-from ..registration import Registration, register_points
-from .base import Array, Cells, Linearization, MeasurementModel, MeasurementOptions, rms_max
+from ..registration import Registration
+from .base import (
+    Array,
+    Cells,
+    Linearization,
+    MeasurementModel,
+    MeasurementOptions,
+    ToolPointRegistration,
+    rms_max,
+)
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -47,7 +55,7 @@ def rotations_from_quaternions(xyzw: Array) -> Array:
     return np.array([pin.Quaternion(w, x, y, z).toRotationMatrix() for x, y, z, w in xyzw])
 
 
-class PoseMeasurement(MeasurementModel):
+class PoseMeasurement(ToolPointRegistration, MeasurementModel):
     kind: ClassVar[str] = "pose"
     rows = 6
     distance_unit = "sigma"
@@ -117,9 +125,6 @@ class PoseMeasurement(MeasurementModel):
         rotations = self._measured_rotations(data)
         logs = np.array([pin.log3(r) if np.isfinite(r).all() else np.full(3, np.nan) for r in rotations])
         return np.hstack([data.positions_mm, logs.reshape(len(rotations), 3)])
-
-    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
-        return register_points(em.positions_mm(np.zeros(em.n_parameters), data.q_rad), data.positions_mm)
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
