@@ -50,7 +50,6 @@ from ta40_pin.errors import CalibrationError
 from .instruments import MeasurementModel, measurement_model
 from .kinematic_errors import ErrorModel
 from .linalg import pose_blocks
-from .memo import last_record_answer
 from .redundancy import IdentifiableSet, analytical_elimination
 from .terms.residual_gp import ResidualGP
 from .workspace import JointRange, workspace_poses
@@ -162,10 +161,10 @@ def record_prediction(record: CalibrationRecord,
                       workspace: str | Array = "calibrated") -> tuple[AccuracyPrediction, str]:
     """(prediction, where) of a calibration record over ``workspace`` (a name of
     :data:`identification.workspace.WORKSPACES`, or poses (N, n) rad), with its scatter.
-    For a named workspace the last record's answer is kept (:func:`record_covariance`)."""
+    For a named workspace the answer is kept with the record (:func:`record_covariance`)."""
     if isinstance(workspace, str):
         name = workspace
-        return last_record_answer(record, f"prediction {name}", lambda: _record_prediction(record, name))
+        return record.answer(f"prediction {name}", lambda: _record_prediction(record, name))
     return _record_prediction(record, workspace)
 
 
@@ -200,7 +199,7 @@ def record_scatter_mm(record: CalibrationRecord) -> float | None:
 def _residual_gp(record: CalibrationRecord) -> ResidualGP | None:
     """The record's residual GP (model.json's ``residual_gp``), or None; one object per record
     (its Cholesky factor is computed once)."""
-    return last_record_answer(record, "residual gp", lambda: _read_residual_gp(record))
+    return record.answer("residual gp", lambda: _read_residual_gp(record))
 
 
 def _read_residual_gp(record: CalibrationRecord) -> ResidualGP | None:
@@ -284,8 +283,8 @@ def predict_accuracy(em: ErrorModel, q_rad: Array, noise_mm: float = 0.05,
 def record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:
     """(error model of the nominal arm, covariance, columns, estimate x) of a calibration
     record: s^2 (J^T J)^-1 at the estimate, on the poses the fit kept (a point measurement).
-    The last record's answer is kept (records are values: the same record, the same answer)."""
-    return last_record_answer(record, "covariance", lambda: _record_covariance(record))
+    The answer is kept with the record (:meth:`~identification.record.CalibrationRecord.answer`)."""
+    return record.answer("covariance", lambda: _record_covariance(record))
 
 
 def _record_covariance(record: CalibrationRecord) -> tuple[ErrorModel, Array, list[int], Array]:

@@ -88,7 +88,6 @@ from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
 from .data import MAX_POSITION_MM
 from .kinematic_errors import ErrorModel
-from .memo import last_record_answer
 from .radius import normal_radius_quantile
 from .terms.nongeometric import NonGeometricModel, terms_from_json, terms_to_json
 from .terms.residual_gp import ResidualGP
@@ -666,11 +665,11 @@ def _check_numbers(em: ErrorModel, x: Array, covariance: Array, rotation: Array,
 def record_model(record: CalibrationRecord) -> CalibratedModel | None:
     """The complete model of a calibration record: its model.json on its nominal robot; None
     for a record without one (report.json version 2: geometric, calibrated.urdf is all of it).
-    The last record's model is kept (:mod:`identification.memo`)."""
+    Computed once per record (:meth:`~identification.record.CalibrationRecord.answer`)."""
     if not record.model_json:
         return None
     model_json = record.model_json
-    return last_record_answer(record, "model", lambda: CalibratedModel.from_text(
+    return record.answer("model", lambda: CalibratedModel.from_text(
         model_json, record.nominal_robot(), record._side_file(MODEL_JSON)))
 
 

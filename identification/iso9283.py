@@ -272,11 +272,9 @@ def predicted_iso9283(record: CalibrationRecord, steps: int = 4) -> tuple[Cube, 
     """P1..P5 of the largest reachable cube at 55% of the reach along the base x axis, and
     the AP a calibration record predicts there before and after (no repeatability: that
     needs repeated measurements). The calibrated arm is the complete model (model.json:
-    geometric errors and joint terms), as ``predict`` and ``compensate`` use it. The last
-    record's answer is kept (:func:`identification.memo.last_record_answer`)."""
-    from .memo import last_record_answer
-
-    return last_record_answer(record, f"iso9283 {steps}", lambda: _predicted_iso9283(record, steps))
+    geometric errors and joint terms), as ``predict`` and ``compensate`` use it. The answer
+    is kept with the record (:meth:`~identification.record.CalibrationRecord.answer`)."""
+    return record.answer(f"iso9283 {steps}", lambda: _predicted_iso9283(record, steps))
 
 
 def _predicted_iso9283(record: CalibrationRecord, steps: int) -> tuple[Cube, tuple[PredictedPose, ...]]:

@@ -184,6 +184,37 @@ def test_a_calibration_computes_the_nominal_tool_points_of_its_rows_once(monkeyp
                                                                  calibration.nominal_mm).rotation)
 
 
+def test_a_record_answers_each_question_once_and_keeps_the_answer_with_itself(written):
+    """The report asks a record the same questions more than once (its accuracy prediction,
+    complete model, ISO 9283 poses): each is computed once per record, an equal record read
+    again computes its own, and a question whose computation failed is computed again."""
+    from identification.accuracy import record_covariance
+
+    first, again = CalibrationRecord.read(written), CalibrationRecord.read(written)
+    assert first == again
+    calls: list[str] = []
+
+    def compute(name):
+        calls.append(name)
+        return object()
+
+    answer = first.answer("q", lambda: compute("first"))
+    assert first.answer("q", lambda: compute("first")) is answer and calls == ["first"]
+    assert again.answer("q", lambda: compute("again")) is not answer and calls == ["first", "again"]
+
+    def failing():
+        calls.append("failed")
+        raise RuntimeError("no answer")
+
+    for _ in range(2):
+        with pytest.raises(RuntimeError):
+            first.answer("r", failing)
+    assert calls[-2:] == ["failed", "failed"]
+    kept = record_covariance(first)
+    assert record_covariance(first) is kept and record_covariance(again) is not kept
+    np.testing.assert_array_equal(record_covariance(again)[1], kept[1])
+
+
 def test_a_json_text_that_disagrees_with_its_pose_table_names_the_key(ur5):
     record = CalibrationRecord.from_calibration(*ur5[:2])
     half = dataclasses.replace(record.poses, **{f.name: getattr(record.poses, f.name)[:250]

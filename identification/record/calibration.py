@@ -18,7 +18,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from functools import cached_property
 from pathlib import Path
-from typing import Any
+from typing import Any, TypeVar
 
 from ta40_pin.errors import CalibrationError, URDFError
 from ta40_pin.robot import Robot
@@ -64,6 +64,8 @@ from .values import (
 __all__ = ["CalibrationRecord", "as_record", "check_directory", "read_calibration", "write_calibration"]
 
 log = logging.getLogger(__name__)
+
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
@@ -201,6 +203,20 @@ class CalibrationRecord:
         if self.model_json:
             files[MODEL_JSON] = self.model_json
         return files
+
+    def answer(self, question: str, compute: Callable[[], T]) -> T:
+        """``compute()``, computed once per record and ``question`` and kept with the record: a
+        record is a value (frozen, no code changes it), so the same question has the same answer;
+        the report asks several (the accuracy prediction, the complete model, the ISO 9283 poses)
+        more than once, each costing tenths of a second. An error is not kept."""
+        answers = self._answers
+        if question not in answers:
+            answers[question] = compute()
+        return answers[question]  # type: ignore[no-any-return]
+
+    @cached_property
+    def _answers(self) -> dict[str, Any]:
+        return {}
 
     @cached_property
     def _poses_text(self) -> str:
