@@ -147,6 +147,40 @@ def test_every_option_of_every_command_has_help():
     assert all(a.help for a in parser._actions)
 
 
+def _messages(parser, argv, capsys):
+    """What ``parser.parse_args(argv)`` prints (stdout, stderr) and its exit status."""
+    with pytest.raises(SystemExit) as exited:
+        parser.parse_args(argv)
+    return (*capsys.readouterr(), exited.value.code)
+
+
+ONE_COMMAND_ARGV = [[command, *tail] for command in ("calibrate", "export-dh", "report", "detect", "plan")
+                    for tail in (["--help"], [], ["--bogus"], ["data.csv", "--out", "o", "--bogus"],
+                                 ["data.csv", "--out", "o", "--model", "nope"], ["a", "b", "c", "d"])]
+
+
+@pytest.mark.parametrize("argv", ONE_COMMAND_ARGV, ids=" ".join)
+def test_the_parser_of_one_command_prints_what_the_parser_of_all_prints(argv, capsys):
+    """A run builds only its command's subparser (issue 22: the others' modules are not
+    imported); its help and every error are byte for byte those of the full parser."""
+    from identification.cli import _parser
+
+    one, full = _parser(argv), _parser()
+    assert [a.choices for a in one._actions if a.dest == "command"][0].keys() == {argv[0]}
+    assert _messages(one, argv, capsys) == _messages(full, argv, capsys)
+
+
+FULL_PARSER_ARGV = [["--help"], [], ["bogus"], ["export_dh"], ["--bogus", "calibrate"]]
+
+
+@pytest.mark.parametrize("argv", FULL_PARSER_ARGV, ids=str)
+def test_help_no_command_and_an_unknown_command_get_the_full_parser(argv):
+    from identification.cli import COMMAND_MODULES, _parser
+
+    commands = [a.choices for a in _parser(argv)._actions if a.dest == "command"][0]
+    assert len(commands) == len(COMMAND_MODULES)
+
+
 def test_validate_help_names_the_nominal_urdf_beside_the_calibration():
     code, out, _ = run("validate", "--help")
     assert code == 0 and "nominal.urdf beside CALIBRATED" in out and "TA-40" not in out

@@ -14,17 +14,24 @@ import pytest
 
 UR5 = Path(__file__).resolve().parent.parent / "data" / "ur5_gts3800"
 HEAVY = ("cv2", "matplotlib", "jinja2", "sklearn")
+OTHER_COMMANDS = tuple(f"identification.cli.{m}" for m in (
+    "verify", "simulate", "validate", "demo", "parameters", "axes", "report", "view", "make_urdf",
+    "export_dh", "compensate", "plan", "accuracy", "rehearse", "iso9283", "predict", "detect", "import_bag",
+    "export_ros"))
+"""Command modules that ``calibrate`` does not import (it builds its own subparser alone):
+``history`` is not here: calibrate's module uses its argument helpers."""
 
 _CHILD = """
 import json, sys
 from identification.cli import main
 status = main(sys.argv[1:])
 print(json.dumps({"status": status, "loaded": sorted(m for m in %r if m in sys.modules)}))
-""" % (HEAVY,)
+""" % (HEAVY + OTHER_COMMANDS,)
 
 
 def loaded_after(args: list[str]) -> list[str]:
-    """The :data:`HEAVY` packages in ``sys.modules`` after ``ta40-calib ARGS`` in a new process."""
+    """The :data:`HEAVY` packages and :data:`OTHER_COMMANDS` in ``sys.modules`` after
+    ``ta40-calib ARGS`` in a new process."""
     proc = subprocess.run([sys.executable, "-c", _CHILD, *args], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
@@ -32,7 +39,8 @@ def loaded_after(args: list[str]) -> list[str]:
     return list(result["loaded"])
 
 
-def test_a_geometric_calibration_of_a_tracker_file_imports_no_camera_report_or_gp_library(tmp_path):
+def test_a_geometric_calibration_of_a_tracker_file_imports_no_camera_report_or_gp_library_nor_other_commands(
+        tmp_path):
     args = ["calibrate", str(UR5 / "calib.csv"), "--urdf", str(UR5 / "robot.urdf"),
             "--out", str(tmp_path / "out"), "--model", "geometric"]
     assert loaded_after(args) == []

@@ -3,7 +3,7 @@
 It sits on top of both packages and is the only place that talks to people: one line
 on a user error (exit status 2), never a traceback for bad input. Each command is one
 module of this package with ``register(sub)`` (its subparser and options) and ``run(args)``;
-:data:`COMMANDS` lists them in ``--help`` order, one line per command. The shared argument
+:data:`COMMAND_MODULES` lists them in ``--help`` order, one line per command. The shared argument
 types are in :mod:`identification.cli.args`, the printed summaries of a calibration and a
 validation in :mod:`identification.cli.summaries`; no command imports this package. Heavy
 modules are imported inside each ``run`` so that start-up stays short.
@@ -13,45 +13,37 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import importlib
 import logging
 import os
 import sys
 import time
 import warnings
 from collections.abc import Callable, Iterator, Sequence
+from types import ModuleType
 from typing import NoReturn
 
 from ta40_pin.errors import CalibrationError
 
-from . import (
-    accuracy,
-    axes,
-    calibrate,
-    compensate,
-    demo,
-    detect,
-    export_dh,
-    export_ros,
-    history,
-    import_bag,
-    iso9283,
-    make_urdf,
-    parameters,
-    plan,
-    predict,
-    rehearse,
-    report,
-    simulate,
-    validate,
-    verify,
-    view,
-)
-
 __all__ = ["main", "COMMANDS", "READS_CALIBRATION"]
 
-COMMANDS = (verify, simulate, calibrate, validate, demo, parameters, axes, report, view, make_urdf, export_dh,
-            compensate, plan, accuracy, rehearse, iso9283, predict, detect, import_bag, history, export_ros)
-"""The command modules, in ``--help`` order: a new command is a module and a line here."""
+COMMAND_MODULES = ("verify", "simulate", "calibrate", "validate", "demo", "parameters", "axes", "report",
+                   "view", "make_urdf", "export_dh", "compensate", "plan", "accuracy", "rehearse", "iso9283",
+                   "predict", "detect", "import_bag", "history", "export_ros")
+"""The command modules, in ``--help`` order: a new command is a module and a line here. Each
+module's command is its name with ``-`` for ``_`` (``export_dh``: ``export-dh``)."""
+
+
+def __getattr__(name: str) -> tuple[ModuleType, ...]:
+    """``COMMANDS``, the command modules themselves, imported on first use: a command run
+    imports its own module alone (issue 22)."""
+    if name == "COMMANDS":
+        return tuple(_command_module(module) for module in COMMAND_MODULES)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+def _command_module(module: str) -> ModuleType:
+    return importlib.import_module(f".{module}", __name__)
 
 
 class _Parser(argparse.ArgumentParser):
@@ -80,7 +72,11 @@ class _Version(argparse.Action):
         parser.exit(0)
 
 
-def _parser() -> argparse.ArgumentParser:
+def _parser(argv: Sequence[str] = ()) -> argparse.ArgumentParser:
+    """The command line's parser: with only the subparser of the command ``argv`` starts with,
+    if it names one (the others' options are never read, and their modules not imported);
+    else with every command's, for ``--help``, no command or an unknown one. Its messages are
+    the same either way: a subparser's usage and errors do not depend on its siblings."""
     parser = _Parser(
         prog="ta40-calib",
         description="Kinematic calibration of serial arms (TA-40 first) on Pinocchio.",
@@ -88,10 +84,17 @@ def _parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action=_Version, help="print the version and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND",
                                 help="one of these (ta40-calib COMMAND --help for its options):")
-    for command in COMMANDS:
-        command.register(sub)
+    named = _module_of(argv[0]) if argv else None
+    for module in COMMAND_MODULES if named is None else (named,):
+        _command_module(module).register(sub)
     _accept_modified_args(sub)
     return parser
+
+
+def _module_of(word: str) -> str | None:
+    """The module of the command ``word`` names, or None (an option, an unknown command)."""
+    module = word.replace("-", "_")
+    return module if module in COMMAND_MODULES and "_" not in word else None
 
 
 def _one_line_warning(command: str) -> Callable[..., None]:
@@ -114,6 +117,8 @@ def _accept_modified_args(sub: argparse._SubParsersAction) -> None:
     from identification.integrity (its ACCEPT_MODIFIED, in the messages), so that building the
     parser loads no numpy; test_calibration_directory runs every command with it."""
     for name in READS_CALIBRATION:
+        if name not in sub.choices:  # a parser for another command alone
+            continue
         sub.choices[name].add_argument(
             "--accept-modified", action="store_true",
             help="use a calibration directory whose files differ from the hashes its report.json records "
@@ -182,8 +187,8 @@ def main(argv: list[str] | None = None) -> int:
         os.environ.setdefault(var, "1")
     _keep_freed_memory()
     started = time.monotonic()
-    parser = _parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else argv
+    args = _parser(argv).parse_args(argv)
     from ..outputs import terminate_as_interrupt
     from ..progress import progress_on_stderr
     from ..spelling import command_line_spelling
