@@ -10,7 +10,9 @@ threads once every core is loaded (``benchmarks/bench_speed.py``, section d). Th
 command line also sets ``OPENBLAS_NUM_THREADS=1`` before numpy loads (that also keeps
 OpenBLAS from starting its thread pool); :func:`single_blas_thread` gives every other
 entry point the same speed: the limit holds inside the call and the caller's setting
-is back afterwards. threadpoolctl is imported on the first call, not at import time.
+is back afterwards. threadpoolctl is imported on the first call, not at import time, and
+not at all once the command line has said that every pool started with one thread
+(:func:`pools_started_single_threaded`: then there is nothing to limit).
 Measured on the UR5 data with every core busy: 9.6x the CLI's time without the scope.
 """
 
@@ -23,13 +25,25 @@ from collections.abc import Callable
 from contextlib import AbstractContextManager
 from typing import Any, TypeVar, cast
 
-__all__ = ["single_blas_thread"]
+__all__ = ["single_blas_thread", "pools_started_single_threaded"]
 
 F = TypeVar("F", bound=Callable)
 
 _state = threading.local()  # per thread: the sys.modules size when its outermost scope began
 _controller = None
 _controller_modules = -1
+_single_from_start = False
+
+
+def pools_started_single_threaded() -> None:
+    """Record that every BLAS and OpenMP pool of this process starts with one thread: the
+    command line calls it when it set ``OPENBLAS_NUM_THREADS``, ``OMP_NUM_THREADS`` and
+    ``MKL_NUM_THREADS`` to 1 (or found them so) before numpy loaded. :func:`single_blas_thread`
+    then runs its function as it is, without threadpoolctl's import and library scans
+    (10-15 ms of a geometric calibration, issue 22): the limit it would set is the one in
+    force. Nothing in the packages raises a pool's threads afterwards."""
+    global _single_from_start
+    _single_from_start = True
 
 
 def _limiter() -> AbstractContextManager[object]:
@@ -58,7 +72,7 @@ def single_blas_thread(func: F) -> F:
     @functools.wraps(func)
     def limited(*args: Any, **kwargs: Any) -> Any:  # func's own arguments and result
         outer = getattr(_state, "modules", None)
-        if outer == len(sys.modules):
+        if _single_from_start or outer == len(sys.modules):
             return func(*args, **kwargs)
         with _limiter():
             _state.modules = len(sys.modules)

@@ -19,18 +19,19 @@ OTHER_COMMANDS = tuple(f"identification.cli.{m}" for m in (
     "export_dh", "compensate", "plan", "accuracy", "rehearse", "iso9283", "predict", "detect", "import_bag",
     "export_ros"))
 """Command modules that ``calibrate`` does not import (it builds its own subparser alone):
-``history`` is not here: calibrate's module uses its argument helpers."""
+``history`` is not here: calibrate's module uses its argument helpers. Nor does it import
+threadpoolctl: the command line starts every BLAS pool with one thread (identification.threads)."""
 
 _CHILD = """
 import json, sys
 from identification.cli import main
 status = main(sys.argv[1:])
 print(json.dumps({"status": status, "loaded": sorted(m for m in %r if m in sys.modules)}))
-""" % (HEAVY + OTHER_COMMANDS,)
+""" % (HEAVY + OTHER_COMMANDS + ("threadpoolctl",),)
 
 
 def loaded_after(args: list[str]) -> list[str]:
-    """The :data:`HEAVY` packages and :data:`OTHER_COMMANDS` in ``sys.modules`` after
+    """The :data:`HEAVY` packages, :data:`OTHER_COMMANDS` and threadpoolctl in ``sys.modules`` after
     ``ta40-calib ARGS`` in a new process."""
     proc = subprocess.run([sys.executable, "-c", _CHILD, *args], capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr

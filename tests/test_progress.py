@@ -5,6 +5,9 @@ from __future__ import annotations
 
 import io
 import logging
+from pathlib import Path
+
+import pytest
 
 from identification.kinematic_errors import ErrorModel
 from identification.progress import ProgressHandler
@@ -96,6 +99,42 @@ def test_library_calls_run_with_one_blas_thread_and_restore_the_callers(monkeypa
         after = {pool["num_threads"] for pool in threadpool_info()}
     assert seen and all(threads == {1} for threads in seen)
     assert before == after == {2}
+
+
+_BLAS_CHILD = """
+import json, sys
+from identification.cli import main
+status = main(sys.argv[1:])
+from threadpoolctl import threadpool_info
+import identification.threads as threads
+print(json.dumps({"status": status, "skipped": threads._single_from_start,
+                  "threads": sorted({pool["num_threads"] for pool in threadpool_info()})}))
+"""
+
+
+@pytest.mark.parametrize("openblas, skipped", [(None, True), ("2", False)])
+def test_the_command_line_skips_threadpoolctl_only_where_every_pool_started_with_one_thread(
+        tmp_path, openblas, skipped):
+    """A command run in a fresh interpreter sets the BLAS variables to 1 before numpy loads:
+    every pool is at one thread from the start, and the library's scope (threadpoolctl) is
+    skipped; a variable the user set to 2 keeps the scope, which limits the fit to one thread."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}
+    if openblas is not None:
+        env["OPENBLAS_NUM_THREADS"] = openblas
+    data = Path(__file__).resolve().parent.parent / "data" / "ur5_gts3800"
+    args = ["calibrate", str(data / "calib.csv"), "--urdf", str(data / "robot.urdf"),
+            "--out", str(tmp_path / "out"), "--model", "geometric"]
+    proc = subprocess.run([sys.executable, "-c", _BLAS_CHILD, *args], capture_output=True, text=True,
+                          timeout=300, env=env)
+    result = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert result["status"] == 0 and result["skipped"] is skipped, proc.stderr
+    if skipped:
+        assert result["threads"] == [1]
 
 
 def test_the_progress_delay_comes_from_the_environment_when_it_is_set(monkeypatch):

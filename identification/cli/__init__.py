@@ -179,12 +179,21 @@ def _keep_freed_memory() -> None:
     libc.mallopt(M_MMAP_THRESHOLD, HEAP_BELOW_BYTES)
 
 
+BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+"""The thread counts of the BLAS and OpenMP pools, read when numpy (or scipy) loads them."""
+
+
 def main(argv: list[str] | None = None) -> int:
     # The linear algebra here is small (a few thousand rows, a few dozen columns): BLAS
     # threads only add overhead, several-fold on a busy machine. Set before numpy loads;
     # a variable the user set wins.
-    for var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    blas_loaded = "numpy" in sys.modules  # called from Python (the tests): its pools are as they are
+    for var in BLAS_VARIABLES:
         os.environ.setdefault(var, "1")
+    if not blas_loaded and all(os.environ[var] == "1" for var in BLAS_VARIABLES):
+        from ..threads import pools_started_single_threaded
+
+        pools_started_single_threaded()
     _keep_freed_memory()
     started = time.monotonic()
     argv = sys.argv[1:] if argv is None else argv
