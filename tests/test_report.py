@@ -598,3 +598,39 @@ def test_a_browser_draws_each_outlier_red_and_the_other_rows_blue(reports, tmp_p
 
     assert share("#ffffff") > 0.3
     assert share(_AFTER) > 0.03 and share(_OUTLIER) > 0.005, (share(_AFTER), share(_OUTLIER))
+
+
+# ---- figures of a record whose std is inf or NaN ------------------------------------------------
+
+def _coordinates_are_finite(svg: str) -> None:
+    """Every attribute of every element of ``svg`` (XML) is free of 'nan' and 'inf'."""
+    for element in ElementTree.fromstring(svg).iter():
+        for key, value in element.attrib.items():
+            assert not re.search(r"nan|inf", value, re.I), (element.tag, key, value)
+
+
+@pytest.mark.parametrize("std", [np.inf, np.nan])
+def test_an_estimate_whose_std_is_inf_or_nan_is_drawn_with_finite_coordinates(messy_dir, tmp_path, std):
+    """A parameter that planes cannot see has an infinite std (condition number inf): its
+    marker is drawn, its error bar is not a path through 'inf' (nor 'nan')."""
+    import dataclasses
+
+    from identification.report import figures
+
+    record = read_calibration(messy_dir)
+    estimates = tuple(dataclasses.replace(e, std=std) if i % 3 == 0 else e
+                      for i, e in enumerate(record.estimates))
+    figures.plot_estimates(dataclasses.replace(record, estimates=estimates), tmp_path / "estimates.svg")
+    _coordinates_are_finite((tmp_path / "estimates.svg").read_text())
+
+
+def test_a_line_or_markers_through_nan_values_have_finite_coordinates():
+    from identification.report.svg import Chart
+
+    chart = Chart(400, 300)
+    (ax,) = chart.grid(1, 1, 40, 10, 30, 10)
+    x = np.array([0.0, 1.0, np.nan, 3.0, 4.0])
+    ax.add("line", x, [1.0, np.inf, 2.0, 3.0, np.nan], color="black", marker="o")
+    ax.add("dots", x, [1.0, 2.0, 3.0, np.nan, 5.0], color="black")
+    ax.add("yerr", x, [1.0, 2.0, 3.0, 4.0, 5.0], extra=[0.1, np.inf, 0.1, np.nan, 0.2], color="black")
+    _coordinates_are_finite(chart.svg())

@@ -394,19 +394,31 @@ def _swatch(m: Mark, x: float, y: float, length: float) -> str:
 _DASH = {"-": "", "--": "5,3", ":": "1.5,2.5", "": ""}
 
 
+def _finite(px: Array, py: Array) -> NDArray[np.bool_]:
+    """The points whose pixel position exists (a NaN or infinite value has none: not drawn)."""
+    return np.isfinite(px) & np.isfinite(py)
+
+
 def _line_element(x: object, y: object, style: dict) -> str:
+    """A polyline through the points, broken where a point is not finite (as matplotlib's)."""
     dash = _DASH[style.get("linestyle", "-") or "-"]
     dash_attr = f' stroke-dasharray="{dash}"' if dash else ""
     width = _f(style.get("linewidth", 1.5))
-    return (f'<polyline points="{_points(np.asarray(x), np.asarray(y))}" fill="none" '
-            f'stroke="{style.get("color", "black")}" stroke-width="{width}"{dash_attr}/>')
+    px, py = np.asarray(x, float), np.asarray(y, float)
+    breaks = np.flatnonzero(~_finite(px, py))
+    runs = [(a, b) for a, b in zip(np.r_[0, breaks + 1], np.r_[breaks, px.size]) if b > a]
+    return "".join(f'<polyline points="{_points(px[a:b], py[a:b])}" fill="none" '
+                   f'stroke="{style.get("color", "black")}" stroke-width="{width}"{dash_attr}/>'
+                   for a, b in runs)
 
 
 def _marker_elements(px: Array, py: Array, style: dict, colours: list[str] | None = None) -> str:
     """Markers at pixel positions: o (circle), s (square), v (triangle down)."""
     marker, size = style.get("marker", "o"), float(style.get("markersize", 6.0))
     r = size / 2
-    fills = colours or [style.get("color", "black")] * len(px)
+    shown = _finite(px, py)
+    fills = [c for c, s in zip(colours or [style.get("color", "black")] * len(px), shown) if s]
+    px, py = px[shown], py[shown]
     if marker == "v":
         return "".join(f'<path d="M{_f(a - r)},{_f(b - r)}h{_f(2 * r)}l{_f(-r)},{_f(2 * r)}z" fill="{c}"/>'
                        for a, b, c in zip(px, py, fills))
@@ -461,17 +473,33 @@ def _draw_errors(m: Mark, sx: _Scale, sy: _Scale) -> str:
     px, py = sx(m.x), sy(m.y)
     out = []
     paint = f'stroke="{ecolour}" stroke-width="{width}" fill="none"'
-    for i in range(len(m.x)):
+    along, scale = (m.x, sx) if m.kind == "xerr" else (m.y, sy)
+    ends = _bar_ends(scale, along - m.extra, along + m.extra)
+    for i in np.flatnonzero(_finite(px, py) & ~np.isnan(ends).any(axis=1)):
+        a, b = ends[i]
         if m.kind == "xerr":
-            a, b, y = float(sx(m.x[i] - m.extra[i])), float(sx(m.x[i] + m.extra[i])), float(py[i])
-            out.append(f'<path d="M{_f(a)},{_f(y)}H{_f(b)}M{_f(a)},{_f(y - cap)}V{_f(y + cap)}'
-                       f'M{_f(b)},{_f(y - cap)}V{_f(y + cap)}" {paint}/>')
+            y = float(py[i])
+            caps = "".join(f"M{_f(e)},{_f(y - cap)}V{_f(y + cap)}" for e in (a, b) if abs(e) < _BEYOND)
+            out.append(f'<path d="M{_f(a)},{_f(y)}H{_f(b)}{caps}" {paint}/>')
         else:
-            a, b, x = float(sy(m.y[i] - m.extra[i])), float(sy(m.y[i] + m.extra[i])), float(px[i])
-            out.append(f'<path d="M{_f(x)},{_f(a)}V{_f(b)}M{_f(x - cap)},{_f(a)}H{_f(x + cap)}'
-                       f'M{_f(x - cap)},{_f(b)}H{_f(x + cap)}" {paint}/>')
+            x = float(px[i])
+            caps = "".join(f"M{_f(x - cap)},{_f(e)}H{_f(x + cap)}" for e in (a, b) if abs(e) < _BEYOND)
+            out.append(f'<path d="M{_f(x)},{_f(a)}V{_f(b)}{caps}" {paint}/>')
     out.append(_marker_elements(px, py, {**style, "marker": style.get("marker", "o")}))
     return "".join(out)
+
+
+_BEYOND = 1e6
+"""px: an error bar's end at an infinite value (an infinite std) is drawn this far out, past
+the axes that clip it, and without its cap: the bar runs off the chart."""
+
+
+def _bar_ends(scale: _Scale, low: Array, high: Array) -> Array:
+    """(n, 2) pixel ends of error bars from ``low`` to ``high``: an infinite one at
+    :data:`_BEYOND` on its side, NaN where the bar's length is unknown (a NaN std: no bar)."""
+    ends = np.column_stack([scale(low), scale(high)])
+    ends[np.isnan(low) | np.isnan(high)] = np.nan
+    return np.where(np.isinf(ends), np.sign(ends) * _BEYOND, ends)
 
 
 def _draw_colorbar(box: tuple[float, float, float, float], low: float, high: float, label: str) -> str:
