@@ -634,3 +634,39 @@ def test_a_line_or_markers_through_nan_values_have_finite_coordinates():
     ax.add("dots", x, [1.0, 2.0, 3.0, np.nan, 5.0], color="black")
     ax.add("yerr", x, [1.0, 2.0, 3.0, 4.0, 5.0], extra=[0.1, np.inf, 0.1, np.nan, 0.2], color="black")
     _coordinates_are_finite(chart.svg())
+
+
+def _many_units(record):
+    """``record`` with estimates in six units (a generalized model's wrench terms), long names."""
+    import dataclasses
+
+    from identification.record.values import Estimate
+
+    units = ["mm", "rad", "mm/(N m)", "mm/N", "rad/(N m)", "rad/N"]
+    extra = tuple(Estimate(f"frame{i % 7}.trans_x_per_mx_{i}", 1e-4 * i, 1e-5, units[i % 6])
+                  for i in range(60))
+    return dataclasses.replace(record, estimates=record.estimates + extra)
+
+
+def test_estimates_in_many_units_each_get_a_panel_wide_enough_to_read(messy_dir, monkeypatch, tmp_path):
+    """Six groups of estimates with long names: every panel keeps a readable width (it was
+    -0.7 px: the names' margins took the whole figure), its title names its unit once."""
+    from identification.report import figures
+
+    drawn = _charts(monkeypatch)
+    figures.plot_estimates(_many_units(read_calibration(messy_dir)), tmp_path / "estimates.svg")
+    (fig,) = drawn
+    assert len(fig.axes) == 6
+    for ax in fig.axes:
+        assert ax.width >= 1.5 * figures.DPI, (ax.title, ax.width)
+        assert ax.left + ax.width <= fig.width
+    assert [ax.title for ax in fig.axes][2:] == ["other (mm/(N m))", "other (mm/N)", "other (rad/(N m))",
+                                                 "other (rad/N)"]
+
+
+def test_the_estimates_tables_headings_keep_the_units_case(messy_dir, tmp_path):
+    """'mm/(N m)', not 'mm/(n m)' (str.capitalize lowers the rest), and the unit once."""
+    from identification.report.page import _estimates
+
+    titles = [g["title"] for g in _estimates(_many_units(read_calibration(messy_dir)))]
+    assert "Other (mm/(N m))" in titles and "Other (rad/N)" in titles, titles

@@ -146,22 +146,30 @@ def _binned(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: 
 
 
 def estimate_groups(estimates: tuple[Estimate, ...]) -> list[tuple[str, str, float, list[Estimate]]]:
-    """(title, display unit, factor from the stored unit, estimates), translations first."""
+    """(title, display unit, factor from the stored unit, estimates), translations first; the
+    title without its unit (a heading adds it)."""
     trans = [e for e in estimates if e.unit == "mm"]
     rots = [e for e in estimates if e.unit == "rad"]
     other = [e for e in estimates if e.unit not in ("mm", "rad")]
     groups = [("translations", "mm", 1.0, trans), ("rotations", "mrad", 1e3, rots)]
-    groups += [(f"other ({unit})", unit, 1.0, [e for e in other if e.unit == unit])
+    groups += [("other", unit, 1.0, [e for e in other if e.unit == unit])
                for unit in sorted({e.unit for e in other})]
     return [g for g in groups if g[3]]
+
+
+ESTIMATES_PANEL_IN = 2.6
+"""The least width of a panel of the estimates figure (its x label, 'estimate (UNIT); red bars:
+±2 std', fits): the figure widens beyond 10 in for a model with many units (a generalized one)."""
 
 
 def plot_estimates(r: CalibrationRecord, path: Path) -> None:
     groups = estimate_groups(r.estimates)
     rows = max((len(g[3]) for g in groups), default=1)
-    fig = _figure(10, 1.3 + 0.28 * rows)
     names_in = 0.2 + 0.065 * max((len(e.name) for e in r.estimates), default=0)  # the y tick labels
-    axes = _margins(fig, 1, max(1, len(groups)), left=names_in, right=0.15, bottom=0.5, top=0.3,
+    cols = max(1, len(groups))
+    fig = _figure(max(10.0, names_in + 0.15 + (cols - 1) * (names_in + 0.1) + cols * ESTIMATES_PANEL_IN),
+                  1.3 + 0.28 * rows)
+    axes = _margins(fig, 1, cols, left=names_in, right=0.15, bottom=0.5, top=0.3,
                     wspace=names_in + 0.1)
     for ax, (title, unit, factor, items) in zip(axes, groups):
         y = np.arange(len(items))

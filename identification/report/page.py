@@ -222,7 +222,7 @@ def _estimates(r: CalibrationRecord) -> list[dict]:
     for title, unit, factor, items in estimate_groups(r.estimates):
         rows = [[e.name, _num(e.value * factor), _num(e.std * factor), _num(2 * e.std * factor),
                  _num(abs(e.value) / e.std, 3) if e.std > 0 else "-"] for e in items]
-        groups.append({"title": f"{title.capitalize()} ({unit})", "table": _table(
+        groups.append({"title": f"{title[0].upper()}{title[1:]} ({unit})", "table": _table(
             f"estimates-{unit}", ["parameter", f"value ({unit})", f"std ({unit})", f"2 std ({unit})",
                                   "|value| / std (dimensionless)"], rows, {1, 2, 3, 4})})
     if r.instrument:  # reflector offsets (mm, tool frame) or planes (rad, mm), estimated with the arm
