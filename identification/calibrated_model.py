@@ -678,6 +678,7 @@ def _read_targets(content: Any, n_identified: int,
     """model.json's ``targets``: (names, offsets (k, 3) mm, covariance, the estimated intrinsics),
     or none."""
     from .estimated_intrinsics import read_estimated_intrinsics
+    from .integrity import check_covariance
 
     if content is None:
         return (), np.zeros((0, 3)), None, None
@@ -692,4 +693,5 @@ def _read_targets(content: Any, n_identified: int,
                              "targets") from err
     if not np.all(np.isfinite(offsets)):
         raise ModelFileError(path, "holds a value that is not finite", "targets")
-    return names, offsets, covariance, read_estimated_intrinsics(content.get("intrinsics"), size, path)
+    check_covariance(covariance, path, "targets.covariance")
+    return names, offsets, covariance, read_estimated_intrinsics(content.get("intrinsics"), covariance, path)

@@ -70,24 +70,41 @@ class EstimatedIntrinsics:
         return intrinsics_jacobian(points_camera_mm, camera)[:, :, [order.index(n) for n in self.names]]
 
 
-def read_estimated_intrinsics(content: Any, size: int, path: Path) -> EstimatedIntrinsics | None:
-    """model.json's ``targets.intrinsics`` beside a (``size`` x ``size``) targets.covariance, or None."""
+def read_estimated_intrinsics(content: Any, target_covariance: Array,
+                              path: Path) -> EstimatedIntrinsics | None:
+    """model.json's ``targets.intrinsics`` beside its ``targets.covariance``, or None: each
+    name an OpenCV term once, fx and fy positive, each covariance and the joint one symmetric
+    positive semi-definite (a hand edit is refused naming the key)."""
     from .calibrated_model import ModelFileError
-    from .integrity import check_covariance
+    from .instruments.board_intrinsics import DISTORTION_TERMS, FOCAL_TERMS
+    from .integrity import check_covariance, json_matrix
 
     if content is None:
         return None
+    size = len(target_covariance)
     try:
+        if not isinstance(content["names"], list):
+            raise TypeError("names is not a list")
         names = tuple(str(n) for n in content["names"])
-        m = len(names)
-        values = np.array(content["values"], float).reshape(m)
-        cross, covariance = (np.array([[np.inf if c is None else c for c in row] for row in content[key]],
-                                      float).reshape(shape)
-                             for key, shape in (("cross", (size, m)), ("covariance", (m, m))))
+        values = np.array(content["values"], float)
+        if values.shape != (len(names),):
+            raise ValueError(f"{values.shape} values")
+        cross, covariance = json_matrix(content["cross"], (size, len(names))), json_matrix(
+            content["covariance"], (len(names), len(names)))
     except (TypeError, KeyError, ValueError) as err:
         raise ModelFileError(path, f"must be {{names, values, cross ({size} x m), covariance (m x m)}} or "
                              "absent", "targets.intrinsics") from err
+    known = FOCAL_TERMS + DISTORTION_TERMS
+    if not set(names) <= set(known) or len(set(names)) < len(names):
+        raise ModelFileError(path, f"must name each estimated intrinsic once, of {', '.join(known)}",
+                             "targets.intrinsics.names")
     if not np.all(np.isfinite(values)):
         raise ModelFileError(path, "holds a value that is not finite", "targets.intrinsics")
+    if any(values[names.index(f)] <= 0 for f in ("fx", "fy") if f in names):
+        raise ModelFileError(path, "gives a focal length (fx, fy) that is not positive",
+                             "targets.intrinsics.values")
     check_covariance(covariance, path, "targets.intrinsics.covariance")
-    return EstimatedIntrinsics(names, values, cross, covariance)
+    intrinsics = EstimatedIntrinsics(names, values, cross, covariance)
+    check_covariance(intrinsics.joint(target_covariance), path,
+                     "targets.intrinsics.cross (with targets.covariance and targets.intrinsics.covariance)")
+    return intrinsics

@@ -82,16 +82,17 @@ class HandEyeRecord:
 def read_hand_eye(content: Any, n_identified: int, path: Path) -> HandEyeRecord | None:
     """model.json's ``hand_eye``, or None (absent: not a camera on the tool)."""
     from .calibrated_model import ModelFileError
-    from .integrity import check_covariance
+    from .integrity import check_covariance, json_matrix
 
     if content is None:
         return None
     size = n_identified + 6
     try:
-        values = np.array(content["values"], float).reshape(6)
-        points = np.array(content["board_points_mm"], float).reshape(-1, 3)
-        covariance = np.array([[np.inf if c is None else c for c in row] for row in content["covariance"]],
-                              float).reshape(size, size)
+        values = np.array(content["values"], float)
+        points = np.array(content["board_points_mm"], float)
+        if values.shape != (6,) or points.ndim != 2 or points.shape[1] != 3:
+            raise ValueError(f"values {values.shape}, board_points_mm {points.shape}")
+        covariance = json_matrix(content["covariance"], (size, size))
     except (TypeError, KeyError, ValueError) as err:
         raise ModelFileError(path, f"must be {{names, values (6), board_points_mm (K x 3), covariance "
                              f"({size} x {size})}} or absent", "hand_eye") from err

@@ -24,7 +24,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -35,7 +35,8 @@ if TYPE_CHECKING:
     from collections.abc import Callable, Mapping
 
 __all__ = ["ACCEPT_MODIFIED", "CalibrationMismatchError", "RecordValueError", "check_covariance",
-           "check_parameter", "check_parameters", "check_rotation", "file_hash", "verify_files"]
+           "check_parameter", "check_parameters", "check_rotation", "file_hash", "json_matrix",
+           "verify_files"]
 
 log = logging.getLogger(__name__)
 
@@ -111,6 +112,15 @@ def _mismatch(path: Path, expected: str) -> CalibrationMismatchError | None:
         return None
     return CalibrationMismatchError(path, "does not match the calibration it belongs to (its hash in "
                                     "report.json differs)")
+
+
+def json_matrix(rows: Any, shape: tuple[int, int]) -> NDArray[np.float64]:
+    """A matrix as model.json writes it: a list of rows, exactly ``shape`` (null: inf, a variance
+    not determined); ValueError or TypeError for another shape (not reshaped into this one)."""
+    matrix = np.array([[np.inf if c is None else c for c in row] for row in rows], float)
+    if matrix.shape != shape and not matrix.size == 0 == shape[0] * shape[1]:
+        raise ValueError(f"shape {matrix.shape}, not {shape}")
+    return matrix.reshape(shape)
 
 
 def check_rotation(rotation: NDArray[np.float64], path: str | Path, key: str) -> None:

@@ -4,9 +4,13 @@ naming the option or file, with exit status 2, before any work."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+import numpy as np
 import pytest
 
 from identification.cli import main
+from ta40_pin.errors import CalibrationError
 
 from .test_board import CAMERA, write_camera_info
 
@@ -107,3 +111,85 @@ def test_simulate_images_refusals_of_its_output_name_images_not_out(tmp_path, ca
     assert existing.read_text() == "a user's file\n"
     assert main(["simulate", "--out", str(existing)]) == 2
     assert "choose another --out" in refusal(capsys)
+
+
+# ---- model.json's targets.intrinsics and hand_eye, hand-edited ----------------------------------
+
+P = 2
+"""Identified parameters of the hand-edited blocks below (their covariance's size)."""
+
+
+def _intrinsics(**changes) -> dict:
+    """targets.intrinsics of fx, fy beside a (P + 3) x (P + 3) targets.covariance, as written."""
+    block = {"names": ["fx", "fy"], "values": [800.0, 790.0], "cross": [[0.0, 0.0]] * (P + 3),
+             "covariance": [[4.0, 1.0], [1.0, 4.0]]}
+    return {**block, **changes}
+
+
+def _hand_eye(**changes) -> dict:
+    size = P + 6
+    block = {"names": [f"camera.{a}" for a in ("trans_x", "trans_y", "trans_z", "rot_x", "rot_y", "rot_z")],
+             "values": [0.0, 0.0, 100.0, 0.0, 0.0, 0.0],
+             "board_points_mm": [[0.0, 0.0, 0.0], [30.0, 0.0, 0.0]],
+             "covariance": [[1.0 if i == j else 0.0 for j in range(size)] for i in range(size)]}
+    return {**block, **changes}
+
+
+def _refused(read, content, size, key: str) -> str:
+    with pytest.raises(CalibrationError) as refused:
+        read(content, size, Path("cal/model.json"))
+    message = str(refused.value)
+    assert "cal/model.json" in message and key in message and "\n" not in message, message
+    return message
+
+
+def test_the_blocks_as_written_are_read():
+    from identification.estimated_intrinsics import read_estimated_intrinsics
+    from identification.hand_eye_record import read_hand_eye
+
+    assert read_estimated_intrinsics(_intrinsics(), np.eye(P + 3), Path("m.json")).names == ("fx", "fy")
+    assert read_hand_eye(_hand_eye(), P, Path("m.json")).board_points_mm.shape == (2, 3)
+
+
+@pytest.mark.parametrize("changes", [
+    {"values": [-800.0, 790.0]}, {"values": [0.0, 790.0]},  # a focal length is positive
+    {"names": ["fx", "fz"]}, {"names": ["fx", "fx"]}, {"names": "fx"},  # names of OpenCV's terms, once each
+    {"values": [[800.0, 790.0]]}, {"covariance": [4.0, 1.0, 1.0, 4.0]},  # shapes as written, not reshaped
+    {"cross": [[float("nan"), 0.0]] + [[0.0, 0.0]] * (P + 2)},
+    {"cross": [[50.0, 50.0]] + [[0.0, 0.0]] * (P + 2)},  # with targets.covariance (I): not PSD
+    {"covariance": [[4.0, 1.0], [2.0, 4.0]]}, {"covariance": [[4.0, 5.0], [5.0, 4.0]]},
+    {"covariance": [[4.0, float("nan")], [float("nan"), 4.0]]},
+], ids=["negative-fx", "zero-fx", "unknown-name", "twice-a-name", "names-a-string", "values-nested",
+        "covariance-flat", "cross-nan", "joint-not-psd", "not-symmetric", "not-psd", "covariance-nan"])
+def test_a_hand_edited_intrinsics_block_is_refused_naming_file_and_key(changes):
+    from identification.estimated_intrinsics import read_estimated_intrinsics
+
+    _refused(read_estimated_intrinsics, _intrinsics(**changes), np.eye(P + 3), "targets.intrinsics")
+
+
+@pytest.mark.parametrize("changes", [
+    {"board_points_mm": [[0.0, 0.0], [30.0, 0.0], [0.0, 30.0]]},  # (3, 2): not K x 3
+    {"board_points_mm": [0.0, 0.0, 0.0, 30.0, 0.0, 0.0]}, {"values": [[0.0, 0.0, 100.0], [0.0, 0.0, 0.0]]},
+    {"covariance": [1.0] * (P + 6) ** 2}, {"covariance": None}, {"values": [0.0] * 5 + [float("nan")]},
+    {"covariance": [[1.0 if i == j else (2.0 if (i, j) == (0, 1) else 0.0) for j in range(P + 6)]
+                    for i in range(P + 6)]},
+    {"covariance": [[-1.0 if i == j == 0 else float(i == j) for j in range(P + 6)] for i in range(P + 6)]},
+], ids=["points-k-by-2", "points-flat", "values-nested", "covariance-flat", "covariance-null", "values-nan",
+        "not-symmetric", "not-psd"])
+def test_a_hand_edited_hand_eye_block_is_refused_naming_file_and_key(changes):
+    from identification.hand_eye_record import read_hand_eye
+
+    _refused(read_hand_eye, _hand_eye(**changes), P, "hand_eye")
+
+
+@pytest.mark.parametrize("covariance", [
+    [[1.0, 2.0], [0.0, 1.0]], [[-1.0, 0.0], [0.0, 1.0]], [[float("nan"), 0.0], [0.0, 1.0]]],
+    ids=["not-symmetric", "not-psd", "nan"])
+def test_a_hand_edited_targets_covariance_is_refused_naming_file_and_key(covariance):
+    """targets.covariance (the identified parameters', then the targets' offsets): checked as
+    model.json's own covariance is."""
+    from identification.calibrated_model import _read_targets
+
+    size = 2  # no target: the identified parameters' covariance alone
+    content = {"names": [], "offsets_mm": [], "covariance": covariance}
+    _refused(lambda c, s, p: _read_targets(c, s, p), content, size, "targets")
