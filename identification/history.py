@@ -167,10 +167,17 @@ def _open(path: Path, write: bool, immutable: bool = False, timeout_s: float | N
 
 
 @contextmanager
-def _one_line(path: Path) -> Iterator[None]:
-    """SQLite's errors in the block as one :class:`HistoryError` naming ``path``."""
+def _one_line(path: Path, timeout_s: float | None = None) -> Iterator[None]:
+    """SQLite's errors in the block as one :class:`HistoryError` naming ``path``: a lock another
+    process still held after ``timeout_s`` (:data:`BUSY_TIMEOUT_S`) is said to be one."""
     try:
         yield
+    except sqlite3.OperationalError as err:
+        if "locked" not in str(err) and "busy" not in str(err):
+            raise HistoryError(path, f"is not a usable SQLite database ({err}); nothing written") from err
+        waited_s = BUSY_TIMEOUT_S if timeout_s is None else timeout_s
+        raise HistoryError(path, f"is locked by another process (still after {waited_s:g} s); "
+                                 "nothing written") from err
     except sqlite3.DatabaseError as err:
         raise HistoryError(path, f"is not a usable SQLite database ({err}); nothing written") from err
 
@@ -181,7 +188,7 @@ def _connect(path: Path, write: bool, immutable: bool = False, timeout_s: float 
     """A connection to ``path`` for the block (:func:`_open`), its errors one line naming the file."""
     connection = _open(path, write, immutable, timeout_s)
     try:
-        with _one_line(path):
+        with _one_line(path, timeout_s):
             yield connection
     finally:
         connection.close()
@@ -337,15 +344,9 @@ def check_database(database: str | Path) -> None:
     if not os.access(directory, os.W_OK):
         raise HistoryError(path, f"cannot be written: its directory {directory} is read-only (SQLite keeps "
                                  "the database's -wal and -shm files beside it)")
-    with _connect(path, write=True, timeout_s=CHECK_TIMEOUT_S) as connection:
-        _check_ours(connection, path, new_ok=True)
-        try:
-            connection.execute("BEGIN IMMEDIATE")  # the write lock, taken and given back
-        except sqlite3.OperationalError as err:
-            if "locked" not in str(err) and "busy" not in str(err):
-                raise
-            raise HistoryError(path, f"is locked by another process (still after {CHECK_TIMEOUT_S:g} s); "
-                                     "nothing written") from err
+    with _connect(path, write=True, timeout_s=CHECK_TIMEOUT_S) as connection:  # a lock: refused, one line
+        _check_ours(connection, path, new_ok=True)  # (an exclusive holder blocks even this read)
+        connection.execute("BEGIN IMMEDIATE")  # the write lock, taken and given back
         connection.execute("ROLLBACK")
 
 

@@ -437,3 +437,36 @@ def test_a_report_without_history_has_no_history_section_and_a_missing_database_
     assert "history" not in _page_tables(directory / "report" / "report.html")
     assert 'id="history"' not in (directory / "report" / "report.html").read_text()
     assert not (directory / "report" / "history_trend.svg").exists()
+
+
+
+@contextlib.contextmanager
+def _held_exclusively(db: Path):
+    """Another connection holding ``db`` in exclusive locking mode: even a read waits for it."""
+    holder = sqlite3.connect(db, isolation_level=None)
+    try:
+        holder.execute("PRAGMA locking_mode=EXCLUSIVE")
+        holder.execute("BEGIN EXCLUSIVE")
+        holder.execute("SELECT * FROM meta").fetchall()
+        yield
+    finally:
+        holder.close()
+
+
+def test_a_database_another_process_holds_exclusively_is_refused_as_locked(tmp_path, calibrations,
+                                                                           monkeypatch):
+    """An exclusive holder blocks even the check's first read (its tables): the refusal says the
+    database is locked after CHECK_TIMEOUT_S, not that it is unusable; so does an append after
+    the fit once BUSY_TIMEOUT_S is out."""
+    db = tmp_path / "h.db"
+    history.append(db, calibrations["first"], "ta40")
+    locked = f"{db}: is locked by another process .still after"
+    with _held_exclusively(db):
+        started = time.monotonic()
+        with pytest.raises(history.HistoryError, match=f"{locked} 2 s"):
+            history.check_database(db)
+        assert time.monotonic() - started < 60
+        monkeypatch.setattr(history, "BUSY_TIMEOUT_S", 0.2)
+        with pytest.raises(history.HistoryError, match=f"{locked} 0.2 s"):
+            history.append(db, calibrations["first"], "ta40")
+    history.check_database(db)
