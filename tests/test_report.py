@@ -670,3 +670,19 @@ def test_the_estimates_tables_headings_keep_the_units_case(messy_dir, tmp_path):
 
     titles = [g["title"] for g in _estimates(_many_units(read_calibration(messy_dir)))]
     assert "Other (mm/(N m))" in titles and "Other (rad/N)" in titles, titles
+
+
+def test_an_expected_error_that_is_not_determined_is_a_dash_not_nan(messy_dir, monkeypatch):
+    """A generalized model with plane touches keeps terms the planes cannot see (variance inf):
+    the ISO 9283 'AP after' at P1..P5 came out NaN and the page printed 'nan'; it prints '-'
+    (not determined), as the accuracy section does."""
+    import dataclasses
+
+    from identification import iso9283
+    from identification.report.page import _iso9283
+
+    record = read_calibration(messy_dir)
+    cube, poses = iso9283.predicted_iso9283(record)
+    undetermined = tuple(dataclasses.replace(p, ap_after_mm=float("nan")) for p in poses)
+    monkeypatch.setattr(iso9283, "predicted_iso9283", lambda r: (cube, undetermined))
+    assert [row[-1].text for row in _iso9283(record)["table"].rows] == ["-"] * 5

@@ -87,7 +87,9 @@ _ENVIRONMENT = Environment(
 
 
 def _num(value: float | None, digits: int = 4) -> str:
-    return "-" if value is None else f"{value:.{digits}g}"
+    """``value`` to ``digits``; '-' for none, or NaN (not determined: an infinite variance
+    through a Jacobian's zero); 'inf' stays (a std that is infinite)."""
+    return "-" if value is None or np.isnan(value) else f"{value:.{digits}g}"
 
 
 def _mm(value: float) -> str:
