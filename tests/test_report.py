@@ -686,3 +686,20 @@ def test_an_expected_error_that_is_not_determined_is_a_dash_not_nan(messy_dir, m
     undetermined = tuple(dataclasses.replace(p, ap_after_mm=float("nan")) for p in poses)
     monkeypatch.setattr(iso9283, "predicted_iso9283", lambda r: (cube, undetermined))
     assert [row[-1].text for row in _iso9283(record)["table"].rows] == ["-"] * 5
+
+
+def test_the_bands_legend_says_how_many_rows_each_bin_holds(messy_dir, monkeypatch, tmp_path):
+    """81 rows in 7 bins are bins of 11 and 12 rows: the legend says '11-12', not '11' (it
+    said len // bins, short for a count the bins do not divide); in 9 bins, 9 rows each."""
+    from identification.report import figures
+
+    monkeypatch.setattr(figures, "PER_POSE_BARS", 10)
+    monkeypatch.setattr(figures, "PER_POSE_BINS", 7)
+    record = read_calibration(messy_dir)
+    assert len(record.poses.outlier) == 81
+    for ax in _per_pose_axes(record, monkeypatch, tmp_path):
+        (band,) = [m for m in ax.marks if m.kind == "band"]
+        assert band.label == "min to max per 11-12 rows", band.label
+    monkeypatch.setattr(figures, "PER_POSE_BINS", 9)
+    for ax in _per_pose_axes(record, monkeypatch, tmp_path):
+        assert [m for m in ax.marks if m.kind == "band"][0].label == "min to max per 9 rows"

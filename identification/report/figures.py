@@ -139,8 +139,9 @@ def _binned(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: 
         low[i], high[i] = part.min(), part.max()
         mid[i], p95[i] = np.percentile(part, [50, 95])
         centre[i] = (rows[a] + rows[b - 1]) / 2
-    ax.add("band", centre, low, extra=high, color=color, alpha=0.3,
-           label=f"min to max per {len(rows) // PER_POSE_BINS} rows")
+    sizes = sorted({int(b - a) for a, b in zip(edges[:-1], edges[1:])})
+    per = str(sizes[0]) if len(sizes) == 1 else f"{sizes[0]}-{sizes[-1]}"
+    ax.add("band", centre, low, extra=high, color=color, alpha=0.3, label=f"min to max per {per} rows")
     ax.add("line", centre, p95, color=color, linewidth=0.8, linestyle="--", label="95th percentile")
     ax.add("line", centre, mid, color=color, linewidth=1.0, label="median")
 
