@@ -117,6 +117,20 @@ def write_pose_table(path: str | Path, table: PoseTable) -> None:
     Path(path).write_text(format_pose_table(table), encoding="utf-8")
 
 
+def _check_positions(values: NDArray[np.float64], columns: list[str], path: Path) -> None:
+    """Every position (a ``_mm`` column) within :data:`identification.data.MAX_POSITION_MM`, as
+    the data's reader has it: one beyond (a hand edit) would overflow the distances to inf."""
+    from .data import MAX_POSITION_MM
+
+    positions = np.array([c.endswith("_mm") for c in columns])
+    beyond = np.abs(values) > MAX_POSITION_MM
+    beyond[:, ~positions] = False
+    if beyond.any():
+        row, column = np.argwhere(beyond)[0]
+        raise PoseTableError(path, f"line {row + 2}, column {columns[column]}: {values[row, column]:.6g} mm, "
+                                   f"beyond any position (|value| <= {MAX_POSITION_MM:.0e} mm)")
+
+
 def read_pose_table(path: str | Path, n_joints: int, n_rows: int | None = None) -> PoseTable:
     """Read a poses.csv for a chain of ``n_joints`` joints (and ``n_rows`` rows, if given).
 
@@ -154,6 +168,7 @@ def read_pose_table(path: str | Path, n_joints: int, n_rows: int | None = None) 
     if not np.isfinite(values).all():
         bad = np.argwhere(~np.isfinite(values))[0]
         raise PoseTableError(path, f"line {bad[0] + 2}, column {expected[bad[1]]}: not a finite number")
+    _check_positions(values, expected, path)
     flags = values[:, -1]
     if not np.isin(flags, (0.0, 1.0)).all():
         bad = int(np.flatnonzero(~np.isin(flags, (0.0, 1.0)))[0])

@@ -703,3 +703,25 @@ def test_the_bands_legend_says_how_many_rows_each_bin_holds(messy_dir, monkeypat
     monkeypatch.setattr(figures, "PER_POSE_BINS", 9)
     for ax in _per_pose_axes(record, monkeypatch, tmp_path):
         assert [m for m in ax.marks if m.kind == "band"][0].label == "min to max per 9 rows"
+
+
+@pytest.mark.parametrize("value", ["1e300", "-1e300", "2e7"])
+def test_a_pose_table_position_beyond_any_position_is_refused_naming_line_and_column(demo_dir, tmp_path,
+                                                                                    value):
+    """poses.csv edited to 1e300 mm (report --accept-modified): the distances overflowed to inf
+    and the histogram's range failed (an internal error); refused like the data's own reader
+    (data.MAX_POSITION_MM), naming the line and column, and no report is written."""
+    cal = tmp_path / "cal"
+    shutil.copytree(demo_dir, cal)
+    shutil.rmtree(cal / "report", ignore_errors=True)
+    lines = (cal / "poses.csv").read_text().splitlines()
+    header = lines[0].split(",")
+    cells = lines[2].split(",")
+    cells[header.index("calibrated_x_mm")] = value
+    lines[2] = ",".join(cells)
+    (cal / "poses.csv").write_text("\n".join(lines) + "\n")
+    code, _, err = run("report", cal, "--accept-modified")
+    refusal = [line for line in err.splitlines() if ": error:" in line]
+    assert code == 2 and len(refusal) == 1, err
+    assert "poses.csv: line 3, column calibrated_x_mm" in refusal[0], err
+    assert not (cal / "report").exists()
