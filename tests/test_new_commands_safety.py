@@ -193,3 +193,14 @@ def test_a_hand_edited_targets_covariance_is_refused_naming_file_and_key(covaria
     size = 2  # no target: the identified parameters' covariance alone
     content = {"names": [], "offsets_mm": [], "covariance": covariance}
     _refused(lambda c, s, p: _read_targets(c, s, p), content, size, "targets")
+
+
+@pytest.mark.parametrize("given", ["no-such-dir", "no-such.urdf"])
+def test_validate_of_a_calibration_that_is_not_there_names_it(tmp_path, capsys, given):
+    """validate CALIBRATED HELDOUT with no such CALIBRATED said 'nominal.urdf: not found' (a file
+    beside it the user never named); it names CALIBRATED."""
+    held = tmp_path / "held.csv"
+    held.write_text("q1,q2,q3,q4,q5,q6,x,y,z\n0,0,0,0,0,0,1,2,3\n")
+    assert main(["validate", str(tmp_path / given), str(held)]) == 2
+    error = refusal(capsys)
+    assert f"error: {tmp_path / given}: not found" in error and "nominal.urdf" not in error, error

@@ -8,7 +8,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from ta40_pin.errors import CalibrationError
+from ta40_pin.errors import CalibrationError, URDFError
 
 from .args import check_input, robot_args, strict_arg, unit_args
 from .summaries import print_validation
@@ -70,6 +70,8 @@ def run(args: argparse.Namespace) -> int:
     from ..validation import validate
 
     calibrated = Path(args.calibrated)
+    if not calibrated.exists():  # named before what is looked for beside it (nominal.urdf)
+        raise URDFError(str(calibrated), "not found: give a calibration directory, or its calibrated.urdf")
     if calibrated.is_dir():  # the calibration directory itself
         calibrated = calibrated / "calibrated.urdf"
     if (calibrated.parent / REPORT_JSON).exists():  # its files belong together before any is used
