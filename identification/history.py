@@ -338,6 +338,8 @@ def check_database(database: str | Path) -> None:
         if not os.access(directory, os.W_OK):
             raise HistoryError(path, f"cannot be created: its directory {directory} is read-only")
         return
+    if not path.is_file():  # /dev/null opens, and fails only at the commit, after the calibration
+        raise HistoryError(path, "is not a file (a directory or a device): give a history database's file")
     if not os.access(path, os.R_OK | os.W_OK):
         raise HistoryError(path, "is read-only (or unreadable) for this user: a calibration cannot be "
                                  "appended")

@@ -470,3 +470,20 @@ def test_a_database_another_process_holds_exclusively_is_refused_as_locked(tmp_p
         with pytest.raises(history.HistoryError, match=f"{locked} 0.2 s"):
             history.append(db, calibrations["first"], "ta40")
     history.check_database(db)
+
+
+@pytest.mark.parametrize("where", ["/dev/null", "directory"])
+def test_a_history_that_is_not_a_file_is_refused_before_the_fit(tmp_path, capsys, where):
+    """--history /dev/null passed the check, the fit ran and DIR was written, then the commit
+    failed ('hx was written, but not recorded'); a directory said 'cannot be opened (unable to
+    open database file)'. Both are refused before any work, naming the path, nothing written."""
+    from identification.cli import main
+
+    database = Path(where) if where.startswith("/") else tmp_path
+    with pytest.raises(history.HistoryError, match=f"{database}: is not a file"):
+        history.check_database(database)
+    code = main(["calibrate", str(tmp_path / "data.csv"), "--out", str(tmp_path / "cal"),
+                 "--history", str(database), "--robot", "ta40"])
+    err = capsys.readouterr().err.strip()
+    assert code == 2 and f"error: {database}: is not a file" in err and "\n" not in err, err
+    assert not (tmp_path / "cal").exists()
