@@ -172,13 +172,11 @@ def _one_line(path: Path, timeout_s: float | None = None) -> Iterator[None]:
     process still held after ``timeout_s`` (:data:`BUSY_TIMEOUT_S`) is said to be one."""
     try:
         yield
-    except sqlite3.OperationalError as err:
-        if "locked" not in str(err) and "busy" not in str(err):
-            raise HistoryError(path, f"is not a usable SQLite database ({err}); nothing written") from err
-        waited_s = BUSY_TIMEOUT_S if timeout_s is None else timeout_s
-        raise HistoryError(path, f"is locked by another process (still after {waited_s:g} s); "
-                                 "nothing written") from err
     except sqlite3.DatabaseError as err:
+        if isinstance(err, sqlite3.OperationalError) and ("locked" in str(err) or "busy" in str(err)):
+            waited_s = BUSY_TIMEOUT_S if timeout_s is None else timeout_s
+            raise HistoryError(path, f"is locked by another process (still after {waited_s:g} s); "
+                                     "nothing written") from err
         raise HistoryError(path, f"is not a usable SQLite database ({err}); nothing written") from err
 
 
