@@ -542,6 +542,10 @@ class CalibratedModel:
         if self.sigma_unit != "px" or not self.target_names:
             raise CalibrationError("this calibration is not a camera's: its predictions are positions in mm "
                                    "(target_positions_mm, positions_mm)")
+        if self.target_intrinsics is not None and (other := self.target_intrinsics.camera_mismatch(camera)):
+            raise CalibrationError(f"--camera is not the camera this calibration estimated ({other}; "
+                                   "model.json's targets.intrinsics): pass the camera_info.yaml calibrate "
+                                   "wrote beside calibrated.urdf")
         q, payload = self._inputs(q_rad, payload_kg)
         k = len(self.target_names)
         pixels, arm, inst = CameraMeasurement(camera, k, design_offsets_mm=self.target_offsets_mm)._linearize(

@@ -62,6 +62,25 @@ class EstimatedIntrinsics:
         """The covariance of (identified parameters, offsets, intrinsics)."""
         return np.block([[target_covariance, self.cross], [self.cross.T, self.covariance]])
 
+    def camera_mismatch(self, camera: CameraIntrinsics) -> str | None:
+        """What ``camera`` has that the estimates have not (None: the estimated camera, to within
+        a hundredth of each estimate's std, as its camera_info.yaml writes it). The covariance
+        belongs to these estimates: pixels through another camera would be stated with it."""
+        from .instruments.board_intrinsics import DISTORTION_TERMS, FOCAL_TERMS
+
+        k = camera.matrix
+        given = dict(zip(FOCAL_TERMS, (k[0, 0], k[1, 1], k[0, 2], k[1, 2])))
+        given.update(dict.fromkeys(DISTORTION_TERMS, 0.0))  # plumb_bob's terms not given: 0
+        given.update(zip(DISTORTION_TERMS, np.ravel(camera.distortion)))
+        estimated = dict(zip(self.names, self.values))
+        std = dict(zip(self.names, np.sqrt(np.abs(np.diag(self.covariance)))))
+        for name in FOCAL_TERMS + DISTORTION_TERMS:
+            value = estimated.get(name, 0.0)  # a term not estimated is held at 0
+            tolerance = max(0.01 * std.get(name, 0.0), 1e-9 * abs(value), 1e-12)
+            if not abs(float(given[name]) - value) <= tolerance:
+                return f"its {name} is {float(given[name]):.6g}, the calibration's {value:.6g}"
+        return None
+
     def pixel_jacobian(self, points_camera_mm: Array, camera: CameraIntrinsics) -> Array:
         """(N, 2, m) d pixel / d the estimated intrinsics at points (N, 3) in the camera frame."""
         from .instruments.board_intrinsics import DISTORTION_TERMS, FOCAL_TERMS, intrinsics_jacobian

@@ -280,3 +280,29 @@ def test_accuracy_and_predict_of_estimated_intrinsics_include_their_uncertainty(
     assert main(["predict", str(cal), str(poses), "--camera", camera, "--out", str(out)]) == 0
     header = out.read_text().splitlines()[0]
     assert "includes the uncertainty of the camera's intrinsics" in header, header
+
+
+def test_a_camera_other_than_the_estimated_one_is_refused_by_accuracy_and_predict(calibrated, capsys):
+    """The pixel covariance belongs to the intrinsics the calibration estimated: another
+    --camera (one focal length changed by 1 px, some 5 of its std) would be stated with it, a
+    claim about a camera nobody fitted. accuracy and predict refuse it in one line, naming the
+    term; the camera_info.yaml calibrate wrote is accepted (the test above)."""
+    from identification.cli import main
+
+    cal = calibrated / "cal"
+    fitted = read_camera_info(cal / CAMERA_INFO)
+    matrix = fitted.matrix.copy()
+    matrix[0, 0] += 1.0
+    other = calibrated / "other_camera.yaml"
+    other.write_text(camera_info_text(CameraIntrinsics(matrix, fitted.distortion, fitted.width,
+                                                       fitted.height)))
+    poses = calibrated / "poses_for_other.csv"
+    rows = (calibrated / "heldout.csv").read_text().splitlines()
+    poses.write_text("\n".join(",".join(row.split(",")[:6]) for row in rows) + "\n")
+    for argv in (["accuracy", "--calibration", str(cal), "--camera", str(other)],
+                 ["predict", str(cal), str(poses), "--camera", str(other), "--out",
+                  str(calibrated / "p.csv")]):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and "is not the camera this calibration estimated (its fx is" in err, err
+    assert not (calibrated / "p.csv").exists()
