@@ -609,8 +609,10 @@ class CalibratedModel:
         if covariance is not None and self.target_intrinsics is not None:
             covariance = self.target_intrinsics.joint(covariance)
         if covariance is None or not np.all(np.isfinite(covariance)):
-            raise CalibrationError("the covariance of the identified parameters and the target offsets is "
-                                   "not determined (model.json key 'targets'): re-run calibrate with more "
+            what, key = (("the target offsets", "targets") if self.hand_eye is None else
+                         ("the camera's pose on the tool", "hand_eye"))
+            raise CalibrationError(f"the covariance of the identified parameters and {what} is not "
+                                   f"determined (model.json key '{key}'): re-run calibrate with more "
                                    "varied poses")
         return covariance
 
