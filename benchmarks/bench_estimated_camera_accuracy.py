@@ -13,8 +13,9 @@ held-out views each):
   intrinsics known.
 
 For each: the model error measured (the held-out pixels predicted through the fitted model
-against the noise-free ones) over the one stated (``accuracy --camera``'s ``model_error_rms_px``,
-RMS pooled over the seeds), and the share of readings within their 95% radius; the same for the
+against the noise-free ones) over the one stated (each reading's stated covariance, whose RMS
+over a workspace ``accuracy --camera`` prints as ``model_error_rms_px``; pooled over the
+seeds), and the share of readings within their 95% radius; the same for the
 held-out measured error (the noisy readings, ``heldout_measured_rms_px`` and predict's bound).
 For the board also: what was stated before the intrinsics' covariance was kept (the arm's and
 the board's alone, ``stated_without_intrinsics``), and the board's points in mm in the camera
@@ -30,7 +31,6 @@ import numpy as np
 from _common import emit, environment, positive_int
 
 from identification.calibrated_model import CalibratedModel
-from identification.camera_accuracy import predict_pixel_accuracy
 from identification.data import MeasurementSet
 from identification.estimation import fit_data
 from identification.images.targets import parse_target_spec
@@ -56,12 +56,10 @@ def _errors(model: CalibratedModel, camera: CameraIntrinsics, q: np.ndarray, exa
     covariance = model.target_pixel_covariance_px2(q, camera)[seen]
     model_error = (pixels - exact)[seen]
     measured = model_error + rng.normal(0.0, noise_px, model_error.shape)
-    accuracy = predict_pixel_accuracy(model, camera, q)
     return {"model": model_error, "model_var": np.trace(covariance, axis1=1, axis2=2),
             "model_r95": normal_radius_quantile(covariance, 0.95), "measured": measured,
             "measured_var": np.trace(covariance, axis1=1, axis2=2) + 2 * model.sigma**2,
-            "measured_r95": model.target_pixel_bound_px(q, 0.95, camera)[seen],
-            "stated_rms_px": accuracy.model_error_rms_px}
+            "measured_r95": model.target_pixel_bound_px(q, 0.95, camera)[seen]}
 
 
 def board_seed(em: ErrorModel, points: np.ndarray, seed: int, views: int, noise_px: float) -> dict:
