@@ -140,8 +140,10 @@ def test_the_report_is_a_page_and_valid_nontrivial_svgs_in_one_folder(reports, c
         assert float(root.get("width")) >= 600 and float(root.get("height")) >= 300
         plots = [g for g in root.iter(f"{SVG}g") if g.get("clip-path")]  # what is drawn inside the axes
         assert plots and all(len(g) for g in plots), f"{name}: an empty axes"
-        points = sum(len(re.findall(r"-?\d+(?:\.\d+)?", " ".join((e.get("d") or e.get("points") or "x=0")
-                                                                   for e in g.iter()))) for g in plots)
+        points = sum(len(re.findall(r"-?\d+(?:\.\d+)?", " ".join((e.get("d") or e.get("points") or "")
+                                                                   for e in g.iter())))
+                     + sum(1 for e in g.iter() if e.tag in (f"{SVG}circle", f"{SVG}rect"))  # dots, bars
+                     for g in plots)  # the numbers of paths and lines
         assert points > 20, f"{name} is (nearly) blank"
         texts = ["".join(e.itertext()) for e in root.iter(f"{SVG}text")]
         assert any("(mm" in t or "(dimensionless)" in t for t in texts), (name, texts)

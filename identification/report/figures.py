@@ -58,9 +58,6 @@ def _margins(fig: Chart, rows: int, cols: int, left: float, right: float, bottom
     return fig.grid(rows, cols, left * DPI, right * DPI, bottom * DPI, top * DPI, wspace * DPI, hspace * DPI)
 
 
-def _save(fig: Chart, path: Path) -> None:
-    fig.save(path)
-
 
 def plot_histograms(r: CalibrationRecord, path: Path) -> None:
     inliers = ~r.poses.outlier
@@ -82,7 +79,7 @@ def plot_histograms(r: CalibrationRecord, path: Path) -> None:
         ax.xlim, ax.legend = (0.0, None), True
     left_out = f"; {plural(len(r.outliers), 'outlier')} left out, see the table" if r.outliers else ""
     fig.title = f"Position error over the {int(inliers.sum())} poses of the fit{left_out}"
-    _save(fig, path)
+    fig.save(path)
 
 
 def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
@@ -115,7 +112,7 @@ def plot_per_pose(r: CalibrationRecord, path: Path) -> None:
         ax.legend = any(m.label for m in ax.marks)
     top.xticks = (np.array([]), [])  # shared with the lower axes, which label them
     bottom.xlabel = "data row (1-based, data rows only)"
-    _save(fig, path)
+    fig.save(path)
 
 
 def _bars(ax: Axes, rows: NDArray[np.intp], dist: NDArray[np.float64], color: str,
@@ -183,7 +180,7 @@ def plot_estimates(r: CalibrationRecord, path: Path) -> None:
         ax.ylim = (len(items) - 0.5, -0.5)
         ax.xlabel = f"estimate ({unit}); red bars: ±2 std"
         ax.title, ax.grid = f"{title} ({unit})", "x"
-    _save(fig, path)
+    fig.save(path)
 
 
 NO_SINGULAR_VALUES = "no singular values (report.json lists none)"
@@ -196,21 +193,20 @@ def plot_singular_values(r: CalibrationRecord, path: Path) -> None:
     if s.size == 0:  # draw what exists: an empty frame that says so
         fig.axes.clear()
         fig.texts.append((fig.width / 2, fig.height / 2, NO_SINGULAR_VALUES, 12.0))
-        _save(fig, path)
+        fig.save(path)
         return
     i = np.arange(1, s.size + 1)
     ax.add("line", i, s, color=_AFTER, marker="o")
     ax.ylog, ax.y_margin = True, 0.15
-    ax.add("text", 0.03, 0.93, text=f"s_1 = {s[0]:.3g}")
-    ax.add("text", 0.97, 0.07, text=f"s_L = {s[-1]:.3g}")
-    ax.marks[-2].style["anchor"], ax.marks[-1].style["anchor"] = "start", "end"
+    ax.add("text", 0.03, 0.93, text=f"s_1 = {s[0]:.3g}", anchor="start")
+    ax.add("text", 0.97, 0.07, text=f"s_L = {s[-1]:.3g}", anchor="end")
     ax.xlabel, ax.ylabel = "index i (largest first)", "singular value s_i (dimensionless)"
     ax.title = (f"Scaled identification Jacobian, {r.n_poses} poses, {s.size} parameters:\n"
                 f"s_1 / s_L = {s[0] / s[-1]:.4g}")
     ticks = i if s.size <= 30 else i[:: max(1, s.size // 15)]
     ax.xticks = (ticks.astype(float), [str(t) for t in ticks])
     ax.grid = "both"
-    _save(fig, path)
+    fig.save(path)
 
 
 def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
@@ -224,7 +220,7 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
         why = str(err).split(": ", 1)[-1]
         fig.texts.append((fig.width / 2, fig.height / 2 - 6,
                           f"expected-error map: not computed for this measurement\n{why}", 10.0))
-        _save(fig, path)
+        fig.save(path)
         return
     fig = _figure(10, 4.2)
     axes = _margins(fig, 1, 2, left=0.7, right=1.5, bottom=0.5, top=0.55, wspace=1.1)
@@ -241,7 +237,7 @@ def plot_accuracy_map(r: CalibrationRecord, path: Path) -> None:
     fig.title = (f"Expected error of the calibrated model at {len(p.per_pose_rms_mm)} random poses of the "
                  "calibrated range: "
                  f"RMS {p.rms_mm:.3g} mm, 95th percentile {p.p95_mm:.3g} mm")
-    _save(fig, path)
+    fig.save(path)
 
 
 PLOTS: dict[str, Callable[[CalibrationRecord, Path], None]] = {
@@ -296,4 +292,4 @@ def plot_history(trend: HistoryTrend, path: Path) -> None:
     top.xticks = (np.array([]), [])
     bottom.xticks = (at.astype(float), [f"#{e.id}\n{e.created[:10]}" for e in entries])
     bottom.xlabel = "calibration (history id, date)"
-    _save(fig, path)
+    fig.save(path)

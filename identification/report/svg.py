@@ -437,9 +437,8 @@ def _draw_mark(m: Mark, sx: _Scale, sy: _Scale) -> str:
     if m.kind == "dots":
         return _marker_elements(sx(m.x), sy(m.y), style, style.get("colors"))
     if m.kind in ("hline", "vline"):
-        big = 1e12
-        x, y = ((sx.p0 - big, sx.p1 + big), (float(sy(m.y[0])),) * 2) if m.kind == "hline" else (
-            (float(sx(m.x[0])),) * 2, (sy.p0 + big, sy.p1 - big))
+        x, y = ((sx.p0, sx.p1), (float(sy(m.y[0])),) * 2) if m.kind == "hline" else (
+            (float(sx(m.x[0])),) * 2, (sy.p0, sy.p1))  # across the axes' box, as clipped
         return _line_element(np.array(x), np.array(y), style)
     if m.kind == "steps":
         edges = sx(m.extra)
