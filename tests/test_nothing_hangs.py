@@ -4,6 +4,7 @@ address, tried for a set time."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -108,8 +109,14 @@ def _answer(proc: subprocess.Popen, timeout_s: float) -> tuple[str, str]:
     try:
         return proc.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:
+        workers = _children(proc.pid)  # they hold its pipes open: killed, or the reading never ends
         proc.send_signal(signal.SIGABRT)
-        _, err = proc.communicate()
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            proc.wait(timeout=10)
+        for pid in [proc.pid, *workers]:
+            if _alive(pid):
+                os.kill(pid, signal.SIGKILL)
+        _, err = proc.communicate(timeout=10)
         pytest.fail(f"no answer {timeout_s:g} s after the signal; where it was:\n{err[-4000:]}")
 
 
