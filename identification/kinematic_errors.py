@@ -28,6 +28,7 @@ import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
+from typing import Any
 
 import numpy as np
 import pinocchio as pin
@@ -229,6 +230,13 @@ class ErrorModel:
     @cached_property
     def _thread_data(self) -> threading.local:
         return threading.local()
+
+    def __getstate__(self) -> dict[str, Any]:
+        """The model as pickled and deep-copied: without its per-thread data (a thread-local
+        cannot be pickled; a copy makes its own at its first evaluation)."""
+        state = dict(self.__dict__)
+        state.pop("_thread_data", None)
+        return state
 
     def _augmented_data(self) -> pin.Data:
         """A Pinocchio data of the augmented model, made once per error model and thread

@@ -193,3 +193,18 @@ def test_one_pose_calls_from_many_threads_give_the_numbers_of_one_call_over_all_
     np.testing.assert_array_equal(np.array([r[0] for r in results]), placements)
     np.testing.assert_array_equal(np.array([r[1] for r in results]), positions)
     np.testing.assert_array_equal(np.array([r[2] for r in results]), jac)
+
+
+def test_an_error_model_that_has_evaluated_pickles_and_copies_to_the_same_numbers(ta40):
+    """An evaluated model keeps a Pinocchio data per thread (a thread-local, which cannot be
+    pickled): a calibration result sent to a spawned process, or deep-copied, still travels,
+    and its copy evaluates to the same bits."""
+    import copy
+    import pickle
+
+    em = ErrorModel(ta40)
+    x = np.random.default_rng(4).normal(0.0, 1e-3, em.n_parameters)
+    q = np.random.default_rng(5).uniform(-1.0, 1.0, (7, em.n_joints))
+    expected = em.positions_mm(x, q)
+    for other in (pickle.loads(pickle.dumps(em)), copy.deepcopy(em)):
+        np.testing.assert_array_equal(other.positions_mm(x, q), expected)
