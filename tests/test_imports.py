@@ -6,21 +6,23 @@ Each run is a fresh interpreter: ``sys.modules`` after ``main``."""
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
+from identification.cli import COMMAND_MODULES
+
 UR5 = Path(__file__).resolve().parent.parent / "data" / "ur5_gts3800"
 HEAVY = ("cv2", "matplotlib", "jinja2", "sklearn")
-OTHER_COMMANDS = tuple(f"identification.cli.{m}" for m in (
-    "verify", "simulate", "validate", "demo", "parameters", "axes", "report", "view", "make_urdf",
-    "export_dh", "compensate", "plan", "accuracy", "rehearse", "iso9283", "predict", "detect", "import_bag",
-    "export_ros"))
+OTHER_COMMANDS = tuple(f"identification.cli.{m}" for m in COMMAND_MODULES
+                       if m not in ("calibrate", "history"))
 """Command modules that ``calibrate`` does not import (it builds its own subparser alone):
 ``history`` is not here: calibrate's module uses its argument helpers. Nor does it import
-threadpoolctl: the command line starts every BLAS pool with one thread (identification.threads)."""
+threadpoolctl: the command line starts every BLAS pool with one thread (identification.threads),
+when no thread count is set for them (the child runs without the runner's *_NUM_THREADS)."""
 
 _CHILD = """
 import json, sys
@@ -33,7 +35,9 @@ print(json.dumps({"status": status, "loaded": sorted(m for m in %r if m in sys.m
 def loaded_after(args: list[str]) -> list[str]:
     """The :data:`HEAVY` packages, :data:`OTHER_COMMANDS` and threadpoolctl in ``sys.modules`` after
     ``ta40-calib ARGS`` in a new process."""
-    proc = subprocess.run([sys.executable, "-c", _CHILD, *args], capture_output=True, text=True, timeout=300)
+    env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}  # a user's default
+    proc = subprocess.run([sys.executable, "-c", _CHILD, *args], capture_output=True, text=True, timeout=300,
+                          env=env)
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["status"] == 0, proc.stderr
