@@ -122,11 +122,10 @@ def _check_positions(values: NDArray[np.float64], columns: list[str], path: Path
     the data's reader has it: one beyond (a hand edit) would overflow the distances to inf."""
     from .data import MAX_POSITION_MM
 
-    positions = np.array([c.endswith("_mm") for c in columns])
-    beyond = np.abs(values) > MAX_POSITION_MM
-    beyond[:, ~positions] = False
-    if beyond.any():
-        row, column = np.argwhere(beyond)[0]
+    mm = [i for i, c in enumerate(columns) if c.endswith("_mm")]
+    beyond = np.argwhere(np.abs(values[:, mm]) > MAX_POSITION_MM)
+    if beyond.size:
+        row, column = beyond[0][0], mm[beyond[0][1]]
         raise PoseTableError(path, f"line {row + 2}, column {columns[column]}: {values[row, column]:.6g} mm, "
                                    f"beyond any position (|value| <= {MAX_POSITION_MM:.0e} mm)")
 
