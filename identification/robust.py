@@ -252,7 +252,8 @@ def _judged_distances(
     """:func:`standardized_distances` for :func:`robust_fit`, whose leverages only decide which
     poses are judged (at most ``MAX_LEVERAGE``): where every pose's upper bound
     (:func:`identification.linalg.leverage_bounds`, from the singular values of the column-
-    scaled J) is at most that, the bounds (the same poses judged), else the leverages."""
+    scaled J) is at most that, the bounds (the same poses judged), else the leverages: only
+    ``<= MAX_LEVERAGE`` may be asked of them, never their values."""
     u, cov = _distances(jac, residuals_mm, weights, factor)
     bounds = leverage_bounds(jac, column_scales(jac), scaled_singular_values, residuals_mm.shape[1])
     if np.all(bounds <= MAX_LEVERAGE):
@@ -467,13 +468,13 @@ def robust_fit(
     residuals = whitened_residuals(fit, data)
     log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", len(data))
     robust, weights, irls_factor = _cauchy_irls_factored(jac, residuals)
-    u, leverage = _judged_distances(jac, robust, weights, irls_factor, fit.singular_values)
-    found = outlier_candidates(u, leverage, jac.shape[1], threshold, model.rows)
+    u, leverage_or_bound = _judged_distances(jac, robust, weights, irls_factor, fit.singular_values)
+    found = outlier_candidates(u, leverage_or_bound, jac.shape[1], threshold, model.rows)
     if len(found.rows) == 0:
         return RobustCalibration(fit, (), (), found.sigma_hat_mm, found.threshold_mm,
                                  decision="no row beyond the threshold")
     order = found.rows[np.argsort(-u[found.rows])]
-    trial = _leave_out_trial(jac, residuals, found, order, leverage <= MAX_LEVERAGE)
+    trial = _leave_out_trial(jac, residuals, found, order, leverage_or_bound <= MAX_LEVERAGE)
     unit = model.distance_unit
     if trial.size == 0:
         reason = trial.reason or (
