@@ -24,6 +24,9 @@ __all__ = ["process_pool"]
 JOIN_TIMEOUT_S = 1.0
 """How long each terminated worker is waited for."""
 
+MANAGER_TIMEOUT_S = 5.0
+"""How long the pool's manager thread is waited for once its workers are ended."""
+
 
 def _start(initializer: Callable[[], None] | None) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -46,14 +49,21 @@ def _quiet_manager(previous: Callable[[threading.ExceptHookArgs], object]
 
 
 def _end_at_once(pool: ProcessPoolExecutor) -> None:
-    """Cancel the queued tasks and end the workers now."""
+    """Cancel the queued tasks, end the workers now, and wait (bounded) for the manager thread
+    to close its pipes. Not waited for, it raced the interpreter's exit: ``concurrent.futures``
+    wakes every manager thread at exit without the pool's lock, and wrote to a pipe the thread
+    was closing (CI: 'Exception ignored in: <module 'threading'> ... OSError: [Errno 9] Bad
+    file descriptor' after 'interrupted; nothing was written')."""
     threading.excepthook = _quiet_manager(threading.excepthook)
     processes = list((getattr(pool, "_processes", None) or {}).values())  # no public API before 3.14
+    manager = getattr(pool, "_executor_manager_thread", None)  # None before the first submit
     pool.shutdown(wait=False, cancel_futures=True)
     for process in processes:
         process.kill()  # no handler to run: a worker forked before _start has the parent's
     for process in processes:
         process.join(JOIN_TIMEOUT_S)
+    if manager is not None:
+        manager.join(MANAGER_TIMEOUT_S)  # it sees its workers gone and closes its pipes
 
 
 @contextlib.contextmanager

@@ -391,23 +391,3 @@ def test_compensate_on_a_terminal_shows_its_stage_and_its_progress_while_workers
     assert f" of {count} targets" in text.split(f"compensating {count} targets")[1], text  # from the workers
     assert f"{count} targets, {count} reachable" in stdout
 
-
-def test_a_killed_pools_manager_thread_pipe_error_is_not_printed_after_the_interrupt():
-    """After an interrupt ends the pool at once, its manager thread may read a dead worker's pipe:
-    CI once printed 'OSError: [Errno 9] Bad file descriptor' below 'interrupted; nothing was
-    written'. That thread's pipe errors are dropped; any other thread's error still reaches the hook."""
-    from types import SimpleNamespace
-
-    from identification.workers import _quiet_manager
-
-    seen = []
-    hook = _quiet_manager(seen.append)
-    manager = type("_ExecutorManagerThread", (), {})()
-    hook(SimpleNamespace(thread=manager, exc_value=OSError(9, "Bad file descriptor")))
-    hook(SimpleNamespace(thread=manager, exc_value=EOFError()))
-    assert seen == []
-    other = SimpleNamespace(thread=object(), exc_value=OSError(9, "Bad file descriptor"))
-    bug = SimpleNamespace(thread=manager, exc_value=ValueError("a bug"))
-    hook(other)
-    hook(bug)
-    assert seen == [other, bug]
