@@ -52,7 +52,7 @@ from .instruments import MeasurementModel, PointMeasurement, measurement_model
 from .kinematic_errors import ErrorModel
 from .linalg import leverage_bounds, lstsq_from_factor, pose_blocks, r_factor
 from .parameters import ParameterLayout
-from .redundancy import IdentifiableSet, column_scales, dependent_columns
+from .redundancy import IdentifiableSet, column_scales, dependent_columns, without_instrument
 from .robust import chi_median, standardized_distances
 from .threads import single_blas_thread
 
@@ -108,11 +108,7 @@ def _jacobian(em: ErrorModel, identifiable: IdentifiableSet, q: NDArray[np.float
         jac = jac * row_weights[None, :, None]
         instrument = instrument * row_weights[None, :, None]
     jac = jac.reshape(-1, len(identifiable.indices))
-    instrument = instrument.reshape(len(jac), -1)
-    if instrument.shape[1]:
-        basis, _ = np.linalg.qr(instrument / column_scales(instrument))
-        jac = jac - basis @ (basis.T @ jac)
-    return jac
+    return without_instrument(jac, instrument.reshape(len(jac), -1))
 
 
 def _row_weights(model: MeasurementModel, data: MeasurementSet) -> NDArray[np.float64] | None:

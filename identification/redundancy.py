@@ -62,6 +62,7 @@ __all__ = [
     "error_frames_at_zero",
     "rank_difference",
     "tool_on_axes",
+    "without_instrument",
 ]
 
 @dataclass(frozen=True)
@@ -231,6 +232,16 @@ def column_scales(jac: NDArray[np.float64]) -> NDArray[np.float64]:
     return np.where(norms > ZERO_COLUMN_RTOL * norms.max(), norms, np.inf)
 
 
+def without_instrument(jac: NDArray[np.float64], instrument: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``jac`` (rows, p) less its part in the span of ``instrument`` (rows, k), the columns of
+    the instrument's own parameters: those are always estimated, so only what they cannot
+    explain determines the arm's (``jac`` itself when the instrument has no parameters)."""
+    if not instrument.shape[1]:
+        return jac
+    basis, _ = np.linalg.qr(instrument / column_scales(instrument))
+    return jac - basis @ (basis.T @ jac)
+
+
 @single_blas_thread
 def numerical_elimination(
     em: ErrorModel,
@@ -262,10 +273,7 @@ def numerical_elimination(
     model = measurement_model(measurement)
     q = em.random_configurations(n_poses, seed) if q_rad is None else np.asarray(q_rad, float)
     jac = model.design_jacobian(em, q).reshape(-1, em.n_parameters)
-    instrument = model.design_instrument_jacobian(em, q).reshape(len(jac), -1)
-    if instrument.shape[1]:  # the instrument's parameters are always estimated: rank what is left
-        basis, _ = np.linalg.qr(instrument / column_scales(instrument))
-        jac = jac - basis @ (basis.T @ jac)
+    jac = without_instrument(jac, model.design_instrument_jacobian(em, q).reshape(len(jac), -1))
     scaled = jac / column_scales(jac)
     _, r, piv = scipy.linalg.qr(scaled, mode="economic", pivoting=True)
     diag = np.abs(np.diag(r))

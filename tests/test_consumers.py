@@ -130,10 +130,6 @@ def _files(directory: Path) -> set[str]:
 
 
 KNOWN = {
-    ("generalized", "planes", "predict"): pytest.mark.xfail(
-        strict=True, reason="std_mm is NaN: the generalized terms of frame 0 (the base's wrench) are kept "
-        "with plane touches, which cannot see them (condition number inf); the determinability step should "
-        "hold them at nominal"),
     **{("generalized", "camera", command): pytest.mark.skip(
         reason="the fit takes minutes of Levenberg-Marquardt iterations: 200+ wrench terms that pixels "
         "barely see") for command in COMMANDS},

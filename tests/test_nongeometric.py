@@ -13,10 +13,10 @@ import pytest
 
 from identification.data import MeasurementSet, read_measurements, write_measurements
 from identification.estimation import fit_data
-from identification.instruments import PointMeasurement
+from identification.instruments import PlanesMeasurement, PointMeasurement
 from identification.kinematic_errors import ErrorModel
-from identification.redundancy import analytical_elimination
-from identification.simulation import simulate
+from identification.redundancy import analytical_elimination, dependent_columns
+from identification.simulation import simulate, simulate_planes
 from identification.terms import NonGeometricModel, Payload, error_model_for, model_terms
 from identification.terms.selection import cross_validate, cv_folds, identifiable_for, select_model
 from identification.workflow import load_robot
@@ -124,6 +124,25 @@ def test_a_vertical_first_axis_carries_no_torque_and_its_compliance_is_eliminate
     assert "joint1.compliance" in eliminated
     assert "numerical rank" in eliminated["joint1.compliance"]
     assert "joint2.compliance" in identifiable.names and "joint3.compliance" in identifiable.names
+
+
+def test_plane_touches_eliminate_the_base_wrench_terms_the_planes_absorb():
+    """Frame 0's errors per fz (the arm's weight, the same at every pose) move the whole arm
+    rigidly, as frame 0's own errors do, and the planes' parameters take that motion up: the
+    rank test counts the planes' columns, so these terms are eliminated, and every term kept
+    is determined (the kept columns with the planes' have full rank; they had not: std NaN)."""
+    robot = load_robot()
+    geometric = ErrorModel(robot)
+    data = simulate_planes(geometric, 3, 25, 1, seed=3).calibration
+    planes = PlanesMeasurement.for_data(geometric, data)
+    em = error_model_for(robot, "generalized")
+    identifiable = identifiable_for(em, analytical_elimination(geometric, planes), data, planes)
+    eliminated = {e.parameter: e.rule for e in identifiable.eliminated}
+    for error in ("trans_x", "trans_y", "trans_z", "rot_x", "rot_y", "rot_z"):
+        assert "instrument" in eliminated[f"frame0.{error}_per_fz"], eliminated.get(f"frame0.{error}_per_fz")
+    arm = planes.design_jacobian(em, data.q_rad, columns=identifiable.indices).reshape(len(data), -1)
+    instrument = planes.design_instrument_jacobian(geometric, data.q_rad).reshape(len(data), -1)
+    assert len(dependent_columns(np.hstack([instrument, arm]))) == 0
 
 
 def test_the_harmonics_of_a_joint_that_does_not_move_are_eliminated_not_a_geometric_error():

@@ -259,8 +259,12 @@ DEPENDENCE_RTOL = 1e-3
 columns is eliminated: its value would be known 1000 times worse than alone."""
 
 
+NOT_SEPARABLE = "joint term not separable from the geometric errors (or zero) at these poses: numerical rank"
+"""Why :func:`nongeometric_elimination` eliminates a term, unless told otherwise."""
+
+
 def nongeometric_elimination(em: NonGeometricModel, identifiable: IdentifiableSet, design: Array,
-                             rtol: float = DEPENDENCE_RTOL) -> IdentifiableSet:
+                             rtol: float = DEPENDENCE_RTOL, rule: str = NOT_SEPARABLE) -> IdentifiableSet:
     """``identifiable`` without the joint terms the poses cannot separate from the rest.
 
     ``design`` is the (rows N, p) Jacobian at zero errors of every parameter of ``em`` at
@@ -268,7 +272,7 @@ def nongeometric_elimination(em: NonGeometricModel, identifiable: IdentifiableSe
     errors first, then the joint terms (:func:`identification.redundancy.dependent_columns`):
     a term dependent on the geometric errors (or on earlier terms) is eliminated, never a
     geometric error in favour of a term. A term with a zero column (a joint whose axis
-    is vertical carries no gravity torque) is eliminated the same way.
+    is vertical carries no gravity torque) is eliminated the same way, for ``rule``.
     """
     geometric = [i for i in identifiable.indices if i < em.n_geometric]
     terms = [i for i in identifiable.indices if i >= em.n_geometric]
@@ -277,5 +281,4 @@ def nongeometric_elimination(em: NonGeometricModel, identifiable: IdentifiableSe
     order = geometric + terms
     dependent = dependent_columns(design[:, order], rtol)
     drop = [em.names[order[j]] for j in dependent if order[j] >= em.n_geometric]
-    return identifiable.without(drop, "joint term not separable from the geometric errors (or zero) "
-                                "at these poses: numerical rank") if drop else identifiable
+    return identifiable.without(drop, rule) if drop else identifiable

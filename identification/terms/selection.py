@@ -134,18 +134,30 @@ def cv_folds(n_rows: int, folds: int = DEFAULT_FOLDS, seed: int = DEFAULT_SEED) 
     return [np.sort(part) for part in np.array_split(order, folds)]
 
 
+ABSORBED_BY_INSTRUMENT = ("joint term the instrument's own parameters take up at these poses (with the "
+                          "geometric errors): numerical rank")
+"""Why :func:`identifiable_for` eliminates a term the instrument's parameters absorb."""
+
+
 def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: MeasurementSet,
                      measurement: MeasurementModel, axis_tolerance_mm: float = 1.0) -> IdentifiableSet:
     """The geometric identifiable set ``geometric`` with ``em``'s joint terms added, less the
     terms that cannot move what is measured and those the data's poses cannot separate
-    from the rest (the rank test, :func:`identification.terms.nongeometric_elimination`).
+    from the rest: the geometric errors, then an instrument's own parameters (the rank test,
+    :func:`identification.terms.nongeometric_elimination`).
     Geometric errors come first in every layout, so their indices are the same in ``em``.
 
     A point on a joint's axis (within ``axis_tolerance_mm``, rule 4 of
     :mod:`identification.redundancy`) is not moved by that joint: its terms go, whatever
     round-off leaves of their columns (a lever of a micrometre would put a harmonic at
     hundreds of degrees)."""
-    from ..redundancy import Elimination, IdentifiableSet, error_frames_at_zero, tool_on_axes
+    from ..redundancy import (
+        Elimination,
+        IdentifiableSet,
+        error_frames_at_zero,
+        tool_on_axes,
+        without_instrument,
+    )
 
     if not isinstance(em, NonGeometricModel):
         return geometric
@@ -162,12 +174,18 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
     full = IdentifiableSet(geometric.names + tuple(em.names[i] for i in extra),
                            geometric.indices + tuple(extra), tuple(eliminated),
                            geometric.measurement, geometric.method)
-    if len(measurement.instrument_layout):  # its rows are not the tool frame's: its own design Jacobian
-        design = measurement.design_jacobian(em, data.q_rad)
-    else:
+    if not len(measurement.instrument_layout):
         design = em.jacobian(np.zeros(em.n_parameters), data.q_rad, rows=measurement.rows,
                              payload_kg=data.payload_kg)
-    return nongeometric_elimination(em, full, design.reshape(-1, em.n_parameters))
+        return nongeometric_elimination(em, full, design.reshape(-1, em.n_parameters))
+    # its rows are not the tool frame's: its own design Jacobian, and its parameters, always
+    # estimated, take up what they can (the planes: a rigid motion of the arm, frame 0's errors
+    # per fz among them); their columns at zero errors are the geometric model's
+    design = measurement.design_jacobian(em, data.q_rad).reshape(-1, em.n_parameters)
+    instrument = measurement.design_instrument_jacobian(em.geometric, data.q_rad).reshape(len(design), -1)
+    separable = nongeometric_elimination(em, full, design)
+    return nongeometric_elimination(em, separable, without_instrument(design, instrument),
+                                    rule=ABSORBED_BY_INSTRUMENT)
 
 
 def warm_start(em: ErrorModel, identifiable: IdentifiableSet, data: MeasurementSet,
