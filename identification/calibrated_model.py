@@ -79,7 +79,7 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -105,10 +105,22 @@ if TYPE_CHECKING:
     from .instruments.camera import CameraIntrinsics
     from .record import CalibrationRecord
 
-__all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "model_json",
+__all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "TargetPixels", "model_json",
            "position_scatter_mm", "record_model"]
 
 Array = NDArray[np.float64]
+
+
+class TargetPixels(NamedTuple):
+    """Each camera target's predicted pixel at N poses, from one projection
+    (:meth:`CalibratedModel.target_pixels`)."""
+
+    pixels: Array
+    """(N, k, 2) px."""
+    jacobian: Array
+    """(N, k, 2, p): d pixel / d (identified parameters, offsets[, intrinsics])."""
+    seen: NDArray[np.bool_]
+    """(N, k): whether the camera sees the target (:meth:`CalibratedModel.target_in_view`)."""
 
 MODEL_JSON = "model.json"
 MODEL_SCHEMA = "ta40-calib/model"
@@ -575,31 +587,47 @@ class CalibratedModel:
         tool, or a camera on the tool's board points."""
         return self.hand_eye.names if self.hand_eye is not None else self.target_names
 
+    def target_pixels(self, q_rad: Any, camera: CameraIntrinsics, payload_kg: Any = None) -> TargetPixels:
+        """:meth:`target_pixel_jacobians` and :meth:`target_in_view` from one projection of the
+        poses, for a caller that needs more than one of the pixels' figures (the covariance:
+        :meth:`pixel_covariance_px2` of its Jacobian)."""
+        from .instruments.camera import in_view
+
+        if self.hand_eye is not None:
+            pixels, jac, in_camera = self._hand_eye_pixels(q_rad, camera, payload_kg)
+        else:
+            pixels, jac = self.target_pixel_jacobians(q_rad, camera, payload_kg)
+            in_camera = self.target_positions_mm(q_rad, payload_kg)
+        return TargetPixels(pixels, jac, in_view(in_camera, pixels, camera))
+
     def target_in_view(self, q_rad: Any, camera: CameraIntrinsics,
                        payload_kg: Any = None) -> NDArray[np.bool_]:
         """(N, k) bool: whether camera 1 (or the camera on the tool) sees each predicted target (in
         front of it, inside the image: :func:`~identification.instruments.camera.in_view`)."""
-        from .instruments.camera import in_view
-
-        if self.hand_eye is not None:
-            pixels, _, in_camera = self._hand_eye_pixels(q_rad, camera, payload_kg)
-            return in_view(in_camera, pixels, camera)
-        pixels, _ = self.target_pixel_jacobians(q_rad, camera, payload_kg)
-        return in_view(self.target_positions_mm(q_rad, payload_kg), pixels, camera)
+        return self.target_pixels(q_rad, camera, payload_kg).seen
 
     def target_pixel_covariance_px2(self, q_rad: Any, camera: CameraIntrinsics,
                                     payload_kg: Any = None) -> Array:
         """(N, k, 2, 2) px^2: the covariance of each predicted pixel's error against the true
         arm's, J C J^T with C :attr:`target_covariance` (first order)."""
-        _, jac = self.target_pixel_jacobians(q_rad, camera, payload_kg)
-        return np.asarray(np.einsum("nkip,pq,nkjq->nkij", jac, self.determined_target_covariance(), jac))
+        return self.pixel_covariance_px2(self.target_pixel_jacobians(q_rad, camera, payload_kg)[1])
+
+    def pixel_covariance_px2(self, jacobian: Array) -> Array:
+        """(N, k, 2, 2) px^2: J C J^T for the pixels' ``jacobian`` (N, k, 2, p) (of
+        :meth:`target_pixel_jacobians` or :meth:`target_pixels`)."""
+        return np.asarray(np.einsum("nkip,pq,nkjq->nkij", jacobian, self.determined_target_covariance(),
+                                    jacobian))
 
     def target_pixel_bound_px(self, q_rad: Any, probability: float, camera: CameraIntrinsics,
                               payload_kg: Any = None) -> Array:
         """(N, k) px: the radius within which a new reading of each target's pixel falls with
         ``probability``: :meth:`target_pixel_covariance_px2` + sigma^2 I, sigma the fit's
         scatter per pixel coordinate, px (:mod:`identification.radius`, in two dimensions)."""
-        covariance = self.target_pixel_covariance_px2(q_rad, camera, payload_kg) + self.sigma**2 * np.eye(2)
+        return self.pixel_bound_px(self.target_pixel_covariance_px2(q_rad, camera, payload_kg), probability)
+
+    def pixel_bound_px(self, covariance_px2: Array, probability: float) -> Array:
+        """(N, k) px: :meth:`target_pixel_bound_px` from the pixels' ``covariance_px2`` (N, k, 2, 2)."""
+        covariance = covariance_px2 + self.sigma**2 * np.eye(2)
         return normal_radius_quantile(covariance.reshape(-1, 2, 2), probability).reshape(covariance.shape[:2])
 
     def determined_target_covariance(self) -> Array:

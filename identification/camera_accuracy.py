@@ -77,11 +77,11 @@ class PixelAccuracy:
 def predict_pixel_accuracy(model: CalibratedModel, camera: CameraIntrinsics, q_rad: Array,
                            n_draws: int = 4000, seed: int = 0) -> PixelAccuracy:
     """The pixel accuracy (module docstring) of ``model`` seen by ``camera`` at the poses ``q_rad``."""
-    pixels, jac = model.target_pixel_jacobians(q_rad, camera)
-    seen = model.target_in_view(q_rad, camera)
-    if not seen.any():
+    predicted = model.target_pixels(q_rad, camera)
+    if not predicted.seen.any():
         raise CalibrationError(f"the camera sees none of the targets at these {len(q_rad)} poses")
-    jac, covariance, sigma = jac[seen], model.determined_target_covariance(), model.sigma
+    jac = predicted.jacobian[predicted.seen]
+    covariance, sigma = model.determined_target_covariance(), model.sigma
     per_reading = np.einsum("rip,pq,riq->r", jac, covariance, jac)
     rng = np.random.default_rng([seed, 13])
     delta = covariance_draws(covariance, n_draws, rng)

@@ -136,3 +136,35 @@ def test_a_point_calibration_predicts_its_tool_point_and_has_no_targets(em, tmp_
     assert model.target_names == () and json.loads((cal / "model.json").read_text())["targets"] is None
     with pytest.raises(Exception, match="no reflectors or camera targets"):
         model.target_positions_mm(ex.heldout.q_rad)
+
+
+def test_predict_and_accuracy_with_a_camera_project_the_poses_once(em, tmp_path, monkeypatch, capsys):
+    """predict --camera --interval writes each target's pixel, std, bound and whether the camera
+    sees it, and accuracy --camera its figures over the workspace, from one computation of the
+    pixels and their Jacobian at the poses (it was one per column: 4 for predict, 2 for accuracy)."""
+    from identification.instruments import CameraMeasurement, read_camera_info
+    from identification.simulation import simulate_camera
+
+    (tmp_path / "camera.yaml").write_text(CAMERA_INFO)
+    ex = simulate_camera(em, TARGETS_MM, read_camera_info(tmp_path / "camera.yaml"), 40, 5, seed=3)
+    cal = _calibrate(tmp_path, ex.calibration, "--camera", tmp_path / "camera.yaml")
+    joints = tmp_path / "joints.csv"
+    joints.write_text("q1,q2,q3,q4,q5,q6\n" + "".join(",".join(map(repr, row)) + "\n"
+                                                      for row in ex.heldout.q_rad.tolist()))
+    calls = []
+    linearize = CameraMeasurement._linearize
+
+    def counted(self, *args, **kwargs):
+        calls.append(len(args[3]))  # the poses
+        return linearize(self, *args, **kwargs)
+
+    monkeypatch.setattr(CameraMeasurement, "_linearize", counted)
+    camera = ["--camera", str(tmp_path / "camera.yaml")]
+    assert main(["predict", str(cal), str(joints), "--out", str(tmp_path / "p.csv"), "--interval", "0.95",
+                 *camera]) == 0
+    assert calls == [5]
+    calls.clear()
+    capsys.readouterr()
+    assert main(["accuracy", "--calibration", str(cal), "--json", *camera]) == 0
+    assert json.loads(capsys.readouterr().out)["unit"] == "px"
+    assert len(calls) == 1, calls

@@ -180,14 +180,15 @@ def _pixel_columns(model: CalibratedModel, table: JointTable, camera_info: str,
     from ..instruments import read_camera_info
 
     camera = read_camera_info(camera_info)
-    pixels, _ = model.target_pixel_jacobians(table.q_rad, camera, table.payload_kg)
-    covariance = model.target_pixel_covariance_px2(table.q_rad, camera, table.payload_kg)
-    parts, kinds = [pixels, np.sqrt(np.trace(covariance, axis1=2, axis2=3))[..., None]], ["u", "v", "std"]
+    predicted = model.target_pixels(table.q_rad, camera, table.payload_kg)  # one projection for every column
+    covariance = model.pixel_covariance_px2(predicted.jacobian)
+    parts = [predicted.pixels, np.sqrt(np.trace(covariance, axis1=2, axis2=3))[..., None]]
+    kinds = ["u", "v", "std"]
     if interval is not None:
-        parts.append(model.target_pixel_bound_px(table.q_rad, interval, camera, table.payload_kg)[..., None])
+        parts.append(model.pixel_bound_px(covariance, interval)[..., None])
         kinds.append("bound")
-    seen = model.target_in_view(table.q_rad, camera, table.payload_kg)
-    columns = np.where(seen[..., None], np.concatenate(parts, axis=2), np.nan).reshape(len(table.q_rad), -1)
+    columns = np.where(predicted.seen[..., None], np.concatenate(parts, axis=2), np.nan).reshape(
+        len(table.q_rad), -1)
     names = [f"{c}{j + 1}" + ("_px" if c in ("std", "bound") else "")
              for j in range(len(model.pixel_target_names)) for c in kinds]
     seen_by = "the camera on the tool" if model.hand_eye is not None else "camera 1"
