@@ -158,7 +158,7 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
     identifiable columns, then the instrument's), the linearisation itself and the fit's
     residuals, from which :meth:`_NoiseLevel.sigma` is the robust noise level (``nominal_mm``:
     the nominal tool points of the rows if the caller has them, for the registration)."""
-    registration = model.register_on(em, data, nominal_mm)
+    registration = model.register(em, data, nominal_mm)
     instrument = model.initial_instrument(em, data, registration)
     whitening = model.whitening(data)
     n, m, p = len(data), model.rows, identifiable.count + len(instrument)

@@ -367,7 +367,7 @@ def test_images_of_a_board_on_a_simulated_arm_calibrate_the_arm_to_the_detectors
     assert start.views == len(data)
 
     class FromHandEye(CameraMeasurement):
-        def register(self, em, data):
+        def register(self, em, data, nominal_mm=None):
             return start.camera
 
         def initial_instrument(self, em, data, registration):

@@ -76,7 +76,7 @@ class BallbarMeasurement(MeasurementModel):
     def observations(self, data: MeasurementSet) -> Array:
         return data.observations  # the file's one column, mm
 
-    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
+    def register(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None = None) -> Registration:
         return Registration(np.eye(3), np.zeros(3))  # a length has no instrument frame
 
     def initial_instrument(self, em: ErrorModel, data: MeasurementSet, registration: Registration) -> Array:

@@ -175,13 +175,13 @@ def test_a_calibration_computes_the_nominal_tool_points_of_its_rows_once(monkeyp
     calibration = calibrate_measurements(robot, data, model="geometric")
     record = CalibrationRecord.from_calibration(robot, calibration)
     assert sum("checks.py" in names for names in computed) == 1 and calibration.nominal_mm is not None
-    assert not any({"_noise_level", "register_on"} <= names or "build.py" in names for names in computed)
+    assert not any({"_noise_level", "register"} <= names or "build.py" in names for names in computed)
     result = calibration.result
     own = result.measurement.record_positions(result, data)
     np.testing.assert_array_equal(record.poses.nominal_registered_mm, np.round(own.nominal, 9))
     np.testing.assert_array_equal(result.measurement.register(result.error_model, data).rotation,
-                                  result.measurement.register_on(result.error_model, data,
-                                                                 calibration.nominal_mm).rotation)
+                                  result.measurement.register(result.error_model, data,
+                                                              calibration.nominal_mm).rotation)
 
 
 def test_a_record_answers_each_question_once_and_keeps_the_answer_with_itself(written):

@@ -295,7 +295,7 @@ class MeasurementModel(ABC):
     def record_positions_on(self, result: Fit, data: MeasurementSet,
                             nominal_mm: Array | None) -> RecordPositions:
         """:meth:`record_positions`, given the nominal arm's tool point of each row of ``data``
-        (as :meth:`register_on`); by default: :meth:`record_positions`."""
+        (as :meth:`register`); by default: :meth:`record_positions`."""
         return self.record_positions(result, data)
 
     def reading_errors(self, residual: Array, seen: NDArray[np.bool_],
@@ -328,14 +328,11 @@ class MeasurementModel(ABC):
         """The measured values (N, rows); NaN where not seen."""
 
     @abstractmethod
-    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
-        """The instrument <- base transform, from the nominal model and the data."""
-
-    def register_on(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None) -> Registration:
-        """:meth:`register`, given the nominal arm's tool point of each row of ``data``, (N, 3) mm,
-        when the caller has computed them (None: it has not). An instrument that registers on
-        those points uses them (:class:`ToolPointRegistration`); by default: :meth:`register`."""
-        return self.register(em, data)
+    def register(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None = None) -> Registration:
+        """The instrument <- base transform, from the nominal model and the data; ``nominal_mm``:
+        the nominal arm's tool point of each row of ``data``, (N, 3) mm, when the caller has
+        computed them (None: it has not). An instrument that registers on those points uses
+        them (:class:`ToolPointRegistration`); the others need not."""
 
     def initial_instrument(self, em: ErrorModel, data: MeasurementSet, registration: Registration) -> Array:
         """Starting values of the instrument parameters (zeros by default)."""
@@ -391,10 +388,7 @@ class ToolPointRegistration:
     on the nominal arm's tool points, and the record of them, using those points when the
     caller has computed them (the calibration computes them once, for its data checks)."""
 
-    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
-        return self.register_on(em, data, None)
-
-    def register_on(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None) -> Registration:
+    def register(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None = None) -> Registration:
         return register_points(nominal_tool_points(em, data, nominal_mm), data.positions_mm)
 
     def record_positions_on(self, result: Fit, data: MeasurementSet,

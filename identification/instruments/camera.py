@@ -366,7 +366,7 @@ class CameraMeasurement(MeasurementModel):
             instrument = np.r_[instrument, poses[1][1] - rotation_21 @ translation, pin.log3(rotation_21)]
         return Registration(rotation, translation), instrument
 
-    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
+    def register(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None = None) -> Registration:
         return self._initial(em, data)[0]
 
     def initial_instrument(self, em: ErrorModel, data: MeasurementSet, registration: Registration) -> Array:

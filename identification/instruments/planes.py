@@ -212,7 +212,7 @@ class PlanesMeasurement(MeasurementModel):
     def observations(self, data: MeasurementSet) -> Array:
         return np.zeros((len(data), 1))
 
-    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
+    def register(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None = None) -> Registration:
         return Registration(np.eye(3), np.zeros(3))  # no instrument frame: the robot's root frame
 
     def plane_index(self, data: MeasurementSet) -> NDArray[np.intp]:

@@ -150,7 +150,7 @@ class ReflectorsMeasurement(TrackerWeighted):
                 break
         return registration, offsets.ravel()
 
-    def register(self, em: ErrorModel, data: MeasurementSet) -> Registration:
+    def register(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None = None) -> Registration:
         return self._initial(em, data)[0]
 
     def initial_instrument(self, em: ErrorModel, data: MeasurementSet, registration: Registration) -> Array:
