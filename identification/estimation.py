@@ -347,7 +347,8 @@ def fit_data(
     (its default if None), for a start at the linearised minimum; ``nominal``, these rows'
     linearisation at the registered nominal arm of a geometric ``em`` with ``measurement``,
     if the caller has it: a fit from nominal (``start`` None) takes its registration, and
-    its first evaluation when the columns are the same, instead of computing them again.
+    its first evaluation when the columns are the same, instead of computing them again (a
+    ``nominal`` whose shapes are not these rows' is refused: InputShapeError, naming it).
 
     The instrument's own parameters (reflector offsets, plane parameters) are estimated
     with the arm's. Entries the data did not see (NaN: a reflector hidden in a pose, a
@@ -377,6 +378,7 @@ def fit_data(
         raise TooFewPosesError(len(data), n_unknowns, model.rows)
     first = None
     if start is None and nominal is not None:
+        _check_nominal(nominal, data, model)
         registration, y0 = nominal.registration, np.r_[np.zeros(len(idx)), nominal.instrument]
         if nominal.columns == kept.indices and weights is None:
             first = (nominal.residual.reshape(-1), nominal.jacobian.reshape(-1, nominal.jacobian.shape[2]))
@@ -391,6 +393,20 @@ def fit_data(
     solution = levenberg_marquardt(problem.residual_and_jacobian, y0, max_evaluations,
                                    **({} if damping is None else {"damping": damping}), first=first)
     return _fit_result(problem, kept, seen, solution)
+
+
+def _check_nominal(nominal: NominalLinearization, data: MeasurementSet, model: MeasurementModel) -> None:
+    """Refuse a ``nominal`` linearisation (:func:`fit_data`) that is not of these rows through
+    this measurement, naming it: its shapes are those of the data's rows and the instrument's."""
+    n, m, n_instrument = len(data), model.rows, len(model.instrument_layout)
+    shapes = {"residual": (nominal.residual.shape, (n, m)),
+              "jacobian": (nominal.jacobian.shape, (n, m, len(nominal.columns) + n_instrument)),
+              "instrument": (nominal.instrument.shape, (n_instrument,))}
+    for name, (got, expected) in shapes.items():
+        if got != expected:
+            rows = f"{n} rows of {m} through the {model.kind} measurement"
+            what = f"fit_data's nominal.{name} (the linearisation of the rows it fits, {rows})"
+            raise InputShapeError(what, str(expected), got)
 
 
 @dataclass(frozen=True)

@@ -175,6 +175,27 @@ def test_a_fit_from_the_determinability_tests_linearisation_is_the_fit_from_nomi
         assert np.array_equal(shared.registration.translation_mm, plain.registration.translation_mm)
 
 
+@pytest.mark.parametrize("rows", ["fewer", "pose"])
+def test_a_nominal_linearisation_of_other_rows_is_refused_naming_it(rows):
+    """fit_data's ``nominal`` is the linearisation of the rows it fits: one of other rows (fewer
+    of them, or a point's rows given to a pose fit) is refused, naming it, not taken as the
+    fit's first evaluation."""
+    from identification.determinability import determinability
+    from identification.estimation import fit_data
+    from identification.instruments import PointMeasurement, PoseMeasurement
+    from ta40_pin.errors import InputShapeError
+
+    em = ErrorModel(load_robot())
+    ex = simulate(em, n_poses=60, n_heldout=1, seed=5, measurement="pose")
+    point = PointMeasurement()
+    identifiable = analytical_elimination(em, point)
+    found = determinability(em, identifiable, ex.calibration.q_rad, ex.calibration, point)
+    data, model = ((ex.calibration.subset(np.arange(50)), point) if rows == "fewer"
+                   else (ex.calibration, PoseMeasurement()))
+    with pytest.raises(InputShapeError, match="nominal"):
+        fit_data(em, data, model, analytical_elimination(em, model), nominal=found.nominal)
+
+
 def test_the_noise_levels_bound_gives_the_same_parameters_as_the_noise_level_itself():
     """The noise-level test skips the hat blocks when an upper bound of sigma_hat flags nothing
     (module docstring, *the bound*): the bound is above sigma_hat, close to it with many poses,
