@@ -78,9 +78,12 @@ def axis_rule_parameters(em: ErrorModel, measurement: MeasurementModel, axis_tol
 
 def tilt_test(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,
               identifiable: IdentifiableSet, tilts: tuple[str, ...],
-              start: CalibrationResult | Start | None = None) -> TiltTest:
-    """The score test of ``tilts`` on ``data`` (module docstring)."""
-    fit, jac = fit_data(em, data, measurement, identifiable, start=start)
+              start: CalibrationResult | Start | None = None,
+              fitted: tuple[CalibrationResult, NDArray[np.float64]] | None = None) -> TiltTest:
+    """The score test of ``tilts`` on ``data`` (module docstring), at ``fitted`` (the fit of
+    ``data`` with ``identifiable`` from ``start`` and its whitened Jacobian) if the caller has
+    made it, else at that fit made here."""
+    fit, jac = fitted or fit_data(em, data, measurement, identifiable, start=start)
     columns = np.array([em.layout.index(name) for name in tilts], dtype=int)
     lin = measurement.linearize(em, fit.x, fit.instrument, fit.registration, data, columns=columns)
     whitening = measurement.whitening(data)

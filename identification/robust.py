@@ -452,6 +452,7 @@ def robust_fit(
     threshold: float = DEFAULT_THRESHOLD,
     start: CalibrationResult | Start | None = None,
     nominal: NominalLinearization | None = None,
+    fitted: tuple[CalibrationResult, NDArray[np.float64]] | None = None,
 ) -> RobustCalibration:
     """Calibrate ``data`` through ``measurement`` with blunders detected and excluded.
 
@@ -460,11 +461,13 @@ def robust_fit(
     selection's), so the first fit takes an iteration or two; or an estimate to start
     from (:class:`~identification.estimation.Start`). ``nominal``: the rows' linearisation
     at the registered nominal arm, for the first fit from nominal (:func:`fit_data`).
+    ``fitted``: that first fit and its whitened Jacobian, if the caller has made it (the
+    on-axis test's): it is not made again.
     """
     model = measurement_for(em, data, measurement)
     identifiable = identifiable or analytical_elimination(em, model)
-    fit, jac = fit_data(em, data, model, identifiable, start=start, damping=first_damping(start),
-                        nominal=nominal)
+    fit, jac = fitted or fit_data(em, data, model, identifiable, start=start, damping=first_damping(start),
+                                  nominal=nominal)
     residuals = whitened_residuals(fit, data)
     log.info("outliers: reweighting %d poses (Cauchy, on the linearisation)", len(data))
     robust, weights, irls_factor = _cauchy_irls_factored(jac, residuals)

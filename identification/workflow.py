@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import pinocchio as pin
@@ -359,6 +359,9 @@ class _ModelChoice:
     """The geometric parameters to fit, once the on-axis test has had its say."""
     start: CalibrationResult | Start | None
     selection: ModelSelection | None
+    fitted: tuple[CalibrationResult, NDArray[np.float64]] | None = None
+    """The fit of every row with ``identifiable`` from ``start`` and its whitened Jacobian, if
+    the on-axis test made it (:class:`_AxisCheck`): the robust fit's first fit."""
 
 
 def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem,
@@ -367,28 +370,31 @@ def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem
     """The model asked for, or the one cross-validation chooses (``auto``), with its start:
     the selection's fit of it, or a warm start from the ``geometric`` fit."""
     robot, model, selection = geometric.robot, options.model, None
-    start: CalibrationResult | Start | None = None if initial is None else initial.start
+    first = None if initial is None else initial.start
+    start: CalibrationResult | Start | None = first
     measurement, tolerance_mm = problem.measurement, options.axis_tolerance_mm
     with errors_about(data.source):
-        geometric_set = _on_axis_check(geometric, data, measurement, problem.identifiable,
-                                       tolerance_mm, None if initial is None else initial.start, warnings)
+        geometric_set, fitted = _on_axis_check(geometric, data, measurement, problem.identifiable,
+                                               tolerance_mm, first, warnings, problem.nominal)
         if model == "auto":
             selection = _select_on_kept_rows(
                 robot, data, measurement, geometric_set,
                 options.outlier_threshold if options.reject_outliers else None,
-                None if initial is None else initial.start, axis_tolerance_mm=tolerance_mm,
+                first, axis_tolerance_mm=tolerance_mm,
                 payload=options.payload, masses=options.masses, lumped_masses_kg=options.lumped_masses_kg,
-                folds=options.cv_folds)
+                folds=options.cv_folds, fitted=fitted)
             model = selection.chosen
             start = selection.results.get(physical_model(model), start)
-        em = error_model_for(robot, physical_model(model), options.payload, options.masses,
-                             options.lumped_masses_kg)
+        # the geometric model is the one checked and tested, with what it has computed
+        em = geometric if physical_model(model) == "geometric" else error_model_for(
+            robot, physical_model(model), options.payload, options.masses, options.lumped_masses_kg)
         identifiable = identifiable_for(em, geometric_set, data, measurement, tolerance_mm)
         if selection is None and isinstance(em, NonGeometricModel):
             # a model given: start from the geometric fit
-            geometric_fit = fit_data(geometric, data, measurement, geometric_set, start=start)[0]
+            geometric_fit = (fitted or fit_data(geometric, data, measurement, geometric_set, start=start))[0]
             start = warm_start(em, identifiable, data, measurement, geometric_fit)
-    return _ModelChoice(model, em, identifiable, geometric_set, start, selection)
+    return _ModelChoice(model, em, identifiable, geometric_set, start, selection,
+                        fitted if selection is None and type(em) is ErrorModel else None)
 
 
 def _nominal_start(problem: _Problem, choice: _ModelChoice) -> NominalLinearization | None:
@@ -428,7 +434,7 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
     with errors_about(data.source):
         robust = robust_fit(choice.error_model, data, problem.measurement, choice.identifiable,
                             options.outlier_threshold, start=choice.start,
-                            nominal=_nominal_start(problem, choice))
+                            nominal=_nominal_start(problem, choice), fitted=choice.fitted)
     fitted = np.setdiff1d(np.arange(len(data)), robust.outliers)  # the final fit's rows, in order
     kept_rows = data.subset(fitted)
     result, held = _plausibility(data.source, robust.result, kept_rows, options.force, warnings)
@@ -475,19 +481,21 @@ def _outlier_rows(data: MeasurementSet, robust: RobustCalibration, result: Calib
 
 def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: MeasurementModel,
                          identifiable: IdentifiableSet, outlier_threshold: float | None, start: Start | None,
-                         folds: int, **options: Any) -> ModelSelection:
+                         folds: int, fitted: tuple[CalibrationResult, NDArray[np.float64]] | None = None,
+                         **options: Any) -> ModelSelection:
     """:func:`select_model` on the rows the robust fit keeps (a sample of them past
     ``CV_MAX_POSES``): the blunders of a robust geometric fit with ``outlier_threshold``
     (None: rejection off, every row) are left out first, so that they do not choose the
     model; the selection's ``left_out`` names them. The geometric candidate starts from
-    that fit."""
+    that fit; ``fitted``, the geometric fit of every row from ``start`` if the caller has it,
+    is that robust fit's first (:class:`_AxisCheck`)."""
     sample = cv_sample(len(data))
     rows = np.arange(len(data)) if sample is None else sample
     left_out: NDArray[np.intp] = np.zeros(0, np.intp)
     geometric_start: CalibrationResult | Start | None = start
     if outlier_threshold is not None:
         robust = robust_fit(ErrorModel(robot), data.subset(rows), measurement, identifiable,
-                            outlier_threshold, start=start)
+                            outlier_threshold, start=start, fitted=fitted if sample is None else None)
         left_out = rows[list(robust.outliers)]
         rows = np.setdiff1d(rows, left_out)
         geometric_start = robust.result
@@ -502,29 +510,43 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
                           f"geometric fit leaves out as blunders: data rows {shown})")
 
 
+class _AxisCheck(NamedTuple):
+    """What :func:`_on_axis_check` found."""
+
+    identifiable: IdentifiableSet
+    """The geometric parameters to fit."""
+    fitted: tuple[CalibrationResult, NDArray[np.float64]] | None = None
+    """The test's fit of every row with ``identifiable`` from the start it was given, and its
+    whitened Jacobian (None: no test, or a test on a sample of the rows, or tilts restored):
+    the first fit of a robust or warm-started fit of those rows from there."""
+
+
 def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,
                    identifiable: IdentifiableSet, axis_tolerance_mm: float, start: Start | None,
-                   warnings: list[str]) -> IdentifiableSet:
+                   warnings: list[str], nominal: NominalLinearization | None = None) -> _AxisCheck:
     """``identifiable`` with the tilts the on-axis rule removed restored when the data see
-    them (:mod:`identification.onaxis`), saying so in ``warnings``."""
+    them (:mod:`identification.onaxis`), saying so in ``warnings``; ``nominal``, the rows'
+    linearisation at the registered nominal arm for the test's fit from there (:func:`fit_data`)."""
     from .onaxis import SIGNIFICANCE, axis_rule_parameters, tilt_test
 
     if len(measurement.instrument_layout):
-        return identifiable
+        return _AxisCheck(identifiable)
     tilts = axis_rule_parameters(em, measurement, axis_tolerance_mm, identifiable)
     if not tilts:
-        return identifiable
+        return _AxisCheck(identifiable)
     sample = cv_sample(len(data))
+    fitted = None if sample is not None else fit_data(em, data, measurement, identifiable, start=start,
+                                                      nominal=nominal if start is None else None)
     test = tilt_test(em, data if sample is None else data.subset(sample), measurement, identifiable,
-                     tilts, start)
+                     tilts, start, fitted)
     if not test.restore:
-        return identifiable
+        return _AxisCheck(identifiable, fitted)
     warnings.append(f"{data.source}: the tool point was taken as on the last joint's axis (within "
                     f"{axis_tolerance_mm:g} mm, nominal), but the fitted point is {test.off_axis_mm:.3g} mm "
                     f"off it and the data see the tilts that rule removed (score {test.score:.3g}, "
                     f"{test.dof} degrees of freedom, p = {test.p_value:.2g} < {SIGNIFICANCE:g}): "
                     f"{', '.join(tilts)} identified too")
-    return identifiable.restoring(em, tilts)
+    return _AxisCheck(identifiable.restoring(em, tilts))
 
 
 def _initial_estimate(em: ErrorModel, circles: MeasurementSet, measurement: MeasurementModel,
