@@ -75,7 +75,7 @@ from .data import (
 from .determinability import plausible_error_bounds
 from .estimation import CalibrationResult, register_points, register_similarity
 from .kinematic_errors import ErrorModel
-from .metrics import rms
+from .metrics import median, rms
 from .spelling import drop_option, option, pass_option, plural
 
 __all__ = [
@@ -187,7 +187,7 @@ def _check_glitches(em: ErrorModel, data: MeasurementSet, points: NDArray[np.flo
     """Refuse a few ``points`` (NaN: not seen) farther from their median than twice the arm's
     diameter (module docstring, 2)."""
     seen = np.flatnonzero(np.isfinite(points[:, 0]))
-    distance = np.linalg.norm(points[seen] - np.median(points[seen], axis=0), axis=1)
+    distance = np.linalg.norm(points[seen] - median(points[seen], axis=0), axis=1)
     far = seen[distance > 4.0 * em.reach_mm]
     if 0 < len(far) <= max(1, int(GLITCH_FRACTION * len(seen))):
         raise DataFileError(data.source, f"data rows {_rows(far)} are {distance.max():.4g} mm from "

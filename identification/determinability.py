@@ -51,6 +51,7 @@ from .estimation import NominalLinearization
 from .instruments import MeasurementModel, PointMeasurement, measurement_model
 from .kinematic_errors import ErrorModel
 from .linalg import leverage_bounds, lstsq_from_factor, pose_blocks, r_factor
+from .metrics import median
 from .parameters import ParameterLayout
 from .redundancy import IdentifiableSet, column_scales, dependent_columns
 from .robust import chi_median, standardized_distances
@@ -140,7 +141,7 @@ class _NoiseLevel(NamedTuple):
         median standardised distance over the median of chi with ``rows`` degrees of freedom."""
         flat = self.nominal.jacobian.reshape(self.linear.size, -1)
         u, _ = standardized_distances(flat, self.linear, factor=self.factor)
-        return float(np.median(u) / chi_median(self.linear.shape[1]))
+        return float(median(u) / chi_median(self.linear.shape[1]))
 
     def sigma_bound(self) -> float:
         """An upper bound of :meth:`sigma` from each pose's row norms, without its hat block
@@ -152,7 +153,7 @@ class _NoiseLevel(NamedTuple):
         distance = np.linalg.norm(self.linear, axis=1)
         with np.errstate(divide="ignore", invalid="ignore"):
             u = np.where(leverage < 1.0, distance / np.sqrt(1.0 - leverage), np.inf)
-        return float(np.median(u) / chi_median(m)) * (1.0 + 1e-6)
+        return float(median(u) / chi_median(m)) * (1.0 + 1e-6)
 
 
 def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,

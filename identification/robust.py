@@ -66,6 +66,7 @@ from .estimation import CalibrationResult, NominalLinearization, Start, _point_s
 from .instruments import MeasurementModel, measurement_for
 from .kinematic_errors import ErrorModel
 from .linalg import hat_blocks, leverage_bounds, lstsq_from_factor, pose_blocks, r_factor
+from .metrics import median, quantiles
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales, dependent_columns
 from .threads import single_blas_thread
 
@@ -141,9 +142,18 @@ def chi_median(k: int) -> float:
     return round(0.5 * (lo + hi), 4)
 
 
-# Gauss-Hermite nodes and weights for E[f(Z)], Z standard normal (probabilists', 20 points).
-_GH_NODES, _GH_WEIGHTS = np.polynomial.hermite_e.hermegauss(20)
-_GH_WEIGHTS = _GH_WEIGHTS / _GH_WEIGHTS.sum()
+_GH_HALF_NODES = (0.3469641570813559, 1.042945348802751, 1.7452473208141268, 2.458663611172368,
+                  3.1890148165533896, 3.9439673506573163, 4.734581334046055, 5.5787388058932015,
+                  6.510590157013654, 7.619048541679758)
+_GH_HALF_WEIGHTS = (0.2607930634495548, 0.16173933398400003, 0.06150637206397696, 0.013997837447100996,
+                    0.0018301031310804924, 0.00012882627996192942, 4.4021210902308646e-06,
+                    6.127490259982928e-08, 2.4820623623151797e-10, 1.2578006724379264e-13)
+_GH_NODES = np.array([-x for x in reversed(_GH_HALF_NODES)] + list(_GH_HALF_NODES))
+_GH_WEIGHTS = np.array(list(reversed(_GH_HALF_WEIGHTS)) + list(_GH_HALF_WEIGHTS))
+"""Gauss-Hermite nodes and weights for E[f(Z)], Z standard normal (probabilists', 20 points):
+``numpy.polynomial.hermite_e.hermegauss(20)``, the weights divided by their sum, written out
+(symmetric about 0): importing numpy.polynomial costs 4 ms of every calibration's start
+(issue 22). tests/test_robust.py checks them against it."""
 
 
 def small_sample_factor(threshold: float, n_effective: float, dof: int = 3) -> float:
@@ -312,10 +322,10 @@ def outlier_candidates(
     :func:`fence_factor`); ``dof`` is the rows per pose (chi_dof for clean normal data)."""
     judged = leverage <= MAX_LEVERAGE
     pool = u[judged] if judged.any() else u
-    sigma_hat = max(float(np.median(pool)) / chi_median(dof), _NOISE_FLOOR_MM)
+    sigma_hat = max(float(median(pool)) / chi_median(dof), _NOISE_FLOOR_MM)
     n_effective = max((dof * len(u) - n_parameters) / dof, 1.0)
     factor = small_sample_factor(threshold, n_effective, dof)
-    q1, q3 = np.quantile(pool, [0.25, 0.75])
+    q1, q3 = quantiles(pool, [0.25, 0.75])
     fence = float(q3 + fence_factor(threshold, dof) * (q3 - q1))
     limit = max(factor * sigma_hat, fence)
     rows = np.flatnonzero((u > limit) & judged)
@@ -390,7 +400,7 @@ def _cauchy_irls_factored(
     factor = None
     for _ in range(rounds):
         d = np.linalg.norm(e, axis=1)
-        scale = _CAUCHY_C * max(float(np.median(d)) / chi_median(m), _NOISE_FLOOR_MM)
+        scale = _CAUCHY_C * max(float(median(d)) / chi_median(m), _NOISE_FLOOR_MM)
         new_weights = 1.0 / (1.0 + (d / scale) ** 2)
         if np.max(np.abs(new_weights - weights)) < 1e-3:
             break

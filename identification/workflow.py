@@ -435,7 +435,7 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
         robust = robust_fit(choice.error_model, data, problem.measurement, choice.identifiable,
                             options.outlier_threshold, start=choice.start,
                             nominal=_nominal_start(problem, choice), fitted=choice.fitted)
-    fitted = np.setdiff1d(np.arange(len(data)), robust.outliers)  # the final fit's rows, in order
+    fitted = np.delete(np.arange(len(data)), list(robust.outliers))  # the final fit's rows, in order
     kept_rows = data.subset(fitted)
     result, held = _plausibility(data.source, robust.result, kept_rows, options.force, warnings)
     with errors_about(data.source):
@@ -497,7 +497,7 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
         robust = robust_fit(ErrorModel(robot), data.subset(rows), measurement, identifiable,
                             outlier_threshold, start=start, fitted=fitted if sample is None else None)
         left_out = rows[list(robust.outliers)]
-        rows = np.setdiff1d(rows, left_out)
+        rows = np.delete(rows, list(robust.outliers))  # rows less left_out, in order
         geometric_start = robust.result
     cv_data = data if len(rows) == len(data) else data.subset(rows)
     selection = select_model(robot, cv_data, measurement, identifiable, folds=min(folds, len(cv_data)),

@@ -24,31 +24,37 @@ OTHER_COMMANDS = tuple(f"identification.cli.{m}" for m in COMMAND_MODULES
 threadpoolctl: the command line starts every BLAS pool with one thread (identification.threads),
 when no thread count is set for them (the child runs without the runner's *_NUM_THREADS)."""
 
+GEOMETRIC_UNUSED = ("numpy.polynomial", "numpy.ma")
+"""Not loaded by a geometric calibration either: the robust fit's Gauss-Hermite rule is written
+out (identification.robust), not computed by numpy.polynomial at import (4 ms); its medians and
+quartiles are identification.metrics', not numpy's (whose first call imports numpy.ma: 10 ms)."""
+
 _CHILD = """
 import json, sys
 from identification.cli import main
-status = main(sys.argv[1:])
-print(json.dumps({"status": status, "loaded": sorted(m for m in %r if m in sys.modules)}))
+status = main(sys.argv[2:])
+watched = %r + tuple(sys.argv[1].split())
+print(json.dumps({"status": status, "loaded": sorted(m for m in watched if m in sys.modules)}))
 """ % (HEAVY + OTHER_COMMANDS + ("threadpoolctl",),)
 
 
-def loaded_after(args: list[str]) -> list[str]:
-    """The :data:`HEAVY` packages, :data:`OTHER_COMMANDS` and threadpoolctl in ``sys.modules`` after
-    ``ta40-calib ARGS`` in a new process."""
+def loaded_after(args: list[str], also: tuple[str, ...] = ()) -> list[str]:
+    """The :data:`HEAVY` packages, :data:`OTHER_COMMANDS`, threadpoolctl and the modules ``also``
+    in ``sys.modules`` after ``ta40-calib ARGS`` in a new process."""
     env = {k: v for k, v in os.environ.items() if not k.endswith("_NUM_THREADS")}  # a user's default
-    proc = subprocess.run([sys.executable, "-c", _CHILD, *args], capture_output=True, text=True, timeout=300,
-                          env=env)
+    proc = subprocess.run([sys.executable, "-c", _CHILD, " ".join(also), *args], capture_output=True,
+                          text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr
     result = json.loads(proc.stdout.strip().splitlines()[-1])
     assert result["status"] == 0, proc.stderr
     return list(result["loaded"])
 
 
-def test_a_geometric_calibration_of_a_tracker_file_imports_no_camera_report_or_gp_library_nor_other_commands(
+def test_a_geometric_calibration_of_a_tracker_file_imports_no_camera_report_gp_or_quadrature_library(
         tmp_path):
     args = ["calibrate", str(UR5 / "calib.csv"), "--urdf", str(UR5 / "robot.urdf"),
             "--out", str(tmp_path / "out"), "--model", "geometric"]
-    assert loaded_after(args) == []
+    assert loaded_after(args, GEOMETRIC_UNUSED) == []
 
 
 @pytest.mark.slow

@@ -1,5 +1,6 @@
 """The one RMS helper (identification.metrics.rms), against known answers, and the rule
-that it is the only one: no other sqrt-of-mean in the packages, benchmarks or notebooks."""
+that it is the only one: no other sqrt-of-mean in the packages, benchmarks or notebooks; the
+median and quantiles, against numpy's to the bit."""
 
 from __future__ import annotations
 
@@ -8,9 +9,34 @@ import re
 import numpy as np
 import pytest
 
-from identification.metrics import rms
+from identification.metrics import median, quantiles, rms
 
 from .conftest import REPO
+
+
+def _samples(rng: np.random.Generator, n: int) -> np.ndarray:
+    """n values over ten decades, with ties, a NaN or an inf now and then."""
+    values = rng.standard_normal(n) * 10 ** rng.uniform(-5, 5)
+    if rng.random() < 0.2:
+        values = np.round(values, 1)
+    for special in (np.nan, np.inf):
+        if n > 3 and rng.random() < 0.1:
+            values[rng.integers(n)] = special
+    return values
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_median_and_quantiles_are_numpys_to_the_bit(seed):
+    """Any count (even, odd, one), ties, NaN and inf; along axis 0 of rows too."""
+    rng = np.random.default_rng(seed)
+    for trial in range(300):
+        values = _samples(rng, int(rng.integers(1, 80)) if trial % 10 else int(rng.integers(1, 3000)))
+        q = [0.25, 0.75] if trial % 3 else [*rng.uniform(0, 1, 4), 0.0, 0.5, 1.0]
+        with np.errstate(invalid="ignore"):
+            np.testing.assert_array_equal(quantiles(values, q), np.quantile(values, q))
+        np.testing.assert_array_equal(median(values), np.median(values))
+        rows = np.c_[values, -values, 3 * values]
+        np.testing.assert_array_equal(median(rows, axis=0), np.median(rows, axis=0))
 
 
 def test_rms_of_values_and_of_distances_given_as_differences():

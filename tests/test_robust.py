@@ -82,6 +82,15 @@ def test_chi3_survival_function_matches_scipy():
     assert scipy.stats.chi.median(3) == pytest.approx(1.5382, abs=1e-4)
 
 
+def test_the_written_out_gauss_hermite_rule_is_numpys_20_point_rule_to_the_bit():
+    """small_sample_factor's quadrature: hermegauss(20), the weights normalised."""
+    from identification import robust
+
+    nodes, weights = np.polynomial.hermite_e.hermegauss(20)
+    np.testing.assert_array_equal(robust._GH_NODES, nodes)
+    np.testing.assert_array_equal(robust._GH_WEIGHTS, weights / weights.sum())
+
+
 def test_small_sample_factor_gives_the_stated_rate_for_a_median_of_n_values():
     """Monte Carlo, independent of the quadrature: n chi_3 values, sigma from their median."""
     rng = np.random.default_rng(3)
