@@ -27,7 +27,8 @@ trace(W (A + J_c^T J_c)^-1) = trace(W A^-1) - trace((I + G_c)^-1 J_c A^-1 W A^-1
 G_c = J_c A^-1 J_c^T; A^-1 follows by Woodbury, with no refactorisation (a fresh inverse
 every :data:`REFRESH` updates bounds round-off). ``o4`` and ``o5`` start from the D-optimal
 plan and exchange on the eigenvalues of each candidate set: a Schur-Horn upper bound of
-every candidate (matrix products) leaves an eigendecomposition for the few that can win.
+every candidate's addition or member's removal (matrix products, O(p^2) each) leaves an
+eigendecomposition for the few that can win.
 
 The predicted held-out error of a set is the Cramer-Rao RMS over a workspace sample V:
 sqrt(mean_v trace(J_v A^-1 J_v^T)) (mm), J_v the position rows at pose v.
@@ -171,10 +172,26 @@ def set_indices(d: Design, selected: NDArray[np.int_]) -> dict[str, float]:
     return observability_indices(s, len(selected))
 
 
+def _congruence(rows: Array, middle: Array) -> Array:
+    """J_c M J_c^T (K, r, r) for every candidate's rows J_c (K, r, p): one matrix product for
+    J_c M over all candidates, then r (r + 1) / 2 row products, symmetric by construction."""
+    k, r, p = rows.shape
+    product = (rows.reshape(-1, p) @ middle).reshape(k, r, p)
+    out = np.empty((k, r, r))
+    for i in range(r):
+        for j in range(i, r):
+            out[:, i, j] = out[:, j, i] = np.einsum("kp,kp->k", product[:, i], rows[:, j])
+    return out
+
+
 def _log_det_gain(rows: Array, inverse: Array, sign: float) -> Array:
     """log det(I + sign J_c A^-1 J_c^T) for every candidate (-inf where not positive)."""
-    g = sign * ((rows @ inverse) @ rows.transpose(0, 2, 1)) + np.eye(rows.shape[1])
-    s, logdet = np.linalg.slogdet(g)
+    return _log_det_of_identity_plus(sign * _congruence(rows, inverse))
+
+
+def _log_det_of_identity_plus(g: Array) -> Array:
+    """log det(I + g_k) (K,), -inf where it is not positive."""
+    s, logdet = np.linalg.slogdet(g + np.eye(g.shape[1]))
     return np.where(s > 0, logdet, -np.inf)
 
 
@@ -214,27 +231,49 @@ def _gains(d: Design, criterion: str, info: Array, inverse: Array, sign: float,
     return gain
 
 
+def _greedy(d: Design, m: int, ridge: float) -> tuple[list[int], Array]:
+    """``m`` D-optimal steps from A = ridge I (the ridge makes every early set regular), and
+    A: each adds the candidate of the largest log det(I + G_c), G_c = J_c A^-1 J_c^T, A^-1 by
+    Woodbury. While the set has fewer than twice the rows the parameters need, A^-1 is
+    dominated by the ridge's 1/ridge and G is computed afresh (O(r p^2) a candidate);
+    afterwards it follows A^-1's Woodbury step for every candidate, G_c - (J_c U) M^-1
+    (J_c U)^T, U = A^-1 J^T and M = I + J U of the pose added (O(r^2 p))."""
+    k, r, p = d.rows.shape
+    info = ridge * np.eye(p)
+    inverse = np.eye(p) / ridge
+    g = _congruence(d.rows, inverse)
+    chosen: list[int] = []
+    available = np.ones(k, bool)
+    for _ in range(m):
+        pool = np.flatnonzero(available)
+        best = int(pool[np.argmax(_log_det_of_identity_plus(g)[pool])])
+        chosen.append(best)
+        available[best] = False
+        rows = d.rows[best]
+        info = info + rows.T @ rows
+        u = inverse @ rows.T
+        middle = np.eye(r) + rows @ u
+        inverse = _woodbury(inverse, rows, 1.0)
+        if r * len(chosen) < 2 * p:
+            g = _congruence(d.rows, inverse)
+        else:
+            g = g - _congruence((d.rows.reshape(-1, p) @ u).reshape(k, r, r), np.linalg.inv(middle))
+    return chosen, info
+
+
 def _exchange_det(d: Design, m: int, criterion: str, max_iterations: int) -> NDArray[np.int_]:
     """Greedy start, then DETMAX exchange, with rank-r updates (module docstring)."""
     p = d.rows.shape[2]
-    ridge = 1e-8 * np.trace(np.einsum("kip,kiq->pq", d.rows, d.rows)) / (len(d.rows) * p)
-    info = ridge * np.eye(p)
-    inverse = np.eye(p) / ridge
-    chosen: list[int] = []
+    ridge = float(1e-8 * np.trace(np.einsum("kip,kiq->pq", d.rows, d.rows)) / (len(d.rows) * p))
+    chosen, info = _greedy(d, m, ridge)
+    info = info - ridge * np.eye(p)
     available = np.ones(len(d.rows), bool)
+    available[chosen] = False
     updates = 0
 
     def refresh() -> Array:
-        return np.linalg.inv(info)
+        return np.asarray(np.linalg.inv(info), dtype=np.float64)
 
-    for _ in range(m):  # greedy: D-optimal steps (the ridge makes every early set regular)
-        pool = np.flatnonzero(available)
-        best = int(pool[np.argmax(_log_det_gain(d.rows[pool], inverse, 1.0))])
-        chosen.append(best)
-        available[best] = False
-        info = info + d.rows[best].T @ d.rows[best]
-        inverse = _woodbury(inverse, d.rows[best], 1.0)
-    info = info - ridge * np.eye(p)
     inverse = refresh()
     for _ in range(max_iterations):
         pool = np.flatnonzero(available)
@@ -258,7 +297,7 @@ def _exchange_det(d: Design, m: int, criterion: str, max_iterations: int) -> NDA
 
 BOUND_SLACK = 1e-9
 """Relative widening of the O4/O5 upper bound against round-off (its own is ~1e-15)."""
-FIRST_EXACT = 32
+FIRST_EXACT = 16
 """Candidates of the largest bound whose criterion is computed first (the best among them
 sets the bar the rest's bounds must reach)."""
 
@@ -280,62 +319,119 @@ def _scaled_eigenvalues(infos: Array) -> Array:
     return np.clip(lam, 1e-300, None)
 
 
-def _spectral_upper_bound(info: Array, rows: Array, criterion: str) -> Array:
-    """An upper bound (K,) of O4 or O5 of each candidate set ``info + rows[k]^T rows[k]``, in
-    two matrix products over all candidates instead of an eigendecomposition each.
+@dataclass(frozen=True)
+class _Candidates:
+    """A pool's rows as the O4/O5 exchange uses them."""
 
-    The diagonal a of Q^T M Q, for the orthonormal eigenvectors Q of the current set's
-    scaled matrix and M a candidate set's scaled matrix D (A + J^T J) D, is majorised by
-    M's eigenvalues (Schur-Horn): sum a_i^-1/2 <= sum lam_i^-1/2, lam_min <= min a,
-    lam_max >= max a, so 1 / sum a^-1/2 >= O5 and min a / sqrt(max a) >= O4. Near the
-    optimum a is within a few 1e-4 of lam (one pose among a hundred), so the bound leaves
-    few candidates to check. a_i = sum_pq g_p g_q A_pq Q_pi Q_qi + |J (g * Q_i)|^2, g the
-    candidate's 1/sqrt(diag)."""
+    rows: Array
+    """(K, r, p) the design rows J_k."""
+    blocks: Array
+    """(K, p, p) J_k^T J_k."""
+    squares: Array
+    """(K, p) the diagonals of ``blocks``."""
+
+    @classmethod
+    def of(cls, rows: Array) -> _Candidates:
+        return cls(rows, np.einsum("kip,kiq->kpq", rows, rows), np.einsum("kip,kip->kp", rows, rows))
+
+
+def _spectral_upper_bound(info: Array, rows: Array, squares: Array, criterion: str, sign: float = 1.0,
+                          tight: bool = False) -> Array:
+    """An upper bound (K,) of O4 or O5 of each candidate set ``info + sign rows[k]^T rows[k]``
+    (sign -1: a member's removal; ``squares`` the diagonals of those products), without an
+    eigendecomposition of each.
+
+    Schur-Horn: the diagonal a of Q^T M Q, Q orthonormal, is majorised by the eigenvalues
+    of M, here a candidate set's scaled matrix D (A + sign J^T J) D: sum a_i^-1/2 <= sum
+    lam_i^-1/2, lam_min <= min a, lam_max >= max a, so 1 / sum u^-1/2 >= O5 and min u /
+    sqrt(max l) >= O4 for any u >= a >= l > 0. Q, Lambda are the eigenvectors and values of
+    the current set's scaled matrix S = D0 A D0, and D = D0 diag(h), h the candidate's change
+    of scaling: a_i = (h * Q_i)^T S (h * Q_i) + sign |J D Q_i|^2. ``tight``: a itself, O(p^3)
+    per candidate. Otherwise O(p^2): with h = 1 - e (e of the order of one pose in the set),
+    a_i = lam_i (1 - 2 sum_p e_p Q_pi^2) + x^T S x + sign |J D Q_i|^2, x = e * Q_i, and
+    lam_min |x|^2 <= x^T S x <= lam_max |x|^2. Near the optimum the tight bound is within a
+    few 1e-4 of lam, the other a few 1e-4 more. Where a bound cannot be had (a removal that
+    empties a column, or u <= 0), it is inf."""
     p = len(info)
-    diag = np.sqrt(np.diag(info))
-    _, q = np.linalg.eigh(info / diag[:, None] / diag[None, :])
-    g = 1.0 / np.sqrt(np.diag(info)[None, :] + np.einsum("kip,kip->kp", rows, rows))
-    moments = (info[:, :, None] * q[:, None, :] * q[None, :, :]).reshape(p, p * p)
-    a = np.einsum("kqi,kq->ki", (g @ moments).reshape(-1, p, p), g)
-    projected = ((rows * g[:, None, :]).reshape(-1, p) @ q).reshape(rows.shape)
-    a = np.clip(a + np.einsum("kri,kri->ki", projected, projected), 1e-300, None)
+    root = np.sqrt(np.diag(info))
+    scaled = info / root[:, None] / root[None, :]
+    lam, q = np.linalg.eigh(scaled)
+    lam = np.clip(lam, 0.0, None)
+    kept = 1.0 + sign * squares / root**2
+    regular = np.all(kept > 0, axis=1)  # a removal may empty a column
+    h = 1.0 / np.sqrt(kept if sign > 0 else np.where(regular[:, None], kept, 1.0))
+    projected = ((rows * (h / root)[:, None, :]).reshape(-1, p) @ q).reshape(rows.shape)
+    added = sign * np.einsum("kri,kri->ki", projected, projected)
+    if tight:
+        moments = (scaled[:, :, None] * q[:, None, :] * q[None, :, :]).reshape(p, p * p)
+        upper = lower = np.einsum("kqi,kq->ki", (h @ moments).reshape(-1, p, p), h) + added
+    else:
+        e, q_squared = 1.0 - h, q * q
+        shifted = lam * (1.0 - 2.0 * (e @ q_squared)) + added
+        spread = (e * e) @ q_squared
+        upper = shifted + lam[-1] * spread
+        lower = shifted + lam[0] * spread if criterion == "o4" else upper
+    regular &= np.all(upper > 0, axis=1)
+    upper = np.where(regular[:, None], upper, 1.0)
     if criterion == "o4":
-        return np.asarray(a.min(axis=1) / np.sqrt(a.max(axis=1)))
-    return np.asarray(1.0 / np.sum(1.0 / np.sqrt(a), axis=1))
+        bound = upper.min(axis=1) / np.sqrt(np.clip(lower, 1e-300, None).max(axis=1))
+    else:
+        bound = 1.0 / np.sum(1.0 / np.sqrt(upper), axis=1)
+    return np.where(regular, bound, np.inf)
 
 
-def _best_addition(info: Array, blocks: Array, rows: Array, pool: NDArray[np.intp], criterion: str) -> int:
-    """``pool[np.argmax(...)]`` of the criterion of every ``info + blocks[pool]`` (``blocks[k]``
-    = ``rows[k]^T rows[k]``), the same pose to the bit, with an eigendecomposition only of
-    the candidates whose upper bound (:func:`_spectral_upper_bound`, widened by 1e-9 for
-    round-off) reaches the best exact value: every other candidate is strictly worse."""
+def _best_change(info: Array, pool: _Candidates, which: NDArray[np.intp], criterion: str,
+                 sign: float = 1.0) -> int:
+    """``which[np.argmax(...)]`` of the criterion of every ``info + sign pool.blocks[which]``
+    (sign +1 adds a candidate, -1 removes a member),
+    the same pose to the bit, with an eigendecomposition only of the candidates whose upper
+    bound (:func:`_spectral_upper_bound`, widened by :data:`BOUND_SLACK` for round-off)
+    reaches the best exact value: every other candidate is strictly worse. The O(p^2) bound
+    first; where it leaves more than :data:`FIRST_EXACT`, the tight one on those, taken in
+    its order, :data:`FIRST_EXACT` at a time, while one can still reach the best so far."""
     value = _spectral(criterion)
-    bound = _spectral_upper_bound(info, rows[pool], criterion) * (1.0 + BOUND_SLACK)
-    exact = np.full(len(pool), -np.inf)
-    first = np.argsort(-bound, kind="stable")[:FIRST_EXACT]
-    exact[first] = value(_scaled_eigenvalues(info[None] + blocks[pool[first]]))
-    rest = np.flatnonzero((bound >= exact.max()) & np.isneginf(exact))
-    if len(rest):
-        exact[rest] = value(_scaled_eigenvalues(info[None] + blocks[pool[rest]]))
-    return int(pool[np.argmax(exact)])
+
+    def exact_values(k: NDArray[np.intp]) -> Array:
+        return value(_scaled_eigenvalues(info[None] + sign * pool.blocks[which[k]]))
+
+    def bound(rows: slice | NDArray[np.intp], tight: bool) -> Array:
+        return _spectral_upper_bound(info, pool.rows[rows], pool.squares[rows], criterion, sign,
+                                     tight) * (1.0 + BOUND_SLACK)
+
+    exact = np.full(len(which), -np.inf)
+    # most of the pool: the bound of every row, rather than a copy of most rows
+    loose = bound(slice(None), False)[which] if 2 * len(which) > len(pool.rows) else bound(which, False)
+    first = np.argsort(-loose, kind="stable")[:FIRST_EXACT]
+    exact[first] = exact_values(first)
+    rest = np.flatnonzero((loose >= exact.max()) & np.isneginf(exact))
+    if len(rest) <= FIRST_EXACT:
+        if len(rest):
+            exact[rest] = exact_values(rest)
+        return int(which[np.argmax(exact)])
+    tight = bound(which[rest], True)
+    order = np.argsort(-tight, kind="stable")
+    rest, tight = rest[order], tight[order]
+    for start in range(0, len(rest), FIRST_EXACT):
+        if tight[start] < exact.max():  # and so are all after it
+            break
+        exact[rest[start:start + FIRST_EXACT]] = exact_values(rest[start:start + FIRST_EXACT])
+    return int(which[np.argmax(exact)])
 
 
 def _exchange_spectral(d: Design, start: NDArray[np.int_], criterion: str,
                        max_iterations: int) -> NDArray[np.int_]:
-    """DETMAX exchange on O4 or O5, from ``start``: batched eigenvalues of every candidate set."""
-    value = _spectral(criterion)
+    """DETMAX exchange on O4 or O5, from ``start``: the best addition, then the best removal,
+    each by :func:`_best_change`."""
     chosen = list(start)
     available = np.ones(len(d.rows), bool)
     available[chosen] = False
-    blocks = np.einsum("kip,kiq->kpq", d.rows, d.rows)
-    info = blocks[chosen].sum(axis=0)
+    pool = _Candidates.of(d.rows)
+    info = pool.blocks[chosen].sum(axis=0)
     for _ in range(max_iterations):
-        pool = np.flatnonzero(available)
-        added = _best_addition(info, blocks, d.rows, pool, criterion)
-        info = info + blocks[added]
-        members = np.array(chosen + [added])
-        removed = int(members[np.argmax(value(_scaled_eigenvalues(info[None] - blocks[members])))])
-        info = info - blocks[removed]
+        added = _best_change(info, pool, np.flatnonzero(available), criterion)
+        info = info + pool.blocks[added]
+        removed = _best_change(info, pool, np.array(chosen + [added]), criterion, -1.0)
+        info = info - pool.blocks[removed]
         if removed == added:
             break
         chosen.remove(removed)

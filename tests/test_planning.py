@@ -155,19 +155,23 @@ def test_no_planned_set_of_the_ta40_beats_the_design_bound():
 
 
 @pytest.mark.parametrize("criterion", ["o4", "o5"])
-def test_the_spectral_bound_holds_and_picks_the_pose_a_full_eigendecomposition_picks(criterion):
-    """O4/O5 exchange (issue 22): the Schur-Horn bound is above every candidate's exact value,
-    and the pose it leads to is np.argmax over every candidate's eigenvalues."""
+def test_the_spectral_bounds_hold_and_pick_the_pose_a_full_eigendecomposition_picks(criterion):
+    """O4/O5 exchange (issue 22): both Schur-Horn bounds (the O(p^2) one and the tight one) are
+    above every candidate's exact value, for an addition and for a member's removal, and the
+    pose they lead to is np.argmax over every candidate's eigenvalues."""
     d = P.pool_design(_em(), 600, "point", seed=2)
-    blocks = np.einsum("kip,kiq->kpq", d.rows, d.rows)
+    pool = P._Candidates.of(d.rows)
     for m in (30, 60):
         chosen = np.random.default_rng(m).choice(len(d.rows), m, replace=False)
-        info = blocks[chosen].sum(axis=0)
-        pool = np.setdiff1d(np.arange(len(d.rows)), chosen)
-        exact = P._spectral(criterion)(P._scaled_eigenvalues(info[None] + blocks[pool]))
-        bound = P._spectral_upper_bound(info, d.rows[pool], criterion)
-        assert np.all(bound >= exact * (1 - 1e-12))
-        assert P._best_addition(info, blocks, d.rows, pool, criterion) == pool[np.argmax(exact)]
+        info = pool.blocks[chosen].sum(axis=0)
+        others = np.setdiff1d(np.arange(len(d.rows)), chosen)
+        for sign, which in ((1.0, others), (-1.0, chosen)):
+            exact = P._spectral(criterion)(P._scaled_eigenvalues(info[None] + sign * pool.blocks[which]))
+            for tight in (False, True):
+                bound = P._spectral_upper_bound(info, d.rows[which], pool.squares[which], criterion, sign,
+                                                tight)
+                assert np.all(bound >= exact * (1 - 1e-12))
+            assert P._best_change(info, pool, which, criterion, sign) == which[np.argmax(exact)]
 
 
 def test_a_plan_holds_its_prediction_on_poses_it_has_never_seen_on_a_perturbed_arm():
