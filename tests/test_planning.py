@@ -174,6 +174,26 @@ def test_the_spectral_bounds_hold_and_pick_the_pose_a_full_eigendecomposition_pi
             assert P._best_change(info, pool, which, criterion, sign) == which[np.argmax(exact)]
 
 
+@functools.cache
+def _default_plan_of_30() -> tuple[P.Plan, float]:
+    """``plan --poses 30`` (heldout, 5,000 candidates, seed 0) and the certified bound of its pool (mm)."""
+    em = _em()
+    plan = P.plan_poses(em, 30, n_random=5)
+    pool = P.pool_design(em, 5000, "point", 0, None, 0.05, 500, plan.identifiable)
+    return plan, P.design_bound(pool).rms_mm(30)
+
+
+def _fresh_rms_mm(plan: P.Plan, errors: np.ndarray, fresh_q: np.ndarray) -> float:
+    """The plan's Cramer-Rao RMS (0.05 mm noise) over the poses ``fresh_q``, with the Jacobian of
+    the arm that carries ``errors``."""
+    em, columns = _em(), list(plan.identifiable.indices)
+    rows = em.jacobian(errors, plan.q_rad, columns=columns) / 0.05
+    fresh = em.jacobian(errors, fresh_q, columns=columns)
+    information = np.einsum("nip,niq->pq", rows, rows)
+    moment = np.einsum("nip,niq->pq", fresh, fresh) / len(fresh_q)
+    return float(np.sqrt(np.trace(np.linalg.solve(information, moment))))
+
+
 def test_a_plan_holds_its_prediction_on_poses_it_has_never_seen_on_a_perturbed_arm():
     """The exchange minimises the predicted held-out error over its own workspace sample; on a
     fresh sample of 5,000 poses (another seed), with the Jacobian of an arm that carries every
@@ -181,20 +201,27 @@ def test_a_plan_holds_its_prediction_on_poses_it_has_never_seen_on_a_perturbed_a
     Cramer-Rao RMS stays within 2% of what it stated and within 5% of the design bound (the
     continuous optimum, which no set of 30 beats): it does not fit its validation sample.
     Measured: stated 0.0454, fresh 0.0455, bound 0.0445 mm (1.02x)."""
-    from identification.planning import candidate_poses, design_bound, plan_poses, pool_design
     from identification.simulation import random_errors
 
-    em = ErrorModel(load_robot())
-    plan = plan_poses(em, 30, n_random=5)
-    bound = design_bound(pool_design(em, 5000, "point", 0, None, 0.05, 500, plan.identifiable)).rms_mm(30)
-    columns = list(plan.identifiable.indices)
-    fresh_q = candidate_poses(em, 5000, seed=424242)
+    plan, bound = _default_plan_of_30()
+    fresh_q = P.candidate_poses(_em(), 5000, seed=424242)
     for seed in range(2):
-        x = random_errors(em, np.random.default_rng(seed), 1.0, 0.2)
-        rows = em.jacobian(x, plan.q_rad, columns=columns) / 0.05
-        fresh = em.jacobian(x, fresh_q, columns=columns)
-        information = np.einsum("nip,niq->pq", rows, rows)
-        moment = np.einsum("nip,niq->pq", fresh, fresh) / len(fresh_q)
-        rms = float(np.sqrt(np.trace(np.linalg.solve(information, moment))))
+        rms = _fresh_rms_mm(plan, random_errors(_em(), np.random.default_rng(seed), 1.0, 0.2), fresh_q)
         assert abs(rms / plan.predicted_rms_mm - 1) < 0.02
         assert bound <= rms < 1.05 * bound
+
+
+def test_a_plan_of_30_is_within_5_percent_of_the_bound_on_400_uniform_poses_it_never_saw():
+    """Issue 22 item 4, as its independent check ran it: 400 poses uniform within the joint
+    limits that neither the candidates nor the workspace sample hold (seed 8675309), the true
+    Jacobian (of the nominal arm the plan was made on, and of an arm that carries every error,
+    1 mm and 0.2 deg), and the 30-pose plan's Cramer-Rao RMS over them within 5% of the
+    certified bound. Measured: 1.021x on both arms (0.0454 against 0.0445 mm), and 1.021 to
+    1.026x on 400 poses of six other seeds; the issue's check had seen 1.063x."""
+    from identification.simulation import random_errors
+
+    plan, bound = _default_plan_of_30()
+    fresh_q = P.candidate_poses(_em(), 400, seed=8675309)
+    arms = [np.zeros(_em().n_parameters), random_errors(_em(), np.random.default_rng(11), 1.0, 0.2)]
+    for errors in arms:
+        assert _fresh_rms_mm(plan, errors, fresh_q) < 1.05 * bound
