@@ -77,6 +77,11 @@ class Constraints:
                 raise ParameterError("an instrument range needs the instrument's position (mm, robot base "
                                      "frame): --instrument-position X,Y,Z")
 
+    @property
+    def limits_anything(self) -> bool:
+        """Whether a pose can be refused (else its tool position is not needed)."""
+        return self.min_z_mm is not None or self.instrument_range_mm is not None
+
     def allows(self, positions_mm: Array) -> NDArray[np.bool_]:
         keep = np.ones(len(positions_mm), bool)
         if self.min_z_mm is not None:
@@ -97,7 +102,8 @@ def candidate_poses(em: ErrorModel, n: int, seed: int = 0, constraints: Constrai
     zero = np.zeros(em.n_parameters)
     while accepted < n:
         q = rng.uniform(em.lower_rad, em.upper_rad, size=(max(n, 1000), em.n_joints))
-        q = q[constraints.allows(em.positions_mm(zero, q))]
+        if constraints.limits_anything:
+            q = q[constraints.allows(em.positions_mm(zero, q))]
         kept.append(q)
         accepted += len(q)
         drawn += max(n, 1000)
@@ -153,12 +159,12 @@ def pool_design(em: ErrorModel, n_candidates: int, measurement: MeasurementModel
 
 def predicted_rms_mm(d: Design, selected: NDArray[np.int_]) -> float:
     """Cramer-Rao RMS position error over the workspace sample for the poses ``selected``."""
-    info = np.einsum("nip,niq->pq", d.rows[selected], d.rows[selected])
+    jac = d.rows[selected].reshape(-1, d.rows.shape[2])
     try:
-        value = float(np.trace(np.linalg.solve(info, d.workspace)))
+        value = float(np.trace(np.linalg.solve(jac.T @ jac, d.workspace)))
     except np.linalg.LinAlgError:
         return float("inf")
-    s = np.linalg.svd(d.rows[selected].reshape(-1, d.rows.shape[2]), compute_uv=False)
+    s = np.linalg.svd(jac, compute_uv=False)
     if s[-1] <= 1e-10 * s[0]:
         return float("inf")
     return float(np.sqrt(max(value, 0.0)))
@@ -193,6 +199,24 @@ def _log_det_of_identity_plus(g: Array) -> Array:
     """log det(I + g_k) (K,), -inf where it is not positive."""
     s, logdet = np.linalg.slogdet(g + np.eye(g.shape[1]))
     return np.where(s > 0, logdet, -np.inf)
+
+
+def _log_det_positive(m: Array) -> Array:
+    """log det m_k (K,) of positive definite matrices (K, r, r), by a Cholesky factorisation
+    of all of them at once, entry by entry (r small: some twenty array operations for a 3 x 3
+    instead of a LAPACK call per matrix); -inf where a pivot is not positive."""
+    r = m.shape[1]
+    factor: dict[tuple[int, int], Array] = {}
+    logdet = np.zeros(len(m))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        for j in range(r):
+            pivot = m[:, j, j] - sum((factor[j, k] ** 2 for k in range(j)), np.zeros(len(m)))
+            logdet += np.log(pivot)
+            root = np.sqrt(pivot)
+            for i in range(j + 1, r):
+                inner = sum((factor[i, k] * factor[j, k] for k in range(j)), np.zeros(len(m)))
+                factor[i, j] = (m[:, i, j] - inner) / root
+    return np.where(np.isnan(logdet), -np.inf, logdet)
 
 
 def _trace_gain(rows: Array, inverse: Array, workspace: Array, sign: float) -> Array:
@@ -246,7 +270,7 @@ def _greedy(d: Design, m: int, ridge: float) -> tuple[list[int], Array]:
     available = np.ones(k, bool)
     for _ in range(m):
         pool = np.flatnonzero(available)
-        best = int(pool[np.argmax(_log_det_of_identity_plus(g)[pool])])
+        best = int(pool[np.argmax(_log_det_positive(g + np.eye(r))[pool])])
         chosen.append(best)
         available[best] = False
         rows = d.rows[best]
