@@ -381,7 +381,7 @@ def _spectral_upper_bound(info: Array, rows: Array, squares: Array, criterion: s
     scaled = info / root[:, None] / root[None, :]
     lam, q = np.linalg.eigh(scaled)
     lam = np.clip(lam, 0.0, None)
-    kept = 1.0 + sign * squares / root**2
+    kept = 1.0 + squares * (sign / root**2)
     regular = np.all(kept > 0, axis=1)  # a removal may empty a column
     h = 1.0 / np.sqrt(kept if sign > 0 else np.where(regular[:, None], kept, 1.0))
     projected = ((rows * (h / root)[:, None, :]).reshape(-1, p) @ q).reshape(rows.shape)
@@ -391,17 +391,17 @@ def _spectral_upper_bound(info: Array, rows: Array, squares: Array, criterion: s
         upper = lower = np.einsum("kqi,kq->ki", (h @ moments).reshape(-1, p, p), h) + added
     else:
         e, q_squared = 1.0 - h, q * q
-        shifted = lam * (1.0 - 2.0 * (e @ q_squared)) + added
-        spread = (e * e) @ q_squared
-        upper = shifted + lam[-1] * spread
-        lower = shifted + lam[0] * spread if criterion == "o4" else upper
+        shifted = added + lam - e @ (2.0 * lam * q_squared)
+        upper = shifted + (e * e) @ (lam[-1] * q_squared)
+        lower = shifted + (e * e) @ (lam[0] * q_squared) if criterion == "o4" else upper
     regular &= np.all(upper > 0, axis=1)
-    upper = np.where(regular[:, None], upper, 1.0)
+    everywhere = bool(regular.all())
+    upper = upper if everywhere else np.where(regular[:, None], upper, 1.0)
     if criterion == "o4":
         bound = upper.min(axis=1) / np.sqrt(np.clip(lower, 1e-300, None).max(axis=1))
     else:
         bound = 1.0 / np.sum(1.0 / np.sqrt(upper), axis=1)
-    return np.where(regular, bound, np.inf)
+    return bound if everywhere else np.where(regular, bound, np.inf)
 
 
 def _best_change(info: Array, pool: _Candidates, which: NDArray[np.intp], criterion: str,
