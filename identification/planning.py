@@ -25,10 +25,11 @@ a pose's gain or loss is a rank-r update (r rows per pose), evaluated for every 
 at once: log det(A + J_c^T J_c) = log det A + log det(I + J_c A^-1 J_c^T) and
 trace(W (A + J_c^T J_c)^-1) = trace(W A^-1) - trace((I + G_c)^-1 J_c A^-1 W A^-1 J_c^T),
 G_c = J_c A^-1 J_c^T; A^-1 follows by Woodbury, with no refactorisation (a fresh inverse
-every :data:`REFRESH` updates bounds round-off). ``o4`` and ``o5`` start from the D-optimal
-plan and exchange on the eigenvalues of each candidate set: a Schur-Horn upper bound of
-every candidate's addition or member's removal (matrix products, O(p^2) each) leaves an
-eigendecomposition for the few that can win.
+every :data:`REFRESH` updates bounds round-off); the greedy start keeps G_c of every
+candidate by that same step once the set determines the parameters. ``o4`` and ``o5``
+start from the D-optimal plan and exchange on the eigenvalues of each candidate set: a
+Schur-Horn upper bound of every candidate's addition or member's removal (matrix products,
+O(p^2) each) leaves an eigendecomposition for the few that can win.
 
 The predicted held-out error of a set is the Cramer-Rao RMS over a workspace sample V:
 sqrt(mean_v trace(J_v A^-1 J_v^T)) (mm), J_v the position rows at pose v.
@@ -192,12 +193,7 @@ def _congruence(rows: Array, middle: Array) -> Array:
 
 def _log_det_gain(rows: Array, inverse: Array, sign: float) -> Array:
     """log det(I + sign J_c A^-1 J_c^T) for every candidate (-inf where not positive)."""
-    return _log_det_of_identity_plus(sign * _congruence(rows, inverse))
-
-
-def _log_det_of_identity_plus(g: Array) -> Array:
-    """log det(I + g_k) (K,), -inf where it is not positive."""
-    s, logdet = np.linalg.slogdet(g + np.eye(g.shape[1]))
+    s, logdet = np.linalg.slogdet(sign * _congruence(rows, inverse) + np.eye(rows.shape[1]))
     return np.where(s > 0, logdet, -np.inf)
 
 
