@@ -565,7 +565,7 @@ def plan_poses(em: ErrorModel, m: int, criterion: str = "heldout", n_candidates:
                              f"{identifiable.count // model.rows + 1} poses")
     d = pool_design(em, n_candidates, model, seed, constraints, noise_mm, n_workspace, identifiable)
     candidates = d.q_rad
-    iterations = 20 * m
+    iterations = 20 * m if m < n_candidates else 0  # every candidate chosen: nothing to exchange
     selected = _exchange_det(d, m, criterion if criterion in ("o1", "heldout") else "d-optimal", iterations)
     if criterion in ("o4", "o5"):
         selected = _exchange_spectral(d, selected, criterion, iterations)

@@ -225,3 +225,13 @@ def test_a_plan_of_30_is_within_5_percent_of_the_bound_on_400_uniform_poses_it_n
     arms = [np.zeros(_em().n_parameters), random_errors(_em(), np.random.default_rng(11), 1.0, 0.2)]
     for errors in arms:
         assert _fresh_rms_mm(plan, errors, fresh_q) < 1.05 * bound
+
+
+@pytest.mark.parametrize("criterion", ["heldout", "o5"])
+def test_as_many_poses_as_candidates_plans_every_candidate(criterion):
+    """``plan --poses K --candidates K`` stopped with 'internal error: attempt to get argmax of an
+    empty sequence': the exchange looked for a candidate to add when none was left. Every
+    candidate is the plan, and its predicted RMS is that of the whole pool."""
+    plan = P.plan_poses(_em(), 20, criterion, n_candidates=20, seed=3, n_random=2)
+    assert plan.selected.tolist() == list(range(20))
+    assert np.isfinite(plan.predicted_rms_mm) and plan.predicted_rms_mm > 0
