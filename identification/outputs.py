@@ -49,6 +49,7 @@ __all__ = [
     "OutputExistsError",
     "OutputKind",
     "OutputLocationError",
+    "Terminated",
     "atomic_output_dir",
     "bundled_directories",
     "check_output_dir",
@@ -390,9 +391,18 @@ INTERRUPTING_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGH
 """Signals that end a run as Ctrl-C does (SIGHUP: the terminal closed)."""
 
 
+class Terminated(KeyboardInterrupt):
+    """A SIGTERM or SIGHUP, raised as a KeyboardInterrupt (every ``except KeyboardInterrupt``
+    cleans up after it) of its own class. CPython 3.11 marks the process as ended by an unhandled
+    Ctrl-C when a plain KeyboardInterrupt leaves an ``exec`` of a string (dataclasses build their
+    methods so: a signal during a lazy import), even one caught later, and the process then ended
+    by SIGINT (status -2), not 130, after its message. The mark is set for that exact class only."""
+
+
 @contextlib.contextmanager
 def terminate_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM and SIGHUP into KeyboardInterrupt for the duration, so cleanup code runs.
+    """Turn SIGTERM and SIGHUP into KeyboardInterrupt (:class:`Terminated`) for the duration, so
+    cleanup code runs.
 
     A signal the process was started with ignored stays ignored, as Python leaves an
     ignored SIGINT: ``nohup ta40-calib calibrate ...`` keeps running when the terminal
@@ -400,7 +410,7 @@ def terminate_as_interrupt() -> Iterator[None]:
     """
 
     def handler(signum: int, frame: FrameType | None) -> NoReturn:
-        raise KeyboardInterrupt(f"signal {signum}")
+        raise Terminated(f"signal {signum}")
 
     previous = {}
     try:

@@ -24,6 +24,7 @@ from identification.outputs import (
 from identification.spelling import command_line_spelling
 from ta40_pin.errors import CalibrationError
 
+from .conftest import REPO
 from .test_cli import run
 
 
@@ -213,3 +214,28 @@ def test_a_report_with_the_png_figures_of_before_is_still_a_report(tmp_path):
     for name in (PAGE, *(n.replace(".svg", ".png") for n in (HISTORY_FIGURE, *FIGURES.values()))):
         (old / name).write_text("")
     assert recognise_output(old) is OUTPUT_KINDS["report"]
+
+
+TERMINATED_IN_EXEC = """
+import os, signal, sys
+from identification.outputs import terminate_as_interrupt
+try:
+    with terminate_as_interrupt():
+        exec("os.kill(os.getpid(), signal.SIGTERM)\\nfor _ in range(10 ** 7): pass")
+except KeyboardInterrupt as err:
+    print(type(err).__name__, err)
+    sys.exit(130)
+"""
+
+
+def test_a_sigterm_inside_an_exec_of_a_string_still_ends_the_process_with_status_130(tmp_path):
+    """A SIGTERM during a lazy import (dataclasses build their methods by ``exec`` of a string)
+    was caught and answered ('interrupted; nothing was written'), and ``python -m
+    identification.cli`` then ended by SIGINT (status -2): CPython 3.11 marks an exact
+    KeyboardInterrupt leaving such an exec as an unhandled Ctrl-C, caught or not, and a module
+    run by ``-m`` exits through that mark. The handler raises its own subclass, not marked."""
+    (tmp_path / "terminated_in_exec.py").write_text(TERMINATED_IN_EXEC)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(REPO), os.environ.get("PYTHONPATH", "")])}
+    proc = subprocess.run([sys.executable, "-m", "terminated_in_exec"], capture_output=True, text=True,
+                          timeout=60, cwd=tmp_path, env=env)
+    assert (proc.returncode, proc.stdout) == (130, "Terminated signal 15\n"), proc.stderr
