@@ -350,3 +350,27 @@ def test_predictions_in_chunks_are_the_whole_products_to_the_bit(monkeypatch):
     assert len(G._row_chunks(len(q_new))) == 4
     k = matern52(q_new, gp.inputs_rad, gp.length_scales_rad, gp.signal_std_mm)
     assert np.array_equal(gp.mean_mm(q_new), k @ gp.alpha_per_mm)
+
+
+def test_the_gp_folds_give_the_same_figures_in_one_thread_or_several(monkeypatch):
+    """The GP's folds run in threads (issue 22): the CV figures are those of one thread, to
+    the bit, whichever thread ran which fold."""
+    from identification.estimation import fit_data
+    from identification.instruments import PointMeasurement
+    from identification.redundancy import analytical_elimination
+    from identification.terms import gp_candidate as C
+    from identification.terms.selection import Candidate, cv_folds, identifiable_for
+    from ta40_pin.robots import load_robot_by_name
+
+    robot, point = load_robot_by_name("ur5"), PointMeasurement()
+    data = simulate(ErrorModel(robot), n_poses=120, n_heldout=1, seed=3, deflection_mm=0.5).calibration
+    em = ErrorModel(robot)
+    identifiable = identifiable_for(em, analytical_elimination(em, point), data, point)
+    result, jac = fit_data(em, data, point, identifiable)
+    folds = cv_folds(len(data), 5, seed=0)
+    base = Candidate("geometric", 1, 0.0, 0.0)
+    found = {}
+    for threads in (1, 2, 5):
+        monkeypatch.setattr(C, "FOLD_THREADS", threads)
+        found[threads] = C.gp_candidate(base, result, jac, data, point, folds, seed=0)
+    assert found[1] == found[2] == found[5] and np.isfinite(found[1].cv_rms)

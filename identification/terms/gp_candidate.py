@@ -23,8 +23,9 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import ParameterError
 
+from ..threads import single_blas_thread
 from .nongeometric import MODELS
-from .residual_gp import ResidualGP, fit_residual_gp
+from .residual_gp import ResidualGP, fit_in_blas_scope, fit_residual_gp, load_scipy
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -39,6 +40,8 @@ Array = NDArray[np.float64]
 GP_SUFFIX = "+gp"
 GP_MODELS = tuple(m + GP_SUFFIX for m in MODELS)
 """The physical candidates with the residual GP: ``geometric+gp`` ... ``full+gp``."""
+FOLD_THREADS = 2
+"""Threads that cross-validate the GP's folds at once: the machine's two cores (issue 22)."""
 
 
 def physical_model(name: str) -> str:
@@ -49,8 +52,9 @@ def physical_model(name: str) -> str:
 def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: MeasurementSet,
                  measurement: MeasurementModel, folds: list[np.ndarray], seed: int) -> Candidate:
     """The cross-validation of ``<base>+gp`` (module docstring); ``result`` and ``jac`` are the
-    base's fit of all rows and its whitened Jacobian there."""
-    from .selection import Candidate, _scaled_lstsq
+    base's fit of all rows and its whitened Jacobian there. The folds run in
+    :data:`FOLD_THREADS` threads (:func:`_fold_errors`)."""
+    from .selection import Candidate
 
     name = base.name + GP_SUFFIX
     n_hyper = data.n_joints + 2  # length scales, signal, noise
@@ -61,21 +65,43 @@ def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: M
     residual = -result.residuals  # predicted - measured
     if whitening is not None:
         residual = np.einsum("nij,nj->ni", whitening, residual)
+    load_scipy()  # before the BLAS limit of _fold_errors
     squared = np.empty(len(data))
-    fold_rms = []
-    for test in folds:
-        train = np.ones(len(data), bool)
+    for test, errors in zip(folds, _fold_errors(residual, jac, whitening, data.q_rad, folds, seed)):
+        squared[test] = errors
+    fold_rms = [float(np.sqrt(squared[test].mean())) for test in folds]
+    se = float(np.std(fold_rms, ddof=1) / np.sqrt(len(folds)))
+    return Candidate(name, base.n_parameters + n_hyper, float(np.sqrt(squared.mean())), se, tuple(fold_rms))
+
+
+@single_blas_thread
+def _fold_errors(residual: Array, jac: Array, whitening: Array | None, q_rad: Array,
+                 folds: list[np.ndarray], seed: int) -> list[Array]:
+    """Each fold's held-out squared distances (mm^2), in the folds' order: the physical model's
+    Gauss-Newton step on the other folds' rows, a GP fitted to their residuals, the held-out
+    residual less its prediction. The folds are independent and each is computed as it would
+    be alone (one BLAS thread, its own seeded sample), so the figures do not depend on which
+    thread ran which fold or when; numpy and LAPACK release the GIL for most of a fold."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from .selection import _scaled_lstsq
+
+    def errors(test: np.ndarray) -> Array:
+        train = np.ones(len(q_rad), bool)
         train[test] = False
         rows = np.repeat(train, 3)
         step = _scaled_lstsq(jac[rows], -residual.ravel()[rows])
         predicted = (residual.ravel() + jac @ step).reshape(-1, 3)
         if whitening is not None:
             predicted = np.asarray(np.linalg.solve(whitening, predicted[..., None])[..., 0], float)
-        gp = fit_residual_gp(data.q_rad[train], -predicted[train], seed)
-        squared[test] = np.sum((predicted[test] + gp.mean_mm(data.q_rad[test])) ** 2, axis=1)
-        fold_rms.append(float(np.sqrt(squared[test].mean())))
-    se = float(np.std(fold_rms, ddof=1) / np.sqrt(len(folds)))
-    return Candidate(name, base.n_parameters + n_hyper, float(np.sqrt(squared.mean())), se, tuple(fold_rms))
+        gp = fit_in_blas_scope(q_rad[train], -predicted[train], seed)
+        return np.asarray(np.sum((predicted[test] + gp.mean_mm(q_rad[test])) ** 2, axis=1))
+
+    pool = ThreadPoolExecutor(max_workers=FOLD_THREADS)
+    try:
+        return list(pool.map(errors, folds))
+    finally:  # an interrupt: the folds not started are dropped, not run
+        pool.shutdown(wait=True, cancel_futures=True)
 
 
 def gp_pays(base: Candidate, gp: Candidate) -> bool:
