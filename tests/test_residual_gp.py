@@ -374,3 +374,46 @@ def test_the_gp_folds_give_the_same_figures_in_one_thread_or_several(monkeypatch
         monkeypatch.setattr(C, "FOLD_THREADS", threads)
         found[threads] = C.gp_candidate(base, result, jac, data, point, folds, seed=0)
     assert found[1] == found[2] == found[5] and np.isfinite(found[1].cv_rms)
+
+
+@pytest.mark.parametrize(("n", "n_joints"), [(1, 6), (255, 6), (257, 1), (600, 7), (520, 9)])
+def test_the_symmetric_kernel_is_the_full_product_to_the_bit(n, n_joints):
+    """symmetric_matern52 (issue 22: block by block up to the diagonal, mirrored) is
+    matern52(x, x) exactly, so every GP's Cholesky factor and alpha are unchanged."""
+    from identification.terms.residual_gp import symmetric_matern52
+
+    rng = np.random.default_rng(n)
+    x, scales = rng.uniform(-3, 3, (n, n_joints)), rng.uniform(0.01, 100.0, n_joints)
+    assert np.array_equal(symmetric_matern52(x, scales, 0.2), matern52(x, x, scales, 0.2))
+
+
+@pytest.mark.parametrize(("n_joints", "noise_std_mm"), [(1, None), (6, None), (6, 0.01), (9, None)])
+def test_the_likelihood_reused_between_steps_is_a_fresh_one_to_the_bit(n_joints, noise_std_mm):
+    """The search keeps its workspace from step to step (issue 22): each step's value and
+    gradient are those of a fresh workspace exactly, whatever the steps before."""
+    from identification.terms import residual_gp as G
+
+    _, r = _smooth_residual(90, n_joints)
+    rng = np.random.default_rng(0)
+    q = rng.uniform(-1.0, 1.0, (90, n_joints))
+    fixed = None if noise_std_mm is None else noise_std_mm**2
+    reused = G._NegativeLogLikelihood(q, r, fixed)
+    for _ in range(4):
+        noise = [[1e-4]] if fixed is None else []
+        theta = np.log(np.concatenate([[0.01], rng.uniform(0.05, 5.0, n_joints)] + noise))
+        value, gradient = reused(theta)
+        fresh_value, fresh_gradient = G._NegativeLogLikelihood(q, r, fixed)(theta)
+        assert value == fresh_value and np.array_equal(gradient, fresh_gradient)
+
+
+def test_the_likelihood_gradient_is_the_finite_difference_of_its_value():
+    from identification.terms import residual_gp as G
+
+    q, r = _smooth_residual(60, 11)
+    objective = G._NegativeLogLikelihood(q, r, None)
+    theta = np.log(np.array([0.01, 0.5, 2.0, 0.3, 1.0, 5.0, 0.8, 1e-4]))
+    _, gradient = objective(theta)
+    h = 1e-6
+    numeric = [(objective(theta + h * e)[0] - objective(theta - h * e)[0]) / (2 * h)
+               for e in np.eye(len(theta))]
+    assert np.allclose(gradient, numeric, rtol=1e-6, atol=1e-6 * np.abs(gradient).max())

@@ -51,6 +51,8 @@ give 0.0829, 0.0827 and 0.0821 mm held-out; the 1000-pose calibration takes 2.8 
 with 150 rows and 4.1 s with 200 (two busy cores)."""
 GP_MAX_ROWS = 2000
 """The GP conditions on at most this many rows (seeded sample): K is N x N."""
+SYMMETRIC_BLOCK_ROWS = 256
+"""Rows per block of :func:`symmetric_matern52`."""
 PREDICT_CHUNK_ROWS = 4096
 """Predictions are made this many poses at a time at most (:func:`_row_chunks`)."""
 ML_MAX_ITERATIONS = 40
@@ -78,6 +80,22 @@ def matern52(a_rad: Array, b_rad: Array, length_scales_rad: Array, signal_std_mm
             step /= length_scales_rad[k]
             squared += np.multiply(step, step, out=step)
     return _matern52_of_squared(squared, signal_std_mm)
+
+
+def symmetric_matern52(x_rad: Array, length_scales_rad: Array, signal_std_mm: float) -> Array:
+    """``matern52(x_rad, x_rad, ...)`` to the bit at a little over half the work: k(a, b) is
+    k(b, a) exactly (a - b is -(b - a) in floating point), so the kernel is computed a block
+    of :data:`SYMMETRIC_BLOCK_ROWS` rows at a time up to the diagonal and mirrored (each
+    entry's operations are those of the whole product; tested). The GP's fold fits on 2,000
+    rows spent a quarter of the cross-validation's time here (issue 22)."""
+    n = len(x_rad)
+    out = np.empty((n, n))
+    for start in range(0, n, SYMMETRIC_BLOCK_ROWS):
+        stop = min(n, start + SYMMETRIC_BLOCK_ROWS)
+        block = matern52(x_rad[start:stop], x_rad[:stop], length_scales_rad, signal_std_mm)
+        out[start:stop, :stop] = block
+        out[:start, start:stop] = block[:, :start].T
+    return out
 
 
 def _matern52_of_squared(squared: Array, signal_std_mm: float) -> Array:
@@ -114,7 +132,7 @@ class ResidualGP:
 
     @cached_property
     def _cholesky(self) -> Array:
-        k = matern52(self.inputs_rad, self.inputs_rad, self.length_scales_rad, self.signal_std_mm)
+        k = symmetric_matern52(self.inputs_rad, self.length_scales_rad, self.signal_std_mm)
         k[np.diag_indices_from(k)] += self.noise_std_mm**2 + JITTER_MM2
         return np.asarray(np.linalg.cholesky(k), float)
 
@@ -235,60 +253,96 @@ def _maximum_likelihood(x: Array, y: Array, q: Array, r: Array,
         theta.append(np.log(variance / 2))
         bounds.append((variance * 1e-6, variance * 10))
     fixed_noise = None if noise_std_mm is None else noise_std_mm**2
-    found, _ = _lbfgs(lambda t: _negative_log_likelihood(t, x, y, fixed_noise), np.array(theta),
-                      np.log(np.vstack(bounds)))
+    found, _ = _lbfgs(_NegativeLogLikelihood(x, y, fixed_noise), np.array(theta), np.log(np.vstack(bounds)))
     params = np.exp(found)
     noise_var = params[-1] if fixed_noise is None else fixed_noise
     return float(params[0]), params[1:1 + x.shape[1]].astype(float), float(noise_var)
 
 
-def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None) -> tuple[Array, Array]:
+@dataclass(frozen=True, eq=False)
+class _Workspace:
+    """What the likelihood of the rows ``x`` (N, d) needs at every theta and does not change:
+    the joints' squared differences and the arrays it writes, formed once per search. The
+    layouts are those of the arrays the step used to allocate: the sums of the gradient's
+    contraction, so its bits, depend on them."""
+
+    squared_diff: Array | None
+    """(d, N, N) :func:`_squared_differences` of ``x`` for 1 < d < 8 (None otherwise)."""
+    by_theta: Array
+    """(len(theta), N, N) dK/dtheta as it is written: a contiguous (N, N) slice per theta."""
+    gradient: Array
+    """(N, N, len(theta)) dK/dtheta C-ordered, as the gradient's contraction reads it (its
+    sums, so its bits, depend on the layout)."""
+    eye: Array
+    inner: Array
+    """(N, N, m) alpha_i alpha_j - (K^-1)_ij per output coordinate, a view of an (m, N, N)
+    array: the layout numpy's einsum gives it from LAPACK's Fortran-ordered alpha, and the
+    contraction with a C-ordered (N, N, m) one takes 4.6 times as long (the same bits)."""
+
+    @classmethod
+    def of(cls, x: Array, n_theta: int, m: int) -> _Workspace:
+        n, d = x.shape
+        return cls(_squared_differences(x) if 1 < d < 8 else None, np.empty((n_theta, n, n)),
+                   np.empty((n, n, n_theta)), np.eye(n), np.empty((m, n, n)).transpose(1, 2, 0))
+
+
+def _squared_differences(x: Array) -> Array:
+    """(d, N, N) (x_ik - x_jk)^2, joint k by joint k: what the kernel gradient divides by l_k^2."""
+    n, d = x.shape
+    squared = np.empty((d, n, n))
+    for k in range(d):
+        np.subtract(x[:, k, None], x[None, :, k], out=squared[k])
+        np.square(squared[k], out=squared[k])
+    return squared
+
+
+def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None,
+                          work: _Workspace | None = None) -> tuple[Array, Array]:
     """K (N, N) and dK/dtheta (N, N, len(theta)) of C * Matern(nu=2.5) + White at ``x``
-    (scikit-learn's ``Sum(Product(ConstantKernel, Matern), WhiteKernel)``)."""
+    (scikit-learn's ``Sum(Product(ConstantKernel, Matern), WhiteKernel)``); dK/dtheta is
+    ``work.gradient`` (a new workspace if None)."""
     from scipy.spatial.distance import pdist, squareform
 
     n, d = x.shape
+    work = _Workspace.of(x, len(theta), 1) if work is None else work
     constant = np.exp(theta[0])
     length_scale = np.squeeze(np.exp(theta[1:1 + d])).astype(float)
     dists = pdist(x / length_scale, metric="euclidean")
     k = dists * np.sqrt(5)
     k = squareform((1.0 + k + k**2 / 3.0) * np.exp(-k))
     np.fill_diagonal(k, 1)
-    gradient = np.empty((n, n, len(theta)))
-    np.multiply(constant, k, out=gradient[:, :, 0])
-    if 1 < d < 8:
-        _anisotropic_gradient(x, length_scale, constant, gradient[:, :, 1:1 + d])
+    by_theta = work.by_theta
+    np.multiply(constant, k, out=by_theta[0])
+    if work.squared_diff is not None:
+        _anisotropic_gradient(work.squared_diff, length_scale, constant, by_theta[1:1 + d])
     else:
-        _broadcast_gradient(x, length_scale, dists, constant, gradient)
+        _broadcast_gradient(x, length_scale, dists, constant, by_theta.transpose(1, 2, 0))
     noise = np.exp(theta[-1]) if fixed_noise is None else fixed_noise
-    white = noise * np.eye(n)
+    white = noise * work.eye
     if fixed_noise is None:
-        gradient[:, :, -1] = white
-    return gradient[:, :, 0] + white, gradient
+        by_theta[-1] = white
+    np.copyto(work.gradient, by_theta.transpose(1, 2, 0))
+    return by_theta[0] + white, work.gradient
 
 
-def _anisotropic_gradient(x: Array, length_scale: Array, constant: float, out: Array) -> None:
-    """Write C dk/dlog(l_i) (N, N, d) into ``out``: scikit-learn's 5/3 dd (tmp + 1)
-    exp(-tmp), element by element the same operations, joint by joint (N, N) arrays: a
-    seventh of the time of the (N, N, d) broadcasts, whose inner loops are d long. The
-    sum of dd over the d < 8 joints is in order, as numpy's is (tested to the bit)."""
-    n, d = x.shape
+def _anisotropic_gradient(squared_diff: Array, length_scale: Array, constant: float, out: Array) -> None:
+    """Write C dk/dlog(l_i) (d, N, N) into ``out``: scikit-learn's 5/3 dd (tmp + 1) exp(-tmp),
+    element by element the same operations, joint by joint (N, N) arrays: a seventh of the
+    time of the (N, N, d) broadcasts, whose inner loops are d long. dd_i is ``squared_diff``'s
+    (x_i - x'_i)^2 divided by l_i^2, as scikit-learn's; their sum over the d < 8 joints is in
+    order, as numpy's is (tested to the bit)."""
     scale2 = length_scale**2
-    dd = np.empty((d, n, n))
-    squared = np.zeros((n, n))
-    for i in range(d):
-        np.subtract(x[:, i, None], x[None, :, i], out=dd[i])
-        np.square(dd[i], out=dd[i])
-        dd[i] /= scale2[i]
-        squared += dd[i]
+    squared = np.zeros(out.shape[1:])
+    for i, step in enumerate(out):
+        np.divide(squared_diff[i], scale2[i], out=step)
+        squared += step
     tmp = np.sqrt(5 * squared)
     plus_one, decay = tmp + 1, np.exp(-tmp)
-    for step in dd:  # ((5/3 dd) (tmp + 1)) exp(-tmp) C, in place
+    for step in out:  # ((5/3 dd) (tmp + 1)) exp(-tmp) C, in place
         step *= 5.0 / 3.0
         step *= plus_one
         step *= decay
         step *= constant
-    out[...] = dd.transpose(1, 2, 0)
 
 
 def _broadcast_gradient(x: Array, length_scale: Array, dists: Array, constant: float,
@@ -310,26 +364,33 @@ def _broadcast_gradient(x: Array, length_scale: Array, dists: Array, constant: f
     np.multiply(k_gradient, constant, out=gradient[:, :, 1:1 + k_gradient.shape[2]])
 
 
-def _negative_log_likelihood(theta: Array, x: Array, y: Array, fixed_noise: float | None
-                             ) -> tuple[float, Array]:
-    """Minus the log marginal likelihood and its gradient in theta (scikit-learn's
-    ``log_marginal_likelihood(theta, eval_gradient=True)``, negated)."""
-    from scipy.linalg import cho_solve, cholesky
+class _NegativeLogLikelihood:
+    """theta -> minus the log marginal likelihood of the rows ``x``, ``y`` and its gradient
+    (scikit-learn's ``log_marginal_likelihood(theta, eval_gradient=True)``, negated, operation
+    for operation), for L-BFGS-B; what does not change with theta is in a :class:`_Workspace`."""
 
-    k, k_gradient = _kernel_with_gradient(theta, x, fixed_noise)
-    k[np.diag_indices_from(k)] += JITTER_MM2
-    try:
-        lower = cholesky(k, lower=True, check_finite=False)
-    except np.linalg.LinAlgError:
-        return np.inf, -np.zeros_like(theta)
-    alpha = cho_solve((lower, True), y, check_finite=False)
-    per_dim = -0.5 * np.einsum("ik,ik->k", y, alpha)
-    per_dim -= np.log(np.diag(lower)).sum()
-    per_dim -= k.shape[0] / 2 * np.log(2 * np.pi)
-    inner = np.einsum("ik,jk->ijk", alpha, alpha)
-    inner -= cho_solve((lower, True), np.eye(k.shape[0]), check_finite=False)[..., np.newaxis]
-    gradient = 0.5 * np.einsum("ijl,jik->kl", inner, k_gradient)
-    return -per_dim.sum(axis=-1), -gradient.sum(axis=-1)
+    def __init__(self, x: Array, y: Array, fixed_noise: float | None) -> None:
+        self._x, self._y, self._fixed_noise = x, y, fixed_noise
+        self._work = _Workspace.of(x, 1 + x.shape[1] + (fixed_noise is None), y.shape[1])
+
+    def __call__(self, theta: Array) -> tuple[float, Array]:
+        from scipy.linalg import cho_solve, cholesky
+
+        y, work = self._y, self._work
+        k, k_gradient = _kernel_with_gradient(theta, self._x, self._fixed_noise, work)
+        k[np.diag_indices_from(k)] += JITTER_MM2
+        try:
+            lower = cholesky(k, lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            return np.inf, -np.zeros_like(theta)
+        alpha = cho_solve((lower, True), y, check_finite=False)
+        per_dim = -0.5 * np.einsum("ik,ik->k", y, alpha)
+        per_dim -= np.log(np.diag(lower)).sum()
+        per_dim -= k.shape[0] / 2 * np.log(2 * np.pi)
+        inner = np.einsum("ik,jk->ijk", alpha, alpha, out=work.inner)
+        inner -= cho_solve((lower, True), work.eye, check_finite=False)[..., np.newaxis]
+        gradient = 0.5 * np.einsum("ijl,jik->kl", inner, k_gradient)
+        return -per_dim.sum(axis=-1), -gradient.sum(axis=-1)
 
 
 def _lbfgs(objective: Any, theta: Array, bounds: Array) -> tuple[Array, float]:
