@@ -353,8 +353,8 @@ def test_predictions_in_chunks_are_the_whole_products_to_the_bit(monkeypatch):
 
 
 def test_the_gp_folds_give_the_same_figures_in_one_thread_or_several(monkeypatch):
-    """The GP's folds run in threads (issue 22): the CV figures are those of one thread, to
-    the bit, whichever thread ran which fold."""
+    """The GP's large folds run in threads (issue 22): the CV figures are those of the folds
+    run one after the other, to the bit, whichever thread ran which fold."""
     from identification.estimation import fit_data
     from identification.instruments import PointMeasurement
     from identification.redundancy import analytical_elimination
@@ -369,11 +369,12 @@ def test_the_gp_folds_give_the_same_figures_in_one_thread_or_several(monkeypatch
     result, jac = fit_data(em, data, point, identifiable)
     folds = cv_folds(len(data), 5, seed=0)
     base = Candidate("geometric", 1, 0.0, 0.0)
-    found = {}
+    found = {"sequential": C.gp_candidate(base, result, jac, data, point, folds, seed=0)}
+    monkeypatch.setattr(C, "THREADED_TRAIN_ROWS", 0)
     for threads in (1, 2, 5):
         monkeypatch.setattr(C, "FOLD_THREADS", threads)
         found[threads] = C.gp_candidate(base, result, jac, data, point, folds, seed=0)
-    assert found[1] == found[2] == found[5] and np.isfinite(found[1].cv_rms)
+    assert found["sequential"] == found[1] == found[2] == found[5] and np.isfinite(found[1].cv_rms)
 
 
 @pytest.mark.parametrize(("n", "n_joints"), [(1, 6), (255, 6), (257, 1), (600, 7), (520, 9)])

@@ -25,7 +25,7 @@ from ta40_pin.errors import ParameterError
 
 from ..threads import single_blas_thread
 from .nongeometric import MODELS
-from .residual_gp import ResidualGP, fit_in_blas_scope, fit_residual_gp, load_scipy
+from .residual_gp import GP_MAX_ROWS, ResidualGP, fit_in_blas_scope, fit_residual_gp, load_scipy
 
 if TYPE_CHECKING:
     from ..data import MeasurementSet
@@ -41,7 +41,13 @@ GP_SUFFIX = "+gp"
 GP_MODELS = tuple(m + GP_SUFFIX for m in MODELS)
 """The physical candidates with the residual GP: ``geometric+gp`` ... ``full+gp``."""
 FOLD_THREADS = 2
-"""Threads that cross-validate the GP's folds at once: the machine's two cores (issue 22)."""
+"""Threads that cross-validate the GP's folds at once, when they are large (issue 22)."""
+THREADED_TRAIN_ROWS = GP_MAX_ROWS
+"""The folds run in threads when each trains on at least this many rows: then their GPs'
+kernels and Cholesky factors (numpy and LAPACK, without the GIL) are most of their time
+(5,000 poses: 22.5 s wall against 25.7 s for a 100,000-pose calibration, load 6 on 2
+cores). Smaller folds spend theirs in the likelihood search's small steps, where two threads
+contend for the GIL (1,000 poses: 3.6 s wall against 3.3 s)."""
 
 
 def physical_model(name: str) -> str:
@@ -52,7 +58,7 @@ def physical_model(name: str) -> str:
 def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: MeasurementSet,
                  measurement: MeasurementModel, folds: list[np.ndarray], seed: int) -> Candidate:
     """The cross-validation of ``<base>+gp`` (module docstring); ``result`` and ``jac`` are the
-    base's fit of all rows and its whitened Jacobian there. The folds run in
+    base's fit of all rows and its whitened Jacobian there. Large folds run in
     :data:`FOLD_THREADS` threads (:func:`_fold_errors`)."""
     from .selection import Candidate
 
@@ -97,6 +103,8 @@ def _fold_errors(residual: Array, jac: Array, whitening: Array | None, q_rad: Ar
         gp = fit_in_blas_scope(q_rad[train], -predicted[train], seed)
         return np.asarray(np.sum((predicted[test] + gp.mean_mm(q_rad[test])) ** 2, axis=1))
 
+    if len(q_rad) - max(len(test) for test in folds) < THREADED_TRAIN_ROWS:
+        return [errors(test) for test in folds]
     pool = ThreadPoolExecutor(max_workers=FOLD_THREADS)
     try:
         return list(pool.map(errors, folds))
