@@ -418,3 +418,41 @@ def test_the_likelihood_gradient_is_the_finite_difference_of_its_value():
     numeric = [(objective(theta + h * e)[0] - objective(theta - h * e)[0]) / (2 * h)
                for e in np.eye(len(theta))]
     assert np.allclose(gradient, numeric, rtol=1e-6, atol=1e-6 * np.abs(gradient).max())
+
+
+@pytest.mark.parametrize("case", range(6))
+def test_the_likelihood_search_is_scipys_minimize_to_the_bit(case, monkeypatch):
+    """minimize_bounded (issue 22: scipy's compiled L-BFGS-B without importing scipy.optimize)
+    returns minimize(method="L-BFGS-B")'s x and fun exactly: on GP likelihoods (free and fixed
+    noise, iterations capped or not) and on a quadratic whose minimum is outside the bounds;
+    the fallback (another scipy) is minimize itself."""
+    from scipy.optimize import minimize
+
+    from identification.terms import lbfgsb
+    from identification.terms import residual_gp as G
+
+    rng = np.random.default_rng(case)
+    if case < 4:
+        n_joints = (1, 3, 6, 6)[case]
+        q, r = rng.uniform(-1.0, 1.0, (70, n_joints)), _smooth_residual(70, case)[1]
+        fixed = 1e-4 if case == 3 else None
+        objective = G._NegativeLogLikelihood(q, r, fixed)
+        variance = float(np.mean(r * r))
+        noise = [variance / 2] if fixed is None else []
+        x0 = np.log(np.r_[variance / 2, rng.uniform(0.05, 5.0, n_joints), noise])
+        bounds = np.log(np.vstack([(variance * 1e-4, variance * 1e2)] + [G.LENGTH_BOUNDS_RAD] * n_joints
+                                  + ([(variance * 1e-6, variance * 10)] if fixed is None else [])))
+    else:
+        centre, weights = rng.normal(size=4) * 3, np.arange(1.0, 5.0)
+        def objective(z):
+            return float(np.sum(weights * (z - centre) ** 2)), 2 * weights * (z - centre)
+        x0, bounds = np.zeros(4), np.array([[-1.0, 1.0]] * 4)
+    iterations = 5 if case == 1 else 40
+    expected = minimize(objective, x0, method="L-BFGS-B", jac=True, bounds=bounds,
+                        options={"maxiter": iterations})
+    assert lbfgsb.load_lbfgsb() is not None
+    direct = lbfgsb.minimize_bounded(objective, x0, bounds, iterations)
+    monkeypatch.setattr(lbfgsb, "load_lbfgsb", lambda: None)
+    fallback = lbfgsb.minimize_bounded(objective, x0, bounds, iterations)
+    for found in (direct, fallback):
+        assert np.array_equal(found[0], expected.x) and found[1] == float(expected.fun)
