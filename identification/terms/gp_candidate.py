@@ -45,9 +45,9 @@ FOLD_THREADS = 2
 THREADED_TRAIN_ROWS = GP_MAX_ROWS
 """The folds run in threads when each trains on at least this many rows: then their GPs'
 kernels and Cholesky factors (numpy and LAPACK, without the GIL) are most of their time
-(5,000 poses: 22.5 s wall against 25.7 s for a 100,000-pose calibration, load 6 on 2
-cores). Smaller folds spend theirs in the likelihood search's small steps, where two threads
-contend for the GIL (1,000 poses: 3.6 s wall against 3.3 s)."""
+(the 5,000 poses cross-validated of 100,000: 1.45-1.7 s wall against 2.0-2.7 s in one
+thread, load 2 on 2 cores). Smaller folds spend theirs in the likelihood search's small
+steps, where two threads contend for the GIL (1,000 poses, load 5: 0.3 s more wall)."""
 
 
 def physical_model(name: str) -> str:
