@@ -456,34 +456,3 @@ def test_the_likelihood_search_is_scipys_minimize_to_the_bit(case, monkeypatch):
     fallback = lbfgsb.minimize_bounded(objective, x0, bounds, iterations)
     for found in (direct, fallback):
         assert np.array_equal(found[0], expected.x) and found[1] == float(expected.fun)
-
-
-def test_the_gp_fit_loads_scipys_compiled_routines_alone_and_gets_scipys_bits():
-    """In a fresh process a GP fit imports neither scipy.linalg, scipy.optimize nor
-    scipy.spatial (issue 22: 0.5 s of CPU); its Cholesky factor, solves and distances are
-    then those of scipy.linalg.cholesky, cho_solve and scipy.spatial's pdist to the bit."""
-    import subprocess
-    import sys
-
-    script = """
-import sys
-import numpy as np
-from identification.terms import residual_gp as G, scipy_compiled as S
-rng = np.random.default_rng(0)
-q, r = rng.uniform(-1, 1, (120, 6)), rng.normal(0, 0.05, (120, 3))
-gp = G.fit_residual_gp(q, r)
-loaded = [m for m in ("scipy.linalg", "scipy.optimize", "scipy.spatial") if m in sys.modules]
-a = rng.normal(size=(90, 90)); k = a @ a.T + np.eye(90); b = rng.normal(size=(90, 3))
-lower = S.cholesky(k, lower=True); x = S.cho_solve(lower, b, True); d = G._condensed_distances(q)
-import scipy.linalg, scipy.spatial.distance
-same = (np.array_equal(lower, scipy.linalg.cholesky(k, lower=True, check_finite=False))
-        and np.array_equal(x, scipy.linalg.cho_solve((lower, True), b))
-        and np.array_equal(d, scipy.spatial.distance.pdist(q))
-        and np.array_equal(G._square_form(d, len(q)), scipy.spatial.distance.squareform(d)))
-print(loaded, same)
-"""
-    from pathlib import Path
-
-    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True,
-                          cwd=Path(__file__).resolve().parent.parent)
-    assert done.stdout.split() == ["[]", "True"], done.stdout + done.stderr

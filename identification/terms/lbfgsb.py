@@ -2,29 +2,32 @@
 
 ``import scipy.optimize`` costs about 0.2 s of CPU on top of scipy.linalg (its ``__init__``
 loads every solver), a tenth of a default 1,000-pose calibration, which needs only
-L-BFGS-B (issue 22). :func:`minimize_bounded` loads the solver's compiled module
-(``scipy/optimize/_lbfgsb``, :mod:`.scipy_compiled`) by itself and runs the loop
+L-BFGS-B (issue 22). For the scipy versions in :data:`DIRECT_VERSIONS`, :func:`minimize_bounded`
+loads the solver's compiled module (``scipy/optimize/_lbfgsb``) by itself and runs the loop
 of ``scipy.optimize.minimize(method="L-BFGS-B", jac=True)`` around it, statement for
 statement (``_minimize_lbfgsb`` and its ``ScalarFunction``: the same calls to the same
-compiled code, so the same iterates to the bit; tested against ``minimize``). A scipy
-whose loop it does not copy takes ``minimize`` itself.
+compiled code, so the same iterates to the bit; tested against ``minimize``). Any other
+version, or a compiled module that is not where it is expected, takes ``minimize`` itself.
 """
 
 from __future__ import annotations
 
+import importlib.machinery
+import importlib.util
 from collections.abc import Callable
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .scipy_compiled import compiled
-
-__all__ = ["minimize_bounded", "load_lbfgsb"]
+__all__ = ["minimize_bounded", "load_lbfgsb", "DIRECT_VERSIONS"]
 
 Array = NDArray[np.float64]
 Objective = Callable[[Array], tuple[float, Array]]
 
+DIRECT_VERSIONS = ((1, 17),)
+"""scipy (major, minor) versions whose ``_minimize_lbfgsb`` loop :func:`_direct` copies."""
 MAX_CORRECTIONS = 10
 FTOL = 2.2204460492503131e-09
 GTOL = 1e-5
@@ -32,12 +35,35 @@ MAX_EVALUATIONS = 15000
 MAX_LINE_SEARCH_STEPS = 20
 """``minimize``'s L-BFGS-B defaults: maxcor, ftol, gtol, maxfun, maxls."""
 
+_module: list[ModuleType | None] = []
+
 
 def load_lbfgsb() -> ModuleType | None:
-    """scipy's compiled L-BFGS-B module without scipy.optimize (:func:`.scipy_compiled.compiled`),
-    or None for a scipy whose loop :func:`_direct` does not copy."""
-    module = compiled("optimize", "_lbfgsb")
-    return module if module is not None and hasattr(module, "setulb") else None
+    """scipy's compiled L-BFGS-B module, loaded once without its package, or None when this
+    scipy is not one of :data:`DIRECT_VERSIONS` or the module is not found."""
+    if not _module:
+        _module.append(_load())
+    return _module[0]
+
+
+def _load() -> ModuleType | None:
+    import scipy
+
+    version = tuple(int(part) for part in scipy.__version__.split(".")[:2] if part.isdigit())
+    if version not in DIRECT_VERSIONS:
+        return None
+    name = "scipy.optimize._lbfgsb"
+    for suffix in importlib.machinery.EXTENSION_SUFFIXES:
+        path = Path(scipy.__file__).parent / "optimize" / f"_lbfgsb{suffix}"
+        if path.is_file():
+            loader = importlib.machinery.ExtensionFileLoader(name, str(path))
+            spec = importlib.util.spec_from_file_location(name, path, loader=loader)
+            if spec is None:
+                return None
+            module = importlib.util.module_from_spec(spec)
+            loader.exec_module(module)
+            return module if hasattr(module, "setulb") else None
+    return None
 
 
 def minimize_bounded(objective: Objective, x0: Array, bounds: Array, max_iterations: int

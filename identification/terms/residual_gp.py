@@ -205,11 +205,11 @@ def fit_residual_gp(q_rad: Array, residual_mm: Array, seed: int = 0,
 def load_scipy() -> None:
     """Import what a GP fit uses from scipy: before a BLAS limit begins, which holds only for
     the libraries loaded by then (a first import of scipy's may load more)."""
-    from .lbfgsb import load_lbfgsb
-    from .scipy_compiled import compiled
+    import scipy.linalg  # noqa: F401
+    import scipy.spatial.distance  # noqa: F401
 
-    if compiled("linalg", "_flapack") is None:
-        import scipy.linalg  # noqa: F401
+    from .lbfgsb import load_lbfgsb
+
     if load_lbfgsb() is None:
         import scipy.optimize  # noqa: F401
 
@@ -224,7 +224,7 @@ def fit_in_blas_scope(q: Array, r: Array, seed: int, noise_std_mm: float | None 
     """:func:`fit_residual_gp` of float arrays for a caller that has loaded scipy
     (:func:`load_scipy`) and limited the BLAS threads itself: from worker threads, which must
     not each set and restore the process's limit."""
-    from .scipy_compiled import cho_solve
+    from scipy.linalg import cho_solve
 
     rng = np.random.default_rng(seed)
     sample = _sample(len(q), ML_MAX_ROWS, rng)
@@ -232,7 +232,7 @@ def fit_in_blas_scope(q: Array, r: Array, seed: int, noise_std_mm: float | None 
     rows = _sample(len(q), GP_MAX_ROWS, rng)
     gp = ResidualGP(q[rows], length_scales, float(np.sqrt(signal_var)), float(np.sqrt(noise_var)),
                     np.zeros((len(rows), 3)))
-    alpha = cho_solve(gp._cholesky, r[rows], lower=True)
+    alpha = cho_solve((gp._cholesky, True), r[rows])
     return ResidualGP(gp.inputs_rad, length_scales, gp.signal_std_mm, gp.noise_std_mm, alpha)
 
 
@@ -305,13 +305,15 @@ def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None,
     """K (N, N) and dK/dtheta (N, N, len(theta)) of C * Matern(nu=2.5) + White at ``x``
     (scikit-learn's ``Sum(Product(ConstantKernel, Matern), WhiteKernel)``); dK/dtheta is
     ``work.gradient`` (a new workspace if None)."""
+    from scipy.spatial.distance import pdist, squareform
+
     n, d = x.shape
     work = _Workspace.of(x, len(theta), 1) if work is None else work
     constant = np.exp(theta[0])
     length_scale = np.squeeze(np.exp(theta[1:1 + d])).astype(float)
-    dists = _condensed_distances(x / length_scale)
+    dists = pdist(x / length_scale, metric="euclidean")
     k = dists * np.sqrt(5)
-    k = _square_form((1.0 + k + k**2 / 3.0) * np.exp(-k), n)
+    k = squareform((1.0 + k + k**2 / 3.0) * np.exp(-k))
     np.fill_diagonal(k, 1)
     by_theta = work.by_theta
     np.multiply(constant, k, out=by_theta[0])
@@ -325,28 +327,6 @@ def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None,
         by_theta[-1] = white
     np.copyto(work.gradient, by_theta.transpose(1, 2, 0))
     return by_theta[0] + white, work.gradient
-
-
-def _condensed_distances(x: Array) -> Array:
-    """scipy's ``pdist(x)`` (euclidean) without importing scipy.spatial: |x_i - x_j| for
-    i < j, row by row, the squares summed joint by joint in order, as scipy's loop sums
-    them (tested to the bit)."""
-    i, j = np.triu_indices(len(x), 1)
-    squared = np.zeros(len(i))
-    for k in range(x.shape[1]):
-        step = x[i, k] - x[j, k]
-        squared += step * step
-    return np.sqrt(squared)
-
-
-def _square_form(condensed: Array, n: int) -> Array:
-    """scipy's ``squareform``: the symmetric (n, n) matrix of :func:`_condensed_distances`'s
-    order, zero on the diagonal."""
-    out = np.zeros((n, n))
-    i, j = np.triu_indices(n, 1)
-    out[i, j] = condensed
-    out[j, i] = condensed
-    return out
 
 
 def _anisotropic_gradient(squared_diff: Array, length_scale: Array, constant: float, out: Array) -> None:
@@ -373,11 +353,13 @@ def _broadcast_gradient(x: Array, length_scale: Array, dists: Array, constant: f
                         gradient: Array) -> None:
     """:func:`_anisotropic_gradient` as scikit-learn writes it, for 1 joint (its isotropic
     kernel) or 8 and more (numpy's pairwise sum over the joints)."""
+    from scipy.spatial.distance import squareform
+
     d = x.shape[1]
     if d > 1:
         dd = (x[:, np.newaxis, :] - x[np.newaxis, :, :]) ** 2 / (length_scale**2)
     else:
-        dd = _square_form(dists**2, len(x))[:, :, np.newaxis]
+        dd = squareform(dists**2)[:, :, np.newaxis]
     tmp = np.sqrt(5 * dd.sum(-1))[..., np.newaxis]
     k_gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
     if d == 1:
@@ -396,21 +378,21 @@ class _NegativeLogLikelihood:
         self._work = _Workspace.of(x, 1 + x.shape[1] + (fixed_noise is None), y.shape[1])
 
     def __call__(self, theta: Array) -> tuple[float, Array]:
-        from .scipy_compiled import cho_solve, cholesky
+        from scipy.linalg import cho_solve, cholesky
 
         y, work = self._y, self._work
         k, k_gradient = _kernel_with_gradient(theta, self._x, self._fixed_noise, work)
         k[np.diag_indices_from(k)] += JITTER_MM2
         try:
-            lower = cholesky(k, lower=True)
+            lower = cholesky(k, lower=True, check_finite=False)
         except np.linalg.LinAlgError:
             return np.inf, -np.zeros_like(theta)
-        alpha = cho_solve(lower, y, True, check_finite=False)
+        alpha = cho_solve((lower, True), y, check_finite=False)
         per_dim = -0.5 * np.einsum("ik,ik->k", y, alpha)
         per_dim -= np.log(np.diag(lower)).sum()
         per_dim -= k.shape[0] / 2 * np.log(2 * np.pi)
         inner = np.einsum("ik,jk->ijk", alpha, alpha, out=work.inner)
-        inner -= cho_solve(lower, work.eye, True, check_finite=False)[..., np.newaxis]
+        inner -= cho_solve((lower, True), work.eye, check_finite=False)[..., np.newaxis]
         gradient = 0.5 * np.einsum("ijl,jik->kl", inner, k_gradient)
         return -per_dim.sum(axis=-1), -gradient.sum(axis=-1)
 
