@@ -206,12 +206,8 @@ def load_scipy() -> None:
     """Import what a GP fit uses from scipy: before a BLAS limit begins, which holds only for
     the libraries loaded by then (a first import of scipy's may load more)."""
     import scipy.linalg  # noqa: F401
+    import scipy.optimize  # noqa: F401
     import scipy.spatial.distance  # noqa: F401
-
-    from .lbfgsb import load_lbfgsb
-
-    if load_lbfgsb() is None:
-        import scipy.optimize  # noqa: F401
 
 
 @single_blas_thread
@@ -398,8 +394,9 @@ class _NegativeLogLikelihood:
 
 
 def _lbfgs(objective: Any, theta: Array, bounds: Array) -> tuple[Array, float]:
-    """L-BFGS-B from ``theta`` within ``bounds``, at most :data:`ML_MAX_ITERATIONS` iterations
-    (scipy's, :mod:`.lbfgsb`)."""
-    from .lbfgsb import minimize_bounded
+    """L-BFGS-B from ``theta`` within ``bounds``, at most :data:`ML_MAX_ITERATIONS` iterations."""
+    from scipy.optimize import minimize
 
-    return minimize_bounded(objective, theta, bounds, ML_MAX_ITERATIONS)
+    found = minimize(objective, theta, method="L-BFGS-B", jac=True, bounds=bounds,
+                     options={"maxiter": ML_MAX_ITERATIONS})
+    return found.x, float(found.fun)
