@@ -82,6 +82,14 @@ def _joint_axis(joint: pin.JointModel) -> NDArray[np.float64]:
     return s[3:] if np.linalg.norm(s[3:]) > 0.5 else s[:3]
 
 
+def _cross_sum(w: NDArray[np.float64], c: NDArray[np.float64]) -> NDArray[np.float64]:
+    """sum_i w_i x c_i (N, 3) of the columns i of w and c (N, 3, k): ``np.cross(w, c, axis=1)
+    .sum(axis=2)``, without its transposed copies."""
+    return np.stack([(w[:, 1] * c[:, 2] - w[:, 2] * c[:, 1]).sum(axis=1),
+                     (w[:, 2] * c[:, 0] - w[:, 0] * c[:, 2]).sum(axis=1),
+                     (w[:, 0] * c[:, 1] - w[:, 1] * c[:, 0]).sum(axis=1)], axis=1)
+
+
 @dataclass(frozen=True, eq=False)
 class ErrorModel:
     """Generalized errors on the chain of ``robot`` from its root to its tool frame."""
@@ -303,52 +311,59 @@ class ErrorModel:
         """
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
-        positions_mm, jac = self._evaluate_geometric(x, q, rows, with_joints=False)
-        if columns is not None:  # every column, then the ones asked for: the same arithmetic
-            jac = jac[:, :, np.asarray(columns, dtype=int)]
-        return positions_mm, jac
+        return self._evaluate_geometric(x, q, rows, with_joints=False, columns=columns)
 
-    def _evaluate_geometric(self, x: np.ndarray, q: np.ndarray, rows: int,
-                            with_joints: bool) -> tuple[np.ndarray, np.ndarray]:
+    def _evaluate_geometric(self, x: np.ndarray, q: np.ndarray, rows: int, with_joints: bool,
+                            columns: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, 3) mm and J (N, rows, 6(n+1) [+ n]): the generalized errors' columns,
-        then, ``with_joints``, d(tool)/d(q_i) of each chain joint (mm/rad or mm/m).
+        then, ``with_joints``, d(tool)/d(q_i) of each chain joint (mm/rad or mm/m); with
+        ``columns``, only those columns of J, in that order (only they are computed).
 
         Per pose this is one ``computeFrameJacobian`` on the augmented model, into a
         buffer of one block of poses (:data:`identification.linalg.POSE_BLOCK`) that is
-        mapped to the parameters block by block: no (N, 6, nv) array is made. The tool
-        position is read off frame 0's rotation columns instead of a second Pinocchio
-        call: a rotation w_i about frame 0's origin o moves the point by
-        c_i = w_i x (p - o), and for the 3 orthonormal w_i,
-        sum_i w_i x c_i = -2 (p - o).
+        mapped to the parameters (only the columns asked for) block by block: no (N, 6, nv)
+        array is made. The tool position is read off frame 0's rotation columns instead of a second
+        Pinocchio call: a rotation w_i about frame 0's origin o moves the point by
+        c_i = w_i x (p - o), and for the 3 orthonormal w_i, sum_i w_i x c_i = -2 (p - o).
         """
         aug, fid, _, _, err_v = self._augmented
         data = self._augmented_data()
         frame0 = error_transform(x[:6])
         o0 = (self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0] * frame0).translation
         v0 = err_v[0]
+        to_parameters = self._to_parameters(x, with_joints)
+        if columns is not None:
+            to_parameters = np.ascontiguousarray(to_parameters[:, np.asarray(columns, dtype=int)])
+        n_columns = to_parameters.shape[1]
+        positions_mm = np.empty((len(q), 3))
+        jac = np.empty((len(q), rows, n_columns))
+        full = np.empty((min(POSE_BLOCK, len(q)), 6, aug.nv))
+        jacobian, local = pin.computeFrameJacobian, pin.LOCAL_WORLD_ALIGNED
+        for block, configurations in self._augmented_configurations(x, q):
+            part = full[: len(configurations)]
+            np.stack([jacobian(aug, data, qa, fid, local) for qa in configurations], out=part)
+            positions_mm[block] = (o0 - 0.5 * _cross_sum(part[:, 3:, v0 + 3: v0 + 6],
+                                                         part[:, :3, v0 + 3: v0 + 6])) / _MM
+            # one product per pose (a stacked matmul), not one over the block: a pose's numbers
+            # do not depend on the poses evaluated with it (BLAS's edge tiles would round otherwise)
+            np.matmul(part[:, :rows], to_parameters, out=jac[block])
+        jac[:, :3] /= _MM
+        return positions_mm, jac
+
+    def _to_parameters(self, x: np.ndarray, with_joints: bool) -> np.ndarray:
+        """(nv, 6(n+1) [+ n]): the augmented model's velocity columns mapped to d/d(parameters)
+        (the chain rule of the module docstring) and, ``with_joints``, to d/dq; the chain
+        joints' own columns map to 0 unless asked for."""
+        aug, _, _, _, err_v = self._augmented
         n_geometric = 6 * self.n_frames
-        n_columns = n_geometric + (self.n_joints if with_joints else 0)
-        # One product maps all Jacobian columns to d/d(parameters) (and d/dq): joint columns
-        # map to 0 unless asked for.
-        to_parameters = np.zeros((aug.nv, n_columns))
+        to_parameters = np.zeros((aug.nv, n_geometric + (self.n_joints if with_joints else 0)))
         for k, (d_trans, d_rot) in enumerate(self._parameter_blocks(x)):
             v = err_v[k]
             to_parameters[v: v + 3, 6 * k: 6 * k + 3] = d_trans
             to_parameters[v + 3: v + 6, 6 * k + 3: 6 * k + 6] = d_rot
         if with_joints:
             to_parameters[self._joint_v, n_geometric + np.arange(self.n_joints)] = 1.0
-        positions_mm = np.empty((len(q), 3))
-        jac = np.empty((len(q), rows, n_columns))
-        full = np.empty((min(POSE_BLOCK, len(q)), 6, aug.nv))
-        for block, configurations in self._augmented_configurations(x, q):
-            part = full[: len(configurations)]
-            for i, qa in enumerate(configurations):
-                part[i] = pin.computeFrameJacobian(aug, data, qa, fid, pin.LOCAL_WORLD_ALIGNED)
-            w, c = part[:, 3:, v0 + 3: v0 + 6], part[:, :3, v0 + 3: v0 + 6]
-            positions_mm[block] = (o0 - 0.5 * np.cross(w, c, axis=1).sum(axis=2)) / _MM
-            np.matmul(part[:, :rows, :], to_parameters, out=jac[block])
-        jac[:, :3] /= _MM
-        return positions_mm, jac
+        return to_parameters
 
     def _evaluate_per_pose(self, x_poses: np.ndarray, q: np.ndarray, rows: int,
                            with_joints: bool) -> tuple[np.ndarray, np.ndarray]:

@@ -208,3 +208,19 @@ def test_an_error_model_that_has_evaluated_pickles_and_copies_to_the_same_number
     expected = em.positions_mm(x, q)
     for other in (pickle.loads(pickle.dumps(em)), copy.deepcopy(em)):
         np.testing.assert_array_equal(other.positions_mm(x, q), expected)
+
+
+def test_the_columns_asked_for_are_those_of_the_whole_jacobian(em):
+    """evaluate(..., columns=c) computes only the columns c (in that order, repeated or not):
+    the same numbers as the whole Jacobian's columns c within 1e-12 of each column's size,
+    and the same positions to the bit."""
+    x = _errors(em, seed=8)
+    q = em.random_configurations(300, seed=8)
+    positions, whole = em.evaluate(x, q)
+    columns = np.array([5, 0, 17, 17, 3, em.n_parameters - 4])  # frame6.trans_z last
+    some_positions, some = em.evaluate(x, q, columns=columns)
+    np.testing.assert_array_equal(some_positions, positions)
+    scale = np.abs(whole[:, :, columns]).max(axis=(0, 1))
+    np.testing.assert_allclose(some / scale, whole[:, :, columns] / scale, rtol=0, atol=1e-12)
+    _, six = em.evaluate(x, q, rows=6, columns=columns)
+    np.testing.assert_allclose(six[:, :3], some, rtol=0, atol=1e-12 * scale.max())

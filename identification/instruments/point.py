@@ -81,11 +81,9 @@ class PointMeasurement(ToolPointRegistration, TrackerWeighted):
 
     def linearize(self, em: ErrorModel, x: Array, instrument: Array, registration: Registration,
                   data: MeasurementSet, columns: ArrayLike | None = None) -> Linearization:
-        positions, jac = em.evaluate(x, data.q_rad, payload_kg=data.payload_kg)
-        if columns is not None:  # all columns, then these: the same arithmetic whatever the columns
-            jac = jac[:, :, np.asarray(columns, dtype=int)]
+        positions, jac = em.evaluate(x, data.q_rad, columns=columns, payload_kg=data.payload_kg)
         predicted = registration.apply(positions)
-        jac = np.einsum("ij,njp->nip", registration.rotation, jac)
+        jac = np.matmul(registration.rotation, jac)  # each pose's rows turned into the instrument frame
         return Linearization(predicted, predicted - data.positions_mm, jac, np.zeros((len(jac), 3, 0)))
 
     def design_jacobian(self, em: ErrorModel, q_rad: Array, columns: ArrayLike | None = None) -> Array:
