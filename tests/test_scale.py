@@ -115,3 +115,30 @@ def test_the_blocked_factor_gives_numpys_least_squares_and_projector():
     blocks = hat_blocks(a[: 3 * 400], r_factor(a[: 3 * 400]))
     expected_blocks = np.einsum("nik,njk->nij", u.reshape(400, 3, 8), u.reshape(400, 3, 8))
     np.testing.assert_allclose(blocks, expected_blocks, atol=1e-12)
+
+
+def test_a_well_conditioned_factor_from_its_gram_matrix_is_the_blocked_qrs_up_to_row_signs():
+    """r_factor takes R from the Gram matrix where the column-scaled matrix is well conditioned
+    (the same R^T R as the Householder TSQR within 1e-12 of its size, and its R up to the signs
+    of the rows), weighted, with a right-hand side and continued from an earlier factor; an
+    ill-conditioned matrix (cond of the scaled columns 1e5) gets the TSQR itself, to the bit."""
+    from identification.linalg import GRAM_MAX_CONDITION, blocked_qr_factor
+
+    rng = np.random.default_rng(3)
+    n = 4 * BLOCK_ROWS + 11
+    a = rng.normal(size=(n, 7)) * np.logspace(0, 4, 7)  # mm and rad columns: scales 1 to 1e4
+    y, w = rng.normal(size=n), rng.uniform(0.1, 1.0, n)
+    start = blocked_qr_factor(a[:50], y[:50], None, np.zeros((0, 8)))
+    for args, first in (((a, None, None), np.zeros((0, 7))), ((a, y, w), np.zeros((0, 8))),
+                        ((a[50:], y[50:], None), start)):
+        gram_r = r_factor(*args, start=first if len(first) else None)
+        qr_r = blocked_qr_factor(*args, first)
+        signs = np.sign(np.diag(qr_r)) * np.sign(np.diag(gram_r))
+        np.testing.assert_allclose(gram_r * signs[:, None], qr_r, rtol=0, atol=1e-12 * np.abs(qr_r).max())
+        np.testing.assert_allclose(gram_r.T @ gram_r, qr_r.T @ qr_r, rtol=0,
+                                   atol=1e-12 * np.abs(qr_r.T @ qr_r).max())
+    close = a.copy()
+    close[:, 6] = close[:, 5] * 10 + 1e-5 * np.abs(close[:, 5]).max() * rng.normal(size=n)
+    scaled = close / np.linalg.norm(close, axis=0)
+    assert np.linalg.cond(scaled) > 10 * GRAM_MAX_CONDITION
+    np.testing.assert_array_equal(r_factor(close, y), blocked_qr_factor(close, y, None, np.zeros((0, 8))))
