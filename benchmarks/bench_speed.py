@@ -5,13 +5,15 @@
                                      [--skip-threads] [--json-out PATH]
 
 (a) **Jacobian per pose**, in-process, on the TA-40 at zero errors over ``--n`` random
-    configurations: ``ErrorModel.evaluate`` (tool positions + 3x42 identification Jacobian),
+    configurations: ``ErrorModel.evaluate`` (tool positions + 3x42 identification Jacobian;
+    and with a point's 25 identifiable columns only, as a fit asks),
     ``ErrorModel.jacobian`` and ``ErrorModel.positions_mm``, against bare Pinocchio loops
     measured in the same run on the plain 6-joint model: one ``pin.computeFrameJacobian``
     per pose (it runs the forward kinematics itself), and ``forwardKinematics`` +
     ``updateFramePlacement`` + ``computeFrameJacobian``. For reference, the same single
     ``computeFrameJacobian`` loop on the error model's augmented model (a free-flyer per
-    error frame: 48 velocity columns), which is what ``evaluate`` calls per pose. Best of
+    error frame: 48 velocity columns), whose numbers ``evaluate`` gives by array products
+    over blocks of poses instead (:mod:`identification.chain_kinematics`). Best of
     ``--jacobian-repeats`` (interleaved across methods, garbage collector off),
     microseconds per pose and ratios.
 (b) **End to end**: ``ta40-calib simulate --out DIR --poses N`` makes TA-40 files of each
@@ -82,7 +84,7 @@ import numpy as np
 import pinocchio as pin
 from _common import emit, positive_int
 
-from identification import ErrorModel
+from identification import ErrorModel, analytical_elimination
 from ta40_pin import load_ta40
 
 REPO = Path(__file__).resolve().parent.parent
@@ -139,6 +141,7 @@ def bench_jacobian(n: int, repeats: int, seed: int) -> dict:
     # The error model's augmented model: what ErrorModel.evaluate loops over (private API,
     # used here only to show how much of evaluate's time is Pinocchio itself).
     aug, aug_fid = em._augmented[0], em._augmented[1]
+    identifiable = list(analytical_elimination(em, "point").indices)
     q_aug = np.vstack([qa for _, qa in em._augmented_configurations(zeros, q_chain)])
 
     methods: dict[str, tuple[str, Callable[[np.ndarray], object], np.ndarray]] = {
@@ -149,6 +152,8 @@ def bench_jacobian(n: int, repeats: int, seed: int) -> dict:
         "bare_augmented": (f"pin.computeFrameJacobian (augmented, nv={aug.nv})",
                            lambda q: _bare_jacobian(aug, aug_fid, q), q_aug),
         "evaluate": ("ErrorModel.evaluate (positions + J)", lambda q: em.evaluate(zeros, q), q_chain),
+        "evaluate_identifiable": ("ErrorModel.evaluate, a point's identifiable columns (a fit's pass)",
+                                  lambda q: em.evaluate(zeros, q, columns=identifiable), q_chain),
         "jacobian": ("ErrorModel.jacobian", lambda q: em.jacobian(zeros, q), q_chain),
         "positions_mm": ("ErrorModel.positions_mm", lambda q: em.positions_mm(zeros, q), q_chain),
     }

@@ -15,7 +15,11 @@ is inserted at every error frame, whose configuration is E(e_k). One call of
 (exact, at any error values) and the derivatives with respect to all 6(n+1) errors
 (the free-flyer columns: body twists of the error frames), from which the derivative
 with respect to the parameters (t, r) follows by the chain rule
-d/dt = J_v R(r)^T and d/dr = J_w Jexp3(r).
+d/dt = J_v R(r)^T and d/dr = J_w Jexp3(r). That is the reference, pose by pose
+(:meth:`ErrorModel._evaluate_per_pose`, :meth:`ErrorModel.placements_per_pose`); the
+same numbers for many poses at once, within round-off, come from array products over
+blocks of poses (:mod:`identification.chain_kinematics`), about 3x faster than a
+Pinocchio call per pose.
 
 Units: parameters in mm and rad, positions in mm, Jacobians in mm/mm and mm/rad (the
 angular rows of a full-pose Jacobian in rad/mm and rad/rad).
@@ -39,7 +43,8 @@ from ta40_pin.generalized_errors import error_transform
 from ta40_pin.kinematics import check_configurations
 from ta40_pin.robot import Robot
 
-from .linalg import POSE_BLOCK, pose_blocks
+from .chain_kinematics import Chain
+from .linalg import pose_blocks
 from .parameters import ParameterLayout, geometric_layout
 
 __all__ = ["ErrorModel", "parameter_names", "MAX_TRANSLATION_MM", "MAX_ROTATION_RAD"]
@@ -80,14 +85,6 @@ def _joint_axis(joint: pin.JointModel) -> NDArray[np.float64]:
     """Axis of a one-dof joint in its own frame."""
     s = _joint_motion(joint)
     return s[3:] if np.linalg.norm(s[3:]) > 0.5 else s[:3]
-
-
-def _cross_sum(w: NDArray[np.float64], c: NDArray[np.float64]) -> NDArray[np.float64]:
-    """sum_i w_i x c_i (N, 3) of the columns i of w and c (N, 3, k): ``np.cross(w, c, axis=1)
-    .sum(axis=2)``, without its transposed copies."""
-    return np.stack([(w[:, 1] * c[:, 2] - w[:, 2] * c[:, 1]).sum(axis=1),
-                     (w[:, 2] * c[:, 0] - w[:, 0] * c[:, 2]).sum(axis=1),
-                     (w[:, 0] * c[:, 1] - w[:, 1] * c[:, 0]).sum(axis=1)], axis=1)
 
 
 @dataclass(frozen=True, eq=False)
@@ -317,38 +314,31 @@ class ErrorModel:
                             columns: ArrayLike | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Positions (N, 3) mm and J (N, rows, 6(n+1) [+ n]): the generalized errors' columns,
         then, ``with_joints``, d(tool)/d(q_i) of each chain joint (mm/rad or mm/m); with
-        ``columns``, only those columns of J, in that order (only they are computed).
+        ``columns``, only those columns of J, in that order.
 
-        Per pose this is one ``computeFrameJacobian`` on the augmented model, into a
-        buffer of one block of poses (:data:`identification.linalg.POSE_BLOCK`) that is
-        mapped to the parameters (only the columns asked for) block by block: no (N, 6, nv)
-        array is made. The tool position is read off frame 0's rotation columns instead of a second
-        Pinocchio call: a rotation w_i about frame 0's origin o moves the point by
-        c_i = w_i x (p - o), and for the 3 orthonormal w_i, sum_i w_i x c_i = -2 (p - o).
+        A block of poses (:data:`identification.linalg.POSE_BLOCK`) at a time, by array
+        products over the block (:mod:`identification.chain_kinematics`): the numbers of one
+        ``computeFrameJacobian`` per pose on the augmented model (:meth:`_evaluate_per_pose`)
+        within round-off, a pose's independent of the poses evaluated with it.
         """
-        aug, fid, _, _, err_v = self._augmented
-        data = self._augmented_data()
-        frame0 = error_transform(x[:6])
-        o0 = (self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0] * frame0).translation
-        v0 = err_v[0]
-        to_parameters = self._to_parameters(x, with_joints)
-        if columns is not None:
-            to_parameters = np.ascontiguousarray(to_parameters[:, np.asarray(columns, dtype=int)])
-        n_columns = to_parameters.shape[1]
+        chain = self._chain_kinematics
+        picked = None if columns is None else np.asarray(columns, dtype=np.intp)
+        n_columns = 6 * self.n_frames + (self.n_joints if with_joints else 0)
         positions_mm = np.empty((len(q), 3))
-        jac = np.empty((len(q), rows, n_columns))
-        full = np.empty((min(POSE_BLOCK, len(q)), 6, aug.nv))
-        jacobian, local = pin.computeFrameJacobian, pin.LOCAL_WORLD_ALIGNED
-        for block, configurations in self._augmented_configurations(x, q):
-            part = full[: len(configurations)]
-            np.stack([jacobian(aug, data, qa, fid, local) for qa in configurations], out=part)
-            positions_mm[block] = (o0 - 0.5 * _cross_sum(part[:, 3:, v0 + 3: v0 + 6],
-                                                         part[:, :3, v0 + 3: v0 + 6])) / _MM
-            # one product per pose (a stacked matmul), not one over the block: a pose's numbers
-            # do not depend on the poses evaluated with it (BLAS's edge tiles would round otherwise)
-            np.matmul(part[:, :rows], to_parameters, out=jac[block])
+        jac = np.empty((len(q), rows, n_columns if picked is None else len(picked)))
+        for block in pose_blocks(len(q)):
+            point, jac[block] = chain.jacobian(x, q[block], rows, with_joints, picked)
+            positions_mm[block] = point / _MM
         jac[:, :3] /= _MM
         return positions_mm, jac
+
+    @cached_property
+    def _chain_kinematics(self) -> Chain:
+        """The chain's constant placements and joint axes, for :meth:`_evaluate_geometric`."""
+        model = self.robot.model
+        return Chain.of([model.jointPlacements[j] for j in self.chain], list(self.alignments),
+                        [_joint_motion(model.joints[j]) for j in self.chain],
+                        model.frames[self.robot.tool_frame_id].placement)
 
     def _to_parameters(self, x: np.ndarray, with_joints: bool) -> np.ndarray:
         """(nv, 6(n+1) [+ n]): the augmented model's velocity columns mapped to d/d(parameters)
@@ -373,11 +363,7 @@ class ErrorModel:
         there, but the error transforms and their derivatives are made pose by pose."""
         aug, fid, joint_q, _, err_v = self._augmented
         data = self._augmented_data()
-        n_geometric = 6 * self.n_frames
-        n_columns = n_geometric + (self.n_joints if with_joints else 0)
-        to_parameters = np.zeros((aug.nv, n_columns))
-        if with_joints:
-            to_parameters[self._joint_v, n_geometric + np.arange(self.n_joints)] = 1.0
+        n_columns = 6 * self.n_frames + (self.n_joints if with_joints else 0)
         base = self.robot.model.jointPlacements[self.chain[0]] * self.alignments[0]
         v0 = err_v[0]
         positions_mm = np.empty((len(q), 3))
@@ -386,10 +372,7 @@ class ErrorModel:
             qa = self._augmented_q(xi)
             qa[joint_q] = qi
             full = pin.computeFrameJacobian(aug, data, qa, fid, pin.LOCAL_WORLD_ALIGNED)
-            for k, (d_trans, d_rot) in enumerate(self._parameter_blocks(xi)):
-                v = err_v[k]
-                to_parameters[v: v + 3, 6 * k: 6 * k + 3] = d_trans
-                to_parameters[v + 3: v + 6, 6 * k + 3: 6 * k + 6] = d_rot
+            to_parameters = self._to_parameters(xi, with_joints)
             o0 = (base * error_transform(xi[:6])).translation
             w, c = full[3:, v0 + 3: v0 + 6], full[:3, v0 + 3: v0 + 6]
             positions_mm[i] = (o0 - 0.5 * np.cross(w, c, axis=0).sum(axis=1)) / _MM
@@ -426,14 +409,15 @@ class ErrorModel:
         return self._placements(x, q)
 
     def _placements(self, x: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
-        aug, fid, _, _, _ = self._augmented
-        data = self._augmented_data()
-        out = np.empty((len(q), 4, 4))
-        for block, configurations in self._augmented_configurations(x, q):
-            for i, qa in enumerate(configurations, start=block.start):
-                pin.forwardKinematics(aug, data, qa)
-                out[i] = pin.updateFramePlacement(aug, data, fid).homogeneous
-        out[:, :3, 3] /= _MM
+        """Tool placements (N, 4, 4), mm, a block of poses at a time by array products
+        (:mod:`identification.chain_kinematics`; Pinocchio's pose by pose:
+        :meth:`placements_per_pose`)."""
+        out = np.zeros((len(q), 4, 4))
+        out[:, 3, 3] = 1.0
+        for block in pose_blocks(len(q)):
+            found = self._chain_kinematics.frames(x, q[block])
+            out[block, :3, :3] = found.rotation
+            out[block, :3, 3] = found.point / _MM
         return out
 
     def placements_per_pose(self, x_poses: NDArray[np.float64], q: NDArray[np.float64]

@@ -224,3 +224,43 @@ def test_the_columns_asked_for_are_those_of_the_whole_jacobian(em):
     np.testing.assert_allclose(some / scale, whole[:, :, columns] / scale, rtol=0, atol=1e-12)
     _, six = em.evaluate(x, q, rows=6, columns=columns)
     np.testing.assert_allclose(six[:, :3], some, rtol=0, atol=1e-12 * scale.max())
+
+
+@pytest.mark.parametrize("rows", [3, 6])
+def test_the_batched_chain_gives_pinocchios_pose_by_pose_numbers(em, rows):
+    """The Jacobian and positions from array products over blocks of poses (with the joint
+    columns, and a block boundary among the poses) are those of one Pinocchio
+    ``computeFrameJacobian`` per pose on the augmented model, within 1e-12 of each column's
+    size; the placements those of ``forwardKinematics`` per pose."""
+    from identification.linalg import POSE_BLOCK
+
+    x = _errors(em, seed=12)
+    q = em.random_configurations(POSE_BLOCK + 40, seed=12)[POSE_BLOCK - 60:]
+    per_pose = np.tile(x, (len(q), 1))
+    positions, jac = em._evaluate_geometric(x, q, rows, with_joints=True)
+    pin_positions, pin_jac = em._evaluate_per_pose(per_pose, q, rows, with_joints=True)
+    np.testing.assert_allclose(positions, pin_positions, rtol=0, atol=1e-12 * np.abs(pin_positions).max())
+    scale = np.maximum(np.abs(pin_jac).max(axis=(0, 1)), np.abs(pin_jac).max() * 1e-3)
+    np.testing.assert_allclose(jac / scale, pin_jac / scale, rtol=0, atol=1e-12)
+    placements = em._placements(x, q)
+    expected = em.placements_per_pose(per_pose, q)
+    np.testing.assert_allclose(placements[:, :3, :3], expected[:, :3, :3], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(placements[:, :3, 3], expected[:, :3, 3], rtol=0,
+                               atol=1e-12 * np.abs(expected[:, :3, 3]).max())
+
+
+def test_the_batched_chain_moves_a_prismatic_joint_as_pinocchio_does(tmp_path):
+    """A prismatic joint (metres) in the batched chain: Pinocchio's numbers pose by pose."""
+    from identification.workflow import load_robot
+
+    from .test_bad_input_units import PRISMATIC_ARM
+
+    urdf = tmp_path / "rpr.urdf"
+    urdf.write_text(PRISMATIC_ARM)
+    em = ErrorModel(load_robot(urdf))
+    x = _errors(em, seed=13)
+    q = em.random_configurations(50, seed=13)
+    positions, jac = em._evaluate_geometric(x, q, 6, with_joints=True)
+    pin_positions, pin_jac = em._evaluate_per_pose(np.tile(x, (len(q), 1)), q, 6, with_joints=True)
+    np.testing.assert_allclose(positions, pin_positions, rtol=0, atol=1e-9)
+    np.testing.assert_allclose(jac, pin_jac, rtol=0, atol=1e-12 * np.abs(pin_jac).max())

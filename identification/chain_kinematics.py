@@ -1,0 +1,172 @@
+"""Tool placements and parameter Jacobians of an error model's chain for a block of poses at once.
+
+The chain of :mod:`identification.kinematic_errors` is a product of constant placements and
+one-dof joint motions: for error frame k < n, with P_k the placement of joint k+1, A_k its
+axis alignment, E_k = E(e_k) its error and M_k(q) its motion,
+
+    F_k = J_{k-1} P_k A_k E_k,   J_k = F_k A_k^-1 M_k(q_k),   F_n = J_{n-1} P_tool E_n,
+
+J_{-1} the identity; the tool point p is F_n's origin. Pinocchio gives the constant
+placements; their products over a block of poses are array products, one matrix product
+per factor for the whole block, and a joint's rotation about its axis a is Rodrigues'
+R M(q) = R + sin q (R K) + (1 - cos q) (R K^2), K = [a]x. The derivatives are those of
+the augmented model's free flyers (:mod:`identification.kinematic_errors`) written out,
+for error frame k with world rotation R_k and origin o_k:
+
+    dp/dt_k = R_k exp3(r_k)^T,   dw/dr_k = R_k Jexp3(r_k),   dp/dr_k = w x (p - o_k),
+
+and for joint k, of world axis w at origin o: dp/dq_k = w x (p - o), angular w (revolute),
+or dp/dq_k = w (prismatic). The same numbers as one Pinocchio ``computeFrameJacobian`` per
+pose within round-off (tests/test_error_model.py: 1e-12), 5x faster: a Python call per
+pose costs more than the arithmetic.
+
+Units: metres, as Pinocchio; the translation errors' columns per mm (times 1e-3), as the
+augmented model's mapping (:meth:`ErrorModel._to_parameters`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pinocchio as pin
+from numpy.typing import NDArray
+
+__all__ = ["Chain", "ChainFrames"]
+
+Array = NDArray[np.float64]
+_MM = 1e-3
+
+
+@dataclass(frozen=True)
+class _Link:
+    """One joint of the chain: the constant placements around its error frame, and its axis."""
+
+    before_error: tuple[Array, Array]
+    """P_k A_k: (rotation, translation in m)."""
+    after_error: tuple[Array, Array]
+    """A_k^-1."""
+    axis: Array
+    """The joint's axis in its own frame (unit)."""
+    revolute: bool
+
+
+@dataclass(frozen=True)
+class ChainFrames:
+    """A block of poses' error frames F_k and joint axes, and the tool placement (metres)."""
+
+    frames: list[tuple[Array, Array]]
+    """(R_k (B, 3, 3), o_k (B, 3)) of F_0 .. F_n."""
+    joints: list[tuple[Array, Array]]
+    """(world axis w (B, 3), origin (B, 3)) of each joint."""
+    rotation: Array
+    """The tool frame's rotation (B, 3, 3); its origin is ``frames[-1][1]``."""
+
+    @property
+    def point(self) -> Array:
+        return self.frames[-1][1]
+
+
+def _se3(placement: pin.SE3) -> tuple[Array, Array]:
+    return np.array(placement.rotation), np.array(placement.translation)
+
+
+def _compose(rotation: Array, origin: Array, placement: tuple[Array, Array]) -> tuple[Array, Array]:
+    """(R, o) followed by a constant placement, for every pose of the block."""
+    n = len(origin)
+    flat = rotation.reshape(3 * n, 3)
+    return ((flat @ placement[0]).reshape(n, 3, 3),
+            origin + (flat @ placement[1]).reshape(n, 3))
+
+
+def _cross(w: Array, d: Array) -> Array:
+    """w_i x d for the columns i of w (B, 3, k) and the vectors d (B, 3): (B, 3, k)."""
+    out = np.empty_like(w)
+    out[:, 0] = w[:, 1] * d[:, 2, None] - w[:, 2] * d[:, 1, None]
+    out[:, 1] = w[:, 2] * d[:, 0, None] - w[:, 0] * d[:, 2, None]
+    out[:, 2] = w[:, 0] * d[:, 1, None] - w[:, 1] * d[:, 0, None]
+    return out
+
+
+@dataclass(frozen=True)
+class Chain:
+    """The constant part of an error model's chain (:meth:`ErrorModel._chain_kinematics`)."""
+
+    links: tuple[_Link, ...]
+    tool: tuple[Array, Array]
+    """P_tool: the tool frame's placement on the last joint."""
+
+    @classmethod
+    def of(cls, placements: list[pin.SE3], alignments: list[pin.SE3], motions: list[Array],
+           tool: pin.SE3) -> Chain:
+        """From each joint's placement, alignment and motion subspace (linear; angular)."""
+        links = []
+        for placement, align, motion in zip(placements, alignments, motions):
+            revolute = bool(np.linalg.norm(motion[3:]) > 0.5)
+            axis = motion[3:] if revolute else motion[:3]
+            links.append(_Link(_se3(placement * align), _se3(align.inverse()),
+                               np.asarray(axis, float) / np.linalg.norm(axis), revolute))
+        return cls(tuple(links), _se3(tool))
+
+    def frames(self, x: Array, q: Array) -> ChainFrames:
+        """The error frames, joint axes and tool placement at errors ``x`` (6(n+1),) for the
+        block of chain configurations ``q`` (B, n)."""
+        n = len(q)
+        rotation, origin = np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3))
+        frames, joints = [], []
+        for k, link in enumerate(self.links):
+            rotation, origin = _compose(rotation, origin, link.before_error)
+            rotation, origin = _compose(rotation, origin, _error(x, k))
+            frames.append((rotation, origin))
+            rotation, origin = _compose(rotation, origin, link.after_error)
+            flat = rotation.reshape(3 * n, 3)
+            axis = (flat @ link.axis).reshape(n, 3)
+            joints.append((axis, origin))
+            if link.revolute:
+                k1 = pin.skew(link.axis)
+                s, c = np.sin(q[:, k])[:, None, None], np.cos(q[:, k])[:, None, None]
+                rotation = (rotation + s * (flat @ k1).reshape(n, 3, 3)
+                            + (1.0 - c) * (flat @ (k1 @ k1)).reshape(n, 3, 3))
+            else:
+                origin = origin + axis * q[:, k, None]
+        rotation, origin = _compose(rotation, origin, self.tool)
+        rotation, origin = _compose(rotation, origin, _error(x, len(self.links)))
+        frames.append((rotation, origin))
+        return ChainFrames(frames, joints, rotation)
+
+    def jacobian(self, x: Array, q: Array, rows: int, with_joints: bool,
+                 columns: NDArray[np.intp] | None = None) -> tuple[Array, Array]:
+        """Tool points (B, 3) m and J (B, rows, 6(n+1) [+ n]) in LOCAL_WORLD_ALIGNED, the
+        columns as the augmented model's mapped to the parameters (module docstring); with
+        ``columns``, only those, in that order (only they are computed)."""
+        found = self.frames(x, q)
+        n_frames, p = len(found.frames), found.point
+        n_all = 6 * n_frames + (len(self.links) if with_joints else 0)
+        wanted = np.arange(n_all) if columns is None else np.asarray(columns, dtype=np.intp)
+        jac = np.empty((len(q), rows, len(wanted)))
+
+        def put(first: int, linear: Array, angular: Array | None) -> None:
+            """Columns first.. of the full J (their linear (B, 3, k) and angular rows) where asked."""
+            where = np.flatnonzero((wanted >= first) & (wanted < first + linear.shape[2]))
+            if where.size:
+                jac[:, :3, where] = linear[:, :, wanted[where] - first]
+                if rows == 6:
+                    jac[:, 3:, where] = 0.0 if angular is None else angular[:, :, wanted[where] - first]
+
+        for k, (rotation, origin) in enumerate(found.frames):
+            r, flat = x[6 * k + 3: 6 * k + 6], rotation.reshape(-1, 3)
+            if np.any((wanted >= 6 * k) & (wanted < 6 * k + 3)):
+                put(6 * k, (flat @ (pin.exp3(r).T * _MM)).reshape(-1, 3, 3), None)
+            if np.any((wanted >= 6 * k + 3) & (wanted < 6 * k + 6)):
+                w = (flat @ pin.Jexp3(r)).reshape(-1, 3, 3)
+                put(6 * k + 3, _cross(w, p - origin), w)
+        for k, ((axis, origin), link) in enumerate(zip(found.joints, self.links) if with_joints else ()):
+            w = axis[:, :, None]
+            put(6 * n_frames + k, _cross(w, p - origin) if link.revolute else w, w if link.revolute else None)
+        return p, jac
+
+
+def _error(x: Array, k: int) -> tuple[Array, Array]:
+    """E(e_k): (exp3(r), t in m)."""
+    e = x[6 * k: 6 * k + 6]
+    return np.asarray(pin.exp3(e[3:])), e[:3] * _MM
