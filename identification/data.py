@@ -421,6 +421,9 @@ def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0
     (an unseen target, a pose's orientation): NaN. ``blank_rows``: every group of a row may
     be empty (an image in which no target was found)."""
     width = len(names)
+    every = _every_row_plain(rows, width)
+    if every is not None:
+        return every
     plain = _plain_row(width)
     values = np.empty((len(rows), width))
     plain_rows: list[int] = []
@@ -458,6 +461,28 @@ def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0
     if plain_rows:
         values[plain_rows] = _plain_numbers([rows[r][1] for r in plain_rows], width)
     return values
+
+
+_PLAIN_CHARACTERS = b"0123456789.+-eE, \t\n"
+
+
+def _every_row_plain(rows: list[tuple[int, str]], width: int) -> np.ndarray | None:
+    """The numbers of ``rows`` when every one of them is a row of :func:`_plain_row` (the usual
+    file), by one :func:`_plain_numbers` and no match per row; None otherwise.
+
+    The same rows: a row of only these characters (digits, ``.+-eE``, commas, blanks) whose
+    ``width`` cells numpy's reader (Python's ``PyOS_string_to_double``, blanks around allowed)
+    reads is such a row, as that reader takes exactly the decimals of :data:`_NUMBER` among
+    strings of these characters (no ``inf``, ``nan`` or ``1_0`` can be spelt with them).
+    """
+    lines = [line for _, line in rows]
+    text = "\n".join(lines)
+    if not text.isascii() or text.encode("ascii").translate(None, _PLAIN_CHARACTERS):
+        return None
+    try:
+        return _plain_numbers(lines, width)
+    except ValueError:  # an empty cell, a row of another width, 1e, 1.2.3: read row by row
+        return None
 
 
 def _plain_numbers(lines: list[str], width: int) -> np.ndarray:

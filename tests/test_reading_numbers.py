@@ -37,3 +37,23 @@ def test_a_files_rows_read_in_order_with_blanks_around_cells(tmp_path):
     data = read_measurements(path)
     expected = np.array([[float(c) for c in r.split(",")] for r in rows])
     assert np.column_stack([data.q_rad, data.positions_mm]).tobytes() == expected.tobytes()
+
+
+def test_rows_read_at_once_are_exactly_the_rows_the_plain_pattern_takes():
+    """A block of rows is read by one numpy call only when every row is one _plain_row takes:
+    the same numbers as the row-by-row path; a cell of the same characters that is no plain
+    decimal (1e, 1.2.3, +-1, a blank inside, an empty cell), a row of another width, or a
+    cell that float() takes but the pattern does not (nan, inf, 1_0, non-ASCII digits),
+    leaves the block to the row-by-row path, which names the row."""
+    from identification.data import _every_row_plain
+
+    rows = _rows()
+    numbered = list(enumerate(rows, start=2))
+    np.testing.assert_array_equal(_every_row_plain(numbered, 3), _plain_numbers(rows, 3))
+    for cell in ["1e", "1.2.3", "+-1", "1 2", "", "nan", "inf", "-Infinity", "1_0", "\u0661", "0x1p3",
+                 "1e5.5", ".", "e5", "1-2"]:
+        bad = rows[:5] + [f"0.5,{cell},2"] + rows[5:9]
+        assert not _plain_row(3).fullmatch(bad[5])
+        assert _every_row_plain(list(enumerate(bad, start=2)), 3) is None, cell
+    assert _every_row_plain([(2, "1,2,3"), (3, "1,2,3,4")], 3) is None
+    assert _every_row_plain([(2, "1,2,3,4"), (3, "1,2,3,4")], 3) is None
