@@ -115,35 +115,37 @@ class Chain:
         rotation, origin = np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3))
         frames, joints = [], []
         for k, link in enumerate(self.links):
-            rotation, origin = _compose(rotation, origin, link.before_error)
-            rotation, origin = _compose(rotation, origin, _error(x, k))
+            rotation, origin = _compose(rotation, origin, _product(link.before_error, _error(x, k)))
             frames.append((rotation, origin))
             rotation, origin = _compose(rotation, origin, link.after_error)
-            flat = rotation.reshape(3 * n, 3)
-            axis = (flat @ link.axis).reshape(n, 3)
-            joints.append((axis, origin))
-            if link.revolute:
-                k1 = pin.skew(link.axis)
-                s, c = np.sin(q[:, k])[:, None, None], np.cos(q[:, k])[:, None, None]
-                rotation = (rotation + s * (flat @ k1).reshape(n, 3, 3)
-                            + (1.0 - c) * (flat @ (k1 @ k1)).reshape(n, 3, 3))
-            else:
-                origin = origin + axis * q[:, k, None]
-        rotation, origin = _compose(rotation, origin, self.tool)
-        rotation, origin = _compose(rotation, origin, _error(x, len(self.links)))
+            joints.append(((rotation.reshape(3 * n, 3) @ link.axis).reshape(n, 3), origin))
+            rotation, origin = _move(rotation, origin, link, q[:, k], joints[-1][0])
+        rotation, origin = _compose(rotation, origin, _product(self.tool, _error(x, len(self.links))))
         frames.append((rotation, origin))
         return ChainFrames(frames, joints, rotation)
 
+    def placements(self, x: Array, q: Array) -> tuple[Array, Array]:
+        """The tool's rotations (B, 3, 3) and points (B, 3) m: :meth:`frames` without the
+        error frames (one product per joint: P_k A_k E_k A_k^-1 folded into one)."""
+        n = len(q)
+        rotation, origin = np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3))
+        for k, link in enumerate(self.links):
+            folded = _product(_product(link.before_error, _error(x, k)), link.after_error)
+            rotation, origin = _compose(rotation, origin, folded)
+            axis = None if link.revolute else (rotation.reshape(3 * n, 3) @ link.axis).reshape(n, 3)
+            rotation, origin = _move(rotation, origin, link, q[:, k], axis)
+        return _compose(rotation, origin, _product(self.tool, _error(x, len(self.links))))
+
     def jacobian(self, x: Array, q: Array, rows: int, with_joints: bool,
-                 columns: NDArray[np.intp] | None = None) -> tuple[Array, Array]:
+                 columns: NDArray[np.intp] | None = None, out: Array | None = None) -> tuple[Array, Array]:
         """Tool points (B, 3) m and J (B, rows, 6(n+1) [+ n]) in LOCAL_WORLD_ALIGNED, the
         columns as the augmented model's mapped to the parameters (module docstring); with
-        ``columns``, only those, in that order (only they are computed)."""
+        ``columns``, only those, in that order (only they are computed); into ``out`` if given."""
         found = self.frames(x, q)
         n_frames, p = len(found.frames), found.point
         n_all = 6 * n_frames + (len(self.links) if with_joints else 0)
         wanted = np.arange(n_all) if columns is None else np.asarray(columns, dtype=np.intp)
-        jac = np.empty((len(q), rows, len(wanted)))
+        jac = np.empty((len(q), rows, len(wanted))) if out is None else out
 
         def put(first: int, linear: Array, angular: Array | None) -> None:
             """Columns first.. of the full J (their linear (B, 3, k) and angular rows) where asked."""
@@ -164,6 +166,34 @@ class Chain:
             w = axis[:, :, None]
             put(6 * n_frames + k, _cross(w, p - origin) if link.revolute else w, w if link.revolute else None)
         return p, jac
+
+
+def _product(first: tuple[Array, Array], second: tuple[Array, Array]) -> tuple[Array, Array]:
+    """The constant placement ``first`` then ``second``."""
+    return first[0] @ second[0], first[1] + first[0] @ second[1]
+
+
+def _move(rotation: Array, origin: Array, link: _Link, q: Array, axis: Array | None) -> tuple[Array, Array]:
+    """(R, o) moved by the joint ``link`` by ``q`` (B,): R M(q) for a revolute joint (about a
+    coordinate axis, two columns turned; else Rodrigues), o + q w for a prismatic one
+    (``axis``: its world axis w, (B, 3))."""
+    if not link.revolute:
+        return rotation, origin + axis * q[:, None]  # type: ignore[operator]  # given for a prismatic joint
+    s, c = np.sin(q)[:, None], np.cos(q)[:, None]
+    along = np.flatnonzero(link.axis)
+    if len(along) == 1:  # about +-e_i: columns j, k of R turned, R e_i kept
+        i = int(along[0])
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = s * link.axis[i]
+        moved = np.empty_like(rotation)
+        moved[:, :, i] = rotation[:, :, i]
+        moved[:, :, j] = c * rotation[:, :, j] + s * rotation[:, :, k]
+        moved[:, :, k] = c * rotation[:, :, k] - s * rotation[:, :, j]
+        return moved, origin
+    n, k1 = len(q), pin.skew(link.axis)
+    flat = rotation.reshape(3 * n, 3)
+    return (rotation + s[:, :, None] * (flat @ k1).reshape(n, 3, 3)
+            + (1.0 - c[:, :, None]) * (flat @ (k1 @ k1)).reshape(n, 3, 3), origin)
 
 
 def _error(x: Array, k: int) -> tuple[Array, Array]:

@@ -419,7 +419,8 @@ class _LeastSquares:
         x[self.idx] = y[: len(self.idx)]
         lin = self.model.linearize(self.em, x, y[len(self.idx):], self.registration,
                                    self.data.subset(block), columns=self.idx)
-        jac: NDArray[np.float64] = np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2)
+        jac: NDArray[np.float64] = (lin.arm_jacobian if not lin.instrument_jacobian.shape[2]  # no copy
+                                    else np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2))
         if self.whitening is None:
             return lin.residual, jac
         w = self.whitening[block]

@@ -327,7 +327,7 @@ class ErrorModel:
         positions_mm = np.empty((len(q), 3))
         jac = np.empty((len(q), rows, n_columns if picked is None else len(picked)))
         for block in pose_blocks(len(q)):
-            point, jac[block] = chain.jacobian(x, q[block], rows, with_joints, picked)
+            point, _ = chain.jacobian(x, q[block], rows, with_joints, picked, out=jac[block])
             positions_mm[block] = point / _MM
         jac[:, :3] /= _MM
         return positions_mm, jac
@@ -415,9 +415,8 @@ class ErrorModel:
         out = np.zeros((len(q), 4, 4))
         out[:, 3, 3] = 1.0
         for block in pose_blocks(len(q)):
-            found = self._chain_kinematics.frames(x, q[block])
-            out[block, :3, :3] = found.rotation
-            out[block, :3, 3] = found.point / _MM
+            out[block, :3, :3], point = self._chain_kinematics.placements(x, q[block])
+            out[block, :3, 3] = point / _MM
         return out
 
     def placements_per_pose(self, x_poses: NDArray[np.float64], q: NDArray[np.float64]
