@@ -299,13 +299,24 @@ def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
     warnings = _limit_warnings(em, data, strict)
     tool_points = data.instrument_class.tool_points
     measured = data.positions_mm if tool_points else np.nan_to_num(data.observations, nan=-1e300)
-    rows = np.hstack([data.q_rad, measured])
-    _, first, counts = np.unique(rows, axis=0, return_index=True, return_counts=True)
+    first, counts = _equal_rows(np.hstack([data.q_rad, measured]))
     if (counts > 1).any():
         dup = sorted(int(i) for i in first[counts > 1])
         warnings.append(f"{src}: {int((counts - 1).sum())} duplicated rows (first copies at data rows "
                         f"{_rows(dup)})")
     return warnings
+
+
+def _equal_rows(rows: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """For each set of equal rows, its first row's index and how many there are: those of
+    ``np.unique(rows, axis=0, return_index=True, return_counts=True)`` in another order, by
+    one stable lexicographic sort (a tenth of np.unique's time on rows as records)."""
+    if not len(rows):
+        return np.zeros(0, np.intp), np.zeros(0, np.intp)
+    order = np.lexsort(rows.T[::-1])
+    ordered = rows[order]
+    starts = np.flatnonzero(np.r_[True, np.any(ordered[1:] != ordered[:-1], axis=1)])
+    return order[starts], np.diff(np.r_[starts, len(rows)])
 
 
 class CheckedMeasurements(NamedTuple):

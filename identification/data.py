@@ -286,13 +286,20 @@ class MeasurementSet:
     def subset(self, rows: slice | Sequence[int] | NDArray[np.intp] | NDArray[np.bool_]) -> MeasurementSet:
         """The rows ``rows`` (indices or a boolean mask), with their file lines (a slice, as
         every block of poses is: the tuple's own slice, not a loop over 200,000 lines)."""
-        index = np.arange(len(self))[rows]
-        lines = () if not self.lines else (
-            self.lines[rows] if isinstance(rows, slice) else tuple(self.lines[i] for i in index))
+        if isinstance(rows, slice):  # copies of the block, without an index of every row
+            def take(a: NDArray[np.float64]) -> NDArray[np.float64]:
+                return a[rows].copy()
+            lines = self.lines[rows]
+        else:
+            index = np.arange(len(self))[rows]
+
+            def take(a: NDArray[np.float64]) -> NDArray[np.float64]:
+                return a[index]
+            lines = () if not self.lines else tuple(self.lines[i] for i in index)
         return MeasurementSet(
-            self.q_rad[index], self.observations[index], self.source, lines, kind=self.kind,
-            columns=self.columns, payload_kg=None if self.payload_kg is None else self.payload_kg[index],
-            sigma=None if self.sigma is None else self.sigma[index],
+            take(self.q_rad), take(self.observations), self.source, lines, kind=self.kind,
+            columns=self.columns, payload_kg=None if self.payload_kg is None else take(self.payload_kg),
+            sigma=None if self.sigma is None else take(self.sigma),
         )
 
     @property
@@ -363,10 +370,11 @@ def read_measurements(
     if length_unit not in LENGTH_UNITS:
         raise ParameterError(f"length unit must be one of {sorted(LENGTH_UNITS)}, got {length_unit!r}")
     text = _read_text(path)
-    rows = [
+    rows = [  # a line starting with neither a blank nor # is kept without stripping it
         (number, line)
         for number, line in enumerate(text.splitlines(), start=1)
-        if line.strip() and not line.lstrip().startswith("#")
+        if ((first := line[:1]) and not first.isspace() and first != "#")
+        or (line.strip() and not line.lstrip().startswith("#"))
     ]
     if not rows:
         raise DataFileError(path, "the file is empty (no header, no data)")

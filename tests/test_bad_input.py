@@ -82,6 +82,23 @@ def test_duplicated_rows_warn(tmp_path, experiment):
     assert code == 0 and "3 duplicated rows" in err
 
 
+def test_equal_rows_are_found_as_np_unique_finds_them():
+    """The duplicate check's groups of equal rows (a stable sort, not np.unique over rows as
+    records): each group's first row and size, as np.unique gives them; 0.0 equals -0.0."""
+    from identification.checks import _equal_rows
+
+    rng = np.random.default_rng(2)
+    rows = np.round(rng.normal(size=(3000, 4)), 1)  # many equal rows, in any order
+    rows[::7, 2] = -0.0
+    rows[3::7, 2] = 0.0
+    first, counts = _equal_rows(rows)
+    _, expected_first, expected_counts = np.unique(rows, axis=0, return_index=True, return_counts=True)
+    assert sorted(zip(first.tolist(), counts.tolist())) == sorted(zip(expected_first.tolist(),
+                                                                     expected_counts.tolist()))
+    assert (counts > 1).any() and (counts == 1).any()
+    assert [a.tolist() for a in _equal_rows(np.zeros((0, 4)))] == [[], []]
+
+
 def test_a_joint_that_never_moved_keeps_its_parameters_at_nominal_and_says_which_joint(tmp_path, experiment):
     q = experiment.calibration.q_rad.copy()
     q[:, 5] = 0.3
