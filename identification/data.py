@@ -286,13 +286,20 @@ class MeasurementSet:
     def subset(self, rows: slice | Sequence[int] | NDArray[np.intp] | NDArray[np.bool_]) -> MeasurementSet:
         """The rows ``rows`` (indices or a boolean mask), with their file lines (a slice, as
         every block of poses is: the tuple's own slice, not a loop over 200,000 lines)."""
-        index = np.arange(len(self))[rows]
-        lines = () if not self.lines else (
-            self.lines[rows] if isinstance(rows, slice) else tuple(self.lines[i] for i in index))
+        if isinstance(rows, slice):  # copies of the block, without an index of every row
+            def take(a: NDArray[np.float64]) -> NDArray[np.float64]:
+                return a[rows].copy()
+            lines = self.lines[rows]
+        else:
+            index = np.arange(len(self))[rows]
+
+            def take(a: NDArray[np.float64]) -> NDArray[np.float64]:
+                return a[index]
+            lines = () if not self.lines else tuple(self.lines[i] for i in index)
         return MeasurementSet(
-            self.q_rad[index], self.observations[index], self.source, lines, kind=self.kind,
-            columns=self.columns, payload_kg=None if self.payload_kg is None else self.payload_kg[index],
-            sigma=None if self.sigma is None else self.sigma[index],
+            take(self.q_rad), take(self.observations), self.source, lines, kind=self.kind,
+            columns=self.columns, payload_kg=None if self.payload_kg is None else take(self.payload_kg),
+            sigma=None if self.sigma is None else take(self.sigma),
         )
 
     @property
@@ -363,10 +370,11 @@ def read_measurements(
     if length_unit not in LENGTH_UNITS:
         raise ParameterError(f"length unit must be one of {sorted(LENGTH_UNITS)}, got {length_unit!r}")
     text = _read_text(path)
-    rows = [
+    rows = [  # a line starting with neither a blank nor # is kept without stripping it
         (number, line)
         for number, line in enumerate(text.splitlines(), start=1)
-        if line.strip() and not line.lstrip().startswith("#")
+        if ((first := line[:1]) and not first.isspace() and first != "#")
+        or (line.strip() and not line.lstrip().startswith("#"))
     ]
     if not rows:
         raise DataFileError(path, "the file is empty (no header, no data)")
@@ -421,6 +429,9 @@ def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0
     (an unseen target, a pose's orientation): NaN. ``blank_rows``: every group of a row may
     be empty (an image in which no target was found)."""
     width = len(names)
+    every = _every_row_plain(rows, width)
+    if every is not None:
+        return every
     plain = _plain_row(width)
     values = np.empty((len(rows), width))
     plain_rows: list[int] = []
@@ -458,6 +469,28 @@ def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0
     if plain_rows:
         values[plain_rows] = _plain_numbers([rows[r][1] for r in plain_rows], width)
     return values
+
+
+_PLAIN_CHARACTERS = b"0123456789.+-eE, \t\n"
+
+
+def _every_row_plain(rows: list[tuple[int, str]], width: int) -> np.ndarray | None:
+    """The numbers of ``rows`` when every one of them is a row of :func:`_plain_row` (the usual
+    file), by one :func:`_plain_numbers` and no match per row; None otherwise.
+
+    The same rows: a row of only these characters (digits, ``.+-eE``, commas, blanks) whose
+    ``width`` cells numpy's reader (Python's ``PyOS_string_to_double``, blanks around allowed)
+    reads is such a row, as that reader takes exactly the decimals of :data:`_NUMBER` among
+    strings of these characters (no ``inf``, ``nan`` or ``1_0`` can be spelt with them).
+    """
+    lines = [line for _, line in rows]
+    text = "\n".join(lines)
+    if not text.isascii() or text.encode("ascii").translate(None, _PLAIN_CHARACTERS):
+        return None
+    try:
+        return _plain_numbers(lines, width)
+    except ValueError:  # an empty cell, a row of another width, 1e, 1.2.3: read row by row
+        return None
 
 
 def _plain_numbers(lines: list[str], width: int) -> np.ndarray:
