@@ -62,10 +62,11 @@ def test_the_stored_gp_predicts_as_scikit_learn_does():
 
 @pytest.mark.parametrize(("n", "n_joints", "noise_std_mm"), [(120, 6, None), (400, 6, None), (60, 1, None),
                                                           (150, 3, 0.01)])
-def test_the_hyperparameters_are_scikit_learns_to_the_last_bit(n, n_joints, noise_std_mm):
+def test_the_hyperparameters_are_scikit_learns(n, n_joints, noise_std_mm):
     """The numpy marginal-likelihood fit (no scikit-learn import, issue 22) gives the
-    hyperparameters of scikit-learn's GaussianProcessRegressor exactly: same start, bounds,
-    kernel gradients and L-BFGS-B call (the 1-joint kernel is scikit-learn's isotropic one)."""
+    hyperparameters of scikit-learn's GaussianProcessRegressor: same start, bounds and
+    L-BFGS-B call, its likelihood and gradient to round-off (which L-BFGS-B's steps carry
+    into the last digits: 4e-12 relative here)."""
     import warnings
 
     from sklearn.exceptions import ConvergenceWarning
@@ -90,8 +91,8 @@ def test_the_hyperparameters_are_scikit_learns_to_the_last_bit(n, n_joints, nois
     expected = (float(fitted.k1.k1.constant_value), np.atleast_1d(fitted.k1.k2.length_scale).astype(float),
                 float(fitted.k2.noise_level))
     found = G._maximum_likelihood(q[sample], r[sample], q, r, noise_std_mm)
-    assert (found[0], found[2]) == (expected[0], expected[2])
-    assert np.array_equal(found[1], expected[1])
+    assert (found[0], found[2]) == pytest.approx((expected[0], expected[2]), rel=1e-9, abs=0)
+    assert found[1] == pytest.approx(expected[1], rel=1e-9, abs=0)
 
 
 def test_a_gp_with_a_tiny_noise_reproduces_its_data():
@@ -319,23 +320,32 @@ def test_the_kernel_summed_joint_by_joint_equals_the_broadcast_sum_to_the_bit(n_
     assert np.array_equal(matern52(a, b, scales, 0.3), 0.3**2 * (1.0 + d + d * d / 3.0) * np.exp(-d))
 
 
-@pytest.mark.parametrize("n_joints", [2, 6, 7, 8, 9])
-def test_the_likelihood_gradient_joint_by_joint_is_scikit_learns_to_the_bit(n_joints):
-    """The kernel gradient of the marginal-likelihood search, computed joint by joint
-    (issue 22: a seventh of the time), is scikit-learn's (N, N, d) broadcast formula
-    exactly (one joint keeps scikit-learn's isotropic code), so every hyperparameter and
-    cross-validation figure is unchanged."""
-    from identification.terms.residual_gp import _kernel_with_gradient
+@pytest.mark.parametrize(("n_joints", "noise_std_mm"), [(1, None), (2, None), (6, None), (6, 0.01), (7, None),
+                                                     (9, None)])
+def test_the_likelihood_and_its_gradient_are_scikit_learns_to_round_off(n_joints, noise_std_mm):
+    """The marginal likelihood's trace terms come from one matrix alpha alpha^T - m K^-1 per
+    step (issue 22: a quarter of the time of scikit-learn's (N, N, m) and (N, N, len(theta))
+    contraction): the value and gradient are scikit-learn's to round-off, on random cases."""
+    from sklearn.gaussian_process import GaussianProcessRegressor
+    from sklearn.gaussian_process.kernels import ConstantKernel, Matern, WhiteKernel
 
+    from identification.terms import residual_gp as G
+
+    _, r = _smooth_residual(90, n_joints)
     rng = np.random.default_rng(n_joints)
-    x = rng.uniform(-2, 2, (90, n_joints))
-    theta = np.log(np.concatenate([[0.7], rng.uniform(0.05, 3.0, n_joints), [0.01]]))
-    scales = np.exp(theta[1:1 + n_joints])
-    dd = (x[:, None, :] - x[None, :, :]) ** 2 / scales**2
-    tmp = np.sqrt(5 * dd.sum(-1))[..., None]
-    gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
-    _, found = _kernel_with_gradient(theta, x, None)
-    assert np.array_equal(found[:, :, 1:1 + n_joints], gradient * np.exp(theta[0]))
+    q = rng.uniform(-1.0, 1.0, (90, n_joints))
+    fixed = None if noise_std_mm is None else noise_std_mm**2
+    white = WhiteKernel(1e-4) if fixed is None else WhiteKernel(fixed, "fixed")
+    kernel = ConstantKernel(1.0) * Matern(np.ones(n_joints) if n_joints > 1 else 1.0, nu=2.5) + white
+    reference = GaussianProcessRegressor(kernel, alpha=G.JITTER_MM2, optimizer=None).fit(q, r)
+    objective = G._NegativeLogLikelihood(q, r, fixed)
+    for _ in range(4):
+        noise = [rng.uniform(1e-5, 1e-2)] if fixed is None else []
+        theta = np.log(np.concatenate([[rng.uniform(1e-3, 0.1)], rng.uniform(0.05, 5.0, n_joints), noise]))
+        expected, expected_gradient = reference.log_marginal_likelihood(theta, eval_gradient=True)
+        value, gradient = objective(theta)
+        assert value == pytest.approx(-expected, rel=1e-11, abs=0)
+        assert np.abs(gradient + expected_gradient).max() <= 1e-11 * np.abs(expected_gradient).max()
 
 
 def test_predictions_in_chunks_are_the_whole_products_to_the_bit(monkeypatch):
@@ -390,8 +400,8 @@ def test_the_symmetric_kernel_is_the_full_product_to_the_bit(n, n_joints):
 
 @pytest.mark.parametrize(("n_joints", "noise_std_mm"), [(1, None), (6, None), (6, 0.01), (9, None)])
 def test_the_likelihood_reused_between_steps_is_a_fresh_one_to_the_bit(n_joints, noise_std_mm):
-    """The search keeps its workspace from step to step (issue 22): each step's value and
-    gradient are those of a fresh workspace exactly, whatever the steps before."""
+    """The search keeps what does not change with theta from step to step (issue 22): each
+    step's value and gradient are those of a fresh objective exactly, whatever the steps before."""
     from identification.terms import residual_gp as G
 
     _, r = _smooth_residual(90, n_joints)

@@ -10,7 +10,7 @@ noise (Rasmussen & Williams 2006, eq. 4.17 and 5.1):
 
 The length scales l_i (rad) say which joints carry the residual (a joint with l_i of
 100 rad does not). s, n and l are chosen by maximum marginal likelihood (scikit-learn's
-``GaussianProcessRegressor``'s arithmetic in numpy and scipy, without importing it: 1 s;
+``GaussianProcessRegressor``'s fit in numpy and scipy, without importing it: 1 s;
 L-BFGS-B from a fixed start, on a seeded sample of at
 most :data:`ML_MAX_ROWS` rows: the optimisation is O(N^3) per step).
 
@@ -207,7 +207,6 @@ def load_scipy() -> None:
     the libraries loaded by then (a first import of scipy's may load more)."""
     import scipy.linalg  # noqa: F401
     import scipy.optimize  # noqa: F401
-    import scipy.spatial.distance  # noqa: F401
 
 
 @single_blas_thread
@@ -241,10 +240,9 @@ def _maximum_likelihood(x: Array, y: Array, q: Array, r: Array,
     """(s^2 mm^2, l (n,) rad, n^2 mm^2) maximising the log marginal likelihood of the rows
     ``x``, ``y`` (R&W eq. 5.8 and 5.9), started and bounded from all rows ``q``, ``r``.
 
-    This is scikit-learn's ``GaussianProcessRegressor(C * Matern(nu=2.5) + White)`` fit,
-    operation for operation (the same theta = log hyperparameters, bounds, kernel
-    gradients and L-BFGS-B call, so the same hyperparameters to the last bit; tested
-    against it), without importing scikit-learn (about 1 s)."""
+    This is scikit-learn's ``GaussianProcessRegressor(C * Matern(nu=2.5) + White)`` fit (the
+    same theta = log hyperparameters, start, bounds and L-BFGS-B call; its likelihood and
+    gradient to round-off, tested against it) without importing scikit-learn (about 1 s)."""
     variance = float(np.mean(r * r)) or 1e-6
     start = np.clip(np.ptp(q, axis=0) / 5.0, 0.05, 10.0)
     theta = [np.log(variance / 2), *np.log(start)]
@@ -259,138 +257,54 @@ def _maximum_likelihood(x: Array, y: Array, q: Array, r: Array,
     return float(params[0]), params[1:1 + x.shape[1]].astype(float), float(noise_var)
 
 
-@dataclass(frozen=True, eq=False)
-class _Workspace:
-    """What the likelihood of the rows ``x`` (N, d) needs at every theta and does not change:
-    the joints' squared differences and the arrays it writes, formed once per search. The
-    layouts are those of the arrays the step used to allocate: the sums of the gradient's
-    contraction, so its bits, depend on them."""
-
-    squared_diff: Array | None
-    """(d, N, N) :func:`_squared_differences` of ``x`` for 1 < d < 8 (None otherwise)."""
-    by_theta: Array
-    """(len(theta), N, N) dK/dtheta as it is written: a contiguous (N, N) slice per theta."""
-    gradient: Array
-    """(N, N, len(theta)) dK/dtheta C-ordered, as the gradient's contraction reads it (its
-    sums, so its bits, depend on the layout)."""
-    eye: Array
-    inner: Array
-    """(N, N, m) alpha_i alpha_j - (K^-1)_ij per output coordinate, a view of an (m, N, N)
-    array: the layout numpy's einsum gives it from LAPACK's Fortran-ordered alpha, and the
-    contraction with a C-ordered (N, N, m) one takes 4.6 times as long (the same bits)."""
-
-    @classmethod
-    def of(cls, x: Array, n_theta: int, m: int) -> _Workspace:
-        n, d = x.shape
-        return cls(_squared_differences(x) if 1 < d < 8 else None, np.empty((n_theta, n, n)),
-                   np.empty((n, n, n_theta)), np.eye(n), np.empty((m, n, n)).transpose(1, 2, 0))
-
-
-def _squared_differences(x: Array) -> Array:
-    """(d, N, N) (x_ik - x_jk)^2, joint k by joint k: what the kernel gradient divides by l_k^2."""
-    n, d = x.shape
-    squared = np.empty((d, n, n))
-    for k in range(d):
-        np.subtract(x[:, k, None], x[None, :, k], out=squared[k])
-        np.square(squared[k], out=squared[k])
-    return squared
-
-
-def _kernel_with_gradient(theta: Array, x: Array, fixed_noise: float | None,
-                          work: _Workspace | None = None) -> tuple[Array, Array]:
-    """K (N, N) and dK/dtheta (N, N, len(theta)) of C * Matern(nu=2.5) + White at ``x``
-    (scikit-learn's ``Sum(Product(ConstantKernel, Matern), WhiteKernel)``); dK/dtheta is
-    ``work.gradient`` (a new workspace if None)."""
-    from scipy.spatial.distance import pdist, squareform
-
-    n, d = x.shape
-    work = _Workspace.of(x, len(theta), 1) if work is None else work
-    constant = np.exp(theta[0])
-    length_scale = np.squeeze(np.exp(theta[1:1 + d])).astype(float)
-    dists = pdist(x / length_scale, metric="euclidean")
-    k = dists * np.sqrt(5)
-    k = squareform((1.0 + k + k**2 / 3.0) * np.exp(-k))
-    np.fill_diagonal(k, 1)
-    by_theta = work.by_theta
-    np.multiply(constant, k, out=by_theta[0])
-    if work.squared_diff is not None:
-        _anisotropic_gradient(work.squared_diff, length_scale, constant, by_theta[1:1 + d])
-    else:
-        _broadcast_gradient(x, length_scale, dists, constant, by_theta.transpose(1, 2, 0))
-    noise = np.exp(theta[-1]) if fixed_noise is None else fixed_noise
-    white = noise * work.eye
-    if fixed_noise is None:
-        by_theta[-1] = white
-    np.copyto(work.gradient, by_theta.transpose(1, 2, 0))
-    return by_theta[0] + white, work.gradient
-
-
-def _anisotropic_gradient(squared_diff: Array, length_scale: Array, constant: float, out: Array) -> None:
-    """Write C dk/dlog(l_i) (d, N, N) into ``out``: scikit-learn's 5/3 dd (tmp + 1) exp(-tmp),
-    element by element the same operations, joint by joint (N, N) arrays: a seventh of the
-    time of the (N, N, d) broadcasts, whose inner loops are d long. dd_i is ``squared_diff``'s
-    (x_i - x'_i)^2 divided by l_i^2, as scikit-learn's; their sum over the d < 8 joints is in
-    order, as numpy's is (tested to the bit)."""
-    scale2 = length_scale**2
-    squared = np.zeros(out.shape[1:])
-    for i, step in enumerate(out):
-        np.divide(squared_diff[i], scale2[i], out=step)
-        squared += step
-    tmp = np.sqrt(5 * squared)
-    plus_one, decay = tmp + 1, np.exp(-tmp)
-    for step in out:  # ((5/3 dd) (tmp + 1)) exp(-tmp) C, in place
-        step *= 5.0 / 3.0
-        step *= plus_one
-        step *= decay
-        step *= constant
-
-
-def _broadcast_gradient(x: Array, length_scale: Array, dists: Array, constant: float,
-                        gradient: Array) -> None:
-    """:func:`_anisotropic_gradient` as scikit-learn writes it, for 1 joint (its isotropic
-    kernel) or 8 and more (numpy's pairwise sum over the joints)."""
-    from scipy.spatial.distance import squareform
-
-    d = x.shape[1]
-    if d > 1:
-        dd = (x[:, np.newaxis, :] - x[np.newaxis, :, :]) ** 2 / (length_scale**2)
-    else:
-        dd = squareform(dists**2)[:, :, np.newaxis]
-    tmp = np.sqrt(5 * dd.sum(-1))[..., np.newaxis]
-    k_gradient = 5.0 / 3.0 * dd * (tmp + 1) * np.exp(-tmp)
-    if d == 1:
-        k_gradient = k_gradient[:, :].sum(-1)[:, :, np.newaxis]
-    # the product rule, element by element as scikit-learn's full arrays
-    np.multiply(k_gradient, constant, out=gradient[:, :, 1:1 + k_gradient.shape[2]])
-
-
 class _NegativeLogLikelihood:
-    """theta -> minus the log marginal likelihood of the rows ``x``, ``y`` and its gradient
-    (scikit-learn's ``log_marginal_likelihood(theta, eval_gradient=True)``, negated, operation
-    for operation), for L-BFGS-B; what does not change with theta is in a :class:`_Workspace`."""
+    """theta -> minus the log marginal likelihood of the rows ``x`` (N, d), ``y`` (N, m) and its
+    gradient (scikit-learn's ``log_marginal_likelihood(theta, eval_gradient=True)``, negated)
+    for theta = log(s^2, l_1 .. l_d[, n^2]) of C * Matern(nu=2.5) + White.
+
+    With K = s^2 M + n^2 I and alpha = K^-1 y, the gradient in theta_k is (R&W eq. 5.9)
+    1/2 tr(W dK/dtheta_k), W = alpha alpha^T - m K^-1, one (N, N) matrix for every theta_k
+    (scikit-learn forms (N, N, m) and (N, N, len(theta)) arrays and contracts them); and
+    dK/dlog(l_i) = s^2 5/3 D_i (1 + r) exp(-r), D_i = (x_i - x'_i)^2 / l_i^2, r = sqrt(5 sum D_i),
+    so the d length scales take one (d, N^2) product with the squared differences
+    (x_i - x'_i)^2, which do not change with theta and are formed once."""
 
     def __init__(self, x: Array, y: Array, fixed_noise: float | None) -> None:
-        self._x, self._y, self._fixed_noise = x, y, fixed_noise
-        self._work = _Workspace.of(x, 1 + x.shape[1] + (fixed_noise is None), y.shape[1])
+        n = len(x)
+        diff = x[:, None, :] - x[None, :, :]
+        self._squared_diff = np.ascontiguousarray((diff * diff).reshape(n * n, -1).T)  # (d, N^2)
+        self._y, self._fixed_noise = y, fixed_noise
+        self._eye = np.eye(n)
 
     def __call__(self, theta: Array) -> tuple[float, Array]:
         from scipy.linalg import cho_solve, cholesky
 
-        y, work = self._y, self._work
-        k, k_gradient = _kernel_with_gradient(theta, self._x, self._fixed_noise, work)
-        k[np.diag_indices_from(k)] += JITTER_MM2
+        (d, _), (n, m), y = self._squared_diff.shape, self._y.shape, self._y
+        constant = np.exp(theta[0])
+        inverse_scale2 = np.exp(-2.0 * theta[1:1 + d])  # 1 / l_i^2
+        r = np.sqrt(5.0 * (inverse_scale2 @ self._squared_diff))
+        decay = np.exp(-r)
+        plus_one = r + 1.0
+        matern = (plus_one + r * r / 3.0) * decay  # M, (N^2,)
+        noise = np.exp(theta[-1]) if self._fixed_noise is None else self._fixed_noise
+        k = (constant * matern).reshape(n, n)
+        k[np.diag_indices_from(k)] += noise + JITTER_MM2
         try:
             lower = cholesky(k, lower=True, check_finite=False)
         except np.linalg.LinAlgError:
             return np.inf, -np.zeros_like(theta)
         alpha = cho_solve((lower, True), y, check_finite=False)
-        per_dim = -0.5 * np.einsum("ik,ik->k", y, alpha)
-        per_dim -= np.log(np.diag(lower)).sum()
-        per_dim -= k.shape[0] / 2 * np.log(2 * np.pi)
-        inner = np.einsum("ik,jk->ijk", alpha, alpha, out=work.inner)
-        inner -= cho_solve((lower, True), work.eye, check_finite=False)[..., np.newaxis]
-        gradient = 0.5 * np.einsum("ijl,jik->kl", inner, k_gradient)
-        return -per_dim.sum(axis=-1), -gradient.sum(axis=-1)
+        w = alpha @ alpha.T
+        w -= m * cho_solve((lower, True), self._eye, check_finite=False)
+        value = 0.5 * np.sum(y * alpha) + m * np.log(np.diag(lower)).sum() + m * n / 2 * np.log(2 * np.pi)
+        gradient = np.empty(len(theta))
+        w_flat = w.reshape(-1)
+        gradient[0] = constant * (w_flat @ matern)
+        by_length = self._squared_diff @ (w_flat * plus_one * decay)
+        gradient[1:1 + d] = constant * 5.0 / 3.0 * inverse_scale2 * by_length
+        if self._fixed_noise is None:
+            gradient[-1] = noise * np.trace(w)
+        return float(value), -0.5 * gradient
 
 
 def _lbfgs(objective: Any, theta: Array, bounds: Array) -> tuple[Array, float]:
