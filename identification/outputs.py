@@ -33,6 +33,7 @@ import re
 import shutil
 import signal
 import stat
+import sys
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
@@ -390,39 +391,67 @@ def remove_stale_temporaries(out: str | Path) -> list[Path]:
 INTERRUPTING_SIGNALS = tuple(getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name))
 """Signals that end a run as Ctrl-C does (SIGHUP: the terminal closed)."""
 
+REDELIVER_S = 0.5
+"""How long after an interrupt it is raised again, and again, until its cleanup has begun."""
+
 
 class Terminated(KeyboardInterrupt):
-    """A SIGTERM or SIGHUP, raised as a KeyboardInterrupt (every ``except KeyboardInterrupt``
-    cleans up after it) of its own class. CPython 3.11 marks the process as ended by an unhandled
-    Ctrl-C when a plain KeyboardInterrupt leaves an ``exec`` of a string (dataclasses build their
-    methods so: a signal during a lazy import), even one caught later, and the process then ended
-    by SIGINT (status -2), not 130, after its message. The mark is set for that exact class only."""
+    """A Ctrl-C, SIGTERM or SIGHUP, raised as a KeyboardInterrupt (every ``except
+    KeyboardInterrupt`` cleans up after it) of its own class. CPython 3.11 marks the process as
+    ended by an unhandled Ctrl-C when a plain KeyboardInterrupt leaves an ``exec`` of a string
+    (dataclasses build their methods so: a signal during a lazy import), even one caught later,
+    and the process then ended by SIGINT (status -2), not 130, after its message. The mark is
+    set for that exact class only."""
+
+
+_received: list[int] = []
+"""The interrupting signal received and not yet answered: the process's own signal state."""
+
+
+def _interrupt(signum: int, frame: FrameType | None) -> NoReturn:
+    if not _received:
+        _received.append(signum)
+    if hasattr(signal, "setitimer"):  # not on Windows
+        signal.setitimer(signal.ITIMER_REAL, REDELIVER_S)  # see _raise_again
+    raise Terminated(f"signal {signum}")
+
+
+def _raise_again(signum: int, frame: FrameType | None) -> None:
+    """SIGALRM after an interrupt: raise it again unless its cleanup has begun (an exception
+    being handled is a KeyboardInterrupt). A compiled module may swallow an exception raised
+    while it runs Python code: numpy.random's first import clears one raised in abc.register,
+    and the run then went on to its end, deaf to the signal (CI: a 'demo' ignored SIGTERM)."""
+    if _received and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
+        _interrupt(_received[0], frame)
 
 
 @contextlib.contextmanager
 def terminate_as_interrupt() -> Iterator[None]:
-    """Turn SIGTERM and SIGHUP into KeyboardInterrupt (:class:`Terminated`) for the duration, so
-    cleanup code runs.
+    """Turn Ctrl-C, SIGTERM and SIGHUP into KeyboardInterrupt (:class:`Terminated`) for the
+    duration, so cleanup code runs; one that some code swallowed is raised again every
+    :data:`REDELIVER_S` until its cleanup begins.
 
     A signal the process was started with ignored stays ignored, as Python leaves an
     ignored SIGINT: ``nohup ta40-calib calibrate ...`` keeps running when the terminal
     closes (SIGHUP), and a background job of a script ignores SIGINT.
     """
-
-    def handler(signum: int, frame: FrameType | None) -> NoReturn:
-        raise Terminated(f"signal {signum}")
-
     previous = {}
     try:
-        for sig in INTERRUPTING_SIGNALS:
+        for sig in (signal.SIGINT, *INTERRUPTING_SIGNALS):
             if signal.getsignal(sig) != signal.SIG_IGN:
-                previous[sig] = signal.signal(sig, handler)
+                previous[sig] = signal.signal(sig, _interrupt)
+        if previous and hasattr(signal, "setitimer"):
+            previous[signal.SIGALRM] = signal.signal(signal.SIGALRM, _raise_again)
     except ValueError:  # not the main thread: leave signals alone
         yield
         return
+    outermost = _interrupt not in previous.values()
     try:
         yield
     finally:
+        if outermost and signal.SIGALRM in previous:
+            signal.setitimer(signal.ITIMER_REAL, 0)
+            _received.clear()
         for sig, old in previous.items():
             signal.signal(sig, old)
 

@@ -239,3 +239,42 @@ def test_a_sigterm_inside_an_exec_of_a_string_still_ends_the_process_with_status
     proc = subprocess.run([sys.executable, "-m", "terminated_in_exec"], capture_output=True, text=True,
                           timeout=60, cwd=tmp_path, env=env)
     assert (proc.returncode, proc.stdout) == (130, "Terminated signal 15\n"), proc.stderr
+
+
+SWALLOWED = """
+import os, signal, sys, time
+from identification.outputs import terminate_as_interrupt
+
+def swallowing():  # as numpy.random's first import does with an exception raised in abc.register
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(1)
+    except BaseException:
+        pass
+
+try:
+    with terminate_as_interrupt():
+        swallowing()
+        started = time.monotonic()
+        try:
+            while time.monotonic() - started < 30:
+                pass
+        finally:  # a cleanup longer than the redelivery period runs to its end
+            cleanup = time.monotonic()
+            while time.monotonic() - cleanup < 1.5:
+                pass
+            print("cleaned up")
+except KeyboardInterrupt as err:
+    print(type(err).__name__, err, "within 10 s" if time.monotonic() - started < 10 else "late")
+    sys.exit(130)
+"""
+
+
+def test_an_interrupt_that_some_code_swallowed_is_raised_again_and_not_during_its_cleanup(tmp_path):
+    """CI: a 'demo' ignored its SIGTERM and ran to its end: numpy.random's first import (a
+    compiled module) cleared the KeyboardInterrupt raised while it ran abc.register. Here a
+    function swallows the interrupt; it is raised again within REDELIVER_S, and not once more
+    during the 1.5 s cleanup that follows it (which prints its line)."""
+    proc = subprocess.run([sys.executable, "-c", SWALLOWED], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert (proc.returncode, proc.stdout) == (130, "cleaned up\nTerminated signal 15 within 10 s\n"), proc.stderr
