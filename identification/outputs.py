@@ -57,6 +57,7 @@ __all__ = [
     "check_output_file",
     "recognise_output",
     "remove_stale_temporaries",
+    "interrupt_answered",
     "terminate_as_interrupt",
     "write_output_file",
 ]
@@ -423,6 +424,14 @@ def _raise_again(signum: int, frame: FrameType | None) -> None:
     and the run then went on to its end, deaf to the signal (CI: a 'demo' ignored SIGTERM)."""
     if _received and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
         _interrupt(_received[0], frame)
+
+
+def interrupt_answered() -> None:
+    """For code that takes an interrupt as its normal end (``view``'s Ctrl-C stops its server):
+    the interrupt is not raised again (:func:`_raise_again`) while that code finishes."""
+    _received.clear()
+    if hasattr(signal, "setitimer"):
+        signal.setitimer(signal.ITIMER_REAL, 0)
 
 
 @contextlib.contextmanager

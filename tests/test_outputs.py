@@ -277,4 +277,30 @@ def test_an_interrupt_that_some_code_swallowed_is_raised_again_and_not_during_it
     during the 1.5 s cleanup that follows it (which prints its line)."""
     proc = subprocess.run([sys.executable, "-c", SWALLOWED], capture_output=True, text=True, timeout=60,
                           env={**os.environ, "PYTHONPATH": str(REPO)})
-    assert (proc.returncode, proc.stdout) == (130, "cleaned up\nTerminated signal 15 within 10 s\n"), proc.stderr
+    expected = "cleaned up\nTerminated signal 15 within 10 s\n"
+    assert (proc.returncode, proc.stdout) == (130, expected), proc.stderr
+
+
+ANSWERED = """
+import os, signal, time
+from identification.outputs import interrupt_answered, terminate_as_interrupt
+
+with terminate_as_interrupt():
+    try:
+        os.kill(os.getpid(), signal.SIGTERM)
+        time.sleep(5)
+    except KeyboardInterrupt:  # the end asked for, as view's Ctrl-C stops its server
+        interrupt_answered()
+    stopping = time.monotonic()
+    while time.monotonic() - stopping < 1.5:  # longer than the redelivery period
+        pass
+    print("stopped")
+"""
+
+
+def test_an_interrupt_taken_as_the_end_asked_for_is_not_raised_again():
+    """view stops its server on Ctrl-C and says 'stopped'; the interrupt is not raised again
+    while the server stops (which may take longer than REDELIVER_S)."""
+    proc = subprocess.run([sys.executable, "-c", ANSWERED], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert (proc.returncode, proc.stdout) == (0, "stopped\n"), proc.stderr

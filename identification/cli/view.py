@@ -31,7 +31,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from ta40_pin.viewer import MeshcatServer, ViewerError
 
-    from ..outputs import check_output_file
+    from ..outputs import check_output_file, interrupt_answered
     from ..record import CalibrationRecord
     from ..scene import write_scene_html
 
@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
             while server.running:
                 time.sleep(0.5)
         except KeyboardInterrupt:
+            interrupt_answered()  # the end asked for: not raised again while the server stops
             print("stopped")
             return 0
     raise ViewerError("the meshcat server stopped unexpectedly")
