@@ -261,23 +261,30 @@ def test_the_gp_leaves_less_scatter_and_predicts_the_measured_error(ur5, ur5_on_
     assert 0.8 < expected / measured < 1.25, (expected, measured)
 
 
+def _sagging_ur5_fit(n_poses: int, seed: int):
+    """A simulated UR5 sagging 0.5 mm, its geometric fit and five folds: what gp_candidate takes."""
+    from identification.estimation import fit_data
+    from identification.instruments import PointMeasurement
+    from identification.redundancy import analytical_elimination
+    from identification.terms.selection import cv_folds, identifiable_for
+    from ta40_pin.robots import load_robot_by_name
+
+    em, point = ErrorModel(load_robot_by_name("ur5")), PointMeasurement()
+    data = simulate(em, n_poses=n_poses, n_heldout=1, seed=seed, deflection_mm=0.5).calibration
+    identifiable = identifiable_for(em, analytical_elimination(em, point), data, point)
+    result, jac = fit_data(em, data, point, identifiable)
+    return em, data, point, identifiable, result, jac, cv_folds(len(data), 5, seed=0)
+
+
 def test_the_gp_cross_validation_matches_refitting_every_fold():
     """Each fold: the physical model refitted on the training rows (not the linearised step),
     a GP fitted on their residuals in the base frame (not the instrument's: the kernel is
     the same for x, y, z, so the frame must not matter), the held-out RMS after both."""
     from identification.estimation import fit_data
-    from identification.instruments import PointMeasurement
-    from identification.redundancy import analytical_elimination
     from identification.terms.gp_candidate import gp_candidate
-    from identification.terms.selection import Candidate, cv_folds, identifiable_for
-    from ta40_pin.robots import load_robot_by_name
+    from identification.terms.selection import Candidate
 
-    robot, point = load_robot_by_name("ur5"), PointMeasurement()
-    data = simulate(ErrorModel(robot), n_poses=80, n_heldout=1, seed=2, deflection_mm=0.5).calibration
-    em = ErrorModel(robot)
-    identifiable = identifiable_for(em, analytical_elimination(em, point), data, point)
-    result, jac = fit_data(em, data, point, identifiable)
-    folds = cv_folds(len(data), 5, seed=0)
+    em, data, point, identifiable, result, jac, folds = _sagging_ur5_fit(n_poses=80, seed=2)
     gp = gp_candidate(Candidate("geometric", 1, 0.0, 0.0), result, jac, data, point, folds, seed=0)
     refits = []
     for test in folds:
@@ -365,19 +372,10 @@ def test_predictions_in_chunks_are_the_whole_products_to_the_bit(monkeypatch):
 def test_the_gp_folds_give_the_same_figures_in_one_thread_or_several(monkeypatch):
     """The GP's large folds run in threads (issue 22): the CV figures are those of the folds
     run one after the other, to the bit, whichever thread ran which fold."""
-    from identification.estimation import fit_data
-    from identification.instruments import PointMeasurement
-    from identification.redundancy import analytical_elimination
     from identification.terms import gp_candidate as C
-    from identification.terms.selection import Candidate, cv_folds, identifiable_for
-    from ta40_pin.robots import load_robot_by_name
+    from identification.terms.selection import Candidate
 
-    robot, point = load_robot_by_name("ur5"), PointMeasurement()
-    data = simulate(ErrorModel(robot), n_poses=120, n_heldout=1, seed=3, deflection_mm=0.5).calibration
-    em = ErrorModel(robot)
-    identifiable = identifiable_for(em, analytical_elimination(em, point), data, point)
-    result, jac = fit_data(em, data, point, identifiable)
-    folds = cv_folds(len(data), 5, seed=0)
+    _, data, point, _, result, jac, folds = _sagging_ur5_fit(n_poses=120, seed=3)
     base = Candidate("geometric", 1, 0.0, 0.0)
     found = {"sequential": C.gp_candidate(base, result, jac, data, point, folds, seed=0)}
     monkeypatch.setattr(C, "THREADED_TRAIN_ROWS", 0)
