@@ -120,7 +120,8 @@ class BallbarMeasurement(MeasurementModel):
         tool = PointMeasurement().structural_eliminations(em, axis_tolerance_mm)
         return [Elimination(name, rule) for name in base] + tool
 
-    def record_positions(self, result: Any, data: MeasurementSet) -> RecordPositions:
+    def record_positions(self, result: Any, data: MeasurementSet,
+                         nominal_mm: Array | None = None) -> RecordPositions:
         """The calibrated tool point, the point at the measured length along its line to the pivot,
         and the nominal arm's tool point."""
         em = result.error_model

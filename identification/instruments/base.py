@@ -287,16 +287,13 @@ class MeasurementModel(ABC):
         calibrate started: itself by default."""
         return self
 
-    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+    def record_positions(self, result: Fit, data: MeasurementSet,
+                         nominal_mm: Array | None = None) -> RecordPositions:
         """What a record shows of each row: by default the tool point, measured (``positions_mm``),
-        calibrated, and nominal registered on the data."""
-        return tool_point_positions(result, data, None)
-
-    def record_positions_on(self, result: Fit, data: MeasurementSet,
-                            nominal_mm: Array | None) -> RecordPositions:
-        """:meth:`record_positions`, given the nominal arm's tool point of each row of ``data``
-        (as :meth:`register`); by default: :meth:`record_positions`."""
-        return self.record_positions(result, data)
+        calibrated, and nominal registered on the data. ``nominal_mm``: the nominal arm's tool
+        point of each row, when the caller has computed them (as :meth:`register`); an
+        instrument whose record shows other points need not use them."""
+        return tool_point_positions(result, data, nominal_mm)
 
     def reading_errors(self, residual: Array, seen: NDArray[np.bool_],
                        unit: str) -> tuple[dict[str, float], int]:
@@ -385,12 +382,8 @@ def tool_point_positions(result: Fit, data: MeasurementSet, nominal_mm: Array | 
 
 class ToolPointRegistration:
     """For an instrument that measures the tool point (a point's, a pose's): the registration
-    on the nominal arm's tool points, and the record of them, using those points when the
-    caller has computed them (the calibration computes them once, for its data checks)."""
+    on the nominal arm's tool points, using those points when the caller has computed them
+    (the calibration computes them once, for its data checks)."""
 
     def register(self, em: ErrorModel, data: MeasurementSet, nominal_mm: Array | None = None) -> Registration:
         return register_points(nominal_tool_points(em, data, nominal_mm), data.positions_mm)
-
-    def record_positions_on(self, result: Fit, data: MeasurementSet,
-                            nominal_mm: Array | None) -> RecordPositions:
-        return tool_point_positions(result, data, nominal_mm)

@@ -286,7 +286,8 @@ class CameraMeasurement(MeasurementModel):
         return cls.for_data(em, data, **noise, intrinsics=cameras[0],
                             second=cameras[1] if len(cameras) == 2 else None)
 
-    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+    def record_positions(self, result: Fit, data: MeasurementSet,
+                         nominal_mm: Array | None = None) -> RecordPositions:
         """The first target camera 1 sees in each row, else camera 2's, its pixel as the point on its
         ray at the calibrated depth (camera 1's frame); nominal: the arm at zero errors with the
         offsets and registration the fit started from."""

@@ -179,7 +179,8 @@ class EyeInHandMeasurement(KnownBoard):
         tools = em.placements(x, q_rad)
         return registration.apply(tools[:, :3, :3] @ in_tool + tools[:, :3, 3])
 
-    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+    def record_positions(self, result: Fit, data: MeasurementSet,
+                         nominal_mm: Array | None = None) -> RecordPositions:
         """The camera's optical centre in the board's frame: measured, by each image's ``solvePnP``
         (the calibrated one where an image fixes no board pose); calibrated; and the nominal arm
         with the hand-eye start."""

@@ -190,7 +190,8 @@ class PlanesMeasurement(MeasurementModel):
         """The planes fitted to the nominal arm's touches of ``data``, as calibrate starts."""
         return type(self).for_data(em, data)
 
-    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+    def record_positions(self, result: Fit, data: MeasurementSet,
+                         nominal_mm: Array | None = None) -> RecordPositions:
         """The calibrated tool point, its foot on its estimated plane as "measured", the nominal
         arm's point (robot root frame)."""
         em = result.error_model

@@ -100,7 +100,8 @@ class ReflectorsMeasurement(TrackerWeighted):
     def parse(cls, path: str, values: Array, lines: tuple[int, ...], mm_per_unit: float) -> Cells:
         return Cells(values * mm_per_unit)
 
-    def record_positions(self, result: Fit, data: MeasurementSet) -> RecordPositions:
+    def record_positions(self, result: Fit, data: MeasurementSet,
+                         nominal_mm: Array | None = None) -> RecordPositions:
         """The first reflector seen in each row: measured, calibrated, and the nominal arm with
         the offsets and registration the fit started from."""
         em = result.error_model

@@ -96,8 +96,8 @@ def _from_calibration(robot: Robot, calibration: Calibration) -> dict[str, Any]:
     """The record's fields: every value computed from the calibration, the texts of its files too."""
     result, data = calibration.result, calibration.data
     em = result.error_model
-    measured, calibrated, nominal_registered = result.measurement.record_positions_on(result, data,
-                                                                                     calibration.nominal_mm)
+    measured, calibrated, nominal_registered = result.measurement.record_positions(result, data,
+                                                                                  calibration.nominal_mm)
     outlier = np.zeros(len(data), bool)
     outlier[[o.row - 1 for o in calibration.outliers]] = True
     poses = PoseTable(
