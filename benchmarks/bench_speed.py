@@ -475,7 +475,8 @@ def bench_scaling(python: str, tmp: Path, sizes: list[int]) -> dict:
 
 def bench_report_view(python: str, tmp: Path, repeats: int, large_poses: int = 0) -> dict:
     """(g) ``report --force`` and ``view --no-serve --force`` of the shared UR5's 500 poses
-    (calibrated once, by default), and ``report --force`` of ``large_poses`` simulated TA-40
+    (calibrated once, by default), ``rehearse`` of 100 trials of ``plan --poses 30`` (default
+    workers: one per core), and ``report --force`` of ``large_poses`` simulated TA-40
     poses (geometric; 0: not run): median wall and CPU s of ``repeats`` runs after a warm-up.
     ``report --force`` rewrites the scene too (DIR/scene.html, as ``view --no-serve``)."""
     out = tmp / "ur5_report"
@@ -486,6 +487,12 @@ def bench_report_view(python: str, tmp: Path, repeats: int, large_poses: int = 0
         cmd = [python, "-m", "identification.cli", command, str(out), "--force"]
         cmd += ["--no-serve"] if command == "view" else []
         result[command] = _median_runs(cmd, tmp, repeats, TARGET_REPORT_VIEW_S[command])
+    plan = tmp / "rehearse_plan.csv"
+    run_process([python, "-m", "identification.cli", "plan", "--poses", "30", "--out", str(plan),
+                 "--force"], tmp)
+    result["rehearse"] = {"n_trials": REHEARSE_TRIALS, **_median_runs(
+        [python, "-m", "identification.cli", "rehearse", str(plan), "--trials", str(REHEARSE_TRIALS)],
+        tmp, repeats, TARGET_REHEARSE_S)}
     if large_poses:
         large = tmp / f"report_{large_poses}"
         run_process(_calibrate_cmd(python, _simulated(python, tmp, large_poses), large, "geometric"), tmp)
@@ -509,6 +516,9 @@ TARGET_REPORT_VIEW_S = {"report": 1.5, "view": 1.0}
 """Issue 22: the 500-pose report under 1.5 s, ``view --no-serve`` under 1 s."""
 TARGET_REPORT_LARGE_S = 5.0
 """Issue 22: the report of 100,000 poses under 5 s."""
+REHEARSE_TRIALS = 100
+TARGET_REHEARSE_S = 5.0
+"""Issue 22: ``rehearse`` of 100 trials (of ``plan --poses 30``, default workers) under 5 s on 2 cores."""
 
 
 def run_issue22(args: argparse.Namespace, report: dict) -> None:
@@ -534,13 +544,14 @@ def format_issue22(report: dict) -> list[str]:
         g = report["report_view"]
         start, end = (g.get(f"load_1min_at_{at}", float("nan")) for at in ("start", "end"))
         load = f"load {start:.1f}-{end:.1f}"
-        lines += ["", f"(g) the shared UR5 ({g['n_poses']} poses), median of {g['repeats']}: "
-                      f"wall s, CPU s (children included), peak RSS MB; {load}"]
-        for command in ("report", "view", "report_large"):
+        lines += ["", f"(g) report and view of the shared UR5 ({g['n_poses']} poses), rehearse, "
+                      f"median of {g['repeats']}: wall s, CPU s (children included), peak RSS MB; {load}"]
+        for command in ("report", "view", "rehearse", "report_large"):
             if command not in g:
                 continue
             r = g[command]
-            label = f"report {r['n_poses']}" if command == "report_large" else command
+            label = {"report_large": f"report {r.get('n_poses')}",
+                     "rehearse": f"rehearse {r.get('n_trials')}"}.get(command, command)
             met = "met" if r["median_s"] < r["target_s"] else "MISSED"
             lines.append(f"{label:<13} {r['median_s']:7.3f} {r['median_cpu_s']:7.3f} "
                          f"{r['peak_rss_mb']:5.0f}  target < {r['target_s']:g} s {met} (wall)")
