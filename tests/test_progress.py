@@ -105,9 +105,9 @@ _BLAS_CHILD = """
 import json, sys
 from identification.cli import main
 status = main(sys.argv[1:])
+skipped = "threadpoolctl" not in sys.modules  # the scope imports it the first time it limits
 from threadpoolctl import threadpool_info
-import identification.threads as threads
-print(json.dumps({"status": status, "skipped": threads._single_from_start,
+print(json.dumps({"status": status, "skipped": skipped,
                   "threads": sorted({pool["num_threads"] for pool in threadpool_info()})}))
 """
 
