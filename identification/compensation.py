@@ -214,6 +214,15 @@ class StartTable:
         return self.starts[index[np.argsort(squared[index], kind="stable")]]
 
 
+def start_table(predictor: Predictor, starts: Array | StartTable | None, lower: Array,
+                upper: Array) -> StartTable:
+    """``starts`` itself if it is a table (of ``predictor``: the caller's word), else the table
+    of ``predictor`` at these starts (None: :func:`joint_space_starts` within the limits)."""
+    if isinstance(starts, StartTable):
+        return starts
+    return StartTable(predictor, joint_space_starts(lower, upper) if starts is None else starts)
+
+
 @dataclass(frozen=True)
 class Compensation:
     """Joint commands for targets, in the targets' order."""
@@ -284,7 +293,7 @@ def _reach(predictor: Predictor, target_mm: Array, starts: Array, lower: Array, 
 
 
 def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, lower_rad: Array,
-               upper_rad: Array, starts: Array | None = None, tries: int = 8,
+               upper_rad: Array, starts: Array | StartTable | None = None, tries: int = 8,
                workers: int = 1) -> Compensation:
     """Commands reaching ``targets_mm`` (N, 3, instrument frame) on ``calibrated``,
     started from the inverse kinematics of ``nominal`` (module docstring). ``starts``
@@ -299,7 +308,8 @@ def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, low
         targets_mm: Targets (N, 3), mm, instrument frame.
         lower_rad: Lower joint limits (n,), rad.
         upper_rad: Upper joint limits (n,), rad.
-        starts: Joint-space starts (K, n), rad; None: :func:`joint_space_starts`.
+        starts: Joint-space starts (K, n), rad, or a :class:`StartTable` of ``nominal`` to
+            share between calls; None: :func:`joint_space_starts`.
         tries: Starts tried per target.
         workers: Processes solving the targets.
 
@@ -310,7 +320,7 @@ def compensate(calibrated: Predictor, nominal: Predictor, targets_mm: Array, low
     if targets.ndim != 2 or targets.shape[1] != 3:
         raise InputShapeError("targets", "(N, 3)", targets.shape)
     lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
-    table = StartTable(nominal, joint_space_starts(lower, upper) if starts is None else starts)
+    table = start_table(nominal, starts, lower, upper)
     geometric = getattr(calibrated, "geometric", None)
     first: Predictor = calibrated if geometric is None else geometric
     _log.info("compensating %d targets", len(targets))
@@ -447,8 +457,7 @@ def reachable(predictor: Predictor, targets_mm: Array, lower_rad: Array, upper_r
     ``starts``: a :class:`StartTable` of ``predictor`` to share between calls, or the starts
     of one. ``all_or_none``: stop at the first target out of reach (the rest are then False)."""
     lower, upper = np.asarray(lower_rad, float), np.asarray(upper_rad, float)
-    table = (starts if isinstance(starts, StartTable)
-             else StartTable(predictor, joint_space_starts(lower, upper) if starts is None else starts))
+    table = start_table(predictor, starts, lower, upper)
     out = np.zeros(len(targets_mm), bool)
     for i, target in enumerate(np.asarray(targets_mm, float)):
         order = table.nearest(target, tries)

@@ -17,6 +17,7 @@ from identification.compensation import (
     compensate,
     grid_starts,
     joint_space_starts,
+    reachable,
 )
 from identification.kinematic_errors import ErrorModel
 from identification.record import CalibrationRecord
@@ -115,6 +116,21 @@ def test_the_start_table_spreads_over_every_joint_range_and_its_nearest_tool_com
     distances = [np.linalg.norm(nominal(q)[0] - target) for q in nearest]
     brute = np.sort(np.linalg.norm(np.array([nominal(q)[0] for q in starts[:500]]) - target, axis=1))[:3]
     np.testing.assert_allclose(distances, brute, rtol=1e-12)
+
+
+def test_compensate_and_reachable_take_the_starts_as_an_array_or_as_a_shared_table_alike():
+    """A :class:`StartTable` of the nominal arm gives the same commands as its starts array."""
+    calibrated, nominal = _predictors()
+    targets = _targets(3, seed=8)
+    lower, upper = calibrated.lower_rad, calibrated.upper_rad
+    starts = grid_starts(lower, upper, 2)
+    table = StartTable(nominal, starts)
+    by_array = compensate(calibrated, nominal, targets, lower, upper, starts=starts)
+    by_table = compensate(calibrated, nominal, targets, lower, upper, starts=table)
+    np.testing.assert_array_equal(by_table.q_rad, by_array.q_rad)
+    assert by_table.reachable.all()
+    np.testing.assert_array_equal(reachable(nominal, targets, lower, upper, table),
+                                  reachable(nominal, targets, lower, upper, starts))
 
 
 def test_a_target_out_of_reach_or_behind_the_joint_limits_is_flagged_not_returned_as_reached():
