@@ -61,6 +61,13 @@ _REACH_MM: weakref.WeakKeyDictionary[Robot, float] = weakref.WeakKeyDictionary()
 has the same reach): each calibration builds its error models anew, a rehearsal 100 times."""
 
 
+_AUGMENTED: weakref.WeakKeyDictionary[Robot, tuple[Any, threading.local]] = weakref.WeakKeyDictionary()
+""":attr:`ErrorModel._augmented` and its per-thread Pinocchio data by robot: every ErrorModel of a
+robot has the same augmented model (a function of the robot alone), and a data of it costs 4 ms
+(issue 22: a calibration's record exports the nominal arm's DH table through an ErrorModel of
+its own, which made both anew)."""
+
+
 def parameter_names(n_frames: int) -> list[str]:
     """``frame0.trans_x`` ... ``frame{n_frames-1}.rot_z``, frame by frame."""
     return list(geometric_layout(n_frames).names)
@@ -208,7 +215,19 @@ class ErrorModel:
     # ---- the augmented model -----------------------------------------------------
     @cached_property
     def _augmented(self) -> tuple[pin.Model, int, NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-        """(model, tool frame id, q index of each chain joint, q and v index of each error)."""
+        """(model, tool frame id, q index of each chain joint, q and v index of each error), shared
+        by the error models of one robot (:data:`_AUGMENTED`)."""
+        return self._shared[0]
+
+    @cached_property
+    def _shared(self) -> tuple[Any, threading.local]:
+        """:attr:`_augmented` and :attr:`_thread_data`, as every error model of this robot has them."""
+        shared = _AUGMENTED.get(self.robot)
+        if shared is None:
+            shared = _AUGMENTED[self.robot] = (self._augmented_model(), threading.local())
+        return shared
+
+    def _augmented_model(self) -> tuple[pin.Model, int, NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
         src = self.robot.model
         aug = pin.Model()
         aug.name = src.name + "_with_errors"
@@ -232,22 +251,23 @@ class ErrorModel:
         fid = aug.addFrame(pin.Frame("tool", err, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
         return aug, fid, np.array(joint_q), np.array(err_q), np.array(err_v)
 
-    @cached_property
+    @property
     def _thread_data(self) -> threading.local:
-        return threading.local()
+        return self._shared[1]
 
     def __getstate__(self) -> dict[str, Any]:
-        """The model as pickled and deep-copied: without its per-thread data (a thread-local
-        cannot be pickled; a copy makes its own at its first evaluation)."""
+        """The model as pickled and deep-copied: without its robot's per-thread data (a
+        thread-local cannot be pickled; a copy's robot is another, which makes its own)."""
         state = dict(self.__dict__)
-        state.pop("_thread_data", None)
+        state.pop("_shared", None)
         return state
 
     def _augmented_data(self) -> pin.Data:
-        """A Pinocchio data of the augmented model, made once per error model and thread
-        (issue 22: making one costs 4 ms, its second-order tensors being nv^3, and an error
-        model is evaluated dozens of times a calibration). Every algorithm here writes what it
-        reads, as from pose to pose within one call, so the numbers are those of a new one."""
+        """A Pinocchio data of the augmented model, made once per robot and thread (issue 22:
+        making one costs 4 ms, its second-order tensors being nv^3, and an error model is
+        evaluated dozens of times a calibration, its robot's other error models too). Every
+        algorithm here writes what it reads, as from pose to pose within one call, so the
+        numbers are those of a new one."""
         local = self._thread_data
         if not hasattr(local, "data"):
             local.data = self._augmented[0].createData()
