@@ -79,11 +79,12 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ta40_pin._lazy import instance_of_loaded
 from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
 from .data import MAX_POSITION_MM
@@ -159,8 +160,6 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
                residual_gp: ResidualGP | None = None) -> str:
     """The text of model.json for a fit (module docstring); ``calibrated_range`` the joints'
     range over the rows the fit kept; its residual GP if any."""
-    from .hand_eye_record import HandEyeRecord
-
     em = result.error_model
     terms = em.resolved_terms if isinstance(em, NonGeometricModel) else ()
     content = {
@@ -183,10 +182,20 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
         "scatter_mm": position_scatter_mm(result),
         "residual_gp": None if residual_gp is None else residual_gp.to_json(),
     }
-    hand_eye = HandEyeRecord.of(result)
+    hand_eye = _hand_eye(result)
     if hand_eye is not None:  # a camera on the tool (only then: other model.json are as before)
         content["hand_eye"] = hand_eye.to_json(list(result.measurement.instrument_layout.names))
     return json.dumps(content, indent=1) + "\n"
+
+
+def _hand_eye(result: CalibrationResult) -> HandEyeRecord | None:
+    """:meth:`HandEyeRecord.of` the fit, its module imported only for a camera on the tool."""
+    camera_on_tool = "identification.instruments.eye_in_hand", "EyeInHandMeasurement"
+    if not instance_of_loaded(result.measurement, *camera_on_tool):
+        return None
+    from .hand_eye_record import HandEyeRecord
+
+    return HandEyeRecord.of(result)
 
 
 def position_scatter_mm(result: CalibrationResult) -> float | None:
@@ -213,10 +222,8 @@ def _target_names(result: CalibrationResult) -> list[str]:
 
 
 def _targets_json(result: CalibrationResult) -> dict[str, Any] | None:
-    from .instruments.board import BoardMeasurement
-
-    if isinstance(result.measurement, BoardMeasurement):
-        return _board_targets_json(result, result.measurement)
+    if instance_of_loaded(result.measurement, "identification.instruments.board", "BoardMeasurement"):
+        return _board_targets_json(result, cast("BoardMeasurement", result.measurement))
     names = _target_names(result)
     if not names or result.joint_covariance is None:
         return None

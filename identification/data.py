@@ -43,7 +43,7 @@ import re
 import select
 import signal
 import stat
-from collections.abc import Sequence
+from collections.abc import MutableMapping, Sequence
 from dataclasses import KW_ONLY, dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -311,7 +311,7 @@ QUATERNION_TOLERANCE = 1e-3
 """A quaternion whose norm is this close to 1 is normalised (printed digits); further: refused."""
 
 
-def _instruments() -> dict[str, type[MeasurementModel]]:
+def _instruments() -> MutableMapping[str, type[MeasurementModel]]:
     """The registered instruments (:data:`identification.instruments.MEASUREMENT_MODELS`): each
     states its own columns (``MeasurementModel.columns``) and how its cells are read (``parse``).
     Imported when a file is read or written, not with this module: the instruments' files sit

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import importlib
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -21,3 +22,11 @@ def lazy_exports(
         return sorted(exports)
 
     return __getattr__, __dir__
+
+
+def instance_of_loaded(obj: object, module: str, name: str) -> bool:
+    """``isinstance(obj, module.name)``, without importing ``module`` when it is not loaded: then
+    no object of that class, nor of a subclass, can exist (issue 22: a check for an instrument
+    that a calibration of points never uses)."""
+    loaded = sys.modules.get(module)
+    return loaded is not None and isinstance(obj, getattr(loaded, name, ()))

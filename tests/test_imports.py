@@ -24,10 +24,16 @@ OTHER_COMMANDS = tuple(f"identification.cli.{m}" for m in COMMAND_MODULES
 threadpoolctl: the command line starts every BLAS pool with one thread (identification.threads),
 when no thread count is set for them (the child runs without the runner's *_NUM_THREADS)."""
 
-GEOMETRIC_UNUSED = ("numpy.polynomial", "numpy.ma")
+OTHER_INSTRUMENTS = tuple(f"identification.instruments.{m}" for m in
+                          ("pose", "reflectors", "planes", "camera", "board", "eye_in_hand", "board_intrinsics"))
+GEOMETRIC_UNUSED = ("numpy.polynomial", "numpy.ma", *OTHER_INSTRUMENTS, "identification.hand_eye_record",
+                    "identification.urdf_gap")
 """Not loaded by a geometric calibration either: the robust fit's Gauss-Hermite rule is written
 out (identification.robust), not computed by numpy.polynomial at import (4 ms); its medians and
-quartiles are identification.metrics', not numpy's (whose first call imports numpy.ma: 10 ms)."""
+quartiles are identification.metrics', not numpy's (whose first call imports numpy.ma: 10 ms).
+Nor the instruments of other files than a tracker's points (identification.instruments imports
+each on first use), the record of a camera on the tool, or calibrated.urdf's gap to a model with
+joint terms (issue 22)."""
 
 _CHILD = """
 import json, sys

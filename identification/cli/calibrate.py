@@ -82,7 +82,6 @@ def run(args: argparse.Namespace) -> int:
     from ..kinematic_errors import ErrorModel
     from ..outputs import check_output_dir
     from ..record import CalibrationRecord
-    from ..urdf_gap import urdf_gap, urdf_gap_warning
     from ..workflow import calibrate_measurements, load_robot
 
     inputs = (args.data, args.urdf, args.circles)
@@ -104,8 +103,7 @@ def run(args: argparse.Namespace) -> int:
         circles=circles)
     record = CalibrationRecord.from_calibration(robot, calibration)
     _write(record, out, args)
-    gap = urdf_gap(record) if _beyond_geometry(calibration) else None
-    gap_warning = urdf_gap_warning(gap)
+    gap, gap_warning = _urdf_gap(record, calibration)
     warn(calibration, gap_warning)
     if args.json:
         print(json.dumps({"out": str(out), **calibration_summary(record, out), "urdf_gap": _gap_json(gap)},
@@ -125,6 +123,17 @@ def _beyond_geometry(calibration: Calibration) -> bool:
 
     model = calibration.result.error_model
     return isinstance(model, NonGeometricModel) or calibration.residual_gp is not None
+
+
+def _urdf_gap(record: CalibrationRecord, calibration: Calibration) -> tuple[UrdfGap | None, str | None]:
+    """calibrated.urdf against the complete model (:func:`identification.urdf_gap.urdf_gap`) and
+    its warning; (None, None) for a geometric fit, without importing that module."""
+    if not _beyond_geometry(calibration):
+        return None, None
+    from ..urdf_gap import urdf_gap, urdf_gap_warning
+
+    gap = urdf_gap(record)
+    return gap, urdf_gap_warning(gap)
 
 
 def _write(record: CalibrationRecord, out: Path, args: argparse.Namespace) -> None:
@@ -239,7 +248,7 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
 def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
     """The measurement model of ``data`` (its header, or --measurement), from the options given:
     each instrument takes its own (``MeasurementModel.from_options``) and refuses the others'."""
-    from ..instruments import MeasurementOptions, measurement_for, parse_noise_model, read_camera_info
+    from ..instruments import MeasurementOptions, measurement_for, parse_noise_model
 
     noise = None if args.noise_model is None else parse_noise_model(args.noise_model)
     kind = args.measurement or data.measurement_kind
@@ -253,6 +262,8 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
     if kind == "camera" and args.camera is not None:
         if len(args.camera) > 2:
             raise ParameterError(f"--camera is given {len(args.camera)} times: at most two cameras are read")
+        from ..instruments import read_camera_info  # OpenCV's camera_info: camera data alone load it
+
         cameras = tuple(read_camera_info(path) for path in args.camera)
     options = MeasurementOptions(noise=noise, position_noise_mm=args.position_noise_mm,
                                  rotation_noise_rad=math.radians(args.rotation_noise_deg),

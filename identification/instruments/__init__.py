@@ -12,24 +12,27 @@ files, the command line's API, the record and ``validate`` reach it through its 
 
 from __future__ import annotations
 
+import importlib
+from collections.abc import Iterator, MutableMapping
 from typing import TYPE_CHECKING, Any
 
+from ta40_pin._lazy import lazy_exports
 from ta40_pin.errors import ParameterError
 
 from .base import Linearization, MeasurementModel, MeasurementOptions, RecordPositions, SettingsError
-from .board import BoardMeasurement
-from .board_intrinsics import BoardIntrinsicsMeasurement
-from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
-from .eye_in_hand import EyeInHandMeasurement
 from .noise import TrackerNoise, parse_noise_model
-from .planes import PlanesMeasurement
 from .point import PointMeasurement
-from .pose import PoseMeasurement
-from .reflectors import ReflectorsMeasurement
 
-if TYPE_CHECKING:
+if TYPE_CHECKING:  # for type checkers and editors: the instruments loaded on first use, imported eagerly
     from ..data import MeasurementSet
     from ..kinematic_errors import ErrorModel
+    from .board import BoardMeasurement
+    from .board_intrinsics import BoardIntrinsicsMeasurement
+    from .camera import CameraIntrinsics, CameraMeasurement, read_camera_info
+    from .eye_in_hand import EyeInHandMeasurement
+    from .planes import PlanesMeasurement
+    from .pose import PoseMeasurement
+    from .reflectors import ReflectorsMeasurement
 
 __all__ = ["Linearization", "MeasurementModel", "MeasurementOptions", "RecordPositions", "SettingsError",
            "instrument_class", "PointMeasurement", "PoseMeasurement",
@@ -39,16 +42,66 @@ __all__ = ["Linearization", "MeasurementModel", "MeasurementOptions", "RecordPos
            "parse_noise_model",
            "MEASUREMENT_MODELS", "measurement_model", "measurement_for"]
 
-MEASUREMENT_MODELS: dict[str, type[MeasurementModel]] = {
+_LAZY = {"PoseMeasurement": "pose", "ReflectorsMeasurement": "reflectors", "PlanesMeasurement": "planes",
+         "CameraMeasurement": "camera", "CameraIntrinsics": "camera", "read_camera_info": "camera",
+         "BoardMeasurement": "board", "EyeInHandMeasurement": "eye_in_hand",
+         "BoardIntrinsicsMeasurement": "board_intrinsics"}
+"""The names of the instruments a tracker's point file does not use, each imported from its
+module on first use (issue 22: a geometric calibration of 1,000 points loaded all eight)."""
+
+__getattr__ = lazy_exports(__name__, _LAZY)[0]
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_LAZY))
+
+
+class _Registry(MutableMapping[str, "type[MeasurementModel]"]):
+    """kind -> instrument class, in registration order: a built-in instrument is named by its
+    class (``"PoseMeasurement"``) and imported when first looked up, so that reading a point
+    file, whose kind the first entry matches, imports none of the others. Otherwise a dict."""
+
+    def __init__(self, entries: dict[str, type[MeasurementModel] | str]) -> None:
+        self._entries = entries
+
+    def __getitem__(self, kind: str) -> type[MeasurementModel]:
+        entry = self._entries[kind]
+        if isinstance(entry, str):
+            module = importlib.import_module(f".{_LAZY[entry]}", __name__)
+            entry = self._entries[kind] = getattr(module, entry)
+        return entry
+
+    def __contains__(self, kind: object) -> bool:
+        return kind in self._entries
+
+    def __setitem__(self, kind: str, instrument: type[MeasurementModel]) -> None:
+        self._entries[kind] = instrument
+
+    def __delitem__(self, kind: str) -> None:
+        del self._entries[kind]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._entries)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+    def __repr__(self) -> str:
+        return repr(dict(self))
+
+
+MEASUREMENT_MODELS: MutableMapping[str, type[MeasurementModel]] = _Registry({
     PointMeasurement.kind: PointMeasurement,
-    PoseMeasurement.kind: PoseMeasurement,
-    ReflectorsMeasurement.kind: ReflectorsMeasurement,
-    PlanesMeasurement.kind: PlanesMeasurement,
-    CameraMeasurement.kind: CameraMeasurement,
-    BoardMeasurement.kind: BoardMeasurement,
-    EyeInHandMeasurement.kind: EyeInHandMeasurement,
-    BoardIntrinsicsMeasurement.kind: BoardIntrinsicsMeasurement,
-}
+    "pose": "PoseMeasurement",
+    "reflectors": "ReflectorsMeasurement",
+    "planes": "PlanesMeasurement",
+    "camera": "CameraMeasurement",
+    "board": "BoardMeasurement",
+    "eye_in_hand": "EyeInHandMeasurement",
+    "board_intrinsics": "BoardIntrinsicsMeasurement",
+})
+"""The registered instruments by kind (a mapping; a new one is one line,
+``MEASUREMENT_MODELS[Gauge.kind] = Gauge``)."""
 _ALIASES = {"position": "point"}
 
 
