@@ -88,10 +88,8 @@ from ta40_pin._lazy import instance_of_loaded
 from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
 from .data import MAX_POSITION_MM
-from .kinematic_errors import ErrorModel
+from .kinematic_errors import ErrorModel, has_joint_terms
 from .radius import normal_radius_quantile
-from .terms.nongeometric import NonGeometricModel, terms_from_json, terms_to_json
-from .terms.residual_gp import ResidualGP
 from .workspace import JointRange, term_joints
 
 if TYPE_CHECKING:
@@ -105,9 +103,10 @@ if TYPE_CHECKING:
     from .instruments.board import BoardMeasurement
     from .instruments.camera import CameraIntrinsics
     from .record import CalibrationRecord
+    from .terms.residual_gp import ResidualGP
 
 __all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "TargetPixels", "model_json",
-           "position_scatter_mm", "record_model"]
+           "position_scatter_mm", "record_model", "terms_json"]
 
 Array = NDArray[np.float64]
 
@@ -161,13 +160,12 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
     """The text of model.json for a fit (module docstring); ``calibrated_range`` the joints'
     range over the rows the fit kept; its residual GP if any."""
     em = result.error_model
-    terms = em.resolved_terms if isinstance(em, NonGeometricModel) else ()
     content = {
         "schema": MODEL_SCHEMA,
         "schema_version": MODEL_SCHEMA_VERSION,
         "model": model_name,
         "robot": {"urdf": "nominal.urdf", "tool_frame": em.robot.tool_frame, "joints": em.joint_names},
-        "terms": terms_to_json(terms),
+        "terms": terms_json(em),
         "parameters": [{"name": p.name, "value": float(v), "unit": p.unit}
                        for p, v in zip(em.layout, result.x)],
         "identified": list(result.identifiable.names),
@@ -186,6 +184,16 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
     if hand_eye is not None:  # a camera on the tool (only then: other model.json are as before)
         content["hand_eye"] = hand_eye.to_json(list(result.measurement.instrument_layout.names))
     return json.dumps(content, indent=1) + "\n"
+
+
+def terms_json(em: ErrorModel) -> list[dict[str, Any]]:
+    """The model's joint terms as model.json holds them: none for a geometric model, whose
+    record imports no terms."""
+    if not has_joint_terms(em):
+        return []
+    from .terms.nongeometric import terms_to_json
+
+    return terms_to_json(em.resolved_terms)  # type: ignore[attr-defined]
 
 
 def _hand_eye(result: CalibrationResult) -> HandEyeRecord | None:
@@ -349,6 +357,8 @@ class CalibratedModel:
         if not isinstance(robot_info, dict) or not isinstance(robot_info.get("tool_frame"), str):
             raise ModelFileError(path, "must be {urdf, tool_frame, joints}", "robot")
         robot = robot_for(str(robot_info.get("urdf", "nominal.urdf")), robot_info["tool_frame"])
+        from .terms.nongeometric import NonGeometricModel, terms_from_json
+
         try:
             terms = terms_from_json(get("terms"), str(path))
         except CalibrationError as err:
@@ -450,7 +460,7 @@ class CalibratedModel:
     def beyond_geometry(self) -> bool:
         """Whether the model holds more than a URDF can: joint terms or a residual GP (a
         geometric model's calibrated.urdf is all of it)."""
-        return isinstance(self.error_model, NonGeometricModel) or self.residual_gp is not None
+        return has_joint_terms(self.error_model) or self.residual_gp is not None
 
     @property
     def term_joints(self) -> tuple[int, ...]:
@@ -655,9 +665,9 @@ class CalibratedModel:
         """dq (N, n): the arm at commanded joints q sits where the geometric part puts q + dq
         (gravity deflection and transmission errors; zeros for a geometric model)."""
         q, payload = self._inputs(q_rad, payload_kg)
-        if not isinstance(self.error_model, NonGeometricModel):
+        if not has_joint_terms(self.error_model):
             return np.zeros_like(q)
-        return self.error_model.joint_corrections(self.x, q, payload)
+        return self.error_model.joint_corrections(self.x, q, payload)  # type: ignore[attr-defined]
 
 
 def read_scatter(content: Any, path: Path) -> float | None:
@@ -684,6 +694,8 @@ def _read_residual_gp(content: Any, n_joints: int, path: Path) -> ResidualGP | N
     """model.json's ``residual_gp``, or None."""
     if content is None:
         return None
+    from .terms.residual_gp import ResidualGP
+
     try:
         return ResidualGP.from_json(content, n_joints)
     except CalibrationError as err:

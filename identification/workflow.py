@@ -35,29 +35,20 @@ from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, determinability
 from .estimation import CalibrationResult, NominalLinearization, Start, check_pose_count, fit_data
 from .instruments import MeasurementModel, measurement_for
-from .kinematic_errors import ErrorModel
+from .kinematic_errors import ErrorModel, has_joint_terms
 from .metrics import rms
 from .redundancy import IdentifiableSet, analytical_elimination
 from .robust import DEFAULT_THRESHOLD, RobustCalibration, first_damping, robust_fit, whitened_residuals
 from .spelling import drop_option, option, plural
-from .terms import MODELS, NonGeometricModel, Payload, error_model_for
-from .terms.gp_candidate import GP_MODELS, final_residual_gp, physical_model
-from .terms.nongeometric import OTHER_MODELS
-from .terms.selection import (
-    DEFAULT_FOLDS,
-    ModelSelection,
-    cv_sample,
-    identifiable_for,
-    select_model,
-    warm_start,
-)
 from .threads import single_blas_thread
 from .urdf_export import fixed_tool_joint
 
 if TYPE_CHECKING:
     from .axes import AxesEstimate
     from .calibrated_model import CalibratedModel
+    from .terms import Payload
     from .terms.residual_gp import ResidualGP
+    from .terms.selection import ModelSelection
 
 __all__ = [
     "Calibration",
@@ -69,6 +60,44 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+DEFAULT_FOLDS = 5
+CV_MAX_POSES = 5_000
+"""identification.terms.selection's DEFAULT_FOLDS and CV_MAX_POSES, spelled out: a geometric
+calibration imports no joint terms, and identification.terms imports them all (issue 22;
+test_imports checks that they are the same)."""
+GP_SUFFIX = "+gp"
+"""identification.terms.gp_candidate's, spelled out: a model name with a residual GP."""
+
+
+def _physical_model(name: str) -> str:
+    """:func:`identification.terms.gp_candidate.physical_model`, for ``geometric`` without
+    importing the joint terms."""
+    if name == "geometric":
+        return name
+    from .terms.gp_candidate import physical_model
+
+    return physical_model(name)
+
+
+def _cv_sample(n_rows: int) -> NDArray[np.intp] | None:
+    """:func:`identification.terms.selection.cv_sample` (None up to :data:`CV_MAX_POSES` rows),
+    imported only past that."""
+    if n_rows <= CV_MAX_POSES:
+        return None
+    from .terms.selection import cv_sample
+
+    return cv_sample(n_rows)
+
+
+def _final_residual_gp(name: str, result: CalibrationResult, rows: MeasurementSet) -> ResidualGP | None:
+    """:func:`identification.terms.gp_candidate.final_residual_gp`: None for a physical model,
+    without importing the joint terms."""
+    if not name.endswith(GP_SUFFIX):
+        return None
+    from .terms.gp_candidate import final_residual_gp
+
+    return final_residual_gp(name, result, rows)
 
 
 def load_robot(urdf: str | Path | None = None, tool_frame: str | None = None) -> Robot:
@@ -219,7 +248,13 @@ class CalibrationOptions:
         if not (np.isfinite(self.outlier_threshold) and self.outlier_threshold > 0):
             raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
                                  f"deviations (4.5 by default), got {self.outlier_threshold}")
-        if self.model not in MODELS + OTHER_MODELS + GP_MODELS + ("auto",):
+        if self.model in ("geometric", "auto"):
+            return
+        from .terms import MODELS
+        from .terms.gp_candidate import GP_MODELS
+        from .terms.nongeometric import OTHER_MODELS
+
+        if self.model not in MODELS + OTHER_MODELS + GP_MODELS:
             known = ", ".join(MODELS + OTHER_MODELS + GP_MODELS)
             raise ParameterError(f"no model {self.model!r}: choose one of {known} or auto")
 
@@ -289,7 +324,7 @@ def calibrate_measurements(robot: Robot, data: MeasurementSet, options: Calibrat
     if options.circles is not None:
         initial = _initial_estimate(em, options.circles, problem.measurement, problem.identifiable, data,
                                     options.strict, options.force, warnings)
-    if options.model == "auto" or initial is not None or physical_model(options.model) != "geometric":
+    if options.model == "auto" or initial is not None or _physical_model(options.model) != "geometric":
         problem = replace(problem, nominal=None)  # the fit starts elsewhere: free its Jacobian now
     choice = _choose_model(em, data, problem, initial, options, warnings)
     fit = _robust_final_fit if options.reject_outliers else _final_fit
@@ -384,17 +419,35 @@ def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem
                 payload=options.payload, masses=options.masses, lumped_masses_kg=options.lumped_masses_kg,
                 folds=options.cv_folds, fitted=fitted)
             model = selection.chosen
-            start = selection.results.get(physical_model(model), start)
+            start = selection.results.get(_physical_model(model), start)
         # the geometric model is the one checked and tested, with what it has computed
-        em = geometric if physical_model(model) == "geometric" else error_model_for(
-            robot, physical_model(model), options.payload, options.masses, options.lumped_masses_kg)
-        identifiable = identifiable_for(em, geometric_set, data, measurement, tolerance_mm)
-        if selection is None and isinstance(em, NonGeometricModel):
-            # a model given: start from the geometric fit
-            geometric_fit = (fitted or fit_data(geometric, data, measurement, geometric_set, start=start))[0]
-            start = warm_start(em, identifiable, data, measurement, geometric_fit)
+        em, identifiable = geometric, geometric_set
+        if _physical_model(model) != "geometric":
+            em, identifiable, start = _with_joint_terms(geometric, data, measurement, geometric_set, model,
+                                                        options, start, fitted, selection)
     return _ModelChoice(model, em, identifiable, geometric_set, start, selection,
                         fitted if selection is None and type(em) is ErrorModel else None)
+
+
+def _with_joint_terms(geometric: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,
+                      geometric_set: IdentifiableSet, model: str, options: CalibrationOptions,
+                      start: CalibrationResult | Start | None,
+                      fitted: tuple[CalibrationResult, NDArray[np.float64]] | None,
+                      selection: ModelSelection | None) -> tuple[ErrorModel, IdentifiableSet,
+                                                                   CalibrationResult | Start | None]:
+    """The error model ``model`` beyond geometric, its parameters to fit and its start: a model
+    given (no ``selection``) starts from the geometric fit."""
+    from .terms import NonGeometricModel, error_model_for
+    from .terms.selection import identifiable_for, warm_start
+
+    em = error_model_for(geometric.robot, _physical_model(model), options.payload, options.masses,
+                         options.lumped_masses_kg)
+    identifiable = identifiable_for(em, geometric_set, data, measurement, options.axis_tolerance_mm)
+    if selection is None and isinstance(em, NonGeometricModel):
+        # a model given: start from the geometric fit
+        geometric_fit = (fitted or fit_data(geometric, data, measurement, geometric_set, start=start))[0]
+        start = warm_start(em, identifiable, data, measurement, geometric_fit)
+    return em, identifiable, start
 
 
 def _nominal_start(problem: _Problem, choice: _ModelChoice) -> NominalLinearization | None:
@@ -423,7 +476,7 @@ def _final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, choice: _M
                                          result, choice.selection)
     return Calibration(result, data, undetermined=problem.undetermined + held, warnings=tuple(warnings),
                        selection=choice.selection, requested_model=options.model, geometric=geometric,
-                       initial=initial, residual_gp=final_residual_gp(choice.name, result, data),
+                       initial=initial, residual_gp=_final_residual_gp(choice.name, result, data),
                        nominal_mm=_record_nominal(problem, choice))
 
 
@@ -448,7 +501,7 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
         warnings.append(_kept_warning(data.source, len(kept), robust, problem.measurement.distance_unit))
     return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
                        problem.undetermined + held, tuple(warnings), kept, robust.decision, choice.selection,
-                       options.model, geometric, initial, final_residual_gp(choice.name, result, kept_rows),
+                       options.model, geometric, initial, _final_residual_gp(choice.name, result, kept_rows),
                        _record_nominal(problem, choice))
 
 
@@ -489,7 +542,9 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
     model; the selection's ``left_out`` names them. The geometric candidate starts from
     that fit; ``fitted``, the geometric fit of every row from ``start`` if the caller has it,
     is that robust fit's first (:class:`_AxisCheck`)."""
-    sample = cv_sample(len(data))
+    from .terms.selection import select_model
+
+    sample = _cv_sample(len(data))
     rows = np.arange(len(data)) if sample is None else sample
     left_out: NDArray[np.intp] = np.zeros(0, np.intp)
     geometric_start: CalibrationResult | Start | None = start
@@ -534,7 +589,7 @@ def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: Measuremen
     tilts = axis_rule_parameters(em, measurement, axis_tolerance_mm, identifiable)
     if not tilts:
         return _AxisCheck(identifiable)
-    sample = cv_sample(len(data))
+    sample = _cv_sample(len(data))
     fitted = None if sample is not None else fit_data(em, data, measurement, identifiable, start=start,
                                                       nominal=nominal if start is None else None)
     test = tilt_test(em, data if sample is None else data.subset(sample), measurement, identifiable,
@@ -596,7 +651,7 @@ def _geometric_approximation(robot: Robot, rows: MeasurementSet, measurement: Me
     joint terms' part of the motion cannot be written in a URDF, and leaving them out of
     the full fit is no best geometric fit (a cos q harmonic trades with an offset).
     Started from the selection's geometric fit of the same rows, if there is one."""
-    if not isinstance(result.error_model, NonGeometricModel):
+    if not has_joint_terms(result.error_model):
         return None
     start = None if selection is None else selection.results.get("geometric")
     return fit_data(ErrorModel(robot), rows, measurement, identifiable, start=start)[0]

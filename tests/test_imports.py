@@ -24,16 +24,16 @@ OTHER_COMMANDS = tuple(f"identification.cli.{m}" for m in COMMAND_MODULES
 threadpoolctl: the command line starts every BLAS pool with one thread (identification.threads),
 when no thread count is set for them (the child runs without the runner's *_NUM_THREADS)."""
 
-OTHER_INSTRUMENTS = tuple(f"identification.instruments.{m}" for m in
-                          ("pose", "reflectors", "planes", "camera", "board", "eye_in_hand", "board_intrinsics"))
+OTHER_INSTRUMENTS = tuple(f"identification.instruments.{m}" for m in (
+    "pose", "reflectors", "planes", "camera", "board", "eye_in_hand", "board_intrinsics"))
 GEOMETRIC_UNUSED = ("numpy.polynomial", "numpy.ma", *OTHER_INSTRUMENTS, "identification.hand_eye_record",
-                    "identification.urdf_gap")
+                    "identification.urdf_gap", "identification.terms")
 """Not loaded by a geometric calibration either: the robust fit's Gauss-Hermite rule is written
 out (identification.robust), not computed by numpy.polynomial at import (4 ms); its medians and
 quartiles are identification.metrics', not numpy's (whose first call imports numpy.ma: 10 ms).
 Nor the instruments of other files than a tracker's points (identification.instruments imports
-each on first use), the record of a camera on the tool, or calibrated.urdf's gap to a model with
-joint terms (issue 22)."""
+each on first use), the record of a camera on the tool, calibrated.urdf's gap to a model with
+joint terms, or the joint terms themselves (issue 22)."""
 
 _CHILD = """
 import json, sys
@@ -70,3 +70,14 @@ def test_the_default_calibration_fits_its_residual_gp_without_scikit_learn(tmp_p
     args = ["calibrate", str(UR5 / "calib.csv"), "--urdf", str(UR5 / "robot.urdf"),
             "--out", str(tmp_path / "out")]
     assert loaded_after(args) == []
+
+
+def test_the_workflow_spells_out_the_model_selection_constants_as_the_selection_has_them():
+    """identification.workflow spells out the folds and the sample size of the cross-validation
+    so that a geometric calibration need not import the joint terms: they are the selection's."""
+    from identification import workflow
+    from identification.terms import gp_candidate, selection
+
+    assert workflow.DEFAULT_FOLDS == selection.DEFAULT_FOLDS
+    assert workflow.CV_MAX_POSES == selection.CV_MAX_POSES
+    assert workflow.GP_SUFFIX == gp_candidate.GP_SUFFIX

@@ -344,13 +344,14 @@ def test_auto_cross_validates_a_large_data_set_on_a_sample_and_fits_every_row(mo
     robot = load_robot_by_name("ur5")
     ex = simulate(ErrorModel(robot), n_poses=300, n_heldout=1, noise_mm=0.05, seed=4, deflection_mm=1.0)
     monkeypatch.setattr(selection_module, "CV_MAX_POSES", 150)
+    monkeypatch.setattr(workflow, "CV_MAX_POSES", 150)  # spelled out there (test_imports)
     seen: list[int] = []
 
     def spy(robot_, data, *args, **kwargs):  # the rows the candidates are cross-validated on
         seen.append(len(data))
         return select_model(robot_, data, *args, **kwargs)
 
-    monkeypatch.setattr(workflow, "select_model", spy)
+    monkeypatch.setattr(selection_module, "select_model", spy)
     calibration = workflow.calibrate_measurements(robot, ex.calibration, model="auto", masses="lumped")
     assert seen == [150]
     assert calibration.result.n_poses == 300

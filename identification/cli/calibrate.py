@@ -119,10 +119,9 @@ def _beyond_geometry(calibration: Calibration) -> bool:
     """Whether the fit's model holds more than calibrated.urdf (joint terms, a residual GP):
     :func:`identification.urdf_gap.urdf_gap` is None otherwise, known without reading
     model.json back (model.json holds terms only for such a model, issue 22)."""
-    from ..terms.nongeometric import NonGeometricModel
+    from ..kinematic_errors import has_joint_terms
 
-    model = calibration.result.error_model
-    return isinstance(model, NonGeometricModel) or calibration.residual_gp is not None
+    return has_joint_terms(calibration.result.error_model) or calibration.residual_gp is not None
 
 
 def _urdf_gap(record: CalibrationRecord, calibration: Calibration) -> tuple[UrdfGap | None, str | None]:
@@ -170,7 +169,11 @@ def _gap_json(gap: UrdfGap | None) -> dict | None:
             "noise_mm": gap.noise_mm, "beyond_noise": gap.beyond_noise}
 
 
-def _payload(args: argparse.Namespace) -> Payload:
+def _payload(args: argparse.Namespace) -> Payload | None:
+    """The payload of --payload-kg and --payload-com-m; None for a geometric model with neither
+    given (it has no gravity terms, and imports none)."""
+    if args.model == "geometric" and args.payload_kg == 0.0 and tuple(args.payload_com_m) == (0.0, 0.0, 0.0):
+        return None
     from ..terms import Payload
 
     return Payload(args.payload_kg, tuple(args.payload_com_m))

@@ -16,14 +16,13 @@ from numpy.typing import NDArray
 
 from ta40_pin.robot import Robot
 
-from ..calibrated_model import model_json
+from ..calibrated_model import model_json, terms_json
 from ..data import DataFileError
 from ..determinability import plausible_error_bounds
 from ..dh_export import dh_offset_urdf, export_dh, ta40_table_of
 from ..estimation import CalibrationResult, Registration
 from ..observability import INDEX_NAMES, observability_indices
 from ..pose_table import PoseTable
-from ..terms.nongeometric import NonGeometricModel, terms_to_json
 from ..threads import single_blas_thread
 from ..urdf_export import calibrated_urdf
 from ..workflow import Calibration
@@ -163,7 +162,7 @@ def _model_name(calibration: Calibration) -> str:
 
 def _model_record(calibration: Calibration) -> ModelRecord:
     em = calibration.result.error_model
-    terms = tuple(terms_to_json(em.resolved_terms)) if isinstance(em, NonGeometricModel) else ()
+    terms = tuple(terms_json(em))
     selection = calibration.selection
     if selection is None:
         return ModelRecord(_model_name(calibration), calibration.requested_model, terms)
