@@ -170,10 +170,11 @@ def small_sample_factor(threshold: float, n_effective: float, dof: int = 3) -> f
     target = chi_sf(threshold, dof)
     median = chi_median(dof)
     rel_sd = 1.0 / (2.0 * _chi_pdf(median, dof) * median * math.sqrt(max(n_effective, 1.0)))
-    spread = np.exp(rel_sd * _GH_NODES)
+    # Python floats, not numpy scalars: the same doubles, the 1,200 products 1-2 ms faster (issue 22)
+    weighted = tuple(zip(_GH_WEIGHTS.tolist(), np.exp(rel_sd * _GH_NODES).tolist()))
 
     def rate(k: float) -> float:
-        return float(sum(w * chi_sf(k * s, dof) for w, s in zip(_GH_WEIGHTS, spread)))
+        return float(sum(w * chi_sf(k * s, dof) for w, s in weighted))
 
     lo, hi = threshold, 4.0 * threshold
     for _ in range(60):
