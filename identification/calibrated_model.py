@@ -79,18 +79,17 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, cast
 
 import numpy as np
 from numpy.typing import NDArray
 
+from ta40_pin._lazy import instance_of_loaded
 from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
 from .data import MAX_POSITION_MM
-from .kinematic_errors import ErrorModel
+from .kinematic_errors import ErrorModel, has_joint_terms
 from .radius import normal_radius_quantile
-from .terms.nongeometric import NonGeometricModel, terms_from_json, terms_to_json
-from .terms.residual_gp import ResidualGP
 from .workspace import JointRange, term_joints
 
 if TYPE_CHECKING:
@@ -104,9 +103,10 @@ if TYPE_CHECKING:
     from .instruments.board import BoardMeasurement
     from .instruments.camera import CameraIntrinsics
     from .record import CalibrationRecord
+    from .terms.residual_gp import ResidualGP
 
 __all__ = ["MODEL_JSON", "MODEL_SCHEMA", "CalibratedModel", "ModelFileError", "TargetPixels", "model_json",
-           "position_scatter_mm", "record_model"]
+           "position_scatter_mm", "record_model", "terms_json"]
 
 Array = NDArray[np.float64]
 
@@ -159,16 +159,13 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
                residual_gp: ResidualGP | None = None) -> str:
     """The text of model.json for a fit (module docstring); ``calibrated_range`` the joints'
     range over the rows the fit kept; its residual GP if any."""
-    from .hand_eye_record import HandEyeRecord
-
     em = result.error_model
-    terms = em.resolved_terms if isinstance(em, NonGeometricModel) else ()
     content = {
         "schema": MODEL_SCHEMA,
         "schema_version": MODEL_SCHEMA_VERSION,
         "model": model_name,
         "robot": {"urdf": "nominal.urdf", "tool_frame": em.robot.tool_frame, "joints": em.joint_names},
-        "terms": terms_to_json(terms),
+        "terms": terms_json(em),
         "parameters": [{"name": p.name, "value": float(v), "unit": p.unit}
                        for p, v in zip(em.layout, result.x)],
         "identified": list(result.identifiable.names),
@@ -183,10 +180,30 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
         "scatter_mm": position_scatter_mm(result),
         "residual_gp": None if residual_gp is None else residual_gp.to_json(),
     }
-    hand_eye = HandEyeRecord.of(result)
+    hand_eye = _hand_eye(result)
     if hand_eye is not None:  # a camera on the tool (only then: other model.json are as before)
         content["hand_eye"] = hand_eye.to_json(list(result.measurement.instrument_layout.names))
     return json.dumps(content, indent=1) + "\n"
+
+
+def terms_json(em: ErrorModel) -> list[dict[str, Any]]:
+    """The model's joint terms as model.json holds them: none for a geometric model, whose
+    record imports no terms."""
+    if not has_joint_terms(em):
+        return []
+    from .terms.nongeometric import terms_to_json
+
+    return terms_to_json(em.resolved_terms)  # type: ignore[attr-defined]
+
+
+def _hand_eye(result: CalibrationResult) -> HandEyeRecord | None:
+    """:meth:`HandEyeRecord.of` the fit, its module imported only for a camera on the tool."""
+    camera_on_tool = "identification.instruments.eye_in_hand", "EyeInHandMeasurement"
+    if not instance_of_loaded(result.measurement, *camera_on_tool):
+        return None
+    from .hand_eye_record import HandEyeRecord
+
+    return HandEyeRecord.of(result)
 
 
 def position_scatter_mm(result: CalibrationResult) -> float | None:
@@ -213,10 +230,8 @@ def _target_names(result: CalibrationResult) -> list[str]:
 
 
 def _targets_json(result: CalibrationResult) -> dict[str, Any] | None:
-    from .instruments.board import BoardMeasurement
-
-    if isinstance(result.measurement, BoardMeasurement):
-        return _board_targets_json(result, result.measurement)
+    if instance_of_loaded(result.measurement, "identification.instruments.board", "BoardMeasurement"):
+        return _board_targets_json(result, cast("BoardMeasurement", result.measurement))
     names = _target_names(result)
     if not names or result.joint_covariance is None:
         return None
@@ -342,6 +357,8 @@ class CalibratedModel:
         if not isinstance(robot_info, dict) or not isinstance(robot_info.get("tool_frame"), str):
             raise ModelFileError(path, "must be {urdf, tool_frame, joints}", "robot")
         robot = robot_for(str(robot_info.get("urdf", "nominal.urdf")), robot_info["tool_frame"])
+        from .terms.nongeometric import NonGeometricModel, terms_from_json
+
         try:
             terms = terms_from_json(get("terms"), str(path))
         except CalibrationError as err:
@@ -443,7 +460,7 @@ class CalibratedModel:
     def beyond_geometry(self) -> bool:
         """Whether the model holds more than a URDF can: joint terms or a residual GP (a
         geometric model's calibrated.urdf is all of it)."""
-        return isinstance(self.error_model, NonGeometricModel) or self.residual_gp is not None
+        return has_joint_terms(self.error_model) or self.residual_gp is not None
 
     @property
     def term_joints(self) -> tuple[int, ...]:
@@ -648,9 +665,9 @@ class CalibratedModel:
         """dq (N, n): the arm at commanded joints q sits where the geometric part puts q + dq
         (gravity deflection and transmission errors; zeros for a geometric model)."""
         q, payload = self._inputs(q_rad, payload_kg)
-        if not isinstance(self.error_model, NonGeometricModel):
+        if not has_joint_terms(self.error_model):
             return np.zeros_like(q)
-        return self.error_model.joint_corrections(self.x, q, payload)
+        return self.error_model.joint_corrections(self.x, q, payload)  # type: ignore[attr-defined]
 
 
 def read_scatter(content: Any, path: Path) -> float | None:
@@ -677,6 +694,8 @@ def _read_residual_gp(content: Any, n_joints: int, path: Path) -> ResidualGP | N
     """model.json's ``residual_gp``, or None."""
     if content is None:
         return None
+    from .terms.residual_gp import ResidualGP
+
     try:
         return ResidualGP.from_json(content, n_joints)
     except CalibrationError as err:

@@ -38,6 +38,7 @@ import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
+from ta40_pin._lazy import instance_of_loaded
 from ta40_pin.errors import InputShapeError, NonFiniteError, ParameterError, URDFError
 from ta40_pin.generalized_errors import error_transform
 from ta40_pin.kinematics import check_configurations
@@ -59,6 +60,20 @@ is a glitch: beyond about 1e154 its square overflows and the transforms give NaN
 _REACH_MM: weakref.WeakKeyDictionary[Robot, float] = weakref.WeakKeyDictionary()
 """:attr:`ErrorModel.reach_mm` by robot (a Robot is immutable, and every ErrorModel of it
 has the same reach): each calibration builds its error models anew, a rehearsal 100 times."""
+
+
+_AUGMENTED: weakref.WeakKeyDictionary[Robot, tuple[Any, threading.local]] = weakref.WeakKeyDictionary()
+""":attr:`ErrorModel._augmented` and its per-thread Pinocchio data by robot: every ErrorModel of a
+robot has the same augmented model (a function of the robot alone), and a data of it costs 4 ms
+(issue 22: a calibration's record exports the nominal arm's DH table through an ErrorModel of
+its own, which made both anew)."""
+
+
+def has_joint_terms(em: ErrorModel) -> bool:
+    """Whether ``em`` has joint terms beyond the geometric errors (an
+    :class:`identification.terms.NonGeometricModel`), without importing the terms: unless their
+    module is loaded, no such model exists (issue 22: a geometric calibration imports none)."""
+    return instance_of_loaded(em, "identification.terms.nongeometric", "NonGeometricModel")
 
 
 def parameter_names(n_frames: int) -> list[str]:
@@ -208,7 +223,19 @@ class ErrorModel:
     # ---- the augmented model -----------------------------------------------------
     @cached_property
     def _augmented(self) -> tuple[pin.Model, int, NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
-        """(model, tool frame id, q index of each chain joint, q and v index of each error)."""
+        """(model, tool frame id, q index of each chain joint, q and v index of each error), shared
+        by the error models of one robot (:data:`_AUGMENTED`)."""
+        return self._shared[0]
+
+    @cached_property
+    def _shared(self) -> tuple[Any, threading.local]:
+        """:attr:`_augmented` and :attr:`_thread_data`, as every error model of this robot has them."""
+        shared = _AUGMENTED.get(self.robot)
+        if shared is None:
+            shared = _AUGMENTED[self.robot] = (self._augmented_model(), threading.local())
+        return shared
+
+    def _augmented_model(self) -> tuple[pin.Model, int, NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
         src = self.robot.model
         aug = pin.Model()
         aug.name = src.name + "_with_errors"
@@ -232,22 +259,23 @@ class ErrorModel:
         fid = aug.addFrame(pin.Frame("tool", err, 0, pin.SE3.Identity(), pin.FrameType.OP_FRAME))
         return aug, fid, np.array(joint_q), np.array(err_q), np.array(err_v)
 
-    @cached_property
+    @property
     def _thread_data(self) -> threading.local:
-        return threading.local()
+        return self._shared[1]
 
     def __getstate__(self) -> dict[str, Any]:
-        """The model as pickled and deep-copied: without its per-thread data (a thread-local
-        cannot be pickled; a copy makes its own at its first evaluation)."""
+        """The model as pickled and deep-copied: without its robot's per-thread data (a
+        thread-local cannot be pickled; a copy's robot is another, which makes its own)."""
         state = dict(self.__dict__)
-        state.pop("_thread_data", None)
+        state.pop("_shared", None)
         return state
 
     def _augmented_data(self) -> pin.Data:
-        """A Pinocchio data of the augmented model, made once per error model and thread
-        (issue 22: making one costs 4 ms, its second-order tensors being nv^3, and an error
-        model is evaluated dozens of times a calibration). Every algorithm here writes what it
-        reads, as from pose to pose within one call, so the numbers are those of a new one."""
+        """A Pinocchio data of the augmented model, made once per robot and thread (issue 22:
+        making one costs 4 ms, its second-order tensors being nv^3, and an error model is
+        evaluated dozens of times a calibration, its robot's other error models too). Every
+        algorithm here writes what it reads, as from pose to pose within one call, so the
+        numbers are those of a new one."""
         local = self._thread_data
         if not hasattr(local, "data"):
             local.data = self._augmented[0].createData()

@@ -82,7 +82,6 @@ def run(args: argparse.Namespace) -> int:
     from ..kinematic_errors import ErrorModel
     from ..outputs import check_output_dir
     from ..record import CalibrationRecord
-    from ..urdf_gap import urdf_gap, urdf_gap_warning
     from ..workflow import calibrate_measurements, load_robot
 
     inputs = (args.data, args.urdf, args.circles)
@@ -104,8 +103,7 @@ def run(args: argparse.Namespace) -> int:
         circles=circles)
     record = CalibrationRecord.from_calibration(robot, calibration)
     _write(record, out, args)
-    gap = urdf_gap(record) if _beyond_geometry(calibration) else None
-    gap_warning = urdf_gap_warning(gap)
+    gap, gap_warning = _urdf_gap(record, calibration)
     warn(calibration, gap_warning)
     if args.json:
         print(json.dumps({"out": str(out), **calibration_summary(record, out), "urdf_gap": _gap_json(gap)},
@@ -121,10 +119,20 @@ def _beyond_geometry(calibration: Calibration) -> bool:
     """Whether the fit's model holds more than calibrated.urdf (joint terms, a residual GP):
     :func:`identification.urdf_gap.urdf_gap` is None otherwise, known without reading
     model.json back (model.json holds terms only for such a model, issue 22)."""
-    from ..terms.nongeometric import NonGeometricModel
+    from ..kinematic_errors import has_joint_terms
 
-    model = calibration.result.error_model
-    return isinstance(model, NonGeometricModel) or calibration.residual_gp is not None
+    return has_joint_terms(calibration.result.error_model) or calibration.residual_gp is not None
+
+
+def _urdf_gap(record: CalibrationRecord, calibration: Calibration) -> tuple[UrdfGap | None, str | None]:
+    """calibrated.urdf against the complete model (:func:`identification.urdf_gap.urdf_gap`) and
+    its warning; (None, None) for a geometric fit, without importing that module."""
+    if not _beyond_geometry(calibration):
+        return None, None
+    from ..urdf_gap import urdf_gap, urdf_gap_warning
+
+    gap = urdf_gap(record)
+    return gap, urdf_gap_warning(gap)
 
 
 def _write(record: CalibrationRecord, out: Path, args: argparse.Namespace) -> None:
@@ -161,7 +169,11 @@ def _gap_json(gap: UrdfGap | None) -> dict | None:
             "noise_mm": gap.noise_mm, "beyond_noise": gap.beyond_noise}
 
 
-def _payload(args: argparse.Namespace) -> Payload:
+def _payload(args: argparse.Namespace) -> Payload | None:
+    """The payload of --payload-kg and --payload-com-m; None for a geometric model with neither
+    given (it has no gravity terms, and imports none)."""
+    if args.model == "geometric" and args.payload_kg == 0.0 and tuple(args.payload_com_m) == (0.0, 0.0, 0.0):
+        return None
     from ..terms import Payload
 
     return Payload(args.payload_kg, tuple(args.payload_com_m))
@@ -239,7 +251,7 @@ def _noise_args(p: argparse.ArgumentParser) -> None:
 def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: MeasurementSet) -> MeasurementModel:
     """The measurement model of ``data`` (its header, or --measurement), from the options given:
     each instrument takes its own (``MeasurementModel.from_options``) and refuses the others'."""
-    from ..instruments import MeasurementOptions, measurement_for, parse_noise_model, read_camera_info
+    from ..instruments import MeasurementOptions, measurement_for, parse_noise_model
 
     noise = None if args.noise_model is None else parse_noise_model(args.noise_model)
     kind = args.measurement or data.measurement_kind
@@ -253,6 +265,8 @@ def _measurement_for(args: argparse.Namespace, em: ErrorModel, data: Measurement
     if kind == "camera" and args.camera is not None:
         if len(args.camera) > 2:
             raise ParameterError(f"--camera is given {len(args.camera)} times: at most two cameras are read")
+        from ..instruments import read_camera_info  # OpenCV's camera_info: camera data alone load it
+
         cameras = tuple(read_camera_info(path) for path in args.camera)
     options = MeasurementOptions(noise=noise, position_noise_mm=args.position_noise_mm,
                                  rotation_noise_rad=math.radians(args.rotation_noise_deg),
