@@ -17,7 +17,7 @@ same tools (a spreadsheet, pandas, ``numpy.loadtxt``) without numpy's format; it
 deterministic text (an NPZ is a zip whose entries carry the time they were written).
 NPZ would be about half the size and read faster; at 200,000 poses the CSV is about
 50 MB and reads in about a second. Every number is written as the shortest text that
-reads back to the same float (Python's ``repr``).
+reads back to the same float (Python's ``repr``; :mod:`identification.number_rows`).
 """
 
 from __future__ import annotations
@@ -30,6 +30,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
+
+from .number_rows import format_rows
 
 __all__ = ["POSES_FILE", "PoseTable", "PoseTableError", "pose_columns", "read_pose_table",
            "write_pose_table"]
@@ -104,13 +106,10 @@ class PoseTable:
 
 def format_pose_table(table: PoseTable) -> str:
     """The text of poses.csv (module docstring)."""
-    values = np.column_stack([table.q_rad, table.measured_mm, table.calibrated_mm,
-                              table.nominal_registered_mm]).tolist()
-    lines = [",".join(pose_columns(table.n_joints))]
-    for row, line, numbers, outlier in zip(table.row.tolist(), table.line.tolist(), values,
-                                           table.outlier.tolist()):
-        lines.append(f"{row},{line},{','.join(map(repr, numbers))},{int(outlier)}")
-    return "\n".join(lines) + "\n"
+    numbers = np.column_stack([table.q_rad, table.measured_mm, table.calibrated_mm,
+                               table.nominal_registered_mm])
+    return ",".join(pose_columns(table.n_joints)) + "\n" + format_rows(table.row, table.line, numbers,
+                                                                      table.outlier)
 
 
 def write_pose_table(path: str | Path, table: PoseTable) -> None:
