@@ -66,7 +66,7 @@ def _exponent_or_not_finite(values: NDArray[np.float64]) -> NDArray[np.bool_]:
 
 def _fast_lines(rows: list[list[int | float]]) -> str:
     """The lines of ``rows`` by orjson (every float ``repr`` writes without an exponent)."""
-    import orjson  # here only: no command pays for its import (about 2 ms) but those writing tables
+    import orjson  # here only: only the commands writing a table pay for its import (about 2 ms)
 
     if not rows:
         return ""

@@ -31,9 +31,9 @@ Pinocchio (a test checks they are the same)."""
 
 
 def format_poses(q_rad: NDArray[np.float64], comment: str) -> str:
-    lines = [f"# {comment}", ",".join(joint_columns(q_rad.shape[1]))]
-    lines += [",".join(repr(float(v)) for v in q) for q in q_rad]
-    return "\n".join(lines) + "\n"
+    from ..number_rows import format_rows
+
+    return f"# {comment}\n" + ",".join(joint_columns(q_rad.shape[1])) + "\n" + format_rows(q_rad)
 
 
 MAX_PLANNED = 10_000

@@ -91,6 +91,7 @@ def run(args: argparse.Namespace) -> int:
 
     from ..calibrated_model import CalibratedModel
     from ..data import joint_factors, read_joint_table
+    from ..number_rows import format_rows
     from ..outputs import check_output_file, write_output_file
     from ..record import check_directory
     from ..workspace import extrapolation
@@ -112,9 +113,8 @@ def run(args: argparse.Namespace) -> int:
     names, columns, what = _columns_in_blocks(model, table, args, Path(args.dir) / "model.json")
     lines = [f"# predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); {what}",
              ",".join([f"q{i + 1}" for i in range(em.n_joints)] + names)]
-    for row in np.hstack([q_file, columns]):
-        lines.append(",".join(repr(float(v)) for v in row))
-    write_output_file(out, "\n".join(lines) + "\n", inputs, args.force)
+    text = "\n".join(lines) + "\n" + format_rows(np.hstack([q_file, columns]))
+    write_output_file(out, text, inputs, args.force)
     if beyond is not None and n_beyond:
         print(f"warning: {args.poses}: {beyond.message(len(table.q_rad))}", file=sys.stderr)
     if args.json:
