@@ -2,11 +2,13 @@
 (``poses.csv``, ``predict``'s and ``compensate``'s outputs, ``plan``'s poses).
 
 An integer is written as ``str`` writes it, a float as ``repr`` does: the shortest text that
-reads back to the same float. At 100,000 rows of 15 floats, ``repr`` costs about a second;
-orjson (Rust) writes the same digits about five times faster. Its notation is ``repr``'s
+reads back to the same float. At 100,000 rows of 15 floats, ``repr`` costs 1.4-2.7 s inside
+``calibrate`` on a loaded 2-core machine; orjson (Rust) writes the same digits, all of it in
+0.4-0.6 s. Its notation is ``repr``'s
 where ``repr`` writes no exponent, for 0 and 1e-4 <= |x| < 1e16; outside (orjson writes
-``0.00001`` and ``1e-6`` where ``repr`` writes ``1e-05`` and ``1e-06``, ``null`` for NaN), a
-row holding such a number is written by ``repr``, in its place. The text is the same, byte
+``0.00001`` and ``1e-6`` where ``repr`` writes ``1e-05`` and ``1e-06``, ``null`` for NaN), such
+a number is handed to orjson as ``repr``'s text, a string, whose quotes are then taken out (no
+other string is in the table, and orjson escapes no character of ``repr``'s). The text is the same, byte
 for byte, as ``repr``'s (tests/test_number_rows.py).
 """
 
@@ -21,7 +23,8 @@ __all__ = ["format_rows"]
 
 REPR_FIXED = (1e-4, 1e16)
 """The magnitudes (besides 0) that ``repr`` writes without an exponent: from the first, below
-the second."""
+the second. Above, orjson's exponent notation was repr's in 5 million random floats, but the
+bound is repr's own rule and costs nothing: no position or angle comes near 1e16."""
 
 
 def format_rows(*blocks: NDArray[Any]) -> str:
@@ -34,40 +37,32 @@ def format_rows(*blocks: NDArray[Any]) -> str:
     Returns:
         N lines, numbers separated by commas.
     """
+    import orjson  # here only: only the commands writing a table pay for its import (about 2 ms)
+
     columns = [block if block.ndim == 2 else block[:, None] for block in map(np.asarray, blocks)]
-    n_rows = len(columns[0])
-    cells = np.empty((n_rows, sum(c.shape[1] for c in columns)), object)  # Python ints and floats
-    by_repr = np.zeros(n_rows, bool)
+    cells = np.empty((len(columns[0]), sum(c.shape[1] for c in columns)), object)  # Python ints, floats
+    quoted = False
     first = 0
     for c in columns:
-        if c.dtype == bool or np.issubdtype(c.dtype, np.integer):
-            cells[:, first:first + c.shape[1]] = c.astype(np.int64)
-        else:
-            c = c.astype(np.float64, copy=False)
-            cells[:, first:first + c.shape[1]] = c
-            by_repr |= _exponent_or_not_finite(c)
+        into = cells[:, first:first + c.shape[1]]
         first += c.shape[1]
-    rows = cells.tolist()
-    pieces, start = [], 0
-    for i in np.flatnonzero(by_repr).tolist():
-        pieces += [_fast_lines(rows[start:i]), ",".join(map(repr, rows[i])) + "\n"]
-        start = i + 1
-    pieces.append(_fast_lines(rows[start:]))
-    return "".join(pieces)
+        if c.dtype == bool or np.issubdtype(c.dtype, np.integer):
+            into[...] = c.astype(np.int64) if c.dtype == bool else c
+            continue
+        c = c.astype(np.float64, copy=False)
+        into[...] = c
+        odd = np.nonzero(_exponent_or_not_finite(c))
+        if len(odd[0]):  # repr's text, a string: orjson quotes it, the quotes are taken out below
+            into[odd] = [repr(x) for x in c[odd].tolist()]
+            quoted = True
+    if not len(cells):
+        return ""
+    text = orjson.dumps(cells.tolist())[2:-2].replace(b"],[", b"\n")
+    return (text.replace(b'"', b"") if quoted else text).decode() + "\n"
 
 
 def _exponent_or_not_finite(values: NDArray[np.float64]) -> NDArray[np.bool_]:
-    """(N,) the rows of ``values`` (N, k) holding a number ``repr`` writes with an exponent, or NaN
-    or an infinity: ``orjson`` writes them otherwise."""
+    """Where ``values`` hold a number ``repr`` writes with an exponent, or NaN or an infinity:
+    ``orjson`` writes them otherwise."""
     magnitude = np.abs(values)
-    fixed = (magnitude < REPR_FIXED[1]) & ((magnitude >= REPR_FIXED[0]) | (magnitude == 0))
-    return ~fixed.all(axis=1)  # NaN compares False: not fixed
-
-
-def _fast_lines(rows: list[list[int | float]]) -> str:
-    """The lines of ``rows`` by orjson (every float ``repr`` writes without an exponent)."""
-    import orjson  # here only: only the commands writing a table pay for its import (about 2 ms)
-
-    if not rows:
-        return ""
-    return orjson.dumps(rows)[2:-2].replace(b"],[", b"\n").decode() + "\n"
+    return ~((magnitude < REPR_FIXED[1]) & ((magnitude >= REPR_FIXED[0]) | (magnitude == 0)))  # NaN: True

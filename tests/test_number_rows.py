@@ -93,7 +93,7 @@ def table_of(numbers: np.ndarray, outlier: np.ndarray, lines_from: int = 2) -> P
 
 @pytest.mark.parametrize("seed", range(4))
 def test_poses_csv_of_numbers_of_every_magnitude_is_the_text_repr_writes(seed):
-    """A quarter of the rows hold a number repr writes with an exponent (or none finite)."""
+    """A quarter of the rows hold a number repr writes with an exponent (or one not finite)."""
     rng = np.random.default_rng(seed)
     values = np.concatenate([many_magnitudes(rng, 20_000), fixed_magnitudes(rng, 1_000_000)])  # 1 in 50
     for n_rows, n_joints in [(0, 6), (1, 6), (2, 6), (3000, 6), (500, 7)]:
@@ -101,8 +101,8 @@ def test_poses_csv_of_numbers_of_every_magnitude_is_the_text_repr_writes(seed):
         assert format_pose_table(table) == repr_pose_table(table), (n_rows, n_joints)
 
 
-def test_rows_of_mostly_plain_numbers_keep_their_order_around_the_rows_repr_writes():
-    """Plain positions, with one exponent-notation number in a few rows (the first, runs, the last)."""
+def test_plain_positions_with_a_number_repr_writes_with_an_exponent_here_and_there_are_repr_text():
+    """One such number (or NaN, an infinity) in a few rows: the first, runs of them, the last."""
     rng = np.random.default_rng(5)
     numbers = np.round(rng.uniform(-2000, 2000, (1000, 15)), 9)
     outlier = np.zeros(1000, bool)
@@ -120,7 +120,8 @@ def test_format_rows_writes_integer_and_boolean_blocks_as_integers_and_floats_as
     rng = np.random.default_rng(6)
     values = many_magnitudes(rng, 3000)
     blocks = (rng.choice(values, (400, 3)), rng.integers(-10 ** 12, 10 ** 12, 400), rng.random(400) < 0.5,
-              rng.uniform(-1e3, 1e3, 400).astype(np.float32), np.arange(400.0))
+              rng.uniform(-1e3, 1e3, 400).astype(np.float32), np.arange(400.0),
+              rng.integers(0, 256, 400).astype(np.uint8))
     assert format_rows(*blocks) == repr_rows(*blocks)
     assert format_rows(np.empty((0, 4))) == ""
     assert format_rows(np.array([[1.0, 2.0]]), np.array([True])) == "1.0,2.0,1\n"
