@@ -14,6 +14,9 @@ for byte, as ``repr``'s (tests/test_number_rows.py).
 
 from __future__ import annotations
 
+import contextlib
+import gc
+from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
@@ -57,8 +60,30 @@ def format_rows(*blocks: NDArray[Any]) -> str:
             quoted = True
     if not len(cells):
         return ""
-    text = orjson.dumps(cells.tolist())[2:-2].replace(b"],[", b"\n")
-    return (text.replace(b'"', b"") if quoted else text).decode() + "\n"
+    with _collector_paused():  # until the lists are freed again
+        rows = cells.tolist()
+        rows.append([])  # "[[...],[...],[]]": the last line ends in its newline like the others
+        del cells, into  # the rows hold the numbers now
+        text = orjson.dumps(rows)
+        del rows  # the numbers freed before the copies of the text (0.6 GB at 1,000,000 rows)
+    text = text.replace(b"],[", b"\n")
+    if quoted:
+        text = text.replace(b'"', b"")
+    return str(memoryview(text)[2:-2], "ascii")
+
+
+@contextlib.contextmanager
+def _collector_paused() -> Iterator[None]:
+    """Python's cycle collector off while a list of N lists lives: each of its passes walks
+    every list made so far, so building them took time growing faster than N (1,000,000 rows
+    of numbers: 2.5 s instead of 0.4 s). Lists of numbers hold no cycle for it to find."""
+    was_enabled = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was_enabled:
+            gc.enable()
 
 
 def _exponent_or_not_finite(values: NDArray[np.float64]) -> NDArray[np.bool_]:
