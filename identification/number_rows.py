@@ -3,13 +3,13 @@
 
 An integer is written as ``str`` writes it, a float as ``repr`` does: the shortest text that
 reads back to the same float. At 100,000 rows of 15 floats, ``repr`` costs 1.4-2.7 s inside
-``calibrate`` on a loaded 2-core machine; orjson (Rust) writes the same digits, all of it in
-0.4-0.6 s. Its notation is ``repr``'s
-where ``repr`` writes no exponent, for 0 and 1e-4 <= |x| < 1e16; outside (orjson writes
-``0.00001`` and ``1e-6`` where ``repr`` writes ``1e-05`` and ``1e-06``, ``null`` for NaN), such
-a number is handed to orjson as ``repr``'s text, a string, whose quotes are then taken out (no
-other string is in the table, and orjson escapes no character of ``repr``'s). The text is the same, byte
-for byte, as ``repr``'s (tests/test_number_rows.py).
+``calibrate`` on a loaded 2-core machine; orjson (Rust) writes the same digits, and the whole
+table takes 0.4-0.6 s. orjson's notation is ``repr``'s where ``repr`` writes no exponent: 0 and
+1e-4 <= |x| < 1e16. Any other number (orjson writes ``0.00001`` and ``1e-6`` where ``repr``
+writes ``1e-05`` and ``1e-06``, and ``null`` for NaN) goes to orjson as ``repr``'s text, a
+string, and its quotes are taken out afterwards. No other string is in the table, and orjson
+escapes none of the characters ``repr`` writes. The text is byte for byte ``repr``'s
+(tests/test_number_rows.py).
 """
 
 from __future__ import annotations
