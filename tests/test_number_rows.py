@@ -43,12 +43,13 @@ def repr_rows(*blocks: np.ndarray) -> str:
 
 
 def boundaries() -> np.ndarray:
-    """Each magnitude where repr's notation changes, its neighbours, and their negatives."""
+    """Each magnitude where repr's notation changes, its neighbours, NaN, the infinities, and their
+    negatives."""
     edges = [SMALLEST_SUBNORMAL, 2.2250738585072014e-308, *REPR_FIXED, 1e-5, 1e15, 2.0 ** 53,
              1.7976931348623157e308]
     with np.errstate(over="ignore"):  # beyond the largest float: an infinity, a value too
         near = [np.nextafter(e, direction) for e in edges for direction in (0.0, np.inf)]
-    values = np.array([0.0, -0.0, *edges, *near])
+    values = np.array([0.0, -0.0, *edges, *near, np.nan, np.inf])
     return np.concatenate([values, -values])
 
 
