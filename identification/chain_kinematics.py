@@ -20,6 +20,13 @@ or dp/dq_k = w (prismatic). The same numbers as one Pinocchio ``computeFrameJaco
 pose within round-off (tests/test_error_model.py: 1e-12), 5x faster: a Python call per
 pose costs more than the arithmetic.
 
+Layout: a block's arrays hold the B poses last, a rotation R as its columns (3, 3, B)
+(``axes[j, i, b] = R_b[i, j]``), a vector as (3, B), so that every elementwise step runs
+over the block in numpy's inner loop (with the poses first, the loops ran 3 numbers at a
+time: a cross product of a block 5x slower) and a product with a constant matrix is one
+(k x 3) @ (3 x 3B) BLAS product; J is written in its (B, rows, columns) layout once, by one
+transposing copy.
+
 Units: metres, as Pinocchio; the translation errors' columns per mm (times 1e-3), as the
 augmented model's mapping (:meth:`ErrorModel._to_parameters`).
 """
@@ -53,14 +60,16 @@ class _Link:
 
 @dataclass(frozen=True)
 class ChainFrames:
-    """A block of poses' error frames F_k and joint axes, and the tool placement (metres)."""
+    """A block of B poses' error frames F_k and joint axes, and the tool placement (metres),
+    in the block layout (module docstring): a rotation R as its columns ``axes`` (3, 3, B),
+    ``axes[j, i, b] = R_b[i, j]``; a vector as (3, B)."""
 
     frames: list[tuple[Array, Array]]
-    """(R_k (B, 3, 3), o_k (B, 3)) of F_0 .. F_n."""
+    """(axes of R_k (3, 3, B), o_k (3, B)) of F_0 .. F_n."""
     joints: list[tuple[Array, Array]]
-    """(world axis w (B, 3), origin (B, 3)) of each joint."""
-    rotation: Array
-    """The tool frame's rotation (B, 3, 3); its origin is ``frames[-1][1]``."""
+    """(world axis w (3, B), origin (3, B)) of each joint."""
+    axes: Array
+    """The tool frame's rotation's columns (3, 3, B); its origin is ``frames[-1][1]``."""
 
     @property
     def point(self) -> Array:
@@ -71,20 +80,28 @@ def _se3(placement: pin.SE3) -> tuple[Array, Array]:
     return np.array(placement.rotation), np.array(placement.translation)
 
 
-def _compose(rotation: Array, origin: Array, placement: tuple[Array, Array]) -> tuple[Array, Array]:
+def _columns(axes: Array, matrix: Array) -> Array:
+    """The columns of R M for the rotations ``axes`` (3, 3, B) and a constant (3, k) M:
+    (k, 3, B), one (k x 3) @ (3 x 3B) product."""
+    return (matrix.T @ axes.reshape(3, -1)).reshape(len(matrix.T), 3, -1)
+
+
+def _apply(axes: Array, vector: Array) -> Array:
+    """R v for the rotations ``axes`` and a constant v (3,): (3, B)."""
+    return (vector @ axes.reshape(3, -1)).reshape(3, -1)
+
+
+def _compose(axes: Array, origin: Array, placement: tuple[Array, Array]) -> tuple[Array, Array]:
     """(R, o) followed by a constant placement, for every pose of the block."""
-    n = len(origin)
-    flat = rotation.reshape(3 * n, 3)
-    return ((flat @ placement[0]).reshape(n, 3, 3),
-            origin + (flat @ placement[1]).reshape(n, 3))
+    return _columns(axes, placement[0]), origin + _apply(axes, placement[1])
 
 
 def _cross(w: Array, d: Array) -> Array:
-    """w_i x d for the columns i of w (B, 3, k) and the vectors d (B, 3): (B, 3, k)."""
+    """w_i x d for the vectors w_i (k, 3, B) and d (3, B): (k, 3, B)."""
     out = np.empty_like(w)
-    out[:, 0] = w[:, 1] * d[:, 2, None] - w[:, 2] * d[:, 1, None]
-    out[:, 1] = w[:, 2] * d[:, 0, None] - w[:, 0] * d[:, 2, None]
-    out[:, 2] = w[:, 0] * d[:, 1, None] - w[:, 1] * d[:, 0, None]
+    for i, j, k in ((0, 1, 2), (1, 2, 0), (2, 0, 1)):
+        np.multiply(w[:, j], d[k], out=out[:, i])
+        out[:, i] -= w[:, k] * d[j]
     return out
 
 
@@ -111,61 +128,69 @@ class Chain:
     def frames(self, x: Array, q: Array) -> ChainFrames:
         """The error frames, joint axes and tool placement at errors ``x`` (6(n+1),) for the
         block of chain configurations ``q`` (B, n)."""
-        n = len(q)
-        rotation, origin = np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3))
+        axes, origin = _identity(len(q))
         frames, joints = [], []
         for k, link in enumerate(self.links):
-            rotation, origin = _compose(rotation, origin, _product(link.before_error, _error(x, k)))
-            frames.append((rotation, origin))
-            rotation, origin = _compose(rotation, origin, link.after_error)
-            joints.append(((rotation.reshape(3 * n, 3) @ link.axis).reshape(n, 3), origin))
-            rotation, origin = _move(rotation, origin, link, q[:, k], joints[-1][0])
-        rotation, origin = _compose(rotation, origin, _product(self.tool, _error(x, len(self.links))))
-        frames.append((rotation, origin))
-        return ChainFrames(frames, joints, rotation)
+            axes, origin = _compose(axes, origin, _product(link.before_error, _error(x, k)))
+            frames.append((axes, origin))
+            axes, origin = _compose(axes, origin, link.after_error)
+            joints.append((_apply(axes, link.axis), origin))
+            axes, origin = _move(axes, origin, link, q[:, k], joints[-1][0])
+        axes, origin = _compose(axes, origin, _product(self.tool, _error(x, len(self.links))))
+        frames.append((axes, origin))
+        return ChainFrames(frames, joints, axes)
 
     def placements(self, x: Array, q: Array) -> tuple[Array, Array]:
         """The tool's rotations (B, 3, 3) and points (B, 3) m: :meth:`frames` without the
         error frames (one product per joint: P_k A_k E_k A_k^-1 folded into one)."""
-        n = len(q)
-        rotation, origin = np.broadcast_to(np.eye(3), (n, 3, 3)), np.zeros((n, 3))
+        axes, origin = _identity(len(q))
         for k, link in enumerate(self.links):
             folded = _product(_product(link.before_error, _error(x, k)), link.after_error)
-            rotation, origin = _compose(rotation, origin, folded)
-            axis = None if link.revolute else (rotation.reshape(3 * n, 3) @ link.axis).reshape(n, 3)
-            rotation, origin = _move(rotation, origin, link, q[:, k], axis)
-        return _compose(rotation, origin, _product(self.tool, _error(x, len(self.links))))
+            axes, origin = _compose(axes, origin, folded)
+            axis = None if link.revolute else _apply(axes, link.axis)
+            axes, origin = _move(axes, origin, link, q[:, k], axis)
+        axes, origin = _compose(axes, origin, _product(self.tool, _error(x, len(self.links))))
+        return axes.transpose(2, 1, 0), origin.T
 
     def jacobian(self, x: Array, q: Array, rows: int, with_joints: bool,
                  columns: NDArray[np.intp] | None = None, out: Array | None = None) -> tuple[Array, Array]:
         """Tool points (B, 3) m and J (B, rows, 6(n+1) [+ n]) in LOCAL_WORLD_ALIGNED, the
         columns as the augmented model's mapped to the parameters (module docstring); with
-        ``columns``, only those, in that order (only they are computed); into ``out`` if given."""
+        ``columns``, only those, in that order (only they are computed); into ``out`` if given.
+
+        The block's columns are made as (columns, rows, B) and written into J's layout in
+        one transposing copy."""
         found = self.frames(x, q)
         n_frames, p = len(found.frames), found.point
         n_all = 6 * n_frames + (len(self.links) if with_joints else 0)
         wanted = np.arange(n_all) if columns is None else np.asarray(columns, dtype=np.intp)
-        jac = np.empty((len(q), rows, len(wanted))) if out is None else out
+        block = np.empty((len(wanted), rows, len(q)))
 
         def put(first: int, linear: Array, angular: Array | None) -> None:
-            """Columns first.. of the full J (their linear (B, 3, k) and angular rows) where asked."""
-            where = np.flatnonzero((wanted >= first) & (wanted < first + linear.shape[2]))
-            if where.size:
-                jac[:, :3, where] = linear[:, :, wanted[where] - first]
-                if rows == 6:
-                    jac[:, 3:, where] = 0.0 if angular is None else angular[:, :, wanted[where] - first]
+            """Columns first.. of the full J (their linear (k, 3, B) and angular parts) where asked."""
+            where = np.flatnonzero((wanted >= first) & (wanted < first + len(linear)))
+            block[where, :3] = linear[wanted[where] - first]
+            if rows == 6:
+                block[where, 3:] = 0.0 if angular is None else angular[wanted[where] - first]
 
-        for k, (rotation, origin) in enumerate(found.frames):
-            r, flat = x[6 * k + 3: 6 * k + 6], rotation.reshape(-1, 3)
+        for k, (axes, origin) in enumerate(found.frames):
+            r = x[6 * k + 3: 6 * k + 6]
             if np.any((wanted >= 6 * k) & (wanted < 6 * k + 3)):
-                put(6 * k, (flat @ (pin.exp3(r).T * _MM)).reshape(-1, 3, 3), None)
+                put(6 * k, _columns(axes, pin.exp3(r).T * _MM), None)
             if np.any((wanted >= 6 * k + 3) & (wanted < 6 * k + 6)):
-                w = (flat @ pin.Jexp3(r)).reshape(-1, 3, 3)
+                w = _columns(axes, pin.Jexp3(r))
                 put(6 * k + 3, _cross(w, p - origin), w)
         for k, ((axis, origin), link) in enumerate(zip(found.joints, self.links) if with_joints else ()):
-            w = axis[:, :, None]
+            w = axis[None]
             put(6 * n_frames + k, _cross(w, p - origin) if link.revolute else w, w if link.revolute else None)
-        return p, jac
+        jac = np.empty((len(q), rows, len(wanted))) if out is None else out
+        jac[...] = block.transpose(2, 1, 0)
+        return p.T, jac
+
+
+def _identity(n: int) -> tuple[Array, Array]:
+    """The identity placement at each of ``n`` poses, in the block layout."""
+    return np.repeat(np.eye(3)[:, :, None], n, axis=2), np.zeros((3, n))
 
 
 def _product(first: tuple[Array, Array], second: tuple[Array, Array]) -> tuple[Array, Array]:
@@ -173,27 +198,27 @@ def _product(first: tuple[Array, Array], second: tuple[Array, Array]) -> tuple[A
     return first[0] @ second[0], first[1] + first[0] @ second[1]
 
 
-def _move(rotation: Array, origin: Array, link: _Link, q: Array, axis: Array | None) -> tuple[Array, Array]:
+def _move(axes: Array, origin: Array, link: _Link, q: Array, axis: Array | None) -> tuple[Array, Array]:
     """(R, o) moved by the joint ``link`` by ``q`` (B,): R M(q) for a revolute joint (about a
     coordinate axis, two columns turned; else Rodrigues), o + q w for a prismatic one
-    (``axis``: its world axis w, (B, 3))."""
+    (``axis``: its world axis w, (3, B))."""
     if not link.revolute:
-        return rotation, origin + axis * q[:, None]  # type: ignore[operator]  # given for a prismatic joint
-    s, c = np.sin(q)[:, None], np.cos(q)[:, None]
+        return axes, origin + axis * q  # type: ignore[operator]  # given for a prismatic joint
+    s, c = np.sin(q), np.cos(q)
     along = np.flatnonzero(link.axis)
     if len(along) == 1:  # about +-e_i: columns j, k of R turned, R e_i kept
         i = int(along[0])
         j, k = (i + 1) % 3, (i + 2) % 3
         s = s * link.axis[i]
-        moved = np.empty_like(rotation)
-        moved[:, :, i] = rotation[:, :, i]
-        moved[:, :, j] = c * rotation[:, :, j] + s * rotation[:, :, k]
-        moved[:, :, k] = c * rotation[:, :, k] - s * rotation[:, :, j]
+        moved = np.empty_like(axes)
+        moved[i] = axes[i]
+        np.multiply(axes[j], c, out=moved[j])
+        moved[j] += s * axes[k]
+        np.multiply(axes[k], c, out=moved[k])
+        moved[k] -= s * axes[j]
         return moved, origin
-    n, k1 = len(q), pin.skew(link.axis)
-    flat = rotation.reshape(3 * n, 3)
-    return (rotation + s[:, :, None] * (flat @ k1).reshape(n, 3, 3)
-            + (1.0 - c[:, :, None]) * (flat @ (k1 @ k1)).reshape(n, 3, 3), origin)
+    k1 = pin.skew(link.axis)
+    return axes + s * _columns(axes, k1) + (1.0 - c) * _columns(axes, k1 @ k1), origin
 
 
 def _error(x: Array, k: int) -> tuple[Array, Array]:
