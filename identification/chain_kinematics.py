@@ -201,7 +201,8 @@ def _product(first: tuple[Array, Array], second: tuple[Array, Array]) -> tuple[A
 def _move(axes: Array, origin: Array, link: _Link, q: Array, axis: Array | None) -> tuple[Array, Array]:
     """(R, o) moved by the joint ``link`` by ``q`` (B,): R M(q) for a revolute joint (about a
     coordinate axis, two columns turned; else Rodrigues), o + q w for a prismatic one
-    (``axis``: its world axis w, (3, B))."""
+    (``axis``: its world axis w, (3, B)). About a coordinate axis, ``axes`` is turned in
+    place: the callers pass an array of their own, just made, that nothing else holds."""
     if not link.revolute:
         return axes, origin + axis * q  # type: ignore[operator]  # given for a prismatic joint
     s, c = np.sin(q), np.cos(q)
@@ -210,13 +211,12 @@ def _move(axes: Array, origin: Array, link: _Link, q: Array, axis: Array | None)
         i = int(along[0])
         j, k = (i + 1) % 3, (i + 2) % 3
         s = s * link.axis[i]
-        moved = np.empty_like(axes)
-        moved[i] = axes[i]
-        np.multiply(axes[j], c, out=moved[j])
-        moved[j] += s * axes[k]
-        np.multiply(axes[k], c, out=moved[k])
-        moved[k] -= s * axes[j]
-        return moved, origin
+        turned = s * axes[j]
+        axes[j] *= c
+        axes[j] += s * axes[k]
+        axes[k] *= c
+        axes[k] -= turned
+        return axes, origin
     k1 = pin.skew(link.axis)
     return axes + s * _columns(axes, k1) + (1.0 - c) * _columns(axes, k1 @ k1), origin
 
