@@ -40,7 +40,7 @@ from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .registration import Registration, RegistrationError, register_points, register_similarity
 from .solver import Solution, levenberg_marquardt
 from .spelling import plural
-from .threads import single_blas_thread
+from .threads import block_threads, for_each_block, single_blas_thread
 
 __all__ = [
     "Registration",
@@ -450,8 +450,14 @@ class _LeastSquares:
         n, m, n_unknowns = len(self.data), self.model.rows, self.n_unknowns
         residual: NDArray[np.float64] = np.empty((n, m))
         jac: NDArray[np.float64] = np.empty((n, m, n_unknowns))
-        for block in pose_blocks(n):  # small blocks: no second (N, m, p) array
+
+        def fill(block: slice) -> None:
             residual[block], jac[block] = self.linearized(y, block)
+
+        # small blocks: no second (N, m, p) array; in threads where the models are known to
+        # keep no state between calls (the geometric chain, a point: no shared Pinocchio data)
+        safe = type(self.em) is ErrorModel and type(self.model) is PointMeasurement
+        for_each_block(fill, pose_blocks(n), block_threads(n) if safe else 1)
         residual, jac = residual.reshape(n * m), jac.reshape(n * m, n_unknowns)
         if self.row_weight is not None:
             residual *= self.row_weight
