@@ -309,14 +309,26 @@ def _warnings(em: ErrorModel, data: MeasurementSet, strict: bool) -> list[str]:
 
 def _equal_rows(rows: NDArray[np.float64]) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
     """For each set of equal rows, its first row's index and how many there are: those of
-    ``np.unique(rows, axis=0, return_index=True, return_counts=True)`` in another order, by
-    one stable lexicographic sort (a tenth of np.unique's time on rows as records)."""
+    ``np.unique(rows, axis=0, return_index=True, return_counts=True)`` in another order.
+
+    Only rows whose first number another row shares can have a copy: one sort of the first
+    column finds them, and one stable lexicographic sort of those rows groups them (a tenth
+    of np.unique's time on rows as records; at 100,000 measured rows, where a copy is rare,
+    a twentieth of the lexicographic sort of every row, issue 22). Every other row is a set
+    of its own."""
     if not len(rows):
         return np.zeros(0, np.intp), np.zeros(0, np.intp)
-    order = np.lexsort(rows.T[::-1])
+    by_first = np.argsort(rows[:, 0], kind="stable")
+    ordered_first = rows[by_first, 0]
+    same = ordered_first[1:] == ordered_first[:-1]
+    shared = np.zeros(len(rows), bool)
+    shared[by_first[1:][same]] = shared[by_first[:-1][same]] = True
+    candidates, alone = np.flatnonzero(shared), np.flatnonzero(~shared)
+    order = candidates[np.lexsort(rows[candidates].T[::-1])]
     ordered = rows[order]
-    starts = np.flatnonzero(np.r_[True, np.any(ordered[1:] != ordered[:-1], axis=1)])
-    return order[starts], np.diff(np.r_[starts, len(rows)])
+    starts = np.flatnonzero(np.r_[True, np.any(ordered[1:] != ordered[:-1], axis=1)])[:len(order)]
+    return (np.concatenate([alone, order[starts]]),
+            np.concatenate([np.ones(len(alone), np.intp), np.diff(np.r_[starts, len(order)])]))
 
 
 class CheckedMeasurements(NamedTuple):
