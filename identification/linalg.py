@@ -34,7 +34,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import InputShapeError
 
 __all__ = ["BLOCK_ROWS", "POSE_BLOCK", "r_factor", "blocked_qr_factor", "lstsq_from_factor", "hat_blocks",
-           "leverage_bounds", "pose_blocks"]
+           "leverage_bounds", "pose_blocks", "solve_near_identity"]
 
 BLOCK_ROWS = 1024
 """Rows per QR block: small enough to stay in cache (measured fastest at 512-1024)."""
@@ -176,6 +176,39 @@ def hat_blocks(a: NDArray[np.float64], r: NDArray[np.float64], rows: int = 3,
             for j in range(i, rows):
                 out[block, i, j] = out[block, j, i] = np.einsum("nr,nr->n", b[:, i], b[:, j])
     return out
+
+
+def solve_near_identity(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """x (N, m) with a_i x_i = b_i, for blocks a (N, m, m) most of which are near the identity
+    (I - H_ii, a residual's covariance). A 3 x 3 block with ||I - a_i||_F < 1/2 (eigenvalues
+    within 1/2 of 1, condition below 3) by Cramer's rule, the same numbers as LU within a few
+    eps at a fifth of ``np.linalg.solve``'s time on 100,000 blocks (issue 22); the other
+    blocks, and other sizes, by ``np.linalg.solve``."""
+    n, m = b.shape
+    if m != 3:
+        return np.asarray(np.linalg.solve(a, b[..., None])[..., 0], dtype=np.float64)
+    with np.errstate(all="ignore"):  # a block far from I may be singular: solved below
+        x = _cramer(a, b)
+    off = (a - np.eye(3)).reshape(n, 9)
+    far = np.flatnonzero(np.einsum("ni,ni->n", off, off) >= 0.25)
+    if far.size:
+        x[far] = np.linalg.solve(a[far], b[far][..., None])[..., 0]
+    return x
+
+
+def _cramer(a: NDArray[np.float64], b: NDArray[np.float64]) -> NDArray[np.float64]:
+    """a_i^-1 b_i for 3 x 3 blocks: the adjugate's rows (cofactors) times b, over the determinant."""
+    def cofactor(i: int, j: int) -> NDArray[np.float64]:
+        r, s = (i + 1) % 3, (i + 2) % 3
+        u, v = (j + 1) % 3, (j + 2) % 3
+        return np.asarray(a[:, r, u] * a[:, s, v] - a[:, r, v] * a[:, s, u], dtype=np.float64)
+
+    c = [[cofactor(i, j) for j in range(3)] for i in range(3)]
+    det = a[:, 0, 0] * c[0][0] + a[:, 0, 1] * c[0][1] + a[:, 0, 2] * c[0][2]
+    x = np.empty(b.shape)
+    for j in range(3):  # x_j = sum_i C_ij b_i / det (adj = C^T)
+        x[:, j] = (c[0][j] * b[:, 0] + c[1][j] * b[:, 1] + c[2][j] * b[:, 2]) / det
+    return x
 
 
 def leverage_bounds(a: NDArray[np.float64], scales: NDArray[np.float64],

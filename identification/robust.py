@@ -65,7 +65,7 @@ from .data import MeasurementSet
 from .estimation import CalibrationResult, NominalLinearization, Start, _point_set, fit_data
 from .instruments import MeasurementModel, measurement_for
 from .kinematic_errors import ErrorModel
-from .linalg import hat_blocks, leverage_bounds, lstsq_from_factor, pose_blocks, r_factor
+from .linalg import hat_blocks, leverage_bounds, lstsq_from_factor, pose_blocks, r_factor, solve_near_identity
 from .metrics import median, quantiles
 from .redundancy import IdentifiableSet, analytical_elimination, column_scales, dependent_columns
 from .threads import single_blas_thread
@@ -238,7 +238,7 @@ def _distances(
     # but near-singular blocks, found by a bound): a small solve, not an eigendecomposition.
     u = np.empty(n)
     regular = _smallest_eigenvalue_above(cov, 1e-12)
-    solved = np.linalg.solve(cov[regular], residuals_mm[regular][..., None])[..., 0]
+    solved = solve_near_identity(cov[regular], residuals_mm[regular])
     u[regular] = np.sqrt(np.maximum(np.sum(residuals_mm[regular] * solved, axis=1), 0.0))
     if not regular.all():
         values, vectors = np.linalg.eigh(cov[~regular])
@@ -355,7 +355,7 @@ def press(jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], fitted: N
     rest = np.eye(m) - hat_blocks(jac, factor[:p, :p], rows=m)[inside]
     out = np.sum(e**2, axis=1)
     ok = _smallest_eigenvalue_above(rest, 1e-9)
-    loo = np.linalg.solve(rest[ok], e[inside[ok]][..., None])[..., 0]
+    loo = solve_near_identity(rest[ok], e[inside[ok]])
     out[inside] = np.inf
     out[inside[ok]] = np.sum(loo**2, axis=1)
     return out

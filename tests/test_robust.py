@@ -331,3 +331,25 @@ def test_the_leverage_bound_judges_the_same_poses_as_the_leverage(em, n_poses, f
     bounds = leverage_bounds(jac, column_scales(jac), fit.singular_values)
     assert np.all(bounds >= leverage)
     assert (bounds.max() <= MAX_LEVERAGE) == (n_poses >= 2000)  # which way the test went
+
+
+def test_blocks_near_the_identity_are_solved_as_lu_solves_them():
+    """The leave-one-out and distance solves (:func:`identification.linalg.solve_near_identity`):
+    Cramer's rule for 3 x 3 blocks near the identity, LU for the rest, the numbers of
+    ``np.linalg.solve`` within a few eps; a singular block far from I is refused as LU refuses it."""
+    from identification.linalg import solve_near_identity
+
+    rng = np.random.default_rng(5)
+    a = rng.normal(size=(2000, 3, 3)) * 0.2
+    shrink = np.where(np.arange(2000) < 1900, 0.3, 40.0)  # the last 100 far from the identity
+    blocks = np.eye(3) - shrink[:, None, None] * (a @ a.transpose(0, 2, 1))
+    b = rng.normal(size=(2000, 3))
+    expected = np.linalg.solve(blocks, b[..., None])[..., 0]
+    got = solve_near_identity(blocks, b)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-14 * np.abs(expected).max())
+    blocks[-1] = np.diag([1.0, 1.0, 0.0]) - 2.0 * np.eye(3)
+    blocks[-1, 2, 2] = 0.0
+    with pytest.raises(np.linalg.LinAlgError):
+        solve_near_identity(blocks, b)
+    six = np.tile(2.0 * np.eye(6), (4, 1, 1))
+    np.testing.assert_array_equal(solve_near_identity(six, np.ones((4, 6))), np.full((4, 6), 0.5))
