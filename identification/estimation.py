@@ -454,15 +454,22 @@ class _LeastSquares:
         def fill(block: slice) -> None:
             residual[block], jac[block] = self.linearized(y, block)
 
-        # small blocks: no second (N, m, p) array; in threads where the models are known to
-        # keep no state between calls (the geometric chain, a point: no shared Pinocchio data)
-        safe = type(self.em) is ErrorModel and type(self.model) is PointMeasurement
-        for_each_block(fill, pose_blocks(n), block_threads(n) if safe else 1)
+        # small blocks: no second (N, m, p) array
+        for_each_block(fill, pose_blocks(n), linearize_threads(self.em, self.model, n))
         residual, jac = residual.reshape(n * m), jac.reshape(n * m, n_unknowns)
         if self.row_weight is not None:
             residual *= self.row_weight
             jac *= self.row_weight[:, None]
         return residual, jac
+
+
+def linearize_threads(em: ErrorModel, model: MeasurementModel, n_poses: int) -> int:
+    """Threads in which ``model.linearize`` may run blocks of ``n_poses`` poses at once
+    (:func:`identification.threads.block_threads`): only where the models are known to keep
+    no state between calls (the geometric chain and a point exactly: no shared Pinocchio
+    data), else 1."""
+    safe = type(em) is ErrorModel and type(model) is PointMeasurement
+    return block_threads(n_poses) if safe else 1
 
 
 def _fit_result(problem: _LeastSquares, kept: IdentifiableSet, seen: NDArray[np.bool_],
