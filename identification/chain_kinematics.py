@@ -166,26 +166,42 @@ class Chain:
         wanted = np.arange(n_all) if columns is None else np.asarray(columns, dtype=np.intp)
         block = np.empty((len(wanted), rows, len(q)))
 
-        def put(first: int, linear: Array, angular: Array | None) -> None:
-            """Columns first.. of the full J (their linear (k, 3, B) and angular parts) where asked."""
-            where = np.flatnonzero((wanted >= first) & (wanted < first + len(linear)))
-            block[where, :3] = linear[wanted[where] - first]
+        def put(where: slice | NDArray[np.intp], linear: Array, angular: Array | None) -> None:
+            """Wanted columns of J (their linear (k, 3, B) and angular parts) at ``where``."""
+            block[where, :3] = linear
             if rows == 6:
-                block[where, 3:] = 0.0 if angular is None else angular[wanted[where] - first]
+                block[where, 3:] = 0.0 if angular is None else angular
 
         for k, (axes, origin) in enumerate(found.frames):
             r = x[6 * k + 3: 6 * k + 6]
-            if np.any((wanted >= 6 * k) & (wanted < 6 * k + 3)):
-                put(6 * k, _columns(axes, pin.exp3(r).T * _MM), None)
-            if np.any((wanted >= 6 * k + 3) & (wanted < 6 * k + 6)):
-                w = _columns(axes, pin.Jexp3(r))
-                put(6 * k + 3, _cross(w, p - origin), w)
+            if (pick := _pick(wanted, 6 * k, 3)) is not None:  # only the wanted columns made
+                put(pick[0], _columns(axes, (pin.exp3(r).T * _MM)[:, pick[1]]), None)
+            if (pick := _pick(wanted, 6 * k + 3, 3)) is not None:
+                w = _columns(axes, pin.Jexp3(r)[:, pick[1]])
+                put(pick[0], _cross(w, p - origin), w)
         for k, ((axis, origin), link) in enumerate(zip(found.joints, self.links) if with_joints else ()):
-            w = axis[None]
-            put(6 * n_frames + k, _cross(w, p - origin) if link.revolute else w, w if link.revolute else None)
+            if (pick := _pick(wanted, 6 * n_frames + k, 1)) is not None:
+                w = axis[None]
+                put(pick[0], _cross(w, p - origin) if link.revolute else w, w if link.revolute else None)
         jac = np.empty((len(q), rows, len(wanted))) if out is None else out
         jac[...] = block.transpose(2, 1, 0)
         return p.T, jac
+
+
+_Pick = tuple[slice | NDArray[np.intp], slice | NDArray[np.intp]]
+
+
+def _pick(wanted: NDArray[np.intp], first: int, size: int) -> _Pick | None:
+    """Where the full J's columns first .. first + size - 1 go among the ``wanted`` ones, and
+    which of them: (places, indices among the size), slices where both are runs (a copy, not
+    a gather and a scatter); None where none is wanted."""
+    where = np.flatnonzero((wanted >= first) & (wanted < first + size))
+    if not where.size:
+        return None
+    source = wanted[where] - first
+    if np.all(np.diff(where) == 1) and np.all(np.diff(source) == 1):
+        return slice(int(where[0]), int(where[-1]) + 1), slice(int(source[0]), int(source[-1]) + 1)
+    return where, source
 
 
 def _identity(n: int) -> tuple[Array, Array]:
