@@ -24,8 +24,8 @@ Layout: a block's arrays hold the B poses last, a rotation R as its columns (3, 
 (``axes[j, i, b] = R_b[i, j]``), a vector as (3, B), so that every elementwise step runs
 over the block in numpy's inner loop (with the poses first, the loops ran 3 numbers at a
 time: a cross product of a block 5x slower) and a product with a constant matrix is one
-(k x 3) @ (3 x 3B) BLAS product; J is written in its (B, rows, columns) layout once, by one
-transposing copy.
+(k x 3) @ (3 x 3B) BLAS product; J is written in its (B, rows, columns) layout once, by a
+transposing copy per row.
 
 Units: metres, as Pinocchio; the translation errors' columns per mm (times 1e-3), as the
 augmented model's mapping (:meth:`ErrorModel._to_parameters`).
@@ -158,8 +158,8 @@ class Chain:
         columns as the augmented model's mapped to the parameters (module docstring); with
         ``columns``, only those, in that order (only they are computed); into ``out`` if given.
 
-        The block's columns are made as (columns, rows, B) and written into J's layout in
-        one transposing copy."""
+        The block's columns are made as (columns, rows, B) and written into J's layout by
+        transposing copies."""
         found = self.frames(x, q)
         n_frames, p = len(found.frames), found.point
         n_all = 6 * n_frames + (len(self.links) if with_joints else 0)
@@ -184,7 +184,8 @@ class Chain:
                 w = axis[None]
                 put(pick[0], _cross(w, p - origin) if link.revolute else w, w if link.revolute else None)
         jac = np.empty((len(q), rows, len(wanted))) if out is None else out
-        jac[...] = block.transpose(2, 1, 0)
+        for row in range(rows):  # a row at a time: 0.6 ms a block against 1.1 for one transposing copy
+            jac[:, row] = block[:, row].T
         return p.T, jac
 
 
