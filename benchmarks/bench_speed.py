@@ -6,9 +6,7 @@
 
 (a) **Jacobian per pose**, in-process, on the TA-40 at zero errors over ``--n`` random
     configurations: ``ErrorModel.evaluate`` (tool positions + 3x42 identification Jacobian;
-    and with a point's 25 identifiable columns only, as a fit asks; and that pass with its
-    blocks of poses in two threads, as a fit of 20,000 poses and more runs it: wall time,
-    so the gain depends on a free core),
+    and with a point's 25 identifiable columns only, as a fit asks),
     ``ErrorModel.jacobian`` and ``ErrorModel.positions_mm``, against bare Pinocchio loops
     measured in the same run on the plain 6-joint model: one ``pin.computeFrameJacobian``
     per pose (it runs the forward kinematics itself), and ``forwardKinematics`` +
@@ -87,8 +85,6 @@ import pinocchio as pin
 from _common import emit, positive_int
 
 from identification import ErrorModel, analytical_elimination
-from identification.linalg import pose_blocks
-from identification.threads import BLOCK_THREADS, for_each_block
 from ta40_pin import load_ta40
 
 REPO = Path(__file__).resolve().parent.parent
@@ -134,18 +130,6 @@ def _timed_s(run: Callable[[np.ndarray], object], q: np.ndarray) -> float:
             gc.enable()
 
 
-def _evaluate_in_threads(em: ErrorModel, x: np.ndarray, q: np.ndarray, columns: list[int]) -> np.ndarray:
-    """evaluate's pass of ``columns``, its pose blocks in BLOCK_THREADS threads, as a fit of
-    20,000 poses and more runs them (identification.threads.for_each_block)."""
-    jac = np.empty((len(q), 3, len(columns)))
-
-    def fill(block: slice) -> None:
-        jac[block] = em.evaluate(x, q[block], columns=columns)[1]
-
-    for_each_block(fill, pose_blocks(len(q)), BLOCK_THREADS)
-    return jac
-
-
 def bench_jacobian(n: int, repeats: int, seed: int) -> dict:
     robot = load_ta40()
     em = ErrorModel(robot)
@@ -170,9 +154,6 @@ def bench_jacobian(n: int, repeats: int, seed: int) -> dict:
         "evaluate": ("ErrorModel.evaluate (positions + J)", lambda q: em.evaluate(zeros, q), q_chain),
         "evaluate_identifiable": ("ErrorModel.evaluate, a point's identifiable columns (a fit's pass)",
                                   lambda q: em.evaluate(zeros, q, columns=identifiable), q_chain),
-        "evaluate_identifiable_threads": (f"the same, its pose blocks in {BLOCK_THREADS} threads",
-                                          lambda q: _evaluate_in_threads(em, zeros, q, identifiable),
-                                          q_chain),
         "jacobian": ("ErrorModel.jacobian", lambda q: em.jacobian(zeros, q), q_chain),
         "positions_mm": ("ErrorModel.positions_mm", lambda q: em.positions_mm(zeros, q), q_chain),
     }

@@ -47,7 +47,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from .data import MeasurementSet
-from .estimation import NominalLinearization, linearize_threads
+from .estimation import NominalLinearization
 from .instruments import MeasurementModel, PointMeasurement, measurement_model
 from .kinematic_errors import ErrorModel
 from .linalg import leverage_bounds, lstsq_from_factor, pose_blocks, r_factor
@@ -55,7 +55,7 @@ from .metrics import median
 from .parameters import ParameterLayout
 from .redundancy import IdentifiableSet, column_scales, dependent_columns, without_instrument
 from .robust import chi_median, standardized_distances
-from .threads import for_each_block, single_blas_thread
+from .threads import single_blas_thread
 
 __all__ = [
     "Undetermined",
@@ -165,8 +165,7 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
     n, m, p = len(data), model.rows, identifiable.count + len(instrument)
     residual, jac = np.empty((n, m)), np.empty((n, m, p))
     zero = np.zeros(em.n_parameters)
-
-    def fill(block: slice) -> None:
+    for block in pose_blocks(n):
         lin = model.linearize(em, zero, instrument, registration, data.subset(block),
                               columns=identifiable.indices)
         residual[block] = lin.residual
@@ -174,8 +173,6 @@ def _noise_level(em: ErrorModel, model: MeasurementModel, data: MeasurementSet,
         if whitening is not None:
             residual[block] = np.einsum("nij,nj->ni", whitening[block], residual[block])
             jac[block] = np.einsum("nij,njp->nip", whitening[block], jac[block])
-
-    for_each_block(fill, pose_blocks(n), linearize_threads(em, model, n))
     flat = jac.reshape(n * m, p)
     augmented = r_factor(flat, residual.ravel())  # R of [J r]: R[:p, :p] is the factor of J
     delta = lstsq_from_factor(augmented, len(flat))

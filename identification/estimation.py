@@ -40,7 +40,7 @@ from .redundancy import IdentifiableSet, analytical_elimination, column_scales
 from .registration import Registration, RegistrationError, register_points, register_similarity
 from .solver import Solution, levenberg_marquardt
 from .spelling import plural
-from .threads import block_threads, for_each_block, single_blas_thread
+from .threads import single_blas_thread
 
 __all__ = [
     "Registration",
@@ -450,26 +450,13 @@ class _LeastSquares:
         n, m, n_unknowns = len(self.data), self.model.rows, self.n_unknowns
         residual: NDArray[np.float64] = np.empty((n, m))
         jac: NDArray[np.float64] = np.empty((n, m, n_unknowns))
-
-        def fill(block: slice) -> None:
+        for block in pose_blocks(n):  # small blocks: no second (N, m, p) array
             residual[block], jac[block] = self.linearized(y, block)
-
-        # small blocks: no second (N, m, p) array
-        for_each_block(fill, pose_blocks(n), linearize_threads(self.em, self.model, n))
         residual, jac = residual.reshape(n * m), jac.reshape(n * m, n_unknowns)
         if self.row_weight is not None:
             residual *= self.row_weight
             jac *= self.row_weight[:, None]
         return residual, jac
-
-
-def linearize_threads(em: ErrorModel, model: MeasurementModel, n_poses: int) -> int:
-    """Threads in which ``model.linearize`` may run blocks of ``n_poses`` poses at once
-    (:func:`identification.threads.block_threads`): only where the models are known to keep
-    no state between calls (the geometric chain and a point exactly: no shared Pinocchio
-    data), else 1."""
-    safe = type(em) is ErrorModel and type(model) is PointMeasurement
-    return block_threads(n_poses) if safe else 1
 
 
 def _fit_result(problem: _LeastSquares, kept: IdentifiableSet, seen: NDArray[np.bool_],

@@ -1,4 +1,4 @@
-"""Threads: one BLAS thread for the library's calibration entry points (threadpoolctl), and its own.
+"""One BLAS thread for the library's calibration entry points (threadpoolctl).
 
 The dense algebra of a calibration is small or cut into small blocks: QR of 1024 x 26
 blocks, SVDs of 26 x 26 triangles, 3 x 3 eigenproblems per pose. BLAS threads only add
@@ -14,39 +14,20 @@ is back afterwards. threadpoolctl is imported on the first call, not at import t
 not at all once the command line has said that every pool started with one thread
 (:func:`pools_started_single_threaded`: then there is nothing to limit).
 Measured on the UR5 data with every core busy: 9.6x the CLI's time without the scope.
-
-The library's own threads are a separate decision from the BLAS pools': each runs
-single-threaded BLAS (``OPENBLAS_NUM_THREADS=1`` still holds in it), and the work is cut so
-that a result does not depend on which thread computed which part. Two places use them
-(issue 22): the residual GP's cross-validation folds (``identification.terms.gp_candidate``:
-``FOLD_THREADS``, from ``THREADED_TRAIN_ROWS`` training rows) and the blocks of poses of a
-least-squares problem's residual and Jacobian (:func:`for_each_block`: :data:`BLOCK_THREADS`,
-from :data:`THREADED_POSES` poses), whose array products release the GIL for most of a block.
-Either uses at most the CPUs the process may run on (``os.sched_getaffinity``).
 """
 
 from __future__ import annotations
 
 import functools
-import os
 import sys
 import threading
-from collections.abc import Callable, Iterable
+from collections.abc import Callable
 from contextlib import AbstractContextManager
 from typing import Any, TypeVar, cast
 
-__all__ = ["single_blas_thread", "pools_started_single_threaded", "for_each_block", "block_threads",
-           "BLOCK_THREADS", "THREADED_POSES"]
+__all__ = ["single_blas_thread", "pools_started_single_threaded"]
 
 F = TypeVar("F", bound=Callable)
-
-BLOCK_THREADS = 2
-"""Threads that evaluate blocks of poses at once (:func:`for_each_block`)."""
-THREADED_POSES = 20_000
-"""The blocks run in threads from this many poses (5 blocks and more): there the array
-products, which run without the GIL, are most of an evaluation's time, and it takes tenths
-of a second. Smaller problems keep one thread: their evaluations take milliseconds, in which
-a pool's start and the GIL's hand-overs would count (a choice, not a tuned threshold)."""
 
 _state = threading.local()  # per thread: the sys.modules size when its outermost scope began
 _controller = None
@@ -101,40 +82,3 @@ def single_blas_thread(func: F) -> F:
                 _state.modules = outer
 
     return cast(F, limited)  # functools.wraps keeps func's signature
-
-
-def block_threads(n_poses: int) -> int:
-    """Threads for :func:`for_each_block` over ``n_poses`` poses: :data:`BLOCK_THREADS` from
-    :data:`THREADED_POSES` poses, at most the CPUs this process may run on; else 1."""
-    if n_poses < THREADED_POSES:
-        return 1
-    try:
-        cpus = len(os.sched_getaffinity(0))
-    except AttributeError:  # not on every platform
-        cpus = os.cpu_count() or 1
-    return max(1, min(BLOCK_THREADS, cpus))
-
-
-def for_each_block(func: Callable[[slice], None], blocks: Iterable[slice], threads: int) -> None:
-    """``func(block)`` for each of ``blocks``, in ``threads`` threads (:func:`block_threads`).
-
-    ``func`` must write only its block's part of its outputs and compute it as it would
-    alone; then the result is the same, bit for bit, in one thread or several
-    (tests/test_estimation.py). The first block runs alone, before the others start (it
-    builds whatever its callee caches). The first exception is raised once every started
-    block has ended; an interrupt drops the blocks not yet started.
-    """
-    blocks = list(blocks)
-    if threads == 1 or len(blocks) < 2:
-        for block in blocks:
-            func(block)
-        return
-    from concurrent.futures import ThreadPoolExecutor
-
-    func(blocks[0])
-    pool = ThreadPoolExecutor(max_workers=threads)
-    try:
-        for done in [pool.submit(func, block) for block in blocks[1:]]:
-            done.result()
-    finally:  # an interrupt or an error: the blocks not started are dropped, not run
-        pool.shutdown(wait=True, cancel_futures=True)

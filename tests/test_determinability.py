@@ -233,22 +233,3 @@ def test_the_noise_levels_bound_gives_the_same_parameters_as_the_noise_level_its
         assert [u.parameter for u in found] == at_sigma, len(data)
         flagged.append(bool(at_sigma))
     assert flagged == [False, False, True, False, False], flagged  # both ways through the test
-
-
-def test_the_noise_level_linearisation_in_two_threads_is_one_threads_to_the_bit(monkeypatch):
-    """The noise-level test's linearisation of many poses, its pose blocks in two threads
-    (:func:`identification.estimation.linearize_threads`), is that of one thread bit for bit."""
-    import identification.estimation as estimation
-    from identification.determinability import determinability
-    from identification.linalg import POSE_BLOCK
-
-    em = ErrorModel(load_robot())
-    ex = simulate(em, n_poses=2 * POSE_BLOCK + 100, n_heldout=1, noise_mm=0.05, seed=6)
-    identifiable = analytical_elimination(em)
-    found = {}
-    for threads in (1, 2):
-        monkeypatch.setattr(estimation, "block_threads", lambda n_poses, threads=threads: threads)
-        found[threads] = determinability(em, identifiable, ex.calibration.q_rad, ex.calibration)
-    one, two = found[1].nominal, found[2].nominal
-    assert one is not None and two is not None and found[1].undetermined == found[2].undetermined
-    assert np.array_equal(one.jacobian, two.jacobian) and np.array_equal(one.residual, two.residual)

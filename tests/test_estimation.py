@@ -222,21 +222,3 @@ def test_similarity_registration_recovers_a_known_scale_rotation_and_translation
     assert scale == pytest.approx(1.0 / 25.4, rel=1e-12)
     np.testing.assert_allclose(found.rotation, rotation, atol=1e-12)
     np.testing.assert_allclose(found.translation_mm, [1200.0, -300.0, 40.0], atol=1e-9)
-
-
-def test_a_fit_whose_pose_blocks_run_in_two_threads_gives_one_threads_numbers_bit_for_bit(monkeypatch):
-    """The residual and Jacobian of a large point fit, block by block in two threads
-    (:func:`identification.threads.for_each_block`), are those of one thread: the estimates,
-    covariance and residuals are the same to the last bit."""
-    import identification.estimation as estimation
-    from identification.linalg import POSE_BLOCK
-
-    em = ErrorModel(ta40_from_dh(tool_offset=OFF_AXIS))
-    ex = simulate(em, n_poses=2 * POSE_BLOCK + 100, n_heldout=10, noise_mm=0.05, seed=4)
-    fits = {}
-    for threads in (1, 2):
-        monkeypatch.setattr(estimation, "block_threads", lambda n_poses, threads=threads: threads)
-        fits[threads] = calibrate(em, ex.calibration.q_rad, ex.calibration.positions_mm)
-    for name in ("x", "std", "covariance", "residuals", "singular_values"):
-        assert np.array_equal(getattr(fits[1], name), getattr(fits[2], name)), name
-    assert fits[1].iterations == fits[2].iterations
