@@ -53,6 +53,8 @@ GP_MAX_ROWS = 2000
 """The GP conditions on at most this many rows (seeded sample): K is N x N."""
 SYMMETRIC_BLOCK_ROWS = 256
 """Rows per block of :func:`symmetric_matern52`."""
+KERNEL_BLOCK_ENTRIES = 65_536
+"""Kernel entries per block of :func:`matern52` (rows of ``a`` times len(b)): 0.5 MB arrays."""
 PREDICT_CHUNK_ROWS = 4096
 """Predictions are made this many poses at a time at most (:func:`_row_chunks`)."""
 ML_MAX_ITERATIONS = 40
@@ -66,20 +68,33 @@ LENGTH_BOUNDS_RAD = (1e-2, 1e2)
 def matern52(a_rad: Array, b_rad: Array, length_scales_rad: Array, signal_std_mm: float) -> Array:
     """k(a_i, b_j) (len(a), len(b)), mm^2: the Matern 5/2 kernel of the module docstring.
 
-    d^2 is summed joint by joint into one (len(a), len(b)) array: the same sum to the bit as
+    d^2 is summed joint by joint into one array: the same sum to the bit as
     ``np.sum(diff * diff, axis=2)`` (numpy adds fewer than 8 terms in order) at a quarter
-    of the time and a sixth of the memory; 8 joints or more take numpy's pairwise sum."""
+    of the time and a sixth of the memory; 8 joints or more take numpy's pairwise sum. The
+    rows of ``a`` are taken :data:`KERNEL_BLOCK_ENTRIES` kernel entries at a time, so that
+    the block's arrays stay in cache (each entry's operations are those of the whole
+    product, so the same bits; a quarter less time on 2,000 poses, issue 22)."""
+    out = np.empty((len(a_rad), len(b_rad)))
+    step = max(1, KERNEL_BLOCK_ENTRIES // max(len(b_rad), 1))
+    for start in range(0, len(a_rad), step):
+        rows = slice(start, start + step)
+        _matern52_of_squared(_squared_distances(a_rad[rows], b_rad, length_scales_rad), signal_std_mm,
+                             out[rows])
+    return out
+
+
+def _squared_distances(a_rad: Array, b_rad: Array, length_scales_rad: Array) -> Array:
+    """d^2 (len(a), len(b)) of the module docstring (:func:`matern52`)."""
     if a_rad.shape[1] >= 8:
         diff = (a_rad[:, None, :] - b_rad[None, :, :]) / length_scales_rad
-        squared = np.sum(diff * diff, axis=2)
-    else:
-        squared = np.zeros((len(a_rad), len(b_rad)))
-        step = np.empty_like(squared)
-        for k in range(a_rad.shape[1]):
-            np.subtract(a_rad[:, k, None], b_rad[None, :, k], out=step)
-            step /= length_scales_rad[k]
-            squared += np.multiply(step, step, out=step)
-    return _matern52_of_squared(squared, signal_std_mm)
+        return np.asarray(np.sum(diff * diff, axis=2))
+    squared = np.zeros((len(a_rad), len(b_rad)))
+    step = np.empty_like(squared)
+    for k in range(a_rad.shape[1]):
+        np.subtract(a_rad[:, k, None], b_rad[None, :, k], out=step)
+        step /= length_scales_rad[k]
+        squared += np.multiply(step, step, out=step)
+    return squared
 
 
 def symmetric_matern52(x_rad: Array, length_scales_rad: Array, signal_std_mm: float) -> Array:
@@ -98,11 +113,11 @@ def symmetric_matern52(x_rad: Array, length_scales_rad: Array, signal_std_mm: fl
     return out
 
 
-def _matern52_of_squared(squared: Array, signal_std_mm: float) -> Array:
-    """s^2 (1 + d + d^2 / 3) exp(-d), d = sqrt(5 squared), operation for operation (so to the
-    bit), in place: three (len(a), len(b)) arrays instead of seven (issue 22)."""
+def _matern52_of_squared(squared: Array, signal_std_mm: float, out: Array) -> Array:
+    """s^2 (1 + d + d^2 / 3) exp(-d), d = sqrt(5 squared), into ``out``, operation for
+    operation (so to the bit), ``squared`` overwritten: three arrays instead of seven."""
     d = np.sqrt(np.multiply(squared, 5.0, out=squared), out=squared)
-    out = d + 1.0
+    np.add(d, 1.0, out=out)
     quadratic = np.multiply(d, d)
     quadratic /= 3.0
     out += quadratic
@@ -132,9 +147,13 @@ class ResidualGP:
 
     @cached_property
     def _cholesky(self) -> Array:
+        """The lower factor of K + n^2 I: LAPACK's, as numpy's ``cholesky`` (the same bits) without
+        its copies (on 2,000 rows, a tenth of its time)."""
+        from scipy.linalg import cholesky
+
         k = symmetric_matern52(self.inputs_rad, self.length_scales_rad, self.signal_std_mm)
         k[np.diag_indices_from(k)] += self.noise_std_mm**2 + JITTER_MM2
-        return np.asarray(np.linalg.cholesky(k), float)
+        return np.asarray(cholesky(k, lower=True, overwrite_a=True, check_finite=False), float)
 
     def mean_mm(self, q_rad: Array) -> Array:
         """(M, 3) the predicted residual (measured - physical model), mm, base frame."""
