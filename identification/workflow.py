@@ -374,15 +374,15 @@ def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem
     start: CalibrationResult | Start | None = first
     measurement, tolerance_mm = problem.measurement, options.axis_tolerance_mm
     with errors_about(data.source):
-        geometric_set, fitted = _on_axis_check(geometric, data, measurement, problem.identifiable,
-                                               tolerance_mm, first, warnings, problem.nominal)
+        geometric_set, fitted, sample_fit = _on_axis_check(geometric, data, measurement, problem.identifiable,
+                                                           tolerance_mm, first, warnings, problem.nominal)
         if model == "auto":
             selection = _select_on_kept_rows(
                 robot, data, measurement, geometric_set,
                 options.outlier_threshold if options.reject_outliers else None,
                 first, axis_tolerance_mm=tolerance_mm,
                 payload=options.payload, masses=options.masses, lumped_masses_kg=options.lumped_masses_kg,
-                folds=options.cv_folds, fitted=fitted)
+                folds=options.cv_folds, fitted=fitted or sample_fit)
             model = selection.chosen
             start = selection.results.get(physical_model(model), start)
         # the geometric model is the one checked and tested, with what it has computed
@@ -487,15 +487,16 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
     ``CV_MAX_POSES``): the blunders of a robust geometric fit with ``outlier_threshold``
     (None: rejection off, every row) are left out first, so that they do not choose the
     model; the selection's ``left_out`` names them. The geometric candidate starts from
-    that fit; ``fitted``, the geometric fit of every row from ``start`` if the caller has it,
-    is that robust fit's first (:class:`_AxisCheck`)."""
+    that fit; ``fitted``, the geometric fit from ``start`` of the rows cross-validated (every
+    row, or :func:`cv_sample`'s) if the caller has it, is that robust fit's first
+    (:class:`_AxisCheck`)."""
     sample = cv_sample(len(data))
     rows = np.arange(len(data)) if sample is None else sample
     left_out: NDArray[np.intp] = np.zeros(0, np.intp)
     geometric_start: CalibrationResult | Start | None = start
     if outlier_threshold is not None:
         robust = robust_fit(ErrorModel(robot), data.subset(rows), measurement, identifiable,
-                            outlier_threshold, start=start, fitted=fitted if sample is None else None)
+                            outlier_threshold, start=start, fitted=fitted)
         left_out = rows[list(robust.outliers)]
         rows = np.delete(rows, list(robust.outliers))  # rows less left_out, in order
         geometric_start = robust.result
@@ -519,6 +520,9 @@ class _AxisCheck(NamedTuple):
     """The test's fit of every row with ``identifiable`` from the start it was given, and its
     whitened Jacobian (None: no test, or a test on a sample of the rows, or tilts restored):
     the first fit of a robust or warm-started fit of those rows from there."""
+    sample_fit: tuple[CalibrationResult, NDArray[np.float64]] | None = None
+    """The same for a test on :func:`cv_sample`'s rows (more rows than ``CV_MAX_POSES``): the
+    first fit of the robust fit that the model selection starts from (:func:`_select_on_kept_rows`)."""
 
 
 def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,
@@ -535,12 +539,12 @@ def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: Measuremen
     if not tilts:
         return _AxisCheck(identifiable)
     sample = cv_sample(len(data))
-    fitted = None if sample is not None else fit_data(em, data, measurement, identifiable, start=start,
-                                                      nominal=nominal if start is None else None)
-    test = tilt_test(em, data if sample is None else data.subset(sample), measurement, identifiable,
-                     tilts, start, fitted)
+    rows = data if sample is None else data.subset(sample)
+    fitted = fit_data(em, rows, measurement, identifiable, start=start,
+                      nominal=nominal if start is None and sample is None else None)
+    test = tilt_test(em, rows, measurement, identifiable, tilts, start, fitted)
     if not test.restore:
-        return _AxisCheck(identifiable, fitted)
+        return _AxisCheck(identifiable, *((fitted, None) if sample is None else (None, fitted)))
     warnings.append(f"{data.source}: the tool point was taken as on the last joint's axis (within "
                     f"{axis_tolerance_mm:g} mm, nominal), but the fitted point is {test.off_axis_mm:.3g} mm "
                     f"off it and the data see the tilts that rule removed (score {test.score:.3g}, "
