@@ -388,13 +388,22 @@ def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem
         # the geometric model is the one checked and tested, with what it has computed
         em = geometric if physical_model(model) == "geometric" else error_model_for(
             robot, physical_model(model), options.payload, options.masses, options.lumped_masses_kg)
-        identifiable = identifiable_for(em, geometric_set, data, measurement, tolerance_mm)
+        if selection is not None and isinstance(start, CalibrationResult) and _every_row(selection, data):
+            identifiable = start.identifiable  # identifiable_for of these rows, as the selection called it
+        else:
+            identifiable = identifiable_for(em, geometric_set, data, measurement, tolerance_mm)
         if selection is None and isinstance(em, NonGeometricModel):
             # a model given: start from the geometric fit
             geometric_fit = (fitted or fit_data(geometric, data, measurement, geometric_set, start=start))[0]
             start = warm_start(em, identifiable, data, measurement, geometric_fit)
     return _ModelChoice(model, em, identifiable, geometric_set, start, selection,
                         fitted if selection is None and type(em) is ErrorModel else None)
+
+
+def _every_row(selection: ModelSelection, data: MeasurementSet) -> bool:
+    """Whether ``selection`` cross-validated every row of ``data``: no sample of them
+    (:func:`cv_sample`) and no blunder left out (:func:`_select_on_kept_rows`)."""
+    return not selection.left_out and cv_sample(len(data)) is None
 
 
 def _nominal_start(problem: _Problem, choice: _ModelChoice) -> NominalLinearization | None:

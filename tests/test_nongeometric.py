@@ -126,6 +126,31 @@ def test_a_vertical_first_axis_carries_no_torque_and_its_compliance_is_eliminate
     assert "joint2.compliance" in identifiable.names and "joint3.compliance" in identifiable.names
 
 
+@pytest.mark.parametrize("model", ["compliance", "harmonic1", "full", "coupled"])
+def test_the_rank_test_on_the_design_factor_eliminates_what_it_does_on_the_design(model, monkeypatch):
+    """identifiable_for tests the design Jacobian's triangular factor, made a block of poses
+    at a time (issue 22: no (N, 3, p) array): the same terms are eliminated as from the whole
+    design, over several blocks, with a joint held still and a vertical first axis (UR5)."""
+    import identification.linalg as linalg
+    import identification.terms.selection as S
+
+    robot = load_robot_by_name("ur5")
+    em = error_model_for(robot, model)
+    q = em.random_configurations(150, seed=0)
+    q[:, 3] = -0.4
+    data = MeasurementSet(q, np.zeros((150, 3)))
+    geometric = analytical_elimination(ErrorModel(robot), POINT)
+    blocks = linalg.pose_blocks
+    monkeypatch.setattr(linalg, "pose_blocks", lambda n: blocks(n, 40))  # four blocks of poses
+    from_factor = identifiable_for(em, geometric, data, POINT)
+    design = em.jacobian(np.zeros(em.n_parameters), q).reshape(-1, em.n_parameters)
+    monkeypatch.setattr(S, "_design_factor", lambda *_: design)
+    from_design = identifiable_for(em, geometric, data, POINT)
+    assert from_factor.names == from_design.names
+    assert from_factor.eliminated == from_design.eliminated
+    assert len(from_factor.eliminated) > len(geometric.eliminated)
+
+
 def test_plane_touches_eliminate_the_base_wrench_terms_the_planes_absorb():
     """Frame 0's errors per fz (the arm's weight, the same at every pose) move the whole arm
     rigidly, as frame 0's own errors do, and the planes' parameters take that motion up: the

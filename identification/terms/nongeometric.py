@@ -268,8 +268,9 @@ def nongeometric_elimination(em: NonGeometricModel, identifiable: IdentifiableSe
     """``identifiable`` without the joint terms the poses cannot separate from the rest.
 
     ``design`` is the (rows N, p) Jacobian at zero errors of every parameter of ``em`` at
-    the data's poses. QR of the unit-norm columns in order, the identifiable geometric
-    errors first, then the joint terms (:func:`identification.redundancy.dependent_columns`):
+    the data's poses, or its triangular factor R (the same test: J = Q R). QR of the
+    unit-norm columns in order, the identifiable geometric errors first, then the joint
+    terms (:func:`identification.redundancy.dependent_columns`):
     a term dependent on the geometric errors (or on earlier terms) is eliminated, never a
     geometric error in favour of a term. A term with a zero column (a joint whose axis
     is vertical carries no gravity torque) is eliminated the same way, for ``rule``.

@@ -175,9 +175,7 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
                            geometric.indices + tuple(extra), tuple(eliminated),
                            geometric.measurement, geometric.method)
     if not len(measurement.instrument_layout):
-        design = em.jacobian(np.zeros(em.n_parameters), data.q_rad, rows=measurement.rows,
-                             payload_kg=data.payload_kg)
-        return nongeometric_elimination(em, full, design.reshape(-1, em.n_parameters))
+        return nongeometric_elimination(em, full, _design_factor(em, data, measurement.rows))
     # its rows are not the tool frame's: its own design Jacobian, and its parameters, always
     # estimated, take up what they can (the planes: a rigid motion of the arm, frame 0's errors
     # per fz among them); their columns at zero errors are the geometric model's
@@ -186,6 +184,25 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
     separable = nongeometric_elimination(em, full, design)
     return nongeometric_elimination(em, separable, without_instrument(design, instrument),
                                     rule=ABSORBED_BY_INSTRUMENT)
+
+
+def _design_factor(em: ErrorModel, data: MeasurementSet, rows: int) -> Array:
+    """R (p x p) of the design Jacobian J (rows N, p) at zero errors of every parameter of ``em``
+    at the data's poses, a block of poses at a time (:func:`identification.linalg.r_factor`).
+
+    J = Q R, so R's columns in any order are those of J turned by Q^T: the rank test of
+    :func:`nongeometric_elimination` (a QR of the unit-norm columns in order) finds the same
+    dependent columns in R as in J, without J's (N, rows, p) array (158 MB for the harmonic
+    model at 100,000 poses, where this took 2 s, issue 22)."""
+    from ..linalg import pose_blocks, r_factor
+
+    zeros = np.zeros(em.n_parameters)
+    factor = None
+    for block in pose_blocks(len(data)):
+        payload = None if data.payload_kg is None else data.payload_kg[block]
+        design = em.jacobian(zeros, data.q_rad[block], rows=rows, payload_kg=payload)
+        factor = r_factor(design.reshape(-1, em.n_parameters), start=factor)
+    return np.zeros((0, em.n_parameters)) if factor is None else factor
 
 
 def warm_start(em: ErrorModel, identifiable: IdentifiableSet, data: MeasurementSet,
