@@ -403,3 +403,22 @@ def test_a_candidate_that_does_not_converge_within_its_budget_is_reported_not_ch
     assert starved.chosen == "geometric"
     for c in starved.candidates[1:]:
         assert c.skipped.startswith("did not converge in 0 evaluations"), c
+
+
+def test_the_basis_kept_for_a_fit_is_the_one_of_those_poses_and_payloads():
+    """NonGeometricModel.basis keeps the last few bases (a fit evaluates the same poses at
+    every step): the same poses give the basis made from them; poses changed in place, another
+    payload, or none, give their own; what is kept cannot be changed by a caller."""
+    em = error_model_for(load_robot_by_name("ur5"), "full", masses="lumped")
+    fresh = error_model_for(load_robot_by_name("ur5"), "full", masses="lumped")
+    q = em.random_configurations(20, seed=1)
+    first = em.basis(q)
+    assert em.basis(q.copy()) is first
+    with pytest.raises(ValueError):
+        first[0, 0, 0] = 1.0
+    payload = np.full(len(q), 5.0)
+    assert np.array_equal(em.basis(q, payload), fresh.basis(q, payload))
+    assert not np.array_equal(em.basis(q, payload), first)
+    q[:, 1] += 0.1
+    assert np.array_equal(em.basis(q), fresh.basis(q))
+    assert not np.array_equal(em.basis(q), first)

@@ -25,6 +25,7 @@ they are; :meth:`perturbed_model` and the calibrated URDF carry the geometric pa
 
 from __future__ import annotations
 
+from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -57,6 +58,11 @@ MODELS = ("geometric", "compliance", "harmonic1", "harmonic", "full", "coupled")
 joint; + first harmonics; + first and second harmonics; + compliance and both; coupled:
 both harmonics and the couplings of joints 2-3 and 5-6 (:mod:`.couplings`, a cable
 differential's)."""
+RECENT_BASES = 4
+"""Bases B(q) a :class:`NonGeometricModel` keeps (:meth:`NonGeometricModel.basis`): a model
+selection's candidate is evaluated on its rows whole and in two blocks of poses."""
+RECENT_BASIS_BYTES = 8 * 2**20
+"""The largest basis kept: 5,000 poses of 6 joints with 30 terms (not a million poses')."""
 OTHER_MODELS = ("generalized",)
 """Models that can be asked for but are no candidate of ``auto``: Meggiolaro's
 generalized compliance (:mod:`.generalized`), 36 parameters a joint, for comparison."""
@@ -160,13 +166,33 @@ class NonGeometricModel(ErrorModel):
         """Whether a term changes the frames' errors with the pose (a generalized compliance)."""
         return any(b.acts_on == "frames" for b in self._bases)
 
+    @cached_property
+    def _recent_bases(self) -> OrderedDict[bytes, Array]:
+        return OrderedDict()
+
     def basis(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """B(q, payload): (N, n_joints, m), the joint corrections per unit of each term
-        (zero columns for a term on the frames)."""
+        (zero columns for a term on the frames); read only.
+
+        B does not depend on the parameters, and a fit evaluates the model at the same poses
+        (a block of them) at every step: the :data:`RECENT_BASES` last made (of at most
+        :data:`RECENT_BASIS_BYTES`) are kept, by the bytes of q and payload (the gravity
+        torques of a compliance were 40% of an evaluation)."""
         q, _ = check_configurations(q_rad, self.n_joints)
         payload = _payload(payload_kg, len(q))
+        key = np.ascontiguousarray(q).tobytes() + (b"" if payload is None else b"kg" + payload.tobytes())
+        recent = self._recent_bases
+        known = recent.get(key)
+        if known is not None:
+            return known
         parts = [b.basis(q, payload) for b in self._bases]
-        return np.concatenate(parts, axis=2) if parts else np.zeros((len(q), self.n_joints, 0))
+        out = np.concatenate(parts, axis=2) if parts else np.zeros((len(q), self.n_joints, 0))
+        out.flags.writeable = False
+        if out.nbytes <= RECENT_BASIS_BYTES:
+            recent[key] = out
+            while len(recent) > RECENT_BASES:
+                recent.popitem(last=False)
+        return out
 
     def frame_basis(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """G(q, payload): (N, 6(n+1), m), the generalized errors per unit of each term (zero
