@@ -25,6 +25,7 @@ they are; :meth:`perturbed_model` and the calibrated URDF carry the geometric pa
 
 from __future__ import annotations
 
+import weakref
 from collections import OrderedDict
 from dataclasses import dataclass
 from functools import cached_property
@@ -63,6 +64,11 @@ RECENT_BASES = 4
 selection's candidate is evaluated on its rows whole and in two blocks of poses."""
 RECENT_BASIS_BYTES = 8 * 2**20
 """The largest basis kept: 5,000 poses of 6 joints with 30 terms (not a million poses')."""
+SHARED_EVALUATIONS = 3
+"""Chain evaluations at zero joint terms kept by robot (:meth:`NonGeometricModel._chain_with_joints`):
+a candidate's rank test evaluates two blocks of poses, its warm start every pose at once."""
+_ZERO_TERM_EVALUATIONS: weakref.WeakKeyDictionary[Robot, OrderedDict[bytes, tuple[Array, Array]]] = (
+    weakref.WeakKeyDictionary())
 OTHER_MODELS = ("generalized",)
 """Models that can be asked for but are no candidate of ``auto``: Meggiolaro's
 generalized compliance (:mod:`.generalized`), 36 parameters a joint, for comparison."""
@@ -231,8 +237,7 @@ class NonGeometricModel(ErrorModel):
             errors = x[: self.n_geometric] + np.einsum("npm,m->np", frame_basis, theta)
             positions, jac = self.geometric._evaluate_per_pose(errors, q_bent, rows, with_joints=True)
         else:
-            positions, jac = self.geometric._evaluate_geometric(x[: self.n_geometric], q_bent, rows,
-                                                                with_joints=True)
+            positions, jac = self._chain_with_joints(x[: self.n_geometric], q_bent, rows, not theta.any())
         geometric, joints = jac[..., : self.n_geometric], jac[..., self.n_geometric:]
         terms = np.einsum("nrj,njm->nrm", joints, basis)
         if self.has_frame_terms:
@@ -241,6 +246,28 @@ class NonGeometricModel(ErrorModel):
         if columns is not None:
             full = full[:, :, np.asarray(columns, dtype=int)]
         return positions, full
+
+    def _chain_with_joints(self, errors: Array, q: Array, rows: int, zero_terms: bool) -> tuple[Array, Array]:
+        """The geometric chain's positions (N, 3) and Jacobian with its joints' columns at the
+        generalized ``errors`` and poses ``q``. At zero joint terms every model of the robot
+        evaluates the same chain there (a model selection's candidates, one after the other:
+        the rank test at zero errors, the warm start at the geometric fit): the last
+        :data:`SHARED_EVALUATIONS` such evaluations (of at most :data:`RECENT_BASIS_BYTES`) are
+        kept by robot, read only (the positions are copied out)."""
+        if not zero_terms:
+            return self.geometric._evaluate_geometric(errors, q, rows, with_joints=True)
+        shared = _ZERO_TERM_EVALUATIONS.setdefault(self.robot, OrderedDict())
+        key = bytes([rows]) + errors.tobytes() + np.ascontiguousarray(q).tobytes()
+        known = shared.get(key)
+        if known is None:
+            known = self.geometric._evaluate_geometric(errors, q, rows, with_joints=True)
+            if known[1].nbytes <= RECENT_BASIS_BYTES:
+                for array in known:
+                    array.flags.writeable = False
+                shared[key] = known
+                while len(shared) > SHARED_EVALUATIONS:
+                    shared.popitem(last=False)
+        return known[0].copy(), known[1]
 
     def placements(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         q_bent = self._bent(x, q_rad, payload_kg)
