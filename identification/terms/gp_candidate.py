@@ -56,11 +56,13 @@ def physical_model(name: str) -> str:
 
 
 def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: MeasurementSet,
-                 measurement: MeasurementModel, folds: list[np.ndarray], seed: int) -> Candidate:
+                 measurement: MeasurementModel, folds: list[np.ndarray], seed: int,
+                 steps: list[Array] | None = None) -> Candidate:
     """The cross-validation of ``<base>+gp`` (module docstring); ``result`` and ``jac`` are the
-    base's fit of all rows and its whitened Jacobian there. Large folds run in
-    :data:`FOLD_THREADS` threads (:func:`_fold_errors`)."""
-    from .selection import Candidate
+    base's fit of all rows and its whitened Jacobian there, ``steps`` the base's fold steps
+    if the caller has them (its own cross-validation's: :func:`~.selection.fold_steps`).
+    Large folds run in :data:`FOLD_THREADS` threads (:func:`_fold_errors`)."""
+    from .selection import Candidate, fold_steps
 
     name = base.name + GP_SUFFIX
     n_hyper = data.n_joints + 2  # length scales, signal, noise
@@ -71,9 +73,10 @@ def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: M
     residual = -result.residuals  # predicted - measured
     if whitening is not None:
         residual = np.einsum("nij,nj->ni", whitening, residual)
+    steps = steps or fold_steps(result, jac, data, measurement, folds)
     load_scipy()  # before the BLAS limit of _fold_errors
     squared = np.empty(len(data))
-    for test, errors in zip(folds, _fold_errors(residual, jac, whitening, data.q_rad, folds, seed)):
+    for test, errors in zip(folds, _fold_errors(residual, jac, whitening, data.q_rad, folds, steps, seed)):
         squared[test] = errors
     fold_rms = [float(np.sqrt(squared[test].mean())) for test in folds]
     se = float(np.std(fold_rms, ddof=1) / np.sqrt(len(folds)))
@@ -82,21 +85,17 @@ def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: M
 
 @single_blas_thread
 def _fold_errors(residual: Array, jac: Array, whitening: Array | None, q_rad: Array,
-                 folds: list[np.ndarray], seed: int) -> list[Array]:
+                 folds: list[np.ndarray], steps: list[Array], seed: int) -> list[Array]:
     """Each fold's held-out squared distances (mm^2), in the folds' order: the physical model's
-    Gauss-Newton step on the other folds' rows, a GP fitted to their residuals, the held-out
-    residual less its prediction. The folds are independent and each is computed as it would
+    Gauss-Newton step on the other folds' rows (``steps``), a GP fitted to their residuals,
+    the held-out residual less its prediction. The folds are independent and each is computed as it would
     be alone (one BLAS thread, its own seeded sample), so the figures do not depend on which
     thread ran which fold or when; numpy and LAPACK release the GIL for most of a fold."""
     from concurrent.futures import ThreadPoolExecutor
 
-    from .selection import _scaled_lstsq
-
-    def errors(test: np.ndarray) -> Array:
+    def errors(test: np.ndarray, step: Array) -> Array:
         train = np.ones(len(q_rad), bool)
         train[test] = False
-        rows = np.repeat(train, 3)
-        step = _scaled_lstsq(jac[rows], -residual.ravel()[rows])
         predicted = (residual.ravel() + jac @ step).reshape(-1, 3)
         if whitening is not None:
             predicted = np.asarray(np.linalg.solve(whitening, predicted[..., None])[..., 0], float)
@@ -104,10 +103,10 @@ def _fold_errors(residual: Array, jac: Array, whitening: Array | None, q_rad: Ar
         return np.asarray(np.sum((predicted[test] + gp.mean_mm(q_rad[test])) ** 2, axis=1))
 
     if len(q_rad) - max(len(test) for test in folds) < THREADED_TRAIN_ROWS:
-        return [errors(test) for test in folds]
+        return [errors(test, step) for test, step in zip(folds, steps)]
     pool = ThreadPoolExecutor(max_workers=FOLD_THREADS)
     try:
-        return list(pool.map(errors, folds))
+        return list(pool.map(errors, folds, steps))
     finally:  # an interrupt: the folds not started are dropped, not run
         pool.shutdown(wait=True, cancel_futures=True)
 

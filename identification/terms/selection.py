@@ -50,7 +50,7 @@ if TYPE_CHECKING:
     from .compliance import Payload
 
 __all__ = ["Candidate", "ModelSelection", "DEFAULT_FOLDS", "CV_MAX_POSES", "cv_sample", "identifiable_for",
-           "select_model", "cv_folds", "cross_validate", "first_unbeaten", "warm_start"]
+           "select_model", "cv_folds", "cross_validate", "fold_steps", "first_unbeaten", "warm_start"]
 
 log = logging.getLogger(__name__)
 
@@ -244,12 +244,40 @@ def _scaled_lstsq(jac: Array, rhs: Array) -> Array:
     return step / scales
 
 
+def fold_steps(result: CalibrationResult, jac: Array, data: MeasurementSet, measurement: MeasurementModel,
+               folds: list[np.ndarray]) -> list[Array]:
+    """Each fold's Gauss-Newton step from ``result``, the fit of all rows, on the other folds'
+    rows (``jac``: the whitened Jacobian there): the parameters of :func:`cross_validate`'s
+    folds, and of the physical model in the residual GP's
+    (:func:`identification.terms.gp_candidate.gp_candidate`), which shares them."""
+    m = measurement.rows
+    residual = _whitened_prediction(result, data, measurement).ravel()
+    steps = []
+    for test in folds:
+        train = np.ones(len(data), bool)
+        train[test] = False
+        train_rows = np.repeat(train, m)
+        steps.append(_scaled_lstsq(jac[train_rows], -residual[train_rows]))
+    return steps
+
+
+def _whitened_prediction(result: CalibrationResult, data: MeasurementSet,
+                         measurement: MeasurementModel) -> Array:
+    """Predicted - measured (N, m) at ``result``, whitened by the measurement's noise model."""
+    whitening = measurement.whitening(data)
+    predicted_minus_measured = -result.residuals
+    if whitening is None:
+        return predicted_minus_measured
+    return np.einsum("nij,nj->ni", whitening, predicted_minus_measured)
+
+
 def cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
-                    measurement: MeasurementModel,
-                    folds: list[np.ndarray]) -> tuple[float, float, tuple[float, ...]]:
+                   measurement: MeasurementModel, folds: list[np.ndarray],
+                   steps: list[Array] | None = None) -> tuple[float, float, tuple[float, ...]]:
     """(CV RMS, its standard error, fold RMS values), from the linearisation at the fit of
     all rows: each fold's parameters are one Gauss-Newton step from that fit on the other
-    folds' rows, and its prediction error the linearised residual of its own rows.
+    folds' rows (:func:`fold_steps`, or ``steps`` if the caller has them), and its
+    prediction error the linearised residual of its own rows.
 
     The RMS is per reading seen, in the measurement's own unit: the distance of a position
     (mm; a pose's position rows), of a reflector (mm), of a pixel (px), of a plane touch
@@ -260,21 +288,15 @@ def cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
     """
     m = measurement.rows
     whitening = measurement.whitening(data)
-    predicted_minus_measured = -result.residuals
-    if whitening is not None:
-        predicted_minus_measured = np.einsum("nij,nj->ni", whitening, predicted_minus_measured)
-    residual = predicted_minus_measured.ravel()
+    residual = _whitened_prediction(result, data, measurement).ravel()
     rows = list(measurement.position_rows) or list(range(m))
     seen = measurement.mask(data)[:, rows]
     readings = seen.sum(axis=1) / measurement.reading_size  # positions, reflectors, pixels, touches
     squared = np.empty(len(data))
     fold_rms = []
-    for test in folds:
-        train = np.ones(len(data), bool)
-        train[test] = False
-        train_rows = np.repeat(train, m)
-        step = _scaled_lstsq(jac[train_rows], -residual[train_rows])
-        test_rows = np.repeat(~train, m)
+    for test, step in zip(folds, steps or fold_steps(result, jac, data, measurement, folds)):
+        test_rows = np.zeros(len(data) * m, bool)
+        test_rows.reshape(-1, m)[test] = True
         predicted = (residual[test_rows] + jac[test_rows] @ step).reshape(-1, m)
         if whitening is not None:
             predicted = np.linalg.solve(whitening[test], predicted[..., None])[..., 0]
@@ -315,7 +337,7 @@ def select_model(
         raise ParameterError("the candidates must include the geometric model")
     parts = cv_folds(len(data), folds, seed)
     n_train = len(data) - max(len(p) for p in parts)
-    candidates, results, jacobians = [], {}, {}
+    candidates, results, jacobians, steps = [], {}, {}, {}
     geometric_fit: CalibrationResult | None = None
     for name in ("geometric",) + tuple(n for n in names if n != "geometric"):
         em = error_model_for(robot, name, payload, masses, lumped_masses_kg)
@@ -341,7 +363,8 @@ def select_model(
             continue
         if geometric_fit is None:
             geometric_fit = result
-        cv, se, per_fold = cross_validate(result, jac, data, measurement, parts)
+        steps[name] = fold_steps(result, jac, data, measurement, parts)
+        cv, se, per_fold = cross_validate(result, jac, data, measurement, parts, steps[name])
         log.info("model %s: %d parameters, CV RMS %.4g mm (SE %.2g)", name, identifiable.count, cv, se)
         candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
         results[name], jacobians[name] = result, jac
@@ -351,7 +374,8 @@ def select_model(
         from .gp_candidate import gp_candidate, gp_pays
 
         base = next(c for c in ordered if c.name == chosen)
-        gp = gp_candidate(base, results[chosen], jacobians[chosen], data, measurement, parts, seed)
+        gp = gp_candidate(base, results[chosen], jacobians[chosen], data, measurement, parts, seed,
+                          steps[chosen])
         log.info("model %s: CV RMS %.4g mm (SE %.2g)", gp.name, gp.cv_rms, gp.cv_se)
         ordered.append(gp)
         if gp_pays(base, gp):
