@@ -406,45 +406,50 @@ def test_a_candidate_that_does_not_converge_within_its_budget_is_reported_not_ch
 
 
 def test_the_basis_kept_for_a_fit_is_the_one_of_those_poses_and_payloads():
-    """NonGeometricModel.basis keeps the last few bases (a fit evaluates the same poses at
-    every step): the same poses give the basis made from them; poses changed in place, another
-    payload, or none, give their own; what is kept cannot be changed by a caller."""
-    em = error_model_for(load_robot_by_name("ur5"), "full", masses="lumped")
-    fresh = error_model_for(load_robot_by_name("ur5"), "full", masses="lumped")
+    """Inside sharing_evaluations a NonGeometricModel keeps the last few bases it made (a fit
+    evaluates the same poses at every step): the same poses give the basis made from them;
+    poses changed in place, another payload, or none, give their own; what is kept cannot be
+    changed by a caller, and nothing is kept once the scope ends."""
+    from identification.terms.nongeometric import sharing_evaluations
+
+    robot = load_robot_by_name("ur5")
+    em, fresh = (error_model_for(robot, "full", masses="lumped") for _ in range(2))
     q = em.random_configurations(20, seed=1)
-    first = em.basis(q)
-    assert em.basis(q.copy()) is first
-    with pytest.raises(ValueError):
-        first[0, 0, 0] = 1.0
-    payload = np.full(len(q), 5.0)
-    assert np.array_equal(em.basis(q, payload), fresh.basis(q, payload))
-    assert not np.array_equal(em.basis(q, payload), first)
-    q[:, 1] += 0.1
-    assert np.array_equal(em.basis(q), fresh.basis(q))
-    assert not np.array_equal(em.basis(q), first)
+    with sharing_evaluations(robot):
+        first = em.basis(q)
+        assert em.basis(q.copy()) is first
+        with pytest.raises(ValueError):
+            first[0, 0, 0] = 1.0
+        payload = np.full(len(q), 5.0)
+        assert np.array_equal(em.basis(q, payload), fresh.basis(q, payload))
+        assert not np.array_equal(em.basis(q, payload), first)
+        moved = q.copy()
+        moved[:, 1] += 0.1
+        assert np.array_equal(em.basis(moved), fresh.basis(moved))
+        assert not np.array_equal(em.basis(moved), first)
+    assert em.basis(q) is not em.basis(q)
 
 
 def test_a_chain_evaluation_shared_at_zero_joint_terms_is_that_of_those_errors_and_poses():
-    """Every model of a robot evaluates the same chain at zero joint terms, and the last few
-    such evaluations are shared between them (a model selection's candidates): a second
-    model gets the numbers it would compute itself there, and at other errors or poses;
-    the positions it gets are its own to change."""
-    import identification.terms.nongeometric as NG
+    """Inside sharing_evaluations every model of a robot evaluates the same chain at zero
+    joint terms, and the last few such evaluations are shared between them (a model
+    selection's candidates): a second model gets the numbers it computes alone there, and at
+    other errors or poses; the positions it gets are its own to change."""
+    from identification.terms.nongeometric import sharing_evaluations
 
     robot = load_robot_by_name("ur5")
     harmonic, coupled = error_model_for(robot, "harmonic1"), error_model_for(robot, "coupled")
     q = harmonic.random_configurations(30, seed=2)
     x = np.zeros(coupled.n_parameters)
     x[:coupled.n_geometric] = np.random.default_rng(0).normal(0.0, 1e-3, coupled.n_geometric)
-    harmonic.evaluate(x[:harmonic.n_parameters], q)
     cases = [(x, q), (2.0 * x, q), (x, q + 0.1)]
-    shared = [coupled.evaluate(errors, poses) for errors, poses in cases]  # the first from harmonic's
-    changed = coupled.evaluate(x, q)[0]
-    changed[0, 0] = 0.0
-    assert coupled.evaluate(x, q)[0][0, 0] != 0.0
-    NG._ZERO_TERM_EVALUATIONS.clear()
+    with sharing_evaluations(robot):
+        harmonic.evaluate(x[:harmonic.n_parameters], q)
+        shared = [coupled.evaluate(errors, poses) for errors, poses in cases]  # the first from harmonic's
+        changed = coupled.evaluate(x, q)[0]
+        changed[0, 0] = 0.0
+        assert coupled.evaluate(x, q)[0][0, 0] != 0.0
     alone = error_model_for(robot, "coupled")
     for (errors, poses), (positions, jac) in zip(cases, shared):
         own = alone.evaluate(errors, poses)
-        NG._ZERO_TERM_EVALUATIONS.clear()
         assert np.array_equal(positions, own[0]) and np.array_equal(jac, own[1])

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import weakref
 from collections import OrderedDict
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -49,7 +51,7 @@ from .harmonics import JointHarmonics
 from .term import JointTerm, TermBasis, term_class
 
 __all__ = ["MODELS", "NonGeometricModel", "error_model_for", "model_terms", "nongeometric_elimination",
-           "terms_from_json", "terms_to_json", "DEPENDENCE_RTOL"]
+           "sharing_evaluations", "terms_from_json", "terms_to_json", "DEPENDENCE_RTOL"]
 
 Array = NDArray[np.float64]
 
@@ -67,8 +69,36 @@ RECENT_BASIS_BYTES = 8 * 2**20
 SHARED_EVALUATIONS = 3
 """Chain evaluations at zero joint terms kept by robot (:meth:`NonGeometricModel._chain_with_joints`):
 a candidate's rank test evaluates two blocks of poses, its warm start every pose at once."""
-_ZERO_TERM_EVALUATIONS: weakref.WeakKeyDictionary[Robot, OrderedDict[bytes, tuple[Array, Array]]] = (
-    weakref.WeakKeyDictionary())
+
+
+class _Shared:
+    """What the models of one robot keep inside :func:`sharing_evaluations`."""
+
+    def __init__(self) -> None:
+        self.chains: OrderedDict[bytes, tuple[Array, Array]] = OrderedDict()
+        self.bases: weakref.WeakKeyDictionary[NonGeometricModel, OrderedDict[bytes, Array]] = (
+            weakref.WeakKeyDictionary())
+
+
+_SHARING: weakref.WeakKeyDictionary[Robot, _Shared] = weakref.WeakKeyDictionary()
+
+
+@contextmanager
+def sharing_evaluations(robot: Robot) -> Iterator[None]:
+    """Within it, every model of ``robot`` keeps the bases B(q) it makes (the last
+    :data:`RECENT_BASES`) and shares its chain evaluations at zero joint terms (the last
+    :data:`SHARED_EVALUATIONS`), each of at most :data:`RECENT_BASIS_BYTES`, read only; all
+    dropped at its end (a model selection kept every candidate's: 50 MB at 100,000 poses).
+    A model selection evaluates its candidates at the same poses, one after the other and
+    fit step after fit step (:func:`identification.terms.selection.select_model`)."""
+    if robot in _SHARING:  # an outer scope keeps them
+        yield
+        return
+    _SHARING[robot] = _Shared()
+    try:
+        yield
+    finally:
+        del _SHARING[robot]
 OTHER_MODELS = ("generalized",)
 """Models that can be asked for but are no candidate of ``auto``: Meggiolaro's
 generalized compliance (:mod:`.generalized`), 36 parameters a joint, for comparison."""
@@ -172,33 +202,35 @@ class NonGeometricModel(ErrorModel):
         """Whether a term changes the frames' errors with the pose (a generalized compliance)."""
         return any(b.acts_on == "frames" for b in self._bases)
 
-    @cached_property
-    def _recent_bases(self) -> OrderedDict[bytes, Array]:
-        return OrderedDict()
-
     def basis(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """B(q, payload): (N, n_joints, m), the joint corrections per unit of each term
         (zero columns for a term on the frames); read only.
 
         B does not depend on the parameters, and a fit evaluates the model at the same poses
-        (a block of them) at every step: the :data:`RECENT_BASES` last made (of at most
-        :data:`RECENT_BASIS_BYTES`) are kept, by the bytes of q and payload (the gravity
-        torques of a compliance were 40% of an evaluation)."""
+        (a block of them) at every step: inside :func:`sharing_evaluations` the last made are
+        kept, by the bytes of q and payload (the gravity torques of a compliance were 40% of
+        an evaluation)."""
         q, _ = check_configurations(q_rad, self.n_joints)
         payload = _payload(payload_kg, len(q))
+        shared = _SHARING.get(self.robot)
+        if shared is None:
+            return self._basis(q, payload)
         key = np.ascontiguousarray(q).tobytes() + (b"" if payload is None else b"kg" + payload.tobytes())
-        recent = self._recent_bases
+        recent = shared.bases.setdefault(self, OrderedDict())
         known = recent.get(key)
         if known is not None:
             return known
-        parts = [b.basis(q, payload) for b in self._bases]
-        out = np.concatenate(parts, axis=2) if parts else np.zeros((len(q), self.n_joints, 0))
-        out.flags.writeable = False
+        out = self._basis(q, payload)
         if out.nbytes <= RECENT_BASIS_BYTES:
+            out.flags.writeable = False
             recent[key] = out
             while len(recent) > RECENT_BASES:
                 recent.popitem(last=False)
         return out
+
+    def _basis(self, q: Array, payload: Array | None) -> Array:
+        parts = [b.basis(q, payload) for b in self._bases]
+        return np.concatenate(parts, axis=2) if parts else np.zeros((len(q), self.n_joints, 0))
 
     def frame_basis(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """G(q, payload): (N, 6(n+1), m), the generalized errors per unit of each term (zero
@@ -251,22 +283,22 @@ class NonGeometricModel(ErrorModel):
         """The geometric chain's positions (N, 3) and Jacobian with its joints' columns at the
         generalized ``errors`` and poses ``q``. At zero joint terms every model of the robot
         evaluates the same chain there (a model selection's candidates, one after the other:
-        the rank test at zero errors, the warm start at the geometric fit): the last
-        :data:`SHARED_EVALUATIONS` such evaluations (of at most :data:`RECENT_BASIS_BYTES`) are
-        kept by robot, read only (the positions are copied out)."""
-        if not zero_terms:
+        the rank test at zero errors, the warm start at the geometric fit): inside
+        :func:`sharing_evaluations` the last such evaluations are kept (the positions are
+        copied out)."""
+        shared = _SHARING.get(self.robot) if zero_terms else None
+        if shared is None:
             return self.geometric._evaluate_geometric(errors, q, rows, with_joints=True)
-        shared = _ZERO_TERM_EVALUATIONS.setdefault(self.robot, OrderedDict())
         key = bytes([rows]) + errors.tobytes() + np.ascontiguousarray(q).tobytes()
-        known = shared.get(key)
+        known = shared.chains.get(key)
         if known is None:
             known = self.geometric._evaluate_geometric(errors, q, rows, with_joints=True)
             if known[1].nbytes <= RECENT_BASIS_BYTES:
                 for array in known:
                     array.flags.writeable = False
-                shared[key] = known
-                while len(shared) > SHARED_EVALUATIONS:
-                    shared.popitem(last=False)
+                shared.chains[key] = known
+                while len(shared.chains) > SHARED_EVALUATIONS:
+                    shared.chains.popitem(last=False)
         return known[0].copy(), known[1]
 
     def placements(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
