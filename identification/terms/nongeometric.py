@@ -72,12 +72,19 @@ a candidate's rank test evaluates two blocks of poses, its warm start every pose
 
 
 class _Shared:
-    """What the models of one robot keep inside :func:`sharing_evaluations`."""
+    """What the models of one robot keep inside :func:`sharing_evaluations`: the chain's
+    evaluations, and the bases of the model evaluated last (a model selection's candidates
+    come one after the other)."""
 
     def __init__(self) -> None:
         self.chains: OrderedDict[bytes, tuple[Array, Array]] = OrderedDict()
-        self.bases: weakref.WeakKeyDictionary[NonGeometricModel, OrderedDict[bytes, Array]] = (
-            weakref.WeakKeyDictionary())
+        self.bases: OrderedDict[bytes, Array] = OrderedDict()
+        self.bases_of: NonGeometricModel | None = None
+
+    def bases_for(self, model: NonGeometricModel) -> OrderedDict[bytes, Array]:
+        if self.bases_of is not model:
+            self.bases, self.bases_of = OrderedDict(), model
+        return self.bases
 
 
 _SHARING: weakref.WeakKeyDictionary[Robot, _Shared] = weakref.WeakKeyDictionary()
@@ -85,10 +92,11 @@ _SHARING: weakref.WeakKeyDictionary[Robot, _Shared] = weakref.WeakKeyDictionary(
 
 @contextmanager
 def sharing_evaluations(robot: Robot) -> Iterator[None]:
-    """Within it, every model of ``robot`` keeps the bases B(q) it makes (the last
-    :data:`RECENT_BASES`) and shares its chain evaluations at zero joint terms (the last
-    :data:`SHARED_EVALUATIONS`), each of at most :data:`RECENT_BASIS_BYTES`, read only; all
-    dropped at its end (a model selection kept every candidate's: 50 MB at 100,000 poses).
+    """Within it, the model of ``robot`` evaluated last keeps the bases B(q) it makes (the
+    last :data:`RECENT_BASES`), and every model shares its chain evaluations at zero joint
+    terms (the last :data:`SHARED_EVALUATIONS`), each of at most :data:`RECENT_BASIS_BYTES`,
+    read only; all dropped at its end (kept for the process, a model selection's candidates'
+    bases were 50 MB at 100,000 poses).
     A model selection evaluates its candidates at the same poses, one after the other and
     fit step after fit step (:func:`identification.terms.selection.select_model`)."""
     if robot in _SHARING:  # an outer scope keeps them
@@ -216,7 +224,7 @@ class NonGeometricModel(ErrorModel):
         if shared is None:
             return self._basis(q, payload)
         key = np.ascontiguousarray(q).tobytes() + (b"" if payload is None else b"kg" + payload.tobytes())
-        recent = shared.bases.setdefault(self, OrderedDict())
+        recent = shared.bases_for(self)
         known = recent.get(key)
         if known is not None:
             return known
