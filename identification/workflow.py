@@ -409,15 +409,15 @@ def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem
     start: CalibrationResult | Start | None = first
     measurement, tolerance_mm = problem.measurement, options.axis_tolerance_mm
     with errors_about(data.source):
-        geometric_set, fitted = _on_axis_check(geometric, data, measurement, problem.identifiable,
-                                               tolerance_mm, first, warnings, problem.nominal)
+        geometric_set, fitted, sample_fit = _on_axis_check(geometric, data, measurement, problem.identifiable,
+                                                           tolerance_mm, first, warnings, problem.nominal)
         if model == "auto":
             selection = _select_on_kept_rows(
                 robot, data, measurement, geometric_set,
                 options.outlier_threshold if options.reject_outliers else None,
                 first, axis_tolerance_mm=tolerance_mm,
                 payload=options.payload, masses=options.masses, lumped_masses_kg=options.lumped_masses_kg,
-                folds=options.cv_folds, fitted=fitted)
+                folds=options.cv_folds, fitted=fitted or sample_fit)
             model = selection.chosen
             start = selection.results.get(_physical_model(model), start)
         # the geometric model is the one checked and tested, with what it has computed
@@ -442,12 +442,21 @@ def _with_joint_terms(geometric: ErrorModel, data: MeasurementSet, measurement: 
 
     em = error_model_for(geometric.robot, _physical_model(model), options.payload, options.masses,
                          options.lumped_masses_kg)
-    identifiable = identifiable_for(em, geometric_set, data, measurement, options.axis_tolerance_mm)
+    if selection is not None and isinstance(start, CalibrationResult) and _every_row(selection, data):
+        identifiable = start.identifiable  # identifiable_for of these rows, as the selection called it
+    else:
+        identifiable = identifiable_for(em, geometric_set, data, measurement, options.axis_tolerance_mm)
     if selection is None and isinstance(em, NonGeometricModel):
         # a model given: start from the geometric fit
         geometric_fit = (fitted or fit_data(geometric, data, measurement, geometric_set, start=start))[0]
         start = warm_start(em, identifiable, data, measurement, geometric_fit)
     return em, identifiable, start
+
+
+def _every_row(selection: ModelSelection, data: MeasurementSet) -> bool:
+    """Whether ``selection`` cross-validated every row of ``data``: no sample of them
+    (:func:`cv_sample`) and no blunder left out (:func:`_select_on_kept_rows`)."""
+    return not selection.left_out and _cv_sample(len(data)) is None
 
 
 def _nominal_start(problem: _Problem, choice: _ModelChoice) -> NominalLinearization | None:
@@ -540,8 +549,9 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
     ``CV_MAX_POSES``): the blunders of a robust geometric fit with ``outlier_threshold``
     (None: rejection off, every row) are left out first, so that they do not choose the
     model; the selection's ``left_out`` names them. The geometric candidate starts from
-    that fit; ``fitted``, the geometric fit of every row from ``start`` if the caller has it,
-    is that robust fit's first (:class:`_AxisCheck`)."""
+    that fit; ``fitted``, the geometric fit from ``start`` of the rows cross-validated (every
+    row, or :func:`cv_sample`'s) if the caller has it, is that robust fit's first
+    (:class:`_AxisCheck`)."""
     from .terms.selection import select_model
 
     sample = _cv_sample(len(data))
@@ -550,7 +560,7 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
     geometric_start: CalibrationResult | Start | None = start
     if outlier_threshold is not None:
         robust = robust_fit(ErrorModel(robot), data.subset(rows), measurement, identifiable,
-                            outlier_threshold, start=start, fitted=fitted if sample is None else None)
+                            outlier_threshold, start=start, fitted=fitted)
         left_out = rows[list(robust.outliers)]
         rows = np.delete(rows, list(robust.outliers))  # rows less left_out, in order
         geometric_start = robust.result
@@ -574,6 +584,9 @@ class _AxisCheck(NamedTuple):
     """The test's fit of every row with ``identifiable`` from the start it was given, and its
     whitened Jacobian (None: no test, or a test on a sample of the rows, or tilts restored):
     the first fit of a robust or warm-started fit of those rows from there."""
+    sample_fit: tuple[CalibrationResult, NDArray[np.float64]] | None = None
+    """The same for a test on :func:`cv_sample`'s rows (more rows than ``CV_MAX_POSES``): the
+    first fit of the robust fit that the model selection starts from (:func:`_select_on_kept_rows`)."""
 
 
 def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,
@@ -590,12 +603,12 @@ def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: Measuremen
     if not tilts:
         return _AxisCheck(identifiable)
     sample = _cv_sample(len(data))
-    fitted = None if sample is not None else fit_data(em, data, measurement, identifiable, start=start,
-                                                      nominal=nominal if start is None else None)
-    test = tilt_test(em, data if sample is None else data.subset(sample), measurement, identifiable,
-                     tilts, start, fitted)
+    rows = data if sample is None else data.subset(sample)
+    fitted = fit_data(em, rows, measurement, identifiable, start=start,
+                      nominal=nominal if start is None and sample is None else None)
+    test = tilt_test(em, rows, measurement, identifiable, tilts, start, fitted)
     if not test.restore:
-        return _AxisCheck(identifiable, fitted)
+        return _AxisCheck(identifiable, *((fitted, None) if sample is None else (None, fitted)))
     warnings.append(f"{data.source}: the tool point was taken as on the last joint's axis (within "
                     f"{axis_tolerance_mm:g} mm, nominal), but the fitted point is {test.off_axis_mm:.3g} mm "
                     f"off it and the data see the tilts that rule removed (score {test.score:.3g}, "

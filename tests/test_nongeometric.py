@@ -126,6 +126,31 @@ def test_a_vertical_first_axis_carries_no_torque_and_its_compliance_is_eliminate
     assert "joint2.compliance" in identifiable.names and "joint3.compliance" in identifiable.names
 
 
+@pytest.mark.parametrize("model", ["compliance", "harmonic1", "full", "coupled"])
+def test_the_rank_test_on_the_design_factor_eliminates_what_it_does_on_the_design(model, monkeypatch):
+    """identifiable_for tests the design Jacobian's triangular factor, made a block of poses
+    at a time (issue 22: no (N, 3, p) array): the same terms are eliminated as from the whole
+    design, over several blocks, with a joint held still and a vertical first axis (UR5)."""
+    import identification.linalg as linalg
+    import identification.terms.selection as S
+
+    robot = load_robot_by_name("ur5")
+    em = error_model_for(robot, model)
+    q = em.random_configurations(150, seed=0)
+    q[:, 3] = -0.4
+    data = MeasurementSet(q, np.zeros((150, 3)))
+    geometric = analytical_elimination(ErrorModel(robot), POINT)
+    blocks = linalg.pose_blocks
+    monkeypatch.setattr(linalg, "pose_blocks", lambda n: blocks(n, 40))  # four blocks of poses
+    from_factor = identifiable_for(em, geometric, data, POINT)
+    design = em.jacobian(np.zeros(em.n_parameters), q).reshape(-1, em.n_parameters)
+    monkeypatch.setattr(S, "_design_factor", lambda *_: design)
+    from_design = identifiable_for(em, geometric, data, POINT)
+    assert from_factor.names == from_design.names
+    assert from_factor.eliminated == from_design.eliminated
+    assert len(from_factor.eliminated) > len(geometric.eliminated)
+
+
 def test_plane_touches_eliminate_the_base_wrench_terms_the_planes_absorb():
     """Frame 0's errors per fz (the arm's weight, the same at every pose) move the whole arm
     rigidly, as frame 0's own errors do, and the planes' parameters take that motion up: the
@@ -379,3 +404,53 @@ def test_a_candidate_that_does_not_converge_within_its_budget_is_reported_not_ch
     assert starved.chosen == "geometric"
     for c in starved.candidates[1:]:
         assert c.skipped.startswith("did not converge in 0 evaluations"), c
+
+
+def test_the_basis_kept_for_a_fit_is_the_one_of_those_poses_and_payloads():
+    """Inside sharing_evaluations a NonGeometricModel keeps the last few bases it made (a fit
+    evaluates the same poses at every step): the same poses give the basis made from them;
+    poses changed in place, another payload, or none, give their own; what is kept cannot be
+    changed by a caller, and nothing is kept once the scope ends."""
+    from identification.terms.nongeometric import sharing_evaluations
+
+    robot = load_robot_by_name("ur5")
+    em, fresh = (error_model_for(robot, "full", masses="lumped") for _ in range(2))
+    q = em.random_configurations(20, seed=1)
+    with sharing_evaluations(robot):
+        first = em.basis(q)
+        assert em.basis(q.copy()) is first
+        with pytest.raises(ValueError):
+            first[0, 0, 0] = 1.0
+        payload = np.full(len(q), 5.0)
+        assert np.array_equal(em.basis(q, payload), fresh.basis(q, payload))
+        assert not np.array_equal(em.basis(q, payload), first)
+        moved = q.copy()
+        moved[:, 1] += 0.1
+        assert np.array_equal(em.basis(moved), fresh.basis(moved))
+        assert not np.array_equal(em.basis(moved), first)
+    assert em.basis(q) is not em.basis(q)
+
+
+def test_a_chain_evaluation_shared_at_zero_joint_terms_is_that_of_those_errors_and_poses():
+    """Inside sharing_evaluations every model of a robot evaluates the same chain at zero
+    joint terms, and the last few such evaluations are shared between them (a model
+    selection's candidates): a second model gets the numbers it computes alone there, and at
+    other errors or poses; the positions it gets are its own to change."""
+    from identification.terms.nongeometric import sharing_evaluations
+
+    robot = load_robot_by_name("ur5")
+    harmonic, coupled = error_model_for(robot, "harmonic1"), error_model_for(robot, "coupled")
+    q = harmonic.random_configurations(30, seed=2)
+    x = np.zeros(coupled.n_parameters)
+    x[:coupled.n_geometric] = np.random.default_rng(0).normal(0.0, 1e-3, coupled.n_geometric)
+    cases = [(x, q), (2.0 * x, q), (x, q + 0.1)]
+    with sharing_evaluations(robot):
+        harmonic.evaluate(x[:harmonic.n_parameters], q)
+        shared = [coupled.evaluate(errors, poses) for errors, poses in cases]  # the first from harmonic's
+        changed = coupled.evaluate(x, q)[0]
+        changed[0, 0] = 0.0
+        assert coupled.evaluate(x, q)[0][0, 0] != 0.0
+    alone = error_model_for(robot, "coupled")
+    for (errors, poses), (positions, jac) in zip(cases, shared):
+        own = alone.evaluate(errors, poses)
+        assert np.array_equal(positions, own[0]) and np.array_equal(jac, own[1])

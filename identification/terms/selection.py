@@ -37,7 +37,13 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
-from .nongeometric import MODELS, NonGeometricModel, error_model_for, nongeometric_elimination
+from .nongeometric import (
+    MODELS,
+    NonGeometricModel,
+    error_model_for,
+    nongeometric_elimination,
+    sharing_evaluations,
+)
 
 if TYPE_CHECKING:
     from ta40_pin.robot import Robot
@@ -50,7 +56,7 @@ if TYPE_CHECKING:
     from .compliance import Payload
 
 __all__ = ["Candidate", "ModelSelection", "DEFAULT_FOLDS", "CV_MAX_POSES", "cv_sample", "identifiable_for",
-           "select_model", "cv_folds", "cross_validate", "first_unbeaten", "warm_start"]
+           "select_model", "cv_folds", "cross_validate", "fold_steps", "first_unbeaten", "warm_start"]
 
 log = logging.getLogger(__name__)
 
@@ -175,9 +181,7 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
                            geometric.indices + tuple(extra), tuple(eliminated),
                            geometric.measurement, geometric.method)
     if not len(measurement.instrument_layout):
-        design = em.jacobian(np.zeros(em.n_parameters), data.q_rad, rows=measurement.rows,
-                             payload_kg=data.payload_kg)
-        return nongeometric_elimination(em, full, design.reshape(-1, em.n_parameters))
+        return nongeometric_elimination(em, full, _design_factor(em, data, measurement.rows))
     # its rows are not the tool frame's: its own design Jacobian, and its parameters, always
     # estimated, take up what they can (the planes: a rigid motion of the arm, frame 0's errors
     # per fz among them); their columns at zero errors are the geometric model's
@@ -186,6 +190,25 @@ def identifiable_for(em: ErrorModel, geometric: IdentifiableSet, data: Measureme
     separable = nongeometric_elimination(em, full, design)
     return nongeometric_elimination(em, separable, without_instrument(design, instrument),
                                     rule=ABSORBED_BY_INSTRUMENT)
+
+
+def _design_factor(em: ErrorModel, data: MeasurementSet, rows: int) -> Array:
+    """R (p x p) of the design Jacobian J (rows N, p) at zero errors of every parameter of ``em``
+    at the data's poses, a block of poses at a time (:func:`identification.linalg.r_factor`).
+
+    J = Q R, so R's columns in any order are those of J turned by Q^T: the rank test of
+    :func:`nongeometric_elimination` (a QR of the unit-norm columns in order) finds the same
+    dependent columns in R as in J, without J's (N, rows, p) array (158 MB for the harmonic
+    model at 100,000 poses, where this took 2 s, issue 22)."""
+    from ..linalg import pose_blocks, r_factor
+
+    zeros = np.zeros(em.n_parameters)
+    factor = None
+    for block in pose_blocks(len(data)):
+        payload = None if data.payload_kg is None else data.payload_kg[block]
+        design = em.jacobian(zeros, data.q_rad[block], rows=rows, payload_kg=payload)
+        factor = r_factor(design.reshape(-1, em.n_parameters), start=factor)
+    return np.zeros((0, em.n_parameters)) if factor is None else factor
 
 
 def warm_start(em: ErrorModel, identifiable: IdentifiableSet, data: MeasurementSet,
@@ -227,12 +250,40 @@ def _scaled_lstsq(jac: Array, rhs: Array) -> Array:
     return step / scales
 
 
+def fold_steps(result: CalibrationResult, jac: Array, data: MeasurementSet, measurement: MeasurementModel,
+               folds: list[np.ndarray]) -> list[Array]:
+    """Each fold's Gauss-Newton step from ``result``, the fit of all rows, on the other folds'
+    rows (``jac``: the whitened Jacobian there): the parameters of :func:`cross_validate`'s
+    folds, and of the physical model in the residual GP's
+    (:func:`identification.terms.gp_candidate.gp_candidate`), which shares them."""
+    m = measurement.rows
+    residual = _whitened_prediction(result, data, measurement).ravel()
+    steps = []
+    for test in folds:
+        train = np.ones(len(data), bool)
+        train[test] = False
+        train_rows = np.repeat(train, m)
+        steps.append(_scaled_lstsq(jac[train_rows], -residual[train_rows]))
+    return steps
+
+
+def _whitened_prediction(result: CalibrationResult, data: MeasurementSet,
+                         measurement: MeasurementModel) -> Array:
+    """Predicted - measured (N, m) at ``result``, whitened by the measurement's noise model."""
+    whitening = measurement.whitening(data)
+    predicted_minus_measured = -result.residuals
+    if whitening is None:
+        return predicted_minus_measured
+    return np.einsum("nij,nj->ni", whitening, predicted_minus_measured)
+
+
 def cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
-                    measurement: MeasurementModel,
-                    folds: list[np.ndarray]) -> tuple[float, float, tuple[float, ...]]:
+                   measurement: MeasurementModel, folds: list[np.ndarray],
+                   steps: list[Array] | None = None) -> tuple[float, float, tuple[float, ...]]:
     """(CV RMS, its standard error, fold RMS values), from the linearisation at the fit of
     all rows: each fold's parameters are one Gauss-Newton step from that fit on the other
-    folds' rows, and its prediction error the linearised residual of its own rows.
+    folds' rows (:func:`fold_steps`, or ``steps`` if the caller has them), and its
+    prediction error the linearised residual of its own rows.
 
     The RMS is per reading seen, in the measurement's own unit: the distance of a position
     (mm; a pose's position rows), of a reflector (mm), of a pixel (px), of a plane touch
@@ -243,21 +294,15 @@ def cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
     """
     m = measurement.rows
     whitening = measurement.whitening(data)
-    predicted_minus_measured = -result.residuals
-    if whitening is not None:
-        predicted_minus_measured = np.einsum("nij,nj->ni", whitening, predicted_minus_measured)
-    residual = predicted_minus_measured.ravel()
+    residual = _whitened_prediction(result, data, measurement).ravel()
     rows = list(measurement.position_rows) or list(range(m))
     seen = measurement.mask(data)[:, rows]
     readings = seen.sum(axis=1) / measurement.reading_size  # positions, reflectors, pixels, touches
     squared = np.empty(len(data))
     fold_rms = []
-    for test in folds:
-        train = np.ones(len(data), bool)
-        train[test] = False
-        train_rows = np.repeat(train, m)
-        step = _scaled_lstsq(jac[train_rows], -residual[train_rows])
-        test_rows = np.repeat(~train, m)
+    for test, step in zip(folds, steps or fold_steps(result, jac, data, measurement, folds)):
+        test_rows = np.zeros(len(data) * m, bool)
+        test_rows.reshape(-1, m)[test] = True
         predicted = (residual[test_rows] + jac[test_rows] @ step).reshape(-1, m)
         if whitening is not None:
             predicted = np.linalg.solve(whitening[test], predicted[..., None])[..., 0]
@@ -298,43 +343,47 @@ def select_model(
         raise ParameterError("the candidates must include the geometric model")
     parts = cv_folds(len(data), folds, seed)
     n_train = len(data) - max(len(p) for p in parts)
-    candidates, results, jacobians = [], {}, {}
+    candidates, results, jacobians, steps = [], {}, {}, {}
     geometric_fit: CalibrationResult | None = None
-    for name in ("geometric",) + tuple(n for n in names if n != "geometric"):
-        em = error_model_for(robot, name, payload, masses, lumped_masses_kg)
-        identifiable = identifiable_for(em, geometric, data, measurement, axis_tolerance_mm)
-        if measurement.rows * n_train <= identifiable.count:
-            candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (),
-                                        f"{identifiable.count} parameters, {measurement.rows * n_train} "
-                                        f"equations in a training fold"))
-            continue
-        try:
+    with sharing_evaluations(robot):  # the candidates are evaluated at the same poses
+        for name in ("geometric",) + tuple(n for n in names if n != "geometric"):
+            em = error_model_for(robot, name, payload, masses, lumped_masses_kg)
+            identifiable = identifiable_for(em, geometric, data, measurement, axis_tolerance_mm)
+            if measurement.rows * n_train <= identifiable.count:
+                candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (),
+                                            f"{identifiable.count} parameters, {measurement.rows * n_train} "
+                                            f"equations in a training fold"))
+                continue
+            try:
+                if geometric_fit is None:
+                    result, jac = fit_data(em, data, measurement, identifiable, start=start)
+                else:
+                    warm = warm_start(em, identifiable, data, measurement, geometric_fit)
+                    budget = CANDIDATE_EVALUATIONS * (identifiable.count + 1)
+                    result, jac = fit_data(em, data, measurement, identifiable, start=warm,
+                                           damping=WARM_DAMPING, max_evaluations=budget)
+                    if not result.converged:
+                        raise CalibrationError(f"did not converge in {budget} evaluations: it crawls along a "
+                                               "direction the data hardly determine")
+            except CalibrationError as err:
+                nan = float("nan")
+                candidates.append(Candidate(name, identifiable.count, nan, nan, (), str(err)))
+                continue
             if geometric_fit is None:
-                result, jac = fit_data(em, data, measurement, identifiable, start=start)
-            else:
-                warm = warm_start(em, identifiable, data, measurement, geometric_fit)
-                budget = CANDIDATE_EVALUATIONS * (identifiable.count + 1)
-                result, jac = fit_data(em, data, measurement, identifiable, start=warm, damping=WARM_DAMPING,
-                                       max_evaluations=budget)
-                if not result.converged:
-                    raise CalibrationError(f"did not converge in {budget} evaluations: it crawls along a "
-                                           "direction the data hardly determine")
-        except CalibrationError as err:
-            candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (), str(err)))
-            continue
-        if geometric_fit is None:
-            geometric_fit = result
-        cv, se, per_fold = cross_validate(result, jac, data, measurement, parts)
-        log.info("model %s: %d parameters, CV RMS %.4g mm (SE %.2g)", name, identifiable.count, cv, se)
-        candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
-        results[name], jacobians[name] = result, jac
+                geometric_fit = result
+            steps[name] = fold_steps(result, jac, data, measurement, parts)
+            cv, se, per_fold = cross_validate(result, jac, data, measurement, parts, steps[name])
+            log.info("model %s: %d parameters, CV RMS %.4g mm (SE %.2g)", name, identifiable.count, cv, se)
+            candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
+            results[name], jacobians[name] = result, jac
     ordered = sorted(candidates, key=lambda c: names.index(c.name))
     chosen, reason = _choose(ordered, measurement.sigma_unit)
     if residual_gp:
         from .gp_candidate import gp_candidate, gp_pays
 
         base = next(c for c in ordered if c.name == chosen)
-        gp = gp_candidate(base, results[chosen], jacobians[chosen], data, measurement, parts, seed)
+        gp = gp_candidate(base, results[chosen], jacobians[chosen], data, measurement, parts, seed,
+                          steps[chosen])
         log.info("model %s: CV RMS %.4g mm (SE %.2g)", gp.name, gp.cv_rms, gp.cv_se)
         ordered.append(gp)
         if gp_pays(base, gp):
