@@ -20,7 +20,7 @@ than noise is in their directions). Above ``SIGNIFICANCE`` (p below 1e-3) the da
 them: they are restored and estimated with the rest. Nothing is restored when the fitted
 point is on the axis (J_T is then zero: the rule is exact) or the data do not reach
 significance (the tilts are then as good as zero, whatever the offset). The test needs
-one fit, on at most ``identification.terms.selection.CV_MAX_POSES`` poses.
+one fit, on at most ``identification.folds.CV_MAX_POSES`` poses.
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ from .checks import check_measurements, checked_measurements, implausible_estima
 from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, determinability
 from .estimation import CalibrationResult, NominalLinearization, Start, check_pose_count, fit_data
+from .folds import DEFAULT_FOLDS, cv_sample
 from .instruments import MeasurementModel, measurement_for
 from .kinematic_errors import ErrorModel, has_joint_terms
 from .metrics import rms
@@ -61,13 +62,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-DEFAULT_FOLDS = 5
-CV_MAX_POSES = 5_000
-"""identification.terms.selection's DEFAULT_FOLDS and CV_MAX_POSES, spelled out: a geometric
-calibration imports no joint terms, and identification.terms imports them all (issue 22;
-test_imports checks that they are the same)."""
-GP_SUFFIX = "+gp"
-"""identification.terms.gp_candidate's, spelled out: a model name with a residual GP."""
 
 
 def _physical_model(name: str) -> str:
@@ -80,20 +74,10 @@ def _physical_model(name: str) -> str:
     return physical_model(name)
 
 
-def _cv_sample(n_rows: int) -> NDArray[np.intp] | None:
-    """:func:`identification.terms.selection.cv_sample` (None up to :data:`CV_MAX_POSES` rows),
-    imported only past that."""
-    if n_rows <= CV_MAX_POSES:
-        return None
-    from .terms.selection import cv_sample
-
-    return cv_sample(n_rows)
-
-
 def _final_residual_gp(name: str, result: CalibrationResult, rows: MeasurementSet) -> ResidualGP | None:
-    """:func:`identification.terms.gp_candidate.final_residual_gp`: None for a physical model,
-    without importing the joint terms."""
-    if not name.endswith(GP_SUFFIX):
+    """:func:`identification.terms.gp_candidate.final_residual_gp`: None for a physical model
+    (for geometric without importing the joint terms)."""
+    if name == "geometric":
         return None
     from .terms.gp_candidate import final_residual_gp
 
@@ -456,7 +440,7 @@ def _with_joint_terms(geometric: ErrorModel, data: MeasurementSet, measurement: 
 def _every_row(selection: ModelSelection, data: MeasurementSet) -> bool:
     """Whether ``selection`` cross-validated every row of ``data``: no sample of them
     (:func:`cv_sample`) and no blunder left out (:func:`_select_on_kept_rows`)."""
-    return not selection.left_out and _cv_sample(len(data)) is None
+    return not selection.left_out and cv_sample(len(data)) is None
 
 
 def _nominal_start(problem: _Problem, choice: _ModelChoice) -> NominalLinearization | None:
@@ -554,7 +538,7 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
     (:class:`_AxisCheck`)."""
     from .terms.selection import select_model
 
-    sample = _cv_sample(len(data))
+    sample = cv_sample(len(data))
     rows = np.arange(len(data)) if sample is None else sample
     left_out: NDArray[np.intp] = np.zeros(0, np.intp)
     geometric_start: CalibrationResult | Start | None = start
@@ -602,7 +586,7 @@ def _on_axis_check(em: ErrorModel, data: MeasurementSet, measurement: Measuremen
     tilts = axis_rule_parameters(em, measurement, axis_tolerance_mm, identifiable)
     if not tilts:
         return _AxisCheck(identifiable)
-    sample = _cv_sample(len(data))
+    sample = cv_sample(len(data))
     rows = data if sample is None else data.subset(sample)
     fitted = fit_data(em, rows, measurement, identifiable, start=start,
                       nominal=nominal if start is None and sample is None else None)

@@ -70,14 +70,3 @@ def test_the_default_calibration_fits_its_residual_gp_without_scikit_learn(tmp_p
     args = ["calibrate", str(UR5 / "calib.csv"), "--urdf", str(UR5 / "robot.urdf"),
             "--out", str(tmp_path / "out")]
     assert loaded_after(args) == []
-
-
-def test_the_workflow_spells_out_the_model_selection_constants_as_the_selection_has_them():
-    """identification.workflow spells out the folds and the sample size of the cross-validation
-    so that a geometric calibration need not import the joint terms: they are the selection's."""
-    from identification import workflow
-    from identification.terms import gp_candidate, selection
-
-    assert workflow.DEFAULT_FOLDS == selection.DEFAULT_FOLDS
-    assert workflow.CV_MAX_POSES == selection.CV_MAX_POSES
-    assert workflow.GP_SUFFIX == gp_candidate.GP_SUFFIX

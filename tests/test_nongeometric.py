@@ -363,13 +363,13 @@ def test_with_noise_the_full_model_predicts_at_the_cramer_rao_level_over_seeds()
 
 
 def test_auto_cross_validates_a_large_data_set_on_a_sample_and_fits_every_row(monkeypatch):
+    import identification.folds as folds
     import identification.terms.selection as selection_module
     import identification.workflow as workflow
 
     robot = load_robot_by_name("ur5")
     ex = simulate(ErrorModel(robot), n_poses=300, n_heldout=1, noise_mm=0.05, seed=4, deflection_mm=1.0)
-    monkeypatch.setattr(selection_module, "CV_MAX_POSES", 150)
-    monkeypatch.setattr(workflow, "CV_MAX_POSES", 150)  # spelled out there (test_imports)
+    monkeypatch.setattr(folds, "CV_MAX_POSES", 150)
     seen: list[int] = []
 
     def spy(robot_, data, *args, **kwargs):  # the rows the candidates are cross-validated on
@@ -381,9 +381,9 @@ def test_auto_cross_validates_a_large_data_set_on_a_sample_and_fits_every_row(mo
     assert seen == [150]
     assert calibration.result.n_poses == 300
     assert calibration.selection is not None and calibration.selection.chosen != "geometric"
-    sample = selection_module.cv_sample(300)
+    sample = folds.cv_sample(300)
     assert sample is not None and len(np.unique(sample)) == 150 and np.all(np.diff(sample) > 0)
-    assert selection_module.cv_sample(150) is None
+    assert folds.cv_sample(150) is None
 
 
 def test_a_candidate_that_does_not_converge_within_its_budget_is_reported_not_chosen(monkeypatch):

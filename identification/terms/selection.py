@@ -37,6 +37,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
+from ..folds import CV_MAX_POSES, DEFAULT_FOLDS, DEFAULT_SEED, cv_folds, cv_sample
 from .nongeometric import (
     MODELS,
     NonGeometricModel,
@@ -70,9 +71,6 @@ evaluations per parameter (+1), a tenth of the solver's default budget: one that
 converged by then crawls along a direction its data hardly determine (on 29 camera images the
 harmonic and full candidates ran 4,900 and 5,000 evaluations, 2 minutes each, and did not
 converge) and is not a model to choose; it is reported as not converged and not cross-validated."""
-
-DEFAULT_FOLDS = 5
-DEFAULT_SEED = 0
 
 
 @dataclass(frozen=True)
@@ -116,28 +114,6 @@ class ModelSelection:
                              f"{', '.join(c.name for c in self.candidates)}")
 
 
-CV_MAX_POSES = 5_000
-"""Above this many poses the models are cross-validated on a seeded sample of this many
-poses: the choice is settled long before (the CV standard errors shrink as 1/sqrt(N)), and
-cross-validating every candidate on 200,000 poses took 130 s and 1.6 GB. The chosen model
-is then fitted on every row."""
-
-
-def cv_sample(n_rows: int, seed: int = DEFAULT_SEED) -> NDArray[np.intp] | None:
-    """The sorted rows to cross-validate on, or None for all of them (module constant
-    :data:`CV_MAX_POSES`)."""
-    if n_rows <= CV_MAX_POSES:
-        return None
-    rng = np.random.default_rng(seed)
-    return np.sort(rng.choice(n_rows, CV_MAX_POSES, replace=False)).astype(np.intp)
-
-
-def cv_folds(n_rows: int, folds: int = DEFAULT_FOLDS, seed: int = DEFAULT_SEED) -> list[np.ndarray]:
-    """k disjoint row sets covering 0 .. n_rows - 1, from a permutation seeded by ``seed``."""
-    if folds < 2 or folds > n_rows:
-        raise ParameterError(f"cross-validation needs 2 <= folds <= rows ({n_rows}), got {folds}")
-    order = np.random.default_rng(seed).permutation(n_rows)
-    return [np.sort(part) for part in np.array_split(order, folds)]
 
 
 ABSORBED_BY_INSTRUMENT = ("joint term the instrument's own parameters take up at these poses (with the "
