@@ -25,10 +25,6 @@ they are; :meth:`perturbed_model` and the calibrated URDF carry the geometric pa
 
 from __future__ import annotations
 
-import weakref
-from collections import OrderedDict
-from collections.abc import Iterator
-from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any
@@ -51,7 +47,7 @@ from .harmonics import JointHarmonics
 from .term import JointTerm, TermBasis, term_class
 
 __all__ = ["MODELS", "NonGeometricModel", "error_model_for", "model_terms", "nongeometric_elimination",
-           "sharing_evaluations", "terms_from_json", "terms_to_json", "DEPENDENCE_RTOL"]
+           "terms_from_json", "terms_to_json", "DEPENDENCE_RTOL"]
 
 Array = NDArray[np.float64]
 
@@ -61,52 +57,6 @@ MODELS = ("geometric", "compliance", "harmonic1", "harmonic", "full", "coupled")
 joint; + first harmonics; + first and second harmonics; + compliance and both; coupled:
 both harmonics and the couplings of joints 2-3 and 5-6 (:mod:`.couplings`, a cable
 differential's)."""
-RECENT_BASES = 4
-"""Bases B(q) a :class:`NonGeometricModel` keeps (:meth:`NonGeometricModel.basis`): a model
-selection's candidate is evaluated on its rows whole and in two blocks of poses."""
-RECENT_BASIS_BYTES = 8 * 2**20
-"""The largest basis kept: 5,000 poses of 6 joints with 30 terms (not a million poses')."""
-SHARED_EVALUATIONS = 3
-"""Chain evaluations at zero joint terms kept by robot (:meth:`NonGeometricModel._chain_with_joints`):
-a candidate's rank test evaluates two blocks of poses, its warm start every pose at once."""
-
-
-class _Shared:
-    """What the models of one robot keep inside :func:`sharing_evaluations`: the chain's
-    evaluations, and the bases of the model evaluated last (a model selection's candidates
-    come one after the other)."""
-
-    def __init__(self) -> None:
-        self.chains: OrderedDict[bytes, tuple[Array, Array]] = OrderedDict()
-        self.bases: OrderedDict[bytes, Array] = OrderedDict()
-        self.bases_of: NonGeometricModel | None = None
-
-    def bases_for(self, model: NonGeometricModel) -> OrderedDict[bytes, Array]:
-        if self.bases_of is not model:
-            self.bases, self.bases_of = OrderedDict(), model
-        return self.bases
-
-
-_SHARING: weakref.WeakKeyDictionary[Robot, _Shared] = weakref.WeakKeyDictionary()
-
-
-@contextmanager
-def sharing_evaluations(robot: Robot) -> Iterator[None]:
-    """Within it, the model of ``robot`` evaluated last keeps the bases B(q) it makes (the
-    last :data:`RECENT_BASES`), and every model shares its chain evaluations at zero joint
-    terms (the last :data:`SHARED_EVALUATIONS`), each of at most :data:`RECENT_BASIS_BYTES`,
-    read only; all dropped at its end (kept for the process, a model selection's candidates'
-    bases were 50 MB at 100,000 poses).
-    A model selection evaluates its candidates at the same poses, one after the other and
-    fit step after fit step (:func:`identification.terms.selection.select_model`)."""
-    if robot in _SHARING:  # an outer scope keeps them
-        yield
-        return
-    _SHARING[robot] = _Shared()
-    try:
-        yield
-    finally:
-        del _SHARING[robot]
 OTHER_MODELS = ("generalized",)
 """Models that can be asked for but are no candidate of ``auto``: Meggiolaro's
 generalized compliance (:mod:`.generalized`), 36 parameters a joint, for comparison."""
@@ -212,31 +162,9 @@ class NonGeometricModel(ErrorModel):
 
     def basis(self, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """B(q, payload): (N, n_joints, m), the joint corrections per unit of each term
-        (zero columns for a term on the frames); read only.
-
-        B does not depend on the parameters, and a fit evaluates the model at the same poses
-        (a block of them) at every step: inside :func:`sharing_evaluations` the last made are
-        kept, by the bytes of q and payload (the gravity torques of a compliance were 40% of
-        an evaluation)."""
+        (zero columns for a term on the frames)."""
         q, _ = check_configurations(q_rad, self.n_joints)
         payload = _payload(payload_kg, len(q))
-        shared = _SHARING.get(self.robot)
-        if shared is None:
-            return self._basis(q, payload)
-        key = np.ascontiguousarray(q).tobytes() + (b"" if payload is None else b"kg" + payload.tobytes())
-        recent = shared.bases_for(self)
-        known = recent.get(key)
-        if known is not None:
-            return known
-        out = self._basis(q, payload)
-        if out.nbytes <= RECENT_BASIS_BYTES:
-            out.flags.writeable = False
-            recent[key] = out
-            while len(recent) > RECENT_BASES:
-                recent.popitem(last=False)
-        return out
-
-    def _basis(self, q: Array, payload: Array | None) -> Array:
         parts = [b.basis(q, payload) for b in self._bases]
         return np.concatenate(parts, axis=2) if parts else np.zeros((len(q), self.n_joints, 0))
 
@@ -277,7 +205,8 @@ class NonGeometricModel(ErrorModel):
             errors = x[: self.n_geometric] + np.einsum("npm,m->np", frame_basis, theta)
             positions, jac = self.geometric._evaluate_per_pose(errors, q_bent, rows, with_joints=True)
         else:
-            positions, jac = self._chain_with_joints(x[: self.n_geometric], q_bent, rows, not theta.any())
+            positions, jac = self.geometric._evaluate_geometric(x[: self.n_geometric], q_bent, rows,
+                                                                with_joints=True)
         geometric, joints = jac[..., : self.n_geometric], jac[..., self.n_geometric:]
         terms = np.einsum("nrj,njm->nrm", joints, basis)
         if self.has_frame_terms:
@@ -286,28 +215,6 @@ class NonGeometricModel(ErrorModel):
         if columns is not None:
             full = full[:, :, np.asarray(columns, dtype=int)]
         return positions, full
-
-    def _chain_with_joints(self, errors: Array, q: Array, rows: int, zero_terms: bool) -> tuple[Array, Array]:
-        """The geometric chain's positions (N, 3) and Jacobian with its joints' columns at the
-        generalized ``errors`` and poses ``q``. At zero joint terms every model of the robot
-        evaluates the same chain there (a model selection's candidates, one after the other:
-        the rank test at zero errors, the warm start at the geometric fit): inside
-        :func:`sharing_evaluations` the last such evaluations are kept (the positions are
-        copied out)."""
-        shared = _SHARING.get(self.robot) if zero_terms else None
-        if shared is None:
-            return self.geometric._evaluate_geometric(errors, q, rows, with_joints=True)
-        key = bytes([rows]) + errors.tobytes() + np.ascontiguousarray(q).tobytes()
-        known = shared.chains.get(key)
-        if known is None:
-            known = self.geometric._evaluate_geometric(errors, q, rows, with_joints=True)
-            if known[1].nbytes <= RECENT_BASIS_BYTES:
-                for array in known:
-                    array.flags.writeable = False
-                shared.chains[key] = known
-                while len(shared.chains) > SHARED_EVALUATIONS:
-                    shared.chains.popitem(last=False)
-        return known[0].copy(), known[1]
 
     def placements(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         q_bent = self._bent(x, q_rad, payload_kg)

@@ -38,13 +38,7 @@ from numpy.typing import NDArray
 from ta40_pin.errors import CalibrationError, ParameterError
 
 from ..folds import CV_MAX_POSES, DEFAULT_FOLDS, DEFAULT_SEED, cv_folds, cv_sample
-from .nongeometric import (
-    MODELS,
-    NonGeometricModel,
-    error_model_for,
-    nongeometric_elimination,
-    sharing_evaluations,
-)
+from .nongeometric import MODELS, NonGeometricModel, error_model_for, nongeometric_elimination
 
 if TYPE_CHECKING:
     from ta40_pin.robot import Robot
@@ -321,37 +315,35 @@ def select_model(
     n_train = len(data) - max(len(p) for p in parts)
     candidates, results, jacobians, steps = [], {}, {}, {}
     geometric_fit: CalibrationResult | None = None
-    with sharing_evaluations(robot):  # the candidates are evaluated at the same poses
-        for name in ("geometric",) + tuple(n for n in names if n != "geometric"):
-            em = error_model_for(robot, name, payload, masses, lumped_masses_kg)
-            identifiable = identifiable_for(em, geometric, data, measurement, axis_tolerance_mm)
-            if measurement.rows * n_train <= identifiable.count:
-                candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (),
-                                            f"{identifiable.count} parameters, {measurement.rows * n_train} "
-                                            f"equations in a training fold"))
-                continue
-            try:
-                if geometric_fit is None:
-                    result, jac = fit_data(em, data, measurement, identifiable, start=start)
-                else:
-                    warm = warm_start(em, identifiable, data, measurement, geometric_fit)
-                    budget = CANDIDATE_EVALUATIONS * (identifiable.count + 1)
-                    result, jac = fit_data(em, data, measurement, identifiable, start=warm,
-                                           damping=WARM_DAMPING, max_evaluations=budget)
-                    if not result.converged:
-                        raise CalibrationError(f"did not converge in {budget} evaluations: it crawls along a "
-                                               "direction the data hardly determine")
-            except CalibrationError as err:
-                nan = float("nan")
-                candidates.append(Candidate(name, identifiable.count, nan, nan, (), str(err)))
-                continue
+    for name in ("geometric",) + tuple(n for n in names if n != "geometric"):
+        em = error_model_for(robot, name, payload, masses, lumped_masses_kg)
+        identifiable = identifiable_for(em, geometric, data, measurement, axis_tolerance_mm)
+        if measurement.rows * n_train <= identifiable.count:
+            candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (),
+                                        f"{identifiable.count} parameters, {measurement.rows * n_train} "
+                                        f"equations in a training fold"))
+            continue
+        try:
             if geometric_fit is None:
-                geometric_fit = result
-            steps[name] = fold_steps(result, jac, data, measurement, parts)
-            cv, se, per_fold = cross_validate(result, jac, data, measurement, parts, steps[name])
-            log.info("model %s: %d parameters, CV RMS %.4g mm (SE %.2g)", name, identifiable.count, cv, se)
-            candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
-            results[name], jacobians[name] = result, jac
+                result, jac = fit_data(em, data, measurement, identifiable, start=start)
+            else:
+                warm = warm_start(em, identifiable, data, measurement, geometric_fit)
+                budget = CANDIDATE_EVALUATIONS * (identifiable.count + 1)
+                result, jac = fit_data(em, data, measurement, identifiable, start=warm, damping=WARM_DAMPING,
+                                       max_evaluations=budget)
+                if not result.converged:
+                    raise CalibrationError(f"did not converge in {budget} evaluations: it crawls along a "
+                                           "direction the data hardly determine")
+        except CalibrationError as err:
+            candidates.append(Candidate(name, identifiable.count, float("nan"), float("nan"), (), str(err)))
+            continue
+        if geometric_fit is None:
+            geometric_fit = result
+        steps[name] = fold_steps(result, jac, data, measurement, parts)
+        cv, se, per_fold = cross_validate(result, jac, data, measurement, parts, steps[name])
+        log.info("model %s: %d parameters, CV RMS %.4g mm (SE %.2g)", name, identifiable.count, cv, se)
+        candidates.append(Candidate(name, identifiable.count, cv, se, per_fold))
+        results[name], jacobians[name] = result, jac
     ordered = sorted(candidates, key=lambda c: names.index(c.name))
     chosen, reason = _choose(ordered, measurement.sigma_unit)
     if residual_gp:
