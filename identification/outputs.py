@@ -474,24 +474,26 @@ def atomic_output_dir(
     ``out`` is checked by :func:`check_output_dir` first (``force``, ``inputs``) and
     once more just before it is replaced.
     """
+    from ta40_pin.urdf_gen import parents_made_for
+
     inputs = tuple(inputs)
     out = check_output_dir(out, force, inputs)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
-    umask = os.umask(0)
-    os.umask(umask)
-    tmp.chmod(0o777 & ~umask)  # mkdtemp makes it 0700; the result is an ordinary directory
-    try:
-        with terminate_as_interrupt():
-            yield tmp
-            if out.exists() or out.is_symlink():
-                check_output_dir(out, force, inputs)  # nothing new appeared in the meantime
-                old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-", dir=out.parent))
-                out.rename(old / out.name)
-                tmp.rename(out)
-                shutil.rmtree(old, ignore_errors=True)
-            else:
-                tmp.rename(out)
-    finally:
-        if tmp.exists():
-            shutil.rmtree(tmp, ignore_errors=True)
+    with parents_made_for(out):  # a run that writes nothing leaves no new parent either
+        tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-{os.getpid()}-", dir=out.parent))
+        umask = os.umask(0)
+        os.umask(umask)
+        tmp.chmod(0o777 & ~umask)  # mkdtemp makes it 0700; the result is an ordinary directory
+        try:
+            with terminate_as_interrupt():
+                yield tmp
+                if out.exists() or out.is_symlink():
+                    check_output_dir(out, force, inputs)  # nothing new appeared in the meantime
+                    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-", dir=out.parent))
+                    out.rename(old / out.name)
+                    tmp.rename(out)
+                    shutil.rmtree(old, ignore_errors=True)
+                else:
+                    tmp.rename(out)
+        finally:
+            if tmp.exists():
+                shutil.rmtree(tmp, ignore_errors=True)

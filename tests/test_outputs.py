@@ -205,6 +205,44 @@ def test_the_temporary_directory_is_named_after_its_process(tmp_path):
     assert not tmp.exists()
 
 
+def test_an_output_that_is_not_written_leaves_no_directory_made_for_it(tmp_path):
+    """The parents an output needed are made for it and, should it fail (an error, an
+    interrupt), taken away again; a parent that was there, or that something else has filled
+    meanwhile, stays. Found by the signal test: an interrupted ``demo --out new/`` left new/."""
+    from ta40_pin.urdf_gen import write_text_atomic
+
+    for failure in (KeyboardInterrupt, CalibrationError):
+        with pytest.raises(failure), atomic_output_dir(tmp_path / "new" / "deeper" / "out") as tmp:
+            (tmp / "report.json").write_text("{}")
+            raise failure("stopped")
+        assert list(tmp_path.iterdir()) == []
+    with pytest.raises(TypeError):
+        write_text_atomic(tmp_path / "new" / "deeper" / "a.txt", 3)  # type: ignore[arg-type]  # no text
+    assert list(tmp_path.iterdir()) == []
+    with pytest.raises(KeyboardInterrupt), atomic_output_dir(tmp_path / "new" / "deeper" / "out"):
+        (tmp_path / "new" / "theirs.txt").write_text("written meanwhile")
+        raise KeyboardInterrupt
+    assert [p.name for p in (tmp_path / "new").iterdir()] == ["theirs.txt"]
+    with atomic_output_dir(tmp_path / "made" / "out") as tmp:
+        (tmp / "report.json").write_text("{}")
+    assert (tmp_path / "made" / "out" / "report.json").is_file()
+
+
+def test_a_demo_stopped_before_its_calibration_is_written_leaves_no_data_either(tmp_path, monkeypatch):
+    """demo writes data/ then calibration/ under --out: one output, so stopped in between (here
+    by an interrupt in the calibration) it takes data/ away again, and --out if it made it."""
+    from identification import workflow
+    from identification.cli import main
+
+    def interrupted(*args, **kwargs):
+        assert (tmp_path / "out" / "data" / "calibration.csv").is_file()  # the simulation was written
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(workflow, "calibrate_measurements", interrupted)
+    assert main(["demo", "--poses", "30", "--out", str(tmp_path / "out")]) == 130
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_report_with_the_png_figures_of_before_is_still_a_report(tmp_path):
     """Reports were PNG figures before they were SVG: `report DIR --force` replaces one."""
     from identification.report import FIGURES, HISTORY_FIGURE, PAGE

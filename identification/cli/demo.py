@@ -27,6 +27,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import tempfile
 
+    from ta40_pin.urdf_gen import parents_made_for
+
     from ..outputs import check_output_dir
 
     if args.out is None:  # the files live as long as the command: no folder left per run
@@ -36,9 +38,11 @@ def run(args: argparse.Namespace) -> int:
             print("the demo's files were in a temporary directory, now removed; "
                   "pass --out DIR to keep them")
     else:
+        out = Path(args.out)
         for part in ("data", "calibration"):
-            check_output_dir(Path(args.out) / part, args.force, inputs=(args.urdf,))
-        summary = _run_demo(args, Path(args.out), keep=True)
+            check_output_dir(out / part, args.force, inputs=(args.urdf,))
+        with parents_made_for(out / "data"):  # stopped before its calibration is written: nothing left
+            summary = _run_demo(args, out, keep=True)
     if args.json:
         print(json.dumps(summary, indent=1))
     return 0
@@ -47,6 +51,8 @@ def run(args: argparse.Namespace) -> int:
 def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     """Simulate into out/data, calibrate into out/calibration, validate; print (unless --json)
     and return the summary."""
+    import shutil
+
     import numpy as np
 
     from ..data import read_measurements
@@ -61,10 +67,14 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
         print(f"{robot.source} ({robot.tool_frame}): a random arm with errors of about 1 mm and 0.2 deg "
               f"on every frame, seen by an instrument {distance_m:.2f} m away, noise {args.noise_mm} mm")
     simulation = write_simulation(out / "data", robot, experiment, args.force)
-    data = read_measurements(out / "data" / "calibration.csv", experiment.calibration.n_joints)
-    calibration = calibrate_measurements(robot, data, model="geometric")  # the demo's arm is geometric
-    record = CalibrationRecord.from_calibration(robot, calibration)
-    record.write(out / "calibration", force=args.force)
+    try:  # data/ and calibration/ are one output: stopped in between, data/ goes too
+        data = read_measurements(out / "data" / "calibration.csv", experiment.calibration.n_joints)
+        calibration = calibrate_measurements(robot, data, model="geometric")  # the demo's arm is geometric
+        record = CalibrationRecord.from_calibration(robot, calibration)
+        record.write(out / "calibration", force=args.force)
+    except BaseException:
+        shutil.rmtree(out / "data", ignore_errors=True)
+        raise
     warn(calibration)
     result = calibration.result
     heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
