@@ -39,7 +39,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import FrameType
-from typing import NoReturn
+from typing import Any, NoReturn
 
 from ta40_pin.errors import CalibrationError
 
@@ -55,9 +55,9 @@ __all__ = [
     "bundled_directories",
     "check_output_dir",
     "check_output_file",
+    "interrupt_answered",
     "recognise_output",
     "remove_stale_temporaries",
-    "interrupt_answered",
     "terminate_as_interrupt",
     "write_output_file",
 ]
@@ -407,31 +407,47 @@ class Terminated(KeyboardInterrupt):
 
 _received: list[int] = []
 """The interrupting signal received and not yet answered: the process's own signal state."""
+_alarm_before: list[Any] = []
+"""SIGALRM's handler before the first interrupt took it over (:func:`_raise_again`): a
+caller's own timer is left alone until an interrupt ends the run."""
 
 
 def _interrupt(signum: int, frame: FrameType | None) -> NoReturn:
     if not _received:
         _received.append(signum)
     if hasattr(signal, "setitimer"):  # not on Windows
+        if not _alarm_before:
+            _alarm_before.append(signal.signal(signal.SIGALRM, _raise_again))
         signal.setitimer(signal.ITIMER_REAL, REDELIVER_S)  # see _raise_again
     raise Terminated(f"signal {signum}")
 
 
 def _raise_again(signum: int, frame: FrameType | None) -> None:
-    """SIGALRM after an interrupt: raise it again unless its cleanup has begun (an exception
-    being handled is a KeyboardInterrupt). A compiled module may swallow an exception raised
+    """SIGALRM after an interrupt: raise it again unless its cleanup has begun (a
+    KeyboardInterrupt is being handled, or is the context of the exception being handled: a
+    cleanup's own ``except OSError``). A compiled module may swallow an exception raised
     while it runs Python code: numpy.random's first import clears one raised in abc.register,
     and the run then went on to its end, deaf to the signal (CI: a 'demo' ignored SIGTERM)."""
-    if _received and not isinstance(sys.exc_info()[1], KeyboardInterrupt):
+    handled = sys.exc_info()[1]
+    while handled is not None and not isinstance(handled, KeyboardInterrupt):
+        handled = handled.__context__
+    if _received and handled is None:
         _interrupt(_received[0], frame)
+
+
+def _end_redelivery() -> None:
+    """No interrupt raised again: the timer of :func:`_interrupt` stopped and SIGALRM's handler
+    given back."""
+    _received.clear()
+    if _alarm_before:
+        signal.setitimer(signal.ITIMER_REAL, 0)
+        signal.signal(signal.SIGALRM, _alarm_before.pop())
 
 
 def interrupt_answered() -> None:
     """For code that takes an interrupt as its normal end (``view``'s Ctrl-C stops its server):
     the interrupt is not raised again (:func:`_raise_again`) while that code finishes."""
-    _received.clear()
-    if hasattr(signal, "setitimer"):
-        signal.setitimer(signal.ITIMER_REAL, 0)
+    _end_redelivery()
 
 
 @contextlib.contextmanager
@@ -449,8 +465,6 @@ def terminate_as_interrupt() -> Iterator[None]:
         for sig in (signal.SIGINT, *INTERRUPTING_SIGNALS):
             if signal.getsignal(sig) != signal.SIG_IGN:
                 previous[sig] = signal.signal(sig, _interrupt)
-        if previous and hasattr(signal, "setitimer"):
-            previous[signal.SIGALRM] = signal.signal(signal.SIGALRM, _raise_again)
     except ValueError:  # not the main thread: leave signals alone
         yield
         return
@@ -458,9 +472,8 @@ def terminate_as_interrupt() -> Iterator[None]:
     try:
         yield
     finally:
-        if outermost and signal.SIGALRM in previous:
-            signal.setitimer(signal.ITIMER_REAL, 0)
-            _received.clear()
+        if outermost:
+            _end_redelivery()
         for sig, old in previous.items():
             signal.signal(sig, old)
 

@@ -319,6 +319,58 @@ def test_an_interrupt_that_some_code_swallowed_is_raised_again_and_not_during_it
     assert (proc.returncode, proc.stdout) == (130, expected), proc.stderr
 
 
+NESTED_CLEANUP = """
+import os, signal, time
+from identification.outputs import terminate_as_interrupt
+try:
+    with terminate_as_interrupt():
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(5)
+        finally:  # a cleanup with its own except, as shutil.rmtree(ignore_errors=True) has
+            try:
+                raise OSError("busy")
+            except OSError:
+                begun = time.monotonic()
+                while time.monotonic() - begun < 1.5:  # longer than the redelivery period
+                    pass
+            print("cleanup finished")
+except KeyboardInterrupt as err:
+    print(type(err).__name__, err)
+"""
+
+
+def test_an_interrupt_is_not_raised_again_inside_its_cleanups_own_except():
+    """The cleanup has begun while a KeyboardInterrupt is the context of the exception being
+    handled (a cleanup's ``except OSError``): it runs to its end, and the interrupt ends the run."""
+    proc = subprocess.run([sys.executable, "-c", NESTED_CLEANUP], capture_output=True, text=True, timeout=60,
+                          env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.stdout == "cleanup finished\nTerminated signal 15\n", proc.stderr
+
+
+CALLERS_TIMER = """
+import signal, sys, time
+from pathlib import Path
+from identification.outputs import atomic_output_dir
+fired = []
+signal.signal(signal.SIGALRM, lambda s, f: fired.append(s))
+signal.setitimer(signal.ITIMER_REAL, 1.0)  # the caller's own (a watchdog, pytest-timeout's signal method)
+with atomic_output_dir(Path(sys.argv[1]) / "out") as tmp:
+    (tmp / "a.txt").write_text("x")
+left = signal.getitimer(signal.ITIMER_REAL)[0]
+time.sleep(1.5)
+print(left > 0, fired == [signal.SIGALRM])
+"""
+
+
+def test_a_write_without_an_interrupt_leaves_the_callers_timer_and_its_handler_alone(tmp_path):
+    """SIGALRM is taken over only once an interrupt came (to raise it again): a library write
+    keeps the caller's timer running, and its handler gets the alarm."""
+    proc = subprocess.run([sys.executable, "-c", CALLERS_TIMER, str(tmp_path)], capture_output=True,
+                          text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
+    assert proc.stdout == "True True\n", proc.stderr
+
+
 ANSWERED = """
 import os, signal, time
 from identification.outputs import interrupt_answered, terminate_as_interrupt
