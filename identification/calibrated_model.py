@@ -88,7 +88,7 @@ from ta40_pin._lazy import instance_of_loaded
 from ta40_pin.errors import CalibrationError, InputShapeError, NonFiniteError
 
 from .data import MAX_POSITION_MM
-from .kinematic_errors import ErrorModel, has_joint_terms
+from .kinematic_errors import ErrorModel
 from .radius import normal_radius_quantile
 from .workspace import JointRange, term_joints
 
@@ -189,7 +189,7 @@ def model_json(result: CalibrationResult, model_name: str, calibrated_range: Joi
 def terms_json(em: ErrorModel) -> list[dict[str, Any]]:
     """The model's joint terms as model.json holds them: none for a geometric model, whose
     record imports no terms."""
-    if not has_joint_terms(em):
+    if not em.has_joint_terms:
         return []
     from .terms.nongeometric import terms_to_json
 
@@ -460,7 +460,7 @@ class CalibratedModel:
     def beyond_geometry(self) -> bool:
         """Whether the model holds more than a URDF can: joint terms or a residual GP (a
         geometric model's calibrated.urdf is all of it)."""
-        return has_joint_terms(self.error_model) or self.residual_gp is not None
+        return self.error_model.has_joint_terms or self.residual_gp is not None
 
     @property
     def term_joints(self) -> tuple[int, ...]:
@@ -665,7 +665,7 @@ class CalibratedModel:
         """dq (N, n): the arm at commanded joints q sits where the geometric part puts q + dq
         (gravity deflection and transmission errors; zeros for a geometric model)."""
         q, payload = self._inputs(q_rad, payload_kg)
-        if not has_joint_terms(self.error_model):
+        if not self.error_model.has_joint_terms:
             return np.zeros_like(q)
         return self.error_model.joint_corrections(self.x, q, payload)  # type: ignore[attr-defined]
 

@@ -14,7 +14,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import ParameterError
 
-__all__ = ["DEFAULT_FOLDS", "DEFAULT_SEED", "CV_MAX_POSES", "cv_sample", "cv_folds"]
+__all__ = ["DEFAULT_FOLDS", "DEFAULT_SEED", "CV_MAX_POSES", "sampled", "cv_sample", "cv_folds"]
 
 DEFAULT_FOLDS = 5
 DEFAULT_SEED = 0
@@ -25,10 +25,15 @@ cross-validating every candidate on 200,000 poses took 130 s and 1.6 GB. The cho
 is then fitted on every row."""
 
 
+def sampled(n_rows: int) -> bool:
+    """Whether a data set of ``n_rows`` rows is cross-validated on a sample (:func:`cv_sample`)."""
+    return n_rows > CV_MAX_POSES
+
+
 def cv_sample(n_rows: int, seed: int = DEFAULT_SEED) -> NDArray[np.intp] | None:
     """The sorted rows to cross-validate on, or None for all of them (module constant
     :data:`CV_MAX_POSES`)."""
-    if n_rows <= CV_MAX_POSES:
+    if not sampled(n_rows):
         return None
     rng = np.random.default_rng(seed)
     return np.sort(rng.choice(n_rows, CV_MAX_POSES, replace=False)).astype(np.intp)

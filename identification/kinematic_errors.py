@@ -32,13 +32,12 @@ import weakref
 from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
 from numpy.typing import ArrayLike, NDArray
 
-from ta40_pin._lazy import instance_of_loaded
 from ta40_pin.errors import InputShapeError, NonFiniteError, ParameterError, URDFError
 from ta40_pin.generalized_errors import error_transform
 from ta40_pin.kinematics import check_configurations
@@ -67,13 +66,6 @@ _AUGMENTED: weakref.WeakKeyDictionary[Robot, tuple[Any, threading.local]] = weak
 robot has the same augmented model (a function of the robot alone), and a data of it costs 4 ms
 (issue 22: a calibration's record exports the nominal arm's DH table through an ErrorModel of
 its own, which made both anew)."""
-
-
-def has_joint_terms(em: ErrorModel) -> bool:
-    """Whether ``em`` has joint terms beyond the geometric errors (an
-    :class:`identification.terms.NonGeometricModel`), without importing the terms: unless their
-    module is loaded, no such model exists (issue 22: a geometric calibration imports none)."""
-    return instance_of_loaded(em, "identification.terms.nongeometric", "NonGeometricModel")
 
 
 def parameter_names(n_frames: int) -> list[str]:
@@ -107,6 +99,9 @@ class ErrorModel:
     """Generalized errors on the chain of ``robot`` from its root to its tool frame."""
 
     robot: Robot
+    has_joint_terms: ClassVar[bool] = False
+    """Joint terms beyond the geometric errors: an :class:`identification.terms.NonGeometricModel`
+    says True (asked of the model, so that a geometric calibration imports no terms)."""
 
     # ---- structure ---------------------------------------------------------------
     @cached_property

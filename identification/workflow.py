@@ -34,9 +34,9 @@ from .checks import check_measurements, checked_measurements, implausible_estima
 from .data import DataFileError, MeasurementSet
 from .determinability import Undetermined, determinability
 from .estimation import CalibrationResult, NominalLinearization, Start, check_pose_count, fit_data
-from .folds import DEFAULT_FOLDS, cv_sample
+from .folds import DEFAULT_FOLDS, cv_sample, sampled
 from .instruments import MeasurementModel, measurement_for
-from .kinematic_errors import ErrorModel, has_joint_terms
+from .kinematic_errors import ErrorModel
 from .metrics import rms
 from .redundancy import IdentifiableSet, analytical_elimination
 from .robust import DEFAULT_THRESHOLD, RobustCalibration, first_damping, robust_fit, whitened_residuals
@@ -61,7 +61,6 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
-
 
 
 def _physical_model(name: str) -> str:
@@ -421,7 +420,7 @@ def _with_joint_terms(geometric: ErrorModel, data: MeasurementSet, measurement: 
                                                                    CalibrationResult | Start | None]:
     """The error model ``model`` beyond geometric, its parameters to fit and its start: a model
     given (no ``selection``) starts from the geometric fit."""
-    from .terms import NonGeometricModel, error_model_for
+    from .terms import error_model_for
     from .terms.selection import identifiable_for, warm_start
 
     em = error_model_for(geometric.robot, _physical_model(model), options.payload, options.masses,
@@ -430,8 +429,7 @@ def _with_joint_terms(geometric: ErrorModel, data: MeasurementSet, measurement: 
         identifiable = start.identifiable  # identifiable_for of these rows, as the selection called it
     else:
         identifiable = identifiable_for(em, geometric_set, data, measurement, options.axis_tolerance_mm)
-    if selection is None and isinstance(em, NonGeometricModel):
-        # a model given: start from the geometric fit
+    if selection is None:  # a model given (every name but geometric has joint terms): from the geometric fit
         geometric_fit = (fitted or fit_data(geometric, data, measurement, geometric_set, start=start))[0]
         start = warm_start(em, identifiable, data, measurement, geometric_fit)
     return em, identifiable, start
@@ -440,7 +438,7 @@ def _with_joint_terms(geometric: ErrorModel, data: MeasurementSet, measurement: 
 def _every_row(selection: ModelSelection, data: MeasurementSet) -> bool:
     """Whether ``selection`` cross-validated every row of ``data``: no sample of them
     (:func:`cv_sample`) and no blunder left out (:func:`_select_on_kept_rows`)."""
-    return not selection.left_out and cv_sample(len(data)) is None
+    return not selection.left_out and not sampled(len(data))
 
 
 def _nominal_start(problem: _Problem, choice: _ModelChoice) -> NominalLinearization | None:
@@ -648,7 +646,7 @@ def _geometric_approximation(robot: Robot, rows: MeasurementSet, measurement: Me
     joint terms' part of the motion cannot be written in a URDF, and leaving them out of
     the full fit is no best geometric fit (a cos q harmonic trades with an offset).
     Started from the selection's geometric fit of the same rows, if there is one."""
-    if not has_joint_terms(result.error_model):
+    if not result.error_model.has_joint_terms:
         return None
     start = None if selection is None else selection.results.get("geometric")
     return fit_data(ErrorModel(robot), rows, measurement, identifiable, start=start)[0]

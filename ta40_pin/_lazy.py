@@ -29,4 +29,4 @@ def instance_of_loaded(obj: object, module: str, name: str) -> bool:
     no object of that class, nor of a subclass, can exist (issue 22: a check for an instrument
     that a calibration of points never uses)."""
     loaded = sys.modules.get(module)
-    return loaded is not None and isinstance(obj, getattr(loaded, name, ()))
+    return loaded is not None and isinstance(obj, getattr(loaded, name))  # a renamed class: an error

@@ -13,12 +13,13 @@ import pytest
 
 from identification.data import MeasurementSet, read_measurements, write_measurements
 from identification.estimation import fit_data
+from identification.folds import cv_folds
 from identification.instruments import PlanesMeasurement, PointMeasurement
 from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination, dependent_columns
 from identification.simulation import simulate, simulate_planes
 from identification.terms import NonGeometricModel, Payload, error_model_for, model_terms
-from identification.terms.selection import cross_validate, cv_folds, identifiable_for, select_model
+from identification.terms.selection import cross_validate, identifiable_for, select_model
 from identification.workflow import load_robot
 from ta40_pin.errors import CalibrationError
 from ta40_pin.robots import load_robot_by_name

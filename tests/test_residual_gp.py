@@ -264,9 +264,10 @@ def test_the_gp_leaves_less_scatter_and_predicts_the_measured_error(ur5, ur5_on_
 def _sagging_ur5_fit(n_poses: int, seed: int):
     """A simulated UR5 sagging 0.5 mm, its geometric fit and five folds: what gp_candidate takes."""
     from identification.estimation import fit_data
+    from identification.folds import cv_folds
     from identification.instruments import PointMeasurement
     from identification.redundancy import analytical_elimination
-    from identification.terms.selection import cv_folds, identifiable_for
+    from identification.terms.selection import identifiable_for
     from ta40_pin.robots import load_robot_by_name
 
     em, point = ErrorModel(load_robot_by_name("ur5")), PointMeasurement()

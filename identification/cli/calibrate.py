@@ -119,9 +119,7 @@ def _beyond_geometry(calibration: Calibration) -> bool:
     """Whether the fit's model holds more than calibrated.urdf (joint terms, a residual GP):
     :func:`identification.urdf_gap.urdf_gap` is None otherwise, known without reading
     model.json back (model.json holds terms only for such a model, issue 22)."""
-    from ..kinematic_errors import has_joint_terms
-
-    return has_joint_terms(calibration.result.error_model) or calibration.residual_gp is not None
+    return calibration.result.error_model.has_joint_terms or calibration.residual_gp is not None
 
 
 def _urdf_gap(record: CalibrationRecord, calibration: Calibration) -> tuple[UrdfGap | None, str | None]:

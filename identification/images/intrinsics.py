@@ -138,10 +138,11 @@ def choose_distortion(em: ErrorModel, data: MeasurementSet, points_mm: Array, wi
     """The board-with-intrinsics instrument of ``data`` with the distortion terms cross-validation
     chooses (module docstring); its ``choice`` holds each candidate's CV RMS and standard error (px)."""
     from ..estimation import fit_data
+    from ..folds import cv_folds
     from ..instruments.board_intrinsics import BoardIntrinsicsMeasurement
     from ..instruments.camera import CameraIntrinsics
     from ..redundancy import analytical_elimination
-    from ..terms.selection import Candidate, cross_validate, cv_folds, first_unbeaten
+    from ..terms.selection import Candidate, cross_validate, first_unbeaten
 
     camera = CameraIntrinsics.ideal(1000.0, int(width), int(height))
     parts = cv_folds(len(data), folds)

@@ -27,7 +27,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import pinocchio as pin
@@ -116,6 +116,7 @@ class NonGeometricModel(ErrorModel):
     """Generalized errors and joint-angle terms on the chain of ``robot`` (module docstring)."""
 
     terms: tuple[JointTerm, ...] = ()
+    has_joint_terms: ClassVar[bool] = True
 
     @cached_property
     def geometric(self) -> ErrorModel:

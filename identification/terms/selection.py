@@ -37,7 +37,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError, ParameterError
 
-from ..folds import CV_MAX_POSES, DEFAULT_FOLDS, DEFAULT_SEED, cv_folds, cv_sample
+from ..folds import DEFAULT_FOLDS, DEFAULT_SEED, cv_folds
 from .nongeometric import MODELS, NonGeometricModel, error_model_for, nongeometric_elimination
 
 if TYPE_CHECKING:
@@ -50,8 +50,8 @@ if TYPE_CHECKING:
     from ..redundancy import IdentifiableSet
     from .compliance import Payload
 
-__all__ = ["Candidate", "ModelSelection", "DEFAULT_FOLDS", "CV_MAX_POSES", "cv_sample", "identifiable_for",
-           "select_model", "cv_folds", "cross_validate", "fold_steps", "first_unbeaten", "warm_start"]
+__all__ = ["Candidate", "ModelSelection", "identifiable_for", "select_model", "cross_validate", "fold_steps",
+           "first_unbeaten", "warm_start"]  # the rows: identification.folds
 
 log = logging.getLogger(__name__)
 
@@ -106,8 +106,6 @@ class ModelSelection:
                 return c
         raise ParameterError(f"no candidate {name!r}; the candidates are "
                              f"{', '.join(c.name for c in self.candidates)}")
-
-
 
 
 ABSORBED_BY_INSTRUMENT = ("joint term the instrument's own parameters take up at these poses (with the "
