@@ -243,6 +243,25 @@ def test_a_demo_stopped_before_its_calibration_is_written_leaves_no_data_either(
     assert list(tmp_path.iterdir()) == []
 
 
+def test_a_demo_force_stopped_before_its_calibration_is_written_keeps_the_previous_one(tmp_path, monkeypatch):
+    """With --force over a previous demo, the old data/ is put back when the new run stops
+    before its calibration is written: nothing written, nothing lost."""
+    from identification import workflow
+    from identification.cli import main
+
+    out = tmp_path / "out"
+    assert main(["demo", "--poses", "30", "--out", str(out), "--json"]) == 0
+    before = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(workflow, "calibrate_measurements", interrupted)
+    assert main(["demo", "--poses", "40", "--seed", "3", "--out", str(out), "--force"]) == 130
+    assert {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()} == before
+    assert sorted(p.name for p in out.iterdir()) == ["calibration", "data"]
+
+
 def test_a_report_with_the_png_figures_of_before_is_still_a_report(tmp_path):
     """Reports were PNG figures before they were SVG: `report DIR --force` replaces one."""
     from identification.report import FIGURES, HISTORY_FIGURE, PAGE

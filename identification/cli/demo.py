@@ -3,7 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import shutil
+import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 from .args import force_arg, json_arg, simulation_args
@@ -25,8 +30,6 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import tempfile
-
     from ta40_pin.urdf_gen import parents_made_for
 
     from ..outputs import check_output_dir
@@ -51,8 +54,6 @@ def run(args: argparse.Namespace) -> int:
 def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     """Simulate into out/data, calibrate into out/calibration, validate; print (unless --json)
     and return the summary."""
-    import shutil
-
     import numpy as np
 
     from ..data import read_measurements
@@ -66,15 +67,12 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
     if not args.json:
         print(f"{robot.source} ({robot.tool_frame}): a random arm with errors of about 1 mm and 0.2 deg "
               f"on every frame, seen by an instrument {distance_m:.2f} m away, noise {args.noise_mm} mm")
-    simulation = write_simulation(out / "data", robot, experiment, args.force)
-    try:  # data/ and calibration/ are one output: stopped in between, data/ goes too
+    with _replaced_together(out / "data") if keep else contextlib.nullcontext():
+        simulation = write_simulation(out / "data", robot, experiment, args.force)
         data = read_measurements(out / "data" / "calibration.csv", experiment.calibration.n_joints)
         calibration = calibrate_measurements(robot, data, model="geometric")  # the demo's arm is geometric
         record = CalibrationRecord.from_calibration(robot, calibration)
         record.write(out / "calibration", force=args.force)
-    except BaseException:
-        shutil.rmtree(out / "data", ignore_errors=True)
-        raise
     warn(calibration)
     result = calibration.result
     heldout = read_measurements(out / "data" / "heldout.csv", experiment.heldout.n_joints)
@@ -95,3 +93,24 @@ def _run_demo(args: argparse.Namespace, out: Path, keep: bool) -> dict:
         "true_arm_rms_mm": truth_rms_mm,
         "cramer_rao_rms_mm": predicted_rms_mm,
     }
+
+
+@contextlib.contextmanager
+def _replaced_together(data_dir: Path) -> Iterator[None]:
+    """data/ and calibration/ are one output: a previous data/ is moved aside while the block
+    writes both, and put back should it fail (the new data/ removed; calibration/ is written
+    last, atomically); dropped once it succeeds."""
+    aside = None
+    if data_dir.exists():  # named as atomic_output_dir's: a killed run's is removed by the next
+        aside = Path(tempfile.mkdtemp(prefix=f".{data_dir.name}.old-{os.getpid()}-", dir=data_dir.parent))
+        data_dir.rename(aside / data_dir.name)
+    try:
+        yield
+    except BaseException:
+        shutil.rmtree(data_dir, ignore_errors=True)
+        if aside is not None:
+            (aside / data_dir.name).rename(data_dir)
+        raise
+    finally:
+        if aside is not None:
+            shutil.rmtree(aside, ignore_errors=True)
