@@ -97,6 +97,8 @@ def test_equal_rows_are_found_as_np_unique_finds_them():
                                                                      expected_counts.tolist()))
     assert (counts > 1).any() and (counts == 1).any()
     assert [a.tolist() for a in _equal_rows(np.zeros((0, 4)))] == [[], []]
+    signed = np.array([[0.0, 1.0], [-0.0, 1.0], [1.0, -0.0], [1.0, 0.0], [2.0, 0.0]])
+    assert sorted(zip(*(a.tolist() for a in _equal_rows(signed)))) == [(0, 2), (2, 2), (4, 1)]
 
 
 def test_a_joint_that_never_moved_keeps_its_parameters_at_nominal_and_says_which_joint(tmp_path, experiment):

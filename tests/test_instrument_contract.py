@@ -187,6 +187,12 @@ def test_the_command_lines_measurement_kinds_are_the_registry_s():
     assert set(MEASUREMENT_KINDS) == set(MEASUREMENT_MODELS) - {BallbarMeasurement.kind}
 
 
+def test_every_registered_instrument_is_registered_under_its_own_kind():
+    """The registry names a built-in instrument's kind and class apart (it imports the class on
+    first look-up): each key is the kind its class states."""
+    assert all(MEASUREMENT_MODELS[kind].kind == kind for kind in list(MEASUREMENT_MODELS))
+
+
 def test_a_ballbar_s_rules_agree_with_the_numerical_rank(ballbar):
     em = ErrorModel(load_robot())
     rules = analytical_elimination(em, ballbar())

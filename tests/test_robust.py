@@ -333,7 +333,7 @@ def test_the_leverage_bound_judges_the_same_poses_as_the_leverage(em, n_poses, f
     assert (bounds.max() <= MAX_LEVERAGE) == (n_poses >= 2000)  # which way the test went
 
 
-def test_blocks_near_the_identity_are_solved_as_lu_solves_them():
+def test_blocks_near_the_identity_are_solved_as_lu_solves_them(monkeypatch):
     """The leave-one-out and distance solves (:func:`identification.linalg.solve_near_identity`):
     Cramer's rule for 3 x 3 blocks near the identity, LU for the rest, the numbers of
     ``np.linalg.solve`` within a few eps; a singular block far from I is refused as LU refuses it."""
@@ -345,7 +345,17 @@ def test_blocks_near_the_identity_are_solved_as_lu_solves_them():
     blocks = np.eye(3) - shrink[:, None, None] * (a @ a.transpose(0, 2, 1))
     b = rng.normal(size=(2000, 3))
     expected = np.linalg.solve(blocks, b[..., None])[..., 0]
+    lu_blocks: list[int] = []
+    lu = np.linalg.solve
+
+    def counted(a_, b_):
+        lu_blocks.append(len(a_))
+        return lu(a_, b_)
+
+    monkeypatch.setattr(np.linalg, "solve", counted)
     got = solve_near_identity(blocks, b)
+    monkeypatch.undo()
+    assert lu_blocks == [100]  # the 1,900 blocks near I by Cramer's rule, only the far ones by LU
     np.testing.assert_allclose(got, expected, rtol=0, atol=1e-14 * np.abs(expected).max())
     blocks[-1] = np.diag([1.0, 1.0, 0.0]) - 2.0 * np.eye(3)
     blocks[-1, 2, 2] = 0.0

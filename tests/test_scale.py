@@ -122,7 +122,7 @@ def test_a_well_conditioned_factor_from_its_gram_matrix_is_the_blocked_qrs_up_to
     (the same R^T R as the Householder TSQR within 1e-12 of its size, and its R up to the signs
     of the rows), weighted, with a right-hand side and continued from an earlier factor; an
     ill-conditioned matrix (cond of the scaled columns 1e5) gets the TSQR itself, to the bit."""
-    from identification.linalg import GRAM_MAX_CONDITION, blocked_qr_factor
+    from identification.linalg import GRAM_MAX_CONDITION, _gram, _gram_factor, blocked_qr_factor
 
     rng = np.random.default_rng(3)
     n = 4 * BLOCK_ROWS + 11
@@ -131,6 +131,7 @@ def test_a_well_conditioned_factor_from_its_gram_matrix_is_the_blocked_qrs_up_to
     start = blocked_qr_factor(a[:50], y[:50], None, np.zeros((0, 8)))
     for args, first in (((a, None, None), np.zeros((0, 7))), ((a, y, w), np.zeros((0, 8))),
                         ((a[50:], y[50:], None), start)):
+        assert _gram_factor(_gram(*args, first)) is not None  # the Gram path is the one compared
         gram_r = r_factor(*args, start=first if len(first) else None)
         qr_r = blocked_qr_factor(*args, first)
         signs = np.sign(np.diag(qr_r)) * np.sign(np.diag(gram_r))
@@ -141,4 +142,5 @@ def test_a_well_conditioned_factor_from_its_gram_matrix_is_the_blocked_qrs_up_to
     close[:, 6] = close[:, 5] * 10 + 1e-5 * np.abs(close[:, 5]).max() * rng.normal(size=n)
     scaled = close / np.linalg.norm(close, axis=0)
     assert np.linalg.cond(scaled) > 10 * GRAM_MAX_CONDITION
+    assert _gram_factor(_gram(close, y, None, np.zeros((0, 8)))) is None
     np.testing.assert_array_equal(r_factor(close, y), blocked_qr_factor(close, y, None, np.zeros((0, 8))))
