@@ -370,11 +370,10 @@ def read_measurements(
     if length_unit not in LENGTH_UNITS:
         raise ParameterError(f"length unit must be one of {sorted(LENGTH_UNITS)}, got {length_unit!r}")
     text = _read_text(path)
-    rows = [  # a line starting with neither a blank nor # is kept without stripping it
+    rows = [
         (number, line)
         for number, line in enumerate(text.splitlines(), start=1)
-        if ((first := line[:1]) and not first.isspace() and first != "#")
-        or (line.strip() and not line.lstrip().startswith("#"))
+        if line.strip() and not line.lstrip().startswith("#")
     ]
     if not rows:
         raise DataFileError(path, "the file is empty (no header, no data)")
@@ -472,6 +471,7 @@ def _cells(path: Path, names: list[str], rows: list[tuple[int, str]], n: int = 0
 
 
 _PLAIN_CHARACTERS = b"0123456789.+-eE, \t\n"
+_EMPTY_CELL = re.compile(r"(?:^|,)[ \t]*(?:,|$)", re.MULTILINE)
 
 
 def _every_row_plain(rows: list[tuple[int, str]], width: int) -> np.ndarray | None:
@@ -487,6 +487,8 @@ def _every_row_plain(rows: list[tuple[int, str]], width: int) -> np.ndarray | No
     text = "\n".join(lines)
     if not text.isascii() or text.encode("ascii").translate(None, _PLAIN_CHARACTERS):
         return None
+    if text.count(",") != len(lines) * (width - 1) or _EMPTY_CELL.search(text):
+        return None  # a row of another width, an empty cell (an unseen target): row by row, read once
     try:
         return _plain_numbers(lines, width)
     except ValueError:  # an empty cell, a row of another width, 1e, 1.2.3: read row by row

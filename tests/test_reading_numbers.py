@@ -57,3 +57,18 @@ def test_rows_read_at_once_are_exactly_the_rows_the_plain_pattern_takes():
         assert _every_row_plain(list(enumerate(bad, start=2)), 3) is None, cell
     assert _every_row_plain([(2, "1,2,3"), (3, "1,2,3,4")], 3) is None
     assert _every_row_plain([(2, "1,2,3,4"), (3, "1,2,3,4")], 3) is None
+
+
+
+def test_a_block_with_an_empty_cell_or_another_width_is_not_tried_at_once(monkeypatch):
+    """An unseen target's empty cells (a camera's, a reflector's file) or a row of another
+    width send the block to the row-by-row path before numpy's reader is tried: it is read
+    once, not twice."""
+    from identification import data
+
+    def not_tried(lines, width):
+        raise AssertionError("numpy's reader tried")
+
+    monkeypatch.setattr(data, "_plain_numbers", not_tried)
+    for block in (["1,2,3", "4,,6"], ["1,2,3", ",5,6"], ["1,2,3", "4,5, "], ["1,2,3", "4,5"], ["1,2,3,4"]):
+        assert data._every_row_plain(list(enumerate(block, start=2)), 3) is None, block
