@@ -17,8 +17,8 @@ for error frame k with world rotation R_k and origin o_k:
 
 and for joint k, of world axis w at origin o: dp/dq_k = w x (p - o), angular w (revolute),
 or dp/dq_k = w (prismatic). The same numbers as one Pinocchio ``computeFrameJacobian`` per
-pose within round-off (tests/test_error_model.py: 1e-12), 5x faster: a Python call per
-pose costs more than the arithmetic.
+pose within round-off (tests/test_error_model.py: 1e-12), 2-3x faster
+(``benchmarks/bench_speed.py``, section a): a Python call per pose costs more than the arithmetic.
 
 Layout: a block's arrays hold the B poses last, a rotation R as its columns (3, 3, B)
 (``axes[j, i, b] = R_b[i, j]``), a vector as (3, B), so that every elementwise step runs
@@ -68,8 +68,6 @@ class ChainFrames:
     """(axes of R_k (3, 3, B), o_k (3, B)) of F_0 .. F_n."""
     joints: list[tuple[Array, Array]]
     """(world axis w (3, B), origin (3, B)) of each joint."""
-    axes: Array
-    """The tool frame's rotation's columns (3, 3, B); its origin is ``frames[-1][1]``."""
 
     @property
     def point(self) -> Array:
@@ -138,7 +136,7 @@ class Chain:
             axes, origin = _move(axes, origin, link, q[:, k], joints[-1][0])
         axes, origin = _compose(axes, origin, _product(self.tool, _error(x, len(self.links))))
         frames.append((axes, origin))
-        return ChainFrames(frames, joints, axes)
+        return ChainFrames(frames, joints)
 
     def placements(self, x: Array, q: Array) -> tuple[Array, Array]:
         """The tool's rotations (B, 3, 3) and points (B, 3) m: :meth:`frames` without the

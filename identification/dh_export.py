@@ -238,22 +238,6 @@ def _parallel_pairs(frames: Array) -> list[bool]:
     return list(cosines > math.cos(math.radians(PARALLEL_DEG)))
 
 
-_NOMINAL_X_AXES: weakref.WeakKeyDictionary[Robot, Array] = weakref.WeakKeyDictionary()
-""":func:`_nominal_x_axes` by robot: a calibration's DH-offset URDF exports twice against the
-nominal arm (:func:`ta40_table_of`, then the calibrated arm), each time from its own table."""
-
-
-def _nominal_x_axes(nominal: Robot, frames: Array, parallel: list[bool]) -> Array:
-    """The x axes of ``nominal``'s own DH frames (its error frames at zero ``frames``), the
-    references of a calibrated arm's table (read only)."""
-    known = _NOMINAL_X_AXES.get(nominal)
-    if known is None:
-        _, known = _table(nominal, frames, frames[:, :3, 0], frames[0, :3, 3], parallel)
-        known.setflags(write=False)
-        _NOMINAL_X_AXES[nominal] = known
-    return known
-
-
 def export_dh(calibrated: Robot, nominal: Robot, registration: Registration | None = None) -> CalibratedDH:
     """The DH table of ``calibrated`` (a calibrated arm rooted at the instrument frame, as
     ``CalibrationRecord.calibrated_robot()`` gives it), signs and frame 0 from ``nominal``
@@ -265,7 +249,8 @@ def export_dh(calibrated: Robot, nominal: Robot, registration: Registration | No
         raise CalibrationError(f"{calibrated.source}: its chain ({', '.join(joints)}) is not "
                                f"the nominal arm's ({', '.join(nominal_joints)})")
     parallel = _parallel_pairs(nominal_frames)
-    nominal_x = _nominal_x_axes(nominal, nominal_frames, parallel)
+    _, nominal_x = _table(nominal, nominal_frames, nominal_frames[:, :3, 0], nominal_frames[0, :3, 3],
+                          parallel)
     if registration is None:
         registration = Registration(np.eye(3), np.zeros(3))
     seen_x = nominal_x @ registration.rotation.T

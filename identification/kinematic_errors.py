@@ -18,8 +18,8 @@ with respect to the parameters (t, r) follows by the chain rule
 d/dt = J_v R(r)^T and d/dr = J_w Jexp3(r). That is the reference, pose by pose
 (:meth:`ErrorModel._evaluate_per_pose`, :meth:`ErrorModel.placements_per_pose`); the
 same numbers for many poses at once, within round-off, come from array products over
-blocks of poses (:mod:`identification.chain_kinematics`), about 3x faster than a
-Pinocchio call per pose.
+blocks of poses (:mod:`identification.chain_kinematics`), 2-3x faster than a
+Pinocchio call per pose (``benchmarks/bench_speed.py``, section a).
 
 Units: parameters in mm and rad, positions in mm, Jacobians in mm/mm and mm/rad (the
 angular rows of a full-pose Jacobian in rad/mm and rad/rad).
@@ -216,7 +216,7 @@ class ErrorModel:
         return x
 
     # ---- the augmented model -----------------------------------------------------
-    @cached_property
+    @property  # not cached here: a pickled copy's robot is another, whose own it takes (_shared)
     def _augmented(self) -> tuple[pin.Model, int, NDArray[np.intp], NDArray[np.intp], NDArray[np.intp]]:
         """(model, tool frame id, q index of each chain joint, q and v index of each error), shared
         by the error models of one robot (:data:`_AUGMENTED`)."""
