@@ -339,9 +339,9 @@ def test_the_likelihood_and_its_gradient_are_scikit_learns_to_round_off(n_joints
 
     from identification.terms import residual_gp as G
 
-    _, r = _smooth_residual(90, n_joints)
     rng = np.random.default_rng(n_joints)
     q = rng.uniform(-1.0, 1.0, (90, n_joints))
+    r = rng.normal(0.0, 0.1, (90, 3))  # a residual of no joint in particular: value and gradient only
     fixed = None if noise_std_mm is None else noise_std_mm**2
     white = WhiteKernel(1e-4) if fixed is None else WhiteKernel(fixed, "fixed")
     kernel = ConstantKernel(1.0) * Matern(np.ones(n_joints) if n_joints > 1 else 1.0, nu=2.5) + white
@@ -403,9 +403,9 @@ def test_the_likelihood_reused_between_steps_is_a_fresh_one_to_the_bit(n_joints,
     step's value and gradient are those of a fresh objective exactly, whatever the steps before."""
     from identification.terms import residual_gp as G
 
-    _, r = _smooth_residual(90, n_joints)
     rng = np.random.default_rng(0)
     q = rng.uniform(-1.0, 1.0, (90, n_joints))
+    r = rng.normal(0.0, 0.1, (90, 3))
     fixed = None if noise_std_mm is None else noise_std_mm**2
     reused = G._NegativeLogLikelihood(q, r, fixed)
     for _ in range(4):
@@ -417,9 +417,11 @@ def test_the_likelihood_reused_between_steps_is_a_fresh_one_to_the_bit(n_joints,
 
 
 def test_the_likelihood_gradient_is_the_finite_difference_of_its_value():
+    """The analytic gradient in log theta (signal variance, six length scales, noise) is the
+    central difference of the value."""
     from identification.terms import residual_gp as G
 
-    q, r = _smooth_residual(60, 11)
+    q, r = _smooth_residual(60, seed=11)
     objective = G._NegativeLogLikelihood(q, r, None)
     theta = np.log(np.array([0.01, 0.5, 2.0, 0.3, 1.0, 5.0, 0.8, 1e-4]))
     _, gradient = objective(theta)

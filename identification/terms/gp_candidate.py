@@ -62,7 +62,7 @@ def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: M
     base's fit of all rows and its whitened Jacobian there, ``steps`` the base's fold steps
     if the caller has them (its own cross-validation's: :func:`~.selection.fold_steps`).
     Large folds run in :data:`FOLD_THREADS` threads (:func:`_fold_errors`)."""
-    from .selection import Candidate, fold_steps
+    from .selection import Candidate, fold_steps, whitened_prediction
 
     name = base.name + GP_SUFFIX
     n_hyper = data.n_joints + 2  # length scales, signal, noise
@@ -70,9 +70,7 @@ def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: M
         return Candidate(name, base.n_parameters + n_hyper, float("nan"), float("nan"), (),
                          f"the residual GP models tool points, not {measurement.kind} readings")
     whitening = measurement.whitening(data)
-    residual = -result.residuals  # predicted - measured
-    if whitening is not None:
-        residual = np.einsum("nij,nj->ni", whitening, residual)
+    residual = whitened_prediction(result, whitening)
     steps = steps or fold_steps(result, jac, data, measurement, folds)
     load_scipy()  # before the BLAS limit of _fold_errors
     squared = np.empty(len(data))

@@ -51,7 +51,7 @@ if TYPE_CHECKING:
     from .compliance import Payload
 
 __all__ = ["Candidate", "ModelSelection", "identifiable_for", "select_model", "cross_validate", "fold_steps",
-           "first_unbeaten", "warm_start"]  # the rows: identification.folds
+           "first_unbeaten", "warm_start", "whitened_prediction"]  # the rows: identification.folds
 
 log = logging.getLogger(__name__)
 
@@ -225,7 +225,7 @@ def fold_steps(result: CalibrationResult, jac: Array, data: MeasurementSet, meas
     folds, and of the physical model in the residual GP's
     (:func:`identification.terms.gp_candidate.gp_candidate`), which shares them."""
     m = measurement.rows
-    residual = _whitened_prediction(result, data, measurement).ravel()
+    residual = whitened_prediction(result, measurement.whitening(data)).ravel()
     steps = []
     for test in folds:
         train = np.ones(len(data), bool)
@@ -235,10 +235,9 @@ def fold_steps(result: CalibrationResult, jac: Array, data: MeasurementSet, meas
     return steps
 
 
-def _whitened_prediction(result: CalibrationResult, data: MeasurementSet,
-                         measurement: MeasurementModel) -> Array:
-    """Predicted - measured (N, m) at ``result``, whitened by the measurement's noise model."""
-    whitening = measurement.whitening(data)
+def whitened_prediction(result: CalibrationResult, whitening: Array | None) -> Array:
+    """Predicted - measured (N, m) at ``result``, whitened by ``whitening`` (the measurement's
+    noise model at its rows, ``MeasurementModel.whitening``; None: none)."""
     predicted_minus_measured = -result.residuals
     if whitening is None:
         return predicted_minus_measured
@@ -262,7 +261,7 @@ def cross_validate(result: CalibrationResult, jac: Array, data: MeasurementSet,
     """
     m = measurement.rows
     whitening = measurement.whitening(data)
-    residual = _whitened_prediction(result, data, measurement).ravel()
+    residual = whitened_prediction(result, whitening).ravel()
     rows = list(measurement.position_rows) or list(range(m))
     seen = measurement.mask(data)[:, rows]
     readings = seen.sum(axis=1) / measurement.reading_size  # positions, reflectors, pixels, touches
