@@ -372,13 +372,17 @@ import signal, sys, time
 from pathlib import Path
 from identification.outputs import atomic_output_dir
 fired = []
-signal.signal(signal.SIGALRM, lambda s, f: fired.append(s))
-signal.setitimer(signal.ITIMER_REAL, 1.0)  # the caller's own (a watchdog, pytest-timeout's signal method)
+def handler(s, f):
+    fired.append(s)
+signal.signal(signal.SIGALRM, handler)
+signal.setitimer(signal.ITIMER_REAL, 60.0)  # the caller's own (a watchdog, pytest-timeout's signal method)
 with atomic_output_dir(Path(sys.argv[1]) / "out") as tmp:
     (tmp / "a.txt").write_text("x")
 left = signal.getitimer(signal.ITIMER_REAL)[0]
-time.sleep(1.5)
-print(left > 0, fired == [signal.SIGALRM])
+kept = signal.getsignal(signal.SIGALRM) is handler
+signal.setitimer(signal.ITIMER_REAL, 0.05)
+time.sleep(2)  # the alarm ends the wait's first part; the sleep resumes (PEP 475)
+print(left > 0, kept, fired == [signal.SIGALRM])
 """
 
 
@@ -387,7 +391,7 @@ def test_a_write_without_an_interrupt_leaves_the_callers_timer_and_its_handler_a
     keeps the caller's timer running, and its handler gets the alarm."""
     proc = subprocess.run([sys.executable, "-c", CALLERS_TIMER, str(tmp_path)], capture_output=True,
                           text=True, timeout=60, env={**os.environ, "PYTHONPATH": str(REPO)})
-    assert proc.stdout == "True True\n", proc.stderr
+    assert proc.stdout == "True True True\n", proc.stderr
 
 
 ANSWERED = """
