@@ -1,5 +1,6 @@
 """Rows of numbers as CSV text, each number as Python writes it, for the large per-pose tables
-(``poses.csv``, ``predict``'s and ``compensate``'s outputs, ``plan``'s poses).
+(``poses.csv``, ``predict``'s and ``compensate``'s outputs, ``plan``'s poses): :func:`csv_table`
+writes a whole table, :func:`format_rows` its lines of numbers.
 
 An integer is written as ``str`` writes it, a float as ``repr`` does: the shortest text that
 reads back to the same float. At 100,000 rows of 15 floats, ``repr`` costs 1.4-2.7 s inside
@@ -16,18 +17,32 @@ from __future__ import annotations
 
 import contextlib
 import gc
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["format_rows"]
+__all__ = ["csv_table", "format_rows"]
 
 REPR_FIXED = (1e-4, 1e16)
 """The magnitudes (besides 0) that ``repr`` writes without an exponent: from the first, below
 the second. Above, orjson's exponent notation was repr's in 5 million random floats, but the
 bound is repr's own rule and costs nothing: no position or angle comes near 1e16."""
+
+
+def csv_table(columns: Sequence[str], *blocks: NDArray[Any], comments: Sequence[str] = ()) -> str:
+    """A whole CSV table: a ``# comment`` line per comment, the header, then the rows of ``blocks``.
+
+    Args:
+        columns: The header's column names.
+        blocks: The numbers, as :func:`format_rows` takes them.
+        comments: Lines written before the header, each after ``"# "``.
+
+    Returns:
+        The text, every line ending in a newline.
+    """
+    return "".join(f"# {comment}\n" for comment in comments) + ",".join(columns) + "\n" + format_rows(*blocks)
 
 
 def format_rows(*blocks: NDArray[Any]) -> str:

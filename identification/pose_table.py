@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from ta40_pin.errors import CalibrationError
 
-from .number_rows import format_rows
+from .number_rows import csv_table
 
 __all__ = ["POSES_FILE", "PoseTable", "PoseTableError", "pose_columns", "read_pose_table",
            "write_pose_table"]
@@ -108,8 +108,7 @@ def format_pose_table(table: PoseTable) -> str:
     """The text of poses.csv (module docstring)."""
     numbers = np.column_stack([table.q_rad, table.measured_mm, table.calibrated_mm,
                                table.nominal_registered_mm])
-    return ",".join(pose_columns(table.n_joints)) + "\n" + format_rows(table.row, table.line, numbers,
-                                                                      table.outlier)
+    return csv_table(pose_columns(table.n_joints), table.row, table.line, numbers, table.outlier)
 
 
 def write_pose_table(path: str | Path, table: PoseTable) -> None:

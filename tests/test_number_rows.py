@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from identification.cli import main
-from identification.number_rows import REPR_FIXED, format_rows
+from identification.number_rows import REPR_FIXED, csv_table, format_rows
 from identification.pose_table import PoseTable, format_pose_table, pose_columns, read_pose_table
 
 from .conftest import UR5_DATA
@@ -126,6 +126,12 @@ def test_format_rows_writes_integer_and_boolean_blocks_as_integers_and_floats_as
     assert format_rows(*blocks) == repr_rows(*blocks)
     assert format_rows(np.empty((0, 4))) == ""
     assert format_rows(np.array([[1.0, 2.0]]), np.array([True])) == "1.0,2.0,1\n"
+
+
+def test_csv_table_writes_a_comment_line_per_comment_then_the_header_then_the_rows():
+    rows = np.array([[1.0, 2.5]]), np.array([False])
+    assert csv_table(["a", "b", "c"], *rows, comments=["one", "two"]) == "# one\n# two\na,b,c\n1.0,2.5,0\n"
+    assert csv_table(["a"], np.empty((0, 1))) == "a\n"
 
 
 def test_the_real_ur5_poses_csv_is_the_text_repr_writes(tmp_path):

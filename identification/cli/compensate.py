@@ -39,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from ..data import LENGTH_UNITS, read_columns
     from ..kinematic_errors import ErrorModel
-    from ..number_rows import format_rows
+    from ..number_rows import csv_table
     from ..outputs import check_output_file, write_output_file
     from ..record import CalibrationRecord
     from ..workspace import extrapolation
@@ -75,12 +75,12 @@ def run(args: argparse.Namespace) -> int:
         raise CalibrationError(f"{args.targets}, line {lines[i]} (target {i + 1}, the first): joint commands "
                                f"for {beyond.message(len(targets), 'targets')}; nothing written (--strict)")
     header = [f"q{j + 1}" for j in range(geometric.n_joints)] + ["residual_mm", "reachable"]
-    body = format_rows(result.q_rad, result.residual_mm, result.reachable)
     used = (robot.source if model is None
             else f"{directory / 'model.json'} ({getattr(model, 'name', '')} model)")
-    note = (f"# compensated joint commands (rad) from ta40-calib compensate: {used}, targets "
+    note = (f"compensated joint commands (rad) from ta40-calib compensate: {used}, targets "
             f"{args.targets}; residual_mm on the calibrated model, reachable 1 below {TOLERANCE_MM:g} mm")
-    write_output_file(out, "\n".join([note, ",".join(header)]) + "\n" + body, inputs, args.force)
+    text = csv_table(header, result.q_rad, result.residual_mm, result.reachable, comments=[note])
+    write_output_file(out, text, inputs, args.force)
     for i in missed.tolist():
         print(f"warning: {args.targets}, line {lines[i]} (target {i + 1}): not reachable within the joint "
               f"limits; closest {result.residual_mm[i]:.4g} mm (reachable 0 in {out})", file=sys.stderr)

@@ -31,9 +31,9 @@ Pinocchio (a test checks they are the same)."""
 
 
 def format_poses(q_rad: NDArray[np.float64], comment: str) -> str:
-    from ..number_rows import format_rows
+    from ..number_rows import csv_table
 
-    return f"# {comment}\n" + ",".join(joint_columns(q_rad.shape[1])) + "\n" + format_rows(q_rad)
+    return csv_table(joint_columns(q_rad.shape[1]), q_rad, comments=[comment])
 
 
 MAX_PLANNED = 10_000

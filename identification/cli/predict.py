@@ -85,13 +85,11 @@ def _probability(text: str) -> float:
 def run(args: argparse.Namespace) -> int:
     import sys
 
-    import numpy as np
-
     from ta40_pin.errors import CalibrationError
 
     from ..calibrated_model import CalibratedModel
     from ..data import joint_factors, read_joint_table
-    from ..number_rows import format_rows
+    from ..number_rows import csv_table
     from ..outputs import check_output_file, write_output_file
     from ..record import check_directory
     from ..workspace import extrapolation
@@ -111,9 +109,8 @@ def run(args: argparse.Namespace) -> int:
         raise CalibrationError(f"{args.poses}, line {line} (the first): {beyond.message(len(table.q_rad))}; "
                                "nothing written (--strict)")
     names, columns, what = _columns_in_blocks(model, table, args, Path(args.dir) / "model.json")
-    lines = [f"# predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); {what}",
-             ",".join([f"q{i + 1}" for i in range(em.n_joints)] + names)]
-    text = "\n".join(lines) + "\n" + format_rows(np.hstack([q_file, columns]))
+    note = f"predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); {what}"
+    text = csv_table([f"q{i + 1}" for i in range(em.n_joints)] + names, q_file, columns, comments=[note])
     write_output_file(out, text, inputs, args.force)
     if beyond is not None and n_beyond:
         print(f"warning: {args.poses}: {beyond.message(len(table.q_rad))}", file=sys.stderr)
