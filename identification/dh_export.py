@@ -108,7 +108,7 @@ class CalibratedDH:
 
     def write(self, path: str | Path) -> Path:
         """Write the JSON through a temporary file and a rename."""
-        from ta40_pin.urdf_gen import write_text_atomic
+        from ta40_pin.files import write_text_atomic
 
         return write_text_atomic(path, self.to_json())
 

@@ -351,7 +351,7 @@ def write_output_file(path: str | Path, text: str, inputs: Iterable[str | Path] 
     """Write a one-file output whole (a temporary file beside it, renamed), once
     :func:`check_output_file` accepts it again: nothing came into its place since the
     command started. The one way the commands write a file."""
-    from ta40_pin.urdf_gen import write_text_atomic
+    from ta40_pin.files import write_text_atomic
 
     return write_text_atomic(check_output_file(path, inputs, force, own), text)
 
@@ -487,7 +487,7 @@ def atomic_output_dir(
     ``out`` is checked by :func:`check_output_dir` first (``force``, ``inputs``) and
     once more just before it is replaced.
     """
-    from ta40_pin.urdf_gen import parents_made_for
+    from ta40_pin.files import parents_made_for
 
     inputs = tuple(inputs)
     out = check_output_dir(out, force, inputs)

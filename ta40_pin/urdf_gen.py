@@ -19,11 +19,7 @@ repr), so the same inputs give byte-identical files.
 
 from __future__ import annotations
 
-import contextlib
 import math
-import os
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -34,7 +30,7 @@ from .dh import DHTable
 from .generalized_errors import check_errors, error_transform
 from .urdf_io import format_number, origin_xml
 
-__all__ = ["dh_to_urdf", "write_text_atomic", "TA40_URDF_PATH"]
+__all__ = ["dh_to_urdf", "TA40_URDF_PATH"]
 
 TA40_URDF_PATH = Path(__file__).resolve().parent.parent / "urdf" / "ta40.urdf"
 
@@ -127,42 +123,3 @@ def dh_to_urdf(
     lines.append(_link("tool"))
     lines.append("</robot>")
     return "\n".join(lines) + "\n"
-
-
-@contextlib.contextmanager
-def parents_made_for(path: Path) -> Iterator[None]:
-    """Make the missing directories above ``path``; should the block fail (an error, an
-    interrupt), remove again those of them still empty, deepest first: a write that did
-    not happen leaves no directory behind."""
-    missing = [parent for parent in path.parents if not parent.exists()]  # deepest first
-    path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        yield
-    except BaseException:
-        for parent in missing:
-            try:
-                parent.rmdir()
-            except OSError:  # something else is in it now: it stays, and so do those above
-                break
-        raise
-
-
-def write_text_atomic(path: Path | str, text: str) -> Path:
-    """Write ``text`` to ``path`` through a temporary file beside it and a rename.
-
-    Readers see the old file or the new one, never half of it; a failure removes the
-    temporary file, and the directories made for it (:func:`parents_made_for`). The result
-    has ordinary permissions (0644).
-    """
-    path = Path(path)
-    with parents_made_for(path):
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                f.write(text)
-            os.chmod(tmp, 0o644)
-            os.replace(tmp, path)
-        finally:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-    return path

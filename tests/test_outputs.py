@@ -209,7 +209,7 @@ def test_an_output_that_is_not_written_leaves_no_directory_made_for_it(tmp_path)
     """The parents an output needed are made for it and, should it fail (an error, an
     interrupt), taken away again; a parent that was there, or that something else has filled
     meanwhile, stays. Found by the signal test: an interrupted ``demo --out new/`` left new/."""
-    from ta40_pin.urdf_gen import write_text_atomic
+    from ta40_pin.files import write_text_atomic
 
     for failure in (KeyboardInterrupt, CalibrationError):
         with pytest.raises(failure), atomic_output_dir(tmp_path / "new" / "deeper" / "out") as tmp:

@@ -30,7 +30,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from ta40_pin.urdf_gen import parents_made_for
+    from ta40_pin.files import parents_made_for
 
     from ..outputs import check_output_dir
 

@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from ..urdf_gen import write_text_atomic
+from ..files import write_text_atomic
 from ._common import ViewerError, import_meshcat
 
 if TYPE_CHECKING:
