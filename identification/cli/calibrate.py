@@ -169,7 +169,10 @@ def _gap_json(gap: UrdfGap | None) -> dict | None:
 
 def _payload(args: argparse.Namespace) -> Payload | None:
     """The payload of --payload-kg and --payload-com-m; None for a geometric model with neither
-    given (it has no gravity terms, and imports none)."""
+    given. There None and ``Payload()`` give the same calibration (the workflow reads the payload
+    only for a model with joint terms), but ``Payload`` would import identification.terms, which
+    a geometric calibration does not load (tests/test_imports.py). With either given the payload
+    is checked (a NaN centre of mass refused) whatever the model."""
     if args.model == "geometric" and args.payload_kg == 0.0 and tuple(args.payload_com_m) == (0.0, 0.0, 0.0):
         return None
     from ..terms import Payload
