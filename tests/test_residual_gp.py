@@ -60,13 +60,26 @@ def test_the_stored_gp_predicts_as_scikit_learn_does():
     assert np.abs(gp.mean_mm(q_new)[:, :1] - 0.1 * np.sin(3 * q_new[:, :1])).mean() < 0.05
 
 
+LBFGS_FTOL = 1e7 * np.finfo(float).eps
+"""scipy's L-BFGS-B stopping rule (its default ftol, factr 1e7 times machine epsilon): it stops
+after a step that lowered the objective F by at most this times max(|F|, 1)."""
+STEPS_APART_RTOL = 5e-3
+"""How far apart (relative) the hyperparameters of two searches may be. On the cases below
+(scipy 1.17), scikit-learn's search stopped one step earlier would be at most 4.4e-4 from its
+optimum (its likelihood within the stopping rule's reduction, :data:`LBFGS_FTOL`), two steps
+earlier 3.6e-3; a hyperparameter at its bound is the bound in both."""
+
+
 @pytest.mark.parametrize(("n", "n_joints", "noise_std_mm"), [(120, 6, None), (400, 6, None), (60, 1, None),
                                                           (150, 3, 0.01)])
 def test_the_hyperparameters_are_scikit_learns(n, n_joints, noise_std_mm):
-    """The numpy marginal-likelihood fit (no scikit-learn import, issue 22) gives the
-    hyperparameters of scikit-learn's GaussianProcessRegressor: same start, bounds and
-    L-BFGS-B call, its likelihood and gradient to round-off (which L-BFGS-B's steps carry
-    into the last digits: 4e-12 relative here)."""
+    """The numpy marginal-likelihood fit (no scikit-learn import, issue 22) finds scikit-learn's
+    GaussianProcessRegressor's optimum: same start, bounds and L-BFGS-B call. Its likelihood is
+    scikit-learn's at scikit-learn's optimum (to 1e-9; to round-off at random points in
+    test_the_likelihood_and_its_gradient_are_scikit_learns_to_round_off), its optimum no worse
+    than scikit-learn's by more than the last step L-BFGS-B stops after can lower it, and its
+    hyperparameters scikit-learn's within :data:`STEPS_APART_RTOL`. Not to the last digits (4e-12
+    here): on another BLAS the round-off differs and either search may stop a step apart."""
     import warnings
 
     from sklearn.exceptions import ConvergenceWarning
@@ -88,11 +101,17 @@ def test_the_hyperparameters_are_scikit_learns(n, n_joints, noise_std_mm):
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=ConvergenceWarning)
         fitted = reference.fit(q[sample], r[sample]).kernel_
+    found = G._maximum_likelihood(q[sample], r[sample], q, r, noise_std_mm)
+    fixed_noise = None if noise_std_mm is None else noise_std_mm**2
+    objective = G._NegativeLogLikelihood(q[sample], r[sample], fixed_noise)
+    theirs = objective(fitted.theta)[0]  # theta: log(s^2, l_1 .. l_d[, n^2]), both
+    assert theirs == pytest.approx(-reference.log_marginal_likelihood_value_, rel=1e-9, abs=0)
+    ours = objective(np.log(np.r_[found[0], found[1], [found[2]] if fixed_noise is None else []]))[0]
+    assert ours <= theirs + LBFGS_FTOL * max(abs(theirs), 1.0)
     expected = (float(fitted.k1.k1.constant_value), np.atleast_1d(fitted.k1.k2.length_scale).astype(float),
                 float(fitted.k2.noise_level))
-    found = G._maximum_likelihood(q[sample], r[sample], q, r, noise_std_mm)
-    assert (found[0], found[2]) == pytest.approx((expected[0], expected[2]), rel=1e-9, abs=0)
-    assert found[1] == pytest.approx(expected[1], rel=1e-9, abs=0)
+    assert (found[0], found[2]) == pytest.approx((expected[0], expected[2]), rel=STEPS_APART_RTOL, abs=0)
+    assert found[1] == pytest.approx(expected[1], rel=STEPS_APART_RTOL, abs=0)
 
 
 def test_a_gp_with_a_tiny_noise_reproduces_its_data():
