@@ -51,8 +51,6 @@ give 0.0829, 0.0827 and 0.0821 mm held-out; the 1000-pose calibration takes 2.8 
 with 150 rows and 4.1 s with 200 (two busy cores)."""
 GP_MAX_ROWS = 2000
 """The GP conditions on at most this many rows (seeded sample): K is N x N."""
-SYMMETRIC_BLOCK_ROWS = 256
-"""Rows per block of :func:`symmetric_matern52`."""
 KERNEL_BLOCK_ENTRIES = 65_536
 """Kernel entries per block of :func:`matern52` (rows of ``a`` times len(b)): 0.5 MB arrays."""
 PREDICT_CHUNK_ROWS = 4096
@@ -99,16 +97,19 @@ def _squared_distances(a_rad: Array, b_rad: Array, length_scales_rad: Array) -> 
 
 def symmetric_matern52(x_rad: Array, length_scales_rad: Array, signal_std_mm: float) -> Array:
     """``matern52(x_rad, x_rad, ...)`` to the bit at a little over half the work: k(a, b) is
-    k(b, a) exactly (a - b is -(b - a) in floating point), so the kernel is computed a block
-    of :data:`SYMMETRIC_BLOCK_ROWS` rows at a time up to the diagonal and mirrored (each
-    entry's operations are those of the whole product; tested). The GP's fold fits on 2,000
-    rows spent a quarter of the cross-validation's time here (issue 22)."""
+    k(b, a) exactly (a - b is -(b - a) in floating point), so the kernel is computed up to the
+    diagonal, rows of at most :data:`KERNEL_BLOCK_ENTRIES` entries at a time as in
+    :func:`matern52` (each entry's operations are those of the whole product; tested), and
+    mirrored. The GP's fold fits on 2,000 rows spent a quarter of the cross-validation's time
+    here (issue 22)."""
     n = len(x_rad)
     out = np.empty((n, n))
-    for start in range(0, n, SYMMETRIC_BLOCK_ROWS):
-        stop = min(n, start + SYMMETRIC_BLOCK_ROWS)
-        block = matern52(x_rad[start:stop], x_rad[:stop], length_scales_rad, signal_std_mm)
-        out[start:stop, :stop] = block
+    step = max(1, KERNEL_BLOCK_ENTRIES // max(n, 1))
+    for start in range(0, n, step):
+        stop = min(n, start + step)
+        block = out[start:stop, :stop]
+        _matern52_of_squared(_squared_distances(x_rad[start:stop], x_rad[:stop], length_scales_rad),
+                             signal_std_mm, block)
         out[:start, start:stop] = block[:, :start].T
     return out
 
