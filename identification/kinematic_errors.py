@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import threading
 import weakref
-from collections.abc import Iterator
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, ClassVar
@@ -304,20 +303,6 @@ class ErrorModel:
         return blocks
 
     # ---- predictions and Jacobians ----------------------------------------------
-    def _augmented_configurations(
-        self, x: NDArray[np.float64], q: NDArray[np.float64]
-    ) -> Iterator[tuple[slice, NDArray[np.float64]]]:
-        """(poses, their augmented configurations), block after block of poses.
-
-        In blocks so that the per-pose arrays stay small (and in cache) at any N.
-        """
-        _, _, joint_q, _, _ = self._augmented
-        errors = self._augmented_q(x)
-        for block in pose_blocks(len(q)):
-            qa = np.tile(errors, (block.stop - block.start, 1))
-            qa[:, joint_q] = q[block]
-            yield block, qa
-
     def evaluate(self, x: ArrayLike, q_rad: ArrayLike, rows: int = 3, columns: ArrayLike | None = None,
                  payload_kg: ArrayLike | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Tool positions and the parameter Jacobian for the arm with errors ``x``.
@@ -407,20 +392,18 @@ class ErrorModel:
         """World placements of error frames 0..n, each with its own error applied.
 
         Shape (N, n+1, 4, 4), translations in mm; at zero errors these are the nominal
-        error frames (for the TA-40, the DH frames 0..6).
+        error frames (for the TA-40, the DH frames 0..6). A block of poses at a time by array
+        products (:meth:`Chain.frames`): the placements of Pinocchio's ``forwardKinematics``
+        on the augmented model within round-off (tests/test_error_model.py), without its data.
         """
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
-        aug = self._augmented[0]
-        data = self._augmented_data()
-        joints = [aug.getJointId(f"error_frame{k}") for k in range(self.n_frames)]
-        out = np.empty((len(q), self.n_frames, 4, 4))
-        for block, configurations in self._augmented_configurations(x, q):
-            for i, qa in enumerate(configurations, start=block.start):
-                pin.forwardKinematics(aug, data, qa)
-                for k, joint in enumerate(joints):
-                    out[i, k] = data.oMi[joint].homogeneous
-        out[..., :3, 3] /= _MM
+        out = np.zeros((len(q), self.n_frames, 4, 4))
+        out[..., 3, 3] = 1.0
+        for block in pose_blocks(len(q)):
+            for k, (axes, origin) in enumerate(self._chain_kinematics.frames(x, q[block]).frames):
+                out[block, k, :3, :3] = axes.transpose(2, 1, 0)
+                out[block, k, :3, 3] = origin.T / _MM
         return out
 
     def placements(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None

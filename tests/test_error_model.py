@@ -175,6 +175,27 @@ def test_error_frames_carry_their_own_errors(em):
     assert np.abs(perturbed_last[:, :3, 3] - nominal_last[:, :3, 3]).max() > 0.5
 
 
+def test_error_frames_are_pinocchios_frames_of_the_augmented_model(em):
+    """The error frames by array products equal, within round-off, each error frame's placement
+    by Pinocchio's forwardKinematics of the augmented model, pose by pose, in both blocks of
+    4,100 poses (identification.linalg.POSE_BLOCK)."""
+    x = _errors(em, seed=12)
+    q = em.random_configurations(4100, seed=6)
+    frames = em.error_frames(x, q)
+    aug, _, joint_q, _, _ = em._augmented
+    data = aug.createData()
+    joints = [aug.getJointId(f"error_frame{k}") for k in range(em.n_frames)]
+    for i in (0, 1, 4095, 4096, 4099):
+        qa = em._augmented_q(x)
+        qa[joint_q] = q[i]
+        pin.forwardKinematics(aug, data, qa)
+        for k, joint in enumerate(joints):
+            expected = data.oMi[joint].homogeneous
+            np.testing.assert_allclose(frames[i, k, :3, :3], expected[:3, :3], rtol=0, atol=1e-13)
+            np.testing.assert_allclose(frames[i, k, :3, 3], expected[:3, 3] * 1e3, rtol=0, atol=1e-10)
+            np.testing.assert_array_equal(frames[i, k, 3], [0.0, 0.0, 0.0, 1.0])
+
+
 def test_one_pose_calls_from_many_threads_give_the_numbers_of_one_call_over_all_poses(em):
     """Each thread keeps its own Pinocchio data per model (made once, not per call): poses
     evaluated one by one in four threads at once equal, to the bit, all poses in one call."""
