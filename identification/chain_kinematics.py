@@ -45,7 +45,7 @@ Array = NDArray[np.float64]
 _MM = 1e-3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _Link:
     """One joint of the chain: the constant placements around its error frame, and its axis."""
 
@@ -58,7 +58,7 @@ class _Link:
     revolute: bool
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class ChainFrames:
     """A block of B poses' error frames F_k and joint axes, and the tool placement (metres),
     in the block layout (module docstring): a rotation R as its columns ``axes`` (3, 3, B),
@@ -103,7 +103,7 @@ def _cross(w: Array, d: Array) -> Array:
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Chain:
     """The constant part of an error model's chain (:meth:`ErrorModel._chain_kinematics`)."""
 

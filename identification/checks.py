@@ -134,7 +134,7 @@ def _rows(indices: Sequence[int] | NDArray[np.intp]) -> str:
     return shown + (" ..." if len(indices) > 5 else "")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class TargetSet:
     """Points to reach (``compensate``): ``positions_mm`` (N, 3) in the instrument frame,
     ``base_mm`` (3,) the robot base's origin in that frame (the calibration's registration)."""

@@ -82,7 +82,7 @@ class DataFileError(CalibrationError):
         super().__init__(f"{where}: {message}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class MeasurementSet:
     """Poses and what an instrument measured in each: ``q_rad`` (N, n), ``observations`` (N, k).
 
@@ -592,7 +592,7 @@ def read_columns(path: str | Path, columns: list[str], what: str) -> tuple[np.nd
     return _cells(path, names, rows[1:]), tuple(number for number, _ in rows[1:])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class JointTable:
     """Joint configurations to predict at: ``q_rad`` (N, n), optional ``payload_kg`` (N,)."""
 

@@ -81,7 +81,7 @@ class DHRow:
     """Whether this row uses Hayati's beta (d = 0) rather than the common normal."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class CalibratedDH:
     """A DH table with its base and tool transforms (module docstring)."""
 

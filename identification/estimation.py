@@ -58,7 +58,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Start:
     """Where a fit starts when it does not start from the nominal arm: a registration and
     errors (an estimate such as :func:`identification.axes.initial_estimate`'s, not a
@@ -409,7 +409,7 @@ def _check_nominal(nominal: NominalLinearization, data: MeasurementSet, model: M
             raise InputShapeError(what, str(expected), got)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _LeastSquares:
     """The whitened (and weighted) residual of ``data`` and its Jacobian, as functions of the
     unknowns y: the identifiable parameters ``idx`` of ``em``, then the instrument's."""

@@ -17,7 +17,7 @@ from ta40_pin.errors import CalibrationError
 __all__ = ["Registration", "RegistrationError", "register_points", "register_similarity"]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Registration:
     """Instrument frame <- robot base: p_instrument = rotation @ p_base + translation_mm."""
 

@@ -286,7 +286,7 @@ def _smallest_eigenvalue_above(blocks: NDArray[np.float64], tol: float) -> NDArr
     return out
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Candidates:
     rows: NDArray[np.intp]
     """Indices of the rows beyond the threshold."""

@@ -45,7 +45,7 @@ __all__ = ["Solution", "levenberg_marquardt", "triangular_factor"]
 log = logging.getLogger(__name__)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Solution:
     x: NDArray[np.float64]
     residual: NDArray[np.float64]

@@ -314,7 +314,7 @@ def calibrate_measurements(robot: Robot, data: MeasurementSet, options: Calibrat
     return fit(robot, data, problem, choice, options, warnings, initial)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _Problem:
     """What the data checks leave to fit."""
 
@@ -364,7 +364,7 @@ def _checked_problem(em: ErrorModel, data: MeasurementSet, options: CalibrationO
     return _Problem(measurement, identifiable, undetermined, found.nominal, checked.nominal_mm)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _ModelChoice:
     """The error model to fit, and where its fit starts."""
 

@@ -40,7 +40,7 @@ within each joint's calibrated range, uniform within the URDF limits, or the pos
 kept (the data's own joint combinations; a calibration record's only)."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class JointRange:
     """Per-joint interval [lower, upper] (n,), rad (m for a prismatic joint)."""
 
@@ -125,7 +125,7 @@ def calibrated_range_of(model: CalibratedModel, directory: Path) -> tuple[JointR
     return JointRange.of(kept), f"the {len(kept)} kept rows of poses.csv (model.json has no calibrated range)"
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Extrapolation:
     """The poses beyond the calibrated range of a joint that carries a joint term."""
 

@@ -76,7 +76,7 @@ __all__ = ["Cells", "Fit", "Linearization", "MeasurementModel", "MeasurementOpti
 Array = NDArray[np.float64]
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class Linearization:
     """A measurement model at one parameter point: residuals and their Jacobians."""
 
