@@ -71,6 +71,8 @@ PARALLEL_DEG = 1.0
 
 @dataclass(frozen=True)
 class DHRow:
+    """One row of a DH table (:data:`CONVENTION`): the joint, its offsets (mm, rad) and Hayati's beta."""
+
     name: str
     theta_offset_rad: float
     d_mm: float

@@ -52,6 +52,8 @@ PROJECTED_RTOL = 1e-9
 
 @dataclass(frozen=True)
 class TiltTest:
+    """The score test of the tilts the on-axis rule removed (module docstring)."""
+
     parameters: tuple[str, ...]
     """The tilts the on-axis rule removed (tested)."""
     score: float

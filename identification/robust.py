@@ -288,6 +288,8 @@ def _smallest_eigenvalue_above(blocks: NDArray[np.float64], tol: float) -> NDArr
 
 @dataclass(frozen=True, eq=False)
 class Candidates:
+    """The rows a robust fit puts beyond the outlier threshold, with the threshold and what it was made of."""
+
     rows: NDArray[np.intp]
     """Indices of the rows beyond the threshold."""
     sigma_hat_mm: float

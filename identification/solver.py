@@ -47,6 +47,8 @@ log = logging.getLogger(__name__)
 
 @dataclass(frozen=True, eq=False)
 class Solution:
+    """Where Levenberg-Marquardt stopped: the parameters, residual and Jacobian there, and how."""
+
     x: NDArray[np.float64]
     residual: NDArray[np.float64]
     jacobian: NDArray[np.float64]

@@ -124,6 +124,8 @@ def _grouped(undetermined: tuple[Undetermined, ...]) -> str:
 
 @dataclass(frozen=True)
 class Outlier:
+    """A data row left out of the fit as a gross outlier."""
+
     row: int
     """Data row, 1-based, counting data rows only."""
     line: int

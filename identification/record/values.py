@@ -39,6 +39,8 @@ __all__ = [
 
 @dataclass(frozen=True)
 class RobotRecord:
+    """The nominal arm calibrated: its URDF, the measured frame and the chain's joints."""
+
     urdf: str
     """Where the nominal URDF came from (a path, or ``<urdf text>``)."""
     tool_frame: str
@@ -49,6 +51,8 @@ class RobotRecord:
 
 @dataclass(frozen=True)
 class DataRecord:
+    """The measurement file and its number of data rows."""
+
     file: str
     """The measurement file (or ``<memory>``, ``<simulated calibration>``)."""
     n_rows: int
@@ -57,6 +61,8 @@ class DataRecord:
 
 @dataclass(frozen=True)
 class MeasurementRecord:
+    """What the instrument measured, and the measurement model's settings."""
+
     kind: str
     """What a pose's observation is (:mod:`identification.instruments`): ``"point"``, ``"pose"``."""
     noise: Mapping[str, float] = field(default_factory=dict)
@@ -86,6 +92,8 @@ class MeasurementRecord:
 
 @dataclass(frozen=True)
 class OutlierRejection:
+    """The outlier test of the fit: its noise estimate, threshold and decision."""
+
     enabled: bool
     sigma_hat_mm: float | None
     """Robust noise estimate behind the threshold (None: rejection off)."""
@@ -101,6 +109,8 @@ class OutlierRejection:
 
 @dataclass(frozen=True)
 class Estimate:
+    """One identified parameter: its value and standard deviation, in its unit."""
+
     name: str
     value: float
     std: float
@@ -142,6 +152,8 @@ class ResidualStatistics:
 
 @dataclass(frozen=True)
 class Observability:
+    """How well the fit's poses determine the parameters: the singular values and O1..O5."""
+
     singular_values: tuple[float, ...]
     """Of the column-scaled identification Jacobian of the fit, largest first (dimensionless)."""
     indices: Mapping[str, float]
