@@ -6,8 +6,11 @@ import numpy as np
 import pinocchio as pin
 import pytest
 
-from identification.kinematic_errors import ErrorModel
+from identification.data import read_measurements
+from identification.kinematic_errors import _AUGMENTED, ErrorModel
+from identification.record import CalibrationRecord
 from identification.simulation import random_errors
+from identification.workflow import calibrate_measurements, load_robot
 from ta40_pin import (
     TA40_DH,
     CalibrationError,
@@ -20,6 +23,8 @@ from ta40_pin import (
 from ta40_pin.generalized_errors import ERROR_NAMES
 from ta40_pin.robots import load_robot_by_name
 from ta40_pin.verify import column_map
+
+from .conftest import UR5_DATA
 
 ROBOTS = ["ta40", "ur5", "panda"]
 
@@ -194,6 +199,18 @@ def test_error_frames_are_pinocchios_frames_of_the_augmented_model(em):
             np.testing.assert_allclose(frames[i, k, :3, :3], expected[:3, :3], rtol=0, atol=1e-13)
             np.testing.assert_allclose(frames[i, k, :3, 3], expected[:3, 3] * 1e3, rtol=0, atol=1e-10)
             np.testing.assert_array_equal(frames[i, k, 3], [0.0, 0.0, 0.0, 1.0])
+
+
+def test_a_geometric_calibration_and_its_record_build_no_augmented_model():
+    """Fit, checks, elimination, DH export and record of a geometric calibration all run on the
+    chain's array products: the augmented Pinocchio model, and its data (4 ms a robot), are made
+    only for a model whose errors change from pose to pose (issue 22)."""
+    robot = load_robot(UR5_DATA / "robot.urdf")
+    data = read_measurements(UR5_DATA / "calib.csv", 6)
+    calibration = calibrate_measurements(robot, data, model="geometric")
+    record = CalibrationRecord.from_calibration(robot, calibration)
+    assert record.to_json() and robot not in _AUGMENTED
+    assert calibration.result.error_model.robot not in _AUGMENTED
 
 
 def test_one_pose_calls_from_many_threads_give_the_numbers_of_one_call_over_all_poses(em):
