@@ -101,3 +101,23 @@ def test_nothing_cites_a_file_outside_the_repository():
              if outside.search(path.read_text(encoding="utf-8", errors="replace"))]
     cited += [name for name in ("README.md", "pyproject.toml") if outside.search((REPO / name).read_text())]
     assert cited == [], f"files citing notes outside the repository: {cited}"
+
+
+def test_every_data_file_of_the_packages_is_package_data():
+    """A file the packages read at run time (templates, py.typed) goes into the wheel: each
+    committed file of a package that is not Python matches its package's package-data."""
+    import fnmatch
+    import subprocess
+
+    package_data = _pyproject()["tool"]["setuptools"]["package-data"]
+    files = subprocess.run(["git", "ls-files", *PACKAGES], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout.split()
+    missing = []
+    for name in (f for f in files if not f.endswith(".py")):
+        path = Path(name)
+        owners = [(package, pattern) for package, patterns in package_data.items() for pattern in patterns
+                  if Path(*package.split(".")) in path.parents]
+        if not any(fnmatch.fnmatch(str(path.relative_to(Path(*package.split(".")))), pattern)
+                   for package, pattern in owners):
+            missing.append(name)
+    assert missing == [], f"not in [tool.setuptools.package-data]: {missing}"
