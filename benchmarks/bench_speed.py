@@ -130,6 +130,14 @@ def _timed_s(run: Callable[[np.ndarray], object], q: np.ndarray) -> float:
             gc.enable()
 
 
+def augmented_configurations(em: ErrorModel, x: np.ndarray, q_chain: np.ndarray) -> np.ndarray:
+    """The configurations (N, nq) of the error model's augmented Pinocchio model (private API)
+    at errors ``x`` and chain joints ``q_chain``: what the per-pose evaluations loop over."""
+    q_aug = np.tile(em._augmented_q(x), (len(q_chain), 1))
+    q_aug[:, em._augmented[2]] = q_chain
+    return q_aug
+
+
 def bench_jacobian(n: int, repeats: int, seed: int) -> dict:
     robot = load_ta40()
     em = ErrorModel(robot)
@@ -142,7 +150,7 @@ def bench_jacobian(n: int, repeats: int, seed: int) -> dict:
     # used here only to show how much of evaluate's time is Pinocchio itself).
     aug, aug_fid = em._augmented[0], em._augmented[1]
     identifiable = list(analytical_elimination(em, "point").indices)
-    q_aug = np.vstack([qa for _, qa in em._augmented_configurations(zeros, q_chain)])
+    q_aug = augmented_configurations(em, zeros, q_chain)
 
     methods: dict[str, tuple[str, Callable[[np.ndarray], object], np.ndarray]] = {
         "bare_jacobian": ("pin.computeFrameJacobian (6 dof)",
