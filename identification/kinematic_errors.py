@@ -62,9 +62,9 @@ has the same reach): each calibration builds its error models anew, a rehearsal 
 
 _AUGMENTED: weakref.WeakKeyDictionary[Robot, tuple[Any, threading.local]] = weakref.WeakKeyDictionary()
 """:attr:`ErrorModel._augmented` and its per-thread Pinocchio data by robot: every ErrorModel of a
-robot has the same augmented model (a function of the robot alone), and a data of it costs 4 ms
-(issue 22: a calibration's record exports the nominal arm's DH table through an ErrorModel of
-its own, which made both anew)."""
+robot has the same augmented model (a function of the robot alone), and a data of it costs 4 ms.
+Only the per-pose (frame-term) evaluations build one: a geometric model's frames and Jacobians
+come from :class:`~identification.chain_kinematics.Chain`."""
 
 
 def parameter_names(n_frames: int) -> list[str]:

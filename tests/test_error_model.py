@@ -7,7 +7,8 @@ import pinocchio as pin
 import pytest
 
 from identification.data import read_measurements
-from identification.kinematic_errors import _AUGMENTED, ErrorModel
+from identification.kinematic_errors import ErrorModel
+from identification.linalg import POSE_BLOCK
 from identification.record import CalibrationRecord
 from identification.simulation import random_errors
 from identification.workflow import calibrate_measurements, load_robot
@@ -183,14 +184,14 @@ def test_error_frames_carry_their_own_errors(em):
 def test_error_frames_are_pinocchios_frames_of_the_augmented_model(em):
     """The error frames by array products equal, within round-off, each error frame's placement
     by Pinocchio's forwardKinematics of the augmented model, pose by pose, in both blocks of
-    4,100 poses (identification.linalg.POSE_BLOCK)."""
+    POSE_BLOCK + 4 poses (identification.linalg.POSE_BLOCK)."""
     x = _errors(em, seed=12)
-    q = em.random_configurations(4100, seed=6)
+    q = em.random_configurations(POSE_BLOCK + 4, seed=6)
     frames = em.error_frames(x, q)
     aug, _, joint_q, _, _ = em._augmented
     data = aug.createData()
     joints = [aug.getJointId(f"error_frame{k}") for k in range(em.n_frames)]
-    for i in (0, 1, 4095, 4096, 4099):
+    for i in (0, 1, POSE_BLOCK - 1, POSE_BLOCK, POSE_BLOCK + 3):
         qa = em._augmented_q(x)
         qa[joint_q] = q[i]
         pin.forwardKinematics(aug, data, qa)
@@ -201,16 +202,15 @@ def test_error_frames_are_pinocchios_frames_of_the_augmented_model(em):
             np.testing.assert_array_equal(frames[i, k, 3], [0.0, 0.0, 0.0, 1.0])
 
 
-def test_a_geometric_calibration_and_its_record_build_no_augmented_model():
+def test_a_geometric_calibration_and_its_record_build_no_augmented_model(monkeypatch):
     """Fit, checks, elimination, DH export and record of a geometric calibration all run on the
     chain's array products: the augmented Pinocchio model, and its data (4 ms a robot), are made
     only for a model whose errors change from pose to pose (issue 22)."""
     robot = load_robot(UR5_DATA / "robot.urdf")
     data = read_measurements(UR5_DATA / "calib.csv", 6)
+    monkeypatch.setattr(ErrorModel, "_augmented", property(lambda self: pytest.fail("augmented model used")))
     calibration = calibrate_measurements(robot, data, model="geometric")
-    record = CalibrationRecord.from_calibration(robot, calibration)
-    assert record.to_json() and robot not in _AUGMENTED
-    assert calibration.result.error_model.robot not in _AUGMENTED
+    assert CalibrationRecord.from_calibration(robot, calibration).to_json()
 
 
 def test_one_pose_calls_from_many_threads_give_the_numbers_of_one_call_over_all_poses(em):
@@ -270,7 +270,6 @@ def test_the_batched_chain_gives_pinocchios_pose_by_pose_numbers(em, rows):
     columns, and a block boundary among the poses) are those of one Pinocchio
     ``computeFrameJacobian`` per pose on the augmented model, within 1e-12 of each column's
     size; the placements those of ``forwardKinematics`` per pose."""
-    from identification.linalg import POSE_BLOCK
 
     x = _errors(em, seed=12)
     q = em.random_configurations(POSE_BLOCK + 40, seed=12)[POSE_BLOCK - 60:]
