@@ -105,19 +105,18 @@ def test_nothing_cites_a_file_outside_the_repository():
 
 def test_every_data_file_of_the_packages_is_package_data():
     """A file the packages read at run time (templates, py.typed) goes into the wheel: each
-    committed file of a package that is not Python matches its package's package-data."""
-    import fnmatch
+    committed file of a package that is not Python is matched by its package's package-data,
+    expanded as setuptools does (``glob`` from the package's directory, where ``*`` stops at ``/``)."""
+    import glob
     import subprocess
 
+    if not (REPO / ".git").exists():
+        pytest.skip("not a git checkout: the committed files are unknown")
     package_data = _pyproject()["tool"]["setuptools"]["package-data"]
-    files = subprocess.run(["git", "ls-files", *PACKAGES], cwd=REPO, capture_output=True, text=True,
-                           check=True).stdout.split()
-    missing = []
-    for name in (f for f in files if not f.endswith(".py")):
-        path = Path(name)
-        owners = [(package, pattern) for package, patterns in package_data.items() for pattern in patterns
-                  if Path(*package.split(".")) in path.parents]
-        if not any(fnmatch.fnmatch(str(path.relative_to(Path(*package.split(".")))), pattern)
-                   for package, pattern in owners):
-            missing.append(name)
+    files = subprocess.run(["git", "ls-files", "-z", *PACKAGES], cwd=REPO, capture_output=True, text=True,
+                           check=True).stdout.split("\0")
+    shipped = {str(Path(*package.split(".")) / match)
+               for package, patterns in package_data.items() for pattern in patterns
+               for match in glob.glob(pattern, root_dir=REPO / Path(*package.split(".")), recursive=True)}
+    missing = [name for name in files if name and not name.endswith(".py") and name not in shipped]
     assert missing == [], f"not in [tool.setuptools.package-data]: {missing}"
