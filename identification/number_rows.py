@@ -35,14 +35,22 @@ def csv_table(columns: Sequence[str], *blocks: NDArray[Any], comments: Sequence[
     """A whole CSV table: a ``# comment`` line per comment, the header, then the rows of ``blocks``.
 
     Args:
-        columns: The header's column names.
+        columns: The header's column names, one per column of ``blocks``.
         blocks: The numbers, as :func:`format_rows` takes them.
-        comments: Lines written before the header, each after ``"# "``.
+        comments: Text written before the header, each of its lines after ``"# "`` (a path
+            in a note may hold a newline: the line after it stays a comment).
 
     Returns:
         The text, every line ending in a newline.
+
+    Raises:
+        ValueError: The names are not one per column.
     """
-    return "".join(f"# {comment}\n" for comment in comments) + ",".join(columns) + "\n" + format_rows(*blocks)
+    width = sum(1 if np.ndim(block) == 1 else np.shape(block)[1] for block in blocks)
+    if width != len(columns):
+        raise ValueError(f"{len(columns)} column names for {width} columns of numbers")
+    lines = [line for comment in comments for line in comment.splitlines() or [""]]
+    return "".join(f"# {line}\n" for line in lines) + ",".join(columns) + "\n" + format_rows(*blocks)
 
 
 def format_rows(*blocks: NDArray[Any]) -> str:

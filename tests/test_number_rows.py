@@ -134,6 +134,14 @@ def test_csv_table_writes_a_comment_line_per_comment_then_the_header_then_the_ro
     assert csv_table(["a"], np.empty((0, 1))) == "a\n"
 
 
+def test_csv_table_keeps_every_line_of_a_comment_a_comment_and_refuses_a_header_of_another_width():
+    """A note naming a path with a newline in it cannot put an uncommented line above the header."""
+    text = csv_table(["a"], np.array([1.0]), comments=["from /tmp/x\ny.csv", ""])
+    assert text == "# from /tmp/x\n# y.csv\n# \na\n1.0\n"
+    with pytest.raises(ValueError, match="3 column names for 2 columns"):
+        csv_table(["a", "b", "c"], np.array([[1.0, 2.0]]))
+
+
 def test_the_real_ur5_poses_csv_is_the_text_repr_writes(tmp_path):
     """The table calibrate writes on the UR5's 500 poses, formatted by both, and as written."""
     out = tmp_path / "cal"

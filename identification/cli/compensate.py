@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..spelling import plural
-from .args import FORCE_FILE, PAYLOAD_RANGE_KG, check_input, force_arg, in_range, whole_number
+from .args import FORCE_FILE, PAYLOAD_RANGE_KG, check_input, force_arg, in_range, joint_columns, whole_number
 
 if TYPE_CHECKING:
     from ..calibrated_model import CalibratedModel
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
         i = int(beyond.rows[0])
         raise CalibrationError(f"{args.targets}, line {lines[i]} (target {i + 1}, the first): joint commands "
                                f"for {beyond.message(len(targets), 'targets')}; nothing written (--strict)")
-    header = [f"q{j + 1}" for j in range(geometric.n_joints)] + ["residual_mm", "reachable"]
+    header = joint_columns(geometric.n_joints) + ["residual_mm", "reachable"]
     used = (robot.source if model is None
             else f"{directory / 'model.json'} ({getattr(model, 'name', '')} model)")
     note = (f"compensated joint commands (rad) from ta40-calib compensate: {used}, targets "

@@ -33,7 +33,7 @@ import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-from .args import FORCE_FILE, check_input, force_arg
+from .args import FORCE_FILE, check_input, force_arg, joint_columns
 
 if TYPE_CHECKING:
     import numpy as np
@@ -110,7 +110,7 @@ def run(args: argparse.Namespace) -> int:
                                "nothing written (--strict)")
     names, columns, what = _columns_in_blocks(model, table, args, Path(args.dir) / "model.json")
     note = f"predicted by ta40-calib from {Path(args.dir) / 'model.json'} ({model.name} model); {what}"
-    text = csv_table([f"q{i + 1}" for i in range(em.n_joints)] + names, q_file, columns, comments=[note])
+    text = csv_table(joint_columns(em.n_joints) + names, q_file, columns, comments=[note])
     write_output_file(out, text, inputs, args.force)
     if beyond is not None and n_beyond:
         print(f"warning: {args.poses}: {beyond.message(len(table.q_rad))}", file=sys.stderr)
