@@ -62,7 +62,9 @@ def test_the_stored_gp_predicts_as_scikit_learn_does():
 
 LBFGS_FTOL = 1e7 * np.finfo(float).eps
 """scipy's L-BFGS-B stopping rule (its default ftol, factr 1e7 times machine epsilon): it stops
-after a step that lowered the objective F by at most this times max(|F|, 1)."""
+after a step that lowered the objective F by at most this times max(|F|, 1). It may stop by its
+projected-gradient rule instead (one of the four cases below does, after 15 iterations), where
+this bound is a margin measured to hold, not a theorem."""
 STEPS_APART_RTOL = 5e-3
 """How far apart (relative) the hyperparameters of two searches may be. On the cases below
 (scipy 1.17), scikit-learn's search stopped one step earlier would be at most 4.4e-4 from its

@@ -73,12 +73,17 @@ def matern52(a_rad: Array, b_rad: Array, length_scales_rad: Array, signal_std_mm
     the block's arrays stay in cache (each entry's operations are those of the whole
     product, so the same bits; a quarter less time on 2,000 poses, issue 22)."""
     out = np.empty((len(a_rad), len(b_rad)))
-    step = max(1, KERNEL_BLOCK_ENTRIES // max(len(b_rad), 1))
+    step = _rows_per_block(len(b_rad))
     for start in range(0, len(a_rad), step):
         rows = slice(start, start + step)
         _matern52_of_squared(_squared_distances(a_rad[rows], b_rad, length_scales_rad), signal_std_mm,
                              out[rows])
     return out
+
+
+def _rows_per_block(n_columns: int) -> int:
+    """Rows of a kernel block of :data:`KERNEL_BLOCK_ENTRIES` entries (at least one)."""
+    return max(1, KERNEL_BLOCK_ENTRIES // max(n_columns, 1))
 
 
 def _squared_distances(a_rad: Array, b_rad: Array, length_scales_rad: Array) -> Array:
@@ -104,7 +109,7 @@ def symmetric_matern52(x_rad: Array, length_scales_rad: Array, signal_std_mm: fl
     here (issue 22)."""
     n = len(x_rad)
     out = np.empty((n, n))
-    step = max(1, KERNEL_BLOCK_ENTRIES // max(n, 1))
+    step = _rows_per_block(n)
     for start in range(0, n, step):
         stop = min(n, start + step)
         block = out[start:stop, :stop]
