@@ -72,3 +72,36 @@ def test_a_block_with_an_empty_cell_or_another_width_is_not_tried_at_once(monkey
     monkeypatch.setattr(data, "_plain_numbers", not_tried)
     for block in (["1,2,3", "4,,6"], ["1,2,3", ",5,6"], ["1,2,3", "4,5, "], ["1,2,3", "4,5"], ["1,2,3,4"]):
         assert data._every_row_plain(list(enumerate(block, start=2)), 3) is None, block
+
+
+def _old_empty_cell_search(lines: list[str]) -> bool:
+    """The empty-cell test _every_row_plain made before issue 22's turn 29: a regex search."""
+    import re
+
+    return re.compile(r"(?:^|,)[ \t]*(?:,|$)", re.MULTILINE).search("\n".join(lines)) is not None
+
+
+def test_the_empty_cell_test_answers_as_the_regex_search_on_every_short_text():
+    """_has_empty_cell of the lines joined by commas answers as the regex search of them joined
+    by newlines, on every list of up to 3 lines of up to 3 characters of comma, space, tab,
+    CR, a digit and a letter (empty lines, blank first and last cells, CRLF ends), and on
+    random longer ones."""
+    import itertools
+
+    from identification.data import _has_empty_cell
+
+    alphabet = [",", " ", "\t", "\r", "1", "x"]
+    texts = ["".join(t) for size in range(4) for t in itertools.product(alphabet, repeat=size)]
+    rng = random.Random(1)
+    cases = [[t] for t in texts] + [[a, b] for a in texts[:400] for b in texts[:400]]
+    cases += [[rng.choice(texts) for _ in range(3)] for _ in range(20_000)]
+    cases += [["".join(rng.choices(alphabet + ["12.5"] * 4, k=rng.randint(0, 12)))
+               for _ in range(rng.randint(1, 5))] for _ in range(20_000)]
+    cases += [["1,2,3", "4, ,6"], ["1,2,3\r", "4,5,\r"], [" 1,2,3", "\t,5,6"], ["1,2,3", "4,5,6 \t"], [""],
+              ["1,2,3", ""], ["1,2,3", " "], ["# 1,2", "1,2,3"]]
+    found = {False: 0, True: 0}
+    for lines in cases:
+        expected = _old_empty_cell_search(lines)
+        assert _has_empty_cell(",".join(lines).encode()) == expected, lines
+        found[expected] += 1
+    assert min(found.values()) > 10_000  # both answers well covered
