@@ -328,7 +328,8 @@ class _FakeLibc:
         return 1
 
 
-@pytest.mark.parametrize("user_variable", [None, "MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_"])
+@pytest.mark.parametrize("user_variable", [None, "MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_",
+                                           "MALLOC_ARENA_MAX"])
 def test_the_command_line_keeps_freed_memory_unless_the_user_tuned_the_allocator(monkeypatch, user_variable):
     """glibc keeps freed memory for the next arrays (issue 22: the residual GP's page faults),
     set at start as the BLAS variables are: a MALLOC_*_THRESHOLD_ the user set wins."""
@@ -339,10 +340,11 @@ def test_the_command_line_keeps_freed_memory_unless_the_user_tuned_the_allocator
     libc = _FakeLibc()
     monkeypatch.setattr(ctypes, "CDLL", lambda name: libc)
     monkeypatch.setattr(sys, "platform", "linux")
-    for name in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_"):
+    for name in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_ARENA_MAX"):
         monkeypatch.delenv(name, raising=False)
     if user_variable is not None:
         monkeypatch.setenv(user_variable, "131072")
     cli._keep_freed_memory()
-    expected = [(cli.M_TRIM_THRESHOLD, cli.KEEP_FREED_BYTES), (cli.M_MMAP_THRESHOLD, cli.HEAP_BELOW_BYTES)]
+    expected = [(cli.M_TRIM_THRESHOLD, cli.KEEP_FREED_BYTES), (cli.M_MMAP_THRESHOLD, cli.HEAP_BELOW_BYTES),
+                (cli.M_ARENA_MAX, 1)]
     assert libc.calls == ([] if user_variable else expected)

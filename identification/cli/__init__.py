@@ -149,24 +149,33 @@ def _warnings_on_stderr(command: str) -> Iterator[None]:
         logger.removeHandler(handler)
 
 
-M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD, M_ARENA_MAX = -1, -3, -8
 """glibc's ``mallopt`` parameters (malloc.h)."""
-KEEP_FREED_BYTES = 32 * 2**20
+KEEP_FREED_BYTES = 128 * 2**20
 """Freed memory the allocator keeps for the next allocations instead of returning it."""
-HEAP_BELOW_BYTES = 4 * 2**20
-"""Blocks below this size come from that kept memory, not from pages mapped for each."""
+HEAP_BELOW_BYTES = 32 * 2**20
+"""Blocks below this size come from that kept memory, not from pages mapped for each (glibc's
+default largest on a 64-bit machine; 128 MB, which takes the 100,000-pose Jacobians in too,
+saved no more faults)."""
+ARENAS = 1
+"""Heaps of the allocator: the residual GP's fold threads take their arrays from the main one,
+and the memory they free is kept there for the next arrays, not in a heap per thread."""
+USER_VARIABLES = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_ARENA_MAX")
+"""The allocator's settings a user may have made: then none of them is set here."""
 
 
 def _keep_freed_memory() -> None:
     """glibc's allocator keeps up to :data:`KEEP_FREED_BYTES` of freed memory and serves blocks
-    below :data:`HEAP_BELOW_BYTES` from it, instead of returning each freed megabyte to the
-    system and faulting it back in, zeroed, at the next allocation: those page faults were a
-    sixth of a default calibration's CPU (issue 22: the residual GP's marginal likelihood makes
-    a dozen arrays of a megabyte at each of its 250 steps). Numbers are unchanged; the memory a
-    process keeps grows by what it freed last, up to that bound. As the BLAS variables: not
-    where the user set ``MALLOC_TRIM_THRESHOLD_`` or ``MALLOC_MMAP_THRESHOLD_``; nothing
-    without glibc."""
-    if sys.platform != "linux" or {"MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_"} & set(os.environ):
+    below :data:`HEAP_BELOW_BYTES` from it, in one heap (:data:`ARENAS`), instead of returning
+    each freed megabyte to the system and faulting it back in, zeroed, at the next allocation:
+    those page faults were a sixth of a default calibration's CPU (issue 22: the residual GP's
+    marginal likelihood makes a dozen arrays of a megabyte at each of its 250 steps). With 4 MB
+    and 32 MB, and a heap per thread, 100,000 poses still took 180,000 page faults (0.65 s of
+    system time: the fold threads' 32 MB kernels, the robust fit's 2-7 MB per-pose arrays);
+    with these, 63,000 (0.3 s), the peak memory 370 MB instead of 342. Numbers are unchanged;
+    the memory a process keeps grows by what it freed last, up to that bound. As the BLAS
+    variables: not where the user set one of :data:`USER_VARIABLES`; nothing without glibc."""
+    if sys.platform != "linux" or set(USER_VARIABLES) & set(os.environ):
         return
     import ctypes
 
@@ -177,6 +186,7 @@ def _keep_freed_memory() -> None:
         return
     libc.mallopt(M_TRIM_THRESHOLD, KEEP_FREED_BYTES)
     libc.mallopt(M_MMAP_THRESHOLD, HEAP_BELOW_BYTES)
+    libc.mallopt(M_ARENA_MAX, ARENAS)
 
 
 BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
