@@ -347,15 +347,19 @@ def press(jac: NDArray[np.float64], residuals_mm: NDArray[np.float64], fitted: N
     """
     n, m = residuals_mm.shape
     p = jac.shape[1]
-    rows = np.repeat(fitted, m)
     if factor is None:
-        factor = r_factor(jac, residuals_mm.ravel(), row_weights=rows.astype(float))
-    delta = lstsq_from_factor(factor, int(rows.sum()))
+        factor = r_factor(jac, residuals_mm.ravel(), row_weights=np.repeat(fitted, m).astype(float))
+    delta = lstsq_from_factor(factor, m * int(fitted.sum()))
     e = residuals_mm - (jac @ delta).reshape(n, m)
     inside = np.flatnonzero(fitted)
-    rest = np.eye(m) - hat_blocks(jac, factor[:p, :p], rows=m)[inside]
+    every = len(inside) == n  # then no copy of the rows inside (the candidates' trial: 100,000 poses)
+    hat = hat_blocks(jac, factor[:p, :p], rows=m)
+    rest = np.subtract(np.eye(m), hat if every else hat[inside], out=hat if every else None)
     out = np.sum(e**2, axis=1)
     ok = _smallest_eigenvalue_above(rest, 1e-9)
+    if ok.all():
+        out[inside] = np.sum(solve_near_identity(rest, e if every else e[inside]) ** 2, axis=1)
+        return out
     loo = solve_near_identity(rest[ok], e[inside[ok]])
     out[inside] = np.inf
     out[inside[ok]] = np.sum(loo**2, axis=1)

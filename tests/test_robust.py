@@ -133,12 +133,35 @@ def test_press_equals_explicit_leave_one_out_refits(em):
     fitted[[2, 9]] = False
     closed = press(jac, residuals, fitted)
     for i in range(15):
-        train = fitted.copy()
-        train[i] = False
-        rows = np.repeat(train, 3)
-        delta = np.linalg.lstsq(jac[rows], residuals[train].ravel(), rcond=None)[0]
-        error = residuals[i] - jac[3 * i: 3 * i + 3] @ delta
-        assert closed[i] == pytest.approx(float(error @ error), rel=1e-8)
+        assert closed[i] == pytest.approx(_refit_error(jac, residuals, fitted, i), rel=1e-8)
+
+
+def _refit_error(jac: np.ndarray, residuals: np.ndarray, fitted: np.ndarray, i: int) -> float:
+    """Pose i's squared prediction error from an explicit least-squares fit of the ``fitted``
+    poses other than i."""
+    train = fitted.copy()
+    train[i] = False
+    rows = np.repeat(train, 3)
+    delta = np.linalg.lstsq(jac[rows], residuals[train].ravel(), rcond=None)[0]
+    error = residuals[i] - jac[3 * i: 3 * i + 3] @ delta
+    return float(error @ error)
+
+
+@pytest.mark.parametrize("every", [True, False])
+def test_press_of_every_row_and_of_a_pose_only_it_determines(em, every):
+    """press on every row (its path without copies) and on some, with a pose that alone
+    determines a direction (a column only its rows have: leverage 1): that pose cannot be
+    predicted (inf), every other pose's error is its explicit leave-one-out refit's."""
+    jac = np.column_stack([_linear_problem(em, 15, seed=8), np.zeros(45)])
+    jac[3:6, -1] = [1.0, -2.0, 0.5]  # pose 1 alone
+    residuals = np.random.default_rng(9).normal(size=(15, 3))
+    fitted = np.ones(15, bool)
+    if not every:
+        fitted[[4, 11]] = False
+    closed = press(jac, residuals, fitted)
+    assert closed[1] == np.inf
+    for i in set(range(15)) - {1}:
+        assert closed[i] == pytest.approx(_refit_error(jac, residuals, fitted, i), rel=1e-8)
 
 
 @pytest.mark.slow
