@@ -25,6 +25,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -428,13 +429,24 @@ class _LeastSquares:
     def n_unknowns(self) -> int:
         return len(self.idx) + len(self.model.instrument_layout)
 
-    def linearized(self, y: NDArray[np.float64],
-                   block: slice) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
-        """Whitened residual (n, m) and Jacobian (n, m, p + n_inst) of the poses ``block``."""
+    @cached_property
+    def blocks(self) -> tuple[tuple[slice, MeasurementSet, ErrorModel], ...]:
+        """The poses a block at a time (:func:`pose_blocks`: no (N, m, p) array but the
+        Jacobian), each block's rows made once for all the solver's steps, with ``em`` for
+        them (:meth:`ErrorModel.at_poses`: what depends on the poses alone computed once)."""
+        out = []
+        for block in pose_blocks(len(self.data)):
+            rows = self.data.subset(block)
+            out.append((block, rows, self.em.at_poses(rows.q_rad, rows.payload_kg)))
+        return tuple(out)
+
+    def linearized(self, y: NDArray[np.float64], block: slice, rows: MeasurementSet,
+                   em: ErrorModel) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """Whitened residual (n, m) and Jacobian (n, m, p + n_inst) of the poses ``block``, the
+        ``rows`` of the data there, through ``em`` for them (:attr:`blocks`)."""
         x = np.zeros(self.em.n_parameters)
         x[self.idx] = y[: len(self.idx)]
-        lin = self.model.linearize(self.em, x, y[len(self.idx):], self.registration,
-                                   self.data.subset(block), columns=self.idx)
+        lin = self.model.linearize(em, x, y[len(self.idx):], self.registration, rows, columns=self.idx)
         jac: NDArray[np.float64] = (lin.arm_jacobian if not lin.instrument_jacobian.shape[2]  # no copy
                                     else np.concatenate([lin.arm_jacobian, lin.instrument_jacobian], axis=2))
         if self.whitening is None:
@@ -450,8 +462,8 @@ class _LeastSquares:
         n, m, n_unknowns = len(self.data), self.model.rows, self.n_unknowns
         residual: NDArray[np.float64] = np.empty((n, m))
         jac: NDArray[np.float64] = np.empty((n, m, n_unknowns))
-        for block in pose_blocks(n):  # small blocks: no second (N, m, p) array
-            residual[block], jac[block] = self.linearized(y, block)
+        for block, rows, em in self.blocks:
+            residual[block], jac[block] = self.linearized(y, block, rows, em)
         residual, jac = residual.reshape(n * m), jac.reshape(n * m, n_unknowns)
         if self.row_weight is not None:
             residual *= self.row_weight

@@ -59,6 +59,39 @@ def test_every_jacobian_column_matches_central_differences(name, model):
     assert np.all(np.abs(fd - jac).max(axis=(0, 1)) <= 1e-6 * scale + 2e-7 / steps * 1e-6), name
 
 
+@pytest.mark.parametrize("model", ["full", "generalized"])
+def test_a_model_at_its_poses_evaluates_them_as_itself_and_other_poses_too(model):
+    """at_poses computes the terms' bases of its arrays once: evaluate at those arrays gives the
+    model's own numbers to the bit, and at any other arrays (equal values in another array,
+    other poses) computes theirs; a geometric model is its own."""
+    robot = load_robot()
+    em = NonGeometricModel(robot, model_terms(model, Payload(20.0, (0.05, 0.0, 0.1)), masses="lumped"))
+    assert ErrorModel(robot).at_poses(np.zeros((2, 6)), None).robot is robot
+    q, other = em.random_configurations(7, seed=1), em.random_configurations(7, seed=2)
+    payload = np.random.default_rng(3).uniform(0.0, 30.0, len(q))
+    x = np.random.default_rng(4).normal(0.0, 1e-6, em.n_parameters)
+    bound = em.at_poses(q, payload)
+    for poses, load in ((q, payload), (q.copy(), payload), (other, payload), (q, None)):
+        got, expected = bound.evaluate(x, poses, payload_kg=load), em.evaluate(x, poses, payload_kg=load)
+        assert [a.tobytes() for a in got] == [a.tobytes() for a in expected]
+
+
+def test_a_fit_computes_the_terms_bases_once_per_block_of_rows(monkeypatch):
+    """The solver's steps evaluate each block of the rows at every step; the joint terms'
+    bases, which depend on the poses alone, are computed once per block for the whole fit."""
+    robot = load_robot()
+    em = NonGeometricModel(robot, model_terms("harmonic"))
+    q = em.random_configurations(300, seed=5)
+    data = _exact(em, q, np.zeros(em.n_parameters), None)
+    data = MeasurementSet(q, data.positions_mm + np.random.default_rng(6).normal(0.0, 0.05, (len(q), 3)))
+    identifiable = identifiable_for(em, analytical_elimination(ErrorModel(robot), POINT), data, POINT)
+    calls = []
+    basis = NonGeometricModel.basis
+    monkeypatch.setattr(NonGeometricModel, "basis", lambda self, *a: calls.append(1) or basis(self, *a))
+    result, _ = fit_data(em, data, POINT, identifiable)
+    assert result.iterations >= 2 and len(calls) == 2  # the registration's, then the one block's (300 rows)
+
+
 def test_the_geometric_columns_are_the_plain_error_model_at_the_bent_joints():
     robot = load_robot_by_name("ur5")
     em = NonGeometricModel(robot, model_terms("harmonic"))

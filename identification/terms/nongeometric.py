@@ -25,6 +25,7 @@ they are; :meth:`perturbed_model` and the calibrated URDF carry the geometric pa
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from functools import cached_property
 from typing import Any, ClassVar
@@ -191,6 +192,27 @@ class NonGeometricModel(ErrorModel):
         return x[: self.n_geometric] + np.einsum("npm,m->np", self.frame_basis(q, payload_kg),
                                                  x[self.n_geometric:])
 
+    def at_poses(self, q_rad: Array, payload_kg: Array | None) -> NonGeometricModel:
+        """A copy of this model (what it has computed shared) whose :meth:`evaluate` at exactly
+        these arrays (the same objects, unchanged) takes the terms' bases B(q) and G(q) computed
+        here once, not at each call: a fit evaluates each block of its rows at every step, and
+        the bases (a gravity torque per pose from Pinocchio, sines of the joints) do not change
+        (the same numbers: the same calls on the same poses)."""
+        q, _ = check_configurations(q_rad, self.n_joints)
+        bases = (self.basis(q, payload_kg), self.frame_basis(q, payload_kg) if self.has_frame_terms else None)
+        _ = self.geometric  # computed before the copy, which shares it (its chain, its Pinocchio model)
+        bound = copy.copy(self)
+        bound.__dict__["_poses_bases"] = (q_rad, payload_kg, bases)
+        return bound
+
+    def _bases_of(self, q_rad: ArrayLike, q: Array,
+                  payload_kg: ArrayLike | None) -> tuple[Array, Array | None]:
+        """B(q) and (with terms on the frames) G(q): those :meth:`at_poses` made, for its arrays."""
+        fixed = self.__dict__.get("_poses_bases")
+        if fixed is not None and fixed[0] is q_rad and fixed[1] is payload_kg:
+            return fixed[2]
+        return self.basis(q, payload_kg), self.frame_basis(q, payload_kg) if self.has_frame_terms else None
+
     def evaluate(self, x: ArrayLike, q_rad: ArrayLike, rows: int = 3, columns: ArrayLike | None = None,
                  payload_kg: ArrayLike | None = None) -> tuple[Array, Array]:
         """Tool positions (N, 3) mm and J (N, rows, p): the generalized errors' columns at
@@ -198,11 +220,10 @@ class NonGeometricModel(ErrorModel):
         J_e G(q) for terms on the frames' errors."""
         x = self.check_parameters(x)
         q, _ = check_configurations(q_rad, self.n_joints)
-        basis = self.basis(q, payload_kg)
+        basis, frame_basis = self._bases_of(q_rad, q, payload_kg)
         theta = x[self.n_geometric:]
         q_bent = q + np.einsum("njm,m->nj", basis, theta)
-        if self.has_frame_terms:
-            frame_basis = self.frame_basis(q, payload_kg)
+        if frame_basis is not None:
             errors = x[: self.n_geometric] + np.einsum("npm,m->np", frame_basis, theta)
             positions, jac = self.geometric._evaluate_per_pose(errors, q_bent, rows, with_joints=True)
         else:
@@ -210,7 +231,7 @@ class NonGeometricModel(ErrorModel):
                                                                 with_joints=True)
         geometric, joints = jac[..., : self.n_geometric], jac[..., self.n_geometric:]
         terms = np.einsum("nrj,njm->nrm", joints, basis)
-        if self.has_frame_terms:
+        if frame_basis is not None:
             terms += np.einsum("nrp,npm->nrm", geometric, frame_basis)
         full = np.concatenate([geometric, terms], axis=2)
         if columns is not None:
