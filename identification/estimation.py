@@ -410,6 +410,13 @@ def _check_nominal(nominal: NominalLinearization, data: MeasurementSet, model: M
             raise InputShapeError(what, str(expected), got)
 
 
+KEPT_BASES_BYTES = 64 * 2**20
+"""The most memory a fit keeps of its joint terms' bases (:meth:`_LeastSquares.blocks`): the
+5,000 rows auto cross-validates take 7 MB with its largest candidate (``full``), 100,000 rows
+144 MB (computed again at each step then, a block of a few MB at a time), the generalized
+compliance's frame bases 83 kB a pose."""
+
+
 @dataclass(frozen=True)
 class _LeastSquares:
     """The whitened (and weighted) residual of ``data`` and its Jacobian, as functions of the
@@ -433,11 +440,13 @@ class _LeastSquares:
     def blocks(self) -> tuple[tuple[slice, MeasurementSet, ErrorModel], ...]:
         """The poses a block at a time (:func:`pose_blocks`: no (N, m, p) array but the
         Jacobian), each block's rows made once for all the solver's steps, with ``em`` for
-        them (:meth:`ErrorModel.at_poses`: what depends on the poses alone computed once)."""
+        them (:meth:`ErrorModel.at_poses`: what depends on the poses alone computed once)
+        where what it keeps of every row is at most :data:`KEPT_BASES_BYTES`."""
+        keep = len(self.data) * self.em.basis_bytes_per_pose <= KEPT_BASES_BYTES
         out = []
         for block in pose_blocks(len(self.data)):
             rows = self.data.subset(block)
-            out.append((block, rows, self.em.at_poses(rows.q_rad, rows.payload_kg)))
+            out.append((block, rows, self.em.at_poses(rows.q_rad, rows.payload_kg) if keep else self.em))
         return tuple(out)
 
     def linearized(self, y: NDArray[np.float64], block: slice, rows: MeasurementSet,

@@ -318,6 +318,11 @@ class ErrorModel:
             qa[:, joint_q] = q[block]
             yield block, qa
 
+    @property
+    def basis_bytes_per_pose(self) -> int:
+        """Memory of what :meth:`at_poses` keeps for one pose: none for a geometric model."""
+        return 0
+
     def at_poses(self, q_rad: NDArray[np.float64], payload_kg: NDArray[np.float64] | None) -> ErrorModel:
         """This model, for evaluations at the poses ``q_rad`` (and ``payload_kg``) again and again
         (a fit's block of rows, at each of its steps), passed as these same arrays: a model whose

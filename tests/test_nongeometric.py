@@ -76,9 +76,15 @@ def test_a_model_at_its_poses_evaluates_them_as_itself_and_other_poses_too(model
         assert [a.tobytes() for a in got] == [a.tobytes() for a in expected]
 
 
-def test_a_fit_computes_the_terms_bases_once_per_block_of_rows(monkeypatch):
+@pytest.mark.parametrize("kept", [True, False])
+def test_a_fit_computes_the_terms_bases_once_per_block_of_rows(monkeypatch, kept):
     """The solver's steps evaluate each block of the rows at every step; the joint terms'
-    bases, which depend on the poses alone, are computed once per block for the whole fit."""
+    bases, which depend on the poses alone, are computed once per block for the whole fit,
+    unless they would take more than KEPT_BASES_BYTES: then at each step, as before."""
+    from identification import estimation
+
+    if not kept:
+        monkeypatch.setattr(estimation, "KEPT_BASES_BYTES", 300 * 1152 - 1)  # harmonic: 1152 bytes a pose
     robot = load_robot()
     em = NonGeometricModel(robot, model_terms("harmonic"))
     q = em.random_configurations(300, seed=5)
@@ -89,7 +95,8 @@ def test_a_fit_computes_the_terms_bases_once_per_block_of_rows(monkeypatch):
     basis = NonGeometricModel.basis
     monkeypatch.setattr(NonGeometricModel, "basis", lambda self, *a: calls.append(1) or basis(self, *a))
     result, _ = fit_data(em, data, POINT, identifiable)
-    assert result.iterations >= 2 and len(calls) == 2  # the registration's, then the one block's (300 rows)
+    assert em.basis_bytes_per_pose == 1152 and result.iterations >= 2
+    assert len(calls) == 2 if kept else len(calls) > result.iterations + 1  # the registration's, the block's
 
 
 def test_the_geometric_columns_are_the_plain_error_model_at_the_bent_joints():

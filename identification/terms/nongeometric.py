@@ -192,6 +192,13 @@ class NonGeometricModel(ErrorModel):
         return x[: self.n_geometric] + np.einsum("npm,m->np", self.frame_basis(q, payload_kg),
                                                  x[self.n_geometric:])
 
+    @property
+    def basis_bytes_per_pose(self) -> int:
+        """Memory of the bases :meth:`at_poses` keeps for one pose: B's n x m and, with terms on
+        the frames, G's 6(n+1) x m doubles (m terms)."""
+        m = self.n_parameters - self.n_geometric
+        return 8 * m * (self.n_joints + (self.n_geometric if self.has_frame_terms else 0))
+
     def at_poses(self, q_rad: Array, payload_kg: Array | None) -> NonGeometricModel:
         """A copy of this model (what it has computed shared) whose :meth:`evaluate` at exactly
         these arrays (the same objects, unchanged) takes the terms' bases B(q) and G(q) computed
