@@ -480,7 +480,7 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
                             options.outlier_threshold, start=choice.start,
                             nominal=_nominal_start(problem, choice), fitted=choice.fitted)
     fitted = np.delete(np.arange(len(data)), list(robust.outliers))  # the final fit's rows, in order
-    kept_rows = data.subset(fitted)
+    kept_rows = _rows_of(data, fitted)
     result, held = _plausibility(data.source, robust.result, kept_rows, options.force, warnings)
     with errors_about(data.source):
         geometric = _geometric_approximation(robot, kept_rows, problem.measurement,
@@ -494,6 +494,12 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
                        problem.undetermined + held, tuple(warnings), kept, robust.decision, choice.selection,
                        options.model, geometric, initial, _final_residual_gp(choice.name, result, kept_rows),
                        _record_nominal(problem, choice))
+
+
+def _rows_of(data: MeasurementSet, rows: NDArray[np.intp]) -> MeasurementSet:
+    """The ``rows`` (in order) of ``data``: ``data`` itself when they are all of its rows (no
+    copy of 100,000 rows and their line numbers for a fit that left none out)."""
+    return data if len(rows) == len(data) else data.subset(rows)
 
 
 def _kept_warning(source: str, n_kept: int, robust: RobustCalibration, unit: str) -> str:
@@ -517,7 +523,7 @@ def _outlier_rows(data: MeasurementSet, robust: RobustCalibration, result: Calib
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
-    distances = np.linalg.norm(whitened_residuals(result, data.subset(fitted)), axis=1)
+    distances = np.linalg.norm(whitened_residuals(result, _rows_of(data, fitted)), axis=1)
     kept = tuple(Outlier(i + 1, lines[i], float(distances[np.searchsorted(fitted, i)]))
                  for i in robust.kept_candidates)
     return outliers, kept
