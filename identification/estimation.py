@@ -328,6 +328,13 @@ def fit_with_jacobian(
                     max_evaluations=max_evaluations, weights=weights, start=start)
 
 
+KEPT_BASES_BYTES = 64 * 2**20
+"""The most memory a fit keeps of its joint terms' bases (:meth:`_LeastSquares.blocks`): the
+5,000 rows auto cross-validates take 7 MB with its largest candidate (``full``), 100,000 rows
+144 MB (computed again at each step then, a block of a few MB at a time), the generalized
+compliance's frame bases 83 kB a pose."""
+
+
 @single_blas_thread
 def fit_data(
     em: ErrorModel,
@@ -408,13 +415,6 @@ def _check_nominal(nominal: NominalLinearization, data: MeasurementSet, model: M
             rows = f"{n} rows of {m} through the {model.kind} measurement"
             what = f"fit_data's nominal.{name} (the linearisation of the rows it fits, {rows})"
             raise InputShapeError(what, str(expected), got)
-
-
-KEPT_BASES_BYTES = 64 * 2**20
-"""The most memory a fit keeps of its joint terms' bases (:meth:`_LeastSquares.blocks`): the
-5,000 rows auto cross-validates take 7 MB with its largest candidate (``full``), 100,000 rows
-144 MB (computed again at each step then, a block of a few MB at a time), the generalized
-compliance's frame bases 83 kB a pose."""
 
 
 @dataclass(frozen=True)

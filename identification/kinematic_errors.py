@@ -318,18 +318,6 @@ class ErrorModel:
             qa[:, joint_q] = q[block]
             yield block, qa
 
-    @property
-    def basis_bytes_per_pose(self) -> int:
-        """Memory of what :meth:`at_poses` keeps for one pose: none for a geometric model."""
-        return 0
-
-    def at_poses(self, q_rad: NDArray[np.float64], payload_kg: NDArray[np.float64] | None) -> ErrorModel:
-        """This model, for evaluations at the poses ``q_rad`` (and ``payload_kg``) again and again
-        (a fit's block of rows, at each of its steps), passed as these same arrays: a model whose
-        prediction has parts that depend on the poses alone computes them once
-        (:meth:`identification.terms.NonGeometricModel.at_poses`). A geometric model: itself."""
-        return self
-
     def evaluate(self, x: ArrayLike, q_rad: ArrayLike, rows: int = 3, columns: ArrayLike | None = None,
                  payload_kg: ArrayLike | None = None) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Tool positions and the parameter Jacobian for the arm with errors ``x``.
@@ -366,6 +354,18 @@ class ErrorModel:
             positions_mm[block] = point / _MM
         jac[:, :3] /= _MM
         return positions_mm, jac
+
+    @property
+    def basis_bytes_per_pose(self) -> int:
+        """Memory of what :meth:`at_poses` keeps for one pose: none for a geometric model."""
+        return 0
+
+    def at_poses(self, q_rad: NDArray[np.float64], payload_kg: NDArray[np.float64] | None) -> ErrorModel:
+        """This model, for evaluations at the poses ``q_rad`` (and ``payload_kg``) again and again
+        (a fit's block of rows, at each of its steps), passed as these same arrays: a model whose
+        prediction has parts that depend on the poses alone computes them once
+        (:meth:`identification.terms.NonGeometricModel.at_poses`). A geometric model: itself."""
+        return self
 
     @cached_property
     def _chain_kinematics(self) -> Chain:
