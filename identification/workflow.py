@@ -18,6 +18,7 @@ this function and ``ta40-calib calibrate`` give the same answer on the same data
 from __future__ import annotations
 
 import logging
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -380,6 +381,9 @@ class _ModelChoice:
     fitted: tuple[CalibrationResult, NDArray[np.float64]] | None = None
     """The fit of every row with ``identifiable`` from ``start`` and its whitened Jacobian, if
     the on-axis test made it (:class:`_AxisCheck`): the robust fit's first fit."""
+    robust: RobustCalibration | None = None
+    """The robust fit of every row (:func:`_robust`), if made while the residual GP's folds
+    were cross-validated (``auto``, :func:`_choose_model`)."""
 
 
 def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem,
@@ -387,27 +391,51 @@ def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem
                   warnings: list[str]) -> _ModelChoice:
     """The model asked for, or the one cross-validation chooses (``auto``), with its start:
     the selection's fit of it, or a warm start from the ``geometric`` fit."""
-    robot, model, selection = geometric.robot, options.model, None
     first = None if initial is None else initial.start
-    start: CalibrationResult | Start | None = first
     measurement, tolerance_mm = problem.measurement, options.axis_tolerance_mm
     with errors_about(data.source):
         geometric_set, fitted, sample_fit = _on_axis_check(geometric, data, measurement, problem.identifiable,
                                                            tolerance_mm, first, warnings, problem.nominal)
-        if model == "auto":
-            selection = _select_on_kept_rows(
-                robot, data, measurement, geometric_set,
-                options.outlier_threshold if options.reject_outliers else None,
-                first, axis_tolerance_mm=tolerance_mm,
-                payload=options.payload, masses=options.masses, lumped_masses_kg=options.lumped_masses_kg,
-                folds=options.cv_folds, fitted=fitted or sample_fit)
-            model = selection.chosen
-            start = selection.results.get(_physical_model(model), start)
-        # the geometric model is the one checked and tested, with what it has computed
-        em, identifiable = geometric, geometric_set
-        if _physical_model(model) != "geometric":
-            em, identifiable, start = _with_joint_terms(geometric, data, measurement, geometric_set, model,
-                                                        options, start, fitted, selection)
+        if options.model != "auto":
+            return _choice_of(options.model, geometric, data, measurement, geometric_set, first, options,
+                              fitted)
+        physical: list[_ModelChoice] = []
+
+        def final_fit(selection: ModelSelection) -> None:
+            """The physical model chosen, and its robust fit of every row while the residual GP's
+            last fold runs (:func:`~identification.terms.gp_candidate.gp_candidate`): the GP
+            changes the model's name, not its fit."""
+            choice = _choice_of(selection.chosen, geometric, data, measurement, geometric_set, first, options,
+                                fitted, selection)
+            robust = _robust(data, problem, choice, options) if options.reject_outliers else None
+            physical.append(replace(choice, robust=robust))
+
+        selection = _select_on_kept_rows(
+            geometric.robot, data, measurement, geometric_set,
+            options.outlier_threshold if options.reject_outliers else None,
+            first, axis_tolerance_mm=tolerance_mm,
+            payload=options.payload, masses=options.masses, lumped_masses_kg=options.lumped_masses_kg,
+            folds=options.cv_folds, fitted=fitted or sample_fit, alongside=final_fit)
+    if not physical:  # select_model calls it: a selection made otherwise, the final fit later
+        physical.append(_choice_of(selection.chosen, geometric, data, measurement, geometric_set, first,
+                                   options, fitted, selection))
+    return replace(physical[0], name=selection.chosen, selection=selection)
+
+
+def _choice_of(model: str, geometric: ErrorModel, data: MeasurementSet, measurement: MeasurementModel,
+               geometric_set: IdentifiableSet, first: Start | None, options: CalibrationOptions,
+               fitted: tuple[CalibrationResult, NDArray[np.float64]] | None,
+               selection: ModelSelection | None = None) -> _ModelChoice:
+    """The choice of ``model``, given or (with the ``selection``) chosen, with its start: the
+    selection's fit of it, or a warm start from the ``geometric`` fit."""
+    start: CalibrationResult | Start | None = first
+    if selection is not None:
+        start = selection.results.get(_physical_model(model), start)
+    # the geometric model is the one checked and tested, with what it has computed
+    em, identifiable = geometric, geometric_set
+    if _physical_model(model) != "geometric":
+        em, identifiable, start = _with_joint_terms(geometric, data, measurement, geometric_set, model,
+                                                    options, start, fitted, selection)
     return _ModelChoice(model, em, identifiable, geometric_set, start, selection,
                         fitted if selection is None and type(em) is ErrorModel else None)
 
@@ -476,9 +504,7 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
                       initial: AxesEstimate | None) -> Calibration:
     """The calibration from a robust fit: blunders left out when cross-validation agrees."""
     with errors_about(data.source):
-        robust = robust_fit(choice.error_model, data, problem.measurement, choice.identifiable,
-                            options.outlier_threshold, start=choice.start,
-                            nominal=_nominal_start(problem, choice), fitted=choice.fitted)
+        robust = choice.robust or _robust(data, problem, choice, options)
     fitted = np.delete(np.arange(len(data)), list(robust.outliers))  # the final fit's rows, in order
     kept_rows = _rows_of(data, fitted)
     result, held = _plausibility(data.source, robust.result, kept_rows, options.force, warnings)
@@ -500,6 +526,14 @@ def _rows_of(data: MeasurementSet, rows: NDArray[np.intp]) -> MeasurementSet:
     """The ``rows`` (in order) of ``data``: ``data`` itself when they are all of its rows (no
     copy of 100,000 rows and their line numbers for a fit that left none out)."""
     return data if len(rows) == len(data) else data.subset(rows)
+
+
+def _robust(data: MeasurementSet, problem: _Problem, choice: _ModelChoice,
+            options: CalibrationOptions) -> RobustCalibration:
+    """The robust fit of every row of ``data`` with ``choice``'s model, from its start."""
+    return robust_fit(choice.error_model, data, problem.measurement, choice.identifiable,
+                      options.outlier_threshold, start=choice.start, nominal=_nominal_start(problem, choice),
+                      fitted=choice.fitted)
 
 
 def _kept_warning(source: str, n_kept: int, robust: RobustCalibration, unit: str) -> str:
@@ -532,6 +566,7 @@ def _outlier_rows(data: MeasurementSet, robust: RobustCalibration, result: Calib
 def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: MeasurementModel,
                          identifiable: IdentifiableSet, outlier_threshold: float | None, start: Start | None,
                          folds: int, fitted: tuple[CalibrationResult, NDArray[np.float64]] | None = None,
+                         alongside: Callable[[ModelSelection], None] | None = None,
                          **options: Any) -> ModelSelection:
     """:func:`select_model` on the rows the robust fit keeps (a sample of them past
     ``CV_MAX_POSES``): the blunders of a robust geometric fit with ``outlier_threshold``
@@ -553,8 +588,15 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
         rows = np.delete(rows, list(robust.outliers))  # rows less left_out, in order
         geometric_start = robust.result
     cv_data = data if len(rows) == len(data) else data.subset(rows)
+    marked = None if alongside is None else lambda physical: alongside(_marked(physical, left_out))
     selection = select_model(robot, cv_data, measurement, identifiable, folds=min(folds, len(cv_data)),
-                             start=geometric_start, **options)
+                             start=geometric_start, alongside=marked, **options)
+    return _marked(selection, left_out)
+
+
+def _marked(selection: ModelSelection, left_out: NDArray[np.intp]) -> ModelSelection:
+    """``selection`` of the rows less ``left_out``, the blunders of a robust geometric fit,
+    saying so (:func:`_select_on_kept_rows`)."""
     if not len(left_out):
         return selection
     shown = ", ".join(str(int(i) + 1) for i in left_out[:5]) + (" ..." if len(left_out) > 5 else "")

@@ -78,3 +78,46 @@ def test_the_outlier_threshold_k_sets_the_threshold_at_every_k():
         assert calibration.outliers == ()  # the real rows' tail is not blunders, at any K
     assert ratios[0] < ratios[1] < ratios[2], ratios
     assert ratios[1] < 3.5, ratios  # K = 3 is about 3 sigma, not the 4.5-sigma floor it was
+
+
+def test_auto_makes_the_final_robust_fit_once_beside_the_gp_and_as_after_the_selection(monkeypatch):
+    """The robust fit of every row runs once, inside the model selection (beside the residual
+    GP's last fold), and the calibration is the one made when it runs after the selection (a
+    selection that does not call it back: the workflow then fits after it, as before)."""
+    from identification import workflow
+    from identification.terms import selection as S
+
+    robot, data = _ur5()
+    data = _with_blunders(data)
+    fits, inside = [], []
+    robust_fit, select_model = workflow.robust_fit, S.select_model
+
+    def counted(em, rows, *args, **kwargs):
+        fits.append(rows is data)
+        return robust_fit(em, rows, *args, **kwargs)
+
+    def selecting(*args, **kwargs):
+        inside.append(True)
+        try:
+            return select_model(*args, **kwargs)
+        finally:
+            inside.pop()
+
+    monkeypatch.setattr(workflow, "robust_fit", counted)
+    monkeypatch.setattr(S, "select_model", selecting)
+    original = workflow._robust
+
+    def final(*args):
+        fits.append(("inside", bool(inside)))
+        return original(*args)
+
+    monkeypatch.setattr(workflow, "_robust", final)
+    alongside = calibrate_measurements(robot, data, model="auto")
+    assert fits.count(True) == 1 and ("inside", True) in fits and ("inside", False) not in fits
+    monkeypatch.setattr(S, "select_model", lambda *a, alongside=None, **k: select_model(*a, **k))
+    fits.clear()
+    after = calibrate_measurements(robot, data, model="auto")
+    assert fits.count(True) == 1 and ("inside", False) in fits
+    assert alongside.result.x.tobytes() == after.result.x.tobytes() and alongside.outliers == after.outliers
+    assert alongside.selection.chosen == after.selection.chosen == "harmonic+gp"
+    assert alongside.residual_gp is not None and alongside.outliers  # the blunders left out

@@ -386,6 +386,29 @@ def test_the_gp_folds_give_the_same_figures_in_one_thread_or_several(monkeypatch
     assert found["sequential"] == found[1] == found[2] == found[5] and np.isfinite(found[1].cv_rms)
 
 
+@pytest.mark.parametrize("threaded", [False, True])
+def test_the_callers_work_alongside_the_gp_folds_runs_once_a_thread_is_idle(monkeypatch, threaded):
+    """gp_candidate's ``alongside`` (the final fit, issue 22) runs once: in threads, when at
+    most one fold is left for the two threads (4 of the 5 fitted); in one thread, before the
+    folds. The CV figures are those without it."""
+    from identification.terms import gp_candidate as C
+    from identification.terms.selection import Candidate
+
+    _, data, point, _, result, jac, folds = _sagging_ur5_fit(n_poses=120, seed=3)
+    base = Candidate("geometric", 1, 0.0, 0.0)
+    alone = C.gp_candidate(base, result, jac, data, point, folds, seed=0)
+    if threaded:
+        monkeypatch.setattr(C, "THREADED_TRAIN_ROWS", 0)
+        monkeypatch.setattr(C, "FOLD_THREADS", 2)
+    fitted, seen = [], []
+    fit = C.fit_in_blas_scope
+    monkeypatch.setattr(C, "fit_in_blas_scope", lambda *a: fitted.append(1) or fit(*a))
+    found = C.gp_candidate(base, result, jac, data, point, folds, seed=0,
+                           alongside=lambda: seen.append(len(fitted)))
+    assert found == alone and len(folds) == 5
+    assert (len(seen) == 1 and seen[0] >= 4) if threaded else seen == [0]
+
+
 @pytest.mark.parametrize(("n", "n_joints"), [(1, 6), (255, 6), (257, 1), (600, 7), (520, 9)])
 def test_the_symmetric_kernel_is_the_full_product_to_the_bit(n, n_joints):
     """symmetric_matern52 (issue 22: block by block up to the diagonal, mirrored) is

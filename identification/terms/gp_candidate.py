@@ -16,6 +16,7 @@ instrument's, the final GP in the base frame.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -57,16 +58,20 @@ def physical_model(name: str) -> str:
 
 def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: MeasurementSet,
                  measurement: MeasurementModel, folds: list[np.ndarray], seed: int,
-                 steps: list[Array] | None = None) -> Candidate:
+                 steps: list[Array] | None = None, alongside: Callable[[], None] | None = None) -> Candidate:
     """The cross-validation of ``<base>+gp`` (module docstring); ``result`` and ``jac`` are the
     base's fit of all rows and its whitened Jacobian there, ``steps`` the base's fold steps
     if the caller has them (its own cross-validation's: :func:`~.selection.fold_steps`).
-    Large folds run in :data:`FOLD_THREADS` threads (:func:`_fold_errors`)."""
+    Large folds run in :data:`FOLD_THREADS` threads (:func:`_fold_errors`); ``alongside``, a
+    caller's work that does not depend on the GP (the final fit of the physical model), runs
+    in this thread meanwhile, once a thread is left without a fold (:func:`_fold_errors`)."""
     from .selection import Candidate, fold_steps, whitened_prediction
 
     name = base.name + GP_SUFFIX
     n_hyper = data.n_joints + 2  # length scales, signal, noise
     if measurement.kind != "point":
+        if alongside is not None:
+            alongside()
         return Candidate(name, base.n_parameters + n_hyper, float("nan"), float("nan"), (),
                          f"the residual GP models tool points, not {measurement.kind} readings")
     whitening = measurement.whitening(data)
@@ -74,7 +79,8 @@ def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: M
     steps = steps or fold_steps(result, jac, data, measurement, folds)
     load_scipy()  # before the BLAS limit of _fold_errors
     squared = np.empty(len(data))
-    for test, errors in zip(folds, _fold_errors(residual, jac, whitening, data.q_rad, folds, steps, seed)):
+    for test, errors in zip(folds, _fold_errors(residual, jac, whitening, data.q_rad, folds, steps, seed,
+                                                alongside)):
         squared[test] = errors
     fold_rms = [float(np.sqrt(squared[test].mean())) for test in folds]
     se = float(np.std(fold_rms, ddof=1) / np.sqrt(len(folds)))
@@ -83,13 +89,19 @@ def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: M
 
 @single_blas_thread
 def _fold_errors(residual: Array, jac: Array, whitening: Array | None, q_rad: Array,
-                 folds: list[np.ndarray], steps: list[Array], seed: int) -> list[Array]:
+                 folds: list[np.ndarray], steps: list[Array], seed: int,
+                 alongside: Callable[[], None] | None = None) -> list[Array]:
     """Each fold's held-out squared distances (mm^2), in the folds' order: the physical model's
     Gauss-Newton step on the other folds' rows (``steps``), a GP fitted to their residuals,
     the held-out residual less its prediction. The folds are independent and each is computed as it would
     be alone (one BLAS thread, its own seeded sample), so the figures do not depend on which
-    thread ran which fold or when; numpy and LAPACK release the GIL for most of a fold."""
-    from concurrent.futures import ThreadPoolExecutor
+    thread ran which fold or when; numpy and LAPACK release the GIL for most of a fold.
+
+    ``alongside`` runs in this thread once fewer folds are left than threads: 5 folds on 2
+    threads leave one idle through the last fold (0.4-0.5 s at 100,000 poses), the robust
+    final fit fills it; started with all the folds, it made three busy threads on two cores
+    and gained nothing. Small folds run here, ``alongside`` first."""
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     def errors(test: np.ndarray, step: Array) -> Array:
         train = np.ones(len(q_rad), bool)
@@ -101,10 +113,18 @@ def _fold_errors(residual: Array, jac: Array, whitening: Array | None, q_rad: Ar
         return np.asarray(np.sum((predicted[test] + gp.mean_mm(q_rad[test])) ** 2, axis=1))
 
     if len(q_rad) - max(len(test) for test in folds) < THREADED_TRAIN_ROWS:
+        if alongside is not None:
+            alongside()
         return [errors(test, step) for test, step in zip(folds, steps)]
     pool = ThreadPoolExecutor(max_workers=FOLD_THREADS)
     try:
-        return list(pool.map(errors, folds, steps))
+        futures = [pool.submit(errors, test, step) for test, step in zip(folds, steps)]
+        pending = set(futures)
+        while alongside is not None and len(pending) >= FOLD_THREADS:  # until a thread has no fold
+            pending = wait(pending, return_when=FIRST_COMPLETED).not_done
+        if alongside is not None:
+            alongside()
+        return [f.result() for f in futures]
     finally:  # an interrupt: the folds not started are dropped, not run
         pool.shutdown(wait=True, cancel_futures=True)
 

@@ -27,8 +27,9 @@ are Gauss-Newton steps on that fit's linearisation (:func:`cross_validate`).
 
 from __future__ import annotations
 
+import functools
 import logging
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import TYPE_CHECKING
 
@@ -295,6 +296,7 @@ def select_model(
     seed: int = DEFAULT_SEED,
     start: CalibrationResult | Start | None = None,
     residual_gp: bool = True,
+    alongside: Callable[[ModelSelection], None] | None = None,
 ) -> ModelSelection:
     """Cross-validate the models ``names`` (``geometric`` among them) on ``data`` and choose
     one (module docstring). ``geometric`` is the geometric identifiable set (after the
@@ -303,7 +305,9 @@ def select_model(
     the geometric fit starts (the nominal arm if None, or a fit to warm-start from); the
     others start from it. ``residual_gp``: also cross-validate the chosen model with the
     residual GP (:mod:`identification.terms.gp_candidate`), taken as ``<chosen>+gp`` when
-    it pays."""
+    it pays. ``alongside``, if given, is called once with the selection among the physical
+    models (the GP's candidate not in it), while the GP's last fold is cross-validated: a
+    caller's work that depends on the physical model chosen only (its final fit)."""
     from ..estimation import fit_data
 
     if "geometric" not in names:
@@ -343,18 +347,32 @@ def select_model(
         results[name], jacobians[name] = result, jac
     ordered = sorted(candidates, key=lambda c: names.index(c.name))
     chosen, reason = _choose(ordered, measurement.sigma_unit)
+    physical = ModelSelection(tuple(ordered), chosen, folds, seed, reason, results, measurement.sigma_unit)
+    then = None if alongside is None else functools.partial(alongside, physical)
     if residual_gp:
-        from .gp_candidate import gp_candidate, gp_pays
+        return _with_residual_gp(physical, jacobians[chosen], data, measurement, parts, steps[chosen], then)
+    if then is not None:
+        then()
+    return physical
 
-        base = next(c for c in ordered if c.name == chosen)
-        gp = gp_candidate(base, results[chosen], jacobians[chosen], data, measurement, parts, seed,
-                          steps[chosen])
-        log.info("model %s: CV RMS %.4g mm (SE %.2g)", gp.name, gp.cv_rms, gp.cv_se)
-        ordered.append(gp)
-        if gp_pays(base, gp):
-            chosen, reason = gp.name, (f"{reason}; the residual GP on it: CV {gp.cv_rms:.4g} mm against "
-                                       f"{base.cv_rms:.4g} mm, better by more than its standard error")
-    return ModelSelection(tuple(ordered), chosen, folds, seed, reason, results, measurement.sigma_unit)
+
+def _with_residual_gp(physical: ModelSelection, jac: Array, data: MeasurementSet,
+                      measurement: MeasurementModel, parts: list[np.ndarray], steps: list[Array],
+                      alongside: Callable[[], None] | None) -> ModelSelection:
+    """``physical``, the selection among the physical models, with the residual GP on the one
+    chosen as a candidate (``jac`` and ``steps``: that model's whitened Jacobian and fold
+    steps), chosen when it pays (:func:`select_model`)."""
+    from .gp_candidate import gp_candidate, gp_pays
+
+    chosen, reason = physical.chosen, physical.reason
+    base = physical.candidate(chosen)
+    gp = gp_candidate(base, physical.results[chosen], jac, data, measurement, parts, physical.seed, steps,
+                      alongside)
+    log.info("model %s: CV RMS %.4g mm (SE %.2g)", gp.name, gp.cv_rms, gp.cv_se)
+    if gp_pays(base, gp):
+        chosen, reason = gp.name, (f"{reason}; the residual GP on it: CV {gp.cv_rms:.4g} mm against "
+                                   f"{base.cv_rms:.4g} mm, better by more than its standard error")
+    return replace(physical, candidates=physical.candidates + (gp,), chosen=chosen, reason=reason)
 
 
 def first_unbeaten(fitted: list[Candidate]) -> Candidate | None:
