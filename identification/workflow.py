@@ -384,8 +384,8 @@ class _ModelChoice:
     """The fit of every row with ``identifiable`` from ``start`` and its whitened Jacobian, if
     the on-axis test made it (:class:`_AxisCheck`): the robust fit's first fit."""
     robust: RobustCalibration | None = None
-    """The robust fit of every row (:func:`_robust`), if made while the residual GP's folds
-    were cross-validated (``auto``, :func:`_choose_model`)."""
+    """The robust fit of every row (:func:`_robust`), if made inside the model selection
+    (``auto`` with rejection on, :func:`_choose_model`: beside the residual GP's last fold)."""
 
 
 def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem,
@@ -403,24 +403,24 @@ def _choose_model(geometric: ErrorModel, data: MeasurementSet, problem: _Problem
                               fitted)
         physical: list[_ModelChoice] = []
 
-        def final_fit(selection: ModelSelection) -> None:
-            """The physical model chosen, and its robust fit of every row while the residual GP's
-            last fold runs (:func:`~identification.terms.gp_candidate.gp_candidate`): the GP
-            changes the model's name, not its fit."""
+        def physical_choice(selection: ModelSelection) -> None:
+            """The physical model chosen, and its robust fit of every row, while the residual
+            GP's last fold runs (:func:`~identification.terms.gp_candidate.gp_candidate`): the
+            GP changes the model's name, not its fit."""
             choice = _choice_of(selection.chosen, geometric, data, measurement, geometric_set, first, options,
                                 fitted, selection)
-            robust = _robust(data, problem, choice, options) if options.reject_outliers else None
-            physical.append(replace(choice, robust=robust))
+            physical.append(replace(choice, robust=_robust(data, problem, choice, options)))
 
         selection = _select_on_kept_rows(
             geometric.robot, data, measurement, geometric_set,
             options.outlier_threshold if options.reject_outliers else None,
             first, axis_tolerance_mm=tolerance_mm,
             payload=options.payload, masses=options.masses, lumped_masses_kg=options.lumped_masses_kg,
-            folds=options.cv_folds, fitted=fitted or sample_fit, alongside=final_fit)
-    if not physical:  # select_model calls it: a selection made otherwise, the final fit later
-        physical.append(_choice_of(selection.chosen, geometric, data, measurement, geometric_set, first,
-                                   options, fitted, selection))
+            folds=options.cv_folds, fitted=fitted or sample_fit,
+            alongside=physical_choice if options.reject_outliers else None)
+        if not physical:  # no robust fit to make alongside (rejection off): the final fit comes later
+            physical.append(_choice_of(selection.chosen, geometric, data, measurement, geometric_set, first,
+                                       options, fitted, selection))
     return replace(physical[0], name=selection.chosen, selection=selection)
 
 
@@ -506,7 +506,7 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
                       initial: AxesEstimate | None) -> Calibration:
     """The calibration from a robust fit: blunders left out when cross-validation agrees."""
     with errors_about(data.source):
-        robust = choice.robust or _robust(data, problem, choice, options)
+        robust = choice.robust if choice.robust is not None else _robust(data, problem, choice, options)
     fitted = np.delete(np.arange(len(data)), list(robust.outliers))  # the final fit's rows, in order
     kept_rows = _rows_of(data, fitted)
     result, held = _plausibility(data.source, robust.result, kept_rows, options.force, warnings)
@@ -589,7 +589,7 @@ def _select_on_kept_rows(robot: Robot, data: MeasurementSet, measurement: Measur
         left_out = rows[list(robust.outliers)]
         rows = np.delete(rows, list(robust.outliers))  # rows less left_out, in order
         geometric_start = robust.result
-    cv_data = data if len(rows) == len(data) else data.subset(rows)
+    cv_data = _rows_of(data, rows)
     marked = None if alongside is None else lambda physical: alongside(_marked(physical, left_out))
     selection = select_model(robot, cv_data, measurement, identifiable, folds=min(folds, len(cv_data)),
                              start=geometric_start, alongside=marked, **options)

@@ -408,10 +408,13 @@ def test_the_gp_folds_give_the_same_figures_in_one_thread_or_several(monkeypatch
 
 
 @pytest.mark.parametrize("threaded", [False, True])
-def test_the_callers_work_alongside_the_gp_folds_runs_once_a_thread_is_idle(monkeypatch, threaded):
-    """gp_candidate's ``alongside`` (the final fit, issue 22) runs once: in threads, when at
-    most one fold is left for the two threads (4 of the 5 fitted); in one thread, before the
-    folds. The CV figures are those without it."""
+def test_the_callers_work_alongside_the_gp_folds_runs_once_beside_the_last_fold(monkeypatch, threaded):
+    """gp_candidate's ``alongside`` (the final fit, issue 22) runs once in threads, beside the
+    last fold: that fold waits for it (it would wait in vain, and fail, if ``alongside`` came
+    after every fold); in one thread, not at all (select_model calls it after the GP's log
+    line). The CV figures are those without it."""
+    import threading
+
     from identification.terms import gp_candidate as C
     from identification.terms.selection import Candidate
 
@@ -421,13 +424,22 @@ def test_the_callers_work_alongside_the_gp_folds_runs_once_a_thread_is_idle(monk
     if threaded:
         monkeypatch.setattr(C, "THREADED_TRAIN_ROWS", 0)
         monkeypatch.setattr(C, "FOLD_THREADS", 2)
-    fitted, seen = [], []
+    release, lock, started, seen = threading.Event(), threading.Lock(), [], []
     fit = C.fit_in_blas_scope
-    monkeypatch.setattr(C, "fit_in_blas_scope", lambda *a: fitted.append(1) or fit(*a))
+
+    def last_fold_waits(*args):
+        with lock:
+            started.append(1)
+            last = len(started) == len(folds)
+        if last and threaded:
+            assert release.wait(30), "alongside did not run beside the last fold"
+        return fit(*args)
+
+    monkeypatch.setattr(C, "fit_in_blas_scope", last_fold_waits)
     found = C.gp_candidate(base, result, jac, data, point, folds, seed=0,
-                           alongside=lambda: seen.append(len(fitted)))
+                           alongside=lambda: (seen.append(len(started)), release.set()))
     assert found == alone and len(folds) == 5
-    assert (len(seen) == 1 and seen[0] >= 4) if threaded else seen == [0]
+    assert (len(seen) == 1 and seen[0] >= 4) if threaded else seen == []
 
 
 @pytest.mark.parametrize(("n", "n_joints"), [(1, 6), (255, 6), (257, 1), (600, 7), (520, 9)])

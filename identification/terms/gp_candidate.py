@@ -64,14 +64,13 @@ def gp_candidate(base: Candidate, result: CalibrationResult, jac: Array, data: M
     if the caller has them (its own cross-validation's: :func:`~.selection.fold_steps`).
     Large folds run in :data:`FOLD_THREADS` threads (:func:`_fold_errors`); ``alongside``, a
     caller's work that does not depend on the GP (the final fit of the physical model), runs
-    in this thread meanwhile, once a thread is left without a fold (:func:`_fold_errors`)."""
+    in this thread meanwhile, once a thread is left without a fold (:func:`_fold_errors`), and
+    not at all otherwise: the caller runs it after."""
     from .selection import Candidate, fold_steps, whitened_prediction
 
     name = base.name + GP_SUFFIX
     n_hyper = data.n_joints + 2  # length scales, signal, noise
     if measurement.kind != "point":
-        if alongside is not None:
-            alongside()
         return Candidate(name, base.n_parameters + n_hyper, float("nan"), float("nan"), (),
                          f"the residual GP models tool points, not {measurement.kind} readings")
     whitening = measurement.whitening(data)
@@ -100,7 +99,8 @@ def _fold_errors(residual: Array, jac: Array, whitening: Array | None, q_rad: Ar
     ``alongside`` runs in this thread once fewer folds are left than threads: 5 folds on 2
     threads leave one idle through the last fold (0.4-0.5 s at 100,000 poses), the robust
     final fit fills it; started with all the folds, it made three busy threads on two cores
-    and gained nothing. Small folds run here, ``alongside`` first."""
+    and gained nothing. Small folds run here, without ``alongside``. A fold's error is raised
+    as soon as the fold ends, not after ``alongside``."""
     from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
 
     def errors(test: np.ndarray, step: Array) -> Array:
@@ -113,15 +113,15 @@ def _fold_errors(residual: Array, jac: Array, whitening: Array | None, q_rad: Ar
         return np.asarray(np.sum((predicted[test] + gp.mean_mm(q_rad[test])) ** 2, axis=1))
 
     if len(q_rad) - max(len(test) for test in folds) < THREADED_TRAIN_ROWS:
-        if alongside is not None:
-            alongside()
         return [errors(test, step) for test, step in zip(folds, steps)]
     pool = ThreadPoolExecutor(max_workers=FOLD_THREADS)
     try:
         futures = [pool.submit(errors, test, step) for test, step in zip(folds, steps)]
         pending = set(futures)
         while alongside is not None and len(pending) >= FOLD_THREADS:  # until a thread has no fold
-            pending = wait(pending, return_when=FIRST_COMPLETED).not_done
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                future.result()  # a failed fold's error now
         if alongside is not None:
             alongside()
         return [f.result() for f in futures]

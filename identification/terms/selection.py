@@ -306,8 +306,10 @@ def select_model(
     others start from it. ``residual_gp``: also cross-validate the chosen model with the
     residual GP (:mod:`identification.terms.gp_candidate`), taken as ``<chosen>+gp`` when
     it pays. ``alongside``, if given, is called once with the selection among the physical
-    models (the GP's candidate not in it), while the GP's last fold is cross-validated: a
-    caller's work that depends on the physical model chosen only (its final fit)."""
+    models (the GP's candidate not in it): a caller's work that depends on the physical model
+    chosen only (its final fit). With threaded GP folds it runs while the last fold is
+    cross-validated (its log lines then come before the GP's); otherwise after the GP's
+    cross-validation, in the order of a caller who ran it after this function."""
     from ..estimation import fit_data
 
     if "geometric" not in names:
@@ -348,7 +350,7 @@ def select_model(
     ordered = sorted(candidates, key=lambda c: names.index(c.name))
     chosen, reason = _choose(ordered, measurement.sigma_unit)
     physical = ModelSelection(tuple(ordered), chosen, folds, seed, reason, results, measurement.sigma_unit)
-    then = None if alongside is None else functools.partial(alongside, physical)
+    then = None if alongside is None else functools.cache(functools.partial(alongside, physical))
     if residual_gp:
         return _with_residual_gp(physical, jacobians[chosen], data, measurement, parts, steps[chosen], then)
     if then is not None:
@@ -361,7 +363,8 @@ def _with_residual_gp(physical: ModelSelection, jac: Array, data: MeasurementSet
                       alongside: Callable[[], None] | None) -> ModelSelection:
     """``physical``, the selection among the physical models, with the residual GP on the one
     chosen as a candidate (``jac`` and ``steps``: that model's whitened Jacobian and fold
-    steps), chosen when it pays (:func:`select_model`)."""
+    steps), chosen when it pays (:func:`select_model`). ``alongside`` is called once, at the
+    latest after the GP's cross-validation: it must be idempotent when called again."""
     from .gp_candidate import gp_candidate, gp_pays
 
     chosen, reason = physical.chosen, physical.reason
@@ -369,6 +372,8 @@ def _with_residual_gp(physical: ModelSelection, jac: Array, data: MeasurementSet
     gp = gp_candidate(base, physical.results[chosen], jac, data, measurement, parts, physical.seed, steps,
                       alongside)
     log.info("model %s: CV RMS %.4g mm (SE %.2g)", gp.name, gp.cv_rms, gp.cv_se)
+    if alongside is not None:
+        alongside()  # once: nothing if the threaded folds ran it
     if gp_pays(base, gp):
         chosen, reason = gp.name, (f"{reason}; the residual GP on it: CV {gp.cv_rms:.4g} mm against "
                                    f"{base.cv_rms:.4g} mm, better by more than its standard error")
