@@ -328,11 +328,14 @@ class _FakeLibc:
         return 1
 
 
-@pytest.mark.parametrize("user_variable", [None, "MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_",
-                                           "MALLOC_ARENA_MAX"])
-def test_the_command_line_keeps_freed_memory_unless_the_user_tuned_the_allocator(monkeypatch, user_variable):
-    """glibc keeps freed memory for the next arrays (issue 22: the residual GP's page faults),
-    set at start as the BLAS variables are: a MALLOC_*_THRESHOLD_ the user set wins."""
+@pytest.mark.parametrize("user_variable, kept", [(None, "both"), ("MALLOC_TRIM_THRESHOLD_", "arenas"),
+                                                 ("MALLOC_MMAP_THRESHOLD_", "arenas"),
+                                                 ("MALLOC_ARENA_MAX", "thresholds"), ("GLIBC_TUNABLES", "")])
+def test_the_command_line_keeps_freed_memory_unless_the_user_tuned_it(monkeypatch, user_variable, kept):
+    """glibc keeps freed memory for the next arrays, in one heap (issue 22: the residual GP's page
+    faults), set at start as the BLAS variables are: a threshold the user set wins over both
+    thresholds, a MALLOC_ARENA_MAX over the heaps only (a container's does not cost the
+    thresholds), GLIBC_TUNABLES over all."""
     import ctypes
 
     import identification.cli as cli
@@ -340,11 +343,12 @@ def test_the_command_line_keeps_freed_memory_unless_the_user_tuned_the_allocator
     libc = _FakeLibc()
     monkeypatch.setattr(ctypes, "CDLL", lambda name: libc)
     monkeypatch.setattr(sys, "platform", "linux")
-    for name in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_ARENA_MAX"):
+    for name in ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_ARENA_MAX", "GLIBC_TUNABLES"):
         monkeypatch.delenv(name, raising=False)
     if user_variable is not None:
         monkeypatch.setenv(user_variable, "131072")
     cli._keep_freed_memory()
-    expected = [(cli.M_TRIM_THRESHOLD, cli.KEEP_FREED_BYTES), (cli.M_MMAP_THRESHOLD, cli.HEAP_BELOW_BYTES),
-                (cli.M_ARENA_MAX, 1)]
-    assert libc.calls == ([] if user_variable else expected)
+    thresholds = [(cli.M_TRIM_THRESHOLD, cli.KEEP_FREED_BYTES), (cli.M_MMAP_THRESHOLD, cli.HEAP_BELOW_BYTES)]
+    arenas = [(cli.M_ARENA_MAX, 1)]
+    expected = {"both": thresholds + arenas, "arenas": arenas, "thresholds": thresholds, "": []}[kept]
+    assert libc.calls == expected

@@ -160,8 +160,11 @@ saved no more faults)."""
 ARENAS = 1
 """Heaps of the allocator: the residual GP's fold threads take their arrays from the main one,
 and the memory they free is kept there for the next arrays, not in a heap per thread."""
-USER_VARIABLES = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "MALLOC_ARENA_MAX")
-"""The allocator's settings a user may have made: then none of them is set here."""
+USER_VARIABLES = ("MALLOC_TRIM_THRESHOLD_", "MALLOC_MMAP_THRESHOLD_", "GLIBC_TUNABLES")
+"""The allocator's thresholds a user may have set (``GLIBC_TUNABLES`` holds any of its settings):
+then neither threshold is set here."""
+USER_ARENAS = "MALLOC_ARENA_MAX"
+"""The user's number of heaps (containers often set it): then :data:`ARENAS` is not set."""
 
 
 def _keep_freed_memory() -> None:
@@ -174,8 +177,11 @@ def _keep_freed_memory() -> None:
     system time: the fold threads' 32 MB kernels, the robust fit's 2-7 MB per-pose arrays);
     with these, 63,000 (0.3 s), the peak memory 370 MB instead of 342. Numbers are unchanged;
     the memory a process keeps grows by what it freed last, up to that bound. As the BLAS
-    variables: not where the user set one of :data:`USER_VARIABLES`; nothing without glibc."""
-    if sys.platform != "linux" or set(USER_VARIABLES) & set(os.environ):
+    variables: the thresholds not where the user set one of :data:`USER_VARIABLES`, the heaps
+    not where :data:`USER_ARENAS` or ``GLIBC_TUNABLES`` is set; nothing without glibc."""
+    thresholds = not set(USER_VARIABLES) & set(os.environ)
+    arenas = not {USER_ARENAS, "GLIBC_TUNABLES"} & set(os.environ)
+    if sys.platform != "linux" or not (thresholds or arenas):
         return
     import ctypes
 
@@ -184,9 +190,11 @@ def _keep_freed_memory() -> None:
         libc.gnu_get_libc_version  # noqa: B018  glibc's alone: another C library's mallopt differs
     except (OSError, AttributeError):
         return
-    libc.mallopt(M_TRIM_THRESHOLD, KEEP_FREED_BYTES)
-    libc.mallopt(M_MMAP_THRESHOLD, HEAP_BELOW_BYTES)
-    libc.mallopt(M_ARENA_MAX, ARENAS)
+    if thresholds:
+        libc.mallopt(M_TRIM_THRESHOLD, KEEP_FREED_BYTES)
+        libc.mallopt(M_MMAP_THRESHOLD, HEAP_BELOW_BYTES)
+    if arenas:
+        libc.mallopt(M_ARENA_MAX, ARENAS)
 
 
 BLAS_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
