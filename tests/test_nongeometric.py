@@ -81,8 +81,9 @@ def test_a_fit_computes_the_terms_bases_once_per_block_of_rows(monkeypatch, kept
     """The solver's steps evaluate each block of the rows at every step; the joint terms'
     bases, which depend on the poses alone, are computed once per block for the whole fit,
     unless they would take more than KEPT_BASES_BYTES: then at each step, as before."""
-    from identification import estimation
+    from identification import estimation, linalg
 
+    monkeypatch.setattr(estimation, "pose_blocks", lambda n: linalg.pose_blocks(n, 100))  # 3 blocks
     if not kept:
         monkeypatch.setattr(estimation, "KEPT_BASES_BYTES", 300 * 1152 - 1)  # harmonic: 1152 bytes a pose
     robot = load_robot()
@@ -96,7 +97,8 @@ def test_a_fit_computes_the_terms_bases_once_per_block_of_rows(monkeypatch, kept
     monkeypatch.setattr(NonGeometricModel, "basis", lambda self, *a: calls.append(1) or basis(self, *a))
     result, _ = fit_data(em, data, POINT, identifiable)
     assert em.basis_bytes_per_pose == 1152 and result.iterations >= 2
-    assert len(calls) == 2 if kept else len(calls) > result.iterations + 1  # the registration's, the block's
+    # the registration's, then each block's: once, or at every step
+    assert len(calls) == 1 + 3 if kept else len(calls) > 3 * (result.iterations + 1)
 
 
 def test_the_geometric_columns_are_the_plain_error_model_at_the_bent_joints():
