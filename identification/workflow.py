@@ -515,7 +515,7 @@ def _robust_final_fit(robot: Robot, data: MeasurementSet, problem: _Problem, cho
                                              _without(choice.geometric, held), result,
                                              choice.selection if not robust.outliers else None)
     warnings += _conditioning_warnings(data.source, result)
-    outliers, kept = _outlier_rows(data, robust, result, fitted)
+    outliers, kept = _outlier_rows(data, robust, result, fitted, kept_rows)
     if kept:
         warnings.append(_kept_warning(data.source, len(kept), robust, problem.measurement.distance_unit))
     return Calibration(result, data, outliers, robust.sigma_hat_mm, robust.threshold_mm,
@@ -552,14 +552,15 @@ def _kept_warning(source: str, n_kept: int, robust: RobustCalibration, unit: str
 
 
 def _outlier_rows(data: MeasurementSet, robust: RobustCalibration, result: CalibrationResult,
-                  fitted: NDArray[np.intp]) -> tuple[tuple[Outlier, ...], tuple[Outlier, ...]]:
+                  fitted: NDArray[np.intp],
+                  kept_rows: MeasurementSet) -> tuple[tuple[Outlier, ...], tuple[Outlier, ...]]:
     """The rows the robust fit left out, and the candidates it kept with their distances to
-    ``result``, the fit of the rows ``fitted``."""
+    ``result``, the fit of the rows ``fitted`` of ``data`` (``kept_rows``)."""
     lines = data.lines or tuple(range(1, len(data) + 1))
     outliers = tuple(
         Outlier(i + 1, lines[i], d) for i, d in zip(robust.outliers, robust.outlier_distances_mm)
     )
-    distances = np.linalg.norm(whitened_residuals(result, _rows_of(data, fitted)), axis=1)
+    distances = np.linalg.norm(whitened_residuals(result, kept_rows), axis=1)
     kept = tuple(Outlier(i + 1, lines[i], float(distances[np.searchsorted(fitted, i)]))
                  for i in robust.kept_candidates)
     return outliers, kept

@@ -337,6 +337,16 @@ def test_a_gp_model_asked_for_pose_readings_says_it_models_tool_points():
         calibrate_measurements(robot, experiment.calibration, model="geometric+gp")
 
 
+def test_auto_on_pose_readings_logs_why_the_gp_was_not_cross_validated(caplog):
+    """The GP candidate skipped on pose readings is logged with its reason, not as "CV RMS nan"."""
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), 60, 1, seed=2, measurement="pose")
+    with caplog.at_level("INFO", logger="identification.terms.selection"):
+        calibrate_measurements(robot, experiment.calibration, model="auto")
+    gp_lines = [r.getMessage() for r in caplog.records if "+gp" in r.getMessage()]
+    assert len(gp_lines) == 1 and "not cross-validated: the residual GP models tool points" in gp_lines[0]
+
+
 @pytest.mark.parametrize("n_joints", [1, 2, 6, 7, 8, 9])
 def test_the_kernel_summed_joint_by_joint_equals_the_broadcast_sum_to_the_bit(n_joints):
     """matern52's d^2 accumulated joint by joint (issue 22: a quarter of the time) is numpy's

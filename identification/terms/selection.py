@@ -371,7 +371,10 @@ def _with_residual_gp(physical: ModelSelection, jac: Array, data: MeasurementSet
     base = physical.candidate(chosen)
     gp = gp_candidate(base, physical.results[chosen], jac, data, measurement, parts, physical.seed, steps,
                       alongside)
-    log.info("model %s: CV RMS %.4g mm (SE %.2g)", gp.name, gp.cv_rms, gp.cv_se)
+    if gp.skipped:
+        log.info("model %s: not cross-validated: %s", gp.name, gp.skipped)
+    else:
+        log.info("model %s: CV RMS %.4g mm (SE %.2g)", gp.name, gp.cv_rms, gp.cv_se)
     if alongside is not None:
         alongside()  # once: nothing if the threaded folds ran it
     if gp_pays(base, gp):
