@@ -19,6 +19,7 @@ from identification.kinematic_errors import ErrorModel
 from identification.redundancy import analytical_elimination, dependent_columns
 from identification.simulation import simulate, simulate_planes
 from identification.terms import NonGeometricModel, Payload, error_model_for, model_terms
+from identification.terms.generalized import GeneralizedCompliance
 from identification.terms.selection import cross_validate, identifiable_for, select_model
 from identification.workflow import load_robot
 from ta40_pin.errors import CalibrationError
@@ -99,6 +100,41 @@ def test_a_fit_computes_the_terms_bases_once_per_block_of_rows(monkeypatch, kept
     assert em.basis_bytes_per_pose == 1152 and result.iterations >= 2
     # the registration's, then each block's: once, or at every step
     assert len(calls) == 1 + 3 if kept else len(calls) > 3 * (result.iterations + 1)
+
+
+@pytest.mark.parametrize("name", ["harmonic", "full", "generalized"])
+def test_a_fit_of_pose_readings_computes_the_terms_bases_once_per_block_too(monkeypatch, name):
+    """A pose reading's model evaluates placements (bent joints, frame errors) besides the
+    Jacobian: those take the block's bases too, so that a fit computes each basis once a block
+    (before, 7 calls to B where a point fit made 4), with the numbers of a fit that computes them
+    at every step (KEPT_BASES_BYTES 0)."""
+    from identification import estimation, linalg
+    from identification.instruments import MEASUREMENT_MODELS
+
+    monkeypatch.setattr(estimation, "pose_blocks", lambda n: linalg.pose_blocks(n, 40))  # 2 blocks
+    robot = load_robot()
+    experiment = simulate(ErrorModel(robot), 80, 1, seed=4, measurement="pose")
+    pose = MEASUREMENT_MODELS["pose"]()
+    terms = ((GeneralizedCompliance("lumped", None, Payload(20.0, (0.0, 0.0, 0.1))),) if name == "generalized"
+             else model_terms(name, masses="lumped"))
+    em = NonGeometricModel(robot, terms)
+    data = experiment.calibration
+    identifiable = identifiable_for(em, analytical_elimination(ErrorModel(robot), pose), data, pose)
+    found, calls = {}, []
+    for kept in (True, False):
+        monkeypatch.setattr(estimation, "KEPT_BASES_BYTES", 2**40 if kept else 0)
+        calls.clear()
+        for basis in ("basis", "frame_basis"):
+            original = getattr(NonGeometricModel, basis)
+            monkeypatch.setattr(NonGeometricModel, basis,
+                                lambda self, *a, _o=original, _b=basis: calls.append(_b) or _o(self, *a))
+        found[kept] = fit_data(em, data, pose, identifiable)[0]
+        counts = {b: calls.count(b) for b in ("basis", "frame_basis")}
+        monkeypatch.undo()
+        monkeypatch.setattr(estimation, "pose_blocks", lambda n: linalg.pose_blocks(n, 40))
+        if kept:  # the registration's, then each block's once
+            assert counts == {"basis": 1 + 2, "frame_basis": 1 + 2 if em.has_frame_terms else 0}, counts
+    assert found[True].x.tobytes() == found[False].x.tobytes() and found[True].iterations >= 2
 
 
 def test_the_geometric_columns_are_the_plain_error_model_at_the_bent_joints():

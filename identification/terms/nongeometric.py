@@ -181,7 +181,9 @@ class NonGeometricModel(ErrorModel):
                           ) -> Array:
         """dq = B(q, payload) theta: (N, n_joints), rad (m for a prismatic joint)."""
         x = self.check_parameters(x)
-        return np.einsum("njm,m->nj", self.basis(q_rad, payload_kg), x[self.n_geometric:])
+        fixed = self._fixed_bases(q_rad, payload_kg)
+        basis = fixed[0] if fixed is not None else self.basis(q_rad, payload_kg)
+        return np.einsum("njm,m->nj", basis, x[self.n_geometric:])
 
     def frame_errors(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None = None) -> Array:
         """The generalized errors at each pose, (N, 6(n+1)): x's own, plus G(q) theta."""
@@ -189,8 +191,11 @@ class NonGeometricModel(ErrorModel):
         q, _ = check_configurations(q_rad, self.n_joints)
         if not self.has_frame_terms:
             return np.tile(x[: self.n_geometric], (len(q), 1))
-        return x[: self.n_geometric] + np.einsum("npm,m->np", self.frame_basis(q, payload_kg),
-                                                 x[self.n_geometric:])
+        fixed = self._fixed_bases(q_rad, payload_kg)
+        frame_basis = fixed[1] if fixed is not None else None  # made with the terms on the frames
+        if frame_basis is None:
+            frame_basis = self.frame_basis(q, payload_kg)
+        return x[: self.n_geometric] + np.einsum("npm,m->np", frame_basis, x[self.n_geometric:])
 
     @property
     def basis_bytes_per_pose(self) -> int:
@@ -200,11 +205,12 @@ class NonGeometricModel(ErrorModel):
         return 8 * m * (self.n_joints + (self.n_geometric if self.has_frame_terms else 0))
 
     def at_poses(self, q_rad: Array, payload_kg: Array | None) -> NonGeometricModel:
-        """A copy of this model (what it has computed shared) whose :meth:`evaluate` at exactly
-        these arrays (the same objects, unchanged) takes the terms' bases B(q) and G(q) computed
-        here once, not at each call: a fit evaluates each block of its rows at every step, and
-        the bases (a gravity torque per pose from Pinocchio, sines of the joints) do not change
-        (the same numbers: the same calls on the same poses)."""
+        """A copy of this model (what it has computed shared) whose evaluations at exactly these
+        arrays (the same objects, unchanged: :meth:`evaluate`, :meth:`placements`,
+        :meth:`joint_corrections`, :meth:`frame_errors`) take the terms' bases B(q) and G(q)
+        computed here once, not at each call: a fit evaluates each block of its rows at every
+        step, and the bases (a gravity torque per pose from Pinocchio, sines of the joints) do
+        not change (the same numbers: the same calls on the same poses)."""
         q, _ = check_configurations(q_rad, self.n_joints)
         bases = (self.basis(q, payload_kg), self.frame_basis(q, payload_kg) if self.has_frame_terms else None)
         _ = self.geometric  # computed before the copy, which shares it (its chain, its Pinocchio model)
@@ -212,12 +218,21 @@ class NonGeometricModel(ErrorModel):
         bound.__dict__["_poses_bases"] = (q_rad, payload_kg, bases)
         return bound
 
+    def _fixed_bases(self, q_rad: ArrayLike,
+                     payload_kg: ArrayLike | None) -> tuple[Array, Array | None] | None:
+        """B(q) and G(q) (None without terms on the frames) as :meth:`at_poses` made them, if
+        ``q_rad`` and ``payload_kg`` are its arrays; None otherwise."""
+        fixed = self.__dict__.get("_poses_bases")
+        if fixed is not None and fixed[0] is q_rad and fixed[1] is payload_kg:
+            return fixed[2]  # type: ignore[no-any-return]
+        return None
+
     def _bases_of(self, q_rad: ArrayLike, q: Array,
                   payload_kg: ArrayLike | None) -> tuple[Array, Array | None]:
         """B(q) and (with terms on the frames) G(q): those :meth:`at_poses` made, for its arrays."""
-        fixed = self.__dict__.get("_poses_bases")
-        if fixed is not None and fixed[0] is q_rad and fixed[1] is payload_kg:
-            return fixed[2]
+        fixed = self._fixed_bases(q_rad, payload_kg)
+        if fixed is not None:
+            return fixed
         return self.basis(q, payload_kg), self.frame_basis(q, payload_kg) if self.has_frame_terms else None
 
     def evaluate(self, x: ArrayLike, q_rad: ArrayLike, rows: int = 3, columns: ArrayLike | None = None,
@@ -269,7 +284,7 @@ class NonGeometricModel(ErrorModel):
 
     def _bent(self, x: ArrayLike, q_rad: ArrayLike, payload_kg: ArrayLike | None) -> Array:
         q, _ = check_configurations(q_rad, self.n_joints)
-        return q + self.joint_corrections(x, q, payload_kg)
+        return q + self.joint_corrections(x, q_rad, payload_kg)
 
 
 def _payload(payload_kg: ArrayLike | None, n: int) -> Array | None:
