@@ -35,6 +35,7 @@ import signal
 import stat
 import sys
 import tempfile
+import threading
 from collections.abc import Iterable, Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -58,6 +59,7 @@ __all__ = [
     "interrupt_answered",
     "recognise_output",
     "remove_stale_temporaries",
+    "signals_held",
     "terminate_as_interrupt",
     "write_output_file",
 ]
@@ -396,6 +398,32 @@ REDELIVER_S = 0.5
 """How long after an interrupt it is raised again, and again, until its cleanup has begun."""
 
 
+@contextlib.contextmanager
+def signals_held() -> Iterator[None]:
+    """Ctrl-C, the :data:`INTERRUPTING_SIGNALS` and the redelivering alarm are held (noted, not
+    lost) through the block and raised again after it, to their own handlers: for steps that
+    must not stop halfway, such as the two renames that replace an output by its new version
+    (stopped between them, the old one was set aside and the new one removed: neither left).
+    Python handles signals in its main thread whichever thread the system gave them to, so
+    they are held by handlers, not by a thread's signal mask. Outside the main thread (no
+    handler can be set there) the block runs as it is."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    arrived: list[int] = []
+    previous = {}
+    for sig in (signal.SIGINT, signal.SIGALRM, *INTERRUPTING_SIGNALS):
+        if signal.getsignal(sig) is not None:  # None: a handler set from C, which cannot be restored
+            previous[sig] = signal.signal(sig, lambda signum, frame: arrived.append(signum))
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(arrived):
+            signal.raise_signal(sig)
+
+
 class Terminated(KeyboardInterrupt):
     """A Ctrl-C, SIGTERM or SIGHUP, raised as a KeyboardInterrupt (every ``except
     KeyboardInterrupt`` cleans up after it) of its own class. CPython 3.11 marks the process as
@@ -501,9 +529,10 @@ def atomic_output_dir(
                 yield tmp
                 if out.exists() or out.is_symlink():
                     check_output_dir(out, force, inputs)  # nothing new appeared in the meantime
-                    old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-", dir=out.parent))
-                    out.rename(old / out.name)
-                    tmp.rename(out)
+                    with signals_held():  # the old output set aside, the new one in its place
+                        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-{os.getpid()}-", dir=out.parent))
+                        out.rename(old / out.name)
+                        tmp.rename(out)
                     shutil.rmtree(old, ignore_errors=True)
                 else:
                     tmp.rename(out)

@@ -7,6 +7,7 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -262,6 +263,62 @@ def test_a_demo_force_stopped_before_its_calibration_is_written_keeps_the_previo
     assert sorted(p.name for p in out.iterdir()) == ["calibration", "data"]
 
 
+def test_a_second_interrupt_while_the_previous_data_is_put_back_waits_until_it_is_back(tmp_path, monkeypatch):
+    """demo --force stopped before its calibration: while its new data/ is removed and the
+    previous one put back, a second SIGTERM (sent here from inside that removal) is held until
+    both are done: the previous output is whole (before, it was deleted with the new one)."""
+    import shutil
+    import signal
+
+    from identification import workflow
+    from identification.cli import main
+
+    out = tmp_path / "out"
+    assert main(["demo", "--poses", "30", "--out", str(out), "--json"]) == 0
+    before = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    rmtree, sent = shutil.rmtree, []
+
+    def second_interrupt(path, *args, **kwargs):
+        if Path(path) == out / "data" and not sent:
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return rmtree(path, *args, **kwargs)
+
+    monkeypatch.setattr(workflow, "calibrate_measurements", interrupted)
+    monkeypatch.setattr(shutil, "rmtree", second_interrupt)
+    assert main(["demo", "--poses", "40", "--seed", "3", "--out", str(out), "--force"]) == 130
+    after = {p.relative_to(out): p.read_bytes() for p in sorted(out.rglob("*")) if p.is_file()}
+    assert sent and after == before and sorted(p.name for p in out.iterdir()) == ["calibration", "data"]
+
+
+def test_an_interrupt_between_the_renames_of_a_replaced_output_waits_for_the_second(tmp_path, monkeypatch):
+    """atomic_output_dir replaces an output by setting the old one aside and renaming the new one
+    in: a SIGTERM between the two (sent here by the first) is delivered after the second, so
+    the new output is in place (before, the old one was aside and the new one removed)."""
+    import pathlib
+    import signal
+
+    out = _calibration_dir(tmp_path / "out")
+    rename, sent = pathlib.Path.rename, []
+
+    def interrupted_after(self, target):
+        moved = rename(self, target)
+        if not sent:
+            sent.append(1)
+            os.kill(os.getpid(), signal.SIGTERM)
+        return moved
+
+    monkeypatch.setattr(pathlib.Path, "rename", interrupted_after)
+    with pytest.raises(KeyboardInterrupt):
+        with atomic_output_dir(out, force=True) as tmp:
+            (tmp / "new.txt").write_text("new")
+    assert sent and sorted(p.name for p in out.iterdir()) == ["new.txt"]
+
+
 def test_a_report_with_the_png_figures_of_before_is_still_a_report(tmp_path):
     """Reports were PNG figures before they were SVG: `report DIR --force` replaces one."""
     from identification.report import FIGURES, HISTORY_FIGURE, PAGE
@@ -340,7 +397,7 @@ def test_an_interrupt_that_some_code_swallowed_is_raised_again_and_not_during_it
 
 NESTED_CLEANUP = """
 import os, signal, time
-from identification.outputs import terminate_as_interrupt
+from identification.outputs import _raise_again, terminate_as_interrupt
 try:
     with terminate_as_interrupt():
         try:
@@ -350,6 +407,7 @@ try:
             try:
                 raise OSError("busy")
             except OSError:
+                _raise_again(signal.SIGALRM, None)  # the redelivery itself, whatever the timing
                 begun = time.monotonic()
                 while time.monotonic() - begun < 1.5:  # longer than the redelivery period
                     pass

@@ -100,17 +100,21 @@ def _replaced_together(data_dir: Path) -> Iterator[None]:
     """data/ and calibration/ are one output: a previous data/ is moved aside while the block
     writes both, and put back should it fail (the new data/ removed; calibration/ is written
     last, atomically); dropped once it succeeds."""
+    from ..outputs import signals_held
+
     aside = None
-    if data_dir.exists():  # named as atomic_output_dir's: a killed run's is removed by the next
-        aside = Path(tempfile.mkdtemp(prefix=f".{data_dir.name}.old-{os.getpid()}-", dir=data_dir.parent))
-        data_dir.rename(aside / data_dir.name)
+    with signals_held():  # named as atomic_output_dir's: a killed run's is removed by the next
+        if data_dir.exists():
+            aside = Path(tempfile.mkdtemp(prefix=f".{data_dir.name}.old-{os.getpid()}-", dir=data_dir.parent))
+            data_dir.rename(aside / data_dir.name)
     try:
         yield
     except BaseException:
-        shutil.rmtree(data_dir, ignore_errors=True)
-        if aside is not None:
-            (aside / data_dir.name).rename(data_dir)
+        with signals_held():  # a second Ctrl-C waits until the previous data/ is back
+            shutil.rmtree(data_dir, ignore_errors=True)
+            if aside is not None:
+                (aside / data_dir.name).rename(data_dir)
+                aside.rmdir()
         raise
-    finally:
-        if aside is not None:
-            shutil.rmtree(aside, ignore_errors=True)
+    if aside is not None:
+        shutil.rmtree(aside, ignore_errors=True)
