@@ -41,13 +41,14 @@ def write_text_atomic(path: Path | str, text: str) -> Path:
     """
     path = Path(path)
     with parents_made_for(path):
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
+        tmp = ""
+        try:  # the temporary file made inside: an interrupt just after it still removes it
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
             with os.fdopen(fd, "w", encoding="utf-8") as f:
                 f.write(text)
             os.chmod(tmp, 0o644)
             os.replace(tmp, path)
         finally:
-            if os.path.exists(tmp):
+            if tmp and os.path.exists(tmp):
                 os.unlink(tmp)
     return path
