@@ -97,6 +97,13 @@ def test_equal_rows_are_found_as_np_unique_finds_them():
                                                                      expected_counts.tolist()))
     assert (counts > 1).any() and (counts == 1).any()
     assert [a.tolist() for a in _equal_rows(np.zeros((0, 4)))] == [[], []]
+    distinct = rng.normal(size=(2000, 6))  # first numbers nearly all alone: few candidates
+    distinct[9::9] = distinct[np.arange(9, 2000, 9) // 3]  # every ninth row a copy of an earlier one
+    first, counts = _equal_rows(distinct)
+    _, expected_first, expected_counts = np.unique(distinct, axis=0, return_index=True, return_counts=True)
+    assert sorted(zip(first.tolist(), counts.tolist())) == sorted(zip(expected_first.tolist(),
+                                                                     expected_counts.tolist()))
+    assert (counts > 1).sum() > 100
     signed = np.array([[0.0, 1.0], [-0.0, 1.0], [1.0, -0.0], [1.0, 0.0], [2.0, 0.0]])
     assert sorted(zip(*(a.tolist() for a in _equal_rows(signed)))) == [(0, 2), (2, 2), (4, 1)]
 

@@ -209,6 +209,7 @@ def test_a_geometric_calibration_and_its_record_build_no_augmented_model(monkeyp
     robot = load_robot(UR5_DATA / "robot.urdf")
     data = read_measurements(UR5_DATA / "calib.csv", 6)
     monkeypatch.setattr(ErrorModel, "_augmented", property(lambda self: pytest.fail("augmented model used")))
+    monkeypatch.setattr(ErrorModel, "_augmented_model", lambda self: pytest.fail("augmented model built"))
     calibration = calibrate_measurements(robot, data, model="geometric")
     assert CalibrationRecord.from_calibration(robot, calibration).to_json()
 

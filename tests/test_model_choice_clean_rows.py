@@ -80,12 +80,18 @@ def test_the_outlier_threshold_k_sets_the_threshold_at_every_k():
     assert ratios[1] < 3.5, ratios  # K = 3 is about 3 sigma, not the 4.5-sigma floor it was
 
 
-def test_auto_makes_the_final_robust_fit_once_beside_the_gp_and_as_after_the_selection(monkeypatch):
+@pytest.mark.parametrize("threaded", [False, True])
+def test_auto_makes_the_final_robust_fit_once_beside_the_gp_and_as_after_the_selection(monkeypatch, threaded):
     """The robust fit of every row runs once, inside the model selection (beside the residual
-    GP's last fold), and the calibration is the one made when it runs after the selection (a
+    GP's last fold when its folds run in threads, as past 2,000 training rows: forced here on
+    the UR5's 500), and the calibration is the one made when it runs after the selection (a
     selection that does not call it back: the workflow then fits after it, as before)."""
     from identification import workflow
+    from identification.terms import gp_candidate
     from identification.terms import selection as S
+
+    if threaded:
+        monkeypatch.setattr(gp_candidate, "THREADED_TRAIN_ROWS", 0)
 
     robot, data = _ur5()
     data = _with_blunders(data)
