@@ -17,8 +17,9 @@ for error frame k with world rotation R_k and origin o_k:
 
 and for joint k, of world axis w at origin o: dp/dq_k = w x (p - o), angular w (revolute),
 or dp/dq_k = w (prismatic). The same numbers as one Pinocchio ``computeFrameJacobian`` per
-pose within round-off (tests/test_error_model.py: 1e-12), 2-3x faster
-(``benchmarks/bench_speed.py``, section a): a Python call per pose costs more than the arithmetic.
+pose within round-off (tests/test_error_model.py: 1e-12), 1.8-2.3x faster than that bare
+Pinocchio call on the augmented model (``benchmarks/bench_speed.py``, section a: all columns /
+a point's identifiable ones): a Python call per pose costs more than the arithmetic.
 
 Layout: a block's arrays hold the B poses last, a rotation R as its columns (3, 3, B)
 (``axes[j, i, b] = R_b[i, j]``), a vector as (3, B), so that every elementwise step runs

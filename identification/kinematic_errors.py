@@ -18,8 +18,8 @@ with respect to the parameters (t, r) follows by the chain rule
 d/dt = J_v R(r)^T and d/dr = J_w Jexp3(r). That is the reference, pose by pose
 (:meth:`ErrorModel._evaluate_per_pose`, :meth:`ErrorModel.placements_per_pose`); the
 same numbers for many poses at once, within round-off, come from array products over
-blocks of poses (:mod:`identification.chain_kinematics`), 2-3x faster than a
-Pinocchio call per pose (``benchmarks/bench_speed.py``, section a).
+blocks of poses (:mod:`identification.chain_kinematics`), 1.8-2.3x faster than a bare
+Pinocchio Jacobian call per pose (``benchmarks/bench_speed.py``, section a).
 
 Units: parameters in mm and rad, positions in mm, Jacobians in mm/mm and mm/rad (the
 angular rows of a full-pose Jacobian in rad/mm and rad/rad).
