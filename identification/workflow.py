@@ -234,15 +234,19 @@ class CalibrationOptions:
         if not (np.isfinite(self.outlier_threshold) and self.outlier_threshold > 0):
             raise ParameterError(f"the outlier threshold must be a positive number of robust standard "
                                  f"deviations (4.5 by default), got {self.outlier_threshold}")
-        if self.model in ("geometric", "auto"):
-            return
-        from .terms import MODELS
-        from .terms.gp_candidate import GP_MODELS
-        from .terms.nongeometric import OTHER_MODELS
+        if self.model not in ("geometric", "auto"):  # the others' names are known to the joint terms
+            _check_model_name(self.model)
 
-        if self.model not in MODELS + OTHER_MODELS + GP_MODELS:
-            known = ", ".join(MODELS + OTHER_MODELS + GP_MODELS)
-            raise ParameterError(f"no model {self.model!r}: choose one of {known} or auto")
+
+def _check_model_name(model: str) -> None:
+    """``model`` is one of the joint terms' models, or a ParameterError names the known ones."""
+    from .terms import MODELS
+    from .terms.gp_candidate import GP_MODELS
+    from .terms.nongeometric import OTHER_MODELS
+
+    if model not in MODELS + OTHER_MODELS + GP_MODELS:
+        known = ", ".join(MODELS + OTHER_MODELS + GP_MODELS)
+        raise ParameterError(f"no model {model!r}: choose one of {known} or auto")
 
 
 @single_blas_thread
