@@ -18,8 +18,8 @@ def lazy_exports(
             return getattr(importlib.import_module(f".{exports[name]}", package), name)
         raise AttributeError(f"module {package!r} has no attribute {name!r}")
 
-    def __dir__() -> list[str]:
-        return sorted(exports)
+    def __dir__() -> list[str]:  # the names loaded already (its globals: submodules, constants) and the rest
+        return sorted(set(vars(sys.modules[package])) | set(exports))
 
     return __getattr__, __dir__
 

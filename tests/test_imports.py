@@ -70,3 +70,13 @@ def test_the_default_calibration_fits_its_residual_gp_without_scikit_learn(tmp_p
     args = ["calibrate", str(UR5 / "calib.csv"), "--urdf", str(UR5 / "robot.urdf"),
             "--out", str(tmp_path / "out")]
     assert loaded_after(args) == []
+
+
+def test_the_instruments_registry_lists_its_instruments_without_importing_them():
+    """dir() of a package with lazy exports has its own globals and the lazy names, and the
+    instruments' registry is shown (as a log line would) without importing an instrument."""
+    code = ("import sys, identification.instruments as I; r = repr(I.MEASUREMENT_MODELS); "
+            "print('PoseMeasurement' in r, 'identification.instruments.pose' in sys.modules, "
+            "{'measurement_model', 'PoseMeasurement', 'MEASUREMENT_MODELS'} <= set(dir(I)))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert proc.stdout.split() == ["True", "False", "True"], proc.stderr

@@ -49,11 +49,7 @@ _LAZY = {"PoseMeasurement": "pose", "ReflectorsMeasurement": "reflectors", "Plan
 """The names of the instruments a tracker's point file does not use, each imported from its
 module on first use (issue 22: a geometric calibration of 1,000 points loaded all eight)."""
 
-__getattr__ = lazy_exports(__name__, _LAZY)[0]
-
-
-def __dir__() -> list[str]:
-    return sorted(set(globals()) | set(_LAZY))
+__getattr__, __dir__ = lazy_exports(__name__, _LAZY)
 
 
 class _Registry(MutableMapping[str, "type[MeasurementModel]"]):
@@ -86,8 +82,8 @@ class _Registry(MutableMapping[str, "type[MeasurementModel]"]):
     def __len__(self) -> int:
         return len(self._entries)
 
-    def __repr__(self) -> str:
-        return repr(dict(self))
+    def __repr__(self) -> str:  # an instrument not imported yet shown by its class's name, not imported
+        return f"{type(self).__name__}({self._entries!r})"
 
 
 MEASUREMENT_MODELS: MutableMapping[str, type[MeasurementModel]] = _Registry({
